@@ -1,0 +1,111 @@
+"""The ``qcar-id`` command line (Typer).
+
+Each command parses its options, calls one library function and prints.
+Heavy imports (numpy, scipy, casadi, h5py, matplotlib) happen inside the
+commands, so ``qcar-id --help`` stays fast.  Command modules live in
+:mod:`qcar_id.commands`, one file per command group.
+
+Exit codes: 0 success, 1 internal error, 2 usage, 3 bad input or parameter
+file, 4 solver did not converge, 5 batch with failed items.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import typer
+import typer.core
+
+from . import __version__
+from .commands import info as _info
+from .commands import simulate as _simulate
+from .errors import QcarIdError
+
+
+def _click_errors() -> tuple[type[BaseException], ...]:
+    # typer >= 0.29 vendors click; older typer re-exports click's exceptions
+    found = [getattr(typer, "TyperException", None)]
+    try:
+        import click
+
+        found.append(click.ClickException)
+    except ImportError:
+        pass
+    return tuple(e for e in found if e is not None)
+
+
+_CLICK_ERRORS = _click_errors()
+
+EPILOG = (
+    "Exit codes: 0 success; 1 internal error; 2 usage error; 3 bad input file or "
+    "parameter file; 4 solver did not converge; 5 batch finished with failed items."
+)
+
+
+class _Group(typer.core.TyperGroup):
+    """Root group: a user's mistake becomes one line on stderr and an exit code."""
+
+    def invoke(self, ctx):
+        try:
+            return super().invoke(ctx)
+        except QcarIdError as exc:
+            if ctx.obj and ctx.obj.get("debug"):
+                raise
+            typer.echo(f"qcar-id: error: {exc}", err=True)
+            ctx.exit(exc.exit_code)
+        except KeyboardInterrupt:
+            typer.echo("qcar-id: interrupted", err=True)
+            ctx.exit(130)
+        except (typer.Exit, typer.Abort, SystemExit, *_CLICK_ERRORS):
+            raise
+        except Exception as exc:  # noqa: BLE001 - last line of defence
+            if ctx.obj and ctx.obj.get("debug"):
+                raise
+            typer.echo(
+                f"qcar-id: internal error: {type(exc).__name__}: {exc} (rerun with --debug "
+                "for the traceback and please report it)",
+                err=True,
+            )
+            ctx.exit(1)
+
+
+app = typer.Typer(
+    name="qcar-id",
+    cls=_Group,
+    help="Quarter-car identification, disturbance estimation and frequency responses "
+    "from test-rig records.",
+    epilog=EPILOG,
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    add_completion=False,
+)
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"qcar-id {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    ctx: typer.Context,
+    version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
+                                 help="Print the version and exit."),
+    debug: bool = typer.Option(False, "--debug", help="Show tracebacks for errors."),
+) -> None:
+    ctx.obj = {"debug": debug}
+
+
+app.add_typer(_simulate.app, name="simulate")
+app.command("info", epilog=EPILOG)(_info.info)
+
+
+def main() -> None:
+    """Console-script entry point."""
+    app(prog_name="qcar-id")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()
+    sys.exit(0)

@@ -1,0 +1,24 @@
+"""``qcar-id info``: what a record file holds."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+
+def info(
+    file: Path = typer.Argument(..., help="HDF5 record file."),
+    json_out: bool = typer.Option(False, "--json", help="Print a JSON document only."),
+) -> None:
+    """List the records of FILE: channels, units, length, sample rate, RMS."""
+    from ..records import read_records, records_summary, summary_report
+
+    recs = read_records(file)
+    summary = records_summary(file, recs)
+    if json_out:
+        from .._io import dumps
+
+        typer.echo(dumps(summary))
+    else:
+        typer.echo(summary_report(summary))

@@ -1,0 +1,148 @@
+"""``qcar-id simulate random|sweep|road``: synthetic records in the record schema."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+app = typer.Typer(help="Simulate synthetic records (exact simulation, seeded).",
+                  no_args_is_help=True)
+
+_PARAMS = typer.Option("thesis", "--params", help="Parameter preset or JSON file of the car.")
+_SEED = typer.Option(0, "--seed", help="Seed of excitation and sensor noise.")
+_FS = typer.Option(1000.0, "--fs", help="Sample rate, Hz.")
+_NOISE = typer.Option(0.0, "--noise", help="Sensor white noise, fraction of channel RMS (0.01 = 1 %).")
+_NOISE_CH = typer.Option("a_s,a_u", "--noise-channels", help="Comma-separated channels that get the noise.")
+_BIAS_S = typer.Option(0.0, "--bias-a-s", help="Accelerometer bias on a_s, m/s^2.")
+_BIAS_U = typer.Option(0.0, "--bias-a-u", help="Accelerometer bias on a_u, m/s^2.")
+_FT_AC = typer.Option(None, "--ft-ac-hz", help="AC coupling of F_t: first-order high-pass corner, Hz.")
+_ADC = typer.Option(None, "--adc-bits", help="ADC quantisation of the accelerometers, bits.")
+_ADC_FS = typer.Option(5.0, "--adc-full-scale-g", help="ADC full scale, +- g.")
+_FORCE = typer.Option(False, "--force", help="Replace OUT if it exists.")
+
+
+def _sensors(noise, noise_channels, bias_a_s, bias_a_u, ft_ac_hz, adc_bits, adc_fs_g):
+    from ..simulate import G0, SensorSettings
+
+    chans = tuple(c.strip() for c in noise_channels.split(",") if c.strip())
+    return SensorSettings(noise=noise, noise_channels=chans, bias_a_s=bias_a_s, bias_a_u=bias_a_u,
+                          ft_ac_hz=ft_ac_hz, adc_bits=adc_bits, adc_full_scale=adc_fs_g * G0)
+
+
+def _done(out: Path, recs) -> None:
+    recs = recs if isinstance(recs, list) else [recs]
+    n = sum(r.n for r in recs)
+    typer.echo(f"wrote {out}: {len(recs)} record(s), {n} samples")
+
+
+def _command_line(ctx: typer.Context) -> str:
+    import shlex
+    import sys
+
+    return " ".join(shlex.quote(a) for a in ["qcar-id", *sys.argv[1:]]) if sys.argv else ""
+
+
+@app.command("random")
+def random_cmd(
+    ctx: typer.Context,
+    out: Path = typer.Argument(..., help="Output HDF5 file."),
+    params: str = _PARAMS,
+    seed: int = _SEED,
+    duration: float = typer.Option(60.0, "--duration", help="Record length, s."),
+    fs: float = _FS,
+    w_rms: float = typer.Option(1e-3, "--w-rms", help="RMS of road input w, m (0: F_d only)."),
+    band: str = typer.Option("0.5:15", "--band", help="Band-pass of w, LO:HI Hz (6-pole Butterworth)."),
+    fd_rms: float = typer.Option(0.0, "--fd-rms", help="RMS of disturbance force F_d, N."),
+    fd_fc: float = typer.Option(2.0, "--fd-fc", help="Cut-off of the 4-pole low-pass on F_d, Hz."),
+    oversample: int = typer.Option(10, "--oversample", help="Noise held over 1/(fs*oversample) s."),
+    noise: float = _NOISE, noise_channels: str = _NOISE_CH, bias_a_s: float = _BIAS_S,
+    bias_a_u: float = _BIAS_U, ft_ac_hz: float = _FT_AC, adc_bits: int = _ADC,
+    adc_full_scale_g: float = _ADC_FS, force: bool = _FORCE,
+) -> None:
+    """Random road input (and optional F_d), thesis sec. 4.4, simulated exactly from rest."""
+    from ..errors import UsageError
+    from ..params import load_params
+    from ..records import write_records
+    from ..simulate import RandomSettings, random_record
+
+    try:
+        lo, hi = (float(x) for x in band.split(":"))
+    except ValueError:
+        raise UsageError(f"--band must be LO:HI in Hz, got {band!r}") from None
+    p = load_params(params)
+    rec = random_record(
+        p,
+        RandomSettings(duration_s=duration, fs=fs, w_rms=w_rms, band_hz=(lo, hi), fd_rms=fd_rms,
+                       fd_fc_hz=fd_fc, oversample=oversample, seed=seed),
+        _sensors(noise, noise_channels, bias_a_s, bias_a_u, ft_ac_hz, adc_bits, adc_full_scale_g),
+    )
+    write_records(out, rec, force=force, root_attrs={"command": _command_line(ctx)})
+    _done(out, rec)
+
+
+@app.command("sweep")
+def sweep_cmd(
+    ctx: typer.Context,
+    out: Path = typer.Argument(..., help="Output HDF5 file (one group per dwell)."),
+    params: str = _PARAMS,
+    seed: int = _SEED,
+    fs: float = _FS,
+    freqs: str = typer.Option("3:19:1", "--freqs", help="Dwell frequencies: START:STOP:STEP or a comma list, Hz."),
+    amplitude: float = typer.Option(2e-3, "--amplitude", help="Dwell amplitude of w, m."),
+    settle: float = typer.Option(2.0, "--settle", help="Settling time discarded, s (whole cycles)."),
+    dwell: float = typer.Option(3.0, "--dwell", help="Kept dwell length, s (whole cycles)."),
+    noise: float = _NOISE, noise_channels: str = _NOISE_CH, bias_a_s: float = _BIAS_S,
+    bias_a_u: float = _BIAS_U, ft_ac_hz: float = _FT_AC, adc_bits: int = _ADC,
+    adc_full_scale_g: float = _ADC_FS, force: bool = _FORCE,
+) -> None:
+    """Sine dwells (default +-2 mm, 3 to 19 Hz in 1 Hz steps), as in thesis sec. 5.4."""
+    from ..errors import UsageError
+    from ..params import load_params
+    from ..records import write_records
+    from ..simulate import sweep_records
+
+    try:
+        if ":" in freqs:
+            a, b, c = (float(x) for x in freqs.split(":"))
+            import numpy as np
+
+            fl = list(np.arange(a, b + c / 2, c))
+        else:
+            fl = [float(x) for x in freqs.split(",")]
+    except ValueError:
+        raise UsageError(f"--freqs must be START:STOP:STEP or a comma list in Hz, got {freqs!r}") from None
+    recs = sweep_records(load_params(params), freqs_hz=fl, amplitude_m=amplitude, fs=fs,
+                         settle_s=settle, dwell_s=dwell, seed=seed,
+                         sensors=_sensors(noise, noise_channels, bias_a_s, bias_a_u, ft_ac_hz,
+                                          adc_bits, adc_full_scale_g))
+    write_records(out, recs, force=force, root_attrs={"command": _command_line(ctx)})
+    _done(out, recs)
+
+
+@app.command("road")
+def road_cmd(
+    ctx: typer.Context,
+    out: Path = typer.Argument(..., help="Output HDF5 file."),
+    params: str = _PARAMS,
+    seed: int = _SEED,
+    duration: float = typer.Option(60.0, "--duration", help="Record length, s."),
+    fs: float = _FS,
+    road_class: str = typer.Option("C", "--class", help="ISO 8608 road class A-H."),
+    speed: float = typer.Option(20.0, "--speed", help="Vehicle speed, m/s."),
+    oversample: int = typer.Option(10, "--oversample", help="Noise held over 1/(fs*oversample) s."),
+    noise: float = _NOISE, noise_channels: str = _NOISE_CH, bias_a_s: float = _BIAS_S,
+    bias_a_u: float = _BIAS_U, ft_ac_hz: float = _FT_AC, adc_bits: int = _ADC,
+    adc_full_scale_g: float = _ADC_FS, force: bool = _FORCE,
+) -> None:
+    """An ISO 8608 road profile of a class at a speed, simulated exactly from rest."""
+    from ..params import load_params
+    from ..records import write_records
+    from ..simulate import road_record
+
+    rec = road_record(load_params(params), road_class=road_class, speed_m_s=speed,
+                      duration_s=duration, fs=fs, oversample=oversample, seed=seed,
+                      sensors=_sensors(noise, noise_channels, bias_a_s, bias_a_u, ft_ac_hz,
+                                       adc_bits, adc_full_scale_g))
+    write_records(out, rec, force=force, root_attrs={"command": _command_line(ctx)})
+    _done(out, rec)

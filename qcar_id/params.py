@@ -1,0 +1,221 @@
+"""Quarter-car parameters: the frozen dataclass, presets and parameter files.
+
+The seven parameters of the thesis's linear quarter-car model, in SI units.
+A parameter file is JSON: a flat object with the seven names, or any object
+with a ``"parameters"`` member holding them (a fit result is a valid
+parameter file).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass, fields, replace
+from pathlib import Path
+from typing import Any
+
+from .errors import ParameterError
+
+__all__ = [
+    "PARAM_NAMES",
+    "PARAM_UNITS",
+    "PRESETS",
+    "QuarterCarParams",
+    "load_params",
+]
+
+#: Parameter names in the order used for arrays throughout qcar-id.
+PARAM_NAMES: tuple[str, ...] = ("m_s", "m_u", "k_s", "k_u", "b_s", "b_u", "b_sf")
+
+#: SI unit of each parameter.
+PARAM_UNITS: dict[str, str] = {
+    "m_s": "kg",
+    "m_u": "kg",
+    "k_s": "N/m",
+    "k_u": "N/m",
+    "b_s": "N s/m",
+    "b_u": "N s/m",
+    "b_sf": "N s/m",
+}
+
+
+@dataclass(frozen=True)
+class QuarterCarParams:
+    """Parameters of the linear quarter-car model (thesis sec. 3.1).
+
+    All values must be positive and finite.
+
+    Examples
+    --------
+    >>> p = QuarterCarParams.preset("thesis")
+    >>> p.m_s, p.k_u
+    (250.0, 423645.0)
+    >>> p.scaled(2.0).m_s
+    500.0
+    """
+
+    m_s: float
+    """Sprung mass, kg."""
+    m_u: float
+    """Unsprung mass (wheel, upright, brake, half the strut and arms), kg."""
+    k_s: float
+    """Suspension spring stiffness, N/m."""
+    k_u: float
+    """Tire vertical stiffness, N/m."""
+    b_s: float
+    """Suspension damping coefficient, N s/m."""
+    b_u: float
+    """Tire damping coefficient, N s/m."""
+    b_sf: float
+    """Viscous friction of the sprung-mass linear guides, on the sprung mass's
+    absolute velocity, N s/m."""
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            try:
+                x = float(value)
+            except (TypeError, ValueError):
+                raise ParameterError(
+                    f"parameter {f.name} must be a number in {PARAM_UNITS[f.name]}, got {value!r}"
+                ) from None
+            if not math.isfinite(x) or x <= 0.0:
+                raise ParameterError(
+                    f"parameter {f.name} must be positive and finite "
+                    f"({PARAM_UNITS[f.name]}), got {x!r}"
+                )
+            object.__setattr__(self, f.name, x)
+
+    # --- construction -------------------------------------------------
+    @classmethod
+    def from_mapping(cls, data: dict[str, Any], *, source: str = "mapping") -> QuarterCarParams:
+        """Build from a mapping with the seven names (extra keys ignored).
+
+        Parameters
+        ----------
+        data : dict
+            Mapping of parameter name to value in SI units.
+        source : str
+            What the mapping came from, used in error messages.
+        """
+        if not isinstance(data, dict):
+            raise ParameterError(f"{source}: parameters must be a JSON object, got {type(data).__name__}")
+        missing = [n for n in PARAM_NAMES if n not in data]
+        if missing:
+            raise ParameterError(
+                f"{source}: missing parameter(s) {', '.join(missing)} "
+                f"(need all of {' '.join(PARAM_NAMES)})"
+            )
+        try:
+            return cls(**{n: data[n] for n in PARAM_NAMES})
+        except ParameterError as exc:
+            raise ParameterError(f"{source}: {exc}") from None
+
+    @classmethod
+    def from_array(cls, values) -> QuarterCarParams:
+        """Build from a sequence in :data:`PARAM_NAMES` order."""
+        values = list(values)
+        if len(values) != len(PARAM_NAMES):
+            raise ParameterError(f"need {len(PARAM_NAMES)} values in order {PARAM_NAMES}, got {len(values)}")
+        return cls(**dict(zip(PARAM_NAMES, values, strict=True)))
+
+    @classmethod
+    def preset(cls, name: str) -> QuarterCarParams:
+        """A named preset: ``thesis`` (Table 4-2) or ``thesis-initial`` (Table 5-1)."""
+        try:
+            return PRESETS[name]
+        except KeyError:
+            raise ParameterError(
+                f"unknown parameter preset {name!r} (known: {', '.join(sorted(PRESETS))})"
+            ) from None
+
+    # --- views ----------------------------------------------------------
+    def to_dict(self) -> dict[str, float]:
+        """The seven values as a plain dict, SI units."""
+        return asdict(self)
+
+    def as_array(self):
+        """The values as a numpy array in :data:`PARAM_NAMES` order."""
+        import numpy as np
+
+        return np.array([getattr(self, n) for n in PARAM_NAMES], dtype=float)
+
+    def replace(self, **changes: float) -> QuarterCarParams:
+        """A copy with some values changed."""
+        unknown = set(changes) - set(PARAM_NAMES)
+        if unknown:
+            raise ParameterError(f"unknown parameter name(s) {sorted(unknown)}; known: {PARAM_NAMES}")
+        return replace(self, **changes)
+
+    def scaled(self, factor: float) -> QuarterCarParams:
+        """All seven values times ``factor``.
+
+        With ``F_d = F_c = 0`` this leaves the accelerations unchanged (the
+        scale direction that accelerations alone cannot identify).
+        """
+        return QuarterCarParams.from_array(self.as_array() * float(factor))
+
+    def ratios(self) -> dict[str, float]:
+        """Scale-free ratios ``p / m_s`` for the six other parameters."""
+        return {f"{n}/m_s": getattr(self, n) / self.m_s for n in PARAM_NAMES if n != "m_s"}
+
+    def to_json(self) -> str:
+        """JSON text of a valid parameter file."""
+        return json.dumps({"parameters": self.to_dict(), "units": PARAM_UNITS}, indent=2)
+
+
+PRESETS: dict[str, QuarterCarParams] = {
+    # Table 4-2, the "optimized" column of Table 5-1: used everywhere in the thesis.
+    "thesis": QuarterCarParams(
+        m_s=250.0, m_u=34.0, k_s=286716.0, k_u=423645.0, b_s=5220.0, b_u=726.0, b_sf=3173.0
+    ),
+    # The "initial value" column of Table 5-1, where the thesis's fit started.
+    "thesis-initial": QuarterCarParams(
+        m_s=246.0, m_u=45.0, k_s=33000.0, k_u=385000.0, b_s=1400.0, b_u=100.0, b_sf=10.0
+    ),
+}
+
+
+def load_params(spec: str | Path | QuarterCarParams | dict) -> QuarterCarParams:
+    """Parameters from a preset name, a JSON parameter file, a mapping or an instance.
+
+    Parameters
+    ----------
+    spec : str, Path, QuarterCarParams or dict
+        A preset name (``thesis``, ``thesis-initial``), the path of a JSON
+        file (flat, or with a ``"parameters"`` member), a mapping, or a
+        :class:`QuarterCarParams` (returned as is).
+
+    Returns
+    -------
+    QuarterCarParams
+
+    Raises
+    ------
+    ParameterError
+        Unknown preset, unreadable or malformed file, missing or invalid value.
+    """
+    if isinstance(spec, QuarterCarParams):
+        return spec
+    if isinstance(spec, dict):
+        data = spec.get("parameters", spec)
+        return QuarterCarParams.from_mapping(data)
+    text = str(spec)
+    if text in PRESETS:
+        return PRESETS[text]
+    path = Path(text)
+    if not path.exists():
+        raise ParameterError(
+            f"{text}: neither a parameter preset ({', '.join(sorted(PRESETS))}) nor an existing file"
+        )
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ParameterError(f"{path}: cannot read parameter file: {exc}") from None
+    except json.JSONDecodeError as exc:
+        raise ParameterError(
+            f"{path}: not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})"
+        ) from None
+    if isinstance(data, dict) and "parameters" in data:
+        data = data["parameters"]
+    return QuarterCarParams.from_mapping(data, source=str(path))

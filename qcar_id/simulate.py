@@ -1,0 +1,216 @@
+"""Synthetic records: the thesis's excitations, exact simulation, sensor effects.
+
+The library functions here return :class:`~qcar_id.records.Record` objects;
+``qcar-id simulate`` writes them with :func:`~qcar_id.records.write_records`.
+Every record carries its generator settings as the attribute ``generator``
+(JSON) and the true parameters as ``params`` (JSON), so a synthetic record
+documents its own truth.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+from scipy import signal
+
+from .errors import UsageError
+from .excitation import fd_lowpass, iso8608_road, simulate_shaped, simulate_sine, w_bandpass
+from .params import QuarterCarParams
+from .records import Record
+
+__all__ = [
+    "SensorSettings",
+    "apply_sensors",
+    "random_record",
+    "road_record",
+    "sweep_records",
+]
+
+G0 = 9.80665
+_RECORD_CHANNELS = ("a_s", "a_u", "w", "w_dot", "F_t", "F_d", "F_c")
+
+
+@dataclass(frozen=True)
+class SensorSettings:
+    """Sensor effects applied to a simulated record (all off by default)."""
+
+    noise: float = 0.0
+    """White noise standard deviation as a fraction of each noisy channel's RMS."""
+    noise_channels: tuple[str, ...] = ("a_s", "a_u")
+    """Channels that get the white noise (the accelerometers by default)."""
+    bias_a_s: float = 0.0
+    """Constant accelerometer bias added to ``a_s``, m/s^2."""
+    bias_a_u: float = 0.0
+    """Constant accelerometer bias added to ``a_u``, m/s^2."""
+    ft_ac_hz: float | None = None
+    """AC coupling of the load cells: first-order high-pass corner on ``F_t``, Hz."""
+    adc_bits: int | None = None
+    """ADC resolution for the accelerometers, bits (``None``: no quantisation)."""
+    adc_full_scale: float = 5 * G0
+    """ADC full scale (+-), m/s^2 (default 5 g)."""
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.noise) and self.noise >= 0):
+            raise UsageError(f"noise must be a fraction >= 0 of channel RMS, got {self.noise!r}")
+        for c in self.noise_channels:
+            if c not in _RECORD_CHANNELS:
+                raise UsageError(f"unknown noise channel {c!r}; known: {', '.join(_RECORD_CHANNELS)}")
+        if self.ft_ac_hz is not None and not self.ft_ac_hz > 0:
+            raise UsageError(f"F_t AC-coupling corner must be > 0 Hz, got {self.ft_ac_hz!r}")
+        if self.adc_bits is not None and not (2 <= self.adc_bits <= 32):
+            raise UsageError(f"ADC bits must lie in 2..32, got {self.adc_bits!r}")
+        if not self.adc_full_scale > 0:
+            raise UsageError(f"ADC full scale must be > 0 m/s^2, got {self.adc_full_scale!r}")
+
+    @property
+    def active(self) -> bool:
+        return bool(self.noise or self.bias_a_s or self.bias_a_u or self.ft_ac_hz or self.adc_bits)
+
+
+def apply_sensors(
+    channels: dict[str, np.ndarray], sensors: SensorSettings, *, fs: float,
+    rng: np.random.Generator,
+) -> tuple[dict[str, np.ndarray], dict[str, dict]]:
+    """Apply sensor effects in the order AC coupling, bias, noise, quantisation.
+
+    Returns the new channels and per-channel attributes (``ac_coupling_hz``).
+    """
+    out = {k: np.array(v, dtype=float) for k, v in channels.items()}
+    chattrs: dict[str, dict] = {}
+    if sensors.ft_ac_hz:
+        sos = signal.butter(1, sensors.ft_ac_hz, btype="highpass", fs=fs, output="sos")
+        out["F_t"] = signal.sosfilt(sos, out["F_t"])
+        chattrs["F_t"] = {"ac_coupling_hz": float(sensors.ft_ac_hz)}
+    out["a_s"] = out["a_s"] + sensors.bias_a_s
+    out["a_u"] = out["a_u"] + sensors.bias_a_u
+    if sensors.noise:
+        for c in sensors.noise_channels:
+            rms = float(np.sqrt(np.mean(channels[c] ** 2)))
+            out[c] = out[c] + sensors.noise * rms * rng.standard_normal(out[c].size)
+    if sensors.adc_bits:
+        q = 2 * sensors.adc_full_scale / 2**sensors.adc_bits
+        for c in ("a_s", "a_u"):
+            out[c] = np.clip(np.round(out[c] / q) * q, -sensors.adc_full_scale,
+                             sensors.adc_full_scale - q)
+    return out, chattrs
+
+
+def _rngs(seed: int) -> tuple[np.random.Generator, np.random.Generator]:
+    # separate streams so switching sensor noise on leaves the excitation unchanged
+    ss = np.random.SeedSequence(seed)
+    a, b = ss.spawn(2)
+    return np.random.default_rng(a), np.random.default_rng(b)
+
+
+def _make_record(sim, p, fs, sensors, rng_s, gen: dict, name="/", extra_attrs=None) -> Record:
+    chans = {c: np.asarray(sim[c], dtype=float) for c in _RECORD_CHANNELS}
+    chans, chattrs = apply_sensors(chans, sensors, fs=fs, rng=rng_s)
+    attrs = {"generator": json.dumps(gen), "params": json.dumps(p.to_dict()),
+             "sensors": json.dumps(asdict(sensors))}
+    attrs.update(extra_attrs or {})
+    return Record(chans, float(fs), name=name, attrs=attrs, channel_attrs=chattrs)
+
+
+@dataclass(frozen=True)
+class RandomSettings:
+    """Settings of the thesis's random excitation (sec. 4.4)."""
+
+    duration_s: float = 60.0
+    """Record length, s."""
+    fs: float = 1000.0
+    """Sample rate, Hz."""
+    w_rms: float = 1e-3
+    """RMS of the road input ``w``, m (0 for test 2: ``F_d`` only)."""
+    band_hz: tuple[float, float] = (0.5, 15.0)
+    """Pass band of the 6-pole band-pass Butterworth on ``w``, Hz."""
+    fd_rms: float = 0.0
+    """RMS of the disturbance force ``F_d``, N (0: none, as on the rig)."""
+    fd_fc_hz: float = 2.0
+    """Cut-off of the 4-pole low-pass Butterworth on ``F_d``, Hz."""
+    oversample: int = 10
+    """White noise is held over ``1/(fs*oversample)`` s."""
+    seed: int = 0
+    """Seed of the excitation and sensor noise."""
+    extra: dict = field(default_factory=dict)
+
+
+def random_record(p: QuarterCarParams, settings: RandomSettings = RandomSettings(),
+                  sensors: SensorSettings = SensorSettings()) -> Record:
+    """A random-input record (thesis tests 1-3), simulated exactly from rest.
+
+    Parameters
+    ----------
+    p : QuarterCarParams
+        The car.
+    settings : RandomSettings
+    sensors : SensorSettings
+
+    Returns
+    -------
+    Record
+        Channels ``a_s a_u w w_dot F_t F_d F_c``; ``F_t`` is the dynamic tire
+        force (no static part), ``w_dot`` the exact derivative of ``w``.
+
+    Examples
+    --------
+    >>> from qcar_id.params import QuarterCarParams
+    >>> rec = random_record(QuarterCarParams.preset("thesis"), RandomSettings(duration_s=2, seed=1))
+    >>> rec.n, rec.sample_rate_hz
+    (2000, 1000.0)
+    """
+    s = settings
+    if not (s.w_rms >= 0 and s.fd_rms >= 0) or (s.w_rms == 0 and s.fd_rms == 0):
+        raise UsageError(f"need w RMS > 0 or F_d RMS > 0 (got {s.w_rms!r} m, {s.fd_rms!r} N)")
+    dto = 1 / (s.fs * s.oversample)
+    wf = w_bandpass(s.band_hz).gain_for_rms(s.w_rms, dto) if s.w_rms > 0 else None
+    ff = fd_lowpass(s.fd_fc_hz).gain_for_rms(s.fd_rms, dto) if s.fd_rms > 0 else None
+    rng_x, rng_s = _rngs(s.seed)
+    sim = simulate_shaped(p, fs=s.fs, duration_s=s.duration_s, w_filter=wf, fd_filter=ff,
+                          oversample=s.oversample, rng=rng_x)
+    gen = {"kind": "random", **{k: v for k, v in asdict(s).items() if k != "extra"}, **s.extra}
+    return _make_record(sim, p, s.fs, sensors, rng_s, gen)
+
+
+def road_record(p: QuarterCarParams, *, road_class: str = "C", speed_m_s: float = 20.0,
+                duration_s: float = 60.0, fs: float = 1000.0, oversample: int = 10,
+                seed: int = 0, sensors: SensorSettings = SensorSettings()) -> Record:
+    """A record driven by an ISO 8608 road of class A-H at a speed (m/s)."""
+    filt, g = iso8608_road(road_class, speed_m_s, fs=fs)
+    dto = 1 / (fs * oversample)
+    rng_x, rng_s = _rngs(seed)
+    # unit-variance samples held over dto are white noise of one-sided PSD 2 dto
+    sim = simulate_shaped(p, fs=fs, duration_s=duration_s, w_filter=filt, fd_filter=None,
+                          oversample=oversample, rng=rng_x, noise_scale=(g * np.sqrt(2 * dto), 1.0))
+    gen = {"kind": "road", "road_class": road_class.upper(), "speed_m_s": speed_m_s,
+           "duration_s": duration_s, "fs": fs, "oversample": oversample, "seed": seed}
+    return _make_record(sim, p, fs, sensors, rng_s, gen)
+
+
+def sweep_records(p: QuarterCarParams, *, freqs_hz=tuple(range(3, 20)), amplitude_m: float = 2e-3,
+                  fs: float = 1000.0, settle_s: float = 2.0, dwell_s: float = 3.0, seed: int = 0,
+                  sensors: SensorSettings = SensorSettings()) -> list[Record]:
+    """Sine dwells (default +-2 mm, 3 to 19 Hz in 1 Hz steps), one record each.
+
+    Each dwell is simulated exactly from rest; the settling time (rounded up
+    to whole cycles) is discarded and whole cycles are kept.  Record names are
+    ``dwell_03Hz`` style (``dwell_2.5Hz`` for fractional frequencies).
+    """
+    freqs = [float(f) for f in freqs_hz]
+    if not freqs:
+        raise UsageError("need at least one dwell frequency")
+    if not amplitude_m > 0:
+        raise UsageError(f"dwell amplitude must be > 0 m, got {amplitude_m!r}")
+    _, rng_s = _rngs(seed)
+    out = []
+    for f in freqs:
+        sim = simulate_sine(p, fs=fs, frequency_hz=f, amplitude_m=amplitude_m,
+                            settle_s=settle_s, dwell_s=dwell_s)
+        name = f"dwell_{int(f):02d}Hz" if f == int(f) else f"dwell_{f:g}Hz"
+        gen = {"kind": "sweep", "frequency_hz": f, "amplitude_m": amplitude_m, "fs": fs,
+               "settle_s": settle_s, "dwell_s": dwell_s, "seed": seed}
+        out.append(_make_record(sim, p, fs, sensors, rng_s, gen, name=name,
+                                extra_attrs={"frequency_hz": f, "cycles": int(sim["cycles"]),
+                                             "settle_s": float(sim["settle_s_used"])}))
+    return out
