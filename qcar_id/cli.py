@@ -18,6 +18,7 @@ import typer.core
 
 from . import __version__
 from .commands import info as _info
+from .commands import report as _report
 from .commands import simulate as _simulate
 from .errors import QcarIdError
 
@@ -99,6 +100,7 @@ def _root(
 
 app.add_typer(_simulate.app, name="simulate")
 app.command("info", epilog=EPILOG)(_info.info)
+app.command("report", epilog=EPILOG)(_report.report)
 
 
 def main() -> None:

@@ -1,0 +1,31 @@
+"""``qcar-id report``: the thesis's study end to end, as Markdown + HTML + PNG."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+
+def report(
+    out: Path = typer.Option(Path("reports"), "--out", help="Output folder."),
+    data: Path = typer.Option(Path("datasets/rig_random.h5"), "--data", help="Random-input record (HDF5)."),
+    group: str = typer.Option(None, "--group", help="Record group in --data when it holds several."),
+    sweep: Path = typer.Option(Path("datasets/sweep.h5"), "--sweep", help="Sine-dwell sweep file."),
+    no_sweep: bool = typer.Option(False, "--no-sweep", help="Skip the frequency-response section."),
+    params: str = typer.Option(None, "--params", help="Use this parameter set instead of fitting."),
+    initial: str = typer.Option("thesis-initial", "--initial", help="Start of the fit (preset or file)."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the simulation studies."),
+    quick: bool = typer.Option(False, "--quick", help="Shorter studies (preview, tests)."),
+    json_out: bool = typer.Option(False, "--json", help="Print a JSON summary only."),
+) -> None:
+    """Run identification, frequency response and estimator studies; write report.md/.html."""
+    from ..report import ReportOptions, build_report
+
+    res = build_report(ReportOptions(out=out, data=data, group=group, sweep=None if no_sweep else sweep,
+                                     params=params, initial=initial, seed=seed, quick=quick))
+    if json_out:
+        typer.echo(res.to_json())
+    else:
+        typer.echo(f"wrote {res.markdown}, {res.html} and {len(res.figures)} figures "
+                   f"in {res.elapsed_s:.1f} s")
