@@ -1,0 +1,848 @@
+"""Closed-loop disturbance estimator: a steady-state Kalman filter (thesis sec. 6.2).
+
+The thesis ends by recommending a closed-loop, disturbance-accommodating
+observer in place of its open-loop inverse model, whose pseudo-integrators
+drift at low frequency.  This module is that observer: the two-port quarter
+car (:func:`qcar_id.model.state_space`) augmented with models of the unknown
+inputs, driven by white noise, with a steady-state Kalman gain.
+
+Augmented continuous state ``x = [x_s, v_s, x_u, v_u, r..., f..., b_s, b_u]``:
+
+* ``r`` -- the road shaping filter, output ``w = C_r r`` and ``w' = C_r A_r r``
+  (relative degree >= 2, so ``w'`` is the exact derivative of ``w``).
+  Choices (:attr:`KalmanSettings.road`): ``"bandpass"`` (the thesis's 6-pole
+  band-pass Butterworth), ``"second-order"`` (``w = g/(s^2 + 2 zeta w0 s + w0^2)``
+  white noise), ``"iso8608"`` (class and speed), ``"random-walk"`` (``w''``
+  white: ``w'`` a random walk), or any :class:`~qcar_id.excitation.ShapingFilter`
+  (e.g. :func:`fit_road_filter` of a record that measures ``w``).
+* ``f`` -- the disturbance force ``F_d``: a first-order Gauss-Markov process
+  (``"markov"``, corner :attr:`KalmanSettings.fd_corner_hz`), a random walk, a
+  given shaping filter, or absent (``"none"``).
+* ``b_s, b_u`` -- accelerometer biases, slow random walks.
+
+Measurements: ``a_s``, ``a_u`` (the accelerometers, biases included) and,
+where the model leaves a level unobservable, weak *pseudo-measurements*
+``0 = w + v`` and ``0 = F_d + v`` (see below).  ``F_c`` is a known input.
+
+The system is discretised at the record's rate exactly: the state transition
+by the matrix exponential (zero-order hold on ``F_c``,
+``scipy.signal.cont2discrete``) and the process noise by Van Loan's method.
+The steady-state gain comes from ``scipy.linalg.solve_discrete_are``.
+
+Observability.  Accelerometers cannot see levels: a constant ``w`` moves the
+whole car rigidly (every spring and damper force unchanged) and a constant
+``F_d`` only deflects the springs statically.  So a road model with an
+integrator (``"random-walk"``) leaves absolute ``w`` unobservable, and a
+random-walk ``F_d`` leaves its mean unobservable.  The design anchors such a
+level by a pseudo-measurement that pulls it weakly toward zero mean (standard
+deviation :attr:`KalmanSettings.w_anchor_m`, :attr:`KalmanSettings.fd_anchor_n`),
+which makes the mode observable with a long time constant.  Without an
+anchor the design raises :class:`UnobservableError` naming the mode.
+Stationary road models (band-pass, second-order, ISO 8608 with its
+low-frequency pole) and the Gauss-Markov ``F_d`` need no anchor.
+
+Tuning (:class:`KalmanSettings`, every field overridable).  ``None`` fields
+are derived from the record: the accelerometer noise from the flat floor of
+each acceleration spectrum near the Nyquist frequency (:func:`noise_floor`),
+the RMS of the road and of ``F_d`` by fitting the model's acceleration
+spectra to the measured ones (non-negative least squares,
+:func:`fit_intensities`).
+
+Two forms, one truth: :meth:`KalmanEstimator.estimate` runs whole arrays
+through the closed-loop steady-state filter in complex Schur form (one
+first-order ``scipy.signal.lfilter`` recursion per mode, back-substituted),
+and :meth:`KalmanEstimator.step` advances one sample with one matrix-vector
+product.  Both start from the prior mean (zero) and agree to round-off.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields, replace
+from typing import Any
+
+import numpy as np
+from scipy import linalg, optimize, signal
+
+from .errors import UsageError
+from .excitation import ShapingFilter, fd_lowpass, iso8608_road, w_bandpass
+from .model import OUTPUTS, state_space
+from .params import QuarterCarParams
+
+__all__ = [
+    "ESTIMATES",
+    "FD_MODELS",
+    "ROAD_MODELS",
+    "KalmanDesign",
+    "KalmanEstimator",
+    "KalmanSettings",
+    "UnobservableError",
+    "design",
+    "fit_intensities",
+    "fit_road_filter",
+    "noise_floor",
+]
+
+#: Estimates returned by :meth:`KalmanEstimator.step` (and the main ones of the batch form).
+ESTIMATES: tuple[str, ...] = ("w", "w_dot", "F_t", "F_d")
+#: Road (``w``) models.
+ROAD_MODELS: tuple[str, ...] = ("bandpass", "second-order", "iso8608", "random-walk")
+#: Disturbance-force models.
+FD_MODELS: tuple[str, ...] = ("lowpass", "markov", "random-walk", "none")
+
+
+class UnobservableError(UsageError):
+    """The chosen augmentation has a mode the measurements cannot see (exit 2)."""
+
+
+def _pos(name: str, v, unit: str, *, allow_none: bool = False, allow_zero: bool = False) -> None:
+    if v is None and allow_none:
+        return
+    ok = isinstance(v, (int, float)) and math.isfinite(v) and (v >= 0 if allow_zero else v > 0)
+    if not ok:
+        need = ">= 0" if allow_zero else "> 0"
+        raise UsageError(f"Kalman setting {name} must be finite and {need}{' ' + unit if unit else ''}, got {v!r}")
+
+
+@dataclass(frozen=True)
+class KalmanSettings:
+    """Settings of the closed-loop (Kalman) estimator.
+
+    ``None`` means "derive from the record" (see the module docstring).
+    The default shapes are the thesis's excitation models (sec. 4.4): the road
+    a 0.5-15 Hz 6-pole band-pass Butterworth, ``F_d`` a 2 Hz 4-pole low-pass
+    Butterworth; their levels and the accelerometer noise are derived from the
+    record's accelerations.  For another road give its class and speed
+    (``road="iso8608"``), or a filter fitted to a record that measures ``w``
+    (:func:`fit_road_filter`)."""
+
+    road: str = "bandpass"
+    """Road model: ``"bandpass"``, ``"second-order"``, ``"iso8608"`` or
+    ``"random-walk"`` (ignored when :attr:`road_filter` is given)."""
+    road_filter: ShapingFilter | None = None
+    """An explicit road shaping filter from white noise to ``w`` (m), e.g. from
+    :func:`fit_road_filter`; its own gain is ignored, :attr:`road_scale` sets it."""
+    band_hz: tuple[float, float] = (0.5, 15.0)
+    """Pass band of the ``"bandpass"`` road, Hz."""
+    band_order: int = 6
+    """Total order of the ``"bandpass"`` road (even, >= 4)."""
+    road_f0_hz: float = 3.0
+    """Natural frequency of the ``"second-order"`` road, Hz."""
+    road_zeta: float = 0.7
+    """Damping ratio of the ``"second-order"`` road (dimensionless)."""
+    iso_class: str = "C"
+    """ISO 8608 road class A-H of the ``"iso8608"`` road."""
+    speed_m_s: float = 20.0
+    """Vehicle speed of the ``"iso8608"`` road, m/s."""
+    road_scale: float | None = None
+    """Level of the road model.  Stationary models: RMS of ``w``, m.
+    ``"random-walk"``: intensity of the white noise driving ``w''``,
+    m/s^2/sqrt(Hz) (two-sided).  ``None``: fitted to the acceleration spectra."""
+    fd: str = "lowpass"
+    """Disturbance-force model: ``"lowpass"`` (the thesis's Butterworth low-pass),
+    ``"markov"`` (first-order Gauss-Markov), ``"random-walk"`` or ``"none"``
+    (ignored when :attr:`fd_filter` is given)."""
+    fd_filter: ShapingFilter | None = None
+    """An explicit ``F_d`` shaping filter from white noise to ``F_d`` (N); its gain
+    is ignored, :attr:`fd_scale` sets it."""
+    fd_corner_hz: float = 2.0
+    """Corner frequency of the ``"lowpass"`` and ``"markov"`` ``F_d`` models, Hz."""
+    fd_order: int = 4
+    """Order of the ``"lowpass"`` ``F_d`` model (Butterworth)."""
+    fd_scale: float | None = None
+    """Level of the ``F_d`` model.  Stationary models: RMS of ``F_d``, N.
+    ``"random-walk"``: intensity of the white noise driving ``F_d'``, N/sqrt(s).
+    ``None``: fitted to the acceleration spectra."""
+    bias: bool = True
+    """Estimate a slowly drifting bias on each accelerometer."""
+    bias_drift: float = 1e-3
+    """Random-walk intensity of each accelerometer bias, m/s^2/sqrt(s)."""
+    noise_a_s: float | None = None
+    """Standard deviation of the white noise on ``a_s``, m/s^2 (``None``: from the
+    record's spectral floor, :func:`noise_floor`)."""
+    noise_a_u: float | None = None
+    """Standard deviation of the white noise on ``a_u``, m/s^2 (``None``: from the
+    record's spectral floor)."""
+    w_anchor_m: float | None = None
+    """Standard deviation of the pseudo-measurement ``w = 0``, m; ``None``: 1 m when
+    the road model has an integrator (``"random-walk"``), none otherwise; 0: none."""
+    fd_anchor_n: float | None = None
+    """Standard deviation of the pseudo-measurement ``F_d = 0``, N; ``None``: 1e4 N
+    for a random-walk ``F_d``, none otherwise; 0: none."""
+    static_load_n: float | None = None
+    """Static wheel load for the lift-off flag, N (``None``: ``(m_s + m_u) g``)."""
+
+    def __post_init__(self) -> None:
+        if self.road_filter is None and self.road not in ROAD_MODELS:
+            raise UsageError(f"unknown road model {self.road!r}; use {', '.join(ROAD_MODELS)}")
+        if self.fd_filter is None and self.fd not in FD_MODELS:
+            raise UsageError(f"unknown F_d model {self.fd!r}; use {', '.join(FD_MODELS)}")
+        lo, hi = self.band_hz
+        if not (0 < lo < hi):
+            raise UsageError(f"Kalman setting band_hz must satisfy 0 < lo < hi Hz, got {self.band_hz!r}")
+        if not (isinstance(self.fd_order, int) and 1 <= self.fd_order <= 8):
+            raise UsageError(f"Kalman setting fd_order must be an integer 1..8, got {self.fd_order!r}")
+        if self.band_order % 2 or self.band_order < 4:
+            raise UsageError(f"Kalman setting band_order must be even and >= 4, got {self.band_order!r}")
+        _pos("road_f0_hz", self.road_f0_hz, "Hz")
+        _pos("road_zeta", self.road_zeta, "")
+        _pos("speed_m_s", self.speed_m_s, "m/s")
+        _pos("road_scale", self.road_scale, "", allow_none=True)
+        _pos("fd_corner_hz", self.fd_corner_hz, "Hz")
+        _pos("fd_scale", self.fd_scale, "", allow_none=True, allow_zero=True)
+        _pos("bias_drift", self.bias_drift, "m/s^2/sqrt(s)")
+        _pos("noise_a_s", self.noise_a_s, "m/s^2", allow_none=True)
+        _pos("noise_a_u", self.noise_a_u, "m/s^2", allow_none=True)
+        _pos("w_anchor_m", self.w_anchor_m, "m", allow_none=True, allow_zero=True)
+        _pos("fd_anchor_n", self.fd_anchor_n, "N", allow_none=True, allow_zero=True)
+        _pos("static_load_n", self.static_load_n, "N", allow_none=True)
+        if self.iso_class.upper() not in "ABCDEFGH" or len(self.iso_class) != 1:
+            raise UsageError(f"ISO 8608 road class must be one of A-H, got {self.iso_class!r}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """The settings as a plain dict (explicit filters as their matrices)."""
+        d = {}
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, ShapingFilter):
+                v = {"A": v.A.tolist(), "B": v.B.tolist(), "C": v.C.tolist()}
+            elif isinstance(v, tuple):
+                v = list(v)
+            d[f.name] = v
+        return d
+
+    def describe(self) -> str:
+        """One line for reports."""
+        road = "fitted road filter" if self.road_filter is not None else {
+            "bandpass": f"{self.band_order}-pole band-pass road {self.band_hz[0]:g}-{self.band_hz[1]:g} Hz",
+            "second-order": f"second-order road {self.road_f0_hz:g} Hz zeta {self.road_zeta:g}",
+            "iso8608": f"ISO 8608 class {self.iso_class.upper()} road at {self.speed_m_s:g} m/s",
+            "random-walk": "random-walk w'",
+        }[self.road]
+        fd = "given F_d filter" if self.fd_filter is not None else {
+            "lowpass": f"{self.fd_order}-pole low-pass F_d {self.fd_corner_hz:g} Hz",
+            "markov": f"Gauss-Markov F_d {self.fd_corner_hz:g} Hz",
+            "random-walk": "random-walk F_d", "none": "no F_d"}[self.fd]
+        return f"Kalman: {road}, {fd}{', bias states' if self.bias else ''}"
+
+
+# --- disturbance models -----------------------------------------------------
+
+def _unit_filter(f: ShapingFilter, stationary: bool) -> ShapingFilter:
+    """Scale ``B`` so unit-intensity white noise gives unit output RMS (stationary)."""
+    B = np.asarray(f.B, dtype=float).reshape(-1, 1)
+    A = np.asarray(f.A, dtype=float)
+    C = np.asarray(f.C, dtype=float).reshape(1, -1)
+    if not stationary:
+        return ShapingFilter(A, B / np.abs(B).max(), C)
+    if np.max(np.linalg.eigvals(A).real) >= 0:
+        raise UsageError("a stationary shaping filter must be stable")
+    P = linalg.solve_continuous_lyapunov(A, -B @ B.T)
+    return ShapingFilter(A, B / math.sqrt(float((C @ P @ C.T).item())), C)
+
+
+def _road_filter(s: KalmanSettings, fs: float) -> tuple[ShapingFilter, bool]:
+    """Unit-level road filter and whether it is stationary."""
+    if s.road_filter is not None:
+        f = s.road_filter
+        stationary = bool(np.max(np.linalg.eigvals(np.asarray(f.A)).real) < 0)
+    elif s.road == "bandpass":
+        f, stationary = w_bandpass(s.band_hz, s.band_order), True
+    elif s.road == "second-order":
+        w0 = 2 * np.pi * s.road_f0_hz
+        f = ShapingFilter(np.array([[0.0, 1.0], [-w0 * w0, -2 * s.road_zeta * w0]]),
+                          np.array([[0.0], [1.0]]), np.array([[1.0, 0.0]]))
+        stationary = True
+    elif s.road == "iso8608":
+        f, _ = iso8608_road(s.iso_class, s.speed_m_s, fs=fs)
+        stationary = True
+    else:  # random-walk w'
+        f = ShapingFilter(np.array([[0.0, 1.0], [0.0, 0.0]]), np.array([[0.0], [1.0]]),
+                          np.array([[1.0, 0.0]]))
+        stationary = False
+    if not f.relative_degree_ok:
+        raise UsageError("the road shaping filter must have relative degree >= 2 so w' = C A x")
+    return _unit_filter(f, stationary), stationary
+
+
+def _fd_filter(s: KalmanSettings) -> tuple[ShapingFilter | None, bool]:
+    if s.fd_filter is not None:
+        f = s.fd_filter
+        stationary = bool(np.max(np.linalg.eigvals(np.asarray(f.A)).real) < 0)
+    elif s.fd == "none":
+        return None, True
+    elif s.fd == "lowpass":
+        f, stationary = fd_lowpass(s.fd_corner_hz, s.fd_order), True
+    elif s.fd == "markov":
+        a = 2 * np.pi * s.fd_corner_hz
+        f, stationary = ShapingFilter(np.array([[-a]]), np.array([[1.0]]), np.array([[1.0]])), True
+    else:
+        f, stationary = ShapingFilter(np.array([[0.0]]), np.array([[1.0]]), np.array([[1.0]])), False
+    return _unit_filter(f, stationary), stationary
+
+
+# --- the augmented continuous model ---------------------------------------
+
+@dataclass(frozen=True)
+class _Augmented:
+    A: np.ndarray           # n x n
+    G: np.ndarray           # n x m, unit-intensity white noise inputs [road, F_d, bias_s, bias_u]
+    Bc: np.ndarray          # n x 1, F_c
+    Cm: np.ndarray          # 2 x n, accelerometers a_s, a_u
+    Dm: np.ndarray          # 2 x 1, F_c feedthrough
+    H: np.ndarray           # 4 x n, estimates w, w_dot, F_t, F_d
+    Ca: np.ndarray          # k x n, pseudo-measurement rows
+    anchor_names: tuple[str, ...]
+    anchor_std: tuple[float, ...]
+    states: tuple[str, ...]
+    noise_names: tuple[str, ...]
+
+
+def _augment(p: QuarterCarParams, s: KalmanSettings, fs: float, road_scale: float,
+             fd_scale: float) -> _Augmented:
+    A4, B4, C4, D4 = state_space(p)
+    rf, road_stat = _road_filter(s, fs)
+    ff, fd_stat = _fd_filter(s)
+    nr = rf.A.shape[0]
+    nf = 0 if ff is None else ff.A.shape[0]
+    nb = 2 if s.bias else 0
+    n = 4 + nr + nf + nb
+    sr, sf, sb = slice(4, 4 + nr), slice(4 + nr, 4 + nr + nf), slice(4 + nr + nf, n)
+    A = np.zeros((n, n))
+    A[:4, :4] = A4
+    A[sr, sr] = rf.A
+    U = np.zeros((3, n))   # augmented state -> car inputs [w, w_dot, F_d]
+    U[0, sr] = rf.C
+    U[1, sr] = rf.C @ rf.A
+    noise = ["road"]
+    G = np.zeros((n, 1 + (ff is not None) + nb))
+    G[sr, 0:1] = rf.B * road_scale
+    if ff is not None:
+        A[sf, sf] = ff.A
+        U[2, sf] = ff.C
+        G[sf, 1:2] = ff.B * fd_scale
+        noise.append("F_d")
+    A[:4, :] += B4[:, :3] @ U
+    if nb:
+        G[sb.start, -2] = G[sb.start + 1, -1] = s.bias_drift
+        noise += ["bias_a_s", "bias_a_u"]
+    Bc = np.zeros((n, 1))
+    Bc[:4, 0] = B4[:, 3]
+    car_out = np.zeros((len(OUTPUTS), n))
+    car_out[:, :4] = C4
+    car_out += D4[:, :3] @ U
+    iy = [OUTPUTS.index("a_s"), OUTPUTS.index("a_u")]
+    Cm = car_out[iy].copy()
+    if nb:
+        Cm[0, sb.start] = Cm[1, sb.start + 1] = 1.0
+    Dm = D4[iy, 3:4].copy()
+    H = np.vstack([U[0], U[1], car_out[OUTPUTS.index("F_t")], U[2]])
+    anchors, stds, rows = [], [], []
+    wa = s.w_anchor_m if s.w_anchor_m is not None else (0.0 if road_stat else 1.0)
+    if wa > 0:
+        anchors.append("w")
+        stds.append(float(wa))
+        rows.append(U[0])
+    fa = s.fd_anchor_n if s.fd_anchor_n is not None else (0.0 if fd_stat else 1e4)
+    if fa > 0 and ff is not None:
+        anchors.append("F_d")
+        stds.append(float(fa))
+        rows.append(U[2])
+    Ca = np.array(rows).reshape(len(rows), n)
+    states = (("x_s", "v_s", "x_u", "v_u") + tuple(f"road_{i}" for i in range(nr))
+              + tuple(f"F_d_{i}" for i in range(nf)) + (("bias_a_s", "bias_a_u") if nb else ()))
+    return _Augmented(A, G, Bc, Cm, Dm, H, Ca, tuple(anchors), tuple(stds), states, tuple(noise))
+
+
+def _check_observable(A: np.ndarray, C: np.ndarray, states: tuple[str, ...]) -> None:
+    """PBH test on the marginal and unstable modes of the continuous pair ``(A, C)``.
+
+    Stable unobservable modes are harmless (the pair stays detectable).  The
+    state is equilibrated (columns of ``[A; C]`` scaled to unit norm) so the
+    test compares like with like across m, N and m/s^2.
+    """
+    scale = np.linalg.norm(np.vstack([A, C]), axis=0)
+    scale[scale == 0] = 1.0
+    As = A / scale[None, :] * scale[:, None]
+    Cs = C / scale[None, :]
+    lam = np.linalg.eigvals(As)
+    rate = np.abs(As).max()
+    n = A.shape[0]
+    for li in lam:
+        if li.real < -1e-6 * rate:
+            continue
+        M = np.vstack([As - li * np.eye(n), Cs])
+        _, sv, vh = np.linalg.svd(M)
+        if sv[-1] <= 1e-9 * sv[0]:
+            v = np.abs(vh[-1])  # equilibrated null vector: comparable across units
+            names = [states[i] for i in np.argsort(v)[::-1][:5] if v[i] > 1e-3 * v.max()]
+            hints = []
+            if any(s.startswith("road") for s in names):
+                hints.append("a constant w moves the whole car rigidly: set w_anchor_m > 0 "
+                             "or use a stationary road model")
+            if any(s.startswith("F_d") for s in names):
+                hints.append("a constant F_d only deflects the springs: set fd_anchor_n > 0 "
+                             "or use a stationary F_d model")
+            raise UnobservableError(
+                "Kalman estimator: the augmented model has a mode at "
+                f"{li.real:.3g}{li.imag:+.3g}j rad/s that a_s and a_u cannot see "
+                f"(states {', '.join(names)}; PBH smallest singular value "
+                f"{sv[-1] / sv[0]:.2g} of the largest, limit 1e-9)"
+                + (": " + "; ".join(hints) if hints else "") + ".")
+
+
+# --- deriving the tuning from a record ------------------------------------
+
+def noise_floor(a, *, fs: float, band: tuple[float, float] = (0.8, 0.98)) -> float:
+    """Standard deviation of the white noise on an acceleration, from its spectral floor.
+
+    The median of the Welch PSD over ``band`` (fractions of the Nyquist
+    frequency), where the car's response to the road and to ``F_d`` has
+    mostly died out, times the noise bandwidth ``fs/2``.  On ``a_u`` the tire
+    damper's path ``(b_u/m_u) w'`` still reaches the floor: on the thesis-like
+    records (1 % noise, 1 kHz) the estimate is about 7 % high there, 0.5 % on
+    ``a_s``; the scores hardly move with it (a flat optimum).
+
+    Parameters
+    ----------
+    a : array_like
+        Acceleration, m/s^2.
+    fs : float
+        Sample rate, Hz.
+    band : (float, float)
+        Band of the floor, fractions of ``fs/2``.
+
+    Returns
+    -------
+    float
+        Noise standard deviation, m/s^2.
+    """
+    a = np.asarray(a, dtype=float)
+    nper = int(min(a.size, 1024))
+    f, S = signal.welch(a, fs=fs, nperseg=nper)
+    sel = (f >= band[0] * fs / 2) & (f <= band[1] * fs / 2)
+    return float(np.sqrt(np.median(S[sel]) * fs / 2))
+
+
+def _psd_model(aug: _Augmented, f_hz: np.ndarray) -> np.ndarray:
+    """One-sided PSD of ``a_s``, ``a_u`` per noise input: shape (inputs, 2, len(f))."""
+    from .model import ss_frequency_response
+
+    Hf = ss_frequency_response(aug.A, aug.G, aug.Cm, np.zeros((2, aug.G.shape[1])), 2j * np.pi * f_hz)
+    return 2.0 * np.transpose(np.abs(Hf) ** 2, (2, 1, 0))  # unit two-sided -> one-sided 2
+
+
+def fit_intensities(p: QuarterCarParams, s: KalmanSettings, a_s, a_u, *, fs: float,
+                    noise: tuple[float, float], band: tuple[float, float] = (0.3, 80.0)
+                    ) -> tuple[float, float]:
+    """Levels of the road and ``F_d`` models that best explain the acceleration spectra.
+
+    The Welch PSDs of ``a_s`` and ``a_u`` (4 s segments) are fitted, bin by bin
+    over ``band`` (Hz), by ``g_r^2 S_r + g_f^2 S_f + noise`` where ``S_r``,
+    ``S_f`` are the model's spectra for a unit-level road and ``F_d``: a
+    non-negative least-squares problem in ``g^2`` with relative weights
+    (each bin divided by the measured PSD, and by ``sqrt(f)`` so each decade
+    counts about equally).
+
+    Returns
+    -------
+    (road_scale, fd_scale) : (float, float)
+        In the units of :attr:`KalmanSettings.road_scale` and
+        :attr:`KalmanSettings.fd_scale`; ``fd_scale`` is 0 when the model has no ``F_d``.
+    """
+    aug = _augment(p, replace(s, bias=False), fs, 1.0, 1.0)
+    nper = int(min(len(a_s), round(4 * fs)))
+    f, S = signal.welch(np.vstack([a_s, a_u]), fs=fs, nperseg=nper, detrend="constant")
+    sel = (f >= band[0]) & (f <= band[1])
+    f, S = f[sel], S[:, sel]
+    M = _psd_model(aug, f)                       # inputs x 2 x nf
+    floor = 2.0 * np.square(noise)[:, None] / fs  # one-sided white PSD of each channel
+    wgt = 1.0 / (S * np.sqrt(f)[None, :])
+    Amat = (M * wgt[None]).reshape(M.shape[0], -1).T
+    b = ((S - floor) * wgt).ravel()
+    g2, _ = optimize.nnls(Amat, b)
+    road = float(np.sqrt(g2[0]))
+    fd = float(np.sqrt(g2[1])) if M.shape[0] > 1 else 0.0
+    if road <= 0:
+        raise UsageError("Kalman tuning: the acceleration spectra show no road excitation; "
+                         "give road_scale explicitly")
+    return road, fd
+
+
+def fit_road_filter(w, *, fs: float, orders: tuple[int, ...] = (4, 6, 8),
+                    band: tuple[float, float] = (0.05, 100.0), segment_s: float = 30.0
+                    ) -> tuple[ShapingFilter, dict]:
+    """Fit a band-pass Butterworth road filter to the spectrum of a measured ``w``.
+
+    For each total order in ``orders`` the two band edges and the gain are
+    fitted by least squares on the log of the Welch PSD over ``band`` (Hz);
+    the order with the smallest residual wins.  Long segments (``segment_s``,
+    default 30 s) keep the Hann window's leakage from filling the stop band
+    below the lower edge.
+
+    Parameters
+    ----------
+    w : array_like
+        Measured road (wheel-pan) displacement, m.
+    fs : float
+        Sample rate, Hz.
+
+    Returns
+    -------
+    filter : ShapingFilter
+        Road filter (unit white noise to ``w``) for :attr:`KalmanSettings.road_filter`.
+    info : dict
+        ``order``, ``band_hz`` (fitted edges), ``rms_m`` (of ``w``), ``residual_db``
+        (RMS log-PSD misfit, dB).
+    """
+    w = np.asarray(w, dtype=float)
+    nper = int(min(w.size, round(segment_s * fs)))
+    f, S = signal.welch(w, fs=fs, nperseg=nper)
+    sel = (f >= band[0]) & (f <= min(band[1], fs / 2.5)) & (S > 0)
+    f, S = f[sel], S[sel]
+    wt = 1.0 / np.sqrt(f)  # about equal weight per decade
+    best = None
+    for order in orders:
+        def resid(th, order=order):
+            lo, hi, lg = np.exp(th[0]), np.exp(th[1]) + np.exp(th[0]), th[2]
+            b, a = signal.butter(order // 2, 2 * np.pi * np.array([lo, hi]), "bandpass", analog=True)
+            _, h = signal.freqs(b, a, 2 * np.pi * f)
+            return (np.log(np.abs(h) ** 2 + 1e-300) + lg - np.log(S)) * wt
+
+        th0 = np.array([np.log(0.3), np.log(10.0), 0.0])
+        th0[2] = float(np.median(-resid(th0) / wt))
+        sol = optimize.least_squares(resid, th0, method="lm")
+        rms_db = float(10 / np.log(10) * np.sqrt(np.mean((sol.fun / wt) ** 2)))
+        if best is None or rms_db < best[0]:
+            lo = float(np.exp(sol.x[0]))
+            best = (rms_db, order, (lo, lo + float(np.exp(sol.x[1]))))
+    rms_db, order, edges = best
+    filt = w_bandpass(edges, order)
+    info = {"order": order, "band_hz": list(edges), "rms_m": float(np.sqrt(np.mean(w**2))),
+            "residual_db": rms_db}
+    return filt, info
+
+
+# --- the design ------------------------------------------------------------
+
+@dataclass(frozen=True)
+class KalmanDesign:
+    """A resolved, discretised Kalman design (everything the filter runs on).
+
+    Discrete model at ``fs``: ``x[k+1] = Ad x[k] + Bd F_c[k] + noise`` (covariance
+    ``Qd``), ``y[k] = C x[k] + D F_c[k] + v`` (covariance ``R``), with ``y`` the
+    accelerometers then the pseudo-measurements (always zero).  ``K`` is the
+    steady-state filter gain, ``P`` the prior (one-step) error covariance.
+    """
+
+    settings: KalmanSettings
+    """Settings with every derived (``None``) level filled in."""
+    params: QuarterCarParams
+    fs: float
+    """Sample rate, Hz."""
+    states: tuple[str, ...]
+    measurements: tuple[str, ...]
+    Ad: np.ndarray
+    Bd: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    Qd: np.ndarray
+    R: np.ndarray
+    K: np.ndarray
+    P: np.ndarray
+    H: np.ndarray
+    """Rows giving the estimates :data:`ESTIMATES` from the state."""
+    derived: dict = field(default_factory=dict)
+    """Which levels were derived from the record, and their values."""
+
+    @property
+    def closed_loop_poles(self) -> np.ndarray:
+        """Eigenvalues of ``Ad (I - K C)`` (inside the unit circle)."""
+        n = self.Ad.shape[0]
+        return np.linalg.eigvals(self.Ad @ (np.eye(n) - self.K @ self.C))
+
+    def summary(self) -> dict[str, Any]:
+        """JSON-able description: settings, derived levels, slowest closed-loop pole."""
+        lam = self.closed_loop_poles
+        slow = float(np.max(np.abs(lam)))
+        return {"estimator": "kalman", "settings": self.settings.to_dict(),
+                "derived": dict(self.derived), "states": list(self.states),
+                "measurements": list(self.measurements),
+                "slowest_time_constant_s": float(-1 / (self.fs * np.log(slow))) if slow < 1 else math.inf}
+
+
+def _van_loan(A: np.ndarray, G: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact discretisation of ``x' = A x + G xi`` (unit white ``xi``): ``Ad``, ``Qd``."""
+    n = A.shape[0]
+    M = np.zeros((2 * n, 2 * n))
+    M[:n, :n] = -A
+    M[:n, n:] = G @ G.T
+    M[n:, n:] = A.T
+    E = linalg.expm(M * dt)
+    Ad = E[n:, n:].T
+    Qd = Ad @ E[:n, n:]
+    return Ad, 0.5 * (Qd + Qd.T)
+
+
+def design(p: QuarterCarParams, *, fs: float, settings: KalmanSettings | None = None,
+           a_s=None, a_u=None) -> KalmanDesign:
+    """Resolve the settings, build, discretise and solve the steady-state Kalman filter.
+
+    Parameters
+    ----------
+    p : QuarterCarParams
+        The estimator's model of the car.
+    fs : float
+        Sample rate, Hz.
+    settings : KalmanSettings, optional
+    a_s, a_u : array_like, optional
+        The record's accelerations, m/s^2: needed when a noise level or a
+        disturbance level is left ``None`` (derived from them).
+
+    Returns
+    -------
+    KalmanDesign
+
+    Raises
+    ------
+    UnobservableError
+        When a marginal mode of the augmented model is invisible to the measurements.
+    UsageError
+        When a level must be derived but no accelerations are given.
+    """
+    if not (isinstance(fs, (int, float)) and math.isfinite(fs) and fs > 0):
+        raise UsageError(f"sample rate fs must be positive and finite, got {fs!r} Hz")
+    s = settings if settings is not None else KalmanSettings()
+    derived: dict[str, Any] = {}
+    need = [n for n in ("noise_a_s", "noise_a_u", "road_scale", "fd_scale") if getattr(s, n) is None]
+    if need and (a_s is None or a_u is None):
+        raise UsageError(f"Kalman settings {', '.join(need)} are derived from a record: pass its "
+                         "a_s and a_u, or give them explicitly")
+    if a_s is not None:
+        a_s = np.asarray(a_s, dtype=float)
+        a_u = np.asarray(a_u, dtype=float)
+    ns, nu = s.noise_a_s, s.noise_a_u
+    if ns is None:
+        ns = max(noise_floor(a_s, fs=fs), 1e-6 * float(np.std(a_s)), 1e-9)
+        derived["noise_a_s"] = ns
+    if nu is None:
+        nu = max(noise_floor(a_u, fs=fs), 1e-6 * float(np.std(a_u)), 1e-9)
+        derived["noise_a_u"] = nu
+    s = replace(s, noise_a_s=ns, noise_a_u=nu)
+    if s.road_scale is None or s.fd_scale is None:
+        road, fd = fit_intensities(p, replace(s, road_scale=1.0, fd_scale=1.0), a_s, a_u,
+                                   fs=fs, noise=(ns, nu))
+        if s.road_scale is None:
+            derived["road_scale"] = road
+            s = replace(s, road_scale=road)
+        if s.fd_scale is None:
+            # keep a floor so a record without F_d still gives a well-posed design
+            fd = max(fd, 1e-3 * s.road_scale * p.k_u)
+            derived["fd_scale"] = fd
+            s = replace(s, fd_scale=fd)
+    aug = _augment(p, s, fs, float(s.road_scale), float(s.fd_scale))
+    C = np.vstack([aug.Cm, aug.Ca])
+    _check_observable(aug.A, C, aug.states)
+    dt = 1.0 / fs
+    Ad, Qd = _van_loan(aug.A, aug.G, dt)
+    Bd = signal.cont2discrete((aug.A, aug.Bc, C, np.zeros((C.shape[0], 1))), dt, method="zoh")[1]
+    D = np.vstack([aug.Dm, np.zeros((aug.Ca.shape[0], 1))])
+    R = np.diag(np.square([ns, nu, *aug.anchor_std]))
+    # solve in equilibrated coordinates (states span m, N and m/s^2)
+    T = np.sqrt(np.maximum(np.diag(Qd), 0.0))
+    T[T == 0] = 1.0
+    T = np.maximum(T, 1e-12 * T.max())
+    Ads = Ad / T[:, None] * T[None, :]
+    Cs = C * T[None, :]
+    Qs = Qd / np.outer(T, T)
+    try:
+        Ps = linalg.solve_discrete_are(Ads.T, Cs.T, Qs, R)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise UnobservableError(f"Kalman estimator: the discrete Riccati equation has no "
+                                f"stabilising solution ({exc}); the augmentation is not detectable") from None
+    Ks = Ps @ Cs.T @ np.linalg.inv(Cs @ Ps @ Cs.T + R)
+    P = Ps * np.outer(T, T)
+    K = Ks * T[:, None]
+    meas = ("a_s", "a_u") + tuple(f"anchor_{a}" for a in aug.anchor_names)
+    return KalmanDesign(s, p, float(fs), aug.states, meas, Ad, Bd, C, D, Qd, R, K,
+                        0.5 * (P + P.T), aug.H, derived)
+
+
+# --- the estimator ----------------------------------------------------------
+
+class KalmanEstimator:
+    """Steady-state Kalman estimator of ``w``, ``w'``, ``F_t``, ``F_d`` from ``a_s``, ``a_u``.
+
+    Same interface as the open-loop estimator: :meth:`estimate` (batch, from
+    the prior mean), :meth:`step` / :meth:`reset` (streaming).
+
+    Parameters
+    ----------
+    params : QuarterCarParams
+        The estimator's model of the car.
+    fs : float
+        Sample rate, Hz.
+    settings : KalmanSettings, optional
+    a_s, a_u : array_like, optional
+        Accelerations to derive ``None`` levels from (see :func:`design`).
+
+    Examples
+    --------
+    >>> from qcar_id.params import QuarterCarParams
+    >>> s = KalmanSettings(road_scale=1e-3, fd_scale=50.0, noise_a_s=0.01, noise_a_u=0.04)
+    >>> est = KalmanEstimator(QuarterCarParams.preset("thesis"), fs=1000.0, settings=s)
+    >>> est.step(0.0, 0.0)
+    (0.0, 0.0, 0.0, 0.0)
+    """
+
+    name = "kalman"
+
+    def __init__(self, params: QuarterCarParams, *, fs: float,
+                 settings: KalmanSettings | None = None, a_s=None, a_u=None) -> None:
+        self.design = design(params, fs=fs, settings=settings, a_s=a_s, a_u=a_u)
+        self.params = params
+        self.fs = float(fs)
+        self.settings = self.design.settings
+        d = self.design
+        n = d.Ad.shape[0]
+        ny = 2  # the pseudo-measurements are always zero: they drop out of the input
+        IKC = np.eye(n) - d.K @ d.C
+        Km = d.K[:, :ny]
+        KD = d.K @ d.D                                  # n x 1 (F_c into the innovation)
+        # prior x-[k] -> posterior x+[k] = IKC x- + Km y - KD F_c;  x-[k+1] = Ad x+ + Bd F_c
+        # outputs: the estimates, then the bias states when there are any
+        Hx = d.H
+        self._out_names = ESTIMATES
+        if self.settings.bias:
+            Hx = np.vstack([d.H, np.eye(n)[-2:]])
+            self._out_names = ESTIMATES + ("bias_a_s", "bias_a_u")
+        self._Phi = d.Ad @ IKC
+        self._Gam = np.hstack([d.Ad @ Km, d.Bd - d.Ad @ KD])     # inputs [a_s, a_u, F_c]
+        self._Hc = Hx @ IKC
+        self._Dc = np.hstack([Hx @ Km, -Hx @ KD])
+        # streaming: one product [z; x-next] = M [x-; a_s; a_u; F_c]
+        self._M = np.block([[self._Hc[:4], self._Dc[:4]], [self._Phi, self._Gam]])
+        self._n = n
+        # batch: balance first (the states span m, N and m/s^2, so Phi spans
+        # ~1e8), then Schur: x- = S Z q with S diagonal, Z unitary
+        _, (sc, _) = linalg.matrix_balance(self._Phi, permute=False, separate=True)
+        Phib = self._Phi / sc[:, None] * sc[None, :]
+        T, Z = linalg.schur(Phib, output="complex")
+        self._T = T
+        self._Z = sc[:, None] * Z
+        self._ZG = Z.conj().T @ (self._Gam / sc[:, None])
+        self._HZ = self._Hc @ self._Z
+        self.reset()
+
+    # --- batch --------------------------------------------------------
+    def _check(self, a_s, a_u, F_c):
+        a_s = np.asarray(a_s, dtype=float)
+        a_u = np.asarray(a_u, dtype=float)
+        if a_s.ndim != 1 or a_s.shape != a_u.shape:
+            raise UsageError(f"a_s and a_u must be 1-D of one length, got {a_s.shape} and {a_u.shape}")
+        if F_c is None:
+            F_c = np.zeros_like(a_s)
+        else:
+            F_c = np.asarray(F_c, dtype=float)
+            if F_c.shape != a_s.shape:
+                raise UsageError(f"F_c must match a_s in length, got {F_c.shape} and {a_s.shape}")
+        return np.vstack([a_s, a_u, F_c])
+
+    def _modal(self, u: np.ndarray) -> np.ndarray:
+        """Prior state in Schur coordinates ``q = Z^H x-`` over the whole record.
+
+        The closed-loop filter ``x-[k+1] = Phi x-[k] + Gam u[k]`` (from zero) is
+        balanced (``scipy.linalg.matrix_balance``, a diagonal similarity
+        ``S``), brought to complex Schur form ``S^-1 Phi S = Z T Z^H`` (unitary,
+        so well conditioned) and solved mode by mode from the last: each a
+        first-order :func:`scipy.signal.lfilter` recursion driven by the input
+        and by the modes already solved.
+        """
+        drive = self._ZG @ u                      # n x N complex
+        T = self._T
+        q = np.empty_like(drive)
+        for i in range(self._n - 1, -1, -1):
+            q[i] = signal.lfilter([0.0, 1.0], [1.0, -T[i, i]], drive[i])
+            if i:
+                drive[:i] += np.outer(T[:i, i], q[i])
+        return q
+
+    def states(self, a_s, a_u, F_c=None) -> np.ndarray:
+        """Prior state estimates ``x-[k]`` (before sample ``k``), shape ``(N, n)``."""
+        return (self._Z @ self._modal(self._check(a_s, a_u, F_c))).real.T
+
+    def estimate(self, a_s, a_u, F_c=None) -> dict[str, np.ndarray]:
+        """Run whole records from the prior mean (batch form; streaming state untouched).
+
+        Parameters
+        ----------
+        a_s, a_u : array_like
+            Sprung and unsprung mass accelerations, m/s^2, 1-D of one length.
+        F_c : array_like, optional
+            Control force, N (default zero).
+
+        Returns
+        -------
+        dict of str to ndarray
+            ``w`` (m), ``w_dot`` (m/s), ``F_t`` (N, dynamic tire force),
+            ``F_d`` (N), and the bias estimates ``bias_a_s``, ``bias_a_u``
+            (m/s^2) when the design has bias states; posterior estimates at
+            each sample, as :meth:`step` returns them.
+        """
+        u = self._check(a_s, a_u, F_c)
+        z = (self._HZ @ self._modal(u)).real + self._Dc @ u
+        return {name: z[i] for i, name in enumerate(self._out_names)}
+
+    # --- streaming ----------------------------------------------------
+    def reset(self) -> None:
+        """Return the streaming state to the prior mean (zero)."""
+        self._v = np.zeros(self._n + 3)
+
+    def step(self, a_s: float, a_u: float, F_c: float = 0.0) -> tuple[float, float, float, float]:
+        """Advance one sample (streaming form, O(1): one matrix-vector product).
+
+        Parameters
+        ----------
+        a_s, a_u : float
+            Accelerations of this sample, m/s^2.
+        F_c : float
+            Control force, N.
+
+        Returns
+        -------
+        (w, w_dot, F_t, F_d) : tuple of float
+            m, m/s, N, N (posterior estimates at this sample).
+        """
+        v = self._v
+        n = self._n
+        v[n] = a_s
+        v[n + 1] = a_u
+        v[n + 2] = F_c
+        r = self._M @ v
+        v[:n] = r[4:]
+        return float(r[0]), float(r[1]), float(r[2]), float(r[3])
+
+    def settings_dict(self) -> dict[str, Any]:
+        """The resolved settings and derived levels, for result documents."""
+        return self.design.summary()
+
+    def describe(self) -> str:
+        """One line for reports."""
+        return self.settings.describe()
+
+
+def settings_from_dict(data: dict[str, Any]) -> KalmanSettings:
+    """Settings from a plain dict (unknown keys are a :class:`UsageError`)."""
+    known = {f.name for f in fields(KalmanSettings)}
+    bad = set(data) - known
+    if bad:
+        raise UsageError(f"unknown Kalman setting(s) {sorted(bad)}; known: {sorted(known)}")
+    data = dict(data)
+    for k in ("road_filter", "fd_filter"):
+        if isinstance(data.get(k), dict):
+            m = data[k]
+            data[k] = ShapingFilter(np.array(m["A"], float), np.array(m["B"], float), np.array(m["C"], float))
+    if "band_hz" in data:
+        data["band_hz"] = tuple(data["band_hz"])
+    return KalmanSettings(**data)
+

@@ -1,0 +1,111 @@
+"""Tire lift-off: where the estimated total tire force reaches zero (thesis sec. 6.2).
+
+The linear model's ``F_t`` is the *dynamic* tire force, the change from the
+static wheel load.  The tire presses on the road with ``static + F_t``; once
+that reaches zero the tire leaves the road, the tire spring stops acting and
+every linear estimate after that point is invalid (lift-off is a nonlinear
+event).  The static load is ``(m_s + m_u) g`` unless the rig's is given
+(e.g. with a preloaded or partly counterbalanced sprung mass).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from .errors import UsageError
+from .params import QuarterCarParams
+
+__all__ = ["G0", "LiftoffResult", "detect_liftoff", "static_load"]
+
+#: Standard gravity, m/s^2.
+G0 = 9.80665
+
+
+def static_load(p: QuarterCarParams, *, g: float = G0) -> float:
+    """Static wheel load ``(m_s + m_u) g``, N."""
+    return float((p.m_s + p.m_u) * g)
+
+
+@dataclass(frozen=True)
+class LiftoffResult:
+    """Samples where ``static_load_n + F_t <= 0``."""
+
+    static_load_n: float
+    """Static wheel load used, N."""
+    fs: float
+    """Sample rate, Hz."""
+    flags: np.ndarray
+    """Boolean per sample: the tire is (estimated to be) off the road."""
+    min_total_n: float
+    """Smallest total tire force ``static + F_t`` over the record, N."""
+
+    @property
+    def count(self) -> int:
+        """Number of flagged samples."""
+        return int(np.count_nonzero(self.flags))
+
+    @property
+    def fraction(self) -> float:
+        """Share of flagged samples (0..1)."""
+        return self.count / self.flags.size if self.flags.size else 0.0
+
+    @property
+    def intervals_s(self) -> list[tuple[float, float]]:
+        """Lift-off episodes as ``(start, end)`` times from the record start, s (end exclusive)."""
+        f = self.flags.astype(np.int8)
+        edges = np.diff(np.concatenate([[0], f, [0]]))
+        starts = np.flatnonzero(edges == 1)
+        ends = np.flatnonzero(edges == -1)
+        return [(float(a / self.fs), float(b / self.fs)) for a, b in zip(starts, ends, strict=True)]
+
+    @property
+    def first_s(self) -> float | None:
+        """Time of the first flagged sample, s (``None`` without lift-off)."""
+        i = np.flatnonzero(self.flags)
+        return float(i[0] / self.fs) if i.size else None
+
+    def to_dict(self, max_intervals: int = 100) -> dict[str, Any]:
+        """JSON-able summary (the first ``max_intervals`` episodes)."""
+        iv = self.intervals_s
+        return {"static_load_n": self.static_load_n, "samples": self.count,
+                "fraction": self.fraction, "episodes": len(iv), "first_s": self.first_s,
+                "min_total_force_n": self.min_total_n,
+                "intervals_s": [list(x) for x in iv[:max_intervals]]}
+
+
+def detect_liftoff(F_t, *, static_load_n: float, fs: float) -> LiftoffResult:
+    """Flag the samples where the total tire force ``static_load_n + F_t`` is <= 0.
+
+    Parameters
+    ----------
+    F_t : array_like
+        Dynamic tire force (estimated), N, positive when the tire is compressed more.
+    static_load_n : float
+        Static wheel load, N (> 0), e.g. :func:`static_load`.
+    fs : float
+        Sample rate, Hz.
+
+    Returns
+    -------
+    LiftoffResult
+
+    Examples
+    --------
+    >>> r = detect_liftoff([0.0, -3000.0, -2000.0], static_load_n=2500.0, fs=1000.0)
+    >>> r.flags.tolist(), r.min_total_n
+    ([False, True, False], -500.0)
+    """
+    if not (isinstance(static_load_n, (int, float)) and math.isfinite(static_load_n) and static_load_n > 0):
+        raise UsageError(f"static wheel load must be positive and finite, got {static_load_n!r} N")
+    if not (isinstance(fs, (int, float)) and math.isfinite(fs) and fs > 0):
+        raise UsageError(f"sample rate fs must be positive and finite, got {fs!r} Hz")
+    F = np.asarray(F_t, dtype=float)
+    if F.ndim != 1:
+        raise UsageError(f"F_t must be 1-D, got shape {F.shape}")
+    total = static_load_n + F
+    return LiftoffResult(float(static_load_n), float(fs), total <= 0.0,
+                         float(total.min()) if total.size else math.inf)
