@@ -164,8 +164,9 @@ class KalmanSettings:
     """Standard deviation of the white noise on ``a_u``, m/s^2 (``None``: from the
     record's spectral floor)."""
     w_anchor_m: float | None = None
-    """Standard deviation of the pseudo-measurement ``w = 0``, m; ``None``: 1 m when
-    the road model has an integrator (``"random-walk"``), none otherwise; 0: none."""
+    """Standard deviation of the pseudo-measurement ``w = 0``, m; ``None``: 0.01 m
+    (the wheel pan stays within about a centimetre of its mean) when the road
+    model has an integrator (``"random-walk"``), none otherwise; 0: none."""
     fd_anchor_n: float | None = None
     """Standard deviation of the pseudo-measurement ``F_d = 0``, N; ``None``: 1e4 N
     for a random-walk ``F_d``, none otherwise; 0: none."""
@@ -338,7 +339,7 @@ def _augment(p: QuarterCarParams, s: KalmanSettings, fs: float, road_scale: floa
     Dm = D4[iy, 3:4].copy()
     H = np.vstack([U[0], U[1], car_out[OUTPUTS.index("F_t")], U[2]])
     anchors, stds, rows = [], [], []
-    wa = s.w_anchor_m if s.w_anchor_m is not None else (0.0 if road_stat else 1.0)
+    wa = s.w_anchor_m if s.w_anchor_m is not None else (0.0 if road_stat else 0.01)
     if wa > 0:
         anchors.append("w")
         stds.append(float(wa))
@@ -355,40 +356,56 @@ def _augment(p: QuarterCarParams, s: KalmanSettings, fs: float, road_scale: floa
 
 
 def _check_observable(A: np.ndarray, C: np.ndarray, states: tuple[str, ...]) -> None:
-    """PBH test on the marginal and unstable modes of the continuous pair ``(A, C)``.
+    """Eigenvector (PBH) test on the marginal and unstable modes of ``(A, C)``.
 
-    Stable unobservable modes are harmless (the pair stays detectable).  The
-    state is equilibrated (columns of ``[A; C]`` scaled to unit norm) so the
-    test compares like with like across m, N and m/s^2.
+    A mode is unobservable when some eigenvector ``v`` of ``A`` has ``C v = 0``.
+    Only modes with ``Re(lambda) >= -1e-6 |lambda|_max`` are tested: stable
+    unobservable modes are harmless (the pair stays detectable).  Eigenvalues
+    within ``1e-6 |lambda|_max`` of each other are tested together (the
+    smallest singular value of ``C`` on an orthonormal basis of their
+    eigenspace), which also covers Jordan blocks (a random walk's
+    integrators: the eigenspace is the null space of ``A - lambda I``).
+    The state is equilibrated first (columns of ``[A; C]``
+    scaled to unit norm) so m, N and m/s^2 compare alike; the limit is
+    ``1e-9`` of ``||C||``.
     """
     scale = np.linalg.norm(np.vstack([A, C]), axis=0)
     scale[scale == 0] = 1.0
     As = A / scale[None, :] * scale[:, None]
     Cs = C / scale[None, :]
-    lam = np.linalg.eigvals(As)
-    rate = np.abs(As).max()
-    n = A.shape[0]
-    for li in lam:
-        if li.real < -1e-6 * rate:
+    lam, V = np.linalg.eig(As)
+    rate = np.abs(lam).max()
+    cnorm = np.linalg.norm(Cs, 2)
+    done = np.zeros(lam.size, dtype=bool)
+    for k in np.argsort(-lam.real):
+        if done[k] or lam[k].real < -1e-6 * rate:
             continue
-        M = np.vstack([As - li * np.eye(n), Cs])
-        _, sv, vh = np.linalg.svd(M)
-        if sv[-1] <= 1e-9 * sv[0]:
-            v = np.abs(vh[-1])  # equilibrated null vector: comparable across units
-            names = [states[i] for i in np.argsort(v)[::-1][:5] if v[i] > 1e-3 * v.max()]
-            hints = []
-            if any(s.startswith("road") for s in names):
-                hints.append("a constant w moves the whole car rigidly: set w_anchor_m > 0 "
-                             "or use a stationary road model")
-            if any(s.startswith("F_d") for s in names):
-                hints.append("a constant F_d only deflects the springs: set fd_anchor_n > 0 "
-                             "or use a stationary F_d model")
-            raise UnobservableError(
-                "Kalman estimator: the augmented model has a mode at "
-                f"{li.real:.3g}{li.imag:+.3g}j rad/s that a_s and a_u cannot see "
-                f"(states {', '.join(names)}; PBH smallest singular value "
-                f"{sv[-1] / sv[0]:.2g} of the largest, limit 1e-9)"
-                + (": " + "; ".join(hints) if hints else "") + ".")
+        idx = np.flatnonzero(np.abs(lam - lam[k]) <= 1e-6 * rate)
+        done[idx] = True
+        # the eigenspace: null space of As - lambda I (a Jordan block has one vector)
+        _, s, vh = np.linalg.svd(As - lam[k] * np.eye(lam.size))
+        Q = vh[s <= 1e-13 * s[0]].conj().T  # exact integrators: ~1e-16 or 0
+        if Q.shape[1] == 0:
+            Q = V[:, [k]] / np.linalg.norm(V[:, k])
+        _, sv, wh = np.linalg.svd(Cs @ Q)
+        smin = sv[-1] if sv.size == Q.shape[1] else 0.0
+        if smin > 1e-9 * cnorm:
+            continue
+        v = np.abs(Q @ wh[-1].conj())  # equilibrated: comparable across units
+        names = [states[i] for i in np.argsort(v)[::-1][:5] if v[i] > 1e-3 * v.max()]
+        hints = []
+        if any(s.startswith("road") for s in names):
+            hints.append("a constant w moves the whole car rigidly: set w_anchor_m > 0 "
+                         "or use a stationary road model")
+        if any(s.startswith("F_d") for s in names):
+            hints.append("a constant F_d only deflects the springs: set fd_anchor_n > 0 "
+                         "or use a stationary F_d model")
+        li = lam[k]
+        raise UnobservableError(
+            "Kalman estimator: the augmented model has a mode at "
+            f"{li.real:.3g}{li.imag:+.3g}j rad/s that a_s and a_u cannot see "
+            f"(states {', '.join(names)}; |C v| = {smin / cnorm:.2g} of |C|, limit 1e-9)"
+            + (": " + "; ".join(hints) if hints else "") + ".")
 
 
 # --- deriving the tuning from a record ------------------------------------
@@ -433,8 +450,8 @@ def _psd_model(aug: _Augmented, f_hz: np.ndarray) -> np.ndarray:
 
 
 def fit_intensities(p: QuarterCarParams, s: KalmanSettings, a_s, a_u, *, fs: float,
-                    noise: tuple[float, float], band: tuple[float, float] = (0.3, 80.0)
-                    ) -> tuple[float, float]:
+                    noise: tuple[float, float], band: tuple[float, float] = (0.3, 80.0),
+                    peak_db: float = 20.0) -> tuple[float, float]:
     """Levels of the road and ``F_d`` models that best explain the acceleration spectra.
 
     The Welch PSDs of ``a_s`` and ``a_u`` (4 s segments) are fitted, bin by bin
@@ -442,7 +459,11 @@ def fit_intensities(p: QuarterCarParams, s: KalmanSettings, a_s, a_u, *, fs: flo
     ``S_f`` are the model's spectra for a unit-level road and ``F_d``: a
     non-negative least-squares problem in ``g^2`` with relative weights
     (each bin divided by the measured PSD, and by ``sqrt(f)`` so each decade
-    counts about equally).
+    counts about equally) on the bins within ``peak_db`` of each channel's
+    peak.  With the record's own shapes this returns the true levels (1 mm
+    for the reference record's road); a shape that misses the record's
+    roll-off (a random-walk ``w'`` on a band-limited road) is scaled where the
+    excitation has its power instead of being dragged to zero by the tails.
 
     Returns
     -------
@@ -457,7 +478,11 @@ def fit_intensities(p: QuarterCarParams, s: KalmanSettings, a_s, a_u, *, fs: flo
     f, S = f[sel], S[:, sel]
     M = _psd_model(aug, f)                       # inputs x 2 x nf
     floor = 2.0 * np.square(noise)[:, None] / fs  # one-sided white PSD of each channel
-    wgt = 1.0 / (S * np.sqrt(f)[None, :])
+    # relative weights, about equal per decade, on the bins within 20 dB of
+    # each channel's peak: where the excitation acts (so a road model whose
+    # shape misses the record's roll-off is scaled where the power is)
+    peak = S >= S.max(axis=1, keepdims=True) * 10 ** (-peak_db / 10)
+    wgt = peak / (S * np.sqrt(f)[None, :])
     Amat = (M * wgt[None]).reshape(M.shape[0], -1).T
     b = ((S - floor) * wgt).ravel()
     g2, _ = optimize.nnls(Amat, b)
@@ -696,6 +721,8 @@ class KalmanEstimator:
     """
 
     name = "kalman"
+    #: Largest eigenvector condition number for the independent-mode batch form.
+    _EIG_COND_LIMIT = 1e5
 
     def __init__(self, params: QuarterCarParams, *, fs: float,
                  settings: KalmanSettings | None = None, a_s=None, a_u=None) -> None:
@@ -724,13 +751,26 @@ class KalmanEstimator:
         self._M = np.block([[self._Hc[:4], self._Dc[:4]], [self._Phi, self._Gam]])
         self._n = n
         # batch: balance first (the states span m, N and m/s^2, so Phi spans
-        # ~1e8), then Schur: x- = S Z q with S diagonal, Z unitary
+        # ~1e8): S^-1 Phi S with S diagonal.  Then modal form x- = S V q when
+        # the eigenvectors are well conditioned (independent modes, one of each
+        # conjugate pair), else complex Schur form x- = S Z q, Z unitary.
         _, (sc, _) = linalg.matrix_balance(self._Phi, permute=False, separate=True)
         Phib = self._Phi / sc[:, None] * sc[None, :]
-        T, Z = linalg.schur(Phib, output="complex")
-        self._T = T
-        self._Z = sc[:, None] * Z
-        self._ZG = Z.conj().T @ (self._Gam / sc[:, None])
+        Gb = self._Gam / sc[:, None]
+        lam, V = np.linalg.eig(Phib)
+        if np.linalg.cond(V) <= self._EIG_COND_LIMIT:
+            keep = lam.imag >= 0
+            wgt = np.where(lam.imag > 0, 2.0, 1.0)[keep]  # a pair contributes 2 Re(.)
+            self._T = None
+            self._lam = lam[keep]
+            self._ZG = np.linalg.solve(V, Gb)[keep]
+            self._Z = sc[:, None] * V[:, keep] * wgt[None, :]
+        else:
+            T, Z = linalg.schur(Phib, output="complex")
+            self._T = T
+            self._lam = np.diag(T).copy()
+            self._ZG = Z.conj().T @ Gb
+            self._Z = sc[:, None] * Z
         self._HZ = self._Hc @ self._Z
         self.reset()
 
@@ -749,22 +789,24 @@ class KalmanEstimator:
         return np.vstack([a_s, a_u, F_c])
 
     def _modal(self, u: np.ndarray) -> np.ndarray:
-        """Prior state in Schur coordinates ``q = Z^H x-`` over the whole record.
+        """Prior state in modal coordinates over the whole record (``x- = Re(Z q)``).
 
         The closed-loop filter ``x-[k+1] = Phi x-[k] + Gam u[k]`` (from zero) is
         balanced (``scipy.linalg.matrix_balance``, a diagonal similarity
-        ``S``), brought to complex Schur form ``S^-1 Phi S = Z T Z^H`` (unitary,
-        so well conditioned) and solved mode by mode from the last: each a
-        first-order :func:`scipy.signal.lfilter` recursion driven by the input
-        and by the modes already solved.
+        ``S``) and split into modes, each a first-order
+        :func:`scipy.signal.lfilter` recursion: independent modes when the
+        eigenvector matrix of ``S^-1 Phi S`` is well conditioned (condition
+        number <= 1e5, so round-off stays below 1e-11), otherwise the triangular
+        modes of the complex Schur form ``Z T Z^H`` (``Z`` unitary), solved
+        from the last, each driven by the input and the modes already solved.
         """
-        drive = self._ZG @ u                      # n x N complex
-        T = self._T
+        drive = self._ZG @ u                      # modes x N complex
+        T, lam = self._T, self._lam
         q = np.empty_like(drive)
-        for i in range(self._n - 1, -1, -1):
-            q[i] = signal.lfilter([0.0, 1.0], [1.0, -T[i, i]], drive[i])
-            if i:
-                drive[:i] += np.outer(T[:i, i], q[i])
+        m = lam.size
+        for i in range(m - 1, -1, -1):
+            di = drive[i] if T is None or i == m - 1 else drive[i] + T[i, i + 1:] @ q[i + 1:]
+            q[i] = signal.lfilter([0.0, 1.0], [1.0, -lam[i]], di)
         return q
 
     def states(self, a_s, a_u, F_c=None) -> np.ndarray:

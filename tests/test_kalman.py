@@ -154,12 +154,17 @@ def test_streaming_matches_batch(rig):
             assert np.abs(stream[:, i] - batch[name]).max() <= 1e-9 * scale, name
 
 
-def test_batch_states_are_the_kalman_recursion():
-    # the Schur-form batch run equals the textbook predictor recursion
+@pytest.mark.parametrize("form", ["modal", "schur"])
+def test_batch_states_are_the_kalman_recursion(form, monkeypatch):
+    # the batch run (independent modes, or the Schur fallback for defective
+    # closed loops) equals the textbook predictor recursion
+    if form == "schur":
+        monkeypatch.setattr(KalmanEstimator, "_EIG_COND_LIMIT", 0.0)
     rng = np.random.default_rng(5)
     n = 400
     a_s, a_u = rng.standard_normal(n), rng.standard_normal(n)
-    est = KalmanEstimator(P_TRUE, fs=1000.0, settings=_fixed_settings())
+    est = KalmanEstimator(P_TRUE, fs=1000.0, settings=_fixed_settings(road="random-walk"))
+    assert (est._T is None) == (form == "modal")
     d = est.design
     x = np.zeros(d.Ad.shape[0])
     X = np.empty((n, x.size))
