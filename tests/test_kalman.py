@@ -164,7 +164,7 @@ def test_batch_states_are_the_kalman_recursion(form, monkeypatch):
     n = 400
     a_s, a_u = rng.standard_normal(n), rng.standard_normal(n)
     est = KalmanEstimator(P_TRUE, fs=1000.0, settings=_fixed_settings(road="random-walk"))
-    assert (est._T is None) == (form == "modal")
+    assert (est._fwd.T is None) == (form == "modal")
     d = est.design
     x = np.zeros(d.Ad.shape[0])
     X = np.empty((n, x.size))
@@ -237,3 +237,47 @@ def test_fd_estimate_tracks_disturbance_band(rig, rig_estimate):
     true = signal.sosfiltfilt(sos, rig["F_d"])[SKIP:]
     assert rms_error_db(est, true) <= -6.0
 
+
+
+@pytest.mark.parametrize("form", ["modal", "schur"])
+def test_smoother_is_the_rts_recursion(form, monkeypatch):
+    # the batch smoother equals the textbook steady-state Rauch-Tung-Striebel pass
+    if form == "schur":
+        monkeypatch.setattr(KalmanEstimator, "_EIG_COND_LIMIT", 0.0)
+    rng = np.random.default_rng(8)
+    n = 300
+    a_s, a_u = rng.standard_normal(n), rng.standard_normal(n)
+    est = KalmanEstimator(P_TRUE, fs=1000.0, settings=_fixed_settings())
+    d = est.design
+    nx = d.Ad.shape[0]
+    xm, xp = np.zeros((n, nx)), np.zeros((n, nx))
+    x = np.zeros(nx)
+    for k in range(n):
+        xm[k] = x
+        y = np.concatenate([[a_s[k], a_u[k]], np.zeros(d.C.shape[0] - 2)])
+        xp[k] = x + d.K @ (y - d.C @ x)
+        x = d.Ad @ xp[k]
+    # J = P+ Ad^T (P-)^-1, formed in states scaled by sqrt(diag P) (P spans ~1e12)
+    sd = np.sqrt(np.diag(d.P))
+    Ps = d.P / np.outer(sd, sd)
+    Pps = (d.P - d.K @ d.C @ d.P) / np.outer(sd, sd)
+    Ads = d.Ad / sd[:, None] * sd[None, :]
+    J = (Pps @ Ads.T @ np.linalg.inv(Ps)) * sd[:, None] / sd[None, :]
+    xs = xp.copy()
+    for k in range(n - 2, -1, -1):
+        xs[k] = xp[k] + J @ (xs[k + 1] - xm[k + 1])
+    got = est.smooth(a_s, a_u)
+    # the RTS form inverts P (its correlation matrix has a condition number of
+    # about 3e6 here), so the two formulations agree to about 1e-9, not round-off
+    for i, name in enumerate(("w", "w_dot", "F_t", "F_d")):
+        ref = xs @ d.H[i]
+        assert np.abs(got[name] - ref).max() <= 1e-7 * np.abs(ref).max(), name
+
+
+def test_smoother_on_reference_record(rig, rig_estimate):
+    # offline (non-causal): the thesis's rig figure for F_t (-21.8 dB) is reached
+    est, filt = rig_estimate
+    sm = est.smooth(rig["a_s"], rig["a_u"])
+    for n in ("w", "w_dot", "F_t"):
+        assert _db(sm[n], rig[n]) <= _db(filt[n], rig[n]) - 3.0, n
+    assert _db(sm["F_t"], rig["F_t"]) <= -21.8
