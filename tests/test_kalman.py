@@ -18,11 +18,11 @@ from qcar_id.kalman import (
     KalmanEstimator,
     KalmanSettings,
     UnobservableError,
-    _van_loan,
     design,
     fit_road_filter,
     noise_floor,
 )
+from qcar_id.kalman.filter import _van_loan
 from qcar_id.metrics import rms_error_db
 from qcar_id.params import QuarterCarParams
 from qcar_id.records import read_record

@@ -64,10 +64,10 @@ from typing import Any
 import numpy as np
 from scipy import linalg, optimize, signal
 
-from .errors import UsageError
-from .excitation import ShapingFilter, fd_lowpass, iso8608_road, w_bandpass
-from .model import OUTPUTS, state_space
-from .params import QuarterCarParams
+from ..errors import UsageError
+from ..excitation import ShapingFilter, fd_lowpass, iso8608_road, w_bandpass
+from ..model import OUTPUTS, state_space
+from ..params import QuarterCarParams
 
 __all__ = [
     "ESTIMATES",
@@ -81,6 +81,7 @@ __all__ = [
     "fit_intensities",
     "fit_road_filter",
     "noise_floor",
+    "settings_from_dict",
 ]
 
 #: Estimates returned by :meth:`KalmanEstimator.step` (and the main ones of the batch form).
@@ -443,7 +444,7 @@ def noise_floor(a, *, fs: float, band: tuple[float, float] = (0.8, 0.98)) -> flo
 
 def _psd_model(aug: _Augmented, f_hz: np.ndarray) -> np.ndarray:
     """One-sided PSD of ``a_s``, ``a_u`` per noise input: shape (inputs, 2, len(f))."""
-    from .model import ss_frequency_response
+    from ..model import ss_frequency_response
 
     Hf = ss_frequency_response(aug.A, aug.G, aug.Cm, np.zeros((2, aug.G.shape[1])), 2j * np.pi * f_hz)
     return 2.0 * np.transpose(np.abs(Hf) ** 2, (2, 1, 0))  # unit two-sided -> one-sided 2
