@@ -1,0 +1,249 @@
+"""The Kalman estimator in ``qcar-id evaluate``, and both estimators side by side.
+
+:func:`evaluate_kalman` scores the Kalman estimator through the same path as
+the open-loop one (:func:`qcar_id.estimator.evaluate_record`: the same
+references, AC coupling of ``F_t``, skip and metrics), so the two results are
+the same :class:`~qcar_id.estimator.EstimateResult` objects.
+:func:`compare_record` runs both on one record, with the tire lift-off flags
+of each, and :func:`compare_report` prints the side-by-side table.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ..errors import UsageError
+from ..estimator import ESTIMATORS, evaluate_record, register_estimator
+from ..liftoff import LiftoffResult, detect_liftoff, static_load
+from ..params import QuarterCarParams
+from ..records import Record
+from .filter import KalmanEstimator, KalmanSettings
+
+__all__ = [
+    "CompareResult",
+    "SmoothedKalman",
+    "compare_record",
+    "compare_report",
+    "evaluate_kalman",
+    "kalman_for_record",
+    "liftoff_for",
+    "liftoff_report",
+]
+
+_LABELS = {"w": "w", "w_dot": "w'", "F_t": "F_t", "F_d": "F_d"}
+
+
+def kalman_for_record(record: Record, params: QuarterCarParams,
+                      settings: KalmanSettings | None = None) -> KalmanEstimator:
+    """A Kalman estimator whose ``None`` levels are derived from ``record``'s accelerations."""
+    a_s, a_u = record.require("a_s", "a_u", purpose="the Kalman estimator")
+    return KalmanEstimator(params, fs=record.sample_rate_hz, settings=settings, a_s=a_s, a_u=a_u)
+
+
+class SmoothedKalman:
+    """The offline (fixed-interval smoothed) form of a :class:`KalmanEstimator`, batch only."""
+
+    name = "kalman-smoother"
+
+    def __init__(self, est: KalmanEstimator) -> None:
+        self.kalman = est
+
+    def estimate(self, a_s, a_u, F_c=None) -> dict[str, np.ndarray]:
+        """:meth:`KalmanEstimator.smooth` (uses the whole record: not real time)."""
+        return self.kalman.smooth(a_s, a_u, F_c)
+
+    def settings_dict(self) -> dict[str, Any]:
+        d = self.kalman.settings_dict()
+        d["smoothed"] = True
+        return d
+
+    def describe(self) -> str:
+        return self.kalman.describe() + ", smoothed offline (RTS)"
+
+
+def _factory(params, *, fs, settings=None):
+    # for make_estimator("kalman"): every level must be given (no record here)
+    return KalmanEstimator(params, fs=fs, settings=settings)
+
+
+if "kalman" not in ESTIMATORS:
+    register_estimator("kalman", _factory)
+
+
+def evaluate_kalman(record: Record, params: QuarterCarParams,
+                    settings: KalmanSettings | None = None, *, skip_s: float | None = None,
+                    smooth: bool = False, steady_state: bool | None = None):
+    """Run the Kalman estimator on ``record`` and score it like the open-loop one.
+
+    Parameters
+    ----------
+    record : Record
+        Needs ``a_s``, ``a_u`` (m/s^2).
+    params : QuarterCarParams
+        The estimator's model of the car.
+    settings : KalmanSettings, optional
+        ``None`` levels are derived from the record's accelerations.
+    skip_s, steady_state
+        As :func:`qcar_id.estimator.evaluate_record`.
+    smooth : bool
+        Score the offline smoothed estimates (:meth:`KalmanEstimator.smooth`)
+        instead of the real-time filter's.
+
+    Returns
+    -------
+    qcar_id.estimator.EstimateResult
+    """
+    est = kalman_for_record(record, params, settings)
+    obj = SmoothedKalman(est) if smooth else est
+    return evaluate_record(record, params, None, skip_s=skip_s, estimator=obj,
+                           steady_state=steady_state)
+
+
+def liftoff_for(result, params: QuarterCarParams, static_load_n: float | None = None
+                ) -> LiftoffResult:
+    """Lift-off flags of an evaluate result's ``F_t`` estimate (``(m_s + m_u) g`` by default)."""
+    load = static_load(params) if static_load_n is None else float(static_load_n)
+    return detect_liftoff(result.estimates["F_t"], static_load_n=load, fs=result.fs)
+
+
+def liftoff_report(lo: LiftoffResult) -> str:
+    """One line for the evaluate table."""
+    if not lo.count:
+        return (f"tire lift-off: none (static load {lo.static_load_n:.0f} N; smallest total tire "
+                f"force {lo.min_total_n:.0f} N)")
+    return (f"tire lift-off: {lo.count} samples ({100 * lo.fraction:.2f} %) in "
+            f"{len(lo.intervals_s)} episodes, first at {lo.first_s:.3f} s (static load "
+            f"{lo.static_load_n:.0f} N + estimated F_t <= 0): linear estimates invalid there")
+
+
+@dataclass(frozen=True)
+class CompareResult:
+    """Several estimators scored on one record (same references, skip, metrics)."""
+
+    record: str
+    """``file:group`` of the record."""
+    results: dict[str, Any]
+    """Per estimator name, its :class:`~qcar_id.estimator.EstimateResult`."""
+    liftoff: dict[str, LiftoffResult] = field(default_factory=dict)
+    """Per estimator name, its tire lift-off flags."""
+
+    @property
+    def names(self) -> list[str]:
+        return list(self.results)
+
+    def metrics_frame(self):
+        """``db`` of each scored estimate (rows) per estimator (columns), as a DataFrame."""
+        import pandas as pd
+
+        return pd.DataFrame({n: {k: m["db"] for k, m in r.metrics.items()}
+                             for n, r in self.results.items()})
+
+    def to_pandas(self):
+        """Same as :meth:`metrics_frame`."""
+        return self.metrics_frame()
+
+    def differences_db(self, base: str | None = None) -> dict[str, dict[str, float]]:
+        """Per other estimator and estimate: its dB minus ``base``'s (negative: better)."""
+        names = self.names
+        base = names[0] if base is None else base
+        ref = self.results[base].metrics
+        return {n: {k: r.metrics[k]["db"] - ref[k]["db"] for k in r.metrics if k in ref}
+                for n, r in self.results.items() if n != base}
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready: each estimator's evaluate document, the differences, lift-off."""
+        return {"schema": "qcar-id.compare/1", "record": self.record,
+                "estimators": {n: r.to_dict() for n, r in self.results.items()},
+                "difference_db": self.differences_db(),
+                "liftoff": {n: lo.to_dict() for n, lo in self.liftoff.items()}}
+
+    def to_json(self) -> str:
+        from .._io import dumps
+
+        return dumps(self.to_dict())
+
+
+def compare_record(record: Record, params: QuarterCarParams, open_loop_settings=None,
+                   kalman_settings: KalmanSettings | None = None, *,
+                   skip_s: float | None = None, smooth: bool = False,
+                   static_load_n: float | None = None,
+                   steady_state: bool | None = None) -> CompareResult:
+    """Score the open-loop and the Kalman estimator (and its smoothed form) on one record.
+
+    Parameters
+    ----------
+    record : Record
+    params : QuarterCarParams
+        The model both estimators use.
+    open_loop_settings : qcar_id.estimator.EstimatorSettings, optional
+        Defaults when ``None``.
+    kalman_settings : KalmanSettings, optional
+        Derived from the record when ``None``.
+    skip_s, steady_state
+        As :func:`qcar_id.estimator.evaluate_record` (the same for both).
+    smooth : bool
+        Add the offline smoothed Kalman estimates as a third column.
+    static_load_n : float, optional
+        Static wheel load for the lift-off flags, N (``(m_s + m_u) g``).
+
+    Returns
+    -------
+    CompareResult
+    """
+    ol = evaluate_record(record, params, open_loop_settings, skip_s=skip_s,
+                         estimator="open-loop", steady_state=steady_state)
+    skip = ol.skip_s
+    est = kalman_for_record(record, params, kalman_settings)
+    res = {"open-loop": ol,
+           "kalman": evaluate_record(record, params, None, skip_s=skip, estimator=est,
+                                     steady_state=steady_state)}
+    if smooth:
+        res["kalman-smoother"] = evaluate_record(record, params, None, skip_s=skip,
+                                                 estimator=SmoothedKalman(est),
+                                                 steady_state=steady_state)
+    lo = {n: liftoff_for(r, params, static_load_n) for n, r in res.items()}
+    return CompareResult(record.label, res, lo)
+
+
+def compare_report(result: CompareResult) -> str:
+    """The side-by-side table (pure): Eq. 5.1 dB per estimate and estimator."""
+    names = result.names
+    if not names:
+        raise UsageError("nothing to compare")
+    base = names[0]
+    first = result.results[base]
+    lines = [f"record     {result.record}",
+             f"scored     {first.n / first.fs - first.skip_s:g} s after skipping "
+             f"{first.skip_s:g} s ({first.fs:g} Hz)"]
+    for n in names:
+        lines.append(f"{n:<16}{result.results[n].description}")
+    lines.append("")
+    w = max(12, *(len(n) + 2 for n in names))
+    head = f"{'Estimate':<10}" + "".join(f"{n:>{w}}" for n in names)
+    head += "".join(f"{'d(' + n + ')':>{w + 4}}" for n in names[1:])
+    lines.append(head)
+    keys = [k for k in ("w", "w_dot", "F_t", "F_d") if k in first.metrics]
+    diffs = result.differences_db(base)
+    for k in keys:
+        row = f"{_LABELS[k]:<10}"
+        for n in names:
+            m = result.results[n].metrics.get(k)
+            row += f"{m['db']:>{w - 3}.1f} dB" if m else f"{'-':>{w}}"
+        for n in names[1:]:
+            d = diffs[n].get(k)
+            row += f"{d:>+{w + 1}.1f} dB" if d is not None else f"{'-':>{w + 4}}"
+        lines.append(row)
+    if not keys:
+        lines.append("(nothing to score: the record measures none of w, w_dot, F_t, F_d)")
+    lines += ["", f"RMS error = Eq. 5.1, 10 log10(mean(e^2)/mean(p^2)); d(...) = that estimator's "
+              f"dB minus {base}'s (negative: better)."]
+    if "kalman-smoother" in names:
+        lines.append("kalman-smoother uses the whole record (future samples too): offline only.")
+    for n, lo in result.liftoff.items():
+        lines.append(f"{n}: {liftoff_report(lo)}")
+    notes = sorted({x for r in result.results.values() for x in r.notes})
+    lines += [f"note: {x}" for x in notes]
+    return "\n".join(lines)

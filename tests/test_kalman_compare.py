@@ -1,0 +1,82 @@
+"""The Kalman estimator on the evaluate scoring path, against the open-loop estimator.
+
+Both estimators are scored by qcar_id.estimator.evaluate_record (same
+references, skip, AC coupling of F_t); the numbers compared are the two
+estimators' scores on the independent reference record and on the rig-like
+record, each against the record's truth.
+"""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("qcar_id.estimator")
+
+from qcar_id.estimator import EstimateResult, evaluate_record  # noqa: E402
+from qcar_id.kalman import KalmanSettings  # noqa: E402
+from qcar_id.kalman.compare import (  # noqa: E402
+    compare_record,
+    compare_report,
+    evaluate_kalman,
+)
+from qcar_id.params import QuarterCarParams  # noqa: E402
+from qcar_id.records import read_record  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1] / "datasets"
+TRUTH = json.loads((ROOT / "reference" / "thesis_random_rig.truth.json").read_text())
+P_TRUE = QuarterCarParams(**TRUTH["true_params"])
+
+
+@pytest.fixture(scope="module")
+def reference_compare():
+    rec = read_record(ROOT / "reference" / "thesis_random_rig.h5")
+    return compare_record(rec, P_TRUE, smooth=True)
+
+
+def test_kalman_beats_open_loop_defaults_on_reference(reference_compare):
+    r = reference_compare
+    ol, ka = r.results["open-loop"].metrics, r.results["kalman"].metrics
+    assert ka["w_dot"]["db"] <= ol["w_dot"]["db"] - 3.0
+    assert ka["F_t"]["db"] <= ol["F_t"]["db"] - 3.0
+    assert ka["w"]["db"] <= ol["w"]["db"]
+    # same scoring path: same skip, same estimates scored
+    assert r.results["kalman"].skip_s == r.results["open-loop"].skip_s
+    assert set(ka) == set(ol) == {"w", "w_dot", "F_t", "F_d"}
+
+
+def test_offline_smoother_reaches_thesis_rig_figure(reference_compare):
+    sm = reference_compare.results["kalman-smoother"].metrics
+    assert sm["F_t"]["db"] <= -21.8  # Table 5-3's F_t on the rig
+
+
+def test_compare_report_and_json(reference_compare):
+    text = compare_report(reference_compare)
+    assert "open-loop" in text and "kalman" in text and "tire lift-off: none" in text
+    doc = json.loads(reference_compare.to_json())
+    d = doc["difference_db"]["kalman"]
+    m = doc["estimators"]
+    assert d["F_t"] == pytest.approx(m["kalman"]["metrics"]["F_t"]["db"] - m["open-loop"]["metrics"]["F_t"]["db"])
+    assert doc["liftoff"]["kalman"]["samples"] == 0
+
+
+def test_rig_record_ac_coupled_scores():
+    rec = read_record(ROOT / "rig_random.h5")
+    p = QuarterCarParams(**json.loads(rec.attrs["params"]))
+    ka = evaluate_kalman(rec, p)
+    ol = evaluate_record(rec, p)
+    assert isinstance(ka, EstimateResult) and ka.estimator == "kalman"
+    assert any("high-passed at 0.1 Hz" in n for n in ka.notes)
+    assert ka.metrics["F_t"]["db"] <= ol.metrics["F_t"]["db"] - 3.0
+    assert ka.metrics["w_dot"]["db"] <= ol.metrics["w_dot"]["db"] - 3.0
+    assert ka.metrics["w"]["db"] <= ol.metrics["w"]["db"]
+    assert "bias_a_s" in ka.estimates and np.isfinite(ka.estimates["bias_a_s"]).all()
+
+
+def test_explicit_settings_are_used():
+    rec = read_record(ROOT / "rig_random.h5")
+    p = QuarterCarParams(**json.loads(rec.attrs["params"]))
+    r = evaluate_kalman(rec.slice(0, 10000), p, KalmanSettings(road="iso8608", fd="markov"))
+    assert r.settings["settings"]["road"] == "iso8608"
+    assert "ISO 8608" in r.description
