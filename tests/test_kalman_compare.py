@@ -12,17 +12,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("qcar_id.estimator")
+from qcar_id.kalman import KalmanSettings
+from qcar_id.params import QuarterCarParams
+from qcar_id.records import read_record
 
-from qcar_id.estimator import EstimateResult, evaluate_record  # noqa: E402
-from qcar_id.kalman import KalmanSettings  # noqa: E402
-from qcar_id.kalman.compare import (  # noqa: E402
-    compare_record,
-    compare_report,
-    evaluate_kalman,
-)
-from qcar_id.params import QuarterCarParams  # noqa: E402
-from qcar_id.records import read_record  # noqa: E402
+estimator = pytest.importorskip("qcar_id.estimator")
+compare = pytest.importorskip("qcar_id.kalman.compare")
 
 ROOT = Path(__file__).resolve().parents[1] / "datasets"
 TRUTH = json.loads((ROOT / "reference" / "thesis_random_rig.truth.json").read_text())
@@ -32,7 +27,7 @@ P_TRUE = QuarterCarParams(**TRUTH["true_params"])
 @pytest.fixture(scope="module")
 def reference_compare():
     rec = read_record(ROOT / "reference" / "thesis_random_rig.h5")
-    return compare_record(rec, P_TRUE, smooth=True)
+    return compare.compare_record(rec, P_TRUE, smooth=True)
 
 
 def test_kalman_beats_open_loop_defaults_on_reference(reference_compare):
@@ -52,7 +47,7 @@ def test_offline_smoother_reaches_thesis_rig_figure(reference_compare):
 
 
 def test_compare_report_and_json(reference_compare):
-    text = compare_report(reference_compare)
+    text = compare.compare_report(reference_compare)
     assert "open-loop" in text and "kalman" in text and "tire lift-off: none" in text
     doc = json.loads(reference_compare.to_json())
     d = doc["difference_db"]["kalman"]
@@ -64,9 +59,9 @@ def test_compare_report_and_json(reference_compare):
 def test_rig_record_ac_coupled_scores():
     rec = read_record(ROOT / "rig_random.h5")
     p = QuarterCarParams(**json.loads(rec.attrs["params"]))
-    ka = evaluate_kalman(rec, p)
-    ol = evaluate_record(rec, p)
-    assert isinstance(ka, EstimateResult) and ka.estimator == "kalman"
+    ka = compare.evaluate_kalman(rec, p)
+    ol = estimator.evaluate_record(rec, p)
+    assert isinstance(ka, estimator.EstimateResult) and ka.estimator == "kalman"
     assert any("high-passed at 0.1 Hz" in n for n in ka.notes)
     assert ka.metrics["F_t"]["db"] <= ol.metrics["F_t"]["db"] - 3.0
     assert ka.metrics["w_dot"]["db"] <= ol.metrics["w_dot"]["db"] - 3.0
@@ -77,6 +72,6 @@ def test_rig_record_ac_coupled_scores():
 def test_explicit_settings_are_used():
     rec = read_record(ROOT / "rig_random.h5")
     p = QuarterCarParams(**json.loads(rec.attrs["params"]))
-    r = evaluate_kalman(rec.slice(0, 10000), p, KalmanSettings(road="iso8608", fd="markov"))
+    r = compare.evaluate_kalman(rec.slice(0, 10000), p, KalmanSettings(road="iso8608", fd="markov"))
     assert r.settings["settings"]["road"] == "iso8608"
     assert "ISO 8608" in r.description
