@@ -31,6 +31,7 @@ __all__ = [
     "kalman_for_record",
     "liftoff_for",
     "liftoff_report",
+    "report_section",
 ]
 
 _LABELS = {"w": "w", "w_dot": "w'", "F_t": "F_t", "F_d": "F_d"}
@@ -247,3 +248,49 @@ def compare_report(result: CompareResult) -> str:
     notes = sorted({x for r in result.results.values() for x in r.notes})
     lines += [f"note: {x}" for x in notes]
     return "\n".join(lines)
+
+
+def report_section(doc, record: Record, params: QuarterCarParams, figdir, figs: list,
+                   *, heading: str = "Closed-loop (Kalman) against open-loop estimator",
+                   params_label: str = "true") -> dict[str, Any]:
+    """A report section comparing both estimators on ``record`` (for :mod:`qcar_id.report`).
+
+    Writes a heading, the side-by-side table, the lift-off lines and the
+    Kalman estimator's actual-vs-estimated figure into ``doc``
+    (:class:`qcar_id.document.Document`); the figure is drawn in ``figdir``
+    and appended to ``figs``.  Returns the numbers (JSON-ready).
+    """
+    from pathlib import Path
+
+    from ..estimator import plot_estimates
+
+    res = compare_record(record, params, smooth=True)
+    doc.heading(heading)
+    ol, ka = res.results["open-loop"], res.results["kalman"]
+    doc.para(
+        f"The thesis recommends a closed-loop, disturbance-accommodating observer (sec. 6.2). "
+        f"qcar-id's is a steady-state Kalman filter on the quarter car augmented with a road "
+        f"shaping filter, a disturbance-force model and accelerometer bias states, its noise "
+        f"and excitation levels derived from the record ({ka.description}). Both estimators "
+        f"use the {params_label} parameters and are scored identically on `{record.label}` "
+        f"(Eq. 5.1, {ka.skip_s:g} s skipped). The smoothed column uses the whole record "
+        f"(offline only).")
+    names = res.names
+    diffs = res.differences_db()
+    rows = []
+    for k in ("w", "w_dot", "F_t", "F_d"):
+        if k not in ol.metrics:
+            continue
+        row = [_LABELS[k]] + [f"{res.results[n].metrics[k]['db']:.1f}" for n in names]
+        row += [f"{diffs[n][k]:+.1f}" for n in names[1:]]
+        rows.append(row)
+    doc.table(["estimate"] + [f"{n} (dB)" for n in names] + [f"{n} - open-loop (dB)" for n in names[1:]],
+              rows, "Eq. 5.1 error of each estimator, same record and scoring")
+    doc.bullets([f"{n}: {liftoff_report(lo)}" for n, lo in res.liftoff.items()])
+    path = Path(figdir) / "estimates_kalman.png"
+    plot_estimates(ka, path)
+    figs.append(path)
+    doc.figure(path, "Actual and Kalman-estimated w, w', F_t, F_d (real-time form)")
+    return {"metrics_db": {n: {k: m["db"] for k, m in r.metrics.items()} for n, r in res.results.items()},
+            "difference_db": diffs, "liftoff": {n: lo.to_dict() for n, lo in res.liftoff.items()},
+            "kalman_settings": ka.settings}
