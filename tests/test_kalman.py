@@ -281,3 +281,17 @@ def test_smoother_on_reference_record(rig, rig_estimate):
     for n in ("w", "w_dot", "F_t"):
         assert _db(sm[n], rig[n]) <= _db(filt[n], rig[n]) - 3.0, n
     assert _db(sm["F_t"], rig["F_t"]) <= -21.8
+
+
+def test_broadband_fd_absorbs_model_error(rig):
+    # a 20 % error in m_s: the matched (2 Hz) F_d model cannot explain it and
+    # F_t breaks down; a broadband Gauss-Markov F_d (10 Hz) treats the model
+    # error as a disturbance (the disturbance-accommodating idea of sec. 6.2)
+    p = P_TRUE.replace(m_s=0.8 * P_TRUE.m_s)
+    scores = {}
+    for label, s in (("matched", KalmanSettings()),
+                     ("broadband", KalmanSettings(fd="markov", fd_corner_hz=10.0))):
+        est = KalmanEstimator(p, fs=1000.0, settings=s, a_s=rig["a_s"], a_u=rig["a_u"])
+        scores[label] = _db(est.estimate(rig["a_s"], rig["a_u"])["F_t"], rig["F_t"])
+    assert scores["broadband"] <= -10.0
+    assert scores["broadband"] <= scores["matched"] - 10.0
