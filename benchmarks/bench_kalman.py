@@ -70,6 +70,8 @@ def main() -> None:
         k: est.settings.to_dict()[k] for k in ("road_scale", "fd_scale", "noise_a_s", "noise_a_u")}))
     t_fixed = best_of(lambda: KalmanEstimator(p, fs=fs, settings=fixed.settings), args.repeat)
     t_batch = best_of(lambda: est.estimate(a_s, a_u), args.repeat)
+    est.smooth(a_s[:100], a_u[:100])  # build the backward pass once
+    t_smooth = best_of(lambda: est.smooth(a_s, a_u), args.repeat)
     m = min(n, 20000)
     t_loop = best_of(lambda: numpy_loop(est, a_s[:m], a_u[:m]), 1) * n / m
 
@@ -85,6 +87,8 @@ def main() -> None:
     print(f"design (levels given)                         {t_fixed * 1e3:8.1f} ms")
     print(f"batch  Kalman (modal lfilter)               {n / t_batch / 1e6:8.2f} M samples/s"
           f"   ({t_batch * 1e3:.1f} ms for the record)")
+    print(f"offline smoother (forward + backward)        {n / t_smooth / 1e6:8.2f} M samples/s"
+          f"   ({t_smooth * 1e3:.1f} ms for the record)")
     print(f"batch  baseline: numpy loop of the recursion {n / t_loop / 1e6:8.3f} M samples/s"
           f"   ratio {t_loop / t_batch:6.1f}x")
     print(f"stream Kalman step()                         {t_stream * 1e6:8.2f} us/sample"
