@@ -17,6 +17,7 @@ import typer
 import typer.core
 
 from . import __version__
+from .commands import frf as _frf
 from .commands import info as _info
 from .commands import simulate as _simulate
 from .errors import QcarIdError
@@ -98,6 +99,7 @@ def _root(
 
 
 app.add_typer(_simulate.app, name="simulate")
+app.add_typer(_frf.app, name="frf")
 app.command("info", epilog=EPILOG)(_info.info)
 
 

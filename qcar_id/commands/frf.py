@@ -1,0 +1,91 @@
+"""``qcar-id frf sweep|random``: measured frequency responses against the model."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+app = typer.Typer(help="Frequency responses from w: sine dwells (Fourier coefficients) or a "
+                       "random record (H1/H2, coherence), against the model.",
+                  no_args_is_help=True)
+
+_PARAMS = typer.Option("thesis", "--params", help="Model parameters: preset or JSON file (a fit result works).")
+_JSON = typer.Option(False, "--json", help="Print only the JSON document (points, dwells, summary).")
+_CSV = typer.Option(None, "--csv", help="Write one row per point to this CSV file.")
+_PLOT = typer.Option(None, "--plot", help="Write a Bode plot (PNG) to this file.")
+_PHREF = typer.Option("w", "--phase-ref", help="Plot phases relative to w, or 'F_t' for the "
+                                               "accelerations as in thesis Fig. 5-11.")
+_FORCE = typer.Option(False, "--force", help="Replace --csv / --plot outputs that exist.")
+
+
+def _emit(result, json_out: bool, csv: Path | None, plot: Path | None, phase_ref: str,
+          force: bool) -> None:
+    from .._io import atomic_path
+    from ..errors import UsageError
+    from ..frf import frf_report, plot_frf
+
+    if phase_ref not in ("w", "F_t"):
+        raise UsageError(f"--phase-ref must be 'w' or 'F_t', got {phase_ref!r}")
+    if csv is not None:
+        with atomic_path(csv, force=force) as tmp:
+            result.to_pandas().to_csv(tmp, index=False)
+    if plot is not None:
+        plot_frf(result, plot, phase_reference=phase_ref, force=force)
+    if json_out:
+        typer.echo(result.to_json())
+        return
+    typer.echo(frf_report(result))
+    for label, path in (("csv", csv), ("plot", plot)):
+        if path is not None:
+            typer.echo(f"wrote {label}: {path}")
+
+
+@app.command("sweep")
+def sweep_cmd(
+    file: Path = typer.Argument(..., help="HDF5 file of sine-dwell records (one group per dwell)."),
+    params: str = _PARAMS,
+    settle: float = typer.Option(0.0, "--settle", help="Time skipped at each dwell's start, s "
+                                 "(qcar-id sweeps are already settled)."),
+    min_periods: int = typer.Option(3, "--min-periods", help="Fewest whole periods a dwell may hold."),
+    harmonics: int = typer.Option(5, "--harmonics", help="Highest harmonic fitted (distortion share)."),
+    json_out: bool = _JSON, csv: Path = _CSV, plot: Path = _PLOT, phase_ref: str = _PHREF,
+    force: bool = _FORCE,
+) -> None:
+    """Sine-dwell FRF (thesis sec. 5.4, Fig. 5-11): Fourier coefficients of a_s, a_u, F_t
+    against w at each dwell frequency, beside the model; per-dwell quality."""
+    from ..frf import sweep_frf
+    from ..records import read_records
+
+    result = sweep_frf(read_records(file), params, settle_s=settle, min_periods=min_periods,
+                       harmonics=harmonics)
+    _emit(result, json_out, csv, plot, phase_ref, force)
+
+
+@app.command("random")
+def random_cmd(
+    file: Path = typer.Argument(..., help="HDF5 file of a random-input record."),
+    group: str = typer.Option(None, "--group", help="Record group when the file holds several."),
+    params: str = _PARAMS,
+    nperseg: int = typer.Option(None, "--nperseg", help="Welch segment, samples (default: power "
+                                "of two nearest 4 s)."),
+    noverlap: int = typer.Option(None, "--noverlap", help="Segment overlap, samples (default half)."),
+    band: str = typer.Option("0.5:25", "--band", help="Frequencies reported, LO:HI Hz."),
+    coherence_min: float = typer.Option(0.95, "--coherence-min", help="Coherence a point needs to "
+                                        "count in the summary."),
+    json_out: bool = _JSON, csv: Path = _CSV, plot: Path = _PLOT, phase_ref: str = _PHREF,
+    force: bool = _FORCE,
+) -> None:
+    """Random-record FRF: H1, H2 and coherence from w to a_s, a_u, F_t (Welch), beside
+    the model."""
+    from ..errors import UsageError
+    from ..frf import random_frf
+    from ..records import read_record
+
+    try:
+        lo, hi = (float(x) for x in band.split(":"))
+    except ValueError:
+        raise UsageError(f"--band must be LO:HI in Hz, got {band!r}") from None
+    result = random_frf(read_record(file, group), params, nperseg=nperseg, noverlap=noverlap,
+                        band_hz=(lo, hi), coherence_min=coherence_min)
+    _emit(result, json_out, csv, plot, phase_ref, force)
