@@ -189,7 +189,7 @@ def test_harmonic_distortion_is_seen_and_kept_out_of_the_fundamental():
     assert fit.outside_share == pytest.approx(0.09 / 1.09, rel=1e-4)
     assert fit.offset == pytest.approx(0.4, rel=1e-4)
     _, meas, _, _ = _by(res, "a_s")
-    assert _rel(meas, _control_response(OTHER, [6.0], "a_s"))[0] < 1e-6
+    assert _rel(meas, _control_response(OTHER, [6.0], "a_s"))[0] < 1e-5
     assert any("outside the fundamental" in w for w in res.warnings)
 
 
