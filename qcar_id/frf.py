@@ -167,15 +167,16 @@ def _fit_columns(X, *, fs: float, frequency_hz: float, harmonics: int,
     ks = [k for k in range(1, max(1, harmonics) + 1) if k == 1 or k * frequency_hz < fs / 2]
     tau = (t - t.mean()) / max(t[-1] - t[0], 1.0 / fs)  # trend column of order 1
     cols = [np.ones(n), tau]
-    if decay_rate:
+    if decay_rate and decay_rate * n / fs > 0.05:  # slower: offset and trend absorb it
         cols.append(np.exp(-decay_rate * t))
     nb = len(cols)  # background columns: offset, trend (, decay)
     for k in ks:
         cols += [np.cos(k * om * t), np.sin(k * om * t)]
     M = np.column_stack(cols)
-    # QR keeps the solve well conditioned and fast for many channels at once
-    Q, R = np.linalg.qr(M)
-    C = np.linalg.solve(R, Q.T @ X)
+    # normal equations: the sines are near-orthogonal over whole periods (condition of
+    # M^T M ~ 12; up to ~1e7 with a slow decay column, whose ill-conditioning stays among
+    # the background columns), as accurate as QR here and far cheaper
+    C = np.linalg.solve(M.T @ M, M.T @ X)
     out = []
     for j in range(X.shape[1]):
         x, c = X[:, j], C[:, j]
@@ -734,7 +735,7 @@ def frf_report(result: FrfResult) -> str:
               f"{'ph model':>8} {'d ph':>7}"
         if r.kind == "sweep" and o in ("a_s", "a_u") and any(
                 p.measured_ref_F_t is not None for p in r.points if p.output == o):
-            hdr += f" {'vs F_t':>7} {'model':>7}"
+            hdr += f" {'ph/F_t':>7} {'model':>7}"
         lines.append(hdr + f" {last:>10}")
         for p in r.points:
             if p.output != o:

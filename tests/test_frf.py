@@ -141,17 +141,19 @@ def test_phase_relative_to_F_t_as_fig_5_11(other_sweep):
         assert np.max(np.abs(_wrap_deg(np.degrees(np.angle(got / ref))))) < 0.1
 
 
-def test_ac_coupled_F_t_needs_the_high_pass_in_the_model():
+@pytest.mark.parametrize("ac_hz", [0.1, 1.0])
+def test_ac_coupled_F_t_needs_the_high_pass_in_the_model(ac_hz):
+    # the load-cell high-pass starts from rest inside the record: its transient is fitted
     recs = sweep_records(OTHER, freqs_hz=[3.0, 6.0, 12.0], settle_s=2.5, dwell_s=3.0,
-                         sensors=SensorSettings(ft_ac_hz=0.1))
+                         sensors=SensorSettings(ft_ac_hz=ac_hz))
     res = sweep_frf(recs, OTHER)
-    assert res.ft_ac_coupling_hz == 0.1
+    assert res.ft_ac_coupling_hz == ac_hz
     f, meas, mod, _ = _by(res, "F_t")
-    ref = _control_response(OTHER, f, "F_t", ac_hz=0.1)
+    ref = _control_response(OTHER, f, "F_t", ac_hz=ac_hz)
     assert np.max(_rel(meas, ref)) < 1e-3 and np.max(_rel(mod, ref)) < 1e-9
-    # against the DC-coupled model the 3 Hz phase would be off by atan(0.1/3) = 1.9 deg
+    # against the DC-coupled model the 3 Hz phase would be off by atan(f_c / 3 Hz)
     dc = _control_response(OTHER, f[:1], "F_t")
-    assert abs(np.degrees(np.angle(meas[0] / dc[0]))) > 1.5
+    assert abs(np.degrees(np.angle(meas[0] / dc[0]))) > 0.8 * np.degrees(np.arctan(ac_hz / 3))
 
 
 def test_two_percent_noise_within_one_percent_and_quality_rises():
