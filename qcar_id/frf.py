@@ -670,6 +670,7 @@ def random_frf(record, params=None, *, nperseg: int | None = None, noverlap: int
     n_avg = 1 + (record.n - nperseg) // (nperseg - noverlap)
     n_eff = n_avg / _overlap_variance_factor(signal.get_window(window, nperseg), nperseg - noverlap)
     points: list[FrfPoint] = []
+    est = {}
     for o in outputs:
         y = record[o]
         _, Pwy = signal.csd(w, y, **kw)  # scipy: conj(W) Y
@@ -678,12 +679,18 @@ def random_frf(record, params=None, *, nperseg: int | None = None, noverlap: int
             h1 = Pwy / Pww
             h2 = Pyy / np.conj(Pwy)
             coh = np.abs(Pwy) ** 2 / (Pww * Pyy)
-        hm = model_response(p, f[sel], o, ft_ac_coupling_hz=ac)
-        with np.errstate(divide="ignore", invalid="ignore"):
             eps = np.sqrt(np.clip(1 - coh, 0, None)) / (np.sqrt(coh) * np.sqrt(2 * n_eff))
-        for fi, a, b, c, m, e in zip(f[sel], h1[sel], h2[sel], coh[sel], hm, eps[sel], strict=True):
-            points.append(FrfPoint(float(fi), o, complex(a), complex(m),
-                                   coherence=float(c), h2=complex(b), random_error=float(e)))
+        est[o] = (h1[sel], h2[sel], coh[sel], eps[sel],
+                  model_response(p, f[sel], o, ft_ac_coupling_hz=ac))
+    for o in outputs:
+        h1, h2, coh, eps, hm = est[o]
+        ref = "F_t" in est and o in ("a_s", "a_u")
+        for i, fi in enumerate(f[sel]):
+            points.append(FrfPoint(
+                float(fi), o, complex(h1[i]), complex(hm[i]), coherence=float(coh[i]),
+                h2=complex(h2[i]), random_error=float(eps[i]),
+                measured_ref_F_t=complex(h1[i] / est["F_t"][0][i]) if ref else None,
+                model_ref_F_t=complex(hm[i] / est["F_t"][4][i]) if ref else None))
     settings = {"method": "Welch H1 = P_wy/P_ww, H2 = P_yy/P_yw, coherence",
                 "nperseg": nperseg, "noverlap": int(noverlap), "window": window,
                 "averages": int(n_avg), "effective_averages": float(n_eff), "resolution_hz": fs / nperseg,
@@ -733,7 +740,7 @@ def frf_report(result: FrfResult) -> str:
         last = "quality %" if r.kind == "sweep" else "coherence"
         hdr = f"{'f Hz':>8} {'|meas|':>11} {'|model|':>11} {'dB':>7} {'ph meas':>8} " \
               f"{'ph model':>8} {'d ph':>7}"
-        if r.kind == "sweep" and o in ("a_s", "a_u") and any(
+        if o in ("a_s", "a_u") and any(
                 p.measured_ref_F_t is not None for p in r.points if p.output == o):
             hdr += f" {'ph/F_t':>7} {'model':>7}"
         lines.append(hdr + f" {last:>10}")

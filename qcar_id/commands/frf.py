@@ -52,8 +52,11 @@ def sweep_cmd(
     json_out: bool = _JSON, csv: Path = _CSV, plot: Path = _PLOT, phase_ref: str = _PHREF,
     force: bool = _FORCE,
 ) -> None:
-    """Sine-dwell FRF (thesis sec. 5.4, Fig. 5-11): Fourier coefficients of a_s, a_u, F_t
-    against w at each dwell frequency, beside the model; per-dwell quality."""
+    """Sine-dwell FRF (thesis Fig. 5-11): Fourier coefficients against w, model beside.
+
+    One record per dwell; least-squares fit over whole periods after --settle;
+    per-dwell quality = share of power outside the fundamental.
+    """
     from ..frf import sweep_frf
     from ..records import read_records
 
@@ -76,8 +79,10 @@ def random_cmd(
     json_out: bool = _JSON, csv: Path = _CSV, plot: Path = _PLOT, phase_ref: str = _PHREF,
     force: bool = _FORCE,
 ) -> None:
-    """Random-record FRF: H1, H2 and coherence from w to a_s, a_u, F_t (Welch), beside
-    the model."""
+    """Random-record FRF: H1, H2 and coherence from w (Welch), model beside.
+
+    H1 = P_wy/P_ww is the measured value; H2 and coherence per point.
+    """
     from ..errors import UsageError
     from ..frf import random_frf
     from ..records import read_record
