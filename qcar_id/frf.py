@@ -697,6 +697,11 @@ def random_frf(record, params=None, *, nperseg: int | None = None, noverlap: int
                 "band_hz": [lo, hi], "coherence_min": float(coherence_min),
                 "record": record.name}
     warns = []
+    k = int(np.argmax(Pww))
+    if Pww[max(k - 3, 0):k + 4].sum() > 0.9 * Pww.sum():
+        warns.append(f"w is narrow-band (over 90 % of its power within 3 bins of "
+                     f"{f[k]:.4g} Hz): away from that frequency H1 only shows window leakage "
+                     "of the sine; for a sine dwell use 'qcar-id frf sweep'")
     if "F_d" in record and np.any(record["F_d"] != 0):
         warns.append("record has a non-zero F_d: it is not correlated with w, so it lowers "
                      "the coherence but does not bias H1")
@@ -875,9 +880,9 @@ def plot_frf(result: FrfResult, path, *, phase_reference: str = "w",
     axes[-1].set_xlabel("frequency, Hz")
     from matplotlib.ticker import FuncFormatter
 
-    def _tick(x, _pos):  # plain numbers; minor labels only at 2 and 5 x 10^k
+    def _tick(x, _pos):  # plain numbers; minor labels only at 2, 3 and 5 x 10^k
         m = x / 10 ** np.floor(np.log10(x) + 1e-9)
-        return f"{x:g}" if round(m) in (1, 2, 5) and abs(m - round(m)) < 1e-6 else ""
+        return f"{x:g}" if round(m) in (1, 2, 3, 5) and abs(m - round(m)) < 1e-6 else ""
 
     for ax in axes:
         ax.xaxis.set_major_formatter(FuncFormatter(_tick))

@@ -297,6 +297,14 @@ def test_h2_and_coherence_identities():
         assert np.angle(p.h2 / p.measured) == pytest.approx(0.0, abs=1e-9)
 
 
+def test_random_frf_of_a_sine_dwell_warns():
+    (rec,) = sweep_records(THESIS, freqs_hz=[5.0], settle_s=1.0, dwell_s=8.0)
+    res = random_frf(rec, THESIS, nperseg=1024)
+    assert any("narrow-band" in w for w in res.warnings)
+    clean = random_frf(read_record(f"{REF}/thesis_random_clean.h5"), THESIS)
+    assert not any("narrow-band" in w for w in clean.warnings)
+
+
 def test_random_record_too_short():
     rec = read_record(f"{REF}/thesis_random_clean.h5").slice(0, 5000)
     with pytest.raises(RecordError, match="too short"):
