@@ -11,7 +11,9 @@ Two estimators, one result type (:class:`FrfResult`):
   of periods in a whole number of samples (not so for 7.3 Hz at 1 kHz), and
   it leaks an accelerometer bias drift or the slowly decaying transient of an
   AC-coupled load cell into the fundamental; the fit is exact for any window
-  length and keeps offset, trend and harmonics out of the fundamental.  The
+  length and keeps offset, trend and harmonics out of the fundamental.  For
+  an AC-coupled ``F_t`` the fit also carries the high-pass's own start-up
+  transient ``exp(-2 pi f_c t)``.  The
   measured response of output ``y`` is ``Y / W`` (complex coefficients), so
   the amplitude of ``w`` and a small frequency error cancel.
 * :func:`random_frf` -- random records.  Welch averaging
@@ -620,7 +622,7 @@ def random_frf(record, params=None, *, nperseg: int | None = None, noverlap: int
         The model side (default: preset ``thesis``).
     nperseg : int, optional
         Welch segment length, samples (default: the power of two nearest 4 s,
-        4096 at 1 kHz: 0.24 Hz resolution, 29 averages over 60 s).
+        4096 at 1 kHz: 0.24 Hz resolution, 28 averages over 60 s).
     noverlap : int, optional
         Overlap, samples (default ``nperseg // 2``).
     window : str
