@@ -161,6 +161,34 @@ def _section_record(doc: Document, rec: Record, p_ref: QuarterCarParams, figdir:
     return out
 
 
+def _section_frf(doc: Document, sweep: Path, p_model: QuarterCarParams, label: str,
+                 figdir: Path, figs: list[Path]) -> dict:
+    """Section 3: sweep measurement against the model (Fig. 5-11)."""
+    from .frf import plot_frf, sweep_frf
+    from .records import read_records
+
+    doc.heading("3. Frequency response (Fig. 5-11)")
+    res = sweep_frf(read_records(sweep), p_model)
+    path = figdir / "frf_sweep.png"
+    plot_frf(res, path, phase_reference="F_t")
+    figs.append(path)
+    summ = res.summary()
+    rows = [[f"`{o}`/`w`", str(int(v["points"])), f"{v['max_abs_magnitude_db']:.3f}",
+             f"{v['max_abs_phase_deg']:.2f}"] for o, v in summ.items()]
+    doc.para(f"Sine dwells of `{sweep}` ({len(res.dwells)} dwells, "
+             f"{min(d.frequency_hz for d in res.dwells):g} to {max(d.frequency_hz for d in res.dwells):g} Hz): "
+             "the Fourier coefficient of each channel at the dwell frequency (least-squares sine fit "
+             f"over whole periods) against the model with the {label} parameters.")
+    doc.table(["response", "dwells", "worst magnitude ratio (dB)", "worst phase difference (deg)"],
+              rows, "Measured against model frequency response")
+    worst_q = max(d.quality for d in res.dwells)
+    doc.para(f"Worst dwell quality (share of power outside the fundamental): {100 * worst_q:.3g} %."
+             + (" Warnings: " + "; ".join(res.warnings) if res.warnings else ""))
+    doc.figure(path, "Measured (markers) and model (lines) frequency response; phases of the "
+                     "accelerations relative to F_t, as in the thesis's Fig. 5-11")
+    return {"summary": summ, "worst_quality": worst_q, "warnings": list(res.warnings)}
+
+
 def _section_reproduce(doc: Document, opts: ReportOptions) -> None:
     doc.heading("How to reproduce")
     cmd = ["qcar-id report", f"--out {opts.out}", f"--data {opts.data}"]
@@ -207,6 +235,9 @@ def build_report(opts: ReportOptions = ReportOptions()) -> ReportResult:
                  "Values quoted from the thesis are labelled as such.")
         numbers = {"options": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(opts).items()}}
         numbers["record"] = _section_record(doc, rec, p_ref, scratch, figs)
+        p_model, p_label = p_ref, ("given" if opts.params else "true" if truth else "thesis")
+        if opts.sweep:
+            numbers["frf"] = _section_frf(doc, Path(opts.sweep), p_model, p_label, scratch, figs)
         _section_reproduce(doc, opts)
         final_figs = []
         for f in figs:
