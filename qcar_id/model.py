@@ -325,6 +325,22 @@ class DiscreteModel:
     dt: float
     """Sample period, s."""
     method: str
+    D: np.ndarray | None = None
+    """Continuous feed-through ``D`` (9x4), to find the state of a car at rest."""
+
+    def rest_state(self, u0) -> np.ndarray:
+        """Transformed state ``xi[0]`` of a car at rest when the inputs are ``u0``.
+
+        At rest the physical state is zero, so the outputs are ``D u0``; rows
+        2-5 of ``Cd`` (the states ``x_s v_s x_u v_u``) are invertible for every
+        method, which fixes ``xi[0]``.  (The hold and bilinear methods use a
+        state that differs from the physical one by a multiple of ``u``.)
+        """
+        u0 = np.asarray(u0, dtype=float)
+        if self.D is None:
+            return np.zeros(self.Ad.shape[0])
+        rows = slice(2, 6)
+        return np.linalg.solve(self.Cd[rows], (self.D[rows] - self.Dd[rows]) @ u0)
 
 
 def _hermite_discretize(A, B, dt):
@@ -406,7 +422,7 @@ def discretize(
     if method == "hermite":
         Ad, G0, G1 = _hermite_discretize(A, B, dt)
         # xi = x - G1 u puts x[k+1] = Ad x + G0 u[k] + G1 u[k+1] in standard form
-        return DiscreteModel(Ad, Ad @ G1 + G0, C, D + C @ G1, dt, method)
+        return DiscreteModel(Ad, Ad @ G1 + G0, C, D + C @ G1, dt, method, D)
     if method == "tustin":
         dt_eff = dt
         if prewarp_hz is not None:
@@ -415,10 +431,10 @@ def discretize(
                 raise UsageError(f"prewarp frequency must lie in (0, fs/2) = (0, {fs / 2:g}) Hz, got {prewarp_hz!r}")
             dt_eff = 2 * np.tan(w0 * dt / 2) / w0
         Ad, Bd, Cd, Dd, _ = signal.cont2discrete((A, B, C, D), dt_eff, method="bilinear")
-        return DiscreteModel(Ad, Bd, Cd, Dd, dt, method)
+        return DiscreteModel(Ad, Bd, Cd, Dd, dt, method, D)
     if method in ("zoh", "foh"):
         Ad, Bd, Cd, Dd, _ = signal.cont2discrete((A, B, C, D), dt, method=method)
-        return DiscreteModel(Ad, Bd, Cd, Dd, dt, method)
+        return DiscreteModel(Ad, Bd, Cd, Dd, dt, method, D)
     raise UsageError(f"unknown discretisation method {method!r}; use hermite, tustin, zoh or foh")
 
 
@@ -475,11 +491,6 @@ def simulate(
         raise UsageError("inputs w, w_dot, F_d, F_c must be 1-D arrays of one length")
     dm = discretize(p, fs=fs, method=method)
     u = np.column_stack(cols)
-    # start at rest: physical state zero, so xi0 = -G1 u[0] for hold methods
-    x0 = None
-    if method == "hermite":
-        A, B, _, _ = state_space(p)
-        G1 = _hermite_discretize(A, B, dm.dt)[2]
-        x0 = -G1 @ u[0]
-    y = _dss_run(dm.Ad, dm.Bd, dm.Cd, dm.Dd, u, x0)
+    # start at rest: physical state zero (the transformed state is not, when u[0] != 0)
+    y = _dss_run(dm.Ad, dm.Bd, dm.Cd, dm.Dd, u, dm.rest_state(u[0]))
     return {name: y[:, i].copy() for i, name in enumerate(OUTPUTS)}

@@ -180,9 +180,10 @@ def road_record(p: QuarterCarParams, *, road_class: str = "C", speed_m_s: float 
     filt, g = iso8608_road(road_class, speed_m_s, fs=fs)
     dto = 1 / (fs * oversample)
     rng_x, rng_s = _rngs(seed)
-    # unit-variance samples held over dto are white noise of one-sided PSD 2 dto
+    # unit-variance samples held over dto are white noise of one-sided PSD 2 dto, so
+    # scaling by 1/sqrt(2 dto) gives unit one-sided PSD and the filter times g the road's
     sim = simulate_shaped(p, fs=fs, duration_s=duration_s, w_filter=filt, fd_filter=None,
-                          oversample=oversample, rng=rng_x, noise_scale=(g * np.sqrt(2 * dto), 1.0))
+                          oversample=oversample, rng=rng_x, noise_scale=(g / np.sqrt(2 * dto), 1.0))
     gen = {"kind": "road", "road_class": road_class.upper(), "speed_m_s": speed_m_s,
            "duration_s": duration_s, "fs": fs, "oversample": oversample, "seed": seed}
     return _make_record(sim, p, fs, sensors, rng_s, gen)
