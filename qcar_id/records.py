@@ -284,7 +284,7 @@ def _read_group(path: Path, f, name: str) -> Record:
         bad = ~np.isfinite(data)
         if bad.any():
             i = int(np.argmax(bad))
-            raise RecordError(f"{where}: non-finite value {data[i]!r} at index {i} (first of {int(bad.sum())})")
+            raise RecordError(f"{where}: non-finite value {float(data[i])!r} at index {i} (first of {int(bad.sum())})")
         if length is None:
             length = (key, data.size)
         elif data.size != length[1]:

@@ -97,6 +97,16 @@ def apply_sensors(
     return out, chattrs
 
 
+def _check_timing(fs: float, duration_s: float | None = None, oversample: int = 1) -> None:
+    """Sample rate, length and oversampling a generator can use (UsageError otherwise)."""
+    if not (isinstance(fs, (int, float)) and np.isfinite(fs) and fs > 0):
+        raise UsageError(f"sample rate must be positive and finite, got {fs!r} Hz")
+    if duration_s is not None and not (np.isfinite(duration_s) and duration_s * fs >= 2):
+        raise UsageError(f"duration must give at least 2 samples at {fs:g} Hz, got {duration_s!r} s")
+    if not (isinstance(oversample, (int, np.integer)) and oversample >= 1):
+        raise UsageError(f"oversample must be an integer >= 1, got {oversample!r}")
+
+
 def _rngs(seed: int) -> tuple[np.random.Generator, np.random.Generator]:
     # separate streams so switching sensor noise on leaves the excitation unchanged
     ss = np.random.SeedSequence(seed)
@@ -161,6 +171,11 @@ def random_record(p: QuarterCarParams, settings: RandomSettings = RandomSettings
     (2000, 1000.0)
     """
     s = settings
+    _check_timing(s.fs, s.duration_s, s.oversample)
+    if not s.band_hz[1] < s.fs / 2:
+        raise UsageError(f"band upper edge {s.band_hz[1]!r} Hz must lie below fs/2 = {s.fs / 2:g} Hz")
+    if not s.fd_fc_hz < s.fs / 2:
+        raise UsageError(f"F_d cut-off {s.fd_fc_hz!r} Hz must lie below fs/2 = {s.fs / 2:g} Hz")
     if not (s.w_rms >= 0 and s.fd_rms >= 0) or (s.w_rms == 0 and s.fd_rms == 0):
         raise UsageError(f"need w RMS > 0 or F_d RMS > 0 (got {s.w_rms!r} m, {s.fd_rms!r} N)")
     dto = 1 / (s.fs * s.oversample)
@@ -177,6 +192,7 @@ def road_record(p: QuarterCarParams, *, road_class: str = "C", speed_m_s: float 
                 duration_s: float = 60.0, fs: float = 1000.0, oversample: int = 10,
                 seed: int = 0, sensors: SensorSettings = SensorSettings()) -> Record:
     """A record driven by an ISO 8608 road of class A-H at a speed (m/s)."""
+    _check_timing(fs, duration_s, oversample)
     filt, g = iso8608_road(road_class, speed_m_s, fs=fs)
     dto = 1 / (fs * oversample)
     rng_x, rng_s = _rngs(seed)
@@ -198,6 +214,11 @@ def sweep_records(p: QuarterCarParams, *, freqs_hz=tuple(range(3, 20)), amplitud
     to whole cycles) is discarded and whole cycles are kept.  Record names are
     ``dwell_03Hz`` style (``dwell_2.5Hz`` for fractional frequencies).
     """
+    _check_timing(fs)
+    if not (np.isfinite(settle_s) and settle_s >= 0):
+        raise UsageError(f"settling time must be >= 0 s, got {settle_s!r}")
+    if not (np.isfinite(dwell_s) and dwell_s > 0):
+        raise UsageError(f"dwell length must be > 0 s, got {dwell_s!r}")
     freqs = [float(f) for f in freqs_hz]
     if not freqs:
         raise UsageError("need at least one dwell frequency")

@@ -9,6 +9,7 @@ derivations.
 from __future__ import annotations
 
 import numpy as np
+from scipy import signal
 
 # Table 4-2 of the thesis (the "thesis" preset), typed again here on purpose.
 THESIS = {"m_s": 250.0, "m_u": 34.0, "k_s": 286716.0, "k_u": 423645.0, "b_s": 5220.0,
@@ -98,3 +99,44 @@ def ss_freq(A, B, C, D, s):
     """C (sI - A)^-1 B + D at each complex s, shape (len(s), ny, nu)."""
     n = A.shape[0]
     return np.array([C @ np.linalg.solve(si * np.eye(n) - A, B) + D for si in np.atleast_1d(s)])
+
+
+def rel_rms(a, b):
+    return float(np.sqrt(np.mean((a - b) ** 2) / np.mean(b**2)))
+
+
+def ode_check(rec, p, t_end=None, over=20):
+    """Accelerations and F_t of a record against the hand-written equations of
+    motion, driven by the record's own w (the cubic Hermite spline through its
+    w and w_dot samples), w' (that spline's derivative) and F_d, F_c (linear
+    between samples), from rest, integrated by scipy.signal.lsim on a grid
+    ``over`` times finer than the record.
+
+    Returns the relative RMS error of a_s, a_u, F_t.
+    """
+    from scipy.interpolate import CubicHermiteSpline
+
+    fs = rec.sample_rate_hz
+    n = rec.n if t_end is None else int(round(t_end * fs))
+    t = rec.t[:n]
+    tf = np.arange((n - 1) * over + 1) / (fs * over)
+    w = CubicHermiteSpline(t, rec["w"][:n], rec["w_dot"][:n])
+    zero = np.zeros(n)
+    U = np.column_stack([w(tf), w.derivative()(tf),
+                         np.interp(tf, t, rec["F_d"][:n] if "F_d" in rec else zero),
+                         np.interp(tf, t, rec["F_c"][:n] if "F_c" in rec else zero)])
+    _, Y, _ = signal.lsim(signal.StateSpace(*two_port(p.to_dict())), U, tf)
+    Y = Y[::over]
+    return {ch: rel_rms(rec[ch][:n], Y[:, i]) for ch, i in (("a_s", 0), ("a_u", 1), ("F_t", 7))}
+
+
+def derivative_mismatch(w, w_dot, fs, f_lp):
+    """Relative RMS of d/dt w - w_dot after the same zero-phase low-pass at f_lp
+    on both (filtering commutes with d/dt; the spline slope is then accurate)."""
+    from scipy.interpolate import CubicSpline
+
+    sos = signal.butter(4, f_lp, fs=fs, output="sos")
+    wf, wdf = signal.sosfiltfilt(sos, w), signal.sosfiltfilt(sos, w_dot)
+    t = np.arange(w.size) / fs
+    k = int(2 * fs / f_lp) + 10  # away from the filter's edge transients
+    return rel_rms(CubicSpline(t, wf)(t, 1)[k:-k], wdf[k:-k])

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _reference import THESIS, two_port
+from _reference import THESIS, derivative_mismatch, ode_check, rel_rms, two_port
 from scipy import integrate, signal
 
 from qcar_id import model
@@ -53,10 +53,6 @@ def _fine_solution(t, with_fd=True):
     return (C @ sol.y + D @ U).T, U
 
 
-def _rel_rms(a, b):
-    return float(np.sqrt(np.mean((a - b) ** 2) / np.mean(b**2)))
-
-
 @pytest.fixture(scope="module")
 def fine():
     fs = 1000.0
@@ -71,7 +67,7 @@ def test_simulate_against_fine_integration(fine, method, tol):
     fs, t, Y, U = fine
     got = model.simulate(P, fs=fs, w=U[0], w_dot=U[1], F_d=U[2], method=method)
     for i, name in enumerate(model.OUTPUTS):
-        err = _rel_rms(got[name], Y[:, i])
+        err = rel_rms(got[name], Y[:, i])
         assert err < tol, (method, name, err)
 
 
@@ -82,7 +78,7 @@ def test_hermite_is_fourth_order(fine):
         t = np.arange(int(2.0 * fs)) / fs
         Y, U = _fine_solution(t, with_fd=False)
         got = model.simulate(P, fs=fs, w=U[0], w_dot=U[1], method="hermite")
-        errs.append(_rel_rms(got["a_u"], Y[:, 1]))
+        errs.append(rel_rms(got["a_u"], Y[:, 1]))
     assert 10 < errs[0] / errs[1] < 24, errs
 
 
@@ -110,10 +106,10 @@ def test_hermite_reproduces_independent_reference_record(ref_clean):
     y = model.simulate(p, fs=r.sample_rate_hz, w=r["w"], w_dot=r["w_dot"], F_d=r["F_d"],
                        method="hermite")
     for ch in ("a_s", "a_u", "F_t"):
-        assert _rel_rms(y[ch], r[ch]) < 1e-4, ch
+        assert rel_rms(y[ch], r[ch]) < 1e-4, ch
     # a 1 kHz Tustin model is within 0.1 % / 0.25 % (reference README) but not 1e-4
     y = model.simulate(p, fs=r.sample_rate_hz, w=r["w"], w_dot=r["w_dot"], method="tustin")
-    e_s, e_u = _rel_rms(y["a_s"], r["a_s"]), _rel_rms(y["a_u"], r["a_u"])
+    e_s, e_u = rel_rms(y["a_s"], r["a_s"]), rel_rms(y["a_u"], r["a_u"])
     assert 1e-4 < e_s < 2e-3 and 1e-4 < e_u < 4e-3, (e_s, e_u)
 
 
@@ -124,47 +120,10 @@ def test_reference_w_dot_is_the_derivative_of_w(ref_clean):
     r = ref_clean
     assert derivative_mismatch(r["w"], r["w_dot"], r.sample_rate_hz, 50.0) < 1e-3
     # w's spectrum falls only as f^-3 above 15 Hz: a spline slope is good to ~1 %
-    assert _rel_rms(derivative(r["w"], fs=r.sample_rate_hz)[10:-10], r["w_dot"][10:-10]) < 2e-2
+    assert rel_rms(derivative(r["w"], fs=r.sample_rate_hz)[10:-10], r["w_dot"][10:-10]) < 2e-2
 
 
 # --- synthetic generators -------------------------------------------------------
-
-def ode_check(rec, p, t_end=None, over=20):
-    """Accelerations and F_t of a record against the hand-written equations of
-    motion, driven by the record's own w (the cubic Hermite spline through its
-    w and w_dot samples), w' (that spline's derivative) and F_d, F_c (linear
-    between samples), from rest, integrated by scipy.signal.lsim on a grid
-    ``over`` times finer than the record.
-
-    Returns the relative RMS error of a_s, a_u, F_t.
-    """
-    from scipy.interpolate import CubicHermiteSpline
-
-    fs = rec.sample_rate_hz
-    n = rec.n if t_end is None else int(round(t_end * fs))
-    t = rec.t[:n]
-    tf = np.arange((n - 1) * over + 1) / (fs * over)
-    w = CubicHermiteSpline(t, rec["w"][:n], rec["w_dot"][:n])
-    zero = np.zeros(n)
-    U = np.column_stack([w(tf), w.derivative()(tf),
-                         np.interp(tf, t, rec["F_d"][:n] if "F_d" in rec else zero),
-                         np.interp(tf, t, rec["F_c"][:n] if "F_c" in rec else zero)])
-    _, Y, _ = signal.lsim(signal.StateSpace(*two_port(p.to_dict())), U, tf)
-    Y = Y[::over]
-    return {ch: _rel_rms(rec[ch][:n], Y[:, i]) for ch, i in (("a_s", 0), ("a_u", 1), ("F_t", 7))}
-
-
-def derivative_mismatch(w, w_dot, fs, f_lp):
-    """Relative RMS of d/dt w - w_dot after the same zero-phase low-pass at f_lp
-    on both (filtering commutes with d/dt; the spline slope is then accurate)."""
-    from scipy.interpolate import CubicSpline
-
-    sos = signal.butter(4, f_lp, fs=fs, output="sos")
-    wf, wdf = signal.sosfiltfilt(sos, w), signal.sosfiltfilt(sos, w_dot)
-    t = np.arange(w.size) / fs
-    k = int(2 * fs / f_lp) + 10  # away from the filter's edge transients
-    return _rel_rms(CubicSpline(t, wf)(t, 1)[k:-k], wdf[k:-k])
-
 
 def test_random_record_rms_settings_and_reproducibility():
     s = RandomSettings(duration_s=20.0, fs=500.0, w_rms=1.5e-3, fd_rms=30.0, seed=4)

@@ -1,0 +1,205 @@
+"""The foundation's CLI: simulate (acceptance criterion of issue 2), info,
+parameter-file errors, usage errors, --help without heavy imports."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from _reference import derivative_mismatch, ode_check
+from typer.testing import CliRunner
+
+from qcar_id._io import sha256_file
+from qcar_id.cli import app
+from qcar_id.params import QuarterCarParams
+from qcar_id.records import read_record, read_records
+
+ROOT = Path(__file__).resolve().parent.parent
+# a car that is not a preset, so the test sees that P.json is what gets simulated
+CAR = {"m_s": 300.0, "m_u": 40.0, "k_s": 50000.0, "k_u": 300000.0, "b_s": 2000.0, "b_u": 300.0,
+       "b_sf": 500.0}
+
+
+def run(*args):
+    return CliRunner().invoke(app, [str(a) for a in args])
+
+
+def test_simulate_random_acceptance(tmp_path):
+    pj = tmp_path / "P.json"
+    pj.write_text(json.dumps(CAR))
+    pj_hash = sha256_file(pj)
+    out = tmp_path / "x.h5"
+    res = run("simulate", "random", out, "--params", pj, "--seed", 1, "--duration", 3,
+              "--fd-rms", 40)
+    assert res.exit_code == 0, res.output
+    rec = read_record(out)
+    assert rec.sample_rate_hz == 1000.0 and rec.n == 3000
+    assert set(rec.channels) == {"a_s", "a_u", "w", "w_dot", "F_t", "F_d", "F_c"}
+    # accelerations (and F_t) follow from w, w', F_d under the equations of motion of P.json
+    err = ode_check(rec, QuarterCarParams(**CAR))
+    assert max(err.values()) < 1e-4, err
+    err = ode_check(rec, QuarterCarParams.preset("thesis"))
+    assert max(err.values()) > 0.1, err
+    assert derivative_mismatch(rec["w"], rec["w_dot"], 1000.0, 50.0) < 1e-3
+    assert json.loads(rec.attrs["params"]) == CAR
+    # seeded: the same command gives the same data; another seed other data
+    out2, out3 = tmp_path / "y.h5", tmp_path / "z.h5"
+    run("simulate", "random", out2, "--params", pj, "--seed", 1, "--duration", 3, "--fd-rms", 40)
+    run("simulate", "random", out3, "--params", pj, "--seed", 2, "--duration", 3, "--fd-rms", 40)
+    r2, r3 = read_record(out2), read_record(out3)
+    for ch in rec.channels:
+        np.testing.assert_array_equal(rec[ch], r2[ch])
+    assert not np.allclose(rec["w"], r3["w"])
+    # never replaced without --force (exit 2), replaced with it
+    h = sha256_file(out)
+    res = run("simulate", "random", out, "--seed", 5, "--duration", 1)
+    assert res.exit_code == 2 and "--force" in res.stderr and sha256_file(out) == h
+    res = run("simulate", "random", out, "--seed", 5, "--duration", 1, "--force")
+    assert res.exit_code == 0 and read_record(out).n == 1000
+    assert sha256_file(pj) == pj_hash  # the parameter file is only read
+
+
+def test_simulate_random_knobs_and_sensors(tmp_path):
+    out = tmp_path / "r.h5"
+    res = run("simulate", "random", out, "--seed", 3, "--duration", 20, "--fs", 500,
+              "--w-rms", 0.002, "--band", "1:10", "--noise", 0.02, "--bias-a-s", 0.1,
+              "--ft-ac-hz", 0.2, "--adc-bits", 14)
+    assert res.exit_code == 0, res.output
+    rec = read_record(out)
+    assert rec.sample_rate_hz == 500.0 and rec.n == 10000
+    assert np.sqrt(np.mean(rec["w"] ** 2)) == pytest.approx(0.002, rel=0.25)
+    assert rec.ft_ac_coupling_hz == 0.2
+    assert np.mean(rec["a_s"]) == pytest.approx(0.1, abs=0.02)  # the bias survives
+    q = 2 * 5 * 9.80665 / 2**14
+    np.testing.assert_allclose(rec["a_u"] / q, np.round(rec["a_u"] / q), atol=1e-6)
+    assert np.all(rec["F_d"] == 0)
+
+
+def test_simulate_sweep_and_road(tmp_path):
+    out = tmp_path / "s.h5"
+    res = run("simulate", "sweep", out, "--freqs", "4,9", "--settle", 1, "--dwell", 1)
+    assert res.exit_code == 0, res.output
+    recs = read_records(out)
+    assert [r.name for r in recs] == ["dwell_04Hz", "dwell_09Hz"]
+    for r in recs:
+        assert np.max(np.abs(r["w"])) == pytest.approx(2e-3, rel=1e-3)
+        assert (r.n * r.frequency_hz / r.sample_rate_hz) % 1 == pytest.approx(0, abs=1e-9)
+    out = tmp_path / "road.h5"
+    res = run("simulate", "road", out, "--class", "D", "--speed", 15, "--duration", 2)
+    assert res.exit_code == 0, res.output
+    rec = read_record(out)
+    assert rec.n == 2000 and json.loads(rec.attrs["generator"])["road_class"] == "D"
+
+
+def test_info_reports_channels_units_length_rate_rms(tmp_path):
+    f = ROOT / "datasets" / "reference" / "thesis_sweep_clean.h5"
+    h = sha256_file(f)
+    res = run("info", f, "--json")
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.stdout)
+    recs = read_records(f)
+    assert len(doc["records"]) == len(recs) == 17
+    for d, r in zip(doc["records"], recs, strict=True):
+        assert d["name"] == r.name and d["samples"] == r.n
+        assert d["sample_rate_hz"] == r.sample_rate_hz and d["frequency_hz"] == r.frequency_hz
+        for ch, c in d["channels"].items():
+            assert c["rms"] == pytest.approx(float(np.sqrt(np.mean(r[ch] ** 2))), rel=1e-12)
+    assert doc["records"][0]["channels"]["a_s"]["units"] == "m/s^2"
+    res = run("info", ROOT / "datasets" / "rig_random.h5")
+    assert res.exit_code == 0 and "AC-coupled, 0.1 Hz" in res.stdout
+    assert sha256_file(f) == h
+
+
+@pytest.mark.parametrize("content,match", [
+    ("{oops", "not valid JSON"),
+    (json.dumps({k: v for k, v in CAR.items() if k != "k_u"}), "missing parameter"),
+    (json.dumps(dict(CAR, b_u=-3.0)), "b_u must be positive"),
+    (json.dumps(dict(CAR, m_s=0)), "m_s must be positive"),
+])
+def test_bad_parameter_file_exit_3(tmp_path, content, match):
+    pj = tmp_path / "P.json"
+    pj.write_text(content)
+    res = run("simulate", "random", tmp_path / "x.h5", "--params", pj, "--duration", 1)
+    assert res.exit_code == 3, res.output
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and match in lines[0] and str(pj) in lines[0]
+    assert not (tmp_path / "x.h5").exists()
+
+
+def test_unknown_preset_exit_3(tmp_path):
+    res = run("simulate", "sweep", tmp_path / "x.h5", "--params", "porsche")
+    assert res.exit_code == 3
+    assert len(res.stderr.strip().splitlines()) == 1 and "porsche" in res.stderr
+
+
+@pytest.mark.parametrize("args", [
+    ["simulate", "random", "x.h5", "--band", "15"],
+    ["simulate", "random", "x.h5", "--band", "15:0.5"],
+    ["simulate", "random", "x.h5", "--duration", "abc"],
+    ["simulate", "random", "x.h5", "--noise", "-0.1"],
+    ["simulate", "random", "x.h5", "--fs", "0"],
+    ["simulate", "random", "x.h5", "--w-rms", "0"],
+    ["simulate", "sweep", "x.h5", "--freqs", "3:x"],
+    ["simulate", "sweep", "x.h5", "--freqs", "600", "--fs", "1000"],
+    ["simulate", "road", "x.h5", "--class", "Z"],
+    ["simulate", "road", "x.h5", "--speed", "-1"],
+    ["simulate", "random", "x.h5", "--no-such-option"],
+    ["info"],
+])
+def test_usage_errors_exit_2(tmp_path, monkeypatch, args):
+    monkeypatch.chdir(tmp_path)
+    res = run(*args)
+    assert res.exit_code == 2, (res.exit_code, res.output)
+    assert "Traceback" not in res.output
+    assert not (tmp_path / "x.h5").exists()
+
+
+def test_debug_shows_the_exception(tmp_path):
+    res = CliRunner().invoke(app, ["--debug", "info", str(tmp_path / "nope.h5")])
+    assert res.exit_code != 0 and type(res.exception).__name__ == "RecordError"
+
+
+def test_help_does_not_import_heavy_modules():
+    code = ("import sys\n"
+            "from qcar_id.cli import main\n"
+            "sys.argv = ['qcar-id', '--help']\n"
+            "try:\n    main()\nexcept SystemExit:\n    pass\n"
+            "heavy = [m for m in ('numpy', 'scipy', 'h5py', 'casadi', 'matplotlib', 'pandas')"
+            " if m in sys.modules]\n"
+            "print('HEAVY', ','.join(heavy))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
+                         check=True).stdout
+    assert "Exit codes" in out and "simulate" in out
+    assert out.strip().splitlines()[-1] == "HEAVY", out
+
+
+def test_module_entry_point_and_version():
+    out = subprocess.run([sys.executable, "-m", "qcar_id", "--version"], capture_output=True,
+                         text=True, cwd=ROOT)
+    assert out.returncode == 0 and out.stdout.startswith("qcar-id 0.")
+    res = run("simulate", "--help")
+    assert res.exit_code == 0 and "random" in res.stdout and "road" in res.stdout
+
+
+@pytest.mark.parametrize("args", [
+    ["simulate", "random", "x.h5", "--fs", "-5"],
+    ["simulate", "random", "x.h5", "--duration", "0"],
+    ["simulate", "random", "x.h5", "--oversample", "0"],
+    ["simulate", "random", "x.h5", "--band", "0.5:600"],
+    ["simulate", "random", "x.h5", "--fd-rms", "5", "--fd-fc", "800"],
+    ["simulate", "road", "x.h5", "--fs", "0"],
+    ["simulate", "road", "x.h5", "--duration", "-1"],
+    ["simulate", "sweep", "x.h5", "--fs", "0"],
+    ["simulate", "sweep", "x.h5", "--settle", "-1"],
+    ["simulate", "sweep", "x.h5", "--dwell", "0"],
+    ["simulate", "sweep", "x.h5", "--amplitude", "0"],
+    ["simulate", "sweep", "x.h5", "--freqs", "5:3:1"],
+])
+def test_bad_generator_settings_exit_2(tmp_path, monkeypatch, args):
+    monkeypatch.chdir(tmp_path)
+    res = run(*args)
+    assert res.exit_code == 2, (res.exit_code, res.output)
+    assert len(res.stderr.strip().splitlines()) == 1 and res.stderr.startswith("qcar-id: error:")
+    assert not (tmp_path / "x.h5").exists()
