@@ -51,7 +51,8 @@ class _Group(typer.core.TyperGroup):
         except QcarIdError as exc:
             if ctx.obj and ctx.obj.get("debug"):
                 raise
-            typer.echo(f"qcar-id: error: {exc}", err=True)
+            # one line, whatever the message holds (h5py errors can span lines)
+            typer.echo(f"qcar-id: error: {' '.join(str(exc).split())}", err=True)
             ctx.exit(exc.exit_code)
         except KeyboardInterrupt:
             typer.echo("qcar-id: interrupted", err=True)
@@ -62,7 +63,8 @@ class _Group(typer.core.TyperGroup):
             if ctx.obj and ctx.obj.get("debug"):
                 raise
             typer.echo(
-                f"qcar-id: internal error: {type(exc).__name__}: {exc} (rerun with --debug "
+                f"qcar-id: internal error: {type(exc).__name__}: {' '.join(str(exc).split())} "
+                "(rerun with --debug "
                 "for the traceback and please report it)",
                 err=True,
             )

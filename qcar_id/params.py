@@ -74,6 +74,8 @@ class QuarterCarParams:
         for f in fields(self):
             value = getattr(self, f.name)
             try:
+                if isinstance(value, (bool, str, bytes)):  # JSON true or "250" is a typo, not 1.0
+                    raise TypeError
                 x = float(value)
             except (TypeError, ValueError):
                 raise ParameterError(

@@ -203,3 +203,16 @@ def test_bad_generator_settings_exit_2(tmp_path, monkeypatch, args):
     assert res.exit_code == 2, (res.exit_code, res.output)
     assert len(res.stderr.strip().splitlines()) == 1 and res.stderr.startswith("qcar-id: error:")
     assert not (tmp_path / "x.h5").exists()
+
+
+def test_internal_error_exit_1_one_line(tmp_path, monkeypatch):
+    import qcar_id.records
+
+    def boom(path):
+        raise RuntimeError("unexpected\nsecond line")
+
+    monkeypatch.setattr(qcar_id.records, "read_records", boom)
+    res = run("info", ROOT / "datasets" / "sweep.h5")
+    assert res.exit_code == 1
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and "internal error: RuntimeError" in lines[0] and "--debug" in lines[0]

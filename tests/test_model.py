@@ -77,15 +77,21 @@ def test_frequency_response_against_python_control_every_pair():
 def test_frequency_response_against_scipy_freqresp():
     A, B, C, D = two_port(THESIS)
     om = 2 * np.pi * F_TEST
+
+    def fr(i, j):  # scipy.signal.freqresp of one output/input pair of the state space
+        if not (np.any(C[i] @ B[:, j]) or D[i, j]):  # no path: zero (C (sI-A)^-1 b = 0)
+            Ak = [C[i] @ np.linalg.matrix_power(A, k) @ B[:, j] for k in range(4)]
+            if not np.any(Ak):
+                return np.zeros(om.size, complex)
+        return signal.freqresp(signal.StateSpace(A, B[:, [j]], C[[i]], D[[i]][:, [j]]), om)[1]
+
     for i, o in enumerate(OUT):
         for j, inp in enumerate(INPUTS):
-            _, h = signal.freqresp(signal.StateSpace(A, B[:, [j]], C[[i]], D[[i]][:, [j]]), om)
+            h = fr(i, j)
             if inp == "w":  # the closed form's "w" is the physical road input (w' = s w)
-                _, hd = signal.freqresp(signal.StateSpace(A, B[:, [1]], C[[i]], D[[i]][:, [1]]), om)
-                h = h + 1j * om * hd
+                h = h + 1j * om * fr(i, 1)
             if inp == "w_dot":  # w = w'/s
-                _, hw = signal.freqresp(signal.StateSpace(A, B[:, [0]], C[[i]], D[[i]][:, [0]]), om)
-                h = h + hw / (1j * om)
+                h = h + fr(i, 0) / (1j * om)
             got = _closed(o, inp, F_TEST)
             # scipy freqresp converts to a polynomial TF (badly conditioned): looser than control
             np.testing.assert_allclose(got, h, rtol=1e-5, atol=1e-12 * np.abs(h).max(),

@@ -32,7 +32,7 @@ def test_frozen_and_array_round_trip():
 
 
 @pytest.mark.parametrize("name", PARAM_NAMES)
-@pytest.mark.parametrize("bad", [0.0, -1.0, float("nan"), float("inf"), "abc", None])
+@pytest.mark.parametrize("bad", [0.0, -1.0, float("nan"), float("inf"), "abc", "250", None, True])
 def test_each_parameter_validated_with_its_name(name, bad):
     d = dict(THESIS, **{name: bad})
     with pytest.raises(ParameterError, match=rf"\b{name}\b"):

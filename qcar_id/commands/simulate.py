@@ -30,6 +30,14 @@ def _sensors(noise, noise_channels, bias_a_s, bias_a_u, ft_ac_hz, adc_bits, adc_
                           ft_ac_hz=ft_ac_hz, adc_bits=adc_bits, adc_full_scale=adc_fs_g * G0)
 
 
+def _check_out(out: Path, force: bool) -> None:
+    """Fail before simulating, not after, when OUT exists without --force."""
+    from ..errors import OutputExistsError
+
+    if out.exists() and not force:
+        raise OutputExistsError(f"{out}: output exists; pass --force to replace it")
+
+
 def _done(out: Path, recs) -> None:
     recs = recs if isinstance(recs, list) else [recs]
     n = sum(r.n for r in recs)
@@ -70,6 +78,7 @@ def random_cmd(
         lo, hi = (float(x) for x in band.split(":"))
     except ValueError:
         raise UsageError(f"--band must be LO:HI in Hz, got {band!r}") from None
+    _check_out(out, force)
     p = load_params(params)
     rec = random_record(
         p,
@@ -112,6 +121,7 @@ def sweep_cmd(
             fl = [float(x) for x in freqs.split(",")]
     except ValueError:
         raise UsageError(f"--freqs must be START:STOP:STEP or a comma list in Hz, got {freqs!r}") from None
+    _check_out(out, force)
     recs = sweep_records(load_params(params), freqs_hz=fl, amplitude_m=amplitude, fs=fs,
                          settle_s=settle, dwell_s=dwell, seed=seed,
                          sensors=_sensors(noise, noise_channels, bias_a_s, bias_a_u, ft_ac_hz,
@@ -140,6 +150,7 @@ def road_cmd(
     from ..records import write_records
     from ..simulate import road_record
 
+    _check_out(out, force)
     rec = road_record(load_params(params), road_class=road_class, speed_m_s=speed,
                       duration_s=duration, fs=fs, oversample=oversample, seed=seed,
                       sensors=_sensors(noise, noise_channels, bias_a_s, bias_a_u, ft_ac_hz,
