@@ -45,6 +45,11 @@ EPILOG = (
 class _Group(typer.core.TyperGroup):
     """Root group: a user's mistake becomes one line on stderr and an exit code."""
 
+    def parse_args(self, ctx, args):
+        # keep the command line as given, for the provenance attribute of outputs
+        ctx.meta["qcar_id.argv"] = list(args)
+        return super().parse_args(ctx, args)
+
     def invoke(self, ctx):
         try:
             return super().invoke(ctx)

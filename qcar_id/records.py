@@ -196,11 +196,18 @@ def _open(path: Path):
 
 
 def _is_record_group(g) -> bool:
+    """A group holding channel datasets, or a leaf group with ``sample_rate_hz``.
+
+    A group with ``sample_rate_hz`` but only subgroups (a sweep file whose
+    writer put the rate on the root as well) is a container, not a record.
+    """
     import h5py
 
-    return "sample_rate_hz" in g.attrs or any(
-        k in CHANNEL_UNITS and isinstance(g[k], h5py.Dataset) for k in g.keys()
-    )
+    items = [g[k] for k in g.keys()]
+    if any(k in CHANNEL_UNITS and isinstance(v, h5py.Dataset) for k, v in zip(g.keys(), items,
+                                                                                  strict=True)):
+        return True
+    return "sample_rate_hz" in g.attrs and not any(isinstance(v, h5py.Group) for v in items)
 
 
 def _record_names(f) -> list[str]:

@@ -216,3 +216,13 @@ def test_internal_error_exit_1_one_line(tmp_path, monkeypatch):
     assert res.exit_code == 1
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and "internal error: RuntimeError" in lines[0] and "--debug" in lines[0]
+
+
+def test_output_records_the_command_line(tmp_path):
+    out = tmp_path / "r.h5"
+    res = run("simulate", "random", out, "--duration", 1, "--seed", 9)
+    assert res.exit_code == 0
+    import h5py
+
+    with h5py.File(out) as f:
+        assert f.attrs["command"] == f"qcar-id simulate random {out} --duration 1 --seed 9"

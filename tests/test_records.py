@@ -217,3 +217,18 @@ def test_missing_file_and_folder(tmp_path):
     for arg in (tmp_path / "nope.h5", tmp_path):
         res = CliRunner().invoke(app, ["info", str(arg)])
         assert res.exit_code == 3 and len(res.stderr.strip().splitlines()) == 1
+
+
+def test_sweep_file_with_rate_on_root_too(tmp_path):
+    # another writer may put sample_rate_hz on the root as well as on each dwell
+    p = tmp_path / "sweep.h5"
+    with h5py.File(p, "w") as f:
+        f.attrs["sample_rate_hz"] = FS
+        for fr in (3, 4):
+            g = f.create_group(f"dwell_{fr:02d}Hz")
+            g.attrs["sample_rate_hz"] = FS
+            g.attrs["frequency_hz"] = float(fr)
+            g.create_dataset("w", data=DATA["w"]).attrs["units"] = "m"
+    assert list_records(p) == ["dwell_03Hz", "dwell_04Hz"]
+    res = CliRunner().invoke(app, ["info", str(p)])
+    assert res.exit_code == 0, res.output

@@ -45,10 +45,14 @@ def _done(out: Path, recs) -> None:
 
 
 def _command_line(ctx: typer.Context) -> str:
+    """The command line that made an output (stored as its root attribute ``command``)."""
     import shlex
     import sys
 
-    return " ".join(shlex.quote(a) for a in ["qcar-id", *sys.argv[1:]]) if sys.argv else ""
+    argv = ctx.meta.get("qcar_id.argv")
+    if argv is None:  # not run through the root group
+        argv = sys.argv[1:]
+    return " ".join(shlex.quote(a) for a in ["qcar-id", *argv])
 
 
 @app.command("random")
