@@ -261,7 +261,8 @@ def _read_group(path: Path, f, name: str) -> Record:
     chattrs: dict[str, dict[str, Any]] = {}
     ignored: list[str] = []
     length: tuple[str, int] | None = None
-    for key in sorted(g.keys()):
+    # schema order (a_s a_u w w_dot F_t F_d F_c), then other datasets by name
+    for key in sorted(g.keys(), key=lambda k: (CHANNELS.index(k) if k in CHANNELS else len(CHANNELS), k)):
         obj = g[key]
         if not isinstance(obj, h5py.Dataset):
             continue

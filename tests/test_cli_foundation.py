@@ -107,6 +107,7 @@ def test_info_reports_channels_units_length_rate_rms(tmp_path):
         for ch, c in d["channels"].items():
             assert c["rms"] == pytest.approx(float(np.sqrt(np.mean(r[ch] ** 2))), rel=1e-12)
     assert doc["records"][0]["channels"]["a_s"]["units"] == "m/s^2"
+    assert list(doc["records"][0]["channels"]) == ["a_s", "a_u", "w", "w_dot", "F_t", "F_d", "F_c"]
     res = run("info", ROOT / "datasets" / "rig_random.h5")
     assert res.exit_code == 0 and "AC-coupled, 0.1 Hz" in res.stdout
     assert sha256_file(f) == h
