@@ -243,3 +243,16 @@ def test_discretize_rejects_bad_settings():
     for fs in (0.0, -1.0, float("nan"), float("inf")):
         with pytest.raises(UsageError, match="sample rate"):
             model.discretize(P, fs=fs)
+
+
+@pytest.mark.parametrize("prewarp_hz", [None, 4.24, 22.6])
+def test_tustin_against_python_control_sample_system(prewarp_hz):
+    fs = 250.0
+    sysc = control.ss(*two_port(THESIS))
+    pw = None if prewarp_hz is None else 2 * np.pi * prewarp_hz
+    sysd = control.sample_system(sysc, 1 / fs, method="tustin", prewarp_frequency=pw)
+    dm = model.discretize(P, fs=fs, method="tustin", prewarp_hz=prewarp_hz)
+    f = np.array([0.5, 4.24, 10.0, 22.6, 80.0, 120.0])
+    np.testing.assert_allclose(_dfreq(dm.Ad, dm.Bd, dm.Cd, dm.Dd, f, 1 / fs),
+                               _dfreq(sysd.A, sysd.B, sysd.C, sysd.D, f, 1 / fs),
+                               rtol=1e-9, atol=1e-12)
