@@ -80,6 +80,9 @@ def apply_sensors(
     out = {k: np.array(v, dtype=float) for k, v in channels.items()}
     chattrs: dict[str, dict] = {}
     if sensors.ft_ac_hz:
+        if not sensors.ft_ac_hz < fs / 2:
+            raise UsageError(f"F_t AC-coupling corner {sensors.ft_ac_hz!r} Hz must lie below "
+                             f"fs/2 = {fs / 2:g} Hz")
         sos = signal.butter(1, sensors.ft_ac_hz, btype="highpass", fs=fs, output="sos")
         out["F_t"] = signal.sosfilt(sos, out["F_t"])
         chattrs["F_t"] = {"ac_coupling_hz": float(sensors.ft_ac_hz)}
@@ -109,6 +112,8 @@ def _check_timing(fs: float, duration_s: float | None = None, oversample: int = 
 
 def _rngs(seed: int) -> tuple[np.random.Generator, np.random.Generator]:
     # separate streams so switching sensor noise on leaves the excitation unchanged
+    if not (isinstance(seed, (int, np.integer)) and seed >= 0):
+        raise UsageError(f"seed must be an integer >= 0, got {seed!r}")
     ss = np.random.SeedSequence(seed)
     a, b = ss.spawn(2)
     return np.random.default_rng(a), np.random.default_rng(b)

@@ -197,6 +197,12 @@ def test_module_entry_point_and_version():
     ["simulate", "sweep", "x.h5", "--dwell", "0"],
     ["simulate", "sweep", "x.h5", "--amplitude", "0"],
     ["simulate", "sweep", "x.h5", "--freqs", "5:3:1"],
+    ["simulate", "random", "x.h5", "--ft-ac-hz", "600"],
+    ["simulate", "random", "x.h5", "--seed", "-1"],
+    ["simulate", "sweep", "x.h5", "--seed", "-1"],
+    ["simulate", "road", "x.h5", "--seed", "-1"],
+    ["simulate", "random", "x.h5", "--noise-channels", "a_x"],
+    ["simulate", "random", "x.h5", "--adc-bits", "1"],
 ])
 def test_bad_generator_settings_exit_2(tmp_path, monkeypatch, args):
     monkeypatch.chdir(tmp_path)
