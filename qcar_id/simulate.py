@@ -54,6 +54,9 @@ class SensorSettings:
     def __post_init__(self) -> None:
         if not (np.isfinite(self.noise) and self.noise >= 0):
             raise UsageError(f"noise must be a fraction >= 0 of channel RMS, got {self.noise!r}")
+        for name in ("bias_a_s", "bias_a_u"):
+            if not np.isfinite(getattr(self, name)):
+                raise UsageError(f"{name} must be finite (m/s^2), got {getattr(self, name)!r}")
         for c in self.noise_channels:
             if c not in _RECORD_CHANNELS:
                 raise UsageError(f"unknown noise channel {c!r}; known: {', '.join(_RECORD_CHANNELS)}")

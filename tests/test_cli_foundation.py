@@ -203,6 +203,11 @@ def test_module_entry_point_and_version():
     ["simulate", "road", "x.h5", "--seed", "-1"],
     ["simulate", "random", "x.h5", "--noise-channels", "a_x"],
     ["simulate", "random", "x.h5", "--adc-bits", "1"],
+    ["simulate", "random", "x.h5", "--bias-a-u", "nan"],
+    ["simulate", "random", "x.h5", "--duration", "nan"],
+    ["simulate", "random", "x.h5", "--fs", "inf"],
+    ["simulate", "sweep", "x.h5", "--freqs", "3:19:0"],
+    ["simulate", "road", "x.h5", "--oversample", "0"],
 ])
 def test_bad_generator_settings_exit_2(tmp_path, monkeypatch, args):
     monkeypatch.chdir(tmp_path)

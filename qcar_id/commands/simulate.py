@@ -118,6 +118,8 @@ def sweep_cmd(
     try:
         if ":" in freqs:
             a, b, c = (float(x) for x in freqs.split(":"))
+            if not c > 0:
+                raise ValueError("step must be > 0")
             import numpy as np
 
             fl = list(np.arange(a, b + c / 2, c))
