@@ -251,3 +251,22 @@ def test_shipped_datasets_follow_their_recorded_parameters():
     assert max(err.values()) < 1e-4, err
     sweep = read_records(here / "sweep.h5")
     assert [r.frequency_hz for r in sweep] == [float(f) for f in range(3, 20)]
+
+
+def test_shipped_rig_record_has_the_documented_sensor_effects():
+    # datasets/README.md: 1 % noise on a_s/a_u, bias +0.05/-0.05 m/s^2, 16-bit ADC over
+    # +-5 g, F_t AC-coupled at 0.1 Hz (first-order high-pass)
+    rec = read_record(Path(__file__).resolve().parent.parent / "datasets" / "rig_random.h5")
+    p = QuarterCarParams(**json.loads(rec.attrs["params"]))
+    fs = rec.sample_rate_hz
+    y = model.simulate(p, fs=fs, w=rec["w"], w_dot=rec["w_dot"], F_d=rec["F_d"])
+    b, a = signal.butter(1, 0.1, btype="highpass", fs=fs)
+    assert rec.ft_ac_coupling_hz == 0.1
+    assert rel_rms(rec["F_t"], signal.lfilter(b, a, y["F_t"])) < 1e-4
+    q = 2 * 5 * 9.80665 / 2**16
+    for ch, bias in (("a_s", 0.05), ("a_u", -0.05)):
+        e = rec[ch] - y[ch]
+        assert np.mean(e) == pytest.approx(bias, abs=2e-3)
+        assert np.std(e) == pytest.approx(0.01 * np.sqrt(np.mean(y[ch] ** 2)), rel=0.03)
+        np.testing.assert_allclose(rec[ch] / q, np.round(rec[ch] / q), atol=1e-6)
+    assert np.sqrt(np.mean(rec["F_d"] ** 2)) == pytest.approx(50.0, rel=0.3)
