@@ -257,8 +257,9 @@ def simulate_sine(
 
     The car and a harmonic oscillator (state ``[w, w']``) are discretised
     exactly.  The first ``settle_s`` (rounded up to whole cycles) are
-    discarded; a whole number of cycles (at least ``dwell_s`` long when it
-    fits a whole number of samples) is kept.
+    discarded; a whole number of cycles at least ``dwell_s`` long is kept,
+    lengthened (up to twice) to the first count that spans a whole number of
+    samples (e.g. 13 cycles = 2 s for 6.5 Hz at 1 kHz).
 
     Returns
     -------
@@ -278,8 +279,8 @@ def simulate_sine(
     U[0, 4] = 1.0
     U[1, 5] = 1.0
     A[:4, :] += B4 @ U
-    cycles_settle = int(np.ceil(settle_s * f))
-    cycles_keep = max(1, int(np.floor(dwell_s * f + 1e-9)))
+    cycles_settle = int(np.ceil(settle_s * f - 1e-9))
+    cycles_keep = _whole_cycles(dwell_s * f, f, fs)
     n_settle = int(round(cycles_settle * fs / f))
     n_keep = int(round(cycles_keep * fs / f))
     Ad = linalg.expm(A / fs)
@@ -299,6 +300,18 @@ def simulate_sine(
     out["cycles"] = cycles_keep
     out["settle_s_used"] = n_settle / fs
     return out
+
+
+def _whole_cycles(min_cycles: float, f: float, fs: float) -> int:
+    """Fewest cycles >= ``min_cycles`` (up to twice as many) that span a whole
+    number of samples, so a Fourier coefficient over the record has no leakage;
+    the nearest-sample rounding of ``ceil(min_cycles)`` when none does."""
+    c = max(1, int(np.ceil(min_cycles - 1e-9)))
+    for k in range(c, 2 * c + 1):
+        n = k * fs / f
+        if abs(n - round(n)) < 1e-6:
+            return k
+    return c
 
 
 def derivative(x, *, fs: float) -> np.ndarray:

@@ -270,3 +270,16 @@ def test_shipped_rig_record_has_the_documented_sensor_effects():
         assert np.std(e) == pytest.approx(0.01 * np.sqrt(np.mean(y[ch] ** 2)), rel=0.03)
         np.testing.assert_allclose(rec[ch] / q, np.round(rec[ch] / q), atol=1e-6)
     assert np.sqrt(np.mean(rec["F_d"] ** 2)) == pytest.approx(50.0, rel=0.3)
+
+
+@pytest.mark.parametrize("f,cycles,whole", [(6.5, 13, True), (7.5, 15, True), (2.4, 6, True),
+                                            (19.0, 38, True), (3.3, 7, False)])
+def test_sweep_fractional_frequencies_keep_whole_cycles(f, cycles, whole):
+    # counted by hand: at 1 kHz a cycle of 6.5 Hz is 2000/13 samples, of 2.4 Hz 1250/3
+    # samples (4.8 cycles needed for 2 s: 5 is not whole, 6 is), of 3.3 Hz 10000/33
+    # samples (33 cycles, more than twice the 7 needed: kept at 7, rounded)
+    (r,) = sweep_records(P, freqs_hz=[f], fs=1000.0, settle_s=0.5, dwell_s=2.0)
+    assert r.attrs["cycles"] == cycles
+    assert r.n == round(cycles * 1000.0 / f)
+    if whole:
+        assert r.n * f / r.sample_rate_hz == pytest.approx(cycles, abs=1e-9)
