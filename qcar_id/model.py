@@ -221,7 +221,9 @@ def transfer_function(p: QuarterCarParams, output: str, input: str) -> tuple[np.
         "v_u": s * n_xu,
         "a_u": s**2 * n_xu,
         "F_s": Zs * (n_xu - n_xs),
-        "F_t": Zu * ((Delta if src == "w" else zero) - n_xu),
+        # for w: Zu (Delta - Ds Zu) written so its constant term cancels exactly
+        # (F_t/w has a zero at s = 0; F_t/w_dot -> b_sf at DC)
+        "F_t": Zu * (Ds * (mu * s**2 + Zs) - Zs * Zs) if src == "w" else Zu * (zero - n_xu),
         "w": Delta if src == "w" else zero,
     }
     num, den = nums[output], Delta * one

@@ -256,3 +256,40 @@ def test_tustin_against_python_control_sample_system(prewarp_hz):
     np.testing.assert_allclose(_dfreq(dm.Ad, dm.Bd, dm.Cd, dm.Dd, f, 1 / fs),
                                _dfreq(sysd.A, sysd.B, sysd.C, sysd.D, f, 1 / fs),
                                rtol=1e-9, atol=1e-12)
+
+
+def _random_cars(n, seed=0):
+    rng = np.random.default_rng(seed)
+    base = np.array([THESIS[k] for k in ("m_s", "m_u", "k_s", "k_u", "b_s", "b_u", "b_sf")])
+    return [QuarterCarParams.from_array(base * rng.uniform(0.2, 5.0, 7)) for _ in range(n)]
+
+
+def test_w_dot_responses_at_dc_for_any_car():
+    # a constant road velocity V lifts the whole car at V: v_s = v_u = V, no acceleration,
+    # and the guide friction b_sf V is carried by the spring/damper and the tire
+    for p in _random_cars(40):
+        f0 = [0.0]
+        assert model.frequency_response(p, f0, "F_t", "w_dot")[0] == pytest.approx(p.b_sf, rel=1e-9)
+        assert model.frequency_response(p, f0, "F_s", "w_dot")[0] == pytest.approx(p.b_sf, rel=1e-9)
+        assert model.frequency_response(p, f0, "v_s", "w_dot")[0] == pytest.approx(1.0, rel=1e-9)
+        assert model.frequency_response(p, f0, "v_u", "w_dot")[0] == pytest.approx(1.0, rel=1e-9)
+        assert model.frequency_response(p, f0, "a_s", "w_dot")[0] == 0
+        assert model.frequency_response(p, f0, "F_t", "w")[0] == 0
+        for o in ("a_s", "a_u", "v_s", "v_u", "F_t", "F_s"):  # the 1/s cancels: proper, order 4
+            assert len(model.transfer_function(p, o, "w_dot")[1]) == 5, o
+
+
+def test_frequency_response_against_python_control_random_cars():
+    om = 2 * np.pi * np.array([0.01, 1.0, 5.0, 30.0, 200.0])
+    for p in _random_cars(8, seed=1):
+        d = p.to_dict()
+        A5, B5, F5, C5, D5, E5 = appendix(d)
+        sys5 = control.ss(A5, np.column_stack([F5[:, 1], F5[:, 0], B5[:, 0]]), C5,
+                          np.column_stack([E5[:, 1], E5[:, 0], D5[:, 0]]))
+        r = sys5.frequency_response(om)
+        H = r.magnitude * np.exp(1j * r.phase)
+        for i, o in enumerate(OUT):
+            for j, inp in enumerate(("w_dot", "F_d", "F_c")):
+                got = model.frequency_response(p, om / (2 * np.pi), o, inp)
+                np.testing.assert_allclose(got, H[i, j], rtol=1e-8,
+                                           atol=1e-12 * np.abs(H[i, j]).max(), err_msg=f"{o}/{inp}")
