@@ -23,6 +23,8 @@ def atomic_path(path: str | Path, *, force: bool = False):
     ``path`` is an :class:`~qcar_id.errors.OutputExistsError`.
     """
     path = Path(path)
+    if path.is_dir():
+        raise UsageError(f"{path}: is a folder; give an output file name")
     if path.exists() and not force:
         raise OutputExistsError(f"{path}: output exists; pass --force to replace it")
     parent = path.parent if str(path.parent) else Path(".")

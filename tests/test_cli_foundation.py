@@ -238,3 +238,8 @@ def test_output_records_the_command_line(tmp_path):
 
     with h5py.File(out) as f:
         assert f.attrs["command"] == f"qcar-id simulate random {out} --duration 1 --seed 9"
+
+
+def test_output_is_a_folder_exit_2(tmp_path):
+    res = run("simulate", "sweep", tmp_path, "--freqs", "5", "--force")
+    assert res.exit_code == 2 and "is a folder" in res.stderr
