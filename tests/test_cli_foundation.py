@@ -243,3 +243,14 @@ def test_output_records_the_command_line(tmp_path):
 def test_output_is_a_folder_exit_2(tmp_path):
     res = run("simulate", "sweep", tmp_path, "--freqs", "5", "--force")
     assert res.exit_code == 2 and "is a folder" in res.stderr
+
+
+def test_info_group(tmp_path):
+    f = ROOT / "datasets" / "sweep.h5"
+    res = run("info", f, "--group", "dwell_07Hz", "--json")
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.stdout)
+    assert [r["name"] for r in doc["records"]] == ["dwell_07Hz"]
+    assert doc["records"][0]["frequency_hz"] == 7.0
+    res = run("info", f, "--group", "dwell_99Hz")
+    assert res.exit_code == 3 and "dwell_99Hz" in res.stderr
