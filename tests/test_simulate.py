@@ -283,3 +283,21 @@ def test_sweep_fractional_frequencies_keep_whole_cycles(f, cycles, whole):
     assert r.n == round(cycles * 1000.0 / f)
     if whole:
         assert r.n * f / r.sample_rate_hz == pytest.approx(cycles, abs=1e-9)
+
+
+def test_closed_form_frf_matches_independent_reference_sweep():
+    # Fourier coefficients at the dwell frequency of the reference dwells (whole cycles,
+    # steady state after 2 s settling) against the closed-form frequency response
+    truth = json.loads((REF / "thesis_sweep_clean.truth.json").read_text())
+    p = QuarterCarParams(**truth["true_params"])
+    recs = read_records(REF / "thesis_sweep_clean.h5")
+    assert len(recs) == 17
+    for r in recs:
+        f = r.frequency_hz
+        ph = np.exp(-2j * np.pi * f * r.t)
+        cw = np.mean(r["w"] * ph)
+        assert abs(2 * cw) == pytest.approx(2e-3, rel=1e-6)  # +-2 mm
+        for ch in ("a_s", "a_u", "F_t"):
+            H = np.mean(r[ch] * ph) / cw
+            want = model.frequency_response(p, [f], ch, "w")[0]
+            assert abs(H / want - 1) < 1e-6, (f, ch)
