@@ -399,7 +399,14 @@ def _write_group(g, rec: Record) -> None:
     for ch, data in rec.channels.items():
         if ch not in CHANNEL_UNITS:
             raise UsageError(f"cannot write unknown channel {ch!r}; known: {', '.join(CHANNELS)}")
-        ds = g.create_dataset(ch, data=np.asarray(data, dtype=np.float64), compression="gzip",
+        data = np.asarray(data, dtype=np.float64)
+        # never write a file that read_record would reject
+        if data.ndim != 1 or data.size == 0:
+            raise UsageError(f"{rec.label}: channel {ch} must be 1-D and non-empty, has shape {data.shape}")
+        if not np.all(np.isfinite(data)):
+            i = int(np.argmax(~np.isfinite(data)))
+            raise UsageError(f"{rec.label}: channel {ch}: non-finite value {float(data[i])!r} at index {i}")
+        ds = g.create_dataset(ch, data=data, compression="gzip",
                               compression_opts=4, shuffle=True)
         ds.attrs["units"] = CHANNEL_UNITS[ch]
         for k, v in rec.channel_attrs.get(ch, {}).items():

@@ -232,3 +232,13 @@ def test_sweep_file_with_rate_on_root_too(tmp_path):
     assert list_records(p) == ["dwell_03Hz", "dwell_04Hz"]
     res = CliRunner().invoke(app, ["info", str(p)])
     assert res.exit_code == 0, res.output
+
+
+def test_writer_refuses_what_the_reader_would_reject(tmp_path):
+    w = DATA["w"].copy()
+    w[4] = np.nan
+    with pytest.raises(UsageError, match="channel w: non-finite value nan at index 4"):
+        write_records(tmp_path / "x.h5", Record({"w": w}, FS))
+    with pytest.raises(UsageError, match="1-D"):
+        write_records(tmp_path / "x.h5", Record({"w": np.ones((3, 2))}, FS))
+    assert not (tmp_path / "x.h5").exists() and os.listdir(tmp_path) == []
