@@ -260,8 +260,11 @@ def frequency_response(
     Examples
     --------
     >>> p = QuarterCarParams.preset("thesis")
-    >>> abs(frequency_response(p, [0.0], "F_t", "F_d")[0])  # static: F_d reaches the tire
-    1.0
+    >>> frequency_response(p, [0.0], "F_t", "F_d")[0].real  # static: all of F_d reaches the tire
+    -1.0
+
+    (``F_t`` is positive in compression and ``F_d`` upward, so an upward
+    ``F_d`` unloads the tire.)
     """
     num, den = transfer_function(p, output, input)
     s = 2j * np.pi * np.asarray(f_hz, dtype=float)
