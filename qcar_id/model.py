@@ -260,7 +260,7 @@ def frequency_response(
     Examples
     --------
     >>> p = QuarterCarParams.preset("thesis")
-    >>> frequency_response(p, [0.0], "F_t", "F_d")[0].real  # static: all of F_d reaches the tire
+    >>> float(frequency_response(p, [0.0], "F_t", "F_d")[0].real)  # static: all of F_d reaches the tire
     -1.0
 
     (``F_t`` is positive in compression and ``F_d`` upward, so an upward
