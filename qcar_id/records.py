@@ -196,11 +196,18 @@ def _open(path: Path):
 
 
 def _is_record_group(g) -> bool:
+    """A group holding channel datasets, or a leaf group with ``sample_rate_hz``.
+
+    A group with ``sample_rate_hz`` but only subgroups (a sweep file whose
+    writer put the rate on the root as well) is a container, not a record.
+    """
     import h5py
 
-    return "sample_rate_hz" in g.attrs or any(
-        k in CHANNEL_UNITS and isinstance(g[k], h5py.Dataset) for k in g.keys()
-    )
+    items = [g[k] for k in g.keys()]
+    if any(k in CHANNEL_UNITS and isinstance(v, h5py.Dataset) for k, v in zip(g.keys(), items,
+                                                                                  strict=True)):
+        return True
+    return "sample_rate_hz" in g.attrs and not any(isinstance(v, h5py.Group) for v in items)
 
 
 def _record_names(f) -> list[str]:
@@ -254,7 +261,8 @@ def _read_group(path: Path, f, name: str) -> Record:
     chattrs: dict[str, dict[str, Any]] = {}
     ignored: list[str] = []
     length: tuple[str, int] | None = None
-    for key in sorted(g.keys()):
+    # schema order (a_s a_u w w_dot F_t F_d F_c), then other datasets by name
+    for key in sorted(g.keys(), key=lambda k: (CHANNELS.index(k) if k in CHANNELS else len(CHANNELS), k)):
         obj = g[key]
         if not isinstance(obj, h5py.Dataset):
             continue
@@ -284,7 +292,7 @@ def _read_group(path: Path, f, name: str) -> Record:
         bad = ~np.isfinite(data)
         if bad.any():
             i = int(np.argmax(bad))
-            raise RecordError(f"{where}: non-finite value {data[i]!r} at index {i} (first of {int(bad.sum())})")
+            raise RecordError(f"{where}: non-finite value {float(data[i])!r} at index {i} (first of {int(bad.sum())})")
         if length is None:
             length = (key, data.size)
         elif data.size != length[1]:
@@ -391,7 +399,14 @@ def _write_group(g, rec: Record) -> None:
     for ch, data in rec.channels.items():
         if ch not in CHANNEL_UNITS:
             raise UsageError(f"cannot write unknown channel {ch!r}; known: {', '.join(CHANNELS)}")
-        ds = g.create_dataset(ch, data=np.asarray(data, dtype=np.float64), compression="gzip",
+        data = np.asarray(data, dtype=np.float64)
+        # never write a file that read_record would reject
+        if data.ndim != 1 or data.size == 0:
+            raise UsageError(f"{rec.label}: channel {ch} must be 1-D and non-empty, has shape {data.shape}")
+        if not np.all(np.isfinite(data)):
+            i = int(np.argmax(~np.isfinite(data)))
+            raise UsageError(f"{rec.label}: channel {ch}: non-finite value {float(data[i])!r} at index {i}")
+        ds = g.create_dataset(ch, data=data, compression="gzip",
                               compression_opts=4, shuffle=True)
         ds.attrs["units"] = CHANNEL_UNITS[ch]
         for k, v in rec.channel_attrs.get(ch, {}).items():
