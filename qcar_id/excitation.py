@@ -252,6 +252,7 @@ def simulate_sine(
     amplitude_m: float,
     settle_s: float,
     dwell_s: float,
+    keep_settling: bool = False,
 ) -> dict[str, np.ndarray]:
     """Exact simulation of a sine dwell ``w = A sin(2 pi f t)`` from rest.
 
@@ -261,11 +262,15 @@ def simulate_sine(
     lengthened (up to twice) to the first count that spans a whole number of
     samples (e.g. 13 cycles = 2 s for 6.5 Hz at 1 kHz).
 
+    With ``keep_settling`` the settling samples are returned too (the kept
+    dwell starts at index ``n_settle``), so sensor dynamics such as an
+    AC-coupled load cell can run through the settling as on a rig.
+
     Returns
     -------
     dict
-        As :func:`simulate_shaped`, plus scalar entries ``cycles`` and
-        ``settle_s_used``.
+        As :func:`simulate_shaped`, plus scalar entries ``cycles``,
+        ``settle_s_used`` and ``n_settle``.
     """
     f = float(frequency_hz)
     if not (0 < f < fs / 2):
@@ -290,15 +295,17 @@ def simulate_sine(
     for k in range(n_settle + n_keep):
         X[k] = x
         x = Ad @ x
-    X = X[n_settle:]
+    if not keep_settling:
+        X = X[n_settle:]
     u = X @ U.T
     y = X[:, :4] @ C4.T + u @ D4.T
     out = {name: y[:, i] for i, name in enumerate(OUTPUTS)}
     for i, name in enumerate(INPUTS):
         out[name] = u[:, i]
-    out["t"] = np.arange(n_keep) / fs
+    out["t"] = (np.arange(X.shape[0]) - (n_settle if keep_settling else 0)) / fs
     out["cycles"] = cycles_keep
     out["settle_s_used"] = n_settle / fs
+    out["n_settle"] = n_settle if keep_settling else 0
     return out
 
 

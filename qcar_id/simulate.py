@@ -235,12 +235,15 @@ def sweep_records(p: QuarterCarParams, *, freqs_hz=tuple(range(3, 20)), amplitud
     _, rng_s = _rngs(seed)
     out = []
     for f in freqs:
+        # sensors (an AC-coupled load cell above all) run through the settling
+        # time as on a rig; the settling is cut after they are applied
         sim = simulate_sine(p, fs=fs, frequency_hz=f, amplitude_m=amplitude_m,
-                            settle_s=settle_s, dwell_s=dwell_s)
+                            settle_s=settle_s, dwell_s=dwell_s, keep_settling=True)
         name = f"dwell_{int(f):02d}Hz" if f == int(f) else f"dwell_{f:g}Hz"
         gen = {"kind": "sweep", "frequency_hz": f, "amplitude_m": amplitude_m, "fs": fs,
                "settle_s": settle_s, "dwell_s": dwell_s, "seed": seed}
-        out.append(_make_record(sim, p, fs, sensors, rng_s, gen, name=name,
-                                extra_attrs={"frequency_hz": f, "cycles": int(sim["cycles"]),
-                                             "settle_s": float(sim["settle_s_used"])}))
+        rec = _make_record(sim, p, fs, sensors, rng_s, gen, name=name,
+                           extra_attrs={"frequency_hz": f, "cycles": int(sim["cycles"]),
+                                        "settle_s": float(sim["settle_s_used"])})
+        out.append(rec.slice(int(sim["n_settle"])))
     return out
