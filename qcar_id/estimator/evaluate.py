@@ -1,0 +1,518 @@
+"""Scoring an estimator on a record, as thesis sec. 5.4 / Table 5-3 does.
+
+Each estimate the record can score is compared with its measurement after a
+start-up transient of ``skip_s`` seconds:
+
+* ``w`` against the measured ``w``;
+* ``w_dot`` against the measured ``w_dot``, or, when the record has ``w`` but
+  no ``w_dot``, against the derivative of the interpolating cubic spline of
+  ``w`` (:func:`qcar_id.excitation.derivative`);
+* ``F_t`` against the measured ``F_t``; when the load cells are AC-coupled
+  (dataset attribute ``ac_coupling_hz`` on ``F_t``) the estimate is first
+  high-passed the same way (first-order Butterworth at that corner,
+  ``scipy.signal.butter(1, fc, "highpass", fs=fs)``, the filter qcar-id's
+  sensor model applies), so both see the same missing low band;
+* ``F_d`` against the measured ``F_d`` when the channel is present and not
+  identically zero.
+
+A measured channel with zero power after the skip cannot be scored (Eq. 5.1
+divides by its power) and is listed in the notes.  Scores are Eq. 5.1 (dB),
+Eq. 5.2 (percent, ``100 * 10**(dB/20)``) and MATLAB-style fit percent
+(:mod:`qcar_id.metrics`).  Table 5-3's percent column (61.3/46.3/33.6 %)
+does not follow from its dB column (-9.8/-15.4/-21.8 dB give 32.4/17.0/8.1 %
+through Eq. 5.2); qcar-id implements the equations.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import RecordError, UsageError
+from ..metrics import score, skip_samples
+from ..params import QuarterCarParams
+from ..records import Record
+from .openloop import SCORED, EstimatorSettings, OpenLoopEstimator
+
+__all__ = [
+    "DEFAULT_SKIP_S",
+    "ESTIMATORS",
+    "EstimateResult",
+    "TuneResult",
+    "evaluate_record",
+    "evaluate_report",
+    "make_estimator",
+    "plot_estimates",
+    "register_estimator",
+    "tune_record",
+    "tune_report",
+]
+
+#: Default start-up transient excluded from the scores, s.  A record that
+#: starts at rest with an accelerometer bias switches the bias on at t = 0;
+#: the default integrator (0.3 Hz, zeta 0.7) settles that step in about 5 s.
+DEFAULT_SKIP_S = 5.0
+
+#: Thesis names of the scored estimates, for tables.
+LABELS = {"w": "w", "w_dot": "w'", "F_t": "F_t", "F_d": "F_d"}
+UNITS = {"w": "m", "w_dot": "m/s", "F_t": "N", "F_d": "N"}
+
+#: Estimator factories by name: ``factory(params, fs=..., settings=...) -> estimator``.
+ESTIMATORS: dict[str, Callable[..., Any]] = {}
+
+
+def register_estimator(name: str, factory: Callable[..., Any]) -> None:
+    """Make an estimator available to :func:`evaluate_record` and ``--estimator NAME``.
+
+    ``factory(params, fs=fs, settings=settings)`` must return an object with
+    ``estimate(a_s, a_u, F_c) -> dict`` (at least ``w``, ``w_dot``, ``F_t``,
+    ``F_d`` as arrays), ``name`` (str), ``settings_dict() -> dict`` and
+    ``describe() -> str``; ``settings=None`` means its defaults.
+    """
+    ESTIMATORS[name] = factory
+
+
+def _open_loop(params, *, fs, settings=None):
+    return OpenLoopEstimator(params, fs=fs, settings=settings)
+
+
+register_estimator("open-loop", _open_loop)
+
+
+def make_estimator(name: str, params: QuarterCarParams, *, fs: float, settings=None):
+    """Build a registered estimator by name."""
+    try:
+        factory = ESTIMATORS[name]
+    except KeyError:
+        raise UsageError(f"unknown estimator {name!r}; known: {', '.join(sorted(ESTIMATORS))}") from None
+    return factory(params, fs=fs, settings=settings)
+
+
+@dataclass(frozen=True)
+class EstimateResult:
+    """Estimates of one record, their measurements and their scores.
+
+    Attributes
+    ----------
+    record : str
+        ``file:group`` of the record.
+    fs : float
+        Sample rate, Hz.
+    estimates : dict of str to ndarray
+        Every series the estimator returned (SI units), full length.
+    compared : dict of str to ndarray
+        For each scored estimate, the estimate as compared (``F_t`` high-passed
+        like AC-coupled load cells), full length.
+    measured : dict of str to ndarray
+        The measurement each scored estimate was compared with, full length.
+    metrics : dict of str to dict
+        Per scored estimate: ``db`` (Eq. 5.1), ``percent`` (Eq. 5.2),
+        ``fit_percent`` (MATLAB-style), over samples ``skip:``.
+    estimator : str
+        Estimator name (``"open-loop"``).
+    settings : dict
+        The estimator's settings.
+    description : str
+        One-line description of the settings.
+    skip_s : float
+        Start-up transient excluded from the scores, s.
+    params : dict
+        The estimator's car parameters, SI units.
+    notes : tuple of str
+        How each reference was formed, what could not be scored.
+    """
+
+    record: str
+    fs: float
+    estimates: dict[str, np.ndarray]
+    compared: dict[str, np.ndarray]
+    measured: dict[str, np.ndarray]
+    metrics: dict[str, dict[str, float]]
+    estimator: str
+    settings: dict[str, Any]
+    description: str
+    skip_s: float
+    params: dict[str, float]
+    notes: tuple[str, ...] = field(default_factory=tuple)
+
+    @property
+    def n(self) -> int:
+        """Number of samples."""
+        return len(next(iter(self.estimates.values())))
+
+    @property
+    def t(self) -> np.ndarray:
+        """Sample times, s."""
+        return np.arange(self.n) / self.fs
+
+    def to_dict(self) -> dict[str, Any]:
+        """The scores and settings as a plain dict (no time series)."""
+        return {
+            "schema": "qcar-id.evaluate/1",
+            "record": self.record,
+            "estimator": self.estimator,
+            "settings": dict(self.settings),
+            "description": self.description,
+            "skip_s": self.skip_s,
+            "samples_scored": self.n - skip_samples(self.skip_s, fs=self.fs, n=self.n),
+            "params": dict(self.params),
+            "metrics": {k: dict(v) for k, v in self.metrics.items()},
+            "notes": list(self.notes),
+        }
+
+    def to_json(self) -> str:
+        """Strict JSON document: ``metrics.<name>.db``, ``.percent``, ``.fit_percent``, ``settings``."""
+        from .._io import dumps
+
+        return dumps(self.to_dict())
+
+    def to_pandas(self):
+        """Time series as a DataFrame: ``t``, then per estimate ``<name>`` (measured,
+        when scored) and ``<name>_hat`` (the estimate as compared)."""
+        import pandas as pd
+
+        cols: dict[str, np.ndarray] = {"t": self.t}
+        for k in SCORED:
+            if k in self.measured:
+                cols[k] = self.measured[k]
+                cols[f"{k}_hat"] = self.compared[k]
+            elif k in self.estimates:
+                cols[f"{k}_hat"] = self.estimates[k]
+        return pd.DataFrame(cols)
+
+    def metrics_frame(self):
+        """The scores as a DataFrame indexed by estimate."""
+        import pandas as pd
+
+        return pd.DataFrame.from_dict(self.metrics, orient="index")
+
+
+def _references(record: Record, notes: list[str]) -> dict[str, np.ndarray]:
+    fs = record.sample_rate_hz
+    ref: dict[str, np.ndarray] = {}
+    if "w" in record:
+        ref["w"] = record["w"]
+    if "w_dot" in record:
+        ref["w_dot"] = record["w_dot"]
+    elif "w" in record:
+        from ..excitation import derivative
+
+        ref["w_dot"] = derivative(record["w"], fs=fs)
+        notes.append("w' measured: derivative of the cubic spline through w (no w_dot channel)")
+    if "F_t" in record:
+        ref["F_t"] = record["F_t"]
+    if "F_d" in record:
+        ref["F_d"] = record["F_d"]
+    return ref
+
+
+def evaluate_record(
+    record: Record,
+    params: QuarterCarParams,
+    settings: Any = None,
+    *,
+    skip_s: float = DEFAULT_SKIP_S,
+    estimator: str | Any = "open-loop",
+) -> EstimateResult:
+    """Run an estimator on a record and score every estimate the record can score.
+
+    Parameters
+    ----------
+    record : Record
+        Needs ``a_s`` and ``a_u`` (m/s^2); ``F_c`` is used when present.
+    params : QuarterCarParams
+        The estimator's model of the car.
+    settings : EstimatorSettings or other, optional
+        Settings of the estimator (its defaults when ``None``).
+    skip_s : float
+        Start-up transient excluded from the scores, s (default 5 s).
+    estimator : str or object
+        A registered estimator name (``"open-loop"``), or an estimator
+        instance with the batch interface (then ``settings`` is ignored).
+
+    Returns
+    -------
+    EstimateResult
+
+    Raises
+    ------
+    RecordError
+        The record lacks ``a_s`` or ``a_u`` (exit 3).
+    UsageError
+        A skip that leaves no samples, an unknown estimator.
+    """
+    a_s, a_u = record.require("a_s", "a_u", purpose="the estimator")
+    fs = record.sample_rate_hz
+    F_c = record.channels.get("F_c")
+    k0 = skip_samples(skip_s, fs=fs, n=record.n)
+    est = make_estimator(estimator, params, fs=fs, settings=settings) if isinstance(estimator, str) \
+        else estimator
+    out = est.estimate(a_s, a_u, F_c)
+    notes: list[str] = []
+    ref = _references(record, notes)
+    compared: dict[str, np.ndarray] = {}
+    measured: dict[str, np.ndarray] = {}
+    metrics: dict[str, dict[str, float]] = {}
+    for k in SCORED:
+        if k not in ref or k not in out:
+            continue
+        m = ref[k]
+        if not np.any(m[k0:]):
+            notes.append(f"{k} not scored: the measured {k} is zero after the skip")
+            continue
+        e = np.asarray(out[k], dtype=float)
+        if k == "F_t" and record.ft_ac_coupling_hz:
+            from scipy import signal
+
+            fc = record.ft_ac_coupling_hz
+            sos = signal.butter(1, fc, btype="highpass", fs=fs, output="sos")
+            e = signal.sosfilt(sos, e)
+            notes.append(f"F_t estimate high-passed at {fc:g} Hz like the AC-coupled load cells")
+        compared[k] = e
+        measured[k] = m
+        metrics[k] = score(e, m, fs=fs, skip_s=skip_s)
+    missing = [k for k in SCORED if k not in ref]
+    if missing:
+        notes.append(f"not measured, not scored: {', '.join(missing)}")
+    return EstimateResult(
+        record=record.label, fs=fs, estimates={k: np.asarray(v) for k, v in out.items()},
+        compared=compared, measured=measured, metrics=metrics,
+        estimator=getattr(est, "name", type(est).__name__), settings=est.settings_dict(),
+        description=est.describe(), skip_s=float(skip_s), params=params.to_dict(),
+        notes=tuple(notes),
+    )
+
+
+def evaluate_report(result: EstimateResult) -> str:
+    """The scores as text in the shape of Table 5-3 (pure)."""
+    lines = [
+        f"record     {result.record}",
+        f"estimator  {result.estimator}: {result.description}",
+        f"scored     {result.n / result.fs - result.skip_s:g} s after skipping {result.skip_s:g} s "
+        f"({result.fs:g} Hz)",
+        "",
+        f"{'Estimate':<10}{'RMS error':>12}{'RMS %':>10}{'fit %':>10}",
+    ]
+    for k, m in result.metrics.items():
+        lines.append(f"{LABELS.get(k, k):<10}{m['db']:>9.1f} dB{m['percent']:>8.1f} %{m['fit_percent']:>8.1f} %")
+    if not result.metrics:
+        lines.append("(nothing to score: the record measures none of w, w_dot, F_t, F_d)")
+    lines += ["", "RMS error = Eq. 5.1, 10 log10(mean(e^2)/mean(p^2)); RMS % = Eq. 5.2 "
+              "(= 100*10^(dB/20)); Table 5-3's % column does not follow from its dB column."]
+    lines += [f"note: {n}" for n in result.notes]
+    return "\n".join(lines)
+
+
+def plot_estimates(result: EstimateResult, path: str | Path, *, force: bool = True,
+                   zoom_s: float = 2.0) -> Path:
+    """Actual vs estimated ``w``, ``w'``, ``F_t``, ``F_d`` (like Figures 4-4..4-19, 5-12..5-15).
+
+    One row per estimate; left the whole scored span, right a ``zoom_s`` s
+    window in its middle; the error ``measured - estimate`` in grey.  An
+    estimate without a measurement is drawn alone.  Only consumes ``result``.
+
+    Returns the written path (PNG, written atomically).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .._io import atomic_path
+
+    names = [k for k in SCORED if k in result.measured or k in result.estimates]
+    t = result.t
+    k0 = skip_samples(result.skip_s, fs=result.fs, n=result.n)
+    mid = 0.5 * (t[k0] + t[-1])
+    lo, hi = mid - zoom_s / 2, mid + zoom_s / 2
+    zsel = (t >= lo) & (t <= hi)
+    scale = {"w": 1e3, "w_dot": 1.0, "F_t": 1.0, "F_d": 1.0}
+    ylab = {"w": "w (mm)", "w_dot": "w' (m/s)", "F_t": "F_t (N)", "F_d": "F_d (N)"}
+    fig, axes = plt.subplots(len(names), 2, figsize=(12, 2.4 * len(names) + 0.8), squeeze=False,
+                             gridspec_kw={"width_ratios": [2, 1]})
+    for row, k in zip(axes, names, strict=True):
+        g = scale[k]
+        est = result.compared.get(k, result.estimates[k]) * g
+        meas = result.measured.get(k)
+        for ax, sel in ((row[0], slice(k0, None)), (row[1], zsel)):
+            if meas is not None:
+                ax.plot(t[sel], meas[sel] * g, color="k", lw=0.8, label=LABELS[k])
+                ax.plot(t[sel], (meas[sel] * g - est[sel]), color="0.6", lw=0.6, label="error")
+            ax.plot(t[sel], est[sel], color="tab:red", lw=0.8, ls="--", label=LABELS[k] + " hat")
+            ax.grid(True, lw=0.3)
+        row[0].set_ylabel(ylab[k])
+        m = result.metrics.get(k)
+        title = f"{LABELS[k]}: {m['db']:.1f} dB, {m['percent']:.1f} %" if m else f"{LABELS[k]}: not measured"
+        row[0].set_title(title, fontsize=9, loc="left")
+        row[1].set_title(f"zoom {lo:.1f}-{hi:.1f} s", fontsize=9, loc="left")
+        row[0].legend(fontsize=7, loc="upper right", ncol=3)
+    for ax in axes[-1]:
+        ax.set_xlabel("t (s)")
+    fig.suptitle(f"{result.record}: {result.estimator}, {result.description}", fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    with atomic_path(path, force=force) as tmp:
+        fig.savefig(tmp, format="png", dpi=110)
+    plt.close(fig)
+    return path
+
+
+# --- tuning -----------------------------------------------------------------
+
+#: Estimates whose mean dB the tuner minimises (``F_d`` is left out: the rig
+#: has no measured disturbance force and open loop does not recover it).
+TUNE_TARGETS: tuple[str, ...] = ("w", "w_dot", "F_t")
+_BREAKS = (0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5, 0.7, 1.0)
+_ZETAS = (0.3, 0.5, 0.7, 1.0)
+_HP_HZ = (0.05, 0.1, 0.2, 0.5)
+_HP_ZETAS = (0.5, 0.7, 1.0)
+
+
+@dataclass(frozen=True)
+class TuneResult:
+    """Outcome of :func:`tune_record`.
+
+    Attributes
+    ----------
+    best : EstimateResult
+        The evaluation with the best settings.
+    candidates : list of (dict, dict, float)
+        Every setting tried: settings, scores in dB per target, objective
+        (mean dB over the scored targets, lower is better), in search order.
+    targets : tuple of str
+        The estimates the objective averages.
+    """
+
+    best: EstimateResult
+    candidates: list[tuple[dict[str, Any], dict[str, float], float]]
+    targets: tuple[str, ...]
+
+    @property
+    def settings(self) -> EstimatorSettings:
+        """The best settings."""
+        return EstimatorSettings.from_dict(self.best.settings)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = self.best.to_dict()
+        d["tune"] = {
+            "targets": list(self.targets),
+            "objective": "mean dB (Eq. 5.1) over the scored targets",
+            "evaluated": len(self.candidates),
+            "candidates": [{"settings": s, "db": m, "objective": o} for s, m, o in self.candidates],
+        }
+        return d
+
+    def to_json(self) -> str:
+        from .._io import dumps
+
+        return dumps(self.to_dict())
+
+    def to_pandas(self):
+        """One row per candidate: settings columns, ``db_<target>`` and ``objective``."""
+        import pandas as pd
+
+        rows = [{**s, **{f"db_{k}": v for k, v in m.items()}, "objective": o}
+                for s, m, o in self.candidates]
+        return pd.DataFrame(rows)
+
+
+def tune_record(
+    record: Record,
+    params: QuarterCarParams,
+    base: EstimatorSettings | None = None,
+    *,
+    skip_s: float = DEFAULT_SKIP_S,
+    breaks_hz=_BREAKS,
+    zetas=_ZETAS,
+    hp_hz=_HP_HZ,
+    hp_zetas=_HP_ZETAS,
+) -> TuneResult:
+    """Search break frequency, zeta and acceleration high-pass on a record.
+
+    The integrator type, pre-warp and far poles stay as in ``base``.  Three
+    stages, each scored by the mean dB of ``w``, ``w'``, ``F_t`` (those the
+    record measures): (1) the grid ``breaks_hz x zetas`` without high-pass;
+    (2) for the three best of (1), every high-pass (none; single at
+    ``hp_hz``; complex at ``hp_hz x hp_zetas``); (3) a local refinement of
+    break frequency (x0.8, x1.25) and zeta (-0.1, +0.1) around the best.
+    Scores are in-sample: check tuned settings on a second record.
+
+    Raises
+    ------
+    RecordError
+        The record measures none of ``w``, ``w_dot``, ``F_t``.
+    """
+    base = base or EstimatorSettings()
+    targets = tuple(k for k in TUNE_TARGETS if k in record or (k == "w_dot" and "w" in record))
+    if not targets:
+        raise RecordError(f"{record.label}: --tune needs a measured w or F_t to score against; "
+                          f"the record has {', '.join(record.channels)}")
+    seen: dict[tuple, tuple[EstimateResult, float]] = {}
+    order: list[tuple] = []
+
+    def run(s: EstimatorSettings) -> float:
+        key = tuple(sorted(s.to_dict().items()))
+        if key not in seen:
+            r = evaluate_record(record, params, s, skip_s=skip_s)
+            dbs = [r.metrics[k]["db"] for k in targets if k in r.metrics]
+            obj = float(np.mean(dbs)) if dbs else float("inf")
+            seen[key] = (r, obj)
+            order.append(key)
+        return seen[key][1]
+
+    zetas_used = zetas if base.integrator == "complex" else (base.zeta,)
+    breaks_used = breaks_hz if base.integrator != "ideal" else (base.break_hz,)
+    stage1 = []
+    for b, z in itertools.product(breaks_used, zetas_used):
+        s = replace(base, break_hz=b, zeta=z, highpass="none")
+        stage1.append((run(s), s))
+    stage1.sort(key=lambda x: x[0])
+    hps = [("none", base.hp_hz, base.hp_zeta)] + [("single", h, base.hp_zeta) for h in hp_hz] + \
+        [("complex", h, z) for h in hp_hz for z in hp_zetas]
+    stage2 = []
+    for _, s0 in stage1[:3]:
+        for kind, h, z in hps:
+            s = replace(s0, highpass=kind, hp_hz=h, hp_zeta=z)
+            stage2.append((run(s), s))
+    best_obj, best = min(stage2, key=lambda x: x[0])
+    if base.integrator != "ideal":
+        for fb, dz in itertools.product((0.8, 1.0, 1.25), (-0.1, 0.0, 0.1)):
+            z = best.zeta + dz if base.integrator == "complex" else best.zeta
+            if z <= 0:
+                continue
+            s = replace(best, break_hz=best.break_hz * fb, zeta=round(z, 6))
+            o = run(s)
+            if o < best_obj:
+                best_obj, best = o, s
+    best_key = tuple(sorted(best.to_dict().items()))
+    cands = []
+    for key in order:
+        r, o = seen[key]
+        cands.append((dict(key), {k: r.metrics[k]["db"] for k in targets if k in r.metrics}, o))
+    return TuneResult(best=seen[best_key][0], candidates=cands, targets=targets)
+
+
+def tune_report(result: TuneResult, top: int = 10) -> str:
+    """The best candidates and the best settings' scores as text (pure)."""
+    cands = sorted(result.candidates, key=lambda c: c[2])
+    lines = [f"tuned on   {result.best.record} ({len(cands)} settings tried; objective: mean dB "
+             f"of {', '.join(LABELS[k] for k in result.targets)})", ""]
+    head = f"{'rank':>4}  {'integrator':<26}{'high-pass':<26}" + "".join(
+        f"{LABELS[k] + ' dB':>9}" for k in result.targets) + f"{'mean':>8}"
+    lines.append(head)
+    for i, (s, m, o) in enumerate(cands[:top], 1):
+        es = EstimatorSettings.from_dict(s)
+        integ, _, hp = es.describe().partition(", ")
+        lines.append(f"{i:>4}  {integ.replace(' integrator', ''):<26}{hp:<26}"
+                     + "".join(f"{m.get(k, float('nan')):>9.1f}" for k in result.targets)
+                     + f"{o:>8.1f}")
+    b = result.settings
+    lines += ["", f"best: --integrator {b.integrator} --break-hz {b.break_hz:g} --zeta {b.zeta:g} "
+              f"--highpass {b.highpass} --hp-hz {b.hp_hz:g} --hp-zeta {b.hp_zeta:g}", "",
+              evaluate_report(result.best)]
+    return "\n".join(lines)

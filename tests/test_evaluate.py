@@ -1,0 +1,197 @@
+"""``qcar-id evaluate`` and the scoring library: references, AC coupling, tuning, outputs."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from qcar_id.cli import app
+from qcar_id.estimator import (
+    EstimatorSettings,
+    evaluate_record,
+    evaluate_report,
+    register_estimator,
+    tune_record,
+)
+from qcar_id.estimator.evaluate import ESTIMATORS
+from qcar_id.params import QuarterCarParams
+from qcar_id.records import Record, read_record, write_records
+
+P = QuarterCarParams.preset("thesis")
+RIG = "datasets/rig_random.h5"          # F_t AC-coupled at 0.1 Hz
+REF_RIG = "datasets/reference/thesis_random_rig.h5"
+REF_CLEAN = "datasets/reference/thesis_random_clean.h5"
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def rig():
+    return read_record(RIG)
+
+
+@pytest.fixture(scope="module")
+def ref_rig():
+    return read_record(REF_RIG)
+
+
+def test_cli_table_and_defaults_reach_targets(rig):
+    r = runner.invoke(app, ["evaluate", RIG])
+    assert r.exit_code == 0, r.output
+    assert "Estimate" in r.output and "w'" in r.output and "high-passed at 0.1 Hz" in r.output
+    r = runner.invoke(app, ["evaluate", RIG, "--json"])
+    assert r.exit_code == 0, r.output
+    doc = json.loads(r.output)
+    m = doc["metrics"]
+    assert set(m) == {"w", "w_dot", "F_t", "F_d"}
+    # issue 4's floor for the defaults on a rig-like record; reached: -8.8/-20.7/-12.9 dB
+    assert m["w"]["db"] < -6 and m["w_dot"]["db"] < -15 and m["F_t"]["db"] < -10
+    assert m["w"]["db"] < -8.5 and m["w_dot"]["db"] < -20 and m["F_t"]["db"] < -12.5
+    for v in m.values():  # Eq. 5.2 follows from Eq. 5.1
+        assert v["percent"] == pytest.approx(100 * 10 ** (v["db"] / 20), rel=1e-12)
+    assert doc["settings"] == EstimatorSettings().to_dict() and doc["skip_s"] == 5.0
+
+
+def test_reference_rig_record(ref_rig):
+    # independent simulator, 1 % noise, +-0.05 m/s^2 bias, no AC coupling
+    res = evaluate_record(ref_rig, P)
+    m = {k: v["db"] for k, v in res.metrics.items()}
+    assert m["w"] < -8 and m["w_dot"] < -20 and m["F_t"] < -12.5  # -8.4 / -20.8 / -12.8
+    assert m["F_d"] > 0  # F_d is not recoverable open loop (+3.1 dB)
+    assert not any("high-passed" in n for n in res.notes)
+
+
+class _Scaled:
+    """A second estimator with the same batch interface: 0.9 x the true inputs."""
+
+    name = "scaled-truth"
+
+    def __init__(self, truth):
+        self.truth = truth
+
+    def estimate(self, a_s, a_u, F_c=None):
+        return {k: 0.9 * self.truth[k] for k in ("w", "w_dot", "F_t", "F_d")}
+
+    def settings_dict(self):
+        return {"gain": 0.9}
+
+    def describe(self):
+        return "0.9 x truth"
+
+
+def test_ac_coupled_ft_is_compared_high_passed(rig, ref_rig):
+    from scipy import signal
+
+    res = evaluate_record(rig, P)
+    assert res.metrics["F_t"]["db"] < -12.5
+    assert any("high-passed at 0.1 Hz" in n for n in res.notes)
+    # an estimate of the true tire force against AC-coupled load cells: the same
+    # high-pass on both sides leaves exactly the estimate's own error (-20 dB)
+    truth = dict(ref_rig.channels)
+    sos = signal.butter(1, 0.5, btype="highpass", fs=1000.0, output="sos")
+    coupled = dict(truth, F_t=signal.sosfilt(sos, truth["F_t"]))
+    rec = Record(coupled, 1000.0, source="mem", channel_attrs={"F_t": {"ac_coupling_hz": 0.5}})
+    m = evaluate_record(rec, P, skip_s=0.0, estimator=_Scaled(truth)).metrics["F_t"]["db"]
+    assert m == pytest.approx(-20.0, abs=1e-9)
+    # without the matching high-pass the load cell's missing low band counts as error
+    rec_plain = Record(coupled, 1000.0, source="mem")
+    assert evaluate_record(rec_plain, P, skip_s=0.0, estimator=_Scaled(truth)).metrics["F_t"]["db"] > -19
+
+
+def test_scoring_pipeline_with_another_estimator(ref_rig):
+    # a second estimator with the same batch interface slots in: one that returns
+    # 0.9 x the truth scores exactly 20 log10(0.1) = -20 dB on every estimate
+    res = evaluate_record(ref_rig, P, skip_s=0.0, estimator=_Scaled(ref_rig.channels))
+    for k in ("w", "w_dot", "F_t", "F_d"):
+        assert res.metrics[k]["db"] == pytest.approx(-20.0, abs=1e-9)
+        assert res.metrics[k]["percent"] == pytest.approx(10.0, rel=1e-9)
+        assert res.metrics[k]["fit_percent"] == pytest.approx(
+            100 * (1 - 0.1 * np.linalg.norm(ref_rig[k]) / np.linalg.norm(ref_rig[k] - ref_rig[k].mean())))
+    assert res.estimator == "scaled-truth" and res.settings == {"gain": 0.9}
+    register_estimator("scaled-truth-test", lambda params, fs, settings=None: _Scaled(ref_rig.channels))
+    try:
+        r = runner.invoke(app, ["evaluate", REF_RIG, "--estimator", "scaled-truth-test", "--json"])
+        assert r.exit_code == 0, r.output
+        assert json.loads(r.output)["metrics"]["w"]["db"] == pytest.approx(-20.0, abs=1e-9)
+    finally:
+        ESTIMATORS.pop("scaled-truth-test")
+    r = runner.invoke(app, ["evaluate", REF_RIG, "--estimator", "nope"])
+    assert r.exit_code == 2 and "unknown estimator" in r.output
+
+
+def test_w_dot_from_spline_when_missing(ref_rig):
+    no_wd = Record({k: v for k, v in ref_rig.channels.items() if k != "w_dot"},
+                   ref_rig.sample_rate_hz, source="mem")
+    a = evaluate_record(ref_rig, P).metrics["w_dot"]["db"]
+    res = evaluate_record(no_wd, P)
+    assert any("cubic spline" in n for n in res.notes)
+    assert res.metrics["w_dot"]["db"] == pytest.approx(a, abs=0.05)
+
+
+def test_zero_channel_not_scored_and_report_shape():
+    res = evaluate_record(read_record(REF_CLEAN), P)
+    assert "F_d" not in res.metrics and any("F_d not scored" in n for n in res.notes)
+    text = evaluate_report(res)
+    lines = [ln for ln in text.splitlines() if ln.split()[:1] and ln.split()[0] in ("w", "w'", "F_t")]
+    assert len(lines) == 3 and all(" dB" in ln and " %" in ln for ln in lines)
+    assert "Table 5-3" in text
+
+
+def test_missing_accelerations_is_exit_3(tmp_path):
+    path = tmp_path / "w_only.h5"
+    write_records(path, Record({"w": np.zeros(100), "F_t": np.ones(100)}, 1000.0))
+    r = runner.invoke(app, ["evaluate", str(path)])
+    assert r.exit_code == 3
+    assert "a_s" in r.output and "w_only.h5" in r.output
+
+
+def test_bad_options_are_usage_errors():
+    r = runner.invoke(app, ["evaluate", REF_RIG, "--integrator", "trapezoid"])
+    assert r.exit_code == 2 and "integrator" in r.output
+    r = runner.invoke(app, ["evaluate", REF_RIG, "--skip", "100"])
+    assert r.exit_code == 2 and "skip" in r.output
+
+
+def test_csv_and_plot(tmp_path):
+    csv, png = tmp_path / "est.csv", tmp_path / "est.png"
+    r = runner.invoke(app, ["evaluate", RIG, "--csv", str(csv), "--plot", str(png),
+                            "--integrator", "single", "--break-hz", "0.3",
+                            "--highpass", "single", "--hp-hz", "0.2"])
+    assert r.exit_code == 0, r.output
+    import pandas as pd
+
+    df = pd.read_csv(csv)
+    assert list(df.columns) == ["t", "w", "w_hat", "w_dot", "w_dot_hat", "F_t", "F_t_hat",
+                                "F_d", "F_d_hat"]
+    assert len(df) == 60000 and df["t"].iloc[-1] == pytest.approx(59.999)
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    r = runner.invoke(app, ["evaluate", RIG, "--csv", str(csv)])
+    assert r.exit_code == 2 and "--force" in r.output
+
+
+def test_tune_finds_settings_at_least_as_good(ref_rig):
+    rec = ref_rig.slice(0, 30000)
+    default = evaluate_record(rec, P)
+    base_obj = np.mean([default.metrics[k]["db"] for k in ("w", "w_dot", "F_t")])
+    tr = tune_record(rec, P, breaks_hz=(0.1, 0.3, 0.5), zetas=(0.5, 0.7), hp_hz=(0.1, 0.3),
+                     hp_zetas=(0.7,))
+    best_obj = min(c[2] for c in tr.candidates)
+    assert best_obj <= base_obj + 1e-12
+    assert best_obj == pytest.approx(np.mean([tr.best.metrics[k]["db"] for k in tr.targets]))
+    assert tr.settings.integrator == "complex"
+    df = tr.to_pandas()
+    assert len(df) == len(tr.candidates) and "objective" in df
+
+
+def test_cli_tune(tmp_path, ref_rig):
+    path = tmp_path / "short.h5"
+    write_records(path, ref_rig.slice(0, 20000))
+    r = runner.invoke(app, ["evaluate", str(path), "--tune", "--json"])
+    assert r.exit_code == 0, r.output
+    doc = json.loads(r.output)
+    assert doc["tune"]["evaluated"] > 50
+    assert set(doc["metrics"]) >= {"w", "w_dot", "F_t"}
+    r = runner.invoke(app, ["evaluate", str(path), "--tune"])
+    assert r.exit_code == 0 and "best: --integrator complex" in r.output
