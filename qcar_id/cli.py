@@ -20,6 +20,7 @@ from . import __version__
 from .commands import evaluate as _evaluate
 from .commands import info as _info
 from .commands import simulate as _simulate
+from .commands import study as _study
 from .errors import QcarIdError
 
 
@@ -101,6 +102,7 @@ def _root(
 app.add_typer(_simulate.app, name="simulate")
 app.command("info", epilog=EPILOG)(_info.info)
 app.command("evaluate", epilog=EPILOG)(_evaluate.evaluate)
+app.add_typer(_study.app, name="study")
 
 
 def main() -> None:

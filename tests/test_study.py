@@ -1,0 +1,145 @@
+"""The simulation studies (thesis sec. 4.4, 4.5) and ``qcar-id study``."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from qcar_id.cli import app
+from qcar_id.params import QuarterCarParams
+from qcar_id.studies import (
+    THESIS_TABLE_4_4,
+    StudySettings,
+    classify,
+    integrator_study,
+    integrators_report,
+    sensitivity_report,
+    sensitivity_study,
+    study_records,
+)
+
+P = QuarterCarParams.preset("thesis")
+SHORT = dict(duration_s=10.0, seed=4)
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def tustin_records():
+    return study_records(P, StudySettings(plant="tustin", **SHORT))
+
+
+@pytest.fixture(scope="module")
+def exact_records():
+    return study_records(P, StudySettings(plant="exact", **SHORT))
+
+
+def _row(res, test, integ):
+    return next(r for r in res.rows if r["test"] == test and r["integrator"] == integ)
+
+
+def test_records_superpose_and_tustin_w_is_trapezoid_of_w_dot(tustin_records, exact_records):
+    for recs in (tustin_records, exact_records):
+        for ch in ("a_s", "a_u", "F_t"):  # linear plant, shared noise streams: test 3 = 1 + 2
+            np.testing.assert_allclose(recs[3][ch], recs[1][ch] + recs[2][ch],
+                                       atol=1e-9 * np.abs(recs[3][ch]).max())
+        assert not np.any(recs[1]["F_d"]) and not np.any(recs[2]["w"])
+    r = tustin_records[1]
+    trap = np.concatenate([[0.0], np.cumsum(0.5 * (r["w_dot"][1:] + r["w_dot"][:-1]))]) / 1000.0
+    np.testing.assert_allclose(r["w"], trap + 0.5 * r["w_dot"][0] / 1000.0, atol=1e-12)
+
+
+def test_integrator_study_exact_plant(exact_records):
+    res = integrator_study(P, StudySettings(plant="exact", **SHORT), records=exact_records)
+    ideal, cpx = _row(res, 1, "ideal"), _row(res, 1, "complex")
+    assert ideal["db"]["w"] > 0 and ideal["db"]["F_t"] > 0  # drift
+    assert ideal["db"]["w_dot"] < -30
+    assert cpx["db"]["w"] < -5 and cpx["db"]["F_t"] < -10 and cpx["db"]["w_dot"] < -30
+    assert cpx["settings"]["break_hz"] == 0.1 and cpx["settings"]["zeta"] == 0.3
+    assert _row(res, 2, "complex")["settings"]["break_hz"] == 0.03
+    assert _row(res, 2, "single")["settings"]["break_hz"] == 0.05
+    assert _row(res, 3, "single")["settings"]["break_hz"] == 0.02
+    t2 = _row(res, 2, "complex")
+    assert set(t2["ref_from_test3"]) == {"w", "w_dot"} and t2["db"]["w"] < -40
+    assert set(_row(res, 1, "single")["ref_from_test3"]) == {"F_d"}
+    text = integrators_report(res)
+    assert "Test 3" in text and "drift" in text and "*" in text
+
+
+def test_integrator_study_tustin_plant_ideal_is_exact(tustin_records):
+    res = integrator_study(P, StudySettings(plant="tustin", **SHORT), records=tustin_records)
+    for test in (1, 3):
+        db = _row(res, test, "ideal")["db"]
+        assert db["w"] < -100 and db["F_t"] < -100 and db["F_d"] < -100
+        assert db["w_dot"] < -35  # the far poles of Z_u' (2 % of v_u)
+
+
+def test_sensitivity_against_closed_forms(tustin_records):
+    res = sensitivity_study(P, StudySettings(plant="tustin", **SHORT), records=tustin_records)
+    r1, r3 = tustin_records[1], tustin_records[3]
+    # F_d = m_s a_s + ...: m_s -20 % changes F_d by exactly 0.2 m_s a_s; test 1 has no
+    # F_d, so its power in test 3 is the reference
+    want = 10 * np.log10(np.mean((0.2 * P.m_s * r1["a_s"]) ** 2) / np.mean(r3["F_d"] ** 2))
+    assert res.cell(1, "m_s", "F_d")["db"] == pytest.approx(want, abs=1e-6)
+    assert res.cell(1, "m_s", "F_d")["ref_from_test3"]
+    # F_t = m_u a_u + F_s: m_u -20 % changes F_t by 0.2 m_u a_u
+    want = 10 * np.log10(np.mean((0.2 * P.m_u * r1["a_u"]) ** 2) / np.mean(r1["F_t"] ** 2))
+    assert res.cell(1, "m_u", "F_t")["db"] == pytest.approx(want, abs=1e-6)
+    # m_s enters neither F_t nor w: no change at all
+    assert res.cell(1, "m_s", "w")["db"] == float("-inf")
+    assert res.cell(1, "m_s", "w")["class"] == "negligible"
+
+
+def test_sensitivity_main_findings_and_disagreements(tustin_records):
+    res = sensitivity_study(P, StudySettings(plant="tustin", **SHORT), records=tustin_records)
+    assert all(f["holds"] for f in res.findings), res.findings
+    assert res.cell(1, "k_u", "w")["class"] == "significant"
+    assert res.cell(1, "m_s", "F_d")["class"] == "significant"
+    assert res.cell(1, "b_u", "w")["class"] != "significant"
+    # every thesis word is set beside its cell, and disagreements are named
+    assert res.cell(2, "k_s", "w_dot")["thesis"] is None  # cut off in the thesis's text
+    assert res.cell(1, "m_s", "F_d")["thesis"] == "significant" and res.cell(1, "m_s", "F_d")["agrees"]
+    text = sensitivity_report(res)
+    assert f"of {sum(c['agrees'] is not None for c in res.cells)} cells" in text
+    assert len(res.disagreements) > 0
+    for c in res.disagreements:
+        assert f"test {c['test']}, {c['param']} ->" in text
+    assert text.count("holds ") == 3
+    assert len(THESIS_TABLE_4_4) == 7
+
+
+def test_classify_thresholds():
+    assert classify(float("-inf")) == "negligible"
+    assert classify(-40.1) == "negligible" and classify(-40.0) == "small"
+    assert classify(-20.1) == "small" and classify(-20.0) == "significant"
+    assert classify(-25, (-30, -20)) == "small"
+
+
+def test_cli_studies_reproducible():
+    args = ["study", "integrators", "--duration", "4", "--seed", "7", "--json"]
+    a, b = runner.invoke(app, args), runner.invoke(app, args)
+    assert a.exit_code == 0, a.output
+    assert a.output == b.output
+    doc = json.loads(a.output)
+    assert len(doc["rows"]) == 9 and doc["study"]["seed"] == 7
+    c = runner.invoke(app, ["study", "integrators", "--duration", "4", "--seed", "8", "--json"])
+    assert json.loads(c.output)["rows"] != doc["rows"]
+    r = runner.invoke(app, ["study", "sensitivity", "--duration", "4", "--json"])
+    assert r.exit_code == 0, r.output
+    doc = json.loads(r.output)
+    assert len(doc["cells"]) == 3 * 7 * 4 and doc["study"]["plant"] == "tustin"
+    r = runner.invoke(app, ["study", "sensitivity", "--duration", "4"])
+    assert r.exit_code == 0 and "Table 4-4" in r.output and "[significant]" in r.output
+    r = runner.invoke(app, ["study", "integrators", "--duration", "4"])
+    assert r.exit_code == 0 and "Test 1: random w only" in r.output
+
+
+def test_cli_study_errors():
+    r = runner.invoke(app, ["study", "integrators", "--plant", "rk4"])
+    assert r.exit_code == 2 and "plant" in r.output
+    r = runner.invoke(app, ["study", "sensitivity", "--thresholds", "-20,-40", "--duration", "2"])
+    assert r.exit_code == 2 and "thresholds" in r.output
+    r = runner.invoke(app, ["study", "sensitivity", "--step", "0", "--duration", "2"])
+    assert r.exit_code == 2 and "step" in r.output
