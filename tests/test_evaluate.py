@@ -195,3 +195,31 @@ def test_cli_tune(tmp_path, ref_rig):
     assert set(doc["metrics"]) >= {"w", "w_dot", "F_t"}
     r = runner.invoke(app, ["evaluate", str(path), "--tune"])
     assert r.exit_code == 0 and "best: --integrator complex" in r.output
+
+
+@pytest.mark.parametrize("f", [3.0, 12.0])
+def test_dwell_steady_state_matches_frequency_response(f):
+    # a running estimator on a sine dwell: its error is |1 - estimate/truth| at the
+    # dwell frequency, from the model's closed-form responses and Table 4-1's integrator
+    from qcar_id.model import frequency_response
+
+    jw = 2j * np.pi * f
+    a, z = 2 * np.pi * 0.3, 0.7
+    integ = jw / (jw**2 + 2 * z * a * jw + a**2)
+    A_s, A_u, F_t = (frequency_response(P, [f], o, "w")[0] for o in ("a_s", "a_u", "F_t"))
+    v_s, x_s, v_u, x_u = integ * A_s, integ**2 * A_s, integ * A_u, integ**2 * A_u
+    F_t_hat = P.m_u * A_u + P.b_s * (v_u - v_s) + P.k_s * (x_u - x_s)
+    w_hat = F_t_hat / (P.b_u * jw + P.k_u) + x_u
+    pole = 100 * P.k_u / P.b_u
+    w_dot_hat = (F_t_hat + (P.b_u * jw + P.k_u) / (1 + jw / pole) ** 2 * x_u - P.k_u * w_hat) / P.b_u
+    want = {"w": abs(1 - w_hat), "w_dot": abs(1 - w_dot_hat / jw), "F_t": abs(1 - F_t_hat / F_t)}
+    rec = read_record("datasets/reference/thesis_sweep_clean.h5", f"dwell_{int(f):02d}Hz")
+    res = evaluate_record(rec, P)
+    assert res.skip_s == 0.0 and any("steady state" in n for n in res.notes)
+    for k, v in want.items():
+        assert res.metrics[k]["db"] == pytest.approx(20 * np.log10(v), abs=0.1), k
+    # from rest the same 3 s dwell is dominated by the start-up transient
+    rest = evaluate_record(rec, P, steady_state=False)
+    assert rest.skip_s == 1.5 and rest.metrics["w"]["db"] > res.metrics["w"]["db"] + 10
+    with pytest.raises(Exception, match="whole cycles"):
+        evaluate_record(read_record(REF_RIG), P, steady_state=True)

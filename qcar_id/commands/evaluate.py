@@ -20,7 +20,8 @@ def evaluate(
     hp_zeta: float = typer.Option(0.7, "--hp-zeta", help="Complex-pole high-pass damping ratio."),
     prewarp: bool = typer.Option(False, "--prewarp", help="Pre-warp each filter's Tustin map at its break."),
     far_pole: float = typer.Option(100.0, "--far-pole", help="Z_u' far poles at this multiple of k_u/b_u; 0: exact form, no far poles."),
-    skip: float = typer.Option(5.0, "--skip", help="Start-up transient excluded from the scores, s."),
+    skip: float = typer.Option(None, "--skip", help="Start-up transient excluded from the scores, s (default 5, or half a record shorter than 10 s)."),
+    steady: bool = typer.Option(None, "--steady-state/--from-rest", help="Dwell records: score the periodic steady state (default for whole-cycle dwells) or the run from rest."),
     tune: bool = typer.Option(False, "--tune", help="Search break frequency, zeta and high-pass; report the best."),
     as_json: bool = typer.Option(False, "--json", help="Print only a JSON document (metrics, settings)."),
     csv: Path = typer.Option(None, "--csv", help="Write time series of estimates next to measurements (CSV)."),
@@ -54,12 +55,12 @@ def evaluate(
                                  highpass=highpass, hp_hz=hp_hz, hp_zeta=hp_zeta, prewarp=prewarp,
                                  far_pole_factor=far_pole or None)
     if tune:
-        tr = tune_record(rec, p, settings, skip_s=skip)
+        tr = tune_record(rec, p, settings, skip_s=skip, steady_state=steady)
         result = tr.best
         text = tr.to_json() if as_json else tune_report(tr)
     else:
         result = evaluate_record(rec, p, settings if estimator == "open-loop" else None,
-                                 skip_s=skip, estimator=estimator)
+                                 skip_s=skip, estimator=estimator, steady_state=steady)
         text = result.to_json() if as_json else evaluate_report(result)
     if csv is not None:
         with atomic_path(csv, force=force) as tmp:

@@ -42,6 +42,7 @@ from .openloop import SCORED, EstimatorSettings, OpenLoopEstimator
 __all__ = [
     "DEFAULT_SKIP_S",
     "ESTIMATORS",
+    "default_skip_s",
     "EstimateResult",
     "TuneResult",
     "evaluate_record",
@@ -56,7 +57,13 @@ __all__ = [
 #: Default start-up transient excluded from the scores, s.  A record that
 #: starts at rest with an accelerometer bias switches the bias on at t = 0;
 #: the default integrator (0.3 Hz, zeta 0.7) settles that step in about 5 s.
+#: Records shorter than twice this (sine dwells) skip their first half instead.
 DEFAULT_SKIP_S = 5.0
+
+
+def default_skip_s(duration_s: float) -> float:
+    """The automatic skip: :data:`DEFAULT_SKIP_S`, or half a record shorter than twice that."""
+    return DEFAULT_SKIP_S if duration_s >= 2 * DEFAULT_SKIP_S else duration_s / 2
 
 #: Thesis names of the scored estimates, for tables.
 LABELS = {"w": "w", "w_dot": "w'", "F_t": "F_t", "F_d": "F_d"}
@@ -192,6 +199,18 @@ class EstimateResult:
         return pd.DataFrame.from_dict(self.metrics, orient="index")
 
 
+#: Warm-up of the steady-state evaluation of a dwell record, s.
+WARMUP_S = 30.0
+
+
+def _whole_cycles(record: Record) -> bool:
+    f = record.frequency_hz
+    if not f:
+        return False
+    cycles = f * record.duration_s
+    return abs(cycles - round(cycles)) < 1e-6 * max(1.0, cycles) and round(cycles) >= 1
+
+
 def _references(record: Record, notes: list[str]) -> dict[str, np.ndarray]:
     fs = record.sample_rate_hz
     ref: dict[str, np.ndarray] = {}
@@ -216,8 +235,9 @@ def evaluate_record(
     params: QuarterCarParams,
     settings: Any = None,
     *,
-    skip_s: float = DEFAULT_SKIP_S,
+    skip_s: float | None = None,
     estimator: str | Any = "open-loop",
+    steady_state: bool | None = None,
 ) -> EstimateResult:
     """Run an estimator on a record and score every estimate the record can score.
 
@@ -229,11 +249,19 @@ def evaluate_record(
         The estimator's model of the car.
     settings : EstimatorSettings or other, optional
         Settings of the estimator (its defaults when ``None``).
-    skip_s : float
-        Start-up transient excluded from the scores, s (default 5 s).
+    skip_s : float, optional
+        Start-up transient excluded from the scores, s.  ``None``: 5 s, or
+        half the record when it is shorter than 10 s (:func:`default_skip_s`).
     estimator : str or object
         A registered estimator name (``"open-loop"``), or an estimator
         instance with the batch interface (then ``settings`` is ignored).
+    steady_state : bool, optional
+        Score the periodic steady state of a sine-dwell record: the record
+        (whole cycles of its ``frequency_hz``) is fed to the estimator
+        repeatedly, at least :data:`WARMUP_S` seconds, and the last pass is
+        scored, as a running real-time estimator would see it (Figures
+        5-3..5-10); the skip then defaults to 0.  ``None``: on for a dwell
+        record that holds whole cycles.
 
     Returns
     -------
@@ -249,11 +277,27 @@ def evaluate_record(
     a_s, a_u = record.require("a_s", "a_u", purpose="the estimator")
     fs = record.sample_rate_hz
     F_c = record.channels.get("F_c")
+    whole = _whole_cycles(record)
+    if steady_state is None:
+        steady_state = whole
+    elif steady_state and not whole:
+        raise UsageError(f"{record.label}: steady state needs a sine-dwell record of whole cycles "
+                         f"(attribute frequency_hz; {record.duration_s:g} s at "
+                         f"{record.frequency_hz} Hz)")
+    if skip_s is None:
+        skip_s = 0.0 if steady_state else default_skip_s(record.duration_s)
     k0 = skip_samples(skip_s, fs=fs, n=record.n)
     est = make_estimator(estimator, params, fs=fs, settings=settings) if isinstance(estimator, str) \
         else estimator
-    out = est.estimate(a_s, a_u, F_c)
     notes: list[str] = []
+    if steady_state:
+        reps = max(2, int(np.ceil(WARMUP_S / record.duration_s)) + 1)
+        tiled = [np.tile(x, reps) if x is not None else None for x in (a_s, a_u, F_c)]
+        full = est.estimate(*tiled)
+        out = {k: np.asarray(v)[-record.n:] for k, v in full.items()}
+        notes.append(f"periodic steady state: the dwell fed {reps} times, the last pass scored")
+    else:
+        out = full = est.estimate(a_s, a_u, F_c)
     ref = _references(record, notes)
     compared: dict[str, np.ndarray] = {}
     measured: dict[str, np.ndarray] = {}
@@ -271,7 +315,8 @@ def evaluate_record(
 
             fc = record.ft_ac_coupling_hz
             sos = signal.butter(1, fc, btype="highpass", fs=fs, output="sos")
-            e = signal.sosfilt(sos, e)
+            # filter the whole (warm-up included) series so the load-cell filter is settled too
+            e = signal.sosfilt(sos, np.asarray(full[k], dtype=float))[-record.n:]
             notes.append(f"F_t estimate high-passed at {fc:g} Hz like the AC-coupled load cells")
         compared[k] = e
         measured[k] = m
@@ -329,7 +374,8 @@ def plot_estimates(result: EstimateResult, path: str | Path, *, force: bool = Tr
     t = result.t
     k0 = skip_samples(result.skip_s, fs=result.fs, n=result.n)
     mid = 0.5 * (t[k0] + t[-1])
-    lo, hi = mid - zoom_s / 2, mid + zoom_s / 2
+    half = min(zoom_s, t[-1] - t[k0]) / 2
+    lo, hi = mid - half, mid + half
     zsel = (t >= lo) & (t <= hi)
     scale = {"w": 1e3, "w_dot": 1.0, "F_t": 1.0, "F_d": 1.0}
     ylab = {"w": "w (mm)", "w_dot": "w' (m/s)", "F_t": "F_t (N)", "F_d": "F_d (N)"}
@@ -347,7 +393,7 @@ def plot_estimates(result: EstimateResult, path: str | Path, *, force: bool = Tr
             ax.grid(True, lw=0.3)
         row[0].set_ylabel(ylab[k])
         m = result.metrics.get(k)
-        title = f"{LABELS[k]}: {m['db']:.1f} dB, {m['percent']:.1f} %" if m else f"{LABELS[k]}: not measured"
+        title = f"{LABELS[k]}: {m['db']:.1f} dB, {m['percent']:.1f} %" if m else f"{LABELS[k]}: not scored"
         row[0].set_title(title, fontsize=9, loc="left")
         row[1].set_title(f"zoom {lo:.1f}-{hi:.1f} s", fontsize=9, loc="left")
         row[0].legend(fontsize=7, loc="upper right", ncol=3)
@@ -426,11 +472,12 @@ def tune_record(
     params: QuarterCarParams,
     base: EstimatorSettings | None = None,
     *,
-    skip_s: float = DEFAULT_SKIP_S,
+    skip_s: float | None = None,
     breaks_hz=_BREAKS,
     zetas=_ZETAS,
     hp_hz=_HP_HZ,
     hp_zetas=_HP_ZETAS,
+    steady_state: bool | None = None,
 ) -> TuneResult:
     """Search break frequency, zeta and acceleration high-pass on a record.
 
@@ -458,7 +505,7 @@ def tune_record(
     def run(s: EstimatorSettings) -> float:
         key = tuple(sorted(s.to_dict().items()))
         if key not in seen:
-            r = evaluate_record(record, params, s, skip_s=skip_s)
+            r = evaluate_record(record, params, s, skip_s=skip_s, steady_state=steady_state)
             dbs = [r.metrics[k]["db"] for k in targets if k in r.metrics]
             obj = float(np.mean(dbs)) if dbs else float("inf")
             seen[key] = (r, obj)

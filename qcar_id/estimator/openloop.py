@@ -323,7 +323,10 @@ class OpenLoopEstimator:
             y, zf[key] = signal.sosfilt(sos, x, axis=-1, zi=zi[key])
             return y
 
-        accf = filt("hp", b.hp, acc)
+        # the identity high-pass ("none") is skipped; its state stays zero
+        accf = acc if self.settings.highpass == "none" else filt("hp", b.hp, acc)
+        if zi is not None and self.settings.highpass == "none":
+            zf["hp"] = zi["hp"]
         vel = filt("i1", b.integ, accf)
         pos = filt("i2", b.integ, vel)
         af_s, af_u = accf
