@@ -299,7 +299,7 @@ def integrators_report(result: IntegratorStudyResult) -> str:
     lines = [f"Integrator study (thesis sec. 4.4): {s.plant} plant, {s.duration_s:g} s at {s.fs:g} Hz, "
              f"w {s.w_rms * 1e3:g} mm RMS, F_d {s.fd_rms:g} N RMS, seed {s.seed}",
              "error of each estimate, Eq. 5.1 (dB; * = relative to the power it has in test 3)", ""]
-    head = f"{'':<40}" + "".join(f"{_LABEL[k]:>9}" for k in ESTIMATES)
+    head = f"{'':<44}" + "".join(f"{_LABEL[k]:>9}" for k in ESTIMATES)
     for test in (1, 2, 3):
         lines.append(f"Test {test}: {TESTS[test]}")
         lines.append(head)
@@ -307,7 +307,7 @@ def integrators_report(result: IntegratorStudyResult) -> str:
             d = EstimatorSettings.from_dict(r["settings"]).describe().replace(", no high-pass", "")
             cells = "".join(f"{_fmt_db(r['db'][k])}{'*' if k in r['ref_from_test3'] else ' '} "
                             for k in ESTIMATES)
-            lines.append(f"  {d:<38}{cells}")
+            lines.append(f"  {d:<44}{cells}")
         lines.append("")
     lines.append("ideal integrator on an exact plant: the trapezoid rule's small error integrates "
                  "into x_s, x_u (drift), the reason the thesis moved to pseudo-integrators"

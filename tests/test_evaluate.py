@@ -15,6 +15,7 @@ from qcar_id.estimator import (
     evaluate_report,
     register_estimator,
     tune_record,
+    tune_report,
 )
 from qcar_id.estimator.evaluate import ESTIMATORS
 from qcar_id.params import QuarterCarParams
@@ -183,18 +184,22 @@ def test_tune_finds_settings_at_least_as_good(ref_rig):
     assert tr.settings.integrator == "complex"
     df = tr.to_pandas()
     assert len(df) == len(tr.candidates) and "objective" in df
+    text = tune_report(tr)
+    assert "best: --integrator complex" in text and "rank" in text and "Table 5-3" in text
 
 
 def test_cli_tune(tmp_path, ref_rig):
     path = tmp_path / "short.h5"
-    write_records(path, ref_rig.slice(0, 20000))
+    write_records(path, ref_rig.slice(0, 12000))
     r = runner.invoke(app, ["evaluate", str(path), "--tune", "--json"])
     assert r.exit_code == 0, r.output
     doc = json.loads(r.output)
-    assert doc["tune"]["evaluated"] > 50
+    assert doc["tune"]["evaluated"] == len(doc["tune"]["candidates"]) > 50
     assert set(doc["metrics"]) >= {"w", "w_dot", "F_t"}
-    r = runner.invoke(app, ["evaluate", str(path), "--tune"])
-    assert r.exit_code == 0 and "best: --integrator complex" in r.output
+    best = min(c["objective"] for c in doc["tune"]["candidates"])
+    assert np.mean([doc["metrics"][k]["db"] for k in ("w", "w_dot", "F_t")]) == pytest.approx(best)
+    r = runner.invoke(app, ["evaluate", str(path), "--tune", "--estimator", "kalman"])
+    assert r.exit_code == 2
 
 
 @pytest.mark.parametrize("f", [3.0, 12.0])

@@ -478,6 +478,7 @@ def tune_record(
     hp_hz=_HP_HZ,
     hp_zetas=_HP_ZETAS,
     steady_state: bool | None = None,
+    max_rounds: int = 8,
 ) -> TuneResult:
     """Search break frequency, zeta and acceleration high-pass on a record.
 
@@ -485,8 +486,10 @@ def tune_record(
     stages, each scored by the mean dB of ``w``, ``w'``, ``F_t`` (those the
     record measures): (1) the grid ``breaks_hz x zetas`` without high-pass;
     (2) for the three best of (1), every high-pass (none; single at
-    ``hp_hz``; complex at ``hp_hz x hp_zetas``); (3) a local refinement of
-    break frequency (x0.8, x1.25) and zeta (-0.1, +0.1) around the best.
+    ``hp_hz``; complex at ``hp_hz x hp_zetas``); (3) a pattern search from
+    the best: break and high-pass frequencies x0.8 / x1.25, zetas -0.1 / +0.1,
+    one coordinate at a time, while the objective improves by 1e-3 dB (at
+    most ``max_rounds`` rounds).
     Scores are in-sample: check tuned settings on a second record.
 
     Raises
@@ -527,15 +530,26 @@ def tune_record(
             s = replace(s0, highpass=kind, hp_hz=h, hp_zeta=z)
             stage2.append((run(s), s))
     best_obj, best = min(stage2, key=lambda x: x[0])
-    if base.integrator != "ideal":
-        for fb, dz in itertools.product((0.8, 1.0, 1.25), (-0.1, 0.0, 0.1)):
-            z = best.zeta + dz if base.integrator == "complex" else best.zeta
-            if z <= 0:
-                continue
-            s = replace(best, break_hz=best.break_hz * fb, zeta=round(z, 6))
-            o = run(s)
-            if o < best_obj:
-                best_obj, best = o, s
+    # (3) pattern search: one coordinate at a time, best improving move, until none
+    for _ in range(max_rounds):
+        moves = []
+        if best.integrator != "ideal":
+            moves += [replace(best, break_hz=_r3(best.break_hz * f)) for f in (0.8, 1.25)]
+        if best.integrator == "complex":
+            moves += [replace(best, zeta=round(best.zeta + d, 6)) for d in (-0.1, 0.1)
+                      if best.zeta + d > 0]
+        if best.highpass != "none":
+            moves += [replace(best, hp_hz=_r3(best.hp_hz * f)) for f in (0.8, 1.25)]
+        if best.highpass == "complex":
+            moves += [replace(best, hp_zeta=round(best.hp_zeta + d, 6)) for d in (-0.1, 0.1)
+                      if best.hp_zeta + d > 0]
+        scored = [(run(m), m) for m in moves]
+        if not scored:
+            break
+        o, m = min(scored, key=lambda x: x[0])
+        if o >= best_obj - 1e-3:
+            break
+        best_obj, best = o, m
     best_key = tuple(sorted(best.to_dict().items()))
     cands = []
     for key in order:
@@ -544,18 +558,29 @@ def tune_record(
     return TuneResult(best=seen[best_key][0], candidates=cands, targets=targets)
 
 
+def _r3(x: float) -> float:
+    return float(f"{x:.3g}")
+
+
+def _short(st: EstimatorSettings) -> tuple[str, str]:
+    integ = {"ideal": "ideal", "single": f"single {st.break_hz:g} Hz",
+             "complex": f"complex {st.break_hz:g} Hz z {st.zeta:g}"}[st.integrator]
+    hp = {"none": "none", "single": f"single {st.hp_hz:g} Hz",
+          "complex": f"complex {st.hp_hz:g} Hz z {st.hp_zeta:g}"}[st.highpass]
+    return integ, hp
+
+
 def tune_report(result: TuneResult, top: int = 10) -> str:
     """The best candidates and the best settings' scores as text (pure)."""
     cands = sorted(result.candidates, key=lambda c: c[2])
     lines = [f"tuned on   {result.best.record} ({len(cands)} settings tried; objective: mean dB "
              f"of {', '.join(LABELS[k] for k in result.targets)})", ""]
-    head = f"{'rank':>4}  {'integrator':<26}{'high-pass':<26}" + "".join(
+    head = f"{'rank':>4}  {'integrator':<24}{'high-pass':<24}" + "".join(
         f"{LABELS[k] + ' dB':>9}" for k in result.targets) + f"{'mean':>8}"
     lines.append(head)
     for i, (s, m, o) in enumerate(cands[:top], 1):
-        es = EstimatorSettings.from_dict(s)
-        integ, _, hp = es.describe().partition(", ")
-        lines.append(f"{i:>4}  {integ.replace(' integrator', ''):<26}{hp:<26}"
+        integ, hp = _short(EstimatorSettings.from_dict(s))
+        lines.append(f"{i:>4}  {integ:<24}{hp:<24}"
                      + "".join(f"{m.get(k, float('nan')):>9.1f}" for k in result.targets)
                      + f"{o:>8.1f}")
     b = result.settings

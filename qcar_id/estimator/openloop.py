@@ -22,8 +22,9 @@ rad/s): ideal ``1/s``, single pole ``1/(s + a)``, complex pole
 ``Z_u'`` of Fig. 3-4) it is made proper by two far real poles,
 ``Z_u' = (b_u s + k_u) / (1 + s/p)^2`` with ``p = far_pole_factor * k_u/b_u``
 rad/s: two orders of magnitude above the tire zero by default (``p`` is
-58 353 rad/s, 9.3 kHz, for Table 4-2; the poles cost about
-``2 omega/p``, 0.1 % at 5 Hz).  With ``far_pole_factor=None`` the product is
+58 353 rad/s, 9.3 kHz, for Table 4-2).  The poles cost ``w'`` an error of
+about ``(1 - (1 + s/p)^-2) Z_u x_u / b_u ~ (2/far_pole_factor) v_u`` (2 % of
+``v_u``, a floor near -38 dB on ``w'``).  With ``far_pole_factor=None`` the product is
 formed exactly instead: ``Z_u x_u = b_u (s I) v_u + k_u x_u``, where ``s I`` (the
 last integrator times ``s``: ``1``, ``s/(s+a)`` or
 ``s^2/(s^2+2 zeta a s+a^2)``) is proper.  Then, with the ideal integrator,
