@@ -69,16 +69,23 @@ def main(argv=None) -> int:
                ("ideal, exact Z_u", EstimatorSettings(integrator="ideal", far_pole_factor=None))]
     acc = np.vstack([a_s, a_u])
     base_sos = OpenLoopEstimator(p, fs=rec.sample_rate_hz).sections["integrator"]
-    t_base = min(timeit.repeat(lambda: signal.sosfilt(base_sos, acc, axis=-1), number=5,
-                               repeat=args.repeat)) / 5
-    print(f"\nbatch baseline: one sosfilt biquad over a_s, a_u: {t_base * 1e3:.2f} ms")
-    print(f"{'batch form':<30}{'ms':>8}{'samples/s':>14}{'x goal 10M/s':>14}{'x baseline':>12}")
+
+    def baseline():
+        signal.sosfilt(base_sos, acc, axis=-1)
+
+    print("\nbatch baseline: one sosfilt biquad over a_s, a_u (timed interleaved with each row)")
+    print(f"{'batch form':<30}{'ms':>8}{'samples/s':>14}{'x goal 10M/s':>14}"
+          f"{'baseline ms':>13}{'x baseline':>12}")
     for name, st in configs:
         est = OpenLoopEstimator(p, fs=rec.sample_rate_hz, settings=st)
-        t = min(timeit.repeat(lambda est=est: est.estimate(a_s, a_u), number=5,
-                              repeat=args.repeat)) / 5
+        t_est, t_base = [], []
+        for _ in range(args.repeat):  # interleaved, so machine load hits both alike
+            t_base.append(timeit.timeit(baseline, number=5) / 5)
+            t_est.append(timeit.timeit(lambda est=est: est.estimate(a_s, a_u), number=5) / 5)
+        t, tb = min(t_est), min(t_base)
         rate = n / t
-        print(f"{name:<30}{t * 1e3:8.2f}{rate:14.3g}{rate / BATCH_GOAL:14.2f}{t / t_base:12.1f}")
+        print(f"{name:<30}{t * 1e3:8.2f}{rate:14.3g}{rate / BATCH_GOAL:14.2f}"
+              f"{tb * 1e3:13.2f}{t / tb:12.1f}")
 
     m = min(args.stream_samples, n)
     xs, ys = a_s[:m].tolist(), a_u[:m].tolist()

@@ -304,9 +304,7 @@ class OpenLoopEstimator:
         a_u = np.asarray(a_u, dtype=float)
         if a_s.ndim != 1 or a_s.shape != a_u.shape:
             raise UsageError(f"a_s and a_u must be 1-D of one length, got {a_s.shape} and {a_u.shape}")
-        if F_c is None:
-            F_c = np.zeros_like(a_s)
-        else:
+        if F_c is not None:
             F_c = np.asarray(F_c, dtype=float)
             if F_c.shape != a_s.shape:
                 raise UsageError(f"F_c must match a_s in length, got {F_c.shape} and {a_s.shape}")
@@ -315,33 +313,60 @@ class OpenLoopEstimator:
     def _run(self, a_s, a_u, F_c, zi: dict[str, np.ndarray] | None):
         b = self._blocks
         p = self.params
-        acc = np.vstack([a_s, a_u])
         zf: dict[str, np.ndarray] = {}
 
         def filt(key, sos, x):
+            # one section (every block here is of order <= 2): lfilter runs the same
+            # transposed direct form II as sosfilt with less overhead
+            if sos.shape[0] == 1:
+                if zi is None:
+                    return signal.lfilter(sos[0, :3], sos[0, 3:], x, axis=-1)
+                y, z = signal.lfilter(sos[0, :3], sos[0, 3:], x, axis=-1, zi=zi[key][0])
+                zf[key] = z[np.newaxis]
+                return y
             if zi is None:
                 return signal.sosfilt(sos, x, axis=-1)
             y, zf[key] = signal.sosfilt(sos, x, axis=-1, zi=zi[key])
             return y
 
+        acc = np.vstack([a_s, a_u])
         # the identity high-pass ("none") is skipped; its state stays zero
-        accf = acc if self.settings.highpass == "none" else filt("hp", b.hp, acc)
-        if zi is not None and self.settings.highpass == "none":
-            zf["hp"] = zi["hp"]
+        if self.settings.highpass == "none":
+            accf = acc
+            if zi is not None:
+                zf["hp"] = zi["hp"]
+        else:
+            accf = filt("hp", b.hp, acc)
         vel = filt("i1", b.integ, accf)
         pos = filt("i2", b.integ, vel)
         af_s, af_u = accf
         v_s, v_u = vel
         x_s, x_u = pos
-        F_s = p.b_s * (v_u - v_s) + p.k_s * (x_u - x_s)
-        F_d = p.m_s * af_s + p.b_sf * v_s - F_s - F_c
-        F_t = p.m_u * af_u + F_s + F_c
-        w = filt("zinv", b.zu_inv, F_t) + x_u
+        # in-place arithmetic: the batch form is memory-bound
+        F_s = v_u - v_s
+        F_s *= p.b_s
+        dx = x_u - x_s
+        dx *= p.k_s
+        F_s += dx
+        F_d = p.m_s * af_s
+        F_d += p.b_sf * v_s
+        F_d -= F_s
+        F_t = p.m_u * af_u
+        F_t += F_s
+        if F_c is not None:
+            F_d -= F_c
+            F_t += F_c
+        w = filt("zinv", b.zu_inv, F_t)
+        w += x_u
         if b.zu_far is not None:
             zx = filt("zfar", b.zu_far, x_u)
         else:
-            zx = p.b_u * filt("sint", b.s_integ, v_u) + p.k_u * x_u
-        w_dot = (F_t + zx - p.k_u * w) / p.b_u
+            zx = filt("sint", b.s_integ, v_u)
+            zx *= p.b_u
+            zx += p.k_u * x_u
+        w_dot = F_t + zx
+        w_dot -= p.k_u * w
+        w_dot /= p.b_u
         out = {"w": w, "w_dot": w_dot, "F_t": F_t, "F_d": F_d, "F_s": F_s, "a_s": af_s,
                "a_u": af_u, "v_s": v_s, "x_s": x_s, "v_u": v_u, "x_u": x_u}
         return out, zf
