@@ -143,3 +143,13 @@ def test_cli_study_errors():
     assert r.exit_code == 2 and "thresholds" in r.output
     r = runner.invoke(app, ["study", "sensitivity", "--step", "0", "--duration", "2"])
     assert r.exit_code == 2 and "step" in r.output
+
+
+def test_cli_integrators_plot_dir(tmp_path):
+    r = runner.invoke(app, ["study", "integrators", "--duration", "2", "--plot-dir", str(tmp_path)])
+    assert r.exit_code == 0, r.output
+    pngs = sorted(p.name for p in tmp_path.glob("*.png"))
+    assert pngs == sorted(f"test{t}_{i}.png" for t in (1, 2, 3) for i in ("ideal", "single", "complex"))
+    assert all((tmp_path / n).read_bytes()[:4] == b"\x89PNG" for n in pngs)
+    r = runner.invoke(app, ["study", "integrators", "--plot-dir", str(tmp_path / "nope")])
+    assert r.exit_code == 2

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import typer
 
 app = typer.Typer(help="The thesis's simulation studies of the estimator (seeded, reproducible).",
@@ -22,16 +24,33 @@ def integrators(
     params: str = _PARAMS, seed: int = _SEED, duration: float = _DUR, fs: float = _FS,
     w_rms: float = _WRMS, fd_rms: float = _FDRMS, skip: float = _SKIP,
     plant: str = typer.Option("exact", "--plant", help="exact (continuous car) | tustin (discretised like the estimator)."),
+    plot_dir: Path = typer.Option(None, "--plot-dir", help="Write actual vs estimated w, w', F_t, F_d per test and integrator (Figures 4-4..4-19) into this folder."),
+    force: bool = typer.Option(False, "--force", help="Replace plots that exist."),
     as_json: bool = _JSON,
 ) -> None:
     """Sec. 4.4: tests 1-3 with each integrator at the thesis's settings, dB per estimate."""
+    from ..errors import UsageError
     from ..params import load_params
-    from ..studies import StudySettings, integrator_study, integrators_report
+    from ..studies import StudySettings, integrator_study, integrators_report, study_records
 
+    if plot_dir is not None and not plot_dir.is_dir():
+        raise UsageError(f"{plot_dir}: --plot-dir must be an existing folder")
     st = StudySettings(duration_s=duration, fs=fs, w_rms=w_rms, fd_rms=fd_rms, seed=seed,
                        plant=plant, skip_s=skip)
-    res = integrator_study(load_params(params), st)
+    p = load_params(params)
+    recs = study_records(p, st)
+    res = integrator_study(p, st, records=recs)
     typer.echo(res.to_json() if as_json else integrators_report(res))
+    if plot_dir is not None:
+        from ..estimator import EstimatorSettings, evaluate_record, plot_estimates
+
+        for row in res.rows:
+            er = evaluate_record(recs[row["test"]], p, EstimatorSettings.from_dict(row["settings"]),
+                                 skip_s=skip)
+            out = plot_dir / f"test{row['test']}_{row['integrator']}.png"
+            plot_estimates(er, out, force=force)
+            if not as_json:
+                typer.echo(f"wrote {out}")
 
 
 @app.command("sensitivity")
