@@ -17,10 +17,12 @@ import typer
 import typer.core
 
 from . import __version__
+from .commands import evaluate as _evaluate
 from .commands import frf as _frf
 from .commands import info as _info
 from .commands import report as _report
 from .commands import simulate as _simulate
+from .commands import study as _study
 from .errors import QcarIdError
 
 
@@ -110,6 +112,8 @@ app.add_typer(_simulate.app, name="simulate")
 app.add_typer(_frf.app, name="frf")
 app.command("info", epilog=EPILOG)(_info.info)
 app.command("report", epilog=EPILOG)(_report.report)
+app.command("evaluate", epilog=EPILOG)(_evaluate.evaluate)
+app.add_typer(_study.app, name="study")
 
 
 def main() -> None:
