@@ -189,6 +189,119 @@ def _section_frf(doc: Document, sweep: Path, p_model: QuarterCarParams, label: s
     return {"summary": summ, "worst_quality": worst_q, "warnings": list(res.warnings)}
 
 
+_LABEL = {"w": "`w`", "w_dot": "`w'`", "F_t": "`F_t`", "F_d": "`F_d`"}
+#: Table 5-3 of the thesis, as printed: estimate -> (dB, percent).
+THESIS_TABLE_5_3 = {"w": (-9.8, 61.3), "w_dot": (-15.4, 46.3), "F_t": (-21.8, 33.6)}
+
+
+def _dbs(v: float) -> str:
+    return "-inf" if v == float("-inf") else f"{v:.1f}"
+
+
+def _section_estimator(doc: Document, rec: Record, p_model: QuarterCarParams, label: str,
+                       opts: ReportOptions, figdir: Path, figs: list[Path]) -> dict:
+    """Section 4: simulation studies (sec. 4.4, 4.5) and the rig-record evaluation (Table 5-3)."""
+    from .estimator import EstimatorSettings, evaluate_record, plot_estimates
+    from .studies import TESTS, StudySettings, integrator_study, sensitivity_study
+
+    out: dict = {}
+    doc.heading("4. Disturbance estimator")
+    dur = 20.0 if opts.quick else opts.study_duration_s
+    p_thesis = QuarterCarParams.preset("thesis")
+    st = StudySettings(duration_s=dur, seed=opts.seed)
+    doc.heading("4.1 Integrators (thesis sec. 4.4)", 3)
+    res = integrator_study(p_thesis, st)
+    doc.para(f"Tests 1-3 simulated exactly (car of Table 4-2, {dur:g} s at {st.fs:g} Hz, `w` "
+             f"{st.w_rms * 1e3:g} mm RMS, `F_d` {st.fd_rms:g} N RMS, seed {st.seed}); the estimator "
+             "has the exact parameters and the thesis's integrator settings for each test. "
+             "Cells: error of each estimate, Eq. 5.1 in dB (lower is better; `*`: relative to the "
+             "power the signal has in test 3, where the test itself has none).")
+    rows = []
+    for r in res.rows:
+        desc = EstimatorSettings.from_dict(r["settings"]).describe()
+        rows.append([f"test {r['test']}", desc] + [
+            _dbs(r["db"][k]) + ("*" if k in r["ref_from_test3"] else "") for k in _LABEL])
+    doc.table(["test", "integrator"] + list(_LABEL.values()), rows,
+              "Integrator study: error per estimate (dB, Eq. 5.1)")
+    ideal1 = next(r for r in res.rows if r["test"] == 1 and r["integrator"] == "ideal")["db"]
+    cplx1 = next(r for r in res.rows if r["test"] == 1 and r["integrator"] == "complex")["db"]
+    doc.para(f"On an exact (continuous) plant the ideal integrator drifts: in test 1 its `w` error is "
+             f"{_dbs(ideal1['w'])} dB while `w'` is {_dbs(ideal1['w_dot'])} dB; the trapezoid rule's "
+             "small error integrates into position, which is why the thesis moved to "
+             f"pseudo-integrators (complex pole: `w` {_dbs(cplx1['w'])} dB).")
+    out["integrators"] = res.rows
+
+    doc.heading("4.2 Parameter sensitivity (Table 4-4)", 3)
+    sens = sensitivity_study(p_thesis, StudySettings(duration_s=dur, seed=opts.seed, plant="tustin"))
+    lo, hi = sens.thresholds_db
+    doc.para(f"Each estimator parameter {sens.step * 100:+g} % in turn, ideal integrator as in the "
+             "thesis, on a plant discretised like the estimator (so the cells measure the parameter "
+             "alone). Cell: change of the estimate against the unperturbed estimator, Eq. 5.1 (dB), "
+             f"classed negligible below {lo:g} dB, small below {hi:g} dB, significant above; the "
+             "thesis's word (judged by eye) in brackets; **!** where the two disagree.")
+    for test in (1, 2, 3):
+        rows = []
+        for name in ("m_s", "k_s", "b_s", "b_sf", "m_u", "k_u", "b_u"):
+            row = [f"`{name}`"]
+            for k in _LABEL:
+                c = sens.cell(test, name, k)
+                word = c["thesis"] or "-"
+                flag = " **!**" if c["agrees"] is False else ""
+                row.append(f"{_dbs(c['db'])} {c['class']} [{word}]{flag}")
+            rows.append(row)
+        doc.table(["varied"] + list(_LABEL.values()), rows, f"Test {test}: {TESTS[test]}")
+    agree = sum(1 for c in sens.cells if c["agrees"])
+    judged = sum(1 for c in sens.cells if c["agrees"] is not None)
+    doc.para(f"Agreement with the thesis's words: {agree} of {judged} cells. The thesis's main "
+             "findings, checked against the numbers:")
+    doc.bullets([f"{'holds' if f['holds'] else 'does NOT hold'}: {f['finding']} ({f['detail']})"
+                 for f in sens.findings])
+    out["sensitivity"] = {"agree": agree, "judged": judged, "findings": sens.findings}
+
+    doc.heading("4.3 The rig-like record (Table 5-3)", 3)
+    es = EstimatorSettings()
+    ev = evaluate_record(rec, p_model, es)
+    rows = []
+    for k, (tdb, tpct) in THESIS_TABLE_5_3.items():
+        if k not in ev.metrics:
+            continue
+        m = ev.metrics[k]
+        rows.append([_LABEL[k], f"{m['db']:.1f}", f"{m['percent']:.1f}", f"{m['fit_percent']:.1f}",
+                     f"{tdb:.1f}", f"{tpct:.1f}", f"{100 * 10 ** (tdb / 20):.1f}"])
+    if "F_d" in ev.metrics:
+        m = ev.metrics["F_d"]
+        rows.append([_LABEL["F_d"], f"{m['db']:.1f}", f"{m['percent']:.1f}", f"{m['fit_percent']:.1f}",
+                     "-", "-", "-"])
+    doc.para(f"The estimator at its defaults ({ev.description}) with the {label} parameters on "
+             f"`{rec.label}`, the first {ev.skip_s:g} s excluded as start-up. The thesis's Table 5-3 "
+             "is quoted beside it: its percent column does not follow from its dB column through "
+             "Eq. 5.1/5.2 (the last column is what Eq. 5.2 gives from the thesis's dB).")
+    doc.table(["estimate", "dB (Eq. 5.1)", "% (Eq. 5.2)", "fit %", "thesis dB", "thesis % (printed)",
+               "Eq. 5.2 of thesis dB"], rows, "Estimator scores against the thesis's Table 5-3")
+    if ev.notes:
+        doc.bullets(list(ev.notes))
+    path = figdir / "estimates_default.png"
+    plot_estimates(ev, path)
+    figs.append(path)
+    doc.figure(path, "Measured and estimated w, w', F_t, F_d at the default settings: whole record "
+                     "(left) and a 2 s window (right), error in grey (Figs. 5-12, 5-13)")
+    drift = EstimatorSettings(integrator="complex", break_hz=0.1, zeta=0.3)
+    ev_d = evaluate_record(rec, p_model, drift)
+    path = figdir / "estimates_drift.png"
+    plot_estimates(ev_d, path)
+    figs.append(path)
+    doc.para(f"Where it fails: with the thesis's simulation setting ({ev_d.description}) the "
+             "accelerometer bias, a step when the record starts, rings through the slow, lightly "
+             "damped pseudo-integrators for tens of seconds and swamps the displacement: "
+             f"`w` {ev_d.metrics['w']['db']:.1f} dB, `w'` {ev_d.metrics['w_dot']['db']:.1f} dB, "
+             f"`F_t` {ev_d.metrics['F_t']['db']:.1f} dB (compare Figs. 5-14, 5-15). The velocity "
+             "suffers least, as on the rig, because it passes one integrator fewer.")
+    doc.figure(path, f"Drift with {ev_d.description} (Figs. 5-14, 5-15)")
+    out["evaluate"] = {"settings": ev.settings, "metrics": ev.metrics,
+                       "drift_settings": ev_d.settings, "drift_metrics": ev_d.metrics}
+    return out
+
+
 def _section_reproduce(doc: Document, opts: ReportOptions) -> None:
     doc.heading("How to reproduce")
     cmd = ["qcar-id report", f"--out {opts.out}", f"--data {opts.data}"]
@@ -238,6 +351,7 @@ def build_report(opts: ReportOptions = ReportOptions()) -> ReportResult:
         p_model, p_label = p_ref, ("given" if opts.params else "true" if truth else "thesis")
         if opts.sweep:
             numbers["frf"] = _section_frf(doc, Path(opts.sweep), p_model, p_label, scratch, figs)
+        numbers["estimator"] = _section_estimator(doc, rec, p_model, p_label, opts, scratch, figs)
         _section_reproduce(doc, opts)
         final_figs = []
         for f in figs:
