@@ -17,9 +17,12 @@ import typer
 import typer.core
 
 from . import __version__
+from .commands import evaluate as _evaluate
+from .commands import frf as _frf
 from .commands import info as _info
 from .commands import report as _report
 from .commands import simulate as _simulate
+from .commands import study as _study
 from .errors import QcarIdError
 
 
@@ -46,13 +49,19 @@ EPILOG = (
 class _Group(typer.core.TyperGroup):
     """Root group: a user's mistake becomes one line on stderr and an exit code."""
 
+    def parse_args(self, ctx, args):
+        # keep the command line as given, for the provenance attribute of outputs
+        ctx.meta["qcar_id.argv"] = list(args)
+        return super().parse_args(ctx, args)
+
     def invoke(self, ctx):
         try:
             return super().invoke(ctx)
         except QcarIdError as exc:
             if ctx.obj and ctx.obj.get("debug"):
                 raise
-            typer.echo(f"qcar-id: error: {exc}", err=True)
+            # one line, whatever the message holds (h5py errors can span lines)
+            typer.echo(f"qcar-id: error: {' '.join(str(exc).split())}", err=True)
             ctx.exit(exc.exit_code)
         except KeyboardInterrupt:
             typer.echo("qcar-id: interrupted", err=True)
@@ -63,7 +72,8 @@ class _Group(typer.core.TyperGroup):
             if ctx.obj and ctx.obj.get("debug"):
                 raise
             typer.echo(
-                f"qcar-id: internal error: {type(exc).__name__}: {exc} (rerun with --debug "
+                f"qcar-id: internal error: {type(exc).__name__}: {' '.join(str(exc).split())} "
+                "(rerun with --debug "
                 "for the traceback and please report it)",
                 err=True,
             )
@@ -99,8 +109,11 @@ def _root(
 
 
 app.add_typer(_simulate.app, name="simulate")
+app.add_typer(_frf.app, name="frf")
 app.command("info", epilog=EPILOG)(_info.info)
 app.command("report", epilog=EPILOG)(_report.report)
+app.command("evaluate", epilog=EPILOG)(_evaluate.evaluate)
+app.add_typer(_study.app, name="study")
 
 
 def main() -> None:

@@ -252,19 +252,25 @@ def simulate_sine(
     amplitude_m: float,
     settle_s: float,
     dwell_s: float,
+    keep_settling: bool = False,
 ) -> dict[str, np.ndarray]:
     """Exact simulation of a sine dwell ``w = A sin(2 pi f t)`` from rest.
 
     The car and a harmonic oscillator (state ``[w, w']``) are discretised
     exactly.  The first ``settle_s`` (rounded up to whole cycles) are
-    discarded; a whole number of cycles (at least ``dwell_s`` long when it
-    fits a whole number of samples) is kept.
+    discarded; a whole number of cycles at least ``dwell_s`` long is kept,
+    lengthened (up to twice) to the first count that spans a whole number of
+    samples (e.g. 13 cycles = 2 s for 6.5 Hz at 1 kHz).
+
+    With ``keep_settling`` the settling samples are returned too (the kept
+    dwell starts at index ``n_settle``), so sensor dynamics such as an
+    AC-coupled load cell can run through the settling as on a rig.
 
     Returns
     -------
     dict
-        As :func:`simulate_shaped`, plus scalar entries ``cycles`` and
-        ``settle_s_used``.
+        As :func:`simulate_shaped`, plus scalar entries ``cycles``,
+        ``settle_s_used`` and ``n_settle``.
     """
     f = float(frequency_hz)
     if not (0 < f < fs / 2):
@@ -278,8 +284,8 @@ def simulate_sine(
     U[0, 4] = 1.0
     U[1, 5] = 1.0
     A[:4, :] += B4 @ U
-    cycles_settle = int(np.ceil(settle_s * f))
-    cycles_keep = max(1, int(np.floor(dwell_s * f + 1e-9)))
+    cycles_settle = int(np.ceil(settle_s * f - 1e-9))
+    cycles_keep = _whole_cycles(dwell_s * f, f, fs)
     n_settle = int(round(cycles_settle * fs / f))
     n_keep = int(round(cycles_keep * fs / f))
     Ad = linalg.expm(A / fs)
@@ -289,16 +295,30 @@ def simulate_sine(
     for k in range(n_settle + n_keep):
         X[k] = x
         x = Ad @ x
-    X = X[n_settle:]
+    if not keep_settling:
+        X = X[n_settle:]
     u = X @ U.T
     y = X[:, :4] @ C4.T + u @ D4.T
     out = {name: y[:, i] for i, name in enumerate(OUTPUTS)}
     for i, name in enumerate(INPUTS):
         out[name] = u[:, i]
-    out["t"] = np.arange(n_keep) / fs
+    out["t"] = (np.arange(X.shape[0]) - (n_settle if keep_settling else 0)) / fs
     out["cycles"] = cycles_keep
     out["settle_s_used"] = n_settle / fs
+    out["n_settle"] = n_settle if keep_settling else 0
     return out
+
+
+def _whole_cycles(min_cycles: float, f: float, fs: float) -> int:
+    """Fewest cycles >= ``min_cycles`` (up to twice as many) that span a whole
+    number of samples, so a Fourier coefficient over the record has no leakage;
+    the nearest-sample rounding of ``ceil(min_cycles)`` when none does."""
+    c = max(1, int(np.ceil(min_cycles - 1e-9)))
+    for k in range(c, 2 * c + 1):
+        n = k * fs / f
+        if abs(n - round(n)) < 1e-6:
+            return k
+    return c
 
 
 def derivative(x, *, fs: float) -> np.ndarray:

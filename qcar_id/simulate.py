@@ -54,6 +54,9 @@ class SensorSettings:
     def __post_init__(self) -> None:
         if not (np.isfinite(self.noise) and self.noise >= 0):
             raise UsageError(f"noise must be a fraction >= 0 of channel RMS, got {self.noise!r}")
+        for name in ("bias_a_s", "bias_a_u"):
+            if not np.isfinite(getattr(self, name)):
+                raise UsageError(f"{name} must be finite (m/s^2), got {getattr(self, name)!r}")
         for c in self.noise_channels:
             if c not in _RECORD_CHANNELS:
                 raise UsageError(f"unknown noise channel {c!r}; known: {', '.join(_RECORD_CHANNELS)}")
@@ -80,6 +83,9 @@ def apply_sensors(
     out = {k: np.array(v, dtype=float) for k, v in channels.items()}
     chattrs: dict[str, dict] = {}
     if sensors.ft_ac_hz:
+        if not sensors.ft_ac_hz < fs / 2:
+            raise UsageError(f"F_t AC-coupling corner {sensors.ft_ac_hz!r} Hz must lie below "
+                             f"fs/2 = {fs / 2:g} Hz")
         sos = signal.butter(1, sensors.ft_ac_hz, btype="highpass", fs=fs, output="sos")
         out["F_t"] = signal.sosfilt(sos, out["F_t"])
         chattrs["F_t"] = {"ac_coupling_hz": float(sensors.ft_ac_hz)}
@@ -97,8 +103,20 @@ def apply_sensors(
     return out, chattrs
 
 
+def _check_timing(fs: float, duration_s: float | None = None, oversample: int = 1) -> None:
+    """Sample rate, length and oversampling a generator can use (UsageError otherwise)."""
+    if not (isinstance(fs, (int, float)) and np.isfinite(fs) and fs > 0):
+        raise UsageError(f"sample rate must be positive and finite, got {fs!r} Hz")
+    if duration_s is not None and not (np.isfinite(duration_s) and duration_s * fs >= 2):
+        raise UsageError(f"duration must give at least 2 samples at {fs:g} Hz, got {duration_s!r} s")
+    if not (isinstance(oversample, (int, np.integer)) and oversample >= 1):
+        raise UsageError(f"oversample must be an integer >= 1, got {oversample!r}")
+
+
 def _rngs(seed: int) -> tuple[np.random.Generator, np.random.Generator]:
     # separate streams so switching sensor noise on leaves the excitation unchanged
+    if not (isinstance(seed, (int, np.integer)) and seed >= 0):
+        raise UsageError(f"seed must be an integer >= 0, got {seed!r}")
     ss = np.random.SeedSequence(seed)
     a, b = ss.spawn(2)
     return np.random.default_rng(a), np.random.default_rng(b)
@@ -161,6 +179,11 @@ def random_record(p: QuarterCarParams, settings: RandomSettings = RandomSettings
     (2000, 1000.0)
     """
     s = settings
+    _check_timing(s.fs, s.duration_s, s.oversample)
+    if not s.band_hz[1] < s.fs / 2:
+        raise UsageError(f"band upper edge {s.band_hz[1]!r} Hz must lie below fs/2 = {s.fs / 2:g} Hz")
+    if not s.fd_fc_hz < s.fs / 2:
+        raise UsageError(f"F_d cut-off {s.fd_fc_hz!r} Hz must lie below fs/2 = {s.fs / 2:g} Hz")
     if not (s.w_rms >= 0 and s.fd_rms >= 0) or (s.w_rms == 0 and s.fd_rms == 0):
         raise UsageError(f"need w RMS > 0 or F_d RMS > 0 (got {s.w_rms!r} m, {s.fd_rms!r} N)")
     dto = 1 / (s.fs * s.oversample)
@@ -177,12 +200,14 @@ def road_record(p: QuarterCarParams, *, road_class: str = "C", speed_m_s: float 
                 duration_s: float = 60.0, fs: float = 1000.0, oversample: int = 10,
                 seed: int = 0, sensors: SensorSettings = SensorSettings()) -> Record:
     """A record driven by an ISO 8608 road of class A-H at a speed (m/s)."""
+    _check_timing(fs, duration_s, oversample)
     filt, g = iso8608_road(road_class, speed_m_s, fs=fs)
     dto = 1 / (fs * oversample)
     rng_x, rng_s = _rngs(seed)
-    # unit-variance samples held over dto are white noise of one-sided PSD 2 dto
+    # unit-variance samples held over dto are white noise of one-sided PSD 2 dto, so
+    # scaling by 1/sqrt(2 dto) gives unit one-sided PSD and the filter times g the road's
     sim = simulate_shaped(p, fs=fs, duration_s=duration_s, w_filter=filt, fd_filter=None,
-                          oversample=oversample, rng=rng_x, noise_scale=(g * np.sqrt(2 * dto), 1.0))
+                          oversample=oversample, rng=rng_x, noise_scale=(g / np.sqrt(2 * dto), 1.0))
     gen = {"kind": "road", "road_class": road_class.upper(), "speed_m_s": speed_m_s,
            "duration_s": duration_s, "fs": fs, "oversample": oversample, "seed": seed}
     return _make_record(sim, p, fs, sensors, rng_s, gen)
@@ -197,6 +222,11 @@ def sweep_records(p: QuarterCarParams, *, freqs_hz=tuple(range(3, 20)), amplitud
     to whole cycles) is discarded and whole cycles are kept.  Record names are
     ``dwell_03Hz`` style (``dwell_2.5Hz`` for fractional frequencies).
     """
+    _check_timing(fs)
+    if not (np.isfinite(settle_s) and settle_s >= 0):
+        raise UsageError(f"settling time must be >= 0 s, got {settle_s!r}")
+    if not (np.isfinite(dwell_s) and dwell_s > 0):
+        raise UsageError(f"dwell length must be > 0 s, got {dwell_s!r}")
     freqs = [float(f) for f in freqs_hz]
     if not freqs:
         raise UsageError("need at least one dwell frequency")
@@ -205,12 +235,15 @@ def sweep_records(p: QuarterCarParams, *, freqs_hz=tuple(range(3, 20)), amplitud
     _, rng_s = _rngs(seed)
     out = []
     for f in freqs:
+        # sensors (an AC-coupled load cell above all) run through the settling
+        # time as on a rig; the settling is cut after they are applied
         sim = simulate_sine(p, fs=fs, frequency_hz=f, amplitude_m=amplitude_m,
-                            settle_s=settle_s, dwell_s=dwell_s)
+                            settle_s=settle_s, dwell_s=dwell_s, keep_settling=True)
         name = f"dwell_{int(f):02d}Hz" if f == int(f) else f"dwell_{f:g}Hz"
         gen = {"kind": "sweep", "frequency_hz": f, "amplitude_m": amplitude_m, "fs": fs,
                "settle_s": settle_s, "dwell_s": dwell_s, "seed": seed}
-        out.append(_make_record(sim, p, fs, sensors, rng_s, gen, name=name,
-                                extra_attrs={"frequency_hz": f, "cycles": int(sim["cycles"]),
-                                             "settle_s": float(sim["settle_s_used"])}))
+        rec = _make_record(sim, p, fs, sensors, rng_s, gen, name=name,
+                           extra_attrs={"frequency_hz": f, "cycles": int(sim["cycles"]),
+                                        "settle_s": float(sim["settle_s_used"])})
+        out.append(rec.slice(int(sim["n_settle"])))
     return out
