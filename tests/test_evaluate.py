@@ -165,7 +165,7 @@ def test_csv_and_plot(tmp_path):
 
     df = pd.read_csv(csv)
     assert list(df.columns) == ["t", "w", "w_hat", "w_dot", "w_dot_hat", "F_t", "F_t_hat",
-                                "F_d", "F_d_hat"]
+                                "F_d", "F_d_hat", "F_total_hat", "liftoff"]
     assert len(df) == 60000 and df["t"].iloc[-1] == pytest.approx(59.999)
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     r = runner.invoke(app, ["evaluate", RIG, "--csv", str(csv)])

@@ -11,7 +11,7 @@ def evaluate(
     data: Path = typer.Argument(..., help="Record file (HDF5) with a_s, a_u and what to score against."),
     params: str = typer.Option("thesis", "--params", help="Parameter preset or JSON file (a fit result works)."),
     group: str = typer.Option(None, "--group", help="Record group, when the file holds several."),
-    estimator: str = typer.Option("open-loop", "--estimator", help="Estimator to run (open-loop)."),
+    estimator: str = typer.Option("open-loop", "--estimator", help="Estimator to run: open-loop (thesis sec. 3.2) | kalman (closed loop, sec. 6.2) | another registered one."),
     integrator: str = typer.Option("complex", "--integrator", help="ideal | single | complex (Table 4-1)."),
     break_hz: float = typer.Option(0.3, "--break-hz", help="Integrator break frequency, Hz."),
     zeta: float = typer.Option(0.7, "--zeta", help="Complex-pole integrator damping ratio."),
@@ -27,6 +27,24 @@ def evaluate(
     csv: Path = typer.Option(None, "--csv", help="Write time series of estimates next to measurements (CSV)."),
     plot: Path = typer.Option(None, "--plot", help="Write actual vs estimated w, w', F_t, F_d (PNG)."),
     force: bool = typer.Option(False, "--force", help="Replace --csv / --plot outputs that exist."),
+    compare: bool = typer.Option(False, "--compare", help="Run open-loop and kalman on the record; print both scores side by side."),
+    smooth: bool = typer.Option(False, "--smooth", help="Kalman: score the offline smoother (uses future samples; not real time). With --compare: an extra column."),
+    road: str = typer.Option("bandpass", "--road", help="Kalman road model: bandpass | second-order | iso8608 | random-walk | fit (band-pass fitted to the spectrum of w)."),
+    road_band: str = typer.Option(None, "--road-band", help="Kalman band-pass road: LO,HI in Hz (default 0.5,15)."),
+    road_order: int = typer.Option(6, "--road-order", help="Kalman band-pass road: total order (even)."),
+    road_f0: float = typer.Option(3.0, "--road-f0", help="Kalman second-order road: natural frequency, Hz."),
+    road_zeta: float = typer.Option(0.7, "--road-zeta", help="Kalman second-order road: damping ratio."),
+    iso_class: str = typer.Option("C", "--iso-class", help="Kalman iso8608 road: class A-H."),
+    speed: float = typer.Option(20.0, "--speed", help="Kalman iso8608 road: speed, m/s."),
+    road_from: Path = typer.Option(None, "--road-from", help="Kalman --road fit: fit to this record's w instead of DATA's."),
+    road_rms: float = typer.Option(None, "--road-rms", help="Kalman road level (RMS of w, m; random-walk: w'' intensity); default: fitted to the acceleration spectra."),
+    fd: str = typer.Option("lowpass", "--fd", help="Kalman F_d model: lowpass (4-pole) | markov (first order) | random-walk | none."),
+    fd_hz: float = typer.Option(2.0, "--fd-hz", help="Kalman F_d model corner, Hz (10 with markov: absorbs model error)."),
+    fd_rms: float = typer.Option(None, "--fd-rms", help="Kalman F_d level (RMS, N); default: fitted to the acceleration spectra."),
+    noise_a_s: float = typer.Option(None, "--noise-a-s", help="Kalman: a_s noise std, m/s^2 (default: from the spectral floor)."),
+    noise_a_u: float = typer.Option(None, "--noise-a-u", help="Kalman: a_u noise std, m/s^2 (default: from the spectral floor)."),
+    bias: bool = typer.Option(True, "--bias/--no-bias", help="Kalman: estimate accelerometer bias states."),
+    static_load: float = typer.Option(None, "--static-load", help="Static wheel load for the tire lift-off flags, N (default (m_s + m_u) g)."),
 ) -> None:
     """Estimate w, w', F_t, F_d from a_s, a_u and score them (Eq. 5.1/5.2, Table 5-3)."""
     from .._io import atomic_path
@@ -46,6 +64,12 @@ def evaluate(
         raise UsageError(f"--far-pole must be 0 (exact form) or > 1 (multiple of k_u/b_u), got {far_pole:g}")
     if estimator != "open-loop" and tune:
         raise UsageError("--tune searches the open-loop estimator's settings; drop --estimator")
+    if compare and tune:
+        raise UsageError("--compare and --tune do not combine; tune first, then compare with the settings found")
+    if smooth and not (compare or estimator == "kalman"):
+        raise UsageError("--smooth applies to the Kalman estimator: add --estimator kalman or --compare")
+    if static_load is not None and not static_load > 0:
+        raise UsageError(f"--static-load must be > 0 N, got {static_load:g}")
     for out in (csv, plot):
         if out is not None and out.exists() and not force:
             raise UsageError(f"{out}: output exists; pass --force to replace it")
@@ -54,19 +78,75 @@ def evaluate(
     settings = EstimatorSettings(integrator=integrator, break_hz=break_hz, zeta=zeta,
                                  highpass=highpass, hp_hz=hp_hz, hp_zeta=hp_zeta, prewarp=prewarp,
                                  far_pole_factor=far_pole or None)
+    if compare or estimator == "kalman":
+        from ..kalman import compare as kc
+
+        ks, fit_info = kc.settings_from_options(
+            road=road, road_band=road_band, road_order=road_order, road_f0_hz=road_f0,
+            road_zeta=road_zeta, iso_class=iso_class, speed_m_s=speed,
+            road_record=(read_record(road_from) if road_from is not None else rec) if road == "fit" else None,
+            road_rms=road_rms, fd=fd, fd_hz=fd_hz, fd_rms=fd_rms, noise_a_s=noise_a_s,
+            noise_a_u=noise_a_u, bias=bias, static_load_n=static_load)
+    if compare:
+        cr = kc.compare_record(rec, p, settings, ks, skip_s=skip, smooth=smooth,
+                               static_load_n=static_load, steady_state=steady)
+        text = cr.to_json() if as_json else kc.compare_report(cr)
+        if csv is not None:
+            with atomic_path(csv, force=force) as tmp:
+                cr.to_pandas().to_csv(tmp, index=False, float_format="%.9g")
+        plots = []
+        if plot is not None:
+            for name, r in cr.results.items():
+                out = plot.with_name(f"{plot.stem}_{name}{plot.suffix or '.png'}")
+                plot_estimates(r, out, force=True if out != plot else force, liftoff=cr.liftoff[name])
+                plots.append(out)
+        typer.echo(text)
+        if not as_json:
+            for out in ([csv] if csv is not None else []):
+                typer.echo(f"wrote {out} (time series)")
+            for out in plots:
+                typer.echo(f"wrote {out} (plot)")
+        return
+    from ..liftoff import detect_liftoff
+    from ..liftoff import static_load as _static_load
+
     if tune:
         tr = tune_record(rec, p, settings, skip_s=skip, steady_state=steady)
         result = tr.best
-        text = tr.to_json() if as_json else tune_report(tr)
+    elif estimator == "kalman":
+        result = kc.evaluate_kalman(rec, p, ks, skip_s=skip, smooth=smooth, steady_state=steady)
     else:
-        result = evaluate_record(rec, p, settings if estimator == "open-loop" else None,
-                                 skip_s=skip, estimator=estimator, steady_state=steady)
-        text = result.to_json() if as_json else evaluate_report(result)
+        result = evaluate_record(rec, p, settings, skip_s=skip, estimator=estimator,
+                                 steady_state=steady)
+    load = static_load if static_load is not None else _static_load(p)
+    lo = detect_liftoff(result.estimates["F_t"], static_load_n=load, fs=result.fs)
+    if tune:
+        text = tr.to_json() if as_json else tune_report(tr)
+    elif as_json:
+        from .._io import dumps
+
+        doc = result.to_dict()
+        doc["liftoff"] = lo.to_dict()
+        if estimator == "kalman" and fit_info:
+            doc["road_fit"] = fit_info
+        text = dumps(doc)
+    else:
+        text = evaluate_report(result)
+        if estimator == "kalman" and fit_info:
+            text += (f"\nroad filter fitted to {fit_info['from']}: order {fit_info['order']}, "
+                     f"{fit_info['band_hz'][0]:.3g}-{fit_info['band_hz'][1]:.3g} Hz")
+    if not as_json:
+        from ..kalman.compare import liftoff_report
+
+        text += "\n" + liftoff_report(lo)
     if csv is not None:
+        df = result.to_pandas()
+        df["F_total_hat"] = load + result.estimates["F_t"]
+        df["liftoff"] = lo.flags.astype("int8")
         with atomic_path(csv, force=force) as tmp:
-            result.to_pandas().to_csv(tmp, index=False, float_format="%.9g")
+            df.to_csv(tmp, index=False, float_format="%.9g")
     if plot is not None:
-        plot_estimates(result, plot, force=force)
+        plot_estimates(result, plot, force=force, liftoff=lo)
     typer.echo(text)
     if not as_json:
         for what, out in (("time series", csv), ("plot", plot)):

@@ -354,12 +354,14 @@ def evaluate_report(result: EstimateResult) -> str:
 
 
 def plot_estimates(result: EstimateResult, path: str | Path, *, force: bool = True,
-                   zoom_s: float = 2.0) -> Path:
+                   zoom_s: float = 2.0, liftoff=None) -> Path:
     """Actual vs estimated ``w``, ``w'``, ``F_t``, ``F_d`` (like Figures 4-4..4-19, 5-12..5-15).
 
     One row per estimate; left the whole scored span, right a ``zoom_s`` s
     window in its middle; the error ``measured - estimate`` in grey.  An
-    estimate without a measurement is drawn alone.  Only consumes ``result``.
+    estimate without a measurement is drawn alone.  Only consumes ``result``
+    (and ``liftoff``, a :class:`qcar_id.liftoff.LiftoffResult`: its flagged
+    spans are shaded on every row, where the linear estimates are invalid).
 
     Returns the written path (PNG, written atomically).
     """
@@ -391,6 +393,9 @@ def plot_estimates(result: EstimateResult, path: str | Path, *, force: bool = Tr
                 ax.plot(t[sel], (meas[sel] * g - est[sel]), color="0.6", lw=0.6, label="error")
             ax.plot(t[sel], est[sel], color="tab:red", lw=0.8, ls="--", label=LABELS[k] + " hat")
             ax.grid(True, lw=0.3)
+            if liftoff is not None and liftoff.count:
+                for a0, a1 in liftoff.intervals_s[:500]:
+                    ax.axvspan(a0, a1, color="tab:orange", alpha=0.3, lw=0)
         row[0].set_ylabel(ylab[k])
         m = result.metrics.get(k)
         title = f"{LABELS[k]}: {m['db']:.1f} dB, {m['percent']:.1f} %" if m else f"{LABELS[k]}: not scored"
@@ -399,7 +404,12 @@ def plot_estimates(result: EstimateResult, path: str | Path, *, force: bool = Tr
         row[0].legend(fontsize=7, loc="upper right", ncol=3)
     for ax in axes[-1]:
         ax.set_xlabel("t (s)")
-    fig.suptitle(f"{result.record}: {result.estimator}, {result.description}", fontsize=10)
+    sup = f"{result.record}: {result.estimator}, {result.description}"
+    if liftoff is not None:
+        sup += (f"\ntire lift-off (shaded): {liftoff.count} samples, static load "
+                f"{liftoff.static_load_n:.0f} N" if liftoff.count else
+                f"\nno tire lift-off (static load {liftoff.static_load_n:.0f} N)")
+    fig.suptitle(sup, fontsize=10)
     fig.tight_layout()
     path = Path(path)
     with atomic_path(path, force=force) as tmp:

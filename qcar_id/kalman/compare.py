@@ -32,6 +32,7 @@ __all__ = [
     "liftoff_for",
     "liftoff_report",
     "report_section",
+    "settings_from_options",
 ]
 
 _LABELS = {"w": "w", "w_dot": "w'", "F_t": "F_t", "F_d": "F_d"}
@@ -103,6 +104,46 @@ def evaluate_kalman(record: Record, params: QuarterCarParams,
                            steady_state=steady_state)
 
 
+def settings_from_options(*, road: str = "bandpass", road_band: str | None = None,
+                          road_order: int = 6, road_f0_hz: float = 3.0, road_zeta: float = 0.7,
+                          iso_class: str = "C", speed_m_s: float = 20.0,
+                          road_record: Record | None = None, road_rms: float | None = None,
+                          fd: str = "lowpass", fd_hz: float = 2.0, fd_rms: float | None = None,
+                          noise_a_s: float | None = None, noise_a_u: float | None = None,
+                          bias: bool = True, static_load_n: float | None = None
+                          ) -> tuple[KalmanSettings, dict[str, Any]]:
+    """:class:`KalmanSettings` from command-line values (``qcar-id evaluate``).
+
+    ``road="fit"`` fits a band-pass road filter (:func:`~.filter.fit_road_filter`)
+    to the spectrum of ``road_record``'s ``w``.  ``road_band`` is ``"LO,HI"`` in Hz.
+    Returns the settings and a dict describing the fit (empty without one).
+    """
+    from .filter import fit_road_filter
+
+    kw: dict[str, Any] = {}
+    info: dict[str, Any] = {}
+    if road == "fit":
+        if road_record is None:
+            raise UsageError("--road fit needs a record that measures w (the evaluated one or --road-from)")
+        (w,) = road_record.require("w", purpose="fitting the road filter (--road fit)")
+        filt, info = fit_road_filter(w, fs=road_record.sample_rate_hz)
+        info["from"] = road_record.label
+        kw["road_filter"] = filt
+    else:
+        kw["road"] = road
+    if road_band is not None:
+        try:
+            lo, hi = (float(x) for x in road_band.split(","))
+        except ValueError:
+            raise UsageError(f"--road-band must be LO,HI in Hz, got {road_band!r}") from None
+        kw["band_hz"] = (lo, hi)
+    s = KalmanSettings(band_order=road_order, road_f0_hz=road_f0_hz, road_zeta=road_zeta,
+                       iso_class=iso_class, speed_m_s=speed_m_s, road_scale=road_rms, fd=fd,
+                       fd_corner_hz=fd_hz, fd_scale=fd_rms, bias=bias, noise_a_s=noise_a_s,
+                       noise_a_u=noise_a_u, static_load_n=static_load_n, **kw)
+    return s, info
+
+
 def liftoff_for(result, params: QuarterCarParams, static_load_n: float | None = None
                 ) -> LiftoffResult:
     """Lift-off flags of an evaluate result's ``F_t`` estimate (``(m_s + m_u) g`` by default)."""
@@ -143,8 +184,21 @@ class CompareResult:
                              for n, r in self.results.items()})
 
     def to_pandas(self):
-        """Same as :meth:`metrics_frame`."""
-        return self.metrics_frame()
+        """Time series: ``t``, each measured estimate, then ``<name>_hat_<estimator>``
+        (as compared) per estimator, and ``liftoff_<estimator>`` (0/1)."""
+        import pandas as pd
+
+        first = next(iter(self.results.values()))
+        cols: dict[str, np.ndarray] = {"t": first.t}
+        for k in ("w", "w_dot", "F_t", "F_d"):
+            if k in first.measured:
+                cols[k] = first.measured[k]
+            for n, r in self.results.items():
+                if k in r.compared or k in r.estimates:
+                    cols[f"{k}_hat_{n}"] = r.compared.get(k, r.estimates[k])
+        for n, lo in self.liftoff.items():
+            cols[f"liftoff_{n}"] = lo.flags.astype(np.int8)
+        return pd.DataFrame(cols)
 
     def differences_db(self, base: str | None = None) -> dict[str, dict[str, float]]:
         """Per other estimator and estimate: its dB minus ``base``'s (negative: better)."""
@@ -205,6 +259,8 @@ def compare_record(record: Record, params: QuarterCarParams, open_loop_settings=
         res["kalman-smoother"] = evaluate_record(record, params, None, skip_s=skip,
                                                  estimator=SmoothedKalman(est),
                                                  steady_state=steady_state)
+    if static_load_n is None and kalman_settings is not None:
+        static_load_n = kalman_settings.static_load_n
     lo = {n: liftoff_for(r, params, static_load_n) for n, r in res.items()}
     return CompareResult(record.label, res, lo)
 

@@ -491,7 +491,7 @@ def fit_intensities(p: QuarterCarParams, s: KalmanSettings, a_s, a_u, *, fs: flo
     fd = float(np.sqrt(g2[1])) if M.shape[0] > 1 else 0.0
     if road <= 0:
         raise UsageError("Kalman tuning: the acceleration spectra show no road excitation; "
-                         "give road_scale explicitly")
+                         "give road_scale explicitly (qcar-id evaluate --road-rms)")
     return road, fd
 
 
