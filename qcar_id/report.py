@@ -302,6 +302,15 @@ def _section_estimator(doc: Document, rec: Record, p_model: QuarterCarParams, la
     return out
 
 
+def _section_kalman(doc: Document, rec: Record, p_model: QuarterCarParams, label: str,
+                    figdir: Path, figs: list[Path]) -> dict:
+    """Section 5: the closed-loop (Kalman) estimator beside the open-loop one (sec. 6.2)."""
+    from .kalman.compare import report_section
+
+    return report_section(doc, rec, p_model, figdir, figs, params_label=label,
+                          heading="5. Closed-loop (Kalman) estimator against the open-loop one")
+
+
 def _section_reproduce(doc: Document, opts: ReportOptions) -> None:
     doc.heading("How to reproduce")
     cmd = ["qcar-id report", f"--out {opts.out}", f"--data {opts.data}"]
@@ -352,6 +361,7 @@ def build_report(opts: ReportOptions = ReportOptions()) -> ReportResult:
         if opts.sweep:
             numbers["frf"] = _section_frf(doc, Path(opts.sweep), p_model, p_label, scratch, figs)
         numbers["estimator"] = _section_estimator(doc, rec, p_model, p_label, opts, scratch, figs)
+        numbers["kalman"] = _section_kalman(doc, rec, p_model, p_label, scratch, figs)
         _section_reproduce(doc, opts)
         final_figs = []
         for f in figs:

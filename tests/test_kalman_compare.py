@@ -75,3 +75,19 @@ def test_explicit_settings_are_used():
     r = compare.evaluate_kalman(rec.slice(0, 10000), p, KalmanSettings(road="iso8608", fd="markov"))
     assert r.settings["settings"]["road"] == "iso8608"
     assert "ISO 8608" in r.description
+
+
+def test_report_section(tmp_path):
+    from qcar_id.document import Document
+
+    rec = read_record(ROOT / "rig_random.h5").slice(0, 20000)
+    p = QuarterCarParams(**json.loads(rec.attrs["params"]))
+    doc, figs = Document("t"), []
+    nums = compare.report_section(doc, rec, p, tmp_path, figs)
+    md = doc.to_markdown()
+    assert "| F_t |" in md and "kalman - open-loop (dB)" in md and "Model error" in md
+    assert figs and figs[0].stat().st_size > 0
+    assert nums["difference_db"]["kalman"]["F_t"] < 0
+    # the broadband F_d model survives the m_s error far better than the matched one
+    ft = nums["m_s_minus_20pct_F_t_db"]
+    assert ft["kalman, F_d markov 10 Hz"] < ft["kalman"] - 10.0

@@ -394,7 +394,10 @@ def plot_estimates(result: EstimateResult, path: str | Path, *, force: bool = Tr
             ax.plot(t[sel], est[sel], color="tab:red", lw=0.8, ls="--", label=LABELS[k] + " hat")
             ax.grid(True, lw=0.3)
             if liftoff is not None and liftoff.count:
-                for a0, a1 in liftoff.intervals_s[:500]:
+                start, stop = (t[k0], t[-1]) if sel is not zsel else (lo, hi)
+                spans = [(max(a0, start), min(a1, stop)) for a0, a1 in liftoff.intervals_s
+                         if a1 > start and a0 < stop]
+                for a0, a1 in spans[:500]:
                     ax.axvspan(a0, a1, color="tab:orange", alpha=0.3, lw=0)
         row[0].set_ylabel(ylab[k])
         m = result.metrics.get(k)

@@ -343,10 +343,32 @@ def report_section(doc, record: Record, params: QuarterCarParams, figdir, figs: 
     doc.table(["estimate"] + [f"{n} (dB)" for n in names] + [f"{n} - open-loop (dB)" for n in names[1:]],
               rows, "Eq. 5.1 error of each estimator, same record and scoring")
     doc.bullets([f"{n}: {liftoff_report(lo)}" for n, lo in res.liftoff.items()])
+    # model error: m_s 20 % low, matched and broadband F_d models, open loop alike
+    p_bad = params.replace(m_s=0.8 * params.m_s)
+    skip = ka.skip_s
+    bad = {"open-loop": evaluate_record(record, p_bad, None, skip_s=skip, estimator="open-loop"),
+           "kalman": evaluate_kalman(record, p_bad, skip_s=skip),
+           "kalman, F_d markov 10 Hz": evaluate_kalman(
+               record, p_bad, KalmanSettings(fd="markov", fd_corner_hz=10.0), skip_s=skip)}
+    good_bb = evaluate_kalman(record, params, KalmanSettings(fd="markov", fd_corner_hz=10.0),
+                              skip_s=skip)
+    ft = {n: r.metrics["F_t"]["db"] for n, r in bad.items() if "F_t" in r.metrics}
+    if len(ft) == 3:
+        doc.para(
+            "Model error: with `m_s` 20 % low in both estimators, `F_t` scores "
+            f"{ft['open-loop']:.1f} dB open loop, {ft['kalman']:.1f} dB with the Kalman "
+            f"estimator's matched 2 Hz `F_d` model, and {ft['kalman, F_d markov 10 Hz']:.1f} dB "
+            "with a broadband `F_d` model (`--fd markov --fd-hz 10`), which lets `F_d` absorb the "
+            "model error as the disturbance-accommodating idea of sec. 6.2 intends; with exact "
+            f"parameters the broadband model gives {good_bb.metrics['F_t']['db']:.1f} dB. The Kalman "
+            "estimator leans on the model more than the open-loop one: use identified parameters, "
+            "or the broadband `F_d` model when they are in doubt.")
     path = Path(figdir) / "estimates_kalman.png"
     plot_estimates(ka, path)
     figs.append(path)
     doc.figure(path, "Actual and Kalman-estimated w, w', F_t, F_d (real-time form)")
     return {"metrics_db": {n: {k: m["db"] for k, m in r.metrics.items()} for n, r in res.results.items()},
             "difference_db": diffs, "liftoff": {n: lo.to_dict() for n, lo in res.liftoff.items()},
-            "kalman_settings": ka.settings}
+            "kalman_settings": ka.settings,
+            "m_s_minus_20pct_F_t_db": ft,
+            "broadband_fd_F_t_db": good_bb.metrics.get("F_t", {}).get("db")}
