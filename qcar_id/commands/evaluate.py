@@ -46,7 +46,11 @@ def evaluate(
     bias: bool = typer.Option(True, "--bias/--no-bias", help="Kalman: estimate accelerometer bias states."),
     static_load: float = typer.Option(None, "--static-load", help="Static wheel load for the tire lift-off flags, N (default (m_s + m_u) g)."),
 ) -> None:
-    """Estimate w, w', F_t, F_d from a_s, a_u and score them (Eq. 5.1/5.2, Table 5-3)."""
+    """Estimate w, w', F_t, F_d from a_s, a_u and score them (Eq. 5.1/5.2, Table 5-3).
+
+    --estimator kalman runs the closed-loop Kalman estimator; --compare runs both
+    side by side.  Every run flags tire lift-off (static load + estimated F_t <= 0).
+    """
     from .._io import atomic_path
     from ..errors import UsageError
     from ..estimator import (

@@ -4,6 +4,10 @@
   steady-state gain, the observability check, and :class:`KalmanEstimator`
   (batch, streaming and offline-smoothed forms), with its tuning
   (:class:`KalmanSettings`, derived from the record by default).
+* :mod:`.compare` -- the Kalman estimator on ``qcar-id evaluate``'s scoring path
+  (:func:`~.compare.evaluate_kalman`), both estimators side by side
+  (:func:`~.compare.compare_record`, :func:`~.compare.compare_report`) and the
+  report section; imported on demand (it needs :mod:`qcar_id.estimator`).
 
 See :mod:`qcar_id.liftoff` for the tire lift-off flags.
 """
