@@ -295,3 +295,21 @@ def test_broadband_fd_absorbs_model_error(rig):
         scores[label] = _db(est.estimate(rig["a_s"], rig["a_u"])["F_t"], rig["F_t"])
     assert scores["broadband"] <= -10.0
     assert scores["broadband"] <= scores["matched"] - 10.0
+
+
+def test_settings_round_trip_and_short_record(rig):
+    from qcar_id.kalman import settings_from_dict
+
+    filt, _ = fit_road_filter(rig["w"], fs=1000.0)
+    s = KalmanSettings(road_filter=filt, fd="markov", band_hz=(0.4, 12.0), noise_a_s=0.01)
+    back = settings_from_dict(json.loads(json.dumps(s.to_dict())))
+    assert back.band_hz == (0.4, 12.0) and back.fd == "markov" and back.noise_a_s == 0.01
+    np.testing.assert_array_equal(back.road_filter.A, filt.A)
+    with pytest.raises(UsageError, match="unknown Kalman setting"):
+        settings_from_dict({"gain": 1.0})
+    # 20 ms of data cannot give the noise and excitation levels: a clear error, not a NaN design
+    with pytest.raises(UsageError, match="too few spectral bins"):
+        KalmanEstimator(P_TRUE, fs=1000.0, a_s=rig["a_s"][:20], a_u=rig["a_u"][:20])
+    with pytest.raises(UsageError, match="too short"):
+        KalmanEstimator(P_TRUE, fs=1000.0, settings=KalmanSettings(noise_a_s=0.01, noise_a_u=0.04),
+                        a_s=rig["a_s"][:20], a_u=rig["a_u"][:20])

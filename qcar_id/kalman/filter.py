@@ -439,6 +439,9 @@ def noise_floor(a, *, fs: float, band: tuple[float, float] = (0.8, 0.98)) -> flo
     nper = int(min(a.size, 1024))
     f, S = signal.welch(a, fs=fs, nperseg=nper)
     sel = (f >= band[0] * fs / 2) & (f <= band[1] * fs / 2)
+    if np.count_nonzero(sel) < 3:
+        raise UsageError(f"noise floor: {a.size} samples give too few spectral bins in "
+                         f"{band[0] * fs / 2:g}-{band[1] * fs / 2:g} Hz; give the noise level explicitly")
     return float(np.sqrt(np.median(S[sel]) * fs / 2))
 
 
@@ -476,6 +479,10 @@ def fit_intensities(p: QuarterCarParams, s: KalmanSettings, a_s, a_u, *, fs: flo
     nper = int(min(len(a_s), round(4 * fs)))
     f, S = signal.welch(np.vstack([a_s, a_u]), fs=fs, nperseg=nper, detrend="constant")
     sel = (f >= band[0]) & (f <= band[1])
+    if np.count_nonzero(sel) < 4:
+        raise UsageError(f"Kalman tuning: {len(a_s)} samples ({len(a_s) / fs:g} s) are too short to "
+                         f"fit the excitation levels over {band[0]:g}-{band[1]:g} Hz; give road_scale "
+                         "and fd_scale explicitly (qcar-id evaluate --road-rms, --fd-rms)")
     f, S = f[sel], S[:, sel]
     M = _psd_model(aug, f)                       # inputs x 2 x nf
     floor = 2.0 * np.square(noise)[:, None] / fs  # one-sided white PSD of each channel
