@@ -15,8 +15,9 @@ Augmented continuous state ``x = [x_s, v_s, x_u, v_u, r..., f..., b_s, b_u]``:
   white noise), ``"iso8608"`` (class and speed), ``"random-walk"`` (``w''``
   white: ``w'`` a random walk), or any :class:`~qcar_id.excitation.ShapingFilter`
   (e.g. :func:`fit_road_filter` of a record that measures ``w``).
-* ``f`` -- the disturbance force ``F_d``: a first-order Gauss-Markov process
-  (``"markov"``, corner :attr:`KalmanSettings.fd_corner_hz`), a random walk, a
+* ``f`` -- the disturbance force ``F_d``: the thesis's 4-pole Butterworth
+  low-pass (``"lowpass"``, the default), a first-order Gauss-Markov process
+  (``"markov"``; with a high corner it absorbs model error), a random walk, a
   given shaping filter, or absent (``"none"``).
 * ``b_s, b_u`` -- accelerometer biases, slow random walks.
 
@@ -49,10 +50,18 @@ spectra to the measured ones (non-negative least squares,
 :func:`fit_intensities`).
 
 Two forms, one truth: :meth:`KalmanEstimator.estimate` runs whole arrays
-through the closed-loop steady-state filter in complex Schur form (one
-first-order ``scipy.signal.lfilter`` recursion per mode, back-substituted),
-and :meth:`KalmanEstimator.step` advances one sample with one matrix-vector
-product.  Both start from the prior mean (zero) and agree to round-off.
+through the closed-loop steady-state filter in modal form (balanced; one
+first-order ``scipy.signal.lfilter`` recursion per mode, or the complex
+Schur form when the modes are ill conditioned), and
+:meth:`KalmanEstimator.step` advances one sample with one matrix-vector
+product.  Both start from the prior mean (zero) and agree to 1e-9 (tests).
+:meth:`KalmanEstimator.smooth` is the offline fixed-interval smoother
+(batch only: it uses future samples).
+
+Results (true parameters, defaults, 5 s skipped, Eq. 5.1): on the reference
+rig record ``w`` -11.9, ``w'`` -31.9, ``F_t`` -18.2 dB against -8.4, -20.8,
+-12.8 dB for the open-loop estimator at its defaults; smoothed -21.1, -35.7,
+-22.0 dB.  See README, "The closed-loop estimator".
 """
 
 from __future__ import annotations
