@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -82,6 +83,15 @@ def main() -> None:
             step(a, b)
 
     t_stream = best_of(stream, max(1, args.repeat // 2)) / m
+    lagged = KalmanEstimator(p, fs=fs, settings=replace(est.settings, lag_s=0.5))
+    t_lag_batch = best_of(lambda: lagged.estimate(a_s, a_u), args.repeat)
+
+    def stream_lag():
+        lagged.reset()
+        for a, b in zip(a_s[:m].tolist(), a_u[:m].tolist(), strict=True):
+            lagged.step(a, b)
+
+    t_lag = best_of(stream_lag, max(1, args.repeat // 2)) / m
     print(f"record {args.record}: {n} samples at {fs:g} Hz, {est.design.Ad.shape[0]} states")
     print(f"design (with levels derived from the record)  {t_design * 1e3:8.1f} ms")
     print(f"design (levels given)                         {t_fixed * 1e3:8.1f} ms")
@@ -94,6 +104,11 @@ def main() -> None:
     print(f"stream Kalman step()                         {t_stream * 1e6:8.2f} us/sample"
           f"   budget 1 ms / cost = {1e-3 / t_stream:6.0f}x   goal < 50 us: "
           f"{'met' if t_stream < 50e-6 else 'MISSED'}")
+    print(f"batch  Kalman, fixed lag 0.5 s               {n / t_lag_batch / 1e6:8.2f} M samples/s"
+          f"   ({t_lag_batch * 1e3:.1f} ms for the record)")
+    print(f"stream Kalman step(), fixed lag 0.5 s        {t_lag * 1e6:8.2f} us/sample"
+          f"   budget 1 ms / cost = {1e-3 / t_lag:6.0f}x   goal < 50 us: "
+          f"{'met' if t_lag < 50e-6 else 'MISSED'}")
     try:
         from qcar_id.estimator import OpenLoopEstimator
     except ImportError:

@@ -7,6 +7,7 @@ noise, bias) for the estimates; the issue's open-loop figures for the goal.
 """
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -313,3 +314,34 @@ def test_settings_round_trip_and_short_record(rig):
     with pytest.raises(UsageError, match="too short"):
         KalmanEstimator(P_TRUE, fs=1000.0, settings=KalmanSettings(noise_a_s=0.01, noise_a_u=0.04),
                         a_s=rig["a_s"][:20], a_u=rig["a_u"][:20])
+
+
+def test_fixed_lag_spanning_the_record_is_the_smoother(rig):
+    n = 400
+    a_s, a_u = rig["a_s"][:n], rig["a_u"][:n]
+    full = KalmanEstimator(P_TRUE, fs=1000.0, settings=_fixed_settings()).smooth(a_s, a_u)
+    lagged = KalmanEstimator(P_TRUE, fs=1000.0, settings=_fixed_settings(lag_s=n / 1000.0))
+    got = lagged.estimate(a_s, a_u)
+    for name in ("w", "w_dot", "F_t", "F_d"):
+        assert np.abs(got[name] - full[name]).max() <= 1e-9 * np.abs(full[name]).max(), name
+
+
+def test_fixed_lag_streaming_matches_batch(rig):
+    n, lag = 1500, 40
+    a_s, a_u = rig["a_s"][:n], rig["a_u"][:n]
+    F_c = 20.0 * np.sin(np.arange(n) / 50.0)
+    est = KalmanEstimator(P_TRUE, fs=1000.0, settings=_fixed_settings(lag_s=lag / 1000.0))
+    batch = est.estimate(a_s, a_u, F_c)
+    out = np.array([est.step(float(a), float(b), float(c)) for a, b, c in zip(a_s, a_u, F_c, strict=True)])
+    assert np.isnan(out[:lag]).all()
+    for i, name in enumerate(("w", "w_dot", "F_t", "F_d")):
+        ref = batch[name][: n - lag]
+        assert np.abs(out[lag:, i] - ref).max() <= 1e-9 * np.sqrt(np.mean(ref**2)), name
+
+
+def test_fixed_lag_improves_on_the_filter(rig, rig_estimate):
+    est, filt = rig_estimate
+    lag = KalmanEstimator(P_TRUE, fs=1000.0, settings=replace(est.settings, lag_s=0.5))
+    out = lag.estimate(rig["a_s"], rig["a_u"])
+    assert _db(out["w"], rig["w"]) <= _db(filt["w"], rig["w"]) - 5.0
+    assert _db(out["F_t"], rig["F_t"]) <= _db(filt["F_t"], rig["F_t"]) - 2.0

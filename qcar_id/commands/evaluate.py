@@ -44,6 +44,7 @@ def evaluate(
     noise_a_s: float = typer.Option(None, "--noise-a-s", help="Kalman: a_s noise std, m/s^2 (default: from the spectral floor)."),
     noise_a_u: float = typer.Option(None, "--noise-a-u", help="Kalman: a_u noise std, m/s^2 (default: from the spectral floor)."),
     bias: bool = typer.Option(True, "--bias/--no-bias", help="Kalman: estimate accelerometer bias states."),
+    lag: float = typer.Option(0.0, "--lag", help="Kalman: fixed-lag smoothing, s (estimates use samples up to LAG later; a real-time loop answers LAG late)."),
     static_load: float = typer.Option(None, "--static-load", help="Static wheel load for the tire lift-off flags, N (default (m_s + m_u) g)."),
 ) -> None:
     """Estimate w, w', F_t, F_d from a_s, a_u and score them (Eq. 5.1/5.2, Table 5-3).
@@ -90,7 +91,7 @@ def evaluate(
             road_zeta=road_zeta, iso_class=iso_class, speed_m_s=speed,
             road_record=(read_record(road_from) if road_from is not None else rec) if road == "fit" else None,
             road_rms=road_rms, fd=fd, fd_hz=fd_hz, fd_rms=fd_rms, noise_a_s=noise_a_s,
-            noise_a_u=noise_a_u, bias=bias, static_load_n=static_load)
+            noise_a_u=noise_a_u, bias=bias, static_load_n=static_load, lag_s=lag)
     if compare:
         cr = kc.compare_record(rec, p, settings, ks, skip_s=skip, smooth=smooth,
                                static_load_n=static_load, steady_state=steady)

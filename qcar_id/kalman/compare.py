@@ -110,8 +110,8 @@ def settings_from_options(*, road: str = "bandpass", road_band: str | None = Non
                           road_record: Record | None = None, road_rms: float | None = None,
                           fd: str = "lowpass", fd_hz: float = 2.0, fd_rms: float | None = None,
                           noise_a_s: float | None = None, noise_a_u: float | None = None,
-                          bias: bool = True, static_load_n: float | None = None
-                          ) -> tuple[KalmanSettings, dict[str, Any]]:
+                          bias: bool = True, static_load_n: float | None = None,
+                          lag_s: float = 0.0) -> tuple[KalmanSettings, dict[str, Any]]:
     """:class:`KalmanSettings` from command-line values (``qcar-id evaluate``).
 
     ``road="fit"`` fits a band-pass road filter (:func:`~.filter.fit_road_filter`)
@@ -140,7 +140,7 @@ def settings_from_options(*, road: str = "bandpass", road_band: str | None = Non
     s = KalmanSettings(band_order=road_order, road_f0_hz=road_f0_hz, road_zeta=road_zeta,
                        iso_class=iso_class, speed_m_s=speed_m_s, road_scale=road_rms, fd=fd,
                        fd_corner_hz=fd_hz, fd_scale=fd_rms, bias=bias, noise_a_s=noise_a_s,
-                       noise_a_u=noise_a_u, static_load_n=static_load_n, **kw)
+                       noise_a_u=noise_a_u, static_load_n=static_load_n, lag_s=lag_s, **kw)
     return s, info
 
 

@@ -182,6 +182,9 @@ class KalmanSettings:
     for a random-walk ``F_d``, none otherwise; 0: none."""
     static_load_n: float | None = None
     """Static wheel load for the lift-off flag, N (``None``: ``(m_s + m_u) g``)."""
+    lag_s: float = 0.0
+    """Fixed-lag smoothing, s: the estimate of each sample also uses the samples up to
+    ``lag_s`` later (the streaming form answers ``lag_s`` late); 0: the filter."""
 
     def __post_init__(self) -> None:
         if self.road_filter is None and self.road not in ROAD_MODELS:
@@ -207,6 +210,7 @@ class KalmanSettings:
         _pos("w_anchor_m", self.w_anchor_m, "m", allow_none=True, allow_zero=True)
         _pos("fd_anchor_n", self.fd_anchor_n, "N", allow_none=True, allow_zero=True)
         _pos("static_load_n", self.static_load_n, "N", allow_none=True)
+        _pos("lag_s", self.lag_s, "s", allow_zero=True)
         if self.iso_class.upper() not in "ABCDEFGH" or len(self.iso_class) != 1:
             raise UsageError(f"ISO 8608 road class must be one of A-H, got {self.iso_class!r}")
 
@@ -234,7 +238,8 @@ class KalmanSettings:
             "lowpass": f"{self.fd_order}-pole low-pass F_d {self.fd_corner_hz:g} Hz",
             "markov": f"Gauss-Markov F_d {self.fd_corner_hz:g} Hz",
             "random-walk": "random-walk F_d", "none": "no F_d"}[self.fd]
-        return f"Kalman: {road}, {fd}{', bias states' if self.bias else ''}"
+        lag = f", fixed lag {self.lag_s:g} s" if self.lag_s else ""
+        return f"Kalman: {road}, {fd}{', bias states' if self.bias else ''}{lag}"
 
 
 # --- disturbance models -----------------------------------------------------
@@ -829,6 +834,24 @@ class KalmanEstimator:
         self._IKC, self._Km, self._KD = IKC, Km, KD
         self._Hx = Hx
         self._bwd: _Modal | None = None
+        # fixed lag L: z[k] = Hx x-[k] + sum_j W_j nu[k+j], W_j = Hx P (Phi^T)^j C^T S^-1
+        # (the Bryson-Frazier smoother truncated after L future innovations)
+        self._lag = int(round(self.settings.lag_s * self.fs))
+        if self._lag:
+            L, ny = self._lag, d.C.shape[0]
+            M = d.C.T @ np.linalg.inv(d.C @ d.P @ d.C.T + d.R)
+            HP = Hx @ d.P
+            W = np.empty((L + 1, Hx.shape[0], ny))
+            for j in range(L + 1):
+                W[j] = HP @ M
+                M = self._Phi.T @ M
+            self._W = W
+            # streaming: nu = [y; 0] - C x- - D F_c, Hx x-, and x-next from one product
+            Sel = np.zeros((ny, 3))
+            Sel[0, 0] = Sel[1, 1] = 1.0
+            Sel[:, 2:3] = -d.D
+            self._Mlag = np.block([[-d.C, Sel], [d.H, np.zeros((4, 3))], [self._Phi, self._Gam]])
+            self._Wflat = np.ascontiguousarray(W[:, :4, :].transpose(1, 0, 2).reshape(4, -1))
         self.reset()
 
     # --- batch --------------------------------------------------------
@@ -868,7 +891,27 @@ class KalmanEstimator:
             each sample, as :meth:`step` returns them.
         """
         u = self._check(a_s, a_u, F_c)
+        if self._lag:
+            return self._fixed_lag(u)
         z = self._fwd.run(u, out=self._Hc) + self._Dc @ u
+        return {name: z[i] for i, name in enumerate(self._out_names)}
+
+    def _fixed_lag(self, u: np.ndarray) -> dict[str, np.ndarray]:
+        d = self.design
+        xm = self._fwd.run(u)
+        y = np.zeros((d.C.shape[0], u.shape[1]))
+        y[:2] = u[:2]
+        nu = y - d.C @ xm - d.D @ u[2:3]
+        z = self._Hx @ xm
+        N = u.shape[1]
+        # sum_j W_j nu[k+j]: a causal FIR on the time-reversed innovations
+        # (innovations past the end are zero: there the smoother's lam is zero)
+        rev = nu[:, ::-1]
+        for o in range(z.shape[0]):
+            acc = np.zeros(N)
+            for c in range(nu.shape[0]):
+                acc += signal.oaconvolve(rev[c], self._W[:, o, c])[:N]
+            z[o] += acc[::-1]
         return {name: z[i] for i, name in enumerate(self._out_names)}
 
     def smooth(self, a_s, a_u, F_c=None) -> dict[str, np.ndarray]:
@@ -909,6 +952,12 @@ class KalmanEstimator:
     def reset(self) -> None:
         """Return the streaming state to the prior mean (zero)."""
         self._v = np.zeros(self._n + 3)
+        if self._lag:
+            L1, ny = self._lag + 1, self.design.C.shape[0]
+            # each ring written twice, so the last L+1 entries are one contiguous slice
+            self._nu = np.zeros((2 * L1, ny))
+            self._hx = np.zeros((2 * L1, 4))
+            self._k = 0
 
     def step(self, a_s: float, a_u: float, F_c: float = 0.0) -> tuple[float, float, float, float]:
         """Advance one sample (streaming form, O(1): one matrix-vector product).
@@ -923,8 +972,12 @@ class KalmanEstimator:
         Returns
         -------
         (w, w_dot, F_t, F_d) : tuple of float
-            m, m/s, N, N (posterior estimates at this sample).
+            m, m/s, N, N (posterior estimates at this sample).  With a fixed lag
+            of ``L`` samples: the estimates of the sample ``L`` calls earlier
+            (NaN during the first ``L`` calls).
         """
+        if self._lag:
+            return self._step_lag(a_s, a_u, F_c)
         v = self._v
         n = self._n
         v[n] = a_s
@@ -933,6 +986,26 @@ class KalmanEstimator:
         r = self._M @ v
         v[:n] = r[4:]
         return float(r[0]), float(r[1]), float(r[2]), float(r[3])
+
+    def _step_lag(self, a_s: float, a_u: float, F_c: float) -> tuple[float, float, float, float]:
+        v = self._v
+        n = self._n
+        v[n] = a_s
+        v[n + 1] = a_u
+        v[n + 2] = F_c
+        r = self._Mlag @ v
+        ny = self._nu.shape[1]
+        L1 = self._lag + 1
+        i = self._k % L1
+        self._nu[i] = self._nu[i + L1] = r[:ny]
+        self._hx[i] = self._hx[i + L1] = r[ny:ny + 4]
+        v[:n] = r[ny + 4:]
+        self._k += 1
+        if self._k < L1:
+            return (math.nan,) * 4
+        j = self._k % L1          # oldest entry of the window: sample k - L
+        z = self._hx[j] + self._Wflat @ self._nu[j:j + L1].reshape(-1)
+        return float(z[0]), float(z[1]), float(z[2]), float(z[3])
 
     def settings_dict(self) -> dict[str, Any]:
         """The resolved settings and derived levels, for result documents."""
