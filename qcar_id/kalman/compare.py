@@ -10,7 +10,7 @@ of each, and :func:`compare_report` prints the side-by-side table.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -225,7 +225,8 @@ def compare_record(record: Record, params: QuarterCarParams, open_loop_settings=
                    kalman_settings: KalmanSettings | None = None, *,
                    skip_s: float | None = None, smooth: bool = False,
                    static_load_n: float | None = None,
-                   steady_state: bool | None = None) -> CompareResult:
+                   steady_state: bool | None = None, lags_s: tuple[float, ...] = ()
+                   ) -> CompareResult:
     """Score the open-loop and the Kalman estimator (and its smoothed form) on one record.
 
     Parameters
@@ -240,7 +241,9 @@ def compare_record(record: Record, params: QuarterCarParams, open_loop_settings=
     skip_s, steady_state
         As :func:`qcar_id.estimator.evaluate_record` (the same for both).
     smooth : bool
-        Add the offline smoothed Kalman estimates as a third column.
+        Add the offline smoothed Kalman estimates as a column.
+    lags_s : tuple of float
+        Add a fixed-lag Kalman column per lag (s), named ``kalman-lag-<L>s``.
     static_load_n : float, optional
         Static wheel load for the lift-off flags, N (``(m_s + m_u) g``).
 
@@ -255,6 +258,11 @@ def compare_record(record: Record, params: QuarterCarParams, open_loop_settings=
     res = {"open-loop": ol,
            "kalman": evaluate_record(record, params, None, skip_s=skip, estimator=est,
                                      steady_state=steady_state)}
+    for lag in lags_s:
+        lk = KalmanEstimator(params, fs=record.sample_rate_hz,
+                             settings=replace(est.settings, lag_s=float(lag)))
+        res[f"kalman-lag-{lag:g}s"] = evaluate_record(record, params, None, skip_s=skip,
+                                                      estimator=lk, steady_state=steady_state)
     if smooth:
         res["kalman-smoother"] = evaluate_record(record, params, None, skip_s=skip,
                                                  estimator=SmoothedKalman(est),
@@ -320,7 +328,7 @@ def report_section(doc, record: Record, params: QuarterCarParams, figdir, figs: 
 
     from ..estimator import plot_estimates
 
-    res = compare_record(record, params, smooth=True)
+    res = compare_record(record, params, smooth=True, lags_s=(0.5,))
     doc.heading(heading)
     ol, ka = res.results["open-loop"], res.results["kalman"]
     doc.para(
@@ -329,8 +337,9 @@ def report_section(doc, record: Record, params: QuarterCarParams, figdir, figs: 
         f"shaping filter, a disturbance-force model and accelerometer bias states, its noise "
         f"and excitation levels derived from the record ({ka.description}). Both estimators "
         f"use the {params_label} parameters and are scored identically on `{record.label}` "
-        f"(Eq. 5.1, {ka.skip_s:g} s skipped). The smoothed column uses the whole record "
-        f"(offline only).")
+        f"(Eq. 5.1, {ka.skip_s:g} s skipped). The fixed-lag column also uses the next 0.5 s of "
+        f"measurements (a real-time loop answers 0.5 s late); the smoothed column uses the "
+        f"whole record (offline only).")
     names = res.names
     diffs = res.differences_db()
     rows = []
