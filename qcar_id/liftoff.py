@@ -19,7 +19,7 @@ import numpy as np
 from .errors import UsageError
 from .params import QuarterCarParams
 
-__all__ = ["G0", "LiftoffResult", "detect_liftoff", "static_load"]
+__all__ = ["G0", "LiftoffResult", "detect_liftoff", "liftoff_report", "static_load"]
 
 #: Standard gravity, m/s^2.
 G0 = 9.80665
@@ -109,3 +109,13 @@ def detect_liftoff(F_t, *, static_load_n: float, fs: float) -> LiftoffResult:
     total = static_load_n + F
     return LiftoffResult(float(static_load_n), float(fs), total <= 0.0,
                          float(total.min()) if total.size else math.inf)
+
+
+def liftoff_report(lo: LiftoffResult) -> str:
+    """One line for the evaluate table."""
+    if not lo.count:
+        return (f"tire lift-off: none (static load {lo.static_load_n:.0f} N; smallest total tire "
+                f"force {lo.min_total_n:.0f} N)")
+    return (f"tire lift-off: {lo.count} samples ({100 * lo.fraction:.2f} %) in "
+            f"{len(lo.intervals_s)} episodes, first at {lo.first_s:.3f} s (static load "
+            f"{lo.static_load_n:.0f} N + estimated F_t <= 0): linear estimates invalid there")

@@ -36,6 +36,9 @@ def test_compare_json_and_outputs(tmp_path):
     assert len(df) == 60000
     assert (tmp_path / "est_open-loop.png").stat().st_size > 0
     assert (tmp_path / "est_kalman.png").stat().st_size > 0
+    assert not png.exists()  # --compare writes one figure per estimator, not OUT itself
+    r = run("evaluate", RIG, "--compare", "--plot", png)
+    assert r.exit_code == 2 and "est_open-loop.png" in r.output and "--force" in r.output
 
 
 def test_compare_table_text():

@@ -5,7 +5,7 @@ import pytest
 
 from qcar_id.errors import UsageError
 from qcar_id.kalman import KalmanEstimator
-from qcar_id.liftoff import detect_liftoff, static_load
+from qcar_id.liftoff import detect_liftoff, liftoff_report, static_load
 from qcar_id.params import QuarterCarParams
 from qcar_id.simulate import RandomSettings, SensorSettings, random_record
 
@@ -26,6 +26,7 @@ def test_flags_and_episodes_closed_form():
     assert r.min_total_n == pytest.approx(-50.0)
     d = r.to_dict()
     assert d["episodes"] == 3 and d["samples"] == 5
+    assert liftoff_report(r).startswith("tire lift-off: 5 samples (62.50 %) in 3 episodes, first at 0.100 s")
 
 
 def test_no_liftoff_and_bad_load():

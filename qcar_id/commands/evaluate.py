@@ -75,7 +75,11 @@ def evaluate(
         raise UsageError("--smooth applies to the Kalman estimator: add --estimator kalman or --compare")
     if static_load is not None and not static_load > 0:
         raise UsageError(f"--static-load must be > 0 N, got {static_load:g}")
-    for out in (csv, plot):
+    plots: dict[str, Path] = {}
+    if compare and plot is not None:  # one figure per estimator, OUT_<estimator>.png
+        names = ["open-loop", "kalman"] + (["kalman-smoother"] if smooth else [])
+        plots = {n: plot.with_name(f"{plot.stem}_{n}{plot.suffix or '.png'}") for n in names}
+    for out in (csv, *(plots.values() if compare else [plot])):
         if out is not None and out.exists() and not force:
             raise UsageError(f"{out}: output exists; pass --force to replace it")
     p = load_params(params)
@@ -99,20 +103,16 @@ def evaluate(
         if csv is not None:
             with atomic_path(csv, force=force) as tmp:
                 cr.to_pandas().to_csv(tmp, index=False, float_format="%.9g")
-        plots = []
-        if plot is not None:
-            for name, r in cr.results.items():
-                out = plot.with_name(f"{plot.stem}_{name}{plot.suffix or '.png'}")
-                plot_estimates(r, out, force=True if out != plot else force, liftoff=cr.liftoff[name])
-                plots.append(out)
+        for name, out in plots.items():
+            plot_estimates(cr.results[name], out, force=force, liftoff=cr.liftoff[name])
         typer.echo(text)
         if not as_json:
             for out in ([csv] if csv is not None else []):
                 typer.echo(f"wrote {out} (time series)")
-            for out in plots:
+            for out in plots.values():
                 typer.echo(f"wrote {out} (plot)")
         return
-    from ..liftoff import detect_liftoff
+    from ..liftoff import detect_liftoff, liftoff_report
     from ..liftoff import static_load as _static_load
 
     if tune:
@@ -141,8 +141,6 @@ def evaluate(
             text += (f"\nroad filter fitted to {fit_info['from']}: order {fit_info['order']}, "
                      f"{fit_info['band_hz'][0]:.3g}-{fit_info['band_hz'][1]:.3g} Hz")
     if not as_json:
-        from ..kalman.compare import liftoff_report
-
         text += "\n" + liftoff_report(lo)
     if csv is not None:
         df = result.to_pandas()

@@ -17,7 +17,7 @@ import numpy as np
 
 from ..errors import UsageError
 from ..estimator import ESTIMATORS, evaluate_record, register_estimator
-from ..liftoff import LiftoffResult, detect_liftoff, static_load
+from ..liftoff import LiftoffResult, detect_liftoff, liftoff_report, static_load
 from ..params import QuarterCarParams
 from ..records import Record
 from .filter import KalmanEstimator, KalmanSettings
@@ -149,16 +149,6 @@ def liftoff_for(result, params: QuarterCarParams, static_load_n: float | None = 
     """Lift-off flags of an evaluate result's ``F_t`` estimate (``(m_s + m_u) g`` by default)."""
     load = static_load(params) if static_load_n is None else float(static_load_n)
     return detect_liftoff(result.estimates["F_t"], static_load_n=load, fs=result.fs)
-
-
-def liftoff_report(lo: LiftoffResult) -> str:
-    """One line for the evaluate table."""
-    if not lo.count:
-        return (f"tire lift-off: none (static load {lo.static_load_n:.0f} N; smallest total tire "
-                f"force {lo.min_total_n:.0f} N)")
-    return (f"tire lift-off: {lo.count} samples ({100 * lo.fraction:.2f} %) in "
-            f"{len(lo.intervals_s)} episodes, first at {lo.first_s:.3f} s (static load "
-            f"{lo.static_load_n:.0f} N + estimated F_t <= 0): linear estimates invalid there")
 
 
 @dataclass(frozen=True)
