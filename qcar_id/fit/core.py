@@ -1,0 +1,202 @@
+"""``fit_records``: prepare records, pose the NLP, solve (multi-start), assemble the result."""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+
+from ..errors import RecordError, UsageError
+from ..params import PARAM_NAMES, QuarterCarParams
+from ..records import Record
+from .options import FitOptions, resolve_bounds
+from .solver import get_solver
+
+__all__ = ["fit_records", "prepare_inputs"]
+
+_NP = 7
+
+
+def prepare_inputs(rec: Record, options: FitOptions):
+    """Inputs ``u (N x 4)``, measured ``y (N x ny)``, notes, AC-coupling filters."""
+    from scipy import signal
+
+    from ..excitation import derivative
+
+    rec.require("w", *options.channels, purpose="fit")
+    notes = []
+    w = rec["w"]
+    if "w_dot" in rec:
+        wd = rec["w_dot"]
+    else:
+        wd = derivative(w, fs=rec.sample_rate_hz)
+        notes.append(f"{rec.label}: no w_dot channel; derived from w by the cubic-spline derivative")
+    n = rec.n
+    cols = [w, wd]
+    for ch in ("F_d", "F_c"):
+        if options.use_fd and ch in rec:
+            cols.append(rec[ch])
+        else:
+            cols.append(np.zeros(n))
+    u = np.column_stack(cols)
+    y = np.column_stack([rec[c] for c in options.channels])
+    if n < 200:
+        raise RecordError(f"{rec.label}: {n} samples is too short to fit (need >= 200)")
+    scale = np.sqrt(np.mean(y**2, axis=0))
+    for c, s in zip(options.channels, scale, strict=True):
+        if not s > 0:
+            raise RecordError(f"{rec.label}: channel {c} is all zero; cannot fit to it")
+    if not np.sqrt(np.mean(w**2)) > 0 and not np.any(u[:, 2:]):
+        raise RecordError(f"{rec.label}: inputs w, F_d, F_c are all zero; nothing excites the model")
+    ac = {}
+    fc = rec.ft_ac_coupling_hz
+    if "F_t" in options.channels and fc:
+        b, a = signal.butter(1, fc, btype="highpass", fs=rec.sample_rate_hz)
+        ac["F_t"] = (tuple(b), tuple(a))
+        notes.append(f"{rec.label}: F_t is AC-coupled at {fc:g} Hz; the model's F_t is high-passed the same way")
+    return u, y, scale, ac, notes
+
+
+class _Joint:
+    """Several records sharing the seven parameters; each has its own extra variables."""
+
+    def __init__(self, parts, pref):
+        self.parts = parts
+        self.pref = pref
+        self.offsets = []
+        pos = _NP
+        for p in parts:
+            self.offsets.append(pos)
+            pos += p.nv - _NP
+        self.nv = pos
+        self.n_obs = sum(p.n_obs for p in parts)
+
+    def local(self, V, i):
+        p, o = self.parts[i], self.offsets[i]
+        return np.concatenate([V[:_NP], V[o:o + p.nv - _NP]])
+
+    def evaluate(self, V):
+        cost = 0.0
+        g = np.zeros(self.nv)
+        H = np.zeros((self.nv, self.nv))
+        for i, p in enumerate(self.parts):
+            o, m = self.offsets[i], p.nv - _NP
+            c, gi, Hi = p.evaluate(self.local(V, i), self.pref)
+            cost += c
+            idx = np.r_[0:_NP, o:o + m]
+            g[idx] += gi
+            H[np.ix_(idx, idx)] += Hi
+        return cost, g, H
+
+
+def _lhs(n, d, rng):
+    """Latin hypercube of ``n`` points in ``[0, 1]^d``."""
+    out = np.empty((n, d))
+    for j in range(d):
+        out[:, j] = (rng.permutation(n) + rng.random(n)) / n
+    return out
+
+
+def _progress(enabled):
+    if not enabled:
+        return None, lambda: None
+
+    def show(text):
+        sys.stderr.write("\r" + text[:78].ljust(78))
+        sys.stderr.flush()
+
+    def done():
+        sys.stderr.write("\n")
+        sys.stderr.flush()
+
+    return show, done
+
+
+def fit_records(records: list[Record] | Record, options: FitOptions = FitOptions()):
+    """Fit the seven parameters to one or several records (jointly).
+
+    Parameters
+    ----------
+    records : Record or list of Record
+        Each needs ``w`` (m), the chosen channels, and ideally ``w_dot`` (m/s;
+        derived by :func:`qcar_id.excitation.derivative` when absent).  A
+        recorded ``F_d``/``F_c`` (N) is used as a known input.
+    options : FitOptions
+
+    Returns
+    -------
+    FitResult
+        Check ``result.success``: a failed IPOPT solve is returned, not raised.
+    """
+    from .result import build_result
+
+    t_start = time.perf_counter()
+    recs = [records] if isinstance(records, Record) else list(records)
+    if not recs:
+        raise UsageError("fit needs at least one record")
+    p0 = options.initial_params()
+    bounds = resolve_bounds(options, p0)
+    pref = p0.as_array()
+    notes: list[str] = []
+    parts = []
+    prepared = []
+    t_build = time.perf_counter()
+    for rec in recs:
+        u, y, scale, ac, nts = prepare_inputs(rec, options)
+        notes += nts
+        prepared.append((u, y, scale, ac))
+        if options.domain == "time":
+            from .timedomain import TimeDomainRecord
+
+            offs = tuple(c for c in options.channels if c in ("a_s", "a_u")) if options.detrend else ()
+            parts.append(TimeDomainRecord(u, y, scale, np.ones(rec.n, bool), rec.sample_rate_hz,
+                                          options.hold, options.channels, ac, offs))
+        else:
+            from .freqdomain import FreqDomainRecord
+
+            parts.append(FreqDomainRecord(u, y, scale, rec.sample_rate_hz, options.channels, ac,
+                                          options.band, options.transient_order, rec.label))
+            if options.detrend:
+                notes.append("frequency domain: --detrend has no effect (offsets only touch the "
+                             "DC bin, which is not fitted)")
+    prob = _Joint(parts, pref)
+    build_s = time.perf_counter() - t_build
+    # bounds in z = log(p / p_ref); extra variables are free
+    lb = np.full(prob.nv, -np.inf)
+    ub = np.full(prob.nv, np.inf)
+    for i, name in enumerate(PARAM_NAMES):
+        lo, hi = bounds[name]
+        lb[i], ub[i] = np.log(lo / pref[i]), np.log(hi / pref[i])
+    handle = get_solver(prob.nv, tol=options.tol, max_iter=options.max_iter, verbose=options.verbose)
+    show, done = _progress(options.progress and (options.starts > 1 or len(recs) > 1))
+    rng = np.random.default_rng(options.seed)
+    starts = [np.zeros(_NP)]
+    if options.starts > 1:
+        U = _lhs(options.starts - 1, _NP, rng)
+        for row in U:
+            starts.append(lb[:_NP] + row * (ub[:_NP] - lb[:_NP]))
+    runs = []
+    for si, z0 in enumerate(starts):
+        x0 = np.zeros(prob.nv)
+        x0[:_NP] = z0
+        cb = None
+        if show:
+            def cb(k, f, si=si):
+                show(f"fit: start {si + 1}/{len(starts)}, evaluation {k}, cost {f:.3e}")
+        handle.bind(prob, cb)
+        x, f, st, wall = handle.solve(x0, lb, ub)
+        runs.append({"x": x, "f": f, "stats": st, "wall_s": wall, "n_evals": handle.holder.n_evals,
+                     "eval_s": handle.holder.t_eval, "start": z0})
+    done()
+    ok = [r for r in runs if r["stats"].get("success")]
+    best = min(ok or runs, key=lambda r: r["f"])
+    # how many starts reached the best minimum
+    reached = sum(1 for r in ok if abs(r["f"] - best["f"]) <= 1e-6 * max(best["f"], 1e-300) + 1e-14
+                  and np.max(np.abs(r["x"][:_NP] - best["x"][:_NP])) < 1e-3)
+    return build_result(recs, options, prob, p0, bounds, best, runs, reached, notes,
+                        build_s=build_s, total_s=time.perf_counter() - t_start, prepared=prepared)
+
+
+def params_from_z(z, pref) -> QuarterCarParams:
+    return QuarterCarParams.from_array(np.asarray(pref) * np.exp(np.asarray(z)[:_NP]))

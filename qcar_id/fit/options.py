@@ -1,0 +1,145 @@
+"""Settings of a fit: :class:`FitOptions` and the bound grammar of ``--bound``."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from ..errors import UsageError
+from ..params import PARAM_NAMES, QuarterCarParams, load_params
+
+__all__ = ["DEFAULT_REL_BOUND", "MS_REL_BOUND", "WIDE_FACTOR", "FitOptions", "parse_bound", "resolve_bounds"]
+
+#: Default bound: +-20 % around the initial value (the thesis's rule) ...
+DEFAULT_REL_BOUND = 0.20
+#: ... except m_s, +-2 %: with accelerations only, it pins the scale.
+MS_REL_BOUND = 0.02
+#: ``wide=True``: every parameter but m_s within [initial/10, initial*10].
+WIDE_FACTOR = 10.0
+
+
+@dataclass(frozen=True)
+class FitOptions:
+    """Settings of :func:`~qcar_id.fit.fit_records`.
+
+    Every field has a default that reproduces the thesis's fit (time domain,
+    accelerations, +-20 % bounds with m_s +-2 %, start at ``thesis-initial``).
+    """
+
+    domain: str = "time"
+    """``"time"`` (discretised model simulated over the record) or ``"frequency"``
+    (exact continuous model at the DFT bins)."""
+    hold: str = "hermite"
+    """Time domain: input hold between samples, ``"hermite"`` (cubic Hermite through
+    ``w`` and ``w_dot``; most accurate) or ``"tustin"`` (bilinear, as the thesis's estimator)."""
+    channels: tuple[str, ...] = ("a_s", "a_u")
+    """Measured channels in the cost: ``a_s``, ``a_u`` and optionally ``F_t`` (N)."""
+    initial: str | QuarterCarParams = "thesis-initial"
+    """Start: preset name, parameter file or :class:`QuarterCarParams`."""
+    bounds: tuple[tuple[str, str], ...] = ()
+    """Bound overrides ``(name, spec)``: ``"LO:HI"`` absolute SI, ``"PCT%"`` around the
+    initial value, ``"0.1x:10x"`` factors of the initial value."""
+    fixed: tuple[str, ...] = ()
+    """Parameters held at their initial value."""
+    wide: bool = False
+    """Bounds ``initial/10 .. initial*10`` for every parameter but ``m_s`` (overridden by ``bounds``)."""
+    starts: int = 1
+    """Number of starts: the initial point plus ``starts - 1`` seeded Latin-hypercube points
+    inside the bounds (in log space)."""
+    seed: int = 0
+    """Seed of the multi-start Latin hypercube."""
+    detrend: bool = False
+    """Estimate a constant offset on each accelerometer channel (time domain; in the
+    frequency domain offsets only touch the excluded DC bin) and report it, m/s^2."""
+    band: tuple[float, float] | None = None
+    """Frequency domain: band of DFT bins used, Hz (default: where the input has power)."""
+    use_fd: bool = True
+    """Use a recorded ``F_d`` (and ``F_c``) as known inputs (zero when absent)."""
+    transient_order: int = 4
+    """Frequency domain: degree of the transient (leakage) polynomial over the model's
+    denominator, per record and channel."""
+    max_iter: int = 200
+    """IPOPT iteration limit per start."""
+    tol: float = 1e-10
+    """IPOPT convergence tolerance (on the objective normalised to mean squared
+    scaled residual)."""
+    verbose: bool = False
+    """Show IPOPT's own output."""
+    progress: bool = False
+    """Progress bar on stderr for multi-start and joint fits."""
+    extra: dict = field(default_factory=dict, compare=False)
+    """Free-form provenance (e.g. the command line)."""
+
+    def __post_init__(self) -> None:
+        if self.domain not in ("time", "frequency"):
+            raise UsageError(f"domain must be 'time' or 'frequency', got {self.domain!r}")
+        if self.hold not in ("hermite", "tustin"):
+            raise UsageError(f"hold must be 'hermite' or 'tustin', got {self.hold!r}")
+        chans = tuple(self.channels)
+        bad = [c for c in chans if c not in ("a_s", "a_u", "F_t")]
+        if bad or not chans or len(set(chans)) != len(chans):
+            raise UsageError(f"channels must be distinct names from a_s, a_u, F_t, got {','.join(chans)!r}")
+        object.__setattr__(self, "channels", chans)
+        for name in self.fixed:
+            if name not in PARAM_NAMES:
+                raise UsageError(f"--fix {name}: unknown parameter; known: {' '.join(PARAM_NAMES)}")
+        if not (isinstance(self.starts, int) and self.starts >= 1):
+            raise UsageError(f"starts must be an integer >= 1, got {self.starts!r}")
+        if self.band is not None:
+            lo, hi = self.band
+            if not (0 <= lo < hi and math.isfinite(hi)):
+                raise UsageError(f"band must be LO:HI Hz with 0 <= LO < HI, got {lo!r}:{hi!r}")
+        if not (0 <= self.transient_order <= 8):
+            raise UsageError(f"transient_order must be 0..8, got {self.transient_order!r}")
+
+    def initial_params(self) -> QuarterCarParams:
+        """The start as parameters."""
+        return load_params(self.initial)
+
+
+def parse_bound(spec: str, initial: float, name: str) -> tuple[float, float]:
+    """Bounds ``(lo, hi)`` in SI from ``LO:HI``, ``PCT%`` or ``Fx:Gx``."""
+    s = spec.strip()
+    try:
+        if s.endswith("%"):
+            pct = float(s[:-1]) / 100
+            if not 0 < pct < 1:
+                raise ValueError
+            lo, hi = initial * (1 - pct), initial * (1 + pct)
+        else:
+            a, b = s.split(":")
+            if a.endswith("x") and b.endswith("x"):
+                lo, hi = initial * float(a[:-1]), initial * float(b[:-1])
+            else:
+                lo, hi = float(a), float(b)
+    except ValueError:
+        raise UsageError(
+            f"--bound {name}={spec}: use LO:HI (SI units), PCT% (0 < PCT < 100) or FxGx like 0.1x:10x"
+        ) from None
+    if not (0 < lo <= hi and math.isfinite(hi)):
+        raise UsageError(f"--bound {name}={spec}: need 0 < LO <= HI, got {lo:g}:{hi:g}")
+    if not lo <= initial <= hi:
+        raise UsageError(f"--bound {name}={spec}: the initial value {initial:g} lies outside [{lo:g}, {hi:g}]")
+    return lo, hi
+
+
+def resolve_bounds(options: FitOptions, p0: QuarterCarParams) -> dict[str, tuple[float, float]]:
+    """The absolute bounds of every parameter (fixed ones collapse to the initial value)."""
+    out: dict[str, tuple[float, float]] = {}
+    for name in PARAM_NAMES:
+        v = getattr(p0, name)
+        if name == "m_s":
+            rel = MS_REL_BOUND
+            out[name] = (v * (1 - rel), v * (1 + rel))
+        elif options.wide:
+            out[name] = (v / WIDE_FACTOR, v * WIDE_FACTOR)
+        else:
+            out[name] = (v * (1 - DEFAULT_REL_BOUND), v * (1 + DEFAULT_REL_BOUND))
+    for name, spec in options.bounds:
+        if name not in PARAM_NAMES:
+            raise UsageError(f"--bound {name}=...: unknown parameter; known: {' '.join(PARAM_NAMES)}")
+        out[name] = parse_bound(spec, getattr(p0, name), name)
+    for name in options.fixed:
+        v = getattr(p0, name)
+        out[name] = (v, v)
+    return out

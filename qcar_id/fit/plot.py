@@ -1,0 +1,72 @@
+"""Figures of a fit (thesis Figs. 5-1/5-2): measured against fitted, and the residual."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+__all__ = ["plot_fit"]
+
+_UNITS = {"a_s": "m/s$^2$", "a_u": "m/s$^2$", "F_t": "N"}
+
+
+def plot_fit(result, records, path, *, window_s: tuple[float, float] | None = None, force: bool = True):
+    """Draw measured and fitted channels and their residual, one row per channel.
+
+    Parameters
+    ----------
+    result : FitResult
+    records : list of Record
+        The records that were fitted (same order).
+    path : str or Path
+        Output image (PNG, PDF, SVG by suffix), written atomically.
+    window_s : (float, float), optional
+        Time window shown, s (default: 2 s in the middle of the first record).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .._io import atomic_path
+
+    rec = records[0]
+    out = result.outputs[0]
+    chans = list(out)
+    t = rec.t
+    if window_s is None:
+        mid = rec.duration_s / 2
+        window_s = (max(0.0, mid - 1.0), min(rec.duration_s, mid + 1.0))
+    m = (t >= window_s[0]) & (t <= window_s[1])
+    fig, axes = plt.subplots(len(chans), 2, figsize=(11, 2.6 * len(chans)), squeeze=False,
+                             gridspec_kw={"width_ratios": [3, 2]})
+    for i, c in enumerate(chans):
+        meas = rec[c]
+        fit = out[c]
+        ax = axes[i, 0]
+        ax.plot(t[m], meas[m], color="0.3", lw=1.4, label="measured")
+        ax.plot(t[m], fit[m], color="C1", lw=1.0, ls="--", label="fitted model")
+        ax.plot(t[m], (meas - fit)[m], color="C3", lw=0.8, label="residual")
+        ax.set_ylabel(f"{c} ({_UNITS.get(c, '')})")
+        ax.grid(alpha=0.3)
+        q = next((q for q in result.quality if q["channel"] == c and q["record"] == rec.label), None)
+        if q:
+            ax.set_title(f"{c}: {q['db']:.1f} dB, {q['percent']:.3g} %, fit {q['fit_percent']:.2f} %",
+                         fontsize=9)
+        if i == 0:
+            ax.legend(loc="upper right", fontsize=8, ncol=3)
+        ax2 = axes[i, 1]
+        e = meas - fit
+        ax2.plot(t, e, color="C3", lw=0.4)
+        ax2.set_title(f"{c} residual, whole record", fontsize=9)
+        ax2.grid(alpha=0.3)
+    axes[-1, 0].set_xlabel("time (s)")
+    axes[-1, 1].set_xlabel("time (s)")
+    status = "converged" if result.success else f"NOT converged ({result.status})"
+    fig.suptitle(f"qcar-id fit, {result.domain} domain: {Path(str(rec.source or rec.label)).name}, {status}",
+                 fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    with atomic_path(path, force=force) as tmp:
+        fig.savefig(tmp, dpi=110, format=path.suffix.lstrip(".") or "png")
+    plt.close(fig)
+    return path

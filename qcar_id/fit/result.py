@@ -1,0 +1,371 @@
+"""The result of a fit: :class:`FitResult`, its JSON and table forms, :func:`fit_report`."""
+
+from __future__ import annotations
+
+import datetime as _dt
+import platform
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..params import PARAM_NAMES, PARAM_UNITS, QuarterCarParams
+
+__all__ = ["FitResult", "fit_report"]
+
+_NP = 7
+_Z95 = 1.959963984540054
+_Z99 = 2.5758293035489004
+_WHITE_LAGS = 25
+
+
+@dataclass(frozen=True)
+class FitResult:
+    """Outcome of :func:`~qcar_id.fit.fit_records`.
+
+    Parameter-indexed members are dicts keyed by :data:`~qcar_id.params.PARAM_NAMES`;
+    values in SI units.
+    """
+
+    params: QuarterCarParams
+    """Fitted parameters (best start)."""
+    initial: QuarterCarParams
+    """Start of the fit."""
+    bounds: dict[str, tuple[float, float]]
+    """Absolute bounds used, SI."""
+    fixed: tuple[str, ...]
+    """Parameters held at their initial value."""
+    at_bound: dict[str, str | None]
+    """``"lower"``/``"upper"`` when a parameter ends on a bound, else ``None``."""
+    std_errors: dict[str, float | None]
+    """Gauss-Newton standard errors ``sqrt(diag(sigma^2 (J'J)^-1))``, SI (``None``: fixed)."""
+    ci95: dict[str, tuple[float, float] | None]
+    """95 % intervals ``p +- 1.96 se``, SI."""
+    ratios: dict[str, float]
+    """Scale-free ratios ``p / m_s``."""
+    ratio_std_errors: dict[str, float | None]
+    """Standard errors of the ratios (determined even when the scale is not)."""
+    correlation: np.ndarray
+    """7 x 7 correlation matrix of the parameter estimates (NaN rows for fixed ones)."""
+    condition_number: float
+    """Condition number of ``J'J`` over the free parameters (log scaling)."""
+    scale_identified: bool
+    """False when the data leave the common scale of all seven parameters free."""
+    sigma2: float
+    """Residual variance of the scaled residuals, ``cost / (n_obs - n_free)``."""
+    quality: list[dict[str, Any]]
+    """Per record and channel: ``db`` (Eq. 5.1), ``percent`` (Eq. 5.2), ``fit_percent``."""
+    whiteness: list[dict[str, Any]]
+    """Per record and channel: residual autocorrelation at lags 1..25 against the 99 % band."""
+    offsets: list[dict[str, float]]
+    """Per record, with ``detrend``: estimated accelerometer offsets removed, m/s^2."""
+    solver: dict[str, Any]
+    """``success``, ``status``, ``iterations``, timings, multi-start summary."""
+    provenance: dict[str, Any]
+    """Input files with SHA-256, versions, options, date."""
+    warnings: tuple[str, ...] = ()
+    """Things the user must know (scale not identified, parameters on bounds, ...)."""
+    notes: tuple[str, ...] = ()
+    """Informational remarks (derived w_dot, AC coupling, ...)."""
+    domain: str = "time"
+    outputs: list[dict[str, np.ndarray]] = field(default_factory=list, repr=False)
+    """Model outputs per record (time signals, SI) at the fitted parameters, for plots."""
+
+    @property
+    def success(self) -> bool:
+        """True when IPOPT reported success for the best start."""
+        return bool(self.solver.get("success"))
+
+    @property
+    def status(self) -> str:
+        """IPOPT's return status of the best start."""
+        return str(self.solver.get("status"))
+
+    def to_dict(self) -> dict[str, Any]:
+        """The result document (a valid parameter file)."""
+        return {
+            "schema": "qcar-id.fit/1",
+            "parameters": self.params.to_dict(),
+            "units": PARAM_UNITS,
+            "initial": self.initial.to_dict(),
+            "bounds": {k: list(v) for k, v in self.bounds.items()},
+            "fixed": list(self.fixed),
+            "at_bound": {k: v for k, v in self.at_bound.items() if v},
+            "std_errors": self.std_errors,
+            "ci95": {k: (list(v) if v else None) for k, v in self.ci95.items()},
+            "ratios": self.ratios,
+            "ratio_std_errors": self.ratio_std_errors,
+            "correlation": self.correlation.tolist(),
+            "condition_number": self.condition_number,
+            "scale_identified": self.scale_identified,
+            "sigma2": self.sigma2,
+            "quality": self.quality,
+            "whiteness": self.whiteness,
+            "offsets": self.offsets,
+            "solver": self.solver,
+            "warnings": list(self.warnings),
+            "notes": list(self.notes),
+            "domain": self.domain,
+            "provenance": self.provenance,
+        }
+
+    def to_json(self) -> str:
+        """Strict JSON text of :meth:`to_dict`."""
+        from .._io import dumps
+
+        return dumps(self.to_dict())
+
+    def to_pandas(self):
+        """One row per parameter: initial, fitted, std error, 95 % interval, unit, bounds, flag."""
+        import pandas as pd
+
+        rows = []
+        for n in PARAM_NAMES:
+            ci = self.ci95[n]
+            rows.append({
+                "parameter": n, "initial": getattr(self.initial, n), "fitted": getattr(self.params, n),
+                "std_error": self.std_errors[n], "ci95_lo": ci[0] if ci else None,
+                "ci95_hi": ci[1] if ci else None, "unit": PARAM_UNITS[n],
+                "lower_bound": self.bounds[n][0], "upper_bound": self.bounds[n][1],
+                "flag": "fixed" if n in self.fixed else (f"at {self.at_bound[n]} bound" if self.at_bound[n] else ""),
+            })
+        return pd.DataFrame(rows).set_index("parameter")
+
+
+def _fmt(x):
+    if x is None or not np.isfinite(x):
+        return "-"
+    return f"{x:.6g}"
+
+
+def fit_report(result: FitResult) -> str:
+    """A plain-text report of a fit (pure: no I/O)."""
+    r = result
+    s = r.solver
+    lines = [
+        f"qcar-id fit ({r.domain} domain{', hold ' + s['hold'] if r.domain == 'time' else ''}, "
+        f"channels {','.join(s['channels'])}): {'converged' if r.success else 'NOT CONVERGED'} "
+        f"({r.status}, {s['iterations']} iterations, {s['solve_s']:.3f} s)",
+        "",
+        f"{'parameter':<10}{'initial':>12}{'fitted':>13}{'+-95 %':>12}  {'unit':<7}flag",
+    ]
+    for n in PARAM_NAMES:
+        se = r.std_errors[n]
+        pm = _Z95 * se if se is not None and np.isfinite(se) else None
+        flag = "fixed" if n in r.fixed else (f"at {r.at_bound[n]} bound" if r.at_bound[n] else "")
+        lines.append(f"{n:<10}{_fmt(getattr(r.initial, n)):>12}{_fmt(getattr(r.params, n)):>13}"
+                     f"{_fmt(pm):>12}  {PARAM_UNITS[n]:<7}{flag}")
+    lines += ["", "fit quality (Eq. 5.1 dB, Eq. 5.2 %, fit % = 100 (1 - NRMSE)):"]
+    for q in r.quality:
+        lines.append(f"  {q['record']}: {q['channel']:<4} {q['db']:8.1f} dB {q['percent']:9.4f} % "
+                     f"{q['fit_percent']:9.4f} % fit")
+    for wq in r.whiteness:
+        lines.append(f"  residual {wq['record']}: {wq['channel']:<4} autocorrelation: {wq['n_outside']} of "
+                     f"{wq['lags']} lags outside the 99 % band ({'white' if wq['white'] else 'NOT white'})")
+    for o in r.offsets:
+        lines.append("  offsets removed (" + o["record"] + "): " +
+                     ", ".join(f"{k} {v:+.4g} m/s^2" for k, v in o.items() if k != "record"))
+    lines.append(f"condition number of J'J (free parameters, log scale): {r.condition_number:.3g}")
+    if s.get("starts", 1) > 1:
+        lines.append(f"multi-start: {s['starts']} starts, {s['starts_converged']} converged, "
+                     f"{s['starts_at_best']} reached the best cost {s['cost']:.6g}")
+    for w in r.warnings:
+        lines.append(f"warning: {w}")
+    for nt in r.notes:
+        lines.append(f"note: {nt}")
+    return "\n".join(lines)
+
+
+def _whiteness(e: np.ndarray, lags: int = _WHITE_LAGS) -> dict[str, Any]:
+    e = e - e.mean()
+    n = e.size
+    L = min(lags, n - 1)
+    nfft = 1 << int(np.ceil(np.log2(2 * n)))
+    F = np.fft.rfft(e, nfft)
+    ac = np.fft.irfft(F * np.conj(F), nfft)[: L + 1]
+    rho = ac[1:] / ac[0]
+    band = _Z99 / np.sqrt(n)
+    out = int(np.sum(np.abs(rho) > band))
+    # white (MATLAB resid-style): at most 1 % of lags (rounded up) beyond the 99 % band
+    return {"lags": L, "band": float(band), "max_abs": float(np.max(np.abs(rho))), "n_outside": out,
+            "white": out <= int(np.ceil(0.01 * L))}
+
+
+def _versions():
+    import casadi
+    import scipy
+
+    from .. import __version__
+
+    return {"qcar_id": __version__, "casadi": casadi.__version__, "numpy": np.__version__,
+            "scipy": scipy.__version__, "python": platform.python_version()}
+
+
+def build_result(recs, options, prob, p0, bounds, best, runs, reached, notes, *, build_s, total_s,
+                 prepared):
+    from .._io import sha256_file
+    from ..metrics import fit_percent, rms_error_db, rms_error_percent
+
+    pref = prob.pref
+    x = best["x"]
+    params = QuarterCarParams.from_array(pref * np.exp(x[:_NP]))
+    cost, g, H = prob.evaluate(x)
+    lbz = np.log(np.array([bounds[n][0] for n in PARAM_NAMES]) / pref)
+    ubz = np.log(np.array([bounds[n][1] for n in PARAM_NAMES]) / pref)
+    fixed = tuple(n for i, n in enumerate(PARAM_NAMES) if ubz[i] - lbz[i] <= 0)
+    at_bound: dict[str, str | None] = {}
+    for i, n in enumerate(PARAM_NAMES):
+        if n in fixed:
+            at_bound[n] = None
+        elif x[i] - lbz[i] < 1e-6 * max(1.0, ubz[i] - lbz[i]):
+            at_bound[n] = "lower"
+        elif ubz[i] - x[i] < 1e-6 * max(1.0, ubz[i] - lbz[i]):
+            at_bound[n] = "upper"
+        else:
+            at_bound[n] = None
+    warnings: list[str] = []
+    # the common-scale direction: all seven log-parameters together
+    d = np.zeros(prob.nv)
+    d[:_NP] = 1.0
+    diagp = np.diag(H)[:_NP]
+    scale_info = float(d @ H @ d) / max(float(np.sum(diagp)), 1e-300)
+    scale_identified = scale_info > 1e-9
+    free = [i for i in range(_NP) if PARAM_NAMES[i] not in fixed and not at_bound[PARAM_NAMES[i]]]
+    cond_on_ms = False
+    ms_free = 0 in free
+    if not scale_identified and ms_free and len(free) == _NP:
+        free.remove(0)  # covariance conditional on m_s: the data cannot place it
+        cond_on_ms = True
+    idx = free + list(range(_NP, prob.nv))
+    n_free = len(idx)
+    dof = max(prob.n_obs - n_free, 1)
+    sigma2 = float(cost / dof)
+    Hf = H[np.ix_(idx, idx)]
+    cov = np.full((prob.nv, prob.nv), np.nan)
+    try:
+        cov_f = sigma2 * np.linalg.inv(Hf)
+    except np.linalg.LinAlgError:
+        cov_f = sigma2 * np.linalg.pinv(Hf)
+    cov[np.ix_(idx, idx)] = cov_f
+    Hp = H[np.ix_([i for i in range(_NP) if PARAM_NAMES[i] not in fixed],
+                  [i for i in range(_NP) if PARAM_NAMES[i] not in fixed])]
+    ev = np.linalg.eigvalsh(Hp) if Hp.size else np.array([1.0])
+    condition = float(ev.max() / ev.min()) if ev.min() > 0 else float("inf")
+    pv = params.as_array()
+    std_errors: dict[str, float | None] = {}
+    ci95: dict[str, tuple[float, float] | None] = {}
+    for i, n in enumerate(PARAM_NAMES):
+        if n in fixed:
+            std_errors[n], ci95[n] = None, None
+            continue
+        if i == 0 and cond_on_ms:
+            # not determined by the data: only the bound holds it
+            std_errors[n] = None
+            ci95[n] = bounds[n]
+            continue
+        vz = cov[i, i]
+        if not np.isfinite(vz):  # at a bound: no local information in the interior sense
+            std_errors[n], ci95[n] = None, None
+            continue
+        se = float(pv[i] * np.sqrt(max(vz, 0.0)))
+        std_errors[n] = se
+        ci95[n] = (float(pv[i] - _Z95 * se), float(pv[i] + _Z95 * se))
+    cz = cov[:_NP, :_NP]
+    sd = np.sqrt(np.abs(np.diag(cz)))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = cz / np.outer(sd, sd)
+    ratios = params.ratios()
+    ratio_se: dict[str, float | None] = {}
+    for i, n in enumerate(PARAM_NAMES[1:], start=1):
+        key = f"{n}/m_s"
+        c0 = 0.0 if not np.isfinite(cov[0, 0]) else cov[0, 0]
+        c0i = 0.0 if not np.isfinite(cov[0, i]) else cov[0, i]
+        vi = cov[i, i]
+        if not np.isfinite(vi):
+            ratio_se[key] = None
+            continue
+        v = vi + c0 - 2 * c0i
+        ratio_se[key] = float(ratios[key] * np.sqrt(max(v, 0.0)))
+    # --- identifiability in words
+    has_force = "F_t" in options.channels or any(np.any(pr[0][:, 2:] != 0) for pr in prepared)
+    ms_lo, ms_hi = bounds["m_s"]
+    ms_tight = "m_s" in fixed or (ms_hi - ms_lo) / (0.5 * (ms_hi + ms_lo)) <= 0.05
+    if not has_force and not ms_tight:
+        warnings.append(
+            "the common scale of the seven parameters is not identifiable from accelerations "
+            "alone (F_d = F_c = 0 and no F_t channel): scaling all seven by one factor leaves "
+            "a_s and a_u unchanged, and only the m_s bound "
+            f"[{ms_lo:g}, {ms_hi:g}] kg holds it. Trust the ratios p/m_s; fix or tightly bound "
+            "m_s, or add --channels a_s,a_u,F_t")
+    elif not has_force:
+        notes = list(notes) + [
+            f"accelerations alone do not fix the common scale of the parameters: m_s is set by "
+            f"its bound [{ms_lo:g}, {ms_hi:g}] kg (fitted {params.m_s:g} kg) and the other six "
+            "follow it; their intervals are conditional on m_s"]
+    for n, side in at_bound.items():
+        if side:
+            warnings.append(f"{n} ended on its {side} bound ({getattr(params, n):g} {PARAM_UNITS[n]}); "
+                            "the optimum may lie outside the bounds (widen with --bound or --wide)")
+    # --- outputs, quality, whiteness
+    quality, whiteness, outputs, offsets = [], [], [], []
+    for k, (rec, part) in enumerate(zip(recs, prob.parts, strict=True)):
+        V = prob.local(x, k)
+        ym = part.simulate(V, pref)
+        y = prepared[k][1]
+        outputs.append({c: ym[:, j] for j, c in enumerate(options.channels)})
+        for j, c in enumerate(options.channels):
+            mask = part.quality_mask if hasattr(part, "quality_mask") else slice(None)
+            est, meas = ym[mask, j], y[mask, j]
+            quality.append({"record": rec.label, "channel": c, "db": rms_error_db(est, meas),
+                            "percent": rms_error_percent(est, meas), "fit_percent": fit_percent(est, meas)})
+            wq = _whiteness(meas - est)
+            whiteness.append({"record": rec.label, "channel": c, **wq})
+        if getattr(part, "offset_channels", ()):
+            o = {"record": rec.label}
+            for i, c in enumerate(part.offset_channels):
+                j = options.channels.index(c)
+                o[c] = float(V[_NP + part.n + i] * part.scale[j])
+            offsets.append(o)
+    st = best["stats"]
+    solver = {
+        "success": bool(st.get("success")),
+        "status": str(st.get("return_status")),
+        "iterations": int(st.get("iter_count", -1)),
+        "cost": float(best["f"]),
+        "n_evals": int(best["n_evals"]),
+        "eval_s": float(best["eval_s"]),
+        "solve_s": float(best["wall_s"]),
+        "build_s": float(build_s),
+        "total_s": float(total_s),
+        "ipopt_wall_s": float(st.get("t_wall_total", np.nan)),
+        "starts": len(runs),
+        "starts_converged": sum(1 for r in runs if r["stats"].get("success")),
+        "starts_at_best": int(reached),
+        "n_obs": int(prob.n_obs),
+        "n_variables": int(prob.nv),
+        "hessian": "gauss-newton",
+        "hold": options.hold if options.domain == "time" else None,
+        "channels": list(options.channels),
+        "compiled": sorted({getattr(p, "compile_status", "interpreted") for p in prob.parts}),
+    }
+    if not solver["success"]:
+        warnings.append(f"IPOPT did not succeed: {solver['status']} after {solver['iterations']} iterations")
+    files = []
+    for rec in recs:
+        entry = {"file": rec.source, "group": rec.name, "samples": rec.n,
+                 "sample_rate_hz": rec.sample_rate_hz}
+        if rec.source and Path(rec.source).exists():
+            entry["sha256"] = sha256_file(rec.source)
+        files.append(entry)
+    opts = asdict(options)
+    opts["initial"] = options.initial if isinstance(options.initial, str) else options.initial.to_dict()
+    extra = opts.pop("extra", {})
+    provenance = {"inputs": files, "versions": _versions(), "options": opts,
+                  "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"), **extra}
+    return FitResult(params=params, initial=p0, bounds=bounds, fixed=fixed, at_bound=at_bound,
+                     std_errors=std_errors, ci95=ci95, ratios=ratios, ratio_std_errors=ratio_se,
+                     correlation=corr, condition_number=condition, scale_identified=scale_identified,
+                     sigma2=sigma2, quality=quality, whiteness=whiteness, offsets=offsets, solver=solver,
+                     provenance=provenance, warnings=tuple(warnings), notes=tuple(notes),
+                     domain=options.domain, outputs=outputs)

@@ -1,0 +1,232 @@
+"""Time-domain output-error problem: the discretised model simulated over a record.
+
+For one record the decision variables are ``V = [z (7), v0 (n), v_off]``:
+``z = log(p / p_ref)`` the log-scaled parameters, ``v0`` the initial state in
+units of the record's input RMS (estimated, so a record need not start at
+rest) and ``v_off`` the accelerometer offsets in units of the channel RMS
+(with ``detrend``).  The residual of channel ``c`` at sample ``k`` is
+``e = (y_model - y_meas) / s_c`` with ``s_c`` the channel's RMS.
+
+The simulation is a :meth:`casadi.Function.fold` of a compiled block step
+over the record, so the expression graph does not grow with the record length.
+The step propagates the state ``xi`` together with its forward sensitivities
+``S = d xi / d V`` and accumulates the cost ``sum e^2``, the gradient ``J' e``
+and the Gauss-Newton matrix ``J' J`` -- the three things IPOPT asks for, exact
+(the gradient) and Gauss-Newton (the Hessian), in one pass over the data.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+from scipy import linalg, signal
+
+from ._compile import compiled
+from .symbolic import discretize_sx
+
+__all__ = ["TimeDomainRecord", "simulate_discrete"]
+
+_BLOCK = 4  # samples per compiled step: amortises the per-call overhead of the fold
+_NP = 7
+
+
+def _step_function(n: int, ny: int, nv: int, L: int) -> ca.Function:
+    """The compiled block step (independent of parameters, sample rate and length)."""
+    nm = n * n + 8 * n + ny * n + 4 * ny  # Ad, B0, B1 (n x 4 each), C (ny x n), D (ny x 4)
+    nS = n * nv
+    nH = nv * (nv + 1) // 2
+    nconst = nm * (1 + _NP) + ny * nv + ny  # matrices, their z-derivatives, O, y_off
+    acc = ca.SX.sym("acc", n + nS + 1 + nv + nH + nconst)
+    data = ca.SX.sym("data", L * (8 + 2 * ny))
+    pos = 0
+
+    def take(k):
+        nonlocal pos
+        out = acc[pos:pos + k]
+        pos += k
+        return out
+
+    xi = take(n)
+    S = ca.reshape(take(nS), n, nv)
+    cost = take(1)
+    g = take(nv)
+    Hv = take(nH)
+    const = acc[pos:]
+
+    def mats(v):
+        q = 0
+        out = []
+        for r, c in ((n, n), (n, 4), (n, 4), (ny, n), (ny, 4)):
+            out.append(ca.reshape(v[q:q + r * c], r, c))
+            q += r * c
+        return out
+
+    Ad, B0, B1, C, D = mats(const[:nm])
+    dM = [mats(const[nm * (j + 1):nm * (j + 2)]) for j in range(_NP)]
+    Osel = ca.reshape(const[nm * (1 + _NP):nm * (1 + _NP) + ny * nv], ny, nv)
+    yoff = const[nm * (1 + _NP) + ny * nv:]
+    iu = np.triu_indices(nv)
+    H = ca.SX.zeros(nv, nv)
+    for k in range(len(iu[0])):
+        H[iu[0][k], iu[1][k]] = Hv[k]
+    w = 8 + 2 * ny
+    for b in range(L):
+        d = data[b * w:(b + 1) * w]
+        u, u1, y, wgt = d[:4], d[4:8], d[8:8 + ny], d[8 + ny:]
+        e = wgt * (ca.mtimes(C, xi) + ca.mtimes(D, u) + yoff - y)
+        dy = [ca.mtimes(dM[j][3], xi) + ca.mtimes(dM[j][4], u) for j in range(_NP)]
+        Jy = ca.mtimes(C, S) + ca.horzcat(*dy, ca.SX.zeros(ny, nv - _NP)) + Osel
+        J = ca.diag(wgt) @ Jy
+        cost = cost + ca.sumsqr(e)
+        g = g + ca.mtimes(J.T, e)
+        H = H + ca.triu(ca.mtimes(J.T, J))
+        dx = [ca.mtimes(dM[j][0], xi) + ca.mtimes(dM[j][1], u) + ca.mtimes(dM[j][2], u1)
+              for j in range(_NP)]
+        S = ca.mtimes(Ad, S) + ca.horzcat(*dx, ca.SX.zeros(n, nv - _NP))
+        xi = ca.mtimes(Ad, xi) + ca.mtimes(B0, u) + ca.mtimes(B1, u1)
+    Hout = ca.vertcat(*[H[iu[0][k], iu[1][k]] for k in range(len(iu[0]))])
+    out = ca.vertcat(xi, ca.vec(S), cost, g, Hout, const)
+    return ca.Function(f"qcar_fit_step_n{n}_y{ny}_v{nv}_L{L}", [acc, data], [out],
+                       {"cse": True})
+
+
+_STEP_CACHE: dict[tuple, tuple[ca.Function, str]] = {}
+_FOLD_CACHE: dict[tuple, ca.Function] = {}
+_MAT_CACHE: dict[tuple, ca.Function] = {}
+
+
+def _matrices_function(dt, hold, channels, ac):
+    key = (dt, hold, tuple(channels), tuple(sorted((k, tuple(b), tuple(a)) for k, (b, a) in ac.items())))
+    f = _MAT_CACHE.get(key)
+    if f is None:
+        z = ca.SX.sym("z", _NP)
+        pref = ca.SX.sym("pref", _NP)
+        th = pref * ca.exp(z)
+        Ad, B0, B1, C, D = discretize_sx(th, dt, hold, channels, ac)
+        m = ca.vertcat(*[ca.vec(x) for x in (Ad, B0, B1, C, D)])
+        f = ca.Function("qcar_fit_mats", [z, pref], [m, ca.jacobian(m, z), Ad, B0, B1, C, D])
+        _MAT_CACHE[key] = f
+    return f
+
+
+@dataclass
+class TimeDomainRecord:
+    """The data of one record prepared for the time-domain fit.
+
+    Attributes
+    ----------
+    u : ndarray, shape (N, 4)
+        Inputs ``w, w_dot, F_d, F_c`` (SI).
+    y : ndarray, shape (N, ny)
+        Measured channels (SI).
+    scale : ndarray, shape (ny,)
+        Residual scale of each channel (its RMS), SI.
+    mask : ndarray of bool, shape (N,)
+        Samples in the cost.
+    """
+
+    u: np.ndarray
+    y: np.ndarray
+    scale: np.ndarray
+    mask: np.ndarray
+    fs: float
+    hold: str
+    channels: tuple[str, ...]
+    ac: dict
+    offset_channels: tuple[str, ...]
+
+    def __post_init__(self):
+        ny = len(self.channels)
+        self.n = 4 + len(self.ac)
+        self.nv = _NP + self.n + len(self.offset_channels)
+        self.ny = ny
+        rms_u = np.sqrt(np.mean(self.u**2, axis=0))
+        # initial-state scale: positions ~ w RMS, velocities ~ w_dot RMS, filter ~ channel RMS
+        xs = [rms_u[0], rms_u[1], rms_u[0], rms_u[1]]
+        for ch in self.ac:
+            xs.append(self.scale[self.channels.index(ch)])
+        self.xi_scale = np.array([x if x > 0 else 1.0 for x in xs])
+        self.n_obs = int(self.mask.sum()) * ny
+        N = self.u.shape[0]
+        L = _BLOCK
+        nb = -(-N // L)
+        pad = nb * L - N
+        u1 = np.vstack([self.u[1:], self.u[-1:]])
+        wgt = (self.mask[:, None] / self.scale[None, :]).astype(float)
+        cols = np.hstack([self.u, u1, self.y, wgt])
+        if pad:
+            cols = np.vstack([cols, np.zeros((pad, cols.shape[1]))])
+            cols[N:, :8] = cols[N - 1, :8]
+        self._data = ca.DM(cols.reshape(nb, L * cols.shape[1]).T)
+        self.nblocks = nb
+        key = (self.n, ny, self.nv, L)
+        if key not in _STEP_CACHE:
+            _STEP_CACHE[key] = compiled(_step_function(*key))
+        self.step, self.compile_status = _STEP_CACHE[key]
+        fkey = key + (nb, id(self.step))
+        if fkey not in _FOLD_CACHE:
+            _FOLD_CACHE[fkey] = self.step.fold(nb)
+        self._fold = _FOLD_CACHE[fkey]
+        self._mats = _matrices_function(1.0 / self.fs, self.hold, self.channels, self.ac)
+        Osel = np.zeros((ny, self.nv))
+        for i, ch in enumerate(self.offset_channels):
+            c = self.channels.index(ch)
+            Osel[c, _NP + self.n + i] = self.scale[c]
+        self._O = Osel
+
+    def evaluate(self, V: np.ndarray, pref: np.ndarray):
+        """Cost ``sum e^2``, gradient ``J'e`` and ``J'J`` at local variables ``V``."""
+        n, nv = self.n, self.nv
+        z = V[:_NP]
+        m, dm, *_ = self._mats(z, pref)
+        m = np.asarray(m).ravel()
+        dm = np.asarray(dm)
+        xi0 = self.xi_scale * V[_NP:_NP + n]
+        S0 = np.zeros((n, nv))
+        S0[:, _NP:_NP + n] = np.diag(self.xi_scale)
+        yoff = self._O @ V
+        const = np.concatenate([m, dm.T.ravel(), self._O.ravel(order="F"), yoff])
+        nH = nv * (nv + 1) // 2
+        acc0 = np.concatenate([xi0, S0.ravel(order="F"), [0.0], np.zeros(nv), np.zeros(nH), const])
+        out = np.asarray(self._fold(acc0, self._data)).ravel()
+        p = n + n * nv
+        cost = out[p]
+        g = out[p + 1:p + 1 + nv]
+        Hu = np.zeros((nv, nv))
+        Hu[np.triu_indices(nv)] = out[p + 1 + nv:p + 1 + nv + nH]
+        H = Hu + np.triu(Hu, 1).T
+        return cost, g, H
+
+    def simulate(self, V: np.ndarray, pref: np.ndarray) -> np.ndarray:
+        """Model outputs (N x ny, SI) at ``V``, offsets included."""
+        z = V[:_NP]
+        _, _, Ad, B0, B1, C, D = (np.asarray(x) for x in self._mats(z, pref))
+        xi0 = self.xi_scale * V[_NP:_NP + self.n]
+        y = simulate_discrete(Ad, B0, B1, C, D, self.u, xi0)
+        return y + (self._O @ V)[None, :]
+
+
+def simulate_discrete(Ad, B0, B1, C, D, u, xi0) -> np.ndarray:
+    """Run ``xi+ = Ad xi + B0 u_k + B1 u_k+1``, ``y = C xi + D u_k`` (numpy).
+
+    Modal form: the (balanced) ``Ad`` is diagonalised and each mode is a
+    first-order complex recursion run by :func:`scipy.signal.lfilter`.
+    """
+    u = np.asarray(u, dtype=float)
+    u1 = np.vstack([u[1:], u[-1:]])
+    b = u @ B0.T + u1 @ B1.T
+    Ab, T = linalg.matrix_balance(Ad, permute=False, separate=False)
+    lam, Vb = np.linalg.eig(Ab)
+    Vm = T @ Vb  # Ad = Vm diag(lam) Vm^-1
+    Vi = np.linalg.inv(Vm)
+    c = b @ Vi.T
+    q0 = Vi @ xi0
+    N = u.shape[0]
+    Q = np.empty((N, lam.size), dtype=complex)
+    k = np.arange(N)
+    for i, li in enumerate(lam):
+        Q[:, i] = signal.lfilter([0.0, 1.0], [1.0, -li], c[:, i]) + q0[i] * li**k
+    X = (Q @ Vm.T).real
+    return X @ C.T + u @ D.T
