@@ -17,6 +17,7 @@ import typer
 import typer.core
 
 from . import __version__
+from .commands import fit as _fit
 from .commands import info as _info
 from .commands import simulate as _simulate
 from .errors import QcarIdError
@@ -99,6 +100,7 @@ def _root(
 
 app.add_typer(_simulate.app, name="simulate")
 app.command("info", epilog=EPILOG)(_info.info)
+app.command("fit", epilog=EPILOG)(_fit.fit)
 
 
 def main() -> None:

@@ -14,8 +14,8 @@ __all__ = ["DEFAULT_REL_BOUND", "MS_REL_BOUND", "WIDE_FACTOR", "FitOptions", "pa
 DEFAULT_REL_BOUND = 0.20
 #: ... except m_s, +-2 %: with accelerations only, it pins the scale.
 MS_REL_BOUND = 0.02
-#: ``wide=True``: every parameter but m_s within [initial/10, initial*10].
-WIDE_FACTOR = 10.0
+#: ``wide=True``: every parameter but m_s within [initial/1000, initial*1000] (log-scaled).
+WIDE_FACTOR = 1000.0
 
 
 @dataclass(frozen=True)
@@ -42,7 +42,7 @@ class FitOptions:
     fixed: tuple[str, ...] = ()
     """Parameters held at their initial value."""
     wide: bool = False
-    """Bounds ``initial/10 .. initial*10`` for every parameter but ``m_s`` (overridden by ``bounds``)."""
+    """Bounds ``initial/1000 .. initial*1000`` (log-scaled) for every parameter but ``m_s`` (overridden by ``bounds``)."""
     starts: int = 1
     """Number of starts: the initial point plus ``starts - 1`` seeded Latin-hypercube points
     inside the bounds (in log space)."""

@@ -1,0 +1,86 @@
+"""``qcar-id fit``: bounded identification of the seven parameters from records."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+
+def _command_line() -> str:
+    import shlex
+    import sys
+
+    return " ".join(shlex.quote(a) for a in ["qcar-id", *sys.argv[1:]])
+
+
+def fit(
+    data: list[Path] = typer.Argument(..., help="Record file(s) (HDF5); several are fitted jointly."),
+    group: str = typer.Option(None, "--group", help="Record group inside each file (when a file holds several)."),
+    domain: str = typer.Option("time", "--domain", help="time (discretised model over the record) or frequency (exact model at DFT bins)."),
+    hold: str = typer.Option("hermite", "--hold", help="Time-domain input hold: hermite (uses w_dot; most accurate) or tustin."),
+    channels: str = typer.Option("a_s,a_u", "--channels", help="Channels in the cost: a_s,a_u[,F_t]."),
+    initial: str = typer.Option("thesis-initial", "--initial", help="Start: parameter preset or JSON file."),
+    bound: list[str] = typer.Option(None, "--bound", help="NAME=LO:HI (SI), NAME=PCT% or NAME=0.1x:10x; repeatable."),
+    fix: list[str] = typer.Option(None, "--fix", help="Hold NAME at its initial value; repeatable."),
+    wide: bool = typer.Option(False, "--wide", help="Bounds initial/1000..initial*1000 (log-scaled) for all but m_s (+-2 %)."),
+    starts: int = typer.Option(1, "--starts", help="Multi-start: number of starts (seeded Latin hypercube)."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the multi-start points."),
+    detrend: bool = typer.Option(False, "--detrend", help="Estimate and remove accelerometer offsets (reported)."),
+    band: str = typer.Option(None, "--band", help="Frequency domain: LO:HI Hz (default where the input has power)."),
+    out: Path = typer.Option(None, "--out", help="Write the result (a valid parameter file) here."),
+    json_: bool = typer.Option(False, "--json", help="Print only the result document (JSON) on stdout."),
+    plot: Path = typer.Option(None, "--plot", help="Draw measured vs fitted and the residual (PNG/PDF/SVG)."),
+    verbose: bool = typer.Option(False, "--verbose", help="Show IPOPT's output."),
+    force: bool = typer.Option(False, "--force", help="Replace existing output files."),
+) -> None:
+    """Fit the seven quarter-car parameters (bounded CasADi/IPOPT, Gauss-Newton).
+
+    Exit 4 (result still written, marked failed) when IPOPT does not succeed.
+    """
+    from ..errors import UsageError
+    from ..fit import FitOptions, fit_records, fit_report, plot_fit
+    from ..records import read_record
+
+    if out is not None and out.exists() and not force:
+        raise UsageError(f"{out}: output exists; pass --force to replace it")
+    if plot is not None and plot.exists() and not force:
+        raise UsageError(f"{plot}: output exists; pass --force to replace it")
+    bounds = []
+    for b in bound or []:
+        if "=" not in b:
+            raise UsageError(f"--bound {b!r}: use NAME=LO:HI, NAME=PCT% or NAME=0.1x:10x")
+        k, v = b.split("=", 1)
+        bounds.append((k.strip(), v.strip()))
+    band_t = None
+    if band is not None:
+        try:
+            lo, hi = (float(x) for x in band.split(":"))
+        except ValueError:
+            raise UsageError(f"--band must be LO:HI in Hz, got {band!r}") from None
+        band_t = (lo, hi)
+    chans = tuple(c.strip() for c in channels.split(",") if c.strip())
+    opts = FitOptions(domain=domain, hold=hold, channels=chans, initial=initial, bounds=tuple(bounds),
+                      fixed=tuple(fix or ()), wide=wide, starts=starts, seed=seed, detrend=detrend,
+                      band=band_t, verbose=verbose, progress=True,
+                      extra={"command": _command_line()})
+    recs = [read_record(p, group) for p in data]
+    result = fit_records(recs, opts)
+    if out is not None:
+        from .._io import write_text_atomic
+
+        write_text_atomic(out, result.to_json() + "\n", force=True)
+    if plot is not None:
+        plot_fit(result, recs, plot, force=True)
+    if json_:
+        typer.echo(result.to_json())
+    else:
+        typer.echo(fit_report(result))
+        if out is not None:
+            typer.echo(f"wrote {out}")
+        if plot is not None:
+            typer.echo(f"wrote {plot}")
+    if not result.success:
+        typer.echo(f"qcar-id: error: IPOPT did not succeed ({result.status}); result written marked failed",
+                   err=True)
+        raise typer.Exit(4)

@@ -1,0 +1,236 @@
+"""Frequency-domain output-error problem: the exact continuous model at the DFT bins.
+
+For each record and channel ``c``, at the DFT bins ``k`` inside the band::
+
+    Y_c(k) = H_c(k) [G_c,w(jw) W(k) + G_c,wdot(jw) Wdot(k) + G_c,Fd(jw) Fd(k) + G_c,Fc(jw) Fc(k)]
+             + T_c(jw) / (Delta(jw) L_c(jw))
+
+with ``G`` the closed-form transfer functions of the continuous model
+(:func:`qcar_id.fit.symbolic.frf_sx`), ``H_c`` the digital AC-coupling
+high-pass for an AC-coupled ``F_t`` (1 otherwise), ``Delta`` the model's
+denominator and ``T_c`` a complex polynomial of low degree in
+``j w / w_hi``: the transient (leakage) term of a record that does not start
+and end at rest, as in frequency-domain system identification (Pintelon and
+Schoukens).  ``L_c`` is ``1 + j w / w_c`` for an AC-coupled channel (its own
+transient), else 1.  The decision variables are the seven log-scaled
+parameters and the polynomial coefficients (linear, in units of the
+channel's spectrum level).  Residuals are weighted by ``sqrt(2/N) / rms_c``,
+so the cost is comparable to the time domain's by Parseval.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+from scipy import signal
+
+from ._compile import compiled
+from .symbolic import frf_sx
+
+__all__ = ["FreqDomainRecord", "default_band"]
+
+_NP = 7
+_FN_CACHE: dict[tuple, ca.Function] = {}
+
+
+def default_band(u: np.ndarray, fs: float) -> tuple[float, float]:
+    """Band where the input has power: the smoothed input spectrum within 30 dB of its peak.
+
+    The input spectrum is ``|Wdot|^2`` (normalised) plus ``|F_d|^2`` and
+    ``|F_c|^2`` (normalised), smoothed over 1 % of the bins.
+    """
+    N = u.shape[0]
+    P = np.zeros(N // 2 + 1)
+    for j in (1, 2, 3):
+        x = u[:, j]
+        r = np.sqrt(np.mean(x**2))
+        if r > 0:
+            P += np.abs(np.fft.rfft(x / r)) ** 2
+    P[0] = 0.0
+    k = max(3, N // 200)
+    Ps = np.convolve(P, np.ones(k) / k, mode="same")
+    sel = np.nonzero(Ps >= 1e-3 * Ps.max())[0]
+    f = np.fft.rfftfreq(N, 1 / fs)
+    lo, hi = f[max(sel[0], 1)], min(f[sel[-1]], 0.4 * fs)
+    return float(lo), float(hi)
+
+
+def _bin_function(channels, ac_flags, deg):
+    key = (tuple(channels), tuple(ac_flags), deg)
+    f = _FN_CACHE.get(key)
+    if f is not None:
+        return f
+    ny = len(channels)
+    z = ca.SX.sym("z", _NP)
+    pref = ca.SX.sym("pref", _NP)
+    th = pref * ca.exp(z)
+    ncoef = [deg + 1 + (1 if a else 0) for a in ac_flags]
+    c = ca.SX.sym("c", 2 * sum(ncoef))
+    # per bin: omega, sigma = omega/omega_hi, 4 inputs (re, im), per channel Y (re, im),
+    # H (re, im), 1/omega_c (0 if not AC), weight
+    d = ca.SX.sym("d", 2 + 8 + ny * 6)
+    om, sig = d[0], d[1]
+    inputs = {k: (d[2 + 2 * i], d[3 + 2 * i]) for i, k in enumerate(("w", "w_dot", "F_d", "F_c"))}
+    out = frf_sx(th, om, inputs, channels)
+    den = out["den"]
+    res = []
+    q = 0
+    for i, ch in enumerate(channels):
+        b = 10 + 6 * i
+        Yr, Yi, Hr, Hi, inv_wc, wgt = (d[b + j] for j in range(6))
+        G = out[ch]
+        Hc = type(G)(Hr, Hi)
+        model = Hc * G
+        # transient polynomial sum c_m (j sigma)^m, complex coefficients
+        pr, pi = 0, 0
+        sp_re, sp_im = 1.0, 0.0  # (j sigma)^m
+        for _m in range(ncoef[i]):
+            cr, ci = c[q], c[q + 1]
+            q += 2
+            pr = pr + cr * sp_re - ci * sp_im
+            pi = pi + cr * sp_im + ci * sp_re
+            sp_re, sp_im = -sp_im * sig, sp_re * sig
+        poly = type(G)(pr, pi)
+        L = type(G)(1.0, om * inv_wc)
+        tr = poly / (den * L)
+        # spectrum level of the channel: the transient coefficients are relative to it
+        level = 1.0 / wgt
+        model = model + tr * level
+        res += [wgt * (model.re - Yr), wgt * (model.im - Yi)]
+    f = ca.Function("qcar_bin", [z, pref, c, d], [ca.vertcat(*res)])
+    _FN_CACHE[key] = f
+    return f
+
+
+_RJ_CACHE: dict[tuple, ca.Function] = {}
+
+
+def _rj_function(channels, ac_flags, deg, K):
+    key = (tuple(channels), tuple(ac_flags), deg, K)
+    f = _RJ_CACHE.get(key)
+    if f is None:
+        fb = _bin_function(channels, ac_flags, deg)
+        nc = fb.size1_in(2)
+        nd = fb.size1_in(3)
+        # per-bin residual and its Jacobian, symbolic (SX), compiled once (independent of K)
+        v = ca.SX.sym("v", _NP + nc)
+        ps = ca.SX.sym("pref", _NP)
+        ds = ca.SX.sym("d", nd)
+        rb = fb(v[:_NP], ps, v[_NP:], ds)
+        name = "qcar_freq_bin_" + "_".join(channels) + "".join("A" if a else "n" for a in ac_flags) + f"_d{deg}"
+        fbj = ca.Function(name, [v, ps, ds], [rb, ca.jacobian(rb, v)], {"cse": True})
+        fbj, how = compiled(fbj)
+        V = ca.MX.sym("V", _NP + nc)
+        pref = ca.MX.sym("pref", _NP)
+        D = ca.MX.sym("D", nd, K)
+        R, JR = fbj.map(K)(ca.repmat(V, 1, K), ca.repmat(pref, 1, K), D)
+        f = ca.Function("qcar_freq_rj", [V, pref, D], [R, JR])
+        _RJ_CACHE[key] = (f, how)
+        return f, how
+    return f
+
+
+class FreqDomainRecord:
+    """The data of one record prepared for the frequency-domain fit."""
+
+    compile_status = "interpreted"
+    offset_channels: tuple[str, ...] = ()
+
+    def __init__(self, u, y, scale, fs, channels, ac, band, deg, label="record"):
+        from ..errors import UsageError
+
+        self.u, self.y, self.scale, self.fs = u, y, scale, fs
+        self.channels = tuple(channels)
+        self.ac = ac
+        self.deg = deg
+        N = u.shape[0]
+        self.N = N
+        f = np.fft.rfftfreq(N, 1 / fs)
+        if band is None:
+            band = default_band(u, fs)
+        lo, hi = band
+        sel = np.nonzero((f >= lo) & (f <= hi) & (f > 0))[0]
+        if sel.size < 20:
+            raise UsageError(f"{label}: band {lo:g}:{hi:g} Hz holds {sel.size} DFT bins of a "
+                             f"{N / fs:g} s record; need >= 20")
+        self.band = (float(f[sel[0]]), float(f[sel[-1]]))
+        K = sel.size
+        self.K = K
+        om = 2 * np.pi * f[sel]
+        U = np.fft.rfft(u, axis=0)[sel]
+        Y = np.fft.rfft(y, axis=0)[sel]
+        ny = len(channels)
+        w_hi = 2 * np.pi * self.band[1]
+        cols = [om, om / w_hi]
+        for j in range(4):
+            cols += [U[:, j].real, U[:, j].imag]
+        ac_flags = []
+        zk = np.exp(-1j * om / fs)
+        for i, ch in enumerate(channels):
+            wgt = np.sqrt(2.0 / N) / scale[i]
+            if ch in ac:
+                b, a = ac[ch]
+                H = (b[0] + b[1] * zk) / (a[0] + a[1] * zk)
+                fc = self._corner(b, a, fs)
+                inv_wc = 1.0 / (2 * np.pi * fc)
+                ac_flags.append(True)
+            else:
+                H = np.ones(K, dtype=complex)
+                inv_wc = 0.0
+                ac_flags.append(False)
+            cols += [Y[:, i].real, Y[:, i].imag, H.real, H.imag, np.full(K, inv_wc), np.full(K, wgt)]
+        self.ac_flags = tuple(ac_flags)
+        self._D = ca.DM(np.vstack(cols))
+        self._rj, self.compile_status = _rj_function(self.channels, self.ac_flags, deg, K)
+        self.nc = self._rj.size1_in(0) - _NP
+        self.nv = _NP + self.nc
+        self.n = 0
+        self.n_obs = 2 * K * ny
+        self.freqs_hz = f[sel]
+        self.Y = Y
+
+    @staticmethod
+    def _corner(b, a, fs):
+        # corner of a first-order digital high-pass: |H| = 1/sqrt(2)
+        w, h = signal.freqz(b, a, worN=4096, fs=fs)
+        return float(np.interp(1 / np.sqrt(2), np.abs(h), w))
+
+    def residuals(self, V, pref):
+        R, JR = self._rj(V, pref, self._D)
+        # R: (2 ny) x K, JR: (2 ny) x (K nv), bin by bin
+        R = np.asarray(R)
+        m = R.shape[0]
+        J = np.asarray(JR).reshape(m, self.K, self.nv).transpose(1, 0, 2).reshape(-1, self.nv)
+        return R.T.ravel(), J
+
+    def evaluate(self, V, pref):
+        r, J = self.residuals(V, pref)
+        return float(r @ r), J.T @ r, J.T @ J
+
+    def simulate(self, V, pref):
+        """Time-domain outputs at the fitted parameters (Hermite model).
+
+        The initial state (and, for accelerations, a constant offset) are the
+        linear least-squares fit to the record, so the time-domain quality
+        figures are comparable with the time-domain fit's.
+        """
+        from .timedomain import _matrices_function, simulate_discrete
+
+        mats = _matrices_function(1.0 / self.fs, "hermite", self.channels, self.ac)
+        _, _, Ad, B0, B1, C, D = (np.asarray(x) for x in mats(V[:_NP], pref))
+        n = Ad.shape[0]
+        y0 = simulate_discrete(Ad, B0, B1, C, D, self.u, np.zeros(n))
+        zero = np.zeros_like(self.u)
+        basis = [simulate_discrete(Ad, B0, B1, C, D, zero, e) for e in np.eye(n)]
+        cols = [b.ravel(order="F") for b in basis]
+        N = self.N
+        for i, ch in enumerate(self.channels):
+            if ch in ("a_s", "a_u"):
+                o = np.zeros((N, len(self.channels)))
+                o[:, i] = 1.0
+                cols.append(o.ravel(order="F"))
+        A = np.column_stack(cols)
+        wv = np.repeat(1.0 / self.scale, N)
+        rhs = (self.y - y0).ravel(order="F")
+        coef, *_ = np.linalg.lstsq(A * wv[:, None], rhs * wv, rcond=None)
+        return y0 + (A @ coef).reshape(N, -1, order="F")

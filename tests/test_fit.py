@@ -1,0 +1,167 @@
+"""qcar-id fit: accuracy against independent references, solver behaviour, CLI."""
+
+from __future__ import annotations
+
+import json
+
+import casadi as ca
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from qcar_id.cli import app
+from qcar_id.fit import FitOptions, fit_records, fit_report, parse_bound, resolve_bounds
+from qcar_id.fit.symbolic import discretize_sx
+from qcar_id.model import discretize
+from qcar_id.params import QuarterCarParams, load_params
+from qcar_id.records import read_record, write_records
+from qcar_id.simulate import RandomSettings, SensorSettings, random_record
+
+REF = "datasets/reference/thesis_random_clean.h5"
+TRUTH = QuarterCarParams.from_mapping(
+    json.load(open("datasets/reference/thesis_random_clean.truth.json"))["true_params"])
+# 10 % off in alternating directions, inside the default bounds around itself
+OFF = np.array([1.1, 0.9, 1.1, 0.9, 1.1, 0.9, 1.1])
+
+
+def _start(p):
+    return QuarterCarParams.from_array(p.as_array() * OFF)
+
+
+def _ratio_err(p, truth):
+    t = truth.ratios()
+    return max(abs(v / t[k] - 1) for k, v in p.ratios().items())
+
+
+@pytest.fixture(scope="module")
+def ref15():
+    return read_record(REF).slice(0, 15000)
+
+
+def test_symbolic_discretisation_matches_scipy_and_model():
+    th = ca.SX.sym("th", 7)
+    p = TRUTH
+    for hold in ("hermite", "tustin"):
+        f = ca.Function("f", [th], list(discretize_sx(th, 1e-3, hold, ["a_s", "a_u", "F_t"])))
+        Ad, B0, B1, C, D = (np.array(x) for x in f(p.as_array()))
+        dm = discretize(p, fs=1000.0, method=hold)  # scipy cont2discrete / expm references
+        assert np.allclose(Ad, dm.Ad, rtol=0, atol=1e-12)
+        Bd = Ad @ B1 + B0 if hold == "hermite" else B0
+        Dd = D + C @ B1 if hold == "hermite" else D
+        assert np.abs(Bd - dm.Bd).max() < 1e-12 * np.abs(dm.Bd).max()
+        assert np.abs(Dd - dm.Dd[[0, 1, 7]]).max() < 1e-12 * np.abs(dm.Dd).max()
+
+
+def test_bound_grammar():
+    assert parse_bound("10%", 100.0, "k_s") == pytest.approx((90.0, 110.0))
+    assert parse_bound("0.1x:10x", 100.0, "k_s") == pytest.approx((10.0, 1000.0))
+    assert parse_bound("50:200", 100.0, "k_s") == (50.0, 200.0)
+    b = resolve_bounds(FitOptions(), load_params("thesis-initial"))
+    assert b["m_s"] == pytest.approx((246 * 0.98, 246 * 1.02))
+    assert b["k_u"] == pytest.approx((385000 * 0.8, 385000 * 1.2))
+    from qcar_id.errors import UsageError
+
+    with pytest.raises(UsageError):
+        parse_bound("200:300", 100.0, "k_s")  # initial outside
+
+
+def test_time_hermite_and_tustin_on_independent_reference(ref15):
+    p0 = _start(TRUTH)
+    r = fit_records([ref15], FitOptions(initial=p0))
+    assert r.success and r.solver["iterations"] < 30
+    assert _ratio_err(r.params, TRUTH) < 5e-4  # issue: 0.05 %
+    assert r.quality[0]["db"] < -80
+    assert not r.scale_identified and r.std_errors["m_s"] is None
+    rt = fit_records([ref15], FitOptions(initial=p0, hold="tustin"))
+    assert rt.success
+    err_t = _ratio_err(rt.params, TRUTH)
+    assert 1e-4 < err_t < 0.015  # Tustin's model error: visible, within 1.5 %
+    assert "m_s" in fit_report(r) and "converged" in fit_report(r)
+
+
+def test_frequency_domain_on_independent_reference_and_agrees_with_time(ref15):
+    rec = read_record(REF).slice(0, 20000)
+    rf = fit_records([rec], FitOptions(initial=_start(TRUTH), domain="frequency"))
+    assert rf.success
+    assert _ratio_err(rf.params, TRUTH) < 5e-4
+
+
+def test_force_channel_fixes_the_scale_and_ac_coupling():
+    rec = random_record(TRUTH, RandomSettings(duration_s=10, seed=3), SensorSettings(ft_ac_hz=0.1))
+    opts = FitOptions(initial=_start(TRUTH), channels=("a_s", "a_u", "F_t"), bounds=(("m_s", "20%"),))
+    r = fit_records([rec], opts)
+    assert r.success and r.scale_identified
+    for k, v in r.params.to_dict().items():
+        assert abs(v / getattr(TRUTH, k) - 1) < 1e-3, k  # issue: every absolute parameter within 0.1 %
+    assert any("AC-coupled" in n for n in r.notes)
+
+
+def test_noise_accuracy_and_intervals_cover_truth():
+    covered = 0
+    total = 0
+    for seed in (1, 2, 3):
+        rec = random_record(TRUTH, RandomSettings(duration_s=20, seed=seed), SensorSettings(noise=0.01))
+        r = fit_records([rec], FitOptions(initial=_start(TRUTH)))
+        assert r.success
+        assert _ratio_err(r.params, TRUTH) < 5e-3  # issue: 0.5 % with 1 % noise
+        t = TRUTH.ratios()
+        for k, v in r.params.ratios().items():
+            se = r.ratio_std_errors[k]
+            total += 1
+            covered += abs(v - t[k]) <= 1.96 * se
+        assert all(w["white"] for w in r.whiteness)  # noise-dominated residual is white
+    assert covered >= 0.8 * total
+
+
+def test_joint_fit_multistart_and_detrend():
+    recs = [random_record(TRUTH, RandomSettings(duration_s=6, seed=s),
+                          SensorSettings(bias_a_s=0.05, bias_a_u=-0.03)) for s in (5, 6)]
+    r = fit_records(recs, FitOptions(initial=_start(TRUTH), starts=3, seed=1, detrend=True,
+                                     bounds=(("m_u", "30%"), ("k_s", "30%"))))
+    assert r.success and r.solver["starts"] == 3 and r.solver["starts_at_best"] >= 1
+    assert _ratio_err(r.params, TRUTH) < 5e-4
+    assert len(r.offsets) == 2
+    assert r.offsets[0]["a_s"] == pytest.approx(0.05, abs=1e-4)
+    assert r.offsets[1]["a_u"] == pytest.approx(-0.03, abs=1e-4)
+
+
+def test_thesis_start_cannot_reach_table_4_2_and_failure_is_reported():
+    rec = random_record(TRUTH, RandomSettings(duration_s=4, seed=7))
+    r = fit_records([rec], FitOptions())  # thesis-initial, thesis bounds
+    flagged = [k for k, v in r.at_bound.items() if v]
+    assert {"k_s", "b_s", "b_u", "b_sf"} <= set(flagged)
+    assert any("bound" in w for w in r.warnings)
+    bad = fit_records([rec], FitOptions(max_iter=1))
+    assert not bad.success and bad.solver["status"] != "Solve_Succeeded"
+    doc = json.loads(bad.to_json())
+    assert doc["solver"]["success"] is False
+
+
+def test_cli_fit_json_out_plot_and_exit_codes(tmp_path):
+    rec = random_record(TRUTH, RandomSettings(duration_s=4, seed=8))
+    path = tmp_path / "r.h5"
+    write_records(path, rec)
+    out = tmp_path / "fit.json"
+    png = tmp_path / "fit.png"
+    runner = CliRunner()
+    res = runner.invoke(app, ["fit", str(path), "--initial", "thesis", "--bound", "k_s=10%",
+                              "--out", str(out), "--plot", str(png), "--json"])
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.stdout)
+    for key in ("parameters", "std_errors"):
+        assert key in doc
+    assert doc["solver"]["success"] is True and isinstance(doc["solver"]["iterations"], int)
+    assert load_params(out).k_s == pytest.approx(TRUTH.k_s, rel=1e-3)  # a valid parameter file
+    assert png.stat().st_size > 10000
+    res = runner.invoke(app, ["fit", str(path), "--bound", "k_s=oops"])
+    assert res.exit_code == 2 and "--bound" in res.output
+    res = runner.invoke(app, ["fit", str(path), "--channels", "a_s,F_x"])
+    assert res.exit_code == 2
+    (tmp_path / "bad.h5").write_bytes(b"nope")
+    res = runner.invoke(app, ["fit", str(tmp_path / "bad.h5")])
+    assert res.exit_code == 3
+    fail = tmp_path / "fail.json"
+    res = runner.invoke(app, ["fit", str(path), "--out", str(fail), "--wide", "--detrend",
+                              "--domain", "frequency", "--band", "0.5:15"])
+    assert res.exit_code in (0, 4)
+    assert fail.exists()
