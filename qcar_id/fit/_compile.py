@@ -39,7 +39,37 @@ def _compiler() -> str | None:
     return None
 
 
-def compiled(fn: ca.Function) -> tuple[ca.Function, str]:
+#: Bump when the generated functions change, so cached objects keyed by shape are rebuilt.
+CODE_VERSION = "1"
+
+
+def compiled_by_key(name: str, key: str, build) -> tuple[ca.Function, str]:
+    """Like :func:`compiled`, but looks the object up by ``name`` and ``key`` first.
+
+    ``build()`` makes the CasADi function only when the cache misses, which
+    skips building the symbolic graph and generating its C code (seconds for
+    the time-domain step) on every later run.
+    """
+    if os.environ.get("QCAR_ID_NO_COMPILE"):
+        return build(), "interpreted"
+    tag = hashlib.sha256(f"{ca.__version__}|{CODE_VERSION}|{name}|{key}".encode()).hexdigest()[:24]
+    if tag in _LOADED:
+        return _LOADED[tag], "cached"
+    so = cache_dir() / f"{name}-k{tag}.so"
+    if so.exists():
+        try:
+            ext = ca.external(name, str(so))
+            _LOADED[tag] = ext
+            return ext, "cached"
+        except RuntimeError:
+            pass
+    fn, how = compiled(build(), so_path=so)
+    if how != "interpreted":
+        _LOADED[tag] = fn
+    return fn, how
+
+
+def compiled(fn: ca.Function, so_path: Path | None = None) -> tuple[ca.Function, str]:
     """A compiled equivalent of ``fn`` (or ``fn`` itself) and how it was obtained.
 
     Returns
@@ -58,7 +88,7 @@ def compiled(fn: ca.Function) -> tuple[ca.Function, str]:
     key = hashlib.sha256((ca.__version__ + src).encode()).hexdigest()[:24]
     if key in _LOADED:
         return _LOADED[key], "cached"
-    so = cache_dir() / f"{name}-{key}.so"
+    so = so_path or cache_dir() / f"{name}-{key}.so"
     how = "cached"
     if not so.exists():
         cc = _compiler()

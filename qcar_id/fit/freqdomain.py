@@ -24,7 +24,7 @@ import casadi as ca
 import numpy as np
 from scipy import signal
 
-from ._compile import compiled
+from ._compile import compiled_by_key
 from .symbolic import frf_sx
 
 __all__ = ["FreqDomainRecord", "default_band"]
@@ -113,13 +113,16 @@ def _rj_function(channels, ac_flags, deg, K):
         nc = fb.size1_in(2)
         nd = fb.size1_in(3)
         # per-bin residual and its Jacobian, symbolic (SX), compiled once (independent of K)
-        v = ca.SX.sym("v", _NP + nc)
-        ps = ca.SX.sym("pref", _NP)
-        ds = ca.SX.sym("d", nd)
-        rb = fb(v[:_NP], ps, v[_NP:], ds)
         name = "qcar_freq_bin_" + "_".join(channels) + "".join("A" if a else "n" for a in ac_flags) + f"_d{deg}"
-        fbj = ca.Function(name, [v, ps, ds], [rb, ca.jacobian(rb, v)], {"cse": True})
-        fbj, how = compiled(fbj)
+
+        def build():
+            v = ca.SX.sym("v", _NP + nc)
+            ps = ca.SX.sym("pref", _NP)
+            ds = ca.SX.sym("d", nd)
+            rb = fb(v[:_NP], ps, v[_NP:], ds)
+            return ca.Function(name, [v, ps, ds], [rb, ca.jacobian(rb, v)], {"cse": True})
+
+        fbj, how = compiled_by_key(name, repr(key[:3]), build)
         V = ca.MX.sym("V", _NP + nc)
         pref = ca.MX.sym("pref", _NP)
         D = ca.MX.sym("D", nd, K)

@@ -23,7 +23,7 @@ import casadi as ca
 import numpy as np
 from scipy import linalg, signal
 
-from ._compile import compiled
+from ._compile import compiled_by_key
 from .symbolic import discretize_sx
 
 __all__ = ["TimeDomainRecord", "simulate_discrete"]
@@ -152,6 +152,10 @@ class TimeDomainRecord:
         N = self.u.shape[0]
         L = _BLOCK
         nb = -(-N // L)
+        # two nested folds (inner x outer blocks): one fold of nb steps takes seconds to build
+        inner = max(1, int(np.ceil(np.sqrt(nb))))
+        outer = -(-nb // inner)
+        nb = inner * outer
         pad = nb * L - N
         u1 = np.vstack([self.u[1:], self.u[-1:]])
         wgt = (self.mask[:, None] / self.scale[None, :]).astype(float)
@@ -163,11 +167,12 @@ class TimeDomainRecord:
         self.nblocks = nb
         key = (self.n, ny, self.nv, L)
         if key not in _STEP_CACHE:
-            _STEP_CACHE[key] = compiled(_step_function(*key))
+            name = "qcar_fit_step_n{}_y{}_v{}_L{}".format(*key)
+            _STEP_CACHE[key] = compiled_by_key(name, repr(key), lambda: _step_function(*key))
         self.step, self.compile_status = _STEP_CACHE[key]
-        fkey = key + (nb, id(self.step))
+        fkey = key + (inner, outer, id(self.step))
         if fkey not in _FOLD_CACHE:
-            _FOLD_CACHE[fkey] = self.step.fold(nb)
+            _FOLD_CACHE[fkey] = self.step.fold(inner).fold(outer)
         self._fold = _FOLD_CACHE[fkey]
         self._mats = _matrices_function(1.0 / self.fs, self.hold, self.channels, self.ac)
         Osel = np.zeros((ny, self.nv))
