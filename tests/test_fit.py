@@ -151,7 +151,8 @@ def test_cli_fit_json_out_plot_and_exit_codes(tmp_path):
     for key in ("parameters", "std_errors"):
         assert key in doc
     assert doc["solver"]["success"] is True and isinstance(doc["solver"]["iterations"], int)
-    assert load_params(out).k_s == pytest.approx(TRUTH.k_s, rel=1e-3)  # a valid parameter file
+    pf = load_params(out)  # a valid parameter file; accelerations fix the ratios, not the scale
+    assert pf.k_s / pf.m_s == pytest.approx(TRUTH.k_s / TRUTH.m_s, rel=1e-4)
     assert png.stat().st_size > 10000
     res = runner.invoke(app, ["fit", str(path), "--bound", "k_s=oops"])
     assert res.exit_code == 2 and "--bound" in res.output

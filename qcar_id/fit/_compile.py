@@ -40,7 +40,7 @@ def _compiler() -> str | None:
 
 
 #: Bump when the generated functions change, so cached objects keyed by shape are rebuilt.
-CODE_VERSION = "1"
+CODE_VERSION = "2"
 
 
 def compiled_by_key(name: str, key: str, build) -> tuple[ca.Function, str]:

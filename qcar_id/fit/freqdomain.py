@@ -36,18 +36,18 @@ _FN_CACHE: dict[tuple, ca.Function] = {}
 def default_band(u: np.ndarray, fs: float) -> tuple[float, float]:
     """Band where the input has power: the smoothed input spectrum within 30 dB of its peak.
 
-    The input spectrum is ``|Wdot|^2`` (normalised) plus ``|F_d|^2`` and
-    ``|F_c|^2`` (normalised), smoothed over 1 % of the bins.
+    The input spectrum is ``|W|^2`` plus ``|F_d|^2`` and ``|F_c|^2``, each
+    normalised by its channel's mean square, smoothed over 0.1 % of the bins.
     """
     N = u.shape[0]
     P = np.zeros(N // 2 + 1)
-    for j in (1, 2, 3):
+    for j in (0, 2, 3):
         x = u[:, j]
         r = np.sqrt(np.mean(x**2))
         if r > 0:
             P += np.abs(np.fft.rfft(x / r)) ** 2
     P[0] = 0.0
-    k = max(3, N // 200)
+    k = max(3, N // 2000)
     Ps = np.convolve(P, np.ones(k) / k, mode="same")
     sel = np.nonzero(Ps >= 1e-3 * Ps.max())[0]
     f = np.fft.rfftfreq(N, 1 / fs)
@@ -120,14 +120,13 @@ def _rj_function(channels, ac_flags, deg, K):
             ps = ca.SX.sym("pref", _NP)
             ds = ca.SX.sym("d", nd)
             rb = fb(v[:_NP], ps, v[_NP:], ds)
-            return ca.Function(name, [v, ps, ds], [rb, ca.jacobian(rb, v)], {"cse": True})
+            Jb = ca.densify(ca.jacobian(rb, v))
+            # per bin: cost, gradient J'r and Gauss-Newton J'J; summed over bins by the map
+            return ca.Function(name, [v, ps, ds], [ca.sumsqr(rb), ca.mtimes(Jb.T, rb),
+                                                   ca.mtimes(Jb.T, Jb), rb], {"cse": True})
 
-        fbj, how = compiled_by_key(name, repr(key[:3]), build)
-        V = ca.MX.sym("V", _NP + nc)
-        pref = ca.MX.sym("pref", _NP)
-        D = ca.MX.sym("D", nd, K)
-        R, JR = fbj.map(K)(ca.repmat(V, 1, K), ca.repmat(pref, 1, K), D)
-        f = ca.Function("qcar_freq_rj", [V, pref, D], [R, JR])
+        fbj, how = compiled_by_key(name, repr(key[:3]) + "fgh", build)
+        f = fbj.map("qcar_freq_fgh", "serial", K, [0, 1], [0, 1, 2], {})
         _RJ_CACHE[key] = (f, how)
         return f, how
     return f
@@ -199,16 +198,13 @@ class FreqDomainRecord:
         return float(np.interp(1 / np.sqrt(2), np.abs(h), w))
 
     def residuals(self, V, pref):
-        R, JR = self._rj(V, pref, self._D)
-        # R: (2 ny) x K, JR: (2 ny) x (K nv), bin by bin
-        R = np.asarray(R)
-        m = R.shape[0]
-        J = np.asarray(JR).reshape(m, self.K, self.nv).transpose(1, 0, 2).reshape(-1, self.nv)
-        return R.T.ravel(), J
+        """Weighted residuals (re, im per channel, bin by bin) at ``V``."""
+        return self._rj(V, pref, self._D)[3].full().T.ravel()
 
     def evaluate(self, V, pref):
-        r, J = self.residuals(V, pref)
-        return float(r @ r), J.T @ r, J.T @ J
+        """Cost ``sum r^2``, gradient ``J'r`` and ``J'J`` at local variables ``V``."""
+        c, g, H, _ = self._rj(V, pref, self._D)
+        return float(c), g.full().ravel(), H.full()
 
     def simulate(self, V, pref):
         """Time-domain outputs at the fitted parameters (Hermite model).

@@ -162,8 +162,10 @@ def get_solver(nv: int, *, tol: float, max_iter: int, verbose: bool) -> SolverHa
             "ipopt.tol": tol,
             "ipopt.acceptable_tol": max(tol * 100, 1e-8),
             "ipopt.max_iter": max_iter,
-            # the barrier start: a small mu saves ~5 iterations on these problems
-            "ipopt.mu_init": 1e-6,
+            # barrier start: a small mu and bound multipliers mu/slack (not 1) let the first
+            # steps be Gauss-Newton steps; measured 6-8 instead of 16 iterations from 10 % off
+            "ipopt.mu_init": 1e-9,
+            "ipopt.bound_mult_init_method": "mu-based",
             "ipopt.hessian_constant": "no",
             "error_on_fail": False,
         }

@@ -85,6 +85,11 @@ def _step_function(n: int, ny: int, nv: int, L: int) -> ca.Function:
         dx = [ca.mtimes(dM[j][0], xi) + ca.mtimes(dM[j][1], u) + ca.mtimes(dM[j][2], u1)
               for j in range(_NP)]
         S = ca.mtimes(Ad, S) + ca.horzcat(*dx, ca.SX.zeros(n, nv - _NP))
+        # the initial-state sensitivities decay as Ad^k; flush them to zero before they turn
+        # subnormal (after ~70 s), where floating-point arithmetic is ~100 times slower
+        if b == L - 1:
+            S0 = S[:, _NP:_NP + n]
+            S[:, _NP:_NP + n] = ca.if_else(ca.fabs(S0) < 1e-200, 0, S0)
         xi = ca.mtimes(Ad, xi) + ca.mtimes(B0, u) + ca.mtimes(B1, u1)
     Hout = ca.vertcat(*[H[iu[0][k], iu[1][k]] for k in range(len(iu[0]))])
     out = ca.vertcat(xi, ca.vec(S), cost, g, Hout, const)
@@ -152,10 +157,12 @@ class TimeDomainRecord:
         N = self.u.shape[0]
         L = _BLOCK
         nb = -(-N // L)
-        # two nested folds (inner x outer blocks): one fold of nb steps takes seconds to build
-        inner = max(1, int(np.ceil(np.sqrt(nb))))
-        outer = -(-nb // inner)
-        nb = inner * outer
+        # three nested folds of <= 64 blocks each (the last takes the rest): one fold of nb
+        # steps takes seconds to build, and small inner folds keep the working set in cache
+        levels = [min(64, nb)]
+        levels.append(min(64, -(-nb // levels[0])))
+        levels.append(-(-nb // (levels[0] * levels[1])))
+        nb = levels[0] * levels[1] * levels[2]
         pad = nb * L - N
         u1 = np.vstack([self.u[1:], self.u[-1:]])
         wgt = (self.mask[:, None] / self.scale[None, :]).astype(float)
@@ -170,9 +177,12 @@ class TimeDomainRecord:
             name = "qcar_fit_step_n{}_y{}_v{}_L{}".format(*key)
             _STEP_CACHE[key] = compiled_by_key(name, repr(key), lambda: _step_function(*key))
         self.step, self.compile_status = _STEP_CACHE[key]
-        fkey = key + (inner, outer, id(self.step))
+        fkey = key + tuple(levels) + (id(self.step),)
         if fkey not in _FOLD_CACHE:
-            _FOLD_CACHE[fkey] = self.step.fold(inner).fold(outer)
+            f = self.step
+            for m in levels:
+                f = f.fold(m)
+            _FOLD_CACHE[fkey] = f
         self._fold = _FOLD_CACHE[fkey]
         self._mats = _matrices_function(1.0 / self.fs, self.hold, self.channels, self.ac)
         Osel = np.zeros((ny, self.nv))
