@@ -166,3 +166,24 @@ def test_cli_fit_json_out_plot_and_exit_codes(tmp_path):
                               "--domain", "frequency", "--band", "0.5:15"])
     assert res.exit_code in (0, 4)
     assert fail.exists()
+
+
+def test_numpy_helpers_match_scipy_and_the_model():
+    from scipy import signal
+
+    from qcar_id.fit.core import highpass1
+    from qcar_id.fit.timedomain import free_responses, simulate_discrete
+    from qcar_id.model import _hermite_discretize, simulate, state_space
+
+    b, a = highpass1(0.1, fs=1000.0)
+    bs, as_ = signal.butter(1, 0.1, btype="highpass", fs=1000.0)
+    assert np.allclose(b, bs, rtol=1e-14) and np.allclose(a, as_, rtol=1e-14)
+    rec = read_record(REF).slice(0, 5000)
+    A, B, C, D = state_space(TRUTH)
+    Ad, G0, G1 = _hermite_discretize(A, B, 1e-3)
+    u = np.column_stack([rec["w"], rec["w_dot"], rec["F_d"], rec["F_c"]])
+    y = simulate_discrete(Ad, G0, G1, C[[0, 1]], D[[0, 1]], u, np.zeros(4))
+    ref = simulate(TRUTH, fs=1000.0, w=rec["w"], w_dot=rec["w_dot"])
+    assert np.abs(y[:, 0] - ref["a_s"]).max() < 1e-10 * np.abs(ref["a_s"]).max()
+    fr = free_responses(Ad, C[[0, 1]], 60)
+    assert np.allclose(fr[59, :, 2], C[[0, 1]] @ np.linalg.matrix_power(Ad, 59)[:, 2], rtol=1e-10)

@@ -20,16 +20,14 @@ _NP = 7
 
 def prepare_inputs(rec: Record, options: FitOptions):
     """Inputs ``u (N x 4)``, measured ``y (N x ny)``, notes, AC-coupling filters."""
-    from scipy import signal
-
-    from ..excitation import derivative
-
     rec.require("w", *options.channels, purpose="fit")
     notes = []
     w = rec["w"]
     if "w_dot" in rec:
         wd = rec["w_dot"]
     else:
+        from ..excitation import derivative
+
         wd = derivative(w, fs=rec.sample_rate_hz)
         notes.append(f"{rec.label}: no w_dot channel; derived from w by the cubic-spline derivative")
     n = rec.n
@@ -52,10 +50,18 @@ def prepare_inputs(rec: Record, options: FitOptions):
     ac = {}
     fc = rec.ft_ac_coupling_hz
     if "F_t" in options.channels and fc:
-        b, a = signal.butter(1, fc, btype="highpass", fs=rec.sample_rate_hz)
-        ac["F_t"] = (tuple(b), tuple(a))
+        ac["F_t"] = (*highpass1(fc, fs=rec.sample_rate_hz), fc)
         notes.append(f"{rec.label}: F_t is AC-coupled at {fc:g} Hz; the model's F_t is high-passed the same way")
     return u, y, scale, ac, notes
+
+
+def highpass1(fc: float, *, fs: float) -> tuple[tuple[float, float], tuple[float, float]]:
+    """``b, a`` of ``scipy.signal.butter(1, fc, "highpass", fs=fs)`` (bilinear, prewarped).
+
+    Written out so a fit does not import :mod:`scipy.signal` (about a second).
+    """
+    K = np.tan(np.pi * fc / fs)
+    return (1 / (1 + K), -1 / (1 + K)), (1.0, (K - 1) / (K + 1))
 
 
 class _Joint:

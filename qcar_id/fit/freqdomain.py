@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import casadi as ca
 import numpy as np
-from scipy import signal
 
 from ._compile import compiled_by_key
 from .symbolic import frf_sx
@@ -171,9 +170,8 @@ class FreqDomainRecord:
         for i, ch in enumerate(channels):
             wgt = np.sqrt(2.0 / N) / scale[i]
             if ch in ac:
-                b, a = ac[ch]
+                b, a, fc = ac[ch]
                 H = (b[0] + b[1] * zk) / (a[0] + a[1] * zk)
-                fc = self._corner(b, a, fs)
                 inv_wc = 1.0 / (2 * np.pi * fc)
                 ac_flags.append(True)
             else:
@@ -191,12 +189,6 @@ class FreqDomainRecord:
         self.freqs_hz = f[sel]
         self.Y = Y
 
-    @staticmethod
-    def _corner(b, a, fs):
-        # corner of a first-order digital high-pass: |H| = 1/sqrt(2)
-        w, h = signal.freqz(b, a, worN=4096, fs=fs)
-        return float(np.interp(1 / np.sqrt(2), np.abs(h), w))
-
     def residuals(self, V, pref):
         """Weighted residuals (re, im per channel, bin by bin) at ``V``."""
         return self._rj(V, pref, self._D)[3].full().T.ravel()
@@ -213,15 +205,14 @@ class FreqDomainRecord:
         linear least-squares fit to the record, so the time-domain quality
         figures are comparable with the time-domain fit's.
         """
-        from .timedomain import _matrices_function, simulate_discrete
+        from .timedomain import _matrices_function, free_responses, simulate_discrete
 
         mats = _matrices_function(1.0 / self.fs, "hermite", self.channels, self.ac)
         _, _, Ad, B0, B1, C, D = (np.asarray(x) for x in mats(V[:_NP], pref))
         n = Ad.shape[0]
         y0 = simulate_discrete(Ad, B0, B1, C, D, self.u, np.zeros(n))
-        zero = np.zeros_like(self.u)
-        basis = [simulate_discrete(Ad, B0, B1, C, D, zero, e) for e in np.eye(n)]
-        cols = [b.ravel(order="F") for b in basis]
+        basis = free_responses(Ad, C, self.N)
+        cols = [basis[:, :, i].ravel(order="F") for i in range(n)]
         N = self.N
         for i, ch in enumerate(self.channels):
             if ch in ("a_s", "a_u"):

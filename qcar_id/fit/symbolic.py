@@ -112,7 +112,7 @@ def discretize_sx(th, dt: float, hold: str, channels, ac_coupling=None):
     channels : sequence of str
         Output channels from :data:`OUT_ROWS`.
     ac_coupling : dict, optional
-        ``{"F_t": (b, a)}``: a first-order digital high-pass (``scipy.signal``
+        ``{"F_t": (b, a, fc)}``: a first-order digital high-pass (``scipy.signal``
         ``butter(1, fc, "highpass", fs=fs)``) applied to that model output, as
         the AC-coupled load cells do; it adds one state per filtered channel.
 
@@ -136,7 +136,7 @@ def discretize_sx(th, dt: float, hold: str, channels, ac_coupling=None):
         C = C_new
     else:
         raise ValueError(f"unknown hold {hold!r}; use {', '.join(HOLDS)}")
-    for ch, (b, a) in (ac_coupling or {}).items():
+    for ch, (b, a, *_) in (ac_coupling or {}).items():
         i = list(channels).index(ch)
         b0, b1 = float(b[0]), float(b[1])
         a1 = float(a[1])

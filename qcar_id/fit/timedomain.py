@@ -21,7 +21,6 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
-from scipy import linalg, signal
 
 from ._compile import compiled_by_key
 from .symbolic import discretize_sx
@@ -103,7 +102,7 @@ _MAT_CACHE: dict[tuple, ca.Function] = {}
 
 
 def _matrices_function(dt, hold, channels, ac):
-    key = (dt, hold, tuple(channels), tuple(sorted((k, tuple(b), tuple(a)) for k, (b, a) in ac.items())))
+    key = (dt, hold, tuple(channels), tuple(sorted((k, tuple(v[0]), tuple(v[1])) for k, v in ac.items())))
     f = _MAT_CACHE.get(key)
     if f is None:
         z = ca.SX.sym("z", _NP)
@@ -223,25 +222,85 @@ class TimeDomainRecord:
         return y + (self._O @ V)[None, :]
 
 
+def _modal(Ad):
+    """``Ad = Vm diag(lam) Vm^-1`` after diagonal balancing (states of mixed units)."""
+    n = Ad.shape[0]
+    d = np.ones(n)
+    A = Ad.copy()
+    for _ in range(20):  # Osborne balancing: equal row and column norms
+        off = A - np.diag(np.diag(A))
+        c = np.linalg.norm(off, axis=0)
+        r = np.linalg.norm(off, axis=1)
+        ok = (c > 0) & (r > 0)
+        f = np.ones(n)
+        f[ok] = np.sqrt(r[ok] / c[ok])
+        if np.all(np.abs(f - 1) < 1e-3):
+            break
+        d *= f
+        A = Ad * d[None, :] / d[:, None]
+    lam, Vb = np.linalg.eig(A)
+    Vm = d[:, None] * Vb  # A = D^-1 Ad D, D = diag(d)  =>  Ad = (D Vb) diag(lam) (D Vb)^-1
+    return lam, Vm, np.linalg.inv(Vm)
+
+
+def _first_order(lam: complex, c: np.ndarray, block: int = 32) -> np.ndarray:
+    """``q_k = sum_{i<k} lam^(k-1-i) c_i`` (zero start), vectorised in short blocks.
+
+    Inside a block of ``block`` samples the recursion is a product with the
+    triangular Toeplitz matrix of powers of ``lam``; the states carried from
+    block to block follow the same recursion with factor ``lam^block``, solved
+    the same way (recursively), so nothing loops in Python over the samples.
+    """
+    N = c.size
+    nb = -(-N // block)
+    cp = np.zeros(nb * block, dtype=complex)
+    cp[:N] = c
+    C = cp.reshape(nb, block)
+    j = np.arange(block)
+    # within a block, from zero: s_j = sum_{i<=j} lam^(j-i) c_i
+    dj = j[None, :] - j[:, None]  # T[i, j] = lam^(j - i) for j >= i (only non-negative powers)
+    T = np.where(dj >= 0, lam ** np.maximum(dj, 0), 0.0)
+    inner = C @ T
+    # state entering each block: the same recursion over blocks, with factor lam^block
+    if nb == 1:
+        carry = np.zeros(1, dtype=complex)
+    else:
+        carry = _first_order(lam**block, inner[:, -1], block)
+    out = inner + carry[:, None] * (lam ** (j + 1))[None, :]
+    s_full = out.ravel()[:N]
+    # q_k = s_{k-1} (the state after sample k-1), q_0 = 0
+    q = np.empty(N, dtype=complex)
+    q[0] = 0.0
+    q[1:] = s_full[:-1]
+    return q
+
+
 def simulate_discrete(Ad, B0, B1, C, D, u, xi0) -> np.ndarray:
     """Run ``xi+ = Ad xi + B0 u_k + B1 u_k+1``, ``y = C xi + D u_k`` (numpy).
 
     Modal form: the (balanced) ``Ad`` is diagonalised and each mode is a
-    first-order complex recursion run by :func:`scipy.signal.lfilter`.
+    first-order complex recursion (:func:`_first_order`).
     """
     u = np.asarray(u, dtype=float)
     u1 = np.vstack([u[1:], u[-1:]])
     b = u @ B0.T + u1 @ B1.T
-    Ab, T = linalg.matrix_balance(Ad, permute=False, separate=False)
-    lam, Vb = np.linalg.eig(Ab)
-    Vm = T @ Vb  # Ad = Vm diag(lam) Vm^-1
-    Vi = np.linalg.inv(Vm)
+    lam, Vm, Vi = _modal(Ad)
     c = b @ Vi.T
-    q0 = Vi @ xi0
+    q0 = Vi @ np.asarray(xi0, dtype=float)
     N = u.shape[0]
-    Q = np.empty((N, lam.size), dtype=complex)
     k = np.arange(N)
+    Q = np.empty((N, lam.size), dtype=complex)
     for i, li in enumerate(lam):
-        Q[:, i] = signal.lfilter([0.0, 1.0], [1.0, -li], c[:, i]) + q0[i] * li**k
+        Q[:, i] = _first_order(li, c[:, i]) + q0[i] * li**k
     X = (Q @ Vm.T).real
     return X @ C.T + u @ D.T
+
+
+def free_responses(Ad, C, N: int) -> np.ndarray:
+    """``y_k = C Ad^k e_i`` for each state ``i``: shape ``(N, ny, n)``."""
+    lam, Vm, Vi = _modal(Ad)
+    k = np.arange(N)
+    P = lam[None, :] ** k[:, None]  # N x n
+    CV = C @ Vm  # ny x n
+    # C Vm diag(lam^k) Vi
+    return np.einsum("ym,km,mi->kyi", CV, P, Vi).real
