@@ -84,6 +84,11 @@ def test_frequency_domain_on_independent_reference_and_agrees_with_time(ref15):
     rf = fit_records([rec], FitOptions(initial=_start(TRUTH), domain="frequency"))
     assert rf.success
     assert _ratio_err(rf.params, TRUTH) < 5e-4
+    rt = fit_records([rec], FitOptions(initial=_start(TRUTH)))
+    assert _ratio_err(rf.params, rt.params) < 2e-4  # the two domains agree
+    df = rf.to_pandas()
+    assert list(df.index) == ["m_s", "m_u", "k_s", "k_u", "b_s", "b_u", "b_sf"]
+    assert df.loc["k_s", "fitted"] == pytest.approx(rf.params.k_s)
 
 
 def test_force_channel_fixes_the_scale_and_ac_coupling():
@@ -104,6 +109,8 @@ def test_noise_accuracy_and_intervals_cover_truth():
         r = fit_records([rec], FitOptions(initial=_start(TRUTH)))
         assert r.success
         assert _ratio_err(r.params, TRUTH) < 5e-3  # issue: 0.5 % with 1 % noise
+        rf = fit_records([rec], FitOptions(initial=_start(TRUTH), domain="frequency"))
+        assert rf.success and _ratio_err(rf.params, TRUTH) < 5e-3
         t = TRUTH.ratios()
         for k, v in r.params.ratios().items():
             se = r.ratio_std_errors[k]
@@ -162,10 +169,13 @@ def test_cli_fit_json_out_plot_and_exit_codes(tmp_path):
     res = runner.invoke(app, ["fit", str(tmp_path / "bad.h5")])
     assert res.exit_code == 3
     fail = tmp_path / "fail.json"
-    res = runner.invoke(app, ["fit", str(path), "--out", str(fail), "--wide", "--detrend",
-                              "--domain", "frequency", "--band", "0.5:15"])
-    assert res.exit_code in (0, 4)
-    assert fail.exists()
+    res = runner.invoke(app, ["fit", str(path), "--out", str(fail), "--max-iter", "1"])
+    assert res.exit_code == 4
+    assert json.loads(fail.read_text())["solver"]["success"] is False  # written, marked failed
+    res = runner.invoke(app, ["fit", str(path), "--initial", "thesis", "--bound", "m_s=20%",
+                              "--domain", "frequency", "--band", "0.5:30"])
+    assert res.exit_code == 0, res.output
+    assert "not identifiable" in res.output  # the scale warning, in words
 
 
 def test_numpy_helpers_match_scipy_and_the_model():

@@ -31,6 +31,7 @@ def fit(
     out: Path = typer.Option(None, "--out", help="Write the result (a valid parameter file) here."),
     json_: bool = typer.Option(False, "--json", help="Print only the result document (JSON) on stdout."),
     plot: Path = typer.Option(None, "--plot", help="Draw measured vs fitted and the residual (PNG/PDF/SVG)."),
+    max_iter: int = typer.Option(200, "--max-iter", help="IPOPT iteration limit per start."),
     verbose: bool = typer.Option(False, "--verbose", help="Show IPOPT's output."),
     force: bool = typer.Option(False, "--force", help="Replace existing output files."),
 ) -> None:
@@ -62,7 +63,7 @@ def fit(
     chans = tuple(c.strip() for c in channels.split(",") if c.strip())
     opts = FitOptions(domain=domain, hold=hold, channels=chans, initial=initial, bounds=tuple(bounds),
                       fixed=tuple(fix or ()), wide=wide, starts=starts, seed=seed, detrend=detrend,
-                      band=band_t, verbose=verbose, progress=True,
+                      band=band_t, max_iter=max_iter, verbose=verbose, progress=True,
                       extra={"command": _command_line()})
     recs = [read_record(p, group) for p in data]
     result = fit_records(recs, opts)
