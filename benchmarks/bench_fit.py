@@ -26,6 +26,7 @@ import argparse
 import json
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -87,18 +88,27 @@ def main():
     ap.add_argument("--record", default="datasets/reference/thesis_random_clean.h5")
     ap.add_argument("--truth", default=None)
     ap.add_argument("--coverage", type=int, default=0)
+    ap.add_argument("--baseline-only", action="store_true", help=argparse.SUPPRESS)
     a = ap.parse_args()
     rec = read_record(a.record)
     tpath = a.truth or a.record.replace(".h5", ".truth.json")
     truth = QuarterCarParams.from_mapping(json.load(open(tpath))["true_params"])
     p0 = QuarterCarParams.from_array(truth.as_array() * OFF)
-    p0file = Path("/tmp/qcar_bench_p0.json")
+    bounds = resolve_bounds(FitOptions(initial=p0), p0)
+    if a.baseline_only:  # the baseline as a whole process (read, fit, print)
+        pb, tb, nfev = baseline(rec, p0, bounds)
+        print(json.dumps(pb.to_dict()))
+        return
+    p0file = Path(tempfile.gettempdir()) / "qcar_bench_p0.json"
     p0file.write_text(p0.to_json())
     print(f"record {a.record}: {rec.duration_s:g} s at {rec.sample_rate_hz:g} Hz; start 10 % off")
-    bounds = resolve_bounds(FitOptions(initial=p0), p0)
     pb, tb, nfev = baseline(rec, p0, bounds)
-    print(f"baseline scipy least_squares trf + FD + Tustin/lfilter: {tb:7.3f} s ({nfev} evaluations), "
-          f"worst ratio error {100 * ratio_err(pb, truth):.4f} %")
+    t = time.perf_counter()
+    subprocess.run([sys.executable, __file__, "--record", a.record, "--truth", tpath, "--baseline-only"],
+                   capture_output=True, check=True)
+    tbp = time.perf_counter() - t
+    print(f"baseline scipy least_squares trf + FD + Tustin/lfilter: solve {tb:7.3f} s ({nfev} evaluations), "
+          f"whole process {tbp:6.3f} s, worst ratio error {100 * ratio_err(pb, truth):.4f} %")
     rows = []
     for domain in ("time", "frequency"):
         opts = FitOptions(initial=p0, domain=domain)
@@ -114,8 +124,7 @@ def main():
         print(f"qcar-id {domain:9s}: solve {solve:7.3f} s ({r.solver['iterations']} it, "
               f"{r.solver['n_evals']} evals)  fit_records {t_call:6.3f} s  first call {t_first:6.3f} s  "
               f"whole process {wp:6.3f} s (rc {rc})  worst ratio error {100 * ratio_err(r.params, truth):.5f} %")
-        print(f"    ratio baseline/qcar-id: solve {tb / solve:6.2f}x, whole process vs baseline solve "
-              f"{tb / wp:6.2f}x")
+        print(f"    ratio baseline/qcar-id: solve {tb / solve:6.2f}x, whole process {tbp / wp:6.2f}x")
     rt, rf = rows[0][5], rows[1][5]
     agree = max(abs(rt.params.ratios()[k] / rf.params.ratios()[k] - 1) for k in rt.params.ratios())
     print(f"time vs frequency domain: ratios agree within {100 * agree:.5f} %")
