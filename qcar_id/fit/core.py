@@ -197,9 +197,13 @@ def fit_records(records: list[Record] | Record, options: FitOptions = FitOptions
     done()
     ok = [r for r in runs if r["stats"].get("success")]
     best = min(ok or runs, key=lambda r: r["f"])
-    # how many starts reached the best minimum
+    # how many starts reached the best minimum: same cost and same ratios p/m_s (log space;
+    # with accelerations alone the common scale is flat, so the ratios are what is determined)
+    def _ratios(v):
+        return v[1:_NP] - v[0]
+
     reached = sum(1 for r in ok if abs(r["f"] - best["f"]) <= 1e-6 * max(best["f"], 1e-300) + 1e-14
-                  and np.max(np.abs(r["x"][:_NP] - best["x"][:_NP])) < 1e-3)
+                  and np.max(np.abs(_ratios(r["x"]) - _ratios(best["x"]))) < 1e-3)
     return build_result(recs, options, prob, p0, bounds, best, runs, reached, notes,
                         build_s=build_s, total_s=time.perf_counter() - t_start, prepared=prepared)
 
