@@ -18,6 +18,7 @@ import typer.core
 
 from . import __version__
 from .commands import evaluate as _evaluate
+from .commands import fit as _fit
 from .commands import frf as _frf
 from .commands import info as _info
 from .commands import report as _report
@@ -114,6 +115,7 @@ app.command("info", epilog=EPILOG)(_info.info)
 app.command("report", epilog=EPILOG)(_report.report)
 app.command("evaluate", epilog=EPILOG)(_evaluate.evaluate)
 app.add_typer(_study.app, name="study")
+app.command("fit", epilog=EPILOG)(_fit.fit)
 
 
 def main() -> None:
