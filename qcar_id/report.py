@@ -161,6 +161,96 @@ def _section_record(doc: Document, rec: Record, p_ref: QuarterCarParams, figdir:
     return out
 
 
+def _section_fit(doc: Document, rec: Record, truth: QuarterCarParams | None, opts: ReportOptions,
+                 figdir: Path, figs: list[Path]) -> tuple[dict, QuarterCarParams]:
+    """Section 2: identification (Table 5-1 analogue), fit quality, residuals, warnings."""
+    from .errors import SolverError
+    from .fit import FitOptions, fit_records, plot_fit
+    from .params import PARAM_NAMES, PARAM_UNITS
+
+    doc.heading("2. Identification (Table 5-1)")
+    initial = load_params(opts.initial)
+    thesis = QuarterCarParams.preset("thesis")
+    # the thesis's way: +-20 % bounds (m_s +-2 %) around the initial column
+    narrow = fit_records([rec], FitOptions(initial=initial, detrend=True))
+    wide = fit_records([rec], FitOptions(initial=initial, wide=True, detrend=True))
+    freq = fit_records([rec], FitOptions(initial=initial, wide=True, detrend=True, domain="frequency"))
+    for r in (wide, freq):
+        if not r.success:
+            raise SolverError(f"{rec.label}: the report's {r.domain}-domain fit did not converge "
+                              f"({r.status})")
+    doc.para(f"`qcar-id fit` on `{rec.label}` (channels `a_s`, `a_u`; measured `w`, `w'` and, where "
+             "recorded, `F_d` as known inputs; accelerometer offsets estimated), started from the "
+             f"`{opts.initial}` values, solved by IPOPT with exact derivatives. Three fits: the thesis's "
+             "bounds (+-20 %, `m_s` +-2 %), and wide bounds (`--wide`) in the time domain (cubic-Hermite "
+             "input hold) and in the frequency domain (exact continuous model).")
+    head = ["parameter", "unit", "initial", "thesis bounds", "wide, time (+-95 %)",
+            "wide, frequency (+-95 %)"]
+    if truth:
+        head.append("truth")
+    head.append("thesis Table 4-2")
+    rows = []
+    for n in PARAM_NAMES:
+        flag = narrow.at_bound[n]
+        row = [f"`{n}`", PARAM_UNITS[n], _fmt(getattr(initial, n)),
+               _fmt(getattr(narrow.params, n)) + (f" (at {flag} bound)" if flag else "")]
+        for r in (wide, freq):
+            se = r.std_errors[n]
+            pm = f" +- {_fmt(1.959964 * se, 3)}" if se is not None and np.isfinite(se) else ""
+            row.append(_fmt(getattr(r.params, n), 6) + pm)
+        if truth:
+            row.append(_fmt(getattr(truth, n), 6))
+        row.append(_fmt(getattr(thesis, n), 6))
+        rows.append(row)
+    doc.table(head, rows, "Initial, fitted (95 % intervals) and reference parameters")
+    n_bound = sum(1 for v in narrow.at_bound.values() if v)
+    doc.para(f"With the thesis's bounds {n_bound} of 7 parameters end on a bound: Table 4-2 lies "
+             "outside +-20 % of the thesis's initial column for every parameter but `m_s` and `k_u`, "
+             "so the thesis's stated procedure cannot have produced its own table. Wide bounds reach "
+             "the optimum from the same start.")
+    out: dict = {"narrow": narrow.params.to_dict(), "narrow_at_bound": narrow.at_bound,
+                 "wide_time": wide.params.to_dict(), "wide_frequency": freq.params.to_dict(),
+                 "std_errors_time": wide.std_errors, "solver_time": wide.solver,
+                 "solver_frequency": freq.solver}
+    if truth:
+        err_t = {n: 100 * (getattr(wide.params, n) / getattr(truth, n) - 1) for n in PARAM_NAMES}
+        err_f = {n: 100 * (getattr(freq.params, n) / getattr(truth, n) - 1) for n in PARAM_NAMES}
+        cover = {n: (wide.ci95[n] is not None and wide.ci95[n][0] <= getattr(truth, n) <= wide.ci95[n][1])
+                 for n in PARAM_NAMES}
+        doc.table(["parameter", "error, time domain (%)", "error, frequency domain (%)",
+                   "truth inside the 95 % interval (time)"],
+                  [[f"`{n}`", f"{err_t[n]:+.3f}", f"{err_f[n]:+.3f}", "yes" if cover[n] else "no"]
+                   for n in PARAM_NAMES], "Errors against the truth of the synthetic record")
+        out.update(error_pct_time=err_t, error_pct_frequency=err_f, covered=cover)
+    qrows = [[f"`{q['channel']}`", f"{q['db']:.1f}", f"{q['percent']:.2f}", f"{q['fit_percent']:.2f}"]
+             for q in wide.quality]
+    doc.table(["channel", "dB (Eq. 5.1)", "% (Eq. 5.2)", "fit %"], qrows,
+              "Fit quality (wide, time domain): residual against measurement")
+    white = [f"`{w['channel']}`: {w['n_outside']} of {w['lags']} lags outside the 99 % "
+             f"band ({'white' if w['white'] else 'NOT white'})" for w in wide.whiteness]
+    offs = [f"`{k}` {v:+.4g} m/s^2" for o in wide.offsets for k, v in o.items() if k in ("a_s", "a_u")]
+    doc.bullets(["Residual whiteness (autocorrelation, as MATLAB's `resid`): " + "; ".join(white),
+                 "Accelerometer offsets removed: " + (", ".join(offs) if offs else "none"),
+                 f"Solver: {wide.solver.get('status')}, {wide.solver.get('iterations')} iterations "
+                 f"(time domain); {freq.solver.get('status')}, {freq.solver.get('iterations')} "
+                 "iterations (frequency domain)",
+                 f"Condition number of J'J: {wide.condition_number:.3g}; scale identified: "
+                 f"{'yes' if wide.scale_identified else 'no'}"])
+    warns = list(dict.fromkeys(list(wide.warnings) + [w for w in narrow.warnings if "scale" in w]))
+    if not wide.scale_identified or warns:
+        doc.para("Identifiability: " + (" ".join(warns) if warns else
+                 "accelerations alone fix the parameters only up to a common scale."))
+    elif "F_d" in rec.channels and np.any(rec["F_d"]):
+        doc.para("Identifiability: the measured `F_d` is a known force, which fixes the common scale "
+                 "that accelerations alone leave free (with `F_d = F_c = 0` scaling all seven "
+                 "parameters leaves `a_s`, `a_u` unchanged).")
+    path = figdir / "fit_accelerations.png"
+    plot_fit(wide, [rec], path, window_s=(30.0, 32.0) if rec.duration_s >= 32 else None)
+    figs.append(path)
+    doc.figure(path, "Measured and fitted accelerations and the residual (Figs. 5-1, 5-2)")
+    return out, wide.params
+
+
 def _section_frf(doc: Document, sweep: Path, p_model: QuarterCarParams, label: str,
                  figdir: Path, figs: list[Path]) -> dict:
     """Section 3: sweep measurement against the model (Fig. 5-11)."""
@@ -348,7 +438,11 @@ def build_report(opts: ReportOptions = ReportOptions()) -> ReportResult:
                  "Values quoted from the thesis are labelled as such.")
         numbers = {"options": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(opts).items()}}
         numbers["record"] = _section_record(doc, rec, p_ref, scratch, figs)
-        p_model, p_label = p_ref, ("given" if opts.params else "true" if truth else "thesis")
+        if opts.params:
+            p_model, p_label = p_ref, "given"
+        else:
+            numbers["fit"], p_model = _section_fit(doc, rec, truth, opts, scratch, figs)
+            p_label = "fitted"
         if opts.sweep:
             numbers["frf"] = _section_frf(doc, Path(opts.sweep), p_model, p_label, scratch, figs)
         numbers["estimator"] = _section_estimator(doc, rec, p_model, p_label, opts, scratch, figs)
