@@ -354,12 +354,14 @@ def report_section(doc, record: Record, params: QuarterCarParams, figdir, figs: 
     ft = {n: r.metrics["F_t"]["db"] for n, r in bad.items() if "F_t" in r.metrics}
     if len(ft) == 3:
         doc.para(
-            "Model error: with `m_s` 20 % low in both estimators, `F_t` scores "
+            f"Model error: with `m_s` 20 % below the {params_label} value in both estimators, "
+            "`F_t` scores "
             f"{ft['open-loop']:.1f} dB open loop, {ft['kalman']:.1f} dB with the Kalman "
             f"estimator's matched 2 Hz `F_d` model, and {ft['kalman, F_d markov 10 Hz']:.1f} dB "
             "with a broadband `F_d` model (`--fd markov --fd-hz 10`), which lets `F_d` absorb the "
-            "model error as the disturbance-accommodating idea of sec. 6.2 intends; with exact "
-            f"parameters the broadband model gives {good_bb.metrics['F_t']['db']:.1f} dB. The Kalman "
+            "model error as the disturbance-accommodating idea of sec. 6.2 intends; with the "
+            f"{params_label} parameters the broadband model gives "
+            f"{good_bb.metrics['F_t']['db']:.1f} dB. The Kalman "
             "estimator leans on the model more than the open-loop one: use identified parameters, "
             "or the broadband `F_d` model when they are in doubt.")
     path = Path(figdir) / "estimates_kalman.png"
