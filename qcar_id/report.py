@@ -210,8 +210,10 @@ def _section_fit(doc: Document, rec: Record, truth: QuarterCarParams | None, opt
              "the optimum from the same start.")
     out: dict = {"narrow": narrow.params.to_dict(), "narrow_at_bound": narrow.at_bound,
                  "wide_time": wide.params.to_dict(), "wide_frequency": freq.params.to_dict(),
-                 "std_errors_time": wide.std_errors, "solver_time": wide.solver,
-                 "solver_frequency": freq.solver}
+                 "std_errors_time": wide.std_errors,
+                 # status only: timings differ run to run, the numbers of the report must not
+                 "solver_time": {k: wide.solver.get(k) for k in ("success", "status", "iterations")},
+                 "solver_frequency": {k: freq.solver.get(k) for k in ("success", "status", "iterations")}}
     if truth:
         err_t = {n: 100 * (getattr(wide.params, n) / getattr(truth, n) - 1) for n in PARAM_NAMES}
         err_f = {n: 100 * (getattr(freq.params, n) / getattr(truth, n) - 1) for n in PARAM_NAMES}

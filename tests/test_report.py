@@ -1,0 +1,81 @@
+"""qcar-id report: a short report renders with every section, table and figure, twice the same."""
+
+from __future__ import annotations
+
+import json
+import re
+import struct
+
+import pytest
+from typer.testing import CliRunner
+
+from qcar_id.cli import app
+from qcar_id.params import QuarterCarParams
+from qcar_id.records import write_records
+from qcar_id.simulate import RandomSettings, SensorSettings, random_record, sweep_records
+
+SECTIONS = ("## 1. The record", "## 2. Identification", "## 3. Frequency response",
+            "## 4. Disturbance estimator", "### 4.1 Integrators", "### 4.2 Parameter sensitivity",
+            "### 4.3 The rig-like record", "## 5. Closed-loop", "## How to reproduce")
+
+
+@pytest.fixture(scope="module")
+def inputs(tmp_path_factory):
+    d = tmp_path_factory.mktemp("report_in")
+    p = QuarterCarParams.preset("thesis")
+    rec = random_record(p, RandomSettings(duration_s=20.0, fd_rms=50.0, seed=3),
+                        SensorSettings(noise=0.01, bias_a_s=0.05, bias_a_u=-0.05, ft_ac_hz=0.1))
+    write_records(d / "rig.h5", rec)
+    write_records(d / "sweep.h5", sweep_records(p, freqs_hz=(4, 8, 16), settle_s=1.0, dwell_s=1.0))
+    return d
+
+
+def _png_size(path):
+    data = path.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n", f"{path} is not a PNG"
+    assert data[12:16] == b"IHDR"
+    w, h = struct.unpack(">II", data[16:24])
+    return w, h, len(data)
+
+
+def _run(out, inputs):
+    r = CliRunner().invoke(app, ["report", "--out", str(out), "--data", str(inputs / "rig.h5"),
+                                 "--sweep", str(inputs / "sweep.h5"), "--quick", "--json"])
+    assert r.exit_code == 0, r.output
+    return json.loads(r.stdout)
+
+
+def test_report_sections_tables_figures_and_reproducible(inputs, tmp_path):
+    a = _run(tmp_path / "a", inputs)
+    md = (tmp_path / "a" / "report.md").read_text()
+    for s in SECTIONS:
+        assert s in md, f"missing section {s!r}"
+    assert md.count("|---|") >= 10, "expected the report's tables"
+    links = re.findall(r"!\[[^\]]*\]\(([^)]+\.png)\)", md)
+    assert len(links) == len(a["figures"]) >= 6
+    for link in links:
+        w, h, size = _png_size(tmp_path / "a" / link)
+        assert 600 <= w <= 2500 and 300 <= h <= 2500, (link, w, h)
+        assert size > 20_000, f"{link} looks empty ({size} bytes)"
+    html = (tmp_path / "a" / "report.html").read_text()
+    assert html.count("data:image/png;base64,") == len(links)
+    # the thesis's numbers are quoted beside the computed ones, never instead of them
+    assert "-9.8" in md and "-15.4" in md and "-21.8" in md
+    # truth of the synthetic record is inside the fitted 95 % intervals for the scale-free fit
+    assert "truth inside the 95 % interval" in md
+    # seeded: a second build writes the same numbers and text
+    b = _run(tmp_path / "b", inputs)
+    for doc in (a, b):
+        doc["numbers"]["options"].pop("out")
+    assert json.dumps(a["numbers"], sort_keys=True) == json.dumps(b["numbers"], sort_keys=True)
+    md_b = (tmp_path / "b" / "report.md").read_text()
+    assert md.replace(str(tmp_path / "a"), "OUT") == md_b.replace(str(tmp_path / "b"), "OUT")
+
+
+def test_report_bad_record_is_exit_3(tmp_path):
+    bad = tmp_path / "bad.h5"
+    bad.write_bytes(b"not hdf5")
+    r = CliRunner().invoke(app, ["report", "--out", str(tmp_path / "o"), "--data", str(bad)])
+    assert r.exit_code == 3
+    assert r.stderr.count("\n") == 1 and "not an HDF5 file" in r.stderr
+    assert not (tmp_path / "o" / "report.md").exists()
