@@ -204,10 +204,12 @@ def _section_fit(doc: Document, rec: Record, truth: QuarterCarParams | None, opt
         rows.append(row)
     doc.table(head, rows, "Initial, fitted (95 % intervals) and reference parameters")
     n_bound = sum(1 for v in narrow.at_bound.values() if v)
-    doc.para(f"With the thesis's bounds {n_bound} of 7 parameters end on a bound: Table 4-2 lies "
-             "outside +-20 % of the thesis's initial column for every parameter but `m_s` and `k_u`, "
-             "so the thesis's stated procedure cannot have produced its own table. Wide bounds reach "
-             "the optimum from the same start.")
+    inside = [n for n in PARAM_NAMES
+              if narrow.bounds[n][0] <= getattr(thesis, n) <= narrow.bounds[n][1]]
+    doc.para(f"With the thesis's bounds {n_bound} of 7 parameters end on a bound. Of the thesis's "
+             f"own Table 4-2 only {', '.join(f'`{n}`' for n in inside) or 'none'} lie inside those "
+             f"bounds around the `{opts.initial}` values, so that procedure cannot reach the "
+             "thesis's table. Wide bounds reach the optimum from the same start.")
     out: dict = {"narrow": narrow.params.to_dict(), "narrow_at_bound": narrow.at_bound,
                  "wide_time": wide.params.to_dict(), "wide_frequency": freq.params.to_dict(),
                  "std_errors_time": wide.std_errors,
