@@ -195,11 +195,13 @@ def load_params(spec: str | Path | QuarterCarParams | dict) -> QuarterCarParams:
     Raises
     ------
     ParameterError
-        Unknown preset, unreadable or malformed file, missing or invalid value.
+        Unknown preset, unreadable or malformed file, missing or invalid value, or a
+        fit result whose solver did not converge (``"solver": {"success": false}``).
     """
     if isinstance(spec, QuarterCarParams):
         return spec
     if isinstance(spec, dict):
+        _refuse_failed_fit(spec, "mapping")
         data = spec.get("parameters", spec)
         return QuarterCarParams.from_mapping(data)
     text = str(spec)
@@ -218,6 +220,19 @@ def load_params(spec: str | Path | QuarterCarParams | dict) -> QuarterCarParams:
         raise ParameterError(
             f"{path}: not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})"
         ) from None
-    if isinstance(data, dict) and "parameters" in data:
-        data = data["parameters"]
+    if isinstance(data, dict):
+        _refuse_failed_fit(data, str(path))
+        if "parameters" in data:
+            data = data["parameters"]
     return QuarterCarParams.from_mapping(data, source=str(path))
+
+
+def _refuse_failed_fit(doc: dict, source: str) -> None:
+    """A fit result whose solver failed is not a parameter set to build on."""
+    solver = doc.get("solver")
+    if isinstance(solver, dict) and solver.get("success") is False:
+        raise ParameterError(
+            f"{source}: a fit that did not converge (solver status "
+            f"{solver.get('status', 'unknown')!r}); its parameters are not an estimate. Refit, or "
+            "copy the values into a plain parameter file to use them anyway"
+        )

@@ -71,3 +71,25 @@ def test_bad_parameter_files_name_file_and_problem(tmp_path, text, match):
 def test_unknown_preset():
     with pytest.raises(ParameterError, match="thesis-initial"):
         load_params("thesis-final")
+
+
+def test_failed_fit_document_is_refused_as_parameters(tmp_path):
+    """A fit result marked failed must not be used as a converged parameter set (exit 3)."""
+    from typer.testing import CliRunner
+
+    from qcar_id.cli import app
+
+    good = {"parameters": QuarterCarParams.preset("thesis").to_dict(),
+            "solver": {"success": True, "status": "Solve_Succeeded"}}
+    ok = tmp_path / "ok.json"
+    ok.write_text(json.dumps(good))
+    assert load_params(ok) == QuarterCarParams.preset("thesis")
+    bad = tmp_path / "failed.json"
+    bad.write_text(json.dumps({**good, "solver": {"success": False, "status": "Maximum_Iterations_Exceeded"}}))
+    with pytest.raises(ParameterError, match="did not converge.*Maximum_Iterations_Exceeded"):
+        load_params(bad)
+    r = CliRunner().invoke(app, ["simulate", "random", str(tmp_path / "x.h5"), "--params", str(bad),
+                                 "--duration", "1"])
+    assert r.exit_code == 3
+    assert r.stderr.count("\n") == 1 and str(bad) in r.stderr
+    assert not (tmp_path / "x.h5").exists()

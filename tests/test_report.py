@@ -70,6 +70,12 @@ def test_report_sections_tables_figures_and_reproducible(inputs, tmp_path):
     assert json.dumps(a["numbers"], sort_keys=True) == json.dumps(b["numbers"], sort_keys=True)
     md_b = (tmp_path / "b" / "report.md").read_text()
     assert md.replace(str(tmp_path / "a"), "OUT") == md_b.replace(str(tmp_path / "b"), "OUT")
+    # an existing report is never replaced without --force, and is left as it was
+    before = (tmp_path / "a" / "report.md").stat().st_mtime_ns
+    r = CliRunner().invoke(app, ["report", "--out", str(tmp_path / "a"), "--data",
+                                 str(inputs / "rig.h5"), "--quick"])
+    assert r.exit_code == 2 and "--force" in r.stderr and r.stderr.count("\n") == 1
+    assert (tmp_path / "a" / "report.md").stat().st_mtime_ns == before
 
 
 def test_report_bad_record_is_exit_3(tmp_path):

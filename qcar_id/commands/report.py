@@ -18,12 +18,14 @@ def report(
     seed: int = typer.Option(0, "--seed", help="Seed of the simulation studies."),
     quick: bool = typer.Option(False, "--quick", help="Shorter studies (preview, tests)."),
     json_out: bool = typer.Option(False, "--json", help="Print a JSON summary only."),
+    force: bool = typer.Option(False, "--force", help="Replace a report already in --out."),
 ) -> None:
     """Run identification, frequency response and estimator studies; write report.md/.html."""
     from ..report import ReportOptions, build_report
 
     res = build_report(ReportOptions(out=out, data=data, group=group, sweep=None if no_sweep else sweep,
-                                     params=params, initial=initial, seed=seed, quick=quick))
+                                     params=params, initial=initial, seed=seed, quick=quick,
+                                     force=force))
     if json_out:
         typer.echo(res.to_json())
     else:
