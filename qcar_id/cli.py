@@ -17,6 +17,7 @@ import typer
 import typer.core
 
 from . import __version__
+from .commands import batch as _batch
 from .commands import info as _info
 from .commands import report as _report
 from .commands import simulate as _simulate
@@ -99,6 +100,7 @@ def _root(
 
 
 app.add_typer(_simulate.app, name="simulate")
+app.add_typer(_batch.app, name="batch")
 app.command("info", epilog=EPILOG)(_info.info)
 app.command("report", epilog=EPILOG)(_report.report)
 

@@ -1,0 +1,509 @@
+"""The batch engine: plan jobs, run them on Dask, keep every result.
+
+Layout of an output folder ``OUT``::
+
+    OUT/items/KEY.json     one item per job, written atomically as it arrives
+    OUT/<table>.parquet    the table, one row per job (rebuilt from the items)
+    OUT/<table>.csv        the same table as CSV
+    OUT/batch.json         what was run: kind, options, counts, versions
+
+``KEY`` is :attr:`JobSpec.key` (content SHA-256, group, options hash), so a
+resumed batch (``resume=True``) skips every job whose item is already there
+with a final status (``ok``, ``failed``, ``input-error``) and runs the rest.
+"""
+
+from __future__ import annotations
+
+import glob
+import json
+import logging
+import os
+import sys
+import time
+from collections import Counter
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+from .jobs import FINAL_STATUSES, JobSpec, base_item
+
+__all__ = [
+    "BASE_COLUMNS",
+    "BatchResult",
+    "expand_inputs",
+    "plan_jobs",
+    "run_batch",
+]
+
+#: Leading columns of every batch table.
+BASE_COLUMNS = ("file", "group", "sha256", "status", "message", "wall_s", "worker", "key",
+                "options_hash")
+
+_GLOB_CHARS = set("*?[")
+_RECORD_SUFFIXES = (".h5", ".hdf5", ".he5")
+
+
+def expand_inputs(inputs: Iterable[str | os.PathLike]) -> list[Path]:
+    """Files, folders (``*.h5``/``*.hdf5`` below them) and globs to a file list.
+
+    The order is the order given, folders and globs sorted; duplicates (the
+    same resolved path) are dropped.
+
+    Raises
+    ------
+    UsageError
+        A path that does not exist, or a glob or folder that matches no file.
+    """
+    from ..errors import UsageError
+
+    out: list[Path] = []
+    seen: set[Path] = set()
+
+    def add(p: Path) -> None:
+        r = p.resolve()
+        if r not in seen:
+            seen.add(r)
+            out.append(p)
+
+    for item in inputs:
+        s = os.fspath(item)
+        p = Path(s)
+        if p.is_dir():
+            found = sorted(f for f in p.rglob("*") if f.is_file()
+                           and f.suffix.lower() in _RECORD_SUFFIXES)
+            if not found:
+                raise UsageError(f"{p}: folder holds no record files (*.h5, *.hdf5)")
+            for f in found:
+                add(f)
+        elif p.exists():
+            add(p)
+        elif _GLOB_CHARS & set(s):
+            found = sorted(Path(f) for f in glob.glob(s, recursive=True) if Path(f).is_file())
+            if not found:
+                raise UsageError(f"{s}: pattern matches no file")
+            for f in found:
+                add(f)
+        else:
+            raise UsageError(f"{s}: no such file or folder")
+    if not out:
+        raise UsageError("no record files given")
+    return out
+
+
+def plan_jobs(
+    files: Sequence[str | os.PathLike],
+    kind: str,
+    options: dict[str, Any],
+    *,
+    group: str | None = None,
+) -> list[JobSpec]:
+    """One :class:`JobSpec` per record of each file.
+
+    The client hashes each file and lists its groups (HDF5 structure only);
+    a file whose groups cannot be listed (truncated, not HDF5) still gets one
+    job, which fails on the worker with the reading error and so becomes a
+    row.  With ``group`` every file contributes that one group.
+    """
+    from .._io import sha256_file
+    from ..errors import QcarIdError
+    from ..records import list_records
+
+    specs: list[JobSpec] = []
+    for f in files:
+        path = str(Path(f).resolve())
+        label = os.fspath(f)
+        try:
+            sha = sha256_file(path)
+        except OSError:
+            sha = None
+        if group is not None:
+            groups: list[str | None] = [group]
+        else:
+            try:
+                groups = list(list_records(path)) or [None]
+            except QcarIdError:
+                groups = [None]
+        for g in groups:
+            specs.append(JobSpec(kind=kind, path=path, group=g, options=dict(options),
+                                 sha256=sha, label=label))
+    return specs
+
+
+# --- results ------------------------------------------------------------------
+
+@dataclass
+class BatchResult:
+    """What a batch produced.
+
+    Attributes
+    ----------
+    items : list of dict
+        One item per job, in plan order (see :func:`qcar_id.batch.jobs.run_job`).
+    out_dir : Path
+        Output folder.
+    table_paths : tuple of Path
+        The ``.parquet`` and ``.csv`` tables.
+    resumed : int
+        Jobs whose item was reused from an earlier run.
+    ran : int
+        Jobs run in this call.
+    wall_s : float
+        Wall time of the whole call, s (cluster start included).
+    workers : int
+        Worker threads the cluster had.
+    """
+
+    items: list[dict[str, Any]]
+    out_dir: Path
+    table_paths: tuple[Path, ...] = ()
+    resumed: int = 0
+    ran: int = 0
+    wall_s: float = 0.0
+    workers: int = 0
+    counts: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def n_ok(self) -> int:
+        return sum(1 for it in self.items if it["status"] == "ok")
+
+    @property
+    def n_failed(self) -> int:
+        return len(self.items) - self.n_ok
+
+    @property
+    def ok(self) -> bool:
+        """True when every job succeeded."""
+        return self.n_failed == 0
+
+    def to_pandas(self):
+        """The batch table as a :class:`pandas.DataFrame`."""
+        return items_table(self.items)
+
+    def to_json(self) -> dict[str, Any]:
+        """A JSON-ready summary (counts, paths, the failed jobs)."""
+        return {
+            "out_dir": str(self.out_dir),
+            "tables": [str(p) for p in self.table_paths],
+            "jobs": len(self.items),
+            "counts": dict(self.counts),
+            "resumed": self.resumed,
+            "ran": self.ran,
+            "workers": self.workers,
+            "wall_s": self.wall_s,
+            "failed": [{"file": it["file"], "group": it["group"], "status": it["status"],
+                        "message": it["message"]} for it in self.items if it["status"] != "ok"],
+        }
+
+
+def batch_report(result: BatchResult) -> str:
+    """Plain text: counts, tables, and one line per job that did not succeed."""
+    c = result.counts
+    parts = ", ".join(f"{n} {s}" for s, n in c.items() if n)
+    lines = [f"{len(result.items)} job(s): {parts or 'none'}"
+             f" ({result.resumed} reused from an earlier run, {result.ran} run now, "
+             f"{result.workers} worker(s), {result.wall_s:.1f} s)"]
+    for p in result.table_paths:
+        lines.append(f"table: {p}")
+    lines.append(f"items: {result.out_dir / 'items'}")
+    for it in result.items:
+        if it["status"] != "ok":
+            where = it["file"] if it["group"] in (None, "/") else f"{it['file']}:{it['group']}"
+            lines.append(f"  {it['status']}: {where}: {it['message']}")
+    return "\n".join(lines)
+
+
+def items_table(items: Sequence[dict[str, Any]]):
+    """A DataFrame with one row per item: :data:`BASE_COLUMNS`, then the job's."""
+    import pandas as pd
+
+    rows = []
+    extra: dict[str, None] = {}
+    for it in items:
+        row = {c: it.get(c) for c in BASE_COLUMNS}
+        for k, v in (it.get("row") or {}).items():
+            if k in row:
+                k = f"job_{k}"
+            extra.setdefault(k, None)
+            row[k] = v
+        rows.append(row)
+    return pd.DataFrame(rows, columns=[*BASE_COLUMNS, *extra])
+
+
+def _write_table(items, out_dir: Path, name: str) -> tuple[Path, Path]:
+    from .._io import atomic_path
+
+    df = items_table(items)
+    pq, csv = out_dir / f"{name}.parquet", out_dir / f"{name}.csv"
+    with atomic_path(pq, force=True) as tmp:
+        df.to_parquet(tmp, engine="pyarrow", index=False)
+    with atomic_path(csv, force=True) as tmp:
+        df.to_csv(tmp, index=False)
+    return pq, csv
+
+
+def _item_path(out_dir: Path, key: str) -> Path:
+    return out_dir / "items" / f"{key}.json"
+
+
+def _load_item(path: Path) -> dict[str, Any] | None:
+    try:
+        item = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None  # a torn or foreign file: the job is simply redone
+    return item if isinstance(item, dict) and "status" in item and "key" in item else None
+
+
+def _for_spec(item: dict[str, Any], spec: JobSpec) -> dict[str, Any]:
+    # an item found by key may come from another file with the same bytes
+    it = dict(item)
+    it["file"] = spec.label or spec.path
+    it["path"] = spec.path
+    if spec.group is not None:
+        it["group"] = spec.group
+    return it
+
+
+# --- progress -------------------------------------------------------------------
+
+class _Progress:
+    """One status line on stderr: completed / failed / running / queued."""
+
+    def __init__(self, total: int, done: int, failed: int, stream: TextIO | None, kind: str):
+        self.total, self.done, self.failed = total, done, failed
+        self.stream = stream
+        self.kind = kind
+        self.t0 = time.perf_counter()
+        self.tty = bool(stream is not None and getattr(stream, "isatty", lambda: False)())
+        self._last = 0.0
+
+    def line(self, running: int) -> str:
+        queued = max(self.total - self.done - running, 0)
+        el = time.perf_counter() - self.t0
+        return (f"batch {self.kind}: {self.done}/{self.total} completed ({self.failed} failed), "
+                f"{running} running, {queued} queued, {el:.1f} s")
+
+    def update(self, running: int, *, final: bool = False) -> None:
+        if self.stream is None:
+            return
+        now = time.perf_counter()
+        if not final and not self.tty and now - self._last < 2.0:
+            return
+        self._last = now
+        text = self.line(running)
+        if self.tty:
+            self.stream.write("\r" + text + ("\n" if final else ""))
+        else:
+            self.stream.write(text + "\n")
+        self.stream.flush()
+
+
+# --- the run ----------------------------------------------------------------------
+
+def _cluster(workers: int | None, scheduler: str | None):
+    """A Dask client: on ``scheduler``, or on a new LocalCluster of processes."""
+    import dask
+    from distributed import Client, LocalCluster
+
+    from ..errors import UsageError
+
+    if scheduler is not None:
+        try:
+            client = Client(scheduler, timeout="20s")
+        except (OSError, TimeoutError) as exc:
+            raise UsageError(f"--scheduler {scheduler}: cannot connect: {exc}") from None
+        return client, None
+    n = workers or os.cpu_count() or 1
+    if n < 1:
+        raise UsageError(f"--workers must be >= 1, got {n}")
+    # a job that kills its worker is retried once on another, then becomes a row
+    with dask.config.set({"distributed.scheduler.allowed-failures": 1}):
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                               host="127.0.0.1", dashboard_address=None,
+                               silence_logs=logging.ERROR,
+                               # the scheduler's metrics server: loopback, any free port
+                               scheduler_kwargs={"dashboard_address": "127.0.0.1:0"})
+    return Client(cluster), cluster
+
+
+def _n_threads(client) -> int:
+    try:
+        return sum(client.nthreads().values())
+    except Exception:  # noqa: BLE001 - only used for the progress line
+        return 0
+
+
+def run_batch(
+    specs: Sequence[JobSpec],
+    out_dir: str | os.PathLike,
+    *,
+    table: str = "results",
+    workers: int | None = None,
+    scheduler: str | None = None,
+    resume: bool = False,
+    force: bool = False,
+    progress: TextIO | None = None,
+    manifest: dict[str, Any] | None = None,
+    table_every_s: float = 5.0,
+) -> BatchResult:
+    """Run jobs on Dask and keep every result in ``out_dir``.
+
+    Parameters
+    ----------
+    specs : sequence of JobSpec
+        The jobs (see :func:`plan_jobs`).
+    out_dir : path
+        Output folder (created).  Without ``resume`` or ``force`` it must not
+        hold a batch already.
+    table : str
+        Table name: ``OUT/<table>.parquet`` and ``.csv``.
+    workers : int, optional
+        Worker processes of the LocalCluster, one thread each (default: the
+        core count).  Ignored with ``scheduler``.
+    scheduler : str, optional
+        Address of an existing Dask scheduler (``tcp://host:8786``); its
+        workers must import qcar_id and see the record files at the same paths.
+    resume : bool
+        Reuse items already in ``OUT/items`` (same key, final status).
+    force : bool
+        Run everything again and overwrite the items.
+    progress : text stream, optional
+        Where the progress line goes (``sys.stderr`` from the CLI).
+    manifest : dict, optional
+        Extra JSON-ready facts for ``OUT/batch.json`` (options, command).
+    table_every_s : float
+        The table is rebuilt at most this often while jobs arrive, s (and
+        always at the end).
+
+    Returns
+    -------
+    BatchResult
+
+    Raises
+    ------
+    OutputExistsError
+        ``out_dir`` holds a batch and neither ``resume`` nor ``force``.
+    KeyboardInterrupt
+        After writing the table of what was done (the rest is ``pending``).
+    """
+    from distributed import as_completed
+
+    from .. import __version__
+    from .._io import dumps, write_text_atomic
+    from ..errors import OutputExistsError, UsageError
+
+    t0 = time.perf_counter()
+    if not specs:
+        raise UsageError("no jobs to run")
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"{out}: exists and is not a folder")
+    items_dir = out / "items"
+    if items_dir.is_dir() and any(items_dir.glob("*.json")) and not (resume or force):
+        raise OutputExistsError(f"{out}: holds a batch already; pass --resume to finish it "
+                                "or --force to run everything again")
+    items_dir.mkdir(parents=True, exist_ok=True)
+
+    keys = [s.key for s in specs]
+    by_key: dict[str, dict[str, Any]] = {}
+    if resume:
+        for k in dict.fromkeys(keys):
+            it = _load_item(_item_path(out, k))
+            if it is not None and it.get("key") == k and it["status"] in FINAL_STATUSES:
+                by_key[k] = it
+    resumed_keys = set(by_key)
+    todo: dict[str, JobSpec] = {}
+    for s in specs:
+        if s.key not in by_key:
+            todo.setdefault(s.key, s)
+
+    def current_items() -> list[dict[str, Any]]:
+        its = []
+        for s in specs:
+            it = by_key.get(s.key)
+            if it is None:
+                it = base_item(s)
+                it.update(status="pending", message="not run yet", wall_s=None, worker=None,
+                          row={}, result=None)
+            its.append(_for_spec(it, s))
+        return its
+
+    def write_manifest(interrupted: bool) -> None:
+        doc = {"schema": "qcar-id.batch/1", "qcar_id_version": __version__,
+               "table": table, "jobs": len(specs), "interrupted": interrupted,
+               "counts": dict(Counter(it["status"] for it in current_items())),
+               "kinds": sorted({s.kind for s in specs}), **(manifest or {})}
+        write_text_atomic(out / "batch.json", dumps(doc))
+
+    n_final_failed = sum(1 for k in keys if k in by_key and by_key[k]["status"] != "ok")
+    prog = _Progress(len(specs), sum(1 for k in keys if k in by_key), n_final_failed, progress,
+                     specs[0].kind if len({s.kind for s in specs}) == 1 else "jobs")
+    n_threads = 0
+    interrupted = True
+    client = cluster = None
+    try:
+        if todo:
+            client, cluster = _cluster(workers, scheduler)
+            n_threads = _n_threads(client)
+            from .jobs import run_job
+
+            todo_keys = list(todo)
+            futures = client.map(run_job, [todo[k] for k in todo_keys],
+                                 key=[f"qcar-id-{todo[k].kind}-{k}" for k in todo_keys],
+                                 pure=False)
+            fkey = {f.key: k for f, k in zip(futures, todo_keys, strict=True)}
+            n_per_key = {k: keys.count(k) for k in todo_keys}
+            pending = len(futures)
+            prog.update(min(pending, n_threads))
+            last_table = time.perf_counter()
+            for fut in as_completed(futures):
+                k = fkey[fut.key]
+                spec = todo[k]
+                if fut.status == "finished":
+                    try:
+                        it = fut.result()
+                    except Exception as exc:  # noqa: BLE001 - result failed to arrive
+                        it = None
+                        err = exc
+                else:
+                    it = None
+                    err = fut.exception()
+                if it is None:
+                    it = base_item(spec)
+                    died = type(err).__name__ == "KilledWorker"
+                    it.update(status="worker-died" if died else "error",
+                              message=(f"worker died while running the job: {err}" if died
+                                       else f"{type(err).__name__}: {err}"),
+                              wall_s=None, worker=None, row={}, result=None)
+                fut.release()
+                write_text_atomic(_item_path(out, k), dumps(it))
+                by_key[k] = it
+                pending -= 1
+                prog.done += n_per_key[k]
+                if it["status"] != "ok":
+                    prog.failed += n_per_key[k]
+                prog.update(min(pending, n_threads))
+                if time.perf_counter() - last_table >= table_every_s:
+                    _write_table(current_items(), out, table)
+                    last_table = time.perf_counter()
+        interrupted = False
+    finally:
+        items = current_items()
+        paths = _write_table(items, out, table)
+        write_manifest(interrupted)
+        prog.update(0, final=True)
+        if client is not None:
+            client.close()
+        if cluster is not None:
+            cluster.close()
+
+    counts = Counter(it["status"] for it in items)
+    return BatchResult(items=items, out_dir=out, table_paths=paths,
+                       resumed=sum(1 for k in keys if k in resumed_keys),
+                       ran=len(todo), wall_s=time.perf_counter() - t0, workers=n_threads,
+                       counts=dict(counts))
+
+
+def default_progress() -> TextIO:
+    """stderr, for the CLI's progress line."""
+    return sys.stderr

@@ -1,0 +1,327 @@
+"""Per-record jobs of a batch: a picklable spec in, a JSON-ready item out.
+
+A :class:`JobSpec` holds only plain data (a file path, a group name, a kind
+and a JSON-ready options dict), so it crosses the Dask wire as a few hundred
+bytes; the worker opens the file itself.  :func:`run_job` is the function the
+workers run: it never raises for a record's own problem (bad file, failed
+solve, any exception of the job) but returns an item whose ``status`` says
+what happened.  Heavy state (solvers, simulated reference records) is cached
+per worker process with :func:`process_cache`.
+
+Job kinds are named in :data:`JOB_KINDS` (``"module:function"`` strings,
+imported lazily on the worker) or given directly as a ``"module:function"``
+import path.  A job function takes ``(record, options)`` (``record`` is
+``None`` for a spec without a file) and returns a :class:`JobOutput`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib
+import json
+import os
+import socket
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+__all__ = [
+    "ITEM_SCHEMA",
+    "JOB_KINDS",
+    "JobOutput",
+    "JobSpec",
+    "STATUSES",
+    "canonical_json",
+    "options_hash",
+    "process_cache",
+    "run_job",
+]
+
+#: Schema tag of one item document (``OUT/items/KEY.json``).
+ITEM_SCHEMA = "qcar-id.batch-item/1"
+
+#: Item statuses.  ``ok``, ``failed`` and ``input-error`` are results of the
+#: record and its options and are kept by ``--resume``; ``error``,
+#: ``worker-died`` and ``pending`` are redone.
+STATUSES = {
+    "ok": "the job succeeded",
+    "failed": "the job ran but its result is not a success (e.g. the solver did not converge)",
+    "input-error": "the record or an option cannot be used (bad, truncated or missing file, "
+                   "missing channel, bad option value)",
+    "error": "an unexpected exception in the job (a bug: the message names it)",
+    "worker-died": "the worker process running the job died (the job was retried first)",
+    "pending": "not run yet (the batch was interrupted)",
+}
+#: Statuses a resumed batch keeps (anything else is run again).
+FINAL_STATUSES = ("ok", "failed", "input-error")
+
+#: Built-in job kinds, imported lazily on the workers.
+JOB_KINDS: dict[str, str] = {
+    "summary": "qcar_id.batch.jobs:summary_job",
+    "score": "qcar_id.batch.jobs:score_job",
+    "fit": "qcar_id.batch.jobs:fit_job",
+    "evaluate": "qcar_id.batch.jobs:evaluate_job",
+    "montecarlo": "qcar_id.montecarlo:montecarlo_job",
+}
+
+
+def canonical_json(obj: Any) -> str:
+    """Sorted, compact, strict JSON: the form that is hashed."""
+    from .._io import dumps
+
+    return json.dumps(json.loads(dumps(obj, indent=None)), sort_keys=True,
+                      separators=(",", ":"), allow_nan=False)
+
+
+def options_hash(kind: str, options: dict[str, Any]) -> str:
+    """SHA-256 (hex) of a job kind and its options in canonical JSON."""
+    return hashlib.sha256(canonical_json({"kind": kind, "options": options}).encode()).hexdigest()
+
+
+@dataclass(frozen=True)
+class JobSpec:
+    """One job of a batch: plain, picklable data only.
+
+    Attributes
+    ----------
+    kind : str
+        Job kind: a key of :data:`JOB_KINDS` or a ``"module:function"`` path.
+    path : str or None
+        Absolute path of the record file (``None`` for a job without a file,
+        e.g. a Monte Carlo seed).
+    group : str or None
+        HDF5 group of the record (``None``: the file's only record).
+    options : dict
+        JSON-ready options of the job kind (part of the resume key).
+    sha256 : str or None
+        SHA-256 of the file's bytes when the batch was planned; the worker
+        checks it against the bytes it reads.
+    label : str
+        Name of the job in tables and messages (the file as the user gave it).
+    """
+
+    kind: str
+    path: str | None
+    group: str | None = None
+    options: dict[str, Any] = field(default_factory=dict)
+    sha256: str | None = None
+    label: str = ""
+
+    @property
+    def options_hash(self) -> str:
+        """SHA-256 of kind and options."""
+        return options_hash(self.kind, self.options)
+
+    @property
+    def key(self) -> str:
+        """Resume key: content hash, group and options hash (24 hex digits).
+
+        Two files with the same bytes, group and options are the same job.
+        A job without a file is keyed by its options alone.
+        """
+        content = self.sha256 if self.path is not None else "-"
+        if self.path is not None and self.sha256 is None:
+            content = "path:" + self.path  # unreadable file: keyed by its path
+        text = canonical_json({"content": content, "group": self.group,
+                               "options": self.options_hash, "format": 1})
+        return hashlib.sha256(text.encode()).hexdigest()[:24]
+
+
+@dataclass
+class JobOutput:
+    """What a job function returns.
+
+    Attributes
+    ----------
+    row : dict
+        Flat scalar columns for the batch table (parameters, scores...).
+    result : dict or None
+        The job's full JSON-ready result document (e.g. a fit's ``to_json``).
+    status : str
+        ``"ok"`` or ``"failed"`` (the job ran but did not succeed).
+    message : str
+        Why it failed, or a note.
+    """
+
+    row: dict[str, Any] = field(default_factory=dict)
+    result: dict[str, Any] | None = None
+    status: str = "ok"
+    message: str = ""
+
+
+# --- per-process cache ------------------------------------------------------
+
+_PROCESS_CACHE: dict[Any, Any] = {}
+
+
+def process_cache(key: Any, factory: Callable[[], Any], *, max_items: int = 16) -> Any:
+    """A value built once per worker process and reused by later jobs.
+
+    Parameters
+    ----------
+    key : hashable
+        What the value depends on (e.g. a canonical JSON of its settings).
+    factory : callable
+        Builds the value on a miss.
+    max_items : int
+        Oldest entries are dropped beyond this many.
+    """
+    try:
+        return _PROCESS_CACHE[key]
+    except KeyError:
+        pass
+    value = factory()
+    while len(_PROCESS_CACHE) >= max_items:
+        _PROCESS_CACHE.pop(next(iter(_PROCESS_CACHE)))
+    _PROCESS_CACHE[key] = value
+    return value
+
+
+# --- the worker entry point -------------------------------------------------
+
+def resolve_kind(kind: str) -> Callable:
+    """The job function of a kind name or ``"module:function"`` path."""
+    from ..errors import UsageError
+
+    target = JOB_KINDS.get(kind, kind)
+    if ":" not in target:
+        raise UsageError(f"unknown job kind {kind!r}; known: {', '.join(JOB_KINDS)} "
+                         "or a 'module:function' path")
+    mod, _, name = target.partition(":")
+    try:
+        fn = getattr(importlib.import_module(mod), name)
+    except (ImportError, AttributeError) as exc:
+        raise UsageError(f"job kind {kind!r}: cannot import {target}: {exc}") from None
+    return fn
+
+
+def base_item(spec: JobSpec) -> dict[str, Any]:
+    """The identifying part of an item (file, group, hashes, key)."""
+    return {
+        "schema": ITEM_SCHEMA,
+        "key": spec.key,
+        "kind": spec.kind,
+        "file": spec.label or spec.path,
+        "path": spec.path,
+        "group": spec.group,
+        "sha256": spec.sha256,
+        "options_hash": spec.options_hash,
+    }
+
+
+def run_job(spec: JobSpec) -> dict[str, Any]:
+    """Run one job on this process; never raises for the record's own problems.
+
+    Returns
+    -------
+    dict
+        The item document: :func:`base_item` fields plus ``status``,
+        ``message``, ``wall_s``, ``worker`` (host:pid), ``row`` and ``result``.
+    """
+    from .._io import sha256_file
+    from ..errors import QcarIdError, SolverError
+
+    t0 = time.perf_counter()
+    item = base_item(spec)
+    item.update(status="ok", message="", row={}, result=None,
+                worker=f"{socket.gethostname()}:{os.getpid()}")
+    try:
+        fn = resolve_kind(spec.kind)
+        record = None
+        if spec.path is not None:
+            from ..errors import RecordError
+            from ..records import read_record
+
+            if not os.path.isfile(spec.path):
+                raise RecordError(f"{spec.path}: no such file on worker {item['worker']}")
+            sha = sha256_file(spec.path)
+            if spec.sha256 is not None and sha != spec.sha256:
+                raise RecordError(f"{spec.path}: file changed since the batch was planned "
+                                  f"(SHA-256 {sha[:12]}..., expected {spec.sha256[:12]}...)")
+            item["sha256"] = sha
+            record = read_record(spec.path, spec.group)
+            if item["group"] is None:
+                item["group"] = record.name
+        out = fn(record, dict(spec.options))
+        item.update(status=out.status, message=out.message, row=dict(out.row), result=out.result)
+    except SolverError as exc:
+        item.update(status="failed", message=str(exc))
+    except QcarIdError as exc:
+        item.update(status="input-error", message=str(exc))
+    except Exception as exc:  # noqa: BLE001 - one record's bug must not abort the batch
+        item.update(status="error", message=f"{type(exc).__name__}: {exc}")
+    item["wall_s"] = time.perf_counter() - t0
+    return item
+
+
+# --- built-in job kinds -----------------------------------------------------
+
+def summary_job(record, options: dict[str, Any]) -> JobOutput:
+    """``summary``: what a record holds (as ``qcar-id info``): length, rate, RMS.
+
+    Columns: ``samples``, ``sample_rate_hz``, ``duration_s``, ``frequency_hz``,
+    ``channels`` (comma list) and ``rms_<channel>`` in SI units.
+    """
+    rms = record.rms()
+    row: dict[str, Any] = {
+        "samples": record.n,
+        "sample_rate_hz": record.sample_rate_hz,
+        "duration_s": record.duration_s,
+        "frequency_hz": record.frequency_hz,
+        "channels": ",".join(record.channels),
+        "ft_ac_coupling_hz": record.ft_ac_coupling_hz,
+    }
+    row.update({f"rms_{k}": v for k, v in rms.items()})
+    result = {"name": record.name, "samples": record.n, "sample_rate_hz": record.sample_rate_hz,
+              "duration_s": record.duration_s, "frequency_hz": record.frequency_hz,
+              "rms": rms, "ignored": list(record.ignored)}
+    return JobOutput(row=row, result=result)
+
+
+def score_job(record, options: dict[str, Any]) -> JobOutput:
+    """``score``: how well a known parameter set explains a record.
+
+    The model with ``options["params"]`` (the seven values) is simulated from
+    rest through the record's ``w``, ``w_dot`` (derived when missing) and
+    ``F_d``/``F_c`` when present, with ``options["method"]`` (default
+    ``hermite``); the model's ``F_t`` is high-passed as the load cell is when
+    the record says it is AC-coupled.  Each of ``options["channels"]``
+    (default ``a_s,a_u``) is scored after ``options["skip_s"]`` seconds
+    (default 0): columns ``<ch>_db`` (Eq. 5.1), ``<ch>_percent`` (Eq. 5.2)
+    and ``<ch>_fit_percent``.
+    """
+    import numpy as np
+    from scipy import signal
+
+    from ..errors import UsageError
+    from ..excitation import derivative
+    from ..metrics import score
+    from ..model import simulate
+    from ..params import load_params
+
+    p = load_params(dict(options["params"]))
+    channels = list(options.get("channels") or ["a_s", "a_u"])
+    method = options.get("method", "hermite")
+    skip_s = float(options.get("skip_s", 0.0))
+    unknown = [c for c in channels if c not in ("a_s", "a_u", "F_t")]
+    if unknown:
+        raise UsageError(f"score channels must be among a_s, a_u, F_t, got {', '.join(unknown)}")
+    (w,) = record.require("w", purpose="scoring a parameter set")
+    record.require(*channels, purpose="scoring a parameter set")
+    fs = record.sample_rate_hz
+    w_dot = record.channels["w_dot"] if "w_dot" in record else derivative(w, fs=fs)
+    y = simulate(p, fs=fs, w=w, w_dot=w_dot, F_d=record.channels.get("F_d"),
+                 F_c=record.channels.get("F_c"), method=method)
+    row: dict[str, Any] = {"method": method}
+    for ch in channels:
+        est = y[ch]
+        if ch == "F_t" and record.ft_ac_coupling_hz:
+            sos = signal.butter(1, record.ft_ac_coupling_hz, btype="highpass", fs=fs, output="sos")
+            est = signal.sosfilt(sos, est)
+        s = score(np.asarray(est), record.channels[ch], fs=fs, skip_s=skip_s)
+        row.update({f"{ch}_{k}": v for k, v in s.items()})
+    result = {"params": p.to_dict(), "method": method, "skip_s": skip_s,
+              "scores": {ch: {k: row[f"{ch}_{k}"] for k in ("db", "percent", "fit_percent")}
+                         for ch in channels}}
+    return JobOutput(row=row, result=result)

@@ -1,0 +1,309 @@
+"""The batch engine on real (cheap) jobs: summary and score.
+
+One LocalCluster of two processes is shared by the module (start-up costs
+seconds); one test runs the CLI's own LocalCluster, one a separately started
+``dask scheduler`` with two ``dask worker`` processes, one kills a running
+batch with SIGKILL and resumes it.  Everything listens on 127.0.0.1 only.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+from qcar_id.batch import (
+    JobOutput,
+    JobSpec,
+    expand_inputs,
+    plan_jobs,
+    run_batch,
+    run_job,
+)
+from qcar_id.cli import app
+from qcar_id.errors import OutputExistsError, UsageError
+from qcar_id.params import QuarterCarParams
+from qcar_id.records import Record, read_record, write_records
+from qcar_id.simulate import RandomSettings, random_record
+
+ROOT = Path(__file__).resolve().parents[1]
+REF = ROOT / "datasets" / "reference"
+LOOPBACK = "127.0.0.1"
+# columns that depend on where and when a job ran, not on what it computed
+VOLATILE = ["wall_s", "worker"]
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    import logging
+
+    import dask
+    from distributed import LocalCluster
+
+    with dask.config.set({"distributed.scheduler.allowed-failures": 1}):
+        c = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host=LOOPBACK,
+                         dashboard_address=None, silence_logs=logging.ERROR,
+                         scheduler_kwargs={"dashboard_address": f"{LOOPBACK}:0"})
+    yield c.scheduler_address
+    c.close()
+
+
+@pytest.fixture(scope="module")
+def recs(tmp_path_factory):
+    """Three good 4 s records, a two-dwell file, and three bad files."""
+    d = tmp_path_factory.mktemp("recs")
+    p = QuarterCarParams.preset("thesis")
+    for i in range(3):
+        write_records(d / f"good{i}.h5", random_record(p, RandomSettings(duration_s=4, seed=i)))
+    two = [Record(r.channels, r.sample_rate_hz, name=n)
+           for r, n in ((random_record(p, RandomSettings(duration_s=2, seed=7)), "run_a"),
+                        (random_record(p, RandomSettings(duration_s=3, seed=8)), "run_b"))]
+    write_records(d / "two.h5", two)
+    # truncated: the first 40 % of a good file's bytes
+    data = (d / "good0.h5").read_bytes()
+    (d / "truncated.h5").write_bytes(data[: int(0.4 * len(data))])
+    (d / "notes.h5").write_text("this is not HDF5\n")
+    # a valid record without the road input w (score needs it; summary does not)
+    r = random_record(p, RandomSettings(duration_s=2, seed=9))
+    write_records(d / "no_w.h5", Record({k: v for k, v in r.channels.items() if k != "w"},
+                                        r.sample_rate_hz))
+    return d
+
+
+def _table(path: Path) -> pd.DataFrame:
+    df = pd.read_parquet(path)
+    return df.drop(columns=VOLATILE).sort_values(["file", "group"]).reset_index(drop=True)
+
+
+# --- planning, no cluster ---------------------------------------------------------
+
+def test_expand_inputs_folders_globs_duplicates(recs):
+    files = expand_inputs([str(recs), str(recs / "good*.h5"), str(recs / "two.h5")])
+    names = [f.name for f in files]
+    assert sorted(names) == sorted(["good0.h5", "good1.h5", "good2.h5", "two.h5", "truncated.h5",
+                                    "notes.h5", "no_w.h5"])
+    assert len(names) == len(set(names))
+    with pytest.raises(UsageError, match="no such file"):
+        expand_inputs([str(recs / "missing.h5")])
+    with pytest.raises(UsageError, match="matches no file"):
+        expand_inputs([str(recs / "zz*.h5")])
+
+
+def test_keys_follow_content_group_and_options(recs, tmp_path):
+    copy = tmp_path / "copy_of_good0.h5"
+    copy.write_bytes((recs / "good0.h5").read_bytes())
+    a, b, c = plan_jobs([recs / "good0.h5", copy, recs / "good1.h5"], "summary", {})
+    assert a.key == b.key  # same bytes: the same job wherever the file lives
+    assert a.key != c.key
+    (a2,) = plan_jobs([recs / "good0.h5"], "summary", {"x": 1})
+    assert a2.key != a.key and a2.options_hash != a.options_hash
+    two = plan_jobs([recs / "two.h5"], "summary", {})
+    assert [s.group for s in two] == ["run_a", "run_b"] and two[0].key != two[1].key
+    # a truncated file cannot be listed: one job anyway, which fails on the worker
+    (t,) = plan_jobs([recs / "truncated.h5"], "summary", {})
+    assert t.group is None and t.sha256 is not None
+
+
+def test_run_job_detects_a_file_changed_after_planning(recs, tmp_path):
+    f = tmp_path / "changing.h5"
+    f.write_bytes((recs / "good1.h5").read_bytes())
+    (spec,) = plan_jobs([f], "summary", {})
+    assert run_job(spec)["status"] == "ok"
+    f.write_bytes((recs / "good2.h5").read_bytes())
+    it = run_job(spec)
+    assert it["status"] == "input-error" and "changed since the batch was planned" in it["message"]
+    assert run_job(JobSpec("no-such-kind", str(f)))["status"] == "input-error"
+
+
+# --- on the shared cluster ----------------------------------------------------------
+
+def test_mixed_batch_one_row_per_record(cluster, recs, tmp_path):
+    out = tmp_path / "out"
+    specs = plan_jobs(expand_inputs([str(recs)]), "summary", {})
+    res = run_batch(specs, out, table="summary", scheduler=cluster)
+    df = res.to_pandas().set_index("file")
+    assert len(df) == 8 == len(specs)  # two.h5 gives two rows
+    status = {Path(it["file"]).name + (f":{it['group']}" if it["group"] not in ("/", None) else ""):
+              it["status"] for it in res.items}
+    assert status == {"good0.h5": "ok", "good1.h5": "ok", "good2.h5": "ok",
+                      "two.h5:run_a": "ok", "two.h5:run_b": "ok", "no_w.h5": "ok",
+                      "truncated.h5": "input-error", "notes.h5": "input-error"}
+    msg = dict(zip(df.index.map(lambda f: Path(f).name), df["message"], strict=True))
+    assert "truncated.h5" in msg["truncated.h5"] and "truncated" in msg["truncated.h5"]
+    assert "not an HDF5 file" in msg["notes.h5"]
+    assert not res.ok and res.n_failed == 2
+    # numbers against an independent read of the file (h5py + numpy)
+    with h5py.File(recs / "good1.h5") as f:
+        a_u = f["a_u"][()]
+    row = df.loc[str(recs / "good1.h5")]
+    assert row["samples"] == 4000 and row["duration_s"] == pytest.approx(4.0)
+    assert row["rms_a_u"] == pytest.approx(np.sqrt(np.mean(a_u**2)), rel=1e-12)
+    # the table on disk (both formats) and one item JSON per job
+    pq = _table(out / "summary.parquet")
+    csv = pd.read_csv(out / "summary.csv").drop(columns=VOLATILE)
+    assert len(pq) == len(csv) == 8
+    assert sorted(pq["key"]) == sorted(csv["key"])
+    items = sorted((out / "items").glob("*.json"))
+    assert len(items) == 8
+    doc = json.loads((out / "items" / f"{specs[0].key}.json").read_text())
+    assert doc["schema"] == "qcar-id.batch-item/1" and doc["sha256"] == specs[0].sha256
+    man = json.loads((out / "batch.json").read_text())
+    assert man["counts"] == {"ok": 6, "input-error": 2} and man["interrupted"] is False
+    # an existing batch is not overwritten by accident
+    with pytest.raises(OutputExistsError):
+        run_batch(specs, out, table="summary", scheduler=cluster)
+
+
+def test_resume_redoes_only_what_is_missing(cluster, recs, tmp_path):
+    out = tmp_path / "out"
+    files = [recs / "good0.h5", recs / "good1.h5", recs / "no_w.h5"]
+    opts = {"params": QuarterCarParams.preset("thesis").to_dict()}
+    first = run_batch(plan_jobs(files, "score", opts), out, table="scores", scheduler=cluster)
+    assert first.counts == {"ok": 2, "input-error": 1}
+    assert "no_w.h5" in first.items[2]["message"] and "w" in first.items[2]["message"]
+    stamps = {p.name: p.stat().st_mtime_ns for p in (out / "items").glob("*.json")}
+    # one file more: only it runs; the failed one keeps its (deterministic) row
+    again = run_batch(plan_jobs([*files, recs / "good2.h5"], "score", opts), out, table="scores",
+                      scheduler=cluster, resume=True)
+    assert again.ran == 1 and again.resumed == 3 and again.counts == {"ok": 3, "input-error": 1}
+    for p in (out / "items").glob("*.json"):
+        if p.name in stamps:
+            assert p.stat().st_mtime_ns == stamps[p.name]
+    # other options are other jobs
+    other = run_batch(plan_jobs(files, "score", {**opts, "method": "tustin"}), out,
+                      table="scores", scheduler=cluster, resume=True)
+    assert other.ran == 3 and other.resumed == 0
+    assert set(other.to_pandas()["method"].dropna()) == {"tustin"}
+
+
+def test_score_on_independent_reference(cluster, tmp_path):
+    """The true car explains the independent simulator's record; a wrong car does not."""
+    f = REF / "thesis_random_clean.h5"
+    truth = json.loads((REF / "thesis_random_clean.truth.json").read_text())["true_params"]
+    wrong = QuarterCarParams.preset("thesis-initial").to_dict()
+    specs = [*plan_jobs([f], "score", {"params": truth}),
+             *plan_jobs([f], "score", {"params": wrong})]
+    res = run_batch(specs, tmp_path / "out", table="scores", scheduler=cluster)
+    good, bad = res.items
+    assert good["status"] == bad["status"] == "ok"
+    # README: the hermite model reproduces this record to about 1e-5 relative RMS
+    assert good["row"]["a_s_percent"] < 0.01 and good["row"]["a_u_percent"] < 0.01
+    assert bad["row"]["a_s_percent"] > 1.0
+
+
+def test_cli_resume_after_sigkill(cluster, tmp_path):
+    """SIGKILL a running `qcar-id batch score` mid-way; --resume finishes without redoing."""
+    r = read_record(ROOT / "datasets" / "clean_random.h5")
+    f = tmp_path / "campaign.h5"
+    n = 10
+    write_records(f, [Record(r.channels, r.sample_rate_hz, name=f"run{i:02d}") for i in range(n)])
+    out = tmp_path / "out"
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen([sys.executable, "-m", "qcar_id", "batch", "score", str(f), "-o",
+                             str(out), "--workers", "1", "-q"], cwd=ROOT, env=env,
+                            start_new_session=True, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    items = out / "items"
+    t_end = time.monotonic() + 60
+    while time.monotonic() < t_end and len(list(items.glob("*.json"))) < 2:
+        time.sleep(0.01)
+    os.killpg(proc.pid, signal.SIGKILL)  # the client, its nanny and worker
+    proc.wait(timeout=10)
+    before = {p.name: (p.stat().st_mtime_ns, p.read_bytes()) for p in items.glob("*.json")}
+    assert 2 <= len(before) < n, "the run must be killed mid-way"
+    for p in before:
+        json.loads((items / p).read_text())  # atomic writes: no torn item
+    res = CliRunner().invoke(app, ["batch", "score", str(f), "-o", str(out), "--resume",
+                                   "--scheduler", cluster, "--json", "-q"])
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.output)
+    assert doc["counts"] == {"ok": n} and doc["resumed"] == len(before)
+    assert doc["ran"] == n - len(before)
+    for name, (mtime, data) in before.items():
+        assert (items / name).stat().st_mtime_ns == mtime and (items / name).read_bytes() == data
+    df = pd.read_parquet(out / "scores.parquet")
+    assert len(df) == n and set(df["status"]) == {"ok"} and df["group"].is_unique
+
+
+def _start(args, env, log):
+    return subprocess.Popen(args, env=env, stdout=log, stderr=subprocess.STDOUT,
+                            start_new_session=True)
+
+
+def test_external_scheduler_gives_the_local_table(recs, tmp_path):
+    """`dask scheduler` + two `dask worker` processes on loopback: the table of a local run."""
+    from distributed import Client
+
+    dask_cli = Path(sys.executable).with_name("dask")
+    sched_file = tmp_path / "scheduler.json"
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    procs = []
+    with open(tmp_path / "dask.log", "w") as log:
+        try:
+            procs.append(_start([str(dask_cli), "scheduler", "--host", LOOPBACK, "--port", "0",
+                                 "--no-dashboard", "--dashboard-address", f"{LOOPBACK}:0",
+                                 "--scheduler-file", str(sched_file)], env, log))
+            for _ in range(2):
+                procs.append(_start([str(dask_cli), "worker", "--scheduler-file",
+                                     str(sched_file), "--host", LOOPBACK, "--nthreads", "1",
+                                     "--no-dashboard", "--dashboard-address", f"{LOOPBACK}:0"], env, log))
+            t_end = time.monotonic() + 60
+            while not sched_file.exists() and time.monotonic() < t_end:
+                time.sleep(0.05)
+            address = json.loads(sched_file.read_text())["address"]
+            assert address.startswith(f"tcp://{LOOPBACK}:")
+            with Client(address, timeout="30s") as c:
+                c.wait_for_workers(2, timeout=60)
+                assert len(c.scheduler_info()["workers"]) == 2
+            files = [str(recs / "good0.h5"), str(recs / "two.h5"), str(recs / "truncated.h5"),
+                     str(recs / "no_w.h5")]
+            run = CliRunner()
+            remote = run.invoke(app, ["batch", "score", *files, "-o", str(tmp_path / "remote"),
+                                      "--scheduler", address, "-q"])
+            local = run.invoke(app, ["batch", "score", *files, "-o", str(tmp_path / "local"),
+                                     "--workers", "2"])
+        finally:
+            for p in procs[::-1]:
+                os.killpg(p.pid, signal.SIGTERM)
+            for p in procs:
+                try:
+                    p.wait(timeout=15)
+                except subprocess.TimeoutExpired:
+                    os.killpg(p.pid, signal.SIGKILL)
+    assert remote.exit_code == local.exit_code == 5, (remote.output, local.output)
+    assert "completed" in local.stderr  # the progress line
+    a, b = _table(tmp_path / "remote" / "scores.parquet"), _table(tmp_path / "local" / "scores.parquet")
+    pd.testing.assert_frame_equal(a, b)
+    assert list(a["status"]).count("ok") == 3 and len(a) == 5
+    workers = set(pd.read_parquet(tmp_path / "remote" / "scores.parquet")["worker"].dropna())
+    assert len(workers) >= 1
+
+
+# last: the killed worker is restarted by its nanny (a fresh process imports again)
+def _die_job(record, options):
+    """A job that kills its worker process on the record named 'die'."""
+    if record.name == "die":
+        os._exit(17)
+    return JobOutput(row={"samples": record.n})
+
+
+def test_a_dying_worker_becomes_a_row(cluster, recs, tmp_path):
+    r = read_record(recs / "good0.h5")
+    f = tmp_path / "die.h5"
+    write_records(f, [Record(r.channels, r.sample_rate_hz, name=n) for n in ("ok1", "die", "ok2")])
+    res = run_batch(plan_jobs([f], f"{__name__}:_die_job", {}), tmp_path / "out",
+                    table="t", scheduler=cluster)
+    by = {it["group"]: it for it in res.items}
+    assert by["ok1"]["status"] == by["ok2"]["status"] == "ok"
+    assert by["ok1"]["row"]["samples"] == 4000
+    assert by["die"]["status"] == "worker-died" and "worker died" in by["die"]["message"]
