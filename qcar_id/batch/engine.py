@@ -152,6 +152,10 @@ class BatchResult:
         Wall time of the whole call, s (cluster start included).
     workers : int
         Worker threads the cluster had.
+    startup_s : float
+        Time to start (or connect to) the cluster, s.
+    counts : dict
+        Jobs per status.
     """
 
     items: list[dict[str, Any]]
@@ -161,6 +165,7 @@ class BatchResult:
     ran: int = 0
     wall_s: float = 0.0
     workers: int = 0
+    startup_s: float = 0.0
     counts: dict[str, int] = field(default_factory=dict)
 
     @property
@@ -191,6 +196,7 @@ class BatchResult:
             "ran": self.ran,
             "workers": self.workers,
             "wall_s": self.wall_s,
+            "startup_s": self.startup_s,
             "failed": [{"file": it["file"], "group": it["group"], "status": it["status"],
                         "message": it["message"]} for it in self.items if it["status"] != "ok"],
         }
@@ -439,12 +445,15 @@ def run_batch(
     prog = _Progress(len(specs), sum(1 for k in keys if k in by_key), n_final_failed, progress,
                      specs[0].kind if len({s.kind for s in specs}) == 1 else "jobs")
     n_threads = 0
+    startup_s = 0.0
     interrupted = True
     client = cluster = None
     try:
         if todo:
+            t_up = time.perf_counter()
             client, cluster = _cluster(workers, scheduler)
             n_threads = _n_threads(client)
+            startup_s = time.perf_counter() - t_up
             from .jobs import run_job
 
             todo_keys = list(todo)
@@ -501,6 +510,7 @@ def run_batch(
     return BatchResult(items=items, out_dir=out, table_paths=paths,
                        resumed=sum(1 for k in keys if k in resumed_keys),
                        ran=len(todo), wall_s=time.perf_counter() - t0, workers=n_threads,
+                       startup_s=startup_s,
                        counts=dict(counts))
 
 
