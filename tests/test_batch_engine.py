@@ -162,6 +162,14 @@ def test_mixed_batch_one_row_per_record(cluster, recs, tmp_path):
     # an existing batch is not overwritten by accident
     with pytest.raises(OutputExistsError):
         run_batch(specs, out, table="summary", scheduler=cluster)
+    run = CliRunner()
+    r = run.invoke(app, ["batch", "info", str(recs / "good*.h5"), "-o", str(out), "--scheduler",
+                         cluster])
+    assert r.exit_code == 2 and "--resume" in r.output
+    r = run.invoke(app, ["batch", "info", str(recs / "good*.h5"), "-o", str(tmp_path / "g"),
+                         "--scheduler", cluster])
+    assert r.exit_code == 0, r.output
+    assert "3 job(s): 3 ok" in r.output and (tmp_path / "g" / "summary.csv").exists()
 
 
 def test_resume_redoes_only_what_is_missing(cluster, recs, tmp_path):
@@ -201,11 +209,12 @@ def test_score_on_independent_reference(cluster, tmp_path):
     assert bad["row"]["a_s_percent"] > 1.0
 
 
-def test_cli_resume_after_sigkill(cluster, tmp_path):
-    """SIGKILL a running `qcar-id batch score` mid-way; --resume finishes without redoing."""
-    r = read_record(ROOT / "datasets" / "clean_random.h5")
+def test_cli_resume_after_sigkill_and_ctrl_c(cluster, tmp_path):
+    """SIGKILL a running `qcar-id batch score` mid-way, then Ctrl-C a resumed run; a last
+    --resume finishes without redoing anything done."""
+    r = read_record(ROOT / "datasets" / "clean_random.h5").slice(0, 30000)
     f = tmp_path / "campaign.h5"
-    n = 10
+    n = 12
     write_records(f, [Record(r.channels, r.sample_rate_hz, name=f"run{i:02d}") for i in range(n)])
     out = tmp_path / "out"
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
@@ -223,12 +232,30 @@ def test_cli_resume_after_sigkill(cluster, tmp_path):
     assert 2 <= len(before) < n, "the run must be killed mid-way"
     for p in before:
         json.loads((items / p).read_text())  # atomic writes: no torn item
+    # Ctrl-C (SIGINT to the process group) during a resumed run: the table is written with
+    # the rest marked pending, exit 130
+    proc = subprocess.Popen([sys.executable, "-m", "qcar_id", "batch", "score", str(f), "-o",
+                             str(out), "--workers", "1", "--resume", "-q"], cwd=ROOT, env=env,
+                            start_new_session=True, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)
+    t_end = time.monotonic() + 60
+    while time.monotonic() < t_end and len(list(items.glob("*.json"))) < len(before) + 2:
+        time.sleep(0.01)
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "interrupted" in err
+    man = json.loads((out / "batch.json").read_text())
+    done = {p.name for p in items.glob("*.json")}
+    assert man["interrupted"] is True and len(before) + 2 <= len(done) < n, man
+    df = pd.read_parquet(out / "scores.parquet")
+    assert len(df) == n and (df["status"] == "pending").sum() == n - len(done)
     res = CliRunner().invoke(app, ["batch", "score", str(f), "-o", str(out), "--resume",
                                    "--scheduler", cluster, "--json", "-q"])
     assert res.exit_code == 0, res.output
     doc = json.loads(res.output)
-    assert doc["counts"] == {"ok": n} and doc["resumed"] == len(before)
-    assert doc["ran"] == n - len(before)
+    assert doc["counts"] == {"ok": n} and doc["resumed"] == len(done)
+    assert doc["ran"] == n - len(done)
     for name, (mtime, data) in before.items():
         assert (items / name).stat().st_mtime_ns == mtime and (items / name).read_bytes() == data
     df = pd.read_parquet(out / "scores.parquet")
@@ -300,10 +327,11 @@ def _die_job(record, options):
 def test_a_dying_worker_becomes_a_row(cluster, recs, tmp_path):
     r = read_record(recs / "good0.h5")
     f = tmp_path / "die.h5"
-    write_records(f, [Record(r.channels, r.sample_rate_hz, name=n) for n in ("ok1", "die", "ok2")])
+    write_records(f, [Record(r.channels, r.sample_rate_hz, name=n)
+                       for n in ("ok1", "die", "ok2", "ok3", "ok4")])
     res = run_batch(plan_jobs([f], f"{__name__}:_die_job", {}), tmp_path / "out",
                     table="t", scheduler=cluster)
     by = {it["group"]: it for it in res.items}
-    assert by["ok1"]["status"] == by["ok2"]["status"] == "ok"
+    assert [by[f"ok{i}"]["status"] for i in range(1, 5)] == ["ok"] * 4
     assert by["ok1"]["row"]["samples"] == 4000
     assert by["die"]["status"] == "worker-died" and "worker died" in by["die"]["message"]

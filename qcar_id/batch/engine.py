@@ -332,6 +332,29 @@ def _cluster(workers: int | None, scheduler: str | None):
     return Client(cluster), cluster
 
 
+def _running(client, keys: set, fallback: int) -> int:
+    """Jobs of this batch a worker is processing now (scheduler's view)."""
+    try:
+        return sum(1 for ks in client.processing().values() for k in ks if k in keys)
+    except Exception:  # noqa: BLE001 - only used for the progress line
+        return fallback
+
+
+def _worker_died(err: BaseException | None) -> bool:
+    return err is not None and type(err).__name__ == "KilledWorker"
+
+
+def _failed_item(spec: JobSpec, err: BaseException | None) -> dict[str, Any]:
+    it = base_item(spec)
+    if _worker_died(err):
+        msg = (f"worker died while running the job (also when run again alone): {err}")
+        status = "worker-died"
+    else:
+        msg, status = f"{type(err).__name__}: {err}", "error"
+    it.update(status=status, message=msg, wall_s=None, worker=None, row={}, result=None)
+    return it
+
+
 def _n_threads(client) -> int:
     try:
         return sum(client.nthreads().values())
@@ -392,7 +415,7 @@ def run_batch(
     KeyboardInterrupt
         After writing the table of what was done (the rest is ``pending``).
     """
-    from distributed import as_completed
+    from distributed import as_completed, wait
 
     from .. import __version__
     from .._io import dumps, write_text_atomic
@@ -463,38 +486,56 @@ def run_batch(
             fkey = {f.key: k for f, k in zip(futures, todo_keys, strict=True)}
             n_per_key = {k: keys.count(k) for k in todo_keys}
             pending = len(futures)
+            live = set(fkey)
+
+            def running() -> int:
+                if progress is None:
+                    return 0
+                return _running(client, live, min(pending, n_threads))
+
             prog.update(min(pending, n_threads))
             last_table = time.perf_counter()
-            for fut in as_completed(futures):
-                k = fkey[fut.key]
-                spec = todo[k]
-                if fut.status == "finished":
-                    try:
-                        it = fut.result()
-                    except Exception as exc:  # noqa: BLE001 - result failed to arrive
-                        it = None
-                        err = exc
-                else:
-                    it = None
-                    err = fut.exception()
-                if it is None:
-                    it = base_item(spec)
-                    died = type(err).__name__ == "KilledWorker"
-                    it.update(status="worker-died" if died else "error",
-                              message=(f"worker died while running the job: {err}" if died
-                                       else f"{type(err).__name__}: {err}"),
-                              wall_s=None, worker=None, row={}, result=None)
-                fut.release()
+            def arrived(fut) -> tuple[dict[str, Any] | None, BaseException | None]:
+                live.discard(fut.key)
+                try:
+                    if fut.status == "finished":
+                        return fut.result(), None
+                    return None, fut.exception()
+                except Exception as exc:  # noqa: BLE001 - the result failed to arrive
+                    return None, exc
+                finally:
+                    fut.release()
+
+            def keep(k: str, it: dict[str, Any]) -> None:
+                nonlocal pending, last_table
                 write_text_atomic(_item_path(out, k), dumps(it))
                 by_key[k] = it
                 pending -= 1
                 prog.done += n_per_key[k]
                 if it["status"] != "ok":
                     prog.failed += n_per_key[k]
-                prog.update(min(pending, n_threads))
+                prog.update(running())
                 if time.perf_counter() - last_table >= table_every_s:
                     _write_table(current_items(), out, table)
                     last_table = time.perf_counter()
+
+            suspects: list[str] = []
+            for fut in as_completed(futures):
+                k = fkey[fut.key]
+                it, err = arrived(fut)
+                if it is None and _worker_died(err):
+                    suspects.append(k)  # maybe only queued beside the job that killed it
+                    continue
+                keep(k, it if it is not None else _failed_item(todo[k], err))
+            # second pass: each job whose worker died runs again alone, so a job that kills
+            # its worker can no longer take another job down with it
+            for k in suspects:
+                fut = client.submit(run_job, todo[k], key=f"qcar-id-{todo[k].kind}-{k}-alone",
+                                    pure=False)
+                live.add(fut.key)
+                wait([fut])
+                it, err = arrived(fut)
+                keep(k, it if it is not None else _failed_item(todo[k], err))
         interrupted = False
     finally:
         items = current_items()
