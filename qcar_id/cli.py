@@ -19,6 +19,7 @@ import typer.core
 from . import __version__
 from .commands import batch as _batch
 from .commands import info as _info
+from .commands import montecarlo as _montecarlo
 from .commands import report as _report
 from .commands import simulate as _simulate
 from .errors import QcarIdError
@@ -100,6 +101,8 @@ def _root(
 
 
 app.add_typer(_simulate.app, name="simulate")
+# montecarlo belongs to the study group too; until it exists it lives under batch
+_batch.app.command("montecarlo", epilog=EPILOG)(_montecarlo.montecarlo)
 app.add_typer(_batch.app, name="batch")
 app.command("info", epilog=EPILOG)(_info.info)
 app.command("report", epilog=EPILOG)(_report.report)

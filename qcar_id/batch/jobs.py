@@ -325,3 +325,138 @@ def score_job(record, options: dict[str, Any]) -> JobOutput:
               "scores": {ch: {k: row[f"{ch}_{k}"] for k in ("db", "percent", "fit_percent")}
                          for ch in channels}}
     return JobOutput(row=row, result=result)
+
+
+# --- fit ----------------------------------------------------------------------------
+
+def fit_options_to_dict(options) -> dict[str, Any]:
+    """JSON-ready, hashable-by-content form of a :class:`qcar_id.fit.FitOptions`.
+
+    The start is resolved to its seven values (so the resume key follows the
+    numbers, not a file name); ``verbose``/``progress`` are dropped (a worker
+    prints nothing) and so is the free-form ``extra``.
+    """
+    from dataclasses import fields
+
+    from ..params import load_params
+
+    out: dict[str, Any] = {}
+    for f in fields(options):
+        if f.name in ("verbose", "progress", "extra"):
+            continue
+        v = getattr(options, f.name)
+        if f.name == "initial":
+            v = load_params(v).to_dict()
+        elif isinstance(v, tuple):
+            v = [list(x) if isinstance(x, tuple) else x for x in v]
+        out[f.name] = v
+    return out
+
+
+def fit_options_from_dict(data: dict[str, Any]):
+    """The :class:`qcar_id.fit.FitOptions` of :func:`fit_options_to_dict`."""
+    from ..fit import FitOptions
+    from ..params import QuarterCarParams
+
+    d = dict(data)
+    if isinstance(d.get("initial"), dict):
+        d["initial"] = QuarterCarParams.from_mapping(d["initial"], source="batch options")
+    for k in ("channels", "fixed"):
+        if k in d:
+            d[k] = tuple(d[k])
+    if "bounds" in d:
+        d["bounds"] = tuple(tuple(b) for b in d["bounds"])
+    if d.get("band") is not None:
+        d["band"] = tuple(d["band"])
+    return FitOptions(**d)
+
+
+def fit_row(result) -> dict[str, Any]:
+    """The table columns of one record's :class:`qcar_id.fit.FitResult`.
+
+    ``<p>``, ``<p>_se``, ``<p>_lo``/``<p>_hi`` (95 % interval), ``<p>_at_bound``
+    for the seven parameters; ``<p>_m_s`` and ``<p>_m_s_se`` for the
+    scale-free ratios; per channel ``<ch>_db`` (Eq. 5.1), ``<ch>_percent``
+    (Eq. 5.2), ``<ch>_fit_percent`` and ``<ch>_white``; then the solver's
+    ``success``, ``solver_status``, ``iterations``, ``solve_s``, and
+    ``scale_identified``, ``condition_number``, ``sigma2``, ``warnings``.
+    """
+    from ..params import PARAM_NAMES
+
+    row: dict[str, Any] = {}
+    for n in PARAM_NAMES:
+        ci = result.ci95.get(n)
+        row[n] = getattr(result.params, n)
+        row[f"{n}_se"] = result.std_errors.get(n)
+        row[f"{n}_lo"] = ci[0] if ci else None
+        row[f"{n}_hi"] = ci[1] if ci else None
+        row[f"{n}_at_bound"] = result.at_bound.get(n) or ""
+    for key, v in result.ratios.items():
+        name = key.replace("/", "_")
+        row[name] = v
+        row[f"{name}_se"] = result.ratio_std_errors.get(key)
+    for q in result.quality:
+        for k in ("db", "percent", "fit_percent"):
+            row[f"{q['channel']}_{k}"] = q[k]
+    for w in result.whiteness:
+        row[f"{w['channel']}_white"] = bool(w["white"])
+    s = result.solver
+    row.update(success=bool(result.success), solver_status=result.status,
+               iterations=s.get("iterations"), solve_s=s.get("solve_s"),
+               scale_identified=bool(result.scale_identified),
+               condition_number=result.condition_number, sigma2=result.sigma2,
+               warnings=" | ".join(result.warnings))
+    return row
+
+
+def fit_job(record, options: dict[str, Any]) -> JobOutput:
+    """``fit``: :func:`qcar_id.fit.fit_records` on one record.
+
+    ``options`` is :func:`fit_options_to_dict` of the fit's options.  The
+    fit's own per-process caches (compiled CasADi functions, IPOPT solver per
+    problem shape) make every record after a worker's first one cheap.  A
+    solve IPOPT does not report as a success is status ``failed``, with its
+    full result kept.
+    """
+    import json
+
+    from ..fit import fit_records
+
+    res = fit_records([record], fit_options_from_dict(options))
+    doc = json.loads(res.to_json())
+    status, msg = "ok", ""
+    if not res.success:
+        status = "failed"
+        msg = (f"IPOPT did not succeed: {res.status} after "
+               f"{res.solver.get('iterations')} iterations")
+    return JobOutput(row=fit_row(res), result=doc, status=status, message=msg)
+
+
+# --- evaluate -------------------------------------------------------------------------
+
+def evaluate_job(record, options: dict[str, Any]) -> JobOutput:
+    """``evaluate``: the disturbance estimator on one record, scored.
+
+    ``options``: ``params`` (the seven values of the estimator's car),
+    ``settings`` (:class:`qcar_id.estimator.EstimatorSettings` as a dict),
+    ``skip_s`` (start-up excluded from the scores, s) and ``estimator``.
+    Columns per scored estimate ``<name>_db`` (Eq. 5.1), ``<name>_percent``
+    (Eq. 5.2) and ``<name>_fit_percent``, plus ``estimator`` and ``settings``
+    (one-line description).
+    """
+    from ..estimator import EstimatorSettings, evaluate_record
+    from ..params import load_params
+
+    p = load_params(dict(options["params"]))
+    name = options.get("estimator", "open-loop")
+    settings = (EstimatorSettings.from_dict(dict(options["settings"]))
+                if name == "open-loop" and options.get("settings") is not None else None)
+    res = evaluate_record(record, p, settings, skip_s=float(options.get("skip_s", 5.0)),
+                          estimator=name)
+    row: dict[str, Any] = {"estimator": res.estimator, "settings": res.description,
+                           "skip_s": res.skip_s}
+    for est, m in res.metrics.items():
+        for k in ("db", "percent", "fit_percent"):
+            row[f"{est}_{k}"] = m[k]
+    row["notes"] = " | ".join(res.notes)
+    return JobOutput(row=row, result=res.to_dict())

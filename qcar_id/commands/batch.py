@@ -88,8 +88,11 @@ def score_cmd(
     group: str = _GROUP, workers: int = _WORKERS, scheduler: str = _SCHEDULER,
     resume: bool = _RESUME, force: bool = _FORCE, quiet: bool = _QUIET, json_out: bool = _JSON,
 ) -> None:
-    """Score a known parameter set on every record (model simulated from rest through the
-    record's inputs; Eq. 5.1 dB, Eq. 5.2 %, fit %): table DIR/scores.parquet + .csv."""
+    """Score a known parameter set on every record: table DIR/scores.parquet + .csv.
+
+    The model is simulated from rest through each record's inputs and compared with its
+    channels (Eq. 5.1 dB, Eq. 5.2 %, fit %).
+    """
     from ..errors import UsageError
     from ..params import load_params
 
@@ -102,4 +105,114 @@ def score_cmd(
     opts = {"params": load_params(params).to_dict(), "channels": chans, "method": method,
             "skip_s": skip}
     _run("score", "scores", records, opts, out=out, group=group, workers=workers,
+         scheduler=scheduler, resume=resume, force=force, quiet=quiet, json_out=json_out)
+
+
+# --- fit ------------------------------------------------------------------------------
+# the options of `qcar-id fit`, with the same names, defaults and parsing
+
+_DOMAIN = typer.Option("time", "--domain", help="time (discretised model over the record) or "
+                                                "frequency (exact model at DFT bins).")
+_HOLD = typer.Option("hermite", "--hold", help="Time-domain input hold: hermite (uses w_dot) or tustin.")
+_FCHANNELS = typer.Option("a_s,a_u", "--channels", help="Channels in the cost: a_s,a_u[,F_t].")
+_INITIAL = typer.Option("thesis-initial", "--initial", help="Start: parameter preset or JSON file.")
+_BOUND = typer.Option(None, "--bound", help="NAME=LO:HI (SI), NAME=PCT% or NAME=0.1x:10x; repeatable.")
+_FIX = typer.Option(None, "--fix", help="Hold NAME at its initial value; repeatable.")
+_WIDE = typer.Option(False, "--wide", help="Bounds initial/10..initial*10 for all but m_s (+-2 %).")
+_STARTS = typer.Option(1, "--starts", help="Multi-start: number of starts (seeded Latin hypercube).")
+_FSEED = typer.Option(0, "--seed", help="Seed of the multi-start points.")
+_DETREND = typer.Option(False, "--detrend", help="Estimate and remove accelerometer offsets.")
+_BAND = typer.Option(None, "--band", help="Frequency domain: LO:HI Hz (default where the input has power).")
+
+
+def fit_options(domain="time", hold="hermite", channels="a_s,a_u", initial="thesis-initial",
+                bound=None, fix=None, wide=False, starts=1, seed=0, detrend=False, band=None):
+    """:class:`qcar_id.fit.FitOptions` from the ``qcar-id fit`` option strings."""
+    from ..errors import UsageError
+    from ..fit import FitOptions
+
+    bounds = []
+    for b in bound or []:
+        if "=" not in b:
+            raise UsageError(f"--bound {b!r}: use NAME=LO:HI, NAME=PCT% or NAME=0.1x:10x")
+        k, v = b.split("=", 1)
+        bounds.append((k.strip(), v.strip()))
+    band_t = None
+    if band is not None:
+        try:
+            lo, hi = (float(x) for x in band.split(":"))
+        except ValueError:
+            raise UsageError(f"--band must be LO:HI in Hz, got {band!r}") from None
+        band_t = (lo, hi)
+    chans = tuple(c.strip() for c in channels.split(",") if c.strip())
+    return FitOptions(domain=domain, hold=hold, channels=chans, initial=initial,
+                      bounds=tuple(bounds), fixed=tuple(fix or ()), wide=wide, starts=starts,
+                      seed=seed, detrend=detrend, band=band_t)
+
+
+def default_fit_options() -> dict:
+    """The options of a plain ``qcar-id fit`` as a batch options dict."""
+    from ..batch.jobs import fit_options_to_dict
+
+    return fit_options_to_dict(fit_options())
+
+
+@app.command("fit")
+def fit_cmd(
+    records: list[str] = _RECORDS, out: Path = _OUT,
+    domain: str = _DOMAIN, hold: str = _HOLD, channels: str = _FCHANNELS, initial: str = _INITIAL,
+    bound: list[str] = _BOUND, fix: list[str] = _FIX, wide: bool = _WIDE, starts: int = _STARTS,
+    seed: int = _FSEED, detrend: bool = _DETREND, band: str = _BAND,
+    group: str = _GROUP, workers: int = _WORKERS, scheduler: str = _SCHEDULER,
+    resume: bool = _RESUME, force: bool = _FORCE, quiet: bool = _QUIET, json_out: bool = _JSON,
+) -> None:
+    """Fit every record on its own (all `qcar-id fit` options): table DIR/fits.parquet + .csv.
+
+    One row per record: file, group, SHA-256, the seven parameters, standard errors, 95 %
+    intervals, fit quality, solver status, wall time, message; each record's fit JSON in
+    DIR/items/. A solve IPOPT does not report as a success is a row with status 'failed'.
+    """
+    from ..batch.jobs import fit_options_to_dict
+
+    opts = fit_options_to_dict(fit_options(domain, hold, channels, initial, bound, fix, wide,
+                                           starts, seed, detrend, band))
+    _run("fit", "fits", records, opts, out=out, group=group, workers=workers,
+         scheduler=scheduler, resume=resume, force=force, quiet=quiet, json_out=json_out)
+
+
+# --- evaluate ----------------------------------------------------------------------------
+
+@app.command("evaluate")
+def evaluate_cmd(
+    records: list[str] = _RECORDS, out: Path = _OUT,
+    params: str = typer.Option("thesis", "--params", help="Parameter preset or JSON file (a fit result works)."),
+    estimator: str = typer.Option("open-loop", "--estimator", help="Estimator to run (open-loop)."),
+    integrator: str = typer.Option("complex", "--integrator", help="ideal | single | complex (Table 4-1)."),
+    break_hz: float = typer.Option(0.3, "--break-hz", help="Integrator break frequency, Hz."),
+    zeta: float = typer.Option(0.7, "--zeta", help="Complex-pole integrator damping ratio."),
+    highpass: str = typer.Option("none", "--highpass", help="Acceleration high-pass: none | single | complex."),
+    hp_hz: float = typer.Option(0.1, "--hp-hz", help="High-pass break frequency, Hz."),
+    hp_zeta: float = typer.Option(0.7, "--hp-zeta", help="Complex-pole high-pass damping ratio."),
+    prewarp: bool = typer.Option(False, "--prewarp", help="Pre-warp each filter's Tustin map at its break."),
+    far_pole: float = typer.Option(100.0, "--far-pole", help="Z_u' far poles at this multiple of k_u/b_u; 0: exact form."),
+    skip: float = typer.Option(5.0, "--skip", help="Start-up transient excluded from the scores, s."),
+    group: str = _GROUP, workers: int = _WORKERS, scheduler: str = _SCHEDULER,
+    resume: bool = _RESUME, force: bool = _FORCE, quiet: bool = _QUIET, json_out: bool = _JSON,
+) -> None:
+    """Run the estimator on every record (`qcar-id evaluate` options): DIR/evaluations.parquet.
+
+    One row per record with the scores of w, w_dot, F_t and F_d (and .csv beside it).
+    """
+    from ..errors import UsageError
+    from ..estimator import EstimatorSettings
+    from ..params import load_params
+
+    if far_pole < 0 or 0 < far_pole <= 1:
+        raise UsageError(f"--far-pole must be 0 (exact form) or > 1 (multiple of k_u/b_u), got {far_pole:g}")
+    settings = EstimatorSettings(integrator=integrator, break_hz=break_hz, zeta=zeta,
+                                 highpass=highpass, hp_hz=hp_hz, hp_zeta=hp_zeta, prewarp=prewarp,
+                                 far_pole_factor=far_pole or None)
+    opts = {"params": load_params(params).to_dict(), "estimator": estimator,
+            "settings": settings.to_dict() if estimator == "open-loop" else None, "skip_s": skip}
+    _run("evaluate", "evaluations", records, opts, out=out, group=group, workers=workers,
          scheduler=scheduler, resume=resume, force=force, quiet=quiet, json_out=json_out)

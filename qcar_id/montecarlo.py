@@ -1,0 +1,482 @@
+"""Monte Carlo check of the fit's uncertainty: re-simulate, fit, count coverage.
+
+A clean record of a known car (``truth``) is made once per worker process,
+either a random-input record simulated exactly from rest
+(:func:`qcar_id.simulate.random_record`) or the response of ``truth`` to the
+inputs of a given record file (its ``w``, ``w_dot``, ``F_d``, ``F_c``).  Each
+seed adds independent sensor effects to it
+(:func:`qcar_id.simulate.apply_sensors`, noise stream
+``SeedSequence([noise_seed, seed])``) and fits it on the batch engine.  The
+summary gives, per parameter, the spread of the estimates, their bias against
+the truth, the mean reported standard error, and the coverage of the reported
+95 % intervals (the fraction of seeds whose interval holds the truth; an
+honest uncertainty covers about 95 %), with a Wilson 95 % interval on that
+fraction.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .batch.jobs import JobOutput, JobSpec, canonical_json, process_cache
+from .params import PARAM_NAMES, PARAM_UNITS
+
+__all__ = [
+    "MonteCarloResult",
+    "MonteCarloSettings",
+    "ParameterSpread",
+    "montecarlo_job",
+    "montecarlo_report",
+    "montecarlo_specs",
+    "montecarlo_summary",
+    "noisy_record",
+    "plot_montecarlo",
+    "wilson_interval",
+]
+
+Z95 = 1.959963984540054  # two-sided 95 % standard normal quantile
+
+
+@dataclass(frozen=True)
+class MonteCarloSettings:
+    """What is re-simulated and how.
+
+    With ``record`` unset a random-input record is simulated (thesis sec. 4.4
+    shaping, from rest); with ``record`` set, the truth's response to that
+    record's inputs is simulated instead (the record should start at rest).
+    """
+
+    truth: dict[str, float]
+    """The true car: the seven parameters, SI units."""
+    seeds: int = 200
+    """Number of noisy re-simulations."""
+    first_seed: int = 0
+    """Seeds are ``first_seed .. first_seed + seeds - 1``."""
+    noise_seed: int = 12345
+    """Root of the noise streams: seed ``i`` uses ``SeedSequence([noise_seed, i])``."""
+    record: str | None = None
+    """Record file whose inputs drive the re-simulation (``None``: a random record)."""
+    group: str | None = None
+    """Group of ``record`` when the file holds several."""
+    duration_s: float = 60.0
+    """Random record length, s."""
+    fs: float = 1000.0
+    """Random record sample rate, Hz."""
+    w_rms: float = 1e-3
+    """RMS of the random road input ``w``, m."""
+    band_hz: tuple[float, float] = (0.5, 15.0)
+    """Pass band of the road-input shaping filter, Hz."""
+    fd_rms: float = 0.0
+    """RMS of a random disturbance force ``F_d``, N (0: none)."""
+    excitation_seed: int = 0
+    """Seed of the random excitation (the same for every Monte Carlo seed)."""
+    noise: float = 0.01
+    """Sensor white noise, fraction of each noisy channel's RMS."""
+    noise_channels: tuple[str, ...] = ("a_s", "a_u")
+    """Channels that get the noise."""
+    bias_a_s: float = 0.0
+    """Accelerometer bias on ``a_s``, m/s^2."""
+    bias_a_u: float = 0.0
+    """Accelerometer bias on ``a_u``, m/s^2."""
+    adc_bits: int | None = None
+    """ADC resolution of the accelerometers, bits (``None``: none)."""
+    ft_ac_hz: float | None = None
+    """AC coupling of ``F_t``: first-order high-pass corner, Hz."""
+
+    def __post_init__(self) -> None:
+        from .errors import UsageError
+        from .params import load_params
+
+        load_params(dict(self.truth))  # validates the seven values
+        if self.seeds < 1:
+            raise UsageError(f"--seeds must be >= 1, got {self.seeds}")
+        if not (self.noise >= 0 and math.isfinite(self.noise)):
+            raise UsageError(f"--noise must be a fraction >= 0, got {self.noise!r}")
+
+    def source(self) -> dict[str, Any]:
+        """JSON-ready description of the clean record (the per-process cache key)."""
+        if self.record is not None:
+            return {"kind": "record", "truth": dict(self.truth)}
+        return {"kind": "random", "truth": dict(self.truth), "duration_s": self.duration_s,
+                "fs": self.fs, "w_rms": self.w_rms, "band_hz": list(self.band_hz),
+                "fd_rms": self.fd_rms, "seed": self.excitation_seed}
+
+    def sensors(self) -> dict[str, Any]:
+        """JSON-ready :class:`qcar_id.simulate.SensorSettings` fields."""
+        return {"noise": self.noise, "noise_channels": list(self.noise_channels),
+                "bias_a_s": self.bias_a_s, "bias_a_u": self.bias_a_u,
+                "adc_bits": self.adc_bits, "ft_ac_hz": self.ft_ac_hz}
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["band_hz"] = list(self.band_hz)
+        d["noise_channels"] = list(self.noise_channels)
+        return d
+
+
+# --- worker side ------------------------------------------------------------------
+
+def _clean_record(source: dict[str, Any], template=None):
+    """The noise-free record of ``truth`` (built once per process by the caller)."""
+    import numpy as np
+
+    from .params import load_params
+    from .records import Record
+
+    truth = load_params(dict(source["truth"]))
+    if source["kind"] == "random":
+        from .simulate import RandomSettings, random_record
+
+        return random_record(truth, RandomSettings(
+            duration_s=source["duration_s"], fs=source["fs"], w_rms=source["w_rms"],
+            band_hz=tuple(source["band_hz"]), fd_rms=source["fd_rms"], seed=source["seed"]))
+    from .excitation import derivative
+    from .model import simulate
+
+    (w,) = template.require("w", purpose="a Monte Carlo re-simulation")
+    fs = template.sample_rate_hz
+    w_dot = template.channels["w_dot"] if "w_dot" in template else derivative(w, fs=fs)
+    F_d = template.channels.get("F_d")
+    F_c = template.channels.get("F_c")
+    y = simulate(truth, fs=fs, w=w, w_dot=w_dot, F_d=F_d, F_c=F_c)
+    n = w.size
+    chans = {"a_s": y["a_s"], "a_u": y["a_u"], "w": np.asarray(w, float),
+             "w_dot": np.asarray(w_dot, float), "F_t": y["F_t"],
+             "F_d": np.zeros(n) if F_d is None else np.asarray(F_d, float),
+             "F_c": np.zeros(n) if F_c is None else np.asarray(F_c, float)}
+    return Record(chans, fs, name=template.name, source=template.source,
+                  attrs={"params": canonical_json(truth.to_dict())})
+
+
+def noisy_record(clean, sensors: dict[str, Any], *, noise_seed: int, seed: int):
+    """``clean`` with independent sensor effects for ``seed``.
+
+    The noise stream is ``SeedSequence([noise_seed, seed])``, so seeds are
+    independent and each one is reproducible on its own.
+    """
+    import numpy as np
+
+    from .records import Record
+    from .simulate import SensorSettings, apply_sensors
+
+    s = SensorSettings(noise=sensors["noise"], noise_channels=tuple(sensors["noise_channels"]),
+                       bias_a_s=sensors["bias_a_s"], bias_a_u=sensors["bias_a_u"],
+                       adc_bits=sensors["adc_bits"], ft_ac_hz=sensors["ft_ac_hz"])
+    rng = np.random.default_rng(np.random.SeedSequence([int(noise_seed), int(seed)]))
+    chans, chattrs = apply_sensors(clean.channels, s, fs=clean.sample_rate_hz, rng=rng)
+    return Record(chans, clean.sample_rate_hz, name=f"seed_{seed:04d}", source=clean.source,
+                  attrs={**clean.attrs, "montecarlo_seed": int(seed)}, channel_attrs=chattrs)
+
+
+def montecarlo_job(record, options: dict[str, Any]) -> JobOutput:
+    """Batch job ``montecarlo``: one noisy re-simulation, fitted.
+
+    ``options``: ``source`` and ``sensors`` (see :class:`MonteCarloSettings`),
+    ``noise_seed``, ``seed`` and ``fit`` (the fit job's options).  The row is
+    the fit job's row plus ``seed`` and, per parameter, ``<name>_true`` and
+    ``<name>_covered`` (the 95 % interval holds the truth).
+    """
+    from .batch.jobs import fit_job
+
+    source = options["source"]
+    clean = process_cache(("montecarlo-clean", canonical_json(source),
+                           None if record is None else record.label),
+                          lambda: _clean_record(source, record), max_items=4)
+    rec = noisy_record(clean, options["sensors"], noise_seed=options["noise_seed"],
+                       seed=options["seed"])
+    out = fit_job(rec, dict(options["fit"]))
+    row = {"seed": int(options["seed"]), **out.row}
+    truth = source["truth"]
+    for n in PARAM_NAMES:
+        row[f"{n}_true"] = truth[n]
+        lo, hi = out.row.get(f"{n}_lo"), out.row.get(f"{n}_hi")
+        row[f"{n}_covered"] = (None if lo is None or hi is None
+                               or not (math.isfinite(lo) and math.isfinite(hi))
+                               else bool(lo <= truth[n] <= hi))
+    return JobOutput(row=row, result=out.result, status=out.status, message=out.message)
+
+
+# --- client side ----------------------------------------------------------------
+
+def montecarlo_specs(settings: MonteCarloSettings, fit_options: dict[str, Any]) -> list[JobSpec]:
+    """One ``montecarlo`` job per seed (a template record is hashed like a batch file)."""
+    from ._io import sha256_file
+
+    path = sha = None
+    label = "random"
+    if settings.record is not None:
+        p = Path(settings.record)
+        from .errors import UsageError
+
+        if not p.is_file():
+            raise UsageError(f"{p}: no such record file")
+        path, sha, label = str(p.resolve()), sha256_file(p), str(p)
+    base = {"source": settings.source(), "sensors": settings.sensors(),
+            "noise_seed": settings.noise_seed, "fit": dict(fit_options)}
+    return [JobSpec(kind="montecarlo", path=path, group=settings.group,
+                    options={**base, "seed": s}, sha256=sha, label=f"{label}#seed{s}")
+            for s in range(settings.first_seed, settings.first_seed + settings.seeds)]
+
+
+def wilson_interval(k: int, n: int, z: float = Z95) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion ``k/n`` (95 % by default)."""
+    if n == 0:
+        return (float("nan"), float("nan"))
+    p = k / n
+    den = 1 + z * z / n
+    mid = (p + z * z / (2 * n)) / den
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    return (max(0.0, mid - half), min(1.0, mid + half))
+
+
+@dataclass(frozen=True)
+class ParameterSpread:
+    """Monte Carlo statistics of one parameter over the converged seeds."""
+
+    name: str
+    """Parameter name."""
+    unit: str
+    """SI unit."""
+    truth: float
+    """True value, SI units."""
+    mean: float
+    """Mean estimate, SI units."""
+    std: float
+    """Standard deviation of the estimates (the spread), SI units."""
+    bias: float
+    """``mean - truth``, SI units."""
+    bias_se: float
+    """Standard error of the bias, ``std / sqrt(n)``, SI units."""
+    mean_se: float
+    """Mean of the standard errors the fit reported, SI units."""
+    coverage: float
+    """Fraction of seeds whose reported 95 % interval holds the truth."""
+    coverage_lo: float
+    """Lower end of the Wilson 95 % interval on ``coverage``."""
+    coverage_hi: float
+    """Upper end of the Wilson 95 % interval on ``coverage``."""
+    n: int
+    """Seeds counted (converged, with an interval)."""
+
+    @property
+    def std_percent(self) -> float:
+        """Spread relative to the truth, percent."""
+        return 100 * self.std / self.truth
+
+    @property
+    def bias_percent(self) -> float:
+        """Bias relative to the truth, percent."""
+        return 100 * self.bias / self.truth
+
+    @property
+    def se_ratio(self) -> float:
+        """Mean reported standard error over the observed spread (1: honest)."""
+        return self.mean_se / self.std if self.std > 0 else float("nan")
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d.update(std_percent=self.std_percent, bias_percent=self.bias_percent,
+                 se_ratio=self.se_ratio)
+        return d
+
+
+@dataclass(frozen=True)
+class MonteCarloResult:
+    """Summary of a Monte Carlo study.
+
+    Attributes
+    ----------
+    parameters : tuple of ParameterSpread
+        One per parameter, in :data:`qcar_id.params.PARAM_NAMES` order.
+    seeds : int
+        Seeds in the study.
+    converged : int
+        Seeds whose fit succeeded (the statistics use these).
+    failed : dict
+        Seeds that did not succeed, by status.
+    settings : dict
+        The :class:`MonteCarloSettings`.
+    fit_options : dict
+        The fit options of every seed.
+    """
+
+    parameters: tuple[ParameterSpread, ...]
+    seeds: int
+    converged: int
+    failed: dict[str, int] = field(default_factory=dict)
+    settings: dict[str, Any] = field(default_factory=dict)
+    fit_options: dict[str, Any] = field(default_factory=dict)
+
+    def __getitem__(self, name: str) -> ParameterSpread:
+        for p in self.parameters:
+            if p.name == name:
+                return p
+        raise KeyError(name)
+
+    def to_pandas(self):
+        """One row per parameter: truth, mean, spread, bias, mean SE, coverage."""
+        import pandas as pd
+
+        return pd.DataFrame([p.to_dict() for p in self.parameters]).set_index("name")
+
+    def to_json(self) -> dict[str, Any]:
+        """JSON-ready document (schema ``qcar-id.montecarlo/1``)."""
+        return {"schema": "qcar-id.montecarlo/1", "seeds": self.seeds,
+                "converged": self.converged, "failed": dict(self.failed),
+                "parameters": {p.name: p.to_dict() for p in self.parameters},
+                "coverage": {p.name: p.coverage for p in self.parameters},
+                "settings": self.settings, "fit_options": self.fit_options}
+
+
+def montecarlo_summary(items, settings: MonteCarloSettings | None = None,
+                       fit_options: dict[str, Any] | None = None) -> MonteCarloResult:
+    """Spread, bias and coverage from the items of a ``montecarlo`` batch.
+
+    Only seeds with status ``ok`` count; an interval that is missing (no
+    standard error) leaves that seed out of that parameter's coverage.
+    """
+    import numpy as np
+
+    ok = [it for it in items if it["status"] == "ok"]
+    failed: dict[str, int] = {}
+    for it in items:
+        if it["status"] != "ok":
+            failed[it["status"]] = failed.get(it["status"], 0) + 1
+    spreads = []
+    for n in PARAM_NAMES:
+        rows = [it["row"] for it in ok if it["row"].get(n) is not None]
+        truth = (rows[0][f"{n}_true"] if rows else
+                 (settings.truth[n] if settings is not None else float("nan")))
+        x = np.array([r[n] for r in rows], dtype=float)
+        se = np.array([r.get(f"{n}_se") for r in rows], dtype=float)
+        cov = [r[f"{n}_covered"] for r in rows if r.get(f"{n}_covered") is not None]
+        k, m = int(sum(cov)), len(cov)
+        lo, hi = wilson_interval(k, m)
+        std = float(np.std(x, ddof=1)) if x.size > 1 else float("nan")
+        spreads.append(ParameterSpread(
+            name=n, unit=PARAM_UNITS[n], truth=float(truth),
+            mean=float(np.mean(x)) if x.size else float("nan"), std=std,
+            bias=float(np.mean(x) - truth) if x.size else float("nan"),
+            bias_se=std / math.sqrt(x.size) if x.size > 1 else float("nan"),
+            mean_se=float(np.nanmean(se)) if np.isfinite(se).any() else float("nan"),
+            coverage=k / m if m else float("nan"), coverage_lo=lo, coverage_hi=hi, n=m))
+    return MonteCarloResult(parameters=tuple(spreads), seeds=len(items), converged=len(ok),
+                            failed=failed,
+                            settings=settings.to_dict() if settings is not None else {},
+                            fit_options=dict(fit_options or {}))
+
+
+def montecarlo_report(result: MonteCarloResult) -> str:
+    """Plain-text table: spread, bias, mean SE and coverage of the 95 % intervals."""
+    lines = [f"Monte Carlo: {result.seeds} seeds, {result.converged} converged"
+             + (f" ({', '.join(f'{v} {k}' for k, v in result.failed.items())})"
+                if result.failed else ""),
+             "",
+             f"{'param':<6}{'truth':>12}{'mean':>12}{'bias %':>9}{'+-':>7}{'spread %':>10}"
+             f"{'mean SE %':>10}{'SE/spread':>10}{'cover 95%':>11}  {'(Wilson 95 %)':<15}unit"]
+    for p in result.parameters:
+        lines.append(
+            f"{p.name:<6}{p.truth:>12.6g}{p.mean:>12.6g}{p.bias_percent:>9.3f}"
+            f"{100 * p.bias_se / p.truth:>7.3f}{p.std_percent:>10.3f}"
+            f"{100 * p.mean_se / p.truth:>10.3f}{p.se_ratio:>10.2f}{100 * p.coverage:>10.1f}%"
+            f"  ({100 * p.coverage_lo:.1f}-{100 * p.coverage_hi:.1f} %)   {p.unit}")
+    lines += ["", "coverage: fraction of seeds whose reported 95 % interval holds the truth "
+              "(honest: about 95 %); SE/spread: mean reported standard error over the "
+              "observed spread (honest: about 1)"]
+    return "\n".join(lines)
+
+
+def plot_montecarlo(result: MonteCarloResult, items, path: str | Path, *,
+                    force: bool = True) -> Path:
+    """Histograms of each parameter's relative error with its coverage (PNG).
+
+    Each panel shows ``(estimate - truth) / truth`` in percent over the
+    converged seeds, the truth (0), the mean, and the band of +-1.96 mean
+    reported standard errors around the mean.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from ._io import atomic_path
+
+    ok = [it["row"] for it in items if it["status"] == "ok"]
+    fig, axes = plt.subplots(2, 4, figsize=(14, 6.5))
+    for ax, p in zip(axes.flat, result.parameters, strict=False):
+        x = np.array([r[p.name] for r in ok if r.get(p.name) is not None], dtype=float)
+        rel = 100 * (x - p.truth) / p.truth
+        ax.hist(rel, bins=max(5, min(40, len(rel) // 5 or 5)), color="0.7", edgecolor="0.4")
+        ax.axvline(0, color="k", lw=1.5, label="truth")
+        ax.axvline(p.bias_percent, color="C0", lw=1.2, label="mean")
+        half = 100 * Z95 * p.mean_se / p.truth
+        if math.isfinite(half):
+            ax.axvspan(p.bias_percent - half, p.bias_percent + half, color="C0", alpha=0.12,
+                       label="+-1.96 mean SE")
+        ax.set_title(f"{p.name}: cover {100 * p.coverage:.1f} % (n={p.n})", fontsize=10)
+        ax.set_xlabel("estimate - truth, % of truth")
+    axes.flat[-1].axis("off")
+    axes.flat[0].legend(fontsize=8)
+    fig.suptitle(f"Monte Carlo: {result.seeds} seeds, {result.converged} converged")
+    fig.tight_layout()
+    path = Path(path)
+    with atomic_path(path, force=force) as tmp:
+        fig.savefig(tmp, format="png", dpi=110)
+    plt.close(fig)
+    return path
+
+
+def run_montecarlo(
+    settings: MonteCarloSettings,
+    fit_options: dict[str, Any],
+    out_dir: str | Path,
+    *,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    resume: bool = False,
+    force: bool = False,
+    progress=None,
+    plot: bool = True,
+    manifest: dict[str, Any] | None = None,
+):
+    """Run a Monte Carlo study on the batch engine and summarise it.
+
+    Writes ``OUT/items/`` and ``OUT/montecarlo.parquet``/``.csv`` (one row
+    per seed, by :func:`qcar_id.batch.run_batch`), ``OUT/summary.csv`` and
+    ``OUT/summary.json`` (one row per parameter) and, with ``plot``,
+    ``OUT/montecarlo.png``.
+
+    Parameters
+    ----------
+    settings : MonteCarloSettings
+    fit_options : dict
+        :func:`qcar_id.batch.jobs.fit_options_to_dict` of the fit's options.
+    out_dir : path
+    workers, scheduler, resume, force, progress, manifest
+        As :func:`qcar_id.batch.run_batch`.
+    plot : bool
+        Write the histogram figure.
+
+    Returns
+    -------
+    BatchResult, MonteCarloResult
+    """
+    from ._io import atomic_path, dumps, write_text_atomic
+    from .batch import run_batch
+
+    specs = montecarlo_specs(settings, fit_options)
+    res = run_batch(specs, out_dir, table="montecarlo", workers=workers, scheduler=scheduler,
+                    resume=resume, force=force, progress=progress,
+                    manifest={"montecarlo": settings.to_dict(), **(manifest or {})})
+    mc = montecarlo_summary(res.items, settings, fit_options)
+    out = Path(out_dir)
+    write_text_atomic(out / "summary.json", dumps(mc.to_json()))
+    with atomic_path(out / "summary.csv", force=True) as tmp:
+        mc.to_pandas().to_csv(tmp)
+    if plot and mc.converged:
+        plot_montecarlo(mc, res.items, out / "montecarlo.png")
+    return res, mc
