@@ -171,13 +171,27 @@ def noisy_record(clean, sensors: dict[str, Any], *, noise_seed: int, seed: int):
                   attrs={**clean.attrs, "montecarlo_seed": int(seed)}, channel_attrs=chattrs)
 
 
+def _covered(row: dict[str, Any], name: str, truth: float) -> bool | None:
+    """Whether the 95 % interval of ``name`` in ``row`` holds ``truth``.
+
+    ``None`` when the fit gave no standard error: an interval that is only
+    the bound (a parameter the data cannot place) is not a statistical one.
+    """
+    lo, hi, se = row.get(f"{name}_lo"), row.get(f"{name}_hi"), row.get(f"{name}_se")
+    if lo is None or hi is None or se is None or not (math.isfinite(lo) and math.isfinite(hi)):
+        return None
+    return bool(lo <= truth <= hi)
+
+
 def montecarlo_job(record, options: dict[str, Any]) -> JobOutput:
     """Batch job ``montecarlo``: one noisy re-simulation, fitted.
 
     ``options``: ``source`` and ``sensors`` (see :class:`MonteCarloSettings`),
     ``noise_seed``, ``seed`` and ``fit`` (the fit job's options).  The row is
-    the fit job's row plus ``seed`` and, per parameter, ``<name>_true`` and
-    ``<name>_covered`` (the 95 % interval holds the truth).
+    the fit job's row plus ``seed`` and, per parameter and per scale-free
+    ratio ``<p>_m_s``, ``<name>_true`` and ``<name>_covered`` (the 95 %
+    interval holds the truth; ``None`` without a standard error).  Ratio
+    intervals are ``ratio +- 1.96 se`` from the fit's ratio standard errors.
     """
     from .batch.jobs import fit_job
 
@@ -192,10 +206,14 @@ def montecarlo_job(record, options: dict[str, Any]) -> JobOutput:
     truth = source["truth"]
     for n in PARAM_NAMES:
         row[f"{n}_true"] = truth[n]
-        lo, hi = out.row.get(f"{n}_lo"), out.row.get(f"{n}_hi")
-        row[f"{n}_covered"] = (None if lo is None or hi is None
-                               or not (math.isfinite(lo) and math.isfinite(hi))
-                               else bool(lo <= truth[n] <= hi))
+        row[f"{n}_covered"] = _covered(out.row, n, truth[n])
+    for n in PARAM_NAMES[1:]:
+        key = f"{n}_m_s"
+        row[f"{key}_true"] = truth[n] / truth["m_s"]
+        if out.row.get(key) is not None and out.row.get(f"{key}_se") is not None:
+            x, se = out.row[key], out.row[f"{key}_se"]
+            row[f"{key}_lo"], row[f"{key}_hi"] = x - Z95 * se, x + Z95 * se
+        row[f"{key}_covered"] = _covered(row, key, truth[n] / truth["m_s"])
     return JobOutput(row=row, result=out.result, status=out.status, message=out.message)
 
 
@@ -290,7 +308,8 @@ class MonteCarloResult:
     Attributes
     ----------
     parameters : tuple of ParameterSpread
-        One per parameter, in :data:`qcar_id.params.PARAM_NAMES` order.
+        One per parameter, in :data:`qcar_id.params.PARAM_NAMES` order, then
+        one per scale-free ratio (``"k_s/m_s"``...).
     seeds : int
         Seeds in the study.
     converged : int
@@ -335,8 +354,11 @@ def montecarlo_summary(items, settings: MonteCarloSettings | None = None,
                        fit_options: dict[str, Any] | None = None) -> MonteCarloResult:
     """Spread, bias and coverage from the items of a ``montecarlo`` batch.
 
-    Only seeds with status ``ok`` count; an interval that is missing (no
-    standard error) leaves that seed out of that parameter's coverage.
+    Statistics for the seven parameters and the six scale-free ratios
+    ``p/m_s`` (the quantities accelerations alone determine).  Only seeds
+    with status ``ok`` count; a seed without a standard error for a quantity
+    (e.g. ``m_s`` held by its bound) is left out of that quantity's coverage
+    (``n`` says how many counted).
     """
     import numpy as np
 
@@ -345,19 +367,29 @@ def montecarlo_summary(items, settings: MonteCarloSettings | None = None,
     for it in items:
         if it["status"] != "ok":
             failed[it["status"]] = failed.get(it["status"], 0) + 1
+    names = [(n, n, PARAM_UNITS[n]) for n in PARAM_NAMES]
+    names += [(f"{n}/m_s", f"{n}_m_s", "-" if n == "m_u" else f"{PARAM_UNITS[n]}/kg")
+              for n in PARAM_NAMES[1:]]
     spreads = []
-    for n in PARAM_NAMES:
-        rows = [it["row"] for it in ok if it["row"].get(n) is not None]
-        truth = (rows[0][f"{n}_true"] if rows else
-                 (settings.truth[n] if settings is not None else float("nan")))
-        x = np.array([r[n] for r in rows], dtype=float)
-        se = np.array([r.get(f"{n}_se") for r in rows], dtype=float)
-        cov = [r[f"{n}_covered"] for r in rows if r.get(f"{n}_covered") is not None]
+    for label, col, unit in names:
+        rows = [it["row"] for it in ok if it["row"].get(col) is not None]
+        if not rows and "/" in label:
+            continue  # rows without ratios (a job kind that does not report them)
+        if rows:
+            truth = rows[0][f"{col}_true"]
+        elif settings is not None:
+            truth = settings.truth[col]
+        else:
+            truth = float("nan")
+        x = np.array([r[col] for r in rows], dtype=float)
+        se = np.array([np.nan if r.get(f"{col}_se") is None else r[f"{col}_se"] for r in rows],
+                      dtype=float)
+        cov = [r[f"{col}_covered"] for r in rows if r.get(f"{col}_covered") is not None]
         k, m = int(sum(cov)), len(cov)
         lo, hi = wilson_interval(k, m)
         std = float(np.std(x, ddof=1)) if x.size > 1 else float("nan")
         spreads.append(ParameterSpread(
-            name=n, unit=PARAM_UNITS[n], truth=float(truth),
+            name=label, unit=unit, truth=float(truth),
             mean=float(np.mean(x)) if x.size else float("nan"), std=std,
             bias=float(np.mean(x) - truth) if x.size else float("nan"),
             bias_se=std / math.sqrt(x.size) if x.size > 1 else float("nan"),
@@ -375,23 +407,26 @@ def montecarlo_report(result: MonteCarloResult) -> str:
              + (f" ({', '.join(f'{v} {k}' for k, v in result.failed.items())})"
                 if result.failed else ""),
              "",
-             f"{'param':<6}{'truth':>12}{'mean':>12}{'bias %':>9}{'+-':>7}{'spread %':>10}"
-             f"{'mean SE %':>10}{'SE/spread':>10}{'cover 95%':>11}  {'(Wilson 95 %)':<15}unit"]
+             f"{'quantity':<9}{'truth':>12}{'mean':>12}{'bias %':>9}{'(SE)':>7}{'spread %':>10}"
+             f"{'mean SE %':>10}{'SE/spread':>10}{'cover 95%':>11}  {'(Wilson 95 %)':<17}{'n':>5}  unit"]
     for p in result.parameters:
+        cover = (f"{100 * p.coverage:>10.1f}%  "
+                 f"{f'({100 * p.coverage_lo:.1f}-{100 * p.coverage_hi:.1f} %)':<17}"
+                 if p.n else f"{'-':>11}  {'(no SE)':<17}")
         lines.append(
-            f"{p.name:<6}{p.truth:>12.6g}{p.mean:>12.6g}{p.bias_percent:>9.3f}"
+            f"{p.name:<9}{p.truth:>12.6g}{p.mean:>12.6g}{p.bias_percent:>9.3f}"
             f"{100 * p.bias_se / p.truth:>7.3f}{p.std_percent:>10.3f}"
-            f"{100 * p.mean_se / p.truth:>10.3f}{p.se_ratio:>10.2f}{100 * p.coverage:>10.1f}%"
-            f"  ({100 * p.coverage_lo:.1f}-{100 * p.coverage_hi:.1f} %)   {p.unit}")
-    lines += ["", "coverage: fraction of seeds whose reported 95 % interval holds the truth "
-              "(honest: about 95 %); SE/spread: mean reported standard error over the "
-              "observed spread (honest: about 1)"]
+            f"{100 * p.mean_se / p.truth:>10.3f}{p.se_ratio:>10.2f}{cover}{p.n:>5}  {p.unit}")
+    lines += ["", "bias (SE): mean minus truth and its standard error; coverage: fraction of "
+              "seeds whose reported 95 % interval holds the truth (honest: about 95 %); "
+              "SE/spread: mean reported standard error over the observed spread (honest: "
+              "about 1); n: seeds with a standard error"]
     return "\n".join(lines)
 
 
 def plot_montecarlo(result: MonteCarloResult, items, path: str | Path, *,
                     force: bool = True) -> Path:
-    """Histograms of each parameter's relative error with its coverage (PNG).
+    """Histograms of each parameter's (top) and ratio's (bottom) relative error (PNG).
 
     Each panel shows ``(estimate - truth) / truth`` in percent over the
     converged seeds, the truth (0), the mean, and the band of +-1.96 mean
@@ -406,9 +441,14 @@ def plot_montecarlo(result: MonteCarloResult, items, path: str | Path, *,
     from ._io import atomic_path
 
     ok = [it["row"] for it in items if it["status"] == "ok"]
-    fig, axes = plt.subplots(2, 4, figsize=(14, 6.5))
-    for ax, p in zip(axes.flat, result.parameters, strict=False):
-        x = np.array([r[p.name] for r in ok if r.get(p.name) is not None], dtype=float)
+    fig, axes = plt.subplots(2, 7, figsize=(21, 6.5), squeeze=False)
+    for ax in axes.flat:
+        ax.axis("off")
+    for i, p in enumerate(result.parameters):
+        ax = axes[0, i] if i < 7 else axes[1, i - 7]
+        ax.axis("on")
+        col = p.name.replace("/", "_")
+        x = np.array([r[col] for r in ok if r.get(col) is not None], dtype=float)
         rel = 100 * (x - p.truth) / p.truth
         ax.hist(rel, bins=max(5, min(40, len(rel) // 5 or 5)), color="0.7", edgecolor="0.4")
         ax.axvline(0, color="k", lw=1.5, label="truth")
@@ -416,11 +456,15 @@ def plot_montecarlo(result: MonteCarloResult, items, path: str | Path, *,
         half = 100 * Z95 * p.mean_se / p.truth
         if math.isfinite(half):
             ax.axvspan(p.bias_percent - half, p.bias_percent + half, color="C0", alpha=0.12,
-                       label="+-1.96 mean SE")
-        ax.set_title(f"{p.name}: cover {100 * p.coverage:.1f} % (n={p.n})", fontsize=10)
-        ax.set_xlabel("estimate - truth, % of truth")
-    axes.flat[-1].axis("off")
-    axes.flat[0].legend(fontsize=8)
+                       label="mean +-1.96 mean SE")
+        cover = f"cover {100 * p.coverage:.1f} % (n={p.n})" if p.n else "no SE"
+        ax.set_title(f"{p.name}: {cover}", fontsize=9)
+        ax.set_xlabel("estimate - truth, % of truth", fontsize=8)
+    handles: dict[str, Any] = {}
+    for ax in axes.flat:
+        for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
+            handles.setdefault(lab, h)
+    axes[1, 6].legend(list(handles.values()), list(handles), loc="center", fontsize=9)
     fig.suptitle(f"Monte Carlo: {result.seeds} seeds, {result.converged} converged")
     fig.tight_layout()
     path = Path(path)

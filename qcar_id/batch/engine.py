@@ -491,7 +491,8 @@ def run_batch(
             def running() -> int:
                 if progress is None:
                     return 0
-                return _running(client, live, min(pending, n_threads))
+                # tasks a worker holds beyond its threads are waiting there, not running
+                return min(_running(client, live, pending), n_threads or pending)
 
             prog.update(min(pending, n_threads))
             last_table = time.perf_counter()
