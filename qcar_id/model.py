@@ -221,7 +221,9 @@ def transfer_function(p: QuarterCarParams, output: str, input: str) -> tuple[np.
         "v_u": s * n_xu,
         "a_u": s**2 * n_xu,
         "F_s": Zs * (n_xu - n_xs),
-        "F_t": Zu * ((Delta if src == "w" else zero) - n_xu),
+        # for w: Zu (Delta - Ds Zu) written so its constant term cancels exactly
+        # (F_t/w has a zero at s = 0; F_t/w_dot -> b_sf at DC)
+        "F_t": Zu * (Ds * (mu * s**2 + Zs) - Zs * Zs) if src == "w" else Zu * (zero - n_xu),
         "w": Delta if src == "w" else zero,
     }
     num, den = nums[output], Delta * one
@@ -258,8 +260,11 @@ def frequency_response(
     Examples
     --------
     >>> p = QuarterCarParams.preset("thesis")
-    >>> abs(frequency_response(p, [0.0], "F_t", "F_d")[0])  # static: F_d reaches the tire
-    1.0
+    >>> float(frequency_response(p, [0.0], "F_t", "F_d")[0].real)  # static: all of F_d reaches the tire
+    -1.0
+
+    (``F_t`` is positive in compression and ``F_d`` upward, so an upward
+    ``F_d`` unloads the tire.)
     """
     num, den = transfer_function(p, output, input)
     s = 2j * np.pi * np.asarray(f_hz, dtype=float)
@@ -325,6 +330,22 @@ class DiscreteModel:
     dt: float
     """Sample period, s."""
     method: str
+    D: np.ndarray | None = None
+    """Continuous feed-through ``D`` (9x4), to find the state of a car at rest."""
+
+    def rest_state(self, u0) -> np.ndarray:
+        """Transformed state ``xi[0]`` of a car at rest when the inputs are ``u0``.
+
+        At rest the physical state is zero, so the outputs are ``D u0``; rows
+        2-5 of ``Cd`` (the states ``x_s v_s x_u v_u``) are invertible for every
+        method, which fixes ``xi[0]``.  (The hold and bilinear methods use a
+        state that differs from the physical one by a multiple of ``u``.)
+        """
+        u0 = np.asarray(u0, dtype=float)
+        if self.D is None:
+            return np.zeros(self.Ad.shape[0])
+        rows = slice(2, 6)
+        return np.linalg.solve(self.Cd[rows], (self.D[rows] - self.Dd[rows]) @ u0)
 
 
 def _hermite_discretize(A, B, dt):
@@ -406,7 +427,7 @@ def discretize(
     if method == "hermite":
         Ad, G0, G1 = _hermite_discretize(A, B, dt)
         # xi = x - G1 u puts x[k+1] = Ad x + G0 u[k] + G1 u[k+1] in standard form
-        return DiscreteModel(Ad, Ad @ G1 + G0, C, D + C @ G1, dt, method)
+        return DiscreteModel(Ad, Ad @ G1 + G0, C, D + C @ G1, dt, method, D)
     if method == "tustin":
         dt_eff = dt
         if prewarp_hz is not None:
@@ -415,10 +436,10 @@ def discretize(
                 raise UsageError(f"prewarp frequency must lie in (0, fs/2) = (0, {fs / 2:g}) Hz, got {prewarp_hz!r}")
             dt_eff = 2 * np.tan(w0 * dt / 2) / w0
         Ad, Bd, Cd, Dd, _ = signal.cont2discrete((A, B, C, D), dt_eff, method="bilinear")
-        return DiscreteModel(Ad, Bd, Cd, Dd, dt, method)
+        return DiscreteModel(Ad, Bd, Cd, Dd, dt, method, D)
     if method in ("zoh", "foh"):
         Ad, Bd, Cd, Dd, _ = signal.cont2discrete((A, B, C, D), dt, method=method)
-        return DiscreteModel(Ad, Bd, Cd, Dd, dt, method)
+        return DiscreteModel(Ad, Bd, Cd, Dd, dt, method, D)
     raise UsageError(f"unknown discretisation method {method!r}; use hermite, tustin, zoh or foh")
 
 
@@ -475,11 +496,6 @@ def simulate(
         raise UsageError("inputs w, w_dot, F_d, F_c must be 1-D arrays of one length")
     dm = discretize(p, fs=fs, method=method)
     u = np.column_stack(cols)
-    # start at rest: physical state zero, so xi0 = -G1 u[0] for hold methods
-    x0 = None
-    if method == "hermite":
-        A, B, _, _ = state_space(p)
-        G1 = _hermite_discretize(A, B, dm.dt)[2]
-        x0 = -G1 @ u[0]
-    y = _dss_run(dm.Ad, dm.Bd, dm.Cd, dm.Dd, u, x0)
+    # start at rest: physical state zero (the transformed state is not, when u[0] != 0)
+    y = _dss_run(dm.Ad, dm.Bd, dm.Cd, dm.Dd, u, dm.rest_state(u[0]))
     return {name: y[:, i].copy() for i, name in enumerate(OUTPUTS)}

@@ -439,7 +439,9 @@ def evaluate_job(record, options: dict[str, Any]) -> JobOutput:
 
     ``options``: ``params`` (the seven values of the estimator's car),
     ``settings`` (:class:`qcar_id.estimator.EstimatorSettings` as a dict),
-    ``skip_s`` (start-up excluded from the scores, s) and ``estimator``.
+    ``skip_s`` (start-up excluded from the scores, s; ``None``: the
+    estimator's default), ``steady_state`` (dwell records; ``None``: the
+    estimator's default) and ``estimator``.
     Columns per scored estimate ``<name>_db`` (Eq. 5.1), ``<name>_percent``
     (Eq. 5.2) and ``<name>_fit_percent``, plus ``estimator`` and ``settings``
     (one-line description).
@@ -451,8 +453,9 @@ def evaluate_job(record, options: dict[str, Any]) -> JobOutput:
     name = options.get("estimator", "open-loop")
     settings = (EstimatorSettings.from_dict(dict(options["settings"]))
                 if name == "open-loop" and options.get("settings") is not None else None)
-    res = evaluate_record(record, p, settings, skip_s=float(options.get("skip_s", 5.0)),
-                          estimator=name)
+    skip = options.get("skip_s")
+    res = evaluate_record(record, p, settings, skip_s=None if skip is None else float(skip),
+                          estimator=name, steady_state=options.get("steady_state"))
     row: dict[str, Any] = {"estimator": res.estimator, "settings": res.description,
                            "skip_s": res.skip_s}
     for est, m in res.metrics.items():

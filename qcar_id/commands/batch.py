@@ -195,7 +195,11 @@ def evaluate_cmd(
     hp_zeta: float = typer.Option(0.7, "--hp-zeta", help="Complex-pole high-pass damping ratio."),
     prewarp: bool = typer.Option(False, "--prewarp", help="Pre-warp each filter's Tustin map at its break."),
     far_pole: float = typer.Option(100.0, "--far-pole", help="Z_u' far poles at this multiple of k_u/b_u; 0: exact form."),
-    skip: float = typer.Option(5.0, "--skip", help="Start-up transient excluded from the scores, s."),
+    skip: float = typer.Option(None, "--skip", help="Start-up transient excluded from the scores, s "
+                                                  "(default 5, or half a record shorter than 10 s)."),
+    steady: bool = typer.Option(None, "--steady-state/--from-rest",
+                                help="Dwell records: score the periodic steady state (default for "
+                                     "whole-cycle dwells) or the run from rest."),
     group: str = _GROUP, workers: int = _WORKERS, scheduler: str = _SCHEDULER,
     resume: bool = _RESUME, force: bool = _FORCE, quiet: bool = _QUIET, json_out: bool = _JSON,
 ) -> None:
@@ -213,6 +217,7 @@ def evaluate_cmd(
                                  highpass=highpass, hp_hz=hp_hz, hp_zeta=hp_zeta, prewarp=prewarp,
                                  far_pole_factor=far_pole or None)
     opts = {"params": load_params(params).to_dict(), "estimator": estimator,
-            "settings": settings.to_dict() if estimator == "open-loop" else None, "skip_s": skip}
+            "settings": settings.to_dict() if estimator == "open-loop" else None, "skip_s": skip,
+            "steady_state": steady}
     _run("evaluate", "evaluations", records, opts, out=out, group=group, workers=workers,
          scheduler=scheduler, resume=resume, force=force, quiet=quiet, json_out=json_out)
