@@ -5,12 +5,17 @@ noise, seeds 1..N), then runs the same per-record job (one BLAS thread
 everywhere, as Dask's workers have)
 
 1. in a serial loop in this process (``run_job`` on each spec: read, hash,
-   job), after one warm-up record so imports and solver builds are not counted;
+   job), after one warm-up record so imports and solver builds are not counted,
+   against ``run_batch`` (Dask LocalCluster of ``--workers`` processes);
 2. as whole processes: ``python -c <serial loop>`` against ``qcar-id batch``
-   (Dask LocalCluster of ``--workers`` processes, start-up included);
+   (start-up included), interleaved and repeated ``--repeat`` times, best kept;
+3. as ``--workers`` plain processes started together, each with its share of
+   the records and no engine: what the machine gives at this moment (on a
+   shared machine other load shows here, and the engine cannot beat it);
 
-and prints wall times, the speed-up, and the engine's overhead per record
-(cluster wall time x workers - the time the jobs themselves took, per record).
+and prints wall times, the speed-ups, the engine's efficiency against the
+plain processes, and its overhead per record (cluster wall time x workers -
+the time the jobs themselves took, per record).
 
     python benchmarks/bench_batch.py                # fit when qcar_id.fit exists, else score
     python benchmarks/bench_batch.py --job score --n 16 --duration 60
@@ -85,6 +90,7 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=60.0, help="record length, s")
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 2)
     ap.add_argument("--data", type=Path, default=None, help="folder for the records (kept)")
+    ap.add_argument("--repeat", type=int, default=2, help="whole-process runs of each kind (best kept)")
     a = ap.parse_args()
     job = a.job or ("fit" if importlib.util.find_spec("qcar_id.fit") else "score")
 
@@ -109,47 +115,82 @@ def main() -> None:
         bad = [i for i in serial_items if i["status"] != "ok"]
         if bad:
             raise SystemExit(f"serial run failed: {bad[0]['message']}")
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         res = run_batch(specs, Path(tmp) / "out_inproc", table="bench", workers=a.workers)
-        t_dask = time.perf_counter() - t
+        t_dask, client_cpu = time.perf_counter() - t, time.process_time() - c
         if not res.ok:
             raise SystemExit(f"dask run failed: {res.to_json()['failed'][:1]}")
         job_sum = sum(i["wall_s"] for i in res.items)
         serial_job = sum(i["wall_s"] for i in serial_items) / len(specs)
+        serial_cpu = sum(i["cpu_s"] for i in serial_items) / len(specs)
+        dask_cpu = sum(i["cpu_s"] for i in res.items) / len(specs)
         dask_job = job_sum / len(specs)
         overhead = ((t_dask - res.startup_s) * res.workers - job_sum) / len(specs)
 
         # 2. whole processes, as a user runs them
         env = {**os.environ, "PYTHONPATH": str(ROOT)}
-        code = SERIAL.format(root=str(ROOT), files=[str(f) for f in files], kind=kind,
-                             options=options)
-        t = time.perf_counter()
-        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                             env=env, check=True)
-        t_serial_proc = time.perf_counter() - t
-        if json.loads(out.stdout)["bad"]:
-            raise SystemExit(f"serial process failed: {out.stdout}")
-        t = time.perf_counter()
-        proc = subprocess.run([sys.executable, "-m", "qcar_id", "batch", *cli, *map(str, files),
-                               "-o", str(Path(tmp) / "out_proc"), "--workers", str(a.workers),
-                               "-q", "--json"], capture_output=True, text=True, env=env)
-        t_dask_proc = time.perf_counter() - t
-        if proc.returncode != 0:
-            raise SystemExit(f"qcar-id batch failed ({proc.returncode}): {proc.stderr}{proc.stdout}")
 
+        def serial_process(part):
+            code = SERIAL.format(root=str(ROOT), files=[str(f) for f in part], kind=kind,
+                                 options=options)
+            return subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE,
+                                    stderr=subprocess.PIPE, text=True, env=env)
+
+        def finish(procs):
+            for p in procs:
+                out, err = p.communicate()
+                if p.returncode != 0 or json.loads(out)["bad"]:
+                    raise SystemExit(f"serial process failed: {out}{err}")
+
+        def dask_process(i):
+            proc = subprocess.run([sys.executable, "-m", "qcar_id", "batch", *cli,
+                                   *map(str, files), "-o", str(Path(tmp) / f"out_proc{i}"),
+                                   "--workers", str(a.workers), "-q", "--json"],
+                                  capture_output=True, text=True, env=env)
+            if proc.returncode != 0:
+                raise SystemExit(f"qcar-id batch failed ({proc.returncode}): "
+                                 f"{proc.stderr}{proc.stdout}")
+
+        # interleaved and repeated: other load on a shared machine comes and goes; the best
+        # of each is kept.  The plain processes (records split over --workers processes
+        # started together, no engine) show what the machine gives at that moment.
+        times: dict[str, list[float]] = {"serial": [], "dask": [], "split": []}
+        for i in range(a.repeat):
+            t = time.perf_counter()
+            finish([serial_process(files)])
+            times["serial"].append(time.perf_counter() - t)
+            t = time.perf_counter()
+            dask_process(i)
+            times["dask"].append(time.perf_counter() - t)
+            t = time.perf_counter()
+            finish([serial_process(files[j::a.workers]) for j in range(a.workers)])
+            times["split"].append(time.perf_counter() - t)
+        t_serial_proc, t_dask_proc, t_split = (min(times[k]) for k in ("serial", "dask", "split"))
+
+    w = res.workers
     print()
-    print(f"{'':34}{'serial':>10}{'dask':>10}{'speed-up':>10}")
-    print(f"{'in-process, warm serial loop':34}{t_serial:>9.2f}s{t_dask:>9.2f}s"
+    print(f"{'':36}{'serial':>9}{'dask':>9}{'speed-up':>10}")
+    print(f"{'in-process, warm serial loop':36}{t_serial:>8.2f}s{t_dask:>8.2f}s"
           f"{t_serial / t_dask:>9.2f}x")
-    print(f"{'whole process (start-up incl.)':34}{t_serial_proc:>9.2f}s{t_dask_proc:>9.2f}s"
+    print(f"{'whole process (start-up included)':36}{t_serial_proc:>8.2f}s{t_dask_proc:>8.2f}s"
           f"{t_serial_proc / t_dask_proc:>9.2f}x")
+    print(f"{f'{w} plain processes, no engine':36}{t_serial_proc:>8.2f}s{t_split:>8.2f}s"
+          f"{t_serial_proc / t_split:>9.2f}x  (what this machine gives now)")
     print()
+    print(f"engine efficiency against the plain processes: {t_split / t_dask_proc:.2f}")
     print(f"job wall time per record: serial {serial_job * 1e3:.0f} ms, on a Dask worker "
-          f"{dask_job * 1e3:.0f} ms (first job per worker includes its imports/solver build)")
+          f"{dask_job * 1e3:.0f} ms (a worker's first job includes its imports and solver build)")
+    print(f"job CPU time per record: serial {serial_cpu * 1e3:.0f} ms, on a Dask worker "
+          f"{dask_cpu * 1e3:.0f} ms; a worker's wall time above its CPU time is waiting for a core")
+    print(f"client process CPU during the Dask run (planning, scheduler, results, table): "
+          f"{client_cpu:.2f} s = {client_cpu / len(specs) * 1e3:.0f} ms per record")
     print(f"cluster start-up (once): {res.startup_s:.2f} s")
-    print(f"engine overhead per record ((dask wall - start-up) x {res.workers} workers - job time)"
-          f" / {len(specs)}: {overhead * 1e3:.0f} ms = {overhead / serial_job:.3f} x the job itself")
-    print(f"ideal speed-up on {res.workers} workers: {res.workers:.1f}x; goal: >= 1.7x on 2 cores")
+    print(f"engine overhead per record ((dask wall - start-up) x {w} workers - job time) / "
+          f"{len(specs)}: {overhead * 1e3:.0f} ms = {overhead / serial_job:.3f} x the job itself")
+    print(f"ideal speed-up on {w} workers: {w:.1f}x; goal: >= 1.7x on 2 cores")
+    print("whole-process runs (s): " + "; ".join(
+        f"{k} {', '.join(f'{x:.1f}' for x in v)}" for k, v in times.items()))
+    print(f"load average now: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
 
 
 if __name__ == "__main__":

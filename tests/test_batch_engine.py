@@ -40,7 +40,7 @@ ROOT = Path(__file__).resolve().parents[1]
 REF = ROOT / "datasets" / "reference"
 LOOPBACK = "127.0.0.1"
 # columns that depend on where and when a job ran, not on what it computed
-VOLATILE = ["wall_s", "worker"]
+VOLATILE = ["wall_s", "cpu_s", "worker"]
 
 
 @pytest.fixture(scope="module")

@@ -37,8 +37,8 @@ __all__ = [
 ]
 
 #: Leading columns of every batch table.
-BASE_COLUMNS = ("file", "group", "sha256", "status", "message", "wall_s", "worker", "key",
-                "options_hash")
+BASE_COLUMNS = ("file", "group", "sha256", "status", "message", "wall_s", "cpu_s", "worker",
+                "key", "options_hash")
 
 _GLOB_CHARS = set("*?[")
 _RECORD_SUFFIXES = (".h5", ".hdf5", ".he5")
@@ -351,7 +351,8 @@ def _failed_item(spec: JobSpec, err: BaseException | None) -> dict[str, Any]:
         status = "worker-died"
     else:
         msg, status = f"{type(err).__name__}: {err}", "error"
-    it.update(status=status, message=msg, wall_s=None, worker=None, row={}, result=None)
+    it.update(status=status, message=msg, wall_s=None, cpu_s=None, worker=None, row={},
+              result=None)
     return it
 
 
@@ -452,8 +453,8 @@ def run_batch(
             it = by_key.get(s.key)
             if it is None:
                 it = base_item(s)
-                it.update(status="pending", message="not run yet", wall_s=None, worker=None,
-                          row={}, result=None)
+                it.update(status="pending", message="not run yet", wall_s=None, cpu_s=None,
+                          worker=None, row={}, result=None)
             its.append(_for_spec(it, s))
         return its
 

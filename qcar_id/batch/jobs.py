@@ -217,12 +217,13 @@ def run_job(spec: JobSpec) -> dict[str, Any]:
     -------
     dict
         The item document: :func:`base_item` fields plus ``status``,
-        ``message``, ``wall_s``, ``worker`` (host:pid), ``row`` and ``result``.
+        ``message``, ``wall_s`` and ``cpu_s`` (the job's wall and CPU time, s),
+        ``worker`` (host:pid), ``row`` and ``result``.
     """
     from .._io import sha256_file
     from ..errors import QcarIdError, SolverError
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.thread_time()
     item = base_item(spec)
     item.update(status="ok", message="", row={}, result=None,
                 worker=f"{socket.gethostname()}:{os.getpid()}")
@@ -252,6 +253,8 @@ def run_job(spec: JobSpec) -> dict[str, Any]:
     except Exception as exc:  # noqa: BLE001 - one record's bug must not abort the batch
         item.update(status="error", message=f"{type(exc).__name__}: {exc}")
     item["wall_s"] = time.perf_counter() - t0
+    # CPU time of this thread: beside wall_s it shows a worker waiting for a busy core
+    item["cpu_s"] = time.thread_time() - c0
     return item
 
 
