@@ -19,6 +19,7 @@ import typer.core
 from . import __version__
 from .commands import batch as _batch
 from .commands import evaluate as _evaluate
+from .commands import fit as _fit
 from .commands import frf as _frf
 from .commands import info as _info
 from .commands import montecarlo as _montecarlo
@@ -117,6 +118,7 @@ app.command("info", epilog=EPILOG)(_info.info)
 app.command("report", epilog=EPILOG)(_report.report)
 app.command("evaluate", epilog=EPILOG)(_evaluate.evaluate)
 app.add_typer(_study.app, name="study")
+app.command("fit", epilog=EPILOG)(_fit.fit)
 # `study montecarlo` runs on the batch engine (qcar_id/commands/montecarlo.py); the same
 # command is also `batch montecarlo`
 _study.app.command("montecarlo", epilog=EPILOG)(_montecarlo.montecarlo)

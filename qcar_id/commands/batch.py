@@ -118,15 +118,18 @@ _FCHANNELS = typer.Option("a_s,a_u", "--channels", help="Channels in the cost: a
 _INITIAL = typer.Option("thesis-initial", "--initial", help="Start: parameter preset or JSON file.")
 _BOUND = typer.Option(None, "--bound", help="NAME=LO:HI (SI), NAME=PCT% or NAME=0.1x:10x; repeatable.")
 _FIX = typer.Option(None, "--fix", help="Hold NAME at its initial value; repeatable.")
-_WIDE = typer.Option(False, "--wide", help="Bounds initial/10..initial*10 for all but m_s (+-2 %).")
+_WIDE = typer.Option(False, "--wide", help="Wide log-scaled bounds for all but m_s (+-2 %), as "
+                                           "`qcar-id fit --wide`.")
 _STARTS = typer.Option(1, "--starts", help="Multi-start: number of starts (seeded Latin hypercube).")
 _FSEED = typer.Option(0, "--seed", help="Seed of the multi-start points.")
 _DETREND = typer.Option(False, "--detrend", help="Estimate and remove accelerometer offsets.")
 _BAND = typer.Option(None, "--band", help="Frequency domain: LO:HI Hz (default where the input has power).")
+_MAXITER = typer.Option(200, "--max-iter", help="IPOPT iteration limit per start.")
 
 
 def fit_options(domain="time", hold="hermite", channels="a_s,a_u", initial="thesis-initial",
-                bound=None, fix=None, wide=False, starts=1, seed=0, detrend=False, band=None):
+                bound=None, fix=None, wide=False, starts=1, seed=0, detrend=False, band=None,
+                max_iter=200):
     """:class:`qcar_id.fit.FitOptions` from the ``qcar-id fit`` option strings."""
     from ..errors import UsageError
     from ..fit import FitOptions
@@ -147,7 +150,7 @@ def fit_options(domain="time", hold="hermite", channels="a_s,a_u", initial="thes
     chans = tuple(c.strip() for c in channels.split(",") if c.strip())
     return FitOptions(domain=domain, hold=hold, channels=chans, initial=initial,
                       bounds=tuple(bounds), fixed=tuple(fix or ()), wide=wide, starts=starts,
-                      seed=seed, detrend=detrend, band=band_t)
+                      seed=seed, detrend=detrend, band=band_t, max_iter=max_iter)
 
 
 def default_fit_options() -> dict:
@@ -162,7 +165,7 @@ def fit_cmd(
     records: list[str] = _RECORDS, out: Path = _OUT,
     domain: str = _DOMAIN, hold: str = _HOLD, channels: str = _FCHANNELS, initial: str = _INITIAL,
     bound: list[str] = _BOUND, fix: list[str] = _FIX, wide: bool = _WIDE, starts: int = _STARTS,
-    seed: int = _FSEED, detrend: bool = _DETREND, band: str = _BAND,
+    seed: int = _FSEED, detrend: bool = _DETREND, band: str = _BAND, max_iter: int = _MAXITER,
     group: str = _GROUP, workers: int = _WORKERS, scheduler: str = _SCHEDULER,
     resume: bool = _RESUME, force: bool = _FORCE, quiet: bool = _QUIET, json_out: bool = _JSON,
 ) -> None:
@@ -175,7 +178,7 @@ def fit_cmd(
     from ..batch.jobs import fit_options_to_dict
 
     opts = fit_options_to_dict(fit_options(domain, hold, channels, initial, bound, fix, wide,
-                                           starts, seed, detrend, band))
+                                           starts, seed, detrend, band, max_iter))
     _run("fit", "fits", records, opts, out=out, group=group, workers=workers,
          scheduler=scheduler, resume=resume, force=force, quiet=quiet, json_out=json_out)
 

@@ -24,6 +24,7 @@ from .batch import (
     _FORCE,
     _HOLD,
     _JSON,
+    _MAXITER,
     _OUT,
     _QUIET,
     _RESUME,
@@ -60,7 +61,7 @@ def montecarlo(
                                                         "(default: the true car)."),
     bound: list[str] = _BOUND, fix: list[str] = _FIX, wide: bool = _WIDE, starts: int = _STARTS,
     starts_seed: int = typer.Option(0, "--starts-seed", help="Seed of the multi-start points."),
-    detrend: bool = _DETREND, band: str = _BAND,
+    detrend: bool = _DETREND, band: str = _BAND, max_iter: int = _MAXITER,
     out: Path = _OUT, workers: int = _WORKERS, scheduler: str = _SCHEDULER,
     resume: bool = _RESUME, force: bool = _FORCE, quiet: bool = _QUIET, json_out: bool = _JSON,
     no_plot: bool = typer.Option(False, "--no-plot", help="Do not draw OUT/montecarlo.png."),
@@ -90,7 +91,7 @@ def montecarlo(
         noise=noise, noise_channels=tuple(c.strip() for c in noise_channels.split(",") if c.strip()),
         bias_a_s=bias_a_s, bias_a_u=bias_a_u, adc_bits=adc_bits, ft_ac_hz=ft_ac_hz)
     fo = fit_options(domain, hold, channels, initial if initial is not None else truth, bound, fix,
-                     wide, starts, starts_seed, detrend, band)
+                     wide, starts, starts_seed, detrend, band, max_iter)
     res, mc = run_montecarlo(settings, fit_options_to_dict(fo), out, workers=workers,
                              scheduler=scheduler, resume=resume, force=force,
                              progress=None if quiet else sys.stderr, plot=not no_plot,
