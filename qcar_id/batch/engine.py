@@ -18,7 +18,6 @@ import glob
 import json
 import logging
 import os
-import sys
 import time
 from collections import Counter
 from collections.abc import Iterable, Sequence
@@ -485,7 +484,8 @@ def run_batch(
                                  key=[f"qcar-id-{todo[k].kind}-{k}" for k in todo_keys],
                                  pure=False)
             fkey = {f.key: k for f, k in zip(futures, todo_keys, strict=True)}
-            n_per_key = {k: keys.count(k) for k in todo_keys}
+            per_key = Counter(keys)
+            n_per_key = {k: per_key[k] for k in todo_keys}
             pending = len(futures)
             live = set(fkey)
 
@@ -497,6 +497,7 @@ def run_batch(
 
             prog.update(min(pending, n_threads))
             last_table = time.perf_counter()
+
             def arrived(fut) -> tuple[dict[str, Any] | None, BaseException | None]:
                 live.discard(fut.key)
                 try:
@@ -556,7 +557,3 @@ def run_batch(
                        startup_s=startup_s,
                        counts=dict(counts))
 
-
-def default_progress() -> TextIO:
-    """stderr, for the CLI's progress line."""
-    return sys.stderr
