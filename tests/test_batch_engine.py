@@ -268,7 +268,8 @@ def _start(args, env, log):
 
 
 def test_external_scheduler_gives_the_local_table(recs, tmp_path):
-    """`dask scheduler` + two `dask worker` processes on loopback: the table of a local run."""
+    """`dask scheduler` + two `dask worker` processes on loopback: `batch fit` gives the
+    table of a local run (timings aside)."""
     from distributed import Client
 
     dask_cli = Path(sys.executable).with_name("dask")
@@ -295,10 +296,10 @@ def test_external_scheduler_gives_the_local_table(recs, tmp_path):
             files = [str(recs / "good0.h5"), str(recs / "two.h5"), str(recs / "truncated.h5"),
                      str(recs / "no_w.h5")]
             run = CliRunner()
-            remote = run.invoke(app, ["batch", "score", *files, "-o", str(tmp_path / "remote"),
-                                      "--scheduler", address, "-q"])
-            local = run.invoke(app, ["batch", "score", *files, "-o", str(tmp_path / "local"),
-                                     "--workers", "2"])
+            fit = ["batch", "fit", *files, "--initial", "thesis"]
+            remote = run.invoke(app, [*fit, "-o", str(tmp_path / "remote"), "--scheduler",
+                                      address, "-q"])
+            local = run.invoke(app, [*fit, "-o", str(tmp_path / "local"), "--workers", "2"])
         finally:
             for p in procs[::-1]:
                 os.killpg(p.pid, signal.SIGTERM)
@@ -309,11 +310,12 @@ def test_external_scheduler_gives_the_local_table(recs, tmp_path):
                     os.killpg(p.pid, signal.SIGKILL)
     assert remote.exit_code == local.exit_code == 5, (remote.output, local.output)
     assert "completed" in local.stderr  # the progress line
-    a, b = _table(tmp_path / "remote" / "scores.parquet"), _table(tmp_path / "local" / "scores.parquet")
-    pd.testing.assert_frame_equal(a, b)
-    assert list(a["status"]).count("ok") == 3 and len(a) == 5
-    workers = set(pd.read_parquet(tmp_path / "remote" / "scores.parquet")["worker"].dropna())
-    assert len(workers) >= 1
+    a = _table(tmp_path / "remote" / "fits.parquet").drop(columns=["solve_s"])
+    b = _table(tmp_path / "local" / "fits.parquet").drop(columns=["solve_s"])
+    pd.testing.assert_frame_equal(a, b, check_exact=False, rtol=1e-9)
+    # sorted by file: good0, no_w (the fit needs w), truncated, two.h5's two records
+    assert list(a["status"]) == ["ok", "input-error", "input-error", "ok", "ok"]
+    assert a["k_s"].notna().sum() == 3 and a["success"].sum() == 3
 
 
 # last: the killed worker is restarted by its nanny (a fresh process imports again)
