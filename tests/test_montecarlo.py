@@ -109,3 +109,15 @@ def test_specs_one_job_per_seed_keyed_by_seed():
     other = montecarlo_specs(MonteCarloSettings(truth=s.truth, seeds=5, first_seed=10,
                                                 noise=0.02), {"domain": "time"})
     assert not {sp.key for sp in other} & {sp.key for sp in specs}
+
+
+def test_montecarlo_is_a_study_and_a_batch_command():
+    from typer.testing import CliRunner
+
+    from qcar_id.cli import app
+
+    for group in ("study", "batch"):
+        r = CliRunner().invoke(app, [group, "montecarlo", "--help"])
+        assert r.exit_code == 0 and "--seeds" in r.output and "--noise" in r.output
+    r = CliRunner().invoke(app, ["study", "montecarlo", "--seeds", "0", "-o", "x"])
+    assert r.exit_code == 2

@@ -313,10 +313,18 @@ def _cluster(workers: int | None, scheduler: str | None):
     from ..errors import UsageError
 
     if scheduler is not None:
+        if workers is not None:
+            raise UsageError("--workers sizes the local cluster; the cluster at --scheduler "
+                             "has its own workers (drop one of the two)")
         try:
             client = Client(scheduler, timeout="20s")
         except (OSError, TimeoutError) as exc:
             raise UsageError(f"--scheduler {scheduler}: cannot connect: {exc}") from None
+        try:
+            client.wait_for_workers(1, timeout=60)
+        except TimeoutError:
+            client.close()
+            raise UsageError(f"--scheduler {scheduler}: no worker joined within 60 s") from None
         return client, None
     n = workers or os.cpu_count() or 1
     if n < 1:
@@ -431,7 +439,6 @@ def run_batch(
     if items_dir.is_dir() and any(items_dir.glob("*.json")) and not (resume or force):
         raise OutputExistsError(f"{out}: holds a batch already; pass --resume to finish it "
                                 "or --force to run everything again")
-    items_dir.mkdir(parents=True, exist_ok=True)
 
     keys = [s.key for s in specs]
     by_key: dict[str, dict[str, Any]] = {}
@@ -471,12 +478,14 @@ def run_batch(
     startup_s = 0.0
     interrupted = True
     client = cluster = None
+    if todo:  # connect first: a cluster that cannot start leaves no outputs behind
+        t_up = time.perf_counter()
+        client, cluster = _cluster(workers, scheduler)
+        n_threads = _n_threads(client)
+        startup_s = time.perf_counter() - t_up
     try:
+        items_dir.mkdir(parents=True, exist_ok=True)
         if todo:
-            t_up = time.perf_counter()
-            client, cluster = _cluster(workers, scheduler)
-            n_threads = _n_threads(client)
-            startup_s = time.perf_counter() - t_up
             from .jobs import run_job
 
             todo_keys = list(todo)
