@@ -204,14 +204,18 @@ def _section_fit(doc: Document, rec: Record, truth: QuarterCarParams | None, opt
         rows.append(row)
     doc.table(head, rows, "Initial, fitted (95 % intervals) and reference parameters")
     n_bound = sum(1 for v in narrow.at_bound.values() if v)
-    doc.para(f"With the thesis's bounds {n_bound} of 7 parameters end on a bound: Table 4-2 lies "
-             "outside +-20 % of the thesis's initial column for every parameter but `m_s` and `k_u`, "
-             "so the thesis's stated procedure cannot have produced its own table. Wide bounds reach "
-             "the optimum from the same start.")
+    inside = [n for n in PARAM_NAMES
+              if narrow.bounds[n][0] <= getattr(thesis, n) <= narrow.bounds[n][1]]
+    doc.para(f"With the thesis's bounds {n_bound} of 7 parameters end on a bound. Of the thesis's "
+             f"own Table 4-2 only {', '.join(f'`{n}`' for n in inside) or 'none'} lie inside those "
+             f"bounds around the `{opts.initial}` values, so that procedure cannot reach the "
+             "thesis's table. Wide bounds reach the optimum from the same start.")
     out: dict = {"narrow": narrow.params.to_dict(), "narrow_at_bound": narrow.at_bound,
                  "wide_time": wide.params.to_dict(), "wide_frequency": freq.params.to_dict(),
-                 "std_errors_time": wide.std_errors, "solver_time": wide.solver,
-                 "solver_frequency": freq.solver}
+                 "std_errors_time": wide.std_errors,
+                 # status only: timings differ run to run, the numbers of the report must not
+                 "solver_time": {k: wide.solver.get(k) for k in ("success", "status", "iterations")},
+                 "solver_frequency": {k: freq.solver.get(k) for k in ("success", "status", "iterations")}}
     if truth:
         err_t = {n: 100 * (getattr(wide.params, n) / getattr(truth, n) - 1) for n in PARAM_NAMES}
         err_f = {n: 100 * (getattr(freq.params, n) / getattr(truth, n) - 1) for n in PARAM_NAMES}
@@ -392,6 +396,15 @@ def _section_estimator(doc: Document, rec: Record, p_model: QuarterCarParams, la
     return out
 
 
+def _section_kalman(doc: Document, rec: Record, p_model: QuarterCarParams, label: str,
+                    figdir: Path, figs: list[Path]) -> dict:
+    """Section 5: the closed-loop (Kalman) estimator beside the open-loop one (sec. 6.2)."""
+    from .kalman.compare import report_section
+
+    return report_section(doc, rec, p_model, figdir, figs, params_label=label,
+                          heading="5. Closed-loop (Kalman) estimator against the open-loop one")
+
+
 def _section_reproduce(doc: Document, opts: ReportOptions) -> None:
     doc.heading("How to reproduce")
     cmd = ["qcar-id report", f"--out {opts.out}", f"--data {opts.data}"]
@@ -446,6 +459,7 @@ def build_report(opts: ReportOptions = ReportOptions()) -> ReportResult:
         if opts.sweep:
             numbers["frf"] = _section_frf(doc, Path(opts.sweep), p_model, p_label, scratch, figs)
         numbers["estimator"] = _section_estimator(doc, rec, p_model, p_label, opts, scratch, figs)
+        numbers["kalman"] = _section_kalman(doc, rec, p_model, p_label, scratch, figs)
         _section_reproduce(doc, opts)
         final_figs = []
         for f in figs:
