@@ -74,6 +74,27 @@ def test_batch_evaluate_passes_every_option(cluster, tmp_path):
     assert item["schema"] == "qcar-id.batch-item/1"
 
 
+def test_batch_evaluate_kalman_fits_the_road_on_the_worker(cluster, tmp_path):
+    """--estimator kalman --road fit: each worker fits the road filter to its record's w."""
+    from qcar_id.kalman import compare as kc
+
+    rig = ROOT / "datasets" / "rig_random.h5"
+    r = CliRunner().invoke(app, ["batch", "evaluate", str(rig), "-o", str(tmp_path / "k"),
+                                 "--estimator", "kalman", "--road", "fit", "--no-bias",
+                                 "--scheduler", cluster, "-q", "--json"])
+    assert r.exit_code == 0, r.output
+    row = pd.read_parquet(tmp_path / "k" / "evaluations.parquet").iloc[0]
+    rec = read_record(rig)
+    ks, info = kc.settings_from_options(road="fit", road_record=rec, bias=False)
+    ref = kc.evaluate_kalman(rec, QuarterCarParams.preset("thesis"), ks)
+    assert row["estimator"] == ref.estimator
+    for est, m in ref.metrics.items():
+        assert row[f"{est}_db"] == pytest.approx(m["db"], rel=1e-9)
+    item = json.loads(next((tmp_path / "k" / "items").glob("*.json")).read_text())
+    assert item["result"]["road_fit"]["order"] == info["order"]
+    assert "liftoff" in item["result"] and row["liftoff_episodes"] == 0
+
+
 @pytest.fixture(scope="module")
 def fit():
     # qcar_id.fit arrives from the fit branch; until main has it these tests are skipped

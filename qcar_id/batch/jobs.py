@@ -438,31 +438,62 @@ def fit_job(record, options: dict[str, Any]) -> JobOutput:
 # --- evaluate -------------------------------------------------------------------------
 
 def evaluate_job(record, options: dict[str, Any]) -> JobOutput:
-    """``evaluate``: the disturbance estimator on one record, scored.
+    """``evaluate``: a disturbance estimator on one record, scored, as ``qcar-id evaluate``.
 
     ``options``: ``params`` (the seven values of the estimator's car),
-    ``settings`` (:class:`qcar_id.estimator.EstimatorSettings` as a dict),
-    ``skip_s`` (start-up excluded from the scores, s; ``None``: the
-    estimator's default), ``steady_state`` (dwell records; ``None``: the
-    estimator's default) and ``estimator``.
-    Columns per scored estimate ``<name>_db`` (Eq. 5.1), ``<name>_percent``
-    (Eq. 5.2) and ``<name>_fit_percent``, plus ``estimator`` and ``settings``
-    (one-line description).
+    ``estimator`` (``open-loop``, ``kalman`` or another registered name),
+    ``settings`` (open loop: :class:`qcar_id.estimator.EstimatorSettings` as a
+    dict), ``kalman`` (Kalman: the keyword arguments of
+    :func:`qcar_id.kalman.compare.settings_from_options`, with ``road_from``
+    a record path for ``road="fit"``; the road filter is then fitted on the
+    worker to that record's ``w``, or to the evaluated record's), ``smooth``
+    (Kalman smoother), ``skip_s`` and ``steady_state`` (``None``: the
+    estimator's defaults) and ``static_load_n`` (lift-off flags; ``None``:
+    ``(m_s + m_u) g``).  Columns per scored estimate ``<name>_db`` (Eq. 5.1),
+    ``<name>_percent`` (Eq. 5.2) and ``<name>_fit_percent``, then
+    ``estimator``, ``settings`` (one line), the lift-off episodes and fraction,
+    and ``notes``.
     """
     from ..estimator import EstimatorSettings, evaluate_record
+    from ..liftoff import detect_liftoff, static_load
     from ..params import load_params
 
     p = load_params(dict(options["params"]))
     name = options.get("estimator", "open-loop")
-    settings = (EstimatorSettings.from_dict(dict(options["settings"]))
-                if name == "open-loop" and options.get("settings") is not None else None)
     skip = options.get("skip_s")
-    res = evaluate_record(record, p, settings, skip_s=None if skip is None else float(skip),
-                          estimator=name, steady_state=options.get("steady_state"))
+    skip = None if skip is None else float(skip)
+    steady = options.get("steady_state")
+    doc_extra: dict[str, Any] = {}
+    if name == "kalman":
+        from ..kalman import compare as kc
+        from ..records import read_record
+
+        kw = dict(options.get("kalman") or {})
+        road_from = kw.pop("road_from", None)
+        kw.pop("road_from_sha256", None)  # part of the resume key only
+        if kw.get("road") == "fit":
+            kw["road_record"] = read_record(road_from) if road_from else record
+        ks, fit_info = kc.settings_from_options(**kw)
+        res = kc.evaluate_kalman(record, p, ks, skip_s=skip, smooth=bool(options.get("smooth")),
+                                 steady_state=steady)
+        if fit_info:
+            doc_extra["road_fit"] = fit_info
+    else:
+        settings = (EstimatorSettings.from_dict(dict(options["settings"]))
+                    if name == "open-loop" and options.get("settings") is not None else None)
+        res = evaluate_record(record, p, settings, skip_s=skip, estimator=name,
+                              steady_state=steady)
+    load = options.get("static_load_n")
+    lo = detect_liftoff(res.estimates["F_t"], fs=res.fs,
+                        static_load_n=static_load(p) if load is None else float(load))
     row: dict[str, Any] = {"estimator": res.estimator, "settings": res.description,
                            "skip_s": res.skip_s}
     for est, m in res.metrics.items():
         for k in ("db", "percent", "fit_percent"):
             row[f"{est}_{k}"] = m[k]
-    row["notes"] = " | ".join(res.notes)
-    return JobOutput(row=row, result=res.to_dict())
+    row.update(liftoff_episodes=len(lo.intervals_s), liftoff_fraction=lo.fraction,
+               notes=" | ".join(res.notes))
+    doc = res.to_dict()
+    doc["liftoff"] = lo.to_dict()
+    doc.update(doc_extra)
+    return JobOutput(row=row, result=doc)

@@ -189,7 +189,7 @@ def fit_cmd(
 def evaluate_cmd(
     records: list[str] = _RECORDS, out: Path = _OUT,
     params: str = typer.Option("thesis", "--params", help="Parameter preset or JSON file (a fit result works)."),
-    estimator: str = typer.Option("open-loop", "--estimator", help="Estimator to run (open-loop)."),
+    estimator: str = typer.Option("open-loop", "--estimator", help="open-loop | kalman | another registered one."),
     integrator: str = typer.Option("complex", "--integrator", help="ideal | single | complex (Table 4-1)."),
     break_hz: float = typer.Option(0.3, "--break-hz", help="Integrator break frequency, Hz."),
     zeta: float = typer.Option(0.7, "--zeta", help="Complex-pole integrator damping ratio."),
@@ -203,12 +203,34 @@ def evaluate_cmd(
     steady: bool = typer.Option(None, "--steady-state/--from-rest",
                                 help="Dwell records: score the periodic steady state (default for "
                                      "whole-cycle dwells) or the run from rest."),
+    smooth: bool = typer.Option(False, "--smooth", help="Kalman: score the offline smoother."),
+    road: str = typer.Option("bandpass", "--road", help="Kalman road model: bandpass | second-order | "
+                                                      "iso8608 | random-walk | fit (to each record's w)."),
+    road_band: str = typer.Option(None, "--road-band", help="Kalman band-pass road: LO,HI in Hz."),
+    road_order: int = typer.Option(6, "--road-order", help="Kalman band-pass road: total order (even)."),
+    road_f0: float = typer.Option(3.0, "--road-f0", help="Kalman second-order road: natural frequency, Hz."),
+    road_zeta: float = typer.Option(0.7, "--road-zeta", help="Kalman second-order road: damping ratio."),
+    iso_class: str = typer.Option("C", "--iso-class", help="Kalman iso8608 road: class A-H."),
+    speed: float = typer.Option(20.0, "--speed", help="Kalman iso8608 road: speed, m/s."),
+    road_from: Path = typer.Option(None, "--road-from", help="Kalman --road fit: fit to this record's w "
+                                                           "instead of each evaluated record's."),
+    road_rms: float = typer.Option(None, "--road-rms", help="Kalman road level (RMS of w, m)."),
+    fd: str = typer.Option("lowpass", "--fd", help="Kalman F_d model: lowpass | markov | random-walk | none."),
+    fd_hz: float = typer.Option(2.0, "--fd-hz", help="Kalman F_d model corner, Hz."),
+    fd_rms: float = typer.Option(None, "--fd-rms", help="Kalman F_d level (RMS, N)."),
+    noise_a_s: float = typer.Option(None, "--noise-a-s", help="Kalman: a_s noise std, m/s^2."),
+    noise_a_u: float = typer.Option(None, "--noise-a-u", help="Kalman: a_u noise std, m/s^2."),
+    bias: bool = typer.Option(True, "--bias/--no-bias", help="Kalman: estimate accelerometer bias states."),
+    lag: float = typer.Option(0.0, "--lag", help="Kalman: fixed-lag smoothing, s."),
+    static_load: float = typer.Option(None, "--static-load", help="Static wheel load for the lift-off "
+                                                                "flags, N (default (m_s + m_u) g)."),
     group: str = _GROUP, workers: int = _WORKERS, scheduler: str = _SCHEDULER,
     resume: bool = _RESUME, force: bool = _FORCE, quiet: bool = _QUIET, json_out: bool = _JSON,
 ) -> None:
-    """Run the estimator on every record (`qcar-id evaluate` options): DIR/evaluations.parquet.
+    """Run an estimator on every record (`qcar-id evaluate` options): DIR/evaluations.parquet.
 
-    One row per record with the scores of w, w_dot, F_t and F_d (and .csv beside it).
+    One row per record with the scores of w, w_dot, F_t and F_d and the tire lift-off
+    flags (and .csv beside it). --tune and --compare stay single-record (`qcar-id evaluate`).
     """
     from ..errors import UsageError
     from ..estimator import EstimatorSettings
@@ -216,11 +238,33 @@ def evaluate_cmd(
 
     if far_pole < 0 or 0 < far_pole <= 1:
         raise UsageError(f"--far-pole must be 0 (exact form) or > 1 (multiple of k_u/b_u), got {far_pole:g}")
+    if smooth and estimator != "kalman":
+        raise UsageError("--smooth applies to the Kalman estimator: add --estimator kalman")
+    if static_load is not None and not static_load > 0:
+        raise UsageError(f"--static-load must be > 0 N, got {static_load:g}")
     settings = EstimatorSettings(integrator=integrator, break_hz=break_hz, zeta=zeta,
                                  highpass=highpass, hp_hz=hp_hz, hp_zeta=hp_zeta, prewarp=prewarp,
                                  far_pole_factor=far_pole or None)
+    kalman = None
+    if estimator == "kalman":
+        from .._io import sha256_file
+        from ..kalman import compare as kc
+
+        kalman = dict(road=road, road_band=road_band, road_order=road_order, road_f0_hz=road_f0,
+                      road_zeta=road_zeta, iso_class=iso_class, speed_m_s=speed,
+                      road_rms=road_rms, fd=fd, fd_hz=fd_hz, fd_rms=fd_rms, noise_a_s=noise_a_s,
+                      noise_a_u=noise_a_u, bias=bias, static_load_n=static_load, lag_s=lag)
+        if road != "fit":  # check the options here, once, rather than on every record
+            kc.settings_from_options(**kalman)
+        if road == "fit" and road_from is not None:
+            if not road_from.is_file():
+                raise UsageError(f"--road-from {road_from}: no such record file")
+            # the path, and its content hash so that a changed file changes the resume key
+            kalman.update(road_from=str(road_from.resolve()),
+                          road_from_sha256=sha256_file(road_from))
     opts = {"params": load_params(params).to_dict(), "estimator": estimator,
             "settings": settings.to_dict() if estimator == "open-loop" else None, "skip_s": skip,
-            "steady_state": steady}
+            "steady_state": steady, "kalman": kalman, "smooth": smooth,
+            "static_load_n": static_load}
     _run("evaluate", "evaluations", records, opts, out=out, group=group, workers=workers,
          scheduler=scheduler, resume=resume, force=force, quiet=quiet, json_out=json_out)
