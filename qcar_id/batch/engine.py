@@ -329,8 +329,13 @@ def _cluster(workers: int | None, scheduler: str | None):
     n = workers or os.cpu_count() or 1
     if n < 1:
         raise UsageError(f"--workers must be >= 1, got {n}")
-    # a job that kills its worker is retried once on another, then becomes a row
-    with dask.config.set({"distributed.scheduler.allowed-failures": 1}):
+    # a job that kills its worker is retried once on another, then becomes a row; the
+    # workers get one BLAS thread each but not the nanny's MALLOC_TRIM_THRESHOLD_=65536,
+    # which costs a 60 s time-domain fit 12-15 % (measured: benchmarks/bench_batch.py)
+    environ = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ").items()
+               if k != "MALLOC_TRIM_THRESHOLD_"}
+    with dask.config.set({"distributed.scheduler.allowed-failures": 1,
+                          "distributed.nanny.pre-spawn-environ": environ}):
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                                host="127.0.0.1", dashboard_address=None,
                                silence_logs=logging.ERROR,
