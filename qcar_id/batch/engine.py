@@ -281,12 +281,18 @@ class _Progress:
         self.t0 = time.perf_counter()
         self.tty = bool(stream is not None and getattr(stream, "isatty", lambda: False)())
         self._last = 0.0
+        self._width = 0
 
     def line(self, running: int) -> str:
         queued = max(self.total - self.done - running, 0)
         el = time.perf_counter() - self.t0
-        return (f"batch {self.kind}: {self.done}/{self.total} completed ({self.failed} failed), "
+        text = (f"batch {self.kind}: {self.done}/{self.total} completed ({self.failed} failed), "
                 f"{running} running, {queued} queued, {el:.1f} s")
+        if self.tty:
+            n = 24
+            full = n * self.done // max(self.total, 1)
+            text = f"[{'#' * full}{'.' * (n - full)}] " + text
+        return text
 
     def update(self, running: int, *, final: bool = False) -> None:
         if self.stream is None:
@@ -296,8 +302,9 @@ class _Progress:
             return
         self._last = now
         text = self.line(running)
-        if self.tty:
-            self.stream.write("\r" + text + ("\n" if final else ""))
+        if self.tty:  # overwrite the line, padding over a longer previous one
+            self.stream.write("\r" + text.ljust(self._width) + ("\n" if final else ""))
+            self._width = len(text)
         else:
             self.stream.write(text + "\n")
         self.stream.flush()
