@@ -123,6 +123,9 @@ def test_run_job_detects_a_file_changed_after_planning(recs, tmp_path):
     it = run_job(spec)
     assert it["status"] == "input-error" and "changed since the batch was planned" in it["message"]
     assert run_job(JobSpec("no-such-kind", str(f)))["status"] == "input-error"
+    # the client saw the file but the worker does not (no shared file system): redone on resume
+    gone = run_job(JobSpec("summary", str(tmp_path / "gone.h5"), sha256=spec.sha256))
+    assert gone["status"] == "error" and "no such file on worker" in gone["message"]
 
 
 # --- on the shared cluster ----------------------------------------------------------

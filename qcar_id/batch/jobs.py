@@ -235,7 +235,9 @@ def run_job(spec: JobSpec) -> dict[str, Any]:
             from ..records import read_record
 
             if not os.path.isfile(spec.path):
-                raise RecordError(f"{spec.path}: no such file on worker {item['worker']}")
+                # the client saw it: a worker without the shared file system; redone on resume
+                raise FileNotFoundError(f"{spec.path}: no such file on worker {item['worker']} "
+                                        "(workers must see the client's paths)")
             sha = sha256_file(spec.path)
             if spec.sha256 is not None and sha != spec.sha256:
                 raise RecordError(f"{spec.path}: file changed since the batch was planned "
@@ -250,6 +252,8 @@ def run_job(spec: JobSpec) -> dict[str, Any]:
         item.update(status="failed", message=str(exc))
     except QcarIdError as exc:
         item.update(status="input-error", message=str(exc))
+    except FileNotFoundError as exc:
+        item.update(status="error", message=str(exc))
     except Exception as exc:  # noqa: BLE001 - one record's bug must not abort the batch
         item.update(status="error", message=f"{type(exc).__name__}: {exc}")
     item["wall_s"] = time.perf_counter() - t0
