@@ -51,6 +51,8 @@ class ReportOptions:
     """Shorter studies for tests and previews."""
     force: bool = False
     """Replace a report already in ``out`` (otherwise that is an error)."""
+    mc_seeds: int = 200
+    """Seeds of the Monte Carlo check of the fit's intervals (0: skip; ``quick``: at most 6)."""
 
 
 @dataclass
@@ -407,6 +409,48 @@ def _section_kalman(doc: Document, rec: Record, p_model: QuarterCarParams, label
                           heading="5. Closed-loop (Kalman) estimator against the open-loop one")
 
 
+def _section_montecarlo(doc: Document, p_true: QuarterCarParams, label: str, opts: ReportOptions,
+                        figdir: Path, figs: list[Path]) -> dict:
+    """Section 6: are the fit's 95 % intervals honest?  Monte Carlo on the Dask engine."""
+    from .batch.jobs import fit_options_to_dict
+    from .fit import FitOptions
+    from .montecarlo import MonteCarloSettings, plot_montecarlo, run_montecarlo
+
+    seeds = min(opts.mc_seeds, 6) if opts.quick else opts.mc_seeds
+    dur = 10.0 if opts.quick else 60.0
+    channels = ("a_s", "a_u", "F_t")
+    settings = MonteCarloSettings(truth=p_true.to_dict(), seeds=seeds, duration_s=dur, noise=0.01,
+                                  noise_channels=channels, excitation_seed=opts.seed)
+    fo = FitOptions(domain="frequency", channels=channels, initial=p_true)
+    with tempfile.TemporaryDirectory(prefix=".mc.", dir=figdir) as tmp:
+        res, mc = run_montecarlo(settings, fit_options_to_dict(fo), Path(tmp) / "mc", plot=False)
+        path = figdir / "montecarlo.png"
+        plot_montecarlo(mc, res.items, path)
+    figs.append(path)
+    doc.heading("6. Are the intervals honest? (Monte Carlo)")
+    doc.para(f"The {label} car re-simulated {seeds} times ({dur:g} s random records, the same "
+             "excitation, independent 1 % white noise on `a_s`, `a_u` and `F_t` per seed) and "
+             "fitted each time in the frequency domain with `F_t` in the cost (which fixes the "
+             "common scale), on the Dask engine (`qcar-id study montecarlo`). Honest 95 % "
+             "intervals hold the truth in about 95 % of the seeds, and the mean reported standard "
+             "error matches the observed spread (ratio about 1).")
+    rows = []
+    for q in mc.parameters:
+        rows.append([f"`{q.name}`", _fmt(q.truth, 6), f"{100 * q.bias / q.truth:+.4f}",
+                     f"{100 * q.std / abs(q.truth):.4f}", f"{q.mean_se / q.std:.2f}" if q.std else "-",
+                     f"{100 * q.coverage:.1f} % ({100 * q.coverage_lo:.1f}-{100 * q.coverage_hi:.1f})",
+                     str(q.n)])
+    doc.table(["quantity", "truth", "bias (%)", "spread (%)", "mean SE / spread",
+               "coverage of the 95 % interval (Wilson 95 %)", "seeds"], rows,
+              f"Monte Carlo over {seeds} seeds: {mc.converged} converged")
+    doc.para("Without a force channel (accelerations only) the data leave the common scale of the "
+             "seven parameters free: only the ratios `p/m_s` are identified, and the absolute "
+             "intervals `qcar-id fit` reports are conditional on `m_s` (its warning says so).")
+    doc.figure(path, "Spread of the fitted parameters over the seeds, with the truth")
+    return {"seeds": seeds, "converged": mc.converged,
+            "coverage": {q.name: q.coverage for q in mc.parameters}}
+
+
 def _section_reproduce(doc: Document, opts: ReportOptions) -> None:
     doc.heading("How to reproduce")
     cmd = ["qcar-id report", f"--out {opts.out}", f"--data {opts.data}"]
@@ -415,6 +459,8 @@ def _section_reproduce(doc: Document, opts: ReportOptions) -> None:
     if opts.params:
         cmd.append(f"--params {opts.params}")
     cmd.append(f"--seed {opts.seed}")
+    if opts.mc_seeds != 200:
+        cmd.append(f"--mc-seeds {opts.mc_seeds}")
     if opts.quick:
         cmd.append("--quick")
     cmd.append("--force")
@@ -467,6 +513,8 @@ def build_report(opts: ReportOptions = ReportOptions()) -> ReportResult:
             numbers["frf"] = _section_frf(doc, Path(opts.sweep), p_model, p_label, scratch, figs)
         numbers["estimator"] = _section_estimator(doc, rec, p_model, p_label, opts, scratch, figs)
         numbers["kalman"] = _section_kalman(doc, rec, p_model, p_label, scratch, figs)
+        if opts.mc_seeds > 0:
+            numbers["montecarlo"] = _section_montecarlo(doc, p_model, p_label, opts, scratch, figs)
         _section_reproduce(doc, opts)
         final_figs = []
         for f in figs:

@@ -16,7 +16,8 @@ from qcar_id.simulate import RandomSettings, SensorSettings, random_record, swee
 
 SECTIONS = ("## 1. The record", "## 2. Identification", "## 3. Frequency response",
             "## 4. Disturbance estimator", "### 4.1 Integrators", "### 4.2 Parameter sensitivity",
-            "### 4.3 The rig-like record", "## 5. Closed-loop", "## How to reproduce")
+            "### 4.3 The rig-like record", "## 5. Closed-loop", "## 6. Are the intervals honest",
+            "## How to reproduce")
 
 
 @pytest.fixture(scope="module")
@@ -52,7 +53,7 @@ def test_report_sections_tables_figures_and_reproducible(inputs, tmp_path):
         assert s in md, f"missing section {s!r}"
     assert md.count("|---|") >= 10, "expected the report's tables"
     links = re.findall(r"!\[[^\]]*\]\(([^)]+\.png)\)", md)
-    assert len(links) == len(a["figures"]) >= 6
+    assert len(links) == len(a["figures"]) >= 7
     for link in links:
         w, h, size = _png_size(tmp_path / "a" / link)
         assert 600 <= w <= 2500 and 300 <= h <= 2500, (link, w, h)

@@ -19,13 +19,15 @@ def report(
     quick: bool = typer.Option(False, "--quick", help="Shorter studies (preview, tests)."),
     json_out: bool = typer.Option(False, "--json", help="Print a JSON summary only."),
     force: bool = typer.Option(False, "--force", help="Replace a report already in --out."),
+    mc_seeds: int = typer.Option(200, "--mc-seeds", min=0,
+                                 help="Seeds of the Monte Carlo interval check (0: skip)."),
 ) -> None:
     """Run identification, frequency response and estimator studies; write report.md/.html."""
     from ..report import ReportOptions, build_report
 
     res = build_report(ReportOptions(out=out, data=data, group=group, sweep=None if no_sweep else sweep,
                                      params=params, initial=initial, seed=seed, quick=quick,
-                                     force=force))
+                                     force=force, mc_seeds=mc_seeds))
     if json_out:
         typer.echo(res.to_json())
     else:
