@@ -133,6 +133,18 @@ class ChannelFit:
         return float(abs(self.phasor))
 
 
+def _check_harmonics(harmonics) -> int:
+    """``harmonics`` as an int >= 1 (1: the fundamental alone), else a UsageError."""
+    try:
+        h = int(harmonics)
+    except (TypeError, ValueError, OverflowError):
+        h = None
+    if isinstance(harmonics, bool) or h is None or h != harmonics or h < 1:
+        raise UsageError(f"--harmonics (highest harmonic fitted) must be an integer >= 1 "
+                         f"(1: the fundamental alone), got {harmonics!r}")
+    return h
+
+
 def fit_sine(x, *, fs: float, frequency_hz: float, harmonics: int = 5) -> ChannelFit:
     """Least-squares fit of offset + linear trend + fundamental + harmonics.
 
@@ -150,9 +162,16 @@ def fit_sine(x, *, fs: float, frequency_hz: float, harmonics: int = 5) -> Channe
     Returns
     -------
     ChannelFit
+        Phasor and offset in the unit of ``x``; shares 0..1.
+
+    Raises
+    ------
+    UsageError
+        ``harmonics`` is not an integer >= 1.
     """
     x = np.asarray(x, dtype=float)
-    return _fit_columns(x[:, None], fs=fs, frequency_hz=frequency_hz, harmonics=harmonics)[0]
+    return _fit_columns(x[:, None], fs=fs, frequency_hz=frequency_hz,
+                        harmonics=_check_harmonics(harmonics))[0]
 
 
 def _fit_columns(X, *, fs: float, frequency_hz: float, harmonics: int,
@@ -166,7 +185,7 @@ def _fit_columns(X, *, fs: float, frequency_hz: float, harmonics: int,
     n = X.shape[0]
     t = np.arange(n) / fs
     om = 2 * np.pi * frequency_hz
-    ks = [k for k in range(1, max(1, harmonics) + 1) if k == 1 or k * frequency_hz < fs / 2]
+    ks = [k for k in range(1, harmonics + 1) if k == 1 or k * frequency_hz < fs / 2]
     tau = (t - t.mean()) / max(t[-1] - t[0], 1.0 / fs)  # trend column of order 1
     cols = [np.ones(n), tau]
     if decay_rate and decay_rate * n / fs > 0.05:  # slower: offset and trend absorb it
@@ -483,7 +502,8 @@ def sweep_frf(records, params=None, *, settle_s: float = 0.0, min_periods: int =
         Fewest whole periods an analysis window may hold (else
         :class:`~qcar_id.errors.RecordError`, exit 3).
     harmonics : int
-        Highest harmonic fitted besides the fundamental (for the harmonic share).
+        Highest harmonic fitted, >= 1 (1: the fundamental alone; the harmonics
+        2..K give the harmonic share).
     quality_warn : float
         A dwell whose quality (share of power outside the fundamental) exceeds
         this gets a warning.
@@ -497,9 +517,13 @@ def sweep_frf(records, params=None, *, settle_s: float = 0.0, min_periods: int =
     Raises
     ------
     RecordError
-        A dwell without ``w`` or any response, with fewer than ``min_periods``
-        whole periods after ``settle_s``, or whose ``w`` is not a sine at its
-        stated frequency.
+        A dwell without ``w`` or any response that varies, with fewer than
+        ``min_periods`` whole periods after ``settle_s``, or whose ``w`` is
+        not a sine at its stated frequency.  (A response channel that is
+        constant over a dwell's window, a dead sensor, is left out of that
+        dwell with a warning.)
+    UsageError
+        Bad settings (``harmonics < 1``, negative ``settle_s``...).
     """
     from .records import Record
 
@@ -512,11 +536,16 @@ def sweep_frf(records, params=None, *, settle_s: float = 0.0, min_periods: int =
         raise UsageError(f"settle time must be >= 0 s, got {settle_s!r}")
     if int(min_periods) < 1:
         raise UsageError(f"min_periods must be >= 1, got {min_periods!r}")
+    harmonics = _check_harmonics(harmonics)
     p = _params(params)
     dwells: list[DwellFit] = []
     warns: list[str] = []
+    dead: dict[str, list[str]] = {}
     for rec in records:
-        dwells.append(_fit_dwell(rec, settle_s, int(min_periods), int(harmonics), warns))
+        dwells.append(_fit_dwell(rec, settle_s, int(min_periods), harmonics, warns, dead))
+    for ch, names in dead.items():
+        warns.insert(0, f"channel {ch} is constant over the analysis window of "
+                        f"{_names(names)} (a dead sensor?): left out there")
     dwells.sort(key=lambda d: d.frequency_hz)
     acs = {d.ft_ac_coupling_hz for d in dwells if "F_t" in d.channels}
     if len(acs) > 1:
@@ -552,15 +581,20 @@ def sweep_frf(records, params=None, *, settle_s: float = 0.0, min_periods: int =
     fmin, fmax = dwells[0].frequency_hz, dwells[-1].frequency_hz
     curve = _curve(p, fmin / 1.25, fmax * 1.25, outputs, ac_common)
     src = records[0].source or "<memory>"
+    harm = f"harmonics 2..{harmonics}" if harmonics > 1 else "no harmonics"
     settings = {"method": "least-squares sine fit (offset, linear trend, fundamental, "
-                          f"harmonics 2..{int(harmonics)}) over whole periods",
+                          f"{harm}) over whole periods",
                 "settle_s": float(settle_s), "min_periods": int(min_periods),
                 "harmonics": int(harmonics), "quality_warn": float(quality_warn)}
     return FrfResult("sweep", src, p, tuple(points), settings, tuple(dwells), ac_common,
                      curve, tuple(warns))
 
 
-def _fit_dwell(rec, settle_s, min_periods, harmonics, warns) -> DwellFit:
+def _names(names) -> str:
+    return ", ".join(names[:4]) + (f" and {len(names) - 4} more" if len(names) > 4 else "")
+
+
+def _fit_dwell(rec, settle_s, min_periods, harmonics, warns, dead) -> DwellFit:
     (w,) = rec.require("w", purpose="the sine-dwell FRF")
     responses = [o for o in ("a_s", "a_u", "F_t") if o in rec]
     if not responses:
@@ -586,8 +620,18 @@ def _fit_dwell(rec, settle_s, min_periods, harmonics, warns) -> DwellFit:
             f"{min_periods}")
     n_win = min(int(round(periods * fs / f)), avail)
     start = rec.n - n_win
-    ac = rec.ft_ac_coupling_hz if "F_t" in rec else None
-    names = [ch for ch in ("w", *responses, "w_dot", "F_d") if ch in rec and not (ac and ch == "F_t")]
+    # a response that does not move at all (a dead sensor) has no phasor to divide by W
+    flat = [ch for ch in (*responses, "w_dot") if ch in rec and np.ptp(rec[ch][start:]) == 0]
+    for ch in flat:
+        dead.setdefault(ch, []).append(rec.name)
+    if len(flat) >= len(responses) and all(ch in flat for ch in responses):
+        raise RecordError(f"{rec.label}: every response channel ({', '.join(responses)}) is "
+                          f"constant over the analysis window ({n_win} samples): nothing "
+                          "responds to w")
+    responses = [o for o in responses if o not in flat]
+    ac = rec.ft_ac_coupling_hz if "F_t" in responses else None
+    names = [ch for ch in ("w", *responses, "w_dot", "F_d")
+             if ch in rec and ch not in flat and not (ac and ch == "F_t")]
     X = np.column_stack([rec[ch][start:] for ch in names])
     fits = dict(zip(names, _fit_columns(X, fs=fs, frequency_hz=f, harmonics=harmonics),
                     strict=True))
@@ -596,10 +640,17 @@ def _fit_dwell(rec, settle_s, min_periods, harmonics, warns) -> DwellFit:
                                    harmonics=harmonics, decay_rate=2 * np.pi * ac)[0]
     fits = {ch: fits[ch] for ch in ("w", *responses, "w_dot", "F_d") if ch in fits}
     if fits["w"].amplitude == 0.0 or fits["w"].outside_share > 0.5:
+        out_pct = 100 * (1.0 if fits["w"].amplitude == 0.0 else fits["w"].outside_share)
+        if src == "estimated":  # f is w's own dominant frequency: name it once
+            raise RecordError(
+                f"{rec.label}: channel w is not a sine: the record has no attribute "
+                f"frequency_hz and the strongest sine in w, at {f:.4g} Hz, carries only "
+                f"{100 - out_pct:.0f} % of its power (limit 50 %); for a random record use "
+                "'qcar-id frf random'")
         raise RecordError(
-            f"{rec.label}: channel w is not a sine at {f:g} Hz ({src}): "
-            f"{100 * fits['w'].outside_share:.0f} % of its power lies outside that frequency "
-            f"(limit 50 %; its dominant frequency is {w_f:.4g} Hz)")
+            f"{rec.label}: channel w is not a sine at {f:g} Hz (attribute frequency_hz): "
+            f"{out_pct:.0f} % of its power lies outside that frequency (limit 50 %); w's "
+            f"dominant frequency is {w_f:.4g} Hz; for a random record use 'qcar-id frf random'")
     if src == "attribute" and abs(w_f - f) > max(0.25 * fs / n_win, 1e-3 * f):
         warns.append(f"{rec.name}: attribute frequency_hz = {f:g} Hz but w's dominant "
                      f"frequency is {w_f:.5g} Hz")
@@ -630,7 +681,7 @@ def random_frf(record, params=None, *, nperseg: int | None = None, noverlap: int
     band_hz : (float, float)
         Frequencies reported, Hz (bins inside ``[lo, hi]``, ``hi`` capped at fs/2).
     coherence_min : float
-        Coherence above which a point counts in :meth:`FrfResult.summary`.
+        Coherence (in (0, 1]) a point needs to count in :meth:`FrfResult.summary`.
 
     Returns
     -------
@@ -640,10 +691,21 @@ def random_frf(record, params=None, *, nperseg: int | None = None, noverlap: int
     """
     from scipy import signal
 
+    if not 0 < coherence_min <= 1:  # NaN fails too
+        raise UsageError(f"--coherence-min must lie in (0, 1], got {coherence_min!r}")
     (w,) = record.require("w", purpose="the random-record FRF")
     outputs = [o for o in FRF_OUTPUTS if o in record]
     if not any(o in outputs for o in ("a_s", "a_u", "F_t")):
         record.require("a_s", "a_u", "F_t", purpose="the random-record FRF (at least one response)")
+    if np.ptp(w) == 0:
+        raise RecordError(f"{record.label}: channel w is constant ({w[0]:g} m in all {record.n} "
+                          "samples): no road input, so no frequency response from it")
+    flat = [o for o in outputs if np.ptp(record[o]) == 0]
+    if all(o in flat for o in outputs if o != "w_dot"):
+        raise RecordError(f"{record.label}: every response channel "
+                          f"({', '.join(o for o in outputs if o != 'w_dot')}) is constant: "
+                          "nothing responds to w")
+    outputs = [o for o in outputs if o not in flat]
     fs = record.sample_rate_hz
     if nperseg is None:
         nperseg = int(2 ** round(np.log2(4 * fs)))
@@ -668,7 +730,11 @@ def random_frf(record, params=None, *, nperseg: int | None = None, noverlap: int
     if not sel.any():
         raise UsageError(f"no Welch frequency bin in the band {lo:g}..{hi:g} Hz "
                          f"(resolution {fs / nperseg:g} Hz)")
-    ac = record.ft_ac_coupling_hz if "F_t" in record else None
+    if not np.all(Pww[sel] > 0):
+        f0 = float(f[sel][np.argmin(Pww[sel] > 0)])
+        raise RecordError(f"{record.label}: channel w has no power at {f0:g} Hz (inside the band "
+                          f"{lo:g}..{hi:g} Hz): H1 = P_wy / P_ww is undefined there")
+    ac = record.ft_ac_coupling_hz if "F_t" in outputs else None
     n_avg = 1 + (record.n - nperseg) // (nperseg - noverlap)
     n_eff = n_avg / _overlap_variance_factor(signal.get_window(window, nperseg), nperseg - noverlap)
     points: list[FrfPoint] = []
@@ -698,7 +764,7 @@ def random_frf(record, params=None, *, nperseg: int | None = None, noverlap: int
                 "averages": int(n_avg), "effective_averages": float(n_eff), "resolution_hz": fs / nperseg,
                 "band_hz": [lo, hi], "coherence_min": float(coherence_min),
                 "record": record.name}
-    warns = []
+    warns = [f"channel {o} is constant (a dead sensor?): left out" for o in flat]
     k = int(np.argmax(Pww))
     if Pww[max(k - 3, 0):k + 4].sum() > 0.9 * Pww.sum():
         warns.append(f"w is narrow-band (over 90 % of its power within 3 bins of "

@@ -19,14 +19,32 @@ _PHREF = typer.Option("w", "--phase-ref", help="Plot phases relative to w, or 'F
 _FORCE = typer.Option(False, "--force", help="Replace --csv / --plot outputs that exist.")
 
 
-def _emit(result, json_out: bool, csv: Path | None, plot: Path | None, phase_ref: str,
-          force: bool) -> None:
-    from .._io import atomic_path
-    from ..errors import UsageError
-    from ..frf import frf_report, plot_frf
+def _check_options(csv: Path | None, plot: Path | None, phase_ref: str, force: bool) -> None:
+    """Refuse a bad --phase-ref or an output that cannot be written before computing,
+    not after (the same rules as :func:`qcar_id._io.atomic_path`)."""
+    from ..errors import OutputExistsError, UsageError
 
     if phase_ref not in ("w", "F_t"):
         raise UsageError(f"--phase-ref must be 'w' or 'F_t', got {phase_ref!r}")
+    if csv is not None and plot is not None and csv.resolve() == plot.resolve():
+        raise UsageError(f"--csv and --plot name the same file {csv}; give two file names")
+    for opt, path in (("--csv", csv), ("--plot", plot)):
+        if path is None:
+            continue
+        if path.is_dir():
+            raise UsageError(f"{path}: is a folder; give {opt} an output file name")
+        if path.exists() and not force:
+            raise OutputExistsError(f"{path}: output exists; pass --force to replace it")
+        parent = path.parent if str(path.parent) else Path(".")
+        if not parent.is_dir():
+            raise UsageError(f"{path}: output folder {parent} does not exist ({opt})")
+
+
+def _emit(result, json_out: bool, csv: Path | None, plot: Path | None, phase_ref: str,
+          force: bool) -> None:
+    from .._io import atomic_path
+    from ..frf import frf_report, plot_frf
+
     if csv is not None:
         with atomic_path(csv, force=force) as tmp:
             result.to_pandas().to_csv(tmp, index=False)
@@ -48,7 +66,8 @@ def sweep_cmd(
     settle: float = typer.Option(0.0, "--settle", help="Time skipped at each dwell's start, s "
                                  "(qcar-id sweeps are already settled)."),
     min_periods: int = typer.Option(3, "--min-periods", help="Fewest whole periods a dwell may hold."),
-    harmonics: int = typer.Option(5, "--harmonics", help="Highest harmonic fitted (distortion share)."),
+    harmonics: int = typer.Option(5, "--harmonics", help="Highest harmonic fitted, >= 1 "
+                               "(1: the fundamental alone; distortion share)."),
     json_out: bool = _JSON, csv: Path = _CSV, plot: Path = _PLOT, phase_ref: str = _PHREF,
     force: bool = _FORCE,
 ) -> None:
@@ -60,6 +79,7 @@ def sweep_cmd(
     from ..frf import sweep_frf
     from ..records import read_records
 
+    _check_options(csv, plot, phase_ref, force)
     result = sweep_frf(read_records(file), params, settle_s=settle, min_periods=min_periods,
                        harmonics=harmonics)
     _emit(result, json_out, csv, plot, phase_ref, force)
@@ -75,7 +95,7 @@ def random_cmd(
     noverlap: int = typer.Option(None, "--noverlap", help="Segment overlap, samples (default half)."),
     band: str = typer.Option("0.5:25", "--band", help="Frequencies reported, LO:HI Hz."),
     coherence_min: float = typer.Option(0.95, "--coherence-min", help="Coherence a point needs to "
-                                        "count in the summary."),
+                                        "count in the summary, in (0, 1]."),
     json_out: bool = _JSON, csv: Path = _CSV, plot: Path = _PLOT, phase_ref: str = _PHREF,
     force: bool = _FORCE,
 ) -> None:
@@ -87,6 +107,7 @@ def random_cmd(
     from ..frf import random_frf
     from ..records import read_record
 
+    _check_options(csv, plot, phase_ref, force)
     try:
         lo, hi = (float(x) for x in band.split(":"))
     except ValueError:
