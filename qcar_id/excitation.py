@@ -27,7 +27,12 @@ __all__ = [
     "simulate_shaped",
     "simulate_sine",
     "w_bandpass",
+    "whole_cycle_count",
 ]
+
+#: A cycle count "spans a whole number of samples" when ``k fs / f`` lies within this
+#: many samples of an integer (round-off of the float product, not a modelling choice).
+WHOLE_SAMPLE_TOL = 1e-6
 
 #: ISO 8608 geometric-mean displacement PSD ``G_d(n0)`` at ``n0 = 0.1`` cycles/m, m^3.
 ISO8608_GD0: dict[str, float] = {c: 16e-6 * 4.0**i for i, c in enumerate("ABCDEFGH")}
@@ -42,7 +47,20 @@ class ShapingFilter:
     C: np.ndarray
 
     def gain_for_rms(self, rms: float, dt: float) -> ShapingFilter:
-        """Scale so unit-variance white noise held over ``dt`` s gives output RMS ``rms``."""
+        """Scale so unit-variance white noise held over ``dt`` s gives output RMS ``rms``.
+
+        Parameters
+        ----------
+        rms : float
+            Wanted stationary output RMS, in the output's unit (m for ``w``, N for ``F_d``).
+        dt : float
+            Time each noise sample is held, s (zero-order hold).
+
+        Returns
+        -------
+        ShapingFilter
+            The same filter with ``B`` scaled.
+        """
         Ad, Bd, *_ = signal.cont2discrete((self.A, self.B, self.C, np.zeros((1, 1))), dt, "zoh")
         P = linalg.solve_discrete_lyapunov(Ad, Bd @ Bd.T)
         std = float(np.sqrt((self.C @ P @ self.C.T).item()))
@@ -97,7 +115,18 @@ def w_bandpass(band_hz=(0.5, 15.0), order: int = 6) -> ShapingFilter:
         Pass band, Hz; the default 0.5-15 Hz puts the power at the sprung mode
         (4.2 Hz) and an order of magnitude less near wheel hop (22.6 Hz).
     order : int
-        Total order (even): ``order/2`` poles per band edge.
+        Total order (even, >= 4): ``order/2`` poles per band edge.
+
+    Returns
+    -------
+    ShapingFilter
+        Unit-gain band-pass from white noise to ``w`` (scale it with
+        :meth:`ShapingFilter.gain_for_rms`).
+
+    Raises
+    ------
+    UsageError
+        A band not ``0 < lo < hi`` or an odd or too small order.
     """
     lo, hi = map(float, band_hz)
     if not (0 < lo < hi):
@@ -108,7 +137,26 @@ def w_bandpass(band_hz=(0.5, 15.0), order: int = 6) -> ShapingFilter:
 
 
 def fd_lowpass(fc_hz: float = 2.0, order: int = 4) -> ShapingFilter:
-    """Disturbance-force filter: a 4-pole low-pass Butterworth (handling and aero band)."""
+    """Disturbance-force filter: a 4-pole low-pass Butterworth (handling and aero band).
+
+    Parameters
+    ----------
+    fc_hz : float
+        Cut-off (-3 dB) frequency, Hz, > 0.
+    order : int
+        Number of poles.
+
+    Returns
+    -------
+    ShapingFilter
+        Unit-gain low-pass from white noise to ``F_d`` (scale it with
+        :meth:`ShapingFilter.gain_for_rms`).
+
+    Raises
+    ------
+    UsageError
+        A cut-off that is not positive.
+    """
     if not fc_hz > 0:
         raise UsageError(f"F_d cut-off must be positive, got {fc_hz!r} Hz")
     return _analog_butter(order, fc_hz, "lowpass")
@@ -123,9 +171,31 @@ def iso8608_road(road_class: str = "C", speed_m_s: float = 20.0, *, n_lo: float 
     m^2/Hz): integrated white noise.  It is realised as ``g/(s + 2 pi v n_lo)``
     (bounded at very low frequency) followed by a 2-pole Butterworth low-pass at
     ``v n_hi`` (the end of the ISO band, standing for tire enveloping), capped at
-    a quarter of ``fs``.  Returns the filter (unit input gain) and the gain
-    ``g`` such that unit-variance noise held over ``dt`` s scaled by
-    ``g/sqrt(2 dt)`` realises the PSD.
+    a quarter of ``fs``.
+
+    Parameters
+    ----------
+    road_class : str
+        ISO 8608 class ``A`` (smoothest) to ``H``.
+    speed_m_s : float
+        Vehicle speed, m/s, > 0.
+    n_lo, n_hi : float
+        Spatial frequencies of the low corner and the end of the band, cycles/m.
+    fs : float, optional
+        Sample rate, Hz; caps the low-pass corner at ``fs/4``.
+
+    Returns
+    -------
+    filter : ShapingFilter
+        Unit input gain; output ``w`` in m.
+    g : float
+        Gain, m/sqrt(s): unit-variance noise held over ``dt`` s and scaled by
+        ``g / sqrt(2 dt)`` realises the PSD through ``filter``.
+
+    Raises
+    ------
+    UsageError
+        An unknown class or a speed that is not positive.
     """
     road_class = road_class.upper()
     if road_class not in ISO8608_GD0:
@@ -167,6 +237,7 @@ def simulate_shaped(
     Parameters
     ----------
     p : QuarterCarParams
+        The car (SI units).
     fs : float
         Output sample rate, Hz.
     duration_s : float
@@ -258,19 +329,47 @@ def simulate_sine(
 
     The car and a harmonic oscillator (state ``[w, w']``) are discretised
     exactly.  The first ``settle_s`` (rounded up to whole cycles) are
-    discarded; a whole number of cycles at least ``dwell_s`` long is kept,
-    lengthened (up to twice) to the first count that spans a whole number of
-    samples (e.g. 13 cycles = 2 s for 6.5 Hz at 1 kHz).
+    discarded.  The kept dwell is the fewest whole cycles at least ``dwell_s``
+    long, lengthened (up to twice that count) to the first count that spans a
+    whole number of samples (e.g. 13 cycles = 2 s for 6.5 Hz at 1 kHz).  When
+    no count up to twice does (3.1 Hz at 1 kHz: a cycle is 10000/31 samples,
+    whole only every 31 cycles), the dwell is the whole-sample length nearest
+    to the fewest whole cycles (1290 samples for 1 s of 3.1 Hz), and
+    ``cycles`` is the true, non-integer count it holds (3.999).
 
-    With ``keep_settling`` the settling samples are returned too (the kept
-    dwell starts at index ``n_settle``), so sensor dynamics such as an
-    AC-coupled load cell can run through the settling as on a rig.
+    Parameters
+    ----------
+    p : QuarterCarParams
+        The car.
+    fs : float
+        Sample rate, Hz.
+    frequency_hz : float
+        Dwell frequency, Hz, in ``(0, fs/2)``.
+    amplitude_m : float
+        Amplitude of ``w``, m.
+    settle_s : float
+        Settling time discarded from the start (from rest), s; rounded up to
+        whole cycles.
+    dwell_s : float
+        Shortest kept dwell, s.
+    keep_settling : bool
+        Return the settling samples too (the kept dwell starts at index
+        ``n_settle``), so sensor dynamics such as an AC-coupled load cell can
+        run through the settling as on a rig.
 
     Returns
     -------
     dict
-        As :func:`simulate_shaped`, plus scalar entries ``cycles``,
-        ``settle_s_used`` and ``n_settle``.
+        As :func:`simulate_shaped` (SI units, ``t`` in s from the kept dwell's
+        start), plus scalar entries ``cycles`` (cycles kept: an ``int`` when
+        they span a whole number of samples, else the true count, a ``float``),
+        ``whole_cycles`` (bool), ``settle_s_used`` (s) and ``n_settle``
+        (samples).
+
+    Raises
+    ------
+    UsageError
+        ``frequency_hz`` outside ``(0, fs/2)``.
     """
     f = float(frequency_hz)
     if not (0 < f < fs / 2):
@@ -285,7 +384,7 @@ def simulate_sine(
     U[1, 5] = 1.0
     A[:4, :] += B4 @ U
     cycles_settle = int(np.ceil(settle_s * f - 1e-9))
-    cycles_keep = _whole_cycles(dwell_s * f, f, fs)
+    cycles_keep, whole = _whole_cycles(dwell_s * f, f, fs)
     n_settle = int(round(cycles_settle * fs / f))
     n_keep = int(round(cycles_keep * fs / f))
     Ad = linalg.expm(A / fs)
@@ -303,22 +402,56 @@ def simulate_sine(
     for i, name in enumerate(INPUTS):
         out[name] = u[:, i]
     out["t"] = (np.arange(X.shape[0]) - (n_settle if keep_settling else 0)) / fs
-    out["cycles"] = cycles_keep
+    # the record says what it holds: a whole count, or the true count when not whole
+    out["cycles"] = cycles_keep if whole else n_keep * f / fs
+    out["whole_cycles"] = whole
     out["settle_s_used"] = n_settle / fs
     out["n_settle"] = n_settle if keep_settling else 0
     return out
 
 
-def _whole_cycles(min_cycles: float, f: float, fs: float) -> int:
-    """Fewest cycles >= ``min_cycles`` (up to twice as many) that span a whole
-    number of samples, so a Fourier coefficient over the record has no leakage;
-    the nearest-sample rounding of ``ceil(min_cycles)`` when none does."""
+def _spans_whole_samples(k, f: float, fs: float):
+    n = np.asarray(k, dtype=float) * (fs / f)
+    return np.abs(n - np.round(n)) < WHOLE_SAMPLE_TOL
+
+
+def _whole_cycles(min_cycles: float, f: float, fs: float) -> tuple[int, bool]:
+    """``(k, True)``: the fewest cycles ``k >= min_cycles`` (up to twice as many) that
+    span a whole number of samples, so a Fourier coefficient over the record has no
+    leakage; ``(ceil(min_cycles), False)`` when none does."""
     c = max(1, int(np.ceil(min_cycles - 1e-9)))
-    for k in range(c, 2 * c + 1):
-        n = k * fs / f
-        if abs(n - round(n)) < 1e-6:
-            return k
-    return c
+    ks = np.arange(c, 2 * c + 1)
+    hit = np.flatnonzero(_spans_whole_samples(ks, f, fs))
+    return (int(ks[hit[0]]), True) if hit.size else (c, False)
+
+
+def whole_cycle_count(frequency_hz: float, *, fs: float, max_cycles: int = 1_000_000) -> int | None:
+    """Fewest cycles of a sine that span a whole number of samples.
+
+    Parameters
+    ----------
+    frequency_hz : float
+        Sine frequency, Hz.
+    fs : float
+        Sample rate, Hz.
+    max_cycles : int
+        Largest count tried.
+
+    Returns
+    -------
+    int or None
+        ``k``, cycles (``k fs / frequency_hz`` samples, ``k / frequency_hz`` s;
+        every whole-sample count is a multiple of it); ``None`` when no count
+        up to ``max_cycles`` does.  At 1 kHz: 1 for 4 Hz, 13 for 6.5 Hz, 31
+        for 3.1 Hz (10000 samples).
+    """
+    f, fs = float(frequency_hz), float(fs)
+    for lo in range(1, int(max_cycles) + 1, 100_000):  # in blocks: the answer is mostly small
+        ks = np.arange(lo, min(lo + 100_000, int(max_cycles) + 1))
+        hit = np.flatnonzero(_spans_whole_samples(ks, f, fs))
+        if hit.size:
+            return int(ks[hit[0]])
+    return None
 
 
 def derivative(x, *, fs: float) -> np.ndarray:

@@ -84,6 +84,7 @@ def model_response(p: QuarterCarParams, f_hz, output: str, *,
     Parameters
     ----------
     p : QuarterCarParams
+        The car (SI units).
     f_hz : array_like
         Frequencies, Hz.
     output : str
@@ -275,6 +276,8 @@ class DwellFit:
         return float(max(vals)) if vals else float("nan")
 
     def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict: frequencies in Hz, ``start_s`` in s, per channel amplitude
+        and offset in the channel's SI unit, phase in degrees, shares 0..1."""
         return {
             "name": self.name, "frequency_hz": self.frequency_hz,
             "frequency_source": self.frequency_source, "w_frequency_hz": self.w_frequency_hz,
@@ -329,6 +332,9 @@ class FrfPoint:
         return _phase_deg(self.measured / self.model)
 
     def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict: magnitudes in SI units per metre of ``w``, phases in
+        degrees in (-180, 180], ratio in dB, frequency in Hz."""
+
         def mp(z):
             return {"magnitude": float(abs(z)), "phase_deg": _phase_deg(z)}
 
@@ -386,8 +392,15 @@ class FrfResult:
         return [o for o in FRF_OUTPUTS if o in have]
 
     def summary(self) -> dict[str, dict[str, float]]:
-        """Per output: worst magnitude ratio (dB) and phase difference (deg),
-        over all points (random: over points with coherence >= the setting)."""
+        """Worst deviation from the model per output.
+
+        Returns
+        -------
+        dict
+            Per output: ``points`` (count), ``max_abs_magnitude_db`` (dB) and
+            ``max_abs_phase_deg`` (degrees), over all points (random: over the
+            points with coherence >= ``settings["coherence_min"]``; NaN when none).
+        """
         cmin = self.settings.get("coherence_min")
         out: dict[str, dict[str, float]] = {}
         for o in self.outputs:
@@ -403,7 +416,15 @@ class FrfResult:
         return out
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready document (schema ``qcar-id.frf/1``)."""
+        """JSON-ready document (schema ``qcar-id.frf/1``).
+
+        Returns
+        -------
+        dict
+            ``points`` (magnitudes in SI units per metre of ``w``, phases in
+            degrees), ``dwells``, ``settings``, ``summary``, ``warnings``,
+            ``model_curve`` (frequencies in Hz).
+        """
         mc = self.model_curve
         curve = {}
         if mc:
@@ -434,14 +455,33 @@ class FrfResult:
         }
 
     def to_json(self, indent: int | None = 2) -> str:
-        """Strict JSON text of :meth:`to_dict` (NaN as null)."""
+        """Strict JSON text of :meth:`to_dict` (NaN as null).
+
+        Parameters
+        ----------
+        indent : int or None
+            Indentation (``None``: one line).
+
+        Returns
+        -------
+        str
+        """
         from ._io import dumps
 
         return dumps(self.to_dict(), indent=indent)
 
     def to_pandas(self):
-        """One row per point: frequency, output, measured and model magnitude and
-        phase, their ratio (dB) and difference (deg), quality or coherence."""
+        """One row per point.
+
+        Returns
+        -------
+        pandas.DataFrame
+            ``frequency_hz`` (Hz), ``output``, measured and model magnitude (SI
+            per metre of ``w``) and phase (degrees), their ratio (dB) and
+            difference (degrees); sweep: ``dwell``, ``quality`` (0..1) and the
+            accelerations' phases relative to ``F_t``; random: ``coherence``,
+            H2 magnitude and phase, ``random_error``.
+        """
         import pandas as pd
 
         rows = []
@@ -793,7 +833,20 @@ def _overlap_variance_factor(win, step: int) -> float:
 # --- report and plot -----------------------------------------------------------------
 
 def frf_report(result: FrfResult) -> str:
-    """Plain-text table of an :class:`FrfResult` (pure: no I/O)."""
+    """Plain-text table of an :class:`FrfResult` (pure: no I/O).
+
+    Parameters
+    ----------
+    result : FrfResult
+        From :func:`sweep_frf` or :func:`random_frf`.
+
+    Returns
+    -------
+    str
+        Per output: frequency (Hz), measured and model magnitude (SI per metre
+        of ``w``), their ratio (dB), phases and difference (degrees), quality
+        (%) or coherence; then the worst deviations and the warnings.
+    """
     r = result
     lines = [f"frequency response from w ({r.kind}): {r.source}",
              f"model: {json.dumps(r.params.to_dict())}",
@@ -872,18 +925,28 @@ def plot_frf(result: FrfResult, path, *, phase_reference: str = "w",
     Parameters
     ----------
     result : FrfResult
+        From :func:`sweep_frf` or :func:`random_frf` (frequencies in Hz).
     path : str or Path
         PNG (or any matplotlib format) written atomically.
     phase_reference : {"w", "F_t"}
         ``"w"``: every phase relative to ``w``.  ``"F_t"``: as Fig. 5-11,
         ``F_t`` relative to ``w`` and the accelerations relative to ``F_t``.
     title : str, optional
+        Figure title (default: the kind and the source file).
     force : bool
         Replace an existing file.
 
     Returns
     -------
     Path
+        The file written.
+
+    Raises
+    ------
+    UsageError
+        An unknown ``phase_reference``.
+    OutputExistsError
+        ``path`` exists and ``force`` is false.
     """
     import matplotlib
 

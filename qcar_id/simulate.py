@@ -16,17 +16,29 @@ import numpy as np
 from scipy import signal
 
 from .errors import UsageError
-from .excitation import fd_lowpass, iso8608_road, simulate_shaped, simulate_sine, w_bandpass
+from .excitation import (
+    fd_lowpass,
+    iso8608_road,
+    simulate_shaped,
+    simulate_sine,
+    w_bandpass,
+    whole_cycle_count,
+)
 from .params import QuarterCarParams
 from .records import Record
 
 __all__ = [
     "SensorSettings",
     "apply_sensors",
+    "frequency_grid",
     "random_record",
     "road_record",
+    "sweep_notes",
     "sweep_records",
 ]
+
+#: Most dwells a frequency grid may hold (a guard against a mistyped step).
+MAX_DWELLS = 10_000
 
 G0 = 9.80665
 _RECORD_CHANNELS = ("a_s", "a_u", "w", "w_dot", "F_t", "F_d", "F_c")
@@ -78,7 +90,30 @@ def apply_sensors(
 ) -> tuple[dict[str, np.ndarray], dict[str, dict]]:
     """Apply sensor effects in the order AC coupling, bias, noise, quantisation.
 
-    Returns the new channels and per-channel attributes (``ac_coupling_hz``).
+    Parameters
+    ----------
+    channels : dict of str to ndarray
+        Noise-free channels in SI units (``a_s``, ``a_u`` in m/s^2, ``F_t`` in
+        N, ...); not modified.
+    sensors : SensorSettings
+        The effects (units in its field docs).
+    fs : float
+        Sample rate, Hz (for the AC-coupling filter).
+    rng : numpy.random.Generator
+        Source of the sensor noise.
+
+    Returns
+    -------
+    channels : dict of str to ndarray
+        New arrays, same SI units.
+    channel_attrs : dict of str to dict
+        Per-channel attributes to store (``{"F_t": {"ac_coupling_hz": Hz}}``
+        when AC-coupled).
+
+    Raises
+    ------
+    UsageError
+        An AC-coupling corner at or above ``fs/2``.
     """
     out = {k: np.array(v, dtype=float) for k, v in channels.items()}
     chattrs: dict[str, dict] = {}
@@ -163,13 +198,21 @@ def random_record(p: QuarterCarParams, settings: RandomSettings = RandomSettings
     p : QuarterCarParams
         The car.
     settings : RandomSettings
+        Excitation, length (s), sample rate (Hz) and seed (units in its field docs).
     sensors : SensorSettings
+        Sensor effects (default: none).
 
     Returns
     -------
     Record
-        Channels ``a_s a_u w w_dot F_t F_d F_c``; ``F_t`` is the dynamic tire
-        force (no static part), ``w_dot`` the exact derivative of ``w``.
+        Channels ``a_s a_u`` (m/s^2), ``w`` (m), ``w_dot`` (m/s), ``F_t``,
+        ``F_d``, ``F_c`` (N); ``F_t`` is the dynamic tire force (no static
+        part), ``w_dot`` the exact derivative of ``w``.
+
+    Raises
+    ------
+    UsageError
+        Settings that cannot be simulated (band above fs/2, no excitation...).
 
     Examples
     --------
@@ -199,7 +242,37 @@ def random_record(p: QuarterCarParams, settings: RandomSettings = RandomSettings
 def road_record(p: QuarterCarParams, *, road_class: str = "C", speed_m_s: float = 20.0,
                 duration_s: float = 60.0, fs: float = 1000.0, oversample: int = 10,
                 seed: int = 0, sensors: SensorSettings = SensorSettings()) -> Record:
-    """A record driven by an ISO 8608 road of class A-H at a speed (m/s)."""
+    """A record driven by an ISO 8608 road of class A-H at a speed, simulated exactly from rest.
+
+    Parameters
+    ----------
+    p : QuarterCarParams
+        The car.
+    road_class : str
+        ISO 8608 class ``A`` (smoothest) to ``H``.
+    speed_m_s : float
+        Vehicle speed, m/s (turns the spatial PSD into a temporal one).
+    duration_s : float
+        Record length, s.
+    fs : float
+        Sample rate, Hz.
+    oversample : int
+        White noise is held over ``1/(fs*oversample)`` s.
+    seed : int
+        Seed of the road and the sensor noise.
+    sensors : SensorSettings
+        Sensor effects (default: none).
+
+    Returns
+    -------
+    Record
+        Channels as :func:`random_record` (SI units; ``F_d = F_c = 0``).
+
+    Raises
+    ------
+    UsageError
+        An unknown class, a speed <= 0, bad timing settings.
+    """
     _check_timing(fs, duration_s, oversample)
     filt, g = iso8608_road(road_class, speed_m_s, fs=fs)
     dto = 1 / (fs * oversample)
@@ -219,8 +292,44 @@ def sweep_records(p: QuarterCarParams, *, freqs_hz=tuple(range(3, 20)), amplitud
     """Sine dwells (default +-2 mm, 3 to 19 Hz in 1 Hz steps), one record each.
 
     Each dwell is simulated exactly from rest; the settling time (rounded up
-    to whole cycles) is discarded and whole cycles are kept.  Record names are
-    ``dwell_03Hz`` style (``dwell_2.5Hz`` for fractional frequencies).
+    to whole cycles) is discarded and whole cycles spanning whole samples are
+    kept (:func:`qcar_id.excitation.simulate_sine`).  A frequency for which
+    no count up to twice the dwell spans whole samples keeps the nearest
+    whole-sample length, and its attribute ``cycles`` is the true,
+    non-integer count (:func:`sweep_notes` says so in words).
+
+    Parameters
+    ----------
+    p : QuarterCarParams
+        The car.
+    freqs_hz : sequence of float
+        Dwell frequencies, Hz, each in ``(0, fs/2)``.
+    amplitude_m : float
+        Amplitude of ``w``, m.
+    fs : float
+        Sample rate, Hz.
+    settle_s : float
+        Settling time simulated and discarded before each dwell, s.
+    dwell_s : float
+        Shortest kept dwell, s.
+    seed : int
+        Seed of the sensor noise.
+    sensors : SensorSettings
+        Sensor effects (default: none); they run through the settling time.
+
+    Returns
+    -------
+    list of Record
+        One per frequency, in the given order, named ``dwell_03Hz`` style
+        (``dwell_2.5Hz`` for fractional frequencies), with attributes
+        ``frequency_hz`` (Hz), ``cycles`` (kept cycles: an integer when they
+        span whole samples, else the true count) and ``settle_s`` (the
+        settling time used, s); channels as :func:`random_record`.
+
+    Raises
+    ------
+    UsageError
+        Bad settings, or two frequencies that give the same record name.
     """
     _check_timing(fs)
     if not (np.isfinite(settle_s) and settle_s >= 0):
@@ -232,18 +341,101 @@ def sweep_records(p: QuarterCarParams, *, freqs_hz=tuple(range(3, 20)), amplitud
         raise UsageError("need at least one dwell frequency")
     if not amplitude_m > 0:
         raise UsageError(f"dwell amplitude must be > 0 m, got {amplitude_m!r}")
+    names = [f"dwell_{int(f):02d}Hz" if f == int(f) else f"dwell_{f:g}Hz"
+             if np.isfinite(f) else f"dwell_{f}Hz" for f in freqs]
+    seen: dict[str, float] = {}
+    for f, name in zip(freqs, names, strict=True):
+        if name in seen:
+            raise UsageError(f"dwell frequencies {seen[name]!r} and {f!r} Hz both give the record "
+                             f"name {name}; give frequencies that differ in the first 6 digits")
+        seen[name] = f
     _, rng_s = _rngs(seed)
     out = []
-    for f in freqs:
+    for f, name in zip(freqs, names, strict=True):
         # sensors (an AC-coupled load cell above all) run through the settling
         # time as on a rig; the settling is cut after they are applied
         sim = simulate_sine(p, fs=fs, frequency_hz=f, amplitude_m=amplitude_m,
                             settle_s=settle_s, dwell_s=dwell_s, keep_settling=True)
-        name = f"dwell_{int(f):02d}Hz" if f == int(f) else f"dwell_{f:g}Hz"
         gen = {"kind": "sweep", "frequency_hz": f, "amplitude_m": amplitude_m, "fs": fs,
                "settle_s": settle_s, "dwell_s": dwell_s, "seed": seed}
         rec = _make_record(sim, p, fs, sensors, rng_s, gen, name=name,
-                           extra_attrs={"frequency_hz": f, "cycles": int(sim["cycles"]),
+                           extra_attrs={"frequency_hz": f, "cycles": sim["cycles"],
                                         "settle_s": float(sim["settle_s_used"])})
         out.append(rec.slice(int(sim["n_settle"])))
     return out
+
+
+def sweep_notes(records) -> list[str]:
+    """Plain-language notes on dwells that hold no whole number of cycles.
+
+    Parameters
+    ----------
+    records : sequence of Record
+        Dwell records from :func:`sweep_records` (attributes ``frequency_hz``,
+        ``cycles``).
+
+    Returns
+    -------
+    list of str
+        One line per dwell whose ``cycles`` is not a whole number: the
+        frequency (Hz), the samples and cycles it holds, and the shortest
+        dwell (s) whose cycles would span whole samples.
+    """
+    notes = []
+    for r in records:
+        c, f = r.attrs.get("cycles"), r.frequency_hz
+        if c is None or f is None or abs(float(c) - round(float(c))) < 1e-9:
+            continue
+        fs = r.sample_rate_hz
+        k = whole_cycle_count(f, fs=fs)
+        hint = ("" if k is None else
+                f"; whole cycles of {f:g} Hz span whole samples only in multiples of {k} "
+                f"cycles ({k / f:g} s): pass --dwell {k / f:g} (or a multiple) for them")
+        notes.append(f"{r.name}: no whole number of cycles of {f:g} Hz up to twice the dwell "
+                     f"spans whole samples at {fs:g} Hz; kept {r.n} samples = {float(c):.6g} "
+                     f"cycles (attribute cycles){hint}")
+    return notes
+
+
+def frequency_grid(start, stop, step, *, max_count: int = MAX_DWELLS) -> list[float]:
+    """Dwell frequencies ``start, start + step, ... <= stop``, exact in decimal.
+
+    The arithmetic is decimal (:class:`decimal.Decimal` of each value's text),
+    so ``3:4:0.1`` gives ``3.3`` and not ``np.arange``'s ``3.3000000000000003``.
+
+    Parameters
+    ----------
+    start, stop, step : str or float
+        Hz; ``step > 0``, ``stop >= start``; ``stop`` is included when on the grid.
+    max_count : int
+        Most frequencies allowed.
+
+    Returns
+    -------
+    list of float
+        Frequencies, Hz (each the float nearest its decimal value).
+
+    Raises
+    ------
+    UsageError
+        A value that is not a finite number, ``step <= 0``, ``stop < start``,
+        or more than ``max_count`` frequencies.
+    """
+    from decimal import Decimal, InvalidOperation
+
+    spec = ":".join(str(x).strip() for x in (start, stop, step))
+    what = f"frequency grid START:STOP:STEP = {spec} Hz"
+    try:
+        a, b, c = (Decimal(str(x).strip()) for x in (start, stop, step))
+    except InvalidOperation:
+        raise UsageError(f"{what}: each part must be a number") from None
+    if not (a.is_finite() and b.is_finite() and c.is_finite()):
+        raise UsageError(f"{what}: START, STOP and STEP must be finite numbers")
+    if not c > 0:
+        raise UsageError(f"{what}: STEP must be > 0 Hz")
+    if b < a:
+        raise UsageError(f"{what}: STOP lies below START")
+    count = int((b - a) // c) + 1
+    if count > max_count:
+        raise UsageError(f"{what}: {count} dwells, more than the limit of {max_count}")
+    return [float(a + k * c) for k in range(count)]

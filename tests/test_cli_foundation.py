@@ -254,3 +254,78 @@ def test_info_group(tmp_path):
     assert doc["records"][0]["frequency_hz"] == 7.0
     res = run("info", f, "--group", "dwell_99Hz")
     assert res.exit_code == 3 and "dwell_99Hz" in res.stderr
+
+
+def _run_quiet(*args):
+    """Invoke with every Python warning recorded."""
+    import warnings
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        res = run(*args)
+    return res, [str(w.message) for w in caught]
+
+
+def test_simulate_sweep_records_the_true_cycle_count(tmp_path):
+    # review 3: 3.1 Hz at 1 kHz kept 1290 samples = 3.999 cycles while the record said 4.
+    # A cycle of 3.1 Hz is 10000/31 samples, so whole cycles span whole samples only every
+    # 31 cycles (10 s), far more than twice the 4 cycles a 1 s dwell needs.
+    out = tmp_path / "sw.h5"
+    res, caught = _run_quiet("simulate", "sweep", out, "--freqs", "3,3.1", "--dwell", 1,
+                             "--settle", 0.5)
+    assert res.exit_code == 0 and res.stderr == "" and caught == [], (res.output, caught)
+    r3, r31 = read_records(out)
+    assert (r3.n, r3.attrs["cycles"]) == (1000, 3)  # 3 cycles of 3 Hz: 1000 samples exactly
+    assert r31.n == 1290 and r31.attrs["cycles"] == pytest.approx(3.999, abs=1e-12)
+    for r in (r3, r31):  # the attribute is what the record holds
+        assert r.attrs["cycles"] == pytest.approx(r.n * r.frequency_hz / r.sample_rate_hz,
+                                                  abs=1e-12)
+    notes = [ln for ln in res.stdout.splitlines() if ln.startswith("note:")]
+    assert len(notes) == 1, res.stdout
+    assert all(s in notes[0] for s in ("dwell_3.1Hz", "3.1 Hz", "3.999 cycles", "31 cycles",
+                                        "--dwell 10"))
+    # the dwell the note names does give whole cycles spanning whole samples
+    out2 = tmp_path / "sw10.h5"
+    res, caught = _run_quiet("simulate", "sweep", out2, "--freqs", "3.1", "--dwell", 10,
+                             "--settle", 0.5)
+    assert res.exit_code == 0 and "note:" not in res.stdout and caught == []
+    (r,) = read_records(out2)
+    assert (r.n, r.attrs["cycles"]) == (10000, 31)
+
+
+def test_simulate_sweep_float_step_gives_exact_decimal_frequencies(tmp_path):
+    # review 19: np.arange stored 3.3000000000000003 Hz
+    out = tmp_path / "grid.h5"
+    res, caught = _run_quiet("simulate", "sweep", out, "--freqs", "3:4:0.1", "--dwell", 0.5,
+                             "--settle", 0)
+    assert res.exit_code == 0 and caught == [], res.output
+    recs = sorted(read_records(out), key=lambda r: r.frequency_hz)  # groups read by name
+    want = [float(f"3.{i}") for i in range(10)] + [4.0]
+    assert [r.frequency_hz for r in recs] == want
+    assert [json.loads(r.attrs["generator"])["frequency_hz"] for r in recs] == want
+    assert [r.name for r in recs] == ["dwell_03Hz", *[f"dwell_3.{i}Hz" for i in range(1, 10)],
+                                      "dwell_04Hz"]
+    out = tmp_path / "grid2.h5"
+    res = run("simulate", "sweep", out, "--freqs", "2.05:2.8:0.25", "--dwell", 0.5, "--settle", 0)
+    assert res.exit_code == 0, res.output
+    assert sorted(r.frequency_hz for r in read_records(out)) == [2.05, 2.3, 2.55, 2.8]
+
+
+@pytest.mark.parametrize("freqs,needle", [("3:4:1e-9", "dwells"), ("3:nan:1", "finite"),
+                                          ("5:3:1", "STOP")])
+def test_simulate_sweep_bad_grid_exit_2(tmp_path, monkeypatch, freqs, needle):
+    monkeypatch.chdir(tmp_path)
+    res, caught = _run_quiet("simulate", "sweep", "x.h5", "--freqs", freqs)
+    assert res.exit_code == 2 and caught == [], res.output
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("qcar-id: error:") and needle in lines[0]
+    assert freqs in lines[0] and not (tmp_path / "x.h5").exists()
+
+
+def test_simulate_sweep_two_frequencies_one_name_exit_2(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    res, caught = _run_quiet("simulate", "sweep", "x.h5", "--freqs", "3.1,3.1000001")
+    assert res.exit_code == 2 and caught == [], res.output
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and "dwell_3.1Hz" in lines[0] and "3.1000001" in lines[0]
+    assert not (tmp_path / "x.h5").exists()

@@ -18,6 +18,7 @@ from qcar_id.simulate import (
     apply_sensors,
     random_record,
     road_record,
+    sweep_notes,
     sweep_records,
 )
 
@@ -277,12 +278,19 @@ def test_shipped_rig_record_has_the_documented_sensor_effects():
 def test_sweep_fractional_frequencies_keep_whole_cycles(f, cycles, whole):
     # counted by hand: at 1 kHz a cycle of 6.5 Hz is 2000/13 samples, of 2.4 Hz 1250/3
     # samples (4.8 cycles needed for 2 s: 5 is not whole, 6 is), of 3.3 Hz 10000/33
-    # samples (33 cycles, more than twice the 7 needed: kept at 7, rounded)
+    # samples (33 cycles, more than twice the 7 needed: kept at 7, rounded to 2121 samples,
+    # which hold 6.9993 cycles: the attribute says so instead of claiming 7, review 3)
     (r,) = sweep_records(P, freqs_hz=[f], fs=1000.0, settle_s=0.5, dwell_s=2.0)
-    assert r.attrs["cycles"] == cycles
     assert r.n == round(cycles * 1000.0 / f)
     if whole:
+        assert r.attrs["cycles"] == cycles
         assert r.n * f / r.sample_rate_hz == pytest.approx(cycles, abs=1e-9)
+        assert sweep_notes([r]) == []
+    else:
+        assert r.attrs["cycles"] == pytest.approx(r.n * f / r.sample_rate_hz, abs=1e-12)
+        assert abs(r.attrs["cycles"] - cycles) > 1e-4  # not whole, and not claimed whole
+        (note,) = sweep_notes([r])
+        assert f"{r.n} samples" in note and "33 cycles" in note
 
 
 def test_closed_form_frf_matches_independent_reference_sweep():
@@ -301,3 +309,22 @@ def test_closed_form_frf_matches_independent_reference_sweep():
             H = np.mean(r[ch] * ph) / cw
             want = model.frequency_response(p, [f], ch, "w")[0]
             assert abs(H / want - 1) < 1e-6, (f, ch)
+
+
+def test_integer_frequencies_at_1khz_with_a_dwell_of_a_second_are_whole():
+    # README: a cycle of f Hz is 1000/f samples, whole every f/gcd(f, 1000) <= f cycles,
+    # and a dwell of d >= 1 s needs ceil(d f) >= f cycles: a whole count lies in [c, 2c].
+    # Counted here with exact integers, independent of the generator's float search.
+    from math import ceil, gcd
+
+    from qcar_id.excitation import _whole_cycles, whole_cycle_count
+
+    for f in range(1, 500):
+        q = f // gcd(f, 1000)
+        assert whole_cycle_count(f, fs=1000.0) == q
+        for d in (1.0, 1.5, 3.0):
+            c = ceil(d * f - 1e-9)
+            k, whole = _whole_cycles(d * f, f, 1000.0)
+            assert whole and k == q * ceil(c / q) and c <= k <= 2 * c
+    # and a short dwell need not be: 0.2 s of 3 Hz needs 1 cycle, whole only every 3
+    assert _whole_cycles(0.2 * 3, 3.0, 1000.0) == (1, False)

@@ -101,7 +101,7 @@ def sweep_cmd(
     params: str = _PARAMS,
     seed: int = _SEED,
     fs: float = _FS,
-    freqs: str = typer.Option("3:19:1", "--freqs", help="Dwell frequencies: START:STOP:STEP or a comma list, Hz."),
+    freqs: str = typer.Option("3:19:1", "--freqs", help="Dwell frequencies: START:STOP:STEP (exact decimals, STOP included) or a comma list, Hz."),
     amplitude: float = typer.Option(2e-3, "--amplitude", help="Dwell amplitude of w, m."),
     settle: float = typer.Option(2.0, "--settle", help="Settling time discarded, s (whole cycles)."),
     dwell: float = typer.Option(3.0, "--dwell", help="Kept dwell length, s (whole cycles)."),
@@ -113,20 +113,19 @@ def sweep_cmd(
     from ..errors import UsageError
     from ..params import load_params
     from ..records import write_records
-    from ..simulate import sweep_records
+    from ..simulate import frequency_grid, sweep_notes, sweep_records
 
-    try:
-        if ":" in freqs:
-            a, b, c = (float(x) for x in freqs.split(":"))
-            if not c > 0:
-                raise ValueError("step must be > 0")
-            import numpy as np
-
-            fl = list(np.arange(a, b + c / 2, c))
-        else:
+    bad = UsageError(f"--freqs must be START:STOP:STEP or a comma list in Hz, got {freqs!r}")
+    if ":" in freqs:
+        parts = freqs.split(":")
+        if len(parts) != 3:
+            raise bad
+        fl = frequency_grid(*parts)
+    else:
+        try:
             fl = [float(x) for x in freqs.split(",")]
-    except ValueError:
-        raise UsageError(f"--freqs must be START:STOP:STEP or a comma list in Hz, got {freqs!r}") from None
+        except ValueError:
+            raise bad from None
     _check_out(out, force)
     recs = sweep_records(load_params(params), freqs_hz=fl, amplitude_m=amplitude, fs=fs,
                          settle_s=settle, dwell_s=dwell, seed=seed,
@@ -134,6 +133,8 @@ def sweep_cmd(
                                           adc_bits, adc_full_scale_g))
     write_records(out, recs, force=force, root_attrs={"command": _command_line(ctx)})
     _done(out, recs)
+    for note in sweep_notes(recs):
+        typer.echo(f"note: {note}")
 
 
 @app.command("road")
