@@ -664,7 +664,7 @@ def _fit_dwell(rec, settle_s, min_periods, harmonics, warns, dead) -> DwellFit:
     flat = [ch for ch in (*responses, "w_dot") if ch in rec and np.ptp(rec[ch][start:]) == 0]
     for ch in flat:
         dead.setdefault(ch, []).append(rec.name)
-    if len(flat) >= len(responses) and all(ch in flat for ch in responses):
+    if all(ch in flat for ch in responses):
         raise RecordError(f"{rec.label}: every response channel ({', '.join(responses)}) is "
                           f"constant over the analysis window ({n_win} samples): nothing "
                           "responds to w")

@@ -329,3 +329,20 @@ def test_simulate_sweep_two_frequencies_one_name_exit_2(tmp_path, monkeypatch):
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and "dwell_3.1Hz" in lines[0] and "3.1000001" in lines[0]
     assert not (tmp_path / "x.h5").exists()
+
+
+@pytest.mark.parametrize("cmd", ["random", "sweep", "road"])
+def test_simulate_checks_the_output_folder_before_simulating(tmp_path, monkeypatch, cmd):
+    import qcar_id.simulate
+
+    def boom(*a, **k):
+        raise AssertionError("simulated before the output was checked")
+
+    for fn in ("random_record", "sweep_records", "road_record"):
+        monkeypatch.setattr(qcar_id.simulate, fn, boom)
+    res, caught = _run_quiet("simulate", cmd, tmp_path / "no_dir" / "x.h5")
+    assert res.exit_code == 2 and caught == [], res.output
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and "no_dir" in lines[0] and "does not exist" in lines[0]
+    res, _ = _run_quiet("simulate", cmd, tmp_path, "--force")
+    assert res.exit_code == 2 and "is a folder" in res.stderr

@@ -31,11 +31,17 @@ def _sensors(noise, noise_channels, bias_a_s, bias_a_u, ft_ac_hz, adc_bits, adc_
 
 
 def _check_out(out: Path, force: bool) -> None:
-    """Fail before simulating, not after, when OUT exists without --force."""
-    from ..errors import OutputExistsError
+    """Fail before simulating, not after, when OUT cannot be written (the rules of
+    :func:`qcar_id._io.atomic_path`: a folder, exists without --force, no such folder)."""
+    from ..errors import OutputExistsError, UsageError
 
+    if out.is_dir():
+        raise UsageError(f"{out}: is a folder; give an output file name")
     if out.exists() and not force:
         raise OutputExistsError(f"{out}: output exists; pass --force to replace it")
+    parent = out.parent if str(out.parent) else Path(".")
+    if not parent.is_dir():
+        raise UsageError(f"{out}: output folder {parent} does not exist")
 
 
 def _done(out: Path, recs) -> None:
