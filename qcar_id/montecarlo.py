@@ -433,7 +433,7 @@ def montecarlo_report(result: MonteCarloResult) -> str:
 
 def plot_montecarlo(result: MonteCarloResult, items, path: str | Path, *,
                     force: bool = True) -> Path:
-    """Histograms of each parameter's (top) and ratio's (bottom) relative error (PNG).
+    """Histograms of each parameter's (upper rows) and ratio's (lower rows) relative error (PNG).
 
     Each panel shows ``(estimate - truth) / truth`` in percent over the
     converged seeds, the truth (0), the mean, and the band of +-1.96 mean
@@ -448,11 +448,13 @@ def plot_montecarlo(result: MonteCarloResult, items, path: str | Path, *,
     from ._io import atomic_path
 
     ok = [it["row"] for it in items if it["status"] == "ok"]
-    fig, axes = plt.subplots(2, 7, figsize=(21, 6.5), squeeze=False)
+    # 4 x 4: parameters in rows 1-2 (legend in the spare panel), ratios in rows 3-4, so the
+    # figure stays readable at page width
+    fig, axes = plt.subplots(4, 4, figsize=(13, 11.5), squeeze=False)
     for ax in axes.flat:
         ax.axis("off")
     for i, p in enumerate(result.parameters):
-        ax = axes[0, i] if i < 7 else axes[1, i - 7]
+        ax = axes.flat[i] if i < 7 else axes.flat[i + 1]
         ax.axis("on")
         col = p.name.replace("/", "_")
         x = np.array([r[col] for r in ok if r.get(col) is not None], dtype=float)
@@ -471,7 +473,7 @@ def plot_montecarlo(result: MonteCarloResult, items, path: str | Path, *,
     for ax in axes.flat:
         for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
             handles.setdefault(lab, h)
-    axes[1, 6].legend(list(handles.values()), list(handles), loc="center", fontsize=9)
+    axes.flat[7].legend(list(handles.values()), list(handles), loc="center", fontsize=10)
     fig.suptitle(f"Monte Carlo: {result.seeds} seeds, {result.converged} converged")
     fig.tight_layout()
     path = Path(path)
