@@ -12,12 +12,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import qcar_id.estimator as estimator
+import qcar_id.kalman.compare as compare
 from qcar_id.kalman import KalmanSettings
 from qcar_id.params import QuarterCarParams
 from qcar_id.records import read_record
-
-estimator = pytest.importorskip("qcar_id.estimator")
-compare = pytest.importorskip("qcar_id.kalman.compare")
 
 ROOT = Path(__file__).resolve().parents[1] / "datasets"
 TRUTH = json.loads((ROOT / "reference" / "thesis_random_rig.truth.json").read_text())

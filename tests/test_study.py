@@ -9,7 +9,7 @@ import pytest
 from typer.testing import CliRunner
 
 from qcar_id.cli import app
-from qcar_id.params import QuarterCarParams
+from qcar_id.params import PARAM_NAMES, QuarterCarParams
 from qcar_id.studies import (
     THESIS_TABLE_4_4,
     StudySettings,
@@ -102,12 +102,46 @@ def test_sensitivity_main_findings_and_disagreements(tustin_records):
     assert res.cell(2, "k_s", "w_dot")["thesis"] is None  # cut off in the thesis's text
     assert res.cell(1, "m_s", "F_d")["thesis"] == "significant" and res.cell(1, "m_s", "F_d")["agrees"]
     text = sensitivity_report(res)
-    assert f"of {sum(c['agrees'] is not None for c in res.cells)} cells" in text
-    assert len(res.disagreements) > 0
+    # each cell's agreement, recomputed from its dB, the -40/-20 dB limits and the
+    # thesis's word ("good" means no visible change; "less significant" lies between)
+    allowed = {"good": {"negligible"}, "negligible": {"negligible"}, "small": {"small"},
+               "less significant": {"small", "significant"}, "significant": {"significant"}}
+    compared = [c for c in res.cells if c["thesis"] is not None]
+    want_dis = []
+    for c in compared:
+        cls = "negligible" if not c["db"] >= -40 else "small" if c["db"] < -20 else "significant"
+        assert c["class"] == cls and c["agrees"] == (cls in allowed[c["thesis"]])
+        if not c["agrees"]:
+            want_dis.append(c)
+    assert res.disagreements == want_dis
+    assert f"agreement with Table 4-4: {len(compared) - len(want_dis)} of {len(compared)} cells" in text
     for c in res.disagreements:
         assert f"test {c['test']}, {c['param']} ->" in text
     assert text.count("holds ") == 3
-    assert len(THESIS_TABLE_4_4) == 7
+    # a disagreement the closed form settles: F_d = m_s a_s + b_sf v_s - F_s (Eq. 3.13), so
+    # b_sf -20 % moves F_d by 0.2 b_sf v_s, v_s the trapezoid integral of a_s (the ideal
+    # integrator on the Tustin plant): -11 dB, significant where the thesis says negligible
+    from scipy.integrate import cumulative_trapezoid
+
+    v_s = cumulative_trapezoid(tustin_records[1]["a_s"], dx=1e-3, initial=0.0)
+    want = 10 * np.log10(np.mean((0.2 * P.b_sf * v_s) ** 2) / np.mean(tustin_records[3]["F_d"] ** 2))
+    c = res.cell(1, "b_sf", "F_d")
+    assert c["db"] == pytest.approx(want, abs=1e-6)
+    assert c["class"] == "significant" and c["thesis"] == "negligible" and c in res.disagreements
+    assert f"test 1, b_sf -> F_d: {c['db']:.1f} dB (significant); thesis: negligible" in text
+
+
+def test_thesis_table_covers_every_parameter_test_and_estimate():
+    # Table 4-4 as typed: every car parameter, tests 1-3, all four estimates; the one
+    # word the thesis's text cuts off (k_s, test 2, w') is the only gap
+    assert set(THESIS_TABLE_4_4) == set(PARAM_NAMES)
+    for name, tests in THESIS_TABLE_4_4.items():
+        assert set(tests) == {1, 2, 3}, name
+        for test, words in tests.items():
+            assert set(words) == {"w", "w_dot", "F_t", "F_d"}, (name, test)
+    gaps = [(n, t, k) for n, ts in THESIS_TABLE_4_4.items() for t, ws in ts.items()
+            for k, v in ws.items() if v is None]
+    assert gaps == [("k_s", 2, "w_dot")]
 
 
 def test_classify_thresholds():

@@ -52,106 +52,21 @@ def evaluate(
     --estimator kalman runs the closed-loop Kalman estimator; --compare runs both
     side by side.  Every run flags tire lift-off (static load + estimated F_t <= 0).
     """
-    from .._io import atomic_path
     from ..errors import UsageError
-    from ..estimator import (
-        EstimatorSettings,
-        evaluate_record,
-        evaluate_report,
-        plot_estimates,
-        tune_record,
-        tune_report,
-    )
-    from ..params import load_params
-    from ..records import read_record
+    from ..estimator import EstimatorSettings
+    from ..estimator.run import evaluate_run_report, run_evaluate
 
     if far_pole < 0 or 0 < far_pole <= 1:
         raise UsageError(f"--far-pole must be 0 (exact form) or > 1 (multiple of k_u/b_u), got {far_pole:g}")
-    if estimator != "open-loop" and tune:
-        raise UsageError("--tune searches the open-loop estimator's settings; drop --estimator")
-    if compare and tune:
-        raise UsageError("--compare and --tune do not combine; tune first, then compare with the settings found")
-    if smooth and not (compare or estimator == "kalman"):
-        raise UsageError("--smooth applies to the Kalman estimator: add --estimator kalman or --compare")
-    if static_load is not None and not static_load > 0:
-        raise UsageError(f"--static-load must be > 0 N, got {static_load:g}")
-    plots: dict[str, Path] = {}
-    if compare and plot is not None:  # one figure per estimator, OUT_<estimator>.png
-        names = ["open-loop", "kalman"] + (["kalman-smoother"] if smooth else [])
-        plots = {n: plot.with_name(f"{plot.stem}_{n}{plot.suffix or '.png'}") for n in names}
-    for out in (csv, *(plots.values() if compare else [plot])):
-        if out is not None and out.exists() and not force:
-            raise UsageError(f"{out}: output exists; pass --force to replace it")
-    p = load_params(params)
-    rec = read_record(data, group)
     settings = EstimatorSettings(integrator=integrator, break_hz=break_hz, zeta=zeta,
                                  highpass=highpass, hp_hz=hp_hz, hp_zeta=hp_zeta, prewarp=prewarp,
                                  far_pole_factor=far_pole or None)
-    if compare or estimator == "kalman":
-        from ..kalman import compare as kc
-
-        ks, fit_info = kc.settings_from_options(
-            road=road, road_band=road_band, road_order=road_order, road_f0_hz=road_f0,
-            road_zeta=road_zeta, iso_class=iso_class, speed_m_s=speed,
-            road_record=(read_record(road_from) if road_from is not None else rec) if road == "fit" else None,
-            road_rms=road_rms, fd=fd, fd_hz=fd_hz, fd_rms=fd_rms, noise_a_s=noise_a_s,
-            noise_a_u=noise_a_u, bias=bias, static_load_n=static_load, lag_s=lag)
-    if compare:
-        cr = kc.compare_record(rec, p, settings, ks, skip_s=skip, smooth=smooth,
-                               static_load_n=static_load, steady_state=steady)
-        text = cr.to_json() if as_json else kc.compare_report(cr)
-        if csv is not None:
-            with atomic_path(csv, force=force) as tmp:
-                cr.to_pandas().to_csv(tmp, index=False, float_format="%.9g")
-        for name, out in plots.items():
-            plot_estimates(cr.results[name], out, force=force, liftoff=cr.liftoff[name])
-        typer.echo(text)
-        if not as_json:
-            for out in ([csv] if csv is not None else []):
-                typer.echo(f"wrote {out} (time series)")
-            for out in plots.values():
-                typer.echo(f"wrote {out} (plot)")
-        return
-    from ..liftoff import detect_liftoff, liftoff_report
-    from ..liftoff import static_load as _static_load
-
-    if tune:
-        tr = tune_record(rec, p, settings, skip_s=skip, steady_state=steady)
-        result = tr.best
-    elif estimator == "kalman":
-        result = kc.evaluate_kalman(rec, p, ks, skip_s=skip, smooth=smooth, steady_state=steady)
-    else:
-        result = evaluate_record(rec, p, settings, skip_s=skip, estimator=estimator,
-                                 steady_state=steady)
-    load = static_load if static_load is not None else _static_load(p)
-    lo = detect_liftoff(result.estimates["F_t"], static_load_n=load, fs=result.fs)
-    if tune:
-        text = tr.to_json() if as_json else tune_report(tr)
-    elif as_json:
-        from .._io import dumps
-
-        doc = result.to_dict()
-        doc["liftoff"] = lo.to_dict()
-        if estimator == "kalman" and fit_info:
-            doc["road_fit"] = fit_info
-        text = dumps(doc)
-    else:
-        text = evaluate_report(result)
-        if estimator == "kalman" and fit_info:
-            text += (f"\nroad filter fitted to {fit_info['from']}: order {fit_info['order']}, "
-                     f"{fit_info['band_hz'][0]:.3g}-{fit_info['band_hz'][1]:.3g} Hz")
-    if not as_json:
-        text += "\n" + liftoff_report(lo)
-    if csv is not None:
-        df = result.to_pandas()
-        df["F_total_hat"] = load + result.estimates["F_t"]
-        df["liftoff"] = lo.flags.astype("int8")
-        with atomic_path(csv, force=force) as tmp:
-            df.to_csv(tmp, index=False, float_format="%.9g")
-    if plot is not None:
-        plot_estimates(result, plot, force=force, liftoff=lo)
-    typer.echo(text)
-    if not as_json:
-        for what, out in (("time series", csv), ("plot", plot)):
-            if out is not None:
-                typer.echo(f"wrote {out} ({what})")
+    kalman = dict(road=road, road_band=road_band, road_order=road_order, road_f0_hz=road_f0,
+                  road_zeta=road_zeta, iso_class=iso_class, speed_m_s=speed, road_rms=road_rms,
+                  fd=fd, fd_hz=fd_hz, fd_rms=fd_rms, noise_a_s=noise_a_s, noise_a_u=noise_a_u,
+                  bias=bias, static_load_n=static_load, lag_s=lag)
+    run = run_evaluate(data, params, group=group, estimator=estimator, settings=settings,
+                       kalman_options=kalman, road_from=road_from, tune=tune, compare=compare,
+                       smooth=smooth, skip_s=skip, steady_state=steady, static_load_n=static_load,
+                       csv=csv, plot=plot, force=force)
+    typer.echo(run.to_json() if as_json else evaluate_run_report(run))

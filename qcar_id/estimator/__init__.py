@@ -4,6 +4,8 @@
   (:class:`OpenLoopEstimator`, :class:`EstimatorSettings`).
 * :mod:`.evaluate` -- scoring a record (Eq. 5.1/5.2, Table 5-3), the result
   object, the plot, and tuning (:func:`evaluate_record`, :func:`tune_record`).
+* :mod:`.run` -- one ``qcar-id evaluate`` run from a file: options and outputs
+  checked first, lift-off flagged, CSV and plots written (:func:`run_evaluate`).
 
 Another estimator with the same batch interface (``estimate(a_s, a_u, F_c)``
 returning at least ``w``, ``w_dot``, ``F_t``, ``F_d``) is scored the same way:
@@ -22,6 +24,7 @@ from .evaluate import (
     register_estimator,
     tune_record,
     tune_report,
+    unscored_text,
 )
 from .openloop import (
     ESTIMATE_NAMES,
@@ -33,6 +36,7 @@ from .openloop import (
     highpass_tf,
     integrator_tf,
 )
+from .run import EvaluateRun, check_output, evaluate_outputs, evaluate_run_report, run_evaluate
 
 __all__ = [
     "ESTIMATE_NAMES",
@@ -42,15 +46,21 @@ __all__ = [
     "SCORED",
     "EstimateResult",
     "EstimatorSettings",
+    "EvaluateRun",
     "OpenLoopEstimator",
     "TuneResult",
+    "check_output",
+    "evaluate_outputs",
     "evaluate_record",
     "evaluate_report",
+    "evaluate_run_report",
     "highpass_tf",
     "integrator_tf",
     "make_estimator",
     "plot_estimates",
     "register_estimator",
+    "run_evaluate",
     "tune_record",
     "tune_report",
+    "unscored_text",
 ]

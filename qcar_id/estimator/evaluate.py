@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import RecordError, UsageError
+from ..liftoff import LiftoffResult, detect_liftoff, liftoff_report, static_load
 from ..metrics import score, skip_samples
 from ..params import QuarterCarParams
 from ..records import Record
@@ -132,6 +133,15 @@ class EstimateResult:
         The estimator's car parameters, SI units.
     notes : tuple of str
         How each reference was formed, what could not be scored.
+    liftoff : LiftoffResult or None
+        Tire lift-off flags of the ``F_t`` estimate (static wheel load plus
+        ``F_t`` <= 0, N); ``None`` when the estimator gives no ``F_t``.
+    unscored : dict of str to str
+        Per estimate that was not scored, why: ``"not measured"``,
+        ``"zero after the skip"`` or ``"not estimated"``.
+    extra : dict
+        Further JSON-ready facts of the run, merged into :meth:`to_dict`
+        (e.g. ``road_fit``: the Kalman road filter fitted to a record's ``w``).
     """
 
     record: str
@@ -146,6 +156,9 @@ class EstimateResult:
     skip_s: float
     params: dict[str, float]
     notes: tuple[str, ...] = field(default_factory=tuple)
+    liftoff: LiftoffResult | None = None
+    unscored: dict[str, str] = field(default_factory=dict)
+    extra: dict[str, Any] = field(default_factory=dict)
 
     @property
     def n(self) -> int:
@@ -157,20 +170,40 @@ class EstimateResult:
         """Sample times, s."""
         return np.arange(self.n) / self.fs
 
+    @property
+    def samples_scored(self) -> int:
+        """Number of samples the scores cover (after the skip)."""
+        return self.n - skip_samples(self.skip_s, fs=self.fs, n=self.n)
+
     def to_dict(self) -> dict[str, Any]:
-        """The scores and settings as a plain dict (no time series)."""
-        return {
+        """The scores and settings as a plain dict (no time series).
+
+        Returns
+        -------
+        dict
+            ``schema``, ``record``, ``estimator``, ``settings``,
+            ``description``, ``skip_s`` (s), ``samples_scored``, ``params``
+            (SI), ``metrics`` (per estimate ``db``, ``percent``,
+            ``fit_percent``), ``unscored``, ``notes``; ``liftoff`` when
+            flagged; and the entries of :attr:`extra`.
+        """
+        d = {
             "schema": "qcar-id.evaluate/1",
             "record": self.record,
             "estimator": self.estimator,
             "settings": dict(self.settings),
             "description": self.description,
             "skip_s": self.skip_s,
-            "samples_scored": self.n - skip_samples(self.skip_s, fs=self.fs, n=self.n),
+            "samples_scored": self.samples_scored,
             "params": dict(self.params),
             "metrics": {k: dict(v) for k, v in self.metrics.items()},
+            "unscored": dict(self.unscored),
             "notes": list(self.notes),
         }
+        if self.liftoff is not None:
+            d["liftoff"] = self.liftoff.to_dict()
+        d.update(self.extra)
+        return d
 
     def to_json(self) -> str:
         """Strict JSON document: ``metrics.<name>.db``, ``.percent``, ``.fit_percent``, ``settings``."""
@@ -179,8 +212,16 @@ class EstimateResult:
         return dumps(self.to_dict())
 
     def to_pandas(self):
-        """Time series as a DataFrame: ``t``, then per estimate ``<name>`` (measured,
-        when scored) and ``<name>_hat`` (the estimate as compared)."""
+        """Time series as a DataFrame.
+
+        Returns
+        -------
+        pandas.DataFrame
+            ``t`` (s), then per estimate ``<name>`` (measured, when scored) and
+            ``<name>_hat`` (the estimate as compared), SI units; with lift-off
+            flags also ``F_total_hat`` (static wheel load + estimated ``F_t``,
+            N) and ``liftoff`` (0/1).
+        """
         import pandas as pd
 
         cols: dict[str, np.ndarray] = {"t": self.t}
@@ -190,6 +231,9 @@ class EstimateResult:
                 cols[f"{k}_hat"] = self.compared[k]
             elif k in self.estimates:
                 cols[f"{k}_hat"] = self.estimates[k]
+        if self.liftoff is not None:
+            cols["F_total_hat"] = self.liftoff.static_load_n + np.asarray(self.estimates["F_t"])
+            cols["liftoff"] = self.liftoff.flags.astype(np.int8)
         return pd.DataFrame(cols)
 
     def metrics_frame(self):
@@ -209,6 +253,35 @@ def _whole_cycles(record: Record) -> bool:
         return False
     cycles = f * record.duration_s
     return abs(cycles - round(cycles)) < 1e-6 * max(1.0, cycles) and round(cycles) >= 1
+
+
+def check_steady_state(record: Record, steady_state: bool | None) -> bool:
+    """Whether a record is scored in its periodic steady state (see :func:`evaluate_record`).
+
+    Parameters
+    ----------
+    record : Record
+        The record to score.
+    steady_state : bool or None
+        The request: ``None`` chooses (on for a dwell of whole cycles).
+
+    Returns
+    -------
+    bool
+
+    Raises
+    ------
+    UsageError
+        ``steady_state=True`` on a record that is not a dwell of whole cycles.
+    """
+    whole = _whole_cycles(record)
+    if steady_state is None:
+        return whole
+    if steady_state and not whole:
+        raise UsageError(f"{record.label}: steady state needs a sine-dwell record of whole cycles "
+                         f"(attribute frequency_hz; {record.duration_s:g} s at "
+                         f"{record.frequency_hz} Hz)")
+    return bool(steady_state)
 
 
 def _references(record: Record, notes: list[str]) -> dict[str, np.ndarray]:
@@ -238,6 +311,7 @@ def evaluate_record(
     skip_s: float | None = None,
     estimator: str | Any = "open-loop",
     steady_state: bool | None = None,
+    static_load_n: float | None = None,
 ) -> EstimateResult:
     """Run an estimator on a record and score every estimate the record can score.
 
@@ -261,11 +335,19 @@ def evaluate_record(
         repeatedly, at least :data:`WARMUP_S` seconds, and the last pass is
         scored, as a running real-time estimator would see it (Figures
         5-3..5-10); the skip then defaults to 0.  ``None``: on for a dwell
-        record that holds whole cycles.
+        record that holds whole cycles; a dwell that does not is scored
+        from rest, with a note saying so.
+    static_load_n : float, optional
+        Static wheel load for the tire lift-off flags, N (default
+        ``(m_s + m_u) g``, :func:`qcar_id.liftoff.static_load`).
 
     Returns
     -------
     EstimateResult
+        With notes on how each reference was formed, what was not scored
+        and why, and when the scored span still holds the start-up
+        transient (a record shorter than ``2 * DEFAULT_SKIP_S`` with the
+        automatic skip).
 
     Raises
     ------
@@ -277,16 +359,14 @@ def evaluate_record(
     a_s, a_u = record.require("a_s", "a_u", purpose="the estimator")
     fs = record.sample_rate_hz
     F_c = record.channels.get("F_c")
-    whole = _whole_cycles(record)
-    if steady_state is None:
-        steady_state = whole
-    elif steady_state and not whole:
-        raise UsageError(f"{record.label}: steady state needs a sine-dwell record of whole cycles "
-                         f"(attribute frequency_hz; {record.duration_s:g} s at "
-                         f"{record.frequency_hz} Hz)")
+    auto_steady = steady_state is None
+    steady_state = check_steady_state(record, steady_state)
+    auto_skip = skip_s is None
     if skip_s is None:
         skip_s = 0.0 if steady_state else default_skip_s(record.duration_s)
     k0 = skip_samples(skip_s, fs=fs, n=record.n)
+    if static_load_n is not None and not (np.isfinite(static_load_n) and static_load_n > 0):
+        raise UsageError(f"static wheel load must be positive and finite, got {static_load_n!r} N")
     est = make_estimator(estimator, params, fs=fs, settings=settings) if isinstance(estimator, str) \
         else estimator
     notes: list[str] = []
@@ -298,16 +378,35 @@ def evaluate_record(
         notes.append(f"periodic steady state: the dwell fed {reps} times, the last pass scored")
     else:
         out = full = est.estimate(a_s, a_u, F_c)
+        f = record.frequency_hz
+        if auto_steady and f:
+            # a dwell whose length is not whole cycles cannot be repeated seamlessly
+            notes.append(f"dwell at {f:g} Hz: {record.n} samples hold {f * record.duration_s:.4g} "
+                         "cycles, not whole cycles, so its periodic steady state cannot be formed: "
+                         f"scored from rest after skipping {skip_s:g} s, start-up transient included "
+                         "(a dwell of whole cycles is scored in steady state)")
+        elif auto_skip and record.duration_s < 2 * DEFAULT_SKIP_S:
+            notes.append(f"record of {record.duration_s:g} s, shorter than {2 * DEFAULT_SKIP_S:g} s: "
+                         f"the automatic skip is half of it ({skip_s:g} s), so the {record.n - k0} "
+                         f"samples scored ({(record.n - k0) / fs:g} s) still hold the estimator's "
+                         f"start-up transient (the default skip is {DEFAULT_SKIP_S:g} s); "
+                         "the scores are pessimistic: give --skip or a longer record")
     ref = _references(record, notes)
     compared: dict[str, np.ndarray] = {}
     measured: dict[str, np.ndarray] = {}
     metrics: dict[str, dict[str, float]] = {}
+    unscored: dict[str, str] = {}
     for k in SCORED:
-        if k not in ref or k not in out:
+        if k not in ref:
+            unscored[k] = "not measured"
+            continue
+        if k not in out:
+            unscored[k] = "not estimated"
             continue
         m = ref[k]
         if not np.any(m[k0:]):
             notes.append(f"{k} not scored: the measured {k} is zero after the skip")
+            unscored[k] = "zero after the skip"
             continue
         e = np.asarray(out[k], dtype=float)
         if k == "F_t" and record.ft_ac_coupling_hz:
@@ -324,17 +423,52 @@ def evaluate_record(
     missing = [k for k in SCORED if k not in ref]
     if missing:
         notes.append(f"not measured, not scored: {', '.join(missing)}")
+    lo = None
+    if "F_t" in out:
+        load = static_load(params) if static_load_n is None else float(static_load_n)
+        lo = detect_liftoff(np.asarray(out["F_t"], dtype=float), static_load_n=load, fs=fs)
     return EstimateResult(
         record=record.label, fs=fs, estimates={k: np.asarray(v) for k, v in out.items()},
         compared=compared, measured=measured, metrics=metrics,
         estimator=getattr(est, "name", type(est).__name__), settings=est.settings_dict(),
         description=est.describe(), skip_s=float(skip_s), params=params.to_dict(),
-        notes=tuple(notes),
+        notes=tuple(notes), liftoff=lo, unscored=unscored,
     )
 
 
+def unscored_text(unscored: dict[str, str]) -> str:
+    """Why estimates were not scored, grouped by reason: ``"w, w' measured but zero after
+    the skip; F_d not measured"``.
+
+    Parameters
+    ----------
+    unscored : dict of str to str
+        Estimate name to reason (:attr:`EstimateResult.unscored`).
+
+    Returns
+    -------
+    str
+    """
+    words = {"zero after the skip": "measured but zero after the skip"}
+    groups: dict[str, list[str]] = {}
+    for k, why in unscored.items():
+        groups.setdefault(why, []).append(LABELS.get(k, k))
+    return "; ".join(f"{', '.join(ks)} {words.get(why, why)}" for why, ks in groups.items())
+
+
 def evaluate_report(result: EstimateResult) -> str:
-    """The scores as text in the shape of Table 5-3 (pure)."""
+    """The scores as text in the shape of Table 5-3 (pure).
+
+    Parameters
+    ----------
+    result : EstimateResult
+
+    Returns
+    -------
+    str
+        Header, one row per scored estimate (dB, Eq. 5.2 %, fit %), the
+        notes and, when flagged, the tire lift-off line.
+    """
     lines = [
         f"record     {result.record}",
         f"estimator  {result.estimator}: {result.description}",
@@ -346,10 +480,12 @@ def evaluate_report(result: EstimateResult) -> str:
     for k, m in result.metrics.items():
         lines.append(f"{LABELS.get(k, k):<10}{m['db']:>9.1f} dB{m['percent']:>8.1f} %{m['fit_percent']:>8.1f} %")
     if not result.metrics:
-        lines.append("(nothing to score: the record measures none of w, w_dot, F_t, F_d)")
+        lines.append(f"(nothing to score: {unscored_text(result.unscored) or 'no reference'})")
     lines += ["", "RMS error = Eq. 5.1, 10 log10(mean(e^2)/mean(p^2)); RMS % = Eq. 5.2 "
               "(= 100*10^(dB/20)); Table 5-3's % column does not follow from its dB column."]
     lines += [f"note: {n}" for n in result.notes]
+    if result.liftoff is not None:
+        lines.append(liftoff_report(result.liftoff))
     return "\n".join(lines)
 
 
@@ -492,6 +628,7 @@ def tune_record(
     hp_zetas=_HP_ZETAS,
     steady_state: bool | None = None,
     max_rounds: int = 8,
+    static_load_n: float | None = None,
 ) -> TuneResult:
     """Search break frequency, zeta and acceleration high-pass on a record.
 
@@ -521,10 +658,15 @@ def tune_record(
     def run(s: EstimatorSettings) -> float:
         key = tuple(sorted(s.to_dict().items()))
         if key not in seen:
-            r = evaluate_record(record, params, s, skip_s=skip_s, steady_state=steady_state)
+            r = evaluate_record(record, params, s, skip_s=skip_s, steady_state=steady_state,
+                                static_load_n=static_load_n)
             dbs = [r.metrics[k]["db"] for k in targets if k in r.metrics]
+            if not dbs and not seen:
+                # what is scored depends on the measurements only: the same for every setting
+                why = unscored_text({k: v for k, v in r.unscored.items() if k in targets})
+                raise RecordError(f"{record.label}: --tune has nothing to score against: {why}")
             obj = float(np.mean(dbs)) if dbs else float("inf")
-            seen[key] = (r, obj)
+            seen[key] = (r, obj if not np.isnan(obj) else float("inf"))
             order.append(key)
         return seen[key][1]
 

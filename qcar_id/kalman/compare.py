@@ -15,8 +15,9 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import UsageError
+from ..errors import RecordError, UsageError
 from ..estimator import ESTIMATORS, evaluate_record, register_estimator
+from ..estimator.evaluate import unscored_text
 from ..liftoff import LiftoffResult, detect_liftoff, liftoff_report, static_load
 from ..params import QuarterCarParams
 from ..records import Record
@@ -38,11 +39,47 @@ __all__ = [
 _LABELS = {"w": "w", "w_dot": "w'", "F_t": "F_t", "F_d": "F_d"}
 
 
+_DERIVED = {"noise_a_s": "--noise-a-s", "noise_a_u": "--noise-a-u", "road_scale": "--road-rms",
+            "fd_scale": "--fd-rms"}
+
+
 def kalman_for_record(record: Record, params: QuarterCarParams,
                       settings: KalmanSettings | None = None) -> KalmanEstimator:
-    """A Kalman estimator whose ``None`` levels are derived from ``record``'s accelerations."""
+    """A Kalman estimator whose ``None`` levels are derived from ``record``'s accelerations.
+
+    Parameters
+    ----------
+    record : Record
+        Needs ``a_s`` and ``a_u``, m/s^2; their spectra give every level of
+        ``settings`` left ``None`` (:func:`~.filter.design`).
+    params : QuarterCarParams
+        The estimator's model of the car (SI units).
+    settings : KalmanSettings, optional
+        Defaults when ``None``.
+
+    Returns
+    -------
+    KalmanEstimator
+
+    Raises
+    ------
+    RecordError
+        The record lacks ``a_s`` or ``a_u``, or a level must be derived from
+        an acceleration that is constant (no spectrum to derive it from).
+    """
     a_s, a_u = record.require("a_s", "a_u", purpose="the Kalman estimator")
-    return KalmanEstimator(params, fs=record.sample_rate_hz, settings=settings, a_s=a_s, a_u=a_u)
+    s = settings if settings is not None else KalmanSettings()
+    need = [k for k in _DERIVED if getattr(s, k) is None]
+    if need:
+        for name, a in (("a_s", a_s), ("a_u", a_u)):
+            a = np.asarray(a, dtype=float)
+            if a.size and np.ptp(a) == 0:
+                raise RecordError(
+                    f"{record.label}: {name} is constant ({float(a[0]):g} m/s^2 in all {a.size} "
+                    f"samples): the Kalman estimator derives its levels ({', '.join(need)}) from "
+                    "the acceleration spectra; give them explicitly "
+                    f"({' '.join(_DERIVED[k] for k in need)})")
+    return KalmanEstimator(params, fs=record.sample_rate_hz, settings=s, a_s=a_s, a_u=a_u)
 
 
 class SmoothedKalman:
@@ -77,7 +114,8 @@ if "kalman" not in ESTIMATORS:
 
 def evaluate_kalman(record: Record, params: QuarterCarParams,
                     settings: KalmanSettings | None = None, *, skip_s: float | None = None,
-                    smooth: bool = False, steady_state: bool | None = None):
+                    smooth: bool = False, steady_state: bool | None = None,
+                    road_fit: dict[str, Any] | None = None):
     """Run the Kalman estimator on ``record`` and score it like the open-loop one.
 
     Parameters
@@ -85,14 +123,21 @@ def evaluate_kalman(record: Record, params: QuarterCarParams,
     record : Record
         Needs ``a_s``, ``a_u`` (m/s^2).
     params : QuarterCarParams
-        The estimator's model of the car.
+        The estimator's model of the car (SI units).
     settings : KalmanSettings, optional
-        ``None`` levels are derived from the record's accelerations.
-    skip_s, steady_state
-        As :func:`qcar_id.estimator.evaluate_record`.
+        ``None`` levels are derived from the record's accelerations; its
+        ``static_load_n`` (N) sets the lift-off flags' static wheel load.
+    skip_s : float, optional
+        Start-up transient excluded from the scores, s (as
+        :func:`qcar_id.estimator.evaluate_record`).
     smooth : bool
         Score the offline smoothed estimates (:meth:`KalmanEstimator.smooth`)
         instead of the real-time filter's.
+    steady_state : bool, optional
+        As :func:`qcar_id.estimator.evaluate_record`.
+    road_fit : dict, optional
+        The road fit of :func:`settings_from_options` (``settings`` holds its
+        filter): noted in the result and its document (``road_fit``).
 
     Returns
     -------
@@ -100,8 +145,13 @@ def evaluate_kalman(record: Record, params: QuarterCarParams,
     """
     est = kalman_for_record(record, params, settings)
     obj = SmoothedKalman(est) if smooth else est
-    return evaluate_record(record, params, None, skip_s=skip_s, estimator=obj,
-                           steady_state=steady_state)
+    res = evaluate_record(record, params, None, skip_s=skip_s, estimator=obj,
+                          steady_state=steady_state, static_load_n=est.settings.static_load_n)
+    if road_fit:
+        note = (f"road filter fitted to {road_fit['from']}: order {road_fit['order']}, "
+                f"{road_fit['band_hz'][0]:.3g}-{road_fit['band_hz'][1]:.3g} Hz")
+        res = replace(res, notes=res.notes + (note,), extra={**res.extra, "road_fit": dict(road_fit)})
+    return res
 
 
 def settings_from_options(*, road: str = "bandpass", road_band: str | None = None,
@@ -114,33 +164,85 @@ def settings_from_options(*, road: str = "bandpass", road_band: str | None = Non
                           lag_s: float = 0.0) -> tuple[KalmanSettings, dict[str, Any]]:
     """:class:`KalmanSettings` from command-line values (``qcar-id evaluate``).
 
-    ``road="fit"`` fits a band-pass road filter (:func:`~.filter.fit_road_filter`)
-    to the spectrum of ``road_record``'s ``w``.  ``road_band`` is ``"LO,HI"`` in Hz.
-    Returns the settings and a dict describing the fit (empty without one).
+    Every value is checked before the road filter is fitted (``road="fit"``).
+
+    Parameters
+    ----------
+    road : str
+        A road model of :data:`~.filter.ROAD_MODELS`, or ``"fit"``: a band-pass
+        road filter fitted (:func:`~.filter.fit_road_filter`) to the spectrum
+        of ``road_record``'s ``w``.
+    road_band : str, optional
+        Band-pass road edges ``"LO,HI"``, Hz (default 0.5,15).
+    road_order : int
+        Total order of the band-pass road (even, >= 4).
+    road_f0_hz, road_zeta : float
+        Natural frequency (Hz) and damping ratio of the second-order road.
+    iso_class : str
+        ISO 8608 road class A-H.
+    speed_m_s : float
+        Vehicle speed of the ISO 8608 road, m/s.
+    road_record : Record, optional
+        The record whose ``w`` ``road="fit"`` fits (needs >= 10 s).
+    road_rms : float, optional
+        Road level: RMS of ``w``, m (random walk: intensity of ``w''``,
+        m/s^2/sqrt(Hz)); ``None``: fitted to the acceleration spectra.
+    fd : str
+        ``F_d`` model of :data:`~.filter.FD_MODELS`.
+    fd_hz : float
+        ``F_d`` model corner, Hz.
+    fd_rms : float, optional
+        ``F_d`` level, RMS N; ``None``: fitted to the acceleration spectra.
+    noise_a_s, noise_a_u : float, optional
+        Accelerometer noise standard deviations, m/s^2; ``None``: from the
+        spectral floor.
+    bias : bool
+        Estimate accelerometer bias states.
+    static_load_n : float, optional
+        Static wheel load for the lift-off flags, N.
+    lag_s : float
+        Fixed-lag smoothing, s.
+
+    Returns
+    -------
+    settings : KalmanSettings
+    info : dict
+        The road fit (``order``, ``band_hz`` in Hz, ``rms_m`` in m,
+        ``residual_db``, ``from``: the record's label); empty without one.
+
+    Raises
+    ------
+    UsageError
+        A bad option value (exit 2).
+    RecordError
+        ``road="fit"`` on a record whose ``w`` is missing, too short or flat (exit 3).
     """
-    from .filter import fit_road_filter
+    from . import filter as _filter
 
     kw: dict[str, Any] = {}
-    info: dict[str, Any] = {}
-    if road == "fit":
-        if road_record is None:
-            raise UsageError("--road fit needs a record that measures w (the evaluated one or --road-from)")
-        (w,) = road_record.require("w", purpose="fitting the road filter (--road fit)")
-        filt, info = fit_road_filter(w, fs=road_record.sample_rate_hz)
-        info["from"] = road_record.label
-        kw["road_filter"] = filt
-    else:
-        kw["road"] = road
     if road_band is not None:
         try:
             lo, hi = (float(x) for x in road_band.split(","))
         except ValueError:
             raise UsageError(f"--road-band must be LO,HI in Hz, got {road_band!r}") from None
         kw["band_hz"] = (lo, hi)
-    s = KalmanSettings(band_order=road_order, road_f0_hz=road_f0_hz, road_zeta=road_zeta,
-                       iso_class=iso_class, speed_m_s=speed_m_s, road_scale=road_rms, fd=fd,
-                       fd_corner_hz=fd_hz, fd_scale=fd_rms, bias=bias, noise_a_s=noise_a_s,
-                       noise_a_u=noise_a_u, static_load_n=static_load_n, lag_s=lag_s, **kw)
+    # validate every value first (a placeholder road for "fit"), then fit
+    s = KalmanSettings(road="bandpass" if road == "fit" else road, band_order=road_order,
+                       road_f0_hz=road_f0_hz, road_zeta=road_zeta, iso_class=iso_class,
+                       speed_m_s=speed_m_s, road_scale=road_rms, fd=fd, fd_corner_hz=fd_hz,
+                       fd_scale=fd_rms, bias=bias, noise_a_s=noise_a_s, noise_a_u=noise_a_u,
+                       static_load_n=static_load_n, lag_s=lag_s, **kw)
+    info: dict[str, Any] = {}
+    if road == "fit":
+        if road_record is None:
+            raise UsageError("--road fit needs a record that measures w (the evaluated one or --road-from)")
+        (w,) = road_record.require("w", purpose="fitting the road filter (--road fit)")
+        try:
+            filt, info = _filter.fit_road_filter(w, fs=road_record.sample_rate_hz)
+        except UsageError as exc:
+            raise RecordError(f"{road_record.label}: --road fit: {exc}") from None
+        info["from"] = road_record.label
+        s = replace(s, road_filter=filt)
     return s, info
 
 
@@ -241,25 +343,23 @@ def compare_record(record: Record, params: QuarterCarParams, open_loop_settings=
     -------
     CompareResult
     """
+    if static_load_n is None and kalman_settings is not None:
+        static_load_n = kalman_settings.static_load_n
     ol = evaluate_record(record, params, open_loop_settings, skip_s=skip_s,
-                         estimator="open-loop", steady_state=steady_state)
+                         estimator="open-loop", steady_state=steady_state,
+                         static_load_n=static_load_n)
     skip = ol.skip_s
     est = kalman_for_record(record, params, kalman_settings)
-    res = {"open-loop": ol,
-           "kalman": evaluate_record(record, params, None, skip_s=skip, estimator=est,
-                                     steady_state=steady_state)}
+    kw = dict(skip_s=skip, steady_state=steady_state, static_load_n=static_load_n)
+    res = {"open-loop": ol, "kalman": evaluate_record(record, params, None, estimator=est, **kw)}
     for lag in lags_s:
         lk = KalmanEstimator(params, fs=record.sample_rate_hz,
                              settings=replace(est.settings, lag_s=float(lag)))
-        res[f"kalman-lag-{lag:g}s"] = evaluate_record(record, params, None, skip_s=skip,
-                                                      estimator=lk, steady_state=steady_state)
+        res[f"kalman-lag-{lag:g}s"] = evaluate_record(record, params, None, estimator=lk, **kw)
     if smooth:
-        res["kalman-smoother"] = evaluate_record(record, params, None, skip_s=skip,
-                                                 estimator=SmoothedKalman(est),
-                                                 steady_state=steady_state)
-    if static_load_n is None and kalman_settings is not None:
-        static_load_n = kalman_settings.static_load_n
-    lo = {n: liftoff_for(r, params, static_load_n) for n, r in res.items()}
+        res["kalman-smoother"] = evaluate_record(record, params, None,
+                                                 estimator=SmoothedKalman(est), **kw)
+    lo = {n: r.liftoff for n, r in res.items()}
     return CompareResult(record.label, res, lo)
 
 
@@ -292,7 +392,7 @@ def compare_report(result: CompareResult) -> str:
             row += f"{d:>+{w + 1}.1f} dB" if d is not None else f"{'-':>{w + 4}}"
         lines.append(row)
     if not keys:
-        lines.append("(nothing to score: the record measures none of w, w_dot, F_t, F_d)")
+        lines.append(f"(nothing to score: {unscored_text(first.unscored) or 'no reference'})")
     lines += ["", f"RMS error = Eq. 5.1, 10 log10(mean(e^2)/mean(p^2)); d(...) = that estimator's "
               f"dB minus {base}'s (negative: better)."]
     if "kalman-smoother" in names:

@@ -498,13 +498,20 @@ def fit_intensities(p: QuarterCarParams, s: KalmanSettings, a_s, a_u, *, fs: flo
                          f"fit the excitation levels over {band[0]:g}-{band[1]:g} Hz; give road_scale "
                          "and fd_scale explicitly (qcar-id evaluate --road-rms, --fd-rms)")
     f, S = f[sel], S[:, sel]
+    for name, row in zip(("a_s", "a_u"), S, strict=True):
+        # the fit weighs each bin by 1/PSD: a channel without power has no scale to fit
+        if not (np.all(np.isfinite(row)) and row.max() > 0):
+            raise UsageError(f"Kalman tuning: {name} has no power over {band[0]:g}-{band[1]:g} Hz "
+                             f"(largest PSD {row.max():g} (m/s^2)^2/Hz): the excitation levels cannot "
+                             "be fitted; give road_scale and fd_scale explicitly "
+                             "(qcar-id evaluate --road-rms, --fd-rms)")
     M = _psd_model(aug, f)                       # inputs x 2 x nf
     floor = 2.0 * np.square(noise)[:, None] / fs  # one-sided white PSD of each channel
     # relative weights, about equal per decade, on the bins within 20 dB of
     # each channel's peak: where the excitation acts (so a road model whose
     # shape misses the record's roll-off is scaled where the power is)
-    peak = S >= S.max(axis=1, keepdims=True) * 10 ** (-peak_db / 10)
-    wgt = peak / (S * np.sqrt(f)[None, :])
+    peak = (S >= S.max(axis=1, keepdims=True) * 10 ** (-peak_db / 10)) & (S > 0)
+    wgt = np.divide(peak, S * np.sqrt(f)[None, :], out=np.zeros_like(S), where=peak)
     Amat = (M * wgt[None]).reshape(M.shape[0], -1).T
     b = ((S - floor) * wgt).ravel()
     g2, _ = optimize.nnls(Amat, b)
@@ -517,8 +524,8 @@ def fit_intensities(p: QuarterCarParams, s: KalmanSettings, a_s, a_u, *, fs: flo
 
 
 def fit_road_filter(w, *, fs: float, orders: tuple[int, ...] = (4, 6, 8),
-                    band: tuple[float, float] = (0.05, 100.0), segment_s: float = 30.0
-                    ) -> tuple[ShapingFilter, dict]:
+                    band: tuple[float, float] = (0.05, 100.0), segment_s: float = 30.0,
+                    max_resolution_hz: float = 0.1) -> tuple[ShapingFilter, dict]:
     """Fit a band-pass Butterworth road filter to the spectrum of a measured ``w``.
 
     For each total order in ``orders`` the two band edges and the gain are
@@ -533,25 +540,52 @@ def fit_road_filter(w, *, fs: float, orders: tuple[int, ...] = (4, 6, 8),
         Measured road (wheel-pan) displacement, m.
     fs : float
         Sample rate, Hz.
+    orders : tuple of int
+        Total band-pass orders tried (even).
+    band : (float, float)
+        Frequencies fitted, Hz (the upper one capped at ``fs / 2.5``).
+    segment_s : float
+        Welch segment length, s (shorter records use one segment of their length).
+    max_resolution_hz : float
+        Coarsest Welch bin spacing accepted, Hz: a road's lower edge (about
+        0.5 Hz) needs bins below it, so the record must last at least
+        ``1 / max_resolution_hz`` seconds (10 s by default).
 
     Returns
     -------
     filter : ShapingFilter
         Road filter (unit white noise to ``w``) for :attr:`KalmanSettings.road_filter`.
     info : dict
-        ``order``, ``band_hz`` (fitted edges), ``rms_m`` (of ``w``), ``residual_db``
-        (RMS log-PSD misfit, dB).
+        ``order``, ``band_hz`` (fitted edges, Hz), ``rms_m`` (of ``w``, m),
+        ``residual_db`` (RMS log-PSD misfit, dB).
+
+    Raises
+    ------
+    UsageError
+        A record too short for ``max_resolution_hz``, a ``w`` without power in
+        ``band``, or a fit whose band edges are not finite.
     """
     w = np.asarray(w, dtype=float)
     nper = int(min(w.size, round(segment_s * fs)))
+    if nper < 2 or fs / nper > max_resolution_hz:
+        raise UsageError(
+            f"w: {w.size} samples ({w.size / fs:g} s) are too short to fit the road filter: "
+            f"their spectral resolution is {fs / max(nper, 1):g} Hz, the fit needs at most "
+            f"{max_resolution_hz:g} Hz (a record of at least {1 / max_resolution_hz:g} s)")
     f, S = signal.welch(w, fs=fs, nperseg=nper)
     sel = (f >= band[0]) & (f <= min(band[1], fs / 2.5)) & (S > 0)
+    if np.count_nonzero(sel) < 8:
+        raise UsageError(f"w: {np.count_nonzero(sel)} spectral bins with power over "
+                         f"{band[0]:g}-{min(band[1], fs / 2.5):g} Hz, the road filter fit needs "
+                         "at least 8 (is w constant?)")
     f, S = f[sel], S[sel]
     wt = 1.0 / np.sqrt(f)  # about equal weight per decade
     best = None
     for order in orders:
         def resid(th, order=order):
-            lo, hi, lg = np.exp(th[0]), np.exp(th[1]) + np.exp(th[0]), th[2]
+            # log edges kept within e^+-30 so neither overflows nor reaches 0 Hz
+            e0, e1 = np.clip(th[:2], -30.0, 30.0)
+            lo, hi, lg = np.exp(e0), np.exp(e1) + np.exp(e0), th[2]
             b, a = signal.butter(order // 2, 2 * np.pi * np.array([lo, hi]), "bandpass", analog=True)
             _, h = signal.freqs(b, a, 2 * np.pi * f)
             return (np.log(np.abs(h) ** 2 + 1e-300) + lg - np.log(S)) * wt
@@ -560,9 +594,13 @@ def fit_road_filter(w, *, fs: float, orders: tuple[int, ...] = (4, 6, 8),
         th0[2] = float(np.median(-resid(th0) / wt))
         sol = optimize.least_squares(resid, th0, method="lm")
         rms_db = float(10 / np.log(10) * np.sqrt(np.mean((sol.fun / wt) ** 2)))
-        if best is None or rms_db < best[0]:
-            lo = float(np.exp(sol.x[0]))
-            best = (rms_db, order, (lo, lo + float(np.exp(sol.x[1]))))
+        if np.isfinite(rms_db) and (best is None or rms_db < best[0]):
+            e0, e1 = np.clip(sol.x[:2], -30.0, 30.0)
+            lo = float(np.exp(e0))
+            best = (rms_db, order, (lo, lo + float(np.exp(e1))))
+    if best is None:
+        raise UsageError(f"w: no band-pass road filter fits its spectrum over "
+                         f"{f[0]:g}-{f[-1]:g} Hz (every residual non-finite)")
     rms_db, order, edges = best
     filt = w_bandpass(edges, order)
     info = {"order": order, "band_hz": list(edges), "rms_m": float(np.sqrt(np.mean(w**2))),
