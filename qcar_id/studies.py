@@ -36,12 +36,14 @@ and set beside the thesis's words (:data:`THESIS_TABLE_4_4`).
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from .errors import UsageError
 from .estimator import EstimatorSettings, OpenLoopEstimator
+from .estimator.openloop import INTEGRATORS
 from .params import QuarterCarParams
 from .records import Record
 
@@ -55,8 +57,10 @@ __all__ = [
     "SensitivityResult",
     "StudySettings",
     "classify",
+    "integrator_plot_paths",
     "integrator_study",
     "integrators_report",
+    "plot_integrator_study",
     "sensitivity_report",
     "sensitivity_study",
     "study_records",
@@ -241,11 +245,63 @@ class IntegratorStudyResult:
     ``rows``: one per test and integrator with ``test``, ``integrator``,
     ``settings`` (dict), ``db`` (per estimate, Eq. 5.1 against the reference
     power) and ``ref_from_test3`` (estimates whose reference came from test 3).
+    ``records`` and ``estimates`` keep the time series behind the rows (not
+    in the JSON document), for :func:`plot_integrator_study`.
     """
 
     settings: StudySettings
     params: dict[str, float]
     rows: list[dict[str, Any]]
+    records: dict[int, Record] = field(default_factory=dict, compare=False, repr=False)
+    """The test records 1-3 (SI units)."""
+    estimates: dict[tuple[int, str], dict[str, np.ndarray]] = field(
+        default_factory=dict, compare=False, repr=False)
+    """Per ``(test, integrator)``: the estimates ``w`` (m), ``w_dot`` (m/s), ``F_t``,
+    ``F_d`` (N), full length."""
+
+    def estimate_result(self, test: int, integrator: str):
+        """One row as a :class:`~qcar_id.estimator.EstimateResult` (for plotting).
+
+        Parameters
+        ----------
+        test : int
+            Test 1, 2 or 3.
+        integrator : str
+            ``"ideal"``, ``"single"`` or ``"complex"``.
+
+        Returns
+        -------
+        qcar_id.estimator.EstimateResult
+            The study's own estimates and scores: ``metrics[k]["db"]`` is the
+            row's dB (against the reference power of the study, test 3's where
+            the test does not excite ``k``), ``percent`` its Eq. 5.2 value and
+            ``fit_percent`` against the true signal; the truth is the
+            measurement wherever it is not identically zero.
+        """
+        from .estimator import EstimateResult
+        from .metrics import fit_percent
+
+        row = next((r for r in self.rows if r["test"] == test and r["integrator"] == integrator), None)
+        if row is None or (test, integrator) not in self.estimates:
+            raise UsageError(f"integrator study: no series kept for test {test!r}, "
+                             f"integrator {integrator!r}")
+        rec = self.records[test]
+        out = self.estimates[(test, integrator)]
+        k0 = int(round(self.settings.skip_s * self.settings.fs))
+        measured = {k: rec[k] for k in ESTIMATES if np.any(rec[k][k0:])}
+        metrics = {}
+        for k in ESTIMATES:
+            db = row["db"][k]
+            fp = fit_percent(out[k][k0:], rec[k][k0:]) if k in measured else float("nan")
+            metrics[k] = {"db": db, "percent": float(100 * 10 ** (db / 20)), "fit_percent": fp}
+        es = EstimatorSettings.from_dict(row["settings"])
+        ref3 = row["ref_from_test3"]
+        notes = (f"dB relative to the power in test 3: {', '.join(ref3)}",) if ref3 else ()
+        return EstimateResult(
+            record=rec.label, fs=self.settings.fs, estimates=dict(out),
+            compared={k: out[k] for k in measured}, measured=measured, metrics=metrics,
+            estimator="open-loop", settings=es.to_dict(), description=es.describe(),
+            skip_s=self.settings.skip_s, params=dict(self.params), notes=notes)
 
     def to_dict(self) -> dict[str, Any]:
         return {"schema": "qcar-id.study-integrators/1", "study": asdict(self.settings),
@@ -277,16 +333,82 @@ def integrator_study(p: QuarterCarParams, settings: StudySettings = StudySetting
     k0 = int(round(settings.skip_s * settings.fs))
     powers = _powers(recs, k0)
     rows: list[dict[str, Any]] = []
+    series: dict[tuple[int, str], dict[str, np.ndarray]] = {}
     for test in (1, 2, 3):
         rec = recs[test]
-        for integ in ("ideal", "single", "complex"):
+        for integ in INTEGRATORS:
             b, z = THESIS_INTEGRATOR_SETTINGS[test].get(integ, (0.1, 0.3))
             es = EstimatorSettings(integrator=integ, break_hz=b, zeta=z)
             out = OpenLoopEstimator(p, fs=settings.fs, settings=es).estimate(rec["a_s"], rec["a_u"])
             db = {k: _db(out[k][k0:] - rec[k][k0:], powers[test][k][0]) for k in ESTIMATES}
             rows.append({"test": test, "integrator": integ, "settings": es.to_dict(), "db": db,
                          "ref_from_test3": [k for k in ESTIMATES if powers[test][k][1]]})
-    return IntegratorStudyResult(settings, p.to_dict(), rows)
+            series[(test, integ)] = {k: np.asarray(out[k]) for k in ESTIMATES}
+    return IntegratorStudyResult(settings, p.to_dict(), rows, dict(recs), series)
+
+
+def integrator_plot_paths(plot_dir: str | Path, *, force: bool = False) -> list[Path]:
+    """The figures :func:`plot_integrator_study` writes, checked before the study runs.
+
+    Parameters
+    ----------
+    plot_dir : str or Path
+        An existing folder.
+    force : bool
+        Whether figures that exist may be replaced.
+
+    Returns
+    -------
+    list of Path
+        ``test<T>_<integrator>.png`` for tests 1-3 and each integrator.
+
+    Raises
+    ------
+    UsageError
+        ``plot_dir`` is not an existing folder (exit 2).
+    OutputExistsError
+        A figure exists and ``force`` is false (exit 2).
+    """
+    from .errors import OutputExistsError
+
+    plot_dir = Path(plot_dir)
+    if not plot_dir.is_dir():
+        raise UsageError(f"{plot_dir}: --plot-dir must be an existing folder")
+    paths = [plot_dir / f"test{t}_{i}.png" for t in (1, 2, 3) for i in INTEGRATORS]
+    for path in paths:
+        if path.exists() and not force:
+            raise OutputExistsError(f"{path}: output exists; pass --force to replace it")
+    return paths
+
+
+def plot_integrator_study(result: IntegratorStudyResult, plot_dir: str | Path, *,
+                          force: bool = False) -> list[Path]:
+    """Actual vs estimated ``w``, ``w'``, ``F_t``, ``F_d`` per test and integrator
+    (Figures 4-4..4-19), drawn from the study's own series.
+
+    Parameters
+    ----------
+    result : IntegratorStudyResult
+        From :func:`integrator_study` (its ``estimates`` kept).
+    plot_dir : str or Path
+        Existing folder for ``test<T>_<integrator>.png``.
+    force : bool
+        Replace figures that exist.
+
+    Returns
+    -------
+    list of Path
+        The figures written (PNG, atomically), in the order of ``result.rows``.
+    """
+    from .estimator import plot_estimates
+
+    integrator_plot_paths(plot_dir, force=force)
+    written = []
+    for row in result.rows:
+        er = result.estimate_result(row["test"], row["integrator"])
+        written.append(plot_estimates(er, Path(plot_dir) / f"test{row['test']}_{row['integrator']}.png",
+                                      force=force))
+    return written
 
 
 def _fmt_db(v: float) -> str:

@@ -228,3 +228,32 @@ def test_dwell_steady_state_matches_frequency_response(f):
     assert rest.skip_s == 1.5 and rest.metrics["w"]["db"] > res.metrics["w"]["db"] + 10
     with pytest.raises(Exception, match="whole cycles"):
         evaluate_record(read_record(REF_RIG), P, steady_state=True)
+
+
+def test_run_evaluate_is_what_the_command_prints(tmp_path):
+    # the command parses, calls run_evaluate and prints: the library call gives the same
+    # document, and the CSV's lift-off columns follow from the F_t estimate and the load
+    from qcar_id.estimator import evaluate_run_report, run_evaluate
+
+    csv = tmp_path / "ts.csv"
+    run = run_evaluate(REF_RIG, "thesis", csv=csv, static_load_n=2000.0)
+    assert run.kind == "evaluate" and run.written == (("time series", csv),)
+    r = runner.invoke(app, ["evaluate", REF_RIG, "--json", "--static-load", "2000"])
+    assert r.exit_code == 0, r.output
+    assert json.loads(r.output) == json.loads(run.to_json())
+    text = evaluate_run_report(run)
+    assert text.endswith(f"wrote {csv} (time series)") and "tire lift-off" in text
+    import pandas as pd
+
+    df = pd.read_csv(csv)
+    res = run.result
+    np.testing.assert_allclose(df["F_total_hat"], 2000.0 + res.estimates["F_t"], rtol=1e-8)
+    assert (df["liftoff"] == (2000.0 + res.estimates["F_t"] <= 0)).all()
+    assert run.to_dict()["liftoff"]["static_load_n"] == 2000.0
+    # the command module does no computing of its own
+    from pathlib import Path
+
+    src = Path("qcar_id/commands/evaluate.py").read_text()
+    assert "run_evaluate(" in src
+    for word in ("detect_liftoff", "static_load(", "to_csv", "plot_estimates", "dumps"):
+        assert word not in src, word

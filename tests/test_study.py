@@ -187,3 +187,57 @@ def test_cli_integrators_plot_dir(tmp_path):
     assert all((tmp_path / n).read_bytes()[:4] == b"\x89PNG" for n in pngs)
     r = runner.invoke(app, ["study", "integrators", "--plot-dir", str(tmp_path / "nope")])
     assert r.exit_code == 2
+
+
+def test_cli_plots_reuse_the_study_series(tmp_path, monkeypatch):
+    # the figures come from the study's own estimates: one estimator run per row, no re-run
+    from qcar_id.estimator import OpenLoopEstimator
+
+    calls = []
+    orig = OpenLoopEstimator.estimate
+
+    def counted(self, *a, **k):
+        calls.append(self.settings.integrator)
+        return orig(self, *a, **k)
+
+    monkeypatch.setattr(OpenLoopEstimator, "estimate", counted)
+    r = runner.invoke(app, ["study", "integrators", "--duration", "2", "--plot-dir", str(tmp_path)])
+    assert r.exit_code == 0, r.output
+    assert len(calls) == 9 and r.output.count("wrote ") == 9
+
+
+def test_estimate_result_is_the_rows_series(exact_records):
+    from qcar_id.estimator import EstimatorSettings, OpenLoopEstimator
+
+    res = integrator_study(P, StudySettings(plant="exact", **SHORT), records=exact_records)
+    er = res.estimate_result(2, "complex")
+    row = _row(res, 2, "complex")
+    # the same estimates an independent run of the row's settings gives
+    est = OpenLoopEstimator(P, fs=1000.0, settings=EstimatorSettings.from_dict(row["settings"]))
+    out = est.estimate(exact_records[2]["a_s"], exact_records[2]["a_u"])
+    for k in ("w", "w_dot", "F_t", "F_d"):
+        np.testing.assert_array_equal(er.estimates[k], out[k])
+        assert er.metrics[k]["db"] == row["db"][k]
+        assert er.metrics[k]["percent"] == pytest.approx(100 * 10 ** (row["db"][k] / 20))
+    # test 2 has no road: w, w' are drawn against nothing, their dB against test 3's power
+    assert set(er.measured) == {"F_t", "F_d"} and "w, w_dot" in er.notes[0]
+
+
+def test_cli_existing_plot_refused_before_the_study(tmp_path, monkeypatch):
+    import warnings
+
+    import qcar_id.studies as studies
+
+    (tmp_path / "test1_ideal.png").write_bytes(b"keep")
+
+    def boom(*a, **k):
+        raise AssertionError("study ran before the plots were checked")
+
+    monkeypatch.setattr(studies, "study_records", boom)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        r = runner.invoke(app, ["study", "integrators", "--plot-dir", str(tmp_path)])
+    assert r.exit_code == 2 and not caught
+    lines = r.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("qcar-id: error: ") and "--force" in lines[0]
+    assert (tmp_path / "test1_ideal.png").read_bytes() == b"keep"

@@ -29,26 +29,23 @@ def integrators(
     as_json: bool = _JSON,
 ) -> None:
     """Sec. 4.4: tests 1-3 with each integrator at the thesis's settings, dB per estimate."""
-    from ..errors import UsageError
     from ..params import load_params
-    from ..studies import StudySettings, integrator_study, integrators_report, study_records
+    from ..studies import (
+        StudySettings,
+        integrator_plot_paths,
+        integrator_study,
+        integrators_report,
+        plot_integrator_study,
+    )
 
-    if plot_dir is not None and not plot_dir.is_dir():
-        raise UsageError(f"{plot_dir}: --plot-dir must be an existing folder")
     st = StudySettings(duration_s=duration, fs=fs, w_rms=w_rms, fd_rms=fd_rms, seed=seed,
                        plant=plant, skip_s=skip)
-    p = load_params(params)
-    recs = study_records(p, st)
-    res = integrator_study(p, st, records=recs)
+    if plot_dir is not None:
+        integrator_plot_paths(plot_dir, force=force)  # before the study runs
+    res = integrator_study(load_params(params), st)
     typer.echo(res.to_json() if as_json else integrators_report(res))
     if plot_dir is not None:
-        from ..estimator import EstimatorSettings, evaluate_record, plot_estimates
-
-        for row in res.rows:
-            er = evaluate_record(recs[row["test"]], p, EstimatorSettings.from_dict(row["settings"]),
-                                 skip_s=skip)
-            out = plot_dir / f"test{row['test']}_{row['integrator']}.png"
-            plot_estimates(er, out, force=force)
+        for out in plot_integrator_study(res, plot_dir, force=force):
             if not as_json:
                 typer.echo(f"wrote {out}")
 
