@@ -26,7 +26,20 @@ G0 = 9.80665
 
 
 def static_load(p: QuarterCarParams, *, g: float = G0) -> float:
-    """Static wheel load ``(m_s + m_u) g``, N."""
+    """Static wheel load ``(m_s + m_u) g``, N.
+
+    Parameters
+    ----------
+    p : QuarterCarParams
+        The car; its masses ``m_s``, ``m_u`` in kg.
+    g : float
+        Gravitational acceleration, m/s^2.
+
+    Returns
+    -------
+    float
+        Static wheel load, N.
+    """
     return float((p.m_s + p.m_u) * g)
 
 
@@ -69,7 +82,20 @@ class LiftoffResult:
         return float(i[0] / self.fs) if i.size else None
 
     def to_dict(self, max_intervals: int = 100) -> dict[str, Any]:
-        """JSON-able summary (the first ``max_intervals`` episodes)."""
+        """JSON-able summary.
+
+        Parameters
+        ----------
+        max_intervals : int
+            Most episodes listed.
+
+        Returns
+        -------
+        dict
+            ``static_load_n`` (N), ``samples``, ``fraction`` (0..1), ``episodes``,
+            ``first_s`` (s or None), ``min_total_force_n`` (N), ``intervals_s``
+            (the first ``max_intervals`` ``[start, end]`` pairs, s).
+        """
         iv = self.intervals_s
         return {"static_load_n": self.static_load_n, "samples": self.count,
                 "fraction": self.fraction, "episodes": len(iv), "first_s": self.first_s,
@@ -112,7 +138,18 @@ def detect_liftoff(F_t, *, static_load_n: float, fs: float) -> LiftoffResult:
 
 
 def liftoff_report(lo: LiftoffResult) -> str:
-    """One line for the evaluate table."""
+    """One line for the evaluate table (pure).
+
+    Parameters
+    ----------
+    lo : LiftoffResult
+
+    Returns
+    -------
+    str
+        ``tire lift-off: none (...)`` or the flagged samples, share, episodes,
+        first time (s) and static load (N).
+    """
     if not lo.count:
         return (f"tire lift-off: none (static load {lo.static_load_n:.0f} N; smallest total tire "
                 f"force {lo.min_total_n:.0f} N)")

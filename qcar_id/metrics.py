@@ -27,25 +27,91 @@ def _pair(estimate, measured):
 
 
 def rms_error_db(estimate, measured) -> float:
-    """Eq. 5.1: ``10 log10(mean(e^2)/mean(p^2))``, dB (lower is better)."""
+    """Eq. 5.1: ``10 log10(mean(e^2)/mean(p^2))``, dB (lower is better).
+
+    Parameters
+    ----------
+    estimate : array_like
+        The estimate, 1-D, in the measurement's SI unit (m, m/s or N).
+    measured : array_like
+        The measured signal ``p``, same length and unit.
+
+    Returns
+    -------
+    float
+        RMS error relative to the measurement's power, dB (``-inf`` for an
+        exact estimate, ``inf``/NaN when ``p`` has no power).
+
+    Raises
+    ------
+    UsageError
+        Shapes that differ, not 1-D, or empty.
+    """
     e, p = _pair(estimate, measured)
     return float(10 * np.log10(np.mean((p - e) ** 2) / np.mean(p**2)))
 
 
 def rms_error_percent(estimate, measured) -> float:
-    """Eq. 5.2: ``100 sqrt(mean(e^2)/mean(p^2))``, percent (lower is better)."""
+    """Eq. 5.2: ``100 sqrt(mean(e^2)/mean(p^2))``, percent (lower is better).
+
+    Parameters
+    ----------
+    estimate : array_like
+        The estimate, 1-D, in the measurement's SI unit (m, m/s or N).
+    measured : array_like
+        The measured signal ``p``, same length and unit.
+
+    Returns
+    -------
+    float
+        RMS error relative to the measurement's RMS, percent (``100 * 10**(dB/20)``).
+    """
     e, p = _pair(estimate, measured)
     return float(100 * np.sqrt(np.mean((p - e) ** 2) / np.mean(p**2)))
 
 
 def fit_percent(estimate, measured) -> float:
-    """MATLAB ``compare``-style fit, ``100 (1 - ||p - e|| / ||p - mean(p)||)``, percent."""
+    """MATLAB ``compare``-style fit, ``100 (1 - ||p - e|| / ||p - mean(p)||)``, percent.
+
+    Parameters
+    ----------
+    estimate : array_like
+        The estimate, 1-D, in the measurement's SI unit (m, m/s or N).
+    measured : array_like
+        The measured signal ``p``, same length and unit.
+
+    Returns
+    -------
+    float
+        Fit, percent (100 for an exact estimate, 0 for the mean of ``p``,
+        negative when worse than the mean).
+    """
     e, p = _pair(estimate, measured)
     return float(100 * (1 - np.linalg.norm(p - e) / np.linalg.norm(p - p.mean())))
 
 
 def skip_samples(skip_s: float, *, fs: float, n: int) -> int:
-    """Samples to drop for a start-up transient of ``skip_s`` seconds."""
+    """Samples to drop for a start-up transient of ``skip_s`` seconds.
+
+    Parameters
+    ----------
+    skip_s : float
+        Start-up transient, s (>= 0).
+    fs : float
+        Sample rate, Hz.
+    n : int
+        Record length, samples.
+
+    Returns
+    -------
+    int
+        ``round(skip_s * fs)``.
+
+    Raises
+    ------
+    UsageError
+        A negative or non-finite skip, or one that leaves fewer than two samples.
+    """
     if not (np.isfinite(skip_s) and skip_s >= 0):
         raise UsageError(f"skip must be >= 0 s, got {skip_s!r}")
     k = int(round(skip_s * fs))
@@ -55,7 +121,25 @@ def skip_samples(skip_s: float, *, fs: float, n: int) -> int:
 
 
 def score(estimate, measured, *, fs: float | None = None, skip_s: float = 0.0) -> dict[str, float]:
-    """All three scores after skipping ``skip_s`` seconds (needs ``fs`` when > 0)."""
+    """All three scores after skipping ``skip_s`` seconds.
+
+    Parameters
+    ----------
+    estimate : array_like
+        The estimate, 1-D, in the measurement's SI unit (m, m/s or N).
+    measured : array_like
+        The measured signal ``p``, same length and unit.
+    fs : float, optional
+        Sample rate, Hz (needed when ``skip_s`` > 0).
+    skip_s : float
+        Start-up transient excluded from the scores, s.
+
+    Returns
+    -------
+    dict of str to float
+        ``db`` (Eq. 5.1, dB), ``percent`` (Eq. 5.2, %), ``fit_percent`` (%),
+        over samples ``round(skip_s * fs):``.
+    """
     e, p = _pair(estimate, measured)
     k = 0
     if skip_s:

@@ -85,7 +85,20 @@ CLASS_THRESHOLDS_DB: tuple[float, float] = (-40.0, -20.0)
 
 
 def classify(db: float, thresholds_db: tuple[float, float] = CLASS_THRESHOLDS_DB) -> str:
-    """``negligible`` (< -40 dB), ``small`` (-40 to -20 dB) or ``significant`` (>= -20 dB)."""
+    """``negligible`` (< -40 dB), ``small`` (-40 to -20 dB) or ``significant`` (>= -20 dB).
+
+    Parameters
+    ----------
+    db : float
+        Eq. 5.1 change of an estimate, dB (``-inf``: no change).
+    thresholds_db : (float, float)
+        Upper limits of ``negligible`` and ``small``, dB.
+
+    Returns
+    -------
+    str
+        ``"negligible"``, ``"small"`` or ``"significant"``.
+    """
     lo, hi = thresholds_db
     if not db >= lo:  # also -inf (no change at all)
         return "negligible"
@@ -200,7 +213,21 @@ def _tustin_channels(p: QuarterCarParams, fs: float, w_dot: np.ndarray, F_d: np.
 
 
 def study_records(p: QuarterCarParams, settings: StudySettings = StudySettings()) -> dict[int, Record]:
-    """The records of tests 1-3 (keys 1, 2, 3) for a car and study settings."""
+    """The records of tests 1-3 (Table 4-3) for a car and study settings.
+
+    Parameters
+    ----------
+    p : QuarterCarParams
+        The car (plant), SI units.
+    settings : StudySettings
+        Length (s), rate (Hz), input levels (m, N), seed and plant.
+
+    Returns
+    -------
+    dict of int to Record
+        Keys 1, 2, 3; channels ``a_s``, ``a_u`` (m/s^2), ``w`` (m), ``w_dot``
+        (m/s), ``F_t``, ``F_d``, ``F_c`` (N), noise-free, from rest.
+    """
     from .simulate import RandomSettings, random_record
 
     s = settings
@@ -328,6 +355,21 @@ def integrator_study(p: QuarterCarParams, settings: StudySettings = StudySetting
     The pseudo-integrators use the thesis's settings for each test
     (:data:`THESIS_INTEGRATOR_SETTINGS`); no high-pass (chapter 4 had none);
     the estimator has the exact parameters ``p``.
+
+    Parameters
+    ----------
+    p : QuarterCarParams
+        The car and the estimator's model of it, SI units.
+    settings : StudySettings
+        Records and plant; ``skip_s`` (s) is left out of the scores.
+    records : dict of int to Record, optional
+        Test records 1-3 to use instead of simulating them (:func:`study_records`).
+
+    Returns
+    -------
+    IntegratorStudyResult
+        Nine rows (tests x integrators) with Eq. 5.1 errors in dB, and the
+        series behind them.
     """
     recs = records or study_records(p, settings)
     k0 = int(round(settings.skip_s * settings.fs))
@@ -416,7 +458,16 @@ def _fmt_db(v: float) -> str:
 
 
 def integrators_report(result: IntegratorStudyResult) -> str:
-    """Sec. 4.4 as text: per test, per integrator, the dB error of each estimate (pure)."""
+    """Sec. 4.4 as text: per test, per integrator, the dB error of each estimate (pure).
+
+    Parameters
+    ----------
+    result : IntegratorStudyResult
+
+    Returns
+    -------
+    str
+    """
     s = result.settings
     lines = [f"Integrator study (thesis sec. 4.4): {s.plant} plant, {s.duration_s:g} s at {s.fs:g} Hz, "
              f"w {s.w_rms * 1e3:g} mm RMS, F_d {s.fd_rms:g} N RMS, seed {s.seed}",
@@ -460,7 +511,27 @@ class SensitivityResult:
     thresholds_db: tuple[float, float] = field(default=CLASS_THRESHOLDS_DB)
 
     def cell(self, test: int, param: str, estimate: str) -> dict[str, Any]:
-        """The cell of one test, parameter and estimate."""
+        """The cell of one test, parameter and estimate.
+
+        Parameters
+        ----------
+        test : int
+            1, 2 or 3.
+        param : str
+            The varied parameter (``"m_s"`` ...).
+        estimate : str
+            ``"w"``, ``"w_dot"``, ``"F_t"`` or ``"F_d"``.
+
+        Returns
+        -------
+        dict
+            ``db`` (dB), ``class``, ``thesis``, ``agrees``, ``ref_from_test3``.
+
+        Raises
+        ------
+        KeyError
+            No such cell.
+        """
         for c in self.cells:
             if c["test"] == test and c["param"] == param and c["estimate"] == estimate:
                 return c
@@ -472,7 +543,18 @@ class SensitivityResult:
         return [c for c in self.cells if c["agrees"] is False]
 
     def worst_db(self, param: str) -> float:
-        """The largest change any estimate shows in any test when ``param`` is varied, dB."""
+        """The largest change any estimate shows in any test when ``param`` is varied.
+
+        Parameters
+        ----------
+        param : str
+            The varied parameter.
+
+        Returns
+        -------
+        float
+            dB (Eq. 5.1 of the change).
+        """
         return max(c["db"] for c in self.cells if c["param"] == param)
 
     @property
@@ -538,6 +620,16 @@ def sensitivity_study(p: QuarterCarParams, settings: StudySettings | None = None
         Upper limits of ``negligible`` and ``small``, dB (default -40, -20).
     records : dict, optional
         Test records 1-3 to use instead of simulating them.
+
+    Returns
+    -------
+    SensitivityResult
+        3 tests x 7 parameters x 4 estimates cells (dB, class, thesis word).
+
+    Raises
+    ------
+    UsageError
+        Thresholds not increasing, or a step that is zero or <= -1.
     """
     settings = settings or StudySettings(plant="tustin")
     lo, hi = (float(x) for x in thresholds_db)
@@ -574,7 +666,16 @@ _SHORT = {"negligible": "negl", "small": "small", "significant": "SIGN"}
 
 
 def sensitivity_report(result: SensitivityResult) -> str:
-    """Table 4-4 as text, numbers beside the thesis's words, disagreements named (pure)."""
+    """Table 4-4 as text, numbers beside the thesis's words, disagreements named (pure).
+
+    Parameters
+    ----------
+    result : SensitivityResult
+
+    Returns
+    -------
+    str
+    """
     s = result.settings
     lo, hi = result.thresholds_db
     es = EstimatorSettings.from_dict(result.estimator)

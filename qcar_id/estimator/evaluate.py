@@ -63,7 +63,18 @@ DEFAULT_SKIP_S = 5.0
 
 
 def default_skip_s(duration_s: float) -> float:
-    """The automatic skip: :data:`DEFAULT_SKIP_S`, or half a record shorter than twice that."""
+    """The automatic skip: :data:`DEFAULT_SKIP_S`, or half a record shorter than twice that.
+
+    Parameters
+    ----------
+    duration_s : float
+        Record length, s.
+
+    Returns
+    -------
+    float
+        Skip, s.
+    """
     return DEFAULT_SKIP_S if duration_s >= 2 * DEFAULT_SKIP_S else duration_s / 2
 
 #: Thesis names of the scored estimates, for tables.
@@ -81,6 +92,14 @@ def register_estimator(name: str, factory: Callable[..., Any]) -> None:
     ``estimate(a_s, a_u, F_c) -> dict`` (at least ``w``, ``w_dot``, ``F_t``,
     ``F_d`` as arrays), ``name`` (str), ``settings_dict() -> dict`` and
     ``describe() -> str``; ``settings=None`` means its defaults.
+
+    Parameters
+    ----------
+    name : str
+        The name for ``--estimator`` and :func:`make_estimator`.
+    factory : callable
+        ``factory(params, fs=fs, settings=settings)``: ``params`` a
+        :class:`~qcar_id.params.QuarterCarParams` (SI), ``fs`` in Hz.
     """
     ESTIMATORS[name] = factory
 
@@ -93,7 +112,29 @@ register_estimator("open-loop", _open_loop)
 
 
 def make_estimator(name: str, params: QuarterCarParams, *, fs: float, settings=None):
-    """Build a registered estimator by name."""
+    """Build a registered estimator by name.
+
+    Parameters
+    ----------
+    name : str
+        A name of :data:`ESTIMATORS`.
+    params : QuarterCarParams
+        The estimator's model of the car, SI units.
+    fs : float
+        Sample rate, Hz.
+    settings : object, optional
+        The estimator's settings (its defaults when ``None``).
+
+    Returns
+    -------
+    object
+        The estimator (batch interface, see :func:`register_estimator`).
+
+    Raises
+    ------
+    UsageError
+        An unknown name.
+    """
     try:
         factory = ESTIMATORS[name]
     except KeyError:
@@ -499,7 +540,23 @@ def plot_estimates(result: EstimateResult, path: str | Path, *, force: bool = Tr
     (and ``liftoff``, a :class:`qcar_id.liftoff.LiftoffResult`: its flagged
     spans are shaded on every row, where the linear estimates are invalid).
 
-    Returns the written path (PNG, written atomically).
+    Parameters
+    ----------
+    result : EstimateResult
+        What to draw (``w`` in mm, ``w'`` in m/s, forces in N, time in s).
+    path : str or Path
+        Output file (PNG).
+    force : bool
+        Replace an existing file.
+    zoom_s : float
+        Width of the zoomed window, s.
+    liftoff : LiftoffResult, optional
+        Lift-off flags to shade (none when ``None``).
+
+    Returns
+    -------
+    Path
+        The written path (PNG, written atomically).
     """
     import matplotlib
 
@@ -642,10 +699,42 @@ def tune_record(
     most ``max_rounds`` rounds).
     Scores are in-sample: check tuned settings on a second record.
 
+    Parameters
+    ----------
+    record : Record
+        Needs ``a_s``, ``a_u`` (m/s^2) and a measured ``w`` or ``F_t``.
+    params : QuarterCarParams
+        The estimator's model of the car, SI units.
+    base : EstimatorSettings, optional
+        Start, and the integrator type, pre-warp and far poles kept.
+    skip_s : float, optional
+        Start-up transient excluded from the scores, s (as :func:`evaluate_record`).
+    breaks_hz : sequence of float
+        Integrator break frequencies of stage 1, Hz.
+    zetas : sequence of float
+        Integrator damping ratios of stage 1 (complex integrator).
+    hp_hz : sequence of float
+        High-pass break frequencies of stage 2, Hz.
+    hp_zetas : sequence of float
+        High-pass damping ratios of stage 2 (complex high-pass).
+    steady_state : bool, optional
+        As :func:`evaluate_record`.
+    max_rounds : int
+        Most rounds of the pattern search.
+    static_load_n : float, optional
+        Static wheel load for the lift-off flags, N.
+
+    Returns
+    -------
+    TuneResult
+        The best evaluation and every candidate (settings, dB per target,
+        mean dB objective).
+
     Raises
     ------
     RecordError
-        The record measures none of ``w``, ``w_dot``, ``F_t``.
+        The record measures none of ``w``, ``w_dot``, ``F_t``, or every one it
+        measures is zero after the skip (nothing to score).
     """
     base = base or EstimatorSettings()
     targets = tuple(k for k in TUNE_TARGETS if k in record or (k == "w_dot" and "w" in record))
@@ -726,7 +815,18 @@ def _short(st: EstimatorSettings) -> tuple[str, str]:
 
 
 def tune_report(result: TuneResult, top: int = 10) -> str:
-    """The best candidates and the best settings' scores as text (pure)."""
+    """The best candidates and the best settings' scores as text (pure).
+
+    Parameters
+    ----------
+    result : TuneResult
+    top : int
+        Candidates listed, best first.
+
+    Returns
+    -------
+    str
+    """
     cands = sorted(result.candidates, key=lambda c: c[2])
     lines = [f"tuned on   {result.best.record} ({len(cands)} settings tried; objective: mean dB "
              f"of {', '.join(LABELS[k] for k in result.targets)})", ""]

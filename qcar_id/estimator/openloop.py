@@ -126,7 +126,17 @@ class EstimatorSettings:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> EstimatorSettings:
-        """Settings from a dict (unknown keys are a :class:`UsageError`)."""
+        """Settings from a dict (unknown keys are a :class:`UsageError`).
+
+        Parameters
+        ----------
+        data : dict
+            Field names to values (frequencies in Hz), as :meth:`to_dict` gives.
+
+        Returns
+        -------
+        EstimatorSettings
+        """
         known = {f.name for f in fields(cls)}
         bad = set(data) - known
         if bad:
@@ -181,7 +191,21 @@ def integrator_tf(kind: str, break_hz: float = 0.1, zeta: float = 0.3) -> tuple[
 
 
 def highpass_tf(kind: str, hp_hz: float = 0.1, zeta: float = 0.7) -> tuple[np.ndarray, np.ndarray]:
-    """Continuous transfer function of an acceleration high-pass of Table 5-2."""
+    """Continuous transfer function of an acceleration high-pass of Table 5-2.
+
+    Parameters
+    ----------
+    kind : {"none", "single", "complex"}
+    hp_hz : float
+        Break frequency ``a/(2 pi)``, Hz (not used by ``none``).
+    zeta : float
+        Damping ratio (``complex`` only).
+
+    Returns
+    -------
+    num, den : ndarray
+        Coefficients in ``s``, highest power first.
+    """
     a = 2 * np.pi * hp_hz
     if kind == "none":
         return np.array([1.0]), np.array([1.0])
@@ -393,7 +417,20 @@ class OpenLoopEstimator:
         return out
 
     def process(self, a_s, a_u, F_c=None) -> dict[str, np.ndarray]:
-        """Run a chunk from the streaming state and advance it (like :meth:`step` per sample)."""
+        """Run a chunk from the streaming state and advance it (like :meth:`step` per sample).
+
+        Parameters
+        ----------
+        a_s, a_u : array_like
+            Sprung and unsprung mass accelerations of the chunk, m/s^2.
+        F_c : array_like, optional
+            Control force, N (default zero).
+
+        Returns
+        -------
+        dict of str to ndarray
+            As :meth:`estimate`, for the chunk's samples.
+        """
         a_s, a_u, F_c = self._check(a_s, a_u, F_c)
         self._push_state()
         out, zf = self._run(a_s, a_u, F_c, self._zi)

@@ -91,7 +91,21 @@ class SmoothedKalman:
         self.kalman = est
 
     def estimate(self, a_s, a_u, F_c=None) -> dict[str, np.ndarray]:
-        """:meth:`KalmanEstimator.smooth` (uses the whole record: not real time)."""
+        """:meth:`KalmanEstimator.smooth` (uses the whole record: not real time).
+
+        Parameters
+        ----------
+        a_s, a_u : array_like
+            Accelerations, m/s^2.
+        F_c : array_like, optional
+            Control force, N.
+
+        Returns
+        -------
+        dict of str to ndarray
+            ``w`` (m), ``w_dot`` (m/s), ``F_t``, ``F_d`` (N) and the bias
+            estimates (m/s^2).
+        """
         return self.kalman.smooth(a_s, a_u, F_c)
 
     def settings_dict(self) -> dict[str, Any]:
@@ -248,7 +262,21 @@ def settings_from_options(*, road: str = "bandpass", road_band: str | None = Non
 
 def liftoff_for(result, params: QuarterCarParams, static_load_n: float | None = None
                 ) -> LiftoffResult:
-    """Lift-off flags of an evaluate result's ``F_t`` estimate (``(m_s + m_u) g`` by default)."""
+    """Lift-off flags of an evaluate result's ``F_t`` estimate.
+
+    Parameters
+    ----------
+    result : qcar_id.estimator.EstimateResult
+        Its ``estimates["F_t"]`` (N) and ``fs`` (Hz).
+    params : QuarterCarParams
+        For the default static load ``(m_s + m_u) g``.
+    static_load_n : float, optional
+        Static wheel load, N.
+
+    Returns
+    -------
+    LiftoffResult
+    """
     load = static_load(params) if static_load_n is None else float(static_load_n)
     return detect_liftoff(result.estimates["F_t"], static_load_n=load, fs=result.fs)
 
@@ -293,7 +321,18 @@ class CompareResult:
         return pd.DataFrame(cols)
 
     def differences_db(self, base: str | None = None) -> dict[str, dict[str, float]]:
-        """Per other estimator and estimate: its dB minus ``base``'s (negative: better)."""
+        """Per other estimator and estimate: its dB minus ``base``'s (negative: better).
+
+        Parameters
+        ----------
+        base : str, optional
+            The estimator subtracted (default the first, ``"open-loop"``).
+
+        Returns
+        -------
+        dict of str to dict of str to float
+            Estimator name to estimate to difference, dB.
+        """
         names = self.names
         base = names[0] if base is None else base
         ref = self.results[base].metrics
@@ -364,7 +403,18 @@ def compare_record(record: Record, params: QuarterCarParams, open_loop_settings=
 
 
 def compare_report(result: CompareResult) -> str:
-    """The side-by-side table (pure): Eq. 5.1 dB per estimate and estimator."""
+    """The side-by-side table (pure): Eq. 5.1 dB per estimate and estimator.
+
+    Parameters
+    ----------
+    result : CompareResult
+
+    Returns
+    -------
+    str
+        The table, the differences to the first estimator (dB), the lift-off
+        line of each, and the notes.
+    """
     names = result.names
     if not names:
         raise UsageError("nothing to compare")
@@ -412,7 +462,31 @@ def report_section(doc, record: Record, params: QuarterCarParams, figdir, figs: 
     Writes a heading, the side-by-side table, the lift-off lines and the
     Kalman estimator's actual-vs-estimated figure into ``doc``
     (:class:`qcar_id.document.Document`); the figure is drawn in ``figdir``
-    and appended to ``figs``.  Returns the numbers (JSON-ready).
+    and appended to ``figs``.
+
+    Parameters
+    ----------
+    doc : qcar_id.document.Document
+        The report being written.
+    record : Record
+        The record both estimators run on (``a_s``, ``a_u`` in m/s^2).
+    params : QuarterCarParams
+        The model both use, SI units.
+    figdir : str or Path
+        Folder of the figure.
+    figs : list of Path
+        Figures of the report; the new one is appended.
+    heading : str
+        Section heading.
+    params_label : str
+        How the text names ``params`` (``"true"``, ``"fitted"``).
+
+    Returns
+    -------
+    dict
+        The numbers (JSON-ready): ``metrics_db``, ``difference_db`` (dB),
+        ``liftoff``, ``kalman_settings``, ``m_s_minus_20pct_F_t_db``,
+        ``broadband_fd_F_t_db``.
     """
     from pathlib import Path
 

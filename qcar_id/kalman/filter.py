@@ -483,11 +483,37 @@ def fit_intensities(p: QuarterCarParams, s: KalmanSettings, a_s, a_u, *, fs: flo
     roll-off (a random-walk ``w'`` on a band-limited road) is scaled where the
     excitation has its power instead of being dragged to zero by the tails.
 
+    Parameters
+    ----------
+    p : QuarterCarParams
+        The estimator's model of the car, SI units.
+    s : KalmanSettings
+        The road and ``F_d`` model shapes (their levels are ignored).
+    a_s, a_u : array_like
+        Measured accelerations, m/s^2, 1-D of one length (at least 4 spectral
+        bins over ``band``).
+    fs : float
+        Sample rate, Hz.
+    noise : (float, float)
+        White noise standard deviations on ``a_s`` and ``a_u``, m/s^2
+        (e.g. :func:`noise_floor`), subtracted as a flat floor.
+    band : (float, float)
+        Frequencies fitted, Hz.
+    peak_db : float
+        Bins fitted: those within this many dB of each channel's PSD peak.
+
     Returns
     -------
     (road_scale, fd_scale) : (float, float)
-        In the units of :attr:`KalmanSettings.road_scale` and
-        :attr:`KalmanSettings.fd_scale`; ``fd_scale`` is 0 when the model has no ``F_d``.
+        In the units of :attr:`KalmanSettings.road_scale` (m RMS for a
+        stationary road) and :attr:`KalmanSettings.fd_scale` (N RMS);
+        ``fd_scale`` is 0 when the model has no ``F_d``.
+
+    Raises
+    ------
+    UsageError
+        A record too short for ``band``, an acceleration without power in
+        ``band`` (constant or zero), or spectra that show no road excitation.
     """
     aug = _augment(p, replace(s, bias=False), fs, 1.0, 1.0)
     nper = int(min(len(a_s), round(4 * fs)))
@@ -907,7 +933,21 @@ class KalmanEstimator:
         return np.vstack([a_s, a_u, F_c])
 
     def states(self, a_s, a_u, F_c=None) -> np.ndarray:
-        """Prior state estimates ``x-[k]`` (before sample ``k``), shape ``(N, n)``."""
+        """Prior state estimates ``x-[k]`` (before sample ``k``).
+
+        Parameters
+        ----------
+        a_s, a_u : array_like
+            Sprung and unsprung mass accelerations, m/s^2, 1-D of one length.
+        F_c : array_like, optional
+            Control force, N (default zero).
+
+        Returns
+        -------
+        ndarray
+            Shape ``(N, n)``, columns :attr:`KalmanDesign.states` (SI units:
+            m, m/s, N, m/s^2 by state).
+        """
         return self._fwd.run(self._check(a_s, a_u, F_c)).T
 
     def estimate(self, a_s, a_u, F_c=None) -> dict[str, np.ndarray]:
@@ -964,6 +1004,13 @@ class KalmanEstimator:
         ``x^s[k] = x-[k] + P lam[k]``, ``lam[k] = C^T S^-1 nu[k] + Phi^T lam[k+1]``
         with the innovation ``nu``, ``S = C P C^T + R`` and the closed-loop
         ``Phi = Ad (I - K C)``, run backward in modal form.
+
+        Parameters
+        ----------
+        a_s, a_u : array_like
+            Sprung and unsprung mass accelerations, m/s^2, 1-D of one length.
+        F_c : array_like, optional
+            Control force, N (default zero).
 
         Returns
         -------
@@ -1055,7 +1102,18 @@ class KalmanEstimator:
 
 
 def settings_from_dict(data: dict[str, Any]) -> KalmanSettings:
-    """Settings from a plain dict (unknown keys are a :class:`UsageError`)."""
+    """Settings from a plain dict (unknown keys are a :class:`UsageError`).
+
+    Parameters
+    ----------
+    data : dict
+        Field names to values, as :meth:`KalmanSettings.to_dict` gives
+        (explicit filters as ``{"A", "B", "C"}`` matrices).
+
+    Returns
+    -------
+    KalmanSettings
+    """
     known = {f.name for f in fields(KalmanSettings)}
     bad = set(data) - known
     if bad:
