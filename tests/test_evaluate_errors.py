@@ -248,3 +248,14 @@ def test_kalman_options_checked_before_the_road_fit(monkeypatch):
     r, caught = invoke("evaluate", REF_RIG, "--estimator", "kalman", "--road", "fit",
                        "--skip", "1000")
     assert_one_error(r, caught, 2, "skip")
+
+
+def test_option_values_checked_before_the_record_is_read(tmp_path):
+    missing = tmp_path / "missing.h5"
+    for args, word in ((["--estimator", "kalman", "--lag", "-1"], "lag_s"),
+                       (["--compare", "--fd", "bogus"], "F_d model"),
+                       (["--integrator", "trapezoid"], "integrator"),
+                       (["--static-load", "-5"], "--static-load"),
+                       (["--road-from", REF_RIG], "--road-from")):
+        r, caught = invoke("evaluate", missing, *args)
+        assert_one_error(r, caught, 2, word)

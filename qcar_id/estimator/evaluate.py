@@ -46,6 +46,7 @@ __all__ = [
     "default_skip_s",
     "EstimateResult",
     "TuneResult",
+    "check_steady_state",
     "evaluate_record",
     "evaluate_report",
     "make_estimator",
@@ -53,6 +54,7 @@ __all__ = [
     "register_estimator",
     "tune_record",
     "tune_report",
+    "unscored_text",
 ]
 
 #: Default start-up transient excluded from the scores, s.  A record that

@@ -259,6 +259,8 @@ def run_evaluate(
     road_fit = kalman and kopts.get("road") == "fit"
     if road_from is not None and not road_fit:
         raise UsageError("--road-from applies to --road fit with the Kalman estimator")
+    if kalman:  # every Kalman value checked now (a stand-in road for "fit": nothing fitted)
+        kc.settings_from_options(**{**kopts, "road": "bandpass" if road_fit else kopts.get("road", "bandpass")})
     csv_path, plots = evaluate_outputs(csv, plot, compare=compare, smooth=smooth, force=force)
     settings = settings if settings is not None else EstimatorSettings()
     p = load_params(params)
