@@ -36,12 +36,14 @@ and set beside the thesis's words (:data:`THESIS_TABLE_4_4`).
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from .errors import UsageError
 from .estimator import EstimatorSettings, OpenLoopEstimator
+from .estimator.openloop import INTEGRATORS
 from .params import QuarterCarParams
 from .records import Record
 
@@ -55,8 +57,10 @@ __all__ = [
     "SensitivityResult",
     "StudySettings",
     "classify",
+    "integrator_plot_paths",
     "integrator_study",
     "integrators_report",
+    "plot_integrator_study",
     "sensitivity_report",
     "sensitivity_study",
     "study_records",
@@ -81,7 +85,20 @@ CLASS_THRESHOLDS_DB: tuple[float, float] = (-40.0, -20.0)
 
 
 def classify(db: float, thresholds_db: tuple[float, float] = CLASS_THRESHOLDS_DB) -> str:
-    """``negligible`` (< -40 dB), ``small`` (-40 to -20 dB) or ``significant`` (>= -20 dB)."""
+    """``negligible`` (< -40 dB), ``small`` (-40 to -20 dB) or ``significant`` (>= -20 dB).
+
+    Parameters
+    ----------
+    db : float
+        Eq. 5.1 change of an estimate, dB (``-inf``: no change).
+    thresholds_db : (float, float)
+        Upper limits of ``negligible`` and ``small``, dB.
+
+    Returns
+    -------
+    str
+        ``"negligible"``, ``"small"`` or ``"significant"``.
+    """
     lo, hi = thresholds_db
     if not db >= lo:  # also -inf (no change at all)
         return "negligible"
@@ -196,7 +213,21 @@ def _tustin_channels(p: QuarterCarParams, fs: float, w_dot: np.ndarray, F_d: np.
 
 
 def study_records(p: QuarterCarParams, settings: StudySettings = StudySettings()) -> dict[int, Record]:
-    """The records of tests 1-3 (keys 1, 2, 3) for a car and study settings."""
+    """The records of tests 1-3 (Table 4-3) for a car and study settings.
+
+    Parameters
+    ----------
+    p : QuarterCarParams
+        The car (plant), SI units.
+    settings : StudySettings
+        Length (s), rate (Hz), input levels (m, N), seed and plant.
+
+    Returns
+    -------
+    dict of int to Record
+        Keys 1, 2, 3; channels ``a_s``, ``a_u`` (m/s^2), ``w`` (m), ``w_dot``
+        (m/s), ``F_t``, ``F_d``, ``F_c`` (N), noise-free, from rest.
+    """
     from .simulate import RandomSettings, random_record
 
     s = settings
@@ -241,11 +272,63 @@ class IntegratorStudyResult:
     ``rows``: one per test and integrator with ``test``, ``integrator``,
     ``settings`` (dict), ``db`` (per estimate, Eq. 5.1 against the reference
     power) and ``ref_from_test3`` (estimates whose reference came from test 3).
+    ``records`` and ``estimates`` keep the time series behind the rows (not
+    in the JSON document), for :func:`plot_integrator_study`.
     """
 
     settings: StudySettings
     params: dict[str, float]
     rows: list[dict[str, Any]]
+    records: dict[int, Record] = field(default_factory=dict, compare=False, repr=False)
+    """The test records 1-3 (SI units)."""
+    estimates: dict[tuple[int, str], dict[str, np.ndarray]] = field(
+        default_factory=dict, compare=False, repr=False)
+    """Per ``(test, integrator)``: the estimates ``w`` (m), ``w_dot`` (m/s), ``F_t``,
+    ``F_d`` (N), full length."""
+
+    def estimate_result(self, test: int, integrator: str):
+        """One row as a :class:`~qcar_id.estimator.EstimateResult` (for plotting).
+
+        Parameters
+        ----------
+        test : int
+            Test 1, 2 or 3.
+        integrator : str
+            ``"ideal"``, ``"single"`` or ``"complex"``.
+
+        Returns
+        -------
+        qcar_id.estimator.EstimateResult
+            The study's own estimates and scores: ``metrics[k]["db"]`` is the
+            row's dB (against the reference power of the study, test 3's where
+            the test does not excite ``k``), ``percent`` its Eq. 5.2 value and
+            ``fit_percent`` against the true signal; the truth is the
+            measurement wherever it is not identically zero.
+        """
+        from .estimator import EstimateResult
+        from .metrics import fit_percent
+
+        row = next((r for r in self.rows if r["test"] == test and r["integrator"] == integrator), None)
+        if row is None or (test, integrator) not in self.estimates:
+            raise UsageError(f"integrator study: no series kept for test {test!r}, "
+                             f"integrator {integrator!r}")
+        rec = self.records[test]
+        out = self.estimates[(test, integrator)]
+        k0 = int(round(self.settings.skip_s * self.settings.fs))
+        measured = {k: rec[k] for k in ESTIMATES if np.any(rec[k][k0:])}
+        metrics = {}
+        for k in ESTIMATES:
+            db = row["db"][k]
+            fp = fit_percent(out[k][k0:], rec[k][k0:]) if k in measured else float("nan")
+            metrics[k] = {"db": db, "percent": float(100 * 10 ** (db / 20)), "fit_percent": fp}
+        es = EstimatorSettings.from_dict(row["settings"])
+        ref3 = row["ref_from_test3"]
+        notes = (f"dB relative to the power in test 3: {', '.join(ref3)}",) if ref3 else ()
+        return EstimateResult(
+            record=rec.label, fs=self.settings.fs, estimates=dict(out),
+            compared={k: out[k] for k in measured}, measured=measured, metrics=metrics,
+            estimator="open-loop", settings=es.to_dict(), description=es.describe(),
+            skip_s=self.settings.skip_s, params=dict(self.params), notes=notes)
 
     def to_dict(self) -> dict[str, Any]:
         return {"schema": "qcar-id.study-integrators/1", "study": asdict(self.settings),
@@ -272,21 +355,102 @@ def integrator_study(p: QuarterCarParams, settings: StudySettings = StudySetting
     The pseudo-integrators use the thesis's settings for each test
     (:data:`THESIS_INTEGRATOR_SETTINGS`); no high-pass (chapter 4 had none);
     the estimator has the exact parameters ``p``.
+
+    Parameters
+    ----------
+    p : QuarterCarParams
+        The car and the estimator's model of it, SI units.
+    settings : StudySettings
+        Records and plant; ``skip_s`` (s) is left out of the scores.
+    records : dict of int to Record, optional
+        Test records 1-3 to use instead of simulating them (:func:`study_records`).
+
+    Returns
+    -------
+    IntegratorStudyResult
+        Nine rows (tests x integrators) with Eq. 5.1 errors in dB, and the
+        series behind them.
     """
     recs = records or study_records(p, settings)
     k0 = int(round(settings.skip_s * settings.fs))
     powers = _powers(recs, k0)
     rows: list[dict[str, Any]] = []
+    series: dict[tuple[int, str], dict[str, np.ndarray]] = {}
     for test in (1, 2, 3):
         rec = recs[test]
-        for integ in ("ideal", "single", "complex"):
+        for integ in INTEGRATORS:
             b, z = THESIS_INTEGRATOR_SETTINGS[test].get(integ, (0.1, 0.3))
             es = EstimatorSettings(integrator=integ, break_hz=b, zeta=z)
             out = OpenLoopEstimator(p, fs=settings.fs, settings=es).estimate(rec["a_s"], rec["a_u"])
             db = {k: _db(out[k][k0:] - rec[k][k0:], powers[test][k][0]) for k in ESTIMATES}
             rows.append({"test": test, "integrator": integ, "settings": es.to_dict(), "db": db,
                          "ref_from_test3": [k for k in ESTIMATES if powers[test][k][1]]})
-    return IntegratorStudyResult(settings, p.to_dict(), rows)
+            series[(test, integ)] = {k: np.asarray(out[k]) for k in ESTIMATES}
+    return IntegratorStudyResult(settings, p.to_dict(), rows, dict(recs), series)
+
+
+def integrator_plot_paths(plot_dir: str | Path, *, force: bool = False) -> list[Path]:
+    """The figures :func:`plot_integrator_study` writes, checked before the study runs.
+
+    Parameters
+    ----------
+    plot_dir : str or Path
+        An existing folder.
+    force : bool
+        Whether figures that exist may be replaced.
+
+    Returns
+    -------
+    list of Path
+        ``test<T>_<integrator>.png`` for tests 1-3 and each integrator.
+
+    Raises
+    ------
+    UsageError
+        ``plot_dir`` is not an existing folder (exit 2).
+    OutputExistsError
+        A figure exists and ``force`` is false (exit 2).
+    """
+    from .errors import OutputExistsError
+
+    plot_dir = Path(plot_dir)
+    if not plot_dir.is_dir():
+        raise UsageError(f"{plot_dir}: --plot-dir must be an existing folder")
+    paths = [plot_dir / f"test{t}_{i}.png" for t in (1, 2, 3) for i in INTEGRATORS]
+    for path in paths:
+        if path.exists() and not force:
+            raise OutputExistsError(f"{path}: output exists; pass --force to replace it")
+    return paths
+
+
+def plot_integrator_study(result: IntegratorStudyResult, plot_dir: str | Path, *,
+                          force: bool = False) -> list[Path]:
+    """Actual vs estimated ``w``, ``w'``, ``F_t``, ``F_d`` per test and integrator
+    (Figures 4-4..4-19), drawn from the study's own series.
+
+    Parameters
+    ----------
+    result : IntegratorStudyResult
+        From :func:`integrator_study` (its ``estimates`` kept).
+    plot_dir : str or Path
+        Existing folder for ``test<T>_<integrator>.png``.
+    force : bool
+        Replace figures that exist.
+
+    Returns
+    -------
+    list of Path
+        The figures written (PNG, atomically), in the order of ``result.rows``.
+    """
+    from .estimator import plot_estimates
+
+    integrator_plot_paths(plot_dir, force=force)
+    written = []
+    for row in result.rows:
+        er = result.estimate_result(row["test"], row["integrator"])
+        written.append(plot_estimates(er, Path(plot_dir) / f"test{row['test']}_{row['integrator']}.png",
+                                      force=force))
+    return written
 
 
 def _fmt_db(v: float) -> str:
@@ -294,7 +458,16 @@ def _fmt_db(v: float) -> str:
 
 
 def integrators_report(result: IntegratorStudyResult) -> str:
-    """Sec. 4.4 as text: per test, per integrator, the dB error of each estimate (pure)."""
+    """Sec. 4.4 as text: per test, per integrator, the dB error of each estimate (pure).
+
+    Parameters
+    ----------
+    result : IntegratorStudyResult
+
+    Returns
+    -------
+    str
+    """
     s = result.settings
     lines = [f"Integrator study (thesis sec. 4.4): {s.plant} plant, {s.duration_s:g} s at {s.fs:g} Hz, "
              f"w {s.w_rms * 1e3:g} mm RMS, F_d {s.fd_rms:g} N RMS, seed {s.seed}",
@@ -338,7 +511,27 @@ class SensitivityResult:
     thresholds_db: tuple[float, float] = field(default=CLASS_THRESHOLDS_DB)
 
     def cell(self, test: int, param: str, estimate: str) -> dict[str, Any]:
-        """The cell of one test, parameter and estimate."""
+        """The cell of one test, parameter and estimate.
+
+        Parameters
+        ----------
+        test : int
+            1, 2 or 3.
+        param : str
+            The varied parameter (``"m_s"`` ...).
+        estimate : str
+            ``"w"``, ``"w_dot"``, ``"F_t"`` or ``"F_d"``.
+
+        Returns
+        -------
+        dict
+            ``db`` (dB), ``class``, ``thesis``, ``agrees``, ``ref_from_test3``.
+
+        Raises
+        ------
+        KeyError
+            No such cell.
+        """
         for c in self.cells:
             if c["test"] == test and c["param"] == param and c["estimate"] == estimate:
                 return c
@@ -350,7 +543,18 @@ class SensitivityResult:
         return [c for c in self.cells if c["agrees"] is False]
 
     def worst_db(self, param: str) -> float:
-        """The largest change any estimate shows in any test when ``param`` is varied, dB."""
+        """The largest change any estimate shows in any test when ``param`` is varied.
+
+        Parameters
+        ----------
+        param : str
+            The varied parameter.
+
+        Returns
+        -------
+        float
+            dB (Eq. 5.1 of the change).
+        """
         return max(c["db"] for c in self.cells if c["param"] == param)
 
     @property
@@ -416,6 +620,16 @@ def sensitivity_study(p: QuarterCarParams, settings: StudySettings | None = None
         Upper limits of ``negligible`` and ``small``, dB (default -40, -20).
     records : dict, optional
         Test records 1-3 to use instead of simulating them.
+
+    Returns
+    -------
+    SensitivityResult
+        3 tests x 7 parameters x 4 estimates cells (dB, class, thesis word).
+
+    Raises
+    ------
+    UsageError
+        Thresholds not increasing, or a step that is zero or <= -1.
     """
     settings = settings or StudySettings(plant="tustin")
     lo, hi = (float(x) for x in thresholds_db)
@@ -452,7 +666,16 @@ _SHORT = {"negligible": "negl", "small": "small", "significant": "SIGN"}
 
 
 def sensitivity_report(result: SensitivityResult) -> str:
-    """Table 4-4 as text, numbers beside the thesis's words, disagreements named (pure)."""
+    """Table 4-4 as text, numbers beside the thesis's words, disagreements named (pure).
+
+    Parameters
+    ----------
+    result : SensitivityResult
+
+    Returns
+    -------
+    str
+    """
     s = result.settings
     lo, hi = result.thresholds_db
     es = EstimatorSettings.from_dict(result.estimator)

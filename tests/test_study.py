@@ -9,7 +9,7 @@ import pytest
 from typer.testing import CliRunner
 
 from qcar_id.cli import app
-from qcar_id.params import QuarterCarParams
+from qcar_id.params import PARAM_NAMES, QuarterCarParams
 from qcar_id.studies import (
     THESIS_TABLE_4_4,
     StudySettings,
@@ -102,12 +102,46 @@ def test_sensitivity_main_findings_and_disagreements(tustin_records):
     assert res.cell(2, "k_s", "w_dot")["thesis"] is None  # cut off in the thesis's text
     assert res.cell(1, "m_s", "F_d")["thesis"] == "significant" and res.cell(1, "m_s", "F_d")["agrees"]
     text = sensitivity_report(res)
-    assert f"of {sum(c['agrees'] is not None for c in res.cells)} cells" in text
-    assert len(res.disagreements) > 0
+    # each cell's agreement, recomputed from its dB, the -40/-20 dB limits and the
+    # thesis's word ("good" means no visible change; "less significant" lies between)
+    allowed = {"good": {"negligible"}, "negligible": {"negligible"}, "small": {"small"},
+               "less significant": {"small", "significant"}, "significant": {"significant"}}
+    compared = [c for c in res.cells if c["thesis"] is not None]
+    want_dis = []
+    for c in compared:
+        cls = "negligible" if not c["db"] >= -40 else "small" if c["db"] < -20 else "significant"
+        assert c["class"] == cls and c["agrees"] == (cls in allowed[c["thesis"]])
+        if not c["agrees"]:
+            want_dis.append(c)
+    assert res.disagreements == want_dis
+    assert f"agreement with Table 4-4: {len(compared) - len(want_dis)} of {len(compared)} cells" in text
     for c in res.disagreements:
         assert f"test {c['test']}, {c['param']} ->" in text
     assert text.count("holds ") == 3
-    assert len(THESIS_TABLE_4_4) == 7
+    # a disagreement the closed form settles: F_d = m_s a_s + b_sf v_s - F_s (Eq. 3.13), so
+    # b_sf -20 % moves F_d by 0.2 b_sf v_s, v_s the trapezoid integral of a_s (the ideal
+    # integrator on the Tustin plant): -11 dB, significant where the thesis says negligible
+    from scipy.integrate import cumulative_trapezoid
+
+    v_s = cumulative_trapezoid(tustin_records[1]["a_s"], dx=1e-3, initial=0.0)
+    want = 10 * np.log10(np.mean((0.2 * P.b_sf * v_s) ** 2) / np.mean(tustin_records[3]["F_d"] ** 2))
+    c = res.cell(1, "b_sf", "F_d")
+    assert c["db"] == pytest.approx(want, abs=1e-6)
+    assert c["class"] == "significant" and c["thesis"] == "negligible" and c in res.disagreements
+    assert f"test 1, b_sf -> F_d: {c['db']:.1f} dB (significant); thesis: negligible" in text
+
+
+def test_thesis_table_covers_every_parameter_test_and_estimate():
+    # Table 4-4 as typed: every car parameter, tests 1-3, all four estimates; the one
+    # word the thesis's text cuts off (k_s, test 2, w') is the only gap
+    assert set(THESIS_TABLE_4_4) == set(PARAM_NAMES)
+    for name, tests in THESIS_TABLE_4_4.items():
+        assert set(tests) == {1, 2, 3}, name
+        for test, words in tests.items():
+            assert set(words) == {"w", "w_dot", "F_t", "F_d"}, (name, test)
+    gaps = [(n, t, k) for n, ts in THESIS_TABLE_4_4.items() for t, ws in ts.items()
+            for k, v in ws.items() if v is None]
+    assert gaps == [("k_s", 2, "w_dot")]
 
 
 def test_classify_thresholds():
@@ -153,3 +187,57 @@ def test_cli_integrators_plot_dir(tmp_path):
     assert all((tmp_path / n).read_bytes()[:4] == b"\x89PNG" for n in pngs)
     r = runner.invoke(app, ["study", "integrators", "--plot-dir", str(tmp_path / "nope")])
     assert r.exit_code == 2
+
+
+def test_cli_plots_reuse_the_study_series(tmp_path, monkeypatch):
+    # the figures come from the study's own estimates: one estimator run per row, no re-run
+    from qcar_id.estimator import OpenLoopEstimator
+
+    calls = []
+    orig = OpenLoopEstimator.estimate
+
+    def counted(self, *a, **k):
+        calls.append(self.settings.integrator)
+        return orig(self, *a, **k)
+
+    monkeypatch.setattr(OpenLoopEstimator, "estimate", counted)
+    r = runner.invoke(app, ["study", "integrators", "--duration", "2", "--plot-dir", str(tmp_path)])
+    assert r.exit_code == 0, r.output
+    assert len(calls) == 9 and r.output.count("wrote ") == 9
+
+
+def test_estimate_result_is_the_rows_series(exact_records):
+    from qcar_id.estimator import EstimatorSettings, OpenLoopEstimator
+
+    res = integrator_study(P, StudySettings(plant="exact", **SHORT), records=exact_records)
+    er = res.estimate_result(2, "complex")
+    row = _row(res, 2, "complex")
+    # the same estimates an independent run of the row's settings gives
+    est = OpenLoopEstimator(P, fs=1000.0, settings=EstimatorSettings.from_dict(row["settings"]))
+    out = est.estimate(exact_records[2]["a_s"], exact_records[2]["a_u"])
+    for k in ("w", "w_dot", "F_t", "F_d"):
+        np.testing.assert_array_equal(er.estimates[k], out[k])
+        assert er.metrics[k]["db"] == row["db"][k]
+        assert er.metrics[k]["percent"] == pytest.approx(100 * 10 ** (row["db"][k] / 20))
+    # test 2 has no road: w, w' are drawn against nothing, their dB against test 3's power
+    assert set(er.measured) == {"F_t", "F_d"} and "w, w_dot" in er.notes[0]
+
+
+def test_cli_existing_plot_refused_before_the_study(tmp_path, monkeypatch):
+    import warnings
+
+    import qcar_id.studies as studies
+
+    (tmp_path / "test1_ideal.png").write_bytes(b"keep")
+
+    def boom(*a, **k):
+        raise AssertionError("study ran before the plots were checked")
+
+    monkeypatch.setattr(studies, "study_records", boom)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        r = runner.invoke(app, ["study", "integrators", "--plot-dir", str(tmp_path)])
+    assert r.exit_code == 2 and not caught
+    lines = r.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("qcar-id: error: ") and "--force" in lines[0]
+    assert (tmp_path / "test1_ideal.png").read_bytes() == b"keep"
