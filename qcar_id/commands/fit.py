@@ -7,14 +7,32 @@ from pathlib import Path
 import typer
 
 
-def _command_line() -> str:
+def _command_line(ctx: typer.Context) -> str:
+    """The command line as given (kept by the root group), for the result's provenance."""
     import shlex
     import sys
 
-    return " ".join(shlex.quote(a) for a in ["qcar-id", *sys.argv[1:]])
+    argv = ctx.meta.get("qcar_id.argv")
+    if argv is None:  # not run through the root group
+        argv = sys.argv[1:]
+    return " ".join(shlex.quote(a) for a in ["qcar-id", *argv])
+
+
+def _check_output(path: Path, force: bool) -> None:
+    """Refuse an output that cannot be written before fitting, not after."""
+    from ..errors import OutputExistsError, UsageError
+
+    if path.is_dir():
+        raise UsageError(f"{path}: is a folder; give an output file name")
+    if path.exists() and not force:
+        raise OutputExistsError(f"{path}: output exists; pass --force to replace it")
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        raise UsageError(f"{path}: output folder {parent} does not exist")
 
 
 def fit(
+    ctx: typer.Context,
     data: list[Path] = typer.Argument(..., help="Record file(s) (HDF5); several are fitted jointly."),
     group: str = typer.Option(None, "--group", help="Record group inside each file (when a file holds several)."),
     domain: str = typer.Option("time", "--domain", help="time (discretised model over the record) or frequency (exact model at DFT bins)."),
@@ -37,16 +55,16 @@ def fit(
 ) -> None:
     """Fit the seven quarter-car parameters (bounded CasADi/IPOPT, Gauss-Newton).
 
-    Exit 4 (result still written, marked failed) when IPOPT does not succeed.
+    Exit 4 (the result still printed, and written with --out, marked failed) when IPOPT
+    does not succeed.
     """
     from ..errors import UsageError
     from ..fit import FitOptions, fit_records, fit_report, plot_fit
     from ..records import read_record
 
-    if out is not None and out.exists() and not force:
-        raise UsageError(f"{out}: output exists; pass --force to replace it")
-    if plot is not None and plot.exists() and not force:
-        raise UsageError(f"{plot}: output exists; pass --force to replace it")
+    for path in (out, plot):
+        if path is not None:
+            _check_output(path, force)
     bounds = []
     for b in bound or []:
         if "=" not in b:
@@ -64,7 +82,7 @@ def fit(
     opts = FitOptions(domain=domain, hold=hold, channels=chans, initial=initial, bounds=tuple(bounds),
                       fixed=tuple(fix or ()), wide=wide, starts=starts, seed=seed, detrend=detrend,
                       band=band_t, max_iter=max_iter, verbose=verbose, progress=True,
-                      extra={"command": _command_line()})
+                      extra={"command": _command_line(ctx)})
     recs = [read_record(p, group) for p in data]
     result = fit_records(recs, opts)
     if out is not None:
@@ -82,6 +100,6 @@ def fit(
         if plot is not None:
             typer.echo(f"wrote {plot}")
     if not result.success:
-        typer.echo(f"qcar-id: error: IPOPT did not succeed ({result.status}); result written marked failed",
-                   err=True)
+        where = f"result written to {out}, marked failed" if out is not None else "result not written (no --out)"
+        typer.echo(f"qcar-id: error: IPOPT did not succeed ({result.status}); {where}", err=True)
         raise typer.Exit(4)

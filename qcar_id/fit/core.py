@@ -96,6 +96,19 @@ class _Joint:
         return cost, g, H
 
 
+def _check_band(recs: list[Record], options: FitOptions) -> None:
+    """``options.band`` must lie within ``0 .. fs/2`` (Nyquist) of every record."""
+    if options.band is None:
+        return
+    lo, hi = options.band
+    for rec in recs:
+        nyq = rec.sample_rate_hz / 2
+        if hi > nyq:
+            raise UsageError(f"{rec.label}: --band {lo:g}:{hi:g} Hz: HI {hi:g} Hz is above the Nyquist "
+                             f"frequency {nyq:g} Hz (sample rate {rec.sample_rate_hz:g} Hz); "
+                             f"give a band within 0:{nyq:g} Hz")
+
+
 def _lhs(n, d, rng):
     """Latin hypercube of ``n`` points in ``[0, 1]^d``."""
     out = np.empty((n, d))
@@ -143,6 +156,10 @@ def fit_records(records: list[Record] | Record, options: FitOptions = FitOptions
         raise UsageError("fit needs at least one record")
     p0 = options.initial_params()
     bounds = resolve_bounds(options, p0)
+    if all(lo >= hi for lo, hi in bounds.values()):
+        raise UsageError("all seven parameters are fixed (--fix, or --bound with LO = HI): "
+                         "nothing to fit; leave at least one free")
+    _check_band(recs, options)
     pref = p0.as_array()
     notes: list[str] = []
     parts = []
@@ -158,6 +175,9 @@ def fit_records(records: list[Record] | Record, options: FitOptions = FitOptions
             offs = tuple(c for c in options.channels if c in ("a_s", "a_u")) if options.detrend else ()
             parts.append(TimeDomainRecord(u, y, scale, np.ones(rec.n, bool), rec.sample_rate_hz,
                                           options.hold, options.channels, ac, offs))
+            if options.band is not None and not any("--band" in n for n in notes):
+                notes.append("time domain: --band has no effect (it selects the DFT bins of the "
+                             "frequency-domain fit)")
         else:
             from .freqdomain import FreqDomainRecord
 

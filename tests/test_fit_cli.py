@@ -1,0 +1,121 @@
+"""qcar-id fit through the CLI: usage errors before the fit, exit-4 message, provenance."""
+
+from __future__ import annotations
+
+import json
+import shlex
+
+import pytest
+from typer.testing import CliRunner
+
+from qcar_id.cli import app
+from qcar_id.params import PARAM_NAMES, load_params
+from qcar_id.records import write_records
+from qcar_id.simulate import RandomSettings, random_record
+
+
+@pytest.fixture(scope="module")
+def rec_path(tmp_path_factory):
+    path = tmp_path_factory.mktemp("fitcli") / "r.h5"
+    write_records(path, random_record(load_params("thesis"), RandomSettings(duration_s=4, seed=8)))
+    return path
+
+
+def _one_error_line(res) -> str:
+    """The single ``qcar-id: error:`` line on stderr (no traceback, nothing else)."""
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1, res.stderr
+    assert lines[0].startswith("qcar-id: error: "), res.stderr
+    assert "Traceback" not in res.output
+    return lines[0]
+
+
+@pytest.fixture
+def fit_calls(monkeypatch):
+    """Counts calls of the library fit, so a test can check a usage error comes first."""
+    import qcar_id.fit
+
+    calls = []
+    real = qcar_id.fit.fit_records
+
+    def counted(*a, **k):
+        calls.append(1)
+        return real(*a, **k)
+
+    monkeypatch.setattr(qcar_id.fit, "fit_records", counted)
+    return calls
+
+
+@pytest.mark.parametrize("opt", ["--out", "--plot"])
+def test_missing_output_folder_is_a_usage_error_before_the_fit(rec_path, tmp_path, fit_calls, opt):
+    target = tmp_path / "no_such_dir" / ("f.json" if opt == "--out" else "f.png")
+    res = CliRunner().invoke(app, ["fit", str(rec_path), opt, str(target)])
+    assert res.exit_code == 2
+    line = _one_error_line(res)
+    assert str(target.parent) in line and "does not exist" in line
+    assert fit_calls == []  # refused before fitting, not after
+    assert not target.parent.exists()
+
+
+def test_output_that_is_a_folder_is_a_usage_error_before_the_fit(rec_path, tmp_path, fit_calls):
+    res = CliRunner().invoke(app, ["fit", str(rec_path), "--out", str(tmp_path)])
+    assert res.exit_code == 2
+    assert "is a folder" in _one_error_line(res)
+    assert fit_calls == []
+
+
+def test_failed_fit_message_says_whether_the_result_was_written(rec_path, tmp_path):
+    runner = CliRunner()
+    res = runner.invoke(app, ["fit", str(rec_path), "--max-iter", "1"])
+    assert res.exit_code == 4
+    line = _one_error_line(res)
+    assert "IPOPT did not succeed" in line and "written" not in line.replace("not written", "")
+    assert "NOT CONVERGED" in res.stdout  # the report is still printed
+    out = tmp_path / "fail.json"
+    res = runner.invoke(app, ["fit", str(rec_path), "--max-iter", "1", "--out", str(out)])
+    assert res.exit_code == 4
+    line = _one_error_line(res)
+    assert str(out) in line and "marked failed" in line
+    assert json.loads(out.read_text())["solver"]["success"] is False
+
+
+@pytest.mark.parametrize("band, bad", [("0:1e6", "1e+06"), ("600:700", "700"), ("0.5:501", "501")])
+def test_band_above_nyquist_is_a_usage_error(rec_path, fit_calls, band, bad):
+    res = CliRunner().invoke(app, ["fit", str(rec_path), "--domain", "frequency", "--band", band])
+    assert res.exit_code == 2
+    line = _one_error_line(res)
+    assert "Nyquist" in line and "500 Hz" in line and bad in line  # names the limit and the value
+
+
+def test_band_at_nyquist_and_from_zero_still_fits(rec_path):
+    res = CliRunner().invoke(app, ["fit", str(rec_path), "--domain", "frequency", "--band", "0:500",
+                                   "--initial", "thesis", "--json"])
+    assert res.exit_code == 0, res.output
+    assert json.loads(res.stdout)["solver"]["success"] is True
+
+
+def test_all_parameters_fixed_is_a_usage_error(rec_path):
+    args = ["fit", str(rec_path)]
+    for n in PARAM_NAMES:
+        args += ["--fix", n]
+    res = CliRunner().invoke(app, args)
+    assert res.exit_code == 2
+    line = _one_error_line(res)
+    assert "all seven parameters" in line and "converged" not in res.output
+    # the same through collapsed bounds
+    p0 = load_params("thesis-initial")
+    args = ["fit", str(rec_path)]
+    for n in PARAM_NAMES:
+        v = getattr(p0, n)
+        args += ["--bound", f"{n}={v!r}:{v!r}"]
+    res = CliRunner().invoke(app, args)
+    assert res.exit_code == 2 and "all seven parameters" in _one_error_line(res)
+
+
+def test_provenance_records_the_real_command_line(rec_path, tmp_path):
+    out = tmp_path / "fit.json"
+    args = ["fit", str(rec_path), "--initial", "thesis", "--bound", "k_s=10%", "--out", str(out)]
+    res = CliRunner().invoke(app, args)
+    assert res.exit_code == 0, res.output
+    doc = json.loads(out.read_text())
+    assert doc["provenance"]["command"] == " ".join(shlex.quote(a) for a in ["qcar-id", *args])
