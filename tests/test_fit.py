@@ -197,3 +197,41 @@ def test_numpy_helpers_match_scipy_and_the_model():
     assert np.abs(y[:, 0] - ref["a_s"]).max() < 1e-10 * np.abs(ref["a_s"]).max()
     fr = free_responses(Ad, C[[0, 1]], 60)
     assert np.allclose(fr[59, :, 2], C[[0, 1]] @ np.linalg.matrix_power(Ad, 59)[:, 2], rtol=1e-10)
+
+
+def test_one_solver_serves_records_of_one_structure_and_holds_no_data(monkeypatch):
+    """The records reach the cached IPOPT solver as its NLP parameter p, not inside it."""
+    from qcar_id.fit import core
+
+    handles = []
+    real = core.get_solver
+
+    def recording(*a, **k):
+        handles.append(real(*a, **k))
+        return handles[-1]
+
+    monkeypatch.setattr(core, "get_solver", recording)
+    other = TRUTH.replace(k_s=TRUTH.k_s * 1.3, b_s=TRUTH.b_s * 0.7, m_u=TRUTH.m_u * 1.2)
+    for truth, seed in ((TRUTH, 11), (other, 12), (TRUTH, 13)):
+        rec = random_record(truth, RandomSettings(duration_s=4, seed=seed))
+        r = fit_records([rec], FitOptions(initial=_start(truth)))
+        assert r.success and _ratio_err(r.params, truth) < 5e-4
+    assert handles[0] is handles[1] is handles[2]  # built once, called with each record's data
+
+    def arrays(obj, depth=0, seen=None):
+        seen = set() if seen is None else seen
+        if id(obj) in seen or depth > 16:
+            return
+        seen.add(id(obj))
+        if isinstance(obj, np.ndarray):
+            yield obj
+        elif isinstance(obj, dict):
+            for v in obj.values():
+                yield from arrays(v, depth + 1, seen)
+        elif isinstance(obj, (list, tuple)):
+            for v in obj:
+                yield from arrays(v, depth + 1, seen)
+        elif hasattr(obj, "__dict__"):
+            yield from arrays(vars(obj), depth + 1, seen)
+
+    assert max((a.size for a in arrays(handles[0])), default=0) < 1000  # a record has 48 000 numbers

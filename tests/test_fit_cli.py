@@ -119,3 +119,43 @@ def test_provenance_records_the_real_command_line(rec_path, tmp_path):
     assert res.exit_code == 0, res.output
     doc = json.loads(out.read_text())
     assert doc["provenance"]["command"] == " ".join(shlex.quote(a) for a in ["qcar-id", *args])
+
+
+def _ratios_from(res):
+    from qcar_id.params import QuarterCarParams
+
+    assert res.exit_code == 0, res.output
+    return QuarterCarParams.from_mapping(json.loads(res.stdout)["parameters"]).ratios()
+
+
+def test_a_changed_symbolic_function_never_loads_a_stale_compiled_object(rec_path, tmp_path, monkeypatch):
+    """Review 17: the compiled-function cache is keyed by the function itself, not its shape."""
+    from qcar_id.fit import _compile, freqdomain
+
+    if _compile._compiler() is None:
+        pytest.skip("no C compiler: nothing is compiled, so nothing can be stale")
+    monkeypatch.delenv("QCAR_ID_NO_COMPILE", raising=False)
+    monkeypatch.setenv("QCAR_ID_CACHE", str(tmp_path / "cache"))
+    args = ["fit", str(rec_path), "--domain", "frequency", "--initial", "thesis", "--json"]
+    real = freqdomain.frf_sx
+
+    def older_model(th, omega, inputs, channels):  # an "earlier version" of the symbolic step
+        out = real(th, omega, inputs, channels)
+        out["a_s"] = out["a_s"] * 1.05
+        return out
+
+    def fresh_process():
+        for name in ("_FN_CACHE", "_RJ_CACHE"):
+            monkeypatch.setattr(freqdomain, name, {})
+        monkeypatch.setattr(_compile, "_LOADED", {})
+
+    fresh_process()
+    monkeypatch.setattr(freqdomain, "frf_sx", older_model)
+    stale = _ratios_from(CliRunner().invoke(app, args))  # compiles the older step into the cache
+    assert list((tmp_path / "cache").glob("*.so"))
+    fresh_process()
+    monkeypatch.setattr(freqdomain, "frf_sx", real)
+    now = _ratios_from(CliRunner().invoke(app, args))
+    truth = load_params("thesis").ratios()
+    assert max(abs(now[k] / truth[k] - 1) for k in truth) < 1e-3  # 4 s record: 0.013 %
+    assert max(abs(stale[k] / truth[k] - 1) for k in truth) > 1e-2  # the older step really differs

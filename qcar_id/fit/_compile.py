@@ -5,7 +5,9 @@ the per-sample step of the time-domain fit runs 60 000 times per evaluation,
 so it is generated as C (``casadi.CodeGenerator``), compiled with the system C
 compiler and loaded with ``casadi.external``.  The shared object is stored
 under ``$QCAR_ID_CACHE`` (default ``~/.cache/qcar-id``) named by the SHA-256 of
-its source, so later runs (and other processes) load it in milliseconds.
+the Function's serialisation (:func:`function_key`), so later runs (and other
+processes) load it in milliseconds, and a changed function never loads an
+object built from an older one.
 Without a working compiler the interpreted function is used (same numbers,
 slower); set ``QCAR_ID_NO_COMPILE=1`` to force that.
 """
@@ -21,13 +23,19 @@ from pathlib import Path
 
 import casadi as ca
 
-__all__ = ["cache_dir", "compiled"]
+__all__ = ["cache_dir", "compiled", "function_key"]
 
 _LOADED: dict[str, ca.Function] = {}
 
 
 def cache_dir() -> Path:
-    """Folder of the compiled-function cache."""
+    """Folder of the compiled-function cache.
+
+    Returns
+    -------
+    Path
+        ``$QCAR_ID_CACHE`` if set, else ``~/.cache/qcar-id``.
+    """
     base = os.environ.get("QCAR_ID_CACHE")
     return Path(base) if base else Path.home() / ".cache" / "qcar-id"
 
@@ -39,56 +47,48 @@ def _compiler() -> str | None:
     return None
 
 
-#: Bump when the generated functions change, so cached objects keyed by shape are rebuilt.
-CODE_VERSION = "2"
+_CFLAGS = ("-O1", "-fPIC", "-shared")
+_CG_OPTS = {"with_header": False}
 
 
-def compiled_by_key(name: str, key: str, build) -> tuple[ca.Function, str]:
-    """Like :func:`compiled`, but looks the object up by ``name`` and ``key`` first.
+def function_key(fn: ca.Function) -> str:
+    """SHA-256 (24 hex digits) of what the shared object of ``fn`` is made from.
 
-    ``build()`` makes the CasADi function only when the cache misses, which
-    skips building the symbolic graph and generating its C code (seconds for
-    the time-domain step) on every later run.
+    It covers the CasADi version, the code-generation options, the compiler
+    flags and the Function's serialisation (its whole expression graph,
+    constants included), so any change of the symbolic step gives a new key:
+    a stale object is never loaded.  Serialising costs about 20 ms for the
+    time-domain step, generating its C source about 100 ms.
     """
-    if os.environ.get("QCAR_ID_NO_COMPILE"):
-        return build(), "interpreted"
-    tag = hashlib.sha256(f"{ca.__version__}|{CODE_VERSION}|{name}|{key}".encode()).hexdigest()[:24]
-    if tag in _LOADED:
-        return _LOADED[tag], "cached"
-    so = cache_dir() / f"{name}-k{tag}.so"
-    if so.exists():
-        try:
-            ext = ca.external(name, str(so))
-            _LOADED[tag] = ext
-            return ext, "cached"
-        except RuntimeError:
-            pass
-    fn, how = compiled(build(), so_path=so)
-    if how != "interpreted":
-        _LOADED[tag] = fn
-    return fn, how
+    h = hashlib.sha256()
+    h.update(f"{ca.__version__}|{sorted(_CG_OPTS.items())}|{_CFLAGS}|".encode())
+    h.update(fn.serialize().encode())
+    return h.hexdigest()[:24]
 
 
-def compiled(fn: ca.Function, so_path: Path | None = None) -> tuple[ca.Function, str]:
+def compiled(fn: ca.Function) -> tuple[ca.Function, str]:
     """A compiled equivalent of ``fn`` (or ``fn`` itself) and how it was obtained.
+
+    Parameters
+    ----------
+    fn : casadi.Function
+        The function to compile (inputs and outputs as dense numbers, any units).
 
     Returns
     -------
     Function, str
-        The function and ``"cached"``, ``"compiled"`` or ``"interpreted"``.
+        The function and ``"cached"`` (loaded from memory or from the cache
+        folder), ``"compiled"`` or ``"interpreted"`` (no compiler, or
+        ``QCAR_ID_NO_COMPILE`` set: ``fn`` itself).
     """
     if os.environ.get("QCAR_ID_NO_COMPILE"):
         return fn, "interpreted"
     name = fn.name()
-    with tempfile.TemporaryDirectory() as tmp:
-        cg = ca.CodeGenerator(f"{name}.c", {"with_header": False})
-        cg.add(fn)
-        cg.generate(tmp + os.sep)
-        src = (Path(tmp) / f"{name}.c").read_text()
-    key = hashlib.sha256((ca.__version__ + src).encode()).hexdigest()[:24]
-    if key in _LOADED:
-        return _LOADED[key], "cached"
-    so = so_path or cache_dir() / f"{name}-{key}.so"
+    key = function_key(fn)
+    so = cache_dir() / f"{name}-{key}.so"
+    tag = str(so)
+    if tag in _LOADED:
+        return _LOADED[tag], "cached"
     how = "cached"
     if not so.exists():
         cc = _compiler()
@@ -97,10 +97,12 @@ def compiled(fn: ca.Function, so_path: Path | None = None) -> tuple[ca.Function,
         try:
             so.parent.mkdir(parents=True, exist_ok=True)
             with tempfile.TemporaryDirectory(dir=so.parent) as tmp:
+                cg = ca.CodeGenerator(f"{name}.c", _CG_OPTS)
+                cg.add(fn)
+                cg.generate(tmp + os.sep)
                 c = Path(tmp) / f"{name}.c"
-                c.write_text(src)
                 out = Path(tmp) / so.name
-                subprocess.run([cc, "-O1", "-fPIC", "-shared", "-o", str(out), str(c)],
+                subprocess.run([cc, *_CFLAGS, "-o", str(out), str(c)],
                                check=True, capture_output=True, timeout=300)
                 os.replace(out, so)  # atomic: concurrent processes never see half a file
         except (OSError, subprocess.SubprocessError):
@@ -110,5 +112,5 @@ def compiled(fn: ca.Function, so_path: Path | None = None) -> tuple[ca.Function,
         ext = ca.external(name, str(so))
     except RuntimeError:
         return fn, "interpreted"
-    _LOADED[key] = ext
+    _LOADED[tag] = ext
     return ext, how

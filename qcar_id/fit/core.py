@@ -64,36 +64,66 @@ def highpass1(fc: float, *, fs: float) -> tuple[tuple[float, float], tuple[float
     return (1 / (1 + K), -1 / (1 + K)), (1.0, (K - 1) / (K + 1))
 
 
+class _JointKernel:
+    """The data-free evaluator of a (joint) problem: what a cached solver holds.
+
+    The NLP parameter ``p`` is ``[n_obs, p_ref (7), record 1, record 2, ...]``
+    (each record's ``packed`` segment); ``x`` is the seven log-parameters
+    followed by each record's own variables.
+    """
+
+    def __init__(self, kernels):
+        self.kernels = kernels
+        self.x_offsets, self.p_offsets = [], []
+        xpos, ppos = _NP, 1 + _NP
+        for k in kernels:
+            self.x_offsets.append(xpos)
+            self.p_offsets.append(ppos)
+            xpos += k.nv - _NP
+            ppos += k.size
+        self.nv, self.npar = xpos, ppos
+        self.signature = tuple(k.signature for k in kernels)
+
+    def local(self, V, i):
+        k, o = self.kernels[i], self.x_offsets[i]
+        return np.concatenate([V[:_NP], V[o:o + k.nv - _NP]])
+
+    def evaluate(self, V, P):
+        """Cost ``sum r^2``, gradient ``J'r`` and ``J'J`` at ``V`` for the data ``P``."""
+        pref = P[1:1 + _NP]
+        cost = 0.0
+        g = np.zeros(self.nv)
+        H = np.zeros((self.nv, self.nv))
+        for i, k in enumerate(self.kernels):
+            o, m, q = self.x_offsets[i], k.nv - _NP, self.p_offsets[i]
+            c, gi, Hi = k.evaluate(self.local(V, i), P[q:q + k.size], pref)
+            cost += c
+            idx = np.r_[0:_NP, o:o + m]
+            g[idx] += gi
+            H[np.ix_(idx, idx)] += Hi
+        return cost, g, H
+
+
 class _Joint:
     """Several records sharing the seven parameters; each has its own extra variables."""
 
     def __init__(self, parts, pref):
         self.parts = parts
         self.pref = pref
-        self.offsets = []
-        pos = _NP
-        for p in parts:
-            self.offsets.append(pos)
-            pos += p.nv - _NP
-        self.nv = pos
+        self.kernel = _JointKernel([p.kernel for p in parts])
+        self.offsets = self.kernel.x_offsets
+        self.nv = self.kernel.nv
         self.n_obs = sum(p.n_obs for p in parts)
+        #: the NLP parameter: every number of the data, in the kernel's layout
+        self.packed = np.concatenate([[float(self.n_obs)], np.asarray(pref, dtype=float),
+                                      *[p.packed for p in parts]])
 
     def local(self, V, i):
-        p, o = self.parts[i], self.offsets[i]
-        return np.concatenate([V[:_NP], V[o:o + p.nv - _NP]])
+        return self.kernel.local(V, i)
 
     def evaluate(self, V):
-        cost = 0.0
-        g = np.zeros(self.nv)
-        H = np.zeros((self.nv, self.nv))
-        for i, p in enumerate(self.parts):
-            o, m = self.offsets[i], p.nv - _NP
-            c, gi, Hi = p.evaluate(self.local(V, i), self.pref)
-            cost += c
-            idx = np.r_[0:_NP, o:o + m]
-            g[idx] += gi
-            H[np.ix_(idx, idx)] += Hi
-        return cost, g, H
+        """Cost, gradient and Gauss-Newton matrix at ``V`` (unnormalised)."""
+        return self.kernel.evaluate(V, self.packed)
 
 
 def _check_band(recs: list[Record], options: FitOptions) -> None:
@@ -194,7 +224,8 @@ def fit_records(records: list[Record] | Record, options: FitOptions = FitOptions
     for i, name in enumerate(PARAM_NAMES):
         lo, hi = bounds[name]
         lb[i], ub[i] = np.log(lo / pref[i]), np.log(hi / pref[i])
-    handle = get_solver(prob.nv, tol=options.tol, max_iter=options.max_iter, verbose=options.verbose)
+    # one solver per problem structure; the data reach it as the NLP parameter p
+    handle = get_solver(prob.kernel, tol=options.tol, max_iter=options.max_iter, verbose=options.verbose)
     show, done = _progress(options.progress and (options.starts > 1 or len(recs) > 1))
     rng = np.random.default_rng(options.seed)
     starts = [np.zeros(_NP)]
@@ -210,10 +241,9 @@ def fit_records(records: list[Record] | Record, options: FitOptions = FitOptions
         if show:
             def cb(k, f, si=si):
                 show(f"fit: start {si + 1}/{len(starts)}, evaluation {k}, cost {f:.3e}")
-        handle.bind(prob, cb)
-        x, f, st, wall = handle.solve(x0, lb, ub)
-        runs.append({"x": x, "f": f, "stats": st, "wall_s": wall, "n_evals": handle.holder.n_evals,
-                     "eval_s": handle.holder.t_eval, "start": z0})
+        x, f, st, wall = handle.solve(x0, lb, ub, prob.packed, on_eval=cb)
+        runs.append({"x": x, "f": f, "stats": st, "wall_s": wall, "n_evals": handle.n_evals,
+                     "eval_s": handle.t_eval, "start": z0})
     done()
     ok = [r for r in runs if r["stats"].get("success")]
     best = min(ok or runs, key=lambda r: r["f"])

@@ -23,7 +23,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from ._compile import compiled_by_key
+from ._compile import compiled
 from .symbolic import frf_sx
 
 __all__ = ["FreqDomainRecord", "default_band"]
@@ -101,34 +101,60 @@ def _bin_function(channels, ac_flags, deg):
     return f
 
 
-_RJ_CACHE: dict[tuple, ca.Function] = {}
+_RJ_CACHE: dict[tuple, tuple[ca.Function, str]] = {}
 
 
 def _rj_function(channels, ac_flags, deg, K):
+    """Cost, ``J'r``, ``J'J`` summed over ``K`` bins, and the residuals (compiled per bin)."""
     key = (tuple(channels), tuple(ac_flags), deg, K)
-    f = _RJ_CACHE.get(key)
-    if f is None:
+    got = _RJ_CACHE.get(key)
+    if got is None:
         fb = _bin_function(channels, ac_flags, deg)
         nc = fb.size1_in(2)
         nd = fb.size1_in(3)
         # per-bin residual and its Jacobian, symbolic (SX), compiled once (independent of K)
         name = "qcar_freq_bin_" + "_".join(channels) + "".join("A" if a else "n" for a in ac_flags) + f"_d{deg}"
+        v = ca.SX.sym("v", _NP + nc)
+        ps = ca.SX.sym("pref", _NP)
+        ds = ca.SX.sym("d", nd)
+        rb = fb(v[:_NP], ps, v[_NP:], ds)
+        Jb = ca.densify(ca.jacobian(rb, v))
+        # per bin: cost, gradient J'r and Gauss-Newton J'J; summed over bins by the map
+        fbj = ca.Function(name, [v, ps, ds], [ca.sumsqr(rb), ca.mtimes(Jb.T, rb), ca.mtimes(Jb.T, Jb), rb],
+                          {"cse": True})
+        fbj, how = compiled(fbj)
+        got = (fbj.map("qcar_freq_fgh", "serial", K, [0, 1], [0, 1, 2], {}), how)
+        _RJ_CACHE[key] = got
+    return got
 
-        def build():
-            v = ca.SX.sym("v", _NP + nc)
-            ps = ca.SX.sym("pref", _NP)
-            ds = ca.SX.sym("d", nd)
-            rb = fb(v[:_NP], ps, v[_NP:], ds)
-            Jb = ca.densify(ca.jacobian(rb, v))
-            # per bin: cost, gradient J'r and Gauss-Newton J'J; summed over bins by the map
-            return ca.Function(name, [v, ps, ds], [ca.sumsqr(rb), ca.mtimes(Jb.T, rb),
-                                                   ca.mtimes(Jb.T, Jb), rb], {"cse": True})
 
-        fbj, how = compiled_by_key(name, repr(key[:3]) + "fgh", build)
-        f = fbj.map("qcar_freq_fgh", "serial", K, [0, 1], [0, 1, 2], {})
-        _RJ_CACHE[key] = (f, how)
-        return f, how
-    return f
+class _FreqKernel:
+    """The data-free part of a frequency-domain record: the mapped bin function and sizes.
+
+    :meth:`evaluate` reads the bins from ``seg`` (its segment of the NLP
+    parameter, :attr:`FreqDomainRecord.packed`: the ``nd x K`` bin table,
+    column-major).
+    """
+
+    def __init__(self, rj, nv, signature):
+        self.rj, self.nv, self.signature = rj, nv, signature
+        self.size = rj.nnz_in(2)
+
+    def evaluate(self, V, seg, pref):
+        nv = self.nv
+        V = np.ascontiguousarray(V, dtype=float)
+        pref = np.ascontiguousarray(pref, dtype=float)
+        c, g, H = np.zeros(1), np.zeros(nv), np.zeros(nv * nv)
+        # through a buffer: the bins are read where they lie; a fresh buffer keeps no pointer
+        buf, run = self.rj.buffer()
+        buf.set_arg(0, memoryview(V))
+        buf.set_arg(1, memoryview(pref))
+        buf.set_arg(2, memoryview(np.ascontiguousarray(seg)))
+        for i, a in enumerate((c, g, H)):
+            buf.set_res(i, memoryview(a))
+        run()
+        del buf, run
+        return float(c[0]), g, H.reshape(nv, nv, order="F")
 
 
 class FreqDomainRecord:
@@ -180,10 +206,14 @@ class FreqDomainRecord:
                 ac_flags.append(False)
             cols += [Y[:, i].real, Y[:, i].imag, H.real, H.imag, np.full(K, inv_wc), np.full(K, wgt)]
         self.ac_flags = tuple(ac_flags)
-        self._D = ca.DM(np.vstack(cols))
+        table = np.vstack(cols)
+        #: the data of this record as a segment of the NLP parameter ``p``
+        self.packed = table.ravel(order="F")
         self._rj, self.compile_status = _rj_function(self.channels, self.ac_flags, deg, K)
         self.nc = self._rj.size1_in(0) - _NP
         self.nv = _NP + self.nc
+        self.kernel = _FreqKernel(self._rj, self.nv, ("frequency", self.channels, self.ac_flags, deg, K,
+                                                       id(self._rj)))
         self.n = 0
         self.n_obs = 2 * K * ny
         self.freqs_hz = f[sel]
@@ -191,12 +221,12 @@ class FreqDomainRecord:
 
     def residuals(self, V, pref):
         """Weighted residuals (re, im per channel, bin by bin) at ``V``."""
-        return self._rj(V, pref, self._D)[3].full().T.ravel()
+        table = self.packed.reshape(-1, self.K, order="F")
+        return self._rj(V, pref, table)[3].full().T.ravel()
 
     def evaluate(self, V, pref):
         """Cost ``sum r^2``, gradient ``J'r`` and ``J'J`` at local variables ``V``."""
-        c, g, H, _ = self._rj(V, pref, self._D)
-        return float(c), g.full().ravel(), H.full()
+        return self.kernel.evaluate(V, self.packed, pref)
 
     def simulate(self, V, pref):
         """Time-domain outputs at the fitted parameters (Hermite model).

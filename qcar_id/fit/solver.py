@@ -1,17 +1,28 @@
 """IPOPT through CasADi on a least-squares problem given as (cost, J'e, J'J).
 
-The NLP is ``min 0.5 cost(V) / n_obs`` subject to box bounds on ``V``.  CasADi
+The NLP is ``min 0.5 cost(x; p) / n_obs`` subject to box bounds on ``x``,
+where ``p`` (the ``nlpsol`` parameter) holds all the data of the records:
+``[n_obs, p_ref (7), record 1, record 2, ...]`` (see ``pack`` of the problem
+objects in :mod:`~qcar_id.fit.timedomain` and :mod:`~qcar_id.fit.freqdomain`).
 :class:`casadi.Callback` objects hand IPOPT the objective, its exact gradient
 ``J'e`` and the Gauss-Newton Hessian ``J'J``, all from one evaluation of the
 problem (memoised per point), so one pass over the data serves every callback
-of an iteration.  One solver is built per number of variables and option set
-and reused: the data live in the problem object that the solver's callbacks
-point to (:meth:`SolverHandle.bind`).
+of an iteration.
+
+A solver is built once per problem *structure* (the compiled functions and
+the sizes, :meth:`kernel` of the problem; no data) and option set, and then
+called for every start and every record of that structure with a new ``p``.
+The callbacks read ``x`` and ``p`` through CasADi's copy-free buffer interface
+(``eval_buffer``) and pass the record data on to the compiled functions the
+same way (:meth:`casadi.Function.buffer`), and :meth:`SolverHandle.solve`
+calls the solver through a buffer too: converting a 60 s record (0.8 M numbers)
+to a ``casadi.DM`` costs about 0.1 s, more than one evaluation of the problem.
 """
 
 from __future__ import annotations
 
 import time
+from collections import OrderedDict
 
 import casadi as ca
 import numpy as np
@@ -19,140 +30,210 @@ import numpy as np
 __all__ = ["SolverHandle", "get_solver"]
 
 
-class _Holder:
-    def __init__(self):
-        self.problem = None
+class _Memo:
+    """One evaluation of the problem per point ``(x, p)``, shared by the three callbacks.
+
+    Holds the data-free evaluator and the last value, never ``p`` itself.  The
+    value is valid for one solve, during which ``p`` is constant: :meth:`reset`,
+    called by every :meth:`SolverHandle.solve`, drops it.  Within a solve the
+    key is ``x`` and a fingerprint of ``p`` (size, ``n_obs``, ``p_ref`` and a
+    strided sample), a guard for calls of the solver outside :meth:`solve`.
+    ``p``'s address is no key: CasADi hands the Hessian callback a copy of
+    ``p`` at another address, and hashing all of ``p`` (0.8 M numbers for a 60 s
+    record) in every callback call would cost more than it saves.
+    """
+
+    def __init__(self, kernel):
+        self.kernel = kernel
+        self.reset()
+
+    def reset(self, on_eval=None):
         self.key = None
         self.val = None
         self.n_evals = 0
         self.t_eval = 0.0
-        self.on_eval = None
+        self.on_eval = on_eval
 
-    def eval(self, V):
-        V = np.asarray(V, dtype=float).ravel()
-        k = V.tobytes()
-        if k != self.key:
+    def eval(self, xbuf, pbuf):
+        x = np.frombuffer(xbuf, dtype=float)
+        P = np.frombuffer(pbuf, dtype=float)
+        stride = max(1, P.size // 64)
+        key = (x.tobytes(), P.size, P[:8].tobytes(), P[::stride].tobytes())
+        if key != self.key:
             t = time.perf_counter()
-            cost, g, H = self.problem.evaluate(V)
+            cost, g, H = self.kernel.evaluate(x.copy(), P)
             self.t_eval += time.perf_counter() - t
             self.n_evals += 1
-            n = self.problem.n_obs
+            n = P[0]  # n_obs
             self.val = (0.5 * cost / n, g / n, H / n)
-            self.key = k
+            self.key = key
             if self.on_eval is not None:
                 self.on_eval(self.n_evals, self.val[0])
         return self.val
 
 
-class _F(ca.Callback):
-    def __init__(self, h, nv):
+class _Base(ca.Callback):
+    def __init__(self, memo, nv, npar):
         ca.Callback.__init__(self)
-        self.h, self.nv = h, nv
-        self.construct("qcar_f", {"enable_fd": False})
+        self.memo, self.nv, self.npar = memo, nv, npar
 
-    def get_n_in(self):
-        return 1
+    def has_eval_buffer(self):
+        return True
 
     def get_n_out(self):
         return 1
 
+
+class _F(_Base):
+    def __init__(self, memo, nv, npar):
+        super().__init__(memo, nv, npar)
+        self.construct("qcar_f", {"enable_fd": False})
+
+    def get_n_in(self):
+        return 2
+
     def get_sparsity_in(self, i):
-        return ca.Sparsity.dense(self.nv, 1)
+        return ca.Sparsity.dense(self.nv if i == 0 else self.npar, 1)
 
     def get_sparsity_out(self, i):
         return ca.Sparsity.dense(1, 1)
 
-    def eval(self, args):
-        return [self.h.eval(args[0])[0]]
+    def eval_buffer(self, arg, res):
+        np.frombuffer(res[0], dtype=float)[:] = self.memo.eval(arg[0], arg[1])[0]
+        return 0
 
     def has_jacobian(self):
         return True
 
     def get_jacobian(self, name, inames, onames, opts):
-        self._jac = _G(self.h, self.nv, name, opts)
+        self._jac = _G(self.memo, self.nv, self.npar, name, opts)
         return self._jac
 
 
-class _G(ca.Callback):
-    def __init__(self, h, nv, name, opts):
-        ca.Callback.__init__(self)
-        self.h, self.nv = h, nv
+class _G(_Base):
+    """Jacobian of the objective: ``J'e / n_obs`` in ``x``; structurally zero in ``p``
+    (nothing differentiates the fit with respect to its data)."""
+
+    def __init__(self, memo, nv, npar, name, opts):
+        super().__init__(memo, nv, npar)
         self.construct(name, {**opts, "enable_fd": False})
+
+    def get_n_in(self):
+        return 3
+
+    def get_n_out(self):
+        return 2
+
+    def get_sparsity_in(self, i):
+        return ca.Sparsity.dense((self.nv, self.npar, 1)[i], 1)
+
+    def get_sparsity_out(self, i):
+        return ca.Sparsity.dense(1, self.nv) if i == 0 else ca.Sparsity(1, self.npar)
+
+    def eval_buffer(self, arg, res):
+        np.frombuffer(res[0], dtype=float)[:] = self.memo.eval(arg[0], arg[1])[1]
+        return 0
+
+
+class _H(_Base):
+    def __init__(self, memo, nv, npar):
+        super().__init__(memo, nv, npar)
+        self._tril = np.tril_indices(nv)
+        self.construct("qcar_gn_hessian", {"enable_fd": False})
 
     def get_n_in(self):
         return 2
 
-    def get_n_out(self):
-        return 1
-
     def get_sparsity_in(self, i):
-        return ca.Sparsity.dense(self.nv, 1) if i == 0 else ca.Sparsity.dense(1, 1)
-
-    def get_sparsity_out(self, i):
-        return ca.Sparsity.dense(1, self.nv)
-
-    def eval(self, args):
-        return [ca.DM(self.h.eval(args[0])[1]).T]
-
-
-class _H(ca.Callback):
-    def __init__(self, h, nv):
-        ca.Callback.__init__(self)
-        self.h, self.nv = h, nv
-        self.construct("qcar_gn_hessian", {"enable_fd": False})
-
-    def get_n_in(self):
-        return 1
-
-    def get_n_out(self):
-        return 1
-
-    def get_sparsity_in(self, i):
-        return ca.Sparsity.dense(self.nv, 1)
+        return ca.Sparsity.dense(self.nv if i == 0 else self.npar, 1)
 
     def get_sparsity_out(self, i):
         return ca.Sparsity.upper(self.nv)
 
-    def eval(self, args):
-        H = self.h.eval(args[0])[2]
-        return [ca.DM(ca.Sparsity.upper(self.nv), np.triu(H).T[np.tril_indices(self.nv)])]
+    def eval_buffer(self, arg, res):
+        H = self.memo.eval(arg[0], arg[1])[2]
+        # nonzeros of the upper triangle, column-major = lower triangle of H.T row-major
+        np.frombuffer(res[0], dtype=float)[:] = np.triu(H).T[self._tril]
+        return 0
 
 
 class SolverHandle:
-    """A built IPOPT solver and the holder its callbacks read the problem from."""
+    """A built IPOPT solver for one problem structure; the data come with each solve."""
 
-    def __init__(self, nv: int, opts: dict):
-        self.nv = nv
-        self.holder = _Holder()
-        self._f = _F(self.holder, nv)
-        self._h = _H(self.holder, nv)
+    def __init__(self, kernel, opts: dict):
+        self.nv = nv = kernel.nv
+        self.npar = npar = kernel.npar
+        self.memo = _Memo(kernel)
+        self._f = _F(self.memo, nv, npar)
+        self._h = _H(self.memo, nv, npar)
         x = ca.MX.sym("x", nv)
+        p = ca.MX.sym("p", npar)
         lam_f = ca.MX.sym("lam_f")
         lam_g = ca.MX.sym("lam_g", 0, 1)
-        p = ca.MX.sym("p", 0, 1)
-        hess = ca.Function("nlp_hess_l", [x, p, lam_f, lam_g], [lam_f * self._h(x)],
+        hess = ca.Function("nlp_hess_l", [x, p, lam_f, lam_g], [lam_f * self._h(x, p)],
                            ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
-        self.solver = ca.nlpsol("qcar_fit", "ipopt", {"x": x, "f": self._f(x)},
+        self.solver = ca.nlpsol("qcar_fit", "ipopt", {"x": x, "p": p, "f": self._f(x, p)},
                                 {**opts, "hess_lag": hess})
+        self._in = self.solver.name_in()
+        self._out = self.solver.name_out()
 
-    def bind(self, problem, on_eval=None):
-        h = self.holder
-        h.problem, h.key, h.val, h.n_evals, h.t_eval, h.on_eval = problem, None, None, 0, 0.0, on_eval
+    @property
+    def n_evals(self) -> int:
+        """Problem evaluations of the last solve."""
+        return self.memo.n_evals
 
-    def solve(self, x0, lbx, ubx):
+    @property
+    def t_eval(self) -> float:
+        """Seconds spent evaluating the problem in the last solve."""
+        return self.memo.t_eval
+
+    def solve(self, x0, lbx, ubx, p, on_eval=None):
+        """Solve from ``x0`` with the data ``p`` (1-D float array; read, not kept).
+
+        Returns
+        -------
+        x : ndarray
+            Solution (scaled variables).
+        f : float
+            Objective at ``x``.
+        stats : dict
+            ``solver.stats()`` of this solve.
+        wall : float
+            Wall time, s.
+        """
+        p = np.ascontiguousarray(p, dtype=float)
+        if p.shape != (self.npar,):
+            raise ValueError(f"p has shape {p.shape}, the solver expects ({self.npar},)")
+        self.memo.reset(on_eval)
+        args = {"x0": x0, "lbx": lbx, "ubx": ubx, "p": p}
+        arrays = [np.ascontiguousarray(args.get(n, np.zeros(self.solver.nnz_in(i))), dtype=float)
+                  for i, n in enumerate(self._in)]
+        res = {n: np.zeros(self.solver.nnz_out(i)) for i, n in enumerate(self._out)}
+        buf, run = self.solver.buffer()  # copy-free: p is read where it lies
+        for i, a in enumerate(arrays):
+            buf.set_arg(i, memoryview(a))
+        for i, n in enumerate(self._out):
+            buf.set_res(i, memoryview(res[n]))
         t = time.perf_counter()
-        sol = self.solver(x0=x0, lbx=lbx, ubx=ubx)
+        run()
         wall = time.perf_counter() - t
-        st = self.solver.stats()
-        return np.asarray(sol["x"]).ravel(), float(sol["f"]), st, wall
+        st = buf.stats()
+        del buf, run
+        self.memo.key = self.memo.val = None  # nothing of this solve outlives it
+        return res["x"].copy(), float(res["f"][0]), st, wall
 
 
-_SOLVERS: dict[tuple, SolverHandle] = {}
+_SOLVERS: OrderedDict[tuple, SolverHandle] = OrderedDict()
+_MAX_SOLVERS = 16
 
 
-def get_solver(nv: int, *, tol: float, max_iter: int, verbose: bool) -> SolverHandle:
-    """The cached solver for ``nv`` variables (built on first use)."""
-    key = (nv, tol, max_iter, verbose)
+def get_solver(kernel, *, tol: float, max_iter: int, verbose: bool) -> SolverHandle:
+    """The cached solver for the problem structure ``kernel`` (built on first use).
+
+    ``kernel`` is data-free: ``nv`` variables, ``npar`` parameters, a hashable
+    ``signature`` and ``evaluate(x, p) -> (cost, J'e, J'J)``.
+    """
+    key = (kernel.signature, tol, max_iter, verbose)
     h = _SOLVERS.get(key)
     if h is None:
         opts = {
@@ -169,6 +250,10 @@ def get_solver(nv: int, *, tol: float, max_iter: int, verbose: bool) -> SolverHa
             "ipopt.hessian_constant": "no",
             "error_on_fail": False,
         }
-        h = SolverHandle(nv, opts)
+        h = SolverHandle(kernel, opts)
         _SOLVERS[key] = h
+        while len(_SOLVERS) > _MAX_SOLVERS:  # bounded: one entry per record length and shape
+            _SOLVERS.popitem(last=False)
+    else:
+        _SOLVERS.move_to_end(key)
     return h

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from ._compile import compiled_by_key
+from ._compile import compiled
 from .symbolic import discretize_sx
 
 __all__ = ["TimeDomainRecord", "simulate_discrete"]
@@ -102,7 +102,7 @@ _MAT_CACHE: dict[tuple, ca.Function] = {}
 
 
 def _matrices_function(dt, hold, channels, ac):
-    key = (dt, hold, tuple(channels), tuple(sorted((k, tuple(v[0]), tuple(v[1])) for k, v in ac.items())))
+    key = _matrices_key(dt, hold, channels, ac)
     f = _MAT_CACHE.get(key)
     if f is None:
         z = ca.SX.sym("z", _NP)
@@ -113,6 +113,61 @@ def _matrices_function(dt, hold, channels, ac):
         f = ca.Function("qcar_fit_mats", [z, pref], [m, ca.jacobian(m, z), Ad, B0, B1, C, D])
         _MAT_CACHE[key] = f
     return f
+
+
+def _matrices_key(dt, hold, channels, ac):
+    return (dt, hold, tuple(channels), tuple(sorted((k, tuple(v[0]), tuple(v[1])) for k, v in ac.items())))
+
+
+class _TimeKernel:
+    """The data-free part of a time-domain record: compiled functions and sizes.
+
+    :meth:`evaluate` reads the record from ``seg`` (its segment of the NLP
+    parameter, :attr:`TimeDomainRecord.packed`): initial-state scales (n),
+    the offset selector (ny x nv, column-major) and the samples.
+    """
+
+    def __init__(self, n, ny, nv, fold, mats, size, signature):
+        self.n, self.ny, self.nv = n, ny, nv
+        self.fold, self.mats = fold, mats
+        self.size = size
+        #: sizes and model settings, and the identity of the functions (alive as long as
+        #: this kernel, so the ids are not reused while a solver holds it)
+        self.signature = signature
+        self._nout = fold.nnz_out(0)
+
+    def evaluate(self, V: np.ndarray, seg: np.ndarray, pref: np.ndarray):
+        n, ny, nv = self.n, self.ny, self.nv
+        z = V[:_NP]
+        m, dm, *_ = self.mats(z, pref)
+        m = np.asarray(m).ravel()
+        dm = np.asarray(dm)
+        xi_scale = seg[:n]
+        Ovec = seg[n:n + ny * nv]
+        data = seg[n + ny * nv:]
+        xi0 = xi_scale * V[_NP:_NP + n]
+        S0 = np.zeros((n, nv))
+        S0[:, _NP:_NP + n] = np.diag(xi_scale)
+        yoff = Ovec.reshape((ny, nv), order="F") @ V
+        const = np.concatenate([m, dm.T.ravel(), Ovec, yoff])
+        nH = nv * (nv + 1) // 2
+        acc0 = np.concatenate([xi0, S0.ravel(order="F"), [0.0], np.zeros(nv), np.zeros(nH), const])
+        out = np.empty(self._nout)
+        # through a buffer: the samples are read where they lie (a DM copy of a 60 s record
+        # costs more than the evaluation); a fresh buffer per call keeps no pointer to them
+        buf, run = self.fold.buffer()
+        buf.set_arg(0, memoryview(acc0))
+        buf.set_arg(1, memoryview(np.ascontiguousarray(data)))
+        buf.set_res(0, memoryview(out))
+        run()
+        del buf, run
+        p = n + n * nv
+        cost = out[p]
+        g = out[p + 1:p + 1 + nv]
+        Hu = np.zeros((nv, nv))
+        Hu[np.triu_indices(nv)] = out[p + 1 + nv:p + 1 + nv + nH]
+        H = Hu + np.triu(Hu, 1).T
+        return cost, g, H
 
 
 @dataclass
@@ -169,49 +224,35 @@ class TimeDomainRecord:
         if pad:
             cols = np.vstack([cols, np.zeros((pad, cols.shape[1]))])
             cols[N:, :8] = cols[N - 1, :8]
-        self._data = ca.DM(cols.reshape(nb, L * cols.shape[1]).T)
+        # column b of the fold's (L*w x nb) data input is block b: its column-major nonzeros
+        # are the padded samples row by row
+        data = cols.ravel()
         self.nblocks = nb
         key = (self.n, ny, self.nv, L)
         if key not in _STEP_CACHE:
-            name = "qcar_fit_step_n{}_y{}_v{}_L{}".format(*key)
-            _STEP_CACHE[key] = compiled_by_key(name, repr(key), lambda: _step_function(*key))
-        self.step, self.compile_status = _STEP_CACHE[key]
-        fkey = key + tuple(levels) + (id(self.step),)
+            _STEP_CACHE[key] = compiled(_step_function(*key))
+        step, self.compile_status = _STEP_CACHE[key]
+        fkey = key + tuple(levels) + (id(step),)
         if fkey not in _FOLD_CACHE:
-            f = self.step
+            f = step
             for m in levels:
                 f = f.fold(m)
             _FOLD_CACHE[fkey] = f
-        self._fold = _FOLD_CACHE[fkey]
-        self._mats = _matrices_function(1.0 / self.fs, self.hold, self.channels, self.ac)
+        mkey = _matrices_key(1.0 / self.fs, self.hold, self.channels, self.ac)
         Osel = np.zeros((ny, self.nv))
         for i, ch in enumerate(self.offset_channels):
             c = self.channels.index(ch)
             Osel[c, _NP + self.n + i] = self.scale[c]
         self._O = Osel
+        self._mats = _matrices_function(1.0 / self.fs, self.hold, self.channels, self.ac)
+        #: the data of this record as a segment of the NLP parameter ``p``
+        self.packed = np.concatenate([self.xi_scale, Osel.ravel(order="F"), data])
+        self.kernel = _TimeKernel(self.n, ny, self.nv, _FOLD_CACHE[fkey], self._mats, self.packed.size,
+                                  ("time", fkey[:-1], mkey, id(_FOLD_CACHE[fkey]), id(self._mats)))
 
     def evaluate(self, V: np.ndarray, pref: np.ndarray):
         """Cost ``sum e^2``, gradient ``J'e`` and ``J'J`` at local variables ``V``."""
-        n, nv = self.n, self.nv
-        z = V[:_NP]
-        m, dm, *_ = self._mats(z, pref)
-        m = np.asarray(m).ravel()
-        dm = np.asarray(dm)
-        xi0 = self.xi_scale * V[_NP:_NP + n]
-        S0 = np.zeros((n, nv))
-        S0[:, _NP:_NP + n] = np.diag(self.xi_scale)
-        yoff = self._O @ V
-        const = np.concatenate([m, dm.T.ravel(), self._O.ravel(order="F"), yoff])
-        nH = nv * (nv + 1) // 2
-        acc0 = np.concatenate([xi0, S0.ravel(order="F"), [0.0], np.zeros(nv), np.zeros(nH), const])
-        out = np.asarray(self._fold(acc0, self._data)).ravel()
-        p = n + n * nv
-        cost = out[p]
-        g = out[p + 1:p + 1 + nv]
-        Hu = np.zeros((nv, nv))
-        Hu[np.triu_indices(nv)] = out[p + 1 + nv:p + 1 + nv + nH]
-        H = Hu + np.triu(Hu, 1).T
-        return cost, g, H
+        return self.kernel.evaluate(V, self.packed, pref)
 
     def simulate(self, V: np.ndarray, pref: np.ndarray) -> np.ndarray:
         """Model outputs (N x ny, SI) at ``V``, offsets included."""
