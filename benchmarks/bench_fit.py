@@ -14,7 +14,8 @@ Fits one 60 s, 1 kHz record (the independent reference by default), started
   log-scaled variables and bounds, finite-difference Jacobian, simulation by
   the Tustin model through ``scipy.signal.lfilter``.
 
-Prints wall times, the worst ratio error and the ratios to the baseline, the
+Prints wall times, CPU times (less disturbed by other processes on a shared
+machine), the worst ratio error and the ratios to the baseline, the
 cost of one time-domain evaluation (cost, gradient, Gauss-Newton matrix) for
 15, 60 and 240 s records, and with ``--coverage N`` how many of N noisy
 seeds' 95 % intervals (of the ratios p/m_s) cover the truth.
@@ -70,9 +71,11 @@ def baseline(rec, p0, bounds):
     lb = np.log([bounds[n][0] / pref[i] for i, n in enumerate(PARAM_NAMES)])
     ub = np.log([bounds[n][1] / pref[i] for i, n in enumerate(PARAM_NAMES)])
     t = time.perf_counter()
+    c = time.process_time()
     sol = optimize.least_squares(resid, np.zeros(7), bounds=(lb, ub), method="trf")
+    cpu = time.process_time() - c
     wall = time.perf_counter() - t
-    return QuarterCarParams.from_array(pref * np.exp(sol.x)), wall, sol.nfev
+    return QuarterCarParams.from_array(pref * np.exp(sol.x)), wall, sol.nfev, cpu
 
 
 def whole_process(path, p0file, domain):
@@ -96,19 +99,20 @@ def main():
     p0 = QuarterCarParams.from_array(truth.as_array() * OFF)
     bounds = resolve_bounds(FitOptions(initial=p0), p0)
     if a.baseline_only:  # the baseline as a whole process (read, fit, print)
-        pb, tb, nfev = baseline(rec, p0, bounds)
+        pb, tb, nfev, _ = baseline(rec, p0, bounds)
         print(json.dumps(pb.to_dict()))
         return
     p0file = Path(tempfile.gettempdir()) / "qcar_bench_p0.json"
     p0file.write_text(p0.to_json())
     print(f"record {a.record}: {rec.duration_s:g} s at {rec.sample_rate_hz:g} Hz; start 10 % off")
-    pb, tb, nfev = baseline(rec, p0, bounds)
+    pb, tb, nfev, cb = baseline(rec, p0, bounds)
     t = time.perf_counter()
     subprocess.run([sys.executable, __file__, "--record", a.record, "--truth", tpath, "--baseline-only"],
                    capture_output=True, check=True)
     tbp = time.perf_counter() - t
     print(f"baseline scipy least_squares trf + FD + Tustin/lfilter: solve {tb:7.3f} s ({nfev} evaluations), "
-          f"whole process {tbp:6.3f} s, worst ratio error {100 * ratio_err(pb, truth):.4f} %")
+          f"whole process {tbp:6.3f} s, worst ratio error {100 * ratio_err(pb, truth):.4f} %; "
+          f"solve CPU {cb:7.3f} s")
     rows = []
     for domain in ("time", "frequency"):
         opts = FitOptions(initial=p0, domain=domain)
@@ -116,7 +120,9 @@ def main():
         fit_records([rec], opts)  # builds (and compiles/caches) the functions and the solver
         t_first = time.perf_counter() - t
         t = time.perf_counter()
+        c = time.process_time()
         r = fit_records([rec], opts)
+        c_call = time.process_time() - c
         t_call = time.perf_counter() - t
         solve = r.solver["solve_s"]
         wp, rc = whole_process(a.record, p0file, domain)
@@ -124,7 +130,9 @@ def main():
         print(f"qcar-id {domain:9s}: solve {solve:7.3f} s ({r.solver['iterations']} it, "
               f"{r.solver['n_evals']} evals)  fit_records {t_call:6.3f} s  first call {t_first:6.3f} s  "
               f"whole process {wp:6.3f} s (rc {rc})  worst ratio error {100 * ratio_err(r.params, truth):.5f} %")
-        print(f"    ratio baseline/qcar-id: solve {tb / solve:6.2f}x, whole process {tbp / wp:6.2f}x")
+        print(f"    ratio baseline/qcar-id: solve {tb / solve:6.2f}x, whole process {tbp / wp:6.2f}x; "
+              f"CPU (robust on a shared machine): fit_records {c_call:6.3f} s, "
+              f"baseline solve / fit_records {cb / c_call:6.2f}x")
     rt, rf = rows[0][5], rows[1][5]
     agree = max(abs(rt.params.ratios()[k] / rf.params.ratios()[k] - 1) for k in rt.params.ratios())
     print(f"time vs frequency domain: ratios agree within {100 * agree:.5f} %")

@@ -19,7 +19,34 @@ _NP = 7
 
 
 def prepare_inputs(rec: Record, options: FitOptions):
-    """Inputs ``u (N x 4)``, measured ``y (N x ny)``, notes, AC-coupling filters."""
+    """The arrays a fit of one record works on.
+
+    Parameters
+    ----------
+    rec : Record
+        Needs ``w`` (m) and the channels of ``options``; ``w_dot`` (m/s) is
+        derived from ``w`` when absent, a recorded ``F_d``/``F_c`` (N) is a
+        known input when ``options.use_fd``.
+    options : FitOptions
+
+    Returns
+    -------
+    u : ndarray, shape (N, 4)
+        Inputs ``w`` (m), ``w_dot`` (m/s), ``F_d``, ``F_c`` (N; zero when absent).
+    y : ndarray, shape (N, ny)
+        Measured channels of ``options.channels`` (m/s^2, N).
+    scale : ndarray, shape (ny,)
+        RMS of each measured channel (its unit), the residual scale.
+    ac : dict
+        ``{"F_t": (b, a, fc)}`` for an AC-coupled ``F_t`` (``fc`` in Hz), else empty.
+    notes : list of str
+        Remarks for the result (derived ``w_dot``, AC coupling).
+
+    Raises
+    ------
+    RecordError
+        Missing channel, fewer than 200 samples, an all-zero channel or no excitation.
+    """
     rec.require("w", *options.channels, purpose="fit")
     notes = []
     w = rec["w"]
@@ -59,6 +86,18 @@ def highpass1(fc: float, *, fs: float) -> tuple[tuple[float, float], tuple[float
     """``b, a`` of ``scipy.signal.butter(1, fc, "highpass", fs=fs)`` (bilinear, prewarped).
 
     Written out so a fit does not import :mod:`scipy.signal` (about a second).
+
+    Parameters
+    ----------
+    fc : float
+        Corner frequency, Hz.
+    fs : float
+        Sample rate, Hz.
+
+    Returns
+    -------
+    b, a : tuple of float
+        Numerator and denominator of the digital filter in ``z^-1`` (dimensionless).
     """
     K = np.tan(np.pi * fc / fs)
     return (1 / (1 + K), -1 / (1 + K)), (1.0, (K - 1) / (K + 1))
@@ -172,11 +211,21 @@ def fit_records(records: list[Record] | Record, options: FitOptions = FitOptions
         derived by :func:`qcar_id.excitation.derivative` when absent).  A
         recorded ``F_d``/``F_c`` (N) is used as a known input.
     options : FitOptions
+        Domain, channels, start, bounds (SI), band (Hz), solver settings.
 
     Returns
     -------
     FitResult
-        Check ``result.success``: a failed IPOPT solve is returned, not raised.
+        Parameters in SI units with uncertainties and quality figures.  Check
+        ``result.success``: a failed IPOPT solve is returned, not raised.
+
+    Raises
+    ------
+    UsageError
+        No record, all seven parameters fixed, a band above a record's Nyquist
+        frequency or holding fewer than 20 DFT bins, bad bounds.
+    RecordError
+        A record that cannot be fitted (see :func:`prepare_inputs`).
     """
     from .result import build_result
 
@@ -259,4 +308,18 @@ def fit_records(records: list[Record] | Record, options: FitOptions = FitOptions
 
 
 def params_from_z(z, pref) -> QuarterCarParams:
+    """Parameters ``p_ref * exp(z)`` from the log-scaled variables.
+
+    Parameters
+    ----------
+    z : array_like
+        Log-scaled variables (dimensionless); the first seven are used.
+    pref : array_like, shape (7,)
+        Reference parameters, SI (:data:`~qcar_id.params.PARAM_NAMES` order).
+
+    Returns
+    -------
+    QuarterCarParams
+        SI units.
+    """
     return QuarterCarParams.from_array(np.asarray(pref) * np.exp(np.asarray(z)[:_NP]))

@@ -37,6 +37,18 @@ def default_band(u: np.ndarray, fs: float) -> tuple[float, float]:
 
     The input spectrum is ``|W|^2`` plus ``|F_d|^2`` and ``|F_c|^2``, each
     normalised by its channel's mean square, smoothed over 0.1 % of the bins.
+
+    Parameters
+    ----------
+    u : ndarray, shape (N, 4)
+        Inputs ``w`` (m), ``w_dot`` (m/s), ``F_d``, ``F_c`` (N).
+    fs : float
+        Sample rate, Hz.
+
+    Returns
+    -------
+    (float, float)
+        Lowest and highest frequency of the band, Hz (at most ``0.4 fs``).
     """
     N = u.shape[0]
     P = np.zeros(N // 2 + 1)
@@ -158,7 +170,29 @@ class _FreqKernel:
 
 
 class FreqDomainRecord:
-    """The data of one record prepared for the frequency-domain fit."""
+    """The data of one record prepared for the frequency-domain fit.
+
+    Parameters
+    ----------
+    u : ndarray, shape (N, 4)
+        Inputs ``w`` (m), ``w_dot`` (m/s), ``F_d``, ``F_c`` (N).
+    y : ndarray, shape (N, ny)
+        Measured channels (m/s^2, N).
+    scale : ndarray, shape (ny,)
+        Residual scale of each channel (its RMS), SI.
+    fs : float
+        Sample rate, Hz.
+    channels : sequence of str
+        Names of the columns of ``y``.
+    ac : dict
+        ``{"F_t": (b, a, fc)}`` for an AC-coupled channel (``fc`` in Hz).
+    band : (float, float) or None
+        Band of DFT bins used, Hz (None: :func:`default_band`).
+    deg : int
+        Degree of the transient polynomial.
+    label : str
+        Record name, for messages.
+    """
 
     compile_status = "interpreted"
     offset_channels: tuple[str, ...] = ()
@@ -220,12 +254,40 @@ class FreqDomainRecord:
         self.Y = Y
 
     def residuals(self, V, pref):
-        """Weighted residuals (re, im per channel, bin by bin) at ``V``."""
+        """Weighted residuals (re, im per channel, bin by bin) at ``V``.
+
+        Parameters
+        ----------
+        V : ndarray
+            Local variables (log-scaled parameters, transient coefficients).
+        pref : ndarray, shape (7,)
+            Reference parameters, SI.
+
+        Returns
+        -------
+        ndarray
+            Dimensionless residuals, ``2 ny K`` of them.
+        """
         table = self.packed.reshape(-1, self.K, order="F")
         return self._rj(V, pref, table)[3].full().T.ravel()
 
     def evaluate(self, V, pref):
-        """Cost ``sum r^2``, gradient ``J'r`` and ``J'J`` at local variables ``V``."""
+        """Cost ``sum r^2``, gradient ``J'r`` and ``J'J`` at local variables ``V``.
+
+        Parameters
+        ----------
+        V : ndarray
+            Local variables (log-scaled parameters, transient coefficients).
+        pref : ndarray, shape (7,)
+            Reference parameters, SI.
+
+        Returns
+        -------
+        cost : float
+        g : ndarray, shape (nv,)
+        H : ndarray, shape (nv, nv)
+            All dimensionless (scaled residuals, log-scaled variables).
+        """
         return self.kernel.evaluate(V, self.packed, pref)
 
     def simulate(self, V, pref):
@@ -234,6 +296,18 @@ class FreqDomainRecord:
         The initial state (and, for accelerations, a constant offset) are the
         linear least-squares fit to the record, so the time-domain quality
         figures are comparable with the time-domain fit's.
+
+        Parameters
+        ----------
+        V : ndarray
+            Local variables; the first seven are the log-scaled parameters.
+        pref : ndarray, shape (7,)
+            Reference parameters, SI.
+
+        Returns
+        -------
+        ndarray, shape (N, ny)
+            Model outputs in the channels' units (m/s^2, N).
         """
         from .timedomain import _matrices_function, free_responses, simulate_discrete
 

@@ -93,12 +93,40 @@ class FitOptions:
             raise UsageError(f"transient_order must be 0..8, got {self.transient_order!r}")
 
     def initial_params(self) -> QuarterCarParams:
-        """The start as parameters."""
+        """The start as parameters.
+
+        Returns
+        -------
+        QuarterCarParams
+            ``initial`` loaded (preset, file or the object itself), SI units.
+        """
         return load_params(self.initial)
 
 
 def parse_bound(spec: str, initial: float, name: str) -> tuple[float, float]:
-    """Bounds ``(lo, hi)`` in SI from ``LO:HI``, ``PCT%`` or ``Fx:Gx``."""
+    """Bounds ``(lo, hi)`` in SI from ``LO:HI``, ``PCT%`` or ``Fx:Gx``.
+
+    Parameters
+    ----------
+    spec : str
+        ``"LO:HI"`` (absolute, SI units of the parameter), ``"PCT%"`` around
+        ``initial`` (0 < PCT < 100) or ``"0.1x:10x"`` (factors of ``initial``).
+    initial : float
+        Initial value of the parameter, SI; must lie inside the bounds.
+    name : str
+        Parameter name, for messages.
+
+    Returns
+    -------
+    (float, float)
+        Lower and upper bound, SI units of the parameter.
+
+    Raises
+    ------
+    UsageError
+        Malformed spec, ``LO > HI``, a non-positive or infinite bound, or
+        ``initial`` outside.
+    """
     s = spec.strip()
     try:
         if s.endswith("%"):
@@ -124,7 +152,21 @@ def parse_bound(spec: str, initial: float, name: str) -> tuple[float, float]:
 
 
 def resolve_bounds(options: FitOptions, p0: QuarterCarParams) -> dict[str, tuple[float, float]]:
-    """The absolute bounds of every parameter (fixed ones collapse to the initial value)."""
+    """The absolute bounds of every parameter (fixed ones collapse to the initial value).
+
+    Parameters
+    ----------
+    options : FitOptions
+        ``wide``, ``bounds`` and ``fixed`` are used.
+    p0 : QuarterCarParams
+        Initial values, SI.
+
+    Returns
+    -------
+    dict of str to (float, float)
+        ``{name: (lo, hi)}`` in SI units, every name of
+        :data:`~qcar_id.params.PARAM_NAMES`; ``lo == hi`` for a fixed one.
+    """
     out: dict[str, tuple[float, float]] = {}
     for name in PARAM_NAMES:
         v = getattr(p0, name)

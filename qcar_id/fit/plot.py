@@ -15,12 +15,20 @@ def plot_fit(result, records, path, *, window_s: tuple[float, float] | None = No
     Parameters
     ----------
     result : FitResult
+        The fit; its model outputs (m/s^2, N) are drawn against the records.
     records : list of Record
         The records that were fitted (same order).
     path : str or Path
         Output image (PNG, PDF, SVG by suffix), written atomically.
     window_s : (float, float), optional
         Time window shown, s (default: 2 s in the middle of the first record).
+    force : bool
+        Replace an existing ``path``.
+
+    Returns
+    -------
+    Path
+        ``path``.
     """
     import matplotlib
 

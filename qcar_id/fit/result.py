@@ -69,6 +69,7 @@ class FitResult:
     notes: tuple[str, ...] = ()
     """Informational remarks (derived w_dot, AC coupling, ...)."""
     domain: str = "time"
+    """``"time"`` or ``"frequency"``: where the cost was formed."""
     outputs: list[dict[str, np.ndarray]] = field(default_factory=list, repr=False)
     """Model outputs per record (time signals, SI) at the fitted parameters, for plots."""
 
@@ -83,7 +84,14 @@ class FitResult:
         return str(self.solver.get("status"))
 
     def to_dict(self) -> dict[str, Any]:
-        """The result document (a valid parameter file)."""
+        """The result document (a valid parameter file).
+
+        Returns
+        -------
+        dict
+            ``schema`` ``"qcar-id.fit/1"``, ``parameters`` (SI), ``units``,
+            uncertainties, quality, ``solver`` and ``provenance``.
+        """
         return {
             "schema": "qcar-id.fit/1",
             "parameters": self.params.to_dict(),
@@ -111,13 +119,25 @@ class FitResult:
         }
 
     def to_json(self) -> str:
-        """Strict JSON text of :meth:`to_dict`."""
+        """Strict JSON text of :meth:`to_dict`.
+
+        Returns
+        -------
+        str
+            JSON with non-finite numbers as ``null``.
+        """
         from .._io import dumps
 
         return dumps(self.to_dict())
 
     def to_pandas(self):
-        """One row per parameter: initial, fitted, std error, 95 % interval, unit, bounds, flag."""
+        """One row per parameter: initial, fitted, std error, 95 % interval, unit, bounds, flag.
+
+        Returns
+        -------
+        pandas.DataFrame
+            Indexed by parameter name; values in the SI unit of column ``unit``.
+        """
         import pandas as pd
 
         rows = []
@@ -140,7 +160,18 @@ def _fmt(x):
 
 
 def fit_report(result: FitResult) -> str:
-    """A plain-text report of a fit (pure: no I/O)."""
+    """A plain-text report of a fit (pure: no I/O).
+
+    Parameters
+    ----------
+    result : FitResult
+
+    Returns
+    -------
+    str
+        Parameter table (SI units), fit quality (dB, %), whiteness, offsets
+        (m/s^2), condition number, warnings and notes.
+    """
     r = result
     s = r.solver
     lines = [

@@ -230,8 +230,21 @@ _MAX_SOLVERS = 16
 def get_solver(kernel, *, tol: float, max_iter: int, verbose: bool) -> SolverHandle:
     """The cached solver for the problem structure ``kernel`` (built on first use).
 
-    ``kernel`` is data-free: ``nv`` variables, ``npar`` parameters, a hashable
-    ``signature`` and ``evaluate(x, p) -> (cost, J'e, J'J)``.
+    Parameters
+    ----------
+    kernel : object
+        Data-free evaluator: ``nv`` variables, ``npar`` parameters, a hashable
+        ``signature`` and ``evaluate(x, p) -> (cost, J'e, J'J)`` (dimensionless).
+    tol : float
+        IPOPT tolerance on the normalised objective.
+    max_iter : int
+        IPOPT iteration limit per solve.
+    verbose : bool
+        Show IPOPT's output.
+
+    Returns
+    -------
+    SolverHandle
     """
     key = (kernel.signature, tol, max_iter, verbose)
     h = _SOLVERS.get(key)

@@ -41,7 +41,19 @@ _TAYLOR = 24
 
 
 def state_space_sx(th):
-    """``A (4x4), B (4x4)`` of the two-port model, symbolic in ``th``."""
+    """``A (4x4), B (4x4)`` of the two-port model, symbolic in ``th``.
+
+    Parameters
+    ----------
+    th : casadi.SX
+        The seven parameters, SI (kg, N/m, N s/m).
+
+    Returns
+    -------
+    A, B : casadi.SX
+        States ``[x_s, v_s, x_u, v_u]`` (m, m/s), inputs ``[w, w_dot, F_d, F_c]``
+        (m, m/s, N, N); SI.
+    """
     ms, mu, ks, ku, bs, bu, bsf = (th[i] for i in range(7))
     A = ca.vertcat(
         ca.horzcat(0, 1, 0, 0),
@@ -59,7 +71,21 @@ def state_space_sx(th):
 
 
 def output_rows_sx(th, A, B, channel: str):
-    """``C (1x4), D (1x4)`` of one output channel of the physical state."""
+    """``C (1x4), D (1x4)`` of one output channel of the physical state.
+
+    Parameters
+    ----------
+    th : casadi.SX
+        The seven parameters, SI.
+    A, B : casadi.SX
+        From :func:`state_space_sx`.
+    channel : {"a_s", "a_u", "F_t"}
+
+    Returns
+    -------
+    C, D : casadi.SX
+        Output row in m/s^2 (accelerations) or N (``F_t``).
+    """
     if channel == "a_s":
         return A[1, :], B[1, :]
     if channel == "a_u":
@@ -109,6 +135,7 @@ def discretize_sx(th, dt: float, hold: str, channels, ac_coupling=None):
     dt : float
         Sample period, s.
     hold : {"hermite", "tustin"}
+        Input hold between samples (:data:`HOLDS`).
     channels : sequence of str
         Output channels from :data:`OUT_ROWS`.
     ac_coupling : dict, optional
@@ -119,6 +146,8 @@ def discretize_sx(th, dt: float, hold: str, channels, ac_coupling=None):
     Returns
     -------
     Ad, B0, B1, C, D : casadi.SX
+        Discrete model with the states and inputs of :func:`state_space_sx`
+        (plus one state per filtered channel) and outputs in m/s^2 or N.
     """
     A, B = state_space_sx(th)
     rows = [output_rows_sx(th, A, B, c) for c in channels]
@@ -191,8 +220,10 @@ def frf_sx(th, omega, inputs, channels):
     omega : casadi.SX
         Angular frequency, rad/s.
     inputs : dict of str to (re, im)
-        Spectra of ``w``, ``w_dot``, ``F_d``, ``F_c`` at ``omega``.
+        Spectra of ``w``, ``w_dot``, ``F_d``, ``F_c`` at ``omega`` (m, m/s, N,
+        N times the spectrum's unit).
     channels : sequence of str
+        Output channels from :data:`OUT_ROWS`.
 
     Returns
     -------

@@ -184,6 +184,19 @@ class TimeDomainRecord:
         Residual scale of each channel (its RMS), SI.
     mask : ndarray of bool, shape (N,)
         Samples in the cost.
+    fs : float
+        Sample rate, Hz.
+    hold : {"hermite", "tustin"}
+        Input hold of the discretisation.
+    channels : tuple of str
+        Names of the columns of ``y``.
+    ac : dict
+        ``{"F_t": (b, a, fc)}`` for an AC-coupled channel (``fc`` in Hz).
+    offset_channels : tuple of str
+        Accelerometer channels with an estimated constant offset (m/s^2).
+    packed : ndarray
+        The record's segment of the NLP parameter ``p`` (initial-state scales,
+        offset selector, samples), set on construction.
     """
 
     u: np.ndarray
@@ -251,11 +264,40 @@ class TimeDomainRecord:
                                   ("time", fkey[:-1], mkey, id(_FOLD_CACHE[fkey]), id(self._mats)))
 
     def evaluate(self, V: np.ndarray, pref: np.ndarray):
-        """Cost ``sum e^2``, gradient ``J'e`` and ``J'J`` at local variables ``V``."""
+        """Cost ``sum e^2``, gradient ``J'e`` and ``J'J`` at local variables ``V``.
+
+        Parameters
+        ----------
+        V : ndarray, shape (nv,)
+            Log-scaled parameters, initial state (units of the input RMS), offsets
+            (units of the channel RMS).
+        pref : ndarray, shape (7,)
+            Reference parameters, SI.
+
+        Returns
+        -------
+        cost : float
+        g : ndarray, shape (nv,)
+        H : ndarray, shape (nv, nv)
+            All dimensionless (scaled residuals, scaled variables).
+        """
         return self.kernel.evaluate(V, self.packed, pref)
 
     def simulate(self, V: np.ndarray, pref: np.ndarray) -> np.ndarray:
-        """Model outputs (N x ny, SI) at ``V``, offsets included."""
+        """Model outputs at ``V``, offsets included.
+
+        Parameters
+        ----------
+        V : ndarray, shape (nv,)
+            Local variables (see :meth:`evaluate`).
+        pref : ndarray, shape (7,)
+            Reference parameters, SI.
+
+        Returns
+        -------
+        ndarray, shape (N, ny)
+            Outputs in the channels' units (m/s^2, N).
+        """
         z = V[:_NP]
         _, _, Ad, B0, B1, C, D = (np.asarray(x) for x in self._mats(z, pref))
         xi0 = self.xi_scale * V[_NP:_NP + self.n]
@@ -321,6 +363,20 @@ def simulate_discrete(Ad, B0, B1, C, D, u, xi0) -> np.ndarray:
 
     Modal form: the (balanced) ``Ad`` is diagonalised and each mode is a
     first-order complex recursion (:func:`_first_order`).
+
+    Parameters
+    ----------
+    Ad, B0, B1, C, D : ndarray
+        Discrete model (:func:`~qcar_id.fit.symbolic.discretize_sx`), SI.
+    u : ndarray, shape (N, 4)
+        Inputs ``w`` (m), ``w_dot`` (m/s), ``F_d``, ``F_c`` (N).
+    xi0 : ndarray, shape (n,)
+        Initial state (m, m/s; filter states in the channel's unit).
+
+    Returns
+    -------
+    ndarray, shape (N, ny)
+        Outputs in the channels' units (m/s^2, N).
     """
     u = np.asarray(u, dtype=float)
     u1 = np.vstack([u[1:], u[-1:]])
@@ -338,7 +394,23 @@ def simulate_discrete(Ad, B0, B1, C, D, u, xi0) -> np.ndarray:
 
 
 def free_responses(Ad, C, N: int) -> np.ndarray:
-    """``y_k = C Ad^k e_i`` for each state ``i``: shape ``(N, ny, n)``."""
+    """``y_k = C Ad^k e_i`` for each state ``i``.
+
+    Parameters
+    ----------
+    Ad : ndarray, shape (n, n)
+        Discrete state matrix.
+    C : ndarray, shape (ny, n)
+        Output matrix (SI).
+    N : int
+        Number of samples.
+
+    Returns
+    -------
+    ndarray, shape (N, ny, n)
+        Free response of each output to a unit initial value of each state
+        (output unit per state unit).
+    """
     lam, Vm, Vi = _modal(Ad)
     k = np.arange(N)
     P = lam[None, :] ** k[:, None]  # N x n
