@@ -19,7 +19,34 @@ _NP = 7
 
 
 def prepare_inputs(rec: Record, options: FitOptions):
-    """Inputs ``u (N x 4)``, measured ``y (N x ny)``, notes, AC-coupling filters."""
+    """The arrays a fit of one record works on.
+
+    Parameters
+    ----------
+    rec : Record
+        Needs ``w`` (m) and the channels of ``options``; ``w_dot`` (m/s) is
+        derived from ``w`` when absent, a recorded ``F_d``/``F_c`` (N) is a
+        known input when ``options.use_fd``.
+    options : FitOptions
+
+    Returns
+    -------
+    u : ndarray, shape (N, 4)
+        Inputs ``w`` (m), ``w_dot`` (m/s), ``F_d``, ``F_c`` (N; zero when absent).
+    y : ndarray, shape (N, ny)
+        Measured channels of ``options.channels`` (m/s^2, N).
+    scale : ndarray, shape (ny,)
+        RMS of each measured channel (its unit), the residual scale.
+    ac : dict
+        ``{"F_t": (b, a, fc)}`` for an AC-coupled ``F_t`` (``fc`` in Hz), else empty.
+    notes : list of str
+        Remarks for the result (derived ``w_dot``, AC coupling).
+
+    Raises
+    ------
+    RecordError
+        Missing channel, fewer than 200 samples, an all-zero channel or no excitation.
+    """
     rec.require("w", *options.channels, purpose="fit")
     notes = []
     w = rec["w"]
@@ -59,9 +86,61 @@ def highpass1(fc: float, *, fs: float) -> tuple[tuple[float, float], tuple[float
     """``b, a`` of ``scipy.signal.butter(1, fc, "highpass", fs=fs)`` (bilinear, prewarped).
 
     Written out so a fit does not import :mod:`scipy.signal` (about a second).
+
+    Parameters
+    ----------
+    fc : float
+        Corner frequency, Hz.
+    fs : float
+        Sample rate, Hz.
+
+    Returns
+    -------
+    b, a : tuple of float
+        Numerator and denominator of the digital filter in ``z^-1`` (dimensionless).
     """
     K = np.tan(np.pi * fc / fs)
     return (1 / (1 + K), -1 / (1 + K)), (1.0, (K - 1) / (K + 1))
+
+
+class _JointKernel:
+    """The data-free evaluator of a (joint) problem: what a cached solver holds.
+
+    The NLP parameter ``p`` is ``[n_obs, p_ref (7), record 1, record 2, ...]``
+    (each record's ``packed`` segment); ``x`` is the seven log-parameters
+    followed by each record's own variables.
+    """
+
+    def __init__(self, kernels):
+        self.kernels = kernels
+        self.x_offsets, self.p_offsets = [], []
+        xpos, ppos = _NP, 1 + _NP
+        for k in kernels:
+            self.x_offsets.append(xpos)
+            self.p_offsets.append(ppos)
+            xpos += k.nv - _NP
+            ppos += k.size
+        self.nv, self.npar = xpos, ppos
+        self.signature = tuple(k.signature for k in kernels)
+
+    def local(self, V, i):
+        k, o = self.kernels[i], self.x_offsets[i]
+        return np.concatenate([V[:_NP], V[o:o + k.nv - _NP]])
+
+    def evaluate(self, V, P):
+        """Cost ``sum r^2``, gradient ``J'r`` and ``J'J`` at ``V`` for the data ``P``."""
+        pref = P[1:1 + _NP]
+        cost = 0.0
+        g = np.zeros(self.nv)
+        H = np.zeros((self.nv, self.nv))
+        for i, k in enumerate(self.kernels):
+            o, m, q = self.x_offsets[i], k.nv - _NP, self.p_offsets[i]
+            c, gi, Hi = k.evaluate(self.local(V, i), P[q:q + k.size], pref)
+            cost += c
+            idx = np.r_[0:_NP, o:o + m]
+            g[idx] += gi
+            H[np.ix_(idx, idx)] += Hi
+        return cost, g, H
 
 
 class _Joint:
@@ -70,30 +149,33 @@ class _Joint:
     def __init__(self, parts, pref):
         self.parts = parts
         self.pref = pref
-        self.offsets = []
-        pos = _NP
-        for p in parts:
-            self.offsets.append(pos)
-            pos += p.nv - _NP
-        self.nv = pos
+        self.kernel = _JointKernel([p.kernel for p in parts])
+        self.offsets = self.kernel.x_offsets
+        self.nv = self.kernel.nv
         self.n_obs = sum(p.n_obs for p in parts)
+        #: the NLP parameter: every number of the data, in the kernel's layout
+        self.packed = np.concatenate([[float(self.n_obs)], np.asarray(pref, dtype=float),
+                                      *[p.packed for p in parts]])
 
     def local(self, V, i):
-        p, o = self.parts[i], self.offsets[i]
-        return np.concatenate([V[:_NP], V[o:o + p.nv - _NP]])
+        return self.kernel.local(V, i)
 
     def evaluate(self, V):
-        cost = 0.0
-        g = np.zeros(self.nv)
-        H = np.zeros((self.nv, self.nv))
-        for i, p in enumerate(self.parts):
-            o, m = self.offsets[i], p.nv - _NP
-            c, gi, Hi = p.evaluate(self.local(V, i), self.pref)
-            cost += c
-            idx = np.r_[0:_NP, o:o + m]
-            g[idx] += gi
-            H[np.ix_(idx, idx)] += Hi
-        return cost, g, H
+        """Cost, gradient and Gauss-Newton matrix at ``V`` (unnormalised)."""
+        return self.kernel.evaluate(V, self.packed)
+
+
+def _check_band(recs: list[Record], options: FitOptions) -> None:
+    """``options.band`` must lie within ``0 .. fs/2`` (Nyquist) of every record."""
+    if options.band is None:
+        return
+    lo, hi = options.band
+    for rec in recs:
+        nyq = rec.sample_rate_hz / 2
+        if hi > nyq:
+            raise UsageError(f"{rec.label}: --band {lo:g}:{hi:g} Hz: HI {hi:g} Hz is above the Nyquist "
+                             f"frequency {nyq:g} Hz (sample rate {rec.sample_rate_hz:g} Hz); "
+                             f"give a band within 0:{nyq:g} Hz")
 
 
 def _lhs(n, d, rng):
@@ -129,11 +211,21 @@ def fit_records(records: list[Record] | Record, options: FitOptions = FitOptions
         derived by :func:`qcar_id.excitation.derivative` when absent).  A
         recorded ``F_d``/``F_c`` (N) is used as a known input.
     options : FitOptions
+        Domain, channels, start, bounds (SI), band (Hz), solver settings.
 
     Returns
     -------
     FitResult
-        Check ``result.success``: a failed IPOPT solve is returned, not raised.
+        Parameters in SI units with uncertainties and quality figures.  Check
+        ``result.success``: a failed IPOPT solve is returned, not raised.
+
+    Raises
+    ------
+    UsageError
+        No record, all seven parameters fixed, a band above a record's Nyquist
+        frequency or holding fewer than 20 DFT bins, bad bounds.
+    RecordError
+        A record that cannot be fitted (see :func:`prepare_inputs`).
     """
     from .result import build_result
 
@@ -143,6 +235,10 @@ def fit_records(records: list[Record] | Record, options: FitOptions = FitOptions
         raise UsageError("fit needs at least one record")
     p0 = options.initial_params()
     bounds = resolve_bounds(options, p0)
+    if all(lo >= hi for lo, hi in bounds.values()):
+        raise UsageError("all seven parameters are fixed (--fix, or --bound with LO = HI): "
+                         "nothing to fit; leave at least one free")
+    _check_band(recs, options)
     pref = p0.as_array()
     notes: list[str] = []
     parts = []
@@ -158,6 +254,9 @@ def fit_records(records: list[Record] | Record, options: FitOptions = FitOptions
             offs = tuple(c for c in options.channels if c in ("a_s", "a_u")) if options.detrend else ()
             parts.append(TimeDomainRecord(u, y, scale, np.ones(rec.n, bool), rec.sample_rate_hz,
                                           options.hold, options.channels, ac, offs))
+            if options.band is not None and not any("--band" in n for n in notes):
+                notes.append("time domain: --band has no effect (it selects the DFT bins of the "
+                             "frequency-domain fit)")
         else:
             from .freqdomain import FreqDomainRecord
 
@@ -174,7 +273,8 @@ def fit_records(records: list[Record] | Record, options: FitOptions = FitOptions
     for i, name in enumerate(PARAM_NAMES):
         lo, hi = bounds[name]
         lb[i], ub[i] = np.log(lo / pref[i]), np.log(hi / pref[i])
-    handle = get_solver(prob.nv, tol=options.tol, max_iter=options.max_iter, verbose=options.verbose)
+    # one solver per problem structure; the data reach it as the NLP parameter p
+    handle = get_solver(prob.kernel, tol=options.tol, max_iter=options.max_iter, verbose=options.verbose)
     show, done = _progress(options.progress and (options.starts > 1 or len(recs) > 1))
     rng = np.random.default_rng(options.seed)
     starts = [np.zeros(_NP)]
@@ -190,10 +290,9 @@ def fit_records(records: list[Record] | Record, options: FitOptions = FitOptions
         if show:
             def cb(k, f, si=si):
                 show(f"fit: start {si + 1}/{len(starts)}, evaluation {k}, cost {f:.3e}")
-        handle.bind(prob, cb)
-        x, f, st, wall = handle.solve(x0, lb, ub)
-        runs.append({"x": x, "f": f, "stats": st, "wall_s": wall, "n_evals": handle.holder.n_evals,
-                     "eval_s": handle.holder.t_eval, "start": z0})
+        x, f, st, wall = handle.solve(x0, lb, ub, prob.packed, on_eval=cb)
+        runs.append({"x": x, "f": f, "stats": st, "wall_s": wall, "n_evals": handle.n_evals,
+                     "eval_s": handle.t_eval, "start": z0})
     done()
     ok = [r for r in runs if r["stats"].get("success")]
     best = min(ok or runs, key=lambda r: r["f"])
@@ -209,4 +308,18 @@ def fit_records(records: list[Record] | Record, options: FitOptions = FitOptions
 
 
 def params_from_z(z, pref) -> QuarterCarParams:
+    """Parameters ``p_ref * exp(z)`` from the log-scaled variables.
+
+    Parameters
+    ----------
+    z : array_like
+        Log-scaled variables (dimensionless); the first seven are used.
+    pref : array_like, shape (7,)
+        Reference parameters, SI (:data:`~qcar_id.params.PARAM_NAMES` order).
+
+    Returns
+    -------
+    QuarterCarParams
+        SI units.
+    """
     return QuarterCarParams.from_array(np.asarray(pref) * np.exp(np.asarray(z)[:_NP]))
