@@ -12,24 +12,60 @@ from typing import Any
 
 from .errors import OutputExistsError, UsageError
 
-__all__ = ["atomic_path", "dumps", "sha256_file", "write_text_atomic"]
+__all__ = ["atomic_path", "check_output", "dumps", "sha256_file", "write_text_atomic"]
+
+
+def check_output(path: str | Path, *, force: bool = False, option: str | None = None) -> Path:
+    """Check that ``path`` can be written as an output file, before any computing.
+
+    The one set of output rules: :func:`atomic_path` applies them when it
+    writes, and commands call this first so that a bad output fails before
+    the work, not after.
+
+    Parameters
+    ----------
+    path : str or Path
+        Output file.
+    force : bool
+        Whether an existing file may be replaced.
+    option : str, optional
+        The option naming the file (``"--csv"``), put at the front of the
+        folder messages.
+
+    Returns
+    -------
+    Path
+        ``path`` as a :class:`~pathlib.Path`.
+
+    Raises
+    ------
+    UsageError
+        ``path`` is a folder, or its folder does not exist (exit 2).
+    OutputExistsError
+        ``path`` exists and ``force`` is false (exit 2).
+    """
+    path = Path(path)
+    where = f"{option} {path}" if option else f"{path}"
+    if path.is_dir():
+        raise UsageError(f"{where}: is a folder; give an output file name")
+    if path.exists() and not force:
+        raise OutputExistsError(f"{path}: output exists; pass --force to replace it")
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        raise UsageError(f"{where}: output folder {parent} does not exist")
+    return path
 
 
 @contextlib.contextmanager
 def atomic_path(path: str | Path, *, force: bool = False):
     """Yield a temporary path beside ``path``; rename it onto ``path`` on success.
 
-    The output appears whole or not at all.  Without ``force`` an existing
-    ``path`` is an :class:`~qcar_id.errors.OutputExistsError`.
+    The output appears whole or not at all.  ``path`` must pass
+    :func:`check_output`: without ``force`` an existing ``path`` is an
+    :class:`~qcar_id.errors.OutputExistsError`.
     """
-    path = Path(path)
-    if path.is_dir():
-        raise UsageError(f"{path}: is a folder; give an output file name")
-    if path.exists() and not force:
-        raise OutputExistsError(f"{path}: output exists; pass --force to replace it")
+    path = check_output(path, force=force)
     parent = path.parent if str(path.parent) else Path(".")
-    if not parent.is_dir():
-        raise UsageError(f"{path}: output folder {parent} does not exist")
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=parent)
     os.close(fd)
     try:

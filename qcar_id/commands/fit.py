@@ -18,19 +18,6 @@ def _command_line(ctx: typer.Context) -> str:
     return " ".join(shlex.quote(a) for a in ["qcar-id", *argv])
 
 
-def _check_output(path: Path, force: bool) -> None:
-    """Refuse an output that cannot be written before fitting, not after."""
-    from ..errors import OutputExistsError, UsageError
-
-    if path.is_dir():
-        raise UsageError(f"{path}: is a folder; give an output file name")
-    if path.exists() and not force:
-        raise OutputExistsError(f"{path}: output exists; pass --force to replace it")
-    parent = path.parent if str(path.parent) else Path(".")
-    if not parent.is_dir():
-        raise UsageError(f"{path}: output folder {parent} does not exist")
-
-
 def fit(
     ctx: typer.Context,
     data: list[Path] = typer.Argument(..., help="Record file(s) (HDF5); several are fitted jointly."),
@@ -58,13 +45,14 @@ def fit(
     Exit 4 (the result still printed, and written with --out, marked failed) when IPOPT
     does not succeed.
     """
+    from .._io import check_output
     from ..errors import UsageError
     from ..fit import FitOptions, fit_records, fit_report, plot_fit
     from ..records import read_record
 
-    for path in (out, plot):
+    for path in (out, plot):  # refuse an output that cannot be written before fitting
         if path is not None:
-            _check_output(path, force)
+            check_output(path, force=force)
     bounds = []
     for b in bound or []:
         if "=" not in b:

@@ -21,23 +21,17 @@ _FORCE = typer.Option(False, "--force", help="Replace --csv / --plot outputs tha
 
 def _check_options(csv: Path | None, plot: Path | None, phase_ref: str, force: bool) -> None:
     """Refuse a bad --phase-ref or an output that cannot be written before computing,
-    not after (the same rules as :func:`qcar_id._io.atomic_path`)."""
-    from ..errors import OutputExistsError, UsageError
+    not after (:func:`qcar_id._io.check_output`, the rules of its atomic writes)."""
+    from .._io import check_output
+    from ..errors import UsageError
 
     if phase_ref not in ("w", "F_t"):
         raise UsageError(f"--phase-ref must be 'w' or 'F_t', got {phase_ref!r}")
     if csv is not None and plot is not None and csv.resolve() == plot.resolve():
         raise UsageError(f"--csv and --plot name the same file {csv}; give two file names")
     for opt, path in (("--csv", csv), ("--plot", plot)):
-        if path is None:
-            continue
-        if path.is_dir():
-            raise UsageError(f"{path}: is a folder; give {opt} an output file name")
-        if path.exists() and not force:
-            raise OutputExistsError(f"{path}: output exists; pass --force to replace it")
-        parent = path.parent if str(path.parent) else Path(".")
-        if not parent.is_dir():
-            raise UsageError(f"{path}: output folder {parent} does not exist ({opt})")
+        if path is not None:
+            check_output(path, force=force, option=opt)
 
 
 def _emit(result, json_out: bool, csv: Path | None, plot: Path | None, phase_ref: str,

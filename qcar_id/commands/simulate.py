@@ -30,20 +30,6 @@ def _sensors(noise, noise_channels, bias_a_s, bias_a_u, ft_ac_hz, adc_bits, adc_
                           ft_ac_hz=ft_ac_hz, adc_bits=adc_bits, adc_full_scale=adc_fs_g * G0)
 
 
-def _check_out(out: Path, force: bool) -> None:
-    """Fail before simulating, not after, when OUT cannot be written (the rules of
-    :func:`qcar_id._io.atomic_path`: a folder, exists without --force, no such folder)."""
-    from ..errors import OutputExistsError, UsageError
-
-    if out.is_dir():
-        raise UsageError(f"{out}: is a folder; give an output file name")
-    if out.exists() and not force:
-        raise OutputExistsError(f"{out}: output exists; pass --force to replace it")
-    parent = out.parent if str(out.parent) else Path(".")
-    if not parent.is_dir():
-        raise UsageError(f"{out}: output folder {parent} does not exist")
-
-
 def _done(out: Path, recs) -> None:
     recs = recs if isinstance(recs, list) else [recs]
     n = sum(r.n for r in recs)
@@ -79,6 +65,7 @@ def random_cmd(
     adc_full_scale_g: float = _ADC_FS, force: bool = _FORCE,
 ) -> None:
     """Random road input (and optional F_d), thesis sec. 4.4, simulated exactly from rest."""
+    from .._io import check_output
     from ..errors import UsageError
     from ..params import load_params
     from ..records import write_records
@@ -88,7 +75,7 @@ def random_cmd(
         lo, hi = (float(x) for x in band.split(":"))
     except ValueError:
         raise UsageError(f"--band must be LO:HI in Hz, got {band!r}") from None
-    _check_out(out, force)
+    check_output(out, force=force)  # fail before simulating, not after
     p = load_params(params)
     rec = random_record(
         p,
@@ -116,6 +103,7 @@ def sweep_cmd(
     adc_full_scale_g: float = _ADC_FS, force: bool = _FORCE,
 ) -> None:
     """Sine dwells (default +-2 mm, 3 to 19 Hz in 1 Hz steps), as in thesis sec. 5.4."""
+    from .._io import check_output
     from ..errors import UsageError
     from ..params import load_params
     from ..records import write_records
@@ -132,7 +120,7 @@ def sweep_cmd(
             fl = [float(x) for x in freqs.split(",")]
         except ValueError:
             raise bad from None
-    _check_out(out, force)
+    check_output(out, force=force)  # fail before simulating, not after
     recs = sweep_records(load_params(params), freqs_hz=fl, amplitude_m=amplitude, fs=fs,
                          settle_s=settle, dwell_s=dwell, seed=seed,
                          sensors=_sensors(noise, noise_channels, bias_a_s, bias_a_u, ft_ac_hz,
@@ -159,11 +147,12 @@ def road_cmd(
     adc_full_scale_g: float = _ADC_FS, force: bool = _FORCE,
 ) -> None:
     """An ISO 8608 road profile of a class at a speed, simulated exactly from rest."""
+    from .._io import check_output
     from ..params import load_params
     from ..records import write_records
     from ..simulate import road_record
 
-    _check_out(out, force)
+    check_output(out, force=force)  # fail before simulating, not after
     rec = road_record(load_params(params), road_class=road_class, speed_m_s=speed,
                       duration_s=duration, fs=fs, oversample=oversample, seed=seed,
                       sensors=_sensors(noise, noise_channels, bias_a_s, bias_a_u, ft_ac_hz,

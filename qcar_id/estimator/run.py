@@ -13,7 +13,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ..errors import OutputExistsError, UsageError
+from .._io import check_output
+from ..errors import UsageError
 from ..params import QuarterCarParams
 from .evaluate import (
     ESTIMATORS,
@@ -87,44 +88,11 @@ def evaluate_run_report(run: EvaluateRun) -> str:
     return "\n".join([text] + [f"wrote {p} ({what})" for what, p in run.written])
 
 
-def check_output(path: str | Path, *, force: bool = False, option: str = "output") -> Path:
-    """Check, before any computing, that ``path`` can be written.
-
-    Parameters
-    ----------
-    path : str or Path
-        Output file.
-    force : bool
-        Whether an existing file may be replaced.
-    option : str
-        The option naming it, for messages (``--csv``).
-
-    Returns
-    -------
-    Path
-
-    Raises
-    ------
-    UsageError
-        ``path`` is a folder, or its folder does not exist (exit 2).
-    OutputExistsError
-        ``path`` exists and ``force`` is false (exit 2).
-    """
-    path = Path(path)
-    if path.is_dir():
-        raise UsageError(f"{option} {path}: is a folder; give an output file name")
-    parent = path.parent if str(path.parent) else Path(".")
-    if not parent.is_dir():
-        raise UsageError(f"{option} {path}: output folder {parent} does not exist")
-    if path.exists() and not force:
-        raise OutputExistsError(f"{path}: output exists; pass --force to replace it")
-    return path
-
-
 def evaluate_outputs(csv: str | Path | None = None, plot: str | Path | None = None, *,
                      compare: bool = False, smooth: bool = False, force: bool = False
                      ) -> tuple[Path | None, dict[str, Path]]:
-    """The CSV path and the figure path per estimator, each checked by :func:`check_output`.
+    """The CSV path and the figure path per estimator, each checked by
+    :func:`qcar_id._io.check_output`.
 
     Parameters
     ----------
