@@ -109,7 +109,8 @@ def score_cmd(
 
 
 # --- fit ------------------------------------------------------------------------------
-# the options of `qcar-id fit`, with the same names, defaults and parsing
+# the options of `qcar-id fit`, with the same names and defaults, parsed by
+# qcar_id.commands.fit.fit_options
 
 _DOMAIN = typer.Option("time", "--domain", help="time (discretised model over the record) or "
                                                 "frequency (exact model at DFT bins).")
@@ -127,35 +128,10 @@ _BAND = typer.Option(None, "--band", help="Frequency domain: LO:HI Hz (default w
 _MAXITER = typer.Option(200, "--max-iter", help="IPOPT iteration limit per start.")
 
 
-def fit_options(domain="time", hold="hermite", channels="a_s,a_u", initial="thesis-initial",
-                bound=None, fix=None, wide=False, starts=1, seed=0, detrend=False, band=None,
-                max_iter=200):
-    """:class:`qcar_id.fit.FitOptions` from the ``qcar-id fit`` option strings."""
-    from ..errors import UsageError
-    from ..fit import FitOptions
-
-    bounds = []
-    for b in bound or []:
-        if "=" not in b:
-            raise UsageError(f"--bound {b!r}: use NAME=LO:HI, NAME=PCT% or NAME=0.1x:10x")
-        k, v = b.split("=", 1)
-        bounds.append((k.strip(), v.strip()))
-    band_t = None
-    if band is not None:
-        try:
-            lo, hi = (float(x) for x in band.split(":"))
-        except ValueError:
-            raise UsageError(f"--band must be LO:HI in Hz, got {band!r}") from None
-        band_t = (lo, hi)
-    chans = tuple(c.strip() for c in channels.split(",") if c.strip())
-    return FitOptions(domain=domain, hold=hold, channels=chans, initial=initial,
-                      bounds=tuple(bounds), fixed=tuple(fix or ()), wide=wide, starts=starts,
-                      seed=seed, detrend=detrend, band=band_t, max_iter=max_iter)
-
-
 def default_fit_options() -> dict:
     """The options of a plain ``qcar-id fit`` as a batch options dict."""
     from ..batch.jobs import fit_options_to_dict
+    from .fit import fit_options
 
     return fit_options_to_dict(fit_options())
 
@@ -176,6 +152,7 @@ def fit_cmd(
     DIR/items/. A solve IPOPT does not report as a success is a row with status 'failed'.
     """
     from ..batch.jobs import fit_options_to_dict
+    from .fit import fit_options
 
     opts = fit_options_to_dict(fit_options(domain, hold, channels, initial, bound, fix, wide,
                                            starts, seed, detrend, band, max_iter))

@@ -18,6 +18,38 @@ def _command_line(ctx: typer.Context) -> str:
     return " ".join(shlex.quote(a) for a in ["qcar-id", *argv])
 
 
+def fit_options(domain="time", hold="hermite", channels="a_s,a_u", initial="thesis-initial",
+                bound=None, fix=None, wide=False, starts=1, seed=0, detrend=False, band=None,
+                max_iter=200, *, verbose=False, progress=False, extra=None):
+    """:class:`qcar_id.fit.FitOptions` from the ``qcar-id fit`` option strings.
+
+    The one parser of these options: ``qcar-id fit``, ``qcar-id batch fit`` and
+    ``qcar-id study montecarlo`` all call it.  ``bound`` items are ``NAME=SPEC``,
+    ``band`` is ``LO:HI`` in Hz, ``channels`` a comma list.
+    """
+    from ..errors import UsageError
+    from ..fit import FitOptions
+
+    bounds = []
+    for b in bound or []:
+        if "=" not in b:
+            raise UsageError(f"--bound {b!r}: use NAME=LO:HI, NAME=PCT% or NAME=0.1x:10x")
+        k, v = b.split("=", 1)
+        bounds.append((k.strip(), v.strip()))
+    band_t = None
+    if band is not None:
+        try:
+            lo, hi = (float(x) for x in band.split(":"))
+        except ValueError:
+            raise UsageError(f"--band must be LO:HI in Hz, got {band!r}") from None
+        band_t = (lo, hi)
+    chans = tuple(c.strip() for c in channels.split(",") if c.strip())
+    return FitOptions(domain=domain, hold=hold, channels=chans, initial=initial,
+                      bounds=tuple(bounds), fixed=tuple(fix or ()), wide=wide, starts=starts,
+                      seed=seed, detrend=detrend, band=band_t, max_iter=max_iter,
+                      verbose=verbose, progress=progress, extra=dict(extra or {}))
+
+
 def fit(
     ctx: typer.Context,
     data: list[Path] = typer.Argument(..., help="Record file(s) (HDF5); several are fitted jointly."),
@@ -46,31 +78,15 @@ def fit(
     does not succeed.
     """
     from .._io import check_output
-    from ..errors import UsageError
-    from ..fit import FitOptions, fit_records, fit_report, plot_fit
+    from ..fit import fit_records, fit_report, plot_fit
     from ..records import read_record
 
     for path in (out, plot):  # refuse an output that cannot be written before fitting
         if path is not None:
             check_output(path, force=force)
-    bounds = []
-    for b in bound or []:
-        if "=" not in b:
-            raise UsageError(f"--bound {b!r}: use NAME=LO:HI, NAME=PCT% or NAME=0.1x:10x")
-        k, v = b.split("=", 1)
-        bounds.append((k.strip(), v.strip()))
-    band_t = None
-    if band is not None:
-        try:
-            lo, hi = (float(x) for x in band.split(":"))
-        except ValueError:
-            raise UsageError(f"--band must be LO:HI in Hz, got {band!r}") from None
-        band_t = (lo, hi)
-    chans = tuple(c.strip() for c in channels.split(",") if c.strip())
-    opts = FitOptions(domain=domain, hold=hold, channels=chans, initial=initial, bounds=tuple(bounds),
-                      fixed=tuple(fix or ()), wide=wide, starts=starts, seed=seed, detrend=detrend,
-                      band=band_t, max_iter=max_iter, verbose=verbose, progress=True,
-                      extra={"command": _command_line(ctx)})
+    opts = fit_options(domain, hold, channels, initial, bound, fix, wide, starts, seed, detrend,
+                       band, max_iter, verbose=verbose, progress=True,
+                       extra={"command": _command_line(ctx)})
     recs = [read_record(p, group) for p in data]
     result = fit_records(recs, opts)
     if out is not None:

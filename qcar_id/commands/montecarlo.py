@@ -77,7 +77,8 @@ def montecarlo(
     from ..errors import UsageError
     from ..montecarlo import MonteCarloSettings, montecarlo_report, run_montecarlo
     from ..params import load_params
-    from .batch import _command_line, fit_options
+    from .batch import _command_line
+    from .fit import fit_options
 
     truth = load_params(params)
     try:
