@@ -161,6 +161,7 @@ def fit_cmd(
 
 
 # --- evaluate ----------------------------------------------------------------------------
+# the options of `qcar-id evaluate`, parsed by qcar_id.commands.evaluate
 
 @app.command("evaluate")
 def evaluate_cmd(
@@ -210,27 +211,23 @@ def evaluate_cmd(
     flags (and .csv beside it). --tune and --compare stay single-record (`qcar-id evaluate`).
     """
     from ..errors import UsageError
-    from ..estimator import EstimatorSettings
     from ..params import load_params
+    from .evaluate import estimator_settings, kalman_options
 
-    if far_pole < 0 or 0 < far_pole <= 1:
-        raise UsageError(f"--far-pole must be 0 (exact form) or > 1 (multiple of k_u/b_u), got {far_pole:g}")
+    settings = estimator_settings(integrator, break_hz, zeta, highpass, hp_hz, hp_zeta, prewarp,
+                                  far_pole)
     if smooth and estimator != "kalman":
         raise UsageError("--smooth applies to the Kalman estimator: add --estimator kalman")
     if static_load is not None and not static_load > 0:
         raise UsageError(f"--static-load must be > 0 N, got {static_load:g}")
-    settings = EstimatorSettings(integrator=integrator, break_hz=break_hz, zeta=zeta,
-                                 highpass=highpass, hp_hz=hp_hz, hp_zeta=hp_zeta, prewarp=prewarp,
-                                 far_pole_factor=far_pole or None)
     kalman = None
     if estimator == "kalman":
         from .._io import sha256_file
         from ..kalman import compare as kc
 
-        kalman = dict(road=road, road_band=road_band, road_order=road_order, road_f0_hz=road_f0,
-                      road_zeta=road_zeta, iso_class=iso_class, speed_m_s=speed,
-                      road_rms=road_rms, fd=fd, fd_hz=fd_hz, fd_rms=fd_rms, noise_a_s=noise_a_s,
-                      noise_a_u=noise_a_u, bias=bias, static_load_n=static_load, lag_s=lag)
+        kalman = kalman_options(road, road_band, road_order, road_f0, road_zeta, iso_class, speed,
+                                road_rms, fd, fd_hz, fd_rms, noise_a_s, noise_a_u, bias,
+                                static_load, lag)
         if road != "fit":  # check the options here, once, rather than on every record
             kc.settings_from_options(**kalman)
         if road == "fit" and road_from is not None:

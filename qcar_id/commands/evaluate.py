@@ -7,6 +7,33 @@ from pathlib import Path
 import typer
 
 
+def estimator_settings(integrator, break_hz, zeta, highpass, hp_hz, hp_zeta, prewarp, far_pole):
+    """:class:`qcar_id.estimator.EstimatorSettings` from the ``qcar-id evaluate`` options.
+
+    The one parser of the open-loop options, for ``qcar-id evaluate`` and
+    ``qcar-id batch evaluate``; ``far_pole`` 0 selects the exact form (no far poles).
+    """
+    from ..errors import UsageError
+    from ..estimator import EstimatorSettings
+
+    if far_pole < 0 or 0 < far_pole <= 1:
+        raise UsageError(f"--far-pole must be 0 (exact form) or > 1 (multiple of k_u/b_u), got {far_pole:g}")
+    return EstimatorSettings(integrator=integrator, break_hz=break_hz, zeta=zeta,
+                             highpass=highpass, hp_hz=hp_hz, hp_zeta=hp_zeta, prewarp=prewarp,
+                             far_pole_factor=far_pole or None)
+
+
+def kalman_options(road, road_band, road_order, road_f0, road_zeta, iso_class, speed, road_rms,
+                   fd, fd_hz, fd_rms, noise_a_s, noise_a_u, bias, static_load, lag) -> dict:
+    """The Kalman options dict of :func:`qcar_id.kalman.compare.settings_from_options`
+    from the ``qcar-id evaluate`` option values (``--road-f0`` is ``road_f0_hz``, ...),
+    for ``qcar-id evaluate`` and ``qcar-id batch evaluate``."""
+    return dict(road=road, road_band=road_band, road_order=road_order, road_f0_hz=road_f0,
+                road_zeta=road_zeta, iso_class=iso_class, speed_m_s=speed, road_rms=road_rms,
+                fd=fd, fd_hz=fd_hz, fd_rms=fd_rms, noise_a_s=noise_a_s, noise_a_u=noise_a_u,
+                bias=bias, static_load_n=static_load, lag_s=lag)
+
+
 def evaluate(
     data: Path = typer.Argument(..., help="Record file (HDF5) with a_s, a_u and what to score against."),
     params: str = typer.Option("thesis", "--params", help="Parameter preset or JSON file (a fit result works)."),
@@ -52,19 +79,13 @@ def evaluate(
     --estimator kalman runs the closed-loop Kalman estimator; --compare runs both
     side by side.  Every run flags tire lift-off (static load + estimated F_t <= 0).
     """
-    from ..errors import UsageError
-    from ..estimator import EstimatorSettings
     from ..estimator.run import evaluate_run_report, run_evaluate
 
-    if far_pole < 0 or 0 < far_pole <= 1:
-        raise UsageError(f"--far-pole must be 0 (exact form) or > 1 (multiple of k_u/b_u), got {far_pole:g}")
-    settings = EstimatorSettings(integrator=integrator, break_hz=break_hz, zeta=zeta,
-                                 highpass=highpass, hp_hz=hp_hz, hp_zeta=hp_zeta, prewarp=prewarp,
-                                 far_pole_factor=far_pole or None)
-    kalman = dict(road=road, road_band=road_band, road_order=road_order, road_f0_hz=road_f0,
-                  road_zeta=road_zeta, iso_class=iso_class, speed_m_s=speed, road_rms=road_rms,
-                  fd=fd, fd_hz=fd_hz, fd_rms=fd_rms, noise_a_s=noise_a_s, noise_a_u=noise_a_u,
-                  bias=bias, static_load_n=static_load, lag_s=lag)
+    settings = estimator_settings(integrator, break_hz, zeta, highpass, hp_hz, hp_zeta, prewarp,
+                                  far_pole)
+    kalman = kalman_options(road, road_band, road_order, road_f0, road_zeta, iso_class, speed,
+                            road_rms, fd, fd_hz, fd_rms, noise_a_s, noise_a_u, bias, static_load,
+                            lag)
     run = run_evaluate(data, params, group=group, estimator=estimator, settings=settings,
                        kalman_options=kalman, road_from=road_from, tune=tune, compare=compare,
                        smooth=smooth, skip_s=skip, steady_state=steady, static_load_n=static_load,
