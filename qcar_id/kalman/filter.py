@@ -74,6 +74,7 @@ import numpy as np
 from scipy import linalg, optimize, signal
 
 from ..errors import UsageError
+from ..estimator.openloop import check_inputs
 from ..excitation import ShapingFilter, fd_lowpass, iso8608_road, w_bandpass
 from ..model import OUTPUTS, state_space
 from ..params import QuarterCarParams
@@ -920,17 +921,16 @@ class KalmanEstimator:
 
     # --- batch --------------------------------------------------------
     def _check(self, a_s, a_u, F_c):
-        a_s = np.asarray(a_s, dtype=float)
-        a_u = np.asarray(a_u, dtype=float)
-        if a_s.ndim != 1 or a_s.shape != a_u.shape:
-            raise UsageError(f"a_s and a_u must be 1-D of one length, got {a_s.shape} and {a_u.shape}")
-        if F_c is None:
-            F_c = np.zeros_like(a_s)
-        else:
-            F_c = np.asarray(F_c, dtype=float)
-            if F_c.shape != a_s.shape:
-                raise UsageError(f"F_c must match a_s in length, got {F_c.shape} and {a_s.shape}")
-        return np.vstack([a_s, a_u, F_c])
+        a_s, a_u, F_c = check_inputs(a_s, a_u, F_c)
+        return np.vstack([a_s, a_u, np.zeros_like(a_s) if F_c is None else F_c])
+
+    def _innovations(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Prior states ``x-[k]`` (n x N) and innovations ``nu = [y; 0] - C x- - D F_c``."""
+        d = self.design
+        xm = self._fwd.run(u)
+        y = np.zeros((d.C.shape[0], u.shape[1]))
+        y[:2] = u[:2]
+        return xm, y - d.C @ xm - d.D @ u[2:3]
 
     def states(self, a_s, a_u, F_c=None) -> np.ndarray:
         """Prior state estimates ``x-[k]`` (before sample ``k``).
@@ -975,11 +975,7 @@ class KalmanEstimator:
         return {name: z[i] for i, name in enumerate(self._out_names)}
 
     def _fixed_lag(self, u: np.ndarray) -> dict[str, np.ndarray]:
-        d = self.design
-        xm = self._fwd.run(u)
-        y = np.zeros((d.C.shape[0], u.shape[1]))
-        y[:2] = u[:2]
-        nu = y - d.C @ xm - d.D @ u[2:3]
+        xm, nu = self._innovations(u)
         z = self._Hx @ xm
         N = u.shape[1]
         # sum_j W_j nu[k+j]: a causal FIR on the time-reversed innovations
@@ -1019,10 +1015,7 @@ class KalmanEstimator:
         """
         u = self._check(a_s, a_u, F_c)
         d = self.design
-        xm = self._fwd.run(u)                                   # x-[k], n x N
-        y = np.zeros((d.C.shape[0], u.shape[1]))
-        y[:2] = u[:2]
-        nu = y - d.C @ xm - d.D @ u[2:3]                        # innovations
+        xm, nu = self._innovations(u)                           # x-[k], n x N; innovations
         if self._bwd is None:
             S = d.C @ d.P @ d.C.T + d.R
             self._CS = d.C.T @ np.linalg.inv(S)
