@@ -43,19 +43,7 @@ LOOPBACK = "127.0.0.1"
 VOLATILE = ["wall_s", "cpu_s", "worker"]
 
 
-@pytest.fixture(scope="module")
-def cluster():
-    import logging
-
-    import dask
-    from distributed import LocalCluster
-
-    with dask.config.set({"distributed.scheduler.allowed-failures": 1}):
-        c = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host=LOOPBACK,
-                         dashboard_address=None, silence_logs=logging.ERROR,
-                         scheduler_kwargs={"dashboard_address": f"{LOOPBACK}:0"})
-    yield c.scheduler_address
-    c.close()
+# the module-scoped `cluster` fixture is in conftest.py
 
 
 @pytest.fixture(scope="module")
