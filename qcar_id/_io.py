@@ -12,7 +12,7 @@ from typing import Any
 
 from .errors import OutputExistsError, UsageError
 
-__all__ = ["atomic_path", "check_output", "dumps", "sha256_file", "write_text_atomic"]
+__all__ = ["atomic_path", "check_output", "dumps", "save_figure", "sha256_file", "write_text_atomic"]
 
 
 def check_output(path: str | Path, *, force: bool = False, option: str | None = None) -> Path:
@@ -86,6 +86,36 @@ def write_text_atomic(path: str | Path, text: str, *, force: bool = True) -> Pat
     with atomic_path(path, force=force) as tmp:
         tmp.write_text(text, encoding="utf-8")
     return Path(path)
+
+
+def save_figure(fig, path: str | Path, *, force: bool = False, format: str = "png",
+                dpi: int = 110) -> Path:
+    """Save a Matplotlib figure to ``path`` atomically (:func:`atomic_path`), then close it.
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+        The figure.
+    path : str or Path
+        Output file.
+    force : bool
+        Whether an existing file may be replaced.
+    format : str
+        File format given to ``savefig`` (``"png"``, ``"pdf"``, ``"svg"``).
+    dpi : int
+        Resolution, dots per inch.
+
+    Returns
+    -------
+    Path
+    """
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    with atomic_path(path, force=force) as tmp:
+        fig.savefig(tmp, format=format, dpi=dpi)
+    plt.close(fig)
+    return path
 
 
 def _default(obj: Any):

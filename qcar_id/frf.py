@@ -955,7 +955,7 @@ def plot_frf(result: FrfResult, path, *, phase_reference: str = "w",
 
     import matplotlib.pyplot as plt
 
-    from ._io import atomic_path
+    from ._io import save_figure
 
     if phase_reference not in ("w", "F_t"):
         raise UsageError(f"phase reference must be 'w' or 'F_t', got {phase_reference!r}")
@@ -1023,9 +1023,5 @@ def plot_frf(result: FrfResult, path, *, phase_reference: str = "w",
     fig.suptitle(title or f"Measured ({kind}) and model frequency response from w\n"
                           f"{Path(str(result.source)).name}", fontsize=10)
     fig.tight_layout()
-    path = Path(path)
-    suffix = path.suffix.lstrip(".") or "png"
-    with atomic_path(path, force=force) as tmp:
-        fig.savefig(tmp, format=suffix, dpi=120)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, force=force, format=Path(path).suffix.lstrip(".") or "png",
+                       dpi=120)

@@ -445,7 +445,7 @@ def plot_montecarlo(result: MonteCarloResult, items, path: str | Path, *,
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from ._io import atomic_path
+    from ._io import save_figure
 
     ok = [it["row"] for it in items if it["status"] == "ok"]
     # 4 x 4: parameters in rows 1-2 (legend in the spare panel), ratios in rows 3-4, so the
@@ -476,11 +476,7 @@ def plot_montecarlo(result: MonteCarloResult, items, path: str | Path, *,
     axes.flat[7].legend(list(handles.values()), list(handles), loc="center", fontsize=10)
     fig.suptitle(f"Monte Carlo: {result.seeds} seeds, {result.converged} converged")
     fig.tight_layout()
-    path = Path(path)
-    with atomic_path(path, force=force) as tmp:
-        fig.savefig(tmp, format="png", dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, force=force)
 
 
 def run_montecarlo(

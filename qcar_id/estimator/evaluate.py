@@ -565,7 +565,7 @@ def plot_estimates(result: EstimateResult, path: str | Path, *, force: bool = Tr
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .._io import atomic_path
+    from .._io import save_figure
 
     names = [k for k in SCORED if k in result.measured or k in result.estimates]
     t = result.t
@@ -609,11 +609,7 @@ def plot_estimates(result: EstimateResult, path: str | Path, *, force: bool = Tr
                 f"\nno tire lift-off (static load {liftoff.static_load_n:.0f} N)")
     fig.suptitle(sup, fontsize=10)
     fig.tight_layout()
-    path = Path(path)
-    with atomic_path(path, force=force) as tmp:
-        fig.savefig(tmp, format="png", dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, force=force)
 
 
 # --- tuning -----------------------------------------------------------------

@@ -35,7 +35,7 @@ def plot_fit(result, records, path, *, window_s: tuple[float, float] | None = No
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .._io import atomic_path
+    from .._io import save_figure
 
     rec = records[0]
     out = result.outputs[0]
@@ -73,8 +73,4 @@ def plot_fit(result, records, path, *, window_s: tuple[float, float] | None = No
     fig.suptitle(f"qcar-id fit, {result.domain} domain: {Path(str(rec.source or rec.label)).name}, {status}",
                  fontsize=10)
     fig.tight_layout()
-    path = Path(path)
-    with atomic_path(path, force=force) as tmp:
-        fig.savefig(tmp, dpi=110, format=path.suffix.lstrip(".") or "png")
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, force=force, format=Path(path).suffix.lstrip(".") or "png")
