@@ -203,9 +203,11 @@ def test_score_on_independent_reference(cluster, tmp_path):
 def test_cli_resume_after_sigkill_and_ctrl_c(cluster, tmp_path):
     """SIGKILL a running `qcar-id batch score` mid-way, then Ctrl-C a resumed run; a last
     --resume finishes without redoing anything done."""
-    r = read_record(ROOT / "datasets" / "clean_random.h5").slice(0, 30000)
+    # many short records, so both interruptions land with plenty of work still queued
+    # (with 12 records a loaded machine could finish the resumed run before the Ctrl-C)
+    r = read_record(ROOT / "datasets" / "clean_random.h5").slice(0, 10000)
     f = tmp_path / "campaign.h5"
-    n = 12
+    n = 36
     write_records(f, [Record(r.channels, r.sample_rate_hz, name=f"run{i:02d}") for i in range(n)])
     out = tmp_path / "out"
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
