@@ -547,10 +547,13 @@ def run_batch(
             for fut in as_completed(futures):
                 k = fkey[fut.key]
                 it, err = arrived(fut)
-                if it is None and _worker_died(err):
-                    suspects.append(k)  # maybe only queued beside the job that killed it
+                if it is None:
+                    # run_job never raises, so this is the cluster's doing: a worker died
+                    # with the job queued beside the one that killed it, or a finished
+                    # result was lost with its worker before it could be gathered
+                    suspects.append(k)
                     continue
-                keep(k, it if it is not None else _failed_item(todo[k], err))
+                keep(k, it)
             # second pass: each job whose worker died runs again alone, so a job that kills
             # its worker can no longer take another job down with it
             for k in suspects:
