@@ -26,7 +26,7 @@ from qcar_id.kalman import (
 from qcar_id.kalman.filter import _van_loan
 from qcar_id.metrics import rms_error_db
 from qcar_id.params import QuarterCarParams
-from qcar_id.records import read_record
+from qcar_id.records import Record, read_record
 
 REF = Path(__file__).resolve().parents[1] / "datasets" / "reference"
 DATA = Path(__file__).resolve().parents[1] / "datasets"
@@ -345,3 +345,17 @@ def test_fixed_lag_improves_on_the_filter(rig, rig_estimate):
     out = lag.estimate(rig["a_s"], rig["a_u"])
     assert _db(out["w"], rig["w"]) <= _db(filt["w"], rig["w"]) - 5.0
     assert _db(out["F_t"], rig["F_t"]) <= _db(filt["F_t"], rig["F_t"]) - 2.0
+
+
+def test_ft_error_is_the_fd_error(rig):
+    """Force balance (sum of the equations of motion): from measured accelerations an
+    F_t error is an F_d error with the sign turned; the Kalman run shows it."""
+    from qcar_id.kalman.compare import evaluate_kalman, ft_floor
+
+    res = evaluate_kalman(rig, P_TRUE)
+    floor = ft_floor(res)
+    assert floor["correlation"] > 0.99, floor
+    assert floor["fd_error_on_F_t_db"] == pytest.approx(res.metrics["F_t"]["db"], abs=0.5)
+    # without F_d in the record there is nothing to compare
+    no_fd = Record({k: v for k, v in rig.channels.items() if k != "F_d"}, rig.sample_rate_hz)
+    assert ft_floor(evaluate_kalman(no_fd, P_TRUE)) is None

@@ -184,7 +184,13 @@ class BatchResult:
         """The batch table as a :class:`pandas.DataFrame`."""
         return items_table(self.items)
 
-    def to_json(self) -> dict[str, Any]:
+    def to_json(self) -> str:
+        """The summary of :meth:`to_dict` as a strict JSON string."""
+        from .._io import dumps
+
+        return dumps(self.to_dict())
+
+    def to_dict(self) -> dict[str, Any]:
         """A JSON-ready summary (counts, paths, the failed jobs)."""
         return {
             "out_dir": str(self.out_dir),

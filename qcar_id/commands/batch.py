@@ -36,9 +36,7 @@ _JSON = typer.Option(False, "--json", help="Print a JSON summary of the batch on
 
 def _finish(res, json_out: bool) -> None:
     if json_out:
-        from .._io import dumps
-
-        typer.echo(dumps(res.to_json()))
+        typer.echo(res.to_json())
     else:
         from ..batch import batch_report
 

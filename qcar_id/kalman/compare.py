@@ -454,6 +454,40 @@ def compare_report(result: CompareResult) -> str:
     return "\n".join(lines)
 
 
+def ft_floor(result) -> dict[str, float] | None:
+    """How much of an ``F_t`` estimate's error is its ``F_d`` error (force balance).
+
+    Summing the equations of motion gives ``F_t = m_s a_s + m_u a_u + b_sf
+    x_s' - F_d``, so from measured accelerations an ``F_t`` error is an
+    ``F_d`` error of the opposite sign.
+
+    Parameters
+    ----------
+    result : qcar_id.estimator.EstimateResult
+        A run that estimated ``F_t`` and ``F_d`` on a record that measures both.
+
+    Returns
+    -------
+    dict or None
+        ``correlation`` of the ``F_t`` error with minus the ``F_d`` error (-1..1)
+        and ``fd_error_on_F_t_db``: Eq. 5.1 of the ``F_d`` error against the
+        measured ``F_t``, dB; ``None`` when either is missing or unscored.
+    """
+    from ..metrics import rms_error_db, skip_samples
+
+    need = ("F_t", "F_d")
+    if not all(k in result.compared and k in result.metrics for k in need):
+        return None
+    i0 = skip_samples(result.skip_s, fs=result.fs, n=result.n)
+    e_ft = (result.compared["F_t"] - result.measured["F_t"])[i0:]
+    e_fd = (result.compared["F_d"] - result.measured["F_d"])[i0:]
+    ft = result.measured["F_t"][i0:]
+    if not (np.any(e_ft) and np.any(e_fd)):
+        return None
+    return {"correlation": float(np.corrcoef(e_ft, -e_fd)[0, 1]),
+            "fd_error_on_F_t_db": float(rms_error_db(ft - e_fd, ft))}
+
+
 def report_section(doc, record: Record, params: QuarterCarParams, figdir, figs: list,
                    *, heading: str = "Closed-loop (Kalman) against open-loop estimator",
                    params_label: str = "true") -> dict[str, Any]:
@@ -516,6 +550,27 @@ def report_section(doc, record: Record, params: QuarterCarParams, figdir, figs: 
     doc.table(["estimate"] + [f"{n} (dB)" for n in names] + [f"{n} - open-loop (dB)" for n in names[1:]],
               rows, "Eq. 5.1 error of each estimator, same record and scoring")
     doc.bullets([f"{n}: {liftoff_report(lo)}" for n, lo in res.liftoff.items()])
+    floor = ft_floor(ka)
+    if floor is not None:
+        oracle = evaluate_kalman(record, params, KalmanSettings(
+            road_scale=float(np.std(record.channels["w"])),
+            fd_scale=float(np.std(record.channels["F_d"]))), skip_s=ka.skip_s)
+        floor["oracle_F_t_db"] = oracle.metrics["F_t"]["db"]
+        doc.para(
+            "Why the real-time `F_t` stops here: adding the two equations of motion gives "
+            "`F_t = m_s a_s + m_u a_u + b_sf x_s' - F_d` (Eq. 3.13 with Eq. 3.12), so with both "
+            "accelerations measured, an error in `F_t` is an error in `F_d` with the sign "
+            f"turned: here their correlation is {floor['correlation']:.3f}, and the `F_d` error "
+            f"alone, on `F_t`'s scale, is {floor['fd_error_on_F_t_db']:.1f} dB against "
+            f"{ka.metrics['F_t']['db']:.1f} dB for `F_t`. A force on the sprung mass and a tire "
+            "force look alike below the sprung mode, so no estimator from `a_s`, `a_u` beats "
+            "the `F_d` it can resolve. Given the excitation levels taken from the recorded "
+            "`w` and `F_d` instead of fitted to the accelerations, the real-time filter scores "
+            f"{floor['oracle_F_t_db']:.1f} dB on `F_t`: its shaping filters are of the kinds "
+            "that made the record, so a steady-state Kalman filter is close to the best causal "
+            "(minimum-variance) estimate here, and better tuning gains little; only estimates "
+            "that wait for later samples (the lag and smoother columns) go further, to the "
+            "thesis's rig figure of -21.8 dB and past it.")
     # model error: m_s 20 % low, matched and broadband F_d models, open loop alike
     p_bad = params.replace(m_s=0.8 * params.m_s)
     skip = ka.skip_s
@@ -546,4 +601,5 @@ def report_section(doc, record: Record, params: QuarterCarParams, figdir, figs: 
             "difference_db": diffs, "liftoff": {n: lo.to_dict() for n, lo in res.liftoff.items()},
             "kalman_settings": ka.settings,
             "m_s_minus_20pct_F_t_db": ft,
-            "broadband_fd_F_t_db": good_bb.metrics.get("F_t", {}).get("db")}
+            "broadband_fd_F_t_db": good_bb.metrics.get("F_t", {}).get("db"),
+            "F_t_floor": floor}
