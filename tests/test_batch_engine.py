@@ -178,6 +178,14 @@ def test_resume_redoes_only_what_is_missing(cluster, recs, tmp_path):
     for p in (out / "items").glob("*.json"):
         if p.name in stamps:
             assert p.stat().st_mtime_ns == stamps[p.name]
+    # an item another qcar-id version made is redone
+    old = next((out / "items").glob("*.json"))
+    doc = json.loads(old.read_text())
+    old.write_text(json.dumps({**doc, "qcar_id_version": "0.0.0"}))
+    redo = run_batch(plan_jobs([*files, recs / "good2.h5"], "score", opts), out, table="scores",
+                     scheduler=cluster, resume=True)
+    assert redo.ran == 1 and redo.resumed == 3
+    assert json.loads(old.read_text())["qcar_id_version"] != "0.0.0"
     # other options are other jobs
     other = run_batch(plan_jobs(files, "score", {**opts, "method": "tustin"}), out,
                       table="scores", scheduler=cluster, resume=True)

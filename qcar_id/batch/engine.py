@@ -9,7 +9,8 @@ Layout of an output folder ``OUT``::
 
 ``KEY`` is :attr:`JobSpec.key` (content SHA-256, group, options hash), so a
 resumed batch (``resume=True``) skips every job whose item is already there
-with a final status (``ok``, ``failed``, ``input-error``) and runs the rest.
+with a final status (``ok``, ``failed``, ``input-error``) made by this qcar-id
+version, and runs the rest.
 """
 
 from __future__ import annotations
@@ -463,7 +464,9 @@ def run_batch(
     if resume:
         for k in dict.fromkeys(keys):
             it = _load_item(_item_path(out, k))
-            if it is not None and it.get("key") == k and it["status"] in FINAL_STATUSES:
+            # an item another qcar-id version made is redone: its numbers may differ
+            if (it is not None and it.get("key") == k and it["status"] in FINAL_STATUSES
+                    and it.get("qcar_id_version") == __version__):
                 by_key[k] = it
     resumed_keys = set(by_key)
     todo: dict[str, JobSpec] = {}

@@ -207,7 +207,14 @@ def base_item(spec: JobSpec) -> dict[str, Any]:
         "group": spec.group,
         "sha256": spec.sha256,
         "options_hash": spec.options_hash,
+        "qcar_id_version": _version(),
     }
+
+
+def _version() -> str:
+    from .. import __version__
+
+    return __version__
 
 
 def run_job(spec: JobSpec) -> dict[str, Any]:
