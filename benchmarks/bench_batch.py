@@ -41,6 +41,14 @@ for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_v, "1")
 
 
+def _cpu_with_children() -> float:
+    """CPU seconds of this process and of its reaped children (user + system)."""
+    import resource
+
+    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+
+
 def make_records(folder: Path, n: int, duration: float) -> list[Path]:
     from qcar_id.params import QuarterCarParams
     from qcar_id.records import write_records
@@ -115,15 +123,18 @@ def main() -> None:
         bad = [i for i in serial_items if i["status"] != "ok"]
         if bad:
             raise SystemExit(f"serial run failed: {bad[0]['message']}")
-        t, c = time.perf_counter(), time.process_time()
+        t, c, tot = time.perf_counter(), time.process_time(), _cpu_with_children()
         res = run_batch(specs, Path(tmp) / "out_inproc", table="bench", workers=a.workers)
         t_dask, client_cpu = time.perf_counter() - t, time.process_time() - c
+        # the nannies (and, through them, the workers) are reaped when the cluster closes
+        engine_cpu = _cpu_with_children() - tot
         if not res.ok:
             raise SystemExit(f"dask run failed: {res.to_json()['failed'][:1]}")
         job_sum = sum(i["wall_s"] for i in res.items)
         serial_job = sum(i["wall_s"] for i in serial_items) / len(specs)
         serial_cpu = sum(i["cpu_s"] for i in serial_items) / len(specs)
-        dask_cpu = sum(i["cpu_s"] for i in res.items) / len(specs)
+        job_sum_cpu = sum(i["cpu_s"] for i in res.items)
+        dask_cpu = job_sum_cpu / len(specs)
         dask_job = job_sum / len(specs)
         overhead = ((t_dask - res.startup_s) * res.workers - job_sum) / len(specs)
 
@@ -184,6 +195,9 @@ def main() -> None:
           f"{dask_cpu * 1e3:.0f} ms; a worker's wall time above its CPU time is waiting for a core")
     print(f"client process CPU during the Dask run (planning, scheduler, results, table): "
           f"{client_cpu:.2f} s = {client_cpu / len(specs) * 1e3:.0f} ms per record")
+    print(f"CPU of the whole engine (client, scheduler, nannies, workers): {engine_cpu:.2f} s "
+          f"against {job_sum_cpu:.2f} s in the jobs: {engine_cpu - job_sum_cpu:.2f} s above them "
+          f"(load-independent; serial jobs took {serial_cpu * len(specs):.2f} s)")
     print(f"cluster start-up (once): {res.startup_s:.2f} s")
     print(f"engine overhead per record ((dask wall - start-up) x {w} workers - job time) / "
           f"{len(specs)}: {overhead * 1e3:.0f} ms = {overhead / serial_job:.3f} x the job itself")

@@ -348,8 +348,16 @@ def _cluster(workers: int | None, scheduler: str | None):
     # which costs a 60 s time-domain fit 12-15 % (measured: benchmarks/bench_batch.py)
     environ = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ").items()
                if k != "MALLOC_TRIM_THRESHOLD_"}
+    # Dask's statistical profiler (a stack sample every 10 ms in each worker) and its 20-100 ms
+    # monitors cost 1.2-1.5 s of CPU in a 16-fit batch, taken from the jobs on a 2-core machine
+    # (getrusage of client + nannies + workers: 3.4-3.6 s -> 2.1-2.3 s above the jobs' own CPU,
+    # benchmarks/bench_batch.py); nothing here reads the profiles
+    quiet = {"distributed.worker.profile.enabled": False,
+             "distributed.worker.memory.monitor-interval": "1s",
+             "distributed.admin.system-monitor.interval": "2s",
+             "distributed.admin.tick.interval": "200ms"}
     with dask.config.set({"distributed.scheduler.allowed-failures": 1,
-                          "distributed.nanny.pre-spawn-environ": environ}):
+                          "distributed.nanny.pre-spawn-environ": environ, **quiet}):
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                                host="127.0.0.1", dashboard_address=None,
                                silence_logs=logging.ERROR,
