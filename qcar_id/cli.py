@@ -52,6 +52,26 @@ EPILOG = (
 class _Group(typer.core.TyperGroup):
     """Root group: a user's mistake becomes one line on stderr and an exit code."""
 
+    def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True, **extra):
+        if not standalone_mode:
+            return super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+        try:
+            rv = super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+        except _CLICK_ERRORS as exc:
+            code = getattr(exc, "exit_code", 2)
+            if type(exc).__name__ != "NoArgsIsHelpError":  # the help is printed already
+                # a parse error is a user's mistake too: one line, where to look for help
+                ctx = getattr(exc, "ctx", None)
+                where = f" (see '{ctx.command_path} --help')" if ctx is not None else ""
+                msg = exc.format_message() if hasattr(exc, "format_message") else str(exc)
+                typer.echo(f"qcar-id: error: {' '.join(msg.split())}{where}", err=True)
+            sys.exit(code)
+        except typer.Abort:
+            typer.echo("qcar-id: aborted", err=True)
+            sys.exit(1)
+        # without standalone mode an Exit comes back as its code; commands return None
+        sys.exit(rv if isinstance(rv, int) else 0)
+
     def parse_args(self, ctx, args):
         # keep the command line as given, for the provenance attribute of outputs
         ctx.meta["qcar_id.argv"] = list(args)

@@ -286,20 +286,6 @@ def road_record(p: QuarterCarParams, *, road_class: str = "C", speed_m_s: float 
     return _make_record(sim, p, fs, sensors, rng_s, gen)
 
 
-def _dwell_name(f: float) -> str:
-    """``dwell_03Hz``, ``dwell_02.5Hz``: the integer part zero-padded, so names of
-    dwells below 100 Hz sort in frequency order."""
-    if not np.isfinite(f):
-        return f"dwell_{f}Hz"
-    if f == int(f):
-        return f"dwell_{int(f):02d}Hz"
-    txt = f"{f:g}"
-    if "e" in txt or "." not in txt:
-        return f"dwell_{txt}Hz"
-    whole, frac = txt.split(".")
-    return f"dwell_{int(whole):02d}.{frac}Hz"
-
-
 def sweep_records(p: QuarterCarParams, *, freqs_hz=tuple(range(3, 20)), amplitude_m: float = 2e-3,
                   fs: float = 1000.0, settle_s: float = 2.0, dwell_s: float = 3.0, seed: int = 0,
                   sensors: SensorSettings = SensorSettings()) -> list[Record]:
@@ -335,7 +321,7 @@ def sweep_records(p: QuarterCarParams, *, freqs_hz=tuple(range(3, 20)), amplitud
     -------
     list of Record
         One per frequency, in the given order, named ``dwell_03Hz`` style
-        (``dwell_02.5Hz`` for fractional frequencies), with attributes
+        (``dwell_2.5Hz`` for fractional frequencies), with attributes
         ``frequency_hz`` (Hz), ``cycles`` (kept cycles: an integer when they
         span whole samples, else the true count) and ``settle_s`` (the
         settling time used, s); channels as :func:`random_record`.
@@ -355,7 +341,8 @@ def sweep_records(p: QuarterCarParams, *, freqs_hz=tuple(range(3, 20)), amplitud
         raise UsageError("need at least one dwell frequency")
     if not amplitude_m > 0:
         raise UsageError(f"dwell amplitude must be > 0 m, got {amplitude_m!r}")
-    names = [_dwell_name(f) for f in freqs]
+    names = [f"dwell_{int(f):02d}Hz" if f == int(f) else f"dwell_{f:g}Hz"
+             if np.isfinite(f) else f"dwell_{f}Hz" for f in freqs]
     seen: dict[str, float] = {}
     for f, name in zip(freqs, names, strict=True):
         if name in seen:

@@ -346,3 +346,18 @@ def test_simulate_checks_the_output_folder_before_simulating(tmp_path, monkeypat
     assert len(lines) == 1 and "no_dir" in lines[0] and "does not exist" in lines[0]
     res, _ = _run_quiet("simulate", cmd, tmp_path, "--force")
     assert res.exit_code == 2 and "is a folder" in res.stderr
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["bogus"], ["No such command", "'qcar-id --help'"]),
+    (["fit"], ["Missing argument", "'qcar-id fit --help'"]),
+    (["fit", "x.h5", "--nope"], ["No such option: --nope", "'qcar-id fit --help'"]),
+    (["simulate", "random", "x.h5", "--seed", "abc"], ["Invalid value for '--seed'", "'qcar-id simulate random --help'"]),
+])
+def test_parse_errors_are_one_line_exit_2(argv, words):
+    # as a real process: the console script's standalone mode, not only CliRunner
+    proc = subprocess.run([sys.executable, "-m", "qcar_id", *argv], capture_output=True, text=True)
+    assert proc.returncode == 2 and proc.stdout == ""
+    lines = proc.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("qcar-id: error: "), proc.stderr
+    assert all(w in lines[0] for w in words), lines[0]

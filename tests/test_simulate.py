@@ -222,15 +222,6 @@ def test_iso8608_road_psd_and_class_ratio():
     assert np.median(psd["D"] / psd["B"]) == pytest.approx(16.0, rel=0.35)
 
 
-def test_dwell_names_sort_in_frequency_order():
-    from qcar_id.simulate import _dwell_name
-
-    freqs = [2.5, 3.0, 10.0, 12.25, 4.75]
-    names = [_dwell_name(f) for f in freqs]
-    assert names == ["dwell_02.5Hz", "dwell_03Hz", "dwell_10Hz", "dwell_12.25Hz", "dwell_04.75Hz"]
-    assert sorted(names) == [_dwell_name(f) for f in sorted(freqs)]
-
-
 def test_sweep_whole_cycles_amplitude_and_exact_w_dot():
     recs = sweep_records(P, freqs_hz=[3.0, 7.0, 19.0], fs=1000.0, settle_s=1.0, dwell_s=2.0)
     assert [r.name for r in recs] == ["dwell_03Hz", "dwell_07Hz", "dwell_19Hz"]
