@@ -271,6 +271,62 @@ class FreqDomainRecord:
         table = self.packed.reshape(-1, self.K, order="F")
         return self._rj(V, pref, table)[3].full().T.ravel()
 
+    def channel_rss(self, V, pref):
+        """Sum of squared weighted residuals per channel, and the count of each.
+
+        Parameters
+        ----------
+        V : ndarray
+            Local variables (log-scaled parameters, transient coefficients).
+        pref : ndarray, shape (7,)
+            Reference parameters, SI.
+
+        Returns
+        -------
+        rss : ndarray, shape (ny,)
+            Dimensionless.
+        n_obs : ndarray, shape (ny,)
+            Real observations per channel (``2 K``: real and imaginary part of each bin).
+        """
+        r = self.residuals(V, pref).reshape(self.K, len(self.channels), 2)
+        return (r**2).sum(axis=(0, 2)), np.full(len(self.channels), 2 * self.K)
+
+    def channel_jtj(self, V, pref, factor):
+        """``J' D J`` with ``D`` multiplying channel ``c``'s residuals by ``factor[c]**2``.
+
+        Evaluated by the same compiled kernel on a copy of the bin table whose
+        weights are scaled by ``factor``.  The transient term of a channel is
+        relative to its spectrum level (the inverse weight), so its
+        coefficients are scaled by ``factor`` too (the residuals are then
+        exactly ``factor`` times the original ones) and its columns of the
+        Jacobian scaled back.
+
+        Parameters
+        ----------
+        V : ndarray
+            Local variables (log-scaled parameters, transient coefficients).
+        pref : ndarray, shape (7,)
+            Reference parameters, SI.
+        factor : ndarray, shape (ny,)
+            Dimensionless factor per channel.
+
+        Returns
+        -------
+        ndarray, shape (nv, nv)
+        """
+        table = self.packed.reshape(-1, self.K, order="F").copy()
+        V2 = np.array(V, dtype=float)
+        T = np.ones(self.nv)
+        q = _NP
+        for i, a in enumerate(self.ac_flags):
+            table[10 + 6 * i + 5] *= factor[i]  # the channel's weight row
+            nc = 2 * (self.deg + 1 + (1 if a else 0))
+            V2[q:q + nc] *= factor[i]
+            T[q:q + nc] = factor[i]
+            q += nc
+        _, _, H = self.kernel.evaluate(V2, table.ravel(order="F"), pref)
+        return H * np.outer(T, T)
+
     def evaluate(self, V, pref):
         """Cost ``sum r^2``, gradient ``J'r`` and ``J'J`` at local variables ``V``.
 

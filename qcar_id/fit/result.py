@@ -39,7 +39,9 @@ class FitResult:
     at_bound: dict[str, str | None]
     """``"lower"``/``"upper"`` when a parameter ends on a bound, else ``None``."""
     std_errors: dict[str, float | None]
-    """Gauss-Newton standard errors ``sqrt(diag(sigma^2 (J'J)^-1))``, SI (``None``: fixed)."""
+    """Gauss-Newton standard errors, SI (``None``: fixed): the square roots of the diagonal of
+    ``(J'J)^-1 (J' D J) (J'J)^-1`` with ``D`` each record's and channel's residual variance
+    (:attr:`channel_sigma2`); ``sigma^2 (J'J)^-1`` when the channels' variances agree."""
     ci95: dict[str, tuple[float, float] | None]
     """95 % intervals ``p +- 1.96 se``, SI."""
     ratios: dict[str, float]
@@ -53,7 +55,8 @@ class FitResult:
     scale_identified: bool
     """False when the data leave the common scale of all seven parameters free."""
     sigma2: float
-    """Residual variance of the scaled residuals, ``cost / (n_obs - n_free)``."""
+    """Residual variance of the scaled residuals pooled over all channels, ``cost / (n_obs - n_free)``
+    (the covariance uses :attr:`channel_sigma2`)."""
     quality: list[dict[str, Any]]
     """Per record and channel: ``db`` (Eq. 5.1), ``percent`` (Eq. 5.2), ``fit_percent``."""
     whiteness: list[dict[str, Any]]
@@ -70,6 +73,9 @@ class FitResult:
     """Informational remarks (derived w_dot, AC coupling, ...)."""
     domain: str = "time"
     """``"time"`` or ``"frequency"``: where the cost was formed."""
+    channel_sigma2: list[dict[str, Any]] = field(default_factory=list)
+    """Per record and channel: ``sigma2``, the variance of the scaled residuals (dimensionless;
+    the noise RMS as a fraction of the channel's RMS, squared), and ``n_obs``."""
     outputs: list[dict[str, np.ndarray]] = field(default_factory=list, repr=False)
     """Model outputs per record (time signals, SI) at the fitted parameters, for plots."""
 
@@ -108,6 +114,7 @@ class FitResult:
             "condition_number": self.condition_number,
             "scale_identified": self.scale_identified,
             "sigma2": self.sigma2,
+            "channel_sigma2": self.channel_sigma2,
             "quality": self.quality,
             "whiteness": self.whiteness,
             "offsets": self.offsets,
@@ -194,6 +201,10 @@ def fit_report(result: FitResult) -> str:
     for wq in r.whiteness:
         lines.append(f"  residual {wq['record']}: {wq['channel']:<4} autocorrelation: {wq['n_outside']} of "
                      f"{wq['lags']} lags outside the 99 % band ({'white' if wq['white'] else 'NOT white'})")
+    for rec in dict.fromkeys(c["record"] for c in r.channel_sigma2):
+        lines.append(f"  residual RMS / channel RMS ({rec}): " + ", ".join(
+            f"{c['channel']} {100 * np.sqrt(c['sigma2']):.3g} %" for c in r.channel_sigma2
+            if c["record"] == rec))
     for o in r.offsets:
         lines.append("  offsets removed (" + o["record"] + "): " +
                      ", ".join(f"{k} {v:+.4g} m/s^2" for k, v in o.items() if k != "record"))
@@ -231,6 +242,38 @@ def _versions():
 
     return {"qcar_id": __version__, "casadi": casadi.__version__, "numpy": np.__version__,
             "scipy": scipy.__version__, "python": platform.python_version()}
+
+
+def _channel_noise(prob, x, channels, labels, n_free):
+    """Residual variance of each record's channels and ``J' diag(sigma2) J`` over all records.
+
+    The residuals are scaled by each channel's RMS, so channels whose noise
+    is a different fraction of their RMS have different residual variances:
+    one pooled ``sigma2`` would make the intervals too narrow for the
+    parameters the noisier channels inform and too wide for the others.  Each
+    record and channel gets ``rss / dof`` with the ``n_free`` degrees of
+    freedom shared in proportion to its observations.
+
+    Returns
+    -------
+    list of dict
+        ``record``, ``channel``, ``sigma2`` (dimensionless) and ``n_obs``.
+    M : ndarray, shape (nv, nv)
+        ``sum_k J_k' D_k J_k`` with ``D_k`` the channel variances of record ``k``.
+    """
+    M = np.zeros((prob.nv, prob.nv))
+    rows = []
+    for k, part in enumerate(prob.parts):
+        V = prob.local(x, k)
+        rss, n = part.channel_rss(V, prob.pref)
+        s2 = rss / np.maximum(n - n_free * n / prob.n_obs, 1.0)
+        s2 = np.maximum(s2, 1e-300)
+        o, m = prob.offsets[k], part.nv - _NP
+        ii = np.r_[0:_NP, o:o + m]
+        M[np.ix_(ii, ii)] += part.channel_jtj(V, prob.pref, np.sqrt(s2))
+        rows += [{"record": labels[k], "channel": c, "sigma2": float(v), "n_obs": int(nc)}
+                 for c, v, nc in zip(channels, s2, n, strict=True)]
+    return rows, M
 
 
 def build_result(recs, options, prob, p0, bounds, best, runs, reached, notes, *, build_s, total_s,
@@ -272,13 +315,16 @@ def build_result(recs, options, prob, p0, bounds, best, runs, reached, notes, *,
     n_free = len(idx)
     dof = max(prob.n_obs - n_free, 1)
     sigma2 = float(cost / dof)
+    channel_sigma2, M = _channel_noise(prob, x, options.channels, [r.label for r in recs], n_free)
     Hf = H[np.ix_(idx, idx)]
     cov = np.full((prob.nv, prob.nv), np.nan)
     try:
-        cov_f = sigma2 * np.linalg.inv(Hf)
+        Hi = np.linalg.inv(Hf)
     except np.linalg.LinAlgError:
-        cov_f = sigma2 * np.linalg.pinv(Hf)
-    cov[np.ix_(idx, idx)] = cov_f
+        Hi = np.linalg.pinv(Hf)
+    # per-channel noise variances: H^-1 (J' diag(sigma2_c) J) H^-1; sigma2 H^-1 when they agree
+    cov_f = Hi @ M[np.ix_(idx, idx)] @ Hi
+    cov[np.ix_(idx, idx)] = 0.5 * (cov_f + cov_f.T)
     Hp = H[np.ix_([i for i in range(_NP) if PARAM_NAMES[i] not in fixed],
                   [i for i in range(_NP) if PARAM_NAMES[i] not in fixed])]
     ev = np.linalg.eigvalsh(Hp) if Hp.size else np.array([1.0])
@@ -399,4 +445,4 @@ def build_result(recs, options, prob, p0, bounds, best, runs, reached, notes, *,
                      correlation=corr, condition_number=condition, scale_identified=scale_identified,
                      sigma2=sigma2, quality=quality, whiteness=whiteness, offsets=offsets, solver=solver,
                      provenance=provenance, warnings=tuple(warnings), notes=tuple(notes),
-                     domain=options.domain, outputs=outputs)
+                     domain=options.domain, channel_sigma2=channel_sigma2, outputs=outputs)

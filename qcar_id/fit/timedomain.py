@@ -283,6 +283,51 @@ class TimeDomainRecord:
         """
         return self.kernel.evaluate(V, self.packed, pref)
 
+    def channel_rss(self, V: np.ndarray, pref: np.ndarray):
+        """Sum of squared weighted residuals per channel, and the count of each.
+
+        Parameters
+        ----------
+        V : ndarray, shape (nv,)
+            Local variables (see :meth:`evaluate`).
+        pref : ndarray, shape (7,)
+            Reference parameters, SI.
+
+        Returns
+        -------
+        rss : ndarray, shape (ny,)
+            Dimensionless.
+        n_obs : ndarray, shape (ny,)
+            Samples in the cost per channel.
+        """
+        e = (self.y - self.simulate(V, pref)) * (self.mask[:, None] / self.scale[None, :])
+        return (e**2).sum(axis=0), np.full(self.ny, int(self.mask.sum()))
+
+    def channel_jtj(self, V: np.ndarray, pref: np.ndarray, factor) -> np.ndarray:
+        """``J' D J`` with ``D`` multiplying channel ``c``'s residuals by ``factor[c]**2``.
+
+        Evaluated by the same compiled kernel on a copy of the data whose
+        residual weights are scaled by ``factor``.
+
+        Parameters
+        ----------
+        V : ndarray, shape (nv,)
+            Local variables (see :meth:`evaluate`).
+        pref : ndarray, shape (7,)
+            Reference parameters, SI.
+        factor : ndarray, shape (ny,)
+            Dimensionless factor per channel.
+
+        Returns
+        -------
+        ndarray, shape (nv, nv)
+        """
+        seg = self.packed.copy()
+        ny = self.ny
+        data = seg[self.n + ny * self.nv:].reshape(-1, 8 + 2 * ny)  # a view: one row per sample
+        data[:, 8 + ny:] *= np.asarray(factor, dtype=float)[None, :]
+        return self.kernel.evaluate(V, seg, pref)[2]
+
     def simulate(self, V: np.ndarray, pref: np.ndarray) -> np.ndarray:
         """Model outputs at ``V``, offsets included.
 
