@@ -285,6 +285,11 @@ class ParameterSpread:
     """Upper end of the Wilson 95 % interval on ``coverage``."""
     n: int
     """Seeds counted (converged, with an interval)."""
+    se_ratio_lo: float = float("nan")
+    """Lower end of the 95 % interval on the true ``mean SE / spread`` (chi-square law of the
+    spread of ``n`` normal estimates; the mean SE taken as exact)."""
+    se_ratio_hi: float = float("nan")
+    """Upper end of that interval (200 seeds: about ``0.90-1.10`` times the observed ratio)."""
 
     @property
     def std_percent(self) -> float:
@@ -395,13 +400,22 @@ def montecarlo_summary(items, settings: MonteCarloSettings | None = None,
         k, m = int(sum(cov)), len(cov)
         lo, hi = wilson_interval(k, m)
         std = float(np.std(x, ddof=1)) if x.size > 1 else float("nan")
+        # (n-1) s^2 / sigma^2 is chi-square(n-1): the observed ratio over its 95 % range
+        r_lo = r_hi = float("nan")
+        if x.size > 1 and std > 0 and np.isfinite(se).any():
+            from scipy.stats import chi2
+
+            q = np.sqrt(chi2.ppf([0.025, 0.975], x.size - 1) / (x.size - 1))
+            r = float(np.nanmean(se)) / std
+            r_lo, r_hi = r * float(q[0]), r * float(q[1])
         spreads.append(ParameterSpread(
             name=label, unit=unit, truth=float(truth),
             mean=float(np.mean(x)) if x.size else float("nan"), std=std,
             bias=float(np.mean(x) - truth) if x.size else float("nan"),
             bias_se=std / math.sqrt(x.size) if x.size > 1 else float("nan"),
             mean_se=float(np.nanmean(se)) if np.isfinite(se).any() else float("nan"),
-            coverage=k / m if m else float("nan"), coverage_lo=lo, coverage_hi=hi, n=m))
+            coverage=k / m if m else float("nan"), coverage_lo=lo, coverage_hi=hi, n=m,
+            se_ratio_lo=r_lo, se_ratio_hi=r_hi))
     return MonteCarloResult(parameters=tuple(spreads), seeds=len(items), converged=len(ok),
                             failed=failed,
                             settings=settings.to_dict() if settings is not None else {},
@@ -415,7 +429,8 @@ def montecarlo_report(result: MonteCarloResult) -> str:
                 if result.failed else ""),
              "",
              f"{'quantity':<9}{'truth':>12}{'mean':>12}{'bias %':>9}{'(SE)':>7}{'spread %':>10}"
-             f"{'mean SE %':>10}{'SE/spread':>10}{'cover 95%':>11}  {'(Wilson 95 %)':<17}{'n':>5}  unit"]
+             f"{'mean SE %':>10}{'SE/spread':>10}{'(95 %)':>12}{'cover 95%':>11}  {'(Wilson 95 %)':<17}"
+             f"{'n':>5}  unit"]
     for p in result.parameters:
         cover = (f"{100 * p.coverage:>10.1f}%  "
                  f"{f'({100 * p.coverage_lo:.1f}-{100 * p.coverage_hi:.1f} %)':<17}"
@@ -423,11 +438,14 @@ def montecarlo_report(result: MonteCarloResult) -> str:
         lines.append(
             f"{p.name:<9}{p.truth:>12.6g}{p.mean:>12.6g}{p.bias_percent:>9.3f}"
             f"{100 * p.bias_se / p.truth:>7.3f}{p.std_percent:>10.3f}"
-            f"{100 * p.mean_se / p.truth:>10.3f}{p.se_ratio:>10.2f}{cover}{p.n:>5}  {p.unit}")
+            f"{100 * p.mean_se / p.truth:>10.3f}{p.se_ratio:>10.2f}"
+            f"{f'({p.se_ratio_lo:.2f}-{p.se_ratio_hi:.2f})':>12}{cover}{p.n:>5}  {p.unit}")
     lines += ["", "bias (SE): mean minus truth and its standard error; coverage: fraction of "
               "seeds whose reported 95 % interval holds the truth (honest: about 95 %); "
               "SE/spread: mean reported standard error over the observed spread (honest: "
-              "about 1); n: seeds with a standard error"]
+              "about 1), with the 95 % interval of the true ratio given the seeds' sampling "
+              "(200 seeds resolve it to about +-10 %, and a coverage to about +-3 points); "
+              "n: seeds with a standard error"]
     return "\n".join(lines)
 
 

@@ -433,14 +433,17 @@ def _section_montecarlo(doc: Document, p_true: QuarterCarParams, label: str, opt
              "fitted each time in the frequency domain with `F_t` in the cost (which fixes the "
              "common scale), on the Dask engine (`qcar-id study montecarlo`). Honest 95 % "
              "intervals hold the truth in about 95 % of the seeds, and the mean reported standard "
-             "error matches the observed spread (ratio about 1).")
+             "error matches the observed spread (ratio about 1). The Monte Carlo has its own "
+             f"sampling error: {seeds} seeds resolve the ratio to the interval given beside it "
+             "(chi-square law of the spread) and a coverage to its Wilson interval, so a few of "
+             "the thirteen quantities fall some points from 95 % by chance.")
     rows = []
     for q in mc.parameters:
         rows.append([f"`{q.name}`", _fmt(q.truth, 6), f"{100 * q.bias / q.truth:+.4f}",
-                     f"{100 * q.std / abs(q.truth):.4f}", f"{q.mean_se / q.std:.2f}" if q.std else "-",
+                     f"{100 * q.std / abs(q.truth):.4f}", (f"{q.mean_se / q.std:.2f} ({q.se_ratio_lo:.2f}-{q.se_ratio_hi:.2f})" if q.std else "-"),
                      f"{100 * q.coverage:.1f} % ({100 * q.coverage_lo:.1f}-{100 * q.coverage_hi:.1f})",
                      str(q.n)])
-    doc.table(["quantity", "truth", "bias (%)", "spread (%)", "mean SE / spread",
+    doc.table(["quantity", "truth", "bias (%)", "spread (%)", "mean SE / spread (95 %)",
                "coverage of the 95 % interval (Wilson 95 %)", "seeds"], rows,
               f"Monte Carlo over {seeds} seeds: {mc.converged} converged")
     doc.para("Without a force channel (accelerations only) the data leave the common scale of the "

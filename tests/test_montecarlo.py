@@ -121,3 +121,21 @@ def test_montecarlo_is_a_study_and_a_batch_command():
         assert r.exit_code == 0 and "--seeds" in r.output and "--noise" in r.output
     r = CliRunner().invoke(app, ["study", "montecarlo", "--seeds", "0", "-o", "x"])
     assert r.exit_code == 2
+
+
+def test_se_ratio_interval_covers_the_true_ratio_95_percent_of_studies():
+    # honest rows (true SE / spread = 1): the 95 % interval on the ratio holds 1 in 95 % of
+    # 200-seed studies, although single studies show 0.90 or 1.10 (the spread's sampling error)
+    truth = QuarterCarParams.preset("thesis").to_dict()
+    rng = np.random.default_rng(7)
+    studies = 300
+    hits, ratios = 0, []
+    for _ in range(studies):
+        mc = montecarlo_summary(_items(truth, 0.01, 1.0, 200, rng))
+        p = mc["k_s"]
+        ratios.append(p.se_ratio)
+        hits += p.se_ratio_lo < 1.0 < p.se_ratio_hi
+        assert p.se_ratio_lo < p.se_ratio < p.se_ratio_hi
+    assert abs(hits / studies - 0.95) < 4 * np.sqrt(0.95 * 0.05 / studies)
+    # the spread of the ratio across studies is the chi law's: about 1 / sqrt(2 * 199) = 5 %
+    assert np.std(ratios) == pytest.approx(1 / np.sqrt(2 * 199), rel=0.2)
