@@ -353,7 +353,13 @@ class MonteCarloResult:
 
         return pd.DataFrame([p.to_dict() for p in self.parameters]).set_index("name")
 
-    def to_json(self) -> dict[str, Any]:
+    def to_json(self) -> str:
+        """The document of :meth:`to_dict` as a strict JSON string."""
+        from ._io import dumps
+
+        return dumps(self.to_dict())
+
+    def to_dict(self) -> dict[str, Any]:
         """JSON-ready document (schema ``qcar-id.montecarlo/1``)."""
         return {"schema": "qcar-id.montecarlo/1", "seeds": self.seeds,
                 "converged": self.converged, "failed": dict(self.failed),
@@ -532,7 +538,7 @@ def run_montecarlo(
     -------
     BatchResult, MonteCarloResult
     """
-    from ._io import atomic_path, dumps, write_text_atomic
+    from ._io import atomic_path, write_text_atomic
     from .batch import run_batch
 
     specs = montecarlo_specs(settings, fit_options)
@@ -541,7 +547,7 @@ def run_montecarlo(
                     manifest={"montecarlo": settings.to_dict(), **(manifest or {})})
     mc = montecarlo_summary(res.items, settings, fit_options)
     out = Path(out_dir)
-    write_text_atomic(out / "summary.json", dumps(mc.to_json()))
+    write_text_atomic(out / "summary.json", mc.to_json())
     with atomic_path(out / "summary.csv", force=True) as tmp:
         mc.to_pandas().to_csv(tmp)
     if plot and mc.converged:

@@ -70,7 +70,9 @@ def test_summary_coverage_against_the_normal_law():
         assert abs(p.coverage - expect) < 4 * p_sd
     df = over.to_pandas()
     assert list(df.index) == list(PARAM_NAMES) and "coverage" in df.columns
-    json.dumps(over.to_json(), allow_nan=True)
+    doc = over.to_json()  # strict JSON: no NaN / Infinity tokens
+    assert "NaN" not in doc and "Infinity" not in doc
+    assert json.loads(doc)["schema"] == "qcar-id.montecarlo/1"
 
 
 def test_noise_streams_are_independent_and_reproducible():

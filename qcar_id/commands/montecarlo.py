@@ -98,9 +98,8 @@ def montecarlo(
                              progress=None if quiet else sys.stderr, plot=not no_plot,
                              manifest={"command": _command_line()})
     if json_out:
-        from .._io import dumps
 
-        typer.echo(dumps(mc.to_json()))
+        typer.echo(mc.to_json())
     else:
         from ..batch import batch_report
 
