@@ -166,3 +166,11 @@ def test_montecarlo_cli_small(cluster, fit, tmp_path):
     assert summary["parameters"]["k_s/m_s"]["coverage"] == pytest.approx(k / 6)
     np.testing.assert_allclose(summary["parameters"]["k_s"]["std"],
                                per_seed["k_s"].std(ddof=1), rtol=1e-12)
+
+
+def test_resume_and_force_exclude_each_other(tmp_path):
+    rig = Path(__file__).resolve().parents[1] / "datasets" / "rig_random.h5"
+    out = tmp_path / "out"
+    r = CliRunner().invoke(app, ["batch", "info", str(rig), "-o", str(out), "--resume", "--force"])
+    assert r.exit_code == 2 and "--resume and --force" in r.stderr
+    assert not out.exists()  # refused before anything was written

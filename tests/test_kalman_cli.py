@@ -94,3 +94,14 @@ def test_liftoff_flags_in_evaluate(tmp_path):
     assert png.stat().st_size > 0
     r = run("evaluate", path, "--static-load", "1e6")
     assert r.exit_code == 0 and "tire lift-off: none (static load 1000000 N" in r.output
+
+
+def test_unknown_estimator_lists_kalman_in_a_fresh_process():
+    # registration happens on import: a fresh process must still name every estimator
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-m", "qcar_id", "evaluate", RIG, "--estimator", "bogus"],
+                          capture_output=True, text=True)
+    assert proc.returncode == 2
+    assert "unknown estimator 'bogus'" in proc.stderr and "kalman" in proc.stderr, proc.stderr

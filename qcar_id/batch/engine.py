@@ -462,6 +462,9 @@ def run_batch(
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise UsageError(f"{out}: exists and is not a folder")
+    if resume and force:
+        raise UsageError("--resume and --force exclude each other: --resume keeps what is done, "
+                         "--force redoes everything")
     items_dir = out / "items"
     if items_dir.is_dir() and any(items_dir.glob("*.json")) and not (resume or force):
         raise OutputExistsError(f"{out}: holds a batch already; pass --resume to finish it "

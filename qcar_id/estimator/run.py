@@ -218,6 +218,8 @@ def run_evaluate(
     if smooth and not kalman:
         raise UsageError("--smooth applies to the Kalman estimator: add --estimator kalman or --compare")
     if not compare and estimator not in ESTIMATORS:
+        from ..kalman import compare as _kc  # noqa: F401 - registers "kalman" for the message
+    if not compare and estimator not in ESTIMATORS:
         raise UsageError(f"unknown estimator {estimator!r}; known: {', '.join(sorted(ESTIMATORS))}")
     if static_load_n is not None and not static_load_n > 0:
         raise UsageError(f"--static-load must be > 0 N, got {static_load_n:g}")
