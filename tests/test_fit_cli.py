@@ -159,3 +159,17 @@ def test_a_changed_symbolic_function_never_loads_a_stale_compiled_object(rec_pat
     truth = load_params("thesis").ratios()
     assert max(abs(now[k] / truth[k] - 1) for k in truth) < 1e-3  # 4 s record: 0.013 %
     assert max(abs(stale[k] / truth[k] - 1) for k in truth) > 1e-2  # the older step really differs
+
+
+def test_multistart_with_an_overflowing_start_is_quiet_and_says_so(rec_path):
+    """A wide Latin-hypercube start can overflow the simulation: CasADi's own NaN lines
+    and a redrawn progress line must not reach a non-terminal stderr; the result says it."""
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-m", "qcar_id", "fit", str(rec_path), "--wide",
+                           "--starts", "4"], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stderr == ""
+    assert "multi-start: 4 starts, 3 converged" in proc.stdout
+    assert "start 2 of 4: the model's response overflows" in proc.stdout

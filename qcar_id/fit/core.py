@@ -275,7 +275,9 @@ def fit_records(records: list[Record] | Record, options: FitOptions = FitOptions
         lb[i], ub[i] = np.log(lo / pref[i]), np.log(hi / pref[i])
     # one solver per problem structure; the data reach it as the NLP parameter p
     handle = get_solver(prob.kernel, tol=options.tol, max_iter=options.max_iter, verbose=options.verbose)
-    show, done = _progress(options.progress and (options.starts > 1 or len(recs) > 1))
+    # a progress line redrawn with \r belongs on a terminal, not in a log file
+    show, done = _progress(options.progress and (options.starts > 1 or len(recs) > 1)
+                           and sys.stderr.isatty())
     rng = np.random.default_rng(options.seed)
     starts = [np.zeros(_NP)]
     if options.starts > 1:
@@ -291,6 +293,11 @@ def fit_records(records: list[Record] | Record, options: FitOptions = FitOptions
             def cb(k, f, si=si):
                 show(f"fit: start {si + 1}/{len(starts)}, evaluation {k}, cost {f:.3e}")
         x, f, st, wall = handle.solve(x0, lb, ub, prob.packed, on_eval=cb)
+        if st.get("return_status") == "Invalid_Number_Detected":
+            # a wide Latin-hypercube start can place the modes far beyond fs/2: the record's
+            # simulation overflows and IPOPT stops; the other starts still count
+            notes.append(f"start {si + 1} of {len(starts)}: the model's response overflows at "
+                         "its start point (cost not finite), so it was not solved")
         runs.append({"x": x, "f": f, "stats": st, "wall_s": wall, "n_evals": handle.n_evals,
                      "eval_s": handle.t_eval, "start": z0})
     done()

@@ -262,6 +262,8 @@ def get_solver(kernel, *, tol: float, max_iter: int, verbose: bool) -> SolverHan
             "ipopt.bound_mult_init_method": "mu-based",
             "ipopt.hessian_constant": "no",
             "error_on_fail": False,
+            # CasADi's own "NaN detected" lines; fit_records says in words which start failed
+            "show_eval_warnings": bool(verbose),
         }
         h = SolverHandle(kernel, opts)
         _SOLVERS[key] = h

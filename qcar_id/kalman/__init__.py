@@ -6,7 +6,8 @@
   (:class:`KalmanSettings`, derived from the record by default).
 * :mod:`.compare` -- the Kalman estimator on ``qcar-id evaluate``'s scoring path
   (:func:`~.compare.evaluate_kalman`), both estimators side by side
-  (:func:`~.compare.compare_record`, :func:`~.compare.compare_report`) and the
+  (:func:`~.compare.compare_record`, :func:`~.compare.compare_report`), how much of an
+  ``F_t`` error is the ``F_d`` error (:func:`~.compare.ft_floor`) and the
   report section; imported on demand (it needs :mod:`qcar_id.estimator`).
 
 See :mod:`qcar_id.liftoff` for the tire lift-off flags.
