@@ -131,6 +131,12 @@ def _root(
     ctx.obj = {"debug": debug}
 
 
+# every subcommand's --help ends with the exit codes, as the top-level commands' do
+for _sub in (_simulate.app, _frf.app, _batch.app, _study.app):
+    for _info_cmd in _sub.registered_commands:
+        if _info_cmd.epilog is None:
+            _info_cmd.epilog = EPILOG
+
 app.add_typer(_simulate.app, name="simulate")
 app.add_typer(_frf.app, name="frf")
 app.add_typer(_batch.app, name="batch")

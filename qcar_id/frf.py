@@ -805,6 +805,9 @@ def random_frf(record, params=None, *, nperseg: int | None = None, noverlap: int
                 "band_hz": [lo, hi], "coherence_min": float(coherence_min),
                 "record": record.name}
     warns = [f"channel {o} is constant (a dead sensor?): left out" for o in flat]
+    if float(band_hz[1]) > fs / 2:
+        warns.append(f"band upper edge {float(band_hz[1]):g} Hz lies above fs/2 = {fs / 2:g} Hz: "
+                     f"reported up to {fs / 2:g} Hz")
     k = int(np.argmax(Pww))
     if Pww[max(k - 3, 0):k + 4].sum() > 0.9 * Pww.sum():
         warns.append(f"w is narrow-band (over 90 % of its power within 3 bins of "

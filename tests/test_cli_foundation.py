@@ -361,3 +361,23 @@ def test_parse_errors_are_one_line_exit_2(argv, words):
     lines = proc.stderr.splitlines()
     assert len(lines) == 1 and lines[0].startswith("qcar-id: error: "), proc.stderr
     assert all(w in lines[0] for w in words), lines[0]
+
+
+def test_every_command_help_ends_with_the_exit_codes():
+    import typer
+
+    root = typer.main.get_command(app)
+
+    def leaves(group, path):
+        for name, cmd in group.commands.items():
+            if hasattr(cmd, "commands"):
+                yield from leaves(cmd, [*path, name])
+            else:
+                yield [*path, name]
+
+    paths = list(leaves(root, []))
+    assert len(paths) >= 15, paths
+    runner = CliRunner()
+    for path in paths:
+        res = runner.invoke(app, [*path, "--help"])
+        assert res.exit_code == 0 and "Exit codes" in res.output, path

@@ -322,3 +322,11 @@ def test_settle_time_removes_the_start_transient():
     assert _rel(m_raw, ref)[0] > 1e-3 and raw.dwells[0].quality > 1e-4
     assert _rel(m_set, ref)[0] < 1e-4 and settled.dwells[0].quality < 1e-8
     assert settled.dwells[0].start_s >= 2.5 and settled.dwells[0].periods == 10
+
+
+def test_random_band_above_nyquist_is_capped_with_a_warning():
+    rec = read_record(f"{REF}/thesis_random_clean.h5")
+    res = random_frf(rec, THESIS, band_hz=(2.0, 600.0))
+    assert max(p.frequency_hz for p in res.points) <= rec.sample_rate_hz / 2
+    assert any("above fs/2 = 500 Hz" in w for w in res.warnings), res.warnings
+    assert not any("fs/2" in w for w in random_frf(rec, THESIS, band_hz=(2.0, 20.0)).warnings)

@@ -221,7 +221,10 @@ def batch_report(result: BatchResult) -> str:
     for it in result.items:
         if it["status"] != "ok":
             where = it["file"] if it["group"] in (None, "/") else f"{it['file']}:{it['group']}"
-            lines.append(f"  {it['status']}: {where}: {it['message']}")
+            msg = str(it["message"])
+            # record errors name their file already
+            head = "" if msg.startswith(str(it["file"])) else f"{where}: "
+            lines.append(f"  {it['status']}: {head}{msg}")
     return "\n".join(lines)
 
 

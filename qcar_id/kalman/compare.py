@@ -256,7 +256,9 @@ def settings_from_options(*, road: str = "bandpass", road_band: str | None = Non
         except UsageError as exc:
             raise RecordError(f"{road_record.label}: --road fit: {exc}") from None
         info["from"] = road_record.label
-        s = replace(s, road_filter=filt)
+        # the settings say what was used: the fitted band and order, not the placeholder's
+        s = replace(s, road="fit", road_filter=filt, band_hz=tuple(info["band_hz"]),
+                    band_order=int(info["order"]))
     return s, info
 
 
