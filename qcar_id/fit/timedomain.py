@@ -430,10 +430,11 @@ def simulate_discrete(Ad, B0, B1, C, D, u, xi0) -> np.ndarray:
     c = b @ Vi.T
     q0 = Vi @ np.asarray(xi0, dtype=float)
     N = u.shape[0]
-    k = np.arange(N)
     Q = np.empty((N, lam.size), dtype=complex)
     for i, li in enumerate(lam):
-        Q[:, i] = _first_order(li, c[:, i]) + q0[i] * li**k
+        # the initial state enters as one more input sample before the first: q_k = lam^k q0
+        # + ...; an array power lam**k instead cost 9 ms of the 10 ms per mode at 60 000 samples
+        Q[:, i] = _first_order(li, np.concatenate([[q0[i]], c[:, i]]))[1:]
     X = (Q @ Vm.T).real
     return X @ C.T + u @ D.T
 
