@@ -299,7 +299,7 @@ def fit_records(records: list[Record] | Record, options: FitOptions = FitOptions
             notes.append(f"start {si + 1} of {len(starts)}: the model's response overflows at "
                          "its start point (cost not finite), so it was not solved")
         runs.append({"x": x, "f": f, "stats": st, "wall_s": wall, "n_evals": handle.n_evals,
-                     "eval_s": handle.t_eval, "start": z0})
+                     "eval_s": handle.t_eval, "start": z0, "evaluated": handle.evaluated_at(x)})
     done()
     ok = [r for r in runs if r["stats"].get("success")]
     best = min(ok or runs, key=lambda r: r["f"])

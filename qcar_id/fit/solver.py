@@ -50,6 +50,7 @@ class _Memo:
     def reset(self, on_eval=None):
         self.key = None
         self.val = None
+        self.raw = None  # (x, cost, J'e, J'J) of the last evaluation, unnormalised
         self.n_evals = 0
         self.t_eval = 0.0
         self.on_eval = on_eval
@@ -62,6 +63,7 @@ class _Memo:
         if key != self.key:
             t = time.perf_counter()
             cost, g, H = self.kernel.evaluate(x.copy(), P)
+            self.raw = (x.copy(), cost, g, H)
             self.t_eval += time.perf_counter() - t
             self.n_evals += 1
             n = P[0]  # n_obs
@@ -186,6 +188,14 @@ class SolverHandle:
     def t_eval(self) -> float:
         """Seconds spent evaluating the problem in the last solve."""
         return self.memo.t_eval
+
+    def evaluated_at(self, x):
+        """``(cost, J'e, J'J)`` (unnormalised) of the last solve's last evaluation when it
+        was at ``x`` (IPOPT's answer usually is), else ``None``: saves one evaluation."""
+        raw = self.memo.raw
+        if raw is None or not np.array_equal(raw[0], np.asarray(x, dtype=float)):
+            return None
+        return raw[1], raw[2].copy(), raw[3].copy()
 
     def solve(self, x0, lbx, ubx, p, on_eval=None):
         """Solve from ``x0`` with the data ``p`` (1-D float array; read, not kept).
