@@ -1,0 +1,132 @@
+"""Behaviour README.md documents, checked through the CLI against independent facts
+(hashlib, the 1.96 rule, the truth of the records, the unit definitions)."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from qcar_id.cli import app
+from qcar_id.params import PARAM_NAMES, QuarterCarParams
+from qcar_id.records import read_record, write_records
+from qcar_id.simulate import RandomSettings, SensorSettings, random_record
+
+ROOT = Path(__file__).resolve().parents[1]
+REF = ROOT / "datasets" / "reference"
+THESIS = QuarterCarParams.preset("thesis")
+
+
+def run(*args):
+    return CliRunner().invoke(app, [str(a) for a in args])
+
+
+@pytest.fixture(scope="module")
+def noisy(tmp_path_factory):
+    """8 s of the thesis car with 1 % accelerometer noise (its own seeds)."""
+    path = tmp_path_factory.mktemp("doc") / "noisy.h5"
+    write_records(path, random_record(THESIS, RandomSettings(duration_s=8, seed=21),
+                                      SensorSettings(noise=0.01)))
+    return path
+
+
+def test_fix_holds_one_parameter_at_its_initial_value(noisy, tmp_path):
+    out = tmp_path / "fit.json"
+    init = tmp_path / "init.json"
+    # 10 % off but for m_s (its --wide bounds are +-2 %) and k_u, which is then held
+    start = {n: getattr(THESIS, n) * (1.0 if n in ("m_s", "k_u") else 1.1) for n in PARAM_NAMES}
+    init.write_text(json.dumps(start))
+    r = run("fit", noisy, "--initial", init, "--wide", "--fix", "k_u", "--out", out)
+    assert r.exit_code == 0, r.output
+    doc = json.loads(out.read_text())
+    assert doc["parameters"]["k_u"] == THESIS.k_u  # exactly the initial value
+    assert doc["fixed"] == ["k_u"] and doc["std_errors"]["k_u"] is None
+    # the others are fitted: with k_u held at its true value the scale is fixed too, so every
+    # value comes back (1 % noise on 8 s: within a few tenths of a percent)
+    for n in PARAM_NAMES:
+        assert doc["parameters"][n] == pytest.approx(getattr(THESIS, n), rel=0.01), n
+    assert doc["initial"]["b_s"] == pytest.approx(1.1 * THESIS.b_s)
+
+
+def test_fit_document_intervals_and_provenance(noisy, tmp_path):
+    out = tmp_path / "fit.json"
+    r = run("fit", noisy, "--wide", "--channels", "a_s,a_u", "--out", out)
+    assert r.exit_code == 0, r.output
+    doc = json.loads(out.read_text())
+    assert doc["solver"]["success"] is True
+    for n in PARAM_NAMES:
+        p, se, (lo, hi) = doc["parameters"][n], doc["std_errors"][n], doc["ci95"][n]
+        if se is None:
+            continue
+        # a 95 % interval of a Gaussian estimate: p +- 1.96 se (the normal quantile)
+        assert lo == pytest.approx(p - 1.959964 * se, rel=1e-6)
+        assert hi == pytest.approx(p + 1.959964 * se, rel=1e-6)
+    corr = np.array([[np.nan if v is None else v for v in row] for row in doc["correlation"]])
+    ok = ~np.isnan(np.diag(corr))
+    assert np.allclose(np.diag(corr)[ok], 1.0) and np.allclose(corr, corr.T, equal_nan=True)
+    assert doc["condition_number"] >= 1.0
+    (inp,) = doc["provenance"]["inputs"]
+    assert inp["sha256"] == hashlib.sha256(noisy.read_bytes()).hexdigest()
+    assert inp["samples"] == 8000 and inp["sample_rate_hz"] == 1000.0
+    import casadi
+    import scipy
+
+    v = doc["provenance"]["versions"]
+    assert v["casadi"] == casadi.__version__ and v["scipy"] == scipy.__version__
+    # the document is a parameter file
+    assert run("evaluate", noisy, "--params", out).exit_code == 0
+
+
+def test_frf_json_schema_on_the_reference_sweep():
+    r = run("frf", "sweep", REF / "thesis_sweep_clean.h5", "--json")
+    assert r.exit_code == 0, r.output
+    doc = json.loads(r.stdout)
+    assert doc["schema"] == "qcar-id.frf/1" and doc["kind"] == "sweep"
+    freqs = sorted({p["frequency_hz"] for p in doc["points"]})
+    assert freqs == [float(f) for f in range(3, 20)]  # the dwells of the truth file
+    truth = json.loads((REF / "thesis_sweep_clean.truth.json").read_text())
+    # the default model (--params thesis) is the car that made the record
+    assert doc["params"] == pytest.approx(truth["true_params"], rel=1e-12)
+    for p in doc["points"]:
+        assert abs(p["magnitude_ratio_db"]) < 1e-6 and abs(p["phase_diff_deg"]) < 1e-5
+
+
+@pytest.mark.parametrize("unit, factor", [("m/s2", 1.0), ("m s^-2", 1.0), ("g", 9.80665),
+                                          ("mm/s^2", 1e-3)])
+def test_acceleration_unit_aliases(tmp_path, unit, factor):
+    src = REF / "thesis_random_clean.h5"
+    ref = read_record(src)
+    f = tmp_path / "u.h5"
+    with h5py.File(src, "r") as a, h5py.File(f, "w") as b:
+        for k, v in a.attrs.items():
+            b.attrs[k] = v
+        for name in a:
+            data = a[name][()]
+            unit_here = a[name].attrs["units"]
+            if name in ("a_s", "a_u"):
+                data, unit_here = data / factor, unit
+            b.create_dataset(name, data=data).attrs["units"] = unit_here
+    got = read_record(f)
+    for ch in ("a_s", "a_u"):
+        np.testing.assert_allclose(got[ch], ref[ch], rtol=1e-12, atol=0)
+
+
+@pytest.mark.parametrize("unit, factor", [("mm", 1e-3), ("um", 1e-6)])
+def test_displacement_unit_aliases(tmp_path, unit, factor):
+    src = REF / "thesis_random_clean.h5"
+    ref = read_record(src)
+    f = tmp_path / "w.h5"
+    with h5py.File(src, "r") as a, h5py.File(f, "w") as b:
+        for k, v in a.attrs.items():
+            b.attrs[k] = v
+        for name in a:
+            data, unit_here = a[name][()], a[name].attrs["units"]
+            if name == "w":
+                data, unit_here = data / factor, unit
+            b.create_dataset(name, data=data).attrs["units"] = unit_here
+    np.testing.assert_allclose(read_record(f)["w"], ref["w"], rtol=1e-12, atol=0)
