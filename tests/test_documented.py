@@ -130,3 +130,39 @@ def test_displacement_unit_aliases(tmp_path, unit, factor):
                 data, unit_here = data / factor, unit
             b.create_dataset(name, data=data).attrs["units"] = unit_here
     np.testing.assert_allclose(read_record(f)["w"], ref["w"], rtol=1e-12, atol=0)
+
+
+def test_fit_hold_tustin_on_the_independent_record():
+    """README: the Tustin hold's model error shows in the ratios, within issue 3's 1.5 %;
+    the Hermite hold is exact for the record's cubic-Hermite input (0.001 %)."""
+    truth = json.loads((REF / "thesis_random_clean.truth.json").read_text())["true_params"]
+    worst = {}
+    for hold in ("tustin", "hermite"):
+        r = run("fit", REF / "thesis_random_clean.h5", "--wide", "--hold", hold, "--json")
+        assert r.exit_code == 0, r.output
+        p = json.loads(r.stdout)["parameters"]
+        worst[hold] = max(abs(p[n] / p["m_s"] / (truth[n] / truth["m_s"]) - 1)
+                          for n in PARAM_NAMES[1:])
+    assert 1e-3 < worst["tustin"] < 0.015  # measured 1.18 % (b_u/m_s)
+    assert worst["hermite"] < 3e-5  # measured 1.0e-5
+
+
+def test_evaluate_options_reach_the_estimator():
+    clean = REF / "thesis_random_clean.h5"
+    ideal = json.loads(run("evaluate", clean, "--integrator", "ideal", "--far-pole", 0,
+                           "--json").stdout)
+    # --far-pole 0: the exact Z_u' form, no far poles (stored as None)
+    assert ideal["settings"]["far_pole_factor"] is None and ideal["settings"]["integrator"] == "ideal"
+    # README: the trapezoid rule on the exact record gets w' but drifts in w
+    assert ideal["metrics"]["w_dot"]["db"] == pytest.approx(-41.3, abs=0.15)
+    assert ideal["metrics"]["w"]["db"] > 15
+    warped = json.loads(run("evaluate", clean, "--prewarp", "--json").stdout)
+    plain = json.loads(run("evaluate", clean, "--json").stdout)
+    assert warped["settings"]["prewarp"] is True and plain["settings"]["prewarp"] is False
+    assert warped["metrics"]["w"]["db"] != plain["metrics"]["w"]["db"]
+    # a dwell: the periodic steady state by default, the run from rest (transient) on request
+    sweep = REF / "thesis_sweep_clean.h5"
+    steady = json.loads(run("evaluate", sweep, "--group", "dwell_05Hz", "--json").stdout)
+    rest = json.loads(run("evaluate", sweep, "--group", "dwell_05Hz", "--from-rest",
+                          "--json").stdout)
+    assert rest["metrics"]["w"]["db"] > steady["metrics"]["w"]["db"] + 10  # start-up transient
