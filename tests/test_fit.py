@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -17,6 +18,7 @@ from qcar_id.params import QuarterCarParams, load_params
 from qcar_id.records import read_record, write_records
 from qcar_id.simulate import RandomSettings, SensorSettings, random_record
 
+ROOT = Path(__file__).resolve().parents[1]
 REF = "datasets/reference/thesis_random_clean.h5"
 TRUTH = QuarterCarParams.from_mapping(
     json.load(open("datasets/reference/thesis_random_clean.truth.json"))["true_params"])
@@ -89,6 +91,18 @@ def test_frequency_domain_on_independent_reference_and_agrees_with_time(ref15):
     df = rf.to_pandas()
     assert list(df.index) == ["m_s", "m_u", "k_s", "k_u", "b_s", "b_u", "b_sf"]
     assert df.loc["k_s", "fitted"] == pytest.approx(rf.params.k_s)
+
+
+def test_wide_bounds_from_thesis_initial_reach_table_4_2_on_the_rig_reference():
+    """README "Bounds": with --wide the fit from thesis-initial reaches Table 4-2 on the
+    rig-like reference record (known F_d, 1 % noise, bias, 16-bit ADC) within 0.32 %."""
+    ref = ROOT / "datasets" / "reference"
+    truth = json.loads((ref / "thesis_random_rig.truth.json").read_text())["true_params"]
+    r = fit_records([read_record(ref / "thesis_random_rig.h5")], FitOptions(wide=True, detrend=True))
+    assert r.success and r.scale_identified  # the known F_d fixes the scale
+    err = {k: abs(v / truth[k] - 1) for k, v in r.params.to_dict().items()}
+    assert max(err.values()) < 3.5e-3, err  # measured 0.313 % (b_u), the others 0.23-0.27 %
+    assert not any(r.at_bound.values())
 
 
 def test_force_channel_fixes_the_scale_and_ac_coupling():

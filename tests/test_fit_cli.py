@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import json
+import re
 import shlex
+from pathlib import Path
 
 import pytest
 from typer.testing import CliRunner
@@ -12,6 +14,8 @@ from qcar_id.cli import app
 from qcar_id.params import PARAM_NAMES, load_params
 from qcar_id.records import write_records
 from qcar_id.simulate import RandomSettings, random_record
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
@@ -173,3 +177,30 @@ def test_multistart_with_an_overflowing_start_is_quiet_and_says_so(rec_path):
     assert proc.stderr == ""
     assert "multi-start: 4 starts, 3 converged" in proc.stdout
     assert "start 2 of 4: the model's response overflows" in proc.stdout
+
+
+def test_readme_headline_command_on_the_shipped_rig_record(monkeypatch):
+    """README's first command, `qcar-id fit datasets/rig_random.h5 --wide --detrend`, exactly
+    as typed (from the repository root): converged, and the printed fit is the thesis car
+    (Table 4-2, the truth rig_random.h5 was simulated from) with it inside the printed
+    95 % intervals."""
+    monkeypatch.chdir(ROOT)
+    res = CliRunner().invoke(app, shlex.split("fit datasets/rig_random.h5 --wide --detrend"))
+    assert res.exit_code == 0, res.output
+    assert "converged (Solve_Succeeded" in res.stdout and "NOT CONVERGED" not in res.stdout
+    truth = load_params("thesis")
+    from qcar_id.records import read_record
+
+    assert json.loads(read_record(ROOT / "datasets" / "rig_random.h5").attrs["params"]) == truth.to_dict()
+    rows = {}
+    for line in res.stdout.splitlines():
+        m = re.match(r"^(\w+)\s+(\S+)\s+(\S+)\s+(\S+)\s+(kg|N/m|N s/m)\s*(.*)$", line)
+        if m and m.group(1) in PARAM_NAMES:
+            rows[m.group(1)] = (float(m.group(3)), float(m.group(4)), m.group(6).strip())
+    assert sorted(rows) == sorted(PARAM_NAMES), res.stdout
+    for n, (fitted, half95, flag) in rows.items():
+        t = getattr(truth, n)
+        assert abs(fitted / t - 1) < 5e-3, (n, fitted, t)  # measured 0.18-0.23 % (b_u worst)
+        assert abs(fitted - t) <= half95, (n, fitted, half95, t)  # worst b_u: 1.68 of 1.99
+        assert flag == "", (n, flag)  # nothing on a bound
+    assert "0 of 25 lags outside" in res.stdout  # white residuals on both channels
