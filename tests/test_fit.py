@@ -71,8 +71,8 @@ def test_time_hermite_and_tustin_on_independent_reference(ref15):
     p0 = _start(TRUTH)
     r = fit_records([ref15], FitOptions(initial=p0))
     assert r.success and r.solver["iterations"] < 30
-    assert _ratio_err(r.params, TRUTH) < 5e-4  # issue: 0.05 %
-    assert r.quality[0]["db"] < -80
+    assert _ratio_err(r.params, TRUTH) < 3e-5  # measured 7.8e-6 (issue: 0.05 %)
+    assert r.quality[0]["db"] < -95  # measured -102.3 dB
     assert not r.scale_identified and r.std_errors["m_s"] is None
     rt = fit_records([ref15], FitOptions(initial=p0, hold="tustin"))
     assert rt.success
@@ -85,7 +85,7 @@ def test_frequency_domain_on_independent_reference_and_agrees_with_time(ref15):
     rec = read_record(REF).slice(0, 20000)
     rf = fit_records([rec], FitOptions(initial=_start(TRUTH), domain="frequency"))
     assert rf.success
-    assert _ratio_err(rf.params, TRUTH) < 5e-4
+    assert _ratio_err(rf.params, TRUTH) < 2e-4  # measured 5.9e-5 (issue: 0.05 %)
     rt = fit_records([rec], FitOptions(initial=_start(TRUTH)))
     assert _ratio_err(rf.params, rt.params) < 2e-4  # the two domains agree
     df = rf.to_pandas()

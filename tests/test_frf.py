@@ -125,7 +125,8 @@ def test_reference_sweep_against_true_model():
     for o in ("a_s", "a_u", "F_t"):
         f, meas, _, _ = _by(res, o)
         ref = _control_response(_truth("thesis_sweep_clean"), f, o)
-        assert np.max(_rel(meas, ref)) < 1e-5, o
+        # measured 4.0e-11 (a_s), 1.9e-11 (a_u), 3.4e-11 (F_t); README: 3e-10 dB, 2e-9 deg
+        assert np.max(_rel(meas, ref)) < 2e-10, o
     # wrong parameters are visible: the thesis-initial set misses by far more than 0.1 %
     bad = sweep_frf(read_records(f"{REF}/thesis_sweep_clean.h5"), "thesis-initial")
     assert max(s["max_abs_magnitude_db"] for s in bad.summary().values() if s["points"]) > 1.0

@@ -30,8 +30,9 @@ def test_sweep_json_csv_plot(tmp_path):
     doc = json.loads(r.stdout)  # --json: the document only
     assert doc["kind"] == "sweep" and len(doc["points"]) == 4 * 17 and len(doc["dwells"]) == 17
     # the independent simulator's dwells against the thesis model (its truth): exact
-    assert all(abs(p["magnitude_ratio_db"]) < 1e-3 and abs(p["phase_diff_deg"]) < 1e-2
-               for p in doc["points"])
+    # (README: 3e-10 dB and 2e-9 degrees; measured 2.9e-10 dB, 1.6e-9 deg)
+    assert max(abs(p["magnitude_ratio_db"]) for p in doc["points"]) < 1e-9
+    assert max(abs(p["phase_diff_deg"]) for p in doc["points"]) < 1e-8
     assert csv.read_text().splitlines()[0].startswith("frequency_hz,output,")
     assert len(csv.read_text().splitlines()) == 1 + 68
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
@@ -271,4 +272,6 @@ def test_sweep_harmonics_one_fits_the_fundamental_alone():
     assert doc["settings"]["harmonics"] == 1 and "no harmonics" in doc["settings"]["method"]
     assert all(c["harmonic_share"] == 0.0 for d in doc["dwells"] for c in d["channels"].values())
     # the independent reference dwells are clean sines: still exact against their truth
-    assert all(abs(p["magnitude_ratio_db"]) < 1e-3 for p in doc["points"])
+    # (measured 2.9e-10 dB, 1.6e-9 deg, as with harmonics)
+    assert max(abs(p["magnitude_ratio_db"]) for p in doc["points"]) < 1e-9
+    assert max(abs(p["phase_diff_deg"]) for p in doc["points"]) < 1e-8

@@ -106,12 +106,13 @@ def test_hermite_reproduces_independent_reference_record(ref_clean):
     p = QuarterCarParams(**truth["true_params"])
     y = model.simulate(p, fs=r.sample_rate_hz, w=r["w"], w_dot=r["w_dot"], F_d=r["F_d"],
                        method="hermite")
-    for ch in ("a_s", "a_u", "F_t"):
-        assert rel_rms(y[ch], r[ch]) < 1e-4, ch
-    # a 1 kHz Tustin model is within 0.1 % / 0.25 % (reference README) but not 1e-4
+    for ch in ("a_s", "a_u", "F_t"):  # measured 7.5e-6, 2.5e-5, 6.0e-6
+        assert rel_rms(y[ch], r[ch]) < 5e-5, ch
+    # a 1 kHz Tustin model is within 0.1 % / 0.25 % (reference README; measured 0.096 % /
+    # 0.240 %): the model error is visible, and it is the size the README states
     y = model.simulate(p, fs=r.sample_rate_hz, w=r["w"], w_dot=r["w_dot"], method="tustin")
     e_s, e_u = rel_rms(y["a_s"], r["a_s"]), rel_rms(y["a_u"], r["a_u"])
-    assert 1e-4 < e_s < 2e-3 and 1e-4 < e_u < 4e-3, (e_s, e_u)
+    assert 0.8e-3 < e_s < 1.2e-3 and 2.0e-3 < e_u < 2.9e-3, (e_s, e_u)
 
 
 def test_reference_w_dot_is_the_derivative_of_w(ref_clean):
