@@ -37,6 +37,11 @@ SKIP = 10000  # 10 s start-up at 1 kHz
 # Best open-loop figures on such a record quoted by issue 7 (w, w', F_t, dB);
 # the goal is >= 3 dB better on w' and F_t and no worse on w.
 OPEN_LOOP_BEST = {"w": -9.0, "w_dot": -24.0, "F_t": -13.6}
+# Absolute: README "What it reaches" for the real-time filter (reference record -11.9 /
+# -31.9 / -18.2 dB, rig_random.h5 -11.6 / -31.7 / -18.7 dB) plus 0.3 dB. Measured here
+# (10 s skipped): reference -11.85 / -31.99 / -18.08, rig_random.h5 -11.63 / -31.80 / -18.70.
+KALMAN_REF_DB = {"w": -11.9 + 0.3, "w_dot": -31.9 + 0.3, "F_t": -18.2 + 0.3}
+KALMAN_RIG_DB = {"w": -11.6 + 0.3, "w_dot": -31.7 + 0.3, "F_t": -18.7 + 0.3}
 
 
 @pytest.fixture(scope="module")
@@ -190,6 +195,8 @@ def test_reference_record_beats_open_loop_figures(rig, rig_estimate):
     assert scores["w"] <= OPEN_LOOP_BEST["w"], scores
     assert scores["w_dot"] <= OPEN_LOOP_BEST["w_dot"] - 3.0, scores
     assert scores["F_t"] <= OPEN_LOOP_BEST["F_t"] - 3.0, scores
+    for n, db in KALMAN_REF_DB.items():
+        assert scores[n] <= db, (n, scores)
 
 
 def test_reference_record_estimates_bias(rig_estimate):
@@ -227,6 +234,10 @@ def test_rig_record_ac_coupled_tire_force():
     assert _db(ft_ac, rec["F_t"]) <= OPEN_LOOP_BEST["F_t"] - 3.0
     assert _db(out["w_dot"], rec["w_dot"]) <= OPEN_LOOP_BEST["w_dot"] - 3.0
     assert _db(out["w"], rec["w"]) <= OPEN_LOOP_BEST["w"]
+    got = {"w": _db(out["w"], rec["w"]), "w_dot": _db(out["w_dot"], rec["w_dot"]),
+           "F_t": _db(ft_ac, rec["F_t"])}
+    for n, db in KALMAN_RIG_DB.items():
+        assert got[n] <= db, (n, got)
 
 
 def test_fd_estimate_tracks_disturbance_band(rig, rig_estimate):
@@ -345,6 +356,9 @@ def test_fixed_lag_improves_on_the_filter(rig, rig_estimate):
     out = lag.estimate(rig["a_s"], rig["a_u"])
     assert _db(out["w"], rig["w"]) <= _db(filt["w"], rig["w"]) - 5.0
     assert _db(out["F_t"], rig["F_t"]) <= _db(filt["F_t"], rig["F_t"]) - 2.0
+    # absolutely: README 0.5 s lag -20.2 / -21.0 dB plus 0.3 dB (measured -20.39 / -21.02)
+    assert _db(out["w"], rig["w"]) <= -20.2 + 0.3
+    assert _db(out["F_t"], rig["F_t"]) <= -21.0 + 0.3
 
 
 def test_ft_error_is_the_fd_error(rig):

@@ -21,6 +21,21 @@ from qcar_id.records import read_record
 ROOT = Path(__file__).resolve().parents[1] / "datasets"
 TRUTH = json.loads((ROOT / "reference" / "thesis_random_rig.truth.json").read_text())
 P_TRUE = QuarterCarParams(**TRUTH["true_params"])
+# README "What it reaches" (true parameters, defaults, 5 s skipped, Eq. 5.1 dB) plus a
+# 0.3 dB margin; measured on the reference record: kalman w -11.87, w' -31.89, F_t -18.19,
+# F_d -2.33; smoother -21.07 / -35.67 / -21.97 / -6.21; on rig_random.h5: kalman -11.61 /
+# -31.73 / -18.67 / -2.55
+MARGIN_DB = 0.3
+README_DB = {
+    ("reference", "kalman"): {"w": -11.9, "w_dot": -31.9, "F_t": -18.2, "F_d": -2.3},
+    ("reference", "kalman-smoother"): {"w": -21.1, "w_dot": -35.7, "F_t": -22.0, "F_d": -6.2},
+    ("rig_random", "kalman"): {"w": -11.6, "w_dot": -31.7, "F_t": -18.7, "F_d": -2.6},
+}
+
+
+def _assert_readme_scores(metrics, key):
+    for name, db in README_DB[key].items():
+        assert metrics[name]["db"] <= db + MARGIN_DB, (key, name, metrics[name]["db"], db)
 
 
 @pytest.fixture(scope="module")
@@ -35,6 +50,7 @@ def test_kalman_beats_open_loop_defaults_on_reference(reference_compare):
     assert ka["w_dot"]["db"] <= ol["w_dot"]["db"] - 3.0
     assert ka["F_t"]["db"] <= ol["F_t"]["db"] - 3.0
     assert ka["w"]["db"] <= ol["w"]["db"]
+    _assert_readme_scores(ka, ("reference", "kalman"))  # and absolutely, against the truth
     # same scoring path: same skip, same estimates scored
     assert r.results["kalman"].skip_s == r.results["open-loop"].skip_s
     assert set(ka) == set(ol) == {"w", "w_dot", "F_t", "F_d"}
@@ -43,6 +59,7 @@ def test_kalman_beats_open_loop_defaults_on_reference(reference_compare):
 def test_offline_smoother_reaches_thesis_rig_figure(reference_compare):
     sm = reference_compare.results["kalman-smoother"].metrics
     assert sm["F_t"]["db"] <= -21.8  # Table 5-3's F_t on the rig
+    _assert_readme_scores(sm, ("reference", "kalman-smoother"))
 
 
 def test_compare_report_and_json(reference_compare):
@@ -65,6 +82,7 @@ def test_rig_record_ac_coupled_scores():
     assert ka.metrics["F_t"]["db"] <= ol.metrics["F_t"]["db"] - 3.0
     assert ka.metrics["w_dot"]["db"] <= ol.metrics["w_dot"]["db"] - 3.0
     assert ka.metrics["w"]["db"] <= ol.metrics["w"]["db"]
+    _assert_readme_scores(ka.metrics, ("rig_random", "kalman"))
     assert "bias_a_s" in ka.estimates and np.isfinite(ka.estimates["bias_a_s"]).all()
 
 
