@@ -9,6 +9,7 @@ noise and distortion shares.
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import control
 import numpy as np
@@ -31,7 +32,8 @@ from qcar_id.simulate import RandomSettings, SensorSettings, random_record, swee
 THESIS = QuarterCarParams.preset("thesis")
 # a car unlike the thesis's, so nothing passes by coincidence with the default params
 OTHER = THESIS.replace(m_s=300.0, k_s=150000.0, b_s=3000.0, b_sf=500.0, m_u=45.0)
-REF = "datasets/reference"
+ROOT = Path(__file__).resolve().parents[1]
+REF = ROOT / "datasets" / "reference"
 
 
 def _truth(name: str) -> QuarterCarParams:
@@ -268,23 +270,53 @@ def test_h1_long_random_record_within_two_percent():
         assert np.max(_rel(h1[good], ref)) < 0.02, o
 
 
+def _bendat_piersol_random_error(coherence, n_samples: int, nperseg: int):
+    """Normalised random error of |H1|, sqrt(1 - g^2) / (|g| sqrt(2 n_d)) (Bendat & Piersol),
+    computed here from the coherence alone: n_d is the number of Welch segments (Hann,
+    50 % overlap) divided by Welch's variance inflation 1 + 2 rho^2 for overlapped
+    segments, with rho = 1/6 the closed-form overlap correlation of a Hann window at
+    half overlap (sum of w(n) w(n + N/2) over sum of w(n)^2; Harris 1978: 16.7 %)."""
+    step = nperseg // 2
+    segments = 1 + (n_samples - nperseg) // step
+    n_d = segments / (1 + 2 * (1 / 6) ** 2)
+    g2 = np.asarray(coherence, dtype=float)
+    return np.sqrt(1 - g2) / (np.sqrt(g2) * np.sqrt(2 * n_d))
+
+
+# README: "within 5 % of the true model (median 0.2 %, every point within 0.01 + 4
+# random_error); on rig_random.h5 ... within 8 % (median 0.3 %)".  Measured: worst 4.80 %
+# / 7.97 %, median over the three outputs 0.16 % / 0.15 % (per output: clean a_s 0.16 %,
+# a_u 0.31 %, F_t 0.08 %; rig 0.15 %, 0.28 %, 0.07 %), worst err / (0.01 + 4 eps) 0.56 / 0.67.
+H1_README = {"reference/thesis_random_clean": (0.05, 0.002), "rig_random": (0.08, 0.003)}
+
+
 @pytest.mark.parametrize("name", ["reference/thesis_random_clean", "rig_random"])
 def test_h1_on_shipped_records_within_random_error(name):
     """Independent clean record and the rig-like one (F_d, noise, AC-coupled F_t)."""
-    rec = read_record(f"datasets/{name}.h5")
+    rec = read_record(ROOT / "datasets" / f"{name}.h5")
     p = THESIS
     res = random_frf(rec, p, band_hz=(1.0, 25.0))
+    nperseg = res.settings["nperseg"]
+    assert nperseg == 4096 and res.settings["noverlap"] == 2048  # README: 4 s at 1 kHz
     ac = rec.ft_ac_coupling_hz
+    worst, median_max = H1_README[name]
+    pooled = []
     for o in ("a_s", "a_u", "F_t"):
         f, h1, _, pts = _by(res, o)
         coh = np.array([q.coherence for q in pts])
-        eps = np.array([q.random_error for q in pts])
+        eps = _bendat_piersol_random_error(coh, rec.n, nperseg)
+        # the product's random_error is the same quantity (measured: equal to round-off)
+        got = np.array([q.random_error for q in pts])
+        np.testing.assert_allclose(got, eps, rtol=0.1)
         good = coh > 0.95
         assert good.mean() > 0.75, o
         ref = _control_response(p, f[good], o, ac_hz=ac if o == "F_t" else None)
         err = _rel(h1[good], ref)
         assert np.all(err < 0.01 + 4 * eps[good]), (o, err.max())
-        assert np.median(err) < 0.01, o
+        assert err.max() < worst, (o, err.max())
+        assert np.median(err) < 0.005, (o, np.median(err))
+        pooled.extend(err)
+    assert np.median(pooled) < median_max, np.median(pooled)
     if name == "rig_random":
         assert res.ft_ac_coupling_hz == 0.1
 
