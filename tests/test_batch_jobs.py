@@ -11,6 +11,7 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
+from qcar_id import fit
 from qcar_id.batch import plan_jobs, run_batch
 from qcar_id.cli import app
 from qcar_id.params import PARAM_NAMES, QuarterCarParams
@@ -82,13 +83,7 @@ def test_batch_evaluate_kalman_fits_the_road_on_the_worker(cluster, tmp_path):
     assert "liftoff" in item["result"] and row["liftoff_episodes"] == 0
 
 
-@pytest.fixture(scope="module")
-def fit():
-    # qcar_id.fit arrives from the fit branch; until main has it these tests are skipped
-    return pytest.importorskip("qcar_id.fit")
-
-
-def test_batch_fit_mixed_records(cluster, noisy, fit, tmp_path):
+def test_batch_fit_mixed_records(cluster, noisy, tmp_path):
     """Good fits, a truncated file and a solve that fails: one row each, the right status."""
     from qcar_id.batch.jobs import fit_options_to_dict
 
@@ -122,7 +117,7 @@ def test_batch_fit_mixed_records(cluster, noisy, fit, tmp_path):
     assert p.k_s == pytest.approx(df.loc[str(noisy / "run0.h5"), "k_s"], rel=1e-12)
 
 
-def test_batch_fit_cli_resume_and_local_equals_in_process(cluster, noisy, fit, tmp_path):
+def test_batch_fit_cli_resume_and_local_equals_in_process(cluster, noisy, tmp_path):
     """`batch fit` rows equal fit_records on each record; --resume refits nothing."""
     files = [str(noisy / "run0.h5"), str(noisy / "run1.h5")]
     args = ["batch", "fit", *files, "-o", str(tmp_path / "o"), "--initial", "thesis",
@@ -143,7 +138,7 @@ def test_batch_fit_cli_resume_and_local_equals_in_process(cluster, noisy, fit, t
     assert again.exit_code == 0 and json.loads(again.output)["ran"] == 0
 
 
-def test_montecarlo_cli_small(cluster, fit, tmp_path):
+def test_montecarlo_cli_small(cluster, tmp_path):
     """A short study end to end: table, summary, plot, and coverage that is a fraction."""
     out = tmp_path / "mc"
     r = CliRunner().invoke(app, ["study", "montecarlo", "--seeds", "6", "--duration", "6",
@@ -152,10 +147,13 @@ def test_montecarlo_cli_small(cluster, fit, tmp_path):
     assert "k_s/m_s" in r.output and "cover 95%" in r.output
     summary = json.loads((out / "summary.json").read_text())
     assert summary["seeds"] == summary["converged"] == 6
+    checked = 0
     for name, p in summary["parameters"].items():
         if p["n"]:
             assert 0 <= p["coverage"] <= 1, name
             assert math.isclose(p["coverage"] * p["n"], round(p["coverage"] * p["n"]))
+            checked += 1
+    assert checked > 0 and summary["parameters"]["k_s/m_s"]["n"] == 6  # the ratios have intervals
     per_seed = pd.read_parquet(out / "montecarlo.parquet")
     assert sorted(per_seed["seed"]) == list(range(6)) and set(per_seed["status"]) == {"ok"}
     # different seeds, different noise, different estimates; same excitation

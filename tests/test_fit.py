@@ -35,6 +35,24 @@ def _ratio_err(p, truth):
     return max(abs(v / t[k] - 1) for k, v in p.ratios().items())
 
 
+def _check_whiteness(r, rec):
+    """The reported residual whiteness against numpy: autocorrelation of the mean-removed
+    residual at lags 1..25 and the 99 % band +-z_0.995 / sqrt(N) (z from scipy.stats)."""
+    from scipy.stats import norm
+
+    n_outside = []
+    for wq in r.whiteness:
+        e = rec[wq["channel"]] - r.outputs[0][wq["channel"]]
+        e = e - e.mean()
+        rho = np.array([np.dot(e[:-k], e[k:]) for k in range(1, 26)]) / np.dot(e, e)
+        band = norm.ppf(0.995) / np.sqrt(e.size)  # 2.576 / sqrt(N)
+        assert wq["lags"] == 25 and wq["band"] == pytest.approx(band, rel=1e-9)
+        assert wq["max_abs"] == pytest.approx(np.abs(rho).max(), rel=1e-9)
+        assert wq["n_outside"] == int(np.sum(np.abs(rho) > band))
+        n_outside.append(wq["n_outside"])
+    return n_outside
+
+
 @pytest.fixture(scope="module")
 def ref15():
     return read_record(REF).slice(0, 15000)
@@ -79,6 +97,14 @@ def test_time_hermite_and_tustin_on_independent_reference(ref15):
     err_t = _ratio_err(rt.params, TRUTH)
     assert 1e-4 < err_t < 0.015  # Tustin's model error: visible, within 1.5 %
     assert "m_s" in fit_report(r) and "converged" in fit_report(r)
+    # noise-free record: the residual is model error, strongly correlated, so the check must
+    # flag it (measured: 24, 24 of 25 lags outside for Hermite, 24, 23 for Tustin; lag-1
+    # autocorrelation 0.86-0.93 against a band of 0.021)
+    for fit in (r, rt):
+        outside = _check_whiteness(fit, ref15)
+        assert min(outside) >= 20, outside
+        assert not any(w["white"] for w in fit.whiteness)
+        assert "(white)" not in fit_report(fit)
 
 
 def test_frequency_domain_on_independent_reference_and_agrees_with_time(ref15):
@@ -131,6 +157,7 @@ def test_noise_accuracy_and_intervals_cover_truth():
             total += 1
             covered += abs(v - t[k]) <= 1.96 * se
         assert all(w["white"] for w in r.whiteness)  # noise-dominated residual is white
+        assert max(_check_whiteness(r, rec)) <= 1
     assert covered >= 0.8 * total
 
 

@@ -164,9 +164,10 @@ def test_a_dead_response_channel_is_left_out_with_a_warning(tmp_path):
     assert {p["output"] for p in doc["points"]} == {"a_u", "F_t", "w_dot"}
     assert any("a_s" in w and "constant" in w for w in doc["warnings"])
     # the other outputs are unaffected: H1 of the noise-free record within 5 % of the model
-    for p in doc["points"]:
-        if p["output"] == "a_u" and p["coherence"] > 0.95:
-            assert abs(p["magnitude_ratio_db"]) < 0.5
+    checked = [p for p in doc["points"] if p["output"] == "a_u" and p["coherence"] > 0.95]
+    assert len(checked) > 60, len(checked)  # measured 76 of the 77 bins in 1..20 Hz
+    for p in checked:
+        assert abs(p["magnitude_ratio_db"]) < 0.5, p
     # sweep: the same for one dwell's dead channel
     (dw,) = sweep_records(QuarterCarParams.preset("thesis"), freqs_hz=[5.0], settle_s=1.0,
                           dwell_s=2.0)

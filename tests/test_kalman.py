@@ -10,6 +10,7 @@ import json
 from dataclasses import replace
 from pathlib import Path
 
+import control
 import numpy as np
 import pytest
 from scipy import signal
@@ -75,7 +76,6 @@ def test_van_loan_matches_closed_forms():
 
 
 def test_gain_matches_python_control_and_riccati():
-    control = pytest.importorskip("control")
     d = design(P_TRUE, fs=1000.0, settings=_fixed_settings())
     L, Pc, E = control.dlqe(d.Ad, np.eye(d.Ad.shape[0]), d.C, d.Qd, d.R)
     # dlqe's L is the predictor gain Ad K; its P the prior covariance

@@ -17,9 +17,16 @@ def test_scores_are_eq_5_1_and_5_2():
     assert rms_error_percent(est, p) == pytest.approx(10.0, rel=1e-12)
     assert fit_percent(est, p) == pytest.approx(100 * (1 - 0.1 * np.linalg.norm(p)
                                                        / np.linalg.norm(p - p.mean())))
-    # Table 5-3's dB column through Eq. 5.2: % = 100 * 10^(dB/20) = 32.4, 17.0, 8.1
+    # Table 5-3's dB column through Eq. 5.2: % = 100 * 10^(dB/20) = 32.4, 17.0, 8.1, on
+    # signals built so that rms(e) / rms(p) = 10^(dB/20), whatever the error's waveform
+    rng = np.random.default_rng(0)
+    q = rng.standard_normal(5000)
+    noise = rng.standard_normal(5000)
     for db, pct in ((-9.8, 32.4), (-15.4, 17.0), (-21.8, 8.1)):
-        assert 100 * 10 ** (db / 20) == pytest.approx(pct, abs=0.05)
+        e = noise * (10 ** (db / 20) * np.sqrt(np.mean(q**2)) / np.sqrt(np.mean(noise**2)))
+        assert rms_error_db(q + e, q) == pytest.approx(db, abs=1e-9)
+        assert rms_error_percent(q + e, q) == pytest.approx(pct, abs=0.05)
+        assert rms_error_percent(q - e, q) == pytest.approx(100 * 10 ** (db / 20), rel=1e-12)
     s = score(np.r_[np.zeros(100), est[100:]], np.r_[np.ones(100), p[100:]], fs=1000.0,
               skip_s=0.1)
     assert s["db"] == pytest.approx(10 * np.log10(0.01), abs=1e-9)
