@@ -2,6 +2,7 @@
 parameter-file errors, usage errors, --help without heavy imports."""
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -17,6 +18,7 @@ from qcar_id.params import QuarterCarParams
 from qcar_id.records import read_record, read_records
 
 ROOT = Path(__file__).resolve().parent.parent
+ENV = {**os.environ, "PYTHONPATH": str(ROOT)}  # a fresh process imports this tree's qcar_id
 # a car that is not a preset, so the test sees that P.json is what gets simulated
 CAR = {"m_s": 300.0, "m_u": 40.0, "k_s": 50000.0, "k_u": 300000.0, "b_s": 2000.0, "b_u": 300.0,
        "b_sf": 500.0}
@@ -171,14 +173,14 @@ def test_help_does_not_import_heavy_modules():
             " if m in sys.modules]\n"
             "print('HEAVY', ','.join(heavy))\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
-                         check=True).stdout
+                         env=ENV, check=True).stdout
     assert "Exit codes" in out and "simulate" in out
     assert out.strip().splitlines()[-1] == "HEAVY", out
 
 
 def test_module_entry_point_and_version():
     out = subprocess.run([sys.executable, "-m", "qcar_id", "--version"], capture_output=True,
-                         text=True, cwd=ROOT)
+                         text=True, cwd=ROOT, env=ENV)
     assert out.returncode == 0 and out.stdout.startswith("qcar-id 0.")
     res = run("simulate", "--help")
     assert res.exit_code == 0 and "random" in res.stdout and "road" in res.stdout
@@ -356,7 +358,8 @@ def test_simulate_checks_the_output_folder_before_simulating(tmp_path, monkeypat
 ])
 def test_parse_errors_are_one_line_exit_2(argv, words):
     # as a real process: the console script's standalone mode, not only CliRunner
-    proc = subprocess.run([sys.executable, "-m", "qcar_id", *argv], capture_output=True, text=True)
+    proc = subprocess.run([sys.executable, "-m", "qcar_id", *argv], capture_output=True, text=True,
+                          cwd=ROOT, env=ENV)
     assert proc.returncode == 2 and proc.stdout == ""
     lines = proc.stderr.splitlines()
     assert len(lines) == 1 and lines[0].startswith("qcar-id: error: "), proc.stderr

@@ -8,6 +8,8 @@ and the independent reference records in datasets/reference/.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from scipy import signal
@@ -21,8 +23,9 @@ from qcar_id.simulate import RandomSettings, random_record
 
 P = QuarterCarParams.preset("thesis")
 FS = 1000.0
-CLEAN = "datasets/reference/thesis_random_clean.h5"
-RIG = "datasets/reference/thesis_random_rig.h5"
+ROOT = Path(__file__).resolve().parents[1]
+CLEAN = ROOT / "datasets" / "reference" / "thesis_random_clean.h5"
+RIG = ROOT / "datasets" / "reference" / "thesis_random_rig.h5"
 
 
 def _db(est, ref, skip=0):

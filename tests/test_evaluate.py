@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -22,9 +23,10 @@ from qcar_id.params import QuarterCarParams
 from qcar_id.records import Record, read_record, write_records
 
 P = QuarterCarParams.preset("thesis")
-RIG = "datasets/rig_random.h5"          # F_t AC-coupled at 0.1 Hz
-REF_RIG = "datasets/reference/thesis_random_rig.h5"
-REF_CLEAN = "datasets/reference/thesis_random_clean.h5"
+ROOT = Path(__file__).resolve().parents[1]
+RIG = str(ROOT / "datasets" / "rig_random.h5")          # F_t AC-coupled at 0.1 Hz
+REF_RIG = str(ROOT / "datasets" / "reference" / "thesis_random_rig.h5")
+REF_CLEAN = str(ROOT / "datasets" / "reference" / "thesis_random_clean.h5")
 runner = CliRunner()
 
 
@@ -218,7 +220,7 @@ def test_dwell_steady_state_matches_frequency_response(f):
     pole = 100 * P.k_u / P.b_u
     w_dot_hat = (F_t_hat + (P.b_u * jw + P.k_u) / (1 + jw / pole) ** 2 * x_u - P.k_u * w_hat) / P.b_u
     want = {"w": abs(1 - w_hat), "w_dot": abs(1 - w_dot_hat / jw), "F_t": abs(1 - F_t_hat / F_t)}
-    rec = read_record("datasets/reference/thesis_sweep_clean.h5", f"dwell_{int(f):02d}Hz")
+    rec = read_record(ROOT / "datasets" / "reference" / "thesis_sweep_clean.h5", f"dwell_{int(f):02d}Hz")
     res = evaluate_record(rec, P)
     assert res.skip_s == 0.0 and any("steady state" in n for n in res.notes)
     for k, v in want.items():
@@ -251,9 +253,7 @@ def test_run_evaluate_is_what_the_command_prints(tmp_path):
     assert (df["liftoff"] == (2000.0 + res.estimates["F_t"] <= 0)).all()
     assert run.to_dict()["liftoff"]["static_load_n"] == 2000.0
     # the command module does no computing of its own
-    from pathlib import Path
-
-    src = Path("qcar_id/commands/evaluate.py").read_text()
+    src = (ROOT / "qcar_id" / "commands" / "evaluate.py").read_text()
     assert "run_evaluate(" in src
     for word in ("detect_liftoff", "static_load(", "to_csv", "plot_estimates", "dumps"):
         assert word not in src, word

@@ -19,9 +19,9 @@ from qcar_id.records import read_record, write_records
 from qcar_id.simulate import RandomSettings, SensorSettings, random_record
 
 ROOT = Path(__file__).resolve().parents[1]
-REF = "datasets/reference/thesis_random_clean.h5"
-TRUTH = QuarterCarParams.from_mapping(
-    json.load(open("datasets/reference/thesis_random_clean.truth.json"))["true_params"])
+REF = ROOT / "datasets" / "reference" / "thesis_random_clean.h5"
+TRUTH = QuarterCarParams.from_mapping(json.loads(
+    (ROOT / "datasets" / "reference" / "thesis_random_clean.truth.json").read_text())["true_params"])
 # 10 % off in alternating directions, inside the default bounds around itself
 OFF = np.array([1.1, 0.9, 1.1, 0.9, 1.1, 0.9, 1.1])
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import re
 import shlex
 from pathlib import Path
@@ -172,7 +173,8 @@ def test_multistart_with_an_overflowing_start_is_quiet_and_says_so(rec_path):
     import sys
 
     proc = subprocess.run([sys.executable, "-m", "qcar_id", "fit", str(rec_path), "--wide",
-                           "--starts", "4"], capture_output=True, text=True)
+                           "--starts", "4"], capture_output=True, text=True, cwd=ROOT,
+                          env={**os.environ, "PYTHONPATH": str(ROOT)})
     assert proc.returncode == 0, proc.stderr
     assert proc.stderr == ""
     assert "multi-start: 4 starts, 3 converged" in proc.stdout

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,7 +17,12 @@ from qcar_id.params import QuarterCarParams
 from qcar_id.records import Record, read_record, write_records
 from qcar_id.simulate import sweep_records
 
-REF_SWEEP = "datasets/reference/thesis_sweep_clean.h5"
+ROOT = Path(__file__).resolve().parents[1]
+DATA = ROOT / "datasets"
+REF_SWEEP = str(DATA / "reference" / "thesis_sweep_clean.h5")
+RIG = str(DATA / "rig_random.h5")
+CLEAN = str(DATA / "clean_random.h5")
+SWEEP = str(DATA / "sweep.h5")
 
 
 def _run(*args):
@@ -55,7 +62,7 @@ def test_sweep_params_file_changes_the_model(tmp_path):
 
 def test_random_json_and_plot(tmp_path):
     png = tmp_path / "r.png"
-    r = _run("frf", "random", "datasets/rig_random.h5", "--json", "--band", "1:20",
+    r = _run("frf", "random", RIG, "--json", "--band", "1:20",
              "--plot", str(png))
     assert r.exit_code == 0, r.output
     doc = json.loads(r.stdout)
@@ -91,7 +98,7 @@ def test_errors_are_one_line_with_exit_codes(tmp_path):
     r = _run("frf", "sweep", str(not_sine))
     assert r.exit_code == 3 and "not a sine" in r.output
     assert _run("frf", "sweep", str(tmp_path / "missing.h5")).exit_code == 3
-    assert _run("frf", "random", "datasets/rig_random.h5", "--band", "x").exit_code == 2
+    assert _run("frf", "random", RIG, "--band", "x").exit_code == 2
     r = _run("frf", "sweep", REF_SWEEP, "--phase-ref", "a_s")
     assert r.exit_code == 2 and "--phase-ref" in r.output
 
@@ -106,7 +113,8 @@ def test_help(cmd):
 def test_cli_import_stays_light():
     code = ("import sys, qcar_id.cli; "
             "print([m for m in ('numpy', 'scipy', 'matplotlib', 'pandas') if m in sys.modules])")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)})
     assert out.stdout.strip() == "[]"
 
 
@@ -153,7 +161,7 @@ def test_random_all_zero_w_is_an_input_error(tmp_path):
 
 def test_a_dead_response_channel_is_left_out_with_a_warning(tmp_path):
     # a flat output channel gave |H| = 0: -inf dB and RuntimeWarnings; now it is left out
-    rec = read_record("datasets/clean_random.h5")
+    rec = read_record(CLEAN)
     ch = dict(rec.channels)
     ch["a_s"] = np.zeros(rec.n)
     f = tmp_path / "dead_a_s.h5"
@@ -191,19 +199,19 @@ def test_a_dead_response_channel_is_left_out_with_a_warning(tmp_path):
 @pytest.mark.parametrize("value", ["-1", "0"])
 def test_sweep_harmonics_below_one_is_a_usage_error(value):
     # review 9: treated as 1 while the settings said -1
-    r, caught = _run_quiet("frf", "sweep", "datasets/sweep.h5", "--harmonics", value, "--json")
+    r, caught = _run_quiet("frf", "sweep", SWEEP, "--harmonics", value, "--json")
     _one_error(r, caught, 2, "--harmonics", ">= 1", value)
 
 
 @pytest.mark.parametrize("value", ["2", "0", "-0.5", "nan", "1.0000001"])
 def test_random_coherence_min_outside_unit_interval_is_a_usage_error(value):
     # review 9: --coherence-min 2 ran and summarised "nan dB over 0 point(s)"
-    r, caught = _run_quiet("frf", "random", "datasets/rig_random.h5", "--coherence-min", value)
+    r, caught = _run_quiet("frf", "random", RIG, "--coherence-min", value)
     _one_error(r, caught, 2, "--coherence-min", "(0, 1]", value)
 
 
 def test_coherence_min_of_one_is_allowed():
-    r, caught = _run_quiet("frf", "random", "datasets/clean_random.h5", "--coherence-min", "1",
+    r, caught = _run_quiet("frf", "random", CLEAN, "--coherence-min", "1",
                            "--band", "2:10", "--json")
     assert r.exit_code == 0 and caught == [], r.output
     assert json.loads(r.stdout)["settings"]["coherence_min"] == 1.0
@@ -211,7 +219,7 @@ def test_coherence_min_of_one_is_allowed():
 
 def test_sweep_on_a_random_record_does_not_contradict_itself():
     # review 14: "not a sine at 5.60174 Hz ... its dominant frequency is 5.602 Hz"
-    r, caught = _run_quiet("frf", "sweep", "datasets/rig_random.h5")
+    r, caught = _run_quiet("frf", "sweep", RIG)
     line = _one_error(r, caught, 3, "rig_random.h5", "channel w", "not a sine",
                       "frequency_hz", "limit 50 %", "frf random")
     import re
@@ -219,7 +227,7 @@ def test_sweep_on_a_random_record_does_not_contradict_itself():
     freqs = set(re.findall(r"(\d+\.\d+) Hz", line))
     assert len(freqs) == 1, line  # one frequency, named once
     # with an attribute frequency the message names the attribute and w's own peak
-    rec = read_record("datasets/clean_random.h5")
+    rec = read_record(CLEAN)
     bad = Record({k: v[:5000] for k, v in rec.channels.items()}, 1000.0, "d",
                  attrs={"frequency_hz": 9.0})
     import tempfile
@@ -242,8 +250,8 @@ def _slow_not_called(monkeypatch):
     monkeypatch.setattr(qcar_id.frf, "random_frf", boom)
 
 
-@pytest.mark.parametrize("cmd", [["sweep", "datasets/sweep.h5"],
-                                 ["random", "datasets/rig_random.h5"]])
+@pytest.mark.parametrize("cmd", [["sweep", SWEEP],
+                                 ["random", RIG]])
 def test_phase_ref_and_outputs_checked_before_computing(tmp_path, monkeypatch, cmd):
     # review 20: --phase-ref and --csv/--plot were checked only after the FRF was computed
     _slow_not_called(monkeypatch)

@@ -103,10 +103,13 @@ def test_liftoff_flags_in_evaluate(tmp_path):
 
 def test_unknown_estimator_lists_kalman_in_a_fresh_process():
     # registration happens on import: a fresh process must still name every estimator
+    import os
     import subprocess
     import sys
 
+    root = DATA.parent
     proc = subprocess.run([sys.executable, "-m", "qcar_id", "evaluate", RIG, "--estimator", "bogus"],
-                          capture_output=True, text=True)
+                          capture_output=True, text=True, cwd=root,
+                          env={**os.environ, "PYTHONPATH": str(root)})
     assert proc.returncode == 2
     assert "unknown estimator 'bogus'" in proc.stderr and "kalman" in proc.stderr, proc.stderr
