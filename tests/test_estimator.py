@@ -118,7 +118,7 @@ def test_ideal_integrator_drifts_on_exact_record(clean):
 
 
 def test_defaults_on_reference_records(clean, rig):
-    # the numbers README states: clean -10.4 / -21.1 / -20.2 dB,
+    # the numbers README states: clean -10.3 / -21.1 / -20.3 dB,
     # rig (1 % noise, +-0.05 m/s^2 bias) -8.4 / -20.8 / -12.8 dB, F_d +3 dB
     est = OpenLoopEstimator(P, fs=FS)
     k0 = 5000  # the default 5 s start-up skip
@@ -136,6 +136,23 @@ def test_defaults_on_reference_records(clean, rig):
 FREQS = np.geomspace(0.01, 20.0, 60)
 
 
+def _closed_form_zpk(kind: str, a: float, zeta: float):
+    """Zeros, poles and gain of Table 4-1's integrators / Table 5-2's high-passes, written
+    out here (not through the product's integrator_tf / highpass_tf)."""
+    pair = [-zeta * a + 1j * a * np.sqrt(1 - zeta**2), -zeta * a - 1j * a * np.sqrt(1 - zeta**2)]
+    return {"ideal": ([], [0.0], 1.0), "single": ([], [-a], 1.0), "complex": ([0.0], pair, 1.0),
+            "hp_single": ([0.0], [-a], 1.0), "hp_complex": ([0.0, 0.0], pair, 1.0)}[kind]
+
+
+def _scipy_tustin(kind: str, fb: float, zeta: float, prewarp: bool):
+    """The block discretised by scipy.signal.bilinear_zpk, pre-warped at its break (the
+    bilinear map s = c (z - 1)/(z + 1) with c = w_b / tan(w_b T / 2), i.e. fs = c / 2)."""
+    a = 2 * np.pi * fb
+    fs_map = a / (2 * np.tan(a / (2 * FS))) if prewarp else FS
+    zd, pd, kd = signal.bilinear_zpk(*_closed_form_zpk(kind, a, zeta), fs=fs_map)
+    return signal.freqz_zpk(zd, pd, kd, worN=FREQS, fs=FS)[1], fs_map, signal.zpk2sos(zd, pd, kd)
+
+
 @pytest.mark.parametrize("kind", ["ideal", "single", "complex"])
 def test_integrator_response_matches_transfer_function(kind):
     fb, z = 0.5, 0.75
@@ -145,10 +162,18 @@ def test_integrator_response_matches_transfer_function(kind):
               "complex": jw / (jw**2 + 2 * z * a * jw + a**2)}[kind]
     _, h_s = signal.freqs(*integrator_tf(kind, fb, z), worN=2 * np.pi * FREQS)
     np.testing.assert_allclose(h_s, closed, rtol=1e-12)
-    est = OpenLoopEstimator(P, fs=FS, settings=EstimatorSettings(integrator=kind, break_hz=fb, zeta=z))
-    _, h_d = signal.sosfreqz(est.sections["integrator"], worN=FREQS, fs=FS)
-    # Tustin warps frequency by (omega T)^2/12: 1.3e-3 at 20 Hz
-    np.testing.assert_allclose(h_d, h_s, rtol=2e-3)
+    for prewarp in (False, True):
+        st = EstimatorSettings(integrator=kind, break_hz=fb, zeta=z, prewarp=prewarp)
+        est = OpenLoopEstimator(P, fs=FS, settings=st)
+        _, h_d = signal.sosfreqz(est.sections["integrator"], worN=FREQS, fs=FS)
+        # the ideal integrator has no break: nothing to pre-warp
+        ref, fs_map, sos = _scipy_tustin(kind, fb, z, prewarp and kind != "ideal")
+        np.testing.assert_allclose(est.sections["integrator"], sos, rtol=1e-9, atol=1e-15)
+        np.testing.assert_allclose(h_d, ref, rtol=1e-9)
+        # and the bilinear map's closed form: H_d(e^{j w T}) = H(j 2 fs_map tan(w T / 2))
+        om = 2 * fs_map * np.tan(np.pi * FREQS / FS)
+        _, h_w = signal.freqs(*integrator_tf(kind, fb, z), worN=om)
+        np.testing.assert_allclose(h_d, h_w, rtol=1e-9)
 
 
 @pytest.mark.parametrize("kind", ["single", "complex"])
@@ -163,7 +188,12 @@ def test_highpass_response_matches_transfer_function(kind):
         st = EstimatorSettings(highpass=kind, hp_hz=fb, hp_zeta=z, prewarp=prewarp)
         est = OpenLoopEstimator(P, fs=FS, settings=st)
         _, h_d = signal.sosfreqz(est.sections["highpass"], worN=FREQS, fs=FS)
-        np.testing.assert_allclose(h_d, h_s, rtol=2e-3)
+        ref, _, sos = _scipy_tustin(f"hp_{kind}", fb, z, prewarp)
+        np.testing.assert_allclose(est.sections["highpass"], sos, rtol=1e-9, atol=1e-15)
+        # the double zero at z = 1 makes sosfreqz's (1 - 2/z + 1/z^2) cancel far below the
+        # break (|H| 2.5e-3 at 0.01 Hz: round-off 1e-16 on 4e-9, measured 5e-11 absolute,
+        # 1e-8 relative; freqz_zpk's (z - 1)^2 does not cancel): an absolute 1e-10 there
+        np.testing.assert_allclose(h_d, ref, rtol=1e-9, atol=1e-10)
     # pre-warped: exact at the break frequency
     _, hb = signal.sosfreqz(est.sections["highpass"], worN=[fb], fs=FS)
     _, hb_s = signal.freqs(*highpass_tf(kind, fb, z), worN=[a])

@@ -48,5 +48,7 @@ def test_estimated_liftoff_matches_true_liftoff():
     found = detect_liftoff(out["F_t"], static_load_n=load, fs=rec.sample_rate_hz)
     k = 5000  # start-up
     assert truth.flags[k:].mean() > 0.05
-    assert np.mean(truth.flags[k:] == found.flags[k:]) >= 0.98
+    # README: "the flags match the true lift-off on 99 % of the samples"; measured 98.74 %,
+    # which is 99 % only as rounded, so the bound is the rounding edge
+    assert np.mean(truth.flags[k:] == found.flags[k:]) >= 0.985
     assert found.flags[k:].mean() == pytest.approx(truth.flags[k:].mean(), rel=0.15)

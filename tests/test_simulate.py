@@ -205,10 +205,10 @@ def test_sensor_noise_does_not_change_the_excitation():
 def test_iso8608_road_psd_and_class_ratio():
     fs, v = 1000.0, 20.0
     gd0 = {"B": 64e-6, "D": 1024e-6}  # ISO 8608 G_d(n0 = 0.1 /m), m^3
-    psd = {}
+    psd, recs = {}, {}
     for cls in ("B", "D"):
-        rec = road_record(P, road_class=cls, speed_m_s=v, duration_s=60.0, fs=fs, oversample=2,
-                          seed=3)
+        rec = recs[cls] = road_record(P, road_class=cls, speed_m_s=v, duration_s=60.0, fs=fs,
+                                      oversample=2, seed=3)
         f, pw = signal.welch(rec["w"], fs=fs, nperseg=8192)
         band = (f > 1.0) & (f < 20.0)
         expected = gd0[cls] * 0.1**2 * v / f[band] ** 2
@@ -219,8 +219,14 @@ def test_iso8608_road_psd_and_class_ratio():
         psd[cls] = pw[band]
         # (at fs = 1 kHz: the road's w_dot has little power to alias above 500 Hz)
         assert derivative_mismatch(rec["w"], rec["w_dot"], fs, 20.0) < 1e-3
-    # each class step is x4 in PSD: D over B is 16
-    assert np.median(psd["D"] / psd["B"]) == pytest.approx(16.0, rel=0.35)
+    # each class step is x4 in PSD: D over B is 16.  The same seed draws the same noise and
+    # the car is linear, so class D is class B scaled by sqrt(16) = 4, sample for sample
+    scale = np.sqrt(gd0["D"] / gd0["B"])
+    assert scale == 4.0
+    for ch in ("w", "w_dot", "a_s", "a_u", "F_t"):
+        np.testing.assert_allclose(recs["D"][ch], scale * recs["B"][ch], rtol=1e-12, atol=0,
+                                   err_msg=ch)
+    np.testing.assert_allclose(psd["D"] / psd["B"], 16.0, rtol=1e-12)
 
 
 def test_sweep_whole_cycles_amplitude_and_exact_w_dot():
