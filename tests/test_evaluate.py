@@ -10,6 +10,7 @@ import pytest
 from typer.testing import CliRunner
 
 from qcar_id.cli import app
+from qcar_id.errors import UsageError
 from qcar_id.estimator import (
     EstimatorSettings,
     evaluate_record,
@@ -228,7 +229,7 @@ def test_dwell_steady_state_matches_frequency_response(f):
     # from rest the same 3 s dwell is dominated by the start-up transient
     rest = evaluate_record(rec, P, steady_state=False)
     assert rest.skip_s == 1.5 and rest.metrics["w"]["db"] > res.metrics["w"]["db"] + 10
-    with pytest.raises(Exception, match="whole cycles"):
+    with pytest.raises(UsageError, match="whole cycles"):
         evaluate_record(read_record(REF_RIG), P, steady_state=True)
 
 
