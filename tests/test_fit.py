@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -17,9 +18,10 @@ from qcar_id.params import QuarterCarParams, load_params
 from qcar_id.records import read_record, write_records
 from qcar_id.simulate import RandomSettings, SensorSettings, random_record
 
-REF = "datasets/reference/thesis_random_clean.h5"
-TRUTH = QuarterCarParams.from_mapping(
-    json.load(open("datasets/reference/thesis_random_clean.truth.json"))["true_params"])
+ROOT = Path(__file__).resolve().parents[1]
+REF = ROOT / "datasets" / "reference" / "thesis_random_clean.h5"
+TRUTH = QuarterCarParams.from_mapping(json.loads(
+    (ROOT / "datasets" / "reference" / "thesis_random_clean.truth.json").read_text())["true_params"])
 # 10 % off in alternating directions, inside the default bounds around itself
 OFF = np.array([1.1, 0.9, 1.1, 0.9, 1.1, 0.9, 1.1])
 
@@ -31,6 +33,24 @@ def _start(p):
 def _ratio_err(p, truth):
     t = truth.ratios()
     return max(abs(v / t[k] - 1) for k, v in p.ratios().items())
+
+
+def _check_whiteness(r, rec):
+    """The reported residual whiteness against numpy: autocorrelation of the mean-removed
+    residual at lags 1..25 and the 99 % band +-z_0.995 / sqrt(N) (z from scipy.stats)."""
+    from scipy.stats import norm
+
+    n_outside = []
+    for wq in r.whiteness:
+        e = rec[wq["channel"]] - r.outputs[0][wq["channel"]]
+        e = e - e.mean()
+        rho = np.array([np.dot(e[:-k], e[k:]) for k in range(1, 26)]) / np.dot(e, e)
+        band = norm.ppf(0.995) / np.sqrt(e.size)  # 2.576 / sqrt(N)
+        assert wq["lags"] == 25 and wq["band"] == pytest.approx(band, rel=1e-9)
+        assert wq["max_abs"] == pytest.approx(np.abs(rho).max(), rel=1e-9)
+        assert wq["n_outside"] == int(np.sum(np.abs(rho) > band))
+        n_outside.append(wq["n_outside"])
+    return n_outside
 
 
 @pytest.fixture(scope="module")
@@ -69,26 +89,46 @@ def test_time_hermite_and_tustin_on_independent_reference(ref15):
     p0 = _start(TRUTH)
     r = fit_records([ref15], FitOptions(initial=p0))
     assert r.success and r.solver["iterations"] < 30
-    assert _ratio_err(r.params, TRUTH) < 5e-4  # issue: 0.05 %
-    assert r.quality[0]["db"] < -80
+    assert _ratio_err(r.params, TRUTH) < 3e-5  # measured 7.8e-6 (issue: 0.05 %)
+    assert r.quality[0]["db"] < -95  # measured -102.3 dB
     assert not r.scale_identified and r.std_errors["m_s"] is None
     rt = fit_records([ref15], FitOptions(initial=p0, hold="tustin"))
     assert rt.success
     err_t = _ratio_err(rt.params, TRUTH)
     assert 1e-4 < err_t < 0.015  # Tustin's model error: visible, within 1.5 %
     assert "m_s" in fit_report(r) and "converged" in fit_report(r)
+    # noise-free record: the residual is model error, strongly correlated, so the check must
+    # flag it (measured: 24, 24 of 25 lags outside for Hermite, 24, 23 for Tustin; lag-1
+    # autocorrelation 0.86-0.93 against a band of 0.021)
+    for fit in (r, rt):
+        outside = _check_whiteness(fit, ref15)
+        assert min(outside) >= 20, outside
+        assert not any(w["white"] for w in fit.whiteness)
+        assert "(white)" not in fit_report(fit)
 
 
 def test_frequency_domain_on_independent_reference_and_agrees_with_time(ref15):
     rec = read_record(REF).slice(0, 20000)
     rf = fit_records([rec], FitOptions(initial=_start(TRUTH), domain="frequency"))
     assert rf.success
-    assert _ratio_err(rf.params, TRUTH) < 5e-4
+    assert _ratio_err(rf.params, TRUTH) < 2e-4  # measured 5.9e-5 (issue: 0.05 %)
     rt = fit_records([rec], FitOptions(initial=_start(TRUTH)))
     assert _ratio_err(rf.params, rt.params) < 2e-4  # the two domains agree
     df = rf.to_pandas()
     assert list(df.index) == ["m_s", "m_u", "k_s", "k_u", "b_s", "b_u", "b_sf"]
     assert df.loc["k_s", "fitted"] == pytest.approx(rf.params.k_s)
+
+
+def test_wide_bounds_from_thesis_initial_reach_table_4_2_on_the_rig_reference():
+    """README "Bounds": with --wide the fit from thesis-initial reaches Table 4-2 on the
+    rig-like reference record (known F_d, 1 % noise, bias, 16-bit ADC) within 0.32 %."""
+    ref = ROOT / "datasets" / "reference"
+    truth = json.loads((ref / "thesis_random_rig.truth.json").read_text())["true_params"]
+    r = fit_records([read_record(ref / "thesis_random_rig.h5")], FitOptions(wide=True, detrend=True))
+    assert r.success and r.scale_identified  # the known F_d fixes the scale
+    err = {k: abs(v / truth[k] - 1) for k, v in r.params.to_dict().items()}
+    assert max(err.values()) < 3.5e-3, err  # measured 0.313 % (b_u), the others 0.23-0.27 %
+    assert not any(r.at_bound.values())
 
 
 def test_force_channel_fixes_the_scale_and_ac_coupling():
@@ -117,6 +157,7 @@ def test_noise_accuracy_and_intervals_cover_truth():
             total += 1
             covered += abs(v - t[k]) <= 1.96 * se
         assert all(w["white"] for w in r.whiteness)  # noise-dominated residual is white
+        assert max(_check_whiteness(r, rec)) <= 1
     assert covered >= 0.8 * total
 
 

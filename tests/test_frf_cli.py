@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,7 +17,12 @@ from qcar_id.params import QuarterCarParams
 from qcar_id.records import Record, read_record, write_records
 from qcar_id.simulate import sweep_records
 
-REF_SWEEP = "datasets/reference/thesis_sweep_clean.h5"
+ROOT = Path(__file__).resolve().parents[1]
+DATA = ROOT / "datasets"
+REF_SWEEP = str(DATA / "reference" / "thesis_sweep_clean.h5")
+RIG = str(DATA / "rig_random.h5")
+CLEAN = str(DATA / "clean_random.h5")
+SWEEP = str(DATA / "sweep.h5")
 
 
 def _run(*args):
@@ -30,8 +37,9 @@ def test_sweep_json_csv_plot(tmp_path):
     doc = json.loads(r.stdout)  # --json: the document only
     assert doc["kind"] == "sweep" and len(doc["points"]) == 4 * 17 and len(doc["dwells"]) == 17
     # the independent simulator's dwells against the thesis model (its truth): exact
-    assert all(abs(p["magnitude_ratio_db"]) < 1e-3 and abs(p["phase_diff_deg"]) < 1e-2
-               for p in doc["points"])
+    # (README: 3e-10 dB and 2e-9 degrees; measured 2.9e-10 dB, 1.6e-9 deg)
+    assert max(abs(p["magnitude_ratio_db"]) for p in doc["points"]) < 1e-9
+    assert max(abs(p["phase_diff_deg"]) for p in doc["points"]) < 1e-8
     assert csv.read_text().splitlines()[0].startswith("frequency_hz,output,")
     assert len(csv.read_text().splitlines()) == 1 + 68
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
@@ -54,7 +62,7 @@ def test_sweep_params_file_changes_the_model(tmp_path):
 
 def test_random_json_and_plot(tmp_path):
     png = tmp_path / "r.png"
-    r = _run("frf", "random", "datasets/rig_random.h5", "--json", "--band", "1:20",
+    r = _run("frf", "random", RIG, "--json", "--band", "1:20",
              "--plot", str(png))
     assert r.exit_code == 0, r.output
     doc = json.loads(r.stdout)
@@ -90,7 +98,7 @@ def test_errors_are_one_line_with_exit_codes(tmp_path):
     r = _run("frf", "sweep", str(not_sine))
     assert r.exit_code == 3 and "not a sine" in r.output
     assert _run("frf", "sweep", str(tmp_path / "missing.h5")).exit_code == 3
-    assert _run("frf", "random", "datasets/rig_random.h5", "--band", "x").exit_code == 2
+    assert _run("frf", "random", RIG, "--band", "x").exit_code == 2
     r = _run("frf", "sweep", REF_SWEEP, "--phase-ref", "a_s")
     assert r.exit_code == 2 and "--phase-ref" in r.output
 
@@ -105,7 +113,8 @@ def test_help(cmd):
 def test_cli_import_stays_light():
     code = ("import sys, qcar_id.cli; "
             "print([m for m in ('numpy', 'scipy', 'matplotlib', 'pandas') if m in sys.modules])")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)})
     assert out.stdout.strip() == "[]"
 
 
@@ -152,7 +161,7 @@ def test_random_all_zero_w_is_an_input_error(tmp_path):
 
 def test_a_dead_response_channel_is_left_out_with_a_warning(tmp_path):
     # a flat output channel gave |H| = 0: -inf dB and RuntimeWarnings; now it is left out
-    rec = read_record("datasets/clean_random.h5")
+    rec = read_record(CLEAN)
     ch = dict(rec.channels)
     ch["a_s"] = np.zeros(rec.n)
     f = tmp_path / "dead_a_s.h5"
@@ -163,9 +172,10 @@ def test_a_dead_response_channel_is_left_out_with_a_warning(tmp_path):
     assert {p["output"] for p in doc["points"]} == {"a_u", "F_t", "w_dot"}
     assert any("a_s" in w and "constant" in w for w in doc["warnings"])
     # the other outputs are unaffected: H1 of the noise-free record within 5 % of the model
-    for p in doc["points"]:
-        if p["output"] == "a_u" and p["coherence"] > 0.95:
-            assert abs(p["magnitude_ratio_db"]) < 0.5
+    checked = [p for p in doc["points"] if p["output"] == "a_u" and p["coherence"] > 0.95]
+    assert len(checked) > 60, len(checked)  # measured 76 of the 77 bins in 1..20 Hz
+    for p in checked:
+        assert abs(p["magnitude_ratio_db"]) < 0.5, p
     # sweep: the same for one dwell's dead channel
     (dw,) = sweep_records(QuarterCarParams.preset("thesis"), freqs_hz=[5.0], settle_s=1.0,
                           dwell_s=2.0)
@@ -189,19 +199,19 @@ def test_a_dead_response_channel_is_left_out_with_a_warning(tmp_path):
 @pytest.mark.parametrize("value", ["-1", "0"])
 def test_sweep_harmonics_below_one_is_a_usage_error(value):
     # review 9: treated as 1 while the settings said -1
-    r, caught = _run_quiet("frf", "sweep", "datasets/sweep.h5", "--harmonics", value, "--json")
+    r, caught = _run_quiet("frf", "sweep", SWEEP, "--harmonics", value, "--json")
     _one_error(r, caught, 2, "--harmonics", ">= 1", value)
 
 
 @pytest.mark.parametrize("value", ["2", "0", "-0.5", "nan", "1.0000001"])
 def test_random_coherence_min_outside_unit_interval_is_a_usage_error(value):
     # review 9: --coherence-min 2 ran and summarised "nan dB over 0 point(s)"
-    r, caught = _run_quiet("frf", "random", "datasets/rig_random.h5", "--coherence-min", value)
+    r, caught = _run_quiet("frf", "random", RIG, "--coherence-min", value)
     _one_error(r, caught, 2, "--coherence-min", "(0, 1]", value)
 
 
 def test_coherence_min_of_one_is_allowed():
-    r, caught = _run_quiet("frf", "random", "datasets/clean_random.h5", "--coherence-min", "1",
+    r, caught = _run_quiet("frf", "random", CLEAN, "--coherence-min", "1",
                            "--band", "2:10", "--json")
     assert r.exit_code == 0 and caught == [], r.output
     assert json.loads(r.stdout)["settings"]["coherence_min"] == 1.0
@@ -209,7 +219,7 @@ def test_coherence_min_of_one_is_allowed():
 
 def test_sweep_on_a_random_record_does_not_contradict_itself():
     # review 14: "not a sine at 5.60174 Hz ... its dominant frequency is 5.602 Hz"
-    r, caught = _run_quiet("frf", "sweep", "datasets/rig_random.h5")
+    r, caught = _run_quiet("frf", "sweep", RIG)
     line = _one_error(r, caught, 3, "rig_random.h5", "channel w", "not a sine",
                       "frequency_hz", "limit 50 %", "frf random")
     import re
@@ -217,7 +227,7 @@ def test_sweep_on_a_random_record_does_not_contradict_itself():
     freqs = set(re.findall(r"(\d+\.\d+) Hz", line))
     assert len(freqs) == 1, line  # one frequency, named once
     # with an attribute frequency the message names the attribute and w's own peak
-    rec = read_record("datasets/clean_random.h5")
+    rec = read_record(CLEAN)
     bad = Record({k: v[:5000] for k, v in rec.channels.items()}, 1000.0, "d",
                  attrs={"frequency_hz": 9.0})
     import tempfile
@@ -240,8 +250,8 @@ def _slow_not_called(monkeypatch):
     monkeypatch.setattr(qcar_id.frf, "random_frf", boom)
 
 
-@pytest.mark.parametrize("cmd", [["sweep", "datasets/sweep.h5"],
-                                 ["random", "datasets/rig_random.h5"]])
+@pytest.mark.parametrize("cmd", [["sweep", SWEEP],
+                                 ["random", RIG]])
 def test_phase_ref_and_outputs_checked_before_computing(tmp_path, monkeypatch, cmd):
     # review 20: --phase-ref and --csv/--plot were checked only after the FRF was computed
     _slow_not_called(monkeypatch)
@@ -271,4 +281,6 @@ def test_sweep_harmonics_one_fits_the_fundamental_alone():
     assert doc["settings"]["harmonics"] == 1 and "no harmonics" in doc["settings"]["method"]
     assert all(c["harmonic_share"] == 0.0 for d in doc["dwells"] for c in d["channels"].values())
     # the independent reference dwells are clean sines: still exact against their truth
-    assert all(abs(p["magnitude_ratio_db"]) < 1e-3 for p in doc["points"])
+    # (measured 2.9e-10 dB, 1.6e-9 deg, as with harmonics)
+    assert max(abs(p["magnitude_ratio_db"]) for p in doc["points"]) < 1e-9
+    assert max(abs(p["phase_diff_deg"]) for p in doc["points"]) < 1e-8

@@ -106,12 +106,13 @@ def test_hermite_reproduces_independent_reference_record(ref_clean):
     p = QuarterCarParams(**truth["true_params"])
     y = model.simulate(p, fs=r.sample_rate_hz, w=r["w"], w_dot=r["w_dot"], F_d=r["F_d"],
                        method="hermite")
-    for ch in ("a_s", "a_u", "F_t"):
-        assert rel_rms(y[ch], r[ch]) < 1e-4, ch
-    # a 1 kHz Tustin model is within 0.1 % / 0.25 % (reference README) but not 1e-4
+    for ch in ("a_s", "a_u", "F_t"):  # measured 7.5e-6, 2.5e-5, 6.0e-6
+        assert rel_rms(y[ch], r[ch]) < 5e-5, ch
+    # a 1 kHz Tustin model is within 0.1 % / 0.25 % (reference README; measured 0.096 % /
+    # 0.240 %): the model error is visible, and it is the size the README states
     y = model.simulate(p, fs=r.sample_rate_hz, w=r["w"], w_dot=r["w_dot"], method="tustin")
     e_s, e_u = rel_rms(y["a_s"], r["a_s"]), rel_rms(y["a_u"], r["a_u"])
-    assert 1e-4 < e_s < 2e-3 and 1e-4 < e_u < 4e-3, (e_s, e_u)
+    assert 0.8e-3 < e_s < 1.2e-3 and 2.0e-3 < e_u < 2.9e-3, (e_s, e_u)
 
 
 def test_reference_w_dot_is_the_derivative_of_w(ref_clean):
@@ -204,10 +205,10 @@ def test_sensor_noise_does_not_change_the_excitation():
 def test_iso8608_road_psd_and_class_ratio():
     fs, v = 1000.0, 20.0
     gd0 = {"B": 64e-6, "D": 1024e-6}  # ISO 8608 G_d(n0 = 0.1 /m), m^3
-    psd = {}
+    psd, recs = {}, {}
     for cls in ("B", "D"):
-        rec = road_record(P, road_class=cls, speed_m_s=v, duration_s=60.0, fs=fs, oversample=2,
-                          seed=3)
+        rec = recs[cls] = road_record(P, road_class=cls, speed_m_s=v, duration_s=60.0, fs=fs,
+                                      oversample=2, seed=3)
         f, pw = signal.welch(rec["w"], fs=fs, nperseg=8192)
         band = (f > 1.0) & (f < 20.0)
         expected = gd0[cls] * 0.1**2 * v / f[band] ** 2
@@ -218,8 +219,14 @@ def test_iso8608_road_psd_and_class_ratio():
         psd[cls] = pw[band]
         # (at fs = 1 kHz: the road's w_dot has little power to alias above 500 Hz)
         assert derivative_mismatch(rec["w"], rec["w_dot"], fs, 20.0) < 1e-3
-    # each class step is x4 in PSD: D over B is 16
-    assert np.median(psd["D"] / psd["B"]) == pytest.approx(16.0, rel=0.35)
+    # each class step is x4 in PSD: D over B is 16.  The same seed draws the same noise and
+    # the car is linear, so class D is class B scaled by sqrt(16) = 4, sample for sample
+    scale = np.sqrt(gd0["D"] / gd0["B"])
+    assert scale == 4.0
+    for ch in ("w", "w_dot", "a_s", "a_u", "F_t"):
+        np.testing.assert_allclose(recs["D"][ch], scale * recs["B"][ch], rtol=1e-12, atol=0,
+                                   err_msg=ch)
+    np.testing.assert_allclose(psd["D"] / psd["B"], 16.0, rtol=1e-12)
 
 
 def test_sweep_whole_cycles_amplitude_and_exact_w_dot():
