@@ -823,7 +823,8 @@ def random_frf(record, params=None, *, nperseg: int | None = None, noverlap: int
 
 def _overlap_variance_factor(win, step: int) -> float:
     """Welch's variance inflation of overlapped segments: ``1 + 2 sum rho(k step)^2``
-    with ``rho`` the window's normalised overlap correlation (1.06 for Hann, 50 %)."""
+    with ``rho`` the window's normalised overlap correlation (Hann at 50 % overlap:
+    ``rho = 1/6``, so the factor is 1.056)."""
     w2 = float(np.sum(win**2))
     tot, k = 1.0, 1
     while k * step < win.size:
