@@ -208,59 +208,152 @@ def test_score_on_independent_reference(cluster, tmp_path):
     assert bad["row"]["a_s_percent"] > 1.0
 
 
-def test_cli_resume_after_sigkill_and_ctrl_c(cluster, tmp_path):
+# --- interruptions, synchronised by a gate ------------------------------------------
+
+def _gated_score_job(record, options):
+    """``score`` behind a gate: once ``GATE/limit`` jobs have passed, a job waits for more.
+
+    ``options["gate"]`` is a folder; each job that passes leaves ``passed-<group>-<ns>`` in
+    it when done (jobs run one at a time on a one-thread worker, so exactly ``limit`` pass
+    before the next one waits); ``GATE/open`` lets every job through.  A waiting job gives
+    up (an ``error`` row no one reads) once ``options["manifest"]`` (the batch's
+    ``batch.json``) says the batch was interrupted: the client writes it before it closes
+    its cluster, whose workers wait for their running job; and after 120 s in any case.
+    """
+    from qcar_id.batch.jobs import score_job
+
+    gate, manifest = Path(options["gate"]), Path(options["manifest"])
+
+    def interrupted():
+        try:
+            return json.loads(manifest.read_text())["interrupted"] is True
+        except (OSError, ValueError, KeyError):
+            return False
+
+    t_end = time.monotonic() + 120
+    while (not (gate / "open").exists()
+           and len(list(gate.glob("passed-*"))) >= int((gate / "limit").read_text())):
+        if interrupted() or time.monotonic() > t_end:
+            raise RuntimeError(f"{gate}: the gate was not opened")
+        time.sleep(0.01)
+    out = score_job(record, {k: v for k, v in options.items() if k not in ("gate", "manifest")})
+    (gate / f"passed-{record.name}-{time.monotonic_ns()}").touch()
+    return out
+
+
+GATED = f"{__name__}:_gated_score_job"
+
+# `qcar-id batch score` whose jobs are the gated kind: the CLI's own code path (options,
+# run_batch, the root group's Ctrl-C handling and exit codes), only the kind swapped
+_GATED_CLI = """\
+import sys
+
+import qcar_id.batch
+from qcar_id.cli import main
+
+kind, gate, manifest = sys.argv[1:4]
+del sys.argv[1:4]
+plan = qcar_id.batch.plan_jobs
+qcar_id.batch.plan_jobs = lambda files, _kind, options, **kw: plan(
+    files, kind, {**options, "gate": gate, "manifest": manifest}, **kw)
+main()
+"""
+
+
+def _wait_for(what, cond, proc, timeout_s=120):
+    """Wait until ``cond()``; fail with ``what`` if the process ends first or time runs out."""
+    t_end = time.monotonic() + timeout_s
+    while not cond():
+        if proc.poll() is not None:
+            pytest.fail(f"the batch ended (exit {proc.returncode}) before {what}")
+        if time.monotonic() > t_end:
+            pytest.fail(f"not within {timeout_s} s: {what}")
+        time.sleep(0.02)
+
+
+def test_cli_resume_after_sigkill_and_ctrl_c(cluster, tmp_path, monkeypatch):
     """SIGKILL a running `qcar-id batch score` mid-way, then Ctrl-C a resumed run; a last
-    --resume finishes without redoing anything done."""
-    # many short records, so both interruptions land with plenty of work still queued
-    # (with 12 records a loaded machine could finish the resumed run before the Ctrl-C)
+    --resume finishes without redoing anything done.
+
+    The jobs pass a gate (:func:`_gated_score_job`): the first run is let through for k
+    jobs, the second for k more, so each signal lands while a job is running and the rest
+    are queued, however loaded the machine is.
+    """
     r = read_record(ROOT / "datasets" / "clean_random.h5").slice(0, 10000)
     f = tmp_path / "campaign.h5"
-    n = 36
+    n, k = 8, 2
     write_records(f, [Record(r.channels, r.sample_rate_hz, name=f"run{i:02d}") for i in range(n)])
+    gate = tmp_path / "gate"
+    gate.mkdir()
     out = tmp_path / "out"
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.Popen([sys.executable, "-m", "qcar_id", "batch", "score", str(f), "-o",
-                             str(out), "--workers", "1", "-q"], cwd=ROOT, env=env,
-                            start_new_session=True, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
-    items = out / "items"
-    t_end = time.monotonic() + 60
-    while time.monotonic() < t_end and len(list(items.glob("*.json"))) < 2:
-        time.sleep(0.01)
-    os.killpg(proc.pid, signal.SIGKILL)  # the client, its nanny and worker
-    proc.wait(timeout=10)
+    items, manifest = out / "items", out / "batch.json"
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), str(Path(__file__).parent)])}
+
+    def start(*extra):
+        return subprocess.Popen([sys.executable, "-c", _GATED_CLI, GATED, str(gate), str(manifest),
+                                 "batch", "score", str(f), "-o", str(out), "--workers", "1",
+                                 "-q", *extra],
+                                cwd=ROOT, env=env, start_new_session=True,
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+
+    def n_items():
+        return len(list(items.glob("*.json")))
+
+    def waiting():  # the limit is reached: the next job waits at the gate
+        return len(list(gate.glob("passed-*"))) >= int((gate / "limit").read_text())
+
+    (gate / "limit").write_text(str(k))
+    proc = start()
+    try:
+        _wait_for(f"{k} items were written", lambda: waiting() and n_items() == k, proc)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)  # the client, its nanny and worker
+        proc.communicate(timeout=30)
+    assert proc.returncode == -signal.SIGKILL
     before = {p.name: (p.stat().st_mtime_ns, p.read_bytes()) for p in items.glob("*.json")}
-    assert 2 <= len(before) < n, "the run must be killed mid-way"
+    assert len(before) == k
     for p in before:
-        json.loads((items / p).read_text())  # atomic writes: no torn item
+        assert json.loads((items / p).read_text())["status"] == "ok"  # atomic: no torn item
     # Ctrl-C (SIGINT to the process group) during a resumed run: the table is written with
     # the rest marked pending, exit 130
-    proc = subprocess.Popen([sys.executable, "-m", "qcar_id", "batch", "score", str(f), "-o",
-                             str(out), "--workers", "1", "--resume", "-q"], cwd=ROOT, env=env,
-                            start_new_session=True, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True)
-    t_end = time.monotonic() + 60
-    while time.monotonic() < t_end and len(list(items.glob("*.json"))) < len(before) + 2:
-        time.sleep(0.01)
-    os.killpg(proc.pid, signal.SIGINT)
-    _, err = proc.communicate(timeout=60)
+    (gate / "limit").write_text(str(2 * k))
+    proc = start("--resume")
+    try:
+        _wait_for(f"{2 * k} items were written", lambda: waiting() and n_items() == 2 * k, proc)
+        os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.communicate(timeout=30)
     assert proc.returncode == 130, err
-    assert "interrupted" in err
-    man = json.loads((out / "batch.json").read_text())
-    done = {p.name for p in items.glob("*.json")}
-    assert man["interrupted"] is True and len(before) + 2 <= len(done) < n, man
+    # the CLI's one line (the Dask worker processes got the SIGINT too and may print theirs)
+    assert err.splitlines().count("qcar-id: interrupted") == 1, err
+    man = json.loads(manifest.read_text())
+    done = {p.name: (p.stat().st_mtime_ns, p.read_bytes()) for p in items.glob("*.json")}
+    assert man["interrupted"] is True and len(done) == 2 * k and set(before) < set(done), man
+    assert man["counts"] == {"ok": 2 * k, "pending": n - 2 * k}, man
     df = pd.read_parquet(out / "scores.parquet")
-    assert len(df) == n and (df["status"] == "pending").sum() == n - len(done)
+    assert len(df) == n and (df["status"] == "pending").sum() == n - 2 * k
+    # the last --resume (on the shared cluster, the gate open) runs only the rest
+    (gate / "open").touch()
+    import qcar_id.batch
+
+    plan = qcar_id.batch.plan_jobs
+    monkeypatch.setattr("qcar_id.batch.plan_jobs", lambda files, _kind, options, **kw: plan(
+        files, GATED, {**options, "gate": str(gate), "manifest": str(manifest)}, **kw))
     res = CliRunner().invoke(app, ["batch", "score", str(f), "-o", str(out), "--resume",
                                    "--scheduler", cluster, "--json", "-q"])
     assert res.exit_code == 0, res.output
     doc = json.loads(res.output)
-    assert doc["counts"] == {"ok": n} and doc["resumed"] == len(done)
-    assert doc["ran"] == n - len(done)
-    for name, (mtime, data) in before.items():
+    assert doc["counts"] == {"ok": n} and doc["resumed"] == 2 * k and doc["ran"] == n - 2 * k
+    for name, (mtime, data) in done.items():
         assert (items / name).stat().st_mtime_ns == mtime and (items / name).read_bytes() == data
     df = pd.read_parquet(out / "scores.parquet")
     assert len(df) == n and set(df["status"]) == {"ok"} and df["group"].is_unique
+    # every record ran exactly once over the three runs
+    passed = sorted(p.name.rsplit("-", 1)[0] for p in gate.glob("passed-*"))
+    assert passed == [f"passed-run{i:02d}" for i in range(n)]
 
 
 def _start(args, env, log):
