@@ -361,6 +361,28 @@ def _start(args, env, log):
                             start_new_session=True)
 
 
+def _scheduler_address(path: Path, proc, log: Path, timeout_s: float = 60) -> str:
+    """The address in a ``dask scheduler --scheduler-file``, once the file is complete.
+
+    The scheduler writes the file in place (not atomically), so a read can find it
+    missing, empty or cut short: retried until it parses, the scheduler exits or time
+    runs out (then the failure says which, with the log).
+    """
+    t_end = time.monotonic() + timeout_s
+    while True:
+        try:
+            return json.loads(path.read_text())["address"]
+        except (OSError, ValueError, KeyError) as exc:
+            why = f"{type(exc).__name__}: {exc}"
+        if proc.poll() is not None:
+            pytest.fail(f"dask scheduler exited ({proc.returncode}) before writing {path} "
+                        f"({why}); log:\n{log.read_text()}")
+        if time.monotonic() > t_end:
+            pytest.fail(f"dask scheduler: no complete {path} within {timeout_s:g} s ({why}); "
+                        f"log:\n{log.read_text()}")
+        time.sleep(0.05)
+
+
 def test_external_scheduler_gives_the_local_table(recs, tmp_path):
     """`dask scheduler` + two `dask worker` processes on loopback: `batch fit` gives the
     table of a local run (timings aside)."""
@@ -379,10 +401,7 @@ def test_external_scheduler_gives_the_local_table(recs, tmp_path):
                 procs.append(_start([str(dask_cli), "worker", "--scheduler-file",
                                      str(sched_file), "--host", LOOPBACK, "--nthreads", "1",
                                      "--no-dashboard", "--dashboard-address", f"{LOOPBACK}:0"], env, log))
-            t_end = time.monotonic() + 60
-            while not sched_file.exists() and time.monotonic() < t_end:
-                time.sleep(0.05)
-            address = json.loads(sched_file.read_text())["address"]
+            address = _scheduler_address(sched_file, procs[0], tmp_path / "dask.log")
             assert address.startswith(f"tcp://{LOOPBACK}:")
             with Client(address, timeout="30s") as c:
                 c.wait_for_workers(2, timeout=60)
