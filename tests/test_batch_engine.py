@@ -1,9 +1,11 @@
 """The batch engine on real (cheap) jobs: summary and score.
 
 One LocalCluster of two processes is shared by the module (start-up costs
-seconds); one test runs the CLI's own LocalCluster, one a separately started
-``dask scheduler`` with two ``dask worker`` processes, one kills a running
-batch with SIGKILL and resumes it.  Everything listens on 127.0.0.1 only.
+seconds); the test whose job kills its worker has a cluster of its own; one test
+runs the CLI's own LocalCluster, one a separately started ``dask scheduler``
+with two ``dask worker`` processes, one kills a running batch with SIGKILL,
+Ctrl-Cs its resumed run and resumes it again.  Everything listens on 127.0.0.1
+only.
 """
 
 from __future__ import annotations
@@ -114,6 +116,43 @@ def test_run_job_detects_a_file_changed_after_planning(recs, tmp_path):
     # the client saw the file but the worker does not (no shared file system): redone on resume
     gone = run_job(JobSpec("summary", str(tmp_path / "gone.h5"), sha256=spec.sha256))
     assert gone["status"] == "error" and "no such file on worker" in gone["message"]
+
+
+# --- a worker that dies, on a cluster of its own -------------------------------------
+
+@pytest.fixture
+def own_cluster():
+    """Address of a new two-worker LocalCluster made as `run_batch` makes its own
+    (``distributed.scheduler.allowed-failures`` 1, one thread per worker, loopback), so
+    the workers this test kills do not touch the shared cluster, whatever the order."""
+    from qcar_id.batch.engine import _cluster
+
+    client, c = _cluster(2, None)
+    try:
+        yield c.scheduler_address
+    finally:
+        client.close()
+        c.close()
+
+
+def _die_job(record, options):
+    """A job that kills its worker process on the record named 'die'."""
+    if record.name == "die":
+        os._exit(17)
+    return JobOutput(row={"samples": record.n})
+
+
+def test_a_dying_worker_becomes_a_row(own_cluster, recs, tmp_path):
+    r = read_record(recs / "good0.h5")
+    f = tmp_path / "die.h5"
+    write_records(f, [Record(r.channels, r.sample_rate_hz, name=n)
+                       for n in ("ok1", "die", "ok2", "ok3", "ok4")])
+    res = run_batch(plan_jobs([f], f"{__name__}:_die_job", {}), tmp_path / "out",
+                    table="t", scheduler=own_cluster)
+    by = {it["group"]: it for it in res.items}
+    assert [by[f"ok{i}"]["status"] for i in range(1, 5)] == ["ok"] * 4
+    assert by["ok1"]["row"]["samples"] == 4000
+    assert by["die"]["status"] == "worker-died" and "worker died" in by["die"]["message"]
 
 
 # --- on the shared cluster ----------------------------------------------------------
@@ -429,24 +468,3 @@ def test_external_scheduler_gives_the_local_table(recs, tmp_path):
     # sorted by file: good0, no_w (the fit needs w), truncated, two.h5's two records
     assert list(a["status"]) == ["ok", "input-error", "input-error", "ok", "ok"]
     assert a["k_s"].notna().sum() == 3 and a["success"].sum() == 3
-
-
-# last: the killed worker is restarted by its nanny (a fresh process imports again)
-def _die_job(record, options):
-    """A job that kills its worker process on the record named 'die'."""
-    if record.name == "die":
-        os._exit(17)
-    return JobOutput(row={"samples": record.n})
-
-
-def test_a_dying_worker_becomes_a_row(cluster, recs, tmp_path):
-    r = read_record(recs / "good0.h5")
-    f = tmp_path / "die.h5"
-    write_records(f, [Record(r.channels, r.sample_rate_hz, name=n)
-                       for n in ("ok1", "die", "ok2", "ok3", "ok4")])
-    res = run_batch(plan_jobs([f], f"{__name__}:_die_job", {}), tmp_path / "out",
-                    table="t", scheduler=cluster)
-    by = {it["group"]: it for it in res.items}
-    assert [by[f"ok{i}"]["status"] for i in range(1, 5)] == ["ok"] * 4
-    assert by["ok1"]["row"]["samples"] == 4000
-    assert by["die"]["status"] == "worker-died" and "worker died" in by["die"]["message"]
