@@ -283,10 +283,14 @@ def _gated_score_job(record, options):
 GATED = f"{__name__}:_gated_score_job"
 
 # `qcar-id batch score` whose jobs are the gated kind: the CLI's own code path (options,
-# run_batch, the root group's Ctrl-C handling and exit codes), only the kind swapped
+# run_batch, the root group's Ctrl-C handling and exit codes), only the kind swapped.  Ctrl-C
+# as in a terminal: a runner started in the background (no job control) ignores SIGINT, and
+# its children would inherit that
 _GATED_CLI = """\
+import signal
 import sys
 
+signal.signal(signal.SIGINT, signal.default_int_handler)
 import qcar_id.batch
 from qcar_id.cli import main
 
@@ -360,7 +364,10 @@ def test_cli_resume_after_sigkill_and_ctrl_c(cluster, tmp_path, monkeypatch):
     try:
         _wait_for(f"{2 * k} items were written", lambda: waiting() and n_items() == 2 * k, proc)
         os.killpg(proc.pid, signal.SIGINT)
-        _, err = proc.communicate(timeout=60)
+        try:
+            _, err = proc.communicate(timeout=60)
+        except subprocess.TimeoutExpired:
+            pytest.fail("the batch did not end within 60 s of Ctrl-C")
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
