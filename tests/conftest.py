@@ -7,12 +7,27 @@ import pytest
 LOOPBACK = "127.0.0.1"
 
 
+@pytest.fixture(scope="session", autouse=True)
+def compile_cache(tmp_path_factory):
+    """A session's own ``QCAR_ID_CACHE`` (compiled CasADi objects), not ``~/.cache/qcar-id``.
+
+    Set in ``os.environ`` before any cluster or subprocess starts, so Dask workers and
+    ``python -m qcar_id`` subprocesses inherit it (the ``cluster`` fixture asks for it to
+    make that order explicit).  Costs one compile per problem structure per session.
+    """
+    path = tmp_path_factory.mktemp("qcar-id-cache")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("QCAR_ID_CACHE", str(path))
+        yield path
+
+
 @pytest.fixture(scope="module")
-def cluster():
+def cluster(compile_cache):
     """Address of a Dask LocalCluster of two one-thread worker processes on 127.0.0.1.
 
     Module-scoped: each module that asks for it gets its own cluster (start-up
-    costs seconds) and closes it at its end.
+    costs seconds) and closes it at its end.  Its workers inherit the session's
+    ``QCAR_ID_CACHE`` (:func:`compile_cache`).
     """
     import logging
 

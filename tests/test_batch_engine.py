@@ -121,7 +121,7 @@ def test_run_job_detects_a_file_changed_after_planning(recs, tmp_path):
 # --- a worker that dies, on a cluster of its own -------------------------------------
 
 @pytest.fixture
-def own_cluster():
+def own_cluster(compile_cache):
     """Address of a new two-worker LocalCluster made as `run_batch` makes its own
     (``distributed.scheduler.allowed-failures`` 1, one thread per worker, loopback), so
     the workers this test kills do not touch the shared cluster, whatever the order."""
