@@ -179,17 +179,7 @@ def test_cli_study_errors():
     assert r.exit_code == 2 and "step" in r.output
 
 
-def test_cli_integrators_plot_dir(tmp_path):
-    r = runner.invoke(app, ["study", "integrators", "--duration", "2", "--plot-dir", str(tmp_path)])
-    assert r.exit_code == 0, r.output
-    pngs = sorted(p.name for p in tmp_path.glob("*.png"))
-    assert pngs == sorted(f"test{t}_{i}.png" for t in (1, 2, 3) for i in ("ideal", "single", "complex"))
-    assert all((tmp_path / n).read_bytes()[:4] == b"\x89PNG" for n in pngs)
-    r = runner.invoke(app, ["study", "integrators", "--plot-dir", str(tmp_path / "nope")])
-    assert r.exit_code == 2
-
-
-def test_cli_plots_reuse_the_study_series(tmp_path, monkeypatch):
+def test_cli_integrators_plot_dir_reuses_the_study_series(tmp_path, monkeypatch):
     # the figures come from the study's own estimates: one estimator run per row, no re-run
     from qcar_id.estimator import OpenLoopEstimator
 
@@ -204,6 +194,11 @@ def test_cli_plots_reuse_the_study_series(tmp_path, monkeypatch):
     r = runner.invoke(app, ["study", "integrators", "--duration", "2", "--plot-dir", str(tmp_path)])
     assert r.exit_code == 0, r.output
     assert len(calls) == 9 and r.output.count("wrote ") == 9
+    pngs = sorted(p.name for p in tmp_path.glob("*.png"))
+    assert pngs == sorted(f"test{t}_{i}.png" for t in (1, 2, 3) for i in ("ideal", "single", "complex"))
+    assert all((tmp_path / n).read_bytes()[:4] == b"\x89PNG" for n in pngs)
+    r = runner.invoke(app, ["study", "integrators", "--plot-dir", str(tmp_path / "nope")])
+    assert r.exit_code == 2
 
 
 def test_estimate_result_is_the_rows_series(exact_records):
