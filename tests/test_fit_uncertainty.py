@@ -46,8 +46,9 @@ def _noisy(clean, noise, seed):
 
 
 @pytest.mark.parametrize("domain,noise,seeds", [
+    # equal noise: the frequency domain's complex bins (a real/complex or degrees-of-freedom
+    # count off shows here); the time domain's covariance is checked by its case below
     ("frequency", (0.01, 0.01, 0.01), 60),
-    ("time", (0.01, 0.01, 0.01), 60),
     # channels of different noise: one pooled variance is off by a factor 0.6-2 here
     ("frequency", (0.005, 0.01, 0.04), 60),
     ("time", (0.005, 0.01, 0.04), 60),
