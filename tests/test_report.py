@@ -1,10 +1,12 @@
-"""qcar-id report: a short report renders with every section, table and figure, twice the same."""
+"""qcar-id report: a short report renders with every section, table and figure, its fit
+holds the synthetic record's truth, and a second build gives the same numbers."""
 
 from __future__ import annotations
 
 import json
 import re
 import struct
+from pathlib import Path
 
 import pytest
 from typer.testing import CliRunner
@@ -39,11 +41,17 @@ def _png_size(path):
     return w, h, len(data)
 
 
-def _run(out, inputs):
+def _run(out, inputs, *extra):
     r = CliRunner().invoke(app, ["report", "--out", str(out), "--data", str(inputs / "rig.h5"),
-                                 "--sweep", str(inputs / "sweep.h5"), "--quick", "--json"])
+                                 "--sweep", str(inputs / "sweep.h5"), "--quick", "--json", *extra])
     assert r.exit_code == 0, r.output
     return json.loads(r.stdout)
+
+
+def _sections(md: str, out) -> dict[str, str]:
+    """The report's ``## `` sections by heading, the output folder written as OUT."""
+    parts = re.split(r"^(?=## )", md.replace(str(out), "OUT"), flags=re.M)
+    return {p.splitlines()[0]: p for p in parts}
 
 
 def test_report_sections_tables_figures_and_reproducible(inputs, tmp_path):
@@ -62,15 +70,38 @@ def test_report_sections_tables_figures_and_reproducible(inputs, tmp_path):
     assert html.count("data:image/png;base64,") == len(links)
     # the thesis's numbers are quoted beside the computed ones, never instead of them
     assert "-9.8" in md and "-15.4" in md and "-21.8" in md
-    # truth of the synthetic record is inside the fitted 95 % intervals for the scale-free fit
-    assert "truth inside the 95 % interval" in md
-    # seeded: a second build writes the same numbers and text
-    b = _run(tmp_path / "b", inputs)
-    for doc in (a, b):
-        doc["numbers"]["options"].pop("out")
-    assert json.dumps(a["numbers"], sort_keys=True) == json.dumps(b["numbers"], sort_keys=True)
-    md_b = (tmp_path / "b" / "report.md").read_text()
-    assert md.replace(str(tmp_path / "a"), "OUT") == md_b.replace(str(tmp_path / "b"), "OUT")
+    # the synthetic record's truth against the wide time-domain fit (20 s, 1 % noise, F_d
+    # measured, so the scale is identified; standard errors about 0.25 %): each of the seven
+    # within 4 standard errors and 1 %, and at least 5 of the seven inside their 95 %
+    # intervals (P(<= 4 of 7) < 4e-4 for independent honest intervals)
+    fit = a["numbers"]["fit"]
+    truth = QuarterCarParams.preset("thesis").to_dict()
+    for n, v in truth.items():
+        err = fit["wide_time"][n] - v
+        assert abs(err) < 4 * fit["std_errors_time"][n], (n, err, fit["std_errors_time"][n])
+        assert abs(fit["error_pct_time"][n] - 100 * err / v) < 1e-9
+        assert abs(err / v) < 0.01, (n, err / v)
+    assert sum(fit["covered"].values()) >= 5, fit["covered"]
+    # seeded: a second build (without its Monte Carlo section, the costly part) writes the
+    # same numbers, text and figures
+    b = _run(tmp_path / "b", inputs, "--mc-seeds", "0")
+    assert "montecarlo" not in b["numbers"] and "montecarlo" in a["numbers"]
+    na = {k: v for k, v in a["numbers"].items() if k != "montecarlo"}
+    for doc in (na, b["numbers"]):
+        doc["options"] = {k: v for k, v in doc["options"].items() if k not in ("out", "mc_seeds")}
+    assert json.dumps(na, sort_keys=True) == json.dumps(b["numbers"], sort_keys=True)
+    sa = _sections(md, tmp_path / "a")
+    sb = _sections((tmp_path / "b" / "report.md").read_text(), tmp_path / "b")
+    mc = [h for h in sa if h.startswith("## 6.")]
+    assert len(mc) == 1 and set(sa) - set(sb) == set(mc)
+    key = "## How to reproduce"
+    sb[key] = sb[key].replace(" --mc-seeds 0", "")
+    assert {h: sa[h] for h in sb} == sb
+    fa = sorted(Path(f).name for f in a["figures"])
+    fb = sorted(Path(f).name for f in b["figures"])
+    assert set(fa) - set(fb) == {"montecarlo.png"} and set(fb) < set(fa)
+    for name in fb:
+        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes(), name
     # an existing report is never replaced without --force, and is left as it was
     before = (tmp_path / "a" / "report.md").stat().st_mtime_ns
     r = CliRunner().invoke(app, ["report", "--out", str(tmp_path / "a"), "--data",
