@@ -373,8 +373,8 @@ def test_cli_resume_after_sigkill_and_ctrl_c(cluster, tmp_path, monkeypatch):
             os.killpg(proc.pid, signal.SIGKILL)
             proc.communicate(timeout=30)
     assert proc.returncode == 130, err
-    # the CLI's one line (the Dask worker processes got the SIGINT too and may print theirs)
-    assert err.splitlines().count("qcar-id: interrupted") == 1, err
+    # the CLI's one line, and nothing else: the workers got the SIGINT too and ignore it
+    assert err.strip().splitlines() == ["qcar-id: interrupted"], err
     man = json.loads(manifest.read_text())
     done = {p.name: (p.stat().st_mtime_ns, p.read_bytes()) for p in items.glob("*.json")}
     assert man["interrupted"] is True and len(done) == 2 * k and set(before) < set(done), man

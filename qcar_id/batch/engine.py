@@ -366,7 +366,13 @@ def _cluster(workers: int | None, scheduler: str | None):
                                silence_logs=logging.ERROR,
                                # the scheduler's metrics server: loopback, any free port
                                scheduler_kwargs={"dashboard_address": "127.0.0.1:0"})
-    return Client(cluster), cluster
+    client = Client(cluster)
+    # Ctrl-C reaches the workers too: only the client should answer it (a restarted worker
+    # gets the plugin again)
+    from ._worker_plugin import IgnoreSigint
+
+    client.register_plugin(IgnoreSigint())
+    return client, cluster
 
 
 def _running(client, keys: set, fallback: int) -> int:
