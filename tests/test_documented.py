@@ -96,40 +96,30 @@ def test_frf_json_schema_on_the_reference_sweep():
         assert abs(p["magnitude_ratio_db"]) < 1e-6 and abs(p["phase_diff_deg"]) < 1e-5
 
 
-@pytest.mark.parametrize("unit, factor", [("m/s2", 1.0), ("m s^-2", 1.0), ("g", 9.80665),
-                                          ("mm/s^2", 1e-3)])
-def test_acceleration_unit_aliases(tmp_path, unit, factor):
-    src = REF / "thesis_random_clean.h5"
-    ref = read_record(src)
-    f = tmp_path / "u.h5"
-    with h5py.File(src, "r") as a, h5py.File(f, "w") as b:
-        for k, v in a.attrs.items():
-            b.attrs[k] = v
-        for name in a:
-            data = a[name][()]
-            unit_here = a[name].attrs["units"]
-            if name in ("a_s", "a_u"):
-                data, unit_here = data / factor, unit
-            b.create_dataset(name, data=data).attrs["units"] = unit_here
-    got = read_record(f)
-    for ch in ("a_s", "a_u"):
-        np.testing.assert_allclose(got[ch], ref[ch], rtol=1e-12, atol=0)
-
-
-@pytest.mark.parametrize("unit, factor", [("mm", 1e-3), ("um", 1e-6)])
-def test_displacement_unit_aliases(tmp_path, unit, factor):
-    src = REF / "thesis_random_clean.h5"
-    ref = read_record(src)
-    f = tmp_path / "w.h5"
-    with h5py.File(src, "r") as a, h5py.File(f, "w") as b:
+def _copy_in_unit(dst: Path, channels: tuple[str, ...], unit: str, factor: float) -> None:
+    """The clean reference record with ``channels`` stored in ``unit`` (1 unit = factor SI)."""
+    with h5py.File(REF / "thesis_random_clean.h5", "r") as a, h5py.File(dst, "w") as b:
         for k, v in a.attrs.items():
             b.attrs[k] = v
         for name in a:
             data, unit_here = a[name][()], a[name].attrs["units"]
-            if name == "w":
+            if name in channels:
                 data, unit_here = data / factor, unit
             b.create_dataset(name, data=data).attrs["units"] = unit_here
-    np.testing.assert_allclose(read_record(f)["w"], ref["w"], rtol=1e-12, atol=0)
+
+
+@pytest.mark.parametrize("channels, unit, factor", [
+    (("a_s", "a_u"), "m/s2", 1.0), (("a_s", "a_u"), "m s^-2", 1.0),
+    (("a_s", "a_u"), "g", 9.80665), (("a_s", "a_u"), "mm/s^2", 1e-3),
+    (("w",), "mm", 1e-3), (("w",), "um", 1e-6)])
+def test_unit_aliases(tmp_path, channels, unit, factor):
+    """README's unit table: each alias read back in SI (g is the standard 9.80665 m/s^2)."""
+    ref = read_record(REF / "thesis_random_clean.h5")
+    f = tmp_path / "u.h5"
+    _copy_in_unit(f, channels, unit, factor)
+    got = read_record(f)
+    for ch in channels:
+        np.testing.assert_allclose(got[ch], ref[ch], rtol=1e-12, atol=0)
 
 
 def test_fit_hold_tustin_on_the_independent_record():
