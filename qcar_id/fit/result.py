@@ -284,8 +284,8 @@ def build_result(recs, options, prob, p0, bounds, best, runs, reached, notes, *,
     pref = prob.pref
     x = best["x"]
     params = QuarterCarParams.from_array(pref * np.exp(x[:_NP]))
-    ev = best.get("evaluated")  # the solver's own last evaluation, when it was at x
-    cost, g, H = ev if ev is not None else prob.evaluate(x)
+    last = best.get("evaluated")  # the solver's own last evaluation, when it was at x
+    cost, g, H = last if last is not None else prob.evaluate(x)
     lbz = np.log(np.array([bounds[n][0] for n in PARAM_NAMES]) / pref)
     ubz = np.log(np.array([bounds[n][1] for n in PARAM_NAMES]) / pref)
     fixed = tuple(n for i, n in enumerate(PARAM_NAMES) if ubz[i] - lbz[i] <= 0)
