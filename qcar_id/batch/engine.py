@@ -361,11 +361,18 @@ def _cluster(workers: int | None, scheduler: str | None):
              "distributed.admin.tick.interval": "200ms"}
     with dask.config.set({"distributed.scheduler.allowed-failures": 1,
                           "distributed.nanny.pre-spawn-environ": environ, **quiet}):
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                               host="127.0.0.1", dashboard_address=None,
-                               silence_logs=logging.ERROR,
-                               # the scheduler's metrics server: loopback, any free port
-                               scheduler_kwargs={"dashboard_address": "127.0.0.1:0"})
+        try:
+            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                   host="127.0.0.1", dashboard_address=None,
+                                   silence_logs=logging.ERROR,
+                                   # the scheduler's metrics server: loopback, any free port
+                                   scheduler_kwargs={"dashboard_address": "127.0.0.1:0"})
+        except RuntimeError as exc:
+            # the usual cause: a script that calls run_batch at import time; the workers are
+            # started by multiprocessing's spawn, which imports the main module again
+            raise UsageError(
+                f"the Dask worker processes did not start ({exc}); a script that calls "
+                "run_batch must do so under `if __name__ == \"__main__\":`") from None
     client = Client(cluster)
     # Ctrl-C reaches the workers too: only the client should answer it (a restarted worker
     # gets the plugin again)
