@@ -156,3 +156,22 @@ def test_evaluate_options_reach_the_estimator():
     rest = json.loads(run("evaluate", sweep, "--group", "dwell_05Hz", "--from-rest",
                           "--json").stdout)
     assert rest["metrics"]["w"]["db"] > steady["metrics"]["w"]["db"] + 10  # start-up transient
+
+
+def test_run_batch_in_an_unguarded_script_names_the_main_guard(tmp_path):
+    """README: a script must call run_batch under `if __name__ == "__main__":`."""
+    import os
+    import subprocess
+    import sys
+
+    script = tmp_path / "noguard.py"
+    script.write_text(
+        "from qcar_id.batch import plan_jobs, run_batch\n"
+        f"specs = plan_jobs([{str(REF / 'thesis_random_clean.h5')!r}], 'summary', {{}})\n"
+        f"run_batch(specs, {str(tmp_path / 'out')!r}, table='t', workers=1)\n")
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
+                          cwd=tmp_path, env=env, timeout=120)
+    assert proc.returncode != 0
+    last = proc.stderr.strip().splitlines()[-1]
+    assert "UsageError" in last and 'if __name__ == "__main__":' in last, proc.stderr[-2000:]
