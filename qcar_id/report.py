@@ -113,7 +113,7 @@ def _section_record(doc: Document, rec: Record, p_ref: QuarterCarParams, figdir:
 
     doc.heading("1. The record")
     doc.para(f"`{rec.label}`: {rec.n} samples at {rec.sample_rate_hz:g} Hz "
-             f"({rec.duration_s:g} s), SHA-256 `{sha256_file(rec.source)[:16]}...`.")
+             f"({rec.duration_s:g} s), SHA-256 `{sha256_file(rec.source)}`.")
     rms = rec.rms()
     rows = []
     for ch, v in rms.items():
