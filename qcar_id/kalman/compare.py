@@ -533,7 +533,7 @@ def report_section(doc, record: Record, params: QuarterCarParams, figdir, figs: 
     ol, ka = res.results["open-loop"], res.results["kalman"]
     doc.para(
         f"The thesis recommends a closed-loop, disturbance-accommodating observer (sec. 6.2). "
-        f"qcar-id's is a steady-state Kalman filter on the quarter car augmented with a road "
+        f"qcar-id's estimator is a steady-state Kalman filter on the quarter car augmented with a road "
         f"shaping filter, a disturbance-force model and accelerometer bias states, its noise "
         f"and excitation levels derived from the record ({ka.description}). Both estimators "
         f"use the {params_label} parameters and are scored identically on `{record.label}` "
