@@ -107,8 +107,11 @@ class Document:
 
 
 def _inline(text: str) -> str:
-    """Escape text and render `code` spans (the only inline markup used)."""
+    """Escape text and render the inline markup used: `code` spans and **bold** outside them."""
+    import re
+
     out = []
     for i, seg in enumerate(html.escape(text).split("`")):
-        out.append(f"<code>{seg}</code>" if i % 2 else seg)
+        out.append(f"<code>{seg}</code>" if i % 2 else
+                   re.sub(r"\*\*(.+?)\*\*", r"<strong>\1</strong>", seg))
     return "".join(out)

@@ -117,3 +117,19 @@ def test_report_bad_record_is_exit_3(tmp_path):
     assert r.exit_code == 3
     assert r.stderr.count("\n") == 1 and "not an HDF5 file" in r.stderr
     assert not (tmp_path / "o" / "report.md").exists()
+
+
+def test_html_renders_the_markdown_inline_markup():
+    """What report.md marks as **bold** or `code` is bold / code in report.html too."""
+    from html.parser import HTMLParser
+
+    from qcar_id.document import Document
+
+    doc = Document("t")
+    doc.para("a `x**y**` code span and **bold** text < 3")
+    doc.table(["h `a_s`"], [["-19.6 significant [small] **!**"]], "cap")
+    html = doc.to_html()
+    assert "**" not in html.replace("<code>x**y**</code>", "")
+    assert "<strong>!</strong>" in html and "<strong>bold</strong>" in html
+    assert "<code>x**y**</code>" in html and "<code>a_s</code>" in html and "&lt; 3" in html
+    HTMLParser().feed(html)  # well-formed enough to parse
