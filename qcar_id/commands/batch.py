@@ -15,6 +15,9 @@ from pathlib import Path
 
 import typer
 
+from . import evaluate as eo  # the single-record commands' options (typer only at import)
+from . import fit as fo
+
 app = typer.Typer(help="Run one job per record on Dask (LocalCluster or --scheduler), resumable; "
                        "exit 5 when some records failed.", no_args_is_help=True)
 
@@ -110,22 +113,6 @@ def score_cmd(
 # the options of `qcar-id fit`, with the same names and defaults, parsed by
 # qcar_id.commands.fit.fit_options
 
-_DOMAIN = typer.Option("time", "--domain", help="time (discretised model over the record) or "
-                                                "frequency (exact model at DFT bins).")
-_HOLD = typer.Option("hermite", "--hold", help="Time-domain input hold: hermite (uses w_dot) or tustin.")
-_FCHANNELS = typer.Option("a_s,a_u", "--channels", help="Channels in the cost: a_s,a_u[,F_t].")
-_INITIAL = typer.Option("thesis-initial", "--initial", help="Start: parameter preset or JSON file.")
-_BOUND = typer.Option(None, "--bound", help="NAME=LO:HI (SI), NAME=PCT% or NAME=0.1x:10x; repeatable.")
-_FIX = typer.Option(None, "--fix", help="Hold NAME at its initial value; repeatable.")
-_WIDE = typer.Option(False, "--wide", help="Wide log-scaled bounds for all but m_s (+-2 %), as "
-                                           "`qcar-id fit --wide`.")
-_STARTS = typer.Option(1, "--starts", help="Multi-start: number of starts (seeded Latin hypercube).")
-_FSEED = typer.Option(0, "--seed", help="Seed of the multi-start points.")
-_DETREND = typer.Option(False, "--detrend", help="Estimate and remove accelerometer offsets.")
-_BAND = typer.Option(None, "--band", help="Frequency domain: LO:HI Hz (default where the input has power).")
-_MAXITER = typer.Option(200, "--max-iter", help="IPOPT iteration limit per start.")
-
-
 def default_fit_options() -> dict:
     """The options of a plain ``qcar-id fit`` as a batch options dict."""
     from ..batch.jobs import fit_options_to_dict
@@ -137,9 +124,10 @@ def default_fit_options() -> dict:
 @app.command("fit")
 def fit_cmd(
     records: list[str] = _RECORDS, out: Path = _OUT,
-    domain: str = _DOMAIN, hold: str = _HOLD, channels: str = _FCHANNELS, initial: str = _INITIAL,
-    bound: list[str] = _BOUND, fix: list[str] = _FIX, wide: bool = _WIDE, starts: int = _STARTS,
-    seed: int = _FSEED, detrend: bool = _DETREND, band: str = _BAND, max_iter: int = _MAXITER,
+    domain: str = fo.DOMAIN, hold: str = fo.HOLD, channels: str = fo.CHANNELS,
+    initial: str = fo.INITIAL, bound: list[str] = fo.BOUND, fix: list[str] = fo.FIX,
+    wide: bool = fo.WIDE, starts: int = fo.STARTS, seed: int = fo.SEED, detrend: bool = fo.DETREND,
+    band: str = fo.BAND, max_iter: int = fo.MAX_ITER,
     group: str = _GROUP, workers: int = _WORKERS, scheduler: str = _SCHEDULER,
     resume: bool = _RESUME, force: bool = _FORCE, quiet: bool = _QUIET, json_out: bool = _JSON,
 ) -> None:
@@ -164,42 +152,19 @@ def fit_cmd(
 @app.command("evaluate")
 def evaluate_cmd(
     records: list[str] = _RECORDS, out: Path = _OUT,
-    params: str = typer.Option("thesis", "--params", help="Parameter preset or JSON file (a fit result works)."),
-    estimator: str = typer.Option("open-loop", "--estimator", help="open-loop | kalman | another registered one."),
-    integrator: str = typer.Option("complex", "--integrator", help="ideal | single | complex (Table 4-1)."),
-    break_hz: float = typer.Option(0.3, "--break-hz", help="Integrator break frequency, Hz."),
-    zeta: float = typer.Option(0.7, "--zeta", help="Complex-pole integrator damping ratio."),
-    highpass: str = typer.Option("none", "--highpass", help="Acceleration high-pass: none | single | complex."),
-    hp_hz: float = typer.Option(0.1, "--hp-hz", help="High-pass break frequency, Hz."),
-    hp_zeta: float = typer.Option(0.7, "--hp-zeta", help="Complex-pole high-pass damping ratio."),
-    prewarp: bool = typer.Option(False, "--prewarp", help="Pre-warp each filter's Tustin map at its break."),
-    far_pole: float = typer.Option(100.0, "--far-pole", help="Z_u' far poles at this multiple of k_u/b_u; 0: exact form."),
-    skip: float = typer.Option(None, "--skip", help="Start-up transient excluded from the scores, s "
-                                                  "(default 5, or half a record shorter than 10 s)."),
-    steady: bool = typer.Option(None, "--steady-state/--from-rest",
-                                help="Dwell records: score the periodic steady state (default for "
-                                     "whole-cycle dwells) or the run from rest."),
+    params: str = eo.PARAMS, estimator: str = eo.ESTIMATOR, integrator: str = eo.INTEGRATOR,
+    break_hz: float = eo.BREAK_HZ, zeta: float = eo.ZETA, highpass: str = eo.HIGHPASS,
+    hp_hz: float = eo.HP_HZ, hp_zeta: float = eo.HP_ZETA, prewarp: bool = eo.PREWARP,
+    far_pole: float = eo.FAR_POLE, skip: float = eo.SKIP, steady: bool = eo.STEADY,
     smooth: bool = typer.Option(False, "--smooth", help="Kalman: score the offline smoother."),
-    road: str = typer.Option("bandpass", "--road", help="Kalman road model: bandpass | second-order | "
-                                                      "iso8608 | random-walk | fit (to each record's w)."),
-    road_band: str = typer.Option(None, "--road-band", help="Kalman band-pass road: LO,HI in Hz."),
-    road_order: int = typer.Option(6, "--road-order", help="Kalman band-pass road: total order (even)."),
-    road_f0: float = typer.Option(3.0, "--road-f0", help="Kalman second-order road: natural frequency, Hz."),
-    road_zeta: float = typer.Option(0.7, "--road-zeta", help="Kalman second-order road: damping ratio."),
-    iso_class: str = typer.Option("C", "--iso-class", help="Kalman iso8608 road: class A-H."),
-    speed: float = typer.Option(20.0, "--speed", help="Kalman iso8608 road: speed, m/s."),
+    road: str = eo.ROAD, road_band: str = eo.ROAD_BAND, road_order: int = eo.ROAD_ORDER,
+    road_f0: float = eo.ROAD_F0, road_zeta: float = eo.ROAD_ZETA, iso_class: str = eo.ISO_CLASS,
+    speed: float = eo.SPEED,
     road_from: Path = typer.Option(None, "--road-from", help="Kalman --road fit: fit to this record's w "
                                                            "instead of each evaluated record's."),
-    road_rms: float = typer.Option(None, "--road-rms", help="Kalman road level (RMS of w, m)."),
-    fd: str = typer.Option("lowpass", "--fd", help="Kalman F_d model: lowpass | markov | random-walk | none."),
-    fd_hz: float = typer.Option(2.0, "--fd-hz", help="Kalman F_d model corner, Hz."),
-    fd_rms: float = typer.Option(None, "--fd-rms", help="Kalman F_d level (RMS, N)."),
-    noise_a_s: float = typer.Option(None, "--noise-a-s", help="Kalman: a_s noise std, m/s^2."),
-    noise_a_u: float = typer.Option(None, "--noise-a-u", help="Kalman: a_u noise std, m/s^2."),
-    bias: bool = typer.Option(True, "--bias/--no-bias", help="Kalman: estimate accelerometer bias states."),
-    lag: float = typer.Option(0.0, "--lag", help="Kalman: fixed-lag smoothing, s."),
-    static_load: float = typer.Option(None, "--static-load", help="Static wheel load for the lift-off "
-                                                                "flags, N (default (m_s + m_u) g)."),
+    road_rms: float = eo.ROAD_RMS, fd: str = eo.FD, fd_hz: float = eo.FD_HZ,
+    fd_rms: float = eo.FD_RMS, noise_a_s: float = eo.NOISE_A_S, noise_a_u: float = eo.NOISE_A_U,
+    bias: bool = eo.BIAS, lag: float = eo.LAG, static_load: float = eo.STATIC_LOAD,
     group: str = _GROUP, workers: int = _WORKERS, scheduler: str = _SCHEDULER,
     resume: bool = _RESUME, force: bool = _FORCE, quiet: bool = _QUIET, json_out: bool = _JSON,
 ) -> None:

@@ -34,21 +34,52 @@ def kalman_options(road, road_band, road_order, road_f0, road_zeta, iso_class, s
                 bias=bias, static_load_n=static_load, lag_s=lag)
 
 
+# the options `qcar-id batch evaluate` shares with `qcar-id evaluate` (same names and defaults)
+PARAMS = typer.Option("thesis", "--params", help="Parameter preset or JSON file (a fit result works).")
+ESTIMATOR = typer.Option("open-loop", "--estimator", help="Estimator to run: open-loop (thesis sec. 3.2) | kalman (closed loop, sec. 6.2) | another registered one.")
+INTEGRATOR = typer.Option("complex", "--integrator", help="ideal | single | complex (Table 4-1).")
+BREAK_HZ = typer.Option(0.3, "--break-hz", help="Integrator break frequency, Hz.")
+ZETA = typer.Option(0.7, "--zeta", help="Complex-pole integrator damping ratio.")
+HIGHPASS = typer.Option("none", "--highpass", help="Acceleration high-pass: none | single | complex (Table 5-2).")
+HP_HZ = typer.Option(0.1, "--hp-hz", help="High-pass break frequency, Hz.")
+HP_ZETA = typer.Option(0.7, "--hp-zeta", help="Complex-pole high-pass damping ratio.")
+PREWARP = typer.Option(False, "--prewarp", help="Pre-warp each filter's Tustin map at its break.")
+FAR_POLE = typer.Option(100.0, "--far-pole", help="Z_u' far poles at this multiple of k_u/b_u; 0: exact form, no far poles.")
+SKIP = typer.Option(None, "--skip", help="Start-up transient excluded from the scores, s (default 5, or half a record shorter than 10 s).")
+STEADY = typer.Option(None, "--steady-state/--from-rest", help="Dwell records: score the periodic steady state (default for whole-cycle dwells) or the run from rest.")
+ROAD = typer.Option("bandpass", "--road", help="Kalman road model: bandpass | second-order | iso8608 | random-walk | fit (band-pass fitted to the spectrum of w).")
+ROAD_BAND = typer.Option(None, "--road-band", help="Kalman band-pass road: LO,HI in Hz (default 0.5,15).")
+ROAD_ORDER = typer.Option(6, "--road-order", help="Kalman band-pass road: total order (even).")
+ROAD_F0 = typer.Option(3.0, "--road-f0", help="Kalman second-order road: natural frequency, Hz.")
+ROAD_ZETA = typer.Option(0.7, "--road-zeta", help="Kalman second-order road: damping ratio.")
+ISO_CLASS = typer.Option("C", "--iso-class", help="Kalman iso8608 road: class A-H.")
+SPEED = typer.Option(20.0, "--speed", help="Kalman iso8608 road: speed, m/s.")
+ROAD_RMS = typer.Option(None, "--road-rms", help="Kalman road level (RMS of w, m; random-walk: w'' intensity); default: fitted to the acceleration spectra.")
+FD = typer.Option("lowpass", "--fd", help="Kalman F_d model: lowpass (4-pole) | markov (first order) | random-walk | none.")
+FD_HZ = typer.Option(2.0, "--fd-hz", help="Kalman F_d model corner, Hz (10 with markov: absorbs model error).")
+FD_RMS = typer.Option(None, "--fd-rms", help="Kalman F_d level (RMS, N); default: fitted to the acceleration spectra.")
+NOISE_A_S = typer.Option(None, "--noise-a-s", help="Kalman: a_s noise std, m/s^2 (default: from the spectral floor).")
+NOISE_A_U = typer.Option(None, "--noise-a-u", help="Kalman: a_u noise std, m/s^2 (default: from the spectral floor).")
+BIAS = typer.Option(True, "--bias/--no-bias", help="Kalman: estimate accelerometer bias states.")
+LAG = typer.Option(0.0, "--lag", help="Kalman: fixed-lag smoothing, s (estimates use samples up to LAG later; a real-time loop answers LAG late).")
+STATIC_LOAD = typer.Option(None, "--static-load", help="Static wheel load for the tire lift-off flags, N (default (m_s + m_u) g).")
+
+
 def evaluate(
     data: Path = typer.Argument(..., help="Record file (HDF5) with a_s, a_u and what to score against."),
-    params: str = typer.Option("thesis", "--params", help="Parameter preset or JSON file (a fit result works)."),
+    params: str = PARAMS,
     group: str = typer.Option(None, "--group", help="Record group, when the file holds several."),
-    estimator: str = typer.Option("open-loop", "--estimator", help="Estimator to run: open-loop (thesis sec. 3.2) | kalman (closed loop, sec. 6.2) | another registered one."),
-    integrator: str = typer.Option("complex", "--integrator", help="ideal | single | complex (Table 4-1)."),
-    break_hz: float = typer.Option(0.3, "--break-hz", help="Integrator break frequency, Hz."),
-    zeta: float = typer.Option(0.7, "--zeta", help="Complex-pole integrator damping ratio."),
-    highpass: str = typer.Option("none", "--highpass", help="Acceleration high-pass: none | single | complex (Table 5-2)."),
-    hp_hz: float = typer.Option(0.1, "--hp-hz", help="High-pass break frequency, Hz."),
-    hp_zeta: float = typer.Option(0.7, "--hp-zeta", help="Complex-pole high-pass damping ratio."),
-    prewarp: bool = typer.Option(False, "--prewarp", help="Pre-warp each filter's Tustin map at its break."),
-    far_pole: float = typer.Option(100.0, "--far-pole", help="Z_u' far poles at this multiple of k_u/b_u; 0: exact form, no far poles."),
-    skip: float = typer.Option(None, "--skip", help="Start-up transient excluded from the scores, s (default 5, or half a record shorter than 10 s)."),
-    steady: bool = typer.Option(None, "--steady-state/--from-rest", help="Dwell records: score the periodic steady state (default for whole-cycle dwells) or the run from rest."),
+    estimator: str = ESTIMATOR,
+    integrator: str = INTEGRATOR,
+    break_hz: float = BREAK_HZ,
+    zeta: float = ZETA,
+    highpass: str = HIGHPASS,
+    hp_hz: float = HP_HZ,
+    hp_zeta: float = HP_ZETA,
+    prewarp: bool = PREWARP,
+    far_pole: float = FAR_POLE,
+    skip: float = SKIP,
+    steady: bool = STEADY,
     tune: bool = typer.Option(False, "--tune", help="Search break frequency, zeta and high-pass; report the best."),
     as_json: bool = typer.Option(False, "--json", help="Print only a JSON document (metrics, settings)."),
     csv: Path = typer.Option(None, "--csv", help="Write time series of estimates next to measurements (CSV)."),
@@ -56,23 +87,23 @@ def evaluate(
     force: bool = typer.Option(False, "--force", help="Replace --csv / --plot outputs that exist."),
     compare: bool = typer.Option(False, "--compare", help="Run open-loop and kalman on the record; print both scores side by side."),
     smooth: bool = typer.Option(False, "--smooth", help="Kalman: score the offline smoother (uses future samples; not real time). With --compare: an extra column."),
-    road: str = typer.Option("bandpass", "--road", help="Kalman road model: bandpass | second-order | iso8608 | random-walk | fit (band-pass fitted to the spectrum of w)."),
-    road_band: str = typer.Option(None, "--road-band", help="Kalman band-pass road: LO,HI in Hz (default 0.5,15)."),
-    road_order: int = typer.Option(6, "--road-order", help="Kalman band-pass road: total order (even)."),
-    road_f0: float = typer.Option(3.0, "--road-f0", help="Kalman second-order road: natural frequency, Hz."),
-    road_zeta: float = typer.Option(0.7, "--road-zeta", help="Kalman second-order road: damping ratio."),
-    iso_class: str = typer.Option("C", "--iso-class", help="Kalman iso8608 road: class A-H."),
-    speed: float = typer.Option(20.0, "--speed", help="Kalman iso8608 road: speed, m/s."),
+    road: str = ROAD,
+    road_band: str = ROAD_BAND,
+    road_order: int = ROAD_ORDER,
+    road_f0: float = ROAD_F0,
+    road_zeta: float = ROAD_ZETA,
+    iso_class: str = ISO_CLASS,
+    speed: float = SPEED,
     road_from: Path = typer.Option(None, "--road-from", help="Kalman --road fit: fit to this record's w instead of DATA's."),
-    road_rms: float = typer.Option(None, "--road-rms", help="Kalman road level (RMS of w, m; random-walk: w'' intensity); default: fitted to the acceleration spectra."),
-    fd: str = typer.Option("lowpass", "--fd", help="Kalman F_d model: lowpass (4-pole) | markov (first order) | random-walk | none."),
-    fd_hz: float = typer.Option(2.0, "--fd-hz", help="Kalman F_d model corner, Hz (10 with markov: absorbs model error)."),
-    fd_rms: float = typer.Option(None, "--fd-rms", help="Kalman F_d level (RMS, N); default: fitted to the acceleration spectra."),
-    noise_a_s: float = typer.Option(None, "--noise-a-s", help="Kalman: a_s noise std, m/s^2 (default: from the spectral floor)."),
-    noise_a_u: float = typer.Option(None, "--noise-a-u", help="Kalman: a_u noise std, m/s^2 (default: from the spectral floor)."),
-    bias: bool = typer.Option(True, "--bias/--no-bias", help="Kalman: estimate accelerometer bias states."),
-    lag: float = typer.Option(0.0, "--lag", help="Kalman: fixed-lag smoothing, s (estimates use samples up to LAG later; a real-time loop answers LAG late)."),
-    static_load: float = typer.Option(None, "--static-load", help="Static wheel load for the tire lift-off flags, N (default (m_s + m_u) g)."),
+    road_rms: float = ROAD_RMS,
+    fd: str = FD,
+    fd_hz: float = FD_HZ,
+    fd_rms: float = FD_RMS,
+    noise_a_s: float = NOISE_A_S,
+    noise_a_u: float = NOISE_A_U,
+    bias: bool = BIAS,
+    lag: float = LAG,
+    static_load: float = STATIC_LOAD,
 ) -> None:
     """Estimate w, w', F_t, F_d from a_s, a_u and score them (Eq. 5.1/5.2, Table 5-3).
 

@@ -50,25 +50,40 @@ def fit_options(domain="time", hold="hermite", channels="a_s,a_u", initial="thes
                       verbose=verbose, progress=progress, extra=dict(extra or {}))
 
 
+# the options `qcar-id batch fit` shares with `qcar-id fit` (same names and defaults)
+DOMAIN = typer.Option("time", "--domain", help="time (discretised model over the record) or frequency (exact model at DFT bins).")
+HOLD = typer.Option("hermite", "--hold", help="Time-domain input hold: hermite (uses w_dot; most accurate) or tustin.")
+CHANNELS = typer.Option("a_s,a_u", "--channels", help="Channels in the cost: a_s,a_u[,F_t].")
+INITIAL = typer.Option("thesis-initial", "--initial", help="Start: parameter preset or JSON file.")
+BOUND = typer.Option(None, "--bound", help="NAME=LO:HI (SI), NAME=PCT% or NAME=0.1x:10x; repeatable.")
+FIX = typer.Option(None, "--fix", help="Hold NAME at its initial value; repeatable.")
+WIDE = typer.Option(False, "--wide", help="Bounds initial/1000..initial*1000 (log-scaled) for all but m_s (+-2 %).")
+STARTS = typer.Option(1, "--starts", help="Multi-start: number of starts (seeded Latin hypercube).")
+SEED = typer.Option(0, "--seed", help="Seed of the multi-start points.")
+DETREND = typer.Option(False, "--detrend", help="Estimate and remove accelerometer offsets (reported).")
+BAND = typer.Option(None, "--band", help="Frequency domain: LO:HI Hz (default where the input has power).")
+MAX_ITER = typer.Option(200, "--max-iter", help="IPOPT iteration limit per start.")
+
+
 def fit(
     ctx: typer.Context,
     data: list[Path] = typer.Argument(..., help="Record file(s) (HDF5); several are fitted jointly."),
     group: str = typer.Option(None, "--group", help="Record group inside each file (when a file holds several)."),
-    domain: str = typer.Option("time", "--domain", help="time (discretised model over the record) or frequency (exact model at DFT bins)."),
-    hold: str = typer.Option("hermite", "--hold", help="Time-domain input hold: hermite (uses w_dot; most accurate) or tustin."),
-    channels: str = typer.Option("a_s,a_u", "--channels", help="Channels in the cost: a_s,a_u[,F_t]."),
-    initial: str = typer.Option("thesis-initial", "--initial", help="Start: parameter preset or JSON file."),
-    bound: list[str] = typer.Option(None, "--bound", help="NAME=LO:HI (SI), NAME=PCT% or NAME=0.1x:10x; repeatable."),
-    fix: list[str] = typer.Option(None, "--fix", help="Hold NAME at its initial value; repeatable."),
-    wide: bool = typer.Option(False, "--wide", help="Bounds initial/1000..initial*1000 (log-scaled) for all but m_s (+-2 %)."),
-    starts: int = typer.Option(1, "--starts", help="Multi-start: number of starts (seeded Latin hypercube)."),
-    seed: int = typer.Option(0, "--seed", help="Seed of the multi-start points."),
-    detrend: bool = typer.Option(False, "--detrend", help="Estimate and remove accelerometer offsets (reported)."),
-    band: str = typer.Option(None, "--band", help="Frequency domain: LO:HI Hz (default where the input has power)."),
+    domain: str = DOMAIN,
+    hold: str = HOLD,
+    channels: str = CHANNELS,
+    initial: str = INITIAL,
+    bound: list[str] = BOUND,
+    fix: list[str] = FIX,
+    wide: bool = WIDE,
+    starts: int = STARTS,
+    seed: int = SEED,
+    detrend: bool = DETREND,
+    band: str = BAND,
     out: Path = typer.Option(None, "--out", help="Write the result (a valid parameter file) here."),
     json_: bool = typer.Option(False, "--json", help="Print only the result document (JSON) on stdout."),
     plot: Path = typer.Option(None, "--plot", help="Draw measured vs fitted and the residual (PNG/PDF/SVG)."),
-    max_iter: int = typer.Option(200, "--max-iter", help="IPOPT iteration limit per start."),
+    max_iter: int = MAX_ITER,
     verbose: bool = typer.Option(False, "--verbose", help="Show IPOPT's output."),
     force: bool = typer.Option(False, "--force", help="Replace existing output files."),
 ) -> None:

@@ -14,25 +14,8 @@ from pathlib import Path
 
 import typer
 
-from .batch import (
-    _BAND,
-    _BOUND,
-    _DETREND,
-    _DOMAIN,
-    _FCHANNELS,
-    _FIX,
-    _FORCE,
-    _HOLD,
-    _JSON,
-    _MAXITER,
-    _OUT,
-    _QUIET,
-    _RESUME,
-    _SCHEDULER,
-    _STARTS,
-    _WIDE,
-    _WORKERS,
-)
+from . import fit as fo  # the options shared with `qcar-id fit`
+from .batch import _FORCE, _JSON, _OUT, _QUIET, _RESUME, _SCHEDULER, _WORKERS
 
 
 def montecarlo(
@@ -56,12 +39,12 @@ def montecarlo(
     bias_a_u: float = typer.Option(0.0, "--bias-a-u", help="Accelerometer bias on a_u, m/s^2."),
     adc_bits: int = typer.Option(None, "--adc-bits", help="ADC quantisation of the accelerometers, bits."),
     ft_ac_hz: float = typer.Option(None, "--ft-ac-hz", help="AC coupling of F_t, Hz."),
-    domain: str = _DOMAIN, hold: str = _HOLD, channels: str = _FCHANNELS,
+    domain: str = fo.DOMAIN, hold: str = fo.HOLD, channels: str = fo.CHANNELS,
     initial: str = typer.Option(None, "--initial", help="Start of each fit: preset or file "
                                                         "(default: the true car)."),
-    bound: list[str] = _BOUND, fix: list[str] = _FIX, wide: bool = _WIDE, starts: int = _STARTS,
+    bound: list[str] = fo.BOUND, fix: list[str] = fo.FIX, wide: bool = fo.WIDE, starts: int = fo.STARTS,
     starts_seed: int = typer.Option(0, "--starts-seed", help="Seed of the multi-start points."),
-    detrend: bool = _DETREND, band: str = _BAND, max_iter: int = _MAXITER,
+    detrend: bool = fo.DETREND, band: str = fo.BAND, max_iter: int = fo.MAX_ITER,
     out: Path = _OUT, workers: int = _WORKERS, scheduler: str = _SCHEDULER,
     resume: bool = _RESUME, force: bool = _FORCE, quiet: bool = _QUIET, json_out: bool = _JSON,
     no_plot: bool = typer.Option(False, "--no-plot", help="Do not draw OUT/montecarlo.png."),
