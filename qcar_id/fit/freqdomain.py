@@ -271,7 +271,7 @@ class FreqDomainRecord:
         table = self.packed.reshape(-1, self.K, order="F")
         return self._rj(V, pref, table)[3].full().T.ravel()
 
-    def channel_rss(self, V, pref):
+    def channel_rss(self, V, pref, y_model=None):
         """Sum of squared weighted residuals per channel, and the count of each.
 
         Parameters
@@ -280,6 +280,8 @@ class FreqDomainRecord:
             Local variables (log-scaled parameters, transient coefficients).
         pref : ndarray, shape (7,)
             Reference parameters, SI.
+        y_model : ndarray, optional
+            Unused: the residuals are the DFT bins' (the time-domain interface's argument).
 
         Returns
         -------

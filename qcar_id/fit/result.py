@@ -244,7 +244,7 @@ def _versions():
             "scipy": scipy.__version__, "python": platform.python_version()}
 
 
-def _channel_noise(prob, x, channels, labels, n_free):
+def _channel_noise(prob, x, channels, labels, n_free, sims):
     """Residual variance of each record's channels and ``J' diag(sigma2) J`` over all records.
 
     The residuals are scaled by each channel's RMS, so channels whose noise
@@ -252,7 +252,8 @@ def _channel_noise(prob, x, channels, labels, n_free):
     one pooled ``sigma2`` would make the intervals too narrow for the
     parameters the noisier channels inform and too wide for the others.  Each
     record and channel gets ``rss / dof`` with the ``n_free`` degrees of
-    freedom shared in proportion to its observations.
+    freedom shared in proportion to its observations.  ``sims`` are the model
+    outputs of each record at ``x`` (``part.simulate``), computed once for the result.
 
     Returns
     -------
@@ -265,7 +266,7 @@ def _channel_noise(prob, x, channels, labels, n_free):
     rows = []
     for k, part in enumerate(prob.parts):
         V = prob.local(x, k)
-        rss, n = part.channel_rss(V, prob.pref)
+        rss, n = part.channel_rss(V, prob.pref, sims[k])
         s2 = rss / np.maximum(n - n_free * n / prob.n_obs, 1.0)
         s2 = np.maximum(s2, 1e-300)
         o, m = prob.offsets[k], part.nv - _NP
@@ -316,7 +317,10 @@ def build_result(recs, options, prob, p0, bounds, best, runs, reached, notes, *,
     n_free = len(idx)
     dof = max(prob.n_obs - n_free, 1)
     sigma2 = float(cost / dof)
-    channel_sigma2, M = _channel_noise(prob, x, options.channels, [r.label for r in recs], n_free)
+    # the model outputs at the answer, once: the residual variances and the outputs both use them
+    sims = [part.simulate(prob.local(x, k), pref) for k, part in enumerate(prob.parts)]
+    channel_sigma2, M = _channel_noise(prob, x, options.channels, [r.label for r in recs], n_free,
+                                       sims)
     Hf = H[np.ix_(idx, idx)]
     cov = np.full((prob.nv, prob.nv), np.nan)
     try:
@@ -389,7 +393,7 @@ def build_result(recs, options, prob, p0, bounds, best, runs, reached, notes, *,
     quality, whiteness, outputs, offsets = [], [], [], []
     for k, (rec, part) in enumerate(zip(recs, prob.parts, strict=True)):
         V = prob.local(x, k)
-        ym = part.simulate(V, pref)
+        ym = sims[k]
         y = prepared[k][1]
         outputs.append({c: ym[:, j] for j, c in enumerate(options.channels)})
         for j, c in enumerate(options.channels):

@@ -283,7 +283,7 @@ class TimeDomainRecord:
         """
         return self.kernel.evaluate(V, self.packed, pref)
 
-    def channel_rss(self, V: np.ndarray, pref: np.ndarray):
+    def channel_rss(self, V: np.ndarray, pref: np.ndarray, y_model: np.ndarray | None = None):
         """Sum of squared weighted residuals per channel, and the count of each.
 
         Parameters
@@ -292,6 +292,8 @@ class TimeDomainRecord:
             Local variables (see :meth:`evaluate`).
         pref : ndarray, shape (7,)
             Reference parameters, SI.
+        y_model : ndarray, shape (N, ny), optional
+            :meth:`simulate` at ``V`` when the caller has it (not simulated again).
 
         Returns
         -------
@@ -300,7 +302,8 @@ class TimeDomainRecord:
         n_obs : ndarray, shape (ny,)
             Samples in the cost per channel.
         """
-        e = (self.y - self.simulate(V, pref)) * (self.mask[:, None] / self.scale[None, :])
+        ym = self.simulate(V, pref) if y_model is None else y_model
+        e = (self.y - ym) * (self.mask[:, None] / self.scale[None, :])
         return (e**2).sum(axis=0), np.full(self.ny, int(self.mask.sum()))
 
     def channel_jtj(self, V: np.ndarray, pref: np.ndarray, factor) -> np.ndarray:
