@@ -49,6 +49,7 @@ __all__ = [
     "check_steady_state",
     "evaluate_record",
     "evaluate_report",
+    "check_estimator",
     "make_estimator",
     "plot_estimates",
     "register_estimator",
@@ -113,6 +114,18 @@ def _open_loop(params, *, fs, settings=None):
 register_estimator("open-loop", _open_loop)
 
 
+def check_estimator(name: str) -> None:
+    """Raise :class:`UsageError` naming every estimator when ``name`` is not registered.
+
+    The built-in Kalman estimator registers itself when :mod:`qcar_id.kalman.compare`
+    is imported; it is imported here first, so the message lists it too.
+    """
+    if name not in ESTIMATORS:
+        from ..kalman import compare as _kalman  # noqa: F401 - registers "kalman"
+    if name not in ESTIMATORS:
+        raise UsageError(f"unknown estimator {name!r}; known: {', '.join(sorted(ESTIMATORS))}")
+
+
 def make_estimator(name: str, params: QuarterCarParams, *, fs: float, settings=None):
     """Build a registered estimator by name.
 
@@ -137,11 +150,8 @@ def make_estimator(name: str, params: QuarterCarParams, *, fs: float, settings=N
     UsageError
         An unknown name.
     """
-    try:
-        factory = ESTIMATORS[name]
-    except KeyError:
-        raise UsageError(f"unknown estimator {name!r}; known: {', '.join(sorted(ESTIMATORS))}") from None
-    return factory(params, fs=fs, settings=settings)
+    check_estimator(name)
+    return ESTIMATORS[name](params, fs=fs, settings=settings)
 
 
 @dataclass(frozen=True)

@@ -17,9 +17,9 @@ from .._io import check_output
 from ..errors import UsageError
 from ..params import QuarterCarParams
 from .evaluate import (
-    ESTIMATORS,
     EstimateResult,
     TuneResult,
+    check_estimator,
     check_steady_state,
     evaluate_record,
     evaluate_report,
@@ -217,10 +217,8 @@ def run_evaluate(
         raise UsageError("--compare and --tune do not combine; tune first, then compare with the settings found")
     if smooth and not kalman:
         raise UsageError("--smooth applies to the Kalman estimator: add --estimator kalman or --compare")
-    if not compare and estimator not in ESTIMATORS:
-        from ..kalman import compare as _kc  # noqa: F401 - registers "kalman" for the message
-    if not compare and estimator not in ESTIMATORS:
-        raise UsageError(f"unknown estimator {estimator!r}; known: {', '.join(sorted(ESTIMATORS))}")
+    if not compare:
+        check_estimator(estimator)
     if static_load_n is not None and not static_load_n > 0:
         raise UsageError(f"--static-load must be > 0 N, got {static_load_n:g}")
     kopts = dict(kalman_options or {})
