@@ -8,6 +8,7 @@ channel, each with a string attribute ``units``:
 channel       SI unit                also accepted (converted on reading)
 ============  =====================  ==========================================
 ``a_s a_u``   ``m/s^2``              ``m/s2``, ``m s^-2``, ``g``, ``mm/s^2``
+``x_s x_u``   ``m``                  ``mm``, ``um`` (absolute positions, up +)
 ``w``         ``m``                  ``mm``, ``um``
 ``w_dot``     ``m/s``                ``mm/s``
 ``F_t F_d``   ``N``                  ``kN``
@@ -51,6 +52,8 @@ SCHEMA = "qcar-id.record/1"
 CHANNEL_UNITS: dict[str, str] = {
     "a_s": "m/s^2",
     "a_u": "m/s^2",
+    "x_s": "m",
+    "x_u": "m",
     "w": "m",
     "w_dot": "m/s",
     "F_t": "N",
@@ -261,7 +264,7 @@ def _read_group(path: Path, f, name: str) -> Record:
     chattrs: dict[str, dict[str, Any]] = {}
     ignored: list[str] = []
     length: tuple[str, int] | None = None
-    # schema order (a_s a_u w w_dot F_t F_d F_c), then other datasets by name
+    # schema order (a_s a_u x_s x_u w w_dot F_t F_d F_c), then other datasets by name
     for key in sorted(g.keys(), key=lambda k: (CHANNELS.index(k) if k in CHANNELS else len(CHANNELS), k)):
         obj = g[key]
         if not isinstance(obj, h5py.Dataset):
