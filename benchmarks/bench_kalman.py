@@ -24,7 +24,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from qcar_id.kalman import KalmanEstimator, KalmanSettings  # noqa: E402
+from qcar_id.estimator.kalman import KalmanEstimator, KalmanSettings  # noqa: E402
 from qcar_id.params import QuarterCarParams  # noqa: E402
 from qcar_id.records import read_record  # noqa: E402
 

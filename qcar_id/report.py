@@ -299,7 +299,9 @@ def _dbs(v: float) -> str:
 def _section_estimator(doc: Document, rec: Record, p_model: QuarterCarParams, label: str,
                        opts: ReportOptions, figdir: Path, figs: list[Path]) -> dict:
     """Section 4: simulation studies (sec. 4.4, 4.5) and the rig-record evaluation (Table 5-3)."""
-    from .estimator import EstimatorSettings, evaluate_record, plot_estimates
+    from .estimator import EstimatorSettings
+    from .evaluation import evaluate_record
+    from .evaluation import save_estimates_plot as plot_estimates
     from .studies import TESTS, StudySettings, integrator_study, sensitivity_study
 
     out: dict = {}
@@ -403,7 +405,7 @@ def _section_estimator(doc: Document, rec: Record, p_model: QuarterCarParams, la
 def _section_kalman(doc: Document, rec: Record, p_model: QuarterCarParams, label: str,
                     figdir: Path, figs: list[Path]) -> dict:
     """Section 5: the closed-loop (Kalman) estimator beside the open-loop one (sec. 6.2)."""
-    from .kalman.compare import report_section
+    from .evaluation.analysis import report_section
 
     return report_section(doc, rec, p_model, figdir, figs, params_label=label,
                           heading="5. Closed-loop (Kalman) estimator against the open-loop one")

@@ -305,7 +305,7 @@ class IntegratorStudyResult:
             ``fit_percent`` against the true signal; the truth is the
             measurement wherever it is not identically zero.
         """
-        from .estimator import EstimateResult
+        from .evaluation.scoring import EstimateResult
         from .metrics import fit_percent
 
         row = next((r for r in self.rows if r["test"] == test and r["integrator"] == integrator), None)
@@ -442,7 +442,7 @@ def plot_integrator_study(result: IntegratorStudyResult, plot_dir: str | Path, *
     list of Path
         The figures written (PNG, atomically), in the order of ``result.rows``.
     """
-    from .estimator import plot_estimates
+    from .evaluation.plot import save_estimates_plot as plot_estimates
 
     integrator_plot_paths(plot_dir, force=force)
     written = []

@@ -39,7 +39,8 @@ def noisy(tmp_path_factory):
 
 def test_batch_evaluate_passes_every_option(cluster, tmp_path):
     """Each row equals evaluate_record on that record with the same (non-default) options."""
-    from qcar_id.estimator import EstimatorSettings, evaluate_record
+    from qcar_id.estimator import EstimatorSettings
+    from qcar_id.evaluation import evaluate_record
 
     sweep = ROOT / "datasets" / "sweep.h5"
     rig = ROOT / "datasets" / "rig_random.h5"
@@ -64,7 +65,8 @@ def test_batch_evaluate_passes_every_option(cluster, tmp_path):
 
 def test_batch_evaluate_kalman_fits_the_road_on_the_worker(cluster, tmp_path):
     """--estimator kalman --road fit: each worker fits the road filter to its record's w."""
-    from qcar_id.kalman import compare as kc
+    from qcar_id.estimator.kalman import settings_from_options
+    from qcar_id.evaluation import evaluate_kalman
 
     rig = ROOT / "datasets" / "rig_random.h5"
     r = CliRunner().invoke(app, ["batch", "evaluate", str(rig), "-o", str(tmp_path / "k"),
@@ -73,8 +75,8 @@ def test_batch_evaluate_kalman_fits_the_road_on_the_worker(cluster, tmp_path):
     assert r.exit_code == 0, r.output
     row = pd.read_parquet(tmp_path / "k" / "evaluations.parquet").iloc[0]
     rec = read_record(rig)
-    ks, info = kc.settings_from_options(road="fit", road_record=rec, bias=False)
-    ref = kc.evaluate_kalman(rec, QuarterCarParams.preset("thesis"), ks)
+    ks, info = settings_from_options(road="fit", road_record=rec, bias=False)
+    ref = evaluate_kalman(rec, QuarterCarParams.preset("thesis"), ks)
     assert row["estimator"] == ref.estimator
     for est, m in ref.metrics.items():
         assert row[f"{est}_db"] == pytest.approx(m["db"], rel=1e-9)

@@ -11,15 +11,9 @@ from typer.testing import CliRunner
 
 from qcar_id.cli import app
 from qcar_id.errors import UsageError
-from qcar_id.estimator import (
-    EstimatorSettings,
-    evaluate_record,
-    evaluate_report,
-    register_estimator,
-    tune_record,
-    tune_report,
-)
-from qcar_id.estimator.evaluate import ESTIMATORS
+from qcar_id.estimator import EstimatorSettings, register_estimator
+from qcar_id.estimator.registry import ESTIMATORS
+from qcar_id.evaluation import evaluate_record, evaluate_report, tune_record, tune_report
 from qcar_id.params import QuarterCarParams
 from qcar_id.records import Record, read_record, write_records
 
@@ -236,7 +230,7 @@ def test_dwell_steady_state_matches_frequency_response(f):
 def test_run_evaluate_is_what_the_command_prints(tmp_path):
     # the command parses, calls run_evaluate and prints: the library call gives the same
     # document, and the CSV's lift-off columns follow from the F_t estimate and the load
-    from qcar_id.estimator import evaluate_run_report, run_evaluate
+    from qcar_id.evaluation import evaluate_run_report, run_evaluate
 
     csv = tmp_path / "ts.csv"
     run = run_evaluate(REF_RIG, "thesis", csv=csv, static_load_n=2000.0)

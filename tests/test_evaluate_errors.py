@@ -17,7 +17,7 @@ from typer.testing import CliRunner
 
 from qcar_id.cli import app
 from qcar_id.estimator import register_estimator
-from qcar_id.estimator.evaluate import ESTIMATORS
+from qcar_id.estimator.registry import ESTIMATORS
 from qcar_id.records import Record, read_record, write_records
 
 DATA = Path(__file__).resolve().parents[1] / "datasets"
@@ -80,7 +80,7 @@ def test_kalman_on_zero_accelerations_is_one_line_exit_3(zeros):
 
 def test_fit_intensities_rejects_a_flat_spectrum():
     from qcar_id.errors import UsageError
-    from qcar_id.kalman import KalmanSettings, fit_intensities
+    from qcar_id.estimator.kalman import KalmanSettings, fit_intensities
     from qcar_id.params import QuarterCarParams
 
     z = np.zeros(20000)
@@ -111,7 +111,7 @@ def test_road_fit_on_short_record_is_one_line_exit_3(short):
 
 def test_fit_road_filter_needs_resolved_band():
     from qcar_id.errors import UsageError
-    from qcar_id.kalman import fit_road_filter
+    from qcar_id.estimator.kalman import fit_road_filter
 
     w = read_record(REF_RIG)["w"]
     with pytest.raises(UsageError, match="too short"):
@@ -223,7 +223,7 @@ def test_output_in_missing_folder_is_refused_before_computing(tmp_path, refuse, 
 
 
 def test_compare_plot_folder_checked_before_computing(tmp_path, monkeypatch):
-    from qcar_id.estimator import evaluate as ev
+    from qcar_id.estimator import openloop as ev
 
     def boom(*a, **k):
         raise AssertionError("computed before the outputs were checked")
@@ -234,7 +234,7 @@ def test_compare_plot_folder_checked_before_computing(tmp_path, monkeypatch):
 
 
 def test_kalman_options_checked_before_the_road_fit(monkeypatch):
-    import qcar_id.kalman.filter as kf
+    import qcar_id.estimator.kalman.tuning as kf
 
     def boom(*a, **k):
         raise AssertionError("road filter fitted before the options were checked")

@@ -16,7 +16,7 @@ import pytest
 from scipy import signal
 
 from qcar_id.errors import QcarIdError, UsageError
-from qcar_id.kalman import (
+from qcar_id.estimator.kalman import (
     KalmanEstimator,
     KalmanSettings,
     UnobservableError,
@@ -24,7 +24,7 @@ from qcar_id.kalman import (
     fit_road_filter,
     noise_floor,
 )
-from qcar_id.kalman.filter import _van_loan
+from qcar_id.estimator.kalman.design import _van_loan
 from qcar_id.metrics import rms_error_db
 from qcar_id.params import QuarterCarParams
 from qcar_id.records import Record, read_record
@@ -310,7 +310,7 @@ def test_broadband_fd_absorbs_model_error(rig):
 
 
 def test_settings_round_trip_and_short_record(rig):
-    from qcar_id.kalman import settings_from_dict
+    from qcar_id.estimator.kalman import settings_from_dict
 
     filt, _ = fit_road_filter(rig["w"], fs=1000.0)
     s = KalmanSettings(road_filter=filt, fd="markov", band_hz=(0.4, 12.0), noise_a_s=0.01)
@@ -364,7 +364,7 @@ def test_fixed_lag_improves_on_the_filter(rig, rig_estimate):
 def test_ft_error_is_the_fd_error(rig):
     """Force balance (sum of the equations of motion): from measured accelerations an
     F_t error is an F_d error with the sign turned; the Kalman run shows it."""
-    from qcar_id.kalman.compare import evaluate_kalman, ft_floor
+    from qcar_id.evaluation.compare import evaluate_kalman, ft_floor
 
     res = evaluate_kalman(rig, P_TRUE)
     floor = ft_floor(res)

@@ -12,9 +12,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import qcar_id.estimator as estimator
-import qcar_id.kalman.compare as compare
-from qcar_id.kalman import KalmanSettings
+import qcar_id.evaluation as compare
+import qcar_id.evaluation as estimator
+from qcar_id.estimator.kalman import KalmanSettings
+from qcar_id.evaluation.analysis import report_section
 from qcar_id.params import QuarterCarParams
 from qcar_id.records import read_record
 
@@ -100,7 +101,7 @@ def test_report_section(tmp_path):
     rec = read_record(ROOT / "rig_random.h5").slice(0, 20000)
     p = QuarterCarParams(**json.loads(rec.attrs["params"]))
     doc, figs = Document("t"), []
-    nums = compare.report_section(doc, rec, p, tmp_path, figs)
+    nums = report_section(doc, rec, p, tmp_path, figs)
     md = doc.to_markdown()
     assert "| F_t |" in md and "kalman - open-loop (dB)" in md and "Model error" in md
     assert figs and figs[0].stat().st_size > 0

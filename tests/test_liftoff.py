@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from qcar_id.errors import UsageError
-from qcar_id.kalman import KalmanEstimator
+from qcar_id.estimator.kalman import KalmanEstimator
 from qcar_id.liftoff import detect_liftoff, liftoff_report, static_load
 from qcar_id.params import QuarterCarParams
 from qcar_id.simulate import RandomSettings, SensorSettings, random_record

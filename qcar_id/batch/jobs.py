@@ -455,7 +455,7 @@ def evaluate_job(record, options: dict[str, Any]) -> JobOutput:
     ``estimator`` (``open-loop``, ``kalman`` or another registered name),
     ``settings`` (open loop: :class:`qcar_id.estimator.EstimatorSettings` as a
     dict), ``kalman`` (Kalman: the keyword arguments of
-    :func:`qcar_id.kalman.compare.settings_from_options`, with ``road_from``
+    :func:`qcar_id.estimator.kalman.settings_from_options`, with ``road_from``
     a record path for ``road="fit"``; the road filter is then fitted on the
     worker to that record's ``w``, or to the evaluated record's), ``smooth``
     (Kalman smoother), ``skip_s`` and ``steady_state`` (``None``: the
@@ -465,7 +465,8 @@ def evaluate_job(record, options: dict[str, Any]) -> JobOutput:
     ``estimator``, ``settings`` (one line), the lift-off episodes and fraction,
     and ``notes``.
     """
-    from ..estimator import EstimatorSettings, evaluate_record
+    from ..estimator import EstimatorSettings
+    from ..evaluation import evaluate_record
     from ..liftoff import detect_liftoff, static_load
     from ..params import load_params
 
@@ -476,7 +477,8 @@ def evaluate_job(record, options: dict[str, Any]) -> JobOutput:
     steady = options.get("steady_state")
     doc_extra: dict[str, Any] = {}
     if name == "kalman":
-        from ..kalman import compare as kc
+        from ..estimator.kalman import settings_from_options
+        from ..evaluation.compare import evaluate_kalman
         from ..records import read_record
 
         kw = dict(options.get("kalman") or {})
@@ -484,9 +486,9 @@ def evaluate_job(record, options: dict[str, Any]) -> JobOutput:
         kw.pop("road_from_sha256", None)  # part of the resume key only
         if kw.get("road") == "fit":
             kw["road_record"] = read_record(road_from) if road_from else record
-        ks, fit_info = kc.settings_from_options(**kw)
-        res = kc.evaluate_kalman(record, p, ks, skip_s=skip, smooth=bool(options.get("smooth")),
-                                 steady_state=steady)
+        ks, fit_info = settings_from_options(**kw)
+        res = evaluate_kalman(record, p, ks, skip_s=skip, smooth=bool(options.get("smooth")),
+                              steady_state=steady)
         if fit_info:
             doc_extra["road_fit"] = fit_info
     else:

@@ -175,7 +175,7 @@ def evaluate_cmd(
     """
     from ..errors import UsageError
     from ..params import load_params
-    from .evaluate import estimator_settings, kalman_options
+    from .evaluate import as_flags, estimator_settings, kalman_options
 
     settings = estimator_settings(integrator, break_hz, zeta, highpass, hp_hz, hp_zeta, prewarp,
                                   far_pole)
@@ -186,13 +186,14 @@ def evaluate_cmd(
     kalman = None
     if estimator == "kalman":
         from .._io import sha256_file
-        from ..kalman import compare as kc
+        from ..estimator.kalman import settings_from_options
 
         kalman = kalman_options(road, road_band, road_order, road_f0, road_zeta, iso_class, speed,
                                 road_rms, fd, fd_hz, fd_rms, noise_a_s, noise_a_u, bias,
                                 static_load, lag)
         if road != "fit":  # check the options here, once, rather than on every record
-            kc.settings_from_options(**kalman)
+            with as_flags():
+                settings_from_options(**kalman)
         if road == "fit" and road_from is not None:
             if not road_from.is_file():
                 raise UsageError(f"--road-from {road_from}: no such record file")

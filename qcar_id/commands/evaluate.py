@@ -2,9 +2,33 @@
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 
 import typer
+
+#: How ``qcar-id evaluate`` spells, in error messages, the library parameters it sets.
+FLAGS = {
+    "compare": "--compare", "csv": "--csv", "estimator": "--estimator", "plot": "--plot",
+    "road": "--road", "road_band": "--road-band", "road_from": "--road-from",
+    "smooth": "--smooth", "static_load_n": "--static-load", "tune": "--tune",
+    "noise_a_s": "--noise-a-s", "noise_a_u": "--noise-a-u", "road_scale": "--road-rms",
+    "fd_scale": "--fd-rms",
+}
+
+
+@contextlib.contextmanager
+def as_flags(flags=FLAGS):
+    """Re-raise a library error that names parameters with them spelled as ``flags``."""
+    from ..errors import QcarIdError
+
+    try:
+        yield
+    except QcarIdError as exc:
+        spelled = exc.respelled(flags)
+        if spelled is exc:
+            raise
+        raise spelled from exc
 
 
 def estimator_settings(integrator, break_hz, zeta, highpass, hp_hz, hp_zeta, prewarp, far_pole):
@@ -25,7 +49,7 @@ def estimator_settings(integrator, break_hz, zeta, highpass, hp_hz, hp_zeta, pre
 
 def kalman_options(road, road_band, road_order, road_f0, road_zeta, iso_class, speed, road_rms,
                    fd, fd_hz, fd_rms, noise_a_s, noise_a_u, bias, static_load, lag) -> dict:
-    """The Kalman options dict of :func:`qcar_id.kalman.compare.settings_from_options`
+    """The Kalman options dict of :func:`qcar_id.estimator.kalman.settings_from_options`
     from the ``qcar-id evaluate`` option values (``--road-f0`` is ``road_f0_hz``, ...),
     for ``qcar-id evaluate`` and ``qcar-id batch evaluate``."""
     return dict(road=road, road_band=road_band, road_order=road_order, road_f0_hz=road_f0,
@@ -110,15 +134,16 @@ def evaluate(
     --estimator kalman runs the closed-loop Kalman estimator; --compare runs both
     side by side.  Every run flags tire lift-off (static load + estimated F_t <= 0).
     """
-    from ..estimator.run import evaluate_run_report, run_evaluate
+    from ..evaluation import evaluate_run_report, run_evaluate
 
     settings = estimator_settings(integrator, break_hz, zeta, highpass, hp_hz, hp_zeta, prewarp,
                                   far_pole)
     kalman = kalman_options(road, road_band, road_order, road_f0, road_zeta, iso_class, speed,
                             road_rms, fd, fd_hz, fd_rms, noise_a_s, noise_a_u, bias, static_load,
                             lag)
-    run = run_evaluate(data, params, group=group, estimator=estimator, settings=settings,
-                       kalman_options=kalman, road_from=road_from, tune=tune, compare=compare,
-                       smooth=smooth, skip_s=skip, steady_state=steady, static_load_n=static_load,
-                       csv=csv, plot=plot, force=force)
+    with as_flags():
+        run = run_evaluate(data, params, group=group, estimator=estimator, settings=settings,
+                           kalman_options=kalman, road_from=road_from, tune=tune,
+                           compare=compare, smooth=smooth, skip_s=skip, steady_state=steady,
+                           static_load_n=static_load, csv=csv, plot=plot, force=force)
     typer.echo(run.to_json() if as_json else evaluate_run_report(run))

@@ -1,68 +1,52 @@
-"""Disturbance estimators and their scoring (``qcar-id evaluate``).
+"""Disturbance estimators: the protocol they share, the registry, and the built-in two.
 
+* :mod:`.base` -- the :class:`Estimator` protocol, the scored estimate names
+  (:data:`SCORED`), their labels and units.
+* :mod:`.registry` -- estimators by name (``"open-loop"``, ``"kalman"``, and any
+  :func:`register_estimator` adds), resolved lazily (:func:`make_estimator`).
 * :mod:`.openloop` -- the open-loop inverse model of thesis sec. 3.2
   (:class:`OpenLoopEstimator`, :class:`EstimatorSettings`).
-* :mod:`.evaluate` -- scoring a record (Eq. 5.1/5.2, Table 5-3), the result
-  object, the plot, and tuning (:func:`evaluate_record`, :func:`tune_record`).
-* :mod:`.run` -- one ``qcar-id evaluate`` run from a file: options and outputs
-  checked first, lift-off flagged, CSV and plots written (:func:`run_evaluate`).
+* :mod:`.kalman` -- the closed-loop steady-state Kalman estimator of sec. 6.2
+  (imported on demand: ``qcar_id.estimator.kalman``).
 
-Another estimator with the same batch interface (``estimate(a_s, a_u, F_c)``
-returning at least ``w``, ``w_dot``, ``F_t``, ``F_d``) is scored the same way:
-register it with :func:`register_estimator` or pass the instance as
-``evaluate_record(..., estimator=obj)``.
+Scoring an estimator on a record is :mod:`qcar_id.evaluation`'s (above this
+package: nothing here imports it).
 """
 
-from .evaluate import (
-    ESTIMATORS,
-    EstimateResult,
-    TuneResult,
-    check_estimator,
-    evaluate_record,
-    evaluate_report,
-    make_estimator,
-    plot_estimates,
-    register_estimator,
-    tune_record,
-    tune_report,
-    unscored_text,
-)
+from .base import LABELS, SCORED, UNITS, Estimator, check_inputs
 from .openloop import (
     ESTIMATE_NAMES,
     HIGHPASSES,
     INTEGRATORS,
-    SCORED,
     EstimatorSettings,
     OpenLoopEstimator,
     highpass_tf,
     integrator_tf,
 )
-from .run import EvaluateRun, check_output, evaluate_outputs, evaluate_run_report, run_evaluate
+from .registry import (
+    ESTIMATORS,
+    check_estimator,
+    estimator_factory,
+    make_estimator,
+    register_estimator,
+)
 
 __all__ = [
     "ESTIMATE_NAMES",
     "ESTIMATORS",
     "HIGHPASSES",
     "INTEGRATORS",
+    "LABELS",
     "SCORED",
-    "EstimateResult",
+    "UNITS",
+    "Estimator",
     "EstimatorSettings",
-    "EvaluateRun",
     "OpenLoopEstimator",
-    "TuneResult",
-    "check_output",
-    "evaluate_outputs",
-    "evaluate_record",
-    "evaluate_report",
-    "evaluate_run_report",
+    "check_estimator",
+    "check_inputs",
+    "estimator_factory",
     "highpass_tf",
     "integrator_tf",
-    "check_estimator",
     "make_estimator",
-    "plot_estimates",
     "register_estimator",
-    "run_evaluate",
-    "tune_record",
-    "tune_report",
-    "unscored_text",
 ]

@@ -48,6 +48,7 @@ from scipy import signal
 
 from ..errors import UsageError
 from ..params import QuarterCarParams
+from .base import SCORED, check_inputs
 
 __all__ = [
     "ESTIMATE_NAMES",
@@ -68,8 +69,6 @@ HIGHPASSES: tuple[str, ...] = ("none", "single", "complex")
 ESTIMATE_NAMES: tuple[str, ...] = (
     "w", "w_dot", "F_t", "F_d", "F_s", "a_s", "a_u", "v_s", "x_s", "v_u", "x_u",
 )
-#: The estimates of the disturbance inputs and tire force (scored by ``evaluate``).
-SCORED: tuple[str, ...] = ("w", "w_dot", "F_t", "F_d")
 
 
 @dataclass(frozen=True)
@@ -241,40 +240,6 @@ class _Blocks:
 
 
 # --- the estimator ----------------------------------------------------------
-
-def check_inputs(a_s, a_u, F_c=None):
-    """The measured inputs of an estimator as float arrays, checked.
-
-    Shared by the open-loop and the Kalman estimator.
-
-    Parameters
-    ----------
-    a_s, a_u : array_like
-        Sprung and unsprung mass accelerations, m/s^2, 1-D of one length.
-    F_c : array_like, optional
-        Control force, N, of the same length.
-
-    Returns
-    -------
-    a_s, a_u : ndarray
-    F_c : ndarray or None
-        None when not given.
-
-    Raises
-    ------
-    UsageError
-        The shapes do not match.
-    """
-    a_s = np.asarray(a_s, dtype=float)
-    a_u = np.asarray(a_u, dtype=float)
-    if a_s.ndim != 1 or a_s.shape != a_u.shape:
-        raise UsageError(f"a_s and a_u must be 1-D of one length, got {a_s.shape} and {a_u.shape}")
-    if F_c is not None:
-        F_c = np.asarray(F_c, dtype=float)
-        if F_c.shape != a_s.shape:
-            raise UsageError(f"F_c must match a_s in length, got {F_c.shape} and {a_s.shape}")
-    return a_s, a_u, F_c
-
 
 class OpenLoopEstimator:
     """Open-loop inverse model from ``a_s``, ``a_u``, ``F_c`` to ``w``, ``w'``, ``F_t``, ``F_d``.

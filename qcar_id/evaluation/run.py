@@ -1,0 +1,278 @@
+"""An evaluation of a record file as one library call (:func:`run_evaluate`).
+
+Checks every value and output path first, then reads the record, runs the
+estimator(s) (one, the tuner, or open loop beside Kalman), flags tire
+lift-off, and writes the CSV and plot(s).  ``qcar-id evaluate`` only parses,
+calls :func:`run_evaluate` and prints :func:`~.text.evaluate_run_report` or the
+JSON.  Errors name this function's parameters (``skip_s``, ``csv``); the
+command spells them as its flags (:meth:`qcar_id.errors.QcarIdError.respelled`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from .._io import check_output
+from ..errors import QcarIdError, UsageError
+from ..estimator.openloop import EstimatorSettings
+from ..estimator.registry import check_estimator
+from ..params import QuarterCarParams
+from .plot import plot_estimates
+from .scoring import EstimateResult, check_steady_state, evaluate_record
+from .tune import TuneResult, tune_record
+
+__all__ = ["EvaluateRun", "evaluate_outputs", "run_evaluate"]
+
+
+@dataclass(frozen=True)
+class EvaluateRun:
+    """Outcome of :func:`run_evaluate`."""
+
+    kind: str
+    """``"evaluate"`` (one estimator), ``"tune"`` or ``"compare"``."""
+    result: Any
+    """:class:`~.scoring.EstimateResult`, :class:`~.tune.TuneResult` or
+    :class:`~.compare.CompareResult`, by :attr:`kind`."""
+    written: tuple[tuple[str, Path], ...] = ()
+    """Outputs written: ``("time series" | "plot", path)``."""
+
+    @property
+    def estimates(self) -> EstimateResult | Any:
+        """The result holding the time series: the evaluation, the tuner's best, or the comparison."""
+        return self.result.best if isinstance(self.result, TuneResult) else self.result
+
+    def to_dict(self) -> dict[str, Any]:
+        """The result's document (``qcar-id.evaluate/1``, with ``tune`` when tuned, or
+        ``qcar-id.compare/1``)."""
+        return self.result.to_dict()
+
+    def to_json(self) -> str:
+        """:meth:`to_dict` as strict JSON."""
+        from .._io import dumps
+
+        return dumps(self.to_dict())
+
+    def to_pandas(self):
+        """Time series (the CSV): see :meth:`EstimateResult.to_pandas` and
+        :meth:`~.compare.CompareResult.to_pandas`."""
+        return self.estimates.to_pandas()
+
+    def report(self) -> str:
+        """The run as text: :func:`~.text.evaluate_run_report`."""
+        from .text import evaluate_run_report
+
+        return evaluate_run_report(self)
+
+
+def evaluate_outputs(csv: str | Path | None = None, plot: str | Path | None = None, *,
+                     compare: bool = False, smooth: bool = False, force: bool = False
+                     ) -> tuple[Path | None, dict[str, Path]]:
+    """The CSV path and the figure path per estimator, each checked by
+    :func:`qcar_id._io.check_output`.
+
+    Parameters
+    ----------
+    csv, plot : str or Path, optional
+        The time-series file and the figure file (errors name them ``csv``, ``plot``).
+    compare : bool
+        One figure per estimator, ``<stem>_<estimator><suffix>`` beside ``plot``.
+    smooth : bool
+        With ``compare``: a figure of the smoothed Kalman estimates too.
+    force : bool
+        Whether existing files may be replaced.
+
+    Returns
+    -------
+    csv : Path or None
+    plots : dict of str to Path
+        Per estimator name (``"open-loop"``, ``"kalman"``, ``"kalman-smoother"``,
+        or ``""`` for the single estimator), its figure.
+    """
+    plots: dict[str, Path] = {}
+    if plot is not None:
+        plot = Path(plot)
+        if compare:
+            names = ["open-loop", "kalman"] + (["kalman-smoother"] if smooth else [])
+            plots = {n: plot.with_name(f"{plot.stem}_{n}{plot.suffix or '.png'}") for n in names}
+        else:
+            plots = {"": plot}
+    csv_path = _check_output(csv, force, "csv") if csv is not None else None
+    for p in plots.values():
+        _check_output(p, force, "plot")
+    return csv_path, plots
+
+
+def _check_output(path, force: bool, name: str) -> Path:
+    """:func:`qcar_id._io.check_output`, its errors naming the parameter ``name``."""
+    try:
+        return check_output(path, force=force, option="{" + name + "}")
+    except QcarIdError as exc:
+        raise type(exc).naming(str(exc), name) from None
+
+
+def run_evaluate(
+    data: str | Path,
+    params: str | Path | QuarterCarParams | Mapping[str, float] = "thesis",
+    *,
+    group: str | None = None,
+    estimator: str = "open-loop",
+    settings: EstimatorSettings | None = None,
+    kalman_options: Mapping[str, Any] | None = None,
+    road_from: str | Path | None = None,
+    tune: bool = False,
+    compare: bool = False,
+    smooth: bool = False,
+    skip_s: float | None = None,
+    steady_state: bool | None = None,
+    static_load_n: float | None = None,
+    csv: str | Path | None = None,
+    plot: str | Path | None = None,
+    force: bool = False,
+) -> EvaluateRun:
+    """Evaluate an estimator on a record file, as ``qcar-id evaluate`` does.
+
+    Every option value and output path is checked before the record is
+    read and anything is computed.
+
+    Parameters
+    ----------
+    data : str or Path
+        Record file (HDF5) with ``a_s``, ``a_u`` (m/s^2) and what to score against.
+    params : str, Path, QuarterCarParams or mapping
+        The estimators' car parameters (SI): preset, parameter file or values
+        (:func:`qcar_id.params.load_params`).
+    group : str, optional
+        Record group, when the file holds several.
+    estimator : str
+        A registered estimator (``"open-loop"``, ``"kalman"``, ...); ignored with ``compare``.
+    settings : EstimatorSettings, optional
+        Open-loop settings (defaults when ``None``); the tuner's start.
+    kalman_options : mapping, optional
+        Keyword arguments of :func:`qcar_id.estimator.kalman.settings_from_options`
+        (without ``road_record``), for ``estimator="kalman"`` and ``compare``.
+    road_from : str or Path, optional
+        With ``kalman_options["road"] == "fit"``: fit the road filter to this
+        record file's ``w`` instead of ``data``'s.
+    tune : bool
+        Search the open-loop settings (:func:`~.tune.tune_record`).
+    compare : bool
+        Score open loop and Kalman side by side
+        (:func:`~.compare.compare_record`).
+    smooth : bool
+        Kalman: score the offline smoother (with ``compare``: an extra column).
+    skip_s : float, optional
+        Start-up transient excluded from the scores, s (default: see
+        :func:`~.scoring.evaluate_record`).
+    steady_state : bool, optional
+        Dwell records: score the periodic steady state (``None``: when whole cycles).
+    static_load_n : float, optional
+        Static wheel load for the lift-off flags, N (default ``(m_s + m_u) g``).
+    csv : str or Path, optional
+        Write the time series (estimates beside measurements, lift-off flags) here.
+    plot : str or Path, optional
+        Write actual vs estimated ``w``, ``w'``, ``F_t``, ``F_d`` (PNG) here; with
+        ``compare`` one figure per estimator beside it (``<stem>_<estimator>.png``).
+    force : bool
+        Replace outputs that exist.
+
+    Returns
+    -------
+    EvaluateRun
+
+    Raises
+    ------
+    UsageError
+        Options that do not combine or have bad values, outputs that cannot
+        be written (exit 2).
+    InputError
+        An unreadable record or parameter file (exit 3).
+    RecordError
+        A record that cannot be scored as asked (exit 3).
+    """
+    from ..params import load_params
+    from ..records import read_record
+
+    kalman = compare or estimator == "kalman"
+    if estimator != "open-loop" and tune:
+        raise UsageError.naming("{tune} searches the open-loop estimator's settings; drop "
+                                "{estimator}", "tune", "estimator")
+    if compare and tune:
+        raise UsageError.naming("{compare} and {tune} do not combine; tune first, then compare "
+                                "with the settings found", "compare", "tune")
+    if smooth and not kalman:
+        raise UsageError.naming("{smooth} applies to the Kalman estimator: add {estimator} kalman "
+                                "or {compare}", "smooth", "estimator", "compare")
+    if not compare:
+        check_estimator(estimator)
+    if static_load_n is not None and not static_load_n > 0:
+        raise UsageError.naming(f"{{static_load_n}} must be > 0 N, got {static_load_n:g}",
+                                "static_load_n")
+    kopts = dict(kalman_options or {})
+    if "road_record" in kopts:
+        raise UsageError("kalman_options: give the road record as road_from")
+    road_fit = kalman and kopts.get("road") == "fit"
+    if road_from is not None and not road_fit:
+        raise UsageError.naming("{road_from} applies to {road} fit with the Kalman estimator",
+                                "road_from", "road")
+    if kalman:  # every Kalman value checked now (a stand-in road for "fit": nothing fitted)
+        from ..estimator.kalman import settings_from_options
+
+        settings_from_options(**{**kopts, "road": "bandpass" if road_fit
+                                 else kopts.get("road", "bandpass")})
+    csv_path, plots = evaluate_outputs(csv, plot, compare=compare, smooth=smooth, force=force)
+    settings = settings if settings is not None else EstimatorSettings()
+    p = load_params(params)
+    rec = read_record(data, group)
+    # the skip and steady state checked before anything is computed
+    if skip_s is not None:
+        from ..metrics import skip_samples
+
+        skip_samples(skip_s, fs=rec.sample_rate_hz, n=rec.n)
+    check_steady_state(rec, steady_state)
+    ks = fit_info = None
+    if kalman:
+        road_rec = (read_record(road_from) if road_from is not None else rec) if road_fit else None
+        ks, fit_info = settings_from_options(**kopts, road_record=road_rec)
+        if static_load_n is None:
+            static_load_n = ks.static_load_n
+    if compare:
+        from .compare import compare_record
+
+        result: Any = compare_record(rec, p, settings, ks, skip_s=skip_s, smooth=smooth,
+                                     static_load_n=static_load_n, steady_state=steady_state)
+        kind = "compare"
+        figures = {n: (result.results[n], result.liftoff[n], out) for n, out in plots.items()}
+    else:
+        if tune:
+            result = tune_record(rec, p, settings, skip_s=skip_s, steady_state=steady_state,
+                                 static_load_n=static_load_n)
+            kind, est = "tune", result.best
+        elif estimator == "kalman":
+            from dataclasses import replace
+
+            from .compare import evaluate_kalman
+
+            result = est = evaluate_kalman(rec, p, replace(ks, static_load_n=static_load_n),
+                                           skip_s=skip_s, smooth=smooth,
+                                           steady_state=steady_state, road_fit=fit_info)
+            kind = "evaluate"
+        else:
+            result = est = evaluate_record(rec, p, settings, skip_s=skip_s, estimator=estimator,
+                                           steady_state=steady_state, static_load_n=static_load_n)
+            kind = "evaluate"
+        figures = {n: (est, est.liftoff, out) for n, out in plots.items()}
+    run = EvaluateRun(kind, result)
+    written: list[tuple[str, Path]] = []
+    if csv_path is not None:
+        from .._io import atomic_path
+
+        with atomic_path(csv_path, force=force) as tmp:
+            run.to_pandas().to_csv(tmp, index=False, float_format="%.9g")
+        written.append(("time series", csv_path))
+    for res, lo, out in figures.values():
+        plot_estimates(res, path=out, force=force, liftoff=lo)
+        written.append(("plot", out))
+    return EvaluateRun(kind, result, tuple(written))

@@ -1,0 +1,440 @@
+"""Scoring an estimator on a record, as thesis sec. 5.4 / Table 5-3 does.
+
+Each estimate the record can score is compared with its measurement after a
+start-up transient of ``skip_s`` seconds:
+
+* ``w`` against the measured ``w``;
+* ``w_dot`` against the measured ``w_dot``, or, when the record has ``w`` but
+  no ``w_dot``, against the derivative of the interpolating cubic spline of
+  ``w`` (:func:`qcar_id.excitation.derivative`);
+* ``F_t`` against the measured ``F_t``; when the load cells are AC-coupled
+  (dataset attribute ``ac_coupling_hz`` on ``F_t``) the estimate is first
+  high-passed the same way (first-order Butterworth at that corner,
+  ``scipy.signal.butter(1, fc, "highpass", fs=fs)``, the filter qcar-id's
+  sensor model applies), so both see the same missing low band;
+* ``F_d`` against the measured ``F_d`` when the channel is present and not
+  identically zero.
+
+A measured channel with zero power after the skip cannot be scored (Eq. 5.1
+divides by its power) and is listed in the notes.  Scores are Eq. 5.1 (dB),
+Eq. 5.2 (percent, ``100 * 10**(dB/20)``) and MATLAB-style fit percent
+(:mod:`qcar_id.metrics`).  Table 5-3's percent column (61.3/46.3/33.6 %)
+does not follow from its dB column (-9.8/-15.4/-21.8 dB give 32.4/17.0/8.1 %
+through Eq. 5.2); qcar-id implements the equations.
+
+The estimator is a registered name (:mod:`qcar_id.estimator.registry`) or any
+object of the :class:`~qcar_id.estimator.base.Estimator` protocol.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ..errors import UsageError
+from ..estimator.base import SCORED
+from ..estimator.registry import make_estimator
+from ..liftoff import LiftoffResult, detect_liftoff, static_load
+from ..metrics import score, skip_samples
+from ..params import QuarterCarParams
+from ..records import Record
+
+__all__ = [
+    "DEFAULT_SKIP_S",
+    "WARMUP_S",
+    "EstimateResult",
+    "check_steady_state",
+    "default_skip_s",
+    "evaluate_record",
+]
+
+#: Default start-up transient excluded from the scores, s.  A record that
+#: starts at rest with an accelerometer bias switches the bias on at t = 0;
+#: the default integrator (0.3 Hz, zeta 0.7) settles that step in about 5 s.
+#: Records shorter than twice this (sine dwells) skip their first half instead.
+DEFAULT_SKIP_S = 5.0
+
+
+def default_skip_s(duration_s: float) -> float:
+    """The automatic skip: :data:`DEFAULT_SKIP_S`, or half a record shorter than twice that.
+
+    Parameters
+    ----------
+    duration_s : float
+        Record length, s.
+
+    Returns
+    -------
+    float
+        Skip, s.
+    """
+    return DEFAULT_SKIP_S if duration_s >= 2 * DEFAULT_SKIP_S else duration_s / 2
+
+
+@dataclass(frozen=True)
+class EstimateResult:
+    """Estimates of one record, their measurements and their scores.
+
+    Attributes
+    ----------
+    record : str
+        ``file:group`` of the record.
+    fs : float
+        Sample rate, Hz.
+    estimates : dict of str to ndarray
+        Every series the estimator returned (SI units), full length.
+    compared : dict of str to ndarray
+        For each scored estimate, the estimate as compared (``F_t`` high-passed
+        like AC-coupled load cells), full length.
+    measured : dict of str to ndarray
+        The measurement each scored estimate was compared with, full length.
+    metrics : dict of str to dict
+        Per scored estimate: ``db`` (Eq. 5.1), ``percent`` (Eq. 5.2),
+        ``fit_percent`` (MATLAB-style), over samples ``skip:``.
+    estimator : str
+        Estimator name (``"open-loop"``).
+    settings : dict
+        The estimator's settings.
+    description : str
+        One-line description of the settings.
+    skip_s : float
+        Start-up transient excluded from the scores, s.
+    params : dict
+        The estimator's car parameters, SI units.
+    notes : tuple of str
+        How each reference was formed, what could not be scored.
+    liftoff : LiftoffResult or None
+        Tire lift-off flags of the ``F_t`` estimate (static wheel load plus
+        ``F_t`` <= 0, N); ``None`` when the estimator gives no ``F_t``.
+    unscored : dict of str to str
+        Per estimate that was not scored, why: ``"not measured"``,
+        ``"zero after the skip"`` or ``"not estimated"``.
+    extra : dict
+        Further JSON-ready facts of the run, merged into :meth:`to_dict`
+        (e.g. ``road_fit``: the Kalman road filter fitted to a record's ``w``).
+    """
+
+    record: str
+    fs: float
+    estimates: dict[str, np.ndarray]
+    compared: dict[str, np.ndarray]
+    measured: dict[str, np.ndarray]
+    metrics: dict[str, dict[str, float]]
+    estimator: str
+    settings: dict[str, Any]
+    description: str
+    skip_s: float
+    params: dict[str, float]
+    notes: tuple[str, ...] = field(default_factory=tuple)
+    liftoff: LiftoffResult | None = None
+    unscored: dict[str, str] = field(default_factory=dict)
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def n(self) -> int:
+        """Number of samples."""
+        return len(next(iter(self.estimates.values())))
+
+    @property
+    def t(self) -> np.ndarray:
+        """Sample times, s."""
+        return np.arange(self.n) / self.fs
+
+    @property
+    def samples_scored(self) -> int:
+        """Number of samples the scores cover (after the skip)."""
+        return self.n - skip_samples(self.skip_s, fs=self.fs, n=self.n)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The scores and settings as a plain dict (no time series).
+
+        Returns
+        -------
+        dict
+            ``schema``, ``record``, ``estimator``, ``settings``,
+            ``description``, ``skip_s`` (s), ``samples_scored``, ``params``
+            (SI), ``metrics`` (per estimate ``db``, ``percent``,
+            ``fit_percent``), ``unscored``, ``notes``; ``liftoff`` when
+            flagged; and the entries of :attr:`extra`.
+        """
+        d = {
+            "schema": "qcar-id.evaluate/1",
+            "record": self.record,
+            "estimator": self.estimator,
+            "settings": dict(self.settings),
+            "description": self.description,
+            "skip_s": self.skip_s,
+            "samples_scored": self.samples_scored,
+            "params": dict(self.params),
+            "metrics": {k: dict(v) for k, v in self.metrics.items()},
+            "unscored": dict(self.unscored),
+            "notes": list(self.notes),
+        }
+        if self.liftoff is not None:
+            d["liftoff"] = self.liftoff.to_dict()
+        d.update(self.extra)
+        return d
+
+    def to_json(self) -> str:
+        """Strict JSON document: ``metrics.<name>.db``, ``.percent``, ``.fit_percent``, ``settings``."""
+        from .._io import dumps
+
+        return dumps(self.to_dict())
+
+    def to_pandas(self):
+        """Time series as a DataFrame.
+
+        Returns
+        -------
+        pandas.DataFrame
+            ``t`` (s), then per estimate ``<name>`` (measured, when scored) and
+            ``<name>_hat`` (the estimate as compared), SI units; with lift-off
+            flags also ``F_total_hat`` (static wheel load + estimated ``F_t``,
+            N) and ``liftoff`` (0/1).
+        """
+        import pandas as pd
+
+        cols: dict[str, np.ndarray] = {"t": self.t}
+        for k in SCORED:
+            if k in self.measured:
+                cols[k] = self.measured[k]
+                cols[f"{k}_hat"] = self.compared[k]
+            elif k in self.estimates:
+                cols[f"{k}_hat"] = self.estimates[k]
+        if self.liftoff is not None:
+            cols["F_total_hat"] = self.liftoff.static_load_n + np.asarray(self.estimates["F_t"])
+            cols["liftoff"] = self.liftoff.flags.astype(np.int8)
+        return pd.DataFrame(cols)
+
+    def metrics_frame(self):
+        """The scores as a DataFrame indexed by estimate."""
+        import pandas as pd
+
+        return pd.DataFrame.from_dict(self.metrics, orient="index")
+
+
+#: Warm-up of the steady-state evaluation of a dwell record, s.
+
+    def report(self) -> str:
+        """The scores as text: :func:`qcar_id.evaluation.text.evaluate_report`."""
+        from .text import evaluate_report
+
+        return evaluate_report(self)
+
+    def plot(self, ax=None, path=None, *, force: bool = True, zoom_s: float = 2.0):
+        """Actual vs estimated ``w``, ``w'``, ``F_t``, ``F_d``, lift-off shaded
+        (:func:`qcar_id.evaluation.plot.plot_estimates`).
+
+        Parameters
+        ----------
+        ax : array of matplotlib Axes, optional
+            One row of two axes per estimate drawn (a new figure when ``None``).
+        path : str or Path, optional
+            Also write the figure here (PNG, atomically).
+        force : bool
+            Replace an existing ``path``.
+        zoom_s : float
+            Width of the zoomed window, s.
+
+        Returns
+        -------
+        matplotlib.figure.Figure
+        """
+        from .plot import plot_estimates
+
+        return plot_estimates(self, ax=ax, path=path, force=force, zoom_s=zoom_s,
+                              liftoff=self.liftoff)
+
+
+WARMUP_S = 30.0
+
+
+def _whole_cycles(record: Record) -> bool:
+    f = record.frequency_hz
+    if not f:
+        return False
+    cycles = f * record.duration_s
+    return abs(cycles - round(cycles)) < 1e-6 * max(1.0, cycles) and round(cycles) >= 1
+
+
+def check_steady_state(record: Record, steady_state: bool | None) -> bool:
+    """Whether a record is scored in its periodic steady state (see :func:`evaluate_record`).
+
+    Parameters
+    ----------
+    record : Record
+        The record to score.
+    steady_state : bool or None
+        The request: ``None`` chooses (on for a dwell of whole cycles).
+
+    Returns
+    -------
+    bool
+
+    Raises
+    ------
+    UsageError
+        ``steady_state=True`` on a record that is not a dwell of whole cycles.
+    """
+    whole = _whole_cycles(record)
+    if steady_state is None:
+        return whole
+    if steady_state and not whole:
+        raise UsageError(f"{record.label}: steady state needs a sine-dwell record of whole cycles "
+                         f"(attribute frequency_hz; {record.duration_s:g} s at "
+                         f"{record.frequency_hz} Hz)")
+    return bool(steady_state)
+
+
+def _references(record: Record, notes: list[str]) -> dict[str, np.ndarray]:
+    fs = record.sample_rate_hz
+    ref: dict[str, np.ndarray] = {}
+    if "w" in record:
+        ref["w"] = record["w"]
+    if "w_dot" in record:
+        ref["w_dot"] = record["w_dot"]
+    elif "w" in record:
+        from ..excitation import derivative
+
+        ref["w_dot"] = derivative(record["w"], fs=fs)
+        notes.append("w' measured: derivative of the cubic spline through w (no w_dot channel)")
+    if "F_t" in record:
+        ref["F_t"] = record["F_t"]
+    if "F_d" in record:
+        ref["F_d"] = record["F_d"]
+    return ref
+
+
+def evaluate_record(
+    record: Record,
+    params: QuarterCarParams,
+    settings: Any = None,
+    *,
+    skip_s: float | None = None,
+    estimator: str | Any = "open-loop",
+    steady_state: bool | None = None,
+    static_load_n: float | None = None,
+) -> EstimateResult:
+    """Run an estimator on a record and score every estimate the record can score.
+
+    Parameters
+    ----------
+    record : Record
+        Needs ``a_s`` and ``a_u`` (m/s^2); ``F_c`` is used when present.
+    params : QuarterCarParams
+        The estimator's model of the car.
+    settings : EstimatorSettings or other, optional
+        Settings of the estimator (its defaults when ``None``).
+    skip_s : float, optional
+        Start-up transient excluded from the scores, s.  ``None``: 5 s, or
+        half the record when it is shorter than 10 s (:func:`default_skip_s`).
+    estimator : str or object
+        A registered estimator name (``"open-loop"``), or an estimator
+        instance with the batch interface (then ``settings`` is ignored).
+    steady_state : bool, optional
+        Score the periodic steady state of a sine-dwell record: the record
+        (whole cycles of its ``frequency_hz``) is fed to the estimator
+        repeatedly, at least :data:`WARMUP_S` seconds, and the last pass is
+        scored, as a running real-time estimator would see it (Figures
+        5-3..5-10); the skip then defaults to 0.  ``None``: on for a dwell
+        record that holds whole cycles; a dwell that does not is scored
+        from rest, with a note saying so.
+    static_load_n : float, optional
+        Static wheel load for the tire lift-off flags, N (default
+        ``(m_s + m_u) g``, :func:`qcar_id.liftoff.static_load`).
+
+    Returns
+    -------
+    EstimateResult
+        With notes on how each reference was formed, what was not scored
+        and why, and when the scored span still holds the start-up
+        transient (a record shorter than ``2 * DEFAULT_SKIP_S`` with the
+        automatic skip).
+
+    Raises
+    ------
+    RecordError
+        The record lacks ``a_s`` or ``a_u`` (exit 3).
+    UsageError
+        A skip that leaves no samples, an unknown estimator.
+    """
+    a_s, a_u = record.require("a_s", "a_u", purpose="the estimator")
+    fs = record.sample_rate_hz
+    F_c = record.channels.get("F_c")
+    auto_steady = steady_state is None
+    steady_state = check_steady_state(record, steady_state)
+    auto_skip = skip_s is None
+    if skip_s is None:
+        skip_s = 0.0 if steady_state else default_skip_s(record.duration_s)
+    k0 = skip_samples(skip_s, fs=fs, n=record.n)
+    if static_load_n is not None and not (np.isfinite(static_load_n) and static_load_n > 0):
+        raise UsageError(f"static wheel load must be positive and finite, got {static_load_n!r} N")
+    est = make_estimator(estimator, params, settings=settings, record=record) \
+        if isinstance(estimator, str) else estimator
+    notes: list[str] = []
+    if steady_state:
+        reps = max(2, int(np.ceil(WARMUP_S / record.duration_s)) + 1)
+        tiled = [np.tile(x, reps) if x is not None else None for x in (a_s, a_u, F_c)]
+        full = est.estimate(*tiled)
+        out = {k: np.asarray(v)[-record.n:] for k, v in full.items()}
+        notes.append(f"periodic steady state: the dwell fed {reps} times, the last pass scored")
+    else:
+        out = full = est.estimate(a_s, a_u, F_c)
+        f = record.frequency_hz
+        if auto_steady and f:
+            # a dwell whose length is not whole cycles cannot be repeated seamlessly
+            notes.append(f"dwell at {f:g} Hz: {record.n} samples hold {f * record.duration_s:.4g} "
+                         "cycles, not whole cycles, so its periodic steady state cannot be formed: "
+                         f"scored from rest after skipping {skip_s:g} s, start-up transient included "
+                         "(a dwell of whole cycles is scored in steady state)")
+        elif auto_skip and record.duration_s < 2 * DEFAULT_SKIP_S:
+            notes.append(f"record of {record.duration_s:g} s, shorter than {2 * DEFAULT_SKIP_S:g} s: "
+                         f"the automatic skip is half of it ({skip_s:g} s), so the {record.n - k0} "
+                         f"samples scored ({(record.n - k0) / fs:g} s) still hold the estimator's "
+                         f"start-up transient (the default skip is {DEFAULT_SKIP_S:g} s); "
+                         "the scores are pessimistic: give --skip or a longer record")
+    ref = _references(record, notes)
+    compared: dict[str, np.ndarray] = {}
+    measured: dict[str, np.ndarray] = {}
+    metrics: dict[str, dict[str, float]] = {}
+    unscored: dict[str, str] = {}
+    for k in SCORED:
+        if k not in ref:
+            unscored[k] = "not measured"
+            continue
+        if k not in out:
+            unscored[k] = "not estimated"
+            continue
+        m = ref[k]
+        if not np.any(m[k0:]):
+            notes.append(f"{k} not scored: the measured {k} is zero after the skip")
+            unscored[k] = "zero after the skip"
+            continue
+        e = np.asarray(out[k], dtype=float)
+        if k == "F_t" and record.ft_ac_coupling_hz:
+            from scipy import signal
+
+            fc = record.ft_ac_coupling_hz
+            sos = signal.butter(1, fc, btype="highpass", fs=fs, output="sos")
+            # filter the whole (warm-up included) series so the load-cell filter is settled too
+            e = signal.sosfilt(sos, np.asarray(full[k], dtype=float))[-record.n:]
+            notes.append(f"F_t estimate high-passed at {fc:g} Hz like the AC-coupled load cells")
+        compared[k] = e
+        measured[k] = m
+        metrics[k] = score(e, m, fs=fs, skip_s=skip_s)
+    missing = [k for k in SCORED if k not in ref]
+    if missing:
+        notes.append(f"not measured, not scored: {', '.join(missing)}")
+    lo = None
+    if "F_t" in out:
+        load = static_load(params) if static_load_n is None else float(static_load_n)
+        lo = detect_liftoff(np.asarray(out["F_t"], dtype=float), static_load_n=load, fs=fs)
+    return EstimateResult(
+        record=record.label, fs=fs, estimates={k: np.asarray(v) for k, v in out.items()},
+        compared=compared, measured=measured, metrics=metrics,
+        estimator=getattr(est, "name", type(est).__name__), settings=est.settings_dict(),
+        description=est.describe(), skip_s=float(skip_s), params=params.to_dict(),
+        notes=tuple(notes), liftoff=lo, unscored=unscored,
+    )
