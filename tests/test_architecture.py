@@ -1,0 +1,206 @@
+"""The package's import structure: no cycle inside ``qcar_id``, no module importing a layer above.
+
+The graph is read from the source (``ast``; nothing is imported): every
+``import`` and ``from ... import`` of a ``qcar_id`` module, at module level and
+inside functions alike (a function-level import is still a dependency, only a
+later one), relative imports resolved against the importing module.
+"""
+
+from __future__ import annotations
+
+import ast
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PKG = ROOT / "qcar_id"
+
+#: Layers, lowest first: a module may import its own layer and those below it.
+#: Keys are module names or package prefixes (the longest matching prefix wins).
+LAYERS: dict[str, int] = {
+    # foundations: no qcar_id imports but each other
+    "qcar_id": 0, "qcar_id.__main__": 7, "qcar_id.errors": 0, "qcar_id._io": 0,
+    "qcar_id.params": 0, "qcar_id.model": 0, "qcar_id.records": 0, "qcar_id.document": 0,
+    # signals and numbers derived from records and the model
+    "qcar_id.simulate": 1, "qcar_id.excitation": 1, "qcar_id.metrics": 1,
+    "qcar_id.liftoff": 1, "qcar_id.frf": 1, "qcar_id.fit": 1, "qcar_id.importers": 1,
+    # the estimators
+    "qcar_id.estimator": 2,
+    # scoring the estimators
+    "qcar_id.evaluation": 3,
+    # studies, reports and batches built on everything below
+    "qcar_id.studies": 4, "qcar_id.montecarlo": 4, "qcar_id.batch": 4,
+    "qcar_id.report": 5,
+    # the command line
+    "qcar_id.commands": 6, "qcar_id.cli": 7,
+}
+#: The layer of a module the table does not name (a package added later): between the
+#: evaluation and the commands, so it may use any library layer and the CLI may use it;
+#: give it a row above to hold it lower.
+DEFAULT_LAYER = 4
+
+
+def modules() -> dict[str, Path]:
+    """Every module of the package by dotted name."""
+    out = {}
+    for path in sorted(PKG.rglob("*.py")):
+        parts = list(path.relative_to(ROOT).with_suffix("").parts)
+        if parts[-1] == "__init__":
+            parts = parts[:-1]
+        out[".".join(parts)] = path
+    return out
+
+
+def _resolve(name: str, known: set[str]) -> str | None:
+    """The ``qcar_id`` module ``name`` refers to (a name inside a module: that module)."""
+    while name and name not in known:
+        name = name.rpartition(".")[0]
+    return name or None
+
+
+def import_graph(unresolved: list[str] | None = None) -> dict[str, set[str]]:
+    """Module -> the ``qcar_id`` modules it imports (anywhere in its source).
+
+    Imports of a ``qcar_id`` module that does not exist are appended to ``unresolved``.
+    """
+    mods = modules()
+    known = set(mods)
+    graph: dict[str, set[str]] = {}
+    for mod, path in mods.items():
+        is_pkg = path.name == "__init__.py"
+        base = mod.split(".") if is_pkg else mod.split(".")[:-1]
+        deps: set[str] = set()
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"), str(path))):
+            if isinstance(node, ast.Import):
+                targets = [a.name for a in node.names]
+                need = targets
+            elif isinstance(node, ast.ImportFrom):
+                if node.level:
+                    head = base[: len(base) - node.level + 1]
+                    stem = ".".join(head + ([node.module] if node.module else []))
+                else:
+                    stem = node.module or ""
+                # "from .x import y": y may be a submodule or a name in x
+                targets = [f"{stem}.{a.name}" for a in node.names]
+                need = [stem]
+            else:
+                continue
+            if unresolved is not None:
+                unresolved += [f"{mod}:{node.lineno} imports {n}" for n in need
+                               if (n == "qcar_id" or n.startswith("qcar_id.")) and n not in known]
+            for t in targets:
+                if t == "qcar_id" or t.startswith("qcar_id."):
+                    r = _resolve(t, known)
+                    if r is not None and r != mod:
+                        deps.add(r)
+        graph[mod] = deps
+    return graph
+
+
+def layer(mod: str) -> int:
+    name = mod
+    while name:
+        if name in LAYERS:
+            return LAYERS[name]
+        name = name.rpartition(".")[0]
+    return DEFAULT_LAYER
+
+
+def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
+    """One import cycle as a closed path of module names, or ``None``."""
+    state: dict[str, int] = {}
+    stack: list[str] = []
+
+    def visit(m: str) -> list[str] | None:
+        state[m] = 1
+        stack.append(m)
+        for d in sorted(graph.get(m, ())):
+            if state.get(d) == 1:
+                return stack[stack.index(d):] + [d]
+            if d not in state:
+                found = visit(d)
+                if found:
+                    return found
+        stack.pop()
+        state[m] = 2
+        return None
+
+    for m in sorted(graph):
+        if m not in state:
+            found = visit(m)
+            if found:
+                return found
+    return None
+
+
+def _is_parent_package(a: str, b: str) -> bool:
+    """Whether ``b`` is a package that contains ``a`` (importing ``a`` runs ``b/__init__``)."""
+    return a.startswith(b + ".")
+
+
+def test_the_graph_sees_both_kinds_of_import():
+    # a module-level and a function-level import that exist today, so the walk cannot
+    # silently read nothing
+    g = import_graph()
+    assert "qcar_id.estimator.base" in g["qcar_id.estimator.openloop"]
+    assert "qcar_id.evaluation.text" in g["qcar_id.evaluation.scoring"]  # inside report()
+    assert "qcar_id.evaluation.run" in g["qcar_id.evaluation"]
+
+
+def test_every_package_import_names_a_module_that_exists():
+    # a relative import one level too shallow after a move fails only when its function runs
+    bad: list[str] = []
+    import_graph(bad)
+    assert not bad, "\n".join(bad)
+
+
+def test_find_cycle_finds_one():
+    assert find_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
+    assert find_cycle({"a": {"b"}, "b": set()}) is None
+
+
+def test_no_import_cycle_inside_the_package():
+    g = import_graph()
+    # a package's __init__ importing its own submodules is how packages work; a
+    # submodule importing its package's __init__ back is a cycle only if that __init__
+    # imports the submodule, which the graph shows as such
+    cycle = find_cycle(g)
+    assert cycle is None, "import cycle: " + " -> ".join(cycle)
+
+
+def test_no_module_imports_a_layer_above_its_own():
+    g = import_graph()
+    bad = sorted(f"{m} (layer {layer(m)}) imports {d} (layer {layer(d)})"
+                 for m, deps in g.items() for d in deps
+                 if layer(d) > layer(m) and not _is_parent_package(m, d))
+    assert not bad, "\n".join(bad)
+
+
+def test_the_layer_table_names_existing_modules():
+    # a row for a module that is gone is a stale table; rows for packages that other
+    # branches add (frf/, studies/, report/, importers/) match their prefix when they land
+    mods = modules()
+    future = {"qcar_id.importers"}
+    for name in LAYERS:
+        assert name in future or any(m == name or m.startswith(name + ".") for m in mods), name
+
+
+def test_estimators_never_import_the_scoring_layer():
+    g = import_graph()
+    for m, deps in g.items():
+        if m.startswith("qcar_id.estimator"):
+            assert not {d for d in deps if d.startswith(("qcar_id.evaluation", "qcar_id.commands"))}, m
+
+
+@pytest.mark.parametrize("module", ["qcar_id.estimator.kalman", "qcar_id.estimator"])
+def test_importing_the_estimators_loads_no_scoring_or_cli(module):
+    code = (f"import sys, {module}; "
+            "print(sorted(m for m in sys.modules if m.startswith(('qcar_id.evaluation', "
+            "'qcar_id.commands', 'qcar_id.cli'))))")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
+                          env={**os.environ, "PYTHONPATH": str(ROOT)}, check=True)
+    assert proc.stdout.strip() == "[]", proc.stdout
