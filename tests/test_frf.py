@@ -18,13 +18,13 @@ import pytest
 from qcar_id import model
 from qcar_id.errors import RecordError
 from qcar_id.frf import (
-    _wrap_deg,
     fit_sine,
     frf_report,
     model_response,
     random_frf,
     sweep_frf,
 )
+from qcar_id.frf.response import _wrap_deg
 from qcar_id.params import QuarterCarParams, load_params
 from qcar_id.records import Record, read_record, read_records
 from qcar_id.simulate import RandomSettings, SensorSettings, random_record, sweep_records
