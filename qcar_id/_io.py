@@ -12,7 +12,8 @@ from typing import Any
 
 from .errors import OutputExistsError, UsageError
 
-__all__ = ["atomic_path", "check_output", "dumps", "save_figure", "sha256_file", "write_text_atomic"]
+__all__ = ["atomic_path", "check_output", "dumps", "pyplot", "save_figure", "sha256_file",
+           "write_text_atomic"]
 
 
 def check_output(path: str | Path, *, force: bool = False, option: str | None = None) -> Path:
@@ -88,8 +89,8 @@ def write_text_atomic(path: str | Path, text: str, *, force: bool = True) -> Pat
     return Path(path)
 
 
-def save_figure(fig, path: str | Path, *, force: bool = False, format: str = "png",
-                dpi: int = 110) -> Path:
+def save_figure(fig, path: str | Path, *, force: bool = False, format: str | None = "png",
+                dpi: int = 110, close: bool = True) -> Path:
     """Save a Matplotlib figure to ``path`` atomically (:func:`atomic_path`), then close it.
 
     Parameters
@@ -100,10 +101,14 @@ def save_figure(fig, path: str | Path, *, force: bool = False, format: str = "pn
         Output file.
     force : bool
         Whether an existing file may be replaced.
-    format : str
-        File format given to ``savefig`` (``"png"``, ``"pdf"``, ``"svg"``).
+    format : str or None
+        File format given to ``savefig`` (``"png"``, ``"pdf"``, ``"svg"``); ``None``:
+        from the suffix of ``path`` (``"png"`` without one).
     dpi : int
         Resolution, dots per inch.
+    close : bool
+        Close the figure in pyplot afterwards (a figure the caller made itself
+        stays open for the caller).
 
     Returns
     -------
@@ -112,10 +117,31 @@ def save_figure(fig, path: str | Path, *, force: bool = False, format: str = "pn
     import matplotlib.pyplot as plt
 
     path = Path(path)
+    if format is None:
+        format = path.suffix.lstrip(".") or "png"
     with atomic_path(path, force=force) as tmp:
         fig.savefig(tmp, format=format, dpi=dpi)
-    plt.close(fig)
+    if close:
+        plt.close(fig)
     return path
+
+
+def pyplot():
+    """``matplotlib.pyplot`` for the plot functions, imported on first use.
+
+    The first plot of a script or of the CLI selects the non-interactive Agg
+    backend (files need no display); once pyplot is loaded, or with
+    ``MPLBACKEND`` set (a notebook), the backend chosen there is kept.
+    """
+    import sys
+
+    if "matplotlib.pyplot" not in sys.modules and not os.environ.get("MPLBACKEND"):
+        import matplotlib
+
+        matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
 
 
 def _default(obj: Any):

@@ -37,17 +37,16 @@ def _check_options(csv: Path | None, plot: Path | None, phase_ref: str, force: b
 def _emit(result, json_out: bool, csv: Path | None, plot: Path | None, phase_ref: str,
           force: bool) -> None:
     from .._io import atomic_path
-    from ..frf import frf_report, plot_frf
 
     if csv is not None:
         with atomic_path(csv, force=force) as tmp:
             result.to_pandas().to_csv(tmp, index=False)
     if plot is not None:
-        plot_frf(result, plot, phase_reference=phase_ref, force=force)
+        result.plot(path=plot, phase_reference=phase_ref, force=force)
     if json_out:
         typer.echo(result.to_json())
         return
-    typer.echo(frf_report(result))
+    typer.echo(result.report())
     for label, path in (("csv", csv), ("plot", plot)):
         if path is not None:
             typer.echo(f"wrote {label}: {path}")

@@ -21,47 +21,48 @@ def _break_wraps(ph):
     return ph
 
 
-def plot_frf(result: FrfResult, path, *, phase_reference: str = "w",
+def plot_frf(result: FrfResult, path=None, *, ax=None, phase_reference: str = "w",
              title: str | None = None, force: bool = True):
     """Bode pair like thesis Fig. 5-11: log-log magnitude, phase below.
 
-    Measured values are markers, the model lines, one colour per output.
-    Consumes the result only (the model line is ``result.model_curve``).
+    Measured values are markers, the model lines, one colour per output; a
+    random record's FRF gets a third panel, the coherence.  Consumes the
+    result only (the model line is ``result.model_curve``).
 
     Parameters
     ----------
     result : FrfResult
         From :func:`sweep_frf` or :func:`random_frf` (frequencies in Hz).
-    path : str or Path
-        PNG (or any matplotlib format) written atomically.
+    path : str or Path, optional
+        Write the figure here, atomically, in the format of its suffix (PNG,
+        PDF, SVG...; PNG without one).  Without a path nothing is written.
+    ax : sequence of matplotlib Axes, optional
+        Draw into these: magnitude, phase (and coherence for a random
+        record); default: a new figure, closed in pyplot once written to
+        ``path``.
     phase_reference : {"w", "F_t"}
         ``"w"``: every phase relative to ``w``.  ``"F_t"``: as Fig. 5-11,
         ``F_t`` relative to ``w`` and the accelerations relative to ``F_t``.
     title : str, optional
-        Figure title (default: the kind and the source file).
+        Figure title (default on a new figure: the kind and the source file).
     force : bool
-        Replace an existing file.
+        Replace an existing ``path``.
 
     Returns
     -------
-    Path
-        The file written.
+    matplotlib.figure.Figure
+        The figure drawn.
 
     Raises
     ------
     UsageError
-        An unknown ``phase_reference``.
+        An unknown ``phase_reference``, or ``ax`` not one Axes per panel.
     OutputExistsError
         ``path`` exists and ``force`` is false.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
     from pathlib import Path
 
-    import matplotlib.pyplot as plt
-
-    from .._io import save_figure
+    from .._io import pyplot, save_figure
 
     if phase_reference not in ("w", "F_t"):
         raise UsageError(f"phase reference must be 'w' or 'F_t', got {phase_reference!r}")
@@ -69,8 +70,17 @@ def plot_frf(result: FrfResult, path, *, phase_reference: str = "w",
     rel = phase_reference == "F_t" and "F_t" in result.outputs
     random = result.kind == "random"
     nrow = 3 if random else 2
-    fig, axes = plt.subplots(nrow, 1, sharex=True, figsize=(7.5, 8.5 if random else 7),
-                             gridspec_kw={"height_ratios": [2, 1.4, 0.8][:nrow]})
+    if ax is None:
+        plt = pyplot()
+        fig, axes = plt.subplots(nrow, 1, sharex=True, figsize=(7.5, 8.5 if random else 7),
+                                 gridspec_kw={"height_ratios": [2, 1.4, 0.8][:nrow]})
+    else:
+        axes = np.ravel(np.array(ax, dtype=object))
+        if axes.size != nrow:
+            panels = "magnitude, phase, coherence" if random else "magnitude, phase"
+            raise UsageError(f"ax: a {result.kind} FRF plot draws {nrow} panels ({panels}); "
+                             f"got {axes.size} axes")
+        fig = axes[0].figure
     ax_m, ax_p = axes[0], axes[1]
     mc = result.model_curve
     for o in outs:
@@ -121,13 +131,17 @@ def plot_frf(result: FrfResult, path, *, phase_reference: str = "w",
         m = x / 10 ** np.floor(np.log10(x) + 1e-9)
         return f"{x:g}" if round(m) in (1, 2, 3, 5) and abs(m - round(m)) < 1e-6 else ""
 
-    for ax in axes:
-        ax.xaxis.set_major_formatter(FuncFormatter(_tick))
-        ax.xaxis.set_minor_formatter(FuncFormatter(_tick))
-        ax.tick_params(axis="x", which="minor", labelsize=8)
+    for a in axes:
+        a.xaxis.set_major_formatter(FuncFormatter(_tick))
+        a.xaxis.set_minor_formatter(FuncFormatter(_tick))
+        a.tick_params(axis="x", which="minor", labelsize=8)
     kind = "sine dwells" if not random else "random record (H1)"
-    fig.suptitle(title or f"Measured ({kind}) and model frequency response from w\n"
-                          f"{Path(str(result.source)).name}", fontsize=10)
-    fig.tight_layout()
-    return save_figure(fig, path, force=force, format=Path(path).suffix.lstrip(".") or "png",
-                       dpi=120)
+    if ax is None:
+        fig.suptitle(title or f"Measured ({kind}) and model frequency response from w\n"
+                              f"{Path(str(result.source)).name}", fontsize=10)
+        fig.tight_layout()
+    elif title:
+        fig.suptitle(title, fontsize=10)
+    if path is not None:
+        save_figure(fig, path, force=force, format=None, dpi=120, close=ax is None)
+    return fig

@@ -135,7 +135,8 @@ class FrfResult:
     """Measured frequency responses from ``w`` beside the model's.
 
     Build with :func:`sweep_frf` or :func:`random_frf`; print with
-    :func:`frf_report`, plot with :func:`plot_frf`.
+    :meth:`report` (:func:`frf_report`), plot with :meth:`plot`
+    (:func:`plot_frf`).
     """
 
     kind: str
@@ -163,6 +164,32 @@ class FrfResult:
         """Outputs present, in :data:`FRF_OUTPUTS` order."""
         have = {p.output for p in self.points}
         return [o for o in FRF_OUTPUTS if o in have]
+
+    def report(self) -> str:
+        """Plain-text table: :func:`frf_report` of this result."""
+        return frf_report(self)
+
+    def plot(self, ax=None, path=None, *, phase_reference: str = "w", title: str | None = None,
+             force: bool = True):
+        """Bode plot, :func:`qcar_id.frf.plot_frf` of this result.
+
+        Parameters
+        ----------
+        ax : sequence of matplotlib Axes, optional
+            Magnitude, phase (and coherence for a random record); default a new figure.
+        path : str or Path, optional
+            Also write the figure here (format from the suffix); nothing written without.
+        phase_reference, title, force
+            As :func:`~qcar_id.frf.plot_frf`.
+
+        Returns
+        -------
+        matplotlib.figure.Figure
+        """
+        from .plot import plot_frf
+
+        return plot_frf(self, path, ax=ax, phase_reference=phase_reference, title=title,
+                        force=force)
 
     def summary(self) -> dict[str, dict[str, float]]:
         """Worst deviation from the model per output.
