@@ -347,6 +347,19 @@ class MonteCarloResult:
                 return p
         raise KeyError(name)
 
+    def report(self) -> str:
+        """Plain-text table: :func:`montecarlo_report` of this result."""
+        return montecarlo_report(self)
+
+    def plot(self, items, ax=None, path=None, *, force: bool = True):
+        """Histograms of the relative errors: :func:`plot_montecarlo` of this result.
+
+        ``items`` are the batch items summarised (the per-seed estimates, which the
+        result does not keep); ``ax``, ``path`` (nothing written without it) and
+        ``force`` as there.  Returns the :class:`matplotlib.figure.Figure`.
+        """
+        return plot_montecarlo(self, items, path, ax=ax, force=force)
+
     def to_pandas(self):
         """One row per parameter: truth, mean, spread, bias, mean SE, coverage."""
         import pandas as pd
@@ -455,52 +468,80 @@ def montecarlo_report(result: MonteCarloResult) -> str:
     return "\n".join(lines)
 
 
-def plot_montecarlo(result: MonteCarloResult, items, path: str | Path, *,
-                    force: bool = True) -> Path:
-    """Histograms of each parameter's (upper rows) and ratio's (lower rows) relative error (PNG).
+def plot_montecarlo(result: MonteCarloResult, items, path: str | Path | None = None, *,
+                    ax=None, force: bool = True):
+    """Histograms of each parameter's (upper rows) and ratio's (lower rows) relative error.
 
     Each panel shows ``(estimate - truth) / truth`` in percent over the
     converged seeds, the truth (0), the mean, and the band of +-1.96 mean
     reported standard errors around the mean.
-    """
-    import matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    Parameters
+    ----------
+    result : MonteCarloResult
+        The summary (truth, mean, mean SE, coverage per quantity).
+    items : list of dict
+        The batch items it summarises (:attr:`qcar_id.batch.BatchResult.items`): the
+        per-seed estimates.
+    path : str or Path, optional
+        Write the figure here, atomically, in the format of its suffix (PNG, PDF,
+        SVG; PNG without one).  Without a path nothing is written.
+    ax : array of matplotlib Axes, optional
+        Draw into these 16 (a 4 x 4 grid: parameters in rows 1-2 with the legend
+        in the eighth, ratios in rows 3-4); default: a new figure, closed in
+        pyplot once written to ``path``.
+    force : bool
+        Replace an existing ``path``.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
     import numpy as np
 
-    from ._io import save_figure
+    from ._io import pyplot, save_figure
+    from .errors import UsageError
 
     ok = [it["row"] for it in items if it["status"] == "ok"]
     # 4 x 4: parameters in rows 1-2 (legend in the spare panel), ratios in rows 3-4, so the
     # figure stays readable at page width
-    fig, axes = plt.subplots(4, 4, figsize=(13, 11.5), squeeze=False)
-    for ax in axes.flat:
-        ax.axis("off")
+    if ax is None:
+        fig, axes = pyplot().subplots(4, 4, figsize=(13, 11.5), squeeze=False)
+    else:
+        axes = np.array(ax, dtype=object)
+        if axes.size != 16:
+            raise UsageError(f"ax: the Monte Carlo plot draws a 4 x 4 grid; got {axes.size} axes")
+        axes = axes.reshape(4, 4)
+        fig = axes[0, 0].figure
+    for a in axes.flat:
+        a.axis("off")
     for i, p in enumerate(result.parameters):
-        ax = axes.flat[i] if i < 7 else axes.flat[i + 1]
-        ax.axis("on")
+        a = axes.flat[i] if i < 7 else axes.flat[i + 1]
+        a.axis("on")
         col = p.name.replace("/", "_")
         x = np.array([r[col] for r in ok if r.get(col) is not None], dtype=float)
         rel = 100 * (x - p.truth) / p.truth
-        ax.hist(rel, bins=max(5, min(40, len(rel) // 5 or 5)), color="0.7", edgecolor="0.4")
-        ax.axvline(0, color="k", lw=1.5, label="truth")
-        ax.axvline(p.bias_percent, color="C0", lw=1.2, label="mean")
+        a.hist(rel, bins=max(5, min(40, len(rel) // 5 or 5)), color="0.7", edgecolor="0.4")
+        a.axvline(0, color="k", lw=1.5, label="truth")
+        a.axvline(p.bias_percent, color="C0", lw=1.2, label="mean")
         half = 100 * Z95 * p.mean_se / p.truth
         if math.isfinite(half):
-            ax.axvspan(p.bias_percent - half, p.bias_percent + half, color="C0", alpha=0.12,
+            a.axvspan(p.bias_percent - half, p.bias_percent + half, color="C0", alpha=0.12,
                        label="mean +-1.96 mean SE")
         cover = f"cover {100 * p.coverage:.1f} % (n={p.n})" if p.n else "no SE"
-        ax.set_title(f"{p.name}: {cover}", fontsize=9)
-        ax.set_xlabel("estimate - truth, % of truth", fontsize=8)
+        a.set_title(f"{p.name}: {cover}", fontsize=9)
+        a.set_xlabel("estimate - truth, % of truth", fontsize=8)
     handles: dict[str, Any] = {}
-    for ax in axes.flat:
-        for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
+    for a in axes.flat:
+        for h, lab in zip(*a.get_legend_handles_labels(), strict=True):
             handles.setdefault(lab, h)
     axes.flat[7].legend(list(handles.values()), list(handles), loc="center", fontsize=10)
-    fig.suptitle(f"Monte Carlo: {result.seeds} seeds, {result.converged} converged")
-    fig.tight_layout()
-    return save_figure(fig, path, force=force)
+    if ax is None:
+        fig.suptitle(f"Monte Carlo: {result.seeds} seeds, {result.converged} converged")
+        fig.tight_layout()
+    if path is not None:
+        save_figure(fig, path, force=force, format=None, close=ax is None)
+    return fig
 
 
 def run_montecarlo(
@@ -551,5 +592,5 @@ def run_montecarlo(
     with atomic_path(out / "summary.csv", force=True) as tmp:
         mc.to_pandas().to_csv(tmp)
     if plot and mc.converged:
-        plot_montecarlo(mc, res.items, out / "montecarlo.png")
+        mc.plot(res.items, path=out / "montecarlo.png")
     return res, mc

@@ -181,6 +181,10 @@ class BatchResult:
         """True when every job succeeded."""
         return self.n_failed == 0
 
+    def report(self) -> str:
+        """Plain text: :func:`batch_report` of this result."""
+        return batch_report(self)
+
     def to_pandas(self):
         """The batch table as a :class:`pandas.DataFrame`."""
         return items_table(self.items)

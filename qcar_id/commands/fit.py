@@ -93,7 +93,7 @@ def fit(
     does not succeed.
     """
     from .._io import check_output
-    from ..fit import fit_records, fit_report, plot_fit
+    from ..fit import fit_records
     from ..records import read_record
 
     for path in (out, plot):  # refuse an output that cannot be written before fitting
@@ -109,11 +109,11 @@ def fit(
 
         write_text_atomic(out, result.to_json() + "\n", force=True)
     if plot is not None:
-        plot_fit(result, recs, plot, force=True)
+        result.plot(recs, path=plot, force=True)
     if json_:
         typer.echo(result.to_json())
     else:
-        typer.echo(fit_report(result))
+        typer.echo(result.report())
         if out is not None:
             typer.echo(f"wrote {out}")
         if plot is not None:

@@ -58,7 +58,7 @@ def montecarlo(
 
     from ..batch.jobs import fit_options_to_dict
     from ..errors import UsageError
-    from ..montecarlo import MonteCarloSettings, montecarlo_report, run_montecarlo
+    from ..montecarlo import MonteCarloSettings, run_montecarlo
     from ..params import load_params
     from .batch import _command_line
     from .fit import fit_options
@@ -84,11 +84,9 @@ def montecarlo(
 
         typer.echo(mc.to_json())
     else:
-        from ..batch import batch_report
-
-        typer.echo(montecarlo_report(mc))
+        typer.echo(mc.report())
         typer.echo("")
-        typer.echo(batch_report(res))
+        typer.echo(res.report())
         typer.echo(f"summary: {Path(out) / 'summary.csv'} and summary.json")
         if not no_plot and mc.converged:
             typer.echo(f"plot: {Path(out) / 'montecarlo.png'}")

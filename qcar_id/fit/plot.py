@@ -9,7 +9,8 @@ __all__ = ["plot_fit"]
 _UNITS = {"a_s": "m/s$^2$", "a_u": "m/s$^2$", "F_t": "N"}
 
 
-def plot_fit(result, records, path, *, window_s: tuple[float, float] | None = None, force: bool = True):
+def plot_fit(result, records, path=None, *, ax=None, window_s: tuple[float, float] | None = None,
+             force: bool = True):
     """Draw measured and fitted channels and their residual, one row per channel.
 
     Parameters
@@ -17,9 +18,14 @@ def plot_fit(result, records, path, *, window_s: tuple[float, float] | None = No
     result : FitResult
         The fit; its model outputs (m/s^2, N) are drawn against the records.
     records : list of Record
-        The records that were fitted (same order).
-    path : str or Path
-        Output image (PNG, PDF, SVG by suffix), written atomically.
+        The records that were fitted (same order); the first is drawn.
+    path : str or Path, optional
+        Write the figure here, atomically, in the format of its suffix (PNG,
+        PDF, SVG; PNG without one).  Without a path nothing is written.
+    ax : array of matplotlib Axes, optional
+        Draw into these, one row per fitted channel of two Axes each (the
+        window, the whole record's residual); default: a new figure, closed in
+        pyplot once written to ``path``.
     window_s : (float, float), optional
         Time window shown, s (default: 2 s in the middle of the first record).
     force : bool
@@ -27,15 +33,18 @@ def plot_fit(result, records, path, *, window_s: tuple[float, float] | None = No
 
     Returns
     -------
-    Path
-        ``path``.
+    matplotlib.figure.Figure
+        The figure drawn.
+
+    Raises
+    ------
+    UsageError
+        ``ax`` is not two Axes per channel.
     """
-    import matplotlib
+    import numpy as np
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from .._io import save_figure
+    from .._io import pyplot, save_figure
+    from ..errors import UsageError
 
     rec = records[0]
     out = result.outputs[0]
@@ -45,23 +54,31 @@ def plot_fit(result, records, path, *, window_s: tuple[float, float] | None = No
         mid = rec.duration_s / 2
         window_s = (max(0.0, mid - 1.0), min(rec.duration_s, mid + 1.0))
     m = (t >= window_s[0]) & (t <= window_s[1])
-    fig, axes = plt.subplots(len(chans), 2, figsize=(11, 2.6 * len(chans)), squeeze=False,
-                             gridspec_kw={"width_ratios": [3, 2]})
+    if ax is None:
+        fig, axes = pyplot().subplots(len(chans), 2, figsize=(11, 2.6 * len(chans)), squeeze=False,
+                                      gridspec_kw={"width_ratios": [3, 2]})
+    else:
+        axes = np.array(ax, dtype=object)
+        if axes.size != 2 * len(chans):
+            raise UsageError(f"ax: the fit plot draws {len(chans)} channel(s) "
+                             f"({', '.join(chans)}) in rows of 2 axes; got {axes.size} axes")
+        axes = axes.reshape(len(chans), 2)
+        fig = axes[0, 0].figure
     for i, c in enumerate(chans):
         meas = rec[c]
         fit = out[c]
-        ax = axes[i, 0]
-        ax.plot(t[m], meas[m], color="0.3", lw=1.4, label="measured")
-        ax.plot(t[m], fit[m], color="C1", lw=1.0, ls="--", label="fitted model")
-        ax.plot(t[m], (meas - fit)[m], color="C3", lw=0.8, label="residual")
-        ax.set_ylabel(f"{c} ({_UNITS.get(c, '')})")
-        ax.grid(alpha=0.3)
+        a0 = axes[i, 0]
+        a0.plot(t[m], meas[m], color="0.3", lw=1.4, label="measured")
+        a0.plot(t[m], fit[m], color="C1", lw=1.0, ls="--", label="fitted model")
+        a0.plot(t[m], (meas - fit)[m], color="C3", lw=0.8, label="residual")
+        a0.set_ylabel(f"{c} ({_UNITS.get(c, '')})")
+        a0.grid(alpha=0.3)
         q = next((q for q in result.quality if q["channel"] == c and q["record"] == rec.label), None)
         if q:
-            ax.set_title(f"{c}: {q['db']:.1f} dB, {q['percent']:.3g} %, fit {q['fit_percent']:.2f} %",
+            a0.set_title(f"{c}: {q['db']:.1f} dB, {q['percent']:.3g} %, fit {q['fit_percent']:.2f} %",
                          fontsize=9)
         if i == 0:
-            ax.legend(loc="upper right", fontsize=8, ncol=3)
+            a0.legend(loc="upper right", fontsize=8, ncol=3)
         ax2 = axes[i, 1]
         e = meas - fit
         ax2.plot(t, e, color="C3", lw=0.4)
@@ -69,8 +86,11 @@ def plot_fit(result, records, path, *, window_s: tuple[float, float] | None = No
         ax2.grid(alpha=0.3)
     axes[-1, 0].set_xlabel("time (s)")
     axes[-1, 1].set_xlabel("time (s)")
-    status = "converged" if result.success else f"NOT converged ({result.status})"
-    fig.suptitle(f"qcar-id fit, {result.domain} domain: {Path(str(rec.source or rec.label)).name}, {status}",
-                 fontsize=10)
-    fig.tight_layout()
-    return save_figure(fig, path, force=force, format=Path(path).suffix.lstrip(".") or "png")
+    if ax is None:
+        status = "converged" if result.success else f"NOT converged ({result.status})"
+        fig.suptitle(f"qcar-id fit, {result.domain} domain: {Path(str(rec.source or rec.label)).name}, "
+                     f"{status}", fontsize=10)
+        fig.tight_layout()
+    if path is not None:
+        save_figure(fig, path, force=force, format=None, close=ax is None)
+    return fig

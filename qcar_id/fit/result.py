@@ -89,6 +89,22 @@ class FitResult:
         """IPOPT's return status of the best start."""
         return str(self.solver.get("status"))
 
+    def report(self) -> str:
+        """Plain-text summary: :func:`fit_report` of this result."""
+        return fit_report(self)
+
+    def plot(self, records, ax=None, path=None, *, window_s: tuple[float, float] | None = None,
+             force: bool = True):
+        """Measured against fitted and the residual: :func:`qcar_id.fit.plot_fit` of this result.
+
+        ``records`` are the records fitted (the result keeps the model outputs, not the
+        data); ``ax``, ``path`` (nothing written without it), ``window_s`` and ``force``
+        as there.  Returns the :class:`matplotlib.figure.Figure`.
+        """
+        from .plot import plot_fit
+
+        return plot_fit(self, records, path, ax=ax, window_s=window_s, force=force)
+
     def to_dict(self) -> dict[str, Any]:
         """The result document (a valid parameter file).
 
