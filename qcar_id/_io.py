@@ -91,7 +91,8 @@ def write_text_atomic(path: str | Path, text: str, *, force: bool = True) -> Pat
 
 def save_figure(fig, path: str | Path, *, force: bool = False, format: str | None = "png",
                 dpi: int = 110, close: bool = True) -> Path:
-    """Save a Matplotlib figure to ``path`` atomically (:func:`atomic_path`), then close it.
+    """Save a Matplotlib figure to ``path`` atomically (:func:`atomic_path`), then close it
+    (unless ``close`` is false).
 
     Parameters
     ----------
