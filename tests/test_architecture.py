@@ -3,7 +3,8 @@
 The graph is read from the source (``ast``; nothing is imported): every
 ``import`` and ``from ... import`` of a ``qcar_id`` module, at module level and
 inside functions alike (a function-level import is still a dependency, only a
-later one), relative imports resolved against the importing module.
+later one), relative imports resolved against the importing module.  Imports under
+``if TYPE_CHECKING:`` serve annotations only and are not counted.
 """
 
 from __future__ import annotations
@@ -74,7 +75,14 @@ def import_graph(unresolved: list[str] | None = None) -> dict[str, set[str]]:
         is_pkg = path.name == "__init__.py"
         base = mod.split(".") if is_pkg else mod.split(".")[:-1]
         deps: set[str] = set()
-        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"), str(path))):
+        tree = ast.parse(path.read_text(encoding="utf-8"), str(path))
+        # imports under `if TYPE_CHECKING:` are for annotations only, never run
+        typing_only = {id(n) for blk in ast.walk(tree) if isinstance(blk, ast.If)
+                       and getattr(blk.test, "id", getattr(blk.test, "attr", None)) == "TYPE_CHECKING"
+                       for stmt in blk.body for n in ast.walk(stmt)}
+        for node in ast.walk(tree):
+            if id(node) in typing_only:
+                continue
             if isinstance(node, ast.Import):
                 targets = [a.name for a in node.names]
                 need = targets

@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from ..errors import UsageError
 from .response import _PER_M, _phase_deg, _wrap_deg
-from .result import FrfResult
+
+if TYPE_CHECKING:  # the result's .plot() imports this module: no import back at run time
+    from .result import FrfResult
 
 __all__ = ["plot_frf"]
 
