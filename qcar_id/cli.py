@@ -49,10 +49,23 @@ EPILOG = (
 )
 
 
+def _debug_first(args: list[str]) -> list[str]:
+    """``--debug`` is a root option; accept it anywhere before ``--`` (every internal error
+    says "rerun with --debug", and users put it at the end of the line they already have)."""
+    if "--debug" not in args:
+        return args
+    end = args.index("--") if "--" in args else len(args)
+    head = [a for a in args[:end] if a != "--debug"]
+    if len(head) == end:  # only after "--": an argument, not the option
+        return args
+    return ["--debug", *head, *args[end:]]
+
+
 class _Group(typer.core.TyperGroup):
     """Root group: a user's mistake becomes one line on stderr and an exit code."""
 
     def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True, **extra):
+        args = _debug_first(sys.argv[1:] if args is None else list(args))
         if not standalone_mode:
             return super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
         try:
@@ -112,6 +125,8 @@ app = typer.Typer(
     no_args_is_help=True,
     pretty_exceptions_enable=False,
     add_completion=False,
+    # -h as the ecosystem's tools take it; inherited by every subcommand and group
+    context_settings={"help_option_names": ["-h", "--help"]},
 )
 
 

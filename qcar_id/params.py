@@ -90,8 +90,9 @@ class QuarterCarParams:
 
     # --- construction -------------------------------------------------
     @classmethod
-    def from_mapping(cls, data: dict[str, Any], *, source: str = "mapping") -> QuarterCarParams:
-        """Build from a mapping with the seven names (extra keys ignored).
+    def from_mapping(cls, data: dict[str, Any], *, source: str = "mapping",
+                     strict: bool = False) -> QuarterCarParams:
+        """Build from a mapping with the seven names.
 
         Parameters
         ----------
@@ -99,9 +100,17 @@ class QuarterCarParams:
             Mapping of parameter name to value in SI units.
         source : str
             What the mapping came from, used in error messages.
+        strict : bool
+            Refuse keys other than the seven names (a parameter file's typo such
+            as ``"b_sff"`` or ``"k_t"``), naming the closest known name.  Extra
+            keys are ignored when False.
         """
         if not isinstance(data, dict):
             raise ParameterError(f"{source}: parameters must be a JSON object, got {type(data).__name__}")
+        if strict:
+            unknown = [k for k in data if k not in PARAM_NAMES]
+            if unknown:
+                raise ParameterError(f"{source}: {_unknown_names_text(unknown)}")
         missing = [n for n in PARAM_NAMES if n not in data]
         if missing:
             raise ParameterError(
@@ -203,7 +212,7 @@ def load_params(spec: str | Path | QuarterCarParams | dict) -> QuarterCarParams:
     if isinstance(spec, dict):
         _refuse_failed_fit(spec, "mapping")
         data = spec.get("parameters", spec)
-        return QuarterCarParams.from_mapping(data)
+        return QuarterCarParams.from_mapping(data, strict="parameters" in spec)
     text = str(spec)
     if text in PRESETS:
         return PRESETS[text]
@@ -224,7 +233,20 @@ def load_params(spec: str | Path | QuarterCarParams | dict) -> QuarterCarParams:
         _refuse_failed_fit(data, str(path))
         if "parameters" in data:
             data = data["parameters"]
-    return QuarterCarParams.from_mapping(data, source=str(path))
+    # a parameter file holds the seven names and nothing else: a typo is refused, not ignored
+    return QuarterCarParams.from_mapping(data, source=str(path), strict=True)
+
+
+def _unknown_names_text(unknown: list[str]) -> str:
+    """``unknown parameter 'b_sff' (did you mean 'b_sf'?; known: ...)``."""
+    import difflib
+
+    parts = []
+    for name in unknown:
+        close = difflib.get_close_matches(str(name), PARAM_NAMES, n=1, cutoff=0.0)
+        parts.append(f"{name!r} (did you mean {close[0]!r}?)" if close else repr(name))
+    word = "parameter" if len(unknown) == 1 else "parameters"
+    return f"unknown {word} {', '.join(parts)}; known: {' '.join(PARAM_NAMES)}"
 
 
 def _refuse_failed_fit(doc: dict, source: str) -> None:

@@ -176,7 +176,10 @@ def test_multistart_with_an_overflowing_start_is_quiet_and_says_so(rec_path):
                            "--starts", "4"], capture_output=True, text=True, cwd=ROOT,
                           env={**os.environ, "PYTHONPATH": str(ROOT)})
     assert proc.returncode == 0, proc.stderr
-    assert proc.stderr == ""
+    # a log file gets one line per finished start (no CasADi NaN lines, no \r redraws)
+    lines = proc.stderr.splitlines()
+    assert "\r" not in proc.stderr and len(lines) == 4, proc.stderr
+    assert all(ln.startswith(f"fit: start {k}/4 done: ") for k, ln in enumerate(lines, 1))
     assert "multi-start: 4 starts, 3 converged" in proc.stdout
     assert "start 2 of 4: the model's response overflows" in proc.stdout
 

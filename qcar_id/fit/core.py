@@ -276,8 +276,10 @@ def fit_records(records: list[Record] | Record, options: FitOptions = FitOptions
     # one solver per problem structure; the data reach it as the NLP parameter p
     handle = get_solver(prob.kernel, tol=options.tol, max_iter=options.max_iter, verbose=options.verbose)
     # a progress line redrawn with \r belongs on a terminal, not in a log file
-    show, done = _progress(options.progress and (options.starts > 1 or len(recs) > 1)
-                           and sys.stderr.isatty())
+    want = options.progress and (options.starts > 1 or len(recs) > 1)
+    show, done = _progress(want and sys.stderr.isatty())
+    # in a log file: one line per finished start instead
+    log_starts = want and options.starts > 1 and not sys.stderr.isatty()
     rng = np.random.default_rng(options.seed)
     starts = [np.zeros(_NP)]
     if options.starts > 1:
@@ -300,6 +302,10 @@ def fit_records(records: list[Record] | Record, options: FitOptions = FitOptions
                          "its start point (cost not finite), so it was not solved")
         runs.append({"x": x, "f": f, "stats": st, "wall_s": wall, "n_evals": handle.n_evals,
                      "eval_s": handle.t_eval, "start": z0, "evaluated": handle.evaluated_at(x)})
+        if log_starts:
+            sys.stderr.write(f"fit: start {si + 1}/{len(starts)} done: {st.get('return_status')}, "
+                             f"cost {f:.3e}, {wall:.1f} s\n")
+            sys.stderr.flush()
     done()
     ok = [r for r in runs if r["stats"].get("success")]
     best = min(ok or runs, key=lambda r: r["f"])

@@ -21,6 +21,9 @@ to a ``casadi.DM`` costs about 0.1 s, more than one evaluation of the problem.
 
 from __future__ import annotations
 
+import contextlib
+import os
+import sys
 import time
 from collections import OrderedDict
 
@@ -54,6 +57,7 @@ class _Memo:
         self.n_evals = 0
         self.t_eval = 0.0
         self.on_eval = on_eval
+        self.interrupted = False
 
     def eval(self, xbuf, pbuf):
         x = np.frombuffer(xbuf, dtype=float)
@@ -79,6 +83,9 @@ class _Base(ca.Callback):
         ca.Callback.__init__(self)
         self.memo, self.nv, self.npar = memo, nv, npar
 
+    def eval_buffer(self, arg, res):
+        return self._eval(arg, res)
+
     def has_eval_buffer(self):
         return True
 
@@ -100,7 +107,7 @@ class _F(_Base):
     def get_sparsity_out(self, i):
         return ca.Sparsity.dense(1, 1)
 
-    def eval_buffer(self, arg, res):
+    def _eval(self, arg, res):
         np.frombuffer(res[0], dtype=float)[:] = self.memo.eval(arg[0], arg[1])[0]
         return 0
 
@@ -132,7 +139,7 @@ class _G(_Base):
     def get_sparsity_out(self, i):
         return ca.Sparsity.dense(1, self.nv) if i == 0 else ca.Sparsity(1, self.npar)
 
-    def eval_buffer(self, arg, res):
+    def _eval(self, arg, res):
         np.frombuffer(res[0], dtype=float)[:] = self.memo.eval(arg[0], arg[1])[1]
         return 0
 
@@ -152,17 +159,47 @@ class _H(_Base):
     def get_sparsity_out(self, i):
         return ca.Sparsity.upper(self.nv)
 
-    def eval_buffer(self, arg, res):
+    def _eval(self, arg, res):
         H = self.memo.eval(arg[0], arg[1])[2]
         # nonzeros of the upper triangle, column-major = lower triangle of H.T row-major
         np.frombuffer(res[0], dtype=float)[:] = np.triu(H).T[self._tril]
         return 0
 
 
+class _Stop(ca.Callback):
+    """IPOPT's iteration callback: a non-zero answer stops the solve (after a Ctrl-C)."""
+
+    def __init__(self, memo, nv, npar):
+        ca.Callback.__init__(self)
+        self.memo = memo
+        self._sp = [ca.Sparsity.dense(nv, 1), ca.Sparsity.dense(1, 1), ca.Sparsity(0, 1),
+                    ca.Sparsity.dense(nv, 1), ca.Sparsity(0, 1), ca.Sparsity.dense(npar, 1)]
+        self.construct("qcar_stop", {})
+
+    def get_n_in(self):
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self):
+        return 1
+
+    def get_name_in(self, i):
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i):
+        return "ret"
+
+    def get_sparsity_in(self, i):
+        return self._sp[i]
+
+    def eval(self, arg):
+        return [1.0 if self.memo.interrupted else 0.0]
+
+
 class SolverHandle:
     """A built IPOPT solver for one problem structure; the data come with each solve."""
 
-    def __init__(self, kernel, opts: dict):
+    def __init__(self, kernel, opts: dict, *, verbose: bool = False):
+        self.verbose = verbose
         self.nv = nv = kernel.nv
         self.npar = npar = kernel.npar
         self.memo = _Memo(kernel)
@@ -174,8 +211,9 @@ class SolverHandle:
         lam_g = ca.MX.sym("lam_g", 0, 1)
         hess = ca.Function("nlp_hess_l", [x, p, lam_f, lam_g], [lam_f * self._h(x, p)],
                            ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
+        self._stop = _Stop(self.memo, nv, npar)
         self.solver = ca.nlpsol("qcar_fit", "ipopt", {"x": x, "p": p, "f": self._f(x, p)},
-                                {**opts, "hess_lag": hess})
+                                {**opts, "hess_lag": hess, "iteration_callback": self._stop})
         self._in = self.solver.name_in()
         self._out = self.solver.name_out()
 
@@ -225,12 +263,73 @@ class SolverHandle:
         for i, n in enumerate(self._out):
             buf.set_res(i, memoryview(res[n]))
         t = time.perf_counter()
-        run()
+        with _stdout_to_stderr(self.verbose), _sigint_noted(self.memo):
+            run()
         wall = time.perf_counter() - t
         st = buf.stats()
         del buf, run
         self.memo.key = self.memo.val = None  # nothing of this solve outlives it
+        if self.memo.interrupted:
+            raise KeyboardInterrupt
         return res["x"].copy(), float(res["f"][0]), st, wall
+
+
+@contextlib.contextmanager
+def _sigint_noted(memo):
+    """While IPOPT runs, a Ctrl-C only sets ``memo.interrupted``.
+
+    CasADi catches exceptions raised in its callbacks (and a KeyboardInterrupt can land
+    inside SWIG's own attribute look-ups, where it becomes a RuntimeError), so a Ctrl-C
+    raised the usual way ended one solve as "NonIpopt_Exception_Thrown" and the fit went
+    on; an exception raised in an evaluation on purpose only makes IPOPT cut its step.
+    The iteration callback (:class:`_Stop`) asks IPOPT to stop at its next iteration
+    ("User_Requested_Stop") and :meth:`SolverHandle.solve` raises KeyboardInterrupt after
+    IPOPT has returned.
+    """
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.getsignal(signal.SIGINT)
+    if previous is not signal.default_int_handler:  # ignored (a batch worker) or the user's own
+        yield
+        return
+
+    def note(signum, frame):
+        memo.interrupted = True
+
+    signal.signal(signal.SIGINT, note)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+@contextlib.contextmanager
+def _stdout_to_stderr(active: bool):
+    """IPOPT writes its log to the C stdout; with ``--json`` stdout holds the result
+    document, so the log goes to stderr (file descriptor 2) while it runs."""
+    if not active:
+        yield
+        return
+    sys.stdout.flush()
+    # CasADi's Python build prints through sys.stdout; a C library may write to fd 1
+    with contextlib.redirect_stdout(sys.stderr):
+        try:
+            out_fd, err_fd = sys.__stdout__.fileno(), sys.__stderr__.fileno()
+        except (AttributeError, OSError, ValueError):  # no real descriptors (embedded)
+            yield
+            return
+        saved = os.dup(out_fd)
+        try:
+            os.dup2(err_fd, out_fd)
+            yield
+        finally:
+            sys.stderr.flush()
+            os.dup2(saved, out_fd)
+            os.close(saved)
 
 
 _SOLVERS: OrderedDict[tuple, SolverHandle] = OrderedDict()
@@ -275,7 +374,7 @@ def get_solver(kernel, *, tol: float, max_iter: int, verbose: bool) -> SolverHan
             # CasADi's own "NaN detected" lines; fit_records says in words which start failed
             "show_eval_warnings": bool(verbose),
         }
-        h = SolverHandle(kernel, opts)
+        h = SolverHandle(kernel, opts, verbose=verbose)
         _SOLVERS[key] = h
         while len(_SOLVERS) > _MAX_SOLVERS:  # bounded: one entry per record length and shape
             _SOLVERS.popitem(last=False)
