@@ -73,3 +73,29 @@ def test_fit_json_verbose_keeps_stdout_a_json_document():
     doc = json.loads(res.stdout)  # IPOPT's log went to stderr
     assert doc["schema"].startswith("qcar-id.fit")
     assert "This is Ipopt" in res.stderr and "iter" in res.stderr
+
+
+def test_at_bound_is_judged_in_the_scaled_variable():
+    import math
+
+    from qcar_id.fit.result import bound_side
+
+    lo, hi = math.log(0.0006 / 0.6), math.log(600.0 / 0.6)  # --wide around b_u = 0.6 N s/m
+    # the measured miss: b_u = 0.000600128 against its lower bound 0.0006
+    assert bound_side(math.log(0.000600128 / 0.6), lo, hi) == "lower"
+    assert bound_side(math.log(0.000600005 / 0.6), lo, hi) == "lower"
+    assert bound_side(math.log(599.9 / 0.6), lo, hi) == "upper"
+    assert bound_side(math.log(0.0006 * 1.01 / 0.6), lo, hi) is None  # 1 % inside: free
+    assert bound_side(0.0, -0.02, 0.02) is None  # m_s +-2 %, in the middle
+
+
+@pytest.mark.parametrize("domain", ["time", "frequency"])
+def test_a_fit_pressed_against_a_bound_flags_it_in_both_domains(domain, tmp_path):
+    # the truth b_u is 726 N s/m: a lower bound above it holds b_u there
+    start = tmp_path / "start.json"
+    start.write_text(load_params("thesis").replace(b_u=1000.0).to_json())
+    res = runner.invoke(app, ["fit", str(DATA / "clean_random.h5"), "--domain", domain,
+                              "--initial", str(start), "--bound", "b_u=800:5000", "--json"])
+    assert res.exit_code in (0, 4), res.output
+    doc = json.loads(res.stdout)
+    assert doc["at_bound"].get("b_u") == "lower", doc["at_bound"]

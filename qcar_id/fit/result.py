@@ -277,6 +277,26 @@ def _channel_noise(prob, x, channels, labels, n_free, sims):
     return rows, M
 
 
+#: A parameter within this log-distance of a bound (0.1 % of its value) is "at" the bound.
+#: IPOPT's interior iterate stops a little inside an active bound: the barrier keeps it about
+#: mu / z_L away, and a weakly active bound (small multiplier) leaves it farther: a --wide
+#: time-domain fit on a measured record ended b_u 2.1e-4 inside (0.000600128 against 0.0006),
+#: which a tolerance of 1e-6 of the range missed while the frequency domain (8e-6) was flagged.
+AT_BOUND_Z = 1e-3
+
+
+def bound_side(z: float, lo: float, hi: float) -> str | None:
+    """``"lower"``/``"upper"`` when the scaled variable ``z = log(p / p_ref)`` lies within
+    :data:`AT_BOUND_Z` of that bound (``lo``, ``hi`` in the same scale), else ``None``."""
+    if z - lo < AT_BOUND_Z and hi - lo > AT_BOUND_Z:
+        return "lower"
+    if hi - z < AT_BOUND_Z and hi - lo > AT_BOUND_Z:
+        return "upper"
+    if hi - lo <= AT_BOUND_Z:  # a range narrower than the tolerance: the nearer side
+        return "lower" if z - lo <= hi - z else "upper"
+    return None
+
+
 def build_result(recs, options, prob, p0, bounds, best, runs, reached, notes, *, build_s, total_s,
                  prepared):
     from .._io import sha256_file
@@ -290,16 +310,8 @@ def build_result(recs, options, prob, p0, bounds, best, runs, reached, notes, *,
     lbz = np.log(np.array([bounds[n][0] for n in PARAM_NAMES]) / pref)
     ubz = np.log(np.array([bounds[n][1] for n in PARAM_NAMES]) / pref)
     fixed = tuple(n for i, n in enumerate(PARAM_NAMES) if ubz[i] - lbz[i] <= 0)
-    at_bound: dict[str, str | None] = {}
-    for i, n in enumerate(PARAM_NAMES):
-        if n in fixed:
-            at_bound[n] = None
-        elif x[i] - lbz[i] < 1e-6 * max(1.0, ubz[i] - lbz[i]):
-            at_bound[n] = "lower"
-        elif ubz[i] - x[i] < 1e-6 * max(1.0, ubz[i] - lbz[i]):
-            at_bound[n] = "upper"
-        else:
-            at_bound[n] = None
+    at_bound = {n: None if n in fixed else bound_side(x[i], lbz[i], ubz[i])
+                for i, n in enumerate(PARAM_NAMES)}
     warnings: list[str] = []
     # the common-scale direction: all seven log-parameters together
     d = np.zeros(prob.nv)
