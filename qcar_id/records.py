@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from ._io import atomic_path
+from ._names import names_hint
 from .errors import RecordError, UsageError
 
 __all__ = [
@@ -165,6 +166,10 @@ class Record:
             )
         return [self.channels[n] for n in names]
 
+    def mean(self) -> dict[str, float]:
+        """Mean of each channel, SI units (an offset, gravity or a static load shows here)."""
+        return {k: float(np.mean(v)) if v.size else float("nan") for k, v in self.channels.items()}
+
     def rms(self) -> dict[str, float]:
         """RMS of each channel, SI units."""
         return {k: float(np.sqrt(np.mean(np.square(v)))) if v.size else float("nan")
@@ -228,6 +233,24 @@ def _record_names(f) -> list[str]:
     return names
 
 
+def _holdings(g, limit: int = 8) -> str:
+    """``'name' (shape), ...`` of the datasets under ``g`` (any depth), for messages."""
+    import h5py
+
+    found: list[str] = []
+
+    def visit(name, obj):
+        if isinstance(obj, h5py.Dataset):
+            found.append(f"{name!r} {obj.shape}")
+
+    g.visititems(visit)
+    if not found:
+        return "no datasets"
+    more = len(found) - limit
+    return (f"{len(found)} dataset(s): " + ", ".join(found[:limit])
+            + (f" (and {more} more)" if more > 0 else ""))
+
+
 def _attr_str(v) -> str:
     if isinstance(v, bytes):
         return v.decode("utf-8", "replace")
@@ -273,11 +296,12 @@ def _read_group(path: Path, f, name: str) -> Record:
             ignored.append(key)
             continue
         where = f"{label}: channel {key}"
-        if obj.ndim != 1:
+        # MATLAB and other column-major writers store vectors as (1, N) or (N, 1)
+        if not (obj.ndim == 1 or (obj.ndim == 2 and 1 in obj.shape)):
             raise RecordError(f"{where}: must be 1-D, has shape {obj.shape}")
         if obj.dtype.kind not in "fiu":
             raise RecordError(f"{where}: must be numeric, has dtype {obj.dtype}")
-        if obj.shape[0] == 0:
+        if obj.size == 0:
             raise RecordError(f"{where}: is empty (0 samples)")
         if "units" not in obj.attrs:
             raise RecordError(f"{where}: missing string attribute 'units' (expected {CHANNEL_UNITS[key]})")
@@ -289,7 +313,7 @@ def _read_group(path: Path, f, name: str) -> Record:
                 f"{where}: unknown units {unit!r}; accepted: {', '.join(factors)}"
             )
         try:
-            data = np.asarray(obj[()], dtype=float)
+            data = np.asarray(obj[()], dtype=float).reshape(-1)
         except OSError as exc:
             raise RecordError(f"{where}: cannot read data (truncated file?): {exc}") from None
         bad = ~np.isfinite(data)
@@ -308,7 +332,10 @@ def _read_group(path: Path, f, name: str) -> Record:
         if extra:
             chattrs[key] = extra
     if not channels:
-        raise RecordError(f"{label}: record has no channel datasets (known: {', '.join(CHANNELS)})")
+        raise RecordError(
+            f"{label}: record has no channel datasets; it holds {_holdings(g)}; known channels: "
+            f"{', '.join(CHANNELS)}; map foreign names with 'qcar-id import'"
+        )
     attrs = {k: _attr_py(v) for k, v in g.attrs.items() if k not in ("sample_rate_hz", "schema")}
     if "frequency_hz" in attrs:
         fr = attrs["frequency_hz"]
@@ -345,7 +372,8 @@ def read_records(path: str | Path) -> list[Record]:
             if not names:
                 raise RecordError(
                     f"{path}: no record found (a record is a group with attribute sample_rate_hz "
-                    f"and channel datasets {', '.join(CHANNELS)})"
+                    f"and channel datasets {', '.join(CHANNELS)}); it holds {_holdings(f)}; "
+                    f"map foreign names with 'qcar-id import'"
                 )
             return [_read_group(path, f, n) for n in names]
         except RecordError:
@@ -378,7 +406,8 @@ def read_record(path: str | Path, group: str | None = None) -> Record:
     with _open(path) as f:
         key = group.strip("/") or "/"
         if key != "/" and key not in f:
-            raise RecordError(f"{path}: no group {group!r}; records: {', '.join(_record_names(f))}")
+            raise RecordError(f"{path}: no group {group!r}; records, closest first: "
+                              f"{names_hint(group, _record_names(f))}")
         try:
             return _read_group(path, f, key)
         except RecordError:
@@ -468,20 +497,21 @@ def write_records(
 # --- summary ----------------------------------------------------------------
 
 def records_summary(path: str | Path, records: list[Record]) -> dict[str, Any]:
-    """A JSON-ready summary of a file's records (channels, units, length, RMS)."""
+    """A JSON-ready summary of a file's records (channels, units, length, mean, RMS)."""
     import h5py
 
     with h5py.File(path, "r") as f:
         schema = _attr_py(f.attrs.get("schema", None))
     out: dict[str, Any] = {"file": str(path), "schema": schema, "records": []}
     for r in records:
+        means = r.mean()
         out["records"].append({
             "name": r.name,
             "sample_rate_hz": r.sample_rate_hz,
             "samples": r.n,
             "duration_s": r.duration_s,
             "frequency_hz": r.frequency_hz,
-            "channels": {k: {"units": CHANNEL_UNITS[k], "rms": v,
+            "channels": {k: {"units": CHANNEL_UNITS[k], "mean": means[k], "rms": v,
                              **({"ac_coupling_hz": r.channel_attrs[k]["ac_coupling_hz"]}
                                 if "ac_coupling_hz" in r.channel_attrs.get(k, {}) else {})}
                          for k, v in r.rms().items()},
@@ -501,10 +531,10 @@ def summary_report(summary: dict[str, Any]) -> str:
         if r["frequency_hz"] is not None:
             head += f", dwell at {r['frequency_hz']:g} Hz"
         lines.append(head)
-        lines.append(f"  {'channel':<8}{'units':<8}{'RMS':>12}")
+        lines.append(f"  {'channel':<8}{'units':<8}{'mean':>12}{'RMS':>12}")
         for k, c in r["channels"].items():
             note = f"  (AC-coupled, {c['ac_coupling_hz']:g} Hz)" if "ac_coupling_hz" in c else ""
-            lines.append(f"  {k:<8}{c['units']:<8}{c['rms']:>12.5g}{note}")
+            lines.append(f"  {k:<8}{c['units']:<8}{c['mean']:>12.5g}{c['rms']:>12.5g}{note}")
         if r["ignored"]:
             lines.append(f"  ignored datasets: {', '.join(r['ignored'])}")
     return "\n".join(lines)
