@@ -21,6 +21,7 @@ from .commands import batch as _batch
 from .commands import evaluate as _evaluate
 from .commands import fit as _fit
 from .commands import frf as _frf
+from .commands import import_ as _import
 from .commands import info as _info
 from .commands import montecarlo as _montecarlo
 from .commands import report as _report
@@ -141,6 +142,7 @@ app.add_typer(_simulate.app, name="simulate")
 app.add_typer(_frf.app, name="frf")
 app.add_typer(_batch.app, name="batch")
 app.command("info", epilog=EPILOG)(_info.info)
+app.command("import", epilog=EPILOG)(_import.import_)
 app.command("report", epilog=EPILOG)(_report.report)
 app.command("evaluate", epilog=EPILOG)(_evaluate.evaluate)
 app.add_typer(_study.app, name="study")

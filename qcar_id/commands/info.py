@@ -1,4 +1,4 @@
-"""``qcar-id info``: what a record file holds."""
+"""``qcar-id info``: what a record file holds (and what a rig file holds, if it is not one)."""
 
 from __future__ import annotations
 
@@ -12,10 +12,14 @@ def info(
     group: str = typer.Option(None, "--group", help="Only this record (group name) of FILE."),
     json_out: bool = typer.Option(False, "--json", help="Print a JSON document only."),
 ) -> None:
-    """List the records of FILE: channels, units, length, sample rate, RMS."""
+    """List the records of FILE: channels, units, length, sample rate, mean, RMS."""
+    from ..errors import RecordError
     from ..records import read_record, read_records, records_summary, summary_report
 
-    recs = read_records(file) if group is None else [read_record(file, group)]
+    try:
+        recs = read_records(file) if group is None else [read_record(file, group)]
+    except RecordError as exc:
+        raise _not_a_record(file, exc) from None
     summary = records_summary(file, recs)
     if json_out:
         from .._io import dumps
@@ -23,3 +27,21 @@ def info(
         typer.echo(dumps(summary))
     else:
         typer.echo(summary_report(summary))
+
+
+def _not_a_record(file: Path, exc: Exception) -> Exception:
+    """``exc``, told what FILE holds when it is a rig file (text, MAT, TDMS, MDF), not a record."""
+    from ..errors import InputError, RecordError
+    from ..importers import describe_foreign, sniff
+
+    try:
+        kind = sniff(file)
+    except InputError:
+        return exc
+    if kind == "hdf5":  # the record reader lists an HDF5 file's datasets itself
+        return exc
+    what = describe_foreign(file)
+    if what is None:
+        return exc
+    return RecordError(f"{exc}; it holds {what}; make a record with 'qcar-id import {file} -o OUT.h5 "
+                       "--map CHANNEL=NAME ...' (see 'qcar-id import --help')")

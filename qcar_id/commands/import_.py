@@ -1,0 +1,50 @@
+"""``qcar-id import``: rig files (CSV, MAT, TDMS, MDF, HDF5) to a record."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+
+def import_(
+    ctx: typer.Context,
+    sources: list[Path] = typer.Argument(..., metavar="SOURCE...", help="Source files: text table (CSV/TSV/LabVIEW), "
+                                         "MATLAB .mat, NI .tdms, ASAM MDF .mdf/.mf4, HDF5."),
+    out: Path = typer.Option(..., "-o", "--out", help="Output record file (HDF5)."),
+    config: Path = typer.Option(None, "--config", help="TOML channel map (tables time and channels.NAME)."),
+    maps: list[str] = typer.Option(None, "--map", help="CHANNEL=NAME: column by exact name, #N "
+                                   "(1-based position) or K:NAME (SOURCE K). Repeatable."),
+    units: list[str] = typer.Option(None, "--unit", help="CHANNEL=UNIT in the file (g, mm, kN...)."),
+    scales: list[str] = typer.Option(None, "--scale", help="CHANNEL=FACTOR after the units "
+                                     "(-1: sensor upside down)."),
+    derives: list[str] = typer.Option(None, "--derive", help="CHANNEL=FROM: differentiate "
+                                      "(w_dot=w, a_s=x_s)."),
+    lowpass: list[str] = typer.Option(None, "--lowpass", help="CHANNEL=HZ: zero-phase low-pass."),
+    fs: float = typer.Option(None, "--fs", help="Sample rate, Hz, instead of a time column."),
+    resample: float = typer.Option(None, "--resample", help="Interpolate onto a uniform grid at "
+                                   "this rate, Hz."),
+    start: float = typer.Option(None, "--start", help="Keep from this time, s."),
+    stop: float = typer.Option(None, "--stop", help="Keep up to this time, s."),
+    force: bool = typer.Option(False, "--force", help="Replace OUT if it exists."),
+) -> None:
+    """Make a qcar-id record from rig files; columns mapped to channels, units to SI.
+
+    Columns named like a channel (a_s, w, F_t...) map themselves; others need
+    --map or --config.  The record keeps the sources (SHA-256), the map, every
+    derivation and filter and this command line (attribute provenance).
+    """
+    from .._io import check_output
+    from ..importers import ChannelMap, apply_cli, import_record, load_map
+    from ..records import write_records
+    from .simulate import _command_line
+
+    check_output(out, force=force, option="-o")
+    base = load_map(config) if config is not None else ChannelMap()
+    cmap = apply_cli(base, maps=maps, units=units, scales=scales, derives=derives,
+                     lowpass=lowpass, fs=fs)
+    res = import_record(sources, cmap, resample_hz=resample, start_s=start, stop_s=stop,
+                        command=_command_line(ctx))
+    write_records(out, res.record, force=force)
+    typer.echo(res.report())
+    typer.echo(f"wrote {out}")

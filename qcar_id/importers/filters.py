@@ -1,0 +1,60 @@
+"""Zero-phase low-pass and derivatives for imported channels.
+
+Low-pass: a Butterworth of order :data:`LOWPASS_ORDER` in second-order
+sections (``scipy.signal.butter(..., output="sos", fs=fs)``) run forward and
+backward (``scipy.signal.sosfiltfilt``): zero phase, magnitude
+``1 / (1 + (f/fc)^(2*order))`` (the square of the filter's), -6.02 dB at the
+corner ``fc``.
+
+Derivative: central differences on the uniform grid, five-point stencils
+(fourth order in ``dt``, zero phase; relative gain error ``(w dt)^4 / 30`` for the
+first and ``(w dt)^4 / 90`` for the second derivative: 3e-6 at 15 Hz and 1 kHz),
+second-order one-sided differences on the two samples at each end.  Applied
+after the low-pass, which bounds the noise a derivative amplifies by ``f^k``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import InputError
+
+__all__ = ["DERIVATIVE_METHOD", "LOWPASS_METHOD", "LOWPASS_ORDER", "derivative", "lowpass"]
+
+LOWPASS_ORDER = 4
+LOWPASS_METHOD = (f"Butterworth order {LOWPASS_ORDER}, SOS, scipy.signal.sosfiltfilt "
+                  "(zero phase, -6.02 dB at the corner)")
+DERIVATIVE_METHOD = "five-point central differences (zero phase, O(dt^4)), after the low-pass"
+
+
+def lowpass(x: np.ndarray, fc_hz: float, *, fs: float, where: str = "") -> np.ndarray:
+    """Zero-phase Butterworth low-pass of ``x`` at ``fc_hz`` (Hz), sample rate ``fs`` (Hz)."""
+    from scipy.signal import butter, sosfiltfilt
+
+    if not 0 < fc_hz < fs / 2:
+        raise InputError(f"{where}lowpass_hz {fc_hz:g} must be between 0 and the Nyquist "
+                         f"frequency {fs / 2:g} Hz")
+    sos = butter(LOWPASS_ORDER, fc_hz, btype="low", output="sos", fs=fs)
+    pad = 3 * (2 * len(sos) + 1)
+    if x.size <= pad:
+        raise InputError(f"{where}{x.size} samples are too few to low-pass (need more than {pad})")
+    return sosfiltfilt(sos, x)
+
+
+def derivative(x: np.ndarray, order: int, *, fs: float) -> np.ndarray:
+    """``order``-th time derivative (1 or 2) of uniformly sampled ``x``, per s^order."""
+    x = np.asarray(x, dtype=float)
+    dt = 1.0 / fs
+    if x.size < 5:
+        raise InputError(f"{x.size} samples are too few to differentiate (need 5)")
+    y = np.empty_like(x)
+    if order == 1:
+        y[2:-2] = (-x[4:] + 8 * x[3:-1] - 8 * x[1:-3] + x[:-4]) / (12 * dt)
+        g = np.gradient(x, dt, edge_order=2)
+    elif order == 2:
+        y[2:-2] = (-x[4:] + 16 * x[3:-1] - 30 * x[2:-2] + 16 * x[1:-3] - x[:-4]) / (12 * dt**2)
+        g = np.gradient(np.gradient(x, dt, edge_order=2), dt, edge_order=2)
+    else:  # pragma: no cover - callers pass 1 or 2
+        raise ValueError(f"derivative order must be 1 or 2, got {order}")
+    y[:2], y[-2:] = g[:2], g[-2:]
+    return y
