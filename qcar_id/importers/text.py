@@ -132,7 +132,9 @@ def read_text(path: str | Path) -> SourceTable:
     names: list[str]
     head = body[first - 1][1] if first > 0 else None
     hf = _fields(head, delim) if head is not None else []
-    if head is not None and len(hf) == width:
+    if head is not None and len(hf) >= width and not all(_number(h, delim in ("\t", ";"))
+                                                         for h in hf):
+        # more names than numbers: trailing columns empty in the first rows (LabVIEW's Comment)
         names = [h.strip() for h in hf]
         skipped = first - 1
     else:
@@ -150,12 +152,14 @@ def read_text(path: str | Path) -> SourceTable:
             notes.append(f"column #{i + 1}: repeated name {n!r} read as {names[i]!r}")
         else:
             seen[n] = 1
-    cells: list[list[str]] = [[] for _ in range(width)]
+    ncol = len(names)
+    cells: list[list[str]] = [[] for _ in range(ncol)]
     rows: list[int] = []
     for lineno, ln in body[first:]:
         f = _fields(ln, delim)
-        if len(f) != width:
-            raise InputError(f"{path}: line {lineno + 1}: {len(f)} field(s), the header has {width}")
+        if len(f) > ncol or len(f) < width:
+            raise InputError(f"{path}: line {lineno + 1}: {len(f)} field(s), the header has {ncol}")
+        f += [""] * (ncol - len(f))
         for c, x in zip(cells, f, strict=True):
             c.append(x)
         rows.append(lineno + 1)
@@ -177,8 +181,9 @@ def read_text(path: str | Path) -> SourceTable:
             if data is None:
                 for r, x in zip(rows, c, strict=True):
                     if not _number(x, dec):
-                        raise InputError(f"{path}: line {r}, column {ci + 1} ({name!r}): not a "
-                                         f"number: {x.strip()!r}") from None
+                        bad = f"not a number: {x.strip()!r}" if x.strip() else "empty cell"
+                        raise InputError(f"{path}: line {r}, column {ci + 1} ({name!r}): "
+                                         f"{bad}") from None
         cols.append(Column(name, data))
     kind = "whitespace-separated" if delim is None else _DELIMS[delim]
     fmt = f"LabVIEW measurement file ({kind})" if ends else f"text table ({kind})"
