@@ -168,7 +168,7 @@ def _finite(x: np.ndarray, what: str, t: np.ndarray | None = None) -> None:
     if bad.any():
         i = int(np.argmax(bad))
         at = f" (t = {t[i]:.9g} s)" if t is not None and t.size == x.size else ""
-        raise InputError(f"{what}: non-finite value {x[i]!r} at sample {i}{at} "
+        raise InputError(f"{what}: non-finite value {float(x[i])!r} at sample {i}{at} "
                          f"(first of {int(bad.sum())})")
 
 
@@ -229,6 +229,10 @@ def import_record(
     specs = dict(cmap.channels)
     for ch, s in specs.items():
         if s.column is None and s.derive is None:
+            # --unit/--scale/... on a channel whose column is named like it
+            if any(c.name == ch for t in tables for c in t.columns):
+                specs[ch] = replace(s, column=ch)
+                continue
             raise InputError(f"channel {ch}: give column (--map {ch}=NAME) or derive")
     located: dict[str, tuple[int, Column]] = {
         ch: b.locate(s) for ch, s in specs.items() if s.column is not None}
@@ -297,7 +301,12 @@ def import_record(
             src_fs = 1.0 / float(np.median(np.diff(t)))
             x = raw[ch]
             if resample_hz < 0.9 * src_fs:
-                x = lowpass(x, 0.4 * resample_hz, fs=src_fs, where=f"channel {ch}: anti-alias ")
+                # onto a uniform grid at the source's rate first (a gap becomes a straight
+                # line), there the anti-alias low-pass, then onto the output grid
+                fine = t[0] + np.arange(int(math.floor((t[-1] - t[0]) * src_fs)) + 1) / src_fs
+                x = lowpass(np.interp(fine, t, x), 0.4 * resample_hz, fs=src_fs,
+                            where=f"channel {ch}: anti-alias ")
+                t = fine
                 chan_prov[ch]["anti_alias_hz"] = 0.4 * resample_hz
             raw[ch] = np.interp(grid, t, x)
         tb = TimeBase(grid, float(resample_hz), 0.0)
