@@ -390,3 +390,4 @@ def test_a_record_imports_itself_by_channel_names(tmp_path):
     assert rec.n == N
     for ch in CHANNELS:
         np.testing.assert_array_equal(rec[ch], ORIG[ch])
+    assert rec.ft_ac_coupling_hz == 0.1  # the record's AC coupling is not lost

@@ -138,7 +138,10 @@ def read_hdf5(path: str | Path) -> SourceTable:
                     if key in obj.attrs:
                         unit = _s(obj.attrs[key])
                         break
-                cols.append(Column(name, np.asarray(obj[()], dtype=float).reshape(-1), unit))
+                ac = obj.attrs.get("ac_coupling_hz")
+                ac = float(np.asarray(ac).reshape(-1)[0]) if ac is not None else None
+                cols.append(Column(name, np.asarray(obj[()], dtype=float).reshape(-1), unit,
+                                   ac_coupling_hz=ac))
 
             visit("/", f)
             f.visititems(visit)

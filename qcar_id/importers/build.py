@@ -237,6 +237,7 @@ def import_record(
     located: dict[str, tuple[int, Column]] = {
         ch: b.locate(s) for ch, s in specs.items() if s.column is not None}
     used = {(i, c.name) for i, c in located.values()}
+    by_name: list[str] = []
     for ch in CHANNELS:  # columns named like a channel map themselves
         if ch in specs:
             continue
@@ -245,7 +246,9 @@ def import_record(
         if len(hits) == 1:
             specs[ch] = ChannelSpec(ch, column=ch, source=hits[0][0] + 1)
             located[ch] = hits[0]
-            b.notes.append(f"{ch}: mapped by name to column {ch!r} of {paths[hits[0][0]]}")
+            by_name.append(ch)
+    if by_name:
+        b.notes.append(f"mapped by their names: {', '.join(by_name)}")
     if not specs:
         raise InputError("no channel mapped: give --map CHANNEL=NAME or a [channels] map; "
                          + "; ".join(f"{t.path} holds {t.describe()}" for t in tables))
@@ -360,8 +363,12 @@ def import_record(
             a.update(lowpass_hz=s.lowpass_hz, lowpass_order=LOWPASS_ORDER,
                      lowpass_method=LOWPASS_METHOD)
             chan_prov[ch]["lowpass_hz"] = s.lowpass_hz
-        if s.ac_coupling_hz is not None:
-            a["ac_coupling_hz"] = s.ac_coupling_hz
+        ac = s.ac_coupling_hz
+        if ac is None and ch in located and located[ch][1].ac_coupling_hz is not None:
+            ac = located[ch][1].ac_coupling_hz  # a record's own attribute, carried over
+            b.notes.append(f"{ch}: AC coupling {ac:g} Hz carried over from the source")
+        if ac is not None:
+            a["ac_coupling_hz"] = ac
         out[ch] = y
         chattrs[ch] = a
 

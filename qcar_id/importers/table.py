@@ -28,12 +28,15 @@ class Column:
     time : ndarray or None
         Its own time stamps, s, when the format attaches them to the signal
         (MDF master channel, TDMS waveform, dSpace ``X``).
+    ac_coupling_hz : float or None
+        AC-coupling corner the file states (a record's ``F_t`` attribute), Hz.
     """
 
     name: str
     data: np.ndarray
     units: str | None = None
     time: np.ndarray | None = None
+    ac_coupling_hz: float | None = None
 
 
 @dataclass(frozen=True)
