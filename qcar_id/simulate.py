@@ -42,6 +42,8 @@ MAX_DWELLS = 10_000
 
 G0 = 9.80665
 _RECORD_CHANNELS = ("a_s", "a_u", "w", "w_dot", "F_t", "F_d", "F_c")
+#: Position channels a record can carry besides (``positions=True``), m.
+_POSITION_CHANNELS = ("x_s", "x_u")
 
 
 @dataclass(frozen=True)
@@ -70,8 +72,9 @@ class SensorSettings:
             if not np.isfinite(getattr(self, name)):
                 raise UsageError(f"{name} must be finite (m/s^2), got {getattr(self, name)!r}")
         for c in self.noise_channels:
-            if c not in _RECORD_CHANNELS:
-                raise UsageError(f"unknown noise channel {c!r}; known: {', '.join(_RECORD_CHANNELS)}")
+            if c not in _RECORD_CHANNELS + _POSITION_CHANNELS:
+                raise UsageError(f"unknown noise channel {c!r}; known: "
+                                 f"{', '.join(_RECORD_CHANNELS + _POSITION_CHANNELS)}")
         if self.ft_ac_hz is not None and not self.ft_ac_hz > 0:
             raise UsageError(f"F_t AC-coupling corner must be > 0 Hz, got {self.ft_ac_hz!r}")
         if self.adc_bits is not None and not (2 <= self.adc_bits <= 32):
@@ -128,6 +131,8 @@ def apply_sensors(
     out["a_u"] = out["a_u"] + sensors.bias_a_u
     if sensors.noise:
         for c in sensors.noise_channels:
+            if c not in channels:
+                raise UsageError(f"noise channel {c!r} is not simulated (positions need positions=True)")
             rms = float(np.sqrt(np.mean(channels[c] ** 2)))
             out[c] = out[c] + sensors.noise * rms * rng.standard_normal(out[c].size)
     if sensors.adc_bits:
@@ -157,8 +162,10 @@ def _rngs(seed: int) -> tuple[np.random.Generator, np.random.Generator]:
     return np.random.default_rng(a), np.random.default_rng(b)
 
 
-def _make_record(sim, p, fs, sensors, rng_s, gen: dict, name="/", extra_attrs=None) -> Record:
-    chans = {c: np.asarray(sim[c], dtype=float) for c in _RECORD_CHANNELS}
+def _make_record(sim, p, fs, sensors, rng_s, gen: dict, name="/", extra_attrs=None,
+                 positions: bool = False) -> Record:
+    names = _RECORD_CHANNELS + (_POSITION_CHANNELS if positions else ())
+    chans = {c: np.asarray(sim[c], dtype=float) for c in names}
     chans, chattrs = apply_sensors(chans, sensors, fs=fs, rng=rng_s)
     attrs = {"generator": json.dumps(gen), "params": json.dumps(p.to_dict()),
              "sensors": json.dumps(asdict(sensors))}
@@ -190,7 +197,7 @@ class RandomSettings:
 
 
 def random_record(p: QuarterCarParams, settings: RandomSettings = RandomSettings(),
-                  sensors: SensorSettings = SensorSettings()) -> Record:
+                  sensors: SensorSettings = SensorSettings(), *, positions: bool = False) -> Record:
     """A random-input record (thesis tests 1-3), simulated exactly from rest.
 
     Parameters
@@ -201,13 +208,17 @@ def random_record(p: QuarterCarParams, settings: RandomSettings = RandomSettings
         Excitation, length (s), sample rate (Hz) and seed (units in its field docs).
     sensors : SensorSettings
         Sensor effects (default: none).
+    positions : bool
+        Also record the positions ``x_s``, ``x_u`` (m, from the static
+        equilibrium, up +), as encoders or LVDTs on a rig would.
 
     Returns
     -------
     Record
         Channels ``a_s a_u`` (m/s^2), ``w`` (m), ``w_dot`` (m/s), ``F_t``,
-        ``F_d``, ``F_c`` (N); ``F_t`` is the dynamic tire force (no static
-        part), ``w_dot`` the exact derivative of ``w``.
+        ``F_d``, ``F_c`` (N) and with ``positions`` ``x_s x_u`` (m); ``F_t``
+        is the dynamic tire force (no static part), ``w_dot`` the exact
+        derivative of ``w``.
 
     Raises
     ------
@@ -236,7 +247,7 @@ def random_record(p: QuarterCarParams, settings: RandomSettings = RandomSettings
     sim = simulate_shaped(p, fs=s.fs, duration_s=s.duration_s, w_filter=wf, fd_filter=ff,
                           oversample=s.oversample, rng=rng_x)
     gen = {"kind": "random", **{k: v for k, v in asdict(s).items() if k != "extra"}, **s.extra}
-    return _make_record(sim, p, s.fs, sensors, rng_s, gen)
+    return _make_record(sim, p, s.fs, sensors, rng_s, gen, positions=positions)
 
 
 def road_record(p: QuarterCarParams, *, road_class: str = "C", speed_m_s: float = 20.0,

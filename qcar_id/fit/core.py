@@ -12,6 +12,7 @@ from ..params import PARAM_NAMES, QuarterCarParams
 from ..records import Record
 from .options import FitOptions, resolve_bounds
 from .solver import get_solver
+from .symbolic import MOTION
 
 __all__ = ["fit_records", "prepare_inputs"]
 
@@ -34,9 +35,10 @@ def prepare_inputs(rec: Record, options: FitOptions):
     u : ndarray, shape (N, 4)
         Inputs ``w`` (m), ``w_dot`` (m/s), ``F_d``, ``F_c`` (N; zero when absent).
     y : ndarray, shape (N, ny)
-        Measured channels of ``options.channels`` (m/s^2, N).
+        Measured channels of ``options.channels`` (m/s^2, m, N).
     scale : ndarray, shape (ny,)
-        RMS of each measured channel (its unit), the residual scale.
+        RMS of each measured channel (its unit), the residual scale; for a position
+        the RMS about its mean (an encoder's zero is arbitrary and must not weigh).
     ac : dict
         ``{"F_t": (b, a, fc)}`` for an AC-coupled ``F_t`` (``fc`` in Hz), else empty.
     notes : list of str
@@ -69,6 +71,9 @@ def prepare_inputs(rec: Record, options: FitOptions):
     if n < 200:
         raise RecordError(f"{rec.label}: {n} samples is too short to fit (need >= 200)")
     scale = np.sqrt(np.mean(y**2, axis=0))
+    for j, c in enumerate(options.channels):
+        if c in ("x_s", "x_u"):
+            scale[j] = np.std(y[:, j])
     for c, s in zip(options.channels, scale, strict=True):
         if not s > 0:
             raise RecordError(f"{rec.label}: channel {c} is all zero; cannot fit to it")
@@ -251,7 +256,7 @@ def fit_records(records: list[Record] | Record, options: FitOptions = FitOptions
         if options.domain == "time":
             from .timedomain import TimeDomainRecord
 
-            offs = tuple(c for c in options.channels if c in ("a_s", "a_u")) if options.detrend else ()
+            offs = tuple(c for c in options.channels if c in MOTION) if options.detrend else ()
             parts.append(TimeDomainRecord(u, y, scale, np.ones(rec.n, bool), rec.sample_rate_hz,
                                           options.hold, options.channels, ac, offs))
             if options.band is not None and not any("--band" in n for n in notes):

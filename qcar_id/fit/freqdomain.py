@@ -24,7 +24,7 @@ import casadi as ca
 import numpy as np
 
 from ._compile import compiled
-from .symbolic import frf_sx
+from .symbolic import MOTION, frf_sx
 
 __all__ = ["FreqDomainRecord", "default_band"]
 
@@ -351,7 +351,7 @@ class FreqDomainRecord:
     def simulate(self, V, pref):
         """Time-domain outputs at the fitted parameters (Hermite model).
 
-        The initial state (and, for accelerations, a constant offset) are the
+        The initial state (and, for accelerations and positions, a constant offset) are the
         linear least-squares fit to the record, so the time-domain quality
         figures are comparable with the time-domain fit's.
 
@@ -377,7 +377,7 @@ class FreqDomainRecord:
         cols = [basis[:, :, i].ravel(order="F") for i in range(n)]
         N = self.N
         for i, ch in enumerate(self.channels):
-            if ch in ("a_s", "a_u"):
+            if ch in MOTION:
                 o = np.zeros((N, len(self.channels)))
                 o[:, i] = 1.0
                 cols.append(o.ravel(order="F"))

@@ -8,8 +8,10 @@ from dataclasses import dataclass, field
 from ..errors import UsageError
 from ..params import PARAM_NAMES, QuarterCarParams, load_params
 
-__all__ = ["DEFAULT_REL_BOUND", "MS_REL_BOUND", "WIDE_FACTOR", "FitOptions", "parse_bound", "resolve_bounds"]
+__all__ = ["DEFAULT_REL_BOUND", "FIT_CHANNELS", "MS_REL_BOUND", "WIDE_FACTOR", "FitOptions", "parse_bound", "resolve_bounds"]
 
+#: Channels a fit can use: the model outputs a record can measure.
+FIT_CHANNELS = ("a_s", "a_u", "x_s", "x_u", "F_t")
 #: Default bound: +-20 % around the initial value (the thesis's rule) ...
 DEFAULT_REL_BOUND = 0.20
 #: ... except m_s, +-2 %: with accelerations only, it pins the scale.
@@ -33,7 +35,9 @@ class FitOptions:
     """Time domain: input hold between samples, ``"hermite"`` (cubic Hermite through
     ``w`` and ``w_dot``; most accurate) or ``"tustin"`` (bilinear, as the thesis's estimator)."""
     channels: tuple[str, ...] = ("a_s", "a_u")
-    """Measured channels in the cost: ``a_s``, ``a_u`` and optionally ``F_t`` (N)."""
+    """Measured channels in the cost, any of the model outputs ``a_s``, ``a_u`` (m/s^2),
+    ``x_s``, ``x_u`` (m) and ``F_t`` (N) the record holds; each weighted by its RMS
+    (positions: RMS about the mean, as an encoder's zero is arbitrary)."""
     initial: str | QuarterCarParams = "thesis-initial"
     """Start: preset name, parameter file or :class:`QuarterCarParams`."""
     bounds: tuple[tuple[str, str], ...] = ()
@@ -49,8 +53,9 @@ class FitOptions:
     seed: int = 0
     """Seed of the multi-start Latin hypercube."""
     detrend: bool = False
-    """Estimate a constant offset on each accelerometer channel (time domain; in the
-    frequency domain offsets only touch the excluded DC bin) and report it, m/s^2."""
+    """Estimate a constant offset on each motion channel, accelerometers (m/s^2) and
+    positions (m: an encoder's zero is arbitrary), and report it (time domain; in the
+    frequency domain offsets only touch the excluded DC bin)."""
     band: tuple[float, float] | None = None
     """Frequency domain: band of DFT bins used, Hz (default: where the input has power)."""
     use_fd: bool = True
@@ -76,9 +81,10 @@ class FitOptions:
         if self.hold not in ("hermite", "tustin"):
             raise UsageError(f"hold must be 'hermite' or 'tustin', got {self.hold!r}")
         chans = tuple(self.channels)
-        bad = [c for c in chans if c not in ("a_s", "a_u", "F_t")]
+        bad = [c for c in chans if c not in FIT_CHANNELS]
         if bad or not chans or len(set(chans)) != len(chans):
-            raise UsageError(f"channels must be distinct names from a_s, a_u, F_t, got {','.join(chans)!r}")
+            raise UsageError(f"channels must be distinct names from {', '.join(FIT_CHANNELS)}, "
+                             f"got {','.join(chans)!r}")
         object.__setattr__(self, "channels", chans)
         for name in self.fixed:
             if name not in PARAM_NAMES:

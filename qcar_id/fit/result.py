@@ -62,7 +62,8 @@ class FitResult:
     whiteness: list[dict[str, Any]]
     """Per record and channel: residual autocorrelation at lags 1..25 against the 99 % band."""
     offsets: list[dict[str, float]]
-    """Per record, with ``detrend``: estimated accelerometer offsets removed, m/s^2."""
+    """Per record, with ``detrend``: estimated offsets of the motion channels removed
+    (accelerometers m/s^2, positions m)."""
     solver: dict[str, Any]
     """``success``, ``status``, ``iterations``, timings, multi-start summary."""
     provenance: dict[str, Any]
@@ -207,7 +208,8 @@ def fit_report(result: FitResult) -> str:
             if c["record"] == rec))
     for o in r.offsets:
         lines.append("  offsets removed (" + o["record"] + "): " +
-                     ", ".join(f"{k} {v:+.4g} m/s^2" for k, v in o.items() if k != "record"))
+                     ", ".join(f"{k} {v:+.4g} {'m' if k.startswith('x_') else 'm/s^2'}"
+                               for k, v in o.items() if k != "record"))
     lines.append(f"condition number of J'J (free parameters, log scale): {r.condition_number:.3g}")
     if s.get("starts", 1) > 1:
         lines.append(f"multi-start: {s['starts']} starts, {s['starts_converged']} converged, "
@@ -373,16 +375,19 @@ def build_result(recs, options, prob, p0, bounds, best, runs, reached, notes, *,
     has_force = "F_t" in options.channels or any(np.any(pr[0][:, 2:] != 0) for pr in prepared)
     ms_lo, ms_hi = bounds["m_s"]
     ms_tight = "m_s" in fixed or (ms_hi - ms_lo) / (0.5 * (ms_hi + ms_lo)) <= 0.05
+    motion = [c for c in options.channels if c != "F_t"]
+    what = ("accelerations" if all(c.startswith("a_") for c in motion) else
+            "positions" if all(c.startswith("x_") for c in motion) else "accelerations and positions")
     if not has_force and not ms_tight:
         warnings.append(
-            "the common scale of the seven parameters is not identifiable from accelerations "
+            f"the common scale of the seven parameters is not identifiable from {what} "
             "alone (F_d = F_c = 0 and no F_t channel): scaling all seven by one factor leaves "
-            "a_s and a_u unchanged, and only the m_s bound "
+            f"{' and '.join(motion)} unchanged, and only the m_s bound "
             f"[{ms_lo:g}, {ms_hi:g}] kg holds it. Trust the ratios p/m_s; fix or tightly bound "
             "m_s, or add --channels a_s,a_u,F_t")
     elif not has_force:
         notes = list(notes) + [
-            f"accelerations alone do not fix the common scale of the parameters: m_s is set by "
+            f"{what} alone do not fix the common scale of the parameters: m_s is set by "
             f"its bound [{ms_lo:g}, {ms_hi:g}] kg (fitted {params.m_s:g} kg) and the other six "
             "follow it; their intervals are conditional on m_s"]
     for n, side in at_bound.items():

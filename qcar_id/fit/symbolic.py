@@ -22,7 +22,7 @@ from math import factorial
 import casadi as ca
 import numpy as np
 
-__all__ = ["HOLDS", "OUT_ROWS", "discretize_sx", "frf_sx", "state_space_sx"]
+__all__ = ["HOLDS", "MOTION", "OUT_ROWS", "discretize_sx", "frf_sx", "state_space_sx"]
 
 #: Input holds of the time-domain model and their error against the continuous model
 #: (measured on the 60 s, 1 kHz reference record; see README, section fit).
@@ -32,8 +32,11 @@ HOLDS: dict[str, str] = {
     "tustin": "bilinear transform on w and w_dot: ~0.1 % (a_s) / 0.25 % (a_u) at 1 kHz",
 }
 
-#: Output channels the fit can use: row of A (accelerations) or the tire force.
-OUT_ROWS = ("a_s", "a_u", "F_t")
+#: Output channels the fit can use: accelerations (rows of A), positions (states) or the
+#: tire force.
+OUT_ROWS = ("a_s", "a_u", "x_s", "x_u", "F_t")
+#: Motion channels: a constant offset of each is a sensor's (accelerometer bias, encoder zero).
+MOTION = ("a_s", "a_u", "x_s", "x_u")
 
 # Taylor order of the exponential-integral series.  With |A dt| (spectral) <= 1
 # the truncation error is below 1/25! ~ 1e-25 relative; typical 1 kHz values are 0.15.
@@ -79,17 +82,22 @@ def output_rows_sx(th, A, B, channel: str):
         The seven parameters, SI.
     A, B : casadi.SX
         From :func:`state_space_sx`.
-    channel : {"a_s", "a_u", "F_t"}
+    channel : {"a_s", "a_u", "x_s", "x_u", "F_t"}
 
     Returns
     -------
     C, D : casadi.SX
-        Output row in m/s^2 (accelerations) or N (``F_t``).
+        Output row in m/s^2 (accelerations), m (positions) or N (``F_t``).
     """
     if channel == "a_s":
         return A[1, :], B[1, :]
     if channel == "a_u":
         return A[3, :], B[3, :]
+    if channel in ("x_s", "x_u"):  # the states themselves, no feed-through
+        i = 0 if channel == "x_s" else 2
+        C = ca.SX.zeros(1, 4)
+        C[0, i] = 1
+        return C, ca.SX.zeros(1, 4)
     if channel == "F_t":
         ku, bu = th[3], th[5]
         return ca.horzcat(0, 0, -ku, -bu), ca.horzcat(ku, bu, 0, 0)
@@ -147,7 +155,7 @@ def discretize_sx(th, dt: float, hold: str, channels, ac_coupling=None):
     -------
     Ad, B0, B1, C, D : casadi.SX
         Discrete model with the states and inputs of :func:`state_space_sx`
-        (plus one state per filtered channel) and outputs in m/s^2 or N.
+        (plus one state per filtered channel) and outputs in m/s^2, m or N.
     """
     A, B = state_space_sx(th)
     rows = [output_rows_sx(th, A, B, c) for c in channels]
@@ -248,6 +256,10 @@ def frf_sx(th, omega, inputs, channels):
             out[c] = s * s * xs
         elif c == "a_u":
             out[c] = s * s * xu
+        elif c == "x_s":
+            out[c] = xs
+        elif c == "x_u":
+            out[c] = xu
         elif c == "F_t":
             out[c] = Q - Zu * xu
         else:

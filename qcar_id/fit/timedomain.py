@@ -3,8 +3,8 @@
 For one record the decision variables are ``V = [z (7), v0 (n), v_off]``:
 ``z = log(p / p_ref)`` the log-scaled parameters, ``v0`` the initial state in
 units of the record's input RMS (estimated, so a record need not start at
-rest) and ``v_off`` the accelerometer offsets in units of the channel RMS
-(with ``detrend``).  The residual of channel ``c`` at sample ``k`` is
+rest) and ``v_off`` the offsets of the motion channels (accelerometers,
+positions) in units of the channel's residual scale (with ``detrend``).  The residual of channel ``c`` at sample ``k`` is
 ``e = (y_model - y_meas) / s_c`` with ``s_c`` the channel's RMS.
 
 The simulation is a :meth:`casadi.Function.fold` of a compiled block step
@@ -193,7 +193,7 @@ class TimeDomainRecord:
     ac : dict
         ``{"F_t": (b, a, fc)}`` for an AC-coupled channel (``fc`` in Hz).
     offset_channels : tuple of str
-        Accelerometer channels with an estimated constant offset (m/s^2).
+        Motion channels with an estimated constant offset (m/s^2, m).
     packed : ndarray
         The record's segment of the NLP parameter ``p`` (initial-state scales,
         offset selector, samples), set on construction.
