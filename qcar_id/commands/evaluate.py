@@ -110,8 +110,15 @@ def evaluate(
     --estimator kalman runs the closed-loop Kalman estimator; --compare runs both
     side by side.  Every run flags tire lift-off (static load + estimated F_t <= 0).
     """
+    from ..checks import check_records, checks_report
     from ..estimator.run import evaluate_run_report, run_evaluate
+    from ..records import read_record
 
+    # data checks before the estimate (a sample interval written as the rate stops here, exit 3);
+    # on stderr, so the --json document stays run_evaluate's own
+    findings = check_records([read_record(data, group)], params)
+    if findings:
+        typer.echo(checks_report(findings), err=True)
     settings = estimator_settings(integrator, break_hz, zeta, highpass, hp_hz, hp_zeta, prewarp,
                                   far_pole)
     kalman = kalman_options(road, road_band, road_order, road_f0, road_zeta, iso_class, speed,

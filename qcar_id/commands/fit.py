@@ -104,6 +104,13 @@ def fit(
                        extra={"command": _command_line(ctx)})
     recs = [read_record(p, group) for p in data]
     result = fit_records(recs, opts)
+    from ..checks import checks_report
+
+    if result.checks:  # data checks: stderr, so --json output stays one document
+        typer.echo(checks_report(result.checks), err=True)
+    if json_ and result.verdict["verdict"] != "good":
+        typer.echo("\n".join(f"warning: {w}" for w in result.warnings if w.startswith("the fit is ")),
+                   err=True)
     if out is not None:
         from .._io import write_text_atomic
 

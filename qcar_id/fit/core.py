@@ -243,6 +243,10 @@ def fit_records(records: list[Record] | Record, options: FitOptions = FitOptions
     if all(lo >= hi for lo, hi in bounds.values()):
         raise UsageError("all seven parameters are fixed (--fix, or --bound with LO = HI): "
                          "nothing to fit; leave at least one free")
+    from ..checks import check_records
+
+    # data checks first: a sample interval written as the rate stops here (exit 3)
+    findings = check_records(recs, p0, options.channels, detrend=options.detrend)
     _check_band(recs, options)
     pref = p0.as_array()
     notes: list[str] = []
@@ -316,7 +320,8 @@ def fit_records(records: list[Record] | Record, options: FitOptions = FitOptions
     reached = sum(1 for r in ok if abs(r["f"] - best["f"]) <= 1e-6 * max(best["f"], 1e-300) + 1e-14
                   and np.max(np.abs(_ratios(r["x"]) - _ratios(best["x"]))) < 1e-3)
     return build_result(recs, options, prob, p0, bounds, best, runs, reached, notes,
-                        build_s=build_s, total_s=time.perf_counter() - t_start, prepared=prepared)
+                        build_s=build_s, total_s=time.perf_counter() - t_start, prepared=prepared,
+                        checks=findings)
 
 
 def params_from_z(z, pref) -> QuarterCarParams:

@@ -6,7 +6,7 @@ from pathlib import Path
 
 __all__ = ["plot_fit"]
 
-_UNITS = {"a_s": "m/s$^2$", "a_u": "m/s$^2$", "F_t": "N"}
+_UNITS = {"a_s": "m/s$^2$", "a_u": "m/s$^2$", "x_s": "m", "x_u": "m", "F_t": "N"}
 
 
 def plot_fit(result, records, path, *, window_s: tuple[float, float] | None = None, force: bool = True):

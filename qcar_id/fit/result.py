@@ -79,6 +79,13 @@ class FitResult:
     the noise RMS as a fraction of the channel's RMS, squared), and ``n_obs``."""
     outputs: list[dict[str, np.ndarray]] = field(default_factory=list, repr=False)
     """Model outputs per record (time signals, SI) at the fitted parameters, for plots."""
+    checks: tuple[dict[str, Any], ...] = ()
+    """Data-check findings on the records before the fit (:mod:`qcar_id.checks`), as dicts:
+    ``check``, ``record``, ``channel``, ``value``, ``unit``, ``message``."""
+    verdict: dict[str, Any] = field(default_factory=lambda: {"verdict": "good", "reasons": [],
+                                                             "causes": []})
+    """``verdict`` (``good``, ``doubtful``, ``poor``), ``reasons`` and likely ``causes``
+    (:func:`qcar_id.fit.verdict.judge`)."""
 
     @property
     def success(self) -> bool:
@@ -97,7 +104,9 @@ class FitResult:
         -------
         dict
             ``schema`` ``"qcar-id.fit/1"``, ``parameters`` (SI), ``units``,
-            uncertainties, quality, ``solver`` and ``provenance``.
+            uncertainties, ``quality`` (``verdict``, ``reasons``, ``causes`` and
+            ``channels``: per record and channel dB, %, fit %), ``checks`` (data-check
+            findings), ``solver`` and ``provenance``.
         """
         return {
             "schema": "qcar-id.fit/1",
@@ -116,7 +125,8 @@ class FitResult:
             "scale_identified": self.scale_identified,
             "sigma2": self.sigma2,
             "channel_sigma2": self.channel_sigma2,
-            "quality": self.quality,
+            "quality": {**self.verdict, "channels": self.quality},
+            "checks": list(self.checks),
             "whiteness": self.whiteness,
             "offsets": self.offsets,
             "solver": self.solver,
@@ -211,6 +221,7 @@ def fit_report(result: FitResult) -> str:
                      ", ".join(f"{k} {v:+.4g} {'m' if k.startswith('x_') else 'm/s^2'}"
                                for k, v in o.items() if k != "record"))
     lines.append(f"condition number of J'J (free parameters, log scale): {r.condition_number:.3g}")
+    lines.append(f"verdict: {r.verdict['verdict']}")
     if s.get("starts", 1) > 1:
         lines.append(f"multi-start: {s['starts']} starts, {s['starts_converged']} converged, "
                      f"{s['starts_at_best']} reached the best cost {s['cost']:.6g}")
@@ -280,7 +291,7 @@ def _channel_noise(prob, x, channels, labels, n_free, sims):
 
 
 def build_result(recs, options, prob, p0, bounds, best, runs, reached, notes, *, build_s, total_s,
-                 prepared):
+                 prepared, checks=()):
     from .._io import sha256_file
     from ..metrics import fit_percent, rms_error_db, rms_error_percent
 
@@ -393,7 +404,8 @@ def build_result(recs, options, prob, p0, bounds, best, runs, reached, notes, *,
     for n, side in at_bound.items():
         if side:
             warnings.append(f"{n} ended on its {side} bound ({getattr(params, n):g} {PARAM_UNITS[n]}); "
-                            "the optimum may lie outside the bounds (widen with --bound or --wide)")
+                            "the optimum may lie outside the bounds (widen with --bound"
+                            + (")" if options.wide else " or --wide)"))
     # --- outputs, quality, whiteness
     quality, whiteness, outputs, offsets = [], [], [], []
     for k, (rec, part) in enumerate(zip(recs, prob.parts, strict=True)):
@@ -414,6 +426,21 @@ def build_result(recs, options, prob, p0, bounds, best, runs, reached, notes, *,
                 j = options.channels.index(c)
                 o[c] = float(V[_NP + part.n + i] * part.scale[j])
             offsets.append(o)
+    # --- the verdict: figures, whiteness, bounds and the data checks
+    from .verdict import judge, verdict_line
+
+    data = {}
+    for k, rec in enumerate(recs):
+        for j, c in enumerate(options.channels):
+            data[(rec.label, c)] = (prepared[k][1][:, j], sims[k][:, j])
+        data[(rec.label, "inputs")] = {n for i, n in ((2, "F_d"), (3, "F_c"))
+                                       if np.any(prepared[k][0][:, i])}
+    verdict = judge(quality, whiteness, at_bound=at_bound, checks=[f.to_dict() for f in checks],
+                    channel_data=data, given={"detrend": options.detrend, "wide": options.wide,
+                                              "channels": options.channels})
+    line = verdict_line(verdict)
+    if line:
+        warnings.append(line)
     st = best["stats"]
     solver = {
         "success": bool(st.get("success")),
@@ -455,4 +482,5 @@ def build_result(recs, options, prob, p0, bounds, best, runs, reached, notes, *,
                      correlation=corr, condition_number=condition, scale_identified=scale_identified,
                      sigma2=sigma2, quality=quality, whiteness=whiteness, offsets=offsets, solver=solver,
                      provenance=provenance, warnings=tuple(warnings), notes=tuple(notes),
-                     domain=options.domain, channel_sigma2=channel_sigma2, outputs=outputs)
+                     domain=options.domain, channel_sigma2=channel_sigma2, outputs=outputs,
+                     checks=tuple(f.to_dict() for f in checks), verdict=verdict)

@@ -1,0 +1,255 @@
+"""Data checks before a fit, an estimate or a validation: the mistakes rig data really has.
+
+Each check looks at one record and returns :class:`Finding` objects, warnings
+that name the record, the channel, the figure and the likely cause:
+
+=================  ==========================================================
+``gravity``        an accelerometer's mean within 0.25 g of 1 g (gravity left in)
+``static_load``    ``|mean(F_t)|`` within a factor 2 of the static wheel load
+                   ``(m_s + m_u) g`` of the parameters (``F_t`` is dynamic)
+``sample_rate``    a sample rate below 10 times the highest mode of the parameters
+``sign``           the measured low-frequency transfer from ``w`` to ``a_s``,
+                   ``a_u``, ``x_s`` or ``x_u`` (Welch, below half the first mode)
+                   of the opposite sign of the model's
+``clipping``       two or more flat runs (>= 3 samples) at a channel's extreme value
+``stuck``          a run of one value longer than 0.2 s (and 20 samples)
+=================  ==========================================================
+
+A sample rate below 1 Hz is no warning but an :class:`~qcar_id.errors.RecordError`
+(exit 3): it is a sample *interval* written as the rate, and no model of a
+quarter car (modes of 1-25 Hz) can be fitted at it.
+
+The thresholds sit far from what a good record shows: every check is silent
+on the shipped datasets (``datasets/*.h5``, ``datasets/reference/*.h5``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from .errors import RecordError
+from .params import QuarterCarParams, load_params
+from .records import G0, Record
+
+__all__ = ["CHECKS", "Finding", "check_record", "check_records", "checks_report"]
+
+#: Names of the checks, in the order they run.
+CHECKS = ("sample_rate", "gravity", "static_load", "sign", "clipping", "stuck")
+
+#: Measured channels the checks look at (inputs ``F_d``, ``F_c`` are often zero on purpose).
+_MEASURED = ("a_s", "a_u", "x_s", "x_u", "F_t", "w", "w_dot")
+_UNITS = {"a_s": "m/s^2", "a_u": "m/s^2", "x_s": "m", "x_u": "m", "F_t": "N", "w": "m",
+          "w_dot": "m/s"}
+_GRAVITY_TOL = 0.25  # |mean| within this many g of 1 g
+_STUCK_S = 0.2
+_STUCK_MIN = 20
+_CLIP_RUN = 3
+_CLIP_RUNS = 2
+_SIGN_CORR = -0.5
+
+
+@dataclass(frozen=True)
+class Finding:
+    """One warning of a data check."""
+
+    check: str
+    """Name of the check (:data:`CHECKS`)."""
+    record: str
+    """``file:group`` of the record."""
+    channel: str | None
+    """Channel the figure belongs to (``None`` for the sample rate)."""
+    value: float
+    """The figure, in ``unit``."""
+    unit: str
+    """Unit of ``value`` (SI, or ``"1"`` for a ratio)."""
+    message: str
+    """The warning in words: record, channel, figure, likely cause and what to do."""
+
+    def to_dict(self) -> dict:
+        """The finding as a JSON-ready dict (every field)."""
+        return asdict(self)
+
+
+def _runs(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Starts and lengths of the runs of equal consecutive values of ``x``."""
+    change = np.flatnonzero(np.diff(x) != 0) + 1
+    starts = np.concatenate([[0], change])
+    lengths = np.diff(np.concatenate([starts, [x.size]]))
+    return starts, lengths
+
+
+def _check_rate(rec: Record, p: QuarterCarParams) -> list[Finding]:
+    from .model import modes
+
+    fs = rec.sample_rate_hz
+    if fs < 1.0:
+        raise RecordError(
+            f"{rec.label}: sample_rate_hz {fs:g}: did you write the sample interval? A quarter "
+            f"car's modes lie at 1-25 Hz and need a rate of hundreds of Hz; if {fs:g} s is the "
+            f"interval, the rate is {1 / fs:g} Hz")
+    f_top = max(m.frequency_hz for m in modes(p))
+    if fs < 10 * f_top:
+        return [Finding("sample_rate", rec.label, None, float(fs), "Hz",
+                        f"{rec.label}: sample rate {fs:g} Hz is below 10 times the highest mode "
+                        f"of the parameters ({f_top:.3g} Hz): the discretised model and the "
+                        f"spectra are inaccurate there; record at {10 * f_top:.0f} Hz or more")]
+    return []
+
+
+def _check_gravity(rec: Record, ch: str, x: np.ndarray, detrend: bool) -> list[Finding]:
+    m = float(np.mean(x))
+    if abs(abs(m) - G0) > _GRAVITY_TOL * G0:
+        return []
+    fix = ("--detrend removes it as an offset here" if detrend else
+           "use --detrend, or remove_static in the import map")
+    return [Finding("gravity", rec.label, ch, m, "m/s^2",
+                    f"{rec.label}: {ch}: mean {m:+.4g} m/s^2 ({m / G0:+.3f} g) is near 1 g: "
+                    f"gravity left in the accelerometer signal? ({fix})")]
+
+
+def _check_static(rec: Record, x: np.ndarray, p: QuarterCarParams) -> list[Finding]:
+    m = float(np.mean(x))
+    static = (p.m_s + p.m_u) * G0
+    if not 0.5 * static <= abs(m) <= 2 * static:
+        return []
+    return [Finding("static_load", rec.label, "F_t", m, "N",
+                    f"{rec.label}: F_t: mean {m:+.4g} N is {abs(m) / static:.2f} times the static "
+                    f"wheel load (m_s + m_u) g = {static:.4g} N: the static load left in F_t? The "
+                    "model's F_t is the dynamic tire force; subtract the static part "
+                    "(remove_static in the import map)")]
+
+
+def _check_sign(rec: Record, ch: str, p: QuarterCarParams) -> list[Finding]:
+    from scipy import signal
+
+    from .model import frequency_response, modes
+
+    w, y = rec["w"], rec[ch]
+    fs = rec.sample_rate_hz
+    f_hi = 0.5 * min(m.frequency_hz for m in modes(p))
+    if not np.any(w != w[0]) or f_hi <= 0:
+        return []
+    # resolve a quarter of the band below half the first mode, as the record allows
+    nper = int(min(rec.n, 2 ** np.ceil(np.log2(4 * fs / f_hi))))
+    f, Pww = signal.welch(w, fs=fs, nperseg=nper)
+    _, Pwy = signal.csd(w, y, fs=fs, nperseg=nper)
+    sel = (f > 0) & (f <= f_hi) & (Pww >= 1e-3 * Pww.max())
+    if sel.sum() < 1:
+        return []
+    H = Pwy[sel] / Pww[sel]  # scipy's csd(w, y) is E[conj(W) Y]: H = Y / W
+    Hm = frequency_response(p, f[sel], ch, "w")
+    wt = Pww[sel]
+    num = float(np.sum(wt * (H * np.conj(Hm)).real))
+    den = float(np.sqrt(np.sum(wt * np.abs(H) ** 2) * np.sum(wt * np.abs(Hm) ** 2)))
+    if not den > 0:
+        return []
+    rho = num / den
+    if rho >= _SIGN_CORR:
+        return []
+    lo, hi = float(f[sel][0]), float(f[sel][-1])
+    return [Finding("sign", rec.label, ch, rho, "1",
+                    f"{rec.label}: {ch}: the measured transfer from w at {lo:.2g}-{hi:.2g} Hz "
+                    f"(below the first mode) has the opposite sign of the model's "
+                    f"(correlation {rho:+.2f}): sensor mounted upside down or logged with the "
+                    f"opposite sign? (positive is up; flip it with --scale {ch}=-1 in qcar-id "
+                    "import)")]
+
+
+def _check_clip_stuck(rec: Record, ch: str, x: np.ndarray) -> list[Finding]:
+    out = []
+    lo, hi = float(np.min(x)), float(np.max(x))
+    if lo == hi:
+        return [Finding("stuck", rec.label, ch, float(rec.n / rec.sample_rate_hz), "s",
+                        f"{rec.label}: {ch}: one value ({lo:g} {_UNITS[ch]}) over the whole "
+                        "record: sensor stuck or not connected?")]
+    starts, lengths = _runs(x)
+    vals = x[starts]
+    for side, v in (("upper", hi), ("lower", lo)):
+        n_runs = int(np.sum((vals == v) & (lengths >= _CLIP_RUN)))
+        if n_runs >= _CLIP_RUNS:
+            share = float(np.sum(lengths[vals == v]) / x.size)
+            out.append(Finding("clipping", rec.label, ch, v, _UNITS[ch],
+                               f"{rec.label}: {ch}: {n_runs} flat runs at its {side} extreme "
+                               f"{v:g} {_UNITS[ch]} ({100 * share:.2g} % of the samples): "
+                               "clipped at the sensor's or the ADC's range? Lower the "
+                               "excitation or widen the range"))
+    k = int(np.argmax(lengths))
+    need = max(_STUCK_MIN, int(np.ceil(_STUCK_S * rec.sample_rate_hz)))
+    if lengths[k] >= need and vals[k] not in (lo, hi):
+        dur = float(lengths[k] / rec.sample_rate_hz)
+        out.append(Finding("stuck", rec.label, ch, dur, "s",
+                           f"{rec.label}: {ch}: one value ({vals[k]:g} {_UNITS[ch]}) for "
+                           f"{dur:.3g} s ({lengths[k]} samples from t = "
+                           f"{starts[k] / rec.sample_rate_hz:.4g} s): sensor stuck, a dropout "
+                           "or a held last value?"))
+    return out
+
+
+def check_record(rec: Record, params=None, channels=None, *, detrend: bool = False) -> list[Finding]:
+    """Run every data check on one record.
+
+    Parameters
+    ----------
+    rec : Record
+        Channels in SI units.
+    params : QuarterCarParams, str or None
+        The model the data are checked against (a fit's start, an estimator's
+        parameters): its modes set the sample-rate and sign checks, its masses
+        the static load.  Default ``thesis-initial``.
+    channels : sequence of str, optional
+        Channels to check (default: every measured channel the record holds);
+        ``w`` and ``w_dot`` are always checked when present.
+    detrend : bool
+        Offsets are removed already (the gravity warning then says so instead
+        of suggesting ``--detrend``).
+
+    Returns
+    -------
+    list of Finding
+        Empty for a record that passes.
+
+    Raises
+    ------
+    RecordError
+        A sample rate below 1 Hz (a sample interval written as the rate).
+    """
+    p = load_params("thesis-initial" if params is None else params)
+    out = _check_rate(rec, p)
+    names = [c for c in (_MEASURED if channels is None else [*channels, "w", "w_dot"])
+             if c in rec and c in _MEASURED]
+    names = list(dict.fromkeys(names))
+    for ch in names:
+        x = np.asarray(rec[ch], dtype=float)
+        if x.size == 0 or not np.all(np.isfinite(x)):
+            continue
+        if ch in ("a_s", "a_u"):
+            out += _check_gravity(rec, ch, x, detrend)
+        if ch == "F_t":
+            out += _check_static(rec, x, p)
+        if ch in ("a_s", "a_u", "x_s", "x_u") and "w" in rec and rec.n >= 16:
+            out += _check_sign(rec, ch, p)
+        out += _check_clip_stuck(rec, ch, x)
+    return out
+
+
+def check_records(records, params=None, channels=None, *, detrend: bool = False) -> list[Finding]:
+    """:func:`check_record` on each record; the findings of all, in order."""
+    recs = [records] if isinstance(records, Record) else list(records)
+    out: list[Finding] = []
+    for r in recs:
+        out += check_record(r, params, channels, detrend=detrend)
+    return out
+
+
+def checks_report(findings) -> str:
+    """The findings as ``warning:`` lines (pure; empty string for none).
+
+    Parameters
+    ----------
+    findings : iterable of Finding or dict
+        From :func:`check_records` (or their :meth:`Finding.to_dict`).
+    """
+    return "\n".join(f"warning: {f['message'] if isinstance(f, dict) else f.message}"
+                     for f in findings)
