@@ -26,6 +26,7 @@ from .commands import montecarlo as _montecarlo
 from .commands import report as _report
 from .commands import simulate as _simulate
 from .commands import study as _study
+from .commands import validate as _validate
 from .errors import QcarIdError
 
 
@@ -145,6 +146,7 @@ app.command("report", epilog=EPILOG)(_report.report)
 app.command("evaluate", epilog=EPILOG)(_evaluate.evaluate)
 app.add_typer(_study.app, name="study")
 app.command("fit", epilog=EPILOG)(_fit.fit)
+app.command("validate", epilog=EPILOG)(_validate.validate)
 # `study montecarlo` runs on the batch engine (qcar_id/commands/montecarlo.py); the same
 # command is also `batch montecarlo`
 _study.app.command("montecarlo", epilog=EPILOG)(_montecarlo.montecarlo)

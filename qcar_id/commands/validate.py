@@ -1,0 +1,60 @@
+"""``qcar-id validate``: a fitted model on records it did not see (MATLAB compare and resid)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+
+def validate(
+    fit: str = typer.Argument(..., help="Fit result (qcar-id fit --out), parameter file or preset."),
+    data: list[Path] = typer.Argument(..., help="Record file(s) (HDF5) to validate on."),
+    group: str = typer.Option(None, "--group", help="Record group inside each file (default: every record of the file)."),
+    channels: str = typer.Option(None, "--channels", help="Channels to score (default: the fit's), any of a_s,a_u,x_s,x_u,F_t."),
+    offsets: bool = typer.Option(None, "--detrend/--no-detrend", help="Estimate constant offsets of a_s, a_u, x_s, x_u (default: as the fit did; on for a plain parameter set)."),
+    json_: bool = typer.Option(False, "--json", help="Print only the qcar-id.validate/1 document (JSON)."),
+    csv: Path = typer.Option(None, "--csv", help="Write the table (record, channel, band: dB, %, fit %, white) as CSV."),
+    plot: Path = typer.Option(None, "--plot", help="Draw measured vs simulated, the residual and both spectra (PNG/PDF/SVG)."),
+    force: bool = typer.Option(False, "--force", help="Replace existing output files."),
+) -> None:
+    """Simulate a fitted model from each record's measured inputs and score it per channel and octave.
+
+    Per record and channel: Eq. 5.1 dB, Eq. 5.2 %, fit %, residual whiteness, the residual-input
+    cross-correlation test and the error per octave band.  Exit 0 even when the model fits
+    badly: the verdict says so.
+    """
+    from .._io import check_output
+    from ..checks import checks_report
+    from ..fit.validate import validate_records
+    from ..records import read_record, read_records
+
+    for path in (csv, plot):  # refuse an output that cannot be written before the work
+        if path is not None:
+            check_output(path, force=force)
+    chans = None
+    if channels is not None:
+        chans = tuple(c.strip() for c in channels.split(",") if c.strip())
+    recs = []
+    for p in data:
+        recs += [read_record(p, group)] if group is not None else read_records(p)
+    result = validate_records(fit, recs, channels=chans, offsets=offsets)
+    if csv is not None:
+        from .._io import write_text_atomic
+
+        write_text_atomic(csv, result.to_pandas().to_csv(index=False), force=True)
+    if plot is not None:
+        import matplotlib.pyplot as plt
+
+        plt.close(result.plot(path=plot))
+    if result.checks:
+        typer.echo(checks_report(result.checks), err=True)
+    if json_:
+        typer.echo(result.to_json())
+        for w in result.warnings:
+            typer.echo(f"warning: {w}", err=True)
+    else:
+        typer.echo(result.report())
+        for path in (csv, plot):
+            if path is not None:
+                typer.echo(f"wrote {path}")
