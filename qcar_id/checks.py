@@ -12,12 +12,16 @@ that name the record, the channel, the figure and the likely cause:
                    ``a_u``, ``x_s`` or ``x_u`` (Welch, below half the first mode)
                    of the opposite sign of the model's
 ``clipping``       two or more flat runs (>= 3 samples) at a channel's extreme value
-``stuck``          a run of one value longer than 0.2 s (and 20 samples)
+``stuck``          a run of one value longer than 0.2 s (and 20 samples), or a
+                   constant nonzero channel (an all-zero one is left to the
+                   command that needs it: "measured but zero")
 =================  ==========================================================
 
 A sample rate below 1 Hz is no warning but an :class:`~qcar_id.errors.RecordError`
 (exit 3): it is a sample *interval* written as the rate, and no model of a
-quarter car (modes of 1-25 Hz) can be fitted at it.
+quarter car (modes of 1-25 Hz) can be fitted at it.  So is a rate at or below
+twice the highest mode (the model cannot be sampled: its mode lies beyond the
+Nyquist frequency).
 
 The thresholds sit far from what a good record shows: every check is silent
 on the shipped datasets (``datasets/*.h5``, ``datasets/reference/*.h5``).
@@ -90,6 +94,12 @@ def _check_rate(rec: Record, p: QuarterCarParams) -> list[Finding]:
             f"car's modes lie at 1-25 Hz and need a rate of hundreds of Hz; if {fs:g} s is the "
             f"interval, the rate is {1 / fs:g} Hz")
     f_top = max(m.frequency_hz for m in modes(p))
+    if fs <= 2 * f_top:
+        raise RecordError(
+            f"{rec.label}: sample_rate_hz {fs:g} is at or below twice the highest mode of the "
+            f"parameters ({f_top:.3g} Hz): the model cannot be sampled at this rate (its mode lies "
+            f"beyond the Nyquist frequency {fs / 2:g} Hz); record at {10 * f_top:.0f} Hz or more, "
+            "or check that sample_rate_hz is the rate in Hz")
     if fs < 10 * f_top:
         return [Finding("sample_rate", rec.label, None, float(fs), "Hz",
                         f"{rec.label}: sample rate {fs:g} Hz is below 10 times the highest mode "
@@ -160,6 +170,8 @@ def _check_sign(rec: Record, ch: str, p: QuarterCarParams) -> list[Finding]:
 def _check_clip_stuck(rec: Record, ch: str, x: np.ndarray) -> list[Finding]:
     out = []
     lo, hi = float(np.min(x)), float(np.max(x))
+    if lo == hi == 0.0:
+        return []  # "measured but zero": the commands that need the channel say so
     if lo == hi:
         return [Finding("stuck", rec.label, ch, float(rec.n / rec.sample_rate_hz), "s",
                         f"{rec.label}: {ch}: one value ({lo:g} {_UNITS[ch]}) over the whole "

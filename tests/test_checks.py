@@ -76,6 +76,12 @@ def test_sample_interval_written_as_the_rate_is_an_input_error(rec):
         check_record(bad)
     with pytest.raises(RecordError, match="sample interval"):
         fit_records([bad])
+    # at or below twice the highest mode the model cannot be sampled: an input error, not a crash
+    for fs in (1.5, 5.0, 30.0):
+        with pytest.raises(RecordError, match="twice the highest mode"):
+            fit_records([Record(dict(rec.channels), fs)])
+        with pytest.raises(RecordError, match="Nyquist"):
+            fit_records([Record(dict(rec.channels), fs)], FitOptions(domain="frequency"))
 
 
 def test_sample_rate_below_ten_times_the_highest_mode(rec):
@@ -108,8 +114,9 @@ def test_stuck_sensor(rec):
 
     f = _only(check_record(_mod(rec, x_s=hold)), "stuck")
     assert f.channel == "x_s" and f.value == pytest.approx(0.4) and "t = 3 s" in f.message
-    whole = _only(check_record(_mod(rec, a_s=lambda x: np.zeros_like(x))), "stuck")
-    assert "whole record" in whole.message
+    whole = _only(check_record(_mod(rec, a_s=lambda x: np.full_like(x, 0.3))), "stuck")
+    assert "whole record" in whole.message and "0.3 m/s^2" in whole.message
+    assert check_record(_mod(rec, a_s=lambda x: np.zeros_like(x))) == []  # the fit says "all zero"
     # a run of 0.1 s is not stuck
     def short(x):
         x[3000:3100] = x[3000]

@@ -111,12 +111,18 @@ def evaluate(
     side by side.  Every run flags tire lift-off (static load + estimated F_t <= 0).
     """
     from ..checks import check_records, checks_report
+    from ..errors import RecordError
     from ..estimator.run import evaluate_run_report, run_evaluate
     from ..records import read_record
 
     # data checks before the estimate (a sample interval written as the rate stops here, exit 3);
-    # on stderr, so the --json document stays run_evaluate's own
-    findings = check_records([read_record(data, group)], params)
+    # on stderr, so the --json document stays run_evaluate's own.  A record that cannot be read
+    # is left to run_evaluate, which checks the option values first and then says why.
+    try:
+        rec = read_record(data, group)
+    except RecordError:
+        rec = None
+    findings = check_records([rec], params) if rec is not None else []
     if findings:
         typer.echo(checks_report(findings), err=True)
     settings = estimator_settings(integrator, break_hz, zeta, highpass, hp_hz, hp_zeta, prewarp,
