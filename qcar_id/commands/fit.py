@@ -53,14 +53,14 @@ def fit_options(domain="time", hold="hermite", channels="a_s,a_u", initial="thes
 # the options `qcar-id batch fit` shares with `qcar-id fit` (same names and defaults)
 DOMAIN = typer.Option("time", "--domain", help="time (discretised model over the record) or frequency (exact model at DFT bins).")
 HOLD = typer.Option("hermite", "--hold", help="Time-domain input hold: hermite (uses w_dot; most accurate) or tustin.")
-CHANNELS = typer.Option("a_s,a_u", "--channels", help="Channels in the cost: a_s,a_u[,F_t].")
+CHANNELS = typer.Option("a_s,a_u", "--channels", help="Channels in the cost, any of a_s,a_u,x_s,x_u,F_t the record holds.")
 INITIAL = typer.Option("thesis-initial", "--initial", help="Start: parameter preset or JSON file.")
 BOUND = typer.Option(None, "--bound", help="NAME=LO:HI (SI), NAME=PCT% or NAME=0.1x:10x; repeatable.")
 FIX = typer.Option(None, "--fix", help="Hold NAME at its initial value; repeatable.")
 WIDE = typer.Option(False, "--wide", help="Bounds initial/1000..initial*1000 (log-scaled) for all but m_s (+-2 %).")
 STARTS = typer.Option(1, "--starts", help="Multi-start: number of starts (seeded Latin hypercube).")
 SEED = typer.Option(0, "--seed", help="Seed of the multi-start points.")
-DETREND = typer.Option(False, "--detrend", help="Estimate and remove accelerometer offsets (reported).")
+DETREND = typer.Option(False, "--detrend", help="Estimate and remove offsets of a_s, a_u, x_s, x_u (accelerometer bias, encoder zero; reported).")
 BAND = typer.Option(None, "--band", help="Frequency domain: LO:HI Hz (default where the input has power).")
 MAX_ITER = typer.Option(200, "--max-iter", help="IPOPT iteration limit per start.")
 
@@ -104,6 +104,13 @@ def fit(
                        extra={"command": _command_line(ctx)})
     recs = [read_record(p, group) for p in data]
     result = fit_records(recs, opts)
+    from ..checks import checks_report
+
+    if result.checks:  # data checks: stderr, so --json output stays one document
+        typer.echo(checks_report(result.checks), err=True)
+    if json_ and result.verdict["verdict"] != "good":
+        typer.echo("\n".join(f"warning: {w}" for w in result.warnings if w.startswith("the fit is ")),
+                   err=True)
     if out is not None:
         from .._io import write_text_atomic
 
