@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import linalg, signal
 
+from . import thesis
 from .errors import UsageError
 from .model import INPUTS, OUTPUTS, state_space
 from .params import QuarterCarParams
@@ -106,7 +107,7 @@ def _analog_butter(order: int, wn_hz, btype: str) -> ShapingFilter:
     return _sos_to_ss(sos)
 
 
-def w_bandpass(band_hz=(0.5, 15.0), order: int = 6) -> ShapingFilter:
+def w_bandpass(band_hz=thesis.ROAD_BAND_HZ, order: int = thesis.ROAD_ORDER) -> ShapingFilter:
     """Road-input filter of the thesis: a 6-pole band-pass Butterworth.
 
     Parameters
@@ -136,7 +137,7 @@ def w_bandpass(band_hz=(0.5, 15.0), order: int = 6) -> ShapingFilter:
     return _analog_butter(order // 2, [lo, hi], "bandpass")
 
 
-def fd_lowpass(fc_hz: float = 2.0, order: int = 4) -> ShapingFilter:
+def fd_lowpass(fc_hz: float = thesis.FD_CUTOFF_HZ, order: int = thesis.FD_ORDER) -> ShapingFilter:
     """Disturbance-force filter: a 4-pole low-pass Butterworth (handling and aero band).
 
     Parameters

@@ -21,6 +21,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from . import thesis
 from .batch.jobs import JobOutput, JobSpec, canonical_json, process_cache
 from .params import PARAM_NAMES, PARAM_UNITS
 
@@ -67,7 +68,7 @@ class MonteCarloSettings:
     """Random record sample rate, Hz."""
     w_rms: float = 1e-3
     """RMS of the random road input ``w``, m."""
-    band_hz: tuple[float, float] = (0.5, 15.0)
+    band_hz: tuple[float, float] = thesis.ROAD_BAND_HZ
     """Pass band of the road-input shaping filter, Hz."""
     fd_rms: float = 0.0
     """RMS of a random disturbance force ``F_d``, N (0: none)."""

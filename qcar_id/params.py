@@ -14,6 +14,7 @@ from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
+from . import thesis
 from .errors import ParameterError
 
 __all__ = [
@@ -168,13 +169,9 @@ class QuarterCarParams:
 
 PRESETS: dict[str, QuarterCarParams] = {
     # Table 4-2, the "optimized" column of Table 5-1: used everywhere in the thesis.
-    "thesis": QuarterCarParams(
-        m_s=250.0, m_u=34.0, k_s=286716.0, k_u=423645.0, b_s=5220.0, b_u=726.0, b_sf=3173.0
-    ),
+    "thesis": QuarterCarParams(**thesis.TABLE_4_2),
     # The "initial value" column of Table 5-1, where the thesis's fit started.
-    "thesis-initial": QuarterCarParams(
-        m_s=246.0, m_u=45.0, k_s=33000.0, k_u=385000.0, b_s=1400.0, b_u=100.0, b_sf=10.0
-    ),
+    "thesis-initial": QuarterCarParams(**thesis.TABLE_5_1_INITIAL),
 }
 
 

@@ -15,6 +15,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 from scipy import signal
 
+from . import thesis
 from .errors import UsageError
 from .excitation import (
     fd_lowpass,
@@ -176,11 +177,11 @@ class RandomSettings:
     """Sample rate, Hz."""
     w_rms: float = 1e-3
     """RMS of the road input ``w``, m (0 for test 2: ``F_d`` only)."""
-    band_hz: tuple[float, float] = (0.5, 15.0)
+    band_hz: tuple[float, float] = thesis.ROAD_BAND_HZ
     """Pass band of the 6-pole band-pass Butterworth on ``w``, Hz."""
     fd_rms: float = 0.0
     """RMS of the disturbance force ``F_d``, N (0: none, as on the rig)."""
-    fd_fc_hz: float = 2.0
+    fd_fc_hz: float = thesis.FD_CUTOFF_HZ
     """Cut-off of the 4-pole low-pass Butterworth on ``F_d``, Hz."""
     oversample: int = 10
     """White noise is held over ``1/(fs*oversample)`` s."""
@@ -286,7 +287,7 @@ def road_record(p: QuarterCarParams, *, road_class: str = "C", speed_m_s: float 
     return _make_record(sim, p, fs, sensors, rng_s, gen)
 
 
-def sweep_records(p: QuarterCarParams, *, freqs_hz=tuple(range(3, 20)), amplitude_m: float = 2e-3,
+def sweep_records(p: QuarterCarParams, *, freqs_hz=thesis.SWEEP_FREQS_HZ, amplitude_m: float = thesis.SWEEP_AMPLITUDE_M,
                   fs: float = 1000.0, settle_s: float = 2.0, dwell_s: float = 3.0, seed: int = 0,
                   sensors: SensorSettings = SensorSettings()) -> list[Record]:
     """Sine dwells (default +-2 mm, 3 to 19 Hz in 1 Hz steps), one record each.

@@ -221,7 +221,7 @@ def test_estimate_result_is_the_rows_series(exact_records):
 def test_cli_existing_plot_refused_before_the_study(tmp_path, monkeypatch):
     import warnings
 
-    import qcar_id.studies as studies
+    import qcar_id.studies.integrators as studies
 
     (tmp_path / "test1_ideal.png").write_bytes(b"keep")
 
