@@ -61,11 +61,18 @@ def test_report_sections_tables_figures_and_reproducible(inputs, tmp_path):
         assert s in md, f"missing section {s!r}"
     assert md.count("|---|") >= 10, "expected the report's tables"
     links = re.findall(r"!\[[^\]]*\]\(([^)]+\.png)\)", md)
-    assert len(links) == len(a["figures"]) >= 7
+    assert len(links) == len(a["figures"]) >= 8
     for link in links:
         w, h, size = _png_size(tmp_path / "a" / link)
         assert 600 <= w <= 2500 and 300 <= h <= 2500, (link, w, h)
         assert size > 20_000, f"{link} looks empty ({size} bytes)"
+    # the integrator study as one grid, linked in section 4.1 (tests by rows, integrators
+    # by columns: 1600 px wide at page width, taller than half its width)
+    s41 = md.split("### 4.1 Integrators")[1].split("### 4.2")[0]
+    grid = re.findall(r"!\[[^\]]*\]\(([^)]+\.png)\)", s41)
+    assert grid == ["integrators_grid.png"], grid
+    w, h, _ = _png_size(tmp_path / "a" / grid[0])
+    assert w == 1600 and h > 800, (w, h)
     html = (tmp_path / "a" / "report.html").read_text()
     assert html.count("data:image/png;base64,") == len(links)
     # the thesis's numbers are quoted beside the computed ones, never instead of them

@@ -236,3 +236,25 @@ def test_cli_existing_plot_refused_before_the_study(tmp_path, monkeypatch):
     lines = r.stderr.splitlines()
     assert len(lines) == 1 and lines[0].startswith("qcar-id: error: ") and "--force" in lines[0]
     assert (tmp_path / "test1_ideal.png").read_bytes() == b"keep"
+
+
+def test_integrator_grid_panels_carry_their_rows_db(exact_records):
+    """One figure: 3 tests x 3 integrators, each panel w and F_t on log axes with units,
+    its title the row's dB; nothing drawn as a dense trace (block RMS, one point per 0.5 s)."""
+    from qcar_id.studies import plot_integrator_grid
+
+    res = integrator_study(P, StudySettings(plant="exact", **SHORT), records=exact_records)
+    fig = plot_integrator_grid(res)
+    subs = fig.subfigs
+    assert len(subs) == 9
+    for sf, row in zip(subs, res.rows, strict=True):
+        title = sf._suptitle.get_text()
+        assert f"Test {row['test']}" in title
+        for k in ("w", "F_t"):
+            assert f"{k} {row['db'][k]:.1f} dB" in title, (title, row["db"])
+        axes = sf.axes
+        assert [ax.get_ylabel() for ax in axes] == ["w error RMS (mm)", "F_t error RMS (N)"]
+        assert all(ax.get_yscale() == "log" and ax.get_xlabel() in ("", "time (s)") for ax in axes)
+        for ax in axes:
+            for line in ax.get_lines():
+                assert len(line.get_xdata()) <= SHORT["duration_s"] / 0.5 + 1

@@ -34,14 +34,14 @@ Compute, then render:
   ``small`` / ``significant`` beside :data:`THESIS_TABLE_4_4`) ->
   :class:`SensitivityResult`;
 * :mod:`.text` -- :func:`integrators_report`, :func:`sensitivity_report` (pure);
-* :mod:`.plot` -- the per-test figures of the integrator study.
+* :mod:`.plot` -- the per-test figures and the one-page grid of the integrator study.
 """
 
 from __future__ import annotations
 
 from .common import CLASS_THRESHOLDS_DB, ESTIMATES, TESTS, StudySettings, classify, study_records
 from .integrators import THESIS_INTEGRATOR_SETTINGS, IntegratorStudyResult, integrator_study
-from .plot import integrator_plot_paths, plot_integrator_study
+from .plot import integrator_plot_paths, plot_integrator_grid, plot_integrator_study
 from .sensitivity import THESIS_TABLE_4_4, SensitivityResult, sensitivity_study
 from .text import integrators_report, sensitivity_report
 
@@ -58,6 +58,7 @@ __all__ = [
     "integrator_plot_paths",
     "integrator_study",
     "integrators_report",
+    "plot_integrator_grid",
     "plot_integrator_study",
     "sensitivity_report",
     "sensitivity_study",

@@ -18,6 +18,7 @@ from ...studies import (
     SensitivityResult,
     StudySettings,
     integrator_study,
+    plot_integrator_grid,
     sensitivity_study,
 )
 from ._fmt import LABEL, dbs
@@ -103,13 +104,13 @@ def render_estimator(doc: Document, sec: EstimatorSection, figdir: Path) -> list
     """Section 4 into ``doc``; its figures into ``figdir``."""
     figs: list[Path] = []
     doc.heading("4. Disturbance estimator")
-    _render_integrators(doc, sec)
+    figs += _render_integrators(doc, sec, figdir)
     _render_sensitivity(doc, sec)
     figs += _render_rig(doc, sec, figdir)
     return figs
 
 
-def _render_integrators(doc: Document, sec: EstimatorSection) -> None:
+def _render_integrators(doc: Document, sec: EstimatorSection, figdir: Path) -> list[Path]:
     st, res = sec.study, sec.integrators
     doc.heading("4.1 Integrators (thesis sec. 4.4)", 3)
     doc.para(f"Tests 1-3 simulated exactly (car of Table 4-2, {st.duration_s:g} s at {st.fs:g} Hz, `w` "
@@ -129,6 +130,12 @@ def _render_integrators(doc: Document, sec: EstimatorSection) -> None:
              f"{dbs(ideal1['w'])} dB while `w'` is {dbs(ideal1['w_dot'])} dB; the trapezoid rule's "
              "small error integrates into position, which is why the thesis moved to "
              f"pseudo-integrators (complex pole: `w` {dbs(cplx1['w'])} dB).")
+    path = figdir / "integrators_grid.png"
+    plot_integrator_grid(res, path)
+    doc.figure(path, "Integrator study, tests 1-3 (rows) by integrator (columns): RMS over 0.5 s "
+                     "blocks of the w and F_t errors (colour) and of the true signals (grey), log "
+                     "scale, the dB of each estimate in the panel title (Figs. 4-4 to 4-19 condensed)")
+    return [path]
 
 
 def _render_sensitivity(doc: Document, sec: EstimatorSection) -> None:
