@@ -8,6 +8,7 @@ import re
 import struct
 from pathlib import Path
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -41,6 +42,17 @@ def _png_size(path):
     return w, h, len(data)
 
 
+def _assert_drawn(path):
+    """A figure, not a blank page: many colours and a real share of non-white pixels."""
+    from PIL import Image
+
+    with Image.open(path) as im:
+        rgb = np.asarray(im.convert("RGB"))
+    ink = np.any(rgb < 200, axis=2).mean()
+    colours = len(np.unique(rgb.reshape(-1, 3), axis=0))
+    assert ink > 0.01 and colours >= 16, (path.name, ink, colours)
+
+
 def _run(out, inputs, *extra):
     r = CliRunner().invoke(app, ["report", "--out", str(out), "--data", str(inputs / "rig.h5"),
                                  "--sweep", str(inputs / "sweep.h5"), "--quick", "--json", *extra])
@@ -62,10 +74,14 @@ def test_report_sections_tables_figures_and_reproducible(inputs, tmp_path):
     assert md.count("|---|") >= 10, "expected the report's tables"
     links = re.findall(r"!\[[^\]]*\]\(([^)]+\.png)\)", md)
     assert len(links) == len(a["figures"]) >= 8
+    total = 0
     for link in links:
         w, h, size = _png_size(tmp_path / "a" / link)
         assert 600 <= w <= 2500 and 300 <= h <= 2500, (link, w, h)
-        assert size > 20_000, f"{link} looks empty ({size} bytes)"
+        _assert_drawn(tmp_path / "a" / link)
+        total += size
+    # compact enough to commit: all figures together under 1.5 MB
+    assert total < 1_500_000, total
     # the integrator study as one grid, linked in section 4.1 (tests by rows, integrators
     # by columns: 1600 px wide at page width, taller than half its width)
     s41 = md.split("### 4.1 Integrators")[1].split("### 4.2")[0]

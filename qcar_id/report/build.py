@@ -14,6 +14,7 @@ from ..document import Document
 from ..errors import OutputExistsError, UsageError
 from ..params import QuarterCarParams, load_params
 from ..records import Record, read_record
+from .figures import compact_png
 from .options import ReportOptions, ReportResult
 from .sections.estimator import compute_estimator, render_estimator
 from .sections.fit import compute_fit, render_fit
@@ -115,7 +116,7 @@ def build_report(opts: ReportOptions = ReportOptions()) -> ReportResult:
         final_figs = []
         for f in figs:
             dest = out / f.name
-            f.replace(dest)
+            compact_png(f).replace(dest)
             final_figs.append(dest)
         doc.blocks = [(b[0], out / b[1].name, b[2]) if b[0] == "fig" else b for b in doc.blocks]
         md = write_text_atomic(out / "report.md", doc.to_markdown(relative_to=out))
