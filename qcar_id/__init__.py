@@ -5,6 +5,7 @@ The package imports nothing heavy at top level; import the submodules
 (``qcar_id.model``, ``qcar_id.records``, ...) for the library.
 """
 
+#: The one source of the version: pyproject.toml reads it (setuptools dynamic version).
 __version__ = "0.1.0"
 
 __all__ = ["__version__"]
