@@ -7,6 +7,7 @@ import hashlib
 import json
 from pathlib import Path
 
+import _measured as measured
 import h5py
 import numpy as np
 import pytest
@@ -123,8 +124,8 @@ def test_unit_aliases(tmp_path, channels, unit, factor):
 
 
 def test_fit_hold_tustin_on_the_independent_record():
-    """README: the Tustin hold's model error shows in the ratios, within issue 3's 1.5 %;
-    the Hermite hold is exact for the record's cubic-Hermite input (0.001 %)."""
+    """docs/measured.toml: the Tustin hold's model error shows in the ratios, within issue
+    3's 1.5 %; the Hermite hold is exact for the record's cubic-Hermite input (0.001 %)."""
     truth = json.loads((REF / "thesis_random_clean.truth.json").read_text())["true_params"]
     worst = {}
     for hold in ("tustin", "hermite"):
@@ -133,8 +134,8 @@ def test_fit_hold_tustin_on_the_independent_record():
         p = json.loads(r.stdout)["parameters"]
         worst[hold] = max(abs(p[n] / p["m_s"] / (truth[n] / truth["m_s"]) - 1)
                           for n in PARAM_NAMES[1:])
-    assert 1e-3 < worst["tustin"] < 0.015  # measured 1.18 % (b_u/m_s)
-    assert worst["hermite"] < 3e-5  # measured 1.0e-5
+    assert measured.in_band("fit_hold_tustin_ratios", worst["tustin"], 100)  # measured 1.18 %
+    assert measured.in_band("fit_hold_hermite_ratios", worst["hermite"], 100)  # measured 1.0e-5
 
 
 def test_evaluate_options_reach_the_estimator():
@@ -143,8 +144,10 @@ def test_evaluate_options_reach_the_estimator():
                            "--json").stdout)
     # --far-pole 0: the exact Z_u' form, no far poles (stored as None)
     assert ideal["settings"]["far_pole_factor"] is None and ideal["settings"]["integrator"] == "ideal"
-    # README: the trapezoid rule on the exact record gets w' but drifts in w
-    assert ideal["metrics"]["w_dot"]["db"] == pytest.approx(-41.3, abs=0.15)
+    # docs/measured.toml: the trapezoid rule on the exact record gets w' but drifts in w
+    documented = measured.scores("reference/thesis_random_clean", table="ideal",
+                                 about="ideal integrator, exact Z_u' form")
+    assert ideal["metrics"]["w_dot"]["db"] == pytest.approx(documented["w_dot"], abs=0.15)
     assert ideal["metrics"]["w"]["db"] > 15
     warped = json.loads(run("evaluate", clean, "--prewarp", "--json").stdout)
     plain = json.loads(run("evaluate", clean, "--json").stdout)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import _measured as measured
 import numpy as np
 import pytest
 from scipy import signal
@@ -118,18 +119,15 @@ def test_ideal_integrator_drifts_on_exact_record(clean):
 
 
 def test_defaults_on_reference_records(clean, rig):
-    # the numbers README states: clean -10.3 / -21.1 / -20.3 dB,
-    # rig (1 % noise, +-0.05 m/s^2 bias) -8.4 / -20.8 / -12.8 dB, F_d +3 dB
+    # the numbers docs/measured.toml states (plus its margin_db): clean -10.3 / -21.1 /
+    # -20.3 dB, rig (1 % noise, +-0.05 m/s^2 bias) -8.4 / -20.8 / -12.8 dB, F_d +3 dB
     est = OpenLoopEstimator(P, fs=FS)
     k0 = 5000  # the default 5 s start-up skip
-    o = est.estimate(clean["a_s"], clean["a_u"])
-    assert _db(o["w"], clean["w"], k0) < -10
-    assert _db(o["w_dot"], clean["w_dot"], k0) < -20.5
-    assert _db(o["F_t"], clean["F_t"], k0) < -19.5
-    o = est.estimate(rig["a_s"], rig["a_u"])
-    assert _db(o["w"], rig["w"], k0) < -8
-    assert _db(o["w_dot"], rig["w_dot"], k0) < -20
-    assert _db(o["F_t"], rig["F_t"], k0) < -12.5
+    for rec, name in ((clean, "reference/thesis_random_clean"), (rig, "reference/thesis_random_rig")):
+        o = est.estimate(rec["a_s"], rec["a_u"])
+        for ch, limit in measured.limits(name, "open-loop", table="open-loop").items():
+            if ch != "F_d":
+                assert _db(o[ch], rec[ch], k0) <= limit, (name, ch)
     assert _db(o["F_d"], rig["F_d"], k0) > 0  # not recoverable open loop
 
 

@@ -254,7 +254,9 @@ def test_run_evaluate_is_what_the_command_prints(tmp_path):
     assert (df["liftoff"] == (2000.0 + res.estimates["F_t"] <= 0)).all()
     assert run.to_dict()["liftoff"]["static_load_n"] == 2000.0
     # the command module does no computing of its own
-    src = (ROOT / "qcar_id" / "commands" / "evaluate.py").read_text()
+    import qcar_id.commands.evaluate as command  # the module imported (checkout or wheel)
+
+    src = Path(command.__file__).read_text()
     assert "run_evaluate(" in src
     for word in ("detect_liftoff", "static_load(", "to_csv", "plot_estimates", "dumps"):
         assert word not in src, word

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import _measured as measured
 import casadi as ca
 import numpy as np
 import pytest
@@ -120,14 +121,15 @@ def test_frequency_domain_on_independent_reference_and_agrees_with_time(ref15):
 
 
 def test_wide_bounds_from_thesis_initial_reach_table_4_2_on_the_rig_reference():
-    """README "Bounds": with --wide the fit from thesis-initial reaches Table 4-2 on the
+    """docs/measured.toml: with --wide the fit from thesis-initial reaches Table 4-2 on the
     rig-like reference record (known F_d, 1 % noise, bias, 16-bit ADC) within 0.32 %."""
     ref = ROOT / "datasets" / "reference"
     truth = json.loads((ref / "thesis_random_rig.truth.json").read_text())["true_params"]
     r = fit_records([read_record(ref / "thesis_random_rig.h5")], FitOptions(wide=True, detrend=True))
     assert r.success and r.scale_identified  # the known F_d fixes the scale
     err = {k: abs(v / truth[k] - 1) for k, v in r.params.to_dict().items()}
-    assert max(err.values()) < 3.5e-3, err  # measured 0.313 % (b_u), the others 0.23-0.27 %
+    # measured 0.313 % (b_u), the others 0.23-0.27 %
+    assert measured.in_band("fit_wide_rig_reference", max(err.values()), 100), err
     assert not any(r.at_bound.values())
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import _measured as measured
 import control
 import numpy as np
 import pytest
@@ -283,11 +284,12 @@ def _bendat_piersol_random_error(coherence, n_samples: int, nperseg: int):
     return np.sqrt(1 - g2) / (np.sqrt(g2) * np.sqrt(2 * n_d))
 
 
-# README: "within 5 % of the true model (median 0.2 %, every point within 0.01 + 4
-# random_error); on rig_random.h5 ... within 8 % (median 0.3 %)".  Measured: worst 4.80 %
+# docs/measured.toml: "within 5 % of the true model (median 0.2 %, every point within 0.01 +
+# 4 random_error); on rig_random.h5 ... within 8 % (median 0.3 %)".  Measured: worst 4.80 %
 # / 7.97 %, median over the three outputs 0.16 % / 0.15 % (per output: clean a_s 0.16 %,
 # a_u 0.31 %, F_t 0.08 %; rig 0.15 %, 0.28 %, 0.07 %), worst err / (0.01 + 4 eps) 0.56 / 0.67.
-H1_README = {"reference/thesis_random_clean": (0.05, 0.002), "rig_random": (0.08, 0.003)}
+H1_CLAIMS = {"reference/thesis_random_clean": ("frf_random_clean_worst", "frf_random_clean_median"),
+             "rig_random": ("frf_random_rig_worst", "frf_random_rig_median")}
 
 
 @pytest.mark.parametrize("name", ["reference/thesis_random_clean", "rig_random"])
@@ -299,7 +301,7 @@ def test_h1_on_shipped_records_within_random_error(name):
     nperseg = res.settings["nperseg"]
     assert nperseg == 4096 and res.settings["noverlap"] == 2048  # README: 4 s at 1 kHz
     ac = rec.ft_ac_coupling_hz
-    worst, median_max = H1_README[name]
+    worst, median_max = (measured.claim(c)["band"][1] / 100 for c in H1_CLAIMS[name])
     pooled = []
     for o in ("a_s", "a_u", "F_t"):
         f, h1, _, pts = _by(res, o)

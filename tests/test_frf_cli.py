@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import _measured as measured
 import numpy as np
 import pytest
 from typer.testing import CliRunner
@@ -37,9 +38,11 @@ def test_sweep_json_csv_plot(tmp_path):
     doc = json.loads(r.stdout)  # --json: the document only
     assert doc["kind"] == "sweep" and len(doc["points"]) == 4 * 17 and len(doc["dwells"]) == 17
     # the independent simulator's dwells against the thesis model (its truth): exact
-    # (README: 3e-10 dB and 2e-9 degrees; measured 2.9e-10 dB, 1.6e-9 deg)
-    assert max(abs(p["magnitude_ratio_db"]) for p in doc["points"]) < 1e-9
-    assert max(abs(p["phase_diff_deg"]) for p in doc["points"]) < 1e-8
+    # (docs/measured.toml: 3e-10 dB and 2e-9 degrees; measured 2.9e-10 dB, 1.6e-9 deg)
+    assert measured.in_band("frf_sweep_reference_db",
+                            max(abs(p["magnitude_ratio_db"]) for p in doc["points"]))
+    assert measured.in_band("frf_sweep_reference_deg",
+                            max(abs(p["phase_diff_deg"]) for p in doc["points"]))
     assert csv.read_text().splitlines()[0].startswith("frequency_hz,output,")
     assert len(csv.read_text().splitlines()) == 1 + 68
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000

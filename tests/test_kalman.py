@@ -10,6 +10,7 @@ import json
 from dataclasses import replace
 from pathlib import Path
 
+import _measured as measured
 import control
 import numpy as np
 import pytest
@@ -38,11 +39,14 @@ SKIP = 10000  # 10 s start-up at 1 kHz
 # Best open-loop figures on such a record quoted by issue 7 (w, w', F_t, dB);
 # the goal is >= 3 dB better on w' and F_t and no worse on w.
 OPEN_LOOP_BEST = {"w": -9.0, "w_dot": -24.0, "F_t": -13.6}
-# Absolute: README "What it reaches" for the real-time filter (reference record -11.9 /
-# -31.9 / -18.2 dB, rig_random.h5 -11.6 / -31.7 / -18.7 dB) plus 0.3 dB. Measured here
+# Absolute: docs/measured.toml's real-time filter rows (reference record -11.9 / -31.9 /
+# -18.2 dB, rig_random.h5 -11.6 / -31.7 / -18.7 dB) plus its margin_db. Measured here
 # (10 s skipped): reference -11.85 / -31.99 / -18.08, rig_random.h5 -11.63 / -31.80 / -18.70.
-KALMAN_REF_DB = {"w": -11.9 + 0.3, "w_dot": -31.9 + 0.3, "F_t": -18.2 + 0.3}
-KALMAN_RIG_DB = {"w": -11.6 + 0.3, "w_dot": -31.7 + 0.3, "F_t": -18.7 + 0.3}
+_ESTIMATES = ("w", "w_dot", "F_t")
+KALMAN_REF_DB = {k: v for k, v in measured.limits("reference/thesis_random_rig", "kalman",
+                                                  table="kalman").items() if k in _ESTIMATES}
+KALMAN_RIG_DB = {k: v for k, v in measured.limits("rig_random", "kalman",
+                                                  table="kalman").items() if k in _ESTIMATES}
 
 
 @pytest.fixture(scope="module")
@@ -356,9 +360,12 @@ def test_fixed_lag_improves_on_the_filter(rig, rig_estimate):
     out = lag.estimate(rig["a_s"], rig["a_u"])
     assert _db(out["w"], rig["w"]) <= _db(filt["w"], rig["w"]) - 5.0
     assert _db(out["F_t"], rig["F_t"]) <= _db(filt["F_t"], rig["F_t"]) - 2.0
-    # absolutely: README 0.5 s lag -20.2 / -21.0 dB plus 0.3 dB (measured -20.39 / -21.02)
-    assert _db(out["w"], rig["w"]) <= -20.2 + 0.3
-    assert _db(out["F_t"], rig["F_t"]) <= -21.0 + 0.3
+    # absolutely: docs/measured.toml's 0.5 s lag row, -20.2 / -21.0 dB, plus its margin
+    # (measured here -20.39 / -21.02)
+    lim = measured.limits("reference/thesis_random_rig", "kalman-lag", table="lag",
+                          about="fixed lag 0.5 s")
+    assert _db(out["w"], rig["w"]) <= lim["w"]
+    assert _db(out["F_t"], rig["F_t"]) <= lim["F_t"]
 
 
 def test_ft_error_is_the_fd_error(rig):

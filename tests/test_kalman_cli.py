@@ -3,6 +3,7 @@
 import json
 from pathlib import Path
 
+import _measured as measured
 import pandas as pd
 import pytest
 from typer.testing import CliRunner
@@ -29,11 +30,13 @@ def test_compare_json_and_outputs(tmp_path):
     ol = doc["estimators"]["open-loop"]["metrics"]
     ka = doc["estimators"]["kalman"]["metrics"]
     assert ka["F_t"]["db"] <= ol["F_t"]["db"] - 3.0 and ka["w_dot"]["db"] <= ol["w_dot"]["db"] - 3.0
-    # absolutely: README's rig_random.h5 rows plus 0.3 dB (measured kalman -11.61 / -31.73 /
-    # -18.67, open-loop -8.84 / -20.73 / -12.92)
-    for name, k_db, o_db in (("w", -11.6, -8.8), ("w_dot", -31.7, -20.7), ("F_t", -18.7, -12.9)):
-        assert ka[name]["db"] <= k_db + 0.3, (name, ka[name])
-        assert ol[name]["db"] <= o_db + 0.3, (name, ol[name])
+    # absolutely: docs/measured.toml's rig_random.h5 rows plus its margin_db (measured kalman
+    # -11.61 / -31.73 / -18.67, open-loop -8.84 / -20.73 / -12.92)
+    k_lim = measured.limits("rig_random", "kalman", table="kalman")
+    o_lim = measured.limits("rig_random", "open-loop", table="open-loop")
+    for name in ("w", "w_dot", "F_t"):
+        assert ka[name]["db"] <= k_lim[name], (name, ka[name])
+        assert ol[name]["db"] <= o_lim[name], (name, ol[name])
     assert doc["difference_db"]["kalman"]["w"] == pytest.approx(ka["w"]["db"] - ol["w"]["db"])
     assert doc["liftoff"]["kalman"]["samples"] == 0
     df = pd.read_csv(csv)

@@ -9,6 +9,7 @@ record, each against the record's truth.
 import json
 from pathlib import Path
 
+import _measured as measured
 import numpy as np
 import pytest
 
@@ -21,21 +22,17 @@ from qcar_id.records import read_record
 ROOT = Path(__file__).resolve().parents[1] / "datasets"
 TRUTH = json.loads((ROOT / "reference" / "thesis_random_rig.truth.json").read_text())
 P_TRUE = QuarterCarParams(**TRUTH["true_params"])
-# README "What it reaches" (true parameters, defaults, 5 s skipped, Eq. 5.1 dB) plus a
-# 0.3 dB margin; measured on the reference record: kalman w -11.87, w' -31.89, F_t -18.19,
-# F_d -2.33; smoother -21.07 / -35.67 / -21.97 / -6.21; on rig_random.h5: kalman -11.61 /
-# -31.73 / -18.67 / -2.55
-MARGIN_DB = 0.3
-README_DB = {
-    ("reference", "kalman"): {"w": -11.9, "w_dot": -31.9, "F_t": -18.2, "F_d": -2.3},
-    ("reference", "kalman-smoother"): {"w": -21.1, "w_dot": -35.7, "F_t": -22.0, "F_d": -6.2},
-    ("rig_random", "kalman"): {"w": -11.6, "w_dot": -31.7, "F_t": -18.7, "F_d": -2.6},
-}
+# docs/measured.toml's "kalman" rows (true parameters, defaults, 5 s skipped, Eq. 5.1 dB)
+# plus its margin_db; measured on the reference record: kalman w -11.87, w' -31.89, F_t
+# -18.19, F_d -2.33; smoother -21.07 / -35.67 / -21.97 / -6.21; on rig_random.h5: kalman
+# -11.61 / -31.73 / -18.67 / -2.55
+RECORDS = {"reference": "reference/thesis_random_rig", "rig_random": "rig_random"}
 
 
 def _assert_readme_scores(metrics, key):
-    for name, db in README_DB[key].items():
-        assert metrics[name]["db"] <= db + MARGIN_DB, (key, name, metrics[name]["db"], db)
+    record, estimator = key
+    for name, limit in measured.limits(RECORDS[record], estimator, table="kalman").items():
+        assert metrics[name]["db"] <= limit, (key, name, metrics[name]["db"], limit)
 
 
 @pytest.fixture(scope="module")

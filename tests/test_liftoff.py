@@ -1,5 +1,6 @@
 """Tire lift-off flags: closed forms, and estimated against simulated truth."""
 
+import _measured as measured
 import numpy as np
 import pytest
 
@@ -48,7 +49,7 @@ def test_estimated_liftoff_matches_true_liftoff():
     found = detect_liftoff(out["F_t"], static_load_n=load, fs=rec.sample_rate_hz)
     k = 5000  # start-up
     assert truth.flags[k:].mean() > 0.05
-    # README: "the flags match the true lift-off on 99 % of the samples"; measured 98.74 %,
-    # which is 99 % only as rounded, so the bound is the rounding edge
-    assert np.mean(truth.flags[k:] == found.flags[k:]) >= 0.985
+    # docs/measured.toml: "the flags match the true lift-off on 99 % of the samples";
+    # measured 98.74 %, which is 99 % only as rounded, so the band starts at the rounding edge
+    assert measured.in_band("liftoff_flags_match", np.mean(truth.flags[k:] == found.flags[k:]), 100)
     assert found.flags[k:].mean() == pytest.approx(truth.flags[k:].mean(), rel=0.15)

@@ -4,6 +4,7 @@ record; the synthetic generators against their closed-form specifications."""
 import json
 from pathlib import Path
 
+import _measured as measured
 import numpy as np
 import pytest
 from _reference import THESIS, derivative_mismatch, ode_check, rel_rms, two_port
@@ -107,12 +108,13 @@ def test_hermite_reproduces_independent_reference_record(ref_clean):
     y = model.simulate(p, fs=r.sample_rate_hz, w=r["w"], w_dot=r["w_dot"], F_d=r["F_d"],
                        method="hermite")
     for ch in ("a_s", "a_u", "F_t"):  # measured 7.5e-6, 2.5e-5, 6.0e-6
-        assert rel_rms(y[ch], r[ch]) < 5e-5, ch
-    # a 1 kHz Tustin model is within 0.1 % / 0.25 % (reference README; measured 0.096 % /
-    # 0.240 %): the model error is visible, and it is the size the README states
+        assert measured.in_band("hermite_reproduces_reference", rel_rms(y[ch], r[ch])), ch
+    # a 1 kHz Tustin model is within 0.1 % / 0.25 % (reference README, docs/measured.toml;
+    # measured 0.096 % / 0.240 %): the model error is visible, and it is the size stated
     y = model.simulate(p, fs=r.sample_rate_hz, w=r["w"], w_dot=r["w_dot"], method="tustin")
     e_s, e_u = rel_rms(y["a_s"], r["a_s"]), rel_rms(y["a_u"], r["a_u"])
-    assert 0.8e-3 < e_s < 1.2e-3 and 2.0e-3 < e_u < 2.9e-3, (e_s, e_u)
+    assert measured.in_band("tustin_model_error_a_s", e_s, 100), e_s
+    assert measured.in_band("tustin_model_error_a_u", e_u, 100), e_u
 
 
 def test_reference_w_dot_is_the_derivative_of_w(ref_clean):
