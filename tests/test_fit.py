@@ -15,7 +15,7 @@ from qcar_id.cli import app
 from qcar_id.fit import FitOptions, fit_records, fit_report, parse_bound, resolve_bounds
 from qcar_id.fit.symbolic import discretize_sx
 from qcar_id.model import discretize
-from qcar_id.params import QuarterCarParams, load_params
+from qcar_id.params import PARAM_NAMES, QuarterCarParams, load_params
 from qcar_id.records import read_record, write_records
 from qcar_id.simulate import RandomSettings, SensorSettings, random_record
 
@@ -148,8 +148,13 @@ def test_noise_accuracy_and_intervals_cover_truth():
     total = 0
     for seed in (1, 2, 3):
         rec = random_record(TRUTH, RandomSettings(duration_s=20, seed=seed), SensorSettings(noise=0.01))
-        r = fit_records([rec], FitOptions(initial=_start(TRUTH)))
-        assert r.success
+        # m_s +-2 % around its 1.1x start sets the common scale near 1.078x, which presses b_u
+        # (0.9x start, +20 %: 1.08x) to within 4e-5 of its upper bound: since the at-bound flag
+        # matches IPOPT's bound push (issue 13) it is flagged there and has no standard error.
+        # Bounds of 30 % keep every parameter free, as this coverage check needs.
+        wider = tuple((n, "30%") for n in PARAM_NAMES if n != "m_s")
+        r = fit_records([rec], FitOptions(initial=_start(TRUTH), bounds=wider))
+        assert r.success and not any(r.at_bound.values()), r.at_bound
         assert _ratio_err(r.params, TRUTH) < 5e-3  # issue: 0.5 % with 1 % noise
         rf = fit_records([rec], FitOptions(initial=_start(TRUTH), domain="frequency"))
         assert rf.success and _ratio_err(rf.params, TRUTH) < 5e-3

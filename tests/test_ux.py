@@ -87,6 +87,7 @@ def test_at_bound_is_judged_in_the_scaled_variable():
     assert bound_side(math.log(599.9 / 0.6), lo, hi) == "upper"
     assert bound_side(math.log(0.0006 * 1.01 / 0.6), lo, hi) is None  # 1 % inside: free
     assert bound_side(0.0, -0.02, 0.02) is None  # m_s +-2 %, in the middle
+    assert bound_side(0.02 - 1e-3, -0.02, 0.02) is None  # 0.1 % inside a narrow range: free
 
 
 @pytest.mark.parametrize("domain", ["time", "frequency"])

@@ -306,23 +306,29 @@ def _channel_noise(prob, x, channels, labels, n_free, sims):
     return rows, M
 
 
-#: A parameter within this log-distance of a bound (0.1 % of its value) is "at" the bound.
-#: IPOPT's interior iterate stops a little inside an active bound: the barrier keeps it about
-#: mu / z_L away, and a weakly active bound (small multiplier) leaves it farther: a --wide
-#: time-domain fit on a measured record ended b_u 2.1e-4 inside (0.000600128 against 0.0006),
-#: which a tolerance of 1e-6 of the range missed while the frequency domain (8e-6) was flagged.
-AT_BOUND_Z = 1e-3
+#: IPOPT pushes a start point ``min(k1 max(1, |x_L|), k2 (x_U - x_L))`` inside its bounds
+#: (bound_push, bound_frac, both 1e-2); a parameter whose scaled variable ``z = log(p / p_ref)``
+#: ends within the same form with 1e-4 is "at" its bound.  The barrier keeps an active bound's
+#: iterate about mu / z_L inside, a weakly active one farther: a --wide time-domain fit on a
+#: measured record ended b_u 2.1e-4 inside (0.000600128 against 0.0006), which the old
+#: tolerance (1e-6 of the range) missed while the frequency domain (8e-6 inside) was flagged.
+#: The form keeps a narrow range (m_s +-2 %, where accelerations leave the scale flat) from
+#: counting a free parameter as bound.
+AT_BOUND_K = 1e-4
 
 
 def bound_side(z: float, lo: float, hi: float) -> str | None:
-    """``"lower"``/``"upper"`` when the scaled variable ``z = log(p / p_ref)`` lies within
-    :data:`AT_BOUND_Z` of that bound (``lo``, ``hi`` in the same scale), else ``None``."""
-    if z - lo < AT_BOUND_Z and hi - lo > AT_BOUND_Z:
+    """``"lower"``/``"upper"`` when the scaled variable ``z`` lies within IPOPT's bound-push
+    distance (with :data:`AT_BOUND_K`) of that bound (``lo``, ``hi`` in the same scale)."""
+    span = hi - lo
+    if not span > 0:
+        return None
+    tol_lo = AT_BOUND_K * min(max(1.0, abs(lo)), span)
+    tol_hi = AT_BOUND_K * min(max(1.0, abs(hi)), span)
+    if z - lo < tol_lo:
         return "lower"
-    if hi - z < AT_BOUND_Z and hi - lo > AT_BOUND_Z:
+    if hi - z < tol_hi:
         return "upper"
-    if hi - lo <= AT_BOUND_Z:  # a range narrower than the tolerance: the nearer side
-        return "lower" if z - lo <= hi - z else "upper"
     return None
 
 
