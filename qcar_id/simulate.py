@@ -15,6 +15,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 from scipy import signal
 
+from ._settings import Settings
 from .errors import UsageError
 from .excitation import (
     fd_lowpass,
@@ -45,7 +46,7 @@ _RECORD_CHANNELS = ("a_s", "a_u", "w", "w_dot", "F_t", "F_d", "F_c")
 
 
 @dataclass(frozen=True)
-class SensorSettings:
+class SensorSettings(Settings):
     """Sensor effects applied to a simulated record (all off by default)."""
 
     noise: float = 0.0
@@ -167,7 +168,7 @@ def _make_record(sim, p, fs, sensors, rng_s, gen: dict, name="/", extra_attrs=No
 
 
 @dataclass(frozen=True)
-class RandomSettings:
+class RandomSettings(Settings):
     """Settings of the thesis's random excitation (sec. 4.4)."""
 
     duration_s: float = 60.0

@@ -40,12 +40,13 @@ the streaming form).
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from scipy import signal
 
+from .._settings import Settings
 from ..errors import UsageError
 from ..params import QuarterCarParams
 from .base import SCORED, check_inputs
@@ -72,7 +73,7 @@ ESTIMATE_NAMES: tuple[str, ...] = (
 
 
 @dataclass(frozen=True)
-class EstimatorSettings:
+class EstimatorSettings(Settings):
     """Settings of the open-loop estimator.
 
     The defaults are the rig's choice of the thesis (complex-pole integrator,
@@ -84,6 +85,8 @@ class EstimatorSettings:
     costs phase and magnitude near 1 Hz where the road input still has
     power.  See README, "evaluate".
     """
+
+    _what = "estimator setting"
 
     integrator: str = "complex"
     """``"ideal"`` (1/s), ``"single"`` (1/(s+a)) or ``"complex"`` (s/(s^2+2 zeta a s+a^2))."""
@@ -118,29 +121,6 @@ class EstimatorSettings:
         f = self.far_pole_factor
         if f is not None and not (math.isfinite(f) and f > 1):
             raise UsageError(f"far_pole_factor must be > 1 (multiple of k_u/b_u) or None, got {f!r}")
-
-    def to_dict(self) -> dict[str, Any]:
-        """The settings as a plain dict."""
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> EstimatorSettings:
-        """Settings from a dict (unknown keys are a :class:`UsageError`).
-
-        Parameters
-        ----------
-        data : dict
-            Field names to values (frequencies in Hz), as :meth:`to_dict` gives.
-
-        Returns
-        -------
-        EstimatorSettings
-        """
-        known = {f.name for f in fields(cls)}
-        bad = set(data) - known
-        if bad:
-            raise UsageError(f"unknown estimator setting(s) {sorted(bad)}; known: {sorted(known)}")
-        return cls(**data)
 
     def describe(self) -> str:
         """One line for reports, e.g. ``complex integrator 0.3 Hz zeta 0.7, no high-pass``."""

@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from ..._settings import Settings
 from ...errors import UsageError
 from ...excitation import ShapingFilter
 
@@ -40,7 +41,7 @@ def _pos(name: str, v, unit: str, *, allow_none: bool = False, allow_zero: bool 
 
 
 @dataclass(frozen=True)
-class KalmanSettings:
+class KalmanSettings(Settings):
     """Settings of the closed-loop (Kalman) estimator.
 
     ``None`` means "derive from the record" (see the module docstring).
@@ -50,6 +51,8 @@ class KalmanSettings:
     record's accelerations.  For another road give its class and speed
     (``road="iso8608"``), or a filter fitted to a record that measures ``w``
     (:func:`fit_road_filter`)."""
+
+    _what = "Kalman setting"
 
     road: str = "bandpass"
     """Road model: ``"bandpass"``, ``"second-order"``, ``"iso8608"`` or
@@ -151,6 +154,11 @@ class KalmanSettings:
             d[f.name] = v
         return d
 
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> KalmanSettings:
+        """:func:`settings_from_dict` (explicit filters from their matrices)."""
+        return settings_from_dict(data)
+
     def describe(self) -> str:
         """One line for reports."""
         road = "fitted road filter" if self.road_filter is not None else {
@@ -180,10 +188,7 @@ def settings_from_dict(data: dict[str, Any]) -> KalmanSettings:
     -------
     KalmanSettings
     """
-    known = {f.name for f in fields(KalmanSettings)}
-    bad = set(data) - known
-    if bad:
-        raise UsageError(f"unknown Kalman setting(s) {sorted(bad)}; known: {sorted(known)}")
+    KalmanSettings.check_keys(data)
     data = dict(data)
     for k in ("road_filter", "fd_filter"):
         if isinstance(data.get(k), dict):
