@@ -66,7 +66,11 @@ class _Group(typer.core.TyperGroup):
     """Root group: a user's mistake becomes one line on stderr and an exit code."""
 
     def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True, **extra):
+        from .commands import _help
+
+        _help.tidy(self)  # click-style metavars and preset lists in every --help
         args = _debug_first(sys.argv[1:] if args is None else list(args))
+        args = _help.rewrite_renamed(self, args)  # old spellings, with a deprecation warning
         if not standalone_mode:
             return super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
         try:

@@ -21,6 +21,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ._settings import Settings
 from .batch.jobs import JobOutput, JobSpec, canonical_json, process_cache
 from .params import PARAM_NAMES, PARAM_UNITS
 
@@ -41,7 +42,7 @@ Z95 = 1.959963984540054  # two-sided 95 % standard normal quantile
 
 
 @dataclass(frozen=True)
-class MonteCarloSettings:
+class MonteCarloSettings(Settings):
     """What is re-simulated and how.
 
     With ``record`` unset a random-input record is simulated (thesis sec. 4.4
@@ -110,11 +111,6 @@ class MonteCarloSettings:
                 "bias_a_s": self.bias_a_s, "bias_a_u": self.bias_a_u,
                 "adc_bits": self.adc_bits, "ft_ac_hz": self.ft_ac_hz}
 
-    def to_dict(self) -> dict[str, Any]:
-        d = asdict(self)
-        d["band_hz"] = list(self.band_hz)
-        d["noise_channels"] = list(self.noise_channels)
-        return d
 
 
 # --- worker side ------------------------------------------------------------------
@@ -347,6 +343,19 @@ class MonteCarloResult:
                 return p
         raise KeyError(name)
 
+    @property
+    def scale_identifiable(self) -> bool:
+        """Whether the fit could identify the car's absolute scale.
+
+        With accelerations only (no ``F_t`` in the cost) and no known force
+        input, scaling all seven parameters together leaves every acceleration
+        unchanged: the ratios are identified, the absolute values only up to
+        the bound on ``m_s``, and their coverage says nothing about the intervals.
+        """
+        chans = self.fit_options.get("channels") or ()
+        known_force = (self.settings.get("fd_rms") or 0) > 0 or self.settings.get("record")
+        return "F_t" in chans or bool(known_force)
+
     def report(self) -> str:
         """Plain-text table: :func:`montecarlo_report` of this result."""
         return montecarlo_report(self)
@@ -556,6 +565,7 @@ def run_montecarlo(
     progress=None,
     plot: bool = True,
     manifest: dict[str, Any] | None = None,
+    progress_label: str | None = None,
 ):
     """Run a Monte Carlo study on the batch engine and summarise it.
 
@@ -570,7 +580,7 @@ def run_montecarlo(
     fit_options : dict
         :func:`qcar_id.batch.jobs.fit_options_to_dict` of the fit's options.
     out_dir : path
-    workers, scheduler, resume, force, progress, manifest
+    workers, scheduler, resume, force, progress, manifest, progress_label
         As :func:`qcar_id.batch.run_batch`.
     plot : bool
         Write the histogram figure.
@@ -585,7 +595,7 @@ def run_montecarlo(
     specs = montecarlo_specs(settings, fit_options)
     res = run_batch(specs, out_dir, table="montecarlo", workers=workers, scheduler=scheduler,
                     resume=resume, force=force, progress=progress,
-                    manifest={"montecarlo": settings.to_dict(), **(manifest or {})})
+                    progress_label=progress_label, manifest={"montecarlo": settings.to_dict(), **(manifest or {})})
     mc = montecarlo_summary(res.items, settings, fit_options)
     out = Path(out_dir)
     write_text_atomic(out / "summary.json", mc.to_json())

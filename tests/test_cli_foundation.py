@@ -66,7 +66,7 @@ def test_simulate_random_acceptance(tmp_path):
 def test_simulate_random_knobs_and_sensors(tmp_path):
     out = tmp_path / "r.h5"
     res = run("simulate", "random", out, "--seed", 3, "--duration", 20, "--fs", 500,
-              "--w-rms", 0.002, "--band", "1:10", "--noise", 0.02, "--bias-a-s", 0.1,
+              "--w-rms", 0.002, "--w-band", "1:10", "--noise", 0.02, "--bias-a-s", 0.1,
               "--ft-ac-hz", 0.2, "--adc-bits", 14)
     assert res.exit_code == 0, res.output
     rec = read_record(out)
@@ -138,8 +138,8 @@ def test_unknown_preset_exit_3(tmp_path):
 
 
 @pytest.mark.parametrize("args", [
-    ["simulate", "random", "x.h5", "--band", "15"],
-    ["simulate", "random", "x.h5", "--band", "15:0.5"],
+    ["simulate", "random", "x.h5", "--w-band", "15"],
+    ["simulate", "random", "x.h5", "--w-band", "15:0.5"],
     ["simulate", "random", "x.h5", "--duration", "abc"],
     ["simulate", "random", "x.h5", "--noise", "-0.1"],
     ["simulate", "random", "x.h5", "--fs", "0"],
@@ -190,7 +190,7 @@ def test_module_entry_point_and_version():
     ["simulate", "random", "x.h5", "--fs", "-5"],
     ["simulate", "random", "x.h5", "--duration", "0"],
     ["simulate", "random", "x.h5", "--oversample", "0"],
-    ["simulate", "random", "x.h5", "--band", "0.5:600"],
+    ["simulate", "random", "x.h5", "--w-band", "0.5:600"],
     ["simulate", "random", "x.h5", "--fd-rms", "5", "--fd-fc", "800"],
     ["simulate", "road", "x.h5", "--fs", "0"],
     ["simulate", "road", "x.h5", "--duration", "-1"],
@@ -275,15 +275,17 @@ def test_simulate_sweep_records_the_true_cycle_count(tmp_path):
     out = tmp_path / "sw.h5"
     res, caught = _run_quiet("simulate", "sweep", out, "--freqs", "3,3.1", "--dwell", 1,
                              "--settle", 0.5)
-    assert res.exit_code == 0 and res.stderr == "" and caught == [], (res.output, caught)
+    assert res.exit_code == 0 and caught == [], (res.output, caught)
     r3, r31 = read_records(out)
     assert (r3.n, r3.attrs["cycles"]) == (1000, 3)  # 3 cycles of 3 Hz: 1000 samples exactly
     assert r31.n == 1290 and r31.attrs["cycles"] == pytest.approx(3.999, abs=1e-12)
     for r in (r3, r31):  # the attribute is what the record holds
         assert r.attrs["cycles"] == pytest.approx(r.n * r.frequency_hz / r.sample_rate_hz,
                                                   abs=1e-12)
-    notes = [ln for ln in res.stdout.splitlines() if ln.startswith("note:")]
-    assert len(notes) == 1, res.stdout
+    # notes go to stderr, stdout holds results only
+    assert "note:" not in res.stdout
+    notes = [ln for ln in res.stderr.splitlines() if ln.startswith("note:")]
+    assert len(notes) == 1 and len(res.stderr.splitlines()) == 1, res.stderr
     assert all(s in notes[0] for s in ("dwell_3.1Hz", "3.1 Hz", "3.999 cycles", "31 cycles",
                                         "--dwell 10"))
     # the dwell the note names does give whole cycles spanning whole samples

@@ -210,12 +210,12 @@ def refuse():
 
 @pytest.mark.parametrize("opt", ["--csv", "--plot"])
 def test_output_in_missing_folder_is_refused_before_computing(tmp_path, refuse, opt):
-    out = tmp_path / "nodir" / "x.out"
+    out = tmp_path / "nodir" / "x.png"
     r, caught = invoke("evaluate", REF_RIG, "--estimator", refuse, opt, out)
     assert_one_error(r, caught, 2, str(out.parent), "does not exist")
     r, caught = invoke("evaluate", REF_RIG, "--estimator", refuse, opt, tmp_path)
     assert_one_error(r, caught, 2, str(tmp_path), "folder")
-    exists = tmp_path / "exists.out"
+    exists = tmp_path / "exists.png"
     exists.write_text("keep")
     r, caught = invoke("evaluate", REF_RIG, "--estimator", refuse, opt, exists)
     assert_one_error(r, caught, 2, "--force")
@@ -243,7 +243,7 @@ def test_kalman_options_checked_before_the_road_fit(monkeypatch):
     r, caught = invoke("evaluate", REF_RIG, "--estimator", "kalman", "--road", "fit", "--lag", "-1")
     assert_one_error(r, caught, 2, "lag_s")
     r, caught = invoke("evaluate", REF_RIG, "--estimator", "kalman", "--road", "fit",
-                       "--road-band", "15,0.5")
+                       "--road-band", "15:0.5")
     assert_one_error(r, caught, 2, "band_hz")
     r, caught = invoke("evaluate", REF_RIG, "--estimator", "kalman", "--road", "fit",
                        "--skip", "1000")

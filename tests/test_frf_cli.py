@@ -262,8 +262,8 @@ def test_phase_ref_and_outputs_checked_before_computing(tmp_path, monkeypatch, c
     r, caught = _run_quiet("frf", *cmd, "--csv", existing)
     _one_error(r, caught, 2, "old.csv", "--force")
     assert existing.read_text() == "keep\n"
-    r, caught = _run_quiet("frf", *cmd, "--plot", existing)
-    _one_error(r, caught, 2, "old.csv", "--force")
+    r, caught = _run_quiet("frf", *cmd, "--plot", existing)  # a figure needs .png/.pdf/.svg
+    _one_error(r, caught, 2, "old.csv", ".png")
     r, caught = _run_quiet("frf", *cmd, "--plot", tmp_path / "no_dir" / "f.png")
     _one_error(r, caught, 2, "no_dir", "does not exist")
     r, caught = _run_quiet("frf", *cmd, "--csv", tmp_path)

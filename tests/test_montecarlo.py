@@ -120,7 +120,7 @@ def test_montecarlo_is_a_study_and_a_batch_command():
 
     for group in ("study", "batch"):
         r = CliRunner().invoke(app, [group, "montecarlo", "--help"])
-        assert r.exit_code == 0 and "--seeds" in r.output and "--noise" in r.output
+        assert r.exit_code == 0 and "--runs" in r.output and "--noise" in r.output
     r = CliRunner().invoke(app, ["study", "montecarlo", "--seeds", "0", "-o", "x"])
     assert r.exit_code == 2
 

@@ -288,10 +288,12 @@ def _for_spec(item: dict[str, Any], spec: JobSpec) -> dict[str, Any]:
 class _Progress:
     """One status line on stderr: completed / failed / running / queued."""
 
-    def __init__(self, total: int, done: int, failed: int, stream: TextIO | None, kind: str):
+    def __init__(self, total: int, done: int, failed: int, stream: TextIO | None, kind: str,
+                 label: str | None = None):
         self.total, self.done, self.failed = total, done, failed
         self.stream = stream
         self.kind = kind
+        self.label = label if label is not None else f"batch {kind}"
         self.t0 = time.perf_counter()
         self.tty = bool(stream is not None and getattr(stream, "isatty", lambda: False)())
         self._last = 0.0
@@ -300,7 +302,7 @@ class _Progress:
     def line(self, running: int) -> str:
         queued = max(self.total - self.done - running, 0)
         el = time.perf_counter() - self.t0
-        text = (f"batch {self.kind}: {self.done}/{self.total} completed ({self.failed} failed), "
+        text = (f"{self.label}: {self.done}/{self.total} completed ({self.failed} failed), "
                 f"{running} running, {queued} queued, {el:.1f} s")
         if self.tty:
             n = 24
@@ -429,6 +431,7 @@ def run_batch(
     progress: TextIO | None = None,
     manifest: dict[str, Any] | None = None,
     table_every_s: float = 5.0,
+    progress_label: str | None = None,
 ) -> BatchResult:
     """Run jobs on Dask and keep every result in ``out_dir``.
 
@@ -455,6 +458,9 @@ def run_batch(
         Where the progress line goes (``sys.stderr`` from the CLI).
     manifest : dict, optional
         Extra JSON-ready facts for ``OUT/batch.json`` (options, command).
+    progress_label : str, optional
+        What the progress line starts with (default ``"batch KIND"``; ``"study
+        montecarlo"`` when the study runs on the engine).
     table_every_s : float
         The table is rebuilt at most this often while jobs arrive, s (and
         always at the end).
@@ -525,7 +531,8 @@ def run_batch(
 
     n_final_failed = sum(1 for k in keys if k in by_key and by_key[k]["status"] != "ok")
     prog = _Progress(len(specs), sum(1 for k in keys if k in by_key), n_final_failed, progress,
-                     specs[0].kind if len({s.kind for s in specs}) == 1 else "jobs")
+                     specs[0].kind if len({s.kind for s in specs}) == 1 else "jobs",
+                     progress_label)
     n_threads = 0
     startup_s = 0.0
     interrupted = True

@@ -48,23 +48,17 @@ def _finish(res, json_out: bool) -> None:
         raise typer.Exit(5)
 
 
-def _command_line() -> str:
-    import shlex
-    import sys
-
-    return " ".join(shlex.quote(a) for a in ["qcar-id", *sys.argv[1:]])
-
-
 def _run(kind: str, table: str, records: list[str], options: dict, *, out: Path, group, workers,
          scheduler, resume, force, quiet, json_out) -> None:
     import sys
 
     from ..batch import expand_inputs, plan_jobs, run_batch
+    from ._common import command_line
 
     specs = plan_jobs(expand_inputs(records), kind, options, group=group)
     res = run_batch(specs, out, table=table, workers=workers, scheduler=scheduler, resume=resume,
                     force=force, progress=None if quiet else sys.stderr,
-                    manifest={"command": _command_line(), "options": options})
+                    manifest={"command": command_line(), "options": options})
     _finish(res, json_out)
 
 
@@ -96,11 +90,9 @@ def score_cmd(
     """
     from ..errors import UsageError
     from ..params import load_params
+    from ._common import parse_list
 
-    chans = [c.strip() for c in channels.split(",") if c.strip()]
-    bad = [c for c in chans if c not in ("a_s", "a_u", "F_t")]
-    if bad or not chans:
-        raise UsageError(f"--channels must list a_s, a_u or F_t, got {channels!r}")
+    chans = list(parse_list(channels, "--channels", allowed=("a_s", "a_u", "F_t")))
     if method not in ("hermite", "tustin", "zoh", "foh"):
         raise UsageError(f"--method must be hermite, tustin, zoh or foh, got {method!r}")
     opts = {"params": load_params(params).to_dict(), "channels": chans, "method": method,
@@ -174,26 +166,24 @@ def evaluate_cmd(
     flags (and .csv beside it). --tune and --compare stay single-record (`qcar-id evaluate`).
     """
     from ..errors import UsageError
+    from ..evaluation import check_evaluate_options
     from ..params import load_params
     from .evaluate import as_flags, estimator_settings, kalman_options
 
     settings = estimator_settings(integrator, break_hz, zeta, highpass, hp_hz, hp_zeta, prewarp,
                                   far_pole)
-    if smooth and estimator != "kalman":
-        raise UsageError("--smooth applies to the Kalman estimator: add --estimator kalman")
-    if static_load is not None and not static_load > 0:
-        raise UsageError(f"--static-load must be > 0 N, got {static_load:g}")
     kalman = None
     if estimator == "kalman":
-        from .._io import sha256_file
-        from ..estimator.kalman import settings_from_options
-
         kalman = kalman_options(road, road_band, road_order, road_f0, road_zeta, iso_class, speed,
                                 road_rms, fd, fd_hz, fd_rms, noise_a_s, noise_a_u, bias,
                                 static_load, lag)
-        if road != "fit":  # check the options here, once, rather than on every record
-            with as_flags():
-                settings_from_options(**kalman)
+    with as_flags():  # the checks of `qcar-id evaluate`, here once rather than on every record
+        check_evaluate_options(estimator=estimator, smooth=smooth, static_load_n=static_load,
+                               kalman_options=kalman,
+                               road_from=road_from if estimator == "kalman" else None)
+    if estimator == "kalman":
+        from .._io import sha256_file
+
         if road == "fit" and road_from is not None:
             if not road_from.is_file():
                 raise UsageError(f"--road-from {road_from}: no such record file")

@@ -52,7 +52,10 @@ def kalman_options(road, road_band, road_order, road_f0, road_zeta, iso_class, s
     """The Kalman options dict of :func:`qcar_id.estimator.kalman.settings_from_options`
     from the ``qcar-id evaluate`` option values (``--road-f0`` is ``road_f0_hz``, ...),
     for ``qcar-id evaluate`` and ``qcar-id batch evaluate``."""
-    return dict(road=road, road_band=road_band, road_order=road_order, road_f0_hz=road_f0,
+    from ._common import parse_range
+
+    band = parse_range(road_band, "--road-band", legacy_comma=True)
+    return dict(road=road, road_band=band, road_order=road_order, road_f0_hz=road_f0,
                 road_zeta=road_zeta, iso_class=iso_class, speed_m_s=speed, road_rms=road_rms,
                 fd=fd, fd_hz=fd_hz, fd_rms=fd_rms, noise_a_s=noise_a_s, noise_a_u=noise_a_u,
                 bias=bias, static_load_n=static_load, lag_s=lag)
@@ -72,7 +75,7 @@ FAR_POLE = typer.Option(100.0, "--far-pole", help="Z_u' far poles at this multip
 SKIP = typer.Option(None, "--skip", help="Start-up transient excluded from the scores, s (default 5, or half a record shorter than 10 s).")
 STEADY = typer.Option(None, "--steady-state/--from-rest", help="Dwell records: score the periodic steady state (default for whole-cycle dwells) or the run from rest.")
 ROAD = typer.Option("bandpass", "--road", help="Kalman road model: bandpass | second-order | iso8608 | random-walk | fit (band-pass fitted to the spectrum of w).")
-ROAD_BAND = typer.Option(None, "--road-band", help="Kalman band-pass road: LO,HI in Hz (default 0.5,15).")
+ROAD_BAND = typer.Option(None, "--road-band", help="Kalman band-pass road: LO:HI in Hz (default 0.5:15).")
 ROAD_ORDER = typer.Option(6, "--road-order", help="Kalman band-pass road: total order (even).")
 ROAD_F0 = typer.Option(3.0, "--road-f0", help="Kalman second-order road: natural frequency, Hz.")
 ROAD_ZETA = typer.Option(0.7, "--road-zeta", help="Kalman second-order road: damping ratio.")
@@ -107,7 +110,7 @@ def evaluate(
     tune: bool = typer.Option(False, "--tune", help="Search break frequency, zeta and high-pass; report the best."),
     as_json: bool = typer.Option(False, "--json", help="Print only a JSON document (metrics, settings)."),
     csv: Path = typer.Option(None, "--csv", help="Write time series of estimates next to measurements (CSV)."),
-    plot: Path = typer.Option(None, "--plot", help="Write actual vs estimated w, w', F_t, F_d (PNG)."),
+    plot: Path = typer.Option(None, "--plot", help="Write actual vs estimated w, w', F_t, F_d (PNG, PDF or SVG by extension)."),
     force: bool = typer.Option(False, "--force", help="Replace --csv / --plot outputs that exist."),
     compare: bool = typer.Option(False, "--compare", help="Run open-loop and kalman on the record; print both scores side by side."),
     smooth: bool = typer.Option(False, "--smooth", help="Kalman: score the offline smoother (uses future samples; not real time). With --compare: an extra column."),
@@ -135,7 +138,10 @@ def evaluate(
     side by side.  Every run flags tire lift-off (static load + estimated F_t <= 0).
     """
     from ..evaluation import evaluate_run_report, run_evaluate
+    from ._common import check_outputs
 
+    # one name each, a figure format, writable: before any work
+    check_outputs(("--csv", csv), ("--plot", plot), force=force)
     settings = estimator_settings(integrator, break_hz, zeta, highpass, hp_hz, hp_zeta, prewarp,
                                   far_pole)
     kalman = kalman_options(road, road_band, road_order, road_f0, road_zeta, iso_class, speed,

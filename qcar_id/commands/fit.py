@@ -7,17 +7,6 @@ from pathlib import Path
 import typer
 
 
-def _command_line(ctx: typer.Context) -> str:
-    """The command line as given (kept by the root group), for the result's provenance."""
-    import shlex
-    import sys
-
-    argv = ctx.meta.get("qcar_id.argv")
-    if argv is None:  # not run through the root group
-        argv = sys.argv[1:]
-    return " ".join(shlex.quote(a) for a in ["qcar-id", *argv])
-
-
 def fit_options(domain="time", hold="hermite", channels="a_s,a_u", initial="thesis-initial",
                 bound=None, fix=None, wide=False, starts=1, seed=0, detrend=False, band=None,
                 max_iter=200, *, verbose=False, progress=False, extra=None):
@@ -29,6 +18,7 @@ def fit_options(domain="time", hold="hermite", channels="a_s,a_u", initial="thes
     """
     from ..errors import UsageError
     from ..fit import FitOptions
+    from ._common import parse_list, parse_range
 
     bounds = []
     for b in bound or []:
@@ -36,14 +26,8 @@ def fit_options(domain="time", hold="hermite", channels="a_s,a_u", initial="thes
             raise UsageError(f"--bound {b!r}: use NAME=LO:HI, NAME=PCT% or NAME=0.1x:10x")
         k, v = b.split("=", 1)
         bounds.append((k.strip(), v.strip()))
-    band_t = None
-    if band is not None:
-        try:
-            lo, hi = (float(x) for x in band.split(":"))
-        except ValueError:
-            raise UsageError(f"--band must be LO:HI in Hz, got {band!r}") from None
-        band_t = (lo, hi)
-    chans = tuple(c.strip() for c in channels.split(",") if c.strip())
+    band_t = parse_range(band, "--band")
+    chans = parse_list(channels, "--channels", empty_ok=True)
     return FitOptions(domain=domain, hold=hold, channels=chans, initial=initial,
                       bounds=tuple(bounds), fixed=tuple(fix or ()), wide=wide, starts=starts,
                       seed=seed, detrend=detrend, band=band_t, max_iter=max_iter,
@@ -59,7 +43,7 @@ BOUND = typer.Option(None, "--bound", help="NAME=LO:HI (SI), NAME=PCT% or NAME=0
 FIX = typer.Option(None, "--fix", help="Hold NAME at its initial value; repeatable.")
 WIDE = typer.Option(False, "--wide", help="Bounds initial/1000..initial*1000 (log-scaled) for all but m_s (+-2 %).")
 STARTS = typer.Option(1, "--starts", help="Multi-start: number of starts (seeded Latin hypercube).")
-SEED = typer.Option(0, "--seed", help="Seed of the multi-start points.")
+SEED = typer.Option(0, "--starts-seed", help="Seed of the multi-start points.")
 DETREND = typer.Option(False, "--detrend", help="Estimate and remove accelerometer offsets (reported).")
 BAND = typer.Option(None, "--band", help="Frequency domain: LO:HI Hz (default where the input has power).")
 MAX_ITER = typer.Option(200, "--max-iter", help="IPOPT iteration limit per start.")
@@ -92,16 +76,15 @@ def fit(
     Exit 4 (the result still printed, and written with --out, marked failed) when IPOPT
     does not succeed.
     """
-    from .._io import check_output
     from ..fit import fit_records
     from ..records import read_record
+    from ._common import check_outputs, command_line
 
-    for path in (out, plot):  # refuse an output that cannot be written before fitting
-        if path is not None:
-            check_output(path, force=force)
+    # refuse an output that cannot be written before fitting
+    check_outputs(("--out", out), ("--plot", plot), force=force)
     opts = fit_options(domain, hold, channels, initial, bound, fix, wide, starts, seed, detrend,
                        band, max_iter, verbose=verbose, progress=True,
-                       extra={"command": _command_line(ctx)})
+                       extra={"command": command_line(ctx)})
     recs = [read_record(p, group) for p in data]
     result = fit_records(recs, opts)
     if out is not None:

@@ -13,7 +13,7 @@ app = typer.Typer(help="Frequency responses from w: sine dwells (Fourier coeffic
 _PARAMS = typer.Option("thesis", "--params", help="Model parameters: preset or JSON file (a fit result works).")
 _JSON = typer.Option(False, "--json", help="Print only the JSON document (points, dwells, summary).")
 _CSV = typer.Option(None, "--csv", help="Write one row per point to this CSV file.")
-_PLOT = typer.Option(None, "--plot", help="Write a Bode plot (PNG) to this file.")
+_PLOT = typer.Option(None, "--plot", help="Write a Bode plot to this file (PNG, PDF or SVG by extension).")
 _PHREF = typer.Option("w", "--phase-ref", help="Plot phases relative to w, or 'F_t' for the "
                                                "accelerations as in thesis Fig. 5-11.")
 _FORCE = typer.Option(False, "--force", help="Replace --csv / --plot outputs that exist.")
@@ -22,21 +22,41 @@ _FORCE = typer.Option(False, "--force", help="Replace --csv / --plot outputs tha
 def _check_options(csv: Path | None, plot: Path | None, phase_ref: str, force: bool) -> None:
     """Refuse a bad --phase-ref or an output that cannot be written before computing,
     not after (:func:`qcar_id._io.check_output`, the rules of its atomic writes)."""
-    from .._io import check_output
     from ..errors import UsageError
+    from ._common import check_outputs
 
     if phase_ref not in ("w", "F_t"):
         raise UsageError(f"--phase-ref must be 'w' or 'F_t', got {phase_ref!r}")
-    if csv is not None and plot is not None and csv.resolve() == plot.resolve():
-        raise UsageError(f"--csv and --plot name the same file {csv}; give two file names")
-    for opt, path in (("--csv", csv), ("--plot", plot)):
-        if path is not None:
-            check_output(path, force=force, option=opt)
+    check_outputs(("--csv", csv), ("--plot", plot), force=force)
+
+
+def _random_record(file: Path, group: str | None):
+    """The record of ``frf random``; a file of sine dwells is told to use ``frf sweep``."""
+    from ..errors import UsageError
+    from ..records import read_record, read_records
+
+    try:
+        return read_record(file, group)
+    except UsageError:  # "holds N records; choose one with --group"
+        if group is not None:
+            raise
+        recs = read_records(file)  # a file of several records: are they sine dwells?
+        if len(recs) > 1 and all("frequency_hz" in r.attrs for r in recs):
+            raise UsageError(f"{file}: a sweep file ({len(recs)} sine dwells, "
+                              f"{', '.join(r.name.strip('/') for r in recs[:3])}"
+                              f"{', ...' if len(recs) > 3 else ''}); use 'qcar-id frf sweep "
+                              f"{file}' (or --group for one dwell)") from None
+        raise
 
 
 def _emit(result, json_out: bool, csv: Path | None, plot: Path | None, phase_ref: str,
-          force: bool) -> None:
+          force: bool, params=None) -> None:
+    import dataclasses
+
     from .._io import atomic_path
+
+    if isinstance(params, (str, Path)):  # the report names the preset or parameter file
+        result = dataclasses.replace(result, params_label=str(params))
 
     if csv is not None:
         with atomic_path(csv, force=force) as tmp:
@@ -75,7 +95,7 @@ def sweep_cmd(
     _check_options(csv, plot, phase_ref, force)
     result = sweep_frf(read_records(file), params, settle_s=settle, min_periods=min_periods,
                        harmonics=harmonics)
-    _emit(result, json_out, csv, plot, phase_ref, force)
+    _emit(result, json_out, csv, plot, phase_ref, force, params)
 
 
 @app.command("random")
@@ -96,15 +116,11 @@ def random_cmd(
 
     H1 = P_wy/P_ww is the measured value; H2 and coherence per point.
     """
-    from ..errors import UsageError
     from ..frf import random_frf
-    from ..records import read_record
+    from ._common import parse_range
 
     _check_options(csv, plot, phase_ref, force)
-    try:
-        lo, hi = (float(x) for x in band.split(":"))
-    except ValueError:
-        raise UsageError(f"--band must be LO:HI in Hz, got {band!r}") from None
-    result = random_frf(read_record(file, group), params, nperseg=nperseg, noverlap=noverlap,
+    lo, hi = parse_range(band, "--band")
+    result = random_frf(_random_record(file, group), params, nperseg=nperseg, noverlap=noverlap,
                         band_hz=(lo, hi), coherence_min=coherence_min)
-    _emit(result, json_out, csv, plot, phase_ref, force)
+    _emit(result, json_out, csv, plot, phase_ref, force, params)

@@ -37,14 +37,14 @@ def import_(
     from .._io import check_output
     from ..importers import ChannelMap, apply_cli, import_record, load_map
     from ..records import write_records
-    from .simulate import _command_line
+    from ._common import command_line
 
     check_output(out, force=force, option="-o")
     base = load_map(config) if config is not None else ChannelMap()
     cmap = apply_cli(base, maps=maps, units=units, scales=scales, derives=derives,
                      lowpass=lowpass, fs=fs)
     res = import_record(sources, cmap, resample_hz=resample, start_s=start, stop_s=stop,
-                        command=_command_line(ctx))
+                        command=command_line(ctx))
     write_records(out, res.record, force=force)
     typer.echo(res.report())
     typer.echo(f"wrote {out}")

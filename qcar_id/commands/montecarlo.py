@@ -19,9 +19,11 @@ from .batch import _FORCE, _JSON, _OUT, _QUIET, _RESUME, _SCHEDULER, _WORKERS
 
 
 def montecarlo(
+    ctx: typer.Context,
     params: str = typer.Option("thesis", "--params", help="The true car: preset or parameter file."),
-    seeds: int = typer.Option(200, "--seeds", min=1, help="Number of noisy re-simulations."),
-    first_seed: int = typer.Option(0, "--first-seed", help="Seeds run FIRST .. FIRST+N-1."),
+    seeds: int = typer.Option(200, "--runs", min=1, help="Number of noisy re-simulations "
+                              "(each with its own noise seed)."),
+    first_seed: int = typer.Option(0, "--first-run", help="Runs are numbered FIRST .. FIRST+N-1."),
     noise_seed: int = typer.Option(12345, "--noise-seed", help="Root of the independent noise streams."),
     record: Path = typer.Option(None, "--record", help="Re-simulate the truth through this record's "
                                                        "inputs (w, w_dot, F_d, F_c; should start at "
@@ -57,31 +59,32 @@ def montecarlo(
     import sys
 
     from ..batch.jobs import fit_options_to_dict
-    from ..errors import UsageError
     from ..montecarlo import MonteCarloSettings, run_montecarlo
     from ..params import load_params
-    from .batch import _command_line
+    from ._common import command_line, note, parse_list, parse_range
     from .fit import fit_options
 
     truth = load_params(params)
-    try:
-        lo, hi = (float(x) for x in w_band.split(":"))
-    except ValueError:
-        raise UsageError(f"--w-band must be LO:HI in Hz, got {w_band!r}") from None
+    lo, hi = parse_range(w_band, "--w-band")
     settings = MonteCarloSettings(
         truth=truth.to_dict(), seeds=seeds, first_seed=first_seed, noise_seed=noise_seed,
         record=None if record is None else str(record), group=group, duration_s=duration, fs=fs,
         w_rms=w_rms, band_hz=(lo, hi), fd_rms=fd_rms, excitation_seed=excitation_seed,
-        noise=noise, noise_channels=tuple(c.strip() for c in noise_channels.split(",") if c.strip()),
+        noise=noise, noise_channels=parse_list(noise_channels, "--noise-channels", empty_ok=True),
         bias_a_s=bias_a_s, bias_a_u=bias_a_u, adc_bits=adc_bits, ft_ac_hz=ft_ac_hz)
     fo = fit_options(domain, hold, channels, initial if initial is not None else truth, bound, fix,
                      wide, starts, starts_seed, detrend, band, max_iter)
     res, mc = run_montecarlo(settings, fit_options_to_dict(fo), out, workers=workers,
                              scheduler=scheduler, resume=resume, force=force,
                              progress=None if quiet else sys.stderr, plot=not no_plot,
-                             manifest={"command": _command_line()})
+                             manifest={"command": command_line(ctx)},
+                             # `study montecarlo` or `batch montecarlo`, as it was run
+                             progress_label=" ".join(ctx.command_path.split()[1:]) or None)
+    if not mc.scale_identifiable:
+        note("the fit used accelerations only (no F_t in --channels, no F_d input): the car's "
+             "absolute scale is not identifiable there, so the seven absolute parameters rest "
+             "on the bound of m_s and their coverage means nothing; read the ratios' rows")
     if json_out:
-
         typer.echo(mc.to_json())
     else:
         typer.echo(mc.report())

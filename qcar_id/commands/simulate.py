@@ -24,8 +24,9 @@ _FORCE = typer.Option(False, "--force", help="Replace OUT if it exists.")
 
 def _sensors(noise, noise_channels, bias_a_s, bias_a_u, ft_ac_hz, adc_bits, adc_fs_g):
     from ..simulate import G0, SensorSettings
+    from ._common import parse_list
 
-    chans = tuple(c.strip() for c in noise_channels.split(",") if c.strip())
+    chans = parse_list(noise_channels, "--noise-channels", empty_ok=True)
     return SensorSettings(noise=noise, noise_channels=chans, bias_a_s=bias_a_s, bias_a_u=bias_a_u,
                           ft_ac_hz=ft_ac_hz, adc_bits=adc_bits, adc_full_scale=adc_fs_g * G0)
 
@@ -34,17 +35,6 @@ def _done(out: Path, recs) -> None:
     recs = recs if isinstance(recs, list) else [recs]
     n = sum(r.n for r in recs)
     typer.echo(f"wrote {out}: {len(recs)} record(s), {n} samples")
-
-
-def _command_line(ctx: typer.Context) -> str:
-    """The command line that made an output (stored as its root attribute ``command``)."""
-    import shlex
-    import sys
-
-    argv = ctx.meta.get("qcar_id.argv")
-    if argv is None:  # not run through the root group
-        argv = sys.argv[1:]
-    return " ".join(shlex.quote(a) for a in ["qcar-id", *argv])
 
 
 @app.command("random")
@@ -56,7 +46,7 @@ def random_cmd(
     duration: float = typer.Option(60.0, "--duration", help="Record length, s."),
     fs: float = _FS,
     w_rms: float = typer.Option(1e-3, "--w-rms", help="RMS of road input w, m (0: F_d only)."),
-    band: str = typer.Option("0.5:15", "--band", help="Band-pass of w, LO:HI Hz (6-pole Butterworth)."),
+    w_band: str = typer.Option("0.5:15", "--w-band", help="Band-pass of w, LO:HI Hz (6-pole Butterworth)."),
     fd_rms: float = typer.Option(0.0, "--fd-rms", help="RMS of disturbance force F_d, N."),
     fd_fc: float = typer.Option(2.0, "--fd-fc", help="Cut-off of the 4-pole low-pass on F_d, Hz."),
     oversample: int = typer.Option(10, "--oversample", help="Noise held over 1/(fs*oversample) s."),
@@ -66,15 +56,12 @@ def random_cmd(
 ) -> None:
     """Random road input (and optional F_d), thesis sec. 4.4, simulated exactly from rest."""
     from .._io import check_output
-    from ..errors import UsageError
     from ..params import load_params
     from ..records import write_records
     from ..simulate import RandomSettings, random_record
+    from ._common import command_line, parse_range
 
-    try:
-        lo, hi = (float(x) for x in band.split(":"))
-    except ValueError:
-        raise UsageError(f"--band must be LO:HI in Hz, got {band!r}") from None
+    lo, hi = parse_range(w_band, "--w-band")
     check_output(out, force=force)  # fail before simulating, not after
     p = load_params(params)
     rec = random_record(
@@ -83,7 +70,7 @@ def random_cmd(
                        fd_fc_hz=fd_fc, oversample=oversample, seed=seed),
         _sensors(noise, noise_channels, bias_a_s, bias_a_u, ft_ac_hz, adc_bits, adc_full_scale_g),
     )
-    write_records(out, rec, force=force, root_attrs={"command": _command_line(ctx)})
+    write_records(out, rec, force=force, root_attrs={"command": command_line(ctx)})
     _done(out, rec)
 
 
@@ -108,6 +95,7 @@ def sweep_cmd(
     from ..params import load_params
     from ..records import write_records
     from ..simulate import frequency_grid, sweep_notes, sweep_records
+    from ._common import command_line, note
 
     bad = UsageError(f"--freqs must be START:STOP:STEP or a comma list in Hz, got {freqs!r}")
     if ":" in freqs:
@@ -125,10 +113,10 @@ def sweep_cmd(
                          settle_s=settle, dwell_s=dwell, seed=seed,
                          sensors=_sensors(noise, noise_channels, bias_a_s, bias_a_u, ft_ac_hz,
                                           adc_bits, adc_full_scale_g))
-    write_records(out, recs, force=force, root_attrs={"command": _command_line(ctx)})
+    write_records(out, recs, force=force, root_attrs={"command": command_line(ctx)})
     _done(out, recs)
-    for note in sweep_notes(recs):
-        typer.echo(f"note: {note}")
+    for text in sweep_notes(recs):
+        note(text)  # stderr: stdout holds results only
 
 
 @app.command("road")
@@ -151,11 +139,12 @@ def road_cmd(
     from ..params import load_params
     from ..records import write_records
     from ..simulate import road_record
+    from ._common import command_line
 
     check_output(out, force=force)  # fail before simulating, not after
     rec = road_record(load_params(params), road_class=road_class, speed_m_s=speed,
                       duration_s=duration, fs=fs, oversample=oversample, seed=seed,
                       sensors=_sensors(noise, noise_channels, bias_a_s, bias_a_u, ft_ac_hz,
                                        adc_bits, adc_full_scale_g))
-    write_records(out, rec, force=force, root_attrs={"command": _command_line(ctx)})
+    write_records(out, rec, force=force, root_attrs={"command": command_line(ctx)})
     _done(out, rec)

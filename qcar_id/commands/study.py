@@ -56,18 +56,15 @@ def sensitivity(
     w_rms: float = _WRMS, fd_rms: float = _FDRMS, skip: float = _SKIP,
     plant: str = typer.Option("tustin", "--plant", help="tustin (thesis's discrete-time study) | exact."),
     step: float = typer.Option(-0.2, "--step", help="Relative change of each parameter (-0.2 = -20 %)."),
-    thresholds: str = typer.Option("-40,-20", "--thresholds", help="dB limits negligible/small, small/significant."),
+    thresholds: str = typer.Option("-40:-20", "--thresholds", help="dB limits negligible/small, small/significant."),
     as_json: bool = _JSON,
 ) -> None:
     """Table 4-4: each estimator parameter -20 % in turn (ideal integrator), classed, beside the thesis."""
-    from ..errors import UsageError
     from ..params import load_params
     from ..studies import StudySettings, sensitivity_report, sensitivity_study
+    from ._common import parse_range
 
-    try:
-        lo, hi = (float(x) for x in thresholds.split(","))
-    except ValueError:
-        raise UsageError(f"--thresholds must be LO,HI in dB, got {thresholds!r}") from None
+    lo, hi = parse_range(thresholds, "--thresholds", unit="dB", legacy_comma=True)
     st = StudySettings(duration_s=duration, fs=fs, w_rms=w_rms, fd_rms=fd_rms, seed=seed,
                        plant=plant, skip_s=skip)
     res = sensitivity_study(load_params(params), st, step=step, thresholds_db=(lo, hi))

@@ -19,7 +19,7 @@ The estimators (:mod:`qcar_id.estimator`) never import this package.
 
 from .compare import CompareResult, compare_record, evaluate_kalman, ft_floor, liftoff_for
 from .plot import plot_compare, plot_estimates, plot_tune, save_estimates_plot
-from .run import EvaluateRun, evaluate_outputs, run_evaluate
+from .run import EvaluateRun, check_evaluate_options, evaluate_outputs, run_evaluate
 from .scoring import (
     DEFAULT_SKIP_S,
     WARMUP_S,
@@ -39,6 +39,7 @@ __all__ = [
     "EstimateResult",
     "EvaluateRun",
     "TuneResult",
+    "check_evaluate_options",
     "check_steady_state",
     "compare_record",
     "compare_report",

@@ -19,7 +19,7 @@ def _finish(fig, path, force: bool):
     if path is not None:
         from .._io import save_figure
 
-        save_figure(fig, path, force=force)
+        save_figure(fig, path, force=force, format=None)  # the format the extension names
     return fig
 
 

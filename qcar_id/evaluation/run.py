@@ -24,7 +24,7 @@ from .plot import plot_estimates
 from .scoring import EstimateResult, check_steady_state, evaluate_record
 from .tune import TuneResult, tune_record
 
-__all__ = ["EvaluateRun", "evaluate_outputs", "run_evaluate"]
+__all__ = ["EvaluateRun", "check_evaluate_options", "evaluate_outputs", "run_evaluate"]
 
 
 @dataclass(frozen=True)
@@ -113,6 +113,50 @@ def _check_output(path, force: bool, name: str) -> Path:
         raise type(exc).naming(str(exc), name) from None
 
 
+def check_evaluate_options(*, estimator: str = "open-loop", tune: bool = False,
+                           compare: bool = False, smooth: bool = False,
+                           static_load_n: float | None = None,
+                           kalman_options: dict[str, Any] | None = None,
+                           road_from: str | Path | None = None) -> None:
+    """Refuse option values :func:`run_evaluate` cannot use, before any record is read.
+
+    The one check of these options, for :func:`run_evaluate` and a batch that
+    runs it on many records (parameters as :func:`run_evaluate` takes them).
+
+    Raises
+    ------
+    UsageError
+        Options that do not combine or a bad value (exit 2); messages name the parameters.
+    """
+    kalman = compare or estimator == "kalman"
+    if estimator != "open-loop" and tune:
+        raise UsageError.naming("{tune} searches the open-loop estimator's settings; drop "
+                                "{estimator}", "tune", "estimator")
+    if compare and tune:
+        raise UsageError.naming("{compare} and {tune} do not combine; tune first, then compare "
+                                "with the settings found", "compare", "tune")
+    if smooth and not kalman:
+        raise UsageError.naming("{smooth} applies to the Kalman estimator: add {estimator} kalman "
+                                "or {compare}", "smooth", "estimator", "compare")
+    if not compare:
+        check_estimator(estimator)
+    if static_load_n is not None and not static_load_n > 0:
+        raise UsageError.naming(f"{{static_load_n}} must be > 0 N, got {static_load_n:g}",
+                                "static_load_n")
+    kopts = dict(kalman_options or {})
+    if "road_record" in kopts:
+        raise UsageError("kalman_options: give the road record as road_from")
+    road_fit = kalman and kopts.get("road") == "fit"
+    if road_from is not None and not road_fit:
+        raise UsageError.naming("{road_from} applies to {road} fit with the Kalman estimator",
+                                "road_from", "road")
+    if kalman:  # every Kalman value checked now (a stand-in road for "fit": nothing fitted)
+        from ..estimator.kalman import settings_from_options
+
+        settings_from_options(**{**kopts, "road": "bandpass" if road_fit
+                                 else kopts.get("road", "bandpass")})
+
+
 def run_evaluate(
     data: str | Path,
     params: str | Path | QuarterCarParams | Mapping[str, float] = "thesis",
@@ -195,33 +239,12 @@ def run_evaluate(
     from ..params import load_params
     from ..records import read_record
 
+    check_evaluate_options(estimator=estimator, tune=tune, compare=compare, smooth=smooth,
+                           static_load_n=static_load_n, kalman_options=kalman_options,
+                           road_from=road_from)
     kalman = compare or estimator == "kalman"
-    if estimator != "open-loop" and tune:
-        raise UsageError.naming("{tune} searches the open-loop estimator's settings; drop "
-                                "{estimator}", "tune", "estimator")
-    if compare and tune:
-        raise UsageError.naming("{compare} and {tune} do not combine; tune first, then compare "
-                                "with the settings found", "compare", "tune")
-    if smooth and not kalman:
-        raise UsageError.naming("{smooth} applies to the Kalman estimator: add {estimator} kalman "
-                                "or {compare}", "smooth", "estimator", "compare")
-    if not compare:
-        check_estimator(estimator)
-    if static_load_n is not None and not static_load_n > 0:
-        raise UsageError.naming(f"{{static_load_n}} must be > 0 N, got {static_load_n:g}",
-                                "static_load_n")
     kopts = dict(kalman_options or {})
-    if "road_record" in kopts:
-        raise UsageError("kalman_options: give the road record as road_from")
     road_fit = kalman and kopts.get("road") == "fit"
-    if road_from is not None and not road_fit:
-        raise UsageError.naming("{road_from} applies to {road} fit with the Kalman estimator",
-                                "road_from", "road")
-    if kalman:  # every Kalman value checked now (a stand-in road for "fit": nothing fitted)
-        from ..estimator.kalman import settings_from_options
-
-        settings_from_options(**{**kopts, "road": "bandpass" if road_fit
-                                 else kopts.get("road", "bandpass")})
     csv_path, plots = evaluate_outputs(csv, plot, compare=compare, smooth=smooth, force=force)
     settings = settings if settings is not None else EstimatorSettings()
     p = load_params(params)
@@ -234,6 +257,8 @@ def run_evaluate(
     check_steady_state(rec, steady_state)
     ks = fit_info = None
     if kalman:
+        from ..estimator.kalman import settings_from_options
+
         road_rec = (read_record(road_from) if road_from is not None else rec) if road_fit else None
         ks, fit_info = settings_from_options(**kopts, road_record=road_rec)
         if static_load_n is None:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -158,6 +157,9 @@ class FrfResult:
     complex array per output."""
     warnings: tuple[str, ...] = ()
     """Things a user should look at (low-quality dwells, frequency mismatch)."""
+    params_label: str | None = None
+    """Where the model came from (a preset name or parameter file), for the report;
+    not part of the JSON document, which holds the values."""
 
     @property
     def outputs(self) -> list[str]:
@@ -309,6 +311,17 @@ class FrfResult:
 
 # --- report -------------------------------------------------------------------------
 
+def _model_line(r) -> str:
+    """The model as its preset or parameter file (with the values), else the values."""
+    values = ", ".join(f"{k}={v:.6g}" for k, v in r.params.to_dict().items())
+    if r.params_label is None:
+        return values
+    from ..params import PRESETS
+
+    kind = "preset" if r.params_label in PRESETS else "parameter file"
+    return f"{r.params_label} ({kind}: {values})"
+
+
 def frf_report(result: FrfResult) -> str:
     """Plain-text table of an :class:`FrfResult` (pure: no I/O).
 
@@ -326,7 +339,7 @@ def frf_report(result: FrfResult) -> str:
     """
     r = result
     lines = [f"frequency response from w ({r.kind}): {r.source}",
-             f"model: {json.dumps(r.params.to_dict())}",
+             f"model: {_model_line(r)}",
              f"method: {r.settings.get('method')}"]
     if r.ft_ac_coupling_hz:
         lines.append(f"F_t AC-coupled at {r.ft_ac_coupling_hz:g} Hz: the model F_t includes the "

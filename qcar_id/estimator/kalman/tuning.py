@@ -235,7 +235,7 @@ def fit_road_filter(w, *, fs: float, orders: tuple[int, ...] = (4, 6, 8),
     return filt, info
 
 
-def settings_from_options(*, road: str = "bandpass", road_band: str | tuple[float, float] | None = None,
+def settings_from_options(*, road: str = "bandpass", road_band: tuple[float, float] | None = None,
                           road_order: int = 6, road_f0_hz: float = 3.0, road_zeta: float = 0.7,
                           iso_class: str = "C", speed_m_s: float = 20.0,
                           road_record: Record | None = None, road_rms: float | None = None,
@@ -253,8 +253,8 @@ def settings_from_options(*, road: str = "bandpass", road_band: str | tuple[floa
         A road model of :data:`~.settings.ROAD_MODELS`, or ``"fit"``: a band-pass
         road filter fitted (:func:`fit_road_filter`) to the spectrum of
         ``road_record``'s ``w``.
-    road_band : str or (float, float), optional
-        Band-pass road edges ``"LO,HI"`` or ``(lo, hi)``, Hz (default 0.5, 15).
+    road_band : (float, float), optional
+        Band-pass road edges ``(lo, hi)``, Hz (default 0.5, 15).
     road_order : int
         Total order of the band-pass road (even, >= 4).
     road_f0_hz, road_zeta : float
@@ -301,10 +301,11 @@ def settings_from_options(*, road: str = "bandpass", road_band: str | tuple[floa
     kw: dict[str, Any] = {}
     if road_band is not None:
         try:
-            lo, hi = (float(x) for x in (road_band.split(",") if isinstance(road_band, str)
-                                         else road_band))
+            if isinstance(road_band, str):  # a pair, not the command line's spelling of one
+                raise TypeError
+            lo, hi = (float(x) for x in road_band)
         except (ValueError, TypeError):
-            raise UsageError.naming(f"{{road_band}} must be LO,HI in Hz, got {road_band!r}",
+            raise UsageError.naming(f"{{road_band}} must be a pair (LO, HI) in Hz, got {road_band!r}",
                                     "road_band") from None
         kw["band_hz"] = (lo, hi)
     # validate every value first (a placeholder road for "fit"), then fit
