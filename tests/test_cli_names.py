@@ -144,3 +144,24 @@ def test_settings_base_round_trip_and_strict_keys():
     with pytest.raises(UsageError, match="did you mean 'noise'"):
         s.replace(nosie=0.1)
     assert s.replace(noise=0.02).noise == 0.02
+
+
+def test_progress_line_names_the_command_it_runs_as():
+    import io
+
+    from qcar_id.batch.engine import _Progress
+
+    assert _Progress(4, 1, 0, io.StringIO(), "montecarlo").line(1).startswith("batch montecarlo:")
+    line = _Progress(4, 1, 0, io.StringIO(), "montecarlo", "study montecarlo").line(1)
+    assert line.startswith("study montecarlo: 1/4 completed")
+
+
+def test_montecarlo_knows_when_the_scale_is_not_identifiable():
+    from qcar_id.montecarlo import MonteCarloResult
+
+    def mc(channels, **settings):
+        return MonteCarloResult((), 1, 1, settings=settings, fit_options={"channels": channels})
+
+    assert not mc(["a_s", "a_u"], fd_rms=0.0, record=None).scale_identifiable
+    assert mc(["a_s", "a_u", "F_t"], fd_rms=0.0).scale_identifiable
+    assert mc(["a_s", "a_u"], fd_rms=50.0).scale_identifiable
