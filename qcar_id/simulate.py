@@ -16,6 +16,7 @@ import numpy as np
 from scipy import signal
 
 from . import thesis
+from ._settings import Settings
 from .errors import UsageError
 from .excitation import (
     fd_lowpass,
@@ -48,7 +49,7 @@ _POSITION_CHANNELS = ("x_s", "x_u")
 
 
 @dataclass(frozen=True)
-class SensorSettings:
+class SensorSettings(Settings):
     """Sensor effects applied to a simulated record (all off by default)."""
 
     noise: float = 0.0
@@ -175,7 +176,7 @@ def _make_record(sim, p, fs, sensors, rng_s, gen: dict, name="/", extra_attrs=No
 
 
 @dataclass(frozen=True)
-class RandomSettings:
+class RandomSettings(Settings):
     """Settings of the thesis's random excitation (sec. 4.4)."""
 
     duration_s: float = 60.0
