@@ -73,13 +73,9 @@ def fit(
 ) -> None:
     """Fit the seven quarter-car parameters (bounded CasADi/IPOPT, Gauss-Newton).
 
-    Each record (HDF5, schema qcar-id.record/1: docs/formats.md; other files: qcar-id
-    import) needs the road input w (m; w_dot is derived when absent) and the --channels it
-    fits (default a_s and a_u, m/s^2); a recorded F_d or F_c (N) is used as a known input.
-    The data are checked first and the fit ends with a verdict (docs/checks.md).
+    Each record (HDF5, schema qcar-id.record/1: docs/formats.md; other files: qcar-id import) needs the road input w (m; w_dot is derived when absent) and the --channels it fits (default a_s and a_u, m/s^2); a recorded F_d or F_c (N) is used as a known input. The data are checked first and the fit ends with a verdict (docs/checks.md).
 
-    Exit 4 (the result still printed, and written with --out, marked failed) when IPOPT
-    does not succeed.
+    Exit 4 (the result still printed, and written with --out, marked failed) when IPOPT does not succeed.
     """
     from ..fit import fit_records
     from ..records import read_record
