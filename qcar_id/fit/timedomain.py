@@ -7,8 +7,12 @@ rest) and ``v_off`` the offsets of the motion channels (accelerometers,
 positions) in units of the channel's residual scale (with ``detrend``).  The residual of channel ``c`` at sample ``k`` is
 ``e = (y_model - y_meas) / s_c`` with ``s_c`` the channel's RMS.
 
-The simulation is a :meth:`casadi.Function.fold` of a compiled block step
-over the record, so the expression graph does not grow with the record length.
+The simulation drives a compiled chunk function (two nested
+:meth:`casadi.Function.fold` of a compiled block step, at most 16 384 samples)
+over the record chunk by chunk from numpy, the accumulator of one chunk being
+the start of the next, so neither the expression graph nor the memory of the
+built functions grows with the record length (a third fold over the whole
+record took 31 s and 0.8 GB to build for 600 s at 1 kHz).
 The step propagates the state ``xi`` together with its forward sensitivities
 ``S = d xi / d V`` and accumulates the cost ``sum e^2``, the gradient ``J' e``
 and the Gauss-Newton matrix ``J' J`` -- the three things IPOPT asks for, exact
@@ -127,9 +131,11 @@ class _TimeKernel:
     the offset selector (ny x nv, column-major) and the samples.
     """
 
-    def __init__(self, n, ny, nv, fold, mats, size, signature):
+    def __init__(self, n, ny, nv, fold, mats, size, signature, nchunks=1):
         self.n, self.ny, self.nv = n, ny, nv
         self.fold, self.mats = fold, mats
+        #: the compiled chunk function is called this many times per evaluation
+        self.nchunks = nchunks
         self.size = size
         #: sizes and model settings, and the identity of the functions (alive as long as
         #: this kernel, so the ids are not reused while a solver holds it)
@@ -152,14 +158,22 @@ class _TimeKernel:
         const = np.concatenate([m, dm.T.ravel(), Ovec, yoff])
         nH = nv * (nv + 1) // 2
         acc0 = np.concatenate([xi0, S0.ravel(order="F"), [0.0], np.zeros(nv), np.zeros(nH), const])
-        out = np.empty(self._nout)
+        bufs = (np.empty(self._nout), np.empty(self._nout))  # output c is input c+1: two
+        data = np.ascontiguousarray(data)
+        step = data.size // self.nchunks
         # through a buffer: the samples are read where they lie (a DM copy of a 60 s record
-        # costs more than the evaluation); a fresh buffer per call keeps no pointer to them
+        # costs more than the evaluation); a fresh buffer per call keeps no pointer to them.
+        # Chunk c starts from the accumulator chunk c-1 ended with: the same sums in the same
+        # order as one fold over the whole record
         buf, run = self.fold.buffer()
-        buf.set_arg(0, memoryview(acc0))
-        buf.set_arg(1, memoryview(np.ascontiguousarray(data)))
-        buf.set_res(0, memoryview(out))
-        run()
+        acc = acc0
+        for c in range(self.nchunks):
+            buf.set_arg(0, memoryview(acc))
+            buf.set_arg(1, memoryview(data[c * step:(c + 1) * step]))
+            buf.set_res(0, memoryview(bufs[c % 2]))
+            run()
+            acc = bufs[c % 2]
+        out = acc
         del buf, run
         p = n + n * nv
         cost = out[p]
@@ -224,22 +238,36 @@ class TimeDomainRecord:
         N = self.u.shape[0]
         L = _BLOCK
         nb = -(-N // L)
-        # three nested folds of <= 64 blocks each (the last takes the rest): one fold of nb
-        # steps takes seconds to build, and small inner folds keep the working set in cache
+        # two nested folds of <= 64 blocks each make a chunk: one fold of nb steps takes
+        # seconds to build, and small inner folds keep the working set in cache
         levels = [min(64, nb)]
         levels.append(min(64, -(-nb // levels[0])))
-        levels.append(-(-nb // (levels[0] * levels[1])))
-        nb = levels[0] * levels[1] * levels[2]
-        pad = nb * L - N
-        u1 = np.vstack([self.u[1:], self.u[-1:]])
-        wgt = (self.mask[:, None] / self.scale[None, :]).astype(float)
-        cols = np.hstack([self.u, u1, self.y, wgt])
-        if pad:
-            cols = np.vstack([cols, np.zeros((pad, cols.shape[1]))])
-            cols[N:, :8] = cols[N - 1, :8]
+        # the chunk (<= 64 x 64 blocks) is driven from numpy as many times as it takes: a fold
+        # over the chunks costs time and memory in its construction that grow with the record
+        nchunks = -(-nb // (levels[0] * levels[1]))
+        nb = levels[0] * levels[1] * nchunks
+        Osel = np.zeros((ny, self.nv))
+        for i, ch in enumerate(self.offset_channels):
+            c = self.channels.index(ch)
+            Osel[c, _NP + self.n + i] = self.scale[c]
+        self._O = Osel
+        # the samples are written once, straight into the record's parameter segment (no
+        # stacked intermediates: each would be another copy of the record): per row u_k,
+        # u_k+1, y_k and the residual weights; the padding holds the last input, weight 0
+        head = self.n + ny * self.nv
+        w = 8 + 2 * ny
+        packed = np.empty(head + nb * L * w)
+        packed[:self.n] = self.xi_scale
+        packed[self.n:head] = Osel.ravel(order="F")
+        cols = packed[head:].reshape(nb * L, w)
+        cols[:N, :4] = self.u
+        cols[:N - 1, 4:8] = self.u[1:]
+        cols[N - 1:, :8] = np.concatenate([self.u[-1], self.u[-1]])
+        cols[:N, 8:8 + ny] = self.y
+        cols[:N, 8 + ny:] = self.mask[:, None] / self.scale[None, :]
+        cols[N:, 8:] = 0.0
         # column b of the fold's (L*w x nb) data input is block b: its column-major nonzeros
         # are the padded samples row by row
-        data = cols.ravel()
         self.nblocks = nb
         key = (self.n, ny, self.nv, L)
         if key not in _STEP_CACHE:
@@ -252,16 +280,13 @@ class TimeDomainRecord:
                 f = f.fold(m)
             _FOLD_CACHE[fkey] = f
         mkey = _matrices_key(1.0 / self.fs, self.hold, self.channels, self.ac)
-        Osel = np.zeros((ny, self.nv))
-        for i, ch in enumerate(self.offset_channels):
-            c = self.channels.index(ch)
-            Osel[c, _NP + self.n + i] = self.scale[c]
-        self._O = Osel
         self._mats = _matrices_function(1.0 / self.fs, self.hold, self.channels, self.ac)
         #: the data of this record as a segment of the NLP parameter ``p``
-        self.packed = np.concatenate([self.xi_scale, Osel.ravel(order="F"), data])
+        self.packed = packed
+        self.nchunks = nchunks
         self.kernel = _TimeKernel(self.n, ny, self.nv, _FOLD_CACHE[fkey], self._mats, self.packed.size,
-                                  ("time", fkey[:-1], mkey, id(_FOLD_CACHE[fkey]), id(self._mats)))
+                                  ("time", fkey[:-1], nchunks, mkey, id(_FOLD_CACHE[fkey]),
+                                   id(self._mats)), nchunks)
 
     def evaluate(self, V: np.ndarray, pref: np.ndarray):
         """Cost ``sum e^2``, gradient ``J'e`` and ``J'J`` at local variables ``V``.

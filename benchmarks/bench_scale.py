@@ -1,0 +1,119 @@
+"""How `simulate`, `fit` (both domains) and `evaluate` scale with the record length.
+
+Run from the repository root::
+
+    python benchmarks/bench_scale.py [--quick] [--keep DIR]
+
+For records of 60 s, 600 s and 3600 s at 1 kHz (``--quick``: 60 and 600 s
+only) each case runs as its own ``qcar-id`` process; the table gives the wall
+time, the peak resident memory of that process (``os.wait4`` rusage of the
+child: its own ``ru_maxrss``, not the maximum over all children), the bytes of
+peak memory per sample and both figures as a ratio to the 60 s case.  Then
+the whole-process time of ``qcar-id fit --domain frequency`` on the 60 s
+record beside the bare import floor ``python -c "import numpy, h5py, casadi"``
+(best of five of each, same run).  The machine's load average is printed with
+the table: on a shared 2-core machine compare ratios within one run.
+
+Goals (issue 15): 3600 s time-domain fit under 60 s and 1.5 GB, frequency
+domain under 20 s, cost per sample within 1.3x of the 60 s record's; the 60 s
+frequency-domain process under 0.5 s and at most 3x the import floor.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+FS = 1000.0
+
+
+def run(cmd: list[str]) -> tuple[float, int, int]:
+    """Wall time (s), peak RSS (bytes) and exit code of one child process."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    t = time.perf_counter()
+    p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env, cwd=ROOT)
+    _, status, ru = os.wait4(p.pid, 0)
+    wall = time.perf_counter() - t
+    p.returncode = os.waitstatus_to_exitcode(status)
+    err = p.stderr.read().decode(errors="replace") if p.stderr else ""
+    p.stderr.close()
+    if p.returncode not in (0, 4):
+        print(f"  FAILED ({p.returncode}): {' '.join(cmd)}\n{err[-2000:]}", file=sys.stderr)
+    return wall, ru.ru_maxrss * 1024, p.returncode  # Linux: kilobytes
+
+
+def cli(*args: str) -> list[str]:
+    return [sys.executable, "-m", "qcar_id", *args]
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="60 s and 600 s only")
+    ap.add_argument("--keep", type=Path, help="keep the simulated records in this folder")
+    ap.add_argument("--cases", default="simulate,fit-time,fit-frequency,evaluate",
+                    help="comma-separated subset of the cases")
+    a = ap.parse_args(argv)
+    durations = [60, 600] if a.quick else [60, 600, 3600]
+    cases = a.cases.split(",")
+    tmp = Path(tempfile.mkdtemp(prefix="qcar-scale-")) if a.keep is None else a.keep
+    tmp.mkdir(parents=True, exist_ok=True)
+    rows = []
+    try:
+        recs = {}
+        for d in durations:
+            f = tmp / f"random_{d}s.h5"
+            cmd = cli("simulate", "random", str(f), "--duration", str(d), "--fd-rms", "50",
+                      "--noise", "0.01", "--force")
+            wall, rss, rc = run(cmd)
+            recs[d] = f
+            if "simulate" in cases:
+                rows.append(("simulate", d, wall, rss, rc))
+        for case in cases:
+            if case == "simulate":
+                continue
+            for d in durations:
+                if case == "fit-time":
+                    cmd = cli("fit", str(recs[d]), "--domain", "time")
+                elif case == "fit-frequency":
+                    cmd = cli("fit", str(recs[d]), "--domain", "frequency")
+                elif case == "evaluate":
+                    cmd = cli("evaluate", str(recs[d]))
+                else:
+                    raise SystemExit(f"unknown case {case}")
+                rows.append((case, d, *run(cmd)))
+        # the whole process against the import floor, same run, best of five
+        floor = min(run([sys.executable, "-c", "import numpy, h5py, casadi"])[0] for _ in range(5))
+        proc = min(run(cli("fit", str(recs[60]), "--domain", "frequency"))[0] for _ in range(5))
+        proc_t = min(run(cli("fit", str(recs[60]), "--domain", "time"))[0] for _ in range(3))
+    finally:
+        if a.keep is None:
+            shutil.rmtree(tmp, ignore_errors=True)
+    load = os.getloadavg()
+    print(f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} on {os.cpu_count()} cores; "
+          f"fs {FS:g} Hz; each case its own process")
+    print(f"{'case':<14} {'T s':>6} {'wall s':>8} {'peak MB':>8} {'B/sample':>9} "
+          f"{'wall/60s':>9} {'per-sample wall/60s':>20} {'rc':>3}")
+    base = {}
+    for case, d, wall, rss, rc in rows:
+        n = d * FS
+        if d == durations[0]:
+            base[case] = (wall, rss)
+        w0, _ = base[case]
+        print(f"{case:<14} {d:>6} {wall:>8.2f} {rss / 1e6:>8.0f} {rss / n:>9.0f} "
+              f"{wall / w0:>9.2f} {wall / w0 * durations[0] / d:>20.2f} {rc:>3}")
+    print(f"import floor (python -c 'import numpy, h5py, casadi'): {floor:.2f} s (best of 5)")
+    print(f"qcar-id fit --domain frequency, 60 s, whole process: {proc:.2f} s (best of 5), "
+          f"{proc / floor:.1f}x the floor")
+    print(f"qcar-id fit --domain time, 60 s, whole process: {proc_t:.2f} s (best of 3)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
