@@ -69,6 +69,9 @@ def main(argv=None) -> int:
         recs = {}
         for d in durations:
             f = tmp / f"random_{d}s.h5"
+            if f.exists() and a.keep is not None and "simulate" not in cases:
+                recs[d] = f  # made by an earlier run with --keep
+                continue
             cmd = cli("simulate", "random", str(f), "--duration", str(d), "--fd-rms", "50",
                       "--noise", "0.01", "--force")
             wall, rss, rc = run(cmd)
