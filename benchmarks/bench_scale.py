@@ -17,6 +17,19 @@ the table: on a shared 2-core machine compare ratios within one run.
 Goals (issue 15): 3600 s time-domain fit under 60 s and 1.5 GB, frequency
 domain under 20 s, cost per sample within 1.3x of the 60 s record's; the 60 s
 frequency-domain process under 0.5 s and at most 3x the import floor.
+
+Where it went (measured 2026-12-16, load average 4-12 on 2 cores, VmHWM of
+the process after each stage of ``fit_records``, 600 s at 1 kHz, time domain):
+before branch ``long`` the record's problem (``TimeDomainRecord``) took 34-62 s
+and raised the peak from 0.21 to 1.15 GB, all of it the construction of the
+third ``Function.fold`` over the whole record (31 s, 0.8 GB alone); an hour
+peaked at 9.0 GB.  Driving the fixed-size chunk from numpy instead: 1.4 s and
+0.28 GB peak at that stage, 0.68 GB for the whole fit, 3.3 GB for an hour.
+What is left grows with the NLP parameter ``p`` (all samples, 96 B each with
+two channels): ``nlpsol`` construction +0.17 GB and the solve +0.18 GB at
+600 s (CasADi's copies of ``p``), ``_Joint.packed`` one more copy, and the
+result's simulation (complex modal arrays).  ``check_records`` imports
+scipy.signal (about 40 MB, seconds on a loaded machine).
 """
 
 from __future__ import annotations
