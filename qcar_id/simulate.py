@@ -163,7 +163,15 @@ def _rngs(seed: int) -> tuple[np.random.Generator, np.random.Generator]:
 
 
 def _make_record(sim, p, fs, sensors, rng_s, gen: dict, name="/", extra_attrs=None,
-                 positions: bool = False) -> Record:
+                 positions: bool = False, structure=None) -> Record:
+    if structure is not None and not structure.is_linear:
+        # the inputs as generated, the car's response from the extended simulator
+        from .extended import simulate_extended
+
+        ext = simulate_extended(p, structure, fs=fs, w=sim["w"], w_dot=sim["w_dot"],
+                                F_d=sim["F_d"], F_c=sim["F_c"])
+        sim = {**sim, **{k: v for k, v in ext.items() if k != "w"}}
+        extra_attrs = {**(extra_attrs or {}), "model": json.dumps(structure.to_dict())}
     names = _RECORD_CHANNELS + (_POSITION_CHANNELS if positions else ())
     chans = {c: np.asarray(sim[c], dtype=float) for c in names}
     chans, chattrs = apply_sensors(chans, sensors, fs=fs, rng=rng_s)
@@ -197,7 +205,8 @@ class RandomSettings:
 
 
 def random_record(p: QuarterCarParams, settings: RandomSettings = RandomSettings(),
-                  sensors: SensorSettings = SensorSettings(), *, positions: bool = False) -> Record:
+                  sensors: SensorSettings = SensorSettings(), *, positions: bool = False,
+                  structure=None) -> Record:
     """A random-input record (thesis tests 1-3), simulated exactly from rest.
 
     Parameters
@@ -211,6 +220,10 @@ def random_record(p: QuarterCarParams, settings: RandomSettings = RandomSettings
     positions : bool
         Also record the positions ``x_s``, ``x_u`` (m, from the static
         equilibrium, up +), as encoders or LVDTs on a rig would.
+    structure : ModelStructure, optional
+        Extensions of the car (:mod:`qcar_id.structure`): the inputs are generated as for
+        the linear car and the response comes from
+        :func:`qcar_id.extended.simulate_extended` (RK4); stored as attribute ``model``.
 
     Returns
     -------
@@ -247,12 +260,12 @@ def random_record(p: QuarterCarParams, settings: RandomSettings = RandomSettings
     sim = simulate_shaped(p, fs=s.fs, duration_s=s.duration_s, w_filter=wf, fd_filter=ff,
                           oversample=s.oversample, rng=rng_x)
     gen = {"kind": "random", **{k: v for k, v in asdict(s).items() if k != "extra"}, **s.extra}
-    return _make_record(sim, p, s.fs, sensors, rng_s, gen, positions=positions)
+    return _make_record(sim, p, s.fs, sensors, rng_s, gen, positions=positions, structure=structure)
 
 
 def road_record(p: QuarterCarParams, *, road_class: str = "C", speed_m_s: float = 20.0,
                 duration_s: float = 60.0, fs: float = 1000.0, oversample: int = 10,
-                seed: int = 0, sensors: SensorSettings = SensorSettings()) -> Record:
+                seed: int = 0, sensors: SensorSettings = SensorSettings(), structure=None) -> Record:
     """A record driven by an ISO 8608 road of class A-H at a speed, simulated exactly from rest.
 
     Parameters
@@ -273,6 +286,8 @@ def road_record(p: QuarterCarParams, *, road_class: str = "C", speed_m_s: float 
         Seed of the road and the sensor noise.
     sensors : SensorSettings
         Sensor effects (default: none).
+    structure : ModelStructure, optional
+        Extensions of the car, as in :func:`random_record`.
 
     Returns
     -------
@@ -294,7 +309,7 @@ def road_record(p: QuarterCarParams, *, road_class: str = "C", speed_m_s: float 
                           oversample=oversample, rng=rng_x, noise_scale=(g / np.sqrt(2 * dto), 1.0))
     gen = {"kind": "road", "road_class": road_class.upper(), "speed_m_s": speed_m_s,
            "duration_s": duration_s, "fs": fs, "oversample": oversample, "seed": seed}
-    return _make_record(sim, p, fs, sensors, rng_s, gen)
+    return _make_record(sim, p, fs, sensors, rng_s, gen, structure=structure)
 
 
 def sweep_records(p: QuarterCarParams, *, freqs_hz=tuple(range(3, 20)), amplitude_m: float = 2e-3,

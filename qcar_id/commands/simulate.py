@@ -9,7 +9,7 @@ import typer
 app = typer.Typer(help="Simulate synthetic records (exact simulation, seeded).",
                   no_args_is_help=True)
 
-_PARAMS = typer.Option("thesis", "--params", help="Parameter preset or JSON file of the car.")
+_PARAMS = typer.Option("thesis", "--params", help="Parameter preset or JSON file of the car (with \"model\": the extended car, docs/extensions.md).")
 _SEED = typer.Option(0, "--seed", help="Seed of excitation and sensor noise.")
 _FS = typer.Option(1000.0, "--fs", help="Sample rate, Hz.")
 _NOISE = typer.Option(0.0, "--noise", help="Sensor white noise, fraction of channel RMS (0.01 = 1 %).")
@@ -67,7 +67,6 @@ def random_cmd(
     """Random road input (and optional F_d), thesis sec. 4.4, simulated exactly from rest."""
     from .._io import check_output
     from ..errors import UsageError
-    from ..params import load_params
     from ..records import write_records
     from ..simulate import RandomSettings, random_record
 
@@ -76,12 +75,15 @@ def random_cmd(
     except ValueError:
         raise UsageError(f"--band must be LO:HI in Hz, got {band!r}") from None
     check_output(out, force=force)  # fail before simulating, not after
-    p = load_params(params)
+    from ..structure import load_model
+
+    p, structure = load_model(params)  # a file with "model": the extended car
     rec = random_record(
         p,
         RandomSettings(duration_s=duration, fs=fs, w_rms=w_rms, band_hz=(lo, hi), fd_rms=fd_rms,
                        fd_fc_hz=fd_fc, oversample=oversample, seed=seed),
         _sensors(noise, noise_channels, bias_a_s, bias_a_u, ft_ac_hz, adc_bits, adc_full_scale_g),
+        structure=structure,
     )
     write_records(out, rec, force=force, root_attrs={"command": _command_line(ctx)})
     _done(out, rec)
@@ -121,6 +123,11 @@ def sweep_cmd(
         except ValueError:
             raise bad from None
     check_output(out, force=force)  # fail before simulating, not after
+    from ..structure import load_model
+
+    if not load_model(params)[1].is_linear:
+        raise UsageError(f"--params {params}: simulate sweep runs the linear car only; the file's "
+                         "\"model\" extensions are simulated by simulate random and simulate road")
     recs = sweep_records(load_params(params), freqs_hz=fl, amplitude_m=amplitude, fs=fs,
                          settle_s=settle, dwell_s=dwell, seed=seed,
                          sensors=_sensors(noise, noise_channels, bias_a_s, bias_a_u, ft_ac_hz,
@@ -148,14 +155,15 @@ def road_cmd(
 ) -> None:
     """An ISO 8608 road profile of a class at a speed, simulated exactly from rest."""
     from .._io import check_output
-    from ..params import load_params
     from ..records import write_records
     from ..simulate import road_record
+    from ..structure import load_model
 
     check_output(out, force=force)  # fail before simulating, not after
-    rec = road_record(load_params(params), road_class=road_class, speed_m_s=speed,
+    p, structure = load_model(params)  # a file with "model": the extended car
+    rec = road_record(p, road_class=road_class, speed_m_s=speed,
                       duration_s=duration, fs=fs, oversample=oversample, seed=seed,
                       sensors=_sensors(noise, noise_channels, bias_a_s, bias_a_u, ft_ac_hz,
-                                       adc_bits, adc_full_scale_g))
+                                       adc_bits, adc_full_scale_g), structure=structure)
     write_records(out, rec, force=force, root_attrs={"command": _command_line(ctx)})
     _done(out, rec)

@@ -1,0 +1,251 @@
+"""The extended (nonlinear) quarter car: equations of motion and a fixed-step RK4 simulator.
+
+Equations of motion, with ``d = x_u - x_s`` (suspension compression) and
+``e = w - x_u`` (tire compression), all forces in N::
+
+    F_s = k_s d + k3_s d^3 + b(d') d'                 suspension (spring + damper)
+    F_t = k_u e + k3_u e^3 + b_u e'                   dynamic tire force
+    m_s x_s'' = F_s - b_sf x_s' + F_d + F_c - Ff_s T(x_s') + Ff_su T(d')
+    m_u x_u'' = -F_s + F_t' - F_c - Ff_u T(x_u') - Ff_su T(d')
+
+with ``T(v) = tanh(v / v_eps)`` (smooth Coulomb friction), ``b(d') = b_s``
+(or, with ``damper=asymmetric``, ``b_s`` in compression ``d' > 0`` and
+``b_sr`` in rebound, blended by ``(1 + T(d')) / 2``) and ``F_t' = F_t``, or
+with ``contact=unilateral`` ``F_t' = max_eps(F_static + F_t, 0) - F_static``
+(the tire cannot pull; ``max_eps`` a smooth maximum of width ``1e-4 F_static``).
+Without extensions these are the linear equations of :mod:`qcar_id.model`.
+
+:func:`rhs` is written once for numbers (``math``) and CasADi expressions,
+so the simulator here and the fit (:mod:`qcar_id.fit.nonlinear`) use the same
+model.  The integrator is the classical fourth-order Runge-Kutta method with
+``substeps`` equal steps per sample; inputs between samples are held as the
+linear simulator holds them: ``w`` the cubic Hermite spline through the
+samples of ``w`` and ``w_dot`` (and ``w_dot`` its derivative), ``F_d`` and
+``F_c`` linear between samples.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import numpy as np
+
+from .errors import UsageError
+from .model import OUTPUTS
+from .params import QuarterCarParams
+from .structure import ModelStructure
+
+__all__ = ["SUBSTEPS", "delay_output", "rhs", "simulate_extended"]
+
+#: Default RK4 steps per sample (local error ~ (|lambda| dt / 4)^5 / 120: ~1e-9 at 1 kHz).
+SUBSTEPS = 4
+#: Width of the smooth maximum of the unilateral contact, as a fraction of the static load.
+CONTACT_EPS = 1e-4
+
+
+class _MathOps:
+    tanh = staticmethod(math.tanh)
+    sqrt = staticmethod(math.sqrt)
+
+
+@functools.lru_cache(maxsize=64)
+def _flags(extensions: tuple[str, ...]) -> tuple[bool, ...]:
+    return ("friction=sprung" in extensions, "friction=unsprung" in extensions,
+            "friction=suspension" in extensions, "damper=asymmetric" in extensions,
+            "spring=cubic" in extensions, "contact=unilateral" in extensions)
+
+
+def rhs(x, u, th: dict, structure: ModelStructure, ops=_MathOps):
+    """State derivative and force outputs of the extended car.
+
+    Parameters
+    ----------
+    x : sequence of 4
+        ``x_s`` (m), ``v_s`` (m/s), ``x_u`` (m), ``v_u`` (m/s); numbers or CasADi expressions.
+    u : sequence of 4
+        ``w`` (m), ``w_dot`` (m/s), ``F_d``, ``F_c`` (N).
+    th : dict
+        Every parameter by name: the seven linear ones and the structure's (SI).
+    structure : ModelStructure
+        Which extensions are on (values are read from ``th``).
+    ops : object
+        ``tanh`` and ``sqrt`` for the number type (``math`` or ``casadi``).
+
+    Returns
+    -------
+    xdot : tuple of 4
+        ``v_s, a_s, v_u, a_u`` (m/s, m/s^2).
+    F_t, F_s : number or expression
+        Dynamic tire force (compression +) and suspension force on the sprung mass, N.
+    """
+    xs, vs, xu, vu = x
+    w, wd, Fd, Fc = u
+    fr_s, fr_u, fr_su, asym, cubic, contact = _flags(structure.extensions)
+    d, dd = xu - xs, vu - vs
+    e, ed = w - xu, wd - vu
+    veps = th["v_eps"] if (fr_s or fr_u or fr_su) else 1e-3
+    if asym:  # b_s in compression (dd > 0), b_sr in rebound, blended over v_eps
+        Fdamp = (th["b_sr"] + (th["b_s"] - th["b_sr"]) * (0.5 * (1 + ops.tanh(dd / veps)))) * dd
+    else:
+        Fdamp = th["b_s"] * dd
+    Fspring = th["k_s"] * d
+    Ftire = th["k_u"] * e + th["b_u"] * ed
+    if cubic:
+        Fspring = Fspring + th["k3_s"] * d * d * d
+        Ftire = Ftire + th["k3_u"] * e * e * e
+    Fs = Fspring + Fdamp
+    Ft = Ftire
+    if contact:  # the tire cannot pull: smooth max(F_static + F_t, 0) - F_static
+        F0 = th["F_static"]
+        z = F0 + Ftire
+        eps = CONTACT_EPS * F0
+        Ft = 0.5 * (z + ops.sqrt(z * z + eps * eps)) - F0
+    fs_ = Fs - th["b_sf"] * vs + Fd + Fc
+    fu = -Fs + Ft - Fc
+    if fr_s:
+        fs_ = fs_ - th["Ff_s"] * ops.tanh(vs / veps)
+    if fr_u:
+        fu = fu - th["Ff_u"] * ops.tanh(vu / veps)
+    if fr_su:
+        f = th["Ff_su"] * ops.tanh(dd / veps)
+        fs_ = fs_ + f
+        fu = fu - f
+        Fs = Fs + f
+    return (vs, fs_ / th["m_s"], vu, fu / th["m_u"]), Ft, Fs
+
+
+def _hermite_eval(w0, w1, d0, d1, f0, f1, t, dt_over_sample):
+    """Hermite road and linear forces at ``t`` in [0, 1] of a sample (numpy)."""
+    t2, t3 = t * t, t * t * t
+    h00, h10, h01, h11 = 2 * t3 - 3 * t2 + 1, t3 - 2 * t2 + t, -2 * t3 + 3 * t2, t3 - t2
+    g00, g10, g01, g11 = 6 * t2 - 6 * t, 3 * t2 - 4 * t + 1, -6 * t2 + 6 * t, 3 * t2 - 2 * t
+    out = np.empty(np.shape(t) + (4,))
+    # t is in samples: the spline's tangents are w_dot * dt and its derivative in t over dt
+    # is the road rate in m/s
+    out[..., 0] = h00 * w0 + h10 * d0 * dt_over_sample + h01 * w1 + h11 * d1 * dt_over_sample
+    out[..., 1] = (g00 * w0 + g10 * d0 * dt_over_sample + g01 * w1 + g11 * d1 * dt_over_sample) \
+        / dt_over_sample
+    out[..., 2:] = f0 * (1 - t)[..., None] + f1 * t[..., None]
+    return out
+
+
+def _inputs_at(u, s, dt, structure, th):
+    """Inputs at positions ``s`` (samples) with the input delays of ``structure``."""
+    out = _inputs_at_plain(u, np.asarray(s, dtype=float), dt)
+    for ch, cols in (("w", (0, 1)), ("F_d", (2,)), ("F_c", (3,))):
+        if ch in structure.delays and th[f"tau_{ch}"] > 0:
+            shifted = _inputs_at_plain(u, np.asarray(s, dtype=float) - th[f"tau_{ch}"] / dt, dt)
+            for c in cols:
+                out[..., c] = shifted[..., c]
+    return out
+
+
+def _inputs_at_plain(u, s, dt):
+    """Inputs at positions ``s`` (samples): road on the Hermite spline, forces linear; held
+    outside the record."""
+    N = u.shape[0]
+    ss = np.clip(s, 0.0, N - 1)
+    k = np.minimum(np.floor(ss).astype(int), N - 2)
+    t = ss - k
+    return _hermite_eval(u[k, 0], u[k + 1, 0], u[k, 1], u[k + 1, 1], u[k, 2:], u[k + 1, 2:], t, dt)
+
+
+def delay_output(y: np.ndarray, tau_samples: float) -> np.ndarray:
+    """``y`` delayed by a fractional number of samples (cubic spline; held before the start)."""
+    if tau_samples == 0:
+        return np.asarray(y, dtype=float).copy()
+    from scipy.interpolate import CubicSpline
+
+    n = len(y)
+    k = np.arange(n, dtype=float)
+    return CubicSpline(k, y)(np.clip(k - tau_samples, 0.0, n - 1))
+
+
+def simulate_extended(p: QuarterCarParams, structure: ModelStructure, *, fs: float, w, w_dot,
+                      F_d=None, F_c=None, substeps: int = SUBSTEPS, x0=None) -> dict[str, np.ndarray]:
+    """Simulate the extended car from its measured inputs (RK4 with sub-steps).
+
+    Parameters
+    ----------
+    p : QuarterCarParams
+        The linear part, SI.
+    structure : ModelStructure
+        Extensions and their parameter values (SI); the empty structure is the linear car.
+    fs : float
+        Sample rate, Hz.
+    w, w_dot : array_like
+        Road displacement (m) and its rate (m/s), the exact derivative of ``w``.
+    F_d, F_c : array_like, optional
+        Disturbance and control force on the sprung mass, N (default zero).
+    substeps : int
+        RK4 steps per sample.
+    x0 : sequence of 4, optional
+        Initial state ``x_s, v_s, x_u, v_u`` (m, m/s); default rest.
+
+    Returns
+    -------
+    dict of str to ndarray
+        Every output of :data:`qcar_id.model.OUTPUTS` (SI), delayed output channels
+        delayed, same length as ``w``.
+
+    Raises
+    ------
+    UsageError
+        Inputs of different lengths, fewer than 2 samples, ``substeps < 1``.
+    """
+    w = np.asarray(w, dtype=float)
+    n = w.size
+    cols = [w, np.asarray(w_dot, dtype=float)]
+    for f in (F_d, F_c):
+        cols.append(np.zeros(n) if f is None else np.asarray(f, dtype=float))
+    if any(c.shape != (n,) for c in cols) or n < 2:
+        raise UsageError("inputs w, w_dot, F_d, F_c must be 1-D arrays of one length >= 2")
+    if not (isinstance(substeps, (int, np.integer)) and substeps >= 1):
+        raise UsageError(f"substeps must be an integer >= 1, got {substeps!r}")
+    if not (fs > 0 and np.isfinite(fs)):
+        raise UsageError(f"sample rate fs must be positive and finite, got {fs!r} Hz")
+    u = np.column_stack(cols)
+    dt = 1.0 / fs
+    th = {**p.to_dict(), **structure.values}
+    M = substeps
+    h = dt / M
+    hh, h6 = 0.5 * h, h / 6
+    # inputs at every stage time: sample k, sub-step j, stage offsets 0, 1/2 (the end is
+    # the next sub-step's start)
+    grid = np.arange(n)[:, None] + np.arange(2 * M)[None, :] / (2 * M)
+    U = _inputs_at(u, grid, dt, structure, th).tolist()
+    X = np.empty((n, 4))
+    acc = np.empty((n, 2))
+    F = np.empty((n, 2))
+    x = (0.0, 0.0, 0.0, 0.0) if x0 is None else tuple(float(v) for v in x0)
+    f = rhs
+    for k in range(n):
+        Uk = U[k]
+        X[k] = x
+        d0, ft, fsusp = f(x, Uk[0], th, structure)
+        acc[k] = d0[1], d0[3]
+        F[k] = ft, fsusp
+        if k == n - 1:
+            break
+        Un = U[k + 1][0]
+        for j in range(M):
+            ua, um = Uk[2 * j], Uk[2 * j + 1]
+            ub = Uk[2 * j + 2] if j < M - 1 else Un
+            k1 = d0 if j == 0 else f(x, ua, th, structure)[0]
+            x0_, x1_, x2_, x3_ = x
+            k2 = f((x0_ + hh * k1[0], x1_ + hh * k1[1], x2_ + hh * k1[2], x3_ + hh * k1[3]),
+                   um, th, structure)[0]
+            k3 = f((x0_ + hh * k2[0], x1_ + hh * k2[1], x2_ + hh * k2[2], x3_ + hh * k2[3]),
+                   um, th, structure)[0]
+            k4 = f((x0_ + h * k3[0], x1_ + h * k3[1], x2_ + h * k3[2], x3_ + h * k3[3]),
+                   ub, th, structure)[0]
+            x = tuple(xi + h6 * (k1[i] + 2 * k2[i] + 2 * k3[i] + k4[i])
+                      for i, xi in enumerate((x0_, x1_, x2_, x3_)))
+    U0 = np.asarray([Uk_[0] for Uk_ in U])
+    out = {"a_s": acc[:, 0], "a_u": acc[:, 1], "x_s": X[:, 0], "v_s": X[:, 1], "x_u": X[:, 2],
+           "v_u": X[:, 3], "w": U0[:, 0], "F_t": F[:, 0], "F_s": F[:, 1]}
+    for ch in structure.delays:
+        if ch in OUTPUTS and th[f"tau_{ch}"] > 0:
+            out[ch] = delay_output(out[ch], th[f"tau_{ch}"] / dt)
+    return {k: np.ascontiguousarray(out[k]) for k in OUTPUTS}
