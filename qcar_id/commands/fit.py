@@ -86,6 +86,7 @@ def fit(
     max_iter: int = MAX_ITER,
     verbose: bool = typer.Option(False, "--verbose", help="Show IPOPT's output."),
     force: bool = typer.Option(False, "--force", help="Replace existing output files."),
+    model: str = typer.Option(None, "--model", help="Extensions of the linear car, EXT[,EXT...]: friction=sprung|unsprung|suspension, damper=asymmetric, spring=cubic, contact=unilateral (docs/extensions.md)."),
 ) -> None:
     """Fit the seven quarter-car parameters (bounded CasADi/IPOPT, Gauss-Newton).
 
@@ -99,6 +100,10 @@ def fit(
     for path in (out, plot):  # refuse an output that cannot be written before fitting
         if path is not None:
             check_output(path, force=force)
+    if model is not None and model.strip() not in ("", "linear"):
+        _fit_model(ctx, data, group, model, domain, hold, channels, initial, bound, fix, wide, starts,
+                   seed, detrend, band, out, json_, plot, max_iter, verbose)
+        return
     opts = fit_options(domain, hold, channels, initial, bound, fix, wide, starts, seed, detrend,
                        band, max_iter, verbose=verbose, progress=True,
                        extra={"command": _command_line(ctx)})
@@ -125,6 +130,47 @@ def fit(
             typer.echo(f"wrote {out}")
         if plot is not None:
             typer.echo(f"wrote {plot}")
+    if not result.success:
+        where = f"result written to {out}, marked failed" if out is not None else "result not written (no --out)"
+        typer.echo(f"qcar-id: error: IPOPT did not succeed ({result.status}); {where}", err=True)
+        raise typer.Exit(4)
+
+
+def _fit_model(ctx, data, group, model, domain, hold, channels, initial, bound, fix, wide, starts,
+               seed, detrend, band, out, json_, plot, max_iter, verbose) -> None:
+    """``qcar-id fit --model EXT[,EXT...]``: the extended car (qcar_id.fit.nonlinear)."""
+    from ..errors import UsageError
+    from ..fit.nonlinear import fit_extended
+    from ..params import PARAM_NAMES
+    from ..records import read_record
+    from ..structure import parse_extensions
+
+    parse_extensions(model)  # a bad list fails before the records are read
+    if plot is not None:
+        raise UsageError("--plot is not available with --model yet")
+    if starts != 1:
+        raise UsageError("--starts is not available with --model yet (it starts from the linear fit)")
+    lin_bound, ext_bound = [], []
+    for b in bound or []:
+        (lin_bound if b.split("=", 1)[0].strip() in PARAM_NAMES or "=" not in b else ext_bound).append(b)
+    lin_fix = [n for n in fix or [] if n in PARAM_NAMES]
+    ext_fix = [n for n in fix or [] if n not in PARAM_NAMES]
+    opts = fit_options(domain, hold, channels, initial, lin_bound, lin_fix, wide, 1, seed, detrend,
+                       band, max_iter, verbose=verbose, progress=True,
+                       extra={"command": _command_line(ctx)})
+    recs = [read_record(p, group) for p in data]
+    result = fit_extended(recs, model, opts, ext_fixed=ext_fix,
+                          ext_bounds=[tuple(s.strip() for s in b.split("=", 1)) for b in ext_bound])
+    if out is not None:
+        from .._io import write_text_atomic
+
+        write_text_atomic(out, result.to_json() + "\n", force=True)
+    if json_:
+        typer.echo(result.to_json())
+    else:
+        typer.echo(result.report())
+        if out is not None:
+            typer.echo(f"wrote {out}")
     if not result.success:
         where = f"result written to {out}, marked failed" if out is not None else "result not written (no --out)"
         typer.echo(f"qcar-id: error: IPOPT did not succeed ({result.status}); {where}", err=True)

@@ -75,6 +75,10 @@ def load_fit(spec) -> tuple[QuarterCarParams, dict[str, Any]]:
             doc = json.loads(Path(spec).read_text(encoding="utf-8"))
         except (OSError, ValueError) as exc:  # load_params read it already: unlikely
             raise ParameterError(f"{spec}: cannot read: {exc}") from None
+    if isinstance(doc, dict) and (doc.get("model") or {}).get("extensions"):
+        # scoring the linear part of an extended fit would misstate it (issue 14: not yet done)
+        raise ParameterError(f"{spec}: a model with extensions ({', '.join(doc['model']['extensions'])}); "
+                             "validate scores the linear car only so far")
     if isinstance(doc, dict) and doc.get("schema") == "qcar-id.fit/1":
         solver = doc.get("solver") or {}
         opts = (doc.get("provenance") or {}).get("options") or {}
