@@ -128,3 +128,35 @@ def test_cli_simulate_random_uses_the_model(tmp_path):
     assert _rel(r["a_u"], lin["a_u"]) > 0.02
     with h5py.File(out) as h:
         assert json.loads(h.attrs.get("model") or h["/"].attrs["model"])["extensions"] == ["friction=unsprung"]
+
+
+def test_damper_spring_contact_against_solve_ivp(rec):
+    """Asymmetric damper, cubic springs and a tire that lifts off (static load 400 N, below the
+    dynamic tire force's peaks), against the equations written out here and solve_ivp."""
+    rec = rec.slice(0, 600)
+    vals = {"b_sr": 2000.0, "k3_s": 3e9, "k3_u": -2e10, "F_static": 400.0}
+    s = ModelStructure.from_spec("damper=asymmetric,spring=cubic,contact=unilateral", THESIS, vals)
+    y = simulate_extended(THESIS, s, fs=FS, w=rec["w"], w_dot=rec["w_dot"], F_d=rec["F_d"])
+    t = np.arange(rec.n) / FS
+    road = CubicHermiteSpline(t, rec["w"], rec["w_dot"])
+    ms, mu, ks, ku, bs, bu, bsf = THESIS.as_array()
+
+    def f(tt, x):
+        xs, vs, xu, vu = x
+        w, wd = road(tt), road(tt, 1)
+        Fd = np.interp(tt, t, rec["F_d"])
+        d, dd, e = xu - xs, vu - vs, w - xu
+        blend = 0.5 * (1 + np.tanh(dd / 1e-3))  # b_s compressing, b_sr extending
+        Fs = ks * d + 3e9 * d**3 + (2000.0 + (bs - 2000.0) * blend) * dd
+        z = 400.0 + ku * e - 2e10 * e**3 + bu * (wd - vu)
+        Ft = 0.5 * (z + np.sqrt(z * z + (1e-4 * 400.0) ** 2)) - 400.0
+        return [vs, (Fs - bsf * vs + Fd) / ms, vu, (-Fs + Ft) / mu]
+
+    x, X = [0.0, 0.0, 0.0, 0.0], [[0.0] * 4]
+    for k in range(rec.n - 1):
+        x = solve_ivp(f, (t[k], t[k + 1]), x, rtol=1e-10, atol=1e-13, method="DOP853").y[:, -1]
+        X.append(list(x))
+    X = np.array(X).T
+    for i, c in enumerate(("x_s", "v_s", "x_u", "v_u")):
+        assert _rel(y[c], X[i]) < 1e-5, c
+    assert np.min(y["F_t"]) == pytest.approx(-400.0, abs=1.0)  # the tire did lift off
