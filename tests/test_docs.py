@@ -4,7 +4,7 @@ short door it should be, docs/results.md is rendered from docs/measured.toml.
 Fence languages, and what happens to each block:
 
 - ``bash``: run by ``bash -euo pipefail`` in a temporary folder per page (the blocks of a
-  page in order, in the same folder), with ``datasets`` there linking to the checkout's
+  page in order, in the same folder), with ``datasets`` and ``docs`` there linking to the checkout's
   datasets and ``qcar-id`` / ``python`` on PATH being this interpreter and the qcar_id it
   imports. README's first two blocks (set up a venv, install, run the main job; run the
   tests) are not run here: ``.ci/run`` runs both exactly as written in a fresh venv, and
@@ -72,6 +72,8 @@ def _rel(page: Path) -> str:
 def workdir(tmp_path, compile_cache):
     """A page's folder: ``datasets`` reachable, ``qcar-id`` and ``python`` on PATH."""
     (tmp_path / "datasets").symlink_to(ROOT / "datasets", target_is_directory=True)
+    # example input files the pages name (docs/examples/...), read from the checkout
+    (tmp_path / "docs").symlink_to(ROOT / "docs", target_is_directory=True)
     bindir = tmp_path / ".bin"
     bindir.mkdir()
     for name, cmd in (("qcar-id", f'"{sys.executable}" -m qcar_id'), ("python", f'"{sys.executable}"')):
