@@ -41,7 +41,7 @@ RUN = ("bash", "python")
 PARSE = ("json", "toml")
 SHOW = ("text",)
 SETUP_STEPS = ('python3 -m venv .venv', '. .venv/bin/activate', 'pip install -e ".[test]"',
-               'python -m pytest -q')
+               'python -m pytest -q -n auto')
 LINK = re.compile(r"\]\(([^)\s]+)\)")
 README_LIMIT = 8192
 
@@ -120,7 +120,7 @@ def test_readme_is_the_door():
     assert main_job.startswith("qcar-id fit datasets/")
     # ... and it is the command the headline test runs and checks
     assert f'"{main_job.removeprefix("qcar-id ")}"' in (ROOT / "tests" / "test_fit_cli.py").read_text()
-    assert second[1].strip() == "python -m pytest -q"
+    assert second[1].strip() == "python -m pytest -q -n auto"
     assert data.index(b"```") < 400  # nothing before them but the title and one sentence
 
 
