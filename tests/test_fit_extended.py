@@ -111,9 +111,9 @@ def test_cli_bad_model_input_is_one_line(short, args, code, words):
     assert "Traceback" not in r.output
 
 
-def test_validate_refuses_an_extended_fit_in_one_line(result, short, tmp_path):
+def test_validate_simulates_an_extended_fit_with_its_extensions(result, short, tmp_path):
     path = tmp_path / "fit.json"
     path.write_text(result.to_json())
     r = run("validate", path, short)
-    assert r.exit_code == 3, r.output
-    assert "validate scores the linear car only" in r.output and "Traceback" not in r.output
+    assert r.exit_code == 0, r.output
+    assert "model friction=unsprung,friction=suspension" in r.output and "hold rk4" in r.output

@@ -9,7 +9,7 @@ import typer
 
 def validate(
     fit: str = typer.Argument(..., help="Fit result (qcar-id fit --out), parameter file or preset."),
-    data: list[Path] = typer.Argument(..., help="Record file(s) (HDF5) to validate on."),
+    data: list[Path] = typer.Argument(..., help="More fit results (.json: scored side by side) and the record file(s) (HDF5) to validate on."),
     group: str = typer.Option(None, "--group", help="Record group inside each file (default: every record of the file)."),
     channels: str = typer.Option(None, "--channels", help="Channels to score (default: the fit's), any of a_s,a_u,x_s,x_u,F_t."),
     offsets: bool = typer.Option(None, "--detrend/--no-detrend", help="Estimate constant offsets of a_s, a_u, x_s, x_u (default: as the fit did; on for a plain parameter set)."),
@@ -21,7 +21,10 @@ def validate(
     """Simulate a fitted model from each record's measured inputs and score it per channel and octave.
 
     Per record and channel: Eq. 5.1 dB, Eq. 5.2 %, fit %, residual whiteness, the residual-input
-    cross-correlation test and the error per octave band.  Exit 0 even when the model fits
+    cross-correlation test and the error per octave band.  A fit with extensions is simulated
+    with them.  Several fits (FIT and every further .json argument; the others are records):
+    one table of the fits side by side on the same records, best held-out error first, with
+    AIC/BIC of each fit's training (docs/extensions.md).  Exit 0 even when the model fits
     badly: the verdict says so.
     """
     from .._io import check_output
@@ -35,10 +38,22 @@ def validate(
     chans = None
     if channels is not None:
         chans = tuple(c.strip() for c in channels.split(",") if c.strip())
+    fits = [fit] + [str(p) for p in data if _is_fit_file(p)]
     recs = []
     for p in data:
+        if str(p) in fits:
+            continue
         recs += [read_record(p, group)] if group is not None else read_records(p)
-    result = validate_records(fit, recs, channels=chans, offsets=offsets)
+    if not recs:
+        from ..errors import UsageError
+
+        raise UsageError("validate: give the record file(s) (HDF5) after the fit file(s)")
+    if len(fits) > 1:
+        from ..fit.compare import compare_fits
+
+        result = compare_fits(fits, recs, channels=chans, offsets=offsets)
+    else:
+        result = validate_records(fit, recs, channels=chans, offsets=offsets)
     if csv is not None:
         from .._io import write_text_atomic
 
@@ -47,14 +62,28 @@ def validate(
         import matplotlib.pyplot as plt
 
         plt.close(result.plot(path=plot))
-    if result.checks:
-        typer.echo(checks_report(result.checks), err=True)
+    for v in ([result] if len(fits) == 1 else
+              [v for v in result.validations.values() if v is not None][:1]):
+        if v.checks:  # the same records for every fit: their checks once
+            typer.echo(checks_report(v.checks), err=True)
     if json_:
         typer.echo(result.to_json())
-        for w in result.warnings:
+        for w in getattr(result, "warnings", ()):
             typer.echo(f"warning: {w}", err=True)
     else:
         typer.echo(result.report())
         for path in (csv, plot):
             if path is not None:
                 typer.echo(f"wrote {path}")
+
+
+def _is_fit_file(path: Path) -> bool:
+    """A fit or parameter file (JSON) rather than a record: ``.json``, or a text file that starts
+    with ``{``."""
+    if Path(path).suffix.lower() == ".json":
+        return True
+    try:
+        with open(path, "rb") as fh:
+            return fh.read(64).lstrip().startswith(b"{")
+    except OSError:
+        return False

@@ -412,7 +412,7 @@ def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext
                   "iterations": int(st.get("iter_count", -1)), "cost": float(sol["f"]),
                   "channels": list(options.channels), "hold": "rk4", "substeps": substeps,
                   "build_s": build_s, "solve_s": solve_s, "total_s": time.perf_counter() - t0,
-                  "sigma2": sigma2, "fixed": [n for i, n in enumerate(PARAM_NAMES + tuple(fitted))
+                  "sigma2": sigma2, "n_obs": int(n_obs), "fixed": [n for i, n in enumerate(PARAM_NAMES + tuple(fitted))
                                               if not free[i]]}
     prov = {"options": {"channels": list(options.channels), "detrend": options.detrend,
                         "wide": options.wide, "initial": str(options.initial), "model": list(exts)},

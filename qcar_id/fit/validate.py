@@ -58,7 +58,9 @@ def load_fit(spec) -> tuple[QuarterCarParams, dict[str, Any]]:
     settings : dict
         ``channels``, ``hold``, ``offsets`` (bool) and ``source``; from the fit's
         ``solver``/``provenance`` when ``spec`` is a fit result, else ``None`` for each
-        (the caller's defaults apply).
+        (the caller's defaults apply); ``model``, the
+        :class:`~qcar_id.structure.ModelStructure` of a file or mapping (``None`` otherwise:
+        the linear car), and ``substeps`` (RK4 steps per sample of an extended fit).
 
     Raises
     ------
@@ -75,15 +77,17 @@ def load_fit(spec) -> tuple[QuarterCarParams, dict[str, Any]]:
             doc = json.loads(Path(spec).read_text(encoding="utf-8"))
         except (OSError, ValueError) as exc:  # load_params read it already: unlikely
             raise ParameterError(f"{spec}: cannot read: {exc}") from None
-    if isinstance(doc, dict) and (doc.get("model") or {}).get("extensions"):
-        # scoring the linear part of an extended fit would misstate it (issue 14: not yet done)
-        raise ParameterError(f"{spec}: a model with extensions ({', '.join(doc['model']['extensions'])}); "
-                             "validate scores the linear car only so far")
+    from ..structure import model_from_doc
+
+    # a model with extensions is simulated with them (qcar_id.fit.extsim), never its linear part
+    settings["model"] = (model_from_doc(doc, params, source=settings["source"] or "mapping")
+                         if isinstance(doc, dict) else None)
     if isinstance(doc, dict) and doc.get("schema") == "qcar-id.fit/1":
         solver = doc.get("solver") or {}
         opts = (doc.get("provenance") or {}).get("options") or {}
         settings["channels"] = tuple(solver.get("channels") or opts.get("channels") or ()) or None
         settings["hold"] = solver.get("hold") or "hermite"
+        settings["substeps"] = solver.get("substeps")
         settings["offsets"] = bool(opts.get("detrend")) or doc.get("domain") == "frequency"
         settings["at_bound"] = dict(doc.get("at_bound") or {})
     return params, settings
@@ -369,12 +373,25 @@ def validate_records(fit, records, *, channels=None, offsets=None, hold=None) ->
     hold = hold or st["hold"] or "hermite"
     offs = st["offsets"] if offsets is None else bool(offsets)
     offs = True if offs is None else offs
+    structure = st.get("model")
+    extended = structure is not None and not structure.is_linear
+    if extended:
+        hold = "rk4"
     settings = {"channels": tuple(chans), "hold": hold, "offsets": offs, "source": st["source"]}
+    if extended:
+        settings["model"] = list(structure.extensions)
+        settings["model_parameters"] = dict(structure.values)
     findings = check_records(recs, p, chans, detrend=offs)
     out, signals, notes = [], [], []
     quality, whiteness, data = [], [], {}
     for rec in recs:
-        u, y, ym, off, nts = _simulate(rec, p, chans, hold, offs)
+        if extended:
+            from .extsim import simulate_record_extended
+
+            u, y, ym, off, nts = simulate_record_extended(rec, p, structure, chans, offsets=offs,
+                                                          substeps=int(st.get("substeps") or 4))
+        else:
+            u, y, ym, off, nts = _simulate(rec, p, chans, hold, offs)
         notes += nts
         band = default_band(u, rec.sample_rate_hz)
         inputs = {nm: u[:, i] for i, nm in ((0, "w"), (2, "F_d"), (3, "F_c")) if np.any(u[:, i])}
@@ -423,7 +440,8 @@ def validate_report(r: ValidateResult) -> str:
     :func:`qcar_id.checks.checks_report` of ``r.checks`` gives them as text).
     """
     s = r.settings
-    lines = [f"qcar-id validate: channels {','.join(s['channels'])}, hold {s['hold']}, offsets "
+    model = f"model {','.join(s['model'])}, " if s.get("model") else ""
+    lines = [f"qcar-id validate: {model}channels {','.join(s['channels'])}, hold {s['hold']}, offsets "
              f"{'estimated' if s['offsets'] else 'not estimated'}"
              + (f", parameters from {s['source']}" if s.get("source") else ""), ""]
     for rec in r.records:
