@@ -47,6 +47,7 @@ SEED = typer.Option(0, "--starts-seed", help="Seed of the multi-start points.")
 DETREND = typer.Option(False, "--detrend", help="Estimate and remove offsets of a_s, a_u, x_s, x_u (accelerometer bias, encoder zero; reported).")
 BAND = typer.Option(None, "--band", help="Frequency domain: LO:HI Hz (default where the input has power).")
 MAX_ITER = typer.Option(200, "--max-iter", help="IPOPT iteration limit per start.")
+from .compare_models import COMPARE_MODELS, VALIDATE  # noqa: E402  (fit --compare-models)
 
 
 def fit(
@@ -71,6 +72,8 @@ def fit(
     verbose: bool = typer.Option(False, "--verbose", help="Show IPOPT's output."),
     force: bool = typer.Option(False, "--force", help="Replace existing output files."),
     model: str = typer.Option(None, "--model", help="Extensions of the linear car, EXT[,EXT...]: friction=sprung|unsprung|suspension, damper=asymmetric, spring=cubic, contact=unilateral (docs/extensions.md)."),
+    compare_models: list[str] = COMPARE_MODELS,
+    validate: list[Path] = VALIDATE,
 ) -> None:
     """Fit the seven quarter-car parameters (bounded CasADi/IPOPT, Gauss-Newton).
 
@@ -84,6 +87,19 @@ def fit(
 
     # refuse an output that cannot be written before fitting
     check_outputs(("--out", out), ("--plot", plot), force=force)
+    if compare_models:  # several structures, ranked on --validate (commands/compare_models.py)
+        from ..params import PARAM_NAMES
+        from .compare_models import run_compare_models
+
+        lin = [b for b in bound or [] if "=" not in b or b.split("=", 1)[0].strip() in PARAM_NAMES]
+        run_compare_models(compare_models, validate, data=data, group=group, out=out, json_=json_,
+                           plot=plot, bound=[b for b in bound or [] if b not in lin],
+                           fix=[n for n in fix or [] if n not in PARAM_NAMES],
+                           options=fit_options(domain, hold, channels, initial, lin,
+                                               [n for n in fix or [] if n in PARAM_NAMES], wide, 1,
+                                               seed, detrend, band, max_iter, verbose=verbose,
+                                               progress=True, extra={"command": command_line(ctx)}))
+        return
     if model is not None and model.strip() not in ("", "linear"):
         _fit_model(ctx, data, group, model, domain, hold, channels, initial, bound, fix, wide, starts,
                    seed, detrend, band, out, json_, plot, max_iter, verbose)

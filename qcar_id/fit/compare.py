@@ -353,7 +353,8 @@ def compare_fits(fits, records, *, channels=None, names=None, offsets=None) -> M
                            validations=vals, notes=tuple(notes))
 
 
-def compare_structures(records, models, options=None, validate=(), *, substeps: int | None = None):
+def compare_structures(records, models, options=None, validate=(), *, substeps: int | None = None,
+                       ext_bounds=(), ext_fixed=()):
     """Fit each structure on the training records and rank them on held-out ones.
 
     Parameters
@@ -368,6 +369,15 @@ def compare_structures(records, models, options=None, validate=(), *, substeps: 
         Held-out records; empty: score on the training records themselves (with a note).
     substeps : int, optional
         RK4 steps per sample of the extended fits (default :data:`qcar_id.extended.SUBSTEPS`).
+    ext_bounds, ext_fixed : sequence
+        Bounds ``(name, spec)`` and fixed names of extension parameters, as for
+        :func:`~qcar_id.fit.nonlinear.fit_extended`; each applies to the structures that have
+        the parameter.
+
+    Raises
+    ------
+    UsageError
+        A bad structure list, or a bound or fix on a parameter no structure has.
 
     Returns
     -------
@@ -391,11 +401,21 @@ def compare_structures(records, models, options=None, validate=(), *, substeps: 
         held = recs
         notes.append("no held-out records: scored on the training records (a structure with more "
                      "parameters always looks better there; use --validate)")
+    from ..structure import ModelStructure
+
+    have = {n for exts in structures for n in ModelStructure(exts, {}).param_names()}
+    for n in [b[0] for b in ext_bounds] + list(ext_fixed):
+        if n not in have:
+            raise UsageError(f"--bound/--fix {n}: no structure compared has the parameter {n!r}; "
+                             f"extension parameters: {' '.join(sorted(have)) or '(none)'}")
     results, names = [], []
     for exts in structures:
         name = model_name(exts)
         if exts:
-            res = fit_extended(recs, ",".join(exts), options, substeps=substeps or SUBSTEPS)
+            mine = set(ModelStructure(exts, {}).param_names())
+            res = fit_extended(recs, ",".join(exts), options, substeps=substeps or SUBSTEPS,
+                               ext_bounds=[b for b in ext_bounds if b[0] in mine],
+                               ext_fixed=[n for n in ext_fixed if n in mine])
         else:
             res = fit_records(recs, options)
         results.append(res)

@@ -1,0 +1,44 @@
+"""``qcar-id fit --compare-models``: fit several structures, rank them on held-out records."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+COMPARE_MODELS = typer.Option(
+    None, "--compare-models",
+    help="Fit each structure and rank them on --validate records: ',' between structures, '+' "
+         "between the extensions of one, e.g. linear,friction=unsprung,friction=unsprung+friction=suspension; "
+         "repeatable. --out writes the best fit, --json prints the comparison, --plot draws it.")
+VALIDATE = typer.Option(None, "--validate", help="With --compare-models: held-out record file(s) (HDF5) to rank the structures on; repeatable.")
+
+
+def run_compare_models(models, validate, *, data, group, options, bound, fix, out, json_, plot) -> None:
+    """Parse, call :func:`qcar_id.fit.compare.compare_structures`, print; the rest of the fit
+    options are ``options`` (a :class:`qcar_id.fit.FitOptions` built from the linear bounds)."""
+    from .._io import write_text_atomic
+    from ..fit.compare import compare_structures, parse_model_list
+    from ..records import read_record, read_records
+
+    structures = parse_model_list(models)  # a bad list fails before the records are read
+    recs = [read_record(p, group) for p in data]
+    held = []
+    for p in validate or []:
+        held += [read_record(p, group)] if group is not None else read_records(p)
+    ext_bounds = [tuple(s.strip() for s in b.split("=", 1)) for b in bound]
+    result = compare_structures(recs, structures, options, held, ext_bounds=ext_bounds, ext_fixed=fix)
+    best = result.fits.get(result.best["name"])
+    if out is not None and best is not None:
+        write_text_atomic(out, best.to_json() + "\n", force=True)
+    if plot is not None:
+        import matplotlib.pyplot as plt
+
+        plt.close(result.plot(path=plot))
+    if json_:
+        typer.echo(result.to_json())
+        return
+    typer.echo(result.report())
+    for label, path in (("best fit", out), ("figure", plot)):
+        if path is not None:
+            typer.echo(f"wrote {label} {Path(path)}")
