@@ -55,6 +55,9 @@ class LiftoffResult:
     """Boolean per sample: the tire is (estimated to be) off the road."""
     min_total_n: float
     """Smallest total tire force ``static + F_t`` over the record, N."""
+    handling: str | None = None
+    """What the estimator did while the contact was lost (``contact=unilateral``), or ``None``:
+    the linear estimates simply run on."""
 
     @property
     def count(self) -> int:
@@ -100,7 +103,8 @@ class LiftoffResult:
         return {"static_load_n": self.static_load_n, "samples": self.count,
                 "fraction": self.fraction, "episodes": len(iv), "first_s": self.first_s,
                 "min_total_force_n": self.min_total_n,
-                "intervals_s": [list(x) for x in iv[:max_intervals]]}
+                "intervals_s": [list(x) for x in iv[:max_intervals]],
+                **({"handling": self.handling} if self.handling else {})}
 
 
 def detect_liftoff(F_t, *, static_load_n: float, fs: float) -> LiftoffResult:
@@ -153,6 +157,7 @@ def liftoff_report(lo: LiftoffResult) -> str:
     if not lo.count:
         return (f"tire lift-off: none (static load {lo.static_load_n:.0f} N; smallest total tire "
                 f"force {lo.min_total_n:.0f} N)")
+    what = f"; {lo.handling}" if lo.handling else ": linear estimates invalid there"
     return (f"tire lift-off: {lo.count} samples ({100 * lo.fraction:.2f} %) in "
             f"{len(lo.intervals_s)} episodes, first at {lo.first_s:.3f} s (static load "
-            f"{lo.static_load_n:.0f} N + estimated F_t <= 0): linear estimates invalid there")
+            f"{lo.static_load_n:.0f} N + estimated F_t <= 0){what}")

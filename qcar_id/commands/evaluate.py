@@ -166,4 +166,6 @@ def evaluate(
                            kalman_options=kalman, road_from=road_from, tune=tune,
                            compare=compare, smooth=smooth, skip_s=skip, steady_state=steady,
                            static_load_n=static_load, csv=csv, plot=plot, force=force)
+    for note in run.notes:  # what the estimators do with a fitted structure: never silently
+        typer.echo(f"note: {note}", err=True)
     typer.echo(run.to_json() if as_json else evaluate_run_report(run))

@@ -28,7 +28,7 @@ __all__ = ["CompareResult", "compare_record", "evaluate_kalman", "ft_floor", "li
 def evaluate_kalman(record: Record, params: QuarterCarParams,
                     settings: KalmanSettings | None = None, *, skip_s: float | None = None,
                     smooth: bool = False, steady_state: bool | None = None,
-                    road_fit: dict[str, Any] | None = None):
+                    road_fit: dict[str, Any] | None = None, structure=None):
     """Run the Kalman estimator on ``record`` and score it like the open-loop one.
 
     Parameters
@@ -51,13 +51,17 @@ def evaluate_kalman(record: Record, params: QuarterCarParams,
     road_fit : dict, optional
         The road fit of :func:`settings_from_options` (``settings`` holds its
         filter): noted in the result and its document (``road_fit``).
+    structure : ModelStructure, optional
+        The fitted structure: the filter runs on the linear part; with
+        ``contact=unilateral`` its estimates are held while the tire is off the road
+        (:class:`qcar_id.estimator.extended.ContactHold`).
 
     Returns
     -------
     qcar_id.evaluation.EstimateResult
     """
     est = kalman_for_record(record, params, settings)
-    obj = SmoothedKalman(est) if smooth else est
+    obj = _contact(SmoothedKalman(est) if smooth else _kalman(est, structure), structure)
     res = evaluate_record(record, params, None, skip_s=skip_s, estimator=obj,
                           steady_state=steady_state, static_load_n=est.settings.static_load_n)
     if road_fit:
@@ -65,6 +69,37 @@ def evaluate_kalman(record: Record, params: QuarterCarParams,
                 f"{road_fit['band_hz'][0]:.3g}-{road_fit['band_hz'][1]:.3g} Hz")
         res = replace(res, notes=res.notes + (note,), extra={**res.extra, "road_fit": dict(road_fit)})
     return res
+
+
+def _kalman(est, structure):
+    """The filter ``est``, extended with ``structure``'s forces when it has any (not for a
+    fixed lag: that form stays linear)."""
+    if (structure is None or set(structure.extensions) <= {"contact=unilateral"}
+            or est.settings.lag_s > 0):
+        return est
+    from ..estimator.extended import ExtendedKalman
+
+    return ExtendedKalman(est, structure)
+
+
+def _contact(est, structure):
+    """``est`` with the lost-contact rule when ``structure`` has ``contact=unilateral``."""
+    if structure is None or not structure.has("contact=unilateral"):
+        return est
+    from ..estimator.extended import ContactHold
+
+    return ContactHold(est, structure.values["F_static"])
+
+
+def open_loop_for(record: Record, params: QuarterCarParams, structure=None, settings=None):
+    """The open-loop estimator for ``record``: ``"open-loop"`` (the registered, linear one), or
+    with the extensions of ``structure`` when it has any
+    (:class:`qcar_id.estimator.extended.ExtendedOpenLoop`)."""
+    if structure is None or structure.is_linear:
+        return "open-loop"
+    from ..estimator.extended import ExtendedOpenLoop
+
+    return ExtendedOpenLoop(params, structure, fs=record.sample_rate_hz, settings=settings)
 
 
 def liftoff_for(result, params: QuarterCarParams, static_load_n: float | None = None
@@ -175,8 +210,8 @@ def compare_record(record: Record, params: QuarterCarParams, open_loop_settings=
                    kalman_settings: KalmanSettings | None = None, *,
                    skip_s: float | None = None, smooth: bool = False,
                    static_load_n: float | None = None,
-                   steady_state: bool | None = None, lags_s: tuple[float, ...] = ()
-                   ) -> CompareResult:
+                   steady_state: bool | None = None, lags_s: tuple[float, ...] = (),
+                   structure=None) -> CompareResult:
     """Score the open-loop and the Kalman estimator (and its smoothed form) on one record.
 
     Parameters
@@ -196,6 +231,10 @@ def compare_record(record: Record, params: QuarterCarParams, open_loop_settings=
         Add a fixed-lag Kalman column per lag (s), named ``kalman-lag-<L>s``.
     static_load_n : float, optional
         Static wheel load for the lift-off flags, N (``(m_s + m_u) g``).
+    structure : ModelStructure, optional
+        The fitted structure: the open-loop estimator uses its extensions
+        (:class:`qcar_id.estimator.extended.ExtendedOpenLoop`), the Kalman one its linear part
+        (with ``contact=unilateral`` both hold their estimates while the tire is off the road).
 
     Returns
     -------
@@ -203,20 +242,23 @@ def compare_record(record: Record, params: QuarterCarParams, open_loop_settings=
     """
     if static_load_n is None and kalman_settings is not None:
         static_load_n = kalman_settings.static_load_n
+    ol_est = open_loop_for(record, params, structure, open_loop_settings)
     ol = evaluate_record(record, params, open_loop_settings, skip_s=skip_s,
-                         estimator="open-loop", steady_state=steady_state,
+                         estimator=ol_est, steady_state=steady_state,
                          static_load_n=static_load_n)
     skip = ol.skip_s
     est = kalman_for_record(record, params, kalman_settings)
     kw = dict(skip_s=skip, steady_state=steady_state, static_load_n=static_load_n)
-    res = {"open-loop": ol, "kalman": evaluate_record(record, params, None, estimator=est, **kw)}
+    res = {"open-loop": ol, "kalman": evaluate_record(
+        record, params, None, estimator=_contact(_kalman(est, structure), structure), **kw)}
     for lag in lags_s:
         lk = KalmanEstimator(params, fs=record.sample_rate_hz,
                              settings=replace(est.settings, lag_s=float(lag)))
-        res[f"kalman-lag-{lag:g}s"] = evaluate_record(record, params, None, estimator=lk, **kw)
+        res[f"kalman-lag-{lag:g}s"] = evaluate_record(record, params, None,
+                                                      estimator=_contact(lk, structure), **kw)
     if smooth:
-        res["kalman-smoother"] = evaluate_record(record, params, None,
-                                                 estimator=SmoothedKalman(est), **kw)
+        res["kalman-smoother"] = evaluate_record(
+            record, params, None, estimator=_contact(SmoothedKalman(est), structure), **kw)
     lo = {n: r.liftoff for n, r in res.items()}
     return CompareResult(record.label, res, lo)
 

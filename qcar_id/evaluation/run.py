@@ -38,6 +38,14 @@ class EvaluateRun:
     :class:`~.compare.CompareResult`, by :attr:`kind`."""
     written: tuple[tuple[str, Path], ...] = ()
     """Outputs written: ``("time series" | "plot", path)``."""
+    model: dict[str, Any] | None = None
+    """With a parameter file that has extensions: ``extensions`` and ``notes`` (what each
+    estimator did with them, :func:`qcar_id.estimator.extended.structure_notes`)."""
+
+    @property
+    def notes(self) -> tuple[str, ...]:
+        """The model notes (``qcar-id evaluate`` prints each on stderr)."""
+        return tuple((self.model or {}).get("notes") or ())
 
     @property
     def estimates(self) -> EstimateResult | Any:
@@ -46,8 +54,11 @@ class EvaluateRun:
 
     def to_dict(self) -> dict[str, Any]:
         """The result's document (``qcar-id.evaluate/1``, with ``tune`` when tuned, or
-        ``qcar-id.compare/1``)."""
-        return self.result.to_dict()
+        ``qcar-id.compare/1``), with ``model`` when the parameters had extensions."""
+        d = self.result.to_dict()
+        if self.model is not None:
+            d["model"] = dict(self.model)
+        return d
 
     def to_json(self) -> str:
         """:meth:`to_dict` as strict JSON."""
@@ -236,8 +247,9 @@ def run_evaluate(
     RecordError
         A record that cannot be scored as asked (exit 3).
     """
-    from ..params import load_params
+    from ..estimator.extended import structure_notes
     from ..records import read_record
+    from ..structure import load_model
 
     check_evaluate_options(estimator=estimator, tune=tune, compare=compare, smooth=smooth,
                            static_load_n=static_load_n, kalman_options=kalman_options,
@@ -247,8 +259,19 @@ def run_evaluate(
     road_fit = kalman and kopts.get("road") == "fit"
     csv_path, plots = evaluate_outputs(csv, plot, compare=compare, smooth=smooth, force=force)
     settings = settings if settings is not None else EstimatorSettings()
-    p = load_params(params)
+    p, structure = load_model(params)
     rec = read_record(data, group)
+    model = None
+    if not structure.is_linear:  # never silently the linear part of a fitted structure
+        lagged = bool((kalman_options or {}).get("lag_s"))
+        kname = "kalman (fixed lag)" if lagged else "kalman"
+        used = (["open-loop", kname] + (["kalman-smoother"] if smooth else []) if compare
+                else ["open-loop tuner"] if tune
+                else ["kalman-smoother" if smooth else kname] if estimator == "kalman" else [estimator])
+        model = {"extensions": list(structure.extensions), "parameters": dict(structure.values),
+                 "notes": [n for e in used for n in structure_notes(structure, e)]}
+        if static_load_n is None and structure.has("contact=unilateral"):
+            static_load_n = structure.values["F_static"]
     # the skip and steady state checked before anything is computed
     if skip_s is not None:
         from ..metrics import skip_samples
@@ -267,7 +290,8 @@ def run_evaluate(
         from .compare import compare_record
 
         result: Any = compare_record(rec, p, settings, ks, skip_s=skip_s, smooth=smooth,
-                                     static_load_n=static_load_n, steady_state=steady_state)
+                                     static_load_n=static_load_n, steady_state=steady_state,
+                                     structure=structure)
         kind = "compare"
         figures = {n: (result.results[n], result.liftoff[n], out) for n, out in plots.items()}
     else:
@@ -282,14 +306,18 @@ def run_evaluate(
 
             result = est = evaluate_kalman(rec, p, replace(ks, static_load_n=static_load_n),
                                            skip_s=skip_s, smooth=smooth,
-                                           steady_state=steady_state, road_fit=fit_info)
+                                           steady_state=steady_state, road_fit=fit_info,
+                                           structure=structure)
             kind = "evaluate"
         else:
-            result = est = evaluate_record(rec, p, settings, skip_s=skip_s, estimator=estimator,
+            from .compare import open_loop_for
+
+            chosen = open_loop_for(rec, p, structure, settings) if estimator == "open-loop" else estimator
+            result = est = evaluate_record(rec, p, settings, skip_s=skip_s, estimator=chosen,
                                            steady_state=steady_state, static_load_n=static_load_n)
             kind = "evaluate"
         figures = {n: (est, est.liftoff, out) for n, out in plots.items()}
-    run = EvaluateRun(kind, result)
+    run = EvaluateRun(kind, result, model=model)
     written: list[tuple[str, Path]] = []
     if csv_path is not None:
         from .._io import atomic_path
@@ -300,4 +328,4 @@ def run_evaluate(
     for res, lo, out in figures.values():
         plot_estimates(res, path=out, force=force, liftoff=lo)
         written.append(("plot", out))
-    return EvaluateRun(kind, result, tuple(written))
+    return EvaluateRun(kind, result, tuple(written), model)

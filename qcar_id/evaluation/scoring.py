@@ -431,6 +431,10 @@ def evaluate_record(
     if "F_t" in out:
         load = static_load(params) if static_load_n is None else float(static_load_n)
         lo = detect_liftoff(np.asarray(out["F_t"], dtype=float), static_load_n=load, fs=fs)
+        if getattr(est, "liftoff_handling", None):  # e.g. estimates held while off the road
+            from dataclasses import replace
+
+            lo = replace(lo, handling=est.liftoff_handling)
     return EstimateResult(
         record=record.label, fs=fs, estimates={k: np.asarray(v) for k, v in out.items()},
         compared=compared, measured=measured, metrics=metrics,

@@ -130,7 +130,8 @@ def design(p: QuarterCarParams, *, fs: float, settings: KalmanSettings | None = 
     s = replace(s, noise_a_s=ns, noise_a_u=nu)
     if s.road_scale is None or s.fd_scale is None:
         road, fd = fit_intensities(p, replace(s, road_scale=1.0, fd_scale=1.0), a_s, a_u,
-                                   fs=fs, noise=(ns, nu))
+                                   fs=fs, noise=(ns, nu),
+                                   band=tuple(s.level_band_hz))
         if s.road_scale is None:
             derived["road_scale"] = road
             s = replace(s, road_scale=road)

@@ -64,6 +64,10 @@ class KalmanSettings(Settings):
     """Pass band of the ``"bandpass"`` road, Hz."""
     band_order: int = 6
     """Total order of the ``"bandpass"`` road (even, >= 4)."""
+    level_band_hz: tuple[float, float] = (0.3, 80.0)
+    """Band of the acceleration spectra over which the levels left ``None``
+    (:attr:`road_scale`, :attr:`fd_scale`) are fitted, Hz (:func:`fit_intensities`; bins
+    above the Nyquist frequency do not exist, so a band above it ends there)."""
     road_f0_hz: float = 3.0
     """Natural frequency of the ``"second-order"`` road, Hz."""
     road_zeta: float = 0.7
@@ -119,6 +123,10 @@ class KalmanSettings(Settings):
             raise UsageError(f"unknown road model {self.road!r}; use {', '.join(ROAD_MODELS)}")
         if self.fd_filter is None and self.fd not in FD_MODELS:
             raise UsageError(f"unknown F_d model {self.fd!r}; use {', '.join(FD_MODELS)}")
+        llo, lhi = self.level_band_hz
+        if not (np.isfinite(llo) and np.isfinite(lhi) and 0 < llo < lhi):
+            raise UsageError(f"Kalman setting level_band_hz must satisfy 0 < lo < hi Hz, got "
+                             f"{self.level_band_hz!r}")
         lo, hi = self.band_hz
         if not (0 < lo < hi):
             raise UsageError(f"Kalman setting band_hz must satisfy 0 < lo < hi Hz, got {self.band_hz!r}")
@@ -194,6 +202,7 @@ def settings_from_dict(data: dict[str, Any]) -> KalmanSettings:
         if isinstance(data.get(k), dict):
             m = data[k]
             data[k] = ShapingFilter(np.array(m["A"], float), np.array(m["B"], float), np.array(m["C"], float))
-    if "band_hz" in data:
-        data["band_hz"] = tuple(data["band_hz"])
+    for k in ("band_hz", "level_band_hz"):
+        if k in data:
+            data[k] = tuple(data[k])
     return KalmanSettings(**data)
