@@ -174,8 +174,10 @@ class ModelComparison:
     def report(self) -> str:
         return comparison_report(self)
 
-    def plot(self, path=None, *, force: bool = True):
-        """One figure: held-out error per channel and fit, and the error per octave band.
+    def plot(self, path=None, *, force: bool = True, window_s: float = 1.0):
+        """One figure: measured against each fit's simulation on the first held-out record (a
+        window of the channel the fits differ most on), the held-out error per channel and
+        fit, and the error per octave band.
 
         Parameters
         ----------
@@ -183,6 +185,8 @@ class ModelComparison:
             Also save it there (PNG/PDF/SVG by suffix, atomically).
         force : bool
             Replace an existing file.
+        window_s : float
+            Length of the time window shown, s (in the middle of the record).
 
         Returns
         -------
@@ -194,7 +198,26 @@ class ModelComparison:
             matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
-        fig, (a0, a1) = plt.subplots(1, 2, figsize=(12, 4.2))
+        fig, (at, a0, a1) = plt.subplots(1, 3, figsize=(15, 4.2),
+                                         gridspec_kw={"width_ratios": [1.4, 1, 1.2]})
+        done = [r for r in self.rows if self.validations.get(r["name"]) is not None]
+        if done and self.channels:
+            spread = {c: np.ptp([r["heldout"][c] for r in done]) for c in self.channels}
+            ch = max(spread, key=spread.get)
+            sig = self.validations[done[0]["name"]].signals[0]
+            y, fs = sig["measured"][ch], sig["fs"]
+            k = min(y.size, int(window_s * fs))
+            a = (y.size - k) // 2
+            t = np.arange(a, a + k) / fs
+            at.plot(t, y[a:a + k], color="0.75", lw=1.0, label="measured")
+            for i, r in enumerate(done):  # the residual shows what a fit misses
+                ym = self.validations[r["name"]].signals[0]["simulated"][ch]
+                at.plot(t, (y - ym)[a:a + k], lw=0.9, color=f"C{i}",
+                        label=f"residual, {r['name']} ({r['heldout'][ch]:.2f} %)")
+            at.set_xlabel("time (s)")
+            at.set_ylabel(f"{ch} ({ {'a_s': 'm/s^2', 'a_u': 'm/s^2', 'F_t': 'N'}.get(ch, 'm') })")
+            at.set_title(f"held-out {ch} and each fit's residual: {self.records[0]}", fontsize=9)
+            at.legend(fontsize=7)
         names = [r["name"] for r in self.rows]
         width = 0.8 / max(len(self.channels), 1)
         x = np.arange(len(names))
@@ -219,6 +242,12 @@ class ModelComparison:
                 fc = [math.sqrt(q["lo_hz"] * q["hi_hz"]) for q in b]
                 a1.semilogx(fc, [q["db"] for q in b], styles[j % 4], marker="o", ms=3, color=f"C{i}",
                             label=f"{r['name']}: {c}")
+        from matplotlib.ticker import NullFormatter
+
+        centres = sorted({round(x, 3) for ln in a1.get_lines() for x in ln.get_xdata()})
+        if centres:
+            a1.set_xticks(centres, [f"{x:.2g}" for x in centres], fontsize=8)
+        a1.xaxis.set_minor_formatter(NullFormatter())
         a1.set_xlabel("octave band centre (Hz)")
         a1.set_ylabel("error per octave (dB)")
         a1.set_title(f"where the error is: {self.records[0] if self.records else ''}", fontsize=9)
