@@ -244,9 +244,10 @@ class ModelComparison:
                             label=f"{r['name']}: {c}")
         from matplotlib.ticker import NullFormatter
 
-        centres = sorted({round(x, 3) for ln in a1.get_lines() for x in ln.get_xdata()})
-        if centres:
-            a1.set_xticks(centres, [f"{x:.2g}" for x in centres], fontsize=8)
+        xs = [x for ln in a1.get_lines() for x in ln.get_xdata()]
+        if xs:  # the octave centres 2^k Hz
+            ks = range(math.floor(math.log2(min(xs))), math.ceil(math.log2(max(xs))) + 1)
+            a1.set_xticks([2.0**k for k in ks], [f"{2.0**k:g}" for k in ks], fontsize=8)
         a1.xaxis.set_minor_formatter(NullFormatter())
         a1.set_xlabel("octave band centre (Hz)")
         a1.set_ylabel("error per octave (dB)")
