@@ -14,11 +14,17 @@ COMPARE_MODELS = typer.Option(
 VALIDATE = typer.Option(None, "--validate", help="With --compare-models: held-out record file(s) (HDF5) to rank the structures on; repeatable.")
 
 
-def run_compare_models(models, validate, *, data, group, options, bound, fix, out, json_, plot) -> None:
+def run_compare_models(models, validate, *, data, group, options, bound, fix, out, json_, plot,
+                       model=None) -> None:
     """Parse, call :func:`qcar_id.fit.compare.compare_structures`, print; the rest of the fit
     options are ``options`` (a :class:`qcar_id.fit.FitOptions` built from the linear bounds)."""
     from .._io import write_text_atomic
+    from ..errors import UsageError
     from ..fit.compare import compare_structures, parse_model_list
+
+    if model is not None:
+        raise UsageError("--model and --compare-models: give one (the structures to compare go in "
+                         "--compare-models)")
     from ..records import read_record, read_records
 
     structures = parse_model_list(models)  # a bad list fails before the records are read

@@ -92,7 +92,7 @@ def fit(
         from .compare_models import run_compare_models
 
         lin = [b for b in bound or [] if "=" not in b or b.split("=", 1)[0].strip() in PARAM_NAMES]
-        run_compare_models(compare_models, validate, data=data, group=group, out=out, json_=json_,
+        run_compare_models(compare_models, validate, model=model, data=data, group=group, out=out, json_=json_,
                            plot=plot, bound=[b for b in bound or [] if b not in lin],
                            fix=[n for n in fix or [] if n not in PARAM_NAMES],
                            options=fit_options(domain, hold, channels, initial, lin,

@@ -266,7 +266,7 @@ def run_evaluate(
         lagged = bool((kalman_options or {}).get("lag_s"))
         kname = "kalman (fixed lag)" if lagged else "kalman"
         used = (["open-loop", kname] + (["kalman-smoother"] if smooth else []) if compare
-                else ["open-loop tuner"] if tune
+                else ["open-loop (tuned)"] if tune
                 else ["kalman-smoother" if smooth else kname] if estimator == "kalman" else [estimator])
         model = {"extensions": list(structure.extensions), "parameters": dict(structure.values),
                  "notes": [n for e in used for n in structure_notes(structure, e)]}
