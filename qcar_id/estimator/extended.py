@@ -28,6 +28,7 @@ at ``-F_static`` (the tire cannot pull) and ``w`` at its value at lift-off,
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -176,7 +177,11 @@ class ExtendedKalman:
     damper and the cubic suspension spring at the estimated suspension motion) enter the
     filter as known inputs evaluated at the state estimate: at the prior estimate in the
     measurement (the accelerometers feel them directly), at the posterior estimate in the
-    one-step prediction (held over the sample, discretised like ``F_c``).  The gain is the
+    one-step prediction (held over the sample, discretised like ``F_c``); each friction is
+    its mean over the estimate's error (``v_eps`` widened to
+    ``sqrt(v_eps^2 + (pi/2) sigma_v^2)``, ``sigma_v`` from the prior or posterior covariance
+    of that velocity), so an estimate near zero velocity does not switch the full friction
+    on and off.  The gain is the
     steady-state gain of the linear design (``est.design``), so this is an extended Kalman
     filter whose covariance is not relinearised at each sample.  Measured channels delayed
     by the structure (``delay=a_s``, ``delay=a_u``) are advanced first, as in
@@ -218,18 +223,29 @@ class ExtendedKalman:
         self._D2[:2, 0] = D4[iy, 2]
         self._D2[:2, 1] = D4[iy, 2] - D4[iy, 3]
         self.liftoff_handling = None
+        # the friction the filter expects is its mean over the estimate's error: for
+        # v ~ N(v_hat, sigma^2) the mean of tanh(v / v_eps) is close to tanh(v_hat / v_eff),
+        # v_eff = sqrt(v_eps^2 + (pi/2) sigma^2) (equal slopes at zero of erf and tanh), with
+        # sigma from the prior covariance (measurement) and the posterior one (prediction)
+        veps = structure.values.get("v_eps", 1e-3)
+        Ppost = (np.eye(n) - d.K @ d.C) @ d.P
+        self._veff = []
+        for P in (d.P, Ppost):
+            var = {"s": P[1, 1], "u": P[3, 3], "su": P[1, 1] + P[3, 3] - 2 * P[1, 3]}
+            self._veff.append({k: math.sqrt(veps**2 + 0.5 * math.pi * max(v, 0.0))
+                               for k, v in var.items()})
 
-    def _forces(self, x) -> np.ndarray:
+    def _forces(self, x, which: int = 0) -> np.ndarray:
         s, th, p = self.structure, self.structure.values, self.est.params
         vs, vu, xs, xu = x[1], x[3], x[0], x[2]
-        veps = th.get("v_eps", 1e-3)
+        ve = self._veff[which]
         dd, dx = vu - vs, xu - xs
-        ex = _suspension_extra(s, th, p, dd, dx, veps)
+        ex = _suspension_extra(s, th, p, dd, dx, ve["su"])
         f_s, f_u = ex, -ex
         if "sprung" in s.frictions:
-            f_s = f_s - th["Ff_s"] * np.tanh(vs / veps)
+            f_s = f_s - th["Ff_s"] * math.tanh(vs / ve["s"])
         if "unsprung" in s.frictions:
-            f_u = f_u - th["Ff_u"] * np.tanh(vu / veps)
+            f_u = f_u - th["Ff_u"] * math.tanh(vu / ve["u"])
         return np.array([f_s, f_u])
 
     def estimate(self, a_s, a_u, F_c=None) -> dict[str, np.ndarray]:
@@ -256,7 +272,7 @@ class ExtendedKalman:
             y[0], y[1] = a_s[k], a_u[k]
             xp = x + K @ (y - C @ x - D * Fc[k] - D2 @ forces(x))
             Z[k] = H @ xp
-            x = Ad @ xp + Bd * Fc[k] + Bd2 @ forces(xp)
+            x = Ad @ xp + Bd * Fc[k] + Bd2 @ forces(xp, 1)
         out = {name: Z[:, i].copy() for i, name in enumerate(("w", "w_dot", "F_t", "F_d"))}
         for ch in ("w", "F_d", "F_t"):
             tau = th.get(f"tau_{ch}", 0.0)
