@@ -209,3 +209,19 @@ def test_compare_fits_accepts_documents_and_names(held):
     c = compare_fits(docs, [held], names=["friction", "linear"], offsets=False)
     assert [r["name"] for r in c.rows] == ["friction", "linear"]
     assert c.rows[0]["aic"] is None and "AIC/BIC not given" in " ".join(c.notes)
+
+
+@pytest.mark.parametrize("spec, vals, tol", [
+    ("delay=a_u", {"tau_a_u": 0.004}, 1e-6),   # an output delay: the same spline shift
+    ("delay=w,friction=unsprung", {"tau_w": 0.0023}, 0.05),  # the road shifted at the samples
+])
+def test_validate_simulates_the_delays(spec, vals, tol):
+    s = ModelStructure.from_spec(spec, THESIS, vals)
+    rec = random_record(THESIS, RandomSettings(duration_s=4, fs=500, seed=3), SensorSettings(), structure=s)
+    v = validate_records(params_document(THESIS, s), [rec], offsets=False)
+    undelayed = ModelStructure.from_spec([e for e in s.extensions if not e.startswith("delay")], THESIS,
+                                         {k: x for k, x in vals.items() if not k.startswith("tau")})
+    lin = validate_records(params_document(THESIS, undelayed), [rec], offsets=False)
+    for c in ("a_s", "a_u"):
+        assert v.records[0]["channels"][c]["percent"] < tol, c
+    assert max(lin.records[0]["channels"][c]["percent"] for c in ("a_s", "a_u")) > 10
