@@ -225,3 +225,15 @@ def test_validate_simulates_the_delays(spec, vals, tol):
     for c in ("a_s", "a_u"):
         assert v.records[0]["channels"][c]["percent"] < tol, c
     assert max(lin.records[0]["channels"][c]["percent"] for c in ("a_s", "a_u")) > 10
+
+
+def test_kalman_level_band_is_a_setting(held):
+    from qcar_id.estimator.kalman import KalmanSettings, kalman_for_record, settings_from_dict
+
+    s = KalmanSettings(level_band_hz=(1.0, 20.0))
+    assert settings_from_dict(s.to_dict()) == s
+    wide = kalman_for_record(held, THESIS).design.derived["road_scale"]
+    narrow = kalman_for_record(held, THESIS, s).design.derived["road_scale"]
+    assert narrow != pytest.approx(wide, rel=1e-3)
+    with pytest.raises(Exception, match="level_band_hz"):
+        KalmanSettings(level_band_hz=(5.0, 1.0))
