@@ -88,17 +88,13 @@ def fit(
     # refuse an output that cannot be written before fitting
     check_outputs(("--out", out), ("--plot", plot), force=force)
     if compare_models:  # several structures, ranked on --validate (commands/compare_models.py)
-        from ..params import PARAM_NAMES
         from .compare_models import run_compare_models
 
-        lin = [b for b in bound or [] if "=" not in b or b.split("=", 1)[0].strip() in PARAM_NAMES]
-        run_compare_models(compare_models, validate, model=model, data=data, group=group, out=out, json_=json_,
-                           plot=plot, bound=[b for b in bound or [] if b not in lin],
-                           fix=[n for n in fix or [] if n not in PARAM_NAMES],
-                           options=fit_options(domain, hold, channels, initial, lin,
-                                               [n for n in fix or [] if n in PARAM_NAMES], wide, 1,
-                                               seed, detrend, band, max_iter, verbose=verbose,
-                                               progress=True, extra={"command": command_line(ctx)}))
+        run_compare_models(compare_models, validate, model=model, data=data, group=group, out=out,
+                           json_=json_, plot=plot, bound=bound, fix=fix, fit_args=dict(
+                               domain=domain, hold=hold, channels=channels, initial=initial,
+                               wide=wide, seed=seed, detrend=detrend, band=band, max_iter=max_iter,
+                               verbose=verbose, progress=True, extra={"command": command_line(ctx)}))
         return
     if model is not None and model.strip() not in ("", "linear"):
         _fit_model(ctx, data, group, model, domain, hold, channels, initial, bound, fix, wide, starts,

@@ -433,7 +433,7 @@ def compare_structures(records, models, options=None, validate=(), *, substeps: 
                      "parameters always looks better there; use --validate)")
     from ..structure import ModelStructure
 
-    have = {n for exts in structures for n in ModelStructure(exts, {}).param_names()}
+    have = {n for exts in structures for n in ModelStructure(exts, {}).param_names() if n != "v_eps"}
     for n in [b[0] for b in ext_bounds] + list(ext_fixed):
         if n not in have:
             raise UsageError(f"--bound/--fix {n}: no structure compared has the parameter {n!r}; "
