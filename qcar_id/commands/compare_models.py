@@ -15,25 +15,25 @@ VALIDATE = typer.Option(None, "--validate", help="With --compare-models: held-ou
 
 
 def run_compare_models(models, validate, *, data, group, bound, fix, out, json_, plot, fit_args,
-                       model=None) -> None:
+                       make_options, model=None) -> None:
     """Parse, call :func:`qcar_id.fit.compare.compare_structures`, print.
 
-    ``fit_args`` are the other ``qcar-id fit`` option values (keywords of
-    :func:`qcar_id.commands.fit.fit_options`); ``--bound``/``--fix`` on the seven linear
+    ``fit_args`` are the other ``qcar-id fit`` option values, keywords of ``make_options``
+    (:func:`qcar_id.commands.fit.fit_options`, passed in: this module is imported by
+    ``commands/fit.py``); ``--bound``/``--fix`` on the seven linear
     parameters apply to every fit, on an extension parameter to the structures that have it.
     """
     from .._io import write_text_atomic
     from ..errors import UsageError
     from ..fit.compare import compare_structures, parse_model_list
     from ..params import PARAM_NAMES
-    from .fit import fit_options
 
     if model is not None:
         raise UsageError("--model and --compare-models: give one (the structures to compare go in "
                          "--compare-models)")
     lin = [b for b in bound or [] if "=" not in b or b.split("=", 1)[0].strip() in PARAM_NAMES]
     bound = [b for b in bound or [] if b not in lin]
-    options = fit_options(bound=lin, fix=[n for n in fix or [] if n in PARAM_NAMES], starts=1,
+    options = make_options(bound=lin, fix=[n for n in fix or [] if n in PARAM_NAMES], starts=1,
                           **fit_args)
     fix = [n for n in fix or [] if n not in PARAM_NAMES]
     from ..records import read_record, read_records

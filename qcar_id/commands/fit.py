@@ -91,7 +91,7 @@ def fit(
         from .compare_models import run_compare_models
 
         run_compare_models(compare_models, validate, model=model, data=data, group=group, out=out,
-                           json_=json_, plot=plot, bound=bound, fix=fix, fit_args=dict(
+                           json_=json_, plot=plot, bound=bound, fix=fix, make_options=fit_options, fit_args=dict(
                                domain=domain, hold=hold, channels=channels, initial=initial,
                                wide=wide, seed=seed, detrend=detrend, band=band, max_iter=max_iter,
                                verbose=verbose, progress=True, extra={"command": command_line(ctx)}))
