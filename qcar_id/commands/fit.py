@@ -70,7 +70,8 @@ def fit(
     max_iter: int = MAX_ITER,
     verbose: bool = typer.Option(False, "--verbose", help="Show IPOPT's output."),
     force: bool = typer.Option(False, "--force", help="Replace existing output files."),
-    model: str = typer.Option(None, "--model", help="Extensions of the linear car, EXT[,EXT...]: friction=sprung|unsprung|suspension, damper=asymmetric, spring=cubic, contact=unilateral (docs/extensions.md)."),
+    free: list[str] = typer.Option(None, "--free", help="With --model: fit a parameter held by default (v_eps, the friction's velocity scale); repeatable."),
+    model: str = typer.Option(None, "--model", help="Extensions of the linear car, EXT[,EXT...]: friction=sprung|unsprung|suspension, delay=CHANNEL, damper=asymmetric, spring=cubic, contact=unilateral (docs/extensions.md)."),
 ) -> None:
     """Fit the seven quarter-car parameters (bounded CasADi/IPOPT, Gauss-Newton).
 
@@ -85,14 +86,22 @@ def fit(
     # refuse an output that cannot be written before fitting
     check_outputs(("--out", out), ("--plot", plot), force=force)
     if model is not None and model.strip() not in ("", "linear"):
-        _fit_model(ctx, data, group, model, domain, hold, channels, initial, bound, fix, wide, starts,
-                   seed, detrend, band, out, json_, plot, max_iter, verbose)
+        _fit_model(ctx, data, group, model, domain, hold, channels, initial, bound, fix, free, wide,
+                   starts, seed, detrend, band, out, json_, plot, max_iter, verbose)
         return
+    if free:
+        from ..errors import UsageError
+
+        raise UsageError(f"--free {free[0]}: only with --model (the linear fit holds nothing by default)")
     opts = fit_options(domain, hold, channels, initial, bound, fix, wide, starts, seed, detrend,
                        band, max_iter, verbose=verbose, progress=True,
                        extra={"command": command_line(ctx)})
     recs = [read_record(p, group) for p in data]
-    result = fit_records(recs, opts)
+    _emit(fit_records(recs, opts), recs, out, plot, json_)
+
+
+def _emit(result, recs, out, plot, json_) -> None:
+    """The tail of ``qcar-id fit``, linear or extended: checks and verdict, files, report, exit."""
     from ..checks import checks_report
 
     if result.checks:  # data checks: stderr, so --json output stays one document
@@ -120,43 +129,35 @@ def fit(
         raise typer.Exit(4)
 
 
-def _fit_model(ctx, data, group, model, domain, hold, channels, initial, bound, fix, wide, starts,
-               seed, detrend, band, out, json_, plot, max_iter, verbose) -> None:
+def _fit_model(ctx, data, group, model, domain, hold, channels, initial, bound, fix, free, wide,
+               starts, seed, detrend, band, out, json_, plot, max_iter, verbose) -> None:
     """``qcar-id fit --model EXT[,EXT...]``: the extended car (qcar_id.fit.nonlinear)."""
     from ..errors import UsageError
     from ..fit.nonlinear import fit_extended
     from ..params import PARAM_NAMES
     from ..records import read_record
-    from ..structure import parse_extensions
+    from ..structure import ModelStructure, parse_extensions
     from ._common import command_line
 
-    parse_extensions(model)  # a bad list fails before the records are read
-    if plot is not None:
-        raise UsageError("--plot is not available with --model yet")
-    if starts != 1:
-        raise UsageError("--starts is not available with --model yet (it starts from the linear fit)")
+    exts = parse_extensions(model)  # a bad list fails before the records are read
+    known = PARAM_NAMES + ModelStructure(exts, {}).param_names()
     lin_bound, ext_bound = [], []
     for b in bound or []:
-        (lin_bound if b.split("=", 1)[0].strip() in PARAM_NAMES or "=" not in b else ext_bound).append(b)
+        name = b.split("=", 1)[0].strip()
+        if "=" in b and name not in known:
+            raise UsageError(f"--bound {name}=...: the model has no parameter {name!r}; its "
+                             f"parameters: {' '.join(known)}")
+        (lin_bound if name in PARAM_NAMES or "=" not in b else ext_bound).append(b)
+    for n in fix or []:
+        if n not in known:
+            raise UsageError(f"--fix {n}: the model has no parameter {n!r}; its parameters: "
+                             f"{' '.join(known)}")
     lin_fix = [n for n in fix or [] if n in PARAM_NAMES]
     ext_fix = [n for n in fix or [] if n not in PARAM_NAMES]
-    opts = fit_options(domain, hold, channels, initial, lin_bound, lin_fix, wide, 1, seed, detrend,
+    opts = fit_options(domain, hold, channels, initial, lin_bound, lin_fix, wide, starts, seed, detrend,
                        band, max_iter, verbose=verbose, progress=True,
                        extra={"command": command_line(ctx)})
     recs = [read_record(p, group) for p in data]
-    result = fit_extended(recs, model, opts, ext_fixed=ext_fix,
+    result = fit_extended(recs, model, opts, ext_fixed=ext_fix, ext_free=tuple(free or ()),
                           ext_bounds=[tuple(s.strip() for s in b.split("=", 1)) for b in ext_bound])
-    if out is not None:
-        from .._io import write_text_atomic
-
-        write_text_atomic(out, result.to_json() + "\n", force=True)
-    if json_:
-        typer.echo(result.to_json())
-    else:
-        typer.echo(result.report())
-        if out is not None:
-            typer.echo(f"wrote {out}")
-    if not result.success:
-        where = f"result written to {out}, marked failed" if out is not None else "result not written (no --out)"
-        typer.echo(f"qcar-id: error: IPOPT did not succeed ({result.status}); {where}", err=True)
-        raise typer.Exit(4)
+    _emit(result, recs, out, plot, json_)

@@ -15,15 +15,33 @@ units of a reference (friction levels in units of 1 % of the static weight
 ``k / d^2`` with ``d`` the RMS of ``w``, ``F_static`` in units of the static
 weight), and per record the initial state (units of the input RMS) and, with
 ``detrend``, the offsets of the motion channels (units of the channel RMS).
-``v_eps`` is held at its value.  The data of the records reach the solver as
-the NLP parameter.
+``v_eps`` is held at its value unless freed (``ext_free=("v_eps",)``, ``qcar-id fit
+--free v_eps``, or a ``--bound v_eps=LO:HI``; then in units of its start value,
+within 0.05x..20x).  The data of the records reach the solver as the NLP parameter.
 
-Delays (``delay=CH``) are simulated (:func:`qcar_id.extended.simulate_extended`)
-but not yet fitted here.
+Delays (``delay=CH``) are fitted as ``tau_CH`` (s, in units of 1 ms, within
+``0 .. 10 ms`` by default or the ``--bound``): a delayed input is read at
+``t - tau`` at every RK4 stage, a delayed output channel is the model output at
+``t - tau``, both by a Lagrange polynomial in ``tau`` on a fixed bracket of samples
+(:mod:`qcar_id.fit._extops`), so the cost is smooth in ``tau``.
+
+A channel that was low-pass filtered or derived on import (its attributes
+``lowpass_hz``, ``lowpass_method``, ``derived_from``, ``derivative_order``, written by
+``qcar-id import``) is compared with the model output after the same operation (the
+import's zero-phase Butterworth, its five-point derivative of the model's source
+channel); an input is never filtered: a filtered ``w``, ``F_d`` or ``F_c`` is refused, a
+filtered ``w_dot`` derived from ``w`` is derived again from ``w``.  A filter the record
+does not describe is refused.
+
+The result shares the linear fit's judgement: parameters at a bound
+(:func:`qcar_id.fit.result.bound_side`), residual whiteness and the verdict
+(:func:`qcar_id.fit.verdict.judge`).
 """
 
 from __future__ import annotations
 
+import dataclasses
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -31,16 +49,24 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from ..errors import UsageError
-from ..extended import SUBSTEPS, rhs
+from ..errors import RecordError, UsageError
+from ..extended import SUBSTEPS, _inputs_at_plain, rhs
 from ..params import PARAM_NAMES, PARAM_UNITS, QuarterCarParams
 from ..structure import G, ModelStructure, parse_extensions
+from ._extops import MAX_DELAY_SAMPLES, channel_ops, delay_row, derivative_matrix, sosfiltfilt_row
 from .options import FitOptions, resolve_bounds
 
-__all__ = ["ExtendedFitResult", "ext_scales", "fit_extended"]
+__all__ = ["DELAY_MAX_S", "ExtendedFitResult", "ext_scales", "fit_extended"]
 
 _NP = 7
 _MOTION = ("a_s", "a_u", "x_s", "x_u")
+_INPUT_COLS = {"w": (0, 1), "F_d": (2,), "F_c": (3,)}
+#: Default upper bound of a fitted delay, s (at most MAX_DELAY_SAMPLES samples).
+DELAY_MAX_S = 0.01
+#: Reference of a fitted delay (its unit in the decision variables), s.
+_TAU_REF = 1e-3
+#: A freed v_eps within these factors of its start value.
+_VEPS_RANGE = (0.05, 20.0)
 
 
 class _CaOps:
@@ -48,8 +74,19 @@ class _CaOps:
     sqrt = staticmethod(ca.sqrt)
 
 
-def ext_scales(structure: ModelStructure, p: QuarterCarParams, w_rms: float):
+def ext_scales(structure: ModelStructure, p: QuarterCarParams, w_rms: float, *,
+               free=(), tau_max: float = DELAY_MAX_S):
     """Reference value and scaled bounds of each fitted extension parameter.
+
+    Parameters
+    ----------
+    structure, p : the start
+    w_rms : float
+        RMS of the road input, m (the scale of the cubic terms).
+    free : sequence of str
+        Parameters held by default that are fitted (``v_eps``).
+    tau_max : float
+        Upper bound of the delays, s.
 
     Returns
     -------
@@ -70,41 +107,50 @@ def ext_scales(structure: ModelStructure, p: QuarterCarParams, w_rms: float):
             out[n] = (p.k_u / d**2, -1e3, 1e3)
         elif n == "F_static":
             out[n] = (weight, 0.1, 10.0)
+        elif n.startswith("tau_"):
+            out[n] = (_TAU_REF, 0.0, tau_max / _TAU_REF)
+        elif n == "v_eps" and "v_eps" in free:
+            out[n] = (structure.values[n], *_VEPS_RANGE)
     return out
 
 
-def _step_function(structure: ModelStructure, names, dt: float, substeps: int, channels):
-    """``(x, u_k, u_k+1, theta) -> (x_k+1, y_k)``: one sample of RK4 with sub-steps (SX)."""
+def _step_function(structure: ModelStructure, names, substeps: int, dt: float, outputs):
+    """``(x, u_stages, theta) -> (x_k+1, y_k)``: one sample of RK4 with sub-steps (SX).
+
+    ``u_stages`` holds the four inputs at the ``2 substeps + 1`` stage times of the sample
+    (``j / (2 substeps)``), stage after stage.
+    """
     x = ca.SX.sym("x", 4)
-    uk = ca.SX.sym("uk", 4)
-    u1 = ca.SX.sym("u1", 4)
+    us = ca.SX.sym("us", 4 * (2 * substeps + 1))
     th_v = ca.SX.sym("th", len(names))
     th = {n: th_v[i] for i, n in enumerate(names)}
 
-    def u_at(t):  # t in [0, 1] of the sample
-        t2, t3 = t * t, t * t * t
-        h = (2 * t3 - 3 * t2 + 1, t3 - 2 * t2 + t, -2 * t3 + 3 * t2, t3 - t2)
-        g = (6 * t2 - 6 * t, 3 * t2 - 4 * t + 1, -6 * t2 + 6 * t, 3 * t2 - 2 * t)
-        w = h[0] * uk[0] + h[1] * dt * uk[1] + h[2] * u1[0] + h[3] * dt * u1[1]
-        wd = (g[0] * uk[0] + g[1] * dt * uk[1] + g[2] * u1[0] + g[3] * dt * u1[1]) / dt
-        return (w, wd, uk[2] * (1 - t) + u1[2] * t, uk[3] * (1 - t) + u1[3] * t)
+    def U(i):
+        return tuple(us[4 * i + c] for c in range(4))
 
     def f(xx, uu):
         return ca.vertcat(*rhs(tuple(xx[i] for i in range(4)), uu, th, structure, _CaOps)[0])
 
-    d0, Ft, _ = rhs(tuple(x[i] for i in range(4)), tuple(uk[i] for i in range(4)), th, structure, _CaOps)
-    outs = {"a_s": d0[1], "a_u": d0[3], "x_s": x[0], "x_u": x[2], "F_t": Ft}
-    y = ca.vertcat(*[outs[c] for c in channels])
+    d0, Ft, _ = rhs(tuple(x[i] for i in range(4)), U(0), th, structure, _CaOps)
+    outs = {"a_s": d0[1], "a_u": d0[3], "x_s": x[0], "v_s": x[1], "x_u": x[2], "v_u": x[3], "F_t": Ft}
+    y = ca.vertcat(*[outs[c] for c in outputs])
     h = dt / substeps
     xx = x
     for j in range(substeps):
-        ua, um, ub = u_at(j / substeps), u_at((j + 0.5) / substeps), u_at((j + 1) / substeps)
+        ua, um, ub = U(2 * j), U(2 * j + 1), U(2 * j + 2)
         k1 = f(xx, ua)
         k2 = f(xx + 0.5 * h * k1, um)
         k3 = f(xx + 0.5 * h * k2, um)
         k4 = f(xx + h * k3, ub)
         xx = xx + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return ca.Function("qcar_ext_step", [x, uk, u1, th_v], [xx, y])
+    return ca.Function("qcar_ext_step", [x, us, th_v], [xx, y])
+
+
+def _stage_inputs(u: np.ndarray, dt: float, substeps: int) -> np.ndarray:
+    """Inputs at every RK4 stage time, shape ``(4 (2 substeps + 1), N)`` (as the simulator)."""
+    N = u.shape[0]
+    grid = np.arange(N)[:, None] + np.arange(2 * substeps + 1)[None, :] / (2 * substeps)
+    return _inputs_at_plain(u, grid, dt).reshape(N, -1).T
 
 
 @dataclass(frozen=True)
@@ -129,6 +175,16 @@ class ExtendedFitResult:
     """The linear fit run first (a :class:`~qcar_id.fit.FitResult`), when the start had no model."""
     notes: tuple[str, ...] = ()
     outputs: list[dict[str, np.ndarray]] = field(default_factory=list, repr=False)
+    at_bound: dict[str, str | None] = field(default_factory=dict)
+    """``"lower"``/``"upper"`` for a fitted parameter on its bound (as the linear fit), else None."""
+    whiteness: list[dict[str, Any]] = field(default_factory=list)
+    """Per record and channel: residual autocorrelation test (as the linear fit)."""
+    verdict: dict[str, Any] = field(default_factory=lambda: {"verdict": "good", "reasons": [],
+                                                             "causes": []})
+    """``verdict``, ``reasons``, ``causes`` (:func:`qcar_id.fit.verdict.judge`)."""
+    warnings: tuple[str, ...] = ()
+    checks: tuple[dict[str, Any], ...] = ()
+    """Data-check findings (:mod:`qcar_id.checks`) on the records, as dicts."""
 
     @property
     def success(self) -> bool:
@@ -137,6 +193,17 @@ class ExtendedFitResult:
     @property
     def status(self) -> str:
         return str(self.solver.get("status"))
+
+    @property
+    def domain(self) -> str:
+        return "time"
+
+    def plot(self, records, ax=None, path=None, *, window_s: tuple[float, float] | None = None,
+             force: bool = True):
+        """Measured against fitted and the residual (:func:`qcar_id.fit.plot.plot_fit`)."""
+        from .plot import plot_fit
+
+        return plot_fit(self, records, path, ax=ax, window_s=window_s, force=force)
 
     def to_dict(self) -> dict[str, Any]:
         """The fit document: a parameter file with ``"model"`` (load with
@@ -149,8 +216,12 @@ class ExtendedFitResult:
             "initial": {**self.initial.to_dict(), **self.initial_model.values},
             "std_errors": self.std_errors,
             "ratios": self.ratios,
-            "quality": {"channels": self.quality},
+            "at_bound": self.at_bound,
+            "quality": {**self.verdict, "channels": self.quality},
+            "checks": list(self.checks),
+            "whiteness": self.whiteness,
             "solver": self.solver,
+            "warnings": list(self.warnings),
             "notes": list(self.notes),
             "domain": "time",
             "provenance": self.provenance,
@@ -166,43 +237,57 @@ class ExtendedFitResult:
         return dumps(self.to_dict())
 
     def report(self) -> str:
-        """Plain-text summary (parameters, quality against the linear fit)."""
+        """Plain-text summary (parameters, quality against the linear fit, verdict)."""
         s = self.solver
         lines = [f"qcar-id fit (time domain, model {','.join(self.structure.extensions)}, RK4 "
                  f"x{s['substeps']}, channels {','.join(s['channels'])}): "
                  f"{'converged' if self.success else 'NOT CONVERGED'} ({self.status}, "
                  f"{s['iterations']} iterations, {s['solve_s']:.3f} s)", "",
-                 f"{'parameter':<10}{'initial':>12}{'fitted':>13}{'+-95 %':>12}  unit"]
+                 f"{'parameter':<10}{'initial':>12}{'fitted':>13}{'+-95 %':>12}  {'unit':<7}flag"]
         units = {**PARAM_UNITS, **self.structure.units()}
         init = {**self.initial.to_dict(), **self.initial_model.values}
         vals = {**self.params.to_dict(), **self.structure.values}
         for n, v in vals.items():
             se = self.std_errors.get(n)
             pm = f"{1.959963984540054 * se:.6g}" if se is not None and np.isfinite(se) else "-"
-            lines.append(f"{n:<10}{init.get(n, float('nan')):>12.6g}{v:>13.6g}{pm:>12}  {units[n]}")
+            flag = (f"at {self.at_bound[n]} bound" if self.at_bound.get(n) else
+                    "held" if n not in self.std_errors or se is None else "")
+            lines.append(f"{n:<10}{init.get(n, float('nan')):>12.6g}{v:>13.6g}{pm:>12}  "
+                         f"{units[n]:<7}{flag}")
         lines += ["", "fit quality (Eq. 5.2 %):"]
         lin = {(q["record"], q["channel"]): q for q in (self.linear.quality if self.linear else [])}
         for q in self.quality:
             lq = lin.get((q["record"], q["channel"]))
             extra = f"   (linear fit: {lq['percent']:.4f} %)" if lq else ""
             lines.append(f"  {q['record']}: {q['channel']:<4} {q['percent']:9.4f} %{extra}")
+        for wq in self.whiteness:
+            lines.append(f"  residual {wq['record']}: {wq['channel']:<4} autocorrelation: "
+                         f"{wq['n_outside']} of {wq['lags']} lags outside the 99 % band "
+                         f"({'white' if wq['white'] else 'NOT white'})")
+        lines.append(f"verdict: {self.verdict['verdict']}")
+        if s.get("starts", 1) > 1:
+            lines.append(f"multi-start: {s['starts']} starts, {s['starts_converged']} converged")
+        lines += [f"warning: {w}" for w in self.warnings]
         lines += [f"note: {n}" for n in self.notes]
         return "\n".join(lines)
 
 
-def _split_bounds(options: FitOptions, ext_bounds, ext_fixed, structure, p0, scales):
+def _split_bounds(ext_bounds, ext_fixed, structure, scales, held):
     """Scaled bounds of the extension parameters after ``--bound``/``--fix``."""
     from .options import parse_bound
 
     lo = {n: scales[n][1] for n in scales}
     hi = {n: scales[n][2] for n in scales}
+    known = " ".join(structure.param_names()) or "(none)"
     for name, spec in ext_bounds:
         if name not in scales:
             raise UsageError(f"--bound {name}=...: the model has no fitted parameter {name!r}; "
-                             f"extension parameters: {' '.join(scales) or '(none)'}")
+                             f"extension parameters: {known}")
         v = structure.values[name]
         if spec.strip().endswith("%") or "x" in spec:
-            a, b = parse_bound(spec, v, name) if v > 0 else (0.0, 0.0)
+            if not v > 0:
+                raise UsageError(f"--bound {name}={spec}: its start is {v:g}; give LO:HI (SI units)")
+            a, b = parse_bound(spec, v, name)
         else:
             try:
                 a, b = (float(t) for t in spec.split(":"))
@@ -212,15 +297,41 @@ def _split_bounds(options: FitOptions, ext_bounds, ext_fixed, structure, p0, sca
                 raise UsageError(f"--bound {name}={spec}: the initial value {v:g} lies outside [{a:g}, {b:g}]")
         lo[name], hi[name] = a / scales[name][0], b / scales[name][0]
     for name in ext_fixed:
+        if name in held:
+            continue  # held already
         if name not in scales:
             raise UsageError(f"--fix {name}: the model has no fitted parameter {name!r}; "
-                             f"extension parameters: {' '.join(scales) or '(none)'}")
+                             f"extension parameters: {known}")
         lo[name] = hi[name] = structure.values[name] / scales[name][0]
     return lo, hi
 
 
+def _check_model_input(recs, exts, options, ext_bounds, ext_fixed, ext_free):
+    """One-line refusals of a structure the records or the options cannot serve."""
+    from ..model import OUTPUTS
+
+    names = ModelStructure(exts, {}).param_names()
+    for n in ext_free:
+        if n != "v_eps" or n not in names:
+            raise UsageError(f"--free {n}: only v_eps (with a friction extension) is held by "
+                             f"default; the model's parameters: {' '.join(names) or '(none)'}")
+    for e in exts:
+        if not e.startswith("delay="):
+            continue
+        ch = e.split("=", 1)[1]
+        for rec in recs:
+            if ch in ("F_d", "F_c") and ch not in rec:
+                raise RecordError(f"{rec.label}: --model {e}: the record has no {ch} channel to delay "
+                                  f"(channels: {', '.join(rec.channels)})")
+        if ch in OUTPUTS and ch not in options.channels:
+            raise UsageError(f"--model {e}: {ch} is not among the fitted --channels "
+                             f"{','.join(options.channels)}; add it or drop the delay")
+        if ch in ("F_d", "F_c") and not options.use_fd:
+            raise UsageError(f"--model {e}: {ch} is not used as an input (use_fd is off)")
+
+
 def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext_bounds=(),
-                 ext_fixed=(), substeps: int = SUBSTEPS) -> ExtendedFitResult:
+                 ext_fixed=(), ext_free=(), substeps: int = SUBSTEPS) -> ExtendedFitResult:
     """Fit the linear car plus the extensions ``model`` to records, output error in time.
 
     Parameters
@@ -234,10 +345,14 @@ def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext
         As for :func:`~qcar_id.fit.fit_records` (time domain only; ``initial`` may be a
         file with a ``"model"``; with only the seven linear parameters the linear problem is
         solved first and the extensions start from their documented defaults).
+        ``starts > 1`` adds seeded Latin-hypercube starts inside the (finite) bounds.
     ext_bounds : sequence of (name, spec)
-        Bounds of extension parameters: ``LO:HI`` (SI), ``PCT%`` or ``Fx:Gx``.
+        Bounds of extension parameters: ``LO:HI`` (SI), ``PCT%`` or ``Fx:Gx``; a bound on
+        ``v_eps`` frees it.
     ext_fixed : sequence of str
         Extension parameters held at their start value.
+    ext_free : sequence of str
+        Parameters held by default that are fitted: ``v_eps``.
     substeps : int
         RK4 steps per sample.
 
@@ -249,13 +364,18 @@ def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext
     Raises
     ------
     UsageError
-        A bad extension list, the frequency domain, a delay (not yet fitted), an AC-coupled
-        ``F_t`` in the cost, bounds on parameters the model lacks.
+        A bad extension list, the frequency domain, an AC-coupled ``F_t`` in the cost,
+        bounds on parameters the model lacks, a delayed output not among the channels.
+    RecordError
+        A missing channel, a delayed input the record lacks, a filtered input, a filter the
+        record does not describe.
     """
     from ..metrics import fit_percent, rms_error_db, rms_error_percent
     from ..records import Record
     from ..structure import load_model
-    from .core import fit_records, prepare_inputs
+    from .core import _lhs, fit_records, prepare_inputs
+    from .result import _whiteness, bound_side
+    from .verdict import judge, verdict_line
 
     t0 = time.perf_counter()
     recs = [records] if isinstance(records, Record) else list(records)
@@ -266,84 +386,129 @@ def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext
         raise UsageError("--model: give at least one extension (the linear car is the fit without --model)")
     if options.domain != "time":
         raise UsageError("--model fits the time domain only; drop --domain frequency")
-    delays = [e for e in exts if e.startswith("delay=")]
-    if delays:
-        raise UsageError(f"--model {delays[0]}: delays are simulated (qcar-id simulate) but not yet "
-                         "fitted; fit without the delay")
-    notes: list[str] = []
     for rec in recs:
         rec.require("w", *options.channels, purpose="fit")
+    free_names = tuple(dict.fromkeys(list(ext_free) + [n for n, _ in ext_bounds if n == "v_eps"]))
+    _check_model_input(recs, exts, options, ext_bounds, ext_fixed, free_names)
+    notes: list[str] = []
+    warnings: list[str] = []
     p_init, s_init = load_model(options.initial)
     linear = None
+    lin_opts = dataclasses.replace(options, starts=1)
     if s_init.is_linear:
-        linear = fit_records(recs, options)
+        linear = fit_records(recs, lin_opts)
         if not linear.success:
             raise UsageError(f"the linear fit run first did not succeed ({linear.status}); "
                              "start the extended fit from a parameter file that has a \"model\"")
         p0 = linear.params
         notes.append("the linear problem was solved first; the extensions started from their defaults")
         start_vals = {}
+        checks = tuple(linear.checks)
     else:
+        from ..checks import check_records
+
         p0 = p_init
-        start_vals = {k: v for k, v in s_init.values.items()}
+        start_vals = dict(s_init.values)
+        checks = tuple(f.to_dict() for f in check_records(recs, p0, options.channels,
+                                                          detrend=options.detrend))
     s0 = ModelStructure.from_spec(exts, p0, {k: v for k, v in start_vals.items()
                                              if k in ModelStructure.defaults(exts, p0)})
-    prepared = []
+    prepared, ops_all = [], []
     for rec in recs:
         u, y, scale, ac, nts = prepare_inputs(rec, options)
         if ac:
             raise UsageError(f"{rec.label}: F_t is AC-coupled; --model cannot fit it yet (leave F_t out "
                              "of --channels)")
         notes += nts
+        ops, u = channel_ops(rec, options.channels, u, notes, warnings)
+        ops_all.append(ops)
         prepared.append((u, y, scale))
     w_rms = float(np.sqrt(np.mean(np.concatenate([pp[0][:, 0] for pp in prepared]) ** 2)))
-    scales = ext_scales(s0, p0, w_rms)
+    dt_min = min(1.0 / r.sample_rate_hz for r in recs)
+    tau_hi = {n: float(spec.split(":")[1]) for n, spec in ext_bounds
+              if n.startswith("tau_") and spec.count(":") == 1 and "x" not in spec}
+    tau_max = min(DELAY_MAX_S, MAX_DELAY_SAMPLES * dt_min)
+    scales = ext_scales(s0, p0, w_rms, free=free_names, tau_max=tau_max)
+    for n, hi_s in tau_hi.items():
+        if n in scales and math.isfinite(hi_s):
+            if hi_s > MAX_DELAY_SAMPLES * dt_min * (1 + 1e-9):
+                raise UsageError(f"--bound {n}=...: {hi_s:g} s is more than {MAX_DELAY_SAMPLES} samples "
+                                 f"({MAX_DELAY_SAMPLES * dt_min:g} s) of the fastest record")
+            scales[n] = (_TAU_REF, 0.0, max(hi_s, 0.0) / _TAU_REF)
     fitted = list(scales)
+    held = [n for n in s0.param_names() if n not in scales]  # v_eps unless freed
     pref = p0.as_array()
     lin_bounds = resolve_bounds(options, p0)
-    elo, ehi = _split_bounds(options, ext_bounds, ext_fixed, s0, p0, scales)
+    elo, ehi = _split_bounds(ext_bounds, ext_fixed, s0, scales, held)
     ny = len(options.channels)
     offs = [c for c in options.channels if c in _MOTION] if options.detrend else []
     nrec = len(recs)
     nv = _NP + len(fitted) + nrec * (4 + len(offs))
     X = ca.MX.sym("x", nv)
-    z = X[:_NP]
-    th_lin = ca.MX(pref) * ca.exp(z)
-    th_ext = [scales[n][0] * X[_NP + i] for i, n in enumerate(fitted)]
-    fixed_other = [n for n in s0.param_names() if n not in scales]  # v_eps: held
-    th = ca.vertcat(th_lin, *th_ext, *[ca.MX(s0.values[n]) for n in fixed_other])
-    th_names = PARAM_NAMES + tuple(fitted) + tuple(fixed_other)
-    P_parts, res, n_obs = [], [], 0
-    steps = {}
-    sims = []
+    th_lin = ca.MX(pref) * ca.exp(X[:_NP])
+    ext_sym = {n: scales[n][0] * X[_NP + i] for i, n in enumerate(fitted)}
+    th = ca.vertcat(th_lin, *ext_sym.values(), *[ca.MX(s0.values[n]) for n in held])
+    th_names = PARAM_NAMES + tuple(fitted) + tuple(held)
+
+    def tau_of(ch):  # the delay of a channel, s (an expression when fitted)
+        n = f"tau_{ch}"
+        return ext_sym[n] if n in ext_sym else (s0.values.get(n, 0.0) if ch in s0.delays else 0.0)
+
+    delayed_in = [c for c in ("w", "F_d", "F_c") if c in s0.delays]
+    K = 2 * substeps + 1
+    P_parts, P_vals, res, n_obs, sims, steps = [], [], [], 0, [], {}
     for r, (u, y, scale) in enumerate(prepared):
         N = u.shape[0]
         dt = 1.0 / recs[r].sample_rate_hz
-        key = (dt, N)
+        S = max(2, int(math.ceil(max(scales[f"tau_{c}"][2] for c in s0.delays) * _TAU_REF / dt
+                                 - 1e-9))) if s0.delays else 0
+        srcs = list(dict.fromkeys(op[0] for op in ops_all[r]))
+        key = (dt, N, tuple(srcs))
         if key not in steps:
-            steps[key] = _step_function(s0, th_names, dt, substeps, options.channels).mapaccum(N)
-        F = steps[key]
+            steps[key] = _step_function(s0, th_names, substeps, dt, srcs).mapaccum(N)
         rms_u = np.sqrt(np.mean(u**2, axis=0))
         xsc = np.array([rms_u[0], rms_u[1], rms_u[0], rms_u[1]])
         xsc[xsc <= 0] = 1.0
         o = _NP + len(fitted) + r * (4 + len(offs))
         x0 = ca.MX(xsc) * X[o:o + 4]
-        Pu = ca.MX.sym(f"u{r}", 4, N)
-        Pu1 = ca.MX.sym(f"u1_{r}", 4, N)
+        Pus = ca.MX.sym(f"us{r}", 4 * K, N)
         Py = ca.MX.sym(f"y{r}", ny, N)
-        _, Ym = F(x0, Pu, Pu1, th)
-        for i, c in enumerate(offs):
-            j = options.channels.index(c)
-            Ym[j, :] = Ym[j, :] + scale[j] * X[o + 4 + i]
+        syms, vals = [Pus, Py], [_stage_inputs(u, dt, substeps), y.T]
+        Us = Pus
+        if delayed_in:
+            Pu = ca.MX.sym(f"u{r}", 4, N)
+            syms.append(Pu)
+            vals.append(u.T)
+            rows = []
+            for i in range(K):
+                for c in range(4):
+                    ch = next((d for d in delayed_in if c in _INPUT_COLS[d]), None)
+                    rows.append(Pus[4 * i + c, :] if ch is None else
+                                delay_row(Pu[c, :], tau_of(ch) / dt - i / (K - 1), S, N))
+            Us = ca.vertcat(*rows)
+        _, Ysrc = steps[key](x0, Us, th)
+        ym_rows = []
+        for j, (c, (src, sos, order)) in enumerate(zip(options.channels, ops_all[r], strict=True)):
+            row = Ysrc[srcs.index(src), :]
+            if sos is not None:
+                row = sosfiltfilt_row(row, sos, N)
+            if order:
+                row = ca.mtimes(derivative_matrix(N, order, recs[r].sample_rate_hz), row.T).T
+            if c in s0.delays:
+                row = delay_row(row, tau_of(c) / dt, S, N)
+            if c in offs:
+                row = row + scale[j] * X[o + 4 + offs.index(c)]
+            ym_rows.append(row)
+        Ym = ca.vertcat(*ym_rows)
         E = (Ym - Py) / ca.repmat(ca.DM(scale), 1, N)
         res.append(ca.vec(E))
         sims.append(Ym)
-        u1 = np.vstack([u[1:], u[-1:]])
-        P_parts.append((Pu, Pu1, Py, u.T, u1.T, y.T))
+        P_parts += syms
+        P_vals += vals
         n_obs += N * ny
     R = ca.vertcat(*res)
-    Psym = ca.vertcat(*[ca.vec(a) for part in P_parts for a in part[:3]])
-    Pval = np.concatenate([np.asarray(a, dtype=float).ravel(order="F") for part in P_parts for a in part[3:]])
+    Psym = ca.vertcat(*[ca.vec(a) for a in P_parts])
+    Pval = np.concatenate([np.asarray(a, dtype=float).ravel(order="F") for a in P_vals])
     f = 0.5 * ca.sumsqr(R) / n_obs
     J = ca.jacobian(R, X)
     lam_f = ca.MX.sym("lam_f")
@@ -367,10 +532,22 @@ def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext
     lb[_NP + len(fitted):] = -np.inf
     ub[_NP + len(fitted):] = np.inf
     build_s = time.perf_counter() - t_build
+    # multi-start: the start plus seeded Latin-hypercube points inside the parameters' bounds
+    starts = [xstart]
+    if options.starts > 1:
+        npar = _NP + len(fitted)
+        for row in _lhs(options.starts - 1, npar, np.random.default_rng(options.seed)):
+            xs_ = xstart.copy()
+            xs_[:npar] = lb[:npar] + row * (ub[:npar] - lb[:npar])
+            starts.append(xs_)
+    runs = []
     t_solve = time.perf_counter()
-    sol = solver(x0=xstart, lbx=lb, ubx=ub, p=Pval)
+    for xs_ in starts:
+        sol = solver(x0=xs_, lbx=lb, ubx=ub, p=Pval)
+        runs.append((sol, solver.stats()))
     solve_s = time.perf_counter() - t_solve
-    st = solver.stats()
+    ok = [rr for rr in runs if rr[1].get("success")]
+    sol, st = min(ok or runs, key=lambda rr: float(rr[0]["f"]))
     xo = np.asarray(sol["x"]).ravel()
     params = QuarterCarParams.from_array(pref * np.exp(xo[:_NP]))
     fitted_vals = {n: float(scales[n][0] * xo[_NP + i]) for i, n in enumerate(fitted)}
@@ -390,32 +567,57 @@ def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext
     except np.linalg.LinAlgError:
         pass
     std_errors: dict[str, float | None] = {}
+    at_bound: dict[str, str | None] = {}
     for i, n in enumerate(PARAM_NAMES):  # p = pref exp(z): dp = p dz
         std_errors[n] = float(getattr(params, n) * se[i]) if free[i] else None
+        at_bound[n] = bound_side(xo[i], lb[i], ub[i]) if free[i] else None
     for i, n in enumerate(fitted):
         std_errors[n] = float(scales[n][0] * se[_NP + i]) if free[_NP + i] else None
+        at_bound[n] = bound_side(xo[_NP + i], lb[_NP + i], ub[_NP + i]) if free[_NP + i] else None
     ratios = {k: v for k, v in params.ratios().items()}
     for n in fitted:
         if n.startswith("Ff_"):
             ratios[f"{n}/m_s"] = fitted_vals[n] / params.m_s
-    quality, outputs = [], []
+    quality, outputs, whiteness, data = [], [], [], {}
     for r, rec in enumerate(recs):
         Ym = np.asarray(outs[2 + r])
-        y = prepared[r][1]
+        u, y = prepared[r][0], prepared[r][1]
         outputs.append({c: Ym[j].copy() for j, c in enumerate(options.channels)})
         for j, c in enumerate(options.channels):
             quality.append({"record": rec.label, "channel": c,
                             "db": rms_error_db(Ym[j], y[:, j]),
                             "percent": rms_error_percent(Ym[j], y[:, j]),
                             "fit_percent": fit_percent(Ym[j], y[:, j])})
+            whiteness.append({"record": rec.label, "channel": c, **_whiteness(y[:, j] - Ym[j])})
+            data[(rec.label, c)] = (y[:, j], Ym[j])
+        data[(rec.label, "inputs")] = {n for i, n in ((2, "F_d"), (3, "F_c")) if np.any(u[:, i])}
+    # the linear fit's judgement: bounds, whiteness, data checks
+    for n, side in at_bound.items():
+        if side:
+            v = getattr(params, n) if n in PARAM_NAMES else structure.values[n]
+            unit = PARAM_UNITS.get(n) or structure.units()[n]
+            warnings.append(f"{n} ended on its {side} bound ({v:g} {unit}); the optimum may lie "
+                            "outside the bounds (widen with --bound" + (")" if options.wide else " or --wide)"))
+    verdict = judge(quality, whiteness, at_bound=at_bound, checks=list(checks), channel_data=data,
+                    given={"detrend": options.detrend, "wide": options.wide,
+                           "channels": options.channels})
+    line = verdict_line(verdict)
+    if line:
+        warnings.append(line)
     solver_doc = {"success": bool(st.get("success")), "status": st.get("return_status"),
                   "iterations": int(st.get("iter_count", -1)), "cost": float(sol["f"]),
                   "channels": list(options.channels), "hold": "rk4", "substeps": substeps,
                   "build_s": build_s, "solve_s": solve_s, "total_s": time.perf_counter() - t0,
                   "sigma2": sigma2, "fixed": [n for i, n in enumerate(PARAM_NAMES + tuple(fitted))
-                                              if not free[i]]}
+                                              if not free[i]] + held,
+                  "starts": len(runs), "starts_converged": len(ok)}
+    if not solver_doc["success"]:
+        warnings.append(f"IPOPT did not succeed: {solver_doc['status']} after "
+                        f"{solver_doc['iterations']} iterations")
     prov = {"options": {"channels": list(options.channels), "detrend": options.detrend,
-                        "wide": options.wide, "initial": str(options.initial), "model": list(exts)},
+                        "wide": options.wide, "initial": str(options.initial), "model": list(exts),
+                        "free": list(free_names), "starts": options.starts, "seed": options.seed},
             "records": [r.label for r in recs], **({"extra": options.extra} if options.extra else {})}
     return ExtendedFitResult(params, structure, p0, s0, std_errors, ratios, quality, solver_doc,
-                             prov, linear, tuple(notes), outputs)
+                             prov, linear, tuple(notes), outputs, at_bound, whiteness, verdict,
+                             tuple(warnings), checks)

@@ -7,15 +7,16 @@ from dataclasses import dataclass, field
 
 from ..errors import UsageError
 from ..params import PARAM_NAMES, QuarterCarParams, load_params
+from ..thesis import TABLE_5_1_MS_REL_BOUND, TABLE_5_1_REL_BOUND
 
 __all__ = ["DEFAULT_REL_BOUND", "FIT_CHANNELS", "MS_REL_BOUND", "WIDE_FACTOR", "FitOptions", "parse_bound", "resolve_bounds"]
 
 #: Channels a fit can use: the model outputs a record can measure.
 FIT_CHANNELS = ("a_s", "a_u", "x_s", "x_u", "F_t")
 #: Default bound: +-20 % around the initial value (the thesis's rule) ...
-DEFAULT_REL_BOUND = 0.20
+DEFAULT_REL_BOUND = TABLE_5_1_REL_BOUND
 #: ... except m_s, +-2 %: with accelerations only, it pins the scale.
-MS_REL_BOUND = 0.02
+MS_REL_BOUND = TABLE_5_1_MS_REL_BOUND
 #: ``wide=True``: every parameter but m_s within [initial/1000, initial*1000] (log-scaled).
 WIDE_FACTOR = 1000.0
 

@@ -1,0 +1,247 @@
+"""Operations on whole channels inside the extended fit: fractional delays, and the filters and
+derivatives a channel went through on import, written once for numpy and CasADi rows.
+
+Fractional delay
+    ``y(t_k - tau)`` from the samples ``y[k - o]`` by one Lagrange polynomial on the fixed
+    nodes ``o = -2, ..., S + 2`` (samples), evaluated at ``q = tau / dt`` (and, for an
+    input, ``q - theta`` at the RK4 stage ``theta`` of a sample): a polynomial in ``tau``,
+    so IPOPT gets smooth derivatives over the whole bracket ``0 <= tau <= S dt`` (the
+    Farrow form of a Lagrange fractional-delay filter).  Samples before the start are held
+    at the first, after the end at the last.
+Low-pass
+    The import's zero-phase Butterworth (:func:`qcar_id.importers.filters.lowpass`:
+    ``scipy.signal.sosfiltfilt`` with its default odd padding and ``sosfilt_zi`` initial
+    states), as a forward and a backward pass of the second-order sections.
+Derivative
+    The import's five-point stencils with one-sided ends
+    (:func:`qcar_id.importers.filters.derivative`), as a sparse banded matrix.
+"""
+
+from __future__ import annotations
+
+import json
+
+import casadi as ca
+import numpy as np
+
+from ..errors import RecordError
+
+__all__ = ["channel_ops", "delay_nodes", "delay_row", "derivative_matrix", "lagrange_weights", "sosfiltfilt_row"]
+
+#: Largest delay bracket, samples: a Lagrange polynomial of higher degree on equispaced nodes
+#: amplifies rounding near its ends.
+MAX_DELAY_SAMPLES = 24
+#: Model channels a derived channel may come from.
+_SOURCES = ("a_s", "a_u", "x_s", "x_u", "v_s", "v_u", "F_t")
+
+
+def delay_nodes(S: int) -> tuple[int, ...]:
+    """Nodes (sample offsets into the past) of the delay bracket ``0 .. S`` samples."""
+    return tuple(range(-2, S + 3))
+
+
+def lagrange_weights(q, nodes):
+    """Weights ``l_j(q)`` of ``y(k - q) = sum_j l_j(q) y[k - nodes[j]]`` (numbers or CasADi)."""
+    out = []
+    for j, oj in enumerate(nodes):
+        wj = 1.0
+        for m, om in enumerate(nodes):
+            if m != j:
+                wj = wj * (q - om) / float(oj - om)
+        out.append(wj)
+    return out
+
+
+def _shift(Y, o: int, N: int):
+    """``Y[k - o]`` for a CasADi row (held at the ends)."""
+    if o == 0:
+        return Y
+    if o > 0:
+        return ca.horzcat(ca.repmat(Y[0, 0], 1, o), Y[0, 0:N - o])
+    return ca.horzcat(Y[0, -o:N], ca.repmat(Y[0, N - 1], 1, -o))
+
+
+def _shift_np(y: np.ndarray, o: int) -> np.ndarray:
+    N = y.size
+    idx = np.clip(np.arange(N) - o, 0, N - 1)
+    return y[idx]
+
+
+def delay_row(Y, q, S: int, N: int):
+    """Row ``Y`` (1 x N; CasADi or numpy) delayed by ``q`` samples, ``0 <= q <= S`` (or an
+    RK4 stage ``q - theta >= -1``)."""
+    nodes = delay_nodes(S)
+    wts = lagrange_weights(q, nodes)
+    if isinstance(Y, np.ndarray):
+        y = np.asarray(Y, dtype=float).ravel()
+        return sum(w * _shift_np(y, o) for w, o in zip(wts, nodes, strict=True))
+    out = 0
+    for w, o in zip(wts, nodes, strict=True):
+        out = out + w * _shift(Y, o, N)
+    return out
+
+
+def _sos_pass(sos: np.ndarray, L: int) -> ca.Function:
+    """``mapaccum`` of scipy's ``sosfilt`` (direct form II transposed): ``(z0, x) -> (z, y)``."""
+    ns = sos.shape[0]
+    z = ca.SX.sym("z", 2 * ns)
+    x = ca.SX.sym("x")
+    v = x
+    znew = []
+    for i in range(ns):
+        b0, b1, b2, _, a1, a2 = (float(c) for c in sos[i])
+        y = b0 * v + z[2 * i]
+        znew += [b1 * v - a1 * y + z[2 * i + 1], b2 * v - a2 * y]
+        v = y
+    return ca.Function("sos_step", [z, x], [ca.vertcat(*znew), v]).mapaccum(L)
+
+
+def sosfiltfilt_row(Y, sos: np.ndarray, N: int):
+    """``scipy.signal.sosfiltfilt(sos, Y)`` of a CasADi row ``Y`` (1 x N), default padding."""
+    from scipy.signal import sosfilt_zi
+
+    sos = np.asarray(sos, dtype=float)
+    n_zero = min(int(np.sum(sos[:, 2] == 0)), int(np.sum(sos[:, 5] == 0)))
+    edge = 3 * (2 * sos.shape[0] + 1 - n_zero)
+    if N <= edge:
+        raise RecordError(f"{N} samples are too few for the import's low-pass (need more than {edge})")
+    zi = sosfilt_zi(sos).ravel()
+    x0, xN = Y[0, 0], Y[0, N - 1]
+    ext = ca.horzcat(2 * x0 - Y[0, list(range(edge, 0, -1))], Y,
+                     2 * xN - Y[0, list(range(N - 2, N - 2 - edge, -1))])
+    L = N + 2 * edge
+    F = _sos_pass(sos, L)
+    _, y = F(ca.DM(zi) * ext[0, 0], ext)
+    rev = list(range(L - 1, -1, -1))
+    _, y2 = F(ca.DM(zi) * y[0, L - 1], y[0, rev])
+    return y2[0, rev][0, edge:edge + N]
+
+
+def derivative_matrix(N: int, order: int, fs: float):
+    """Sparse ``D`` (N x N, CasADi DM) with ``D @ x`` the import's ``derivative(x, order, fs=fs)``."""
+    from ..importers.filters import derivative
+
+    if N < 12:
+        raise RecordError(f"{N} samples are too few to differentiate in the fit (need 12)")
+    dt = 1.0 / fs
+    rows, cols, vals = [], [], []
+    stencil = ([1, -8, 0, 8, -1], 12 * dt) if order == 1 else ([-1, 16, -30, 16, -1], 12 * dt**2)
+    for k in range(2, N - 2):
+        for j, c in enumerate(stencil[0]):
+            if c:
+                rows.append(k)
+                cols.append(k - 2 + j)
+                vals.append(c / stencil[1])
+    # the ends: one-sided np.gradient, read off by differentiating unit vectors of a short record
+    n0 = 12
+    E = np.column_stack([derivative(np.eye(n0)[:, i], order, fs=fs) for i in range(n0)])
+    for k in (0, 1):
+        for c in range(n0):
+            if E[k, c] != 0:
+                rows.append(k)
+                cols.append(c)
+                vals.append(E[k, c])
+            if E[n0 - 1 - k, n0 - 1 - c] != 0:
+                rows.append(N - 1 - k)
+                cols.append(N - 1 - c)
+                vals.append(E[n0 - 1 - k, n0 - 1 - c])
+    import scipy.sparse as sps
+
+    A = sps.csc_matrix((vals, (rows, cols)), shape=(N, N))
+    A.sort_indices()
+    return ca.DM(ca.Sparsity(N, N, A.indptr.tolist(), A.indices.tolist()), A.data.tolist())
+
+
+def _provenance(rec) -> dict:
+    raw = rec.attrs.get("provenance")
+    if isinstance(raw, str):
+        try:
+            raw = json.loads(raw)
+        except ValueError:
+            return {}
+    return raw if isinstance(raw, dict) else {}
+
+
+def channel_ops(rec, channels, u, notes: list[str], warnings: list[str]):
+    """What each fitted channel went through on import, and the inputs to simulate from.
+
+    Returns
+    -------
+    ops : list of (src, sos or None, derivative order)
+        The model channel ``src`` goes through the low-pass ``sos`` then the derivative.
+    u : ndarray
+        The inputs, with a filtered ``w_dot`` that was derived from ``w`` derived again.
+
+    Raises
+    ------
+    RecordError
+        A filtered input, a filter or derivation the record does not describe.
+    """
+    from scipy.signal import butter
+
+    from ..importers.filters import LOWPASS_METHOD, LOWPASS_ORDER
+
+    fs = rec.sample_rate_hz
+    lab = rec.label
+    chan_prov = _provenance(rec).get("channels", {})
+    if not isinstance(chan_prov, dict):
+        chan_prov = {}
+
+    def lowpass_of(c, a):
+        hz = a.get("lowpass_hz")
+        if hz is None:
+            return None
+        method, order = a.get("lowpass_method"), a.get("lowpass_order")
+        if method != LOWPASS_METHOD or order != LOWPASS_ORDER:
+            raise RecordError(
+                f"{lab}: channel {c} was low-pass filtered at {hz:g} Hz by a filter the record does "
+                f"not describe (lowpass_method {method!r}, lowpass_order {order!r}; qcar-id import "
+                f"writes {LOWPASS_METHOD!r}, order {LOWPASS_ORDER}): the nonlinear fit cannot put "
+                "the model output through the same filter; re-import it without lowpass_hz")
+        return butter(int(order), float(hz), btype="low", output="sos", fs=fs)
+
+    for c in ("w", "F_d", "F_c", "w_dot"):
+        a = rec.channel_attrs.get(c, {}) if c in rec else {}
+        if c == "w_dot" and a.get("derived_from") == "w" and (a.get("lowpass_hz") is not None):
+            from ..excitation import derivative
+
+            u = u.copy()
+            u[:, 1] = derivative(u[:, 0], fs=fs)
+            notes.append(f"{lab}: w_dot was derived from a low-pass filtered w on import; the "
+                         "nonlinear fit derives it again from the measured w (cubic-spline slope)")
+            continue
+        if a.get("lowpass_hz") is not None or a.get("derived_from") not in (None, "w"):
+            why = (f"low-pass filtered at {a['lowpass_hz']:g} Hz" if a.get("lowpass_hz") is not None
+                   else f"derived from {a['derived_from']}")
+            raise RecordError(
+                f"{lab}: input {c} was {why} on import; a nonlinear model must be simulated from "
+                "the measured inputs (friction fitted from filtered inputs comes out too low): "
+                f"re-import {c} without lowpass_hz")
+        aa = chan_prov.get(c, {})
+        if isinstance(aa, dict) and aa.get("anti_alias_hz") and c in rec:
+            warnings.append(f"{lab}: input {c} was low-pass filtered at {aa['anti_alias_hz']:g} Hz "
+                            "when resampled on import; a nonlinear model's inputs should not be "
+                            "filtered (import at the source's rate)")
+    ops = []
+    for c in channels:
+        a = rec.channel_attrs.get(c, {})
+        src, order = c, 0
+        if "derived_from" in a:
+            src, order = a["derived_from"], a.get("derivative_order")
+            if order not in (1, 2) or src not in _SOURCES:
+                raise RecordError(
+                    f"{lab}: channel {c} was derived on import from {src!r} (derivative_order "
+                    f"{order!r}); the nonlinear fit can repeat a first or second derivative of "
+                    f"one of {', '.join(_SOURCES)} only")
+        sos = lowpass_of(c, a)
+        if sos is not None or order:
+            notes.append(f"{lab}: {c} was " + (f"derived from {src} (derivative {order})" if order
+                                              else "") + (" and " if order and sos is not None else "")
+                         + (f"low-pass filtered at {a['lowpass_hz']:g} Hz" if sos is not None else "")
+                         + " on import; the model output goes through the same operation")
+        aa = chan_prov.get(c, {})
+        if isinstance(aa, dict) and aa.get("anti_alias_hz"):
+            warnings.append(f"{lab}: {c} was low-pass filtered at {aa['anti_alias_hz']:g} Hz when "
+                            "resampled on import; the model output is compared unfiltered")
+        ops.append((src, sos, int(order or 0)))
+    return ops, u
