@@ -2,7 +2,9 @@
 derivatives a channel went through on import, written once for numpy and CasADi rows.
 
 Fractional delay
-    ``y(t_k - tau)`` from the samples ``y[k - o]`` by one Lagrange polynomial on the fixed
+    The road ``w`` (with ``w_dot``) of a delayed input is read at ``t - tau`` on the
+    simulator's cubic Hermite spline (:func:`hermite_delay`, C1 in ``tau``); a delayed
+    force input or output channel ``y(t_k - tau)`` from the samples ``y[k - o]`` by one Lagrange polynomial on the fixed
     nodes ``o = -2, ..., S + 2`` (samples), evaluated at ``q = tau / dt`` (and, for an
     input, ``q - theta`` at the RK4 stage ``theta`` of a sample): a polynomial in ``tau``,
     so IPOPT gets smooth derivatives over the whole bracket ``0 <= tau <= S dt`` (the
@@ -26,7 +28,7 @@ import numpy as np
 
 from ..errors import RecordError
 
-__all__ = ["channel_ops", "delay_nodes", "delay_row", "derivative_matrix", "lagrange_weights", "sosfiltfilt_row"]
+__all__ = ["channel_ops", "delay_nodes", "delay_row", "hermite_delay", "derivative_matrix", "lagrange_weights", "sosfiltfilt_row"]
 
 #: Largest delay bracket, samples: a Lagrange polynomial of higher degree on equispaced nodes
 #: amplifies rounding near its ends.
@@ -79,6 +81,27 @@ def delay_row(Y, q, S: int, N: int):
     for w, o in zip(wts, nodes, strict=True):
         out = out + w * _shift(Y, o, N)
     return out
+
+
+def hermite_delay(W, Wd, q, S: int, N: int, dt: float):
+    """Road ``w`` and its rate at ``t - q dt`` on the simulator's cubic Hermite spline through
+    the samples of ``w`` and ``w_dot`` (CasADi rows ``W``, ``Wd``; ``-1 <= q <= S``).
+
+    The spline is written as ``sum_j w_j K0(x - j) + dt w_dot_j K1(x - j)`` with the
+    kernels ``K0(s) = (1 - a)^2 (1 + 2 a)``, ``K1(s) = s (1 - a)^2`` (``a = min(|s|, 1)``),
+    continuous with their first derivatives in ``q``: the fit's delayed road is the
+    simulator's (:func:`qcar_id.extended.simulate_extended`), smooth enough for IPOPT.
+    """
+    w = wd = 0
+    for o in range(-2, S + 3):
+        s = o - q  # x - j with x = k - q, j = k - o
+        a = ca.fmin(ca.fabs(s), 1)
+        k0, k1 = (1 - a) ** 2 * (1 + 2 * a), s * (1 - a) ** 2
+        dk0, dk1 = -6 * s * (1 - a), (1 - a) * (1 - 3 * a)
+        Ws, Wds = _shift(W, o, N), _shift(Wd, o, N)
+        w = w + k0 * Ws + dt * k1 * Wds
+        wd = wd + dk0 / dt * Ws + dk1 * Wds
+    return w, wd
 
 
 def _sos_pass(sos: np.ndarray, L: int) -> ca.Function:

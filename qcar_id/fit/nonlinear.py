@@ -53,7 +53,14 @@ from ..errors import RecordError, UsageError
 from ..extended import SUBSTEPS, _inputs_at_plain, rhs
 from ..params import PARAM_NAMES, PARAM_UNITS, QuarterCarParams
 from ..structure import G, ModelStructure, parse_extensions
-from ._extops import MAX_DELAY_SAMPLES, channel_ops, delay_row, derivative_matrix, sosfiltfilt_row
+from ._extops import (
+    MAX_DELAY_SAMPLES,
+    channel_ops,
+    delay_row,
+    derivative_matrix,
+    hermite_delay,
+    sosfiltfilt_row,
+)
 from .options import FitOptions, resolve_bounds
 
 __all__ = ["DELAY_MAX_S", "ExtendedFitResult", "ext_scales", "fit_extended"]
@@ -308,7 +315,7 @@ def _split_bounds(ext_bounds, ext_fixed, structure, scales, held):
 
 def _check_model_input(recs, exts, options, ext_bounds, ext_fixed, ext_free):
     """One-line refusals of a structure the records or the options cannot serve."""
-    from ..model import OUTPUTS
+    from .options import FIT_CHANNELS
 
     names = ModelStructure(exts, {}).param_names()
     for n in ext_free:
@@ -320,10 +327,10 @@ def _check_model_input(recs, exts, options, ext_bounds, ext_fixed, ext_free):
             continue
         ch = e.split("=", 1)[1]
         for rec in recs:
-            if ch in ("F_d", "F_c") and ch not in rec:
+            if ch not in rec:
                 raise RecordError(f"{rec.label}: --model {e}: the record has no {ch} channel to delay "
                                   f"(channels: {', '.join(rec.channels)})")
-        if ch in OUTPUTS and ch not in options.channels:
+        if ch in FIT_CHANNELS and ch not in options.channels:
             raise UsageError(f"--model {e}: {ch} is not among the fitted --channels "
                              f"{','.join(options.channels)}; add it or drop the delay")
         if ch in ("F_d", "F_c") and not options.use_fd:
@@ -392,6 +399,16 @@ def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext
     _check_model_input(recs, exts, options, ext_bounds, ext_fixed, free_names)
     notes: list[str] = []
     warnings: list[str] = []
+    prepared, ops_all = [], []
+    for rec in recs:
+        u, y, scale, ac, nts = prepare_inputs(rec, options)
+        if ac:
+            raise UsageError(f"{rec.label}: F_t is AC-coupled; --model cannot fit it yet (leave F_t out "
+                             "of --channels)")
+        notes += nts
+        ops, u = channel_ops(rec, options.channels, u, notes, warnings)
+        ops_all.append(ops)
+        prepared.append((u, y, scale))
     p_init, s_init = load_model(options.initial)
     linear = None
     lin_opts = dataclasses.replace(options, starts=1)
@@ -413,16 +430,6 @@ def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext
                                                           detrend=options.detrend))
     s0 = ModelStructure.from_spec(exts, p0, {k: v for k, v in start_vals.items()
                                              if k in ModelStructure.defaults(exts, p0)})
-    prepared, ops_all = [], []
-    for rec in recs:
-        u, y, scale, ac, nts = prepare_inputs(rec, options)
-        if ac:
-            raise UsageError(f"{rec.label}: F_t is AC-coupled; --model cannot fit it yet (leave F_t out "
-                             "of --channels)")
-        notes += nts
-        ops, u = channel_ops(rec, options.channels, u, notes, warnings)
-        ops_all.append(ops)
-        prepared.append((u, y, scale))
     w_rms = float(np.sqrt(np.mean(np.concatenate([pp[0][:, 0] for pp in prepared]) ** 2)))
     dt_min = min(1.0 / r.sample_rate_hz for r in recs)
     tau_hi = {n: float(spec.split(":")[1]) for n, spec in ext_bounds
@@ -481,10 +488,12 @@ def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext
             vals.append(u.T)
             rows = []
             for i in range(K):
+                q = {ch: tau_of(ch) / dt - i / (K - 1) for ch in delayed_in}
+                wq = hermite_delay(Pu[0, :], Pu[1, :], q["w"], S, N, dt) if "w" in q else None
                 for c in range(4):
                     ch = next((d for d in delayed_in if c in _INPUT_COLS[d]), None)
-                    rows.append(Pus[4 * i + c, :] if ch is None else
-                                delay_row(Pu[c, :], tau_of(ch) / dt - i / (K - 1), S, N))
+                    rows.append(Pus[4 * i + c, :] if ch is None else wq[c] if ch == "w" else
+                                delay_row(Pu[c, :], q[ch], S, N))
             Us = ca.vertcat(*rows)
         _, Ysrc = steps[key](x0, Us, th)
         ym_rows = []
