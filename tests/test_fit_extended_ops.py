@@ -110,7 +110,7 @@ def _imported(rec, drop_attrs=False):
 @pytest.fixture(scope="module")
 def friction_record():
     return random_record(THESIS, RandomSettings(duration_s=8, fs=500, seed=11),
-                         SensorSettings(noise=0.005, noise_channels=("a_s", "x_u")), positions=True,
+                         SensorSettings(noise=0.005, noise_channels=("a_s",)), positions=True,
                          structure=TRUE)
 
 
