@@ -36,7 +36,7 @@ from .model import OUTPUTS
 from .params import QuarterCarParams
 from .structure import ModelStructure
 
-__all__ = ["SUBSTEPS", "delay_output", "rhs", "simulate_extended"]
+__all__ = ["SUBSTEPS", "delay_output", "rhs", "run_steps", "simulate_extended", "step_function"]
 
 #: Default RK4 steps per sample (local error ~ (|lambda| dt / 4)^5 / 120: ~1e-9 at 1 kHz).
 SUBSTEPS = 4
@@ -162,6 +162,84 @@ def delay_output(y: np.ndarray, tau_samples: float) -> np.ndarray:
     return CubicSpline(k, y)(np.clip(k - tau_samples, 0.0, n - 1))
 
 
+def step_function(structure: ModelStructure, names, substeps: int, dt: float, outputs):
+    """``(x, u_stages, theta) -> (x_k+1, y_k)``: one sample of RK4 with sub-steps (CasADi SX).
+
+    ``u_stages`` holds the four inputs ``w, w_dot, F_d, F_c`` at the ``2 substeps + 1``
+    stage times ``j / (2 substeps)`` of the sample, stage after stage; ``theta`` the
+    parameters ``names``; ``y_k`` the ``outputs`` (any of ``a_s a_u x_s v_s x_u v_u F_t F_s``)
+    at the start of the sample.  The simulator runs it over a record by ``mapaccum`` and
+    the fit (:mod:`qcar_id.fit.nonlinear`) differentiates it.
+    """
+    import casadi as ca
+
+    class ops:
+        tanh = staticmethod(ca.tanh)
+        sqrt = staticmethod(ca.sqrt)
+
+    x = ca.SX.sym("x", 4)
+    us = ca.SX.sym("us", 4 * (2 * substeps + 1))
+    th_v = ca.SX.sym("th", len(names))
+    th = {n: th_v[i] for i, n in enumerate(names)}
+
+    def U(i):
+        return tuple(us[4 * i + c] for c in range(4))
+
+    def f(xx, uu):
+        return ca.vertcat(*rhs(tuple(xx[i] for i in range(4)), uu, th, structure, ops)[0])
+
+    d0, Ft, Fs = rhs(tuple(x[i] for i in range(4)), U(0), th, structure, ops)
+    outs = {"a_s": d0[1], "a_u": d0[3], "x_s": x[0], "v_s": x[1], "x_u": x[2], "v_u": x[3],
+            "F_t": Ft, "F_s": Fs}
+    y = ca.vertcat(*[outs[c] for c in outputs])
+    h = dt / substeps
+    xx = x
+    for j in range(substeps):
+        ua, um, ub = U(2 * j), U(2 * j + 1), U(2 * j + 2)
+        k1 = ca.vertcat(*d0) if j == 0 else f(xx, ua)
+        k2 = f(xx + 0.5 * h * k1, um)
+        k3 = f(xx + 0.5 * h * k2, um)
+        k4 = f(xx + h * k3, ub)
+        xx = xx + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return ca.Function("qcar_ext_step", [x, us, th_v], [xx, y])
+
+
+_SIM_OUTPUTS = ("a_s", "a_u", "x_s", "v_s", "x_u", "v_u", "F_t", "F_s")
+
+
+#: Samples per ``mapaccum`` of the step: building one grows faster than linearly with its
+#: length (0.02 s for 256 samples, 9 s for 10 000), so a record is run in chunks.
+CHUNK = 256
+
+
+@functools.lru_cache(maxsize=16)
+def _sim_step(extensions: tuple[str, ...], names: tuple[str, ...], substeps: int, dt: float):
+    return step_function(ModelStructure(extensions, {}), names, substeps, dt, _SIM_OUTPUTS)
+
+
+def run_steps(step, x0, U, th, n: int, chunk: int = CHUNK):
+    """``step`` (:func:`step_function`) over ``n`` samples in chunks of ``mapaccum``.
+
+    ``U`` holds the stage inputs, one column per sample (numpy or CasADi MX); returns the
+    state after the last sample and the outputs, one column per sample (CasADi).
+    """
+    import casadi as ca
+
+    cache = _CHUNKS.setdefault(id(step), (step, {}))[1]
+    x, ys = x0, []
+    for a in range(0, n, chunk):
+        L = min(chunk, n - a)
+        if L not in cache:
+            cache[L] = step.mapaccum(L)
+        x, y = cache[L](x, U[:, a:a + L], th)
+        x = x[:, -1]
+        ys.append(y)
+    return x, ca.horzcat(*ys)
+
+
+_CHUNKS: dict[int, tuple] = {}
+
+
 def simulate_extended(p: QuarterCarParams, structure: ModelStructure, *, fs: float, w, w_dot,
                       F_d=None, F_c=None, substeps: int = SUBSTEPS, x0=None) -> dict[str, np.ndarray]:
     """Simulate the extended car from its measured inputs (RK4 with sub-steps).
@@ -209,42 +287,18 @@ def simulate_extended(p: QuarterCarParams, structure: ModelStructure, *, fs: flo
     dt = 1.0 / fs
     th = {**p.to_dict(), **structure.values}
     M = substeps
-    h = dt / M
-    hh, h6 = 0.5 * h, h / 6
-    # inputs at every stage time: sample k, sub-step j, stage offsets 0, 1/2 (the end is
-    # the next sub-step's start)
-    grid = np.arange(n)[:, None] + np.arange(2 * M)[None, :] / (2 * M)
-    U = _inputs_at(u, grid, dt, structure, th).tolist()
-    X = np.empty((n, 4))
-    acc = np.empty((n, 2))
-    F = np.empty((n, 2))
-    x = (0.0, 0.0, 0.0, 0.0) if x0 is None else tuple(float(v) for v in x0)
-    f = rhs
-    for k in range(n):
-        Uk = U[k]
-        X[k] = x
-        d0, ft, fsusp = f(x, Uk[0], th, structure)
-        acc[k] = d0[1], d0[3]
-        F[k] = ft, fsusp
-        if k == n - 1:
-            break
-        Un = U[k + 1][0]
-        for j in range(M):
-            ua, um = Uk[2 * j], Uk[2 * j + 1]
-            ub = Uk[2 * j + 2] if j < M - 1 else Un
-            k1 = d0 if j == 0 else f(x, ua, th, structure)[0]
-            x0_, x1_, x2_, x3_ = x
-            k2 = f((x0_ + hh * k1[0], x1_ + hh * k1[1], x2_ + hh * k1[2], x3_ + hh * k1[3]),
-                   um, th, structure)[0]
-            k3 = f((x0_ + hh * k2[0], x1_ + hh * k2[1], x2_ + hh * k2[2], x3_ + hh * k2[3]),
-                   um, th, structure)[0]
-            k4 = f((x0_ + h * k3[0], x1_ + h * k3[1], x2_ + h * k3[2], x3_ + h * k3[3]),
-                   ub, th, structure)[0]
-            x = tuple(xi + h6 * (k1[i] + 2 * k2[i] + 2 * k3[i] + k4[i])
-                      for i, xi in enumerate((x0_, x1_, x2_, x3_)))
-    U0 = np.asarray([Uk_[0] for Uk_ in U])
-    out = {"a_s": acc[:, 0], "a_u": acc[:, 1], "x_s": X[:, 0], "v_s": X[:, 1], "x_u": X[:, 2],
-           "v_u": X[:, 3], "w": U0[:, 0], "F_t": F[:, 0], "F_s": F[:, 1]}
+    # inputs at every stage time of every sample: sub-step j of sample k starts at
+    # k + j / M, its midpoint at k + (j + 1/2) / M; the last end is the next sample's start
+    K = 2 * M + 1
+    grid = np.arange(n)[:, None] + np.arange(K)[None, :] / (2 * M)
+    U = _inputs_at(u, grid, dt, structure, th)  # (n, K, 4)
+    names = tuple(th)
+    step = _sim_step(structure.extensions, names, M, float(dt))
+    x = np.zeros(4) if x0 is None else np.asarray(x0, dtype=float).reshape(4)
+    _, Y = run_steps(step, x, U.reshape(n, 4 * K).T, np.array([th[k] for k in names]), n)
+    Y = np.asarray(Y)
+    out = dict(zip(_SIM_OUTPUTS, Y, strict=True))
+    out["w"] = U[:, 0, 0]
     for ch in structure.delays:
         if ch in OUTPUTS and th[f"tau_{ch}"] > 0:
             out[ch] = delay_output(out[ch], th[f"tau_{ch}"] / dt)

@@ -99,8 +99,8 @@ def test_cli_fit_model(short, tmp_path):
 @pytest.mark.parametrize("args, code, words", [
     (["--model", "friction=unsprng"], 2, "did you mean 'unsprung'"),
     (["--model", "fricton=unsprung"], 2, "did you mean 'friction'"),
-    (["--model", "friction=unsprung", "--fix", "Ff_s"], 2, "no fitted parameter 'Ff_s'"),
-    (["--model", "friction=unsprung", "--bound", "Ff_su=0:5"], 2, "no fitted parameter 'Ff_su'"),
+    (["--model", "friction=unsprung", "--fix", "Ff_s"], 2, "no parameter 'Ff_s'"),
+    (["--model", "friction=unsprung", "--bound", "Ff_su=0:5"], 2, "no parameter 'Ff_su'"),
     (["--model", "friction=unsprung", "--fix", "Ff_x"], 2, "no parameter 'Ff_x'"),
     (["--model", "friction=unsprung", "--bound", "k_z=1:2"], 2, "no parameter 'k_z'"),
     (["--model", "friction=unsprung", "--free", "Ff_u"], 2, "only v_eps"),

@@ -50,7 +50,7 @@ import casadi as ca
 import numpy as np
 
 from ..errors import RecordError, UsageError
-from ..extended import SUBSTEPS, _inputs_at_plain, rhs
+from ..extended import SUBSTEPS, _inputs_at_plain, run_steps, step_function
 from ..params import PARAM_NAMES, PARAM_UNITS, QuarterCarParams
 from ..structure import G, ModelStructure, parse_extensions
 from ._extops import (
@@ -74,11 +74,6 @@ DELAY_MAX_S = 0.01
 _TAU_REF = 1e-3
 #: A freed v_eps within these factors of its start value.
 _VEPS_RANGE = (0.05, 20.0)
-
-
-class _CaOps:
-    tanh = staticmethod(ca.tanh)
-    sqrt = staticmethod(ca.sqrt)
 
 
 def ext_scales(structure: ModelStructure, p: QuarterCarParams, w_rms: float, *,
@@ -119,38 +114,6 @@ def ext_scales(structure: ModelStructure, p: QuarterCarParams, w_rms: float, *,
         elif n == "v_eps" and "v_eps" in free:
             out[n] = (structure.values[n], *_VEPS_RANGE)
     return out
-
-
-def _step_function(structure: ModelStructure, names, substeps: int, dt: float, outputs):
-    """``(x, u_stages, theta) -> (x_k+1, y_k)``: one sample of RK4 with sub-steps (SX).
-
-    ``u_stages`` holds the four inputs at the ``2 substeps + 1`` stage times of the sample
-    (``j / (2 substeps)``), stage after stage.
-    """
-    x = ca.SX.sym("x", 4)
-    us = ca.SX.sym("us", 4 * (2 * substeps + 1))
-    th_v = ca.SX.sym("th", len(names))
-    th = {n: th_v[i] for i, n in enumerate(names)}
-
-    def U(i):
-        return tuple(us[4 * i + c] for c in range(4))
-
-    def f(xx, uu):
-        return ca.vertcat(*rhs(tuple(xx[i] for i in range(4)), uu, th, structure, _CaOps)[0])
-
-    d0, Ft, _ = rhs(tuple(x[i] for i in range(4)), U(0), th, structure, _CaOps)
-    outs = {"a_s": d0[1], "a_u": d0[3], "x_s": x[0], "v_s": x[1], "x_u": x[2], "v_u": x[3], "F_t": Ft}
-    y = ca.vertcat(*[outs[c] for c in outputs])
-    h = dt / substeps
-    xx = x
-    for j in range(substeps):
-        ua, um, ub = U(2 * j), U(2 * j + 1), U(2 * j + 2)
-        k1 = f(xx, ua)
-        k2 = f(xx + 0.5 * h * k1, um)
-        k3 = f(xx + 0.5 * h * k2, um)
-        k4 = f(xx + h * k3, ub)
-        xx = xx + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return ca.Function("qcar_ext_step", [x, us, th_v], [xx, y])
 
 
 def _stage_inputs(u: np.ndarray, dt: float, substeps: int) -> np.ndarray:
@@ -472,7 +435,7 @@ def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext
         srcs = list(dict.fromkeys(op[0] for op in ops_all[r]))
         key = (dt, N, tuple(srcs))
         if key not in steps:
-            steps[key] = _step_function(s0, th_names, substeps, dt, srcs).mapaccum(N)
+            steps[key] = step_function(s0, th_names, substeps, dt, srcs)
         rms_u = np.sqrt(np.mean(u**2, axis=0))
         xsc = np.array([rms_u[0], rms_u[1], rms_u[0], rms_u[1]])
         xsc[xsc <= 0] = 1.0
@@ -495,7 +458,7 @@ def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext
                     rows.append(Pus[4 * i + c, :] if ch is None else wq[c] if ch == "w" else
                                 delay_row(Pu[c, :], q[ch], S, N))
             Us = ca.vertcat(*rows)
-        _, Ysrc = steps[key](x0, Us, th)
+        _, Ysrc = run_steps(steps[key], x0, Us, th, N)
         ym_rows = []
         for j, (c, (src, sos, order)) in enumerate(zip(options.channels, ops_all[r], strict=True)):
             row = Ysrc[srcs.index(src), :]
