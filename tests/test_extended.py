@@ -160,3 +160,31 @@ def test_damper_spring_contact_against_solve_ivp(rec):
     for i, c in enumerate(("x_s", "v_s", "x_u", "v_u")):
         assert _rel(y[c], X[i]) < 1e-5, c
     assert np.min(y["F_t"]) == pytest.approx(-400.0, abs=1.0)  # the tire did lift off
+
+
+def test_lift_off_instant_and_free_fall_in_closed_form():
+    """A road falling away at 2 g under a wheel on an undamped tire, suspension negligible:
+    in contact ``x_u = -A t^2 / 2 + (A / w^2)(1 - cos w t)`` (``w^2 = k_u / m_u``), so the
+    tire load ``F_static + k_u (w - x_u)`` reaches zero at ``cos w t = 1 - g / A``
+    (``F_static = m_u g``); afterwards the wheel falls freely, ``x_u'' = -g``."""
+    g, A, fs = 9.80665, 2 * 9.80665, 20000.0
+    p = THESIS.replace(k_s=1e-6, b_s=1e-6, b_u=1e-6, b_sf=1e-6)
+    s = ModelStructure.from_spec("contact=unilateral", p, {"F_static": p.m_u * g})
+    t = np.arange(int(0.04 * fs)) / fs
+    y = simulate_extended(p, s, fs=fs, w=-0.5 * A * t**2, w_dot=-A * t)
+    om = np.sqrt(p.k_u / p.m_u)
+    t_off = np.arccos(1 - g / A) / om  # 9.38 ms
+    load = p.m_u * g + y["F_t"]  # total tire load, N
+    k = int(np.flatnonzero(load < 1e-3 * p.m_u * g)[0])  # first sample (nearly) off the road
+    t_sim = t[k - 1] + (t[k] - t[k - 1]) * load[k - 1] / (load[k - 1] - load[k])
+    assert t_sim == pytest.approx(t_off, abs=2e-5)
+    before = t < t_off - 1e-3
+    x_contact = -0.5 * A * t**2 + A / om**2 * (1 - np.cos(om * t))
+    assert np.max(np.abs(y["x_u"][before] - x_contact[before])) < 1e-6 * np.max(np.abs(x_contact))
+    # the flight: a parabola at -g from the state at lift-off (closed form at t_off)
+    x_off = -0.5 * A * t_off**2 + A / om**2 * (1 - np.cos(om * t_off))
+    v_off = -A * t_off + A / om * np.sin(om * t_off)
+    after = t > t_off + 1e-3
+    fall = x_off + v_off * (t - t_off) - 0.5 * g * (t - t_off) ** 2
+    assert np.max(np.abs(y["x_u"][after] - fall[after])) < 1e-3 * np.max(np.abs(fall[after] - x_off))
+    assert np.all(y["F_t"][after] == pytest.approx(-p.m_u * g, rel=1e-3))  # nothing holds the wheel

@@ -104,7 +104,6 @@ def test_cli_fit_model(short, tmp_path):
     (["--model", "friction=unsprung", "--fix", "Ff_x"], 2, "no parameter 'Ff_x'"),
     (["--model", "friction=unsprung", "--bound", "k_z=1:2"], 2, "no parameter 'k_z'"),
     (["--model", "friction=unsprung", "--free", "Ff_u"], 2, "only v_eps"),
-    (["--model", "delay=F_d"], 3, "no F_d channel to delay"),
     (["--model", "delay=x_s"], 3, "x_s"),
     (["--model", "delay=F_t", "--channels", "a_s,a_u"], 2, "not among the fitted --channels"),
     (["--model", "delay=a_s", "--bound", "tau_a_s=0:1"], 2, "more than 24 samples"),

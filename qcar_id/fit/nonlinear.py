@@ -582,7 +582,11 @@ def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext
                   "build_s": build_s, "solve_s": solve_s, "total_s": time.perf_counter() - t0,
                   "sigma2": sigma2, "fixed": [n for i, n in enumerate(PARAM_NAMES + tuple(fitted))
                                               if not free[i]] + held,
-                  "starts": len(runs), "starts_converged": len(ok)}
+                  "starts": len(runs), "starts_converged": len(ok),
+                  # one evaluation: cost, gradient and Gauss-Newton matrix (IPOPT's callbacks)
+                  "n_evals": int(st.get("n_call_nlp_grad_f", 0)),
+                  "eval_s": float(sum(st.get(f"t_wall_{k}", 0.0) for k in
+                                      ("nlp_f", "nlp_grad_f", "nlp_hess_l")))}
     if not solver_doc["success"]:
         warnings.append(f"IPOPT did not succeed: {solver_doc['status']} after "
                         f"{solver_doc['iterations']} iterations")

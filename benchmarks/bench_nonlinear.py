@@ -1,0 +1,83 @@
+"""Benchmark of ``qcar-id fit --model`` (the extended car) against the linear fit, same run.
+
+Run from the repository root::
+
+    python benchmarks/bench_nonlinear.py [--duration 60] [--fs 1000] [--model friction=unsprung,friction=suspension]
+
+Simulates one record of a car with friction (each term 0.5-1 % of the static
+weight, 0.5 % noise on the accelerations) with the extended simulator, fits
+the linear car (time domain, Hermite hold) and the extended car (RK4, 4
+sub-steps, output error by CasADi/IPOPT) to it, and prints for each: wall
+and CPU time of the solve, iterations, cost per evaluation (cost, gradient and
+Gauss-Newton matrix) and per IPOPT iteration, and their ratio nonlinear /
+linear.  Also prints the simulator's time for the record.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from qcar_id.fit import FitOptions, fit_records  # noqa: E402
+from qcar_id.fit.nonlinear import fit_extended  # noqa: E402
+from qcar_id.params import QuarterCarParams  # noqa: E402
+from qcar_id.simulate import RandomSettings, SensorSettings, random_record  # noqa: E402
+from qcar_id.structure import G, ModelStructure  # noqa: E402
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=60.0, help="record length, s")
+    ap.add_argument("--fs", type=float, default=1000.0, help="sample rate, Hz")
+    ap.add_argument("--model", default="friction=unsprung,friction=suspension")
+    a = ap.parse_args()
+    p = QuarterCarParams.preset("thesis")
+    weight = (p.m_s + p.m_u) * G
+    true = ModelStructure.from_spec(a.model, p, {k: v for k, v in {"Ff_u": 0.01 * weight,
+                                                                    "Ff_su": 0.005 * weight}.items()
+                                                 if k in ModelStructure.defaults(
+                                                     tuple(a.model.split(",")), p)})
+    t = time.perf_counter()
+    rec = random_record(p, RandomSettings(duration_s=a.duration, fs=a.fs, seed=11),
+                        SensorSettings(noise=0.005), structure=true)
+    sim_s = time.perf_counter() - t
+    start = p.replace(**{n: getattr(p, n) * 1.05 for n in ("m_u", "k_s", "k_u", "b_s", "b_u", "b_sf")})
+    opts = FitOptions(initial=start, wide=True)
+
+    c = time.process_time()
+    t = time.perf_counter()
+    lin = fit_records([rec], opts)
+    lin_wall, lin_cpu = time.perf_counter() - t, time.process_time() - c
+    s = lin.solver
+    lin_eval = s["eval_s"] / max(s["n_evals"], 1)
+    lin_iter = s["solve_s"] / max(s["iterations"], 1)
+
+    c = time.process_time()
+    t = time.perf_counter()
+    ext = fit_extended([rec], a.model, opts)  # runs the linear fit first, as the CLI does
+    ext_wall, ext_cpu = time.perf_counter() - t, time.process_time() - c
+    e = ext.solver
+    ext_eval = e["eval_s"] / max(e["n_evals"], 1)
+    ext_iter = e["solve_s"] / max(e["iterations"], 1)
+
+    print(f"record: {a.duration:g} s at {a.fs:g} Hz ({rec.n} samples), model {a.model}; "
+          f"extended simulator {sim_s:.2f} s")
+    print(f"{'fit':<10}{'status':>18}{'iter':>6}{'evals':>7}{'solve s':>10}{'build s':>9}"
+          f"{'wall s':>9}{'cpu s':>8}{'s/eval':>10}{'s/iter':>10}")
+    print(f"{'linear':<10}{s['status']:>18}{s['iterations']:>6}{s['n_evals']:>7}{s['solve_s']:>10.3f}"
+          f"{s['build_s']:>9.3f}{lin_wall:>9.2f}{lin_cpu:>8.2f}{lin_eval:>10.4f}{lin_iter:>10.4f}")
+    print(f"{'extended':<10}{e['status']:>18}{e['iterations']:>6}{e['n_evals']:>7}{e['solve_s']:>10.3f}"
+          f"{e['build_s']:>9.3f}{ext_wall:>9.2f}{ext_cpu:>8.2f}{ext_eval:>10.4f}{ext_iter:>10.4f}")
+    print(f"ratio extended / linear: {ext_eval / lin_eval:.1f} per evaluation, "
+          f"{ext_iter / lin_iter:.1f} per iteration")
+    errs = {n: ext.structure.values[n] / true.values[n] - 1 for n in true.values if n.startswith("Ff_")}
+    print("friction error: " + ", ".join(f"{n} {100 * v:+.3f} %" for n, v in errs.items())
+          + f"; a_s error linear {lin.quality[0]['percent']:.3f} %, extended {ext.quality[0]['percent']:.3f} %")
+
+
+if __name__ == "__main__":
+    main()
