@@ -16,8 +16,10 @@ with ``contact=unilateral`` ``F_t' = max_eps(F_static + F_t, 0) - F_static``
 Without extensions these are the linear equations of :mod:`qcar_id.model`.
 
 :func:`rhs` is written once for numbers (``math``) and CasADi expressions,
-so the simulator here and the fit (:mod:`qcar_id.fit.nonlinear`) use the same
-model.  The integrator is the classical fourth-order Runge-Kutta method with
+and :func:`step_function` builds from it the CasADi function of one sample's RK4
+step, which the simulator here runs over a record (``mapaccum`` in chunks of
+:data:`CHUNK` samples, 0.2 s of CPU for 10 s at 1 kHz, bit for bit the former numpy
+loop) and the fit (:mod:`qcar_id.fit.nonlinear`) differentiates: one model.  The integrator is the classical fourth-order Runge-Kutta method with
 ``substeps`` equal steps per sample; inputs between samples are held as the
 linear simulator holds them: ``w`` the cubic Hermite spline through the
 samples of ``w`` and ``w_dot`` (and ``w_dot`` its derivative), ``F_d`` and

@@ -10,7 +10,7 @@ extension                    parameter      unit     default
 ``friction=sprung``          ``Ff_s``       N        1 % of the static weight ``(m_s + m_u) g``
 ``friction=unsprung``        ``Ff_u``       N        1 % of the static weight
 ``friction=suspension``      ``Ff_su``      N        1 % of the static weight
-(any friction)               ``v_eps``      m/s      1e-3 (held fixed by the fit)
+(any friction)               ``v_eps``      m/s      1e-3 (held by the fit unless freed)
 ``delay=CH``                 ``tau_CH``     s        0
 ``damper=asymmetric``        ``b_sr``       N s/m    ``b_s`` (then symmetric)
 ``spring=cubic``             ``k3_s``,      N/m^3    0
@@ -75,7 +75,7 @@ EXTENSION_KINDS: dict[str, tuple[str, ...]] = {
 _REPEATABLE = ("friction", "delay")
 #: Friction levels default to this fraction of the static weight (m_s + m_u) g.
 FRICTION_DEFAULT_FRACTION = 0.01
-#: Default (and, in the fit, fixed) velocity scale of the smooth Coulomb friction, m/s.
+#: Default velocity scale of the smooth Coulomb friction (held by the fit unless freed), m/s.
 V_EPS_DEFAULT = 1e-3
 
 
