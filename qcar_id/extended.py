@@ -216,18 +216,20 @@ CHUNK = 256
 
 @functools.lru_cache(maxsize=16)
 def _sim_step(extensions: tuple[str, ...], names: tuple[str, ...], substeps: int, dt: float):
-    return step_function(ModelStructure(extensions, {}), names, substeps, dt, _SIM_OUTPUTS)
+    """The simulator's step and its cache of chunk functions."""
+    return step_function(ModelStructure(extensions, {}), names, substeps, dt, _SIM_OUTPUTS), {}
 
 
-def run_steps(step, x0, U, th, n: int, chunk: int = CHUNK):
+def run_steps(step, x0, U, th, n: int, chunk: int = CHUNK, cache: dict | None = None):
     """``step`` (:func:`step_function`) over ``n`` samples in chunks of ``mapaccum``.
 
     ``U`` holds the stage inputs, one column per sample (numpy or CasADi MX); returns the
     state after the last sample and the outputs, one column per sample (CasADi).
+    ``cache`` keeps the chunk functions of this ``step`` between calls.
     """
     import casadi as ca
 
-    cache = _CHUNKS.setdefault(id(step), (step, {}))[1]
+    cache = {} if cache is None else cache
     x, ys = x0, []
     for a in range(0, n, chunk):
         L = min(chunk, n - a)
@@ -237,9 +239,6 @@ def run_steps(step, x0, U, th, n: int, chunk: int = CHUNK):
         x = x[:, -1]
         ys.append(y)
     return x, ca.horzcat(*ys)
-
-
-_CHUNKS: dict[int, tuple] = {}
 
 
 def simulate_extended(p: QuarterCarParams, structure: ModelStructure, *, fs: float, w, w_dot,
@@ -295,9 +294,9 @@ def simulate_extended(p: QuarterCarParams, structure: ModelStructure, *, fs: flo
     grid = np.arange(n)[:, None] + np.arange(K)[None, :] / (2 * M)
     U = _inputs_at(u, grid, dt, structure, th)  # (n, K, 4)
     names = tuple(th)
-    step = _sim_step(structure.extensions, names, M, float(dt))
+    step, cache = _sim_step(structure.extensions, names, M, float(dt))
     x = np.zeros(4) if x0 is None else np.asarray(x0, dtype=float).reshape(4)
-    _, Y = run_steps(step, x, U.reshape(n, 4 * K).T, np.array([th[k] for k in names]), n)
+    _, Y = run_steps(step, x, U.reshape(n, 4 * K).T, np.array([th[k] for k in names]), n, cache=cache)
     Y = np.asarray(Y)
     out = dict(zip(_SIM_OUTPUTS, Y, strict=True))
     out["w"] = U[:, 0, 0]

@@ -276,7 +276,7 @@ def _split_bounds(ext_bounds, ext_fixed, structure, scales, held):
     return lo, hi
 
 
-def _check_model_input(recs, exts, options, ext_bounds, ext_fixed, ext_free):
+def _check_model_input(recs, exts, options, ext_free):
     """One-line refusals of a structure the records or the options cannot serve."""
     from .options import FIT_CHANNELS
 
@@ -359,7 +359,7 @@ def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext
     for rec in recs:
         rec.require("w", *options.channels, purpose="fit")
     free_names = tuple(dict.fromkeys(list(ext_free) + [n for n, _ in ext_bounds if n == "v_eps"]))
-    _check_model_input(recs, exts, options, ext_bounds, ext_fixed, free_names)
+    _check_model_input(recs, exts, options, free_names)
     notes: list[str] = []
     warnings: list[str] = []
     prepared, ops_all = [], []
@@ -435,7 +435,7 @@ def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext
         srcs = list(dict.fromkeys(op[0] for op in ops_all[r]))
         key = (dt, N, tuple(srcs))
         if key not in steps:
-            steps[key] = step_function(s0, th_names, substeps, dt, srcs)
+            steps[key] = (step_function(s0, th_names, substeps, dt, srcs), {})
         rms_u = np.sqrt(np.mean(u**2, axis=0))
         xsc = np.array([rms_u[0], rms_u[1], rms_u[0], rms_u[1]])
         xsc[xsc <= 0] = 1.0
@@ -458,7 +458,7 @@ def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext
                     rows.append(Pus[4 * i + c, :] if ch is None else wq[c] if ch == "w" else
                                 delay_row(Pu[c, :], q[ch], S, N))
             Us = ca.vertcat(*rows)
-        _, Ysrc = run_steps(steps[key], x0, Us, th, N)
+        _, Ysrc = run_steps(steps[key][0], x0, Us, th, N, cache=steps[key][1])
         ym_rows = []
         for j, (c, (src, sos, order)) in enumerate(zip(options.channels, ops_all[r], strict=True)):
             row = Ysrc[srcs.index(src), :]
