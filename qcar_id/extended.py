@@ -231,11 +231,15 @@ def run_steps(step, x0, U, th, n: int, chunk: int = CHUNK, cache: dict | None = 
 
     cache = {} if cache is None else cache
     x, ys = x0, []
-    for a in range(0, n, chunk):
-        L = min(chunk, n - a)
+    cuts = list(range(0, n, chunk)) + [n]
+    # one split node: a slice per chunk would make the reverse sweep add up n / chunk adjoints
+    # of the whole matrix (quadratic in the length)
+    parts = ca.horzsplit(U, cuts) if isinstance(U, ca.MX) else [U[:, a:b] for a, b in zip(cuts, cuts[1:], strict=False)]
+    for Uc in parts:
+        L = Uc.shape[1]
         if L not in cache:
             cache[L] = step.mapaccum(L)
-        x, y = cache[L](x, U[:, a:a + L], th)
+        x, y = cache[L](x, Uc, th)
         x = x[:, -1]
         ys.append(y)
     return x, ca.horzcat(*ys)
