@@ -14,7 +14,7 @@ from .options import FitOptions, resolve_bounds
 from .solver import get_solver
 from .symbolic import MOTION
 
-__all__ = ["fit_records", "prepare_inputs"]
+__all__ = ["excitation_lines", "fit_records", "prepare_inputs"]
 
 _NP = 7
 
@@ -183,6 +183,72 @@ def _check_band(recs: list[Record], options: FitOptions) -> None:
                              f"give a band within 0:{nyq:g} Hz")
 
 
+def excitation_lines(u: np.ndarray, fs: float) -> np.ndarray:
+    """Frequencies of the spectral lines of a record's inputs, Hz.
+
+    The inputs ``w``, ``F_d``, ``F_c`` (columns 0, 2, 3 of ``u``), each divided by its RMS,
+    make one power spectrum (``|rfft|^2``, DC dropped); a line is a strict local maximum
+    within 30 dB of the largest.  A sine dwell holds one (its leakage falls off
+    monotonically on both sides), a random or swept record hundreds.
+
+    Parameters
+    ----------
+    u : ndarray, shape (N, 4)
+        Inputs ``w`` (m), ``w_dot`` (m/s), ``F_d``, ``F_c`` (N).
+    fs : float
+        Sample rate, Hz.
+
+    Returns
+    -------
+    ndarray
+        Frequencies of the lines, Hz (ascending).
+    """
+    P = np.zeros(u.shape[0] // 2 + 1)
+    for j in (0, 2, 3):
+        r = np.sqrt(np.mean(u[:, j] ** 2))
+        if r > 0:
+            P += np.abs(np.fft.rfft(u[:, j] / r)) ** 2
+    P[0] = 0.0
+    if P.size < 3 or not P.max() > 0:
+        return np.zeros(0)
+    Pp = np.concatenate([[0.0], P, [0.0]])
+    # strict on the left, >= on the right: a line midway between two bins counts once
+    peak = (Pp[1:-1] > Pp[:-2]) & (Pp[1:-1] >= Pp[2:]) & (P >= 1e-3 * P.max())
+    return np.fft.rfftfreq(u.shape[0], 1 / fs)[peak]
+
+
+def _check_excitation(recs, prepared, options, bounds):
+    """A data check of the fit: enough frequencies in the inputs of all records together.
+
+    At each frequency a linear model's channel gives two numbers (gain, phase); fewer
+    numbers than free parameters cannot determine them, and IPOPT wanders to its
+    iteration limit.  Returns a list holding at most one :class:`~qcar_id.checks.Finding`.
+    """
+    from ..checks import Finding
+
+    lines, res = [], 0.0
+    for rec, pr in zip(recs, prepared, strict=True):
+        lines.append(excitation_lines(pr[0], rec.sample_rate_hz))
+        res = max(res, rec.sample_rate_hz / rec.n)
+    f = np.sort(np.concatenate(lines)) if lines else np.zeros(0)
+    # lines of different records closer than the coarsest resolution are one frequency
+    n_lines = int(np.sum(np.diff(f) > 1.5 * res)) + 1 if f.size else 0
+    ny = len(options.channels)
+    n_free = sum(1 for lo, hi in bounds.values() if hi > lo)
+    has_force = "F_t" in options.channels or any(np.any(pr[0][:, 2:]) for pr in prepared)
+    n_id = n_free - (0 if has_force or n_free < _NP else 1)  # the common scale is free
+    if 2 * ny * n_lines >= n_id:
+        return []
+    where = recs[0].label if len(recs) == 1 else f"{len(recs)} records"
+    hz = ", ".join(f"{x:.3g}" for x in f[:4]) + (", ..." if f.size > 4 else "")
+    return [Finding("excitation", where, "w", float(n_lines), "1",
+                    f"{where}: the inputs excite {n_lines} frequenc{'y' if n_lines == 1 else 'ies'} "
+                    f"({hz} Hz; a sine dwell?): each gives {2 * ny} numbers (gain and phase of "
+                    f"{', '.join(options.channels)}), fewer than the {n_id} parameters to determine, "
+                    "so the fit cannot identify them: a linear 2-DOF model needs excitation at "
+                    "more frequencies (fit several dwells together, or a random or swept record)")]
+
+
 def _lhs(n, d, rng):
     """Latin hypercube of ``n`` points in ``[0, 1]^d``."""
     out = np.empty((n, d))
@@ -274,6 +340,7 @@ def fit_records(records: list[Record] | Record, options: FitOptions = FitOptions
             if options.detrend:
                 notes.append("frequency domain: --detrend has no effect (offsets only touch the "
                              "DC bin, which is not fitted)")
+    findings = list(findings) + _check_excitation(recs, prepared, options, bounds)
     prob = _Joint(parts, pref)
     build_s = time.perf_counter() - t_build
     # bounds in z = log(p / p_ref); extra variables are free

@@ -51,14 +51,17 @@ class FitResult:
     correlation: np.ndarray
     """7 x 7 correlation matrix of the parameter estimates (NaN rows for fixed ones)."""
     condition_number: float
-    """Condition number of ``J'J`` over the free parameters (log scaling)."""
+    """Condition number of ``J'J`` over the free parameters (log scaling); ``inf`` when
+    ``J'J`` is singular (see :attr:`undetermined`)."""
     scale_identified: bool
     """False when the data leave the common scale of all seven parameters free."""
     sigma2: float
     """Residual variance of the scaled residuals pooled over all channels, ``cost / (n_obs - n_free)``
     (the covariance uses :attr:`channel_sigma2`)."""
     quality: list[dict[str, Any]]
-    """Per record and channel: ``db`` (Eq. 5.1), ``percent`` (Eq. 5.2), ``fit_percent``."""
+    """Per record and channel: ``db`` (Eq. 5.1), ``percent`` (Eq. 5.2), ``fit_percent``; in the
+    frequency domain also ``band_percent``, the Eq. 5.2 figure of the cost's own residual (the
+    DFT bins in ``band_hz``, by Parseval)."""
     whiteness: list[dict[str, Any]]
     """Per record and channel: residual autocorrelation at lags 1..25 against the 99 % band."""
     offsets: list[dict[str, float]]
@@ -84,6 +87,11 @@ class FitResult:
     ``check``, ``record``, ``channel``, ``value``, ``unit``, ``message``."""
     verdict: dict[str, Any] = field(default_factory=lambda: {"verdict": "good", "reasons": [],
                                                              "causes": []})
+    rank: int | None = None
+    """Numerical rank of ``J'J`` over the parameters not fixed (:func:`conditioning`)."""
+    undetermined: tuple[str, ...] = ()
+    """The parameter combinations the data do not determine (the null directions of ``J'J``),
+    in words: ``"the common scale of all seven"`` or ``"a combination of k_s, b_s"``."""
     """``verdict`` (``good``, ``doubtful``, ``poor``), ``reasons`` and likely ``causes``
     (:func:`qcar_id.fit.verdict.judge`)."""
 
@@ -138,6 +146,8 @@ class FitResult:
             "ratio_std_errors": self.ratio_std_errors,
             "correlation": self.correlation.tolist(),
             "condition_number": self.condition_number,
+            "rank": self.rank,
+            "undetermined": list(self.undetermined),
             "scale_identified": self.scale_identified,
             "sigma2": self.sigma2,
             "channel_sigma2": self.channel_sigma2,
@@ -221,29 +231,45 @@ def fit_report(result: FitResult) -> str:
         flag = "fixed" if n in r.fixed else (f"at {r.at_bound[n]} bound" if r.at_bound[n] else "")
         lines.append(f"{n:<10}{_fmt(getattr(r.initial, n)):>12}{_fmt(getattr(r.params, n)):>13}"
                      f"{_fmt(pm):>12}  {PARAM_UNITS[n]:<7}{flag}")
-    lines += ["", "fit quality (Eq. 5.1 dB, Eq. 5.2 %, fit % = 100 (1 - NRMSE)):"]
+    lines += ["", "fit quality per channel: RMS error = RMS(measured - model) / RMS(measured) "
+              "(Eq. 5.2; in dB, Eq. 5.1); fit = 100 (1 - |measured - model| / |measured - its "
+              "mean|); whiteness of the residual: its autocorrelation at lags 1-25 against the "
+              "99 % band"]
+    if r.domain == "frequency":
+        lines.append("  (of the model simulated over the whole record in the time domain, its "
+                     "initial state and offsets fitted; 'in band': the residual in the DFT bins "
+                     "the fit used, by Parseval, over RMS(measured))")
+    white = {(w["record"], w["channel"]): w for w in r.whiteness}
     for q in r.quality:
-        lines.append(f"  {q['record']}: {q['channel']:<4} {q['db']:8.1f} dB {q['percent']:9.4f} % "
-                     f"{q['fit_percent']:9.4f} % fit")
-    for wq in r.whiteness:
-        lines.append(f"  residual {wq['record']}: {wq['channel']:<4} autocorrelation: {wq['n_outside']} of "
-                     f"{wq['lags']} lags outside the 99 % band ({'white' if wq['white'] else 'NOT white'})")
-    for rec in dict.fromkeys(c["record"] for c in r.channel_sigma2):
-        lines.append(f"  residual RMS / channel RMS ({rec}): " + ", ".join(
-            f"{c['channel']} {100 * np.sqrt(c['sigma2']):.3g} %" for c in r.channel_sigma2
-            if c["record"] == rec))
+        line = (f"  {q['record']}: {q['channel']:<4} RMS error {q['percent']:8.3g} % "
+                f"({q['db']:6.1f} dB)  fit {q['fit_percent']:7.2f} %")
+        if q.get("band_percent") is not None:
+            lo, hi = q["band_hz"]
+            line += f"  in band {lo:.3g}-{hi:.3g} Hz: RMS error {q['band_percent']:.3g} %"
+        wq = white.get((q["record"], q["channel"]))
+        if wq:
+            line += (f"  residual {'white' if wq['white'] else 'NOT white'} ({wq['n_outside']} of "
+                     f"{wq['lags']} lags outside)")
+        lines.append(line)
     for o in r.offsets:
         lines.append("  offsets removed (" + o["record"] + "): " +
                      ", ".join(f"{k} {v:+.4g} {'m' if k.startswith('x_') else 'm/s^2'}"
                                for k, v in o.items() if k != "record"))
-    lines.append(f"condition number of J'J (free parameters, log scale): {r.condition_number:.3g}")
+    cond = f"condition number of J'J (free parameters, log scale): {r.condition_number:.3g}"
+    n_free = len(PARAM_NAMES) - len(r.fixed)
+    if r.undetermined:
+        cond += (f" (rank {r.rank} of {n_free}: the data do not determine "
+                 f"{'; '.join(r.undetermined)})")
+    elif not np.isfinite(r.condition_number):
+        cond += " (J'J singular in floating point)"
+    lines.append(cond)
     lines.append(f"verdict: {r.verdict['verdict']}")
     if s.get("starts", 1) > 1:
         lines.append(f"multi-start: {s['starts']} starts, {s['starts_converged']} converged, "
                      f"{s['starts_at_best']} reached the best cost {s['cost']:.6g}")
-    for w in r.warnings:
+    for w in dict.fromkeys(r.warnings):
         lines.append(f"warning: {w}")
-    for nt in r.notes:
+    for nt in dict.fromkeys(r.notes):
         lines.append(f"note: {nt}")
     return "\n".join(lines)
 
@@ -301,8 +327,8 @@ def _channel_noise(prob, x, channels, labels, n_free, sims):
         o, m = prob.offsets[k], part.nv - _NP
         ii = np.r_[0:_NP, o:o + m]
         M[np.ix_(ii, ii)] += part.channel_jtj(V, prob.pref, np.sqrt(s2))
-        rows += [{"record": labels[k], "channel": c, "sigma2": float(v), "n_obs": int(nc)}
-                 for c, v, nc in zip(channels, s2, n, strict=True)]
+        rows += [{"record": labels[k], "channel": c, "sigma2": float(v), "n_obs": int(nc),
+                  "rss": float(ss)} for c, v, nc, ss in zip(channels, s2, n, rss, strict=True)]
     return rows, M
 
 
@@ -330,6 +356,62 @@ def bound_side(z: float, lo: float, hi: float) -> str | None:
     if hi - z < tol_hi:
         return "upper"
     return None
+
+
+#: An eigenvalue of the diagonally scaled ``J'J`` (a correlation-like matrix, largest eigenvalue
+#: order 1) below this share of the largest is a direction the data do not determine: a single
+#: sine dwell left three at 3e-16, 3e-10 and 4e-9 beside 0.2-1 for the other four; the common
+#: scale with accelerations alone sits at 1e-16; well-posed fits of the shipped random records
+#: keep every other eigenvalue above 1e-5.
+RANK_TOL = 1e-7
+
+
+def conditioning(Hp: np.ndarray, names: list[str]) -> tuple[float, int, tuple[str, ...]]:
+    """Condition number, numerical rank and the undetermined combinations of ``J'J``.
+
+    Parameters
+    ----------
+    Hp : ndarray, shape (n, n)
+        Gauss-Newton matrix over the log-scaled parameters not fixed (dimensionless).
+    names : list of str
+        Their names.
+
+    Returns
+    -------
+    condition : float
+        ``max(eig) / min(eig)`` of ``Hp`` (``inf`` when singular in floating point).
+    rank : int
+        Eigenvalues of ``D^-1 Hp D^-1`` (``D`` the square roots of the diagonal) above
+        :data:`RANK_TOL` of the largest.
+    undetermined : tuple of str
+        The null directions in words: the common scale when all seven are free and scaling
+        them together is one of them, then the parameters the other directions involve.
+    """
+    n = len(names)
+    if n == 0:
+        return 1.0, 0, ()
+    ev = np.linalg.eigvalsh(Hp)
+    condition = float(ev.max() / ev.min()) if ev.min() > 0 else float("inf")
+    d = np.sqrt(np.clip(np.diag(Hp), 0.0, None))
+    d[d <= 1e-300] = 1.0  # a parameter with no information at all: its own null direction
+    evn, V = np.linalg.eigh(Hp / np.outer(d, d))
+    null = V[:, evn < RANK_TOL * max(float(evn.max()), 1e-300)]
+    rank = n - null.shape[1]
+    out: list[str] = []
+    if null.shape[1] and n == _NP:
+        y = d / np.linalg.norm(d)  # z = (1, ..., 1) in the scaled variables
+        if np.linalg.norm(null.T @ y) > 0.99:
+            out.append("the common scale of all seven (scaling them by one factor leaves the "
+                       "outputs unchanged)")
+            null = null - np.outer(y, y @ null)  # the rest of the null space
+            u, sv, _ = np.linalg.svd(null, full_matrices=False)
+            null = u[:, sv > 0.5]
+    if null.shape[1]:
+        weight = np.sum(null**2, axis=1) / null.shape[1]
+        who = [nm for nm, w in zip(names, weight, strict=True) if w > 0.1 / n] or list(names)
+        k = null.shape[1]
+        out.append(f"{'a combination' if k == 1 else f'{k} combinations'} of {', '.join(who)}")
+    return condition, rank, tuple(out)
 
 
 def build_result(recs, options, prob, p0, bounds, best, runs, reached, notes, *, build_s, total_s,
@@ -377,10 +459,9 @@ def build_result(recs, options, prob, p0, bounds, best, runs, reached, notes, *,
     # per-channel noise variances: H^-1 (J' diag(sigma2_c) J) H^-1; sigma2 H^-1 when they agree
     cov_f = Hi @ M[np.ix_(idx, idx)] @ Hi
     cov[np.ix_(idx, idx)] = 0.5 * (cov_f + cov_f.T)
-    Hp = H[np.ix_([i for i in range(_NP) if PARAM_NAMES[i] not in fixed],
-                  [i for i in range(_NP) if PARAM_NAMES[i] not in fixed])]
-    ev = np.linalg.eigvalsh(Hp) if Hp.size else np.array([1.0])
-    condition = float(ev.max() / ev.min()) if ev.min() > 0 else float("inf")
+    pfree = [i for i in range(_NP) if PARAM_NAMES[i] not in fixed]
+    condition, rank, undetermined = conditioning(H[np.ix_(pfree, pfree)],
+                                                 [PARAM_NAMES[i] for i in pfree])
     pv = params.as_array()
     std_errors: dict[str, float | None] = {}
     ci95: dict[str, tuple[float, float] | None] = {}
@@ -435,6 +516,13 @@ def build_result(recs, options, prob, p0, bounds, best, runs, reached, notes, *,
             f"{what} alone do not fix the common scale of the parameters: m_s is set by "
             f"its bound [{ms_lo:g}, {ms_hi:g}] kg (fitted {params.m_s:g} kg) and the other six "
             "follow it; their intervals are conditional on m_s"]
+    beyond_scale = [u for u in undetermined if not u.startswith("the common scale")]
+    if beyond_scale and not any(f.check == "excitation" for f in checks):
+        warnings.append(
+            f"the data determine only {rank} of the {len(pfree)} free parameters (J'J has rank "
+            f"{rank}; not determined: {'; '.join(undetermined)}): the records do not excite the "
+            "model enough (too few frequencies, or a mode outside the excited band); fix some "
+            "parameters (--fix) or add records that excite more frequencies")
     for n, side in at_bound.items():
         if side:
             warnings.append(f"{n} ended on its {side} bound ({getattr(params, n):g} {PARAM_UNITS[n]}); "
@@ -450,8 +538,16 @@ def build_result(recs, options, prob, p0, bounds, best, runs, reached, notes, *,
         for j, c in enumerate(options.channels):
             mask = part.quality_mask if hasattr(part, "quality_mask") else slice(None)
             est, meas = ym[mask, j], y[mask, j]
-            quality.append({"record": rec.label, "channel": c, "db": rms_error_db(est, meas),
-                            "percent": rms_error_percent(est, meas), "fit_percent": fit_percent(est, meas)})
+            q = {"record": rec.label, "channel": c, "db": rms_error_db(est, meas),
+                 "percent": rms_error_percent(est, meas), "fit_percent": fit_percent(est, meas)}
+            if options.domain == "frequency":
+                # the cost's own residual: weighted sqrt(2/N)/s_c, so by Parseval its sum of
+                # squares is the in-band residual energy over s_c^2
+                rss = channel_sigma2[k * len(options.channels) + j]["rss"]
+                q["band_percent"] = float(100 * part.scale[j] * np.sqrt(rss / y.shape[0])
+                                          / np.sqrt(np.mean(y[:, j] ** 2)))
+                q["band_hz"] = list(part.band)
+            quality.append(q)
             wq = _whiteness(meas - est)
             whiteness.append({"record": rec.label, "channel": c, **wq})
         if getattr(part, "offset_channels", ()):
@@ -471,7 +567,8 @@ def build_result(recs, options, prob, p0, bounds, best, runs, reached, notes, *,
                                        if np.any(prepared[k][0][:, i])}
     verdict = judge(quality, whiteness, at_bound=at_bound, checks=[f.to_dict() for f in checks],
                     channel_data=data, given={"detrend": options.detrend, "wide": options.wide,
-                                              "channels": options.channels})
+                                              "channels": options.channels},
+                    params=params, initial=p0)
     line = verdict_line(verdict)
     if line:
         warnings.append(line)
@@ -515,6 +612,8 @@ def build_result(recs, options, prob, p0, bounds, best, runs, reached, notes, *,
                      std_errors=std_errors, ci95=ci95, ratios=ratios, ratio_std_errors=ratio_se,
                      correlation=corr, condition_number=condition, scale_identified=scale_identified,
                      sigma2=sigma2, quality=quality, whiteness=whiteness, offsets=offsets, solver=solver,
-                     provenance=provenance, warnings=tuple(warnings), notes=tuple(notes),
+                     provenance=provenance, warnings=tuple(dict.fromkeys(warnings)),
+                     notes=tuple(dict.fromkeys(notes)),
                      domain=options.domain, channel_sigma2=channel_sigma2, outputs=outputs,
-                     checks=tuple(f.to_dict() for f in checks), verdict=verdict)
+                     checks=tuple(f.to_dict() for f in checks), verdict=verdict, rank=rank,
+                     undetermined=undetermined)

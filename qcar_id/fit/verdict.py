@@ -3,10 +3,17 @@
 ``poor``
     a channel's output error is worse than -10 dB (Eq. 5.1) or its fit below
     70 % (the two agree for a zero-mean signal: -10 dB is a 32 % RMS error);
+``poor`` also
+    parameters no quarter car has (:func:`implausible`): a mass ratio
+    ``m_u / m_s`` outside 0.02-0.5, a body mode outside 0.3-8 Hz or a wheel-hop
+    mode outside 3-60 Hz (or no oscillating mode at all): the signature of a
+    channel in the wrong unit (``a_s`` in g, ``w`` in mm), which a wide fit
+    absorbs into the parameters while its output error stays small;
 ``doubtful``
-    residuals far from white (more than half the lags outside the 99 % band)
-    while parameters sit on their bounds: the optimum may lie outside them, or
-    the model lacks something;
+    a parameter about 9.81 or 1000 times its start (:func:`unit_factors`, a
+    hint: a start can be that far off); or residuals far from white (more than
+    half the lags outside the 99 % band) while parameters sit on their bounds:
+    the optimum may lie outside them, or the model lacks something;
 ``good``
     otherwise.
 
@@ -22,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["DB_POOR", "FIT_POOR", "judge", "verdict_line"]
+__all__ = ["DB_POOR", "FIT_POOR", "MASS_RATIO", "MODE_HZ", "implausible", "judge", "unit_factors", "verdict_line"]
 
 #: A channel's output error worse than this (dB, Eq. 5.1) makes the fit poor ...
 DB_POOR = -10.0
@@ -30,6 +37,66 @@ DB_POOR = -10.0
 FIT_POOR = 70.0
 _FAR_FROM_WHITE = 0.5  # share of lags outside the band
 _MOTION = ("a_s", "a_u", "x_s", "x_u")
+
+
+#: Mass ratio ``m_u / m_s`` of a quarter car (cars 0.1-0.2, a rig's heavy wheel up to ~0.4).
+MASS_RATIO = (0.02, 0.5)
+#: Undamped natural frequencies, Hz: body bounce and wheel hop (cars about 1-2 and 10-15 Hz,
+#: the thesis car 4.2 and 22.6 Hz).
+MODE_HZ = {"sprung": (0.3, 8.0), "unsprung": (3.0, 60.0)}
+#: Unit factors a channel left in the wrong unit leaves in the parameters (g, milli/kilo).
+_UNIT_FACTORS = {9.80665: "g written as m/s^2?", 1000.0: "mm as m or kN as N?"}
+
+
+def implausible(params) -> list[str]:
+    """Why a set of fitted parameters is no quarter car's (empty when it is plausible).
+
+    Parameters
+    ----------
+    params : QuarterCarParams
+        Fitted parameters, SI.
+
+    Returns
+    -------
+    list of str
+        One phrase per finding, with the figure and the plausible range.
+    """
+    from ..model import modes
+
+    out = []
+    mr = params.m_u / params.m_s
+    if not MASS_RATIO[0] <= mr <= MASS_RATIO[1]:
+        out.append(f"mass ratio m_u/m_s {mr:.3g} (a quarter car: {MASS_RATIO[0]:g}-{MASS_RATIO[1]:g})")
+    try:
+        md = [m for m in modes(params) if m.zeta < 1.0]
+    except (np.linalg.LinAlgError, ValueError):
+        md = []
+    if not md:
+        out.append("no oscillating mode (all four poles real: a quarter car has a body and a "
+                   "wheel-hop mode)")
+    for m in md:
+        lo, hi = MODE_HZ[m.name]
+        if not lo <= m.frequency_hz <= hi:
+            what = "body" if m.name == "sprung" else "wheel-hop"
+            out.append(f"{what} mode {m.frequency_hz:.3g} Hz (a quarter car: {lo:g}-{hi:g} Hz)")
+    return out
+
+
+def unit_factors(params, initial) -> list[str]:
+    """Parameters about 9.81 or 1000 times (or 1/9.81, 1/1000 of) their start, within 5 %.
+
+    A hint, not a proof (a start can be that far off): :func:`judge` makes such a fit
+    ``doubtful`` and names it among the units cause.
+    """
+    from ..params import PARAM_NAMES
+
+    out = []
+    for n in PARAM_NAMES:
+        r = getattr(params, n) / getattr(initial, n)
+        for f, why in _UNIT_FACTORS.items():
+            if abs(abs(np.log(r)) - np.log(f)) < np.log(1.05):
+                out.append(f"{n} {r:.3g} times its start (about {'' if r > 1 else '1/'}{f:g}: {why})")
+    return out
 
 
 def _gain(y: np.ndarray, ym: np.ndarray) -> float:
@@ -40,7 +107,7 @@ def _gain(y: np.ndarray, ym: np.ndarray) -> float:
 
 
 def judge(quality, whiteness, *, at_bound=None, checks=(), channel_data=None,
-          given=None, doubts=()) -> dict[str, Any]:
+          given=None, doubts=(), params=None, initial=None) -> dict[str, Any]:
     """The verdict and its reasons and likely causes.
 
     Parameters
@@ -60,6 +127,9 @@ def judge(quality, whiteness, *, at_bound=None, checks=(), channel_data=None,
         Options the user gave: ``detrend``, ``wide`` (bool) and ``channels``.
     doubts : sequence of ((record, channel), str)
         Further reasons for ``doubtful`` (a validation's input-correlated residual).
+    params, initial : QuarterCarParams, optional
+        The fitted parameters and the fit's start: parameters no quarter car has
+        (:func:`implausible`) make the fit poor, whatever its figures.
 
     Returns
     -------
@@ -79,10 +149,18 @@ def judge(quality, whiteness, *, at_bound=None, checks=(), channel_data=None,
             bad.append((q["record"], q["channel"]))
             reasons.append(f"{q['record']}: {q['channel']}: output error {db:.1f} dB, fit "
                            f"{fp:.1f} % (poor: worse than {DB_POOR:g} dB or below {FIT_POOR:g} %)")
+    odd = implausible(params) if params is not None else []
+    if odd:
+        reasons.append("parameters no quarter car has: " + "; ".join(odd))
+    factors = unit_factors(params, initial) if params is not None and initial is not None else []
     on_bounds = [n for n, s in at_bound.items() if s]
     coloured = [w for w in whiteness if w["n_outside"] > _FAR_FROM_WHITE * w["lags"]]
-    verdict = "poor" if bad else "good"
-    if not bad and coloured and on_bounds:
+    verdict = "poor" if bad or odd else "good"
+    if verdict == "good" and factors:
+        verdict = "doubtful"
+        reasons.append("parameters at a unit's factor from their start: " + "; ".join(factors))
+        coloured = []
+    if verdict == "good" and coloured and on_bounds:
         verdict = "doubtful"
         reasons.append("residuals far from white (" + ", ".join(
             f"{w['channel']} {w['n_outside']} of {w['lags']} lags" for w in coloured)
@@ -112,8 +190,11 @@ def judge(quality, whiteness, *, at_bound=None, checks=(), channel_data=None,
             g = abs(_gain(*data[key]))
             if np.isfinite(g) and not 1 / 3 <= g <= 3:
                 scaled.append(f"{key[1]} is {g:.3g} times the model's output")
-    if scaled:
-        causes.append("units: " + ", ".join(scaled) + " (g written as m/s^2, mm as m, kN as N?): "
+    if scaled or odd:
+        causes.append("units: " + ", ".join(scaled + (["the parameters are no quarter car's (a "
+                                                       "wide fit rescales them to absorb a wrong "
+                                                       "unit)"] if odd else []) + factors)
+                      + " (g written as m/s^2, mm as m, kN as N?): "
                       "check the channel's units attribute or --unit in qcar-id import")
     # 3) offsets
     off_ch = [f["channel"] for f in checks if f["check"] in ("gravity", "static_load")]
