@@ -89,6 +89,27 @@ def write_text_atomic(path: str | Path, text: str, *, force: bool = True) -> Pat
     return Path(path)
 
 
+def with_units(df, units: dict[str, str]):
+    """``df`` with each column that has a unit renamed ``"name [unit]"``, for a CSV file.
+
+    The one convention of every CSV qcar-id writes (docs/formats.md): the unit strings
+    are those of the JSON documents' ``units`` (``m``, ``m/s``, ``m/s^2``, ``N``, ``Hz``,
+    ``deg``, ``dB``, ``1`` for a ratio or flag); a column of text keeps its name.
+
+    Parameters
+    ----------
+    df : pandas.DataFrame
+    units : dict of str to str
+        Column name to unit; columns not named keep their name.
+
+    Returns
+    -------
+    pandas.DataFrame
+        A renamed copy.
+    """
+    return df.rename(columns={c: f"{c} [{units[c]}]" for c in df.columns if c in units})
+
+
 def save_figure(fig, path: str | Path, *, force: bool = False, format: str | None = "png",
                 dpi: int = 110, close: bool = True) -> Path:
     """Save a Matplotlib figure to ``path`` atomically (:func:`atomic_path`), then close it

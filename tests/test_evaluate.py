@@ -161,9 +161,10 @@ def test_csv_and_plot(tmp_path):
     import pandas as pd
 
     df = pd.read_csv(csv)
-    assert list(df.columns) == ["t", "w", "w_hat", "w_dot", "w_dot_hat", "F_t", "F_t_hat",
-                                "F_d", "F_d_hat", "F_total_hat", "liftoff"]
-    assert len(df) == 60000 and df["t"].iloc[-1] == pytest.approx(59.999)
+    assert list(df.columns) == ["t [s]", "w [m]", "w_hat [m]", "w_dot [m/s]", "w_dot_hat [m/s]",
+                                "F_t [N]", "F_t_hat [N]", "F_d [N]", "F_d_hat [N]",
+                                "F_total_hat [N]", "liftoff [1]"]
+    assert len(df) == 60000 and df["t [s]"].iloc[-1] == pytest.approx(59.999)
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     r = runner.invoke(app, ["evaluate", RIG, "--csv", str(csv)])
     assert r.exit_code == 2 and "--force" in r.output

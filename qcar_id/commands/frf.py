@@ -60,7 +60,7 @@ def _emit(result, json_out: bool, csv: Path | None, plot: Path | None, phase_ref
 
     if csv is not None:
         with atomic_path(csv, force=force) as tmp:
-            result.to_pandas().to_csv(tmp, index=False)
+            result.to_csv_frame().to_csv(tmp, index=False)
     if plot is not None:
         result.plot(path=plot, phase_reference=phase_ref, force=force)
     if json_out:

@@ -40,9 +40,11 @@ def validate(
         recs += [read_record(p, group)] if group is not None else read_records(p)
     result = validate_records(fit, recs, channels=chans, offsets=offsets)
     if csv is not None:
-        from .._io import write_text_atomic
+        from .._io import with_units, write_text_atomic
 
-        write_text_atomic(csv, result.to_pandas().to_csv(index=False), force=True)
+        df = with_units(result.to_pandas(), {"lo_hz": "Hz", "hi_hz": "Hz", "db": "dB",
+                                             "percent": "%", "fit_percent": "%"})
+        write_text_atomic(csv, df.to_csv(index=False), force=True)
     if plot is not None:
         import matplotlib.pyplot as plt
 

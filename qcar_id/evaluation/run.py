@@ -67,6 +67,27 @@ class EvaluateRun:
         return evaluate_run_report(self)
 
 
+def series_units(columns) -> dict[str, str]:
+    """SI unit of each column of an evaluate time series (``t``, ``w``, ``w_hat``,
+    ``w_hat_<estimator>``, ``F_total_hat``, ``liftoff``...): for the CSV header."""
+    from ..estimator.base import UNITS
+
+    out = {}
+    for c in columns:
+        if c == "t":
+            out[c] = "s"
+        elif c.startswith("liftoff"):
+            out[c] = "1"
+        elif c.startswith("F_total"):
+            out[c] = "N"
+        else:
+            for k in sorted(UNITS, key=len, reverse=True):  # w_dot before w
+                if c == k or c.startswith(k + "_hat"):
+                    out[c] = UNITS[k]
+                    break
+    return out
+
+
 def evaluate_outputs(csv: str | Path | None = None, plot: str | Path | None = None, *,
                      compare: bool = False, smooth: bool = False, force: bool = False
                      ) -> tuple[Path | None, dict[str, Path]]:
@@ -292,10 +313,11 @@ def run_evaluate(
     run = EvaluateRun(kind, result)
     written: list[tuple[str, Path]] = []
     if csv_path is not None:
-        from .._io import atomic_path
+        from .._io import atomic_path, with_units
 
         with atomic_path(csv_path, force=force) as tmp:
-            run.to_pandas().to_csv(tmp, index=False, float_format="%.9g")
+            df = run.to_pandas()
+            with_units(df, series_units(df.columns)).to_csv(tmp, index=False, float_format="%.9g")
         written.append(("time series", csv_path))
     for res, lo, out in figures.values():
         plot_estimates(res, path=out, force=force, liftoff=lo)

@@ -9,12 +9,12 @@ outputs written).  The results' ``report()`` methods call these.
 from __future__ import annotations
 
 from ..errors import UsageError
-from ..estimator.base import LABELS
+from ..estimator.base import LABELS, SCORED, UNITS
 from ..estimator.openloop import EstimatorSettings
 from ..liftoff import liftoff_report
 
-__all__ = ["compare_report", "evaluate_report", "evaluate_run_report", "tune_report",
-           "unscored_text"]
+__all__ = ["compare_report", "estimates_summary", "evaluate_report", "evaluate_run_report",
+           "tune_report", "unscored_text"]
 
 
 def unscored_text(unscored: dict[str, str]) -> str:
@@ -62,12 +62,45 @@ def evaluate_report(result) -> str:
         lines.append(f"{LABELS.get(k, k):<10}{m['db']:>9.1f} dB{m['percent']:>8.1f} %{m['fit_percent']:>8.1f} %")
     if not result.metrics:
         lines.append(f"(nothing to score: {unscored_text(result.unscored) or 'no reference'})")
+        lines += estimates_summary(result)
     lines += ["", "RMS error = Eq. 5.1, 10 log10(mean(e^2)/mean(p^2)); RMS % = Eq. 5.2 "
               "(= 100*10^(dB/20)); Table 5-3's % column does not follow from its dB column."]
     lines += [f"note: {n}" for n in result.notes]
     if result.liftoff is not None:
         lines.append(liftoff_report(result.liftoff))
     return "\n".join(lines)
+
+
+def estimates_summary(result) -> list[str]:
+    """The estimates themselves after the skip, for a record with nothing to score (pure).
+
+    Parameters
+    ----------
+    result : qcar_id.evaluation.EstimateResult
+
+    Returns
+    -------
+    list of str
+        A table of each estimate's RMS and peak (largest magnitude) in its SI unit.
+    """
+    import numpy as np
+
+    k0 = int(round(result.skip_s * result.fs))
+    rows = []
+    for k in SCORED:
+        x = result.estimates.get(k)
+        if x is None:
+            continue
+        x = np.asarray(x, dtype=float)[k0:]
+        if x.size == 0:
+            continue
+        rms, peak = float(np.sqrt(np.mean(x**2))), float(np.max(np.abs(x)))
+        rows.append(f"{LABELS.get(k, k):<10}{rms:>12.4g} {UNITS[k]:<5}{peak:>12.4g} {UNITS[k]}")
+    if not rows:
+        return []
+    out = ["", "the estimates themselves (no measurement to score them against):",
+           f"{'Estimate':<10}{'RMS':>12}{'':6}{'peak':>12}", *rows]
+    return out  # the lift-off count and share follow in the report's "tire lift-off" line
 
 
 def _short(st: EstimatorSettings) -> tuple[str, str]:

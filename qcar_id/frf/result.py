@@ -307,6 +307,25 @@ class FrfResult:
             rows.append(r)
         return pd.DataFrame(rows)
 
+    def to_csv_frame(self):
+        """:meth:`to_pandas` as the CSV holds it: each column ``"name [unit]"``
+        (:func:`qcar_id._io.with_units`), and ``magnitude_unit``, the unit of the row's
+        magnitudes (SI per metre of ``w``: ``(m/s^2)/m``, ``N/m``), after ``output``.
+
+        Returns
+        -------
+        pandas.DataFrame
+        """
+        from .._io import with_units
+
+        df = self.to_pandas()
+        df.insert(df.columns.get_loc("output") + 1, "magnitude_unit",
+                  [_PER_M.get(o, "") for o in df["output"]])
+        units = {c: "deg" for c in df.columns if c.endswith("_deg")}
+        units.update({"frequency_hz": "Hz", "magnitude_ratio_db": "dB", "coherence": "1",
+                      "quality": "1", "random_error": "1"})
+        return with_units(df, units)
+
 
 
 # --- report -------------------------------------------------------------------------
