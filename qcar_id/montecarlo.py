@@ -508,21 +508,15 @@ def plot_montecarlo(result: MonteCarloResult, items, path: str | Path | None = N
     matplotlib.figure.Figure
     """
     import numpy as np
+    from matplotlib.ticker import MaxNLocator
 
-    from ._io import pyplot, save_figure
-    from .errors import UsageError
+    from ._plot import figure_grid, finish_figure
 
     ok = [it["row"] for it in items if it["status"] == "ok"]
     # 4 x 4: parameters in rows 1-2 (legend in the spare panel), ratios in rows 3-4, so the
     # figure stays readable at page width
-    if ax is None:
-        fig, axes = pyplot().subplots(4, 4, figsize=(13, 11.5), squeeze=False)
-    else:
-        axes = np.array(ax, dtype=object)
-        if axes.size != 16:
-            raise UsageError(f"ax: the Monte Carlo plot draws a 4 x 4 grid; got {axes.size} axes")
-        axes = axes.reshape(4, 4)
-        fig = axes[0, 0].figure
+    fig, axes, own = figure_grid(ax, 4, 4, what="the Monte Carlo plot draws a 4 x 4 grid",
+                                 figsize=(13, 11.5))
     for a in axes.flat:
         a.axis("off")
     for i, p in enumerate(result.parameters):
@@ -541,17 +535,18 @@ def plot_montecarlo(result: MonteCarloResult, items, path: str | Path | None = N
         cover = f"cover {100 * p.coverage:.1f} % (n={p.n})" if p.n else "no SE"
         a.set_title(f"{p.name}: {cover}", fontsize=9)
         a.set_xlabel("estimate - truth, % of truth", fontsize=8)
+        a.set_ylabel("runs", fontsize=8)
+        # few ticks, small labels: five ticks of -0.010 ... 0.015 ran into each other
+        a.xaxis.set_major_locator(MaxNLocator(nbins=4, symmetric=True))
+        a.yaxis.set_major_locator(MaxNLocator(nbins=4, integer=True))
+        a.tick_params(labelsize=8)
     handles: dict[str, Any] = {}
     for a in axes.flat:
         for h, lab in zip(*a.get_legend_handles_labels(), strict=True):
             handles.setdefault(lab, h)
     axes.flat[7].legend(list(handles.values()), list(handles), loc="center", fontsize=10)
-    if ax is None:
-        fig.suptitle(f"Monte Carlo: {result.seeds} seeds, {result.converged} converged")
-        fig.tight_layout()
-    if path is not None:
-        save_figure(fig, path, force=force, format=None, close=ax is None)
-    return fig
+    title = f"Monte Carlo: {result.seeds} seeds, {result.converged} converged" if own else None
+    return finish_figure(fig, path, own=own, force=force, title=title)
 
 
 def run_montecarlo(

@@ -15,14 +15,6 @@ from ..metrics import skip_samples
 __all__ = ["plot_compare", "plot_estimates", "plot_tune", "save_estimates_plot"]
 
 
-def _finish(fig, path, force: bool):
-    if path is not None:
-        from .._io import save_figure
-
-        save_figure(fig, path, force=force, format=None)  # the format the extension names
-    return fig
-
-
 def plot_estimates(result, ax=None, path: str | Path | None = None, *, force: bool = True,
                    zoom_s: float = 2.0, liftoff=None):
     """Actual vs estimated ``w``, ``w'``, ``F_t``, ``F_d`` (like Figures 4-4..4-19, 5-12..5-15).
@@ -52,11 +44,7 @@ def plot_estimates(result, ax=None, path: str | Path | None = None, *, force: bo
     -------
     matplotlib.figure.Figure
     """
-    import matplotlib
-
-    if path is not None and ax is None:
-        matplotlib.use("Agg")  # writing a file: no display needed
-    import matplotlib.pyplot as plt
+    from .._plot import ENVELOPE_BINS, envelope, figure_grid, finish_figure
 
     names = [k for k in SCORED if k in result.measured or k in result.estimates]
     t = result.t
@@ -67,24 +55,31 @@ def plot_estimates(result, ax=None, path: str | Path | None = None, *, force: bo
     zsel = (t >= lo) & (t <= hi)
     scale = {"w": 1e3, "w_dot": 1.0, "F_t": 1.0, "F_d": 1.0}
     ylab = {"w": "w (mm)", "w_dot": "w' (m/s)", "F_t": "F_t (N)", "F_d": "F_d (N)"}
-    if ax is None:
-        fig, axes = plt.subplots(len(names), 2, figsize=(12, 2.4 * len(names) + 0.8),
-                                 squeeze=False, gridspec_kw={"width_ratios": [2, 1]})
-    else:
-        import numpy as np
-
-        axes = np.asarray(ax, dtype=object).reshape(len(names), 2)
-        fig = axes[0, 0].figure
+    fig, axes, own = figure_grid(ax, len(names), 2, what=f"the estimates plot draws {len(names)} "
+                                 "row(s) of 2 axes", figsize=(12, 2.4 * len(names) + 0.8),
+                                 gridspec_kw={"width_ratios": [2, 1]})
     for row, k in zip(axes, names, strict=True):
         g = scale[k]
         est = result.compared.get(k, result.estimates[k]) * g
         meas = result.measured.get(k)
+        # the whole span as min/max envelopes (60 000 samples as lines are a solid band),
+        # the zoom as lines
+        whole = slice(k0, None)
+        a = row[0]
+        if meas is not None:
+            envelope(a, t[whole], meas[whole] * g, color="k", alpha=0.25, label=LABELS[k])
+            envelope(a, t[whole], meas[whole] * g - est[whole], color="0.35", alpha=0.55,
+                     label="error")
+        envelope(a, t[whole], est[whole], fill=False, color="tab:red", lw=0.7,
+                 label=LABELS[k] + " hat")
+        a.grid(True, lw=0.3)
+        z = row[1]
+        if meas is not None:
+            z.plot(t[zsel], meas[zsel] * g, color="k", lw=0.8, label=LABELS[k])
+            z.plot(t[zsel], (meas[zsel] * g - est[zsel]), color="0.6", lw=0.6, label="error")
+        z.plot(t[zsel], est[zsel], color="tab:red", lw=0.8, ls="--", label=LABELS[k] + " hat")
+        z.grid(True, lw=0.3)
         for ax, sel in ((row[0], slice(k0, None)), (row[1], zsel)):
-            if meas is not None:
-                ax.plot(t[sel], meas[sel] * g, color="k", lw=0.8, label=LABELS[k])
-                ax.plot(t[sel], (meas[sel] * g - est[sel]), color="0.6", lw=0.6, label="error")
-            ax.plot(t[sel], est[sel], color="tab:red", lw=0.8, ls="--", label=LABELS[k] + " hat")
-            ax.grid(True, lw=0.3)
             if liftoff is not None and liftoff.count:
                 start, stop = (t[k0], t[-1]) if sel is not zsel else (lo, hi)
                 spans = [(max(a0, start), min(a1, stop)) for a0, a1 in liftoff.intervals_s
@@ -92,9 +87,11 @@ def plot_estimates(result, ax=None, path: str | Path | None = None, *, force: bo
                 for a0, a1 in spans[:500]:
                     ax.axvspan(a0, a1, color="tab:orange", alpha=0.3, lw=0)
         row[0].set_ylabel(ylab[k])
+        row[1].set_ylabel(ylab[k])
         m = result.metrics.get(k)
         title = f"{LABELS[k]}: {m['db']:.1f} dB, {m['percent']:.1f} %" if m else f"{LABELS[k]}: not scored"
-        row[0].set_title(title, fontsize=9, loc="left")
+        row[0].set_title(title + (" (whole span: min/max envelopes)" if t.size - k0 > 4 * ENVELOPE_BINS else ""),
+                         fontsize=9, loc="left")
         row[1].set_title(f"zoom {lo:.1f}-{hi:.1f} s", fontsize=9, loc="left")
         row[0].legend(fontsize=7, loc="upper right", ncol=3)
     for ax in axes[-1]:
@@ -104,9 +101,7 @@ def plot_estimates(result, ax=None, path: str | Path | None = None, *, force: bo
         sup += (f"\ntire lift-off (shaded): {liftoff.count} samples, static load "
                 f"{liftoff.static_load_n:.0f} N" if liftoff.count else
                 f"\nno tire lift-off (static load {liftoff.static_load_n:.0f} N)")
-    fig.suptitle(sup, fontsize=10)
-    fig.tight_layout()
-    return _finish(fig, path, force)
+    return finish_figure(fig, path, own=own, force=force, title=sup)
 
 
 def save_estimates_plot(result, path: str | Path, *, force: bool = True, zoom_s: float = 2.0,
@@ -150,16 +145,10 @@ def plot_tune(result, ax=None, path: str | Path | None = None, *, force: bool = 
     -------
     matplotlib.figure.Figure
     """
-    import matplotlib
+    from .._plot import figure_grid, finish_figure
 
-    if path is not None and ax is None:
-        matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    if ax is None:
-        fig, ax = plt.subplots(figsize=(8, 3.5))
-    else:
-        fig = ax.figure
+    fig, axes, own = figure_grid(ax, 1, 1, what="this plot draws one axes", figsize=(8, 3.5))
+    ax = axes[0, 0]
     obj = [o for _, _, o in result.candidates]
     ax.plot(range(1, len(obj) + 1), obj, ".", color="0.4", label="candidate")
     best = min(range(len(obj)), key=obj.__getitem__)
@@ -169,8 +158,7 @@ def plot_tune(result, ax=None, path: str | Path | None = None, *, force: bool = 
     ax.set_title(f"{result.best.record}: {result.best.description}", fontsize=9, loc="left")
     ax.grid(True, lw=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    return _finish(fig, path, force)
+    return finish_figure(fig, path, own=own, force=force)
 
 
 def plot_compare(result, ax=None, path: str | Path | None = None, *, force: bool = True):
@@ -190,16 +178,10 @@ def plot_compare(result, ax=None, path: str | Path | None = None, *, force: bool
     -------
     matplotlib.figure.Figure
     """
-    import matplotlib
+    from .._plot import figure_grid, finish_figure
 
-    if path is not None and ax is None:
-        matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    if ax is None:
-        fig, ax = plt.subplots(figsize=(8, 3.5))
-    else:
-        fig = ax.figure
+    fig, axes, own = figure_grid(ax, 1, 1, what="this plot draws one axes", figsize=(8, 3.5))
+    ax = axes[0, 0]
     names = result.names
     first = result.results[names[0]] if names else None
     keys = [k for k in SCORED if first is not None and k in first.metrics]
@@ -214,5 +196,4 @@ def plot_compare(result, ax=None, path: str | Path | None = None, *, force: bool
     ax.axhline(0.0, color="k", lw=0.5)
     ax.grid(True, axis="y", lw=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    return _finish(fig, path, force)
+    return finish_figure(fig, path, own=own, force=force)

@@ -41,10 +41,7 @@ def plot_fit(result, records, path=None, *, ax=None, window_s: tuple[float, floa
     UsageError
         ``ax`` is not two Axes per channel.
     """
-    import numpy as np
-
-    from .._io import pyplot, save_figure
-    from ..errors import UsageError
+    from .._plot import ENVELOPE_BINS, envelope, figure_grid, finish_figure
 
     rec = records[0]
     out = result.outputs[0]
@@ -54,16 +51,9 @@ def plot_fit(result, records, path=None, *, ax=None, window_s: tuple[float, floa
         mid = rec.duration_s / 2
         window_s = (max(0.0, mid - 1.0), min(rec.duration_s, mid + 1.0))
     m = (t >= window_s[0]) & (t <= window_s[1])
-    if ax is None:
-        fig, axes = pyplot().subplots(len(chans), 2, figsize=(11, 2.6 * len(chans)), squeeze=False,
-                                      gridspec_kw={"width_ratios": [3, 2]})
-    else:
-        axes = np.array(ax, dtype=object)
-        if axes.size != 2 * len(chans):
-            raise UsageError(f"ax: the fit plot draws {len(chans)} channel(s) "
-                             f"({', '.join(chans)}) in rows of 2 axes; got {axes.size} axes")
-        axes = axes.reshape(len(chans), 2)
-        fig = axes[0, 0].figure
+    fig, axes, own = figure_grid(ax, len(chans), 2, what=f"the fit plot draws {len(chans)} "
+                                 f"channel(s) ({', '.join(chans)}) in rows of 2 axes",
+                                 figsize=(11, 2.6 * len(chans)), gridspec_kw={"width_ratios": [3, 2]})
     for i, c in enumerate(chans):
         meas = rec[c]
         fit = out[c]
@@ -72,25 +62,25 @@ def plot_fit(result, records, path=None, *, ax=None, window_s: tuple[float, floa
         a0.plot(t[m], fit[m], color="C1", lw=1.0, ls="--", label="fitted model")
         a0.plot(t[m], (meas - fit)[m], color="C3", lw=0.8, label="residual")
         a0.set_ylabel(f"{c} ({_UNITS.get(c, '')})")
+        a0.set_xlim(*window_s)
         a0.grid(alpha=0.3)
         q = next((q for q in result.quality if q["channel"] == c and q["record"] == rec.label), None)
         if q:
-            a0.set_title(f"{c}: {q['db']:.1f} dB, {q['percent']:.3g} %, fit {q['fit_percent']:.2f} %",
-                         fontsize=9)
+            a0.set_title(f"{c}: RMS error {q['percent']:.3g} % ({q['db']:.1f} dB), "
+                         f"fit {q['fit_percent']:.2f} %", fontsize=9)
         if i == 0:
             a0.legend(loc="upper right", fontsize=8, ncol=3)
         ax2 = axes[i, 1]
         e = meas - fit
-        ax2.plot(t, e, color="C3", lw=0.4)
-        ax2.set_title(f"{c} residual, whole record", fontsize=9)
+        envelope(ax2, t, e, color="C3", alpha=0.6)  # 60 000 samples as a line: a solid band
+        ax2.set_title(f"{c} residual, whole record"
+                      + (" (min/max envelope)" if t.size > 4 * ENVELOPE_BINS else ""), fontsize=9)
+        ax2.set_ylabel(f"residual ({_UNITS.get(c, '')})")
         ax2.grid(alpha=0.3)
     axes[-1, 0].set_xlabel("time (s)")
     axes[-1, 1].set_xlabel("time (s)")
-    if ax is None:
-        status = "converged" if result.success else f"NOT converged ({result.status})"
-        fig.suptitle(f"qcar-id fit, {result.domain} domain: {Path(str(rec.source or rec.label)).name}, "
-                     f"{status}", fontsize=10)
-        fig.tight_layout()
-    if path is not None:
-        save_figure(fig, path, force=force, format=None, close=ax is None)
+    status = "converged" if result.success else f"NOT converged ({result.status})"
+    title = (f"qcar-id fit, {result.domain} domain: {Path(str(rec.source or rec.label)).name}, "
+             f"{status}") if own else None
+    finish_figure(fig, path, own=own, force=force, title=title)
     return fig

@@ -66,7 +66,7 @@ def plot_frf(result: FrfResult, path=None, *, ax=None, phase_reference: str = "w
     """
     from pathlib import Path
 
-    from .._io import pyplot, save_figure
+    from .._plot import figure_grid, finish_figure
 
     if phase_reference not in ("w", "F_t"):
         raise UsageError(f"phase reference must be 'w' or 'F_t', got {phase_reference!r}")
@@ -74,19 +74,15 @@ def plot_frf(result: FrfResult, path=None, *, ax=None, phase_reference: str = "w
     rel = phase_reference == "F_t" and "F_t" in result.outputs
     random = result.kind == "random"
     nrow = 3 if random else 2
-    if ax is None:
-        plt = pyplot()
-        fig, axes = plt.subplots(nrow, 1, sharex=True, figsize=(7.5, 8.5 if random else 7),
+    panels = "magnitude, phase, coherence" if random else "magnitude, phase"
+    fig, axes, own = figure_grid(ax, nrow, 1, what=f"a {result.kind} FRF plot draws {nrow} panels "
+                                 f"({panels})", figsize=(7.5, 8.5 if random else 7), sharex=True,
                                  gridspec_kw={"height_ratios": [2, 1.4, 0.8][:nrow]})
-    else:
-        axes = np.ravel(np.array(ax, dtype=object))
-        if axes.size != nrow:
-            panels = "magnitude, phase, coherence" if random else "magnitude, phase"
-            raise UsageError(f"ax: a {result.kind} FRF plot draws {nrow} panels ({panels}); "
-                             f"got {axes.size} axes")
-        fig = axes[0].figure
+    axes = axes[:, 0]
     ax_m, ax_p = axes[0], axes[1]
     mc = result.model_curve
+    cmin = result.settings.get("coherence_min", 0.95)
+    low_drawn = False
     for o in outs:
         col = _COLOURS.get(o, None)
         pts = [p for p in result.points if p.output == o]
@@ -103,8 +99,17 @@ def plot_frf(result: FrfResult, path=None, *, ax=None, phase_reference: str = "w
         mk = dict(ls="none", marker="o" if not random else ".", ms=6 if not random else 4,
                   mfc="none" if not random else col, color=col)
         unit = _PER_M.get(o, "")
-        ax_m.loglog(f, np.abs(meas), **mk, label=f"{o} measured [{unit}]")
-        ax_p.semilogx(f, meas_ph, **mk, label=f"{label_ph} measured")
+        # a random record's points below the coherence limit: hollow grey (not trusted)
+        low = (np.array([p.coherence < cmin for p in pts], dtype=bool) if random
+               else np.zeros(f.size, dtype=bool))
+        ax_m.loglog(f[~low], np.abs(meas[~low]), **mk, label=f"{o} measured [{unit}]")
+        ax_p.semilogx(f[~low], meas_ph[~low], **mk, label=f"{label_ph} measured")
+        if low.any():
+            lk = dict(ls="none", marker="o", ms=3.5, mfc="none", mec="0.6", mew=0.6)
+            ax_m.loglog(f[low], np.abs(meas[low]), **lk,
+                        label=None if low_drawn else f"coherence < {cmin:g} (not trusted)")
+            ax_p.semilogx(f[low], meas_ph[low], **lk)
+            low_drawn = True
         if mc and o in mc:
             fm, hm = np.asarray(mc["frequency_hz"]), np.asarray(mc[o])
             hp = hm / np.asarray(mc["F_t"]) if rel and o in ("a_s", "a_u") else hm
@@ -122,7 +127,6 @@ def plot_frf(result: FrfResult, path=None, *, ax=None, phase_reference: str = "w
     ax_p.set_yticks(range(-180, 181, 90))
     ax_p.grid(True, which="both", alpha=0.3)
     if random:
-        cmin = result.settings.get("coherence_min", 0.95)
         axes[2].axhline(cmin, color="k", lw=0.8, ls="--")
         axes[2].set_ylim(0, 1.02)
         axes[2].set_ylabel("coherence")
@@ -140,12 +144,8 @@ def plot_frf(result: FrfResult, path=None, *, ax=None, phase_reference: str = "w
         a.xaxis.set_minor_formatter(FuncFormatter(_tick))
         a.tick_params(axis="x", which="minor", labelsize=8)
     kind = "sine dwells" if not random else "random record (H1)"
-    if ax is None:
-        fig.suptitle(title or f"Measured ({kind}) and model frequency response from w\n"
-                              f"{Path(str(result.source)).name}", fontsize=10)
-        fig.tight_layout()
-    elif title:
-        fig.suptitle(title, fontsize=10)
-    if path is not None:
-        save_figure(fig, path, force=force, format=None, dpi=120, close=ax is None)
+    if own:
+        title = title or (f"Measured ({kind}) and model frequency response from w\n"
+                          f"{Path(str(result.source)).name}")
+    finish_figure(fig, path, own=own, force=force, title=title, dpi=120)
     return fig
