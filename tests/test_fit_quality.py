@@ -157,3 +157,34 @@ def test_a_s_in_g_fails_loudly_with_wide():
     assert r.verdict["verdict"] == "poor"
     assert any("no quarter car" in x for x in r.verdict["reasons"])
     assert any(w.startswith("the fit is poor") and "units" in w for w in r.warnings)
+
+
+def test_frequency_domain_quality_reuses_the_solvers_last_evaluation(freq_fit, monkeypatch):
+    from qcar_id.fit.freqdomain import FreqDomainRecord
+
+    def no(*a, **k):
+        raise AssertionError("the bin residuals were evaluated again after the solve")
+
+    monkeypatch.setattr(FreqDomainRecord, "residuals", no)
+    rec = read_record(ROOT / "datasets/clean_random.h5")
+    r = fit_records(rec, FitOptions(domain="frequency", wide=True))
+    ref, _ = freq_fit  # the same fit, its figures from the same numbers
+    for a, b in zip(r.channel_sigma2, ref.channel_sigma2, strict=True):
+        assert a["rss"] == pytest.approx(b["rss"], rel=1e-12)
+    assert [q["band_percent"] for q in r.quality] == pytest.approx(
+        [q["band_percent"] for q in ref.quality], rel=1e-12)
+
+
+def test_free_basis_is_the_free_response():
+    from qcar_id.fit.freqdomain import _free_basis
+    from qcar_id.fit.timedomain import _matrices_function
+
+    mats = _matrices_function(1e-3, "hermite", ("a_s", "a_u"), {})
+    _, _, Ad, _, _, C, _ = (np.asarray(x) for x in mats(np.zeros(7), load_params("thesis").as_array()))
+    B = _free_basis(Ad, C, 3000)
+    x = np.eye(Ad.shape[0])  # the recursion itself, state by state
+    ref = np.zeros((3000, 2, Ad.shape[0]))
+    for k in range(3000):
+        ref[k] = C @ x
+        x = Ad @ x
+    np.testing.assert_allclose(B, np.vstack([ref[:, 0, :], ref[:, 1, :]]), rtol=0, atol=1e-12 * np.abs(ref).max())

@@ -90,10 +90,13 @@ def test_frf_plot_returns_the_figure_of_the_result_and_writes_nothing(request, e
         assert ax_m.get_xscale() == "log" and ax_m.get_yscale() == "log"
         assert ax_p.get_ylim() == (-180.0, 180.0)
         assert fig.axes[-1].get_xlabel() == "frequency, Hz"
-        # the markers are the result's measured magnitudes
+        # the markers are the result's measured magnitudes (a random record's points below
+        # the coherence limit drawn apart, hollow grey: tests/test_figures.py)
+        cmin = res.settings.get("coherence_min", 0.95)
         for o in ("a_s", "a_u", "F_t"):
             line = next(ln for ln in ax_m.get_lines() if ln.get_label().startswith(f"{o} measured"))
-            want = [abs(p.measured) for p in res.points if p.output == o]
+            want = [abs(p.measured) for p in res.points if p.output == o
+                    and not (res.kind == "random" and p.coherence < cmin)]
             np.testing.assert_allclose(line.get_ydata(), want, rtol=1e-12)
         if panels == 3:
             assert fig.axes[2].get_ylabel() == "coherence"

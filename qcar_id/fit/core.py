@@ -135,6 +135,7 @@ class _JointKernel:
     def evaluate(self, V, P):
         """Cost ``sum r^2``, gradient ``J'r`` and ``J'J`` at ``V`` for the data ``P``."""
         pref = P[1:1 + _NP]
+        res: list = []  # per record, the residuals its kernel kept of this evaluation (or None)
         cost = 0.0
         g = np.zeros(self.nv)
         H = np.zeros((self.nv, self.nv))
@@ -142,9 +143,11 @@ class _JointKernel:
             o, m, q = self.x_offsets[i], k.nv - _NP, self.p_offsets[i]
             c, gi, Hi = k.evaluate(self.local(V, i), P[q:q + k.size], pref)
             cost += c
+            res.append(getattr(k, "last_residuals", None))
             idx = np.r_[0:_NP, o:o + m]
             g[idx] += gi
             H[np.ix_(idx, idx)] += Hi
+        self.last_residuals = res
         return cost, g, H
 
 
@@ -377,7 +380,8 @@ def fit_records(records: list[Record] | Record, options: FitOptions = FitOptions
             notes.append(f"start {si + 1} of {len(starts)}: the model's response overflows at "
                          "its start point (cost not finite), so it was not solved")
         runs.append({"x": x, "f": f, "stats": st, "wall_s": wall, "n_evals": handle.n_evals,
-                     "eval_s": handle.t_eval, "start": z0, "evaluated": handle.evaluated_at(x)})
+                     "eval_s": handle.t_eval, "start": z0, "evaluated": handle.evaluated_at(x),
+                     "residuals": handle.residuals_at(x)})
         if log_starts:
             sys.stderr.write(f"fit: start {si + 1}/{len(starts)} done: {st.get('return_status')}, "
                              f"cost {f:.3e}, {wall:.1f} s\n")

@@ -151,22 +151,47 @@ class _FreqKernel:
     def __init__(self, rj, nv, signature):
         self.rj, self.nv, self.signature = rj, nv, signature
         self.size = rj.nnz_in(2)
+        #: the weighted residuals of the last :meth:`evaluate` (re, im per channel, bin by
+        #: bin), which the map computes anyway: the fit's quality figures reuse them
+        self.last_residuals = None
 
     def evaluate(self, V, seg, pref):
         nv = self.nv
         V = np.ascontiguousarray(V, dtype=float)
         pref = np.ascontiguousarray(pref, dtype=float)
         c, g, H = np.zeros(1), np.zeros(nv), np.zeros(nv * nv)
+        r = np.zeros(self.rj.nnz_out(3))
         # through a buffer: the bins are read where they lie; a fresh buffer keeps no pointer
         buf, run = self.rj.buffer()
         buf.set_arg(0, memoryview(V))
         buf.set_arg(1, memoryview(pref))
         buf.set_arg(2, memoryview(np.ascontiguousarray(seg)))
-        for i, a in enumerate((c, g, H)):
+        for i, a in enumerate((c, g, H, r)):
             buf.set_res(i, memoryview(a))
         run()
         del buf, run
+        self.last_residuals = r
         return float(c[0]), g, H.reshape(nv, nv, order="F")
+
+
+def _free_basis(Ad: np.ndarray, C: np.ndarray, N: int) -> np.ndarray:
+    """Column ``i``: ``y_k = C Ad^k e_i`` for ``k < N``, the channels one after another.
+
+    :func:`qcar_id.fit.timedomain.free_responses` stacked as the least-squares columns of
+    :meth:`FreqDomainRecord.simulate`, with the modal powers as ``exp(k log(lam))`` and one
+    matrix product per channel (an array power and an einsum took ~0.7 s of a 60 s record).
+
+    Returns
+    -------
+    ndarray, shape (N * ny, n)
+        Output unit per state unit.
+    """
+    from .timedomain import _modal
+
+    lam, Vm, Vi = _modal(Ad)
+    P = np.exp(np.outer(np.arange(N), np.log(lam.astype(complex))))  # N x n
+    CV = C @ Vm
+    return np.vstack([((P * CV[y][None, :]) @ Vi).real for y in range(C.shape[0])])
 
 
 class FreqDomainRecord:
@@ -271,7 +296,7 @@ class FreqDomainRecord:
         table = self.packed.reshape(-1, self.K, order="F")
         return self._rj(V, pref, table)[3].full().T.ravel()
 
-    def channel_rss(self, V, pref, y_model=None):
+    def channel_rss(self, V, pref, y_model=None, residuals=None):
         """Sum of squared weighted residuals per channel, and the count of each.
 
         Parameters
@@ -282,6 +307,9 @@ class FreqDomainRecord:
             Reference parameters, SI.
         y_model : ndarray, optional
             Unused: the residuals are the DFT bins' (the time-domain interface's argument).
+        residuals : ndarray, optional
+            :meth:`residuals` at ``V`` when the caller has them (the solver's last
+            evaluation, :attr:`_FreqKernel.last_residuals`): not evaluated again.
 
         Returns
         -------
@@ -290,7 +318,8 @@ class FreqDomainRecord:
         n_obs : ndarray, shape (ny,)
             Real observations per channel (``2 K``: real and imaginary part of each bin).
         """
-        r = self.residuals(V, pref).reshape(self.K, len(self.channels), 2)
+        r = (self.residuals(V, pref) if residuals is None else np.asarray(residuals)).reshape(
+            self.K, len(self.channels), 2)
         return (r**2).sum(axis=(0, 2)), np.full(len(self.channels), 2 * self.K)
 
     def channel_jtj(self, V, pref, factor):
@@ -367,15 +396,15 @@ class FreqDomainRecord:
         ndarray, shape (N, ny)
             Model outputs in the channels' units (m/s^2, N).
         """
-        from .timedomain import _matrices_function, free_responses, simulate_discrete
+        from .timedomain import _matrices_function, simulate_discrete
 
         mats = _matrices_function(1.0 / self.fs, "hermite", self.channels, self.ac)
         _, _, Ad, B0, B1, C, D = (np.asarray(x) for x in mats(V[:_NP], pref))
         n = Ad.shape[0]
         y0 = simulate_discrete(Ad, B0, B1, C, D, self.u, np.zeros(n))
-        basis = free_responses(Ad, C, self.N)
-        cols = [basis[:, :, i].ravel(order="F") for i in range(n)]
         N = self.N
+        basis = _free_basis(Ad, C, N)
+        cols = [basis[:, i] for i in range(n)]
         for i, ch in enumerate(self.channels):
             if ch in MOTION:
                 o = np.zeros((N, len(self.channels)))

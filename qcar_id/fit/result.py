@@ -299,7 +299,7 @@ def _versions():
             "scipy": scipy.__version__, "python": platform.python_version()}
 
 
-def _channel_noise(prob, x, channels, labels, n_free, sims):
+def _channel_noise(prob, x, channels, labels, n_free, sims, residuals=None):
     """Residual variance of each record's channels and ``J' diag(sigma2) J`` over all records.
 
     The residuals are scaled by each channel's RMS, so channels whose noise
@@ -308,7 +308,9 @@ def _channel_noise(prob, x, channels, labels, n_free, sims):
     parameters the noisier channels inform and too wide for the others.  Each
     record and channel gets ``rss / dof`` with the ``n_free`` degrees of
     freedom shared in proportion to its observations.  ``sims`` are the model
-    outputs of each record at ``x`` (``part.simulate``), computed once for the result.
+    outputs of each record at ``x`` (``part.simulate``), computed once for the result;
+    ``residuals`` what the solver's last evaluation at ``x`` kept per record (the
+    frequency domain's weighted bin residuals), so they are not evaluated again.
 
     Returns
     -------
@@ -321,7 +323,9 @@ def _channel_noise(prob, x, channels, labels, n_free, sims):
     rows = []
     for k, part in enumerate(prob.parts):
         V = prob.local(x, k)
-        rss, n = part.channel_rss(V, prob.pref, sims[k])
+        kept = residuals[k] if residuals is not None else None
+        rss, n = (part.channel_rss(V, prob.pref, sims[k]) if kept is None else
+                  part.channel_rss(V, prob.pref, residuals=kept))
         s2 = rss / np.maximum(n - n_free * n / prob.n_obs, 1.0)
         s2 = np.maximum(s2, 1e-300)
         o, m = prob.offsets[k], part.nv - _NP
@@ -449,7 +453,7 @@ def build_result(recs, options, prob, p0, bounds, best, runs, reached, notes, *,
     # the model outputs at the answer, once: the residual variances and the outputs both use them
     sims = [part.simulate(prob.local(x, k), pref) for k, part in enumerate(prob.parts)]
     channel_sigma2, M = _channel_noise(prob, x, options.channels, [r.label for r in recs], n_free,
-                                       sims)
+                                       sims, best.get("residuals") if last is not None else None)
     Hf = H[np.ix_(idx, idx)]
     cov = np.full((prob.nv, prob.nv), np.nan)
     try:

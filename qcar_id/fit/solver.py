@@ -54,6 +54,7 @@ class _Memo:
         self.key = None
         self.val = None
         self.raw = None  # (x, cost, J'e, J'J) of the last evaluation, unnormalised
+        self.raw_residuals = None
         self.n_evals = 0
         self.t_eval = 0.0
         self.on_eval = on_eval
@@ -68,6 +69,9 @@ class _Memo:
             t = time.perf_counter()
             cost, g, H = self.kernel.evaluate(x.copy(), P)
             self.raw = (x.copy(), cost, g, H)
+            # what a kernel kept of this evaluation besides (cost, g, H): per record, its
+            # residuals (frequency domain) or None
+            self.raw_residuals = getattr(self.kernel, "last_residuals", None)
             self.t_eval += time.perf_counter() - t
             self.n_evals += 1
             n = P[0]  # n_obs
@@ -234,6 +238,14 @@ class SolverHandle:
         if raw is None or not np.array_equal(raw[0], np.asarray(x, dtype=float)):
             return None
         return raw[1], raw[2].copy(), raw[3].copy()
+
+    def residuals_at(self, x):
+        """Per record, the residuals the kernels kept of the last solve's last evaluation
+        (``None`` for a record that keeps none) when it was at ``x``, else ``None``."""
+        raw = self.memo.raw
+        if raw is None or not np.array_equal(raw[0], np.asarray(x, dtype=float)):
+            return None
+        return self.memo.raw_residuals
 
     def solve(self, x0, lbx, ubx, p, on_eval=None):
         """Solve from ``x0`` with the data ``p`` (1-D float array; read, not kept).

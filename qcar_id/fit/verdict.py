@@ -174,10 +174,17 @@ def judge(quality, whiteness, *, at_bound=None, checks=(), channel_data=None,
     suspects = bad or [(w["record"], w["channel"]) for w in coloured] or [k for k, _ in doubts]
     names = list(dict.fromkeys(c for _, c in suspects))
     causes: list[str] = []
+    gains: dict = {}
+
+    def gain(key):  # once per channel: the sign and the units causes both ask
+        if key not in gains:
+            gains[key] = _gain(*data[key])
+        return gains[key]
+
     # 1) sign
     flipped = [f["channel"] for f in checks if f["check"] == "sign"]
     for key in suspects:
-        if key in data and key[1] not in flipped and _gain(*data[key]) < 0:
+        if key in data and key[1] not in flipped and gain(key) < 0:
             flipped.append(key[1])
     flipped = list(dict.fromkeys(flipped))
     if flipped:
@@ -187,7 +194,7 @@ def judge(quality, whiteness, *, at_bound=None, checks=(), channel_data=None,
     scaled = []
     for key in suspects:
         if key in data and key[1] not in flipped:
-            g = abs(_gain(*data[key]))
+            g = abs(gain(key))
             if np.isfinite(g) and not 1 / 3 <= g <= 3:
                 scaled.append(f"{key[1]} is {g:.3g} times the model's output")
     if scaled or odd:
