@@ -245,8 +245,8 @@ def test_run_evaluate_is_what_the_command_prints(tmp_path):
 
     df = pd.read_csv(csv)
     res = run.result
-    np.testing.assert_allclose(df["F_total_hat"], 2000.0 + res.estimates["F_t"], rtol=1e-8)
-    assert (df["liftoff"] == (2000.0 + res.estimates["F_t"] <= 0)).all()
+    np.testing.assert_allclose(df["F_total_hat [N]"], 2000.0 + res.estimates["F_t"], rtol=1e-8)
+    assert (df["liftoff [1]"] == (2000.0 + res.estimates["F_t"] <= 0)).all()
     assert run.to_dict()["liftoff"]["static_load_n"] == 2000.0
     # the command module does no computing of its own
     import qcar_id.commands.evaluate as command  # the module imported (checkout or wheel)

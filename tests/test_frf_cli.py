@@ -43,7 +43,7 @@ def test_sweep_json_csv_plot(tmp_path):
                             max(abs(p["magnitude_ratio_db"]) for p in doc["points"]))
     assert measured.in_band("frf_sweep_reference_deg",
                             max(abs(p["phase_diff_deg"]) for p in doc["points"]))
-    assert csv.read_text().splitlines()[0].startswith("frequency_hz,output,")
+    assert csv.read_text().splitlines()[0].startswith("frequency_hz [Hz],output,magnitude_unit,")
     assert len(csv.read_text().splitlines()) == 1 + 68
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
     # outputs are not replaced without --force (exit 2), and are with it

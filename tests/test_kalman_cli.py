@@ -40,7 +40,8 @@ def test_compare_json_and_outputs(tmp_path):
     assert doc["difference_db"]["kalman"]["w"] == pytest.approx(ka["w"]["db"] - ol["w"]["db"])
     assert doc["liftoff"]["kalman"]["samples"] == 0
     df = pd.read_csv(csv)
-    assert {"t", "F_t", "F_t_hat_open-loop", "F_t_hat_kalman", "liftoff_kalman"} <= set(df.columns)
+    assert {"t [s]", "F_t [N]", "F_t_hat_open-loop [N]", "F_t_hat_kalman [N]",
+            "liftoff_kalman [1]"} <= set(df.columns)
     assert len(df) == 60000
     assert (tmp_path / "est_open-loop.png").stat().st_size > 0
     assert (tmp_path / "est_kalman.png").stat().st_size > 0
@@ -97,8 +98,8 @@ def test_liftoff_flags_in_evaluate(tmp_path):
     lo = json.loads(r.output)["liftoff"]
     assert lo["samples"] > 0.05 * 10000 and lo["episodes"] > 10 and lo["min_total_force_n"] < 0
     df = pd.read_csv(csv)
-    assert df["liftoff"].sum() == lo["samples"]
-    assert ((df["F_total_hat"] <= 0) == (df["liftoff"] == 1)).all()
+    assert df["liftoff [1]"].sum() == lo["samples"]
+    assert ((df["F_total_hat [N]"] <= 0) == (df["liftoff [1]"] == 1)).all()
     assert png.stat().st_size > 0
     r = run("evaluate", path, "--static-load", "1e6")
     assert r.exit_code == 0 and "tire lift-off: none (static load 1000000 N" in r.output

@@ -23,6 +23,8 @@ def test_evaluate_accelerations_only_summarises_the_estimates(tmp_path):
     r = runner.invoke(app, ["evaluate", str(path), "--csv", str(csv)])
     assert r.exit_code == 0, r.output
     assert "nothing to score" in r.output and "the estimates themselves" in r.output
+    assert not any(ln.startswith("scored") for ln in r.output.splitlines())
+    assert "span       55 s after skipping 5 s" in r.output
     df = pd.read_csv(csv)
     k0 = 5000  # the default 5 s skip at 1 kHz
     for name, col, unit in (("w", "w_hat [m]", "m"), ("w'", "w_dot_hat [m/s]", "m/s"),

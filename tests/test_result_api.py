@@ -175,9 +175,11 @@ def test_fit_plot_and_report(fitted, empty_cwd):
     try:
         assert isinstance(fig, Figure) and len(fig.axes) == 4  # a_s, a_u: window and residual
         assert [a.get_ylabel() for a in fig.axes[::2]] == ["a_s (m/s$^2$)", "a_u (m/s$^2$)"]
-        # the whole-record residual panel is the record minus the model output
-        np.testing.assert_allclose(fig.axes[1].get_lines()[0].get_ydata(),
-                                   rec["a_s"] - res.outputs[0]["a_s"])
+        # the whole-record residual panel is the record minus the model output, drawn as its
+        # min/max envelope (60 000 samples as a line are a solid band): the same extremes
+        e = rec["a_s"] - res.outputs[0]["a_s"]
+        band = fig.axes[1].collections[0].get_paths()[0].vertices[:, 1]
+        np.testing.assert_allclose([band.min(), band.max()], [e.min(), e.max()])
         assert _written(empty_cwd) == []
     finally:
         plt.close(fig)

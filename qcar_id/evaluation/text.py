@@ -53,8 +53,8 @@ def evaluate_report(result) -> str:
     lines = [
         f"record     {result.record}",
         f"estimator  {result.estimator}: {result.description}",
-        f"scored     {result.n / result.fs - result.skip_s:g} s after skipping {result.skip_s:g} s "
-        f"({result.fs:g} Hz)",
+        f"{'scored' if result.metrics else 'span':<11}{result.n / result.fs - result.skip_s:g} s "
+        f"after skipping {result.skip_s:g} s ({result.fs:g} Hz)",
         "",
         f"{'Estimate':<10}{'RMS error':>12}{'RMS %':>10}{'fit %':>10}",
     ]
