@@ -175,18 +175,12 @@ class ValidateResult:
         """
         from scipy import signal
 
+        from .._plot import figure_grid
+
         rows = [(s, ch) for s in self.signals for ch in s["measured"]]
-        if ax is None:
-            import matplotlib
-
-            if path is not None:
-                matplotlib.use("Agg")
-            import matplotlib.pyplot as plt
-
-            fig, ax = plt.subplots(len(rows), 3, figsize=(13, 2.6 * len(rows)), squeeze=False)
-        else:
-            ax = np.atleast_2d(np.asarray(ax, dtype=object))
-            fig = ax[0, 0].figure
+        # the caller's backend is kept (a notebook's); the CLI's first figure selects Agg
+        fig, ax, _ = figure_grid(ax, len(rows), 3, what=f"the validation plot draws {len(rows)} "
+                                 "row(s) (record, channel) of 3 axes", figsize=(13, 2.6 * len(rows)))
         for i, (s, ch) in enumerate(rows):
             fs, y, ym = s["fs"], s["measured"][ch], s["simulated"][ch]
             n = y.size
