@@ -90,10 +90,13 @@ def test_frf_plot_returns_the_figure_of_the_result_and_writes_nothing(request, e
         assert ax_m.get_xscale() == "log" and ax_m.get_yscale() == "log"
         assert ax_p.get_ylim() == (-180.0, 180.0)
         assert fig.axes[-1].get_xlabel() == "frequency, Hz"
-        # the markers are the result's measured magnitudes
+        # the markers are the result's measured magnitudes (a random record's points below
+        # the coherence limit drawn apart, hollow grey: tests/test_figures.py)
+        cmin = res.settings.get("coherence_min", 0.95)
         for o in ("a_s", "a_u", "F_t"):
             line = next(ln for ln in ax_m.get_lines() if ln.get_label().startswith(f"{o} measured"))
-            want = [abs(p.measured) for p in res.points if p.output == o]
+            want = [abs(p.measured) for p in res.points if p.output == o
+                    and not (res.kind == "random" and p.coherence < cmin)]
             np.testing.assert_allclose(line.get_ydata(), want, rtol=1e-12)
         if panels == 3:
             assert fig.axes[2].get_ylabel() == "coherence"
@@ -172,9 +175,11 @@ def test_fit_plot_and_report(fitted, empty_cwd):
     try:
         assert isinstance(fig, Figure) and len(fig.axes) == 4  # a_s, a_u: window and residual
         assert [a.get_ylabel() for a in fig.axes[::2]] == ["a_s (m/s$^2$)", "a_u (m/s$^2$)"]
-        # the whole-record residual panel is the record minus the model output
-        np.testing.assert_allclose(fig.axes[1].get_lines()[0].get_ydata(),
-                                   rec["a_s"] - res.outputs[0]["a_s"])
+        # the whole-record residual panel is the record minus the model output, drawn as its
+        # min/max envelope (60 000 samples as a line are a solid band): the same extremes
+        e = rec["a_s"] - res.outputs[0]["a_s"]
+        band = fig.axes[1].collections[0].get_paths()[0].vertices[:, 1]
+        np.testing.assert_allclose([band.min(), band.max()], [e.min(), e.max()])
         assert _written(empty_cwd) == []
     finally:
         plt.close(fig)
