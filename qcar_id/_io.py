@@ -12,7 +12,7 @@ from typing import Any
 
 from .errors import OutputExistsError, UsageError
 
-__all__ = ["atomic_path", "check_output", "dumps", "pyplot", "save_figure", "sha256_file",
+__all__ = ["all_or_none", "atomic_path", "check_output", "dumps", "pyplot", "save_figure", "sha256_file",
            "write_text_atomic"]
 
 
@@ -79,6 +79,25 @@ def atomic_path(path: str | Path, *, force: bool = False):
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
+        raise
+
+
+@contextlib.contextmanager
+def all_or_none(*paths: str | Path | None):
+    """The outputs ``paths`` appear together or not at all.
+
+    Each file is written atomically (:func:`atomic_path`), but a command writes several one
+    after the other; when the block fails or is interrupted (Ctrl-C), the files among
+    ``paths`` that did not exist before it are removed again, so a run that did not finish
+    leaves no output behind.  ``None`` entries are skipped.
+    """
+    new = [Path(p) for p in paths if p is not None and not Path(p).exists()]
+    try:
+        yield
+    except BaseException:
+        for p in new:
+            with contextlib.suppress(OSError):
+                p.unlink()
         raise
 
 

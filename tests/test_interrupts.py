@@ -26,10 +26,15 @@ _CLI = ("import signal, sys; signal.signal(signal.SIGINT, signal.default_int_han
         "from qcar_id.cli import main; sys.argv[0] = 'qcar-id'; main()")
 
 
-def _interrupt(args: list[str], ready: str, cwd: Path, timeout_s: float = 120.0):
-    """Run ``qcar-id ARGS``, SIGINT once ``ready`` shows on stderr; (rc, stderr, seconds)."""
+def _interrupt(args: list[str], ready: str, cwd: Path, timeout_s: float = 240.0, slow: str = ""):
+    """Run ``qcar-id ARGS``, SIGINT once ``ready`` shows on stderr; (rc, stderr, seconds).
+
+    ``slow`` is Python run before the CLI starts, to stretch a step of a command that is
+    over too fast to be interrupted reliably (the work itself is the real one).
+    """
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.Popen([sys.executable, "-c", _CLI, *args], cwd=cwd, env=env,
+    code = _CLI if not slow else _CLI.replace("from qcar_id.cli", f"{slow}; from qcar_id.cli")
+    proc = subprocess.Popen([sys.executable, "-c", code, *args], cwd=cwd, env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     lines: queue.Queue[str | None] = queue.Queue()
 
@@ -65,7 +70,7 @@ def _interrupt(args: list[str], ready: str, cwd: Path, timeout_s: float = 120.0)
     return rc, "".join(seen), waited
 
 
-def _check(rc, err, waited, out_files):
+def _check(rc, err, waited, out_files, cwd=None):
     assert rc == 130, err
     last = [ln for ln in err.splitlines() if ln.strip()][-1]
     assert last == "qcar-id: interrupted", err
@@ -73,6 +78,8 @@ def _check(rc, err, waited, out_files):
     assert waited < 5.0, f"took {waited:.1f} s to stop"
     for f in out_files:
         assert not f.exists(), f"{f} left behind"
+    if cwd is not None:  # nothing at all: no file, no empty output folder
+        assert sorted(p.name for p in cwd.iterdir()) == [], list(cwd.iterdir())
 
 
 def test_ctrl_c_stops_a_multistart_fit(tmp_path):
@@ -91,3 +98,68 @@ def test_ctrl_c_stops_a_single_fit_mid_solve(tmp_path):
         ["fit", str(DATA / "rig_random.h5"), "--wide", "--verbose", "--out", str(out)],
         "iter    objective", tmp_path)
     _check(rc, err, waited, [out])
+
+
+# a step of the work made slower, so Ctrl-C lands inside it (a real subprocess, the real work)
+def _slowed(module: str, name: str, seconds: float, say: str = "") -> str:
+    shout = f"print({say!r}, file=sys.stderr, flush=True), " if say else ""
+    return (f"import time, {module} as _m; _f = _m.{name}; "
+            f"_m.{name} = lambda *a, **k: ({shout}time.sleep({seconds}), _f(*a, **k))[-1]")
+
+
+def test_ctrl_c_stops_evaluate_tune(tmp_path):
+    out = tmp_path / "run"
+    csv, plot = out / "ev.csv", out / "ev.png"
+    out.mkdir()
+    rc, err, waited = _interrupt(
+        ["evaluate", str(DATA / "rig_random.h5"), "--tune", "--csv", str(csv), "--plot", str(plot)],
+        "evaluate --tune: grid done", tmp_path)
+    _check(rc, err, waited, [csv, plot])
+    assert list(out.iterdir()) == []
+    assert "pattern search done" not in err
+
+
+def test_ctrl_c_stops_frf_sweep(tmp_path):
+    csv, plot = tmp_path / "sw.csv", tmp_path / "sw.png"
+    rc, err, waited = _interrupt(
+        ["frf", "sweep", str(DATA / "sweep.h5"), "--csv", str(csv), "--plot", str(plot)],
+        "frf sweep: dwell_03Hz done (1/17)", tmp_path,
+        slow=_slowed("qcar_id.frf.sweep", "_fit_dwell", 0.5))
+    _check(rc, err, waited, [csv, plot], cwd=tmp_path)
+    assert "dwell_19Hz done" not in err
+
+
+def test_ctrl_c_stops_frf_random(tmp_path):
+    # frf random is over in a second: Ctrl-C lands in the cross spectra, made slower here
+    csv, plot = tmp_path / "r.csv", tmp_path / "r.png"
+    rc, err, waited = _interrupt(
+        ["frf", "random", str(DATA / "rig_random.h5"), "--csv", str(csv), "--plot", str(plot)],
+        "cross spectrum", tmp_path,
+        slow=_slowed("scipy.signal", "csd", 2.0, say="cross spectrum"))
+    _check(rc, err, waited, [csv, plot], cwd=tmp_path)
+
+
+def test_ctrl_c_stops_study_sensitivity(tmp_path):
+    rc, err, waited = _interrupt(["study", "sensitivity"], "study sensitivity: test records done",
+                                 tmp_path)
+    _check(rc, err, waited, [], cwd=tmp_path)
+    assert "test 3 done" not in err
+
+
+def test_ctrl_c_stops_study_integrators_without_a_half_plot_folder(tmp_path):
+    figs = tmp_path / "figs" / "run1"
+    # Ctrl-C while the figures are drawn (a figure made slower): none is left, nor the folders
+    rc, err, waited = _interrupt(
+        ["study", "integrators", "--duration", "4", "--plot-dir", str(figs)], "drawing", tmp_path,
+        slow=_slowed("qcar_id.evaluation.plot", "save_estimates_plot", 2.0, say="drawing"))
+    _check(rc, err, waited, [figs], cwd=tmp_path)
+
+
+def test_ctrl_c_stops_report_without_an_output_folder(tmp_path):
+    out = tmp_path / "rep"
+    rc, err, waited = _interrupt(
+        ["report", "--quick", "--mc-seeds", "0", "--out", str(out), "--data",
+         str(DATA / "rig_random.h5"), "--sweep", str(DATA / "sweep.h5")],
+        "report: record done", tmp_path)
+    _check(rc, err, waited, [out], cwd=tmp_path)
+    assert "report: files done" not in err

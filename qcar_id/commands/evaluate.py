@@ -161,9 +161,13 @@ def evaluate(
     kalman = kalman_options(road, road_band, road_order, road_f0, road_zeta, iso_class, speed,
                             road_rms, fd, fd_hz, fd_rms, noise_a_s, noise_a_u, bias, static_load,
                             lag)
-    with as_flags():
+    from .._progress import Steps
+
+    # the tuner's three stages: a bar on a terminal, a line per stage otherwise
+    with as_flags(), Steps("evaluate --tune", 3) if tune else contextlib.nullcontext() as steps:
         run = run_evaluate(data, params, group=group, estimator=estimator, settings=settings,
                            kalman_options=kalman, road_from=road_from, tune=tune,
                            compare=compare, smooth=smooth, skip_s=skip, steady_state=steady,
-                           static_load_n=static_load, csv=csv, plot=plot, force=force)
+                           static_load_n=static_load, csv=csv, plot=plot, force=force,
+                           progress=steps)
     typer.echo(run.to_json() if as_json else evaluate_run_report(run))

@@ -100,12 +100,13 @@ def fit(
     if json_ and result.verdict["verdict"] != "good":
         typer.echo("\n".join(f"warning: {w}" for w in result.warnings if w.startswith("the fit is ")),
                    err=True)
-    if out is not None:
-        from .._io import write_text_atomic
+    from .._io import all_or_none, write_text_atomic
 
-        write_text_atomic(out, result.to_json() + "\n", force=True)
-    if plot is not None:
-        result.plot(recs, path=plot, force=True)
+    with all_or_none(out, plot):  # a Ctrl-C while plotting leaves no result file either
+        if out is not None:
+            write_text_atomic(out, result.to_json() + "\n", force=True)
+        if plot is not None:
+            result.plot(recs, path=plot, force=True)
     if json_:
         typer.echo(result.to_json())
     else:

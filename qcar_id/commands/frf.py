@@ -53,16 +53,17 @@ def _emit(result, json_out: bool, csv: Path | None, plot: Path | None, phase_ref
           force: bool, params=None) -> None:
     import dataclasses
 
-    from .._io import atomic_path
+    from .._io import all_or_none, atomic_path
 
     if isinstance(params, (str, Path)):  # the report names the preset or parameter file
         result = dataclasses.replace(result, params_label=str(params))
 
-    if csv is not None:
-        with atomic_path(csv, force=force) as tmp:
-            result.to_pandas().to_csv(tmp, index=False)
-    if plot is not None:
-        result.plot(path=plot, phase_reference=phase_ref, force=force)
+    with all_or_none(csv, plot):  # both outputs or neither (a Ctrl-C while plotting)
+        if csv is not None:
+            with atomic_path(csv, force=force) as tmp:
+                result.to_pandas().to_csv(tmp, index=False)
+        if plot is not None:
+            result.plot(path=plot, phase_reference=phase_ref, force=force)
     if json_out:
         typer.echo(result.to_json())
         return
@@ -89,12 +90,15 @@ def sweep_cmd(
     One record per dwell; least-squares fit over whole periods after --settle;
     per-dwell quality = share of power outside the fundamental.
     """
+    from .._progress import Steps
     from ..frf import sweep_frf
     from ..records import read_records
 
     _check_options(csv, plot, phase_ref, force)
-    result = sweep_frf(read_records(file), params, settle_s=settle, min_periods=min_periods,
-                       harmonics=harmonics)
+    recs = read_records(file)
+    with Steps("frf sweep", len(recs)) as steps:  # a bar, or a line per dwell off a terminal
+        result = sweep_frf(recs, params, settle_s=settle, min_periods=min_periods,
+                           harmonics=harmonics, progress=steps)
     _emit(result, json_out, csv, plot, phase_ref, force, params)
 
 

@@ -8,26 +8,39 @@ import typer
 
 
 def report(
-    out: Path = typer.Option(Path("reports"), "--out", help="Output folder."),
-    data: Path = typer.Option(Path("datasets/rig_random.h5"), "--data", help="Random-input record (HDF5)."),
-    group: str = typer.Option(None, "--group", help="Record group in --data when it holds several."),
-    sweep: Path = typer.Option(Path("datasets/sweep.h5"), "--sweep", help="Sine-dwell sweep file."),
+    out: Path = typer.Option(Path("reports"), "--out", help="Output folder (created)."),
+    data: Path = typer.Option(Path("datasets/rig_random.h5"), "--data", help="Random-input record (HDF5); the default is the shipped dataset of a qcar-id checkout."),
+    group: str = typer.Option(None, "--group", help="Record group in --data when it holds several (default: its only record)."),
+    sweep: Path = typer.Option(Path("datasets/sweep.h5"), "--sweep", help="Sine-dwell sweep file (the default, when the current folder has it)."),
     no_sweep: bool = typer.Option(False, "--no-sweep", help="Skip the frequency-response section."),
-    params: str = typer.Option(None, "--params", help="Use this parameter set instead of fitting."),
+    params: str = typer.Option(None, "--params", help="Use this parameter set instead of fitting (default: fit)."),
     initial: str = typer.Option("thesis-initial", "--initial", help="Start of the fit (preset or file)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the simulation studies."),
     quick: bool = typer.Option(False, "--quick", help="Shorter studies (preview, tests)."),
+    studies: bool = typer.Option(None, "--studies/--no-studies", help="Include the thesis's simulation studies (integrators, Table 4-4 sensitivity; car of Table 4-2) [default: with the shipped record, not with your --data]."),
     json_out: bool = typer.Option(False, "--json", help="Print a JSON summary only."),
     force: bool = typer.Option(False, "--force", help="Replace a report already in --out."),
     mc_seeds: int = typer.Option(200, "--mc-seeds", min=0,
                                  help="Seeds of the Monte Carlo interval check (0: skip)."),
 ) -> None:
-    """Run identification, frequency response and estimator studies; write report.md/.html."""
-    from ..report import ReportOptions, build_report
+    """Run identification, frequency response and estimator studies; write report.md/.html.
 
-    res = build_report(ReportOptions(out=out, data=data, group=group, sweep=None if no_sweep else sweep,
-                                     params=params, initial=initial, seed=seed, quick=quick,
-                                     force=force, mc_seeds=mc_seeds))
+    Progress on stderr (a bar on a terminal, a line per finished section otherwise); Ctrl-C
+    leaves no empty or half-written --out folder.
+    """
+    from .._progress import Steps
+    from ..report import ReportOptions, build_report
+    from ..report.build import resolve_inputs, section_names
+    from ._common import note
+
+    opts = ReportOptions(out=out, data=data, group=group, sweep=None if no_sweep else sweep,
+                         params=params, initial=initial, seed=seed, quick=quick, force=force,
+                         mc_seeds=mc_seeds, studies=studies)
+    opts, notes = resolve_inputs(opts)  # a missing default dataset: one line, before any work
+    for text in notes:
+        note(text)
+    with Steps("report", len(section_names(opts))) as progress:
+        res = build_report(opts, progress=progress)
     if json_out:
         typer.echo(res.to_json())
     else:

@@ -24,11 +24,12 @@ def integrators(
     params: str = _PARAMS, seed: int = _SEED, duration: float = _DUR, fs: float = _FS,
     w_rms: float = _WRMS, fd_rms: float = _FDRMS, skip: float = _SKIP,
     plant: str = typer.Option("exact", "--plant", help="exact (continuous car) | tustin (discretised like the estimator)."),
-    plot_dir: Path = typer.Option(None, "--plot-dir", help="Write actual vs estimated w, w', F_t, F_d per test and integrator (Figures 4-4..4-19) into this folder."),
+    plot_dir: Path = typer.Option(None, "--plot-dir", help="Write actual vs estimated w, w', F_t, F_d per test and integrator (Figures 4-4..4-19) into this folder (created)."),
     force: bool = typer.Option(False, "--force", help="Replace plots that exist."),
     as_json: bool = _JSON,
 ) -> None:
     """Sec. 4.4: tests 1-3 with each integrator at the thesis's settings, dB per estimate."""
+    from .._progress import Steps
     from ..params import load_params
     from ..studies import (
         StudySettings,
@@ -42,7 +43,8 @@ def integrators(
                        plant=plant, skip_s=skip)
     if plot_dir is not None:
         integrator_plot_paths(plot_dir, force=force)  # before the study runs
-    res = integrator_study(load_params(params), st)
+    with Steps("study integrators", 4) as steps:  # records, tests 1-3
+        res = integrator_study(load_params(params), st, progress=steps)
     typer.echo(res.to_json() if as_json else integrators_report(res))
     if plot_dir is not None:
         for out in plot_integrator_study(res, plot_dir, force=force):
@@ -60,6 +62,7 @@ def sensitivity(
     as_json: bool = _JSON,
 ) -> None:
     """Table 4-4: each estimator parameter -20 % in turn (ideal integrator), classed, beside the thesis."""
+    from .._progress import Steps
     from ..params import load_params
     from ..studies import StudySettings, sensitivity_report, sensitivity_study
     from ._common import parse_range
@@ -67,5 +70,7 @@ def sensitivity(
     lo, hi = parse_range(thresholds, "--thresholds", unit="dB", legacy_comma=True)
     st = StudySettings(duration_s=duration, fs=fs, w_rms=w_rms, fd_rms=fd_rms, seed=seed,
                        plant=plant, skip_s=skip)
-    res = sensitivity_study(load_params(params), st, step=step, thresholds_db=(lo, hi))
+    with Steps("study sensitivity", 4) as steps:  # records, tests 1-3
+        res = sensitivity_study(load_params(params), st, step=step, thresholds_db=(lo, hi),
+                                progress=steps)
     typer.echo(res.to_json() if as_json else sensitivity_report(res))

@@ -39,14 +39,15 @@ def validate(
     for p in data:
         recs += [read_record(p, group)] if group is not None else read_records(p)
     result = validate_records(fit, recs, channels=chans, offsets=offsets)
-    if csv is not None:
-        from .._io import write_text_atomic
+    from .._io import all_or_none, write_text_atomic
 
-        write_text_atomic(csv, result.to_pandas().to_csv(index=False), force=True)
-    if plot is not None:
-        import matplotlib.pyplot as plt
+    with all_or_none(csv, plot):  # both outputs or neither (a Ctrl-C while plotting)
+        if csv is not None:
+            write_text_atomic(csv, result.to_pandas().to_csv(index=False), force=True)
+        if plot is not None:
+            import matplotlib.pyplot as plt
 
-        plt.close(result.plot(path=plot))
+            plt.close(result.plot(path=plot))
     if result.checks:
         typer.echo(checks_report(result.checks), err=True)
     if json_:

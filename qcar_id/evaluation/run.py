@@ -175,6 +175,7 @@ def run_evaluate(
     csv: str | Path | None = None,
     plot: str | Path | None = None,
     force: bool = False,
+    progress=None,
 ) -> EvaluateRun:
     """Evaluate an estimator on a record file, as ``qcar-id evaluate`` does.
 
@@ -221,6 +222,8 @@ def run_evaluate(
         ``compare`` one figure per estimator beside it (``<stem>_<estimator>.png``).
     force : bool
         Replace outputs that exist.
+    progress : qcar_id._progress.Steps, optional
+        Told of the tuner's finished stages (``tune``); None: silent.
 
     Returns
     -------
@@ -273,7 +276,7 @@ def run_evaluate(
     else:
         if tune:
             result = tune_record(rec, p, settings, skip_s=skip_s, steady_state=steady_state,
-                                 static_load_n=static_load_n)
+                                 static_load_n=static_load_n, progress=progress)
             kind, est = "tune", result.best
         elif estimator == "kalman":
             from dataclasses import replace
@@ -291,13 +294,15 @@ def run_evaluate(
         figures = {n: (est, est.liftoff, out) for n, out in plots.items()}
     run = EvaluateRun(kind, result)
     written: list[tuple[str, Path]] = []
-    if csv_path is not None:
-        from .._io import atomic_path
+    from .._io import all_or_none, atomic_path
 
-        with atomic_path(csv_path, force=force) as tmp:
-            run.to_pandas().to_csv(tmp, index=False, float_format="%.9g")
-        written.append(("time series", csv_path))
-    for res, lo, out in figures.values():
-        plot_estimates(res, path=out, force=force, liftoff=lo)
-        written.append(("plot", out))
+    # a Ctrl-C while the figures are drawn leaves no CSV without its figures
+    with all_or_none(csv_path, *(f[2] for f in figures.values())):
+        if csv_path is not None:
+            with atomic_path(csv_path, force=force) as tmp:
+                run.to_pandas().to_csv(tmp, index=False, float_format="%.9g")
+            written.append(("time series", csv_path))
+        for res, lo, out in figures.values():
+            plot_estimates(res, path=out, force=force, liftoff=lo)
+            written.append(("plot", out))
     return EvaluateRun(kind, result, tuple(written))

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from .._progress import advance
 from ..errors import RecordError
 from ..estimator.openloop import EstimatorSettings
 from ..params import QuarterCarParams
@@ -105,6 +106,7 @@ def tune_record(
     steady_state: bool | None = None,
     max_rounds: int = 8,
     static_load_n: float | None = None,
+    progress=None,
 ) -> TuneResult:
     """Search break frequency, zeta and acceleration high-pass on a record.
 
@@ -142,6 +144,8 @@ def tune_record(
         Most rounds of the pattern search.
     static_load_n : float, optional
         Static wheel load for the lift-off flags, N.
+    progress : qcar_id._progress.Steps, optional
+        Told of each finished stage (three); None: silent.
 
     Returns
     -------
@@ -187,6 +191,7 @@ def tune_record(
         s = replace(base, break_hz=b, zeta=z, highpass="none")
         stage1.append((run(s), s))
     stage1.sort(key=lambda x: x[0])
+    advance(progress, "grid", f"{len(stage1)} candidates")
     hps = [("none", base.hp_hz, base.hp_zeta)] + [("single", h, base.hp_zeta) for h in hp_hz] + \
         [("complex", h, z) for h in hp_hz for z in hp_zetas]
     stage2 = []
@@ -195,6 +200,7 @@ def tune_record(
             s = replace(s0, highpass=kind, hp_hz=h, hp_zeta=z)
             stage2.append((run(s), s))
     best_obj, best = min(stage2, key=lambda x: x[0])
+    advance(progress, "high-pass", f"{len(stage2)} candidates")
     # (3) pattern search: one coordinate at a time, best improving move, until none
     for _ in range(max_rounds):
         moves = []
@@ -215,6 +221,7 @@ def tune_record(
         if o >= best_obj - 1e-3:
             break
         best_obj, best = o, m
+    advance(progress, "pattern search", f"{len(order)} candidates in all")
     best_key = tuple(sorted(best.to_dict().items()))
     cands = []
     for key in order:

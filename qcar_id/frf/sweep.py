@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .._progress import advance
 from ..errors import RecordError, UsageError
 from .response import FRF_OUTPUTS, _curve, _params, model_response
 from .result import DwellFit, FrfPoint, FrfResult
@@ -13,7 +14,7 @@ __all__ = ["sweep_frf"]
 
 
 def sweep_frf(records, params=None, *, settle_s: float = 0.0, min_periods: int = 3,
-              harmonics: int = 5, quality_warn: float = 0.05) -> FrfResult:
+              harmonics: int = 5, quality_warn: float = 0.05, progress=None) -> FrfResult:
     """Frequency responses from sine dwells by least-squares Fourier coefficients.
 
     Parameters
@@ -39,6 +40,8 @@ def sweep_frf(records, params=None, *, settle_s: float = 0.0, min_periods: int =
     quality_warn : float
         A dwell whose quality (share of power outside the fundamental) exceeds
         this gets a warning.
+    progress : qcar_id._progress.Steps, optional
+        Told of each finished dwell; None: silent.
 
     Returns
     -------
@@ -75,6 +78,7 @@ def sweep_frf(records, params=None, *, settle_s: float = 0.0, min_periods: int =
     dead: dict[str, list[str]] = {}
     for rec in records:
         dwells.append(_fit_dwell(rec, settle_s, int(min_periods), harmonics, warns, dead))
+        advance(progress, rec.name.strip('/') or rec.label)
     for ch, names in dead.items():
         warns.insert(0, f"channel {ch} is constant over the analysis window of "
                         f"{_names(names)} (a dead sensor?): left out there")

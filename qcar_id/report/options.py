@@ -34,6 +34,9 @@ class ReportOptions:
     """Replace a report already in ``out`` (otherwise that is an error)."""
     mc_seeds: int = 200
     """Seeds of the Monte Carlo check of the fit's intervals (0: skip; ``quick``: at most 6)."""
+    studies: bool | None = None
+    """Run the thesis's simulation studies (integrators, Table 4-4 sensitivity) on the car of
+    Table 4-2; None: with the shipped record (the default ``data``), not with the user's own."""
 
 
 @dataclass
@@ -52,10 +55,12 @@ class ReportResult:
     """The main computed numbers, by section (JSON-ready)."""
     elapsed_s: float = 0.0
     """Wall time of the whole build, s."""
+    notes: list[str] = field(default_factory=list)
+    """What the build left out and why (a default dataset not found), for the user."""
 
     def to_json(self) -> str:
         from .._io import dumps
 
         return dumps({"out": str(self.out), "markdown": str(self.markdown), "html": str(self.html),
                       "figures": [str(f) for f in self.figures], "numbers": self.numbers,
-                      "elapsed_s": self.elapsed_s})
+                      "elapsed_s": self.elapsed_s, "notes": self.notes})

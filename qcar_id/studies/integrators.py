@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from .. import thesis
+from .._progress import advance
 from ..errors import UsageError
 from ..estimator import EstimatorSettings, OpenLoopEstimator
 from ..estimator.openloop import INTEGRATORS
@@ -110,7 +111,8 @@ class IntegratorStudyResult:
 
 
 def integrator_study(p: QuarterCarParams, settings: StudySettings = StudySettings(), *,
-                     records: dict[int, Record] | None = None) -> IntegratorStudyResult:
+                     records: dict[int, Record] | None = None,
+                     progress=None) -> IntegratorStudyResult:
     """Sec. 4.4: tests 1-3, each with the ideal, single- and complex-pole integrator.
 
     The pseudo-integrators use the thesis's settings for each test
@@ -126,6 +128,9 @@ def integrator_study(p: QuarterCarParams, settings: StudySettings = StudySetting
     records : dict of int to Record, optional
         Test records 1-3 to use instead of simulating them (:func:`study_records`).
 
+    progress : qcar_id._progress.Steps, optional
+        Told of the simulated records and of each finished test (four steps); None: silent.
+
     Returns
     -------
     IntegratorStudyResult
@@ -133,6 +138,7 @@ def integrator_study(p: QuarterCarParams, settings: StudySettings = StudySetting
         series behind them.
     """
     recs = records or study_records(p, settings)
+    advance(progress, "test records")
     k0 = int(round(settings.skip_s * settings.fs))
     powers = _powers(recs, k0)
     rows: list[dict[str, Any]] = []
@@ -147,4 +153,5 @@ def integrator_study(p: QuarterCarParams, settings: StudySettings = StudySetting
             rows.append({"test": test, "integrator": integ, "settings": es.to_dict(), "db": db,
                          "ref_from_test3": [k for k in ESTIMATES if powers[test][k][1]]})
             series[(test, integ)] = {k: np.asarray(out[k]) for k in ESTIMATES}
+        advance(progress, f"test {test}")
     return IntegratorStudyResult(settings, p.to_dict(), rows, dict(recs), series)

@@ -20,7 +20,8 @@ def integrator_plot_paths(plot_dir: str | Path, *, force: bool = False) -> list[
     Parameters
     ----------
     plot_dir : str or Path
-        An existing folder.
+        The figures' folder (created by :func:`plot_integrator_study` when missing, as
+        every output folder of qcar-id is).
     force : bool
         Whether figures that exist may be replaced.
 
@@ -32,15 +33,16 @@ def integrator_plot_paths(plot_dir: str | Path, *, force: bool = False) -> list[
     Raises
     ------
     UsageError
-        ``plot_dir`` is not an existing folder (exit 2).
+        ``plot_dir`` (or a folder above it) is a file (exit 2).
     OutputExistsError
         A figure exists and ``force`` is false (exit 2).
     """
     from ..errors import OutputExistsError
 
     plot_dir = Path(plot_dir)
-    if not plot_dir.is_dir():
-        raise UsageError(f"{plot_dir}: --plot-dir must be an existing folder")
+    for d in (plot_dir, *plot_dir.parents):
+        if d.exists() and not d.is_dir():
+            raise UsageError(f"--plot-dir {plot_dir}: {d} is a file, not a folder")
     paths = [plot_dir / f"test{t}_{i}.png" for t in (1, 2, 3) for i in INTEGRATORS]
     for path in paths:
         if path.exists() and not force:
@@ -58,7 +60,7 @@ def plot_integrator_study(result: IntegratorStudyResult, plot_dir: str | Path, *
     result : IntegratorStudyResult
         From :func:`integrator_study` (its ``estimates`` kept).
     plot_dir : str or Path
-        Existing folder for ``test<T>_<integrator>.png``.
+        Folder for ``test<T>_<integrator>.png`` (created when missing).
     force : bool
         Replace figures that exist.
 
@@ -67,15 +69,30 @@ def plot_integrator_study(result: IntegratorStudyResult, plot_dir: str | Path, *
     list of Path
         The figures written (PNG, atomically), in the order of ``result.rows``.
     """
+    import shutil
+
     from ..evaluation.plot import save_estimates_plot as plot_estimates
 
     integrator_plot_paths(plot_dir, force=force)
+    plot_dir = Path(plot_dir)
+    made = [d for d in (plot_dir, *plot_dir.parents) if not d.exists()]
+    plot_dir.mkdir(parents=True, exist_ok=True)  # made once the study is done
     written = []
-    for row in result.rows:
-        er = result.estimate_result(row["test"], row["integrator"])
-        written.append(plot_estimates(er, Path(plot_dir) / f"test{row['test']}_{row['integrator']}.png",
-                                      force=force))
-    return written
+    try:
+        for row in result.rows:
+            er = result.estimate_result(row["test"], row["integrator"])
+            path = plot_dir / f"test{row['test']}_{row['integrator']}.png"
+            existed = path.exists()
+            plot_estimates(er, path, force=force)
+            if not existed:
+                written.append(path)
+    except BaseException:  # failed or Ctrl-C: no half set of figures, no empty folder
+        for path in written:
+            path.unlink(missing_ok=True)
+        if made:
+            shutil.rmtree(made[-1], ignore_errors=True)
+        raise
+    return [plot_dir / f"test{r['test']}_{r['integrator']}.png" for r in result.rows]
 
 
 #: The grid's quantities: estimate, axis label, scale to the axis unit.

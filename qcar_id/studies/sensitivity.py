@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from .. import thesis
+from .._progress import advance
 from ..errors import UsageError
 from ..estimator import EstimatorSettings, OpenLoopEstimator
 from ..params import QuarterCarParams
@@ -158,7 +159,8 @@ class SensitivityResult:
 def sensitivity_study(p: QuarterCarParams, settings: StudySettings | None = None, *,
                       step: float = thesis.SENSITIVITY_STEP, estimator: EstimatorSettings | None = None,
                       thresholds_db: tuple[float, float] = CLASS_THRESHOLDS_DB,
-                      records: dict[int, Record] | None = None) -> SensitivityResult:
+                      records: dict[int, Record] | None = None,
+                      progress=None) -> SensitivityResult:
     """Table 4-4: each estimator parameter changed by ``step`` (-20 %) in turn.
 
     Parameters
@@ -178,6 +180,9 @@ def sensitivity_study(p: QuarterCarParams, settings: StudySettings | None = None
     records : dict, optional
         Test records 1-3 to use instead of simulating them.
 
+    progress : qcar_id._progress.Steps, optional
+        Told of the simulated records and of each finished test (four steps); None: silent.
+
     Returns
     -------
     SensitivityResult
@@ -196,6 +201,7 @@ def sensitivity_study(p: QuarterCarParams, settings: StudySettings | None = None
         raise UsageError(f"step must be a non-zero relative change > -1, got {step!r}")
     est_settings = estimator or EstimatorSettings(integrator="ideal")
     recs = records or study_records(p, settings)
+    advance(progress, "test records")
     k0 = int(round(settings.skip_s * settings.fs))
     powers = _powers(recs, k0)
     cells: list[dict[str, Any]] = []
@@ -215,6 +221,7 @@ def sensitivity_study(p: QuarterCarParams, settings: StudySettings | None = None
                 cells.append({"test": test, "param": name, "estimate": k, "db": db, "class": cls,
                               "thesis": word, "agrees": agrees,
                               "ref_from_test3": powers[test][k][1]})
+        advance(progress, f"test {test}")
     return SensitivityResult(settings, est_settings.to_dict(), step, p.to_dict(), cells, baseline,
                              (lo, hi))
 

@@ -25,7 +25,7 @@ from ...studies import (
 )
 from ._fmt import LABEL, dbs
 
-__all__ = ["EstimatorSection", "compute_estimator", "render_estimator"]
+__all__ = ["EstimatorSection", "compute_estimator", "compute_studies", "render_estimator"]
 
 #: The pseudo-integrator setting of the thesis's simulations that drifts on the rig.
 _DRIFT = {"integrator": "complex", "break_hz": 0.1, "zeta": 0.3}
@@ -39,14 +39,16 @@ class EstimatorSection:
     """How the text names the model's parameters (``"fitted"``, ``"given"``)."""
     study: StudySettings
     """Settings of the integrator study (exact plant)."""
-    integrators: IntegratorStudyResult
-    """Sec. 4.4: tests 1-3 by integrator (dB per estimate)."""
-    sensitivity: SensitivityResult
-    """Table 4-4 (tustin plant)."""
+    integrators: IntegratorStudyResult | None
+    """Sec. 4.4: tests 1-3 by integrator (dB per estimate); None: the studies were not run."""
+    sensitivity: SensitivityResult | None
+    """Table 4-4 (tustin plant); None: the studies were not run."""
     default: Any
     """:class:`~qcar_id.estimator.EstimateResult` at the estimator's defaults on the record."""
     drift: Any
     """The same with the thesis's simulation setting (:data:`_DRIFT`)."""
+    yours: bool = False
+    """The record is the user's own (the text says "your record"), not the shipped one."""
 
     def db(self, test: int, integrator: str) -> dict[str, float]:
         """The integrator study's dB per estimate for one test and integrator."""
@@ -65,15 +67,37 @@ class EstimatorSection:
 
     def to_dict(self) -> dict:
         ev, ev_d = self.default, self.drift
-        return {"integrators": self.integrators.rows,
-                "sensitivity": {"agree": self.agree, "judged": self.judged,
-                                "findings": self.sensitivity.findings},
-                "evaluate": {"settings": ev.settings, "metrics": ev.metrics,
-                             "drift_settings": ev_d.settings, "drift_metrics": ev_d.metrics}}
+        d = {"evaluate": {"settings": ev.settings, "metrics": ev.metrics,
+                          "drift_settings": ev_d.settings, "drift_metrics": ev_d.metrics}}
+        if self.integrators is not None:
+            d["integrators"] = self.integrators.rows
+        if self.sensitivity is not None:
+            d["sensitivity"] = {"agree": self.agree, "judged": self.judged,
+                                "findings": self.sensitivity.findings}
+        return d
+
+
+def compute_studies(*, duration_s: float, seed: int) -> tuple[IntegratorStudyResult, SensitivityResult]:
+    """The thesis's simulation studies on the car of Table 4-2: sec. 4.4 and Table 4-4.
+
+    Parameters
+    ----------
+    duration_s : float
+        Length of each simulated test, s.
+    seed : int
+        Seed of the simulated tests.
+    """
+    p_thesis = QuarterCarParams.preset("thesis")
+    res = integrator_study(p_thesis, StudySettings(duration_s=duration_s, seed=seed))
+    sens = sensitivity_study(p_thesis, StudySettings(duration_s=duration_s, seed=seed, plant="tustin"))
+    return res, sens
+
+
+_UNSET = object()
 
 
 def compute_estimator(rec: Record, p_model: QuarterCarParams, label: str, *, duration_s: float,
-                      seed: int) -> EstimatorSection:
+                      seed: int, studies=_UNSET, yours: bool = False) -> EstimatorSection:
     """The studies on the car of Table 4-2 and the estimator on ``rec`` with ``p_model``.
 
     Parameters
@@ -88,26 +112,33 @@ def compute_estimator(rec: Record, p_model: QuarterCarParams, label: str, *, dur
         Length of each simulated test, s.
     seed : int
         Seed of the simulated tests.
+    studies : (IntegratorStudyResult, SensitivityResult) or None, optional
+        The simulation studies (:func:`compute_studies`), None to leave them out; by
+        default they are computed here.
+    yours : bool
+        The record is the user's own: the text calls it "your record".
 
     Returns
     -------
     EstimatorSection
     """
-    p_thesis = QuarterCarParams.preset("thesis")
     st = StudySettings(duration_s=duration_s, seed=seed)
-    res = integrator_study(p_thesis, st)
-    sens = sensitivity_study(p_thesis, StudySettings(duration_s=duration_s, seed=seed, plant="tustin"))
+    if studies is _UNSET:
+        studies = compute_studies(duration_s=duration_s, seed=seed)
+    res, sens = studies if studies is not None else (None, None)
     ev = evaluate_record(rec, p_model, EstimatorSettings())
     ev_d = evaluate_record(rec, p_model, EstimatorSettings(**_DRIFT))
-    return EstimatorSection(label, st, res, sens, ev, ev_d)
+    return EstimatorSection(label, st, res, sens, ev, ev_d, yours)
 
 
 def render_estimator(doc: Document, sec: EstimatorSection, figdir: Path) -> list[Path]:
     """Section 4 into ``doc``; its figures into ``figdir``."""
     figs: list[Path] = []
     doc.heading("4. Disturbance estimator")
-    figs += _render_integrators(doc, sec, figdir)
-    _render_sensitivity(doc, sec)
+    if sec.integrators is not None:
+        figs += _render_integrators(doc, sec, figdir)
+    if sec.sensitivity is not None:
+        _render_sensitivity(doc, sec)
     figs += _render_rig(doc, sec, figdir)
     return figs
 
@@ -168,7 +199,8 @@ def _render_sensitivity(doc: Document, sec: EstimatorSection) -> None:
 
 def _render_rig(doc: Document, sec: EstimatorSection, figdir: Path) -> list[Path]:
     ev, ev_d = sec.default, sec.drift
-    doc.heading("4.3 The rig-like record (Table 5-3)", 3)
+    n = 1 + (sec.integrators is not None) + (sec.sensitivity is not None)
+    doc.heading(f"4.{n} {'Your record' if sec.yours else 'The rig-like record'} (Table 5-3)", 3)
     rows = []
     for k, (tdb, tpct) in thesis.TABLE_5_3.items():
         if k not in ev.metrics:

@@ -16,6 +16,10 @@ def reproduce_command(opts: ReportOptions) -> str:
     cmd = ["qcar-id report", f"--out {opts.out}", f"--data {opts.data}"]
     if opts.sweep:
         cmd.append(f"--sweep {opts.sweep}")
+    else:
+        cmd.append("--no-sweep")
+    if opts.studies is not None:
+        cmd.append("--studies" if opts.studies else "--no-studies")
     if opts.params:
         cmd.append(f"--params {opts.params}")
     cmd.append(f"--seed {opts.seed}")
