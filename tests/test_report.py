@@ -19,7 +19,7 @@ from qcar_id.simulate import RandomSettings, SensorSettings, random_record, swee
 
 SECTIONS = ("## 1. The record", "## 2. Identification", "## 3. Frequency response",
             "## 4. Disturbance estimator", "### 4.1 Integrators", "### 4.2 Parameter sensitivity",
-            "### 4.3 The rig-like record", "## 5. Closed-loop", "## 6. Are the intervals honest",
+            "### 4.3 Your record", "## 5. Closed-loop", "## 6. Are the intervals honest",
             "## How to reproduce")
 
 
@@ -55,7 +55,8 @@ def _assert_drawn(path):
 
 def _run(out, inputs, *extra):
     r = CliRunner().invoke(app, ["report", "--out", str(out), "--data", str(inputs / "rig.h5"),
-                                 "--sweep", str(inputs / "sweep.h5"), "--quick", "--json", *extra])
+                                 "--sweep", str(inputs / "sweep.h5"), "--quick", "--json", "--studies",
+                                 *extra])
     assert r.exit_code == 0, r.output
     return json.loads(r.stdout)
 
@@ -71,6 +72,8 @@ def test_report_sections_tables_figures_and_reproducible(inputs, tmp_path):
     md = (tmp_path / "a" / "report.md").read_text()
     for s in SECTIONS:
         assert s in md, f"missing section {s!r}"
+    # the user's record is called so, not "synthetic rig record"
+    assert md.splitlines()[0] == "# qcar-id report: your record rig.h5", md.splitlines()[0]
     assert md.count("|---|") >= 10, "expected the report's tables"
     links = re.findall(r"!\[[^\]]*\]\(([^)]+\.png)\)", md)
     assert len(links) == len(a["figures"]) >= 8
@@ -156,3 +159,53 @@ def test_html_renders_the_markdown_inline_markup():
     assert "<strong>!</strong>" in html and "<strong>bold</strong>" in html
     assert "<code>x**y**</code>" in html and "<code>a_s</code>" in html and "&lt; 3" in html
     HTMLParser().feed(html)  # well-formed enough to parse
+
+
+def test_report_studies_are_optional_and_off_for_your_record():
+    """The thesis's simulation studies run with the shipped record, not with the user's own
+    (unless --studies), and the reproduce line keeps the choice."""
+    from qcar_id.report import ReportOptions
+    from qcar_id.report.build import section_names
+    from qcar_id.report.sections.reproduce import reproduce_command
+
+    assert "simulation studies" in section_names(ReportOptions())
+    yours = ReportOptions(data=Path("my.h5"))
+    assert "simulation studies" not in section_names(yours)
+    assert "simulation studies" in section_names(ReportOptions(data=Path("my.h5"), studies=True))
+    assert "simulation studies" not in section_names(ReportOptions(studies=False))
+    assert "--no-studies" in reproduce_command(ReportOptions(studies=False))
+    assert "--no-sweep" in reproduce_command(ReportOptions(sweep=None))
+
+
+def _cli(args, cwd):
+    import os
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parents[1]
+    return subprocess.run([sys.executable, "-m", "qcar_id", *args], cwd=cwd, capture_output=True,
+                          text=True, env={**os.environ, "PYTHONPATH": str(root)}, timeout=600)
+
+
+def test_report_outside_the_checkout_says_pass_data(tmp_path):
+    # the defaults name datasets of a checkout: elsewhere one line, exit 2, nothing written
+    r = _cli(["report", "--quick"], tmp_path)
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.count("\n") == 1 and r.stderr.startswith("qcar-id: error: ")
+    assert "pass --data FILE" in r.stderr and "Traceback" not in r.stderr
+    assert r.stdout == "" and list(tmp_path.iterdir()) == []
+
+
+def test_report_outside_the_checkout_leaves_out_the_default_sweep(tmp_path, inputs):
+    # --data given, the default sweep missing: a note on stderr, the section left out
+    r = _cli(["report", "--quick", "--mc-seeds", "0", "--params", "thesis", "--data",
+              str(inputs / "rig.h5"), "--out", "rep", "--json"], tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert "note: the default sweep datasets/sweep.h5 is not in the current folder" in r.stderr
+    doc = json.loads(r.stdout)
+    assert "frf" not in doc["numbers"] and "integrators" not in doc["numbers"]["estimator"]
+    assert "report: estimator done" in r.stderr  # a line per section off a terminal
+    md = (tmp_path / "rep" / "report.md").read_text()
+    assert md.startswith("# qcar-id report: your record rig.h5")
+    assert "## 3. Frequency response" not in md and "### 4.1 Your record" in md
+    assert "synthetic rig record" not in md
