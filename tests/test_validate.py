@@ -144,7 +144,8 @@ def test_cli_validate_text_json_csv_plot(tmp_path, rig):
     res = runner.invoke(app, ["validate", str(pf), str(rec), str(rec), "--csv", str(tmp_path / "v.csv"),
                               "--plot", str(tmp_path / "v.png")])
     assert res.exit_code == 0, res.output  # a bad model is still exit 0
-    assert "verdict: doubtful" in res.stdout and "warning: the validation is doubtful" in res.stdout
+    assert "verdict: doubtful" in res.stdout and "warning: the validation is doubtful" in res.stderr
+    assert "warning:" not in res.stdout  # stdout holds results only
     import pandas as pd
 
     table = pd.read_csv(tmp_path / "v.csv")

@@ -16,7 +16,7 @@ from pathlib import Path
 import typer
 
 __all__ = ["FIGURE_FORMATS", "RENAMED", "check_outputs", "command_line", "deprecated",
-           "note", "parse_list", "parse_range", "warn"]
+           "echo_report", "note", "parse_list", "parse_range", "warn"]
 
 #: Figure formats a ``--plot`` file may have, by extension (Matplotlib writes each).
 FIGURE_FORMATS: tuple[str, ...] = (".png", ".pdf", ".svg")
@@ -42,6 +42,21 @@ def warn(message: str) -> None:
 def note(message: str) -> None:
     """Print ``note: message`` on stderr (stdout holds results only)."""
     typer.echo(f"note: {message}", err=True)
+
+
+def echo_report(text: str) -> None:
+    """Print a library's report text: its results on stdout, its ``warning:`` and ``note:``
+    lines on stderr (after the results), so stdout holds results only and can be kept."""
+    out: list[str] = []
+    err: list[str] = []
+    for line in text.splitlines():
+        (err if line.lstrip().startswith(("warning: ", "note: ")) else out).append(line)
+    while out and not out[-1].strip():  # a blank line that led into the moved lines
+        out.pop()
+    if out:
+        typer.echo("\n".join(out))
+    for line in err:
+        typer.echo(line.lstrip(), err=True)
 
 
 def deprecated(old: str, new: str, *, what: str = "") -> None:

@@ -17,6 +17,7 @@ import typer
 
 from . import evaluate as eo  # the single-record commands' options (typer only at import)
 from . import fit as fo
+from ._common import echo_report  # typer only: --help stays fast
 
 app = typer.Typer(help="Run one job per record on Dask (LocalCluster or --scheduler), resumable; "
                        "exit 5 when some records failed.", no_args_is_help=True)
@@ -43,7 +44,7 @@ def _finish(res, json_out: bool) -> None:
     else:
         from ..batch import batch_report
 
-        typer.echo(batch_report(res))
+        echo_report(batch_report(res))
     if not res.ok:
         raise typer.Exit(5)
 

@@ -7,6 +7,8 @@ from pathlib import Path
 
 import typer
 
+from ._common import echo_report  # typer only: --help stays fast
+
 #: How ``qcar-id evaluate`` spells, in error messages, the library parameters it sets.
 FLAGS = {
     "compare": "--compare", "csv": "--csv", "estimator": "--estimator", "plot": "--plot",
@@ -170,4 +172,7 @@ def evaluate(
                            compare=compare, smooth=smooth, skip_s=skip, steady_state=steady,
                            static_load_n=static_load, csv=csv, plot=plot, force=force,
                            progress=steps)
-    typer.echo(run.to_json() if as_json else evaluate_run_report(run))
+    if as_json:
+        typer.echo(run.to_json())
+    else:
+        echo_report(evaluate_run_report(run))  # warning:/note: lines to stderr

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import typer
 
+from ._common import echo_report  # typer only: --help stays fast
+
 
 def fit_options(domain="time", hold="hermite", channels="a_s,a_u", initial="thesis-initial",
                 bound=None, fix=None, wide=False, starts=1, seed=0, detrend=False, band=None,
@@ -110,7 +112,7 @@ def fit(
     if json_:
         typer.echo(result.to_json())
     else:
-        typer.echo(result.report())
+        echo_report(result.report())  # warning:/note: lines to stderr
         if out is not None:
             typer.echo(f"wrote {out}")
         if plot is not None:
@@ -154,7 +156,7 @@ def _fit_model(ctx, data, group, model, domain, hold, channels, initial, bound, 
     if json_:
         typer.echo(result.to_json())
     else:
-        typer.echo(result.report())
+        echo_report(result.report())  # warning:/note: lines to stderr
         if out is not None:
             typer.echo(f"wrote {out}")
     if not result.success:

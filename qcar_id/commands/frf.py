@@ -6,6 +6,8 @@ from pathlib import Path
 
 import typer
 
+from ._common import echo_report  # typer only: --help stays fast
+
 app = typer.Typer(help="Frequency responses from w: sine dwells (Fourier coefficients) or a "
                        "random record (H1/H2, coherence), against the model.",
                   no_args_is_help=True)
@@ -67,7 +69,7 @@ def _emit(result, json_out: bool, csv: Path | None, plot: Path | None, phase_ref
     if json_out:
         typer.echo(result.to_json())
         return
-    typer.echo(result.report())
+    echo_report(result.report())  # warning:/note: lines to stderr
     for label, path in (("csv", csv), ("plot", plot)):
         if path is not None:
             typer.echo(f"wrote {label}: {path}")

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import typer
 
+from ._common import echo_report  # typer only: --help stays fast
+
 
 def import_(
     ctx: typer.Context,
@@ -46,5 +48,5 @@ def import_(
     res = import_record(sources, cmap, resample_hz=resample, start_s=start, stop_s=stop,
                         command=command_line(ctx))
     write_records(out, res.record, force=force)
-    typer.echo(res.report())
+    echo_report(res.report())  # warning:/note: lines to stderr
     typer.echo(f"wrote {out}")

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import typer
 
+from ._common import echo_report  # typer only: --help stays fast
+
 
 def info(
     file: Path = typer.Argument(..., help="HDF5 record file."),
@@ -26,7 +28,7 @@ def info(
 
         typer.echo(dumps(summary))
     else:
-        typer.echo(summary_report(summary))
+        echo_report(summary_report(summary))
 
 
 def _not_a_record(file: Path, exc: Exception) -> Exception:

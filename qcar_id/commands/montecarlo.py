@@ -15,6 +15,7 @@ from pathlib import Path
 import typer
 
 from . import fit as fo  # the options shared with `qcar-id fit`
+from ._common import echo_report  # typer only: --help stays fast
 from .batch import _FORCE, _JSON, _OUT, _QUIET, _RESUME, _SCHEDULER, _WORKERS
 
 
@@ -87,9 +88,9 @@ def montecarlo(
     if json_out:
         typer.echo(mc.to_json())
     else:
-        typer.echo(mc.report())
+        echo_report(mc.report())
         typer.echo("")
-        typer.echo(res.report())
+        echo_report(res.report())
         typer.echo(f"summary: {Path(out) / 'summary.csv'} and summary.json")
         if not no_plot and mc.converged:
             typer.echo(f"plot: {Path(out) / 'montecarlo.png'}")

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import typer
 
+from ._common import echo_report  # typer only: --help stays fast
+
 app = typer.Typer(help="The thesis's simulation studies of the estimator (seeded, reproducible).",
                   no_args_is_help=True)
 
@@ -45,7 +47,10 @@ def integrators(
         integrator_plot_paths(plot_dir, force=force)  # before the study runs
     with Steps("study integrators", 4) as steps:  # records, tests 1-3
         res = integrator_study(load_params(params), st, progress=steps)
-    typer.echo(res.to_json() if as_json else integrators_report(res))
+    if as_json:
+        typer.echo(res.to_json())
+    else:
+        echo_report(integrators_report(res))
     if plot_dir is not None:
         for out in plot_integrator_study(res, plot_dir, force=force):
             if not as_json:
@@ -73,4 +78,7 @@ def sensitivity(
     with Steps("study sensitivity", 4) as steps:  # records, tests 1-3
         res = sensitivity_study(load_params(params), st, step=step, thresholds_db=(lo, hi),
                                 progress=steps)
-    typer.echo(res.to_json() if as_json else sensitivity_report(res))
+    if as_json:
+        typer.echo(res.to_json())
+    else:
+        echo_report(sensitivity_report(res))

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import typer
 
+from ._common import echo_report  # typer only: --help stays fast
+
 
 def validate(
     fit: str = typer.Argument(..., help="Fit result (qcar-id fit --out), parameter file or preset."),
@@ -55,7 +57,7 @@ def validate(
         for w in result.warnings:
             typer.echo(f"warning: {w}", err=True)
     else:
-        typer.echo(result.report())
+        echo_report(result.report())  # warning:/note: lines to stderr
         for path in (csv, plot):
             if path is not None:
                 typer.echo(f"wrote {path}")
