@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import re
 
 import pytest
@@ -22,6 +23,11 @@ def _help(args):
     r = CliRunner().invoke(app, [*args, "--help"], terminal_width=200)
     assert r.exit_code == 0, r.output
     return r.stdout
+
+
+def _flat(text: str) -> str:
+    """Help text as one line: rich's panel borders and wrapping removed."""
+    return " ".join(text.replace("\u2502", " ").split())
 
 
 @pytest.mark.parametrize("args", COMMANDS, ids=lambda a: " ".join(a) or "root")
@@ -165,3 +171,44 @@ def test_montecarlo_knows_when_the_scale_is_not_identifiable():
     assert not mc(["a_s", "a_u"], fd_rms=0.0, record=None).scale_identifiable
     assert mc(["a_s", "a_u", "F_t"], fd_rms=0.0).scale_identifiable
     assert mc(["a_s", "a_u"], fd_rms=50.0).scale_identifiable
+
+
+def test_one_meaning_of_noise_the_old_kalman_spelling_warns(tmp_path):
+    """--noise is a fraction of the channel RMS (simulate, study montecarlo); the Kalman
+    filter's absolute standard deviations are --noise-std-a-s / --noise-std-a-u."""
+    rec = tmp_path / "r.h5"
+    r = CliRunner().invoke(app, ["simulate", "random", str(rec), "--duration", "4", "--fs", "200",
+                                 "--noise", "0.01"])
+    assert r.exit_code == 0, r.output
+    ev = _help(["evaluate"])
+    assert "--noise-std-a-s" in ev and "--noise-a-s" not in ev and "absolute" in ev
+    assert "fraction of channel RMS" in _flat(_help(["simulate", "random"]))
+    r = CliRunner().invoke(app, ["evaluate", str(rec), "--estimator", "kalman", "--noise-a-s",
+                                 "0.02", "--json"])
+    assert r.exit_code == 0, r.output
+    assert "'evaluate --noise-a-s' is deprecated" in r.stderr and "--noise-std-a-s" in r.stderr
+    assert json.loads(r.stdout)["settings"]["settings"]["noise_a_s"] == 0.02
+
+
+def test_one_meaning_of_skip_batch_score_skips_as_evaluate(tmp_path):
+    """--skip's default in batch score is evaluate's: 5 s, or half a record shorter than 10 s."""
+    from qcar_id.batch.jobs import score_job
+    from qcar_id.params import QuarterCarParams
+    from qcar_id.simulate import RandomSettings, random_record
+
+    rec = random_record(QuarterCarParams.preset("thesis"), RandomSettings(duration_s=4.0, fs=200.0))
+    p = QuarterCarParams.preset("thesis").to_dict()
+    assert score_job(rec, {"params": p}).result["skip_s"] == 2.0
+    assert score_job(rec, {"params": p, "skip_s": 0.5}).result["skip_s"] == 0.5
+    assert "default 5, or half a record shorter than 10 s" in _flat(_help(["batch", "score"]))
+
+
+def test_plot_dir_is_created_like_every_output_folder(tmp_path):
+    figs = tmp_path / "new" / "figs"
+    r = CliRunner().invoke(app, ["study", "integrators", "--duration", "2", "--fs", "200",
+                                 "--plant", "tustin", "--plot-dir", str(figs)])
+    assert r.exit_code == 0, r.output
+    assert len(list(figs.glob("test*_*.png"))) == 9
+    (tmp_path / "file").write_text("")
+    r = CliRunner().invoke(app, ["study", "integrators", "--plot-dir", str(tmp_path / "file" / "x")])
+    assert r.exit_code == 2 and "is a file" in r.stderr and r.stderr.count("\n") == 1

@@ -50,6 +50,14 @@ def assert_clean(r, caught) -> None:
     assert r.stderr == "" and not caught, (r.stderr, caught)
 
 
+def assert_noted(r, caught, text: str) -> None:
+    """Exit 0, ``text`` in a ``note:`` line on stderr (stdout holds results only)."""
+    assert r.exit_code == 0, (r.stdout, r.stderr)
+    assert not caught, caught
+    assert all(ln.startswith("note: ") for ln in r.stderr.splitlines()), r.stderr
+    assert text in r.stderr and text not in r.stdout, (r.stdout, r.stderr)
+
+
 @pytest.fixture(scope="module")
 def zeros(tmp_path_factory) -> Path:
     """20 s at 1 kHz, every channel measured and identically zero."""
@@ -95,7 +103,7 @@ def test_kalman_with_explicit_levels_runs_on_a_zero_record(zeros):
     # nothing is derived from the record, so there is nothing to refuse: zero estimates,
     # zero measurements, nothing scored
     r, caught = invoke("evaluate", zeros, "--estimator", "kalman", "--road-rms", "1e-3",
-                       "--fd-rms", "50", "--noise-a-s", "0.01", "--noise-a-u", "0.04", "--json")
+                       "--fd-rms", "50", "--noise-std-a-s", "0.01", "--noise-std-a-u", "0.04", "--json")
     assert_clean(r, caught)
     doc = json.loads(r.stdout)
     assert doc["metrics"] == {} and doc["liftoff"]["samples"] == 0
@@ -139,8 +147,7 @@ def test_dwell_without_whole_cycles_is_scored_from_rest_with_a_note(tmp_path):
     assert f"{3.0 * n / 1000.0:.4g} cycles" in notes
     assert doc["skip_s"] == pytest.approx(n / 2000.0)
     r, caught = invoke("evaluate", path)
-    assert_clean(r, caught)
-    assert "not whole cycles" in r.stdout
+    assert_noted(r, caught, "not whole cycles")
     # the whole-cycle dwell keeps its steady-state scoring, without that note
     r, caught = invoke("evaluate", REF_SWEEP, "--group", "dwell_03Hz", "--json")
     assert_clean(r, caught)
@@ -160,8 +167,8 @@ def test_tune_with_nothing_to_score_is_one_line_exit_3(zeros):
 
 def test_zero_record_says_measured_but_zero(zeros):
     r, caught = invoke("evaluate", zeros)
-    assert_clean(r, caught)
-    assert "measures none" not in r.stdout
+    assert_noted(r, caught, "w not scored: the measured w is zero after the skip")
+    assert "measures none" not in r.stdout + r.stderr
     assert "w, w', F_t measured but zero after the skip" in r.stdout
     assert "F_d not measured" in r.stdout
 
@@ -176,8 +183,7 @@ def test_short_record_is_scored_with_a_note(short):
     notes = " ".join(doc["notes"])
     assert "start-up transient" in notes and "25 samples" in notes and "0.025 s" in notes
     r, caught = invoke("evaluate", short)
-    assert_clean(r, caught)
-    assert "start-up transient" in r.stdout
+    assert_noted(r, caught, "start-up transient")
     # a record long enough for the default skip gets no such note
     r, caught = invoke("evaluate", REF_RIG, "--json")
     assert_clean(r, caught)

@@ -59,7 +59,7 @@ def test_compare_table_text():
 def test_kalman_options_reach_the_settings():
     r = run("evaluate", RIG, "--estimator", "kalman", "--fd", "markov", "--fd-hz", "10",
             "--road", "iso8608", "--iso-class", "B", "--speed", "15", "--no-bias",
-            "--noise-a-s", "0.012", "--lag", "0.1", "--json")
+            "--noise-std-a-s", "0.012", "--lag", "0.1", "--json")
     assert r.exit_code == 0, r.output
     s = json.loads(r.output)["settings"]["settings"]
     assert (s["road"], s["iso_class"], s["speed_m_s"], s["fd"], s["fd_corner_hz"], s["bias"],

@@ -302,7 +302,8 @@ def score_job(record, options: dict[str, Any]) -> JobOutput:
     ``hermite``); the model's ``F_t`` is high-passed as the load cell is when
     the record says it is AC-coupled.  Each of ``options["channels"]``
     (default ``a_s,a_u``) is scored after ``options["skip_s"]`` seconds
-    (default 0): columns ``<ch>_db`` (Eq. 5.1), ``<ch>_percent`` (Eq. 5.2)
+    (default, as ``qcar-id evaluate``: 5 s, or half a record shorter than 10 s, the
+    model's start-up from rest): columns ``<ch>_db`` (Eq. 5.1), ``<ch>_percent`` (Eq. 5.2)
     and ``<ch>_fit_percent``.
     """
     import numpy as np
@@ -317,7 +318,12 @@ def score_job(record, options: dict[str, Any]) -> JobOutput:
     p = load_params(dict(options["params"]))
     channels = list(options.get("channels") or ["a_s", "a_u"])
     method = options.get("method", "hermite")
-    skip_s = float(options.get("skip_s", 0.0))
+    skip_s = options.get("skip_s")
+    if skip_s is None:
+        from ..evaluation.scoring import default_skip_s
+
+        skip_s = default_skip_s(record.n / record.sample_rate_hz)
+    skip_s = float(skip_s)
     unknown = [c for c in channels if c not in ("a_s", "a_u", "F_t")]
     if unknown:
         raise UsageError(f"score channels must be among a_s, a_u, F_t, got {', '.join(unknown)}")

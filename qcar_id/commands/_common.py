@@ -31,6 +31,11 @@ RENAMED: dict[tuple[str, str], str] = {
     ("batch montecarlo", "--seeds"): "--runs",
     ("study montecarlo", "--first-seed"): "--first-run",
     ("batch montecarlo", "--first-seed"): "--first-run",
+    # an absolute std, not the fraction of channel RMS that `--noise` is in simulate
+    ("evaluate", "--noise-a-s"): "--noise-std-a-s",
+    ("evaluate", "--noise-a-u"): "--noise-std-a-u",
+    ("batch evaluate", "--noise-a-s"): "--noise-std-a-s",
+    ("batch evaluate", "--noise-a-u"): "--noise-std-a-u",
 }
 
 

@@ -28,7 +28,7 @@ METAVARS: dict[str, str] = {
     "--bound": "NAME=SPEC", "--fix": "NAME", "--map": "CHANNEL=NAME", "--unit": "CHANNEL=UNIT",
     "--scale": "CHANNEL=FACTOR", "--derive": "CHANNEL=FROM", "--lowpass": "CHANNEL=HZ",
     "--group": "GROUP", "--scheduler": "ADDRESS", "--plot-dir": "DIR",
-    "--noise": "FRACTION",
+    "--noise": "FRACTION", "--noise-std-a-s": "STD", "--noise-std-a-u": "STD",
 }
 #: Output folders (every other path option is a file).
 _DIRS = {("batch", "--out"), ("report", "--out"), ("montecarlo", "--out")}

@@ -80,7 +80,7 @@ def score_cmd(
     params: str = typer.Option("thesis", "--params", help="Parameter preset or JSON file to score."),
     channels: str = typer.Option("a_s,a_u", "--channels", help="Channels scored: a_s, a_u, F_t."),
     method: str = typer.Option("hermite", "--method", help="Discretisation: hermite|tustin|zoh|foh."),
-    skip: float = typer.Option(0.0, "--skip", help="Start-up seconds left out of the scores, s."),
+    skip: float = eo.SKIP,  # one --skip: the start-up left out, default as in evaluate
     group: str = _GROUP, workers: int = _WORKERS, scheduler: str = _SCHEDULER,
     resume: bool = _RESUME, force: bool = _FORCE, quiet: bool = _QUIET, json_out: bool = _JSON,
 ) -> None:

@@ -14,7 +14,7 @@ FLAGS = {
     "compare": "--compare", "csv": "--csv", "estimator": "--estimator", "plot": "--plot",
     "road": "--road", "road_band": "--road-band", "road_from": "--road-from",
     "smooth": "--smooth", "static_load_n": "--static-load", "tune": "--tune",
-    "noise_a_s": "--noise-a-s", "noise_a_u": "--noise-a-u", "road_scale": "--road-rms",
+    "noise_a_s": "--noise-std-a-s", "noise_a_u": "--noise-std-a-u", "road_scale": "--road-rms",
     "fd_scale": "--fd-rms",
 }
 
@@ -87,8 +87,9 @@ ROAD_RMS = typer.Option(None, "--road-rms", help="Kalman road level (RMS of w, m
 FD = typer.Option("lowpass", "--fd", help="Kalman F_d model: lowpass (4-pole) | markov (first order) | random-walk | none.")
 FD_HZ = typer.Option(2.0, "--fd-hz", help="Kalman F_d model corner, Hz (10 with markov: absorbs model error).")
 FD_RMS = typer.Option(None, "--fd-rms", help="Kalman F_d level (RMS, N); default: fitted to the acceleration spectra.")
-NOISE_A_S = typer.Option(None, "--noise-a-s", help="Kalman: a_s noise std, m/s^2 (default: from the spectral floor).")
-NOISE_A_U = typer.Option(None, "--noise-a-u", help="Kalman: a_u noise std, m/s^2 (default: from the spectral floor).")
+# an absolute std: `--noise` is a fraction of the channel RMS in simulate and study montecarlo
+NOISE_A_S = typer.Option(None, "--noise-std-a-s", help="Kalman: a_s noise standard deviation, m/s^2 (absolute; default: from the spectral floor).")
+NOISE_A_U = typer.Option(None, "--noise-std-a-u", help="Kalman: a_u noise standard deviation, m/s^2 (absolute; default: from the spectral floor).")
 BIAS = typer.Option(True, "--bias/--no-bias", help="Kalman: estimate accelerometer bias states.")
 LAG = typer.Option(0.0, "--lag", help="Kalman: fixed-lag smoothing, s (estimates use samples up to LAG later; a real-time loop answers LAG late).")
 STATIC_LOAD = typer.Option(None, "--static-load", help="Static wheel load for the tire lift-off flags, N (default (m_s + m_u) g).")

@@ -17,7 +17,9 @@ _DUR = typer.Option(60.0, "--duration", help="Length of each test record, s.")
 _FS = typer.Option(1000.0, "--fs", help="Sample rate, Hz.")
 _WRMS = typer.Option(1e-3, "--w-rms", help="RMS of w in tests 1 and 3, m.")
 _FDRMS = typer.Option(50.0, "--fd-rms", help="RMS of F_d in tests 2 and 3, N.")
-_SKIP = typer.Option(0.0, "--skip", help="Start-up time excluded from the scores, s.")
+# --skip means what it means in evaluate; the default differs because a study's car and
+# estimator start together at rest, so there is no start-up transient to leave out
+_SKIP = typer.Option(0.0, "--skip", help="Start-up time excluded from the scores, s (0: the simulated car and the estimator start together at rest; evaluate's 5 s default is for measured records).")
 _JSON = typer.Option(False, "--json", help="Print only a JSON document.")
 
 
