@@ -212,3 +212,37 @@ def test_plot_dir_is_created_like_every_output_folder(tmp_path):
     (tmp_path / "file").write_text("")
     r = CliRunner().invoke(app, ["study", "integrators", "--plot-dir", str(tmp_path / "file" / "x")])
     assert r.exit_code == 2 and "is a file" in r.stderr and r.stderr.count("\n") == 1
+
+
+def _commands(cmd, path=()):
+    if getattr(cmd, "commands", None):
+        for name, sub in cmd.commands.items():
+            yield from _commands(sub, (*path, name))
+    else:
+        yield " ".join(path), cmd
+
+
+def test_every_default_is_shown_in_help():
+    """Each option that takes a value and may be left out shows its default in --help:
+    ``[default: X]`` or help text that says what leaving it out means."""
+    import typer.main
+
+    from qcar_id.commands import _help as help_mod
+
+    root = typer.main.get_command(app)
+    help_mod.tidy(root)  # as the root group does before it parses anything
+    missing, n = [], 0
+    for path, cmd in _commands(root):
+        ctx = typer.Context(cmd, info_name=path)
+        for p in cmd.params:
+            if p.param_type_name != "option" or p.is_flag or p.required or p.hidden:
+                continue
+            n += 1
+            record = p.get_help_record(ctx)
+            if record is None or "default" not in record[1].lower():
+                missing.append(f"{path} {p.opts[-1]}")
+    assert n > 200, n  # the walk reached every command
+    assert missing == [], missing
+    # and the rendered help shows them (rich's panel, not only click's record)
+    text = _flat(_help(["fit"]))
+    assert "[default: time]" in text and "(default: not written)" in text

@@ -30,6 +30,21 @@ METAVARS: dict[str, str] = {
     "--group": "GROUP", "--scheduler": "ADDRESS", "--plot-dir": "DIR",
     "--noise": "FRACTION", "--noise-std-a-s": "STD", "--noise-std-a-u": "STD",
 }
+#: What leaving out an option without a value means, by its long name (``(command, name)``
+#: for one command): shown as ``(default: ...)`` where the help does not say it already, so
+#: every option's default shows in ``--help``.
+DEFAULT_MEANS: dict[str | tuple[str, str], str] = {
+    "--group": "the file's only record", "--csv": "not written", "--plot": "not drawn",
+    "--out": "not written", "--plot-dir": "no figures", "--bound": "the preset bounds",
+    "--fix": "none fixed", "--scheduler": "a local cluster of --workers processes",
+    "--ft-ac-hz": "DC-coupled", "--adc-bits": "no quantisation",
+    "--road-from": "the evaluated record", "--record": "a random record",
+    "--model": "the linear car", "--config": "no channel map file",
+    "--map": "columns named like channels", "--unit": "SI units in the file",
+    "--scale": "1", "--derive": "none", "--lowpass": "none", "--fs": "the time column",
+    "--resample": "the file's own times", "--start": "the first sample",
+    "--stop": "the last sample",
+}
 #: Output folders (every other path option is a file).
 _DIRS = {("batch", "--out"), ("report", "--out"), ("montecarlo", "--out")}
 _BY_TYPE = {"int": "INTEGER", "float": "FLOAT", "str": "TEXT", "Path": "FILE", "bool": "BOOLEAN"}
@@ -83,6 +98,19 @@ def _tidy_command(path: str, cmd, argument_cls) -> None:
                 p.metavar += " (repeatable)"
         if p.metavar == "PRESET|FILE" and p.help and "Presets:" not in p.help:
             p.help = f"{p.help.rstrip()} Presets: {_presets()}."
+        _say_default(path, p)
+
+
+def _say_default(path: str, p) -> None:
+    """``(default: ...)`` for an option whose default (None) the help does not explain."""
+    if getattr(p, "is_flag", False) or p.required or p.default is not None:
+        return
+    if "default" in (p.help or "").lower():
+        return
+    long = next((o for o in p.opts if o.startswith("--")), None)
+    means = DEFAULT_MEANS.get((path, long), DEFAULT_MEANS.get(long))
+    if means is not None:
+        p.help = f"{(p.help or '').rstrip()} (default: {means})"  # [...] would be rich markup
 
 
 _ARGUMENT_CLS = None
