@@ -2,7 +2,7 @@
 
 Every error a user can cause is a :class:`QcarIdError`; each subclass also
 derives from the matching built-in so library callers can catch either.  The
-CLI maps ``exit_code`` to the process exit status (see README, "Exit codes").
+CLI maps ``exit_code`` to the process exit status (docs/formats.md, "Exit codes").
 """
 
 from __future__ import annotations

@@ -32,7 +32,7 @@ jobs that were running.
 CLI: ``qcar-id batch info|score|fit|evaluate|montecarlo RECORDS... --out DIR
 [--workers N | --scheduler tcp://HOST:PORT] [--resume | --force]
 [--group G] [--quiet] [--json]``; exit 0 when every job succeeded, 5 when some
-did not (README, "Exit codes"), 2 for a usage error (e.g. ``DIR`` holds a
+did not (docs/formats.md, "Exit codes"; docs/cli/batch.md), 2 for a usage error (e.g. ``DIR`` holds a
 batch and neither ``--resume`` nor ``--force``).  Progress on stderr:
 completed (failed) / running / queued.
 

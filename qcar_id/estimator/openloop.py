@@ -83,7 +83,8 @@ class EstimatorSettings(Settings):
     break frequency keeps more phase at the 4.2 Hz sprung mode but lets the
     bias and the noise's low-frequency content drift into ``w``; higher
     costs phase and magnitude near 1 Hz where the road input still has
-    power.  See README, "evaluate".
+    power.  See docs/estimators.md, "The open-loop
+    estimator" (Defaults, Tuning).
     """
 
     _what = "estimator setting"

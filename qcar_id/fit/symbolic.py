@@ -25,7 +25,7 @@ import numpy as np
 __all__ = ["HOLDS", "MOTION", "OUT_ROWS", "discretize_sx", "frf_sx", "state_space_sx"]
 
 #: Input holds of the time-domain model and their error against the continuous model
-#: (measured on the 60 s, 1 kHz reference record; see README, section fit).
+#: (measured on the 60 s, 1 kHz reference record; see docs/cli/fit.md, --hold).
 HOLDS: dict[str, str] = {
     "hermite": "cubic Hermite spline through w and w_dot samples (exact for it): "
     "~1e-5 relative output error at 1 kHz",

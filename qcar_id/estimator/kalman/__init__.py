@@ -61,7 +61,7 @@ product.  Both start from the prior mean (zero) and agree to 1e-9 (tests).
 Results (true parameters, defaults, 5 s skipped, Eq. 5.1): on the reference
 rig record ``w`` -11.9, ``w'`` -31.9, ``F_t`` -18.2 dB against -8.4, -20.8,
 -12.8 dB for the open-loop estimator at its defaults; smoothed -21.1, -35.7,
--22.0 dB.  See README, "The closed-loop estimator".
+-22.0 dB.  See docs/estimators.md, "The Kalman estimator".
 
 Modules: :mod:`.settings` (:class:`KalmanSettings`), :mod:`.model` (the
 augmented model, observability), :mod:`.tuning` (levels and road filter from a
