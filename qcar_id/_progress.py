@@ -63,7 +63,8 @@ class Steps:
 
             self._rich = Progress(SpinnerColumn(), TextColumn("{task.description}"), BarColumn(),
                                   MofNCompleteColumn(), TimeElapsedColumn(),
-                                  console=Console(file=self.stream), transient=True)
+                                  console=Console(file=self.stream, force_terminal=True),
+                                  transient=True)
             self._rich.start()
             self._task = self._rich.add_task(self.label, total=self.total)
         return self
