@@ -12,7 +12,7 @@ from typing import Any
 
 from .errors import OutputExistsError, UsageError
 
-__all__ = ["all_or_none", "atomic_path", "check_output", "dumps", "pyplot", "save_figure", "sha256_file",
+__all__ = ["all_or_none", "atomic_path", "check_output", "output_folder", "dumps", "pyplot", "save_figure", "sha256_file",
            "write_text_atomic"]
 
 
@@ -98,6 +98,28 @@ def all_or_none(*paths: str | Path | None):
         for p in new:
             with contextlib.suppress(OSError):
                 p.unlink()
+        raise
+
+
+@contextlib.contextmanager
+def output_folder(path: str | Path):
+    """Create the output folder ``path`` (and missing parents) for the block's outputs.
+
+    Every output folder is created, not required to exist; when the block fails or is
+    interrupted (Ctrl-C), the folders this call created are removed again with what was
+    written into them, so no empty or half-filled folder is left.  A folder that existed
+    is kept (remove what was written into it with :func:`all_or_none`).
+    """
+    import shutil
+
+    path = Path(path)
+    made = [d for d in (path, *path.parents) if not d.exists()]
+    path.mkdir(parents=True, exist_ok=True)
+    try:
+        yield path
+    except BaseException:
+        if made:
+            shutil.rmtree(made[-1], ignore_errors=True)
         raise
 
 

@@ -190,7 +190,8 @@ def test_cli_tune(tmp_path, ref_rig):
     write_records(path, ref_rig.slice(0, 12000))
     r = runner.invoke(app, ["evaluate", str(path), "--tune", "--json"])
     assert r.exit_code == 0, r.output
-    doc = json.loads(r.output)
+    doc = json.loads(r.stdout)  # the tuner's progress lines are on stderr
+    assert "evaluate --tune: pattern search done (3/3)" in r.stderr
     assert doc["tune"]["evaluated"] == len(doc["tune"]["candidates"]) > 50
     assert set(doc["metrics"]) >= {"w", "w_dot", "F_t"}
     best = min(c["objective"] for c in doc["tune"]["candidates"])

@@ -27,8 +27,10 @@ def rec_path(tmp_path_factory):
 
 
 def _one_error_line(res) -> str:
-    """The single ``qcar-id: error:`` line on stderr (no traceback, nothing else)."""
-    lines = res.stderr.strip().splitlines()
+    """The single ``qcar-id: error:`` line on stderr (no traceback, nothing else but the
+    report's own ``warning:`` / ``note:`` lines, which go to stderr: stdout holds results)."""
+    lines = [ln for ln in res.stderr.strip().splitlines()
+             if not ln.startswith(("warning: ", "note: "))]
     assert len(lines) == 1, res.stderr
     assert lines[0].startswith("qcar-id: error: "), res.stderr
     assert "Traceback" not in res.output
@@ -177,11 +179,13 @@ def test_multistart_with_an_overflowing_start_is_quiet_and_says_so(rec_path):
                           env={**os.environ, "PYTHONPATH": str(ROOT)})
     assert proc.returncode == 0, proc.stderr
     # a log file gets one line per finished start (no CasADi NaN lines, no \r redraws)
-    lines = proc.stderr.splitlines()
+    lines = [ln for ln in proc.stderr.splitlines() if not ln.startswith(("note: ", "warning: "))]
     assert "\r" not in proc.stderr and len(lines) == 4, proc.stderr
     assert all(ln.startswith(f"fit: start {k}/4 done: ") for k, ln in enumerate(lines, 1))
     assert "multi-start: 4 starts, 3 converged" in proc.stdout
-    assert "start 2 of 4: the model's response overflows" in proc.stdout
+    # the note is the report's, on stderr: stdout holds results only
+    assert "note: start 2 of 4: the model's response overflows" in proc.stderr
+    assert "note:" not in proc.stdout
 
 
 def test_readme_headline_command_on_the_shipped_rig_record(monkeypatch):

@@ -163,3 +163,28 @@ def test_ctrl_c_stops_report_without_an_output_folder(tmp_path):
         "report: record done", tmp_path)
     _check(rc, err, waited, [out], cwd=tmp_path)
     assert "report: files done" not in err
+
+
+def test_outputs_appear_together_or_not_at_all(tmp_path):
+    """The shared mechanism behind the commands above (qcar_id._io): a folder made for the
+    outputs goes again, with what was written into it, when the block is interrupted; a
+    folder that existed stays, without the new files."""
+    import pytest
+
+    from qcar_id._io import all_or_none, output_folder, write_text_atomic
+
+    kept = tmp_path / "kept.txt"
+    kept.write_text("mine")
+    new = tmp_path / "a" / "b"
+    with pytest.raises(KeyboardInterrupt), output_folder(new) as d, \
+            all_or_none(d / "x.csv", d / "x.png", kept):
+        write_text_atomic(d / "x.csv", "1,2\n")
+        raise KeyboardInterrupt
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["kept.txt"] and kept.read_text() == "mine"
+    with pytest.raises(KeyboardInterrupt), output_folder(tmp_path) as d, all_or_none(d / "y.csv"):
+        write_text_atomic(d / "y.csv", "1\n")
+        raise KeyboardInterrupt
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["kept.txt"]
+    with output_folder(new) as d, all_or_none(d / "z.csv"):
+        write_text_atomic(d / "z.csv", "1\n")
+    assert (new / "z.csv").read_text() == "1\n"

@@ -155,14 +155,14 @@ def test_cli_studies_reproducible():
     args = ["study", "integrators", "--duration", "4", "--seed", "7", "--json"]
     a, b = runner.invoke(app, args), runner.invoke(app, args)
     assert a.exit_code == 0, a.output
-    assert a.output == b.output
-    doc = json.loads(a.output)
+    assert a.stdout == b.stdout  # stderr holds the progress lines, with their times
+    doc = json.loads(a.stdout)
     assert len(doc["rows"]) == 9 and doc["study"]["seed"] == 7
     c = runner.invoke(app, ["study", "integrators", "--duration", "4", "--seed", "8", "--json"])
-    assert json.loads(c.output)["rows"] != doc["rows"]
+    assert json.loads(c.stdout)["rows"] != doc["rows"]
     r = runner.invoke(app, ["study", "sensitivity", "--duration", "4", "--json"])
     assert r.exit_code == 0, r.output
-    doc = json.loads(r.output)
+    doc = json.loads(r.stdout)
     assert len(doc["cells"]) == 3 * 7 * 4 and doc["study"]["plant"] == "tustin"
     r = runner.invoke(app, ["study", "sensitivity", "--duration", "4"])
     assert r.exit_code == 0 and "Table 4-4" in r.output and "[significant]" in r.output
@@ -197,6 +197,7 @@ def test_cli_integrators_plot_dir_reuses_the_study_series(tmp_path, monkeypatch)
     pngs = sorted(p.name for p in tmp_path.glob("*.png"))
     assert pngs == sorted(f"test{t}_{i}.png" for t in (1, 2, 3) for i in ("ideal", "single", "complex"))
     assert all((tmp_path / n).read_bytes()[:4] == b"\x89PNG" for n in pngs)
+    (tmp_path / "nope").write_text("")  # a file: no folder there (a missing one is created)
     r = runner.invoke(app, ["study", "integrators", "--plot-dir", str(tmp_path / "nope")])
     assert r.exit_code == 2
 

@@ -9,7 +9,7 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
-from .._io import write_text_atomic
+from .._io import output_folder, write_text_atomic
 from .._progress import Steps, step
 from ..document import Document
 from ..errors import OutputExistsError, UsageError
@@ -175,10 +175,14 @@ def build_report(opts: ReportOptions = ReportOptions(), *,
     rec = read_record(opts.data, opts.group)
     rec.require("a_s", "a_u", "w", purpose="the report")
     out = _check_out(opts)
-    made = [p for p in (out, *out.parents) if not p.exists()]  # the folders this build creates
-    out.mkdir(parents=True, exist_ok=True)
+    with output_folder(out):  # a folder the build creates is removed again if it fails
+        return _build(opts, rec, out, t0, notes, progress)
+
+
+def _build(opts: ReportOptions, rec: Record, out: Path, t0: float, notes: list[str],
+           progress: Steps | None) -> ReportResult:
+    """The sections and the files of :func:`build_report`, in the folder ``out``."""
     scratch = Path(tempfile.mkdtemp(prefix=".report.", dir=out))
-    ok = False
     try:
         if _shipped(opts):
             doc = Document("qcar-id report: the thesis's study on a synthetic rig record")
@@ -197,10 +201,6 @@ def build_report(opts: ReportOptions = ReportOptions(), *,
             doc.blocks = [(b[0], out / b[1].name, b[2]) if b[0] == "fig" else b for b in doc.blocks]
             md = write_text_atomic(out / "report.md", doc.to_markdown(relative_to=out))
             ht = write_text_atomic(out / "report.html", doc.to_html())
-        ok = True
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
-        if not ok:  # failed or interrupted: no empty or half output folder
-            if made:
-                shutil.rmtree(made[-1], ignore_errors=True)
     return ReportResult(out, md, ht, final_figs, numbers, time.perf_counter() - t0, notes)

@@ -69,30 +69,17 @@ def plot_integrator_study(result: IntegratorStudyResult, plot_dir: str | Path, *
     list of Path
         The figures written (PNG, atomically), in the order of ``result.rows``.
     """
-    import shutil
-
+    from .._io import all_or_none, output_folder
     from ..evaluation.plot import save_estimates_plot as plot_estimates
 
-    integrator_plot_paths(plot_dir, force=force)
-    plot_dir = Path(plot_dir)
-    made = [d for d in (plot_dir, *plot_dir.parents) if not d.exists()]
-    plot_dir.mkdir(parents=True, exist_ok=True)  # made once the study is done
-    written = []
-    try:
+    paths = integrator_plot_paths(plot_dir, force=force)
+    # the folder is made once the study is done; a failure or Ctrl-C while drawing leaves no
+    # half set of figures and no empty folder
+    with output_folder(plot_dir) as folder, all_or_none(*paths):
         for row in result.rows:
             er = result.estimate_result(row["test"], row["integrator"])
-            path = plot_dir / f"test{row['test']}_{row['integrator']}.png"
-            existed = path.exists()
-            plot_estimates(er, path, force=force)
-            if not existed:
-                written.append(path)
-    except BaseException:  # failed or Ctrl-C: no half set of figures, no empty folder
-        for path in written:
-            path.unlink(missing_ok=True)
-        if made:
-            shutil.rmtree(made[-1], ignore_errors=True)
-        raise
-    return [plot_dir / f"test{r['test']}_{r['integrator']}.png" for r in result.rows]
+            plot_estimates(er, folder / f"test{row['test']}_{row['integrator']}.png", force=force)
+    return [Path(plot_dir) / f"test{r['test']}_{r['integrator']}.png" for r in result.rows]
 
 
 #: The grid's quantities: estimate, axis label, scale to the axis unit.
