@@ -12,7 +12,7 @@ from typing import Any
 
 from .errors import OutputExistsError, UsageError
 
-__all__ = ["atomic_path", "check_output", "dumps", "pyplot", "save_figure", "sha256_file",
+__all__ = ["all_or_none", "atomic_path", "check_output", "output_folder", "dumps", "pyplot", "save_figure", "sha256_file",
            "write_text_atomic"]
 
 
@@ -79,6 +79,47 @@ def atomic_path(path: str | Path, *, force: bool = False):
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
+        raise
+
+
+@contextlib.contextmanager
+def all_or_none(*paths: str | Path | None):
+    """The outputs ``paths`` appear together or not at all.
+
+    Each file is written atomically (:func:`atomic_path`), but a command writes several one
+    after the other; when the block fails or is interrupted (Ctrl-C), the files among
+    ``paths`` that did not exist before it are removed again, so a run that did not finish
+    leaves no output behind.  ``None`` entries are skipped.
+    """
+    new = [Path(p) for p in paths if p is not None and not Path(p).exists()]
+    try:
+        yield
+    except BaseException:
+        for p in new:
+            with contextlib.suppress(OSError):
+                p.unlink()
+        raise
+
+
+@contextlib.contextmanager
+def output_folder(path: str | Path):
+    """Create the output folder ``path`` (and missing parents) for the block's outputs.
+
+    Every output folder is created, not required to exist; when the block fails or is
+    interrupted (Ctrl-C), the folders this call created are removed again with what was
+    written into them, so no empty or half-filled folder is left.  A folder that existed
+    is kept (remove what was written into it with :func:`all_or_none`).
+    """
+    import shutil
+
+    path = Path(path)
+    made = [d for d in (path, *path.parents) if not d.exists()]
+    path.mkdir(parents=True, exist_ok=True)
+    try:
+        yield path
+    except BaseException:
+        if made:
+            shutil.rmtree(made[-1], ignore_errors=True)
         raise
 
 

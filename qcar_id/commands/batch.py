@@ -17,6 +17,7 @@ import typer
 
 from . import evaluate as eo  # the single-record commands' options (typer only at import)
 from . import fit as fo
+from ._common import echo_report  # typer only: --help stays fast
 
 app = typer.Typer(help="Run one job per record on Dask (LocalCluster or --scheduler), resumable; "
                        "exit 5 when some records failed.", no_args_is_help=True)
@@ -43,7 +44,7 @@ def _finish(res, json_out: bool) -> None:
     else:
         from ..batch import batch_report
 
-        typer.echo(batch_report(res))
+        echo_report(batch_report(res))
     if not res.ok:
         raise typer.Exit(5)
 
@@ -79,7 +80,7 @@ def score_cmd(
     params: str = typer.Option("thesis", "--params", help="Parameter preset or JSON file to score."),
     channels: str = typer.Option("a_s,a_u", "--channels", help="Channels scored: a_s, a_u, F_t."),
     method: str = typer.Option("hermite", "--method", help="Discretisation: hermite|tustin|zoh|foh."),
-    skip: float = typer.Option(0.0, "--skip", help="Start-up seconds left out of the scores, s."),
+    skip: float = eo.SKIP,  # one --skip: the start-up left out, default as in evaluate
     group: str = _GROUP, workers: int = _WORKERS, scheduler: str = _SCHEDULER,
     resume: bool = _RESUME, force: bool = _FORCE, quiet: bool = _QUIET, json_out: bool = _JSON,
 ) -> None:

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import typer
 
+from ._common import echo_report
+
 COMPARE_MODELS = typer.Option(
     None, "--compare-models",
     help="Fit each structure and rank them on --validate records: ',' between structures, '+' "
@@ -55,7 +57,7 @@ def run_compare_models(models, validate, *, data, group, bound, fix, out, json_,
     if json_:
         typer.echo(result.to_json())
         return
-    typer.echo(result.report())
+    echo_report(result.report())  # warning:/note: lines to stderr
     for label, path in (("best fit", out), ("figure", plot)):
         if path is not None:
             typer.echo(f"wrote {label} {Path(path)}")

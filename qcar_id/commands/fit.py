@@ -6,6 +6,8 @@ from pathlib import Path
 
 import typer
 
+from ._common import echo_report  # typer only: --help stays fast
+
 
 def fit_options(domain="time", hold="hermite", channels="a_s,a_u", initial="thesis-initial",
                 bound=None, fix=None, wide=False, starts=1, seed=0, detrend=False, band=None,
@@ -121,16 +123,17 @@ def _emit(result, recs, out, plot, json_) -> None:
     if json_ and result.verdict["verdict"] != "good":
         typer.echo("\n".join(f"warning: {w}" for w in result.warnings if w.startswith("the fit is ")),
                    err=True)
-    if out is not None:
-        from .._io import write_text_atomic
+    from .._io import all_or_none, write_text_atomic
 
-        write_text_atomic(out, result.to_json() + "\n", force=True)
-    if plot is not None:
-        result.plot(recs, path=plot, force=True)
+    with all_or_none(out, plot):  # a Ctrl-C while plotting leaves no result file either
+        if out is not None:
+            write_text_atomic(out, result.to_json() + "\n", force=True)
+        if plot is not None:
+            result.plot(recs, path=plot, force=True)
     if json_:
         typer.echo(result.to_json())
     else:
-        typer.echo(result.report())
+        echo_report(result.report())  # warning:/note: lines to stderr
         if out is not None:
             typer.echo(f"wrote {out}")
         if plot is not None:

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import typer
 
+from ._common import echo_report  # typer only: --help stays fast
+
 app = typer.Typer(help="The thesis's simulation studies of the estimator (seeded, reproducible).",
                   no_args_is_help=True)
 
@@ -15,7 +17,9 @@ _DUR = typer.Option(60.0, "--duration", help="Length of each test record, s.")
 _FS = typer.Option(1000.0, "--fs", help="Sample rate, Hz.")
 _WRMS = typer.Option(1e-3, "--w-rms", help="RMS of w in tests 1 and 3, m.")
 _FDRMS = typer.Option(50.0, "--fd-rms", help="RMS of F_d in tests 2 and 3, N.")
-_SKIP = typer.Option(0.0, "--skip", help="Start-up time excluded from the scores, s.")
+# --skip means what it means in evaluate; the default differs because a study's car and
+# estimator start together at rest, so there is no start-up transient to leave out
+_SKIP = typer.Option(0.0, "--skip", help="Start-up time excluded from the scores, s (0: the simulated car and the estimator start together at rest; evaluate's 5 s default is for measured records).")
 _JSON = typer.Option(False, "--json", help="Print only a JSON document.")
 
 
@@ -24,11 +28,12 @@ def integrators(
     params: str = _PARAMS, seed: int = _SEED, duration: float = _DUR, fs: float = _FS,
     w_rms: float = _WRMS, fd_rms: float = _FDRMS, skip: float = _SKIP,
     plant: str = typer.Option("exact", "--plant", help="exact (continuous car) | tustin (discretised like the estimator)."),
-    plot_dir: Path = typer.Option(None, "--plot-dir", help="Write actual vs estimated w, w', F_t, F_d per test and integrator (Figures 4-4..4-19) into this folder."),
+    plot_dir: Path = typer.Option(None, "--plot-dir", help="Write actual vs estimated w, w', F_t, F_d per test and integrator (Figures 4-4..4-19) into this folder (created)."),
     force: bool = typer.Option(False, "--force", help="Replace plots that exist."),
     as_json: bool = _JSON,
 ) -> None:
     """Sec. 4.4: tests 1-3 with each integrator at the thesis's settings, dB per estimate."""
+    from .._progress import Steps
     from ..params import load_params
     from ..studies import (
         StudySettings,
@@ -42,8 +47,12 @@ def integrators(
                        plant=plant, skip_s=skip)
     if plot_dir is not None:
         integrator_plot_paths(plot_dir, force=force)  # before the study runs
-    res = integrator_study(load_params(params), st)
-    typer.echo(res.to_json() if as_json else integrators_report(res))
+    with Steps("study integrators", 4) as steps:  # records, tests 1-3
+        res = integrator_study(load_params(params), st, progress=steps)
+    if as_json:
+        typer.echo(res.to_json())
+    else:
+        echo_report(integrators_report(res))
     if plot_dir is not None:
         for out in plot_integrator_study(res, plot_dir, force=force):
             if not as_json:
@@ -60,6 +69,7 @@ def sensitivity(
     as_json: bool = _JSON,
 ) -> None:
     """Table 4-4: each estimator parameter -20 % in turn (ideal integrator), classed, beside the thesis."""
+    from .._progress import Steps
     from ..params import load_params
     from ..studies import StudySettings, sensitivity_report, sensitivity_study
     from ._common import parse_range
@@ -67,5 +77,10 @@ def sensitivity(
     lo, hi = parse_range(thresholds, "--thresholds", unit="dB", legacy_comma=True)
     st = StudySettings(duration_s=duration, fs=fs, w_rms=w_rms, fd_rms=fd_rms, seed=seed,
                        plant=plant, skip_s=skip)
-    res = sensitivity_study(load_params(params), st, step=step, thresholds_db=(lo, hi))
-    typer.echo(res.to_json() if as_json else sensitivity_report(res))
+    with Steps("study sensitivity", 4) as steps:  # records, tests 1-3
+        res = sensitivity_study(load_params(params), st, step=step, thresholds_db=(lo, hi),
+                                progress=steps)
+    if as_json:
+        typer.echo(res.to_json())
+    else:
+        echo_report(sensitivity_report(res))

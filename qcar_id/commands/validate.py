@@ -6,6 +6,8 @@ from pathlib import Path
 
 import typer
 
+from ._common import echo_report  # typer only: --help stays fast
+
 
 def validate(
     fit: str = typer.Argument(..., help="Fit result (qcar-id fit --out), parameter file or preset."),
@@ -54,16 +56,17 @@ def validate(
         result = compare_fits(fits, recs, channels=chans, offsets=offsets)
     else:
         result = validate_records(fit, recs, channels=chans, offsets=offsets)
-    if csv is not None:
-        from .._io import with_units, write_text_atomic
+    from .._io import all_or_none, with_units, write_text_atomic
 
-        df = with_units(result.to_pandas(), {"lo_hz": "Hz", "hi_hz": "Hz", "db": "dB",
-                                             "percent": "%", "fit_percent": "%"})
-        write_text_atomic(csv, df.to_csv(index=False), force=True)
-    if plot is not None:
-        import matplotlib.pyplot as plt
+    with all_or_none(csv, plot):  # both outputs or neither (a Ctrl-C while plotting)
+        if csv is not None:
+            df = with_units(result.to_pandas(), {"lo_hz": "Hz", "hi_hz": "Hz", "db": "dB",
+                                                 "percent": "%", "fit_percent": "%"})
+            write_text_atomic(csv, df.to_csv(index=False), force=True)
+        if plot is not None:
+            import matplotlib.pyplot as plt
 
-        plt.close(result.plot(path=plot))
+            plt.close(result.plot(path=plot))
     for v in ([result] if len(fits) == 1 else
               [v for v in result.validations.values() if v is not None][:1]):
         if v.checks:  # the same records for every fit: their checks once
@@ -73,7 +76,7 @@ def validate(
         for w in getattr(result, "warnings", ()):
             typer.echo(f"warning: {w}", err=True)
     else:
-        typer.echo(result.report())
+        echo_report(result.report())  # warning:/note: lines to stderr
         for path in (csv, plot):
             if path is not None:
                 typer.echo(f"wrote {path}")
