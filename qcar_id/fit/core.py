@@ -267,10 +267,26 @@ def fit_records(records: list[Record] | Record, options: FitOptions = FitOptions
                 notes.append("time domain: --band has no effect (it selects the DFT bins of the "
                              "frequency-domain fit)")
         else:
-            from .freqdomain import FreqDomainRecord
+            if options.welch_above_s is not None and rec.duration_s > options.welch_above_s:
+                from .welch import WelchFreqDomainRecord
 
-            parts.append(FreqDomainRecord(u, y, scale, rec.sample_rate_hz, options.channels, ac,
-                                          options.band, options.transient_order, rec.label))
+                part = WelchFreqDomainRecord(u, y, scale, rec.sample_rate_hz, options.channels, ac,
+                                             options.band, round(options.welch_segment_s
+                                                                 * rec.sample_rate_hz), rec.label,
+                                             options.welch_weights)
+                notes.append(f"{rec.label}: {rec.duration_s:g} s is longer than welch_above_s "
+                             f"({options.welch_above_s:g} s): fitted on Welch-averaged spectra "
+                             f"({part.nseg} Hann segments of {part.nperseg / rec.sample_rate_hz:g} s, "
+                             f"half overlap, {part.n_bins} bins of {part.band[0]:g}-"
+                             f"{part.band[1]:g} Hz); transients count as leakage, so "
+                             "transient_order has no effect")
+                parts.append(part)
+            else:
+                from .freqdomain import FreqDomainRecord
+
+                parts.append(FreqDomainRecord(u, y, scale, rec.sample_rate_hz, options.channels,
+                                              ac, options.band, options.transient_order,
+                                              rec.label))
             if options.detrend:
                 notes.append("frequency domain: --detrend has no effect (offsets only touch the "
                              "DC bin, which is not fitted)")

@@ -66,6 +66,12 @@ def default_band(u: np.ndarray, fs: float) -> tuple[float, float]:
     return float(lo), float(hi)
 
 
+def _ncoef(deg: int, ac: bool) -> int:
+    """Complex transient coefficients of a channel: ``deg + 1`` (one more when AC-coupled);
+    none for ``deg < 0`` (Welch-averaged spectra, where transients are leakage)."""
+    return 0 if deg < 0 else deg + 1 + (1 if ac else 0)
+
+
 def _bin_function(channels, ac_flags, deg):
     key = (tuple(channels), tuple(ac_flags), deg)
     f = _FN_CACHE.get(key)
@@ -75,7 +81,7 @@ def _bin_function(channels, ac_flags, deg):
     z = ca.SX.sym("z", _NP)
     pref = ca.SX.sym("pref", _NP)
     th = pref * ca.exp(z)
-    ncoef = [deg + 1 + (1 if a else 0) for a in ac_flags]
+    ncoef = [_ncoef(deg, a) for a in ac_flags]
     c = ca.SX.sym("c", 2 * sum(ncoef))
     # per bin: omega, sigma = omega/omega_hi, 4 inputs (re, im), per channel Y (re, im),
     # H (re, im), 1/omega_c (0 if not AC), weight
@@ -101,12 +107,13 @@ def _bin_function(channels, ac_flags, deg):
             pr = pr + cr * sp_re - ci * sp_im
             pi = pi + cr * sp_im + ci * sp_re
             sp_re, sp_im = -sp_im * sig, sp_re * sig
-        poly = type(G)(pr, pi)
-        L = type(G)(1.0, om * inv_wc)
-        tr = poly / (den * L)
-        # spectrum level of the channel: the transient coefficients are relative to it
-        level = 1.0 / wgt
-        model = model + tr * level
+        if ncoef[i]:
+            poly = type(G)(pr, pi)
+            L = type(G)(1.0, om * inv_wc)
+            tr = poly / (den * L)
+            # spectrum level of the channel: the transient coefficients are relative to it
+            level = 1.0 / wgt
+            model = model + tr * level
         res += [wgt * (model.re - Yr), wgt * (model.im - Yi)]
     f = ca.Function("qcar_bin", [z, pref, c, d], [ca.vertcat(*res)])
     _FN_CACHE[key] = f
@@ -125,7 +132,8 @@ def _rj_function(channels, ac_flags, deg, K):
         nc = fb.size1_in(2)
         nd = fb.size1_in(3)
         # per-bin residual and its Jacobian, symbolic (SX), compiled once (independent of K)
-        name = "qcar_freq_bin_" + "_".join(channels) + "".join("A" if a else "n" for a in ac_flags) + f"_d{deg}"
+        name = ("qcar_freq_bin_" + "_".join(channels) + "".join("A" if a else "n" for a in ac_flags)
+                + (f"_d{deg}" if deg >= 0 else "_welch"))
         v = ca.SX.sym("v", _NP + nc)
         ps = ca.SX.sym("pref", _NP)
         ds = ca.SX.sym("d", nd)
@@ -322,7 +330,7 @@ class FreqDomainRecord:
         q = _NP
         for i, a in enumerate(self.ac_flags):
             table[10 + 6 * i + 5] *= factor[i]  # the channel's weight row
-            nc = 2 * (self.deg + 1 + (1 if a else 0))
+            nc = 2 * _ncoef(self.deg, a)
             V2[q:q + nc] *= factor[i]
             T[q:q + nc] = factor[i]
             q += nc

@@ -63,6 +63,16 @@ class FitOptions:
     transient_order: int = 4
     """Frequency domain: degree of the transient (leakage) polynomial over the model's
     denominator, per record and channel."""
+    welch_above_s: float | None = 300.0
+    """Frequency domain: a record longer than this, s, is fitted on Welch-averaged spectra
+    (segments of ``welch_segment_s``, Hann window, half overlap; transients counted as
+    leakage; :mod:`qcar_id.fit.welch`) instead of its full DFT, so the problem size depends on
+    the band and resolution, not the length; ``0``: always, ``None``: never."""
+    welch_segment_s: float = 60.0
+    """Frequency domain, Welch-averaged spectra: segment length, s (resolution ``1 / welch_segment_s`` Hz)."""
+    welch_weights: str = "white"
+    """Frequency domain, Welch-averaged spectra: ``"white"`` (white output noise, the
+    full DFT's weights) or ``"noise"`` (each bin by its estimated noise variance)."""
     max_iter: int = 200
     """IPOPT iteration limit per start."""
     tol: float = 1e-10
@@ -95,6 +105,13 @@ class FitOptions:
             lo, hi = self.band
             if not (0 <= lo < hi and math.isfinite(hi)):
                 raise UsageError(f"band must be LO:HI Hz with 0 <= LO < HI, got {lo!r}:{hi!r}")
+        if self.welch_above_s is not None and not (self.welch_above_s >= 0
+                                                   and math.isfinite(self.welch_above_s)):
+            raise UsageError(f"welch_above_s must be >= 0 s or None, got {self.welch_above_s!r}")
+        if not (self.welch_segment_s > 0 and math.isfinite(self.welch_segment_s)):
+            raise UsageError(f"welch_segment_s must be > 0 s, got {self.welch_segment_s!r}")
+        if self.welch_weights not in ("white", "noise"):
+            raise UsageError(f"welch_weights must be 'white' or 'noise', got {self.welch_weights!r}")
         if not (0 <= self.transient_order <= 8):
             raise UsageError(f"transient_order must be 0..8, got {self.transient_order!r}")
 

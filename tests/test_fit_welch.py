@@ -1,0 +1,100 @@
+"""Frequency-domain fit of long records on Welch-averaged spectra (qcar_id.fit.welch)."""
+
+import numpy as np
+import pytest
+from scipy import signal
+
+from qcar_id.errors import UsageError
+from qcar_id.fit import fit_records
+from qcar_id.fit.options import FitOptions
+from qcar_id.fit.welch import simulate_chunked, welch_spectra
+from qcar_id.params import PARAM_NAMES, QuarterCarParams
+from qcar_id.simulate import RandomSettings, SensorSettings, random_record
+
+
+def test_welch_spectra_match_scipy_csd():
+    rng = np.random.default_rng(3)
+    N, fs, nper = 10_037, 250.0, 512
+    x = rng.standard_normal(N) + 0.3
+    y = signal.lfilter([0.2, 0.1], [1.0, -0.7], x) + 0.1 * rng.standard_normal(N)
+    sp = welch_spectra([x, y], nper, fs=fs, block=3)
+    for i, a in enumerate((x, y)):
+        for j, b in enumerate((x, y)):
+            f, P = signal.csd(a, b, fs=fs, window="hann", nperseg=nper)
+            np.testing.assert_allclose(sp.f, f, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(sp.csd(i, j, fs=fs), P, rtol=1e-10, atol=1e-14 * np.abs(P).max())
+
+
+def test_chunked_simulation_equals_lfilter_of_the_state_space():
+    rng = np.random.default_rng(0)
+    Ad = np.array([[0.9, 0.2, 0.0], [-0.3, 0.8, 0.1], [0.0, 0.05, 0.95]])
+    B0 = rng.standard_normal((3, 4)) * 0.1
+    B1 = rng.standard_normal((3, 4)) * 0.1
+    C = rng.standard_normal((2, 3))
+    D = rng.standard_normal((2, 4)) * 0.01
+    u = rng.standard_normal((5000, 4))
+    x0 = np.array([0.3, -0.2, 0.1])
+    # reference: the recursion written out, sample by sample
+    xi = x0.copy()
+    ref = np.empty((5000, 2))
+    u1 = np.vstack([u[1:], u[-1:]])
+    for k in range(5000):
+        ref[k] = C @ xi + D @ u[k]
+        xi = Ad @ xi + B0 @ u[k] + B1 @ u1[k]
+    for chunk in (5000, 777, 64):
+        got = simulate_chunked(Ad, B0, B1, C, D, u, x0, chunk=chunk)
+        np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12 * np.abs(ref).max())
+
+
+TRUTH = QuarterCarParams.preset("thesis")
+
+
+@pytest.fixture(scope="module")
+def long_record():
+    # 300 s at 200 Hz: 60 000 samples, long enough for 29 half-overlapping 20 s segments
+    return random_record(TRUTH, RandomSettings(duration_s=300.0, fs=200.0, fd_rms=50.0, seed=4),
+                         SensorSettings(noise=0.02))
+
+
+def test_welch_fit_recovers_the_car(long_record):
+    start = QuarterCarParams.from_array(TRUTH.as_array() * [1.0, 1.1, 0.9, 1.1, 0.9, 1.1, 0.9])
+    res = fit_records(long_record, FitOptions(domain="frequency", initial=start, welch_above_s=100.0,
+                                              welch_segment_s=20.0))
+    assert res.success
+    assert any("Welch-averaged spectra (29 Hann segments of 20 s" in n for n in res.notes)
+    est, true = res.params.as_array(), TRUTH.as_array()
+    se = np.array([res.std_errors[n] for n in PARAM_NAMES], dtype=float)
+    assert np.all(np.isfinite(se)) and np.all(se > 0)
+    # within 4.5 standard errors of the truth, and the errors are small (2 % noise on a_s, a_u)
+    assert np.all(np.abs(est - true) < 4.5 * se), (est / true - 1, se / true)
+    assert np.all(np.abs(est / true - 1) < 0.02)
+    # the time-domain quality lines: the residual is the sensor noise (2 % of RMS, -34 dB)
+    for q in res.quality:
+        assert q["percent"] == pytest.approx(2.0, rel=0.1)
+    # the cost is comparable with the full-DFT fit's (Parseval weights): sigma2 ~ noise^2
+    assert 0.5 * 0.02**2 < res.sigma2 < 2.0 * 0.02**2
+
+
+def test_threshold_keeps_the_full_dft(long_record):
+    short = long_record.slice(0, 12_000)  # 60 s: below the default 300 s
+    res = fit_records(short, FitOptions(domain="frequency", initial="thesis"))
+    assert not any("Welch" in n for n in res.notes)
+    assert res.solver["n_variables"] > 7  # the transient coefficients of the full DFT
+
+
+def test_noise_weights_also_recover_the_car(long_record):
+    start = QuarterCarParams.from_array(TRUTH.as_array() * [1.0, 0.9, 1.1, 0.9, 1.1, 0.9, 1.1])
+    res = fit_records(long_record, FitOptions(domain="frequency", initial=start, welch_above_s=0.0,
+                                              welch_segment_s=30.0, welch_weights="noise"))
+    assert res.success
+    se = np.array([res.std_errors[n] for n in PARAM_NAMES], dtype=float)
+    est, true = res.params.as_array(), TRUTH.as_array()
+    assert np.all(np.abs(est - true) < 4.5 * se), (est / true - 1, se / true)
+    assert np.all(np.abs(est / true - 1) < 0.03)
+
+
+@pytest.mark.parametrize("kw", [{"welch_above_s": -1.0}, {"welch_segment_s": 0.0},
+                                {"welch_above_s": float("inf")}, {"welch_weights": "pink"}])
+def test_bad_welch_options(kw):
+    with pytest.raises(UsageError):
+        FitOptions(**kw)
