@@ -41,6 +41,8 @@ __all__ = [
     "CHANNEL_UNITS",
     "SCHEMA",
     "Record",
+    "file_summary",
+    "iter_chunks",
     "list_records",
     "read_record",
     "read_records",
@@ -269,7 +271,72 @@ def _attr_py(v):
     return v
 
 
-def _read_group(path: Path, f, name: str) -> Record:
+def _take_all(obj, where: str, factor: float) -> tuple[np.ndarray, int]:
+    """A channel dataset's data in SI (``factor`` times the stored values), checked finite."""
+    try:
+        data = np.asarray(obj[()], dtype=float).reshape(-1)
+    except OSError as exc:
+        raise RecordError(f"{where}: cannot read data (truncated file?): {exc}") from None
+    bad = ~np.isfinite(data)
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise RecordError(f"{where}: non-finite value {float(data[i])!r} at index {i} (first of {int(bad.sum())})")
+    return data * factor, data.size
+
+
+#: Samples read at once by the streaming readers (8 MB of float64).
+CHUNK_SAMPLES = 1 << 20
+
+
+def iter_chunks(obj, chunk: int | None = None):
+    """``(start, values)`` of a 1-D (or ``(1, N)``/``(N, 1)``) dataset, ``chunk`` samples
+    (default :data:`CHUNK_SAMPLES`) at a time (rounded to the dataset's HDF5 chunks, so each is decompressed once), as float64."""
+    n = obj.size
+    chunk = CHUNK_SAMPLES if chunk is None else chunk
+    if obj.chunks:
+        c = int(np.prod(obj.chunks))
+        chunk = max(c, chunk // c * c)
+    axis = 0 if obj.ndim == 1 or obj.shape[1] == 1 else 1
+    for a in range(0, n, chunk):
+        sl = slice(a, min(n, a + chunk))
+        raw = obj[sl] if obj.ndim == 1 else (obj[sl, 0] if axis == 0 else obj[0, sl])
+        yield a, np.asarray(raw, dtype=float).reshape(-1)
+
+
+def _take_stats(obj, where: str, factor: float) -> tuple[dict[str, float], int]:
+    """Mean and RMS (SI) of a channel dataset, read in chunks and checked finite."""
+    n = obj.size
+    total = 0.0
+    total_sq = 0.0
+    first = None
+    nbad = 0
+    try:
+        for a, x in iter_chunks(obj):
+            bad = ~np.isfinite(x)
+            if bad.any():
+                if first is None:
+                    i = int(np.argmax(bad))
+                    first = (a + i, float(x[i]))
+                nbad += int(bad.sum())
+                continue
+            v = x * factor
+            total += float(np.sum(v))
+            total_sq += float(np.sum(np.square(v)))
+    except OSError as exc:
+        raise RecordError(f"{where}: cannot read data (truncated file?): {exc}") from None
+    if first is not None:
+        raise RecordError(f"{where}: non-finite value {first[1]!r} at index {first[0]} (first of {nbad})")
+    return {"mean": total / n, "rms": float(np.sqrt(total_sq / n))}, n
+
+
+def _read_group(path: Path, f, name: str, take=_take_all):
+    """The record in group ``name``, every schema rule checked.
+
+    ``take(dataset, where, factor) -> (value, samples)`` reads each channel:
+    :func:`_take_all` (the data, a :class:`Record` is returned) or
+    :func:`_take_stats` (mean and RMS read in chunks; a dict of the record's
+    fields is returned, ``channels`` holding the statistics).
+    """
     import h5py
 
     g = f if name in ("/", "") else f[name]
@@ -312,22 +379,15 @@ def _read_group(path: Path, f, name: str) -> Record:
             raise RecordError(
                 f"{where}: unknown units {unit!r}; accepted: {', '.join(factors)}"
             )
-        try:
-            data = np.asarray(obj[()], dtype=float).reshape(-1)
-        except OSError as exc:
-            raise RecordError(f"{where}: cannot read data (truncated file?): {exc}") from None
-        bad = ~np.isfinite(data)
-        if bad.any():
-            i = int(np.argmax(bad))
-            raise RecordError(f"{where}: non-finite value {float(data[i])!r} at index {i} (first of {int(bad.sum())})")
+        got, size = take(obj, where, factors[unit])
         if length is None:
-            length = (key, data.size)
-        elif data.size != length[1]:
+            length = (key, size)
+        elif size != length[1]:
             raise RecordError(
                 f"{label}: channel lengths differ: {length[0]} has {length[1]} samples, "
-                f"{key} has {data.size}"
+                f"{key} has {size}"
             )
-        channels[key] = data * factors[unit]
+        channels[key] = got
         extra = {k: _attr_py(v) for k, v in obj.attrs.items() if k != "units"}
         if extra:
             chattrs[key] = extra
@@ -341,6 +401,10 @@ def _read_group(path: Path, f, name: str) -> Record:
         fr = attrs["frequency_hz"]
         if not (isinstance(fr, (int, float)) and np.isfinite(fr) and fr > 0):
             raise RecordError(f"{label}: frequency_hz must be positive and finite, got {fr!r}")
+    if take is not _take_all:
+        return {"name": "/" if name in ("/", "") else name, "sample_rate_hz": fs,
+                "samples": length[1], "channels": channels, "attrs": attrs,
+                "channel_attrs": chattrs, "ignored": tuple(ignored)}
     return Record(channels, fs, "/" if name in ("/", "") else name, str(path), attrs, chattrs,
                   tuple(ignored))
 
@@ -380,6 +444,71 @@ def read_records(path: str | Path) -> list[Record]:
             raise
         except (OSError, RuntimeError, KeyError) as exc:
             raise RecordError(f"{path}: cannot read HDF5 data (truncated or corrupt?): {exc}") from None
+
+
+def _scan(path: Path, group: str | None, take):
+    """What :func:`read_records` (``group=None``) or :func:`read_record` reads, through ``take``."""
+    with _open(path) as f:
+        try:
+            names = _record_names(f)
+            if group is None:
+                if not names:
+                    raise RecordError(
+                        f"{path}: no record found (a record is a group with attribute "
+                        f"sample_rate_hz and channel datasets {', '.join(CHANNELS)}); it holds "
+                        f"{_holdings(f)}; map foreign names with 'qcar-id import'")
+                return [_read_group(path, f, n, take) for n in names]
+            key = group.strip("/") or "/"
+            if key != "/" and key not in f:
+                raise RecordError(f"{path}: no group {group!r}; records, closest first: "
+                                  f"{names_hint(group, names)}")
+            return [_read_group(path, f, key, take)]
+        except RecordError:
+            raise
+        except (OSError, RuntimeError, KeyError) as exc:
+            raise RecordError(f"{path}: cannot read HDF5 data (truncated or corrupt?): {exc}") from None
+
+
+def file_summary(path: str | Path, group: str | None = None) -> dict[str, Any]:
+    """:func:`records_summary` of a file's records (or one group), read in chunks.
+
+    Only the metadata and :data:`CHUNK_SAMPLES` samples of one channel are in
+    memory at a time; every schema rule of :func:`read_records` is checked
+    (the same errors), and the means and RMS agree with the whole-record ones
+    to rounding.
+
+    Parameters
+    ----------
+    path : str or Path
+        HDF5 file.
+    group : str, optional
+        Only this record.
+
+    Returns
+    -------
+    dict
+        As :func:`records_summary`.
+    """
+    path = Path(path)
+    found = _scan(path, group, _take_stats)
+    with _open(path) as f:
+        schema = _attr_py(f.attrs.get("schema", None))
+    out: dict[str, Any] = {"file": str(path), "schema": schema, "records": []}
+    for r in found:
+        fr = r["attrs"].get("frequency_hz")
+        out["records"].append({
+            "name": r["name"],
+            "sample_rate_hz": r["sample_rate_hz"],
+            "samples": r["samples"],
+            "duration_s": r["samples"] / r["sample_rate_hz"],
+            "frequency_hz": None if fr is None else float(fr),
+            "channels": {k: {"units": CHANNEL_UNITS[k], "mean": st["mean"], "rms": st["rms"],
+                             **({"ac_coupling_hz": r["channel_attrs"][k]["ac_coupling_hz"]}
+                                if "ac_coupling_hz" in r["channel_attrs"].get(k, {}) else {})}
+                         for k, st in r["channels"].items()},
+            "ignored": list(r["ignored"]),
+        })
+    return out
 
 
 def read_record(path: str | Path, group: str | None = None) -> Record:

@@ -14,13 +14,12 @@ def info(
 ) -> None:
     """List the records of FILE: channels, units, length, sample rate, mean, RMS."""
     from ..errors import RecordError
-    from ..records import read_record, read_records, records_summary, summary_report
+    from ..records import file_summary, summary_report
 
-    try:
-        recs = read_records(file) if group is None else [read_record(file, group)]
+    try:  # metadata and statistics read in chunks: never all channels at once
+        summary = file_summary(file, group)
     except RecordError as exc:
         raise _not_a_record(file, exc) from None
-    summary = records_summary(file, recs)
     if json_out:
         from .._io import dumps
 

@@ -1,0 +1,92 @@
+"""Commands that stream a record read it in chunks, with the whole-record results."""
+
+import glob
+
+import h5py
+import numpy as np
+import pytest
+
+import qcar_id.records as records
+from qcar_id.errors import RecordError
+from qcar_id.records import file_summary, read_records, records_summary
+
+SHIPPED = sorted(glob.glob("datasets/*.h5") + glob.glob("datasets/reference/*.h5"))
+
+
+@pytest.fixture(params=[records.CHUNK_SAMPLES, 1000], ids=["default-chunk", "small-chunk"])
+def chunk(request, monkeypatch):
+    monkeypatch.setattr(records, "CHUNK_SAMPLES", request.param)
+    return request.param
+
+
+@pytest.mark.parametrize("path", SHIPPED)
+def test_info_summary_chunked_equals_whole(path, chunk):
+    whole = records_summary(path, read_records(path))
+    got = file_summary(path)
+    assert [r["name"] for r in got["records"]] == [r["name"] for r in whole["records"]]
+    for a, b in zip(got["records"], whole["records"], strict=True):
+        assert {k: v for k, v in a.items() if k != "channels"} == \
+            {k: v for k, v in b.items() if k != "channels"}
+        assert list(a["channels"]) == list(b["channels"])
+        for ch, st in a["channels"].items():
+            ref = b["channels"][ch]
+            assert st["units"] == ref["units"]
+            assert st.get("ac_coupling_hz") == ref.get("ac_coupling_hz")
+            # np.mean sums pairwise, the chunks add partial sums: equal to rounding
+            for k in ("mean", "rms"):
+                assert st[k] == pytest.approx(ref[k], rel=1e-12, abs=1e-15 * ref["rms"])
+
+
+def _write(path, data, *, shape=None, units="m/s^2"):
+    with h5py.File(path, "w") as f:
+        f.attrs["sample_rate_hz"] = 100.0
+        x = np.asarray(data, dtype=float)
+        ds = f.create_dataset("a_s", data=x.reshape(shape) if shape else x, chunks=True)
+        ds.attrs["units"] = units
+        f.create_dataset("a_u", data=np.ones(x.size)).attrs["units"] = "g"
+
+
+def test_column_vector_and_units_as_the_reader(tmp_path, chunk):
+    x = np.sin(np.arange(5000) * 0.01) + 0.2
+    _write(tmp_path / "m.h5", x, shape=(1, 5000), units="mm/s^2")
+    s = file_summary(tmp_path / "m.h5")["records"][0]["channels"]
+    assert s["a_s"]["mean"] == pytest.approx(1e-3 * np.mean(x), rel=1e-12)
+    assert s["a_s"]["rms"] == pytest.approx(1e-3 * np.sqrt(np.mean(x**2)), rel=1e-12)
+    assert s["a_u"]["mean"] == pytest.approx(9.80665, rel=1e-15)
+
+
+def test_non_finite_value_same_error_as_the_reader(tmp_path, chunk):
+    x = np.zeros(5000)
+    x[3210] = np.nan
+    x[4000] = np.inf
+    _write(tmp_path / "bad.h5", x)
+    with pytest.raises(RecordError) as whole:
+        read_records(tmp_path / "bad.h5")
+    with pytest.raises(RecordError) as got:
+        file_summary(tmp_path / "bad.h5")
+    assert str(got.value) == str(whole.value)
+    assert "at index 3210 (first of 2)" in str(got.value)
+
+
+def test_info_reads_the_file_chunkwise(tmp_path, monkeypatch):
+    """``qcar-id info`` never holds a whole channel: every read is at most a chunk."""
+    from typer.testing import CliRunner
+
+    from qcar_id.cli import app
+
+    x = np.arange(50_000, dtype=float)
+    _write(tmp_path / "r.h5", x)
+    monkeypatch.setattr(records, "CHUNK_SAMPLES", 4096)
+    sizes = []
+    orig = h5py.Dataset.__getitem__
+
+    def spy(self, key):
+        out = orig(self, key)
+        sizes.append(np.size(out))
+        return out
+
+    monkeypatch.setattr(h5py.Dataset, "__getitem__", spy)
+    res = CliRunner().invoke(app, ["info", str(tmp_path / "r.h5"), "--json"])
+    assert res.exit_code == 0, res.output
+    assert sizes and max(sizes) <= 8192 < x.size
+    assert '"samples": 50000' in res.output
