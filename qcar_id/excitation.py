@@ -25,6 +25,7 @@ __all__ = [
     "derivative",
     "fd_lowpass",
     "iso8608_road",
+    "shaped_chunks",
     "simulate_shaped",
     "simulate_sine",
     "w_bandpass",
@@ -259,6 +260,27 @@ def simulate_shaped(
         Channels ``t``, ``w``, ``w_dot``, ``F_d``, ``F_c`` and every model
         output of :data:`qcar_id.model.OUTPUTS`, sampled at ``fs``.
     """
+    return next(shaped_chunks(p, fs=fs, duration_s=duration_s, w_filter=w_filter,
+                              fd_filter=fd_filter, oversample=oversample, rng=rng,
+                              noise_scale=noise_scale, chunk=None))[1]
+
+
+def shaped_chunks(p: QuarterCarParams, *, fs: float, duration_s: float,
+                  w_filter: ShapingFilter | None, fd_filter: ShapingFilter | None = None,
+                  oversample: int = 10, rng: np.random.Generator,
+                  noise_scale: tuple[float, float] = (1.0, 1.0), chunk: int | None = None):
+    """:func:`simulate_shaped` in chunks of ``chunk`` samples, the state carried across.
+
+    The white noise is drawn chunk by chunk from ``rng`` in the order of the
+    one-shot draw, so the chunks put together are the one-shot record.
+
+    Yields
+    ------
+    start : int
+        Index of the chunk's first sample.
+    channels : dict of str to ndarray
+        As :func:`simulate_shaped`, for samples ``start:start + len``.
+    """
     n = int(round(duration_s * fs))
     if n < 2:
         raise UsageError(f"duration {duration_s!r} s at {fs!r} Hz gives fewer than 2 samples")
@@ -296,24 +318,28 @@ def simulate_shaped(
         Apow.append(Ad @ Apow[-1])
     Bblock = np.hstack([Apow[oversample - 1 - i] @ Bd for i in range(oversample)])
     Afs = Ad @ Apow[-1]
-    xi = rng.standard_normal((n, oversample, 2))
-    if w_filter is None:
-        xi[:, :, 0] = 0.0
-    if fd_filter is None:
-        xi[:, :, 1] = 0.0
-    drive = xi.reshape(n, 2 * oversample) @ Bblock.T
-    X = np.empty((n, N))
     x = np.zeros(N)
-    for k in range(n):
-        X[k] = x
-        x = Afs @ x + drive[k]
-    u = X @ U.T
-    y = X[:, :4] @ C4.T + u @ D4.T
-    out = {name: y[:, i] for i, name in enumerate(OUTPUTS)}
-    for i, name in enumerate(INPUTS):
-        out[name] = u[:, i]
-    out["t"] = np.arange(n) / fs
-    return out
+    step = n if chunk is None else int(chunk)
+    for a in range(0, n, step):
+        m = min(step, n - a)
+        xi = rng.standard_normal((m, oversample, 2))
+        if w_filter is None:
+            xi[:, :, 0] = 0.0
+        if fd_filter is None:
+            xi[:, :, 1] = 0.0
+        drive = xi.reshape(m, 2 * oversample) @ Bblock.T
+        del xi
+        X = np.empty((m, N))
+        for k in range(m):
+            X[k] = x
+            x = Afs @ x + drive[k]
+        u = X @ U.T
+        y = X[:, :4] @ C4.T + u @ D4.T
+        out = {name: y[:, i] for i, name in enumerate(OUTPUTS)}
+        for i, name in enumerate(INPUTS):
+            out[name] = u[:, i]
+        out["t"] = np.arange(a, a + m) / fs
+        yield a, out
 
 
 def simulate_sine(

@@ -247,7 +247,15 @@ def random_record(p: QuarterCarParams, settings: RandomSettings = RandomSettings
     >>> rec.n, rec.sample_rate_hz
     (2000, 1000.0)
     """
+    wf, ff, rng_x, rng_s, gen = _random_setup(settings)
     s = settings
+    sim = simulate_shaped(p, fs=s.fs, duration_s=s.duration_s, w_filter=wf, fd_filter=ff,
+                          oversample=s.oversample, rng=rng_x)
+    return _make_record(sim, p, s.fs, sensors, rng_s, gen, positions=positions, structure=structure)
+
+
+def _random_setup(s: RandomSettings):
+    """The checked settings' shaping filters, the two random streams and the generator attribute."""
     _check_timing(s.fs, s.duration_s, s.oversample)
     if not s.band_hz[1] < s.fs / 2:
         raise UsageError(f"band upper edge {s.band_hz[1]!r} Hz must lie below fs/2 = {s.fs / 2:g} Hz")
@@ -259,10 +267,8 @@ def random_record(p: QuarterCarParams, settings: RandomSettings = RandomSettings
     wf = w_bandpass(s.band_hz).gain_for_rms(s.w_rms, dto) if s.w_rms > 0 else None
     ff = fd_lowpass(s.fd_fc_hz).gain_for_rms(s.fd_rms, dto) if s.fd_rms > 0 else None
     rng_x, rng_s = _rngs(s.seed)
-    sim = simulate_shaped(p, fs=s.fs, duration_s=s.duration_s, w_filter=wf, fd_filter=ff,
-                          oversample=s.oversample, rng=rng_x)
     gen = {"kind": "random", **{k: v for k, v in asdict(s).items() if k != "extra"}, **s.extra}
-    return _make_record(sim, p, s.fs, sensors, rng_s, gen, positions=positions, structure=structure)
+    return wf, ff, rng_x, rng_s, gen
 
 
 def road_record(p: QuarterCarParams, *, road_class: str = "C", speed_m_s: float = 20.0,

@@ -90,3 +90,54 @@ def test_info_reads_the_file_chunkwise(tmp_path, monkeypatch):
     assert res.exit_code == 0, res.output
     assert sizes and max(sizes) <= 8192 < x.size
     assert '"samples": 50000' in res.output
+
+
+# --- simulate: chunked writing --------------------------------------------------------------
+
+@pytest.mark.parametrize("sensors", [
+    {},
+    {"noise": 0.02, "noise_channels": ("a_s", "a_u", "F_t"), "bias_a_s": 0.1, "ft_ac_hz": 0.5},
+])
+def test_chunked_simulate_equals_one_shot(tmp_path, sensors):
+    from qcar_id.params import QuarterCarParams
+    from qcar_id.simulate import RandomSettings, SensorSettings, random_record
+    from qcar_id.simulate_long import write_random_record
+
+    p = QuarterCarParams.preset("thesis")
+    st = RandomSettings(duration_s=20.0, fs=500.0, fd_rms=30.0, seed=7)
+    ss = SensorSettings(**sensors)
+    records.write_records(tmp_path / "one.h5", random_record(p, st, ss))
+    one = records.read_record(tmp_path / "one.h5")
+    n = write_random_record(tmp_path / "c.h5", p, st, ss, chunk=1234)
+    got = records.read_record(tmp_path / "c.h5")
+    assert n == one.n == got.n
+    assert list(got.channels) == list(one.channels)
+    for c, x in one.channels.items():
+        np.testing.assert_allclose(got[c], x, rtol=0, atol=1e-12 * np.max(np.abs(x)), err_msg=c)
+    assert got.attrs == one.attrs
+    assert got.channel_attrs == one.channel_attrs
+
+
+def test_chunked_simulate_adc_and_cli(tmp_path, monkeypatch):
+    """The CLI switches to the chunked writer above LONG_SAMPLES; quantised channels agree."""
+    from typer.testing import CliRunner
+
+    import qcar_id.simulate_long as sl
+    from qcar_id.cli import app
+
+    args = ["simulate", "random", "--duration", "8", "--fs", "400", "--noise", "0.01",
+            "--adc-bits", "12", "--seed", "3"]
+    r1 = CliRunner().invoke(app, [*args, str(tmp_path / "one.h5")])
+    monkeypatch.setattr(sl, "LONG_SAMPLES", 1000)
+    monkeypatch.setattr(sl, "CHUNK", 700)
+    r2 = CliRunner().invoke(app, [*args, str(tmp_path / "chunked.h5")])
+    assert r1.exit_code == 0 and r2.exit_code == 0, (r1.output, r2.output)
+    assert "3200 samples" in r2.output
+    a, b = records.read_record(tmp_path / "one.h5"), records.read_record(tmp_path / "chunked.h5")
+    q = 2 * 5 * 9.80665 / 2**12
+    for c in a.channels:
+        d = np.abs(a[c] - b[c])
+        if c in ("a_s", "a_u"):  # a rounding at a level's edge may move one sample by one count
+            assert np.mean(d > 1e-12) < 1e-3 and d.max() <= q * 1.0000001
+        else:
+            assert d.max() <= 1e-12 * np.abs(a[c]).max()

@@ -137,25 +137,18 @@ def evaluate(
     --estimator kalman runs the closed-loop Kalman estimator; --compare runs both
     side by side.  Every run flags tire lift-off (static load + estimated F_t <= 0).
     """
-    from ..checks import check_records, checks_report
-    from ..errors import RecordError
+    from ..checks import checks_report
     from ..evaluation import evaluate_run_report, run_evaluate
     from ._common import check_outputs
 
     # one name each, a figure format, writable: before any work
     check_outputs(("--csv", csv), ("--plot", plot), force=force)
-    from ..records import read_record
 
-    # data checks before the estimate (a sample interval written as the rate stops here, exit 3);
-    # on stderr, so the --json document stays run_evaluate's own.  A record that cannot be read
-    # is left to run_evaluate, which checks the option values first and then says why.
-    try:
-        rec = read_record(data, group)
-    except RecordError:
-        rec = None
-    findings = check_records([rec], params) if rec is not None else []
-    if findings:
-        typer.echo(checks_report(findings), err=True)
+    def show_checks(findings):
+        # on stderr, before the estimate, so the --json document stays run_evaluate's own
+        if findings:
+            typer.echo(checks_report(findings), err=True)
+
     settings = estimator_settings(integrator, break_hz, zeta, highpass, hp_hz, hp_zeta, prewarp,
                                   far_pole)
     kalman = kalman_options(road, road_band, road_order, road_f0, road_zeta, iso_class, speed,
@@ -165,5 +158,6 @@ def evaluate(
         run = run_evaluate(data, params, group=group, estimator=estimator, settings=settings,
                            kalman_options=kalman, road_from=road_from, tune=tune,
                            compare=compare, smooth=smooth, skip_s=skip, steady_state=steady,
-                           static_load_n=static_load, csv=csv, plot=plot, force=force)
+                           static_load_n=static_load, csv=csv, plot=plot, force=force,
+                           on_checks=show_checks)
     typer.echo(run.to_json() if as_json else evaluate_run_report(run))

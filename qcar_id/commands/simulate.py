@@ -65,13 +65,19 @@ def random_cmd(
     from ..structure import load_model
 
     p, structure = load_model(params)  # a file with "model": the extended car
-    rec = random_record(
-        p,
-        RandomSettings(duration_s=duration, fs=fs, w_rms=w_rms, band_hz=(lo, hi), fd_rms=fd_rms,
-                       fd_fc_hz=fd_fc, oversample=oversample, seed=seed),
-        _sensors(noise, noise_channels, bias_a_s, bias_a_u, ft_ac_hz, adc_bits, adc_full_scale_g),
-        structure=structure,
-    )
+    settings = RandomSettings(duration_s=duration, fs=fs, w_rms=w_rms, band_hz=(lo, hi),
+                              fd_rms=fd_rms, fd_fc_hz=fd_fc, oversample=oversample, seed=seed)
+    sensors = _sensors(noise, noise_channels, bias_a_s, bias_a_u, ft_ac_hz, adc_bits,
+                       adc_full_scale_g)
+    from ..simulate_long import LONG_SAMPLES, write_random_record
+
+    if structure.is_linear and duration * fs > LONG_SAMPLES:
+        # simulated and written chunk by chunk: memory bounded, the same record
+        n = write_random_record(out, p, settings, sensors, force=force,
+                                root_attrs={"command": command_line(ctx)})
+        typer.echo(f"wrote {out}: 1 record(s), {n} samples")
+        return
+    rec = random_record(p, settings, sensors, structure=structure)
     write_records(out, rec, force=force, root_attrs={"command": command_line(ctx)})
     _done(out, rec)
 

@@ -10,7 +10,7 @@ command spells them as its flags (:meth:`qcar_id.errors.QcarIdError.respelled`).
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -38,6 +38,8 @@ class EvaluateRun:
     :class:`~.compare.CompareResult`, by :attr:`kind`."""
     written: tuple[tuple[str, Path], ...] = ()
     """Outputs written: ``("time series" | "plot", path)``."""
+    checks: tuple = ()
+    """Data-check findings on the record (:func:`qcar_id.checks.check_records`)."""
 
     @property
     def estimates(self) -> EstimateResult | Any:
@@ -175,6 +177,7 @@ def run_evaluate(
     csv: str | Path | None = None,
     plot: str | Path | None = None,
     force: bool = False,
+    on_checks: Callable[[list], None] | None = None,
 ) -> EvaluateRun:
     """Evaluate an estimator on a record file, as ``qcar-id evaluate`` does.
 
@@ -221,6 +224,10 @@ def run_evaluate(
         ``compare`` one figure per estimator beside it (``<stem>_<estimator>.png``).
     force : bool
         Replace outputs that exist.
+    on_checks : callable, optional
+        Called with the data-check findings (a list of
+        :class:`~qcar_id.checks.Finding`) as soon as the record is read and
+        checked, before the estimate (``qcar-id evaluate`` prints them on stderr).
 
     Returns
     -------
@@ -249,6 +256,12 @@ def run_evaluate(
     settings = settings if settings is not None else EstimatorSettings()
     p = load_params(params)
     rec = read_record(data, group)
+    from ..checks import check_records
+
+    # data checks on the record read once (a sample interval written as the rate stops here)
+    findings = check_records([rec], p)
+    if on_checks is not None:
+        on_checks(findings)
     # the skip and steady state checked before anything is computed
     if skip_s is not None:
         from ..metrics import skip_samples
@@ -300,4 +313,4 @@ def run_evaluate(
     for res, lo, out in figures.values():
         plot_estimates(res, path=out, force=force, liftoff=lo)
         written.append(("plot", out))
-    return EvaluateRun(kind, result, tuple(written))
+    return EvaluateRun(kind, result, tuple(written), tuple(findings))

@@ -362,12 +362,24 @@ def simulate_chunked(Ad, B0, B1, C, D, u, xi0=None, *, chunk: int = 1 << 18) -> 
         e = min(N, a + chunk)
         uc = u[a:e]
         u1 = u[a + 1:e + 1] if e < N else np.vstack([u[a + 1:e], u[-1:]])
-        # einsum, not BLAS: skinny products (L x 4 by 4 x n) are faster without threads
-        c = np.einsum("kj,ij->ki", uc, Bm0) + np.einsum("kj,ij->ki", u1, Bm1)
-        Q = np.empty((e - a, lam.size), dtype=complex)
+        # column by column: skinny products (L x 4 by 4 x n) are slow as matrix products
+        y = _cols(uc, D.T)
         for i, li in enumerate(lam):
+            ci = _cols(uc, Bm0[i][:, None])[:, 0] + _cols(u1, Bm1[i][:, None])[:, 0]
             # q_k = lam q_(k-1) + c_(k-1): lfilter([0, 1], [1, -lam]); zi is the state at sample a
-            Q[:, i], zf = lfilter([0.0, 1.0], [1.0, -li], c[:, i], zi=q[i:i + 1])
+            qi, zf = lfilter([0.0, 1.0], [1.0, -li], ci, zi=q[i:i + 1])
             q[i] = zf[0]
-        out[a:e] = np.einsum("km,ym->ky", Q, CV).real + np.einsum("kj,yj->ky", uc, D)
+            for j in range(y.shape[1]):
+                y[:, j] += (qi * CV[j, i]).real
+        out[a:e] = y
+    return out
+
+
+def _cols(x: np.ndarray, M: np.ndarray) -> np.ndarray:
+    """``x @ M`` for a tall ``x`` with few columns, as a sum of scaled columns."""
+    out = np.zeros((x.shape[0], M.shape[1]), dtype=np.result_type(x, M))
+    for j in range(x.shape[1]):
+        for m in range(M.shape[1]):
+            if M[j, m] != 0:
+                out[:, m] += x[:, j] * M[j, m]
     return out
