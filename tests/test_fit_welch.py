@@ -7,7 +7,8 @@ from scipy import signal
 from qcar_id.errors import UsageError
 from qcar_id.fit import fit_records
 from qcar_id.fit.options import FitOptions
-from qcar_id.fit.welch import simulate_chunked, welch_spectra
+from qcar_id.fit.welch import simulate_chunked
+from qcar_id.frf.spectra import welch_spectra
 from qcar_id.params import PARAM_NAMES, QuarterCarParams
 from qcar_id.simulate import RandomSettings, SensorSettings, random_record
 

@@ -141,3 +141,30 @@ def test_chunked_simulate_adc_and_cli(tmp_path, monkeypatch):
             assert np.mean(d > 1e-12) < 1e-3 and d.max() <= q * 1.0000001
         else:
             assert d.max() <= 1e-12 * np.abs(a[c]).max()
+
+
+# --- frf random: one pass over the segments ---------------------------------------------------
+
+@pytest.mark.parametrize(("nperseg", "noverlap", "window"), [(None, None, "hann"),
+                                                             (2000, 500, "hamming")])
+def test_random_frf_equals_scipy_welch(nperseg, noverlap, window):
+    from scipy import signal
+
+    from qcar_id.frf import random_frf
+
+    rec = records.read_record("datasets/rig_random.h5")
+    res = random_frf(rec, nperseg=nperseg, noverlap=noverlap, window=window)
+    kw = dict(fs=rec.sample_rate_hz, window=window, nperseg=res.settings["nperseg"],
+              noverlap=res.settings["noverlap"], detrend="constant")
+    f, Pww = signal.welch(rec["w"], **kw)
+    lo, hi = res.settings["band_hz"]
+    sel = (f >= lo) & (f <= hi) & (f > 0)
+    for o in {pt.output for pt in res.points}:
+        pts = [pt for pt in res.points if pt.output == o]
+        _, Pwy = signal.csd(rec["w"], rec[o], **kw)
+        _, Pyy = signal.welch(rec[o], **kw)
+        h1, coh = (Pwy / Pww)[sel], (np.abs(Pwy) ** 2 / (Pww * Pyy))[sel]
+        np.testing.assert_allclose([pt.frequency_hz for pt in pts], f[sel], rtol=1e-15)
+        np.testing.assert_allclose([pt.measured for pt in pts], h1, rtol=1e-10)
+        np.testing.assert_allclose([pt.h2 for pt in pts], (Pyy / np.conj(Pwy))[sel], rtol=1e-10)
+        np.testing.assert_allclose([pt.coherence for pt in pts], coh, rtol=1e-10)

@@ -57,91 +57,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..frf.spectra import WelchSpectra, welch_spectra
 from .freqdomain import _NP, FreqDomainRecord, _FreqKernel, _rj_function
 from .symbolic import MOTION
 
-__all__ = ["WelchSpectra", "WelchFreqDomainRecord", "welch_spectra"]
+__all__ = ["WelchFreqDomainRecord", "simulate_chunked", "welch_band"]
 
 #: Bins over which each bin's noise variance is smoothed (odd).
 NOISE_SMOOTH_BINS = 9
-
-
-class WelchSpectra:
-    """Welch-accumulated cross-spectra of the columns of ``x`` (scipy's ``csd`` conventions).
-
-    Attributes
-    ----------
-    S : ndarray, shape (nbins, m, m), complex
-        ``sum_s conj(Z_s) Z_s^T`` over the segments (unscaled: the window's
-        DFT of each detrended segment).
-    f : ndarray
-        Bin frequencies, Hz.
-    nseg, nperseg : int
-    win_energy : float
-        ``sum w^2`` of the window.
-    mean_square : ndarray, shape (m,)
-        Mean square of each column over the whole record.
-    """
-
-    def __init__(self, S, f, nseg, nperseg, win_energy, mean_square):
-        self.S, self.f, self.nseg, self.nperseg = S, f, nseg, nperseg
-        self.win_energy, self.mean_square = win_energy, mean_square
-
-    def csd(self, i: int, j: int, *, fs: float) -> np.ndarray:
-        """``scipy.signal.csd(x[:, i], x[:, j], fs=fs, window="hann", nperseg=nperseg)``
-        (density, one-sided), units of the columns squared per Hz."""
-        P = self.S[:, i, j] / (self.nseg * fs * self.win_energy)
-        P = P.copy()
-        P[1:] *= 2.0
-        if self.nperseg % 2 == 0:
-            P[-1] /= 2.0
-        return P
-
-
-def welch_spectra(columns, nperseg: int, *, f_max: float | None = None, fs: float,
-                  block: int = 16) -> WelchSpectra:
-    """Accumulate the cross-spectral matrix of ``columns`` over Hann segments with half overlap.
-
-    Parameters
-    ----------
-    columns : sequence of ndarray, each shape (N,)
-        Signals (SI); read segment by segment.
-    nperseg : int
-        Segment length, samples.
-    f_max : float, optional
-        Keep bins up to this frequency, Hz (default: all).
-    fs : float
-        Sample rate, Hz.
-    block : int
-        Segments transformed at once.
-
-    Returns
-    -------
-    WelchSpectra
-    """
-    from scipy.signal import get_window
-
-    N = columns[0].shape[0]
-    m = len(columns)
-    step = nperseg - nperseg // 2
-    nseg = (N - nperseg) // step + 1
-    win = get_window("hann", nperseg)
-    f = np.fft.rfftfreq(nperseg, 1 / fs)
-    nb = f.size if f_max is None else int(np.searchsorted(f, f_max, side="right"))
-    S = np.zeros((nb, m, m), dtype=complex)
-    ms = np.array([float(np.mean(np.square(c))) for c in columns])
-    for s0 in range(0, nseg, block):
-        ss = range(s0, min(nseg, s0 + block))
-        seg = np.empty((len(ss), m, nperseg))
-        for i, s in enumerate(ss):
-            a = s * step
-            for j, c in enumerate(columns):
-                seg[i, j] = c[a:a + nperseg]
-        seg -= seg.mean(axis=2, keepdims=True)  # detrend="constant"
-        seg *= win
-        Z = np.fft.rfft(seg, axis=2)[:, :, :nb]  # (segments, m, nb)
-        S += np.einsum("sik,sjk->kij", Z.conj(), Z)
-    return WelchSpectra(S, f[:nb], nseg, nperseg, float(np.sum(win**2)), ms)
 
 
 def welch_band(sp: WelchSpectra, fs: float) -> tuple[float, float]:

@@ -76,8 +76,13 @@ def random_frf(record, params=None, *, nperseg: int | None = None, noverlap: int
     if not (0 <= lo < hi):
         raise UsageError(f"band must be LO < HI within [0, fs/2 = {fs / 2:g}] Hz, got {band_hz!r}")
     p = _params(params)
-    kw = dict(fs=fs, window=window, nperseg=nperseg, noverlap=noverlap, detrend="constant")
-    f, Pww = signal.welch(w, **kw)
+    from .spectra import welch_spectra
+
+    # every auto- and cross-spectrum in one pass over the segments (scipy.signal.csd's
+    # conventions: detrend "constant", density, one-sided), a block of segments in memory
+    sp = welch_spectra([w, *[record[o] for o in outputs]], nperseg, noverlap=noverlap,
+                       window=window, fs=fs)
+    f, Pww = sp.f, sp.csd(0, 0, fs=fs).real
     sel = (f >= lo) & (f <= hi) & (f > 0)
     if not sel.any():
         raise UsageError(f"no Welch frequency bin in the band {lo:g}..{hi:g} Hz "
@@ -91,10 +96,9 @@ def random_frf(record, params=None, *, nperseg: int | None = None, noverlap: int
     n_eff = n_avg / _overlap_variance_factor(signal.get_window(window, nperseg), nperseg - noverlap)
     points: list[FrfPoint] = []
     est = {}
-    for o in outputs:
-        y = record[o]
-        _, Pwy = signal.csd(w, y, **kw)  # scipy: conj(W) Y
-        _, Pyy = signal.welch(y, **kw)
+    for j, o in enumerate(outputs, start=1):
+        Pwy = sp.csd(0, j, fs=fs)  # scipy: conj(W) Y
+        Pyy = sp.csd(j, j, fs=fs).real
         with np.errstate(divide="ignore", invalid="ignore"):
             h1 = Pwy / Pww
             h2 = Pyy / np.conj(Pwy)
