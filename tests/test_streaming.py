@@ -100,8 +100,7 @@ def test_info_reads_the_file_chunkwise(tmp_path, monkeypatch):
 ])
 def test_chunked_simulate_equals_one_shot(tmp_path, sensors):
     from qcar_id.params import QuarterCarParams
-    from qcar_id.simulate import RandomSettings, SensorSettings, random_record
-    from qcar_id.simulate_long import write_random_record
+    from qcar_id.simulate import RandomSettings, SensorSettings, random_record, write_random_record
 
     p = QuarterCarParams.preset("thesis")
     st = RandomSettings(duration_s=20.0, fs=500.0, fd_rms=30.0, seed=7)
@@ -122,7 +121,7 @@ def test_chunked_simulate_adc_and_cli(tmp_path, monkeypatch):
     """The CLI switches to the chunked writer above LONG_SAMPLES; quantised channels agree."""
     from typer.testing import CliRunner
 
-    import qcar_id.simulate_long as sl
+    import qcar_id.simulate as sl
     from qcar_id.cli import app
 
     args = ["simulate", "random", "--duration", "8", "--fs", "400", "--noise", "0.01",

@@ -69,7 +69,7 @@ def random_cmd(
                               fd_rms=fd_rms, fd_fc_hz=fd_fc, oversample=oversample, seed=seed)
     sensors = _sensors(noise, noise_channels, bias_a_s, bias_a_u, ft_ac_hz, adc_bits,
                        adc_full_scale_g)
-    from ..simulate_long import LONG_SAMPLES, write_random_record
+    from ..simulate import LONG_SAMPLES, write_random_record
 
     if structure.is_linear and duration * fs > LONG_SAMPLES:
         # simulated and written chunk by chunk: memory bounded, the same record
