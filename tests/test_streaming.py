@@ -167,3 +167,37 @@ def test_random_frf_equals_scipy_welch(nperseg, noverlap, window):
         np.testing.assert_allclose([pt.measured for pt in pts], h1, rtol=1e-10)
         np.testing.assert_allclose([pt.h2 for pt in pts], (Pyy / np.conj(Pwy))[sel], rtol=1e-10)
         np.testing.assert_allclose([pt.coherence for pt in pts], coh, rtol=1e-10)
+
+
+# --- evaluate: the record read once, the checks in the library call --------------------------
+
+def test_evaluate_reads_the_record_once_and_reports_checks(monkeypatch, tmp_path):
+    from typer.testing import CliRunner
+
+    from qcar_id.checks import check_records
+    from qcar_id.cli import app
+    from qcar_id.evaluation import run_evaluate
+
+    rec = records.read_record("datasets/rig_random.h5")
+    # a record with a gravity offset on a_s: one data-check finding
+    shifted = records.Record({**rec.channels, "a_s": rec["a_s"] + 9.80665}, rec.sample_rate_hz,
+                             attrs=rec.attrs)
+    records.write_records(tmp_path / "g.h5", shifted)
+    expected = check_records([records.read_record(tmp_path / "g.h5")], "thesis")
+    assert expected, "the shifted record should raise a data-check finding"
+    seen = []
+    run = run_evaluate(tmp_path / "g.h5", on_checks=seen.append)
+    assert [f.message for f in run.checks] == [f.message for f in expected]
+    assert len(seen) == 1 and [f.message for f in seen[0]] == [f.message for f in expected]
+    calls = []
+    orig = records.read_record
+
+    def counting(*a, **k):
+        calls.append(a)
+        return orig(*a, **k)
+
+    monkeypatch.setattr(records, "read_record", counting)
+    res = CliRunner().invoke(app, ["evaluate", str(tmp_path / "g.h5"), "--json"])
+    assert res.exit_code == 0, res.output
+    assert len(calls) == 1
+    assert expected[0].message in res.output  # stderr (mixed into the runner's output)
