@@ -222,10 +222,10 @@ def test_bad_generator_settings_exit_2(tmp_path, monkeypatch, args):
 def test_internal_error_exit_1_one_line(tmp_path, monkeypatch):
     import qcar_id.records
 
-    def boom(path):
+    def boom(path, group=None):
         raise RuntimeError("unexpected\nsecond line")
 
-    monkeypatch.setattr(qcar_id.records, "read_records", boom)
+    monkeypatch.setattr(qcar_id.records, "file_summary", boom)  # what info calls
     res = run("info", ROOT / "datasets" / "sweep.h5")
     assert res.exit_code == 1
     lines = res.stderr.strip().splitlines()
