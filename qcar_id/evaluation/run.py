@@ -10,7 +10,7 @@ command spells them as its flags (:meth:`qcar_id.errors.QcarIdError.respelled`).
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -46,6 +46,8 @@ class EvaluateRun:
     def notes(self) -> tuple[str, ...]:
         """The model notes (``qcar-id evaluate`` prints each on stderr)."""
         return tuple((self.model or {}).get("notes") or ())
+    checks: tuple = ()
+    """Data-check findings on the record (:func:`qcar_id.checks.check_records`)."""
 
     @property
     def estimates(self) -> EstimateResult | Any:
@@ -208,6 +210,7 @@ def run_evaluate(
     plot: str | Path | None = None,
     force: bool = False,
     progress=None,
+    on_checks: Callable[[list], None] | None = None,
 ) -> EvaluateRun:
     """Evaluate an estimator on a record file, as ``qcar-id evaluate`` does.
 
@@ -256,6 +259,10 @@ def run_evaluate(
         Replace outputs that exist.
     progress : qcar_id._progress.Steps, optional
         Told of the tuner's finished stages (``tune``); None: silent.
+    on_checks : callable, optional
+        Called with the data-check findings (a list of
+        :class:`~qcar_id.checks.Finding`) as soon as the record is read and
+        checked, before the estimate (``qcar-id evaluate`` prints them on stderr).
 
     Returns
     -------
@@ -296,6 +303,12 @@ def run_evaluate(
                  "notes": [n for e in used for n in structure_notes(structure, e)]}
         if static_load_n is None and structure.has("contact=unilateral"):
             static_load_n = structure.values["F_static"]
+    from ..checks import check_records
+
+    # data checks on the record read once (a sample interval written as the rate stops here)
+    findings = check_records([rec], p)
+    if on_checks is not None:
+        on_checks(findings)
     # the skip and steady state checked before anything is computed
     if skip_s is not None:
         from ..metrics import skip_samples
@@ -356,4 +369,4 @@ def run_evaluate(
         for res, lo, out in figures.values():
             plot_estimates(res, path=out, force=force, liftoff=lo)
             written.append(("plot", out))
-    return EvaluateRun(kind, result, tuple(written), model)
+    return EvaluateRun(kind, result, tuple(written), model, tuple(findings))
