@@ -44,6 +44,7 @@ DEFAULT_MEANS: dict[str | tuple[str, str], str] = {
     "--scale": "1", "--derive": "none", "--lowpass": "none", "--fs": "the time column",
     "--resample": "the file's own times", "--start": "the first sample",
     "--stop": "the last sample",
+    "--compare-models": "one structure, --model", "--validate": "none (needed by --compare-models)",
 }
 #: Output folders (every other path option is a file).
 _DIRS = {("batch", "--out"), ("report", "--out"), ("montecarlo", "--out")}
