@@ -111,36 +111,34 @@ def highpass1(fc: float, *, fs: float) -> tuple[tuple[float, float], tuple[float
 class _JointKernel:
     """The data-free evaluator of a (joint) problem: what a cached solver holds.
 
-    The NLP parameter ``p`` is ``[n_obs, p_ref (7), record 1, record 2, ...]``
-    (each record's ``packed`` segment); ``x`` is the seven log-parameters
-    followed by each record's own variables.
+    The NLP parameter ``p`` is ``[n_obs, p_ref (7)]``; the data come as a list
+    with each record's ``packed`` array (never copied into ``p``); ``x`` is the
+    seven log-parameters followed by each record's own variables.
     """
 
     def __init__(self, kernels):
         self.kernels = kernels
-        self.x_offsets, self.p_offsets = [], []
-        xpos, ppos = _NP, 1 + _NP
+        self.x_offsets = []
+        xpos = _NP
         for k in kernels:
             self.x_offsets.append(xpos)
-            self.p_offsets.append(ppos)
             xpos += k.nv - _NP
-            ppos += k.size
-        self.nv, self.npar = xpos, ppos
+        self.nv, self.npar = xpos, 1 + _NP
         self.signature = tuple(k.signature for k in kernels)
 
     def local(self, V, i):
         k, o = self.kernels[i], self.x_offsets[i]
         return np.concatenate([V[:_NP], V[o:o + k.nv - _NP]])
 
-    def evaluate(self, V, P):
-        """Cost ``sum r^2``, gradient ``J'r`` and ``J'J`` at ``V`` for the data ``P``."""
+    def evaluate(self, V, P, data):
+        """Cost ``sum r^2``, gradient ``J'r`` and ``J'J`` at ``V`` for ``P`` and the records' ``data``."""
         pref = P[1:1 + _NP]
         cost = 0.0
         g = np.zeros(self.nv)
         H = np.zeros((self.nv, self.nv))
         for i, k in enumerate(self.kernels):
-            o, m, q = self.x_offsets[i], k.nv - _NP, self.p_offsets[i]
-            c, gi, Hi = k.evaluate(self.local(V, i), P[q:q + k.size], pref)
+            o, m = self.x_offsets[i], k.nv - _NP
+            c, gi, Hi = k.evaluate(self.local(V, i), data[i], pref)
             cost += c
             idx = np.r_[0:_NP, o:o + m]
             g[idx] += gi
@@ -158,16 +156,17 @@ class _Joint:
         self.offsets = self.kernel.x_offsets
         self.nv = self.kernel.nv
         self.n_obs = sum(p.n_obs for p in parts)
-        #: the NLP parameter: every number of the data, in the kernel's layout
-        self.packed = np.concatenate([[float(self.n_obs)], np.asarray(pref, dtype=float),
-                                      *[p.packed for p in parts]])
+        #: the NLP parameter ``[n_obs, p_ref]``
+        self.p = np.concatenate([[float(self.n_obs)], np.asarray(pref, dtype=float)])
+        #: each record's data, in its kernel's layout (the records' own arrays: no copy)
+        self.data = [p.packed for p in parts]
 
     def local(self, V, i):
         return self.kernel.local(V, i)
 
     def evaluate(self, V):
         """Cost, gradient and Gauss-Newton matrix at ``V`` (unnormalised)."""
-        return self.kernel.evaluate(V, self.packed)
+        return self.kernel.evaluate(V, self.p, self.data)
 
 
 def _check_band(recs: list[Record], options: FitOptions) -> None:
@@ -282,7 +281,7 @@ def fit_records(records: list[Record] | Record, options: FitOptions = FitOptions
     for i, name in enumerate(PARAM_NAMES):
         lo, hi = bounds[name]
         lb[i], ub[i] = np.log(lo / pref[i]), np.log(hi / pref[i])
-    # one solver per problem structure; the data reach it as the NLP parameter p
+    # one solver per problem structure; the data reach its evaluator with each solve
     handle = get_solver(prob.kernel, tol=options.tol, max_iter=options.max_iter, verbose=options.verbose)
     # a progress line redrawn with \r belongs on a terminal, not in a log file
     want = options.progress and (options.starts > 1 or len(recs) > 1)
@@ -303,7 +302,7 @@ def fit_records(records: list[Record] | Record, options: FitOptions = FitOptions
         if show:
             def cb(k, f, si=si):
                 show(f"fit: start {si + 1}/{len(starts)}, evaluation {k}, cost {f:.3e}")
-        x, f, st, wall = handle.solve(x0, lb, ub, prob.packed, on_eval=cb)
+        x, f, st, wall = handle.solve(x0, lb, ub, prob.p, prob.data, on_eval=cb)
         if st.get("return_status") == "Invalid_Number_Detected":
             # a wide Latin-hypercube start can place the modes far beyond fs/2: the record's
             # simulation overflows and IPOPT stops; the other starts still count

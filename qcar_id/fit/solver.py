@@ -1,9 +1,15 @@
 """IPOPT through CasADi on a least-squares problem given as (cost, J'e, J'J).
 
-The NLP is ``min 0.5 cost(x; p) / n_obs`` subject to box bounds on ``x``,
-where ``p`` (the ``nlpsol`` parameter) holds all the data of the records:
-``[n_obs, p_ref (7), record 1, record 2, ...]`` (see ``pack`` of the problem
-objects in :mod:`~qcar_id.fit.timedomain` and :mod:`~qcar_id.fit.freqdomain`).
+The NLP is ``min 0.5 cost(x) / n_obs`` subject to box bounds on ``x``; its
+parameter ``p`` (the ``nlpsol`` parameter) is ``[n_obs, p_ref (7)]``.  The
+samples of the records do not pass through IPOPT: each :meth:`SolverHandle.solve`
+hands the problem's data (one array per record, see ``packed`` of the problem
+objects in :mod:`~qcar_id.fit.timedomain` and :mod:`~qcar_id.fit.freqdomain`)
+to the evaluator for the duration of that solve, and the evaluator drives the
+compiled functions over them where they lie (:meth:`casadi.Function.buffer`).
+Passing an hour at 1 kHz (43 M numbers) through ``p`` had CasADi hold several
+copies of it (``nlpsol`` work vectors, the Hessian callback's copy): 0.35 GB
+of a 0.69 GB peak at 600 s.
 :class:`casadi.Callback` objects hand IPOPT the objective, its exact gradient
 ``J'e`` and the Gauss-Newton Hessian ``J'J``, all from one evaluation of the
 problem (memoised per point), so one pass over the data serves every callback
@@ -11,12 +17,7 @@ of an iteration.
 
 A solver is built once per problem *structure* (the compiled functions and
 the sizes, :meth:`kernel` of the problem; no data) and option set, and then
-called for every start and every record of that structure with a new ``p``.
-The callbacks read ``x`` and ``p`` through CasADi's copy-free buffer interface
-(``eval_buffer``) and pass the record data on to the compiled functions the
-same way (:meth:`casadi.Function.buffer`), and :meth:`SolverHandle.solve`
-calls the solver through a buffer too: converting a 60 s record (0.8 M numbers)
-to a ``casadi.DM`` costs about 0.1 s, more than one evaluation of the problem.
+called for every start and every record of that structure with new data.
 """
 
 from __future__ import annotations
@@ -36,22 +37,19 @@ __all__ = ["SolverHandle", "get_solver"]
 class _Memo:
     """One evaluation of the problem per point ``(x, p)``, shared by the three callbacks.
 
-    Holds the data-free evaluator and the last value, never ``p`` itself.  The
-    value is valid for one solve, during which ``p`` is constant: :meth:`reset`,
-    called by every :meth:`SolverHandle.solve`, drops it.  Within a solve the
-    key is ``x`` and a fingerprint of ``p`` (size, ``n_obs``, ``p_ref`` and a
-    strided sample), a guard for calls of the solver outside :meth:`solve`.
-    ``p``'s address is no key: CasADi hands the Hessian callback a copy of
-    ``p`` at another address, and hashing all of ``p`` (0.8 M numbers for a 60 s
-    record) in every callback call would cost more than it saves.
+    Holds the data-free evaluator, the last value and, during a solve only,
+    the data of that solve (:meth:`reset` sets them, every
+    :meth:`SolverHandle.solve` calls it and drops the data when IPOPT returns).
+    The key is ``x`` and ``p`` (eight numbers).
     """
 
     def __init__(self, kernel):
         self.kernel = kernel
         self.reset()
 
-    def reset(self, on_eval=None):
+    def reset(self, on_eval=None, data=None):
         self.key = None
+        self.data = data
         self.val = None
         self.raw = None  # (x, cost, J'e, J'J) of the last evaluation, unnormalised
         self.n_evals = 0
@@ -62,11 +60,12 @@ class _Memo:
     def eval(self, xbuf, pbuf):
         x = np.frombuffer(xbuf, dtype=float)
         P = np.frombuffer(pbuf, dtype=float)
-        stride = max(1, P.size // 64)
-        key = (x.tobytes(), P.size, P[:8].tobytes(), P[::stride].tobytes())
+        key = (x.tobytes(), P.tobytes())
         if key != self.key:
+            if self.data is None:
+                raise RuntimeError("the fit's solver was called outside SolverHandle.solve (no data)")
             t = time.perf_counter()
-            cost, g, H = self.kernel.evaluate(x.copy(), P)
+            cost, g, H = self.kernel.evaluate(x.copy(), P.copy(), self.data)
             self.raw = (x.copy(), cost, g, H)
             self.t_eval += time.perf_counter() - t
             self.n_evals += 1
@@ -235,8 +234,12 @@ class SolverHandle:
             return None
         return raw[1], raw[2].copy(), raw[3].copy()
 
-    def solve(self, x0, lbx, ubx, p, on_eval=None):
-        """Solve from ``x0`` with the data ``p`` (1-D float array; read, not kept).
+    def solve(self, x0, lbx, ubx, p, data, on_eval=None):
+        """Solve from ``x0`` with the NLP parameter ``p`` and the problem's ``data``.
+
+        ``p`` is ``[n_obs, p_ref (7)]``; ``data`` is what the kernel's ``evaluate``
+        takes as its third argument (read where it lies, not copied, dropped when the
+        solve returns).
 
         Returns
         -------
@@ -252,23 +255,25 @@ class SolverHandle:
         p = np.ascontiguousarray(p, dtype=float)
         if p.shape != (self.npar,):
             raise ValueError(f"p has shape {p.shape}, the solver expects ({self.npar},)")
-        self.memo.reset(on_eval)
+        self.memo.reset(on_eval, data)
         args = {"x0": x0, "lbx": lbx, "ubx": ubx, "p": p}
         arrays = [np.ascontiguousarray(args.get(n, np.zeros(self.solver.nnz_in(i))), dtype=float)
                   for i, n in enumerate(self._in)]
         res = {n: np.zeros(self.solver.nnz_out(i)) for i, n in enumerate(self._out)}
-        buf, run = self.solver.buffer()  # copy-free: p is read where it lies
+        buf, run = self.solver.buffer()
         for i, a in enumerate(arrays):
             buf.set_arg(i, memoryview(a))
         for i, n in enumerate(self._out):
             buf.set_res(i, memoryview(res[n]))
         t = time.perf_counter()
-        with _stdout_to_stderr(self.verbose), _sigint_noted(self.memo):
-            run()
-        wall = time.perf_counter() - t
-        st = buf.stats()
-        del buf, run
-        self.memo.key = self.memo.val = None  # nothing of this solve outlives it
+        try:
+            with _stdout_to_stderr(self.verbose), _sigint_noted(self.memo):
+                run()
+            wall = time.perf_counter() - t
+            st = buf.stats()
+        finally:
+            del buf, run
+            self.memo.key = self.memo.val = self.memo.data = None  # nothing of this solve outlives it
         if self.memo.interrupted:
             raise KeyboardInterrupt
         return res["x"].copy(), float(res["f"][0]), st, wall
@@ -343,7 +348,7 @@ def get_solver(kernel, *, tol: float, max_iter: int, verbose: bool) -> SolverHan
     ----------
     kernel : object
         Data-free evaluator: ``nv`` variables, ``npar`` parameters, a hashable
-        ``signature`` and ``evaluate(x, p) -> (cost, J'e, J'J)`` (dimensionless).
+        ``signature`` and ``evaluate(x, p, data) -> (cost, J'e, J'J)`` (dimensionless).
     tol : float
         IPOPT tolerance on the normalised objective.
     max_iter : int
