@@ -142,7 +142,13 @@ class _TimeKernel:
         self.signature = signature
         self._nout = fold.nnz_out(0)
 
-    def evaluate(self, V: np.ndarray, seg: np.ndarray, pref: np.ndarray):
+    def evaluate(self, V: np.ndarray, seg: np.ndarray, pref: np.ndarray, factor=None):
+        """Cost, ``J'e`` and ``J'J`` at ``V`` over the record segment ``seg``.
+
+        ``factor`` (one per channel, optional) multiplies the residual weights of
+        each channel, applied to a copy of one chunk at a time (never a copy of
+        the record).
+        """
         n, ny, nv = self.n, self.ny, self.nv
         z = V[:_NP]
         m, dm, *_ = self.mats(z, pref)
@@ -167,9 +173,16 @@ class _TimeKernel:
         # order as one fold over the whole record
         buf, run = self.fold.buffer()
         acc = acc0
+        w = 8 + 2 * ny
+        if factor is not None:
+            factor = np.asarray(factor, dtype=float)[None, :]
         for c in range(self.nchunks):
+            chunk = data[c * step:(c + 1) * step]
+            if factor is not None:
+                chunk = chunk.copy()
+                chunk.reshape(-1, w)[:, 8 + ny:] *= factor  # a view: one row per sample
             buf.set_arg(0, memoryview(acc))
-            buf.set_arg(1, memoryview(data[c * step:(c + 1) * step]))
+            buf.set_arg(1, memoryview(chunk))
             buf.set_res(0, memoryview(bufs[c % 2]))
             run()
             acc = bufs[c % 2]
@@ -334,8 +347,8 @@ class TimeDomainRecord:
     def channel_jtj(self, V: np.ndarray, pref: np.ndarray, factor) -> np.ndarray:
         """``J' D J`` with ``D`` multiplying channel ``c``'s residuals by ``factor[c]**2``.
 
-        Evaluated by the same compiled kernel on a copy of the data whose
-        residual weights are scaled by ``factor``.
+        Evaluated by the same compiled kernel with the residual weights scaled
+        by ``factor``, one chunk at a time (no copy of the record's data).
 
         Parameters
         ----------
@@ -350,11 +363,7 @@ class TimeDomainRecord:
         -------
         ndarray, shape (nv, nv)
         """
-        seg = self.packed.copy()
-        ny = self.ny
-        data = seg[self.n + ny * self.nv:].reshape(-1, 8 + 2 * ny)  # a view: one row per sample
-        data[:, 8 + ny:] *= np.asarray(factor, dtype=float)[None, :]
-        return self.kernel.evaluate(V, seg, pref)[2]
+        return self.kernel.evaluate(V, self.packed, pref, factor)[2]
 
     def simulate(self, V: np.ndarray, pref: np.ndarray) -> np.ndarray:
         """Model outputs at ``V``, offsets included.
@@ -375,7 +384,8 @@ class TimeDomainRecord:
         _, _, Ad, B0, B1, C, D = (np.asarray(x) for x in self._mats(z, pref))
         xi0 = self.xi_scale * V[_NP:_NP + self.n]
         y = simulate_discrete(Ad, B0, B1, C, D, self.u, xi0)
-        return y + (self._O @ V)[None, :]
+        y += (self._O @ V)[None, :]
+        return y
 
 
 def _modal(Ad):
@@ -431,11 +441,18 @@ def _first_order(lam: complex, c: np.ndarray, block: int = 32) -> np.ndarray:
     return q
 
 
+_SIM_CHUNK = 65536  # samples per block of simulate_discrete: bounds its working memory
+
+
 def simulate_discrete(Ad, B0, B1, C, D, u, xi0) -> np.ndarray:
     """Run ``xi+ = Ad xi + B0 u_k + B1 u_k+1``, ``y = C xi + D u_k`` (numpy).
 
     Modal form: the (balanced) ``Ad`` is diagonalised and each mode is a
-    first-order complex recursion (:func:`_first_order`).
+    first-order complex recursion (:func:`_first_order`), run over blocks of
+    :data:`_SIM_CHUNK` samples with the modal state carried from block to
+    block, so the working memory beyond the output does not grow with the
+    record (one pass over the whole record held complex arrays of all modes:
+    about 290 bytes per sample, 1 GB for an hour at 1 kHz).
 
     Parameters
     ----------
@@ -452,19 +469,28 @@ def simulate_discrete(Ad, B0, B1, C, D, u, xi0) -> np.ndarray:
         Outputs in the channels' units (m/s^2, N).
     """
     u = np.asarray(u, dtype=float)
-    u1 = np.vstack([u[1:], u[-1:]])
-    b = u @ B0.T + u1 @ B1.T
     lam, Vm, Vi = _modal(Ad)
-    c = b @ Vi.T
-    q0 = Vi @ np.asarray(xi0, dtype=float)
+    CV = C @ Vm  # y = Re(q (C Vm)') + D u: the outputs straight from the modal states
+    ViB0, ViB1 = Vi @ B0, Vi @ B1
+    q = Vi @ np.asarray(xi0, dtype=float)  # modal state at the start of the block
     N = u.shape[0]
-    Q = np.empty((N, lam.size), dtype=complex)
-    for i, li in enumerate(lam):
-        # the initial state enters as one more input sample before the first: q_k = lam^k q0
-        # + ...; an array power lam**k instead cost 9 ms of the 10 ms per mode at 60 000 samples
-        Q[:, i] = _first_order(li, np.concatenate([[q0[i]], c[:, i]]))[1:]
-    X = (Q @ Vm.T).real
-    return X @ C.T + u @ D.T
+    y = np.empty((N, C.shape[0]))
+    for s in range(0, N, _SIM_CHUNK):
+        e = min(s + _SIM_CHUNK, N)
+        uk = u[s:e]
+        u1 = u[s + 1:e + 1]
+        if u1.shape[0] < uk.shape[0]:  # the record's last sample: u_N+1 = u_N
+            u1 = np.vstack([u1, u[-1:]])
+        c = uk @ ViB0.T + u1 @ ViB1.T  # modal inputs of the block, (e - s) x n complex
+        Q = np.empty((e - s, lam.size), dtype=complex)
+        for i, li in enumerate(lam):
+            # the block's initial state enters as one more input sample before its first: q_k =
+            # lam^k q0 + ...; an array power lam**k instead cost 9 ms of the 10 ms per mode at
+            # 60 000 samples
+            Q[:, i] = _first_order(li, np.concatenate([[q[i]], c[:, i]]))[1:]
+        q = lam * Q[-1] + c[-1]
+        y[s:e] = (Q @ CV.T).real + uk @ D.T
+    return y
 
 
 def free_responses(Ad, C, N: int) -> np.ndarray:
