@@ -131,9 +131,54 @@ def _check_static(rec: Record, x: np.ndarray, p: QuarterCarParams) -> list[Findi
                     "(remove_static in the import map)")]
 
 
-def _check_sign(rec: Record, ch: str, p: QuarterCarParams) -> list[Finding]:
-    from scipy import signal
+def _welch_pair(x: np.ndarray, y: np.ndarray, *, fs: float, nperseg: int):
+    """``scipy.signal.welch(x)`` and ``scipy.signal.csd(x, y)`` with their defaults.
 
+    Hann window (periodic), half overlap, constant detrend per segment,
+    one-sided density scaling, mean over segments; the segments are taken a
+    batch at a time (bounded memory on an hour of data).  Written out so a fit
+    does not import :mod:`scipy.signal` (about 0.3 s of a 0.5 s process; the
+    test compares with scipy).
+
+    Parameters
+    ----------
+    x, y : ndarray, shape (N,)
+        Signals (any units; ``N >= nperseg``).
+    fs : float
+        Sample rate, Hz.
+    nperseg : int
+        Segment length, samples.
+
+    Returns
+    -------
+    f : ndarray
+        Frequencies, Hz.
+    Pxx, Pxy : ndarray
+        Auto spectrum of ``x`` (unit^2/Hz) and cross spectrum ``E[conj(X) Y]``.
+    """
+    step = nperseg - nperseg // 2
+    nseg = (x.size - nperseg) // step + 1
+    win = 0.5 - 0.5 * np.cos(2 * np.pi * np.arange(nperseg) / nperseg)
+    scale = 1.0 / (fs * np.sum(win**2))
+    nf = nperseg // 2 + 1
+    Pxx = np.zeros(nf)
+    Pxy = np.zeros(nf, dtype=complex)
+    sx = np.lib.stride_tricks.sliding_window_view(x, nperseg)[::step]
+    sy = np.lib.stride_tricks.sliding_window_view(y, nperseg)[::step]
+    for b in range(0, nseg, 64):
+        a = sx[b:b + 64]
+        c = sy[b:b + 64]
+        X = np.fft.rfft((a - a.mean(axis=1, keepdims=True)) * win, axis=1)
+        Y = np.fft.rfft((c - c.mean(axis=1, keepdims=True)) * win, axis=1)
+        Pxx += np.sum((X * X.conj()).real, axis=0)
+        Pxy += np.sum(X.conj() * Y, axis=0)
+    double = slice(1, None) if nperseg % 2 else slice(1, -1)  # all but DC (and Nyquist)
+    Pxx[double] *= 2
+    Pxy[double] *= 2
+    return np.fft.rfftfreq(nperseg, 1 / fs), Pxx * (scale / nseg), Pxy * (scale / nseg)
+
+
+def _check_sign(rec: Record, ch: str, p: QuarterCarParams) -> list[Finding]:
     from .model import frequency_response, modes
 
     w, y = rec["w"], rec[ch]
@@ -143,8 +188,7 @@ def _check_sign(rec: Record, ch: str, p: QuarterCarParams) -> list[Finding]:
         return []
     # resolve a quarter of the band below half the first mode, as the record allows
     nper = int(min(rec.n, 2 ** np.ceil(np.log2(4 * fs / f_hi))))
-    f, Pww = signal.welch(w, fs=fs, nperseg=nper)
-    _, Pwy = signal.csd(w, y, fs=fs, nperseg=nper)
+    f, Pww, Pwy = _welch_pair(w, y, fs=fs, nperseg=nper)
     sel = (f > 0) & (f <= f_hi) & (Pww >= 1e-3 * Pww.max())
     if sel.sum() < 1:
         return []

@@ -23,13 +23,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from math import factorial
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.polynomial import Polynomial as _P
-from scipy import linalg, signal
 
 from .errors import UsageError
 from .params import QuarterCarParams
+
+if TYPE_CHECKING:
+    import scipy.signal
 
 __all__ = [
     "INPUTS",
@@ -166,7 +169,7 @@ def _check_names(output: str, input: str) -> None:
 
 def lti(
     p: QuarterCarParams, outputs: tuple[str, ...] | list[str] = OUTPUTS
-) -> signal.StateSpace:
+) -> scipy.signal.StateSpace:
     """The two-port model as a :class:`scipy.signal.StateSpace` (continuous).
 
     Parameters
@@ -175,6 +178,8 @@ def lti(
     outputs : sequence of str
         Output names from :data:`OUTPUTS` to keep, in order.
     """
+    from scipy import signal  # here: a fit or a check never pays for importing scipy.signal
+
     A, B, C, D = state_space(p)
     idx = [OUTPUTS.index(o) for o in outputs]
     return signal.StateSpace(A, B, C[idx], D[idx])
@@ -364,6 +369,8 @@ def _hermite_discretize(A, B, dt):
     M[:n, :n] = A * dt
     for j in range(4):
         M[j * n : (j + 1) * n, (j + 1) * n : (j + 2) * n] = np.eye(n) * dt
+    from scipy import linalg
+
     E = linalg.expm(M)
     Ad = E[:n, :n]
     # Phi_j = int e^{A(dt-tau)} (tau/dt)^j dtau
@@ -422,6 +429,8 @@ def discretize(
     """
     if not (fs > 0 and np.isfinite(fs)):
         raise UsageError(f"sample rate fs must be positive and finite, got {fs!r} Hz")
+    from scipy import signal
+
     dt = 1.0 / fs
     A, B, C, D = state_space(p)
     if method == "hermite":

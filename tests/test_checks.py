@@ -213,3 +213,21 @@ def test_cli_evaluate_warns_on_stderr_and_in_json(rec, tmp_path):
     assert res.exit_code == 0, res.output
     json.loads(res.stdout)  # the document alone on stdout
     assert "warning: " in res.stderr and "a_s: mean" in res.stderr and "near 1 g" in res.stderr
+
+
+def test_welch_pair_matches_scipy():
+    """The checks' own Welch estimate (no scipy.signal import on a fit) is scipy's."""
+    from scipy import signal
+
+    from qcar_id.checks import _welch_pair
+
+    rng = np.random.default_rng(3)
+    for n, nper in ((10_000, 1024), (5000, 5000), (7001, 333), (70_000, 512)):
+        x = rng.standard_normal(n) + 0.3
+        y = np.convolve(x, [0.5, -0.2, 0.1], mode="same") + 0.1 * rng.standard_normal(n)
+        f, Pxx, Pxy = _welch_pair(x, y, fs=250.0, nperseg=nper)
+        fr, Pr = signal.welch(x, fs=250.0, nperseg=nper)
+        _, Cr = signal.csd(x, y, fs=250.0, nperseg=nper)
+        np.testing.assert_allclose(f, fr, rtol=1e-15)
+        np.testing.assert_allclose(Pxx, Pr, rtol=1e-10, atol=1e-14 * Pr.max())
+        np.testing.assert_allclose(Pxy, Cr, rtol=1e-10, atol=1e-14 * np.abs(Cr).max())
