@@ -6,9 +6,12 @@ Run from the repository root::
 
 For records of 60 s, 600 s and 3600 s at 1 kHz (``--quick``: 60 and 600 s
 only) each case runs as its own ``qcar-id`` process; the table gives the wall
-time, the peak resident memory of that process (``os.wait4`` rusage of the
-child: its own ``ru_maxrss``, not the maximum over all children), the bytes of
-peak memory per sample and both figures as a ratio to the 60 s case.  Then
+time, the CPU time (user + system) and the peak resident memory of that
+process (``os.wait4`` rusage of the child: its own ``ru_maxrss``, not the
+maximum over all children), the bytes of peak memory per sample, and the peak
+and the CPU time (whole and per sample) as a ratio to the 60 s case.  On a
+loaded machine the CPU time is the figure to compare: the wall time then
+measures the other processes too.  Then
 the whole-process time of ``qcar-id fit --domain frequency`` on the 60 s
 record beside the bare import floor ``python -c "import numpy, h5py, casadi"``
 (best of five of each, same run).  The machine's load average is printed with
@@ -47,8 +50,8 @@ ROOT = Path(__file__).resolve().parents[1]
 FS = 1000.0
 
 
-def run(cmd: list[str]) -> tuple[float, int, int]:
-    """Wall time (s), peak RSS (bytes) and exit code of one child process."""
+def run(cmd: list[str]) -> tuple[float, int, int, float]:
+    """Wall time (s), peak RSS (bytes), exit code and CPU time (user + system, s) of one child."""
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     t = time.perf_counter()
     p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env, cwd=ROOT)
@@ -59,7 +62,7 @@ def run(cmd: list[str]) -> tuple[float, int, int]:
     p.stderr.close()
     if p.returncode not in (0, 4):
         print(f"  FAILED ({p.returncode}): {' '.join(cmd)}\n{err[-2000:]}", file=sys.stderr)
-    return wall, ru.ru_maxrss * 1024, p.returncode  # Linux: kilobytes
+    return wall, ru.ru_maxrss * 1024, p.returncode, ru.ru_utime + ru.ru_stime  # Linux: kilobytes
 
 
 def cli(*args: str) -> list[str]:
@@ -87,10 +90,10 @@ def main(argv=None) -> int:
                 continue
             cmd = cli("simulate", "random", str(f), "--duration", str(d), "--fd-rms", "50",
                       "--noise", "0.01", "--force")
-            wall, rss, rc = run(cmd)
+            got = run(cmd)
             recs[d] = f
             if "simulate" in cases:
-                rows.append(("simulate", d, wall, rss, rc))
+                rows.append(("simulate", d, *got))
         for case in cases:
             if case == "simulate":
                 continue
@@ -105,29 +108,36 @@ def main(argv=None) -> int:
                     raise SystemExit(f"unknown case {case}")
                 rows.append((case, d, *run(cmd)))
         # the whole process against the import floor, same run, best of five
-        floor = min(run([sys.executable, "-c", "import numpy, h5py, casadi"])[0] for _ in range(5))
-        proc = min(run(cli("fit", str(recs[60]), "--domain", "frequency"))[0] for _ in range(5))
-        proc_t = min(run(cli("fit", str(recs[60]), "--domain", "time"))[0] for _ in range(3))
+        def best(cmd, k):
+            got = [run(cmd) for _ in range(k)]
+            return min(g[0] for g in got), min(g[3] for g in got)
+
+        floor = best([sys.executable, "-c", "import numpy, h5py, casadi"], 5)
+        proc = best(cli("fit", str(recs[60]), "--domain", "frequency"), 5)
+        proc_t = best(cli("fit", str(recs[60]), "--domain", "time"), 3)
     finally:
         if a.keep is None:
             shutil.rmtree(tmp, ignore_errors=True)
     load = os.getloadavg()
     print(f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} on {os.cpu_count()} cores; "
           f"fs {FS:g} Hz; each case its own process")
-    print(f"{'case':<14} {'T s':>6} {'wall s':>8} {'peak MB':>8} {'B/sample':>9} "
-          f"{'wall/60s':>9} {'per-sample wall/60s':>20} {'rc':>3}")
+    print(f"{'case':<14} {'T s':>6} {'wall s':>8} {'cpu s':>7} {'peak MB':>8} {'B/sample':>9} "
+          f"{'peak/60s':>9} {'cpu/60s':>8} {'cpu per sample/60s':>19} {'rc':>3}")
     base = {}
-    for case, d, wall, rss, rc in rows:
+    for case, d, wall, rss, rc, cpu in rows:
         n = d * FS
         if d == durations[0]:
-            base[case] = (wall, rss)
-        w0, _ = base[case]
-        print(f"{case:<14} {d:>6} {wall:>8.2f} {rss / 1e6:>8.0f} {rss / n:>9.0f} "
-              f"{wall / w0:>9.2f} {wall / w0 * durations[0] / d:>20.2f} {rc:>3}")
-    print(f"import floor (python -c 'import numpy, h5py, casadi'): {floor:.2f} s (best of 5)")
-    print(f"qcar-id fit --domain frequency, 60 s, whole process: {proc:.2f} s (best of 5), "
-          f"{proc / floor:.1f}x the floor")
-    print(f"qcar-id fit --domain time, 60 s, whole process: {proc_t:.2f} s (best of 3)")
+            base[case] = (cpu, rss)
+        c0, r0 = base[case]
+        print(f"{case:<14} {d:>6} {wall:>8.2f} {cpu:>7.2f} {rss / 1e6:>8.0f} {rss / n:>9.0f} "
+              f"{rss / r0:>9.2f} {cpu / c0:>8.2f} {cpu / c0 * durations[0] / d:>19.2f} {rc:>3}")
+    print(f"import floor (python -c 'import numpy, h5py, casadi'): {floor[0]:.2f} s wall, "
+          f"{floor[1]:.2f} s cpu (best of 5)")
+    print(f"qcar-id fit --domain frequency, 60 s, whole process: {proc[0]:.2f} s wall "
+          f"({proc[0] / floor[0]:.1f}x the floor), {proc[1]:.2f} s cpu ({proc[1] / floor[1]:.1f}x) "
+          "(best of 5)")
+    print(f"qcar-id fit --domain time, 60 s, whole process: {proc_t[0]:.2f} s wall, "
+          f"{proc_t[1]:.2f} s cpu (best of 3)")
     return 0
 
 
