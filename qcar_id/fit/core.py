@@ -255,7 +255,6 @@ def fit_records(records: list[Record] | Record, options: FitOptions = FitOptions
     for rec in recs:
         u, y, scale, ac, nts = prepare_inputs(rec, options)
         notes += nts
-        prepared.append((u, y, scale, ac))
         if options.domain == "time":
             from .timedomain import TimeDomainRecord
 
@@ -273,6 +272,10 @@ def fit_records(records: list[Record] | Record, options: FitOptions = FitOptions
             if options.detrend:
                 notes.append("frequency domain: --detrend has no effect (offsets only touch the "
                              "DC bin, which is not fitted)")
+        # the part's own arrays where it has them (the time domain keeps views of its packed
+        # samples): one copy of the record's samples instead of two
+        prepared.append((getattr(parts[-1], "u", u), getattr(parts[-1], "y", y), scale, ac))
+    del u, y
     prob = _Joint(parts, pref)
     build_s = time.perf_counter() - t_build
     # bounds in z = log(p / p_ref); extra variables are free

@@ -126,9 +126,9 @@ def _matrices_key(dt, hold, channels, ac):
 class _TimeKernel:
     """The data-free part of a time-domain record: compiled functions and sizes.
 
-    :meth:`evaluate` reads the record from ``seg`` (its segment of the NLP
-    parameter, :attr:`TimeDomainRecord.packed`): initial-state scales (n),
-    the offset selector (ny x nv, column-major) and the samples.
+    :meth:`evaluate` reads the record from ``seg``
+    (:attr:`TimeDomainRecord.packed`, handed to each solve): initial-state
+    scales (n), the offset selector (ny x nv, column-major) and the samples.
     """
 
     def __init__(self, n, ny, nv, fold, mats, size, signature, nchunks=1):
@@ -222,8 +222,9 @@ class TimeDomainRecord:
     offset_channels : tuple of str
         Motion channels with an estimated constant offset (m/s^2, m).
     packed : ndarray
-        The record's segment of the NLP parameter ``p`` (initial-state scales,
-        offset selector, samples), set on construction.
+        The record's data as the evaluator reads it (initial-state scales,
+        offset selector, samples), set on construction; ``u`` and ``y`` are
+        then replaced by views of it (same values, no second copy).
     """
 
     u: np.ndarray
@@ -279,6 +280,10 @@ class TimeDomainRecord:
         cols[:N, 8:8 + ny] = self.y
         cols[:N, 8 + ny:] = self.mask[:, None] / self.scale[None, :]
         cols[N:, 8:] = 0.0
+        # the inputs and outputs are kept as views of the packed samples, not as copies: the
+        # caller's arrays can go (48 bytes per sample with two channels, 0.17 GB for an hour)
+        self.u = cols[:N, :4]
+        self.y = cols[:N, 8:8 + ny]
         # column b of the fold's (L*w x nb) data input is block b: its column-major nonzeros
         # are the padded samples row by row
         self.nblocks = nb
@@ -294,7 +299,7 @@ class TimeDomainRecord:
             _FOLD_CACHE[fkey] = f
         mkey = _matrices_key(1.0 / self.fs, self.hold, self.channels, self.ac)
         self._mats = _matrices_function(1.0 / self.fs, self.hold, self.channels, self.ac)
-        #: the data of this record as a segment of the NLP parameter ``p``
+        #: the data of this record in the evaluator's layout (handed to each solve)
         self.packed = packed
         self.nchunks = nchunks
         self.kernel = _TimeKernel(self.n, ny, self.nv, _FOLD_CACHE[fkey], self._mats, self.packed.size,
