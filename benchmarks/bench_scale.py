@@ -50,9 +50,18 @@ ROOT = Path(__file__).resolve().parents[1]
 FS = 1000.0
 
 
+_PYCACHE = Path(tempfile.gettempdir()) / "qcar-bench-pycache"
+
+
 def run(cmd: list[str]) -> tuple[float, int, int, float]:
-    """Wall time (s), peak RSS (bytes), exit code and CPU time (user + system, s) of one child."""
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    """Wall time (s), peak RSS (bytes), exit code and CPU time (user + system, s) of one child.
+
+    The children may cache bytecode (in a folder of their own, not in the checkout): with
+    ``PYTHONDONTWRITEBYTECODE`` set every process compiled qcar_id's sources again, which
+    an installed package never does (0.9 of 23 s of a profiled 60 s fit on a loaded machine).
+    """
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "PYTHONPYCACHEPREFIX": str(_PYCACHE)}
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
     t = time.perf_counter()
     p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env, cwd=ROOT)
     _, status, ru = os.wait4(p.pid, 0)

@@ -291,10 +291,9 @@ def fit_records(records: list[Record] | Record, options: FitOptions = FitOptions
     show, done = _progress(want and sys.stderr.isatty())
     # in a log file: one line per finished start instead
     log_starts = want and options.starts > 1 and not sys.stderr.isatty()
-    rng = np.random.default_rng(options.seed)
     starts = [np.zeros(_NP)]
-    if options.starts > 1:
-        U = _lhs(options.starts - 1, _NP, rng)
+    if options.starts > 1:  # numpy.random is imported on first use: only a multi-start needs it
+        U = _lhs(options.starts - 1, _NP, np.random.default_rng(options.seed))
         for row in U:
             starts.append(lb[:_NP] + row * (ub[:_NP] - lb[:_NP]))
     runs = []

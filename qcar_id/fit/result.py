@@ -252,9 +252,9 @@ def _whiteness(e: np.ndarray, lags: int = _WHITE_LAGS) -> dict[str, Any]:
     e = e - e.mean()
     n = e.size
     L = min(lags, n - 1)
-    nfft = 1 << int(np.ceil(np.log2(2 * n)))
-    F = np.fft.rfft(e, nfft)
-    ac = np.fft.irfft(F * np.conj(F), nfft)[: L + 1]
+    # the L + 1 lags directly: an FFT of twice the record held ~60 bytes per sample (0.23 GB
+    # for an hour at 1 kHz) for 26 numbers
+    ac = np.array([e[:n - k] @ e[k:] for k in range(L + 1)])
     rho = ac[1:] / ac[0]
     band = _Z99 / np.sqrt(n)
     out = int(np.sum(np.abs(rho) > band))

@@ -346,8 +346,11 @@ class TimeDomainRecord:
             Samples in the cost per channel.
         """
         ym = self.simulate(V, pref) if y_model is None else y_model
-        e = (self.y - ym) * (self.mask[:, None] / self.scale[None, :])
-        return (e**2).sum(axis=0), np.full(self.ny, int(self.mask.sum()))
+        rss = np.empty(self.ny)
+        for j in range(self.ny):  # a channel at a time: no (N, ny) temporaries
+            e = (self.y[:, j] - ym[:, j]) * (self.mask / self.scale[j])
+            rss[j] = e @ e
+        return rss, np.full(self.ny, int(self.mask.sum()))
 
     def channel_jtj(self, V: np.ndarray, pref: np.ndarray, factor) -> np.ndarray:
         """``J' D J`` with ``D`` multiplying channel ``c``'s residuals by ``factor[c]**2``.
