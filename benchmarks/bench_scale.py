@@ -27,12 +27,23 @@ before branch ``long`` the record's problem (``TimeDomainRecord``) took 34-62 s
 and raised the peak from 0.21 to 1.15 GB, all of it the construction of the
 third ``Function.fold`` over the whole record (31 s, 0.8 GB alone); an hour
 peaked at 9.0 GB.  Driving the fixed-size chunk from numpy instead: 1.4 s and
-0.28 GB peak at that stage, 0.68 GB for the whole fit, 3.3 GB for an hour.
-What is left grows with the NLP parameter ``p`` (all samples, 96 B each with
-two channels): ``nlpsol`` construction +0.17 GB and the solve +0.18 GB at
-600 s (CasADi's copies of ``p``), ``_Joint.packed`` one more copy, and the
-result's simulation (complex modal arrays).  ``check_records`` imports
-scipy.signal (about 40 MB, seconds on a loaded machine).
+0.28 GB peak at that stage, 0.67 GB for the whole fit, 3.3 GB for an hour.
+
+Branch ``longmem`` (same 600 s record, a 5 ms RSS sampler around each stage):
+the samples no longer pass through IPOPT's parameter ``p`` (``nlpsol``
+construction had added 0.18 GB and the solve 0.24 GB at 600 s, CasADi's copies
+of ``p``; ``_Joint.packed`` 0.06 GB more), the result's simulation runs in
+blocks of 65 536 samples (one pass held ~290 B per sample of complex modal
+arrays), ``channel_jtj`` scales the weights chunk by chunk instead of copying
+the packed samples, the whiteness test takes its 26 lags directly instead of
+an FFT of twice the record (~60 B per sample), ``TimeDomainRecord`` keeps
+``u``/``y`` as views of its packed samples, and the sign check's Welch
+estimate works through segments in batches without ``scipy.signal``.  Peak of
+the 600 s fit 0.67 -> 0.37 GB (solve +4 MB instead of +0.41 GB); an hour
+1.31 GB with the first three of these (3.4 GB before), the rest measured in
+the README beside this file.  What is left per sample: the record's channels
+(8 B each, 7 here), the packed samples (96 B with two channels) and the
+model outputs of the result (16 B).
 """
 
 from __future__ import annotations

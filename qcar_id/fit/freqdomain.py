@@ -135,17 +135,72 @@ def _rj_function(channels, ac_flags, deg, K):
         fbj = ca.Function(name, [v, ps, ds], [ca.sumsqr(rb), ca.mtimes(Jb.T, rb), ca.mtimes(Jb.T, Jb), rb],
                           {"cse": True})
         fbj, how = compiled(fbj)
-        got = (fbj.map("qcar_freq_fgh", "serial", K, [0, 1], [0, 1, 2], {}), how)
+        got = (_BinMap(fbj, K), how)
         _RJ_CACHE[key] = got
     return got
+
+
+_BINS = 256  # bins per call of the mapped bin function
+
+
+class _BinMap:
+    """The compiled per-bin function driven over ``K`` bins, ``_BINS`` at a time.
+
+    Equivalent to ``fbj.map(name, "serial", K, [0, 1], [0, 1, 2])`` (the first
+    three outputs summed over the bins, the residuals stacked), to the last bit:
+    the sums run bin after bin in the same order, the running total entering
+    each chunk as its first row.  That reducing map built a graph of ``K``
+    calls: 0.23 s of a 1.3 s ``fit --domain frequency`` process at 60 s and
+    1 kHz (K = 1900), growing with ``K``; a plain map is built in O(1).
+    """
+
+    def __init__(self, fbj, K):
+        self.fbj, self.K = fbj, K
+        self.nd = fbj.nnz_in(2)
+        self._maps = {}
+
+    def size1_in(self, i):
+        return self.fbj.size1_in(i)
+
+    def nnz_in(self, i):
+        return self.fbj.nnz_in(i) * (self.K if i == 2 else 1)
+
+    def _map(self, k):
+        m = self._maps.get(k)
+        if m is None:
+            m = self._maps[k] = self.fbj.map("qcar_freq_fgh", "serial", k, [0, 1], [], {})
+        return m
+
+    def evaluate(self, V, pref, table):
+        """``(cost, J'r, J'J column-major, residuals)`` over all bins (``table``: nd x K, F order)."""
+        table = np.ascontiguousarray(table).ravel(order="F") if table.ndim > 1 else table
+        sizes = [self.fbj.nnz_out(i) for i in range(4)]
+        acc = [np.zeros(n) for n in sizes[:3]]
+        res = np.empty(sizes[3] * self.K)
+        for k0 in range(0, self.K, _BINS):
+            k = min(_BINS, self.K - k0)
+            rows = [np.empty((k + 1, n)) for n in sizes[:3]]
+            buf, run = self._map(k).buffer()
+            buf.set_arg(0, memoryview(V))
+            buf.set_arg(1, memoryview(pref))
+            buf.set_arg(2, memoryview(table[k0 * self.nd:(k0 + k) * self.nd]))
+            for i, r in enumerate(rows):
+                r[0] = acc[i]
+                buf.set_res(i, memoryview(r[1:]))
+            buf.set_res(3, memoryview(res[k0 * sizes[3]:(k0 + k) * sizes[3]]))
+            run()
+            del buf, run
+            # axis 0 of a C-ordered array sums row after row: total + bin k0 + bin k0+1 ...
+            # (a single column would be summed pairwise: the cost runs through cumsum)
+            acc = [np.cumsum(rows[0][:, 0])[-1:], rows[1].sum(axis=0), rows[2].sum(axis=0)]
+        return acc[0][0], acc[1], acc[2], res
 
 
 class _FreqKernel:
     """The data-free part of a frequency-domain record: the mapped bin function and sizes.
 
-    :meth:`evaluate` reads the bins from ``seg`` (its segment of the NLP
-    parameter, :attr:`FreqDomainRecord.packed`: the ``nd x K`` bin table,
-    column-major).
+    :meth:`evaluate` reads the bins from ``seg`` (:attr:`FreqDomainRecord.packed`,
+    handed to each solve: the ``nd x K`` bin table, column-major).
     """
 
     def __init__(self, rj, nv, signature):
@@ -156,17 +211,9 @@ class _FreqKernel:
         nv = self.nv
         V = np.ascontiguousarray(V, dtype=float)
         pref = np.ascontiguousarray(pref, dtype=float)
-        c, g, H = np.zeros(1), np.zeros(nv), np.zeros(nv * nv)
-        # through a buffer: the bins are read where they lie; a fresh buffer keeps no pointer
-        buf, run = self.rj.buffer()
-        buf.set_arg(0, memoryview(V))
-        buf.set_arg(1, memoryview(pref))
-        buf.set_arg(2, memoryview(np.ascontiguousarray(seg)))
-        for i, a in enumerate((c, g, H)):
-            buf.set_res(i, memoryview(a))
-        run()
-        del buf, run
-        return float(c[0]), g, H.reshape(nv, nv, order="F")
+        # through buffers: the bins are read where they lie; fresh buffers keep no pointer
+        c, g, H, _ = self.rj.evaluate(V, pref, np.ascontiguousarray(seg))
+        return float(c), g, H.reshape(nv, nv, order="F")
 
 
 class FreqDomainRecord:
@@ -241,7 +288,7 @@ class FreqDomainRecord:
             cols += [Y[:, i].real, Y[:, i].imag, H.real, H.imag, np.full(K, inv_wc), np.full(K, wgt)]
         self.ac_flags = tuple(ac_flags)
         table = np.vstack(cols)
-        #: the data of this record as a segment of the NLP parameter ``p``
+        #: the data of this record in the evaluator's layout (handed to each solve)
         self.packed = table.ravel(order="F")
         self._rj, self.compile_status = _rj_function(self.channels, self.ac_flags, deg, K)
         self.nc = self._rj.size1_in(0) - _NP
@@ -268,8 +315,9 @@ class FreqDomainRecord:
         ndarray
             Dimensionless residuals, ``2 ny K`` of them.
         """
-        table = self.packed.reshape(-1, self.K, order="F")
-        return self._rj(V, pref, table)[3].full().T.ravel()
+        res = self._rj.evaluate(np.ascontiguousarray(V, dtype=float),
+                                np.ascontiguousarray(pref, dtype=float), self.packed)[3]
+        return res  # bin after bin, the residuals of each bin together
 
     def channel_rss(self, V, pref, y_model=None):
         """Sum of squared weighted residuals per channel, and the count of each.
