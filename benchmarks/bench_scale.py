@@ -39,9 +39,8 @@ the packed samples, the whiteness test takes its 26 lags directly instead of
 an FFT of twice the record (~60 B per sample), ``TimeDomainRecord`` keeps
 ``u``/``y`` as views of its packed samples, and the sign check's Welch
 estimate works through segments in batches without ``scipy.signal``.  Peak of
-the 600 s fit 0.67 -> 0.37 GB (solve +4 MB instead of +0.41 GB); an hour
-1.31 GB with the first three of these (3.4 GB before), the rest measured in
-the README beside this file.  What is left per sample: the record's channels
+the 600 s fit 0.67 -> 0.23 GB (solve +4 MB instead of +0.41 GB); an hour
+3.4 -> 0.87 GB (figures in the README beside this file).  What is left per sample: the record's channels
 (8 B each, 7 here), the packed samples (96 B with two channels) and the
 model outputs of the result (16 B).
 """
