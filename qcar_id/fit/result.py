@@ -253,8 +253,9 @@ def _whiteness(e: np.ndarray, lags: int = _WHITE_LAGS) -> dict[str, Any]:
     n = e.size
     L = min(lags, n - 1)
     # the L + 1 lags directly: an FFT of twice the record held ~60 bytes per sample (0.23 GB
-    # for an hour at 1 kHz) for 26 numbers
-    ac = np.array([e[:n - k] @ e[k:] for k in range(L + 1)])
+    # for an hour at 1 kHz) for 26 numbers; einsum, not BLAS: the first BLAS dot of a process
+    # starts OpenBLAS's threads (0.2 s, more on a loaded machine)
+    ac = np.array([np.einsum("i,i->", e[:n - k], e[k:]) for k in range(L + 1)])
     rho = ac[1:] / ac[0]
     band = _Z99 / np.sqrt(n)
     out = int(np.sum(np.abs(rho) > band))
