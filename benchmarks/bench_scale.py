@@ -6,9 +6,12 @@ Run from the repository root::
 
 For records of 60 s, 600 s and 3600 s at 1 kHz (``--quick``: 60 and 600 s
 only) each case runs as its own ``qcar-id`` process; the table gives the wall
-time, the peak resident memory of that process (``os.wait4`` rusage of the
-child: its own ``ru_maxrss``, not the maximum over all children), the bytes of
-peak memory per sample and both figures as a ratio to the 60 s case.  Then
+time, the CPU time (user + system) and the peak resident memory of that
+process (``os.wait4`` rusage of the child: its own ``ru_maxrss``, not the
+maximum over all children), the bytes of peak memory per sample, and the peak
+and the CPU time (whole and per sample) as a ratio to the 60 s case.  On a
+loaded machine the CPU time is the figure to compare: the wall time then
+measures the other processes too.  Then
 the whole-process time of ``qcar-id fit --domain frequency`` on the 60 s
 record beside the bare import floor ``python -c "import numpy, h5py, casadi"``
 (best of five of each, same run).  The machine's load average is printed with
@@ -24,12 +27,22 @@ before branch ``long`` the record's problem (``TimeDomainRecord``) took 34-62 s
 and raised the peak from 0.21 to 1.15 GB, all of it the construction of the
 third ``Function.fold`` over the whole record (31 s, 0.8 GB alone); an hour
 peaked at 9.0 GB.  Driving the fixed-size chunk from numpy instead: 1.4 s and
-0.28 GB peak at that stage, 0.68 GB for the whole fit, 3.3 GB for an hour.
-What is left grows with the NLP parameter ``p`` (all samples, 96 B each with
-two channels): ``nlpsol`` construction +0.17 GB and the solve +0.18 GB at
-600 s (CasADi's copies of ``p``), ``_Joint.packed`` one more copy, and the
-result's simulation (complex modal arrays).  ``check_records`` imports
-scipy.signal (about 40 MB, seconds on a loaded machine).
+0.28 GB peak at that stage, 0.67 GB for the whole fit, 3.3 GB for an hour.
+
+Branch ``longmem`` (same 600 s record, a 5 ms RSS sampler around each stage):
+the samples no longer pass through IPOPT's parameter ``p`` (``nlpsol``
+construction had added 0.18 GB and the solve 0.24 GB at 600 s, CasADi's copies
+of ``p``; ``_Joint.packed`` 0.06 GB more), the result's simulation runs in
+blocks of 65 536 samples (one pass held ~290 B per sample of complex modal
+arrays), ``channel_jtj`` scales the weights chunk by chunk instead of copying
+the packed samples, the whiteness test takes its 26 lags directly instead of
+an FFT of twice the record (~60 B per sample), ``TimeDomainRecord`` keeps
+``u``/``y`` as views of its packed samples, and the sign check's Welch
+estimate works through segments in batches without ``scipy.signal``.  Peak of
+the 600 s fit 0.67 -> 0.23 GB (solve +4 MB instead of +0.41 GB); an hour
+3.4 -> 0.87 GB (figures in the README beside this file).  What is left per sample: the record's channels
+(8 B each, 7 here), the packed samples (96 B with two channels) and the
+model outputs of the result (16 B).
 """
 
 from __future__ import annotations
@@ -47,9 +60,18 @@ ROOT = Path(__file__).resolve().parents[1]
 FS = 1000.0
 
 
-def run(cmd: list[str]) -> tuple[float, int, int]:
-    """Wall time (s), peak RSS (bytes) and exit code of one child process."""
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+_PYCACHE = Path(tempfile.gettempdir()) / "qcar-bench-pycache"
+
+
+def run(cmd: list[str]) -> tuple[float, int, int, float]:
+    """Wall time (s), peak RSS (bytes), exit code and CPU time (user + system, s) of one child.
+
+    The children may cache bytecode (in a folder of their own, not in the checkout): with
+    ``PYTHONDONTWRITEBYTECODE`` set every process compiled qcar_id's sources again, which
+    an installed package never does (0.9 of 23 s of a profiled 60 s fit on a loaded machine).
+    """
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "PYTHONPYCACHEPREFIX": str(_PYCACHE)}
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
     t = time.perf_counter()
     p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env, cwd=ROOT)
     _, status, ru = os.wait4(p.pid, 0)
@@ -59,7 +81,7 @@ def run(cmd: list[str]) -> tuple[float, int, int]:
     p.stderr.close()
     if p.returncode not in (0, 4):
         print(f"  FAILED ({p.returncode}): {' '.join(cmd)}\n{err[-2000:]}", file=sys.stderr)
-    return wall, ru.ru_maxrss * 1024, p.returncode  # Linux: kilobytes
+    return wall, ru.ru_maxrss * 1024, p.returncode, ru.ru_utime + ru.ru_stime  # Linux: kilobytes
 
 
 def cli(*args: str) -> list[str]:
@@ -87,10 +109,10 @@ def main(argv=None) -> int:
                 continue
             cmd = cli("simulate", "random", str(f), "--duration", str(d), "--fd-rms", "50",
                       "--noise", "0.01", "--force")
-            wall, rss, rc = run(cmd)
+            got = run(cmd)
             recs[d] = f
             if "simulate" in cases:
-                rows.append(("simulate", d, wall, rss, rc))
+                rows.append(("simulate", d, *got))
         for case in cases:
             if case == "simulate":
                 continue
@@ -105,29 +127,36 @@ def main(argv=None) -> int:
                     raise SystemExit(f"unknown case {case}")
                 rows.append((case, d, *run(cmd)))
         # the whole process against the import floor, same run, best of five
-        floor = min(run([sys.executable, "-c", "import numpy, h5py, casadi"])[0] for _ in range(5))
-        proc = min(run(cli("fit", str(recs[60]), "--domain", "frequency"))[0] for _ in range(5))
-        proc_t = min(run(cli("fit", str(recs[60]), "--domain", "time"))[0] for _ in range(3))
+        def best(cmd, k):
+            got = [run(cmd) for _ in range(k)]
+            return min(g[0] for g in got), min(g[3] for g in got)
+
+        floor = best([sys.executable, "-c", "import numpy, h5py, casadi"], 5)
+        proc = best(cli("fit", str(recs[60]), "--domain", "frequency"), 5)
+        proc_t = best(cli("fit", str(recs[60]), "--domain", "time"), 3)
     finally:
         if a.keep is None:
             shutil.rmtree(tmp, ignore_errors=True)
     load = os.getloadavg()
     print(f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} on {os.cpu_count()} cores; "
           f"fs {FS:g} Hz; each case its own process")
-    print(f"{'case':<14} {'T s':>6} {'wall s':>8} {'peak MB':>8} {'B/sample':>9} "
-          f"{'wall/60s':>9} {'per-sample wall/60s':>20} {'rc':>3}")
+    print(f"{'case':<14} {'T s':>6} {'wall s':>8} {'cpu s':>7} {'peak MB':>8} {'B/sample':>9} "
+          f"{'peak/60s':>9} {'cpu/60s':>8} {'cpu per sample/60s':>19} {'rc':>3}")
     base = {}
-    for case, d, wall, rss, rc in rows:
+    for case, d, wall, rss, rc, cpu in rows:
         n = d * FS
         if d == durations[0]:
-            base[case] = (wall, rss)
-        w0, _ = base[case]
-        print(f"{case:<14} {d:>6} {wall:>8.2f} {rss / 1e6:>8.0f} {rss / n:>9.0f} "
-              f"{wall / w0:>9.2f} {wall / w0 * durations[0] / d:>20.2f} {rc:>3}")
-    print(f"import floor (python -c 'import numpy, h5py, casadi'): {floor:.2f} s (best of 5)")
-    print(f"qcar-id fit --domain frequency, 60 s, whole process: {proc:.2f} s (best of 5), "
-          f"{proc / floor:.1f}x the floor")
-    print(f"qcar-id fit --domain time, 60 s, whole process: {proc_t:.2f} s (best of 3)")
+            base[case] = (cpu, rss)
+        c0, r0 = base[case]
+        print(f"{case:<14} {d:>6} {wall:>8.2f} {cpu:>7.2f} {rss / 1e6:>8.0f} {rss / n:>9.0f} "
+              f"{rss / r0:>9.2f} {cpu / c0:>8.2f} {cpu / c0 * durations[0] / d:>19.2f} {rc:>3}")
+    print(f"import floor (python -c 'import numpy, h5py, casadi'): {floor[0]:.2f} s wall, "
+          f"{floor[1]:.2f} s cpu (best of 5)")
+    print(f"qcar-id fit --domain frequency, 60 s, whole process: {proc[0]:.2f} s wall "
+          f"({proc[0] / floor[0]:.1f}x the floor), {proc[1]:.2f} s cpu ({proc[1] / floor[1]:.1f}x) "
+          "(best of 5)")
+    print(f"qcar-id fit --domain time, 60 s, whole process: {proc_t[0]:.2f} s wall, "
+          f"{proc_t[1]:.2f} s cpu (best of 3)")
     return 0
 
 

@@ -126,9 +126,9 @@ def _matrices_key(dt, hold, channels, ac):
 class _TimeKernel:
     """The data-free part of a time-domain record: compiled functions and sizes.
 
-    :meth:`evaluate` reads the record from ``seg`` (its segment of the NLP
-    parameter, :attr:`TimeDomainRecord.packed`): initial-state scales (n),
-    the offset selector (ny x nv, column-major) and the samples.
+    :meth:`evaluate` reads the record from ``seg``
+    (:attr:`TimeDomainRecord.packed`, handed to each solve): initial-state
+    scales (n), the offset selector (ny x nv, column-major) and the samples.
     """
 
     def __init__(self, n, ny, nv, fold, mats, size, signature, nchunks=1):
@@ -142,7 +142,13 @@ class _TimeKernel:
         self.signature = signature
         self._nout = fold.nnz_out(0)
 
-    def evaluate(self, V: np.ndarray, seg: np.ndarray, pref: np.ndarray):
+    def evaluate(self, V: np.ndarray, seg: np.ndarray, pref: np.ndarray, factor=None):
+        """Cost, ``J'e`` and ``J'J`` at ``V`` over the record segment ``seg``.
+
+        ``factor`` (one per channel, optional) multiplies the residual weights of
+        each channel, applied to a copy of one chunk at a time (never a copy of
+        the record).
+        """
         n, ny, nv = self.n, self.ny, self.nv
         z = V[:_NP]
         m, dm, *_ = self.mats(z, pref)
@@ -167,9 +173,16 @@ class _TimeKernel:
         # order as one fold over the whole record
         buf, run = self.fold.buffer()
         acc = acc0
+        w = 8 + 2 * ny
+        if factor is not None:
+            factor = np.asarray(factor, dtype=float)[None, :]
         for c in range(self.nchunks):
+            chunk = data[c * step:(c + 1) * step]
+            if factor is not None:
+                chunk = chunk.copy()
+                chunk.reshape(-1, w)[:, 8 + ny:] *= factor  # a view: one row per sample
             buf.set_arg(0, memoryview(acc))
-            buf.set_arg(1, memoryview(data[c * step:(c + 1) * step]))
+            buf.set_arg(1, memoryview(chunk))
             buf.set_res(0, memoryview(bufs[c % 2]))
             run()
             acc = bufs[c % 2]
@@ -209,8 +222,9 @@ class TimeDomainRecord:
     offset_channels : tuple of str
         Motion channels with an estimated constant offset (m/s^2, m).
     packed : ndarray
-        The record's segment of the NLP parameter ``p`` (initial-state scales,
-        offset selector, samples), set on construction.
+        The record's data as the evaluator reads it (initial-state scales,
+        offset selector, samples), set on construction; ``u`` and ``y`` are
+        then replaced by views of it (same values, no second copy).
     """
 
     u: np.ndarray
@@ -266,6 +280,10 @@ class TimeDomainRecord:
         cols[:N, 8:8 + ny] = self.y
         cols[:N, 8 + ny:] = self.mask[:, None] / self.scale[None, :]
         cols[N:, 8:] = 0.0
+        # the inputs and outputs are kept as views of the packed samples, not as copies: the
+        # caller's arrays can go (48 bytes per sample with two channels, 0.17 GB for an hour)
+        self.u = cols[:N, :4]
+        self.y = cols[:N, 8:8 + ny]
         # column b of the fold's (L*w x nb) data input is block b: its column-major nonzeros
         # are the padded samples row by row
         self.nblocks = nb
@@ -281,7 +299,7 @@ class TimeDomainRecord:
             _FOLD_CACHE[fkey] = f
         mkey = _matrices_key(1.0 / self.fs, self.hold, self.channels, self.ac)
         self._mats = _matrices_function(1.0 / self.fs, self.hold, self.channels, self.ac)
-        #: the data of this record as a segment of the NLP parameter ``p``
+        #: the data of this record in the evaluator's layout (handed to each solve)
         self.packed = packed
         self.nchunks = nchunks
         self.kernel = _TimeKernel(self.n, ny, self.nv, _FOLD_CACHE[fkey], self._mats, self.packed.size,
@@ -328,14 +346,17 @@ class TimeDomainRecord:
             Samples in the cost per channel.
         """
         ym = self.simulate(V, pref) if y_model is None else y_model
-        e = (self.y - ym) * (self.mask[:, None] / self.scale[None, :])
-        return (e**2).sum(axis=0), np.full(self.ny, int(self.mask.sum()))
+        rss = np.empty(self.ny)
+        for j in range(self.ny):  # a channel at a time: no (N, ny) temporaries
+            e = (self.y[:, j] - ym[:, j]) * (self.mask / self.scale[j])
+            rss[j] = e @ e
+        return rss, np.full(self.ny, int(self.mask.sum()))
 
     def channel_jtj(self, V: np.ndarray, pref: np.ndarray, factor) -> np.ndarray:
         """``J' D J`` with ``D`` multiplying channel ``c``'s residuals by ``factor[c]**2``.
 
-        Evaluated by the same compiled kernel on a copy of the data whose
-        residual weights are scaled by ``factor``.
+        Evaluated by the same compiled kernel with the residual weights scaled
+        by ``factor``, one chunk at a time (no copy of the record's data).
 
         Parameters
         ----------
@@ -350,11 +371,7 @@ class TimeDomainRecord:
         -------
         ndarray, shape (nv, nv)
         """
-        seg = self.packed.copy()
-        ny = self.ny
-        data = seg[self.n + ny * self.nv:].reshape(-1, 8 + 2 * ny)  # a view: one row per sample
-        data[:, 8 + ny:] *= np.asarray(factor, dtype=float)[None, :]
-        return self.kernel.evaluate(V, seg, pref)[2]
+        return self.kernel.evaluate(V, self.packed, pref, factor)[2]
 
     def simulate(self, V: np.ndarray, pref: np.ndarray) -> np.ndarray:
         """Model outputs at ``V``, offsets included.
@@ -375,7 +392,8 @@ class TimeDomainRecord:
         _, _, Ad, B0, B1, C, D = (np.asarray(x) for x in self._mats(z, pref))
         xi0 = self.xi_scale * V[_NP:_NP + self.n]
         y = simulate_discrete(Ad, B0, B1, C, D, self.u, xi0)
-        return y + (self._O @ V)[None, :]
+        y += (self._O @ V)[None, :]
+        return y
 
 
 def _modal(Ad):
@@ -431,11 +449,18 @@ def _first_order(lam: complex, c: np.ndarray, block: int = 32) -> np.ndarray:
     return q
 
 
+_SIM_CHUNK = 65536  # samples per block of simulate_discrete: bounds its working memory
+
+
 def simulate_discrete(Ad, B0, B1, C, D, u, xi0) -> np.ndarray:
     """Run ``xi+ = Ad xi + B0 u_k + B1 u_k+1``, ``y = C xi + D u_k`` (numpy).
 
     Modal form: the (balanced) ``Ad`` is diagonalised and each mode is a
-    first-order complex recursion (:func:`_first_order`).
+    first-order complex recursion (:func:`_first_order`), run over blocks of
+    :data:`_SIM_CHUNK` samples with the modal state carried from block to
+    block, so the working memory beyond the output does not grow with the
+    record (one pass over the whole record held complex arrays of all modes:
+    about 290 bytes per sample, 1 GB for an hour at 1 kHz).
 
     Parameters
     ----------
@@ -452,19 +477,28 @@ def simulate_discrete(Ad, B0, B1, C, D, u, xi0) -> np.ndarray:
         Outputs in the channels' units (m/s^2, N).
     """
     u = np.asarray(u, dtype=float)
-    u1 = np.vstack([u[1:], u[-1:]])
-    b = u @ B0.T + u1 @ B1.T
     lam, Vm, Vi = _modal(Ad)
-    c = b @ Vi.T
-    q0 = Vi @ np.asarray(xi0, dtype=float)
+    CV = C @ Vm  # y = Re(q (C Vm)') + D u: the outputs straight from the modal states
+    ViB0, ViB1 = Vi @ B0, Vi @ B1
+    q = Vi @ np.asarray(xi0, dtype=float)  # modal state at the start of the block
     N = u.shape[0]
-    Q = np.empty((N, lam.size), dtype=complex)
-    for i, li in enumerate(lam):
-        # the initial state enters as one more input sample before the first: q_k = lam^k q0
-        # + ...; an array power lam**k instead cost 9 ms of the 10 ms per mode at 60 000 samples
-        Q[:, i] = _first_order(li, np.concatenate([[q0[i]], c[:, i]]))[1:]
-    X = (Q @ Vm.T).real
-    return X @ C.T + u @ D.T
+    y = np.empty((N, C.shape[0]))
+    for s in range(0, N, _SIM_CHUNK):
+        e = min(s + _SIM_CHUNK, N)
+        uk = u[s:e]
+        u1 = u[s + 1:e + 1]
+        if u1.shape[0] < uk.shape[0]:  # the record's last sample: u_N+1 = u_N
+            u1 = np.vstack([u1, u[-1:]])
+        c = uk @ ViB0.T + u1 @ ViB1.T  # modal inputs of the block, (e - s) x n complex
+        Q = np.empty((e - s, lam.size), dtype=complex)
+        for i, li in enumerate(lam):
+            # the block's initial state enters as one more input sample before its first: q_k =
+            # lam^k q0 + ...; an array power lam**k instead cost 9 ms of the 10 ms per mode at
+            # 60 000 samples
+            Q[:, i] = _first_order(li, np.concatenate([[q[i]], c[:, i]]))[1:]
+        q = lam * Q[-1] + c[-1]
+        y[s:e] = (Q @ CV.T).real + uk @ D.T
+    return y
 
 
 def free_responses(Ad, C, N: int) -> np.ndarray:

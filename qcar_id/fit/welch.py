@@ -196,8 +196,11 @@ class WelchFreqDomainRecord(FreqDomainRecord):
         self.n_obs = self.obs_per_channel * ny
         self.Y = None
 
-    def channel_rss(self, V, pref, y_model=None):
+    def channel_rss(self, V, pref, y_model=None, residuals=None):
         """Sum of squared weighted residuals per channel, and the observations of each.
+
+        ``residuals``: :meth:`residuals` at ``V`` when the caller has them (the solver's
+        last evaluation), not evaluated again.
 
         Returns
         -------
@@ -206,7 +209,8 @@ class WelchFreqDomainRecord(FreqDomainRecord):
         n_obs : ndarray, shape (ny,)
             ``2 K N / nperseg`` (see the module docs).
         """
-        r = self.residuals(V, pref).reshape(self.K, len(self.channels), 2)
+        r = (self.residuals(V, pref) if residuals is None else np.asarray(residuals)).reshape(
+            self.K, len(self.channels), 2)
         return (r**2).sum(axis=(0, 2)), np.full(len(self.channels), self.obs_per_channel)
 
     def simulate(self, V, pref, chunk: int = 1 << 18):
