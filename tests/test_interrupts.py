@@ -135,7 +135,7 @@ def test_ctrl_c_stops_frf_random(tmp_path):
     rc, err, waited = _interrupt(
         ["frf", "random", str(DATA / "rig_random.h5"), "--csv", str(csv), "--plot", str(plot)],
         "cross spectrum", tmp_path,
-        slow=_slowed("scipy.signal", "csd", 2.0, say="cross spectrum"))
+        slow=_slowed("qcar_id.frf.spectra", "welch_spectra", 2.0, say="cross spectrum"))
     _check(rc, err, waited, [csv, plot], cwd=tmp_path)
 
 

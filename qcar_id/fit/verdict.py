@@ -86,12 +86,13 @@ def unit_factors(params, initial) -> list[str]:
     """Parameters about 9.81 or 1000 times (or 1/9.81, 1/1000 of) their start, within 5 %.
 
     A hint, not a proof (a start can be that far off): :func:`judge` makes such a fit
-    ``doubtful`` and names it among the units cause.
+    ``doubtful`` and names it among the units cause.  Only the masses and stiffnesses:
+    they are what a unit slip (g for kg, N/mm for N/m) lands on, while a damping the data
+    barely determine (``b_u``, ``b_sf``) can wander decades from its start by itself (a
+    fitted road delay left ``b_u`` at 968 times its start on a simulated record).
     """
-    from ..params import PARAM_NAMES
-
     out = []
-    for n in PARAM_NAMES:
+    for n in ("m_s", "m_u", "k_s", "k_u"):
         r = getattr(params, n) / getattr(initial, n)
         for f, why in _UNIT_FACTORS.items():
             if abs(abs(np.log(r)) - np.log(f)) < np.log(1.05):
