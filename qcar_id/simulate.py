@@ -325,7 +325,7 @@ def road_record(p: QuarterCarParams, *, road_class: str = "C", speed_m_s: float 
 
 def sweep_records(p: QuarterCarParams, *, freqs_hz=thesis.SWEEP_FREQS_HZ, amplitude_m: float = thesis.SWEEP_AMPLITUDE_M,
                   fs: float = 1000.0, settle_s: float = 2.0, dwell_s: float = 3.0, seed: int = 0,
-                  sensors: SensorSettings = SensorSettings()) -> list[Record]:
+                  sensors: SensorSettings = SensorSettings(), structure=None) -> list[Record]:
     """Sine dwells (default +-2 mm, 3 to 19 Hz in 1 Hz steps), one record each.
 
     Each dwell is simulated exactly from rest; the settling time (rounded up
@@ -353,6 +353,11 @@ def sweep_records(p: QuarterCarParams, *, freqs_hz=thesis.SWEEP_FREQS_HZ, amplit
         Seed of the sensor noise.
     sensors : SensorSettings
         Sensor effects (default: none); they run through the settling time.
+    structure : ModelStructure, optional
+        Extensions of the car (:mod:`qcar_id.structure`): each dwell's inputs are
+        generated as for the linear car, its response (settling included, from rest)
+        by :func:`qcar_id.extended.simulate_extended` (RK4); stored as attribute
+        ``model``.  ``None`` or no extensions: the exact linear simulation.
 
     Returns
     -------
@@ -397,7 +402,8 @@ def sweep_records(p: QuarterCarParams, *, freqs_hz=thesis.SWEEP_FREQS_HZ, amplit
                "settle_s": settle_s, "dwell_s": dwell_s, "seed": seed}
         rec = _make_record(sim, p, fs, sensors, rng_s, gen, name=name,
                            extra_attrs={"frequency_hz": f, "cycles": sim["cycles"],
-                                        "settle_s": float(sim["settle_s_used"])})
+                                        "settle_s": float(sim["settle_s_used"])},
+                           structure=structure)
         out.append(rec.slice(int(sim["n_settle"])))
     return out
 

@@ -100,7 +100,6 @@ def sweep_cmd(
     """Sine dwells (default +-2 mm, 3 to 19 Hz in 1 Hz steps), as in thesis sec. 5.4."""
     from .._io import check_output
     from ..errors import UsageError
-    from ..params import load_params
     from ..records import write_records
     from ..simulate import frequency_grid, sweep_notes, sweep_records
     from ._common import command_line, note
@@ -119,13 +118,11 @@ def sweep_cmd(
     check_output(out, force=force)  # fail before simulating, not after
     from ..structure import load_model
 
-    if not load_model(params)[1].is_linear:
-        raise UsageError(f"--params {params}: simulate sweep runs the linear car only; the file's "
-                         "\"model\" extensions are simulated by simulate random and simulate road")
-    recs = sweep_records(load_params(params), freqs_hz=fl, amplitude_m=amplitude, fs=fs,
+    p, structure = load_model(params)  # a file with "model": the extended car
+    recs = sweep_records(p, freqs_hz=fl, amplitude_m=amplitude, fs=fs,
                          settle_s=settle, dwell_s=dwell, seed=seed,
                          sensors=_sensors(noise, noise_channels, bias_a_s, bias_a_u, ft_ac_hz,
-                                          adc_bits, adc_full_scale_g))
+                                          adc_bits, adc_full_scale_g), structure=structure)
     write_records(out, recs, force=force, root_attrs={"command": command_line(ctx)})
     _done(out, recs)
     for text in sweep_notes(recs):
