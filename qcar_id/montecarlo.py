@@ -376,6 +376,23 @@ class MonteCarloResult:
 
         return pd.DataFrame([p.to_dict() for p in self.parameters]).set_index("name")
 
+    def to_csv_frame(self):
+        """:meth:`to_pandas` as ``summary.csv`` holds it: the dimensionless columns named
+        ``"name [unit]"`` (:func:`qcar_id._io.with_units`: ``coverage [1]``,
+        ``std_percent [%]``); ``truth``, ``mean``, ``std``, ``bias``, ``bias_se`` and
+        ``mean_se`` are in the row's ``unit`` (the parameter's, ``N/m/kg`` for a ratio).
+
+        Returns
+        -------
+        pandas.DataFrame
+        """
+        from ._io import with_units
+
+        df = self.to_pandas()
+        units = {c: "1" for c in df.columns if c.startswith(("coverage", "se_ratio"))}
+        units.update({c: "%" for c in df.columns if c.endswith("_percent")})
+        return with_units(df, units)
+
     def to_json(self) -> str:
         """The document of :meth:`to_dict` as a strict JSON string."""
         from ._io import dumps
@@ -409,7 +426,7 @@ def montecarlo_summary(items, settings: MonteCarloSettings | None = None,
         if it["status"] != "ok":
             failed[it["status"]] = failed.get(it["status"], 0) + 1
     names = [(n, n, PARAM_UNITS[n]) for n in PARAM_NAMES]
-    names += [(f"{n}/m_s", f"{n}_m_s", "-" if n == "m_u" else f"{PARAM_UNITS[n]}/kg")
+    names += [(f"{n}/m_s", f"{n}_m_s", "1" if n == "m_u" else f"{PARAM_UNITS[n]}/kg")
               for n in PARAM_NAMES[1:]]
     spreads = []
     for label, col, unit in names:
@@ -596,7 +613,7 @@ def run_montecarlo(
     out = Path(out_dir)
     write_text_atomic(out / "summary.json", mc.to_json())
     with atomic_path(out / "summary.csv", force=True) as tmp:
-        mc.to_pandas().to_csv(tmp)
+        mc.to_csv_frame().to_csv(tmp)
     if plot and mc.converged:
         mc.plot(res.items, path=out / "montecarlo.png")
     return res, mc

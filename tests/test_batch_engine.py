@@ -180,7 +180,9 @@ def test_mixed_batch_one_row_per_record(cluster, recs, tmp_path):
     assert row["rms_a_u"] == pytest.approx(np.sqrt(np.mean(a_u**2)), rel=1e-12)
     # the table on disk (both formats) and one item JSON per job
     pq = _table(out / "summary.parquet")
-    csv = pd.read_csv(out / "summary.csv").drop(columns=VOLATILE)
+    csv = pd.read_csv(out / "summary.csv")
+    csv.columns = csv.columns.str.replace(r" \[.*\]$", "", regex=True)  # docs/formats.md
+    csv = csv.drop(columns=VOLATILE)
     assert len(pq) == len(csv) == 8
     assert sorted(pq["key"]) == sorted(csv["key"])
     items = sorted((out / "items").glob("*.json"))
@@ -200,6 +202,38 @@ def test_mixed_batch_one_row_per_record(cluster, recs, tmp_path):
                          "--scheduler", cluster])
     assert r.exit_code == 0, r.output
     assert "3 job(s): 3 ok" in r.output and (tmp_path / "g" / "summary.csv").exists()
+
+
+def test_batch_csv_names_each_column_with_its_unit(cluster, recs, tmp_path):
+    """The CSV tables say each column's unit (issue 13); the Parquet tables keep bare names."""
+    files = [recs / "good0.h5", recs / "good1.h5"]
+    run_batch(plan_jobs(files, "summary", {}), tmp_path / "i", table="summary", scheduler=cluster)
+    df = pd.read_csv(tmp_path / "i" / "summary.csv").set_index("file")
+    # what the quantities are measured in, written out here, not taken from the code
+    for col in ("wall_s [s]", "cpu_s [s]", "duration_s [s]", "sample_rate_hz [Hz]",
+                "rms_a_s [m/s^2]", "rms_a_u [m/s^2]", "rms_w [m]", "rms_w_dot [m/s]",
+                "rms_F_t [N]", "status", "sha256", "samples", "channels"):
+        assert col in df.columns, (col, list(df.columns))
+    with h5py.File(recs / "good1.h5") as f:
+        a_s, fs = f["a_s"][()], float(f.attrs["sample_rate_hz"])
+        assert f["a_s"].attrs["units"] in ("m/s^2", b"m/s^2")
+    row = df.loc[str(recs / "good1.h5")]
+    assert row["rms_a_s [m/s^2]"] == pytest.approx(np.sqrt(np.mean(a_s**2)), rel=1e-12)
+    assert row["duration_s [s]"] == pytest.approx(a_s.size / fs)
+    assert row["sample_rate_hz [Hz]"] == pytest.approx(fs)
+    pq = pd.read_parquet(tmp_path / "i" / "summary.parquet")
+    assert "rms_a_s" in pq.columns and not any("[" in c for c in pq.columns)
+    bare = df.reset_index().rename(columns=lambda c: c.split(" [")[0])
+    assert list(bare.columns) == list(pq.columns)
+
+    opts = {"params": QuarterCarParams.preset("thesis").to_dict(), "channels": ["a_s", "F_t"]}
+    run_batch(plan_jobs(files, "score", opts), tmp_path / "s", table="scores", scheduler=cluster)
+    sc = pd.read_csv(tmp_path / "s" / "scores.csv")
+    for col in ("a_s_db [dB]", "a_s_percent [%]", "a_s_fit_percent [%]", "F_t_db [dB]",
+                "method"):
+        assert col in sc.columns, (col, list(sc.columns))
+    pq = pd.read_parquet(tmp_path / "s" / "scores.parquet")
+    np.testing.assert_allclose(sc["a_s_percent [%]"], pq["a_s_percent"], rtol=1e-12)
 
 
 def test_resume_redoes_only_what_is_missing(cluster, recs, tmp_path):

@@ -59,6 +59,11 @@ def test_batch_evaluate_passes_every_option(cluster, tmp_path):
     assert row["status"] == "ok" and row["skip_s"] == 1.5
     for est, m in ref.metrics.items():
         assert row[f"{est}_db"] == pytest.approx(m["db"], rel=1e-12)
+    csv = pd.read_csv(tmp_path / "a" / "evaluations.csv").set_index("file")
+    for col in ("skip_s [s]", "w_db [dB]", "w_percent [%]", "F_t_fit_percent [%]",
+                "liftoff_fraction [1]", "liftoff_episodes", "estimator", "settings"):
+        assert col in csv.columns, (col, list(csv.columns))
+    assert csv.loc[str(sweep), "skip_s [s]"] == 1.5
     item = json.loads(next((tmp_path / "a" / "items").glob("*.json")).read_text())
     assert item["schema"] == "qcar-id.batch-item/1"
 
@@ -117,6 +122,22 @@ def test_batch_fit_mixed_records(cluster, noisy, tmp_path):
     assert doc["schema"] == "qcar-id.fit/1"
     p = QuarterCarParams.from_mapping(doc["parameters"])
     assert p.k_s == pytest.approx(df.loc[str(noisy / "run0.h5"), "k_s"], rel=1e-12)
+    # the CSV beside the Parquet table says each column's unit (issue 13), the fit
+    # document's units for the parameters; a ratio p/m_s is p's unit per kg
+    csv = pd.read_csv(tmp_path / "out" / "fits.csv").set_index("file")
+    expect = {"m_s [kg]": ("m_s", "kg"), "k_s [N/m]": ("k_s", "N/m"),
+              "b_sf_se [N s/m]": ("b_sf_se", "N s/m"), "k_u_hi [N/m]": ("k_u_hi", "N/m"),
+              "k_s_m_s [N/m/kg]": ("k_s_m_s", None), "m_u_m_s [1]": ("m_u_m_s", None),
+              "a_s_percent [%]": ("a_s_percent", None), "a_u_db [dB]": ("a_u_db", None),
+              "solve_s [s]": ("solve_s", None), "condition_number [1]": ("condition_number", None)}
+    for col, (bare, unit) in expect.items():
+        assert col in csv.columns, (col, list(csv.columns))
+        if unit is not None:
+            assert doc["units"][bare.removesuffix("_se").removesuffix("_hi")] == unit
+        np.testing.assert_allclose(csv.loc[str(noisy / "run0.h5"), col],
+                                   df.loc[str(noisy / "run0.h5"), bare], rtol=1e-12)
+    for col in ("status", "solver_status", "iterations", "k_s_at_bound", "warnings"):
+        assert col in csv.columns  # text and counts keep their names
 
 
 def test_batch_fit_cli_resume_and_local_equals_in_process(cluster, noisy, tmp_path):
@@ -166,6 +187,26 @@ def test_montecarlo_cli_small(cluster, tmp_path):
     assert summary["parameters"]["k_s/m_s"]["coverage"] == pytest.approx(k / 6)
     np.testing.assert_allclose(summary["parameters"]["k_s"]["std"],
                                per_seed["k_s"].std(ddof=1), rtol=1e-12)
+    # units in both CSV files (issue 13): the per-seed table in its header, the summary's
+    # values in each row's `unit` (a stiffness in N/m, a stiffness per mass in N/m/kg)
+    table = pd.read_csv(out / "montecarlo.csv")
+    for col in ("k_s [N/m]", "k_s_true [N/m]", "b_s_se [N s/m]", "m_s [kg]",
+                "k_s_m_s [N/m/kg]", "k_s_m_s_covered [1]", "a_s_percent [%]", "seed"):
+        assert col in table.columns, (col, list(table.columns))
+    np.testing.assert_allclose(np.sort(table["k_s [N/m]"]), np.sort(per_seed["k_s"]), rtol=1e-12)
+    mc = pd.read_csv(out / "summary.csv").set_index("name")
+    for col in ("unit", "truth", "std", "coverage [1]", "coverage_lo [1]", "se_ratio [1]",
+                "std_percent [%]", "bias_percent [%]", "n"):
+        assert col in mc.columns, (col, list(mc.columns))
+    assert mc.loc["k_s", "unit"] == "N/m" and mc.loc["m_s", "unit"] == "kg"
+    assert mc.loc["b_sf", "unit"] == "N s/m" and mc.loc["k_s/m_s", "unit"] == "N/m/kg"
+    assert mc.loc["m_u/m_s", "unit"] == "1"
+    for name in ("k_s", "k_s/m_s"):
+        assert mc.loc[name, "unit"] == summary["parameters"][name]["unit"]
+        assert mc.loc[name, "truth"] == pytest.approx(summary["parameters"][name]["truth"])
+        assert mc.loc[name, "coverage [1]"] == pytest.approx(summary["parameters"][name]["coverage"])
+        assert mc.loc[name, "std_percent [%]"] == pytest.approx(
+            100 * summary["parameters"][name]["std"] / summary["parameters"][name]["truth"])
 
 
 def test_resume_and_force_exclude_each_other(tmp_path):

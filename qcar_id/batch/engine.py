@@ -4,7 +4,7 @@ Layout of an output folder ``OUT``::
 
     OUT/items/KEY.json     one item per job, written atomically as it arrives
     OUT/<table>.parquet    the table, one row per job (rebuilt from the items)
-    OUT/<table>.csv        the same table as CSV
+    OUT/<table>.csv        the same table as CSV, each column "name [unit]"
     OUT/batch.json         what was run: kind, options, counts, versions
 
 ``KEY`` is :attr:`JobSpec.key` (content SHA-256, group, options hash), so a
@@ -250,14 +250,16 @@ def items_table(items: Sequence[dict[str, Any]]):
 
 
 def _write_table(items, out_dir: Path, name: str) -> tuple[Path, Path]:
-    from .._io import atomic_path
+    from .._io import atomic_path, with_units
+    from .units import table_units
 
     df = items_table(items)
     pq, csv = out_dir / f"{name}.parquet", out_dir / f"{name}.csv"
     with atomic_path(pq, force=True) as tmp:
         df.to_parquet(tmp, engine="pyarrow", index=False)
     with atomic_path(csv, force=True) as tmp:
-        df.to_csv(tmp, index=False)
+        # the CSV names each column with its unit (docs/formats.md); Parquet keeps bare names
+        with_units(df, table_units(df.columns)).to_csv(tmp, index=False)
     return pq, csv
 
 
