@@ -145,8 +145,12 @@ def test_verdict_poor_for_parameters_no_car_has():
     assert v["verdict"] == "poor" and "no quarter car" in v["reasons"][0]
     assert any(c.startswith("units:") for c in v["causes"])
     p0 = load_params("thesis-initial")
-    v = judge(q, w, params=dataclasses.replace(p0, b_s=p0.b_s * 1000), initial=p0)
-    assert v["verdict"] == "doubtful" and "1000" in v["reasons"][0]
+    # k_s in N/m read from a file in kgf/m: a plausible car (body mode within 0.3-8 Hz), a doubt
+    v = judge(q, w, params=dataclasses.replace(p0, k_s=p0.k_s * 9.80665), initial=p0)
+    assert v["verdict"] == "doubtful" and "9.81" in v["reasons"][0]
+    # a damping the data barely determine may wander 1000x from its start: no unit doubt
+    v = judge(q, w, params=dataclasses.replace(p0, b_u=p0.b_u * 1000), initial=p0)
+    assert v["verdict"] == "good"
 
 
 def test_a_s_in_g_fails_loudly_with_wide():
