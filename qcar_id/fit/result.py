@@ -87,13 +87,13 @@ class FitResult:
     ``check``, ``record``, ``channel``, ``value``, ``unit``, ``message``."""
     verdict: dict[str, Any] = field(default_factory=lambda: {"verdict": "good", "reasons": [],
                                                              "causes": []})
+    """``verdict`` (``good``, ``doubtful``, ``poor``), ``reasons`` and likely ``causes``
+    (:func:`qcar_id.fit.verdict.judge`)."""
     rank: int | None = None
     """Numerical rank of ``J'J`` over the parameters not fixed (:func:`conditioning`)."""
     undetermined: tuple[str, ...] = ()
     """The parameter combinations the data do not determine (the null directions of ``J'J``),
     in words: ``"the common scale of all seven"`` or ``"a combination of k_s, b_s"``."""
-    """``verdict`` (``good``, ``doubtful``, ``poor``), ``reasons`` and likely ``causes``
-    (:func:`qcar_id.fit.verdict.judge`)."""
 
     @property
     def success(self) -> bool:
