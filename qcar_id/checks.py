@@ -37,7 +37,8 @@ from .errors import RecordError
 from .params import QuarterCarParams, load_params
 from .records import G0, Record
 
-__all__ = ["CHECKS", "Finding", "check_record", "check_records", "checks_report"]
+__all__ = ["CHECKS", "Finding", "check_lazy_record", "check_record", "check_records",
+           "checks_report"]
 
 #: Names of the checks, in the order they run.
 CHECKS = ("sample_rate", "gravity", "static_load", "sign", "clipping", "stuck")
@@ -178,17 +179,30 @@ def _welch_pair(x: np.ndarray, y: np.ndarray, *, fs: float, nperseg: int):
     return np.fft.rfftfreq(nperseg, 1 / fs), Pxx * (scale / nseg), Pxy * (scale / nseg)
 
 
-def _check_sign(rec: Record, ch: str, p: QuarterCarParams) -> list[Finding]:
-    from .model import frequency_response, modes
+def _sign_band(rec, p: QuarterCarParams):
+    """The upper edge (half the first mode, Hz) and the Welch segment of the sign check."""
+    from .model import modes
 
-    w, y = rec["w"], rec[ch]
     fs = rec.sample_rate_hz
     f_hi = 0.5 * min(m.frequency_hz for m in modes(p))
+    # resolve a quarter of the band below half the first mode, as the record allows
+    nper = int(min(rec.n, 2 ** np.ceil(np.log2(4 * fs / f_hi)))) if f_hi > 0 else 0
+    return f_hi, nper
+
+
+def _check_sign(rec: Record, ch: str, p: QuarterCarParams) -> list[Finding]:
+    w, y = rec["w"], rec[ch]
+    fs = rec.sample_rate_hz
+    f_hi, nper = _sign_band(rec, p)
     if not np.any(w != w[0]) or f_hi <= 0:
         return []
-    # resolve a quarter of the band below half the first mode, as the record allows
-    nper = int(min(rec.n, 2 ** np.ceil(np.log2(4 * fs / f_hi))))
     f, Pww, Pwy = _welch_pair(w, y, fs=fs, nperseg=nper)
+    return _sign_finding(rec, ch, p, f, Pww, Pwy, f_hi)
+
+
+def _sign_finding(rec, ch: str, p: QuarterCarParams, f, Pww, Pwy, f_hi) -> list[Finding]:
+    from .model import frequency_response
+
     sel = (f > 0) & (f <= f_hi) & (Pww >= 1e-3 * Pww.max())
     if sel.sum() < 1:
         return []
@@ -212,33 +226,45 @@ def _check_sign(rec: Record, ch: str, p: QuarterCarParams) -> list[Finding]:
 
 
 def _check_clip_stuck(rec: Record, ch: str, x: np.ndarray) -> list[Finding]:
-    out = []
     lo, hi = float(np.min(x)), float(np.max(x))
+    if lo == hi:
+        return _clip_stuck_findings(rec, ch, lo, hi, None)
+    starts, lengths = _runs(x)
+    vals = x[starts]
+    sides = {v: (int(np.sum((vals == v) & (lengths >= _CLIP_RUN))), int(np.sum(lengths[vals == v])))
+             for v in (hi, lo)}
+    k = int(np.argmax(lengths))
+    return _clip_stuck_findings(rec, ch, lo, hi, (sides, (int(lengths[k]), float(vals[k]),
+                                                          int(starts[k]))))
+
+
+def _clip_stuck_findings(rec, ch: str, lo: float, hi: float, runs) -> list[Finding]:
+    """The clipping and stuck findings from a channel's extremes and ``runs``: ``({value:
+    (flat runs >= _CLIP_RUN, samples)} for hi and lo, (longest run, its value, its start))``."""
+    out = []
     if lo == hi == 0.0:
         return []  # "measured but zero": the commands that need the channel say so
     if lo == hi:
         return [Finding("stuck", rec.label, ch, float(rec.n / rec.sample_rate_hz), "s",
                         f"{rec.label}: {ch}: one value ({lo:g} {_UNITS[ch]}) over the whole "
                         "record: sensor stuck or not connected?")]
-    starts, lengths = _runs(x)
-    vals = x[starts]
+    sides, (length, value, start) = runs
     for side, v in (("upper", hi), ("lower", lo)):
-        n_runs = int(np.sum((vals == v) & (lengths >= _CLIP_RUN)))
+        n_runs, samples = sides[v]
         if n_runs >= _CLIP_RUNS:
-            share = float(np.sum(lengths[vals == v]) / x.size)
+            share = float(samples / rec.n)
             out.append(Finding("clipping", rec.label, ch, v, _UNITS[ch],
                                f"{rec.label}: {ch}: {n_runs} flat runs at its {side} extreme "
                                f"{v:g} {_UNITS[ch]} ({100 * share:.2g} % of the samples): "
                                "clipped at the sensor's or the ADC's range? Lower the "
                                "excitation or widen the range"))
-    k = int(np.argmax(lengths))
     need = max(_STUCK_MIN, int(np.ceil(_STUCK_S * rec.sample_rate_hz)))
-    if lengths[k] >= need and vals[k] not in (lo, hi):
-        dur = float(lengths[k] / rec.sample_rate_hz)
+    if length >= need and value not in (lo, hi):
+        dur = float(length / rec.sample_rate_hz)
         out.append(Finding("stuck", rec.label, ch, dur, "s",
-                           f"{rec.label}: {ch}: one value ({vals[k]:g} {_UNITS[ch]}) for "
-                           f"{dur:.3g} s ({lengths[k]} samples from t = "
-                           f"{starts[k] / rec.sample_rate_hz:.4g} s): sensor stuck, a dropout "
+                           f"{rec.label}: {ch}: one value ({value:g} {_UNITS[ch]}) for "
+                           f"{dur:.3g} s ({length} samples from t = "
+                           f"{start / rec.sample_rate_hz:.4g} s): sensor stuck, a dropout "
                            "or a held last value?"))
     return out
 
@@ -291,11 +317,120 @@ def check_record(rec: Record, params=None, channels=None, *, detrend: bool = Fal
 
 
 def check_records(records, params=None, channels=None, *, detrend: bool = False) -> list[Finding]:
-    """:func:`check_record` on each record; the findings of all, in order."""
-    recs = [records] if isinstance(records, Record) else list(records)
+    """:func:`check_record` on each record (:func:`check_lazy_record` on a
+    :class:`~qcar_id.stream.LazyRecord`); the findings of all, in order."""
+    from .stream import LazyRecord
+
+    recs = [records] if isinstance(records, (Record, LazyRecord)) else list(records)
     out: list[Finding] = []
     for r in recs:
-        out += check_record(r, params, channels, detrend=detrend)
+        check = check_lazy_record if isinstance(r, LazyRecord) else check_record
+        out += check(r, params, channels, detrend=detrend)
+    return out
+
+
+class _Runs:
+    """The runs of equal values of a channel fed in chunks, at its known extremes ``lo``,
+    ``hi``: flat runs and samples at each, and the first longest run (as :func:`_runs`)."""
+
+    def __init__(self, lo: float, hi: float) -> None:
+        self.lo, self.hi = lo, hi
+        self.sides = {hi: [0, 0], lo: [0, 0]}
+        self.best = (0, 0.0, 0)
+        self.open: tuple[float, int, int] | None = None  # value, start, length
+
+    def _close(self, v: float, s: int, n: int) -> None:
+        if v in self.sides:
+            self.sides[v][0] += n >= _CLIP_RUN
+            self.sides[v][1] += n
+        if n > self.best[0]:
+            self.best = (n, v, s)
+
+    def update(self, a: int, x: np.ndarray) -> None:
+        starts, lengths = _runs(x)
+        vals = x[starts]
+        starts = starts + a
+        if self.open is not None:
+            v, s, n = self.open
+            if vals[0] == v:
+                starts[0], lengths[0] = s, lengths[0] + n
+            else:
+                self._close(v, s, n)
+        for v, s, n in zip(vals[:-1].tolist(), starts[:-1].tolist(), lengths[:-1].tolist(),
+                           strict=True):
+            self._close(v, s, n)
+        self.open = (float(vals[-1]), int(starts[-1]), int(lengths[-1]))
+
+    def result(self):
+        if self.open is not None:
+            self._close(*self.open)
+            self.open = None
+        return ({v: tuple(c) for v, c in self.sides.items()}, self.best)
+
+
+def check_lazy_record(rec, params=None, channels=None, *, detrend: bool = False,
+                      chunk: int | None = None) -> list[Finding]:
+    """:func:`check_record` on a record read in chunks (:class:`~qcar_id.stream.LazyRecord`).
+
+    Two passes over the channels: means, extremes and the Welch spectra of the
+    sign check (averaged over the same segments as the whole-record check),
+    then the runs of the clipping and stuck checks at the extremes found.  The
+    findings equal :func:`check_record`'s (the figures to round-off).
+
+    Parameters
+    ----------
+    rec : LazyRecord
+    params, channels, detrend
+        As :func:`check_record`.
+    chunk : int, optional
+        Samples per chunk (default :data:`qcar_id.records.CHUNK_SAMPLES`).
+
+    Returns
+    -------
+    list of Finding
+    """
+    from .stream import RunningStats, WelchAccumulator
+
+    p = load_params("thesis-initial" if params is None else params)
+    out = _check_rate(rec, p)
+    names = [c for c in (_MEASURED if channels is None else [*channels, "w", "w_dot"])
+             if c in rec and c in _MEASURED]
+    names = list(dict.fromkeys(names))
+    if not names:
+        return out
+    stats = {ch: RunningStats() for ch in names}
+    f_hi, nper = _sign_band(rec, p)
+    signed = [ch for ch in names if ch in ("a_s", "a_u", "x_s", "x_u")] \
+        if "w" in rec and rec.n >= 16 and f_hi > 0 else []
+    acc = None
+    if signed:
+        win = 0.5 - 0.5 * np.cos(2 * np.pi * np.arange(nper) / nper)
+        acc = WelchAccumulator(1 + len(signed), win, nper - nper // 2)
+    read = list(dict.fromkeys(names + (["w"] if signed else [])))
+    for _, x in rec.chunks(read, chunk):
+        for ch in names:
+            stats[ch].update(x[ch])
+        if acc is not None:
+            acc.update(np.vstack([x["w"], *[x[ch] for ch in signed]]))
+    runs = {ch: _Runs(stats[ch].min, stats[ch].max) for ch in names
+            if stats[ch].min != stats[ch].max}
+    if runs:
+        for a, x in rec.chunks(list(runs), chunk):
+            for ch, r in runs.items():
+                r.update(a, x[ch])
+    for ch in names:
+        st = stats[ch]
+        if ch in ("a_s", "a_u"):
+            out += _check_gravity(rec, ch, np.array([st.mean]), detrend)
+        if ch == "F_t":
+            out += _check_static(rec, np.array([st.mean]), p)
+        if ch in signed and stats["w"].min != stats["w"].max:
+            j = 1 + signed.index(ch)
+            f = acc.freqs(rec.sample_rate_hz)
+            out += _sign_finding(rec, ch, p, f, acc.csd(0, 0, fs=rec.sample_rate_hz).real,
+                                 acc.csd(0, j, fs=rec.sample_rate_hz), f_hi)
+        out += _clip_stuck_findings(rec, ch, st.min, st.max,
+                                    runs[ch].result() if ch in runs else None)
     return out
 
 

@@ -33,12 +33,14 @@ def _check_options(csv: Path | None, plot: Path | None, phase_ref: str, force: b
 
 
 def _random_record(file: Path, group: str | None):
-    """The record of ``frf random``; a file of sine dwells is told to use ``frf sweep``."""
+    """The record of ``frf random``, read in chunks (:func:`qcar_id.stream.open_record`); a
+    file of sine dwells is told to use ``frf sweep``."""
     from ..errors import UsageError
-    from ..records import read_record, read_records
+    from ..records import read_records
+    from ..stream import open_record
 
     try:
-        return read_record(file, group)
+        return open_record(file, group)
     except UsageError:  # "holds N records; choose one with --group"
         if group is not None:
             raise

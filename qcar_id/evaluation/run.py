@@ -191,6 +191,25 @@ def check_evaluate_options(*, estimator: str = "open-loop", tune: bool = False,
                                  else kopts.get("road", "bandpass")})
 
 
+def _run_streamed(lrec, p, settings, *, skip_s, static_load_n, csv, force, on_checks
+                  ) -> EvaluateRun:
+    """:func:`run_evaluate` on a record read in chunks (:func:`~.streamed.evaluate_stream`)."""
+    from ..checks import check_records
+    from .streamed import evaluate_stream
+
+    findings = check_records([lrec], p)
+    if on_checks is not None:
+        on_checks(findings)
+    if skip_s is not None:
+        from ..metrics import skip_samples
+
+        skip_samples(skip_s, fs=lrec.sample_rate_hz, n=lrec.n)
+    result = evaluate_stream(lrec, p, settings, skip_s=skip_s, static_load_n=static_load_n,
+                             csv=csv, force=force)
+    written = (("time series", csv),) if csv is not None else ()
+    return EvaluateRun("evaluate", result, written, None, tuple(findings))
+
+
 def run_evaluate(
     data: str | Path,
     params: str | Path | QuarterCarParams | Mapping[str, float] = "thesis",
@@ -211,6 +230,7 @@ def run_evaluate(
     force: bool = False,
     progress=None,
     on_checks: Callable[[list], None] | None = None,
+    stream: bool | None = None,
 ) -> EvaluateRun:
     """Evaluate an estimator on a record file, as ``qcar-id evaluate`` does.
 
@@ -263,6 +283,13 @@ def run_evaluate(
         Called with the data-check findings (a list of
         :class:`~qcar_id.checks.Finding`) as soon as the record is read and
         checked, before the estimate (``qcar-id evaluate`` prints them on stderr).
+    stream : bool, optional
+        Read the record in chunks and keep no time series
+        (:func:`~.streamed.evaluate_stream`: bounded memory, the same scores to
+        round-off).  ``None``: for a record longer than
+        :data:`~.streamed.STREAM_ABOVE_S` when the run allows it (the open-loop
+        estimator of a linear model, no tuner, comparison, Kalman or plot, not
+        a dwell scored in steady state); ``True`` there only.
 
     Returns
     -------
@@ -291,6 +318,20 @@ def run_evaluate(
     csv_path, plots = evaluate_outputs(csv, plot, compare=compare, smooth=smooth, force=force)
     settings = settings if settings is not None else EstimatorSettings()
     p, structure = load_model(params)
+    streamable = (estimator == "open-loop" and not (tune or compare or kalman or plots)
+                  and structure.is_linear and steady_state is not True)
+    if stream and not streamable:
+        raise UsageError.naming("{stream} evaluates the open-loop estimator of a linear model "
+                                "in chunks: it does not combine with a tuner, a comparison, "
+                                "the Kalman estimator, a plot or a steady state", "stream")
+    if stream is not False and streamable:
+        from ..stream import open_record
+        from .streamed import STREAM_ABOVE_S
+
+        lrec = open_record(data, group)
+        if (stream or lrec.duration_s > STREAM_ABOVE_S) and not check_steady_state(lrec, None):
+            return _run_streamed(lrec, p, settings, skip_s=skip_s, static_load_n=static_load_n,
+                                 csv=csv_path, force=force, on_checks=on_checks)
     rec = read_record(data, group)
     model = None
     if not structure.is_linear:  # never silently the linear part of a fitted structure

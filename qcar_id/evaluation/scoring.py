@@ -114,6 +114,10 @@ class EstimateResult:
     extra : dict
         Further JSON-ready facts of the run, merged into :meth:`to_dict`
         (e.g. ``road_fit``: the Kalman road filter fitted to a record's ``w``).
+    samples : int or None
+        Record length, samples, when the time series were not kept (a record
+        evaluated in chunks, :func:`~.streamed.evaluate_stream`: ``estimates``,
+        ``compared`` and ``measured`` are then empty).
     """
 
     record: str
@@ -131,10 +135,13 @@ class EstimateResult:
     liftoff: LiftoffResult | None = None
     unscored: dict[str, str] = field(default_factory=dict)
     extra: dict[str, Any] = field(default_factory=dict)
+    samples: int | None = None
 
     @property
     def n(self) -> int:
         """Number of samples."""
+        if self.samples is not None:
+            return int(self.samples)
         return len(next(iter(self.estimates.values())))
 
     @property
@@ -196,6 +203,9 @@ class EstimateResult:
         """
         import pandas as pd
 
+        if self.samples is not None and not self.estimates:
+            raise UsageError(f"{self.record}: evaluated in chunks, the time series were not "
+                             "kept (write them with csv=... while evaluating)")
         cols: dict[str, np.ndarray] = {"t": self.t}
         for k in SCORED:
             if k in self.measured:

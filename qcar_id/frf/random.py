@@ -13,14 +13,16 @@ __all__ = ["random_frf"]
 
 def random_frf(record, params=None, *, nperseg: int | None = None, noverlap: int | None = None,
                window: str = "hann", band_hz: tuple[float, float] = (0.5, 25.0),
-               coherence_min: float = 0.95) -> FrfResult:
+               coherence_min: float = 0.95, chunk: int | None = None) -> FrfResult:
     """H1, H2 and coherence from ``w`` to each output of a random record (Welch).
 
     Parameters
     ----------
-    record : Record
+    record : Record or LazyRecord
         Needs ``w`` and at least one of ``a_s``, ``a_u``, ``F_t`` (``w_dot``
-        is compared too).
+        is compared too).  A :class:`~qcar_id.stream.LazyRecord` is read in
+        chunks, once (``qcar-id frf random``: bounded memory on long records; the
+        Welch sums are those of the whole record to round-off).
     params : QuarterCarParams, preset name, file or dict, optional
         The model side (default: preset ``thesis``).
     nperseg : int, optional
@@ -34,6 +36,9 @@ def random_frf(record, params=None, *, nperseg: int | None = None, noverlap: int
         Frequencies reported, Hz (bins inside ``[lo, hi]``, ``hi`` capped at fs/2).
     coherence_min : float
         Coherence (in (0, 1]) a point needs to count in :meth:`FrfResult.summary`.
+    chunk : int, optional
+        Samples per chunk of a :class:`~qcar_id.stream.LazyRecord` (default
+        :data:`qcar_id.records.CHUNK_SAMPLES`).
 
     Returns
     -------
@@ -43,25 +48,32 @@ def random_frf(record, params=None, *, nperseg: int | None = None, noverlap: int
     """
     from scipy import signal
 
+    from ..stream import LazyRecord
+
     if not 0 < coherence_min <= 1:  # NaN fails too
         raise UsageError(f"--coherence-min must lie in (0, 1], got {coherence_min!r}")
-    (w,) = record.require("w", purpose="the random-record FRF")
+    record.require("w", purpose="the random-record FRF")
     outputs = [o for o in FRF_OUTPUTS if o in record]
     if not any(o in outputs for o in ("a_s", "a_u", "F_t")):
         record.require("a_s", "a_u", "F_t", purpose="the random-record FRF (at least one response)")
-    if np.ptp(w) == 0:
-        raise RecordError(f"{record.label}: channel w is constant ({w[0]:g} m in all {record.n} "
-                          "samples): no road input, so no frequency response from it")
-    flat = [o for o in outputs if np.ptp(record[o]) == 0]
+    lazy = None
+    if isinstance(record, LazyRecord):  # one pass over the chunks: extremes and Welch sums
+        lazy = _lazy_pass(record, outputs, nperseg, noverlap, window, chunk)
+        extremes = lazy[1]
+    else:
+        extremes = {k: (float(np.min(record[k])), float(np.max(record[k])))
+                    for k in ["w", *outputs, *(["F_d"] if "F_d" in record else [])]}
+    if extremes["w"][0] == extremes["w"][1]:
+        raise RecordError(f"{record.label}: channel w is constant ({extremes['w'][0]:g} m in all "
+                          f"{record.n} samples): no road input, so no frequency response from it")
+    flat = [o for o in outputs if extremes[o][0] == extremes[o][1]]
     if all(o in flat for o in outputs if o != "w_dot"):
         raise RecordError(f"{record.label}: every response channel "
                           f"({', '.join(o for o in outputs if o != 'w_dot')}) is constant: "
                           "nothing responds to w")
     outputs = [o for o in outputs if o not in flat]
     fs = record.sample_rate_hz
-    if nperseg is None:
-        nperseg = int(2 ** round(np.log2(4 * fs)))
-    nperseg = int(nperseg)
+    nperseg = _segments(fs, nperseg, noverlap)[0]
     if nperseg < 16:
         raise UsageError(f"Welch segment must be >= 16 samples, got {nperseg}")
     if noverlap is None:
@@ -80,9 +92,16 @@ def random_frf(record, params=None, *, nperseg: int | None = None, noverlap: int
 
     # every auto- and cross-spectrum in one pass over the segments (scipy.signal.csd's
     # conventions: detrend "constant", density, one-sided), a block of segments in memory
-    sp = welch_spectra([w, *[record[o] for o in outputs]], nperseg, noverlap=noverlap,
-                       window=window, fs=fs)
-    f, Pww = sp.f, sp.csd(0, 0, fs=fs).real
+    if lazy is not None:
+        sp = lazy[0]  # the columns: w, then every output (the flat ones too)
+        col = {o: 1 + i for i, o in enumerate(o for o in FRF_OUTPUTS if o in record)}
+        f = sp.freqs(fs)
+    else:
+        sp = welch_spectra([record["w"], *[record[o] for o in outputs]], nperseg,
+                           noverlap=noverlap, window=window, fs=fs)
+        col = {o: 1 + i for i, o in enumerate(outputs)}
+        f = sp.f
+    Pww = sp.csd(0, 0, fs=fs).real
     sel = (f >= lo) & (f <= hi) & (f > 0)
     if not sel.any():
         raise UsageError(f"no Welch frequency bin in the band {lo:g}..{hi:g} Hz "
@@ -96,7 +115,8 @@ def random_frf(record, params=None, *, nperseg: int | None = None, noverlap: int
     n_eff = n_avg / _overlap_variance_factor(signal.get_window(window, nperseg), nperseg - noverlap)
     points: list[FrfPoint] = []
     est = {}
-    for j, o in enumerate(outputs, start=1):
+    for o in outputs:
+        j = col[o]
         Pwy = sp.csd(0, j, fs=fs)  # scipy: conj(W) Y
         Pyy = sp.csd(j, j, fs=fs).real
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -129,12 +149,40 @@ def random_frf(record, params=None, *, nperseg: int | None = None, noverlap: int
         warns.append(f"w is narrow-band (over 90 % of its power within 3 bins of "
                      f"{f[k]:.4g} Hz): away from that frequency H1 only shows window leakage "
                      "of the sine; for a sine dwell use 'qcar-id frf sweep'")
-    if "F_d" in record and np.any(record["F_d"] != 0):
+    if "F_d" in record and extremes["F_d"] != (0.0, 0.0):
         warns.append("record has a non-zero F_d: it is not correlated with w, so it lowers "
                      "the coherence but does not bias H1")
     curve = _curve(p, max(lo, fs / nperseg), hi, outputs, ac)
     return FrfResult("random", record.source or "<memory>", p, tuple(points), settings, (),
                      ac, curve, tuple(warns))
+
+
+def _segments(fs: float, nperseg: int | None, noverlap: int | None) -> tuple[int, int]:
+    """The Welch segment and overlap, samples, as :func:`random_frf` chooses them."""
+    nperseg = int(2 ** round(np.log2(4 * fs))) if nperseg is None else int(nperseg)
+    return nperseg, nperseg // 2 if noverlap is None else int(noverlap)
+
+
+def _lazy_pass(record, outputs, nperseg, noverlap, window, chunk=None):
+    """One pass over a :class:`~qcar_id.stream.LazyRecord`'s chunks: the Welch sums of ``w``
+    and ``outputs`` (a :class:`~qcar_id.stream.WelchAccumulator`, or ``None`` when the
+    segments are not valid: :func:`random_frf` then says why) and each channel's extremes."""
+    from scipy.signal import get_window
+
+    from ..stream import RunningStats, WelchAccumulator
+
+    names = ["w", *outputs, *(["F_d"] if "F_d" in record and "F_d" not in outputs else [])]
+    nper, nover = _segments(record.sample_rate_hz, nperseg, noverlap)
+    acc = None
+    if 16 <= nper and 0 <= nover < nper and record.n >= 2 * nper:
+        acc = WelchAccumulator(1 + len(outputs), get_window(window, nper), nper - nover)
+    st = {k: RunningStats() for k in names}
+    for _, x in record.chunks(names, chunk):
+        for k in names:
+            st[k].update(x[k])
+        if acc is not None:
+            acc.update(np.vstack([x["w"], *[x[o] for o in outputs]]))
+    return acc, {k: (s.min, s.max) for k, s in st.items()}
 
 
 def _overlap_variance_factor(win, step: int) -> float:
