@@ -297,6 +297,8 @@ def check_record(rec: Record, params=None, channels=None, *, detrend: bool = Fal
     RecordError
         A sample rate below 1 Hz (a sample interval written as the rate).
     """
+    if rec.n > CHUNKED_ABOVE:  # long records: no whole-record temporaries (runs, diffs)
+        return check_lazy_record(_InMemory(rec), params, channels, detrend=detrend)
     p = load_params("thesis-initial" if params is None else params)
     out = _check_rate(rec, p)
     names = [c for c in (_MEASURED if channels is None else [*channels, "w", "w_dot"])
@@ -327,6 +329,28 @@ def check_records(records, params=None, channels=None, *, detrend: bool = False)
         check = check_lazy_record if isinstance(r, LazyRecord) else check_record
         out += check(r, params, channels, detrend=detrend)
     return out
+
+
+#: Records longer than this (samples) are checked chunk by chunk (:func:`check_lazy_record`).
+CHUNKED_ABOVE = 1 << 20
+
+
+class _InMemory:
+    """A :class:`~qcar_id.records.Record` seen as chunks (views), for :func:`check_lazy_record`."""
+
+    def __init__(self, rec: Record) -> None:
+        self.rec = rec
+        self.n, self.sample_rate_hz, self.label = rec.n, rec.sample_rate_hz, rec.label
+
+    def __contains__(self, name: str) -> bool:
+        return name in self.rec
+
+    def chunks(self, names, chunk=None):
+        from .records import CHUNK_SAMPLES
+
+        chunk = CHUNK_SAMPLES if chunk is None else int(chunk)
+        for a in range(0, self.n, chunk):
+            yield a, {k: np.asarray(self.rec[k], dtype=float)[a:a + chunk] for k in names}
 
 
 class _Runs:

@@ -206,3 +206,20 @@ def test_random_frf_in_chunks_matches_scipy_csd(tmp_path):
         k = int(np.argmin(np.abs(f - p.frequency_hz)))
         assert abs(p.measured - Pwy[k] / Pww[k]) <= 1e-9 * abs(p.measured)
     assert len(pts) > 60
+
+
+def test_long_records_in_memory_are_checked_in_chunks(rec, monkeypatch):
+    """check_record on a record over CHUNKED_ABOVE samples takes the chunked path, same findings."""
+    import qcar_id.checks as checks
+
+    ch = {k: MODS["stuck"].get(k, lambda x: x)(np.array(v)) for k, v in rec.channels.items()}
+    ch["a_s"] = ch["a_s"] - G
+    r = Record(ch, rec.sample_rate_hz)
+    whole = check_record(r)
+    monkeypatch.setattr(checks, "CHUNKED_ABOVE", 1000)
+    called = []
+    real = checks.check_lazy_record
+    monkeypatch.setattr(checks, "check_lazy_record", lambda *a, **k: called.append(1) or real(*a, **k))
+    got = check_record(r)
+    assert called and [f.message for f in got] == [f.message for f in whole]
+    assert {f.check for f in got} == {"gravity", "stuck"}
