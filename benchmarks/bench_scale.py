@@ -2,7 +2,7 @@
 
 Run from the repository root::
 
-    python benchmarks/bench_scale.py [--quick] [--keep DIR]
+    python benchmarks/bench_scale.py [--quick] [--keep DIR] [--cases ...] [--big [--cache DIR]]
 
 For records of 60 s, 600 s and 3600 s at 1 kHz (``--quick``: 60 and 600 s
 only) each case runs as its own ``qcar-id`` process; the table gives the wall
@@ -16,6 +16,14 @@ the whole-process time of ``qcar-id fit --domain frequency`` on the 60 s
 record beside the bare import floor ``python -c "import numpy, h5py, casadi"``
 (best of five of each, same run).  The machine's load average is printed with
 the table: on a shared 2-core machine compare ratios within one run.
+
+Cases: ``simulate``, ``fit-time``, ``fit-frequency``, ``evaluate``, ``info`` and
+``frf-random`` (``--cases`` picks a subset).  ``--big`` adds a row for a
+5 kHz, 3600 s record (18 M samples, 0.7 GB of gzip'd HDF5) for ``info``,
+``evaluate`` and ``fit --domain frequency`` (issue 15: they must complete on
+this 2-core machine); simulating that record takes about 10 minutes, so it is
+made once into ``--cache`` (default ``$TMPDIR/qcar-scale-cache``) and reused.
+Its ratios are to the 60 s record at 1 kHz.
 
 Goals (issue 15): 3600 s time-domain fit under 60 s and 1.5 GB, frequency
 domain under 20 s, cost per sample within 1.3x of the 60 s record's; the 60 s
@@ -88,12 +96,38 @@ def cli(*args: str) -> list[str]:
     return [sys.executable, "-m", "qcar_id", *args]
 
 
+#: The long record of ``--big``: duration (s) and sample rate (Hz), and the cases run on it.
+BIG = (3600, 5000.0)
+BIG_CASES = ("info", "evaluate", "fit-frequency")
+
+
+def command(case: str, f: Path) -> list[str]:
+    """The ``qcar-id`` command line of a case on record file ``f``."""
+    if case == "fit-time":
+        return cli("fit", str(f), "--domain", "time")
+    if case == "fit-frequency":
+        return cli("fit", str(f), "--domain", "frequency")
+    if case == "evaluate":
+        return cli("evaluate", str(f))
+    if case == "info":
+        return cli("info", str(f))
+    if case == "frf-random":
+        return cli("frf", "random", str(f))
+    raise SystemExit(f"unknown case {case}")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="60 s and 600 s only")
     ap.add_argument("--keep", type=Path, help="keep the simulated records in this folder")
-    ap.add_argument("--cases", default="simulate,fit-time,fit-frequency,evaluate",
+    ap.add_argument("--cases", default="simulate,fit-time,fit-frequency,evaluate,info,frf-random",
                     help="comma-separated subset of the cases")
+    ap.add_argument("--big", action="store_true",
+                    help="add the 5 kHz x 3600 s record (info, evaluate, fit --domain frequency)")
+    ap.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "qcar-scale-cache",
+                    help="folder of the 5 kHz record, made once and reused (--big)")
+    ap.add_argument("--no-floor", action="store_true",
+                    help="skip the whole-process rows (fit --domain frequency/time on 60 s)")
     a = ap.parse_args(argv)
     durations = [60, 600] if a.quick else [60, 600, 3600]
     cases = a.cases.split(",")
@@ -112,44 +146,50 @@ def main(argv=None) -> int:
             got = run(cmd)
             recs[d] = f
             if "simulate" in cases:
-                rows.append(("simulate", d, *got))
+                rows.append(("simulate", d, FS, *got))
+        big = None
+        if a.big:
+            a.cache.mkdir(parents=True, exist_ok=True)
+            big = a.cache / f"random_{BIG[0]}s_{BIG[1]:g}hz.h5"
+            if not big.exists():
+                print(f"simulating {big} once (about 10 minutes)", file=sys.stderr)
+                run(cli("simulate", "random", str(big), "--duration", str(BIG[0]), "--fs",
+                        f"{BIG[1]:g}", "--fd-rms", "50", "--noise", "0.01"))
         for case in cases:
             if case == "simulate":
                 continue
-            for d in durations:
-                if case == "fit-time":
-                    cmd = cli("fit", str(recs[d]), "--domain", "time")
-                elif case == "fit-frequency":
-                    cmd = cli("fit", str(recs[d]), "--domain", "frequency")
-                elif case == "evaluate":
-                    cmd = cli("evaluate", str(recs[d]))
-                else:
-                    raise SystemExit(f"unknown case {case}")
-                rows.append((case, d, *run(cmd)))
+            todo = [(d, FS, recs[d]) for d in durations]
+            if big is not None and case in BIG_CASES:
+                todo.append((BIG[0], BIG[1], big))
+            for d, fs, f in todo:
+                rows.append((case, d, fs, *run(command(case, f))))
         # the whole process against the import floor, same run, best of five
         def best(cmd, k):
             got = [run(cmd) for _ in range(k)]
             return min(g[0] for g in got), min(g[3] for g in got)
 
-        floor = best([sys.executable, "-c", "import numpy, h5py, casadi"], 5)
-        proc = best(cli("fit", str(recs[60]), "--domain", "frequency"), 5)
-        proc_t = best(cli("fit", str(recs[60]), "--domain", "time"), 3)
+        if not a.no_floor:
+            floor = best([sys.executable, "-c", "import numpy, h5py, casadi"], 5)
+            proc = best(cli("fit", str(recs[60]), "--domain", "frequency"), 5)
+            proc_t = best(cli("fit", str(recs[60]), "--domain", "time"), 3)
     finally:
         if a.keep is None:
             shutil.rmtree(tmp, ignore_errors=True)
     load = os.getloadavg()
     print(f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} on {os.cpu_count()} cores; "
           f"fs {FS:g} Hz; each case its own process")
-    print(f"{'case':<14} {'T s':>6} {'wall s':>8} {'cpu s':>7} {'peak MB':>8} {'B/sample':>9} "
-          f"{'peak/60s':>9} {'cpu/60s':>8} {'cpu per sample/60s':>19} {'rc':>3}")
+    print(f"{'case':<14} {'T s':>6} {'fs Hz':>6} {'wall s':>8} {'cpu s':>7} {'peak MB':>8} "
+          f"{'B/sample':>9} {'peak/60s':>9} {'cpu/60s':>8} {'cpu per sample/60s':>19} {'rc':>3}")
     base = {}
-    for case, d, wall, rss, rc, cpu in rows:
-        n = d * FS
-        if d == durations[0]:
-            base[case] = (cpu, rss)
-        c0, r0 = base[case]
-        print(f"{case:<14} {d:>6} {wall:>8.2f} {cpu:>7.2f} {rss / 1e6:>8.0f} {rss / n:>9.0f} "
-              f"{rss / r0:>9.2f} {cpu / c0:>8.2f} {cpu / c0 * durations[0] / d:>19.2f} {rc:>3}")
+    for case, d, fs, wall, rss, rc, cpu in rows:
+        n = d * fs
+        if d == durations[0] and fs == FS:
+            base[case] = (cpu, rss, d * fs)
+        c0, r0, n0 = base[case]
+        print(f"{case:<14} {d:>6} {fs:>6.0f} {wall:>8.2f} {cpu:>7.2f} {rss / 1e6:>8.0f} "
+              f"{rss / n:>9.0f} {rss / r0:>9.2f} {cpu / c0:>8.2f} {cpu / c0 * n0 / n:>19.2f} {rc:>3}")
+    if a.no_floor:
+        return 0
     print(f"import floor (python -c 'import numpy, h5py, casadi'): {floor[0]:.2f} s wall, "
           f"{floor[1]:.2f} s cpu (best of 5)")
     print(f"qcar-id fit --domain frequency, 60 s, whole process: {proc[0]:.2f} s wall "
