@@ -138,11 +138,16 @@ def evaluate_stream(lrec: LazyRecord, params: QuarterCarParams, settings=None, *
     notes: list[str] = []
     if lrec.frequency_hz:
         f = lrec.frequency_hz
-        notes.append(f"dwell at {f:g} Hz: scored from rest after skipping {skip_s:g} s, start-up "
-                     "transient included (streamed: no periodic steady state)")
+        notes.append(f"dwell at {f:g} Hz: {n} samples hold {f * lrec.duration_s:.4g} "
+                     "cycles, not whole cycles, so its periodic steady state cannot be formed: "
+                     f"scored from rest after skipping {skip_s:g} s, start-up transient included "
+                     "(a dwell of whole cycles is scored in steady state)")
     elif auto_skip and lrec.duration_s < 2 * DEFAULT_SKIP_S:
         notes.append(f"record of {lrec.duration_s:g} s, shorter than {2 * DEFAULT_SKIP_S:g} s: "
-                     f"the automatic skip is half of it ({skip_s:g} s)")
+                     f"the automatic skip is half of it ({skip_s:g} s), so the {n - k0} "
+                     f"samples scored ({(n - k0) / fs:g} s) still hold the estimator's "
+                     f"start-up transient (the default skip is {DEFAULT_SKIP_S:g} s); "
+                     "the scores are pessimistic: give --skip or a longer record")
     have = [k for k in SCORED if k in lrec or (k == "w_dot" and "w" in lrec)]
     if "w" in lrec and "w_dot" not in lrec:
         notes.append("w' measured: derivative of the cubic spline through w (no w_dot channel)")
