@@ -354,23 +354,34 @@ class _InMemory:
 
 
 class _Runs:
-    """The runs of equal values of a channel fed in chunks, at its known extremes ``lo``,
-    ``hi``: flat runs and samples at each, and the first longest run (as :func:`_runs`)."""
+    """The runs of equal values of a channel fed in chunks, in one pass: the flat runs and
+    samples at its extremes so far (reset when an extreme moves: a run at the final extreme
+    is closed while that value is the extreme), the extremes, and the first longest run
+    (as :func:`_runs` on the whole channel)."""
 
-    def __init__(self, lo: float, hi: float) -> None:
-        self.lo, self.hi = lo, hi
-        self.sides = {hi: [0, 0], lo: [0, 0]}
+    def __init__(self) -> None:
+        self.lo, self.hi = np.inf, -np.inf
+        self.at = {"hi": [0, 0], "lo": [0, 0]}
         self.best = (0, 0.0, 0)
         self.open: tuple[float, int, int] | None = None  # value, start, length
 
-    def _close(self, v: float, s: int, n: int) -> None:
-        if v in self.sides:
-            self.sides[v][0] += n >= _CLIP_RUN
-            self.sides[v][1] += n
-        if n > self.best[0]:
-            self.best = (n, v, s)
+    def _close(self, vals: np.ndarray, starts: np.ndarray, lengths: np.ndarray) -> None:
+        if not lengths.size:
+            return
+        for side, v in (("hi", self.hi), ("lo", self.lo)):
+            on = vals == v
+            self.at[side][0] += int(np.count_nonzero(on & (lengths >= _CLIP_RUN)))
+            self.at[side][1] += int(np.sum(lengths[on]))
+        k = int(np.argmax(lengths))
+        if lengths[k] > self.best[0]:
+            self.best = (int(lengths[k]), float(vals[k]), int(starts[k]))
 
     def update(self, a: int, x: np.ndarray) -> None:
+        lo, hi = float(np.min(x)), float(np.max(x))
+        if hi > self.hi:
+            self.hi, self.at["hi"] = hi, [0, 0]
+        if lo < self.lo:
+            self.lo, self.at["lo"] = lo, [0, 0]
         starts, lengths = _runs(x)
         vals = x[starts]
         starts = starts + a
@@ -379,27 +390,27 @@ class _Runs:
             if vals[0] == v:
                 starts[0], lengths[0] = s, lengths[0] + n
             else:
-                self._close(v, s, n)
-        for v, s, n in zip(vals[:-1].tolist(), starts[:-1].tolist(), lengths[:-1].tolist(),
-                           strict=True):
-            self._close(v, s, n)
+                self._close(np.array([v]), np.array([s]), np.array([n]))
+        self._close(vals[:-1], starts[:-1], lengths[:-1])
         self.open = (float(vals[-1]), int(starts[-1]), int(lengths[-1]))
 
     def result(self):
+        """The ``runs`` of :func:`_clip_stuck_findings`."""
         if self.open is not None:
-            self._close(*self.open)
+            v, s, n = self.open
+            self._close(np.array([v]), np.array([s]), np.array([n]))
             self.open = None
-        return ({v: tuple(c) for v, c in self.sides.items()}, self.best)
+        return ({self.hi: tuple(self.at["hi"]), self.lo: tuple(self.at["lo"])}, self.best)
 
 
 def check_lazy_record(rec, params=None, channels=None, *, detrend: bool = False,
                       chunk: int | None = None) -> list[Finding]:
     """:func:`check_record` on a record read in chunks (:class:`~qcar_id.stream.LazyRecord`).
 
-    Two passes over the channels: means, extremes and the Welch spectra of the
-    sign check (averaged over the same segments as the whole-record check),
-    then the runs of the clipping and stuck checks at the extremes found.  The
-    findings equal :func:`check_record`'s (the figures to round-off).
+    One pass over the channels: means, extremes, the Welch spectra of the sign
+    check (averaged over the same segments as the whole-record check) and the
+    runs of the clipping and stuck checks (carried across chunk boundaries).
+    The findings equal :func:`check_record`'s (the figures to round-off).
 
     Parameters
     ----------
@@ -430,18 +441,14 @@ def check_lazy_record(rec, params=None, channels=None, *, detrend: bool = False,
     if signed:
         win = 0.5 - 0.5 * np.cos(2 * np.pi * np.arange(nper) / nper)
         acc = WelchAccumulator(1 + len(signed), win, nper - nper // 2)
+    runs = {ch: _Runs() for ch in names}
     read = list(dict.fromkeys(names + (["w"] if signed else [])))
-    for _, x in rec.chunks(read, chunk):
+    for a, x in rec.chunks(read, chunk):
         for ch in names:
             stats[ch].update(x[ch])
+            runs[ch].update(a, x[ch])
         if acc is not None:
             acc.update(np.vstack([x["w"], *[x[ch] for ch in signed]]))
-    runs = {ch: _Runs(stats[ch].min, stats[ch].max) for ch in names
-            if stats[ch].min != stats[ch].max}
-    if runs:
-        for a, x in rec.chunks(list(runs), chunk):
-            for ch, r in runs.items():
-                r.update(a, x[ch])
     for ch in names:
         st = stats[ch]
         if ch in ("a_s", "a_u"):
@@ -454,7 +461,7 @@ def check_lazy_record(rec, params=None, channels=None, *, detrend: bool = False,
             out += _sign_finding(rec, ch, p, f, acc.csd(0, 0, fs=rec.sample_rate_hz).real,
                                  acc.csd(0, j, fs=rec.sample_rate_hz), f_hi)
         out += _clip_stuck_findings(rec, ch, st.min, st.max,
-                                    runs[ch].result() if ch in runs else None)
+                                    runs[ch].result() if st.min != st.max else None)
     return out
 
 

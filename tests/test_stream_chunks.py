@@ -223,3 +223,25 @@ def test_long_records_in_memory_are_checked_in_chunks(rec, monkeypatch):
     got = check_record(r)
     assert called and [f.message for f in got] == [f.message for f in whole]
     assert {f.check for f in got} == {"gravity", "stuck"}
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_runs_in_chunks_equal_the_whole_channel(seed):
+    """Runs at the extremes and the first longest run, chunk boundaries anywhere, extremes
+    that move as the chunks come (the counts at an extreme restart when it moves)."""
+    from qcar_id.checks import _Runs, _runs
+
+    rng = np.random.default_rng(seed)
+    x = np.repeat(rng.integers(-3, 4, 400), rng.integers(1, 9, 400)).astype(float)
+    x += np.linspace(0, 2, x.size).round()  # the maximum rises late
+    starts, lengths = _runs(x)
+    vals = x[starts]
+    k = int(np.argmax(lengths))
+    want = ({v: (int(np.sum((vals == v) & (lengths >= 3))), int(np.sum(lengths[vals == v])))
+             for v in (x.max(), x.min())}, (int(lengths[k]), float(vals[k]), int(starts[k])))
+    for chunk in (1, 7, 64, x.size):
+        r = _Runs()
+        for a in range(0, x.size, chunk):
+            r.update(a, x[a:a + chunk])
+        assert (r.lo, r.hi) == (x.min(), x.max())
+        assert r.result() == want, chunk
