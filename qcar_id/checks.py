@@ -346,9 +346,9 @@ class _InMemory:
         return name in self.rec
 
     def chunks(self, names, chunk=None):
-        from .records import CHUNK_SAMPLES
+        from .stream import STREAM_CHUNK
 
-        chunk = CHUNK_SAMPLES if chunk is None else int(chunk)
+        chunk = STREAM_CHUNK if chunk is None else int(chunk)
         for a in range(0, self.n, chunk):
             yield a, {k: np.asarray(self.rec[k], dtype=float)[a:a + chunk] for k in names}
 
@@ -418,7 +418,7 @@ def check_lazy_record(rec, params=None, channels=None, *, detrend: bool = False,
     params, channels, detrend
         As :func:`check_record`.
     chunk : int, optional
-        Samples per chunk (default :data:`qcar_id.records.CHUNK_SAMPLES`).
+        Samples per chunk (default :data:`qcar_id.stream.STREAM_CHUNK`).
 
     Returns
     -------

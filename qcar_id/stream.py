@@ -2,8 +2,8 @@
 
 :func:`open_record` checks every schema rule :func:`qcar_id.records.read_record`
 checks (the same errors) but reads no sample; :meth:`LazyRecord.chunks` then
-yields the channels in SI units :data:`~qcar_id.records.CHUNK_SAMPLES` at a
-time, each checked finite.  The commands that only stream (``evaluate``,
+yields the channels in SI units :data:`STREAM_CHUNK` samples at a time, each
+checked finite.  The commands that only stream (``evaluate``,
 ``frf random``, the data checks) use it on long records, so an hour at 5 kHz
 (18 M samples, about 1 GB of channels) never sits in memory whole.
 """
@@ -19,7 +19,11 @@ import numpy as np
 
 from .errors import RecordError
 
-__all__ = ["LazyRecord", "RunningStats", "open_record"]
+__all__ = ["STREAM_CHUNK", "LazyRecord", "RunningStats", "WelchAccumulator", "open_record"]
+
+#: Samples per chunk of :meth:`LazyRecord.chunks` (512 KB of float64 a channel): the
+#: estimates and temporaries of a chunk stay a few tens of MB.
+STREAM_CHUNK = 1 << 16
 
 
 @dataclass(frozen=True)
@@ -93,8 +97,8 @@ class LazyRecord:
         names : sequence of str
             Channels to read (each must be in the record).
         chunk : int, optional
-            Samples per chunk (default :data:`~qcar_id.records.CHUNK_SAMPLES`,
-            rounded to the first channel's HDF5 chunks).
+            Samples per chunk (default :data:`STREAM_CHUNK`, rounded to the first
+            channel's HDF5 chunks).
 
         Yields
         ------
@@ -103,10 +107,10 @@ class LazyRecord:
         values : dict of str to ndarray
             float64, SI units, checked finite.
         """
-        from .records import CHUNK_SAMPLES, _open
+        from .records import _open
 
         self.require(*names)
-        chunk = CHUNK_SAMPLES if chunk is None else int(chunk)
+        chunk = STREAM_CHUNK if chunk is None else int(chunk)
         with _open(self.path) as f:
             g = f if self.name in ("/", "") else f[self.name]
             ds = {k: g[k] for k in names}
@@ -211,13 +215,14 @@ class RunningStats:
             return
         m = float(np.mean(x))
         d = x - m
-        m2 = float(np.dot(d, d))
+        # einsum, not np.dot: a BLAS call per chunk cost 20x more on a loaded 2-core machine
+        m2 = float(np.einsum("i,i->", d, d))
         tot = self.count + n
         delta = m - self.mean
         self.m2 += m2 + delta * delta * self.count * n / tot
         self.mean += delta * n / tot
         self.count = tot
-        self.sum_sq += float(np.dot(x, x))
+        self.sum_sq += float(np.einsum("i,i->", x, x))
         self.min = min(self.min, float(np.min(x)))
         self.max = max(self.max, float(np.max(x)))
 

@@ -50,7 +50,7 @@ class _Score:
 
     def update(self, e: np.ndarray, p: np.ndarray) -> None:
         d = p - e
-        self.err_sq += float(np.dot(d, d))
+        self.err_sq += float(np.einsum("i,i->", d, d))
         self.p.update(p)
         self.nonzero = self.nonzero or bool(np.any(p))
 
@@ -105,7 +105,7 @@ def evaluate_stream(lrec: LazyRecord, params: QuarterCarParams, settings=None, *
     static_load_n : float, optional
         Static wheel load for the lift-off flags, N (default ``(m_s + m_u) g``).
     chunk : int, optional
-        Samples per chunk (default :data:`qcar_id.records.CHUNK_SAMPLES`).
+        Samples per chunk (default :data:`qcar_id.stream.STREAM_CHUNK`).
     csv : str or Path, optional
         Write the time series here, chunk by chunk (the columns of
         :meth:`EstimateResult.to_pandas`, SI units in the header), atomically.
@@ -122,10 +122,10 @@ def evaluate_stream(lrec: LazyRecord, params: QuarterCarParams, settings=None, *
 
     from ..estimator.openloop import OpenLoopEstimator
     from ..liftoff import LiftoffResult, static_load
-    from ..records import CHUNK_SAMPLES
+    from ..stream import STREAM_CHUNK
 
     lrec.require("a_s", "a_u", purpose="the estimator")
-    chunk = CHUNK_SAMPLES if chunk is None else int(chunk)
+    chunk = STREAM_CHUNK if chunk is None else int(chunk)
     fs, n = lrec.sample_rate_hz, lrec.n
     auto_skip = skip_s is None
     if skip_s is None:

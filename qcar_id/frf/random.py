@@ -38,7 +38,7 @@ def random_frf(record, params=None, *, nperseg: int | None = None, noverlap: int
         Coherence (in (0, 1]) a point needs to count in :meth:`FrfResult.summary`.
     chunk : int, optional
         Samples per chunk of a :class:`~qcar_id.stream.LazyRecord` (default
-        :data:`qcar_id.records.CHUNK_SAMPLES`).
+        :data:`qcar_id.stream.STREAM_CHUNK`).
 
     Returns
     -------
