@@ -245,3 +245,28 @@ def test_runs_in_chunks_equal_the_whole_channel(seed):
             r.update(a, x[a:a + chunk])
         assert (r.lo, r.hi) == (x.min(), x.max())
         assert r.result() == want, chunk
+
+
+def test_cli_evaluate_reads_a_long_record_in_chunks(monkeypatch, tmp_path):
+    """``qcar-id evaluate`` on a record over STREAM_ABOVE_S (lowered here to 30 s): read in
+    chunks, the same JSON scores as the whole-record run; with --plot it reads it whole."""
+    import json
+
+    from typer.testing import CliRunner
+
+    import qcar_id.evaluation.streamed as streamed
+    from qcar_id.cli import app
+
+    f = str(SHIPPED[0])
+    whole = json.loads(CliRunner().invoke(app, ["evaluate", f, "--json"]).stdout)
+    monkeypatch.setattr(streamed, "STREAM_ABOVE_S", 30.0)
+    r = CliRunner().invoke(app, ["evaluate", f, "--json"])
+    assert r.exit_code == 0, r.output
+    doc = json.loads(r.stdout)
+    assert any("read in chunks" in n for n in doc["notes"])
+    for k, m in whole["metrics"].items():
+        for q, v in m.items():
+            assert doc["metrics"][k][q] == pytest.approx(v, rel=1e-12)
+    r = CliRunner().invoke(app, ["evaluate", f, "--json", "--plot", str(tmp_path / "p.png")])
+    assert r.exit_code == 0 and not any("read in chunks" in n
+                                        for n in json.loads(r.stdout)["notes"])
