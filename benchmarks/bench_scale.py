@@ -19,7 +19,7 @@ the table: on a shared 2-core machine compare ratios within one run.
 
 Cases: ``simulate``, ``fit-time``, ``fit-frequency``, ``evaluate``, ``info`` and
 ``frf-random`` (``--cases`` picks a subset).  ``--big`` adds a row for a
-5 kHz, 3600 s record (18 M samples, 0.7 GB of gzip'd HDF5) for ``info``,
+5 kHz, 3600 s record (18 M samples, 0.7 GB of gzip'd HDF5) for ``info``, ``frf random``,
 ``evaluate`` and ``fit --domain frequency`` (issue 15: they must complete on
 this 2-core machine); simulating that record takes about 10 minutes, so it is
 made once into ``--cache`` (default ``$TMPDIR/qcar-scale-cache``) and reused.
@@ -98,7 +98,7 @@ def cli(*args: str) -> list[str]:
 
 #: The long record of ``--big``: duration (s) and sample rate (Hz), and the cases run on it.
 BIG = (3600, 5000.0)
-BIG_CASES = ("info", "evaluate", "fit-frequency")
+BIG_CASES = ("info", "evaluate", "fit-frequency", "frf-random")
 
 
 def command(case: str, f: Path) -> list[str]:
