@@ -21,7 +21,7 @@ from ..estimator.openloop import EstimatorSettings
 from ..estimator.registry import check_estimator
 from ..params import QuarterCarParams
 from .plot import plot_estimates
-from .scoring import EstimateResult, check_steady_state, evaluate_record
+from .scoring import EstimateResult, check_steady_state, evaluate_record, series_units
 from .tune import TuneResult, tune_record
 
 __all__ = ["EvaluateRun", "check_evaluate_options", "evaluate_outputs", "run_evaluate"]
@@ -78,27 +78,6 @@ class EvaluateRun:
         from .text import evaluate_run_report
 
         return evaluate_run_report(self)
-
-
-def series_units(columns) -> dict[str, str]:
-    """SI unit of each column of an evaluate time series (``t``, ``w``, ``w_hat``,
-    ``w_hat_<estimator>``, ``F_total_hat``, ``liftoff``...): for the CSV header."""
-    from ..estimator.base import UNITS
-
-    out = {}
-    for c in columns:
-        if c == "t":
-            out[c] = "s"
-        elif c.startswith("liftoff"):
-            out[c] = "1"
-        elif c.startswith("F_total"):
-            out[c] = "N"
-        else:
-            for k in sorted(UNITS, key=len, reverse=True):  # w_dot before w
-                if c == k or c.startswith(k + "_hat"):
-                    out[c] = UNITS[k]
-                    break
-    return out
 
 
 def evaluate_outputs(csv: str | Path | None = None, plot: str | Path | None = None, *,

@@ -48,6 +48,7 @@ __all__ = [
     "check_steady_state",
     "default_skip_s",
     "evaluate_record",
+    "series_units",
 ]
 
 #: Default start-up transient excluded from the scores, s.  A record that
@@ -259,6 +260,27 @@ class EstimateResult:
 
 
 WARMUP_S = 30.0
+
+
+def series_units(columns) -> dict[str, str]:
+    """SI unit of each column of an evaluate time series (``t``, ``w``, ``w_hat``,
+    ``w_hat_<estimator>``, ``F_total_hat``, ``liftoff``...): for the CSV header."""
+    from ..estimator.base import UNITS
+
+    out = {}
+    for c in columns:
+        if c == "t":
+            out[c] = "s"
+        elif c.startswith("liftoff"):
+            out[c] = "1"
+        elif c.startswith("F_total"):
+            out[c] = "N"
+        else:
+            for k in sorted(UNITS, key=len, reverse=True):  # w_dot before w
+                if c == k or c.startswith(k + "_hat"):
+                    out[c] = UNITS[k]
+                    break
+    return out
 
 
 def _whole_cycles(record: Record) -> bool:

@@ -235,7 +235,7 @@ class _CsvWriter:
         import pandas as pd
 
         from .._io import with_units
-        from .run import series_units
+        from .scoring import series_units
 
         m = flags.size
         cols = {"t": (a + np.arange(m)) / self.fs}
