@@ -48,6 +48,7 @@ __all__ = [
     "check_steady_state",
     "default_skip_s",
     "evaluate_record",
+    "series_units",
 ]
 
 #: Default start-up transient excluded from the scores, s.  A record that
@@ -114,6 +115,10 @@ class EstimateResult:
     extra : dict
         Further JSON-ready facts of the run, merged into :meth:`to_dict`
         (e.g. ``road_fit``: the Kalman road filter fitted to a record's ``w``).
+    samples : int or None
+        Record length, samples, when the time series were not kept (a record
+        evaluated in chunks, :func:`~.streamed.evaluate_stream`: ``estimates``,
+        ``compared`` and ``measured`` are then empty).
     """
 
     record: str
@@ -131,10 +136,13 @@ class EstimateResult:
     liftoff: LiftoffResult | None = None
     unscored: dict[str, str] = field(default_factory=dict)
     extra: dict[str, Any] = field(default_factory=dict)
+    samples: int | None = None
 
     @property
     def n(self) -> int:
         """Number of samples."""
+        if self.samples is not None:
+            return int(self.samples)
         return len(next(iter(self.estimates.values())))
 
     @property
@@ -196,6 +204,9 @@ class EstimateResult:
         """
         import pandas as pd
 
+        if self.samples is not None and not self.estimates:
+            raise UsageError(f"{self.record}: evaluated in chunks, the time series were not "
+                             "kept (write them with csv=... while evaluating)")
         cols: dict[str, np.ndarray] = {"t": self.t}
         for k in SCORED:
             if k in self.measured:
@@ -249,6 +260,27 @@ class EstimateResult:
 
 
 WARMUP_S = 30.0
+
+
+def series_units(columns) -> dict[str, str]:
+    """SI unit of each column of an evaluate time series (``t``, ``w``, ``w_hat``,
+    ``w_hat_<estimator>``, ``F_total_hat``, ``liftoff``...): for the CSV header."""
+    from ..estimator.base import UNITS
+
+    out = {}
+    for c in columns:
+        if c == "t":
+            out[c] = "s"
+        elif c.startswith("liftoff"):
+            out[c] = "1"
+        elif c.startswith("F_total"):
+            out[c] = "N"
+        else:
+            for k in sorted(UNITS, key=len, reverse=True):  # w_dot before w
+                if c == k or c.startswith(k + "_hat"):
+                    out[c] = UNITS[k]
+                    break
+    return out
 
 
 def _whole_cycles(record: Record) -> bool:
