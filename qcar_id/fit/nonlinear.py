@@ -72,6 +72,9 @@ _INPUT_COLS = {"w": (0, 1), "F_d": (2,), "F_c": (3,)}
 DELAY_MAX_S = 0.01
 #: Reference of a fitted delay (its unit in the decision variables), s.
 _TAU_REF = 1e-3
+#: Fit plain channels without delays on the compiled kernel (:mod:`qcar_id.fit.extkernel`);
+#: False: always the interpreted graph (the reference the kernel is tested against).
+_USE_KERNEL = True
 #: A freed v_eps within these factors of its start value.
 _VEPS_RANGE = (0.05, 20.0)
 
@@ -121,6 +124,14 @@ def _stage_inputs(u: np.ndarray, dt: float, substeps: int) -> np.ndarray:
     N = u.shape[0]
     grid = np.arange(N)[:, None] + np.arange(2 * substeps + 1)[None, :] / (2 * substeps)
     return _inputs_at_plain(u, grid, dt).reshape(N, -1).T
+
+
+def _state_scale(u: np.ndarray) -> np.ndarray:
+    """Scale of the initial state ``x_s, v_s, x_u, v_u``: the RMS of ``w`` and ``w_dot``."""
+    rms_u = np.sqrt(np.mean(u**2, axis=0))
+    xsc = np.array([rms_u[0], rms_u[1], rms_u[0], rms_u[1]])
+    xsc[xsc <= 0] = 1.0
+    return xsc
 
 
 @dataclass(frozen=True)
@@ -300,6 +311,104 @@ def _check_model_input(recs, exts, options, ext_free):
             raise UsageError(f"--model {e}: {ch} is not used as an input (use_fd is off)")
 
 
+def _mx_problem(nv, scales, fitted, held, s0, pref, th_names, prepared, recs, ops_all, options,
+                offs, substeps):
+    """The interpreted CasADi graph of the whole fit: ``solve(x0, lb, ub)`` and ``final(x)``."""
+    ny = len(options.channels)
+    X = ca.MX.sym("x", nv)
+    th_lin = ca.MX(pref) * ca.exp(X[:_NP])
+    ext_sym = {n: scales[n][0] * X[_NP + i] for i, n in enumerate(fitted)}
+    th = ca.vertcat(th_lin, *ext_sym.values(), *[ca.MX(s0.values[n]) for n in held])
+
+    def tau_of(ch):  # the delay of a channel, s (an expression when fitted)
+        n = f"tau_{ch}"
+        return ext_sym[n] if n in ext_sym else (s0.values.get(n, 0.0) if ch in s0.delays else 0.0)
+
+    delayed_in = [c for c in ("w", "F_d", "F_c") if c in s0.delays]
+    K = 2 * substeps + 1
+    P_parts, P_vals, res, n_obs, sims, steps = [], [], [], 0, [], {}
+    for r, (u, y, scale) in enumerate(prepared):
+        N = u.shape[0]
+        dt = 1.0 / recs[r].sample_rate_hz
+        S = max(2, int(math.ceil(max(scales[f"tau_{c}"][2] for c in s0.delays) * _TAU_REF / dt
+                                 - 1e-9))) if s0.delays else 0
+        srcs = list(dict.fromkeys(op[0] for op in ops_all[r]))
+        key = (dt, N, tuple(srcs))
+        if key not in steps:
+            steps[key] = (step_function(s0, th_names, substeps, dt, srcs), {})
+        xsc = _state_scale(u)
+        o = _NP + len(fitted) + r * (4 + len(offs))
+        x0 = ca.MX(xsc) * X[o:o + 4]
+        Pus = ca.MX.sym(f"us{r}", 4 * K, N)
+        Py = ca.MX.sym(f"y{r}", ny, N)
+        syms, vals = [Pus, Py], [_stage_inputs(u, dt, substeps), y.T]
+        Us = Pus
+        if delayed_in:
+            Pu = ca.MX.sym(f"u{r}", 4, N)
+            syms.append(Pu)
+            vals.append(u.T)
+            rows = []
+            for i in range(K):
+                q = {ch: tau_of(ch) / dt - i / (K - 1) for ch in delayed_in}
+                wq = hermite_delay(Pu[0, :], Pu[1, :], q["w"], S, N, dt) if "w" in q else None
+                for c in range(4):
+                    ch = next((d for d in delayed_in if c in _INPUT_COLS[d]), None)
+                    rows.append(Pus[4 * i + c, :] if ch is None else wq[c] if ch == "w" else
+                                delay_row(Pu[c, :], q[ch], S, N))
+            Us = ca.vertcat(*rows)
+        _, Ysrc = run_steps(steps[key][0], x0, Us, th, N, cache=steps[key][1])
+        ym_rows = []
+        for j, (c, (src, sos, order)) in enumerate(zip(options.channels, ops_all[r], strict=True)):
+            row = Ysrc[srcs.index(src), :]
+            if sos is not None:
+                row = sosfiltfilt_row(row, sos, N)
+            if order:
+                row = ca.mtimes(derivative_matrix(N, order, recs[r].sample_rate_hz), row.T).T
+            if c in s0.delays:
+                row = delay_row(row, tau_of(c) / dt, S, N)
+            if c in offs:
+                row = row + scale[j] * X[o + 4 + offs.index(c)]
+            ym_rows.append(row)
+        Ym = ca.vertcat(*ym_rows)
+        E = (Ym - Py) / ca.repmat(ca.DM(scale), 1, N)
+        res.append(ca.vec(E))
+        sims.append(Ym)
+        P_parts += syms
+        P_vals += vals
+        n_obs += N * ny
+    R = ca.vertcat(*res)
+    Psym = ca.vertcat(*[ca.vec(a) for a in P_parts])
+    Pval = np.concatenate([np.asarray(a, dtype=float).ravel(order="F") for a in P_vals])
+    f = 0.5 * ca.sumsqr(R) / n_obs
+    J = ca.jacobian(R, X)
+    lam_f = ca.MX.sym("lam_f")
+    hess = ca.Function("nlp_hess_l", [X, Psym, lam_f, ca.MX.sym("lam_g", 0, 1)],
+                       [lam_f * ca.triu(ca.mtimes(J.T, J)) / n_obs],
+                       ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
+    opts = {"ipopt.print_level": 5 if options.verbose else 0, "print_time": bool(options.verbose),
+            "ipopt.sb": "yes", "ipopt.tol": options.tol, "ipopt.acceptable_tol": max(options.tol * 100, 1e-8),
+            "ipopt.max_iter": options.max_iter, "ipopt.mu_init": 1e-9,
+            "ipopt.bound_mult_init_method": "mu-based", "error_on_fail": False, "hess_lag": hess,
+            "show_eval_warnings": bool(options.verbose)}
+    solver = ca.nlpsol("qcar_ext_fit", "ipopt", {"x": X, "p": Psym, "f": f}, opts)
+
+    def solve(xs_, lb, ub):
+        sol = solver(x0=xs_, lbx=lb, ubx=ub, p=Pval)
+        st = solver.stats()
+        # one evaluation: cost, gradient and Gauss-Newton matrix (IPOPT's callbacks)
+        return (np.asarray(sol["x"]).ravel(), float(sol["f"]), st, int(st.get("n_call_nlp_grad_f", 0)),
+                float(sum(st.get(f"t_wall_{k}", 0.0) for k in ("nlp_f", "nlp_grad_f", "nlp_hess_l"))))
+
+    fJ = ca.Function("qcar_ext_jr", [X, Psym], [J, R, *sims])
+
+    def final(xo):
+        outs = fJ(xo, Pval)
+        Jn, Rn = np.asarray(outs[0]), np.asarray(outs[1]).ravel()
+        return float(Rn @ Rn), Jn.T @ Jn, [np.asarray(outs[2 + r]) for r in range(len(recs))]
+
+    return solve, final
+
+
 def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext_bounds=(),
                  ext_fixed=(), ext_free=(), substeps: int = SUBSTEPS) -> ExtendedFitResult:
     """Fit the linear car plus the extensions ``model`` to records, output error in time.
@@ -414,86 +523,7 @@ def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext
     offs = [c for c in options.channels if c in _MOTION] if options.detrend else []
     nrec = len(recs)
     nv = _NP + len(fitted) + nrec * (4 + len(offs))
-    X = ca.MX.sym("x", nv)
-    th_lin = ca.MX(pref) * ca.exp(X[:_NP])
-    ext_sym = {n: scales[n][0] * X[_NP + i] for i, n in enumerate(fitted)}
-    th = ca.vertcat(th_lin, *ext_sym.values(), *[ca.MX(s0.values[n]) for n in held])
     th_names = PARAM_NAMES + tuple(fitted) + tuple(held)
-
-    def tau_of(ch):  # the delay of a channel, s (an expression when fitted)
-        n = f"tau_{ch}"
-        return ext_sym[n] if n in ext_sym else (s0.values.get(n, 0.0) if ch in s0.delays else 0.0)
-
-    delayed_in = [c for c in ("w", "F_d", "F_c") if c in s0.delays]
-    K = 2 * substeps + 1
-    P_parts, P_vals, res, n_obs, sims, steps = [], [], [], 0, [], {}
-    for r, (u, y, scale) in enumerate(prepared):
-        N = u.shape[0]
-        dt = 1.0 / recs[r].sample_rate_hz
-        S = max(2, int(math.ceil(max(scales[f"tau_{c}"][2] for c in s0.delays) * _TAU_REF / dt
-                                 - 1e-9))) if s0.delays else 0
-        srcs = list(dict.fromkeys(op[0] for op in ops_all[r]))
-        key = (dt, N, tuple(srcs))
-        if key not in steps:
-            steps[key] = (step_function(s0, th_names, substeps, dt, srcs), {})
-        rms_u = np.sqrt(np.mean(u**2, axis=0))
-        xsc = np.array([rms_u[0], rms_u[1], rms_u[0], rms_u[1]])
-        xsc[xsc <= 0] = 1.0
-        o = _NP + len(fitted) + r * (4 + len(offs))
-        x0 = ca.MX(xsc) * X[o:o + 4]
-        Pus = ca.MX.sym(f"us{r}", 4 * K, N)
-        Py = ca.MX.sym(f"y{r}", ny, N)
-        syms, vals = [Pus, Py], [_stage_inputs(u, dt, substeps), y.T]
-        Us = Pus
-        if delayed_in:
-            Pu = ca.MX.sym(f"u{r}", 4, N)
-            syms.append(Pu)
-            vals.append(u.T)
-            rows = []
-            for i in range(K):
-                q = {ch: tau_of(ch) / dt - i / (K - 1) for ch in delayed_in}
-                wq = hermite_delay(Pu[0, :], Pu[1, :], q["w"], S, N, dt) if "w" in q else None
-                for c in range(4):
-                    ch = next((d for d in delayed_in if c in _INPUT_COLS[d]), None)
-                    rows.append(Pus[4 * i + c, :] if ch is None else wq[c] if ch == "w" else
-                                delay_row(Pu[c, :], q[ch], S, N))
-            Us = ca.vertcat(*rows)
-        _, Ysrc = run_steps(steps[key][0], x0, Us, th, N, cache=steps[key][1])
-        ym_rows = []
-        for j, (c, (src, sos, order)) in enumerate(zip(options.channels, ops_all[r], strict=True)):
-            row = Ysrc[srcs.index(src), :]
-            if sos is not None:
-                row = sosfiltfilt_row(row, sos, N)
-            if order:
-                row = ca.mtimes(derivative_matrix(N, order, recs[r].sample_rate_hz), row.T).T
-            if c in s0.delays:
-                row = delay_row(row, tau_of(c) / dt, S, N)
-            if c in offs:
-                row = row + scale[j] * X[o + 4 + offs.index(c)]
-            ym_rows.append(row)
-        Ym = ca.vertcat(*ym_rows)
-        E = (Ym - Py) / ca.repmat(ca.DM(scale), 1, N)
-        res.append(ca.vec(E))
-        sims.append(Ym)
-        P_parts += syms
-        P_vals += vals
-        n_obs += N * ny
-    R = ca.vertcat(*res)
-    Psym = ca.vertcat(*[ca.vec(a) for a in P_parts])
-    Pval = np.concatenate([np.asarray(a, dtype=float).ravel(order="F") for a in P_vals])
-    f = 0.5 * ca.sumsqr(R) / n_obs
-    J = ca.jacobian(R, X)
-    lam_f = ca.MX.sym("lam_f")
-    hess = ca.Function("nlp_hess_l", [X, Psym, lam_f, ca.MX.sym("lam_g", 0, 1)],
-                       [lam_f * ca.triu(ca.mtimes(J.T, J)) / n_obs],
-                       ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
-    opts = {"ipopt.print_level": 5 if options.verbose else 0, "print_time": bool(options.verbose),
-            "ipopt.sb": "yes", "ipopt.tol": options.tol, "ipopt.acceptable_tol": max(options.tol * 100, 1e-8),
-            "ipopt.max_iter": options.max_iter, "ipopt.mu_init": 1e-9,
-            "ipopt.bound_mult_init_method": "mu-based", "error_on_fail": False, "hess_lag": hess,
-            "show_eval_warnings": bool(options.verbose)}
-    t_build = time.perf_counter()
-    solver = ca.nlpsol("qcar_ext_fit", "ipopt", {"x": X, "p": Psym, "f": f}, opts)
     lb, ub, xstart = np.zeros(nv), np.zeros(nv), np.zeros(nv)
     for i, n in enumerate(PARAM_NAMES):
         lo, hi = lin_bounds[n]
@@ -503,6 +533,25 @@ def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext
         xstart[_NP + i] = min(max(s0.values[n] / scales[n][0], elo[n]), ehi[n])
     lb[_NP + len(fitted):] = -np.inf
     ub[_NP + len(fitted):] = np.inf
+    # plain channels without delays: the compiled per-sample kernel; else the interpreted graph
+    fast = _USE_KERNEL and not s0.delays and all(op == (c, None, 0) for ops in ops_all
+                                 for c, op in zip(options.channels, ops, strict=True))
+    t_build = time.perf_counter()
+    if fast:
+        from .extkernel import kernel_problem
+
+        kin = []
+        for r, (u, y, scale) in enumerate(prepared):
+            dt = 1.0 / recs[r].sample_rate_hz
+            kin.append((_stage_inputs(u, dt, substeps), y, scale, _state_scale(u), dt))
+        cvec = np.concatenate([pref, [scales[n][0] for n in fitted], [s0.values[n] for n in held]])
+        solve_one, final, evaluator = kernel_problem(s0, th_names, len(fitted), len(held), substeps,
+                                                     tuple(options.channels), kin, tuple(offs),
+                                                     cvec, options)
+    else:
+        solve_one, final = _mx_problem(nv, scales, fitted, held, s0, pref, th_names, prepared, recs,
+                                       ops_all, options, offs, substeps)
+        evaluator = "graph"
     build_s = time.perf_counter() - t_build
     # multi-start: the start plus seeded Latin-hypercube points inside the parameters' bounds
     starts = [xstart]
@@ -515,23 +564,19 @@ def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext
     runs = []
     t_solve = time.perf_counter()
     for xs_ in starts:
-        sol = solver(x0=xs_, lbx=lb, ubx=ub, p=Pval)
-        runs.append((sol, solver.stats()))
+        runs.append(solve_one(xs_, lb, ub))
     solve_s = time.perf_counter() - t_solve
-    ok = [rr for rr in runs if rr[1].get("success")]
-    sol, st = min(ok or runs, key=lambda rr: float(rr[0]["f"]))
-    xo = np.asarray(sol["x"]).ravel()
+    ok = [rr for rr in runs if rr[2].get("success")]
+    xo, f_best, st, n_evals, eval_s = min(ok or runs, key=lambda rr: rr[1])
     params = QuarterCarParams.from_array(pref * np.exp(xo[:_NP]))
     fitted_vals = {n: float(scales[n][0] * xo[_NP + i]) for i, n in enumerate(fitted)}
     structure = s0.replace_values(**fitted_vals)
     # uncertainty: sigma^2 (J'J)^-1 in the scaled variables, mapped to SI
-    fJ = ca.Function("qcar_ext_jr", [X, Psym], [J, R, *sims])
-    outs = fJ(xo, Pval)
-    Jn, Rn = np.asarray(outs[0]), np.asarray(outs[1]).ravel()
+    rss, JtJ, sims_num = final(xo)
+    n_obs = sum(pp[1].shape[0] for pp in prepared) * ny
     free = np.array([ub[i] > lb[i] for i in range(nv)])
-    sigma2 = float(Rn @ Rn / max(n_obs - int(free.sum()), 1))
+    sigma2 = float(rss / max(n_obs - int(free.sum()), 1))
     se = np.full(nv, np.nan)
-    JtJ = Jn.T @ Jn
     idx = np.flatnonzero(free)
     try:
         cov = sigma2 * np.linalg.pinv(JtJ[np.ix_(idx, idx)])
@@ -552,7 +597,7 @@ def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext
             ratios[f"{n}/m_s"] = fitted_vals[n] / params.m_s
     quality, outputs, whiteness, data = [], [], [], {}
     for r, rec in enumerate(recs):
-        Ym = np.asarray(outs[2 + r])
+        Ym = sims_num[r]
         u, y = prepared[r][0], prepared[r][1]
         outputs.append({c: Ym[j].copy() for j, c in enumerate(options.channels)})
         for j, c in enumerate(options.channels):
@@ -577,7 +622,7 @@ def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext
     if line:
         warnings.append(line)
     solver_doc = {"success": bool(st.get("success")), "status": st.get("return_status"),
-                  "iterations": int(st.get("iter_count", -1)), "cost": float(sol["f"]),
+                  "iterations": int(st.get("iter_count", -1)), "cost": f_best,
                   "channels": list(options.channels), "hold": "rk4", "substeps": substeps,
                   "build_s": build_s, "solve_s": solve_s, "total_s": time.perf_counter() - t0,
                   "sigma2": sigma2, "n_obs": int(n_obs),
@@ -585,9 +630,7 @@ def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext
                             if not free[i]] + held,
                   "starts": len(runs), "starts_converged": len(ok),
                   # one evaluation: cost, gradient and Gauss-Newton matrix (IPOPT's callbacks)
-                  "n_evals": int(st.get("n_call_nlp_grad_f", 0)),
-                  "eval_s": float(sum(st.get(f"t_wall_{k}", 0.0) for k in
-                                      ("nlp_f", "nlp_grad_f", "nlp_hess_l")))}
+                  "n_evals": n_evals, "eval_s": eval_s, "evaluator": evaluator}
     if not solver_doc["success"]:
         warnings.append(f"IPOPT did not succeed: {solver_doc['status']} after "
                         f"{solver_doc['iterations']} iterations")

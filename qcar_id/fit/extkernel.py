@@ -1,0 +1,323 @@
+"""Compiled evaluator of the extended fit (:mod:`qcar_id.fit.nonlinear`) for plain channels.
+
+The nonlinear fit's cost, exact gradient ``J'e`` and Gauss-Newton matrix
+``J'J`` come, as the linear fit's do (:mod:`qcar_id.fit.timedomain`), from one
+pass over each record of a compiled step that carries the state ``x`` (4), its
+forward sensitivities ``S = dx / d(p, v0)`` to the shared scaled parameters
+``p`` and the record's initial state ``v0``, and the three sums.  The step is
+the RK4 step of :func:`qcar_id.extended.rhs` with ``substeps`` sub-steps and the
+inputs at every stage time precomputed (as the interpreted fit and the
+simulator hold them), so the numbers are those of the interpreted CasADi graph
+up to rounding.
+
+Code size: the generated C holds one RK4 sub-step with its sensitivities
+(``qcar_ext_sub``, forward-mode ``jtimes``) and one output-and-sums function
+(``qcar_ext_out``), each written once and called ``substeps`` times and once
+per sample by a small MX block function of :data:`_BLOCK` samples, which is
+what is compiled and cached (:func:`qcar_id.fit._compile.compiled`); two
+nested :meth:`casadi.Function.fold` of it make a chunk of :data:`_CHUNK`
+samples, driven over the record from numpy.  The sample interval is an input,
+not a constant, so one object serves every sample rate.  Without a compiler
+(``QCAR_ID_NO_COMPILE=1``) the same functions run interpreted: same numbers.
+
+Used when no channel is delayed, filtered or derived (those operations act on
+whole channels and stay in the interpreted graph of :mod:`~qcar_id.fit.nonlinear`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+
+import casadi as ca
+import numpy as np
+
+from ..extended import rhs
+from ..structure import ModelStructure
+from ._compile import compiled
+
+__all__ = ["ExtKernelProblem"]
+
+_NP = 7
+_BLOCK = 4  # samples per call of the compiled block function
+_LEVELS = (32, 8)  # blocks per inner fold, inner folds per chunk: 1024 samples a chunk
+_CHUNK = _BLOCK * _LEVELS[0] * _LEVELS[1]
+
+
+class _CaOps:
+    tanh = staticmethod(ca.tanh)
+    sqrt = staticmethod(ca.sqrt)
+
+
+def _outputs(x, u, th, structure):
+    d0, Ft, Fs = rhs(tuple(x[i] for i in range(4)), u, th, structure, _CaOps)
+    return d0, {"a_s": d0[1], "a_u": d0[3], "x_s": x[0], "v_s": x[1], "x_u": x[2], "v_u": x[3],
+                "F_t": Ft, "F_s": Fs}
+
+
+def block_function(extensions, names, ne: int, nh: int, substeps: int, channels, no: int,
+                   L: int = _BLOCK) -> ca.Function:
+    """``(acc, data) -> acc``: ``L`` samples of the state, its sensitivities and the sums.
+
+    ``acc`` is ``[x (4), S (4 x (np + 4), column-major), cost, g (nv), triu(H) (nv (nv+1)/2),
+    p (np), c, O (ny x nv), y_off (ny)]`` with ``np = 7 + ne`` shared scaled parameters,
+    ``nv = np + 4 + no`` local variables and ``c = [p_ref (7), ext refs (ne), held (nh), dt]``;
+    ``data`` holds per sample the inputs at the ``2 substeps + 1`` stage times, the measured
+    channels and their residual weights.  ``names`` orders the parameters as ``theta`` =
+    ``[p_ref exp(p[:7]), ext refs * p[7:], held]``.
+    """
+    structure = ModelStructure(tuple(extensions), {})
+    ny = len(channels)
+    npp = _NP + ne
+    nS = npp + 4
+    nv = nS + no
+    nc = _NP + ne + nh + 1
+    K = 2 * substeps + 1
+    x = ca.SX.sym("x", 4)
+    S = ca.SX.sym("S", 4, nS)
+    p = ca.SX.sym("p", npp)
+    c = ca.SX.sym("c", nc)
+    th_v = ca.vertcat(c[:_NP] * ca.exp(p[:_NP]), c[_NP:npp] * p[_NP:], c[npp:npp + nh])
+    th = {n: th_v[i] for i, n in enumerate(names)}
+    dt = c[nc - 1]
+    zs = ca.vertcat(x, p)
+    Dz = ca.vertcat(S, ca.horzcat(ca.SX.eye(npp), ca.SX.zeros(npp, 4)))
+
+    def f(xx, uu):
+        return ca.vertcat(*rhs(tuple(xx[i] for i in range(4)), tuple(uu[i] for i in range(4)), th,
+                               structure, _CaOps)[0])
+
+    ua, um, ub = (ca.SX.sym(n, 4) for n in ("ua", "um", "ub"))
+    h = dt / substeps
+    k1 = f(x, ua)
+    k2 = f(x + 0.5 * h * k1, um)
+    k3 = f(x + 0.5 * h * k2, um)
+    k4 = f(x + h * k3, ub)
+    xn = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    Sn = ca.jtimes(xn, zs, Dz)
+    # the initial-state sensitivities decay; flush them to zero before they turn subnormal
+    # (where floating-point arithmetic is ~100 times slower), as the linear kernel does
+    S0 = Sn[:, npp:]
+    Sn = ca.horzcat(Sn[:, :npp], ca.if_else(ca.fabs(S0) < 1e-200, 0, S0))
+    sub = ca.Function("qcar_ext_sub", [x, S, ua, um, ub, p, c], [xn, Sn], {"cse": True})
+
+    u0 = ca.SX.sym("u0", 4)
+    ym = ca.SX.sym("ym", ny)
+    wg = ca.SX.sym("wg", ny)
+    Osym = ca.SX.sym("O", ny, nv)
+    yoff = ca.SX.sym("yoff", ny)
+    cost = ca.SX.sym("cost")
+    g = ca.SX.sym("g", nv)
+    nH = nv * (nv + 1) // 2
+    Hv = ca.SX.sym("H", nH)
+    _, outs = _outputs(x, tuple(u0[i] for i in range(4)), th, structure)
+    y = ca.vertcat(*[outs[ch] for ch in channels])
+    Jy = ca.jtimes(y, zs, Dz)
+    J = ca.repmat(wg, 1, nv) * (ca.horzcat(Jy, ca.SX.zeros(ny, no)) + Osym)
+    e = wg * (y + yoff - ym)
+    iu = np.triu_indices(nv)
+    JJ = ca.mtimes(J.T, J)
+    Hn = Hv + ca.vertcat(*[JJ[int(a), int(b)] for a, b in zip(*iu, strict=True)])
+    out = ca.Function("qcar_ext_out", [x, S, u0, ym, wg, p, c, Osym, yoff, cost, g, Hv],
+                      [cost + ca.sumsqr(e), g + ca.mtimes(J.T, e), Hn], {"cse": True})
+
+    nacc = 4 + 4 * nS + 1 + nv + nH + npp + nc + ny * nv + ny
+    w = 4 * K + 2 * ny
+    acc = ca.MX.sym("acc", nacc)
+    data = ca.MX.sym("data", L * w)
+    parts = ca.vertsplit(acc, np.cumsum([0, 4, 4 * nS, 1, nv, nH, npp, nc, ny * nv, ny]).tolist())
+    xm, Sm, cm, gm, Hm, pm, ccm, Om, yom = parts
+    Sm = ca.reshape(Sm, 4, nS)
+    Om = ca.reshape(Om, ny, nv)
+    cuts = [b * w + o for b in range(L) for o in range(0, 4 * K, 4)] + \
+        [b * w + 4 * K + o for b in range(L) for o in (0, ny)] + [L * w]
+    pieces = dict(zip(sorted(set(cuts[:-1]) | {0}), ca.vertsplit(data, sorted(set(cuts))), strict=True))
+    for b in range(L):
+        o = b * w
+        cm, gm, Hm = out(xm, Sm, pieces[o], pieces[o + 4 * K], pieces[o + 4 * K + ny], pm, ccm, Om,
+                         yom, cm, gm, Hm)
+        for j in range(substeps):
+            xm, Sm = sub(xm, Sm, pieces[o + 8 * j], pieces[o + 8 * j + 4], pieces[o + 8 * j + 8], pm,
+                         ccm)
+    res = ca.vertcat(xm, ca.vec(Sm), cm, gm, Hm, pm, ccm, ca.vec(Om), yom)
+    tag = hashlib.sha256(repr((tuple(extensions), tuple(names), ne, nh, substeps, tuple(channels),
+                               no, L)).encode()).hexdigest()[:10]
+    return ca.Function(f"qcar_ext_blk_{tag}", [acc, data], [res])
+
+
+_FOLDS: dict[tuple, tuple[ca.Function, str, ca.Function]] = {}
+
+
+def _chunk_function(extensions, names, ne, nh, substeps, channels, no):
+    """The compiled block function folded into a chunk of :data:`_CHUNK` samples (cached)."""
+    key = (tuple(extensions), tuple(names), ne, nh, substeps, tuple(channels), no)
+    if key not in _FOLDS:
+        blk, how = compiled(block_function(*key))
+        f = blk
+        for m in _LEVELS:
+            f = f.fold(m)
+        _FOLDS[key] = (f, how, blk)
+    return _FOLDS[key]
+
+
+class _RecordKernel:
+    """One record's part of the evaluation: the chunk function and sizes (no data)."""
+
+    def __init__(self, fold, npp, no, ny, nc):
+        self.fold, self.npp, self.no, self.ny, self.nc = fold, npp, no, ny, nc
+        self.nS = npp + 4
+        self.nv = self.nS + no
+        self._nout = fold.nnz_out(0)
+
+    def evaluate(self, V, data, cvec):
+        """Cost, ``J'e``, ``J'J`` at the local variables ``V = [p, v0 (4), offsets]``."""
+        xsc, Osel, samples, nchunks, dt = data
+        npp, nv = self.npp, self.nv
+        x0 = xsc * V[npp:npp + 4]
+        S0 = np.zeros((4, self.nS))
+        S0[:, npp:] = np.diag(xsc)
+        nH = nv * (nv + 1) // 2
+        acc = np.concatenate([x0, S0.ravel(order="F"), [0.0], np.zeros(nv), np.zeros(nH), V[:npp],
+                              cvec, [dt], Osel.ravel(order="F"), Osel @ V])
+        bufs = (np.empty(self._nout), np.empty(self._nout))
+        step = samples.size // nchunks
+        buf, run = self.fold.buffer()
+        for c in range(nchunks):
+            buf.set_arg(0, memoryview(acc))
+            buf.set_arg(1, memoryview(samples[c * step:(c + 1) * step]))
+            buf.set_res(0, memoryview(bufs[c % 2]))
+            run()
+            acc = bufs[c % 2]
+        del buf, run
+        q = 4 + 4 * self.nS
+        Hu = np.zeros((nv, nv))
+        Hu[np.triu_indices(nv)] = acc[q + 1 + nv:q + 1 + nv + nH]
+        return float(acc[q]), acc[q + 1:q + 1 + nv].copy(), Hu + np.triu(Hu, 1).T
+
+
+class _JointKernel:
+    """The records together: ``x = [p (np), per record v0 (4) and offsets]``, NLP parameter
+    ``[n_obs, c]`` (``c`` without ``dt``, which comes with each record's data); what a cached solver (:func:`qcar_id.fit.solver.get_solver`) holds."""
+
+    def __init__(self, kernels, nc, signature):
+        self.kernels = kernels
+        self.npp = kernels[0].npp
+        self.offsets, pos = [], self.npp
+        for k in kernels:
+            self.offsets.append(pos)
+            pos += k.nv - self.npp
+        self.nv, self.npar = pos, 1 + nc
+        self.signature = signature
+
+    def evaluate(self, X, P, data):
+        cvec = P[1:]
+        cost, g, H = 0.0, np.zeros(self.nv), np.zeros((self.nv, self.nv))
+        for k, o, d in zip(self.kernels, self.offsets, data, strict=True):
+            idx = np.r_[0:self.npp, o:o + k.nv - self.npp]
+            c, gi, Hi = k.evaluate(X[idx], d, cvec)
+            cost += c
+            g[idx] += gi
+            H[np.ix_(idx, idx)] += Hi
+        return cost, g, H
+
+
+class ExtKernelProblem:
+    """The extended fit's NLP on compiled kernels (plain channels, no delays).
+
+    Parameters
+    ----------
+    structure : ModelStructure
+        The extensions (values unused: they come in ``cvec``).
+    names : tuple of str
+        Parameter order of ``theta``: the seven linear, the fitted extension parameters,
+        the held ones.
+    ne, nh : int
+        Fitted and held extension parameters.
+    substeps : int
+        RK4 steps per sample.
+    channels : tuple of str
+        Fitted channels (model outputs, no operation on them).
+    records : list of (us, y, scale, xsc, dt)
+        Per record: stage inputs ``(4 (2 substeps + 1), N)``, measured channels ``(N, ny)``,
+        residual scales (channel RMS), initial-state scales and sample interval (s).
+    offsets : tuple of str
+        Channels with an estimated offset.
+    cvec : ndarray
+        ``[p_ref (7), ext refs (ne), held values (nh)]`` (SI).
+    """
+
+    def __init__(self, structure, names, ne, nh, substeps, channels, records, offsets, cvec, *,
+                 tol, max_iter, verbose):
+        from .solver import get_solver
+
+        ny = len(channels)
+        no = len(offsets)
+        npp = _NP + ne
+        self.fold, self.compile_status, _ = _chunk_function(structure.extensions, names, ne, nh,
+                                                            substeps, channels, no)
+        nc = _NP + ne + nh + 1
+        kernels, self.data, self.n_obs = [], [], 0
+        for us, y, scale, xsc, dt in records:
+            N = y.shape[0]
+            K = us.shape[0]
+            nchunks = -(-N // _CHUNK)
+            w = K + 2 * ny
+            rows = np.zeros((nchunks * _CHUNK, w))
+            rows[:N, :K] = us.T
+            rows[N:, :K] = us[:, -1]  # padding: the last input held, weight 0
+            rows[:N, K:K + ny] = y
+            rows[:N, K + ny:] = 1.0 / np.asarray(scale, dtype=float)[None, :]
+            Osel = np.zeros((ny, npp + 4 + no))
+            for i, ch in enumerate(offsets):
+                j = channels.index(ch)
+                Osel[j, npp + 4 + i] = scale[j]
+            self.data.append((np.asarray(xsc, dtype=float), Osel, rows.ravel(), nchunks, float(dt)))
+            kernels.append(_RecordKernel(self.fold, npp, no, ny, nc))
+            self.n_obs += N * ny
+        self.kernel = _JointKernel(kernels, nc - 1, ("ext", id(self.fold), npp, no, ny, nc,
+                                                tuple(d[3] for d in self.data)))
+        self.nv = self.kernel.nv
+        self.P = np.concatenate([[float(self.n_obs)], np.asarray(cvec, dtype=float)])
+        self.handle = get_solver(self.kernel, tol=tol, max_iter=max_iter, verbose=verbose)
+
+    def solve(self, x0, lb, ub):
+        """One IPOPT solve: ``x``, objective, stats, evaluations and their seconds."""
+        x, f, st, _ = self.handle.solve(x0, lb, ub, self.P, self.data)
+        return x, f, st, self.handle.n_evals, self.handle.t_eval
+
+    def evaluate(self, x):
+        """``(sum e^2, J'e, J'J)`` at ``x`` (unnormalised, scaled variables)."""
+        return self.kernel.evaluate(np.asarray(x, dtype=float), self.P, self.data)
+
+
+def kernel_problem(structure, names, ne, nh, substeps, channels, records, offsets, cvec, options):
+    """The fit's ``solve(x0, lb, ub)`` and ``final(x)`` on the compiled kernel, and how it was
+    obtained (``"compiled"``, ``"cached"`` or ``"interpreted"``).
+
+    ``solve`` returns ``x``, the objective, IPOPT's stats, the evaluations and their
+    seconds; ``final`` the residual sum of squares, ``J'J`` and per record the model outputs
+    ``(ny, N)`` (offsets added), all at ``x``.  Arguments as :class:`ExtKernelProblem`.
+    """
+    from ..extended import run_steps, step_function
+
+    prob = ExtKernelProblem(structure, names, ne, nh, substeps, channels, records, offsets, cvec,
+                            tol=options.tol, max_iter=options.max_iter, verbose=options.verbose)
+    npp = _NP + ne
+    cvec = np.asarray(cvec, dtype=float)
+
+    def final(x):
+        x = np.asarray(x, dtype=float)
+        got = prob.handle.evaluated_at(x)
+        cost, _, H = got if got is not None else prob.evaluate(x)
+        th = np.concatenate([cvec[:_NP] * np.exp(x[:_NP]), cvec[_NP:npp] * x[_NP:npp], cvec[npp:]])
+        sims = []
+        for (us, y, scale, xsc, dt), o in zip(records, prob.kernel.offsets, strict=True):
+            step = step_function(structure, names, substeps, float(dt), channels)
+            _, Y = run_steps(step, xsc * x[o:o + 4], us, th, y.shape[0])
+            Y = np.array(Y)
+            for i, ch in enumerate(offsets):
+                j = channels.index(ch)
+                Y[j] += scale[j] * x[o + 4 + i]
+            sims.append(Y)
+        return float(cost), H, sims
+
+    return prob.solve, final, prob.compile_status
