@@ -10,7 +10,11 @@ the linear car (time domain, Hermite hold) and the extended car (RK4, 4
 sub-steps, output error by CasADi/IPOPT) to it, and prints for each: wall
 and CPU time of the solve, iterations, cost per evaluation (cost, gradient and
 Gauss-Newton matrix) and per IPOPT iteration, and their ratio nonlinear /
-linear.  Also prints the simulator's time for the record.
+linear.  The extended fit runs twice: on the compiled per-sample kernel
+(:mod:`qcar_id.fit.extkernel`, what ``fit --model`` uses) and on the interpreted
+CasADi graph it replaced (``--skip-graph`` leaves that out: it takes minutes),
+so the before/after ratios come from the same run.  Also prints the
+simulator's time for the record.
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from qcar_id.fit import FitOptions, fit_records  # noqa: E402
+from qcar_id.fit import FitOptions, fit_records, nonlinear  # noqa: E402
 from qcar_id.fit.nonlinear import fit_extended  # noqa: E402
 from qcar_id.params import QuarterCarParams  # noqa: E402
 from qcar_id.simulate import RandomSettings, SensorSettings, random_record  # noqa: E402
@@ -34,6 +38,8 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=60.0, help="record length, s")
     ap.add_argument("--fs", type=float, default=1000.0, help="sample rate, Hz")
     ap.add_argument("--model", default="friction=unsprung,friction=suspension")
+    ap.add_argument("--skip-graph", action="store_true",
+                    help="do not time the interpreted graph (the extended fit before the kernel)")
     a = ap.parse_args()
     p = QuarterCarParams.preset("thesis")
     weight = (p.m_s + p.m_u) * G
@@ -53,27 +59,36 @@ def main() -> None:
     lin = fit_records([rec], opts)
     lin_wall, lin_cpu = time.perf_counter() - t, time.process_time() - c
     s = lin.solver
-    lin_eval = s["eval_s"] / max(s["n_evals"], 1)
-    lin_iter = s["solve_s"] / max(s["iterations"], 1)
 
-    c = time.process_time()
-    t = time.perf_counter()
-    ext = fit_extended([rec], a.model, opts)  # runs the linear fit first, as the CLI does
-    ext_wall, ext_cpu = time.perf_counter() - t, time.process_time() - c
-    e = ext.solver
-    ext_eval = e["eval_s"] / max(e["n_evals"], 1)
-    ext_iter = e["solve_s"] / max(e["iterations"], 1)
+    rows = [("linear", s, lin_wall, lin_cpu)]
+    for label, use_kernel in (("extended", True), ("graph", False)):
+        if not use_kernel and a.skip_graph:
+            continue
+        nonlinear._USE_KERNEL = use_kernel
+        c = time.process_time()
+        t = time.perf_counter()
+        ext = fit_extended([rec], a.model, opts)  # runs the linear fit first, as the CLI does
+        rows.append((label, ext.solver, time.perf_counter() - t, time.process_time() - c))
+        if use_kernel:
+            kern = ext
+    nonlinear._USE_KERNEL = True
 
     print(f"record: {a.duration:g} s at {a.fs:g} Hz ({rec.n} samples), model {a.model}; "
           f"extended simulator {sim_s:.2f} s")
     print(f"{'fit':<10}{'status':>18}{'iter':>6}{'evals':>7}{'solve s':>10}{'build s':>9}"
-          f"{'wall s':>9}{'cpu s':>8}{'s/eval':>10}{'s/iter':>10}")
-    print(f"{'linear':<10}{s['status']:>18}{s['iterations']:>6}{s['n_evals']:>7}{s['solve_s']:>10.3f}"
-          f"{s['build_s']:>9.3f}{lin_wall:>9.2f}{lin_cpu:>8.2f}{lin_eval:>10.4f}{lin_iter:>10.4f}")
-    print(f"{'extended':<10}{e['status']:>18}{e['iterations']:>6}{e['n_evals']:>7}{e['solve_s']:>10.3f}"
-          f"{e['build_s']:>9.3f}{ext_wall:>9.2f}{ext_cpu:>8.2f}{ext_eval:>10.4f}{ext_iter:>10.4f}")
-    print(f"ratio extended / linear: {ext_eval / lin_eval:.1f} per evaluation, "
-          f"{ext_iter / lin_iter:.1f} per iteration")
+          f"{'wall s':>9}{'cpu s':>8}{'s/eval':>10}{'s/iter':>10}  evaluator")
+    per = {}
+    for label, e, wall, cpu in rows:
+        per[label] = (e["eval_s"] / max(e["n_evals"], 1), e["solve_s"] / max(e["iterations"], 1))
+        print(f"{label:<10}{e['status']:>18}{e['iterations']:>6}{e['n_evals']:>7}{e['solve_s']:>10.3f}"
+              f"{e['build_s']:>9.3f}{wall:>9.2f}{cpu:>8.2f}{per[label][0]:>10.4f}{per[label][1]:>10.4f}"
+              f"  {e.get('evaluator', '-')}")
+    for label, what in (("extended", "compiled kernel (fit --model)"),
+                        ("graph", "interpreted graph (before)")):
+        if label in per:
+            print(f"ratio {what} / linear: {per[label][0] / per['linear'][0]:.1f} per evaluation, "
+                  f"{per[label][1] / per['linear'][1]:.1f} per iteration")
+    ext = kern
     errs = {n: ext.structure.values[n] / true.values[n] - 1 for n in true.values if n.startswith("Ff_")}
     print("friction error: " + ", ".join(f"{n} {100 * v:+.3f} %" for n, v in errs.items())
           + f"; a_s error linear {lin.quality[0]['percent']:.3f} %, extended {ext.quality[0]['percent']:.3f} %")

@@ -26,6 +26,7 @@ and ranks them on held-out records.  A list of structures is written with
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -387,6 +388,9 @@ def compare_structures(records, models, options=None, validate=(), *, substeps: 
                        ext_bounds=(), ext_fixed=()):
     """Fit each structure on the training records and rank them on held-out ones.
 
+    The linear problem is solved once: it is the linear structure's fit (single start) and
+    the start of every extended fit whose ``options.initial`` has no model.
+
     Parameters
     ----------
     records : Record or list of Record
@@ -438,14 +442,27 @@ def compare_structures(records, models, options=None, validate=(), *, substeps: 
         if n not in have:
             raise UsageError(f"--bound/--fix {n}: no structure compared has the parameter {n!r}; "
                              f"extension parameters: {' '.join(sorted(have)) or '(none)'}")
+    from ..structure import load_model
+
+    # the linear problem an extended fit starts from (a start without a model) is the same for
+    # every structure: solved once, and it is the linear structure's fit when single-start
+    _, s_init = load_model(options.initial)
+    lin_opts = dataclasses.replace(options, starts=1)
+    lin_first = None
     results, names = [], []
     for exts in structures:
         name = model_name(exts)
         if exts:
             mine = set(ModelStructure(exts, {}).param_names())
+            if s_init.is_linear and lin_first is None:
+                lin_first = fit_records(recs, lin_opts)
             res = fit_extended(recs, ",".join(exts), options, substeps=substeps or SUBSTEPS,
                                ext_bounds=[b for b in ext_bounds if b[0] in mine],
-                               ext_fixed=[n for n in ext_fixed if n in mine])
+                               ext_fixed=[n for n in ext_fixed if n in mine],
+                               linear=lin_first if s_init.is_linear else None)
+        elif options.starts == 1:
+            lin_first = fit_records(recs, lin_opts) if lin_first is None else lin_first
+            res = lin_first
         else:
             res = fit_records(recs, options)
         results.append(res)

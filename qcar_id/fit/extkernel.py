@@ -16,7 +16,8 @@ Code size: the generated C holds one RK4 sub-step with its sensitivities
 per sample by a small MX block function of :data:`_BLOCK` samples, which is
 what is compiled and cached (:func:`qcar_id.fit._compile.compiled`); two
 nested :meth:`casadi.Function.fold` of it make a chunk of :data:`_CHUNK`
-samples, driven over the record from numpy.  The sample interval is an input,
+samples (the end of a record: chunks of :data:`_TAIL`, one fold), driven over
+the record from numpy.  The sample interval is an input,
 not a constant, so one object serves every sample rate.  Without a compiler
 (``QCAR_ID_NO_COMPILE=1``) the same functions run interpreted: same numbers.
 
@@ -41,6 +42,7 @@ _NP = 7
 _BLOCK = 4  # samples per call of the compiled block function
 _LEVELS = (32, 8)  # blocks per inner fold, inner folds per chunk: 1024 samples a chunk
 _CHUNK = _BLOCK * _LEVELS[0] * _LEVELS[1]
+_TAIL = _BLOCK * _LEVELS[0]  # the rest of a record in chunks of 128 samples: little padding
 
 
 class _CaOps:
@@ -144,33 +146,32 @@ def block_function(extensions, names, ne: int, nh: int, substeps: int, channels,
     return ca.Function(f"qcar_ext_blk_{tag}", [acc, data], [res])
 
 
-_FOLDS: dict[tuple, tuple[ca.Function, str, ca.Function]] = {}
+_FOLDS: dict[tuple, tuple[ca.Function, ca.Function, str]] = {}
 
 
-def _chunk_function(extensions, names, ne, nh, substeps, channels, no):
-    """The compiled block function folded into a chunk of :data:`_CHUNK` samples (cached)."""
+def _chunk_functions(extensions, names, ne, nh, substeps, channels, no):
+    """The compiled block function folded into chunks of :data:`_CHUNK` and :data:`_TAIL`
+    samples, and how it was obtained (cached per structure)."""
     key = (tuple(extensions), tuple(names), ne, nh, substeps, tuple(channels), no)
     if key not in _FOLDS:
         blk, how = compiled(block_function(*key))
-        f = blk
-        for m in _LEVELS:
-            f = f.fold(m)
-        _FOLDS[key] = (f, how, blk)
+        tail = blk.fold(_LEVELS[0])
+        _FOLDS[key] = (tail.fold(_LEVELS[1]), tail, how)
     return _FOLDS[key]
 
 
 class _RecordKernel:
     """One record's part of the evaluation: the chunk function and sizes (no data)."""
 
-    def __init__(self, fold, npp, no, ny, nc):
-        self.fold, self.npp, self.no, self.ny, self.nc = fold, npp, no, ny, nc
+    def __init__(self, folds, npp, no, ny, nc):
+        self.folds, self.npp, self.no, self.ny, self.nc = folds, npp, no, ny, nc
         self.nS = npp + 4
         self.nv = self.nS + no
-        self._nout = fold.nnz_out(0)
+        self._nout = folds[0].nnz_out(0)
 
     def evaluate(self, V, data, cvec):
         """Cost, ``J'e``, ``J'J`` at the local variables ``V = [p, v0 (4), offsets]``."""
-        xsc, Osel, samples, nchunks, dt = data
+        xsc, Osel, samples, nchunks, dt = data  # nchunks: (full chunks, tail chunks)
         npp, nv = self.npp, self.nv
         x0 = xsc * V[npp:npp + 4]
         S0 = np.zeros((4, self.nS))
@@ -179,15 +180,22 @@ class _RecordKernel:
         acc = np.concatenate([x0, S0.ravel(order="F"), [0.0], np.zeros(nv), np.zeros(nH), V[:npp],
                               cvec, [dt], Osel.ravel(order="F"), Osel @ V])
         bufs = (np.empty(self._nout), np.empty(self._nout))
-        step = samples.size // nchunks
-        buf, run = self.fold.buffer()
-        for c in range(nchunks):
-            buf.set_arg(0, memoryview(acc))
-            buf.set_arg(1, memoryview(samples[c * step:(c + 1) * step]))
-            buf.set_res(0, memoryview(bufs[c % 2]))
-            run()
-            acc = bufs[c % 2]
-        del buf, run
+        width = samples.size // (nchunks[0] * _CHUNK + nchunks[1] * _TAIL)
+        # chunk after chunk, each starting from the accumulator the one before ended with
+        pos, k = 0, 0
+        for fold, n, size in zip(self.folds, nchunks, (_CHUNK, _TAIL), strict=True):
+            if not n:
+                continue
+            buf, run = fold.buffer()
+            for _ in range(n):
+                buf.set_arg(0, memoryview(acc))
+                buf.set_arg(1, memoryview(samples[pos:pos + size * width]))
+                buf.set_res(0, memoryview(bufs[k % 2]))
+                run()
+                acc = bufs[k % 2]
+                pos += size * width
+                k += 1
+            del buf, run
         q = 4 + 4 * self.nS
         Hu = np.zeros((nv, nv))
         Hu[np.triu_indices(nv)] = acc[q + 1 + nv:q + 1 + nv + nH]
@@ -252,16 +260,16 @@ class ExtKernelProblem:
         ny = len(channels)
         no = len(offsets)
         npp = _NP + ne
-        self.fold, self.compile_status, _ = _chunk_function(structure.extensions, names, ne, nh,
-                                                            substeps, channels, no)
+        big, tail, self.compile_status = _chunk_functions(structure.extensions, names, ne, nh,
+                                                          substeps, channels, no)
         nc = _NP + ne + nh + 1
         kernels, self.data, self.n_obs = [], [], 0
         for us, y, scale, xsc, dt in records:
             N = y.shape[0]
             K = us.shape[0]
-            nchunks = -(-N // _CHUNK)
+            nchunks = (N // _CHUNK, -(-(N % _CHUNK) // _TAIL))
             w = K + 2 * ny
-            rows = np.zeros((nchunks * _CHUNK, w))
+            rows = np.zeros((nchunks[0] * _CHUNK + nchunks[1] * _TAIL, w))
             rows[:N, :K] = us.T
             rows[N:, :K] = us[:, -1]  # padding: the last input held, weight 0
             rows[:N, K:K + ny] = y
@@ -271,9 +279,9 @@ class ExtKernelProblem:
                 j = channels.index(ch)
                 Osel[j, npp + 4 + i] = scale[j]
             self.data.append((np.asarray(xsc, dtype=float), Osel, rows.ravel(), nchunks, float(dt)))
-            kernels.append(_RecordKernel(self.fold, npp, no, ny, nc))
+            kernels.append(_RecordKernel((big, tail), npp, no, ny, nc))
             self.n_obs += N * ny
-        self.kernel = _JointKernel(kernels, nc - 1, ("ext", id(self.fold), npp, no, ny, nc,
+        self.kernel = _JointKernel(kernels, nc - 1, ("ext", id(big), npp, no, ny, nc,
                                                 tuple(d[3] for d in self.data)))
         self.nv = self.kernel.nv
         self.P = np.concatenate([[float(self.n_obs)], np.asarray(cvec, dtype=float)])

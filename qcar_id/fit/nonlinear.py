@@ -410,7 +410,8 @@ def _mx_problem(nv, scales, fitted, held, s0, pref, th_names, prepared, recs, op
 
 
 def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext_bounds=(),
-                 ext_fixed=(), ext_free=(), substeps: int = SUBSTEPS) -> ExtendedFitResult:
+                 ext_fixed=(), ext_free=(), substeps: int = SUBSTEPS,
+                 linear=None) -> ExtendedFitResult:
     """Fit the linear car plus the extensions ``model`` to records, output error in time.
 
     Parameters
@@ -434,6 +435,10 @@ def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext
         Parameters held by default that are fitted: ``v_eps``.
     substeps : int
         RK4 steps per sample.
+    linear : FitResult, optional
+        The linear fit of these records with these options (``starts=1``), when the caller
+        has it (:func:`~qcar_id.fit.compare.compare_structures`): used, not solved again,
+        when the start has no model.
 
     Returns
     -------
@@ -482,10 +487,11 @@ def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext
         ops_all.append(ops)
         prepared.append((u, y, scale))
     p_init, s_init = load_model(options.initial)
-    linear = None
     lin_opts = dataclasses.replace(options, starts=1)
+    if not s_init.is_linear:
+        linear = None
     if s_init.is_linear:
-        linear = fit_records(recs, lin_opts)
+        linear = fit_records(recs, lin_opts) if linear is None else linear
         if not linear.success:
             raise UsageError(f"the linear fit run first did not succeed ({linear.status}); "
                              "start the extended fit from a parameter file that has a \"model\"")
