@@ -540,8 +540,9 @@ def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext
     lb[_NP + len(fitted):] = -np.inf
     ub[_NP + len(fitted):] = np.inf
     # plain channels without delays: the compiled per-sample kernel; else the interpreted graph
-    fast = _USE_KERNEL and not s0.delays and all(op == (c, None, 0) for ops in ops_all
-                                 for c, op in zip(options.channels, ops, strict=True))
+    fast = _USE_KERNEL and not s0.delays and all(
+        src == c and sos is None and not order
+        for ops in ops_all for c, (src, sos, order) in zip(options.channels, ops, strict=True))
     t_build = time.perf_counter()
     if fast:
         from .extkernel import kernel_problem
