@@ -176,3 +176,29 @@ def test_compare_structures_solves_the_linear_problem_once(monkeypatch):
     assert cmp.fits["friction=unsprung"].linear is lin
     assert cmp.fits["friction=unsprung+friction=suspension"].linear is lin
     assert lin.params == real([r], FitOptions(initial=START, wide=True)).params
+
+
+def test_two_records_with_offsets_fit_as_on_the_interpreted_graph(monkeypatch):
+    """Joint fit of two records of different rates and lengths, offsets estimated (--detrend):
+    the kernel's fit is the interpreted graph's."""
+    from qcar_id.fit import nonlinear
+
+    recs = [random_record(THESIS, RandomSettings(duration_s=d, fs=fs, seed=s),
+                          SensorSettings(noise=0.005), structure=TRUE)
+            for d, fs, s in ((1.5, 500, 7), (1.2, 400, 8))]
+    for r in recs:  # offsets on the accelerometers
+        r.channels["a_s"] = r["a_s"] + 0.02
+    opts = FitOptions(initial=START, wide=True, detrend=True)
+    fast = fit_extended(recs, MODEL, opts)
+    monkeypatch.setattr(nonlinear, "_USE_KERNEL", False)
+    ref = fit_extended(recs, MODEL, opts)
+    assert fast.solver["evaluator"] != "graph" and ref.solver["evaluator"] == "graph"
+    assert fast.success and ref.success
+    assert np.allclose(fast.params.as_array(), ref.params.as_array(), rtol=1e-8, atol=0)
+    for n in ("Ff_u", "Ff_su"):
+        assert fast.structure.values[n] == pytest.approx(ref.structure.values[n], rel=1e-8)
+        assert fast.std_errors[n] == pytest.approx(ref.std_errors[n], rel=1e-6)
+    for a, b in zip(fast.outputs, ref.outputs, strict=True):
+        for c in a:
+            assert np.max(np.abs(a[c] - b[c])) < 1e-9 * np.max(np.abs(b[c])), c
+    assert fast.solver["cost"] == pytest.approx(ref.solver["cost"], rel=1e-9)
