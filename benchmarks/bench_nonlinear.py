@@ -10,7 +10,8 @@ the linear car (time domain, Hermite hold) and the extended car (RK4, 4
 sub-steps, output error by CasADi/IPOPT) to it, and prints for each: wall
 and CPU time of the solve, iterations, cost per evaluation (cost, gradient and
 Gauss-Newton matrix) and per IPOPT iteration, and their ratio nonlinear /
-linear.  The extended fit runs twice: on the compiled per-sample kernel
+linear (CPU time per evaluation beside the wall times: on a loaded machine
+compare that).  The extended fit runs twice: on the compiled per-sample kernel
 (:mod:`qcar_id.fit.extkernel`, what ``fit --model`` uses) and on the interpreted
 CasADi graph it replaced (``--skip-graph`` leaves that out: it takes minutes),
 so the before/after ratios come from the same run.  Also prints the
@@ -26,7 +27,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from qcar_id.fit import FitOptions, fit_records, nonlinear  # noqa: E402
+from qcar_id.fit import FitOptions, core, fit_records, nonlinear  # noqa: E402
 from qcar_id.fit.nonlinear import fit_extended  # noqa: E402
 from qcar_id.params import QuarterCarParams  # noqa: E402
 from qcar_id.simulate import RandomSettings, SensorSettings, random_record  # noqa: E402
@@ -54,11 +55,25 @@ def main() -> None:
     start = p.replace(**{n: getattr(p, n) * 1.05 for n in ("m_u", "k_s", "k_u", "b_s", "b_u", "b_sf")})
     opts = FitOptions(initial=start, wide=True)
 
+    # CPU time of the linear fit's evaluations: its solver reports wall time only (a loaded
+    # machine inflates that), so the bench times the kernel's evaluate itself
+    lin_cpu_eval = [0.0]
+    real_eval = core._JointKernel.evaluate
+
+    def timed(self, *args):
+        c0 = time.process_time()
+        try:
+            return real_eval(self, *args)
+        finally:
+            lin_cpu_eval[0] += time.process_time() - c0
+
+    core._JointKernel.evaluate = timed
     c = time.process_time()
     t = time.perf_counter()
     lin = fit_records([rec], opts)
     lin_wall, lin_cpu = time.perf_counter() - t, time.process_time() - c
-    s = lin.solver
+    core._JointKernel.evaluate = real_eval
+    s = {**lin.solver, "eval_cpu_s": lin_cpu_eval[0]}
 
     rows = [("linear", s, lin_wall, lin_cpu)]
     for label, use_kernel in (("extended", True), ("graph", False)):
@@ -76,18 +91,20 @@ def main() -> None:
     print(f"record: {a.duration:g} s at {a.fs:g} Hz ({rec.n} samples), model {a.model}; "
           f"extended simulator {sim_s:.2f} s")
     print(f"{'fit':<10}{'status':>18}{'iter':>6}{'evals':>7}{'solve s':>10}{'build s':>9}"
-          f"{'wall s':>9}{'cpu s':>8}{'s/eval':>10}{'s/iter':>10}  evaluator")
+          f"{'wall s':>9}{'cpu s':>8}{'s/eval':>10}{'s/iter':>10}{'cpu s/eval':>12}  evaluator")
     per = {}
     for label, e, wall, cpu in rows:
-        per[label] = (e["eval_s"] / max(e["n_evals"], 1), e["solve_s"] / max(e["iterations"], 1))
+        n = max(e["n_evals"], 1)
+        per[label] = (e["eval_s"] / n, e["solve_s"] / max(e["iterations"], 1), e["eval_cpu_s"] / n)
         print(f"{label:<10}{e['status']:>18}{e['iterations']:>6}{e['n_evals']:>7}{e['solve_s']:>10.3f}"
               f"{e['build_s']:>9.3f}{wall:>9.2f}{cpu:>8.2f}{per[label][0]:>10.4f}{per[label][1]:>10.4f}"
-              f"  {e.get('evaluator', '-')}")
+              f"{per[label][2]:>12.4f}  {e.get('evaluator', '-')}")
     for label, what in (("extended", "compiled kernel (fit --model)"),
                         ("graph", "interpreted graph (before)")):
         if label in per:
-            print(f"ratio {what} / linear: {per[label][0] / per['linear'][0]:.1f} per evaluation, "
-                  f"{per[label][1] / per['linear'][1]:.1f} per iteration")
+            r = [per[label][i] / per["linear"][i] for i in range(3)]
+            print(f"ratio {what} / linear: {r[2]:.1f} per evaluation (CPU), {r[0]:.1f} per "
+                  f"evaluation (wall), {r[1]:.1f} per iteration (wall)")
     ext = kern
     errs = {n: ext.structure.values[n] / true.values[n] - 1 for n in true.values if n.startswith("Ff_")}
     print("friction error: " + ", ".join(f"{n} {100 * v:+.3f} %" for n, v in errs.items())

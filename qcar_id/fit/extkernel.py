@@ -28,6 +28,7 @@ whole channels and stay in the interpreted graph of :mod:`~qcar_id.fit.nonlinear
 from __future__ import annotations
 
 import hashlib
+import time
 
 import casadi as ca
 import numpy as np
@@ -78,11 +79,15 @@ def block_function(extensions, names, ne: int, nh: int, substeps: int, channels,
     S = ca.SX.sym("S", 4, nS)
     p = ca.SX.sym("p", npp)
     c = ca.SX.sym("c", nc)
-    th_v = ca.vertcat(c[:_NP] * ca.exp(p[:_NP]), c[_NP:npp] * p[_NP:], c[npp:npp + nh])
+    # theta and its derivative in p (diagonal), once per block: not an exp per RK4 stage
+    th_p = ca.vertcat(c[:_NP] * ca.exp(p[:_NP]), c[_NP:npp] * p[_NP:], c[npp:npp + nh])
+    thf = ca.Function("qcar_ext_th", [p, c], [th_p, ca.vertcat(th_p[:_NP], c[_NP:npp]), c[nc - 1]])
+    th_v = ca.SX.sym("th", npp + nh)
+    dth = ca.SX.sym("dth", npp)
+    dt = ca.SX.sym("dt")
     th = {n: th_v[i] for i, n in enumerate(names)}
-    dt = c[nc - 1]
-    zs = ca.vertcat(x, p)
-    Dz = ca.vertcat(S, ca.horzcat(ca.SX.eye(npp), ca.SX.zeros(npp, 4)))
+    zs = ca.vertcat(x, th_v)
+    Dz = ca.vertcat(S, ca.horzcat(ca.diag(dth), ca.SX.zeros(npp, 4)), ca.SX.zeros(nh, nS))
 
     def f(xx, uu):
         return ca.vertcat(*rhs(tuple(xx[i] for i in range(4)), tuple(uu[i] for i in range(4)), th,
@@ -100,7 +105,7 @@ def block_function(extensions, names, ne: int, nh: int, substeps: int, channels,
     # (where floating-point arithmetic is ~100 times slower), as the linear kernel does
     S0 = Sn[:, npp:]
     Sn = ca.horzcat(Sn[:, :npp], ca.if_else(ca.fabs(S0) < 1e-200, 0, S0))
-    sub = ca.Function("qcar_ext_sub", [x, S, ua, um, ub, p, c], [xn, Sn], {"cse": True})
+    sub = ca.Function("qcar_ext_sub", [x, S, ua, um, ub, th_v, dth, dt], [xn, Sn], {"cse": True})
 
     u0 = ca.SX.sym("u0", 4)
     ym = ca.SX.sym("ym", ny)
@@ -119,7 +124,7 @@ def block_function(extensions, names, ne: int, nh: int, substeps: int, channels,
     iu = np.triu_indices(nv)
     JJ = ca.mtimes(J.T, J)
     Hn = Hv + ca.vertcat(*[JJ[int(a), int(b)] for a, b in zip(*iu, strict=True)])
-    out = ca.Function("qcar_ext_out", [x, S, u0, ym, wg, p, c, Osym, yoff, cost, g, Hv],
+    out = ca.Function("qcar_ext_out", [x, S, u0, ym, wg, th_v, dth, Osym, yoff, cost, g, Hv],
                       [cost + ca.sumsqr(e), g + ca.mtimes(J.T, e), Hn], {"cse": True})
 
     nacc = 4 + 4 * nS + 1 + nv + nH + npp + nc + ny * nv + ny
@@ -133,13 +138,14 @@ def block_function(extensions, names, ne: int, nh: int, substeps: int, channels,
     cuts = [b * w + o for b in range(L) for o in range(0, 4 * K, 4)] + \
         [b * w + 4 * K + o for b in range(L) for o in (0, ny)] + [L * w]
     pieces = dict(zip(sorted(set(cuts[:-1]) | {0}), ca.vertsplit(data, sorted(set(cuts))), strict=True))
+    thm, dthm, dtm = thf(pm, ccm)
     for b in range(L):
         o = b * w
-        cm, gm, Hm = out(xm, Sm, pieces[o], pieces[o + 4 * K], pieces[o + 4 * K + ny], pm, ccm, Om,
-                         yom, cm, gm, Hm)
+        cm, gm, Hm = out(xm, Sm, pieces[o], pieces[o + 4 * K], pieces[o + 4 * K + ny], thm, dthm,
+                         Om, yom, cm, gm, Hm)
         for j in range(substeps):
-            xm, Sm = sub(xm, Sm, pieces[o + 8 * j], pieces[o + 8 * j + 4], pieces[o + 8 * j + 8], pm,
-                         ccm)
+            xm, Sm = sub(xm, Sm, pieces[o + 8 * j], pieces[o + 8 * j + 4], pieces[o + 8 * j + 8], thm,
+                         dthm, dtm)
     res = ca.vertcat(xm, ca.vec(Sm), cm, gm, Hm, pm, ccm, ca.vec(Om), yom)
     tag = hashlib.sha256(repr((tuple(extensions), tuple(names), ne, nh, substeps, tuple(channels),
                                no, L)).encode()).hexdigest()[:10]
@@ -215,8 +221,11 @@ class _JointKernel:
             pos += k.nv - self.npp
         self.nv, self.npar = pos, 1 + nc
         self.signature = signature
+        #: CPU seconds spent in :meth:`evaluate` (all threads of the process)
+        self.t_cpu = 0.0
 
     def evaluate(self, X, P, data):
+        t0 = time.process_time()
         cvec = P[1:]
         cost, g, H = 0.0, np.zeros(self.nv), np.zeros((self.nv, self.nv))
         for k, o, d in zip(self.kernels, self.offsets, data, strict=True):
@@ -225,6 +234,7 @@ class _JointKernel:
             cost += c
             g[idx] += gi
             H[np.ix_(idx, idx)] += Hi
+        self.t_cpu += time.process_time() - t0
         return cost, g, H
 
 
@@ -288,9 +298,11 @@ class ExtKernelProblem:
         self.handle = get_solver(self.kernel, tol=tol, max_iter=max_iter, verbose=verbose)
 
     def solve(self, x0, lb, ub):
-        """One IPOPT solve: ``x``, objective, stats, evaluations and their seconds."""
+        """One IPOPT solve: ``x``, objective, stats, evaluations, their seconds and CPU seconds."""
+        kernel = self.handle.memo.kernel  # the cached solver's (same structure as self.kernel)
+        cpu = kernel.t_cpu
         x, f, st, _ = self.handle.solve(x0, lb, ub, self.P, self.data)
-        return x, f, st, self.handle.n_evals, self.handle.t_eval
+        return x, f, st, self.handle.n_evals, self.handle.t_eval, kernel.t_cpu - cpu
 
     def evaluate(self, x):
         """``(sum e^2, J'e, J'J)`` at ``x`` (unnormalised, scaled variables)."""
@@ -301,8 +313,8 @@ def kernel_problem(structure, names, ne, nh, substeps, channels, records, offset
     """The fit's ``solve(x0, lb, ub)`` and ``final(x)`` on the compiled kernel, and how it was
     obtained (``"compiled"``, ``"cached"`` or ``"interpreted"``).
 
-    ``solve`` returns ``x``, the objective, IPOPT's stats, the evaluations and their
-    seconds; ``final`` the residual sum of squares, ``J'J`` and per record the model outputs
+    ``solve`` returns ``x``, the objective, IPOPT's stats, the evaluations, their seconds
+    and CPU seconds; ``final`` the residual sum of squares, ``J'J`` and per record the model outputs
     ``(ny, N)`` (offsets added), all at ``x``.  Arguments as :class:`ExtKernelProblem`.
     """
     from ..extended import run_steps, step_function

@@ -396,8 +396,10 @@ def _mx_problem(nv, scales, fitted, held, s0, pref, th_names, prepared, recs, op
         sol = solver(x0=xs_, lbx=lb, ubx=ub, p=Pval)
         st = solver.stats()
         # one evaluation: cost, gradient and Gauss-Newton matrix (IPOPT's callbacks)
+        cb = ("nlp_f", "nlp_grad_f", "nlp_hess_l")
         return (np.asarray(sol["x"]).ravel(), float(sol["f"]), st, int(st.get("n_call_nlp_grad_f", 0)),
-                float(sum(st.get(f"t_wall_{k}", 0.0) for k in ("nlp_f", "nlp_grad_f", "nlp_hess_l"))))
+                float(sum(st.get(f"t_wall_{k}", 0.0) for k in cb)),
+                float(sum(st.get(f"t_proc_{k}", 0.0) for k in cb)))
 
     fJ = ca.Function("qcar_ext_jr", [X, Psym], [J, R, *sims])
 
@@ -574,7 +576,7 @@ def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext
         runs.append(solve_one(xs_, lb, ub))
     solve_s = time.perf_counter() - t_solve
     ok = [rr for rr in runs if rr[2].get("success")]
-    xo, f_best, st, n_evals, eval_s = min(ok or runs, key=lambda rr: rr[1])
+    xo, f_best, st, n_evals, eval_s, eval_cpu_s = min(ok or runs, key=lambda rr: rr[1])
     params = QuarterCarParams.from_array(pref * np.exp(xo[:_NP]))
     fitted_vals = {n: float(scales[n][0] * xo[_NP + i]) for i, n in enumerate(fitted)}
     structure = s0.replace_values(**fitted_vals)
@@ -637,7 +639,8 @@ def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext
                             if not free[i]] + held,
                   "starts": len(runs), "starts_converged": len(ok),
                   # one evaluation: cost, gradient and Gauss-Newton matrix (IPOPT's callbacks)
-                  "n_evals": n_evals, "eval_s": eval_s, "evaluator": evaluator}
+                  "n_evals": n_evals, "eval_s": eval_s, "eval_cpu_s": eval_cpu_s,
+                  "evaluator": evaluator}
     if not solver_doc["success"]:
         warnings.append(f"IPOPT did not succeed: {solver_doc['status']} after "
                         f"{solver_doc['iterations']} iterations")
