@@ -152,6 +152,47 @@ def block_function(extensions, names, ne: int, nh: int, substeps: int, channels,
     return ca.Function(f"qcar_ext_blk_{tag}", [acc, data], [res])
 
 
+def sim_function(extensions, names, substeps: int, channels) -> ca.Function:
+    """``(x, u_stages, [theta, dt]) -> (x_k+1, y_k)``: one sample of the fit's RK4 step without
+    sensitivities, ``dt`` an input (as :func:`qcar_id.extended.step_function`, whose ``dt`` is
+    a constant); for the fitted model's outputs, compiled once per structure."""
+    structure = ModelStructure(tuple(extensions), {})
+    x = ca.SX.sym("x", 4)
+    us = ca.SX.sym("us", 4 * (2 * substeps + 1))
+    thd = ca.SX.sym("th", len(names) + 1)
+    th = {n: thd[i] for i, n in enumerate(names)}
+    h = thd[len(names)] / substeps
+
+    def U(i):
+        return tuple(us[4 * i + c] for c in range(4))
+
+    def f(xx, uu):
+        return ca.vertcat(*rhs(tuple(xx[i] for i in range(4)), uu, th, structure, _CaOps)[0])
+
+    _, outs = _outputs(x, U(0), th, structure)
+    xx = x
+    for j in range(substeps):
+        k1 = f(xx, U(2 * j))
+        k2 = f(xx + 0.5 * h * k1, U(2 * j + 1))
+        k3 = f(xx + 0.5 * h * k2, U(2 * j + 1))
+        k4 = f(xx + h * k3, U(2 * j + 2))
+        xx = xx + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    tag = hashlib.sha256(repr((tuple(extensions), tuple(names), substeps,
+                               tuple(channels))).encode()).hexdigest()[:10]
+    return ca.Function(f"qcar_ext_sim_{tag}", [x, us, thd],
+                       [xx, ca.vertcat(*[outs[c] for c in channels])], {"cse": True})
+
+
+_SIMS: dict[tuple, tuple[ca.Function, dict]] = {}
+
+
+def _simulator(extensions, names, substeps, channels):
+    key = (tuple(extensions), tuple(names), substeps, tuple(channels))
+    if key not in _SIMS:
+        _SIMS[key] = (compiled(sim_function(*key))[0], {})
+    return _SIMS[key]
+
+
 _FOLDS: dict[tuple, tuple[ca.Function, ca.Function, str]] = {}
 
 
@@ -317,7 +358,7 @@ def kernel_problem(structure, names, ne, nh, substeps, channels, records, offset
     and CPU seconds; ``final`` the residual sum of squares, ``J'J`` and per record the model outputs
     ``(ny, N)`` (offsets added), all at ``x``.  Arguments as :class:`ExtKernelProblem`.
     """
-    from ..extended import run_steps, step_function
+    from ..extended import run_steps
 
     prob = ExtKernelProblem(structure, names, ne, nh, substeps, channels, records, offsets, cvec,
                             tol=options.tol, max_iter=options.max_iter, verbose=options.verbose)
@@ -331,8 +372,8 @@ def kernel_problem(structure, names, ne, nh, substeps, channels, records, offset
         th = np.concatenate([cvec[:_NP] * np.exp(x[:_NP]), cvec[_NP:npp] * x[_NP:npp], cvec[npp:]])
         sims = []
         for (us, y, scale, xsc, dt), o in zip(records, prob.kernel.offsets, strict=True):
-            step = step_function(structure, names, substeps, float(dt), channels)
-            _, Y = run_steps(step, xsc * x[o:o + 4], us, th, y.shape[0])
+            step, cache = _simulator(structure.extensions, names, substeps, channels)
+            _, Y = run_steps(step, xsc * x[o:o + 4], us, np.append(th, dt), y.shape[0], cache=cache)
             Y = np.array(Y)
             for i, ch in enumerate(offsets):
                 j = channels.index(ch)

@@ -2,11 +2,17 @@
 
 The model is the RK4 step of :func:`qcar_id.extended.rhs` with ``substeps``
 equal steps per sample, inputs held as the simulator holds them (``w`` on
-the cubic Hermite spline through ``w`` and ``w_dot``, forces linear), written
-as one CasADi SX :class:`~casadi.Function` and run over each record by
-``mapaccum``, so CasADi differentiates the discretised nonlinear model
-exactly.  IPOPT gets the exact gradient and the Gauss-Newton Hessian ``J'J``
-of the residuals, with box bounds, and is solved once.
+the cubic Hermite spline through ``w`` and ``w_dot``, forces linear), so
+CasADi differentiates the discretised nonlinear model exactly.  IPOPT gets
+the exact gradient and the Gauss-Newton Hessian ``J'J`` of the residuals,
+with box bounds, and is solved once.  When every fitted channel is a plain
+model output and nothing is delayed, the cost, ``J'e`` and ``J'J`` come from
+the compiled per-sample kernel of :mod:`qcar_id.fit.extkernel` (state and
+forward sensitivities, one pass over the data; ``solver.evaluator`` says
+``compiled``, ``cached`` or ``interpreted``); otherwise (delays, channels
+filtered or derived on import) from the interpreted graph of the whole
+record, the step run by ``mapaccum`` (``evaluator`` ``graph``, about ten
+times slower per evaluation).
 
 Decision variables, all of order 1: the seven linear parameters as
 ``z = log(p / p_ref)`` (as the linear fit), the extension parameters in
