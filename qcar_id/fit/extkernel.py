@@ -37,7 +37,7 @@ from ..extended import rhs
 from ..structure import ModelStructure
 from ._compile import compiled
 
-__all__ = ["ExtKernelProblem"]
+__all__ = ["ExtKernelProblem", "block_function", "kernel_problem", "sim_function"]
 
 _NP = 7
 _BLOCK = 4  # samples per call of the compiled block function
