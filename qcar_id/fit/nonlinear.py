@@ -2,11 +2,17 @@
 
 The model is the RK4 step of :func:`qcar_id.extended.rhs` with ``substeps``
 equal steps per sample, inputs held as the simulator holds them (``w`` on
-the cubic Hermite spline through ``w`` and ``w_dot``, forces linear), written
-as one CasADi SX :class:`~casadi.Function` and run over each record by
-``mapaccum``, so CasADi differentiates the discretised nonlinear model
-exactly.  IPOPT gets the exact gradient and the Gauss-Newton Hessian ``J'J``
-of the residuals, with box bounds, and is solved once.
+the cubic Hermite spline through ``w`` and ``w_dot``, forces linear), so
+CasADi differentiates the discretised nonlinear model exactly.  IPOPT gets
+the exact gradient and the Gauss-Newton Hessian ``J'J`` of the residuals,
+with box bounds, and is solved once.  When every fitted channel is a plain
+model output and nothing is delayed, the cost, ``J'e`` and ``J'J`` come from
+the compiled per-sample kernel of :mod:`qcar_id.fit.extkernel` (state and
+forward sensitivities, one pass over the data; ``solver.evaluator`` says
+``compiled``, ``cached`` or ``interpreted``); otherwise (delays, channels
+filtered or derived on import) from the interpreted graph of the whole
+record, the step run by ``mapaccum`` (``evaluator`` ``graph``, about ten
+times slower per evaluation).
 
 Decision variables, all of order 1: the seven linear parameters as
 ``z = log(p / p_ref)`` (as the linear fit), the extension parameters in
@@ -72,6 +78,9 @@ _INPUT_COLS = {"w": (0, 1), "F_d": (2,), "F_c": (3,)}
 DELAY_MAX_S = 0.01
 #: Reference of a fitted delay (its unit in the decision variables), s.
 _TAU_REF = 1e-3
+#: Fit plain channels without delays on the compiled kernel (:mod:`qcar_id.fit.extkernel`);
+#: False: always the interpreted graph (the reference the kernel is tested against).
+_USE_KERNEL = True
 #: A freed v_eps within these factors of its start value.
 _VEPS_RANGE = (0.05, 20.0)
 
@@ -121,6 +130,14 @@ def _stage_inputs(u: np.ndarray, dt: float, substeps: int) -> np.ndarray:
     N = u.shape[0]
     grid = np.arange(N)[:, None] + np.arange(2 * substeps + 1)[None, :] / (2 * substeps)
     return _inputs_at_plain(u, grid, dt).reshape(N, -1).T
+
+
+def _state_scale(u: np.ndarray) -> np.ndarray:
+    """Scale of the initial state ``x_s, v_s, x_u, v_u``: the RMS of ``w`` and ``w_dot``."""
+    rms_u = np.sqrt(np.mean(u**2, axis=0))
+    xsc = np.array([rms_u[0], rms_u[1], rms_u[0], rms_u[1]])
+    xsc[xsc <= 0] = 1.0
+    return xsc
 
 
 @dataclass(frozen=True)
@@ -300,125 +317,14 @@ def _check_model_input(recs, exts, options, ext_free):
             raise UsageError(f"--model {e}: {ch} is not used as an input (use_fd is off)")
 
 
-def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext_bounds=(),
-                 ext_fixed=(), ext_free=(), substeps: int = SUBSTEPS) -> ExtendedFitResult:
-    """Fit the linear car plus the extensions ``model`` to records, output error in time.
-
-    Parameters
-    ----------
-    records : Record or list of Record
-        Each needs ``w`` (m) and the channels of ``options``; ``w_dot`` (m/s) as for the
-        linear fit (derived when absent); a recorded ``F_d``/``F_c`` (N) is an input.
-    model : str
-        ``EXT[,EXT...]`` (:func:`qcar_id.structure.parse_extensions`).
-    options : FitOptions
-        As for :func:`~qcar_id.fit.fit_records` (time domain only; ``initial`` may be a
-        file with a ``"model"``; with only the seven linear parameters the linear problem is
-        solved first and the extensions start from their documented defaults).
-        ``starts > 1`` adds seeded Latin-hypercube starts inside the (finite) bounds.
-    ext_bounds : sequence of (name, spec)
-        Bounds of extension parameters: ``LO:HI`` (SI), ``PCT%`` or ``Fx:Gx``; a bound on
-        ``v_eps`` frees it.
-    ext_fixed : sequence of str
-        Extension parameters held at their start value.
-    ext_free : sequence of str
-        Parameters held by default that are fitted: ``v_eps``.
-    substeps : int
-        RK4 steps per sample.
-
-    Returns
-    -------
-    ExtendedFitResult
-        Check ``result.success``: a failed IPOPT solve is returned, not raised.
-
-    Raises
-    ------
-    UsageError
-        A bad extension list, the frequency domain, an AC-coupled ``F_t`` in the cost,
-        bounds on parameters the model lacks, a delayed output not among the channels.
-    RecordError
-        A missing channel, a delayed input the record lacks, a filtered input, a filter the
-        record does not describe.
-    """
-    from ..metrics import fit_percent, rms_error_db, rms_error_percent
-    from ..records import Record
-    from ..structure import load_model
-    from .core import _lhs, fit_records, prepare_inputs
-    from .result import _whiteness, bound_side
-    from .verdict import judge, verdict_line
-
-    t0 = time.perf_counter()
-    recs = [records] if isinstance(records, Record) else list(records)
-    if not recs:
-        raise UsageError("fit needs at least one record")
-    exts = parse_extensions(model)
-    if not exts:
-        raise UsageError("--model: give at least one extension (the linear car is the fit without --model)")
-    if options.domain != "time":
-        raise UsageError("--model fits the time domain only; drop --domain frequency")
-    for rec in recs:
-        rec.require("w", *options.channels, purpose="fit")
-    free_names = tuple(dict.fromkeys(list(ext_free) + [n for n, _ in ext_bounds if n == "v_eps"]))
-    _check_model_input(recs, exts, options, free_names)
-    notes: list[str] = []
-    warnings: list[str] = []
-    prepared, ops_all = [], []
-    for rec in recs:
-        u, y, scale, ac, nts = prepare_inputs(rec, options)
-        if ac:
-            raise UsageError(f"{rec.label}: F_t is AC-coupled; --model cannot fit it yet (leave F_t out "
-                             "of --channels)")
-        notes += nts
-        ops, u = channel_ops(rec, options.channels, u, notes, warnings)
-        ops_all.append(ops)
-        prepared.append((u, y, scale))
-    p_init, s_init = load_model(options.initial)
-    linear = None
-    lin_opts = dataclasses.replace(options, starts=1)
-    if s_init.is_linear:
-        linear = fit_records(recs, lin_opts)
-        if not linear.success:
-            raise UsageError(f"the linear fit run first did not succeed ({linear.status}); "
-                             "start the extended fit from a parameter file that has a \"model\"")
-        p0 = linear.params
-        notes.append("the linear problem was solved first; the extensions started from their defaults")
-        start_vals = {}
-        checks = tuple(linear.checks)
-    else:
-        from ..checks import check_records
-
-        p0 = p_init
-        start_vals = dict(s_init.values)
-        checks = tuple(f.to_dict() for f in check_records(recs, p0, options.channels,
-                                                          detrend=options.detrend))
-    s0 = ModelStructure.from_spec(exts, p0, {k: v for k, v in start_vals.items()
-                                             if k in ModelStructure.defaults(exts, p0)})
-    w_rms = float(np.sqrt(np.mean(np.concatenate([pp[0][:, 0] for pp in prepared]) ** 2)))
-    dt_min = min(1.0 / r.sample_rate_hz for r in recs)
-    tau_hi = {n: float(spec.split(":")[1]) for n, spec in ext_bounds
-              if n.startswith("tau_") and spec.count(":") == 1 and "x" not in spec}
-    tau_max = min(DELAY_MAX_S, MAX_DELAY_SAMPLES * dt_min)
-    scales = ext_scales(s0, p0, w_rms, free=free_names, tau_max=tau_max)
-    for n, hi_s in tau_hi.items():
-        if n in scales and math.isfinite(hi_s):
-            if hi_s > MAX_DELAY_SAMPLES * dt_min * (1 + 1e-9):
-                raise UsageError(f"--bound {n}=...: {hi_s:g} s is more than {MAX_DELAY_SAMPLES} samples "
-                                 f"({MAX_DELAY_SAMPLES * dt_min:g} s) of the fastest record")
-            scales[n] = (_TAU_REF, 0.0, max(hi_s, 0.0) / _TAU_REF)
-    fitted = list(scales)
-    held = [n for n in s0.param_names() if n not in scales]  # v_eps unless freed
-    pref = p0.as_array()
-    lin_bounds = resolve_bounds(options, p0)
-    elo, ehi = _split_bounds(ext_bounds, ext_fixed, s0, scales, held)
+def _mx_problem(nv, scales, fitted, held, s0, pref, th_names, prepared, recs, ops_all, options,
+                offs, substeps):
+    """The interpreted CasADi graph of the whole fit: ``solve(x0, lb, ub)`` and ``final(x)``."""
     ny = len(options.channels)
-    offs = [c for c in options.channels if c in _MOTION] if options.detrend else []
-    nrec = len(recs)
-    nv = _NP + len(fitted) + nrec * (4 + len(offs))
     X = ca.MX.sym("x", nv)
     th_lin = ca.MX(pref) * ca.exp(X[:_NP])
     ext_sym = {n: scales[n][0] * X[_NP + i] for i, n in enumerate(fitted)}
     th = ca.vertcat(th_lin, *ext_sym.values(), *[ca.MX(s0.values[n]) for n in held])
-    th_names = PARAM_NAMES + tuple(fitted) + tuple(held)
 
     def tau_of(ch):  # the delay of a channel, s (an expression when fitted)
         n = f"tau_{ch}"
@@ -436,9 +342,7 @@ def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext
         key = (dt, N, tuple(srcs))
         if key not in steps:
             steps[key] = (step_function(s0, th_names, substeps, dt, srcs), {})
-        rms_u = np.sqrt(np.mean(u**2, axis=0))
-        xsc = np.array([rms_u[0], rms_u[1], rms_u[0], rms_u[1]])
-        xsc[xsc <= 0] = 1.0
+        xsc = _state_scale(u)
         o = _NP + len(fitted) + r * (4 + len(offs))
         x0 = ca.MX(xsc) * X[o:o + 4]
         Pus = ca.MX.sym(f"us{r}", 4 * K, N)
@@ -492,8 +396,148 @@ def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext
             "ipopt.max_iter": options.max_iter, "ipopt.mu_init": 1e-9,
             "ipopt.bound_mult_init_method": "mu-based", "error_on_fail": False, "hess_lag": hess,
             "show_eval_warnings": bool(options.verbose)}
-    t_build = time.perf_counter()
     solver = ca.nlpsol("qcar_ext_fit", "ipopt", {"x": X, "p": Psym, "f": f}, opts)
+
+    def solve(xs_, lb, ub):
+        sol = solver(x0=xs_, lbx=lb, ubx=ub, p=Pval)
+        st = solver.stats()
+        # one evaluation: cost, gradient and Gauss-Newton matrix (IPOPT's callbacks)
+        cb = ("nlp_f", "nlp_grad_f", "nlp_hess_l")
+        return (np.asarray(sol["x"]).ravel(), float(sol["f"]), st, int(st.get("n_call_nlp_grad_f", 0)),
+                float(sum(st.get(f"t_wall_{k}", 0.0) for k in cb)),
+                float(sum(st.get(f"t_proc_{k}", 0.0) for k in cb)))
+
+    fJ = ca.Function("qcar_ext_jr", [X, Psym], [J, R, *sims])
+
+    def final(xo):
+        outs = fJ(xo, Pval)
+        Jn, Rn = np.asarray(outs[0]), np.asarray(outs[1]).ravel()
+        return float(Rn @ Rn), Jn.T @ Jn, [np.asarray(outs[2 + r]) for r in range(len(recs))]
+
+    return solve, final
+
+
+def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext_bounds=(),
+                 ext_fixed=(), ext_free=(), substeps: int = SUBSTEPS,
+                 linear=None) -> ExtendedFitResult:
+    """Fit the linear car plus the extensions ``model`` to records, output error in time.
+
+    Parameters
+    ----------
+    records : Record or list of Record
+        Each needs ``w`` (m) and the channels of ``options``; ``w_dot`` (m/s) as for the
+        linear fit (derived when absent); a recorded ``F_d``/``F_c`` (N) is an input.
+    model : str
+        ``EXT[,EXT...]`` (:func:`qcar_id.structure.parse_extensions`).
+    options : FitOptions
+        As for :func:`~qcar_id.fit.fit_records` (time domain only; ``initial`` may be a
+        file with a ``"model"``; with only the seven linear parameters the linear problem is
+        solved first and the extensions start from their documented defaults).
+        ``starts > 1`` adds seeded Latin-hypercube starts inside the (finite) bounds.
+    ext_bounds : sequence of (name, spec)
+        Bounds of extension parameters: ``LO:HI`` (SI), ``PCT%`` or ``Fx:Gx``; a bound on
+        ``v_eps`` frees it.
+    ext_fixed : sequence of str
+        Extension parameters held at their start value.
+    ext_free : sequence of str
+        Parameters held by default that are fitted: ``v_eps``.
+    substeps : int
+        RK4 steps per sample.
+    linear : FitResult, optional
+        The linear fit of these records with these options (``starts=1``), when the caller
+        has it (:func:`~qcar_id.fit.compare.compare_structures`): used, not solved again,
+        when the start has no model.
+
+    Returns
+    -------
+    ExtendedFitResult
+        Check ``result.success``: a failed IPOPT solve is returned, not raised.
+
+    Raises
+    ------
+    UsageError
+        A bad extension list, the frequency domain, an AC-coupled ``F_t`` in the cost,
+        bounds on parameters the model lacks, a delayed output not among the channels.
+    RecordError
+        A missing channel, a delayed input the record lacks, a filtered input, a filter the
+        record does not describe.
+    """
+    from ..metrics import fit_percent, rms_error_db, rms_error_percent
+    from ..records import Record
+    from ..structure import load_model
+    from .core import _lhs, fit_records, prepare_inputs
+    from .result import _whiteness, bound_side
+    from .verdict import judge, verdict_line
+
+    t0 = time.perf_counter()
+    recs = [records] if isinstance(records, Record) else list(records)
+    if not recs:
+        raise UsageError("fit needs at least one record")
+    exts = parse_extensions(model)
+    if not exts:
+        raise UsageError("--model: give at least one extension (the linear car is the fit without --model)")
+    if options.domain != "time":
+        raise UsageError("--model fits the time domain only; drop --domain frequency")
+    for rec in recs:
+        rec.require("w", *options.channels, purpose="fit")
+    free_names = tuple(dict.fromkeys(list(ext_free) + [n for n, _ in ext_bounds if n == "v_eps"]))
+    _check_model_input(recs, exts, options, free_names)
+    notes: list[str] = []
+    warnings: list[str] = []
+    prepared, ops_all = [], []
+    for rec in recs:
+        u, y, scale, ac, nts = prepare_inputs(rec, options)
+        if ac:
+            raise UsageError(f"{rec.label}: F_t is AC-coupled; --model cannot fit it yet (leave F_t out "
+                             "of --channels)")
+        notes += nts
+        ops, u = channel_ops(rec, options.channels, u, notes, warnings)
+        ops_all.append(ops)
+        prepared.append((u, y, scale))
+    p_init, s_init = load_model(options.initial)
+    lin_opts = dataclasses.replace(options, starts=1)
+    if not s_init.is_linear:
+        linear = None
+    if s_init.is_linear:
+        linear = fit_records(recs, lin_opts) if linear is None else linear
+        if not linear.success:
+            raise UsageError(f"the linear fit run first did not succeed ({linear.status}); "
+                             "start the extended fit from a parameter file that has a \"model\"")
+        p0 = linear.params
+        notes.append("the linear problem was solved first; the extensions started from their defaults")
+        start_vals = {}
+        checks = tuple(linear.checks)
+    else:
+        from ..checks import check_records
+
+        p0 = p_init
+        start_vals = dict(s_init.values)
+        checks = tuple(f.to_dict() for f in check_records(recs, p0, options.channels,
+                                                          detrend=options.detrend))
+    s0 = ModelStructure.from_spec(exts, p0, {k: v for k, v in start_vals.items()
+                                             if k in ModelStructure.defaults(exts, p0)})
+    w_rms = float(np.sqrt(np.mean(np.concatenate([pp[0][:, 0] for pp in prepared]) ** 2)))
+    dt_min = min(1.0 / r.sample_rate_hz for r in recs)
+    tau_hi = {n: float(spec.split(":")[1]) for n, spec in ext_bounds
+              if n.startswith("tau_") and spec.count(":") == 1 and "x" not in spec}
+    tau_max = min(DELAY_MAX_S, MAX_DELAY_SAMPLES * dt_min)
+    scales = ext_scales(s0, p0, w_rms, free=free_names, tau_max=tau_max)
+    for n, hi_s in tau_hi.items():
+        if n in scales and math.isfinite(hi_s):
+            if hi_s > MAX_DELAY_SAMPLES * dt_min * (1 + 1e-9):
+                raise UsageError(f"--bound {n}=...: {hi_s:g} s is more than {MAX_DELAY_SAMPLES} samples "
+                                 f"({MAX_DELAY_SAMPLES * dt_min:g} s) of the fastest record")
+            scales[n] = (_TAU_REF, 0.0, max(hi_s, 0.0) / _TAU_REF)
+    fitted = list(scales)
+    held = [n for n in s0.param_names() if n not in scales]  # v_eps unless freed
+    pref = p0.as_array()
+    lin_bounds = resolve_bounds(options, p0)
+    elo, ehi = _split_bounds(ext_bounds, ext_fixed, s0, scales, held)
+    ny = len(options.channels)
+    offs = [c for c in options.channels if c in _MOTION] if options.detrend else []
+    nrec = len(recs)
+    nv = _NP + len(fitted) + nrec * (4 + len(offs))
+    th_names = PARAM_NAMES + tuple(fitted) + tuple(held)
     lb, ub, xstart = np.zeros(nv), np.zeros(nv), np.zeros(nv)
     for i, n in enumerate(PARAM_NAMES):
         lo, hi = lin_bounds[n]
@@ -503,6 +547,26 @@ def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext
         xstart[_NP + i] = min(max(s0.values[n] / scales[n][0], elo[n]), ehi[n])
     lb[_NP + len(fitted):] = -np.inf
     ub[_NP + len(fitted):] = np.inf
+    # plain channels without delays: the compiled per-sample kernel; else the interpreted graph
+    fast = _USE_KERNEL and not s0.delays and all(
+        src == c and sos is None and not order
+        for ops in ops_all for c, (src, sos, order) in zip(options.channels, ops, strict=True))
+    t_build = time.perf_counter()
+    if fast:
+        from .extkernel import kernel_problem
+
+        kin = []
+        for r, (u, y, scale) in enumerate(prepared):
+            dt = 1.0 / recs[r].sample_rate_hz
+            kin.append((_stage_inputs(u, dt, substeps), y, scale, _state_scale(u), dt))
+        cvec = np.concatenate([pref, [scales[n][0] for n in fitted], [s0.values[n] for n in held]])
+        solve_one, final, evaluator = kernel_problem(s0, th_names, len(fitted), len(held), substeps,
+                                                     tuple(options.channels), kin, tuple(offs),
+                                                     cvec, options)
+    else:
+        solve_one, final = _mx_problem(nv, scales, fitted, held, s0, pref, th_names, prepared, recs,
+                                       ops_all, options, offs, substeps)
+        evaluator = "graph"
     build_s = time.perf_counter() - t_build
     # multi-start: the start plus seeded Latin-hypercube points inside the parameters' bounds
     starts = [xstart]
@@ -515,23 +579,19 @@ def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext
     runs = []
     t_solve = time.perf_counter()
     for xs_ in starts:
-        sol = solver(x0=xs_, lbx=lb, ubx=ub, p=Pval)
-        runs.append((sol, solver.stats()))
+        runs.append(solve_one(xs_, lb, ub))
     solve_s = time.perf_counter() - t_solve
-    ok = [rr for rr in runs if rr[1].get("success")]
-    sol, st = min(ok or runs, key=lambda rr: float(rr[0]["f"]))
-    xo = np.asarray(sol["x"]).ravel()
+    ok = [rr for rr in runs if rr[2].get("success")]
+    xo, f_best, st, n_evals, eval_s, eval_cpu_s = min(ok or runs, key=lambda rr: rr[1])
     params = QuarterCarParams.from_array(pref * np.exp(xo[:_NP]))
     fitted_vals = {n: float(scales[n][0] * xo[_NP + i]) for i, n in enumerate(fitted)}
     structure = s0.replace_values(**fitted_vals)
     # uncertainty: sigma^2 (J'J)^-1 in the scaled variables, mapped to SI
-    fJ = ca.Function("qcar_ext_jr", [X, Psym], [J, R, *sims])
-    outs = fJ(xo, Pval)
-    Jn, Rn = np.asarray(outs[0]), np.asarray(outs[1]).ravel()
+    rss, JtJ, sims_num = final(xo)
+    n_obs = sum(pp[1].shape[0] for pp in prepared) * ny
     free = np.array([ub[i] > lb[i] for i in range(nv)])
-    sigma2 = float(Rn @ Rn / max(n_obs - int(free.sum()), 1))
+    sigma2 = float(rss / max(n_obs - int(free.sum()), 1))
     se = np.full(nv, np.nan)
-    JtJ = Jn.T @ Jn
     idx = np.flatnonzero(free)
     try:
         cov = sigma2 * np.linalg.pinv(JtJ[np.ix_(idx, idx)])
@@ -552,7 +612,7 @@ def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext
             ratios[f"{n}/m_s"] = fitted_vals[n] / params.m_s
     quality, outputs, whiteness, data = [], [], [], {}
     for r, rec in enumerate(recs):
-        Ym = np.asarray(outs[2 + r])
+        Ym = sims_num[r]
         u, y = prepared[r][0], prepared[r][1]
         outputs.append({c: Ym[j].copy() for j, c in enumerate(options.channels)})
         for j, c in enumerate(options.channels):
@@ -577,7 +637,7 @@ def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext
     if line:
         warnings.append(line)
     solver_doc = {"success": bool(st.get("success")), "status": st.get("return_status"),
-                  "iterations": int(st.get("iter_count", -1)), "cost": float(sol["f"]),
+                  "iterations": int(st.get("iter_count", -1)), "cost": f_best,
                   "channels": list(options.channels), "hold": "rk4", "substeps": substeps,
                   "build_s": build_s, "solve_s": solve_s, "total_s": time.perf_counter() - t0,
                   "sigma2": sigma2, "n_obs": int(n_obs),
@@ -585,9 +645,8 @@ def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext
                             if not free[i]] + held,
                   "starts": len(runs), "starts_converged": len(ok),
                   # one evaluation: cost, gradient and Gauss-Newton matrix (IPOPT's callbacks)
-                  "n_evals": int(st.get("n_call_nlp_grad_f", 0)),
-                  "eval_s": float(sum(st.get(f"t_wall_{k}", 0.0) for k in
-                                      ("nlp_f", "nlp_grad_f", "nlp_hess_l")))}
+                  "n_evals": n_evals, "eval_s": eval_s, "eval_cpu_s": eval_cpu_s,
+                  "evaluator": evaluator}
     if not solver_doc["success"]:
         warnings.append(f"IPOPT did not succeed: {solver_doc['status']} after "
                         f"{solver_doc['iterations']} iterations")
