@@ -99,3 +99,27 @@ def test_noise_weights_also_recover_the_car(long_record):
 def test_bad_welch_options(kw):
     with pytest.raises(UsageError):
         FitOptions(**kw)
+
+
+def test_time_domain_warm_start_reaches_the_time_domain_optimum():
+    # 60 s at 200 Hz, "long" for welch_above_s = 30 s: the time-domain fit starts from the
+    # Welch fit and must end where the fit from the initial values ends (same NLP, same test)
+    rec = random_record(TRUTH, RandomSettings(duration_s=60.0, fs=200.0, fd_rms=50.0, seed=5),
+                        SensorSettings(noise=0.01))
+    start = QuarterCarParams.from_array(TRUTH.as_array() * np.array([1.0, 0.9, 1.1, 0.9, 1.1, 0.9, 1.1]))
+    base = dict(initial=start, welch_above_s=30.0, welch_segment_s=10.0)
+    cold = fit_records(rec, FitOptions(time_warm_start=False, **base))
+    warm = fit_records(rec, FitOptions(**base))
+    assert cold.success and warm.success
+    assert any("warm-started from the frequency-domain fit" in n for n in warm.notes)
+    assert not any("warm-started" in n for n in cold.notes)
+    assert warm.solver["iterations"] < cold.solver["iterations"]
+    # both converged to tol 1e-10 on the normalised cost: along the poorly determined
+    # common scale (cond(J'J) ~ 1e7) the two points may differ far below the standard errors
+    a, b = cold.params.as_array(), warm.params.as_array()
+    np.testing.assert_allclose(b, a, rtol=1e-6)
+    for i, n in enumerate(PARAM_NAMES):
+        se = cold.std_errors[n]
+        assert se is not None and abs(b[i] - a[i]) < 1e-3 * se, n
+    # the true car lies far outside 1e-6: the answer is not the start
+    assert np.max(np.abs(b / start.as_array() - 1)) > 0.01

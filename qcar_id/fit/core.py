@@ -274,6 +274,73 @@ def _progress(enabled):
     return show, done
 
 
+def _frequency_part(rec, u, y, scale, ac, options, notes):
+    """The frequency-domain problem of one record: Welch-averaged spectra when it is longer
+    than ``options.welch_above_s``, else its full DFT."""
+    if options.welch_above_s is not None and rec.duration_s > options.welch_above_s:
+        from .welch import WelchFreqDomainRecord
+
+        part = WelchFreqDomainRecord(u, y, scale, rec.sample_rate_hz, options.channels, ac,
+                                     options.band, round(options.welch_segment_s
+                                                         * rec.sample_rate_hz), rec.label,
+                                     options.welch_weights)
+        notes.append(f"{rec.label}: {rec.duration_s:g} s is longer than welch_above_s "
+                     f"({options.welch_above_s:g} s): fitted on Welch-averaged spectra "
+                     f"({part.nseg} Hann segments of {part.nperseg / rec.sample_rate_hz:g} s, "
+                     f"half overlap, {part.n_bins} bins of {part.band[0]:g}-"
+                     f"{part.band[1]:g} Hz); transients count as leakage, so "
+                     "transient_order has no effect")
+        return part
+    from .freqdomain import FreqDomainRecord
+
+    return FreqDomainRecord(u, y, scale, rec.sample_rate_hz, options.channels, ac, options.band,
+                            options.transient_order, rec.label)
+
+
+def _warm_start(recs, options, pref, lb, ub, notes):
+    """The seven log-parameters of the frequency-domain fit of ``recs`` and their bound
+    multipliers, or ``None``.
+
+    A time-domain fit of a long record (:attr:`FitOptions.time_warm_start`) starts from
+    there: every time-domain iteration is a pass over the whole record, a frequency-domain
+    one (Welch-averaged spectra) costs next to nothing, and the two optima lie close, so
+    IPOPT needs a few time-domain iterations instead of 16.  The answer is still the
+    time-domain optimum (same NLP, same convergence test); only the start moved.  Each
+    record's frequency-domain problem is dropped before the time-domain one is built
+    (bounded memory: never both at once).
+    """
+    t = time.perf_counter()
+    fnotes: list[str] = []
+    parts = []
+    try:
+        for rec in recs:
+            u, y, scale, ac, _ = prepare_inputs(rec, options)
+            parts.append(_frequency_part(rec, u, y, scale, ac, options, fnotes))
+            del u, y
+    except (UsageError, RecordError) as exc:  # e.g. a band of too few Welch bins
+        notes.append(f"time domain: no frequency-domain start ({exc}); started from the initial "
+                     "values instead")
+        return None
+    prob = _Joint(parts, pref)
+    flb = np.full(prob.nv, -np.inf)
+    fub = np.full(prob.nv, np.inf)
+    flb[:_NP], fub[:_NP] = lb[:_NP], ub[:_NP]
+    handle = get_solver(prob.kernel, tol=options.tol, max_iter=options.max_iter, verbose=False)
+    x, _, st, _ = handle.solve(np.zeros(prob.nv), flb, fub, prob.p, prob.data)
+    del prob, parts
+    wall = time.perf_counter() - t
+    if not st.get("success") or not np.all(np.isfinite(x[:_NP])):
+        notes.append(f"time domain: the frequency-domain fit meant as its start did not converge "
+                     f"({st.get('return_status')}); started from the initial values instead")
+        return None
+    long = [r.label for r in recs if r.duration_s > options.welch_above_s]
+    notes.append(f"time domain: warm-started from the frequency-domain fit ({st.get('iter_count')} "
+                 f"iterations, {wall:.2f} s; {', '.join(long)} longer than welch_above_s "
+                 f"{options.welch_above_s:g} s); the answer is the time-domain optimum (same "
+                 "convergence test), only its start moved")
+    return np.clip(x[:_NP], lb[:_NP], ub[:_NP]), handle.lam_x[:_NP].copy()
+
+
 def fit_records(records: list[Record] | Record, options: FitOptions = FitOptions()):
     """Fit the seven parameters to one or several records (jointly).
 
@@ -320,6 +387,12 @@ def fit_records(records: list[Record] | Record, options: FitOptions = FitOptions
     notes: list[str] = []
     parts = []
     prepared = []
+    z_warm = None
+    if (options.domain == "time" and options.time_warm_start and options.welch_above_s is not None
+            and any(r.duration_s > options.welch_above_s for r in recs)):
+        lb7 = np.log(np.array([bounds[nm][0] for nm in PARAM_NAMES]) / pref)
+        ub7 = np.log(np.array([bounds[nm][1] for nm in PARAM_NAMES]) / pref)
+        z_warm = _warm_start(recs, options, pref, lb7, ub7, notes)
     t_build = time.perf_counter()
     for rec in recs:
         u, y, scale, ac, nts = prepare_inputs(rec, options)
@@ -334,26 +407,7 @@ def fit_records(records: list[Record] | Record, options: FitOptions = FitOptions
                 notes.append("time domain: --band has no effect (it selects the DFT bins of the "
                              "frequency-domain fit)")
         else:
-            if options.welch_above_s is not None and rec.duration_s > options.welch_above_s:
-                from .welch import WelchFreqDomainRecord
-
-                part = WelchFreqDomainRecord(u, y, scale, rec.sample_rate_hz, options.channels, ac,
-                                             options.band, round(options.welch_segment_s
-                                                                 * rec.sample_rate_hz), rec.label,
-                                             options.welch_weights)
-                notes.append(f"{rec.label}: {rec.duration_s:g} s is longer than welch_above_s "
-                             f"({options.welch_above_s:g} s): fitted on Welch-averaged spectra "
-                             f"({part.nseg} Hann segments of {part.nperseg / rec.sample_rate_hz:g} s, "
-                             f"half overlap, {part.n_bins} bins of {part.band[0]:g}-"
-                             f"{part.band[1]:g} Hz); transients count as leakage, so "
-                             "transient_order has no effect")
-                parts.append(part)
-            else:
-                from .freqdomain import FreqDomainRecord
-
-                parts.append(FreqDomainRecord(u, y, scale, rec.sample_rate_hz, options.channels,
-                                              ac, options.band, options.transient_order,
-                                              rec.label))
+            parts.append(_frequency_part(rec, u, y, scale, ac, options, notes))
             if options.detrend:
                 notes.append("frequency domain: --detrend has no effect (offsets only touch the "
                              "DC bin, which is not fitted)")
@@ -372,12 +426,16 @@ def fit_records(records: list[Record] | Record, options: FitOptions = FitOptions
         lb[i], ub[i] = np.log(lo / pref[i]), np.log(hi / pref[i])
     # one solver per problem structure; the data reach its evaluator with each solve
     handle = get_solver(prob.kernel, tol=options.tol, max_iter=options.max_iter, verbose=options.verbose)
+    warm_handle = None
+    if z_warm is not None:
+        warm_handle = get_solver(prob.kernel, tol=options.tol, max_iter=options.max_iter,
+                                 verbose=options.verbose, warm=True)
     # a progress line redrawn with \r belongs on a terminal, not in a log file
     want = options.progress and (options.starts > 1 or len(recs) > 1)
     show, done = _progress(want and sys.stderr.isatty())
     # in a log file: one line per finished start instead
     log_starts = want and options.starts > 1 and not sys.stderr.isatty()
-    starts = [np.zeros(_NP)]
+    starts = [np.zeros(_NP) if z_warm is None else z_warm[0]]
     if options.starts > 1:  # numpy.random is imported on first use: only a multi-start needs it
         U = _lhs(options.starts - 1, _NP, np.random.default_rng(options.seed))
         for row in U:
@@ -390,15 +448,22 @@ def fit_records(records: list[Record] | Record, options: FitOptions = FitOptions
         if show:
             def cb(k, f, si=si):
                 show(f"fit: start {si + 1}/{len(starts)}, evaluation {k}, cost {f:.3e}")
-        x, f, st, wall = handle.solve(x0, lb, ub, prob.p, prob.data, on_eval=cb)
+        if si == 0 and warm_handle is not None:  # the frequency-domain fit's point and multipliers
+            lam0 = np.zeros(prob.nv)
+            lam0[:_NP] = z_warm[1]
+            h = warm_handle
+            x, f, st, wall = h.solve(x0, lb, ub, prob.p, prob.data, on_eval=cb, lam_x0=lam0)
+        else:
+            h = handle
+            x, f, st, wall = h.solve(x0, lb, ub, prob.p, prob.data, on_eval=cb)
         if st.get("return_status") == "Invalid_Number_Detected":
             # a wide Latin-hypercube start can place the modes far beyond fs/2: the record's
             # simulation overflows and IPOPT stops; the other starts still count
             notes.append(f"start {si + 1} of {len(starts)}: the model's response overflows at "
                          "its start point (cost not finite), so it was not solved")
-        runs.append({"x": x, "f": f, "stats": st, "wall_s": wall, "n_evals": handle.n_evals,
-                     "eval_s": handle.t_eval, "start": z0, "evaluated": handle.evaluated_at(x),
-                     "residuals": handle.residuals_at(x)})
+        runs.append({"x": x, "f": f, "stats": st, "wall_s": wall, "n_evals": h.n_evals,
+                     "eval_s": h.t_eval, "start": z0, "evaluated": h.evaluated_at(x),
+                     "residuals": h.residuals_at(x)})
         if log_starts:
             sys.stderr.write(f"fit: start {si + 1}/{len(starts)} done: {st.get('return_status')}, "
                              f"cost {f:.3e}, {wall:.1f} s\n")

@@ -74,6 +74,11 @@ class FitOptions:
     welch_weights: str = "white"
     """Frequency domain, Welch-averaged spectra: ``"white"`` (white output noise, the
     full DFT's weights) or ``"noise"`` (each bin by its estimated noise variance)."""
+    time_warm_start: bool = True
+    """Time domain: when a record is longer than ``welch_above_s``, start from the
+    frequency-domain fit of the same records (Welch-averaged spectra: cheap), so a few
+    time-domain iterations (each a pass over the whole record) refine it to the
+    time-domain optimum; the fit's notes say so.  ``False``: start at ``initial``."""
     max_iter: int = 200
     """IPOPT iteration limit per start."""
     tol: float = 1e-10

@@ -246,12 +246,13 @@ class SolverHandle:
             return None
         return self.memo.raw_residuals
 
-    def solve(self, x0, lbx, ubx, p, data, on_eval=None):
+    def solve(self, x0, lbx, ubx, p, data, on_eval=None, lam_x0=None):
         """Solve from ``x0`` with the NLP parameter ``p`` and the problem's ``data``.
 
         ``p`` is ``[n_obs, p_ref (7)]``; ``data`` is what the kernel's ``evaluate``
         takes as its third argument (read where it lies, not copied, dropped when the
-        solve returns).
+        solve returns).  ``lam_x0``: bound multipliers to start from (a solver built
+        with ``warm=True``; :attr:`lam_x` of an earlier solve), else zeros.
 
         Returns
         -------
@@ -269,6 +270,8 @@ class SolverHandle:
             raise ValueError(f"p has shape {p.shape}, the solver expects ({self.npar},)")
         self.memo.reset(on_eval, data)
         args = {"x0": x0, "lbx": lbx, "ubx": ubx, "p": p}
+        if lam_x0 is not None:
+            args["lam_x0"] = lam_x0
         arrays = [np.ascontiguousarray(args.get(n, np.zeros(self.solver.nnz_in(i))), dtype=float)
                   for i, n in enumerate(self._in)]
         res = {n: np.zeros(self.solver.nnz_out(i)) for i, n in enumerate(self._out)}
@@ -288,6 +291,8 @@ class SolverHandle:
             self.memo.key = self.memo.val = self.memo.data = None  # nothing of this solve outlives it
         if self.memo.interrupted:
             raise KeyboardInterrupt
+        #: the bound multipliers of this solve (a warm start of another solve)
+        self.lam_x = res["lam_x"].copy()
         return res["x"].copy(), float(res["f"][0]), st, wall
 
 
@@ -353,7 +358,7 @@ _SOLVERS: OrderedDict[tuple, SolverHandle] = OrderedDict()
 _MAX_SOLVERS = 16
 
 
-def get_solver(kernel, *, tol: float, max_iter: int, verbose: bool) -> SolverHandle:
+def get_solver(kernel, *, tol: float, max_iter: int, verbose: bool, warm: bool = False) -> SolverHandle:
     """The cached solver for the problem structure ``kernel`` (built on first use).
 
     Parameters
@@ -367,12 +372,17 @@ def get_solver(kernel, *, tol: float, max_iter: int, verbose: bool) -> SolverHan
         IPOPT iteration limit per solve.
     verbose : bool
         Show IPOPT's output.
+    warm : bool
+        Start from a given point and bound multipliers (``lam_x0`` of
+        :meth:`SolverHandle.solve`) near the solution: IPOPT's warm start, the
+        point pushed off its bounds by 1e-9 instead of 1e-2 (of the bound or the
+        interval), so it does not step back from where it already is.
 
     Returns
     -------
     SolverHandle
     """
-    key = (kernel.signature, tol, max_iter, verbose)
+    key = (kernel.signature, tol, max_iter, verbose, warm)
     h = _SOLVERS.get(key)
     if h is None:
         opts = {
@@ -391,6 +401,10 @@ def get_solver(kernel, *, tol: float, max_iter: int, verbose: bool) -> SolverHan
             # CasADi's own "NaN detected" lines; fit_records says in words which start failed
             "show_eval_warnings": bool(verbose),
         }
+        if warm:
+            opts.update({"ipopt.warm_start_init_point": "yes", "ipopt.warm_start_bound_push": 1e-9, "ipopt.mu_init": 1e-11,
+                         "ipopt.warm_start_bound_frac": 1e-9,
+                         "ipopt.warm_start_mult_bound_push": 1e-9})
         h = SolverHandle(kernel, opts, verbose=verbose)
         _SOLVERS[key] = h
         while len(_SOLVERS) > _MAX_SOLVERS:  # bounded: one entry per record length and shape
