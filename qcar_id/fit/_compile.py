@@ -10,6 +10,8 @@ processes) load it in milliseconds, and a changed function never loads an
 object built from an older one.
 Without a working compiler the interpreted function is used (same numbers,
 slower); set ``QCAR_ID_NO_COMPILE=1`` to force that.
+:func:`compiled_c` does the same for a hand-written C source (loaded with
+:mod:`ctypes`; ``None`` without a compiler, the caller then falls back to CasADi).
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from pathlib import Path
 
 import casadi as ca
 
-__all__ = ["cache_dir", "compiled", "function_key"]
+__all__ = ["cache_dir", "compiled", "compiled_c", "function_key"]
 
 _LOADED: dict[str, ca.Function] = {}
 
@@ -114,3 +116,59 @@ def compiled(fn: ca.Function) -> tuple[ca.Function, str]:
         return fn, "interpreted"
     _LOADED[tag] = ext
     return ext, how
+
+
+#: flags of the hand-written C (qcar_id/fit/_tdpass.py): unrolled loops (measured 0.6-0.8 us
+#: per sample against 0.8-1.0 at -O2 or -O3 with the 7-column loop); no -ffast-math, and no
+#: contraction to fused multiply-adds, so every sum keeps the order its source gives it
+_CFLAGS_C = ("-O2", "-funroll-loops", "-ffp-contract=off", "-fPIC", "-shared")
+_LOADED_C: dict[str, object] = {}
+
+
+def compiled_c(name: str, source: str):
+    """The shared object of the C ``source`` (compiled once, cached like :func:`compiled`).
+
+    Parameters
+    ----------
+    name : str
+        Base name of the object file.
+    source : str
+        Complete C translation unit.
+
+    Returns
+    -------
+    ctypes.CDLL or None
+        ``None`` without a working compiler or with ``QCAR_ID_NO_COMPILE`` set.
+    """
+    if os.environ.get("QCAR_ID_NO_COMPILE"):
+        return None
+    import ctypes
+
+    cc = _compiler()
+    h = hashlib.sha256()
+    h.update(f"{cc}|{_CFLAGS_C}|".encode())
+    h.update(source.encode())
+    so = cache_dir() / f"{name}-{h.hexdigest()[:24]}.so"
+    tag = str(so)
+    if tag in _LOADED_C:
+        return _LOADED_C[tag]
+    if not so.exists():
+        if cc is None:
+            return None
+        try:
+            so.parent.mkdir(parents=True, exist_ok=True)
+            with tempfile.TemporaryDirectory(dir=so.parent) as tmp:
+                c = Path(tmp) / f"{name}.c"
+                c.write_text(source)
+                out = Path(tmp) / so.name
+                subprocess.run([cc, *_CFLAGS_C, "-o", str(out), str(c)],
+                               check=True, capture_output=True, timeout=300)
+                os.replace(out, so)  # atomic: concurrent processes never see half a file
+        except (OSError, subprocess.SubprocessError):
+            return None
+    try:
+        lib = ctypes.CDLL(str(so))
+    except OSError:
+        return None
+    _LOADED_C[tag] = lib
+    return lib

@@ -197,6 +197,104 @@ class _TimeKernel:
         return cost, g, H
 
 
+def _split_matrices(m, dm, n, ny):
+    """``Ad, B0, B1, C, D`` and their z-derivatives (each ``(rows, cols, 7)``), row-major,
+    from the column-major vector ``m`` of :func:`_matrices_function` and its Jacobian."""
+    out, dout = [], []
+    q = 0
+    for r, c in ((n, n), (n, 4), (n, 4), (ny, n), (ny, 4)):
+        out.append(np.ascontiguousarray(m[q:q + r * c].reshape((r, c), order="F")))
+        # entry (i, j) is element q + j r + i of the vector; the C loop wants [i, j, param]
+        dout.append(np.ascontiguousarray(dm[q:q + r * c, :].reshape((c, r, _NP)).transpose(1, 0, 2)))
+        q += r * c
+    return out, dout
+
+
+class _PassKernel:
+    """The time-domain evaluator on the compiled C loop (:mod:`qcar_id.fit._tdpass`).
+
+    Same interface and sums as :class:`_TimeKernel`; ``seg`` holds the
+    initial-state scales, the offset selector and the samples without padding.
+    """
+
+    def __init__(self, n, ny, nv, mats, full, param, size, signature):
+        self.n, self.ny, self.nv = n, ny, nv
+        self.mats = mats
+        self._full, self._param = full, param  # 7 + n columns, and the 7 parameters'
+        self.size = size
+        self.signature = signature
+        #: sample after which the last evaluation dropped the initial-state columns (or None)
+        self.dropped_at = None
+
+    def evaluate(self, V: np.ndarray, seg: np.ndarray, pref: np.ndarray, factor=None):
+        """Cost, ``J'e`` and ``J'J`` at ``V`` over the record segment ``seg`` (see
+        :meth:`_TimeKernel.evaluate`)."""
+        from ._tdpass import CHUNK, acc_size
+
+        n, ny, nv = self.n, self.ny, self.nv
+        m_, dm_, *_ = self.mats(V[:_NP], pref)
+        mats, dmats = _split_matrices(np.asarray(m_).ravel(), np.asarray(dm_), n, ny)
+        xs = seg[:n]
+        Osel = seg[n:n + ny * nv].reshape((ny, nv), order="F")
+        w = 8 + 2 * ny
+        rows = seg[n + ny * nv:].reshape(-1, w)
+        N = rows.shape[0]
+        args = (*mats, *dmats, np.ascontiguousarray(Osel @ V))
+        xi = np.ascontiguousarray(xs * V[_NP:_NP + n])
+        m = _NP + n
+        S = np.zeros((n, m))
+        S[:, _NP:] = np.diag(xs)
+        acc = np.zeros(acc_size(ny, m))
+        fn = self._full
+        fac = None if factor is None else np.asarray(factor, dtype=float)[None, :]
+        frozen = None  # the initial-state columns' sums once the loop has dropped them
+        self.dropped_at = None
+        for s in range(0, N, CHUNK):
+            chunk = rows[s:s + CHUNK]
+            if fac is not None:
+                chunk = chunk.copy()  # one chunk's weights scaled, never a copy of the record
+                chunk[:, 8 + ny:] *= fac
+            fn(chunk.shape[0], *args, chunk, xi, S, acc)
+            if m > _NP and s + CHUNK < N and np.all(np.abs(S[:, _NP:]) < 1e-30 * xs[:, None]):
+                # the free response has decayed: its further terms lie 30 orders of magnitude
+                # below the sums; from here on only the parameters' columns are propagated
+                parts = _unpack(acc, ny, m)
+                frozen = parts
+                c, g, H, sWJ, sWe, sW2 = parts
+                m = _NP
+                S = np.ascontiguousarray(S[:, :_NP])
+                acc = np.concatenate([[c], g[:_NP], H[:_NP, :_NP].ravel(), sWJ[:, :_NP].ravel(),
+                                      sWe, sW2])
+                fn = self._param
+                self.dropped_at = s + CHUNK
+        cost, g, H, sWJ, sWe, sW2 = _unpack(acc, ny, m)
+        k = _NP + n
+        G = np.zeros(nv)
+        Hu = np.zeros((nv, nv))
+        G[:m], Hu[:m, :m] = g, np.triu(H)
+        if frozen is not None:
+            _, g0, H0, sWJ0, _, _ = frozen
+            G[_NP:k] = g0[_NP:]
+            Hu[:_NP, _NP:k] = H0[:_NP, _NP:]
+            Hu[_NP:k, _NP:k] = np.triu(H0[_NP:, _NP:])
+            sWJ = np.hstack([sWJ, sWJ0[:, _NP:]])
+        Oo = Osel[:, k:]  # offsets: constant columns w_c s_c of J, closed-form sums
+        if Oo.shape[1]:
+            G[k:] = Oo.T @ sWe
+            Hu[:k, k:] = sWJ.T @ Oo
+            Hu[k:, k:] = np.triu(Oo.T @ (sW2[:, None] * Oo))
+        return cost, G, Hu + np.triu(Hu, 1).T
+
+
+def _unpack(acc, ny, m):
+    """``cost, g, H (upper), sum w J, sum w e, sum w^2`` of a C loop's accumulator."""
+    p = 1 + m
+    H = acc[p:p + m * m].reshape(m, m)
+    q = p + m * m
+    return (float(acc[0]), acc[1:p].copy(), H.copy(), acc[q:q + ny * m].reshape(ny, m).copy(),
+            acc[q + ny * m:q + ny * m + ny].copy(), acc[q + ny * m + ny:].copy())
+
+
 @dataclass
 class TimeDomainRecord:
     """The data of one record prepared for the time-domain fit.
@@ -250,7 +348,11 @@ class TimeDomainRecord:
         self.xi_scale = np.array([x if x > 0 else 1.0 for x in xs])
         self.n_obs = int(self.mask.sum()) * ny
         N = self.u.shape[0]
-        L = _BLOCK
+        from ._tdpass import pass_function
+
+        full, param = pass_function(self.n, ny, _NP + self.n), pass_function(self.n, ny, _NP)
+        use_c = full is not None and param is not None
+        L = 1 if use_c else _BLOCK
         nb = -(-N // L)
         # two nested folds of <= 64 blocks each make a chunk: one fold of nb steps takes
         # seconds to build, and small inner folds keep the working set in cache
@@ -259,7 +361,8 @@ class TimeDomainRecord:
         # the chunk (<= 64 x 64 blocks) is driven from numpy as many times as it takes: a fold
         # over the chunks costs time and memory in its construction that grow with the record
         nchunks = -(-nb // (levels[0] * levels[1]))
-        nb = levels[0] * levels[1] * nchunks
+        if not use_c:  # the C loop takes the samples as they are; the folds whole chunks
+            nb = levels[0] * levels[1] * nchunks
         Osel = np.zeros((ny, self.nv))
         for i, ch in enumerate(self.offset_channels):
             c = self.channels.index(ch)
@@ -287,6 +390,17 @@ class TimeDomainRecord:
         # column b of the fold's (L*w x nb) data input is block b: its column-major nonzeros
         # are the padded samples row by row
         self.nblocks = nb
+        mkey = _matrices_key(1.0 / self.fs, self.hold, self.channels, self.ac)
+        self._mats = _matrices_function(1.0 / self.fs, self.hold, self.channels, self.ac)
+        #: the data of this record in the evaluator's layout (handed to each solve)
+        self.packed = packed
+        if use_c:
+            self.compile_status = "compiled"
+            self.nchunks = 1
+            self.kernel = _PassKernel(self.n, ny, self.nv, self._mats, full, param, packed.size,
+                                      ("time-c", self.n, ny, self.nv, mkey, id(self._mats),
+                                       id(full), id(param)))
+            return
         key = (self.n, ny, self.nv, L)
         if key not in _STEP_CACHE:
             _STEP_CACHE[key] = compiled(_step_function(*key))
@@ -297,10 +411,6 @@ class TimeDomainRecord:
             for m in levels:
                 f = f.fold(m)
             _FOLD_CACHE[fkey] = f
-        mkey = _matrices_key(1.0 / self.fs, self.hold, self.channels, self.ac)
-        self._mats = _matrices_function(1.0 / self.fs, self.hold, self.channels, self.ac)
-        #: the data of this record in the evaluator's layout (handed to each solve)
-        self.packed = packed
         self.nchunks = nchunks
         self.kernel = _TimeKernel(self.n, ny, self.nv, _FOLD_CACHE[fkey], self._mats, self.packed.size,
                                   ("time", fkey[:-1], nchunks, mkey, id(_FOLD_CACHE[fkey]),
