@@ -17,6 +17,16 @@ The step propagates the state ``xi`` together with its forward sensitivities
 ``S = d xi / d V`` and accumulates the cost ``sum e^2``, the gradient ``J' e``
 and the Gauss-Newton matrix ``J' J`` -- the three things IPOPT asks for, exact
 (the gradient) and Gauss-Newton (the Hessian), in one pass over the data.
+
+With a C compiler the pass is a hand-written C loop instead
+(:mod:`qcar_id.fit._tdpass`, :class:`_PassKernel`): the same sums, the
+matrices as constant arguments rather than part of a fold's accumulator, the
+initial-state columns dropped once their free response has decayed and the
+offsets' columns in closed form; 2.3x less CPU per sample at 600 s (0.47
+against 1.1 us, measured side by side on a loaded machine).  The CasADi fold
+stays as the path without a compiler (``QCAR_ID_NO_COMPILE``); both are
+tested against finite differences of a ``scipy.signal.dlsim`` simulation
+(tests/test_fit_timedomain_kernel.py).
 """
 
 from __future__ import annotations
@@ -321,8 +331,9 @@ class TimeDomainRecord:
         Motion channels with an estimated constant offset (m/s^2, m).
     packed : ndarray
         The record's data as the evaluator reads it (initial-state scales,
-        offset selector, samples), set on construction; ``u`` and ``y`` are
-        then replaced by views of it (same values, no second copy).
+        offset selector, samples; padded to whole chunks for the CasADi fold
+        only), set on construction; ``u`` and ``y`` are then replaced by views
+        of it (same values, no second copy).
     """
 
     u: np.ndarray
