@@ -453,6 +453,12 @@ def fit_records(records: list[Record] | Record, options: FitOptions = FitOptions
             lam0[:_NP] = z_warm[1]
             h = warm_handle
             x, f, st, wall = h.solve(x0, lb, ub, prob.p, prob.data, on_eval=cb, lam_x0=lam0)
+            if not st.get("success"):  # the initial values then, as without the warm start
+                notes.append(f"time domain: the warm-started solve ended {st.get('return_status')}; "
+                             "solved again from the initial values")
+                x0[:_NP] = z0 = np.zeros(_NP)
+                h = handle
+                x, f, st, wall = h.solve(x0, lb, ub, prob.p, prob.data, on_eval=cb)
         else:
             h = handle
             x, f, st, wall = h.solve(x0, lb, ub, prob.p, prob.data, on_eval=cb)

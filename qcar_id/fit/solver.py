@@ -376,7 +376,8 @@ def get_solver(kernel, *, tol: float, max_iter: int, verbose: bool, warm: bool =
         Start from a given point and bound multipliers (``lam_x0`` of
         :meth:`SolverHandle.solve`) near the solution: IPOPT's warm start, the
         point pushed off its bounds by 1e-9 instead of 1e-2 (of the bound or the
-        interval), so it does not step back from where it already is.
+        interval), so it does not step back from where it already is, and the
+        barrier parameter starting at 1e-11.
 
     Returns
     -------
@@ -402,8 +403,10 @@ def get_solver(kernel, *, tol: float, max_iter: int, verbose: bool, warm: bool =
             "show_eval_warnings": bool(verbose),
         }
         if warm:
-            opts.update({"ipopt.warm_start_init_point": "yes", "ipopt.warm_start_bound_push": 1e-9, "ipopt.mu_init": 1e-11,
-                         "ipopt.warm_start_bound_frac": 1e-9,
+            # the barrier starts where a cold solve ends (mu 1e-11 for tol 1e-10): measured 3
+            # instead of 7 time-domain iterations from the Welch fit of a 600 s record
+            opts.update({"ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-11,
+                         "ipopt.warm_start_bound_push": 1e-9, "ipopt.warm_start_bound_frac": 1e-9,
                          "ipopt.warm_start_mult_bound_push": 1e-9})
         h = SolverHandle(kernel, opts, verbose=verbose)
         _SOLVERS[key] = h
