@@ -11,35 +11,28 @@ file, 4 solver did not converge, 5 batch with failed items.
 
 from __future__ import annotations
 
+import importlib
 import sys
+from collections.abc import MutableMapping
 
 import typer
 import typer.core
 
 from . import __version__
-from .commands import batch as _batch
-from .commands import evaluate as _evaluate
-from .commands import fit as _fit
-from .commands import frf as _frf
-from .commands import import_ as _import
-from .commands import info as _info
-from .commands import montecarlo as _montecarlo
-from .commands import report as _report
-from .commands import simulate as _simulate
-from .commands import study as _study
-from .commands import validate as _validate
 from .errors import QcarIdError
 
 
 def _click_errors() -> tuple[type[BaseException], ...]:
-    # typer >= 0.29 vendors click; older typer re-exports click's exceptions
+    # typer >= 0.29 vendors click (its ClickException is a TyperException: importing click
+    # as well cost 0.05 s of every process); older typer raises click's own exceptions
     found = [getattr(typer, "TyperException", None)]
-    try:
-        import click
+    if not hasattr(typer, "_click"):
+        try:
+            import click
 
-        found.append(click.ClickException)
-    except ImportError:
-        pass
+            found.append(click.ClickException)
+        except ImportError:
+            pass
     return tuple(e for e in found if e is not None)
 
 
@@ -64,12 +57,21 @@ def _debug_first(args: list[str]) -> list[str]:
 
 
 class _Group(typer.core.TyperGroup):
-    """Root group: a user's mistake becomes one line on stderr and an exit code."""
+    """Root group: a user's mistake becomes one line on stderr and an exit code.
+
+    Its commands (:data:`COMMANDS`) are built when looked up (:class:`_LazyCommands`).
+    """
+
+    def __init__(self, *args, commands=None, **kwargs):
+        super().__init__(*args, commands=_LazyCommands(commands or {}), **kwargs)
 
     def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True, **extra):
-        from .commands import _help
+        from .commands import _coerce, _help
 
-        _help.tidy(self)  # click-style metavars and preset lists in every --help
+        # click-style metavars and preset lists in every --help: the root's own options here,
+        # each command's when it is built
+        _help.tidy_command("", self)
+        _coerce.install(self, subcommands=False)
         args = _debug_first(sys.argv[1:] if args is None else list(args))
         args = _help.rewrite_renamed(self, args)  # old spellings, with a deprecation warning
         if not standalone_mode:
@@ -152,26 +154,93 @@ def _root(
     ctx.obj = {"debug": debug}
 
 
-# every subcommand's --help ends with the exit codes, as the top-level commands' do
-for _sub in (_simulate.app, _frf.app, _batch.app, _study.app):
-    for _info_cmd in _sub.registered_commands:
-        if _info_cmd.epilog is None:
-            _info_cmd.epilog = EPILOG
+#: The commands in the order ``qcar-id --help`` lists them (typer's: commands, then groups):
+#: name -> (module in qcar_id.commands, attribute, whether it is a Typer group).  A command's
+#: module is imported and its click command built only when that command is looked up (a run
+#: of ``qcar-id fit`` builds ``fit`` alone; ``qcar-id --help`` builds them all for their help).
+COMMANDS: dict[str, tuple[str, str, bool]] = {
+    "info": ("info", "info", False),
+    "import": ("import_", "import_", False),
+    "report": ("report", "report", False),
+    "evaluate": ("evaluate", "evaluate", False),
+    "fit": ("fit", "fit", False),
+    "validate": ("validate", "validate", False),
+    "simulate": ("simulate", "app", True),
+    "frf": ("frf", "app", True),
+    "batch": ("batch", "app", True),
+    "study": ("study", "app", True),
+}
 
-app.add_typer(_simulate.app, name="simulate")
-app.add_typer(_frf.app, name="frf")
-app.add_typer(_batch.app, name="batch")
-app.command("info", epilog=EPILOG)(_info.info)
-app.command("import", epilog=EPILOG)(_import.import_)
-app.command("report", epilog=EPILOG)(_report.report)
-app.command("evaluate", epilog=EPILOG)(_evaluate.evaluate)
-app.add_typer(_study.app, name="study")
-app.command("fit", epilog=EPILOG)(_fit.fit)
-app.command("validate", epilog=EPILOG)(_validate.validate)
-# `study montecarlo` runs on the batch engine (qcar_id/commands/montecarlo.py); the same
-# command is also `batch montecarlo`
-_study.app.command("montecarlo", epilog=EPILOG)(_montecarlo.montecarlo)
-_batch.app.command("montecarlo", epilog=EPILOG)(_montecarlo.montecarlo)
+
+def _typer_app(name: str):
+    """The Typer object behind command ``name`` (a group's app, or a command's function)."""
+    mod, attr, is_group = COMMANDS[name]
+    obj = getattr(importlib.import_module(f".commands.{mod}", __package__), attr)
+    if is_group:
+        if name in ("study", "batch"):
+            # `study montecarlo` runs on the batch engine (qcar_id/commands/montecarlo.py); the
+            # same command is also `batch montecarlo`
+            from .commands.montecarlo import montecarlo
+
+            if not any(c.callback is montecarlo for c in obj.registered_commands):
+                obj.command("montecarlo", epilog=EPILOG)(montecarlo)
+        # every subcommand's --help ends with the exit codes, as the top-level commands' do
+        for info in obj.registered_commands:
+            if info.epilog is None:
+                info.epilog = EPILOG
+    return obj
+
+
+def build_command(name: str):
+    """The click command of ``qcar-id NAME``, built as typer builds it inside the root group
+    (a Typer holding only that command or group), with the help tidied (qcar_id.commands._help)."""
+    from .commands import _coerce, _help
+
+    obj = _typer_app(name)
+    one = typer.Typer(add_completion=False, pretty_exceptions_enable=False)
+    if COMMANDS[name][2]:
+        one.add_typer(obj, name=name)
+        cmd = typer.main.get_command(one).commands[name]
+    else:
+        one.command(name, epilog=EPILOG)(obj)
+        cmd = typer.main.get_command(one)
+    if COMMANDS[name][2]:
+        _help.tidy(cmd, name)
+    else:
+        _help.tidy_command(name, cmd)
+    _coerce.install(cmd)
+    return cmd
+
+
+class _LazyCommands(MutableMapping):
+    """The root group's commands: every name known, each built on first lookup."""
+
+    def __init__(self, built):
+        self._built = dict(built)
+
+    def __getitem__(self, name):
+        cmd = self._built.get(name)
+        if cmd is None:
+            if name not in COMMANDS:
+                raise KeyError(name)
+            cmd = self._built[name] = build_command(name)
+        return cmd
+
+    def __setitem__(self, name, cmd):
+        self._built[name] = cmd
+
+    def __delitem__(self, name):
+        del self._built[name]
+
+    def __contains__(self, name):
+        return name in COMMANDS or name in self._built
+
+    def __iter__(self):
+        yield from COMMANDS
+        yield from (n for n in self._built if n not in COMMANDS)
+
+    def __len__(self):
+        return sum(1 for _ in self)
 
 
 def main() -> None:

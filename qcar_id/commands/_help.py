@@ -136,6 +136,11 @@ def _argument_cls():
     return _ARGUMENT_CLS
 
 
+def tidy_command(path: str, cmd) -> None:
+    """:func:`tidy` for one command (or a group's own options), not its subcommands."""
+    _tidy_command(path, cmd, _argument_cls())
+
+
 def tidy(group, path: str = "") -> None:
     """Give every command of ``group`` (recursively) click-style metavars and preset lists.
 

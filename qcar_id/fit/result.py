@@ -290,14 +290,45 @@ def _whiteness(e: np.ndarray, lags: int = _WHITE_LAGS) -> dict[str, Any]:
             "white": out <= int(np.ceil(0.01 * L))}
 
 
+def dist_version(name: str) -> str:
+    """The installed version of package ``name`` without importing it.
+
+    Its ``__version__`` when it is imported already; else the ``Version:`` line of the
+    ``NAME-VERSION.dist-info/METADATA`` beside the package (a fit does not use scipy,
+    and importing it, or :mod:`importlib.metadata`, for its version cost 0.05-0.1 s of a
+    process); :func:`importlib.metadata.version` when there is none.
+    """
+    import sys
+
+    mod = sys.modules.get(name)
+    if getattr(mod, "__version__", None):
+        return str(mod.__version__)
+    from importlib.util import find_spec
+
+    spec = find_spec(name)
+    if spec is not None and spec.origin:
+        site = Path(spec.origin).parent.parent
+        for meta in sorted(site.glob(f"{name}-*.dist-info/METADATA")):
+            with open(meta, encoding="utf-8") as fh:
+                for line in fh:
+                    if line.startswith("Name:") and line[5:].strip().lower() != name.lower():
+                        break
+                    if line.startswith("Version:"):
+                        return line[8:].strip()
+                    if not line.strip():  # the end of the headers
+                        break
+    from importlib.metadata import version
+
+    return version(name)
+
+
 def _versions():
     import casadi
-    import scipy
 
     from .. import __version__
 
     return {"qcar_id": __version__, "casadi": casadi.__version__, "numpy": np.__version__,
-            "scipy": scipy.__version__, "python": platform.python_version()}
+            "scipy": dist_version("scipy"), "python": platform.python_version()}
 
 
 def _channel_noise(prob, x, channels, labels, n_free, sims, residuals=None):
