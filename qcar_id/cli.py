@@ -12,6 +12,7 @@ file, 4 solver did not converge, 5 batch with failed items.
 from __future__ import annotations
 
 import importlib
+import os
 import sys
 from collections.abc import MutableMapping
 
@@ -20,6 +21,13 @@ import typer.core
 
 from . import __version__
 from .errors import QcarIdError
+
+# one BLAS thread unless the caller sets one of these (read when numpy is first imported,
+# which importing this module does not do): the matrices here have a few rows per sample, the
+# heavy work is CasADi's compiled code on one thread, and OpenBLAS's threads, started by the
+# first large product, spun 0.2-0.4 s of CPU in a 60 s frequency-domain fit on 2 cores
+for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")
 
 
 def _click_errors() -> tuple[type[BaseException], ...]:

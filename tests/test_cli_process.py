@@ -137,3 +137,19 @@ def test_the_lazy_root_lists_every_command_in_typers_order():
     # building again (every CliRunner call does) registers montecarlo once
     again = typer.main.get_command(app).commands["batch"]
     assert list(again.commands).count("montecarlo") == 1
+
+
+def test_the_cli_runs_blas_on_one_thread_unless_told_otherwise():
+    code = ("import os, sys, qcar_id.cli\n"
+            "assert 'numpy' not in sys.modules  # it reads them when it is imported\n"
+            "print(os.environ['OPENBLAS_NUM_THREADS'], os.environ['OMP_NUM_THREADS'])\n")
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")}
+    env["PYTHONPATH"] = str(ROOT)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                         check=True).stdout.split()
+    assert out == ["1", "1"]
+    env["OPENBLAS_NUM_THREADS"] = "2"  # the caller's setting wins
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                         check=True).stdout.split()
+    assert out == ["2", "1"]
