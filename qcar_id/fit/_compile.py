@@ -10,20 +10,31 @@ processes) load it in milliseconds, and a changed function never loads an
 object built from an older one.
 Without a working compiler the interpreted function is used (same numbers,
 slower); set ``QCAR_ID_NO_COMPILE=1`` to force that.
+
+:func:`compiled_for` finds the object without building the Function at all: it
+is named by what the Function is built from (a label, the structure arguments
+and the code that builds it: the source files and names of the builder
+functions, looked up when called) and carries a sidecar ``.json`` with the
+Function's name and the shapes of its inputs and outputs.  Building the
+time-domain step's expression graph and serialising it for the key cost
+0.1 s of every ``qcar-id fit`` process.  An entry that does not load or whose
+shapes differ from its sidecar is built and compiled again, never used.
 """
 
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import shutil
 import subprocess
+import sys
 import tempfile
 from pathlib import Path
 
 import casadi as ca
 
-__all__ = ["cache_dir", "compiled", "function_key"]
+__all__ = ["cache_dir", "code_version", "compiled", "compiled_for", "function_key"]
 
 _LOADED: dict[str, ca.Function] = {}
 
@@ -84,33 +95,134 @@ def compiled(fn: ca.Function) -> tuple[ca.Function, str]:
     if os.environ.get("QCAR_ID_NO_COMPILE"):
         return fn, "interpreted"
     name = fn.name()
-    key = function_key(fn)
-    so = cache_dir() / f"{name}-{key}.so"
+    so = cache_dir() / f"{name}-{function_key(fn)}.so"
     tag = str(so)
     if tag in _LOADED:
         return _LOADED[tag], "cached"
     how = "cached"
     if not so.exists():
-        cc = _compiler()
-        if cc is None:
-            return fn, "interpreted"
-        try:
-            so.parent.mkdir(parents=True, exist_ok=True)
-            with tempfile.TemporaryDirectory(dir=so.parent) as tmp:
-                cg = ca.CodeGenerator(f"{name}.c", _CG_OPTS)
-                cg.add(fn)
-                cg.generate(tmp + os.sep)
-                c = Path(tmp) / f"{name}.c"
-                out = Path(tmp) / so.name
-                subprocess.run([cc, *_CFLAGS, "-o", str(out), str(c)],
-                               check=True, capture_output=True, timeout=300)
-                os.replace(out, so)  # atomic: concurrent processes never see half a file
-        except (OSError, subprocess.SubprocessError):
+        if not _build_so(fn, so):
             return fn, "interpreted"
         how = "compiled"
     try:
         ext = ca.external(name, str(so))
     except RuntimeError:
         return fn, "interpreted"
+    _LOADED[tag] = ext
+    return ext, how
+
+
+def _build_so(fn: ca.Function, so: Path) -> bool:
+    """Generate, compile and move the shared object of ``fn`` to ``so`` (atomically)."""
+    cc = _compiler()
+    if cc is None:
+        return False
+    name = fn.name()
+    try:
+        so.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=so.parent) as tmp:
+            cg = ca.CodeGenerator(f"{name}.c", _CG_OPTS)
+            cg.add(fn)
+            cg.generate(tmp + os.sep)
+            c = Path(tmp) / f"{name}.c"
+            out = Path(tmp) / so.name
+            subprocess.run([cc, *_CFLAGS, "-o", str(out), str(c)],
+                           check=True, capture_output=True, timeout=300)
+            os.replace(out, so)  # atomic: concurrent processes never see half a file
+    except (OSError, subprocess.SubprocessError):
+        return False
+    return True
+
+
+_SOURCES: dict[str, str] = {}
+
+
+def code_version(*builders) -> str:
+    """SHA-256 (24 hex digits) of the code of the functions that build a Function.
+
+    Each builder counts by its module, qualified name and the source file of its module
+    (read once per process): editing the file, or putting another function in its place,
+    gives a new version.
+    """
+    h = hashlib.sha256()
+    for f in builders:
+        mod = getattr(f, "__module__", None) or ""
+        h.update(f"{mod}:{getattr(f, '__qualname__', repr(f))}|".encode())
+        path = getattr(sys.modules.get(mod), "__file__", None)
+        if path not in _SOURCES:
+            try:
+                _SOURCES[path] = hashlib.sha256(Path(path).read_bytes()).hexdigest()
+            except (OSError, TypeError):
+                _SOURCES[path] = f"unreadable:{path}"
+        h.update(_SOURCES[path].encode())
+    return h.hexdigest()[:24]
+
+
+def _shapes(fn) -> dict:
+    return {"name": fn.name(),
+            "in": [[fn.size1_in(i), fn.size2_in(i)] for i in range(fn.n_in())],
+            "out": [[fn.size1_out(i), fn.size2_out(i)] for i in range(fn.n_out())]}
+
+
+def _load_checked(so: Path, meta: Path):
+    """The external function of a cache entry, or ``None`` when it is missing, does not
+    load, or its name and shapes differ from the sidecar written with it."""
+    if not (so.exists() and meta.exists()):
+        return None
+    try:
+        want = json.loads(meta.read_text())
+        ext = ca.external(want["name"], str(so))
+    except (OSError, ValueError, KeyError, TypeError, RuntimeError):
+        return None
+    return ext if _shapes(ext) == {k: want.get(k) for k in ("name", "in", "out")} else None
+
+
+def compiled_for(label: str, args: tuple, build, builders=()) -> tuple[ca.Function, str]:
+    """:func:`compiled` of ``build()``, found without calling ``build`` when it is cached.
+
+    Parameters
+    ----------
+    label : str
+        Prefix of the cache entry's name.
+    args : tuple
+        Everything ``build`` depends on besides the code (sizes, channel names), as
+        values with a stable ``repr``.
+    build : callable
+        Returns the :class:`casadi.Function` (called only when the entry is missing,
+        does not load or does not match).
+    builders : sequence of functions
+        The functions whose code builds it (:func:`code_version`).
+
+    Returns
+    -------
+    Function, str
+        As :func:`compiled`: ``"cached"``, ``"compiled"`` or ``"interpreted"``.
+    """
+    if os.environ.get("QCAR_ID_NO_COMPILE"):
+        return build(), "interpreted"
+    h = hashlib.sha256()
+    h.update(f"{ca.__version__}|{sorted(_CG_OPTS.items())}|{_CFLAGS}|{label}|{args!r}|".encode())
+    h.update(code_version(*builders).encode())
+    so = cache_dir() / f"{label}-s{h.hexdigest()[:24]}.so"
+    tag = str(so)
+    if tag in _LOADED:
+        return _LOADED[tag], "cached"
+    meta = so.with_suffix(".json")
+    ext = _load_checked(so, meta)
+    how = "cached"
+    if ext is None:  # missing, broken or not what the sidecar says: build it again
+        fn = build()
+        if not _build_so(fn, so):
+            return fn, "interpreted"
+        try:
+            ext = ca.external(fn.name(), str(so))
+        except RuntimeError:
+            return fn, "interpreted"
+        if _shapes(ext) != _shapes(fn):
+            return fn, "interpreted"
+        tmp = meta.with_name(f".{meta.name}.{os.getpid()}")
+        tmp.write_text(json.dumps({**_shapes(fn), "label": label, "args": repr(args)}))
+        os.replace(tmp, meta)
+        how = "compiled"
     _LOADED[tag] = ext
     return ext, how

@@ -23,7 +23,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from ._compile import compiled
+from ._compile import compiled_for
 from .symbolic import MOTION, frf_sx
 
 __all__ = ["FreqDomainRecord", "default_band"]
@@ -128,24 +128,30 @@ def _rj_function(channels, ac_flags, deg, K):
     key = (tuple(channels), tuple(ac_flags), deg, K)
     got = _RJ_CACHE.get(key)
     if got is None:
-        fb = _bin_function(channels, ac_flags, deg)
-        nc = fb.size1_in(2)
-        nd = fb.size1_in(3)
         # per-bin residual and its Jacobian, symbolic (SX), compiled once (independent of K)
         name = ("qcar_freq_bin_" + "_".join(channels) + "".join("A" if a else "n" for a in ac_flags)
                 + (f"_d{deg}" if deg >= 0 else "_welch"))
-        v = ca.SX.sym("v", _NP + nc)
-        ps = ca.SX.sym("pref", _NP)
-        ds = ca.SX.sym("d", nd)
-        rb = fb(v[:_NP], ps, v[_NP:], ds)
-        Jb = ca.densify(ca.jacobian(rb, v))
-        # per bin: cost, gradient J'r and Gauss-Newton J'J; summed over bins by the map
-        fbj = ca.Function(name, [v, ps, ds], [ca.sumsqr(rb), ca.mtimes(Jb.T, rb), ca.mtimes(Jb.T, Jb), rb],
-                          {"cse": True})
-        fbj, how = compiled(fbj)
+        # from the disk cache without building the graph when it is there
+        fbj, how = compiled_for(name, key[:3], lambda: _bin_jacobian(name, channels, ac_flags, deg),
+                                (_bin_jacobian, _bin_function, frf_sx))
         got = (_BinMap(fbj, K), how)
         _RJ_CACHE[key] = got
     return got
+
+
+def _bin_jacobian(name, channels, ac_flags, deg):
+    """Per bin: cost, gradient ``J'r``, Gauss-Newton ``J'J`` and the residuals (SX)."""
+    fb = _bin_function(channels, ac_flags, deg)
+    nc = fb.size1_in(2)
+    nd = fb.size1_in(3)
+    v = ca.SX.sym("v", _NP + nc)
+    ps = ca.SX.sym("pref", _NP)
+    ds = ca.SX.sym("d", nd)
+    rb = fb(v[:_NP], ps, v[_NP:], ds)
+    Jb = ca.densify(ca.jacobian(rb, v))
+    # summed over bins by the map
+    return ca.Function(name, [v, ps, ds], [ca.sumsqr(rb), ca.mtimes(Jb.T, rb), ca.mtimes(Jb.T, Jb), rb],
+                       {"cse": True})
 
 
 _BINS = 256  # bins per call of the mapped bin function

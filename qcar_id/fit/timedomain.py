@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from ._compile import compiled
+from ._compile import compiled_for
 from .symbolic import discretize_sx
 
 __all__ = ["TimeDomainRecord", "simulate_discrete"]
@@ -288,8 +288,9 @@ class TimeDomainRecord:
         # are the padded samples row by row
         self.nblocks = nb
         key = (self.n, ny, self.nv, L)
-        if key not in _STEP_CACHE:
-            _STEP_CACHE[key] = compiled(_step_function(*key))
+        if key not in _STEP_CACHE:  # from the disk cache without building the graph when there
+            _STEP_CACHE[key] = compiled_for("qcar_fit_step", key, lambda: _step_function(*key),
+                                            (_step_function,))
         step, self.compile_status = _STEP_CACHE[key]
         fkey = key + tuple(levels) + (id(step),)
         if fkey not in _FOLD_CACHE:
