@@ -24,7 +24,7 @@ import casadi as ca
 import numpy as np
 
 from ._compile import compiled_for
-from .symbolic import MOTION, frf_sx
+from .symbolic import MOTION, discretize_sx, frf_sx
 
 __all__ = ["FreqDomainRecord", "default_band"]
 
@@ -232,6 +232,30 @@ class _FreqKernel:
         c, g, H, r = self.rj.evaluate(V, pref, np.ascontiguousarray(seg))
         self.last_residuals = r
         return float(c), g, H.reshape(nv, nv, order="F")
+
+
+_SIM_MATS: dict[tuple, ca.Function] = {}
+
+
+def _sim_matrices(dt, hold, channels, ac):
+    """``(z, pref) -> (..., Ad, B0, B1, C, D)``: the discrete model at the parameters.
+
+    The time-domain fit's :func:`~qcar_id.fit.timedomain._matrices_function` when this
+    process has it; else the same matrices without its Jacobian with respect to ``z``,
+    which the one simulation of :meth:`FreqDomainRecord.simulate` does not use (its
+    graph took half of that function's 0.07 s build).
+    """
+    from .timedomain import _MAT_CACHE, _matrices_key
+
+    key = _matrices_key(dt, hold, channels, ac)
+    f = _MAT_CACHE.get(key) or _SIM_MATS.get(key)
+    if f is None:
+        z = ca.SX.sym("z", _NP)
+        pref = ca.SX.sym("pref", _NP)
+        f = ca.Function("qcar_sim_mats", [z, pref],
+                        list(discretize_sx(pref * ca.exp(z), dt, hold, channels, ac)))
+        _SIM_MATS[key] = f
+    return f
 
 
 def _free_basis(Ad: np.ndarray, C: np.ndarray, N: int) -> np.ndarray:
@@ -457,10 +481,10 @@ class FreqDomainRecord:
         ndarray, shape (N, ny)
             Model outputs in the channels' units (m/s^2, N).
         """
-        from .timedomain import _matrices_function, simulate_discrete
+        from .timedomain import simulate_discrete
 
-        mats = _matrices_function(1.0 / self.fs, "hermite", self.channels, self.ac)
-        _, _, Ad, B0, B1, C, D = (np.asarray(x) for x in mats(V[:_NP], pref))
+        mats = _sim_matrices(1.0 / self.fs, "hermite", self.channels, self.ac)
+        Ad, B0, B1, C, D = (np.asarray(x) for x in mats(V[:_NP], pref)[-5:])
         n = Ad.shape[0]
         y0 = simulate_discrete(Ad, B0, B1, C, D, self.u, np.zeros(n))
         N = self.N
