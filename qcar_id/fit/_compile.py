@@ -221,8 +221,11 @@ def compiled_for(label: str, args: tuple, build, builders=()) -> tuple[ca.Functi
         if _shapes(ext) != _shapes(fn):
             return fn, "interpreted"
         tmp = meta.with_name(f".{meta.name}.{os.getpid()}")
-        tmp.write_text(json.dumps({**_shapes(fn), "label": label, "args": repr(args)}))
-        os.replace(tmp, meta)
+        try:  # written after the object: a process that sees no sidecar builds it again
+            tmp.write_text(json.dumps({**_shapes(fn), "label": label, "args": repr(args)}))
+            os.replace(tmp, meta)
+        except OSError:
+            pass
         how = "compiled"
     _LOADED[tag] = ext
     return ext, how
