@@ -23,8 +23,8 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from ._compile import compiled
-from .symbolic import MOTION, frf_sx
+from ._compile import compiled_for
+from .symbolic import MOTION, discretize_sx, frf_sx
 
 __all__ = ["FreqDomainRecord", "default_band"]
 
@@ -128,24 +128,30 @@ def _rj_function(channels, ac_flags, deg, K):
     key = (tuple(channels), tuple(ac_flags), deg, K)
     got = _RJ_CACHE.get(key)
     if got is None:
-        fb = _bin_function(channels, ac_flags, deg)
-        nc = fb.size1_in(2)
-        nd = fb.size1_in(3)
         # per-bin residual and its Jacobian, symbolic (SX), compiled once (independent of K)
         name = ("qcar_freq_bin_" + "_".join(channels) + "".join("A" if a else "n" for a in ac_flags)
                 + (f"_d{deg}" if deg >= 0 else "_welch"))
-        v = ca.SX.sym("v", _NP + nc)
-        ps = ca.SX.sym("pref", _NP)
-        ds = ca.SX.sym("d", nd)
-        rb = fb(v[:_NP], ps, v[_NP:], ds)
-        Jb = ca.densify(ca.jacobian(rb, v))
-        # per bin: cost, gradient J'r and Gauss-Newton J'J; summed over bins by the map
-        fbj = ca.Function(name, [v, ps, ds], [ca.sumsqr(rb), ca.mtimes(Jb.T, rb), ca.mtimes(Jb.T, Jb), rb],
-                          {"cse": True})
-        fbj, how = compiled(fbj)
+        # from the disk cache without building the graph when it is there
+        fbj, how = compiled_for(name, key[:3], lambda: _bin_jacobian(name, channels, ac_flags, deg),
+                                (_bin_jacobian, _bin_function, frf_sx))
         got = (_BinMap(fbj, K), how)
         _RJ_CACHE[key] = got
     return got
+
+
+def _bin_jacobian(name, channels, ac_flags, deg):
+    """Per bin: cost, gradient ``J'r``, Gauss-Newton ``J'J`` and the residuals (SX)."""
+    fb = _bin_function(channels, ac_flags, deg)
+    nc = fb.size1_in(2)
+    nd = fb.size1_in(3)
+    v = ca.SX.sym("v", _NP + nc)
+    ps = ca.SX.sym("pref", _NP)
+    ds = ca.SX.sym("d", nd)
+    rb = fb(v[:_NP], ps, v[_NP:], ds)
+    Jb = ca.densify(ca.jacobian(rb, v))
+    # summed over bins by the map
+    return ca.Function(name, [v, ps, ds], [ca.sumsqr(rb), ca.mtimes(Jb.T, rb), ca.mtimes(Jb.T, Jb), rb],
+                       {"cse": True})
 
 
 _BINS = 256  # bins per call of the mapped bin function
@@ -226,6 +232,30 @@ class _FreqKernel:
         c, g, H, r = self.rj.evaluate(V, pref, np.ascontiguousarray(seg))
         self.last_residuals = r
         return float(c), g, H.reshape(nv, nv, order="F")
+
+
+_SIM_MATS: dict[tuple, ca.Function] = {}
+
+
+def _sim_matrices(dt, hold, channels, ac):
+    """``(z, pref) -> (..., Ad, B0, B1, C, D)``: the discrete model at the parameters.
+
+    The time-domain fit's :func:`~qcar_id.fit.timedomain._matrices_function` when this
+    process has it; else the same matrices without its Jacobian with respect to ``z``,
+    which the one simulation of :meth:`FreqDomainRecord.simulate` does not use (its
+    graph took half of that function's 0.07 s build).
+    """
+    from .timedomain import _MAT_CACHE, _matrices_key
+
+    key = _matrices_key(dt, hold, channels, ac)
+    f = _MAT_CACHE.get(key) or _SIM_MATS.get(key)
+    if f is None:
+        z = ca.SX.sym("z", _NP)
+        pref = ca.SX.sym("pref", _NP)
+        f = ca.Function("qcar_sim_mats", [z, pref],
+                        list(discretize_sx(pref * ca.exp(z), dt, hold, channels, ac)))
+        _SIM_MATS[key] = f
+    return f
 
 
 def _free_basis(Ad: np.ndarray, C: np.ndarray, N: int) -> np.ndarray:
@@ -451,10 +481,10 @@ class FreqDomainRecord:
         ndarray, shape (N, ny)
             Model outputs in the channels' units (m/s^2, N).
         """
-        from .timedomain import _matrices_function, simulate_discrete
+        from .timedomain import simulate_discrete
 
-        mats = _matrices_function(1.0 / self.fs, "hermite", self.channels, self.ac)
-        _, _, Ad, B0, B1, C, D = (np.asarray(x) for x in mats(V[:_NP], pref))
+        mats = _sim_matrices(1.0 / self.fs, "hermite", self.channels, self.ac)
+        Ad, B0, B1, C, D = (np.asarray(x) for x in mats(V[:_NP], pref)[-5:])
         n = Ad.shape[0]
         y0 = simulate_discrete(Ad, B0, B1, C, D, self.u, np.zeros(n))
         N = self.N
