@@ -16,28 +16,29 @@ from qcar_id.fit import _compile
 
 ROOT = Path(__file__).resolve().parents[1]
 
-# a short time-domain record built in a fresh process: how its step was obtained, whether the
-# step's graph was built (the builder's code ran) and the cost at a point off the optimum
+# the frequency-domain fit's compiled per-bin function obtained in a fresh process (the
+# time-domain pass is hand-written C, cached by its source: qcar_id/fit/_tdpass.py): how it was
+# obtained, whether its graph was built (the builder's code ran) and its value at one point
 CHILD = r"""
 import json, sys
 import numpy as np
 built = []
 def prof(frame, event, arg):
-    if event == "call" and frame.f_code.co_name == "_step_function":
+    if event == "call" and frame.f_code.co_name == "_bin_jacobian":
         built.append(1)
 sys.setprofile(prof)
-from qcar_id.fit.timedomain import TimeDomainRecord
-rng = np.random.default_rng(3)
-N = 600
-u = np.column_stack([rng.normal(0, 1e-3, N), rng.normal(0, 1e-2, N), np.zeros(N), np.zeros(N)])
-y = rng.normal(0, 1.0, (N, 2))
-rec = TimeDomainRecord(u, y, np.ones(2), np.ones(N, bool), 1000.0, "hermite", ("a_s", "a_u"), {}, ())
+from qcar_id.fit.freqdomain import _rj_function
+binmap, how = _rj_function(("a_s", "a_u"), (False, False), -1, 8)
 sys.setprofile(None)
-V = np.zeros(rec.nv); V[:7] = 0.05
+fbj = binmap.fbj
+rng = np.random.default_rng(3)
+V = np.zeros(fbj.nnz_in(0)); V[:7] = 0.05
 pref = np.array([246.0, 45, 33000, 385000, 1400, 100, 10])
-cost, g, H = rec.evaluate(V, pref)
-print(json.dumps({"status": rec.compile_status, "built": bool(built), "cost": float(cost),
-                  "g": [float(x) for x in g]}))
+d = rng.normal(0, 1.0, fbj.nnz_in(2))
+d[0] = 2 * np.pi * 3.0  # a bin at 3 Hz
+out = fbj(V, pref, d)
+print(json.dumps({"status": how, "built": bool(built), "cost": float(out[0]),
+                  "g": [float(x) for x in np.asarray(out[1]).ravel()]}))
 """
 
 
@@ -59,9 +60,9 @@ def test_a_second_process_loads_the_step_and_a_broken_entry_is_built_again(tmp_p
     assert ref["status"] == "interpreted" and ref["built"]
     first = _child(cache)
     assert first["status"] == "compiled" and first["built"]
-    (so,) = cache.glob("qcar_fit_step-*.so")
+    (so,) = cache.glob("qcar_freq_bin_a_s_a_unn_welch-*.so")
     meta = so.with_suffix(".json")
-    assert json.loads(meta.read_text())["name"].startswith("qcar_fit_step_n4_y2_")
+    assert json.loads(meta.read_text())["name"] == "qcar_freq_bin_a_s_a_unn_welch"
     # the compiled object computes what the graph does
     assert first["cost"] == pytest.approx(ref["cost"], rel=1e-12)
     assert first["g"] == pytest.approx(ref["g"], rel=1e-10, abs=1e-12 * max(map(abs, ref["g"])))
