@@ -130,12 +130,13 @@ def test_ctrl_c_stops_frf_sweep(tmp_path):
 
 
 def test_ctrl_c_stops_frf_random(tmp_path):
-    # frf random is over in a second: Ctrl-C lands in the cross spectra, made slower here
+    # frf random is over in a second: Ctrl-C lands in its one pass over the record's chunks
+    # (the Welch sums), made slower here
     csv, plot = tmp_path / "r.csv", tmp_path / "r.png"
     rc, err, waited = _interrupt(
         ["frf", "random", str(DATA / "rig_random.h5"), "--csv", str(csv), "--plot", str(plot)],
         "cross spectrum", tmp_path,
-        slow=_slowed("qcar_id.frf.spectra", "welch_spectra", 2.0, say="cross spectrum"))
+        slow=_slowed("qcar_id.frf.random", "_lazy_pass", 2.0, say="cross spectrum"))
     _check(rc, err, waited, [csv, plot], cwd=tmp_path)
 
 
