@@ -170,22 +170,46 @@ def _suspension_extra(s: ModelStructure, th: dict, p: QuarterCarParams, dd, d, v
     return out
 
 
-class ExtendedKalman:
-    """The Kalman estimator with the extensions of a fitted structure in its prediction.
+def _sech2(z: float) -> float:
+    """``1 / cosh(z)^2``, safe for large ``|z|``."""
+    return 0.0 if abs(z) > 350.0 else 1.0 / math.cosh(z) ** 2
 
-    The forces the extensions add (friction at the estimated velocities, the asymmetric
-    damper and the cubic suspension spring at the estimated suspension motion) enter the
-    filter as known inputs evaluated at the state estimate: at the prior estimate in the
-    measurement (the accelerometers feel them directly), at the posterior estimate in the
-    one-step prediction (held over the sample, discretised like ``F_c``); each friction is
-    its mean over the estimate's error (``v_eps`` widened to
-    ``sqrt(v_eps^2 + (pi/2) sigma_v^2)``, ``sigma_v`` from the prior or posterior covariance
-    of that velocity), so an estimate near zero velocity does not switch the full friction
-    on and off.  The gain is the
-    steady-state gain of the linear design (``est.design``), so this is an extended Kalman
-    filter whose covariance is not relinearised at each sample.  Measured channels delayed
-    by the structure (``delay=a_s``, ``delay=a_u``) are advanced first, as in
-    :class:`ExtendedOpenLoop`.  Batch form only (a per-sample loop).
+
+class ExtendedKalman:
+    """The Kalman estimator with the extensions of a fitted structure: an extended Kalman filter.
+
+    The continuous model is the linear design's augmented model (car, road and ``F_d``
+    shaping filters, biases) plus the forces the extensions add on the sprung and on the
+    unsprung mass, ``f(x) = [f_s, f_u]`` (N): friction ``-Ff_s T(v_s)``, ``-Ff_u T(v_u)``,
+    ``+-Ff_su T(v_u - v_s)`` (``T(v) = tanh(v / v_eps)``), the asymmetric damper and the
+    cubic suspension spring (``+-dF_s``), the cubic tire term ``k3_u e^3`` on the unsprung
+    mass and in ``F_t`` (``e = w - x_u`` with ``w`` the road state).  Per sample, with the
+    record's accelerations ``y`` (and the pseudo-measurements of the design)::
+
+        H_k  = C + D2 J(x_k|k-1)                 measurement Jacobian
+        K_k  = P_k|k-1 H_k' (H_k P_k|k-1 H_k' + R)^-1
+        x_k|k = x_k|k-1 + K_k (y_k - C x - D F_c - D2 f(x_k|k-1))
+        P_k|k = (I - K_k H_k) P_k|k-1 (I - K_k H_k)' + K_k R K_k'     (Joseph form)
+        x_k+1|k = Ad x_k|k + Bd F_c + Bd2 f(x_k|k)                    (forces held over the sample)
+        P_k+1|k = F_k P_k|k F_k' + Qd,   F_k = Ad + Bd2 J(x_k|k)
+
+    with ``J = df/dx`` at the estimate (``Ad, Bd, C, D, Qd, R`` the linear design's, ``Bd2``,
+    ``D2`` the zero-order-hold and feedthrough columns of the two forces).  Each friction
+    and the blend of the asymmetric damper are evaluated at their mean over the estimate's
+    error: for ``v ~ N(v_hat, sigma^2)`` the mean of ``tanh(v / v_eps)`` is close to
+    ``tanh(v_hat / v_eff)``, ``v_eff = sqrt(v_eps^2 + (pi/2) sigma^2)`` (equal slopes at zero of
+    erf and tanh), ``sigma`` from the current covariance (prior in the measurement,
+    posterior in the prediction); the Jacobian is that of the averaged force (a
+    statistically linearised EKF), so the filter does not trust the 1 mm/s corner of the
+    friction more than its own velocity error allows.  The filter starts at rest with the
+    linear design's steady-state covariance (``P0`` to give another), so without
+    extensions it is the steady-state linear filter at every sample.
+
+    ``relinearise=False`` gives the former filter: the forces as known inputs at the state
+    estimate with the linear design's steady-state gain (averaging with the steady-state
+    covariance).  Measured channels delayed by the structure (``delay=a_s``,
+    ``delay=a_u``) are advanced first, as in :class:`ExtendedOpenLoop`.  Batch form only
+    (a per-sample loop, about 30 us a sample).
 
     Parameters
     ----------
@@ -193,17 +217,25 @@ class ExtendedKalman:
         The linear design (its levels derived from the record as usual).
     structure : ModelStructure
         Extensions and their values, SI.
+    relinearise : bool
+        Time-varying gain from the covariance propagated with the Jacobian (default), or
+        the linear design's steady-state gain.
+    P0 : ndarray, optional
+        Initial prior covariance (state units); default the design's steady-state ``P``.
     """
 
     name = "kalman"
 
-    def __init__(self, est, structure: ModelStructure) -> None:
+    def __init__(self, est, structure: ModelStructure, *, relinearise: bool = True,
+                 P0: np.ndarray | None = None, friction_slope: bool = False) -> None:
         from scipy.signal import cont2discrete
 
         from ..model import OUTPUTS, state_space
         from .kalman.model import _augment
 
         self.est, self.structure = est, structure
+        self.relinearise = bool(relinearise)
+        self.friction_slope = bool(friction_slope)
         self.settings = est.settings
         d = est.design
         p = est.params
@@ -222,35 +254,91 @@ class ExtendedKalman:
         self._D2 = np.zeros((d.C.shape[0], 2))
         self._D2[:2, 0] = D4[iy, 2]
         self._D2[:2, 1] = D4[iy, 2] - D4[iy, 3]
+        self._Hw = np.asarray(d.H[0], dtype=float)  # the road w from the state
         self.liftoff_handling = None
-        # the friction the filter expects is its mean over the estimate's error: for
-        # v ~ N(v_hat, sigma^2) the mean of tanh(v / v_eps) is close to tanh(v_hat / v_eff),
-        # v_eff = sqrt(v_eps^2 + (pi/2) sigma^2) (equal slopes at zero of erf and tanh), with
-        # sigma from the prior covariance (measurement) and the posterior one (prediction)
-        veps = structure.values.get("v_eps", 1e-3)
+        self.P0 = np.array(d.P if P0 is None else P0, dtype=float)
+        if self.P0.shape != (n, n):
+            raise ValueError(f"P0 must be {n} x {n}, got {self.P0.shape}")
+        th = structure.values
+        self._veps = th.get("v_eps", 1e-3)
+        self._cubic_tire = structure.has("spring=cubic") and th.get("k3_u", 0.0) != 0.0
+        # the steady-state filter averages over the steady-state covariances
         Ppost = (np.eye(n) - d.K @ d.C) @ d.P
-        self._veff = []
-        for P in (d.P, Ppost):
-            var = {"s": P[1, 1], "u": P[3, 3], "su": P[1, 1] + P[3, 3] - 2 * P[1, 3]}
-            self._veff.append({k: math.sqrt(veps**2 + 0.5 * math.pi * max(v, 0.0))
-                               for k, v in var.items()})
+        self._veff_ss = [self.veff(P) for P in (d.P, Ppost)]
 
-    def _forces(self, x, which: int = 0) -> np.ndarray:
+    def veff(self, P: np.ndarray) -> dict[str, float]:
+        """Velocity scales of the friction averaged over the error of covariance ``P`` (m/s)."""
+        var = (P[1, 1], P[3, 3], P[1, 1] + P[3, 3] - 2 * P[1, 3])
+        c, ve2 = 0.5 * math.pi, self._veps ** 2
+        return {k: math.sqrt(ve2 + c * max(v, 0.0)) for k, v in zip(("s", "u", "su"), var, strict=True)}
+
+    def forces(self, x, veff: dict[str, float] | None = None, jacobian: bool = False,
+               friction_only: bool = False):
+        """Extension forces on the sprung and unsprung mass at state ``x`` (N), and ``df/dx``.
+
+        Parameters
+        ----------
+        x : ndarray
+            The augmented state (``x_s, v_s, x_u, v_u`` first; m, m/s).
+        veff : dict, optional
+            Velocity scales ``s``, ``u``, ``su`` of the frictions (m/s); default ``v_eps``.
+        jacobian : bool
+            Also return the 2 x n Jacobian.
+        friction_only : bool
+            The frictions' part alone.
+
+        Returns
+        -------
+        f : ndarray of 2
+        J : ndarray of 2 x n (with ``jacobian``)
+        """
         s, th, p = self.structure, self.structure.values, self.est.params
-        vs, vu, xs, xu = x[1], x[3], x[0], x[2]
-        ve = self._veff[which]
-        dd, dx = vu - vs, xu - xs
-        ex = _suspension_extra(s, th, p, dd, dx, ve["su"])
-        f_s, f_u = ex, -ex
+        if veff is None:
+            veff = {"s": self._veps, "u": self._veps, "su": self._veps}
+        xs, vs, xu, vu = float(x[0]), float(x[1]), float(x[2]), float(x[3])
+        dd, d = vu - vs, xu - xs
+        # suspension force beyond the linear one (on the sprung mass +) and its slopes
+        ex, ex_dd, ex_d = 0.0, 0.0, 0.0
+        ve = veff["su"]
+        if "suspension" in s.frictions:
+            z = dd / ve
+            ex += th["Ff_su"] * math.tanh(z)
+            ex_dd += th["Ff_su"] * _sech2(z) / ve
+        if s.has("damper=asymmetric") and not friction_only:
+            z = dd / ve
+            g = 0.5 * (1 + math.tanh(z))
+            db = p.b_s - th["b_sr"]
+            ex += (th["b_sr"] + db * g - p.b_s) * dd
+            ex_dd += th["b_sr"] + db * g - p.b_s + dd * db * 0.5 * _sech2(z) / ve
+        if s.has("spring=cubic") and not friction_only:
+            ex += th["k3_s"] * d ** 3
+            ex_d += 3 * th["k3_s"] * d * d
+        f = np.array([ex, -ex])
+        J = np.zeros((2, np.size(x))) if jacobian else None
+        if jacobian:
+            # dd = v_u - v_s, d = x_u - x_s
+            J[0, 1], J[0, 3], J[0, 0], J[0, 2] = -ex_dd, ex_dd, -ex_d, ex_d
+            J[1, :4] = -J[0, :4]
         if "sprung" in s.frictions:
-            f_s = f_s - th["Ff_s"] * math.tanh(vs / ve["s"])
+            z = vs / veff["s"]
+            f[0] -= th["Ff_s"] * math.tanh(z)
+            if jacobian:
+                J[0, 1] -= th["Ff_s"] * _sech2(z) / veff["s"]
         if "unsprung" in s.frictions:
-            f_u = f_u - th["Ff_u"] * math.tanh(vu / ve["u"])
-        return np.array([f_s, f_u])
+            z = vu / veff["u"]
+            f[1] -= th["Ff_u"] * math.tanh(z)
+            if jacobian:
+                J[1, 3] -= th["Ff_u"] * _sech2(z) / veff["u"]
+        if self._cubic_tire and not friction_only:  # k3_u e^3 on the unsprung mass, e = w - x_u
+            e = float(self._Hw @ x) - xu
+            f[1] += th["k3_u"] * e ** 3
+            if jacobian:
+                g = 3 * th["k3_u"] * e * e
+                J[1] += g * self._Hw
+                J[1, 2] -= g
+        return (f, J) if jacobian else f
 
-    def estimate(self, a_s, a_u, F_c=None) -> dict[str, np.ndarray]:
-        """Whole records from the prior mean: ``w``, ``w_dot``, ``F_t``, ``F_d`` (SI)."""
-        a_s, a_u, F_c = check_inputs(a_s, a_u, F_c)
+    def _advance(self, a_s, a_u, F_c):
         s, th = self.structure, self.structure.values
         fs = self.est.fs
         if "a_s" in s.delays and th["tau_a_s"] > 0:
@@ -259,20 +347,70 @@ class ExtendedKalman:
             a_u = _shift(a_u, -th["tau_a_u"] * fs)
         if F_c is not None and "F_c" in s.delays and th["tau_F_c"] > 0:
             F_c = _shift(F_c, th["tau_F_c"] * fs)
+        return a_s, a_u, F_c
+
+    def run(self, a_s, a_u, F_c=None, *, keep_gain: bool = False):
+        """The filter over a record: estimates ``Z`` (N x 4: ``w, w_dot, F_t, F_d``) and, with
+        ``keep_gain``, the gains (N x n x m) of each sample."""
         d = self.est.design
-        Ad, Bd, C, D, K, H = d.Ad, d.Bd[:, 0], d.C, d.D[:, 0], d.K, d.H
+        Ad, Bd, C, D, R, Qd, H = d.Ad, d.Bd[:, 0], d.C, d.D[:, 0], d.R, d.Qd, d.H
         Bd2, D2 = self._Bd2, self._D2
-        N = a_s.size
+        N, n = a_s.size, Ad.shape[0]
         Fc = np.zeros(N) if F_c is None else F_c
         y = np.zeros(C.shape[0])
-        x = np.zeros(Ad.shape[0])
+        x = np.zeros(n)
         Z = np.empty((N, H.shape[0]))
-        forces = self._forces
+        gains = np.empty((N, n, C.shape[0])) if keep_gain else None
+        forces, veff = self.forces, self.veff
+        k3u = self.structure.values.get("k3_u", 0.0) if self._cubic_tire else 0.0
+        Hw = self._Hw
+        if not self.relinearise:
+            K = d.K
+            ve0, ve1 = self._veff_ss
+            for k in range(N):
+                y[0], y[1] = a_s[k], a_u[k]
+                xp = x + K @ (y - C @ x - D * Fc[k] - D2 @ forces(x, ve0))
+                Z[k] = H @ xp
+                if k3u:
+                    Z[k, 2] += k3u * (Hw @ xp - xp[2]) ** 3
+                if keep_gain:
+                    gains[k] = K
+                x = Ad @ xp + Bd * Fc[k] + Bd2 @ forces(xp, ve1)
+            return Z, gains
+        P = self.P0.copy()
+        friction_slope = self.friction_slope or not self.structure.frictions
+        eye = np.eye(n)
+        solve = np.linalg.solve
         for k in range(N):
             y[0], y[1] = a_s[k], a_u[k]
-            xp = x + K @ (y - C @ x - D * Fc[k] - D2 @ forces(x))
+            f, J = forces(x, veff(P), True)
+            Hk = C + D2 @ J
+            PHt = P @ Hk.T
+            S = Hk @ PHt + R
+            K = solve(S, PHt.T).T  # S symmetric
+            xp = x + K @ (y - C @ x - D * Fc[k] - D2 @ f)
+            IKH = eye - K @ Hk
+            Pp = IKH @ P @ IKH.T + K @ R @ K.T
             Z[k] = H @ xp
-            x = Ad @ xp + Bd * Fc[k] + Bd2 @ forces(xp, 1)
+            if k3u:
+                Z[k, 2] += k3u * (Hw @ xp - xp[2]) ** 3
+            if keep_gain:
+                gains[k] = K
+            f, J = forces(xp, veff(Pp), True)
+            if not friction_slope:  # the covariance sees the smooth terms' slopes only
+                J = J - forces(xp, veff(Pp), True, friction_only=True)[1]
+            F = Ad + Bd2 @ J
+            x = Ad @ xp + Bd * Fc[k] + Bd2 @ f
+            P = F @ Pp @ F.T + Qd
+            P = 0.5 * (P + P.T)
+        return Z, gains
+
+    def estimate(self, a_s, a_u, F_c=None) -> dict[str, np.ndarray]:
+        """Whole records from the posterior mean: ``w``, ``w_dot``, ``F_t``, ``F_d`` (SI)."""
+        a_s, a_u, F_c = check_inputs(a_s, a_u, F_c)
+        a_s, a_u, F_c = self._advance(a_s, a_u, F_c)
+        Z, _ = self.run(a_s, a_u, F_c)
+        s, th, fs = self.structure, self.structure.values, self.est.fs
         out = {name: Z[:, i].copy() for i, name in enumerate(("w", "w_dot", "F_t", "F_d"))}
         for ch in ("w", "F_d", "F_t"):
             tau = th.get(f"tau_{ch}", 0.0)
@@ -283,12 +421,14 @@ class ExtendedKalman:
         return out
 
     def settings_dict(self) -> dict[str, Any]:
-        return {**self.est.settings_dict(), "model": self.structure.to_dict(),
-                "extended": "extensions as known inputs at the state estimate; steady-state gain "
-                            "of the linear design"}
+        how = ("extended Kalman filter relinearised per sample (Jacobian of the extension forces "
+               "at the estimate, covariance propagated)" if self.relinearise else
+               "extensions as known inputs at the state estimate; steady-state gain of the linear design")
+        return {**self.est.settings_dict(), "model": self.structure.to_dict(), "extended": how}
 
     def describe(self) -> str:
-        return f"{self.est.describe()}; model {','.join(self.structure.extensions)} (extended)"
+        how = "extended, relinearised" if self.relinearise else "extended, steady-state gain"
+        return f"{self.est.describe()}; model {','.join(self.structure.extensions)} ({how})"
 
 
 class ContactHold:
