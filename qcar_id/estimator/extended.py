@@ -170,6 +170,10 @@ def _suspension_extra(s: ModelStructure, th: dict, p: QuarterCarParams, dd, d, v
     return out
 
 
+#: Compiled EKF steps by (extensions' flags, friction slope, n states, m measurements).
+_STEPS: dict = {}
+
+
 def _sech2(z: float) -> float:
     """``1 / cosh(z)^2``, safe for large ``|z|``."""
     return 0.0 if abs(z) > 350.0 else 1.0 / math.cosh(z) ** 2
@@ -227,7 +231,8 @@ class ExtendedKalman:
     name = "kalman"
 
     def __init__(self, est, structure: ModelStructure, *, relinearise: bool = True,
-                 P0: np.ndarray | None = None, friction_slope: bool = False) -> None:
+                 P0: np.ndarray | None = None, friction_slope: bool = False,
+                 backend: str = "casadi") -> None:
         from scipy.signal import cont2discrete
 
         from ..model import OUTPUTS, state_space
@@ -236,6 +241,9 @@ class ExtendedKalman:
         self.est, self.structure = est, structure
         self.relinearise = bool(relinearise)
         self.friction_slope = bool(friction_slope)
+        if backend not in ("casadi", "numpy"):
+            raise ValueError(f"backend must be 'casadi' or 'numpy', got {backend!r}")
+        self.backend = backend
         self.settings = est.settings
         d = est.design
         p = est.params
@@ -262,15 +270,24 @@ class ExtendedKalman:
         th = structure.values
         self._veps = th.get("v_eps", 1e-3)
         self._cubic_tire = structure.has("spring=cubic") and th.get("k3_u", 0.0) != 0.0
+        fr = structure.frictions
+        self._flags = ("sprung" in fr, "unsprung" in fr, "suspension" in fr,
+                       structure.has("damper=asymmetric"), structure.has("spring=cubic"),
+                       self._cubic_tire)
+        self._const = {**{k: float(v) for k, v in th.items()}, "b_s": float(p.b_s)}
         # the steady-state filter averages over the steady-state covariances
         Ppost = (np.eye(n) - d.K @ d.C) @ d.P
         self._veff_ss = [self.veff(P) for P in (d.P, Ppost)]
 
     def veff(self, P: np.ndarray) -> dict[str, float]:
         """Velocity scales of the friction averaged over the error of covariance ``P`` (m/s)."""
-        var = (P[1, 1], P[3, 3], P[1, 1] + P[3, 3] - 2 * P[1, 3])
+        return dict(zip(("s", "u", "su"), self._veff3(P), strict=True))
+
+    def _veff3(self, P) -> tuple[float, float, float]:
         c, ve2 = 0.5 * math.pi, self._veps ** 2
-        return {k: math.sqrt(ve2 + c * max(v, 0.0)) for k, v in zip(("s", "u", "su"), var, strict=True)}
+        p11, p33 = P[1, 1], P[3, 3]
+        return (math.sqrt(ve2 + c * max(p11, 0.0)), math.sqrt(ve2 + c * max(p33, 0.0)),
+                math.sqrt(ve2 + c * max(p11 + p33 - 2 * P[1, 3], 0.0)))
 
     def forces(self, x, veff: dict[str, float] | None = None, jacobian: bool = False,
                friction_only: bool = False):
@@ -292,51 +309,65 @@ class ExtendedKalman:
         f : ndarray of 2
         J : ndarray of 2 x n (with ``jacobian``)
         """
-        s, th, p = self.structure, self.structure.values, self.est.params
-        if veff is None:
-            veff = {"s": self._veps, "u": self._veps, "su": self._veps}
-        xs, vs, xu, vu = float(x[0]), float(x[1]), float(x[2]), float(x[3])
-        dd, d = vu - vs, xu - xs
-        # suspension force beyond the linear one (on the sprung mass +) and its slopes
-        ex, ex_dd, ex_d = 0.0, 0.0, 0.0
-        ve = veff["su"]
-        if "suspension" in s.frictions:
-            z = dd / ve
-            ex += th["Ff_su"] * math.tanh(z)
-            ex_dd += th["Ff_su"] * _sech2(z) / ve
-        if s.has("damper=asymmetric") and not friction_only:
-            z = dd / ve
-            g = 0.5 * (1 + math.tanh(z))
-            db = p.b_s - th["b_sr"]
-            ex += (th["b_sr"] + db * g - p.b_s) * dd
-            ex_dd += th["b_sr"] + db * g - p.b_s + dd * db * 0.5 * _sech2(z) / ve
-        if s.has("spring=cubic") and not friction_only:
-            ex += th["k3_s"] * d ** 3
-            ex_d += 3 * th["k3_s"] * d * d
-        f = np.array([ex, -ex])
-        J = np.zeros((2, np.size(x))) if jacobian else None
-        if jacobian:
-            # dd = v_u - v_s, d = x_u - x_s
-            J[0, 1], J[0, 3], J[0, 0], J[0, 2] = -ex_dd, ex_dd, -ex_d, ex_d
-            J[1, :4] = -J[0, :4]
-        if "sprung" in s.frictions:
-            z = vs / veff["s"]
-            f[0] -= th["Ff_s"] * math.tanh(z)
-            if jacobian:
-                J[0, 1] -= th["Ff_s"] * _sech2(z) / veff["s"]
-        if "unsprung" in s.frictions:
-            z = vu / veff["u"]
-            f[1] -= th["Ff_u"] * math.tanh(z)
-            if jacobian:
-                J[1, 3] -= th["Ff_u"] * _sech2(z) / veff["u"]
-        if self._cubic_tire and not friction_only:  # k3_u e^3 on the unsprung mass, e = w - x_u
-            e = float(self._Hw @ x) - xu
-            f[1] += th["k3_u"] * e ** 3
-            if jacobian:
-                g = 3 * th["k3_u"] * e * e
-                J[1] += g * self._Hw
-                J[1, 2] -= g
+        ve = (self._veps,) * 3 if veff is None else (veff["s"], veff["u"], veff["su"])
+        f, J, Jfr, ffr = self._terms(np.asarray(x, dtype=float), ve)
+        if friction_only:
+            f, J = ffr, Jfr
         return (f, J) if jacobian else f
+
+    def _terms(self, x, ve):
+        """``f``, ``df/dx`` and the frictions' part of both (``Jfr``, ``ffr``) at ``x``."""
+        fl, c = self._flags, self._const
+        ve_s, ve_u, ve_su = ve
+        xs, vs, xu, vu = x[0], x[1], x[2], x[3]
+        dd, d = vu - vs, xu - xs
+        J = np.zeros((2, x.size))
+        # suspension force beyond the linear one (on the sprung mass +) and its slopes in the
+        # suspension velocity dd = v_u - v_s and compression d = x_u - x_s
+        fr_su = fr_su_dd = ex = ex_dd = ex_d = 0.0
+        if fl[2]:
+            z = dd / ve_su
+            fr_su = c["Ff_su"] * math.tanh(z)
+            fr_su_dd = c["Ff_su"] * _sech2(z) / ve_su
+        if fl[3]:
+            z = dd / ve_su
+            g = 0.5 * (1 + math.tanh(z))
+            db = c["b_s"] - c["b_sr"]
+            ex += (c["b_sr"] + db * g - c["b_s"]) * dd
+            ex_dd += c["b_sr"] + db * g - c["b_s"] + dd * db * 0.5 * _sech2(z) / ve_su
+        if fl[4]:
+            ex += c["k3_s"] * d ** 3
+            ex_d += 3 * c["k3_s"] * d * d
+        fr_s = fr_s_v = fr_u = fr_u_v = 0.0
+        if fl[0]:
+            z = vs / ve_s
+            fr_s = c["Ff_s"] * math.tanh(z)
+            fr_s_v = c["Ff_s"] * _sech2(z) / ve_s
+        if fl[1]:
+            z = vu / ve_u
+            fr_u = c["Ff_u"] * math.tanh(z)
+            fr_u_v = c["Ff_u"] * _sech2(z) / ve_u
+        ffr = np.array([fr_su - fr_s, -fr_su - fr_u])
+        Jfr = np.zeros((2, x.size))
+        Jfr[0, 1], Jfr[0, 3] = -fr_su_dd - fr_s_v, fr_su_dd
+        Jfr[1, 1], Jfr[1, 3] = fr_su_dd, -fr_su_dd - fr_u_v
+        f = ffr + (ex, -ex)
+        J[:, :4] = Jfr[:, :4]
+        J[0, 0] -= ex_d
+        J[0, 2] += ex_d
+        J[0, 1] -= ex_dd
+        J[0, 3] += ex_dd
+        J[1, 0] += ex_d
+        J[1, 2] -= ex_d
+        J[1, 1] += ex_dd
+        J[1, 3] -= ex_dd
+        if fl[5]:  # k3_u e^3 on the unsprung mass, e = w - x_u
+            e = self._Hw @ x - xu
+            f[1] += c["k3_u"] * e ** 3
+            g = 3 * c["k3_u"] * e * e
+            J[1] += g * self._Hw
+            J[1, 2] -= g
+        return f, J, Jfr, ffr
 
     def _advance(self, a_s, a_u, F_c):
         s, th = self.structure, self.structure.values
@@ -356,12 +387,14 @@ class ExtendedKalman:
         Ad, Bd, C, D, R, Qd, H = d.Ad, d.Bd[:, 0], d.C, d.D[:, 0], d.R, d.Qd, d.H
         Bd2, D2 = self._Bd2, self._D2
         N, n = a_s.size, Ad.shape[0]
-        Fc = np.zeros(N) if F_c is None else F_c
+        Fc = np.zeros(N) if F_c is None else np.asarray(F_c, dtype=float)
+        if self.relinearise and not keep_gain and self.backend == "casadi":
+            return self._run_casadi(np.asarray(a_s, dtype=float), np.asarray(a_u, dtype=float), Fc), None
         y = np.zeros(C.shape[0])
         x = np.zeros(n)
         Z = np.empty((N, H.shape[0]))
         gains = np.empty((N, n, C.shape[0])) if keep_gain else None
-        forces, veff = self.forces, self.veff
+        forces = self.forces
         k3u = self.structure.values.get("k3_u", 0.0) if self._cubic_tire else 0.0
         Hw = self._Hw
         if not self.relinearise:
@@ -379,31 +412,145 @@ class ExtendedKalman:
             return Z, gains
         P = self.P0.copy()
         friction_slope = self.friction_slope or not self.structure.frictions
-        eye = np.eye(n)
-        solve = np.linalg.solve
+        terms, veff3 = self._terms, self._veff3
+        D2c = D2[:2]  # the forces reach the accelerometers only
+        m = C.shape[0]
         for k in range(N):
             y[0], y[1] = a_s[k], a_u[k]
-            f, J = forces(x, veff(P), True)
-            Hk = C + D2 @ J
+            f, J, _, _ = terms(x, veff3(P))
+            Hk = C.copy()
+            Hk[:2] += D2c @ J
             PHt = P @ Hk.T
             S = Hk @ PHt + R
-            K = solve(S, PHt.T).T  # S symmetric
-            xp = x + K @ (y - C @ x - D * Fc[k] - D2 @ f)
-            IKH = eye - K @ Hk
-            Pp = IKH @ P @ IKH.T + K @ R @ K.T
+            if m == 2:  # the closed-form inverse of a 2 x 2
+                det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
+                Si = np.array([[S[1, 1], -S[0, 1]], [-S[1, 0], S[0, 0]]]) / det
+            else:
+                Si = np.linalg.inv(S)
+            K = PHt @ Si
+            r = y - C @ x - D * Fc[k]
+            r[:2] -= D2c @ f
+            xp = x + K @ r
+            Pp = P - K @ PHt.T
             Z[k] = H @ xp
             if k3u:
                 Z[k, 2] += k3u * (Hw @ xp - xp[2]) ** 3
             if keep_gain:
                 gains[k] = K
-            f, J = forces(xp, veff(Pp), True)
+            f, J, Jfr, _ = terms(xp, veff3(Pp))
             if not friction_slope:  # the covariance sees the smooth terms' slopes only
-                J = J - forces(xp, veff(Pp), True, friction_only=True)[1]
+                J = J - Jfr
             F = Ad + Bd2 @ J
             x = Ad @ xp + Bd * Fc[k] + Bd2 @ f
             P = F @ Pp @ F.T + Qd
             P = 0.5 * (P + P.T)
         return Z, gains
+
+    # --- the compiled per-sample step ----------------------------------------------
+    def _step_function(self):
+        """The EKF step as one CasADi function ``(xa, u, par) -> (xa_next, z)``.
+
+        ``xa`` is the prior mean and covariance ``[x; vec(P)]``, ``u`` the sample's
+        ``a_s, a_u, F_c``, ``par`` the design's matrices and the extension parameters (so
+        one compiled object serves every record of a structure), ``z`` the estimates
+        ``w, w_dot, F_t, F_d`` from the posterior mean.  Same equations as the numpy loop of
+        :meth:`run` (``backend="numpy"``).
+        """
+        import casadi as ca
+
+        d = self.est.design
+        n, m = d.Ad.shape[0], d.C.shape[0]
+        key = (self._flags, self.friction_slope, n, m)
+        cached = _STEPS.get(key)
+        if cached is not None:
+            return cached
+        names = ("Ff_s", "Ff_u", "Ff_su", "b_sr", "k3_s", "k3_u", "b_s", "v_eps")
+        sizes = {"Ad": (n, n), "Bd": (n, 1), "Bd2": (n, 2), "C": (m, n), "D": (m, 1),
+                 "D2": (2, 2), "R": (m, m), "Qd": (n, n), "H": (4, n), "Hw": (1, n)}
+        npar = sum(a * b for a, b in sizes.values()) + len(names)
+        par = ca.SX.sym("par", npar)
+        M, i = {}, 0
+        for k, (a, b) in sizes.items():
+            M[k] = ca.reshape(par[i:i + a * b], a, b)
+            i += a * b
+        th = {k: par[i + j] for j, k in enumerate(names)}
+        fl = self._flags
+        xs_ = ca.SX.sym("x", n)
+        ve_ = ca.SX.sym("ve", 3)
+
+        def forces(x, ve):
+            vs, vu, dd, dx = x[1], x[3], x[3] - x[1], x[2] - x[0]
+            fr_s = th["Ff_s"] * ca.tanh(vs / ve[0]) if fl[0] else 0
+            fr_u = th["Ff_u"] * ca.tanh(vu / ve[1]) if fl[1] else 0
+            fr_su = th["Ff_su"] * ca.tanh(dd / ve[2]) if fl[2] else 0
+            ex = 0
+            if fl[3]:
+                g = 0.5 * (1 + ca.tanh(dd / ve[2]))
+                ex = ex + (th["b_sr"] + (th["b_s"] - th["b_sr"]) * g - th["b_s"]) * dd
+            if fl[4]:
+                ex = ex + th["k3_s"] * dx ** 3
+            fu = -fr_su - fr_u - ex
+            if fl[5]:
+                fu = fu + th["k3_u"] * (ca.mtimes(M["Hw"], x) - x[2]) ** 3
+            ffr = ca.vertcat(fr_su - fr_s, -fr_su - fr_u)
+            return ca.vertcat(fr_su - fr_s + ex, fu), ffr
+
+        f_, ffr_ = forces(xs_, ve_)
+        ffun = ca.Function("f", [xs_, ve_, par], [f_, ca.jacobian(f_, xs_), ca.jacobian(ffr_, xs_)])
+
+        def veff(P):
+            c, ve2 = 0.5 * math.pi, th["v_eps"] ** 2
+            return ca.vertcat(ca.sqrt(ve2 + c * ca.fmax(P[1, 1], 0)), ca.sqrt(ve2 + c * ca.fmax(P[3, 3], 0)),
+                              ca.sqrt(ve2 + c * ca.fmax(P[1, 1] + P[3, 3] - 2 * P[1, 3], 0)))
+
+        xa = ca.SX.sym("xa", n + n * n)
+        u = ca.SX.sym("u", 3)
+        x, P = xa[:n], ca.reshape(xa[n:], n, n)
+        pad = ca.SX(m - 2, 2)
+        D2 = ca.vertcat(M["D2"], pad)
+        f, J, _ = ffun(x, veff(P), par)
+        Hk = M["C"] + ca.mtimes(D2, J)
+        PHt = ca.mtimes(P, Hk.T)
+        S = ca.mtimes(Hk, PHt) + M["R"]
+        K = ca.mtimes(PHt, ca.inv(S))
+        y = ca.vertcat(u[0], u[1], ca.SX(m - 2, 1))
+        xp = x + ca.mtimes(K, y - ca.mtimes(M["C"], x) - M["D"] * u[2] - ca.mtimes(D2, f))
+        Pp = P - ca.mtimes(K, PHt.T)
+        z = ca.mtimes(M["H"], xp)
+        if fl[5]:
+            z[2] = z[2] + th["k3_u"] * (ca.mtimes(M["Hw"], xp) - xp[2]) ** 3
+        f, J, Jfr = ffun(xp, veff(Pp), par)
+        if not (self.friction_slope or not self.structure.frictions):
+            J = J - Jfr
+        F = M["Ad"] + ca.mtimes(M["Bd2"], J)
+        xn = ca.mtimes(M["Ad"], xp) + M["Bd"] * u[2] + ca.mtimes(M["Bd2"], f)
+        Pn = ca.mtimes(ca.mtimes(F, Pp), F.T) + M["Qd"]
+        Pn = 0.5 * (Pn + Pn.T)
+        step = ca.Function("qcar_ekf_step", [xa, u, par], [ca.vertcat(xn, ca.reshape(Pn, n * n, 1)), z])
+        try:
+            from ..fit._compile import compiled
+
+            step, _ = compiled(step)
+        except ImportError:  # no compiler support: the interpreted function, same numbers
+            pass
+        _STEPS[key] = (step, names, sizes, {})
+        return _STEPS[key]
+
+    def _run_casadi(self, a_s, a_u, Fc):
+        from ..extended import run_steps
+
+        d = self.est.design
+        step, names, sizes, cache = self._step_function()
+        mats = {"Ad": d.Ad, "Bd": d.Bd[:, :1], "Bd2": self._Bd2, "C": d.C, "D": d.D[:, :1],
+                "D2": self._D2[:2], "R": d.R, "Qd": d.Qd, "H": d.H, "Hw": self._Hw[None, :]}
+        th = {**self._const, "v_eps": self._veps}
+        par = np.concatenate([np.asarray(mats[k], dtype=float).reshape(sizes[k]).ravel(order="F")
+                              for k in sizes] + [np.array([th.get(k, 0.0) for k in names])])
+        n = d.Ad.shape[0]
+        xa0 = np.concatenate([np.zeros(n), self.P0.ravel(order="F")])
+        U = np.vstack([a_s, a_u, Fc])
+        _, Z = run_steps(step, xa0, U, par, a_s.size, cache=cache)
+        return np.asarray(Z).T
 
     def estimate(self, a_s, a_u, F_c=None) -> dict[str, np.ndarray]:
         """Whole records from the posterior mean: ``w``, ``w_dot``, ``F_t``, ``F_d`` (SI)."""
@@ -490,10 +637,7 @@ def structure_notes(structure: ModelStructure, estimator: str) -> list[str]:
     contact = (" (contact=unilateral: its estimates are held while the tire is off the road)"
                if structure.has("contact=unilateral") else "")
     if estimator == "kalman" and not set(structure.extensions) <= {"contact=unilateral"}:
-        out = [f"kalman estimator as an extended Kalman filter with the model's extensions {exts} "
-               "(forces at the state estimate, steady-state gain of the linear part)" + contact]
-        if structure.has("spring=cubic"):
-            out.append("spring=cubic: the cubic tire term k3_u is not in the Kalman model")
-        return out
+        return [f"kalman estimator as an extended Kalman filter with the model's extensions {exts} "
+                "(relinearised at the estimate each sample, time-varying gain)" + contact]
     return [f"the {estimator} estimator uses the linear part of the model: the extensions {exts} "
             f"are not in its model{contact}"]
