@@ -170,6 +170,9 @@ def _suspension_extra(s: ModelStructure, th: dict, p: QuarterCarParams, dd, d, v
     return out
 
 
+#: Where the EKF uses the slope of the friction: nowhere (default), in the measurement
+#: Jacobian, or also in the covariance prediction.
+FRICTION_SLOPES = ("none", "measurement", "full")
 #: Compiled EKF steps by (extensions' flags, friction slope, n states, m measurements).
 _STEPS: dict = {}
 
@@ -231,7 +234,7 @@ class ExtendedKalman:
     name = "kalman"
 
     def __init__(self, est, structure: ModelStructure, *, relinearise: bool = True,
-                 P0: np.ndarray | None = None, friction_slope: bool = False,
+                 P0: np.ndarray | None = None, friction_slope: str = "none",
                  backend: str = "casadi") -> None:
         from scipy.signal import cont2discrete
 
@@ -240,7 +243,10 @@ class ExtendedKalman:
 
         self.est, self.structure = est, structure
         self.relinearise = bool(relinearise)
-        self.friction_slope = bool(friction_slope)
+        if friction_slope not in FRICTION_SLOPES:
+            raise ValueError(f"friction_slope must be one of {', '.join(FRICTION_SLOPES)}, "
+                             f"got {friction_slope!r}")
+        self.friction_slope = friction_slope
         if backend not in ("casadi", "numpy"):
             raise ValueError(f"backend must be 'casadi' or 'numpy', got {backend!r}")
         self.backend = backend
@@ -411,13 +417,16 @@ class ExtendedKalman:
                 x = Ad @ xp + Bd * Fc[k] + Bd2 @ forces(xp, ve1)
             return Z, gains
         P = self.P0.copy()
-        friction_slope = self.friction_slope or not self.structure.frictions
+        slope_h = self.friction_slope != "none"
+        slope_f = self.friction_slope == "full"
         terms, veff3 = self._terms, self._veff3
         D2c = D2[:2]  # the forces reach the accelerometers only
         m = C.shape[0]
         for k in range(N):
             y[0], y[1] = a_s[k], a_u[k]
-            f, J, _, _ = terms(x, veff3(P))
+            f, J, Jfr, _ = terms(x, veff3(P))
+            if not slope_h:
+                J = J - Jfr
             Hk = C.copy()
             Hk[:2] += D2c @ J
             PHt = P @ Hk.T
@@ -438,7 +447,7 @@ class ExtendedKalman:
             if keep_gain:
                 gains[k] = K
             f, J, Jfr, _ = terms(xp, veff3(Pp))
-            if not friction_slope:  # the covariance sees the smooth terms' slopes only
+            if not slope_f:  # the covariance sees the smooth terms' slopes only
                 J = J - Jfr
             F = Ad + Bd2 @ J
             x = Ad @ xp + Bd * Fc[k] + Bd2 @ f
@@ -508,7 +517,9 @@ class ExtendedKalman:
         x, P = xa[:n], ca.reshape(xa[n:], n, n)
         pad = ca.SX(m - 2, 2)
         D2 = ca.vertcat(M["D2"], pad)
-        f, J, _ = ffun(x, veff(P), par)
+        f, J, Jfr = ffun(x, veff(P), par)
+        if self.friction_slope == "none":
+            J = J - Jfr
         Hk = M["C"] + ca.mtimes(D2, J)
         PHt = ca.mtimes(P, Hk.T)
         S = ca.mtimes(Hk, PHt) + M["R"]
@@ -520,7 +531,7 @@ class ExtendedKalman:
         if fl[5]:
             z[2] = z[2] + th["k3_u"] * (ca.mtimes(M["Hw"], xp) - xp[2]) ** 3
         f, J, Jfr = ffun(xp, veff(Pp), par)
-        if not (self.friction_slope or not self.structure.frictions):
+        if self.friction_slope != "full":
             J = J - Jfr
         F = M["Ad"] + ca.mtimes(M["Bd2"], J)
         xn = ca.mtimes(M["Ad"], xp) + M["Bd"] * u[2] + ca.mtimes(M["Bd2"], f)
