@@ -12,8 +12,8 @@ added at the velocities and displacements the inverse model estimates
     F_t  = F_t,lin + dF_s + Ff_u T(v_u)                          unsprung-mass balance
     w    = w_lin + Z_u^-1 (F_t - F_t,lin),   w' from Eq. 3.16 with the same correction
 
-(``Z_u^-1`` the same discrete block; the cubic tire term ``k3_u`` is not
-inverted: ``w`` comes from the linear tire, with a note).  Delays: a measured
+(``Z_u^-1`` the same discrete block; with ``spring=cubic`` the tire is inverted
+with its cubic term, :func:`tire_deflection`, ``w = x_u + e``).  Delays: a measured
 channel delayed by ``tau`` (``delay=a_s``, ``delay=a_u``) is advanced by
 ``tau`` before the inverse model (a batch estimate may look ahead), a delayed
 control force (``delay=F_c``) is delayed as the car felt it; a delay of
@@ -39,7 +39,8 @@ from ..structure import ModelStructure
 from .base import check_inputs
 from .openloop import EstimatorSettings, OpenLoopEstimator
 
-__all__ = ["ContactHold", "ExtendedKalman", "ExtendedOpenLoop", "hold_lost_contact", "structure_notes"]
+__all__ = ["ContactHold", "ExtendedKalman", "ExtendedOpenLoop", "hold_lost_contact", "structure_notes",
+           "tire_deflection"]
 
 
 def _shift(x: np.ndarray, tau_samples: float) -> np.ndarray:
@@ -137,10 +138,20 @@ class ExtendedOpenLoop:
         out["F_s"] = out["F_s"] + dFs
         out["F_d"] = out["F_d"] + dFd
         out["F_t"] = out["F_t"] + dFt
-        # w and w' are linear in F_t (Eqs. 3.15, 3.16): the same block on the correction
-        dw = signal.sosfilt(self._zu_inv, dFt)
-        out["w"] = out["w"] + dw
-        out["w_dot"] = out["w_dot"] + (dFt - p.k_u * dw) / p.b_u
+        k3u = th.get("k3_u", 0.0) if s.has("spring=cubic") else 0.0
+        if k3u:
+            # the cubic tire inverted: the deflection e from b_u e' + k_u e + k3_u e^3 = F_t
+            # (trapezoidal, the Tustin map of Z_u^-1), w = x_u + e; w' as Eq. 3.16 with the cubic
+            Ft = out["F_t"]
+            zx = p.b_u * out["w_dot"] - (Ft - dFt) + p.k_u * out["w"]  # Z_u' x_u of the linear pass
+            e = tire_deflection(Ft, p, k3u, fs=self.fs)
+            out["w"] = out["x_u"] + e
+            out["w_dot"] = (Ft + zx - p.k_u * out["w"] - k3u * e**3) / p.b_u
+        else:
+            # w and w' are linear in F_t (Eqs. 3.15, 3.16): the same block on the correction
+            dw = signal.sosfilt(self._zu_inv, dFt)
+            out["w"] = out["w"] + dw
+            out["w_dot"] = out["w_dot"] + (dFt - p.k_u * dw) / p.b_u
         for ch in ("w", "F_d", "F_t"):
             if tau.get(ch):  # the estimate of a delayed channel, as the record holds it
                 out[ch] = _shift(out[ch], tau[ch])
@@ -155,6 +166,45 @@ class ExtendedOpenLoop:
 
     def describe(self) -> str:
         return f"{self.linear.describe()}; model {','.join(self.structure.extensions)}"
+
+
+def tire_deflection(F_t, p: QuarterCarParams, k3_u: float = 0.0, *, fs: float) -> np.ndarray:
+    """Tire compression ``e`` (m) from the dynamic tire force: ``b_u e' + k_u e + k3_u e^3 = F_t``.
+
+    The trapezoidal rule from ``e = 0`` (with ``k3_u = 0`` the Tustin-discretised
+    ``1 / (b_u s + k_u)`` of the open-loop estimator), each sample's implicit equation solved
+    by Newton's method; ``k3_u < 0`` is accepted while ``k_u + 3 k3_u e^2`` stays positive.
+
+    Parameters
+    ----------
+    F_t : array_like
+        Dynamic tire force, N.
+    p : QuarterCarParams
+        ``k_u`` (N/m), ``b_u`` (N s/m).
+    k3_u : float
+        Cubic tire term, N/m^3.
+    fs : float
+        Sample rate, Hz.
+    """
+    F = np.asarray(F_t, dtype=float)
+    e = np.empty_like(F)
+    h = 0.5 / fs
+    b, k = p.b_u, p.k_u
+    prev_e = 0.0
+    prev_g = 0.0  # e' at rest
+    for i, Fi in enumerate(F.tolist()):
+        # e_i - h (Fi - k e_i - k3 e_i^3) / b = prev_e + h prev_g
+        rhs_ = prev_e + h * prev_g + h * Fi / b
+        x = prev_e
+        for _ in range(20):
+            r = x + h * (k * x + k3_u * x ** 3) / b - rhs_
+            dx = r / (1.0 + h * (k + 3 * k3_u * x * x) / b)
+            x -= dx
+            if abs(dx) <= 1e-15 + 1e-13 * abs(x):
+                break
+        e[i] = x
+        prev_e, prev_g = x, (Fi - k * x - k3_u * x ** 3) / b
+    return e
 
 
 def _suspension_extra(s: ModelStructure, th: dict, p: QuarterCarParams, dd, d, veps):
@@ -641,9 +691,6 @@ def structure_notes(structure: ModelStructure, estimator: str) -> list[str]:
     if estimator == "open-loop":
         out = [f"open-loop estimator with the model's extensions {exts} (friction at the estimated "
                "velocities, delays by shifting the channels)"]
-        if structure.has("spring=cubic"):
-            out.append("spring=cubic: the cubic tire term k3_u is not inverted; w comes from the "
-                       "linear tire")
         return out
     contact = (" (contact=unilateral: its estimates are held while the tire is off the road)"
                if structure.has("contact=unilateral") else "")
