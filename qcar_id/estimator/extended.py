@@ -256,17 +256,21 @@ class ExtendedKalman:
     error: for ``v ~ N(v_hat, sigma^2)`` the mean of ``tanh(v / v_eps)`` is close to
     ``tanh(v_hat / v_eff)``, ``v_eff = sqrt(v_eps^2 + (pi/2) sigma^2)`` (equal slopes at zero of
     erf and tanh), ``sigma`` from the current covariance (prior in the measurement,
-    posterior in the prediction); the Jacobian is that of the averaged force (a
-    statistically linearised EKF), so the filter does not trust the 1 mm/s corner of the
-    friction more than its own velocity error allows.  The filter starts at rest with the
-    linear design's steady-state covariance (``P0`` to give another), so without
-    extensions it is the steady-state linear filter at every sample.
+    posterior in the prediction).  The slope of that averaged friction, ``F_f / v_eff`` at
+    ``v = 0`` (about 20 kN s/m for 1 % of the static load), is by default kept out of ``J``
+    (``friction_slope="none"``): in the gain it makes the filter believe a stiff switching
+    damper at every velocity reversal and drives ``w`` and ``F_t`` adrift below 0.5 Hz
+    (docs/extensions.md, numbers per band); ``"measurement"`` puts it into ``H_k``,
+    ``"full"`` also into ``F_k``.  The smooth extensions (asymmetric damper, cubic springs,
+    cubic tire) are always in ``J``.  The filter starts at rest with the linear design's
+    steady-state covariance (``P0`` to give another), so without extension forces (and for
+    friction alone with ``"none"``) the gain stays the linear design's steady-state gain.
 
     ``relinearise=False`` gives the former filter: the forces as known inputs at the state
     estimate with the linear design's steady-state gain (averaging with the steady-state
     covariance).  Measured channels delayed by the structure (``delay=a_s``,
     ``delay=a_u``) are advanced first, as in :class:`ExtendedOpenLoop`.  Batch form only
-    (a per-sample loop, about 30 us a sample).
+    (a per-sample step).
 
     Parameters
     ----------
@@ -279,6 +283,10 @@ class ExtendedKalman:
         the linear design's steady-state gain.
     P0 : ndarray, optional
         Initial prior covariance (state units); default the design's steady-state ``P``.
+    friction_slope : {"none", "measurement", "full"}
+        Where the friction's slope enters the Jacobian (see above).
+    backend : {"casadi", "numpy"}
+        The compiled CasADi step over the record (default) or a numpy loop (same numbers).
     """
 
     name = "kalman"
