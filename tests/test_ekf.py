@@ -149,8 +149,8 @@ def fitted(request, tmp_path_factory):
 
 def test_kalman_with_the_fitted_friction_scores_better_on_w_and_F_t(fitted):
     case, fit, lin, rec = fitted
-    ext = run_evaluate(rec, fit, estimator="kalman").metrics
-    base = run_evaluate(rec, lin, estimator="kalman").metrics
+    ext = run_evaluate(rec, fit, estimator="kalman").result.metrics
+    base = run_evaluate(rec, lin, estimator="kalman").result.metrics
     assert ext["F_t"]["db"] < base["F_t"]["db"] - 2.0, case
     assert ext["w"]["db"] < base["w"]["db"], case
     assert ext["w_dot"]["db"] < base["w_dot"]["db"] - 4.0, case

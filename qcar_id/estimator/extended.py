@@ -704,6 +704,7 @@ def structure_notes(structure: ModelStructure, estimator: str) -> list[str]:
                if structure.has("contact=unilateral") else "")
     if estimator == "kalman" and not set(structure.extensions) <= {"contact=unilateral"}:
         return [f"kalman estimator as an extended Kalman filter with the model's extensions {exts} "
-                "(relinearised at the estimate each sample, time-varying gain)" + contact]
+                "(relinearised at the estimate each sample; friction averaged over the estimate's "
+                "error, its slope kept out of the gain)" + contact]
     return [f"the {estimator} estimator uses the linear part of the model: the extensions {exts} "
             f"are not in its model{contact}"]
