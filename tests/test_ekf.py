@@ -111,7 +111,9 @@ def test_compiled_step_equals_the_numpy_loop(all_ext, linear_record):
     fr = ModelStructure.from_spec("friction=unsprung,friction=suspension", THESIS, {"Ff_u": 25.0, "Ff_su": 14.0})
     # (with friction_slope="full" two round-offs part by x10 every 50 samples: the covariance
     # prediction through a +-20 kN s/m switching slope is that sensitive, so it is not compared)
-    for slope, st in (("none", s), ("measurement", fr)):
+    # friction alone with its slope out of the gain runs as the steady-state filter: the numpy
+    # EKF loop (covariance propagated) must give the same
+    for slope, st in (("none", s), ("measurement", fr), ("none", fr)):
         kw = {"friction_slope": slope}
         ref, _ = ExtendedKalman(ekf.est, st, backend="numpy", **kw).run(a_s, a_u, Fc)
         got, _ = ExtendedKalman(ekf.est, st, **kw).run(a_s, a_u, Fc)

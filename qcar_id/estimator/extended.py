@@ -329,6 +329,7 @@ class ExtendedKalman:
         self._Hw = np.asarray(d.H[0], dtype=float)  # the road w from the state
         self.liftoff_handling = None
         self.P0 = np.array(d.P if P0 is None else P0, dtype=float)
+        self._P0_is_steady = P0 is None
         if self.P0.shape != (n, n):
             raise ValueError(f"P0 must be {n} x {n}, got {self.P0.shape}")
         th = structure.values
@@ -447,33 +448,54 @@ class ExtendedKalman:
     def run(self, a_s, a_u, F_c=None, *, keep_gain: bool = False):
         """The filter over a record: estimates ``Z`` (N x 4: ``w, w_dot, F_t, F_d``) and, with
         ``keep_gain``, the gains (N x n x m) of each sample."""
-        d = self.est.design
-        Ad, Bd, C, D, R, Qd, H = d.Ad, d.Bd[:, 0], d.C, d.D[:, 0], d.R, d.Qd, d.H
-        Bd2, D2 = self._Bd2, self._D2
-        N, n = a_s.size, Ad.shape[0]
+        N = a_s.size
         Fc = np.zeros(N) if F_c is None else np.asarray(F_c, dtype=float)
+        # friction alone, its slope out of the gain, from the steady state: the covariance stays
+        # at the design's fixed point, so the gain is the steady-state gain (no compiled step)
+        steady = (self.relinearise and self.friction_slope == "none" and not any(self._flags[3:])
+                  and self._P0_is_steady)
+        if steady and self.backend == "casadi":
+            return self._run_steady(a_s, a_u, Fc, keep_gain)
         if self.relinearise and not keep_gain and self.backend == "casadi":
             return self._run_casadi(np.asarray(a_s, dtype=float), np.asarray(a_u, dtype=float), Fc), None
+        if not self.relinearise:
+            return self._run_steady(a_s, a_u, Fc, keep_gain)
+        return self._run_ekf(a_s, a_u, Fc, keep_gain)
+
+    def _run_steady(self, a_s, a_u, Fc, keep_gain):
+        """The forces as known inputs with the design's steady-state gain."""
+        d = self.est.design
+        Ad, Bd, C, D, H, K = d.Ad, d.Bd[:, 0], d.C, d.D[:, 0], d.H, d.K
+        Bd2, D2, Hw, forces = self._Bd2, self._D2, self._Hw, self.forces
+        N, n = a_s.size, Ad.shape[0]
+        k3u = self.structure.values.get("k3_u", 0.0) if self._cubic_tire else 0.0
         y = np.zeros(C.shape[0])
         x = np.zeros(n)
         Z = np.empty((N, H.shape[0]))
         gains = np.empty((N, n, C.shape[0])) if keep_gain else None
-        forces = self.forces
+        ve0, ve1 = self._veff_ss
+        for k in range(N):
+            y[0], y[1] = a_s[k], a_u[k]
+            xp = x + K @ (y - C @ x - D * Fc[k] - D2 @ forces(x, ve0))
+            Z[k] = H @ xp
+            if k3u:
+                Z[k, 2] += k3u * (Hw @ xp - xp[2]) ** 3
+            if keep_gain:
+                gains[k] = K
+            x = Ad @ xp + Bd * Fc[k] + Bd2 @ forces(xp, ve1)
+        return Z, gains
+
+    def _run_ekf(self, a_s, a_u, Fc, keep_gain):
+        """The relinearised filter, a numpy loop."""
+        d = self.est.design
+        Ad, Bd, C, D, R, Qd, H = d.Ad, d.Bd[:, 0], d.C, d.D[:, 0], d.R, d.Qd, d.H
+        Bd2, D2, Hw = self._Bd2, self._D2, self._Hw
+        N, n = a_s.size, Ad.shape[0]
         k3u = self.structure.values.get("k3_u", 0.0) if self._cubic_tire else 0.0
-        Hw = self._Hw
-        if not self.relinearise:
-            K = d.K
-            ve0, ve1 = self._veff_ss
-            for k in range(N):
-                y[0], y[1] = a_s[k], a_u[k]
-                xp = x + K @ (y - C @ x - D * Fc[k] - D2 @ forces(x, ve0))
-                Z[k] = H @ xp
-                if k3u:
-                    Z[k, 2] += k3u * (Hw @ xp - xp[2]) ** 3
-                if keep_gain:
-                    gains[k] = K
-                x = Ad @ xp + Bd * Fc[k] + Bd2 @ forces(xp, ve1)
-            return Z, gains
+        y = np.zeros(C.shape[0])
+        x = np.zeros(n)
+        Z = np.empty((N, H.shape[0]))
+        gains = np.empty((N, n, C.shape[0])) if keep_gain else None
         P = self.P0.copy()
         slope_h = self.friction_slope != "none"
         slope_f = self.friction_slope == "full"
