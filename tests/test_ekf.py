@@ -230,3 +230,27 @@ def test_the_cubic_tire_is_inverted():
     st = EstimatorSettings(integrator="ideal", far_pole_factor=None)
     out = ExtendedOpenLoop(THESIS, s, fs=1000.0, settings=st).estimate(tr["a_s"], tr["a_u"])
     np.testing.assert_allclose(out["w"] - out["x_u"], tire_deflection(out["F_t"], THESIS, 2e11, fs=1000.0))
+
+
+def test_relinearised_filter_on_a_strongly_nonlinear_car():
+    """Asymmetric damper (rebound 0.4 b_s) and cubic springs (1e11 N/m^3: a quarter of the
+    linear force at 1 mm): the linear filter's w and F_t errors exceed the signals, the EKF
+    relinearised at each sample scores them better than -8 dB, and better than the filter
+    with the forces as known inputs at the steady-state gain (which diverges here)."""
+    s = ModelStructure.from_spec("damper=asymmetric,spring=cubic", THESIS,
+                                 {"b_sr": 0.4 * THESIS.b_s, "k3_s": 1e11, "k3_u": 1e11})
+    rec = random_record(THESIS, RandomSettings(duration_s=12, fs=500, seed=3), SensorSettings(noise=0.005),
+                        structure=s)
+    est = kalman_for_record(rec, THESIS)
+    ch, sk = rec.channels, int(4 * 500)
+
+    def db(o, k):
+        e = o[k][sk:] - ch[k][sk:]
+        return 10 * np.log10(np.mean(e**2) / np.mean(ch[k][sk:] ** 2)) if np.all(np.isfinite(e)) else np.inf
+
+    lin = est.estimate(ch["a_s"], ch["a_u"])
+    with np.errstate(all="ignore"):
+        ss = ExtendedKalman(est, s, relinearise=False).estimate(ch["a_s"], ch["a_u"])
+    ekf = ExtendedKalman(est, s).estimate(ch["a_s"], ch["a_u"])
+    for k in ("w", "F_t"):
+        assert db(lin, k) > -3 and db(ekf, k) < -8 and db(ekf, k) < db(ss, k), k
