@@ -1,0 +1,473 @@
+"""The extended Kalman filter of a fitted model structure (:class:`ExtendedKalman`).
+
+Split from :mod:`qcar_id.estimator.extended` (which re-exports it); the equations are in the
+class docstring, the measured behaviour with friction in docs/extensions.md.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from ..structure import ModelStructure
+from .base import check_inputs
+
+__all__ = ["FRICTION_SLOPES", "ExtendedKalman"]
+
+
+def _shift(x: np.ndarray, tau_samples: float) -> np.ndarray:
+    """``x`` delayed by ``tau_samples`` (negative: advanced), held at the ends."""
+    from ..extended import delay_output
+
+    return delay_output(np.asarray(x, dtype=float), tau_samples)
+
+
+#: Where the EKF uses the slope of the friction: nowhere (default), in the measurement
+#: Jacobian, or also in the covariance prediction.
+FRICTION_SLOPES = ("none", "measurement", "full")
+#: Compiled EKF steps by (extensions' flags, friction slope, n states, m measurements).
+_STEPS: dict = {}
+
+
+def _sech2(z: float) -> float:
+    """``1 / cosh(z)^2``, safe for large ``|z|``."""
+    return 0.0 if abs(z) > 350.0 else 1.0 / math.cosh(z) ** 2
+
+
+class ExtendedKalman:
+    """The Kalman estimator with the extensions of a fitted structure: an extended Kalman filter.
+
+    The continuous model is the linear design's augmented model (car, road and ``F_d``
+    shaping filters, biases) plus the forces the extensions add on the sprung and on the
+    unsprung mass, ``f(x) = [f_s, f_u]`` (N): friction ``-Ff_s T(v_s)``, ``-Ff_u T(v_u)``,
+    ``+-Ff_su T(v_u - v_s)`` (``T(v) = tanh(v / v_eps)``), the asymmetric damper and the
+    cubic suspension spring (``+-dF_s``), the cubic tire term ``k3_u e^3`` on the unsprung
+    mass and in ``F_t`` (``e = w - x_u`` with ``w`` the road state).  Per sample, with the
+    record's accelerations ``y`` (and the pseudo-measurements of the design)::
+
+        H_k  = C + D2 J(x_k|k-1)                 measurement Jacobian
+        K_k  = P_k|k-1 H_k' (H_k P_k|k-1 H_k' + R)^-1
+        x_k|k = x_k|k-1 + K_k (y_k - C x - D F_c - D2 f(x_k|k-1))
+        P_k|k = (I - K_k H_k) P_k|k-1 (I - K_k H_k)' + K_k R K_k'     (Joseph form)
+        x_k+1|k = Ad x_k|k + Bd F_c + Bd2 f(x_k|k)                    (forces held over the sample)
+        P_k+1|k = F_k P_k|k F_k' + Qd,   F_k = Ad + Bd2 J(x_k|k)
+
+    with ``J = df/dx`` at the estimate (``Ad, Bd, C, D, Qd, R`` the linear design's, ``Bd2``,
+    ``D2`` the zero-order-hold and feedthrough columns of the two forces).  Each friction
+    and the blend of the asymmetric damper are evaluated at their mean over the estimate's
+    error: for ``v ~ N(v_hat, sigma^2)`` the mean of ``tanh(v / v_eps)`` is close to
+    ``tanh(v_hat / v_eff)``, ``v_eff = sqrt(v_eps^2 + (pi/2) sigma^2)`` (equal slopes at zero of
+    erf and tanh), ``sigma`` from the current covariance (prior in the measurement,
+    posterior in the prediction).  The slope of that averaged friction, ``F_f / v_eff`` at
+    ``v = 0`` (about 20 kN s/m for 1 % of the static load), is by default kept out of ``J``
+    (``friction_slope="none"``): in the gain it makes the filter believe a stiff switching
+    damper at every velocity reversal and drives ``w`` and ``F_t`` adrift below 0.5 Hz
+    (docs/extensions.md, numbers per band); ``"measurement"`` puts it into ``H_k``,
+    ``"full"`` also into ``F_k``.  The smooth extensions (asymmetric damper, cubic springs,
+    cubic tire) are always in ``J``.  The filter starts at rest with the linear design's
+    steady-state covariance (``P0`` to give another), so without extension forces (and for
+    friction alone with ``"none"``) the gain stays the linear design's steady-state gain.
+
+    ``relinearise=False`` gives the former filter: the forces as known inputs at the state
+    estimate with the linear design's steady-state gain (averaging with the steady-state
+    covariance).  Measured channels delayed by the structure (``delay=a_s``,
+    ``delay=a_u``) are advanced first, as in :class:`ExtendedOpenLoop`.  Batch form only
+    (a per-sample step).
+
+    Parameters
+    ----------
+    est : KalmanEstimator
+        The linear design (its levels derived from the record as usual).
+    structure : ModelStructure
+        Extensions and their values, SI.
+    relinearise : bool
+        Time-varying gain from the covariance propagated with the Jacobian (default), or
+        the linear design's steady-state gain.
+    P0 : ndarray, optional
+        Initial prior covariance (state units); default the design's steady-state ``P``.
+    friction_slope : {"none", "measurement", "full"}
+        Where the friction's slope enters the Jacobian (see above).
+    backend : {"casadi", "numpy"}
+        The compiled CasADi step over the record (default) or a numpy loop (same numbers).
+    """
+
+    name = "kalman"
+
+    def __init__(self, est, structure: ModelStructure, *, relinearise: bool = True,
+                 P0: np.ndarray | None = None, friction_slope: str = "none",
+                 backend: str = "casadi") -> None:
+        from scipy.signal import cont2discrete
+
+        from ..model import OUTPUTS, state_space
+        from .kalman.model import _augment
+
+        self.est, self.structure = est, structure
+        self.relinearise = bool(relinearise)
+        if friction_slope not in FRICTION_SLOPES:
+            raise ValueError(f"friction_slope must be one of {', '.join(FRICTION_SLOPES)}, "
+                             f"got {friction_slope!r}")
+        self.friction_slope = friction_slope
+        if backend not in ("casadi", "numpy"):
+            raise ValueError(f"backend must be 'casadi' or 'numpy', got {backend!r}")
+        self.backend = backend
+        self.settings = est.settings
+        d = est.design
+        p = est.params
+        s = d.settings
+        aug = _augment(p, s, d.fs, float(s.road_scale), float(s.fd_scale))
+        _, B4, _, D4 = state_space(p)
+        n = d.Ad.shape[0]
+        # known forces on the sprung mass alone (the F_d column) and on the unsprung mass alone
+        # (F_d minus F_c: F_c pushes the sprung mass up and the unsprung mass down)
+        B2 = np.zeros((n, 2))
+        B2[:4, 0] = B4[:, 2]
+        B2[:4, 1] = B4[:, 2] - B4[:, 3]
+        self._Bd2 = cont2discrete((aug.A, B2, d.C, np.zeros((d.C.shape[0], 2))), 1.0 / d.fs,
+                                  method="zoh")[1]
+        iy = [OUTPUTS.index("a_s"), OUTPUTS.index("a_u")]
+        self._D2 = np.zeros((d.C.shape[0], 2))
+        self._D2[:2, 0] = D4[iy, 2]
+        self._D2[:2, 1] = D4[iy, 2] - D4[iy, 3]
+        self._Hw = np.asarray(d.H[0], dtype=float)  # the road w from the state
+        self.liftoff_handling = None
+        self.P0 = np.array(d.P if P0 is None else P0, dtype=float)
+        self._P0_is_steady = P0 is None
+        if self.P0.shape != (n, n):
+            raise ValueError(f"P0 must be {n} x {n}, got {self.P0.shape}")
+        th = structure.values
+        self._veps = th.get("v_eps", 1e-3)
+        self._cubic_tire = structure.has("spring=cubic") and th.get("k3_u", 0.0) != 0.0
+        fr = structure.frictions
+        self._flags = ("sprung" in fr, "unsprung" in fr, "suspension" in fr,
+                       structure.has("damper=asymmetric"), structure.has("spring=cubic"),
+                       self._cubic_tire)
+        self._const = {**{k: float(v) for k, v in th.items()}, "b_s": float(p.b_s)}
+        # the steady-state filter averages over the steady-state covariances
+        Ppost = (np.eye(n) - d.K @ d.C) @ d.P
+        self._veff_ss = [self.veff(P) for P in (d.P, Ppost)]
+
+    def veff(self, P: np.ndarray) -> dict[str, float]:
+        """Velocity scales of the friction averaged over the error of covariance ``P`` (m/s)."""
+        return dict(zip(("s", "u", "su"), self._veff3(P), strict=True))
+
+    def _veff3(self, P) -> tuple[float, float, float]:
+        c, ve2 = 0.5 * math.pi, self._veps ** 2
+        p11, p33 = P[1, 1], P[3, 3]
+        return (math.sqrt(ve2 + c * max(p11, 0.0)), math.sqrt(ve2 + c * max(p33, 0.0)),
+                math.sqrt(ve2 + c * max(p11 + p33 - 2 * P[1, 3], 0.0)))
+
+    def forces(self, x, veff: dict[str, float] | None = None, jacobian: bool = False,
+               friction_only: bool = False):
+        """Extension forces on the sprung and unsprung mass at state ``x`` (N), and ``df/dx``.
+
+        Parameters
+        ----------
+        x : ndarray
+            The augmented state (``x_s, v_s, x_u, v_u`` first; m, m/s).
+        veff : dict, optional
+            Velocity scales ``s``, ``u``, ``su`` of the frictions (m/s); default ``v_eps``.
+        jacobian : bool
+            Also return the 2 x n Jacobian.
+        friction_only : bool
+            The frictions' part alone.
+
+        Returns
+        -------
+        f : ndarray of 2
+        J : ndarray of 2 x n (with ``jacobian``)
+        """
+        ve = (self._veps,) * 3 if veff is None else (veff["s"], veff["u"], veff["su"])
+        f, J, Jfr, ffr = self._terms(np.asarray(x, dtype=float), ve)
+        if friction_only:
+            f, J = ffr, Jfr
+        return (f, J) if jacobian else f
+
+    def _terms(self, x, ve):
+        """``f``, ``df/dx`` and the frictions' part of both (``Jfr``, ``ffr``) at ``x``."""
+        fl, c = self._flags, self._const
+        ve_s, ve_u, ve_su = ve
+        xs, vs, xu, vu = x[0], x[1], x[2], x[3]
+        dd, d = vu - vs, xu - xs
+        J = np.zeros((2, x.size))
+        # suspension force beyond the linear one (on the sprung mass +) and its slopes in the
+        # suspension velocity dd = v_u - v_s and compression d = x_u - x_s
+        fr_su = fr_su_dd = ex = ex_dd = ex_d = 0.0
+        if fl[2]:
+            z = dd / ve_su
+            fr_su = c["Ff_su"] * math.tanh(z)
+            fr_su_dd = c["Ff_su"] * _sech2(z) / ve_su
+        if fl[3]:
+            z = dd / ve_su
+            g = 0.5 * (1 + math.tanh(z))
+            db = c["b_s"] - c["b_sr"]
+            ex += (c["b_sr"] + db * g - c["b_s"]) * dd
+            ex_dd += c["b_sr"] + db * g - c["b_s"] + dd * db * 0.5 * _sech2(z) / ve_su
+        if fl[4]:
+            ex += c["k3_s"] * d ** 3
+            ex_d += 3 * c["k3_s"] * d * d
+        fr_s = fr_s_v = fr_u = fr_u_v = 0.0
+        if fl[0]:
+            z = vs / ve_s
+            fr_s = c["Ff_s"] * math.tanh(z)
+            fr_s_v = c["Ff_s"] * _sech2(z) / ve_s
+        if fl[1]:
+            z = vu / ve_u
+            fr_u = c["Ff_u"] * math.tanh(z)
+            fr_u_v = c["Ff_u"] * _sech2(z) / ve_u
+        ffr = np.array([fr_su - fr_s, -fr_su - fr_u])
+        Jfr = np.zeros((2, x.size))
+        Jfr[0, 1], Jfr[0, 3] = -fr_su_dd - fr_s_v, fr_su_dd
+        Jfr[1, 1], Jfr[1, 3] = fr_su_dd, -fr_su_dd - fr_u_v
+        f = ffr + (ex, -ex)
+        J[:, :4] = Jfr[:, :4]
+        J[0, 0] -= ex_d
+        J[0, 2] += ex_d
+        J[0, 1] -= ex_dd
+        J[0, 3] += ex_dd
+        J[1, 0] += ex_d
+        J[1, 2] -= ex_d
+        J[1, 1] += ex_dd
+        J[1, 3] -= ex_dd
+        if fl[5]:  # k3_u e^3 on the unsprung mass, e = w - x_u
+            e = self._Hw @ x - xu
+            f[1] += c["k3_u"] * e ** 3
+            g = 3 * c["k3_u"] * e * e
+            J[1] += g * self._Hw
+            J[1, 2] -= g
+        return f, J, Jfr, ffr
+
+    def _advance(self, a_s, a_u, F_c):
+        s, th = self.structure, self.structure.values
+        fs = self.est.fs
+        if "a_s" in s.delays and th["tau_a_s"] > 0:
+            a_s = _shift(a_s, -th["tau_a_s"] * fs)
+        if "a_u" in s.delays and th["tau_a_u"] > 0:
+            a_u = _shift(a_u, -th["tau_a_u"] * fs)
+        if F_c is not None and "F_c" in s.delays and th["tau_F_c"] > 0:
+            F_c = _shift(F_c, th["tau_F_c"] * fs)
+        return a_s, a_u, F_c
+
+    def run(self, a_s, a_u, F_c=None, *, keep_gain: bool = False):
+        """The filter over a record: estimates ``Z`` (N x 4: ``w, w_dot, F_t, F_d``) and, with
+        ``keep_gain``, the gains (N x n x m) of each sample."""
+        N = a_s.size
+        Fc = np.zeros(N) if F_c is None else np.asarray(F_c, dtype=float)
+        # friction alone, its slope out of the gain, from the steady state: the covariance stays
+        # at the design's fixed point, so the gain is the steady-state gain (no compiled step)
+        steady = (self.relinearise and self.friction_slope == "none" and not any(self._flags[3:])
+                  and self._P0_is_steady)
+        if steady and self.backend == "casadi":
+            return self._run_steady(a_s, a_u, Fc, keep_gain)
+        if self.relinearise and not keep_gain and self.backend == "casadi":
+            return self._run_casadi(np.asarray(a_s, dtype=float), np.asarray(a_u, dtype=float), Fc), None
+        if not self.relinearise:
+            return self._run_steady(a_s, a_u, Fc, keep_gain)
+        return self._run_ekf(a_s, a_u, Fc, keep_gain)
+
+    def _run_steady(self, a_s, a_u, Fc, keep_gain):
+        """The forces as known inputs with the design's steady-state gain."""
+        d = self.est.design
+        Ad, Bd, C, D, H, K = d.Ad, d.Bd[:, 0], d.C, d.D[:, 0], d.H, d.K
+        Bd2, D2, Hw, forces = self._Bd2, self._D2, self._Hw, self.forces
+        N, n = a_s.size, Ad.shape[0]
+        k3u = self.structure.values.get("k3_u", 0.0) if self._cubic_tire else 0.0
+        y = np.zeros(C.shape[0])
+        x = np.zeros(n)
+        Z = np.empty((N, H.shape[0]))
+        gains = np.empty((N, n, C.shape[0])) if keep_gain else None
+        ve0, ve1 = self._veff_ss
+        for k in range(N):
+            y[0], y[1] = a_s[k], a_u[k]
+            xp = x + K @ (y - C @ x - D * Fc[k] - D2 @ forces(x, ve0))
+            Z[k] = H @ xp
+            if k3u:
+                Z[k, 2] += k3u * (Hw @ xp - xp[2]) ** 3
+            if keep_gain:
+                gains[k] = K
+            x = Ad @ xp + Bd * Fc[k] + Bd2 @ forces(xp, ve1)
+        return Z, gains
+
+    def _run_ekf(self, a_s, a_u, Fc, keep_gain):
+        """The relinearised filter, a numpy loop."""
+        d = self.est.design
+        Ad, Bd, C, D, R, Qd, H = d.Ad, d.Bd[:, 0], d.C, d.D[:, 0], d.R, d.Qd, d.H
+        Bd2, D2, Hw = self._Bd2, self._D2, self._Hw
+        N, n = a_s.size, Ad.shape[0]
+        k3u = self.structure.values.get("k3_u", 0.0) if self._cubic_tire else 0.0
+        y = np.zeros(C.shape[0])
+        x = np.zeros(n)
+        Z = np.empty((N, H.shape[0]))
+        gains = np.empty((N, n, C.shape[0])) if keep_gain else None
+        P = self.P0.copy()
+        slope_h = self.friction_slope != "none"
+        slope_f = self.friction_slope == "full"
+        terms, veff3 = self._terms, self._veff3
+        D2c = D2[:2]  # the forces reach the accelerometers only
+        m = C.shape[0]
+        for k in range(N):
+            y[0], y[1] = a_s[k], a_u[k]
+            f, J, Jfr, _ = terms(x, veff3(P))
+            if not slope_h:
+                J = J - Jfr
+            Hk = C.copy()
+            Hk[:2] += D2c @ J
+            PHt = P @ Hk.T
+            S = Hk @ PHt + R
+            if m == 2:  # the closed-form inverse of a 2 x 2
+                det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
+                Si = np.array([[S[1, 1], -S[0, 1]], [-S[1, 0], S[0, 0]]]) / det
+            else:
+                Si = np.linalg.inv(S)
+            K = PHt @ Si
+            r = y - C @ x - D * Fc[k]
+            r[:2] -= D2c @ f
+            xp = x + K @ r
+            Pp = P - K @ PHt.T
+            Z[k] = H @ xp
+            if k3u:
+                Z[k, 2] += k3u * (Hw @ xp - xp[2]) ** 3
+            if keep_gain:
+                gains[k] = K
+            f, J, Jfr, _ = terms(xp, veff3(Pp))
+            if not slope_f:  # the covariance sees the smooth terms' slopes only
+                J = J - Jfr
+            F = Ad + Bd2 @ J
+            x = Ad @ xp + Bd * Fc[k] + Bd2 @ f
+            P = F @ Pp @ F.T + Qd
+            P = 0.5 * (P + P.T)
+        return Z, gains
+
+    # --- the compiled per-sample step ----------------------------------------------
+    def _step_function(self):
+        """The EKF step as one CasADi function ``(xa, u, par) -> (xa_next, z)``.
+
+        ``xa`` is the prior mean and covariance ``[x; vec(P)]``, ``u`` the sample's
+        ``a_s, a_u, F_c``, ``par`` the design's matrices and the extension parameters (so
+        one compiled object serves every record of a structure), ``z`` the estimates
+        ``w, w_dot, F_t, F_d`` from the posterior mean.  Same equations as the numpy loop of
+        :meth:`run` (``backend="numpy"``).
+        """
+        import casadi as ca
+
+        d = self.est.design
+        n, m = d.Ad.shape[0], d.C.shape[0]
+        key = (self._flags, self.friction_slope, n, m)
+        cached = _STEPS.get(key)
+        if cached is not None:
+            return cached
+        names = ("Ff_s", "Ff_u", "Ff_su", "b_sr", "k3_s", "k3_u", "b_s", "v_eps")
+        sizes = {"Ad": (n, n), "Bd": (n, 1), "Bd2": (n, 2), "C": (m, n), "D": (m, 1),
+                 "D2": (2, 2), "R": (m, m), "Qd": (n, n), "H": (4, n), "Hw": (1, n)}
+        npar = sum(a * b for a, b in sizes.values()) + len(names)
+        par = ca.SX.sym("par", npar)
+        M, i = {}, 0
+        for k, (a, b) in sizes.items():
+            M[k] = ca.reshape(par[i:i + a * b], a, b)
+            i += a * b
+        th = {k: par[i + j] for j, k in enumerate(names)}
+        fl = self._flags
+        xs_ = ca.SX.sym("x", n)
+        ve_ = ca.SX.sym("ve", 3)
+
+        def forces(x, ve):
+            vs, vu, dd, dx = x[1], x[3], x[3] - x[1], x[2] - x[0]
+            fr_s = th["Ff_s"] * ca.tanh(vs / ve[0]) if fl[0] else 0
+            fr_u = th["Ff_u"] * ca.tanh(vu / ve[1]) if fl[1] else 0
+            fr_su = th["Ff_su"] * ca.tanh(dd / ve[2]) if fl[2] else 0
+            ex = 0
+            if fl[3]:
+                g = 0.5 * (1 + ca.tanh(dd / ve[2]))
+                ex = ex + (th["b_sr"] + (th["b_s"] - th["b_sr"]) * g - th["b_s"]) * dd
+            if fl[4]:
+                ex = ex + th["k3_s"] * dx ** 3
+            fu = -fr_su - fr_u - ex
+            if fl[5]:
+                fu = fu + th["k3_u"] * (ca.mtimes(M["Hw"], x) - x[2]) ** 3
+            ffr = ca.vertcat(fr_su - fr_s, -fr_su - fr_u)
+            return ca.vertcat(fr_su - fr_s + ex, fu), ffr
+
+        f_, ffr_ = forces(xs_, ve_)
+        ffun = ca.Function("f", [xs_, ve_, par], [f_, ca.jacobian(f_, xs_), ca.jacobian(ffr_, xs_)])
+
+        def veff(P):
+            c, ve2 = 0.5 * math.pi, th["v_eps"] ** 2
+            return ca.vertcat(ca.sqrt(ve2 + c * ca.fmax(P[1, 1], 0)), ca.sqrt(ve2 + c * ca.fmax(P[3, 3], 0)),
+                              ca.sqrt(ve2 + c * ca.fmax(P[1, 1] + P[3, 3] - 2 * P[1, 3], 0)))
+
+        xa = ca.SX.sym("xa", n + n * n)
+        u = ca.SX.sym("u", 3)
+        x, P = xa[:n], ca.reshape(xa[n:], n, n)
+        pad = ca.SX(m - 2, 2)
+        D2 = ca.vertcat(M["D2"], pad)
+        f, J, Jfr = ffun(x, veff(P), par)
+        if self.friction_slope == "none":
+            J = J - Jfr
+        Hk = M["C"] + ca.mtimes(D2, J)
+        PHt = ca.mtimes(P, Hk.T)
+        S = ca.mtimes(Hk, PHt) + M["R"]
+        K = ca.mtimes(PHt, ca.inv(S))
+        y = ca.vertcat(u[0], u[1], ca.SX(m - 2, 1))
+        xp = x + ca.mtimes(K, y - ca.mtimes(M["C"], x) - M["D"] * u[2] - ca.mtimes(D2, f))
+        Pp = P - ca.mtimes(K, PHt.T)
+        z = ca.mtimes(M["H"], xp)
+        if fl[5]:
+            z[2] = z[2] + th["k3_u"] * (ca.mtimes(M["Hw"], xp) - xp[2]) ** 3
+        f, J, Jfr = ffun(xp, veff(Pp), par)
+        if self.friction_slope != "full":
+            J = J - Jfr
+        F = M["Ad"] + ca.mtimes(M["Bd2"], J)
+        xn = ca.mtimes(M["Ad"], xp) + M["Bd"] * u[2] + ca.mtimes(M["Bd2"], f)
+        Pn = ca.mtimes(ca.mtimes(F, Pp), F.T) + M["Qd"]
+        Pn = 0.5 * (Pn + Pn.T)
+        step = ca.Function("qcar_ekf_step", [xa, u, par], [ca.vertcat(xn, ca.reshape(Pn, n * n, 1)), z])
+        try:
+            from ..fit._compile import compiled
+
+            step, _ = compiled(step)
+        except ImportError:  # no compiler support: the interpreted function, same numbers
+            pass
+        _STEPS[key] = (step, names, sizes, {})
+        return _STEPS[key]
+
+    def _run_casadi(self, a_s, a_u, Fc):
+        from ..extended import run_steps
+
+        d = self.est.design
+        step, names, sizes, cache = self._step_function()
+        mats = {"Ad": d.Ad, "Bd": d.Bd[:, :1], "Bd2": self._Bd2, "C": d.C, "D": d.D[:, :1],
+                "D2": self._D2[:2], "R": d.R, "Qd": d.Qd, "H": d.H, "Hw": self._Hw[None, :]}
+        th = {**self._const, "v_eps": self._veps}
+        par = np.concatenate([np.asarray(mats[k], dtype=float).reshape(sizes[k]).ravel(order="F")
+                              for k in sizes] + [np.array([th.get(k, 0.0) for k in names])])
+        n = d.Ad.shape[0]
+        xa0 = np.concatenate([np.zeros(n), self.P0.ravel(order="F")])
+        U = np.vstack([a_s, a_u, Fc])
+        _, Z = run_steps(step, xa0, U, par, a_s.size, cache=cache)
+        return np.asarray(Z).T
+
+    def estimate(self, a_s, a_u, F_c=None) -> dict[str, np.ndarray]:
+        """Whole records from the posterior mean: ``w``, ``w_dot``, ``F_t``, ``F_d`` (SI)."""
+        a_s, a_u, F_c = check_inputs(a_s, a_u, F_c)
+        a_s, a_u, F_c = self._advance(a_s, a_u, F_c)
+        Z, _ = self.run(a_s, a_u, F_c)
+        s, th, fs = self.structure, self.structure.values, self.est.fs
+        out = {name: Z[:, i].copy() for i, name in enumerate(("w", "w_dot", "F_t", "F_d"))}
+        for ch in ("w", "F_d", "F_t"):
+            tau = th.get(f"tau_{ch}", 0.0)
+            if ch in s.delays and tau > 0:
+                out[ch] = _shift(out[ch], tau * fs)
+                if ch == "w":
+                    out["w_dot"] = _shift(out["w_dot"], tau * fs)
+        return out
+
+    def settings_dict(self) -> dict[str, Any]:
+        how = ("extended Kalman filter relinearised per sample (Jacobian of the extension forces "
+               "at the estimate, covariance propagated)" if self.relinearise else
+               "extensions as known inputs at the state estimate; steady-state gain of the linear design")
+        return {**self.est.settings_dict(), "model": self.structure.to_dict(), "extended": how}
+
+    def describe(self) -> str:
+        how = "extended, relinearised" if self.relinearise else "extended, steady-state gain"
+        return f"{self.est.describe()}; model {','.join(self.structure.extensions)} ({how})"
