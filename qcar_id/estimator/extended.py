@@ -12,8 +12,8 @@ added at the velocities and displacements the inverse model estimates
     F_t  = F_t,lin + dF_s + Ff_u T(v_u)                          unsprung-mass balance
     w    = w_lin + Z_u^-1 (F_t - F_t,lin),   w' from Eq. 3.16 with the same correction
 
-(``Z_u^-1`` the same discrete block; the cubic tire term ``k3_u`` is not
-inverted: ``w`` comes from the linear tire, with a note).  Delays: a measured
+(``Z_u^-1`` the same discrete block; with ``spring=cubic`` the tire is inverted
+with its cubic term, :func:`tire_deflection`, ``w = x_u + e``).  Delays: a measured
 channel delayed by ``tau`` (``delay=a_s``, ``delay=a_u``) is advanced by
 ``tau`` before the inverse model (a batch estimate may look ahead), a delayed
 control force (``delay=F_c``) is delayed as the car felt it; a delay of
@@ -28,7 +28,6 @@ at ``-F_static`` (the tire cannot pull) and ``w`` at its value at lift-off,
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
@@ -37,9 +36,11 @@ from scipy import signal
 from ..params import QuarterCarParams
 from ..structure import ModelStructure
 from .base import check_inputs
+from .ekf import FRICTION_SLOPES, ExtendedKalman
 from .openloop import EstimatorSettings, OpenLoopEstimator
 
-__all__ = ["ContactHold", "ExtendedKalman", "ExtendedOpenLoop", "hold_lost_contact", "structure_notes"]
+__all__ = ["FRICTION_SLOPES", "ContactHold", "ExtendedKalman", "ExtendedOpenLoop", "hold_lost_contact",
+           "structure_notes", "tire_deflection"]
 
 
 def _shift(x: np.ndarray, tau_samples: float) -> np.ndarray:
@@ -137,10 +138,20 @@ class ExtendedOpenLoop:
         out["F_s"] = out["F_s"] + dFs
         out["F_d"] = out["F_d"] + dFd
         out["F_t"] = out["F_t"] + dFt
-        # w and w' are linear in F_t (Eqs. 3.15, 3.16): the same block on the correction
-        dw = signal.sosfilt(self._zu_inv, dFt)
-        out["w"] = out["w"] + dw
-        out["w_dot"] = out["w_dot"] + (dFt - p.k_u * dw) / p.b_u
+        k3u = th.get("k3_u", 0.0) if s.has("spring=cubic") else 0.0
+        if k3u:
+            # the cubic tire inverted: the deflection e from b_u e' + k_u e + k3_u e^3 = F_t
+            # (trapezoidal, the Tustin map of Z_u^-1), w = x_u + e; w' as Eq. 3.16 with the cubic
+            Ft = out["F_t"]
+            zx = p.b_u * out["w_dot"] - (Ft - dFt) + p.k_u * out["w"]  # Z_u' x_u of the linear pass
+            e = tire_deflection(Ft, p, k3u, fs=self.fs)
+            out["w"] = out["x_u"] + e
+            out["w_dot"] = (Ft + zx - p.k_u * out["w"] - k3u * e**3) / p.b_u
+        else:
+            # w and w' are linear in F_t (Eqs. 3.15, 3.16): the same block on the correction
+            dw = signal.sosfilt(self._zu_inv, dFt)
+            out["w"] = out["w"] + dw
+            out["w_dot"] = out["w_dot"] + (dFt - p.k_u * dw) / p.b_u
         for ch in ("w", "F_d", "F_t"):
             if tau.get(ch):  # the estimate of a delayed channel, as the record holds it
                 out[ch] = _shift(out[ch], tau[ch])
@@ -157,6 +168,45 @@ class ExtendedOpenLoop:
         return f"{self.linear.describe()}; model {','.join(self.structure.extensions)}"
 
 
+def tire_deflection(F_t, p: QuarterCarParams, k3_u: float = 0.0, *, fs: float) -> np.ndarray:
+    """Tire compression ``e`` (m) from the dynamic tire force: ``b_u e' + k_u e + k3_u e^3 = F_t``.
+
+    The trapezoidal rule from ``e = 0`` (with ``k3_u = 0`` the Tustin-discretised
+    ``1 / (b_u s + k_u)`` of the open-loop estimator), each sample's implicit equation solved
+    by Newton's method; ``k3_u < 0`` is accepted while ``k_u + 3 k3_u e^2`` stays positive.
+
+    Parameters
+    ----------
+    F_t : array_like
+        Dynamic tire force, N.
+    p : QuarterCarParams
+        ``k_u`` (N/m), ``b_u`` (N s/m).
+    k3_u : float
+        Cubic tire term, N/m^3.
+    fs : float
+        Sample rate, Hz.
+    """
+    F = np.asarray(F_t, dtype=float)
+    e = np.empty_like(F)
+    h = 0.5 / fs
+    b, k = p.b_u, p.k_u
+    prev_e = 0.0
+    prev_g = 0.0  # e' at rest
+    for i, Fi in enumerate(F.tolist()):
+        # e_i - h (Fi - k e_i - k3 e_i^3) / b = prev_e + h prev_g
+        rhs_ = prev_e + h * prev_g + h * Fi / b
+        x = prev_e
+        for _ in range(20):
+            r = x + h * (k * x + k3_u * x ** 3) / b - rhs_
+            dx = r / (1.0 + h * (k + 3 * k3_u * x * x) / b)
+            x -= dx
+            if abs(dx) <= 1e-15 + 1e-13 * abs(x):
+                break
+        e[i] = x
+        prev_e, prev_g = x, (Fi - k * x - k3_u * x ** 3) / b
+    return e
+
+
 def _suspension_extra(s: ModelStructure, th: dict, p: QuarterCarParams, dd, d, veps):
     """Suspension force beyond the linear spring and damper (on the sprung mass, +), N."""
     out = 0.0 * dd
@@ -168,127 +218,6 @@ def _suspension_extra(s: ModelStructure, th: dict, p: QuarterCarParams, dd, d, v
     if s.has("spring=cubic"):
         out = out + th["k3_s"] * d**3
     return out
-
-
-class ExtendedKalman:
-    """The Kalman estimator with the extensions of a fitted structure in its prediction.
-
-    The forces the extensions add (friction at the estimated velocities, the asymmetric
-    damper and the cubic suspension spring at the estimated suspension motion) enter the
-    filter as known inputs evaluated at the state estimate: at the prior estimate in the
-    measurement (the accelerometers feel them directly), at the posterior estimate in the
-    one-step prediction (held over the sample, discretised like ``F_c``); each friction is
-    its mean over the estimate's error (``v_eps`` widened to
-    ``sqrt(v_eps^2 + (pi/2) sigma_v^2)``, ``sigma_v`` from the prior or posterior covariance
-    of that velocity), so an estimate near zero velocity does not switch the full friction
-    on and off.  The gain is the
-    steady-state gain of the linear design (``est.design``), so this is an extended Kalman
-    filter whose covariance is not relinearised at each sample.  Measured channels delayed
-    by the structure (``delay=a_s``, ``delay=a_u``) are advanced first, as in
-    :class:`ExtendedOpenLoop`.  Batch form only (a per-sample loop).
-
-    Parameters
-    ----------
-    est : KalmanEstimator
-        The linear design (its levels derived from the record as usual).
-    structure : ModelStructure
-        Extensions and their values, SI.
-    """
-
-    name = "kalman"
-
-    def __init__(self, est, structure: ModelStructure) -> None:
-        from scipy.signal import cont2discrete
-
-        from ..model import OUTPUTS, state_space
-        from .kalman.model import _augment
-
-        self.est, self.structure = est, structure
-        self.settings = est.settings
-        d = est.design
-        p = est.params
-        s = d.settings
-        aug = _augment(p, s, d.fs, float(s.road_scale), float(s.fd_scale))
-        _, B4, _, D4 = state_space(p)
-        n = d.Ad.shape[0]
-        # known forces on the sprung mass alone (the F_d column) and on the unsprung mass alone
-        # (F_d minus F_c: F_c pushes the sprung mass up and the unsprung mass down)
-        B2 = np.zeros((n, 2))
-        B2[:4, 0] = B4[:, 2]
-        B2[:4, 1] = B4[:, 2] - B4[:, 3]
-        self._Bd2 = cont2discrete((aug.A, B2, d.C, np.zeros((d.C.shape[0], 2))), 1.0 / d.fs,
-                                  method="zoh")[1]
-        iy = [OUTPUTS.index("a_s"), OUTPUTS.index("a_u")]
-        self._D2 = np.zeros((d.C.shape[0], 2))
-        self._D2[:2, 0] = D4[iy, 2]
-        self._D2[:2, 1] = D4[iy, 2] - D4[iy, 3]
-        self.liftoff_handling = None
-        # the friction the filter expects is its mean over the estimate's error: for
-        # v ~ N(v_hat, sigma^2) the mean of tanh(v / v_eps) is close to tanh(v_hat / v_eff),
-        # v_eff = sqrt(v_eps^2 + (pi/2) sigma^2) (equal slopes at zero of erf and tanh), with
-        # sigma from the prior covariance (measurement) and the posterior one (prediction)
-        veps = structure.values.get("v_eps", 1e-3)
-        Ppost = (np.eye(n) - d.K @ d.C) @ d.P
-        self._veff = []
-        for P in (d.P, Ppost):
-            var = {"s": P[1, 1], "u": P[3, 3], "su": P[1, 1] + P[3, 3] - 2 * P[1, 3]}
-            self._veff.append({k: math.sqrt(veps**2 + 0.5 * math.pi * max(v, 0.0))
-                               for k, v in var.items()})
-
-    def _forces(self, x, which: int = 0) -> np.ndarray:
-        s, th, p = self.structure, self.structure.values, self.est.params
-        vs, vu, xs, xu = x[1], x[3], x[0], x[2]
-        ve = self._veff[which]
-        dd, dx = vu - vs, xu - xs
-        ex = _suspension_extra(s, th, p, dd, dx, ve["su"])
-        f_s, f_u = ex, -ex
-        if "sprung" in s.frictions:
-            f_s = f_s - th["Ff_s"] * math.tanh(vs / ve["s"])
-        if "unsprung" in s.frictions:
-            f_u = f_u - th["Ff_u"] * math.tanh(vu / ve["u"])
-        return np.array([f_s, f_u])
-
-    def estimate(self, a_s, a_u, F_c=None) -> dict[str, np.ndarray]:
-        """Whole records from the prior mean: ``w``, ``w_dot``, ``F_t``, ``F_d`` (SI)."""
-        a_s, a_u, F_c = check_inputs(a_s, a_u, F_c)
-        s, th = self.structure, self.structure.values
-        fs = self.est.fs
-        if "a_s" in s.delays and th["tau_a_s"] > 0:
-            a_s = _shift(a_s, -th["tau_a_s"] * fs)
-        if "a_u" in s.delays and th["tau_a_u"] > 0:
-            a_u = _shift(a_u, -th["tau_a_u"] * fs)
-        if F_c is not None and "F_c" in s.delays and th["tau_F_c"] > 0:
-            F_c = _shift(F_c, th["tau_F_c"] * fs)
-        d = self.est.design
-        Ad, Bd, C, D, K, H = d.Ad, d.Bd[:, 0], d.C, d.D[:, 0], d.K, d.H
-        Bd2, D2 = self._Bd2, self._D2
-        N = a_s.size
-        Fc = np.zeros(N) if F_c is None else F_c
-        y = np.zeros(C.shape[0])
-        x = np.zeros(Ad.shape[0])
-        Z = np.empty((N, H.shape[0]))
-        forces = self._forces
-        for k in range(N):
-            y[0], y[1] = a_s[k], a_u[k]
-            xp = x + K @ (y - C @ x - D * Fc[k] - D2 @ forces(x))
-            Z[k] = H @ xp
-            x = Ad @ xp + Bd * Fc[k] + Bd2 @ forces(xp, 1)
-        out = {name: Z[:, i].copy() for i, name in enumerate(("w", "w_dot", "F_t", "F_d"))}
-        for ch in ("w", "F_d", "F_t"):
-            tau = th.get(f"tau_{ch}", 0.0)
-            if ch in s.delays and tau > 0:
-                out[ch] = _shift(out[ch], tau * fs)
-                if ch == "w":
-                    out["w_dot"] = _shift(out["w_dot"], tau * fs)
-        return out
-
-    def settings_dict(self) -> dict[str, Any]:
-        return {**self.est.settings_dict(), "model": self.structure.to_dict(),
-                "extended": "extensions as known inputs at the state estimate; steady-state gain "
-                            "of the linear design"}
-
-    def describe(self) -> str:
-        return f"{self.est.describe()}; model {','.join(self.structure.extensions)} (extended)"
 
 
 class ContactHold:
@@ -343,17 +272,12 @@ def structure_notes(structure: ModelStructure, estimator: str) -> list[str]:
     if estimator == "open-loop":
         out = [f"open-loop estimator with the model's extensions {exts} (friction at the estimated "
                "velocities, delays by shifting the channels)"]
-        if structure.has("spring=cubic"):
-            out.append("spring=cubic: the cubic tire term k3_u is not inverted; w comes from the "
-                       "linear tire")
         return out
     contact = (" (contact=unilateral: its estimates are held while the tire is off the road)"
                if structure.has("contact=unilateral") else "")
     if estimator == "kalman" and not set(structure.extensions) <= {"contact=unilateral"}:
-        out = [f"kalman estimator as an extended Kalman filter with the model's extensions {exts} "
-               "(forces at the state estimate, steady-state gain of the linear part)" + contact]
-        if structure.has("spring=cubic"):
-            out.append("spring=cubic: the cubic tire term k3_u is not in the Kalman model")
-        return out
+        return [f"kalman estimator as an extended Kalman filter with the model's extensions {exts} "
+                "(relinearised at the estimate each sample; friction averaged over the estimate's "
+                "error, its slope kept out of the gain)" + contact]
     return [f"the {estimator} estimator uses the linear part of the model: the extensions {exts} "
             f"are not in its model{contact}"]
