@@ -75,8 +75,46 @@ _UNIT_FACTORS: dict[str, dict[str, float]] = {
 }
 
 
+class RecordInfo:
+    """What a record says without its samples; shared by :class:`Record` and
+    :class:`~qcar_id.stream.LazyRecord` (which provide ``n``, ``sample_rate_hz``,
+    ``attrs``, ``channel_attrs``, ``label`` and ``in``)."""
+
+    __slots__ = ()
+
+    @property
+    def dt(self) -> float:
+        """Sample period, s."""
+        return 1.0 / self.sample_rate_hz
+
+    @property
+    def duration_s(self) -> float:
+        """Record length ``n / fs``, s."""
+        return self.n / self.sample_rate_hz
+
+    @property
+    def frequency_hz(self) -> float | None:
+        """Dwell frequency of a sine-dwell record, Hz (``None`` otherwise)."""
+        f = self.attrs.get("frequency_hz")
+        return None if f is None else float(f)
+
+    @property
+    def ft_ac_coupling_hz(self) -> float | None:
+        """High-pass corner of an AC-coupled ``F_t`` channel, Hz, or ``None``."""
+        f = self.channel_attrs.get("F_t", {}).get("ac_coupling_hz")
+        return None if f is None else float(f)
+
+    def _check_has(self, names, purpose: str) -> None:
+        """A :class:`RecordError` naming the channels of ``names`` the record lacks."""
+        missing = [n for n in names if n not in self]
+        if missing:
+            have = ", ".join(c for c in self.channels) or "none"
+            raise RecordError(f"{self.label}: {purpose} needs channel(s) {', '.join(missing)}; "
+                              f"the record has {have}")
+
+
 @dataclass(frozen=True)
-class Record:
+class Record(RecordInfo):
     """One measured or simulated record, channels in SI units.
 
     Attributes
@@ -125,31 +163,9 @@ class Record:
         return len(next(iter(self.channels.values()))) if self.channels else 0
 
     @property
-    def dt(self) -> float:
-        """Sample period, s."""
-        return 1.0 / self.sample_rate_hz
-
-    @property
-    def duration_s(self) -> float:
-        """Record length ``n / fs``, s."""
-        return self.n / self.sample_rate_hz
-
-    @property
     def t(self) -> np.ndarray:
         """Sample times from 0, s."""
         return np.arange(self.n) / self.sample_rate_hz
-
-    @property
-    def frequency_hz(self) -> float | None:
-        """Dwell frequency of a sine-dwell record, Hz (``None`` otherwise)."""
-        f = self.attrs.get("frequency_hz")
-        return None if f is None else float(f)
-
-    @property
-    def ft_ac_coupling_hz(self) -> float | None:
-        """High-pass corner of an AC-coupled ``F_t`` channel, Hz, or ``None``."""
-        f = self.channel_attrs.get("F_t", {}).get("ac_coupling_hz")
-        return None if f is None else float(f)
 
     def __contains__(self, name: str) -> bool:
         return name in self.channels
@@ -159,13 +175,7 @@ class Record:
 
     def require(self, *names: str, purpose: str = "this command") -> list[np.ndarray]:
         """The named channels, or a :class:`RecordError` naming what is missing."""
-        missing = [n for n in names if n not in self.channels]
-        if missing:
-            have = ", ".join(self.channels) or "none"
-            raise RecordError(
-                f"{self.label}: {purpose} needs channel(s) {', '.join(missing)}; "
-                f"the record has {have}"
-            )
+        self._check_has(names, purpose)
         return [self.channels[n] for n in names]
 
     def mean(self) -> dict[str, float]:

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from .errors import RecordError
+from .records import RecordInfo
 
 __all__ = ["STREAM_CHUNK", "LazyRecord", "RunningStats", "WelchAccumulator", "open_record"]
 
@@ -27,7 +28,7 @@ STREAM_CHUNK = 1 << 16
 
 
 @dataclass(frozen=True)
-class LazyRecord:
+class LazyRecord(RecordInfo):
     """A record's metadata; its channels are read by :meth:`chunks` (SI units).
 
     The attributes that do not need the samples are those of
@@ -59,34 +60,12 @@ class LazyRecord:
         """The channel names (schema order)."""
         return tuple(self.factors)
 
-    @property
-    def dt(self) -> float:
-        return 1.0 / self.sample_rate_hz
-
-    @property
-    def duration_s(self) -> float:
-        return self.n / self.sample_rate_hz
-
-    @property
-    def frequency_hz(self) -> float | None:
-        f = self.attrs.get("frequency_hz")
-        return None if f is None else float(f)
-
-    @property
-    def ft_ac_coupling_hz(self) -> float | None:
-        f = self.channel_attrs.get("F_t", {}).get("ac_coupling_hz")
-        return None if f is None else float(f)
-
     def __contains__(self, name: str) -> bool:
         return name in self.factors
 
     def require(self, *names: str, purpose: str = "this command") -> None:
         """A :class:`RecordError` naming the channels missing (as :meth:`Record.require`)."""
-        missing = [n for n in names if n not in self.factors]
-        if missing:
-            have = ", ".join(self.factors) or "none"
-            raise RecordError(f"{self.label}: {purpose} needs channel(s) {', '.join(missing)}; "
-                              f"the record has {have}")
+        self._check_has(names, purpose)
 
     def chunks(self, names: Sequence[str], chunk: int | None = None
                ) -> Iterator[tuple[int, dict[str, np.ndarray]]]:

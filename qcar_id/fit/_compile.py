@@ -120,17 +120,28 @@ def _build_so(fn: ca.Function, so: Path) -> bool:
     if cc is None:
         return False
     name = fn.name()
+
+    def write(folder: str) -> Path:
+        cg = ca.CodeGenerator(f"{name}.c", _CG_OPTS)
+        cg.add(fn)
+        cg.generate(folder + os.sep)
+        return Path(folder) / f"{name}.c"
+
+    return _cc_shared(cc, _CFLAGS, write, so)
+
+
+def _cc_shared(cc: str, flags, write, so: Path) -> bool:
+    """Compile the C file ``write(folder)`` puts in a temporary folder beside ``so`` into
+    the shared object ``so``, moved there atomically (concurrent processes never see half a
+    file); ``False`` when that fails."""
     try:
         so.parent.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryDirectory(dir=so.parent) as tmp:
-            cg = ca.CodeGenerator(f"{name}.c", _CG_OPTS)
-            cg.add(fn)
-            cg.generate(tmp + os.sep)
-            c = Path(tmp) / f"{name}.c"
+            c = write(tmp)
             out = Path(tmp) / so.name
-            subprocess.run([cc, *_CFLAGS, "-o", str(out), str(c)],
+            subprocess.run([cc, *flags, "-o", str(out), str(c)],
                            check=True, capture_output=True, timeout=300)
-            os.replace(out, so)  # atomic: concurrent processes never see half a file
+            os.replace(out, so)
     except (OSError, subprocess.SubprocessError):
         return False
     return True
@@ -270,16 +281,12 @@ def compiled_c(name: str, source: str):
     if not so.exists():
         if cc is None:
             return None
-        try:
-            so.parent.mkdir(parents=True, exist_ok=True)
-            with tempfile.TemporaryDirectory(dir=so.parent) as tmp:
-                c = Path(tmp) / f"{name}.c"
-                c.write_text(source)
-                out = Path(tmp) / so.name
-                subprocess.run([cc, *_CFLAGS_C, "-o", str(out), str(c)],
-                               check=True, capture_output=True, timeout=300)
-                os.replace(out, so)  # atomic: concurrent processes never see half a file
-        except (OSError, subprocess.SubprocessError):
+        def write(folder: str) -> Path:
+            c = Path(folder) / f"{name}.c"
+            c.write_text(source)
+            return c
+
+        if not _cc_shared(cc, _CFLAGS_C, write, so):
             return None
     try:
         lib = ctypes.CDLL(str(so))
