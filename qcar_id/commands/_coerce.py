@@ -10,7 +10,7 @@ types in the plain spellings (``"200"``, ``"1e-3"``, ``"run.h5"``) and the
 defaults, and hands everything else, every malformed value included, to
 typer's own conversion.  So typer's messages are unchanged ("Invalid value
 for '--starts': Input should be a valid integer ...") and the results are the
-ones typer gives (tests/test_cli_coerce.py compares the two).
+ones typer gives (tests/test_cli_process.py compares the two).
 
 Only typer's parameters that build their conversion lazily (``_runtime_param``)
 are touched; with another typer nothing changes.  Only the standard library
