@@ -123,3 +123,28 @@ def test_time_domain_warm_start_reaches_the_time_domain_optimum():
         assert se is not None and abs(b[i] - a[i]) < 1e-3 * se, n
     # the true car lies far outside 1e-6: the answer is not the start
     assert np.max(np.abs(b / start.as_array() - 1)) > 0.01
+
+
+def test_a_failed_warm_started_solve_is_solved_again_from_the_initial_values(monkeypatch):
+    # the warm-started time-domain solve is cut to one iteration (IPOPT then ends
+    # Maximum_Iterations_Exceeded): the fit must not take it as its answer but solve again from
+    # the initial values, and end where the fit without the warm start ends
+    from qcar_id.fit import core
+
+    rec = random_record(TRUTH, RandomSettings(duration_s=60.0, fs=200.0, fd_rms=50.0, seed=5),
+                        SensorSettings(noise=0.01))
+    start = QuarterCarParams.from_array(TRUTH.as_array() * np.array([1.0, 0.9, 1.1, 0.9, 1.1, 0.9, 1.1]))
+    base = dict(initial=start, welch_above_s=30.0, welch_segment_s=10.0)
+    cold = fit_records(rec, FitOptions(time_warm_start=False, **base))
+    real = core.get_solver
+
+    def crippled(kernel, **kw):
+        if kw.get("warm"):
+            kw["max_iter"] = 1
+        return real(kernel, **kw)
+
+    monkeypatch.setattr(core, "get_solver", crippled)
+    again = fit_records(rec, FitOptions(**base))
+    assert any("warm-started solve ended Maximum_Iterations_Exceeded" in n for n in again.notes)
+    assert again.success and again.solver["status"] == "Solve_Succeeded"
+    np.testing.assert_allclose(again.params.as_array(), cold.params.as_array(), rtol=1e-9)
