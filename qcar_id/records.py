@@ -521,6 +521,21 @@ def file_summary(path: str | Path, group: str | None = None) -> dict[str, Any]:
     return out
 
 
+def _only_group(path: Path, group: str | None) -> str:
+    """``group``, or the file's only record when it is ``None`` (errors when none or several)."""
+    if group is not None:
+        return group
+    names = list_records(path)
+    if not names:
+        raise RecordError(f"{path}: no record found (need attribute sample_rate_hz and channels)")
+    if len(names) > 1:
+        raise UsageError(
+            f"{path}: holds {len(names)} records ({', '.join(names[:6])}"
+            f"{', ...' if len(names) > 6 else ''}); choose one with --group"
+        )
+    return names[0]
+
+
 def read_record(path: str | Path, group: str | None = None) -> Record:
     """One record from a file.
 
@@ -532,16 +547,7 @@ def read_record(path: str | Path, group: str | None = None) -> Record:
         Group of the record; needed when the file holds several.
     """
     path = Path(path)
-    if group is None:
-        names = list_records(path)
-        if not names:
-            raise RecordError(f"{path}: no record found (need attribute sample_rate_hz and channels)")
-        if len(names) > 1:
-            raise UsageError(
-                f"{path}: holds {len(names)} records ({', '.join(names[:6])}"
-                f"{', ...' if len(names) > 6 else ''}); choose one with --group"
-            )
-        group = names[0]
+    group = _only_group(path, group)
     with _open(path) as f:
         key = group.strip("/") or "/"
         if key != "/" and key not in f:

@@ -159,18 +159,10 @@ def open_record(path: str | Path, group: str | None = None) -> LazyRecord:
         As :func:`qcar_id.records.read_record` (non-finite samples are found
         while reading the chunks).
     """
-    from .errors import UsageError
-    from .records import _scan, list_records
+    from .records import _only_group, _scan
 
     path = Path(path)
-    if group is None:
-        names = list_records(path)
-        if not names:
-            raise RecordError(f"{path}: no record found (need attribute sample_rate_hz and channels)")
-        if len(names) > 1:
-            raise UsageError(f"{path}: holds {len(names)} records ({', '.join(names[:6])}"
-                             f"{', ...' if len(names) > 6 else ''}); choose one with --group")
-        group = names[0]
+    group = _only_group(path, group)
     (r,) = _scan(path, group, _take_lazy)
     return LazyRecord(path, r["name"], r["sample_rate_hz"], int(r["samples"]),
                       dict(r["channels"]), r["attrs"], r["channel_attrs"], r["ignored"])
