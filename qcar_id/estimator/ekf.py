@@ -36,6 +36,12 @@ def _sech2(z: float) -> float:
     return 0.0 if abs(z) > 350.0 else 1.0 / math.cosh(z) ** 2
 
 
+def _friction(F: float, v: float, ve: float) -> tuple[float, float]:
+    """Smooth Coulomb friction ``F tanh(v / ve)`` (N) and its slope in ``v`` (N s/m)."""
+    z = v / ve
+    return F * math.tanh(z), F * _sech2(z) / ve
+
+
 class ExtendedKalman:
     """The Kalman estimator with the extensions of a fitted structure: an extended Kalman filter.
 
@@ -195,9 +201,7 @@ class ExtendedKalman:
         # suspension velocity dd = v_u - v_s and compression d = x_u - x_s
         fr_su = fr_su_dd = ex = ex_dd = ex_d = 0.0
         if fl[2]:
-            z = dd / ve_su
-            fr_su = c["Ff_su"] * math.tanh(z)
-            fr_su_dd = c["Ff_su"] * _sech2(z) / ve_su
+            fr_su, fr_su_dd = _friction(c["Ff_su"], dd, ve_su)
         if fl[3]:
             z = dd / ve_su
             g = 0.5 * (1 + math.tanh(z))
@@ -209,13 +213,9 @@ class ExtendedKalman:
             ex_d += 3 * c["k3_s"] * d * d
         fr_s = fr_s_v = fr_u = fr_u_v = 0.0
         if fl[0]:
-            z = vs / ve_s
-            fr_s = c["Ff_s"] * math.tanh(z)
-            fr_s_v = c["Ff_s"] * _sech2(z) / ve_s
+            fr_s, fr_s_v = _friction(c["Ff_s"], vs, ve_s)
         if fl[1]:
-            z = vu / ve_u
-            fr_u = c["Ff_u"] * math.tanh(z)
-            fr_u_v = c["Ff_u"] * _sech2(z) / ve_u
+            fr_u, fr_u_v = _friction(c["Ff_u"], vu, ve_u)
         ffr = np.array([fr_su - fr_s, -fr_su - fr_u])
         Jfr = np.zeros((2, x.size))
         Jfr[0, 1], Jfr[0, 3] = -fr_su_dd - fr_s_v, fr_su_dd
