@@ -136,12 +136,16 @@ def _ratios_from(res):
 
 
 def test_a_changed_symbolic_function_never_loads_a_stale_compiled_object(rec_path, tmp_path, monkeypatch):
-    """Review 17: the compiled-function cache is keyed by the function itself, not its shape."""
-    from qcar_id.fit import _compile, freqdomain
+    """Review 17: the compiled-function cache is keyed by the function itself, not its shape.
+
+    Through the CasADi per-bin function: the fit's evaluator where the hand-written C loop
+    (qcar_id/fit/_fdpass.py, cached by its source text) does not compile."""
+    from qcar_id.fit import _compile, _fdpass, freqdomain
 
     if _compile._compiler() is None:
         pytest.skip("no C compiler: nothing is compiled, so nothing can be stale")
     monkeypatch.delenv("QCAR_ID_NO_COMPILE", raising=False)
+    monkeypatch.setattr(_fdpass, "bin_pass", lambda *args: None)
     monkeypatch.setenv("QCAR_ID_CACHE", str(tmp_path / "cache"))
     args = ["fit", str(rec_path), "--domain", "frequency", "--initial", "thesis", "--json"]
     real = freqdomain.frf_sx
@@ -152,7 +156,7 @@ def test_a_changed_symbolic_function_never_loads_a_stale_compiled_object(rec_pat
         return out
 
     def fresh_process():
-        for name in ("_FN_CACHE", "_RJ_CACHE"):
+        for name in ("_FN_CACHE", "_RJ_CACHE", "_EV_CACHE"):
             monkeypatch.setattr(freqdomain, name, {})
         monkeypatch.setattr(_compile, "_LOADED", {})
 

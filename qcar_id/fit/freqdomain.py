@@ -20,6 +20,8 @@ so the cost is comparable to the time domain's by Parseval.
 
 from __future__ import annotations
 
+import os
+
 import casadi as ca
 import numpy as np
 
@@ -136,6 +138,31 @@ def _rj_function(channels, ac_flags, deg, K):
                                 (_bin_jacobian, _bin_function, frf_sx))
         got = (_BinMap(fbj, K), how)
         _RJ_CACHE[key] = got
+    return got
+
+
+_EV_CACHE: dict[tuple, tuple[object, str]] = {}
+
+
+def _bin_evaluator(channels, ac_flags, deg, K):
+    """What evaluates the fit over ``K`` bins: the hand-written C loop
+    (:func:`qcar_id.fit._fdpass.bin_pass`, ~4x faster than the mapped CasADi function,
+    same numbers to rounding) when it compiles, else :func:`_rj_function`'s map.
+
+    Returns
+    -------
+    evaluator, str
+        ``evaluate(V, pref, table) -> (cost, J'r, J'J column-major, residuals)``, and how
+        it was obtained (``"compiled"``, or :func:`_rj_function`'s status).
+    """
+    key = (tuple(channels), tuple(ac_flags), deg, K, bool(os.environ.get("QCAR_ID_NO_COMPILE")))
+    got = _EV_CACHE.get(key)
+    if got is None:
+        from ._fdpass import bin_pass
+
+        bp = bin_pass(channels, ac_flags, deg, K)
+        got = (bp, "compiled") if bp is not None else _rj_function(channels, ac_flags, deg, K)
+        _EV_CACHE[key] = got
     return got
 
 
@@ -352,7 +379,7 @@ class FreqDomainRecord:
         table = np.vstack(cols)
         #: the data of this record in the evaluator's layout (handed to each solve)
         self.packed = table.ravel(order="F")
-        self._rj, self.compile_status = _rj_function(self.channels, self.ac_flags, deg, K)
+        self._rj, self.compile_status = _bin_evaluator(self.channels, self.ac_flags, deg, K)
         self.nc = self._rj.size1_in(0) - _NP
         self.nv = _NP + self.nc
         self.kernel = _FreqKernel(self._rj, self.nv, ("frequency", self.channels, self.ac_flags, deg, K,

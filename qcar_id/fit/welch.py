@@ -58,7 +58,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..frf.spectra import WelchSpectra, welch_spectra
-from .freqdomain import _NP, FreqDomainRecord, _FreqKernel, _rj_function
+from .freqdomain import _NP, FreqDomainRecord, _bin_evaluator, _FreqKernel
 from .symbolic import MOTION
 
 __all__ = ["WelchFreqDomainRecord", "simulate_chunked", "welch_band"]
@@ -185,7 +185,7 @@ class WelchFreqDomainRecord(FreqDomainRecord):
         self.packed = np.vstack(rows).ravel(order="F")
         self.K = KP  # rows of the bin table (pseudo-bins)
         self.n_bins = K
-        self._rj, self.compile_status = _rj_function(self.channels, self.ac_flags, self.deg, KP)
+        self._rj, self.compile_status = _bin_evaluator(self.channels, self.ac_flags, self.deg, KP)
         self.nc = self._rj.size1_in(0) - _NP
         self.nv = _NP + self.nc
         self.kernel = _FreqKernel(self._rj, self.nv, ("welch", self.channels, self.ac_flags, KP,

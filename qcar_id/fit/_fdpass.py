@@ -1,0 +1,281 @@
+"""The frequency-domain fit's evaluation over the DFT bins as a small compiled C loop.
+
+The CasADi per-bin function (:func:`~qcar_id.fit.freqdomain._bin_jacobian`) writes the
+dense ``J'J`` of every bin (729 numbers with 27 variables) that numpy then sums, 256
+bins per call: measured on a 60 s, 1 kHz record (K = 1887 bins, deg 4, two channels)
+2.6 us per bin in the compiled code and 8.9 ms per evaluation in all.  Here the same
+residuals and their exact derivatives are one C loop over the bins that accumulates
+cost, ``J'r`` and the upper triangle of ``J'J`` as it goes, using the structure the
+dense function does not see: channel ``c``'s residuals depend on the seven parameters
+and that channel's transient coefficients only.
+
+Per bin and channel, with ``s = j omega`` and the model of
+:func:`~qcar_id.fit.symbolic.frf_sx` (``Z_s = k_s + s b_s``, ``Z_u = k_u + s b_u``,
+``D_s = s^2 m_s + s b_sf + Z_s``, ``D_u = s^2 m_u + Z_u``,
+``Delta = D_s (D_u + Z_s) - Z_s^2``, ``Q = k_u W + b_u Wdot``)::
+
+    r = wgt (H G + level poly / (den L) - Y),   level = 1 / wgt,   den = Delta / (k_s k_u)
+
+and for the log-scaled parameter ``z_p`` (``theta_p = pref_p exp(z_p)``) the derivative
+of each of ``D_s, D_u, Z_s, Z_u, Q`` with respect to ``theta_p`` is one of ``1``, ``s``,
+``s^2`` or an input spectrum, so ``dDelta``, ``dx_s = (dN_s - x_s dDelta) / Delta`` and
+``dx_u`` follow by the product and quotient rules (times ``theta_p``).  The transient
+coefficients enter linearly: ``dr / dc_m = (j sigma)^m / (den L)`` (and ``j`` times that
+for the imaginary part).  No ``-ffast-math`` (:data:`~qcar_id.fit._compile._CFLAGS_C`):
+every sum adds its terms in the order written; the results agree with the CasADi
+function to rounding (tests/test_fit_fdpass.py).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+
+import numpy as np
+
+from ._compile import compiled_c
+
+__all__ = ["CHANNEL_CODES", "bin_pass"]
+
+#: output channels and their codes in the C source
+CHANNEL_CODES = {"a_s": 0, "a_u": 1, "x_s": 2, "x_u": 3, "F_t": 4}
+
+_SOURCE = r"""
+/* Frequency-domain output error over K DFT bins (qcar_id/fit/_fdpass.py).
+   QY channels of kinds KIND (a_s, a_u, x_s, x_u, F_t), NCF[c] complex transient
+   coefficients each; NV = 7 + 2 sum NCF variables.  Row of the bin table (ND numbers):
+   omega, sigma, W, Wdot, F_d, F_c (re, im), per channel Y (re, im), H (re, im),
+   1/omega_c, weight.  acc: cost, g (NV), H (NV x NV, upper triangle, row-major).
+   res: per bin and channel, re and im. */
+#define NP 7
+#define ND (10 + 6 * QY)
+
+typedef struct { double re, im; } cx;
+static inline cx mk(double re, double im) { cx z; z.re = re; z.im = im; return z; }
+static inline cx add(cx a, cx b) { return mk(a.re + b.re, a.im + b.im); }
+static inline cx sub(cx a, cx b) { return mk(a.re - b.re, a.im - b.im); }
+static inline cx mul(cx a, cx b) { return mk(a.re * b.re - a.im * b.im, a.re * b.im + a.im * b.re); }
+static inline cx scl(cx a, double t) { return mk(a.re * t, a.im * t); }
+static inline cx dvd(cx a, cx b) {
+    double d = b.re * b.re + b.im * b.im;
+    return mk((a.re * b.re + a.im * b.im) / d, (a.im * b.re - a.re * b.im) / d);
+}
+
+int qcar_fd_pass(long K, const double *V, const double *pref, const double *table,
+                 double *acc, double *res)
+{
+    double th[NP];
+    /* per channel, over its own columns (the parameters, then its transient coefficients):
+       g and the upper triangle of J'J, contiguous rows the inner loop runs along; added
+       into acc after the last bin */
+    double gl[QY][MM], Hl[QY][MM * MM];
+    double *cost = acc, *g = acc + 1, *H = acc + 1 + NV;
+    int p, c, a, b, m, q0[QY];
+    long k;
+    for (c = 0; c < QY; ++c) {
+        for (a = 0; a < MM; ++a) gl[c][a] = 0.0;
+        for (a = 0; a < MM * MM; ++a) Hl[c][a] = 0.0;
+        q0[c] = c == 0 ? NP : q0[c - 1] + 2 * NCF[c - 1];
+    }
+    for (p = 0; p < NP; ++p) th[p] = pref[p] * exp(V[p]);
+    const double ms = th[0], mu = th[1], ks = th[2], ku = th[3], bs = th[4], bu = th[5],
+                 bsf = th[6];
+    for (k = 0; k < K; ++k) {
+        const double *d = table + k * ND;
+        const double om = d[0], sig = d[1];
+        const cx s = mk(0.0, om), s2 = mul(s, s);
+        const cx W = mk(d[2], d[3]), Wd = mk(d[4], d[5]), Fd = mk(d[6], d[7]), Fc = mk(d[8], d[9]);
+        const cx Zs = mk(ks, bs * om), Zu = mk(ku, bu * om);
+        const cx Ds = add(add(scl(s2, ms), scl(s, bsf)), Zs);
+        const cx Du = add(scl(s2, mu), Zu);
+        const cx DuZs = add(Du, Zs);
+        const cx Delta = sub(mul(Ds, DuZs), mul(Zs, Zs));
+        const cx Q = add(scl(W, ku), scl(Wd, bu));
+        /* one division per bin for 1/Delta (and one per channel for 1/(den L)): the
+           quotients below are products with it */
+        const cx iDelta = dvd(mk(1.0, 0.0), Delta);
+        const cx xs = mul(add(add(mul(Zs, Q), mul(DuZs, Fd)), mul(Du, Fc)), iDelta);
+        const cx xu = mul(add(add(mul(Ds, Q), mul(Zs, Fd)), mul(sub(Zs, Ds), Fc)), iDelta);
+        const cx den = scl(Delta, 1.0 / (ks * ku)), iden = scl(iDelta, ks * ku);
+        /* derivatives with respect to z_p: dX = theta_p dX/dtheta_p */
+        cx dxs[NP], dxu[NP], dQ[NP], dZu[NP], dden[NP];
+        for (p = 0; p < NP; ++p) {
+            cx dDs = mk(0, 0), dDu = mk(0, 0), dZs = mk(0, 0), dZ = mk(0, 0), dq = mk(0, 0);
+            switch (p) {
+            case 0: dDs = s2; break;
+            case 1: dDu = s2; break;
+            case 2: dZs = mk(1, 0); dDs = mk(1, 0); break;
+            case 3: dZ = mk(1, 0); dDu = mk(1, 0); dq = W; break;
+            case 4: dZs = s; dDs = s; break;
+            case 5: dZ = s; dDu = s; dq = Wd; break;
+            default: dDs = s; break;
+            }
+            const double t = th[p];
+            const cx dDelta = sub(add(mul(dDs, DuZs), mul(Ds, add(dDu, dZs))), scl(mul(Zs, dZs), 2.0));
+            const cx dNs = add(add(add(mul(dZs, Q), mul(Zs, dq)), mul(add(dDu, dZs), Fd)), mul(dDu, Fc));
+            const cx dNu = add(add(add(mul(dDs, Q), mul(Ds, dq)), mul(dZs, Fd)), mul(sub(dZs, dDs), Fc));
+            dxs[p] = scl(mul(sub(dNs, mul(xs, dDelta)), iDelta), t);
+            dxu[p] = scl(mul(sub(dNu, mul(xu, dDelta)), iDelta), t);
+            dQ[p] = scl(dq, t);
+            dZu[p] = scl(dZ, t);
+            dden[p] = scl(dDelta, t / (ks * ku));
+            if (p == 2 || p == 3) dden[p] = sub(dden[p], den);  /* 1/(k_s k_u) */
+        }
+        for (c = 0; c < QY; ++c) {
+            const double *e = d + 10 + 6 * c;
+            const cx Y = mk(e[0], e[1]), Hc = mk(e[2], e[3]);
+            const double inv_wc = e[4], wgt = e[5];
+            cx G, dG[NP];
+            switch (KIND[c]) {
+            case 0: G = mul(s2, xs); for (p = 0; p < NP; ++p) dG[p] = mul(s2, dxs[p]); break;
+            case 1: G = mul(s2, xu); for (p = 0; p < NP; ++p) dG[p] = mul(s2, dxu[p]); break;
+            case 2: G = xs; for (p = 0; p < NP; ++p) dG[p] = dxs[p]; break;
+            case 3: G = xu; for (p = 0; p < NP; ++p) dG[p] = dxu[p]; break;
+            default:
+                G = sub(Q, mul(Zu, xu));
+                for (p = 0; p < NP; ++p) dG[p] = sub(sub(dQ[p], mul(dZu[p], xu)), mul(Zu, dxu[p]));
+                break;
+            }
+            cx model = mul(Hc, G);
+            double J[2][MM];
+            const int M = NP + 2 * NCF[c];
+            for (p = 0; p < NP; ++p) {
+                cx dm = mul(Hc, dG[p]);
+                J[0][p] = dm.re; J[1][p] = dm.im;
+            }
+            if (NCF[c] > 0) {
+                cx poly = mk(0, 0), sp = mk(1, 0);  /* sum c_m (j sigma)^m */
+                const double level = 1.0 / wgt;
+                const cx iDL = scl(dvd(mk(1.0, 0.0), mul(den, mk(1.0, om * inv_wc))), level);
+                for (m = 0; m < NCF[c]; ++m) {
+                    const double cr = V[q0[c] + 2 * m], ci = V[q0[c] + 2 * m + 1];
+                    poly = mk(poly.re + (cr * sp.re - ci * sp.im), poly.im + (cr * sp.im + ci * sp.re));
+                    const cx P = mul(sp, iDL);  /* d model / d c_m,re */
+                    J[0][NP + 2 * m] = P.re; J[1][NP + 2 * m] = P.im;
+                    J[0][NP + 2 * m + 1] = -P.im; J[1][NP + 2 * m + 1] = P.re;
+                    sp = mk(-sp.im * sig, sp.re * sig);
+                }
+                const cx tr = mul(poly, iDL);
+                model = add(model, tr);
+                for (p = 0; p < NP; ++p) {  /* d tr / d z_p = -tr dden / den */
+                    const cx dt = mul(mul(tr, dden[p]), iden);
+                    J[0][p] -= dt.re; J[1][p] -= dt.im;
+                }
+            }
+            const double r0 = wgt * (model.re - Y.re), r1 = wgt * (model.im - Y.im);
+            res[(k * QY + c) * 2] = r0;
+            res[(k * QY + c) * 2 + 1] = r1;
+            cost[0] += r0 * r0 + r1 * r1;
+            for (a = 0; a < M; ++a) {
+                J[0][a] *= wgt; J[1][a] *= wgt;
+            }
+            for (a = 0; a < M; ++a) {
+                const double j0 = J[0][a], j1 = J[1][a];
+                double *Hrow = Hl[c] + a * MM;
+                gl[c][a] += j0 * r0 + j1 * r1;
+                for (b = a; b < M; ++b) Hrow[b] += j0 * J[0][b] + j1 * J[1][b];
+            }
+        }
+    }
+    for (c = 0; c < QY; ++c) {  /* local column a is global column a (< NP) or q0 + a - NP */
+        const int M = NP + 2 * NCF[c];
+        for (a = 0; a < M; ++a) {
+            const int ga = a < NP ? a : q0[c] + a - NP;
+            g[ga] += gl[c][a];
+            for (b = a; b < M; ++b) H[ga * NV + (b < NP ? b : q0[c] + b - NP)] += Hl[c][a * MM + b];
+        }
+    }
+    return 0;
+}
+"""
+
+_FUNCS: dict[tuple, object] = {}
+
+
+def _ncoef(deg: int, ac: bool) -> int:
+    # as qcar_id.fit.freqdomain._ncoef (not imported: freqdomain imports this module)
+    return 0 if deg < 0 else deg + 1 + (1 if ac else 0)
+
+
+class BinPass:
+    """The compiled loop for one structure (channels, AC flags, degree), ``K`` bins.
+
+    Same interface as :class:`~qcar_id.fit.freqdomain._BinMap`: :meth:`evaluate`
+    returns ``(cost, J'r, J'J column-major, residuals)``.
+    """
+
+    def __init__(self, cf, lib, ny, nv, K):
+        self._cf, self._lib = cf, lib
+        self.ny, self.nv, self.K = ny, nv, K
+        self.nd = 10 + 6 * ny
+
+    def size1_in(self, i):
+        return (self.nv, 7, self.nd)[i]
+
+    def nnz_in(self, i):
+        return (self.nv, 7, self.nd * self.K)[i]
+
+    def evaluate(self, V, pref, table):
+        """``(cost, J'r, J'J column-major, residuals)`` over all bins (``table``: nd x K, F order)."""
+        V = np.ascontiguousarray(V, dtype=np.float64)
+        pref = np.ascontiguousarray(pref, dtype=np.float64)
+        table = np.asarray(table, dtype=np.float64)
+        table = np.ascontiguousarray(table.ravel(order="F") if table.ndim > 1 else table)
+        nv = self.nv
+        # a wrong size here would be read out of bounds by C
+        if V.size != nv or pref.size != 7 or table.size != self.nd * self.K:
+            raise ValueError(f"qcar_fd_pass takes {nv} variables, 7 parameters and "
+                             f"{self.nd * self.K} table entries; got {V.size}, {pref.size}, "
+                             f"{table.size}")
+        acc = np.zeros(1 + nv + nv * nv)
+        res = np.empty(2 * self.ny * self.K)
+        if self._cf(self.K, V.ctypes.data, pref.ctypes.data, table.ctypes.data,
+                    acc.ctypes.data, res.ctypes.data) != 0:
+            raise RuntimeError("qcar_fd_pass failed")
+        H = acc[1 + nv:].reshape(nv, nv)  # upper triangle, row-major
+        H = np.triu(H) + np.triu(H, 1).T
+        return acc[0], acc[1:1 + nv].copy(), H.ravel(order="F"), res
+
+
+def bin_pass(channels, ac_flags, deg, K):
+    """The compiled loop for this structure and ``K`` bins, or ``None``.
+
+    ``None`` without a working C compiler (or with ``QCAR_ID_NO_COMPILE``): the caller
+    then uses the CasADi per-bin function.
+
+    Parameters
+    ----------
+    channels : sequence of str
+        Output channels (:data:`CHANNEL_CODES`).
+    ac_flags : sequence of bool
+        Per channel, AC-coupled (one more transient coefficient).
+    deg : int
+        Degree of the transient polynomial (< 0: none, Welch-averaged spectra).
+    K : int
+        Bins (rows of the table).
+
+    Returns
+    -------
+    BinPass or None
+    """
+    if os.environ.get("QCAR_ID_NO_COMPILE"):
+        return None
+    ncf = [_ncoef(deg, a) for a in ac_flags]
+    key = (tuple(channels), tuple(ncf))
+    if key not in _FUNCS:
+        ny = len(channels)
+        kinds = ", ".join(str(CHANNEL_CODES[ch]) for ch in channels)
+        src = (f"#define QY {ny}\n#define NV {7 + 2 * sum(ncf)}\n#define MM {7 + 2 * max(ncf + [0])}\n"
+               f"static const int KIND[{ny}] = {{{kinds}}};\n"
+               f"static const int NCF[{ny}] = {{{', '.join(map(str, ncf))}}};\n" + _SOURCE)
+        name = "qcar_fd_pass_" + "_".join(channels) + "_" + "_".join(map(str, ncf))
+        lib = compiled_c(name, src)
+        got = None
+        if lib is not None:
+            cf = lib.qcar_fd_pass
+            cf.restype = ctypes.c_int
+            cf.argtypes = [ctypes.c_long] + [ctypes.c_void_p] * 5
+            got = (cf, lib, ny, 7 + 2 * sum(ncf))
+        _FUNCS[key] = got
+    got = _FUNCS[key]
+    return None if got is None else BinPass(*got, K)

@@ -1,0 +1,131 @@
+"""The frequency-domain fit's C loop over the DFT bins (qcar_id/fit/_fdpass.py).
+
+Checked against the CasADi per-bin function it replaces (to rounding) and against an
+independent reference: the residuals from the numpy state space of
+:func:`qcar_id.model.state_space` (``C (sI - A)^-1 B + D``, the denominator as
+``m_s m_u det(sI - A)``), their Jacobian by central differences, and ``J'r``, ``J'J``
+from that Jacobian.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from qcar_id.fit import _compile
+from qcar_id.fit._fdpass import bin_pass
+from qcar_id.fit.freqdomain import _ncoef, _rj_function
+from qcar_id.model import INPUTS, OUTPUTS, ss_frequency_response, state_space
+from qcar_id.params import QuarterCarParams
+
+pytestmark = pytest.mark.skipif(_compile._compiler() is None, reason="no C compiler")
+
+PREF = np.array([246.0, 45, 33000, 385000, 1400, 100, 10])
+# channels, AC-coupled flags, transient degree (< 0: Welch pseudo-bins, no transient)
+CASES = [
+    (("a_s", "a_u"), (False, False), 4),
+    (("a_s", "F_t"), (False, True), 2),
+    (("x_s", "x_u", "F_t"), (False, False, True), -1),
+    (("a_u",), (False,), 0),
+]
+
+
+def _table(channels, ac_flags, K, rng):
+    """A bin table as FreqDomainRecord builds it (nd x K), random spectra, 0.2-40 Hz."""
+    om = 2 * np.pi * np.sort(rng.uniform(0.2, 40.0, K))
+    rows = [om, om / om.max()]
+    for level in (1e-2, 1e-1, 50.0, 10.0):  # W (m), Wdot (m/s), F_d, F_c (N) spectra
+        rows += [rng.normal(0, level, K), rng.normal(0, level, K)]
+    zk = np.exp(-1j * om / 1000.0)
+    for a in ac_flags:
+        if a:  # a first-order digital high-pass at 0.1 Hz, 1 kHz
+            b0, a1 = 0.99969, -0.99937
+            H = b0 * (1 - zk) / (1 + a1 * zk)
+            inv_wc = 1.0 / (2 * np.pi * 0.1)
+        else:
+            H, inv_wc = np.ones(K, dtype=complex), 0.0
+        rows += [rng.normal(0, 3.0, K), rng.normal(0, 3.0, K), H.real, H.imag, np.full(K, inv_wc),
+                 rng.uniform(0.5, 2.0, K) * 1e-2]
+    return np.vstack(rows)
+
+
+def _reference_residuals(V, channels, ac_flags, deg, table):
+    """Residuals (re, im per channel, bin by bin) from the numpy state space."""
+    th = PREF * np.exp(V[:7])
+    A, B, C, D = state_space(QuarterCarParams.from_array(th))
+    rows = [OUTPUTS.index(c) for c in channels]
+    om, sig = table[0], table[1]
+    s = 1j * om
+    G = ss_frequency_response(A, B, C[rows], D[rows], s)  # K x ny x 4
+    U = np.stack([table[2 + 2 * j] + 1j * table[3 + 2 * j] for j in range(len(INPUTS))], axis=1)
+    den = th[0] * th[1] * np.array([np.linalg.det(si * np.eye(4) - A) for si in s]) / (th[2] * th[3])
+    out = []
+    q = 7
+    for i, a in enumerate(ac_flags):
+        Yr, Yi, Hr, Hi, inv_wc, wgt = table[10 + 6 * i:16 + 6 * i]
+        model = (Hr + 1j * Hi) * np.einsum("ku,ku->k", G[:, i, :], U)
+        nc = _ncoef(deg, a)
+        if nc:
+            coef = V[q:q + 2 * nc:2] + 1j * V[q + 1:q + 2 * nc:2]
+            poly = sum(cm * (1j * sig) ** m for m, cm in enumerate(coef))
+            model = model + poly / (den * (1 + 1j * om * inv_wc)) / wgt
+            q += 2 * nc
+        e = wgt * (model - (Yr + 1j * Yi))
+        out.append(np.stack([e.real, e.imag], axis=1))
+    return np.stack(out, axis=1).ravel()  # bin, channel, (re, im)
+
+
+@pytest.mark.parametrize(("channels", "ac_flags", "deg"), CASES)
+def test_c_loop_matches_the_casadi_bin_function(channels, ac_flags, deg):
+    rng = np.random.default_rng(7)
+    K = 300  # more than one 256-bin chunk of the CasADi map
+    table = _table(channels, ac_flags, K, rng)
+    c_pass = bin_pass(channels, ac_flags, deg, K)
+    ca_map, _ = _rj_function(channels, ac_flags, deg, K)
+    assert c_pass.size1_in(0) == ca_map.size1_in(0) and c_pass.nnz_in(2) == ca_map.nnz_in(2)
+    nv = c_pass.size1_in(0)
+    for trial in range(3):
+        V = rng.normal(0, 0.2, nv) * (trial > 0)
+        got = c_pass.evaluate(V, PREF, table)
+        want = ca_map.evaluate(V, PREF, table)
+        assert got[0] == pytest.approx(want[0], rel=1e-12)
+        for a, b in zip(got[1:], want[1:], strict=True):
+            np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 * np.max(np.abs(b)))
+
+
+@pytest.mark.parametrize(("channels", "ac_flags", "deg"), CASES)
+def test_c_loop_against_the_state_space_and_finite_differences(channels, ac_flags, deg):
+    rng = np.random.default_rng(11)
+    K = 40
+    table = _table(channels, ac_flags, K, rng)
+    c_pass = bin_pass(channels, ac_flags, deg, K)
+    nv = c_pass.size1_in(0)
+    V = rng.normal(0, 0.2, nv)
+    cost, g, H, r = c_pass.evaluate(V, PREF, table.ravel(order="F"))
+    r_ref = _reference_residuals(V, channels, ac_flags, deg, table)
+    np.testing.assert_allclose(r, r_ref, rtol=0, atol=1e-9 * np.max(np.abs(r_ref)))
+    assert cost == pytest.approx(np.sum(r_ref**2), rel=1e-9)
+    h = 1e-6
+    J = np.column_stack([
+        (_reference_residuals(V + h * e, channels, ac_flags, deg, table)
+         - _reference_residuals(V - h * e, channels, ac_flags, deg, table)) / (2 * h)
+        for e in np.eye(nv)])
+    np.testing.assert_allclose(g, J.T @ r_ref, rtol=0, atol=1e-6 * np.max(np.abs(J.T @ r_ref)))
+    JtJ = J.T @ J
+    np.testing.assert_allclose(H.reshape(nv, nv, order="F"), JtJ, rtol=0,
+                               atol=1e-6 * np.max(np.abs(JtJ)))
+
+
+def test_c_loop_refuses_a_table_of_the_wrong_size():
+    c_pass = bin_pass(("a_s", "a_u"), (False, False), 4, 50)
+    with pytest.raises(ValueError, match="table entries"):
+        c_pass.evaluate(np.zeros(27), PREF, np.zeros(22 * 49))
+
+
+def test_without_a_compiler_the_casadi_function_is_used(monkeypatch):
+    monkeypatch.setenv("QCAR_ID_NO_COMPILE", "1")
+    assert bin_pass(("a_s", "a_u"), (False, False), 4, 50) is None
+    from qcar_id.fit.freqdomain import _bin_evaluator, _BinMap
+
+    ev, how = _bin_evaluator(("a_s", "a_u"), (False, False), 4, 50)
+    assert isinstance(ev, _BinMap) and how == "interpreted"
