@@ -3,11 +3,12 @@
 The CasADi per-bin function (:func:`~qcar_id.fit.freqdomain._bin_jacobian`) writes the
 dense ``J'J`` of every bin (729 numbers with 27 variables) that numpy then sums, 256
 bins per call: measured on a 60 s, 1 kHz record (K = 1887 bins, deg 4, two channels)
-2.6 us per bin in the compiled code and 8.9 ms per evaluation in all.  Here the same
-residuals and their exact derivatives are one C loop over the bins that accumulates
+2.6 us per bin in the compiled code and 7.6-8.9 ms per evaluation in all.  Here the
+same residuals and their exact derivatives are one C loop over the bins that accumulates
 cost, ``J'r`` and the upper triangle of ``J'J`` as it goes, using the structure the
 dense function does not see: channel ``c``'s residuals depend on the seven parameters
-and that channel's transient coefficients only.
+and that channel's transient coefficients only (same record: 0.95 us per bin, 1.8 ms
+per evaluation, about half of it the ``J'J`` sums).
 
 Per bin and channel, with ``s = j omega`` and the model of
 :func:`~qcar_id.fit.symbolic.frf_sx` (``Z_s = k_s + s b_s``, ``Z_u = k_u + s b_u``,
