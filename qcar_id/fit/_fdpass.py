@@ -7,8 +7,9 @@ bins per call: measured on a 60 s, 1 kHz record (K = 1887 bins, deg 4, two chann
 same residuals and their exact derivatives are one C loop over the bins that accumulates
 cost, ``J'r`` and the upper triangle of ``J'J`` as it goes, using the structure the
 dense function does not see: channel ``c``'s residuals depend on the seven parameters
-and that channel's transient coefficients only (same record: 0.95 us per bin, 1.8 ms
-per evaluation, about half of it the ``J'J`` sums).
+and that channel's transient coefficients only, and that the coefficients' own block
+of ``J'J`` is a sum of powers of ``sigma`` (same record: 0.8 us per bin, 1.5 ms per
+evaluation).
 
 Per bin and channel, with ``s = j omega`` and the model of
 :func:`~qcar_id.fit.symbolic.frf_sx` (``Z_s = k_s + s b_s``, ``Z_u = k_u + s b_u``,
@@ -22,7 +23,9 @@ of each of ``D_s, D_u, Z_s, Z_u, Q`` with respect to ``theta_p`` is one of ``1``
 ``s^2`` or an input spectrum, so ``dDelta``, ``dx_s = (dN_s - x_s dDelta) / Delta`` and
 ``dx_u`` follow by the product and quotient rules (times ``theta_p``).  The transient
 coefficients enter linearly: ``dr / dc_m = (j sigma)^m / (den L)`` (and ``j`` times that
-for the imaginary part).  No ``-ffast-math`` (:data:`~qcar_id.fit._compile._CFLAGS_C`):
+for the imaginary part), so the products of two of their columns summed over the bins
+are ``sum wgt^2 |1 / (den L)|^2 sigma^(m+n)`` times the real or imaginary part of
+``j^(m-n)``: ``2 nc - 1`` sums instead of ``nc (2 nc + 1)``.  No ``-ffast-math`` (:data:`~qcar_id.fit._compile._CFLAGS_C`):
 every sum adds its terms in the order written; the results agree with the CasADi
 function to rounding (tests/test_fit_fdpass.py).
 """
@@ -69,13 +72,14 @@ int qcar_fd_pass(long K, const double *V, const double *pref, const double *tabl
     /* per channel, over its own columns (the parameters, then its transient coefficients):
        g and the upper triangle of J'J, contiguous rows the inner loop runs along; added
        into acc after the last bin */
-    double gl[QY][MM], Hl[QY][MM * MM];
+    double gl[QY][MM], Hl[QY][MM * MM], Sl[QY][2 * NCMAX + 1];
     double *cost = acc, *g = acc + 1, *H = acc + 1 + NV;
     int p, c, a, b, m, q0[QY];
     long k;
     for (c = 0; c < QY; ++c) {
         for (a = 0; a < MM; ++a) gl[c][a] = 0.0;
         for (a = 0; a < MM * MM; ++a) Hl[c][a] = 0.0;
+        for (a = 0; a < 2 * NCMAX + 1; ++a) Sl[c][a] = 0.0;
         q0[c] = c == 0 ? NP : q0[c - 1] + 2 * NCF[c - 1];
     }
     for (p = 0; p < NP; ++p) th[p] = pref[p] * exp(V[p]);
@@ -156,6 +160,13 @@ int qcar_fd_pass(long K, const double *V, const double *pref, const double *tabl
                     J[0][NP + 2 * m + 1] = -P.im; J[1][NP + 2 * m + 1] = P.re;
                     sp = mk(-sp.im * sig, sp.re * sig);
                 }
+                {  /* the coefficients' block of J'J from sum wgt^2 |iDL|^2 sigma^l */
+                    double w2 = wgt * wgt * (iDL.re * iDL.re + iDL.im * iDL.im);
+                    for (m = 0; m < 2 * NCF[c] - 1; ++m) {
+                        Sl[c][m] += w2;
+                        w2 *= sig;
+                    }
+                }
                 const cx tr = mul(poly, iDL);
                 model = add(model, tr);
                 for (p = 0; p < NP; ++p) {  /* d tr / d z_p = -tr dden / den */
@@ -170,14 +181,29 @@ int qcar_fd_pass(long K, const double *V, const double *pref, const double *tabl
             for (a = 0; a < M; ++a) {
                 J[0][a] *= wgt; J[1][a] *= wgt;
             }
-            for (a = 0; a < M; ++a) {
+            for (a = 0; a < M; ++a) gl[c][a] += J[0][a] * r0 + J[1][a] * r1;
+            for (a = 0; a < NP; ++a) {  /* rows of the parameters */
                 const double j0 = J[0][a], j1 = J[1][a];
                 double *Hrow = Hl[c] + a * MM;
-                gl[c][a] += j0 * r0 + j1 * r1;
                 for (b = a; b < M; ++b) Hrow[b] += j0 * J[0][b] + j1 * J[1][b];
             }
         }
     }
+    /* the coefficients' rows: dr/dc_m = (j sigma)^m iDL (real part; j times it for the
+       imaginary part), so the products of two columns are sum wgt^2 |iDL|^2 sigma^(m+n)
+       times the real or imaginary part of j^(m-n) */
+    for (c = 0; c < QY; ++c)
+        for (a = 0; a < NCF[c]; ++a)
+            for (b = a; b < NCF[c]; ++b) {
+                static const double RE[4] = {1, 0, -1, 0}, IM[4] = {0, 1, 0, -1};
+                const int d = ((a - b) % 4 + 4) % 4;
+                const double S = Sl[c][a + b];
+                double *Hr = Hl[c] + (NP + 2 * a) * MM, *Hi = Hr + MM;
+                Hr[NP + 2 * b] += S * RE[d];
+                Hr[NP + 2 * b + 1] += S * IM[d];
+                if (b > a) Hi[NP + 2 * b] -= S * IM[d];
+                Hi[NP + 2 * b + 1] += S * RE[d];
+            }
     for (c = 0; c < QY; ++c) {  /* local column a is global column a (< NP) or q0 + a - NP */
         const int M = NP + 2 * NCF[c];
         for (a = 0; a < M; ++a) {
@@ -266,7 +292,7 @@ def bin_pass(channels, ac_flags, deg, K):
     if key not in _FUNCS:
         ny = len(channels)
         kinds = ", ".join(str(CHANNEL_CODES[ch]) for ch in channels)
-        src = (f"#define QY {ny}\n#define NV {7 + 2 * sum(ncf)}\n#define MM {7 + 2 * max(ncf + [0])}\n"
+        src = (f"#define QY {ny}\n#define NV {7 + 2 * sum(ncf)}\n#define NCMAX {max(ncf + [0])}\n#define MM {7 + 2 * max(ncf + [0])}\n"
                f"static const int KIND[{ny}] = {{{kinds}}};\n"
                f"static const int NCF[{ny}] = {{{', '.join(map(str, ncf))}}};\n" + _SOURCE)
         name = "qcar_fd_pass_" + "_".join(channels) + "_" + "_".join(map(str, ncf))
