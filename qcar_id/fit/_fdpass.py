@@ -24,10 +24,10 @@ of each of ``D_s, D_u, Z_s, Z_u, Q`` with respect to ``theta_p`` is one of ``1``
 ``dx_u`` follow by the product and quotient rules (times ``theta_p``).  The transient
 coefficients enter linearly: ``dr / dc_m = (j sigma)^m / (den L)`` (and ``j`` times that
 for the imaginary part), so the products of two of their columns summed over the bins
-are ``sum wgt^2 |1 / (den L)|^2 sigma^(m+n)`` times the real or imaginary part of
-``j^(m-n)``: ``2 nc - 1`` sums instead of ``nc (2 nc + 1)``.  No ``-ffast-math`` (:data:`~qcar_id.fit._compile._CFLAGS_C`):
-every sum adds its terms in the order written; the results agree with the CasADi
-function to rounding (tests/test_fit_fdpass.py).
+are ``sum |1 / (den L)|^2 sigma^(m+n)`` times the real or imaginary part of
+``j^(m-n)``: ``2 nc - 1`` sums instead of ``nc (2 nc + 1)``.  No ``-ffast-math``
+(:data:`~qcar_id.fit._compile._CFLAGS_C`): every sum adds its terms in the order written;
+the results agree with the CasADi function to rounding (tests/test_fit_fdpass.py).
 """
 
 from __future__ import annotations
