@@ -24,7 +24,7 @@ import casadi as ca
 import numpy as np
 
 from ._compile import compiled_for
-from .symbolic import MOTION, discretize_sx, frf_sx
+from .symbolic import MOTION, frf_sx
 
 __all__ = ["FreqDomainRecord", "default_band"]
 
@@ -243,17 +243,18 @@ def _sim_matrices(dt, hold, channels, ac):
     The time-domain fit's :func:`~qcar_id.fit.timedomain._matrices_function` when this
     process has it; else the same matrices without its Jacobian with respect to ``z``,
     which the one simulation of :meth:`FreqDomainRecord.simulate` does not use (its
-    graph took half of that function's 0.07 s build).
+    graph took half of that function's 0.07 s build), compiled and loaded from the disk
+    cache (:func:`qcar_id.fit._simpass.sim_matrices`: building even that graph took 25-45 ms
+    of every process, loading it 0.5 ms).
     """
     from .timedomain import _MAT_CACHE, _matrices_key
 
     key = _matrices_key(dt, hold, channels, ac)
     f = _MAT_CACHE.get(key) or _SIM_MATS.get(key)
     if f is None:
-        z = ca.SX.sym("z", _NP)
-        pref = ca.SX.sym("pref", _NP)
-        f = ca.Function("qcar_sim_mats", [z, pref],
-                        list(discretize_sx(pref * ca.exp(z), dt, hold, channels, ac)))
+        from ._simpass import sim_matrices
+
+        f = sim_matrices(dt, hold, channels, ac)
         _SIM_MATS[key] = f
     return f
 
@@ -481,10 +482,28 @@ class FreqDomainRecord:
         ndarray, shape (N, ny)
             Model outputs in the channels' units (m/s^2, N).
         """
-        from .timedomain import simulate_discrete
+        from ._simpass import free_add, normal_equations, sim_function, solve_normal
 
         mats = _sim_matrices(1.0 / self.fs, "hermite", self.channels, self.ac)
         Ad, B0, B1, C, D = (np.asarray(x) for x in mats(V[:_NP], pref)[-5:])
+        n = Ad.shape[0]
+        motion = [ch in MOTION for ch in self.channels]
+        lib = sim_function(n, len(self.channels))
+        if lib is not None:  # one compiled pass: the normal equations of the same least squares
+            y, G, b, kdead = normal_equations(lib, Ad, B0, B1, C, D, self.u, self.y,
+                                              1.0 / self.scale, motion)
+            coef = solve_normal(G, b, y.size)
+            if coef is not None:
+                free_add(lib, Ad, C, coef[:n], y, kdead)
+                y[:, motion] += coef[n:]
+                return y
+        return self._simulate_lstsq(Ad, B0, B1, C, D)
+
+    def _simulate_lstsq(self, Ad, B0, B1, C, D):
+        """:meth:`simulate` in numpy: the free responses stacked as least-squares columns
+        (without a compiler, or when the normal equations are ill-conditioned)."""
+        from .timedomain import simulate_discrete
+
         n = Ad.shape[0]
         y0 = simulate_discrete(Ad, B0, B1, C, D, self.u, np.zeros(n))
         N = self.N

@@ -510,10 +510,15 @@ class TimeDomainRecord:
         ndarray, shape (N, ny)
             Outputs in the channels' units (m/s^2, N).
         """
+        from ._simpass import sim_function
+        from ._simpass import simulate as simulate_c
+
         z = V[:_NP]
         _, _, Ad, B0, B1, C, D = (np.asarray(x) for x in self._mats(z, pref))
         xi0 = self.xi_scale * V[_NP:_NP + self.n]
-        y = simulate_discrete(Ad, B0, B1, C, D, self.u, xi0)
+        lib = sim_function(self.n, self.ny)  # the compiled loop: 20x less than the modal numpy
+        y = (simulate_discrete(Ad, B0, B1, C, D, self.u, xi0) if lib is None else
+             simulate_c(lib, Ad, B0, B1, C, D, self.u, xi0))
         y += (self._O @ V)[None, :]
         return y
 

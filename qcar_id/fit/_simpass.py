@@ -1,0 +1,416 @@
+"""The fitted model simulated over a record for the quality lines, as a small compiled C loop.
+
+A fit's result simulates the fitted discrete model over the whole record
+(:meth:`~qcar_id.fit.freqdomain.FreqDomainRecord.simulate`,
+:meth:`~qcar_id.fit.timedomain.TimeDomainRecord.simulate`).  In numpy that is
+a modal recursion per mode (:func:`~qcar_id.fit.timedomain.simulate_discrete`)
+and, in the frequency domain, the ``n`` free responses ``C Ad^k e_i`` stacked as
+the columns of a least-squares fit of the initial state and the offsets
+(``N ny`` rows): measured 0.21 s of a 60 s, 1 kHz ``qcar-id fit --domain
+frequency`` process, a sixth of it.  Here one C pass over the samples runs the
+forced response and ``Ad^k`` together and accumulates the normal equations
+``A' W A``, ``A' W r`` of that least-squares problem (``W`` the channels'
+weights ``1 / s_c^2``); a second pass adds the free response of the fitted
+initial state.  The columns are equilibrated (scaled to unit norm) before the
+small system is solved: the condition number of the equilibrated matrix is
+below 3 on the shipped records, so the normal equations lose nothing against
+``numpy.linalg.lstsq`` on the stacked columns; when it exceeds
+:data:`COND_MAX` (a state the channels barely see), the caller uses that
+stacked least squares instead.
+
+Compiled once per size (``n`` states, ``ny`` channels, fixed at compile time so
+the loops unroll) with the system compiler and cached like the time-domain
+pass (:func:`~qcar_id.fit._compile.compiled_c`); ``None`` without a compiler or
+with ``QCAR_ID_NO_COMPILE``, the callers then keep their numpy paths.  No
+``-ffast-math``: every sum adds its terms in the order written.
+
+The discrete matrices of the simulation (:func:`sim_matrices`) come from the
+disk cache of compiled CasADi functions (:func:`~qcar_id.fit._compile.compiled_for`):
+building their expression graph took 25-45 ms of every process, loading the
+object 0.5 ms.
+"""
+
+from __future__ import annotations
+
+import ctypes
+
+import numpy as np
+
+from ._compile import compiled_c
+
+__all__ = ["COND_MAX", "free_add", "normal_equations", "sim_function", "sim_matrices",
+           "solve_normal", "simulate"]
+
+#: largest condition number of the equilibrated normal matrix solved as such (that of the
+#: equilibrated stacked columns squared): at 1e8 the solution keeps about 8 digits, like
+#: ``lstsq`` on a problem with large residuals; beyond it the stacked least squares is used
+COND_MAX = 1e8
+
+_SOURCE = r"""
+/* The fitted model over a record (qcar_id/fit/_simpass.py): QN states, QY channels.
+   xi+ = Ad xi + B0 u_k + B1 u_k+1 (u_N = u_N-1), y = C xi + D u_k; matrices row-major,
+   u and y rows su and sy doubles apart (views of wider tables). */
+#include <math.h>
+#define NI 4
+#define QM (QN + QY)
+#define BLOCK 1024
+
+static void step(const double *Ad, const double *B0, const double *B1, const double *uk,
+                 const double *u1, double *x)
+{
+    double xn[QN];
+    int i, l;
+    for (i = 0; i < QN; ++i) {
+        double s = 0.0;
+        for (l = 0; l < QN; ++l) s += Ad[i * QN + l] * x[l];
+        for (l = 0; l < NI; ++l) s += B0[i * NI + l] * uk[l];
+        for (l = 0; l < NI; ++l) s += B1[i * NI + l] * u1[l];
+        xn[i] = s;
+    }
+    for (i = 0; i < QN; ++i) x[i] = xn[i];
+}
+
+static void output(const double *C, const double *D, const double *x, const double *uk,
+                   double *yk)
+{
+    int c, i, l;
+    for (c = 0; c < QY; ++c) {
+        double s = 0.0;
+        for (i = 0; i < QN; ++i) s += C[c * QN + i] * x[i];
+        for (l = 0; l < NI; ++l) s += D[c * NI + l] * uk[l];
+        yk[c] = s;
+    }
+}
+
+/* the outputs from state x_io (updated to the state after the last sample) */
+int qcar_sim_run(long N, const double *Ad, const double *B0, const double *B1, const double *C,
+                 const double *D, const double *u, long su, double *x_io, double *y)
+{
+    double x[QN];
+    long k;
+    int i;
+    for (i = 0; i < QN; ++i) x[i] = x_io[i];
+    for (k = 0; k < N; ++k) {
+        const double *uk = u + k * su, *u1 = k + 1 < N ? uk + su : uk;
+        output(C, D, x, uk, y + k * QY);
+        step(Ad, B0, B1, uk, u1, x);
+    }
+    for (i = 0; i < QN; ++i) x_io[i] = x[i];
+    return 0;
+}
+
+/* y0: the outputs from rest; G (QM x QM, upper triangle), b: the normal equations of the
+   weighted least squares of ym - y0 on the columns C Ad^k e_i (i < QN) and a constant for
+   each channel c with osel[c] >= 0 (column QN + osel[c]), weight w[c]^2; only the first
+   nm = QN + (offset columns) rows and columns are used.  The sums of each block of BLOCK
+   samples are added to the totals block by block (the rounding of N terms grows as
+   N / BLOCK + BLOCK instead of N).  kdead: the samples after which the free responses were
+   dropped (N when they were not). */
+int qcar_sim_normal(long N, const double *Ad, const double *B0, const double *B1,
+                    const double *C, const double *D, const double *u, long su,
+                    const double *ym, long sy, const double *w, const long *osel, double *y0,
+                    double *G, double *b, long *kdead)
+{
+    /* P = C Ad^k: row c holds channel c's free responses to the n unit initial states */
+    double x[QN], P[QY * QN], Pn[QY * QN], Gb[QM * QM], bb[QM], thr[QY];
+    int i, j, l, c, live = 1;
+    long k, k0;
+    for (i = 0; i < QN; ++i) x[i] = 0.0;
+    for (i = 0; i < QY * QN; ++i) P[i] = C[i];
+    for (c = 0; c < QY; ++c) {
+        thr[c] = 0.0;
+        for (j = 0; j < QN; ++j)
+            if (fabs(C[c * QN + j]) > thr[c]) thr[c] = fabs(C[c * QN + j]);
+        thr[c] *= 1e-30;
+    }
+    *kdead = N;
+    for (i = 0; i < QM * QM; ++i) G[i] = 0.0;
+    for (i = 0; i < QM; ++i) b[i] = 0.0;
+    for (k0 = 0; k0 < N; k0 += BLOCK) {
+        long k1 = k0 + BLOCK < N ? k0 + BLOCK : N;
+        for (i = 0; i < QM * QM; ++i) Gb[i] = 0.0;
+        for (i = 0; i < QM; ++i) bb[i] = 0.0;
+        for (k = k0; k < k1; ++k) {
+            const double *uk = u + k * su, *u1 = k + 1 < N ? uk + su : uk, *yk = ym + k * sy;
+            double *y0k = y0 + k * QY;
+            output(C, D, x, uk, y0k);
+            for (c = 0; c < QY; ++c) {
+                double r = yk[c] - y0k[c], w2 = w[c] * w[c];
+                const double *a = P + c * QN;
+                long o = osel[c];
+                if (live)
+                    for (j = 0; j < QN; ++j) {
+                        double p = w2 * a[j];
+                        bb[j] += p * r;
+                        for (l = j; l < QN; ++l) Gb[j * QM + l] += p * a[l];
+                        if (o >= 0) Gb[j * QM + QN + o] += p;
+                    }
+                if (o >= 0) {
+                    Gb[(QN + o) * QM + QN + o] += w2;
+                    bb[QN + o] += w2 * r;
+                }
+            }
+            step(Ad, B0, B1, uk, u1, x);
+            if (live) {
+                for (c = 0; c < QY; ++c)
+                    for (j = 0; j < QN; ++j) {
+                        double s = 0.0;
+                        for (l = 0; l < QN; ++l) s += P[c * QN + l] * Ad[l * QN + j];
+                        Pn[c * QN + j] = s;
+                    }
+                for (i = 0; i < QY * QN; ++i) P[i] = Pn[i];
+                /* the free responses decayed below 1e-30 of their start: their further terms
+                   lie 30 orders of magnitude (in G 60) below the sums; no longer propagated,
+                   and the fitted initial state's response is added up to here */
+                if ((k & 63) == 63) {
+                    live = 0;
+                    for (c = 0; c < QY; ++c)
+                        for (j = 0; j < QN; ++j)
+                            if (fabs(P[c * QN + j]) >= thr[c]) live = 1;
+                    if (!live) *kdead = k + 1;
+                }
+            }
+        }
+        for (i = 0; i < QM * QM; ++i) G[i] += Gb[i];
+        for (i = 0; i < QM; ++i) b[i] += bb[i];
+    }
+    return 0;
+}
+
+/* y_k += C Ad^k z (z updated to Ad^N z): the free response of the fitted initial state */
+int qcar_sim_free(long N, const double *Ad, const double *C, double *z_io, double *y)
+{
+    double z[QN], zn[QN];
+    int i, l, c, live = 1;
+    long k;
+    for (i = 0; i < QN; ++i) z[i] = z_io[i];
+    for (k = 0; k < N && live; ++k) {
+        for (c = 0; c < QY; ++c) {
+            double s = 0.0;
+            for (i = 0; i < QN; ++i) s += C[c * QN + i] * z[i];
+            y[k * QY + c] += s;
+        }
+        for (i = 0; i < QN; ++i) {
+            double s = 0.0;
+            for (l = 0; l < QN; ++l) s += Ad[i * QN + l] * z[l];
+            zn[i] = s;
+        }
+        for (i = 0; i < QN; ++i) z[i] = zn[i];
+        if ((k & 63) == 63) {
+            live = 0;
+            for (i = 0; i < QN; ++i) {
+                if (fabs(z[i]) < 1e-200) z[i] = 0.0;
+                else live = 1;
+            }
+        }
+    }
+    for (i = 0; i < QN; ++i) z_io[i] = z[i];
+    return 0;
+}
+"""
+
+_LIBS: dict[tuple, object] = {}
+
+
+def _lib(n: int, ny: int):
+    key = (n, ny)
+    if key not in _LIBS:
+        lib = compiled_c(f"qcar_sim_n{n}_y{ny}", f"#define QN {n}\n#define QY {ny}\n" + _SOURCE)
+        if lib is not None:
+            vp, lg = ctypes.c_void_p, ctypes.c_long
+            lib.qcar_sim_run.argtypes = [lg] + [vp] * 6 + [lg, vp, vp]
+            lib.qcar_sim_normal.argtypes = [lg] + [vp] * 6 + [lg, vp, lg] + [vp] * 6
+            lib.qcar_sim_free.argtypes = [lg, vp, vp, vp, vp]
+            for f in (lib.qcar_sim_run, lib.qcar_sim_normal, lib.qcar_sim_free):
+                f.restype = ctypes.c_int
+        _LIBS[key] = lib
+    return _LIBS[key]
+
+
+def sim_function(n: int, ny: int):
+    """The compiled loops for ``n`` states and ``ny`` channels, or ``None`` (no compiler,
+    or ``QCAR_ID_NO_COMPILE`` set)."""
+    return _lib(n, ny)
+
+
+def _mat(a, shape) -> np.ndarray:
+    a = np.ascontiguousarray(a, dtype=np.float64)
+    if a.shape != shape:
+        raise ValueError(f"matrix of shape {a.shape}, expected {shape}")
+    return a
+
+
+def _rows(a: np.ndarray, width: int) -> tuple[np.ndarray, int]:
+    """``a`` (rows of ``width`` float64 numbers, contiguous within a row) and its row stride
+    in numbers; a copy when it is not laid out so (C reads it by pointer)."""
+    a = np.asarray(a)
+    if (a.dtype != np.float64 or a.ndim != 2 or a.shape[1] != width or a.strides[1] != 8
+            or a.strides[0] % 8 or a.strides[0] < 8 * width):
+        a = np.ascontiguousarray(a, dtype=np.float64)
+        if a.ndim != 2 or a.shape[1] != width:
+            raise ValueError(f"array of shape {a.shape}, expected (N, {width})")
+    return a, a.strides[0] // 8
+
+
+def _matrices(Ad, B0, B1, C, D):
+    n, ny = np.shape(Ad)[0], np.shape(C)[0]
+    return (_mat(Ad, (n, n)), _mat(B0, (n, 4)), _mat(B1, (n, 4)), _mat(C, (ny, n)),
+            _mat(D, (ny, 4)))
+
+
+def simulate(lib, Ad, B0, B1, C, D, u, xi0) -> np.ndarray:
+    """:func:`~qcar_id.fit.timedomain.simulate_discrete` by the compiled loop ``lib``
+    (:func:`sim_function`): the outputs from the initial state ``xi0``.
+
+    Parameters
+    ----------
+    lib : ctypes.CDLL
+        From :func:`sim_function` for these sizes.
+    Ad, B0, B1, C, D : ndarray
+        Discrete model (:func:`~qcar_id.fit.symbolic.discretize_sx`), SI.
+    u : ndarray, shape (N, 4)
+        Inputs ``w`` (m), ``w_dot`` (m/s), ``F_d``, ``F_c`` (N); rows may be apart (a view).
+    xi0 : ndarray, shape (n,)
+        Initial state (m, m/s; filter states in the channel's unit).
+
+    Returns
+    -------
+    ndarray, shape (N, ny)
+        Outputs in the channels' units (m/s^2, m, N).
+    """
+    Ad, B0, B1, C, D = _matrices(Ad, B0, B1, C, D)
+    u, su = _rows(u, 4)
+    x = _mat(np.array(xi0, dtype=np.float64), (Ad.shape[0],)).copy()
+    y = np.empty((u.shape[0], C.shape[0]))
+    lib.qcar_sim_run(u.shape[0], *(a.ctypes.data for a in (Ad, B0, B1, C, D, u)), su,
+                     x.ctypes.data, y.ctypes.data)
+    return y
+
+
+def normal_equations(lib, Ad, B0, B1, C, D, u, y, weight, offset):
+    """The outputs from rest and the normal equations of the initial state and offsets.
+
+    Parameters
+    ----------
+    lib : ctypes.CDLL
+        From :func:`sim_function` for these sizes.
+    Ad, B0, B1, C, D : ndarray
+        Discrete model, SI.
+    u : ndarray, shape (N, 4)
+        Inputs (m, m/s, N, N).
+    y : ndarray, shape (N, ny)
+        Measured channels (their units).
+    weight : ndarray, shape (ny,)
+        Residual weight of each channel (``1 / s_c``, per channel unit).
+    offset : sequence of bool, length ny
+        Which channels get a constant offset (a column each, after the ``n`` states).
+
+    Returns
+    -------
+    y0 : ndarray, shape (N, ny)
+        Outputs from rest.
+    G : ndarray, shape (m, m)
+        ``A' W A`` (symmetric), ``m = n`` plus the offsets; ``A`` the columns
+        ``C Ad^k e_i`` of the states then a constant per offset channel, ``W`` the
+        squared weights.
+    b : ndarray, shape (m,)
+        ``A' W (y - y0)``.
+    kdead : int
+        Samples after which the free responses had decayed below 1e-30 of their start
+        (``C``) and were dropped from the sums (``N`` when they did not): add the fitted
+        initial state's response over these samples (:func:`free_add`).
+    """
+    Ad, B0, B1, C, D = _matrices(Ad, B0, B1, C, D)
+    n, ny = Ad.shape[0], C.shape[0]
+    u, su = _rows(u, 4)
+    ym, sy = _rows(y, ny)
+    if ym.shape[0] != u.shape[0]:
+        raise ValueError(f"{u.shape[0]} input rows but {ym.shape[0]} output rows")
+    w = _mat(weight, (ny,))
+    osel = np.full(ny, -1, dtype=np.int64)
+    where = np.flatnonzero(np.asarray(offset, dtype=bool))
+    osel[where] = np.arange(where.size)
+    m = n + ny
+    y0 = np.empty((u.shape[0], ny))
+    G = np.empty((m, m))
+    b = np.empty(m)
+    kdead = np.zeros(1, dtype=np.int64)
+    lib.qcar_sim_normal(u.shape[0], *(a.ctypes.data for a in (Ad, B0, B1, C, D, u)), su,
+                        ym.ctypes.data, sy, w.ctypes.data, osel.ctypes.data, y0.ctypes.data,
+                        G.ctypes.data, b.ctypes.data, kdead.ctypes.data)
+    nm = n + where.size
+    G = np.triu(G[:nm, :nm])
+    return y0, G + np.triu(G, 1).T, b[:nm], int(kdead[0])
+
+
+def solve_normal(G: np.ndarray, b: np.ndarray, rows: int) -> np.ndarray | None:
+    """``G c = b`` with the columns equilibrated, or ``None`` when that is not as good as
+    ``numpy.linalg.lstsq`` on the ``rows`` stacked rows.
+
+    ``None`` when a column is zero, the equilibrated ``G`` has a condition number above
+    :data:`COND_MAX`, or ``G`` itself one at which ``lstsq`` (``rcond = eps max(rows, m)``
+    of the stacked columns' singular values) would drop a direction.
+    """
+    d = np.sqrt(np.diag(G))
+    if not np.all(np.isfinite(G)) or not np.all(d > 0):
+        return None
+    Gs = G / np.outer(d, d)
+    ev = np.linalg.eigvalsh(Gs)
+    if not ev[0] > ev[-1] / COND_MAX:
+        return None
+    ev_raw = np.linalg.eigvalsh(G)  # lstsq's cut: singular values below eps * rows of the largest
+    if not ev_raw[0] > 100 * (np.finfo(float).eps * max(rows, G.shape[0])) ** 2 * ev_raw[-1]:
+        return None
+    return np.linalg.solve(Gs, b / d) / d
+
+
+def free_add(lib, Ad, C, z, y: np.ndarray, upto: int | None = None) -> None:
+    """``y_k += C Ad^k z`` in place for ``k < upto`` (default all; ``y`` C-contiguous, shape
+    (N, ny))."""
+    Ad, C = _mat(Ad, np.shape(Ad)), _mat(C, np.shape(C))
+    if not (y.dtype == np.float64 and y.flags.c_contiguous and y.shape[1] == C.shape[0]):
+        raise ValueError("free_add adds to a C-contiguous float64 array of the channels")
+    zz = _mat(np.array(z, dtype=np.float64), (Ad.shape[0],)).copy()
+    k = y.shape[0] if upto is None else min(int(upto), y.shape[0])
+    lib.qcar_sim_free(k, Ad.ctypes.data, C.ctypes.data, zz.ctypes.data, y.ctypes.data)
+
+
+def _build_sim_matrices(dt, hold, channels, ac):
+    import casadi as ca
+
+    from .symbolic import discretize_sx
+
+    z = ca.SX.sym("z", 7)
+    pref = ca.SX.sym("pref", 7)
+    return ca.Function("qcar_sim_mats", [z, pref],
+                       list(discretize_sx(pref * ca.exp(z), dt, hold, channels, ac)))
+
+
+def sim_matrices(dt, hold, channels, ac):
+    """``(z, pref) -> (Ad, B0, B1, C, D)``: the discrete model at the parameters, compiled and
+    loaded from the disk cache (:func:`~qcar_id.fit._compile.compiled_for`; the interpreted
+    CasADi function without a compiler).
+
+    Parameters
+    ----------
+    dt : float
+        Sample period, s.
+    hold : str
+        Input hold (:data:`qcar_id.fit.symbolic.HOLDS`).
+    channels : sequence of str
+        Output channels.
+    ac : dict
+        ``{"F_t": (b, a, fc)}`` for an AC-coupled channel (``b``, ``a`` enter the model).
+
+    Returns
+    -------
+    casadi.Function
+    """
+    from ._compile import compiled_for
+    from .symbolic import discretize_sx
+
+    args = (float(dt), hold, tuple(channels),
+            tuple(sorted((k, tuple(map(float, v[0])), tuple(map(float, v[1]))) for k, v in ac.items())))
+    f, _ = compiled_for("qcar_sim_mats", args, lambda: _build_sim_matrices(dt, hold, channels, ac),
+                        (_build_sim_matrices, discretize_sx))
+    return f
