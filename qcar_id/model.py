@@ -26,7 +26,6 @@ from math import factorial
 from typing import TYPE_CHECKING
 
 import numpy as np
-from numpy.polynomial import Polynomial as _P
 
 from .errors import UsageError
 from .params import QuarterCarParams
@@ -183,6 +182,78 @@ def lti(
     A, B, C, D = state_space(p)
     idx = [OUTPUTS.index(o) for o in outputs]
     return signal.StateSpace(A, B, C[idx], D[idx])
+
+
+def _trim(c: np.ndarray) -> np.ndarray:
+    """``numpy.polynomial.polyutils.trimseq``: no trailing zero coefficients (one kept)."""
+    n = c.size
+    while n > 1 and c[n - 1] == 0:
+        n -= 1
+    return c[:n]
+
+
+class _P:
+    """The arithmetic of :class:`numpy.polynomial.Polynomial` that :func:`transfer_function`
+    uses (``+``, ``-``, ``*`` with polynomials and scalars, integer powers, ``.coef``): the
+    same operations in the same order as numpy's, so the same numbers to the last bit, without
+    importing :mod:`numpy.polynomial` (13-16 ms of every ``qcar-id fit`` process, whose data
+    checks call :func:`frequency_response`)."""
+
+    __slots__ = ("coef",)
+    __array_ufunc__ = None  # numpy scalars defer to __rmul__ etc., as with Polynomial
+
+    def __init__(self, coef):
+        self.coef = np.array(coef, dtype=float, ndmin=1)
+
+    @staticmethod
+    def _c(x) -> np.ndarray:  # polyutils.as_series: a trimmed float64 copy
+        return _trim(np.array(x.coef if isinstance(x, _P) else x, dtype=float, ndmin=1)).copy()
+
+    @staticmethod
+    def _add(c1, c2):
+        c1, c2 = _P._c(c1), _P._c(c2)
+        if c1.size > c2.size:
+            c1[:c2.size] += c2
+            return _P(_trim(c1))
+        c2[:c1.size] += c1
+        return _P(_trim(c2))
+
+    @staticmethod
+    def _sub(c1, c2):
+        c1, c2 = _P._c(c1), _P._c(c2)
+        if c1.size > c2.size:
+            c1[:c2.size] -= c2
+            return _P(_trim(c1))
+        c2 = -c2
+        c2[:c1.size] += c1
+        return _P(_trim(c2))
+
+    def __add__(self, other):
+        return _P._add(self, other)
+
+    def __radd__(self, other):
+        return _P._add(other, self)
+
+    def __sub__(self, other):
+        return _P._sub(self, other)
+
+    def __rsub__(self, other):
+        return _P._sub(other, self)
+
+    def __mul__(self, other):
+        return _P(_trim(np.convolve(_P._c(self), _P._c(other))))
+
+    def __rmul__(self, other):
+        return _P(_trim(np.convolve(_P._c(other), _P._c(self))))
+
+    def __pow__(self, k: int):
+        c = _P._c(self)
+        if k == 0:
+            return _P([1.0])
+        prd = c
+        for _ in range(2, int(k) + 1):
+            prd = np.convolve(prd, c)
+        return _P(prd)
 
 
 def transfer_function(p: QuarterCarParams, output: str, input: str) -> tuple[np.ndarray, np.ndarray]:
