@@ -6,7 +6,6 @@ import contextlib
 import json
 import math
 import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -66,6 +65,8 @@ def atomic_path(path: str | Path, *, force: bool = False):
     :class:`~qcar_id.errors.OutputExistsError`.
     """
     path = check_output(path, force=force)
+    import tempfile  # here: a command that writes nothing does not import it (6 ms)
+
     parent = path.parent if str(path.parent) else Path(".")
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=parent)
     os.close(fd)

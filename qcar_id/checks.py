@@ -29,6 +29,7 @@ on the shipped datasets (``datasets/*.h5``, ``datasets/reference/*.h5``).
 
 from __future__ import annotations
 
+import sys
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -321,12 +322,14 @@ def check_record(rec: Record, params=None, channels=None, *, detrend: bool = Fal
 def check_records(records, params=None, channels=None, *, detrend: bool = False) -> list[Finding]:
     """:func:`check_record` on each record (:func:`check_lazy_record` on a
     :class:`~qcar_id.stream.LazyRecord`); the findings of all, in order."""
-    from .stream import LazyRecord
-
-    recs = [records] if isinstance(records, (Record, LazyRecord)) else list(records)
+    # a LazyRecord exists only once qcar_id.stream is imported: a fit of records read whole
+    # does not import it for this test (4 ms)
+    stream = sys.modules.get(f"{__package__}.stream")
+    lazy = (stream.LazyRecord,) if stream is not None else ()
+    recs = [records] if isinstance(records, (Record, *lazy)) else list(records)
     out: list[Finding] = []
     for r in recs:
-        check = check_lazy_record if isinstance(r, LazyRecord) else check_record
+        check = check_lazy_record if isinstance(r, lazy) else check_record
         out += check(r, params, channels, detrend=detrend)
     return out
 

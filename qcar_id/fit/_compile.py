@@ -31,7 +31,6 @@ import os
 import shutil
 import subprocess
 import sys
-import tempfile
 from pathlib import Path
 
 import casadi as ca
@@ -134,6 +133,8 @@ def _cc_shared(cc: str, flags, write, so: Path) -> bool:
     """Compile the C file ``write(folder)`` puts in a temporary folder beside ``so`` into
     the shared object ``so``, moved there atomically (concurrent processes never see half a
     file); ``False`` when that fails."""
+    import tempfile  # here: a process that finds every object cached does not import it
+
     try:
         so.parent.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryDirectory(dir=so.parent) as tmp:
