@@ -207,3 +207,24 @@ def test_a_fits_quality_figures_are_those_of_the_numpy_path(domain, monkeypatch)
         for c in a:
             assert np.max(np.abs(a[c] - b[c])) <= 1e-11 * np.abs(b[c]).max()
     assert got.verdict == want.verdict
+
+
+@pytest.mark.parametrize(("channels", "ac"), [(("a_s", "a_u"), {}), (("a_s", "a_u", "F_t"), AC)])
+def test_the_welch_records_quality_simulation_is_the_numpy_paths(channels, ac, monkeypatch):
+    from qcar_id.fit.welch import WelchFreqDomainRecord
+
+    N, fs = 40000, 1000.0  # the state's columns over the first segment (4096 samples) only
+    u = _inputs(N, fs, 12)
+    z = np.array([0.02, -0.05, 0.1, 0.0, -0.1, 0.05, 0.2])
+    Ad, B0, B1, C, D = _mats("hermite", channels, ac, z)
+    _lib(Ad.shape[0], C.shape[0])
+    y = td.simulate_discrete(Ad, B0, B1, C, D, u, np.full(Ad.shape[0], 1e-3))
+    y = y + np.random.default_rng(4).normal(0, 0.05, y.shape) * y.std(axis=0) + 0.1 * y.std(axis=0)
+    scale = np.sqrt(np.mean(y**2, axis=0))
+    part = WelchFreqDomainRecord(u, y, scale, fs, channels, ac, (0.5, 40.0), 4096)
+    V = np.zeros(part.nv)
+    V[:7] = -z / 2
+    got = part.simulate(V, PREF)
+    monkeypatch.setattr(_simpass, "sim_function", lambda n, ny: None)
+    want = part.simulate(V, PREF)
+    assert np.max(np.abs(got - want)) <= 1e-10 * np.abs(want).max()

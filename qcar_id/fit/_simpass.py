@@ -104,12 +104,13 @@ int qcar_sim_run(long N, const double *Ad, const double *B0, const double *B1, c
    each channel c with osel[c] >= 0 (column QN + osel[c]), weight w[c]^2; only the first
    nm = QN + (offset columns) rows and columns are used.  The sums of each block of BLOCK
    samples are added to the totals block by block (the rounding of N terms grows as
-   N / BLOCK + BLOCK instead of N).  kdead: the samples after which the free responses were
-   dropped (N when they were not). */
+   N / BLOCK + BLOCK instead of N).  The free-response columns cover the first nfree samples;
+   kdead: the samples after which they were dropped (nfree, or fewer where they had decayed
+   below 1e-30 of their start). */
 int qcar_sim_normal(long N, const double *Ad, const double *B0, const double *B1,
                     const double *C, const double *D, const double *u, long su,
                     const double *ym, long sy, const double *w, const long *osel, double *y0,
-                    double *G, double *b, long *kdead)
+                    double *G, double *b, long nfree, long *kdead)
 {
     /* P = C Ad^k: row c holds channel c's free responses to the n unit initial states */
     double x[QN], P[QY * QN], Pn[QY * QN], Gb[QM * QM], bb[QM], thr[QY];
@@ -133,6 +134,10 @@ int qcar_sim_normal(long N, const double *Ad, const double *B0, const double *B1
         for (k = k0; k < k1; ++k) {
             const double *uk = u + k * su, *u1 = k + 1 < N ? uk + su : uk, *yk = ym + k * sy;
             double *y0k = y0 + k * QY;
+            if (live && k == nfree) {  /* the free responses count over the first nfree only */
+                live = 0;
+                *kdead = k;
+            }
             output(C, D, x, uk, y0k);
             for (c = 0; c < QY; ++c) {
                 double r = yk[c] - y0k[c], w2 = w[c] * w[c];
@@ -219,7 +224,7 @@ def _lib(n: int, ny: int):
         if lib is not None:
             vp, lg = ctypes.c_void_p, ctypes.c_long
             lib.qcar_sim_run.argtypes = [lg] + [vp] * 6 + [lg, vp, vp]
-            lib.qcar_sim_normal.argtypes = [lg] + [vp] * 6 + [lg, vp, lg] + [vp] * 6
+            lib.qcar_sim_normal.argtypes = [lg] + [vp] * 6 + [lg, vp, lg] + [vp] * 5 + [lg, vp]
             lib.qcar_sim_free.argtypes = [lg, vp, vp, vp, vp]
             for f in (lib.qcar_sim_run, lib.qcar_sim_normal, lib.qcar_sim_free):
                 f.restype = ctypes.c_int
@@ -287,7 +292,7 @@ def simulate(lib, Ad, B0, B1, C, D, u, xi0) -> np.ndarray:
     return y
 
 
-def normal_equations(lib, Ad, B0, B1, C, D, u, y, weight, offset):
+def normal_equations(lib, Ad, B0, B1, C, D, u, y, weight, offset, nfree=None):
     """The outputs from rest and the normal equations of the initial state and offsets.
 
     Parameters
@@ -304,6 +309,8 @@ def normal_equations(lib, Ad, B0, B1, C, D, u, y, weight, offset):
         Residual weight of each channel (``1 / s_c``, per channel unit).
     offset : sequence of bool, length ny
         Which channels get a constant offset (a column each, after the ``n`` states).
+    nfree : int, optional
+        The state columns cover the first ``nfree`` samples only (zero after); default all.
 
     Returns
     -------
@@ -317,8 +324,8 @@ def normal_equations(lib, Ad, B0, B1, C, D, u, y, weight, offset):
         ``A' W (y - y0)``.
     kdead : int
         Samples after which the free responses had decayed below 1e-30 of their start
-        (``C``) and were dropped from the sums (``N`` when they did not): add the fitted
-        initial state's response over these samples (:func:`free_add`).
+        (``C``) and were dropped from the sums (``nfree`` when they did not): add the
+        fitted initial state's response over these samples (:func:`free_add`).
     """
     Ad, B0, B1, C, D = _matrices(Ad, B0, B1, C, D)
     n, ny = Ad.shape[0], C.shape[0]
@@ -331,13 +338,15 @@ def normal_equations(lib, Ad, B0, B1, C, D, u, y, weight, offset):
     where = np.flatnonzero(np.asarray(offset, dtype=bool))
     osel[where] = np.arange(where.size)
     m = n + ny
-    y0 = np.empty((u.shape[0], ny))
+    N = u.shape[0]
+    y0 = np.empty((N, ny))
     G = np.empty((m, m))
     b = np.empty(m)
     kdead = np.zeros(1, dtype=np.int64)
     lib.qcar_sim_normal(u.shape[0], *(a.ctypes.data for a in (Ad, B0, B1, C, D, u)), su,
                         ym.ctypes.data, sy, w.ctypes.data, osel.ctypes.data, y0.ctypes.data,
-                        G.ctypes.data, b.ctypes.data, kdead.ctypes.data)
+                        G.ctypes.data, b.ctypes.data, N if nfree is None else min(int(nfree), N),
+                        kdead.ctypes.data)
     nm = n + where.size
     G = np.triu(G[:nm, :nm])
     return y0, G + np.triu(G, 1).T, b[:nm], int(kdead[0])

@@ -226,14 +226,26 @@ class WelchFreqDomainRecord(FreqDomainRecord):
         ndarray, shape (N, ny)
             Model outputs in the channels' units (m/s^2, N).
         """
-        from .timedomain import _matrices_function, free_responses
+        from ._simpass import free_add, normal_equations, sim_function
+        from .freqdomain import _sim_matrices
+        from .timedomain import free_responses
 
-        mats = _matrices_function(1.0 / self.fs, "hermite", self.channels, self.ac)
-        _, _, Ad, B0, B1, C, D = (np.asarray(x) for x in mats(V[:_NP], pref))
-        y0 = simulate_chunked(Ad, B0, B1, C, D, self.u, chunk=chunk)
+        mats = _sim_matrices(1.0 / self.fs, "hermite", self.channels, self.ac)
+        Ad, B0, B1, C, D = (np.asarray(x) for x in mats(V[:_NP], pref)[-5:])
         n = Ad.shape[0]
         ny = len(self.channels)
         M = min(self.N, self.nperseg)
+        lib = sim_function(n, ny)
+        if lib is not None:  # the same sums in one compiled pass (the state's over M samples)
+            motion = [ch in MOTION for ch in self.channels]
+            y, G, b, kdead = normal_equations(lib, Ad, B0, B1, C, D, self.u, self.y,
+                                              1.0 / np.asarray(self.scale, dtype=float), motion,
+                                              nfree=M)
+            coef = np.linalg.lstsq(G, b, rcond=None)[0]
+            free_add(lib, Ad, C, coef[:n], y, kdead)
+            y[:, motion] += coef[n:]
+            return y
+        y0 = simulate_chunked(Ad, B0, B1, C, D, self.u, chunk=chunk)
         basis = free_responses(Ad, C, M)  # (M, ny, n)
         off = [i for i, ch in enumerate(self.channels) if ch in MOTION]
         w2 = 1.0 / np.asarray(self.scale, dtype=float) ** 2
