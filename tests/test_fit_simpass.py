@@ -228,3 +228,21 @@ def test_the_welch_records_quality_simulation_is_the_numpy_paths(channels, ac, m
     monkeypatch.setattr(_simpass, "sim_function", lambda n, ny: None)
     want = part.simulate(V, PREF)
     assert np.max(np.abs(got - want)) <= 1e-10 * np.abs(want).max()
+
+
+@pytest.mark.parametrize(("hold", "offsets"), [("hermite", True), ("tustin", False)])
+def test_the_validation_simulation_is_the_numpy_paths(hold, offsets, monkeypatch):
+    from qcar_id.fit import validate
+    from qcar_id.params import load_params
+
+    rec = read_record(ROOT / "datasets/rig_random.h5")
+    p = load_params("thesis-initial")
+    _lib(5, 3)
+    ch = ("a_s", "a_u", "F_t")
+    _, _, got, off, _ = validate._simulate(rec, p, ch, hold, offsets)
+    monkeypatch.setattr(_simpass, "sim_function", lambda n, ny: None)
+    _, _, want, off_ref, _ = validate._simulate(rec, p, ch, hold, offsets)
+    assert np.max(np.abs(got - want) / np.abs(want).max(axis=0)) <= 1e-11
+    assert off.keys() == off_ref.keys()
+    for c in off:
+        assert off[c] == pytest.approx(off_ref[c], rel=1e-9, abs=1e-12)

@@ -295,10 +295,21 @@ def _simulate(rec: Record, p: QuarterCarParams, channels, hold: str, offsets: bo
     _, _, Ad, B0, B1, C, D = (np.asarray(x) for x in mats(np.zeros(7), p.as_array()))
     n = Ad.shape[0]
     N = u.shape[0]
+    off_ch = [c for c in channels if c in MOTION] if offsets else []
+    from ._simpass import free_add, normal_equations, sim_function, solve_normal
+
+    lib = sim_function(n, len(channels))
+    if lib is not None:  # the same least squares from one compiled pass (qcar_id/fit/_simpass.py)
+        ym, G, b, kdead = normal_equations(lib, Ad, B0, B1, C, D, u, y, 1.0 / scale,
+                                           [c in off_ch for c in channels])
+        coef = solve_normal(G, b, ym.size)
+        if coef is not None:
+            free_add(lib, Ad, C, coef[:n], ym, kdead)
+            ym[:, [c in off_ch for c in channels]] += coef[n:]
+            return u, y, ym, dict(zip(off_ch, (float(v) for v in coef[n:]), strict=True)), notes
     y0 = simulate_discrete(Ad, B0, B1, C, D, u, np.zeros(n))
     basis = free_responses(Ad, C, N)
     cols = [basis[:, :, i].ravel(order="F") for i in range(n)]
-    off_ch = [c for c in channels if c in MOTION] if offsets else []
     for c in off_ch:
         o = np.zeros((N, len(channels)))
         o[:, list(channels).index(c)] = 1.0
