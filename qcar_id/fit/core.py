@@ -297,14 +297,37 @@ def _frequency_part(rec, u, y, scale, ac, options, notes):
                             options.transient_order, rec.label)
 
 
+def _warm_part(rec, u, y, scale, ac, options, notes):
+    """The frequency-domain problem a time-domain fit of ``rec`` starts from.
+
+    A record longer than ``options.welch_above_s``: the frequency-domain fit's own problem
+    (Welch-averaged spectra).  A shorter one: Welch-averaged spectra of segments of
+    ``min(welch_segment_s, duration / WARM_SEGMENTS)``, no transient variables; measured
+    cheaper than its full DFT (fewer bins and variables) and as close a start.
+    """
+    if options.welch_above_s is not None and rec.duration_s > options.welch_above_s:
+        return _frequency_part(rec, u, y, scale, ac, options, notes)
+    from .welch import WelchFreqDomainRecord
+
+    seg_s = min(options.welch_segment_s, rec.duration_s / WARM_SEGMENTS)
+    return WelchFreqDomainRecord(u, y, scale, rec.sample_rate_hz, options.channels, ac,
+                                 options.band, round(seg_s * rec.sample_rate_hz), rec.label,
+                                 options.welch_weights)
+
+
+#: A record shorter than ``welch_above_s`` is warm-started from Welch segments of at most
+#: its duration / WARM_SEGMENTS (7 half-overlapping segments of a quarter of it).
+WARM_SEGMENTS = 4
+
+
 def _warm_start(recs, options, pref, lb, ub, notes):
     """The seven log-parameters of the frequency-domain fit of ``recs`` and their bound
     multipliers, or ``None``.
 
-    A time-domain fit of a long record (:attr:`FitOptions.time_warm_start`) starts from
-    there: every time-domain iteration is a pass over the whole record, a frequency-domain
-    one (Welch-averaged spectra) costs next to nothing, and the two optima lie close, so
-    IPOPT needs a few time-domain iterations instead of 16.  The answer is still the
+    A time-domain fit (:attr:`FitOptions.time_warm_start`) starts from there: every
+    time-domain iteration is a pass over the whole record, a frequency-domain one
+    (Welch-averaged spectra) costs next to nothing, and the two optima lie close, so
+    IPOPT needs a few time-domain iterations instead of about 16.  The answer is still the
     time-domain optimum (same NLP, same convergence test); only the start moved.  Each
     record's frequency-domain problem is dropped before the time-domain one is built
     (bounded memory: never both at once).
@@ -315,7 +338,7 @@ def _warm_start(recs, options, pref, lb, ub, notes):
     try:
         for rec in recs:
             u, y, scale, ac, _ = prepare_inputs(rec, options)
-            parts.append(_frequency_part(rec, u, y, scale, ac, options, fnotes))
+            parts.append(_warm_part(rec, u, y, scale, ac, options, fnotes))
             del u, y
     except (UsageError, RecordError) as exc:  # e.g. a band of too few Welch bins
         notes.append(f"time domain: no frequency-domain start ({exc}); started from the initial "
@@ -327,17 +350,17 @@ def _warm_start(recs, options, pref, lb, ub, notes):
     flb[:_NP], fub[:_NP] = lb[:_NP], ub[:_NP]
     handle = get_solver(prob.kernel, tol=options.tol, max_iter=options.max_iter, verbose=False)
     x, _, st, _ = handle.solve(np.zeros(prob.nv), flb, fub, prob.p, prob.data)
+    segs = sorted({round(p.nperseg / r.sample_rate_hz, 6) for p, r in zip(parts, recs, strict=True)})
     del prob, parts
     wall = time.perf_counter() - t
     if not st.get("success") or not np.all(np.isfinite(x[:_NP])):
         notes.append(f"time domain: the frequency-domain fit meant as its start did not converge "
                      f"({st.get('return_status')}); started from the initial values instead")
         return None
-    long = [r.label for r in recs if r.duration_s > options.welch_above_s]
-    notes.append(f"time domain: warm-started from the frequency-domain fit ({st.get('iter_count')} "
-                 f"iterations, {wall:.2f} s; {', '.join(long)} longer than welch_above_s "
-                 f"{options.welch_above_s:g} s); the answer is the time-domain optimum (same "
-                 "convergence test), only its start moved")
+    notes.append(f"time domain: warm-started from the frequency-domain fit (Welch-averaged "
+                 f"spectra, {'/'.join(f'{s:g}' for s in segs)} s segments; "
+                 f"{st.get('iter_count')} iterations, {wall:.2f} s); the answer is the time-domain "
+                 "optimum (same convergence test), only its start moved")
     return np.clip(x[:_NP], lb[:_NP], ub[:_NP]), handle.lam_x[:_NP].copy()
 
 
@@ -388,8 +411,7 @@ def fit_records(records: list[Record] | Record, options: FitOptions = FitOptions
     parts = []
     prepared = []
     z_warm = None
-    if (options.domain == "time" and options.time_warm_start and options.welch_above_s is not None
-            and any(r.duration_s > options.welch_above_s for r in recs)):
+    if options.domain == "time" and options.time_warm_start:
         lb7 = np.log(np.array([bounds[nm][0] for nm in PARAM_NAMES]) / pref)
         ub7 = np.log(np.array([bounds[nm][1] for nm in PARAM_NAMES]) / pref)
         z_warm = _warm_start(recs, options, pref, lb7, ub7, notes)

@@ -75,10 +75,19 @@ class FitOptions:
     """Frequency domain, Welch-averaged spectra: ``"white"`` (white output noise, the
     full DFT's weights) or ``"noise"`` (each bin by its estimated noise variance)."""
     time_warm_start: bool = True
-    """Time domain: when a record is longer than ``welch_above_s``, start from the
-    frequency-domain fit of the same records (Welch-averaged spectra: cheap), so a few
-    time-domain iterations (each a pass over the whole record) refine it to the
-    time-domain optimum; the fit's notes say so.  ``False``: start at ``initial``."""
+    """Time domain: start the first start from the frequency-domain fit of the same records
+    and its bound multipliers, so a few time-domain iterations (each a pass over the whole
+    record) refine it to the time-domain optimum instead of about 16 from ``initial``.  That
+    fit is on Welch-averaged spectra (cheap, no transient variables): for a record longer than
+    ``welch_above_s`` the frequency-domain fit's own (segments of ``welch_segment_s``), for a
+    shorter one segments of a quarter of its duration (at most ``welch_segment_s``).  The
+    convergence test is the same, so the answer is the time-domain optimum: on a bound the same
+    barrier point as without it, inside the bounds the same optimum to the test's resolution
+    along the poorly determined common scale (``tol``).  When the frequency-domain fit cannot
+    be built (too few Welch bins in the band: short dwells) or does not converge, or the
+    warm-started solve fails, the fit starts from ``initial``; the fit's notes say which.
+    Multi-start: the Latin-hypercube starts stay where they are.  ``False``: start at
+    ``initial``."""
     max_iter: int = 200
     """IPOPT iteration limit per start."""
     tol: float = 1e-10

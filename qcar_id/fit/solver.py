@@ -375,9 +375,10 @@ def get_solver(kernel, *, tol: float, max_iter: int, verbose: bool, warm: bool =
     warm : bool
         Start from a given point and bound multipliers (``lam_x0`` of
         :meth:`SolverHandle.solve`) near the solution: IPOPT's warm start, the
-        point pushed off its bounds by 1e-9 instead of 1e-2 (of the bound or the
-        interval), so it does not step back from where it already is, and the
-        barrier parameter starting at 1e-11.
+        point pushed off its bounds by 1e-6 instead of 1e-2 (of the bound or the
+        interval), so it does not step back from where it already is; the barrier
+        parameter starts at the cold solve's 1e-9, so a parameter on its bound ends
+        at the same barrier point as in a cold solve.
 
     Returns
     -------
@@ -403,11 +404,13 @@ def get_solver(kernel, *, tol: float, max_iter: int, verbose: bool, warm: bool =
             "show_eval_warnings": bool(verbose),
         }
         if warm:
-            # the barrier starts where a cold solve ends (mu 1e-11 for tol 1e-10): measured 3
-            # instead of 7 time-domain iterations from the Welch fit of a 600 s record
-            opts.update({"ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-11,
-                         "ipopt.warm_start_bound_push": 1e-9, "ipopt.warm_start_bound_frac": 1e-9,
-                         "ipopt.warm_start_mult_bound_push": 1e-9})
+            # the given point and multipliers, pushed 1e-6 off the bounds, and the barrier
+            # parameter starting where a cold solve's starts (1e-9): a parameter on its bound
+            # ends at the cold solve's last barrier point (0 difference on the shipped
+            # records); mu 1e-11 took 3 instead of 5 iterations but ended up to 3e-8 from it
+            opts.update({"ipopt.warm_start_init_point": "yes",
+                         "ipopt.warm_start_bound_push": 1e-6, "ipopt.warm_start_bound_frac": 1e-6,
+                         "ipopt.warm_start_mult_bound_push": 1e-6})
         h = SolverHandle(kernel, opts, verbose=verbose)
         _SOLVERS[key] = h
         while len(_SOLVERS) > _MAX_SOLVERS:  # bounded: one entry per record length and shape

@@ -70,13 +70,18 @@ def welch_spectra(columns, nperseg: int, *, noverlap: int | None = None, window=
     -------
     WelchSpectra
     """
-    from scipy.signal import get_window
-
     N = columns[0].shape[0]
     m = len(columns)
     step = nperseg - (nperseg // 2 if noverlap is None else int(noverlap))
     nseg = (N - nperseg) // step + 1
-    win = get_window(window, nperseg)
+    if isinstance(window, str) and window in ("hann", "hanning") and nperseg > 1:
+        # get_window's DFT-even Hann written out: importing scipy.signal costs a fit's
+        # frequency-domain warm start about 0.5 s of a 1 s process
+        win = 0.5 - 0.5 * np.cos(2 * np.pi * np.arange(nperseg) / nperseg)
+    else:
+        from scipy.signal import get_window
+
+        win = get_window(window, nperseg)
     f = np.fft.rfftfreq(nperseg, 1 / fs)
     nb = f.size if f_max is None else int(np.searchsorted(f, f_max, side="right"))
     S = np.zeros((nb, m, m), dtype=complex)
