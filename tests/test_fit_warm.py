@@ -78,17 +78,19 @@ def test_interior_optimum_accelerations_only(rec, wide):
 
 def test_the_note_names_the_spectra(rec):
     _, warm = _pair(rec, initial=NEAR)
-    # a quarter of the 60 s record: 15 s segments
+    # 8 s segments of the 60 s record
     note = _warm_note(warm)
-    assert "Welch-averaged spectra, 15 s segments" in note
+    assert "Welch-averaged spectra, 8 s segments" in note
     assert "the answer is the time-domain optimum" in note
-    # capped at welch_segment_s
+    # a quarter of a shorter record; welch_segment_s when shorter still
+    res = fit_records(rec.slice(0, 4000), FitOptions(initial=NEAR))
+    assert "Welch-averaged spectra, 5 s segments" in _warm_note(res)
     res = fit_records(rec, FitOptions(initial=NEAR, welch_segment_s=6.0))
     assert "Welch-averaged spectra, 6 s segments" in _warm_note(res)
 
 
 def test_no_frequency_domain_start_when_the_band_holds_too_few_bins(rec):
-    # 1-2 Hz of 15 s segments: 16 bins (< 20): the fit starts from the initial values, as
+    # 1-2 Hz of 8 s segments: 9 bins (< 20): the fit starts from the initial values, as
     # without the warm start, and says so
     cold = fit_records(rec, FitOptions(initial=NEAR, band=(1.0, 2.0), time_warm_start=False))
     res = fit_records(rec, FitOptions(initial=NEAR, band=(1.0, 2.0)))

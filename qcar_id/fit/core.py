@@ -298,26 +298,25 @@ def _frequency_part(rec, u, y, scale, ac, options, notes):
 
 
 def _warm_part(rec, u, y, scale, ac, options, notes):
-    """The frequency-domain problem a time-domain fit of ``rec`` starts from.
+    """The frequency-domain problem a time-domain fit of ``rec`` starts from: Welch-averaged
+    spectra (no transient variables) of segments of ``min(welch_segment_s, WARM_SEGMENT_S,
+    duration / 4)``, at any length.
 
-    A record longer than ``options.welch_above_s``: the frequency-domain fit's own problem
-    (Welch-averaged spectra).  A shorter one: Welch-averaged spectra of segments of
-    ``min(welch_segment_s, duration / WARM_SEGMENTS)``, no transient variables; measured
-    cheaper than its full DFT (fewer bins and variables) and as close a start.
+    The warm-started solve takes about 5 iterations whatever the start's resolution (the
+    barrier's way down from mu 1e-9), so the cheapest start that is close enough wins: the
+    bins of 8 s segments cost a fifth of 60 s segments' and a 60 s record's full DFT's
+    (measured: same time-domain iterations on 60 s and 600 s records).
     """
-    if options.welch_above_s is not None and rec.duration_s > options.welch_above_s:
-        return _frequency_part(rec, u, y, scale, ac, options, notes)
     from .welch import WelchFreqDomainRecord
 
-    seg_s = min(options.welch_segment_s, rec.duration_s / WARM_SEGMENTS)
+    seg_s = min(options.welch_segment_s, WARM_SEGMENT_S, rec.duration_s / 4)
     return WelchFreqDomainRecord(u, y, scale, rec.sample_rate_hz, options.channels, ac,
                                  options.band, round(seg_s * rec.sample_rate_hz), rec.label,
                                  options.welch_weights)
 
 
-#: A record shorter than ``welch_above_s`` is warm-started from Welch segments of at most
-#: its duration / WARM_SEGMENTS (7 half-overlapping segments of a quarter of it).
-WARM_SEGMENTS = 4
+#: The longest Welch segment of the time domain's warm start, s (resolution 0.125 Hz).
+WARM_SEGMENT_S = 8.0
 
 
 def _warm_start(recs, options, pref, lb, ub, notes):

@@ -78,10 +78,9 @@ class FitOptions:
     """Time domain: start the first start from the frequency-domain fit of the same records
     and its bound multipliers, so a few time-domain iterations (each a pass over the whole
     record) refine it to the time-domain optimum instead of about 16 from ``initial``.  That
-    fit is on Welch-averaged spectra (cheap, no transient variables): for a record longer than
-    ``welch_above_s`` the frequency-domain fit's own (segments of ``welch_segment_s``), for a
-    shorter one segments of a quarter of its duration (at most ``welch_segment_s``).  The
-    convergence test is the same, so the answer is the time-domain optimum: on a bound the same
+    fit is on Welch-averaged spectra at any record length (cheap, no transient variables):
+    segments of 8 s, a quarter of the record when shorter, ``welch_segment_s`` when shorter
+    still (:data:`qcar_id.fit.core.WARM_SEGMENT_S`).  The convergence test is the same, so the answer is the time-domain optimum: on a bound the same
     barrier point as without it, inside the bounds the same optimum to the test's resolution
     along the poorly determined common scale (``tol``).  When the frequency-domain fit cannot
     be built (too few Welch bins in the band: short dwells) or does not converge, or the
