@@ -297,14 +297,36 @@ def _frequency_part(rec, u, y, scale, ac, options, notes):
                             options.transient_order, rec.label)
 
 
+def _warm_part(rec, u, y, scale, ac, options, notes):
+    """The frequency-domain problem a time-domain fit of ``rec`` starts from: Welch-averaged
+    spectra (no transient variables) of segments of ``min(welch_segment_s, WARM_SEGMENT_S,
+    duration / 4)``, at any length.
+
+    The warm-started solve takes about 5 iterations whatever the start's resolution (the
+    barrier's way down from mu 1e-9), so the cheapest start that is close enough wins: the
+    bins of 8 s segments cost a fifth of 60 s segments' and a 60 s record's full DFT's
+    (measured: same time-domain iterations on 60 s and 600 s records).
+    """
+    from .welch import WelchFreqDomainRecord
+
+    seg_s = min(options.welch_segment_s, WARM_SEGMENT_S, rec.duration_s / 4)
+    return WelchFreqDomainRecord(u, y, scale, rec.sample_rate_hz, options.channels, ac,
+                                 options.band, round(seg_s * rec.sample_rate_hz), rec.label,
+                                 options.welch_weights)
+
+
+#: The longest Welch segment of the time domain's warm start, s (resolution 0.125 Hz).
+WARM_SEGMENT_S = 8.0
+
+
 def _warm_start(recs, options, pref, lb, ub, notes):
     """The seven log-parameters of the frequency-domain fit of ``recs`` and their bound
     multipliers, or ``None``.
 
-    A time-domain fit of a long record (:attr:`FitOptions.time_warm_start`) starts from
-    there: every time-domain iteration is a pass over the whole record, a frequency-domain
-    one (Welch-averaged spectra) costs next to nothing, and the two optima lie close, so
-    IPOPT needs a few time-domain iterations instead of 16.  The answer is still the
+    A time-domain fit (:attr:`FitOptions.time_warm_start`) starts from there: every
+    time-domain iteration is a pass over the whole record, a frequency-domain one
+    (Welch-averaged spectra) costs next to nothing, and the two optima lie close, so
+    IPOPT needs a few time-domain iterations instead of about 16.  The answer is still the
     time-domain optimum (same NLP, same convergence test); only the start moved.  Each
     record's frequency-domain problem is dropped before the time-domain one is built
     (bounded memory: never both at once).
@@ -315,7 +337,7 @@ def _warm_start(recs, options, pref, lb, ub, notes):
     try:
         for rec in recs:
             u, y, scale, ac, _ = prepare_inputs(rec, options)
-            parts.append(_frequency_part(rec, u, y, scale, ac, options, fnotes))
+            parts.append(_warm_part(rec, u, y, scale, ac, options, fnotes))
             del u, y
     except (UsageError, RecordError) as exc:  # e.g. a band of too few Welch bins
         notes.append(f"time domain: no frequency-domain start ({exc}); started from the initial "
@@ -327,17 +349,17 @@ def _warm_start(recs, options, pref, lb, ub, notes):
     flb[:_NP], fub[:_NP] = lb[:_NP], ub[:_NP]
     handle = get_solver(prob.kernel, tol=options.tol, max_iter=options.max_iter, verbose=False)
     x, _, st, _ = handle.solve(np.zeros(prob.nv), flb, fub, prob.p, prob.data)
+    segs = sorted({round(p.nperseg / r.sample_rate_hz, 6) for p, r in zip(parts, recs, strict=True)})
     del prob, parts
     wall = time.perf_counter() - t
     if not st.get("success") or not np.all(np.isfinite(x[:_NP])):
         notes.append(f"time domain: the frequency-domain fit meant as its start did not converge "
                      f"({st.get('return_status')}); started from the initial values instead")
         return None
-    long = [r.label for r in recs if r.duration_s > options.welch_above_s]
-    notes.append(f"time domain: warm-started from the frequency-domain fit ({st.get('iter_count')} "
-                 f"iterations, {wall:.2f} s; {', '.join(long)} longer than welch_above_s "
-                 f"{options.welch_above_s:g} s); the answer is the time-domain optimum (same "
-                 "convergence test), only its start moved")
+    notes.append(f"time domain: warm-started from the frequency-domain fit (Welch-averaged "
+                 f"spectra, {'/'.join(f'{s:g}' for s in segs)} s segments; "
+                 f"{st.get('iter_count')} iterations, {wall:.2f} s); the answer is the time-domain "
+                 "optimum (same convergence test), only its start moved")
     return np.clip(x[:_NP], lb[:_NP], ub[:_NP]), handle.lam_x[:_NP].copy()
 
 
@@ -388,8 +410,7 @@ def fit_records(records: list[Record] | Record, options: FitOptions = FitOptions
     parts = []
     prepared = []
     z_warm = None
-    if (options.domain == "time" and options.time_warm_start and options.welch_above_s is not None
-            and any(r.duration_s > options.welch_above_s for r in recs)):
+    if options.domain == "time" and options.time_warm_start:
         lb7 = np.log(np.array([bounds[nm][0] for nm in PARAM_NAMES]) / pref)
         ub7 = np.log(np.array([bounds[nm][1] for nm in PARAM_NAMES]) / pref)
         z_warm = _warm_start(recs, options, pref, lb7, ub7, notes)
