@@ -254,9 +254,13 @@ def test_one_solver_serves_records_of_one_structure_and_holds_no_data(monkeypatc
     handles = []
     real = core.get_solver
 
-    def recording(*a, **k):
-        handles.append(real(*a, **k))
-        return handles[-1]
+    def recording(kernel, **k):
+        h = real(kernel, **k)
+        # the time-domain solvers (the frequency-domain warm start's own depend on each
+        # record's band); the warm-started one is another solver of the same structure
+        if not any(type(kk).__name__ == "_FreqKernel" for kk in kernel.kernels) and not k.get("warm"):
+            handles.append(h)
+        return h
 
     monkeypatch.setattr(core, "get_solver", recording)
     other = TRUTH.replace(k_s=TRUTH.k_s * 1.3, b_s=TRUTH.b_s * 0.7, m_u=TRUTH.m_u * 1.2)

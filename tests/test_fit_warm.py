@@ -126,3 +126,27 @@ def test_multi_start_moves_only_the_first_start(rec, monkeypatch):
     assert warm.solver["starts_converged"] == cold.solver["starts_converged"] == 3
     for i, n in enumerate(PARAM_NAMES):
         assert abs(warm.params.as_array()[i] - cold.params.as_array()[i]) < 1e-3 * cold.std_errors[n], n
+
+
+def test_a_frequency_domain_start_that_does_not_converge_is_not_used(rec, monkeypatch):
+    # the first solver a time-domain fit asks for is the frequency-domain start's: cut to one
+    # iteration, it ends Maximum_Iterations_Exceeded and the fit must start from the initial
+    # values, exactly as without the warm start
+    from qcar_id.fit import core
+
+    cold = fit_records(rec, FitOptions(initial=NEAR, time_warm_start=False))
+    real, asked = core.get_solver, []
+
+    def first_crippled(kernel, **kw):
+        if not asked:
+            kw["max_iter"] = 1
+        asked.append(kw)
+        return real(kernel, **kw)
+
+    monkeypatch.setattr(core, "get_solver", first_crippled)
+    res = fit_records(rec, FitOptions(initial=NEAR))
+    assert any(n.startswith("time domain: the frequency-domain fit meant as its start did not "
+                            "converge (Maximum_Iterations_Exceeded)") for n in res.notes), res.notes
+    assert not any("warm-started" in n for n in res.notes)
+    assert not any(kw.get("warm") for kw in asked)
+    np.testing.assert_array_equal(res.params.as_array(), cold.params.as_array())

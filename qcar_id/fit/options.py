@@ -70,7 +70,8 @@ class FitOptions:
     leakage; :mod:`qcar_id.fit.welch`) instead of its full DFT, so the problem size depends on
     the band and resolution, not the length; ``0``: always, ``None``: never."""
     welch_segment_s: float = 60.0
-    """Frequency domain, Welch-averaged spectra: segment length, s (resolution ``1 / welch_segment_s`` Hz)."""
+    """Frequency domain, Welch-averaged spectra: segment length, s (resolution ``1 / welch_segment_s`` Hz);
+    also the longest segment of the time domain's warm start (``time_warm_start``)."""
     welch_weights: str = "white"
     """Frequency domain, Welch-averaged spectra: ``"white"`` (white output noise, the
     full DFT's weights) or ``"noise"`` (each bin by its estimated noise variance)."""
