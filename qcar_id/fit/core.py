@@ -297,15 +297,17 @@ def _frequency_part(rec, u, y, scale, ac, options, notes):
                             options.transient_order, rec.label)
 
 
-def _warm_part(rec, u, y, scale, ac, options, notes):
+def _warm_part(rec, u, y, scale, ac, options):
     """The frequency-domain problem a time-domain fit of ``rec`` starts from: Welch-averaged
     spectra (no transient variables) of segments of ``min(welch_segment_s, WARM_SEGMENT_S,
     duration / 4)``, at any length.
 
     The warm-started solve takes about 5 iterations whatever the start's resolution (the
-    barrier's way down from mu 1e-9), so the cheapest start that is close enough wins: the
-    bins of 8 s segments cost a fifth of 60 s segments' and a 60 s record's full DFT's
-    (measured: same time-domain iterations on 60 s and 600 s records).
+    barrier's way down from mu 1e-9), so the cheapest start that is close enough wins: 8 s
+    segments hold an eighth of the bins of 60 s ones or of a 60 s record's full DFT
+    (measured in-process, loaded machine: the start of a 600 s record 0.93 s against 1.90 s
+    on 60 s segments, of a 60 s record 0.13 s against 0.39 s on 15 s ones; the same 5
+    time-domain iterations).
     """
     from .welch import WelchFreqDomainRecord
 
@@ -332,12 +334,11 @@ def _warm_start(recs, options, pref, lb, ub, notes):
     (bounded memory: never both at once).
     """
     t = time.perf_counter()
-    fnotes: list[str] = []
     parts = []
     try:
         for rec in recs:
             u, y, scale, ac, _ = prepare_inputs(rec, options)
-            parts.append(_warm_part(rec, u, y, scale, ac, options, fnotes))
+            parts.append(_warm_part(rec, u, y, scale, ac, options))
             del u, y
     except (UsageError, RecordError) as exc:  # e.g. a band of too few Welch bins
         notes.append(f"time domain: no frequency-domain start ({exc}); started from the initial "
