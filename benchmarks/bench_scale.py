@@ -14,7 +14,8 @@ loaded machine the CPU time is the figure to compare: the wall time then
 measures the other processes too.  Then
 the whole-process time of ``qcar-id fit --domain frequency`` on the 60 s
 record beside the bare import floor ``python -c "import numpy, h5py, casadi"``
-(best of five of each, same run).  The machine's load average is printed with
+(best of five of each, same run), of ``--domain time``, and of both with ``--wide``
+(with the preset bounds this record's parameters end on their bounds).  The machine's load average is printed with
 the table: on a shared 2-core machine compare ratios within one run.
 
 Cases: ``simulate``, ``fit-time``, ``fit-frequency``, ``evaluate``, ``info`` and
@@ -172,6 +173,10 @@ def main(argv=None) -> int:
             floor = best([sys.executable, "-c", "import numpy, h5py, casadi"], 5)
             proc = best(cli("fit", str(recs[60]), "--domain", "frequency"), 5)
             proc_t = best(cli("fit", str(recs[60]), "--domain", "time"), 3)
+            # the same record with --wide: the fit converges inside its bounds (with the preset
+            # bounds this car's parameters end on them, and the verdict is poor)
+            proc_w = best(cli("fit", str(recs[60]), "--domain", "frequency", "--wide"), 5)
+            proc_tw = best(cli("fit", str(recs[60]), "--domain", "time", "--wide"), 3)
     finally:
         if a.keep is None:
             shutil.rmtree(tmp, ignore_errors=True)
@@ -195,8 +200,13 @@ def main(argv=None) -> int:
     print(f"qcar-id fit --domain frequency, 60 s, whole process: {proc[0]:.2f} s wall "
           f"({proc[0] / floor[0]:.1f}x the floor), {proc[1]:.2f} s cpu ({proc[1] / floor[1]:.1f}x) "
           "(best of 5)")
-    print(f"qcar-id fit --domain time, 60 s, whole process: {proc_t[0]:.2f} s wall, "
-          f"{proc_t[1]:.2f} s cpu (best of 3)")
+    print(f"qcar-id fit --domain time, 60 s, whole process: {proc_t[0]:.2f} s wall "
+          f"({proc_t[0] / floor[0]:.1f}x), {proc_t[1]:.2f} s cpu ({proc_t[1] / floor[1]:.1f}x) "
+          "(best of 3)")
+    print(f"  the same with --wide (a good fit): frequency {proc_w[0]:.2f} s wall "
+          f"({proc_w[0] / floor[0]:.1f}x), {proc_w[1]:.2f} s cpu ({proc_w[1] / floor[1]:.1f}x); "
+          f"time {proc_tw[0]:.2f} s wall ({proc_tw[0] / floor[0]:.1f}x), {proc_tw[1]:.2f} s cpu "
+          f"({proc_tw[1] / floor[1]:.1f}x)")
     return 0
 
 
