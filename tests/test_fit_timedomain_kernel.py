@@ -121,3 +121,31 @@ def test_c_loop_and_casadi_fold_agree_to_rounding():
     assert abs(ca - cb) <= 1e-12 * abs(cb)
     np.testing.assert_allclose(ga, gb, rtol=0, atol=1e-12 * np.abs(gb).max())
     np.testing.assert_allclose(Ha, Hb, rtol=0, atol=1e-12 * np.abs(Hb).max())
+
+
+@pytest.mark.parametrize("channels,ac_hz,detrend", CASES)
+def test_channel_jtj_from_the_last_pass_matches_a_pass_with_scaled_weights(channels, ac_hz,
+                                                                           detrend, monkeypatch):
+    """The per-channel J'J the C loop keeps of its last evaluation gives the covariance's
+    J' diag(f^2) J without another pass: the same as a pass with the weights scaled by f
+    (to rounding), and only at the point and record it was evaluated for."""
+    if _tdpass.pass_function(4, 1, 7) is None:
+        pytest.skip("no C compiler: the C loop is not used")
+    monkeypatch.setattr(_tdpass, "CHUNK", 256)  # the switch to the parameter columns runs
+    td, pref = _record(channels, ac_hz, detrend, True)
+    V = np.zeros(td.nv)
+    V[:7] = 0.04
+    V[7:] = 0.3
+    f = np.array([1.7, 0.6])
+    _, _, H = td.evaluate(V, pref)
+    assert td.kernel.dropped_at is not None
+    kept = td.kernel.channel_jtj_at(V, td.packed, pref, f)
+    ref = td.kernel.evaluate(V, td.packed, pref, f)[2]  # a pass over the scaled weights
+    np.testing.assert_allclose(kept, ref, rtol=0, atol=1e-13 * np.abs(ref).max())
+    np.testing.assert_allclose(td.kernel.channel_jtj_at(V, td.packed, pref, [1.0, 1.0]), H,
+                               rtol=0, atol=1e-14 * np.abs(H).max())
+    td.evaluate(V + 0.01, pref)  # another point: the kept sums are not those at V
+    assert td.kernel.channel_jtj_at(V, td.packed, pref, f) is None
+    assert td.kernel.channel_jtj_at(V + 0.01, td.packed.copy(), pref, f) is None  # other data
+    np.testing.assert_allclose(td.channel_jtj(V, pref, f), ref, rtol=0,
+                               atol=1e-13 * np.abs(ref).max())

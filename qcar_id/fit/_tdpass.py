@@ -14,7 +14,10 @@ Per sample it propagates the state ``xi`` and ``S = d xi / d V`` for the seven
 parameters and, while they matter, the ``n`` initial-state columns
 (``Ad^k diag(scale)``: no forcing); the offsets' columns are constant selectors,
 so their parts of ``J'e`` and ``J'J`` are closed-form in three per-channel sums
-(``sum w e``, ``sum w J``, ``sum w^2``) instead of dense columns.  The caller
+(``sum w e``, ``sum w J``, ``sum w^2``) instead of dense columns.  ``J'J`` is
+summed per channel (no more flops than one sum: the products are the same), so
+the covariance's ``J' diag(sigma2_c) J`` comes from the solver's last
+evaluation instead of one more pass over the record.  The caller
 (:meth:`~qcar_id.fit.timedomain._PassKernel.evaluate`) drives it over chunks
 of :data:`CHUNK` samples and drops the initial-state columns once they have
 decayed below ``1e-30`` of their start (their further terms are then 30 orders
@@ -45,8 +48,8 @@ _SOURCE = r"""
    (independent chains the compiler can interleave and vectorise; each sum still adds its
    terms in the order written).
    Row of data: u (4), u_next (4), y (QY), weight (QY).
-   acc: cost, g (QM), H (QM x QM, upper triangle), sum w J (QY x QM), sum w e (QY),
-   sum w^2 (QY). */
+   acc: cost, g (QM), H (QY x QM x QM: each channel's J'J, upper triangle), sum w J (QY x QM),
+   sum w e (QY), sum w^2 (QY). */
 #include <math.h>
 #define NP 7
 #define W (8 + 2 * QY)
@@ -57,7 +60,7 @@ int qcar_td_pass(long nrow, const double *Ad, const double *B0, const double *B1
                  const double *data, double *xi_io, double *S_io, double *acc)
 {
     double x[QN], S[QN * QM], xn[QN], Sn[QN * QM], e[QY], J[QY * QM];
-    double *cost = acc, *g = acc + 1, *H = acc + 1 + QM, *sWJ = H + QM * QM;
+    double *cost = acc, *g = acc + 1, *H = acc + 1 + QM, *sWJ = H + QY * QM * QM;
     double *sWe = sWJ + QY * QM, *sW2 = sWe + QY;
     int i, j, l, c;
     long k;
@@ -90,12 +93,11 @@ int qcar_td_pass(long nrow, const double *Ad, const double *B0, const double *B1
             for (c = 0; c < QY; ++c) s += J[c * QM + j] * e[c];
             g[j] += s;
         }
-        for (j = 0; j < QM; ++j) {
-            double t[QM];
-            for (l = j; l < QM; ++l) t[l] = 0.0;
-            for (c = 0; c < QY; ++c)
-                for (l = j; l < QM; ++l) t[l] += J[c * QM + j] * J[c * QM + l];
-            for (l = j; l < QM; ++l) H[j * QM + l] += t[l];
+        for (c = 0; c < QY; ++c) {
+            const double *Jc = J + c * QM;
+            double *Hc = H + c * QM * QM;
+            for (j = 0; j < QM; ++j)
+                for (l = j; l < QM; ++l) Hc[j * QM + l] += Jc[j] * Jc[l];
         }
         for (i = 0; i < QN; ++i) {
             double *Si = Sn + i * QM, s = 0.0;
@@ -133,7 +135,7 @@ _FUNCS: dict[tuple, object] = {}
 
 def acc_size(ny: int, m: int) -> int:
     """Length of the accumulator of the ``m``-column loop."""
-    return 1 + m + m * m + ny * m + 2 * ny
+    return 1 + m + ny * m * m + ny * m + 2 * ny
 
 
 def pass_function(n: int, ny: int, m: int):

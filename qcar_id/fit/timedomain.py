@@ -31,6 +31,7 @@ tested against finite differences of a ``scipy.signal.dlsim`` simulation
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 
 import casadi as ca
@@ -235,10 +236,11 @@ class _PassKernel:
         self.signature = signature
         #: sample after which the last evaluation dropped the initial-state columns (or None)
         self.dropped_at = None
+        self.last_jtj = None
 
     def evaluate(self, V: np.ndarray, seg: np.ndarray, pref: np.ndarray, factor=None):
         """Cost, ``J'e`` and ``J'J`` at ``V`` over the record segment ``seg`` (see
-        :meth:`_TimeKernel.evaluate`)."""
+        :meth:`_TimeKernel.evaluate`); keeps each channel's ``J'J`` (:meth:`channel_jtj_at`)."""
         from ._tdpass import CHUNK, acc_size
 
         n, ny, nv = self.n, self.ny, self.nv
@@ -273,34 +275,47 @@ class _PassKernel:
                 c, g, H, sWJ, sWe, sW2 = parts
                 m = _NP
                 S = np.ascontiguousarray(S[:, :_NP])
-                acc = np.concatenate([[c], g[:_NP], H[:_NP, :_NP].ravel(), sWJ[:, :_NP].ravel(),
+                acc = np.concatenate([[c], g[:_NP], H[:, :_NP, :_NP].ravel(), sWJ[:, :_NP].ravel(),
                                       sWe, sW2])
                 fn = self._param
                 self.dropped_at = s + CHUNK
         cost, g, H, sWJ, sWe, sW2 = _unpack(acc, ny, m)
         k = _NP + n
         G = np.zeros(nv)
-        Hu = np.zeros((nv, nv))
-        G[:m], Hu[:m, :m] = g, np.triu(H)
+        Hc = np.zeros((ny, nv, nv))  # each channel's J'J, upper triangle
+        G[:m], Hc[:, :m, :m] = g, np.triu(H)
         if frozen is not None:
             _, g0, H0, sWJ0, _, _ = frozen
             G[_NP:k] = g0[_NP:]
-            Hu[:_NP, _NP:k] = H0[:_NP, _NP:]
-            Hu[_NP:k, _NP:k] = np.triu(H0[_NP:, _NP:])
+            Hc[:, :_NP, _NP:k] = H0[:, :_NP, _NP:]
+            Hc[:, _NP:k, _NP:k] = np.triu(H0[:, _NP:, _NP:])
             sWJ = np.hstack([sWJ, sWJ0[:, _NP:]])
         Oo = Osel[:, k:]  # offsets: constant columns w_c s_c of J, closed-form sums
         if Oo.shape[1]:
             G[k:] = Oo.T @ sWe
-            Hu[:k, k:] = sWJ.T @ Oo
-            Hu[k:, k:] = np.triu(Oo.T @ (sW2[:, None] * Oo))
-        return cost, G, Hu + np.triu(Hu, 1).T
+            Hc[:, :k, k:] = sWJ[:, :, None] * Oo[:, None, :]
+            Hc[:, k:, k:] = np.triu(sW2[:, None, None] * Oo[:, :, None] * Oo[:, None, :])
+        Hc += np.triu(Hc, 1).transpose(0, 2, 1)
+        if factor is None:  # each channel's J'J at the last evaluation, keyed by V, pref, seg
+            self.last_jtj = (V.copy(), np.array(pref, dtype=float), weakref.ref(seg), Hc)
+        return cost, G, Hc.sum(axis=0)
+
+    def channel_jtj_at(self, V, seg, pref, factor):
+        """``sum_c factor[c]**2 J_c' J_c`` from the last evaluation when it was at ``V``,
+        ``pref`` over ``seg`` (the solver's answer usually is), else ``None``."""
+        last = self.last_jtj
+        if (last is None or last[2]() is not seg or not np.array_equal(last[0], V)
+                or not np.array_equal(last[1], pref)):
+            return None
+        f2 = np.asarray(factor, dtype=float) ** 2
+        return np.tensordot(f2, last[3], axes=1)
 
 
 def _unpack(acc, ny, m):
-    """``cost, g, H (upper), sum w J, sum w e, sum w^2`` of a C loop's accumulator."""
+    """``cost, g, H (per channel, upper), sum w J, sum w e, sum w^2`` of a C loop's accumulator."""
     p = 1 + m
-    H = acc[p:p + m * m].reshape(m, m)
-    q = p + m * m
+    H = acc[p:p + ny * m * m].reshape(ny, m, m)
+    q = p + ny * m * m
     return (float(acc[0]), acc[1:p].copy(), H.copy(), acc[q:q + ny * m].reshape(ny, m).copy(),
             acc[q + ny * m:q + ny * m + ny].copy(), acc[q + ny * m + ny:].copy())
 
@@ -477,8 +492,10 @@ class TimeDomainRecord:
     def channel_jtj(self, V: np.ndarray, pref: np.ndarray, factor) -> np.ndarray:
         """``J' D J`` with ``D`` multiplying channel ``c``'s residuals by ``factor[c]**2``.
 
-        Evaluated by the same compiled kernel with the residual weights scaled
-        by ``factor``, one chunk at a time (no copy of the record's data).
+        From the compiled C pass's per-channel sums of its last evaluation when
+        that was at ``V`` (the solver's answer); else evaluated by the same
+        kernel with the residual weights scaled by ``factor``, one chunk at a
+        time (no copy of the record's data).
 
         Parameters
         ----------
@@ -493,7 +510,9 @@ class TimeDomainRecord:
         -------
         ndarray, shape (nv, nv)
         """
-        return self.kernel.evaluate(V, self.packed, pref, factor)[2]
+        kept = getattr(self.kernel, "channel_jtj_at", None)
+        M = None if kept is None else kept(V, self.packed, pref, factor)
+        return self.kernel.evaluate(V, self.packed, pref, factor)[2] if M is None else M
 
     def simulate(self, V: np.ndarray, pref: np.ndarray) -> np.ndarray:
         """Model outputs at ``V``, offsets included.
