@@ -20,7 +20,7 @@ the covariance's ``J' diag(sigma2_c) J`` comes from the solver's last
 evaluation instead of one more pass over the record.  The caller
 (:meth:`~qcar_id.fit.timedomain._PassKernel.evaluate`) drives it over chunks
 of :data:`CHUNK` samples and drops the initial-state columns once they have
-decayed below ``1e-30`` of their start (their further terms are then 30 orders
+decayed below ``1e-20`` of their start (their further terms are then 20 orders
 of magnitude below the sums they would add to), switching to the 7-column loop.
 Same sums as the CasADi fold, in another order: the results agree to rounding.
 No ``-ffast-math`` (no reassociation, no FMA contraction): the order of every

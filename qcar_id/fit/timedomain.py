@@ -44,6 +44,11 @@ __all__ = ["TimeDomainRecord", "simulate_discrete"]
 
 _BLOCK = 4  # samples per compiled step: amortises the per-call overhead of the fold
 _NP = 7
+#: the C pass drops the initial-state columns once they are below this fraction of their
+#: start: their further terms are then 1e-20 (in J'J 1e-40) of the sums', far below double
+#: rounding. Measured at 60 s, 1 kHz: the sums bit for bit those with 1e-30, dropped after
+#: 20 480 instead of 28 672 samples, 10 % less per pass
+_DROP = 1e-20
 
 
 def _step_function(n: int, ny: int, nv: int, L: int) -> ca.Function:
@@ -267,8 +272,8 @@ class _PassKernel:
                 chunk = chunk.copy()  # one chunk's weights scaled, never a copy of the record
                 chunk[:, 8 + ny:] *= fac
             fn(chunk.shape[0], *args, chunk, xi, S, acc)
-            if m > _NP and s + CHUNK < N and np.all(np.abs(S[:, _NP:]) < 1e-30 * xs[:, None]):
-                # the free response has decayed: its further terms lie 30 orders of magnitude
+            if m > _NP and s + CHUNK < N and np.all(np.abs(S[:, _NP:]) < _DROP * xs[:, None]):
+                # the free response has decayed: its further terms lie 20 orders of magnitude
                 # below the sums; from here on only the parameters' columns are propagated
                 parts = _unpack(acc, ny, m)
                 frozen = parts
