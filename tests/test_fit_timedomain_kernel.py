@@ -149,3 +149,11 @@ def test_channel_jtj_from_the_last_pass_matches_a_pass_with_scaled_weights(chann
     assert td.kernel.channel_jtj_at(V + 0.01, td.packed.copy(), pref, f) is None  # other data
     np.testing.assert_allclose(td.channel_jtj(V, pref, f), ref, rtol=0,
                                atol=1e-13 * np.abs(ref).max())
+    # a cached solver evaluates a second record of the same structure with the first
+    # record's kernel: the sums are kept for the record's data, found from its own kernel
+    td2, _ = _record(channels, ac_hz, detrend, True, duration=40.0)
+    td.kernel.evaluate(V, td2.packed, pref)
+    ref2 = td2.kernel.evaluate(V, td2.packed, pref, f)[2]
+    kept2 = td2.kernel.channel_jtj_at(V, td2.packed, pref, f)
+    np.testing.assert_allclose(kept2, ref2, rtol=0, atol=1e-13 * np.abs(ref2).max())
+    assert np.abs(kept2 - ref).max() > 1e-6 * np.abs(ref).max()  # not the first record's

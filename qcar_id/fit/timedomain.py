@@ -241,7 +241,6 @@ class _PassKernel:
         self.signature = signature
         #: sample after which the last evaluation dropped the initial-state columns (or None)
         self.dropped_at = None
-        self.last_jtj = None
 
     def evaluate(self, V: np.ndarray, seg: np.ndarray, pref: np.ndarray, factor=None):
         """Cost, ``J'e`` and ``J'J`` at ``V`` over the record segment ``seg`` (see
@@ -301,19 +300,32 @@ class _PassKernel:
             Hc[:, :k, k:] = sWJ[:, :, None] * Oo[:, None, :]
             Hc[:, k:, k:] = np.triu(sW2[:, None, None] * Oo[:, :, None] * Oo[:, None, :])
         Hc += np.triu(Hc, 1).transpose(0, 2, 1)
-        if factor is None:  # each channel's J'J at the last evaluation, keyed by V, pref, seg
-            self.last_jtj = (V.copy(), np.array(pref, dtype=float), weakref.ref(seg), Hc)
+        if factor is None:  # each channel's J'J at the last evaluation of seg, keyed by V, pref
+            _KEPT_JTJ.pop(id(seg), None)
+            _KEPT_JTJ[id(seg)] = (weakref.ref(seg), V.copy(), np.array(pref, dtype=float), Hc)
+            while len(_KEPT_JTJ) > _KEPT_MAX:
+                _KEPT_JTJ.pop(next(iter(_KEPT_JTJ)))
         return cost, G, Hc.sum(axis=0)
 
-    def channel_jtj_at(self, V, seg, pref, factor):
-        """``sum_c factor[c]**2 J_c' J_c`` from the last evaluation when it was at ``V``,
-        ``pref`` over ``seg`` (the solver's answer usually is), else ``None``."""
-        last = self.last_jtj
-        if (last is None or last[2]() is not seg or not np.array_equal(last[0], V)
-                or not np.array_equal(last[1], pref)):
+    @staticmethod
+    def channel_jtj_at(V, seg, pref, factor):
+        """``sum_c factor[c]**2 J_c' J_c`` from the last evaluation of ``seg`` when it was
+        at ``V`` and ``pref`` (the solver's answer usually is), else ``None``.
+
+        Kept per record segment, not per kernel: a cached solver evaluates a later fit's
+        records with the kernel objects of the first one of the same structure."""
+        last = _KEPT_JTJ.get(id(seg))
+        if (last is None or last[0]() is not seg or not np.array_equal(last[1], V)
+                or not np.array_equal(last[2], pref)):
             return None
         f2 = np.asarray(factor, dtype=float) ** 2
         return np.tensordot(f2, last[3], axes=1)
+
+
+#: per record segment (by id, checked by a weak reference: a freed one never matches) the
+#: per-channel J'J of the C pass's last evaluation of it: ``(ref, V, pref, Hc)``
+_KEPT_JTJ: dict[int, tuple] = {}
+_KEPT_MAX = 32
 
 
 def _unpack(acc, ny, m):
