@@ -31,6 +31,7 @@ tested against finite differences of a ``scipy.signal.dlsim`` simulation
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 
 import casadi as ca
@@ -43,6 +44,11 @@ __all__ = ["TimeDomainRecord", "simulate_discrete"]
 
 _BLOCK = 4  # samples per compiled step: amortises the per-call overhead of the fold
 _NP = 7
+#: the C pass drops the initial-state columns once they are below this fraction of their
+#: start: their further terms are then 1e-20 (in J'J 1e-40) of the sums', far below double
+#: rounding. Measured at 60 s, 1 kHz: the sums bit for bit those with 1e-30, dropped after
+#: 20 480 instead of 28 672 samples, 10 % less per pass
+_DROP = 1e-20
 
 
 def _step_function(n: int, ny: int, nv: int, L: int) -> ca.Function:
@@ -238,7 +244,7 @@ class _PassKernel:
 
     def evaluate(self, V: np.ndarray, seg: np.ndarray, pref: np.ndarray, factor=None):
         """Cost, ``J'e`` and ``J'J`` at ``V`` over the record segment ``seg`` (see
-        :meth:`_TimeKernel.evaluate`)."""
+        :meth:`_TimeKernel.evaluate`); keeps each channel's ``J'J`` (:meth:`channel_jtj_at`)."""
         from ._tdpass import CHUNK, acc_size
 
         n, ny, nv = self.n, self.ny, self.nv
@@ -265,42 +271,68 @@ class _PassKernel:
                 chunk = chunk.copy()  # one chunk's weights scaled, never a copy of the record
                 chunk[:, 8 + ny:] *= fac
             fn(chunk.shape[0], *args, chunk, xi, S, acc)
-            if m > _NP and s + CHUNK < N and np.all(np.abs(S[:, _NP:]) < 1e-30 * xs[:, None]):
-                # the free response has decayed: its further terms lie 30 orders of magnitude
+            if m > _NP and s + CHUNK < N and np.all(np.abs(S[:, _NP:]) < _DROP * xs[:, None]):
+                # the free response has decayed: its further terms lie 20 orders of magnitude
                 # below the sums; from here on only the parameters' columns are propagated
                 parts = _unpack(acc, ny, m)
                 frozen = parts
                 c, g, H, sWJ, sWe, sW2 = parts
                 m = _NP
                 S = np.ascontiguousarray(S[:, :_NP])
-                acc = np.concatenate([[c], g[:_NP], H[:_NP, :_NP].ravel(), sWJ[:, :_NP].ravel(),
+                acc = np.concatenate([[c], g[:_NP], H[:, :_NP, :_NP].ravel(), sWJ[:, :_NP].ravel(),
                                       sWe, sW2])
                 fn = self._param
                 self.dropped_at = s + CHUNK
         cost, g, H, sWJ, sWe, sW2 = _unpack(acc, ny, m)
         k = _NP + n
         G = np.zeros(nv)
-        Hu = np.zeros((nv, nv))
-        G[:m], Hu[:m, :m] = g, np.triu(H)
+        Hc = np.zeros((ny, nv, nv))  # each channel's J'J, upper triangle
+        G[:m], Hc[:, :m, :m] = g, np.triu(H)
         if frozen is not None:
             _, g0, H0, sWJ0, _, _ = frozen
             G[_NP:k] = g0[_NP:]
-            Hu[:_NP, _NP:k] = H0[:_NP, _NP:]
-            Hu[_NP:k, _NP:k] = np.triu(H0[_NP:, _NP:])
+            Hc[:, :_NP, _NP:k] = H0[:, :_NP, _NP:]
+            Hc[:, _NP:k, _NP:k] = np.triu(H0[:, _NP:, _NP:])
             sWJ = np.hstack([sWJ, sWJ0[:, _NP:]])
         Oo = Osel[:, k:]  # offsets: constant columns w_c s_c of J, closed-form sums
         if Oo.shape[1]:
             G[k:] = Oo.T @ sWe
-            Hu[:k, k:] = sWJ.T @ Oo
-            Hu[k:, k:] = np.triu(Oo.T @ (sW2[:, None] * Oo))
-        return cost, G, Hu + np.triu(Hu, 1).T
+            Hc[:, :k, k:] = sWJ[:, :, None] * Oo[:, None, :]
+            Hc[:, k:, k:] = np.triu(sW2[:, None, None] * Oo[:, :, None] * Oo[:, None, :])
+        Hc += np.triu(Hc, 1).transpose(0, 2, 1)
+        if factor is None:  # each channel's J'J at the last evaluation of seg, keyed by V, pref
+            _KEPT_JTJ.pop(id(seg), None)
+            _KEPT_JTJ[id(seg)] = (weakref.ref(seg), V.copy(), np.array(pref, dtype=float), Hc)
+            while len(_KEPT_JTJ) > _KEPT_MAX:
+                _KEPT_JTJ.pop(next(iter(_KEPT_JTJ)))
+        return cost, G, Hc.sum(axis=0)
+
+    @staticmethod
+    def channel_jtj_at(V, seg, pref, factor):
+        """``sum_c factor[c]**2 J_c' J_c`` from the last evaluation of ``seg`` when it was
+        at ``V`` and ``pref`` (the solver's answer usually is), else ``None``.
+
+        Kept per record segment, not per kernel: a cached solver evaluates a later fit's
+        records with the kernel objects of the first one of the same structure."""
+        last = _KEPT_JTJ.get(id(seg))
+        if (last is None or last[0]() is not seg or not np.array_equal(last[1], V)
+                or not np.array_equal(last[2], pref)):
+            return None
+        f2 = np.asarray(factor, dtype=float) ** 2
+        return np.tensordot(f2, last[3], axes=1)
+
+
+#: per record segment (by id, checked by a weak reference: a freed one never matches) the
+#: per-channel J'J of the C pass's last evaluation of it: ``(ref, V, pref, Hc)``
+_KEPT_JTJ: dict[int, tuple] = {}
+_KEPT_MAX = 32
 
 
 def _unpack(acc, ny, m):
-    """``cost, g, H (upper), sum w J, sum w e, sum w^2`` of a C loop's accumulator."""
+    """``cost, g, H (per channel, upper), sum w J, sum w e, sum w^2`` of a C loop's accumulator."""
     p = 1 + m
-    H = acc[p:p + m * m].reshape(m, m)
-    q = p + m * m
+    H = acc[p:p + ny * m * m].reshape(ny, m, m)
+    q = p + ny * m * m
     return (float(acc[0]), acc[1:p].copy(), H.copy(), acc[q:q + ny * m].reshape(ny, m).copy(),
             acc[q + ny * m:q + ny * m + ny].copy(), acc[q + ny * m + ny:].copy())
 
@@ -477,8 +509,10 @@ class TimeDomainRecord:
     def channel_jtj(self, V: np.ndarray, pref: np.ndarray, factor) -> np.ndarray:
         """``J' D J`` with ``D`` multiplying channel ``c``'s residuals by ``factor[c]**2``.
 
-        Evaluated by the same compiled kernel with the residual weights scaled
-        by ``factor``, one chunk at a time (no copy of the record's data).
+        From the compiled C pass's per-channel sums of its last evaluation when
+        that was at ``V`` (the solver's answer); else evaluated by the same
+        kernel with the residual weights scaled by ``factor``, one chunk at a
+        time (no copy of the record's data).
 
         Parameters
         ----------
@@ -493,7 +527,9 @@ class TimeDomainRecord:
         -------
         ndarray, shape (nv, nv)
         """
-        return self.kernel.evaluate(V, self.packed, pref, factor)[2]
+        kept = getattr(self.kernel, "channel_jtj_at", None)
+        M = None if kept is None else kept(V, self.packed, pref, factor)
+        return self.kernel.evaluate(V, self.packed, pref, factor)[2] if M is None else M
 
     def simulate(self, V: np.ndarray, pref: np.ndarray) -> np.ndarray:
         """Model outputs at ``V``, offsets included.
