@@ -153,17 +153,24 @@ def test_an_ill_conditioned_system_is_left_to_the_stacked_least_squares():
     assert _simpass.solve_normal(G, np.ones(3), 100) is None
 
 
-@pytest.mark.parametrize(("hold", "channels", "ac"), CASES)
-def test_the_frequency_domain_quality_simulation_is_the_numpy_paths(hold, channels, ac,
-                                                                    monkeypatch):
-    N, fs = 6000, 1000.0
-    u = _inputs(N, fs, 8)
+def _noisy_record(channels, ac, N, fs, seed_u, seed_noise):
+    """Inputs, outputs of a car near PREF from a small initial state, with 5 % noise and an
+    offset of 0.1 RMS on every channel, their RMS, and the log-parameter offset used."""
+    u = _inputs(N, fs, seed_u)
     z = np.array([0.02, -0.05, 0.1, 0.0, -0.1, 0.05, 0.2])
     Ad, B0, B1, C, D = _mats("hermite", channels, ac, z)
     _lib(Ad.shape[0], C.shape[0])
     y = td.simulate_discrete(Ad, B0, B1, C, D, u, np.full(Ad.shape[0], 1e-3))
-    y = y + np.random.default_rng(1).normal(0, 0.05, y.shape) * y.std(axis=0) + 0.1 * y.std(axis=0)
-    scale = np.sqrt(np.mean(y**2, axis=0))
+    noise = np.random.default_rng(seed_noise).normal(0, 0.05, y.shape)
+    y = y + noise * y.std(axis=0) + 0.1 * y.std(axis=0)
+    return u, y, np.sqrt(np.mean(y**2, axis=0)), z
+
+
+@pytest.mark.parametrize(("hold", "channels", "ac"), CASES)
+def test_the_frequency_domain_quality_simulation_is_the_numpy_paths(hold, channels, ac,
+                                                                    monkeypatch):
+    fs = 1000.0
+    u, y, scale, z = _noisy_record(channels, ac, 6000, fs, 8, 1)
     part = fd.FreqDomainRecord(u, y, scale, fs, channels, ac, (0.5, 40.0), 2)
     V = np.zeros(part.nv)
     V[:7] = -z / 2
@@ -213,14 +220,8 @@ def test_a_fits_quality_figures_are_those_of_the_numpy_path(domain, monkeypatch)
 def test_the_welch_records_quality_simulation_is_the_numpy_paths(channels, ac, monkeypatch):
     from qcar_id.fit.welch import WelchFreqDomainRecord
 
-    N, fs = 40000, 1000.0  # the state's columns over the first segment (4096 samples) only
-    u = _inputs(N, fs, 12)
-    z = np.array([0.02, -0.05, 0.1, 0.0, -0.1, 0.05, 0.2])
-    Ad, B0, B1, C, D = _mats("hermite", channels, ac, z)
-    _lib(Ad.shape[0], C.shape[0])
-    y = td.simulate_discrete(Ad, B0, B1, C, D, u, np.full(Ad.shape[0], 1e-3))
-    y = y + np.random.default_rng(4).normal(0, 0.05, y.shape) * y.std(axis=0) + 0.1 * y.std(axis=0)
-    scale = np.sqrt(np.mean(y**2, axis=0))
+    fs = 1000.0  # 40000 samples: the state's columns over the first segment (4096) only
+    u, y, scale, z = _noisy_record(channels, ac, 40000, fs, 12, 4)
     part = WelchFreqDomainRecord(u, y, scale, fs, channels, ac, (0.5, 40.0), 4096)
     V = np.zeros(part.nv)
     V[:7] = -z / 2
