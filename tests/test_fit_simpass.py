@@ -153,6 +153,13 @@ def test_an_ill_conditioned_system_is_left_to_the_stacked_least_squares():
     assert _simpass.solve_normal(G, np.ones(3), 100) is None
 
 
+def _both_paths(part, V, monkeypatch):
+    """``part.simulate`` by the compiled pass, then by the numpy path (no compiled loop)."""
+    got = part.simulate(V, PREF)
+    monkeypatch.setattr(_simpass, "sim_function", lambda n, ny: None)
+    return got, part.simulate(V, PREF)
+
+
 def _noisy_record(channels, ac, N, fs, seed_u, seed_noise):
     """Inputs, outputs of a car near PREF from a small initial state, with 5 % noise and an
     offset of 0.1 RMS on every channel, their RMS, and the log-parameter offset used."""
@@ -174,9 +181,7 @@ def test_the_frequency_domain_quality_simulation_is_the_numpy_paths(hold, channe
     part = fd.FreqDomainRecord(u, y, scale, fs, channels, ac, (0.5, 40.0), 2)
     V = np.zeros(part.nv)
     V[:7] = -z / 2
-    got = part.simulate(V, PREF)
-    monkeypatch.setattr(_simpass, "sim_function", lambda n, ny: None)
-    want = part.simulate(V, PREF)
+    got, want = _both_paths(part, V, monkeypatch)
     assert np.max(np.abs(got - want)) <= 1e-12 * np.abs(want).max()
 
 
@@ -189,9 +194,7 @@ def test_the_time_domain_result_simulation_is_the_numpy_paths(monkeypatch):
                               offset_channels=("a_s", "a_u"))
     V = np.random.default_rng(3).normal(0, 0.1, rec.nv)
     _lib(rec.n, rec.ny)
-    got = rec.simulate(V, PREF)
-    monkeypatch.setattr(_simpass, "sim_function", lambda n, ny: None)
-    want = rec.simulate(V, PREF)
+    got, want = _both_paths(rec, V, monkeypatch)
     assert np.max(np.abs(got - want)) <= 1e-11 * np.abs(want).max()
 
 
@@ -225,9 +228,7 @@ def test_the_welch_records_quality_simulation_is_the_numpy_paths(channels, ac, m
     part = WelchFreqDomainRecord(u, y, scale, fs, channels, ac, (0.5, 40.0), 4096)
     V = np.zeros(part.nv)
     V[:7] = -z / 2
-    got = part.simulate(V, PREF)
-    monkeypatch.setattr(_simpass, "sim_function", lambda n, ny: None)
-    want = part.simulate(V, PREF)
+    got, want = _both_paths(part, V, monkeypatch)
     assert np.max(np.abs(got - want)) <= 1e-10 * np.abs(want).max()
 
 
