@@ -133,7 +133,7 @@ def _check_static(rec: Record, x: np.ndarray, p: QuarterCarParams) -> list[Findi
                     "(remove_static in the import map)")]
 
 
-def _welch_pair(x: np.ndarray, y: np.ndarray, *, fs: float, nperseg: int):
+def _welch_pair(x: np.ndarray, y: np.ndarray, *, fs: float, nperseg: int, memo=None):
     """``scipy.signal.welch(x)`` and ``scipy.signal.csd(x, y)`` with their defaults.
 
     Hann window (periodic), half overlap, constant detrend per segment,
@@ -150,6 +150,10 @@ def _welch_pair(x: np.ndarray, y: np.ndarray, *, fs: float, nperseg: int):
         Sample rate, Hz.
     nperseg : int
         Segment length, samples.
+    memo : dict, optional
+        Keeps the segment DFTs and the auto spectrum of ``x`` for the next call with the
+        same ``x`` and ``nperseg`` (the sign check of each channel against ``w``: ``w``'s
+        transforms once per record; they hold ``x.size`` complex values).
 
     Returns
     -------
@@ -163,21 +167,35 @@ def _welch_pair(x: np.ndarray, y: np.ndarray, *, fs: float, nperseg: int):
     win = 0.5 - 0.5 * np.cos(2 * np.pi * np.arange(nperseg) / nperseg)
     scale = 1.0 / (fs * np.sum(win**2))
     nf = nperseg // 2 + 1
+    key = (id(x), x.size, nperseg)
+    kept = memo.get(key) if memo is not None else None
+    blocks = [] if kept is None else kept[0]
     Pxx = np.zeros(nf)
     Pxy = np.zeros(nf, dtype=complex)
     sx = np.lib.stride_tricks.sliding_window_view(x, nperseg)[::step]
     sy = np.lib.stride_tricks.sliding_window_view(y, nperseg)[::step]
-    for b in range(0, nseg, 64):
-        a = sx[b:b + 64]
+    for i, b in enumerate(range(0, nseg, 64)):
+        if kept is None:
+            a = sx[b:b + 64]
+            X = np.fft.rfft((a - a.mean(axis=1, keepdims=True)) * win, axis=1)
+            Pxx += np.sum((X * X.conj()).real, axis=0)
+            if memo is not None:
+                blocks.append(X)
+        else:
+            X = blocks[i]
         c = sy[b:b + 64]
-        X = np.fft.rfft((a - a.mean(axis=1, keepdims=True)) * win, axis=1)
         Y = np.fft.rfft((c - c.mean(axis=1, keepdims=True)) * win, axis=1)
-        Pxx += np.sum((X * X.conj()).real, axis=0)
         Pxy += np.sum(X.conj() * Y, axis=0)
     double = slice(1, None) if nperseg % 2 else slice(1, -1)  # all but DC (and Nyquist)
-    Pxx[double] *= 2
     Pxy[double] *= 2
-    return np.fft.rfftfreq(nperseg, 1 / fs), Pxx * (scale / nseg), Pxy * (scale / nseg)
+    if kept is None:
+        Pxx[double] *= 2
+        Pxx *= scale / nseg
+        if memo is not None:
+            memo[key] = (blocks, Pxx, x)  # x kept: its id is not reused while memo lives
+    else:
+        Pxx = kept[1].copy()
+    return np.fft.rfftfreq(nperseg, 1 / fs), Pxx, Pxy * (scale / nseg)
 
 
 def _sign_band(rec, p: QuarterCarParams):
@@ -191,13 +209,13 @@ def _sign_band(rec, p: QuarterCarParams):
     return f_hi, nper
 
 
-def _check_sign(rec: Record, ch: str, p: QuarterCarParams) -> list[Finding]:
+def _check_sign(rec: Record, ch: str, p: QuarterCarParams, memo=None) -> list[Finding]:
     w, y = rec["w"], rec[ch]
     fs = rec.sample_rate_hz
     f_hi, nper = _sign_band(rec, p)
     if not np.any(w != w[0]) or f_hi <= 0:
         return []
-    f, Pww, Pwy = _welch_pair(w, y, fs=fs, nperseg=nper)
+    f, Pww, Pwy = _welch_pair(w, y, fs=fs, nperseg=nper, memo=memo)
     return _sign_finding(rec, ch, p, f, Pww, Pwy, f_hi)
 
 
@@ -305,6 +323,7 @@ def check_record(rec: Record, params=None, channels=None, *, detrend: bool = Fal
     names = [c for c in (_MEASURED if channels is None else [*channels, "w", "w_dot"])
              if c in rec and c in _MEASURED]
     names = list(dict.fromkeys(names))
+    memo: dict = {}  # w's segment DFTs, once for every channel's sign check
     for ch in names:
         x = np.asarray(rec[ch], dtype=float)
         if x.size == 0 or not np.all(np.isfinite(x)):
@@ -314,7 +333,7 @@ def check_record(rec: Record, params=None, channels=None, *, detrend: bool = Fal
         if ch == "F_t":
             out += _check_static(rec, x, p)
         if ch in ("a_s", "a_u", "x_s", "x_u") and "w" in rec and rec.n >= 16:
-            out += _check_sign(rec, ch, p)
+            out += _check_sign(rec, ch, p, memo)
         out += _check_clip_stuck(rec, ch, x)
     return out
 

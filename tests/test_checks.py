@@ -231,3 +231,28 @@ def test_welch_pair_matches_scipy():
         np.testing.assert_allclose(f, fr, rtol=1e-15)
         np.testing.assert_allclose(Pxx, Pr, rtol=1e-10, atol=1e-14 * Pr.max())
         np.testing.assert_allclose(Pxy, Cr, rtol=1e-10, atol=1e-14 * np.abs(Cr).max())
+
+
+def test_welch_pair_memo_reuses_x_and_matches_scipy():
+    """With a memo (the sign check of several channels against w), x's transforms are kept:
+    every channel's cross spectrum is still scipy's, and the same numbers as without it."""
+    from scipy import signal
+
+    from qcar_id.checks import _welch_pair
+
+    rng = np.random.default_rng(4)
+    for n, nper in ((10_000, 1024), (7001, 333), (70_000, 512)):
+        x = rng.standard_normal(n) + 0.3
+        memo: dict = {}
+        for taps in ([0.5, -0.2, 0.1], [-1.0, 0.3], [0.2, 0.2, 0.2, 0.2]):
+            y = np.convolve(x, taps, mode="same") + 0.1 * rng.standard_normal(n)
+            f, Pxx, Pxy = _welch_pair(x, y, fs=250.0, nperseg=nper, memo=memo)
+            fr, Pr = signal.welch(x, fs=250.0, nperseg=nper)
+            _, Cr = signal.csd(x, y, fs=250.0, nperseg=nper)
+            np.testing.assert_allclose(Pxx, Pr, rtol=1e-10, atol=1e-14 * Pr.max())
+            np.testing.assert_allclose(Pxy, Cr, rtol=1e-10, atol=1e-14 * np.abs(Cr).max())
+            f0, P0, C0 = _welch_pair(x, y, fs=250.0, nperseg=nper)
+            assert np.array_equal(P0, Pxx) and np.array_equal(C0, Pxy) and np.array_equal(f0, f)
+        assert len(memo) == 1  # one x, transformed once
+        Pxx[:] = 0.0  # a caller's change to the returned spectrum does not reach the memo
+        assert np.array_equal(_welch_pair(x, y, fs=250.0, nperseg=nper, memo=memo)[1], P0)
