@@ -26,6 +26,31 @@ def test_welch_spectra_match_scipy_csd():
             np.testing.assert_allclose(sp.csd(i, j, fs=fs), P, rtol=1e-10, atol=1e-14 * np.abs(P).max())
 
 
+def test_welch_spectra_of_an_all_zero_column_are_scipys():
+    """A zero column (a fit's absent F_c) is not transformed: its spectra are still scipy's
+    (zero), the others' the same; with a NaN in another column, scipy's NaN products."""
+    rng = np.random.default_rng(5)
+    N, fs, nper = 9_001, 200.0, 400
+    x = rng.standard_normal(N) - 0.2
+    y = signal.lfilter([0.3], [1.0, -0.5], x) + 0.1 * rng.standard_normal(N)
+    z = np.zeros(N)
+    cols = (x, z, y)
+    sp = welch_spectra(list(cols), nper, fs=fs, block=4)
+    for i, a in enumerate(cols):
+        for j, b in enumerate(cols):
+            f, P = signal.csd(a, b, fs=fs, window="hann", nperseg=nper)
+            np.testing.assert_allclose(sp.csd(i, j, fs=fs), P, rtol=1e-10,
+                                       atol=1e-14 * np.abs(sp.csd(0, 0, fs=fs)).max())
+            if 1 in (i, j):
+                assert not np.any(sp.S[:, i, j])
+    np.testing.assert_array_equal(sp.mean_square, [np.mean(x**2), 0.0, np.mean(y**2)])
+    yn = y.copy()
+    yn[4000] = np.nan
+    spn = welch_spectra([x, z, yn], nper, fs=fs)
+    _, Pn = signal.csd(z, yn, fs=fs, window="hann", nperseg=nper)
+    assert np.array_equal(np.isnan(spn.csd(1, 2, fs=fs)), np.isnan(Pn)) and np.isnan(Pn).any()
+
+
 def test_chunked_simulation_equals_lfilter_of_the_state_space():
     rng = np.random.default_rng(0)
     Ad = np.array([[0.9, 0.2, 0.0], [-0.3, 0.8, 0.1], [0.0, 0.05, 0.95]])

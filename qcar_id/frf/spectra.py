@@ -84,17 +84,29 @@ def welch_spectra(columns, nperseg: int, *, noverlap: int | None = None, window=
         win = get_window(window, nperseg)
     f = np.fft.rfftfreq(nperseg, 1 / fs)
     nb = f.size if f_max is None else int(np.searchsorted(f, f_max, side="right"))
-    S = np.zeros((nb, m, m), dtype=complex)
     ms = np.array([float(np.mean(np.square(c))) for c in columns])
+    # an all-zero column (an absent F_c of a fit's inputs) has zero spectra: its rows and
+    # columns of S are left zero instead of transformed (with finite data only, where a
+    # zero times the others' transforms is zero, not NaN)
+    live = [j for j, c in enumerate(columns) if np.any(c)]
+    if len(live) < m and not all(np.all(np.isfinite(columns[j])) for j in live):
+        live = list(range(m))
+    ml = len(live)
+    Sl = np.zeros((nb, ml, ml), dtype=complex)
     for s0 in range(0, nseg, block):
         ss = range(s0, min(nseg, s0 + block))
-        seg = np.empty((len(ss), m, nperseg))
+        seg = np.empty((len(ss), ml, nperseg))
         for i, s in enumerate(ss):
             a = s * step
-            for j, c in enumerate(columns):
-                seg[i, j] = c[a:a + nperseg]
+            for jl, j in enumerate(live):
+                seg[i, jl] = columns[j][a:a + nperseg]
         seg -= seg.mean(axis=2, keepdims=True)  # detrend="constant"
         seg *= win
-        Z = np.fft.rfft(seg, axis=2)[:, :, :nb]  # (segments, m, nb)
-        S += np.einsum("sik,sjk->kij", Z.conj(), Z)
+        Z = np.fft.rfft(seg, axis=2)[:, :, :nb]  # (segments, live columns, nb)
+        Sl += np.einsum("sik,sjk->kij", Z.conj(), Z)
+    if ml == m:
+        S = Sl
+    else:
+        S = np.zeros((nb, m, m), dtype=complex)
+        S[:, np.array(live)[:, None], np.array(live)[None, :]] = Sl
     return WelchSpectra(S, f[:nb], nseg, nperseg, float(np.sum(win**2)), ms)
