@@ -384,6 +384,32 @@ def free_add(lib, Ad, C, z, y: np.ndarray, upto: int | None = None) -> None:
     lib.qcar_sim_free(k, Ad.ctypes.data, C.ctypes.data, zz.ctypes.data, y.ctypes.data)
 
 
+def fit_free(Ad, B0, B1, C, D, u, y, weight, offset, nfree=None, solve=None):
+    """The model's outputs with the initial state and the ``offset`` channels' constants
+    fitted by weighted least squares, from one compiled pass (:func:`normal_equations`).
+
+    ``solve(G, b)`` solves the normal equations (default :func:`solve_normal`).
+
+    Returns
+    -------
+    (ndarray, ndarray) or None
+        Outputs, shape (N, ny), and the coefficients (initial state, then the offsets);
+        ``None`` without the compiled loop or when ``solve`` gives ``None`` (the caller's
+        numpy path then).
+    """
+    n = Ad.shape[0]
+    lib = sim_function(n, C.shape[0])
+    if lib is None:
+        return None
+    ym, G, b, kdead = normal_equations(lib, Ad, B0, B1, C, D, u, y, weight, offset, nfree=nfree)
+    coef = solve_normal(G, b, ym.size) if solve is None else solve(G, b)
+    if coef is None:
+        return None
+    free_add(lib, Ad, C, coef[:n], ym, kdead)
+    ym[:, offset] += coef[n:]
+    return ym, coef
+
+
 def _build_sim_matrices(dt, hold, channels, ac):
     import casadi as ca
 

@@ -509,21 +509,15 @@ class FreqDomainRecord:
         ndarray, shape (N, ny)
             Model outputs in the channels' units (m/s^2, N).
         """
-        from ._simpass import free_add, normal_equations, sim_function, solve_normal
+        from ._simpass import fit_free
 
         mats = _sim_matrices(1.0 / self.fs, "hermite", self.channels, self.ac)
         Ad, B0, B1, C, D = (np.asarray(x) for x in mats(V[:_NP], pref)[-5:])
-        n = Ad.shape[0]
         motion = [ch in MOTION for ch in self.channels]
-        lib = sim_function(n, len(self.channels))
-        if lib is not None:  # one compiled pass: the normal equations of the same least squares
-            y, G, b, kdead = normal_equations(lib, Ad, B0, B1, C, D, self.u, self.y,
-                                              1.0 / self.scale, motion)
-            coef = solve_normal(G, b, y.size)
-            if coef is not None:
-                free_add(lib, Ad, C, coef[:n], y, kdead)
-                y[:, motion] += coef[n:]
-                return y
+        # one compiled pass: the normal equations of the same least squares
+        got = fit_free(Ad, B0, B1, C, D, self.u, self.y, 1.0 / self.scale, motion)
+        if got is not None:
+            return got[0]
         return self._simulate_lstsq(Ad, B0, B1, C, D)
 
     def _simulate_lstsq(self, Ad, B0, B1, C, D):

@@ -284,6 +284,7 @@ def _band_errors(e, y, ym, fs, u_band) -> tuple[list[dict[str, float]], tuple[fl
 
 def _simulate(rec: Record, p: QuarterCarParams, channels, hold: str, offsets: bool):
     """Model outputs from the record's inputs, the initial state (and offsets) by least squares."""
+    from ._simpass import fit_free
     from .core import prepare_inputs
     from .options import FitOptions
     from .symbolic import MOTION
@@ -296,17 +297,11 @@ def _simulate(rec: Record, p: QuarterCarParams, channels, hold: str, offsets: bo
     n = Ad.shape[0]
     N = u.shape[0]
     off_ch = [c for c in channels if c in MOTION] if offsets else []
-    from ._simpass import free_add, normal_equations, sim_function, solve_normal
-
-    lib = sim_function(n, len(channels))
-    if lib is not None:  # the same least squares from one compiled pass (qcar_id/fit/_simpass.py)
-        ym, G, b, kdead = normal_equations(lib, Ad, B0, B1, C, D, u, y, 1.0 / scale,
-                                           [c in off_ch for c in channels])
-        coef = solve_normal(G, b, ym.size)
-        if coef is not None:
-            free_add(lib, Ad, C, coef[:n], ym, kdead)
-            ym[:, [c in off_ch for c in channels]] += coef[n:]
-            return u, y, ym, dict(zip(off_ch, (float(v) for v in coef[n:]), strict=True)), notes
+    # the same least squares from one compiled pass (qcar_id/fit/_simpass.py)
+    got = fit_free(Ad, B0, B1, C, D, u, y, 1.0 / scale, [c in off_ch for c in channels])
+    if got is not None:
+        ym, coef = got
+        return u, y, ym, dict(zip(off_ch, (float(v) for v in coef[n:]), strict=True)), notes
     y0 = simulate_discrete(Ad, B0, B1, C, D, u, np.zeros(n))
     basis = free_responses(Ad, C, N)
     cols = [basis[:, :, i].ravel(order="F") for i in range(n)]

@@ -226,7 +226,7 @@ class WelchFreqDomainRecord(FreqDomainRecord):
         ndarray, shape (N, ny)
             Model outputs in the channels' units (m/s^2, N).
         """
-        from ._simpass import free_add, normal_equations, sim_function
+        from ._simpass import fit_free
         from .freqdomain import _sim_matrices
         from .timedomain import free_responses
 
@@ -235,16 +235,13 @@ class WelchFreqDomainRecord(FreqDomainRecord):
         n = Ad.shape[0]
         ny = len(self.channels)
         M = min(self.N, self.nperseg)
-        lib = sim_function(n, ny)
-        if lib is not None:  # the same sums in one compiled pass (the state's over M samples)
-            motion = [ch in MOTION for ch in self.channels]
-            y, G, b, kdead = normal_equations(lib, Ad, B0, B1, C, D, self.u, self.y,
-                                              1.0 / np.asarray(self.scale, dtype=float), motion,
-                                              nfree=M)
-            coef = np.linalg.lstsq(G, b, rcond=None)[0]
-            free_add(lib, Ad, C, coef[:n], y, kdead)
-            y[:, motion] += coef[n:]
-            return y
+        # the same sums in one compiled pass (the state's over M samples)
+        got = fit_free(Ad, B0, B1, C, D, self.u, self.y,
+                       1.0 / np.asarray(self.scale, dtype=float),
+                       [ch in MOTION for ch in self.channels], nfree=M,
+                       solve=lambda G, b: np.linalg.lstsq(G, b, rcond=None)[0])
+        if got is not None:
+            return got[0]
         y0 = simulate_chunked(Ad, B0, B1, C, D, self.u, chunk=chunk)
         basis = free_responses(Ad, C, M)  # (M, ny, n)
         off = [i for i, ch in enumerate(self.channels) if ch in MOTION]
