@@ -29,14 +29,13 @@ on the shipped datasets (``datasets/*.h5``, ``datasets/reference/*.h5``).
 
 from __future__ import annotations
 
-import sys
 from dataclasses import asdict, dataclass
 
 import numpy as np
 
 from .errors import RecordError
 from .params import QuarterCarParams, load_params
-from .records import G0, Record
+from .records import G0, Record, RecordInfo
 
 __all__ = ["CHECKS", "Finding", "check_lazy_record", "check_record", "check_records",
            "checks_report"]
@@ -133,6 +132,11 @@ def _check_static(rec: Record, x: np.ndarray, p: QuarterCarParams) -> list[Findi
                     "(remove_static in the import map)")]
 
 
+def _hann(n: int) -> np.ndarray:
+    """The periodic Hann window of ``n`` samples (scipy.signal's ``"hann"``, without importing it)."""
+    return 0.5 - 0.5 * np.cos(2 * np.pi * np.arange(n) / n)
+
+
 def _welch_pair(x: np.ndarray, y: np.ndarray, *, fs: float, nperseg: int, memo=None):
     """``scipy.signal.welch(x)`` and ``scipy.signal.csd(x, y)`` with their defaults.
 
@@ -164,7 +168,7 @@ def _welch_pair(x: np.ndarray, y: np.ndarray, *, fs: float, nperseg: int, memo=N
     """
     step = nperseg - nperseg // 2
     nseg = (x.size - nperseg) // step + 1
-    win = 0.5 - 0.5 * np.cos(2 * np.pi * np.arange(nperseg) / nperseg)
+    win = _hann(nperseg)
     scale = 1.0 / (fs * np.sum(win**2))
     nf = nperseg // 2 + 1
     key = (id(x), x.size, nperseg)
@@ -341,14 +345,12 @@ def check_record(rec: Record, params=None, channels=None, *, detrend: bool = Fal
 def check_records(records, params=None, channels=None, *, detrend: bool = False) -> list[Finding]:
     """:func:`check_record` on each record (:func:`check_lazy_record` on a
     :class:`~qcar_id.stream.LazyRecord`); the findings of all, in order."""
-    # a LazyRecord exists only once qcar_id.stream is imported: a fit of records read whole
-    # does not import it for this test (4 ms)
-    stream = sys.modules.get(f"{__package__}.stream")
-    lazy = (stream.LazyRecord,) if stream is not None else ()
-    recs = [records] if isinstance(records, (Record, *lazy)) else list(records)
+    # one record (Record or LazyRecord: both a RecordInfo) or several; not importing
+    # qcar_id.stream for the test keeps it off a fit of records read whole (4 ms)
+    recs = [records] if isinstance(records, RecordInfo) else list(records)
     out: list[Finding] = []
     for r in recs:
-        check = check_lazy_record if isinstance(r, lazy) else check_record
+        check = check_record if isinstance(r, Record) else check_lazy_record
         out += check(r, params, channels, detrend=detrend)
     return out
 
@@ -461,7 +463,7 @@ def check_lazy_record(rec, params=None, channels=None, *, detrend: bool = False,
         if "w" in rec and rec.n >= 16 and f_hi > 0 else []
     acc = None
     if signed:
-        win = 0.5 - 0.5 * np.cos(2 * np.pi * np.arange(nper) / nper)
+        win = _hann(nper)
         acc = WelchAccumulator(1 + len(signed), win, nper - nper // 2)
     runs = {ch: _Runs() for ch in names}
     read = list(dict.fromkeys(names + (["w"] if signed else [])))
