@@ -278,12 +278,7 @@ def _frequency_part(rec, u, y, scale, ac, options, notes):
     """The frequency-domain problem of one record: Welch-averaged spectra when it is longer
     than ``options.welch_above_s``, else its full DFT."""
     if options.welch_above_s is not None and rec.duration_s > options.welch_above_s:
-        from .welch import WelchFreqDomainRecord
-
-        part = WelchFreqDomainRecord(u, y, scale, rec.sample_rate_hz, options.channels, ac,
-                                     options.band, round(options.welch_segment_s
-                                                         * rec.sample_rate_hz), rec.label,
-                                     options.welch_weights)
+        part = _welch_part(rec, u, y, scale, ac, options, options.welch_segment_s)
         notes.append(f"{rec.label}: {rec.duration_s:g} s is longer than welch_above_s "
                      f"({options.welch_above_s:g} s): fitted on Welch-averaged spectra "
                      f"({part.nseg} Hann segments of {part.nperseg / rec.sample_rate_hz:g} s, "
@@ -295,6 +290,10 @@ def _frequency_part(rec, u, y, scale, ac, options, notes):
 
     return FreqDomainRecord(u, y, scale, rec.sample_rate_hz, options.channels, ac, options.band,
                             options.transient_order, rec.label)
+
+
+#: The longest Welch segment of the time domain's warm start, s (resolution 0.125 Hz).
+WARM_SEGMENT_S = 8.0
 
 
 def _warm_part(rec, u, y, scale, ac, options):
@@ -309,16 +308,17 @@ def _warm_part(rec, u, y, scale, ac, options):
     on 60 s segments, of a 60 s record 0.13 s against 0.39 s on 15 s ones; the same 5
     time-domain iterations).
     """
+    return _welch_part(rec, u, y, scale, ac, options,
+                       min(options.welch_segment_s, WARM_SEGMENT_S, rec.duration_s / 4))
+
+
+def _welch_part(rec, u, y, scale, ac, options, seg_s):
+    """The Welch-averaged frequency-domain problem of ``rec`` on segments of ``seg_s`` s."""
     from .welch import WelchFreqDomainRecord
 
-    seg_s = min(options.welch_segment_s, WARM_SEGMENT_S, rec.duration_s / 4)
     return WelchFreqDomainRecord(u, y, scale, rec.sample_rate_hz, options.channels, ac,
                                  options.band, round(seg_s * rec.sample_rate_hz), rec.label,
                                  options.welch_weights)
-
-
-#: The longest Welch segment of the time domain's warm start, s (resolution 0.125 Hz).
-WARM_SEGMENT_S = 8.0
 
 
 def _warm_start(recs, options, pref, lb, ub, notes):
