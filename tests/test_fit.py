@@ -257,9 +257,10 @@ def test_one_solver_serves_records_of_one_structure_and_holds_no_data(monkeypatc
     def recording(kernel, **k):
         h = real(kernel, **k)
         # the time-domain solvers (the frequency-domain warm start's own depend on each
-        # record's band); the warm-started one is another solver of the same structure
-        if not any(type(kk).__name__ == "_FreqKernel" for kk in kernel.kernels) and not k.get("warm"):
-            handles.append(h)
+        # record's band); the warm-started one (the only one a warm-started single start
+        # asks for) is another solver of the same structure
+        if not any(type(kk).__name__ == "_FreqKernel" for kk in kernel.kernels):
+            handles.append((bool(k.get("warm")), h))
         return h
 
     monkeypatch.setattr(core, "get_solver", recording)
@@ -268,7 +269,8 @@ def test_one_solver_serves_records_of_one_structure_and_holds_no_data(monkeypatc
         rec = random_record(truth, RandomSettings(duration_s=4, seed=seed))
         r = fit_records([rec], FitOptions(initial=_start(truth)))
         assert r.success and _ratio_err(r.params, truth) < 5e-4
-    assert handles[0] is handles[1] is handles[2]  # built once, called with each record's data
+    assert len(handles) == 3 and len({kind for kind, _ in handles}) == 1
+    assert handles[0][1] is handles[1][1] is handles[2][1]  # built once, fed each record's data
 
     def arrays(obj, depth=0, seen=None):
         seen = set() if seen is None else seen
@@ -286,4 +288,4 @@ def test_one_solver_serves_records_of_one_structure_and_holds_no_data(monkeypatc
         elif hasattr(obj, "__dict__"):
             yield from arrays(vars(obj), depth + 1, seen)
 
-    assert max((a.size for a in arrays(handles[0])), default=0) < 1000  # a record has 48 000 numbers
+    assert max((a.size for a in arrays(handles[0][1])), default=0) < 1000  # a record has 48 000 numbers

@@ -447,7 +447,10 @@ def fit_records(records: list[Record] | Record, options: FitOptions = FitOptions
         lo, hi = bounds[name]
         lb[i], ub[i] = np.log(lo / pref[i]), np.log(hi / pref[i])
     # one solver per problem structure; the data reach its evaluator with each solve
-    handle = get_solver(prob.kernel, tol=options.tol, max_iter=options.max_iter, verbose=options.verbose)
+    def cold():  # built when a start needs it: a warm-started single start does not (~10 ms)
+        return get_solver(prob.kernel, tol=options.tol, max_iter=options.max_iter,
+                          verbose=options.verbose)
+
     warm_handle = None
     if z_warm is not None:
         warm_handle = get_solver(prob.kernel, tol=options.tol, max_iter=options.max_iter,
@@ -479,10 +482,10 @@ def fit_records(records: list[Record] | Record, options: FitOptions = FitOptions
                 notes.append(f"time domain: the warm-started solve ended {st.get('return_status')}; "
                              "solved again from the initial values")
                 x0[:_NP] = z0 = np.zeros(_NP)
-                h = handle
+                h = cold()
                 x, f, st, wall = h.solve(x0, lb, ub, prob.p, prob.data, on_eval=cb)
         else:
-            h = handle
+            h = cold()
             x, f, st, wall = h.solve(x0, lb, ub, prob.p, prob.data, on_eval=cb)
         if st.get("return_status") == "Invalid_Number_Detected":
             # a wide Latin-hypercube start can place the modes far beyond fs/2: the record's

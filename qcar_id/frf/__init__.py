@@ -36,12 +36,39 @@ within (-180, 180]; a phasor ``X`` means the signal ``Re(X exp(j 2 pi f t))``.
 
 from __future__ import annotations
 
-from .plot import plot_frf
-from .random import random_frf
-from .response import FRF_OUTPUTS, model_response
-from .result import SCHEMA, DwellFit, FrfPoint, FrfResult, frf_report
-from .sine import ChannelFit, fit_sine
-from .sweep import sweep_frf
+from typing import TYPE_CHECKING
+
+# each name from its submodule on first use (PEP 562): a Welch-averaged fit needs only
+# qcar_id.frf.spectra, and importing this package eagerly cost it 13-16 ms of every process
+_WHERE = {
+    "plot_frf": "plot", "random_frf": "random", "FRF_OUTPUTS": "response",
+    "model_response": "response", "SCHEMA": "result", "DwellFit": "result",
+    "FrfPoint": "result", "FrfResult": "result", "frf_report": "result",
+    "ChannelFit": "sine", "fit_sine": "sine", "sweep_frf": "sweep",
+}
+
+if TYPE_CHECKING:  # what linters and type checkers see
+    from .plot import plot_frf
+    from .random import random_frf
+    from .response import FRF_OUTPUTS, model_response
+    from .result import SCHEMA, DwellFit, FrfPoint, FrfResult, frf_report
+    from .sine import ChannelFit, fit_sine
+    from .sweep import sweep_frf
+
+
+def __getattr__(name: str):
+    if name in _WHERE:
+        from importlib import import_module
+
+        value = getattr(import_module(f".{_WHERE[name]}", __name__), name)
+        globals()[name] = value  # found once
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted({*globals(), *_WHERE})
+
 
 __all__ = [
     "FRF_OUTPUTS",
