@@ -249,10 +249,45 @@ def compiled_for(label: str, args: tuple, build, builders=()) -> tuple[ca.Functi
 #: per sample against 0.8-1.0 at -O2 or -O3 with the 7-column loop); no -ffast-math, and no
 #: contraction to fused multiply-adds, so every sum keeps the order its source gives it
 _CFLAGS_C = ("-O2", "-funroll-loops", "-ffp-contract=off", "-fPIC", "-shared")
+#: the same for this machine's instruction set (``compiled_c(..., native=True)``): wider
+#: vectors for a source written with vector extensions; still no contraction, so the sums are
+#: the portable build's to the bit
+_CFLAGS_NATIVE = ("-O2", "-march=native", "-funroll-loops", "-ffp-contract=off", "-fPIC", "-shared")
 _LOADED_C: dict[str, object] = {}
+_MACHINE: list = []
+#: the lines of /proc/cpuinfo that say which instructions ``-march=native`` may use (x86:
+#: vendor, family, model, flags; ARM: implementer, part, features)
+_CPU_KEYS = ("vendor_id", "cpu family", "model", "model name", "flags", "cpu implementer",
+             "cpu architecture", "cpu variant", "cpu part", "features", "isa")
 
 
-def compiled_c(name: str, source: str):
+def _machine() -> str | None:
+    """SHA-256 (16 hex digits) of this CPU's identification and instruction-set flags (first
+    processor of /proc/cpuinfo), or ``None`` where that is not known: then nothing is built
+    for the machine, only with the portable flags.  It names the native objects in the cache,
+    so a cache shared between machines never loads one built for another CPU."""
+    if not _MACHINE:
+        sig = None
+        try:
+            with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as f:
+                lines = []
+                for line in f:
+                    if not line.strip():
+                        if lines:
+                            break  # the first processor's block
+                        continue
+                    key, _, val = line.partition(":")
+                    if key.strip().lower() in _CPU_KEYS:
+                        lines.append(f"{key.strip().lower()}={' '.join(sorted(val.split()))}")
+            if any(k.startswith(("flags=", "features=")) for k in lines):
+                sig = hashlib.sha256("\n".join(sorted(lines)).encode()).hexdigest()[:16]
+        except OSError:
+            pass
+        _MACHINE.append(sig)
+    return _MACHINE[0]
+
+
+def compiled_c(name: str, source: str, native: bool = False):
     """The shared object of the C ``source`` (compiled once, cached like :func:`compiled`).
 
     Parameters
@@ -261,6 +296,10 @@ def compiled_c(name: str, source: str):
         Base name of the object file.
     source : str
         Complete C translation unit.
+    native : bool
+        Build it for this machine's instruction set (``-march=native``, the object named by
+        :func:`_machine` too); where that is unknown or does not compile (recorded in the
+        cache, not tried again), with the portable flags.
 
     Returns
     -------
@@ -269,25 +308,41 @@ def compiled_c(name: str, source: str):
     """
     if os.environ.get("QCAR_ID_NO_COMPILE"):
         return None
+    if native:
+        sig = _machine()
+        if sig is not None:
+            lib = _compiled_c(name, source, _CFLAGS_NATIVE, f"-{sig}")
+            if lib is not None:
+                return lib
+    return _compiled_c(name, source, _CFLAGS_C, "")
+
+
+def _compiled_c(name: str, source: str, flags: tuple, machine: str):
     import ctypes
 
     cc = _compiler()
     h = hashlib.sha256()
-    h.update(f"{cc}|{_CFLAGS_C}|".encode())
+    h.update(f"{cc}|{flags}|{machine + '|' if machine else ''}".encode())
     h.update(source.encode())
-    so = cache_dir() / f"{name}-{h.hexdigest()[:24]}.so"
+    so = cache_dir() / f"{name}{machine}-{h.hexdigest()[:24]}.so"
     tag = str(so)
     if tag in _LOADED_C:
         return _LOADED_C[tag]
+    failed = so.with_suffix(".failed")  # these flags did not compile here: not tried again
     if not so.exists():
-        if cc is None:
+        if cc is None or (machine and failed.exists()):
             return None
         def write(folder: str) -> Path:
             c = Path(folder) / f"{name}.c"
             c.write_text(source)
             return c
 
-        if not _cc_shared(cc, _CFLAGS_C, write, so):
+        if not _cc_shared(cc, flags, write, so):
+            if machine:
+                try:
+                    failed.touch()
+                except OSError:
+                    pass
             return None
     try:
         lib = ctypes.CDLL(str(so))

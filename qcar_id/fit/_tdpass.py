@@ -25,6 +25,21 @@ of magnitude below the sums they would add to), switching to the 7-column loop.
 Same sums as the CasADi fold, in another order: the results agree to rounding.
 No ``-ffast-math`` (no reassociation, no FMA contraction): the order of every
 sum is the one written here.
+
+Each row of ``S`` (and each ``J`` row, ``J'J`` row, the gradient) is held as
+a few vectors (GCC/clang vector extensions, as wide as the build's
+instruction set: 8 doubles with AVX-512, 4 with AVX, 2 otherwise): the seven
+parameters in lanes 0-6, a zero pad in lane 7, the initial-state columns from
+lane 8 padded with zeros to a whole vector; ``d(Ad, B0, B1)/dV`` as one
+``n x (n + 8)`` array of parameter-lane vectors multiplying ``[x; u; u_next]``.
+A lane is a column: no sum is split across lanes, and each column adds the
+same terms in the same order as the scalar loop over columns it replaced (a
+pad adds only ``+0.0``), so the numbers are those of that loop, and those of
+every vector width, to the bit.  Built for this machine (``-march=native``,
+the object named by the CPU's identification,
+:func:`~qcar_id.fit._compile.compiled_c` with ``native=True``), else with the
+portable flags; benchmarks/bench_tdpass.py times both against the scalar loop
+(60 s, 1 kHz: 3.5x with 11 columns, 2.2x with 7, on an AVX-512 Xeon).
 """
 
 from __future__ import annotations
@@ -43,94 +58,172 @@ CHUNK = 4096
 _SOURCE = r"""
 /* One pass of the time-domain output-error fit over nrow samples (qcar_id/fit/_tdpass.py).
    QN states, QY channels, QM propagated sensitivity columns (7 parameters first).
-   Matrices row-major; a derivative array holds entry (r, c) of the 7 parameters' matrices
-   side by side: d[(r * cols + c) * 7 + j], so the loops over the columns j run innermost
-   (independent chains the compiler can interleave and vectorise; each sum still adds its
-   terms in the order written).
+   Arguments as the caller's layout: matrices row-major; a derivative array holds entry (r, c)
+   of the 7 parameters' matrices side by side, d[(r * cols + c) * 7 + j].
    Row of data: u (4), u_next (4), y (QY), weight (QY).
    acc: cost, g (QM), H (QY x QM x QM: each channel's J'J, upper triangle), sum w J (QY x QM),
-   sum w e (QY), sum w^2 (QY). */
+   sum w e (QY), sum w^2 (QY).
+   Inside, every row of sensitivities is a few vectors of VW doubles (GCC/clang vector
+   extensions): lanes 0..6 the parameters, lane 7 a zero pad, lanes 8.. the initial-state
+   columns (zero-padded to whole vectors). Each lane is one column and gets the same sums
+   in the same order as a scalar loop over the columns would give it: no sum is split
+   across lanes, and a zero pad only ever adds +0.0. */
 #include <math.h>
+#include <string.h>
 #define NP 7
 #define W (8 + 2 * QY)
+#if defined(__AVX512F__)
+#define VW 8
+#elif defined(__AVX__)
+#define VW 4
+#else
+#define VW 2
+#endif
+#define PW 8                                  /* lanes of the parameter block */
+#define NV0 (PW / VW)                         /* its vectors */
+#define NV (NV0 + (QM - NP + VW - 1) / VW)    /* vectors of a row */
+#define NL (NV * VW)                          /* lanes of a row */
+#define NZ (QN + 8)                           /* stacked [x; u; u_next] */
+#define NZY (QN + 4)                          /* stacked [x; u] */
+typedef double vd __attribute__((vector_size(VW * 8), may_alias));
+
+/* lane of external column j */
+#define LANE(j) ((j) < NP ? (j) : PW + (j) - NP)
 
 int qcar_td_pass(long nrow, const double *Ad, const double *B0, const double *B1,
                  const double *C, const double *D, const double *dAd, const double *dB0,
                  const double *dB1, const double *dC, const double *dD, const double *yoff,
                  const double *data, double *xi_io, double *S_io, double *acc)
 {
-    double x[QN], S[QN * QM], xn[QN], Sn[QN * QM], e[QY], J[QY * QM];
-    double *cost = acc, *g = acc + 1, *H = acc + 1 + QM, *sWJ = H + QY * QM * QM;
+    /* d(Ad, B0, B1) / dV as one (QN x NZ) array of parameter-block vectors, the same for
+       d(C, D) / dV with NZY columns */
+    vd DZ[QN][NZ][NV0], DY[QY][NZY][NV0];
+    vd S[QN][NV], Sn[QN][NV], J[QY][NV], G[NV], H[QY][NL][NV], WJ[QY][NV];
+    double x[QN], xn[QN], z[NZ], e[QY], Az[QN][NZ], Cz[QY][NZY];
+    double *cost = acc, *g = acc + 1, *Ha = acc + 1 + QM, *sWJ = Ha + QY * QM * QM;
     double *sWe = sWJ + QY * QM, *sW2 = sWe + QY;
-    int i, j, l, c;
+    int i, j, l, c, v;
     long k;
-    for (i = 0; i < QN; ++i) x[i] = xi_io[i];
-    for (i = 0; i < QN * QM; ++i) S[i] = S_io[i];
+    memset(DZ, 0, sizeof DZ);
+    memset(DY, 0, sizeof DY);
+    memset(S, 0, sizeof S);
+    memset(G, 0, sizeof G);
+    memset(H, 0, sizeof H);
+    memset(WJ, 0, sizeof WJ);
+    for (i = 0; i < QN; ++i) {
+        for (j = 0; j < NP; ++j) {
+            for (l = 0; l < QN; ++l) ((double *)DZ[i][l])[j] = dAd[(i * QN + l) * NP + j];
+            for (l = 0; l < 4; ++l) ((double *)DZ[i][QN + l])[j] = dB0[(i * 4 + l) * NP + j];
+            for (l = 0; l < 4; ++l) ((double *)DZ[i][QN + 4 + l])[j] = dB1[(i * 4 + l) * NP + j];
+        }
+        for (l = 0; l < QN; ++l) Az[i][l] = Ad[i * QN + l];
+        for (l = 0; l < 4; ++l) Az[i][QN + l] = B0[i * 4 + l];
+        for (l = 0; l < 4; ++l) Az[i][QN + 4 + l] = B1[i * 4 + l];
+        x[i] = xi_io[i];
+        for (j = 0; j < QM; ++j) ((double *)S[i])[LANE(j)] = S_io[i * QM + j];
+    }
+    for (c = 0; c < QY; ++c) {
+        for (j = 0; j < NP; ++j) {
+            for (l = 0; l < QN; ++l) ((double *)DY[c][l])[j] = dC[(c * QN + l) * NP + j];
+            for (l = 0; l < 4; ++l) ((double *)DY[c][QN + l])[j] = dD[(c * 4 + l) * NP + j];
+        }
+        for (l = 0; l < QN; ++l) Cz[c][l] = C[c * QN + l];
+        for (l = 0; l < 4; ++l) Cz[c][QN + l] = D[c * 4 + l];
+        for (j = 0; j < QM; ++j) {
+            ((double *)G)[LANE(j)] = g[j];
+            ((double *)WJ[c])[LANE(j)] = sWJ[c * QM + j];
+            for (l = j; l < QM; ++l)
+                ((double *)H[c][LANE(j)])[LANE(l)] = Ha[(c * QM + j) * QM + l];
+        }
+    }
     for (k = 0; k < nrow; ++k) {
         const double *u = data + k * W, *u1 = u + 4, *y = u + 8, *wt = u + 8 + QY;
+        for (i = 0; i < QN; ++i) z[i] = x[i];
+        for (l = 0; l < 4; ++l) z[QN + l] = u[l];
+        for (l = 0; l < 4; ++l) z[QN + 4 + l] = u1[l];
         for (c = 0; c < QY; ++c) {
-            double s = yoff[c], *Jc = J + c * QM;
-            for (i = 0; i < QN; ++i) s += C[c * QN + i] * x[i];
-            for (l = 0; l < 4; ++l) s += D[c * 4 + l] * u[l];
+            double s = yoff[c];
+            for (l = 0; l < NZY; ++l) s += Cz[c][l] * z[l];
             e[c] = wt[c] * (s - y[c]);
-            for (j = 0; j < QM; ++j) Jc[j] = 0.0;
-            for (i = 0; i < QN; ++i)
-                for (j = 0; j < QM; ++j) Jc[j] += C[c * QN + i] * S[i * QM + j];
-            for (i = 0; i < QN; ++i)
-                for (j = 0; j < NP; ++j) Jc[j] += dC[(c * QN + i) * NP + j] * x[i];
-            for (l = 0; l < 4; ++l)
-                for (j = 0; j < NP; ++j) Jc[j] += dD[(c * 4 + l) * NP + j] * u[l];
-            for (j = 0; j < QM; ++j) Jc[j] *= wt[c];
+            for (v = 0; v < NV; ++v) {
+                vd a = {0};
+                for (i = 0; i < QN; ++i) a += Cz[c][i] * S[i][v];
+                if (v < NV0)
+                    for (l = 0; l < NZY; ++l) a += DY[c][l][v] * z[l];
+                J[c][v] = a * wt[c];
+            }
         }
         for (c = 0; c < QY; ++c) {
             cost[0] += e[c] * e[c];
             sWe[c] += wt[c] * e[c];
             sW2[c] += wt[c] * wt[c];
-            for (j = 0; j < QM; ++j) sWJ[c * QM + j] += wt[c] * J[c * QM + j];
+            for (v = 0; v < NV; ++v) WJ[c][v] += wt[c] * J[c][v];
         }
-        for (j = 0; j < QM; ++j) {
-            double s = 0.0;
-            for (c = 0; c < QY; ++c) s += J[c * QM + j] * e[c];
-            g[j] += s;
+        for (v = 0; v < NV; ++v) {
+            vd s = {0};
+            for (c = 0; c < QY; ++c) s += J[c][v] * e[c];
+            G[v] += s;
         }
-        for (c = 0; c < QY; ++c) {
-            const double *Jc = J + c * QM;
-            double *Hc = H + c * QM * QM;
-            for (j = 0; j < QM; ++j)
-                for (l = j; l < QM; ++l) Hc[j * QM + l] += Jc[j] * Jc[l];
-        }
+        /* each channel's J'J: the row of column j from the vector holding lane j on (the
+           lanes left of the diagonal in that vector are summed too, never read) */
+        for (c = 0; c < QY; ++c)
+            for (j = 0; j < QM; ++j) {
+                const double a = ((const double *)J[c])[LANE(j)];
+                for (v = LANE(j) / VW; v < NV; ++v) H[c][LANE(j)][v] += a * J[c][v];
+            }
         for (i = 0; i < QN; ++i) {
-            double *Si = Sn + i * QM, s = 0.0;
-            for (j = 0; j < QM; ++j) Si[j] = 0.0;
-            for (l = 0; l < QN; ++l)
-                for (j = 0; j < QM; ++j) Si[j] += Ad[i * QN + l] * S[l * QM + j];
-            for (l = 0; l < QN; ++l)
-                for (j = 0; j < NP; ++j) Si[j] += dAd[(i * QN + l) * NP + j] * x[l];
-            for (l = 0; l < 4; ++l)
-                for (j = 0; j < NP; ++j) Si[j] += dB0[(i * 4 + l) * NP + j] * u[l];
-            for (l = 0; l < 4; ++l)
-                for (j = 0; j < NP; ++j) Si[j] += dB1[(i * 4 + l) * NP + j] * u1[l];
-            for (l = 0; l < QN; ++l) s += Ad[i * QN + l] * x[l];
-            for (l = 0; l < 4; ++l) s += B0[i * 4 + l] * u[l];
-            for (l = 0; l < 4; ++l) s += B1[i * 4 + l] * u1[l];
+            double s = 0.0;
+            for (v = 0; v < NV; ++v) {
+                vd a = {0};
+                for (l = 0; l < QN; ++l) a += Az[i][l] * S[l][v];
+                if (v < NV0)
+                    for (l = 0; l < NZ; ++l) a += DZ[i][l][v] * z[l];
+                Sn[i][v] = a;
+            }
+            for (l = 0; l < NZ; ++l) s += Az[i][l] * z[l];
             xn[i] = s;
         }
-        for (i = 0; i < QN; ++i) x[i] = xn[i];
-        for (i = 0; i < QN * QM; ++i) S[i] = Sn[i];
+        memcpy(x, xn, sizeof x);
+        memcpy(S, Sn, sizeof S);
         /* decaying initial-state columns: flushed to zero before they turn subnormal, where
            floating-point arithmetic is ~100 times slower */
         if (QM > NP && (k & 63) == 63)
             for (i = 0; i < QN; ++i)
-                for (j = NP; j < QM; ++j)
-                    if (fabs(S[i * QM + j]) < 1e-200) S[i * QM + j] = 0.0;
+                for (j = PW; j < NL; ++j)
+                    if (fabs(((double *)S[i])[j]) < 1e-200) ((double *)S[i])[j] = 0.0;
     }
-    for (i = 0; i < QN; ++i) xi_io[i] = x[i];
-    for (i = 0; i < QN * QM; ++i) S_io[i] = S[i];
+    for (i = 0; i < QN; ++i) {
+        xi_io[i] = x[i];
+        for (j = 0; j < QM; ++j) S_io[i * QM + j] = ((double *)S[i])[LANE(j)];
+    }
+    for (c = 0; c < QY; ++c)
+        for (j = 0; j < QM; ++j) {
+            if (c == 0) g[j] = ((double *)G)[LANE(j)];
+            sWJ[c * QM + j] = ((double *)WJ[c])[LANE(j)];
+            for (l = j; l < QM; ++l)
+                Ha[(c * QM + j) * QM + l] = ((double *)H[c][LANE(j)])[LANE(l)];
+        }
     return 0;
 }
 """
 
 _FUNCS: dict[tuple, object] = {}
+
+
+def _wrap(lib):
+    """The Python callable of the loop in the shared object ``lib`` (checks its arrays)."""
+    cf = lib.qcar_td_pass
+    cf.restype = ctypes.c_int
+    cf.argtypes = [ctypes.c_long] + [ctypes.c_void_p] * 15
+
+    def fn(nrow, *arrays, _cf=cf, _lib=lib):
+        for a in arrays:  # a wrong array here would be read out of bounds by C
+            if a.dtype != np.float64 or not a.flags.c_contiguous:
+                raise ValueError("qcar_td_pass takes C-contiguous float64 arrays")
+        if _cf(nrow, *(a.ctypes.data for a in arrays)) != 0:
+            raise RuntimeError("qcar_td_pass failed")
+
+    return fn
 
 
 def acc_size(ny: int, m: int) -> int:
@@ -154,19 +247,7 @@ def pass_function(n: int, ny: int, m: int):
     if key in _FUNCS:
         return _FUNCS[key]
     src = f"#define QN {n}\n#define QY {ny}\n#define QM {m}\n" + _SOURCE
-    lib = compiled_c(f"qcar_td_pass_n{n}_y{ny}_m{m}", src)
-    fn = None
-    if lib is not None:
-        cf = lib.qcar_td_pass
-        cf.restype = ctypes.c_int
-        cf.argtypes = [ctypes.c_long] + [ctypes.c_void_p] * 15
-
-        def fn(nrow, *arrays, _cf=cf, _lib=lib):
-            for a in arrays:  # a wrong array here would be read out of bounds by C
-                if a.dtype != np.float64 or not a.flags.c_contiguous:
-                    raise ValueError("qcar_td_pass takes C-contiguous float64 arrays")
-            if _cf(nrow, *(a.ctypes.data for a in arrays)) != 0:
-                raise RuntimeError("qcar_td_pass failed")
-
+    lib = compiled_c(f"qcar_td_pass_n{n}_y{ny}_m{m}", src, native=True)
+    fn = None if lib is None else _wrap(lib)
     _FUNCS[key] = fn
     return fn
