@@ -178,14 +178,13 @@ def main(argv=None):
     N = rows.shape[0]
     args = (*mats, *dmats, np.zeros(ny))
     xs = seg[:n]
-    print(f"{N} samples, n={n}, ny={ny}; ms per pass (CPU, best of {a.repeat}); "
+    print(f"{N} samples, n={n}, ny={ny}; ms per pass (CPU, best of {a.repeat}, the loops in turn); "
           f"native flags {'used' if _compile._machine() else 'not available'}")
     for m in (7 + n, 7):
         loops = _loops(n, ny, m)
-        res, best = {}, {}
-        for name, fn in loops.items():
-            ts = []
-            for _ in range(a.repeat):
+        res, ts = {}, {name: [] for name in loops}
+        for _ in range(a.repeat):  # the loops in turn: a load on the machine hits each alike
+            for name, fn in loops.items():
                 xi = np.ascontiguousarray(xs * V[7:7 + n])
                 S = np.zeros((n, m))
                 if m > 7:
@@ -193,9 +192,9 @@ def main(argv=None):
                 acc = np.zeros(_tdpass.acc_size(ny, m))
                 t0 = _cpu()
                 fn(N, *args, rows, xi, S, acc)
-                ts.append(_cpu() - t0)
-            best[name] = min(ts)
-            res[name] = np.concatenate([xi, S.ravel(), acc])
+                ts[name].append(_cpu() - t0)
+                res[name] = np.concatenate([xi, S.ravel(), acc])
+        best = {name: min(t) for name, t in ts.items()}
         ref = res["scalar (e781c46)"]
         for name in loops:
             d = np.abs(res[name] - ref).max() / np.abs(ref).max()

@@ -31,7 +31,9 @@ a few vectors (GCC/clang vector extensions, as wide as the build's
 instruction set: 8 doubles with AVX-512, 4 with AVX, 2 otherwise): the seven
 parameters in lanes 0-6, a zero pad in lane 7, the initial-state columns from
 lane 8 padded with zeros to a whole vector; ``d(Ad, B0, B1)/dV`` as one
-``n x (n + 8)`` array of parameter-lane vectors multiplying ``[x; u; u_next]``.
+``n x (n + 8)`` array of parameter-lane vectors multiplying ``[x; u; u_next]``;
+the next state and the model's outputs as one vector over the states and
+channels, ``[0; y_off] + [Ad B0 B1; C D 0] [x; u; u_next]`` column by column.
 A lane is a column: no sum is split across lanes, and each column adds the
 same terms in the same order as the scalar loop over columns it replaced (a
 pad adds only ``+0.0``), so the numbers are those of that loop, and those of
@@ -85,6 +87,7 @@ _SOURCE = r"""
 #define NL (NV * VW)                          /* lanes of a row */
 #define NZ (QN + 8)                           /* stacked [x; u; u_next] */
 #define NZY (QN + 4)                          /* stacked [x; u] */
+#define NXV ((QN + QY + VW - 1) / VW)          /* vectors of the stacked [x_next; y_model] */
 typedef double vd __attribute__((vector_size(VW * 8), may_alias));
 
 /* lane of external column j */
@@ -99,7 +102,10 @@ int qcar_td_pass(long nrow, const double *Ad, const double *B0, const double *B1
        d(C, D) / dV with NZY columns */
     vd DZ[QN][NZ][NV0], DY[QY][NZY][NV0];
     vd S[QN][NV], Sn[QN][NV], J[QY][NV], G[NV], H[QY][NL][NV], WJ[QY][NV];
-    double x[QN], xn[QN], z[NZ], e[QY], Az[QN][NZ], Cz[QY][NZY];
+    /* XY0 + sum_l AC[l] z[l] is [x_next; y_model] (lanes: states, then channels): column l of
+       [Ad B0 B1; C D 0] as vectors, started from [0; yoff] */
+    vd AC[NZ][NXV], XY0[NXV], XY[NXV];
+    double z[NZ], e[QY], Az[QN][NZ], Cz[QY][NZY];
     double *cost = acc, *g = acc + 1, *Ha = acc + 1 + QM, *sWJ = Ha + QY * QM * QM;
     double *sWe = sWJ + QY * QM, *sW2 = sWe + QY;
     int i, j, l, c, v;
@@ -110,6 +116,8 @@ int qcar_td_pass(long nrow, const double *Ad, const double *B0, const double *B1
     memset(G, 0, sizeof G);
     memset(H, 0, sizeof H);
     memset(WJ, 0, sizeof WJ);
+    memset(AC, 0, sizeof AC);
+    memset(XY0, 0, sizeof XY0);
     for (i = 0; i < QN; ++i) {
         for (j = 0; j < NP; ++j) {
             for (l = 0; l < QN; ++l) ((double *)DZ[i][l])[j] = dAd[(i * QN + l) * NP + j];
@@ -119,7 +127,8 @@ int qcar_td_pass(long nrow, const double *Ad, const double *B0, const double *B1
         for (l = 0; l < QN; ++l) Az[i][l] = Ad[i * QN + l];
         for (l = 0; l < 4; ++l) Az[i][QN + l] = B0[i * 4 + l];
         for (l = 0; l < 4; ++l) Az[i][QN + 4 + l] = B1[i * 4 + l];
-        x[i] = xi_io[i];
+        z[i] = xi_io[i];
+        for (l = 0; l < NZ; ++l) ((double *)AC[l])[i] = Az[i][l];
         for (j = 0; j < QM; ++j) ((double *)S[i])[LANE(j)] = S_io[i * QM + j];
     }
     for (c = 0; c < QY; ++c) {
@@ -129,6 +138,8 @@ int qcar_td_pass(long nrow, const double *Ad, const double *B0, const double *B1
         }
         for (l = 0; l < QN; ++l) Cz[c][l] = C[c * QN + l];
         for (l = 0; l < 4; ++l) Cz[c][QN + l] = D[c * 4 + l];
+        for (l = 0; l < NZY; ++l) ((double *)AC[l])[QN + c] = Cz[c][l];
+        ((double *)XY0)[QN + c] = yoff[c];
         for (j = 0; j < QM; ++j) {
             ((double *)G)[LANE(j)] = g[j];
             ((double *)WJ[c])[LANE(j)] = sWJ[c * QM + j];
@@ -138,13 +149,17 @@ int qcar_td_pass(long nrow, const double *Ad, const double *B0, const double *B1
     }
     for (k = 0; k < nrow; ++k) {
         const double *u = data + k * W, *u1 = u + 4, *y = u + 8, *wt = u + 8 + QY;
-        for (i = 0; i < QN; ++i) z[i] = x[i];
         for (l = 0; l < 4; ++l) z[QN + l] = u[l];
         for (l = 0; l < 4; ++l) z[QN + 4 + l] = u1[l];
+        /* the model's state and outputs: each lane the scalar sum in its order (the output
+           lanes' u_next terms are +0.0) */
+        for (v = 0; v < NXV; ++v) {
+            vd a = XY0[v];
+            for (l = 0; l < NZ; ++l) a += AC[l][v] * z[l];
+            XY[v] = a;
+        }
         for (c = 0; c < QY; ++c) {
-            double s = yoff[c];
-            for (l = 0; l < NZY; ++l) s += Cz[c][l] * z[l];
-            e[c] = wt[c] * (s - y[c]);
+            e[c] = wt[c] * (((const double *)XY)[QN + c] - y[c]);
             for (v = 0; v < NV; ++v) {
                 vd a = {0};
                 for (i = 0; i < QN; ++i) a += Cz[c][i] * S[i][v];
@@ -172,7 +187,6 @@ int qcar_td_pass(long nrow, const double *Ad, const double *B0, const double *B1
                 for (v = LANE(j) / VW; v < NV; ++v) H[c][LANE(j)][v] += a * J[c][v];
             }
         for (i = 0; i < QN; ++i) {
-            double s = 0.0;
             for (v = 0; v < NV; ++v) {
                 vd a = {0};
                 for (l = 0; l < QN; ++l) a += Az[i][l] * S[l][v];
@@ -180,10 +194,8 @@ int qcar_td_pass(long nrow, const double *Ad, const double *B0, const double *B1
                     for (l = 0; l < NZ; ++l) a += DZ[i][l][v] * z[l];
                 Sn[i][v] = a;
             }
-            for (l = 0; l < NZ; ++l) s += Az[i][l] * z[l];
-            xn[i] = s;
         }
-        memcpy(x, xn, sizeof x);
+        for (i = 0; i < QN; ++i) z[i] = ((const double *)XY)[i];
         memcpy(S, Sn, sizeof S);
         /* decaying initial-state columns: flushed to zero before they turn subnormal, where
            floating-point arithmetic is ~100 times slower */
@@ -193,7 +205,7 @@ int qcar_td_pass(long nrow, const double *Ad, const double *B0, const double *B1
                     if (fabs(((double *)S[i])[j]) < 1e-200) ((double *)S[i])[j] = 0.0;
     }
     for (i = 0; i < QN; ++i) {
-        xi_io[i] = x[i];
+        xi_io[i] = z[i];
         for (j = 0; j < QM; ++j) S_io[i * QM + j] = ((double *)S[i])[LANE(j)];
     }
     for (c = 0; c < QY; ++c)
