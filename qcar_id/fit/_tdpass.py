@@ -74,7 +74,8 @@ _SOURCE = r"""
 #include <string.h>
 #define NP 7
 #define W (8 + 2 * QY)
-#if defined(__AVX512F__)
+#ifdef VW
+#elif defined(__AVX512F__)
 #define VW 8
 #elif defined(__AVX__)
 #define VW 4
@@ -101,7 +102,8 @@ int qcar_td_pass(long nrow, const double *Ad, const double *B0, const double *B1
     /* d(Ad, B0, B1) / dV as one (QN x NZ) array of parameter-block vectors, the same for
        d(C, D) / dV with NZY columns */
     vd DZ[QN][NZ][NV0], DY[QY][NZY][NV0];
-    vd S[QN][NV], Sn[QN][NV], J[QY][NV], G[NV], H[QY][NL][NV], WJ[QY][NV];
+    vd SS[2][QN][NV], (*S)[NV] = SS[0], (*Sn)[NV] = SS[1]; /* this sample's and the next */
+    vd J[QY][NV], G[NV], H[QY][NL][NV], WJ[QY][NV];
     /* XY0 + sum_l AC[l] z[l] is [x_next; y_model] (lanes: states, then channels): column l of
        [Ad B0 B1; C D 0] as vectors, started from [0; yoff] */
     vd AC[NZ][NXV], XY0[NXV], XY[NXV];
@@ -112,7 +114,7 @@ int qcar_td_pass(long nrow, const double *Ad, const double *B0, const double *B1
     long k;
     memset(DZ, 0, sizeof DZ);
     memset(DY, 0, sizeof DY);
-    memset(S, 0, sizeof S);
+    memset(SS, 0, sizeof SS);
     memset(G, 0, sizeof G);
     memset(H, 0, sizeof H);
     memset(WJ, 0, sizeof WJ);
@@ -158,6 +160,16 @@ int qcar_td_pass(long nrow, const double *Ad, const double *B0, const double *B1
             for (l = 0; l < NZ; ++l) a += AC[l][v] * z[l];
             XY[v] = a;
         }
+        /* the next sensitivities first: the chain from sample to sample */
+        for (i = 0; i < QN; ++i) {
+            for (v = 0; v < NV; ++v) {
+                vd a = {0};
+                for (l = 0; l < QN; ++l) a += Az[i][l] * S[l][v];
+                if (v < NV0)
+                    for (l = 0; l < NZ; ++l) a += DZ[i][l][v] * z[l];
+                Sn[i][v] = a;
+            }
+        }
         for (c = 0; c < QY; ++c) {
             e[c] = wt[c] * (((const double *)XY)[QN + c] - y[c]);
             for (v = 0; v < NV; ++v) {
@@ -186,17 +198,8 @@ int qcar_td_pass(long nrow, const double *Ad, const double *B0, const double *B1
                 const double a = ((const double *)J[c])[LANE(j)];
                 for (v = LANE(j) / VW; v < NV; ++v) H[c][LANE(j)][v] += a * J[c][v];
             }
-        for (i = 0; i < QN; ++i) {
-            for (v = 0; v < NV; ++v) {
-                vd a = {0};
-                for (l = 0; l < QN; ++l) a += Az[i][l] * S[l][v];
-                if (v < NV0)
-                    for (l = 0; l < NZ; ++l) a += DZ[i][l][v] * z[l];
-                Sn[i][v] = a;
-            }
-        }
         for (i = 0; i < QN; ++i) z[i] = ((const double *)XY)[i];
-        memcpy(S, Sn, sizeof S);
+        { vd (*t)[NV] = S; S = Sn; Sn = t; } /* swapped, not copied */
         /* decaying initial-state columns: flushed to zero before they turn subnormal, where
            floating-point arithmetic is ~100 times slower */
         if (QM > NP && (k & 63) == 63)
