@@ -163,3 +163,20 @@ def test_the_native_object_is_named_by_the_machine_and_refused_flags_fall_back(t
     # no machine identification: the portable object only
     monkeypatch.setattr(_compile, "_MACHINE", [None])
     assert _compile.compiled_c("twice", src, native=True) is not None
+
+
+def test_the_wrapper_follows_new_arrays_between_calls():
+    """The wrapper reuses the addresses of the arrays of its previous call: a new array in
+    the same place (or a freed one's successor) is read from its own memory."""
+    fn = _tdpass.pass_function(4, 2, 7)
+    if fn is None:
+        pytest.skip("no C compiler: the C loop is not used")
+    args, rows, xi, S, acc = _problem(4, 2, 7, 200, seed=11)
+    want = _run(fn, args, rows, xi, S, acc, splits=(50,))
+    for _ in range(3):  # fresh copies of everything each time: no stale address is used
+        got = _run(fn, [a.copy() for a in args], rows.copy(), xi.copy(), S.copy(), acc.copy(),
+                   splits=(50,))
+        for a, b in zip(got, want, strict=True):
+            np.testing.assert_array_equal(a, b)
+    with pytest.raises(ValueError, match="C-contiguous float64"):
+        fn(10, *args, np.asfortranarray(rows[:10]), xi, S, acc)

@@ -47,6 +47,7 @@ portable flags; benchmarks/bench_tdpass.py times both against the scalar loop
 from __future__ import annotations
 
 import ctypes
+import weakref
 
 import numpy as np
 
@@ -231,11 +232,27 @@ def _wrap(lib):
     cf.restype = ctypes.c_int
     cf.argtypes = [ctypes.c_long] + [ctypes.c_void_p] * 15
 
+    # the previous call's arrays (weakly: a record's data is not kept alive) and addresses:
+    # a pass over a record calls this once per chunk with the same matrices, and numpy's
+    # ``a.ctypes.data`` costs 2 us an array (16 of them, 15 chunks at 60 s, 1 kHz)
+    last_refs: list = []
+    last_ptrs: list = []
+
     def fn(nrow, *arrays, _cf=cf, _lib=lib):
-        for a in arrays:  # a wrong array here would be read out of bounds by C
+        ptrs = []
+        for i, a in enumerate(arrays):  # a wrong array here would be read out of bounds by C
             if a.dtype != np.float64 or not a.flags.c_contiguous:
                 raise ValueError("qcar_td_pass takes C-contiguous float64 arrays")
-        if _cf(nrow, *(a.ctypes.data for a in arrays)) != 0:
+            if i < len(last_refs) and last_refs[i]() is a and last_ptrs[i][1] == a.shape:
+                ptrs.append(last_ptrs[i][0])  # the same array, not resized since
+            else:
+                ptrs.append(a.ctypes.data)
+                if i < len(last_refs):
+                    last_refs[i], last_ptrs[i] = weakref.ref(a), (ptrs[i], a.shape)
+                else:
+                    last_refs.append(weakref.ref(a))
+                    last_ptrs.append((ptrs[i], a.shape))
+        if _cf(nrow, *ptrs) != 0:
             raise RuntimeError("qcar_td_pass failed")
 
     return fn
