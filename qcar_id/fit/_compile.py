@@ -11,7 +11,12 @@ object built from an older one.
 Without a working compiler the interpreted function is used (same numbers,
 slower); set ``QCAR_ID_NO_COMPILE=1`` to force that.
 :func:`compiled_c` does the same for a hand-written C source (loaded with
-:mod:`ctypes`; ``None`` without a compiler, the caller then falls back to CasADi).
+:mod:`ctypes`; ``None`` without a compiler, the caller then falls back to CasADi);
+with ``native=True`` it is built for this machine's instruction set
+(``-march=native``), the object's name holding a hash of the CPU's identification
+and flags (:func:`_machine`), so a cache shared between machines never loads one
+built for another CPU; where the CPU is unknown or the flags are refused, the
+portable build.
 
 :func:`compiled_for` finds the object without building the Function at all: it
 is named by what the Function is built from (a label, the structure arguments
