@@ -41,7 +41,10 @@ every vector width, to the bit.  Built for this machine (``-march=native``,
 the object named by the CPU's identification,
 :func:`~qcar_id.fit._compile.compiled_c` with ``native=True``), else with the
 portable flags; benchmarks/bench_tdpass.py times both against the scalar loop
-(60 s, 1 kHz: 3.5x with 11 columns, 2.2x with 7, on an AVX-512 Xeon).
+(60 s, 1 kHz, AVX-512 Xeon: 8.8 against 32 ms with 11 columns, 6.6 against
+23 ms with 7; the portable build about the scalar loop's speed).  The next
+sensitivities come first in each sample: they are the chain from sample to
+sample, the outputs' Jacobian and the sums are filled in beside it.
 """
 
 from __future__ import annotations
