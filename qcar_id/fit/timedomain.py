@@ -135,6 +135,22 @@ def _matrices_function(dt, hold, channels, ac):
     return f
 
 
+_NUM_CACHE: dict[tuple, object] = {}
+
+
+def _numeric_matrices(dt, hold, channels, ac):
+    """The numpy drop-in for :func:`_matrices_function` (:class:`~qcar_id.fit._nummats.DiscreteMatrices`):
+    the same ``(z, pref) -> (m, dm, Ad, B0, B1, C, D)`` without building a CasADi graph (63-100 ms
+    of every process); one object per model, so a kernel's signature names it."""
+    key = _matrices_key(dt, hold, channels, ac)
+    f = _NUM_CACHE.get(key)
+    if f is None:
+        from ._nummats import DiscreteMatrices
+
+        f = _NUM_CACHE[key] = DiscreteMatrices(dt, hold, channels, ac)
+    return f
+
+
 def _matrices_key(dt, hold, channels, ac):
     return (dt, hold, tuple(channels), tuple(sorted((k, tuple(v[0]), tuple(v[1])) for k, v in ac.items())))
 
@@ -434,7 +450,7 @@ class TimeDomainRecord:
         # are the padded samples row by row
         self.nblocks = nb
         mkey = _matrices_key(1.0 / self.fs, self.hold, self.channels, self.ac)
-        self._mats = _matrices_function(1.0 / self.fs, self.hold, self.channels, self.ac)
+        self._mats = _numeric_matrices(1.0 / self.fs, self.hold, self.channels, self.ac)
         #: the data of this record in the evaluator's layout (handed to each solve)
         self.packed = packed
         if use_c:

@@ -288,11 +288,11 @@ def _simulate(rec: Record, p: QuarterCarParams, channels, hold: str, offsets: bo
     from .core import prepare_inputs
     from .options import FitOptions
     from .symbolic import MOTION
-    from .timedomain import _matrices_function, free_responses, simulate_discrete
+    from .timedomain import _numeric_matrices, free_responses, simulate_discrete
 
     u, y, scale, ac, notes = prepare_inputs(rec, FitOptions(channels=tuple(channels)))
     fs = rec.sample_rate_hz
-    mats = _matrices_function(1.0 / fs, hold, tuple(channels), ac)
+    mats = _numeric_matrices(1.0 / fs, hold, tuple(channels), ac)
     _, _, Ad, B0, B1, C, D = (np.asarray(x) for x in mats(np.zeros(7), p.as_array()))
     n = Ad.shape[0]
     N = u.shape[0]

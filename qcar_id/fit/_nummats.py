@@ -1,0 +1,269 @@
+"""The time-domain fit's discrete matrices and their exact z-derivatives, in numpy.
+
+:class:`DiscreteMatrices` computes what the CasADi function
+``qcar_fit_mats(z, pref) -> (m, dm/dz, Ad, B0, B1, C, D)`` of
+:func:`qcar_id.fit.timedomain._matrices_function` computes (the model of
+:func:`qcar_id.fit.symbolic.discretize_sx` at ``th = pref * exp(z)``), by the
+same formulas, without building that function: its 29 000-instruction graph
+took 63-100 ms of every process (``discretize_sx`` 34 ms, the Jacobian 20 ms),
+an evaluation here takes a fraction of a millisecond.
+
+The derivatives are forward mode: every quantity is carried as an array of
+shape ``(8, rows, cols)``, *lane* 0 its value and lane ``1 + j`` its derivative
+with respect to ``z_j`` (``d th_j / d z_j = th_j``), through the continuous
+``A``, ``B`` of :func:`~qcar_id.fit.symbolic.state_space_sx`, the 24-term
+Taylor series of the matrix-exponential integrals (``d A^(k+1) = dA^k A +
+A^k dA``), the Hermite gains, the bilinear transform (the derivative of a
+solve: ``d(M^-1 R) = M^-1 (dR - dM M^-1 R)``), the AC-coupling high-pass
+states and the output rows of :func:`~qcar_id.fit.symbolic.output_rows_sx`.
+"""
+
+from __future__ import annotations
+
+from math import factorial
+
+import numpy as np
+
+__all__ = ["DiscreteMatrices"]
+
+_NP = 7
+_L = _NP + 1  # lanes: the value and its 7 derivatives
+_TAYLOR = 24  # the same series as qcar_id.fit.symbolic._TAYLOR
+_MS, _MU, _KS, _KU, _BS, _BU, _BSF = range(_NP)
+# theta-polynomial coefficients of the Hermite basis h00, h10, h01, h11
+_H = np.array([[1, 0, -3, 2], [0, 1, -2, 1], [0, 0, 3, -2], [0, 0, -1, 1]], dtype=float)
+_DIAG = np.arange(1, _L)  # the derivative lanes' diagonal blocks
+_CHANNELS = ("a_s", "a_u", "x_s", "x_u", "F_t")
+
+
+def _mul(X, Y):
+    """Lane product ``X Y``: value ``X0 Y0``, derivatives ``dX Y0 + X0 dY``.
+
+    Parameters
+    ----------
+    X : ndarray, shape (..., 8, r, k)
+    Y : ndarray, shape (8, k, c)
+
+    Returns
+    -------
+    ndarray, shape (..., 8, r, c)
+    """
+    Z = X @ Y[0]
+    Z[..., 1:, :, :] += X[..., :1, :, :] @ Y[1:]
+    return Z
+
+
+def _solve(M, R):
+    """Lanes of ``M^-1 R`` for lanes ``M`` (8, n, n) and ``R`` (8, n, c): one value solve and
+    one solve of the 7 derivatives' right-hand sides side by side."""
+    n, c = R.shape[1:]
+    Y = np.empty_like(R)
+    Y[0] = np.linalg.solve(M[0], R[0])
+    rhs = R[1:] - M[1:] @ Y[0]  # (7, n, c)
+    d = np.linalg.solve(M[0], rhs.transpose(1, 0, 2).reshape(n, _NP * c))
+    Y[1:] = d.reshape(n, _NP, c).transpose(1, 0, 2)
+    return Y
+
+
+def _continuous(th):
+    """Lanes of ``A``, ``B`` of :func:`~qcar_id.fit.symbolic.state_space_sx` (SI: 1/s, 1/s^2;
+    m/s^2 per m, m/s, N) at the parameters ``th`` (SI), derivatives with respect to
+    ``z = log(th / pref)``."""
+    ms, mu, ks, ku, bs, bu, bsf = th
+    A = np.zeros((_L, 4, 4))
+    B = np.zeros((_L, 4, 4))
+    A[0, 0, 1] = A[0, 2, 3] = 1.0
+    A[0, 1] = (-ks / ms, -(bs + bsf) / ms, ks / ms, bs / ms)
+    A[0, 3] = (ks / mu, bs / mu, -(ks + ku) / mu, -(bs + bu) / mu)
+    B[0, 1, 2] = B[0, 1, 3] = 1.0 / ms
+    B[0, 3] = (ku / mu, bu / mu, 0.0, -1.0 / mu)
+    # rows 1 and 3 are divided by m_s and m_u: d/dz of 1/m is -1/m
+    for X in (A, B):
+        X[1 + _MS, 1] = -X[0, 1]
+        X[1 + _MU, 3] = -X[0, 3]
+    A[1 + _KS, 1, 0], A[1 + _KS, 1, 2] = -ks / ms, ks / ms
+    A[1 + _KS, 3, 0], A[1 + _KS, 3, 2] = ks / mu, -ks / mu
+    A[1 + _KU, 3, 2] = -ku / mu
+    B[1 + _KU, 3, 0] = ku / mu
+    A[1 + _BS, 1, 1], A[1 + _BS, 1, 3] = -bs / ms, bs / ms
+    A[1 + _BS, 3, 1], A[1 + _BS, 3, 3] = bs / mu, -bs / mu
+    A[1 + _BU, 3, 3] = -bu / mu
+    B[1 + _BU, 3, 1] = bu / mu
+    A[1 + _BSF, 1, 1] = -bsf / ms
+    return A, B
+
+
+def _outputs(th, A, B, channels):
+    """Lanes of ``C``, ``D`` (one row per channel) of
+    :func:`~qcar_id.fit.symbolic.output_rows_sx`: m/s^2, m or N per state and input."""
+    ny = len(channels)
+    C = np.zeros((_L, ny, 4))
+    D = np.zeros((_L, ny, 4))
+    ku, bu = th[_KU], th[_BU]
+    for i, ch in enumerate(channels):
+        if ch in ("a_s", "a_u"):  # the acceleration rows of A, B
+            r = 1 if ch == "a_s" else 3
+            C[:, i], D[:, i] = A[:, r], B[:, r]
+        elif ch in ("x_s", "x_u"):  # the states themselves, no feed-through
+            C[0, i, 0 if ch == "x_s" else 2] = 1.0
+        elif ch == "F_t":  # k_u (w - x_u) + b_u (w_dot - v_u)
+            C[0, i, 2], C[0, i, 3] = -ku, -bu
+            D[0, i, 0], D[0, i, 1] = ku, bu
+            C[1 + _KU, i, 2], D[1 + _KU, i, 0] = -ku, ku
+            C[1 + _BU, i, 3], D[1 + _BU, i, 1] = -bu, bu
+        else:
+            raise ValueError(ch)
+    return C, D
+
+
+class DiscreteMatrices:
+    """``(z, pref) -> (m, dm, Ad, B0, B1, C, D)``: the discrete model and its z-derivatives.
+
+    A drop-in for the CasADi function of
+    :func:`qcar_id.fit.timedomain._matrices_function`, returning numpy arrays of
+    the same shapes: ``xi+ = Ad xi + B0 u_k + B1 u_k+1``, ``y = C xi + D u_k``
+    of :func:`qcar_id.fit.symbolic.discretize_sx` at ``th = pref * exp(z)``.
+
+    Parameters
+    ----------
+    dt : float
+        Sample period, s.
+    hold : {"hermite", "tustin"}
+        Input hold (:data:`qcar_id.fit.symbolic.HOLDS`).
+    channels : sequence of str
+        Output channels (:data:`qcar_id.fit.symbolic.OUT_ROWS`).
+    ac : dict
+        ``{"F_t": (b, a, fc)}``: a first-order digital high-pass on that channel
+        (one more state), as :func:`~qcar_id.fit.symbolic.discretize_sx`'s
+        ``ac_coupling``.
+    """
+
+    def __init__(self, dt: float, hold: str, channels, ac=None):
+        from .symbolic import HOLDS
+
+        if hold not in HOLDS:
+            raise ValueError(f"unknown hold {hold!r}; use {', '.join(HOLDS)}")
+        for ch in channels:
+            if ch not in _CHANNELS:
+                raise ValueError(ch)
+        self.dt, self.hold, self.channels = float(dt), hold, tuple(channels)
+        self.ac = [(self.channels.index(ch), float(b[0]), float(b[1]), float(a[1]))
+                   for ch, (b, a, *_) in (ac or {}).items()]
+        dt = self.dt
+        if hold == "hermite":
+            # E = sum A^k dt^k/k!;  Phi_j = j!/dt^j sum A^k dt^(k+j+1)/(k+j+1)!  (rows 1..4)
+            W = np.empty((5, _TAYLOR))
+            for k in range(_TAYLOR):
+                W[0, k] = dt**k / factorial(k)
+                for j in range(4):
+                    W[1 + j, k] = dt ** (k + j + 1) / factorial(k + j + 1) * (factorial(j) / dt**j)
+            self._W = W
+            # the gains' weights of Phi_j B_w and Phi_j B_wdot: columns w and w_dot of G0, G1
+            Hw = _H.copy()
+            Hwd = np.zeros((4, 4))
+            Hwd[:, :3] = _H[:, 1:] * np.arange(1, 4) / dt
+            Hw[1::2] *= dt  # the w_dot columns are gain(H[1]) dt and gain(H[3]) dt
+            Hwd[1::2] *= dt
+            self._Hw, self._Hwd = Hw, Hwd
+
+    def __call__(self, z, pref):
+        """The discrete model at ``z``.
+
+        Parameters
+        ----------
+        z : array_like, shape (7,)
+            Log-scaled parameters, ``th = pref * exp(z)`` (dimensionless).
+        pref : array_like, shape (7,)
+            Reference parameters, SI (kg, N/m, N s/m).
+
+        Returns
+        -------
+        m : ndarray, shape (nm, 1)
+            ``vec(Ad), vec(B0), vec(B1), vec(C), vec(D)`` stacked (column-major vec).
+        dm : ndarray, shape (nm, 7)
+            ``dm / dz``.
+        Ad, B0, B1, C, D : ndarray
+            ``(n, n)``, ``(n, 4)``, ``(n, 4)``, ``(ny, n)``, ``(ny, 4)``: states
+            ``[x_s, v_s, x_u, v_u]`` (m, m/s) and one per AC-coupled channel (its unit),
+            inputs ``[w, w_dot, F_d, F_c]`` (m, m/s, N, N), outputs in m/s^2, m or N.
+        """
+        th = np.asarray(pref, dtype=float).ravel() * np.exp(np.asarray(z, dtype=float).ravel())
+        A, B = _continuous(th)
+        C, D = _outputs(th, A, B, self.channels)
+        if self.hold == "hermite":
+            Ad, B0, B1 = self._hermite(A, B)
+        else:
+            Ad, B0, B1, C, D = self._tustin(A, B, C, D)
+        for i, b0, b1, a1 in self.ac:
+            Ad, B0, B1, C, D = _high_pass(Ad, B0, B1, C, D, i, b0, b1, a1)
+        parts = (Ad, B0, B1, C, D)
+        m = np.concatenate([X[0].ravel(order="F") for X in parts])[:, None]
+        # row j r + i of the vec of an r x c matrix is its entry (i, j)
+        dm = np.concatenate([X[1:].transpose(2, 1, 0).reshape(-1, _NP) for X in parts])
+        return (m, dm, *(X[0] for X in parts))
+
+    def _hermite(self, A, B):
+        """Lanes of ``Ad, B0, B1`` of the cubic-Hermite hold (``_hermite`` of
+        :mod:`qcar_id.fit.symbolic`, the same series)."""
+        # the first block row of the powers of [[A, dA_1 .. dA_7], [0, diag(A, .., A)]] is
+        # [A^k, d(A^k)/dz_1, ..]; the rows of A^0 .. A^(2^i - 1) times its 2^i-th power give
+        # the next 2^i terms: 5 products and 4 squarings for the 24 terms
+        M = np.zeros((_L, 4, _L, 4))
+        M[0] = A.transpose(1, 0, 2)
+        M[_DIAG, :, _DIAG, :] = A[0]
+        M = M.reshape(4 * _L, 4 * _L)
+        R = np.empty((_TAYLOR * 4, 4 * _L))  # row block k: A^k and its derivatives
+        R[:4] = 0.0
+        R[:4, :4] = np.eye(4)
+        k = 1
+        while k < _TAYLOR:
+            q = min(k, _TAYLOR - k)
+            np.dot(R[:4 * q], M, out=R[4 * k:4 * (k + q)])
+            k += q
+            if k < _TAYLOR:
+                M = M @ M
+        S = (self._W @ R.reshape(_TAYLOR, -1)).reshape(5, 4, _L, 4).transpose(0, 2, 1, 3)
+        E, Phi = S[0], S[1:]
+        Q = _mul(Phi, B)  # (4, 8, 4, 4): Phi_j B, columns w, w_dot, F_d, F_c
+        # the w and w_dot columns of G0 (gains of h00, h10 dt) and G1 (h01, h11 dt)
+        g = (self._Hw @ Q[..., 0].reshape(4, -1) + self._Hwd @ Q[..., 1].reshape(4, -1))
+        g = g.reshape(4, _L, 4)
+        G0 = np.empty((_L, 4, 4))
+        G1 = np.empty((_L, 4, 4))
+        G0[..., 0], G0[..., 1], G0[..., 2:] = g[0], g[1], Q[0, ..., 2:] - Q[1, ..., 2:]
+        G1[..., 0], G1[..., 1], G1[..., 2:] = g[2], g[3], Q[1, ..., 2:]
+        return E, G0, G1
+
+    def _tustin(self, A, B, C, D):
+        """Lanes of the bilinear transform (``discretize_sx``'s ``"tustin"``)."""
+        h = self.dt / 2
+        ima = -h * A
+        ima[0] += np.eye(4)
+        R = np.concatenate([h * A, self.dt * B], axis=2)
+        R[0, :, :4] += np.eye(4)
+        Y = _solve(ima, R)
+        Ad, B0 = Y[..., :4], Y[..., 4:]
+        Cn = _solve(ima.transpose(0, 2, 1), C.transpose(0, 2, 1)).transpose(0, 2, 1)
+        Dn = D + 0.5 * _mul(C, B0)
+        return Ad, B0, np.zeros((_L, 4, 4)), Cn, Dn
+
+
+def _high_pass(Ad, B0, B1, C, D, i, b0, b1, a1):
+    """Lanes of the model with the first-order high-pass ``(b0 + b1 q^-1) / (1 + a1 q^-1)``
+    on output ``i``: one more state (``discretize_sx``'s ``ac_coupling``)."""
+    n = Ad.shape[1]
+    ny = C.shape[1]
+    Cf, Df = C[:, i].copy(), D[:, i].copy()
+    Ad2 = np.zeros((_L, n + 1, n + 1))
+    Ad2[:, :n, :n] = Ad
+    Ad2[:, n, :n] = (b1 - a1 * b0) * Cf
+    Ad2[0, n, n] = -a1
+    B02 = np.concatenate([B0, ((b1 - a1 * b0) * Df)[:, None, :]], axis=1)
+    B12 = np.concatenate([B1, np.zeros((_L, 1, 4))], axis=1)
+    C2 = np.zeros((_L, ny, n + 1))
+    C2[:, :, :n] = C
+    C2[:, i, :n] = b0 * Cf
+    C2[0, i, n] = 1.0
+    D2 = D.copy()
+    D2[:, i] = b0 * Df
+    return Ad2, B02, B12, C2, D2
