@@ -19,6 +19,7 @@ AC = {"F_t": (np.array([0.99, -0.99]), np.array([1.0, -0.98]), 0.3)}
 def test_the_simulation_matrices_are_the_time_domain_fits_to_the_last_bit(hold, channels, ac,
                                                                          monkeypatch):
     monkeypatch.setattr(td, "_MAT_CACHE", {})
+    monkeypatch.setattr(td, "_NUM_CACHE", {})
     monkeypatch.setattr(fd, "_SIM_MATS", {})
     light = fd._sim_matrices(1e-3, hold, channels, ac)  # built alone: no Jacobian
     assert light.n_out() == 5
@@ -30,6 +31,9 @@ def test_the_simulation_matrices_are_the_time_domain_fits_to_the_last_bit(hold, 
             assert np.array_equal(np.asarray(a), np.asarray(b))
     # and with the time-domain function in this process, that one is used
     assert fd._sim_matrices(1e-3, hold, channels, ac) is full
+    # and the time-domain fit's numpy matrices (_nummats) before it, when this process has them
+    num = td._numeric_matrices(1e-3, hold, channels, ac)
+    assert fd._sim_matrices(1e-3, hold, channels, ac) is num
 
 
 def _loop_simulation(Ad, B0, B1, C, D, u, xi0):

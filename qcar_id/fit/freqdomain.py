@@ -267,17 +267,18 @@ _SIM_MATS: dict[tuple, ca.Function] = {}
 def _sim_matrices(dt, hold, channels, ac):
     """``(z, pref) -> (..., Ad, B0, B1, C, D)``: the discrete model at the parameters.
 
-    The time-domain fit's :func:`~qcar_id.fit.timedomain._matrices_function` when this
-    process has it; else the same matrices without its Jacobian with respect to ``z``,
+    The time-domain fit's matrices (:func:`~qcar_id.fit.timedomain._numeric_matrices`, or
+    the CasADi :func:`~qcar_id.fit.timedomain._matrices_function`) when this process has
+    them; else the same matrices without its Jacobian with respect to ``z``,
     which the one simulation of :meth:`FreqDomainRecord.simulate` does not use (its
     graph took half of that function's 0.07 s build), compiled and loaded from the disk
     cache (:func:`qcar_id.fit._simpass.sim_matrices`: building even that graph took 25-45 ms
     of every process, loading it 0.5 ms).
     """
-    from .timedomain import _MAT_CACHE, _matrices_key
+    from .timedomain import _MAT_CACHE, _NUM_CACHE, _matrices_key
 
     key = _matrices_key(dt, hold, channels, ac)
-    f = _MAT_CACHE.get(key) or _SIM_MATS.get(key)
+    f = _NUM_CACHE.get(key) or _MAT_CACHE.get(key) or _SIM_MATS.get(key)
     if f is None:
         from ._simpass import sim_matrices
 
