@@ -32,6 +32,7 @@ _TAYLOR = 24  # the same series as qcar_id.fit.symbolic._TAYLOR
 _MS, _MU, _KS, _KU, _BS, _BU, _BSF = range(_NP)
 # theta-polynomial coefficients of the Hermite basis h00, h10, h01, h11
 _H = np.array([[1, 0, -3, 2], [0, 1, -2, 1], [0, 0, 3, -2], [0, 0, -1, 1]], dtype=float)
+_FACT = np.array([float(factorial(i)) for i in range(_TAYLOR + 4)])
 _DIAG = np.arange(1, _L)  # the derivative lanes' diagonal blocks
 _CHANNELS = ("a_s", "a_u", "x_s", "x_u", "F_t")
 
@@ -152,11 +153,11 @@ class DiscreteMatrices:
         dt = self.dt
         if hold == "hermite":
             # E = sum A^k dt^k/k!;  Phi_j = j!/dt^j sum A^k dt^(k+j+1)/(k+j+1)!  (rows 1..4)
+            k = np.arange(_TAYLOR)
             W = np.empty((5, _TAYLOR))
-            for k in range(_TAYLOR):
-                W[0, k] = dt**k / factorial(k)
-                for j in range(4):
-                    W[1 + j, k] = dt ** (k + j + 1) / factorial(k + j + 1) * (factorial(j) / dt**j)
+            W[0] = dt**k / _FACT[k]
+            for j in range(4):
+                W[1 + j] = dt ** (k + j + 1) / _FACT[k + j + 1] * (_FACT[j] / dt**j)
             self._W = W
             # the gains' weights of Phi_j B_w and Phi_j B_wdot: columns w and w_dot of G0, G1
             Hw = _H.copy()
