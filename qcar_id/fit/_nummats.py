@@ -13,9 +13,12 @@ shape ``(8, rows, cols)``, *lane* 0 its value and lane ``1 + j`` its derivative
 with respect to ``z_j`` (``d th_j / d z_j = th_j``), through the continuous
 ``A``, ``B`` of :func:`~qcar_id.fit.symbolic.state_space_sx`, the 24-term
 Taylor series of the matrix-exponential integrals (``d A^(k+1) = dA^k A +
-A^k dA``), the Hermite gains, the bilinear transform (the derivative of a
-solve: ``d(M^-1 R) = M^-1 (dR - dM M^-1 R)``), the AC-coupling high-pass
-states and the output rows of :func:`~qcar_id.fit.symbolic.output_rows_sx`.
+A^k dA``), the Hermite gains, the bilinear transform (``M^-1`` by a solve, its
+derivative ``-M^-1 dM M^-1``), the AC-coupling high-pass states and the output
+rows of :func:`~qcar_id.fit.symbolic.output_rows_sx`.  Against the exact
+derivatives (rational arithmetic, tests/test_fit_numeric_mats.py) these are
+at round-off; CasADi's symbolic solve of the same bilinear model is off by up
+to 3e-12 of a matrix and 3e-8 of a small derivative.
 """
 
 from __future__ import annotations
@@ -52,18 +55,6 @@ def _mul(X, Y):
     Z = X @ Y[0]
     Z[..., 1:, :, :] += X[..., :1, :, :] @ Y[1:]
     return Z
-
-
-def _solve(M, R):
-    """Lanes of ``M^-1 R`` for lanes ``M`` (8, n, n) and ``R`` (8, n, c): one value solve and
-    one solve of the 7 derivatives' right-hand sides side by side."""
-    n, c = R.shape[1:]
-    Y = np.empty_like(R)
-    Y[0] = np.linalg.solve(M[0], R[0])
-    rhs = R[1:] - M[1:] @ Y[0]  # (7, n, c)
-    d = np.linalg.solve(M[0], rhs.transpose(1, 0, 2).reshape(n, _NP * c))
-    Y[1:] = d.reshape(n, _NP, c).transpose(1, 0, 2)
-    return Y
 
 
 def _continuous(th):
@@ -238,13 +229,15 @@ class DiscreteMatrices:
     def _tustin(self, A, B, C, D):
         """Lanes of the bilinear transform (``discretize_sx``'s ``"tustin"``)."""
         h = self.dt / 2
-        ima = -h * A
-        ima[0] += np.eye(4)
-        R = np.concatenate([h * A, self.dt * B], axis=2)
+        # lanes of M^-1, M = I - A dt/2: one solve for the value, d(M^-1) = -M^-1 dM M^-1
+        Mi = np.empty((_L, 4, 4))
+        Mi[0] = np.linalg.solve(np.eye(4) - h * A[0], np.eye(4))
+        Mi[1:] = (Mi[0] @ (h * A[1:])) @ Mi[0]
+        R = np.concatenate([h * A, self.dt * B], axis=2)  # [I + A dt/2, B dt]
         R[0, :, :4] += np.eye(4)
-        Y = _solve(ima, R)
+        Y = _mul(Mi, R)
         Ad, B0 = Y[..., :4], Y[..., 4:]
-        Cn = _solve(ima.transpose(0, 2, 1), C.transpose(0, 2, 1)).transpose(0, 2, 1)
+        Cn = _mul(C, Mi)
         Dn = D + 0.5 * _mul(C, B0)
         return Ad, B0, np.zeros((_L, 4, 4)), Cn, Dn
 
