@@ -122,6 +122,9 @@ _MAT_CACHE: dict[tuple, ca.Function] = {}
 
 
 def _matrices_function(dt, hold, channels, ac):
+    """``(z, pref) -> (m, dm/dz, Ad, B0, B1, C, D)`` as an interpreted CasADi function of
+    :func:`~qcar_id.fit.symbolic.discretize_sx`: the reference of :func:`_numeric_matrices`,
+    which the fit and validate use (this one's graph takes 63-100 ms to build)."""
     key = _matrices_key(dt, hold, channels, ac)
     f = _MAT_CACHE.get(key)
     if f is None:
@@ -139,9 +142,10 @@ _NUM_CACHE: dict[tuple, object] = {}
 
 
 def _numeric_matrices(dt, hold, channels, ac):
-    """The numpy drop-in for :func:`_matrices_function` (:class:`~qcar_id.fit._nummats.DiscreteMatrices`):
-    the same ``(z, pref) -> (m, dm, Ad, B0, B1, C, D)`` without building a CasADi graph (63-100 ms
-    of every process); one object per model, so a kernel's signature names it."""
+    """The numpy drop-in for :func:`_matrices_function`
+    (:class:`~qcar_id.fit._nummats.DiscreteMatrices`): the same ``(z, pref) -> (m, dm, Ad,
+    B0, B1, C, D)`` without building a CasADi graph (63-100 ms of every process); one object
+    per model, so a kernel's signature names it."""
     key = _matrices_key(dt, hold, channels, ac)
     f = _NUM_CACHE.get(key)
     if f is None:
