@@ -1,6 +1,6 @@
 """The frequency-domain fit's quality lines: the model simulated over the record in the time
 domain (its initial state and offsets fitted by least squares), computed with the
-discrete matrices alone (no z-Jacobian), against a plain loop over the samples."""
+time-domain fit's numpy matrices, against a plain loop over the samples."""
 
 from __future__ import annotations
 
@@ -16,24 +16,17 @@ AC = {"F_t": (np.array([0.99, -0.99]), np.array([1.0, -0.98]), 0.3)}
 
 @pytest.mark.parametrize(("hold", "channels", "ac"), [
     ("hermite", ("a_s", "a_u"), {}), ("tustin", ("a_s", "F_t"), AC), ("hermite", ("x_s", "F_t"), AC)])
-def test_the_simulation_matrices_are_the_time_domain_fits_to_the_last_bit(hold, channels, ac,
-                                                                         monkeypatch):
-    monkeypatch.setattr(td, "_MAT_CACHE", {})
-    monkeypatch.setattr(td, "_NUM_CACHE", {})
-    monkeypatch.setattr(fd, "_SIM_MATS", {})
-    light = fd._sim_matrices(1e-3, hold, channels, ac)  # built alone: no Jacobian
-    assert light.n_out() == 5
-    full = td._matrices_function(1e-3, hold, channels, ac)
+def test_the_simulation_matrices_are_the_time_domain_fits(hold, channels, ac):
+    light = fd._sim_matrices(1e-3, hold, channels, ac)
+    # one object per model: the time-domain fit's matrices in this process, to the last bit
+    assert td._numeric_matrices(1e-3, hold, channels, ac) is light
+    full = td._matrices_function(1e-3, hold, channels, ac)  # the CasADi function, reference
     rng = np.random.default_rng(1)
     for _ in range(3):
         z = rng.normal(0, 0.3, 7)
-        for a, b in zip(light(z, PREF), full(z, PREF)[2:], strict=True):
-            assert np.array_equal(np.asarray(a), np.asarray(b))
-    # and with the time-domain function in this process, that one is used
-    assert fd._sim_matrices(1e-3, hold, channels, ac) is full
-    # and the time-domain fit's numpy matrices (_nummats) before it, when this process has them
-    num = td._numeric_matrices(1e-3, hold, channels, ac)
-    assert fd._sim_matrices(1e-3, hold, channels, ac) is num
+        for a, b in zip(light(z, PREF)[2:], full(z, PREF)[2:], strict=True):
+            b = np.asarray(b)
+            np.testing.assert_allclose(a, b, rtol=0, atol=1e-11 * np.abs(b).max())
 
 
 def _loop_simulation(Ad, B0, B1, C, D, u, xi0):

@@ -27,7 +27,7 @@ from math import factorial
 
 import numpy as np
 
-__all__ = ["DiscreteMatrices"]
+__all__ = ["DiscreteMatrices", "discrete_matrices"]
 
 _NP = 7
 _L = _NP + 1  # lanes: the value and its 7 derivatives
@@ -240,6 +240,38 @@ class DiscreteMatrices:
         Cn = _mul(C, Mi)
         Dn = D + 0.5 * _mul(C, B0)
         return Ad, B0, np.zeros((_L, 4, 4)), Cn, Dn
+
+
+_CACHE: dict[tuple, DiscreteMatrices] = {}
+
+
+def discrete_matrices(dt: float, hold: str, channels, ac=None) -> DiscreteMatrices:
+    """The :class:`DiscreteMatrices` of a model, one object per model in this process (so
+    the time-domain fit, its kernel's signature and the frequency-domain fit's simulation
+    share it).
+
+    Parameters
+    ----------
+    dt : float
+        Sample period, s.
+    hold : {"hermite", "tustin"}
+        Input hold.
+    channels : sequence of str
+        Output channels.
+    ac : dict, optional
+        ``{"F_t": (b, a, fc)}`` for an AC-coupled channel.
+
+    Returns
+    -------
+    DiscreteMatrices
+    """
+    key = (float(dt), hold, tuple(channels),
+           tuple(sorted((k, tuple(map(float, v[0])), tuple(map(float, v[1])))
+                        for k, v in (ac or {}).items())))
+    f = _CACHE.get(key)
+    if f is None:
+        f = _CACHE[key] = DiscreteMatrices(dt, hold, channels, ac)
+    return f
 
 
 def _high_pass(Ad, B0, B1, C, D, i, b0, b1, a1):

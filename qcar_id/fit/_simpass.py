@@ -24,10 +24,9 @@ pass (:func:`~qcar_id.fit._compile.compiled_c`); ``None`` without a compiler or
 with ``QCAR_ID_NO_COMPILE``, the callers then keep their numpy paths.  No
 ``-ffast-math``: every sum adds its terms in the order written.
 
-The discrete matrices of the simulation (:func:`sim_matrices`) come from the
-disk cache of compiled CasADi functions (:func:`~qcar_id.fit._compile.compiled_for`):
-building their expression graph took 25-45 ms of every process, loading the
-object 0.5 ms.
+The discrete matrices of the simulation come from numpy
+(:func:`qcar_id.fit._nummats.discrete_matrices`): no CasADi graph to build (25-45 ms
+of every process) or compile (1.1 s for each new model).
 """
 
 from __future__ import annotations
@@ -38,8 +37,8 @@ import numpy as np
 
 from ._compile import compiled_c
 
-__all__ = ["COND_MAX", "free_add", "normal_equations", "sim_function", "sim_matrices",
-           "solve_normal", "simulate"]
+__all__ = ["COND_MAX", "free_add", "normal_equations", "sim_function", "solve_normal",
+           "simulate"]
 
 #: largest condition number of the equilibrated normal matrix solved as such (that of the
 #: equilibrated stacked columns squared): at 1e8 the solution keeps about 8 digits, like
@@ -408,44 +407,3 @@ def fit_free(Ad, B0, B1, C, D, u, y, weight, offset, nfree=None, solve=None):
     free_add(lib, Ad, C, coef[:n], ym, kdead)
     ym[:, offset] += coef[n:]
     return ym, coef
-
-
-def _build_sim_matrices(dt, hold, channels, ac):
-    import casadi as ca
-
-    from .symbolic import discretize_sx
-
-    z = ca.SX.sym("z", 7)
-    pref = ca.SX.sym("pref", 7)
-    return ca.Function("qcar_sim_mats", [z, pref],
-                       list(discretize_sx(pref * ca.exp(z), dt, hold, channels, ac)))
-
-
-def sim_matrices(dt, hold, channels, ac):
-    """``(z, pref) -> (Ad, B0, B1, C, D)``: the discrete model at the parameters, compiled and
-    loaded from the disk cache (:func:`~qcar_id.fit._compile.compiled_for`; the interpreted
-    CasADi function without a compiler).
-
-    Parameters
-    ----------
-    dt : float
-        Sample period, s.
-    hold : str
-        Input hold (:data:`qcar_id.fit.symbolic.HOLDS`).
-    channels : sequence of str
-        Output channels.
-    ac : dict
-        ``{"F_t": (b, a, fc)}`` for an AC-coupled channel (``b``, ``a`` enter the model).
-
-    Returns
-    -------
-    casadi.Function
-    """
-    from ._compile import compiled_for
-    from .symbolic import discretize_sx
-
-    args = (float(dt), hold, tuple(channels),
-            tuple(sorted((k, tuple(map(float, v[0])), tuple(map(float, v[1]))) for k, v in ac.items())))
-    f, _ = compiled_for("qcar_sim_mats", args, lambda: _build_sim_matrices(dt, hold, channels, ac),
-                        (_build_sim_matrices, discretize_sx))
-    return f

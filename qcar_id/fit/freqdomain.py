@@ -261,30 +261,18 @@ class _FreqKernel:
         return float(c), g, H.reshape(nv, nv, order="F")
 
 
-_SIM_MATS: dict[tuple, ca.Function] = {}
-
-
 def _sim_matrices(dt, hold, channels, ac):
     """``(z, pref) -> (..., Ad, B0, B1, C, D)``: the discrete model at the parameters.
 
-    The time-domain fit's matrices (:func:`~qcar_id.fit.timedomain._numeric_matrices`, or
-    the CasADi :func:`~qcar_id.fit.timedomain._matrices_function`) when this process has
-    them; else the same matrices without its Jacobian with respect to ``z``,
-    which the one simulation of :meth:`FreqDomainRecord.simulate` does not use (its
-    graph took half of that function's 0.07 s build), compiled and loaded from the disk
-    cache (:func:`qcar_id.fit._simpass.sim_matrices`: building even that graph took 25-45 ms
-    of every process, loading it 0.5 ms).
+    The time-domain fit's numpy matrices (:func:`qcar_id.fit._nummats.discrete_matrices`,
+    the same object when this process has them), of which :meth:`FreqDomainRecord.simulate`
+    uses the last five: no CasADi graph to build (that of the matrices alone took 25-45 ms
+    of every process) and none to compile (1.1 s for each new sample rate, hold and channel
+    set, then 3 ms to load from the disk cache).
     """
-    from .timedomain import _MAT_CACHE, _NUM_CACHE, _matrices_key
+    from ._nummats import discrete_matrices
 
-    key = _matrices_key(dt, hold, channels, ac)
-    f = _NUM_CACHE.get(key) or _MAT_CACHE.get(key) or _SIM_MATS.get(key)
-    if f is None:
-        from ._simpass import sim_matrices
-
-        f = sim_matrices(dt, hold, channels, ac)
-        _SIM_MATS[key] = f
-    return f
+    return discrete_matrices(dt, hold, channels, ac)
 
 
 def _free_basis(Ad: np.ndarray, C: np.ndarray, N: int) -> np.ndarray:

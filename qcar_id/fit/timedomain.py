@@ -138,21 +138,14 @@ def _matrices_function(dt, hold, channels, ac):
     return f
 
 
-_NUM_CACHE: dict[tuple, object] = {}
-
-
 def _numeric_matrices(dt, hold, channels, ac):
     """The numpy drop-in for :func:`_matrices_function`
-    (:class:`~qcar_id.fit._nummats.DiscreteMatrices`): the same ``(z, pref) -> (m, dm, Ad,
+    (:func:`qcar_id.fit._nummats.discrete_matrices`): the same ``(z, pref) -> (m, dm, Ad,
     B0, B1, C, D)`` without building a CasADi graph (63-100 ms of every process); one object
     per model, so a kernel's signature names it."""
-    key = _matrices_key(dt, hold, channels, ac)
-    f = _NUM_CACHE.get(key)
-    if f is None:
-        from ._nummats import DiscreteMatrices
+    from ._nummats import discrete_matrices
 
-        f = _NUM_CACHE[key] = DiscreteMatrices(dt, hold, channels, ac)
-    return f
+    return discrete_matrices(dt, hold, channels, ac)
 
 
 def _matrices_key(dt, hold, channels, ac):
