@@ -22,8 +22,12 @@ With a C compiler the pass is a hand-written C loop instead
 (:mod:`qcar_id.fit._tdpass`, :class:`_PassKernel`): the same sums, the
 matrices as constant arguments rather than part of a fold's accumulator, the
 initial-state columns dropped once their free response has decayed and the
-offsets' columns in closed form; 2.3x less CPU per sample at 600 s (0.47
-against 1.1 us, measured side by side on a loaded machine).  The CasADi fold
+offsets' columns in closed form, on vector rows as wide as the machine's
+instruction set (0.15 us per sample with 11 columns at 60 s, 1 kHz, against
+0.53 us for the scalar loop and 1.1 us for the fold: ``benchmarks/bench_tdpass.py``).
+The discretised matrices and their derivatives come from numpy
+(:mod:`qcar_id.fit._nummats`); :func:`_matrices_function`, the CasADi function of
+the same, is their reference in the tests.  The CasADi fold
 stays as the path without a compiler (``QCAR_ID_NO_COMPILE``); both are
 tested against finite differences of a ``scipy.signal.dlsim`` simulation
 (tests/test_fit_timedomain_kernel.py).
