@@ -50,11 +50,26 @@ _SOURCE = r"""
    coefficients each; NV = 7 + 2 sum NCF variables.  Row of the bin table (ND numbers):
    omega, sigma, W, Wdot, F_d, F_c (re, im), per channel Y (re, im), H (re, im),
    1/omega_c, weight.  acc: cost, g (NV), H (NV x NV, upper triangle, row-major).
-   res: per bin and channel, re and im. */
+   res: per bin and channel, re and im.
+   The seven parameters' derivatives are vectors of 8 doubles (GCC/clang vector
+   extensions; split by the compiler into what the instruction set has): lanes 0..6 the
+   parameters, lane 7 a zero pad; a channel's row of J (and of g, and the parameters' rows
+   of J'J) continues with its transient coefficients from lane 8, zero-padded to whole
+   vectors.  Each lane is one column and gets the terms the scalar loop over the columns
+   gave it, in the same order (its structural zeros included): no sum is split across
+   lanes, so the numbers are that loop's to the bit. */
+#include <math.h>
+#include <string.h>
 #define NP 7
 #define ND (10 + 6 * QY)
+#define PW 8                                  /* lanes of the parameter block */
+#define NJ (1 + (2 * NCMAX + PW - 1) / PW)    /* vectors of a channel's row */
+#define LANE(j) ((j) < NP ? (j) : PW + (j) - NP)  /* lane of local column j */
 
+typedef double vd __attribute__((vector_size(PW * 8), may_alias));
+typedef long long vm __attribute__((vector_size(PW * 8)));
 typedef struct { double re, im; } cx;
+typedef struct { vd re, im; } vc;             /* 8 complex numbers, one per lane */
 static inline cx mk(double re, double im) { cx z; z.re = re; z.im = im; return z; }
 static inline cx add(cx a, cx b) { return mk(a.re + b.re, a.im + b.im); }
 static inline cx sub(cx a, cx b) { return mk(a.re - b.re, a.im - b.im); }
@@ -64,18 +79,31 @@ static inline cx dvd(cx a, cx b) {
     double d = b.re * b.re + b.im * b.im;
     return mk((a.re * b.re + a.im * b.im) / d, (a.im * b.re - a.re * b.im) / d);
 }
+/* the same on lanes; a scalar operand is the same number in every lane (IEEE products and
+   two-term sums commute, so mul(a, b) is mul(b, a) to the bit) */
+static inline vc vmk(vd re, vd im) { vc z; z.re = re; z.im = im; return z; }
+static inline vc vadd(vc a, vc b) { return vmk(a.re + b.re, a.im + b.im); }
+static inline vc vsub(vc a, vc b) { return vmk(a.re - b.re, a.im - b.im); }
+static inline vc vmul(vc a, vc b) { return vmk(a.re * b.re - a.im * b.im, a.re * b.im + a.im * b.re); }
+static inline vc vmuls(vc a, cx b) { return vmk(a.re * b.re - a.im * b.im, a.re * b.im + a.im * b.re); }
+static inline vc vscl(vc a, vd t) { return vmk(a.re * t, a.im * t); }
+static inline vd bc(double x) { vd r = {x, x, x, x, x, x, x, x}; return r; }
 
 int qcar_fd_pass(long K, const double *V, const double *pref, const double *table,
                  double *acc, double *res)
 {
-    double th[NP];
+    double th[PW];
     /* per channel, over its own columns (the parameters, then its transient coefficients):
-       g and the upper triangle of J'J, contiguous rows the inner loop runs along; added
-       into acc after the last bin */
+       g and the parameters' rows of J'J as lane vectors, the coefficients' sums of powers
+       of sigma; added into acc after the last bin */
+    vd gv[QY][NJ], Hv[QY][NP][NJ], J[QY][2][NJ];
     double gl[QY][MM], Hl[QY][MM * MM], Sl[QY][2 * NCMAX + 1];
     double *cost = acc, *g = acc + 1, *H = acc + 1 + NV;
-    int p, c, a, b, m, q0[QY];
+    int p, c, a, b, m, v, q0[QY];
     long k;
+    memset(gv, 0, sizeof gv);
+    memset(Hv, 0, sizeof Hv);
+    memset(J, 0, sizeof J);  /* lanes past a channel's columns stay zero */
     for (c = 0; c < QY; ++c) {
         for (a = 0; a < MM; ++a) gl[c][a] = 0.0;
         for (a = 0; a < MM * MM; ++a) Hl[c][a] = 0.0;
@@ -83,8 +111,13 @@ int qcar_fd_pass(long K, const double *V, const double *pref, const double *tabl
         q0[c] = c == 0 ? NP : q0[c - 1] + 2 * NCF[c - 1];
     }
     for (p = 0; p < NP; ++p) th[p] = pref[p] * exp(V[p]);
+    th[NP] = 0.0;
     const double ms = th[0], mu = th[1], ks = th[2], ku = th[3], bs = th[4], bu = th[5],
                  bsf = th[6];
+    vd tv, tk;
+    memcpy(&tv, th, sizeof tv);
+    tk = tv / bc(ks * ku);
+    const vm m23 = {0, 0, -1, -1, 0, 0, 0, 0};  /* the lanes of k_s, k_u: 1/(k_s k_u) */
     for (k = 0; k < K; ++k) {
         const double *d = table + k * ND;
         const double om = d[0], sig = d[1];
@@ -102,52 +135,46 @@ int qcar_fd_pass(long K, const double *V, const double *pref, const double *tabl
         const cx xs = mul(add(add(mul(Zs, Q), mul(DuZs, Fd)), mul(Du, Fc)), iDelta);
         const cx xu = mul(add(add(mul(Ds, Q), mul(Zs, Fd)), mul(sub(Zs, Ds), Fc)), iDelta);
         const cx den = scl(Delta, 1.0 / (ks * ku)), iden = scl(iDelta, ks * ku);
-        /* derivatives with respect to z_p: dX = theta_p dX/dtheta_p */
-        cx dxs[NP], dxu[NP], dQ[NP], dZu[NP], dden[NP];
-        for (p = 0; p < NP; ++p) {
-            cx dDs = mk(0, 0), dDu = mk(0, 0), dZs = mk(0, 0), dZ = mk(0, 0), dq = mk(0, 0);
-            switch (p) {
-            case 0: dDs = s2; break;
-            case 1: dDu = s2; break;
-            case 2: dZs = mk(1, 0); dDs = mk(1, 0); break;
-            case 3: dZ = mk(1, 0); dDu = mk(1, 0); dq = W; break;
-            case 4: dZs = s; dDs = s; break;
-            case 5: dZ = s; dDu = s; dq = Wd; break;
-            default: dDs = s; break;
-            }
-            const double t = th[p];
-            const cx dDelta = sub(add(mul(dDs, DuZs), mul(Ds, add(dDu, dZs))), scl(mul(Zs, dZs), 2.0));
-            const cx dNs = add(add(add(mul(dZs, Q), mul(Zs, dq)), mul(add(dDu, dZs), Fd)), mul(dDu, Fc));
-            const cx dNu = add(add(add(mul(dDs, Q), mul(Ds, dq)), mul(dZs, Fd)), mul(sub(dZs, dDs), Fc));
-            dxs[p] = scl(mul(sub(dNs, mul(xs, dDelta)), iDelta), t);
-            dxu[p] = scl(mul(sub(dNu, mul(xu, dDelta)), iDelta), t);
-            dQ[p] = scl(dq, t);
-            dZu[p] = scl(dZ, t);
-            dden[p] = scl(dDelta, t / (ks * ku));
-            if (p == 2 || p == 3) dden[p] = sub(dden[p], den);  /* 1/(k_s k_u) */
-        }
+        /* derivatives with respect to z_p (lane p): dX = theta_p dX/dtheta_p; d/dtheta_p of
+           D_s, D_u, Z_s, Z_u, Q lane by lane (m_s, m_u, k_s, k_u, b_s, b_u, b_sf) */
+        const vc dDs = vmk((vd){s2.re, 0, 1, 0, s.re, 0, s.re, 0}, (vd){s2.im, 0, 0, 0, s.im, 0, s.im, 0});
+        const vc dDu = vmk((vd){0, s2.re, 0, 1, 0, s.re, 0, 0}, (vd){0, s2.im, 0, 0, 0, s.im, 0, 0});
+        const vc dZs = vmk((vd){0, 0, 1, 0, s.re, 0, 0, 0}, (vd){0, 0, 0, 0, s.im, 0, 0, 0});
+        const vc dZ = vmk((vd){0, 0, 0, 1, 0, s.re, 0, 0}, (vd){0, 0, 0, 0, 0, s.im, 0, 0});
+        const vc dq = vmk((vd){0, 0, 0, W.re, 0, Wd.re, 0, 0}, (vd){0, 0, 0, W.im, 0, Wd.im, 0, 0});
+        const vc dDuZs = vadd(dDu, dZs);
+        const vc dDelta = vsub(vadd(vmuls(dDs, DuZs), vmuls(dDuZs, Ds)),
+                               vscl(vmuls(dZs, Zs), bc(2.0)));
+        const vc dNs = vadd(vadd(vadd(vmuls(dZs, Q), vmuls(dq, Zs)), vmuls(dDuZs, Fd)), vmuls(dDu, Fc));
+        const vc dNu = vadd(vadd(vadd(vmuls(dDs, Q), vmuls(dq, Ds)), vmuls(dZs, Fd)),
+                            vmuls(vsub(dZs, dDs), Fc));
+        const vc dxs = vscl(vmuls(vsub(dNs, vmuls(dDelta, xs)), iDelta), tv);
+        const vc dxu = vscl(vmuls(vsub(dNu, vmuls(dDelta, xu)), iDelta), tv);
+        const vc dQ = vscl(dq, tv), dZu = vscl(dZ, tv);
+        vc dden = vscl(dDelta, tk);
+        dden.re -= (vd)((vm)bc(den.re) & m23);  /* den in lanes 2, 3; +0.0 elsewhere */
+        dden.im -= (vd)((vm)bc(den.im) & m23);
         for (c = 0; c < QY; ++c) {
             const double *e = d + 10 + 6 * c;
             const cx Y = mk(e[0], e[1]), Hc = mk(e[2], e[3]);
             const double inv_wc = e[4], wgt = e[5];
-            cx G, dG[NP];
+            const int NJC = 1 + (2 * NCF[c] + PW - 1) / PW;
+            vd (*Jr)[NJ] = J[c];
+            double *J0 = (double *)Jr[0], *J1 = (double *)Jr[1];
+            cx G;
+            vc dG;
             switch (KIND[c]) {
-            case 0: G = mul(s2, xs); for (p = 0; p < NP; ++p) dG[p] = mul(s2, dxs[p]); break;
-            case 1: G = mul(s2, xu); for (p = 0; p < NP; ++p) dG[p] = mul(s2, dxu[p]); break;
-            case 2: G = xs; for (p = 0; p < NP; ++p) dG[p] = dxs[p]; break;
-            case 3: G = xu; for (p = 0; p < NP; ++p) dG[p] = dxu[p]; break;
+            case 0: G = mul(s2, xs); dG = vmuls(dxs, s2); break;
+            case 1: G = mul(s2, xu); dG = vmuls(dxu, s2); break;
+            case 2: G = xs; dG = dxs; break;
+            case 3: G = xu; dG = dxu; break;
             default:
                 G = sub(Q, mul(Zu, xu));
-                for (p = 0; p < NP; ++p) dG[p] = sub(sub(dQ[p], mul(dZu[p], xu)), mul(Zu, dxu[p]));
+                dG = vsub(vsub(dQ, vmuls(dZu, xu)), vmuls(dxu, Zu));
                 break;
             }
             cx model = mul(Hc, G);
-            double J[2][MM];
-            const int M = NP + 2 * NCF[c];
-            for (p = 0; p < NP; ++p) {
-                cx dm = mul(Hc, dG[p]);
-                J[0][p] = dm.re; J[1][p] = dm.im;
-            }
+            vc dm = vmuls(dG, Hc);
             if (NCF[c] > 0) {
                 cx poly = mk(0, 0), sp = mk(1, 0);  /* sum c_m (j sigma)^m */
                 const double level = 1.0 / wgt;
@@ -156,8 +183,8 @@ int qcar_fd_pass(long K, const double *V, const double *pref, const double *tabl
                     const double cr = V[q0[c] + 2 * m], ci = V[q0[c] + 2 * m + 1];
                     poly = mk(poly.re + (cr * sp.re - ci * sp.im), poly.im + (cr * sp.im + ci * sp.re));
                     const cx P = mul(sp, iDL);  /* d model / d c_m,re */
-                    J[0][NP + 2 * m] = P.re; J[1][NP + 2 * m] = P.im;
-                    J[0][NP + 2 * m + 1] = -P.im; J[1][NP + 2 * m + 1] = P.re;
+                    J0[PW + 2 * m] = P.re; J1[PW + 2 * m] = P.im;
+                    J0[PW + 2 * m + 1] = -P.im; J1[PW + 2 * m + 1] = P.re;
                     sp = mk(-sp.im * sig, sp.re * sig);
                 }
                 {  /* the coefficients' block of J'J from sum wgt^2 |iDL|^2 sigma^l */
@@ -169,24 +196,31 @@ int qcar_fd_pass(long K, const double *V, const double *pref, const double *tabl
                 }
                 const cx tr = mul(poly, iDL);
                 model = add(model, tr);
-                for (p = 0; p < NP; ++p) {  /* d tr / d z_p = -tr dden / den */
-                    const cx dt = mul(mul(tr, dden[p]), iden);
-                    J[0][p] -= dt.re; J[1][p] -= dt.im;
-                }
+                /* d tr / d z_p = -tr dden / den */
+                const vc dt = vmuls(vmuls(dden, tr), iden);
+                dm = vsub(dm, dt);
             }
+            Jr[0][0] = dm.re; Jr[1][0] = dm.im;
             const double r0 = wgt * (model.re - Y.re), r1 = wgt * (model.im - Y.im);
             res[(k * QY + c) * 2] = r0;
             res[(k * QY + c) * 2 + 1] = r1;
             cost[0] += r0 * r0 + r1 * r1;
-            for (a = 0; a < M; ++a) {
-                J[0][a] *= wgt; J[1][a] *= wgt;
+            for (v = 0; v < NJC; ++v) {
+                Jr[0][v] *= wgt; Jr[1][v] *= wgt;
             }
-            for (a = 0; a < M; ++a) gl[c][a] += J[0][a] * r0 + J[1][a] * r1;
-            for (a = 0; a < NP; ++a) {  /* rows of the parameters */
-                const double j0 = J[0][a], j1 = J[1][a];
-                double *Hrow = Hl[c] + a * MM;
-                for (b = a; b < M; ++b) Hrow[b] += j0 * J[0][b] + j1 * J[1][b];
+            for (v = 0; v < NJC; ++v) gv[c][v] += Jr[0][v] * r0 + Jr[1][v] * r1;
+            for (a = 0; a < NP; ++a) {  /* rows of the parameters (lanes left of a: not read) */
+                const double j0 = J0[a], j1 = J1[a];
+                for (v = 0; v < NJC; ++v) Hv[c][a][v] += j0 * Jr[0][v] + j1 * Jr[1][v];
             }
+        }
+    }
+    for (c = 0; c < QY; ++c) {  /* the lanes back to local columns */
+        const int M = NP + 2 * NCF[c];
+        for (a = 0; a < M; ++a) {
+            gl[c][a] = ((const double *)gv[c])[LANE(a)];
+            if (a < NP)
+                for (b = a; b < M; ++b) Hl[c][a * MM + b] = ((const double *)Hv[c][a])[LANE(b)];
         }
     }
     /* the coefficients' rows: dr/dc_m = (j sigma)^m iDL (real part; j times it for the
@@ -264,6 +298,24 @@ class BinPass:
         return acc[0], acc[1:1 + nv].copy(), H.ravel(order="F"), res
 
 
+def _header(channels, ncf) -> str:
+    """The structure's ``#define``s and tables the source is compiled with."""
+    ny = len(channels)
+    kinds = ", ".join(str(CHANNEL_CODES[ch]) for ch in channels)
+    return (f"#define QY {ny}\n#define NV {7 + 2 * sum(ncf)}\n#define NCMAX {max(ncf + [0])}\n"
+            f"#define MM {7 + 2 * max(ncf + [0])}\n"
+            f"static const int KIND[{ny}] = {{{kinds}}};\n"
+            f"static const int NCF[{ny}] = {{{', '.join(map(str, ncf))}}};\n")
+
+
+def _entry(lib, ny, ncf):
+    """``BinPass``'s first arguments for the loop in the shared object ``lib``."""
+    cf = lib.qcar_fd_pass
+    cf.restype = ctypes.c_int
+    cf.argtypes = [ctypes.c_long] + [ctypes.c_void_p] * 5
+    return cf, lib, ny, 7 + 2 * sum(ncf)
+
+
 def bin_pass(channels, ac_flags, deg, K):
     """The compiled loop for this structure and ``K`` bins, or ``None``.
 
@@ -290,19 +342,9 @@ def bin_pass(channels, ac_flags, deg, K):
     ncf = [_ncoef(deg, a) for a in ac_flags]
     key = (tuple(channels), tuple(ncf))
     if key not in _FUNCS:
-        ny = len(channels)
-        kinds = ", ".join(str(CHANNEL_CODES[ch]) for ch in channels)
-        src = (f"#define QY {ny}\n#define NV {7 + 2 * sum(ncf)}\n#define NCMAX {max(ncf + [0])}\n#define MM {7 + 2 * max(ncf + [0])}\n"
-               f"static const int KIND[{ny}] = {{{kinds}}};\n"
-               f"static const int NCF[{ny}] = {{{', '.join(map(str, ncf))}}};\n" + _SOURCE)
+        src = _header(channels, ncf) + _SOURCE
         name = "qcar_fd_pass_" + "_".join(channels) + "_" + "_".join(map(str, ncf))
-        lib = compiled_c(name, src)
-        got = None
-        if lib is not None:
-            cf = lib.qcar_fd_pass
-            cf.restype = ctypes.c_int
-            cf.argtypes = [ctypes.c_long] + [ctypes.c_void_p] * 5
-            got = (cf, lib, ny, 7 + 2 * sum(ncf))
-        _FUNCS[key] = got
+        lib = compiled_c(name, src, native=True)
+        _FUNCS[key] = None if lib is None else _entry(lib, len(channels), ncf)
     got = _FUNCS[key]
     return None if got is None else BinPass(*got, K)
