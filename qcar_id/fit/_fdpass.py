@@ -51,9 +51,9 @@ _SOURCE = r"""
    omega, sigma, W, Wdot, F_d, F_c (re, im), per channel Y (re, im), H (re, im),
    1/omega_c, weight.  acc: cost, g (NV), H (NV x NV, upper triangle, row-major).
    res: per bin and channel, re and im.
-   The seven parameters' derivatives are vectors of 8 doubles (GCC/clang vector
-   extensions; split by the compiler into what the instruction set has): lanes 0..6 the
-   parameters, lane 7 a zero pad; a channel's row of J (and of g, and the parameters' rows
+   The seven parameters' derivatives are held on lanes (GCC/clang vector extensions, VW
+   doubles a vector: 8 with AVX-512, 4 with AVX, 2 otherwise): lanes 0..6 the parameters,
+   lane 7 a zero pad (NV0 vectors); a channel's row of J (and of g, and the parameters' rows
    of J'J) continues with its transient coefficients from lane 8, zero-padded to whole
    vectors.  Each lane is one column and gets the terms the scalar loop over the columns
    gave it, in the same order (its structural zeros included): no sum is split across
@@ -62,12 +62,30 @@ _SOURCE = r"""
 #include <string.h>
 #define NP 7
 #define ND (10 + 6 * QY)
+#ifdef VW
+#elif defined(__AVX512F__)
+#define VW 8
+#elif defined(__AVX__)
+#define VW 4
+#else
+#define VW 2
+#endif
 #define PW 8                                  /* lanes of the parameter block */
-#define NJ (1 + (2 * NCMAX + PW - 1) / PW)    /* vectors of a channel's row */
+#define NV0 (PW / VW)                         /* its vectors */
+#define NJ ((PW + 2 * NCMAX + VW - 1) / VW)   /* vectors of a channel's row */
 #define LANE(j) ((j) < NP ? (j) : PW + (j) - NP)  /* lane of local column j */
 
-typedef double vd __attribute__((vector_size(PW * 8), may_alias));
-typedef long long vm __attribute__((vector_size(PW * 8)));
+typedef double vd __attribute__((vector_size(VW * 8), may_alias));
+typedef long long vm __attribute__((vector_size(VW * 8)));
+/* vector v of the parameter block (a0..a7 its lanes; v a constant once the loop unrolls) */
+#if VW == 8
+#define LV(v, a0, a1, a2, a3, a4, a5, a6, a7) ((vd){a0, a1, a2, a3, a4, a5, a6, a7})
+#elif VW == 4
+#define LV(v, a0, a1, a2, a3, a4, a5, a6, a7) ((v) == 0 ? (vd){a0, a1, a2, a3} : (vd){a4, a5, a6, a7})
+#else
+#define LV(v, a0, a1, a2, a3, a4, a5, a6, a7) \
+    ((v) == 0 ? (vd){a0, a1} : (v) == 1 ? (vd){a2, a3} : (v) == 2 ? (vd){a4, a5} : (vd){a6, a7})
+#endif
 typedef struct { double re, im; } cx;
 typedef struct { vd re, im; } vc;             /* 8 complex numbers, one per lane */
 static inline cx mk(double re, double im) { cx z; z.re = re; z.im = im; return z; }
@@ -87,12 +105,12 @@ static inline vc vsub(vc a, vc b) { return vmk(a.re - b.re, a.im - b.im); }
 static inline vc vmul(vc a, vc b) { return vmk(a.re * b.re - a.im * b.im, a.re * b.im + a.im * b.re); }
 static inline vc vmuls(vc a, cx b) { return vmk(a.re * b.re - a.im * b.im, a.re * b.im + a.im * b.re); }
 static inline vc vscl(vc a, vd t) { return vmk(a.re * t, a.im * t); }
-static inline vd bc(double x) { vd r = {x, x, x, x, x, x, x, x}; return r; }
+static inline vd bc(double x) { vd r; for (int i = 0; i < VW; ++i) r[i] = x; return r; }
 
 int qcar_fd_pass(long K, const double *V, const double *pref, const double *table,
                  double *acc, double *res)
 {
-    double th[PW];
+    double th[PW] __attribute__((aligned(64)));
     /* per channel, over its own columns (the parameters, then its transient coefficients):
        g and the parameters' rows of J'J as lane vectors, the coefficients' sums of powers
        of sigma; added into acc after the last bin */
@@ -114,10 +132,12 @@ int qcar_fd_pass(long K, const double *V, const double *pref, const double *tabl
     th[NP] = 0.0;
     const double ms = th[0], mu = th[1], ks = th[2], ku = th[3], bs = th[4], bu = th[5],
                  bsf = th[6];
-    vd tv, tk;
-    memcpy(&tv, th, sizeof tv);
-    tk = tv / bc(ks * ku);
-    const vm m23 = {0, 0, -1, -1, 0, 0, 0, 0};  /* the lanes of k_s, k_u: 1/(k_s k_u) */
+    vd tv[NV0], tk[NV0];
+    /* the lanes of k_s, k_u: 1/(k_s k_u) */
+    static const long long m23l[PW] __attribute__((aligned(64))) = {0, 0, -1, -1, 0, 0, 0, 0};
+    const vm *m23 = (const vm *)m23l;
+    memcpy(tv, th, sizeof tv);
+    for (v = 0; v < NV0; ++v) tk[v] = tv[v] / bc(ks * ku);
     for (k = 0; k < K; ++k) {
         const double *d = table + k * ND;
         const double om = d[0], sig = d[1];
@@ -137,44 +157,56 @@ int qcar_fd_pass(long K, const double *V, const double *pref, const double *tabl
         const cx den = scl(Delta, 1.0 / (ks * ku)), iden = scl(iDelta, ks * ku);
         /* derivatives with respect to z_p (lane p): dX = theta_p dX/dtheta_p; d/dtheta_p of
            D_s, D_u, Z_s, Z_u, Q lane by lane (m_s, m_u, k_s, k_u, b_s, b_u, b_sf) */
-        const vc dDs = vmk((vd){s2.re, 0, 1, 0, s.re, 0, s.re, 0}, (vd){s2.im, 0, 0, 0, s.im, 0, s.im, 0});
-        const vc dDu = vmk((vd){0, s2.re, 0, 1, 0, s.re, 0, 0}, (vd){0, s2.im, 0, 0, 0, s.im, 0, 0});
-        const vc dZs = vmk((vd){0, 0, 1, 0, s.re, 0, 0, 0}, (vd){0, 0, 0, 0, s.im, 0, 0, 0});
-        const vc dZ = vmk((vd){0, 0, 0, 1, 0, s.re, 0, 0}, (vd){0, 0, 0, 0, 0, s.im, 0, 0});
-        const vc dq = vmk((vd){0, 0, 0, W.re, 0, Wd.re, 0, 0}, (vd){0, 0, 0, W.im, 0, Wd.im, 0, 0});
-        const vc dDuZs = vadd(dDu, dZs);
-        const vc dDelta = vsub(vadd(vmuls(dDs, DuZs), vmuls(dDuZs, Ds)),
-                               vscl(vmuls(dZs, Zs), bc(2.0)));
-        const vc dNs = vadd(vadd(vadd(vmuls(dZs, Q), vmuls(dq, Zs)), vmuls(dDuZs, Fd)), vmuls(dDu, Fc));
-        const vc dNu = vadd(vadd(vadd(vmuls(dDs, Q), vmuls(dq, Ds)), vmuls(dZs, Fd)),
-                            vmuls(vsub(dZs, dDs), Fc));
-        const vc dxs = vscl(vmuls(vsub(dNs, vmuls(dDelta, xs)), iDelta), tv);
-        const vc dxu = vscl(vmuls(vsub(dNu, vmuls(dDelta, xu)), iDelta), tv);
-        const vc dQ = vscl(dq, tv), dZu = vscl(dZ, tv);
-        vc dden = vscl(dDelta, tk);
-        dden.re -= (vd)((vm)bc(den.re) & m23);  /* den in lanes 2, 3; +0.0 elsewhere */
-        dden.im -= (vd)((vm)bc(den.im) & m23);
+        vc dxs[NV0], dxu[NV0], dQ[NV0], dZu[NV0], dden[NV0];
+        for (v = 0; v < NV0; ++v) {
+            const vc dDs = vmk(LV(v, s2.re, 0, 1, 0, s.re, 0, s.re, 0), LV(v, s2.im, 0, 0, 0, s.im, 0, s.im, 0));
+            const vc dDu = vmk(LV(v, 0, s2.re, 0, 1, 0, s.re, 0, 0), LV(v, 0, s2.im, 0, 0, 0, s.im, 0, 0));
+            const vc dZs = vmk(LV(v, 0, 0, 1, 0, s.re, 0, 0, 0), LV(v, 0, 0, 0, 0, s.im, 0, 0, 0));
+            const vc dZ = vmk(LV(v, 0, 0, 0, 1, 0, s.re, 0, 0), LV(v, 0, 0, 0, 0, 0, s.im, 0, 0));
+            const vc dq = vmk(LV(v, 0, 0, 0, W.re, 0, Wd.re, 0, 0), LV(v, 0, 0, 0, W.im, 0, Wd.im, 0, 0));
+            const vc dDuZs = vadd(dDu, dZs);
+            const vc dDelta = vsub(vadd(vmuls(dDs, DuZs), vmuls(dDuZs, Ds)),
+                                   vscl(vmuls(dZs, Zs), bc(2.0)));
+            const vc dNs = vadd(vadd(vadd(vmuls(dZs, Q), vmuls(dq, Zs)), vmuls(dDuZs, Fd)),
+                                vmuls(dDu, Fc));
+            const vc dNu = vadd(vadd(vadd(vmuls(dDs, Q), vmuls(dq, Ds)), vmuls(dZs, Fd)),
+                                vmuls(vsub(dZs, dDs), Fc));
+            dxs[v] = vscl(vmuls(vsub(dNs, vmuls(dDelta, xs)), iDelta), tv[v]);
+            dxu[v] = vscl(vmuls(vsub(dNu, vmuls(dDelta, xu)), iDelta), tv[v]);
+            dQ[v] = vscl(dq, tv[v]);
+            dZu[v] = vscl(dZ, tv[v]);
+            dden[v] = vscl(dDelta, tk[v]);
+            dden[v].re -= (vd)((vm)bc(den.re) & m23[v]);  /* den in lanes 2, 3; +0.0 elsewhere */
+            dden[v].im -= (vd)((vm)bc(den.im) & m23[v]);
+        }
         for (c = 0; c < QY; ++c) {
             const double *e = d + 10 + 6 * c;
             const cx Y = mk(e[0], e[1]), Hc = mk(e[2], e[3]);
             const double inv_wc = e[4], wgt = e[5];
-            const int NJC = 1 + (2 * NCF[c] + PW - 1) / PW;
+            const int NJC = (PW + 2 * NCF[c] + VW - 1) / VW;
             vd (*Jr)[NJ] = J[c];
             double *J0 = (double *)Jr[0], *J1 = (double *)Jr[1];
             cx G;
-            vc dG;
+            vc dm[NV0];
             switch (KIND[c]) {
-            case 0: G = mul(s2, xs); dG = vmuls(dxs, s2); break;
-            case 1: G = mul(s2, xu); dG = vmuls(dxu, s2); break;
-            case 2: G = xs; dG = dxs; break;
-            case 3: G = xu; dG = dxu; break;
-            default:
-                G = sub(Q, mul(Zu, xu));
-                dG = vsub(vsub(dQ, vmuls(dZu, xu)), vmuls(dxu, Zu));
-                break;
+            case 0: G = mul(s2, xs); break;
+            case 1: G = mul(s2, xu); break;
+            case 2: G = xs; break;
+            case 3: G = xu; break;
+            default: G = sub(Q, mul(Zu, xu)); break;
+            }
+            for (v = 0; v < NV0; ++v) {
+                vc dG;
+                switch (KIND[c]) {
+                case 0: dG = vmuls(dxs[v], s2); break;
+                case 1: dG = vmuls(dxu[v], s2); break;
+                case 2: dG = dxs[v]; break;
+                case 3: dG = dxu[v]; break;
+                default: dG = vsub(vsub(dQ[v], vmuls(dZu[v], xu)), vmuls(dxu[v], Zu)); break;
+                }
+                dm[v] = vmuls(dG, Hc);
             }
             cx model = mul(Hc, G);
-            vc dm = vmuls(dG, Hc);
             if (NCF[c] > 0) {
                 cx poly = mk(0, 0), sp = mk(1, 0);  /* sum c_m (j sigma)^m */
                 const double level = 1.0 / wgt;
@@ -197,10 +229,11 @@ int qcar_fd_pass(long K, const double *V, const double *pref, const double *tabl
                 const cx tr = mul(poly, iDL);
                 model = add(model, tr);
                 /* d tr / d z_p = -tr dden / den */
-                const vc dt = vmuls(vmuls(dden, tr), iden);
-                dm = vsub(dm, dt);
+                for (v = 0; v < NV0; ++v) dm[v] = vsub(dm[v], vmuls(vmuls(dden[v], tr), iden));
             }
-            Jr[0][0] = dm.re; Jr[1][0] = dm.im;
+            for (v = 0; v < NV0; ++v) {
+                Jr[0][v] = dm[v].re; Jr[1][v] = dm[v].im;
+            }
             const double r0 = wgt * (model.re - Y.re), r1 = wgt * (model.im - Y.im);
             res[(k * QY + c) * 2] = r0;
             res[(k * QY + c) * 2 + 1] = r1;
@@ -211,7 +244,7 @@ int qcar_fd_pass(long K, const double *V, const double *pref, const double *tabl
             for (v = 0; v < NJC; ++v) gv[c][v] += Jr[0][v] * r0 + Jr[1][v] * r1;
             for (a = 0; a < NP; ++a) {  /* rows of the parameters (lanes left of a: not read) */
                 const double j0 = J0[a], j1 = J1[a];
-                for (v = 0; v < NJC; ++v) Hv[c][a][v] += j0 * Jr[0][v] + j1 * Jr[1][v];
+                for (v = a / VW; v < NJC; ++v) Hv[c][a][v] += j0 * Jr[0][v] + j1 * Jr[1][v];
             }
         }
     }
