@@ -98,7 +98,7 @@ def main(argv=None):
         print(f"{label}: K={part.K} bins, {part.nv} variables, channels {','.join(part.channels)}, "
               f"deg {part.deg}")
         for name in ls:
-            same = all(np.array_equal(np.asarray(x), np.asarray(r)) for x, r in zip(outs[name], ref))
+            same = all(np.array_equal(np.asarray(x), np.asarray(r)) for x, r in zip(outs[name], ref, strict=True))
             print(f"  {name:17s} {1e3 * best[name]:6.3f} / {1e3 * med[name]:6.3f} ms   "
                   f"{best['scalar (2f3e631)'] / best[name]:5.2f}x / "
                   f"{med['scalar (2f3e631)'] / med[name]:5.2f}x   "

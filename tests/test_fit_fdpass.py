@@ -9,10 +9,12 @@ from that Jacobian.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
-from qcar_id.fit import _compile
+from qcar_id.fit import _compile, _fdpass
 from qcar_id.fit._fdpass import bin_pass
 from qcar_id.fit.freqdomain import _ncoef, _rj_function
 from qcar_id.model import INPUTS, OUTPUTS, ss_frequency_response, state_space
@@ -114,6 +116,44 @@ def test_c_loop_against_the_state_space_and_finite_differences(channels, ac_flag
     JtJ = J.T @ J
     np.testing.assert_allclose(H.reshape(nv, nv, order="F"), JtJ, rtol=0,
                                atol=1e-6 * np.max(np.abs(JtJ)))
+
+
+#: the scalar loop the lane-vector loop replaced (main at 2f3e631)
+SCALAR = Path(__file__).resolve().parents[1] / "benchmarks" / "fdpass_scalar.c"
+
+
+def _build(tag, channels, ac_flags, deg, K, source, prefix=""):
+    ncf = [_ncoef(deg, a) for a in ac_flags]
+    lib = _compile.compiled_c(f"test_fd_{tag}_" + "_".join(channels) + "_" + "_".join(map(str, ncf)),
+                              prefix + _fdpass._header(channels, ncf) + source)
+    return _fdpass.BinPass(*_fdpass._entry(lib, len(channels), ncf), K)
+
+
+def _same_to_the_bit(a, b, channels, ac_flags, deg, K):
+    rng = np.random.default_rng(5)
+    table = _table(channels, ac_flags, K, rng)
+    for trial in range(3):
+        V = rng.normal(0, 0.3, a.nv) * (trial > 0)
+        for x, y in zip(a.evaluate(V, PREF, table), b.evaluate(V, PREF, table), strict=True):
+            np.testing.assert_array_equal(x, y)
+
+
+@pytest.mark.parametrize(("channels", "ac_flags", "deg"), CASES)
+def test_lane_loop_is_the_scalar_loop_to_the_bit(channels, ac_flags, deg):
+    # each lane adds the terms the scalar loop's column got, in the same order
+    K = 257
+    ref = _build("scalar", channels, ac_flags, deg, K, SCALAR.read_text())
+    _same_to_the_bit(bin_pass(channels, ac_flags, deg, K), ref, channels, ac_flags, deg, K)
+
+
+@pytest.mark.parametrize("vw", [2, 4, 8])
+@pytest.mark.parametrize(("channels", "ac_flags", "deg"), CASES[:2])
+def test_every_vector_width_gives_the_same_bits(channels, ac_flags, deg, vw):
+    # the portable flags with each width the source knows (8, 4 or 2 lanes a vector)
+    K = 70
+    ref = _build("scalar", channels, ac_flags, deg, K, SCALAR.read_text())
+    got = _build(f"vw{vw}", channels, ac_flags, deg, K, _fdpass._SOURCE, f"#define VW {vw}\n")
+    _same_to_the_bit(got, ref, channels, ac_flags, deg, K)
 
 
 def test_c_loop_refuses_a_table_of_the_wrong_size():
