@@ -72,7 +72,8 @@ _SOURCE = r"""
 #endif
 #define PW 8                                  /* lanes of the parameter block */
 #define NV0 (PW / VW)                         /* its vectors */
-#define NJ ((PW + 2 * NCMAX + VW - 1) / VW)   /* vectors of a channel's row */
+#define NW ((NCMAX + VW - 1) / VW)           /* vectors of the coefficients, lane m */
+#define NW1 (NW > 0 ? NW : 1)
 #define LANE(j) ((j) < NP ? (j) : PW + (j) - NP)  /* lane of local column j */
 
 typedef double vd __attribute__((vector_size(VW * 8), may_alias));
@@ -114,14 +115,28 @@ int qcar_fd_pass(long K, const double *V, const double *pref, const double *tabl
     /* per channel, over its own columns (the parameters, then its transient coefficients):
        g and the parameters' rows of J'J as lane vectors, the coefficients' sums of powers
        of sigma; added into acc after the last bin */
-    vd gv[QY][NJ], Hv[QY][NP][NJ], J[QY][2][NJ];
+    vd gp[QY][NV0], Hp[QY][NP][NV0], Jp[2][NV0];
+    /* the coefficients' columns 2m (re) and 2m + 1 (im) on lane m of two vectors */
+    vd ge[QY][NW1], go[QY][NW1], He[QY][NP][NW1], Ho[QY][NP][NW1];
+    /* sigma^m (the product chain of the scalar loop), and the signs that make it the real
+       and imaginary parts of (j sigma)^m, zeros' signs included: +, -0, -, +0 and +0, +, -0, - */
+    double pw[NW1 * VW] __attribute__((aligned(64)));
+    vd cre[NW1], cim[NW1];
     double gl[QY][MM], Hl[QY][MM * MM], Sl[QY][2 * NCMAX + 1];
     double *cost = acc, *g = acc + 1, *H = acc + 1 + NV;
     int p, c, a, b, m, v, q0[QY];
     long k;
-    memset(gv, 0, sizeof gv);
-    memset(Hv, 0, sizeof Hv);
-    memset(J, 0, sizeof J);  /* lanes past a channel's columns stay zero */
+    memset(gp, 0, sizeof gp);
+    memset(Hp, 0, sizeof Hp);
+    memset(ge, 0, sizeof ge);
+    memset(go, 0, sizeof go);
+    memset(He, 0, sizeof He);
+    memset(Ho, 0, sizeof Ho);
+    for (m = 0; m < NW1 * VW; ++m) {
+        static const double RS[4] = {1.0, -0.0, -1.0, 0.0}, IS[4] = {0.0, 1.0, -0.0, -1.0};
+        cre[m / VW][m % VW] = RS[m % 4];
+        cim[m / VW][m % VW] = IS[m % 4];
+    }
     for (c = 0; c < QY; ++c) {
         for (a = 0; a < MM; ++a) gl[c][a] = 0.0;
         for (a = 0; a < MM * MM; ++a) Hl[c][a] = 0.0;
@@ -141,6 +156,13 @@ int qcar_fd_pass(long K, const double *V, const double *pref, const double *tabl
     for (k = 0; k < K; ++k) {
         const double *d = table + k * ND;
         const double om = d[0], sig = d[1];
+        if (NCMAX > 0) {
+            double t = 1.0;
+            for (m = 0; m < NW1 * VW; ++m) {
+                pw[m] = t;
+                t *= sig;
+            }
+        }
         const cx s = mk(0.0, om), s2 = mul(s, s);
         const cx W = mk(d[2], d[3]), Wd = mk(d[4], d[5]), Fd = mk(d[6], d[7]), Fc = mk(d[8], d[9]);
         const cx Zs = mk(ks, bs * om), Zu = mk(ku, bu * om);
@@ -183,9 +205,8 @@ int qcar_fd_pass(long K, const double *V, const double *pref, const double *tabl
             const double *e = d + 10 + 6 * c;
             const cx Y = mk(e[0], e[1]), Hc = mk(e[2], e[3]);
             const double inv_wc = e[4], wgt = e[5];
-            const int NJC = (PW + 2 * NCF[c] + VW - 1) / VW;
-            vd (*Jr)[NJ] = J[c];
-            double *J0 = (double *)Jr[0], *J1 = (double *)Jr[1];
+            const int NWC = (NCF[c] + VW - 1) / VW;
+            const double *J0 = (const double *)Jp[0], *J1 = (const double *)Jp[1];
             cx G;
             vc dm[NV0];
             switch (KIND[c]) {
@@ -207,6 +228,7 @@ int qcar_fd_pass(long K, const double *V, const double *pref, const double *tabl
                 dm[v] = vmuls(dG, Hc);
             }
             cx model = mul(Hc, G);
+            vd A[NW1], B[NW1];  /* J of columns 2m: A (re), B (im); of 2m + 1: -B, A */
             if (NCF[c] > 0) {
                 cx poly = mk(0, 0), sp = mk(1, 0);  /* sum c_m (j sigma)^m */
                 const double level = 1.0 / wgt;
@@ -214,10 +236,12 @@ int qcar_fd_pass(long K, const double *V, const double *pref, const double *tabl
                 for (m = 0; m < NCF[c]; ++m) {
                     const double cr = V[q0[c] + 2 * m], ci = V[q0[c] + 2 * m + 1];
                     poly = mk(poly.re + (cr * sp.re - ci * sp.im), poly.im + (cr * sp.im + ci * sp.re));
-                    const cx P = mul(sp, iDL);  /* d model / d c_m,re */
-                    J0[PW + 2 * m] = P.re; J1[PW + 2 * m] = P.im;
-                    J0[PW + 2 * m + 1] = -P.im; J1[PW + 2 * m + 1] = P.re;
                     sp = mk(-sp.im * sig, sp.re * sig);
+                }
+                for (v = 0; v < NWC; ++v) {  /* P = (j sigma)^m iDL = d model / d c_m,re */
+                    const vd p = ((const vd *)pw)[v], spr = p * cre[v], spi = p * cim[v];
+                    A[v] = (spr * iDL.re - spi * iDL.im) * wgt;
+                    B[v] = (spr * iDL.im + spi * iDL.re) * wgt;
                 }
                 {  /* the coefficients' block of J'J from sum wgt^2 |iDL|^2 sigma^l */
                     double w2 = wgt * wgt * (iDL.re * iDL.re + iDL.im * iDL.im);
@@ -231,30 +255,39 @@ int qcar_fd_pass(long K, const double *V, const double *pref, const double *tabl
                 /* d tr / d z_p = -tr dden / den */
                 for (v = 0; v < NV0; ++v) dm[v] = vsub(dm[v], vmuls(vmuls(dden[v], tr), iden));
             }
-            for (v = 0; v < NV0; ++v) {
-                Jr[0][v] = dm[v].re; Jr[1][v] = dm[v].im;
-            }
             const double r0 = wgt * (model.re - Y.re), r1 = wgt * (model.im - Y.im);
             res[(k * QY + c) * 2] = r0;
             res[(k * QY + c) * 2 + 1] = r1;
             cost[0] += r0 * r0 + r1 * r1;
-            for (v = 0; v < NJC; ++v) {
-                Jr[0][v] *= wgt; Jr[1][v] *= wgt;
+            for (v = 0; v < NV0; ++v) {
+                Jp[0][v] = dm[v].re * wgt; Jp[1][v] = dm[v].im * wgt;
+                gp[c][v] += Jp[0][v] * r0 + Jp[1][v] * r1;
             }
-            for (v = 0; v < NJC; ++v) gv[c][v] += Jr[0][v] * r0 + Jr[1][v] * r1;
+            for (v = 0; v < NWC; ++v) {
+                ge[c][v] += A[v] * r0 + B[v] * r1;
+                go[c][v] += -B[v] * r0 + A[v] * r1;
+            }
             for (a = 0; a < NP; ++a) {  /* rows of the parameters (lanes left of a: not read) */
                 const double j0 = J0[a], j1 = J1[a];
-                for (v = a / VW; v < NJC; ++v) Hv[c][a][v] += j0 * Jr[0][v] + j1 * Jr[1][v];
+                for (v = a / VW; v < NV0; ++v) Hp[c][a][v] += j0 * Jp[0][v] + j1 * Jp[1][v];
+                for (v = 0; v < NWC; ++v) {
+                    He[c][a][v] += j0 * A[v] + j1 * B[v];
+                    Ho[c][a][v] += j0 * -B[v] + j1 * A[v];
+                }
             }
         }
     }
     for (c = 0; c < QY; ++c) {  /* the lanes back to local columns */
         const int M = NP + 2 * NCF[c];
         for (a = 0; a < M; ++a) {
-            gl[c][a] = ((const double *)gv[c])[LANE(a)];
-            if (a < NP)
-                for (b = a; b < M; ++b) Hl[c][a * MM + b] = ((const double *)Hv[c][a])[LANE(b)];
+            const int l = (a - NP) / 2;
+            gl[c][a] = a < NP ? ((const double *)gp[c])[a]
+                       : ((const double *)((a - NP) % 2 ? go[c] : ge[c]))[l];
         }
+        for (a = 0; a < NP; ++a)
+            for (b = a; b < M; ++b)
+                Hl[c][a * MM + b] = b < NP ? ((const double *)Hp[c][a])[b]
+                    : ((const double *)((b - NP) % 2 ? Ho[c][a] : He[c][a]))[(b - NP) / 2];
     }
     /* the coefficients' rows: dr/dc_m = (j sigma)^m iDL (real part; j times it for the
        imaginary part), so the products of two columns are sum wgt^2 |iDL|^2 sigma^(m+n)
