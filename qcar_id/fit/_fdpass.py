@@ -9,7 +9,7 @@ cost, ``J'r`` and the upper triangle of ``J'J`` as it goes, using the structure 
 dense function does not see: channel ``c``'s residuals depend on the seven parameters
 and that channel's transient coefficients only, and that the coefficients' own block
 of ``J'J`` is a sum of powers of ``sigma`` (same record: 0.8 us per bin, 1.5 ms per
-evaluation).
+evaluation on an idle machine; the lane vectors below take 2.8x less).
 
 Per bin and channel, with ``s = j omega`` and the model of
 :func:`~qcar_id.fit.symbolic.frf_sx` (``Z_s = k_s + s b_s``, ``Z_u = k_u + s b_u``,
@@ -28,6 +28,30 @@ are ``sum |1 / (den L)|^2 sigma^(m+n)`` times the real or imaginary part of
 ``j^(m-n)``: ``2 nc - 1`` sums instead of ``nc (2 nc + 1)``.  No ``-ffast-math``
 (:data:`~qcar_id.fit._compile._CFLAGS_C`): every sum adds its terms in the order written;
 the results agree with the CasADi function to rounding (tests/test_fit_fdpass.py).
+
+The seven parameters are the lanes of vectors (GCC/clang vector extensions, as wide as
+the build's instruction set: 8 doubles with AVX-512, 4 with AVX, 2 otherwise): lanes 0-6
+the parameters, lane 7 a zero pad.  Per bin the derivatives of ``D_s, D_u, Z_s, Z_u, Q``
+are lane vectors (each lane the ``1``, ``s``, ``s^2``, input spectrum or structural zero
+the scalar loop's ``switch`` gave that parameter), and ``dDelta``, ``dx_s``, ``dx_u``,
+``dQ``, ``dZ_u``, ``dden``, a channel's ``dG`` and ``J`` row, its ``J'r`` and the
+parameters' rows of ``J'J`` are computed on all lanes at once.  The transient
+coefficients' columns ``2m`` and ``2m + 1`` are lane ``m`` of two more vectors (``A``,
+``B`` and ``-B``, ``A``: the real and imaginary parts of ``(j sigma)^m iDL``), with
+``(j sigma)^m`` from the scalar loop's product chain ``sigma^m`` times constant signs
+(``+1, -0, -1, +0`` and ``+0, +1, -0, -1``: the zeros' signs too).  A lane is a column:
+no sum is split across lanes, each column gets the same terms in the same order as in the
+scalar loop it replaced (products and two-term sums commute exactly in IEEE arithmetic;
+a pad adds ``+0.0``), so the results are that loop's to the bit, at every vector width
+(tests/test_fit_fdpass.py compiles the scalar loop, benchmarks/fdpass_scalar.c, and
+compares).  Built for this machine (``-march=native``, the object named by the CPU's
+identification, :func:`~qcar_id.fit._compile.compiled_c` with ``native=True``), else with
+the portable flags.  benchmarks/bench_fdpass.py (60 s, 1 kHz, AVX-512 Xeon, loaded: load
+average ~3 on 2 cores; the loops in turn): the full DFT (K = 1913, deg 4, 27 variables)
+0.66 against 1.82 ms per evaluation for the scalar loop (2.8x), the Welch pseudo-bins
+(1530, 7 variables) 0.32 against 0.78 ms (2.5x); the portable build (SSE2) 1.5x and 1.4x.
+With one 8-lane vector type split by the compiler instead of vectors of the instruction
+set's width, the AVX2 and SSE2 builds ran 1.4-2.5x slower than the scalar loop.
 """
 
 from __future__ import annotations
