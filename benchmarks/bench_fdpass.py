@@ -18,7 +18,7 @@ evaluations, CPU time of this process, the loops in turn) of
 * the loop :func:`qcar_id.fit._fdpass.bin_pass` builds on this machine (lane vectors,
   ``-march=native`` where it compiles, else the portable flags),
 * the same source with the portable flags,
-* the scalar loop it replaced (benchmarks/fdpass_scalar.c, main at 2f3e631, its flags
+* the scalar loop it replaced (tests/fdpass_scalar.c, main at 2f3e631, its flags
   ``-O2 -funroll-loops -ffp-contract=off``),
 
 the ratio of the scalar loop's time to each, and whether the outputs are those of the
@@ -44,7 +44,7 @@ from qcar_id.fit.options import FitOptions  # noqa: E402
 from qcar_id.params import QuarterCarParams  # noqa: E402
 from qcar_id.simulate import RandomSettings, SensorSettings, random_record  # noqa: E402
 
-SCALAR = (Path(__file__).resolve().parent / "fdpass_scalar.c").read_text()
+SCALAR = (Path(__file__).resolve().parents[1] / "tests" / "fdpass_scalar.c").read_text()
 
 
 def loops(channels, ac_flags, deg, K):

@@ -119,7 +119,7 @@ def test_c_loop_against_the_state_space_and_finite_differences(channels, ac_flag
 
 
 #: the scalar loop the lane-vector loop replaced (main at 2f3e631)
-SCALAR = Path(__file__).resolve().parents[1] / "benchmarks" / "fdpass_scalar.c"
+SCALAR = Path(__file__).resolve().parent / "fdpass_scalar.c"
 
 
 def _build(tag, channels, ac_flags, deg, K, source, prefix=""):

@@ -43,7 +43,7 @@ coefficients' columns ``2m`` and ``2m + 1`` are lane ``m`` of two more vectors (
 no sum is split across lanes, each column gets the same terms in the same order as in the
 scalar loop it replaced (products and two-term sums commute exactly in IEEE arithmetic;
 a pad adds ``+0.0``), so the results are that loop's to the bit, at every vector width
-(tests/test_fit_fdpass.py compiles the scalar loop, benchmarks/fdpass_scalar.c, and
+(tests/test_fit_fdpass.py compiles the scalar loop, tests/fdpass_scalar.c, and
 compares).  Built for this machine (``-march=native``, the object named by the CPU's
 identification, :func:`~qcar_id.fit._compile.compiled_c` with ``native=True``), else with
 the portable flags.  benchmarks/bench_fdpass.py (60 s, 1 kHz, AVX-512 Xeon, loaded: load
