@@ -344,7 +344,9 @@ _FUNCS: dict[tuple, object] = {}
 
 
 def _ncoef(deg: int, ac: bool) -> int:
-    # as qcar_id.fit.freqdomain._ncoef (not imported: freqdomain imports this module)
+    """Complex transient coefficients of a channel: ``deg + 1`` (one more when AC-coupled);
+    none for ``deg < 0`` (Welch-averaged spectra, where transients are leakage).  Also the
+    CasADi per-bin function's (:mod:`qcar_id.fit.freqdomain` imports it from here)."""
     return 0 if deg < 0 else deg + 1 + (1 if ac else 0)
 
 

@@ -26,6 +26,7 @@ import casadi as ca
 import numpy as np
 
 from ._compile import compiled_for
+from ._fdpass import _ncoef
 from .symbolic import MOTION, frf_sx
 
 __all__ = ["FreqDomainRecord", "default_band"]
@@ -66,12 +67,6 @@ def default_band(u: np.ndarray, fs: float) -> tuple[float, float]:
     f = np.fft.rfftfreq(N, 1 / fs)
     lo, hi = f[max(sel[0], 1)], min(f[sel[-1]], 0.4 * fs)
     return float(lo), float(hi)
-
-
-def _ncoef(deg: int, ac: bool) -> int:
-    """Complex transient coefficients of a channel: ``deg + 1`` (one more when AC-coupled);
-    none for ``deg < 0`` (Welch-averaged spectra, where transients are leakage)."""
-    return 0 if deg < 0 else deg + 1 + (1 if ac else 0)
 
 
 def _bin_function(channels, ac_flags, deg):
@@ -146,8 +141,10 @@ _EV_CACHE: dict[tuple, tuple[object, str]] = {}
 
 def _bin_evaluator(channels, ac_flags, deg, K):
     """What evaluates the fit over ``K`` bins: the hand-written C loop
-    (:func:`qcar_id.fit._fdpass.bin_pass`, ~4x faster than the mapped CasADi function,
-    same numbers to rounding) when it compiles, else :func:`_rj_function`'s map.
+    (:func:`qcar_id.fit._fdpass.bin_pass`; 60 s at 1 kHz, 1887 bins: 0.7 ms an evaluation
+    against 7.6 ms for the mapped CasADi function, ``benchmarks/bench_fdpass.py`` and
+    benchmarks/README.md; same numbers to rounding) when it compiles, else
+    :func:`_rj_function`'s map.
 
     Returns
     -------
