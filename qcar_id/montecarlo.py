@@ -228,13 +228,9 @@ def montecarlo_specs(settings: MonteCarloSettings, fit_options: dict[str, Any]) 
 
         if not p.is_file():
             raise UsageError(f"{p}: no such record file")
-        if settings.group is None:
-            from .records import list_records
+        from .records import _only_group
 
-            names = list_records(p)
-            if len(names) > 1:
-                raise UsageError(f"{p}: holds {len(names)} records ({', '.join(names[:4])}"
-                                 f"{', ...' if len(names) > 4 else ''}); choose one with --group")
+        _only_group(p, settings.group)  # refused now, not in every job: none or several records
         path, sha, label = str(p.resolve()), sha256_file(p), str(p)
     base = {"source": settings.source(), "sensors": settings.sensors(),
             "noise_seed": settings.noise_seed, "fit": dict(fit_options)}

@@ -113,6 +113,18 @@ def test_specs_one_job_per_seed_keyed_by_seed():
     assert not {sp.key for sp in other} & {sp.key for sp in specs}
 
 
+def test_specs_refuse_a_template_file_of_several_records_before_any_job():
+    from qcar_id.errors import UsageError
+
+    truth = QuarterCarParams.preset("thesis").to_dict()
+    sweep = ROOT / "datasets" / "sweep.h5"  # 17 dwell records
+    with pytest.raises(UsageError, match=r"sweep\.h5: holds 17 records .*choose one with --group"):
+        montecarlo_specs(MonteCarloSettings(truth=truth, seeds=2, record=str(sweep)), {})
+    one = montecarlo_specs(MonteCarloSettings(truth=truth, seeds=2, record=str(sweep),
+                                              group="dwell_05Hz"), {})
+    assert [sp.group for sp in one] == ["dwell_05Hz", "dwell_05Hz"]
+
+
 def test_montecarlo_is_a_study_and_a_batch_command():
     from typer.testing import CliRunner
 
