@@ -581,8 +581,11 @@ def run_batch(
 
             def keep(k: str, it: dict[str, Any]) -> None:
                 nonlocal pending, last_table
-                write_text_atomic(_item_path(out, k), dumps(it))
+                # by_key first: a Ctrl-C landing between the two (seen in CI) then leaves a
+                # table and manifest that count the job with its row, and at worst no item
+                # file (resume runs it again), never an item the table calls pending
                 by_key[k] = it
+                write_text_atomic(_item_path(out, k), dumps(it))
                 pending -= 1
                 prog.done += n_per_key[k]
                 if it["status"] != "ok":
