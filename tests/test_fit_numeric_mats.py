@@ -15,7 +15,7 @@ from scipy import linalg, signal
 
 from qcar_id import model
 from qcar_id.fit import timedomain as td
-from qcar_id.fit._nummats import DiscreteMatrices
+from qcar_id.fit._nummats import DiscreteMatrices, discrete_matrices
 from qcar_id.fit.core import highpass1
 from qcar_id.params import QuarterCarParams
 
@@ -258,10 +258,10 @@ def test_ac_coupled_output_is_the_high_pass_of_the_model_output(hold):
 
 
 def test_the_fit_and_validate_use_it_and_one_object_per_model():
-    f = td._numeric_matrices(1e-3, "hermite", ("a_s", "a_u"), {})
+    f = discrete_matrices(1e-3, "hermite", ("a_s", "a_u"), {})
     assert isinstance(f, DiscreteMatrices)
-    assert td._numeric_matrices(1e-3, "hermite", ("a_s", "a_u"), {}) is f
-    assert td._numeric_matrices(1e-3, "tustin", ("a_s", "a_u"), {}) is not f
+    assert discrete_matrices(1e-3, "hermite", ("a_s", "a_u"), {}) is f
+    assert discrete_matrices(1e-3, "tustin", ("a_s", "a_u"), {}) is not f
     with pytest.raises(ValueError, match="unknown hold"):
         DiscreteMatrices(1e-3, "zoh", ("a_s",), {})
     with pytest.raises(ValueError):

@@ -9,6 +9,7 @@ import pytest
 
 from qcar_id.fit import freqdomain as fd
 from qcar_id.fit import timedomain as td
+from qcar_id.fit._nummats import discrete_matrices
 
 PREF = np.array([246.0, 45, 33000, 385000, 1400, 100, 10])
 AC = {"F_t": (np.array([0.99, -0.99]), np.array([1.0, -0.98]), 0.3)}
@@ -17,9 +18,9 @@ AC = {"F_t": (np.array([0.99, -0.99]), np.array([1.0, -0.98]), 0.3)}
 @pytest.mark.parametrize(("hold", "channels", "ac"), [
     ("hermite", ("a_s", "a_u"), {}), ("tustin", ("a_s", "F_t"), AC), ("hermite", ("x_s", "F_t"), AC)])
 def test_the_simulation_matrices_are_the_time_domain_fits(hold, channels, ac):
-    light = fd._sim_matrices(1e-3, hold, channels, ac)
+    light = discrete_matrices(1e-3, hold, channels, ac)
     # one object per model: the time-domain fit's matrices in this process, to the last bit
-    assert td._numeric_matrices(1e-3, hold, channels, ac) is light
+    assert discrete_matrices(1e-3, hold, channels, ac) is light
     full = td._matrices_function(1e-3, hold, channels, ac)  # the CasADi function, reference
     rng = np.random.default_rng(1)
     for _ in range(3):

@@ -27,6 +27,7 @@ import numpy as np
 
 from ._compile import compiled_for
 from ._fdpass import _ncoef
+from ._nummats import discrete_matrices
 from .symbolic import MOTION, frf_sx
 
 __all__ = ["FreqDomainRecord", "default_band"]
@@ -258,20 +259,6 @@ class _FreqKernel:
         return float(c), g, H.reshape(nv, nv, order="F")
 
 
-def _sim_matrices(dt, hold, channels, ac):
-    """``(z, pref) -> (..., Ad, B0, B1, C, D)``: the discrete model at the parameters.
-
-    The time-domain fit's numpy matrices (:func:`qcar_id.fit._nummats.discrete_matrices`,
-    the same object when this process has them), of which :meth:`FreqDomainRecord.simulate`
-    uses the last five: no CasADi graph to build (that of the matrices alone took 25-45 ms
-    of every process) and none to compile (1.1 s for each new sample rate, hold and channel
-    set, then 3 ms to load from the disk cache).
-    """
-    from ._nummats import discrete_matrices
-
-    return discrete_matrices(dt, hold, channels, ac)
-
-
 def _free_basis(Ad: np.ndarray, C: np.ndarray, N: int) -> np.ndarray:
     """Column ``i``: ``y_k = C Ad^k e_i`` for ``k < N``, the channels one after another.
 
@@ -497,7 +484,8 @@ class FreqDomainRecord:
         """
         from ._simpass import fit_free
 
-        mats = _sim_matrices(1.0 / self.fs, "hermite", self.channels, self.ac)
+        # the time-domain fit's numpy matrices (the same object when this process has them)
+        mats = discrete_matrices(1.0 / self.fs, "hermite", self.channels, self.ac)
         Ad, B0, B1, C, D = (np.asarray(x) for x in mats(V[:_NP], pref)[-5:])
         motion = [ch in MOTION for ch in self.channels]
         # one compiled pass: the normal equations of the same least squares

@@ -42,6 +42,7 @@ import casadi as ca
 import numpy as np
 
 from ._compile import compiled_for
+from ._nummats import discrete_matrices
 from .symbolic import discretize_sx
 
 __all__ = ["TimeDomainRecord", "simulate_discrete"]
@@ -127,7 +128,8 @@ _MAT_CACHE: dict[tuple, ca.Function] = {}
 
 def _matrices_function(dt, hold, channels, ac):
     """``(z, pref) -> (m, dm/dz, Ad, B0, B1, C, D)`` as an interpreted CasADi function of
-    :func:`~qcar_id.fit.symbolic.discretize_sx`: the reference of :func:`_numeric_matrices`,
+    :func:`~qcar_id.fit.symbolic.discretize_sx`: the reference of
+    :func:`qcar_id.fit._nummats.discrete_matrices`,
     which the fit and validate use (this one's graph takes 63-100 ms to build)."""
     key = _matrices_key(dt, hold, channels, ac)
     f = _MAT_CACHE.get(key)
@@ -140,16 +142,6 @@ def _matrices_function(dt, hold, channels, ac):
         f = ca.Function("qcar_fit_mats", [z, pref], [m, ca.jacobian(m, z), Ad, B0, B1, C, D])
         _MAT_CACHE[key] = f
     return f
-
-
-def _numeric_matrices(dt, hold, channels, ac):
-    """The numpy drop-in for :func:`_matrices_function`
-    (:func:`qcar_id.fit._nummats.discrete_matrices`): the same ``(z, pref) -> (m, dm, Ad,
-    B0, B1, C, D)`` without building a CasADi graph (63-100 ms of every process); one object
-    per model, so a kernel's signature names it."""
-    from ._nummats import discrete_matrices
-
-    return discrete_matrices(dt, hold, channels, ac)
 
 
 def _matrices_key(dt, hold, channels, ac):
@@ -451,7 +443,8 @@ class TimeDomainRecord:
         # are the padded samples row by row
         self.nblocks = nb
         mkey = _matrices_key(1.0 / self.fs, self.hold, self.channels, self.ac)
-        self._mats = _numeric_matrices(1.0 / self.fs, self.hold, self.channels, self.ac)
+        # numpy, one object per model (so a kernel's signature names it): no CasADi graph
+        self._mats = discrete_matrices(1.0 / self.fs, self.hold, self.channels, self.ac)
         #: the data of this record in the evaluator's layout (handed to each solve)
         self.packed = packed
         if use_c:

@@ -284,15 +284,16 @@ def _band_errors(e, y, ym, fs, u_band) -> tuple[list[dict[str, float]], tuple[fl
 
 def _simulate(rec: Record, p: QuarterCarParams, channels, hold: str, offsets: bool):
     """Model outputs from the record's inputs, the initial state (and offsets) by least squares."""
+    from ._nummats import discrete_matrices
     from ._simpass import fit_free
     from .core import prepare_inputs
     from .options import FitOptions
     from .symbolic import MOTION
-    from .timedomain import _numeric_matrices, free_responses, simulate_discrete
+    from .timedomain import free_responses, simulate_discrete
 
     u, y, scale, ac, notes = prepare_inputs(rec, FitOptions(channels=tuple(channels)))
     fs = rec.sample_rate_hz
-    mats = _numeric_matrices(1.0 / fs, hold, tuple(channels), ac)
+    mats = discrete_matrices(1.0 / fs, hold, tuple(channels), ac)
     _, _, Ad, B0, B1, C, D = (np.asarray(x) for x in mats(np.zeros(7), p.as_array()))
     n = Ad.shape[0]
     N = u.shape[0]

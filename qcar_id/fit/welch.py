@@ -226,11 +226,11 @@ class WelchFreqDomainRecord(FreqDomainRecord):
         ndarray, shape (N, ny)
             Model outputs in the channels' units (m/s^2, N).
         """
+        from ._nummats import discrete_matrices
         from ._simpass import fit_free
-        from .freqdomain import _sim_matrices
         from .timedomain import free_responses
 
-        mats = _sim_matrices(1.0 / self.fs, "hermite", self.channels, self.ac)
+        mats = discrete_matrices(1.0 / self.fs, "hermite", self.channels, self.ac)
         Ad, B0, B1, C, D = (np.asarray(x) for x in mats(V[:_NP], pref)[-5:])
         n = Ad.shape[0]
         ny = len(self.channels)
