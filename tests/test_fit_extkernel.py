@@ -7,6 +7,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 import pytest
+from _extgraph import graph_problem
 from scipy.integrate import solve_ivp
 from scipy.interpolate import CubicHermiteSpline
 
@@ -190,7 +191,7 @@ def test_two_records_with_offsets_fit_as_on_the_interpreted_graph(monkeypatch):
         r.channels["a_s"] = r["a_s"] + 0.02
     opts = FitOptions(initial=START, wide=True, detrend=True)
     fast = fit_extended(recs, MODEL, opts)
-    monkeypatch.setattr(nonlinear, "_USE_KERNEL", False)
+    monkeypatch.setattr(nonlinear, "_problem", graph_problem)
     ref = fit_extended(recs, MODEL, opts)
     assert fast.solver["evaluator"] != "graph" and ref.solver["evaluator"] == "graph"
     assert fast.success and ref.success

@@ -382,3 +382,435 @@ def kernel_problem(structure, names, ne, nh, substeps, channels, records, offset
         return float(cost), H, sims
 
     return prob.solve, final, prob.compile_status
+
+
+# --- every structure: per-sample outputs and sensitivities, then the measurement chain -------
+
+
+def output_block_function(extensions, names, ne: int, nh: int, substeps: int, sources,
+                          tau_cols=(), L: int = _BLOCK) -> ca.Function:
+    """``(acc, data) -> (acc, out)``: ``L`` samples of the model outputs ``sources`` and their
+    forward sensitivities, for the measurement chain to act on.
+
+    ``acc`` is ``[x (4), S (4 x nS, column-major), theta (np + nh), dtheta (np), dt]`` with
+    ``np = 7 + ne`` shared scaled parameters and ``nS = np + 4`` local variables (the
+    parameters and the record's initial state); ``theta`` in the order ``names`` and
+    ``dtheta`` its (diagonal) derivative in the scaled parameters.  ``data`` holds per
+    sample, stage after stage of the ``2 substeps + 1`` stage times, the four inputs and
+    their derivatives ``(4 x len(tau_cols), column-major)`` in the scaled parameters
+    ``tau_cols`` (the input delays: the delayed stage inputs are computed outside for the
+    current delay and come with their slope); ``out`` per sample the outputs at the start
+    of the sample (``len(sources)``) and their sensitivities ``(len(sources) x nS,
+    column-major)``.
+    """
+    structure = ModelStructure(tuple(extensions), {})
+    tau_cols = tuple(int(c) for c in tau_cols)
+    nt = len(tau_cols)
+    npp = _NP + ne
+    nS = npp + 4
+    nth = npp + nh
+    K = 2 * substeps + 1
+    x = ca.SX.sym("x", 4)
+    S = ca.SX.sym("S", 4, nS)
+    th_v = ca.SX.sym("th", nth)
+    dth = ca.SX.sym("dth", npp)
+    dt = ca.SX.sym("dt")
+    th = {n: th_v[i] for i, n in enumerate(names)}
+    Dth = ca.vertcat(ca.horzcat(ca.diag(dth), ca.SX.zeros(npp, 4)), ca.SX.zeros(nh, nS))
+
+    def Du(d):  # an input's derivative in the scaled parameters, as columns of nS
+        M = ca.SX.zeros(4, nS)
+        for k, col in enumerate(tau_cols):
+            M[:, col] = d[:, k]
+        return M
+
+    def f(xx, uu):
+        return ca.vertcat(*rhs(tuple(xx[i] for i in range(4)), tuple(uu[i] for i in range(4)), th,
+                               structure, _CaOps)[0])
+
+    ua, um, ub = (ca.SX.sym(n, 4) for n in ("ua", "um", "ub"))
+    da, dm, db = (ca.SX.sym(n, 4, nt) for n in ("da", "dm", "db"))
+    h = dt / substeps
+    k1 = f(x, ua)
+    k2 = f(x + 0.5 * h * k1, um)
+    k3 = f(x + 0.5 * h * k2, um)
+    k4 = f(x + h * k3, ub)
+    xn = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    Sn = ca.jtimes(xn, ca.vertcat(x, th_v, ua, um, ub), ca.vertcat(S, Dth, Du(da), Du(dm), Du(db)))
+    S0 = Sn[:, npp:]  # flush the decaying initial-state sensitivities before they turn subnormal
+    Sn = ca.horzcat(Sn[:, :npp], ca.if_else(ca.fabs(S0) < 1e-200, 0, S0))
+    sub = ca.Function("qcar_ext_osub", [x, S, ua, um, ub, da, dm, db, th_v, dth, dt], [xn, Sn],
+                      {"cse": True})
+    _, outs = _outputs(x, tuple(ua[i] for i in range(4)), th, structure)
+    y = ca.vertcat(*[outs[s] for s in sources])
+    Jy = ca.jtimes(y, ca.vertcat(x, th_v, ua), ca.vertcat(S, Dth, Du(da)))
+    outf = ca.Function("qcar_ext_oy", [x, S, ua, da, th_v, dth], [ca.vertcat(y, ca.vec(Jy))],
+                       {"cse": True})
+
+    wst = 4 + 4 * nt  # numbers per stage
+    w = K * wst
+    nacc = 4 + 4 * nS + nth + npp + 1
+    acc = ca.MX.sym("acc", nacc)
+    data = ca.MX.sym("data", L * w)
+    xm, Sm, thm, dthm, dtm = ca.vertsplit(acc, np.cumsum([0, 4, 4 * nS, nth, npp, 1]).tolist())
+    Sm = ca.reshape(Sm, 4, nS)
+    cuts = sorted({b * w + i * wst + o for b in range(L) for i in range(K) for o in (0, 4)} | {L * w})
+    pieces = dict(zip(cuts[:-1], ca.vertsplit(data, cuts), strict=True))
+
+    def stage(o, i):
+        u = pieces[o + i * wst]
+        d = ca.reshape(pieces[o + i * wst + 4], 4, nt) if nt else ca.MX(4, 0)
+        return u, d
+
+    ys = []
+    for b in range(L):
+        o = b * w
+        u0, d0 = stage(o, 0)
+        ys.append(outf(xm, Sm, u0, d0, thm, dthm))
+        for j in range(substeps):
+            (a_, da_), (m_, dm_), (b_, db_) = stage(o, 2 * j), stage(o, 2 * j + 1), stage(o, 2 * j + 2)
+            xm, Sm = sub(xm, Sm, a_, m_, b_, da_, dm_, db_, thm, dthm, dtm)
+    res = ca.vertcat(xm, ca.vec(Sm), thm, dthm, dtm)
+    tag = hashlib.sha256(repr(("out", tuple(extensions), tuple(names), ne, nh, substeps,
+                               tuple(sources), tau_cols, L)).encode()).hexdigest()[:10]
+    return ca.Function(f"qcar_ext_oblk_{tag}", [acc, data], [res, ca.vertcat(*ys)])
+
+
+_OFOLDS: dict[tuple, tuple[ca.Function, ca.Function, str]] = {}
+
+
+def _output_chunks(extensions, names, ne, nh, substeps, sources, tau_cols):
+    """The compiled output block in chunks of :data:`_CHUNK` and :data:`_TAIL` samples (cached)."""
+    key = (tuple(extensions), tuple(names), ne, nh, substeps, tuple(sources), tuple(tau_cols))
+    if key not in _OFOLDS:
+        blk, how = compiled(output_block_function(*key))
+        tail = _last_state(blk, _LEVELS[0])
+        _OFOLDS[key] = (_last_state(tail, _LEVELS[1]), tail, how)
+    return _OFOLDS[key]
+
+
+def _last_state(f: ca.Function, n: int) -> ca.Function:
+    """``f`` (``(acc, data) -> (acc, out)``) over ``n`` consecutive pieces of ``data``: the
+    last accumulator and every ``out``, stacked (``mapaccum`` keeps every accumulator)."""
+    acc = ca.MX.sym("acc", f.size1_in(0))
+    data = ca.MX.sym("data", f.size1_in(1) * n)
+    A, out = f.mapaccum(n)(acc, ca.reshape(data, f.size1_in(1), n))
+    return ca.Function(f"{f.name()}_x{n}", [acc, data], [A[:, n - 1], ca.vec(out)])
+
+
+def _hermite_delayed(w, wd, q, S: int, dt: float):
+    """Road and rate at ``k - q`` (samples, ``q`` one per stage: shape ``(K,)``) on the cubic
+    Hermite spline through ``w``, ``w_dot``, and their derivatives in ``q``: arrays ``(N, K)``.
+
+    The kernels of :func:`qcar_id.fit._extops.hermite_delay` on its nodes ``-2 .. S + 2``
+    (held at the ends), numerically, with their first and second derivatives.
+    """
+    N = w.size
+    out = [np.zeros((N, q.size)) for _ in range(4)]
+    for o in range(-2, S + 3):
+        s = o - q
+        a = np.minimum(np.abs(s), 1.0)
+        inside = np.abs(s) < 1.0
+        k0, k1 = (1 - a) ** 2 * (1 + 2 * a), s * (1 - a) ** 2
+        dk0, dk1 = -6 * s * (1 - a), (1 - a) * (1 - 3 * a)
+        d2k0 = np.where(inside, -6.0 + 12.0 * a, 0.0)
+        d2k1 = np.where(inside, np.sign(s) * (6.0 * a - 4.0), 0.0)
+        if not np.any(inside | (a < 1)):
+            continue
+        idx = np.clip(np.arange(N) - o, 0, N - 1)
+        Ws, Wds = w[idx, None], wd[idx, None]
+        out[0] += k0 * Ws + dt * k1 * Wds
+        out[1] += dk0 / dt * Ws + dk1 * Wds
+        out[2] -= dk0 * Ws + dt * dk1 * Wds  # d/dq: ds/dq = -1
+        out[3] -= d2k0 / dt * Ws + d2k1 * Wds
+    return out
+
+
+def _lagrange_delayed(y, q, S: int):
+    """``y`` at ``k - q`` by the Lagrange polynomial on the nodes ``-2 .. S + 2`` (as
+    :func:`qcar_id.fit._extops.delay_row`, held at the ends) and its derivative in ``q``;
+    ``q`` one per stage: arrays ``(N, K)``."""
+    nodes = range(-2, S + 3)
+    N = y.size
+    v, d = np.zeros((N, q.size)), np.zeros((N, q.size))
+    for j, oj in enumerate(nodes):
+        wj, dj = np.ones_like(q), np.zeros_like(q)
+        for m, om in enumerate(nodes):
+            if m != j:
+                c = 1.0 / (oj - om)
+                dj = dj * (q - om) * c + wj * c
+                wj = wj * (q - om) * c
+        ys = y[np.clip(np.arange(N) - oj, 0, N - 1), None]
+        v += wj * ys
+        d += dj * ys
+    return v, d
+
+
+_DELAY_COLS = {"w": (0, 1), "F_d": (2,), "F_c": (3,)}
+
+
+def delayed_stage_inputs(u, us_plain, dt: float, substeps: int, taus: dict, S: int):
+    """The stage inputs with the input delays ``taus`` (``{"w": s, "F_c": s}``) applied, and
+    their derivatives in each delay (1/s times the input's unit).
+
+    Parameters
+    ----------
+    u : ndarray, shape (N, 4)
+        ``w, w_dot, F_d, F_c`` at the samples.
+    us_plain : ndarray, shape (N, K, 4)
+        The undelayed stage inputs (``K = 2 substeps + 1``).
+    dt : float
+        Sample interval, s.
+    taus : dict
+        Delay of each delayed input, s.
+    S : int
+        The delay bracket, samples.
+
+    Returns
+    -------
+    us : ndarray (N, K, 4)
+    dus : dict of ch to ndarray (N, K, 4)
+    """
+    K = 2 * substeps + 1
+    us = us_plain.copy()
+    dus = {}
+    for ch, tau in taus.items():
+        q = tau / dt - np.arange(K) / (K - 1)
+        d = np.zeros_like(us)
+        if ch == "w":
+            wv, wdv, dw, dwd = _hermite_delayed(u[:, 0], u[:, 1], q, S, dt)
+            us[:, :, 0], us[:, :, 1] = wv, wdv
+            d[:, :, 0], d[:, :, 1] = dw / dt, dwd / dt
+        else:
+            c = _DELAY_COLS[ch][0]
+            v, dv = _lagrange_delayed(u[:, c], q, S)
+            us[:, :, c] = v
+            d[:, :, c] = dv / dt
+        dus[ch] = d
+    return us, dus
+
+
+class _ChainRecord:
+    """One record's part of the evaluation through its measurement chain (no data)."""
+
+    def __init__(self, folds, npp, no, nsrc, nt):
+        self.folds, self.npp, self.no, self.nsrc, self.nt = folds, npp, no, nsrc, nt
+        self.nS = npp + 4
+        self.nv = self.nS + no
+
+    def outputs(self, V, d, th, dth):
+        """Raw model outputs ``(N, nsrc)`` and their sensitivities ``(N, nsrc, nS)``."""
+        npp, nS, nsrc = self.npp, self.nS, self.nsrc
+        N = d["N"]
+        rows = d["rows"]
+        if d["tau_in"]:  # the delayed stage inputs for the current delays, with their slopes
+            taus = {ch: float(th[i]) for ch, i in d["tau_in"]}
+            us, dus = delayed_stage_inputs(d["u"], d["us"], d["dt"], d["substeps"], taus, d["S"])
+            K = us.shape[1]
+            blk = rows[:N].reshape(N, K, 4 + 4 * self.nt)
+            blk[:, :, :4] = us
+            k = 0
+            for ch, i in d["tau_in"]:
+                if i < npp:  # a fitted delay: its direction (a held one only shifts the inputs)
+                    blk[:, :, 4 + 4 * k:8 + 4 * k] = dus[ch] * dth[i]
+                    k += 1
+            rows[N:] = rows[N - 1]
+        x0 = d["xsc"] * V[npp:npp + 4]
+        S0 = np.zeros((4, nS))
+        S0[:, npp:] = np.diag(d["xsc"])
+        acc = np.concatenate([x0, S0.ravel(order="F"), th, dth, [d["dt"]]])
+        nout = nsrc * (1 + nS)
+        out = d["out"]
+        flat_rows, flat_out = rows.reshape(-1), out.reshape(-1)
+        width = rows.shape[1]
+        pos, k = 0, 0
+        bufs = (np.empty(acc.size), np.empty(acc.size))
+        for fold, n, size in zip(self.folds, d["nchunks"], (_CHUNK, _TAIL), strict=True):
+            if not n:
+                continue
+            buf, run = fold.buffer()
+            for _ in range(n):
+                buf.set_arg(0, memoryview(acc))
+                buf.set_arg(1, memoryview(flat_rows[pos * width:(pos + size) * width]))
+                buf.set_res(0, memoryview(bufs[k % 2]))
+                buf.set_res(1, memoryview(flat_out[pos * nout:(pos + size) * nout]))
+                run()
+                acc = bufs[k % 2]
+                pos += size
+                k += 1
+            del buf, run
+        Y = out[:N, :nsrc]
+        Sy = out[:N, nsrc:].reshape(N, nS, nsrc).transpose(0, 2, 1)
+        return Y, Sy
+
+    def evaluate(self, V, d, th, dth, keep=False):
+        Y, Sy = self.outputs(V, d, th, dth)
+        chain = d["chain"]
+        taus = {n: float(th[i]) for n, i in d["tau_out"]}
+        Yc, Sc, dtau = chain.apply(Y, Sy, tau=taus)
+        for n, i in d["tau_out"]:
+            if i < self.npp:  # a fitted output delay
+                Sc[:, :, i] += dtau[n] * dth[i]
+        N, ny = Yc.shape
+        J = np.zeros((N, ny, self.nv))
+        J[:, :, :self.nS] = Sc
+        scale = d["scale"]
+        for k, j in enumerate(d["off_idx"]):
+            Yc[:, j] += scale[j] * V[self.nS + k]
+            J[:, j, self.nS + k] = scale[j]
+        e = (Yc - d["y"]) / scale
+        J /= scale[None, :, None]
+        Jm = J.reshape(N * ny, self.nv)
+        em = e.reshape(-1)
+        return float(em @ em), Jm.T @ em, Jm.T @ Jm, (Yc if keep else None)
+
+
+class _ChainJoint:
+    """The records together, through their chains: what a cached solver holds (no data)."""
+
+    def __init__(self, kernels, npp, nc, ncv, signature):
+        self.kernels = kernels
+        self.npp, self.nc = npp, nc
+        self.offsets, pos = [], npp
+        for k in kernels:
+            self.offsets.append(pos)
+            pos += k.nv - npp
+        self.nv, self.npar = pos, 1 + ncv
+        self.signature = signature
+        self.t_cpu = 0.0
+
+    def theta(self, X, cvec):
+        npp = self.npp
+        lin = cvec[:_NP] * np.exp(X[:_NP])
+        th = np.concatenate([lin, cvec[_NP:npp] * X[_NP:npp], cvec[npp:]])
+        return th, np.concatenate([lin, cvec[_NP:npp]])
+
+    def evaluate(self, X, P, data, keep=False):
+        t0 = time.process_time()
+        th, dth = self.theta(X, P[1:])
+        cost, g, H = 0.0, np.zeros(self.nv), np.zeros((self.nv, self.nv))
+        kept = []
+        for k, o, d in zip(self.kernels, self.offsets, data, strict=True):
+            idx = np.r_[0:self.npp, o:o + k.nv - self.npp]
+            c, gi, Hi, Yc = k.evaluate(X[idx], d, th, dth, keep)
+            cost += c
+            g[idx] += gi
+            H[np.ix_(idx, idx)] += Hi
+            kept.append(Yc)
+        self.t_cpu += time.process_time() - t0
+        return (cost, g, H, kept) if keep else (cost, g, H)
+
+
+def _chain_data(u, us, y, scale, xsc, dt, chain, substeps, S, tau_in, tau_out, offsets, nt,
+                nsrc, nS):
+    """The data of one record for :class:`_ChainRecord` (buffers allocated once)."""
+    N = u.shape[0]
+    K = 2 * substeps + 1
+    nchunks = (N // _CHUNK, -(-(N % _CHUNK) // _TAIL))
+    Np = nchunks[0] * _CHUNK + nchunks[1] * _TAIL
+    wst = 4 + 4 * nt
+    rows = np.zeros((Np, K * wst))
+    blk = rows[:N].reshape(N, K, wst)
+    blk[:, :, :4] = us
+    rows[N:] = rows[N - 1]
+    channels = [c.channel for c in chain.channels]
+    return {"N": N, "u": u, "us": us, "y": y, "scale": np.asarray(scale, dtype=float),
+            "xsc": np.asarray(xsc, dtype=float), "dt": float(dt), "chain": chain,
+            "substeps": substeps, "S": int(S), "tau_in": tuple(tau_in), "tau_out": tuple(tau_out),
+            "off_idx": tuple(channels.index(c) for c in offsets), "rows": rows,
+            "out": np.empty((Np, nsrc * (1 + nS))), "nchunks": nchunks}
+
+
+def record_kernel(structure, names, ne, nh, substeps, u, y, scale, xsc, dt, chain, offsets):
+    """One record's evaluator through its chain and its data (arguments as :class:`ChainProblem`),
+    and how the code was obtained (``"compiled"``, ``"cached"`` or ``"interpreted"``)."""
+    from .nonlinear import _stage_inputs
+
+    names = tuple(names)
+    npp = _NP + ne
+    tau_in = tuple((ch, names.index(f"tau_{ch}")) for ch in ("w", "F_d", "F_c")
+                   if ch in structure.delays)
+    tau_cols = tuple(i for _, i in tau_in if i < npp)  # the fitted ones get a direction
+    sources = chain.sources
+    big, tail, how = _output_chunks(structure.extensions, names, ne, nh, substeps, sources,
+                                    tau_cols)
+    K = 2 * substeps + 1
+    us = _stage_inputs(u, dt, substeps).T.reshape(-1, K, 4)
+    tau_out = tuple((c.delay, names.index(c.delay)) for c in chain.channels if c.delay)
+    d = _chain_data(u, us, y, scale, xsc, dt, chain, substeps, chain.delay_samples, tau_in,
+                    tau_out, offsets, len(tau_cols), len(sources), npp + 4)
+    return _ChainRecord((big, tail), npp, len(offsets), len(sources), len(tau_cols)), d, how
+
+
+class ChainProblem:
+    """The extended fit's NLP for any structure: compiled per-sample outputs and sensitivities,
+    the measurement chain, offsets, cost, ``J'e`` and ``J'J`` in numpy.
+
+    Parameters
+    ----------
+    structure : ModelStructure
+        The extensions (values unused: they come in ``cvec``).
+    names : tuple of str
+        Parameter order of ``theta``: the seven linear, the fitted extension parameters,
+        the held ones.
+    ne, nh : int
+        Fitted and held extension parameters.
+    substeps : int
+        RK4 steps per sample.
+    records : list of (u, y, scale, xsc, dt, chain)
+        Per record: inputs ``(N, 4)``, measured channels ``(N, ny)``, residual scales,
+        initial-state scales, sample interval (s) and the :class:`~qcar_id.chain.MeasurementChain`
+        (its ``delay_samples`` is the record's delay bracket).
+    offsets : tuple of str
+        Channels with an estimated offset.
+    cvec : ndarray
+        ``[p_ref (7), ext refs (ne), held values (nh)]`` (SI).
+    """
+
+    def __init__(self, structure, names, ne, nh, substeps, records, offsets, cvec, *, tol,
+                 max_iter, verbose):
+        from .solver import get_solver
+
+        npp = _NP + ne
+        no = len(offsets)
+        kernels, self.data, self.n_obs = [], [], 0
+        how = "cached"
+        for u, y, scale, xsc, dt, chain in records:
+            k, d, how_r = record_kernel(structure, names, ne, nh, substeps, u, y, scale, xsc, dt,
+                                        chain, offsets)
+            how = how_r if how_r != "cached" else how
+            kernels.append(k)
+            self.data.append(d)
+            self.n_obs += y.size
+        self.compile_status = how
+        self.kernel = _ChainJoint(kernels, npp, _NP + ne + nh, _NP + ne + nh,
+                                  ("extchain", tuple(id(k.folds[0]) for k in kernels), npp, no,
+                                   tuple(d["N"] for d in self.data)))
+        self.nv = self.kernel.nv
+        self.P = np.concatenate([[float(self.n_obs)], np.asarray(cvec, dtype=float)])
+        self.handle = get_solver(self.kernel, tol=tol, max_iter=max_iter, verbose=verbose)
+
+    def solve(self, x0, lb, ub):
+        """One IPOPT solve: ``x``, objective, stats, evaluations, their seconds and CPU seconds."""
+        kernel = self.handle.memo.kernel
+        cpu = kernel.t_cpu
+        x, f, st, _ = self.handle.solve(x0, lb, ub, self.P, self.data)
+        return x, f, st, self.handle.n_evals, self.handle.t_eval, kernel.t_cpu - cpu
+
+    def evaluate(self, x, keep=False):
+        """``(sum e^2, J'e, J'J)`` at ``x`` (unnormalised, scaled variables); with ``keep``
+        also per record the channels ``(N, ny)`` through the chain, offsets added."""
+        return self.kernel.evaluate(np.asarray(x, dtype=float), self.P, self.data, keep)
+
+
+def chain_problem(structure, names, ne, nh, substeps, records, offsets, cvec, options):
+    """The fit's ``solve(x0, lb, ub)``, ``final(x)`` and how the code was obtained, for any
+    structure (arguments as :class:`ChainProblem`; ``final`` as :func:`kernel_problem`'s)."""
+    prob = ChainProblem(structure, names, ne, nh, substeps, records, offsets, cvec,
+                        tol=options.tol, max_iter=options.max_iter, verbose=options.verbose)
+
+    def final(x):
+        cost, _, H, kept = prob.evaluate(x, keep=True)
+        return float(cost), H, [Yc.T.copy() for Yc in kept]
+
+    return prob.solve, final, prob.compile_status

@@ -1,25 +1,20 @@
 """The extended car (:mod:`qcar_id.extended`) simulated from a record's inputs, for validation.
 
 :func:`simulate_record_extended` does for a model with extensions what
-:mod:`qcar_id.fit.validate` does for the linear car: it simulates the model
-from the record's measured inputs (``w``, ``w_dot``, ``F_d``, ``F_c``) with the
-discretisation the fit used (RK4 with ``substeps`` steps per sample, inputs
-held as :func:`qcar_id.extended.simulate_extended` holds them), and estimates
-only what the fit estimated besides the parameters: the initial state and,
-when the fit did, a constant offset per motion channel, by least squares with
-the channels weighted by their RMS.  The model is nonlinear in its initial
-state, so the least squares is solved by Gauss-Newton on the exact
-sensitivity of the simulated outputs to the initial state (CasADi forward
-derivatives of the discretised model), from rest.
-
-Delays: an input delay ``tau_CH`` shifts the input samples (the road on its
-cubic Hermite spline through ``w`` and ``w_dot``), an output delay delays the
-simulated channel (:func:`qcar_id.extended.delay_output`).
+:mod:`qcar_id.fit.validate` does for the linear car, with the very code of the
+extended fit: the compiled per-sample outputs and sensitivities of
+:mod:`qcar_id.fit.extkernel` (RK4 with ``substeps`` steps per sample, inputs
+held as the fit holds them, input delays on the fit's Hermite spline and
+Lagrange bracket), pushed through the record's measurement chain (the
+import's low-pass and derivative, output delays by the fit's Lagrange
+polynomial on the fit's bracket), so a training record scores as the fit
+scored it.  Only what the fit estimated besides the parameters is estimated:
+the initial state and, when the fit did, a constant offset per motion
+channel, by Gauss-Newton on the fit's weighted residuals (channels weighted by
+their RMS), from rest.
 """
 
 from __future__ import annotations
-
-import functools
 
 import numpy as np
 
@@ -30,91 +25,14 @@ from ..structure import ModelStructure
 __all__ = ["simulate_record_extended"]
 
 _MOTION = ("a_s", "a_u", "x_s", "x_u")
-#: Gauss-Newton iterations on the initial state (the sensitivity is nearly constant:
-#: the first step lands within round-off for the linear car).
-_GN_ITER = 4
-
-
-class _CaOps:
-    @staticmethod
-    def tanh(x):
-        import casadi as ca
-
-        return ca.tanh(x)
-
-    @staticmethod
-    def sqrt(x):
-        import casadi as ca
-
-        return ca.sqrt(x)
-
-
-@functools.lru_cache(maxsize=16)
-def _simulator(extensions: tuple[str, ...], names: tuple[str, ...], dt: float, substeps: int,
-               channels: tuple[str, ...], N: int):
-    """``(x0, U, U1, theta) -> (Y, dY/dx0)``: the record simulated by RK4 (CasADi, SX step)."""
-    import casadi as ca
-
-    from ..extended import rhs
-
-    structure = ModelStructure(extensions, {})
-    x = ca.SX.sym("x", 4)
-    uk = ca.SX.sym("uk", 4)
-    u1 = ca.SX.sym("u1", 4)
-    th_v = ca.SX.sym("th", len(names))
-    th = {n: th_v[i] for i, n in enumerate(names)}
-
-    def u_at(t):  # the simulator's input hold at t in [0, 1] of the sample
-        t2, t3 = t * t, t * t * t
-        h = (2 * t3 - 3 * t2 + 1, t3 - 2 * t2 + t, -2 * t3 + 3 * t2, t3 - t2)
-        g = (6 * t2 - 6 * t, 3 * t2 - 4 * t + 1, -6 * t2 + 6 * t, 3 * t2 - 2 * t)
-        w = h[0] * uk[0] + h[1] * dt * uk[1] + h[2] * u1[0] + h[3] * dt * u1[1]
-        wd = (g[0] * uk[0] + g[1] * dt * uk[1] + g[2] * u1[0] + g[3] * dt * u1[1]) / dt
-        return (w, wd, uk[2] * (1 - t) + u1[2] * t, uk[3] * (1 - t) + u1[3] * t)
-
-    def f(xx, uu):
-        return ca.vertcat(*rhs(tuple(xx[i] for i in range(4)), uu, th, structure, _CaOps)[0])
-
-    d0, Ft, _ = rhs(tuple(x[i] for i in range(4)), tuple(uk[i] for i in range(4)), th, structure, _CaOps)
-    outs = {"a_s": d0[1], "a_u": d0[3], "x_s": x[0], "x_u": x[2], "F_t": Ft}
-    h = dt / substeps
-    xx = x
-    for j in range(substeps):
-        ua, um, ub = u_at(j / substeps), u_at((j + 0.5) / substeps), u_at((j + 1) / substeps)
-        k1 = f(xx, ua)
-        k2 = f(xx + 0.5 * h * k1, um)
-        k3 = f(xx + 0.5 * h * k2, um)
-        k4 = f(xx + h * k3, ub)
-        xx = xx + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    step = ca.Function("qcar_ext_vstep", [x, uk, u1, th_v],
-                       [xx, ca.vertcat(*[outs[c] for c in channels])])
-    F = step.mapaccum(N)
-    X0 = ca.MX.sym("x0", 4)
-    U = ca.MX.sym("U", 4, N)
-    U1 = ca.MX.sym("U1", 4, N)
-    TH = ca.MX.sym("TH", len(names))
-    _, Y = F(X0, U, U1, TH)
-    Yv = ca.vec(Y.T)  # column-major of (N, ny): channel after channel
-    return ca.Function("qcar_ext_vsim", [X0, U, U1, TH], [Yv, ca.jacobian(Yv, X0)])
-
-
-def _delayed_inputs(u: np.ndarray, structure: ModelStructure, dt: float) -> np.ndarray:
-    """The input samples with the structure's input delays applied."""
-    from ..extended import _inputs_at_plain
-
-    out = u.copy()
-    k = np.arange(u.shape[0], dtype=float)
-    for ch, cols in (("w", (0, 1)), ("F_d", (2,)), ("F_c", (3,))):
-        tau = structure.values.get(f"tau_{ch}", 0.0)
-        if ch in structure.delays and tau > 0:
-            shifted = _inputs_at_plain(u, k - tau / dt, dt)
-            for c in cols:
-                out[:, c] = shifted[:, c]
-    return out
+#: Gauss-Newton iterations on the initial state (and offsets) at most; it stops when the step
+#: is below 1e-12 of the state scale (the sensitivity is nearly constant: two or three).
+_GN_ITER = 8
 
 
 def simulate_record_extended(rec, p: QuarterCarParams, structure: ModelStructure, channels, *,
-                             offsets: bool, substeps: int = 4):
+                             offsets: bool, substeps: int = 4,
+                             delay_bracket_s: float | None = None):
     """Outputs of the extended car from ``rec``'s inputs, initial state (and offsets) fitted.
 
     Parameters
@@ -132,6 +50,10 @@ def simulate_record_extended(rec, p: QuarterCarParams, structure: ModelStructure
         Estimate a constant offset per motion channel.
     substeps : int
         RK4 steps per sample (the fit's).
+    delay_bracket_s : float, optional
+        The fit's delay bracket, s (``solver.delay_bracket_s`` of the fit file): the
+        Lagrange delay's nodes reach ``ceil(bracket / dt)`` samples back; default the fit's
+        default bracket (``min(10 ms, 24 samples)``).
 
     Returns
     -------
@@ -148,56 +70,42 @@ def simulate_record_extended(rec, p: QuarterCarParams, structure: ModelStructure
     RecordError
         A record without ``w`` or a channel, an AC-coupled ``F_t`` among the channels.
     """
-    from ..extended import delay_output
+    from .._chain_standin import MeasurementChain
+    from ._extops import MAX_DELAY_SAMPLES, channel_ops
     from .core import prepare_inputs
+    from .extkernel import record_kernel
+    from .nonlinear import DELAY_MAX_S, _state_scale, delay_bracket
     from .options import FitOptions
 
     chans = tuple(channels)
-    u, y, scale, ac, notes = prepare_inputs(rec, FitOptions(channels=chans))
+    u, y, scale, ac, notes = prepare_inputs(rec, FitOptions(channels=chans, detrend=offsets))
     if ac:
         raise RecordError(f"{rec.label}: F_t is AC-coupled; a model with extensions cannot be "
                           "validated on it yet (leave F_t out of --channels)")
-    N = u.shape[0]
+    warnings: list[str] = []
+    _, u = channel_ops(rec, chans, u, notes, warnings)
+    notes += warnings
     dt = 1.0 / rec.sample_rate_hz
-    names = PARAM_NAMES + structure.param_names()
-    th = np.array([*p.as_array(), *(structure.values[n] for n in structure.param_names())])
-    ud = _delayed_inputs(u, structure, dt)
-    u1 = np.vstack([ud[1:], ud[-1:]])
-    sim = _simulator(structure.extensions, names, dt, int(substeps), chans, N)
-    off_ch = [c for c in chans if c in _MOTION] if offsets else []
-    rms_u = np.sqrt(np.mean(u**2, axis=0))
-    xsc = np.array([rms_u[0], rms_u[1], rms_u[0], rms_u[1]])
-    xsc[xsc <= 0] = 1.0
-    wv = np.repeat(1.0 / scale, N)
-    target = y.ravel(order="F")
-    Off = np.zeros((N * len(chans), len(off_ch)))
-    for i, c in enumerate(off_ch):
-        j = chans.index(c)
-        Off[j * N:(j + 1) * N, i] = 1.0
-    x0 = np.zeros(4)
-    coef_off = np.zeros(len(off_ch))
-
-    def outputs(x):
-        Yv, J = sim(x, ud.T, u1.T, th)
-        Yv, J = np.asarray(Yv).ravel(), np.asarray(J)
-        for ch in structure.delays:  # output delays, as the simulator applies them
-            tau = structure.values.get(f"tau_{ch}", 0.0)
-            if ch in chans and tau > 0:
-                j = chans.index(ch)
-                Yv[j * N:(j + 1) * N] = delay_output(Yv[j * N:(j + 1) * N], tau / dt)
-                J[j * N:(j + 1) * N] = np.column_stack(
-                    [delay_output(J[j * N:(j + 1) * N, i], tau / dt) for i in range(4)])
-        return Yv, J
-
+    bracket = (min(DELAY_MAX_S, MAX_DELAY_SAMPLES * dt) if delay_bracket_s is None
+               else float(delay_bracket_s))
+    S = delay_bracket(structure, {f"tau_{c}": bracket for c in structure.delays}, dt)
+    chain = MeasurementChain.from_record(rec, chans, delays=tuple(structure.delays), delay_samples=S)
+    ext = structure.param_names()
+    names = PARAM_NAMES + tuple(ext)
+    cvec = np.array([*p.as_array(), *(structure.values[n] for n in ext)])
+    off_ch = tuple(c for c in chans if c in _MOTION) if offsets else ()
+    xsc = _state_scale(u)
+    kern, data, _ = record_kernel(structure, names, 0, len(ext), int(substeps), u, y, scale, xsc, dt,
+                                  chain, off_ch)
+    th, dth = cvec, cvec[:len(PARAM_NAMES)]  # the parameters as they are (scaled variables 0)
+    V = np.zeros(kern.nv)
+    loc = np.arange(len(PARAM_NAMES), kern.nv)  # the initial state and the offsets
     for _ in range(_GN_ITER):
-        Yv, J = outputs(x0)
-        A = np.column_stack([J * xsc[None, :], Off])
-        r = target - Yv - Off @ coef_off
-        step, *_ = np.linalg.lstsq(A * wv[:, None], r * wv, rcond=None)
-        x0 = x0 + xsc * step[:4]
-        coef_off = coef_off + step[4:]
-        if np.max(np.abs(step[:4])) < 1e-10:
+        _, g, H, _ = kern.evaluate(V, data, th, dth)
+        step = np.linalg.lstsq(H[np.ix_(loc, loc)], -g[loc], rcond=None)[0]
+        V[loc] += step
+        if np.max(np.abs(step)) < 1e-12:
             break
-    Yv, _ = outputs(x0)
-    ym = (Yv + Off @ coef_off).reshape(N, -1, order="F")
-    return u, y, ym, dict(zip(off_ch, (float(v) for v in coef_off), strict=True)), notes
+    _, _, _, ym = kern.evaluate(V, data, th, dth, keep=True)
+    coef = {c: float(scale[chans.index(c)] * V[kern.nS + i]) for i, c in enumerate(off_ch)}
+    return u, y, ym, coef, notes

@@ -52,21 +52,14 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
-import casadi as ca
 import numpy as np
 
+from .._chain_standin import MeasurementChain
 from ..errors import RecordError, UsageError
-from ..extended import SUBSTEPS, _inputs_at_plain, run_steps, step_function
+from ..extended import SUBSTEPS, _inputs_at_plain
 from ..params import PARAM_NAMES, PARAM_UNITS, QuarterCarParams
 from ..structure import G, ModelStructure, parse_extensions
-from ._extops import (
-    MAX_DELAY_SAMPLES,
-    channel_ops,
-    delay_row,
-    derivative_matrix,
-    hermite_delay,
-    sosfiltfilt_row,
-)
+from ._extops import MAX_DELAY_SAMPLES, channel_ops
 from .options import FitOptions, resolve_bounds
 
 __all__ = ["DELAY_MAX_S", "ExtendedFitResult", "ext_scales", "fit_extended"]
@@ -78,8 +71,8 @@ _INPUT_COLS = {"w": (0, 1), "F_d": (2,), "F_c": (3,)}
 DELAY_MAX_S = 0.01
 #: Reference of a fitted delay (its unit in the decision variables), s.
 _TAU_REF = 1e-3
-#: Fit plain channels without delays on the compiled kernel (:mod:`qcar_id.fit.extkernel`);
-#: False: always the interpreted graph (the reference the kernel is tested against).
+#: Fit channels no operation acts on with the compiled sums kernel (:mod:`qcar_id.fit.extkernel`);
+#: False: always the per-sample outputs through the chain (tested to give the same numbers).
 _USE_KERNEL = True
 #: A freed v_eps within these factors of its start value.
 _VEPS_RANGE = (0.05, 20.0)
@@ -317,104 +310,35 @@ def _check_model_input(recs, exts, options, ext_free):
             raise UsageError(f"--model {e}: {ch} is not used as an input (use_fd is off)")
 
 
-def _mx_problem(nv, scales, fitted, held, s0, pref, th_names, prepared, recs, ops_all, options,
-                offs, substeps):
-    """The interpreted CasADi graph of the whole fit: ``solve(x0, lb, ub)`` and ``final(x)``."""
-    ny = len(options.channels)
-    X = ca.MX.sym("x", nv)
-    th_lin = ca.MX(pref) * ca.exp(X[:_NP])
-    ext_sym = {n: scales[n][0] * X[_NP + i] for i, n in enumerate(fitted)}
-    th = ca.vertcat(th_lin, *ext_sym.values(), *[ca.MX(s0.values[n]) for n in held])
+def _problem(s0, th_names, fitted, held, scales, pref, prepared, recs, chains, options, offs,
+             substeps):
+    """The fit's ``solve(x0, lb, ub)``, ``final(x)`` and evaluator: the compiled sums kernel when
+    every chain is the identity and no input is delayed, else the compiled per-sample outputs
+    through the chains."""
+    cvec = np.concatenate([pref, [scales[n][0] for n in fitted], [s0.values[n] for n in held]])
+    if _USE_KERNEL and not s0.delays and all(ch.is_identity for ch in chains):
+        from .extkernel import kernel_problem
 
-    def tau_of(ch):  # the delay of a channel, s (an expression when fitted)
-        n = f"tau_{ch}"
-        return ext_sym[n] if n in ext_sym else (s0.values.get(n, 0.0) if ch in s0.delays else 0.0)
+        kin = []
+        for r, (u, y, scale) in enumerate(prepared):
+            dt = 1.0 / recs[r].sample_rate_hz
+            kin.append((_stage_inputs(u, dt, substeps), y, scale, _state_scale(u), dt))
+        return kernel_problem(s0, th_names, len(fitted), len(held), substeps,
+                              tuple(options.channels), kin, tuple(offs), cvec, options)
+    from .extkernel import chain_problem
 
-    delayed_in = [c for c in ("w", "F_d", "F_c") if c in s0.delays]
-    K = 2 * substeps + 1
-    P_parts, P_vals, res, n_obs, sims, steps = [], [], [], 0, [], {}
-    for r, (u, y, scale) in enumerate(prepared):
-        N = u.shape[0]
-        dt = 1.0 / recs[r].sample_rate_hz
-        S = max(2, int(math.ceil(max(scales[f"tau_{c}"][2] for c in s0.delays) * _TAU_REF / dt
-                                 - 1e-9))) if s0.delays else 0
-        srcs = list(dict.fromkeys(op[0] for op in ops_all[r]))
-        key = (dt, N, tuple(srcs))
-        if key not in steps:
-            steps[key] = (step_function(s0, th_names, substeps, dt, srcs), {})
-        xsc = _state_scale(u)
-        o = _NP + len(fitted) + r * (4 + len(offs))
-        x0 = ca.MX(xsc) * X[o:o + 4]
-        Pus = ca.MX.sym(f"us{r}", 4 * K, N)
-        Py = ca.MX.sym(f"y{r}", ny, N)
-        syms, vals = [Pus, Py], [_stage_inputs(u, dt, substeps), y.T]
-        Us = Pus
-        if delayed_in:
-            Pu = ca.MX.sym(f"u{r}", 4, N)
-            syms.append(Pu)
-            vals.append(u.T)
-            rows = []
-            for i in range(K):
-                q = {ch: tau_of(ch) / dt - i / (K - 1) for ch in delayed_in}
-                wq = hermite_delay(Pu[0, :], Pu[1, :], q["w"], S, N, dt) if "w" in q else None
-                for c in range(4):
-                    ch = next((d for d in delayed_in if c in _INPUT_COLS[d]), None)
-                    rows.append(Pus[4 * i + c, :] if ch is None else wq[c] if ch == "w" else
-                                delay_row(Pu[c, :], q[ch], S, N))
-            Us = ca.vertcat(*rows)
-        _, Ysrc = run_steps(steps[key][0], x0, Us, th, N, cache=steps[key][1])
-        ym_rows = []
-        for j, (c, (src, sos, order)) in enumerate(zip(options.channels, ops_all[r], strict=True)):
-            row = Ysrc[srcs.index(src), :]
-            if sos is not None:
-                row = sosfiltfilt_row(row, sos, N)
-            if order:
-                row = ca.mtimes(derivative_matrix(N, order, recs[r].sample_rate_hz), row.T).T
-            if c in s0.delays:
-                row = delay_row(row, tau_of(c) / dt, S, N)
-            if c in offs:
-                row = row + scale[j] * X[o + 4 + offs.index(c)]
-            ym_rows.append(row)
-        Ym = ca.vertcat(*ym_rows)
-        E = (Ym - Py) / ca.repmat(ca.DM(scale), 1, N)
-        res.append(ca.vec(E))
-        sims.append(Ym)
-        P_parts += syms
-        P_vals += vals
-        n_obs += N * ny
-    R = ca.vertcat(*res)
-    Psym = ca.vertcat(*[ca.vec(a) for a in P_parts])
-    Pval = np.concatenate([np.asarray(a, dtype=float).ravel(order="F") for a in P_vals])
-    f = 0.5 * ca.sumsqr(R) / n_obs
-    J = ca.jacobian(R, X)
-    lam_f = ca.MX.sym("lam_f")
-    hess = ca.Function("nlp_hess_l", [X, Psym, lam_f, ca.MX.sym("lam_g", 0, 1)],
-                       [lam_f * ca.triu(ca.mtimes(J.T, J)) / n_obs],
-                       ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
-    opts = {"ipopt.print_level": 5 if options.verbose else 0, "print_time": bool(options.verbose),
-            "ipopt.sb": "yes", "ipopt.tol": options.tol, "ipopt.acceptable_tol": max(options.tol * 100, 1e-8),
-            "ipopt.max_iter": options.max_iter, "ipopt.mu_init": 1e-9,
-            "ipopt.bound_mult_init_method": "mu-based", "error_on_fail": False, "hess_lag": hess,
-            "show_eval_warnings": bool(options.verbose)}
-    solver = ca.nlpsol("qcar_ext_fit", "ipopt", {"x": X, "p": Psym, "f": f}, opts)
+    kin = [(u, y, scale, _state_scale(u), 1.0 / rec.sample_rate_hz, chain)
+           for (u, y, scale), rec, chain in zip(prepared, recs, chains, strict=True)]
+    return chain_problem(s0, th_names, len(fitted), len(held), substeps, kin, tuple(offs), cvec,
+                         options)
 
-    def solve(xs_, lb, ub):
-        sol = solver(x0=xs_, lbx=lb, ubx=ub, p=Pval)
-        st = solver.stats()
-        # one evaluation: cost, gradient and Gauss-Newton matrix (IPOPT's callbacks)
-        cb = ("nlp_f", "nlp_grad_f", "nlp_hess_l")
-        return (np.asarray(sol["x"]).ravel(), float(sol["f"]), st, int(st.get("n_call_nlp_grad_f", 0)),
-                float(sum(st.get(f"t_wall_{k}", 0.0) for k in cb)),
-                float(sum(st.get(f"t_proc_{k}", 0.0) for k in cb)))
 
-    fJ = ca.Function("qcar_ext_jr", [X, Psym], [J, R, *sims])
-
-    def final(xo):
-        outs = fJ(xo, Pval)
-        Jn, Rn = np.asarray(outs[0]), np.asarray(outs[1]).ravel()
-        return float(Rn @ Rn), Jn.T @ Jn, [np.asarray(outs[2 + r]) for r in range(len(recs))]
-
-    return solve, final
+def delay_bracket(structure: ModelStructure, tau_hi: dict, dt: float) -> int:
+    """Samples ``S`` of the Lagrange delay bracket (nodes ``-2 .. S + 2``) of a record of sample
+    interval ``dt`` (s), from the delays' upper bounds ``tau_hi`` (s): 0 without delays."""
+    if not structure.delays:
+        return 0
+    return max(2, int(math.ceil(max(tau_hi[f"tau_{c}"] for c in structure.delays) / dt - 1e-9)))
 
 
 def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext_bounds=(),
@@ -484,15 +408,14 @@ def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext
     _check_model_input(recs, exts, options, free_names)
     notes: list[str] = []
     warnings: list[str] = []
-    prepared, ops_all = [], []
+    prepared = []
     for rec in recs:
         u, y, scale, ac, nts = prepare_inputs(rec, options)
         if ac:
             raise UsageError(f"{rec.label}: F_t is AC-coupled; --model cannot fit it yet (leave F_t out "
                              "of --channels)")
         notes += nts
-        ops, u = channel_ops(rec, options.channels, u, notes, warnings)
-        ops_all.append(ops)
+        _, u = channel_ops(rec, options.channels, u, notes, warnings)
         prepared.append((u, y, scale))
     p_init, s_init = load_model(options.initial)
     lin_opts = dataclasses.replace(options, starts=1)
@@ -547,26 +470,14 @@ def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext
         xstart[_NP + i] = min(max(s0.values[n] / scales[n][0], elo[n]), ehi[n])
     lb[_NP + len(fitted):] = -np.inf
     ub[_NP + len(fitted):] = np.inf
-    # plain channels without delays: the compiled per-sample kernel; else the interpreted graph
-    fast = _USE_KERNEL and not s0.delays and all(
-        src == c and sos is None and not order
-        for ops in ops_all for c, (src, sos, order) in zip(options.channels, ops, strict=True))
+    tau_hi = {n: scales[n][2] * _TAU_REF for n in fitted if n.startswith("tau_")}
+    chains = [MeasurementChain.from_record(rec, tuple(options.channels), delays=tuple(s0.delays),
+                                           delay_samples=delay_bracket(s0, tau_hi,
+                                                                       1.0 / rec.sample_rate_hz))
+              for rec in recs]
     t_build = time.perf_counter()
-    if fast:
-        from .extkernel import kernel_problem
-
-        kin = []
-        for r, (u, y, scale) in enumerate(prepared):
-            dt = 1.0 / recs[r].sample_rate_hz
-            kin.append((_stage_inputs(u, dt, substeps), y, scale, _state_scale(u), dt))
-        cvec = np.concatenate([pref, [scales[n][0] for n in fitted], [s0.values[n] for n in held]])
-        solve_one, final, evaluator = kernel_problem(s0, th_names, len(fitted), len(held), substeps,
-                                                     tuple(options.channels), kin, tuple(offs),
-                                                     cvec, options)
-    else:
-        solve_one, final = _mx_problem(nv, scales, fitted, held, s0, pref, th_names, prepared, recs,
-                                       ops_all, options, offs, substeps)
-        evaluator = "graph"
+    solve_one, final, evaluator = _problem(s0, th_names, fitted, held, scales, pref, prepared, recs,
+                                           chains, options, offs, substeps)
     build_s = time.perf_counter() - t_build
     # multi-start: the start plus seeded Latin-hypercube points inside the parameters' bounds
     starts = [xstart]
@@ -646,7 +557,10 @@ def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext
                   "starts": len(runs), "starts_converged": len(ok),
                   # one evaluation: cost, gradient and Gauss-Newton matrix (IPOPT's callbacks)
                   "n_evals": n_evals, "eval_s": eval_s, "eval_cpu_s": eval_cpu_s,
-                  "evaluator": evaluator}
+                  "evaluator": evaluator,
+                  # the output and input delays' Lagrange/Hermite bracket (validate rebuilds it)
+                  "delay_bracket_s": max(tau_hi.values()) if tau_hi else None,
+                  "delay_samples": [ch.delay_samples for ch in chains]}
     if not solver_doc["success"]:
         warnings.append(f"IPOPT did not succeed: {solver_doc['status']} after "
                         f"{solver_doc['iterations']} iterations")

@@ -88,6 +88,7 @@ def load_fit(spec) -> tuple[QuarterCarParams, dict[str, Any]]:
         settings["channels"] = tuple(solver.get("channels") or opts.get("channels") or ()) or None
         settings["hold"] = solver.get("hold") or "hermite"
         settings["substeps"] = solver.get("substeps")
+        settings["delay_bracket_s"] = solver.get("delay_bracket_s")
         settings["offsets"] = bool(opts.get("detrend")) or doc.get("domain") == "frequency"
         settings["at_bound"] = dict(doc.get("at_bound") or {})
     return params, settings
@@ -389,8 +390,9 @@ def validate_records(fit, records, *, channels=None, offsets=None, hold=None) ->
         if extended:
             from .extsim import simulate_record_extended
 
-            u, y, ym, off, nts = simulate_record_extended(rec, p, structure, chans, offsets=offs,
-                                                          substeps=int(st.get("substeps") or 4))
+            u, y, ym, off, nts = simulate_record_extended(
+                rec, p, structure, chans, offsets=offs, substeps=int(st.get("substeps") or 4),
+                delay_bracket_s=st.get("delay_bracket_s"))
         else:
             u, y, ym, off, nts = _simulate(rec, p, chans, hold, offs)
         notes += nts

@@ -1,0 +1,112 @@
+"""The extended fit for every structure (qcar_id.fit.extkernel.ChainProblem): compiled per-sample
+outputs and sensitivities through the measurement chain give the optimum of the former interpreted
+CasADi graph (tests/_extgraph.py, CasADi's own derivatives of the whole record) for channels
+derived and low-passed on import, output and input delays; and for plain channels the numbers of
+the compiled sums kernel."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from _extgraph import graph_problem
+
+from qcar_id.fit import FitOptions, nonlinear
+from qcar_id.fit.nonlinear import fit_extended
+from qcar_id.importers.filters import LOWPASS_METHOD, LOWPASS_ORDER, derivative, lowpass
+from qcar_id.params import QuarterCarParams
+from qcar_id.records import Record
+from qcar_id.simulate import RandomSettings, SensorSettings, random_record
+from qcar_id.structure import G, ModelStructure
+
+THESIS = QuarterCarParams.preset("thesis")
+WEIGHT = (THESIS.m_s + THESIS.m_u) * G
+START = THESIS.replace(**{n: getattr(THESIS, n) * 1.05 for n in ("m_u", "k_s", "k_u", "b_s", "b_u", "b_sf")})
+VALUES = {"Ff_u": 0.01 * WEIGHT, "Ff_su": 0.005 * WEIGHT, "tau_a_s": 2e-3, "tau_w": 2e-3,
+          "tau_F_c": 2e-3, "tau_a_u": 1e-3}
+
+
+def _imported(model, seed=11, duration=2.0, fs=500.0):
+    """A record as qcar-id import writes it from encoders: a_s low-passed at 25 Hz, a_u the second
+    derivative of x_u low-passed at 40 Hz; the car simulated with the model's true values."""
+    exts = tuple(model.split(","))
+    true = ModelStructure.from_spec(model, THESIS, {k: v for k, v in VALUES.items()
+                                                    if k in ModelStructure.defaults(exts, THESIS)})
+    r = random_record(THESIS, RandomSettings(duration_s=duration, fs=fs, seed=seed),
+                      SensorSettings(noise=0.005), positions=True, structure=true)
+    ch = {c: r[c] for c in ("w", "w_dot", "x_s", "x_u", "F_c")}
+    lp = {"lowpass_order": LOWPASS_ORDER, "lowpass_method": LOWPASS_METHOD}
+    ch["a_s"] = lowpass(r["a_s"], 25.0, fs=fs)
+    ch["a_u"] = derivative(lowpass(r["x_u"], 40.0, fs=fs), 2, fs=fs)
+    at = {"a_s": {"lowpass_hz": 25.0, **lp},
+          "a_u": {"derived_from": "x_u", "derivative_order": 2, "lowpass_hz": 40.0, **lp}}
+    return Record(ch, fs, name=f"imported{seed}", channel_attrs=at)
+
+
+@pytest.mark.parametrize("model", ["friction=unsprung,friction=suspension,delay=a_s",
+                                   "friction=unsprung,delay=w",
+                                   "friction=suspension,delay=F_c,delay=a_u"])
+def test_compiled_chain_fit_is_the_interpreted_graphs(model, monkeypatch):
+    recs = [_imported(model, 11), _imported(model, 12, duration=1.6)]
+    opts = FitOptions(initial=(START, ModelStructure.from_spec(model, START, {})), wide=True,
+                      detrend=True)
+    got = fit_extended(recs, model, opts)
+    monkeypatch.setattr(nonlinear, "_problem", graph_problem)
+    ref = fit_extended(recs, model, opts)
+    assert got.solver["evaluator"] in ("compiled", "cached") and ref.solver["evaluator"] == "graph"
+    assert got.success and ref.success
+    assert got.solver["cost"] == pytest.approx(ref.solver["cost"], rel=1e-6)
+    assert np.allclose(got.params.as_array(), ref.params.as_array(), rtol=1e-6, atol=0)
+    for n, v in ref.structure.values.items():
+        assert got.structure.values[n] == pytest.approx(v, rel=1e-6, abs=1e-12), n
+        if ref.std_errors.get(n):
+            assert got.std_errors[n] == pytest.approx(ref.std_errors[n], rel=1e-5), n
+    for a, b in zip(got.quality, ref.quality, strict=True):
+        assert a["percent"] == pytest.approx(b["percent"], rel=1e-6)
+
+
+def test_plain_channels_through_the_chain_give_the_sums_kernels_fit(monkeypatch):
+    model = "friction=unsprung,friction=suspension"
+    true = ModelStructure.from_spec(model, THESIS, {"Ff_u": VALUES["Ff_u"], "Ff_su": VALUES["Ff_su"]})
+    rec = random_record(THESIS, RandomSettings(duration_s=2, fs=500, seed=5), SensorSettings(noise=0.005),
+                        structure=true)
+    opts = FitOptions(initial=START, wide=True, detrend=True)
+    ref = fit_extended([rec], model, opts)
+    monkeypatch.setattr(nonlinear, "_USE_KERNEL", False)
+    got = fit_extended([rec], model, opts)
+    assert got.success and ref.success
+    # the same problem; IPOPT stops within its tolerance of the same optimum
+    assert got.solver["cost"] == pytest.approx(ref.solver["cost"], rel=1e-9)
+    assert np.allclose(got.params.as_array(), ref.params.as_array(), rtol=1e-7, atol=0)
+    for n in ("Ff_u", "Ff_su"):
+        assert got.structure.values[n] == pytest.approx(ref.structure.values[n], rel=1e-7)
+
+
+def _encoder_rig(model, seed, duration=3.0, fs=500.0, hz=12.0):
+    """Encoder record: a_s and a_u the second derivatives of x_s, x_u low-passed at ``hz``."""
+    exts = tuple(model.split(","))
+    true = ModelStructure.from_spec(model, THESIS, {k: v for k, v in VALUES.items()
+                                                    if k in ModelStructure.defaults(exts, THESIS)})
+    r = random_record(THESIS, RandomSettings(duration_s=duration, fs=fs, seed=seed),
+                      SensorSettings(noise=0.002, noise_channels=("x_s", "x_u")), positions=True,
+                      structure=true)
+    ch = {c: r[c] for c in ("w", "w_dot", "x_s", "x_u")}
+    lp = {"lowpass_order": LOWPASS_ORDER, "lowpass_method": LOWPASS_METHOD, "lowpass_hz": hz}
+    for a, x in (("a_s", "x_s"), ("a_u", "x_u")):
+        ch[a] = derivative(lowpass(r[x], hz, fs=fs), 2, fs=fs)
+    at = {a: {"derived_from": x, "derivative_order": 2, **lp} for a, x in (("a_s", "x_s"), ("a_u", "x_u"))}
+    return Record(ch, fs, name=f"rig{seed}", channel_attrs=at)
+
+
+@pytest.mark.parametrize("detrend", [False, True])
+def test_validate_on_a_training_record_gives_the_fits_own_figure(detrend):
+    from qcar_id.fit.validate import validate_records
+
+    model = "friction=unsprung,friction=suspension,delay=a_s"
+    recs = [_encoder_rig(model, 21), _encoder_rig(model, 22, duration=2.5)]
+    fit = fit_extended(recs, model, FitOptions(initial=(START, ModelStructure.from_spec(model, START, {})),
+                                               wide=True, detrend=detrend, tol=1e-12))
+    assert fit.success and fit.solver["delay_bracket_s"] == pytest.approx(0.01)
+    v = validate_records(fit.to_dict(), recs)
+    got = {(r["label"], c): q["percent"] for r in v.records for c, q in r["channels"].items()}
+    for q in fit.quality:
+        assert got[(q["record"], q["channel"])] == pytest.approx(q["percent"], rel=1e-6), q
