@@ -29,6 +29,7 @@ LAYERS: dict[str, int] = {
     # signals and numbers derived from records and the model
     "qcar_id.simulate": 1, "qcar_id.excitation": 1, "qcar_id.metrics": 1,
     "qcar_id.liftoff": 1, "qcar_id.frf": 1, "qcar_id.fit": 1, "qcar_id.importers": 1,
+    "qcar_id.chain": 1,
     # the estimators
     "qcar_id.estimator": 2,
     # scoring the estimators

@@ -21,11 +21,10 @@ Derivative
 
 from __future__ import annotations
 
-import json
-
 import casadi as ca
 import numpy as np
 
+from ..chain import delay_nodes, lagrange_weights
 from ..errors import RecordError
 
 __all__ = ["channel_ops", "delay_nodes", "delay_row", "hermite_delay", "derivative_matrix", "lagrange_weights", "sosfiltfilt_row"]
@@ -33,25 +32,6 @@ __all__ = ["channel_ops", "delay_nodes", "delay_row", "hermite_delay", "derivati
 #: Largest delay bracket, samples: a Lagrange polynomial of higher degree on equispaced nodes
 #: amplifies rounding near its ends.
 MAX_DELAY_SAMPLES = 24
-#: Model channels a derived channel may come from.
-_SOURCES = ("a_s", "a_u", "x_s", "x_u", "v_s", "v_u", "F_t")
-
-
-def delay_nodes(S: int) -> tuple[int, ...]:
-    """Nodes (sample offsets into the past) of the delay bracket ``0 .. S`` samples."""
-    return tuple(range(-2, S + 3))
-
-
-def lagrange_weights(q, nodes):
-    """Weights ``l_j(q)`` of ``y(k - q) = sum_j l_j(q) y[k - nodes[j]]`` (numbers or CasADi)."""
-    out = []
-    for j, oj in enumerate(nodes):
-        wj = 1.0
-        for m, om in enumerate(nodes):
-            if m != j:
-                wj = wj * (q - om) / float(oj - om)
-        out.append(wj)
-    return out
 
 
 def _shift(Y, o: int, N: int):
@@ -175,18 +155,9 @@ def derivative_matrix(N: int, order: int, fs: float):
     return ca.DM(ca.Sparsity(N, N, A.indptr.tolist(), A.indices.tolist()), A.data.tolist())
 
 
-def _provenance(rec) -> dict:
-    raw = rec.attrs.get("provenance")
-    if isinstance(raw, str):
-        try:
-            raw = json.loads(raw)
-        except ValueError:
-            return {}
-    return raw if isinstance(raw, dict) else {}
-
-
 def channel_ops(rec, channels, u, notes: list[str], warnings: list[str]):
-    """What each fitted channel went through on import, and the inputs to simulate from.
+    """What each fitted channel went through on import, and the inputs to simulate from
+    (the rules of :meth:`qcar_id.chain.MeasurementChain.from_record`).
 
     Returns
     -------
@@ -200,71 +171,16 @@ def channel_ops(rec, channels, u, notes: list[str], warnings: list[str]):
     RecordError
         A filtered input, a filter or derivation the record does not describe.
     """
-    from scipy.signal import butter
+    from ..chain import MeasurementChain
 
-    from ..importers.filters import LOWPASS_METHOD, LOWPASS_ORDER
+    chain = MeasurementChain.from_record(rec, channels)
+    if "w_dot" in chain.rederived_inputs:
+        from ..excitation import derivative
 
-    fs = rec.sample_rate_hz
-    lab = rec.label
-    chan_prov = _provenance(rec).get("channels", {})
-    if not isinstance(chan_prov, dict):
-        chan_prov = {}
-
-    def lowpass_of(c, a):
-        hz = a.get("lowpass_hz")
-        if hz is None:
-            return None
-        method, order = a.get("lowpass_method"), a.get("lowpass_order")
-        if method != LOWPASS_METHOD or order != LOWPASS_ORDER:
-            raise RecordError(
-                f"{lab}: channel {c} was low-pass filtered at {hz:g} Hz by a filter the record does "
-                f"not describe (lowpass_method {method!r}, lowpass_order {order!r}; qcar-id import "
-                f"writes {LOWPASS_METHOD!r}, order {LOWPASS_ORDER}): the nonlinear fit cannot put "
-                "the model output through the same filter; re-import it without lowpass_hz")
-        return butter(int(order), float(hz), btype="low", output="sos", fs=fs)
-
-    for c in ("w", "F_d", "F_c", "w_dot"):
-        a = rec.channel_attrs.get(c, {}) if c in rec else {}
-        if c == "w_dot" and a.get("derived_from") == "w" and (a.get("lowpass_hz") is not None):
-            from ..excitation import derivative
-
-            u = u.copy()
-            u[:, 1] = derivative(u[:, 0], fs=fs)
-            notes.append(f"{lab}: w_dot was derived from a low-pass filtered w on import; the "
-                         "nonlinear fit derives it again from the measured w (cubic-spline slope)")
-            continue
-        if a.get("lowpass_hz") is not None or a.get("derived_from") not in (None, "w"):
-            why = (f"low-pass filtered at {a['lowpass_hz']:g} Hz" if a.get("lowpass_hz") is not None
-                   else f"derived from {a['derived_from']}")
-            raise RecordError(
-                f"{lab}: input {c} was {why} on import; a nonlinear model must be simulated from "
-                "the measured inputs (friction fitted from filtered inputs comes out too low): "
-                f"re-import {c} without lowpass_hz")
-        aa = chan_prov.get(c, {})
-        if isinstance(aa, dict) and aa.get("anti_alias_hz") and c in rec:
-            warnings.append(f"{lab}: input {c} was low-pass filtered at {aa['anti_alias_hz']:g} Hz "
-                            "when resampled on import; a nonlinear model's inputs should not be "
-                            "filtered (import at the source's rate)")
-    ops = []
-    for c in channels:
-        a = rec.channel_attrs.get(c, {})
-        src, order = c, 0
-        if "derived_from" in a:
-            src, order = a["derived_from"], a.get("derivative_order")
-            if order not in (1, 2) or src not in _SOURCES:
-                raise RecordError(
-                    f"{lab}: channel {c} was derived on import from {src!r} (derivative_order "
-                    f"{order!r}); the nonlinear fit can repeat a first or second derivative of "
-                    f"one of {', '.join(_SOURCES)} only")
-        sos = lowpass_of(c, a)
-        if sos is not None or order:
-            notes.append(f"{lab}: {c} was " + (f"derived from {src} (derivative {order})" if order
-                                              else "") + (" and " if order and sos is not None else "")
-                         + (f"low-pass filtered at {a['lowpass_hz']:g} Hz" if sos is not None else "")
-                         + " on import; the model output goes through the same operation")
-        aa = chan_prov.get(c, {})
-        if isinstance(aa, dict) and aa.get("anti_alias_hz"):
-            warnings.append(f"{lab}: {c} was low-pass filtered at {aa['anti_alias_hz']:g} Hz when "
-                            "resampled on import; the model output is compared unfiltered")
-        ops.append((src, sos, int(order or 0)))
+        u = u.copy()
+        u[:, 1] = derivative(u[:, 0], fs=rec.sample_rate_hz)
+    notes += chain.notes
+    warnings += chain.warnings
+    ops = [(ch.source, None if ch.lowpass_hz is None else chain.sos(ch.lowpass_hz), ch.derivative_order)
+           for ch in chain.channels]
     return ops, u

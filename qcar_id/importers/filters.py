@@ -19,7 +19,7 @@ import numpy as np
 
 from ..errors import InputError
 
-__all__ = ["DERIVATIVE_METHOD", "LOWPASS_METHOD", "LOWPASS_ORDER", "derivative", "lowpass"]
+__all__ = ["DERIVATIVE_METHOD", "LOWPASS_METHOD", "LOWPASS_ORDER", "derivative", "lowpass", "lowpass_sos"]
 
 LOWPASS_ORDER = 4
 LOWPASS_METHOD = (f"Butterworth order {LOWPASS_ORDER}, SOS, scipy.signal.sosfiltfilt "
@@ -27,33 +27,50 @@ LOWPASS_METHOD = (f"Butterworth order {LOWPASS_ORDER}, SOS, scipy.signal.sosfilt
 DERIVATIVE_METHOD = "five-point central differences (zero phase, O(dt^4)), after the low-pass"
 
 
-def lowpass(x: np.ndarray, fc_hz: float, *, fs: float, where: str = "") -> np.ndarray:
-    """Zero-phase Butterworth low-pass of ``x`` at ``fc_hz`` (Hz), sample rate ``fs`` (Hz)."""
-    from scipy.signal import butter, sosfiltfilt
+def lowpass_sos(fc_hz: float, *, fs: float) -> np.ndarray:
+    """Second-order sections of the import's Butterworth at ``fc_hz`` (Hz), rate ``fs`` (Hz)."""
+    from scipy.signal import butter
+
+    return butter(LOWPASS_ORDER, fc_hz, btype="low", output="sos", fs=fs)
+
+
+def lowpass(x: np.ndarray, fc_hz: float, *, fs: float, where: str = "", axis: int = 0) -> np.ndarray:
+    """Zero-phase Butterworth low-pass of ``x`` at ``fc_hz`` (Hz), sample rate ``fs`` (Hz).
+
+    ``x`` is 1-D, or 2-D with time along ``axis`` (each column filtered alone: the fit puts
+    a model output and its sensitivities through the very same filter).
+    """
+    from scipy.signal import sosfiltfilt
 
     if not 0 < fc_hz < fs / 2:
         raise InputError(f"{where}lowpass_hz {fc_hz:g} must be between 0 and the Nyquist "
                          f"frequency {fs / 2:g} Hz")
-    sos = butter(LOWPASS_ORDER, fc_hz, btype="low", output="sos", fs=fs)
+    sos = lowpass_sos(fc_hz, fs=fs)
     pad = 3 * (2 * len(sos) + 1)
-    if x.size <= pad:
-        raise InputError(f"{where}{x.size} samples are too few to low-pass (need more than {pad})")
-    return sosfiltfilt(sos, x)
+    n = np.shape(x)[axis]
+    if n <= pad:
+        raise InputError(f"{where}{n} samples are too few to low-pass (need more than {pad})")
+    return sosfiltfilt(sos, x, axis=axis)
 
 
-def derivative(x: np.ndarray, order: int, *, fs: float) -> np.ndarray:
-    """``order``-th time derivative (1 or 2) of uniformly sampled ``x``, per s^order."""
+def derivative(x: np.ndarray, order: int, *, fs: float, axis: int = 0) -> np.ndarray:
+    """``order``-th time derivative (1 or 2) of uniformly sampled ``x``, per s^order.
+
+    ``x`` is 1-D, or 2-D with time along ``axis`` (each column differentiated alone).
+    """
     x = np.asarray(x, dtype=float)
+    if x.ndim > 1 and axis % x.ndim != 0:
+        return np.moveaxis(derivative(np.moveaxis(x, axis, 0), order, fs=fs), 0, axis)
     dt = 1.0 / fs
-    if x.size < 5:
-        raise InputError(f"{x.size} samples are too few to differentiate (need 5)")
+    if x.shape[0] < 5:
+        raise InputError(f"{x.shape[0]} samples are too few to differentiate (need 5)")
     y = np.empty_like(x)
     if order == 1:
         y[2:-2] = (-x[4:] + 8 * x[3:-1] - 8 * x[1:-3] + x[:-4]) / (12 * dt)
-        g = np.gradient(x, dt, edge_order=2)
+        g = np.gradient(x, dt, edge_order=2, axis=0)
     elif order == 2:
         y[2:-2] = (-x[4:] + 16 * x[3:-1] - 30 * x[2:-2] + 16 * x[1:-3] - x[:-4]) / (12 * dt**2)
-        g = np.gradient(np.gradient(x, dt, edge_order=2), dt, edge_order=2)
+        g = np.gradient(np.gradient(x, dt, edge_order=2, axis=0), dt, edge_order=2, axis=0)
     else:  # pragma: no cover - callers pass 1 or 2
         raise ValueError(f"derivative order must be 1 or 2, got {order}")
     y[:2], y[-2:] = g[:2], g[-2:]
