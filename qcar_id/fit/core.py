@@ -408,6 +408,8 @@ def fit_records(records: list[Record] | Record, options: FitOptions = FitOptions
     _check_band(recs, options)
     pref = p0.as_array()
     notes: list[str] = []
+    chain_warnings: list[str] = []
+    chains: list[dict] = []
     parts = []
     prepared = []
     z_warm = None
@@ -423,8 +425,18 @@ def fit_records(records: list[Record] | Record, options: FitOptions = FitOptions
             from .timedomain import TimeDomainRecord
 
             offs = tuple(c for c in options.channels if c in MOTION) if options.detrend else ()
-            parts.append(TimeDomainRecord(u, y, scale, np.ones(rec.n, bool), rec.sample_rate_hz,
-                                          options.hold, options.channels, ac, offs))
+            chain = record_chain(rec, options.channels)
+            notes += chain.notes
+            chain_warnings += chain.warnings
+            if chain.is_identity:
+                parts.append(TimeDomainRecord(u, y, scale, np.ones(rec.n, bool), rec.sample_rate_hz,
+                                              options.hold, options.channels, ac, offs))
+            else:  # channels filtered or derived on import: the model output goes through the same
+                from .tdchain import ChainedTimeRecord
+
+                parts.append(ChainedTimeRecord(u, y, scale, np.ones(rec.n, bool), rec.sample_rate_hz,
+                                               options.hold, options.channels, ac, offs, chain))
+                chains.append(chain.to_dict())
             if options.band is not None and not any("--band" in n for n in notes):
                 notes.append("time domain: --band has no effect (it selects the DFT bins of the "
                              "frequency-domain fit)")
@@ -511,7 +523,15 @@ def fit_records(records: list[Record] | Record, options: FitOptions = FitOptions
                   and np.max(np.abs(_ratios(r["x"]) - _ratios(best["x"]))) < 1e-3)
     return build_result(recs, options, prob, p0, bounds, best, runs, reached, notes,
                         build_s=build_s, total_s=time.perf_counter() - t_start, prepared=prepared,
-                        checks=findings)
+                        checks=findings, extra_warnings=chain_warnings, chains=chains)
+
+
+def record_chain(rec: Record, channels):
+    """The measurement chain of ``channels`` of ``rec`` by the linear model's rules
+    (:meth:`qcar_id.chain.MeasurementChain.from_record` with ``linear=True``)."""
+    from ..chain import MeasurementChain
+
+    return MeasurementChain.from_record(rec, channels, linear=True)
 
 
 def params_from_z(z, pref) -> QuarterCarParams:

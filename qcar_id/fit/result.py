@@ -451,7 +451,7 @@ def conditioning(Hp: np.ndarray, names: list[str]) -> tuple[float, int, tuple[st
 
 
 def build_result(recs, options, prob, p0, bounds, best, runs, reached, notes, *, build_s, total_s,
-                 prepared, checks=()):
+                 prepared, checks=(), extra_warnings=(), chains=None):
     from .._io import sha256_file
     from ..metrics import fit_percent, rms_error_db, rms_error_percent
 
@@ -465,7 +465,7 @@ def build_result(recs, options, prob, p0, bounds, best, runs, reached, notes, *,
     fixed = tuple(n for i, n in enumerate(PARAM_NAMES) if ubz[i] - lbz[i] <= 0)
     at_bound = {n: None if n in fixed else bound_side(x[i], lbz[i], ubz[i])
                 for i, n in enumerate(PARAM_NAMES)}
-    warnings: list[str] = []
+    warnings: list[str] = list(extra_warnings)
     # the common-scale direction: all seven log-parameters together
     d = np.zeros(prob.nv)
     d[:_NP] = 1.0
@@ -642,6 +642,8 @@ def build_result(recs, options, prob, p0, bounds, best, runs, reached, notes, *,
     opts = asdict(options)
     opts["initial"] = options.initial if isinstance(options.initial, str) else options.initial.to_dict()
     extra = opts.pop("extra", {})
+    if chains:  # per record, the operations the model outputs went through (qcar_id.chain)
+        extra = {**extra, "chain": list(chains)}
     provenance = {"inputs": files, "versions": _versions(), "options": opts,
                   "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"), **extra}
     return FitResult(params=params, initial=p0, bounds=bounds, fixed=fixed, at_bound=at_bound,

@@ -28,10 +28,22 @@ DERIVATIVE_METHOD = "five-point central differences (zero phase, O(dt^4)), after
 
 
 def lowpass_sos(fc_hz: float, *, fs: float) -> np.ndarray:
-    """Second-order sections of the import's Butterworth at ``fc_hz`` (Hz), rate ``fs`` (Hz)."""
-    from scipy.signal import butter
+    """Second-order sections of the import's Butterworth at ``fc_hz`` (Hz), rate ``fs`` (Hz)
+    (designed once per corner and rate: a fit filters at every evaluation; a copy is
+    returned)."""
+    key = (float(fc_hz), float(fs))
+    sos = _SOS.get(key)
+    if sos is None:
+        from scipy.signal import butter
 
-    return butter(LOWPASS_ORDER, fc_hz, btype="low", output="sos", fs=fs)
+        sos = butter(LOWPASS_ORDER, fc_hz, btype="low", output="sos", fs=fs)
+        if len(_SOS) > 64:
+            _SOS.clear()
+        _SOS[key] = sos
+    return sos.copy()
+
+
+_SOS: dict[tuple[float, float], np.ndarray] = {}
 
 
 def lowpass(x: np.ndarray, fc_hz: float, *, fs: float, where: str = "", axis: int = 0) -> np.ndarray:
@@ -67,11 +79,21 @@ def derivative(x: np.ndarray, order: int, *, fs: float, axis: int = 0) -> np.nda
     y = np.empty_like(x)
     if order == 1:
         y[2:-2] = (-x[4:] + 8 * x[3:-1] - 8 * x[1:-3] + x[:-4]) / (12 * dt)
-        g = np.gradient(x, dt, edge_order=2, axis=0)
+
+        def grad(f):
+            return np.gradient(f, dt, edge_order=2, axis=0)
     elif order == 2:
         y[2:-2] = (-x[4:] + 16 * x[3:-1] - 30 * x[2:-2] + 16 * x[1:-3] - x[:-4]) / (12 * dt**2)
-        g = np.gradient(np.gradient(x, dt, edge_order=2, axis=0), dt, edge_order=2, axis=0)
+
+        def grad(f):
+            return np.gradient(np.gradient(f, dt, edge_order=2, axis=0), dt, edge_order=2, axis=0)
     else:  # pragma: no cover - callers pass 1 or 2
         raise ValueError(f"derivative order must be 1 or 2, got {order}")
-    y[:2], y[-2:] = g[:2], g[-2:]
+    # the one-sided differences of the two samples at each end: np.gradient of the first and
+    # last 8 samples does the same operations on the same numbers there as over the record
+    if x.shape[0] <= 16:
+        g = grad(x)
+        y[:2], y[-2:] = g[:2], g[-2:]
+    else:
+        y[:2], y[-2:] = grad(x[:8])[:2], grad(x[-8:])[-2:]
     return y

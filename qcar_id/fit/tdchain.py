@@ -1,0 +1,332 @@
+"""The linear time-domain fit of a record whose channels went through a measurement chain.
+
+When a fitted channel was low-pass filtered or derived on import
+(:class:`qcar_id.chain.MeasurementChain` is not the identity), the residual is
+``e = (chain(y_model) + offset - y_meas) / s_c``: the model outputs the chain
+needs (its :attr:`~qcar_id.chain.MeasurementChain.sources`, e.g. ``x_s`` for an
+``a_s`` derived from the encoder) and their sensitivities to the seven
+log-parameters and the initial state are computed per sample, then put through
+the chain (the import's own low-pass and derivative, which are linear, so the
+sensitivity columns go through the very same functions), then the cost, ``J'e``
+and ``J'J`` are summed in numpy.  The offsets (``detrend``) are added after the
+chain, as constant columns.
+
+The per-sample pass is one generic C loop (:data:`_SOURCE`, sizes at run time,
+``int64_t`` indices; :func:`qcar_id.fit._compile.compiled_c`):
+``xi+ = Ad xi + B0 u_k + B1 u_k+1``, ``y = C xi + D u_k`` with the forward
+sensitivities ``S+ = Ad S + dAd/dz xi + dB0/dz u_k + dB1/dz u_k+1`` and
+``dy = C S + dC/dz xi + dD/dz u_k`` (the matrices and their z-derivatives from
+:mod:`qcar_id.fit._nummats`).  Without a compiler the same recursion runs in numpy
+(one sample at a time over the small matrices: slower, same numbers to rounding).
+
+Records whose chain is the identity keep the fit of :mod:`qcar_id.fit.timedomain`.
+"""
+
+from __future__ import annotations
+
+import ctypes
+from dataclasses import dataclass
+
+import numpy as np
+
+from ._compile import compiled_c
+from ._nummats import discrete_matrices
+
+__all__ = ["ChainedTimeRecord", "model_sensitivities"]
+
+_NP = 7
+
+_SOURCE = r"""
+/* Forward sensitivities of a discrete linear model (qcar_id/fit/tdchain.py).
+   xi+ = Ad xi + B0 u_k + B1 u_k+1 (u_N = u_N-1), y = C xi + D u_k; S = d xi / dV with
+   m columns, the first np driven by the z-derivatives of the matrices. Row-major:
+   Ad (n n), B0 B1 (n 4), C (ny n), D (ny 4), dAd (np n n), dB0 dB1 (np n 4),
+   dC (np ny n), dD (np ny 4), u (N 4), S0 (n m); out Y (N ny), SY (N ny m);
+   work: 2 n + 2 n m doubles. The sizes QN, QY, QM, QP are defined before this text (one
+   object per size: the loops unroll). */
+#include <stdint.h>
+#include <string.h>
+
+#define n ((int64_t)QN)
+#define ny ((int64_t)QY)
+#define m ((int64_t)QM)
+#define np_ ((int64_t)QP)
+
+int qcar_chain_sens(int64_t N,
+                    const double *Ad, const double *B0, const double *B1,
+                    const double *C, const double *D,
+                    const double *dAd, const double *dB0, const double *dB1,
+                    const double *dC, const double *dD,
+                    const double *u, const double *xi0, const double *S0,
+                    double *Y, double *SY, double *work)
+{
+    double *xi = work, *xn = work + n, *S = work + 2 * n, *Sn = work + 2 * n + n * m;
+    int64_t k, i, j, l, c;
+    memcpy(xi, xi0, (size_t)n * sizeof(double));
+    memcpy(S, S0, (size_t)(n * m) * sizeof(double));
+    for (k = 0; k < N; ++k) {
+        const double *uk = u + 4 * k;
+        const double *u1 = (k + 1 < N) ? u + 4 * (k + 1) : uk;
+        double *yk = Y + ny * k, *sk = SY + ny * m * k;
+        for (i = 0; i < ny; ++i) {
+            double s = 0.0;
+            for (l = 0; l < n; ++l) s += C[i * n + l] * xi[l];
+            for (c = 0; c < 4; ++c) s += D[i * 4 + c] * uk[c];
+            yk[i] = s;
+            for (j = 0; j < m; ++j) {
+                double t = 0.0;
+                for (l = 0; l < n; ++l) t += C[i * n + l] * S[l * m + j];
+                if (j < np_) {
+                    const double *dc = dC + (j * ny + i) * n, *dd = dD + (j * ny + i) * 4;
+                    for (l = 0; l < n; ++l) t += dc[l] * xi[l];
+                    for (c = 0; c < 4; ++c) t += dd[c] * uk[c];
+                }
+                sk[i * m + j] = t;
+            }
+        }
+        for (l = 0; l < n; ++l) {
+            double s = 0.0;
+            for (i = 0; i < n; ++i) s += Ad[l * n + i] * xi[i];
+            for (c = 0; c < 4; ++c) s += B0[l * 4 + c] * uk[c] + B1[l * 4 + c] * u1[c];
+            xn[l] = s;
+            for (j = 0; j < m; ++j) {
+                double t = 0.0;
+                for (i = 0; i < n; ++i) t += Ad[l * n + i] * S[i * m + j];
+                if (j < np_) {
+                    const double *da = dAd + (j * n + l) * n;
+                    const double *d0 = dB0 + (j * n + l) * 4, *d1 = dB1 + (j * n + l) * 4;
+                    for (i = 0; i < n; ++i) t += da[i] * xi[i];
+                    for (c = 0; c < 4; ++c) t += d0[c] * uk[c] + d1[c] * u1[c];
+                }
+                Sn[l * m + j] = t;
+            }
+        }
+        memcpy(xi, xn, (size_t)n * sizeof(double));
+        memcpy(S, Sn, (size_t)(n * m) * sizeof(double));
+    }
+    return 0;
+}
+"""
+
+_LIBS: dict = {}
+
+
+def _lib(n: int, ny: int, m: int):
+    """The compiled loop for ``n`` states, ``ny`` outputs and ``m`` sensitivity columns, or
+    None (no compiler, ``QCAR_ID_NO_COMPILE``)."""
+    key = (n, ny, m)
+    if key not in _LIBS:
+        lib = compiled_c(f"qcar_chain_sens_n{n}_y{ny}_m{m}",
+                         f"#define QN {n}\n#define QY {ny}\n#define QM {m}\n#define QP {_NP}\n"
+                         + _SOURCE)
+        if lib is not None:
+            f = lib.qcar_chain_sens
+            f.argtypes = [ctypes.c_int64] + [ctypes.c_void_p] * 16
+            f.restype = ctypes.c_int
+        _LIBS[key] = lib
+    return _LIBS[key]
+
+
+def _split(m, dm, n, ny):
+    """``Ad, B0, B1, C, D`` (row-major) and their z-derivatives ``(7, rows, cols)`` from the
+    column-major vector of :class:`~qcar_id.fit._nummats.DiscreteMatrices` and its Jacobian."""
+    out, dout = [], []
+    q = 0
+    for r, c in ((n, n), (n, 4), (n, 4), (ny, n), (ny, 4)):
+        out.append(np.ascontiguousarray(m[q:q + r * c].reshape((r, c), order="F")))
+        # entry (i, j) is element q + j r + i of the vec
+        dout.append(np.ascontiguousarray(dm[q:q + r * c, :].reshape((c, r, _NP)).transpose(2, 1, 0)))
+        q += r * c
+    return out, dout
+
+
+def model_sensitivities(mats, z, pref, u, xi0, S0):
+    """Model outputs and their derivatives with respect to ``z`` and the initial state.
+
+    Parameters
+    ----------
+    mats : DiscreteMatrices
+        The model of the outputs wanted (:func:`~qcar_id.fit._nummats.discrete_matrices`).
+    z, pref : ndarray, shape (7,)
+        Log-scaled parameters and their reference (SI).
+    u : ndarray, shape (N, 4)
+        Inputs ``w, w_dot, F_d, F_c`` (SI).
+    xi0 : ndarray, shape (n,)
+        Initial state.
+    S0 : ndarray, shape (n, m)
+        ``d xi0 / d V`` of the ``m - 7`` columns after the seven parameters (the first seven
+        columns are zero).
+
+    Returns
+    -------
+    Y : ndarray, shape (N, ny)
+    SY : ndarray, shape (N, ny, m)
+    """
+    m_, dm_, *_ = mats(z, pref)
+    n = S0.shape[0]
+    ny = len(mats.channels)
+    (Ad, B0, B1, C, D), (dAd, dB0, dB1, dC, dD) = _split(np.asarray(m_).ravel(), np.asarray(dm_), n, ny)
+    u = np.ascontiguousarray(u, dtype=float)
+    N, m = u.shape[0], S0.shape[1]
+    Y = np.empty((N, ny))
+    SY = np.empty((N, ny, m))
+    lib = _lib(n, ny, m)
+    xi0 = np.ascontiguousarray(xi0, dtype=float)
+    S0 = np.ascontiguousarray(S0, dtype=float)
+    if lib is not None:
+        work = np.empty(2 * n + 2 * n * m)
+        lib.qcar_chain_sens(N, *(a.ctypes.data for a in (
+            Ad, B0, B1, C, D, dAd, dB0, dB1, dC, dD, u, xi0, S0, Y, SY, work)))
+        return Y, SY
+    # numpy: the same recursion, one sample at a time
+    xi, S = xi0.copy(), S0.copy()
+    u1 = np.vstack([u[1:], u[-1:]])
+    for k in range(N):
+        uk, un = u[k], u1[k]
+        Y[k] = C @ xi + D @ uk
+        SY[k] = C @ S
+        SY[k, :, :_NP] += (dC @ xi + dD @ uk).T
+        Sn = Ad @ S
+        Sn[:, :_NP] += (dAd @ xi + dB0 @ uk + dB1 @ un).T
+        xi = Ad @ xi + B0 @ uk + B1 @ un
+        S = Sn
+    return Y, SY
+
+
+class _ChainKernel:
+    """Data-free evaluator of a chained record: the chain, the model, the sizes.
+
+    ``seg`` (:attr:`ChainedTimeRecord.packed`): initial-state scales (n), the offset
+    selector (ny x nv, column-major), the inputs (N x 4), the measured channels and their
+    residual weights (N x ny each), all row-major.
+    """
+
+    def __init__(self, chain, mats, n, ny, nv, N, signature):
+        self.chain, self.mats = chain, mats
+        self.n, self.ny, self.nv, self.N = n, ny, nv, N
+        self.size = n + ny * nv + N * (4 + 2 * ny)
+        self.signature = signature
+
+    def unpack(self, seg):
+        n, ny, nv, N = self.n, self.ny, self.nv, self.N
+        xs = seg[:n]
+        Osel = seg[n:n + ny * nv].reshape((ny, nv), order="F")
+        p = n + ny * nv
+        u = seg[p:p + 4 * N].reshape(N, 4)
+        p += 4 * N
+        y = seg[p:p + ny * N].reshape(N, ny)
+        wgt = seg[p + ny * N:p + 2 * ny * N].reshape(N, ny)
+        return xs, Osel, u, y, wgt
+
+    def outputs(self, V, seg, pref, sens=True):
+        """Chained outputs with offsets ``(N, ny)`` and, with ``sens``, ``J`` before weighting
+        ``(N, ny, nv)``."""
+        n = self.n
+        xs, Osel, u, _, _ = self.unpack(seg)
+        m = _NP + n
+        S0 = np.zeros((n, m))
+        S0[:, _NP:] = np.diag(xs)
+        Y, SY = model_sensitivities(self.mats, V[:_NP], pref, u, xs * V[_NP:_NP + n], S0)
+        Yc, Sc, _ = self.chain.apply(Y, SY if sens else None)
+        Yc += (Osel @ V)[None, :]
+        if not sens:
+            return Yc, None
+        J = np.empty((Yc.shape[0], self.ny, self.nv))
+        J[:, :, :m] = Sc
+        J[:, :, m:] = Osel[None, :, m:]
+        return Yc, J
+
+    def evaluate(self, V, seg, pref, factor=None):
+        """Cost ``sum e^2``, ``J'e`` and ``J'J`` at ``V`` (``factor`` per channel scales the
+        residual weights)."""
+        _, _, _, y, wgt = self.unpack(seg)
+        Ym, J = self.outputs(V, seg, pref)
+        w = wgt if factor is None else wgt * np.asarray(factor, dtype=float)[None, :]
+        e = (Ym - y) * w
+        J *= w[:, :, None]
+        Jm = J.reshape(-1, self.nv)
+        ev = e.ravel()
+        return float(ev @ ev), Jm.T @ ev, Jm.T @ Jm
+
+
+@dataclass
+class ChainedTimeRecord:
+    """A record prepared for the linear time-domain fit through its measurement chain.
+
+    The same interface as :class:`~qcar_id.fit.timedomain.TimeDomainRecord` (``evaluate``,
+    ``simulate``, ``channel_rss``, ``channel_jtj``, ``packed``, ``kernel``), with ``chain``
+    the record's :class:`~qcar_id.chain.MeasurementChain` of ``channels``.
+    """
+
+    u: np.ndarray
+    y: np.ndarray
+    scale: np.ndarray
+    mask: np.ndarray
+    fs: float
+    hold: str
+    channels: tuple[str, ...]
+    ac: dict
+    offset_channels: tuple[str, ...]
+    chain: object
+
+    def __post_init__(self):
+        ny = len(self.channels)
+        srcs = self.chain.sources
+        ac_src = {k: v for k, v in self.ac.items() if k in srcs}
+        self.n = 4 + len(ac_src)
+        self.nv = _NP + self.n + len(self.offset_channels)
+        self.ny = ny
+        rms_u = np.sqrt(np.mean(self.u**2, axis=0))
+        xs = [rms_u[0], rms_u[1], rms_u[0], rms_u[1]]
+        for ch in ac_src:
+            j = self.channels.index(ch) if ch in self.channels else None
+            xs.append(self.scale[j] if j is not None else 1.0)
+        self.xi_scale = np.array([x if x > 0 else 1.0 for x in xs])
+        self.n_obs = int(self.mask.sum()) * ny
+        N = self.u.shape[0]
+        Osel = np.zeros((ny, self.nv))
+        for i, ch in enumerate(self.offset_channels):
+            c = self.channels.index(ch)
+            Osel[c, _NP + self.n + i] = self.scale[c]
+        self._O = Osel
+        head = self.n + ny * self.nv
+        packed = np.empty(head + N * (4 + 2 * ny))
+        packed[:self.n] = self.xi_scale
+        packed[self.n:head] = Osel.ravel(order="F")
+        p = head
+        packed[p:p + 4 * N] = np.asarray(self.u, dtype=float).ravel()
+        self.u = packed[p:p + 4 * N].reshape(N, 4)
+        p += 4 * N
+        packed[p:p + ny * N] = np.asarray(self.y, dtype=float).ravel()
+        self.y = packed[p:p + ny * N].reshape(N, ny)
+        p += ny * N
+        packed[p:] = (self.mask[:, None] / self.scale[None, :]).ravel()
+        self.packed = packed
+        self._mats = discrete_matrices(1.0 / self.fs, self.hold, srcs, ac_src)
+        self.compile_status = ("compiled" if _lib(self.n, len(srcs), _NP + self.n) is not None
+                               else "interpreted")
+        ch = self.chain
+        self.kernel = _ChainKernel(ch, self._mats, self.n, ny, self.nv, N,
+                                   ("time-chain", self.n, ny, self.nv, N, ch.fs, ch.channels,
+                                    ch.delay_samples, id(self._mats)))
+
+    def evaluate(self, V, pref):
+        """Cost, gradient ``J'e`` and ``J'J`` at the local variables ``V`` (dimensionless)."""
+        return self.kernel.evaluate(V, self.packed, pref)
+
+    def simulate(self, V, pref) -> np.ndarray:
+        """The record's channels from the model at ``V``: chain applied, offsets added."""
+        return self.kernel.outputs(V, self.packed, pref, sens=False)[0]
+
+    def channel_rss(self, V, pref, y_model=None):
+        """Sum of squared weighted residuals per channel, and the count of each."""
+        ym = self.simulate(V, pref) if y_model is None else y_model
+        rss = np.empty(self.ny)
+        for j in range(self.ny):
+            e = (self.y[:, j] - ym[:, j]) * (self.mask / self.scale[j])
+            rss[j] = e @ e
+        return rss, np.full(self.ny, int(self.mask.sum()))
+
+    def channel_jtj(self, V, pref, factor) -> np.ndarray:
+        """``J' D J`` with channel ``c``'s residuals multiplied by ``factor[c]``."""
+        return self.kernel.evaluate(V, self.packed, pref, factor)[2]
