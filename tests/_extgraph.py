@@ -21,7 +21,7 @@ from qcar_id.fit._extops import (
 from qcar_id.fit.nonlinear import _INPUT_COLS, _NP, _TAU_REF, _stage_inputs, _state_scale
 
 
-def graph_problem(s0, th_names, fitted, held, scales, pref, prepared, recs, chains, options, offs,
+def graph_problem(s0, th_names, fitted, held, scales, pref, prepared, recs, chains, brackets, options, offs,
                   substeps):
     """Drop-in for ``qcar_id.fit.nonlinear._problem``: the interpreted graph (evaluator ``graph``)."""
     ops_all = [channel_ops(rec, options.channels, np.zeros((rec.n, 4)), [], [])[0] for rec in recs]

@@ -721,7 +721,7 @@ def _chain_data(u, us, y, scale, xsc, dt, chain, substeps, S, tau_in, tau_out, o
             "out": np.empty((Np, nsrc * (1 + nS))), "nchunks": nchunks}
 
 
-def record_kernel(structure, names, ne, nh, substeps, u, y, scale, xsc, dt, chain, offsets):
+def record_kernel(structure, names, ne, nh, substeps, u, y, scale, xsc, dt, chain, S, offsets):
     """One record's evaluator through its chain and its data (arguments as :class:`ChainProblem`),
     and how the code was obtained (``"compiled"``, ``"cached"`` or ``"interpreted"``)."""
     from .nonlinear import _stage_inputs
@@ -737,7 +737,7 @@ def record_kernel(structure, names, ne, nh, substeps, u, y, scale, xsc, dt, chai
     K = 2 * substeps + 1
     us = _stage_inputs(u, dt, substeps).T.reshape(-1, K, 4)
     tau_out = tuple((c.delay, names.index(c.delay)) for c in chain.channels if c.delay)
-    d = _chain_data(u, us, y, scale, xsc, dt, chain, substeps, chain.delay_samples, tau_in,
+    d = _chain_data(u, us, y, scale, xsc, dt, chain, substeps, S, tau_in,
                     tau_out, offsets, len(tau_cols), len(sources), npp + 4)
     return _ChainRecord((big, tail), npp, len(offsets), len(sources), len(tau_cols)), d, how
 
@@ -757,10 +757,11 @@ class ChainProblem:
         Fitted and held extension parameters.
     substeps : int
         RK4 steps per sample.
-    records : list of (u, y, scale, xsc, dt, chain)
+    records : list of (u, y, scale, xsc, dt, chain, S)
         Per record: inputs ``(N, 4)``, measured channels ``(N, ny)``, residual scales,
-        initial-state scales, sample interval (s) and the :class:`~qcar_id.chain.MeasurementChain`
-        (its ``delay_samples`` is the record's delay bracket).
+        initial-state scales, sample interval (s), the :class:`~qcar_id.chain.MeasurementChain`
+        and the delay bracket ``S`` (samples) of the input delays (the chain's
+        ``delay_samples`` is that of its output delays).
     offsets : tuple of str
         Channels with an estimated offset.
     cvec : ndarray
@@ -775,9 +776,9 @@ class ChainProblem:
         no = len(offsets)
         kernels, self.data, self.n_obs = [], [], 0
         how = "cached"
-        for u, y, scale, xsc, dt, chain in records:
+        for u, y, scale, xsc, dt, chain, S in records:
             k, d, how_r = record_kernel(structure, names, ne, nh, substeps, u, y, scale, xsc, dt,
-                                        chain, offsets)
+                                        chain, S, offsets)
             how = how_r if how_r != "cached" else how
             kernels.append(k)
             self.data.append(d)

@@ -70,8 +70,8 @@ def simulate_record_extended(rec, p: QuarterCarParams, structure: ModelStructure
     RecordError
         A record without ``w`` or a channel, an AC-coupled ``F_t`` among the channels.
     """
-    from .._chain_standin import MeasurementChain
-    from ._extops import MAX_DELAY_SAMPLES, channel_ops
+    from ..chain import MeasurementChain
+    from ._extops import MAX_DELAY_SAMPLES
     from .core import prepare_inputs
     from .extkernel import record_kernel
     from .nonlinear import DELAY_MAX_S, _state_scale, delay_bracket
@@ -82,21 +82,24 @@ def simulate_record_extended(rec, p: QuarterCarParams, structure: ModelStructure
     if ac:
         raise RecordError(f"{rec.label}: F_t is AC-coupled; a model with extensions cannot be "
                           "validated on it yet (leave F_t out of --channels)")
-    warnings: list[str] = []
-    _, u = channel_ops(rec, chans, u, notes, warnings)
-    notes += warnings
     dt = 1.0 / rec.sample_rate_hz
     bracket = (min(DELAY_MAX_S, MAX_DELAY_SAMPLES * dt) if delay_bracket_s is None
                else float(delay_bracket_s))
     S = delay_bracket(structure, {f"tau_{c}": bracket for c in structure.delays}, dt)
     chain = MeasurementChain.from_record(rec, chans, delays=tuple(structure.delays), delay_samples=S)
+    if "w_dot" in chain.rederived_inputs:  # as the fit: derived again from the measured w
+        from ..excitation import derivative
+
+        u = u.copy()
+        u[:, 1] = derivative(u[:, 0], fs=rec.sample_rate_hz)
+    notes = [*notes, *chain.notes, *chain.warnings]
     ext = structure.param_names()
     names = PARAM_NAMES + tuple(ext)
     cvec = np.array([*p.as_array(), *(structure.values[n] for n in ext)])
     off_ch = tuple(c for c in chans if c in _MOTION) if offsets else ()
     xsc = _state_scale(u)
     kern, data, _ = record_kernel(structure, names, 0, len(ext), int(substeps), u, y, scale, xsc, dt,
-                                  chain, off_ch)
+                                  chain, S, off_ch)
     th, dth = cvec, cvec[:len(PARAM_NAMES)]  # the parameters as they are (scaled variables 0)
     V = np.zeros(kern.nv)
     loc = np.arange(len(PARAM_NAMES), kern.nv)  # the initial state and the offsets

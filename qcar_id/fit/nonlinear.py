@@ -54,12 +54,12 @@ from typing import Any
 
 import numpy as np
 
-from .._chain_standin import MeasurementChain
+from ..chain import MeasurementChain
 from ..errors import RecordError, UsageError
 from ..extended import SUBSTEPS, _inputs_at_plain
 from ..params import PARAM_NAMES, PARAM_UNITS, QuarterCarParams
 from ..structure import G, ModelStructure, parse_extensions
-from ._extops import MAX_DELAY_SAMPLES, channel_ops
+from ._extops import MAX_DELAY_SAMPLES
 from .options import FitOptions, resolve_bounds
 
 __all__ = ["DELAY_MAX_S", "ExtendedFitResult", "ext_scales", "fit_extended"]
@@ -310,8 +310,8 @@ def _check_model_input(recs, exts, options, ext_free):
             raise UsageError(f"--model {e}: {ch} is not used as an input (use_fd is off)")
 
 
-def _problem(s0, th_names, fitted, held, scales, pref, prepared, recs, chains, options, offs,
-             substeps):
+def _problem(s0, th_names, fitted, held, scales, pref, prepared, recs, chains, brackets, options,
+             offs, substeps):
     """The fit's ``solve(x0, lb, ub)``, ``final(x)`` and evaluator: the compiled sums kernel when
     every chain is the identity and no input is delayed, else the compiled per-sample outputs
     through the chains."""
@@ -327,8 +327,8 @@ def _problem(s0, th_names, fitted, held, scales, pref, prepared, recs, chains, o
                               tuple(options.channels), kin, tuple(offs), cvec, options)
     from .extkernel import chain_problem
 
-    kin = [(u, y, scale, _state_scale(u), 1.0 / rec.sample_rate_hz, chain)
-           for (u, y, scale), rec, chain in zip(prepared, recs, chains, strict=True)]
+    kin = [(u, y, scale, _state_scale(u), 1.0 / rec.sample_rate_hz, chain, S)
+           for (u, y, scale), rec, chain, S in zip(prepared, recs, chains, brackets, strict=True)]
     return chain_problem(s0, th_names, len(fitted), len(held), substeps, kin, tuple(offs), cvec,
                          options)
 
@@ -408,14 +408,23 @@ def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext
     _check_model_input(recs, exts, options, free_names)
     notes: list[str] = []
     warnings: list[str] = []
-    prepared = []
+    prepared, chains = [], []
+    exts_delays = [e.split("=", 1)[1] for e in exts if e.startswith("delay=")]
     for rec in recs:
         u, y, scale, ac, nts = prepare_inputs(rec, options)
         if ac:
             raise UsageError(f"{rec.label}: F_t is AC-coupled; --model cannot fit it yet (leave F_t out "
                              "of --channels)")
         notes += nts
-        _, u = channel_ops(rec, options.channels, u, notes, warnings)
+        chain = MeasurementChain.from_record(rec, tuple(options.channels), delays=tuple(exts_delays))
+        if "w_dot" in chain.rederived_inputs:  # derived again from the measured w
+            from ..excitation import derivative
+
+            u = u.copy()
+            u[:, 1] = derivative(u[:, 0], fs=rec.sample_rate_hz)
+        notes += chain.notes
+        warnings += chain.warnings
+        chains.append(chain)
         prepared.append((u, y, scale))
     p_init, s_init = load_model(options.initial)
     lin_opts = dataclasses.replace(options, starts=1)
@@ -471,13 +480,13 @@ def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext
     lb[_NP + len(fitted):] = -np.inf
     ub[_NP + len(fitted):] = np.inf
     tau_hi = {n: scales[n][2] * _TAU_REF for n in fitted if n.startswith("tau_")}
-    chains = [MeasurementChain.from_record(rec, tuple(options.channels), delays=tuple(s0.delays),
-                                           delay_samples=delay_bracket(s0, tau_hi,
-                                                                       1.0 / rec.sample_rate_hz))
-              for rec in recs]
+    # the delays' bracket, samples, per record (the chain's output delays and the input delays)
+    brackets = [delay_bracket(s0, tau_hi, 1.0 / rec.sample_rate_hz) for rec in recs]
+    chains = [dataclasses.replace(ch, delay_samples=S) if ch.delays else ch
+              for ch, S in zip(chains, brackets, strict=True)]
     t_build = time.perf_counter()
     solve_one, final, evaluator = _problem(s0, th_names, fitted, held, scales, pref, prepared, recs,
-                                           chains, options, offs, substeps)
+                                           chains, brackets, options, offs, substeps)
     build_s = time.perf_counter() - t_build
     # multi-start: the start plus seeded Latin-hypercube points inside the parameters' bounds
     starts = [xstart]
@@ -560,14 +569,16 @@ def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext
                   "evaluator": evaluator,
                   # the output and input delays' Lagrange/Hermite bracket (validate rebuilds it)
                   "delay_bracket_s": max(tau_hi.values()) if tau_hi else None,
-                  "delay_samples": [ch.delay_samples for ch in chains]}
+                  "delay_samples": brackets}
     if not solver_doc["success"]:
         warnings.append(f"IPOPT did not succeed: {solver_doc['status']} after "
                         f"{solver_doc['iterations']} iterations")
     prov = {"options": {"channels": list(options.channels), "detrend": options.detrend,
                         "wide": options.wide, "initial": str(options.initial), "model": list(exts),
                         "free": list(free_names), "starts": options.starts, "seed": options.seed},
-            "records": [r.label for r in recs], **({"extra": options.extra} if options.extra else {})}
+            "records": [r.label for r in recs], **({"extra": options.extra} if options.extra else {}),
+            # per record, the operations the model outputs went through (qcar_id.chain)
+            "chain": [ch.to_dict() for ch in chains]}
     return ExtendedFitResult(params, structure, p0, s0, std_errors, ratios, quality, solver_doc,
                              prov, linear, tuple(notes), outputs, at_bound, whiteness, verdict,
                              tuple(warnings), checks)
