@@ -11,10 +11,12 @@ sub-steps, output error by CasADi/IPOPT) to it, and prints for each: wall
 and CPU time of the solve, iterations, cost per evaluation (cost, gradient and
 Gauss-Newton matrix) and per IPOPT iteration, and their ratio nonlinear /
 linear (CPU time per evaluation beside the wall times: on a loaded machine
-compare that).  The extended fit runs twice: on the compiled per-sample kernel
-(:mod:`qcar_id.fit.extkernel`, what ``fit --model`` uses) and on the interpreted
-CasADi graph it replaced (``--skip-graph`` leaves that out: it takes minutes),
-so the before/after ratios come from the same run.  Also prints the
+compare that).  The extended fit runs twice: on the compiled sums kernel
+(:mod:`qcar_id.fit.extkernel`, what ``fit --model`` uses on plain channels) and on
+the compiled per-sample outputs through the measurement chain (what it uses on
+derived, filtered or delayed channels; here the identity chain; ``--skip-chain``
+leaves it out).  The interpreted CasADi graph both replaced is no product code any
+more (``tests/_extgraph.py``; its times are in ``benchmarks/README.md``).  Also prints the
 simulator's time for the record.
 """
 
@@ -39,8 +41,8 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=60.0, help="record length, s")
     ap.add_argument("--fs", type=float, default=1000.0, help="sample rate, Hz")
     ap.add_argument("--model", default="friction=unsprung,friction=suspension")
-    ap.add_argument("--skip-graph", action="store_true",
-                    help="do not time the interpreted graph (the extended fit before the kernel)")
+    ap.add_argument("--skip-chain", action="store_true",
+                    help="do not time the per-sample path through the (identity) chain")
     a = ap.parse_args()
     p = QuarterCarParams.preset("thesis")
     weight = (p.m_s + p.m_u) * G
@@ -76,8 +78,8 @@ def main() -> None:
     s = {**lin.solver, "eval_cpu_s": lin_cpu_eval[0]}
 
     rows = [("linear", s, lin_wall, lin_cpu)]
-    for label, use_kernel in (("extended", True), ("graph", False)):
-        if not use_kernel and a.skip_graph:
+    for label, use_kernel in (("extended", True), ("chain", False)):
+        if not use_kernel and a.skip_chain:
             continue
         nonlinear._USE_KERNEL = use_kernel
         c = time.process_time()
@@ -100,7 +102,7 @@ def main() -> None:
               f"{e['build_s']:>9.3f}{wall:>9.2f}{cpu:>8.2f}{per[label][0]:>10.4f}{per[label][1]:>10.4f}"
               f"{per[label][2]:>12.4f}  {e.get('evaluator', '-')}")
     for label, what in (("extended", "compiled kernel (fit --model)"),
-                        ("graph", "interpreted graph (before)")):
+                        ("chain", "per-sample outputs through the chain")):
         if label in per:
             r = [per[label][i] / per["linear"][i] for i in range(3)]
             print(f"ratio {what} / linear: {r[2]:.1f} per evaluation (CPU), {r[0]:.1f} per "

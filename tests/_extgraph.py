@@ -18,7 +18,11 @@ from qcar_id.fit._extops import (
     hermite_delay,
     sosfiltfilt_row,
 )
-from qcar_id.fit.nonlinear import _INPUT_COLS, _NP, _TAU_REF, _stage_inputs, _state_scale
+from qcar_id.fit.extkernel import stage_inputs as _stage_inputs
+from qcar_id.fit.extkernel import state_scale as _state_scale
+from qcar_id.fit.nonlinear import _NP, _TAU_REF
+
+_INPUT_COLS = {"w": (0, 1), "F_d": (2,), "F_c": (3,)}
 
 
 def graph_problem(s0, th_names, fitted, held, scales, pref, prepared, recs, chains, brackets, options, offs,

@@ -14,7 +14,9 @@ from scipy.interpolate import CubicHermiteSpline
 from qcar_id.extended import run_steps, step_function
 from qcar_id.fit import FitOptions, core, extkernel
 from qcar_id.fit.compare import compare_structures
-from qcar_id.fit.nonlinear import _stage_inputs, _state_scale, fit_extended
+from qcar_id.fit.extkernel import stage_inputs as _stage_inputs
+from qcar_id.fit.extkernel import state_scale as _state_scale
+from qcar_id.fit.nonlinear import fit_extended
 from qcar_id.params import PARAM_NAMES, QuarterCarParams
 from qcar_id.simulate import RandomSettings, SensorSettings, random_record
 from qcar_id.structure import ModelStructure

@@ -1,4 +1,4 @@
-"""Compiled evaluator of the extended fit (:mod:`qcar_id.fit.nonlinear`) for plain channels.
+"""Compiled evaluators of the extended fit (:mod:`qcar_id.fit.nonlinear`), for every structure.
 
 The nonlinear fit's cost, exact gradient ``J'e`` and Gauss-Newton matrix
 ``J'J`` come, as the linear fit's do (:mod:`qcar_id.fit.timedomain`), from one
@@ -21,8 +21,15 @@ the record from numpy.  The sample interval is an input,
 not a constant, so one object serves every sample rate.  Without a compiler
 (``QCAR_ID_NO_COMPILE=1``) the same functions run interpreted: same numbers.
 
-Used when no channel is delayed, filtered or derived (those operations act on
-whole channels and stay in the interpreted graph of :mod:`~qcar_id.fit.nonlinear`).
+That sums kernel serves when no channel is delayed, filtered or derived.  Otherwise
+:class:`ChainProblem`: a compiled block (:func:`output_block_function`, the same RK4
+step) emits per sample the model outputs the measurement chain needs and their forward
+sensitivities; input delays enter as data, the delayed stage inputs computed in numpy
+for the current delay (:func:`delayed_stage_inputs`) with their slope as one more
+direction, so ``dY/dtau`` comes out of the same pass; the chain
+(:meth:`qcar_id.chain.MeasurementChain.apply`), the offsets, the cost, ``J'e`` and
+``J'J`` follow in numpy.  :func:`record_kernel` is also what ``validate`` simulates an
+extended model with (:mod:`qcar_id.fit.extsim`).
 """
 
 from __future__ import annotations
@@ -33,17 +40,34 @@ import time
 import casadi as ca
 import numpy as np
 
-from ..extended import rhs
+from ..extended import _inputs_at_plain, rhs
 from ..structure import ModelStructure
 from ._compile import compiled
 
-__all__ = ["ExtKernelProblem", "block_function", "kernel_problem", "sim_function"]
+__all__ = ["ChainProblem", "ExtKernelProblem", "block_function", "chain_problem",
+           "delayed_stage_inputs", "kernel_problem", "output_block_function", "record_kernel",
+           "sim_function", "stage_inputs", "state_scale"]
 
 _NP = 7
 _BLOCK = 4  # samples per call of the compiled block function
 _LEVELS = (32, 8)  # blocks per inner fold, inner folds per chunk: 1024 samples a chunk
 _CHUNK = _BLOCK * _LEVELS[0] * _LEVELS[1]
 _TAIL = _BLOCK * _LEVELS[0]  # the rest of a record in chunks of 128 samples: little padding
+
+
+def stage_inputs(u: np.ndarray, dt: float, substeps: int) -> np.ndarray:
+    """Inputs at every RK4 stage time, shape ``(4 (2 substeps + 1), N)`` (as the simulator)."""
+    N = u.shape[0]
+    grid = np.arange(N)[:, None] + np.arange(2 * substeps + 1)[None, :] / (2 * substeps)
+    return _inputs_at_plain(u, grid, dt).reshape(N, -1).T
+
+
+def state_scale(u: np.ndarray) -> np.ndarray:
+    """Scale of the initial state ``x_s, v_s, x_u, v_u``: the RMS of ``w`` and ``w_dot``."""
+    rms_u = np.sqrt(np.mean(u**2, axis=0))
+    xsc = np.array([rms_u[0], rms_u[1], rms_u[0], rms_u[1]])
+    xsc[xsc <= 0] = 1.0
+    return xsc
 
 
 class _CaOps:
@@ -724,8 +748,6 @@ def _chain_data(u, us, y, scale, xsc, dt, chain, substeps, S, tau_in, tau_out, o
 def record_kernel(structure, names, ne, nh, substeps, u, y, scale, xsc, dt, chain, S, offsets):
     """One record's evaluator through its chain and its data (arguments as :class:`ChainProblem`),
     and how the code was obtained (``"compiled"``, ``"cached"`` or ``"interpreted"``)."""
-    from .nonlinear import _stage_inputs
-
     names = tuple(names)
     npp = _NP + ne
     tau_in = tuple((ch, names.index(f"tau_{ch}")) for ch in ("w", "F_d", "F_c")
@@ -735,7 +757,7 @@ def record_kernel(structure, names, ne, nh, substeps, u, y, scale, xsc, dt, chai
     big, tail, how = _output_chunks(structure.extensions, names, ne, nh, substeps, sources,
                                     tau_cols)
     K = 2 * substeps + 1
-    us = _stage_inputs(u, dt, substeps).T.reshape(-1, K, 4)
+    us = stage_inputs(u, dt, substeps).T.reshape(-1, K, 4)
     tau_out = tuple((c.delay, names.index(c.delay)) for c in chain.channels if c.delay)
     d = _chain_data(u, us, y, scale, xsc, dt, chain, substeps, S, tau_in,
                     tau_out, offsets, len(tau_cols), len(sources), npp + 4)

@@ -73,8 +73,8 @@ def simulate_record_extended(rec, p: QuarterCarParams, structure: ModelStructure
     from ..chain import MeasurementChain
     from ._extops import MAX_DELAY_SAMPLES
     from .core import prepare_inputs
-    from .extkernel import record_kernel
-    from .nonlinear import DELAY_MAX_S, _state_scale, delay_bracket
+    from .extkernel import record_kernel, state_scale
+    from .nonlinear import DELAY_MAX_S, delay_bracket
     from .options import FitOptions
 
     chans = tuple(channels)
@@ -97,7 +97,7 @@ def simulate_record_extended(rec, p: QuarterCarParams, structure: ModelStructure
     names = PARAM_NAMES + tuple(ext)
     cvec = np.array([*p.as_array(), *(structure.values[n] for n in ext)])
     off_ch = tuple(c for c in chans if c in _MOTION) if offsets else ()
-    xsc = _state_scale(u)
+    xsc = state_scale(u)
     kern, data, _ = record_kernel(structure, names, 0, len(ext), int(substeps), u, y, scale, xsc, dt,
                                   chain, S, off_ch)
     th, dth = cvec, cvec[:len(PARAM_NAMES)]  # the parameters as they are (scaled variables 0)

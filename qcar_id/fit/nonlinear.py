@@ -5,14 +5,17 @@ equal steps per sample, inputs held as the simulator holds them (``w`` on
 the cubic Hermite spline through ``w`` and ``w_dot``, forces linear), so
 CasADi differentiates the discretised nonlinear model exactly.  IPOPT gets
 the exact gradient and the Gauss-Newton Hessian ``J'J`` of the residuals,
-with box bounds, and is solved once.  When every fitted channel is a plain
-model output and nothing is delayed, the cost, ``J'e`` and ``J'J`` come from
-the compiled per-sample kernel of :mod:`qcar_id.fit.extkernel` (state and
-forward sensitivities, one pass over the data; ``solver.evaluator`` says
-``compiled``, ``cached`` or ``interpreted``); otherwise (delays, channels
-filtered or derived on import) from the interpreted graph of the whole
-record, the step run by ``mapaccum`` (``evaluator`` ``graph``, about ten
-times slower per evaluation).
+with box bounds, and is solved once.  Every structure runs compiled code
+(:mod:`qcar_id.fit.extkernel`, CasADi-generated C through the cache of
+:mod:`qcar_id.fit._compile`; ``solver.evaluator`` says ``compiled``, ``cached`` or,
+without a compiler, ``interpreted``: the same functions run by CasADi's virtual
+machine, same numbers, several times slower).  When no operation acts on a fitted
+channel and no input is delayed, the cost, ``J'e`` and ``J'J`` come from the
+compiled sums kernel (state, forward sensitivities and the three sums, one pass);
+otherwise the compiled pass emits per sample the model outputs the records'
+measurement chains need (:class:`qcar_id.chain.MeasurementChain`) and their
+sensitivities, the chain acts on both in numpy (low-pass, derivative, output
+delay with its derivative in ``tau``), and the sums follow in numpy.
 
 Decision variables, all of order 1: the seven linear parameters as
 ``z = log(p / p_ref)`` (as the linear fit), the extension parameters in
@@ -27,9 +30,12 @@ within 0.05x..20x).  The data of the records reach the solver as the NLP paramet
 
 Delays (``delay=CH``) are fitted as ``tau_CH`` (s, in units of 1 ms, within
 ``0 .. 10 ms`` by default or the ``--bound``): a delayed input is read at
-``t - tau`` at every RK4 stage, a delayed output channel is the model output at
-``t - tau``, both by a Lagrange polynomial in ``tau`` on a fixed bracket of samples
-(:mod:`qcar_id.fit._extops`), so the cost is smooth in ``tau``.
+``t - tau`` at every RK4 stage (the road on the cubic Hermite spline through ``w``
+and ``w_dot``, a force by a Lagrange polynomial; computed in numpy for the current
+``tau`` with their slope in ``tau``, which the compiled pass carries as one more
+sensitivity direction), a delayed output channel is the model output at ``t - tau``
+by the chain's Lagrange polynomial, both on a fixed bracket of samples
+(``solver.delay_bracket_s``, recorded for ``validate``), so the cost is smooth in ``tau``.
 
 A channel that was low-pass filtered or derived on import (its attributes
 ``lowpass_hz``, ``lowpass_method``, ``derived_from``, ``derivative_order``, written by
@@ -56,7 +62,7 @@ import numpy as np
 
 from ..chain import MeasurementChain
 from ..errors import RecordError, UsageError
-from ..extended import SUBSTEPS, _inputs_at_plain
+from ..extended import SUBSTEPS
 from ..params import PARAM_NAMES, PARAM_UNITS, QuarterCarParams
 from ..structure import G, ModelStructure, parse_extensions
 from ._extops import MAX_DELAY_SAMPLES
@@ -66,7 +72,6 @@ __all__ = ["DELAY_MAX_S", "ExtendedFitResult", "ext_scales", "fit_extended"]
 
 _NP = 7
 _MOTION = ("a_s", "a_u", "x_s", "x_u")
-_INPUT_COLS = {"w": (0, 1), "F_d": (2,), "F_c": (3,)}
 #: Default upper bound of a fitted delay, s (at most MAX_DELAY_SAMPLES samples).
 DELAY_MAX_S = 0.01
 #: Reference of a fitted delay (its unit in the decision variables), s.
@@ -116,21 +121,6 @@ def ext_scales(structure: ModelStructure, p: QuarterCarParams, w_rms: float, *,
         elif n == "v_eps" and "v_eps" in free:
             out[n] = (structure.values[n], *_VEPS_RANGE)
     return out
-
-
-def _stage_inputs(u: np.ndarray, dt: float, substeps: int) -> np.ndarray:
-    """Inputs at every RK4 stage time, shape ``(4 (2 substeps + 1), N)`` (as the simulator)."""
-    N = u.shape[0]
-    grid = np.arange(N)[:, None] + np.arange(2 * substeps + 1)[None, :] / (2 * substeps)
-    return _inputs_at_plain(u, grid, dt).reshape(N, -1).T
-
-
-def _state_scale(u: np.ndarray) -> np.ndarray:
-    """Scale of the initial state ``x_s, v_s, x_u, v_u``: the RMS of ``w`` and ``w_dot``."""
-    rms_u = np.sqrt(np.mean(u**2, axis=0))
-    xsc = np.array([rms_u[0], rms_u[1], rms_u[0], rms_u[1]])
-    xsc[xsc <= 0] = 1.0
-    return xsc
 
 
 @dataclass(frozen=True)
@@ -316,18 +306,16 @@ def _problem(s0, th_names, fitted, held, scales, pref, prepared, recs, chains, b
     every chain is the identity and no input is delayed, else the compiled per-sample outputs
     through the chains."""
     cvec = np.concatenate([pref, [scales[n][0] for n in fitted], [s0.values[n] for n in held]])
-    if _USE_KERNEL and not s0.delays and all(ch.is_identity for ch in chains):
-        from .extkernel import kernel_problem
+    from .extkernel import chain_problem, kernel_problem, stage_inputs, state_scale
 
+    if _USE_KERNEL and not s0.delays and all(ch.is_identity for ch in chains):
         kin = []
         for r, (u, y, scale) in enumerate(prepared):
             dt = 1.0 / recs[r].sample_rate_hz
-            kin.append((_stage_inputs(u, dt, substeps), y, scale, _state_scale(u), dt))
+            kin.append((stage_inputs(u, dt, substeps), y, scale, state_scale(u), dt))
         return kernel_problem(s0, th_names, len(fitted), len(held), substeps,
                               tuple(options.channels), kin, tuple(offs), cvec, options)
-    from .extkernel import chain_problem
-
-    kin = [(u, y, scale, _state_scale(u), 1.0 / rec.sample_rate_hz, chain, S)
+    kin = [(u, y, scale, state_scale(u), 1.0 / rec.sample_rate_hz, chain, S)
            for (u, y, scale), rec, chain, S in zip(prepared, recs, chains, brackets, strict=True)]
     return chain_problem(s0, th_names, len(fitted), len(held), substeps, kin, tuple(offs), cvec,
                          options)
