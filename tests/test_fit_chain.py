@@ -125,3 +125,101 @@ def test_fit_through_the_chain_recovers_the_car_and_records_the_chain(tmp_path):
     err0 = max(abs(res0.ratios[k] / v - 1) for k, v in P.ratios().items())
     err1 = max(abs(res.ratios[k] / v - 1) for k, v in P.ratios().items())
     assert err0 > 10 * err1
+
+
+def lowpassed_record(fc=25.0, seed=3, duration=30.0):
+    """Accelerometers low-passed on import at ``fc`` (attributes as qcar-id import writes)."""
+    rec = random_record(P, RandomSettings(duration_s=duration, fs=500, seed=seed), SensorSettings())
+    ch = {c: rec[c] for c in ("w", "w_dot")}
+    for c in ("a_s", "a_u"):
+        ch[c] = lowpass(rec[c], fc, fs=500.0)
+    return Record(ch, 500.0, name="lp", channel_attrs={c: {"lowpass_hz": fc, **LP} for c in ("a_s", "a_u")})
+
+
+@pytest.mark.parametrize("kw", [{}, {"welch_above_s": 10.0, "welch_segment_s": 10.0}],
+                         ids=["dft", "welch"])
+def test_frequency_and_time_domain_agree_through_a_declared_low_pass(kw):
+    rec = lowpassed_record()
+    td = fit_records(rec, FitOptions(initial=START))
+    fd = fit_records(rec, FitOptions(initial=START, domain="frequency", **kw))
+    assert td.success and fd.success
+    assert fd.provenance["chain"][0]["channels"][0]["lowpass_hz"] == 25.0
+    for k, v in P.ratios().items():
+        assert td.ratios[k] == pytest.approx(v, rel=2e-4), k
+        assert fd.ratios[k] == pytest.approx(td.ratios[k], rel=5e-3), k
+    # the same spectra taken as the raw model output: the wheel's damping comes out wrong
+    raw = fit_records(Record(rec.channels, 500.0, name="raw"),
+                      FitOptions(initial=START, domain="frequency", **kw))
+    err = abs(raw.ratios["b_u/m_s"] / P.ratios()["b_u/m_s"] - 1)
+    assert err > 5 * abs(fd.ratios["b_u/m_s"] / P.ratios()["b_u/m_s"] - 1)
+
+
+@pytest.mark.parametrize(("channels", "detrend", "domain"),
+                         [(("a_s", "a_u"), False, "time"), (("a_s", "a_u", "x_u"), True, "time"),
+                          (("a_s", "a_u"), False, "frequency")])
+def test_validate_on_the_training_record_is_the_fit_in_sample(channels, detrend, domain):
+    from qcar_id.fit.validate import validate_records
+
+    rec = encoder_record(noise=3e-6)
+    res = fit_records(rec, FitOptions(initial=START, channels=channels, detrend=detrend,
+                                      domain=domain, tol=1e-12))
+    assert res.success
+    v = validate_records(json.loads(res.to_json()), rec)
+    assert tuple(v.settings["channels"]) == channels
+    for q in res.quality:
+        got = v.records[0]["channels"][q["channel"]]["percent"]
+        assert got == pytest.approx(q["percent"], rel=1e-6), q["channel"]
+    assert any("same operation" in n for n in v.notes)
+
+
+def test_validate_scores_through_the_chain_not_the_raw_output():
+    from qcar_id.fit.validate import validate_records
+
+    rec = encoder_record(fc=8.0)
+    v = validate_records(P, rec)
+    # the true car through the import's own operations: only the ends' rounding remains
+    assert max(c["percent"] for c in v.records[0]["channels"].values()) < 0.05
+    v0 = validate_records(P, Record(rec.channels, rec.sample_rate_hz, name="raw"))
+    assert min(c["percent"] for c in v0.records[0]["channels"].values()) > 10
+
+
+def test_compare_models_goes_through_the_same_chain():
+    from qcar_id.fit.compare import compare_fits, compare_structures
+
+    train, held = encoder_record(seed=3, noise=3e-6), encoder_record(seed=4, noise=3e-6, name="held")
+    cmp = compare_structures(train, "linear", FitOptions(initial=START))
+    row = cmp.rows[0]
+    for c in ("a_s", "a_u"):  # scored on the training record: the fit's own figure
+        assert row["heldout"][c] == pytest.approx(row["training"][c], rel=1e-6)
+    fit = cmp.fits["linear"]
+    side = compare_fits([fit, P], held, names=["fit", "true"])
+    from qcar_id.fit.validate import validate_records
+
+    v = validate_records(P, held)
+    true_row = next(r for r in side.rows if r["name"] == "true")
+    assert true_row["heldout"]["a_u"] == pytest.approx(v.records[0]["channels"]["a_u"]["percent"],
+                                                       rel=1e-12)
+    fit_row = next(r for r in side.rows if r["name"] == "fit")
+    for c in ("a_s", "a_u"):  # the fitted car is as good as the true one through the chain
+        assert fit_row["heldout"][c] < 1.1 * true_row["heldout"][c]
+
+
+def test_a_chain_the_fit_cannot_apply_is_one_line_exit_3(tmp_path):
+    from typer.testing import CliRunner
+
+    from qcar_id.cli import app
+    from qcar_id.records import write_records
+
+    rec = encoder_record(duration=4)
+    odd = Record(rec.channels, rec.sample_rate_hz, name="odd",
+                 channel_attrs={**rec.channel_attrs, "a_s": {"lowpass_hz": 12.0,
+                                                             "lowpass_method": "RC, first order"}})
+    path = tmp_path / "odd.h5"
+    write_records(path, odd)
+    for args in (["validate", "thesis", str(path)], ["fit", str(path)]):
+        r = CliRunner().invoke(app, args)
+        assert r.exit_code == 3, r.output
+        err = r.stderr if hasattr(r, "stderr") else r.output
+        lines = [ln for ln in err.splitlines() if ln.strip()]
+        assert len(lines) == 1 and "odd.h5: channel a_s was low-pass filtered at 12 Hz by a filter" in lines[0]
+        assert "'RC, first order'" in lines[0]

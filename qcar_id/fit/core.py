@@ -289,7 +289,7 @@ def _frequency_part(rec, u, y, scale, ac, options, notes):
     from .freqdomain import FreqDomainRecord
 
     return FreqDomainRecord(u, y, scale, rec.sample_rate_hz, options.channels, ac, options.band,
-                            options.transient_order, rec.label)
+                            options.transient_order, rec.label, chain=record_chain(rec, options.channels))
 
 
 #: The longest Welch segment of the time domain's warm start, s (resolution 0.125 Hz).
@@ -318,7 +318,7 @@ def _welch_part(rec, u, y, scale, ac, options, seg_s):
 
     return WelchFreqDomainRecord(u, y, scale, rec.sample_rate_hz, options.channels, ac,
                                  options.band, round(seg_s * rec.sample_rate_hz), rec.label,
-                                 options.welch_weights)
+                                 options.welch_weights, chain=record_chain(rec, options.channels))
 
 
 def _warm_start(recs, options, pref, lb, ub, notes):
@@ -421,13 +421,15 @@ def fit_records(records: list[Record] | Record, options: FitOptions = FitOptions
     for rec in recs:
         u, y, scale, ac, nts = prepare_inputs(rec, options)
         notes += nts
+        chain = record_chain(rec, options.channels)
+        notes += chain.notes
+        chain_warnings += chain.warnings
+        if not chain.is_identity:
+            chains.append(chain.to_dict())
         if options.domain == "time":
             from .timedomain import TimeDomainRecord
 
             offs = tuple(c for c in options.channels if c in MOTION) if options.detrend else ()
-            chain = record_chain(rec, options.channels)
-            notes += chain.notes
-            chain_warnings += chain.warnings
             if chain.is_identity:
                 parts.append(TimeDomainRecord(u, y, scale, np.ones(rec.n, bool), rec.sample_rate_hz,
                                               options.hold, options.channels, ac, offs))
@@ -436,7 +438,6 @@ def fit_records(records: list[Record] | Record, options: FitOptions = FitOptions
 
                 parts.append(ChainedTimeRecord(u, y, scale, np.ones(rec.n, bool), rec.sample_rate_hz,
                                                options.hold, options.channels, ac, offs, chain))
-                chains.append(chain.to_dict())
             if options.band is not None and not any("--band" in n for n in notes):
                 notes.append("time domain: --band has no effect (it selects the DFT bins of the "
                              "frequency-domain fit)")

@@ -70,8 +70,11 @@ def default_band(u: np.ndarray, fs: float) -> tuple[float, float]:
     return float(lo), float(hi)
 
 
-def _bin_function(channels, ac_flags, deg):
-    key = (tuple(channels), tuple(ac_flags), deg)
+def _bin_function(channels, ac_flags, deg, filt=()):
+    """Per bin the weighted residuals; ``filt[c]``: channel ``c``'s transient term goes through
+    its ``H`` too (a channel filtered or derived on import: its leakage is filtered)."""
+    filt = tuple(bool(x) for x in filt) or (False,) * len(channels)
+    key = (tuple(channels), tuple(ac_flags), deg) + ((filt,) if any(filt) else ())
     f = _FN_CACHE.get(key)
     if f is not None:
         return f
@@ -109,6 +112,8 @@ def _bin_function(channels, ac_flags, deg):
             poly = type(G)(pr, pi)
             L = type(G)(1.0, om * inv_wc)
             tr = poly / (den * L)
+            if filt[i]:
+                tr = Hc * tr
             # spectrum level of the channel: the transient coefficients are relative to it
             level = 1.0 / wgt
             model = model + tr * level
@@ -121,16 +126,19 @@ def _bin_function(channels, ac_flags, deg):
 _RJ_CACHE: dict[tuple, tuple[ca.Function, str]] = {}
 
 
-def _rj_function(channels, ac_flags, deg, K):
+def _rj_function(channels, ac_flags, deg, K, filt=()):
     """Cost, ``J'r``, ``J'J`` summed over ``K`` bins, and the residuals (compiled per bin)."""
-    key = (tuple(channels), tuple(ac_flags), deg, K)
+    filt = tuple(bool(x) for x in filt) if any(filt) else ()
+    key = (tuple(channels), tuple(ac_flags), deg, K) + ((filt,) if filt else ())
     got = _RJ_CACHE.get(key)
     if got is None:
         # per-bin residual and its Jacobian, symbolic (SX), compiled once (independent of K)
         name = ("qcar_freq_bin_" + "_".join(channels) + "".join("A" if a else "n" for a in ac_flags)
-                + (f"_d{deg}" if deg >= 0 else "_welch"))
+                + (f"_d{deg}" if deg >= 0 else "_welch")
+                + ("_f" + "".join("1" if x else "0" for x in filt) if filt else ""))
         # from the disk cache without building the graph when it is there
-        fbj, how = compiled_for(name, key[:3], lambda: _bin_jacobian(name, channels, ac_flags, deg),
+        fbj, how = compiled_for(name, key[:3] + key[4:],
+                                lambda: _bin_jacobian(name, channels, ac_flags, deg, filt),
                                 (_bin_jacobian, _bin_function, frf_sx))
         got = (_BinMap(fbj, K), how)
         _RJ_CACHE[key] = got
@@ -140,7 +148,7 @@ def _rj_function(channels, ac_flags, deg, K):
 _EV_CACHE: dict[tuple, tuple[object, str]] = {}
 
 
-def _bin_evaluator(channels, ac_flags, deg, K):
+def _bin_evaluator(channels, ac_flags, deg, K, filt=()):
     """What evaluates the fit over ``K`` bins: the hand-written C loop
     (:func:`qcar_id.fit._fdpass.bin_pass`; 60 s at 1 kHz, 1887 bins: 0.7 ms an evaluation
     against 7.6 ms for the mapped CasADi function, ``benchmarks/bench_fdpass.py`` and
@@ -153,20 +161,22 @@ def _bin_evaluator(channels, ac_flags, deg, K):
         ``evaluate(V, pref, table) -> (cost, J'r, J'J column-major, residuals)``, and how
         it was obtained (``"compiled"``, or :func:`_rj_function`'s status).
     """
-    key = (tuple(channels), tuple(ac_flags), deg, K, bool(os.environ.get("QCAR_ID_NO_COMPILE")))
+    filt = tuple(bool(x) for x in filt) if deg >= 0 and any(filt) else ()
+    key = (tuple(channels), tuple(ac_flags), deg, K, bool(os.environ.get("QCAR_ID_NO_COMPILE")), filt)
     got = _EV_CACHE.get(key)
     if got is None:
         from ._fdpass import bin_pass
 
-        bp = bin_pass(channels, ac_flags, deg, K)
-        got = (bp, "compiled") if bp is not None else _rj_function(channels, ac_flags, deg, K)
+        # a filtered transient term: the CasADi bin function (the C loop has none)
+        bp = None if filt else bin_pass(channels, ac_flags, deg, K)
+        got = (bp, "compiled") if bp is not None else _rj_function(channels, ac_flags, deg, K, filt)
         _EV_CACHE[key] = got
     return got
 
 
-def _bin_jacobian(name, channels, ac_flags, deg):
+def _bin_jacobian(name, channels, ac_flags, deg, filt=()):
     """Per bin: cost, gradient ``J'r``, Gauss-Newton ``J'J`` and the residuals (SX)."""
-    fb = _bin_function(channels, ac_flags, deg)
+    fb = _bin_function(channels, ac_flags, deg, filt)
     nc = fb.size1_in(2)
     nd = fb.size1_in(3)
     v = ca.SX.sym("v", _NP + nc)
@@ -302,17 +312,25 @@ class FreqDomainRecord:
         Degree of the transient polynomial.
     label : str
         Record name, for messages.
+    chain : MeasurementChain, optional
+        The record's measurement chain (:mod:`qcar_id.chain`): each channel's model is its
+        source's transfer function times the chain's exact frequency response (the
+        transient term is not filtered: the filter's own end transients count as leakage).
     """
 
     compile_status = "interpreted"
     offset_channels: tuple[str, ...] = ()
 
-    def __init__(self, u, y, scale, fs, channels, ac, band, deg, label="record"):
+    def __init__(self, u, y, scale, fs, channels, ac, band, deg, label="record", chain=None):
         from ..errors import UsageError
 
         self.u, self.y, self.scale, self.fs = u, y, scale, fs
         self.channels = tuple(channels)
         self.ac = ac
+        self.chain = chain if chain is not None and not chain.is_identity else None
+        #: the model output of each channel (its chain's source)
+        self.model_channels = (tuple(c.source for c in self.chain.channels) if self.chain
+                               else self.channels)
         self.deg = deg
         N = u.shape[0]
         self.N = N
@@ -337,6 +355,7 @@ class FreqDomainRecord:
             cols += [U[:, j].real, U[:, j].imag]
         ac_flags = []
         zk = np.exp(-1j * om / fs)
+        Hch = self.chain.frequency_response(f[sel]) if self.chain else None
         for i, ch in enumerate(channels):
             wgt = np.sqrt(2.0 / N) / scale[i]
             if ch in ac:
@@ -348,16 +367,22 @@ class FreqDomainRecord:
                 H = np.ones(K, dtype=complex)
                 inv_wc = 0.0
                 ac_flags.append(False)
+            if Hch is not None:
+                H = H * Hch[i]
             cols += [Y[:, i].real, Y[:, i].imag, H.real, H.imag, np.full(K, inv_wc), np.full(K, wgt)]
         self.ac_flags = tuple(ac_flags)
         table = np.vstack(cols)
         #: the data of this record in the evaluator's layout (handed to each solve)
         self.packed = table.ravel(order="F")
-        self._rj, self.compile_status = _bin_evaluator(self.channels, self.ac_flags, deg, K)
+        #: channels whose transient term goes through the chain's response too
+        self.filt = (tuple(not c.is_identity for c in self.chain.channels) if self.chain
+                     else ())
+        self._rj, self.compile_status = _bin_evaluator(self.model_channels, self.ac_flags, deg, K,
+                                                       self.filt)
         self.nc = self._rj.size1_in(0) - _NP
         self.nv = _NP + self.nc
-        self.kernel = _FreqKernel(self._rj, self.nv, ("frequency", self.channels, self.ac_flags, deg, K,
-                                                       id(self._rj)))
+        self.kernel = _FreqKernel(self._rj, self.nv, ("frequency", self.model_channels, self.ac_flags,
+                                                       deg, K, self.filt, id(self._rj)))
         self.n = 0
         self.n_obs = 2 * K * ny
         self.freqs_hz = f[sel]
@@ -484,15 +509,29 @@ class FreqDomainRecord:
         """
         from ._simpass import fit_free
 
+        motion = [ch in MOTION for ch in self.channels]
+        if self.chain is not None:
+            return self._simulate_chain(V, pref, motion)
         # the time-domain fit's numpy matrices (the same object when this process has them)
         mats = discrete_matrices(1.0 / self.fs, "hermite", self.channels, self.ac)
         Ad, B0, B1, C, D = (np.asarray(x) for x in mats(V[:_NP], pref)[-5:])
-        motion = [ch in MOTION for ch in self.channels]
         # one compiled pass: the normal equations of the same least squares
         got = fit_free(Ad, B0, B1, C, D, self.u, self.y, 1.0 / self.scale, motion)
         if got is not None:
             return got[0]
         return self._simulate_lstsq(Ad, B0, B1, C, D)
+
+    def _simulate_chain(self, V, pref, motion, nfree=None):
+        """:meth:`simulate` through the record's chain (:func:`~qcar_id.fit.tdchain.chained_free_fit`)."""
+        from .tdchain import chained_free_fit
+
+        src = self.chain.sources
+        mats = discrete_matrices(1.0 / self.fs, "hermite", src,
+                                 {k: v for k, v in self.ac.items() if k in src})
+        Ad, B0, B1, C, D = (np.asarray(x) for x in mats(V[:_NP], pref)[-5:])
+        return chained_free_fit(Ad, B0, B1, C, D, self.u, self.y,
+                                1.0 / np.asarray(self.scale, dtype=float), self.chain, motion,
+                                nfree=nfree)[0]
 
     def _simulate_lstsq(self, Ad, B0, B1, C, D):
         """:meth:`simulate` in numpy: the free responses stacked as least-squares columns

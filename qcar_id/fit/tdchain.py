@@ -32,7 +32,7 @@ import numpy as np
 from ._compile import compiled_c
 from ._nummats import discrete_matrices
 
-__all__ = ["ChainedTimeRecord", "model_sensitivities"]
+__all__ = ["ChainedTimeRecord", "chained_free_fit", "model_sensitivities"]
 
 _NP = 7
 
@@ -330,3 +330,76 @@ class ChainedTimeRecord:
     def channel_jtj(self, V, pref, factor) -> np.ndarray:
         """``J' D J`` with channel ``c``'s residuals multiplied by ``factor[c]``."""
         return self.kernel.evaluate(V, self.packed, pref, factor)[2]
+
+
+def chained_free_fit(Ad, B0, B1, C, D, u, y, weight, chain, offset, nfree=None):
+    """Model outputs through ``chain`` with the initial state (and offsets) fitted by linear
+    least squares: what :func:`qcar_id.fit._simpass.fit_free` does for raw outputs.
+
+    The forced response from rest and the free response of each state (``C Ad^k e_i``) of
+    the chain's sources go through the chain (linear: the same operations on every
+    column), the offsets are constant columns added after it; the weighted least squares
+    of the record's channels ``y`` on those columns is solved by its normal equations.
+
+    Parameters
+    ----------
+    Ad, B0, B1, C, D : ndarray
+        Discrete model of ``chain.sources``, SI.
+    u : ndarray, shape (N, 4)
+        Inputs, SI.
+    y : ndarray, shape (N, ny)
+        The record's channels (``chain.channels``), SI.
+    weight : ndarray, shape (ny,)
+        Residual weight of each channel (``1 / rms``).
+    chain : MeasurementChain
+    offset : sequence of bool
+        Per channel, estimate a constant offset.
+    nfree : int, optional
+        Samples over which the free responses are computed (zero after: they have decayed;
+        the chain's filter is run over ``min(N, 3 nfree)`` samples of them). Default all.
+
+    Returns
+    -------
+    ym : ndarray, shape (N, ny)
+    coef : ndarray
+        Initial state (n) then the offsets of the channels with one.
+    """
+    from ._simpass import sim_function
+    from ._simpass import simulate as simulate_c
+    from .timedomain import free_responses, simulate_discrete
+
+    Ad, B0, B1, C, D = (np.ascontiguousarray(x, dtype=float) for x in (Ad, B0, B1, C, D))
+    n = Ad.shape[0]
+    N, ny = y.shape
+    lib = sim_function(n, C.shape[0])
+    y0 = (simulate_c(lib, Ad, B0, B1, C, D, u, np.zeros(n)) if lib is not None else
+          simulate_discrete(Ad, B0, B1, C, D, u, np.zeros(n)))
+    Yc0 = chain.apply(y0)[0]
+    M = N if nfree is None else min(N, 3 * int(nfree))
+    basis = free_responses(Ad, C, M)  # (M, nsrc, n)
+    if nfree is not None and M > nfree:
+        basis[int(nfree):] = 0.0
+    if M < N:  # the filter's end: the free responses are zero there, so is their filtered form
+        Bc = chain.apply(np.zeros((M, len(chain.sources))), basis)[1]
+    else:
+        Bc = chain.apply(y0, basis)[1]
+    off = [j for j in range(ny) if offset[j]]
+    w2 = np.asarray(weight, dtype=float) ** 2
+    r = y - Yc0
+    nt = n + len(off)
+    G = np.zeros((nt, nt))
+    b = np.zeros(nt)
+    G[:n, :n] = np.einsum("kci,kcj,c->ij", Bc, Bc, w2)
+    b[:n] = np.einsum("kci,kc,c->i", Bc, r[:M], w2)
+    for q, c in enumerate(off):
+        G[n + q, n + q] = N * w2[c]
+        G[:n, n + q] = G[n + q, :n] = Bc[:, c, :].sum(axis=0) * w2[c]
+        b[n + q] = r[:, c].sum() * w2[c]
+    # equilibrated: states of mixed units
+    d = np.sqrt(np.maximum(np.diag(G), 1e-300))
+    coef = np.linalg.lstsq(G / np.outer(d, d), b / d, rcond=None)[0] / d
+    ym = Yc0
+    ym[:M] += np.einsum("kci,i->kc", Bc, coef[:n])
+    for q, c in enumerate(off):
+        ym[:, c] += coef[n + q]
+    return ym, coef

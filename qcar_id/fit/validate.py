@@ -283,26 +283,43 @@ def _band_errors(e, y, ym, fs, u_band) -> tuple[list[dict[str, float]], tuple[fl
 
 
 def _simulate(rec: Record, p: QuarterCarParams, channels, hold: str, offsets: bool):
-    """Model outputs from the record's inputs, the initial state (and offsets) by least squares."""
+    """Model outputs from the record's inputs, the initial state (and offsets) by least squares,
+    through the record's measurement chain (:mod:`qcar_id.chain`).
+
+    Returns ``u, y, ym, offsets, notes, warnings``."""
     from ._nummats import discrete_matrices
     from ._simpass import fit_free
-    from .core import prepare_inputs
+    from .core import prepare_inputs, record_chain
     from .options import FitOptions
     from .symbolic import MOTION
     from .timedomain import free_responses, simulate_discrete
 
     u, y, scale, ac, notes = prepare_inputs(rec, FitOptions(channels=tuple(channels)))
     fs = rec.sample_rate_hz
+    off_ch = [c for c in channels if c in MOTION] if offsets else []
+    chain = record_chain(rec, tuple(channels))
+    if not chain.is_identity:
+        # channels filtered or derived on import: the model's outputs, free responses
+        # included, through the same operations (as the fit compared them)
+        from .tdchain import chained_free_fit
+
+        src = chain.sources
+        mats = discrete_matrices(1.0 / fs, hold, src, {k: v for k, v in ac.items() if k in src})
+        _, _, Ad, B0, B1, C, D = (np.asarray(x) for x in mats(np.zeros(7), p.as_array()))
+        ym, coef = chained_free_fit(Ad, B0, B1, C, D, u, y, 1.0 / scale, chain,
+                                    [c in off_ch for c in channels])
+        n = Ad.shape[0]
+        return (u, y, ym, dict(zip(off_ch, (float(v) for v in coef[n:]), strict=True)),
+                notes + list(chain.notes), list(chain.warnings))
     mats = discrete_matrices(1.0 / fs, hold, tuple(channels), ac)
     _, _, Ad, B0, B1, C, D = (np.asarray(x) for x in mats(np.zeros(7), p.as_array()))
     n = Ad.shape[0]
     N = u.shape[0]
-    off_ch = [c for c in channels if c in MOTION] if offsets else []
     # the same least squares from one compiled pass (qcar_id/fit/_simpass.py)
     got = fit_free(Ad, B0, B1, C, D, u, y, 1.0 / scale, [c in off_ch for c in channels])
     if got is not None:
         ym, coef = got
-        return u, y, ym, dict(zip(off_ch, (float(v) for v in coef[n:]), strict=True)), notes
+        return u, y, ym, dict(zip(off_ch, (float(v) for v in coef[n:]), strict=True)), notes, []
     y0 = simulate_discrete(Ad, B0, B1, C, D, u, np.zeros(n))
     basis = free_responses(Ad, C, N)
     cols = [basis[:, :, i].ravel(order="F") for i in range(n)]
@@ -315,7 +332,7 @@ def _simulate(rec: Record, p: QuarterCarParams, channels, hold: str, offsets: bo
     coef, *_ = np.linalg.lstsq(A * wv[:, None], (y - y0).ravel(order="F") * wv, rcond=None)
     ym = y0 + (A @ coef).reshape(N, -1, order="F")
     off = dict(zip(off_ch, (float(v) for v in coef[n:]), strict=True))
-    return u, y, ym, off, notes
+    return u, y, ym, off, notes, []
 
 
 def validate_records(fit, records, *, channels=None, offsets=None, hold=None) -> ValidateResult:
@@ -384,6 +401,7 @@ def validate_records(fit, records, *, channels=None, offsets=None, hold=None) ->
         settings["model_parameters"] = dict(structure.values)
     findings = check_records(recs, p, chans, detrend=offs)
     out, signals, notes = [], [], []
+    chain_warnings: list[str] = []
     quality, whiteness, data = [], [], {}
     for rec in recs:
         if extended:
@@ -392,7 +410,8 @@ def validate_records(fit, records, *, channels=None, offsets=None, hold=None) ->
             u, y, ym, off, nts = simulate_record_extended(rec, p, structure, chans, offsets=offs,
                                                           substeps=int(st.get("substeps") or 4))
         else:
-            u, y, ym, off, nts = _simulate(rec, p, chans, hold, offs)
+            u, y, ym, off, nts, wns = _simulate(rec, p, chans, hold, offs)
+            chain_warnings += wns
         notes += nts
         band = default_band(u, rec.sample_rate_hz)
         inputs = {nm: u[:, i] for i, nm in ((0, "w"), (2, "F_d"), (3, "F_c")) if np.any(u[:, i])}
@@ -425,7 +444,7 @@ def validate_records(fit, records, *, channels=None, offsets=None, hold=None) ->
     verdict = judge(quality, whiteness, at_bound=st["at_bound"], checks=[f.to_dict() for f in findings],
                     channel_data=data, given={"detrend": offs, "wide": False, "channels": chans},
                     doubts=doubts)
-    warnings = []
+    warnings = list(dict.fromkeys(chain_warnings))
     line = verdict_line(verdict, "validation")
     if line:
         warnings.append(line)

@@ -111,12 +111,15 @@ class WelchFreqDomainRecord(FreqDomainRecord):
     """
 
     def __init__(self, u, y, scale, fs, channels, ac, band, nperseg, label="record",
-                 weights="white"):
+                 weights="white", chain=None):
         from ..errors import UsageError
 
         self.u, self.y, self.scale, self.fs = u, y, scale, fs
         self.channels = tuple(channels)
         self.ac = ac
+        self.chain = chain if chain is not None and not chain.is_identity else None
+        self.model_channels = (tuple(c.source for c in self.chain.channels) if self.chain
+                               else self.channels)
         self.deg = -1  # no transient term: leakage of the windowed segments
         N = u.shape[0]
         self.N = N
@@ -170,6 +173,7 @@ class WelchFreqDomainRecord(FreqDomainRecord):
         for j in range(4):
             rows += [Rf[:, j].real, Rf[:, j].imag]
         ac_flags = []
+        Hch = self.chain.frequency_response(f) if self.chain else None
         for i, ch in enumerate(self.channels):
             if ch in ac:
                 b, a, _fc = ac[ch]
@@ -178,6 +182,8 @@ class WelchFreqDomainRecord(FreqDomainRecord):
             else:
                 H = np.ones(K, dtype=complex)
                 ac_flags.append(False)
+            if Hch is not None:  # the chain's exact response (its end transients: leakage)
+                H = H * Hch[i]
             Hp = np.repeat(H, m)
             rows += [Rf[:, 4 + i].real, Rf[:, 4 + i].imag, Hp.real, Hp.imag, np.zeros(KP),
                      np.repeat(wgt[:, i], m)]
@@ -185,10 +191,10 @@ class WelchFreqDomainRecord(FreqDomainRecord):
         self.packed = np.vstack(rows).ravel(order="F")
         self.K = KP  # rows of the bin table (pseudo-bins)
         self.n_bins = K
-        self._rj, self.compile_status = _bin_evaluator(self.channels, self.ac_flags, self.deg, KP)
+        self._rj, self.compile_status = _bin_evaluator(self.model_channels, self.ac_flags, self.deg, KP)
         self.nc = self._rj.size1_in(0) - _NP
         self.nv = _NP + self.nc
-        self.kernel = _FreqKernel(self._rj, self.nv, ("welch", self.channels, self.ac_flags, KP,
+        self.kernel = _FreqKernel(self._rj, self.nv, ("welch", self.model_channels, self.ac_flags, KP,
                                                        id(self._rj)))
         self.n = 0
         #: real observations of the band in the record's full DFT, per channel
@@ -230,11 +236,13 @@ class WelchFreqDomainRecord(FreqDomainRecord):
         from ._simpass import fit_free
         from .timedomain import free_responses
 
+        M = min(self.N, self.nperseg)
+        if self.chain is not None:
+            return self._simulate_chain(V, pref, [ch in MOTION for ch in self.channels], nfree=M)
         mats = discrete_matrices(1.0 / self.fs, "hermite", self.channels, self.ac)
         Ad, B0, B1, C, D = (np.asarray(x) for x in mats(V[:_NP], pref)[-5:])
         n = Ad.shape[0]
         ny = len(self.channels)
-        M = min(self.N, self.nperseg)
         # the same sums in one compiled pass (the state's over M samples)
         got = fit_free(Ad, B0, B1, C, D, self.u, self.y,
                        1.0 / np.asarray(self.scale, dtype=float),
