@@ -412,7 +412,7 @@ def kernel_problem(structure, names, ne, nh, substeps, channels, records, offset
 
 
 def output_block_function(extensions, names, ne: int, nh: int, substeps: int, sources,
-                          tau_cols=(), L: int = _BLOCK) -> ca.Function:
+                          tau_cols=(), param_dirs: bool = True, L: int = _BLOCK) -> ca.Function:
     """``(acc, data) -> (acc, out)``: ``L`` samples of the model outputs ``sources`` and their
     forward sensitivities, for the measurement chain to act on.
 
@@ -425,13 +425,15 @@ def output_block_function(extensions, names, ne: int, nh: int, substeps: int, so
     ``tau_cols`` (the input delays: the delayed stage inputs are computed outside for the
     current delay and come with their slope); ``out`` per sample the outputs at the start
     of the sample (``len(sources)``) and their sensitivities ``(len(sources) x nS,
-    column-major)``.
+    column-major)``.  Without ``param_dirs`` the sensitivities are to the initial state only
+    (``nS = 4``; ``validate``, which fits nothing else).
     """
     structure = ModelStructure(tuple(extensions), {})
-    tau_cols = tuple(int(c) for c in tau_cols)
+    tau_cols = tuple(int(c) for c in tau_cols) if param_dirs else ()
     nt = len(tau_cols)
     npp = _NP + ne
-    nS = npp + 4
+    pd = npp if param_dirs else 0  # parameter directions
+    nS = pd + 4
     nth = npp + nh
     K = 2 * substeps + 1
     x = ca.SX.sym("x", 4)
@@ -440,7 +442,8 @@ def output_block_function(extensions, names, ne: int, nh: int, substeps: int, so
     dth = ca.SX.sym("dth", npp)
     dt = ca.SX.sym("dt")
     th = {n: th_v[i] for i, n in enumerate(names)}
-    Dth = ca.vertcat(ca.horzcat(ca.diag(dth), ca.SX.zeros(npp, 4)), ca.SX.zeros(nh, nS))
+    Dth = (ca.vertcat(ca.horzcat(ca.diag(dth), ca.SX.zeros(npp, 4)), ca.SX.zeros(nh, nS))
+           if param_dirs else ca.SX.zeros(nth, nS))
 
     def Du(d):  # an input's derivative in the scaled parameters, as columns of nS
         M = ca.SX.zeros(4, nS)
@@ -461,8 +464,8 @@ def output_block_function(extensions, names, ne: int, nh: int, substeps: int, so
     k4 = f(x + h * k3, ub)
     xn = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
     Sn = ca.jtimes(xn, ca.vertcat(x, th_v, ua, um, ub), ca.vertcat(S, Dth, Du(da), Du(dm), Du(db)))
-    S0 = Sn[:, npp:]  # flush the decaying initial-state sensitivities before they turn subnormal
-    Sn = ca.horzcat(Sn[:, :npp], ca.if_else(ca.fabs(S0) < 1e-200, 0, S0))
+    S0 = Sn[:, pd:]  # flush the decaying initial-state sensitivities before they turn subnormal
+    Sn = ca.horzcat(Sn[:, :pd], ca.if_else(ca.fabs(S0) < 1e-200, 0, S0))
     sub = ca.Function("qcar_ext_osub", [x, S, ua, um, ub, da, dm, db, th_v, dth, dt], [xn, Sn],
                       {"cse": True})
     _, outs = _outputs(x, tuple(ua[i] for i in range(4)), th, structure)
@@ -496,16 +499,17 @@ def output_block_function(extensions, names, ne: int, nh: int, substeps: int, so
             xm, Sm = sub(xm, Sm, a_, m_, b_, da_, dm_, db_, thm, dthm, dtm)
     res = ca.vertcat(xm, ca.vec(Sm), thm, dthm, dtm)
     tag = hashlib.sha256(repr(("out", tuple(extensions), tuple(names), ne, nh, substeps,
-                               tuple(sources), tau_cols, L)).encode()).hexdigest()[:10]
+                               tuple(sources), tau_cols, param_dirs, L)).encode()).hexdigest()[:10]
     return ca.Function(f"qcar_ext_oblk_{tag}", [acc, data], [res, ca.vertcat(*ys)])
 
 
 _OFOLDS: dict[tuple, tuple[ca.Function, ca.Function, str]] = {}
 
 
-def _output_chunks(extensions, names, ne, nh, substeps, sources, tau_cols):
+def _output_chunks(extensions, names, ne, nh, substeps, sources, tau_cols, param_dirs=True):
     """The compiled output block in chunks of :data:`_CHUNK` and :data:`_TAIL` samples (cached)."""
-    key = (tuple(extensions), tuple(names), ne, nh, substeps, tuple(sources), tuple(tau_cols))
+    key = (tuple(extensions), tuple(names), ne, nh, substeps, tuple(sources), tuple(tau_cols),
+           bool(param_dirs))
     if key not in _OFOLDS:
         blk, how = compiled(output_block_function(*key))
         tail = _last_state(blk, _LEVELS[0])
@@ -618,6 +622,7 @@ class _ChainRecord:
     """One record's part of the evaluation through its measurement chain (no data)."""
 
     def __init__(self, folds, npp, no, nsrc, nt):
+        # npp: the parameter directions (0 when only the initial state and offsets are local)
         self.folds, self.npp, self.no, self.nsrc, self.nt = folds, npp, no, nsrc, nt
         self.nS = npp + 4
         self.nv = self.nS + no
@@ -745,17 +750,22 @@ def _chain_data(u, us, y, scale, xsc, dt, chain, substeps, S, tau_in, tau_out, o
             "out": np.empty((Np, nsrc * (1 + nS))), "nchunks": nchunks}
 
 
-def record_kernel(structure, names, ne, nh, substeps, u, y, scale, xsc, dt, chain, S, offsets):
+def record_kernel(structure, names, ne, nh, substeps, u, y, scale, xsc, dt, chain, S, offsets,
+                  param_dirs: bool = True):
     """One record's evaluator through its chain and its data (arguments as :class:`ChainProblem`),
-    and how the code was obtained (``"compiled"``, ``"cached"`` or ``"interpreted"``)."""
+    and how the code was obtained (``"compiled"``, ``"cached"`` or ``"interpreted"``).
+
+    Without ``param_dirs`` the local variables are the initial state and the offsets only
+    (the parameters given, as ``validate`` has them).
+    """
     names = tuple(names)
-    npp = _NP + ne
+    npp = _NP + ne if param_dirs else 0
     tau_in = tuple((ch, names.index(f"tau_{ch}")) for ch in ("w", "F_d", "F_c")
                    if ch in structure.delays)
     tau_cols = tuple(i for _, i in tau_in if i < npp)  # the fitted ones get a direction
     sources = chain.sources
     big, tail, how = _output_chunks(structure.extensions, names, ne, nh, substeps, sources,
-                                    tau_cols)
+                                    tau_cols, param_dirs)
     K = 2 * substeps + 1
     us = stage_inputs(u, dt, substeps).T.reshape(-1, K, 4)
     tau_out = tuple((c.delay, names.index(c.delay)) for c in chain.channels if c.delay)

@@ -26,7 +26,7 @@ __all__ = ["simulate_record_extended"]
 
 _MOTION = ("a_s", "a_u", "x_s", "x_u")
 #: Gauss-Newton iterations on the initial state (and offsets) at most; it stops when the step
-#: is below 1e-12 of the state scale (the sensitivity is nearly constant: two or three).
+#: is below 1e-9 of the state scale (the sensitivity is nearly constant: two or three).
 _GN_ITER = 8
 
 
@@ -99,15 +99,14 @@ def simulate_record_extended(rec, p: QuarterCarParams, structure: ModelStructure
     off_ch = tuple(c for c in chans if c in _MOTION) if offsets else ()
     xsc = state_scale(u)
     kern, data, _ = record_kernel(structure, names, 0, len(ext), int(substeps), u, y, scale, xsc, dt,
-                                  chain, S, off_ch)
+                                  chain, S, off_ch, param_dirs=False)
     th, dth = cvec, cvec[:len(PARAM_NAMES)]  # the parameters as they are (scaled variables 0)
-    V = np.zeros(kern.nv)
-    loc = np.arange(len(PARAM_NAMES), kern.nv)  # the initial state and the offsets
+    V = np.zeros(kern.nv)  # the initial state (units of xsc) and the offsets (of the RMS)
     for _ in range(_GN_ITER):
         _, g, H, _ = kern.evaluate(V, data, th, dth)
-        step = np.linalg.lstsq(H[np.ix_(loc, loc)], -g[loc], rcond=None)[0]
-        V[loc] += step
-        if np.max(np.abs(step)) < 1e-12:
+        step = np.linalg.lstsq(H, -g, rcond=None)[0]
+        V += step
+        if np.max(np.abs(step)) < 1e-9:  # the figures then move by far less than 1e-9
             break
     _, _, _, ym = kern.evaluate(V, data, th, dth, keep=True)
     coef = {c: float(scale[chans.index(c)] * V[kern.nS + i]) for i, c in enumerate(off_ch)}
