@@ -11,7 +11,13 @@ object built from an older one.
 Without a working compiler the interpreted function is used (same numbers,
 slower); set ``QCAR_ID_NO_COMPILE=1`` to force that.
 :func:`compiled_c` does the same for a hand-written C source (loaded with
-:mod:`ctypes`; ``None`` without a compiler, the caller then falls back to CasADi);
+:mod:`ctypes`; ``None`` without a compiler, the caller then falls back to CasADi).
+Those sources, the loops that do not depend on the model, are real files of the package,
+``qcar_id/fit/csrc/*.c`` (package data, read by :func:`c_source`), compiled at first use
+rather than when the package is built: each object is specialised for its sizes
+(``#define`` lines put before the file, so the loops unroll) and, with ``native=True``,
+for the CPU it runs on, which a wheel built once cannot know; the wheel stays
+platform-independent and installs without a compiler;
 with ``native=True`` it is built for this machine's instruction set
 (``-march=native``), the object's name holding a hash of the CPU's identification
 and flags (:func:`_machine`), so a cache shared between machines never loads one
@@ -40,7 +46,8 @@ from pathlib import Path
 
 import casadi as ca
 
-__all__ = ["cache_dir", "code_version", "compiled", "compiled_c", "compiled_for", "function_key"]
+__all__ = ["c_source", "cache_dir", "code_version", "compiled", "compiled_c", "compiled_for",
+           "function_key"]
 
 _LOADED: dict[str, ca.Function] = {}
 
@@ -151,6 +158,19 @@ def _cc_shared(cc: str, flags, write, so: Path) -> bool:
     except (OSError, subprocess.SubprocessError):
         return False
     return True
+
+
+def c_source(name: str) -> str:
+    """The text of the package's C file ``qcar_id/fit/csrc/<name>`` (package data).
+
+    The loops that do not depend on the model (the time-domain pass, the simulation of a
+    fit's result, the pass over the DFT bins) are real ``.c`` files, shipped in the wheel
+    and read here; the sizes they are specialised for come as ``#define`` lines before
+    them (:func:`compiled_c`).
+    """
+    from importlib.resources import files
+
+    return files(__package__).joinpath("csrc", name).read_text(encoding="utf-8")
 
 
 _SOURCES: dict[str, str] = {}
