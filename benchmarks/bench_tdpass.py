@@ -52,10 +52,11 @@ _SCALAR = r"""
    acc: cost, g (QM), H (QY x QM x QM: each channel's J'J, upper triangle), sum w J (QY x QM),
    sum w e (QY), sum w^2 (QY). */
 #include <math.h>
+#include <stdint.h>
 #define NP 7
 #define W (8 + 2 * QY)
 
-int qcar_td_pass(long nrow, const double *Ad, const double *B0, const double *B1,
+int qcar_td_pass(int64_t nrow, const double *Ad, const double *B0, const double *B1,
                  const double *C, const double *D, const double *dAd, const double *dB0,
                  const double *dB1, const double *dC, const double *dD, const double *yoff,
                  const double *data, double *xi_io, double *S_io, double *acc)
@@ -64,7 +65,7 @@ int qcar_td_pass(long nrow, const double *Ad, const double *B0, const double *B1
     double *cost = acc, *g = acc + 1, *H = acc + 1 + QM, *sWJ = H + QY * QM * QM;
     double *sWe = sWJ + QY * QM, *sW2 = sWe + QY;
     int i, j, l, c;
-    long k;
+    int64_t k;
     for (i = 0; i < QN; ++i) x[i] = xi_io[i];
     for (i = 0; i < QN * QM; ++i) S[i] = S_io[i];
     for (k = 0; k < nrow; ++k) {
@@ -137,7 +138,7 @@ def _wrap(lib):
 
     cf = lib.qcar_td_pass
     cf.restype = ctypes.c_int
-    cf.argtypes = [ctypes.c_long] + [ctypes.c_void_p] * 15
+    cf.argtypes = [ctypes.c_int64] + [ctypes.c_void_p] * 15
     return lambda nrow, *a: cf(nrow, *(x.ctypes.data for x in a))
 
 

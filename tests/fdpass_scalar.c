@@ -7,6 +7,7 @@
    omega, sigma, W, Wdot, F_d, F_c (re, im), per channel Y (re, im), H (re, im),
    1/omega_c, weight.  acc: cost, g (NV), H (NV x NV, upper triangle, row-major).
    res: per bin and channel, re and im. */
+#include <stdint.h>
 #define NP 7
 #define ND (10 + 6 * QY)
 
@@ -21,7 +22,7 @@ static inline cx dvd(cx a, cx b) {
     return mk((a.re * b.re + a.im * b.im) / d, (a.im * b.re - a.re * b.im) / d);
 }
 
-int qcar_fd_pass(long K, const double *V, const double *pref, const double *table,
+int qcar_fd_pass(int64_t K, const double *V, const double *pref, const double *table,
                  double *acc, double *res)
 {
     double th[NP];
@@ -31,7 +32,7 @@ int qcar_fd_pass(long K, const double *V, const double *pref, const double *tabl
     double gl[QY][MM], Hl[QY][MM * MM], Sl[QY][2 * NCMAX + 1];
     double *cost = acc, *g = acc + 1, *H = acc + 1 + NV;
     int p, c, a, b, m, q0[QY];
-    long k;
+    int64_t k;
     for (c = 0; c < QY; ++c) {
         for (a = 0; a < MM; ++a) gl[c][a] = 0.0;
         for (a = 0; a < MM * MM; ++a) Hl[c][a] = 0.0;

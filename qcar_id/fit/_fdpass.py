@@ -136,7 +136,7 @@ def _entry(lib, ny, ncf):
     """``BinPass``'s first arguments for the loop in the shared object ``lib``."""
     cf = lib.qcar_fd_pass
     cf.restype = ctypes.c_int
-    cf.argtypes = [ctypes.c_long] + [ctypes.c_void_p] * 5
+    cf.argtypes = [ctypes.c_int64] + [ctypes.c_void_p] * 5
     return cf, lib, ny, 7 + 2 * sum(ncf)
 
 

@@ -57,7 +57,9 @@ def _lib(n: int, ny: int):
     if key not in _LIBS:
         lib = compiled_c(f"qcar_sim_n{n}_y{ny}", f"#define QN {n}\n#define QY {ny}\n" + _SOURCE)
         if lib is not None:
-            vp, lg = ctypes.c_void_p, ctypes.c_long
+            # sizes, strides and the index arrays are int64_t in C and int64 here (a C
+            # ``long`` is 32 bits on Windows)
+            vp, lg = ctypes.c_void_p, ctypes.c_int64
             lib.qcar_sim_run.argtypes = [lg] + [vp] * 6 + [lg, vp, vp]
             lib.qcar_sim_normal.argtypes = [lg] + [vp] * 6 + [lg, vp, lg] + [vp] * 5 + [lg, vp]
             lib.qcar_sim_free.argtypes = [lg, vp, vp, vp, vp]

@@ -72,7 +72,7 @@ def _wrap(lib):
     """The Python callable of the loop in the shared object ``lib`` (checks its arrays)."""
     cf = lib.qcar_td_pass
     cf.restype = ctypes.c_int
-    cf.argtypes = [ctypes.c_long] + [ctypes.c_void_p] * 15
+    cf.argtypes = [ctypes.c_int64] + [ctypes.c_void_p] * 15
 
     # the previous call's arrays (weakly: a record's data is not kept alive) and addresses:
     # a pass over a record calls this once per chunk with the same matrices, and numpy's

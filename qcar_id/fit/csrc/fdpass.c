@@ -12,6 +12,7 @@
    gave it, in the same order (its structural zeros included): no sum is split across
    lanes, so the numbers are that loop's to the bit. */
 #include <math.h>
+#include <stdint.h>
 #include <string.h>
 #define NP 7
 #define ND (10 + 6 * QY)
@@ -61,7 +62,7 @@ static inline vc vmuls(vc a, cx b) { return vmk(a.re * b.re - a.im * b.im, a.re 
 static inline vc vscl(vc a, vd t) { return vmk(a.re * t, a.im * t); }
 static inline vd bc(double x) { vd r; for (int i = 0; i < VW; ++i) r[i] = x; return r; }
 
-int qcar_fd_pass(long K, const double *V, const double *pref, const double *table,
+int qcar_fd_pass(int64_t K, const double *V, const double *pref, const double *table,
                  double *acc, double *res)
 {
     double th[PW] __attribute__((aligned(64)));
@@ -78,7 +79,7 @@ int qcar_fd_pass(long K, const double *V, const double *pref, const double *tabl
     double gl[QY][MM], Hl[QY][MM * MM], Sl[QY][2 * NCMAX + 1];
     double *cost = acc, *g = acc + 1, *H = acc + 1 + NV;
     int p, c, a, b, m, v, q0[QY];
-    long k;
+    int64_t k;
     memset(gp, 0, sizeof gp);
     memset(Hp, 0, sizeof Hp);
     memset(ge, 0, sizeof ge);

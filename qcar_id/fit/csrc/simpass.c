@@ -2,6 +2,7 @@
    xi+ = Ad xi + B0 u_k + B1 u_k+1 (u_N = u_N-1), y = C xi + D u_k; matrices row-major,
    u and y rows su and sy doubles apart (views of wider tables). */
 #include <math.h>
+#include <stdint.h>
 #define NI 4
 #define QM (QN + QY)
 #define BLOCK 1024
@@ -34,11 +35,11 @@ static void output(const double *C, const double *D, const double *x, const doub
 }
 
 /* the outputs from state x_io (updated to the state after the last sample) */
-int qcar_sim_run(long N, const double *Ad, const double *B0, const double *B1, const double *C,
-                 const double *D, const double *u, long su, double *x_io, double *y)
+int qcar_sim_run(int64_t N, const double *Ad, const double *B0, const double *B1, const double *C,
+                 const double *D, const double *u, int64_t su, double *x_io, double *y)
 {
     double x[QN];
-    long k;
+    int64_t k;
     int i;
     for (i = 0; i < QN; ++i) x[i] = x_io[i];
     for (k = 0; k < N; ++k) {
@@ -58,15 +59,15 @@ int qcar_sim_run(long N, const double *Ad, const double *B0, const double *B1, c
    N / BLOCK + BLOCK instead of N).  The free-response columns cover the first nfree samples;
    kdead: the samples after which they were dropped (nfree, or fewer where they had decayed
    below 1e-30 of their start). */
-int qcar_sim_normal(long N, const double *Ad, const double *B0, const double *B1,
-                    const double *C, const double *D, const double *u, long su,
-                    const double *ym, long sy, const double *w, const long *osel, double *y0,
-                    double *G, double *b, long nfree, long *kdead)
+int qcar_sim_normal(int64_t N, const double *Ad, const double *B0, const double *B1,
+                    const double *C, const double *D, const double *u, int64_t su,
+                    const double *ym, int64_t sy, const double *w, const int64_t *osel, double *y0,
+                    double *G, double *b, int64_t nfree, int64_t *kdead)
 {
     /* P = C Ad^k: row c holds channel c's free responses to the n unit initial states */
     double x[QN], P[QY * QN], Pn[QY * QN], Gb[QM * QM], bb[QM], thr[QY];
     int i, j, l, c, live = 1;
-    long k, k0;
+    int64_t k, k0;
     for (i = 0; i < QN; ++i) x[i] = 0.0;
     for (i = 0; i < QY * QN; ++i) P[i] = C[i];
     for (c = 0; c < QY; ++c) {
@@ -79,7 +80,7 @@ int qcar_sim_normal(long N, const double *Ad, const double *B0, const double *B1
     for (i = 0; i < QM * QM; ++i) G[i] = 0.0;
     for (i = 0; i < QM; ++i) b[i] = 0.0;
     for (k0 = 0; k0 < N; k0 += BLOCK) {
-        long k1 = k0 + BLOCK < N ? k0 + BLOCK : N;
+        int64_t k1 = k0 + BLOCK < N ? k0 + BLOCK : N;
         for (i = 0; i < QM * QM; ++i) Gb[i] = 0.0;
         for (i = 0; i < QM; ++i) bb[i] = 0.0;
         for (k = k0; k < k1; ++k) {
@@ -93,7 +94,7 @@ int qcar_sim_normal(long N, const double *Ad, const double *B0, const double *B1
             for (c = 0; c < QY; ++c) {
                 double r = yk[c] - y0k[c], w2 = w[c] * w[c];
                 const double *a = P + c * QN;
-                long o = osel[c];
+                int64_t o = osel[c];
                 if (live)
                     for (j = 0; j < QN; ++j) {
                         double p = w2 * a[j];
@@ -134,11 +135,11 @@ int qcar_sim_normal(long N, const double *Ad, const double *B0, const double *B1
 }
 
 /* y_k += C Ad^k z (z updated to Ad^N z): the free response of the fitted initial state */
-int qcar_sim_free(long N, const double *Ad, const double *C, double *z_io, double *y)
+int qcar_sim_free(int64_t N, const double *Ad, const double *C, double *z_io, double *y)
 {
     double z[QN], zn[QN];
     int i, l, c, live = 1;
-    long k;
+    int64_t k;
     for (i = 0; i < QN; ++i) z[i] = z_io[i];
     for (k = 0; k < N && live; ++k) {
         for (c = 0; c < QY; ++c) {

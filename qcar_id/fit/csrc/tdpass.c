@@ -11,6 +11,7 @@
    in the same order as a scalar loop over the columns would give it: no sum is split
    across lanes, and a zero pad only ever adds +0.0. */
 #include <math.h>
+#include <stdint.h>
 #include <string.h>
 #define NP 7
 #define W (8 + 2 * QY)
@@ -34,7 +35,7 @@ typedef double vd __attribute__((vector_size(VW * 8), may_alias));
 /* lane of external column j */
 #define LANE(j) ((j) < NP ? (j) : PW + (j) - NP)
 
-int qcar_td_pass(long nrow, const double *Ad, const double *B0, const double *B1,
+int qcar_td_pass(int64_t nrow, const double *Ad, const double *B0, const double *B1,
                  const double *C, const double *D, const double *dAd, const double *dB0,
                  const double *dB1, const double *dC, const double *dD, const double *yoff,
                  const double *data, double *xi_io, double *S_io, double *acc)
@@ -51,7 +52,7 @@ int qcar_td_pass(long nrow, const double *Ad, const double *B0, const double *B1
     double *cost = acc, *g = acc + 1, *Ha = acc + 1 + QM, *sWJ = Ha + QY * QM * QM;
     double *sWe = sWJ + QY * QM, *sW2 = sWe + QY;
     int i, j, l, c, v;
-    long k;
+    int64_t k;
     memset(DZ, 0, sizeof DZ);
     memset(DY, 0, sizeof DY);
     memset(SS, 0, sizeof SS);
