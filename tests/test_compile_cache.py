@@ -106,3 +106,86 @@ def test_the_code_version_follows_the_builders_code(tmp_path, monkeypatch):
     mod.write_text("def build():\n    return 2\n")
     monkeypatch.setattr(_compile, "_SOURCES", {})  # a new process reads the file again
     assert _compile.code_version(qcar_cache_probe.build) != v1
+
+
+def test_the_key_holds_platform_architecture_and_compiler_version(monkeypatch):
+    import platform
+    import shutil
+
+    cc = _compile._compiler()
+    if cc is None:
+        pytest.skip("no C compiler")
+    path = shutil.which(cc)
+    line = subprocess.run([path, "--version"], capture_output=True, text=True).stdout.splitlines()[0]
+    assert _compile.toolchain() == f"{sys.platform}|{platform.machine()}|{path}|{line.strip()}"
+    monkeypatch.setenv("QCAR_ID_CC", "")  # no compiler
+    assert _compile.toolchain().endswith("|none|none")
+
+
+def _with_version(monkeypatch, version):
+    """This process's compiler as if ``cc --version`` had said ``version``."""
+    import shutil
+
+    path = shutil.which(_compile._compiler())
+    monkeypatch.setitem(_compile._TOOLCHAIN, path, f"{sys.platform}|x|{path}|{version}")
+
+
+def test_another_compiler_version_gives_another_object(tmp_path, monkeypatch):
+    import casadi as ca
+
+    if _compile._compiler() is None:
+        pytest.skip("no C compiler")
+    monkeypatch.setenv("QCAR_ID_CACHE", str(tmp_path))
+    src = "double qcar_twice(double x) { return 2.0 * x; }\n"
+    x = ca.SX.sym("x")
+    fn = ca.Function("qcar_probe", [x], [2 * x])
+    keys, names = [], []
+    for version in ("gcc (A) 12.2.0", "gcc (A) 13.1.0"):
+        _with_version(monkeypatch, version)
+        keys.append(_compile.function_key(fn))
+        assert _compile.compiled_c("twice", src) is not None
+        names.append({p.name for p in tmp_path.glob("twice-*.so")})
+    assert keys[0] != keys[1]
+    assert len(names[0]) == 1 and len(names[1]) == 2  # the second version built its own
+    # compiled_for too: one entry per compiler version
+    for version in ("gcc (A) 12.2.0", "gcc (A) 13.1.0"):
+        _with_version(monkeypatch, version)
+        got, how = _compile.compiled_for("qcar_probe", (1,), lambda: fn, ())
+        assert how == "compiled" and float(got(1.5)) == 3.0
+    assert len(list(tmp_path.glob("qcar_probe-s*.so"))) == 2
+
+
+def test_a_failed_marker_of_another_compiler_does_not_block_this_one(tmp_path, monkeypatch):
+    if _compile._compiler() is None:
+        pytest.skip("no C compiler")
+    monkeypatch.setenv("QCAR_ID_CACHE", str(tmp_path))
+    monkeypatch.setattr(_compile, "_MACHINE", ["dddd3333dddd3333"])
+    src = "double qcar_twice(double x) { return 2.0 * x; }\n"
+    native = _compile._CFLAGS_NATIVE
+    refused = ("-fno-such-flag-qcar",) + _compile._CFLAGS_C
+    tried = []  # the flags of each build the cache asked the compiler for
+    real = _compile._cc_shared
+    monkeypatch.setattr(_compile, "_cc_shared",
+                        lambda cc, flags, *a: tried.append(flags) or real(cc, flags, *a))
+    # compiler A refuses the native flags: the portable object, the refusal recorded
+    _with_version(monkeypatch, "cc (A) 1.0")
+    monkeypatch.setattr(_compile, "_CFLAGS_NATIVE", refused)
+    assert _compile.compiled_c("twice", src, native=True) is not None
+    assert len(list(tmp_path.glob("twice-dddd*.failed"))) == 1
+    assert not list(tmp_path.glob("twice-dddd*.so")) and tried == [refused, _compile._CFLAGS_C]
+    # A again (a new process: nothing loaded): its marker holds, the native build not tried
+    monkeypatch.setattr(_compile, "_LOADED_C", {})
+    tried.clear()
+    assert _compile.compiled_c("twice", src, native=True) is not None
+    assert tried == []
+    # compiler B, same flags, same machine: tries the native build (and records its own
+    # refusal) instead of taking A's marker for its own
+    _with_version(monkeypatch, "cc (B) 2.0")
+    assert _compile.compiled_c("twice", src, native=True) is not None
+    assert tried == [refused, _compile._CFLAGS_C]
+    assert len(list(tmp_path.glob("twice-dddd*.failed"))) == 2
+    # compiler C, whose native flags work: its native object, A's and B's markers beside it
+    _with_version(monkeypatch, "cc (C) 3.0")
+    monkeypatch.setattr(_compile, "_CFLAGS_NATIVE", native)
+    assert _compile.compiled_c("twice", src, native=True) is not None
+    assert len(list(tmp_path.glob("twice-dddd*.so"))) == 1

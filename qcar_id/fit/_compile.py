@@ -5,9 +5,12 @@ the per-sample step of the time-domain fit runs 60 000 times per evaluation,
 so it is generated as C (``casadi.CodeGenerator``), compiled with the system C
 compiler and loaded with ``casadi.external``.  The shared object is stored
 under ``$QCAR_ID_CACHE`` (default ``~/.cache/qcar-id``) named by the SHA-256 of
-the Function's serialisation (:func:`function_key`), so later runs (and other
-processes) load it in milliseconds, and a changed function never loads an
-object built from an older one.
+the Function's serialisation and of the toolchain (platform, architecture, compiler
+version: :func:`toolchain`; :func:`function_key`), so later runs (and other
+processes) load it in milliseconds, a changed function never loads an
+object built from an older one, and no process loads one another toolchain built.
+The compiler is ``$QCAR_ID_CC`` when set (empty or not found: none), else the first of
+``$CC``, ``cc``, ``gcc``, ``clang`` on PATH (:func:`_compiler`).
 Without a working compiler the interpreted function is used (same numbers,
 slower); set ``QCAR_ID_NO_COMPILE=1`` to force that.
 :func:`compiled_c` does the same for a hand-written C source (loaded with
@@ -46,8 +49,8 @@ from pathlib import Path
 
 import casadi as ca
 
-__all__ = ["c_source", "cache_dir", "code_version", "compiled", "compiled_c", "compiled_for",
-           "function_key"]
+__all__ = ["COMPILERS", "c_source", "cache_dir", "code_version", "compiled", "compiled_c",
+           "compiled_for", "function_key", "toolchain"]
 
 _LOADED: dict[str, ca.Function] = {}
 
@@ -64,11 +67,63 @@ def cache_dir() -> Path:
     return Path(base) if base else Path.home() / ".cache" / "qcar-id"
 
 
+#: the compilers looked for on PATH, in order, after ``$CC``
+COMPILERS = ("cc", "gcc", "clang")
+
+
 def _compiler() -> str | None:
-    for cc in (os.environ.get("CC"), "cc", "gcc", "clang"):
+    """The C compiler this process uses, or ``None``.
+
+    ``$QCAR_ID_CC`` alone when it is set (a name on PATH or a path; empty, or not found:
+    no compiler, as on a machine without one), else the first of ``$CC``, ``cc``, ``gcc``
+    and ``clang`` found on PATH.
+    """
+    forced = os.environ.get("QCAR_ID_CC")
+    if forced is not None:
+        return forced if forced and shutil.which(forced) else None
+    for cc in (os.environ.get("CC"), *COMPILERS):
         if cc and shutil.which(cc):
             return cc
     return None
+
+
+_TOOLCHAIN: dict[str, str] = {}
+
+
+def toolchain(cc: str | None = None) -> str:
+    """The platform, the architecture and the compiler's version, as one line of the cache key.
+
+    Parameters
+    ----------
+    cc : str, optional
+        The compiler (default :func:`_compiler`'s).
+
+    Returns
+    -------
+    str
+        ``platform|machine|compiler path|first line of `cc --version```` (``none`` for the
+        compiler without one); the version is asked once per process and compiler (about
+        2 ms).  Every object in the cache and every ``.failed`` marker is named by a hash
+        that includes it, so a cache shared between machines, or kept across an upgrade of
+        the compiler, never loads an object another toolchain built, and a build that
+        failed with one compiler is tried again with another.
+    """
+    import platform
+
+    cc = _compiler() if cc is None else cc
+    path = (shutil.which(cc) or cc) if cc else "none"
+    if path not in _TOOLCHAIN:
+        version = "none"
+        if cc:
+            try:
+                out = subprocess.run([path, "--version"], capture_output=True, text=True,
+                                     timeout=60)
+                lines = (out.stdout or out.stderr).strip().splitlines()
+                version = lines[0].strip() if lines else f"unknown (exit {out.returncode})"
+            except (OSError, subprocess.SubprocessError):
+                version = "unknown"
+        _TOOLCHAIN[path] = f"{sys.platform}|{platform.machine()}|{path}|{version}"
+    return _TOOLCHAIN[path]
 
 
 _CFLAGS = ("-O1", "-fPIC", "-shared")
@@ -78,14 +133,15 @@ _CG_OPTS = {"with_header": False}
 def function_key(fn: ca.Function) -> str:
     """SHA-256 (24 hex digits) of what the shared object of ``fn`` is made from.
 
-    It covers the CasADi version, the code-generation options, the compiler
-    flags and the Function's serialisation (its whole expression graph,
+    It covers the platform, architecture and compiler version (:func:`toolchain`), the
+    CasADi version, the code-generation options, the compiler flags and the Function's
+    serialisation (its whole expression graph,
     constants included), so any change of the symbolic step gives a new key:
     a stale object is never loaded.  Serialising costs about 20 ms for the
     time-domain step, generating its C source about 100 ms.
     """
     h = hashlib.sha256()
-    h.update(f"{ca.__version__}|{sorted(_CG_OPTS.items())}|{_CFLAGS}|".encode())
+    h.update(f"{toolchain()}|{ca.__version__}|{sorted(_CG_OPTS.items())}|{_CFLAGS}|".encode())
     h.update(fn.serialize().encode())
     return h.hexdigest()[:24]
 
@@ -240,7 +296,8 @@ def compiled_for(label: str, args: tuple, build, builders=()) -> tuple[ca.Functi
     if os.environ.get("QCAR_ID_NO_COMPILE"):
         return build(), "interpreted"
     h = hashlib.sha256()
-    h.update(f"{ca.__version__}|{sorted(_CG_OPTS.items())}|{_CFLAGS}|{label}|{args!r}|".encode())
+    h.update(f"{toolchain()}|{ca.__version__}|{sorted(_CG_OPTS.items())}|{_CFLAGS}|{label}|"
+             f"{args!r}|".encode())
     h.update(code_version(*builders).encode())
     so = cache_dir() / f"{label}-s{h.hexdigest()[:24]}.so"
     tag = str(so)
@@ -348,7 +405,7 @@ def _compiled_c(name: str, source: str, flags: tuple, machine: str):
 
     cc = _compiler()
     h = hashlib.sha256()
-    h.update(f"{cc}|{flags}|{machine + '|' if machine else ''}".encode())
+    h.update(f"{toolchain(cc)}|{flags}|{machine + '|' if machine else ''}".encode())
     h.update(source.encode())
     so = cache_dir() / f"{name}{machine}-{h.hexdigest()[:24]}.so"
     tag = str(so)
