@@ -189,3 +189,34 @@ def test_a_failed_marker_of_another_compiler_does_not_block_this_one(tmp_path, m
     monkeypatch.setattr(_compile, "_CFLAGS_NATIVE", native)
     assert _compile.compiled_c("twice", src, native=True) is not None
     assert len(list(tmp_path.glob("twice-dddd*.so"))) == 1
+
+
+def _fit(args, **env) -> tuple[dict, str]:
+    e = {**os.environ, "PYTHONPATH": str(ROOT), **env}
+    e.pop("QCAR_ID_NO_COMPILE", None)
+    out = subprocess.run([sys.executable, "-m", "qcar_id", "fit", *args, "--json"],
+                         capture_output=True, text=True, env=e, cwd=ROOT, timeout=900)
+    assert out.returncode == 0, out.stderr
+    return json.loads(out.stdout), out.stderr
+
+
+@pytest.mark.parametrize("domain", ["time", "frequency"])
+def test_without_a_compiler_one_warning_line_and_the_same_answers(tmp_path, domain):
+    """No compiler (QCAR_ID_CC naming none): the fit runs interpreted, says so in one line,
+    and gives the compiled run's answers."""
+    if _compile._compiler() is None:
+        pytest.skip("no C compiler: nothing to compare the interpreted run with")
+    args = ["datasets/rig_random.h5", "--domain", domain, "--wide", "--detrend"]
+    want, err_c = _fit(args)
+    got, err = _fit(args, QCAR_ID_CC=str(tmp_path / "no-such-cc"),
+                    QCAR_ID_CACHE=str(tmp_path / "cache"))
+    lines = [ln for ln in err.splitlines() if "C compiler" in ln]
+    assert lines == [f"warning: no C compiler found (QCAR_ID_CC='{tmp_path / 'no-such-cc'}'): "
+                     + _compile.SLOWER]
+    assert "C compiler" not in err_c
+    assert not (tmp_path / "cache").exists()  # nothing built, nothing cached
+    for key in ("parameters", "std_errors"):
+        for name, v in want[key].items():
+            assert got[key][name] == pytest.approx(v, rel=1e-9), (key, name)
+    for a, b in zip(want["quality"]["channels"], got["quality"]["channels"], strict=True):
+        assert b["percent"] == pytest.approx(a["percent"], rel=1e-9)

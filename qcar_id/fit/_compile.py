@@ -12,7 +12,8 @@ object built from an older one, and no process loads one another toolchain built
 The compiler is ``$QCAR_ID_CC`` when set (empty or not found: none), else the first of
 ``$CC``, ``cc``, ``gcc``, ``clang`` on PATH (:func:`_compiler`).
 Without a working compiler the interpreted function is used (same numbers,
-slower); set ``QCAR_ID_NO_COMPILE=1`` to force that.
+slower; one warning line on stderr per process says so and how much slower:
+:func:`warn_interpreted`); set ``QCAR_ID_NO_COMPILE=1`` to force that.
 :func:`compiled_c` does the same for a hand-written C source (loaded with
 :mod:`ctypes`; ``None`` without a compiler, the caller then falls back to CasADi).
 Those sources, the loops that do not depend on the model, are real files of the package,
@@ -85,6 +86,41 @@ def _compiler() -> str | None:
         if cc and shutil.which(cc):
             return cc
     return None
+
+
+#: the warning without a compiler (measured on datasets/rig_random.h5, whole ``qcar-id fit``
+#: processes, compiled against interpreted: time domain 9.7x the CPU time, the extended model
+#: 5.1x, the frequency domain 2.3x; benchmarks/bench_compiled.py, benchmarks/README.md)
+SLOWER = ("the model code runs interpreted, a fit 2-10x slower (time domain about 10x); "
+          "install one or see docs/cli/fit.md")
+_WARNED: list = []
+
+
+def no_compile() -> bool:
+    """``True`` when ``$QCAR_ID_NO_COMPILE`` is set (nothing is compiled; warned once)."""
+    if os.environ.get("QCAR_ID_NO_COMPILE"):
+        warn_interpreted()
+        return True
+    return False
+
+
+def warn_interpreted() -> None:
+    """Say once per process, on stderr, that there is no compiler and what that costs.
+
+    Called where compiled code falls back to its interpreted path because no compiler was
+    found (or ``QCAR_ID_NO_COMPILE`` is set); later calls in the process print nothing.
+    """
+    if _WARNED:
+        return
+    _WARNED.append(True)
+    if os.environ.get("QCAR_ID_NO_COMPILE"):
+        why = "QCAR_ID_NO_COMPILE is set"
+    elif os.environ.get("QCAR_ID_CC") is not None:
+        why = f"no C compiler found (QCAR_ID_CC={os.environ['QCAR_ID_CC']!r})"
+    else:
+        why = f"no C compiler found ({', '.join(COMPILERS)})"
+    sys.stderr.write(f"warning: {why}: {SLOWER}\n")
+    sys.stderr.flush()
 
 
 _TOOLCHAIN: dict[str, str] = {}
@@ -161,7 +197,7 @@ def compiled(fn: ca.Function) -> tuple[ca.Function, str]:
         folder), ``"compiled"`` or ``"interpreted"`` (no compiler, or
         ``QCAR_ID_NO_COMPILE`` set: ``fn`` itself).
     """
-    if os.environ.get("QCAR_ID_NO_COMPILE"):
+    if no_compile():
         return fn, "interpreted"
     name = fn.name()
     so = cache_dir() / f"{name}-{function_key(fn)}.so"
@@ -185,6 +221,7 @@ def _build_so(fn: ca.Function, so: Path) -> bool:
     """Generate, compile and move the shared object of ``fn`` to ``so`` (atomically)."""
     cc = _compiler()
     if cc is None:
+        warn_interpreted()
         return False
     name = fn.name()
 
@@ -293,7 +330,7 @@ def compiled_for(label: str, args: tuple, build, builders=()) -> tuple[ca.Functi
     Function, str
         As :func:`compiled`: ``"cached"``, ``"compiled"`` or ``"interpreted"``.
     """
-    if os.environ.get("QCAR_ID_NO_COMPILE"):
+    if no_compile():
         return build(), "interpreted"
     h = hashlib.sha256()
     h.update(f"{toolchain()}|{ca.__version__}|{sorted(_CG_OPTS.items())}|{_CFLAGS}|{label}|"
@@ -389,7 +426,7 @@ def compiled_c(name: str, source: str, native: bool = False):
     ctypes.CDLL or None
         ``None`` without a working compiler or with ``QCAR_ID_NO_COMPILE`` set.
     """
-    if os.environ.get("QCAR_ID_NO_COMPILE"):
+    if no_compile():
         return None
     if native:
         sig = _machine()
@@ -413,7 +450,10 @@ def _compiled_c(name: str, source: str, flags: tuple, machine: str):
         return _LOADED_C[tag]
     failed = so.with_suffix(".failed")  # these flags did not compile here: not tried again
     if not so.exists():
-        if cc is None or (machine and failed.exists()):
+        if cc is None:
+            warn_interpreted()
+            return None
+        if machine and failed.exists():
             return None
         def write(folder: str) -> Path:
             c = Path(folder) / f"{name}.c"

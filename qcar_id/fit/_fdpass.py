@@ -57,11 +57,10 @@ set's width, the AVX2 and SSE2 builds ran 1.4-2.5x slower than the scalar loop.
 from __future__ import annotations
 
 import ctypes
-import os
 
 import numpy as np
 
-from ._compile import c_source, compiled_c
+from ._compile import c_source, compiled_c, no_compile
 
 __all__ = ["CHANNEL_CODES", "bin_pass"]
 
@@ -161,7 +160,7 @@ def bin_pass(channels, ac_flags, deg, K):
     -------
     BinPass or None
     """
-    if os.environ.get("QCAR_ID_NO_COMPILE"):
+    if no_compile():
         return None
     ncf = [_ncoef(deg, a) for a in ac_flags]
     key = (tuple(channels), tuple(ncf))
