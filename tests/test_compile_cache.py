@@ -220,3 +220,78 @@ def test_without_a_compiler_one_warning_line_and_the_same_answers(tmp_path, doma
             assert got[key][name] == pytest.approx(v, rel=1e-9), (key, name)
     for a, b in zip(want["quality"]["channels"], got["quality"]["channels"], strict=True):
         assert b["percent"] == pytest.approx(a["percent"], rel=1e-9)
+
+
+def _cli(*args, env=None):
+    from typer.testing import CliRunner
+
+    from qcar_id.cli import app
+
+    return CliRunner().invoke(app, [str(a) for a in args], env=env)
+
+
+def test_info_cache_lists_and_clears_only_what_qcar_id_made(tmp_path, monkeypatch):
+    cache = tmp_path / "cache"
+    cache.mkdir()
+    monkeypatch.setenv("QCAR_ID_CACHE", str(cache))
+    h24, sig = "0123456789abcdef01234567", "fedcba9876543210"
+    made = {  # names as the cache writes them, sizes chosen here
+        f"qcar_td_pass_n4_y2_m7-{sig}-{h24}.so": 3000,       # native hand-written C
+        f"qcar_sim_n4_y2-{h24}.so": 2000,                     # portable hand-written C
+        f"qcar_fd_pass_a_s_a_u_5_5-{sig}-{h24}.failed": 0,   # a refused native build
+        f"qcar_freq_bin_a_s_a_unn_welch-s{h24}.so": 5000,     # compiled_for object
+        f"qcar_freq_bin_a_s_a_unn_welch-s{h24}.json": 120,    # and its sidecar
+        f"qcar_ext_blk_0a1b2c3d4e-{h24}.so": 7000,            # compiled() CasADi object
+        f".qcar_freq_bin_a_s_a_unn_welch-s{h24}.json.4242": 10,  # a sidecar write cut short
+    }
+    for name, size in made.items():
+        (cache / name).write_bytes(b"x" * size)
+    (cache / ".qcar-build-abc123").mkdir()  # an interrupted build's folder
+    (cache / ".qcar-build-abc123" / "qcar_sim.c").write_bytes(b"y" * 400)
+    theirs = ["notes.txt", "libfoo.so", f"other-{h24}.json", "sub"]  # not made by qcar-id
+    for name in theirs[:3]:
+        (cache / name).write_text("keep")
+    (cache / "sub").mkdir()
+    if _compile._compiler() is not None:  # one real object: its name is what the list reads
+        assert _compile.compiled_c("qcar_probe_twice", "double f(double x) { return 2 * x; }\n")
+        (real,) = cache.glob("qcar_probe_twice-*.so")
+        made[real.name] = real.stat().st_size
+
+    r = _cli("info", "--cache", "--json")
+    assert r.exit_code == 0, r.output
+    doc = json.loads(r.stdout)
+    assert doc["schema"] == "qcar-id.cache/1" and doc["folder"] == str(cache)
+    got = {e["name"]: e for e in doc["entries"]}
+    assert set(got) == set(made) | {".qcar-build-abc123"}
+    for name, size in made.items():
+        assert got[name]["size_bytes"] == size
+    assert got[".qcar-build-abc123"]["size_bytes"] == 400
+    assert doc["total_bytes"] == sum(made.values()) + 400
+    kinds = {n: e["kind"] for n, e in got.items()}
+    assert kinds[f"qcar_fd_pass_a_s_a_u_5_5-{sig}-{h24}.failed"] == "failed"
+    assert kinds[f"qcar_freq_bin_a_s_a_unn_welch-s{h24}.json"] == "sidecar"
+    assert kinds[".qcar-build-abc123"] == "partial"
+    assert "tdpass.c" in got[f"qcar_td_pass_n4_y2_m7-{sig}-{h24}.so"]["builds"]
+    assert got[f"qcar_td_pass_n4_y2_m7-{sig}-{h24}.so"]["machine"] == sig
+    assert all(0 <= e["age_s"] < 3600 for e in got.values())
+
+    text = _cli("info", "--cache")
+    assert text.exit_code == 0
+    assert text.stdout.splitlines()[0].startswith(f"compiled-code cache {cache}: ")
+    assert f"{len(made) - 3} objects, 1 failed markers" in text.stdout
+
+    r = _cli("info", "--cache", "--clear", "--json")
+    assert r.exit_code == 0, r.output
+    assert {e["name"] for e in json.loads(r.stdout)["entries"]} == set(got)
+    assert sorted(p.name for p in cache.iterdir()) == sorted(theirs)
+    assert json.loads(_cli("info", "--cache", "--json").stdout)["entries"] == []
+
+
+def test_info_cache_options_that_do_not_go_together(tmp_path, monkeypatch):
+    monkeypatch.setenv("QCAR_ID_CACHE", str(tmp_path / "none"))
+    for args in (["info"], ["info", "--clear"], ["info", "datasets/rig_random.h5", "--cache"],
+                 ["info", "--cache", "--group", "g"]):
+        r = _cli(*args)
+        assert r.exit_code == 2, (args, r.output)
+    r = _cli("info", "--cache")
+    assert r.exit_code == 0 and "does not exist" in r.stdout

@@ -43,15 +43,18 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 import casadi as ca
 
-__all__ = ["COMPILERS", "c_source", "cache_dir", "code_version", "compiled", "compiled_c",
-           "compiled_for", "function_key", "toolchain"]
+__all__ = ["COMPILERS", "CacheEntry", "c_source", "cache_dir", "cache_entries", "cache_report",
+           "clear_cache", "code_version", "compiled", "compiled_c", "compiled_for",
+           "function_key", "toolchain"]
 
 _LOADED: dict[str, ca.Function] = {}
 
@@ -242,7 +245,7 @@ def _cc_shared(cc: str, flags, write, so: Path) -> bool:
 
     try:
         so.parent.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory(dir=so.parent) as tmp:
+        with tempfile.TemporaryDirectory(dir=so.parent, prefix=_BUILD_PREFIX) as tmp:
             c = write(tmp)
             out = Path(tmp) / so.name
             subprocess.run([cc, *flags, "-o", str(out), str(c)],
@@ -267,6 +270,166 @@ def c_source(name: str) -> str:
 
 
 _SOURCES: dict[str, str] = {}
+
+# -- the cache folder as a user sees it: list and clear (``qcar-id info --cache``) -----------
+
+#: the temporary folder of a build in progress (left behind when a process is killed)
+_BUILD_PREFIX = ".qcar-build-"
+#: the files this module writes: ``NAME[-MACHINE]-[s]HASH.so`` (``s``: a :func:`compiled_for`
+#: entry, with its sidecar ``.json``), the ``.failed`` marker of a build that failed, and the
+#: temporary ``.NAME.json.PID`` a sidecar is written through
+_ENTRY = re.compile(r"(?P<name>[A-Za-z0-9_]+?)(?:-(?P<machine>[0-9a-f]{16}))?-(?P<s>s?)"
+                    r"[0-9a-f]{24}\.(?P<ext>so|json|failed)")
+_SIDECAR_TMP = re.compile(r"\.[A-Za-z0-9_]+-s[0-9a-f]{24}\.json\.[0-9]+")
+#: what builds an object, by the start of its name
+_BUILDERS = (
+    ("qcar_td_pass_", "time-domain fit: pass over the record (C, qcar_id/fit/csrc/tdpass.c)"),
+    ("qcar_sim_", "fitted model simulated over a record (C, qcar_id/fit/csrc/simpass.c)"),
+    ("qcar_fd_pass_", "frequency-domain fit: pass over the DFT bins (C, qcar_id/fit/csrc/fdpass.c)"),
+    ("qcar_fit_step", "time-domain fit: CasADi step (qcar_id/fit/timedomain.py)"),
+    ("qcar_freq_bin_", "frequency-domain fit: CasADi per-bin function (qcar_id/fit/freqdomain.py)"),
+    ("qcar_ext_", "extended model: CasADi fit or simulation kernel (qcar_id/fit/extkernel.py)"),
+    ("qcar_ekf_", "extended Kalman filter: CasADi step (qcar_id/estimator/ekf.py)"),
+)
+_KINDS = {"so": "object", "json": "sidecar", "failed": "failed"}
+
+
+@dataclass(frozen=True)
+class CacheEntry:
+    """One file (or leftover build folder) of the compiled-code cache."""
+
+    #: file name in the cache folder
+    name: str
+    #: ``"object"`` (a compiled shared object), ``"sidecar"`` (the ``.json`` describing a
+    #: :func:`compiled_for` object), ``"failed"`` (a build that failed: not tried again with
+    #: this toolchain and these flags) or ``"partial"`` (left by an interrupted build)
+    kind: str
+    #: bytes (a folder: the sum of its files)
+    size: int
+    #: seconds since it was last written
+    age_s: float
+    #: what builds it and where its code lives
+    builds: str
+    #: the object's ``-march=native`` build: the CPU signature (:func:`_machine`), else ``None``
+    machine: str | None = None
+
+    def to_dict(self) -> dict:
+        return {"name": self.name, "kind": self.kind, "size_bytes": self.size,
+                "age_s": self.age_s, "builds": self.builds, "machine": self.machine}
+
+
+def _builds(name: str) -> str:
+    for prefix, what in _BUILDERS:
+        if name.startswith(prefix):
+            return what
+    return f"compiled function {name}"
+
+
+def _entry(path: Path, now: float) -> CacheEntry | None:
+    """The cache entry of ``path``, or ``None`` when qcar-id did not make it."""
+    m = _ENTRY.fullmatch(path.name)
+    try:
+        st = path.stat()
+        if m and path.is_file():
+            kind = _KINDS[m["ext"]]
+            if kind == "sidecar" and not m["s"]:
+                return None  # only compiled_for entries have sidecars
+            return CacheEntry(path.name, kind, st.st_size, max(0.0, now - st.st_mtime),
+                              _builds(m["name"]), m["machine"])
+        if path.name.startswith(_BUILD_PREFIX) and path.is_dir():
+            size = sum(f.stat().st_size for f in path.rglob("*") if f.is_file())
+            return CacheEntry(path.name, "partial", size, max(0.0, now - st.st_mtime),
+                              "an interrupted build (removed by --clear)")
+        if _SIDECAR_TMP.fullmatch(path.name) and path.is_file():
+            return CacheEntry(path.name, "partial", st.st_size, max(0.0, now - st.st_mtime),
+                              "an interrupted sidecar write (removed by --clear)")
+    except OSError:  # removed meanwhile (another process clearing or building)
+        return None
+    return None
+
+
+def cache_entries(folder: Path | None = None) -> list[CacheEntry]:
+    """The files of the compiled-code cache that qcar-id made, by name.
+
+    Parameters
+    ----------
+    folder : Path, optional
+        The cache folder (default :func:`cache_dir`).
+
+    Returns
+    -------
+    list of CacheEntry
+        Empty when the folder does not exist; other files in it are not listed.
+    """
+    import time
+
+    folder = cache_dir() if folder is None else Path(folder)
+    if not folder.is_dir():
+        return []
+    now = time.time()
+    got = (_entry(p, now) for p in sorted(folder.iterdir()))
+    return [e for e in got if e is not None]
+
+
+def clear_cache(folder: Path | None = None) -> list[CacheEntry]:
+    """Remove the files of the compiled-code cache that qcar-id made (:func:`cache_entries`).
+
+    Other files in the folder, and the folder itself, stay.  A later fit compiles what it
+    needs again.
+
+    Returns
+    -------
+    list of CacheEntry
+        What was removed (an entry another process removed first is left out).
+    """
+    folder = cache_dir() if folder is None else Path(folder)
+    removed = []
+    for e in cache_entries(folder):
+        path = folder / e.name
+        try:
+            if e.kind == "partial" and path.is_dir():
+                shutil.rmtree(path)
+            else:
+                path.unlink()
+        except FileNotFoundError:
+            continue
+        removed.append(e)
+    _LOADED.clear()
+    _LOADED_C.clear()
+    return removed
+
+
+def _size_text(n: int) -> str:
+    for unit, k in (("GB", 1e9), ("MB", 1e6), ("kB", 1e3)):
+        if n >= k:
+            return f"{n / k:.1f} {unit}"
+    return f"{n} B"
+
+
+def _age_text(s: float) -> str:
+    for unit, k in (("d", 86400), ("h", 3600), ("min", 60)):
+        if s >= k:
+            return f"{s / k:.0f} {unit}"
+    return f"{s:.0f} s"
+
+
+def cache_report(entries: list[CacheEntry], folder: Path, *, removed: bool = False) -> str:
+    """The text of ``qcar-id info --cache`` (``removed``: of ``--clear``)."""
+    total = sum(e.size for e in entries)
+    counts = {k: sum(e.kind == k for e in entries) for k in ("object", "sidecar", "failed", "partial")}
+    what = "removed from" if removed else "compiled-code cache"
+    head = (f"{what} {folder}: {counts['object']} objects, {counts['failed']} failed markers, "
+            f"{counts['sidecar']} sidecars, {counts['partial']} partial, {_size_text(total)}")
+    if not folder.is_dir() and not removed:
+        head = f"compiled-code cache {folder}: does not exist (nothing compiled yet)"
+    lines = [head, f"toolchain: {toolchain()}"]
+    if entries:
+        w = max(len(e.name) for e in entries)
+        lines.append(f"{'name':<{w}}  {'kind':<7}  {'size':>8}  {'age':>6}  builds")
+        for e in entries:
+            lines.append(f"{e.name:<{w}}  {e.kind:<7}  {_size_text(e.size):>8}  "
+                         f"{_age_text(e.age_s):>6}  {e.builds}")
+    return "\n".join(lines)
 
 
 def code_version(*builders) -> str:
