@@ -3,15 +3,16 @@
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import math
 import os
 from pathlib import Path
 from typing import Any
 
-from .errors import OutputExistsError, UsageError
+from .errors import OutputError, OutputExistsError, QcarIdError, UsageError
 
-__all__ = ["all_or_none", "atomic_path", "check_output", "output_folder", "dumps", "pyplot", "save_figure", "sha256_file",
+__all__ = ["all_or_none", "atomic_path", "check_output", "check_output_folder", "output_folder", "dumps", "pyplot", "save_figure", "sha256_file",
            "write_text_atomic"]
 
 
@@ -46,14 +47,61 @@ def check_output(path: str | Path, *, force: bool = False, option: str | None = 
     """
     path = Path(path)
     where = f"{option} {path}" if option else f"{path}"
-    if path.is_dir():
-        raise UsageError(f"{where}: is a folder; give an output file name")
-    if path.exists() and not force:
-        raise OutputExistsError(f"{path}: output exists; pass --force to replace it")
-    parent = path.parent if str(path.parent) else Path(".")
-    if not parent.is_dir():
-        raise UsageError(f"{where}: output folder {parent} does not exist")
+    try:
+        if path.is_dir():
+            raise UsageError(f"{where}: is a folder; give an output file name")
+        if path.exists() and not force:
+            raise OutputExistsError(f"{path}: output exists; pass --force to replace it")
+        parent = path.parent if str(path.parent) else Path(".")
+        if not parent.is_dir():
+            raise UsageError(f"{where}: output folder {parent} does not exist")
+        _check_writable(parent, path.name)
+    except QcarIdError:
+        raise
+    except OSError as exc:  # a name too long, a folder that cannot be read, ...
+        raise _output_error(where, exc) from None
     return path
+
+
+#: Errors of a write that failed for a reason of the output's place (a full disk, a file
+#: size limit, a read-only file system), whatever file the message names.
+_WRITE_ERRNOS = frozenset(getattr(errno, n) for n in ("ENOSPC", "EDQUOT", "EFBIG", "EROFS")
+                          if hasattr(errno, n))
+
+
+def _output_error(where: str, exc: BaseException) -> OutputError:
+    """The one-line error of an output ``where`` that could not be written."""
+    why = getattr(exc, "strerror", None)
+    if not why and isinstance(exc, RuntimeError):
+        import re
+
+        found = re.search(r"error message = '([^']*)'", str(exc))
+        why = found.group(1) if found else None
+    why = why or " ".join(str(exc).split()) or type(exc).__name__
+    return OutputError(f"{where}: cannot write the output: {why}")
+
+
+def _temp_prefix(name: str) -> str:
+    # the temporary file's name is longer than the output's: a name near the limit (255
+    # bytes) is cut so that the temporary file can be made wherever the output can
+    return f".{name[:80]}."
+
+
+def _check_writable(parent: Path, name: str) -> None:
+    """Make and remove a file in ``parent`` as the writer will (a read-only folder or file
+    system, a folder in /proc, fails here for root too) and check ``name``'s length."""
+    import tempfile
+
+    try:
+        limit = os.pathconf(parent, "PC_NAME_MAX")
+    except (OSError, ValueError, AttributeError):
+        limit = 255
+    if len(os.fsencode(name)) > limit:
+        raise OSError(errno.ENAMETOOLONG, f"file name too long ({len(os.fsencode(name))} "
+                      f"bytes; the limit is {limit})")
+    fd, probe = tempfile.mkstemp(prefix=_temp_prefix(name), suffix=".tmp", dir=parent)
+    os.close(fd)
+    os.unlink(probe)
 
 
 @contextlib.contextmanager
@@ -68,7 +116,10 @@ def atomic_path(path: str | Path, *, force: bool = False):
     import tempfile  # here: a command that writes nothing does not import it (6 ms)
 
     parent = path.parent if str(path.parent) else Path(".")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=parent)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=_temp_prefix(path.name), suffix=".tmp", dir=parent)
+    except OSError as exc:
+        raise _output_error(str(path), exc) from None
     os.close(fd)
     try:
         yield Path(tmp)
@@ -77,10 +128,25 @@ def atomic_path(path: str | Path, *, force: bool = False):
         os.umask(umask)
         os.chmod(tmp, 0o666 & ~umask)
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
+        if not isinstance(exc, QcarIdError) and _of_output(exc, tmp):
+            raise _output_error(str(path), exc) from exc
         raise
+
+
+def _of_output(exc: BaseException, tmp: str) -> bool:
+    """Whether ``exc``, raised while writing ``tmp``, is the output's failure (not, say, an
+    input read in the same block): a full disk, or an error that names the file."""
+    import re
+
+    if isinstance(exc, OSError):
+        return (exc.errno in _WRITE_ERRNOS or exc.filename in (tmp, Path(tmp))
+                or os.path.basename(tmp) in str(exc))
+    # HDF5 reports a full disk while closing as a RuntimeError that quotes the errno
+    found = re.search(r"errno = (\d+)", str(exc)) if isinstance(exc, RuntimeError) else None
+    return found is not None and int(found.group(1)) in _WRITE_ERRNOS
 
 
 @contextlib.contextmanager
@@ -102,6 +168,35 @@ def all_or_none(*paths: str | Path | None):
         raise
 
 
+def check_output_folder(path: str | Path, *, option: str | None = None) -> Path:
+    """Check that the output folder ``path`` can be made (or is there) and written into,
+    before any computing; nothing is created.
+
+    Raises
+    ------
+    UsageError
+        ``path``, or the nearest existing one of its parents, is a file (exit 2).
+    OutputError
+        A name too long, a folder that cannot be written (exit 2).
+    """
+    path = Path(path)
+    where = f"{option} {path}" if option else f"{path}"
+    try:
+        for part in path.parts:
+            if len(os.fsencode(part)) > 255:
+                raise OSError(errno.ENAMETOOLONG, f"file name too long ({len(os.fsencode(part))} "
+                              "bytes; the limit is 255)")
+        there = next(d for d in (path, *path.parents) if d == Path(d.anchor or ".") or d.exists())
+        if not there.is_dir():
+            raise UsageError(f"{where}: {there} is a file; give an output folder")
+        _check_writable(there, "probe")
+    except QcarIdError:
+        raise
+    except OSError as exc:
+        raise _output_error(where, exc) from None
+    return path
+
+
 @contextlib.contextmanager
 def output_folder(path: str | Path):
     """Create the output folder ``path`` (and missing parents) for the block's outputs.
@@ -113,9 +208,12 @@ def output_folder(path: str | Path):
     """
     import shutil
 
-    path = Path(path)
+    path = check_output_folder(path)
     made = [d for d in (path, *path.parents) if not d.exists()]
-    path.mkdir(parents=True, exist_ok=True)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise _output_error(str(path), exc) from None
     try:
         yield path
     except BaseException:

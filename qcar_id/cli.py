@@ -120,16 +120,29 @@ class _Group(typer.core.TyperGroup):
             ctx.exit(130)
         except (typer.Exit, typer.Abort, SystemExit, *_CLICK_ERRORS):
             raise
+        except OSError as exc:
+            if ctx.obj and ctx.obj.get("debug"):
+                raise
+            if exc.filename is None:
+                _internal(ctx, exc)
+            # a file the library did not check (outputs are checked in qcar_id._io): the
+            # file and the system's reason, as a bad input's (exit 3)
+            typer.echo(f"qcar-id: error: {exc.filename}: {exc.strerror or exc}", err=True)
+            ctx.exit(3)
         except Exception as exc:  # noqa: BLE001 - last line of defence
             if ctx.obj and ctx.obj.get("debug"):
                 raise
-            typer.echo(
-                f"qcar-id: internal error: {type(exc).__name__}: {' '.join(str(exc).split())} "
-                "(rerun with --debug "
-                "for the traceback and please report it)",
-                err=True,
-            )
-            ctx.exit(1)
+            _internal(ctx, exc)
+
+
+def _internal(ctx, exc: BaseException) -> None:
+    typer.echo(
+        f"qcar-id: internal error: {type(exc).__name__}: {' '.join(str(exc).split())} "
+        "(rerun with --debug "
+        "for the traceback and please report it)",
+        err=True,
+    )
+    ctx.exit(1)
 
 
 app = typer.Typer(

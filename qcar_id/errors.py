@@ -12,6 +12,7 @@ from collections.abc import Mapping
 __all__ = [
     "EXIT_CODES",
     "InputError",
+    "OutputError",
     "OutputExistsError",
     "ParameterError",
     "QcarIdError",
@@ -24,7 +25,8 @@ __all__ = [
 EXIT_CODES = {
     0: "success",
     1: "internal error (a bug: please report it with --debug output)",
-    2: "usage error (bad option or argument, output exists without --force)",
+    2: "usage error (bad option or argument, output exists without --force, an output that "
+       "cannot be written)",
     3: "bad input file or parameter file (unreadable, malformed, missing channel)",
     4: "a solver did not converge (results are still written, marked failed)",
     5: "a batch finished but some of its items failed",
@@ -98,6 +100,13 @@ class UsageError(QcarIdError, ValueError):
 
 class OutputExistsError(QcarIdError, FileExistsError):
     """An output file exists and ``force`` was not given (exit 2)."""
+
+    exit_code = 2
+
+
+class OutputError(QcarIdError, OSError):
+    """An output that cannot be written: a read-only folder, a name too long, a full disk
+    (exit 2).  The message names the output file."""
 
     exit_code = 2
 

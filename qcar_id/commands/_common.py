@@ -167,7 +167,13 @@ def check_outputs(*outputs: tuple[str, Path | None], force: bool = False,
             raise UsageError(f"{seen[key]} and {opt} name the same file {path}; give two file names")
         seen[key] = opt
     for opt, path in given:
-        if path.is_dir():  # "is a folder" says more than "not a figure format"
+        # check_output first when the path is a folder or cannot be looked at (a name too
+        # long): "is a folder" says more than "not a figure format"
+        try:
+            first = path.is_dir()
+        except OSError:
+            first = True
+        if first:
             check_output(path, force=force, option=opt)
         if opt in figures and path.suffix.lower() not in FIGURE_FORMATS:
             raise UsageError(f"{opt} {path}: a figure is written as "

@@ -45,7 +45,10 @@ def _true_params(rec: Record) -> QuarterCarParams | None:
 
 
 def _check_out(opts: ReportOptions) -> Path:
+    from .._io import check_output_folder
+
     out = Path(opts.out)
+    check_output_folder(out, option="--out")  # a read-only place fails before the sections
     if out.exists() and not out.is_dir():
         raise UsageError(f"{out}: report output must be a folder")
     if not opts.force:

@@ -1,0 +1,92 @@
+"""What a new user still broke (issue 24): each case as a test that failed before the fix."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from qcar_id.cli import app
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA = ROOT / "datasets"
+RUN1 = DATA / "rig_csv" / "run1.csv"
+MAP = ["--map", "a_s=acc_body_g", "--map", "a_u=acc_wheel_g", "--map", "w=actuator_mm"]
+LONG = "x" * 300  # a file name longer than any file system's 255 bytes
+runner = CliRunner()
+
+
+def _cli(*args, cwd=None, preexec_fn=None):
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    return subprocess.run([sys.executable, "-m", "qcar_id", *args], capture_output=True,
+                          text=True, cwd=cwd or ROOT, env=env, timeout=600,
+                          preexec_fn=preexec_fn)
+
+
+def _one_line(res, code, *words):
+    """The user's mistake: exit ``code``, one stderr line naming each of ``words``."""
+    assert res.exit_code == code, (res.exit_code, res.output)
+    err = res.stderr.strip()
+    assert "\n" not in err and err.startswith("qcar-id: error:"), err
+    assert "internal error" not in err
+    for w in words:
+        assert w in err, (w, err)
+
+
+# --- item 1: every OSError on an output is one line naming the path, before the work ------
+
+def _outputs(tmp_path):
+    """Unwritable outputs that fail for root too: a name too long, a folder where the parent
+    is a regular file, a folder in /proc (no file can be made there)."""
+    afile = tmp_path / "afile"
+    afile.write_text("")
+    return {"long": tmp_path / f"{LONG}.out", "under_file": afile / "sub" / "o.out",
+            "proc": Path("/proc/o.out")}
+
+
+@pytest.mark.parametrize("kind", ["long", "under_file", "proc"])
+@pytest.mark.parametrize("cmd", ["fit", "import", "evaluate", "validate", "simulate"])
+def test_an_output_that_cannot_be_written_is_one_line_before_the_work(tmp_path, kind, cmd):
+    out = _outputs(tmp_path)[kind]
+    rec = str(DATA / "rig_random.h5")
+    args = {
+        "fit": ["fit", rec, "--out", str(out.with_suffix(".json"))],
+        "import": ["import", str(RUN1), "-o", str(out.with_suffix(".h5")), *MAP],
+        "evaluate": ["evaluate", rec, "--csv", str(out.with_suffix(".csv"))],
+        "validate": ["validate", rec, rec, "--csv", str(out.with_suffix(".csv"))],
+        "simulate": ["simulate", "random", str(out.with_suffix(".h5")), "--duration", "2"],
+    }[cmd]
+    res = runner.invoke(app, args)
+    _one_line(res, 2, out.parent.name if kind == "under_file" else out.stem[:40])
+    assert res.stdout == ""  # refused before any result was printed
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["afile"]  # nothing left behind
+
+
+@pytest.mark.parametrize("kind", ["long", "under_file", "proc"])
+def test_report_checks_its_folder_before_the_first_section(tmp_path, kind):
+    out = _outputs(tmp_path)[kind].with_suffix("")
+    res = runner.invoke(app, ["report", "--out", str(out), "--no-sweep"])
+    _one_line(res, 2, out.name[:40])
+    assert "done" not in res.stderr  # no section ran
+
+
+def test_a_full_disk_while_writing_is_one_line_and_leaves_no_temporary_file(tmp_path):
+    """A file-size limit (RLIMIT_FSIZE, which binds root too) makes the write fail with
+    EFBIG part way, as a full disk does with ENOSPC."""
+    import resource
+    import signal
+
+    def limit():
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # EFBIG instead of the signal
+        resource.setrlimit(resource.RLIMIT_FSIZE, (100_000, 100_000))
+
+    out = tmp_path / "e.csv"
+    res = _cli("evaluate", str(DATA / "rig_random.h5"), "--csv", str(out), preexec_fn=limit)
+    assert res.returncode == 2, res.stderr
+    err = res.stderr.strip()
+    assert "\n" not in err and str(out) in err and "File too large" in err, err
+    assert list(tmp_path.iterdir()) == []
