@@ -90,3 +90,61 @@ def test_a_full_disk_while_writing_is_one_line_and_leaves_no_temporary_file(tmp_
     err = res.stderr.strip()
     assert "\n" not in err and str(out) in err and "File too large" in err, err
     assert list(tmp_path.iterdir()) == []
+
+
+# --- item 3: every integer and float option is range-checked, one line, exit 2 -------------
+
+@pytest.mark.parametrize("args, word", [
+    (["fit", "R", "--max-iter", "0"], "--max-iter"),
+    (["fit", "R", "--max-iter", "2147483648"], "--max-iter"),
+    (["fit", "R", "--max-iter", "4294967296"], "--max-iter"),  # was: 0 iterations, "units"
+    (["fit", "R", "--starts", "0"], "--starts"),
+    (["fit", "R", "--starts-seed", "-1"], "--starts-seed"),
+    (["batch", "fit", "R", "--max-iter", "4294967296"], "--max-iter"),
+    (["import", str(RUN1), "-o", "o.h5", *MAP, "--fs", "1e308"], "--fs"),
+    (["import", str(RUN1), "-o", "o.h5", *MAP, "--fs", "0.5"], "--fs"),
+    (["simulate", "random", "o.h5", "--duration", "inf"], "--duration"),
+    (["simulate", "random", "o.h5", "--oversample", "100000"], "--oversample"),
+    (["simulate", "random", "o.h5", "--fs", "2e6"], "--fs"),
+    (["evaluate", "R", "--break-hz", "0"], "--break-hz"),
+    (["evaluate", "R", "--road-order", "0"], "--road-order"),
+    (["frf", "random", "R", "--nperseg", "1"], "--nperseg"),
+])
+def test_a_number_option_out_of_range_is_one_line_exit_2(tmp_path, monkeypatch, args, word):
+    monkeypatch.chdir(tmp_path)
+    args = [str(DATA / "rig_random.h5") if a == "R" else a for a in args]
+    res = runner.invoke(app, args)
+    _one_line(res, 2, word)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_every_number_option_of_every_command_is_range_checked():
+    """No integer option takes 2**31 (IPOPT's int, numpy's seeds) and no float option NaN."""
+    import typer
+
+    from qcar_id.cli import COMMANDS, build_command
+
+    def leaves(cmd, path):
+        if hasattr(cmd, "commands"):
+            for n, c in cmd.commands.items():
+                yield from leaves(c, (*path, n))
+        else:
+            yield path, cmd
+
+    n = 0
+    for name in COMMANDS:
+        for path, cmd in leaves(build_command(name), (name,)):
+            ctx = typer.Context(cmd, info_name=" ".join(path))
+            for p in cmd.params:
+                ann = str(getattr(getattr(p, "type_descriptor", None), "annotation", ""))
+                if "bool" in ann or not ("int" in ann or "float" in ann):
+                    continue
+                bad = "2147483648" if "int" in ann else "nan"
+                conv = p._runtime_param if p._runtime_param is not None else None
+                assert conv is not None, (path, p.name)
+                if p.opts and p.opts[-1] in ("--lag", "--skip", "--harmonics", "--coherence-min"):
+                    continue  # the library's own check, with its message (tests elsewhere)
+                with pytest.raises(typer.BadParameter):
+                    conv.coerce(bad, p, ctx)
+                n += 1
+    assert n > 100, n

@@ -15,14 +15,64 @@ ones typer gives (tests/test_cli_process.py compares the two).
 Only typer's parameters that build their conversion lazily (``_runtime_param``)
 are touched; with another typer nothing changes.  Only the standard library
 is imported here.
+
+Every number option is range-checked here, whichever way it was converted:
+:data:`LIMITS` by spelling, and otherwise an integer in 0..2**31-1 and a
+finite float, so that ``--max-iter 4294967296`` or ``--fs nan`` is one line
+(exit 2) before the work, not a solver's crash or a silent wrap-around.
 """
 
 from __future__ import annotations
 
+import math
 import re
 from pathlib import Path
 
-__all__ = ["install"]
+__all__ = ["INT_MAX", "LIMITS", "install"]
+
+#: The largest integer option (a C ``int``: IPOPT's iteration limit, a seed, a count).
+INT_MAX = 2**31 - 1
+
+#: Range of number options by spelling: (low, high, whether low itself is refused, unit).
+#: An option not listed: an integer in 0..INT_MAX, a finite float.
+LIMITS: dict[str, tuple[float, float, bool, str]] = {
+    "--max-iter": (1, 100_000, False, ""),
+    "--starts": (1, 10_000, False, ""),
+    "--fs": (1.0, 1e6, False, "Hz"),
+    "--resample": (1.0, 1e6, False, "Hz"),
+    "--duration": (0.0, 1e9, True, "s"),
+    "--oversample": (1, 1000, False, ""),
+    "--break-hz": (0.0, 1e6, True, "Hz"),
+    "--hp-hz": (0.0, 1e6, True, "Hz"),
+    "--far-pole": (0.0, 1e6, True, "Hz"),
+    "--road-f0": (0.0, 1e6, True, "Hz"),
+    "--fd-hz": (0.0, 1e6, True, "Hz"),
+    "--fd-fc": (0.0, 1e6, True, "Hz"),
+    "--ft-ac-hz": (0.0, 1e6, True, "Hz"),
+    "--zeta": (0.0, 100.0, True, ""),
+    "--hp-zeta": (0.0, 100.0, True, ""),
+    "--road-zeta": (0.0, 100.0, True, ""),
+    "--road-order": (1, 20, False, ""),
+    "--speed": (0.0, 1000.0, True, "m/s"),
+    "--nperseg": (2, INT_MAX, False, ""),
+    "--min-periods": (1, 10_000, False, ""),
+    "--adc-bits": (1, 64, False, ""),
+    "--adc-full-scale-g": (0.0, 1e6, True, "g"),
+    "--noise": (0.0, 1e3, False, ""),
+    "--w-rms": (0.0, 1e3, False, "m"),
+    "--fd-rms": (0.0, 1e9, False, "N"),
+    "--road-rms": (0.0, 1e3, False, "m"),
+    "--amplitude": (0.0, 1e3, False, "m"),
+    "--noise-std-a-s": (0.0, 1e9, False, "m/s^2"),
+    "--noise-std-a-u": (0.0, 1e9, False, "m/s^2"),
+    "--settle": (0.0, 1e9, False, "s"),
+    "--dwell": (0.0, 1e9, True, "s"),
+}
+
+#: Number options the library checks itself, with messages that name the parameter and
+#: the limit (``lag_s``, ``--harmonics >= 1``, ``--coherence-min in (0, 1]``, ``skip``):
+#: not checked twice.
+CHECKED_BY_THE_LIBRARY = frozenset({"--lag", "--harmonics", "--coherence-min", "--skip"})
 
 _INT = re.compile(r"[+-]?[0-9]+")
 _FLOAT = re.compile(r"[+-]?([0-9]+\.?[0-9]*|\.[0-9]+)([eE][+-]?[0-9]+)?")
@@ -86,6 +136,36 @@ def _path(value, param, ctx):
                            param=param, ctx=ctx)
 
 
+def _in_range(value, param, ctx):
+    """``value`` of number option ``param`` if it is in its range (:data:`LIMITS`)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return value
+    opts = tuple(getattr(param, "opts", ()) or ())
+    if any(o in CHECKED_BY_THE_LIBRARY for o in opts):
+        return value
+    name = next((o for o in opts if o in LIMITS), None)
+    if name is not None:
+        lo, hi, open_lo, unit = LIMITS[name]
+    elif isinstance(value, int):
+        lo, hi, open_lo, unit = 0, INT_MAX, False, ""
+    else:
+        lo, hi, open_lo, unit = -math.inf, math.inf, False, ""
+    ok = math.isfinite(value) and (value > lo if open_lo else value >= lo) and value <= hi
+    if ok:
+        return value
+    import typer
+
+    if isinstance(value, int):
+        want = f"an integer from {lo} to {hi}"
+    elif math.isinf(lo) and math.isinf(hi):
+        want = "a finite number"
+    else:
+        u = f" {unit}" if unit else ""
+        want = (f"a number above {lo:g}{u}" if open_lo else f"a number from {lo:g}{u}") \
+            + ("" if math.isinf(hi) else f" up to {hi:g}{u}")
+    raise typer.BadParameter(f"must be {want}, got {value!r}", ctx=ctx, param=param)
+
+
 class _Plain:
     """A parameter's conversion: ``leaf`` for the plain values, typer's for the rest."""
 
@@ -107,10 +187,26 @@ class _Plain:
             if self.is_list:
                 if not isinstance(value, (list, tuple)):
                     raise _Slow
-                return [self.leaf(v, param, ctx) for v in value]
-            return self.leaf(value, param, ctx)
+                out = [self.leaf(v, param, ctx) for v in value]
+            else:
+                out = self.leaf(value, param, ctx)
         except _Slow:
-            return self.typer_coerce(value, param, ctx)
+            out = self.typer_coerce(value, param, ctx)
+        return out
+
+
+class _Ranged:
+    """A parameter's conversion (:class:`_Plain`) followed by the range check
+    (:func:`_in_range`) of each number it gives."""
+
+    def __init__(self, conv):
+        self.conv = conv
+
+    def coerce(self, value, param, ctx):
+        out = self.conv.coerce(value, param, ctx)
+        for v in out if isinstance(out, (list, tuple)) else (out,):
+            _in_range(v, param, ctx)
+        return out
 
 
 def _leaf(annotation, info):
@@ -159,7 +255,7 @@ def install(cmd, *, subcommands: bool = True) -> None:
         if "_runtime_param" in vars(p) and p._runtime_param is None:
             conv = converter(p)
             if conv is not None:
-                p._runtime_param = conv
+                p._runtime_param = _Ranged(conv)
     if subcommands:
         for sub in getattr(cmd, "commands", {}).values():
             install(sub)
