@@ -44,7 +44,7 @@ LIMITS: dict[str, tuple[float, float, bool, str]] = {
     "--oversample": (1, 1000, False, ""),
     "--break-hz": (0.0, 1e6, True, "Hz"),
     "--hp-hz": (0.0, 1e6, True, "Hz"),
-    "--far-pole": (0.0, 1e6, True, "Hz"),
+    "--far-pole": (0.0, 1e6, False, ""),  # a multiple of k_u/b_u; 0: no far poles
     "--road-f0": (0.0, 1e6, True, "Hz"),
     "--fd-hz": (0.0, 1e6, True, "Hz"),
     "--fd-fc": (0.0, 1e6, True, "Hz"),
