@@ -360,6 +360,8 @@ def _read_group(path: Path, f, name: str, take=_take_all):
         raise RecordError(f"{label}: sample_rate_hz must be a number, got {fs_raw!r}") from None
     if not (np.isfinite(fs) and fs > 0):
         raise RecordError(f"{label}: sample_rate_hz must be positive and finite, got {fs!r}")
+    if not 1.0 <= fs <= 1e6:  # as import's (qcar_id.importers.build.RATE_RANGE_HZ)
+        raise RecordError(f"{label}: sample_rate_hz {fs:.6g} Hz is outside 1 Hz to 1e+06 Hz")
     channels: dict[str, np.ndarray] = {}
     chattrs: dict[str, dict[str, Any]] = {}
     ignored: list[str] = []

@@ -148,3 +148,46 @@ def test_every_number_option_of_every_command_is_range_checked():
                     conv.coerce(bad, p, ctx)
                 n += 1
     assert n > 100, n
+
+
+# --- item 4: rates outside 1 Hz-1 MHz refused; --fs against a time column unless forced -----
+
+def test_an_fs_that_contradicts_the_time_column_is_refused_unless_forced(tmp_path):
+    out = tmp_path / "r.h5"
+    res = runner.invoke(app, ["import", str(RUN1), "-o", str(out), *MAP, "--fs", "1000"])
+    _one_line(res, 2, "1000 Hz", "time_s", "500 Hz", "--force-fs")
+    assert not out.exists()
+    ok = runner.invoke(app, ["import", str(RUN1), "-o", str(out), *MAP, "--fs", "500"])
+    assert ok.exit_code == 0, ok.output  # agrees with the column: accepted
+    out.unlink()
+    forced = runner.invoke(app, ["import", str(RUN1), "-o", str(out), *MAP, "--fs", "1000",
+                                 "--force-fs"])
+    assert forced.exit_code == 0, forced.output
+    import h5py
+
+    with h5py.File(out) as f:
+        assert f.attrs["sample_rate_hz"] == 1000.0
+
+
+def test_a_rate_from_the_time_column_outside_1_hz_to_1_mhz_is_refused(tmp_path):
+    # a time column in ms, named as seconds: 500 Hz read as 0.5 Hz
+    lines = [ln for ln in RUN1.read_text().splitlines() if not ln.startswith("#")]
+    rows = [lines[0]] + [",".join([f"{float(r.split(',')[0]) * 1000:g}", *r.split(",")[1:]])
+                         for r in lines[1:]]
+    src = tmp_path / "ms.csv"
+    src.write_text("\n".join(rows) + "\n")
+    res = runner.invoke(app, ["import", str(src), "-o", str(tmp_path / "r.h5"), *MAP])
+    _one_line(res, 3, "ms.csv", "0.5 Hz", "1 Hz", "ms")
+
+
+def test_a_record_stored_with_an_absurd_rate_is_refused_when_read(tmp_path):
+    import h5py
+    import numpy as np
+
+    f = tmp_path / "big.h5"
+    with h5py.File(f, "w") as h:
+        h.attrs["sample_rate_hz"] = 1e308
+        for ch in ("a_s", "a_u", "w"):
+            h[ch] = np.zeros(100)
+    for cmd in (["fit", str(f)], ["evaluate", str(f)], ["info", str(f)]):
+        _one_line(runner.invoke(app, cmd), 3, "big.h5", "1e+308")

@@ -23,7 +23,10 @@ def import_(
     derives: list[str] = typer.Option(None, "--derive", help="CHANNEL=FROM: differentiate "
                                       "(w_dot=w, a_s=x_s)."),
     lowpass: list[str] = typer.Option(None, "--lowpass", help="CHANNEL=HZ: zero-phase low-pass."),
-    fs: float = typer.Option(None, "--fs", help="Sample rate, Hz, instead of a time column."),
+    fs: float = typer.Option(None, "--fs", help="Sample rate, Hz, where the files have no time "
+                             "column (one that disagrees by over 1 % is an error)."),
+    force_fs: bool = typer.Option(False, "--force-fs", help="Use --fs even where a time "
+                                  "column gives another rate."),
     resample: float = typer.Option(None, "--resample", help="Interpolate onto a uniform grid at "
                                    "this rate, Hz."),
     start: float = typer.Option(None, "--start", help="Keep from this time, s."),
@@ -46,7 +49,7 @@ def import_(
     cmap = apply_cli(base, maps=maps, units=units, scales=scales, derives=derives,
                      lowpass=lowpass, fs=fs)
     res = import_record(sources, cmap, resample_hz=resample, start_s=start, stop_s=stop,
-                        command=command_line(ctx))
+                        command=command_line(ctx), force_fs=force_fs)
     write_records(out, res.record, force=force)
     echo_report(res.report())  # warning:/note: lines to stderr
     typer.echo(f"wrote {out}")

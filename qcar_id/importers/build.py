@@ -64,10 +64,18 @@ class ImportResult:
         return "\n".join(lines)
 
 
+#: Sample rates a record may have, Hz: a rig samples at tens of Hz to tens of kHz; outside
+#: this range a rate is a mistake (a time column in the wrong unit, a typo in --fs) that
+#: would fail later, in a solver or a filter, with a message about something else.
+RATE_RANGE_HZ = (1.0, 1e6)
+
+
 class _Builder:
-    def __init__(self, tables: list[SourceTable], cmap: ChannelMap) -> None:
+    def __init__(self, tables: list[SourceTable], cmap: ChannelMap, *,
+                 force_fs: bool = False) -> None:
         self.tables = tables
         self.cmap = cmap
+        self.force_fs = force_fs
         self.notes: list[str] = []
 
     # --- columns -------------------------------------------------------------
@@ -126,9 +134,29 @@ class _Builder:
 
     def time_of(self, ti: int, col: Column) -> tuple[np.ndarray, str]:
         """The time vector of one mapped column and where it came from."""
-        tab, spec = self.tables[ti], self.cmap.time
+        spec = self.cmap.time
         if spec.sample_rate_hz is not None:
-            return np.arange(col.data.size) / spec.sample_rate_hz, f"{spec.sample_rate_hz:g} Hz given"
+            given = np.arange(col.data.size) / spec.sample_rate_hz, f"{spec.sample_rate_hz:g} Hz given"
+            if self.force_fs:
+                return given
+            try:  # the file's own time, when it has one: it must agree with the rate given
+                t, how = self.time_from_file(ti, col)
+            except InputError:
+                return given
+            if t.size > 1 and t[-1] > t[0]:
+                rate = (t.size - 1) / (t[-1] - t[0])
+                if abs(rate / spec.sample_rate_hz - 1) > 0.01:
+                    raise UsageError(
+                        f"the rate given (--fs or [time] sample_rate_hz), {spec.sample_rate_hz:g} "
+                        f"Hz, contradicts the {how}, "
+                        f"{rate:.6g} Hz; leave --fs out to use the time column, or pass "
+                        "--force-fs to use the rate given")
+            return given
+        return self.time_from_file(ti, col)
+
+    def time_from_file(self, ti: int, col: Column) -> tuple[np.ndarray, str]:
+        """The time vector of one mapped column from the files (not from a rate given)."""
+        tab, spec = self.tables[ti], self.cmap.time
         if spec.columns:
             if len(spec.columns) != len(self.tables):
                 raise InputError(f"[time] columns has {len(spec.columns)} name(s) for "
@@ -180,6 +208,7 @@ def import_record(
     start_s: float | None = None,
     stop_s: float | None = None,
     command: str | None = None,
+    force_fs: bool = False,
 ) -> ImportResult:
     """Read rig files and make one record in SI units.
 
@@ -199,6 +228,9 @@ def import_record(
         Keep samples with ``start_s <= t <= stop_s``, s on the sources' clock.
     command : str, optional
         Command line, stored in the record.
+    force_fs : bool
+        Use the map's ``sample_rate_hz`` (``--fs``) even where a source's time column
+        gives another rate (by default a disagreement over 1 % is an error).
 
     Returns
     -------
@@ -223,7 +255,7 @@ def import_record(
     paths = [Path(p) for p in sources]
     tables = [read_source(p) for p in paths]
     cmap = cmap or ChannelMap()
-    b = _Builder(tables, cmap)
+    b = _Builder(tables, cmap, force_fs=force_fs)
     for t in tables:
         b.notes += [f"{t.path}: {n}" for n in t.notes]
     specs = dict(cmap.channels)
@@ -321,6 +353,13 @@ def import_record(
                            + ", ".join(c for c in order if "anti_alias_hz" in chan_prov[c])
                            if any("anti_alias_hz" in chan_prov[c] for c in order) else ""))
     fs = tb.sample_rate_hz
+    lo_hz, hi_hz = RATE_RANGE_HZ
+    if not lo_hz <= fs <= hi_hz:
+        hint = ("; a time column in ms read as s gives 1000 times too low a rate: give "
+                "[time] units = \"ms\" in the map" if fs < lo_hz and "time column" in how_ref
+                else "")
+        raise InputError(f"{how_ref}: sample rate {fs:.6g} Hz is outside {lo_hz:g} Hz to "
+                         f"{hi_hz:g} Hz{hint}")
 
     # filters and derivatives on the whole grid, then the crop
     out: dict[str, np.ndarray] = {}
