@@ -15,7 +15,12 @@ that name the record, the channel, the figure and the likely cause:
 ``stuck``          a run of one value longer than 0.2 s (and 20 samples), or a
                    constant nonzero channel (an all-zero one is left to the
                    command that needs it: "measured but zero")
+``outlier``        a sample more than 100 standard deviations of the channel from
+                   its mean (a corrupt sample or a spike; named by sample and time)
 =================  ==========================================================
+
+A sample beyond 1e12 in SI units (:data:`qcar_id.records.ABSURD_SI`) is refused
+where the record is read (:class:`~qcar_id.errors.RecordError`, exit 3).
 
 A sample rate below 1 Hz is no warning but an :class:`~qcar_id.errors.RecordError`
 (exit 3): it is a sample *interval* written as the rate, and no model of a
@@ -41,7 +46,7 @@ __all__ = ["CHECKS", "Finding", "check_lazy_record", "check_record", "check_reco
            "checks_report"]
 
 #: Names of the checks, in the order they run.
-CHECKS = ("sample_rate", "gravity", "static_load", "sign", "clipping", "stuck")
+CHECKS = ("sample_rate", "gravity", "static_load", "sign", "clipping", "stuck", "outlier")
 
 #: Measured channels the checks look at (inputs ``F_d``, ``F_c`` are often zero on purpose).
 _MEASURED = ("a_s", "a_u", "x_s", "x_u", "F_t", "w", "w_dot")
@@ -53,6 +58,9 @@ _STUCK_MIN = 20
 _CLIP_RUN = 3
 _CLIP_RUNS = 2
 _SIGN_CORR = -0.5
+# a Gaussian channel's extreme is 4-6 standard deviations from its mean; one spike can reach
+# sqrt(n) of them (245 in a 60 s record at 1 kHz), a clean channel of any shape far fewer
+_OUTLIER_STD = 100.0
 
 
 @dataclass(frozen=True)
@@ -292,6 +300,37 @@ def _clip_stuck_findings(rec, ch: str, lo: float, hi: float, runs) -> list[Findi
     return out
 
 
+class _Extremes:
+    """The first smallest and first largest sample of a channel fed in chunks, with their
+    indices."""
+
+    def __init__(self) -> None:
+        self.lo, self.hi, self.i_lo, self.i_hi = np.inf, -np.inf, 0, 0
+
+    def update(self, a: int, x: np.ndarray) -> None:
+        if not x.size:
+            return
+        i, j = int(np.argmin(x)), int(np.argmax(x))
+        if x[i] < self.lo:
+            self.lo, self.i_lo = float(x[i]), a + i
+        if x[j] > self.hi:
+            self.hi, self.i_hi = float(x[j]), a + j
+
+
+def _check_outlier(rec, ch: str, mean: float, std: float, ext: _Extremes) -> list[Finding]:
+    if not std > 0:
+        return []
+    v, i = (ext.hi, ext.i_hi) if ext.hi - mean >= mean - ext.lo else (ext.lo, ext.i_lo)
+    k = abs(v - mean) / std
+    if not k > _OUTLIER_STD:
+        return []
+    return [Finding("outlier", rec.label, ch, v, _UNITS[ch],
+                    f"{rec.label}: {ch}: sample {i} (t = {i / rec.sample_rate_hz:.6g} s) is "
+                    f"{v:.6g} {_UNITS[ch]}, {k:.0f} standard deviations from the channel's mean: "
+                    "a corrupt sample or a spike? It dominates every fit and score; remove it, "
+                    "or keep it out with --start/--stop in qcar-id import")]
+
+
 def check_record(rec: Record, params=None, channels=None, *, detrend: bool = False) -> list[Finding]:
     """Run every data check on one record.
 
@@ -339,6 +378,9 @@ def check_record(rec: Record, params=None, channels=None, *, detrend: bool = Fal
         if ch in ("a_s", "a_u", "x_s", "x_u") and "w" in rec and rec.n >= 16:
             out += _check_sign(rec, ch, p, memo)
         out += _check_clip_stuck(rec, ch, x)
+        ext = _Extremes()
+        ext.update(0, x)
+        out += _check_outlier(rec, ch, float(np.mean(x)), float(np.std(x)), ext)
     return out
 
 
@@ -466,11 +508,13 @@ def check_lazy_record(rec, params=None, channels=None, *, detrend: bool = False,
         win = _hann(nper)
         acc = WelchAccumulator(1 + len(signed), win, nper - nper // 2)
     runs = {ch: _Runs() for ch in names}
+    ext = {ch: _Extremes() for ch in names}
     read = list(dict.fromkeys(names + (["w"] if signed else [])))
     for a, x in rec.chunks(read, chunk):
         for ch in names:
             stats[ch].update(x[ch])
             runs[ch].update(a, x[ch])
+            ext[ch].update(a, x[ch])
         if acc is not None:
             acc.update(np.vstack([x["w"], *[x[ch] for ch in signed]]))
     for ch in names:
@@ -486,6 +530,8 @@ def check_lazy_record(rec, params=None, channels=None, *, detrend: bool = False,
                                  acc.csd(0, j, fs=rec.sample_rate_hz), f_hi)
         out += _clip_stuck_findings(rec, ch, st.min, st.max,
                                     runs[ch].result() if st.min != st.max else None)
+        std = float(np.sqrt(st.m2 / st.count)) if st.count else 0.0
+        out += _check_outlier(rec, ch, st.mean, std, ext[ch])
     return out
 
 

@@ -85,7 +85,8 @@ class _Group(typer.core.TyperGroup):
         if not standalone_mode:
             return super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
         try:
-            rv = super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+            with _clean_warnings("--debug" in args[:1]):
+                rv = super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
         except _CLICK_ERRORS as exc:
             code = getattr(exc, "exit_code", 2)
             if type(exc).__name__ != "NoArgsIsHelpError":  # the help is printed already
@@ -133,6 +134,38 @@ class _Group(typer.core.TyperGroup):
             if ctx.obj and ctx.obj.get("debug"):
                 raise
             _internal(ctx, exc)
+
+
+class _clean_warnings:
+    """Python warnings (numpy's "overflow encountered in ...", scipy's) as one ``note:``
+    line each on stderr, once per message, without the file and line of the library that
+    raised them: a user reads the note, not numpy's internals.  Raw with ``--debug``."""
+
+    def __init__(self, debug: bool) -> None:
+        import warnings
+
+        self.debug = debug
+        self._ctx = warnings.catch_warnings()
+        self.seen: set[str] = set()
+
+    def __enter__(self):
+        import warnings
+
+        self._ctx.__enter__()
+        if not self.debug:  # the filters stay Python's (deprecations of libraries hidden)
+            warnings.showwarning = self.show
+        return self
+
+    def __exit__(self, *exc):
+        return self._ctx.__exit__(*exc)
+
+    def show(self, message, category, filename, lineno, file=None, line=None):
+        text = " ".join(str(message).split())
+        if text in self.seen:
+            return
+        self.seen.add(text)
+        typer.echo(f"note: numerical warning ({category.__name__}: {text}); a result may hold "
+                   "inf or nan", err=True)
 
 
 def _internal(ctx, exc: BaseException) -> None:

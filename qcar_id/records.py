@@ -281,8 +281,27 @@ def _attr_py(v):
     return v
 
 
-def _take_all(obj, where: str, factor: float) -> tuple[np.ndarray, int]:
-    """A channel dataset's data in SI (``factor`` times the stored values), checked finite."""
+#: Largest magnitude of a sample in SI units (m/s^2, m, m/s, N): no rig comes near it, and
+#: one such sample (a corrupt value, 1e300) would swamp every sum and overflow the squares
+#: the fits and scores take, so it is refused where the record is read, by channel, sample
+#: and time.
+ABSURD_SI = 1e12
+
+
+def _check_absurd(v: np.ndarray, where: str, unit: str, fs: float, start: int = 0) -> None:
+    """Refuse a sample of ``v`` (SI) beyond :data:`ABSURD_SI`; ``start``: ``v[0]``'s index."""
+    big = np.abs(v) > ABSURD_SI
+    if big.any():
+        i = int(np.argmax(big))
+        raise RecordError(f"{where}: absurd value {float(v[i]):.6g} {unit} at sample {start + i} "
+                          f"(t = {(start + i) / fs:.6g} s; |value| over {ABSURD_SI:g} {unit}: a "
+                          "corrupt sample)")
+
+
+def _take_all(obj, where: str, factor: float, fs: float = 1.0,
+              unit: str = "") -> tuple[np.ndarray, int]:
+    """A channel dataset's data in SI (``factor`` times the stored values), checked finite
+    and not absurd (:data:`ABSURD_SI`)."""
     try:
         data = np.asarray(obj[()], dtype=float).reshape(-1)
     except OSError as exc:
@@ -291,7 +310,9 @@ def _take_all(obj, where: str, factor: float) -> tuple[np.ndarray, int]:
     if bad.any():
         i = int(np.argmax(bad))
         raise RecordError(f"{where}: non-finite value {float(data[i])!r} at index {i} (first of {int(bad.sum())})")
-    return data * factor, data.size
+    data = data * factor
+    _check_absurd(data, where, unit, fs)
+    return data, data.size
 
 
 #: Samples read at once by the streaming readers (8 MB of float64).
@@ -313,7 +334,8 @@ def iter_chunks(obj, chunk: int | None = None):
         yield a, np.asarray(raw, dtype=float).reshape(-1)
 
 
-def _take_stats(obj, where: str, factor: float) -> tuple[dict[str, float], int]:
+def _take_stats(obj, where: str, factor: float, fs: float = 1.0,
+                unit: str = "") -> tuple[dict[str, float], int]:
     """Mean and RMS (SI) of a channel dataset, read in chunks and checked finite."""
     n = obj.size
     total = 0.0
@@ -330,6 +352,7 @@ def _take_stats(obj, where: str, factor: float) -> tuple[dict[str, float], int]:
                 nbad += int(bad.sum())
                 continue
             v = x * factor
+            _check_absurd(v, where, unit, fs, a)
             total += float(np.sum(v))
             total_sq += float(np.sum(np.square(v)))
     except OSError as exc:
@@ -342,7 +365,7 @@ def _take_stats(obj, where: str, factor: float) -> tuple[dict[str, float], int]:
 def _read_group(path: Path, f, name: str, take=_take_all):
     """The record in group ``name``, every schema rule checked.
 
-    ``take(dataset, where, factor) -> (value, samples)`` reads each channel:
+    ``take(dataset, where, factor, fs, si_unit) -> (value, samples)`` reads each channel:
     :func:`_take_all` (the data, a :class:`Record` is returned) or
     :func:`_take_stats` (mean and RMS read in chunks; a dict of the record's
     fields is returned, ``channels`` holding the statistics).
@@ -360,7 +383,11 @@ def _read_group(path: Path, f, name: str, take=_take_all):
         raise RecordError(f"{label}: sample_rate_hz must be a number, got {fs_raw!r}") from None
     if not (np.isfinite(fs) and fs > 0):
         raise RecordError(f"{label}: sample_rate_hz must be positive and finite, got {fs!r}")
-    if not 1.0 <= fs <= 1e6:  # as import's (qcar_id.importers.build.RATE_RANGE_HZ)
+    if fs < 1.0:  # as import's range (qcar_id.importers.build.RATE_RANGE_HZ)
+        raise RecordError(
+            f"{label}: sample_rate_hz {fs:g}: did you write the sample interval? A rig samples "
+            f"at 1 Hz to 1 MHz; if {fs:g} s is the interval, the rate is {1 / fs:g} Hz")
+    if fs > 1e6:
         raise RecordError(f"{label}: sample_rate_hz {fs:.6g} Hz is outside 1 Hz to 1e+06 Hz")
     channels: dict[str, np.ndarray] = {}
     chattrs: dict[str, dict[str, Any]] = {}
@@ -391,7 +418,7 @@ def _read_group(path: Path, f, name: str, take=_take_all):
             raise RecordError(
                 f"{where}: unknown units {unit!r}; accepted: {', '.join(factors)}"
             )
-        got, size = take(obj, where, factors[unit])
+        got, size = take(obj, where, factors[unit], fs, si)
         if length is None:
             length = (key, size)
         elif size != length[1]:

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from .errors import RecordError
-from .records import RecordInfo
+from .records import CHANNEL_UNITS, RecordInfo, _check_absurd
 
 __all__ = ["STREAM_CHUNK", "LazyRecord", "RunningStats", "WelchAccumulator", "open_record"]
 
@@ -120,6 +120,7 @@ class LazyRecord(RecordInfo):
                                           f"{a + i} (first of {nbad})")
                     fac = self.factors[k]
                     out[k] = x * fac if fac != 1.0 else x
+                    _check_absurd(out[k], where, CHANNEL_UNITS.get(k, ""), self.sample_rate_hz, a)
                 yield a, out
 
     def read(self):
@@ -135,7 +136,7 @@ def _slice(obj, a: int, b: int):
     return obj[a:b, 0] if obj.shape[1] == 1 else obj[0, a:b]
 
 
-def _take_lazy(obj, where: str, factor: float):
+def _take_lazy(obj, where: str, factor: float, fs: float = 1.0, unit: str = ""):
     return factor, obj.size
 
 

@@ -191,3 +191,63 @@ def test_a_record_stored_with_an_absurd_rate_is_refused_when_read(tmp_path):
             h[ch] = np.zeros(100)
     for cmd in (["fit", str(f)], ["evaluate", str(f)], ["info", str(f)]):
         _one_line(runner.invoke(app, cmd), 3, "big.h5", "1e+308")
+
+
+# --- item 5: an absurd sample named; no raw numpy warning reaches the user ----------------
+
+def _with_sample(tmp_path, value, name="o.h5"):
+    import shutil
+
+    import h5py
+
+    f = tmp_path / name
+    shutil.copy(DATA / "rig_random.h5", f)
+    with h5py.File(f, "r+") as h:
+        h["a_s"][500] = value
+        fs = float(h.attrs["sample_rate_hz"])
+    return f, fs
+
+
+@pytest.mark.parametrize("cmd", [["fit"], ["evaluate"], ["frf", "random"], ["info"]])
+def test_a_1e300_sample_is_named_by_channel_sample_and_time(tmp_path, cmd):
+    f, fs = _with_sample(tmp_path, 1e300)
+    res = runner.invoke(app, [*cmd, str(f)])
+    _one_line(res, 3, "o.h5", "a_s", "1e+300", "sample 500", f"t = {500 / fs:g} s")
+    assert "RuntimeWarning" not in res.stderr and res.stdout == ""
+
+
+def test_a_spike_is_a_data_check_finding_and_the_first_cause_of_a_poor_fit(tmp_path):
+    from qcar_id.checks import check_records
+    from qcar_id.records import read_records
+
+    f, fs = _with_sample(tmp_path, 1e6)  # 1e6 m/s^2: within the absurd limit, far out of scale
+    found = [x for x in check_records(read_records(f)) if x.check == "outlier"]
+    assert len(found) == 1 and found[0].channel == "a_s" and found[0].value == 1e6
+    assert "sample 500" in found[0].message and f"t = {500 / fs:g} s" in found[0].message
+    res = runner.invoke(app, ["fit", str(f)])
+    assert res.exit_code == 0, res.output
+    assert "(1) a corrupt sample: a_s: sample 500" in res.stderr
+    # the same record without the spike: no finding (the check is silent on clean data)
+    clean = read_records(DATA / "rig_random.h5")
+    assert [x for x in check_records(clean) if x.check == "outlier"] == []
+
+
+def test_a_numerical_warning_is_one_clean_note_once():
+    import contextlib
+    import io
+    import warnings
+
+    import numpy as np
+
+    from qcar_id.cli import _clean_warnings
+
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err), _clean_warnings(False):
+        for _ in range(3):
+            np.array([1e300]) * 1e300  # numpy's own RuntimeWarning, three times
+        warnings.warn("overflow encountered in multiply", RuntimeWarning, stacklevel=1)
+    lines = err.getvalue().splitlines()
+    assert lines == ["note: numerical warning (RuntimeWarning: overflow encountered in multiply); "
+                     "a result may hold inf or nan"], lines
+    # restored after the command
+    assert not isinstance(getattr(warnings.showwarning, "__self__", None), _clean_warnings)

@@ -18,8 +18,8 @@
     otherwise.
 
 The causes of a poor or doubtful fit are named in a fixed order, the order in
-which they are worth ruling out: sign, units, offsets, an unmeasured input,
-a model that does not fit the rig.  Each cause says what to do, never an
+which they are worth ruling out: a corrupt sample (the ``outlier`` data check),
+sign, units, offsets, an unmeasured input, a model that does not fit the rig.  Each cause says what to do, never an
 option the user already gave.
 """
 
@@ -182,6 +182,10 @@ def judge(quality, whiteness, *, at_bound=None, checks=(), channel_data=None,
             gains[key] = _gain(*data[key])
         return gains[key]
 
+    # 0) a corrupt sample (the "outlier" data check): it swamps every figure below
+    spikes = [f["message"].split(": ", 1)[1] for f in checks if f["check"] == "outlier"]
+    if spikes:
+        causes.append("a corrupt sample: " + "; ".join(spikes))
     # 1) sign
     flipped = [f["channel"] for f in checks if f["check"] == "sign"]
     for key in suspects:
