@@ -1,0 +1,253 @@
+"""What a new user still broke (issue 24): each case as a test that failed before the fix."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from qcar_id.cli import app
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA = ROOT / "datasets"
+RUN1 = DATA / "rig_csv" / "run1.csv"
+MAP = ["--map", "a_s=acc_body_g", "--map", "a_u=acc_wheel_g", "--map", "w=actuator_mm"]
+LONG = "x" * 300  # a file name longer than any file system's 255 bytes
+runner = CliRunner()
+
+
+def _cli(*args, cwd=None, preexec_fn=None):
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    return subprocess.run([sys.executable, "-m", "qcar_id", *args], capture_output=True,
+                          text=True, cwd=cwd or ROOT, env=env, timeout=600,
+                          preexec_fn=preexec_fn)
+
+
+def _one_line(res, code, *words):
+    """The user's mistake: exit ``code``, one stderr line naming each of ``words``."""
+    assert res.exit_code == code, (res.exit_code, res.output)
+    err = res.stderr.strip()
+    assert "\n" not in err and err.startswith("qcar-id: error:"), err
+    assert "internal error" not in err
+    for w in words:
+        assert w in err, (w, err)
+
+
+# --- item 1: every OSError on an output is one line naming the path, before the work ------
+
+def _outputs(tmp_path):
+    """Unwritable outputs that fail for root too: a name too long, a folder where the parent
+    is a regular file, a folder in /proc (no file can be made there)."""
+    afile = tmp_path / "afile"
+    afile.write_text("")
+    return {"long": tmp_path / f"{LONG}.out", "under_file": afile / "sub" / "o.out",
+            "proc": Path("/proc/o.out")}
+
+
+@pytest.mark.parametrize("kind", ["long", "under_file", "proc"])
+@pytest.mark.parametrize("cmd", ["fit", "import", "evaluate", "validate", "simulate"])
+def test_an_output_that_cannot_be_written_is_one_line_before_the_work(tmp_path, kind, cmd):
+    out = _outputs(tmp_path)[kind]
+    rec = str(DATA / "rig_random.h5")
+    args = {
+        "fit": ["fit", rec, "--out", str(out.with_suffix(".json"))],
+        "import": ["import", str(RUN1), "-o", str(out.with_suffix(".h5")), *MAP],
+        "evaluate": ["evaluate", rec, "--csv", str(out.with_suffix(".csv"))],
+        "validate": ["validate", rec, rec, "--csv", str(out.with_suffix(".csv"))],
+        "simulate": ["simulate", "random", str(out.with_suffix(".h5")), "--duration", "2"],
+    }[cmd]
+    res = runner.invoke(app, args)
+    _one_line(res, 2, out.parent.name if kind == "under_file" else out.stem[:40])
+    assert res.stdout == ""  # refused before any result was printed
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["afile"]  # nothing left behind
+
+
+@pytest.mark.parametrize("kind", ["long", "under_file", "proc"])
+def test_report_checks_its_folder_before_the_first_section(tmp_path, kind):
+    out = _outputs(tmp_path)[kind].with_suffix("")
+    res = runner.invoke(app, ["report", "--out", str(out), "--no-sweep"])
+    _one_line(res, 2, out.name[:40])
+    assert "done" not in res.stderr  # no section ran
+
+
+def test_a_full_disk_while_writing_is_one_line_and_leaves_no_temporary_file(tmp_path):
+    """A file-size limit (RLIMIT_FSIZE, which binds root too) makes the write fail with
+    EFBIG part way, as a full disk does with ENOSPC."""
+    import resource
+    import signal
+
+    def limit():
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # EFBIG instead of the signal
+        resource.setrlimit(resource.RLIMIT_FSIZE, (100_000, 100_000))
+
+    out = tmp_path / "e.csv"
+    res = _cli("evaluate", str(DATA / "rig_random.h5"), "--csv", str(out), preexec_fn=limit)
+    assert res.returncode == 2, res.stderr
+    err = res.stderr.strip()
+    assert "\n" not in err and str(out) in err and "File too large" in err, err
+    assert list(tmp_path.iterdir()) == []
+
+
+# --- item 3: every integer and float option is range-checked, one line, exit 2 -------------
+
+@pytest.mark.parametrize("args, word", [
+    (["fit", "R", "--max-iter", "0"], "--max-iter"),
+    (["fit", "R", "--max-iter", "2147483648"], "--max-iter"),
+    (["fit", "R", "--max-iter", "4294967296"], "--max-iter"),  # was: 0 iterations, "units"
+    (["fit", "R", "--starts", "0"], "--starts"),
+    (["fit", "R", "--starts-seed", "-1"], "--starts-seed"),
+    (["batch", "fit", "R", "--max-iter", "4294967296"], "--max-iter"),
+    (["import", str(RUN1), "-o", "o.h5", *MAP, "--fs", "1e308"], "--fs"),
+    (["import", str(RUN1), "-o", "o.h5", *MAP, "--fs", "0.5"], "--fs"),
+    (["simulate", "random", "o.h5", "--duration", "inf"], "--duration"),
+    (["simulate", "random", "o.h5", "--oversample", "100000"], "--oversample"),
+    (["simulate", "random", "o.h5", "--fs", "2e6"], "--fs"),
+    (["evaluate", "R", "--break-hz", "0"], "--break-hz"),
+    (["evaluate", "R", "--road-order", "0"], "--road-order"),
+    (["frf", "random", "R", "--nperseg", "1"], "--nperseg"),
+])
+def test_a_number_option_out_of_range_is_one_line_exit_2(tmp_path, monkeypatch, args, word):
+    monkeypatch.chdir(tmp_path)
+    args = [str(DATA / "rig_random.h5") if a == "R" else a for a in args]
+    res = runner.invoke(app, args)
+    _one_line(res, 2, word)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_every_number_option_of_every_command_is_range_checked():
+    """No integer option takes 2**31 (IPOPT's int, numpy's seeds) and no float option NaN."""
+    import typer
+
+    from qcar_id.cli import COMMANDS, build_command
+
+    def leaves(cmd, path):
+        if hasattr(cmd, "commands"):
+            for n, c in cmd.commands.items():
+                yield from leaves(c, (*path, n))
+        else:
+            yield path, cmd
+
+    n = 0
+    for name in COMMANDS:
+        for path, cmd in leaves(build_command(name), (name,)):
+            ctx = typer.Context(cmd, info_name=" ".join(path))
+            for p in cmd.params:
+                ann = str(getattr(getattr(p, "type_descriptor", None), "annotation", ""))
+                if "bool" in ann or not ("int" in ann or "float" in ann):
+                    continue
+                bad = "2147483648" if "int" in ann else "nan"
+                conv = p._runtime_param if p._runtime_param is not None else None
+                assert conv is not None, (path, p.name)
+                if p.opts and p.opts[-1] in ("--lag", "--skip", "--harmonics", "--coherence-min"):
+                    continue  # the library's own check, with its message (tests elsewhere)
+                with pytest.raises(typer.BadParameter):
+                    conv.coerce(bad, p, ctx)
+                n += 1
+    assert n > 100, n
+
+
+# --- item 4: rates outside 1 Hz-1 MHz refused; --fs against a time column unless forced -----
+
+def test_an_fs_that_contradicts_the_time_column_is_refused_unless_forced(tmp_path):
+    out = tmp_path / "r.h5"
+    res = runner.invoke(app, ["import", str(RUN1), "-o", str(out), *MAP, "--fs", "1000"])
+    _one_line(res, 2, "1000 Hz", "time_s", "500 Hz", "--force-fs")
+    assert not out.exists()
+    ok = runner.invoke(app, ["import", str(RUN1), "-o", str(out), *MAP, "--fs", "500"])
+    assert ok.exit_code == 0, ok.output  # agrees with the column: accepted
+    out.unlink()
+    forced = runner.invoke(app, ["import", str(RUN1), "-o", str(out), *MAP, "--fs", "1000",
+                                 "--force-fs"])
+    assert forced.exit_code == 0, forced.output
+    import h5py
+
+    with h5py.File(out) as f:
+        assert f.attrs["sample_rate_hz"] == 1000.0
+
+
+def test_a_rate_from_the_time_column_outside_1_hz_to_1_mhz_is_refused(tmp_path):
+    # a time column in ms, named as seconds: 500 Hz read as 0.5 Hz
+    lines = [ln for ln in RUN1.read_text().splitlines() if not ln.startswith("#")]
+    rows = [lines[0]] + [",".join([f"{float(r.split(',')[0]) * 1000:g}", *r.split(",")[1:]])
+                         for r in lines[1:]]
+    src = tmp_path / "ms.csv"
+    src.write_text("\n".join(rows) + "\n")
+    res = runner.invoke(app, ["import", str(src), "-o", str(tmp_path / "r.h5"), *MAP])
+    _one_line(res, 3, "ms.csv", "0.5 Hz", "1 Hz", "ms")
+
+
+def test_a_record_stored_with_an_absurd_rate_is_refused_when_read(tmp_path):
+    import h5py
+    import numpy as np
+
+    f = tmp_path / "big.h5"
+    with h5py.File(f, "w") as h:
+        h.attrs["sample_rate_hz"] = 1e308
+        for ch in ("a_s", "a_u", "w"):
+            h[ch] = np.zeros(100)
+    for cmd in (["fit", str(f)], ["evaluate", str(f)], ["info", str(f)]):
+        _one_line(runner.invoke(app, cmd), 3, "big.h5", "1e+308")
+
+
+# --- item 5: an absurd sample named; no raw numpy warning reaches the user ----------------
+
+def _with_sample(tmp_path, value, name="o.h5"):
+    import shutil
+
+    import h5py
+
+    f = tmp_path / name
+    shutil.copy(DATA / "rig_random.h5", f)
+    with h5py.File(f, "r+") as h:
+        h["a_s"][500] = value
+        fs = float(h.attrs["sample_rate_hz"])
+    return f, fs
+
+
+@pytest.mark.parametrize("cmd", [["fit"], ["evaluate"], ["frf", "random"], ["info"]])
+def test_a_1e300_sample_is_named_by_channel_sample_and_time(tmp_path, cmd):
+    f, fs = _with_sample(tmp_path, 1e300)
+    res = runner.invoke(app, [*cmd, str(f)])
+    _one_line(res, 3, "o.h5", "a_s", "1e+300", "sample 500", f"t = {500 / fs:g} s")
+    assert "RuntimeWarning" not in res.stderr and res.stdout == ""
+
+
+def test_a_spike_is_a_data_check_finding_and_the_first_cause_of_a_poor_fit(tmp_path):
+    from qcar_id.checks import check_records
+    from qcar_id.records import read_records
+
+    f, fs = _with_sample(tmp_path, 1e6)  # 1e6 m/s^2: within the absurd limit, far out of scale
+    found = [x for x in check_records(read_records(f)) if x.check == "outlier"]
+    assert len(found) == 1 and found[0].channel == "a_s" and found[0].value == 1e6
+    assert "sample 500" in found[0].message and f"t = {500 / fs:g} s" in found[0].message
+    res = runner.invoke(app, ["fit", str(f)])
+    assert res.exit_code == 0, res.output
+    assert "(1) a corrupt sample: a_s: sample 500" in res.stderr
+    # the same record without the spike: no finding (the check is silent on clean data)
+    clean = read_records(DATA / "rig_random.h5")
+    assert [x for x in check_records(clean) if x.check == "outlier"] == []
+
+
+def test_a_numerical_warning_is_one_clean_note_once():
+    import contextlib
+    import io
+    import warnings
+
+    import numpy as np
+
+    from qcar_id.cli import _clean_warnings
+
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err), _clean_warnings(False):
+        for _ in range(3):
+            np.array([1e300]) * 1e300  # numpy's own RuntimeWarning, three times
+        warnings.warn("overflow encountered in multiply", RuntimeWarning, stacklevel=1)
+    lines = err.getvalue().splitlines()
+    assert lines == ["note: numerical warning (RuntimeWarning: overflow encountered in multiply); "
+                     "a result may hold inf or nan"], lines
+    # restored after the command
+    assert not isinstance(getattr(warnings.showwarning, "__self__", None), _clean_warnings)
