@@ -173,6 +173,7 @@ COMMANDS: dict[str, tuple[str, str, bool]] = {
     "evaluate": ("evaluate", "evaluate", False),
     "fit": ("fit", "fit", False),
     "validate": ("validate", "validate", False),
+    "export": ("export", "export", False),
     "simulate": ("simulate", "app", True),
     "frf": ("frf", "app", True),
     "batch": ("batch", "app", True),

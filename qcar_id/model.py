@@ -48,6 +48,7 @@ __all__ = [
     "simulate",
     "ss_frequency_response",
     "state_space",
+    "to_control",
     "transfer_function",
 ]
 
@@ -579,3 +580,48 @@ def simulate(
     # start at rest: physical state zero (the transformed state is not, when u[0] != 0)
     y = _dss_run(dm.Ad, dm.Bd, dm.Cd, dm.Dd, u, dm.rest_state(u[0]))
     return {name: y[:, i].copy() for i, name in enumerate(OUTPUTS)}
+
+
+
+def to_control(p: QuarterCarParams, fs: float | None = None):
+    """The two-port model as a python-control ``StateSpace`` with named signals.
+
+    python-control is a test dependency only: imported here, a clean
+    :class:`~qcar_id.errors.UsageError` when it is missing.  (``qcar-id export
+    --to control`` writes a file that rebuilds it; :func:`qcar_id.export.to_control`
+    also takes a fit file.)
+
+    Parameters
+    ----------
+    p : QuarterCarParams
+    fs : float, optional
+        Sample rate, Hz: the discrete system (zero-order hold on every input,
+        MATLAB's ``c2d`` default; ``dt = 1/fs``); ``None``: continuous.
+
+    Returns
+    -------
+    control.StateSpace
+        Inputs :data:`INPUTS` (``w`` m, ``w_dot`` m/s, ``F_d`` N, ``F_c`` N),
+        outputs :data:`OUTPUTS`, states :data:`STATES`, named ``quarter_car``.
+
+    Raises
+    ------
+    UsageError
+        python-control is not installed, or a bad ``fs`` (exit 2).
+    """
+    try:
+        import control
+    except ImportError:
+        raise UsageError("python-control is not installed (pip install control): "
+                         "to_control returns one of its StateSpace objects") from None
+    A, B, C, D = state_space(p)
+    names = dict(inputs=list(INPUTS), outputs=list(OUTPUTS), states=list(STATES),
+                 name="quarter_car")
+    if fs is None:
+        return control.ss(A, B, C, D, **names)
+    if not (isinstance(fs, (int, float)) and np.isfinite(fs) and fs > 0):
+        raise UsageError(f"sample rate fs must be positive and finite, got {fs!r} Hz")
+    from scipy import signal
+
+    Ad, Bd, Cd, Dd, dt = signal.cont2discrete((A, B, C, D), 1.0 / fs, method="zoh")
+    return control.ss(Ad, Bd, Cd, Dd, dt, **names)
