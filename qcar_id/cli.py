@@ -174,6 +174,8 @@ COMMANDS: dict[str, tuple[str, str, bool]] = {
     "fit": ("fit", "fit", False),
     "validate": ("validate", "validate", False),
     "export": ("export", "export", False),
+    "live": ("live", "live", False),
+    "replay": ("live", "replay", False),
     "simulate": ("simulate", "app", True),
     "frf": ("frf", "app", True),
     "batch": ("batch", "app", True),

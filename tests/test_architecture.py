@@ -36,7 +36,7 @@ LAYERS: dict[str, int] = {
     # studies, reports and batches built on everything below
     "qcar_id.studies": 4, "qcar_id.montecarlo": 4, "qcar_id.batch": 4,
     # the fitted model and its estimators out to the tools that run rigs, and the live loop
-    "qcar_id.export": 4,
+    "qcar_id.export": 4, "qcar_id.live": 4,
     "qcar_id.report": 5,
     # the command line
     "qcar_id.commands": 6, "qcar_id.cli": 7,
