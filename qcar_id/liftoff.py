@@ -6,6 +6,12 @@ that reaches zero the tire leaves the road, the tire spring stops acting and
 every linear estimate after that point is invalid (lift-off is a nonlinear
 event).  The static load is ``(m_s + m_u) g`` unless the rig's is given
 (e.g. with a preloaded or partly counterbalanced sprung mass).
+
+A lift-off is an episode, not a sample: the tire leaves the road for at least
+:data:`MIN_EPISODE_S` (a wheel hop lasts a good part of the 10-20 Hz wheel-hop
+period).  Shorter dips of the estimated total force below zero (an estimate chattering
+about zero, or noise on a force that just touches zero) are counted apart as
+``short_episodes`` and not flagged; the result names the threshold it used.
 """
 
 from __future__ import annotations
@@ -19,10 +25,13 @@ import numpy as np
 from .errors import UsageError
 from .params import QuarterCarParams
 
-__all__ = ["G0", "LiftoffResult", "detect_liftoff", "liftoff_report", "static_load"]
+__all__ = ["G0", "MIN_EPISODE_S", "LiftoffResult", "detect_liftoff", "liftoff_from_flags",
+           "liftoff_report", "static_load"]
 
 #: Standard gravity, m/s^2.
 G0 = 9.80665
+#: Shortest lift-off episode flagged, s (at least one sample).
+MIN_EPISODE_S = 0.005
 
 
 def static_load(p: QuarterCarParams, *, g: float = G0) -> float:
@@ -58,6 +67,25 @@ class LiftoffResult:
     handling: str | None = None
     """What the estimator did while the contact was lost (``contact=unilateral``), or ``None``:
     the linear estimates simply run on."""
+    min_duration_s: float = 0.0
+    """Shortest episode flagged, s (:data:`MIN_EPISODE_S` by default in :func:`detect_liftoff`)."""
+    short_episodes: int = 0
+    """Episodes of ``static + F_t <= 0`` shorter than :attr:`min_duration_s`, not flagged."""
+    short_samples: int = 0
+    """Samples of those short episodes."""
+
+    @property
+    def min_samples(self) -> int:
+        """Shortest episode flagged, samples."""
+        return _min_samples(self.min_duration_s, self.fs)
+
+    @property
+    def chattering(self) -> bool:
+        """Mostly one-sample-scale dips: more short episodes than flagged ones, and at least
+        1 % of the samples in them (an estimate chattering about zero tire force)."""
+        n = self.flags.size
+        return bool(n and self.short_episodes > len(self.intervals_s)
+                    and self.short_samples >= 0.01 * n)
 
     @property
     def count(self) -> int:
@@ -104,11 +132,36 @@ class LiftoffResult:
                 "fraction": self.fraction, "episodes": len(iv), "first_s": self.first_s,
                 "min_total_force_n": self.min_total_n,
                 "intervals_s": [list(x) for x in iv[:max_intervals]],
+                "min_duration_s": self.min_duration_s, "min_samples": self.min_samples,
+                "short_episodes": self.short_episodes, "short_samples": self.short_samples,
                 **({"handling": self.handling} if self.handling else {})}
 
 
-def detect_liftoff(F_t, *, static_load_n: float, fs: float) -> LiftoffResult:
-    """Flag the samples where the total tire force ``static_load_n + F_t`` is <= 0.
+def _min_samples(min_duration_s: float, fs: float) -> int:
+    return max(1, int(math.ceil(min_duration_s * fs - 1e-9)))
+
+
+def liftoff_from_flags(raw, *, static_load_n: float, fs: float, min_total_n: float,
+                       min_duration_s: float = MIN_EPISODE_S) -> LiftoffResult:
+    """A :class:`LiftoffResult` from per-sample flags ``static + F_t <= 0``: the episodes of at
+    least ``min_duration_s`` (s) flagged, the shorter ones counted apart."""
+    raw = np.asarray(raw, dtype=bool)
+    m = _min_samples(min_duration_s, fs)
+    edges = np.diff(np.concatenate([[0], raw.astype(np.int8), [0]]))
+    starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+    keep = (ends - starts) >= m
+    flags = np.zeros_like(raw)
+    for a, b in zip(starts[keep], ends[keep], strict=True):
+        flags[a:b] = True
+    short = ~keep
+    return LiftoffResult(float(static_load_n), float(fs), flags, float(min_total_n),
+                         min_duration_s=float(min_duration_s), short_episodes=int(short.sum()),
+                         short_samples=int((ends[short] - starts[short]).sum()))
+
+
+def detect_liftoff(F_t, *, static_load_n: float, fs: float,
+                   min_duration_s: float = MIN_EPISODE_S) -> LiftoffResult:
+    """Flag the episodes where the total tire force ``static_load_n + F_t`` is <= 0.
 
     Parameters
     ----------
@@ -118,6 +171,9 @@ def detect_liftoff(F_t, *, static_load_n: float, fs: float) -> LiftoffResult:
         Static wheel load, N (> 0), e.g. :func:`static_load`.
     fs : float
         Sample rate, Hz.
+    min_duration_s : float
+        Shortest episode flagged, s (at least one sample); shorter ones are counted in
+        ``short_episodes``.
 
     Returns
     -------
@@ -125,9 +181,12 @@ def detect_liftoff(F_t, *, static_load_n: float, fs: float) -> LiftoffResult:
 
     Examples
     --------
-    >>> r = detect_liftoff([0.0, -3000.0, -2000.0], static_load_n=2500.0, fs=1000.0)
+    >>> r = detect_liftoff([0.0, -3000.0, -2000.0], static_load_n=2500.0, fs=1000.0,
+    ...                    min_duration_s=0.0)
     >>> r.flags.tolist(), r.min_total_n
     ([False, True, False], -500.0)
+    >>> detect_liftoff([0.0, -3000.0, -2000.0], static_load_n=2500.0, fs=1000.0).short_episodes
+    1
     """
     if not (isinstance(static_load_n, (int, float)) and math.isfinite(static_load_n) and static_load_n > 0):
         raise UsageError(f"static wheel load must be positive and finite, got {static_load_n!r} N")
@@ -136,9 +195,12 @@ def detect_liftoff(F_t, *, static_load_n: float, fs: float) -> LiftoffResult:
     F = np.asarray(F_t, dtype=float)
     if F.ndim != 1:
         raise UsageError(f"F_t must be 1-D, got shape {F.shape}")
+    if not (math.isfinite(min_duration_s) and min_duration_s >= 0):
+        raise UsageError(f"lift-off minimum duration must be >= 0 s, got {min_duration_s!r} s")
     total = static_load_n + F
-    return LiftoffResult(float(static_load_n), float(fs), total <= 0.0,
-                         float(total.min()) if total.size else math.inf)
+    return liftoff_from_flags(total <= 0.0, static_load_n=static_load_n, fs=fs,
+                              min_total_n=float(total.min()) if total.size else math.inf,
+                              min_duration_s=min_duration_s)
 
 
 def liftoff_report(lo: LiftoffResult) -> str:
@@ -154,10 +216,15 @@ def liftoff_report(lo: LiftoffResult) -> str:
         ``tire lift-off: none (...)`` or the flagged samples, share, episodes,
         first time (s) and static load (N).
     """
+    thr = f"episodes of at least {1e3 * lo.min_duration_s:g} ms ({lo.min_samples} samples)"
+    short = (f"; {lo.short_episodes} shorter dips ({lo.short_samples} samples) not flagged"
+             if lo.short_episodes else "")
+    if lo.chattering:
+        short += " (the estimate chatters about zero tire force)"
     if not lo.count:
         return (f"tire lift-off: none (static load {lo.static_load_n:.0f} N; smallest total tire "
-                f"force {lo.min_total_n:.0f} N)")
+                f"force {lo.min_total_n:.0f} N; {thr}{short})")
     what = f"; {lo.handling}" if lo.handling else ": linear estimates invalid there"
     return (f"tire lift-off: {lo.count} samples ({100 * lo.fraction:.2f} %) in "
             f"{len(lo.intervals_s)} episodes, first at {lo.first_s:.3f} s (static load "
-            f"{lo.static_load_n:.0f} N + estimated F_t <= 0){what}")
+            f"{lo.static_load_n:.0f} N + estimated F_t <= 0; {thr}{short}){what}")

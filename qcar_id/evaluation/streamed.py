@@ -121,7 +121,7 @@ def evaluate_stream(lrec: LazyRecord, params: QuarterCarParams, settings=None, *
     from scipy import signal
 
     from ..estimator.openloop import OpenLoopEstimator
-    from ..liftoff import LiftoffResult, static_load
+    from ..liftoff import liftoff_from_flags, static_load
     from ..stream import STREAM_CHUNK
 
     lrec.require("a_s", "a_u", purpose="the estimator")
@@ -215,7 +215,7 @@ def evaluate_stream(lrec: LazyRecord, params: QuarterCarParams, settings=None, *
         notes.append(f"not measured, not scored: {', '.join(missing)}")
     notes.append(f"read in chunks of {chunk} samples: the scores accumulated chunk by chunk, "
                  "no time series kept in memory (no plot)")
-    lo = LiftoffResult(load, float(fs), flags, float(min_total))
+    lo = liftoff_from_flags(flags, static_load_n=load, fs=float(fs), min_total_n=float(min_total))
     return EstimateResult(
         record=lrec.label, fs=fs, estimates={}, compared={}, measured={}, metrics=metrics,
         estimator=est.name, settings=est.settings_dict(), description=est.describe(),

@@ -1,0 +1,112 @@
+"""A synthetic tabletop rig (issue 27): small masses, stiff friction, encoders.
+
+The car is simulated here by ``scipy.integrate.solve_ivp`` of the equations of motion written
+out below (those of docs/extensions.md, independent of qcar_id's RK4 simulator)::
+
+    d = x_u - x_s,  e = w - x_u,  T(v) = tanh(v / v_eps)
+    F_s = k_s d + b_s d'                          F_t = k_u e + b_u e'
+    m_s x_s'' = F_s - b_sf x_s' + Ff_su T(d')
+    m_u x_u'' = -F_s + F_t - Ff_u T(x_u') - Ff_su T(d')
+
+The road is a sum of sines (0.5-15 Hz, a few mm: a tabletop shaker), exact at any time, so
+``w`` and ``w'`` enter the ODE without interpolation.  The rig's encoders read ``x_s``,
+``x_u`` and ``w`` quantised to 1 um; the accelerations are derived from the positions as
+``qcar-id import`` derives them (:mod:`qcar_id.importers.filters`: zero-phase Butterworth
+low-pass, then five-point second derivative), ``w'`` likewise (first derivative).  ``F_t`` is
+the true dynamic tire force (a load cell the real rig lacks, for scoring only).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from qcar_id.importers.filters import derivative, lowpass
+from qcar_id.params import QuarterCarParams
+from qcar_id.records import Record
+from qcar_id.structure import ModelStructure
+
+#: The tabletop rig's fit of issue 27 (SI).
+RIG = {"m_s": 1.82, "m_u": 0.97, "k_s": 2597.0, "k_u": 3262.0, "b_s": 23.9, "b_u": 0.01,
+       "b_sf": 7.7}
+FRICTION = {"Ff_u": 0.74, "Ff_su": 0.56, "v_eps": 1e-3}
+SPEC = "friction=unsprung,friction=suspension"
+#: Encoder resolution, m.
+QUANTUM = 1e-6
+
+
+def rig_params() -> QuarterCarParams:
+    return QuarterCarParams(**RIG)
+
+
+def rig_structure(v_eps: float = 1e-3) -> ModelStructure:
+    return ModelStructure.from_spec(SPEC, rig_params(), {**FRICTION, "v_eps": v_eps})
+
+
+def _road(seed: int, rms_m: float, band=(0.5, 15.0), n_sines: int = 60):
+    rng = np.random.default_rng(seed)
+    f = rng.uniform(band[0], band[1], n_sines)
+    ph = rng.uniform(0, 2 * np.pi, n_sines)
+    # band-limited white displacement (a shaker's random test), scaled to rms_m
+    a = np.ones(n_sines)
+    a *= rms_m / np.sqrt(0.5 * np.sum(a * a))
+    om = 2 * np.pi * f
+
+    def w(t):
+        t = np.asarray(t, dtype=float)[..., None]
+        return np.sum(a * np.sin(om * t + ph), axis=-1)
+
+    def wd(t):
+        t = np.asarray(t, dtype=float)[..., None]
+        return np.sum(a * om * np.cos(om * t + ph), axis=-1)
+
+    return w, wd
+
+
+@functools.lru_cache(maxsize=16)
+def tabletop_record(fs: float = 500.0, duration_s: float = 20.0, *, v_eps: float = 1e-3,
+                    seed: int = 27, rms_m: float = 2e-3, lowpass_hz: float | None = 50.0,
+                    quantum: float = QUANTUM) -> Record:
+    """The rig's record: ``a_s``, ``a_u`` (from encoders), ``w`` (encoder), ``w_dot``, ``F_t``."""
+    ms, mu, ks, ku, bs, bu, bsf = (RIG[k] for k in ("m_s", "m_u", "k_s", "k_u", "b_s", "b_u", "b_sf"))
+    Fu, Fsu = FRICTION["Ff_u"], FRICTION["Ff_su"]
+    w, wd = _road(seed, rms_m)
+
+    def f(t, x):
+        xs, vs, xu, vu = x
+        Fs = ks * (xu - xs) + bs * (vu - vs)
+        Ft = ku * (w(t) - xu) + bu * (wd(t) - vu)
+        fsu = Fsu * np.tanh((vu - vs) / v_eps)
+        return [vs, (Fs - bsf * vs + fsu) / ms,
+                vu, (-Fs + Ft - Fu * np.tanh(vu / v_eps) - fsu) / mu]
+
+    n = int(round(duration_s * fs))
+    t = np.arange(n) / fs
+    # the road starts at w(0): the car starts at rest on it (x = w(0) for both masses)
+    w0 = float(w(0.0))
+    sol = solve_ivp(f, (0.0, t[-1]), [w0, 0.0, w0, 0.0], method="LSODA", t_eval=t,
+                    rtol=1e-9, atol=1e-12, max_step=0.5 / fs)
+    assert sol.success, sol.message
+    xs, vs, xu, vu = sol.y
+    wt, wdt = w(t), wd(t)
+    Ft = ku * (wt - xu) + bu * (wdt - vu)
+
+    def enc(x):
+        return np.round(x / quantum) * quantum if quantum else x
+
+    def acc(x, exact):
+        if lowpass_hz is None:  # ideal accelerometers: the ODE's own accelerations
+            return exact
+        return derivative(lowpass(enc(x), lowpass_hz, fs=fs), 2, fs=fs)
+
+    acc_exact = np.array([f(tt, xx) for tt, xx in zip(t, sol.y.T, strict=True)]).T
+
+    w_enc = enc(wt)
+    wd_meas = wdt if lowpass_hz is None else derivative(lowpass(w_enc, lowpass_hz, fs=fs), 1, fs=fs)
+    ch = {"a_s": acc(xs, acc_exact[1]), "a_u": acc(xu, acc_exact[3]), "w": w_enc, "w_dot": wd_meas,
+          "F_t": Ft,
+          "x_s": enc(xs), "x_u": enc(xu)}
+    return Record(ch, float(fs), name=f"tabletop_{fs:g}Hz_veps{v_eps * 1e3:g}mm",
+                  attrs={"true_v_u_rms": float(np.sqrt(np.mean(vu ** 2)))})
