@@ -108,5 +108,8 @@ def tabletop_record(fs: float = 500.0, duration_s: float = 20.0, *, v_eps: float
     ch = {"a_s": acc(xs, acc_exact[1]), "a_u": acc(xu, acc_exact[3]), "w": w_enc, "w_dot": wd_meas,
           "F_t": Ft,
           "x_s": enc(xs), "x_u": enc(xu)}
+    # the channel attributes qcar-id import writes for a low-passed, derived channel
+    lp = {} if lowpass_hz is None else {"lowpass_hz": float(lowpass_hz)}
     return Record(ch, float(fs), name=f"tabletop_{fs:g}Hz_veps{v_eps * 1e3:g}mm",
-                  attrs={"true_v_u_rms": float(np.sqrt(np.mean(vu ** 2)))})
+                  attrs={"true_v_u_rms": float(np.sqrt(np.mean(vu ** 2)))},
+                  channel_attrs={"a_s": dict(lp), "a_u": dict(lp), "w_dot": dict(lp)})

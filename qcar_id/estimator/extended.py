@@ -101,9 +101,16 @@ class ExtendedOpenLoop:
     name = "open-loop"
 
     def __init__(self, params: QuarterCarParams, structure: ModelStructure, *, fs: float,
-                 settings: EstimatorSettings | None = None) -> None:
+                 settings: EstimatorSettings | None = None,
+                 lowpass_hz: float | None = None) -> None:
         self.linear = OpenLoopEstimator(params, fs=fs, settings=settings)
         self.params, self.structure, self.fs = params, structure, float(fs)
+        self.lowpass_hz = None if lowpass_hz is None else float(lowpass_hz)
+        # the tire's time constant b_u / k_u against the sample: below a fifth of it the
+        # Tustin map of 1 / (b_u s + k_u) has its pole near z = -1 and rings at Nyquist on
+        # every step of the extension forces (a friction reversal); the correction then takes
+        # the backward-Euler map (L-stable: no ringing), w' its backward difference
+        self.stiff_tire = params.b_u / params.k_u < 0.2 / self.fs
         self.settings = self.linear.settings
         self._zu_inv = self.linear.sections["zu_inv"]
         s = structure
@@ -147,6 +154,14 @@ class ExtendedOpenLoop:
             e = tire_deflection(Ft, p, k3u, fs=self.fs)
             out["w"] = out["x_u"] + e
             out["w_dot"] = (Ft + zx - p.k_u * out["w"] - k3u * e**3) / p.b_u
+        elif self.stiff_tire:
+            # b_u (e_k - e_k-1) / dt + k_u e_k = dF_t,k (backward Euler), w' correction de/dt
+            c = p.b_u * self.fs
+            dFt_l = self._chain(dFt)
+            dw = signal.lfilter([1.0 / (c + p.k_u)], [1.0, -c / (c + p.k_u)], dFt_l)
+            out["F_t"] = out["F_t"] - dFt + dFt_l
+            out["w"] = out["w"] + dw
+            out["w_dot"] = out["w_dot"] + np.diff(dw, prepend=0.0) * self.fs
         else:
             # w and w' are linear in F_t (Eqs. 3.15, 3.16): the same block on the correction
             dw = signal.sosfilt(self._zu_inv, dFt)
@@ -161,8 +176,24 @@ class ExtendedOpenLoop:
             out["contact"] = hold_lost_contact(out, th["F_static"]).astype(float)
         return out
 
+    def _chain(self, x: np.ndarray) -> np.ndarray:
+        """``x`` through the accelerations' import low-pass (zero phase), when they had one:
+        the extension forces computed at the estimated velocities step at each reversal, the
+        measured accelerations that balance them do not (they were low-passed)."""
+        if self.lowpass_hz is None or not 0 < self.lowpass_hz < self.fs / 2 or x.size <= 27:
+            return x
+        from ..importers.filters import lowpass
+
+        return lowpass(x, self.lowpass_hz, fs=self.fs)
+
     def settings_dict(self) -> dict[str, Any]:
-        return {**self.linear.settings_dict(), "model": self.structure.to_dict()}
+        d = {**self.linear.settings_dict(), "model": self.structure.to_dict()}
+        if self.stiff_tire:
+            d["tire_correction"] = ("backward Euler (tire time constant b_u/k_u below 0.2 "
+                                    "sample)" + (f", extension forces low-passed at "
+                                                 f"{self.lowpass_hz:g} Hz like the accelerations"
+                                                 if self.lowpass_hz else ""))
+        return d
 
     def describe(self) -> str:
         return f"{self.linear.describe()}; model {','.join(self.structure.extensions)}"

@@ -99,7 +99,10 @@ def open_loop_for(record: Record, params: QuarterCarParams, structure=None, sett
         return "open-loop"
     from ..estimator.extended import ExtendedOpenLoop
 
-    return ExtendedOpenLoop(params, structure, fs=record.sample_rate_hz, settings=settings)
+    fc = {record.channel_attrs.get(c, {}).get("lowpass_hz") for c in ("a_s", "a_u")}
+    lowpass_hz = fc.pop() if len(fc) == 1 else None  # one import low-pass on both
+    return ExtendedOpenLoop(params, structure, fs=record.sample_rate_hz, settings=settings,
+                            lowpass_hz=lowpass_hz)
 
 
 def liftoff_for(result, params: QuarterCarParams, static_load_n: float | None = None

@@ -47,6 +47,7 @@ __all__ = [
     "EstimateResult",
     "check_steady_state",
     "default_skip_s",
+    "divergence_warnings",
     "evaluate_record",
     "series_units",
 ]
@@ -119,6 +120,10 @@ class EstimateResult:
         Record length, samples, when the time series were not kept (a record
         evaluated in chunks, :func:`~.streamed.evaluate_stream`: ``estimates``,
         ``compared`` and ``measured`` are then empty).
+    warnings : tuple of str
+        Estimates that diverged, each with its cause (:func:`divergence_warnings`): an error
+        above the signal, an error that grows over the record, values that are not finite,
+        lift-off chattering.  Their scores are not a figure of merit.
     """
 
     record: str
@@ -137,6 +142,7 @@ class EstimateResult:
     unscored: dict[str, str] = field(default_factory=dict)
     extra: dict[str, Any] = field(default_factory=dict)
     samples: int | None = None
+    warnings: tuple[str, ...] = field(default_factory=tuple)
 
     @property
     def n(self) -> int:
@@ -179,6 +185,7 @@ class EstimateResult:
             "metrics": {k: dict(v) for k, v in self.metrics.items()},
             "unscored": dict(self.unscored),
             "notes": list(self.notes),
+            "warnings": list(self.warnings),
         }
         if self.liftoff is not None:
             d["liftoff"] = self.liftoff.to_dict()
@@ -339,6 +346,69 @@ def _references(record: Record, notes: list[str]) -> dict[str, np.ndarray]:
     return ref
 
 
+#: An error that grows by more than this from the first to the last third of the scored span
+#: is called growing, dB.
+GROWTH_DB = 10.0
+
+
+def divergence_warnings(compared: dict[str, np.ndarray], measured: dict[str, np.ndarray],
+                        metrics: dict[str, dict[str, float]], k0: int,
+                        liftoff: LiftoffResult | None = None, transient: bool = False
+                        ) -> list[str]:
+    """Why an estimate cannot be trusted, one line each (empty when none diverged).
+
+    Parameters
+    ----------
+    compared, measured : dict of str to ndarray
+        Each scored estimate (as compared) and its reference, SI.
+    metrics : dict
+        Their scores (``db``: Eq. 5.1).
+    k0 : int
+        First scored sample.
+    liftoff : LiftoffResult, optional
+        The lift-off flags of the ``F_t`` estimate.
+    transient : bool
+        The scored span still holds the start-up transient (a note says so): an error above
+        the signal or falling off is then the transient's, not a divergence.
+
+    Returns
+    -------
+    list of str
+        An error above the measured signal (Eq. 5.1 > 0 dB), an error growing by more than
+        :data:`GROWTH_DB` from the first to the last third of the scored span, estimates
+        that are not finite, and lift-off chattering (more short dips below zero tire force
+        than lift-off episodes).
+    """
+    out = []
+    for k, e in compared.items():
+        e = np.asarray(e, dtype=float)
+        bad = ~np.isfinite(e)
+        if bad.any():
+            out.append(f"{k} estimate not finite from sample {int(np.argmax(bad))}: "
+                       "the estimator diverged")
+            continue
+        if transient:
+            continue
+        db = metrics.get(k, {}).get("db")
+        if db is not None and db > 0:
+            out.append(f"{k} estimate diverges: its error is {db:.1f} dB above the measured "
+                       f"{k} (Eq. 5.1 > 0 dB): not a score")
+        err = (e - measured[k])[k0:]
+        third = err.size // 3
+        if third >= 10:
+            a, b = np.mean(err[:third] ** 2), np.mean(err[-third:] ** 2)
+            p = np.mean(np.asarray(measured[k])[k0:] ** 2)
+            if b > a * 10 ** (GROWTH_DB / 10) and b > 0.1 * p:
+                out.append(f"{k} estimate error grows {10 * np.log10(b / a):.0f} dB from the first "
+                           "to the last third of the scored span: the estimate drifts or diverges")
+    if liftoff is not None and liftoff.chattering:
+        out.append(f"lift-off chattering: the estimated total tire force dips below zero in "
+                   f"{liftoff.short_episodes} episodes shorter than "
+                   f"{1e3 * liftoff.min_duration_s:g} ms ({liftoff.short_samples} samples): the "
+                   "F_t estimate oscillates about zero tire force, it is not a lift-off")
+    return out
+
+
 def evaluate_record(
     record: Record,
     params: QuarterCarParams,
@@ -467,10 +537,12 @@ def evaluate_record(
             from dataclasses import replace
 
             lo = replace(lo, handling=est.liftoff_handling)
+    transient = any("start-up transient" in n for n in notes)
+    warnings = divergence_warnings(compared, measured, metrics, k0, lo, transient)
     return EstimateResult(
         record=record.label, fs=fs, estimates={k: np.asarray(v) for k, v in out.items()},
         compared=compared, measured=measured, metrics=metrics,
         estimator=getattr(est, "name", type(est).__name__), settings=est.settings_dict(),
         description=est.describe(), skip_s=float(skip_s), params=params.to_dict(),
-        notes=tuple(notes), liftoff=lo, unscored=unscored,
+        notes=tuple(notes), liftoff=lo, unscored=unscored, warnings=tuple(warnings),
     )

@@ -68,6 +68,7 @@ def evaluate_report(result) -> str:
     lines += [f"note: {n}" for n in result.notes]
     if result.liftoff is not None:
         lines.append(liftoff_report(result.liftoff))
+    lines += [f"warning: {w}" for w in getattr(result, "warnings", ())]
     return "\n".join(lines)
 
 
@@ -191,6 +192,8 @@ def compare_report(result) -> str:
         lines.append(f"{n}: {liftoff_report(lo)}")
     notes = sorted({x for r in result.results.values() for x in r.notes})
     lines += [f"note: {x}" for x in notes]
+    lines += [f"warning: {n}: {w}" for n, r in result.results.items()
+              for w in getattr(r, "warnings", ())]
     return "\n".join(lines)
 
 

@@ -9,12 +9,13 @@ interface of every estimator.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
 from scipy import linalg, signal
 
-from ...errors import RecordError
+from ...errors import RecordError, UsageError
 from ...params import QuarterCarParams
 from ...records import Record
 from ..base import check_inputs
@@ -383,7 +384,35 @@ def kalman_for_record(record: Record, params: QuarterCarParams,
                     f"samples): the Kalman estimator derives its levels ({', '.join(need)}) from "
                     "the acceleration spectra; give them explicitly "
                     f"({' '.join('{' + k + '}' for k in need)})", *need)
+    s = _noise_below_lowpass(record, s, a_s, a_u)
     return KalmanEstimator(params, fs=record.sample_rate_hz, settings=s, a_s=a_s, a_u=a_u)
+
+
+def _noise_below_lowpass(record: Record, s: KalmanSettings, a_s, a_u) -> KalmanSettings:
+    """Noise levels of accelerations low-passed on import (channel attribute ``lowpass_hz``,
+    as ``qcar-id import`` writes it): the floor just below the corner, not near Nyquist.
+
+    Accelerations derived from encoders are low-passed before the derivative; the band near
+    the Nyquist frequency then holds nothing (1e-7 m/s^2 on the tabletop rig of issue 27), and a
+    filter told that the accelerometers are that exact follows every sample, model error and
+    all, and diverges.  What is left of the noise is below the corner: the floor is measured at
+    0.8-0.98 of it (:func:`~.tuning.noise_floor`) and taken as white over the record's band.
+    """
+    from .tuning import noise_floor
+
+    fs = record.sample_rate_hz
+    out = {}
+    for name, a, field_ in (("a_s", a_s, "noise_a_s"), ("a_u", a_u, "noise_a_u")):
+        fc = record.channel_attrs.get(name, {}).get("lowpass_hz")
+        if getattr(s, field_) is not None or fc is None or not 0 < float(fc) < 0.8 * fs / 2:
+            continue
+        r = float(fc) / (fs / 2)
+        try:
+            n = noise_floor(np.asarray(a, dtype=float), fs=fs, band=(0.8 * r, 0.98 * r))
+        except UsageError:  # too few bins below the corner: the design's own floor
+            continue
+        out[field_] = max(n, 1e-6 * float(np.std(a)), 1e-9)
+    return replace(s, **out) if out else s
 
 
 class SmoothedKalman:
