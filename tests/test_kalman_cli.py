@@ -99,7 +99,12 @@ def test_liftoff_flags_in_evaluate(tmp_path):
     assert lo["samples"] > 0.05 * 10000 and lo["episodes"] > 10 and lo["min_total_force_n"] < 0
     df = pd.read_csv(csv)
     assert df["liftoff [1]"].sum() == lo["samples"]
-    assert ((df["F_total_hat [N]"] <= 0) == (df["liftoff [1]"] == 1)).all()
+    # flagged: episodes of static + F_t <= 0 of at least the minimum duration (issue 27); the
+    # samples of shorter dips are counted apart
+    off, flagged = df["F_total_hat [N]"] <= 0, df["liftoff [1]"] == 1
+    assert not (flagged & ~off).any()
+    assert int((off & ~flagged).sum()) == lo["short_samples"]
+    assert lo["min_duration_s"] == 0.005
     assert png.stat().st_size > 0
     r = run("evaluate", path, "--static-load", "1e6")
     assert r.exit_code == 0 and "tire lift-off: none (static load 1000000 N" in r.output
