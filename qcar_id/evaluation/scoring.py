@@ -346,6 +346,9 @@ def _references(record: Record, notes: list[str]) -> dict[str, np.ndarray]:
     return ref
 
 
+#: Estimates whose error above their signal is called a divergence (an ``F_d`` estimate often
+#: is, by its nature: the force balance leaves it the residual of every model error).
+DIVERGES_ABOVE = ("w", "w_dot", "F_t")
 #: An error that grows by more than this from the first to the last third of the scored span
 #: is called growing, dB.
 GROWTH_DB = 10.0
@@ -374,7 +377,8 @@ def divergence_warnings(compared: dict[str, np.ndarray], measured: dict[str, np.
     Returns
     -------
     list of str
-        An error above the measured signal (Eq. 5.1 > 0 dB), an error growing by more than
+        An error above the measured signal (Eq. 5.1 > 0 dB) of ``w``, ``w'`` or ``F_t``
+        (:data:`DIVERGES_ABOVE`), an error growing by more than
         :data:`GROWTH_DB` from the first to the last third of the scored span, estimates
         that are not finite, and lift-off chattering (more short dips below zero tire force
         than lift-off episodes).
@@ -386,13 +390,17 @@ def divergence_warnings(compared: dict[str, np.ndarray], measured: dict[str, np.
         if bad.any():
             out.append(f"{k} estimate not finite from sample {int(np.argmax(bad))}: "
                        "the estimator diverged")
-            continue
-        if transient:
-            continue
+    if transient:
+        return out + _chatter(liftoff)
+    for k in DIVERGES_ABOVE:
         db = metrics.get(k, {}).get("db")
         if db is not None and db > 0:
             out.append(f"{k} estimate diverges: its error is {db:.1f} dB above the measured "
                        f"{k} (Eq. 5.1 > 0 dB): not a score")
+    for k, e in compared.items():
+        e = np.asarray(e, dtype=float)
+        if not np.isfinite(e).all():
+            continue
         err = (e - measured[k])[k0:]
         third = err.size // 3
         if third >= 10:
@@ -401,6 +409,11 @@ def divergence_warnings(compared: dict[str, np.ndarray], measured: dict[str, np.
             if b > a * 10 ** (GROWTH_DB / 10) and b > 0.1 * p:
                 out.append(f"{k} estimate error grows {10 * np.log10(b / a):.0f} dB from the first "
                            "to the last third of the scored span: the estimate drifts or diverges")
+    return out + _chatter(liftoff)
+
+
+def _chatter(liftoff) -> list[str]:
+    out = []
     if liftoff is not None and liftoff.chattering:
         out.append(f"lift-off chattering: the estimated total tire force dips below zero in "
                    f"{liftoff.short_episodes} episodes shorter than "

@@ -216,11 +216,16 @@ def evaluate_stream(lrec: LazyRecord, params: QuarterCarParams, settings=None, *
     notes.append(f"read in chunks of {chunk} samples: the scores accumulated chunk by chunk, "
                  "no time series kept in memory (no plot)")
     lo = liftoff_from_flags(flags, static_load_n=load, fs=float(fs), min_total_n=float(min_total))
+    from .scoring import divergence_warnings
+
+    # no time series kept: the scores' and the lift-off's warnings (not the growth check)
+    warnings = divergence_warnings({}, {}, metrics, 0, lo,
+                                   any("start-up transient" in x for x in notes))
     return EstimateResult(
         record=lrec.label, fs=fs, estimates={}, compared={}, measured={}, metrics=metrics,
         estimator=est.name, settings=est.settings_dict(), description=est.describe(),
         skip_s=float(skip_s), params=params.to_dict(), notes=tuple(notes), liftoff=lo,
-        unscored=unscored, samples=n)
+        unscored=unscored, samples=n, warnings=tuple(warnings))
 
 
 class _CsvWriter:
