@@ -24,7 +24,8 @@ from .plot import plot_estimates
 from .scoring import EstimateResult, check_steady_state, evaluate_record, series_units
 from .tune import TuneResult, tune_record
 
-__all__ = ["EvaluateRun", "check_evaluate_options", "evaluate_outputs", "run_evaluate"]
+__all__ = ["EvaluateRun", "check_evaluate_options", "evaluate_outputs", "evaluate_records",
+           "run_evaluate"]
 
 
 @dataclass(frozen=True)
@@ -189,6 +190,127 @@ def _run_streamed(lrec, p, settings, *, skip_s, static_load_n, csv, force, on_ch
     return EvaluateRun("evaluate", result, written, None, tuple(findings))
 
 
+def evaluate_records(
+    record,
+    params: str | Path | QuarterCarParams | Mapping[str, float] | tuple = "thesis",
+    *,
+    estimator: str = "open-loop",
+    settings: EstimatorSettings | None = None,
+    kalman_options: Mapping[str, Any] | None = None,
+    road_record=None,
+    tune: bool = False,
+    compare: bool = False,
+    smooth: bool = False,
+    skip_s: float | None = None,
+    steady_state: bool | None = None,
+    static_load_n: float | None = None,
+    progress=None,
+    on_checks: Callable[[list], None] | None = None,
+) -> EvaluateRun:
+    """Evaluate an estimator on a record in memory: :func:`run_evaluate` without files.
+
+    Reads and writes nothing (the record is given, the time series stay in the result:
+    :meth:`EvaluateRun.to_pandas`, :func:`~.plot.plot_estimates`).
+
+    Parameters
+    ----------
+    record : Record
+        With ``a_s``, ``a_u`` (m/s^2) and what to score against.
+    params : str, Path, QuarterCarParams, mapping or (QuarterCarParams, ModelStructure)
+        The estimators' car (SI), as :func:`qcar_id.structure.load_model` reads it.
+    road_record : Record, optional
+        With ``kalman_options["road"] == "fit"``: fit the road filter to this record's
+        ``w`` instead of ``record``'s.
+    estimator, settings, kalman_options, tune, compare, smooth, skip_s, steady_state,
+    static_load_n, progress, on_checks
+        As :func:`run_evaluate`.
+
+    Returns
+    -------
+    EvaluateRun
+        ``written`` empty.
+
+    Raises
+    ------
+    UsageError
+        Options that do not combine or have bad values (exit 2).
+    RecordError
+        A record that cannot be scored as asked (exit 3).
+    """
+    from ..estimator.extended import structure_notes
+    from ..structure import load_model
+
+    check_evaluate_options(estimator=estimator, tune=tune, compare=compare, smooth=smooth,
+                           static_load_n=static_load_n, kalman_options=kalman_options,
+                           road_from=road_record)
+    kalman = compare or estimator == "kalman"
+    kopts = dict(kalman_options or {})
+    road_fit = kalman and kopts.get("road") == "fit"
+    settings = settings if settings is not None else EstimatorSettings()
+    p, structure = load_model(params)
+    rec = record
+    model = None
+    if not structure.is_linear:  # never silently the linear part of a fitted structure
+        lagged = bool((kalman_options or {}).get("lag_s"))
+        kname = "kalman (fixed lag)" if lagged else "kalman"
+        used = (["open-loop", kname] + (["kalman-smoother"] if smooth else []) if compare
+                else ["open-loop (tuned)"] if tune
+                else ["kalman-smoother" if smooth else kname] if estimator == "kalman" else [estimator])
+        model = {"extensions": list(structure.extensions), "parameters": dict(structure.values),
+                 "notes": [n for e in used for n in structure_notes(structure, e)]}
+        if static_load_n is None and structure.has("contact=unilateral"):
+            static_load_n = structure.values["F_static"]
+    from ..checks import check_records
+
+    # data checks on the record read once (a sample interval written as the rate stops here)
+    findings = check_records([rec], p)
+    if on_checks is not None:
+        on_checks(findings)
+    # the skip and steady state checked before anything is computed
+    if skip_s is not None:
+        from ..metrics import skip_samples
+
+        skip_samples(skip_s, fs=rec.sample_rate_hz, n=rec.n)
+    check_steady_state(rec, steady_state)
+    ks = fit_info = None
+    if kalman:
+        from ..estimator.kalman import settings_from_options
+
+        road_rec = (road_record if road_record is not None else rec) if road_fit else None
+        ks, fit_info = settings_from_options(**kopts, road_record=road_rec)
+        if static_load_n is None:
+            static_load_n = ks.static_load_n
+    if compare:
+        from .compare import compare_record
+
+        result: Any = compare_record(rec, p, settings, ks, skip_s=skip_s, smooth=smooth,
+                                     static_load_n=static_load_n, steady_state=steady_state,
+                                     structure=structure)
+        kind = "compare"
+    else:
+        if tune:
+            result = tune_record(rec, p, settings, skip_s=skip_s, steady_state=steady_state,
+                                 static_load_n=static_load_n, progress=progress)
+            kind = "tune"
+        elif estimator == "kalman":
+            from dataclasses import replace
+
+            from .compare import evaluate_kalman
+
+            result = evaluate_kalman(rec, p, replace(ks, static_load_n=static_load_n),
+                                     skip_s=skip_s, smooth=smooth, steady_state=steady_state,
+                                     road_fit=fit_info, structure=structure)
+            kind = "evaluate"
+        else:
+            from .compare import open_loop_for
+
+            chosen = open_loop_for(rec, p, structure, settings) if estimator == "open-loop" else estimator
+            result = evaluate_record(rec, p, settings, skip_s=skip_s, estimator=chosen,
+                                     steady_state=steady_state, static_load_n=static_load_n)
+            kind = "evaluate"
+    return EvaluateRun(kind, result, (), model, tuple(findings))
+
+
 def run_evaluate(
     data: str | Path,
     params: str | Path | QuarterCarParams | Mapping[str, float] = "thesis",
@@ -284,7 +406,6 @@ def run_evaluate(
     RecordError
         A record that cannot be scored as asked (exit 3).
     """
-    from ..estimator.extended import structure_notes
     from ..records import read_record
     from ..structure import load_model
 
@@ -312,69 +433,18 @@ def run_evaluate(
             return _run_streamed(lrec, p, settings, skip_s=skip_s, static_load_n=static_load_n,
                                  csv=csv_path, force=force, on_checks=on_checks)
     rec = read_record(data, group)
-    model = None
-    if not structure.is_linear:  # never silently the linear part of a fitted structure
-        lagged = bool((kalman_options or {}).get("lag_s"))
-        kname = "kalman (fixed lag)" if lagged else "kalman"
-        used = (["open-loop", kname] + (["kalman-smoother"] if smooth else []) if compare
-                else ["open-loop (tuned)"] if tune
-                else ["kalman-smoother" if smooth else kname] if estimator == "kalman" else [estimator])
-        model = {"extensions": list(structure.extensions), "parameters": dict(structure.values),
-                 "notes": [n for e in used for n in structure_notes(structure, e)]}
-        if static_load_n is None and structure.has("contact=unilateral"):
-            static_load_n = structure.values["F_static"]
-    from ..checks import check_records
-
-    # data checks on the record read once (a sample interval written as the rate stops here)
-    findings = check_records([rec], p)
-    if on_checks is not None:
-        on_checks(findings)
-    # the skip and steady state checked before anything is computed
-    if skip_s is not None:
-        from ..metrics import skip_samples
-
-        skip_samples(skip_s, fs=rec.sample_rate_hz, n=rec.n)
-    check_steady_state(rec, steady_state)
-    ks = fit_info = None
-    if kalman:
-        from ..estimator.kalman import settings_from_options
-
-        road_rec = (read_record(road_from) if road_from is not None else rec) if road_fit else None
-        ks, fit_info = settings_from_options(**kopts, road_record=road_rec)
-        if static_load_n is None:
-            static_load_n = ks.static_load_n
+    road_rec = (read_record(road_from) if road_from is not None else None) if road_fit else None
+    run = evaluate_records(rec, (p, structure), estimator=estimator, settings=settings,
+                           kalman_options=kalman_options, road_record=road_rec, tune=tune,
+                           compare=compare, smooth=smooth, skip_s=skip_s,
+                           steady_state=steady_state, static_load_n=static_load_n,
+                           progress=progress, on_checks=on_checks)
+    kind, result, model, findings = run.kind, run.result, run.model, run.checks
     if compare:
-        from .compare import compare_record
-
-        result: Any = compare_record(rec, p, settings, ks, skip_s=skip_s, smooth=smooth,
-                                     static_load_n=static_load_n, steady_state=steady_state,
-                                     structure=structure)
-        kind = "compare"
         figures = {n: (result.results[n], result.liftoff[n], out) for n, out in plots.items()}
     else:
-        if tune:
-            result = tune_record(rec, p, settings, skip_s=skip_s, steady_state=steady_state,
-                                 static_load_n=static_load_n, progress=progress)
-            kind, est = "tune", result.best
-        elif estimator == "kalman":
-            from dataclasses import replace
-
-            from .compare import evaluate_kalman
-
-            result = est = evaluate_kalman(rec, p, replace(ks, static_load_n=static_load_n),
-                                           skip_s=skip_s, smooth=smooth,
-                                           steady_state=steady_state, road_fit=fit_info,
-                                           structure=structure)
-            kind = "evaluate"
-        else:
-            from .compare import open_loop_for
-
-            chosen = open_loop_for(rec, p, structure, settings) if estimator == "open-loop" else estimator
-            result = est = evaluate_record(rec, p, settings, skip_s=skip_s, estimator=chosen,
-                                           steady_state=steady_state, static_load_n=static_load_n)
-            kind = "evaluate"
+        est = run.estimates
         figures = {n: (est, est.liftoff, out) for n, out in plots.items()}
-    run = EvaluateRun(kind, result, model=model)
     written: list[tuple[str, Path]] = []
     from .._io import all_or_none, atomic_path, with_units
 

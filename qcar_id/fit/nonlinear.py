@@ -55,6 +55,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from .._result import Result
 from ..errors import RecordError, UsageError
 from ..extended import SUBSTEPS, _inputs_at_plain, run_steps, step_function
 from ..params import PARAM_NAMES, PARAM_UNITS, QuarterCarParams
@@ -141,7 +142,7 @@ def _state_scale(u: np.ndarray) -> np.ndarray:
 
 
 @dataclass(frozen=True)
-class ExtendedFitResult:
+class ExtendedFitResult(Result):
     """Outcome of :func:`fit_extended`; values SI."""
 
     params: QuarterCarParams
@@ -222,6 +223,52 @@ class ExtendedFitResult:
         from .._io import dumps
 
         return dumps(self.to_dict())
+
+    @classmethod
+    def from_dict(cls, doc: dict[str, Any]) -> ExtendedFitResult:
+        """The inverse of :meth:`to_dict` (the model outputs are not in the document: empty);
+        ``linear`` is a :class:`~qcar_id.fit.result.LinearFitSummary`."""
+        from ..errors import ParameterError
+        from .result import LinearFitSummary
+
+        try:
+            m, init, q = doc["model"], doc["initial"], doc["quality"]
+            exts = tuple(m["extensions"])
+            lin = doc.get("linear_fit")
+            return cls(
+                params=QuarterCarParams.from_mapping(doc["parameters"], source="fit document"),
+                structure=ModelStructure(exts, dict(m["parameters"])),
+                initial=QuarterCarParams.from_mapping(init, source="fit document initial"),
+                initial_model=ModelStructure(exts, {k: v for k, v in init.items()
+                                                    if k not in PARAM_NAMES}),
+                std_errors=dict(doc["std_errors"]), ratios=dict(doc["ratios"]),
+                quality=list(q["channels"]), solver=dict(doc["solver"]),
+                provenance=dict(doc.get("provenance") or {}),
+                linear=LinearFitSummary.from_dict(lin) if lin is not None else None,
+                notes=tuple(doc.get("notes") or ()), at_bound=dict(doc.get("at_bound") or {}),
+                whiteness=list(doc.get("whiteness") or []),
+                verdict={k: v for k, v in q.items() if k != "channels"},
+                warnings=tuple(doc.get("warnings") or ()), checks=tuple(doc.get("checks") or ()))
+        except (KeyError, TypeError, AttributeError) as exc:
+            raise ParameterError(f"extended fit document: missing or malformed member {exc}") from None
+
+    def to_pandas(self):
+        """One row per parameter (linear and extension): initial, fitted, std error, unit, flag.
+
+        Returns
+        -------
+        pandas.DataFrame
+            Indexed by parameter name; values in the SI unit of column ``unit``.
+        """
+        import pandas as pd
+
+        units = {**PARAM_UNITS, **self.structure.units()}
+        init = {**self.initial.to_dict(), **self.initial_model.values}
+        rows = [{"parameter": n, "initial": init.get(n), "fitted": v,
+                 "std_error": self.std_errors.get(n), "unit": units[n],
+                 "flag": f"at {self.at_bound[n]} bound" if self.at_bound.get(n) else ""}
+                for n, v in {**self.params.to_dict(), **self.structure.values}.items()]
+        return pd.DataFrame(rows).set_index("parameter")
 
     def report(self) -> str:
         """Plain-text summary (parameters, quality against the linear fit, verdict)."""

@@ -10,9 +10,10 @@ from typing import Any
 
 import numpy as np
 
+from .._result import Result, array_from
 from ..params import PARAM_NAMES, PARAM_UNITS, QuarterCarParams
 
-__all__ = ["FitResult", "fit_report"]
+__all__ = ["FitResult", "LinearFitSummary", "fit_report"]
 
 _NP = 7
 _Z95 = 1.959963984540054
@@ -21,7 +22,7 @@ _WHITE_LAGS = 25
 
 
 @dataclass(frozen=True)
-class FitResult:
+class FitResult(Result):
     """Outcome of :func:`~qcar_id.fit.fit_records`.
 
     Parameter-indexed members are dicts keyed by :data:`~qcar_id.params.PARAM_NAMES`;
@@ -174,6 +175,81 @@ class FitResult:
 
         return dumps(self.to_dict())
 
+    @classmethod
+    def from_dict(cls, doc: dict[str, Any]) -> FitResult:
+        """The result a fit document describes: the inverse of :meth:`to_dict`.
+
+        Reads every ``qcar-id.fit/1`` document of the linear car qcar-id wrote: time and
+        frequency domain, full DFT and Welch; documents before the verdict (``quality`` a
+        list of channels), before ``channel_sigma2``, ``checks``, ``rank`` and
+        ``undetermined`` (absent: empty, ``None``).  The model outputs are not in the
+        document (:attr:`outputs` is empty: :meth:`plot` needs a fit of this process).
+
+        Parameters
+        ----------
+        doc : dict
+            The document (:meth:`to_dict`, or ``json.load`` of a ``qcar-id fit --out`` file).
+
+        Returns
+        -------
+        FitResult
+            Numbers as the document holds them (to the bit); ``null`` in the correlation
+            matrix is NaN, a ``null`` condition number is ``inf`` (singular ``J'J``).
+
+        Raises
+        ------
+        ParameterError
+            Not a fit document of the linear car (a missing member, an extended fit:
+            use :func:`qcar_id.load_fit`).
+        """
+        from ..errors import ParameterError
+
+        if not isinstance(doc, dict) or doc.get("schema") != "qcar-id.fit/1":
+            raise ParameterError("not a fit document (schema qcar-id.fit/1): "
+                                 f"schema {doc.get('schema') if isinstance(doc, dict) else None!r}")
+        if doc.get("model") is not None:
+            raise ParameterError("a fit of an extended model (it has \"model\"): read it with "
+                                 "qcar_id.load_fit or ExtendedFitResult.from_dict")
+        try:
+            quality = doc["quality"]
+            if isinstance(quality, list):  # before the verdict: the channels alone
+                verdict = {"verdict": "good", "reasons": [], "causes": []}
+            else:
+                verdict = {k: v for k, v in quality.items() if k != "channels"}
+                quality = quality["channels"]
+            at_bound = doc.get("at_bound") or {}
+            cond = doc["condition_number"]
+            return cls(
+                params=QuarterCarParams.from_mapping(doc["parameters"], source="fit document"),
+                initial=QuarterCarParams.from_mapping(doc["initial"], source="fit document initial"),
+                bounds={k: (float(v[0]), float(v[1])) for k, v in doc["bounds"].items()},
+                fixed=tuple(doc["fixed"]),
+                at_bound={n: at_bound.get(n) for n in PARAM_NAMES},
+                std_errors=dict(doc["std_errors"]),
+                ci95={k: (tuple(v) if v else None) for k, v in doc["ci95"].items()},
+                ratios=dict(doc["ratios"]),
+                ratio_std_errors=dict(doc["ratio_std_errors"]),
+                correlation=array_from(doc["correlation"]),
+                condition_number=float("inf") if cond is None else float(cond),
+                scale_identified=bool(doc["scale_identified"]),
+                sigma2=float("nan") if doc["sigma2"] is None else float(doc["sigma2"]),
+                quality=list(quality),
+                whiteness=list(doc["whiteness"]),
+                offsets=list(doc.get("offsets") or []),
+                solver=dict(doc["solver"]),
+                provenance=dict(doc.get("provenance") or {}),
+                warnings=tuple(doc.get("warnings") or ()),
+                notes=tuple(doc.get("notes") or ()),
+                domain=str(doc.get("domain") or "time"),
+                channel_sigma2=list(doc.get("channel_sigma2") or []),
+                checks=tuple(doc.get("checks") or ()),
+                verdict=verdict,
+                rank=doc.get("rank"),
+                undetermined=tuple(doc.get("undetermined") or ()),
+            )
+        except (KeyError, TypeError, IndexError, AttributeError) as exc:
+            raise ParameterError(f"fit document: missing or malformed member {exc}") from None
+
     def to_pandas(self):
         """One row per parameter: initial, fitted, std error, 95 % interval, unit, bounds, flag.
 
@@ -195,6 +271,26 @@ class FitResult:
                 "flag": "fixed" if n in self.fixed else (f"at {self.at_bound[n]} bound" if self.at_bound[n] else ""),
             })
         return pd.DataFrame(rows).set_index("parameter")
+
+
+@dataclass(frozen=True)
+class LinearFitSummary:
+    """The linear fit an extended fit ran first, as its document keeps it (``"linear_fit"``):
+    what :meth:`ExtendedFitResult.report <qcar_id.fit.nonlinear.ExtendedFitResult.report>`
+    and ``to_dict`` use of a :class:`FitResult`."""
+
+    params: QuarterCarParams
+    """The linear fit's parameters, SI."""
+    quality: list[dict[str, Any]]
+    """Per record and channel, as :attr:`FitResult.quality`."""
+    solver: dict[str, Any]
+    """As :attr:`FitResult.solver`."""
+
+    @classmethod
+    def from_dict(cls, doc: dict[str, Any]) -> LinearFitSummary:
+        """From the ``"linear_fit"`` member (``parameters``, ``quality``, ``solver``)."""
+        return cls(QuarterCarParams.from_mapping(doc["parameters"], source="linear_fit"),
+                   list(doc["quality"]), dict(doc["solver"]))
 
 
 def _fmt(x):

@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from .._result import Result
 from ..errors import ParameterError, RecordError
 from ..params import QuarterCarParams, load_params
 from ..records import Record
@@ -94,7 +95,7 @@ def load_fit(spec) -> tuple[QuarterCarParams, dict[str, Any]]:
 
 
 @dataclass(frozen=True)
-class ValidateResult:
+class ValidateResult(Result):
     """Outcome of :func:`validate_records`.
 
     ``records`` is a list with one dict per record: ``file``, ``group``, ``label``,
@@ -132,6 +133,31 @@ class ValidateResult:
         from .._io import dumps
 
         return dumps(self.to_dict())
+
+    @classmethod
+    def from_dict(cls, doc: dict[str, Any]) -> ValidateResult:
+        """The inverse of :meth:`to_dict` (a ``qcar-id.validate/1`` document).
+
+        The signals for plots are not in the document (:attr:`signals` empty), nor the fit's
+        ``at_bound`` (its effect is in the verdict); ``settings["channels"]`` is a tuple.
+
+        Raises
+        ------
+        ParameterError
+            Not a validation document.
+        """
+        if not isinstance(doc, dict) or doc.get("schema") != SCHEMA:
+            raise ParameterError(f"not a validation document (schema {SCHEMA})")
+        try:
+            settings = dict(doc["settings"])
+            if settings.get("channels") is not None:
+                settings["channels"] = tuple(settings["channels"])
+            return cls(params=QuarterCarParams.from_mapping(doc["parameters"], source="validation"),
+                       settings=settings, records=list(doc["records"]),
+                       checks=tuple(doc.get("checks") or ()), verdict=dict(doc.get("quality") or {}),
+                       warnings=tuple(doc.get("warnings") or ()), notes=tuple(doc.get("notes") or ()))
+        except (KeyError, TypeError, AttributeError) as exc:
+            raise ParameterError(f"validation document: missing or malformed member {exc}") from None
 
     def to_pandas(self):
         """One row per record, channel and band.
