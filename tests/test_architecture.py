@@ -26,6 +26,7 @@ LAYERS: dict[str, int] = {
     # foundations: no qcar_id imports but each other
     "qcar_id": 0, "qcar_id.__main__": 7, "qcar_id.errors": 0, "qcar_id._io": 0,
     "qcar_id.params": 0, "qcar_id.model": 0, "qcar_id.records": 0, "qcar_id.document": 0,
+    "qcar_id._result": 0,
     # signals and numbers derived from records and the model
     "qcar_id.simulate": 1, "qcar_id.excitation": 1, "qcar_id.metrics": 1,
     "qcar_id.liftoff": 1, "qcar_id.frf": 1, "qcar_id.fit": 1, "qcar_id.importers": 1,
@@ -36,6 +37,8 @@ LAYERS: dict[str, int] = {
     # studies, reports and batches built on everything below
     "qcar_id.studies": 4, "qcar_id.montecarlo": 4, "qcar_id.batch": 4,
     "qcar_id.report": 5,
+    # the front door's functions (qcar_id/__init__.py names them lazily): over every library layer
+    "qcar_id.api": 5,
     # the command line
     "qcar_id.commands": 6, "qcar_id.cli": 7,
 }

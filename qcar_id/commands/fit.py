@@ -24,6 +24,9 @@ def fit_options(domain="time", hold="hermite", channels="a_s,a_u", initial="thes
 
     bounds = []
     for b in bound or []:
+        if isinstance(b, tuple):  # (NAME, SPEC), split already (qcar_id.api.split_parameters)
+            bounds.append(b)
+            continue
         if "=" not in b:
             raise UsageError(f"--bound {b!r}: use NAME=LO:HI, NAME=PCT% or NAME=0.1x:10x")
         k, v = b.split("=", 1)
@@ -84,7 +87,7 @@ def fit(
 
     Exit 4 (the result still printed, and written with --out, marked failed) when IPOPT does not succeed.
     """
-    from ..fit import fit_records
+    from ..api import fit_structure
     from ..records import read_record
     from ._common import check_outputs, command_line
 
@@ -111,7 +114,7 @@ def fit(
                        band, max_iter, verbose=verbose, progress=True,
                        extra={"command": command_line(ctx)})
     recs = [read_record(p, group) for p in data]
-    _emit(fit_records(recs, opts), recs, out, plot, json_)
+    _emit(fit_structure(recs, opts), recs, out, plot, json_)
 
 
 def _emit(result, recs, out, plot, json_) -> None:
@@ -147,32 +150,23 @@ def _emit(result, recs, out, plot, json_) -> None:
 def _fit_model(ctx, data, group, model, domain, hold, channels, initial, bound, fix, free, wide,
                starts, seed, detrend, band, out, json_, plot, max_iter, verbose) -> None:
     """``qcar-id fit --model EXT[,EXT...]``: the extended car (qcar_id.fit.nonlinear)."""
+    from ..api import fit_structure, split_parameters
     from ..errors import UsageError
-    from ..fit.nonlinear import fit_extended
-    from ..params import PARAM_NAMES
     from ..records import read_record
-    from ..structure import ModelStructure, parse_extensions
     from ._common import command_line
 
-    exts = parse_extensions(model)  # a bad list fails before the records are read
-    known = PARAM_NAMES + ModelStructure(exts, {}).param_names()
-    lin_bound, ext_bound = [], []
+    pairs = []
     for b in bound or []:
-        name = b.split("=", 1)[0].strip()
-        if "=" in b and name not in known:
-            raise UsageError(f"--bound {name}=...: the model has no parameter {name!r}; its "
-                             f"parameters: {' '.join(known)}")
-        (lin_bound if name in PARAM_NAMES or "=" not in b else ext_bound).append(b)
-    for n in fix or []:
-        if n not in known:
-            raise UsageError(f"--fix {n}: the model has no parameter {n!r}; its parameters: "
-                             f"{' '.join(known)}")
-    lin_fix = [n for n in fix or [] if n in PARAM_NAMES]
-    ext_fix = [n for n in fix or [] if n not in PARAM_NAMES]
+        if "=" not in b:
+            raise UsageError(f"--bound {b!r}: use NAME=LO:HI, NAME=PCT% or NAME=0.1x:10x")
+        k, v = b.split("=", 1)
+        pairs.append((k.strip(), v.strip()))
+    # which names are the linear car's: the library's rule (a bad list fails before reading)
+    lin_bound, ext_bound, lin_fix, ext_fix = split_parameters(model, pairs, fix or ())
     opts = fit_options(domain, hold, channels, initial, lin_bound, lin_fix, wide, starts, seed, detrend,
                        band, max_iter, verbose=verbose, progress=True,
                        extra={"command": command_line(ctx)})
     recs = [read_record(p, group) for p in data]
-    result = fit_extended(recs, model, opts, ext_fixed=ext_fix, ext_free=tuple(free or ()),
-                          ext_bounds=[tuple(s.strip() for s in b.split("=", 1)) for b in ext_bound])
+    result = fit_structure(recs, opts, model=model, ext_bounds=ext_bound, ext_fixed=ext_fix,
+                           free=tuple(free or ()))
     _emit(result, recs, out, plot, json_)

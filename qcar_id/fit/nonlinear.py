@@ -318,6 +318,8 @@ def _split_bounds(ext_bounds, ext_fixed, structure, scales, held):
             raise UsageError(f"--bound {name}=...: the model has no fitted parameter {name!r}; "
                              f"extension parameters: {known}")
         v = structure.values[name]
+        if not isinstance(spec, str):  # (lo, hi) in SI, from the library (qcar_id.fit)
+            spec = ":".join(repr(float(t)) for t in spec)
         if spec.strip().endswith("%") or "x" in spec:
             if not v > 0:
                 raise UsageError(f"--bound {name}={spec}: its start is {v:g}; give LO:HI (SI units)")

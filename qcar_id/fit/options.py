@@ -41,9 +41,10 @@ class FitOptions:
     (positions: RMS about the mean, as an encoder's zero is arbitrary)."""
     initial: str | QuarterCarParams = "thesis-initial"
     """Start: preset name, parameter file or :class:`QuarterCarParams`."""
-    bounds: tuple[tuple[str, str], ...] = ()
-    """Bound overrides ``(name, spec)``: ``"LO:HI"`` absolute SI, ``"PCT%"`` around the
-    initial value, ``"0.1x:10x"`` factors of the initial value."""
+    bounds: tuple[tuple[str, str | tuple[float, float]], ...] = ()
+    """Bound overrides ``(name, spec)``: ``(lo, hi)`` absolute SI; or the texts of ``--bound``,
+    ``"LO:HI"`` absolute SI, ``"PCT%"`` around the initial value, ``"0.1x:10x"`` factors of
+    the initial value."""
     fixed: tuple[str, ...] = ()
     """Parameters held at their initial value."""
     wide: bool = False
@@ -146,8 +147,8 @@ def parse_bound(spec: str, initial: float, name: str) -> tuple[float, float]:
 
     Parameters
     ----------
-    spec : str
-        ``"LO:HI"`` (absolute, SI units of the parameter), ``"PCT%"`` around
+    spec : str or (float, float)
+        ``(lo, hi)`` or ``"LO:HI"`` (absolute, SI units of the parameter), ``"PCT%"`` around
         ``initial`` (0 < PCT < 100) or ``"0.1x:10x"`` (factors of ``initial``).
     initial : float
         Initial value of the parameter, SI; must lie inside the bounds.
@@ -165,6 +166,12 @@ def parse_bound(spec: str, initial: float, name: str) -> tuple[float, float]:
         Malformed spec, ``LO > HI``, a non-positive or infinite bound, or
         ``initial`` outside.
     """
+    if not isinstance(spec, str):  # (lo, hi) in SI: the library's form
+        try:
+            lo, hi = (float(v) for v in spec)
+        except (TypeError, ValueError):
+            raise UsageError(f"bounds[{name!r}]: give (lo, hi) in SI units, got {spec!r}") from None
+        spec = f"{lo!r}:{hi!r}"  # for the messages below
     s = spec.strip()
     try:
         if s.endswith("%"):
