@@ -25,7 +25,7 @@ _WHERE = {
     "read_record": "qcar_id.records", "read_records": "qcar_id.records",
     "write_records": "qcar_id.records", "Record": "qcar_id.records",
     "QuarterCarParams": "qcar_id.params", "load_params": "qcar_id.params",
-    "fit": "qcar_id.api", "load_fit": "qcar_id.api", "validate": "qcar_id.api",
+    "load_fit": "qcar_id.api", "validate": "qcar_id.api",
     "evaluate": "qcar_id.api", "simulate_random": "qcar_id.api", "simulate_sweep": "qcar_id.api",
     "FitOptions": "qcar_id.fit.options", "FitResult": "qcar_id.fit.result",
     "ValidateResult": "qcar_id.fit.validate", "EvaluateRun": "qcar_id.evaluation.run",
@@ -66,7 +66,8 @@ __all__ = [
 ]
 
 if TYPE_CHECKING:  # what linters and type checkers see
-    from .api import evaluate, fit, load_fit, simulate_random, simulate_sweep, validate
+    from . import fit
+    from .api import evaluate, load_fit, simulate_random, simulate_sweep, validate
     from .errors import QcarIdError
     from .evaluation.run import EvaluateRun
     from .evaluation.run import EvaluateRun as EvaluationResult
@@ -82,10 +83,13 @@ if TYPE_CHECKING:  # what linters and type checkers see
 
 
 def __getattr__(name: str):
+    from importlib import import_module
+
+    if name == "fit":  # the subpackage, callable: qcar_id.fit(records, ...) (qcar_id/fit/__init__.py)
+        return import_module("qcar_id.fit")
     where = _ALIAS.get(name) or ((_WHERE[name], name) if name in _WHERE else None)
     if where is None:
         raise AttributeError(f"module 'qcar_id' has no attribute {name!r}")
-    from importlib import import_module
 
     value = getattr(import_module(where[0]), where[1])
     globals()[name] = value  # found once
@@ -93,4 +97,4 @@ def __getattr__(name: str):
 
 
 def __dir__():
-    return sorted({*globals(), *_WHERE, *_ALIAS})
+    return sorted({*globals(), *_WHERE, *_ALIAS, "fit"})

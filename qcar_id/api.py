@@ -1,246 +1,18 @@
-"""The front door's functions (``qcar_id.fit``, ``qcar_id.load_fit``, ...): one call per job.
+"""The front door's functions besides fitting (``qcar_id.validate``, ``qcar_id.evaluate``, ...).
 
 ``import qcar_id`` loads none of this; the package's ``__getattr__`` imports this module on
 first use of one of its names, and this module imports the heavy parts (CasADi, h5py,
 scipy) inside each function.  The command line calls the same functions, so a result
-here is the document ``qcar-id ... --json`` prints.
+here is the document ``qcar-id ... --json`` prints.  Fitting is :mod:`qcar_id.fit.front`
+(``qcar_id.fit(...)``, ``qcar_id.load_fit``), re-exported here.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
-from pathlib import Path
-from typing import Any
+from .fit.front import fit, fit_structure, load_fit, records_of, split_parameters
 
 __all__ = ["evaluate", "fit", "fit_structure", "load_fit", "simulate_random", "simulate_sweep",
            "split_parameters", "validate"]
-
-
-def _records(records) -> list:
-    """Records from a Record, a path, or a sequence of either (HDF5 paths are read)."""
-    from .records import Record, read_record
-
-    items = [records] if isinstance(records, (Record, str, Path)) else list(records)
-    return [r if isinstance(r, Record) else read_record(r) for r in items]
-
-
-def _bound_pairs(bounds) -> tuple[list[tuple[str, tuple[float, float]]], list[str]]:
-    """``(name, (lo, hi))`` pairs and the names held, from a dict or lmfit-like parameters.
-
-    A value is a ``(lo, hi)`` pair, or an object with ``.min`` and ``.max`` (an
-    :class:`lmfit.Parameter`); one with ``.vary`` false is held.
-    """
-    from .errors import UsageError
-
-    if bounds is None:
-        return [], []
-    if not isinstance(bounds, Mapping):
-        raise UsageError(f"bounds must be a mapping of parameter name to (lo, hi) in SI units "
-                         f"or to objects with .min and .max, got {type(bounds).__name__}")
-    pairs, held = [], []
-    for name, b in bounds.items():
-        if getattr(b, "vary", True) is False:
-            held.append(str(name))
-            continue
-        lo, hi = (b.min, b.max) if hasattr(b, "min") and hasattr(b, "max") else (None, None)
-        if lo is None:
-            try:
-                lo, hi = b
-            except (TypeError, ValueError):
-                raise UsageError(f"bounds[{name!r}]: give (lo, hi) in SI units, got {b!r}") from None
-        pairs.append((str(name), (float(lo), float(hi))))
-    return pairs, held
-
-
-def split_parameters(model: str | None, bounds: Iterable[tuple[str, Any]] = (),
-                     fixed: Iterable[str] = ()):
-    """Bounds and held names split between the seven linear parameters and the extensions.
-
-    Parameters
-    ----------
-    model : str or None
-        ``EXT[,EXT...]`` (:func:`qcar_id.structure.parse_extensions`); ``None``, ``""`` or
-        ``"linear"``: the linear car.
-    bounds : iterable of (str, spec)
-        ``spec`` a ``(lo, hi)`` pair (SI) or a bound text of ``qcar-id fit --bound``.
-    fixed : iterable of str
-        Parameters held at their start value.
-
-    Returns
-    -------
-    linear_bounds, extension_bounds : tuple of (str, spec)
-    linear_fixed, extension_fixed : tuple of str
-
-    Raises
-    ------
-    UsageError
-        A bad extension list, a name the model does not have (naming its parameters).
-    """
-    from .errors import UsageError
-    from .params import PARAM_NAMES
-    from .structure import ModelStructure, parse_extensions
-
-    linear = model is None or model.strip() in ("", "linear")
-    known = PARAM_NAMES + (() if linear else ModelStructure(parse_extensions(model), {}).param_names())
-    bounds, fixed = list(bounds), list(fixed)
-    for name, _ in bounds:
-        if name not in known:
-            raise UsageError(f"--bound {name}=...: the model has no parameter {name!r}; its "
-                             f"parameters: {' '.join(known)}")
-    for n in fixed:
-        if n not in known:
-            raise UsageError(f"--fix {n}: the model has no parameter {n!r}; its parameters: "
-                             f"{' '.join(known)}")
-    return (tuple(b for b in bounds if b[0] in PARAM_NAMES),
-            tuple(b for b in bounds if b[0] not in PARAM_NAMES),
-            tuple(n for n in fixed if n in PARAM_NAMES), tuple(n for n in fixed if n not in PARAM_NAMES))
-
-
-def fit_structure(records, options, *, model: str | None = None, ext_bounds=(), ext_fixed=(),
-                  free=()):
-    """One fit of any structure with :class:`~qcar_id.fit.FitOptions` (what the CLI calls).
-
-    ``model`` ``None`` (or ``"linear"``): :func:`qcar_id.fit.fit_records`; else
-    :func:`qcar_id.fit.nonlinear.fit_extended` with the extension parameters' bounds,
-    held names and ``free`` (``v_eps``).
-
-    Returns
-    -------
-    FitResult or ExtendedFitResult
-    """
-    from .errors import UsageError
-
-    recs = _records(records)
-    if model is None or model.strip() in ("", "linear"):
-        if ext_bounds or ext_fixed:
-            name = (list(ext_bounds)[0][0] if ext_bounds else list(ext_fixed)[0])
-            raise UsageError(f"{name}: an extension parameter; the linear car has none")
-        if free:
-            raise UsageError(f"--free {free[0]}: only with --model (the linear fit holds nothing by default)")
-        from .fit import fit_records
-
-        return fit_records(recs, options)
-    from .fit.nonlinear import fit_extended
-
-    return fit_extended(recs, model, options, ext_fixed=tuple(ext_fixed), ext_free=tuple(free),
-                        ext_bounds=list(ext_bounds))
-
-
-def fit(records, *, model: str | None = None, initial="thesis-initial", bounds=None,
-        fixed: Iterable[str] = (), domain: str = "time", free: Iterable[str] = (), **options):
-    """Fit the quarter car to records: the linear seven parameters or a structure with extensions.
-
-    Parameters
-    ----------
-    records : Record, path, or sequence of them
-        Each needs ``w`` (m) and the fitted channels (default ``a_s``, ``a_u``, m/s^2); a
-        path is read with :func:`qcar_id.read_record`.  Several are fitted jointly.
-    model : str, optional
-        ``EXT[,EXT...]`` (docs/extensions.md), e.g. ``"friction=unsprung"``; ``None``: the
-        linear car.
-    initial : str, Path or QuarterCarParams
-        Start: a preset, a parameter file (with ``"model"`` for an extended start) or values.
-    bounds : mapping, optional
-        ``{name: (lo, hi)}`` in SI units, or ``{name: p}`` with ``p.min`` and ``p.max`` (an
-        ``lmfit.Parameters``; ``p.vary`` false holds the parameter).  Unnamed parameters keep
-        the default bounds (+-20 %, m_s +-2 %; ``wide=True``: x1000).
-    fixed : iterable of str
-        Parameters held at their start value.
-    domain : str
-        ``"time"`` or ``"frequency"`` (the linear car only).
-    free : iterable of str
-        With ``model``: parameters held by default that are fitted (``v_eps``).
-    **options
-        The other fields of :class:`qcar_id.fit.FitOptions` (``channels``, ``wide``,
-        ``detrend``, ``starts``, ``band``, ...).
-
-    Returns
-    -------
-    FitResult or ExtendedFitResult
-        Both with ``params``, ``report()``, ``to_dict()``, ``to_json()``, ``save()``,
-        ``to_pandas()`` and ``plot(records)``.
-
-    Raises
-    ------
-    UsageError
-        An unknown option or parameter name, a bad bound.
-    RecordError
-        A record that cannot be fitted.
-    """
-    from dataclasses import fields
-
-    from .errors import UsageError
-    from .fit import FitOptions
-
-    known = {f.name for f in fields(FitOptions)} - {"domain", "initial", "bounds", "fixed"}
-    unknown = sorted(set(options) - known)
-    if unknown:
-        import difflib
-
-        close = difflib.get_close_matches(unknown[0], sorted(known), n=1)
-        raise UsageError(f"fit(): unknown option {unknown[0]!r}"
-                         + (f" (did you mean {close[0]!r}?)" if close else "")
-                         + f"; options: {', '.join(sorted(known))}")
-    pairs, held = _bound_pairs(bounds)
-    lin_b, ext_b, lin_f, ext_f = split_parameters(model, pairs, [*fixed, *held])
-    if "channels" in options and isinstance(options["channels"], str):
-        options["channels"] = tuple(c.strip() for c in options["channels"].split(","))
-    opts = FitOptions(domain=domain, initial=initial, bounds=lin_b, fixed=lin_f, **options)
-    return fit_structure(records, opts, model=model, ext_bounds=ext_b, ext_fixed=ext_f,
-                         free=tuple(free))
-
-
-def load_fit(path: str | Path | Mapping[str, Any]):
-    """The result a fit file holds (``qcar-id fit --out``, :meth:`FitResult.save`).
-
-    Parameters
-    ----------
-    path : str, Path or mapping
-        A ``qcar-id.fit/1`` file (linear, extended, time or frequency domain, Welch), or
-        its document.
-
-    Returns
-    -------
-    FitResult or ExtendedFitResult
-        :class:`~qcar_id.fit.result.ExtendedFitResult` when the file has ``"model"``.
-        The model outputs are not in a file: ``plot`` needs a fit of this process.
-
-    Raises
-    ------
-    ParameterError
-        An unreadable file, not JSON, not a fit document (a plain parameter file: read it
-        with :func:`qcar_id.params.load_params`).
-    """
-    import json
-
-    from .errors import ParameterError
-
-    if isinstance(path, Mapping):
-        doc, where = dict(path), "mapping"
-    else:
-        where = str(path)
-        try:
-            doc = json.loads(Path(path).read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise ParameterError(f"{where}: no such fit file") from None
-        except (OSError, UnicodeDecodeError) as exc:
-            raise ParameterError(f"{where}: cannot read: {exc}") from None
-        except json.JSONDecodeError as exc:
-            raise ParameterError(f"{where}: not valid JSON (line {exc.lineno}, column "
-                                 f"{exc.colno}: {exc.msg})") from None
-    if not isinstance(doc, dict) or doc.get("schema") != "qcar-id.fit/1":
-        raise ParameterError(f"{where}: not a fit result (no \"schema\": \"qcar-id.fit/1\"); a "
-                             "plain parameter file is read by qcar_id.params.load_params")
-    try:
-        if doc.get("model") is not None:
-            from .fit.nonlinear import ExtendedFitResult
-
-            return ExtendedFitResult.from_dict(doc)
-        from .fit.result import FitResult
-
-        return FitResult.from_dict(doc)
-    except ParameterError as exc:
-        raise ParameterError(f"{where}: {exc}") from None
 
 
 def validate(fit, records, *, channels=None, offsets: bool | None = None, hold: str | None = None):
@@ -261,7 +33,7 @@ def validate(fit, records, *, channels=None, offsets: bool | None = None, hold: 
     from .fit.validate import validate_records
 
     spec = fit.to_dict() if hasattr(fit, "to_dict") and hasattr(fit, "solver") else fit
-    return validate_records(spec, _records(records), channels=channels, offsets=offsets, hold=hold)
+    return validate_records(spec, records_of(records), channels=channels, offsets=offsets, hold=hold)
 
 
 def evaluate(records, params="thesis", *, estimator: str = "open-loop", **options):
@@ -288,7 +60,7 @@ def evaluate(records, params="thesis", *, estimator: str = "open-loop", **option
     from .errors import UsageError
     from .evaluation.run import evaluate_records
 
-    recs = _records(records)
+    recs = records_of(records)
     if len(recs) != 1:
         raise UsageError(f"evaluate() takes one record, got {len(recs)}")
     spec = params.to_dict() if hasattr(params, "to_dict") and hasattr(params, "solver") else params

@@ -87,7 +87,7 @@ def fit(
 
     Exit 4 (the result still printed, and written with --out, marked failed) when IPOPT does not succeed.
     """
-    from ..api import fit_structure
+    from ..fit.front import fit_structure
     from ..records import read_record
     from ._common import check_outputs, command_line
 
@@ -150,8 +150,8 @@ def _emit(result, recs, out, plot, json_) -> None:
 def _fit_model(ctx, data, group, model, domain, hold, channels, initial, bound, fix, free, wide,
                starts, seed, detrend, band, out, json_, plot, max_iter, verbose) -> None:
     """``qcar-id fit --model EXT[,EXT...]``: the extended car (qcar_id.fit.nonlinear)."""
-    from ..api import fit_structure, split_parameters
     from ..errors import UsageError
+    from ..fit.front import fit_structure, split_parameters
     from ..records import read_record
     from ._common import command_line
 
