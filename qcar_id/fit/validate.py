@@ -286,7 +286,7 @@ def _simulate(rec: Record, p: QuarterCarParams, channels, hold: str, offsets: bo
     """Model outputs from the record's inputs, the initial state (and offsets) by least squares,
     through the record's measurement chain (:mod:`qcar_id.chain`).
 
-    Returns ``u, y, ym, offsets, notes, warnings``."""
+    Returns ``u, y, ym, offsets, notes``."""
     from ._nummats import discrete_matrices
     from ._simpass import fit_free
     from .core import prepare_inputs, record_chain
@@ -310,7 +310,7 @@ def _simulate(rec: Record, p: QuarterCarParams, channels, hold: str, offsets: bo
                                     [c in off_ch for c in channels])
         n = Ad.shape[0]
         return (u, y, ym, dict(zip(off_ch, (float(v) for v in coef[n:]), strict=True)),
-                notes + list(chain.notes), list(chain.warnings))
+                notes + list(chain.notes))
     mats = discrete_matrices(1.0 / fs, hold, tuple(channels), ac)
     _, _, Ad, B0, B1, C, D = (np.asarray(x) for x in mats(np.zeros(7), p.as_array()))
     n = Ad.shape[0]
@@ -319,7 +319,7 @@ def _simulate(rec: Record, p: QuarterCarParams, channels, hold: str, offsets: bo
     got = fit_free(Ad, B0, B1, C, D, u, y, 1.0 / scale, [c in off_ch for c in channels])
     if got is not None:
         ym, coef = got
-        return u, y, ym, dict(zip(off_ch, (float(v) for v in coef[n:]), strict=True)), notes, []
+        return u, y, ym, dict(zip(off_ch, (float(v) for v in coef[n:]), strict=True)), notes
     y0 = simulate_discrete(Ad, B0, B1, C, D, u, np.zeros(n))
     basis = free_responses(Ad, C, N)
     cols = [basis[:, :, i].ravel(order="F") for i in range(n)]
@@ -332,7 +332,7 @@ def _simulate(rec: Record, p: QuarterCarParams, channels, hold: str, offsets: bo
     coef, *_ = np.linalg.lstsq(A * wv[:, None], (y - y0).ravel(order="F") * wv, rcond=None)
     ym = y0 + (A @ coef).reshape(N, -1, order="F")
     off = dict(zip(off_ch, (float(v) for v in coef[n:]), strict=True))
-    return u, y, ym, off, notes, []
+    return u, y, ym, off, notes
 
 
 def validate_records(fit, records, *, channels=None, offsets=None, hold=None) -> ValidateResult:
@@ -410,8 +410,10 @@ def validate_records(fit, records, *, channels=None, offsets=None, hold=None) ->
             u, y, ym, off, nts = simulate_record_extended(rec, p, structure, chans, offsets=offs,
                                                           substeps=int(st.get("substeps") or 4))
         else:
-            u, y, ym, off, nts, wns = _simulate(rec, p, chans, hold, offs)
-            chain_warnings += wns
+            from .core import record_chain
+
+            u, y, ym, off, nts = _simulate(rec, p, chans, hold, offs)
+            chain_warnings += record_chain(rec, tuple(chans)).warnings
         notes += nts
         band = default_band(u, rec.sample_rate_hz)
         inputs = {nm: u[:, i] for i, nm in ((0, "w"), (2, "F_d"), (3, "F_c")) if np.any(u[:, i])}
