@@ -179,3 +179,11 @@ def test_short_record_is_a_record_error():
     ch = MeasurementChain(FS, (ChannelChain("a_s", "a_s", 25.0, 0, None),), label="tiny")
     with pytest.raises(RecordError, match="tiny: channel a_s: 10 samples are too few to low-pass"):
         ch.apply(np.zeros((10, 1)))
+
+
+def test_delays_of_output_channels_only():
+    rec = _record(ATTRS)
+    ch = MeasurementChain.from_record(rec, ("a_s", "x_u"), delays=("a_s", "tau_w"), delay_samples=4)
+    assert [c.delay for c in ch.channels] == ["tau_a_s", None] and ch.delay_samples == 4
+    assert ch.delays == ("tau_a_s",) and not ch.is_identity
+    assert MeasurementChain.from_record(rec, ("x_u",), delays=("w",), delay_samples=4).delay_samples == 0
