@@ -31,7 +31,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from qcar_id.fit import FitOptions, fit_records  # noqa: E402
+from qcar_id.fit import FitOptions, core, fit_records  # noqa: E402
 from qcar_id.fit.nonlinear import fit_extended  # noqa: E402
 from qcar_id.fit.validate import validate_records  # noqa: E402
 from qcar_id.importers.filters import LOWPASS_METHOD, LOWPASS_ORDER, derivative, lowpass  # noqa: E402
@@ -84,32 +84,51 @@ def main() -> None:
         c, t = time.process_time(), time.perf_counter()
         f = fit_extended(recs, a.model, opts)
         rows[label] = (f, time.perf_counter() - t, time.process_time() - c)
-    c, t = time.process_time(), time.perf_counter()
+    # the linear solver reports wall time only: the bench times its kernel's CPU itself
+    lin_cpu = [0.0]
+    real_eval = core._JointKernel.evaluate
+
+    def timed(self, *args):
+        c0 = time.process_time()
+        try:
+            return real_eval(self, *args)
+        finally:
+            lin_cpu[0] += time.process_time() - c0
+
+    core._JointKernel.evaluate = timed
+    t = time.perf_counter()
     lin = fit_records(raw, FitOptions(initial=start, wide=True))
     lin_wall = time.perf_counter() - t
+    core._JointKernel.evaluate = real_eval
     print(f"two records of {a.duration:g} s at {a.fs:g} Hz ({raw[0].n} samples each), model {a.model}")
     print(f"{'fit':<10}{'status':>18}{'iter':>6}{'evals':>7}{'wall s':>9}{'cpu s':>8}{'s/eval':>9}"
           f"{'cpu s/eval':>11}  evaluator")
-    per = {}
+    per, cpu_per = {}, {}
     for label, (f, wall, cpu) in rows.items():
         s = f.solver
         n = max(s["n_evals"], 1)
         per[label] = s["eval_s"] / n
+        cpu_per[label] = s["eval_cpu_s"] / n
         print(f"{label:<10}{s['status']:>18}{s['iterations']:>6}{s['n_evals']:>7}{wall:>9.2f}{cpu:>8.2f}"
               f"{per[label]:>9.4f}{s['eval_cpu_s'] / n:>11.4f}  {s['evaluator']}")
     ls = lin.solver
     per["linear"] = ls["eval_s"] / max(ls["n_evals"], 1)
+    cpu_per["linear"] = lin_cpu[0] / max(ls["n_evals"], 1)
     print(f"{'linear':<10}{ls['status']:>18}{ls['iterations']:>6}{ls['n_evals']:>7}{lin_wall:>9.2f}"
-          f"{'':>8}{per['linear']:>9.4f}")
-    print(f"ratio derived+filtered / raw fit (wall): {rows['derived'][1] / rows['raw'][1]:.2f} "
-          f"(goal <= 2, and < 10 s: {rows['derived'][1]:.2f} s)")
-    print(f"ratio extended / linear cost per evaluation (wall): derived {per['derived'] / per['linear']:.1f}, "
-          f"raw {per['raw'] / per['linear']:.1f}")
+          f"{'':>8}{per['linear']:>9.4f}{cpu_per['linear']:>11.4f}  (raw records)")
+    d, r = rows["derived"], rows["raw"]
+    print(f"ratio derived+filtered / raw fit: {d[1] / r[1]:.2f} wall, {d[2] / r[2]:.2f} CPU; per "
+          f"evaluation {per['derived'] / per['raw']:.2f} wall, {cpu_per['derived'] / cpu_per['raw']:.2f} "
+          f"CPU (goal <= 2, and < 10 s: {d[1]:.2f} s wall)")
+    print("ratio extended / linear cost per evaluation: " + ", ".join(
+        f"{k} {per[k] / per['linear']:.0f} wall, {cpu_per[k] / cpu_per['linear']:.0f} CPU"
+        for k in ("derived", "raw")))
     doc = rows["derived"][0].to_dict()
     for which in ("first", "again"):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         v = validate_records(doc, [der[0]])
-        print(f"validate of one {a.duration:g} s record ({which}): {time.perf_counter() - t:.3f} s (goal < 1 s)")
+        print(f"validate of one {a.duration:g} s record ({which}): {time.perf_counter() - t:.3f} s wall, "
+              f"{time.process_time() - c:.3f} s CPU (goal < 1 s)")
     q = {x["channel"]: x["percent"] for x in rows["derived"][0].quality if x["record"] == der[0].label}
     print("in-sample " + ", ".join(f"{c} fit {q[c]:.4f} % validate {v.records[0]['channels'][c]['percent']:.4f} %"
                                    for c in q))

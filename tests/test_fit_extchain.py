@@ -110,3 +110,87 @@ def test_validate_on_a_training_record_gives_the_fits_own_figure(detrend):
     got = {(r["label"], c): q["percent"] for r in v.records for c, q in r["channels"].items()}
     for q in fit.quality:
         assert got[(q["record"], q["channel"])] == pytest.approx(q["percent"], rel=1e-6), q
+
+
+# --- the evaluation itself --------------------------------------------------------------------
+
+def _chain_problem(rec, model, channels=("a_s", "a_u"), chain=None):
+    """A one-record ChainProblem of ``model`` at its default values (``tau_*`` fitted, in ms)."""
+    from qcar_id.chain import MeasurementChain
+    from qcar_id.fit.extkernel import ChainProblem, state_scale
+    from qcar_id.params import PARAM_NAMES
+
+    s0 = ModelStructure.from_spec(model, START, {})
+    fitted = [n for n in s0.param_names() if n != "v_eps"]
+    refs = [1e-3 if n.startswith("tau_") else 0.01 * WEIGHT for n in fitted]
+    u = np.column_stack([rec["w"], rec["w_dot"], np.zeros(rec.n), rec["F_c"] if "F_c" in rec else np.zeros(rec.n)])
+    y = np.column_stack([rec[c] for c in channels])
+    scale = np.sqrt(np.mean(y**2, axis=0))
+    S = 5 if s0.delays else 0
+    chain = chain or MeasurementChain.from_record(rec, channels, delays=s0.delays, delay_samples=S)
+    cvec = np.concatenate([START.as_array(), refs, [1e-3]])
+    prob = ChainProblem(s0, PARAM_NAMES + tuple(fitted) + ("v_eps",), len(fitted), 1, 4,
+                        [(u, y, scale, state_scale(u), 1.0 / rec.sample_rate_hz, chain, S)],
+                        tuple(channels), cvec, tol=1e-10, max_iter=20, verbose=False)
+    X = np.zeros(prob.nv)
+    X[:7] = [0.01, -0.02, 0.03, -0.01, 0.02, 0.01, -0.03]
+    for i, n in enumerate(fitted):
+        X[7 + i] = 1.7 if n.startswith("tau_") else 0.8 - 0.2 * i
+    X[7 + len(fitted):7 + len(fitted) + 4] = [0.3, -0.2, 0.1, 0.4]
+    X[-len(channels):] = [0.02, -0.03][:len(channels)]
+    return prob, X
+
+
+def test_identity_chain_evaluation_is_the_sums_kernels():
+    from qcar_id.chain import MeasurementChain
+    from qcar_id.fit import extkernel
+    from qcar_id.fit.extkernel import stage_inputs, state_scale
+    from qcar_id.params import PARAM_NAMES
+
+    model = "friction=unsprung,friction=suspension"
+    rec = random_record(THESIS, RandomSettings(duration_s=0.7, fs=1000, seed=3), SensorSettings(noise=0.005))
+    ch = ("a_s", "a_u")
+    prob, X = _chain_problem(rec, model, ch, MeasurementChain.identity(ch, 1000.0))
+    u = np.column_stack([rec["w"], rec["w_dot"], np.zeros(rec.n), np.zeros(rec.n)])
+    y = np.column_stack([rec[c] for c in ch])
+    scale = np.sqrt(np.mean(y**2, axis=0))
+    sums = extkernel.ExtKernelProblem(ModelStructure.from_spec(model, START, {}),
+                                      PARAM_NAMES + ("Ff_u", "Ff_su", "v_eps"), 2, 1, 4, ch,
+                                      [(stage_inputs(u, 1e-3, 4), y, scale, state_scale(u), 1e-3)], ch,
+                                      np.concatenate([START.as_array(), [0.01 * WEIGHT] * 2, [1e-3]]),
+                                      tol=1e-10, max_iter=20, verbose=False)
+    want, got = sums.evaluate(X), prob.evaluate(X)
+    assert got[0] == pytest.approx(want[0], rel=1e-12)
+    for a, b in zip(got[1:], want[1:], strict=True):
+        assert np.max(np.abs(a - b)) < 1e-11 * np.max(np.abs(b))
+
+
+def test_input_delay_gradient_is_the_cost_slope_and_no_compiler_gives_the_same(monkeypatch):
+    """The input delay's direction carried by the compiled pass: J'e against central differences
+    of the cost in tau_w and tau_F_c (through a derived, filtered and delayed chain); without a
+    compiler the same functions run interpreted, same numbers."""
+    from qcar_id.fit import extkernel
+
+    model = "friction=unsprung,delay=w,delay=F_c,delay=a_s"
+    rec = _imported(model, seed=4, duration=0.8)
+    rec.channels["F_c"] = 50.0 * np.sin(2 * np.pi * 3.0 * np.arange(rec.n) / rec.sample_rate_hz)
+    prob, X = _chain_problem(rec, model)
+    cost, g, H = prob.evaluate(X)
+    names = ModelStructure.from_spec(model, START, {}).param_names()
+    for n in ("tau_w", "tau_F_c", "tau_a_s"):
+        i = 7 + [m for m in names if m != "v_eps"].index(n)
+        h = 1e-4
+        Xp, Xm = X.copy(), X.copy()
+        Xp[i] += h
+        Xm[i] -= h
+        fd = (prob.evaluate(Xp)[0] - prob.evaluate(Xm)[0]) / (2 * h)
+        assert 2 * g[i] == pytest.approx(fd, rel=1e-6), n
+        assert abs(g[i]) > 1e-6 * cost  # the delay moves the cost here (can fail)
+    monkeypatch.setenv("QCAR_ID_NO_COMPILE", "1")
+    monkeypatch.setattr(extkernel, "_OFOLDS", {})
+    slow, _ = _chain_problem(rec, model)
+    assert slow.compile_status == "interpreted"
+    c2, g2, H2 = slow.evaluate(X)
+    assert c2 == pytest.approx(cost, rel=1e-12)
+    assert np.max(np.abs(g2 - g)) < 1e-10 * np.max(np.abs(g))
+    assert np.max(np.abs(H2 - H)) < 1e-10 * np.max(np.abs(H))
