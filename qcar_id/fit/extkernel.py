@@ -681,17 +681,23 @@ class _ChainRecord:
             if i < self.npp:  # a fitted output delay
                 Sc[:, :, i] += dtau[n] * dth[i]
         N, ny = Yc.shape
-        J = np.zeros((N, ny, self.nv))
-        J[:, :, :self.nS] = Sc
+        nS, nv = self.nS, self.nv
         scale = d["scale"]
         for k, j in enumerate(d["off_idx"]):
-            Yc[:, j] += scale[j] * V[self.nS + k]
-            J[:, j, self.nS + k] = scale[j]
+            Yc[:, j] += scale[j] * V[nS + k]
         e = (Yc - d["y"]) / scale
-        J /= scale[None, :, None]
-        Jm = J.reshape(N * ny, self.nv)
+        Sc /= scale[None, :, None]  # the weighted Jacobian in place (the chain's own array)
+        Sm = Sc.reshape(N * ny, nS)
         em = e.reshape(-1)
-        return float(em @ em), Jm.T @ em, Jm.T @ Jm, (Yc if keep else None)
+        g, H = np.zeros(nv), np.zeros((nv, nv))
+        g[:nS] = Sm.T @ em
+        H[:nS, :nS] = Sm.T @ Sm
+        # an offset's column is 1 on its channel's rows (weighted), 0 elsewhere
+        for k, j in enumerate(d["off_idx"]):
+            g[nS + k] = e[:, j].sum()
+            H[:nS, nS + k] = H[nS + k, :nS] = Sc[:, j, :].sum(axis=0)
+            H[nS + k, nS + k] = N
+        return float(em @ em), g, H, (Yc if keep else None)
 
 
 class _ChainJoint:
