@@ -2,7 +2,7 @@
 
 Run from the repository root::
 
-    python benchmarks/bench_chain.py [--duration 30] [--fs 500] [--model friction=unsprung,friction=suspension,delay=a_s]
+    python benchmarks/bench_chain_extended.py [--duration 30] [--fs 500] [--model friction=unsprung,friction=suspension,delay=a_s]
 
 Simulates two records of an encoder rig (the car with friction, positions with
 1 um noise), and imports them twice: once as a rig with encoders is imported
@@ -25,9 +25,13 @@ prints, all measured in this run:
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
+
+for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")  # as the qcar-id command runs BLAS (before numpy loads)
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
