@@ -17,7 +17,7 @@ linear, so a sensitivity column goes through the very same function as the outpu
 Delay: ``y(t_k - tau)`` from the samples ``y[k - o]`` by one Lagrange polynomial on the
 fixed nodes ``o = -2, ..., S + 2`` (``S = delay_samples``), evaluated at ``q = tau / dt``,
 samples before the start held at the first and after the end at the last (the Farrow form
-of a Lagrange fractional-delay filter, as :func:`qcar_id.fit._extops.delay_row`).
+of a Lagrange fractional-delay filter).
 """
 
 from __future__ import annotations

@@ -9,15 +9,15 @@ import math
 
 import casadi as ca
 import numpy as np
-
-from qcar_id.extended import run_steps, step_function
-from qcar_id.fit._extops import (
+from _extops import (
     channel_ops,
     delay_row,
     derivative_matrix,
     hermite_delay,
     sosfiltfilt_row,
 )
+
+from qcar_id.extended import run_steps, step_function
 from qcar_id.fit.extkernel import stage_inputs as _stage_inputs
 from qcar_id.fit.extkernel import state_scale as _state_scale
 from qcar_id.fit.nonlinear import _NP, _TAU_REF

@@ -7,11 +7,11 @@ import json
 
 import numpy as np
 import pytest
+from _extops import delay_row
 from scipy.signal import butter, freqz, sos2tf, sosfiltfilt
 
 from qcar_id.chain import ChannelChain, MeasurementChain
 from qcar_id.errors import RecordError
-from qcar_id.fit._extops import delay_row
 from qcar_id.importers.filters import LOWPASS_METHOD, LOWPASS_ORDER, derivative, lowpass
 from qcar_id.records import Record
 

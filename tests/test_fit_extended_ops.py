@@ -8,13 +8,13 @@ import json
 import casadi as ca
 import numpy as np
 import pytest
+from _extops import delay_row, derivative_matrix, sosfiltfilt_row
 from scipy.signal import butter, sosfiltfilt
 from typer.testing import CliRunner
 
 from qcar_id.cli import app
 from qcar_id.errors import RecordError
 from qcar_id.fit import FitOptions
-from qcar_id.fit._extops import delay_row, derivative_matrix, sosfiltfilt_row
 from qcar_id.fit.nonlinear import fit_extended
 from qcar_id.importers.filters import LOWPASS_METHOD, LOWPASS_ORDER, derivative, lowpass
 from qcar_id.params import QuarterCarParams

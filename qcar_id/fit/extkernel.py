@@ -530,7 +530,8 @@ def _hermite_delayed(w, wd, q, S: int, dt: float):
     """Road and rate at ``k - q`` (samples, ``q`` one per stage: shape ``(K,)``) on the cubic
     Hermite spline through ``w``, ``w_dot``, and their derivatives in ``q``: arrays ``(N, K)``.
 
-    The kernels of :func:`qcar_id.fit._extops.hermite_delay` on its nodes ``-2 .. S + 2``
+    The kernels ``K0(s) = (1 - a)^2 (1 + 2 a)``, ``K1(s) = s (1 - a)^2`` (``a = min(|s|, 1)``)
+    of the simulator's spline on the nodes ``-2 .. S + 2``
     (held at the ends), numerically, with their first and second derivatives.
     """
     N = w.size
@@ -556,7 +557,7 @@ def _hermite_delayed(w, wd, q, S: int, dt: float):
 
 def _lagrange_delayed(y, q, S: int):
     """``y`` at ``k - q`` by the Lagrange polynomial on the nodes ``-2 .. S + 2`` (as
-    :func:`qcar_id.fit._extops.delay_row`, held at the ends) and its derivative in ``q``;
+    the chain's output delay, held at the ends) and its derivative in ``q``;
     ``q`` one per stage: arrays ``(N, K)``."""
     nodes = range(-2, S + 3)
     N = y.size

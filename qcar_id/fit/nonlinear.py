@@ -65,13 +65,15 @@ from ..errors import RecordError, UsageError
 from ..extended import SUBSTEPS
 from ..params import PARAM_NAMES, PARAM_UNITS, QuarterCarParams
 from ..structure import G, ModelStructure, parse_extensions
-from ._extops import MAX_DELAY_SAMPLES
 from .options import FitOptions, resolve_bounds
 
 __all__ = ["DELAY_MAX_S", "ExtendedFitResult", "ext_scales", "fit_extended"]
 
 _NP = 7
 _MOTION = ("a_s", "a_u", "x_s", "x_u")
+#: Largest delay bracket, samples: a Lagrange polynomial of higher degree on equispaced nodes
+#: amplifies rounding near its ends.
+MAX_DELAY_SAMPLES = 24
 #: Default upper bound of a fitted delay, s (at most MAX_DELAY_SAMPLES samples).
 DELAY_MAX_S = 0.01
 #: Reference of a fitted delay (its unit in the decision variables), s.

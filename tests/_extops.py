@@ -1,5 +1,7 @@
-"""Operations on whole channels inside the extended fit: fractional delays, and the filters and
-derivatives a channel went through on import, written once for numpy and CasADi rows.
+"""The former extended fit's operations on whole channels as CasADi rows (fractional delays, the
+import's filters and derivatives): the interpreted reference (with tests/_extgraph.py) the
+compiled path is tested against.  Not product code: the fit and validate use
+:mod:`qcar_id.chain` and :mod:`qcar_id.fit.extkernel`.
 
 Fractional delay
     The road ``w`` (with ``w_dot``) of a delayed input is read at ``t - tau`` on the
@@ -24,14 +26,10 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from ..chain import delay_nodes, lagrange_weights
-from ..errors import RecordError
+from qcar_id.chain import delay_nodes, lagrange_weights
+from qcar_id.errors import RecordError
 
 __all__ = ["channel_ops", "delay_nodes", "delay_row", "hermite_delay", "derivative_matrix", "lagrange_weights", "sosfiltfilt_row"]
-
-#: Largest delay bracket, samples: a Lagrange polynomial of higher degree on equispaced nodes
-#: amplifies rounding near its ends.
-MAX_DELAY_SAMPLES = 24
 
 
 def _shift(Y, o: int, N: int):
@@ -122,7 +120,7 @@ def sosfiltfilt_row(Y, sos: np.ndarray, N: int):
 
 def derivative_matrix(N: int, order: int, fs: float):
     """Sparse ``D`` (N x N, CasADi DM) with ``D @ x`` the import's ``derivative(x, order, fs=fs)``."""
-    from ..importers.filters import derivative
+    from qcar_id.importers.filters import derivative
 
     if N < 12:
         raise RecordError(f"{N} samples are too few to differentiate in the fit (need 12)")
@@ -171,11 +169,11 @@ def channel_ops(rec, channels, u, notes: list[str], warnings: list[str]):
     RecordError
         A filtered input, a filter or derivation the record does not describe.
     """
-    from ..chain import MeasurementChain
+    from qcar_id.chain import MeasurementChain
 
     chain = MeasurementChain.from_record(rec, channels)
     if "w_dot" in chain.rederived_inputs:
-        from ..excitation import derivative
+        from qcar_id.excitation import derivative
 
         u = u.copy()
         u[:, 1] = derivative(u[:, 0], fs=rec.sample_rate_hz)
