@@ -81,8 +81,11 @@ def test_plain_channels_through_the_chain_give_the_sums_kernels_fit(monkeypatch)
         assert got.structure.values[n] == pytest.approx(ref.structure.values[n], rel=1e-7)
 
 
-def _encoder_rig(model, seed, duration=3.0, fs=500.0, hz=12.0):
-    """Encoder record: a_s and a_u the second derivatives of x_s, x_u low-passed at ``hz``."""
+def _encoder_rig(model, seed, duration=3.0, fs=500.0, hz=12.0, delay_s=1.3e-3):
+    """Encoder record: a_s and a_u the second derivatives of x_s, x_u low-passed at ``hz``; a_s
+    then read ``delay_s`` late (a cubic spline through it, as an acquisition delay)."""
+    from scipy.interpolate import CubicSpline
+
     exts = tuple(model.split(","))
     true = ModelStructure.from_spec(model, THESIS, {k: v for k, v in VALUES.items()
                                                     if k in ModelStructure.defaults(exts, THESIS)})
@@ -93,19 +96,27 @@ def _encoder_rig(model, seed, duration=3.0, fs=500.0, hz=12.0):
     lp = {"lowpass_order": LOWPASS_ORDER, "lowpass_method": LOWPASS_METHOD, "lowpass_hz": hz}
     for a, x in (("a_s", "x_s"), ("a_u", "x_u")):
         ch[a] = derivative(lowpass(r[x], hz, fs=fs), 2, fs=fs)
+    t = np.arange(r.n) / fs
+    ch["a_s"] = CubicSpline(t, ch["a_s"])(np.maximum(t - delay_s, 0.0))
     at = {a: {"derived_from": x, "derivative_order": 2, **lp} for a, x in (("a_s", "x_s"), ("a_u", "x_u"))}
     return Record(ch, fs, name=f"rig{seed}", channel_attrs=at)
 
 
-@pytest.mark.parametrize("detrend", [False, True])
-def test_validate_on_a_training_record_gives_the_fits_own_figure(detrend):
+@pytest.mark.parametrize("detrend,bound", [(False, None), (True, None), (False, "0:0.004")])
+def test_validate_on_a_training_record_gives_the_fits_own_figure(detrend, bound):
+    """validate puts the extended model's outputs through the record's chain, the output delay
+    on the fit's bracket (recorded in the fit file: 10 ms by default, 4 ms with the bound)."""
     from qcar_id.fit.validate import validate_records
 
     model = "friction=unsprung,friction=suspension,delay=a_s"
     recs = [_encoder_rig(model, 21), _encoder_rig(model, 22, duration=2.5)]
     fit = fit_extended(recs, model, FitOptions(initial=(START, ModelStructure.from_spec(model, START, {})),
-                                               wide=True, detrend=detrend, tol=1e-12))
-    assert fit.success and fit.solver["delay_bracket_s"] == pytest.approx(0.01)
+                                               wide=True, detrend=detrend, tol=1e-12),
+                       ext_bounds=(("tau_a_s", bound),) if bound else ())
+    assert fit.success
+    assert fit.solver["delay_bracket_s"] == pytest.approx(0.004 if bound else 0.01)
+    assert fit.solver["delay_samples"] == [2 if bound else 5] * 2
+    assert fit.structure.values["tau_a_s"] == pytest.approx(1.3e-3, rel=0.05)
     v = validate_records(fit.to_dict(), recs)
     got = {(r["label"], c): q["percent"] for r in v.records for c, q in r["channels"].items()}
     for q in fit.quality:
