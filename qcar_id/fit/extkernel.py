@@ -530,7 +530,8 @@ def _hermite_delayed(w, wd, q, S: int, dt: float):
     """Road and rate at ``k - q`` (samples, ``q`` one per stage: shape ``(K,)``) on the cubic
     Hermite spline through ``w``, ``w_dot``, and their derivatives in ``q``: arrays ``(N, K)``.
 
-    The kernels of :func:`qcar_id.fit._extops.hermite_delay` on its nodes ``-2 .. S + 2``
+    The kernels ``K0(s) = (1 - a)^2 (1 + 2 a)``, ``K1(s) = s (1 - a)^2`` (``a = min(|s|, 1)``)
+    of the simulator's spline on the nodes ``-2 .. S + 2``
     (held at the ends), numerically, with their first and second derivatives.
     """
     N = w.size
@@ -556,7 +557,7 @@ def _hermite_delayed(w, wd, q, S: int, dt: float):
 
 def _lagrange_delayed(y, q, S: int):
     """``y`` at ``k - q`` by the Lagrange polynomial on the nodes ``-2 .. S + 2`` (as
-    :func:`qcar_id.fit._extops.delay_row`, held at the ends) and its derivative in ``q``;
+    the chain's output delay, held at the ends) and its derivative in ``q``;
     ``q`` one per stage: arrays ``(N, K)``."""
     nodes = range(-2, S + 3)
     N = y.size
@@ -681,17 +682,23 @@ class _ChainRecord:
             if i < self.npp:  # a fitted output delay
                 Sc[:, :, i] += dtau[n] * dth[i]
         N, ny = Yc.shape
-        J = np.zeros((N, ny, self.nv))
-        J[:, :, :self.nS] = Sc
+        nS, nv = self.nS, self.nv
         scale = d["scale"]
         for k, j in enumerate(d["off_idx"]):
-            Yc[:, j] += scale[j] * V[self.nS + k]
-            J[:, j, self.nS + k] = scale[j]
+            Yc[:, j] += scale[j] * V[nS + k]
         e = (Yc - d["y"]) / scale
-        J /= scale[None, :, None]
-        Jm = J.reshape(N * ny, self.nv)
+        Sc /= scale[None, :, None]  # the weighted Jacobian in place (the chain's own array)
+        Sm = Sc.reshape(N * ny, nS)
         em = e.reshape(-1)
-        return float(em @ em), Jm.T @ em, Jm.T @ Jm, (Yc if keep else None)
+        g, H = np.zeros(nv), np.zeros((nv, nv))
+        g[:nS] = Sm.T @ em
+        H[:nS, :nS] = Sm.T @ Sm
+        # an offset's column is 1 on its channel's rows (weighted), 0 elsewhere
+        for k, j in enumerate(d["off_idx"]):
+            g[nS + k] = e[:, j].sum()
+            H[:nS, nS + k] = H[nS + k, :nS] = Sc[:, j, :].sum(axis=0)
+            H[nS + k, nS + k] = N
+        return float(em @ em), g, H, (Yc if keep else None)
 
 
 class _ChainJoint:
