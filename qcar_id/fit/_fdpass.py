@@ -4,8 +4,9 @@ The CasADi per-bin function (:func:`~qcar_id.fit.freqdomain._bin_jacobian`) writ
 dense ``J'J`` of every bin (729 numbers with 27 variables) that numpy then sums, 256
 bins per call: measured on a 60 s, 1 kHz record (K = 1887 bins, deg 4, two channels)
 2.6 us per bin in the compiled code and 7.6-8.9 ms per evaluation in all.  Here the
-same residuals and their exact derivatives are one C loop over the bins that accumulates
-cost, ``J'r`` and the upper triangle of ``J'J`` as it goes, using the structure the
+same residuals and their exact derivatives are one C loop
+(``qcar_id/fit/csrc/fdpass.c``, package data, compiled at first use) over the bins
+that accumulates cost, ``J'r`` and the upper triangle of ``J'J`` as it goes, using the structure the
 dense function does not see: channel ``c``'s residuals depend on the seven parameters
 and that channel's transient coefficients only, and that the coefficients' own block
 of ``J'J`` is a sum of powers of ``sigma`` (same record: 0.8 us per bin, 1.5 ms per

@@ -18,7 +18,8 @@ below 3 on the shipped records, so the normal equations lose nothing against
 :data:`COND_MAX` (a state the channels barely see), the caller uses that
 stacked least squares instead.
 
-Compiled once per size (``n`` states, ``ny`` channels, fixed at compile time so
+The loops are ``qcar_id/fit/csrc/simpass.c`` (package data), compiled at first use
+once per size (``n`` states, ``ny`` channels, fixed at compile time so
 the loops unroll) with the system compiler and cached like the time-domain
 pass (:func:`~qcar_id.fit._compile.compiled_c`); ``None`` without a compiler or
 with ``QCAR_ID_NO_COMPILE``, the callers then keep their numpy paths.  No

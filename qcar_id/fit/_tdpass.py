@@ -4,8 +4,9 @@ The CasADi chunk function (:func:`~qcar_id.fit.timedomain._step_function`) runs
 every block of samples through a fold whose accumulator carries the model's
 matrices and their seven z-derivatives (536 numbers with two channels), read
 and written back every block: measured at 1 kHz, 60 s, about 1.8 us per block on
-top of 1.6 us per sample.  Here the same recursion is a C loop over the rows of
-the record with the matrices as constant arguments, compiled once per size
+top of 1.6 us per sample.  Here the same recursion is a C loop
+(``qcar_id/fit/csrc/tdpass.c``, package data, compiled at first use) over the rows
+of the record with the matrices as constant arguments, compiled once per size
 (``n`` states, ``ny`` channels, ``m`` propagated sensitivity columns, fixed at
 compile time so the loops unroll) with the system compiler, cached like the
 CasADi objects (:func:`~qcar_id.fit._compile.compiled_c`).
