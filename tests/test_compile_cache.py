@@ -166,7 +166,7 @@ def test_a_failed_marker_of_another_compiler_does_not_block_this_one(tmp_path, m
     tried = []  # the flags of each build the cache asked the compiler for
     real = _compile._cc_shared
     monkeypatch.setattr(_compile, "_cc_shared",
-                        lambda cc, flags, *a: tried.append(flags) or real(cc, flags, *a))
+                        lambda cc, flags, *a, **k: tried.append(flags) or real(cc, flags, *a, **k))
     # compiler A refuses the native flags: the portable object, the refusal recorded
     _with_version(monkeypatch, "cc (A) 1.0")
     monkeypatch.setattr(_compile, "_CFLAGS_NATIVE", refused)
@@ -295,3 +295,25 @@ def test_info_cache_options_that_do_not_go_together(tmp_path, monkeypatch):
         assert r.exit_code == 2, (args, r.output)
     r = _cli("info", "--cache")
     assert r.exit_code == 0 and "does not exist" in r.stdout
+
+
+def test_a_compiler_that_fails_is_said_once_and_the_fit_runs_interpreted(tmp_path):
+    """A compiler that cannot build (here a script that prints an error and exits 1, as a
+    gcc without the C library's headers does): one warning line naming it, the answers of
+    the interpreted path, no object in the cache."""
+    if _compile._compiler() is None:
+        pytest.skip("no C compiler: nothing to compare the interpreted run with")
+    bad = tmp_path / "badcc"
+    bad.write_text('#!/bin/sh\necho "x.c:1:10: fatal error: math.h: No such file or directory" >&2\n'
+                   "exit 1\n")
+    bad.chmod(0o755)
+    args = ["datasets/rig_random.h5", "--domain", "frequency", "--wide"]
+    want, _ = _fit(args)
+    got, err = _fit(args, QCAR_ID_CC=str(bad), QCAR_ID_CACHE=str(tmp_path / "cache"))
+    lines = [ln for ln in err.splitlines() if "C compiler" in ln]
+    assert len(lines) == 1 and lines[0].startswith(f"warning: the C compiler {bad} failed on ")
+    assert "fatal error: math.h" in lines[0] and lines[0].endswith(_compile.SLOWER)
+    # no object; the refused native builds' markers only (keyed by this compiler)
+    assert {e.kind for e in _compile.cache_entries(tmp_path / "cache")} <= {"failed"}
+    for name, v in want["parameters"].items():
+        assert got["parameters"][name] == pytest.approx(v, rel=1e-9), name

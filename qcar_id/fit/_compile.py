@@ -107,20 +107,21 @@ def no_compile() -> bool:
     return False
 
 
-def warn_interpreted() -> None:
-    """Say once per process, on stderr, that there is no compiler and what that costs.
+def warn_interpreted(why: str | None = None) -> None:
+    """Say once per process, on stderr, that compiled code runs interpreted and what that costs.
 
-    Called where compiled code falls back to its interpreted path because no compiler was
-    found (or ``QCAR_ID_NO_COMPILE`` is set); later calls in the process print nothing.
+    Called where compiled code falls back to its interpreted path: no compiler found,
+    ``QCAR_ID_NO_COMPILE`` set, or (``why``) a build that failed; later calls in the process
+    print nothing.
     """
     if _WARNED:
         return
     _WARNED.append(True)
-    if os.environ.get("QCAR_ID_NO_COMPILE"):
+    if why is None and os.environ.get("QCAR_ID_NO_COMPILE"):
         why = "QCAR_ID_NO_COMPILE is set"
-    elif os.environ.get("QCAR_ID_CC") is not None:
+    elif why is None and os.environ.get("QCAR_ID_CC") is not None:
         why = f"no C compiler found (QCAR_ID_CC={os.environ['QCAR_ID_CC']!r})"
-    else:
+    elif why is None:
         why = f"no C compiler found ({', '.join(COMPILERS)})"
     sys.stderr.write(f"warning: {why}: {SLOWER}\n")
     sys.stderr.flush()
@@ -237,10 +238,11 @@ def _build_so(fn: ca.Function, so: Path) -> bool:
     return _cc_shared(cc, _CFLAGS, write, so)
 
 
-def _cc_shared(cc: str, flags, write, so: Path) -> bool:
+def _cc_shared(cc: str, flags, write, so: Path, quiet: bool = False) -> bool:
     """Compile the C file ``write(folder)`` puts in a temporary folder beside ``so`` into
     the shared object ``so``, moved there atomically (concurrent processes never see half a
-    file); ``False`` when that fails."""
+    file); ``False`` when that fails, said once per process (:func:`warn_interpreted`) unless
+    ``quiet`` (a build with a fallback of its own: the native flags)."""
     import tempfile  # here: a process that finds every object cached does not import it
 
     try:
@@ -251,9 +253,19 @@ def _cc_shared(cc: str, flags, write, so: Path) -> bool:
             subprocess.run([cc, *flags, "-o", str(out), str(c)],
                            check=True, capture_output=True, timeout=300)
             os.replace(out, so)
-    except (OSError, subprocess.SubprocessError):
-        return False
-    return True
+    except subprocess.CalledProcessError as exc:
+        err = (exc.stderr or b"").decode(errors="replace").strip().splitlines()
+        first = next((ln for ln in err if "error" in ln), err[0] if err else f"exit {exc.returncode}")
+        why = f"the C compiler {cc} failed on {so.name} ({first.strip()})"
+    except subprocess.TimeoutExpired:
+        why = f"the C compiler {cc} took over 300 s on {so.name}"
+    except OSError as exc:
+        why = f"cannot build in the compiled-code cache {so.parent} ({exc.strerror or exc})"
+    else:
+        return True
+    if not quiet:
+        warn_interpreted(why)
+    return False
 
 
 def c_source(name: str) -> str:
@@ -623,7 +635,7 @@ def _compiled_c(name: str, source: str, flags: tuple, machine: str):
             c.write_text(source)
             return c
 
-        if not _cc_shared(cc, flags, write, so):
+        if not _cc_shared(cc, flags, write, so, quiet=bool(machine)):
             if machine:
                 try:
                     failed.touch()
