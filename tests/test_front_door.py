@@ -202,6 +202,8 @@ def test_extended_fit_has_the_same_protocol_and_round_trips(extended, tmp_path):
     back = roundtrip(r)
     assert back.linear.params == r.linear.params and back.structure == r.structure
     loaded = qcar_id.load_fit(r.save(tmp_path / "ext.json"))
+    with pytest.raises(UsageError, match="holds no model outputs"):
+        loaded.plot(rec)
     assert isinstance(loaded, qcar_id.ExtendedFitResult) and loaded.report() == r.report()
 
 

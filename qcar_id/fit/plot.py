@@ -17,7 +17,7 @@ def plot_fit(result, records, path=None, *, ax=None, window_s: tuple[float, floa
     ----------
     result : FitResult
         The fit; its model outputs (m/s^2, N) are drawn against the records.
-    records : list of Record
+    records : Record or list of Record
         The records that were fitted (same order); the first is drawn.
     path : str or Path, optional
         Write the figure here, atomically, in the format of its suffix (PNG,
@@ -39,11 +39,17 @@ def plot_fit(result, records, path=None, *, ax=None, window_s: tuple[float, floa
     Raises
     ------
     UsageError
-        ``ax`` is not two Axes per channel.
+        ``ax`` is not two Axes per channel; a result read from a file (no model outputs).
     """
     from .._plot import ENVELOPE_BINS, envelope, figure_grid, finish_figure
+    from ..errors import UsageError
+    from ..records import Record
 
-    rec = records[0]
+    if not result.outputs:
+        raise UsageError("plot: this fit result holds no model outputs (a result read from a "
+                         "file keeps the numbers, not the signals): plot a fit of this process, "
+                         "or qcar_id.validate(result, records).plot() to simulate it again")
+    rec = records if isinstance(records, Record) else records[0]
     out = result.outputs[0]
     chans = list(out)
     t = rec.t
