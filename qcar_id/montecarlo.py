@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from . import thesis
+from ._result import Result
 from ._settings import Settings
 from .batch.jobs import JobOutput, JobSpec, canonical_json, process_cache
 from .params import PARAM_NAMES, PARAM_UNITS
@@ -307,7 +308,7 @@ class ParameterSpread:
 
 
 @dataclass(frozen=True)
-class MonteCarloResult:
+class MonteCarloResult(Result):
     """Summary of a Monte Carlo study.
 
     Attributes
@@ -394,6 +395,33 @@ class MonteCarloResult:
         from ._io import dumps
 
         return dumps(self.to_dict())
+
+    @classmethod
+    def from_dict(cls, doc: dict[str, Any]) -> MonteCarloResult:
+        """The inverse of :meth:`to_dict` (a ``qcar-id.montecarlo/1`` document; ``null``
+        figures are NaN).
+
+        Raises
+        ------
+        InputError
+            Not a Monte Carlo document.
+        """
+        from dataclasses import fields
+
+        from .errors import InputError
+
+        if not isinstance(doc, dict) or doc.get("schema") != "qcar-id.montecarlo/1":
+            raise InputError("not a Monte Carlo document (schema qcar-id.montecarlo/1)")
+        names = {f.name: f.type for f in fields(ParameterSpread)}
+        try:
+            spreads = tuple(ParameterSpread(**{
+                k: (float("nan") if v is None else v) if names[k] == "float" else v
+                for k, v in p.items() if k in names}) for p in doc["parameters"].values())
+            return cls(parameters=spreads, seeds=int(doc["seeds"]), converged=int(doc["converged"]),
+                       failed=dict(doc.get("failed") or {}), settings=dict(doc.get("settings") or {}),
+                       fit_options=dict(doc.get("fit_options") or {}))
+        except (KeyError, TypeError, AttributeError) as exc:
+            raise InputError(f"Monte Carlo document: missing or malformed member {exc}") from None
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready document (schema ``qcar-id.montecarlo/1``)."""

@@ -215,3 +215,48 @@ def test_importing_the_estimators_loads_no_scoring_or_cli(module):
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
                           env={**os.environ, "PYTHONPATH": str(ROOT)}, check=True)
     assert proc.stdout.strip() == "[]", proc.stdout
+
+
+def private_imports() -> list[tuple[str, int, str, str]]:
+    """``(module, line, from_module, name)`` for every ``from X import _name`` of a private
+    name (one underscore, not a dunder) that another ``qcar_id`` module defines.  A private
+    *module* (``qcar_id._io``, ``qcar_id.fit._compile``) is the package's own and not counted."""
+    mods = modules()
+    known = set(mods)
+    out = []
+    for mod, path in mods.items():
+        base = mod.split(".") if path.name == "__init__.py" else mod.split(".")[:-1]
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"), str(path))):
+            if not isinstance(node, ast.ImportFrom):
+                continue
+            if node.level:
+                stem = ".".join(base[: len(base) - node.level + 1] + ([node.module] if node.module else []))
+            else:
+                stem = node.module or ""
+            if not (stem == "qcar_id" or stem.startswith("qcar_id.")) or stem == mod:
+                continue
+            out += [(mod, node.lineno, stem, a.name) for a in node.names
+                    if a.name.startswith("_") and not a.name.startswith("__")
+                    and f"{stem}.{a.name}" not in known]
+    return out
+
+
+#: The modules of the front door (issue 25) and those it changed: none imports another
+#: module's private names.  (qcar_id.fit.nonlinear, changed too, is being rewritten
+#: elsewhere and still imports extended._inputs_at_plain, core._lhs and result._whiteness.)
+FRONT_DOOR = ("qcar_id", "qcar_id.api", "qcar_id._result", "qcar_id.fit", "qcar_id.fit.front",
+              "qcar_id.fit.result", "qcar_id.fit.options", "qcar_id.fit.plot",
+              "qcar_id.fit.validate", "qcar_id.evaluation.run", "qcar_id.commands.fit")
+
+
+def test_private_imports_are_found():
+    found = {(m, s, n) for m, _, s, n in private_imports()}
+    # one the package has today, to show the scan sees relative imports of names
+    assert ("qcar_id.fit.nonlinear", "qcar_id.extended", "_inputs_at_plain") in found
+    # a private module is not a private name
+    assert not any(n == "_compile" for _, s, n in found)
+
+
+def test_front_door_modules_import_no_private_names():
+    bad = [f"{m}:{line} imports {n} from {s}" for m, line, s, n in private_imports() if m in FRONT_DOOR]
+    assert not bad, bad

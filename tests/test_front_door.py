@@ -270,3 +270,27 @@ def test_simulate_and_frf_front_door():
     rec = qcar_id.simulate_random(p, duration_s=20, fs=200, seed=1)
     assert rec.n == 4000 and rec.sample_rate_hz == 200
     assert isinstance(qcar_id.frf_random(rec, p), qcar_id.FrfResult)
+
+
+def test_montecarlo_result_round_trip(tmp_path):
+    from qcar_id.montecarlo import MonteCarloResult, montecarlo_summary
+
+    # synthetic seeds (as tests/test_result_api.py): estimates N(truth, 1 %), one without an
+    # SE for m_s (so its coverage counts fewer seeds), one failed
+    rng = np.random.default_rng(5)
+    truth = qcar_id.QuarterCarParams.preset("thesis").to_dict()
+    items = []
+    for i in range(12):
+        row = {"seed": i}
+        for n in PARAM_NAMES:
+            t, s = truth[n], 0.01 * truth[n]
+            x = t + s * rng.standard_normal()
+            row.update({n: x, f"{n}_se": None if (n == "m_s" and i == 0) else s, f"{n}_true": t,
+                        f"{n}_covered": bool(abs(x - t) <= 1.959964 * s)})
+        items.append({"status": "ok", "row": row})
+    items.append({"status": "failed", "row": {}})
+    mc = montecarlo_summary(items)
+    back = MonteCarloResult.from_json(mc.to_json())
+    same(mc, back)
+    assert MonteCarloResult.from_dict(json.loads(mc.save(tmp_path / "mc.json").read_text())
+                                      ).report() == mc.report()

@@ -13,7 +13,7 @@ import numpy as np
 from .._result import Result, array_from
 from ..params import PARAM_NAMES, PARAM_UNITS, QuarterCarParams
 
-__all__ = ["FitResult", "LinearFitSummary", "fit_report"]
+__all__ = ["FitResult", "LinearFitSummary", "fit_report", "residual_whiteness"]
 
 _NP = 7
 _Z95 = 1.959963984540054
@@ -370,7 +370,23 @@ def fit_report(result: FitResult) -> str:
     return "\n".join(lines)
 
 
-def _whiteness(e: np.ndarray, lags: int = _WHITE_LAGS) -> dict[str, Any]:
+def residual_whiteness(e: np.ndarray, lags: int = _WHITE_LAGS) -> dict[str, Any]:
+    """The residual's autocorrelation test (MATLAB ``resid``'s first): lags 1..``lags``
+    against the 99 % band ``2.576 / sqrt(N)``.
+
+    Parameters
+    ----------
+    e : ndarray
+        The residual, any unit (its mean is removed).
+    lags : int
+        Largest lag, samples.
+
+    Returns
+    -------
+    dict
+        ``lags``, ``band``, ``max_abs`` (largest |autocorrelation|), ``n_outside`` and
+        ``white`` (at most 1 % of the lags, rounded up, outside the band).
+    """
     e = e - e.mean()
     n = e.size
     L = min(lags, n - 1)
@@ -384,6 +400,10 @@ def _whiteness(e: np.ndarray, lags: int = _WHITE_LAGS) -> dict[str, Any]:
     # white (MATLAB resid-style): at most 1 % of lags (rounded up) beyond the 99 % band
     return {"lags": L, "band": float(band), "max_abs": float(np.max(np.abs(rho))), "n_outside": out,
             "white": out <= int(np.ceil(0.01 * L))}
+
+
+#: The old private name (qcar_id.fit.nonlinear still imports it; use residual_whiteness).
+_whiteness = residual_whiteness
 
 
 def dist_version(name: str) -> str:
@@ -680,7 +700,7 @@ def build_result(recs, options, prob, p0, bounds, best, runs, reached, notes, *,
                                           / np.sqrt(np.mean(y[:, j] ** 2)))
                 q["band_hz"] = list(part.band)
             quality.append(q)
-            wq = _whiteness(meas - est)
+            wq = residual_whiteness(meas - est)
             whiteness.append({"record": rec.label, "channel": c, **wq})
         if getattr(part, "offset_channels", ()):
             o = {"record": rec.label}

@@ -379,7 +379,7 @@ def validate_records(fit, records, *, channels=None, offsets=None, hold=None) ->
     from ..metrics import fit_percent, rms_error_db, rms_error_percent
     from .freqdomain import default_band
     from .options import FIT_CHANNELS
-    from .result import _whiteness
+    from .result import residual_whiteness
     from .verdict import judge, verdict_line
 
     p, st = load_fit(fit)
@@ -425,7 +425,7 @@ def validate_records(fit, records, *, channels=None, offsets=None, hold=None) ->
         chd = {}
         for j, c in enumerate(chans):
             e = y[:, j] - ym[:, j]
-            wq = _whiteness(e)
+            wq = residual_whiteness(e)
             bands, cb = _band_errors(e, y[:, j], ym[:, j], rec.sample_rate_hz, band)
             cross = {nm: _cross(e, x) for nm, x in inputs.items()}
             q = {"db": rms_error_db(ym[:, j], y[:, j]), "percent": rms_error_percent(ym[:, j], y[:, j]),
