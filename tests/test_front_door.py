@@ -294,3 +294,18 @@ def test_montecarlo_result_round_trip(tmp_path):
     same(mc, back)
     assert MonteCarloResult.from_dict(json.loads(mc.save(tmp_path / "mc.json").read_text())
                                       ).report() == mc.report()
+
+
+def test_model_comparison_round_trip(fit_time, tmp_path):
+    from qcar_id.fit.compare import ModelComparison, compare_fits
+
+    start = tmp_path / "start.json"
+    start.write_text(json.dumps({"parameters": qcar_id.QuarterCarParams.preset("thesis-initial").to_dict()}))
+    cmp = compare_fits([fit_time.save(tmp_path / "fit.json"), start],
+                       [qcar_id.read_record(CLEAN)])
+    back = ModelComparison.from_json(cmp.to_json())
+    assert back.fits == {} and back.channels == cmp.channels and back.records == cmp.records
+    assert back.rows == json_form(cmp.rows) and back.to_json() == cmp.to_json()
+    for name, v in cmp.validations.items():
+        assert back.validations[name].to_json() == v.to_json()
+    assert back.report() == cmp.report()

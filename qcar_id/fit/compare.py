@@ -34,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from .._result import Result
 from ..errors import ParameterError, UsageError
 
 __all__ = ["SCHEMA", "ModelComparison", "compare_fits", "compare_structures", "comparison_report",
@@ -120,7 +121,7 @@ def fit_criteria(doc: dict[str, Any], source: str = "fit") -> dict[str, Any]:
 
 
 @dataclass(frozen=True)
-class ModelComparison:
+class ModelComparison(Result):
     """Several fits scored on the same held-out records (:func:`compare_fits`).
 
     ``rows`` holds one dict per fit, best first: ``name``, ``source``, ``model``
@@ -156,6 +157,22 @@ class ModelComparison:
         from .._io import dumps
 
         return dumps(self.to_dict())
+
+    @classmethod
+    def from_dict(cls, doc: dict[str, Any]) -> ModelComparison:
+        """The inverse of :meth:`to_dict` (the fit objects are not in the document: ``fits``
+        empty; each validation by :meth:`ValidateResult.from_dict`)."""
+        from .validate import ValidateResult
+
+        if not isinstance(doc, dict) or doc.get("schema") != SCHEMA:
+            raise ParameterError(f"not a model comparison document (schema {SCHEMA})")
+        try:
+            return cls(rows=list(doc["rows"]), channels=tuple(doc["channels"]),
+                       records=list(doc["records"]), notes=tuple(doc.get("notes") or ()),
+                       validations={k: (ValidateResult.from_dict(v) if v is not None else None)
+                                    for k, v in (doc.get("validations") or {}).items()})
+        except (KeyError, TypeError, AttributeError) as exc:
+            raise ParameterError(f"model comparison document: missing or malformed member {exc}") from None
 
     def to_pandas(self):
         """One row per fit and channel: rank, name, model, k, n_obs, AIC, BIC, held-out % and dB."""
