@@ -309,3 +309,19 @@ def test_model_comparison_round_trip(fit_time, tmp_path):
     for name, v in cmp.validations.items():
         assert back.validations[name].to_json() == v.to_json()
     assert back.report() == cmp.report()
+
+
+@pytest.mark.parametrize("kind", ["sweep", "random"])
+def test_frf_result_round_trip(kind):
+    from qcar_id.frf import FrfResult
+
+    p = qcar_id.QuarterCarParams.preset("thesis")
+    if kind == "sweep":
+        r = qcar_id.frf_sweep(qcar_id.read_records(ROOT / "datasets" / "sweep.h5"), p)
+        assert r.dwells and any(pt.measured_ref_F_t is not None for pt in r.points)
+    else:
+        r = qcar_id.frf_random(qcar_id.read_record(RIG), p)
+        assert any(pt.h2 is not None for pt in r.points)
+    back = FrfResult.from_json(r.to_json())
+    same(r, back)  # complex values and the model curve to the bit
+    assert back.report() == r.report()

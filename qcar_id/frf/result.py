@@ -7,6 +7,7 @@ from typing import Any
 
 import numpy as np
 
+from .._result import Result
 from ..params import QuarterCarParams
 from .response import _PER_M, FRF_OUTPUTS, _phase_deg, _wrap_deg
 from .sine import ChannelFit
@@ -57,11 +58,33 @@ class DwellFit:
             "ft_ac_coupling_hz": self.ft_ac_coupling_hz, "quality": self.quality,
             "channels": {
                 k: {"amplitude": c.amplitude, "phase_deg": _phase_deg(c.phasor),
+                    "re": c.phasor.real, "im": c.phasor.imag,
                     "offset": c.offset, "outside_share": c.outside_share,
                     "harmonic_share": c.harmonic_share}
                 for k, c in self.channels.items()
             },
         }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> DwellFit:
+        """The inverse of :meth:`to_dict` (the phasors from ``re``, ``im``)."""
+        return cls(name=d["name"], frequency_hz=_num(d["frequency_hz"]),
+                   frequency_source=d["frequency_source"], w_frequency_hz=_num(d["w_frequency_hz"]),
+                   periods=int(d["periods"]), start_s=_num(d["start_s"]), samples=int(d["samples"]),
+                   ft_ac_coupling_hz=d.get("ft_ac_coupling_hz"),
+                   channels={k: ChannelFit(_cx(c), _num(c["offset"]), _num(c["outside_share"]),
+                                           _num(c["harmonic_share"]))
+                             for k, c in d["channels"].items()})
+
+
+def _num(x) -> float:
+    """A document's number (``null``: NaN)."""
+    return float("nan") if x is None else float(x)
+
+
+def _cx(m: dict[str, Any], suffix: str = "") -> complex:
+    """The complex number of a ``{re, im}`` member (``re_rel_F_t``, ... with ``suffix``)."""
+    return complex(_num(m["re" + suffix]), _num(m["im" + suffix]))
 
 
 @dataclass(frozen=True)
@@ -107,13 +130,16 @@ class FrfPoint:
         """JSON-ready dict: magnitudes in SI units per metre of ``w``, phases in
         degrees in (-180, 180], ratio in dB, frequency in Hz."""
 
-        def mp(z):
-            return {"magnitude": float(abs(z)), "phase_deg": _phase_deg(z)}
+        def mp(z):  # polar to read, re/im to read back to the bit
+            return {"magnitude": float(abs(z)), "phase_deg": _phase_deg(z),
+                    "re": float(z.real), "im": float(z.imag)}
 
         meas, mod = mp(self.measured), mp(self.model)
         if self.measured_ref_F_t is not None:
             meas["phase_rel_F_t_deg"] = _phase_deg(self.measured_ref_F_t)
             mod["phase_rel_F_t_deg"] = _phase_deg(self.model_ref_F_t)
+            meas["re_rel_F_t"], meas["im_rel_F_t"] = self.measured_ref_F_t.real, self.measured_ref_F_t.imag
+            mod["re_rel_F_t"], mod["im_rel_F_t"] = self.model_ref_F_t.real, self.model_ref_F_t.imag
         d: dict[str, Any] = {"frequency_hz": self.frequency_hz, "output": self.output,
                              "unit": _PER_M.get(self.output, "SI/m"),
                              "measured": meas, "model": mod,
@@ -128,9 +154,24 @@ class FrfPoint:
             d["random_error"] = self.random_error
         return d
 
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> FrfPoint:
+        """The inverse of :meth:`to_dict` (the complex values from ``re``, ``im``)."""
+        meas, mod = d["measured"], d["model"]
+        ref = "re_rel_F_t" in meas
+        sweep, rand = "dwell" in d, "coherence" in d
+        return cls(frequency_hz=_num(d["frequency_hz"]), output=d["output"], measured=_cx(meas),
+                   model=_cx(mod), dwell=d.get("dwell"),
+                   quality=_num(d["quality"]) if sweep else None,
+                   coherence=_num(d["coherence"]) if rand else None,
+                   h2=_cx(d["h2"]) if rand else None,
+                   random_error=_num(d["random_error"]) if rand else None,
+                   measured_ref_F_t=_cx(meas, "_rel_F_t") if ref else None,
+                   model_ref_F_t=_cx(mod, "_rel_F_t") if ref else None)
+
 
 @dataclass(frozen=True)
-class FrfResult:
+class FrfResult(Result):
     """Measured frequency responses from ``w`` beside the model's.
 
     Build with :func:`sweep_frf` or :func:`random_frf`; print with
@@ -255,6 +296,43 @@ class FrfResult:
             "warnings": list(self.warnings),
             "model_curve": curve,
         }
+
+    @classmethod
+    def from_dict(cls, doc: dict[str, Any]) -> FrfResult:
+        """The inverse of :meth:`to_dict` (a ``qcar-id.frf/1`` document with ``re``/``im``).
+
+        The complex values come from ``re`` and ``im`` (to the bit), the model curve from
+        the parameters at the document's frequencies (the computation that made it);
+        ``params_label`` is not in the document (``None``).
+
+        Raises
+        ------
+        InputError
+            Not an FRF document, or one written before ``re``/``im``.
+        """
+        from ..errors import InputError
+        from .response import model_response
+
+        if not isinstance(doc, dict) or doc.get("schema") != SCHEMA:
+            raise InputError(f"not a frequency-response document (schema {SCHEMA})")
+        try:
+            p = QuarterCarParams.from_mapping(doc["params"], source="frf document")
+            ac = doc.get("ft_ac_coupling_hz")
+            mc = doc.get("model_curve") or {}
+            curve: dict[str, Any] = {}
+            if mc:
+                f = np.array(mc["frequency_hz"], dtype=float)
+                curve = {"frequency_hz": f, **{o: model_response(p, f, o, ft_ac_coupling_hz=ac)
+                                               for o in mc if o != "frequency_hz"}}
+            return cls(kind=doc["kind"], source=doc["source"], params=p,
+                       points=tuple(FrfPoint.from_dict(d) for d in doc["points"]),
+                       settings=dict(doc["settings"]),
+                       dwells=tuple(DwellFit.from_dict(d) for d in doc.get("dwells") or ()),
+                       ft_ac_coupling_hz=ac, model_curve=curve,
+                       warnings=tuple(doc.get("warnings") or ()))
+        except (KeyError, TypeError, AttributeError) as exc:
+            raise InputError(f"frequency-response document: missing or malformed member {exc} "
+                             "(documents before re/im hold the polar form only)") from None
 
     def to_json(self, indent: int | None = 2) -> str:
         """Strict JSON text of :meth:`to_dict` (NaN as null).
