@@ -215,7 +215,22 @@ def test_load_fit_reads_documents_of_earlier_versions(fit_time):
     old["quality"] = doc["quality"]["channels"]
     r = qcar_id.load_fit(old)
     assert r.quality == doc["quality"]["channels"] and r.rank is None and r.checks == ()
-    assert r.verdict["verdict"] == "good" and r.params == fit_time.params
+    assert r.verdict["verdict"] == "not judged" and r.params == fit_time.params
+    assert "verdict: not judged" in r.report()
+
+
+def test_load_fit_reads_extended_documents_of_earlier_versions(extended):
+    # the first extended document (6c56598): quality {"channels"} alone, no verdict, no
+    # at_bound, whiteness, checks, warnings
+    _, r = extended
+    doc = json_form(r.to_dict())
+    old = {k: doc[k] for k in ("schema", "parameters", "units", "model", "initial", "std_errors",
+                               "ratios", "solver", "notes", "domain", "provenance", "linear_fit")}
+    old["quality"] = {"channels": doc["quality"]["channels"]}
+    back = qcar_id.load_fit(old)
+    assert isinstance(back, qcar_id.ExtendedFitResult) and back.structure == r.structure
+    assert back.verdict["verdict"] == "not judged" and back.whiteness == [] and back.at_bound == {}
+    assert "verdict: not judged" in back.report()
 
 
 def test_load_fit_refuses_what_is_not_a_fit(tmp_path):

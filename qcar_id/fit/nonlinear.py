@@ -229,7 +229,7 @@ class ExtendedFitResult(Result):
         """The inverse of :meth:`to_dict` (the model outputs are not in the document: empty);
         ``linear`` is a :class:`~qcar_id.fit.result.LinearFitSummary`."""
         from ..errors import ParameterError
-        from .result import LinearFitSummary
+        from .result import NOT_JUDGED, LinearFitSummary
 
         try:
             m, init, q = doc["model"], doc["initial"], doc["quality"]
@@ -247,7 +247,7 @@ class ExtendedFitResult(Result):
                 linear=LinearFitSummary.from_dict(lin) if lin is not None else None,
                 notes=tuple(doc.get("notes") or ()), at_bound=dict(doc.get("at_bound") or {}),
                 whiteness=list(doc.get("whiteness") or []),
-                verdict={k: v for k, v in q.items() if k != "channels"},
+                verdict={k: v for k, v in q.items() if k != "channels"} or dict(NOT_JUDGED),
                 warnings=tuple(doc.get("warnings") or ()), checks=tuple(doc.get("checks") or ()))
         except (KeyError, TypeError, AttributeError) as exc:
             raise ParameterError(f"extended fit document: missing or malformed member {exc}") from None

@@ -21,6 +21,10 @@ _Z99 = 2.5758293035489004
 _WHITE_LAGS = 25
 
 
+#: The verdict of a fit document written before fits had one.
+NOT_JUDGED = {"verdict": "not judged", "reasons": ["written before the verdict"], "causes": []}
+
+
 @dataclass(frozen=True)
 class FitResult(Result):
     """Outcome of :func:`~qcar_id.fit.fit_records`.
@@ -213,7 +217,7 @@ class FitResult(Result):
         try:
             quality = doc["quality"]
             if isinstance(quality, list):  # before the verdict: the channels alone
-                verdict = {"verdict": "good", "reasons": [], "causes": []}
+                verdict = dict(NOT_JUDGED)
             else:
                 verdict = {k: v for k, v in quality.items() if k != "channels"}
                 quality = quality["channels"]
