@@ -175,6 +175,8 @@ def test_fixed_and_bounds_as_dict_and_lmfit_like(rig):
         qcar_id.fit(rig, bounds={"k_t": (1, 2)})
     with pytest.raises(UsageError, match="did you mean 'detrend'"):
         qcar_id.fit(rig, detrand=True)
+    with pytest.raises(UsageError, match="give \\(lo, hi\\) in SI units"):
+        qcar_id.fit(rig, bounds={"k_u": "12"})
     with pytest.raises(UsageError, match="lies outside"):
         qcar_id.fit(rig, bounds={"k_u": (1.0, 2.0)})
 

@@ -43,6 +43,9 @@ def _bound_pairs(bounds) -> tuple[list[tuple[str, tuple[float, float]]], list[st
             continue
         lo, hi = (b.min, b.max) if hasattr(b, "min") and hasattr(b, "max") else (None, None)
         if lo is None:
+            if isinstance(b, (str, bytes)):  # the CLI's grammar stays in the CLI
+                raise UsageError(f"bounds[{name!r}] = {b!r}: give (lo, hi) in SI units (texts "
+                                 "such as 'LO:HI' or '20%' are qcar-id fit --bound's)")
             try:
                 lo, hi = b
             except (TypeError, ValueError):
