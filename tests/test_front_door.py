@@ -134,14 +134,18 @@ def test_fit_returns_a_fit_result_with_the_cli_document(fit_time, tmp_path):
 def _drop_run_facts(doc):
     """Timings (also in a note), the date, the command line and its progress bar: facts of
     the run, not of the answer."""
-    for k in ("eval_s", "solve_s", "build_s", "total_s", "ipopt_wall_s"):
-        doc["solver"].pop(k, None)
+    doc["solver"] = {k: v for k, v in doc["solver"].items() if not k.endswith("_s")}  # seconds
     doc["notes"] = [re.sub(r"\d+\.\d+ s\b", "T s", n) for n in doc["notes"]]
     doc["provenance"].pop("created", None)
     doc["provenance"].pop("command", None)
+    if "extra" in doc["provenance"]:  # an extended fit's: the command line alone here
+        doc["provenance"]["extra"].pop("command", None)
+        if not doc["provenance"]["extra"]:
+            del doc["provenance"]["extra"]
     doc["provenance"]["options"].pop("progress", None)
     for item in doc["provenance"].get("inputs", []):
         item["file"] = Path(item["file"]).name
+    return doc
 
 
 def test_fit_time_domain_round_trip(fit_time, tmp_path):
@@ -342,3 +346,22 @@ def test_frf_result_round_trip(kind):
     back = FrfResult.from_json(r.to_json())
     same(r, back)  # complex values and the model curve to the bit
     assert back.report() == r.report()
+
+
+def test_extended_fit_cli_equals_library(extended, tmp_path):
+    rec, _ = extended
+    path = tmp_path / "short.h5"
+    qcar_id.write_records(path, rec)
+    args = ["fit", str(path), "--model", "friction=unsprung", "--initial", "thesis", "--wide",
+            "--bound", "Ff_u=0:100", "--json"]
+    res = CliRunner().invoke(app, args)
+    assert res.exit_code == 0, res.output
+    cli = json.loads(res.stdout)
+    lib = json_form(qcar_id.fit(qcar_id.read_record(path), model="friction=unsprung",
+                                initial="thesis", wide=True, bounds={"Ff_u": (0.0, 100.0)}).to_dict())
+    for doc in (cli, lib):
+        _drop_run_facts(doc)
+        doc["solver"].pop("evaluator", None)  # compiled on the first call, cached on the second
+        doc["linear_fit"]["solver"] = {k: v for k, v in doc["linear_fit"]["solver"].items()
+                                       if not k.endswith("_s")}
+    assert cli == lib
