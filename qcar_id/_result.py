@@ -110,11 +110,6 @@ class Result:
         return write_text_atomic(path, self.to_json() + "\n", force=force)
 
 
-def nan_if_none(x: Any) -> float:
-    """``float(x)``, with the document's ``null`` (a non-finite number) as NaN."""
-    return float("nan") if x is None else float(x)
-
-
 def array_from(rows: Any) -> Any:
     """A float array from nested lists, ``null`` entries as NaN (the inverse of ``dumps``)."""
     import numpy as np
