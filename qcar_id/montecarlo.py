@@ -229,9 +229,9 @@ def montecarlo_specs(settings: MonteCarloSettings, fit_options: dict[str, Any]) 
 
         if not p.is_file():
             raise UsageError(f"{p}: no such record file")
-        from .records import _only_group
+        from .records import only_group
 
-        _only_group(p, settings.group)  # refused now, not in every job: none or several records
+        only_group(p, settings.group)  # refused now, not in every job: none or several records
         path, sha, label = str(p.resolve()), sha256_file(p), str(p)
     base = {"source": settings.source(), "sensors": settings.sensors(),
             "noise_seed": settings.noise_seed, "fit": dict(fit_options)}

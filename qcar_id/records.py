@@ -521,7 +521,7 @@ def file_summary(path: str | Path, group: str | None = None) -> dict[str, Any]:
     return out
 
 
-def _only_group(path: Path, group: str | None) -> str:
+def only_group(path: Path, group: str | None) -> str:
     """``group``, or the file's only record when it is ``None`` (errors when none or several)."""
     if group is not None:
         return group
@@ -536,6 +536,10 @@ def _only_group(path: Path, group: str | None) -> str:
     return names[0]
 
 
+#: The old private name (qcar_id.stream still imports it; use only_group).
+_only_group = only_group
+
+
 def read_record(path: str | Path, group: str | None = None) -> Record:
     """One record from a file.
 
@@ -547,7 +551,7 @@ def read_record(path: str | Path, group: str | None = None) -> Record:
         Group of the record; needed when the file holds several.
     """
     path = Path(path)
-    group = _only_group(path, group)
+    group = only_group(path, group)
     with _open(path) as f:
         key = group.strip("/") or "/"
         if key != "/" and key not in f:

@@ -246,7 +246,9 @@ def private_imports() -> list[tuple[str, int, str, str]]:
 #: elsewhere and still imports extended._inputs_at_plain, core._lhs and result._whiteness.)
 FRONT_DOOR = ("qcar_id", "qcar_id.api", "qcar_id._result", "qcar_id.fit", "qcar_id.fit.front",
               "qcar_id.fit.result", "qcar_id.fit.options", "qcar_id.fit.plot",
-              "qcar_id.fit.validate", "qcar_id.evaluation.run", "qcar_id.commands.fit")
+              "qcar_id.fit.validate", "qcar_id.fit.compare", "qcar_id.evaluation.run",
+              "qcar_id.commands.fit", "qcar_id.frf.result", "qcar_id.frf.plot",
+              "qcar_id.frf.response", "qcar_id.montecarlo", "qcar_id.records")
 
 
 def test_private_imports_are_found():

@@ -25,7 +25,7 @@ from qcar_id.frf import (
     random_frf,
     sweep_frf,
 )
-from qcar_id.frf.response import _wrap_deg
+from qcar_id.frf.response import wrap_deg
 from qcar_id.params import QuarterCarParams, load_params
 from qcar_id.records import Record, read_record, read_records
 from qcar_id.simulate import RandomSettings, SensorSettings, random_record, sweep_records
@@ -100,7 +100,7 @@ def test_model_response_equals_python_control(p, output):
 
 def test_wrap_deg_half_open_interval():
     x = np.array([-180.0, 180.0, 540.0, -540.0, 0.0, 179.5, -179.5, 360.0, 190.0])
-    np.testing.assert_allclose(_wrap_deg(x), [180, 180, 180, 180, 0, 179.5, -179.5, 0, -170])
+    np.testing.assert_allclose(wrap_deg(x), [180, 180, 180, 180, 0, 179.5, -179.5, 0, -170])
 
 
 # --- sine dwells ---------------------------------------------------------------------
@@ -113,7 +113,7 @@ def test_noise_free_sweep_equals_python_control(other_sweep):
         f, meas, mod, _ = _by(res, o)
         ref = _control_response(OTHER, f, o)
         assert np.max(np.abs(np.abs(meas) / np.abs(ref) - 1)) < 1e-3, o
-        assert np.max(np.abs(_wrap_deg(np.degrees(np.angle(meas / ref))))) < 0.1, o
+        assert np.max(np.abs(wrap_deg(np.degrees(np.angle(meas / ref))))) < 0.1, o
         assert np.max(_rel(mod, ref)) < 1e-9
     # w_dot channel is the derivative: j 2 pi f
     f, meas, _, _ = _by(res, "w_dot")
@@ -142,7 +142,7 @@ def test_phase_relative_to_F_t_as_fig_5_11(other_sweep):
         f, _, _, pts = _by(res, o)
         ref = _control_response(OTHER, f, o) / _control_response(OTHER, f, "F_t")
         got = np.array([p.measured_ref_F_t for p in pts])
-        assert np.max(np.abs(_wrap_deg(np.degrees(np.angle(got / ref))))) < 0.1
+        assert np.max(np.abs(wrap_deg(np.degrees(np.angle(got / ref))))) < 0.1
 
 
 @pytest.mark.parametrize("ac_hz", [0.1, 1.0])

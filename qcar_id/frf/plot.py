@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..errors import UsageError
-from .response import _PER_M, _phase_deg, _wrap_deg
+from .response import PER_M, phase_deg, wrap_deg
 
 if TYPE_CHECKING:  # the result's .plot() imports this module: no import back at run time
     from .result import FrfResult
@@ -90,15 +90,15 @@ def plot_frf(result: FrfResult, path=None, *, ax=None, phase_reference: str = "w
         meas = np.array([p.measured for p in pts])
         if rel and o in ("a_s", "a_u"):
             ft = {p.frequency_hz: p.measured for p in result.points if p.output == "F_t"}
-            meas_ph = np.array([_phase_deg(m / ft[fi]) if fi in ft else np.nan
+            meas_ph = np.array([phase_deg(m / ft[fi]) if fi in ft else np.nan
                                 for fi, m in zip(f, meas, strict=True)])
             label_ph = f"{o} rel. F_t"
         else:
-            meas_ph = _wrap_deg(np.degrees(np.angle(meas)))
+            meas_ph = wrap_deg(np.degrees(np.angle(meas)))
             label_ph = o
         mk = dict(ls="none", marker="o" if not random else ".", ms=6 if not random else 4,
                   mfc="none" if not random else col, color=col)
-        unit = _PER_M.get(o, "")
+        unit = PER_M.get(o, "")
         # a random record's points below the coherence limit: hollow grey (not trusted)
         low = (np.array([p.coherence < cmin for p in pts], dtype=bool) if random
                else np.zeros(f.size, dtype=bool))
@@ -114,7 +114,7 @@ def plot_frf(result: FrfResult, path=None, *, ax=None, phase_reference: str = "w
             fm, hm = np.asarray(mc["frequency_hz"]), np.asarray(mc[o])
             hp = hm / np.asarray(mc["F_t"]) if rel and o in ("a_s", "a_u") else hm
             ax_m.loglog(fm, np.abs(hm), "-", color=col, lw=1.5, label=f"{o} model")
-            ax_p.semilogx(fm, _break_wraps(_wrap_deg(np.degrees(np.angle(hp)))), "-", color=col,
+            ax_p.semilogx(fm, _break_wraps(wrap_deg(np.degrees(np.angle(hp)))), "-", color=col,
                           lw=1.5)
         if random:
             coh = np.array([p.coherence for p in pts])

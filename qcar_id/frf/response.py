@@ -13,22 +13,23 @@ import numpy as np
 
 from ..params import QuarterCarParams, load_params
 
-__all__ = ["FRF_OUTPUTS", "model_response"]
+__all__ = ["FRF_OUTPUTS", "PER_M", "model_response", "phase_deg", "wrap_deg"]
 
 #: Responses to ``w`` that the FRF reports, in plotting order (when present).
 FRF_OUTPUTS: tuple[str, ...] = ("a_s", "a_u", "F_t", "w_dot")
 #: SI unit of each response per metre of ``w``.
-_PER_M = {"a_s": "(m/s^2)/m", "a_u": "(m/s^2)/m", "F_t": "N/m", "w_dot": "(m/s)/m"}
+PER_M = {"a_s": "(m/s^2)/m", "a_u": "(m/s^2)/m", "F_t": "N/m", "w_dot": "(m/s)/m"}
 SCHEMA = "qcar-id.frf/1"
 
 
-def _wrap_deg(x):
+def wrap_deg(x):
     """Degrees wrapped into (-180, 180]."""
     return 180.0 - np.mod(180.0 - np.asarray(x, dtype=float), 360.0)
 
 
-def _phase_deg(z) -> float:
-    return float(_wrap_deg(np.degrees(np.angle(z))))
+def phase_deg(z) -> float:
+    """Phase of the complex ``z`` in degrees, within (-180, 180]."""
+    return float(wrap_deg(np.degrees(np.angle(z))))
 
 
 # --- model ---------------------------------------------------------------------------

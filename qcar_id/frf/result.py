@@ -9,7 +9,7 @@ import numpy as np
 
 from .._result import Result
 from ..params import QuarterCarParams
-from .response import _PER_M, FRF_OUTPUTS, _phase_deg, _wrap_deg
+from .response import FRF_OUTPUTS, PER_M, phase_deg, wrap_deg
 from .sine import ChannelFit
 
 __all__ = ["SCHEMA", "DwellFit", "FrfPoint", "FrfResult", "frf_report"]
@@ -57,7 +57,7 @@ class DwellFit:
             "periods": self.periods, "start_s": self.start_s, "samples": self.samples,
             "ft_ac_coupling_hz": self.ft_ac_coupling_hz, "quality": self.quality,
             "channels": {
-                k: {"amplitude": c.amplitude, "phase_deg": _phase_deg(c.phasor),
+                k: {"amplitude": c.amplitude, "phase_deg": phase_deg(c.phasor),
                     "re": c.phasor.real, "im": c.phasor.imag,
                     "offset": c.offset, "outside_share": c.outside_share,
                     "harmonic_share": c.harmonic_share}
@@ -124,24 +124,24 @@ class FrfPoint:
     @property
     def phase_diff_deg(self) -> float:
         """Phase of measured minus model, degrees in (-180, 180]."""
-        return _phase_deg(self.measured / self.model)
+        return phase_deg(self.measured / self.model)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict: magnitudes in SI units per metre of ``w``, phases in
         degrees in (-180, 180], ratio in dB, frequency in Hz."""
 
         def mp(z):  # polar to read, re/im to read back to the bit
-            return {"magnitude": float(abs(z)), "phase_deg": _phase_deg(z),
+            return {"magnitude": float(abs(z)), "phase_deg": phase_deg(z),
                     "re": float(z.real), "im": float(z.imag)}
 
         meas, mod = mp(self.measured), mp(self.model)
         if self.measured_ref_F_t is not None:
-            meas["phase_rel_F_t_deg"] = _phase_deg(self.measured_ref_F_t)
-            mod["phase_rel_F_t_deg"] = _phase_deg(self.model_ref_F_t)
+            meas["phase_rel_F_t_deg"] = phase_deg(self.measured_ref_F_t)
+            mod["phase_rel_F_t_deg"] = phase_deg(self.model_ref_F_t)
             meas["re_rel_F_t"], meas["im_rel_F_t"] = self.measured_ref_F_t.real, self.measured_ref_F_t.imag
             mod["re_rel_F_t"], mod["im_rel_F_t"] = self.model_ref_F_t.real, self.model_ref_F_t.imag
         d: dict[str, Any] = {"frequency_hz": self.frequency_hz, "output": self.output,
-                             "unit": _PER_M.get(self.output, "SI/m"),
+                             "unit": PER_M.get(self.output, "SI/m"),
                              "measured": meas, "model": mod,
                              "magnitude_ratio_db": self.magnitude_ratio_db,
                              "phase_diff_deg": self.phase_diff_deg}
@@ -276,7 +276,7 @@ class FrfResult(Result):
                 if o in mc:
                     h = np.asarray(mc[o])
                     curve[o] = {"magnitude": np.abs(h).tolist(),
-                                "phase_deg": _wrap_deg(np.degrees(np.angle(h))).tolist()}
+                                "phase_deg": wrap_deg(np.degrees(np.angle(h))).tolist()}
         return {
             "schema": SCHEMA,
             "kind": self.kind,
@@ -367,20 +367,20 @@ class FrfResult(Result):
         rows = []
         for p in self.points:
             r = {"frequency_hz": p.frequency_hz, "output": p.output,
-                 "measured_magnitude": abs(p.measured), "measured_phase_deg": _phase_deg(p.measured),
-                 "model_magnitude": abs(p.model), "model_phase_deg": _phase_deg(p.model),
+                 "measured_magnitude": abs(p.measured), "measured_phase_deg": phase_deg(p.measured),
+                 "model_magnitude": abs(p.model), "model_phase_deg": phase_deg(p.model),
                  "magnitude_ratio_db": p.magnitude_ratio_db, "phase_diff_deg": p.phase_diff_deg}
             if self.kind == "sweep":
                 r["dwell"] = p.dwell
                 r["quality"] = p.quality
-                r["measured_phase_rel_F_t_deg"] = (_phase_deg(p.measured_ref_F_t)
+                r["measured_phase_rel_F_t_deg"] = (phase_deg(p.measured_ref_F_t)
                                                    if p.measured_ref_F_t is not None else np.nan)
-                r["model_phase_rel_F_t_deg"] = (_phase_deg(p.model_ref_F_t)
+                r["model_phase_rel_F_t_deg"] = (phase_deg(p.model_ref_F_t)
                                                 if p.model_ref_F_t is not None else np.nan)
             else:
                 r["coherence"] = p.coherence
                 r["h2_magnitude"] = abs(p.h2)
-                r["h2_phase_deg"] = _phase_deg(p.h2)
+                r["h2_phase_deg"] = phase_deg(p.h2)
                 r["random_error"] = p.random_error
             rows.append(r)
         return pd.DataFrame(rows)
@@ -398,7 +398,7 @@ class FrfResult(Result):
 
         df = self.to_pandas()
         df.insert(df.columns.get_loc("output") + 1, "magnitude_unit",
-                  [_PER_M.get(o, "") for o in df["output"]])
+                  [PER_M.get(o, "") for o in df["output"]])
         units = {c: "deg" for c in df.columns if c.endswith("_deg")}
         units.update({"frequency_hz": "Hz", "magnitude_ratio_db": "dB", "coherence": "1",
                       "quality": "1", "random_error": "1"})
@@ -447,7 +447,7 @@ def frf_report(result: FrfResult) -> str:
                      f"{s['resolution_hz']:.4g} Hz resolution, band {s['band_hz'][0]:g}.."
                      f"{s['band_hz'][1]:g} Hz")
     for o in r.outputs:
-        unit = _PER_M.get(o, "SI/m")
+        unit = PER_M.get(o, "SI/m")
         lines.append("")
         lines.append(f"{o} / w  [{unit}]")
         last = "quality %" if r.kind == "sweep" else "coherence"
@@ -461,10 +461,10 @@ def frf_report(result: FrfResult) -> str:
             if p.output != o:
                 continue
             row = (f"{p.frequency_hz:8.3f} {abs(p.measured):11.5g} {abs(p.model):11.5g} "
-                   f"{p.magnitude_ratio_db:7.3f} {_phase_deg(p.measured):8.2f} "
-                   f"{_phase_deg(p.model):8.2f} {p.phase_diff_deg:7.3f}")
+                   f"{p.magnitude_ratio_db:7.3f} {phase_deg(p.measured):8.2f} "
+                   f"{phase_deg(p.model):8.2f} {p.phase_diff_deg:7.3f}")
             if p.measured_ref_F_t is not None:
-                row += f" {_phase_deg(p.measured_ref_F_t):7.2f} {_phase_deg(p.model_ref_F_t):7.2f}"
+                row += f" {phase_deg(p.measured_ref_F_t):7.2f} {phase_deg(p.model_ref_F_t):7.2f}"
             if r.kind == "sweep":
                 row += f" {100 * p.quality:10.4f}"
             else:
