@@ -134,14 +134,18 @@ def test_fit_returns_a_fit_result_with_the_cli_document(fit_time, tmp_path):
 def _drop_run_facts(doc):
     """Timings (also in a note), the date, the command line and its progress bar: facts of
     the run, not of the answer."""
-    for k in ("eval_s", "solve_s", "build_s", "total_s", "ipopt_wall_s"):
-        doc["solver"].pop(k, None)
+    doc["solver"] = {k: v for k, v in doc["solver"].items() if not k.endswith("_s")}  # seconds
     doc["notes"] = [re.sub(r"\d+\.\d+ s\b", "T s", n) for n in doc["notes"]]
     doc["provenance"].pop("created", None)
     doc["provenance"].pop("command", None)
+    if "extra" in doc["provenance"]:  # an extended fit's: the command line alone here
+        doc["provenance"]["extra"].pop("command", None)
+        if not doc["provenance"]["extra"]:
+            del doc["provenance"]["extra"]
     doc["provenance"]["options"].pop("progress", None)
     for item in doc["provenance"].get("inputs", []):
         item["file"] = Path(item["file"]).name
+    return doc
 
 
 def test_fit_time_domain_round_trip(fit_time, tmp_path):
@@ -175,6 +179,8 @@ def test_fixed_and_bounds_as_dict_and_lmfit_like(rig):
         qcar_id.fit(rig, bounds={"k_t": (1, 2)})
     with pytest.raises(UsageError, match="did you mean 'detrend'"):
         qcar_id.fit(rig, detrand=True)
+    with pytest.raises(UsageError, match="give \\(lo, hi\\) in SI units"):
+        qcar_id.fit(rig, bounds={"k_u": "12"})
     with pytest.raises(UsageError, match="lies outside"):
         qcar_id.fit(rig, bounds={"k_u": (1.0, 2.0)})
 
@@ -202,6 +208,8 @@ def test_extended_fit_has_the_same_protocol_and_round_trips(extended, tmp_path):
     back = roundtrip(r)
     assert back.linear.params == r.linear.params and back.structure == r.structure
     loaded = qcar_id.load_fit(r.save(tmp_path / "ext.json"))
+    with pytest.raises(UsageError, match="holds no model outputs"):
+        loaded.plot(rec)
     assert isinstance(loaded, qcar_id.ExtendedFitResult) and loaded.report() == r.report()
 
 
@@ -213,7 +221,22 @@ def test_load_fit_reads_documents_of_earlier_versions(fit_time):
     old["quality"] = doc["quality"]["channels"]
     r = qcar_id.load_fit(old)
     assert r.quality == doc["quality"]["channels"] and r.rank is None and r.checks == ()
-    assert r.verdict["verdict"] == "good" and r.params == fit_time.params
+    assert r.verdict["verdict"] == "not judged" and r.params == fit_time.params
+    assert "verdict: not judged" in r.report()
+
+
+def test_load_fit_reads_extended_documents_of_earlier_versions(extended):
+    # the first extended document (6c56598): quality {"channels"} alone, no verdict, no
+    # at_bound, whiteness, checks, warnings
+    _, r = extended
+    doc = json_form(r.to_dict())
+    old = {k: doc[k] for k in ("schema", "parameters", "units", "model", "initial", "std_errors",
+                               "ratios", "solver", "notes", "domain", "provenance", "linear_fit")}
+    old["quality"] = {"channels": doc["quality"]["channels"]}
+    back = qcar_id.load_fit(old)
+    assert isinstance(back, qcar_id.ExtendedFitResult) and back.structure == r.structure
+    assert back.verdict["verdict"] == "not judged" and back.whiteness == [] and back.at_bound == {}
+    assert "verdict: not judged" in back.report()
 
 
 def test_load_fit_refuses_what_is_not_a_fit(tmp_path):
@@ -268,3 +291,77 @@ def test_simulate_and_frf_front_door():
     rec = qcar_id.simulate_random(p, duration_s=20, fs=200, seed=1)
     assert rec.n == 4000 and rec.sample_rate_hz == 200
     assert isinstance(qcar_id.frf_random(rec, p), qcar_id.FrfResult)
+
+
+def test_montecarlo_result_round_trip(tmp_path):
+    from qcar_id.montecarlo import MonteCarloResult, montecarlo_summary
+
+    # synthetic seeds (as tests/test_result_api.py): estimates N(truth, 1 %), one without an
+    # SE for m_s (so its coverage counts fewer seeds), one failed
+    rng = np.random.default_rng(5)
+    truth = qcar_id.QuarterCarParams.preset("thesis").to_dict()
+    items = []
+    for i in range(12):
+        row = {"seed": i}
+        for n in PARAM_NAMES:
+            t, s = truth[n], 0.01 * truth[n]
+            x = t + s * rng.standard_normal()
+            row.update({n: x, f"{n}_se": None if (n == "m_s" and i == 0) else s, f"{n}_true": t,
+                        f"{n}_covered": bool(abs(x - t) <= 1.959964 * s)})
+        items.append({"status": "ok", "row": row})
+    items.append({"status": "failed", "row": {}})
+    mc = montecarlo_summary(items)
+    back = MonteCarloResult.from_json(mc.to_json())
+    same(mc, back)
+    assert MonteCarloResult.from_dict(json.loads(mc.save(tmp_path / "mc.json").read_text())
+                                      ).report() == mc.report()
+
+
+def test_model_comparison_round_trip(fit_time, tmp_path):
+    from qcar_id.fit.compare import ModelComparison, compare_fits
+
+    start = tmp_path / "start.json"
+    start.write_text(json.dumps({"parameters": qcar_id.QuarterCarParams.preset("thesis-initial").to_dict()}))
+    cmp = compare_fits([fit_time.save(tmp_path / "fit.json"), start],
+                       [qcar_id.read_record(CLEAN)])
+    back = ModelComparison.from_json(cmp.to_json())
+    assert back.fits == {} and back.channels == cmp.channels and back.records == cmp.records
+    assert back.rows == json_form(cmp.rows) and back.to_json() == cmp.to_json()
+    for name, v in cmp.validations.items():
+        assert back.validations[name].to_json() == v.to_json()
+    assert back.report() == cmp.report()
+
+
+@pytest.mark.parametrize("kind", ["sweep", "random"])
+def test_frf_result_round_trip(kind):
+    from qcar_id.frf import FrfResult
+
+    p = qcar_id.QuarterCarParams.preset("thesis")
+    if kind == "sweep":
+        r = qcar_id.frf_sweep(qcar_id.read_records(ROOT / "datasets" / "sweep.h5"), p)
+        assert r.dwells and any(pt.measured_ref_F_t is not None for pt in r.points)
+    else:
+        r = qcar_id.frf_random(qcar_id.read_record(RIG), p)
+        assert any(pt.h2 is not None for pt in r.points)
+    back = FrfResult.from_json(r.to_json())
+    same(r, back)  # complex values and the model curve to the bit
+    assert back.report() == r.report()
+
+
+def test_extended_fit_cli_equals_library(extended, tmp_path):
+    rec, _ = extended
+    path = tmp_path / "short.h5"
+    qcar_id.write_records(path, rec)
+    args = ["fit", str(path), "--model", "friction=unsprung", "--initial", "thesis", "--wide",
+            "--bound", "Ff_u=0:100", "--json"]
+    res = CliRunner().invoke(app, args)
+    assert res.exit_code == 0, res.output
+    cli = json.loads(res.stdout)
+    lib = json_form(qcar_id.fit(qcar_id.read_record(path), model="friction=unsprung",
+                                initial="thesis", wide=True, bounds={"Ff_u": (0.0, 100.0)}).to_dict())
+    for doc in (cli, lib):
+        _drop_run_facts(doc)
+        doc["solver"].pop("evaluator", None)  # compiled on the first call, cached on the second
+        doc["linear_fit"]["solver"] = {k: v for k, v in doc["linear_fit"]["solver"].items()
+                                       if not k.endswith("_s")}
+    assert cli == lib
