@@ -257,7 +257,7 @@ FRONT_DOOR = ("qcar_id", "qcar_id.api", "qcar_id._result", "qcar_id.fit", "qcar_
 def test_private_imports_are_found():
     found = {(m, s, n) for m, _, s, n in private_imports()}
     # one the package has today, to show the scan sees relative imports of names
-    assert ("qcar_id.fit.nonlinear", "qcar_id.extended", "_inputs_at_plain") in found
+    assert ("qcar_id.studies.integrators", "qcar_id.studies.common", "_db") in found
     # a private module is not a private name
     assert not any(n == "_compile" for _, s, n in found)
 
