@@ -33,13 +33,10 @@ class ProcessingTimes:
         (NaN before the first sample)."""
         if not self.n:
             return math.nan
-        target = q / 100.0 * self.n
-        acc = 0
-        for i, c in enumerate(self.counts):
-            acc += c
-            if acc >= target and c:
-                return float(i + 1) if i < self.BINS else self.max_us
-        return self.max_us
+        import numpy as np
+
+        i = int(np.searchsorted(np.cumsum(self.counts), q / 100.0 * self.n))
+        return float(i + 1) if i < self.BINS else self.max_us
 
 
 @dataclass

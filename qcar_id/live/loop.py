@@ -98,7 +98,7 @@ class LiveLog:
         self.path = Path(path)
         self.channels = channels
         self.names = (*channels, "seq", "t_rig", *LOG_ESTIMATES, "flags", "proc_us")
-        self.buf: dict[str, list] = {k: [] for k in self.names}
+        self.rows: list[tuple] = []  # one tuple per sample: one append in the loop
         self.n = 0
         dtypes = {"seq": "u8", "flags": "u1", "proc_us": "f4"}
         units = {**{c: CHANNEL_UNITS[c] for c in channels}, **LOG_ESTIMATES, "t_rig": "s",
@@ -116,25 +116,26 @@ class LiveLog:
                 if k in units:
                     ds.attrs["units"] = units[k]
 
-    def append(self, row) -> None:
+    def append(self, row: tuple) -> None:
         """One accepted sample: the channels, seq, t_rig, the four estimates, flags, proc_us."""
-        for lst, v in zip(self.buf.values(), row, strict=True):
-            lst.append(v)
+        self.rows.append(row)
 
     def flush(self, **attrs) -> None:
         """Append the buffered samples to the file, set ``attrs`` and close it."""
         import h5py
 
-        k = len(self.buf["seq"])
+        k = len(self.rows)
         if not k and not attrs:
             return
         with h5py.File(self.path, "a") as f:
             if k:
-                for name, lst in self.buf.items():
+                # float64 holds seq exactly below 2^53 (285 000 years at 1 kHz)
+                block = np.array(self.rows, dtype=np.float64)
+                self.rows.clear()
+                for j, name in enumerate(self.names):
                     ds = f[name]
                     ds.resize((self.n + k,))
-                    ds[self.n:] = np.asarray(lst, dtype=ds.dtype)
-                    lst.clear()
+                    ds[self.n:] = block[:, j].astype(ds.dtype)
             for a, v in attrs.items():
                 f.attrs[a] = v if isinstance(v, (str, int, float, bool)) else json.dumps(v)
         self.n += k
@@ -222,7 +223,7 @@ def run_live(stepper: Stepper, sock: socket.socket, *, fs: float, wire: WireForm
     unpack, pack_est = wire.unpack, wire.pack_estimate
     out_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM) if send else None
     sendto = out_sock.sendto if out_sock else None
-    append = log.append if log is not None else None
+    append = log.rows.append if log is not None else None
     fsc = math.inf if full_scale is None else float(full_scale)
     max_predict = int(fs) if max_predict is None else int(max_predict)
     isfinite = math.isfinite
