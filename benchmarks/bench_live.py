@@ -11,6 +11,9 @@ reference record to it from this one (:func:`qcar_id.live.replay_record`):
   p50/p99) at 1 kHz and at 10 kHz (the 1 kHz record at ``--speed 10``), with
   estimate packets sent back to a socket of this process; against the baseline
   measured in the same run: the estimator's bare ``step`` in a Python loop here;
+* the live process's CPU time per packet (``/proc/PID/stat``: what a core
+  spends on each packet, whatever the machine's load), the number that says
+  which rate an idle core would sustain;
 * the highest packet rate sustained without loss: ``--speed`` doubled from 10
   until a sample is lost (or the sender cannot keep up);
 * memory: the live process's resident set (``/proc/PID/status`` ``VmRSS``)
@@ -48,6 +51,12 @@ from qcar_id.records import Record, read_record  # noqa: E402
 RIG = ROOT / "datasets" / "reference" / "thesis_random_rig.h5"
 CH = ("a_s", "a_u", "F_c")
 WIRE = WireFormat("binary", CH)
+
+
+def cpu_s(pid: int) -> float:
+    """User + system CPU time of a process, s (``/proc/PID/stat``)."""
+    f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def rss_mb(pid: int) -> float:
@@ -118,8 +127,12 @@ def bare_step_us(estimator: str, rec: Record, n: int = 20000) -> float:
 
 def run_case(estimator: str, rec: Record, rec_path: Path, speed: float, log=None) -> dict:
     live = Live(estimator, rec_path, log)
+    c0 = cpu_s(live.proc.pid)
     sent = replay_record(rec, ("127.0.0.1", live.port), wire=WIRE, speed=speed)
+    time.sleep(0.3)  # the queue drained
+    c1 = cpu_s(live.proc.pid)
     s = live.finish()
+    s["cpu_us"] = (c1 - c0) / max(1, s["received"]) * 1e6
     s["sent"] = sent.sent
     s["send_s"] = sent.duration_s
     s["packets_back"] = live.received
@@ -154,6 +167,7 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="ten minutes of record for memory")
     ap.add_argument("--estimators", default="open-loop,kalman")
     ap.add_argument("--max-speed", type=float, default=320.0)
+    ap.add_argument("--cases", default="rates,memory", help="rates, memory or both")
     args = ap.parse_args()
     names = args.estimators.split(",")
     full = read_record(RIG)
@@ -162,8 +176,8 @@ def main() -> None:
     print(f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())} on {os.cpu_count()} cores")
     print(f"{'estimator':<10} {'case':<14} {'pkt/s':>8} {'sent':>7} {'accepted':>8} {'lost':>5} "
           f"{'back':>7} {'p50 us':>7} {'p99 us':>7} {'max us':>7} {'bare step us':>12} "
-          f"{'p50/bare':>8}")
-    for est in names:
+          f"{'p50/bare':>8} {'cpu us/pkt':>10}")
+    for est in names if "rates" in args.cases else ():
         bare = bare_step_us(est, full)
         best = None
         for label, rec, speed in (("1 kHz", rec10, 1.0), ("10 kHz", full, 10.0)):
@@ -172,7 +186,7 @@ def main() -> None:
                 best = max(best or 0.0, s["rate_pkts"])
             print(f"{est:<10} {label:<14} {s['rate_pkts']:8.0f} {s['sent']:7d} {s['accepted']:8d} "
                   f"{s['lost']:5d} {s['packets_back']:7d} {s['p50_us']:7.0f} {s['p99_us']:7.0f} "
-                  f"{s['max_us']:7.0f} {bare:12.1f} {s['p50_us'] / bare:8.1f}")
+                  f"{s['max_us']:7.0f} {bare:12.1f} {s['p50_us'] / bare:8.1f} {s['cpu_us']:10.1f}")
         speed = 20.0
         while speed <= args.max_speed:
             s = run_case(est, full, RIG, speed)
@@ -180,7 +194,7 @@ def main() -> None:
             print(f"{est:<10} {'speed ' + format(speed, 'g'):<14} {s['rate_pkts']:8.0f} "
                   f"{s['sent']:7d} {s['accepted']:8d} {s['lost']:5d} {s['packets_back']:7d} "
                   f"{s['p50_us']:7.0f} {s['p99_us']:7.0f} {s['max_us']:7.0f} {bare:12.1f} "
-                  f"{s['p50_us'] / bare:8.1f}" + ("" if ok else "  loss"))
+                  f"{s['p50_us'] / bare:8.1f} {s['cpu_us']:10.1f}" + ("" if ok else "  loss"))
             if not ok:
                 break
             best = s["rate_pkts"]
@@ -192,7 +206,7 @@ def main() -> None:
         print(f"{est:<10} highest rate without loss: {best or 0:.0f} packets/s")
     minutes = 10 if args.quick else 60
     hour = Record({c: np.tile(full[c], minutes) for c in CH}, 1000.0)
-    for est in names:
+    for est in names if "memory" in args.cases else ():
         m = memory_case(est, hour, RIG, 20.0, tmp / f"{est}.h5")
         s = m["summary"]
         print(f"memory {est}: {minutes} min at 1 kHz, --speed 20: {s['accepted']} of {m['sent']} "

@@ -85,7 +85,8 @@ class ExportResult:
         return "\n".join(f"wrote {p} ({self.fmt}{rate})" for p in self.paths)
 
 
-def linear_model(fit) -> tuple[QuarterCarParams, str | None]:
+def linear_model(fit, *, use: str = "exported its linear part (the seven parameters); the "
+                 "extensions are not in the matrices") -> tuple[QuarterCarParams, str | None]:
     """The seven parameters of a fit or parameter file, and a note when it has extensions.
 
     Parameters
@@ -99,7 +100,8 @@ def linear_model(fit) -> tuple[QuarterCarParams, str | None]:
     params : QuarterCarParams
         SI units.
     note : str or None
-        One line when the fit has nonlinear extensions (only its linear part is exported).
+        One line when the fit has nonlinear extensions: ``"FIT has extensions ...: "`` and
+        ``use`` (what is done with its linear part).
 
     Raises
     ------
@@ -112,8 +114,7 @@ def linear_model(fit) -> tuple[QuarterCarParams, str | None]:
     if structure.is_linear:
         return p, None
     where = fit if isinstance(fit, (str, Path)) else "the fit"
-    return p, (f"{where} has extensions {','.join(structure.extensions)}: exported its linear "
-               "part (the seven parameters); the extensions are not in the matrices")
+    return p, f"{where} has extensions {','.join(structure.extensions)}: {use}"
 
 
 def fit_sample_rate(fit) -> float | None:

@@ -33,6 +33,7 @@ RIG = ROOT / "datasets" / "reference" / "thesis_random_rig.h5"
 FITTED = QuarterCarParams(m_s=262.5, m_u=31.7, k_s=301234.0, k_u=401987.0, b_s=4987.0,
                           b_u=803.0, b_sf=2999.0)
 CHANNELS = ("a_s", "a_u", "F_c")
+FULL_SCALE = 9.0  # m/s^2: 54 samples of the 8 s of rig record reach it
 START_TIMEOUT = 120  # s: a cold process imports numpy, scipy, h5py on a busy machine
 
 
@@ -124,7 +125,8 @@ def test_live_estimates_of_a_lossless_replay_equal_evaluate(estimator, files, tm
     extra = ["--levels-from", rec_path] if estimator == "kalman" else []
     live = Live("--params", fit, "--listen", "udp://127.0.0.1:0", "--log", log, "--estimator",
                 estimator, "--channels", ",".join(CHANNELS), "--idle-exit", 2, "--json",
-                "--send", f"udp://127.0.0.1:{sink.getsockname()[1]}", *extra)
+                "--send", f"udp://127.0.0.1:{sink.getsockname()[1]}", "--full-scale", FULL_SCALE,
+                *extra)
     got: list[bytes] = []
 
     def collect():
@@ -145,8 +147,10 @@ def test_live_estimates_of_a_lossless_replay_equal_evaluate(estimator, files, tm
     assert code == 0, "".join(live.err)
     summary = json.loads(out)
     assert summary["accepted"] == rec.n == sent.sent
-    for k in ("lost", "late", "repeated", "malformed", "nonfinite", "saturated", "restarts"):
+    for k in ("lost", "late", "repeated", "malformed", "nonfinite", "restarts", "send_errors"):
         assert summary[k] == 0, k
+    at_scale = (np.abs(rec["a_s"]) >= FULL_SCALE) | (np.abs(rec["a_u"]) >= FULL_SCALE)
+    assert 0 < summary["saturated"] == int(at_scale.sum())  # flagged, still estimated
     assert summary["rate_hz"] == pytest.approx(1000.0, rel=1e-9)  # from the time stamps
     ref = run_evaluate(rec_path, str(fit), estimator=estimator).estimates.estimates
     with h5py.File(log) as f:
@@ -158,6 +162,7 @@ def test_live_estimates_of_a_lossless_replay_equal_evaluate(estimator, files, tm
             scale = np.abs(ref[name]).max()
             assert np.abs(live_est - ref[name]).max() <= 1e-9 * scale, name
         logged_F_t = f["F_t_hat"][:]
+        np.testing.assert_array_equal((f["flags"][:] & 4) > 0, at_scale)
     # every estimate packet arrived, with the log's numbers
     assert len(got) == rec.n
     pk = np.array([struct.unpack("<Q6dI", g) for g in got])
@@ -288,3 +293,19 @@ def test_bad_addresses_channels_and_fits_are_one_line(files, tmp_path):
     line = _one_line(CliRunner().invoke(app, ["replay", str(rec_path), "--to",
                                               "udp://127.0.0.1:9", "--drop", "1.5"]), 2)
     assert "--drop" in line
+
+
+def test_a_rate_other_than_fs_is_reported_and_a_nonlinear_fit_runs_its_linear_part(tmp_path):
+    """The rig's time stamps say 500 Hz, the estimator runs at 1000 Hz: a warning."""
+    rec = read_record(RIG).slice(0, 1000)
+    slow = tmp_path / "slow.h5"
+    write_records(slow, type(rec)(dict(rec.channels), 500.0))
+    live = Live("--params", ROOT / "docs" / "examples" / "friction_car.json", "--fs", 1000,
+                "--listen", "udp://127.0.0.1:0", "--idle-exit", 1.5)
+    sent = replay_record(read_record(slow), ("127.0.0.1", live.port), speed=4.0)
+    code, out = live.finish()
+    assert code == 0 and sent.sent == 1000
+    assert "rate       500 Hz (--fs 1000 Hz)" in out
+    assert "warning: the rig's time stamps say 500 Hz" in "".join(live.err)
+    assert any(ln.startswith("note:") and "friction=unsprung" in ln and "linear part" in ln
+               for ln in live.err)

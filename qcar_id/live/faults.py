@@ -65,6 +65,8 @@ class LiveSummary:
     restarts : int
         Streams that began again (a sequence number behind after a silence): the
         estimator was reset to rest.
+    send_errors : int
+        Estimate packets the system refused to send (full buffer, unreachable network).
     rate_hz : float
         The rig's sample rate from its time stamps (NaN before two samples).
     fs : float
@@ -91,6 +93,7 @@ class LiveSummary:
     saturated: int = 0
     timeouts: int = 0
     restarts: int = 0
+    send_errors: int = 0
     rate_hz: float = math.nan
     elapsed_s: float = 0.0
     p50_us: float = math.nan
@@ -101,7 +104,7 @@ class LiveSummary:
     notes: list[str] = field(default_factory=list)
 
     COUNTS = ("accepted", "lost", "late", "repeated", "malformed", "nonfinite", "saturated",
-              "timeouts", "restarts")
+              "timeouts", "restarts", "send_errors")
 
     @property
     def rate_mismatch(self) -> bool:

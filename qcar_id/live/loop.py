@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 import math
 import socket
+from array import array
 from pathlib import Path
 from typing import Any
 
@@ -98,7 +99,9 @@ class LiveLog:
         self.path = Path(path)
         self.channels = channels
         self.names = (*channels, "seq", "t_rig", *LOG_ESTIMATES, "flags", "proc_us")
-        self.rows: list[tuple] = []  # one tuple per sample: one append in the loop
+        # one flat array of doubles, a row of len(names) per sample: one extend in the loop,
+        # 8 bytes a value, its buffer reused chunk after chunk (bounded memory)
+        self.rows = array("d")
         self.n = 0
         dtypes = {"seq": "u8", "flags": "u1", "proc_us": "f4"}
         units = {**{c: CHANNEL_UNITS[c] for c in channels}, **LOG_ESTIMATES, "t_rig": "s",
@@ -118,20 +121,20 @@ class LiveLog:
 
     def append(self, row: tuple) -> None:
         """One accepted sample: the channels, seq, t_rig, the four estimates, flags, proc_us."""
-        self.rows.append(row)
+        self.rows.extend(row)
 
     def flush(self, **attrs) -> None:
         """Append the buffered samples to the file, set ``attrs`` and close it."""
         import h5py
 
-        k = len(self.rows)
+        k = len(self.rows) // len(self.names)
         if not k and not attrs:
             return
         with h5py.File(self.path, "a") as f:
             if k:
                 # float64 holds seq exactly below 2^53 (285 000 years at 1 kHz)
-                block = np.array(self.rows, dtype=np.float64)
-                self.rows.clear()
+                block = np.frombuffer(self.rows, dtype=np.float64).reshape(k, -1).copy()
+                del self.rows[:]
                 for j, name in enumerate(self.names):
                     ds = f[name]
                     ds.resize((self.n + k,))
@@ -223,7 +226,7 @@ def run_live(stepper: Stepper, sock: socket.socket, *, fs: float, wire: WireForm
     unpack, pack_est = wire.unpack, wire.pack_estimate
     out_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM) if send else None
     sendto = out_sock.sendto if out_sock else None
-    append = log.rows.append if log is not None else None
+    append = log.rows.extend if log is not None else None
     fsc = math.inf if full_scale is None else float(full_scale)
     max_predict = int(fs) if max_predict is None else int(max_predict)
     isfinite = math.isfinite
@@ -241,7 +244,10 @@ def run_live(stepper: Stepper, sock: socket.socket, *, fs: float, wire: WireForm
 
     def emit(seq, t, est, us, flags):
         if sendto is not None:
-            sendto(pack_est(seq, t, est[0], est[1], est[2], est[3], us, flags), send)
+            try:
+                sendto(pack_est(seq, t, est[0], est[1], est[2], est[3], us, flags), send)
+            except OSError:  # a full send buffer or an unreachable network: never fatal
+                S.send_errors += 1
 
     def tick(now):
         S.elapsed_s = now - start

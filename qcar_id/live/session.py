@@ -72,15 +72,21 @@ def live(fit, listen: str, *, send: str | None = None, log: str | Path | None = 
     addr = check_local(host, option="--listen")
     dest = None
     if send is not None:
-        h, p = parse_udp(send, option="--send")
-        dest = (h, p)
+        h, port_out = parse_udp(send, option="--send")
+        import socket
+
+        try:
+            dest = (socket.gethostbyname(h), port_out)
+        except OSError as exc:
+            raise UsageError(f"--send {send!r}: cannot resolve {h!r}: {exc}") from None
     for name, v in (("--timeout", timeout_s), ("--idle-exit", idle_exit_s),
                     ("--duration", duration_s), ("--full-scale", full_scale)):
         if v is not None and not v > 0:
             raise UsageError(f"{name} must be positive, got {v!r}")
     if log is not None:
         check_output(log, force=force, option="--log")
-    p, note = linear_model(fit)
+    p, note = linear_model(fit, use="the estimator runs its linear part (the seven "
+                                    "parameters); the extensions are left out")
     fs = fs if fs is not None else fit_sample_rate(fit)
     if fs is None:
         raise UsageError.naming("give the rig's sample rate {fs} (the fit file does not name "
@@ -106,7 +112,7 @@ def live(fit, listen: str, *, send: str | None = None, log: str | Path | None = 
     finally:
         sock.close()
     if note:
-        summary.notes.append(note.replace("exported", "ran"))
+        summary.notes.append(note)
     if est.name == "open-loop" and summary.lost + summary.nonfinite:
         summary.notes.append("the open-loop estimator held its estimates over the lost samples "
                              "(it has no model to predict them with)")
