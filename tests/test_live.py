@@ -309,3 +309,38 @@ def test_a_rate_other_than_fs_is_reported_and_a_nonlinear_fit_runs_its_linear_pa
     assert "warning: the rig's time stamps say 500 Hz" in "".join(live.err)
     assert any(ln.startswith("note:") and "friction=unsprung" in ln and "linear part" in ln
                for ln in live.err)
+
+
+def _rss_mb(pid):
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+@pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="needs /proc")
+def test_a_packet_flood_keeps_memory_bounded_and_counts_the_drops(tmp_path):
+    """100 000 packets as fast as this process can send them: what the socket drops shows as
+    lost samples, the rest is accepted and logged, memory stays within a few MB."""
+    log = tmp_path / "flood.h5"
+    live = Live("--params", "thesis", "--fs", 1000, "--listen", "udp://127.0.0.1:0", "--log",
+                log, "--idle-exit", 2, "--json")
+    wire = WireFormat("binary", ("a_s", "a_u"))
+    out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    n = 100_000
+    before = _rss_mb(live.proc.pid)
+    for k in range(n):
+        out.sendto(wire.pack(k, k / 1000.0, (0.01 * (k % 7), -0.02 * (k % 5))),
+                   ("127.0.0.1", live.port))
+    out.close()
+    after = _rss_mb(live.proc.pid)
+    code, res = live.finish()
+    assert code == 0, "".join(live.err)
+    s = json.loads(res)
+    with h5py.File(log) as f:
+        seq = f["seq"][:]
+    assert seq.size == s["accepted"] > 0
+    # every sample up to the last one received is either accepted or counted lost
+    assert s["accepted"] + s["lost"] == int(seq[-1]) + 1 - int(seq[0])
+    assert s["malformed"] == s["late"] == s["repeated"] == 0
+    assert after - before < 20.0, (before, after)
