@@ -33,13 +33,10 @@ class ProcessingTimes:
         (NaN before the first sample)."""
         if not self.n:
             return math.nan
-        target = q / 100.0 * self.n
-        acc = 0
-        for i, c in enumerate(self.counts):
-            acc += c
-            if acc >= target and c:
-                return float(i + 1) if i < self.BINS else self.max_us
-        return self.max_us
+        import numpy as np
+
+        i = int(np.searchsorted(np.cumsum(self.counts), q / 100.0 * self.n))
+        return float(i + 1) if i < self.BINS else self.max_us
 
 
 @dataclass
@@ -68,6 +65,8 @@ class LiveSummary:
     restarts : int
         Streams that began again (a sequence number behind after a silence): the
         estimator was reset to rest.
+    send_errors : int
+        Estimate packets the system refused to send (full buffer, unreachable network).
     rate_hz : float
         The rig's sample rate from its time stamps (NaN before two samples).
     fs : float
@@ -94,6 +93,7 @@ class LiveSummary:
     saturated: int = 0
     timeouts: int = 0
     restarts: int = 0
+    send_errors: int = 0
     rate_hz: float = math.nan
     elapsed_s: float = 0.0
     p50_us: float = math.nan
@@ -104,7 +104,7 @@ class LiveSummary:
     notes: list[str] = field(default_factory=list)
 
     COUNTS = ("accepted", "lost", "late", "repeated", "malformed", "nonfinite", "saturated",
-              "timeouts", "restarts")
+              "timeouts", "restarts", "send_errors")
 
     @property
     def rate_mismatch(self) -> bool:
