@@ -41,7 +41,10 @@ def rig_params() -> QuarterCarParams:
     return QuarterCarParams(**RIG)
 
 
-def rig_structure(v_eps: float = 1e-3) -> ModelStructure:
+def rig_structure(v_eps: float = 1e-3, tau_a_s: float = 0.0) -> ModelStructure:
+    if tau_a_s:
+        return ModelStructure.from_spec(SPEC + ",delay=a_s", rig_params(),
+                                        {**FRICTION, "v_eps": v_eps, "tau_a_s": tau_a_s})
     return ModelStructure.from_spec(SPEC, rig_params(), {**FRICTION, "v_eps": v_eps})
 
 
@@ -68,8 +71,11 @@ def _road(seed: int, rms_m: float, band=(0.5, 15.0), n_sines: int = 60):
 @functools.lru_cache(maxsize=16)
 def tabletop_record(fs: float = 500.0, duration_s: float = 20.0, *, v_eps: float = 1e-3,
                     seed: int = 27, rms_m: float = 2e-3, lowpass_hz: float | None = 50.0,
-                    quantum: float = QUANTUM) -> Record:
-    """The rig's record: ``a_s``, ``a_u`` (from encoders), ``w`` (encoder), ``w_dot``, ``F_t``."""
+                    quantum: float = QUANTUM, tau_a_s: float = 0.0) -> Record:
+    """The rig's record: ``a_s``, ``a_u`` (from encoders), ``w`` (encoder), ``w_dot``, ``F_t``.
+
+    ``tau_a_s`` (s): the sprung-mass channel read that much late (``delay=a_s``).
+    """
     ms, mu, ks, ku, bs, bu, bsf = (RIG[k] for k in ("m_s", "m_u", "k_s", "k_u", "b_s", "b_u", "b_sf"))
     Fu, Fsu = FRICTION["Ff_u"], FRICTION["Ff_su"]
     w, wd = _road(seed, rms_m)
@@ -87,9 +93,15 @@ def tabletop_record(fs: float = 500.0, duration_s: float = 20.0, *, v_eps: float
     # the road starts at w(0): the car starts at rest on it (x = w(0) for both masses)
     w0 = float(w(0.0))
     sol = solve_ivp(f, (0.0, t[-1]), [w0, 0.0, w0, 0.0], method="LSODA", t_eval=t,
-                    rtol=1e-9, atol=1e-12, max_step=0.5 / fs)
+                    rtol=1e-9, atol=1e-12, max_step=0.5 / fs, dense_output=bool(tau_a_s))
     assert sol.success, sol.message
     xs, vs, xu, vu = sol.y
+    if tau_a_s:  # the sprung encoder read late: x_s(t - tau), at rest before the start
+        late = t - tau_a_s
+        xs_read = np.where(late > 0, sol.sol(np.clip(late, 0.0, None))[0], w0)
+        as_read = np.where(late > 0, np.array([f(tt, sol.sol(tt))[1] for tt in np.clip(late, 0, None)]), 0.0)
+    else:
+        xs_read, as_read = xs, None
     wt, wdt = w(t), wd(t)
     Ft = ku * (wt - xu) + bu * (wdt - vu)
 
@@ -102,14 +114,16 @@ def tabletop_record(fs: float = 500.0, duration_s: float = 20.0, *, v_eps: float
         return derivative(lowpass(enc(x), lowpass_hz, fs=fs), 2, fs=fs)
 
     acc_exact = np.array([f(tt, xx) for tt, xx in zip(t, sol.y.T, strict=True)]).T
+    if as_read is not None:
+        acc_exact[1] = as_read
 
     w_enc = enc(wt)
     wd_meas = wdt if lowpass_hz is None else derivative(lowpass(w_enc, lowpass_hz, fs=fs), 1, fs=fs)
-    ch = {"a_s": acc(xs, acc_exact[1]), "a_u": acc(xu, acc_exact[3]), "w": w_enc, "w_dot": wd_meas,
+    ch = {"a_s": acc(xs_read, acc_exact[1]), "a_u": acc(xu, acc_exact[3]), "w": w_enc, "w_dot": wd_meas,
           "F_t": Ft,
-          "x_s": enc(xs), "x_u": enc(xu)}
+          "x_s": enc(xs_read), "x_u": enc(xu)}
     # the channel attributes qcar-id import writes for a low-passed, derived channel
     lp = {} if lowpass_hz is None else {"lowpass_hz": float(lowpass_hz)}
-    return Record(ch, float(fs), name=f"tabletop_{fs:g}Hz_veps{v_eps * 1e3:g}mm",
+    return Record(ch, float(fs), name=f"tabletop_{fs:g}Hz_veps{v_eps * 1e3:g}mm_tau{tau_a_s * 1e3:g}ms",
                   attrs={"true_v_u_rms": float(np.sqrt(np.mean(vu ** 2)))},
                   channel_attrs={"a_s": dict(lp), "a_u": dict(lp), "w_dot": dict(lp)})
