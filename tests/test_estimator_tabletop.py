@@ -84,6 +84,25 @@ def test_tabletop_rates_friction_widths_and_delay_stay_stable(fs, v_eps, tau):
     _check(*_scores(fs, v_eps, tau))
 
 
+def test_a_rate_too_low_for_the_friction_step_is_refused_in_one_line():
+    """At 60 Hz the averaged friction's slope over a sample exceeds 2 (the limit of a force
+    held over the sample): the EKF refuses, naming the number, the rate and the limit."""
+    from qcar_id.errors import ParameterError
+
+    rec = tabletop_record(60.0, 20.0, lowpass_hz=20.0)
+    p = rig_params()
+    with pytest.raises(ParameterError, match=r"is 2\.\d+ at 60 Hz .* above 2, the stability limit") as e:
+        evaluate_kalman(rec, p, None, structure=rig_structure())
+    assert "\n" not in str(e.value)
+    # the slope itself, from the design's steady-state covariance, independently of the filter
+    d = kalman_for_record(rec, p).design
+    P = d.P - d.K @ d.C @ d.P  # the posterior covariance (the smaller)
+    v_u = np.sqrt(1e-6 + np.pi / 2 * P[3, 3])
+    v_su = np.sqrt(1e-6 + np.pi / 2 * (P[1, 1] + P[3, 3] - 2 * P[1, 3]))
+    rate = 0.74 / (0.97 * v_u) + 0.56 / v_su * (1 / 1.82 + 1 / 0.97)
+    assert rate / 60.0 > 2.0
+
+
 def test_noise_floor_of_lowpassed_accelerations_is_measured_below_the_corner():
     """The cause of the divergence: the floor near Nyquist of an encoder-derived acceleration is
     empty (the import low-pass removed it); the level is taken just below the corner."""
@@ -98,18 +117,33 @@ def test_noise_floor_of_lowpassed_accelerations_is_measured_below_the_corner():
 
 
 def test_a_divergent_estimate_is_a_warning_with_its_cause():
-    """The filter told the accelerometers are exact (the former near-Nyquist levels) diverges:
-    the result says so, and why, instead of only printing +30 dB."""
+    """Told that the accelerometers are exact (the former near-Nyquist levels), the linear filter
+    diverges (+22 dB on F_t): the result says so and why, instead of only printing the dB; the
+    extended filter on those levels is refused (its friction slope per sample is above 2)."""
+    from qcar_id.errors import ParameterError
+
     rec = tabletop_record(500.0, 20.0)
     p, s = rig_params(), rig_structure()
     est = kalman_for_record(rec, p)
     ks = replace(est.settings, noise_a_s=1e-7, noise_a_u=2e-7)
-    r = evaluate_kalman(rec, p, ks, structure=s)
+    r = evaluate_kalman(rec, p, ks)
     text = "\n".join(r.warnings)
     assert "w estimate diverges" in text and "F_t estimate diverges" in text
-    assert "lift-off chattering" in text
     assert r.to_dict()["warnings"] == list(r.warnings)
     assert "warning: F_t estimate diverges" in r.report()
+    with pytest.raises(ParameterError, match="above 2, the stability limit"):
+        evaluate_kalman(rec, p, ks, structure=s)
+
+
+def test_liftoff_chattering_is_a_warning():
+    from qcar_id.evaluation.scoring import divergence_warnings
+
+    F = np.zeros(1000)
+    F[::20] = -30.0  # 50 one-sample dips below -27 N: 5 % of the samples
+    lo = detect_liftoff(F, static_load_n=27.0, fs=1000.0)
+    assert lo.count == 0 and lo.short_episodes == 50 and lo.chattering
+    (w,) = divergence_warnings({}, {}, {}, 0, lo)
+    assert w.startswith("lift-off chattering: the estimated total tire force dips below zero in 50 ")
 
 
 def test_liftoff_minimum_duration_closed_form():

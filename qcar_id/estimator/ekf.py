@@ -27,6 +27,10 @@ def _shift(x: np.ndarray, tau_samples: float) -> np.ndarray:
 #: Where the EKF uses the slope of the friction: nowhere (default), in the measurement
 #: Jacobian, or also in the covariance prediction.
 FRICTION_SLOPES = ("none", "measurement", "full")
+#: Largest friction slope over one sample (``sum F_f / (m v_eff) / fs``) the filter runs with:
+#: a friction held over the sample (explicit in it) is stable below 2 (on the tabletop rig of
+#: issue 27, 2.2-2.3 at 60-80 Hz scored 4 dB worse on ``F_t`` than the linear filter).
+FRICTION_STEP_MAX = 2.0
 #: Compiled EKF steps by (extensions' flags, friction slope, n states, m measurements).
 _STEPS: dict = {}
 
@@ -153,6 +157,31 @@ class ExtendedKalman:
         # the steady-state filter averages over the steady-state covariances
         Ppost = (np.eye(n) - d.K @ d.C) @ d.P
         self._veff_ss = [self.veff(P) for P in (d.P, Ppost)]
+        self.friction_step = max(self._friction_rate(v) for v in self._veff_ss) / d.fs
+        if self.friction_step > FRICTION_STEP_MAX:
+            from ..errors import ParameterError
+
+            v = self._veff_ss[1]
+            raise ParameterError(
+                f"{','.join(structure.extensions)}: the averaged friction's slope over one sample, "
+                f"sum of F_f / (m v_eff) / fs, is {self.friction_step:.2f} at {d.fs:g} Hz (v_eff "
+                f"{1e3 * v['u']:.2g} mm/s unsprung, {1e3 * v['su']:.2g} mm/s across the "
+                f"suspension), above {FRICTION_STEP_MAX:g}, the stability limit of the friction held "
+                "over each sample in the extended Kalman filter: its estimate is not trusted; record "
+                "at a higher rate")
+
+    def _friction_rate(self, v: dict[str, float]) -> float:
+        """Largest rate the frictions add to the velocities (their slopes over the masses), 1/s:
+        the friction held over a sample is stable below 2 / dt of it."""
+        th, p, fr = self._const, self.est.params, self.structure.frictions
+        r = 0.0
+        if "sprung" in fr:
+            r += th["Ff_s"] / (p.m_s * v["s"])
+        if "unsprung" in fr:
+            r += th["Ff_u"] / (p.m_u * v["u"])
+        if "suspension" in fr:
+            r += th["Ff_su"] / v["su"] * (1.0 / p.m_s + 1.0 / p.m_u)
+        return r
 
     def veff(self, P: np.ndarray) -> dict[str, float]:
         """Velocity scales of the friction averaged over the error of covariance ``P`` (m/s)."""
@@ -466,7 +495,10 @@ class ExtendedKalman:
         how = ("extended Kalman filter relinearised per sample (Jacobian of the extension forces "
                "at the estimate, covariance propagated)" if self.relinearise else
                "extensions as known inputs at the state estimate; steady-state gain of the linear design")
-        return {**self.est.settings_dict(), "model": self.structure.to_dict(), "extended": how}
+        d = {**self.est.settings_dict(), "model": self.structure.to_dict(), "extended": how}
+        if self.structure.frictions:
+            d["friction_step"] = self.friction_step
+        return d
 
     def describe(self) -> str:
         how = "extended, relinearised" if self.relinearise else "extended, steady-state gain"
