@@ -158,3 +158,37 @@ def test_liftoff_minimum_duration_closed_form():
     assert "episodes of at least 5 ms (5 samples); 1 shorter dips" in liftoff_report(r)
     r0 = detect_liftoff(F, static_load_n=27.0, fs=1000.0, min_duration_s=0.0)
     assert r0.count == 11 and len(r0.intervals_s) == 2
+
+
+def test_cli_evaluate_compare_on_the_rig_file(tmp_path):
+    """End to end: the rig's record as a file (the import's low-pass attributes kept), the
+    extended parameter file; qcar-id evaluate --compare prints no warning, and the refusal at
+    60 Hz is one stderr line with exit 3."""
+    import json
+
+    from typer.testing import CliRunner
+
+    from qcar_id.cli import app
+    from qcar_id.records import read_record, write_records
+    from qcar_id.structure import params_document
+
+    pfile = tmp_path / "rig.json"
+    pfile.write_text(json.dumps(params_document(rig_params(), rig_structure())))
+    path = write_records(tmp_path / "rig.h5", tabletop_record(500.0, 20.0))
+    assert read_record(path).channel_attrs["a_u"]["lowpass_hz"] == 50.0
+    runner = CliRunner()
+    r = runner.invoke(app, ["evaluate", str(path), "--params", str(pfile), "--compare", "--json"])
+    assert r.exit_code == 0, r.output
+    doc = json.loads(r.stdout)
+    for name in ("open-loop", "kalman"):
+        e = doc["estimators"][name]
+        assert e["warnings"] == [] and e["liftoff"]["samples"] == 0
+        assert e["liftoff"]["min_duration_s"] == 0.005
+    assert 0 < doc["estimators"]["kalman"]["settings"]["friction_step"] < 2
+    assert "warning:" not in r.stderr
+    low = write_records(tmp_path / "rig60.h5", tabletop_record(60.0, 20.0, lowpass_hz=20.0))
+    r = runner.invoke(app, ["evaluate", str(low), "--params", str(pfile), "--estimator", "kalman"])
+    assert r.exit_code == 3
+    # the data check's warning (a low rate) and the refusal, one line
+    errs = [ln for ln in r.stderr.strip().splitlines() if not ln.startswith("warning: ")]
+    assert len(errs) == 1 and "above 2, the stability limit" in errs[0]
