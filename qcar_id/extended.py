@@ -15,6 +15,17 @@ with ``contact=unilateral`` ``F_t' = max_eps(F_static + F_t, 0) - F_static``
 (the tire cannot pull; ``max_eps`` a smooth maximum of width ``1e-4 F_static``).
 Without extensions these are the linear equations of :mod:`qcar_id.model`.
 
+More extensions (:mod:`qcar_id.structure`): ``stribeck=PLACE`` makes the friction
+level at ``PLACE`` ``Ff + Fst exp(-(v / vst)^2)``; ``freeplay=suspension`` (``tire``)
+replaces ``d`` (``e``) in the linear spring term by the smoothed dead zone
+``D(d) = d - (sqrt((d + g)^2 + eps^2) - sqrt((d - g)^2 + eps^2)) / 2`` of half-width
+``g = gap_s`` (``gap_u``), ``eps =`` :data:`FREEPLAY_EPS` (``D = d`` at ``g = 0``);
+``inerter`` adds the force ``b_in (x_u'' - x_s'')`` on the sprung mass and its opposite
+on the unsprung one, so the accelerations solve the 2 x 2 system
+``[[m_s + b_in, -b_in], [-b_in, m_u + b_in]] [x_s'', x_u''] = [f_s, f_u]``;
+``actuator=lag`` acts on the input: the force ``F_c`` in ``u`` is then the applied
+force ``F_a`` of :func:`qcar_id.actuator.lag_stage_values`.
+
 :func:`rhs` is written once for numbers (``math``) and CasADi expressions,
 and :func:`step_function` builds from it the CasADi function of one sample's RK4
 step, which the simulator here runs over a record (``mapaccum`` in chunks of
@@ -44,6 +55,22 @@ __all__ = ["SUBSTEPS", "delay_output", "rhs", "run_steps", "simulate_extended", 
 SUBSTEPS = 4
 #: Width of the smooth maximum of the unilateral contact, as a fraction of the static load.
 CONTACT_EPS = 1e-4
+#: Corner width of the smoothed free-play dead zone, m.
+FREEPLAY_EPS = 1e-5
+
+
+def _exp_neg(z, ops):
+    """``exp(-z)`` from ``ops.tanh`` alone (any number type with a tanh)."""
+    t = ops.tanh(0.5 * z)
+    return (1 - t) / (1 + t)
+
+
+def dead_zone(d, gap, ops=None):
+    """Smoothed dead zone of half-width ``gap`` (m): ``d - clip(d, -gap, gap)`` with corners
+    rounded over :data:`FREEPLAY_EPS`; exactly ``d`` at ``gap = 0``."""
+    sq = (ops or _MathOps).sqrt
+    e2 = FREEPLAY_EPS * FREEPLAY_EPS
+    return d - 0.5 * (sq((d + gap) * (d + gap) + e2) - sq((d - gap) * (d - gap) + e2))
 
 
 class _MathOps:
@@ -56,6 +83,13 @@ def _flags(extensions: tuple[str, ...]) -> tuple[bool, ...]:
     return ("friction=sprung" in extensions, "friction=unsprung" in extensions,
             "friction=suspension" in extensions, "damper=asymmetric" in extensions,
             "spring=cubic" in extensions, "contact=unilateral" in extensions)
+
+
+@functools.lru_cache(maxsize=64)
+def _flags2(extensions: tuple[str, ...]) -> tuple[bool, ...]:
+    return ("stribeck=sprung" in extensions, "stribeck=unsprung" in extensions,
+            "stribeck=suspension" in extensions, "inerter=on" in extensions,
+            "freeplay=suspension" in extensions, "freeplay=tire" in extensions)
 
 
 def rhs(x, u, th: dict, structure: ModelStructure, ops=_MathOps):
@@ -84,6 +118,7 @@ def rhs(x, u, th: dict, structure: ModelStructure, ops=_MathOps):
     xs, vs, xu, vu = x
     w, wd, Fd, Fc = u
     fr_s, fr_u, fr_su, asym, cubic, contact = _flags(structure.extensions)
+    st_s, st_u, st_su, inerter, fp_s, fp_u = _flags2(structure.extensions)
     d, dd = xu - xs, vu - vs
     e, ed = w - xu, wd - vu
     veps = th["v_eps"] if (fr_s or fr_u or fr_su) else 1e-3
@@ -91,8 +126,8 @@ def rhs(x, u, th: dict, structure: ModelStructure, ops=_MathOps):
         Fdamp = (th["b_sr"] + (th["b_s"] - th["b_sr"]) * (0.5 * (1 + ops.tanh(dd / veps)))) * dd
     else:
         Fdamp = th["b_s"] * dd
-    Fspring = th["k_s"] * d
-    Ftire = th["k_u"] * e + th["b_u"] * ed
+    Fspring = th["k_s"] * (dead_zone(d, th["gap_s"], ops) if fp_s else d)
+    Ftire = th["k_u"] * (dead_zone(e, th["gap_u"], ops) if fp_u else e) + th["b_u"] * ed
     if cubic:
         Fspring = Fspring + th["k3_s"] * d * d * d
         Ftire = Ftire + th["k3_u"] * e * e * e
@@ -105,15 +140,27 @@ def rhs(x, u, th: dict, structure: ModelStructure, ops=_MathOps):
         Ft = 0.5 * (z + ops.sqrt(z * z + eps * eps)) - F0
     fs_ = Fs - th["b_sf"] * vs + Fd + Fc
     fu = -Fs + Ft - Fc
+    def level(place, st, v):  # the friction level, with the Stribeck excess at low speed
+        if not st:
+            return th[f"Ff_{place}"]
+        r = v / th[f"vst_{place}"]
+        return th[f"Ff_{place}"] + th[f"Fst_{place}"] * _exp_neg(r * r, ops)
+
     if fr_s:
-        fs_ = fs_ - th["Ff_s"] * ops.tanh(vs / veps)
+        fs_ = fs_ - level("s", st_s, vs) * ops.tanh(vs / veps)
     if fr_u:
-        fu = fu - th["Ff_u"] * ops.tanh(vu / veps)
+        fu = fu - level("u", st_u, vu) * ops.tanh(vu / veps)
     if fr_su:
-        f = th["Ff_su"] * ops.tanh(dd / veps)
+        f = level("su", st_su, dd) * ops.tanh(dd / veps)
         fs_ = fs_ + f
         fu = fu - f
         Fs = Fs + f
+    if inerter:  # the mass matrix [[m_s + b, -b], [-b, m_u + b]], solved in closed form
+        b, ms, mu = th["b_in"], th["m_s"], th["m_u"]
+        det = ms * mu + b * (ms + mu)
+        a_s = ((mu + b) * fs_ + b * fu) / det
+        a_u = (b * fs_ + (ms + b) * fu) / det
+        return (vs, a_s, vu, a_u), Ft, Fs + b * (a_u - a_s)
     return (vs, fs_ / th["m_s"], vu, fu / th["m_u"]), Ft, Fs
 
 
@@ -140,6 +187,11 @@ def _inputs_at(u, s, dt, structure, th):
             shifted = _inputs_at_plain(u, np.asarray(s, dtype=float) - th[f"tau_{ch}"] / dt, dt)
             for c in cols:
                 out[..., c] = shifted[..., c]
+    if structure.has("actuator=lag"):  # the applied force of the lagged actuator
+        from .actuator import lag_stage_values
+
+        out[..., 3] = lag_stage_values(u[:, 3], dt, np.asarray(s, dtype=float),
+                                       th["tau_act"], th["g_act"])
     return out
 
 

@@ -16,6 +16,13 @@ extension                    parameter      unit     default
 ``spring=cubic``             ``k3_s``,      N/m^3    0
                              ``k3_u``
 ``contact=unilateral``       ``F_static``   N        the static load ``(m_s + m_u) g``
+``stribeck=PLACE``           ``Fst_*``      N        1 % of the static weight (with ``friction=PLACE``)
+                             ``vst_*``      m/s      1e-2
+``inerter``                  ``b_in``       kg       0
+``freeplay=tire``            ``gap_u``      m        0
+``freeplay=suspension``      ``gap_s``      m        0
+``actuator=lag``             ``tau_act``    s        0
+                             ``g_act``      1        1 (held by the fit unless freed)
 ===========================  =============  =======  ==============================================
 
 Friction is Coulomb friction in the smooth form ``F_f tanh(v / v_eps)``:
@@ -28,6 +35,12 @@ damping (``v_u > v_s``) and adds the rebound damping ``b_sr``;
 ``spring=cubic`` adds ``k3_s (x_u - x_s)^3`` to the spring and
 ``k3_u (w - x_u)^3`` to the tire; ``contact=unilateral`` lets the tire
 leave the road when the static load plus the dynamic tire force reaches zero.
+``stribeck=PLACE`` (with ``friction=PLACE``) raises the friction level at low
+speed to ``Ff + Fst exp(-(v / vst)^2)`` (break-away ``Ff + Fst``);
+``inerter`` adds ``b_in (x_u'' - x_s'')`` between the masses;
+``freeplay=tire|suspension`` puts a smoothed dead zone of half-width ``gap_u``
+or ``gap_s`` in that spring; ``actuator=lag`` applies ``F_a`` with
+``F_a' = (g_act F_c - F_a) / tau_act`` instead of the logged command ``F_c``.
 
 In a parameter or fit file the structure is the member ``"model"`` beside
 ``"parameters"`` (which keeps the seven linear names only)::
@@ -70,9 +83,17 @@ EXTENSION_KINDS: dict[str, tuple[str, ...]] = {
     "damper": ("asymmetric",),
     "spring": ("cubic",),
     "contact": ("unilateral",),
+    "stribeck": ("sprung", "unsprung", "suspension"),
+    "inerter": ("on",),
+    "freeplay": ("tire", "suspension"),
+    "actuator": ("lag",),
 }
+#: Kinds written without a value (``inerter`` is ``inerter=on``).
+_BARE = ("inerter",)
 #: Kinds that may appear more than once (with different values).
-_REPEATABLE = ("friction", "delay")
+_REPEATABLE = ("friction", "delay", "stribeck", "freeplay")
+#: Default Stribeck velocity, m/s.
+VST_DEFAULT = 1e-2
 #: Friction levels default to this fraction of the static weight (m_s + m_u) g.
 FRICTION_DEFAULT_FRACTION = 0.01
 #: Default velocity scale of the smooth Coulomb friction (held by the fit unless freed), m/s.
@@ -108,6 +129,18 @@ def _params_of(ext: str) -> tuple[ParamSpec, ...]:
     if kind == "spring":
         return (ParamSpec("k3_s", "N/m^3", "cubic term of the suspension spring"),
                 ParamSpec("k3_u", "N/m^3", "cubic term of the tire spring"))
+    if kind == "stribeck":
+        mass = {"sprung": "s", "unsprung": "u", "suspension": "su"}[value]
+        return (ParamSpec(f"Fst_{mass}", "N", f"Stribeck break-away level above Ff_{mass}"),
+                ParamSpec(f"vst_{mass}", "m/s", "Stribeck velocity (the excess decays as exp(-(v/vst)^2))"))
+    if kind == "inerter":
+        return (ParamSpec("b_in", "kg", "inertance between the masses"),)
+    if kind == "freeplay":
+        mass = {"tire": "u", "suspension": "s"}[value]
+        return (ParamSpec(f"gap_{mass}", "m", f"half-width of the dead zone of the {value} spring"),)
+    if kind == "actuator":
+        return (ParamSpec("tau_act", "s", "time constant of the actuator lag from F_c"),
+                ParamSpec("g_act", "1", "static gain of the actuator from F_c"))
     return (ParamSpec("F_static", "N", "static tire load (the tire lifts off at zero total load)"),)
 
 
@@ -138,6 +171,8 @@ def parse_extensions(spec: str | list | tuple | None) -> tuple[str, ...]:
         item = str(raw).strip()
         if not item or item == "linear":
             continue
+        if item in _BARE:
+            item = f"{item}=on"
         if "=" not in item:
             if item in EXTENSION_KINDS:
                 raise UsageError(f"model extension {item!r}: give a value, {item}="
@@ -156,6 +191,13 @@ def parse_extensions(spec: str | list | tuple | None) -> tuple[str, ...]:
         if kind not in _REPEATABLE and any(e.startswith(kind + "=") for e in out):
             raise UsageError(f"model extension {kind} given twice; it takes one value")
         out.append(canon)
+    for e in out:
+        if e.startswith("stribeck=") and "friction=" + e.split("=")[1] not in out:
+            raise UsageError(f"model extension {e} needs friction={e.split('=')[1]} (the Coulomb "
+                             "level the break-away rises above)")
+    if "actuator=lag" in out and "delay=F_c" in out:
+        raise UsageError("actuator=lag with delay=F_c: not supported together (a short lag "
+                         "acts as a delay of F_c); use one")
     kinds = list(EXTENSION_KINDS)
     return tuple(sorted(out, key=lambda e: (kinds.index(e.split("=")[0]),
                                             EXTENSION_KINDS[e.split("=")[0]].index(e.split("=")[1]))))
@@ -205,6 +247,11 @@ class ModelStructure:
         return tuple(e.split("=")[1] for e in self.extensions if e.startswith("friction="))
 
     @property
+    def stribecks(self) -> tuple[str, ...]:
+        """Stribeck places: ``sprung``, ``unsprung``, ``suspension``."""
+        return tuple(e.split("=")[1] for e in self.extensions if e.startswith("stribeck="))
+
+    @property
     def delays(self) -> tuple[str, ...]:
         """Delayed channels."""
         return tuple(e.split("=")[1] for e in self.extensions if e.startswith("delay="))
@@ -229,6 +276,14 @@ class ModelStructure:
                 out[n] = p.b_s
             elif n == "F_static":
                 out[n] = weight
+            elif n.startswith("Fst_"):
+                out[n] = FRICTION_DEFAULT_FRACTION * weight
+            elif n.startswith("vst_"):
+                out[n] = VST_DEFAULT
+            elif n in ("b_in", "gap_u", "gap_s", "tau_act"):
+                out[n] = 0.0
+            elif n == "g_act":
+                out[n] = 1.0
         return out
 
     @classmethod
@@ -255,7 +310,7 @@ class ModelStructure:
                 raise ParameterError(f"{source}: extension parameter {k} must be a finite number, got {v!r}")
             vals[k] = float(v)
         for k, v in vals.items():
-            positive = k in ("v_eps", "F_static")
+            positive = k in ("v_eps", "F_static", "g_act") or k.startswith("vst_")
             if (v <= 0 if positive else v < 0) and not k.startswith("k3_"):
                 raise ParameterError(f"{source}: extension parameter {k} must be "
                                      f"{'> 0' if positive else '>= 0'}, got {v!r}")

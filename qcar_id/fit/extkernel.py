@@ -632,17 +632,29 @@ class _ChainRecord:
         npp, nS, nsrc = self.npp, self.nS, self.nsrc
         N = d["N"]
         rows = d["rows"]
-        if d["tau_in"]:  # the delayed stage inputs for the current delays, with their slopes
+        if d["tau_in"] or d.get("lag"):  # the delayed stage inputs for the current delays, with their slopes
             taus = {ch: float(th[i]) for ch, i in d["tau_in"]}
             us, dus = delayed_stage_inputs(d["u"], d["us"], d["dt"], d["substeps"], taus, d["S"])
             K = us.shape[1]
             blk = rows[:N].reshape(N, K, 4 + 4 * self.nt)
-            blk[:, :, :4] = us
             k = 0
             for ch, i in d["tau_in"]:
                 if i < npp:  # a fitted delay: its direction (a held one only shifts the inputs)
                     blk[:, :, 4 + 4 * k:8 + 4 * k] = dus[ch] * dth[i]
                     k += 1
+            if d.get("lag"):  # actuator=lag: the applied force and its slopes (qcar_id.actuator)
+                from ..actuator import lag_with_derivatives
+
+                it, ig = d["lag"]
+                grid = np.arange(N)[:, None] + np.arange(K)[None, :] / (K - 1)
+                us[:, :, 3], dF_tau, dF_g = lag_with_derivatives(d["u"][:, 3], d["dt"], grid,
+                                                                 float(th[it]), float(th[ig]))
+                for i, dF in ((it, dF_tau), (ig, dF_g)):
+                    if i < npp:
+                        blk[:, :, 4 + 4 * k:8 + 4 * k] = 0.0
+                        blk[:, :, 7 + 4 * k] = dF * dth[i]
+                        k += 1
+            blk[:, :, :4] = us
             rows[N:] = rows[N - 1]
         x0 = d["xsc"] * V[npp:npp + 4]
         S0 = np.zeros((4, nS))
@@ -763,6 +775,10 @@ def record_kernel(structure, names, ne, nh, substeps, u, y, scale, xsc, dt, chai
     tau_in = tuple((ch, names.index(f"tau_{ch}")) for ch in ("w", "F_d", "F_c")
                    if ch in structure.delays)
     tau_cols = tuple(i for _, i in tau_in if i < npp)  # the fitted ones get a direction
+    lag = ((names.index("tau_act"), names.index("g_act")) if structure.has("actuator=lag")
+           else None)
+    if lag:  # the actuator lag's fitted parameters: directions of the input F_c
+        tau_cols += tuple(i for i in lag if i < npp)
     sources = chain.sources
     big, tail, how = _output_chunks(structure.extensions, names, ne, nh, substeps, sources,
                                     tau_cols, param_dirs)
@@ -771,6 +787,7 @@ def record_kernel(structure, names, ne, nh, substeps, u, y, scale, xsc, dt, chai
     tau_out = tuple((c.delay, names.index(c.delay)) for c in chain.channels if c.delay)
     d = _chain_data(u, us, y, scale, xsc, dt, chain, substeps, S, tau_in,
                     tau_out, offsets, len(tau_cols), len(sources), npp + 4)
+    d["lag"] = lag
     return _ChainRecord((big, tail), npp, len(offsets), len(sources), len(tau_cols)), d, how
 
 

@@ -116,10 +116,16 @@ def ext_scales(structure: ModelStructure, p: QuarterCarParams, w_rms: float, *,
             out[n] = (p.k_u / d**2, -1e3, 1e3)
         elif n == "F_static":
             out[n] = (weight, 0.1, 10.0)
-        elif n.startswith("tau_"):
+        elif n.startswith("tau_") and n != "tau_act":
             out[n] = (_TAU_REF, 0.0, tau_max / _TAU_REF)
         elif n == "v_eps" and "v_eps" in free:
             out[n] = (structure.values[n], *_VEPS_RANGE)
+        else:  # the extensions of qcar_id.fit.search's library (qcar_id.structure)
+            from .search import search_scales
+
+            sc = search_scales(n, structure, p, w_rms, free)
+            if sc is not None:
+                out[n] = sc
     return out
 
 
@@ -282,10 +288,15 @@ def _check_model_input(recs, exts, options, ext_free):
 
     names = ModelStructure(exts, {}).param_names()
     for n in ext_free:
-        if n != "v_eps" or n not in names:
+        if n not in ("v_eps", "g_act") or n not in names:
             raise UsageError(f"--free {n}: only v_eps (with a friction extension) is held by "
                              f"default; the model's parameters: {' '.join(names) or '(none)'}")
     for e in exts:
+        if e == "actuator=lag":
+            for rec in recs:
+                if "F_c" not in rec:
+                    raise RecordError(f"{rec.label}: --model actuator=lag: the record has no F_c "
+                                      f"command (channels: {', '.join(rec.channels)})")
         if not e.startswith("delay="):
             continue
         ch = e.split("=", 1)[1]
@@ -308,7 +319,7 @@ def _problem(s0, th_names, fitted, held, scales, pref, prepared, recs, chains, b
     cvec = np.concatenate([pref, [scales[n][0] for n in fitted], [s0.values[n] for n in held]])
     from .extkernel import chain_problem, kernel_problem, stage_inputs, state_scale
 
-    if _USE_KERNEL and not s0.delays and all(ch.is_identity for ch in chains):
+    if _USE_KERNEL and not s0.delays and not s0.has("actuator=lag") and all(ch.is_identity for ch in chains):
         kin = []
         for r, (u, y, scale) in enumerate(prepared):
             dt = 1.0 / recs[r].sample_rate_hz
@@ -439,7 +450,7 @@ def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext
     w_rms = float(np.sqrt(np.mean(np.concatenate([pp[0][:, 0] for pp in prepared]) ** 2)))
     dt_min = min(1.0 / r.sample_rate_hz for r in recs)
     tau_hi = {n: float(spec.split(":")[1]) for n, spec in ext_bounds
-              if n.startswith("tau_") and spec.count(":") == 1 and "x" not in spec}
+              if n.startswith("tau_") and n != "tau_act" and spec.count(":") == 1 and "x" not in spec}
     tau_max = min(DELAY_MAX_S, MAX_DELAY_SAMPLES * dt_min)
     scales = ext_scales(s0, p0, w_rms, free=free_names, tau_max=tau_max)
     for n, hi_s in tau_hi.items():
@@ -467,7 +478,7 @@ def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext
         xstart[_NP + i] = min(max(s0.values[n] / scales[n][0], elo[n]), ehi[n])
     lb[_NP + len(fitted):] = -np.inf
     ub[_NP + len(fitted):] = np.inf
-    tau_hi = {n: scales[n][2] * _TAU_REF for n in fitted if n.startswith("tau_")}
+    tau_hi = {n: scales[n][2] * _TAU_REF for n in fitted if n.startswith("tau_") and n != "tau_act"}
     # the delays' bracket, samples, per record (the chain's output delays and the input delays)
     brackets = [delay_bracket(s0, tau_hi, 1.0 / rec.sample_rate_hz) for rec in recs]
     chains = [dataclasses.replace(ch, delay_samples=S) if ch.delays else ch
