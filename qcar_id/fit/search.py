@@ -4,6 +4,10 @@ held-out records.
 
 from __future__ import annotations
 
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
 from ..params import QuarterCarParams
 from ..structure import G, ModelStructure
 
@@ -41,3 +45,343 @@ def search_scales(name: str, structure: ModelStructure, p: QuarterCarParams, w_r
     if name == "g_act" and "g_act" in free:
         return (1.0, *G_ACT_RANGE)
     return None
+
+
+# --- the search ------------------------------------------------------------------------------
+
+#: The candidates of ``--model auto``, in the order tried (a candidate whose prerequisite is not
+#: in the structure yet, or whose input the records lack, is skipped that step).
+LIBRARY = ("friction=sprung", "friction=unsprung", "friction=suspension", "stribeck=sprung",
+           "stribeck=unsprung", "stribeck=suspension", "actuator=lag", "inerter=on",
+           "freeplay=tire", "freeplay=suspension", "delay=a_s", "delay=a_u")
+#: A step is taken when its best candidate lowers the held-out error by at least this fraction.
+MARGIN = 0.02
+#: Channels that must agree between training and held-out records.
+_MODEL_CHANNELS = ("w", "F_d", "F_c", "a_s", "a_u", "x_s", "x_u", "F_t")
+
+
+def parse_auto(spec: str) -> tuple[str, ...]:
+    """The candidates of ``auto`` (:data:`LIBRARY`) or ``auto:EXT1,EXT2,...``.
+
+    Raises
+    ------
+    UsageError
+        Not ``auto``, or an unknown extension in the list (naming the closest).
+    """
+    from ..errors import UsageError
+    from ..structure import parse_extensions
+
+    s = str(spec).strip()
+    if s == "auto":
+        return LIBRARY
+    if not s.startswith("auto:"):
+        raise UsageError(f"--model {s!r}: not a structure search; use auto or auto:EXT1,EXT2,...")
+    out: list[str] = []
+    for item in s[5:].split(","):
+        item = item.strip()
+        if not item:
+            continue
+        kind = item.split("=", 1)[0]
+        pre = ("friction=" + item.split("=", 1)[1],) if kind == "stribeck" and "=" in item else ()
+        got = [e for e in parse_extensions((*pre, item)) if e not in pre]
+        if got and got[0] not in out:
+            out.append(got[0])
+    if not out:
+        raise UsageError(f"--model {s!r}: no extension after auto:")
+    return tuple(out)
+
+
+def _applicable(cand: str, current: tuple[str, ...], train, channels) -> bool:
+    from ..errors import UsageError
+    from ..structure import parse_extensions
+
+    if cand in current:
+        return False
+    kind, value = cand.split("=", 1)
+    if kind == "stribeck" and f"friction={value}" not in current:
+        return False
+    if cand == "actuator=lag" and not all("F_c" in r for r in train):
+        return False
+    if kind == "delay" and value not in channels and not all(value in r for r in train):
+        return False
+    try:
+        parse_extensions((*current, cand))
+    except UsageError:
+        return False
+    return True
+
+
+def check_heldout(train, heldout) -> None:
+    """Refuse held-out records whose model channels differ from the training records'.
+
+    Raises
+    ------
+    RecordError
+        Naming the held-out record and the channels missing or extra (exit 3).
+    """
+    from ..errors import RecordError
+
+    ref = {c for c in _MODEL_CHANNELS if all(c in r for r in train)}
+    for r in heldout:
+        have = {c for c in _MODEL_CHANNELS if c in r}
+        if have != ref:
+            miss, extra = sorted(ref - have), sorted(have - ref)
+            raise RecordError(f"{r.label}: held-out channels differ from the training records' "
+                              f"({'missing ' + ', '.join(miss) if miss else ''}"
+                              f"{'; ' if miss and extra else ''}"
+                              f"{'extra ' + ', '.join(extra) if extra else ''}); "
+                              f"training: {', '.join(sorted(ref))}")
+
+
+def _run_candidate(train, heldout, exts, options, linear):
+    """Fit one structure (warm start in ``options.initial``) and score it on ``heldout``:
+    a picklable row (worker processes run it)."""
+    from .compare import compare_fits
+    from .nonlinear import fit_extended
+
+    t0 = time.perf_counter()
+    res = fit_extended(train, ",".join(exts), options, linear=linear)
+    doc = res.to_dict()
+    row = compare_fits([doc], heldout, names=["+".join(exts)]).rows[0]
+    return {"extensions": list(exts), "success": bool(res.success), "doc": doc,
+            "heldout": row["heldout"], "heldout_mean": row["heldout_mean"], "aic": row["aic"],
+            "bic": row["bic"], "k": row["k"], "time_s": time.perf_counter() - t0}
+
+
+def _new_params(doc, added: str) -> dict[str, dict[str, float | None]]:
+    from ..structure import ModelStructure
+
+    vals = (doc.get("model") or {}).get("parameters") or {}
+    se = doc.get("std_errors") or {}
+    out = {}
+    for n in ModelStructure((added,), {}).param_names():
+        if n in vals:
+            s = se.get(n)
+            out[n] = {"value": vals[n], "ci95": None if s is None else 1.959963984540054 * s}
+    return out
+
+
+@dataclass(frozen=True)
+class SearchResult:
+    """The path of :func:`search_structure`: one step per accepted extension.
+
+    ``steps[i]``: ``step``, ``added`` (None for the linear start), ``extensions``,
+    ``heldout`` (channel to the mean Eq. 5.2 % over the held-out records), ``heldout_mean``,
+    ``aic``, ``bic``, ``new_params`` (name to ``value`` and ``ci95``, SI), ``time_s`` (the
+    step's wall time) and ``candidates`` (every fit of the step, as the steps, without the
+    fit documents).
+    """
+
+    steps: tuple[dict, ...]
+    best: dict = field(repr=False)
+    """The winner's fit document (a parameter file)."""
+    margin: float = MARGIN
+    library: tuple[str, ...] = LIBRARY
+    fits_run: int = 0
+    total_s: float = 0.0
+    stopped: str = ""
+
+    @property
+    def extensions(self) -> tuple[str, ...]:
+        return tuple(self.steps[-1]["extensions"])
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"schema": "qcar-id.search/1", "extensions": list(self.extensions),
+                "margin": self.margin, "library": list(self.library),
+                "fits_run": self.fits_run, "total_s": self.total_s, "stopped": self.stopped,
+                "steps": [dict(s) for s in self.steps]}
+
+    def to_json(self) -> str:
+        from .._io import dumps
+
+        return dumps(self.to_dict())
+
+    def fit_document(self) -> dict[str, Any]:
+        """The winner's fit document with the whole search under ``"search"``."""
+        return {**self.best, "search": self.to_dict()}
+
+    def to_pandas(self):
+        """One row per step and held-out channel: step, added, model, channel, percent, AIC, BIC."""
+        import pandas as pd
+
+        rows = []
+        for s in self.steps:
+            for c, v in s["heldout"].items():
+                rows.append({"step": s["step"], "added": s["added"] or "linear",
+                             "model": "+".join(s["extensions"]) or "linear", "channel": c,
+                             "heldout_percent": v, "aic": s["aic"], "bic": s["bic"],
+                             "time_s": s["time_s"]})
+        return pd.DataFrame(rows)
+
+    def report(self) -> str:
+        """The path as a table (step, extension added, held-out error per channel, new
+        parameters with 95 % intervals, time)."""
+        chans = list(self.steps[0]["heldout"])
+        head = "".join(f"{c + ' %':>9}" for c in chans)
+        lines = [f"structure search: {self.fits_run} fits, {self.total_s:.1f} s; margin "
+                 f"{100 * self.margin:g} % of the held-out error", "",
+                 f"{'step':<5}{'added':<22}{head}{'AIC':>12}{'BIC':>12}{'time s':>8}  new parameters"]
+        for s in self.steps:
+            held = "".join(f"{s['heldout'].get(c, float('nan')):>9.3f}" for c in chans)
+            par = ", ".join(f"{n}={v['value']:.4g}" + (f"+-{v['ci95']:.2g}" if v["ci95"] is not None
+                                                       else "")
+                            for n, v in s["new_params"].items())
+            aic = f"{s['aic']:.1f}" if s["aic"] is not None else "-"
+            bic = f"{s['bic']:.1f}" if s["bic"] is not None else "-"
+            lines.append(f"{s['step']:<5}{s['added'] or 'linear':<22}{held}{aic:>12}{bic:>12}"
+                         f"{s['time_s']:>8.1f}  {par}")
+        lines += ["", f"best: {'+'.join(self.extensions) or 'linear'} ({self.stopped})"]
+        return "\n".join(lines)
+
+    def plot(self, path=None, *, force: bool = True):
+        """Held-out error per channel along the path (one figure); saved atomically to ``path``."""
+        from .._io import pyplot, save_figure
+
+        plt = pyplot()
+        fig, ax = plt.subplots(figsize=(6.4, 3.6))
+        xs = [s["step"] for s in self.steps]
+        for c in self.steps[0]["heldout"]:
+            ax.plot(xs, [s["heldout"].get(c) for s in self.steps], "o-", label=c)
+        ax.set_xticks(xs, [s["added"] or "linear" for s in self.steps], rotation=20, ha="right",
+                      fontsize=8)
+        ax.set_ylabel("held-out error (Eq. 5.2), %")
+        ax.set_title("structure search")
+        ax.grid(True, alpha=0.3)
+        ax.legend()
+        fig.tight_layout()
+        if path is not None:
+            save_figure(fig, path, force=force)
+        return fig
+
+
+def search_structure(train, heldout, options=None, *, candidates=LIBRARY, margin: float = MARGIN,
+                     workers: int = 1, progress=None, max_steps: int | None = None) -> SearchResult:
+    """Forward selection of extensions, ranked on held-out records.
+
+    From the linear fit, each step fits every applicable candidate added to the best
+    structure so far (warm start: the best fit's values, the new parameters at their
+    documented defaults), scores each on ``heldout`` through the records' measurement chains
+    (:func:`~qcar_id.fit.compare.compare_fits`: the mean Eq. 5.2 % over records and channels),
+    with AIC and BIC beside it, and keeps the best; it stops when no candidate lowers the
+    held-out error by ``margin`` (relative).
+
+    Parameters
+    ----------
+    train, heldout : sequence of Record
+        Training and held-out records (same channels).
+    options : FitOptions, optional
+        Options of every fit (time domain); ``initial`` the linear fit's start.
+    candidates : sequence of str
+        Extensions to try (:data:`LIBRARY`, or :func:`parse_auto`'s).
+    margin : float
+        Relative decrease of the held-out error a step must bring.
+    workers : int
+        Candidate fits of a step run in this many processes (1: in this process).
+    progress : callable, optional
+        Called with one line per candidate fit done.
+    max_steps : int, optional
+        At most this many extensions.
+
+    Raises
+    ------
+    UsageError
+        No held-out record, ``workers < 1``, a margin outside ``[0, 1)``.
+    RecordError
+        A held-out record with other channels than the training ones.
+    """
+    import dataclasses
+
+    from ..errors import UsageError
+    from ..records import Record
+    from .compare import compare_fits
+    from .core import fit_records
+    from .options import FitOptions
+
+    options = options if options is not None else FitOptions()
+    train = [train] if isinstance(train, Record) else list(train)
+    heldout = [heldout] if isinstance(heldout, Record) else list(heldout)
+    if not heldout:
+        raise UsageError("the structure search needs held-out records (--validate)")
+    if not (isinstance(workers, int) and workers >= 1):
+        raise UsageError(f"--workers must be an integer >= 1, got {workers!r}")
+    if not (0 <= margin < 1):
+        raise UsageError(f"the search margin must lie in [0, 1), got {margin!r}")
+    check_heldout(train, heldout)
+    say = progress or (lambda line: None)
+    t0 = time.perf_counter()
+    opts = dataclasses.replace(options, starts=1, progress=False)
+    lin = fit_records(train, opts)
+    if not lin.success:
+        raise UsageError(f"the linear fit the search starts from did not succeed ({lin.status})")
+    lin_doc = lin.to_dict()
+    row = compare_fits([lin_doc], heldout, names=["linear"]).rows[0]
+    step0 = {"step": 0, "added": None, "extensions": [], "heldout": row["heldout"],
+             "heldout_mean": row["heldout_mean"], "aic": row["aic"], "bic": row["bic"],
+             "new_params": {}, "time_s": time.perf_counter() - t0, "candidates": []}
+    say(f"step 0: linear  held-out {_fmt(row['heldout'])}  ({step0['time_s']:.1f} s)")
+    steps, best_doc, current, fits_run = [step0], lin_doc, (), 1
+    stopped = "no candidate left"
+    pool = None
+    try:
+        if workers > 1:
+            from concurrent.futures import ProcessPoolExecutor
+
+            pool = ProcessPoolExecutor(max_workers=workers)
+        while max_steps is None or len(current) < max_steps:
+            cands = [c for c in candidates if _applicable(c, current, train, options.channels)]
+            if not cands:
+                stopped = "no candidate left"
+                break
+            ts = time.perf_counter()
+            step_opts = dataclasses.replace(opts, initial=best_doc)
+            linear = lin if not current else None
+            jobs = [(train, heldout, (*current, c), step_opts, linear) for c in cands]
+            rows = []
+            if pool is None:
+                for c, job in zip(cands, jobs, strict=True):
+                    rows.append(_done(_run_candidate(*job), c, len(steps), say))
+            else:
+                futs = {pool.submit(_run_candidate, *job): c for c, job in zip(cands, jobs, strict=True)}
+                from concurrent.futures import as_completed
+
+                for fut in as_completed(futs):
+                    rows.append(_done(fut.result(), futs[fut], len(steps), say))
+            fits_run += len(rows)
+            ok = [r for r in rows if r["success"] and r["heldout_mean"] is not None]
+            cand_rows = [{k: v for k, v in r.items() if k != "doc"} for r in rows]
+            if not ok:
+                stopped = "no candidate fit converged"
+                steps[-1]["candidates"] = cand_rows
+                break
+            top = min(ok, key=lambda r: r["heldout_mean"])
+            prev = steps[-1]["heldout_mean"]
+            if not top["heldout_mean"] < prev * (1 - margin):
+                stopped = (f"no candidate lowered the held-out error by {100 * margin:g} % "
+                           f"(best {top['added']}: {top['heldout_mean']:.3f} % against {prev:.3f} %)")
+                steps[-1]["rejected"] = cand_rows
+                break
+            current = tuple(top["extensions"])
+            best_doc = top["doc"]
+            steps.append({"step": len(steps), "added": top["added"], "extensions": list(current),
+                          "heldout": top["heldout"], "heldout_mean": top["heldout_mean"],
+                          "aic": top["aic"], "bic": top["bic"],
+                          "new_params": _new_params(best_doc, top["added"]),
+                          "time_s": time.perf_counter() - ts, "candidates": cand_rows})
+        else:
+            stopped = f"at most {max_steps} extensions"
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
+    return SearchResult(tuple(steps), best_doc, margin, tuple(candidates), fits_run,
+                        time.perf_counter() - t0, stopped)
+
+
+def _fmt(heldout: dict) -> str:
+    return " ".join(f"{c} {v:.3f} %" for c, v in heldout.items())
+
+
+def _done(row, cand, step, say):
+    row["added"] = cand
+    say(f"step {step}: + {cand:<20} held-out {_fmt(row['heldout'])}"
+        f"{'' if row['success'] else '  (not converged)'}  ({row['time_s']:.1f} s)")
+    return row
