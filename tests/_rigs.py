@@ -25,7 +25,7 @@ FS, Q = 500.0, 1e-6  # encoder rate (Hz) and resolution (m)
 LOWPASS_HZ = 30.0
 
 
-def _sines(seed, f_lo, f_hi, n, rms, ):
+def _sines(seed, f_lo, f_hi, n, rms):
     rng = np.random.default_rng(seed)
     f = np.geomspace(f_lo, f_hi, n)
     a = 1.0 / f
@@ -45,8 +45,8 @@ def _sines(seed, f_lo, f_hi, n, rms, ):
 
 def simulate(truth: dict, seed: int, duration: float):
     """Sampled ``t, w, x_s, x_u`` (quantised) and ``F_c`` of the rig hiding ``truth``."""
-    w, wd = _sines(seed, 0.5, 25.0, 60, 3e-3)
-    fc, _ = _sines(seed + 1000, 0.5, 20.0, 40, 150.0)
+    w, wd = _sines(seed, 0.5, 25.0, 30, 3e-3)
+    fc, _ = _sines(seed + 1000, 0.5, 20.0, 20, 150.0)
     ms, mu, ks, ku, bs, bu, bsf = P.as_array()
     veps = truth.get("v_eps", 1e-3)
     Ffs, Ffu, Ffsu = (truth.get(k, 0.0) for k in ("Ff_s", "Ff_u", "Ff_su"))
@@ -72,7 +72,7 @@ def simulate(truth: dict, seed: int, duration: float):
     t = np.arange(int(duration * FS)) / FS
     z0 = [w(0.0)[0], wd(0.0)[0], w(0.0)[0], wd(0.0)[0]] + ([g * fc(0.0)[0]] if tau else [])
     sol = solve_ivp(f, (0, t[-1]), z0, t_eval=t, method="DOP853", rtol=1e-9, atol=1e-12,
-                    max_step=1e-3)
+                    max_step=2e-3)
     assert sol.success
     quant = lambda x: np.round(x / Q) * Q  # noqa: E731
     return t, quant(w(t)), quant(sol.y[0]), quant(sol.y[2]), fc(t)

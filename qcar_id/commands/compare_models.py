@@ -13,7 +13,7 @@ COMPARE_MODELS = typer.Option(
     help="Fit each structure and rank them on --validate records: ',' between structures, '+' "
          "between the extensions of one, e.g. linear,friction=unsprung,friction=unsprung+friction=suspension; "
          "repeatable. --out writes the best fit, --json prints the comparison, --plot draws it.")
-VALIDATE = typer.Option(None, "--validate", help="With --compare-models: held-out record file(s) (HDF5) to rank the structures on; repeatable.")
+VALIDATE = typer.Option(None, "--validate", help="With --compare-models or --model auto: held-out record file(s) (HDF5) to rank the structures on; repeatable.")
 
 
 def run_compare_models(models, validate, *, data, group, bound, fix, out, json_, plot, fit_args,

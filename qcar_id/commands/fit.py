@@ -74,9 +74,10 @@ def fit(
     verbose: bool = typer.Option(False, "--verbose", help="Show IPOPT's output."),
     force: bool = typer.Option(False, "--force", help="Replace existing output files."),
     free: list[str] = typer.Option(None, "--free", help="With --model: fit a parameter held by default (v_eps, the friction's velocity scale); repeatable."),
-    model: str = typer.Option(None, "--model", help="Extensions of the linear car, EXT[,EXT...]: friction=sprung|unsprung|suspension, delay=CHANNEL, damper=asymmetric, spring=cubic, contact=unilateral (docs/extensions.md)."),
+    model: str = typer.Option(None, "--model", help="Extensions of the linear car, EXT[,EXT...]: friction=sprung|unsprung|suspension, stribeck=..., delay=CHANNEL, damper=asymmetric, spring=cubic, contact=unilateral, inerter, freeplay=tire|suspension, actuator=lag (docs/extensions.md); auto or auto:EXT1,EXT2,... searches the structure, ranked on --validate."),
     compare_models: list[str] = COMPARE_MODELS,
     validate: list[Path] = VALIDATE,
+    workers: int = typer.Option(1, "--workers", help="With --model auto: candidate fits of a step in this many processes."),
 ) -> None:
     """Fit the seven quarter-car parameters (bounded CasADi/IPOPT, Gauss-Newton).
 
@@ -98,6 +99,13 @@ def fit(
                                domain=domain, hold=hold, channels=channels, initial=initial,
                                wide=wide, seed=seed, detrend=detrend, band=band, max_iter=max_iter,
                                verbose=verbose, progress=True, extra={"command": command_line(ctx)}))
+        return
+    if model is not None and model.strip().split(":", 1)[0] == "auto":  # the structure search
+        from .fit_auto import run_fit_auto
+
+        run_fit_auto(model, data, group, validate, out, json_, plot, workers, force, fit_options(
+            domain, hold, channels, initial, bound, fix, wide, starts, seed, detrend, band,
+            max_iter, verbose=verbose, progress=False, extra={"command": command_line(ctx)}))
         return
     if model is not None and model.strip() not in ("", "linear"):
         _fit_model(ctx, data, group, model, domain, hold, channels, initial, bound, fix, free, wide,

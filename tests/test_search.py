@@ -1,0 +1,124 @@
+"""The structure search (``qcar-id fit --model auto``): its refusals, and on three synthetic
+encoder rigs made by an independent simulator (tests/_rigs.py: solve_ivp of the car written
+out) it finds the hidden extensions, its held-out error is within 1.1x of the true model's
+through the same chain, and the linear fit is visibly worse."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from qcar_id.cli import app
+from qcar_id.errors import UsageError
+from qcar_id.fit.search import LIBRARY, parse_auto
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+
+def _one_error_line(res, code):
+    assert res.exit_code == code, res.output
+    lines = [ln for ln in res.stderr.strip().splitlines()
+             if not ln.startswith(("note: ", "warning: ", "step "))]
+    assert len(lines) == 1 and lines[0].startswith("qcar-id: error: "), res.stderr
+    return lines[0]
+
+
+def test_parse_auto():
+    assert parse_auto("auto") == LIBRARY
+    assert parse_auto("auto:inerter,friction=unsprung,stribeck=unsprung") == (
+        "inerter=on", "friction=unsprung", "stribeck=unsprung")
+    with pytest.raises(UsageError, match="did you mean 'friction'"):
+        parse_auto("auto:frictoin=sprung")
+    with pytest.raises(UsageError, match="no extension"):
+        parse_auto("auto:")
+
+
+@pytest.fixture(scope="module")
+def small_records(tmp_path_factory):
+    """A training and two held-out records (the package's simulator: inputs only matter here)."""
+    from qcar_id.extended import simulate_extended
+    from qcar_id.params import QuarterCarParams
+    from qcar_id.records import Record, write_records
+    from qcar_id.structure import ModelStructure
+
+    tmp = tmp_path_factory.mktemp("search")
+    fs, n = 200.0, 400
+    t = np.arange(n) / fs
+    w = 1e-3 * np.sin(2 * np.pi * 2 * t)
+    wd = 1e-3 * 2 * np.pi * 2 * np.cos(2 * np.pi * 2 * t)
+    Fc = 50 * np.sin(2 * np.pi * 3 * t)
+    p = QuarterCarParams.preset("thesis")
+    out = simulate_extended(p, ModelStructure(), fs=fs, w=w, w_dot=wd, F_c=Fc)
+    ch = {"w": w, "w_dot": wd, "a_s": out["a_s"], "a_u": out["a_u"], "F_c": Fc}
+    paths = {}
+    for name, chans in (("train", ch), ("held", ch),
+                        ("held_nofc", {k: v for k, v in ch.items() if k != "F_c"})):
+        paths[name] = write_records(tmp / f"{name}.h5", Record(dict(chans), fs))
+    return paths
+
+
+def test_auto_refusals(small_records, tmp_path):
+    r = CliRunner()
+    tr, held, nofc = (str(small_records[k]) for k in ("train", "held", "held_nofc"))
+    line = _one_error_line(r.invoke(app, ["fit", tr, "--model", "auto"]), 2)
+    assert "--validate" in line
+    line = _one_error_line(r.invoke(app, ["fit", tr, "--model", "auto:inerter,frictoin=sprung",
+                                          "--validate", held]), 2)
+    assert "frictoin" in line
+    out = tmp_path / "best.json"
+    line = _one_error_line(r.invoke(app, ["fit", tr, "--model", "auto:inerter", "--validate", nofc,
+                                          "--out", str(out)]), 3)
+    assert "held_nofc" in line and "F_c" in line
+    assert not out.exists() and not (tmp_path / "best.search.png").exists()
+
+
+# --- three rigs, each hiding a different structure -------------------------------------------
+
+CANDIDATES = "auto:friction=sprung,friction=unsprung,friction=suspension,actuator=lag,inerter"
+RIGS = {
+    "lag": (("actuator=lag",), {"tau_act": 0.008, "g_act": 1.0}),
+    "friction2": (("friction=unsprung", "friction=suspension"),
+                  {"Ff_u": 0.012 * 2785.0886, "Ff_su": 0.008 * 2785.0886, "v_eps": 1e-3}),
+    "inerter": (("inerter=on",), {"b_in": 12.0}),
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("rig", list(RIGS))
+def test_search_finds_the_hidden_structure(rig, tmp_path):
+    import _rigs
+
+    from qcar_id.fit.compare import compare_fits
+
+    exts, truth = RIGS[rig]
+    train = [_rigs.import_run(tmp_path, f"run{s}", truth, s, 8.0)[0] for s in (1, 2)]
+    held_path, held = _rigs.import_run(tmp_path, "held", truth, 7, 8.0)
+    out = tmp_path / "best.json"
+    res = CliRunner().invoke(app, ["fit", *map(str, train), "--model", CANDIDATES, "--validate",
+                                   str(held_path), "--wide", "--out", str(out), "--workers", "2"])
+    assert res.exit_code == 0, res.output
+    doc = json.loads(out.read_text())
+    assert (tmp_path / "best.search.png").stat().st_size > 1000
+    found = set(doc["model"]["extensions"])
+    assert set(exts) <= found, (found, res.stdout)
+    extra = found - set(exts)
+    assert len(extra) <= 1, found
+    for e in extra:  # an extra's parameters within their interval of zero
+        from qcar_id.structure import ModelStructure
+
+        for n in ModelStructure((e,), {}).param_names():
+            if n in doc["std_errors"] and doc["std_errors"][n] is not None:
+                assert abs(doc["model"]["parameters"][n]) <= 1.96 * doc["std_errors"][n] + 1e-12, n
+    steps = doc["search"]["steps"]
+    true_row = compare_fits([_rigs.true_document(exts, truth)], [held]).rows[0]
+    for c in ("a_s", "a_u"):
+        assert steps[-1]["heldout"][c] <= 1.1 * true_row["heldout"][c], (c, steps[-1], true_row)
+        # the linear fit visibly worse
+        assert steps[0]["heldout"][c] > 2.0 * true_row["heldout"][c], (c, steps[0], true_row)
+    # the path as a table on stdout
+    assert "step" in res.stdout and steps[-1]["added"] in res.stdout
