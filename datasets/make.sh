@@ -7,3 +7,4 @@ qcar-id simulate random rig_random.h5 --seed 11 --duration 60 --fd-rms 50 --nois
 qcar-id simulate random clean_random.h5 --seed 12 --duration 60 --force
 qcar-id simulate sweep sweep.h5 --seed 13 --force
 python3 rig_csv/make.py
+python3 search_rig/make.py
