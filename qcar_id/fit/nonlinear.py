@@ -121,7 +121,7 @@ def ext_scales(structure: ModelStructure, p: QuarterCarParams, w_rms: float, *,
         elif n == "v_eps" and "v_eps" in free:
             out[n] = (structure.values[n], *_VEPS_RANGE)
         else:  # the extensions of qcar_id.fit.search's library (qcar_id.structure)
-            from .search import search_scales
+            from .libscales import search_scales
 
             sc = search_scales(n, structure, p, w_rms, free)
             if sc is not None:

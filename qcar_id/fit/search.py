@@ -8,45 +8,6 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
-from ..params import QuarterCarParams
-from ..structure import G, ModelStructure
-
-#: Reference of the actuator time constant (its unit in the decision variables), s.
-TAU_ACT_REF = 1e-3
-#: Upper bound of the actuator time constant, s.
-TAU_ACT_MAX = 0.05
-#: A freed actuator gain within these values.
-G_ACT_RANGE = (0.5, 2.0)
-
-
-def search_scales(name: str, structure: ModelStructure, p: QuarterCarParams, w_rms: float,
-                  free=()):
-    """Reference and scaled bounds ``(ref, lo, hi)`` of a parameter of the extensions added for
-    the search (:mod:`qcar_id.structure`), or None for a held one.
-
-    ``Fst_*`` in units of 1 % of the static weight (0 .. 100), ``vst_*`` in units of
-    :data:`~qcar_id.structure.VST_DEFAULT` (0.1 .. 100), ``b_in`` in units of ``m_u``
-    (0 .. 10), ``gap_*`` in units of the road's RMS (0 .. 10), ``tau_act`` in ms
-    (0 .. :data:`TAU_ACT_MAX`), ``g_act`` (held unless freed) within :data:`G_ACT_RANGE`.
-    """
-    from ..structure import VST_DEFAULT
-
-    weight = (p.m_s + p.m_u) * G
-    if name.startswith("Fst_"):
-        return (0.01 * weight, 0.0, 100.0)
-    if name.startswith("vst_"):
-        return (VST_DEFAULT, 0.1, 100.0)
-    if name == "b_in":
-        return (p.m_u, 0.0, 10.0)
-    if name.startswith("gap_"):
-        return (max(w_rms, 1e-6), 0.0, 10.0)
-    if name == "tau_act":
-        return (TAU_ACT_REF, 0.0, TAU_ACT_MAX / TAU_ACT_REF)
-    if name == "g_act" and "g_act" in free:
-        return (1.0, *G_ACT_RANGE)
-    return None
-
-
 # --- the search ------------------------------------------------------------------------------
 
 #: The candidates of ``--model auto``, in the order tried (a candidate whose prerequisite is not
