@@ -7,11 +7,11 @@ import json
 
 import numpy as np
 import pytest
+from _extops import delay_row
 from scipy.signal import butter, freqz, sos2tf, sosfiltfilt
 
 from qcar_id.chain import ChannelChain, MeasurementChain
 from qcar_id.errors import RecordError
-from qcar_id.fit._extops import delay_row
 from qcar_id.importers.filters import LOWPASS_METHOD, LOWPASS_ORDER, derivative, lowpass
 from qcar_id.records import Record
 
@@ -179,3 +179,11 @@ def test_short_record_is_a_record_error():
     ch = MeasurementChain(FS, (ChannelChain("a_s", "a_s", 25.0, 0, None),), label="tiny")
     with pytest.raises(RecordError, match="tiny: channel a_s: 10 samples are too few to low-pass"):
         ch.apply(np.zeros((10, 1)))
+
+
+def test_delays_of_output_channels_only():
+    rec = _record(ATTRS)
+    ch = MeasurementChain.from_record(rec, ("a_s", "x_u"), delays=("a_s", "tau_w"), delay_samples=4)
+    assert [c.delay for c in ch.channels] == ["tau_a_s", None] and ch.delay_samples == 4
+    assert ch.delays == ("tau_a_s",) and not ch.is_identity
+    assert MeasurementChain.from_record(rec, ("x_u",), delays=("w",), delay_samples=4).delay_samples == 0
