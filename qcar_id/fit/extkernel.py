@@ -405,6 +405,7 @@ def kernel_problem(structure, names, ne, nh, substeps, channels, records, offset
             sims.append(Y)
         return float(cost), H, sims
 
+    final.evaluate = prob.evaluate  # (cost, J'e, J'J) at x: the score test (qcar_id.fit.score)
     return prob.solve, final, prob.compile_status
 
 
@@ -870,4 +871,5 @@ def chain_problem(structure, names, ne, nh, substeps, records, offsets, cvec, op
         cost, _, H, kept = prob.evaluate(x, keep=True)
         return float(cost), H, [Yc.T.copy() for Yc in kept]
 
+    final.evaluate = prob.evaluate  # (cost, J'e, J'J) at x: the score test (qcar_id.fit.score)
     return prob.solve, final, prob.compile_status

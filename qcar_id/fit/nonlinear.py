@@ -344,7 +344,7 @@ def delay_bracket(structure: ModelStructure, tau_hi: dict, dt: float) -> int:
 
 def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext_bounds=(),
                  ext_fixed=(), ext_free=(), substeps: int = SUBSTEPS,
-                 linear=None) -> ExtendedFitResult:
+                 linear=None, evaluate_start: bool = False) -> ExtendedFitResult:
     """Fit the linear car plus the extensions ``model`` to records, output error in time.
 
     Parameters
@@ -368,6 +368,10 @@ def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext
         Parameters held by default that are fitted: ``v_eps``.
     substeps : int
         RK4 steps per sample.
+    evaluate_start : bool
+        Solve nothing: return a dict of the cost, ``J'e`` and ``J'J`` at the start
+        (``names`` of the first parameters, ``x``, ``cost``, ``g``, ``H``, ``lb``, ``ub``,
+        ``n_obs``; scaled variables), for the score test (:mod:`qcar_id.fit.score`).
     linear : FitResult, optional
         The linear fit of these records with these options (``starts=1``), when the caller
         has it (:func:`~qcar_id.fit.compare.compare_structures`): used, not solved again,
@@ -489,6 +493,11 @@ def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext
     solve_one, final, evaluator = _problem(s0, th_names, fitted, held, scales, pref, prepared, recs,
                                            chains, brackets, options, offs, substeps)
     build_s = time.perf_counter() - t_build
+    if evaluate_start:  # no solve: cost, J'e and J'J at the start (qcar_id.fit.score)
+        cost, g, H = final.evaluate(xstart)[:3]
+        return {"names": list(PARAM_NAMES) + fitted, "x": xstart, "cost": float(cost), "g": g,
+                "H": H, "lb": lb, "ub": ub, "n_obs": sum(pp[1].size for pp in prepared),
+                "build_s": build_s}
     # multi-start: the start plus seeded Latin-hypercube points inside the parameters' bounds
     starts = [xstart]
     if options.starts > 1:

@@ -216,7 +216,8 @@ class SearchResult:
 
 
 def search_structure(train, heldout, options=None, *, candidates=LIBRARY, margin: float = MARGIN,
-                     workers: int = 1, progress=None, max_steps: int | None = None) -> SearchResult:
+                     workers: int = 1, progress=None, max_steps: int | None = None,
+                     order: str = "score") -> SearchResult:
     """Forward selection of extensions, ranked on held-out records.
 
     From the linear fit, each step fits every applicable candidate added to the best
@@ -242,6 +243,10 @@ def search_structure(train, heldout, options=None, *, candidates=LIBRARY, margin
         Called with one line per candidate fit done.
     max_steps : int, optional
         At most this many extensions.
+    order : {"score", "library"}
+        ``"score"``: each step's candidates are ranked first by the score test at the best
+        fit so far (:func:`~qcar_id.fit.score.score_candidates`, one sensitivity pass each),
+        fitted in that order, their scores kept in the path; ``"library"``: in the order given.
 
     Raises
     ------
@@ -265,6 +270,8 @@ def search_structure(train, heldout, options=None, *, candidates=LIBRARY, margin
         raise UsageError("the structure search needs held-out records (--validate)")
     if not (isinstance(workers, int) and workers >= 1):
         raise UsageError(f"--workers must be an integer >= 1, got {workers!r}")
+    if order not in ("score", "library"):
+        raise UsageError(f"search order must be 'score' or 'library', got {order!r}")
     if not (0 <= margin < 1):
         raise UsageError(f"the search margin must lie in [0, 1), got {margin!r}")
     check_heldout(train, heldout)
@@ -294,6 +301,15 @@ def search_structure(train, heldout, options=None, *, candidates=LIBRARY, margin
                 stopped = "no candidate left"
                 break
             ts = time.perf_counter()
+            scores = {}
+            if order == "score":
+                from .score import score_candidates
+
+                ranked = score_candidates(train, best_doc, cands, opts)
+                scores = {r["extension"]: r for r in ranked}
+                cands = [r["extension"] for r in ranked]
+                say(f"step {len(steps)}: score test: " + ", ".join(
+                    f"{r['extension']} {r['score']:.3g}" for r in ranked))
             step_opts = dataclasses.replace(opts, initial=best_doc)
             linear = lin if not current else None
             jobs = [(train, heldout, (*current, c), step_opts, linear) for c in cands]
@@ -308,6 +324,8 @@ def search_structure(train, heldout, options=None, *, candidates=LIBRARY, margin
                 for fut in as_completed(futs):
                     rows.append(_done(fut.result(), futs[fut], len(steps), say))
             fits_run += len(rows)
+            for r in rows:
+                r["score"] = scores.get(r["added"], {}).get("score")
             ok = [r for r in rows if r["success"] and r["heldout_mean"] is not None]
             cand_rows = [{k: v for k, v in r.items() if k != "doc"} for r in rows]
             if not ok:
@@ -327,6 +345,7 @@ def search_structure(train, heldout, options=None, *, candidates=LIBRARY, margin
                           "heldout": top["heldout"], "heldout_mean": top["heldout_mean"],
                           "aic": top["aic"], "bic": top["bic"],
                           "new_params": _new_params(best_doc, top["added"]),
+                          "score": top.get("score"),
                           "time_s": time.perf_counter() - ts, "candidates": cand_rows})
         else:
             stopped = f"at most {max_steps} extensions"
