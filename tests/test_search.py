@@ -120,5 +120,15 @@ def test_search_finds_the_hidden_structure(rig, tmp_path):
         assert steps[-1]["heldout"][c] <= 1.1 * true_row["heldout"][c], (c, steps[-1], true_row)
         # the linear fit visibly worse
         assert steps[0]["heldout"][c] > 2.0 * true_row["heldout"][c], (c, steps[0], true_row)
+    # the score test at the linear fit ranks a hidden extension first (no refit)
+    first = max(steps[1]["candidates"], key=lambda r: r["score"] or 0.0)
+    assert first["added"] in exts, steps[1]["candidates"]
+    if rig == "lag":  # validate names it at the linear fit, on the held-out run
+        from qcar_id.fit.score import suggest_extensions
+
+        lin = tmp_path / "lin.json"
+        assert CliRunner().invoke(app, ["fit", *map(str, train), "--wide", "--out", str(lin)]).exit_code == 0
+        rows = suggest_extensions(lin, [held], candidates=tuple(CANDIDATES[5:].split(",")))
+        assert rows[0]["extension"] == "actuator=lag" and rows[0]["p_value"] < 1e-6, rows
     # the path as a table on stdout
     assert "step" in res.stdout and steps[-1]["added"] in res.stdout

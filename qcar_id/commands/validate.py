@@ -19,6 +19,7 @@ def validate(
     csv: Path = typer.Option(None, "--csv", help="Write the table (record, channel, band: dB, %, fit %, white) as CSV."),
     plot: Path = typer.Option(None, "--plot", help="Draw measured vs simulated, the residual and both spectra (PNG/PDF/SVG)."),
     force: bool = typer.Option(False, "--force", help="Replace existing output files."),
+    suggest: bool = typer.Option(False, "--suggest", help="Name the two extensions most likely missing (score test at the fit on these records; docs/extensions.md)."),
 ) -> None:
     """Simulate a fitted model from each record's measured inputs and score it per channel and octave.
 
@@ -80,6 +81,10 @@ def validate(
         for path in (csv, plot):
             if path is not None:
                 typer.echo(f"wrote {path}")
+    if suggest:  # the score test of the search library at this fit (qcar_id.fit.score)
+        from ..fit.score import suggest_extensions, suggestion_line
+
+        typer.echo(suggestion_line(suggest_extensions(fit, recs)), err=json_)
 
 
 def _is_fit_file(path: Path) -> bool:
