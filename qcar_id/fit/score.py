@@ -112,7 +112,7 @@ def suggest_extensions(fit, records, *, top: int = 2, candidates=None) -> list[d
     from pathlib import Path
 
     from .options import FitOptions
-    from .search import LIBRARY, _applicable
+    from .search import LIBRARY, _applicable, parse_auto
 
     doc = fit if isinstance(fit, dict) else json.loads(Path(str(fit)).read_text(encoding="utf-8"))
     prov = (doc.get("provenance") or {}).get("options") or {}
@@ -120,7 +120,8 @@ def suggest_extensions(fit, records, *, top: int = 2, candidates=None) -> list[d
                       detrend=bool(prov.get("detrend", False)), wide=bool(prov.get("wide", False)))
     current = tuple((doc.get("model") or {}).get("extensions") or ())
     recs = list(records)
-    cands = [c for c in (candidates or LIBRARY) if _applicable(c, current, recs, opts.channels)]
+    lib = parse_auto("auto:" + ",".join(candidates)) if candidates else LIBRARY
+    cands = [c for c in lib if _applicable(c, current, recs, opts.channels)]
     return score_candidates(recs, {k: v for k, v in doc.items() if k != "search"}, cands, opts)[:top]
 
 
