@@ -132,3 +132,17 @@ def test_search_finds_the_hidden_structure(rig, tmp_path):
         assert rows[0]["extension"] == "actuator=lag" and rows[0]["p_value"] < 1e-6, rows
     # the path as a table on stdout
     assert "step" in res.stdout and steps[-1]["added"] in res.stdout
+
+
+def test_ctrl_c_stops_the_search_and_its_workers(tmp_path):
+    """Ctrl-C while a step's candidates are fitted in two worker processes: exit 130 within
+    5 s, nothing written."""
+    from test_interrupts import DATA, _check, _interrupt
+
+    rig = DATA / "search_rig"
+    out = tmp_path / "best.json"
+    rc, err, waited = _interrupt(
+        ["fit", str(rig / "train1.h5"), str(rig / "train2.h5"), "--model",
+         "auto:friction=unsprung,actuator=lag,inerter", "--validate", str(rig / "heldout.h5"),
+         "--wide", "--workers", "2", "--out", str(out)], "score test", tmp_path)
+    _check(rc, err, waited, [out, tmp_path / "best.search.png"], cwd=tmp_path)

@@ -349,6 +349,13 @@ def search_structure(train, heldout, options=None, *, candidates=LIBRARY, margin
                           "time_s": time.perf_counter() - ts, "candidates": cand_rows})
         else:
             stopped = f"at most {max_steps} extensions"
+    except KeyboardInterrupt:  # Ctrl-C: stop the workers' fits too, at once
+        if pool is not None:
+            for proc in list((getattr(pool, "_processes", None) or {}).values()):
+                proc.terminate()
+            pool.shutdown(wait=False, cancel_futures=True)
+            pool = None
+        raise
     finally:
         if pool is not None:
             pool.shutdown(wait=True, cancel_futures=True)
