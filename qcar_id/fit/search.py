@@ -128,7 +128,8 @@ class SearchResult:
 
     ``steps[i]``: ``step``, ``added`` (None for the linear start), ``extensions``,
     ``heldout`` (channel to the mean Eq. 5.2 % over the held-out records), ``heldout_mean``,
-    ``aic``, ``bic``, ``new_params`` (name to ``value`` and ``ci95``, SI), ``time_s`` (the
+    ``aic``, ``bic``, ``score`` (the score test of the added extension before its fit, or
+    None), ``new_params`` (name to ``value`` and ``ci95``, SI), ``time_s`` (the
     step's wall time) and ``candidates`` (every fit of the step, as the steps, without the
     fit documents).
     """
@@ -181,7 +182,8 @@ class SearchResult:
         head = "".join(f"{c + ' %':>9}" for c in chans)
         lines = [f"structure search: {self.fits_run} fits, {self.total_s:.1f} s; margin "
                  f"{100 * self.margin:g} % of the held-out error", "",
-                 f"{'step':<5}{'added':<22}{head}{'AIC':>12}{'BIC':>12}{'time s':>8}  new parameters"]
+                 f"{'step':<5}{'added':<22}{head}{'AIC':>12}{'BIC':>12}{'score':>9}{'time s':>8}"
+                 "  new parameters"]
         for s in self.steps:
             held = "".join(f"{s['heldout'].get(c, float('nan')):>9.3f}" for c in chans)
             par = ", ".join(f"{n}={v['value']:.4g}" + (f"+-{v['ci95']:.2g}" if v["ci95"] is not None
@@ -189,8 +191,9 @@ class SearchResult:
                             for n, v in s["new_params"].items())
             aic = f"{s['aic']:.1f}" if s["aic"] is not None else "-"
             bic = f"{s['bic']:.1f}" if s["bic"] is not None else "-"
+            sc = f"{s['score']:.3g}" if s.get("score") is not None else "-"
             lines.append(f"{s['step']:<5}{s['added'] or 'linear':<22}{held}{aic:>12}{bic:>12}"
-                         f"{s['time_s']:>8.1f}  {par}")
+                         f"{sc:>9}{s['time_s']:>8.1f}  {par}")
         lines += ["", f"best: {'+'.join(self.extensions) or 'linear'} ({self.stopped})"]
         return "\n".join(lines)
 
