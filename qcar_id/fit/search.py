@@ -273,6 +273,8 @@ def search_structure(train, heldout, options=None, *, candidates=LIBRARY, margin
         raise UsageError("the structure search needs held-out records (--validate)")
     if not (isinstance(workers, int) and workers >= 1):
         raise UsageError(f"--workers must be an integer >= 1, got {workers!r}")
+    if options.domain != "time":
+        raise UsageError("--model auto fits the time domain only; drop --domain frequency")
     if order not in ("score", "library"):
         raise UsageError(f"search order must be 'score' or 'library', got {order!r}")
     if not (0 <= margin < 1):
