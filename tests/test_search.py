@@ -124,7 +124,7 @@ def test_search_finds_the_hidden_structure(rig, tmp_path):
     first = max(steps[1]["candidates"], key=lambda r: r["score"] or 0.0)
     assert first["added"] in exts, steps[1]["candidates"]
     if rig == "lag":  # validate names it at the linear fit, on the held-out run
-        from qcar_id.fit.score import suggest_extensions
+        from qcar_id.fit.search import suggest_extensions
 
         lin = tmp_path / "lin.json"
         assert CliRunner().invoke(app, ["fit", *map(str, train), "--wide", "--out", str(lin)]).exit_code == 0

@@ -82,7 +82,8 @@ def validate(
             if path is not None:
                 typer.echo(f"wrote {path}")
     if suggest:  # the score test of the search library at this fit (qcar_id.fit.score)
-        from ..fit.score import suggest_extensions, suggestion_line
+        from ..fit.score import suggestion_line
+        from ..fit.search import suggest_extensions
 
         typer.echo(suggestion_line(suggest_extensions(fit, recs)), err=json_)
 

@@ -100,31 +100,6 @@ def _chi2_sf(x: float, k: int) -> float:
     return v if math.isfinite(v) else 0.0
 
 
-def suggest_extensions(fit, records, *, top: int = 2, candidates=None) -> list[dict]:
-    """The ``top`` candidate extensions of the search library with the largest score at the
-    fit ``fit`` (a fit file, or its document) on ``records`` (``validate --suggest``).
-
-    Candidates are :data:`qcar_id.fit.search.LIBRARY` (or ``candidates``) that apply to the
-    fit's structure and the records; the fit's channels, offsets and bounds are its own.
-    Returns the rows of :func:`score_candidates`, largest score first.
-    """
-    import json
-    from pathlib import Path
-
-    from .options import FitOptions
-    from .search import LIBRARY, _applicable, parse_auto
-
-    doc = fit if isinstance(fit, dict) else json.loads(Path(str(fit)).read_text(encoding="utf-8"))
-    prov = (doc.get("provenance") or {}).get("options") or {}
-    opts = FitOptions(channels=tuple(prov.get("channels") or ("a_s", "a_u")),
-                      detrend=bool(prov.get("detrend", False)), wide=bool(prov.get("wide", False)))
-    current = tuple((doc.get("model") or {}).get("extensions") or ())
-    recs = list(records)
-    lib = parse_auto("auto:" + ",".join(candidates)) if candidates else LIBRARY
-    cands = [c for c in lib if _applicable(c, current, recs, opts.channels)]
-    return score_candidates(recs, {k: v for k, v in doc.items() if k != "search"}, cands, opts)[:top]
-
-
 def suggestion_line(rows) -> str:
     """``try actuator=lag (score 312, p 1e-70), then friction=unsprung (...)``."""
     if not rows or rows[0]["score"] <= 0:

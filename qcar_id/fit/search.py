@@ -377,3 +377,28 @@ def _done(row, cand, step, say):
     say(f"step {step}: + {cand:<20} held-out {_fmt(row['heldout'])}"
         f"{'' if row['success'] else '  (not converged)'}  ({row['time_s']:.1f} s)")
     return row
+
+
+def suggest_extensions(fit, records, *, top: int = 2, candidates=None) -> list[dict]:
+    """The ``top`` candidate extensions of the search library with the largest score at the
+    fit ``fit`` (a fit file, or its document) on ``records`` (``validate --suggest``).
+
+    Candidates are :data:`qcar_id.fit.search.LIBRARY` (or ``candidates``) that apply to the
+    fit's structure and the records; the fit's channels, offsets and bounds are its own.
+    Returns the rows of :func:`score_candidates`, largest score first.
+    """
+    import json
+    from pathlib import Path
+
+    from .options import FitOptions
+    from .score import score_candidates
+
+    doc = fit if isinstance(fit, dict) else json.loads(Path(str(fit)).read_text(encoding="utf-8"))
+    prov = (doc.get("provenance") or {}).get("options") or {}
+    opts = FitOptions(channels=tuple(prov.get("channels") or ("a_s", "a_u")),
+                      detrend=bool(prov.get("detrend", False)), wide=bool(prov.get("wide", False)))
+    current = tuple((doc.get("model") or {}).get("extensions") or ())
+    recs = list(records)
+    lib = parse_auto("auto:" + ",".join(candidates)) if candidates else LIBRARY
+    cands = [c for c in lib if _applicable(c, current, recs, opts.channels)]
+    return score_candidates(recs, {k: v for k, v in doc.items() if k != "search"}, cands, opts)[:top]
