@@ -12,7 +12,8 @@ from typing import Any
 
 from .errors import OutputError, OutputExistsError, QcarIdError, UsageError
 
-__all__ = ["all_or_none", "atomic_path", "check_output", "check_output_folder", "output_folder", "dumps", "pyplot", "save_figure", "sha256_file",
+__all__ = ["all_or_none", "atomic_path", "check_output", "check_output_folder", "file_kind",
+           "output_folder", "wrong_kind", "dumps", "pyplot", "save_figure", "sha256_file",
            "write_text_atomic"]
 
 
@@ -304,6 +305,76 @@ def pyplot():
     import matplotlib.pyplot as plt
 
     return plt
+
+
+#: What :func:`file_kind` calls each kind of file, for "X is a record, not a ..." messages.
+KINDS = {"record": "a record (HDF5)", "fit": "a fit result (JSON)",
+         "params": "a parameter file (JSON)", "json": "a JSON file", "map": "a channel map (TOML)",
+         "table": "a text table", "mat": "a MATLAB file", "image": "an image",
+         "pdf": "a PDF document", "binary": "a binary file"}
+
+
+def file_kind(path: str | Path) -> str | None:
+    """The kind of file ``path`` is, from its first bytes: a key of :data:`KINDS` (``"record"``
+    for HDF5, ``"fit"`` for a ``qcar-id.fit/1`` JSON, ``"params"``, ``"table"``, ...), or
+    ``None`` when it cannot be read or is empty.  Reads at most 64 KiB (a JSON document
+    longer than that is told from its first key)."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(1 << 16)
+    except OSError:
+        return None
+    if not head:
+        return None
+    if head.startswith(b"\x89HDF\r\n\x1a\n"):
+        return "record"
+    if head.startswith(b"MATLAB"):
+        return "mat"
+    if head.startswith((b"\x89PNG", b"GIF8", b"\xff\xd8\xff")) or head[:5] == b"<?xml" \
+            and b"<svg" in head:
+        return "image"
+    if head.startswith(b"%PDF"):
+        return "pdf"
+    if head.startswith((b"\xff\xfe", b"\xfe\xff", b"\xef\xbb\xbf")):
+        head = head.decode("utf-16" if head[:2] in (b"\xff\xfe", b"\xfe\xff") else "utf-8-sig",
+                           "replace").encode()
+    if b"\x00" in head:
+        return "binary"
+    text = head.decode("utf-8", "replace").lstrip()
+    import re
+
+    toml_table = re.match(r"\[\[?[A-Za-z_\"][^\]\n]*\]\]?[ \t]*(#[^\n]*)?\r?\n", text)
+    if text.startswith("{") or (text.startswith("[") and toml_table is None
+                                and _parses_as_json(head)):
+        if '"qcar-id.fit/' in text[:4096] or '"solver"' in text[:4096]:
+            return "fit"
+        if '"parameters"' in text[:4096] or '"m_s"' in text[:4096]:
+            return "params"
+        return "json"
+    lines = [ln.strip() for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+    if lines and any(ln.startswith("[") and ln.endswith("]") for ln in lines[:20]) and \
+            any(" = " in ln or ln.split("=")[0].strip().isidentifier() for ln in lines[:20] if "=" in ln):
+        return "map"
+    return "table"
+
+
+def _parses_as_json(head: bytes) -> bool:
+    try:
+        json.loads(head)
+    except ValueError:
+        return False
+    return True
+
+
+def wrong_kind(path: str | Path, want: str, *, allowed: tuple[str, ...]) -> str | None:
+    """``"run1.h5 is a record, not a fit or parameter file"`` when ``path`` is a file of a
+    kind (:func:`file_kind`) not in ``allowed``; ``None`` when it is one of them or its kind
+    cannot be told."""
+    kind = file_kind(path)
+    if kind is None or kind in allowed:
+        return None
+    what = KINDS[kind].split(" (")[0]
+    return f"{path} is {what}, not {want}"
 
 
 def _default(obj: Any):

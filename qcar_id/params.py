@@ -218,6 +218,11 @@ def load_params(spec: str | Path | QuarterCarParams | dict) -> QuarterCarParams:
         raise ParameterError(
             f"{text}: neither a parameter preset ({', '.join(sorted(PRESETS))}) nor an existing file"
         )
+    from ._io import wrong_kind
+
+    wrong = wrong_kind(path, "a fit or parameter file", allowed=("fit", "params", "json"))
+    if wrong is not None:  # a record where the fit belongs: say so, not "byte 0x89"
+        raise ParameterError(wrong)
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError) as exc:

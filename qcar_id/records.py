@@ -208,6 +208,13 @@ def _open(path: Path):
     with open(path, "rb") as fh:
         head = fh.read(8)
     if head != b"\x89HDF\r\n\x1a\n" and not h5py.is_hdf5(str(path)):
+        from ._io import wrong_kind
+
+        wrong = wrong_kind(path, "a record", allowed=("record", "binary"))
+        if wrong is not None:  # a fit, a CSV where the record belongs: name what it is
+            hint = "; make a record with qcar-id import" if "text table" in wrong \
+                or "MATLAB" in wrong else ""
+            raise RecordError(f"{wrong} (not an HDF5 file){hint}")
         raise RecordError(f"{path}: not an HDF5 file (no HDF5 signature)")
     try:
         return h5py.File(path, "r")

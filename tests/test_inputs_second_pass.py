@@ -251,3 +251,29 @@ def test_a_numerical_warning_is_one_clean_note_once():
                      "a result may hold inf or nan"], lines
     # restored after the command
     assert not isinstance(getattr(warnings.showwarning, "__self__", None), _clean_warnings)
+
+
+# --- item 8: a file of the wrong kind is named as what it is ------------------------------
+
+def test_a_record_where_the_fit_belongs_is_named_a_record(tmp_path):
+    rec, other = str(DATA / "rig_random.h5"), str(DATA / "clean_random.h5")
+    _one_line(runner.invoke(app, ["validate", rec, other]), 3,
+              f"{rec} is a record, not a fit or parameter file")
+    _one_line(runner.invoke(app, ["evaluate", rec, "--params", other]), 3,
+              f"{other} is a record, not a fit or parameter file")
+    _one_line(runner.invoke(app, ["fit", rec, "--initial", other]), 3, "is a record, not a fit")
+    toml = str(DATA / "rig_csv" / "rig.toml")
+    _one_line(runner.invoke(app, ["simulate", "random", str(tmp_path / "x.h5"), "--params",
+                                  toml]), 3, f"{toml} is a channel map, not a fit or parameter")
+
+
+def test_a_fit_or_a_table_where_the_record_belongs_is_named(tmp_path):
+    fitted = tmp_path / "fit.json"
+    fitted.write_text('{"schema": "qcar-id.fit/1", "parameters": {}}')
+    _one_line(runner.invoke(app, ["fit", str(fitted)]), 3,
+              f"{fitted} is a fit result, not a record")
+    _one_line(runner.invoke(app, ["evaluate", str(RUN1)]), 3,
+              f"{RUN1} is a text table, not a record", "qcar-id import")
+    _one_line(runner.invoke(app, ["import", str(RUN1), "-o", str(tmp_path / "r.h5"), "--config",
+                                  str(DATA / "rig_random.h5")]), 3,
+              "rig_random.h5 is a record, not a TOML channel map")

@@ -208,6 +208,11 @@ def load_map(path: str | Path) -> ChannelMap:
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: no such channel-map file")
+    from .._io import wrong_kind
+
+    wrong = wrong_kind(path, "a TOML channel map", allowed=("map", "table", "binary"))
+    if wrong is not None:  # a record or a fit given as --config
+        raise InputError(wrong)
     try:
         doc = tomllib.loads(path.read_text(encoding="utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
