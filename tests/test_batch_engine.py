@@ -33,7 +33,7 @@ from qcar_id.batch import (
     run_job,
 )
 from qcar_id.cli import app
-from qcar_id.errors import OutputExistsError, UsageError
+from qcar_id.errors import InputError, OutputExistsError
 from qcar_id.params import QuarterCarParams
 from qcar_id.records import Record, read_record, write_records
 from qcar_id.simulate import RandomSettings, random_record
@@ -83,9 +83,10 @@ def test_expand_inputs_folders_globs_duplicates(recs):
     assert sorted(names) == sorted(["good0.h5", "good1.h5", "good2.h5", "two.h5", "truncated.h5",
                                     "notes.h5", "no_w.h5"])
     assert len(names) == len(set(names))
-    with pytest.raises(UsageError, match="no such file"):
+    # a missing input is exit 3 in a batch as in `qcar-id fit` (issue 24 item 11)
+    with pytest.raises(InputError, match="no such file"):
         expand_inputs([str(recs / "missing.h5")])
-    with pytest.raises(UsageError, match="matches no file"):
+    with pytest.raises(InputError, match="matches no file"):
         expand_inputs([str(recs / "zz*.h5")])
 
 

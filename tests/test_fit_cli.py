@@ -185,7 +185,10 @@ def test_multistart_with_an_overflowing_start_is_quiet_and_says_so(rec_path):
     # a log file gets one line per finished start (no CasADi NaN lines, no \r redraws)
     lines = [ln for ln in proc.stderr.splitlines() if not ln.startswith(("note: ", "warning: "))]
     assert "\r" not in proc.stderr and len(lines) == 4, proc.stderr
-    assert all(ln.startswith(f"fit: start {k}/4 done: ") for k, ln in enumerate(lines, 1))
+    # the overflowing start is "failed", not "done ... cost 0.000e+00" (issue 24 item 12)
+    assert all(ln.startswith(f"fit: start {k}/4 {'failed' if k == 2 else 'done'}: ")
+               for k, ln in enumerate(lines, 1)), lines
+    assert "cost 0.000e+00" not in proc.stderr
     assert "multi-start: 4 starts, 3 converged" in proc.stdout
     # the note is the report's, on stderr: stdout holds results only
     assert "note: start 2 of 4: the model's response overflows" in proc.stderr

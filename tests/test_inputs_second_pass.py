@@ -67,7 +67,8 @@ def test_an_output_that_cannot_be_written_is_one_line_before_the_work(tmp_path, 
 
 
 @pytest.mark.parametrize("kind", ["long", "under_file", "proc"])
-def test_report_checks_its_folder_before_the_first_section(tmp_path, kind):
+def test_report_checks_its_folder_before_the_first_section(tmp_path, monkeypatch, kind):
+    monkeypatch.chdir(ROOT)  # the default --data, datasets/rig_random.h5
     out = _outputs(tmp_path)[kind].with_suffix("")
     res = runner.invoke(app, ["report", "--out", str(out), "--no-sweep"])
     _one_line(res, 2, out.name[:40])
@@ -277,3 +278,81 @@ def test_a_fit_or_a_table_where_the_record_belongs_is_named(tmp_path):
     _one_line(runner.invoke(app, ["import", str(RUN1), "-o", str(tmp_path / "r.h5"), "--config",
                                   str(DATA / "rig_random.h5")]), 3,
               "rig_random.h5 is a record, not a TOML channel map")
+
+
+# --- items 10, 12, 13, 15, 11 -------------------------------------------------------------
+
+@pytest.mark.parametrize("args, words", [
+    (["validate", "thesis", "R", "--detrend", "--no-detrend"], ("--detrend", "--no-detrend")),
+    (["evaluate", str(DATA / "sweep.h5"), "--steady-state", "--from-rest"],
+     ("--steady-state", "--from-rest")),
+    (["evaluate", "R", "--road", "iso8608"], ("--road", "--estimator kalman")),
+    (["evaluate", "R", "--lag", "0.1"], ("--lag", "--estimator kalman")),
+    (["fit", "R", "--domain", "frequency", "--hold", "tustin"], ("--hold", "frequency")),
+    (["import", str(RUN1), "-o", "o.h5", "--map", "a_s=acc_body_g", "--map", "a_u=acc_body_g",
+      "--map", "w=actuator_mm"], ("acc_body_g", "a_s and a_u")),
+])
+def test_conflicting_options_are_a_usage_error(tmp_path, monkeypatch, args, words):
+    monkeypatch.chdir(tmp_path)
+    res = runner.invoke(app, [str(DATA / "rig_random.h5") if a == "R" else a for a in args])
+    _one_line(res, 2, *words)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_kalman_options_with_the_kalman_estimator_still_work():
+    res = runner.invoke(app, ["evaluate", str(DATA / "rig_random.h5"), "--estimator", "kalman",
+                              "--road", "iso8608", "--json"])
+    assert res.exit_code == 0, res.output
+
+
+def test_the_readme_outputs_in_the_checkout_are_ignored_by_git():
+    import re
+    import shutil
+
+    if shutil.which("git") is None or not (ROOT / ".git").exists():
+        pytest.skip("not a git checkout")
+    readme = (ROOT / "README.md").read_text()
+    blocks = re.findall(r"```bash\n(.*?)```", readme, flags=re.S)
+    outs = {m for b in blocks for m in re.findall(r"(?:--out|-o) (\S+)", b)
+            if not m.startswith(("$", "/", '"'))}
+    assert {"fit.json", "run1.h5", "run1_fit.json"} <= outs, outs
+    for name in sorted(outs):
+        r = subprocess.run(["git", "check-ignore", "-q", name], cwd=ROOT)
+        assert r.returncode == 0, f"{name}: written by the README, not ignored by git"
+
+
+def test_a_utf16_csv_is_read_as_text(tmp_path):
+    import h5py
+    import numpy as np
+
+    text = RUN1.read_text()
+    outs = []
+    for enc, raw in (("bom", text.encode("utf-16")), ("le", text.encode("utf-16-le")),
+                     ("be", b"\xfe\xff" + text.encode("utf-16-be"))):
+        src = tmp_path / f"{enc}.csv"
+        src.write_bytes(raw)
+        out = tmp_path / f"{enc}.h5"
+        res = runner.invoke(app, ["import", str(src), "-o", str(out), *MAP])
+        assert res.exit_code == 0, res.output
+        with h5py.File(out) as f:
+            outs.append(np.asarray(f["a_s"]))
+    ref = tmp_path / "ref.h5"
+    assert runner.invoke(app, ["import", str(RUN1), "-o", str(ref), *MAP]).exit_code == 0
+    with h5py.File(ref) as f:
+        for a in outs:
+            np.testing.assert_array_equal(a, f["a_s"])
+
+
+def test_report_checks_the_sweep_before_the_first_section(tmp_path, monkeypatch):
+    monkeypatch.chdir(ROOT)  # the default --data, datasets/rig_random.h5
+    res = runner.invoke(app, ["report", "--sweep", str(DATA / "rig_random.h5"), "--quick",
+                              "--out", str(tmp_path / "rep")])
+    _one_line(res, 3, "rig_random.h5", "not a sine")
+    assert "done" not in res.stderr and not (tmp_path / "rep").exists()
+
+
+@pytest.mark.parametrize("cmd", [["fit"], ["batch", "fit"], ["batch", "evaluate"],
+                                 ["batch", "info"]])
+def test_a_missing_file_is_exit_3_in_a_batch_as_in_fit(tmp_path, cmd):
+    extra = ["-o", str(tmp_path / "b")] if cmd[0] == "batch" else []
+    _one_line(runner.invoke(app, [*cmd, str(tmp_path / "nope.h5"), *extra]), 3, "nope.h5")

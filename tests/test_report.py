@@ -207,5 +207,11 @@ def test_report_outside_the_checkout_leaves_out_the_default_sweep(tmp_path, inpu
     assert "report: estimator done" in r.stderr  # a line per section off a terminal
     md = (tmp_path / "rep" / "report.md").read_text()
     assert md.startswith("# qcar-id report: your record rig.h5")
-    assert "## 3. Frequency response" not in md and "### 4.1 Your record" in md
+    assert "Frequency response" not in md
+    # the sections numbered as rendered, 1, 2, 3 ... (issue 24 item 13: was 1, 4, 5)
+    import re
+
+    tops = [int(m) for m in re.findall(r"^## (\d+)\. ", md, flags=re.M)]
+    assert tops == list(range(1, len(tops) + 1)), tops
+    assert "## 2. Disturbance estimator" in md and "### 2.1 Your record" in md
     assert "synthetic rig record" not in md

@@ -55,7 +55,7 @@ def expand_inputs(inputs: Iterable[str | os.PathLike]) -> list[Path]:
     UsageError
         A path that does not exist, or a glob or folder that matches no file.
     """
-    from ..errors import UsageError
+    from ..errors import InputError, UsageError
 
     out: list[Path] = []
     seen: set[Path] = set()
@@ -81,11 +81,11 @@ def expand_inputs(inputs: Iterable[str | os.PathLike]) -> list[Path]:
         elif _GLOB_CHARS & set(s):
             found = sorted(Path(f) for f in glob.glob(s, recursive=True) if Path(f).is_file())
             if not found:
-                raise UsageError(f"{s}: pattern matches no file")
+                raise InputError(f"{s}: pattern matches no file")  # exit 3, as fit's
             for f in found:
                 add(f)
         else:
-            raise UsageError(f"{s}: no such file or folder")
+            raise InputError(f"{s}: no such file or folder")  # exit 3, as `qcar-id fit`'s
     if not out:
         raise UsageError("no record files given")
     return out

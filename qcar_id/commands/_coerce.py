@@ -256,6 +256,30 @@ def install(cmd, *, subcommands: bool = True) -> None:
             conv = converter(p)
             if conv is not None:
                 p._runtime_param = _Ranged(conv)
+    _refuse_both_flags(cmd)
     if subcommands:
         for sub in getattr(cmd, "commands", {}).values():
             install(sub)
+
+
+def _refuse_both_flags(cmd) -> None:
+    """``--detrend --no-detrend`` on one command line is a usage error, not "the last wins"
+    (the user meant one of them, and which is not known)."""
+    pairs = [(p, tuple(p.opts), tuple(p.secondary_opts)) for p in getattr(cmd, "params", ())
+             if getattr(p, "is_flag", False) and getattr(p, "secondary_opts", None)]
+    if not pairs or getattr(cmd, "_qcar_id_flags", False):
+        return
+    parse = cmd.parse_args
+
+    def parse_args(ctx, args):
+        head = args[:args.index("--")] if "--" in args else args
+        for p, on, off in pairs:
+            if any(a in on for a in head) and any(a in off for a in head):
+                import typer
+
+                raise typer.BadParameter(f"{on[0]} and {off[0]} both given; give one", ctx=ctx,
+                                         param=p)
+        return parse(ctx, args)
+
+    cmd.parse_args = parse_args
+    cmd._qcar_id_flags = True

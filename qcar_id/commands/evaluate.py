@@ -49,6 +49,22 @@ def estimator_settings(integrator, break_hz, zeta, highpass, hp_hz, hp_zeta, pre
                              far_pole_factor=far_pole or None)
 
 
+def kalman_only_given(ctx, estimator: str, compare: bool) -> None:
+    """Refuse a Kalman option (its help starts "Kalman") given on the command line without
+    the Kalman estimator: it would be ignored, silently (``--smooth`` is refused the same
+    way by the library)."""
+    from ..errors import UsageError
+
+    if estimator == "kalman" or compare or ctx is None:
+        return
+    for p in ctx.command.params:
+        src = ctx.get_parameter_source(p.name)
+        if (p.help or "").startswith("Kalman") and src is not None \
+                and src.name == "COMMANDLINE" and p.name != "smooth":
+            raise UsageError(f"{p.opts[0]} applies to the Kalman estimator: add --estimator "
+                             "kalman or --compare")
+
+
 def kalman_options(road, road_band, road_order, road_f0, road_zeta, iso_class, speed, road_rms,
                    fd, fd_hz, fd_rms, noise_a_s, noise_a_u, bias, static_load, lag) -> dict:
     """The Kalman options dict of :func:`qcar_id.estimator.kalman.settings_from_options`
@@ -96,6 +112,7 @@ STATIC_LOAD = typer.Option(None, "--static-load", help="Static wheel load for th
 
 
 def evaluate(
+    ctx: typer.Context,
     data: Path = typer.Argument(..., help="Record file (HDF5) with a_s, a_u and what to score against."),
     params: str = PARAMS,
     group: str = typer.Option(None, "--group", help="Record group, when the file holds several."),
@@ -152,6 +169,7 @@ def evaluate(
         if findings:
             typer.echo(checks_report(findings), err=True)
 
+    kalman_only_given(ctx, estimator, compare)
     settings = estimator_settings(integrator, break_hz, zeta, highpass, hp_hz, hp_zeta, prewarp,
                                   far_pole)
     kalman = kalman_options(road, road_band, road_order, road_f0, road_zeta, iso_class, speed,

@@ -52,6 +52,17 @@ MAX_ITER = typer.Option(200, "--max-iter", help="IPOPT iteration limit per start
 from .compare_models import COMPARE_MODELS, VALIDATE  # noqa: E402  (fit --compare-models)
 
 
+def _one_domain(ctx, domain: str) -> None:
+    """Refuse an option of the other domain given on the command line (it would be ignored):
+    ``--hold`` belongs to the time domain."""
+    from ..errors import UsageError
+
+    src = ctx.get_parameter_source("hold") if ctx is not None else None
+    if domain == "frequency" and src is not None and src.name == "COMMANDLINE":
+        raise UsageError("--hold is the time domain's input hold; drop it with --domain "
+                         "frequency (the frequency domain uses the exact model at DFT bins)")
+
+
 def fit(
     ctx: typer.Context,
     data: list[Path] = typer.Argument(..., help="Record file(s) (HDF5); several are fitted jointly."),
@@ -90,6 +101,7 @@ def fit(
 
     # refuse an output that cannot be written before fitting
     check_outputs(("--out", out), ("--plot", plot), force=force)
+    _one_domain(ctx, domain)
     if compare_models:  # several structures, ranked on --validate (commands/compare_models.py)
         from .compare_models import run_compare_models
 

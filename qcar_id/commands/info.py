@@ -44,5 +44,6 @@ def _not_a_record(file: Path, exc: Exception) -> Exception:
     what = describe_foreign(file)
     if what is None:
         return exc
-    return RecordError(f"{exc}; it holds {what}; make a record with 'qcar-id import {file} -o OUT.h5 "
+    head = str(exc).split("; make a record with qcar-id import")[0]  # said in full below
+    return RecordError(f"{head}; it holds {what}; make a record with 'qcar-id import {file} -o OUT.h5 "
                        "--map CHANNEL=NAME ...' (see 'qcar-id import --help')")

@@ -496,8 +496,13 @@ def fit_records(records: list[Record] | Record, options: FitOptions = FitOptions
                      "eval_s": h.t_eval, "start": z0, "evaluated": h.evaluated_at(x),
                      "residuals": h.residuals_at(x)})
         if log_starts:
-            sys.stderr.write(f"fit: start {si + 1}/{len(starts)} done: {st.get('return_status')}, "
-                             f"cost {f:.3e}, {wall:.1f} s\n")
+            # a start IPOPT could not evaluate has no cost (it reads 0): "failed", not "cost 0"
+            sys.stderr.write(
+                f"fit: start {si + 1}/{len(starts)} failed: {st.get('return_status')} (the "
+                f"model overflows at its start point; not solved), {wall:.1f} s\n"
+                if st.get("return_status") == "Invalid_Number_Detected" else
+                f"fit: start {si + 1}/{len(starts)} done: {st.get('return_status')}, "
+                f"cost {f:.3e}, {wall:.1f} s\n")
             sys.stderr.flush()
     done()
     ok = [r for r in runs if r["stats"].get("success")]

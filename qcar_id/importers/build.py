@@ -268,6 +268,14 @@ def import_record(
             raise InputError(f"channel {ch}: give column (--map {ch}=NAME) or derive")
     located: dict[str, tuple[int, Column]] = {
         ch: b.locate(s) for ch, s in specs.items() if s.column is not None}
+    twice: dict[tuple[int, str], list[str]] = {}
+    for ch, (i, c) in located.items():
+        twice.setdefault((i, c.name), []).append(ch)
+    for (i, name), chans in twice.items():
+        if len(chans) > 1:  # one sensor cannot be two channels: a typo in the map
+            raise UsageError(f"column {name!r} of {tables[i].path} is mapped to "
+                             f"{' and '.join(chans)}; map each column to one channel (--map, "
+                             "[channels] in the map)")
     used = {(i, c.name) for i, c in located.values()}
     by_name: list[str] = []
     for ch in CHANNELS:  # columns named like a channel map themselves

@@ -67,6 +67,22 @@ def _numeric_row(line: str, delim: str | None) -> int:
 
 def _decode(path: Path) -> str:
     raw = path.read_bytes()
+    # Windows tools (Excel's "Unicode text", PowerShell) write UTF-16 with a byte-order mark;
+    # without one, a text of ASCII digits has every other byte zero
+    if raw.startswith((b"\xff\xfe", b"\xfe\xff")):
+        enc = "utf-16"
+    elif len(raw) >= 4 and raw[1:4096:2].count(0) > 0.9 * len(raw[1:4096:2]) and 0 not in raw[0:4096:2]:
+        enc = "utf-16-le"
+    elif len(raw) >= 4 and raw[0:4096:2].count(0) > 0.9 * len(raw[0:4096:2]) and 0 not in raw[1:4096:2]:
+        enc = "utf-16-be"
+    else:
+        enc = None
+    if enc is not None:
+        try:
+            return raw.decode(enc)
+        except UnicodeDecodeError as exc:
+            raise InputError(f"{path}: cannot read: a UTF-16 text ({enc}) with a bad byte at "
+                             f"{exc.start}") from None
     if b"\x00" in raw[:4096]:
         raise InputError(f"{path}: cannot read: binary file of a format qcar-id does not import "
                          "(text tables, MATLAB .mat, NI .tdms, ASAM MDF .mdf/.mf4, HDF5)")

@@ -128,7 +128,29 @@ def _sections(doc: Document, rec: Record, opts: ReportOptions, scratch: Path,
             figs += render_montecarlo(doc, mc, scratch)
             numbers["montecarlo"] = mc.to_dict()
     render_reproduce(doc, opts)
+    _number_sections(doc)
     return numbers, figs
+
+
+def _number_sections(doc: Document) -> None:
+    """Number the sections 1, 2, 3 ... in the order they were rendered (each section writes
+    its number of the full report: without the sweep, "4." would follow "2."), and their
+    subsections ``N.k`` with them."""
+    import re
+
+    n, new = 0, None
+    for i, b in enumerate(doc.blocks):
+        if b[0] != "h":
+            continue
+        m = re.match(r"(\d+)\.(\d+)?\s", b[2])
+        if m is None:
+            continue
+        if b[1] == 2 and m.group(2) is None:
+            n += 1
+            new = n
+            doc.blocks[i] = ("h", b[1], f"{n}. {b[2][m.end():]}")
+        elif m.group(2) is not None and new is not None:
+            doc.blocks[i] = ("h", b[1], f"{new}.{m.group(2)} {b[2][m.end():]}")
 
 
 def resolve_inputs(opts: ReportOptions) -> tuple[ReportOptions, list[str]]:
@@ -177,6 +199,11 @@ def build_report(opts: ReportOptions = ReportOptions(), *,
     opts, notes = resolve_inputs(opts)
     rec = read_record(opts.data, opts.group)
     rec.require("a_s", "a_u", "w", purpose="the report")
+    if opts.sweep:  # every input checked before the first section (each dwell a sine)
+        from ..frf import sweep_frf
+        from ..records import read_records
+
+        sweep_frf(read_records(opts.sweep))
     out = _check_out(opts)
     with output_folder(out):  # a folder the build creates is removed again if it fails
         return _build(opts, rec, out, t0, notes, progress)
