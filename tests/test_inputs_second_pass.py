@@ -356,3 +356,44 @@ def test_report_checks_the_sweep_before_the_first_section(tmp_path, monkeypatch)
 def test_a_missing_file_is_exit_3_in_a_batch_as_in_fit(tmp_path, cmd):
     extra = ["-o", str(tmp_path / "b")] if cmd[0] == "batch" else []
     _one_line(runner.invoke(app, [*cmd, str(tmp_path / "nope.h5"), *extra]), 3, "nope.h5")
+
+
+# --- item 16: the verdict knows rigs of every scale ----------------------------------------
+
+#: A tabletop rig (about 1.9 kg sprung, 1 kg unsprung plate), SI units.
+TABLETOP = dict(m_s=1.82, m_u=0.97, k_s=2597.0, k_u=3262.0, b_s=23.9, b_u=0.01, b_sf=7.7)
+
+
+def test_tabletop_parameters_are_a_quarter_car():
+    import numpy as np
+
+    from qcar_id.fit.verdict import implausible
+    from qcar_id.params import QuarterCarParams
+
+    p = QuarterCarParams(**TABLETOP)
+    # the modes, independently: the undamped eigenfrequencies of M^-1 K (closed form, 2 dof)
+    M = np.diag([p.m_s, p.m_u])
+    K = np.array([[p.k_s, -p.k_s], [-p.k_s, p.k_s + p.k_u]])
+    f = np.sort(np.sqrt(np.linalg.eigvals(np.linalg.solve(M, K)).real)) / (2 * np.pi)
+    assert 1 < f[0] < f[1] < 250  # within the band of a 500 Hz record
+    assert implausible(p, fs_hz=500.0) == []
+    # a mode the record cannot sample is no plausible fit of it
+    assert any("sampled band" in o for o in implausible(p, fs_hz=2.2 * f[0]))
+
+
+def test_a_correct_tabletop_record_is_not_judged_poor_nor_blamed_on_units():
+    """A record simulated by the package from tabletop parameters at 500 Hz, fitted from the
+    right start and with --wide from the thesis car's: good, no plausibility reason, no units
+    cause (it was "poor: mass ratio 0.533 ... (1) units")."""
+    from qcar_id.fit import FitOptions, fit_records
+    from qcar_id.params import QuarterCarParams
+    from qcar_id.simulate import RandomSettings, SensorSettings, random_record
+
+    p = QuarterCarParams(**TABLETOP)
+    rec = random_record(p, RandomSettings(duration_s=60.0, fs=500.0, seed=3),
+                        SensorSettings(noise=0.01))
+    for opts in (FitOptions(initial=p), FitOptions(wide=True)):
+        q = fit_records(rec, opts).to_dict()["quality"]
+        assert q["verdict"] == "good", q
+        assert not any("no quarter car" in r for r in q["reasons"])
+        assert not any(c.startswith("units") for c in q["causes"])

@@ -632,7 +632,8 @@ def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext
                             "outside the bounds (widen with --bound" + (")" if options.wide else " or --wide)"))
     verdict = judge(quality, whiteness, at_bound=at_bound, checks=list(checks), channel_data=data,
                     given={"detrend": options.detrend, "wide": options.wide,
-                           "channels": options.channels}, params=params, initial=p0)
+                           "channels": options.channels}, params=params, initial=p0,
+                    fs_hz=min(rec.sample_rate_hz for rec in recs))
     line = verdict_line(verdict)
     if line:
         warnings.append(line)

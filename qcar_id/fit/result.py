@@ -604,7 +604,7 @@ def build_result(recs, options, prob, p0, bounds, best, runs, reached, notes, *,
     verdict = judge(quality, whiteness, at_bound=at_bound, checks=[f.to_dict() for f in checks],
                     channel_data=data, given={"detrend": options.detrend, "wide": options.wide,
                                               "channels": options.channels},
-                    params=params, initial=p0)
+                    params=params, initial=p0, fs_hz=min(r.sample_rate_hz for r in recs))
     line = verdict_line(verdict)
     if line:
         warnings.append(line)

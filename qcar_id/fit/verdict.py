@@ -5,12 +5,13 @@
     70 % (the two agree for a zero-mean signal: -10 dB is a 32 % RMS error);
 ``poor`` also
     parameters no quarter car has (:func:`implausible`): a mass ratio
-    ``m_u / m_s`` outside 0.02-0.5, a body mode outside 0.3-8 Hz or a wheel-hop
-    mode outside 3-60 Hz (or no oscillating mode at all): the signature of a
-    channel in the wrong unit (``a_s`` in g, ``w`` in mm), which a wide fit
-    absorbs into the parameters while its output error stays small;
+    ``m_u / m_s`` outside 0.02-1.5 (a car 0.1-0.2, a tabletop rig's heavy wheel plate
+    up to about 1), a mode outside 0.1 Hz to the Nyquist frequency of the record (or
+    no oscillating mode at all): the signature of a channel in the wrong unit (``a_s``
+    in g, ``w`` in mm), which a wide fit absorbs into the parameters while its output
+    error stays small.  Rigs of every scale, tabletop to full vehicle, pass;
 ``doubtful``
-    a parameter about 9.81 or 1000 times its start (:func:`unit_factors`, a
+    a parameter about 9.81, 25.4 or 1000 times its start (:func:`unit_factors`, a
     hint: a start can be that far off); or residuals far from white (more than
     half the lags outside the 99 % band) while parameters sit on their bounds:
     the optimum may lie outside them, or the model lacks something;
@@ -39,22 +40,30 @@ _FAR_FROM_WHITE = 0.5  # share of lags outside the band
 _MOTION = ("a_s", "a_u", "x_s", "x_u")
 
 
-#: Mass ratio ``m_u / m_s`` of a quarter car (cars 0.1-0.2, a rig's heavy wheel up to ~0.4).
-MASS_RATIO = (0.02, 0.5)
+#: Mass ratio ``m_u / m_s`` of a quarter car of any scale: cars 0.1-0.2, a rig's heavy wheel
+#: up to ~0.4, a tabletop rig's wheel plate (1.2 kg under 1.9 kg) 0.5-1.
+MASS_RATIO = (0.02, 1.5)
 #: Undamped natural frequencies, Hz: body bounce and wheel hop (cars about 1-2 and 10-15 Hz,
-#: the thesis car 4.2 and 22.6 Hz).
-MODE_HZ = {"sprung": (0.3, 8.0), "unsprung": (3.0, 60.0)}
-#: Unit factors a channel left in the wrong unit leaves in the parameters (g, milli/kilo).
-_UNIT_FACTORS = {9.80665: "g written as m/s^2?", 1000.0: "mm as m or kN as N?"}
+#: the thesis car 4.2 and 22.6 Hz, tabletop rigs 5-20 Hz).  The upper end is the record's
+#: Nyquist frequency where it is known (a mode above it cannot be seen in the data), else
+#: this one.
+MODE_HZ = {"sprung": (0.1, 1000.0), "unsprung": (0.1, 1000.0)}
+#: Unit factors a channel left in the wrong unit leaves in the parameters (g, milli/kilo,
+#: inch and mm).
+_UNIT_FACTORS = {9.80665: "g written as m/s^2?", 1000.0: "mm as m or kN as N?",
+                 25.4: "inch as mm?"}
 
 
-def implausible(params) -> list[str]:
+def implausible(params, fs_hz: float | None = None) -> list[str]:
     """Why a set of fitted parameters is no quarter car's (empty when it is plausible).
 
     Parameters
     ----------
     params : QuarterCarParams
         Fitted parameters, SI.
+    fs_hz : float, optional
+        Sample rate of the records, Hz: a mode must lie below its Nyquist frequency
+        (default: the upper ends of :data:`MODE_HZ`).
 
     Returns
     -------
@@ -76,14 +85,17 @@ def implausible(params) -> list[str]:
                    "wheel-hop mode)")
     for m in md:
         lo, hi = MODE_HZ[m.name]
+        if fs_hz is not None:
+            hi = fs_hz / 2
         if not lo <= m.frequency_hz <= hi:
             what = "body" if m.name == "sprung" else "wheel-hop"
-            out.append(f"{what} mode {m.frequency_hz:.3g} Hz (a quarter car: {lo:g}-{hi:g} Hz)")
+            band = "the sampled band" if fs_hz is not None else "a quarter car"
+            out.append(f"{what} mode {m.frequency_hz:.3g} Hz ({band}: {lo:g}-{hi:g} Hz)")
     return out
 
 
 def unit_factors(params, initial) -> list[str]:
-    """Parameters about 9.81 or 1000 times (or 1/9.81, 1/1000 of) their start, within 5 %.
+    """Parameters about 9.81, 25.4 or 1000 times (or 1/9.81, ...) their start, within 5 %.
 
     A hint, not a proof (a start can be that far off): :func:`judge` makes such a fit
     ``doubtful`` and names it among the units cause.  Only the masses and stiffnesses:
@@ -108,7 +120,8 @@ def _gain(y: np.ndarray, ym: np.ndarray) -> float:
 
 
 def judge(quality, whiteness, *, at_bound=None, checks=(), channel_data=None,
-          given=None, doubts=(), params=None, initial=None) -> dict[str, Any]:
+          given=None, doubts=(), params=None, initial=None,
+          fs_hz: float | None = None) -> dict[str, Any]:
     """The verdict and its reasons and likely causes.
 
     Parameters
@@ -131,6 +144,8 @@ def judge(quality, whiteness, *, at_bound=None, checks=(), channel_data=None,
     params, initial : QuarterCarParams, optional
         The fitted parameters and the fit's start: parameters no quarter car has
         (:func:`implausible`) make the fit poor, whatever its figures.
+    fs_hz : float, optional
+        The records' (lowest) sample rate, Hz: the band a mode must lie in.
 
     Returns
     -------
@@ -150,7 +165,7 @@ def judge(quality, whiteness, *, at_bound=None, checks=(), channel_data=None,
             bad.append((q["record"], q["channel"]))
             reasons.append(f"{q['record']}: {q['channel']}: output error {db:.1f} dB, fit "
                            f"{fp:.1f} % (poor: worse than {DB_POOR:g} dB or below {FIT_POOR:g} %)")
-    odd = implausible(params) if params is not None else []
+    odd = implausible(params, fs_hz) if params is not None else []
     if odd:
         reasons.append("parameters no quarter car has: " + "; ".join(odd))
     factors = unit_factors(params, initial) if params is not None and initial is not None else []
@@ -201,7 +216,10 @@ def judge(quality, whiteness, *, at_bound=None, checks=(), channel_data=None,
         if key in data and key[1] not in flipped:
             g = abs(gain(key))
             if np.isfinite(g) and not 1 / 3 <= g <= 3:
-                scaled.append(f"{key[1]} is {g:.3g} times the model's output")
+                unit = next((why for f, why in _UNIT_FACTORS.items()
+                             if abs(abs(np.log(g)) - np.log(f)) < np.log(1.1)), None)
+                scaled.append(f"{key[1]} is {g:.3g} times the model's output"
+                              + (f" (about a unit's factor: {unit})" if unit else ""))
     if scaled or odd:
         causes.append("units: " + ", ".join(scaled + (["the parameters are no quarter car's (a "
                                                        "wide fit rescales them to absorb a wrong "
