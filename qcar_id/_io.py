@@ -12,7 +12,8 @@ from typing import Any
 
 from .errors import OutputError, OutputExistsError, QcarIdError, UsageError
 
-__all__ = ["all_or_none", "atomic_path", "check_output", "check_output_folder", "file_kind",
+__all__ = ["all_or_none", "atomic_path", "check_free_space", "check_output", "check_output_folder",
+           "file_kind",
            "output_folder", "wrong_kind", "dumps", "pyplot", "save_figure", "sha256_file",
            "write_text_atomic"]
 
@@ -103,6 +104,39 @@ def _check_writable(parent: Path, name: str) -> None:
     fd, probe = tempfile.mkstemp(prefix=_temp_prefix(name), suffix=".tmp", dir=parent)
     os.close(fd)
     os.unlink(probe)
+
+
+def size_text(n_bytes: float) -> str:
+    """``"3.2 GB"``: a size in bytes for messages (powers of 1000)."""
+    for unit, f in (("TB", 1e12), ("GB", 1e9), ("MB", 1e6), ("kB", 1e3)):
+        if n_bytes >= f:
+            return f"{n_bytes / f:.3g} {unit}"
+    return f"{int(n_bytes)} bytes"
+
+
+def check_free_space(path: str | Path, n_bytes: float) -> int:
+    """Refuse an output of about ``n_bytes`` that would not fit on the disk of ``path``'s
+    folder (before the work: a simulation of days of samples filled the disk after an hour).
+
+    Returns
+    -------
+    int
+        The free bytes there.
+
+    Raises
+    ------
+    OutputError
+        ``n_bytes`` above the free space (exit 2).
+    """
+    import shutil
+
+    path = Path(path)
+    parent = path.parent if str(path.parent) else Path(".")
+    free = shutil.disk_usage(parent).free
+    if n_bytes > free:
+        raise OutputError(f"{path}: the output would take about {size_text(n_bytes)}, more than "
+                          f"the {size_text(free)} free on its disk; make it shorter")
+    return free
 
 
 @contextlib.contextmanager

@@ -500,6 +500,18 @@ def frequency_grid(start, stop, step, *, max_count: int = MAX_DWELLS) -> list[fl
 # then rename), and equals the one-shot :func:`~qcar_id.simulate.random_record`
 # to rounding (the RMS summed chunk by chunk).  Memory: a few chunks, not the record.
 
+#: Bytes a simulated record takes per sample and channel: float64 with gzip level 4 and
+#: shuffle, as written (measured 0.60-0.63 of the 8 raw bytes on 60 s and 1100 s records).
+BYTES_PER_SAMPLE = 8 * 0.65
+
+
+def record_bytes(n_samples: float, *, positions: bool = False) -> float:
+    """The size of a simulated record of ``n_samples`` samples on disk, bytes (an estimate:
+    :data:`BYTES_PER_SAMPLE` per channel and sample)."""
+    n_ch = len(_RECORD_CHANNELS) + (len(_POSITION_CHANNELS) if positions else 0)
+    return float(n_samples) * n_ch * BYTES_PER_SAMPLE
+
+
 #: ``qcar-id simulate random`` writes records longer than this (samples) chunk by chunk.
 LONG_SAMPLES = 1 << 20
 #: Samples simulated and written at once.

@@ -397,3 +397,28 @@ def test_a_correct_tabletop_record_is_not_judged_poor_nor_blamed_on_units():
         assert q["verdict"] == "good", q
         assert not any("no quarter car" in r for r in q["reasons"])
         assert not any(c.startswith("units") for c in q["causes"])
+
+
+# --- item 6: a simulation larger than the free disk is refused before it starts -----------
+
+@pytest.mark.parametrize("kind", ["random", "road"])
+def test_a_simulation_larger_than_the_free_disk_is_refused_at_once(tmp_path, kind):
+    import shutil
+
+    from qcar_id.simulate import record_bytes
+
+    out = tmp_path / "x.h5"
+    free = shutil.disk_usage(tmp_path).free
+    duration = 10 * free / record_bytes(1000.0)  # ten times the free space at 1 kHz
+    assert duration <= 1e9, "a disk this large needs a longer --duration than allowed"
+    res = runner.invoke(app, ["simulate", kind, str(out), "--duration", f"{duration:.6g}"])
+    _one_line(res, 2, str(out), "free")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_the_size_estimate_is_close_to_a_written_record(tmp_path):
+    from qcar_id.simulate import record_bytes
+
+    out = tmp_path / "r.h5"
+    assert runner.invoke(app, ["simulate", "random", str(out), "--duration", "60"]).exit_code == 0
+    assert 0.8 < out.stat().st_size / record_bytes(60_000) < 1.25

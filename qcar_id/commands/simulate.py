@@ -31,6 +31,24 @@ def _sensors(noise, noise_channels, bias_a_s, bias_a_u, ft_ac_hz, adc_bits, adc_
                           ft_ac_hz=ft_ac_hz, adc_bits=adc_bits, adc_full_scale=adc_fs_g * G0)
 
 
+#: Above this size (bytes) a simulation says how large its output will be.
+BIG_OUTPUT = 2e9
+
+
+def _room_for(out: Path, n_samples: float) -> None:
+    """Refuse a record that would not fit on the disk, before simulating; a note of its size
+    above :data:`BIG_OUTPUT`."""
+    from .._io import check_free_space, size_text
+    from ..simulate import record_bytes
+    from ._common import note
+
+    size = record_bytes(n_samples)
+    free = check_free_space(out, size)
+    if size > BIG_OUTPUT:
+        note(f"{out} will take about {size_text(size)} ({n_samples:.3g} samples; "
+             f"{size_text(free)} free)")
+
+
 def _done(out: Path, recs) -> None:
     recs = recs if isinstance(recs, list) else [recs]
     n = sum(r.n for r in recs)
@@ -62,6 +80,7 @@ def random_cmd(
 
     lo, hi = parse_range(w_band, "--w-band")
     check_output(out, force=force)  # fail before simulating, not after
+    _room_for(out, duration * fs)
     from ..structure import load_model
 
     p, structure = load_model(params)  # a file with "model": the extended car
@@ -152,6 +171,7 @@ def road_cmd(
     from ._common import command_line
 
     check_output(out, force=force)  # fail before simulating, not after
+    _room_for(out, duration * fs)
     p, structure = load_model(params)  # a file with "model": the extended car
     rec = road_record(p, road_class=road_class, speed_m_s=speed,
                       duration_s=duration, fs=fs, oversample=oversample, seed=seed,
