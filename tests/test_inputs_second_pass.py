@@ -422,3 +422,40 @@ def test_the_size_estimate_is_close_to_a_written_record(tmp_path):
     out = tmp_path / "r.h5"
     assert runner.invoke(app, ["simulate", "random", str(out), "--duration", "60"]).exit_code == 0
     assert 0.8 < out.stat().st_size / record_bytes(60_000) < 1.25
+
+
+# --- item 7: import says what it assumed, and warns at a rate no rig has ------------------
+
+def _retimed(tmp_path, name, interval):
+    lines = [ln for ln in RUN1.read_text().splitlines() if not ln.startswith("#")]
+    head = "time," + lines[0].split(",", 1)[1]  # no unit in the time column's name
+    rows = [f"{k * interval:g}," + r.split(",", 1)[1] for k, r in enumerate(lines[1:])]
+    src = tmp_path / name
+    src.write_text("\n".join([head, *rows]) + "\n")
+    return src
+
+
+def test_import_prints_the_time_base_it_assumed(tmp_path):
+    res = runner.invoke(app, ["import", str(RUN1), "-o", str(tmp_path / "r.h5"), *MAP])
+    assert res.exit_code == 0, res.output
+    line = next(ln for ln in res.stdout.splitlines() if ln.strip().startswith("time"))
+    assert "time column 'time_s'" in line and "(s)" in line and "0.002 s" in line
+    assert "500 Hz" in line and "20 s" in line
+    src = _retimed(tmp_path, "t.csv", 0.002)
+    res = runner.invoke(app, ["import", str(src), "-o", str(tmp_path / "t.h5"), *MAP])
+    assert res.exit_code == 0, res.output
+    assert "(s, assumed: no unit in its name or the map)" in res.stdout
+    assert "warning:" not in res.stderr  # 500 Hz: a rig's rate
+
+
+def test_import_warns_at_a_rate_under_20_hz_and_at_an_interval_that_looks_like_ms(tmp_path):
+    src = _retimed(tmp_path, "ms.csv", 1.0)  # a 1 kHz record with its time in ms
+    res = runner.invoke(app, ["import", str(src), "-o", str(tmp_path / "a.h5"), *MAP])
+    assert res.exit_code == 0, res.output
+    warns = [ln for ln in res.stderr.splitlines() if ln.startswith("warning:")]
+    assert any("1 Hz is implausible for a rig" in w for w in warns), warns
+    assert any("looks like 1 ms read as seconds" in w and 'units = "ms"' in w for w in warns)
+    src = _retimed(tmp_path, "slow.csv", 0.1)  # 10 Hz: slow, not a ms column
+    res = runner.invoke(app, ["import", str(src), "-o", str(tmp_path / "b.h5"), *MAP])
+    warns = [ln for ln in res.stderr.splitlines() if ln.startswith("warning:")]
+    assert len(warns) == 1 and "10 Hz is implausible" in warns[0], warns

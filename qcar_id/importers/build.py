@@ -40,17 +40,23 @@ class ImportResult:
         every derivation and filter, the notes, the command line.
     notes : tuple of str
         What a user should read (units taken from names, static parts removed...).
+    warnings : tuple of str
+        What looks wrong but is not an error (a rate implausible for a rig).
     """
 
     record: Record
     provenance: dict[str, Any]
     notes: tuple[str, ...]
+    warnings: tuple[str, ...] = ()
 
     def report(self) -> str:
         """Plain-text summary: the time base, one line per channel, the notes."""
         r, p = self.record, self.provenance
         lines = [f"imported {len(p['sources'])} source file(s): {r.n} samples at "
-                 f"{r.sample_rate_hz:g} Hz ({r.duration_s:g} s)"]
+                 f"{r.sample_rate_hz:g} Hz ({r.duration_s:g} s)",
+                 # what the time base was taken from, so that an assumption can be seen
+                 f"  {'time':<6}<- {p['time']['from']}: interval {1 / r.sample_rate_hz:.6g} s, "
+                 f"{r.sample_rate_hz:g} Hz, {r.duration_s:g} s"]
         for ch, m in p["channels"].items():
             what = (f"d{'^2' if m['derivative_order'] == 2 else ''}/dt"
                     f"{'^2' if m['derivative_order'] == 2 else ''} of {m['derive']}"
@@ -61,6 +67,7 @@ class ImportResult:
                              if "static_removed" in m else ""])
             lines.append(f"  {ch:<6}<- {what}{extra}")
         lines += [f"note: {n}" for n in self.notes]
+        lines += [f"warning: {w}" for w in self.warnings]
         return "\n".join(lines)
 
 
@@ -128,9 +135,12 @@ class _Builder:
     # --- time ----------------------------------------------------------------
     def time_column(self, ti: int, col: Column) -> tuple[np.ndarray, str]:
         t = self.tables[ti]
-        unit = self.cmap.time.units or units_from_name(col.name, TIME_UNITS) or "s"
+        unit = self.cmap.time.units or units_from_name(col.name, TIME_UNITS)
+        said = unit is not None
+        unit = unit or "s"
         f = time_factor(unit, where=f"{t.path}: time column {col.name!r}")
-        return col.data * f, f"time column {col.name!r} of {t.path} ({unit})"
+        return col.data * f, (f"time column {col.name!r} of {t.path} "
+                              f"({unit}{'' if said else ', assumed: no unit in its name or the map'})")
 
     def time_of(self, ti: int, col: Column) -> tuple[np.ndarray, str]:
         """The time vector of one mapped column and where it came from."""
@@ -469,4 +479,22 @@ def import_record(
     if command:
         attrs["command"] = command
     rec = Record(out, fs, attrs=attrs, channel_attrs={k: v for k, v in chattrs.items() if v})
-    return ImportResult(rec, prov, tuple(b.notes))
+    return ImportResult(rec, prov, tuple(b.notes), tuple(_rate_warnings(fs, how_ref)))
+
+
+#: A rig samples at hundreds of Hz: below this rate a record is more likely a mistake.
+RIG_RATE_MIN_HZ = 20.0
+
+
+def _rate_warnings(fs: float, how: str) -> list[str]:
+    """A rate implausible for a rig (under :data:`RIG_RATE_MIN_HZ`), and a time column whose
+    interval looks like milliseconds read as seconds (a whole number of "seconds")."""
+    if fs >= RIG_RATE_MIN_HZ:
+        return []
+    dt = 1.0 / fs
+    out = [f"sample rate {fs:g} Hz is implausible for a rig (under {RIG_RATE_MIN_HZ:g} Hz; a "
+           "quarter car's modes need hundreds of Hz), from the " + how]
+    if "time column" in how and abs(dt - round(dt)) < 1e-6 * max(dt, 1.0):
+        out.append(f"the time column's interval {dt:g} s looks like {dt:g} ms read as seconds: "
+                   "give [time] units = \"ms\" in the map")
+    return out
