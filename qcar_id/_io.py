@@ -12,10 +12,28 @@ from typing import Any
 
 from .errors import OutputError, OutputExistsError, QcarIdError, UsageError
 
-__all__ = ["all_or_none", "atomic_path", "check_free_space", "check_output", "check_output_folder",
-           "file_kind",
+__all__ = ["all_or_none", "atomic_path", "check_free_space", "check_interrupt", "check_output",
+           "check_output_folder", "file_kind",
            "output_folder", "wrong_kind", "dumps", "pyplot", "save_figure", "sha256_file",
            "write_text_atomic"]
+
+
+#: The signal of an interrupt (Ctrl-C, SIGTERM) the command line received, or 0.  Set by its
+#: handler (qcar_id.cli) before the KeyboardInterrupt is raised: an interrupt that lands in a
+#: weakref callback or a ``__del__`` is printed as "Exception ignored" and swallowed there,
+#: and :func:`check_interrupt` raises it again at the next safe point.
+INTERRUPTED = [0]
+
+
+def check_interrupt() -> None:
+    """Raise :class:`KeyboardInterrupt` if an interrupt was received and not acted on: called
+    at safe points (a progress step, a chunk written, before an output is renamed into place).
+    Not while that interrupt propagates (the cleanup in ``finally`` blocks, a batch writing
+    its table of what was done, must run)."""
+    import sys
+
+    if INTERRUPTED[0] and not isinstance(sys.exc_info()[1], KeyboardInterrupt):
+        raise KeyboardInterrupt
 
 
 def check_output(path: str | Path, *, force: bool = False, option: str | None = None) -> Path:
@@ -158,6 +176,7 @@ def atomic_path(path: str | Path, *, force: bool = False):
     os.close(fd)
     try:
         yield Path(tmp)
+        check_interrupt()  # an interrupt swallowed during the block: no output appears
         # mkstemp makes 0600 files; give the output the usual umask-based mode
         umask = os.umask(0)
         os.umask(umask)

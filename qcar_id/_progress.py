@@ -76,11 +76,13 @@ class Steps:
 
     def running(self, name: str) -> None:
         """Show that step ``name`` runs now (on a terminal; a log gets the finished line)."""
+        _safe_point()
         if self._rich is not None:
             self._rich.update(self._task, description=f"{self.label}: {name}")
 
     def advance(self, name: str, detail: str = "") -> None:
         """Step ``name`` has finished (``detail`` goes into the log line)."""
+        _safe_point()
         self.done += 1
         now = time.perf_counter()
         if self._rich is not None:
@@ -98,6 +100,13 @@ class Steps:
         self.running(name)
         yield
         self.advance(name)
+
+
+def _safe_point() -> None:
+    # between steps: an interrupt swallowed inside one (a weakref callback) is raised here
+    from ._io import check_interrupt
+
+    check_interrupt()
 
 
 def step(progress: Steps | None, name: str):

@@ -85,7 +85,7 @@ class _Group(typer.core.TyperGroup):
         if not standalone_mode:
             return super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
         try:
-            with _clean_warnings("--debug" in args[:1]):
+            with _clean_warnings("--debug" in args[:1]), _interrupts():
                 rv = super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
         except _CLICK_ERRORS as exc:
             code = getattr(exc, "exit_code", 2)
@@ -117,8 +117,11 @@ class _Group(typer.core.TyperGroup):
             typer.echo(f"qcar-id: error: {' '.join(str(exc).split())}", err=True)
             ctx.exit(exc.exit_code)
         except KeyboardInterrupt:
+            from ._io import INTERRUPTED
+
             typer.echo("qcar-id: interrupted", err=True)
-            ctx.exit(130)
+            code, INTERRUPTED[0] = 128 + (INTERRUPTED[0] or 2), 0  # 130 Ctrl-C, 143 SIGTERM
+            ctx.exit(code)
         except (typer.Exit, typer.Abort, SystemExit, *_CLICK_ERRORS):
             raise
         except OSError as exc:
@@ -134,6 +137,54 @@ class _Group(typer.core.TyperGroup):
             if ctx.obj and ctx.obj.get("debug"):
                 raise
             _internal(ctx, exc)
+
+
+class _interrupts:
+    """SIGINT (Ctrl-C) and SIGTERM noted (:data:`qcar_id._io.INTERRUPTED`) and raised as
+    :class:`KeyboardInterrupt`: where that lands in a weakref callback or a ``__del__``,
+    Python prints "Exception ignored" and goes on, and the note makes the next safe point
+    (:func:`qcar_id._io.check_interrupt`: a progress step, a chunk, an output's rename)
+    raise it again; a command that returns with an interrupt noted ends interrupted too.
+    A SIGINT that is ignored (a job started in the background) stays ignored."""
+
+    def __enter__(self):
+        import signal
+        import threading
+
+        from ._io import INTERRUPTED
+
+        INTERRUPTED[0] = 0
+        self.saved = {}
+        if threading.current_thread() is not threading.main_thread():
+            return self
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            old = signal.getsignal(sig)
+            if old is signal.SIG_IGN or (sig == signal.SIGTERM and old is not signal.SIG_DFL):
+                continue
+            self.saved[sig] = old
+            signal.signal(sig, self._handle)
+        return self
+
+    @staticmethod
+    def _handle(signum, frame):
+        from ._io import INTERRUPTED
+
+        INTERRUPTED[0] = signum
+        raise KeyboardInterrupt
+
+    def __exit__(self, exc_type, exc, tb):
+        import signal
+
+        from ._io import INTERRUPTED
+
+        for sig, old in self.saved.items():
+            signal.signal(sig, old)
+        pending, INTERRUPTED[0] = INTERRUPTED[0], 0
+        if exc_type is None and pending:
+            # the command ran on past a swallowed interrupt: it ends as interrupted
+            typer.echo("qcar-id: interrupted", err=True)
+            sys.exit(128 + pending)
+        return False
 
 
 class _clean_warnings:

@@ -550,7 +550,7 @@ def write_random_record(path: str | Path, p: QuarterCarParams,
     import h5py
 
     from . import __version__
-    from ._io import atomic_path
+    from ._io import atomic_path, check_interrupt
     from .excitation import shaped_chunks
     from .records import CHANNEL_UNITS, SCHEMA
 
@@ -591,6 +591,7 @@ def write_random_record(path: str | Path, p: QuarterCarParams,
         for a, out in shaped_chunks(p, fs=fs, duration_s=settings.duration_s, w_filter=wf,
                                     fd_filter=ff, oversample=settings.oversample, rng=rng_x,
                                     chunk=chunk):
+            check_interrupt()  # a chunk at a time: a swallowed Ctrl-C stops the record here
             for c in names:
                 x = np.array(out[c], dtype=float)
                 if c in sumsq:

@@ -17,6 +17,8 @@ import threading
 import time
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "datasets"
 
@@ -107,6 +109,7 @@ def _slowed(module: str, name: str, seconds: float, say: str = "") -> str:
             f"_m.{name} = lambda *a, **k: ({shout}time.sleep({seconds}), _f(*a, **k))[-1]")
 
 
+@pytest.mark.slow
 def test_ctrl_c_stops_evaluate_tune(tmp_path):
     out = tmp_path / "run"
     csv, plot = out / "ev.csv", out / "ev.png"
@@ -119,6 +122,7 @@ def test_ctrl_c_stops_evaluate_tune(tmp_path):
     assert "pattern search done" not in err
 
 
+@pytest.mark.slow
 def test_ctrl_c_stops_frf_sweep(tmp_path):
     csv, plot = tmp_path / "sw.csv", tmp_path / "sw.png"
     rc, err, waited = _interrupt(
@@ -129,6 +133,7 @@ def test_ctrl_c_stops_frf_sweep(tmp_path):
     assert "dwell_19Hz done" not in err
 
 
+@pytest.mark.slow
 def test_ctrl_c_stops_frf_random(tmp_path):
     # frf random is over in a second: Ctrl-C lands in its one pass over the record's chunks
     # (the Welch sums), made slower here
@@ -140,6 +145,7 @@ def test_ctrl_c_stops_frf_random(tmp_path):
     _check(rc, err, waited, [csv, plot], cwd=tmp_path)
 
 
+@pytest.mark.slow
 def test_ctrl_c_stops_study_sensitivity(tmp_path):
     rc, err, waited = _interrupt(["study", "sensitivity"], "study sensitivity: test records done",
                                  tmp_path)
@@ -147,6 +153,7 @@ def test_ctrl_c_stops_study_sensitivity(tmp_path):
     assert "test 3 done" not in err
 
 
+@pytest.mark.slow
 def test_ctrl_c_stops_study_integrators_without_a_half_plot_folder(tmp_path):
     figs = tmp_path / "figs" / "run1"
     # Ctrl-C while the figures are drawn (a figure made slower): none is left, nor the folders
@@ -156,6 +163,7 @@ def test_ctrl_c_stops_study_integrators_without_a_half_plot_folder(tmp_path):
     _check(rc, err, waited, [figs], cwd=tmp_path)
 
 
+@pytest.mark.slow
 def test_ctrl_c_stops_report_without_an_output_folder(tmp_path):
     out = tmp_path / "rep"
     rc, err, waited = _interrupt(
@@ -189,3 +197,71 @@ def test_outputs_appear_together_or_not_at_all(tmp_path):
     with output_folder(new) as d, all_or_none(d / "z.csv"):
         write_text_atomic(d / "z.csv", "1\n")
     assert (new / "z.csv").read_text() == "1\n"
+
+
+# --- issue 24 item 2: an interrupt that lands where Python swallows it is not lost -------
+
+def test_an_interrupt_swallowed_in_a_callback_is_raised_at_the_next_safe_point(tmp_path):
+    """Python prints "Exception ignored" for a KeyboardInterrupt raised in a weakref callback
+    or a ``__del__`` and goes on; the CLI's handler notes the signal, so the next safe point
+    raises it again and no output is renamed into place."""
+    from qcar_id._io import INTERRUPTED, atomic_path, check_interrupt
+    from qcar_id.cli import _interrupts
+
+    out = tmp_path / "o.txt"
+    with pytest.raises(SystemExit) as ended, _interrupts():
+        try:
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(1.0)  # the handler runs here
+        except KeyboardInterrupt:
+            pass  # what a weakref callback does with it
+        assert INTERRUPTED[0] == signal.SIGINT
+        with pytest.raises(KeyboardInterrupt), atomic_path(out) as tmp:
+            tmp.write_text("x")
+        with pytest.raises(KeyboardInterrupt):
+            check_interrupt()
+    # the command that returned past the interrupt still ends interrupted, 128 + SIGINT
+    assert ended.value.code == 130 and INTERRUPTED[0] == 0
+    assert list(tmp_path.iterdir()) == []
+    assert signal.getsignal(signal.SIGINT) is not _interrupts._handle  # restored
+
+
+def _run_interrupted_at(args, after_s, cwd, sig=signal.SIGINT):
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen([sys.executable, "-c", _CLI, *args], cwd=cwd, env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    time.sleep(after_s)
+    t0 = time.monotonic()
+    proc.send_signal(sig)
+    try:
+        _, err = proc.communicate(timeout=30)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        raise AssertionError(f"still running 30 s after the signal ({after_s:.2f} s in)") from None
+    return proc.returncode, err, time.monotonic() - t0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("cmd", ["report", "simulate"])
+def test_interrupts_at_random_times_all_stop_and_leave_nothing(tmp_path, cmd):
+    """Statistical, bounded: 6 interrupts at seeded random times in a long command (SIGINT,
+    the last one SIGTERM); each stops it with 130 (143), leaves no file and no temporary."""
+    import random
+
+    rng = random.Random(24)
+    args = {"report": ["report", "--quick", "--mc-seeds", "0", "--out", "rep", "--data",
+                       str(DATA / "rig_random.h5"), "--sweep", str(DATA / "sweep.h5")],
+            "simulate": ["simulate", "random", "long.h5", "--duration", "20000"]}[cmd]
+    for k in range(6):
+        sig = signal.SIGTERM if k == 5 else signal.SIGINT
+        work = tmp_path / f"try{k}"
+        work.mkdir()
+        at = rng.uniform(0.5, 6.0)
+        rc, err, waited = _run_interrupted_at(args, at, work, sig)
+        if rc == 0:  # over before the signal (a fast machine): nothing to judge
+            continue
+        assert rc == 128 + sig, (at, rc, err)
+        assert err.strip().splitlines()[-1] == "qcar-id: interrupted", (at, err)
+        assert "Traceback" not in err, (at, err)
+        assert waited < 5.0, f"{at:.2f} s in: took {waited:.1f} s to stop"
+        assert list(work.iterdir()) == [], (at, list(work.iterdir()))
