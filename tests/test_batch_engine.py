@@ -143,6 +143,7 @@ def _die_job(record, options):
     return JobOutput(row={"samples": record.n})
 
 
+@pytest.mark.slow
 def test_a_dying_worker_becomes_a_row(own_cluster, recs, tmp_path):
     r = read_record(recs / "good0.h5")
     f = tmp_path / "die.h5"
@@ -205,6 +206,7 @@ def test_mixed_batch_one_row_per_record(cluster, recs, tmp_path):
     assert "3 job(s): 3 ok" in r.output and (tmp_path / "g" / "summary.csv").exists()
 
 
+@pytest.mark.slow
 def test_batch_csv_names_each_column_with_its_unit(cluster, recs, tmp_path):
     """The CSV tables say each column's unit (issue 13); the Parquet tables keep bare names."""
     files = [recs / "good0.h5", recs / "good1.h5"]
@@ -237,6 +239,7 @@ def test_batch_csv_names_each_column_with_its_unit(cluster, recs, tmp_path):
     np.testing.assert_allclose(sc["a_s_percent [%]"], pq["a_s_percent"], rtol=1e-12)
 
 
+@pytest.mark.slow
 def test_resume_redoes_only_what_is_missing(cluster, recs, tmp_path):
     out = tmp_path / "out"
     files = [recs / "good0.h5", recs / "good1.h5", recs / "no_w.h5"]
@@ -349,6 +352,7 @@ def _wait_for(what, cond, proc, timeout_s=120):
         time.sleep(0.02)
 
 
+@pytest.mark.slow
 def test_cli_resume_after_sigkill_and_ctrl_c(cluster, tmp_path, monkeypatch):
     """SIGKILL a running `qcar-id batch score` mid-way, then Ctrl-C a resumed run; a last
     --resume finishes without redoing anything done.
@@ -464,6 +468,7 @@ def _scheduler_address(path: Path, proc, log: Path, timeout_s: float = 60) -> st
         time.sleep(0.05)
 
 
+@pytest.mark.slow
 def test_external_scheduler_gives_the_local_table(recs, tmp_path):
     """`dask scheduler` + two `dask worker` processes on loopback: `batch fit` gives the
     table of a local run (timings aside)."""

@@ -37,6 +37,7 @@ def noisy(tmp_path_factory):
     return d
 
 
+@pytest.mark.slow
 def test_batch_evaluate_passes_every_option(cluster, tmp_path):
     """Each row equals evaluate_record on that record with the same (non-default) options."""
     from qcar_id.estimator import EstimatorSettings
@@ -68,6 +69,7 @@ def test_batch_evaluate_passes_every_option(cluster, tmp_path):
     assert item["schema"] == "qcar-id.batch-item/1"
 
 
+@pytest.mark.slow
 def test_batch_evaluate_kalman_fits_the_road_on_the_worker(cluster, tmp_path):
     """--estimator kalman --road fit: each worker fits the road filter to its record's w."""
     from qcar_id.estimator.kalman import settings_from_options
@@ -161,6 +163,7 @@ def test_batch_fit_cli_resume_and_local_equals_in_process(cluster, noisy, tmp_pa
     assert again.exit_code == 0 and json.loads(again.output)["ran"] == 0
 
 
+@pytest.mark.slow
 def test_montecarlo_cli_small(cluster, tmp_path):
     """A short study end to end: table, summary, plot, and coverage that is a fraction."""
     out = tmp_path / "mc"

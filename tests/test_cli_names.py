@@ -203,6 +203,7 @@ def test_one_meaning_of_skip_batch_score_skips_as_evaluate(tmp_path):
     assert "default 5, or half a record shorter than 10 s" in _flat(_help(["batch", "score"]))
 
 
+@pytest.mark.slow
 def test_plot_dir_is_created_like_every_output_folder(tmp_path):
     figs = tmp_path / "new" / "figs"
     r = CliRunner().invoke(app, ["study", "integrators", "--duration", "2", "--fs", "200",

@@ -52,6 +52,7 @@ def _child(cache: Path, **env) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+@pytest.mark.slow
 def test_a_second_process_loads_the_step_and_a_broken_entry_is_built_again(tmp_path):
     if _compile._compiler() is None:
         pytest.skip("no C compiler: nothing is compiled or cached")

@@ -87,7 +87,16 @@ def workdir(tmp_path, compile_cache):
     return tmp_path, env
 
 
-@pytest.mark.parametrize("page", PAGES, ids=_rel)
+#: Pages whose code blocks take more than 5 s (measured with --durations on 2 cores): in the
+#: full suite, not in the quick subset (``-m "not slow"``), which still runs the others.
+SLOW_PAGES = {"README.md", "docs/checks.md", "docs/extensions.md", "docs/formats.md",
+              "docs/results.md", "docs/cli/batch.md", "docs/cli/evaluate.md", "docs/cli/fit.md",
+              "docs/cli/frf.md", "docs/cli/import.md", "docs/cli/report.md",
+              "docs/cli/simulate.md", "docs/cli/study.md", "docs/cli/validate.md"}
+
+
+@pytest.mark.parametrize("page", [pytest.param(p, marks=pytest.mark.slow)
+                                  if _rel(p) in SLOW_PAGES else p for p in PAGES], ids=_rel)
 def test_code_blocks_run(page, workdir, monkeypatch):
     work, env = workdir
     monkeypatch.chdir(work)

@@ -161,6 +161,7 @@ def test_evaluate_options_reach_the_estimator():
     assert rest["metrics"]["w"]["db"] > steady["metrics"]["w"]["db"] + 10  # start-up transient
 
 
+@pytest.mark.slow
 def test_run_batch_in_an_unguarded_script_names_the_main_guard(tmp_path):
     """README: a script must call run_batch under `if __name__ == "__main__":`."""
     import os

@@ -37,6 +37,7 @@ def linear_record():
     return random_record(THESIS, RandomSettings(duration_s=4, fs=500, seed=1), SensorSettings(noise=0.005))
 
 
+@pytest.mark.slow
 def test_ekf_without_extension_forces_is_the_steady_state_filter(linear_record):
     """Started far from steady state (P0 = 30 P), the gain converges to the gain of the discrete
     Riccati solution (scipy, python-control), and the estimates to the linear filter's."""
@@ -104,6 +105,7 @@ def test_extension_forces_are_the_simulators_and_their_jacobian_the_finite_diffe
         assert np.abs(J[:, :4]).max() > 1e3  # the slopes are there (N/m, N s/m)
 
 
+@pytest.mark.slow
 def test_compiled_step_equals_the_numpy_loop(all_ext, linear_record):
     ekf, s = all_ext
     a_s, a_u = linear_record.channels["a_s"][:600], linear_record.channels["a_u"][:600]
@@ -181,6 +183,7 @@ def test_open_loop_friction_is_added_at_the_estimated_velocities():
     np.testing.assert_allclose(o["F_t"] - ch["F_t"], pred, atol=1e-9 * np.abs(ch["F_t"]).max())
 
 
+@pytest.mark.slow
 def test_point_sampled_friction_accelerations_integrate_to_a_velocity_random_walk():
     """Why the open-loop integrators gain little from the friction model at 500 Hz: the friction
     switches within v_eps / a ~ 0.1 ms, far inside a 2 ms sample, so the trapezoid of the
@@ -232,6 +235,7 @@ def test_the_cubic_tire_is_inverted():
     np.testing.assert_allclose(out["w"] - out["x_u"], tire_deflection(out["F_t"], THESIS, 2e11, fs=1000.0))
 
 
+@pytest.mark.slow
 def test_relinearised_filter_on_a_strongly_nonlinear_car():
     """Asymmetric damper (rebound 0.4 b_s) and cubic springs (1e11 N/m^3: a quarter of the
     linear force at 1 mm): the linear filter's w and F_t errors exceed the signals, the EKF

@@ -152,6 +152,7 @@ def test_bad_options_are_usage_errors():
     assert r.exit_code == 2 and "skip" in r.output
 
 
+@pytest.mark.slow
 def test_csv_and_plot(tmp_path):
     csv, png = tmp_path / "est.csv", tmp_path / "est.png"
     r = runner.invoke(app, ["evaluate", RIG, "--csv", str(csv), "--plot", str(png),
@@ -229,6 +230,7 @@ def test_dwell_steady_state_matches_frequency_response(f):
         evaluate_record(read_record(REF_RIG), P, steady_state=True)
 
 
+@pytest.mark.slow
 def test_run_evaluate_is_what_the_command_prints(tmp_path):
     # the command parses, calls run_evaluate and prints: the library call gives the same
     # document, and the CSV's lift-off columns follow from the F_t estimate and the load

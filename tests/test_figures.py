@@ -124,6 +124,7 @@ def test_low_coherence_frf_points_look_different():
         plt.close(fig)
 
 
+@pytest.mark.slow
 def test_evaluation_plots_keep_the_callers_backend(tmp_path):
     # plot_tune / plot_compare used to force Agg: a notebook's backend switched under it
     code = (

@@ -133,6 +133,7 @@ def test_wide_bounds_from_thesis_initial_reach_table_4_2_on_the_rig_reference():
     assert not any(r.at_bound.values())
 
 
+@pytest.mark.slow
 def test_force_channel_fixes_the_scale_and_ac_coupling():
     rec = random_record(TRUTH, RandomSettings(duration_s=10, seed=3), SensorSettings(ft_ac_hz=0.1))
     opts = FitOptions(initial=_start(TRUTH), channels=("a_s", "a_u", "F_t"), bounds=(("m_s", "20%"),))
@@ -143,6 +144,7 @@ def test_force_channel_fixes_the_scale_and_ac_coupling():
     assert any("AC-coupled" in n for n in r.notes)
 
 
+@pytest.mark.slow
 def test_noise_accuracy_and_intervals_cover_truth():
     covered = 0
     total = 0

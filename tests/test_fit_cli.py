@@ -71,6 +71,7 @@ def test_output_that_is_a_folder_is_a_usage_error_before_the_fit(rec_path, tmp_p
     assert fit_calls == []
 
 
+@pytest.mark.slow
 def test_failed_fit_message_says_whether_the_result_was_written(rec_path, tmp_path):
     runner = CliRunner()
     res = runner.invoke(app, ["fit", str(rec_path), "--max-iter", "1"])
@@ -135,6 +136,7 @@ def _ratios_from(res):
     return QuarterCarParams.from_mapping(json.loads(res.stdout)["parameters"]).ratios()
 
 
+@pytest.mark.slow
 def test_a_changed_symbolic_function_never_loads_a_stale_compiled_object(rec_path, tmp_path, monkeypatch):
     """Review 17: the compiled-function cache is keyed by the function itself, not its shape.
 

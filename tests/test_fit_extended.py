@@ -36,6 +36,7 @@ def result(record):
     return fit_extended([record], MODEL, FitOptions(initial=START, wide=True))
 
 
+@pytest.mark.slow
 def test_friction_and_ratios_recovered(result):
     assert result.success and result.solver["status"] == "Solve_Succeeded"
     for n in ("Ff_u", "Ff_su"):
@@ -46,6 +47,7 @@ def test_friction_and_ratios_recovered(result):
     assert result.structure.values["v_eps"] == 1e-3  # held
 
 
+@pytest.mark.slow
 def test_linear_fit_is_visibly_worse(result):
     # the linear fit run first, on the same record: several times the noise floor
     lin = {q["channel"]: q["percent"] for q in result.linear.quality}
@@ -55,6 +57,7 @@ def test_linear_fit_is_visibly_worse(result):
         assert lin[c] > 4 * ext[c], c
 
 
+@pytest.mark.slow
 def test_fitted_model_resimulates_the_record(result, record):
     """The fit's own outputs agree with the independent numpy simulator at the fitted values."""
     y = simulate_extended(result.params, result.structure, fs=record.sample_rate_hz,
@@ -63,6 +66,7 @@ def test_fitted_model_resimulates_the_record(result, record):
     assert np.sqrt(np.mean((a - y["a_u"]) ** 2)) < 2e-3 * np.sqrt(np.mean(y["a_u"] ** 2))
 
 
+@pytest.mark.slow
 def test_document_is_a_parameter_file_with_model(result, tmp_path):
     path = tmp_path / "fit.json"
     path.write_text(result.to_json())
@@ -116,6 +120,7 @@ def test_cli_bad_model_input_is_one_line(short, args, code, words):
     assert "Traceback" not in r.output
 
 
+@pytest.mark.slow
 def test_validate_simulates_an_extended_fit_with_its_extensions(result, short, tmp_path):
     path = tmp_path / "fit.json"
     path.write_text(result.to_json())

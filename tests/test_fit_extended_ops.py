@@ -72,6 +72,7 @@ def test_channel_filter_and_derivative_equal_the_import():
 
 # --- delays fitted ------------------------------------------------------------------------
 
+@pytest.mark.slow
 @pytest.mark.parametrize("channel", ["a_s", "w"])
 def test_delay_recovered(channel):
     true = ModelStructure.from_spec(f"delay={channel}", THESIS, {f"tau_{channel}": 3e-3})
@@ -114,6 +115,7 @@ def friction_record():
                          structure=TRUE)
 
 
+@pytest.mark.slow
 def test_filtered_and_derived_channels_go_through_the_same_operation(friction_record):
     r = fit_extended([_imported(friction_record)], MODEL, FitOptions(initial=START, wide=True))
     assert r.success
@@ -143,6 +145,7 @@ def test_filtered_input_or_undescribed_filter_is_refused(friction_record):
 
 # --- v_eps, --plot, --starts, the verdict ---------------------------------------------------------
 
+@pytest.mark.slow
 def test_v_eps_freed_is_fitted():
     true = TRUE.replace_values(v_eps=4e-3)
     rec = random_record(THESIS, RandomSettings(duration_s=6, fs=500, seed=4), SensorSettings(noise=0.002),
@@ -155,6 +158,7 @@ def test_v_eps_freed_is_fitted():
     assert r.solver["cost"] < 0.5 * held.solver["cost"]
 
 
+@pytest.mark.slow
 def test_cli_model_with_plot_starts_and_verdict(tmp_path):
     path = tmp_path / "r.h5"
     write_records(path, random_record(THESIS, RandomSettings(duration_s=3, fs=500, seed=2),

@@ -119,6 +119,7 @@ def _ivp_cost(rec, X):
     return cost
 
 
+@pytest.mark.slow
 def test_gradient_equals_finite_differences_of_solve_ivp(rec):
     prob = _problem(rec, SUB_IVP)
     X = _point()
@@ -144,6 +145,7 @@ def test_without_a_compiler_the_same_kernel_runs_interpreted(rec, monkeypatch):
     assert _close(got[1], want[1], 1e-12) and _close(got[2], want[2], 1e-12)
 
 
+@pytest.mark.slow
 def test_fit_without_a_compiler_gives_the_same_fit(monkeypatch):
     r = random_record(THESIS, RandomSettings(duration_s=2, fs=500, seed=4),
                       SensorSettings(noise=0.005), structure=TRUE)
@@ -158,6 +160,7 @@ def test_fit_without_a_compiler_gives_the_same_fit(monkeypatch):
         assert got.structure.values[n] == pytest.approx(ref.structure.values[n], rel=1e-8)
 
 
+@pytest.mark.slow
 def test_compare_structures_solves_the_linear_problem_once(monkeypatch):
     r = random_record(THESIS, RandomSettings(duration_s=2, fs=500, seed=6),
                       SensorSettings(noise=0.005), structure=TRUE)
@@ -178,6 +181,7 @@ def test_compare_structures_solves_the_linear_problem_once(monkeypatch):
     assert lin.params == real([r], FitOptions(initial=START, wide=True)).params
 
 
+@pytest.mark.slow
 def test_two_records_with_offsets_fit_as_on_the_interpreted_graph(monkeypatch):
     """Joint fit of two records of different rates and lengths, offsets estimated (--detrend):
     the kernel's fit is the interpreted graph's."""

@@ -77,6 +77,7 @@ def _reference_residuals(V, channels, ac_flags, deg, table):
     return np.stack(out, axis=1).ravel()  # bin, channel, (re, im)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("channels", "ac_flags", "deg"), CASES)
 def test_c_loop_matches_the_casadi_bin_function(channels, ac_flags, deg):
     rng = np.random.default_rng(7)

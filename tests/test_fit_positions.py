@@ -39,6 +39,7 @@ def noisy():
                          SensorSettings(noise=0.01, noise_channels=NOISY), positions=True)
 
 
+@pytest.mark.slow
 def test_position_outputs_match_an_ode_solution():
     """The symbolic x_s, x_u rows (both holds) against solve_ivp of the equations of motion
     typed by hand (tests/_reference.py), w the cubic Hermite spline of w and w_dot."""

@@ -66,6 +66,7 @@ def _reference(td, V, pref, h=1e-6):
 CASES = [(("a_s", "a_u"), None, True), (("a_s", "F_t"), 1.0, False), (("a_u", "F_t"), 1.0, True)]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("c_loop", [True, False], ids=["c-loop", "casadi-fold"])
 @pytest.mark.parametrize("channels,ac_hz,detrend", CASES)
 def test_cost_gradient_and_gauss_newton_match_finite_differences_of_dlsim(channels, ac_hz, detrend,
@@ -107,6 +108,7 @@ def test_cost_gradient_and_gauss_newton_match_finite_differences_of_dlsim(channe
                                atol=2e-7 * np.abs(Jd @ Jd.T).max())
 
 
+@pytest.mark.slow
 def test_c_loop_and_casadi_fold_agree_to_rounding():
     if _tdpass.pass_function(4, 2, 7) is None:
         pytest.skip("no C compiler: the C loop is not used")

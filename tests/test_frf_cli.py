@@ -30,6 +30,7 @@ def _run(*args):
     return CliRunner().invoke(app, list(args))
 
 
+@pytest.mark.slow
 def test_sweep_json_csv_plot(tmp_path):
     csv, png = tmp_path / "frf.csv", tmp_path / "frf.png"
     r = _run("frf", "sweep", REF_SWEEP, "--json", "--csv", str(csv), "--plot", str(png),
@@ -63,6 +64,7 @@ def test_sweep_params_file_changes_the_model(tmp_path):
     assert max(abs(s["max_abs_magnitude_db"]) for s in doc["summary"].values()) > 0.5
 
 
+@pytest.mark.slow
 def test_random_json_and_plot(tmp_path):
     png = tmp_path / "r.png"
     r = _run("frf", "random", RIG, "--json", "--band", "1:20",

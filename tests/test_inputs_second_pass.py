@@ -75,6 +75,7 @@ def test_report_checks_its_folder_before_the_first_section(tmp_path, monkeypatch
     assert "done" not in res.stderr  # no section ran
 
 
+@pytest.mark.slow
 def test_a_full_disk_while_writing_is_one_line_and_leaves_no_temporary_file(tmp_path):
     """A file-size limit (RLIMIT_FSIZE, which binds root too) makes the write fail with
     EFBIG part way, as a full disk does with ENOSPC."""
@@ -381,6 +382,7 @@ def test_tabletop_parameters_are_a_quarter_car():
     assert any("sampled band" in o for o in implausible(p, fs_hz=2.2 * f[0]))
 
 
+@pytest.mark.slow
 def test_a_correct_tabletop_record_is_not_judged_poor_nor_blamed_on_units():
     """A record simulated by the package from tabletop parameters at 500 Hz, fitted from the
     right start and with --wide from the thesis car's: good, no plausibility reason, no units
@@ -459,3 +461,23 @@ def test_import_warns_at_a_rate_under_20_hz_and_at_an_interval_that_looks_like_m
     res = runner.invoke(app, ["import", str(src), "-o", str(tmp_path / "b.h5"), *MAP])
     warns = [ln for ln in res.stderr.splitlines() if ln.startswith("warning:")]
     assert len(warns) == 1 and "10 Hz is implausible" in warns[0], warns
+
+
+# --- item 18: the quick subset covers every test module -----------------------------------
+
+def test_every_test_module_has_tests_outside_the_slow_mark():
+    """``pytest -m "not slow"`` (README) runs something of every module: no module is slow
+    as a whole, and each has a test function without the mark."""
+    import ast
+
+    def slow(dec):
+        return "mark.slow" in ast.unparse(dec)
+
+    for path in sorted((ROOT / "tests").glob("test_*.py")):
+        tree = ast.parse(path.read_text())
+        assert not any(isinstance(n, ast.Assign) and any(getattr(t, "id", "") == "pytestmark"
+                                                         for t in n.targets)
+                       and "slow" in ast.unparse(n.value) for n in tree.body), path.name
+        quick = [n.name for n in ast.walk(tree) if isinstance(n, ast.FunctionDef)
+                 and n.name.startswith("test_") and not any(slow(d) for d in n.decorator_list)]
+        assert quick, f"{path.name}: every test is marked slow"

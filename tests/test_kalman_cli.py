@@ -21,6 +21,7 @@ def run(*args):
     return CliRunner().invoke(app, [str(a) for a in args])
 
 
+@pytest.mark.slow
 def test_compare_json_and_outputs(tmp_path):
     csv, png = tmp_path / "ts.csv", tmp_path / "est.png"
     r = run("evaluate", RIG, "--compare", "--json", "--csv", csv, "--plot", png)
@@ -85,6 +86,7 @@ def test_usage_errors():
     assert r.exit_code == 3
 
 
+@pytest.mark.slow
 def test_liftoff_flags_in_evaluate(tmp_path):
     # a road 8x the rig's: the tire leaves the road about 12 % of the time
     p = QuarterCarParams.preset("thesis")
@@ -105,6 +107,7 @@ def test_liftoff_flags_in_evaluate(tmp_path):
     assert r.exit_code == 0 and "tire lift-off: none (static load 1000000 N" in r.output
 
 
+@pytest.mark.slow
 def test_unknown_estimator_lists_kalman_in_a_fresh_process():
     # registration happens on import: a fresh process must still name every estimator
     import os

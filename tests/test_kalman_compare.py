@@ -92,6 +92,7 @@ def test_explicit_settings_are_used():
     assert "ISO 8608" in r.description
 
 
+@pytest.mark.slow
 def test_report_section(tmp_path):
     from qcar_id.document import Document
 

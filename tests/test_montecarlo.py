@@ -137,6 +137,7 @@ def test_montecarlo_is_a_study_and_a_batch_command():
     assert r.exit_code == 2
 
 
+@pytest.mark.slow
 def test_se_ratio_interval_covers_the_true_ratio_95_percent_of_studies():
     # honest rows (true SE / spread = 1): the 95 % interval on the ratio holds 1 in 95 % of
     # 200-seed studies, although single studies show 0.90 or 1.10 (the spread's sampling error)

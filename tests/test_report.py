@@ -67,6 +67,7 @@ def _sections(md: str, out) -> dict[str, str]:
     return {p.splitlines()[0]: p for p in parts}
 
 
+@pytest.mark.slow
 def test_report_sections_tables_figures_and_reproducible(inputs, tmp_path):
     a = _run(tmp_path / "a", inputs)
     md = (tmp_path / "a" / "report.md").read_text()
@@ -187,6 +188,7 @@ def _cli(args, cwd):
                           text=True, env={**os.environ, "PYTHONPATH": str(root)}, timeout=600)
 
 
+@pytest.mark.slow
 def test_report_outside_the_checkout_says_pass_data(tmp_path):
     # the defaults name datasets of a checkout: elsewhere one line, exit 2, nothing written
     r = _cli(["report", "--quick"], tmp_path)
@@ -196,6 +198,7 @@ def test_report_outside_the_checkout_says_pass_data(tmp_path):
     assert r.stdout == "" and list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.slow
 def test_report_outside_the_checkout_leaves_out_the_default_sweep(tmp_path, inputs):
     # --data given, the default sweep missing: a note on stderr, the section left out
     r = _cli(["report", "--quick", "--mc-seeds", "0", "--params", "thesis", "--data",

@@ -166,6 +166,7 @@ def fitted():
     return fit_records([rec], FitOptions(domain="frequency", initial=THESIS)), rec
 
 
+@pytest.mark.slow
 def test_fit_plot_and_report(fitted, empty_cwd):
     from qcar_id.fit import fit_report
 
@@ -198,6 +199,7 @@ def test_fit_plot_and_report(fitted, empty_cwd):
 
 # --- Monte Carlo and batch ------------------------------------------------------------
 
+@pytest.mark.slow
 def test_montecarlo_plot_and_report(mc, empty_cwd):
     res, items = mc
     assert res.report() == montecarlo_report(res)

@@ -51,6 +51,7 @@ def test_plain_errors_are_never_respelled():
 
 # --- the registry --------------------------------------------------------------
 
+@pytest.mark.slow
 def test_unknown_name_lists_every_builtin_without_importing_them():
     code = ("import sys\nfrom qcar_id.estimator import check_estimator\n"
             "try:\n    check_estimator('bogus')\nexcept ValueError as e:\n    print(e)\n"
@@ -77,6 +78,7 @@ def test_make_estimator_with_the_record_derives_the_kalman_levels(rec):
 
 # --- report() and plot() -------------------------------------------------------
 
+@pytest.mark.slow
 def test_estimate_result_report_and_plot(rec, tmp_path):
     from matplotlib.figure import Figure
 

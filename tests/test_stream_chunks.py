@@ -150,6 +150,7 @@ def test_chunked_evaluate_without_w_dot_uses_the_spline_derivative(tmp_path):
     assert any("cubic spline" in n for n in lazy.notes)
 
 
+@pytest.mark.slow
 def test_run_evaluate_streamed_writes_the_same_csv_and_document(tmp_path):
     from qcar_id.evaluation.run import run_evaluate
 

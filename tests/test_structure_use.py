@@ -62,6 +62,7 @@ def test_model_list_syntax():
         parse_model_list("linear,frictoin=unsprung")
 
 
+@pytest.mark.slow
 def test_validate_extended_is_the_extended_simulation(held):
     """With the true structure, validate's simulated channels are those of simulate_extended
     (the record starts at rest, so the fitted initial state is ~0), and the held-out error is
@@ -81,6 +82,7 @@ def test_validate_extended_is_the_extended_simulation(held):
         assert lin.records[0]["channels"][c]["percent"] > 4 * v.records[0]["channels"][c]["percent"], c
 
 
+@pytest.mark.slow
 def test_compare_structures_ranks_friction_first_with_aic(ranked):
     best, lin = ranked.rows
     assert best["name"] == "friction=unsprung+friction=suspension" and best["rank"] == 1
@@ -101,6 +103,7 @@ def test_compare_structures_ranks_friction_first_with_aic(ranked):
     assert "best on the held-out records: friction=unsprung+friction=suspension" in ranked.report()
 
 
+@pytest.mark.slow
 def test_validate_several_fit_files_cli(ranked, held, tmp_path):
     paths = []
     for name, res in ranked.fits.items():

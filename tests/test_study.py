@@ -179,6 +179,7 @@ def test_cli_study_errors():
     assert r.exit_code == 2 and "step" in r.output
 
 
+@pytest.mark.slow
 def test_cli_integrators_plot_dir_reuses_the_study_series(tmp_path, monkeypatch):
     # the figures come from the study's own estimates: one estimator run per row, no re-run
     from qcar_id.estimator import OpenLoopEstimator

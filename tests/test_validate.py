@@ -136,6 +136,7 @@ def _params_file(tmp_path, p):
     return path
 
 
+@pytest.mark.slow
 def test_cli_validate_text_json_csv_plot(tmp_path, rig):
     rec = tmp_path / "r.h5"
     write_records(rec, rig.slice(0, 20000))
