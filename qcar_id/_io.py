@@ -12,8 +12,28 @@ from typing import Any
 
 from .errors import OutputError, OutputExistsError, QcarIdError, UsageError
 
-__all__ = ["all_or_none", "atomic_path", "check_output", "check_output_folder", "output_folder", "dumps", "pyplot", "save_figure", "sha256_file",
+__all__ = ["all_or_none", "atomic_path", "check_free_space", "check_interrupt", "check_output",
+           "check_output_folder", "file_kind",
+           "output_folder", "wrong_kind", "dumps", "pyplot", "save_figure", "sha256_file",
            "write_text_atomic"]
+
+
+#: The signal of an interrupt (Ctrl-C, SIGTERM) the command line received, or 0.  Set by its
+#: handler (qcar_id.cli) before the KeyboardInterrupt is raised: an interrupt that lands in a
+#: weakref callback or a ``__del__`` is printed as "Exception ignored" and swallowed there,
+#: and :func:`check_interrupt` raises it again at the next safe point.
+INTERRUPTED = [0]
+
+
+def check_interrupt() -> None:
+    """Raise :class:`KeyboardInterrupt` if an interrupt was received and not acted on: called
+    at safe points (a progress step, a chunk written, before an output is renamed into place).
+    Not while that interrupt propagates (the cleanup in ``finally`` blocks, a batch writing
+    its table of what was done, must run)."""
+    import sys
+
+    if INTERRUPTED[0] and not isinstance(sys.exc_info()[1], KeyboardInterrupt):
+        raise KeyboardInterrupt
 
 
 def check_output(path: str | Path, *, force: bool = False, option: str | None = None) -> Path:
@@ -104,6 +124,39 @@ def _check_writable(parent: Path, name: str) -> None:
     os.unlink(probe)
 
 
+def size_text(n_bytes: float) -> str:
+    """``"3.2 GB"``: a size in bytes for messages (powers of 1000)."""
+    for unit, f in (("TB", 1e12), ("GB", 1e9), ("MB", 1e6), ("kB", 1e3)):
+        if n_bytes >= f:
+            return f"{n_bytes / f:.3g} {unit}"
+    return f"{int(n_bytes)} bytes"
+
+
+def check_free_space(path: str | Path, n_bytes: float) -> int:
+    """Refuse an output of about ``n_bytes`` that would not fit on the disk of ``path``'s
+    folder (before the work: a simulation of days of samples filled the disk after an hour).
+
+    Returns
+    -------
+    int
+        The free bytes there.
+
+    Raises
+    ------
+    OutputError
+        ``n_bytes`` above the free space (exit 2).
+    """
+    import shutil
+
+    path = Path(path)
+    parent = path.parent if str(path.parent) else Path(".")
+    free = shutil.disk_usage(parent).free
+    if n_bytes > free:
+        raise OutputError(f"{path}: the output would take about {size_text(n_bytes)}, more than "
+                          f"the {size_text(free)} free on its disk; make it shorter")
+    return free
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | Path, *, force: bool = False):
     """Yield a temporary path beside ``path``; rename it onto ``path`` on success.
@@ -123,6 +176,7 @@ def atomic_path(path: str | Path, *, force: bool = False):
     os.close(fd)
     try:
         yield Path(tmp)
+        check_interrupt()  # an interrupt swallowed during the block: no output appears
         # mkstemp makes 0600 files; give the output the usual umask-based mode
         umask = os.umask(0)
         os.umask(umask)
@@ -304,6 +358,76 @@ def pyplot():
     import matplotlib.pyplot as plt
 
     return plt
+
+
+#: What :func:`file_kind` calls each kind of file, for "X is a record, not a ..." messages.
+KINDS = {"record": "a record (HDF5)", "fit": "a fit result (JSON)",
+         "params": "a parameter file (JSON)", "json": "a JSON file", "map": "a channel map (TOML)",
+         "table": "a text table", "mat": "a MATLAB file", "image": "an image",
+         "pdf": "a PDF document", "binary": "a binary file"}
+
+
+def file_kind(path: str | Path) -> str | None:
+    """The kind of file ``path`` is, from its first bytes: a key of :data:`KINDS` (``"record"``
+    for HDF5, ``"fit"`` for a ``qcar-id.fit/1`` JSON, ``"params"``, ``"table"``, ...), or
+    ``None`` when it cannot be read or is empty.  Reads at most 64 KiB (a JSON document
+    longer than that is told from its first key)."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(1 << 16)
+    except OSError:
+        return None
+    if not head:
+        return None
+    if head.startswith(b"\x89HDF\r\n\x1a\n"):
+        return "record"
+    if head.startswith(b"MATLAB"):
+        return "mat"
+    if head.startswith((b"\x89PNG", b"GIF8", b"\xff\xd8\xff")) or head[:5] == b"<?xml" \
+            and b"<svg" in head:
+        return "image"
+    if head.startswith(b"%PDF"):
+        return "pdf"
+    if head.startswith((b"\xff\xfe", b"\xfe\xff", b"\xef\xbb\xbf")):
+        head = head.decode("utf-16" if head[:2] in (b"\xff\xfe", b"\xfe\xff") else "utf-8-sig",
+                           "replace").encode()
+    if b"\x00" in head:
+        return "binary"
+    text = head.decode("utf-8", "replace").lstrip()
+    import re
+
+    toml_table = re.match(r"\[\[?[A-Za-z_\"][^\]\n]*\]\]?[ \t]*(#[^\n]*)?\r?\n", text)
+    if text.startswith("{") or (text.startswith("[") and toml_table is None
+                                and _parses_as_json(head)):
+        if '"qcar-id.fit/' in text[:4096] or '"solver"' in text[:4096]:
+            return "fit"
+        if '"parameters"' in text[:4096] or '"m_s"' in text[:4096]:
+            return "params"
+        return "json"
+    lines = [ln.strip() for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+    if lines and any(ln.startswith("[") and ln.endswith("]") for ln in lines[:20]) and \
+            any(" = " in ln or ln.split("=")[0].strip().isidentifier() for ln in lines[:20] if "=" in ln):
+        return "map"
+    return "table"
+
+
+def _parses_as_json(head: bytes) -> bool:
+    try:
+        json.loads(head)
+    except ValueError:
+        return False
+    return True
+
+
+def wrong_kind(path: str | Path, want: str, *, allowed: tuple[str, ...]) -> str | None:
+    """``"run1.h5 is a record, not a fit or parameter file"`` when ``path`` is a file of a
+    kind (:func:`file_kind`) not in ``allowed``; ``None`` when it is one of them or its kind
+    cannot be told."""
+    kind = file_kind(path)
+    if kind is None or kind in allowed:
+        return None
+    what = KINDS[kind].split(" (")[0]
+    return f"{path} is {what}, not {want}"
 
 
 def _default(obj: Any):

@@ -33,7 +33,7 @@ from qcar_id.batch import (
     run_job,
 )
 from qcar_id.cli import app
-from qcar_id.errors import OutputExistsError, UsageError
+from qcar_id.errors import InputError, OutputExistsError
 from qcar_id.params import QuarterCarParams
 from qcar_id.records import Record, read_record, write_records
 from qcar_id.simulate import RandomSettings, random_record
@@ -83,9 +83,10 @@ def test_expand_inputs_folders_globs_duplicates(recs):
     assert sorted(names) == sorted(["good0.h5", "good1.h5", "good2.h5", "two.h5", "truncated.h5",
                                     "notes.h5", "no_w.h5"])
     assert len(names) == len(set(names))
-    with pytest.raises(UsageError, match="no such file"):
+    # a missing input is exit 3 in a batch as in `qcar-id fit` (issue 24 item 11)
+    with pytest.raises(InputError, match="no such file"):
         expand_inputs([str(recs / "missing.h5")])
-    with pytest.raises(UsageError, match="matches no file"):
+    with pytest.raises(InputError, match="matches no file"):
         expand_inputs([str(recs / "zz*.h5")])
 
 
@@ -142,6 +143,7 @@ def _die_job(record, options):
     return JobOutput(row={"samples": record.n})
 
 
+@pytest.mark.slow
 def test_a_dying_worker_becomes_a_row(own_cluster, recs, tmp_path):
     r = read_record(recs / "good0.h5")
     f = tmp_path / "die.h5"
@@ -204,6 +206,7 @@ def test_mixed_batch_one_row_per_record(cluster, recs, tmp_path):
     assert "3 job(s): 3 ok" in r.output and (tmp_path / "g" / "summary.csv").exists()
 
 
+@pytest.mark.slow
 def test_batch_csv_names_each_column_with_its_unit(cluster, recs, tmp_path):
     """The CSV tables say each column's unit (issue 13); the Parquet tables keep bare names."""
     files = [recs / "good0.h5", recs / "good1.h5"]
@@ -236,6 +239,7 @@ def test_batch_csv_names_each_column_with_its_unit(cluster, recs, tmp_path):
     np.testing.assert_allclose(sc["a_s_percent [%]"], pq["a_s_percent"], rtol=1e-12)
 
 
+@pytest.mark.slow
 def test_resume_redoes_only_what_is_missing(cluster, recs, tmp_path):
     out = tmp_path / "out"
     files = [recs / "good0.h5", recs / "good1.h5", recs / "no_w.h5"]
@@ -348,6 +352,7 @@ def _wait_for(what, cond, proc, timeout_s=120):
         time.sleep(0.02)
 
 
+@pytest.mark.slow
 def test_cli_resume_after_sigkill_and_ctrl_c(cluster, tmp_path, monkeypatch):
     """SIGKILL a running `qcar-id batch score` mid-way, then Ctrl-C a resumed run; a last
     --resume finishes without redoing anything done.
@@ -463,6 +468,7 @@ def _scheduler_address(path: Path, proc, log: Path, timeout_s: float = 60) -> st
         time.sleep(0.05)
 
 
+@pytest.mark.slow
 def test_external_scheduler_gives_the_local_table(recs, tmp_path):
     """`dask scheduler` + two `dask worker` processes on loopback: `batch fit` gives the
     table of a local run (timings aside)."""

@@ -71,6 +71,7 @@ def test_output_that_is_a_folder_is_a_usage_error_before_the_fit(rec_path, tmp_p
     assert fit_calls == []
 
 
+@pytest.mark.slow
 def test_failed_fit_message_says_whether_the_result_was_written(rec_path, tmp_path):
     runner = CliRunner()
     res = runner.invoke(app, ["fit", str(rec_path), "--max-iter", "1"])
@@ -135,6 +136,7 @@ def _ratios_from(res):
     return QuarterCarParams.from_mapping(json.loads(res.stdout)["parameters"]).ratios()
 
 
+@pytest.mark.slow
 def test_a_changed_symbolic_function_never_loads_a_stale_compiled_object(rec_path, tmp_path, monkeypatch):
     """Review 17: the compiled-function cache is keyed by the function itself, not its shape.
 
@@ -185,7 +187,10 @@ def test_multistart_with_an_overflowing_start_is_quiet_and_says_so(rec_path):
     # a log file gets one line per finished start (no CasADi NaN lines, no \r redraws)
     lines = [ln for ln in proc.stderr.splitlines() if not ln.startswith(("note: ", "warning: "))]
     assert "\r" not in proc.stderr and len(lines) == 4, proc.stderr
-    assert all(ln.startswith(f"fit: start {k}/4 done: ") for k, ln in enumerate(lines, 1))
+    # the overflowing start is "failed", not "done ... cost 0.000e+00" (issue 24 item 12)
+    assert all(ln.startswith(f"fit: start {k}/4 {'failed' if k == 2 else 'done'}: ")
+               for k, ln in enumerate(lines, 1)), lines
+    assert "cost 0.000e+00" not in proc.stderr
     assert "multi-start: 4 starts, 3 converged" in proc.stdout
     # the note is the report's, on stderr: stdout holds results only
     assert "note: start 2 of 4: the model's response overflows" in proc.stderr

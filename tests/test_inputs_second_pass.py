@@ -67,13 +67,15 @@ def test_an_output_that_cannot_be_written_is_one_line_before_the_work(tmp_path, 
 
 
 @pytest.mark.parametrize("kind", ["long", "under_file", "proc"])
-def test_report_checks_its_folder_before_the_first_section(tmp_path, kind):
+def test_report_checks_its_folder_before_the_first_section(tmp_path, monkeypatch, kind):
+    monkeypatch.chdir(ROOT)  # the default --data, datasets/rig_random.h5
     out = _outputs(tmp_path)[kind].with_suffix("")
     res = runner.invoke(app, ["report", "--out", str(out), "--no-sweep"])
     _one_line(res, 2, out.name[:40])
     assert "done" not in res.stderr  # no section ran
 
 
+@pytest.mark.slow
 def test_a_full_disk_while_writing_is_one_line_and_leaves_no_temporary_file(tmp_path):
     """A file-size limit (RLIMIT_FSIZE, which binds root too) makes the write fail with
     EFBIG part way, as a full disk does with ENOSPC."""
@@ -251,3 +253,231 @@ def test_a_numerical_warning_is_one_clean_note_once():
                      "a result may hold inf or nan"], lines
     # restored after the command
     assert not isinstance(getattr(warnings.showwarning, "__self__", None), _clean_warnings)
+
+
+# --- item 8: a file of the wrong kind is named as what it is ------------------------------
+
+def test_a_record_where_the_fit_belongs_is_named_a_record(tmp_path):
+    rec, other = str(DATA / "rig_random.h5"), str(DATA / "clean_random.h5")
+    _one_line(runner.invoke(app, ["validate", rec, other]), 3,
+              f"{rec} is a record, not a fit or parameter file")
+    _one_line(runner.invoke(app, ["evaluate", rec, "--params", other]), 3,
+              f"{other} is a record, not a fit or parameter file")
+    _one_line(runner.invoke(app, ["fit", rec, "--initial", other]), 3, "is a record, not a fit")
+    toml = str(DATA / "rig_csv" / "rig.toml")
+    _one_line(runner.invoke(app, ["simulate", "random", str(tmp_path / "x.h5"), "--params",
+                                  toml]), 3, f"{toml} is a channel map, not a fit or parameter")
+
+
+def test_a_fit_or_a_table_where_the_record_belongs_is_named(tmp_path):
+    fitted = tmp_path / "fit.json"
+    fitted.write_text('{"schema": "qcar-id.fit/1", "parameters": {}}')
+    _one_line(runner.invoke(app, ["fit", str(fitted)]), 3,
+              f"{fitted} is a fit result, not a record")
+    _one_line(runner.invoke(app, ["evaluate", str(RUN1)]), 3,
+              f"{RUN1} is a text table, not a record", "qcar-id import")
+    _one_line(runner.invoke(app, ["import", str(RUN1), "-o", str(tmp_path / "r.h5"), "--config",
+                                  str(DATA / "rig_random.h5")]), 3,
+              "rig_random.h5 is a record, not a TOML channel map")
+
+
+# --- items 10, 12, 13, 15, 11 -------------------------------------------------------------
+
+@pytest.mark.parametrize("args, words", [
+    (["validate", "thesis", "R", "--detrend", "--no-detrend"], ("--detrend", "--no-detrend")),
+    (["evaluate", str(DATA / "sweep.h5"), "--steady-state", "--from-rest"],
+     ("--steady-state", "--from-rest")),
+    (["evaluate", "R", "--road", "iso8608"], ("--road", "--estimator kalman")),
+    (["evaluate", "R", "--lag", "0.1"], ("--lag", "--estimator kalman")),
+    (["fit", "R", "--domain", "frequency", "--hold", "tustin"], ("--hold", "frequency")),
+    (["import", str(RUN1), "-o", "o.h5", "--map", "a_s=acc_body_g", "--map", "a_u=acc_body_g",
+      "--map", "w=actuator_mm"], ("acc_body_g", "a_s and a_u")),
+])
+def test_conflicting_options_are_a_usage_error(tmp_path, monkeypatch, args, words):
+    monkeypatch.chdir(tmp_path)
+    res = runner.invoke(app, [str(DATA / "rig_random.h5") if a == "R" else a for a in args])
+    _one_line(res, 2, *words)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_kalman_options_with_the_kalman_estimator_still_work():
+    res = runner.invoke(app, ["evaluate", str(DATA / "rig_random.h5"), "--estimator", "kalman",
+                              "--road", "iso8608", "--json"])
+    assert res.exit_code == 0, res.output
+
+
+def test_the_readme_outputs_in_the_checkout_are_ignored_by_git():
+    import re
+    import shutil
+
+    if shutil.which("git") is None or not (ROOT / ".git").exists():
+        pytest.skip("not a git checkout")
+    readme = (ROOT / "README.md").read_text()
+    blocks = re.findall(r"```bash\n(.*?)```", readme, flags=re.S)
+    outs = {m for b in blocks for m in re.findall(r"(?:--out|-o) (\S+)", b)
+            if not m.startswith(("$", "/", '"'))}
+    assert {"fit.json", "run1.h5", "run1_fit.json"} <= outs, outs
+    for name in sorted(outs):
+        r = subprocess.run(["git", "check-ignore", "-q", name], cwd=ROOT)
+        assert r.returncode == 0, f"{name}: written by the README, not ignored by git"
+
+
+def test_a_utf16_csv_is_read_as_text(tmp_path):
+    import h5py
+    import numpy as np
+
+    text = RUN1.read_text()
+    outs = []
+    for enc, raw in (("bom", text.encode("utf-16")), ("le", text.encode("utf-16-le")),
+                     ("be", b"\xfe\xff" + text.encode("utf-16-be"))):
+        src = tmp_path / f"{enc}.csv"
+        src.write_bytes(raw)
+        out = tmp_path / f"{enc}.h5"
+        res = runner.invoke(app, ["import", str(src), "-o", str(out), *MAP])
+        assert res.exit_code == 0, res.output
+        with h5py.File(out) as f:
+            outs.append(np.asarray(f["a_s"]))
+    ref = tmp_path / "ref.h5"
+    assert runner.invoke(app, ["import", str(RUN1), "-o", str(ref), *MAP]).exit_code == 0
+    with h5py.File(ref) as f:
+        for a in outs:
+            np.testing.assert_array_equal(a, f["a_s"])
+
+
+def test_report_checks_the_sweep_before_the_first_section(tmp_path, monkeypatch):
+    monkeypatch.chdir(ROOT)  # the default --data, datasets/rig_random.h5
+    res = runner.invoke(app, ["report", "--sweep", str(DATA / "rig_random.h5"), "--quick",
+                              "--out", str(tmp_path / "rep")])
+    _one_line(res, 3, "rig_random.h5", "not a sine")
+    assert "done" not in res.stderr and not (tmp_path / "rep").exists()
+
+
+@pytest.mark.parametrize("cmd", [["fit"], ["batch", "fit"], ["batch", "evaluate"],
+                                 ["batch", "info"]])
+def test_a_missing_file_is_exit_3_in_a_batch_as_in_fit(tmp_path, cmd):
+    extra = ["-o", str(tmp_path / "b")] if cmd[0] == "batch" else []
+    _one_line(runner.invoke(app, [*cmd, str(tmp_path / "nope.h5"), *extra]), 3, "nope.h5")
+
+
+# --- item 16: the verdict knows rigs of every scale ----------------------------------------
+
+#: A tabletop rig (about 1.9 kg sprung, 1 kg unsprung plate), SI units.
+TABLETOP = dict(m_s=1.82, m_u=0.97, k_s=2597.0, k_u=3262.0, b_s=23.9, b_u=0.01, b_sf=7.7)
+
+
+def test_tabletop_parameters_are_a_quarter_car():
+    import numpy as np
+
+    from qcar_id.fit.verdict import implausible
+    from qcar_id.params import QuarterCarParams
+
+    p = QuarterCarParams(**TABLETOP)
+    # the modes, independently: the undamped eigenfrequencies of M^-1 K (closed form, 2 dof)
+    M = np.diag([p.m_s, p.m_u])
+    K = np.array([[p.k_s, -p.k_s], [-p.k_s, p.k_s + p.k_u]])
+    f = np.sort(np.sqrt(np.linalg.eigvals(np.linalg.solve(M, K)).real)) / (2 * np.pi)
+    assert 1 < f[0] < f[1] < 250  # within the band of a 500 Hz record
+    assert implausible(p, fs_hz=500.0) == []
+    # a mode the record cannot sample is no plausible fit of it
+    assert any("sampled band" in o for o in implausible(p, fs_hz=2.2 * f[0]))
+
+
+@pytest.mark.slow
+def test_a_correct_tabletop_record_is_not_judged_poor_nor_blamed_on_units():
+    """A record simulated by the package from tabletop parameters at 500 Hz, fitted from the
+    right start and with --wide from the thesis car's: good, no plausibility reason, no units
+    cause (it was "poor: mass ratio 0.533 ... (1) units")."""
+    from qcar_id.fit import FitOptions, fit_records
+    from qcar_id.params import QuarterCarParams
+    from qcar_id.simulate import RandomSettings, SensorSettings, random_record
+
+    p = QuarterCarParams(**TABLETOP)
+    rec = random_record(p, RandomSettings(duration_s=60.0, fs=500.0, seed=3),
+                        SensorSettings(noise=0.01))
+    for opts in (FitOptions(initial=p), FitOptions(wide=True)):
+        q = fit_records(rec, opts).to_dict()["quality"]
+        assert q["verdict"] == "good", q
+        assert not any("no quarter car" in r for r in q["reasons"])
+        assert not any(c.startswith("units") for c in q["causes"])
+
+
+# --- item 6: a simulation larger than the free disk is refused before it starts -----------
+
+@pytest.mark.parametrize("kind", ["random", "road"])
+def test_a_simulation_larger_than_the_free_disk_is_refused_at_once(tmp_path, kind):
+    import shutil
+
+    from qcar_id.simulate import record_bytes
+
+    out = tmp_path / "x.h5"
+    free = shutil.disk_usage(tmp_path).free
+    duration = 10 * free / record_bytes(1000.0)  # ten times the free space at 1 kHz
+    assert duration <= 1e9, "a disk this large needs a longer --duration than allowed"
+    res = runner.invoke(app, ["simulate", kind, str(out), "--duration", f"{duration:.6g}"])
+    _one_line(res, 2, str(out), "free")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_the_size_estimate_is_close_to_a_written_record(tmp_path):
+    from qcar_id.simulate import record_bytes
+
+    out = tmp_path / "r.h5"
+    assert runner.invoke(app, ["simulate", "random", str(out), "--duration", "60"]).exit_code == 0
+    assert 0.8 < out.stat().st_size / record_bytes(60_000) < 1.25
+
+
+# --- item 7: import says what it assumed, and warns at a rate no rig has ------------------
+
+def _retimed(tmp_path, name, interval):
+    lines = [ln for ln in RUN1.read_text().splitlines() if not ln.startswith("#")]
+    head = "time," + lines[0].split(",", 1)[1]  # no unit in the time column's name
+    rows = [f"{k * interval:g}," + r.split(",", 1)[1] for k, r in enumerate(lines[1:])]
+    src = tmp_path / name
+    src.write_text("\n".join([head, *rows]) + "\n")
+    return src
+
+
+def test_import_prints_the_time_base_it_assumed(tmp_path):
+    res = runner.invoke(app, ["import", str(RUN1), "-o", str(tmp_path / "r.h5"), *MAP])
+    assert res.exit_code == 0, res.output
+    line = next(ln for ln in res.stdout.splitlines() if ln.strip().startswith("time"))
+    assert "time column 'time_s'" in line and "(s)" in line and "0.002 s" in line
+    assert "500 Hz" in line and "20 s" in line
+    src = _retimed(tmp_path, "t.csv", 0.002)
+    res = runner.invoke(app, ["import", str(src), "-o", str(tmp_path / "t.h5"), *MAP])
+    assert res.exit_code == 0, res.output
+    assert "(s, assumed: no unit in its name or the map)" in res.stdout
+    assert "warning:" not in res.stderr  # 500 Hz: a rig's rate
+
+
+def test_import_warns_at_a_rate_under_20_hz_and_at_an_interval_that_looks_like_ms(tmp_path):
+    src = _retimed(tmp_path, "ms.csv", 1.0)  # a 1 kHz record with its time in ms
+    res = runner.invoke(app, ["import", str(src), "-o", str(tmp_path / "a.h5"), *MAP])
+    assert res.exit_code == 0, res.output
+    warns = [ln for ln in res.stderr.splitlines() if ln.startswith("warning:")]
+    assert any("1 Hz is implausible for a rig" in w for w in warns), warns
+    assert any("looks like 1 ms read as seconds" in w and 'units = "ms"' in w for w in warns)
+    src = _retimed(tmp_path, "slow.csv", 0.1)  # 10 Hz: slow, not a ms column
+    res = runner.invoke(app, ["import", str(src), "-o", str(tmp_path / "b.h5"), *MAP])
+    warns = [ln for ln in res.stderr.splitlines() if ln.startswith("warning:")]
+    assert len(warns) == 1 and "10 Hz is implausible" in warns[0], warns
+
+
+# --- item 18: the quick subset covers every test module -----------------------------------
+
+def test_every_test_module_has_tests_outside_the_slow_mark():
+    """``pytest -m "not slow"`` (README) runs something of every module: no module is slow
+    as a whole, and each has a test function without the mark."""
+    import ast
+
+    def slow(dec):
+        return "mark.slow" in ast.unparse(dec)
+
+    for path in sorted((ROOT / "tests").glob("test_*.py")):
+        tree = ast.parse(path.read_text())
+        assert not any(isinstance(n, ast.Assign) and any(getattr(t, "id", "") == "pytestmark"
+                                                         for t in n.targets)
+                       and "slow" in ast.unparse(n.value) for n in tree.body), path.name
+        quick = [n.name for n in ast.walk(tree) if isinstance(n, ast.FunctionDef)
+                 and n.name.startswith("test_") and not any(slow(d) for d in n.decorator_list)]
+        assert quick, f"{path.name}: every test is marked slow"

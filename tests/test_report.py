@@ -67,6 +67,7 @@ def _sections(md: str, out) -> dict[str, str]:
     return {p.splitlines()[0]: p for p in parts}
 
 
+@pytest.mark.slow
 def test_report_sections_tables_figures_and_reproducible(inputs, tmp_path):
     a = _run(tmp_path / "a", inputs)
     md = (tmp_path / "a" / "report.md").read_text()
@@ -187,6 +188,7 @@ def _cli(args, cwd):
                           text=True, env={**os.environ, "PYTHONPATH": str(root)}, timeout=600)
 
 
+@pytest.mark.slow
 def test_report_outside_the_checkout_says_pass_data(tmp_path):
     # the defaults name datasets of a checkout: elsewhere one line, exit 2, nothing written
     r = _cli(["report", "--quick"], tmp_path)
@@ -196,6 +198,7 @@ def test_report_outside_the_checkout_says_pass_data(tmp_path):
     assert r.stdout == "" and list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.slow
 def test_report_outside_the_checkout_leaves_out_the_default_sweep(tmp_path, inputs):
     # --data given, the default sweep missing: a note on stderr, the section left out
     r = _cli(["report", "--quick", "--mc-seeds", "0", "--params", "thesis", "--data",
@@ -207,5 +210,11 @@ def test_report_outside_the_checkout_leaves_out_the_default_sweep(tmp_path, inpu
     assert "report: estimator done" in r.stderr  # a line per section off a terminal
     md = (tmp_path / "rep" / "report.md").read_text()
     assert md.startswith("# qcar-id report: your record rig.h5")
-    assert "## 3. Frequency response" not in md and "### 4.1 Your record" in md
+    assert "Frequency response" not in md
+    # the sections numbered as rendered, 1, 2, 3 ... (issue 24 item 13: was 1, 4, 5)
+    import re
+
+    tops = [int(m) for m in re.findall(r"^## (\d+)\. ", md, flags=re.M)]
+    assert tops == list(range(1, len(tops) + 1)), tops
+    assert "## 2. Disturbance estimator" in md and "### 2.1 Your record" in md
     assert "synthetic rig record" not in md
