@@ -123,7 +123,16 @@ def tabletop_record(fs: float = 500.0, duration_s: float = 20.0, *, v_eps: float
           "F_t": Ft,
           "x_s": enc(xs_read), "x_u": enc(xu)}
     # the channel attributes qcar-id import writes for a low-passed, derived channel
-    lp = {} if lowpass_hz is None else {"lowpass_hz": float(lowpass_hz)}
+    from qcar_id.importers.filters import LOWPASS_METHOD, LOWPASS_ORDER
+
+    if lowpass_hz is None:
+        attrs = {}
+    else:
+        lp = {"lowpass_hz": float(lowpass_hz), "lowpass_order": LOWPASS_ORDER,
+              "lowpass_method": LOWPASS_METHOD}
+        attrs = {"a_s": {**lp, "derived_from": "x_s", "derivative_order": 2},
+                 "a_u": {**lp, "derived_from": "x_u", "derivative_order": 2},
+                 "w_dot": {**lp, "derived_from": "w", "derivative_order": 1}}
     return Record(ch, float(fs), name=f"tabletop_{fs:g}Hz_veps{v_eps * 1e3:g}mm_tau{tau_a_s * 1e3:g}ms",
                   attrs={"true_v_u_rms": float(np.sqrt(np.mean(vu ** 2)))},
-                  channel_attrs={"a_s": dict(lp), "a_u": dict(lp), "w_dot": dict(lp)})
+                  channel_attrs=attrs)
