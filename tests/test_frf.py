@@ -90,7 +90,10 @@ def test_model_response_equals_python_control(p, output):
     # the AC-coupled F_t: same first-order high-pass in series, built by python-control
     if output == "F_t":
         got = model_response(p, f, "F_t", ft_ac_coupling_hz=0.1)
-        assert np.max(_rel(got, _control_response(p, f, "F_t", ac_hz=0.1))) < 1e-9
+        # python-control 0.10.2 with numpy 2.4 evaluates this series connection to 4e-9 at
+        # 0.1 Hz (its own rounding: exact rational arithmetic below puts ours at 4e-16)
+        assert np.max(_rel(got, _control_response(p, f, "F_t", ac_hz=0.1))) < 1e-8
+        assert np.max(_rel(got, _exact_ft_ac(p, f, 0.1))) < 1e-12
         # and it matters: 1.9 degrees at 3 Hz
         h0, h1 = model_response(p, [3.0], "F_t"), model_response(p, [3.0], "F_t",
                                                                   ft_ac_coupling_hz=0.1)
@@ -365,3 +368,38 @@ def test_random_band_above_nyquist_is_capped_with_a_warning():
     assert max(p.frequency_hz for p in res.points) <= rec.sample_rate_hz / 2
     assert any("above fs/2 = 500 Hz" in w for w in res.warnings), res.warnings
     assert not any("fs/2" in w for w in random_frf(rec, THESIS, band_hz=(2.0, 20.0)).warnings)
+
+
+def _exact_ft_ac(p, f, ac_hz):
+    """``F_t / w`` through a first-order high-pass at ``ac_hz``, in exact rational complex
+    arithmetic (the 2 x 2 impedance solved by Cramer's rule) at the float ``s = j 2 pi f``."""
+    from fractions import Fraction as Q
+
+    def mul(a, b):
+        return (a[0] * b[0] - a[1] * b[1], a[0] * b[1] + a[1] * b[0])
+
+    def add(*xs):
+        return (sum(x[0] for x in xs), sum(x[1] for x in xs))
+
+    def div(a, b):
+        d = b[0] * b[0] + b[1] * b[1]
+        return ((a[0] * b[0] + a[1] * b[1]) / d, (a[1] * b[0] - a[0] * b[1]) / d)
+
+    ms, mu, ks, ku, bs, bu, bsf = (Q(x) for x in (p.m_s, p.m_u, p.k_s, p.k_u, p.b_s, p.b_u,
+                                                  p.b_sf))
+    out = []
+    for fr in f:
+        s = (Q(0), Q(2 * np.pi * fr))
+        s2 = mul(s, s)
+        a11 = add((ms * s2[0], ms * s2[1]), ((bs + bsf) * s[0], (bs + bsf) * s[1]), (ks, Q(0)))
+        a12 = (-(bs * s[0] + ks), -bs * s[1])
+        a22 = add((mu * s2[0], mu * s2[1]), ((bs + bu) * s[0], (bs + bu) * s[1]),
+                  (ks + ku, Q(0)))
+        tire = (ku + bu * s[0], bu * s[1])
+        det = add(mul(a11, a22), mul((-a12[0], -a12[1]), a12))
+        xu = div(mul(a11, tire), det)
+        ft = mul(tire, (1 - xu[0], -xu[1]))
+        hp = div(s, (s[0] + Q(2 * np.pi * ac_hz), s[1]))
+        v = mul(ft, hp)
+        out.append(complex(float(v[0]), float(v[1])))
+    return np.array(out)

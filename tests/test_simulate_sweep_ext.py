@@ -47,14 +47,21 @@ def _frf(path):
 
 
 def test_linear_car_file_gives_the_shipped_sweep_bit_for_bit(tmp_path):
-    # datasets/make.sh: `simulate sweep sweep.h5 --seed 13`, made before sweep took extensions
+    # datasets/make.sh: `simulate sweep sweep.h5 --seed 13`, made before sweep took extensions.
+    # Bit for bit against the same command without a car file, run here; against the shipped
+    # file to rounding: with numpy 2.4 / scipy 1.17 the shipped file's own command moves its
+    # samples by up to 4e-14 of a channel's peak (what a new numpy/scipy broke, 2026-12-25).
     out = _sweep(tmp_path, _car(tmp_path, "linear"), "lin", "--seed", "13")
-    got, want = read_records(out), read_records(SHIPPED)
+    plain = tmp_path / "plain.h5"
+    _run("simulate", "sweep", plain, "--seed", "13")
+    got, here, want = read_records(out), read_records(plain), read_records(SHIPPED)
     assert [r.name for r in got] == [r.name for r in want] and len(got) == 17
-    for g, w in zip(got, want, strict=True):
-        assert set(g.channels) == set(w.channels)
+    for g, h, w in zip(got, here, want, strict=True):
+        assert set(g.channels) == set(w.channels) == set(h.channels)
         for c in w.channels:
-            assert np.array_equal(g[c], w[c]), (g.name, c)
+            assert np.array_equal(g[c], h[c]), (g.name, c)
+            peak = float(np.max(np.abs(w[c]))) or 1.0
+            assert np.max(np.abs(g[c] - w[c])) <= 1e-12 * peak, (g.name, c)
     with h5py.File(out) as h:
         assert "model" not in h[got[0].name].attrs
 
