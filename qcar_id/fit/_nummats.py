@@ -10,12 +10,12 @@ an evaluation here takes a fraction of a millisecond.
 
 The derivatives are forward mode: every quantity is carried as an array of
 shape ``(8, rows, cols)``, *lane* 0 its value and lane ``1 + j`` its derivative
-with respect to ``z_j`` (``d th_j / d z_j = th_j``), through the continuous
-``A``, ``B`` of :func:`~qcar_id.fit.symbolic.state_space_sx`, the 24-term
+with respect to ``z_j`` (``d th_j / d z_j = th_j``), from the continuous
+``A``, ``B``, ``C``, ``D`` of the one definition of the car
+(:func:`qcar_id.model.equations.lanes`, forward mode through its equations), through the 24-term
 Taylor series of the matrix-exponential integrals (``d A^(k+1) = dA^k A +
 A^k dA``), the Hermite gains, the bilinear transform (``M^-1`` by a solve, its
-derivative ``-M^-1 dM M^-1``), the AC-coupling high-pass states and the output
-rows of :func:`~qcar_id.fit.symbolic.output_rows_sx`.  Against the exact
+derivative ``-M^-1 dM M^-1``), the AC-coupling high-pass states.  Against the exact
 derivatives (rational arithmetic, tests/test_fit_numeric_mats.py) these are
 at round-off; CasADi's symbolic solve of the same bilinear model is off by up
 to 3e-12 of a matrix and 3e-8 of a small derivative.
@@ -27,12 +27,14 @@ from math import factorial
 
 import numpy as np
 
+from ..model import OUTPUTS
+from ..model.equations import lanes
+
 __all__ = ["DiscreteMatrices", "discrete_matrices"]
 
 _NP = 7
 _L = _NP + 1  # lanes: the value and its 7 derivatives
 _TAYLOR = 24  # the same series as qcar_id.fit.symbolic._TAYLOR
-_MS, _MU, _KS, _KU, _BS, _BU, _BSF = range(_NP)
 # theta-polynomial coefficients of the Hermite basis h00, h10, h01, h11
 _H = np.array([[1, 0, -3, 2], [0, 1, -2, 1], [0, 0, 3, -2], [0, 0, -1, 1]], dtype=float)
 _FACT = np.array([float(factorial(i)) for i in range(_TAYLOR + 4)])
@@ -55,57 +57,6 @@ def _mul(X, Y):
     Z = X @ Y[0]
     Z[..., 1:, :, :] += X[..., :1, :, :] @ Y[1:]
     return Z
-
-
-def _continuous(th):
-    """Lanes of ``A``, ``B`` of :func:`~qcar_id.fit.symbolic.state_space_sx` (SI: 1/s, 1/s^2;
-    m/s^2 per m, m/s, N) at the parameters ``th`` (SI), derivatives with respect to
-    ``z = log(th / pref)``."""
-    ms, mu, ks, ku, bs, bu, bsf = th
-    A = np.zeros((_L, 4, 4))
-    B = np.zeros((_L, 4, 4))
-    A[0, 0, 1] = A[0, 2, 3] = 1.0
-    A[0, 1] = (-ks / ms, -(bs + bsf) / ms, ks / ms, bs / ms)
-    A[0, 3] = (ks / mu, bs / mu, -(ks + ku) / mu, -(bs + bu) / mu)
-    B[0, 1, 2] = B[0, 1, 3] = 1.0 / ms
-    B[0, 3] = (ku / mu, bu / mu, 0.0, -1.0 / mu)
-    # rows 1 and 3 are divided by m_s and m_u: d/dz of 1/m is -1/m
-    for X in (A, B):
-        X[1 + _MS, 1] = -X[0, 1]
-        X[1 + _MU, 3] = -X[0, 3]
-    A[1 + _KS, 1, 0], A[1 + _KS, 1, 2] = -ks / ms, ks / ms
-    A[1 + _KS, 3, 0], A[1 + _KS, 3, 2] = ks / mu, -ks / mu
-    A[1 + _KU, 3, 2] = -ku / mu
-    B[1 + _KU, 3, 0] = ku / mu
-    A[1 + _BS, 1, 1], A[1 + _BS, 1, 3] = -bs / ms, bs / ms
-    A[1 + _BS, 3, 1], A[1 + _BS, 3, 3] = bs / mu, -bs / mu
-    A[1 + _BU, 3, 3] = -bu / mu
-    B[1 + _BU, 3, 1] = bu / mu
-    A[1 + _BSF, 1, 1] = -bsf / ms
-    return A, B
-
-
-def _outputs(th, A, B, channels):
-    """Lanes of ``C``, ``D`` (one row per channel) of
-    :func:`~qcar_id.fit.symbolic.output_rows_sx`: m/s^2, m or N per state and input."""
-    ny = len(channels)
-    C = np.zeros((_L, ny, 4))
-    D = np.zeros((_L, ny, 4))
-    ku, bu = th[_KU], th[_BU]
-    for i, ch in enumerate(channels):
-        if ch in ("a_s", "a_u"):  # the acceleration rows of A, B
-            r = 1 if ch == "a_s" else 3
-            C[:, i], D[:, i] = A[:, r], B[:, r]
-        elif ch in ("x_s", "x_u"):  # the states themselves, no feed-through
-            C[0, i, 0 if ch == "x_s" else 2] = 1.0
-        elif ch == "F_t":  # k_u (w - x_u) + b_u (w_dot - v_u)
-            C[0, i, 2], C[0, i, 3] = -ku, -bu
-            D[0, i, 0], D[0, i, 1] = ku, bu
-            C[1 + _KU, i, 2], D[1 + _KU, i, 0] = -ku, ku
-            C[1 + _BU, i, 3], D[1 + _BU, i, 1] = -bu, bu
-        else:
-            raise ValueError(ch)
-    return C, D
 
 
 class DiscreteMatrices:
@@ -139,6 +90,7 @@ class DiscreteMatrices:
             if ch not in _CHANNELS:
                 raise ValueError(ch)
         self.dt, self.hold, self.channels = float(dt), hold, tuple(channels)
+        self._rows = [OUTPUTS.index(ch) for ch in self.channels]
         self.ac = [(self.channels.index(ch), float(b[0]), float(b[1]), float(a[1]))
                    for ch, (b, a, *_) in (ac or {}).items()]
         dt = self.dt
@@ -180,8 +132,8 @@ class DiscreteMatrices:
             inputs ``[w, w_dot, F_d, F_c]`` (m, m/s, N, N), outputs in m/s^2, m or N.
         """
         th = np.asarray(pref, dtype=float).ravel() * np.exp(np.asarray(z, dtype=float).ravel())
-        A, B = _continuous(th)
-        C, D = _outputs(th, A, B, self.channels)
+        A, B, C, D = lanes(th)
+        C, D = C[:, self._rows], D[:, self._rows]
         if self.hold == "hermite":
             Ad, B0, B1 = self._hermite(A, B)
         else:

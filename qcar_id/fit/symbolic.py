@@ -12,7 +12,8 @@ Everything here returns CasADi SX expressions of a parameter vector ``th``
   integrals as a Taylor series, accurate to round-off for ``|lambda dt| < 1``),
   or ``"tustin"`` (bilinear, as :func:`scipy.signal.cont2discrete`).
 * :func:`frf_sx` -- the exact continuous frequency response at one ``omega``
-  as real and imaginary parts (CasADi has no complex type).
+  as real and imaginary parts (CasADi has no complex type); it lives in
+  :mod:`qcar_id.model.spectra` with the car and is re-exported here.
 """
 
 from __future__ import annotations
@@ -21,6 +22,8 @@ from math import factorial
 
 import casadi as ca
 import numpy as np
+
+from ..model.spectra import frf_sx
 
 __all__ = ["HOLDS", "MOTION", "OUT_ROWS", "discretize_sx", "frf_sx", "state_space_sx"]
 
@@ -57,19 +60,7 @@ def state_space_sx(th):
         States ``[x_s, v_s, x_u, v_u]`` (m, m/s), inputs ``[w, w_dot, F_d, F_c]``
         (m, m/s, N, N); SI.
     """
-    ms, mu, ks, ku, bs, bu, bsf = (th[i] for i in range(7))
-    A = ca.vertcat(
-        ca.horzcat(0, 1, 0, 0),
-        ca.horzcat(-ks / ms, -(bs + bsf) / ms, ks / ms, bs / ms),
-        ca.horzcat(0, 0, 0, 1),
-        ca.horzcat(ks / mu, bs / mu, -(ks + ku) / mu, -(bs + bu) / mu),
-    )
-    B = ca.vertcat(
-        ca.horzcat(0, 0, 0, 0),
-        ca.horzcat(0, 0, 1 / ms, 1 / ms),
-        ca.horzcat(0, 0, 0, 0),
-        ca.horzcat(ku / mu, bu / mu, 0, -1 / mu),
-    )
+    A, B, _, _ = _car_sx(th)
     return A, B
 
 
@@ -89,19 +80,22 @@ def output_rows_sx(th, A, B, channel: str):
     C, D : casadi.SX
         Output row in m/s^2 (accelerations), m (positions) or N (``F_t``).
     """
-    if channel == "a_s":
-        return A[1, :], B[1, :]
-    if channel == "a_u":
-        return A[3, :], B[3, :]
-    if channel in ("x_s", "x_u"):  # the states themselves, no feed-through
-        i = 0 if channel == "x_s" else 2
-        C = ca.SX.zeros(1, 4)
-        C[0, i] = 1
-        return C, ca.SX.zeros(1, 4)
-    if channel == "F_t":
-        ku, bu = th[3], th[5]
-        return ca.horzcat(0, 0, -ku, -bu), ca.horzcat(ku, bu, 0, 0)
-    raise ValueError(channel)
+    from ..model import OUTPUTS
+
+    if channel not in OUT_ROWS:
+        raise ValueError(channel)
+    _, _, C, D = _car_sx(th)
+    i = OUTPUTS.index(channel)
+    return C[i, :], D[i, :]
+
+
+def _car_sx(th):
+    """The matrices of the one definition of the car
+    (:func:`qcar_id.model.equations.matrices`) as CasADi SX."""
+    from ..model.equations import matrices
+
+    return tuple(ca.vertcat(*[ca.horzcat(*row) for row in X])
+                 for X in matrices([th[i] for i in range(7)]))
 
 
 def _hermite(A, B, dt):
@@ -186,83 +180,3 @@ def discretize_sx(th, dt: float, hold: str, channels, ac_coupling=None):
         C[i, :] = ca.horzcat(b0 * Cf, 1)
         D[i, :] = b0 * Df
     return Ad, B0, B1, C, D
-
-
-class _Cx:
-    """Minimal complex arithmetic on (re, im) pairs of CasADi expressions."""
-
-    __slots__ = ("re", "im")
-
-    def __init__(self, re, im=0.0):
-        self.re, self.im = re, im
-
-    def __add__(self, o):
-        o = o if isinstance(o, _Cx) else _Cx(o)
-        return _Cx(self.re + o.re, self.im + o.im)
-
-    __radd__ = __add__
-
-    def __sub__(self, o):
-        o = o if isinstance(o, _Cx) else _Cx(o)
-        return _Cx(self.re - o.re, self.im - o.im)
-
-    def __mul__(self, o):
-        o = o if isinstance(o, _Cx) else _Cx(o)
-        return _Cx(self.re * o.re - self.im * o.im, self.re * o.im + self.im * o.re)
-
-    __rmul__ = __mul__
-
-    def __truediv__(self, o):
-        o = o if isinstance(o, _Cx) else _Cx(o)
-        d = o.re * o.re + o.im * o.im
-        return _Cx((self.re * o.re + self.im * o.im) / d, (self.im * o.re - self.re * o.im) / d)
-
-
-def frf_sx(th, omega, inputs, channels):
-    """Exact continuous output spectra at one angular frequency.
-
-    Parameters
-    ----------
-    th : casadi.SX
-        Parameters.
-    omega : casadi.SX
-        Angular frequency, rad/s.
-    inputs : dict of str to (re, im)
-        Spectra of ``w``, ``w_dot``, ``F_d``, ``F_c`` at ``omega`` (m, m/s, N,
-        N times the spectrum's unit).
-    channels : sequence of str
-        Output channels from :data:`OUT_ROWS`.
-
-    Returns
-    -------
-    dict of str to _Cx
-        Output spectra of each channel, and ``"den"``: the model denominator
-        ``Delta(j omega)`` normalised to ``Delta(0) = k_s k_u``.
-    """
-    ms, mu, ks, ku, bs, bu, bsf = (th[i] for i in range(7))
-    s = _Cx(0.0, omega)
-    Zs = _Cx(ks, bs * omega)
-    Zu = _Cx(ku, bu * omega)
-    Ds = s * s * ms + s * bsf + Zs
-    Du = s * s * mu + Zu
-    Delta = Ds * (Du + Zs) - Zs * Zs
-    W, Wd, Fd, Fc = (_Cx(*inputs[k]) for k in ("w", "w_dot", "F_d", "F_c"))
-    Q = W * ku + Wd * bu  # road force k_u w + b_u w'
-    xs = (Zs * Q + (Du + Zs) * Fd + Du * Fc) / Delta
-    xu = (Ds * Q + Zs * Fd + (Zs - Ds) * Fc) / Delta
-    out = {}
-    for c in channels:
-        if c == "a_s":
-            out[c] = s * s * xs
-        elif c == "a_u":
-            out[c] = s * s * xu
-        elif c == "x_s":
-            out[c] = xs
-        elif c == "x_u":
-            out[c] = xu
-        elif c == "F_t":
-            out[c] = Q - Zu * xu
-        else:
-            raise ValueError(c)
-    out["den"] = Delta / (ks * ku)
-    return out

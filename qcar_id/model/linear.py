@@ -27,8 +27,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .errors import UsageError
-from .params import QuarterCarParams
+from ..errors import UsageError
+from ..params import QuarterCarParams
 
 if TYPE_CHECKING:
     import scipy.signal
@@ -103,33 +103,17 @@ def appendix_matrices(p: QuarterCarParams) -> AppendixMatrices:
     AppendixMatrices
         ``A`` (5x5), ``B`` (5x1), ``F`` (5x2), ``C`` (9x5), ``D`` (9x1), ``E`` (9x2).
     """
-    ms, mu, ks, ku, bs, bu, bsf = p.as_array()
-    A = np.array(
-        [
-            [0, 1, 0, 0, 0],
-            [-ks / ms, -(bs + bsf) / ms, ks / ms, bs / ms, 0],
-            [0, 0, 0, 1, 0],
-            [ks / mu, bs / mu, -(ks + ku) / mu, -(bs + bu) / mu, ku / mu],
-            [0, 0, 0, 0, 0],
-        ],
-        dtype=float,
-    )
-    B = np.array([[0], [1 / ms], [0], [-1 / mu], [0]], dtype=float)
-    F = np.array([[0, 0], [1 / ms, 0], [0, 0], [0, bu / mu], [0, 1]], dtype=float)
-    C = np.vstack(
-        [
-            A[1],
-            A[3],
-            np.eye(5),
-            [0, 0, -ku, -bu, ku],
-            [-ks, -bs, ks, bs, 0],
-        ]
-    )
-    D = np.array([[1 / ms], [-1 / mu], [0], [0], [0], [0], [0], [0], [0]], dtype=float)
-    E = np.zeros((9, 2))
-    E[0, 0] = 1 / ms
-    E[1, 1] = bu / mu
-    E[7, 1] = bu
+    # the two-port form with the road displacement w moved from the inputs into the state
+    A4, B4, C4, D4 = state_space(p)
+    A = np.zeros((5, 5))
+    A[:4, :4], A[:4, 4] = A4, B4[:, 0]
+    B = np.zeros((5, 1))
+    B[:4, 0] = B4[:, 3]
+    F = np.zeros((5, 2))
+    F[:4, 0], F[:4, 1], F[4, 1] = B4[:, 2], B4[:, 1], 1.0
+    C = np.column_stack([C4, D4[:, 0]])
+    D = D4[:, 3:4].copy()
+    E = np.column_stack([D4[:, 2], D4[:, 1]])
     return AppendixMatrices(A, B, F, C, D, E)
 
 
@@ -149,14 +133,12 @@ def state_space(p: QuarterCarParams) -> tuple[np.ndarray, np.ndarray, np.ndarray
 
     Notes
     -----
-    Derived from :func:`appendix_matrices` by moving the ``w`` state into the
-    inputs, so the two forms agree by construction of the appendix.
+    The matrices of the one definition of the car,
+    :func:`qcar_id.model.equations.matrices`.
     """
-    m = appendix_matrices(p)
-    A = m.A[:4, :4].copy()
-    B = np.column_stack([m.A[:4, 4], m.F[:4, 1], m.F[:4, 0], m.B[:4, 0]])
-    C = m.C[:, :4].copy()
-    D = np.column_stack([m.C[:, 4], m.E[:, 1], m.E[:, 0], m.D[:, 0]])
+    from .equations import matrices
+
+    A, B, C, D = (np.array(X, dtype=float) for X in matrices(p.as_array()))
     return A, B, C, D
 
 
