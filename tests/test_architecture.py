@@ -265,3 +265,118 @@ def test_private_imports_are_found():
 def test_front_door_modules_import_no_private_names():
     bad = [f"{m}:{line} imports {n} from {s}" for m, line, s, n in private_imports() if m in FRONT_DOOR]
     assert not bad, bad
+
+
+# ---------------------------------------------------------------------------------------
+# One definition of the car (issue 23): the equations of motion are written in
+# qcar_id/model/ only (qcar_id.model.equations.car); every other module takes them from there.
+
+#: Names the equations use for the masses and for the spring and damper coefficients
+#: (locals, attributes ``p.m_s``, keys ``th["m_s"]`` and index constants ``th[M_S]``).
+_MASSES = {"ms", "mu", "m_s", "m_u", "_MS", "_MU", "M_S", "M_U"}
+_COEFS = {"ks", "ku", "bs", "bu", "bsf", "k_s", "k_u", "b_s", "b_u", "b_sf",
+          "_KS", "_KU", "_BS", "_BU", "_BSF", "K_S", "K_U", "B_S", "B_U", "B_SF"}
+#: Where the equations may be written: the model package, and the nonlinear car's own
+#: right-hand side (qcar_id.extended.rhs: the same forces with the extensions; with none it
+#: is model.equations.car, which tests/test_extended.py checks through the simulators).
+_EQUATIONS_HOME = ("qcar_id/model/",)
+_EQUATIONS_ALSO = {("qcar_id/extended.py", "rhs")}
+
+
+def _names(node) -> set[str]:
+    out: set[str] = set()
+    for n in ast.walk(node):
+        if isinstance(n, ast.Name):
+            out.add(n.id)
+        elif isinstance(n, ast.Attribute):
+            out.add(n.attr)
+        elif isinstance(n, ast.Constant) and isinstance(n.value, str):
+            out.add(n.value)
+    return out
+
+
+_ARITH = (ast.BinOp, ast.UnaryOp, ast.Name, ast.Attribute, ast.Subscript, ast.Constant,
+          ast.Tuple, ast.operator, ast.unaryop, ast.expr_context, ast.Slice)
+
+
+def car_equations(source: str, filename: str = "<source>") -> list[tuple[int, str, str]]:
+    """``(line, function, expression)`` of every place ``source`` writes the car's equations:
+    a division by a mass of a term made of spring or damper coefficients (``ks / ms``,
+    ``-(bs + bsf) / ms``, a force summed from ``k_s`` and ``b_s`` terms and then divided by
+    ``th["m_s"]``), or a sum of two different coefficients (``bs + bsf``, ``ks + ku``)."""
+    tree = ast.parse(source, filename)
+    owner: dict[int, ast.AST] = {}  # node -> its innermost function (or the module)
+
+    def visit(node, fn):
+        for child in ast.iter_child_nodes(node):
+            owner[id(child)] = fn
+            visit(child, child if isinstance(child, (ast.FunctionDef, ast.Lambda)) else fn)
+
+    visit(tree, tree)
+    nodes = list(ast.walk(tree))
+    out = []
+    for fn in {id(f): f for f in owner.values()}.values():
+        name = getattr(fn, "name", "<module>")
+        mine = [n for n in nodes if owner.get(id(n)) is fn]
+        # a local computed by arithmetic from coefficients carries them (F_s = k_s d + b_s d')
+        tainted = set(_COEFS)
+        assigns = [n for n in mine if isinstance(n, (ast.Assign, ast.AugAssign))
+                   and all(isinstance(x, _ARITH) for x in ast.walk(n.value))]
+        while True:
+            grown = set(tainted)
+            for a in assigns:
+                if _names(a.value) & tainted:
+                    for t in (a.targets if isinstance(a, ast.Assign) else [a.target]):
+                        grown |= {n.id for n in ast.walk(t) if isinstance(n, ast.Name)}
+            if grown == tainted:
+                break
+            tainted = grown
+        for n in mine:
+            if not isinstance(n, ast.BinOp):
+                continue
+            left, right = _names(n.left), _names(n.right)
+            if isinstance(n.op, ast.Div) and left & tainted and right & _MASSES \
+                    and not right & _COEFS:
+                out.append((n.lineno, name, ast.unparse(n)))
+            elif isinstance(n.op, (ast.Add, ast.Sub)) and left & _COEFS and right & _COEFS \
+                    and left & _COEFS != right & _COEFS \
+                    and all(isinstance(x, (ast.Name, ast.Attribute, ast.Subscript))
+                            for x in (n.left, n.right)):
+                out.append((n.lineno, name, ast.unparse(n)))
+    return sorted(set(out))
+
+
+def test_the_scan_finds_the_equations_where_they_are_written():
+    # the one definition is found (the scan cannot silently read nothing) ...
+    home = car_equations((PKG / "model" / "equations.py").read_text(encoding="utf-8"))
+    assert any("/ th[M_S]" in e for _, _, e in home) and any("/ th[M_U]" in e for _, _, e in home)
+    # ... and so is the nonlinear car's right-hand side, the one allowed elsewhere
+    assert any(f == "rhs" for _, f, _ in car_equations((PKG / "extended.py").read_text(encoding="utf-8")))
+
+
+@pytest.mark.parametrize("planted", [
+    # the former numpy copy (model.py) and CasADi copy (fit/symbolic.py)
+    "def A(p):\n    ms, mu, ks, ku, bs, bu, bsf = p.as_array()\n"
+    "    return [[-ks / ms, -(bs + bsf) / ms, ks / ms, bs / ms]]\n",
+    "def A(th):\n    ms, ks = th[0], th[2]\n    return ca.horzcat(-ks / ms, 0)\n",
+    # the hand-written derivative lanes of fit/_nummats.py
+    "def lanes(th):\n    A[1 + _KS, 1, 0] = -th[_KS] / th[_MS]\n",
+    # a right-hand side summing the forces before dividing by the mass
+    "def f(x, th):\n    F = th['k_s'] * (x[2] - x[0])\n    acc = F - x[1]\n    return acc / th['m_s']\n",
+    "def g(p):\n    return p.k_s + p.k_u\n",
+])
+def test_the_scan_catches_a_planted_copy(planted):
+    assert car_equations(planted)
+
+
+def test_no_module_outside_the_model_writes_the_car_equations():
+    bad = []
+    for path in sorted(PKG.rglob("*.py")):
+        rel = path.relative_to(ROOT).as_posix()
+        if rel.startswith(_EQUATIONS_HOME):
+            continue
+        bad += [f"{rel}:{line} in {fn}: {expr}"
+                for line, fn, expr in car_equations(path.read_text(encoding="utf-8"), rel)
+                if (rel, fn) not in _EQUATIONS_ALSO]
+    assert not bad, ("the car's equations are written outside qcar_id/model/ "
+                     "(use qcar_id.model.equations):\n" + "\n".join(bad))
