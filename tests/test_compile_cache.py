@@ -317,3 +317,17 @@ def test_a_compiler_that_fails_is_said_once_and_the_fit_runs_interpreted(tmp_pat
     assert {e.kind for e in _compile.cache_entries(tmp_path / "cache")} <= {"failed"}
     for name, v in want["parameters"].items():
         assert got["parameters"][name] == pytest.approx(v, rel=1e-9), name
+
+
+def test_every_c_file_and_compiled_object_family_is_named_in_the_cache_listing():
+    # qcar-id info --cache says what builds an object and where its code lives: every C file
+    # of the package is named by one family, the chain's loops included
+    from qcar_id.fit import _compile
+
+    csrc = sorted(p.name for p in (Path(_compile.__file__).parent / "csrc").glob("*.c"))
+    assert "chainsens.c" in csrc
+    named = " ".join(what for _, what in _compile._BUILDERS)
+    assert all(f"qcar_id/fit/csrc/{c}" in named for c in csrc), (csrc, named)
+    assert "chainsens.c" in _compile._builds("qcar_chain_sens_n4_y2_m13")
+    assert "measurement chain" in _compile._builds("qcar_ext_oblk_0a1b2c3d4e")
+    assert _compile._builds("qcar_ext_blk_0a1b2c3d4e").startswith("extended model: CasADi fit")

@@ -272,7 +272,8 @@ def c_source(name: str) -> str:
     """The text of the package's C file ``qcar_id/fit/csrc/<name>`` (package data).
 
     The loops that do not depend on the model (the time-domain pass, the simulation of a
-    fit's result, the pass over the DFT bins) are real ``.c`` files, shipped in the wheel
+    fit's result, the pass over the DFT bins, the sensitivities of a fit through a
+    measurement chain) are real ``.c`` files, shipped in the wheel
     and read here; the sizes they are specialised for come as ``#define`` lines before
     them (:func:`compiled_c`).
     """
@@ -298,6 +299,10 @@ _BUILDERS = (
     ("qcar_td_pass_", "time-domain fit: pass over the record (C, qcar_id/fit/csrc/tdpass.c)"),
     ("qcar_sim_", "fitted model simulated over a record (C, qcar_id/fit/csrc/simpass.c)"),
     ("qcar_fd_pass_", "frequency-domain fit: pass over the DFT bins (C, qcar_id/fit/csrc/fdpass.c)"),
+    ("qcar_chain_sens_", "time-domain fit through a measurement chain: per-sample outputs and "
+     "sensitivities (C, qcar_id/fit/csrc/chainsens.c)"),
+    ("qcar_ext_oblk_", "extended model through a measurement chain: CasADi block of per-sample "
+     "outputs and sensitivities (qcar_id/fit/extkernel.py)"),
     ("qcar_fit_step", "time-domain fit: CasADi step (qcar_id/fit/timedomain.py)"),
     ("qcar_freq_bin_", "frequency-domain fit: CasADi per-bin function (qcar_id/fit/freqdomain.py)"),
     ("qcar_ext_", "extended model: CasADi fit or simulation kernel (qcar_id/fit/extkernel.py)"),
