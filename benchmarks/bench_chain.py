@@ -24,7 +24,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from qcar_id.fit.core import prepare_inputs, record_chain  # noqa: E402
+from qcar_id.fit.inputs import prepare_inputs, record_chain  # noqa: E402
 from qcar_id.fit.options import FitOptions  # noqa: E402
 from qcar_id.fit.tdchain import ChainedTimeRecord, model_sensitivities  # noqa: E402
 from qcar_id.fit.timedomain import TimeDomainRecord  # noqa: E402

@@ -38,8 +38,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from qcar_id.fit import _compile, _fdpass, core  # noqa: E402
-from qcar_id.fit.core import prepare_inputs  # noqa: E402
-from qcar_id.fit.freqdomain import FreqDomainRecord, _ncoef  # noqa: E402
+from qcar_id.fit.freqdomain import FreqDomainRecord, n_coefficients  # noqa: E402
+from qcar_id.fit.inputs import prepare_inputs  # noqa: E402
 from qcar_id.fit.options import FitOptions  # noqa: E402
 from qcar_id.params import QuarterCarParams  # noqa: E402
 from qcar_id.simulate import RandomSettings, SensorSettings, random_record  # noqa: E402
@@ -49,7 +49,7 @@ SCALAR = (Path(__file__).resolve().parents[1] / "tests" / "fdpass_scalar.c").rea
 
 def loops(channels, ac_flags, deg, K):
     """name -> BinPass: this machine's loop, the portable build, the scalar reference."""
-    ncf = [_ncoef(deg, a) for a in ac_flags]
+    ncf = [n_coefficients(deg, a) for a in ac_flags]
     head = _fdpass._header(channels, ncf)
     tag = "_".join(channels) + "_" + "_".join(map(str, ncf))
     out = {"this machine": _fdpass.bin_pass(channels, ac_flags, deg, K)}

@@ -137,7 +137,7 @@ def main():
     agree = max(abs(rt.params.ratios()[k] / rf.params.ratios()[k] - 1) for k in rt.params.ratios())
     print(f"time vs frequency domain: ratios agree within {100 * agree:.5f} %")
     # cost per evaluation against record length
-    from qcar_id.fit.core import prepare_inputs
+    from qcar_id.fit.inputs import prepare_inputs
     from qcar_id.fit.timedomain import TimeDomainRecord
     from qcar_id.simulate import RandomSettings, random_record
 

@@ -27,7 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from qcar_id.fit import timedomain as td  # noqa: E402
 from qcar_id.fit._nummats import DiscreteMatrices  # noqa: E402
-from qcar_id.fit.core import highpass1  # noqa: E402
+from qcar_id.fit.inputs import highpass1  # noqa: E402
 
 PREF = np.array([246.0, 45, 33000, 385000, 1400, 100, 10])
 

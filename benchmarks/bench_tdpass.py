@@ -35,7 +35,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from qcar_id.fit import _compile, _tdpass  # noqa: E402
 from qcar_id.fit import timedomain as td_mod  # noqa: E402
-from qcar_id.fit.core import prepare_inputs  # noqa: E402
+from qcar_id.fit.inputs import prepare_inputs  # noqa: E402
 from qcar_id.fit.options import FitOptions  # noqa: E402
 from qcar_id.params import QuarterCarParams  # noqa: E402
 from qcar_id.simulate import RandomSettings, SensorSettings, random_record  # noqa: E402

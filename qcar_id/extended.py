@@ -153,6 +153,10 @@ def _inputs_at_plain(u, s, dt):
     return _hermite_eval(u[k, 0], u[k + 1, 0], u[k, 1], u[k + 1, 1], u[k, 2:], u[k + 1, 2:], t, dt)
 
 
+#: the public name of :func:`_inputs_at_plain` (the compiled extended fit shares it)
+inputs_at_plain = _inputs_at_plain
+
+
 def delay_output(y: np.ndarray, tau_samples: float) -> np.ndarray:
     """``y`` delayed by a fractional number of samples (cubic spline; held before the start)."""
     if tau_samples == 0:

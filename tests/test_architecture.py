@@ -245,8 +245,7 @@ def private_imports() -> list[tuple[str, int, str, str]]:
 
 
 #: The modules of the front door (issue 25) and those it changed: none imports another
-#: module's private names.  (qcar_id.fit.nonlinear, changed too, is being rewritten
-#: elsewhere and still imports extended._inputs_at_plain, core._lhs and result._whiteness.)
+#: module's private names (the fit package as a whole is held to it below).
 FRONT_DOOR = ("qcar_id", "qcar_id.api", "qcar_id._result", "qcar_id.fit", "qcar_id.fit.front",
               "qcar_id.fit.result", "qcar_id.fit.options", "qcar_id.fit.plot",
               "qcar_id.fit.validate", "qcar_id.fit.compare", "qcar_id.evaluation.run",
@@ -260,6 +259,14 @@ def test_private_imports_are_found():
     assert ("qcar_id.studies.integrators", "qcar_id.studies.common", "_db") in found
     # a private module is not a private name
     assert not any(n == "_compile" for _, s, n in found)
+
+
+def test_the_fit_and_model_packages_import_no_private_names():
+    # issue 23's layout: a name one fit module shares with another is public there
+    # (freqdomain.FreqKernel, _fdpass.n_coefficients, core.latin_hypercube, ...)
+    bad = [f"{m}:{line} imports {n} from {s}" for m, line, s, n in private_imports()
+           if m.startswith(("qcar_id.fit.", "qcar_id.model.")) or m in ("qcar_id.fit",)]
+    assert not bad, bad
 
 
 def test_front_door_modules_import_no_private_names():

@@ -229,9 +229,9 @@ def test_cli_fit_json_out_plot_and_exit_codes(tmp_path):
 def test_numpy_helpers_match_scipy_and_the_model():
     from scipy import signal
 
-    from qcar_id.fit.core import highpass1
-    from qcar_id.fit.timedomain import free_responses, simulate_discrete
+    from qcar_id.fit.inputs import highpass1
     from qcar_id.model import _hermite_discretize, simulate, state_space
+    from qcar_id.model.discrete import free_responses, simulate_discrete
 
     b, a = highpass1(0.1, fs=1000.0)
     bs, as_ = signal.butter(1, 0.1, btype="highpass", fs=1000.0)
@@ -259,7 +259,7 @@ def test_one_solver_serves_records_of_one_structure_and_holds_no_data(monkeypatc
         # the time-domain solvers (the frequency-domain warm start's own depend on each
         # record's band); the warm-started one (the only one a warm-started single start
         # asks for) is another solver of the same structure
-        if not any(type(kk).__name__ == "_FreqKernel" for kk in kernel.kernels):
+        if not any(type(kk).__name__ == "FreqKernel" for kk in kernel.kernels):
             handles.append((bool(k.get("warm")), h))
         return h
 

@@ -11,7 +11,7 @@ import pytest
 
 from qcar_id.chain import MeasurementChain
 from qcar_id.fit import FitOptions, fit_records, tdchain
-from qcar_id.fit.core import prepare_inputs, record_chain
+from qcar_id.fit.inputs import prepare_inputs, record_chain
 from qcar_id.fit.tdchain import ChainedTimeRecord
 from qcar_id.fit.timedomain import TimeDomainRecord
 from qcar_id.importers.filters import LOWPASS_METHOD, LOWPASS_ORDER, derivative, lowpass

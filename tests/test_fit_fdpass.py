@@ -16,7 +16,7 @@ import pytest
 
 from qcar_id.fit import _compile, _fdpass
 from qcar_id.fit._fdpass import bin_pass
-from qcar_id.fit.freqdomain import _ncoef, _rj_function
+from qcar_id.fit.freqdomain import _rj_function, n_coefficients
 from qcar_id.model import INPUTS, OUTPUTS, ss_frequency_response, state_space
 from qcar_id.params import QuarterCarParams
 
@@ -66,7 +66,7 @@ def _reference_residuals(V, channels, ac_flags, deg, table):
     for i, a in enumerate(ac_flags):
         Yr, Yi, Hr, Hi, inv_wc, wgt = table[10 + 6 * i:16 + 6 * i]
         model = (Hr + 1j * Hi) * np.einsum("ku,ku->k", G[:, i, :], U)
-        nc = _ncoef(deg, a)
+        nc = n_coefficients(deg, a)
         if nc:
             coef = V[q:q + 2 * nc:2] + 1j * V[q + 1:q + 2 * nc:2]
             poly = sum(cm * (1j * sig) ** m for m, cm in enumerate(coef))
@@ -123,7 +123,7 @@ SCALAR = Path(__file__).resolve().parent / "fdpass_scalar.c"
 
 
 def _build(tag, channels, ac_flags, deg, K, source, prefix=""):
-    ncf = [_ncoef(deg, a) for a in ac_flags]
+    ncf = [n_coefficients(deg, a) for a in ac_flags]
     lib = _compile.compiled_c(f"test_fd_{tag}_" + "_".join(channels) + "_" + "_".join(map(str, ncf)),
                               prefix + _fdpass._header(channels, ncf) + source)
     return _fdpass.BinPass(*_fdpass._entry(lib, len(channels), ncf), K)
@@ -165,7 +165,7 @@ def test_c_loop_refuses_a_table_of_the_wrong_size():
 def test_without_a_compiler_the_casadi_function_is_used(monkeypatch):
     monkeypatch.setenv("QCAR_ID_NO_COMPILE", "1")
     assert bin_pass(("a_s", "a_u"), (False, False), 4, 50) is None
-    from qcar_id.fit.freqdomain import _bin_evaluator, _BinMap
+    from qcar_id.fit.freqdomain import _BinMap, bin_evaluator
 
-    ev, how = _bin_evaluator(("a_s", "a_u"), (False, False), 4, 50)
+    ev, how = bin_evaluator(("a_s", "a_u"), (False, False), 4, 50)
     assert isinstance(ev, _BinMap) and how == "interpreted"

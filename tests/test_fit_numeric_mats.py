@@ -16,7 +16,7 @@ from scipy import linalg, signal
 from qcar_id import model
 from qcar_id.fit import timedomain as td
 from qcar_id.fit._nummats import DiscreteMatrices, discrete_matrices
-from qcar_id.fit.core import highpass1
+from qcar_id.fit.inputs import highpass1
 from qcar_id.params import QuarterCarParams
 
 PREF = np.array([246.0, 45, 33000, 385000, 1400, 100, 10])  # kg, N/m, N s/m

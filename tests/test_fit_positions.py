@@ -12,7 +12,7 @@ from scipy.interpolate import CubicHermiteSpline
 from qcar_id.errors import UsageError
 from qcar_id.fit import FitOptions, fit_records
 from qcar_id.fit.symbolic import discretize_sx
-from qcar_id.fit.timedomain import simulate_discrete
+from qcar_id.model.discrete import simulate_discrete
 from qcar_id.params import QuarterCarParams
 from qcar_id.records import Record
 from qcar_id.simulate import RandomSettings, SensorSettings, random_record

@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 from qcar_id.fit import FitOptions, fit_records
-from qcar_id.fit.core import _check_excitation, excitation_lines, prepare_inputs
+from qcar_id.fit.core import _check_excitation, excitation_lines
+from qcar_id.fit.inputs import prepare_inputs
 from qcar_id.fit.result import conditioning, fit_report
 from qcar_id.fit.verdict import implausible, judge, unit_factors
 from qcar_id.params import PARAM_NAMES, QuarterCarParams, load_params

@@ -14,6 +14,7 @@ from scipy import signal
 from qcar_id.fit import FitOptions, _simpass, fit_records
 from qcar_id.fit import freqdomain as fd
 from qcar_id.fit import timedomain as td
+from qcar_id.model.discrete import simulate_discrete
 from qcar_id.records import read_record
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -60,7 +61,7 @@ def test_the_compiled_simulation_is_scipys_dlsim(hold, channels, ac):
     scale = np.abs(want).max(axis=0)
     assert np.max(np.abs(got - want) / scale) < 1e-12
     # the numpy path (modal recursion) agrees too
-    ref = td.simulate_discrete(Ad, B0, B1, C, D, u, xi0)
+    ref = simulate_discrete(Ad, B0, B1, C, D, u, xi0)
     assert np.max(np.abs(ref - got) / scale) < 1e-10
     # inputs as a view with rows apart (the time-domain record's packed samples)
     wide = np.zeros((N, 11))
@@ -119,7 +120,7 @@ def test_decayed_free_responses_are_dropped_far_below_rounding():
     lib = _lib(4, 2)
     N = 60000  # |lambda| = 0.9972 at 1 kHz: 1e-30 after about 24 000 samples
     u = _inputs(N, 1000.0, 6)
-    y = td.simulate_discrete(Ad, B0, B1, C, D, u, np.array([1e-3, 0, -1e-3, 0.01]))
+    y = simulate_discrete(Ad, B0, B1, C, D, u, np.array([1e-3, 0, -1e-3, 0.01]))
     y += np.random.default_rng(0).normal(0, 0.1, y.shape) + [0.3, -0.2]
     w = 1 / np.sqrt(np.mean(y**2, axis=0))
     y0, G, b, kdead = _simpass.normal_equations(lib, Ad, B0, B1, C, D, u, y, w, [True, True])
@@ -132,7 +133,7 @@ def test_decayed_free_responses_are_dropped_far_below_rounding():
     basis = fd._free_basis(Ad, C, N)
     A = np.column_stack([basis, np.repeat(np.eye(2), N, axis=0)])
     wv = np.repeat(w, N)
-    r0 = y - td.simulate_discrete(Ad, B0, B1, C, D, u, np.zeros(4))
+    r0 = y - simulate_discrete(Ad, B0, B1, C, D, u, np.zeros(4))
     want = np.linalg.lstsq(A * wv[:, None], r0.ravel(order="F") * wv, rcond=None)[0]
     got = _simpass.solve_normal(G, b, 2 * N)
     np.testing.assert_allclose(got, want, rtol=1e-9)
@@ -167,7 +168,7 @@ def _noisy_record(channels, ac, N, fs, seed_u, seed_noise):
     z = np.array([0.02, -0.05, 0.1, 0.0, -0.1, 0.05, 0.2])
     Ad, B0, B1, C, D = _mats("hermite", channels, ac, z)
     _lib(Ad.shape[0], C.shape[0])
-    y = td.simulate_discrete(Ad, B0, B1, C, D, u, np.full(Ad.shape[0], 1e-3))
+    y = simulate_discrete(Ad, B0, B1, C, D, u, np.full(Ad.shape[0], 1e-3))
     noise = np.random.default_rng(seed_noise).normal(0, 0.05, y.shape)
     y = y + noise * y.std(axis=0) + 0.1 * y.std(axis=0)
     return u, y, np.sqrt(np.mean(y**2, axis=0)), z

@@ -17,7 +17,7 @@ from scipy import signal
 
 from qcar_id.fit import _tdpass
 from qcar_id.fit import timedomain as td_mod
-from qcar_id.fit.core import prepare_inputs
+from qcar_id.fit.inputs import prepare_inputs
 from qcar_id.fit.options import FitOptions
 from qcar_id.params import QuarterCarParams
 from qcar_id.simulate import RandomSettings, SensorSettings, random_record

@@ -75,7 +75,7 @@ _SOURCE = c_source("fdpass.c")
 _FUNCS: dict[tuple, object] = {}
 
 
-def _ncoef(deg: int, ac: bool) -> int:
+def n_coefficients(deg: int, ac: bool) -> int:
     """Complex transient coefficients of a channel: ``deg + 1`` (one more when AC-coupled);
     none for ``deg < 0`` (Welch-averaged spectra, where transients are leakage).  Also the
     CasADi per-bin function's (:mod:`qcar_id.fit.freqdomain` imports it from here)."""
@@ -163,7 +163,7 @@ def bin_pass(channels, ac_flags, deg, K):
     """
     if no_compile():
         return None
-    ncf = [_ncoef(deg, a) for a in ac_flags]
+    ncf = [n_coefficients(deg, a) for a in ac_flags]
     key = (tuple(channels), tuple(ncf))
     if key not in _FUNCS:
         src = _header(channels, ncf) + _SOURCE

@@ -3,7 +3,7 @@
 A fit's result simulates the fitted discrete model over the whole record
 (:meth:`~qcar_id.fit.freqdomain.FreqDomainRecord.simulate`,
 :meth:`~qcar_id.fit.timedomain.TimeDomainRecord.simulate`).  In numpy that is
-a modal recursion per mode (:func:`~qcar_id.fit.timedomain.simulate_discrete`)
+a modal recursion per mode (:func:`~qcar_id.model.discrete.simulate_discrete`)
 and, in the frequency domain, the ``n`` free responses ``C Ad^k e_i`` stacked as
 the columns of a least-squares fit of the initial state and the offsets
 (``N ny`` rows): measured 0.21 s of a 60 s, 1 kHz ``qcar-id fit --domain
@@ -102,7 +102,7 @@ def _matrices(Ad, B0, B1, C, D):
 
 
 def simulate(lib, Ad, B0, B1, C, D, u, xi0) -> np.ndarray:
-    """:func:`~qcar_id.fit.timedomain.simulate_discrete` by the compiled loop ``lib``
+    """:func:`~qcar_id.model.discrete.simulate_discrete` by the compiled loop ``lib``
     (:func:`sim_function`): the outputs from the initial state ``xi0``.
 
     Parameters

@@ -40,7 +40,7 @@ import time
 import casadi as ca
 import numpy as np
 
-from ..extended import _inputs_at_plain, rhs
+from ..extended import inputs_at_plain, rhs
 from ..structure import ModelStructure
 from ._compile import compiled
 
@@ -59,7 +59,7 @@ def stage_inputs(u: np.ndarray, dt: float, substeps: int) -> np.ndarray:
     """Inputs at every RK4 stage time, shape ``(4 (2 substeps + 1), N)`` (as the simulator)."""
     N = u.shape[0]
     grid = np.arange(N)[:, None] + np.arange(2 * substeps + 1)[None, :] / (2 * substeps)
-    return _inputs_at_plain(u, grid, dt).reshape(N, -1).T
+    return inputs_at_plain(u, grid, dt).reshape(N, -1).T
 
 
 def state_scale(u: np.ndarray) -> np.ndarray:

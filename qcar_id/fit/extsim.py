@@ -71,8 +71,8 @@ def simulate_record_extended(rec, p: QuarterCarParams, structure: ModelStructure
         A record without ``w`` or a channel, an AC-coupled ``F_t`` among the channels.
     """
     from ..chain import MeasurementChain
-    from .core import prepare_inputs
     from .extkernel import record_kernel, state_scale
+    from .inputs import prepare_inputs
     from .nonlinear import DELAY_MAX_S, MAX_DELAY_SAMPLES, delay_bracket
     from .options import FitOptions
 

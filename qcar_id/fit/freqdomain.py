@@ -26,7 +26,7 @@ import casadi as ca
 import numpy as np
 
 from ._compile import compiled_for
-from ._fdpass import _ncoef
+from ._fdpass import n_coefficients
 from ._nummats import discrete_matrices
 from .symbolic import MOTION, frf_sx
 
@@ -82,7 +82,7 @@ def _bin_function(channels, ac_flags, deg, filt=()):
     z = ca.SX.sym("z", _NP)
     pref = ca.SX.sym("pref", _NP)
     th = pref * ca.exp(z)
-    ncoef = [_ncoef(deg, a) for a in ac_flags]
+    ncoef = [n_coefficients(deg, a) for a in ac_flags]
     c = ca.SX.sym("c", 2 * sum(ncoef))
     # per bin: omega, sigma = omega/omega_hi, 4 inputs (re, im), per channel Y (re, im),
     # H (re, im), 1/omega_c (0 if not AC), weight
@@ -148,7 +148,7 @@ def _rj_function(channels, ac_flags, deg, K, filt=()):
 _EV_CACHE: dict[tuple, tuple[object, str]] = {}
 
 
-def _bin_evaluator(channels, ac_flags, deg, K, filt=()):
+def bin_evaluator(channels, ac_flags, deg, K, filt=()):
     """What evaluates the fit over ``K`` bins: the hand-written C loop
     (:func:`qcar_id.fit._fdpass.bin_pass`; 60 s at 1 kHz, 1887 bins: 0.7 ms an evaluation
     against 7.6 ms for the mapped CasADi function, ``benchmarks/bench_fdpass.py`` and
@@ -245,7 +245,7 @@ class _BinMap:
         return acc[0][0], acc[1], acc[2], res
 
 
-class _FreqKernel:
+class FreqKernel:
     """The data-free part of a frequency-domain record: the mapped bin function and sizes.
 
     :meth:`evaluate` reads the bins from ``seg`` (:attr:`FreqDomainRecord.packed`,
@@ -272,7 +272,7 @@ class _FreqKernel:
 def _free_basis(Ad: np.ndarray, C: np.ndarray, N: int) -> np.ndarray:
     """Column ``i``: ``y_k = C Ad^k e_i`` for ``k < N``, the channels one after another.
 
-    :func:`qcar_id.fit.timedomain.free_responses` stacked as the least-squares columns of
+    :func:`qcar_id.model.discrete.free_responses` stacked as the least-squares columns of
     :meth:`FreqDomainRecord.simulate`, with the modal powers as ``exp(k log(lam))`` and one
     matrix product per channel (an array power and an einsum took ~0.7 s of a 60 s record).
 
@@ -281,9 +281,9 @@ def _free_basis(Ad: np.ndarray, C: np.ndarray, N: int) -> np.ndarray:
     ndarray, shape (N * ny, n)
         Output unit per state unit.
     """
-    from .timedomain import _modal
+    from ..model.discrete import modal
 
-    lam, Vm, Vi = _modal(Ad)
+    lam, Vm, Vi = modal(Ad)
     P = np.exp(np.outer(np.arange(N), np.log(lam.astype(complex))))  # N x n
     CV = C @ Vm
     return np.vstack([((P * CV[y][None, :]) @ Vi).real for y in range(C.shape[0])])
@@ -377,11 +377,11 @@ class FreqDomainRecord:
         #: channels whose transient term goes through the chain's response too
         self.filt = (tuple(not c.is_identity for c in self.chain.channels) if self.chain
                      else ())
-        self._rj, self.compile_status = _bin_evaluator(self.model_channels, self.ac_flags, deg, K,
+        self._rj, self.compile_status = bin_evaluator(self.model_channels, self.ac_flags, deg, K,
                                                        self.filt)
         self.nc = self._rj.size1_in(0) - _NP
         self.nv = _NP + self.nc
-        self.kernel = _FreqKernel(self._rj, self.nv, ("frequency", self.model_channels, self.ac_flags,
+        self.kernel = FreqKernel(self._rj, self.nv, ("frequency", self.model_channels, self.ac_flags,
                                                        deg, K, self.filt, id(self._rj)))
         self.n = 0
         self.n_obs = 2 * K * ny
@@ -420,7 +420,7 @@ class FreqDomainRecord:
             Unused: the residuals are the DFT bins' (the time-domain interface's argument).
         residuals : ndarray, optional
             :meth:`residuals` at ``V`` when the caller has them (the solver's last
-            evaluation, :attr:`_FreqKernel.last_residuals`): not evaluated again.
+            evaluation, :attr:`FreqKernel.last_residuals`): not evaluated again.
 
         Returns
         -------
@@ -462,7 +462,7 @@ class FreqDomainRecord:
         q = _NP
         for i, a in enumerate(self.ac_flags):
             table[10 + 6 * i + 5] *= factor[i]  # the channel's weight row
-            nc = 2 * _ncoef(self.deg, a)
+            nc = 2 * n_coefficients(self.deg, a)
             V2[q:q + nc] *= factor[i]
             T[q:q + nc] = factor[i]
             q += nc
@@ -536,7 +536,7 @@ class FreqDomainRecord:
     def _simulate_lstsq(self, Ad, B0, B1, C, D):
         """:meth:`simulate` in numpy: the free responses stacked as least-squares columns
         (without a compiler, or when the normal equations are ill-conditioned)."""
-        from .timedomain import simulate_discrete
+        from ..model.discrete import simulate_discrete
 
         n = Ad.shape[0]
         y0 = simulate_discrete(Ad, B0, B1, C, D, self.u, np.zeros(n))

@@ -428,8 +428,9 @@ def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext
     from ..metrics import fit_percent, rms_error_db, rms_error_percent
     from ..records import Record
     from ..structure import load_model
-    from .core import _lhs, fit_records, prepare_inputs
-    from .result import _whiteness, bound_side
+    from .core import fit_records, latin_hypercube
+    from .inputs import prepare_inputs
+    from .result import bound_side, residual_whiteness
     from .verdict import judge, verdict_line
 
     t0 = time.perf_counter()
@@ -531,7 +532,7 @@ def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext
     starts = [xstart]
     if options.starts > 1:
         npar = _NP + len(fitted)
-        for row in _lhs(options.starts - 1, npar, np.random.default_rng(options.seed)):
+        for row in latin_hypercube(options.starts - 1, npar, np.random.default_rng(options.seed)):
             xs_ = xstart.copy()
             xs_[:npar] = lb[:npar] + row * (ub[:npar] - lb[:npar])
             starts.append(xs_)
@@ -579,7 +580,7 @@ def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext
                             "db": rms_error_db(Ym[j], y[:, j]),
                             "percent": rms_error_percent(Ym[j], y[:, j]),
                             "fit_percent": fit_percent(Ym[j], y[:, j])})
-            whiteness.append({"record": rec.label, "channel": c, **_whiteness(y[:, j] - Ym[j])})
+            whiteness.append({"record": rec.label, "channel": c, **residual_whiteness(y[:, j] - Ym[j])})
             data[(rec.label, c)] = (y[:, j], Ym[j])
         data[(rec.label, "inputs")] = {n for i, n in ((2, "F_d"), (3, "F_c")) if np.any(u[:, i])}
     # the linear fit's judgement: bounds, whiteness, data checks

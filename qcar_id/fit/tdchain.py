@@ -294,9 +294,9 @@ def chained_free_fit(Ad, B0, B1, C, D, u, y, weight, chain, offset, nfree=None):
     coef : ndarray
         Initial state (n) then the offsets of the channels with one.
     """
+    from ..model.discrete import free_responses, simulate_discrete
     from ._simpass import sim_function
     from ._simpass import simulate as simulate_c
-    from .timedomain import free_responses, simulate_discrete
 
     Ad, B0, B1, C, D = (np.ascontiguousarray(x, dtype=float) for x in (Ad, B0, B1, C, D))
     n = Ad.shape[0]

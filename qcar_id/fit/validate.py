@@ -314,12 +314,12 @@ def _simulate(rec: Record, p: QuarterCarParams, channels, hold: str, offsets: bo
     through the record's measurement chain (:mod:`qcar_id.chain`).
 
     Returns ``u, y, ym, offsets, notes``."""
+    from ..model.discrete import free_responses, simulate_discrete
     from ._nummats import discrete_matrices
     from ._simpass import fit_free
-    from .core import prepare_inputs, record_chain
+    from .inputs import prepare_inputs, record_chain
     from .options import FitOptions
     from .symbolic import MOTION
-    from .timedomain import free_responses, simulate_discrete
 
     u, y, scale, ac, notes = prepare_inputs(rec, FitOptions(channels=tuple(channels)))
     fs = rec.sample_rate_hz
@@ -438,7 +438,7 @@ def validate_records(fit, records, *, channels=None, offsets=None, hold=None) ->
                 rec, p, structure, chans, offsets=offs, substeps=int(st.get("substeps") or 4),
                 delay_bracket_s=st.get("delay_bracket_s"))
         else:
-            from .core import record_chain
+            from .inputs import record_chain
 
             u, y, ym, off, nts = _simulate(rec, p, chans, hold, offs)
             chain_warnings += record_chain(rec, tuple(chans)).warnings

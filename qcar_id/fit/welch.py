@@ -58,10 +58,12 @@ from __future__ import annotations
 import numpy as np
 
 from ..frf.spectra import WelchSpectra, welch_spectra
-from .freqdomain import _NP, FreqDomainRecord, _bin_evaluator, _FreqKernel
+from .freqdomain import FreqDomainRecord, FreqKernel, bin_evaluator
 from .symbolic import MOTION
 
 __all__ = ["WelchFreqDomainRecord", "simulate_chunked", "welch_band"]
+
+_NP = 7  # the seven linear parameters (qcar_id.params.PARAM_NAMES)
 
 #: Bins over which each bin's noise variance is smoothed (odd).
 NOISE_SMOOTH_BINS = 9
@@ -191,10 +193,10 @@ class WelchFreqDomainRecord(FreqDomainRecord):
         self.packed = np.vstack(rows).ravel(order="F")
         self.K = KP  # rows of the bin table (pseudo-bins)
         self.n_bins = K
-        self._rj, self.compile_status = _bin_evaluator(self.model_channels, self.ac_flags, self.deg, KP)
+        self._rj, self.compile_status = bin_evaluator(self.model_channels, self.ac_flags, self.deg, KP)
         self.nc = self._rj.size1_in(0) - _NP
         self.nv = _NP + self.nc
-        self.kernel = _FreqKernel(self._rj, self.nv, ("welch", self.model_channels, self.ac_flags, KP,
+        self.kernel = FreqKernel(self._rj, self.nv, ("welch", self.model_channels, self.ac_flags, KP,
                                                        id(self._rj)))
         self.n = 0
         #: real observations of the band in the record's full DFT, per channel
@@ -232,9 +234,9 @@ class WelchFreqDomainRecord(FreqDomainRecord):
         ndarray, shape (N, ny)
             Model outputs in the channels' units (m/s^2, N).
         """
+        from ..model.discrete import free_responses
         from ._nummats import discrete_matrices
         from ._simpass import fit_free
-        from .timedomain import free_responses
 
         M = min(self.N, self.nperseg)
         if self.chain is not None:
@@ -273,7 +275,7 @@ class WelchFreqDomainRecord(FreqDomainRecord):
 
 
 def simulate_chunked(Ad, B0, B1, C, D, u, xi0=None, *, chunk: int = 1 << 18) -> np.ndarray:
-    """:func:`~qcar_id.fit.timedomain.simulate_discrete` over chunks of ``u``, the modal state
+    """:func:`~qcar_id.model.discrete.simulate_discrete` over chunks of ``u``, the modal state
     carried from chunk to chunk (memory: the outputs plus one chunk's modes).
 
     Parameters
@@ -294,9 +296,9 @@ def simulate_chunked(Ad, B0, B1, C, D, u, xi0=None, *, chunk: int = 1 << 18) -> 
     """
     from scipy.signal import lfilter
 
-    from .timedomain import _modal
+    from ..model.discrete import modal
 
-    lam, Vm, Vi = _modal(Ad)
+    lam, Vm, Vi = modal(Ad)
     N = u.shape[0]
     CV = C @ Vm
     out = np.empty((N, C.shape[0]))
