@@ -293,3 +293,26 @@ def test_frequency_response_against_python_control_random_cars():
                 got = model.frequency_response(p, om / (2 * np.pi), o, inp)
                 np.testing.assert_allclose(got, H[i, j], rtol=1e-8,
                                            atol=1e-12 * np.abs(H[i, j]).max(), err_msg=f"{o}/{inp}")
+
+
+def test_the_one_definition_and_its_derivative_lanes_against_the_reference_matrices():
+    # qcar_id.model.equations.lanes: the matrices of the car and their derivatives with
+    # respect to z = log(theta), against the matrices built from M, B, K in tests/_reference
+    # (not from the package) and their central differences in z
+    from qcar_id.model.equations import lanes
+
+    names = ("m_s", "m_u", "k_s", "k_u", "b_s", "b_u", "b_sf")
+    rng = np.random.default_rng(23)
+    for _ in range(10):
+        d = {n: THESIS[n] * float(np.exp(rng.normal(0, 0.5))) for n in names}
+        got = lanes(np.array([d[n] for n in names]))
+        ref = two_port(d)
+        for X, R in zip(got, ref, strict=True):
+            np.testing.assert_allclose(X[0], R, rtol=1e-14, atol=0)
+        h = 1e-6
+        for j, n in enumerate(names):
+            up = two_port({**d, n: d[n] * np.exp(h)})
+            dn = two_port({**d, n: d[n] * np.exp(-h)})
+            for X, U, L in zip(got, up, dn, strict=True):
+                fd = (U - L) / (2 * h)
+                np.testing.assert_allclose(X[1 + j], fd, rtol=0, atol=1e-7 * max(np.abs(fd).max(), 1.0))
