@@ -285,7 +285,7 @@ _COEFS = {"ks", "ku", "bs", "bu", "bsf", "k_s", "k_u", "b_s", "b_u", "b_sf",
           "_KS", "_KU", "_BS", "_BU", "_BSF", "K_S", "K_U", "B_S", "B_U", "B_SF"}
 #: Where the equations may be written: the model package, and the nonlinear car's own
 #: right-hand side (qcar_id.extended.rhs: the same forces with the extensions; with none it
-#: is model.equations.car, which tests/test_extended.py checks through the simulators).
+#: is model.equations.car, which tests/test_model.py checks).
 _EQUATIONS_HOME = ("qcar_id/model/",)
 _EQUATIONS_ALSO = {("qcar_id/extended.py", "rhs")}
 

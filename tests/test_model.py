@@ -316,3 +316,22 @@ def test_the_one_definition_and_its_derivative_lanes_against_the_reference_matri
             for X, U, L in zip(got, up, dn, strict=True):
                 fd = (U - L) / (2 * h)
                 np.testing.assert_allclose(X[1 + j], fd, rtol=0, atol=1e-7 * max(np.abs(fd).max(), 1.0))
+
+
+def test_the_nonlinear_right_hand_side_without_extensions_is_the_one_definition():
+    # qcar_id.extended.rhs writes the forces again with its extensions; with none it must be
+    # qcar_id.model.equations.car (the architecture test allows that one other place)
+    from qcar_id.extended import rhs
+    from qcar_id.model.equations import car
+    from qcar_id.structure import ModelStructure
+
+    names = ("m_s", "m_u", "k_s", "k_u", "b_s", "b_u", "b_sf")
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        th = {n: THESIS[n] * float(np.exp(rng.normal(0, 0.5))) for n in names}
+        x = tuple(rng.normal(0, 0.01, 4))
+        u = tuple(rng.normal(0, 0.01, 2)) + tuple(rng.normal(0, 100.0, 2))
+        xdot, Ft, Fs = rhs(x, u, th, ModelStructure())
+        cxdot, y = car(x, u, [th[n] for n in names])
+        np.testing.assert_allclose(xdot, cxdot, rtol=1e-13, atol=1e-15)
+        np.testing.assert_allclose((Ft, Fs), (y[7], y[8]), rtol=1e-13, atol=1e-12)

@@ -13,7 +13,7 @@ them from here:
   their exact derivatives with respect to ``z = log(th / pref)``, forward mode).
 
 The nonlinear car (:func:`qcar_id.extended.rhs`) writes the same forces with its
-extensions; with none it is this car (tests/test_extended.py ties the two).
+extensions; with none it is this car (tests/test_model.py ties the two).
 
 Units are SI: m, m/s, m/s^2, N, kg, N/m, N s/m.
 """
