@@ -2,15 +2,13 @@
 
 The CasADi per-bin function (:func:`~qcar_id.fit.freqdomain._bin_jacobian`) writes the
 dense ``J'J`` of every bin (729 numbers with 27 variables) that numpy then sums, 256
-bins per call: measured on a 60 s, 1 kHz record (K = 1887 bins, deg 4, two channels)
-2.6 us per bin in the compiled code and 7.6-8.9 ms per evaluation in all.  Here the
+bins per call.  Here the
 same residuals and their exact derivatives are one C loop
 (``qcar_id/fit/csrc/fdpass.c``, package data, compiled at first use) over the bins
 that accumulates cost, ``J'r`` and the upper triangle of ``J'J`` as it goes, using the structure the
 dense function does not see: channel ``c``'s residuals depend on the seven parameters
 and that channel's transient coefficients only, and that the coefficients' own block
-of ``J'J`` is a sum of powers of ``sigma`` (same record: 0.8 us per bin, 1.5 ms per
-evaluation on an idle machine; the lane vectors below take 2.8x less).
+of ``J'J`` is a sum of powers of ``sigma``.
 
 Per bin and channel, with ``s = j omega`` and the model of
 :func:`~qcar_id.fit.symbolic.frf_sx` (``Z_s = k_s + s b_s``, ``Z_u = k_u + s b_u``,
@@ -47,12 +45,8 @@ a pad adds ``+0.0``), so the results are that loop's to the bit, at every vector
 (tests/test_fit_fdpass.py compiles the scalar loop, tests/fdpass_scalar.c, and
 compares).  Built for this machine (``-march=native``, the object named by the CPU's
 identification, :func:`~qcar_id.fit._compile.compiled_c` with ``native=True``), else with
-the portable flags.  benchmarks/bench_fdpass.py (60 s, 1 kHz, AVX-512 Xeon, loaded: load
-average ~3 on 2 cores; the loops in turn): the full DFT (K = 1913, deg 4, 27 variables)
-0.66 against 1.82 ms per evaluation for the scalar loop (2.8x), the Welch pseudo-bins
-(1530, 7 variables) 0.32 against 0.78 ms (2.5x); the portable build (SSE2) 1.5x and 1.4x.
-With one 8-lane vector type split by the compiler instead of vectors of the instruction
-set's width, the AVX2 and SSE2 builds ran 1.4-2.5x slower than the scalar loop.
+the portable flags.  What each step is worth: benchmarks/bench_fdpass.py and
+benchmarks/README.md ("Measurements moved out of the docstrings").
 """
 
 from __future__ import annotations

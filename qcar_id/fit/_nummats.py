@@ -4,9 +4,8 @@
 ``qcar_fit_mats(z, pref) -> (m, dm/dz, Ad, B0, B1, C, D)`` of
 :func:`qcar_id.fit.timedomain._matrices_function` computes (the model of
 :func:`qcar_id.fit.symbolic.discretize_sx` at ``th = pref * exp(z)``), by the
-same formulas, without building that function: its 29 000-instruction graph
-took 63-100 ms of every process (``discretize_sx`` 34 ms, the Jacobian 20 ms),
-an evaluation here takes a fraction of a millisecond.
+same formulas, without building that function's large graph in every process
+(benchmarks/README.md, "Measurements moved out of the docstrings").
 
 The derivatives are forward mode: every quantity is carried as an array of
 shape ``(8, rows, cols)``, *lane* 0 its value and lane ``1 + j`` its derivative

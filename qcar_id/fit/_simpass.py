@@ -26,8 +26,8 @@ with ``QCAR_ID_NO_COMPILE``, the callers then keep their numpy paths.  No
 ``-ffast-math``: every sum adds its terms in the order written.
 
 The discrete matrices of the simulation come from numpy
-(:func:`qcar_id.fit._nummats.discrete_matrices`): no CasADi graph to build (25-45 ms
-of every process) or compile (1.1 s for each new model).
+(:func:`qcar_id.fit._nummats.discrete_matrices`): no CasADi graph to build or compile
+for each new model (benchmarks/README.md).
 """
 
 from __future__ import annotations

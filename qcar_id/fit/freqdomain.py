@@ -150,9 +150,9 @@ _EV_CACHE: dict[tuple, tuple[object, str]] = {}
 
 def bin_evaluator(channels, ac_flags, deg, K, filt=()):
     """What evaluates the fit over ``K`` bins: the hand-written C loop
-    (:func:`qcar_id.fit._fdpass.bin_pass`; 60 s at 1 kHz, 1887 bins: 0.7 ms an evaluation
-    against 7.6 ms for the mapped CasADi function, ``benchmarks/bench_fdpass.py`` and
-    benchmarks/README.md; same numbers to rounding) when it compiles, else
+    (:func:`qcar_id.fit._fdpass.bin_pass`; faster than the mapped CasADi function,
+    ``benchmarks/bench_fdpass.py`` and benchmarks/README.md; same numbers to rounding)
+    when it compiles, else
     :func:`_rj_function`'s map.
 
     Returns

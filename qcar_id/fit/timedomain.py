@@ -23,8 +23,7 @@ With a C compiler the pass is a hand-written C loop instead
 matrices as constant arguments rather than part of a fold's accumulator, the
 initial-state columns dropped once their free response has decayed and the
 offsets' columns in closed form, on vector rows as wide as the machine's
-instruction set (0.15 us per sample with 11 columns at 60 s, 1 kHz, against
-0.53 us for the scalar loop and 1.1 us for the fold: ``benchmarks/bench_tdpass.py``).
+instruction set (``benchmarks/bench_tdpass.py``; benchmarks/README.md).
 The discretised matrices and their derivatives come from numpy
 (:mod:`qcar_id.fit._nummats`); :func:`_matrices_function`, the CasADi function of
 the same, is their reference in the tests.  The CasADi fold
