@@ -293,3 +293,45 @@ def test_frequency_response_against_python_control_random_cars():
                 got = model.frequency_response(p, om / (2 * np.pi), o, inp)
                 np.testing.assert_allclose(got, H[i, j], rtol=1e-8,
                                            atol=1e-12 * np.abs(H[i, j]).max(), err_msg=f"{o}/{inp}")
+
+
+def test_the_one_definition_and_its_derivative_lanes_against_the_reference_matrices():
+    # qcar_id.model.equations.lanes: the matrices of the car and their derivatives with
+    # respect to z = log(theta), against the matrices built from M, B, K in tests/_reference
+    # (not from the package) and their central differences in z
+    from qcar_id.model.equations import lanes
+
+    names = ("m_s", "m_u", "k_s", "k_u", "b_s", "b_u", "b_sf")
+    rng = np.random.default_rng(23)
+    for _ in range(10):
+        d = {n: THESIS[n] * float(np.exp(rng.normal(0, 0.5))) for n in names}
+        got = lanes(np.array([d[n] for n in names]))
+        ref = two_port(d)
+        for X, R in zip(got, ref, strict=True):
+            np.testing.assert_allclose(X[0], R, rtol=1e-14, atol=0)
+        h = 1e-6
+        for j, n in enumerate(names):
+            up = two_port({**d, n: d[n] * np.exp(h)})
+            dn = two_port({**d, n: d[n] * np.exp(-h)})
+            for X, U, L in zip(got, up, dn, strict=True):
+                fd = (U - L) / (2 * h)
+                np.testing.assert_allclose(X[1 + j], fd, rtol=0, atol=1e-7 * max(np.abs(fd).max(), 1.0))
+
+
+def test_the_nonlinear_right_hand_side_without_extensions_is_the_one_definition():
+    # qcar_id.extended.rhs writes the forces again with its extensions; with none it must be
+    # qcar_id.model.equations.car (the architecture test allows that one other place)
+    from qcar_id.extended import rhs
+    from qcar_id.model.equations import car
+    from qcar_id.structure import ModelStructure
+
+    names = ("m_s", "m_u", "k_s", "k_u", "b_s", "b_u", "b_sf")
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        th = {n: THESIS[n] * float(np.exp(rng.normal(0, 0.5))) for n in names}
+        x = tuple(rng.normal(0, 0.01, 4))
+        u = tuple(rng.normal(0, 0.01, 2)) + tuple(rng.normal(0, 100.0, 2))
+        xdot, Ft, Fs = rhs(x, u, th, ModelStructure())
+        cxdot, y = car(x, u, [th[n] for n in names])
+        np.testing.assert_allclose(xdot, cxdot, rtol=1e-13, atol=1e-15)
+        np.testing.assert_allclose((Ft, Fs), (y[7], y[8]), rtol=1e-13, atol=1e-12)
