@@ -7,7 +7,7 @@ A settings class is a frozen dataclass that also derives from :class:`Settings`:
         noise: float = 0.0
 
 Its :meth:`~Settings.to_dict` is JSON-ready (tuples become lists, nested
-settings become dicts), :meth:`~Settings.from_dict` refuses an unknown key
+settings and objects with a ``to_dict`` become dicts, paths become strings), :meth:`~Settings.from_dict` refuses an unknown key
 naming the closest known one, and :meth:`~Settings.replace` is
 :func:`dataclasses.replace` with the same check.  Only the standard library
 is imported.
@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+from pathlib import Path, PurePath
 from typing import Any, TypeVar
 
 from .errors import UsageError
@@ -27,6 +28,10 @@ S = TypeVar("S", bound="Settings")
 
 
 def _plain(v: Any) -> Any:
+    if isinstance(v, PurePath):
+        return str(v)
+    if hasattr(v, "to_dict") and not isinstance(v, type):  # QuarterCarParams and others
+        return v.to_dict()
     if isinstance(v, Settings):
         return v.to_dict()
     if isinstance(v, (tuple, list)):
@@ -76,7 +81,11 @@ class Settings:
         for f in dataclasses.fields(cls):
             if f.name in data:
                 v = data[f.name]
-                kw[f.name] = tuple(v) if isinstance(v, list) and _is_tuple(f) else v
+                if isinstance(v, list) and _is_tuple(f):
+                    v = _tuples(v)
+                elif isinstance(v, str) and _type_name(f).startswith("Path"):
+                    v = Path(v)
+                kw[f.name] = v
         return cls(**kw)
 
     def replace(self: S, **changes: Any) -> S:
@@ -85,6 +94,14 @@ class Settings:
         return dataclasses.replace(self, **changes)
 
 
+def _tuples(v: Any) -> Any:
+    # a tuple field's lists come back as tuples at every depth ((name, (lo, hi)) pairs)
+    return tuple(_tuples(x) for x in v) if isinstance(v, list) else v
+
+
+def _type_name(f: dataclasses.Field) -> str:
+    return str(f.type if isinstance(f.type, str) else getattr(f.type, "__name__", ""))
+
+
 def _is_tuple(f: dataclasses.Field) -> bool:
-    t = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", "")
-    return str(t).startswith("tuple")
+    return _type_name(f).startswith("tuple")

@@ -67,7 +67,7 @@ CHANNELS: tuple[str, ...] = tuple(CHANNEL_UNITS)
 
 G0 = 9.80665
 #: Accepted unit spellings per SI unit and the factor to SI.
-_UNIT_FACTORS: dict[str, dict[str, float]] = {
+UNIT_FACTORS: dict[str, dict[str, float]] = {
     "m/s^2": {"m/s^2": 1.0, "m/s2": 1.0, "m s^-2": 1.0, "m/s**2": 1.0, "g": G0, "mm/s^2": 1e-3},
     "m": {"m": 1.0, "mm": 1e-3, "um": 1e-6},
     "m/s": {"m/s": 1.0, "mm/s": 1e-3},
@@ -195,7 +195,7 @@ class Record(RecordInfo):
 
 # --- reading ----------------------------------------------------------------
 
-def _open(path: Path):
+def open_record_file(path: Path):
     import h5py
 
     if not path.exists():
@@ -295,7 +295,7 @@ def _attr_py(v):
 ABSURD_SI = 1e12
 
 
-def _check_absurd(v: np.ndarray, where: str, unit: str, fs: float, start: int = 0) -> None:
+def check_absurd(v: np.ndarray, where: str, unit: str, fs: float, start: int = 0) -> None:
     """Refuse a sample of ``v`` (SI) beyond :data:`ABSURD_SI`; ``start``: ``v[0]``'s index."""
     big = np.abs(v) > ABSURD_SI
     if big.any():
@@ -318,7 +318,7 @@ def _take_all(obj, where: str, factor: float, fs: float = 1.0,
         i = int(np.argmax(bad))
         raise RecordError(f"{where}: non-finite value {float(data[i])!r} at index {i} (first of {int(bad.sum())})")
     data = data * factor
-    _check_absurd(data, where, unit, fs)
+    check_absurd(data, where, unit, fs)
     return data, data.size
 
 
@@ -359,7 +359,7 @@ def _take_stats(obj, where: str, factor: float, fs: float = 1.0,
                 nbad += int(bad.sum())
                 continue
             v = x * factor
-            _check_absurd(v, where, unit, fs, a)
+            check_absurd(v, where, unit, fs, a)
             total += float(np.sum(v))
             total_sq += float(np.sum(np.square(v)))
     except OSError as exc:
@@ -420,7 +420,7 @@ def _read_group(path: Path, f, name: str, take=_take_all):
             raise RecordError(f"{where}: missing string attribute 'units' (expected {CHANNEL_UNITS[key]})")
         unit = _attr_str(obj.attrs["units"]).strip()
         si = CHANNEL_UNITS[key]
-        factors = _UNIT_FACTORS[si]
+        factors = UNIT_FACTORS[si]
         if unit not in factors:
             raise RecordError(
                 f"{where}: unknown units {unit!r}; accepted: {', '.join(factors)}"
@@ -458,7 +458,7 @@ def _read_group(path: Path, f, name: str, take=_take_all):
 def list_records(path: str | Path) -> list[str]:
     """Group names of the records in a file (``"/"`` for a root record)."""
     path = Path(path)
-    with _open(path) as f:
+    with open_record_file(path) as f:
         try:
             names = _record_names(f)
         except (OSError, RuntimeError, KeyError) as exc:
@@ -476,7 +476,7 @@ def read_records(path: str | Path) -> list[Record]:
         broken (the message names file, record, channel, rule and value).
     """
     path = Path(path)
-    with _open(path) as f:
+    with open_record_file(path) as f:
         try:
             names = _record_names(f)
             if not names:
@@ -492,9 +492,9 @@ def read_records(path: str | Path) -> list[Record]:
             raise RecordError(f"{path}: cannot read HDF5 data (truncated or corrupt?): {exc}") from None
 
 
-def _scan(path: Path, group: str | None, take):
+def scan_record(path: Path, group: str | None, take):
     """What :func:`read_records` (``group=None``) or :func:`read_record` reads, through ``take``."""
-    with _open(path) as f:
+    with open_record_file(path) as f:
         try:
             names = _record_names(f)
             if group is None:
@@ -536,8 +536,8 @@ def file_summary(path: str | Path, group: str | None = None) -> dict[str, Any]:
         As :func:`records_summary`.
     """
     path = Path(path)
-    found = _scan(path, group, _take_stats)
-    with _open(path) as f:
+    found = scan_record(path, group, _take_stats)
+    with open_record_file(path) as f:
         schema = _attr_py(f.attrs.get("schema", None))
     out: dict[str, Any] = {"file": str(path), "schema": schema, "records": []}
     for r in found:
@@ -572,8 +572,6 @@ def only_group(path: Path, group: str | None) -> str:
     return names[0]
 
 
-#: The old private name (qcar_id.stream still imports it; use only_group).
-_only_group = only_group
 
 
 def read_record(path: str | Path, group: str | None = None) -> Record:
@@ -588,7 +586,7 @@ def read_record(path: str | Path, group: str | None = None) -> Record:
     """
     path = Path(path)
     group = only_group(path, group)
-    with _open(path) as f:
+    with open_record_file(path) as f:
         key = group.strip("/") or "/"
         if key != "/" and key not in f:
             raise RecordError(f"{path}: no group {group!r}; records, closest first: "

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from .errors import RecordError
-from .records import CHANNEL_UNITS, RecordInfo, _check_absurd
+from .records import CHANNEL_UNITS, RecordInfo, check_absurd
 
 __all__ = ["STREAM_CHUNK", "LazyRecord", "RunningStats", "WelchAccumulator", "open_record"]
 
@@ -86,11 +86,11 @@ class LazyRecord(RecordInfo):
         values : dict of str to ndarray
             float64, SI units, checked finite.
         """
-        from .records import _open
+        from .records import open_record_file
 
         self.require(*names)
         chunk = STREAM_CHUNK if chunk is None else int(chunk)
-        with _open(self.path) as f:
+        with open_record_file(self.path) as f:
             g = f if self.name in ("/", "") else f[self.name]
             ds = {k: g[k] for k in names}
             if names and chunk >= 64:
@@ -104,7 +104,7 @@ class LazyRecord(RecordInfo):
                 for k, obj in ds.items():
                     where = f"{self.label}: channel {k}"
                     try:
-                        raw = _slice(obj, a, b)
+                        raw = slice_rows(obj, a, b)
                     except OSError as exc:
                         raise RecordError(f"{where}: cannot read data (truncated file?): "
                                           f"{exc}") from None
@@ -113,14 +113,14 @@ class LazyRecord(RecordInfo):
                     if bad.any():
                         i = int(np.argmax(bad))
                         nbad = int(bad.sum()) + sum(
-                            int(np.sum(~np.isfinite(np.asarray(_slice(obj, c, min(self.n, c + chunk)),
+                            int(np.sum(~np.isfinite(np.asarray(slice_rows(obj, c, min(self.n, c + chunk)),
                                                                dtype=float))))
                             for c in range(b, self.n, chunk))
                         raise RecordError(f"{where}: non-finite value {float(x[i])!r} at index "
                                           f"{a + i} (first of {nbad})")
                     fac = self.factors[k]
                     out[k] = x * fac if fac != 1.0 else x
-                    _check_absurd(out[k], where, CHANNEL_UNITS.get(k, ""), self.sample_rate_hz, a)
+                    check_absurd(out[k], where, CHANNEL_UNITS.get(k, ""), self.sample_rate_hz, a)
                 yield a, out
 
     def read(self):
@@ -130,7 +130,7 @@ class LazyRecord(RecordInfo):
         return read_record(self.path, self.name)
 
 
-def _slice(obj, a: int, b: int):
+def slice_rows(obj, a: int, b: int):
     if obj.ndim == 1:
         return obj[a:b]
     return obj[a:b, 0] if obj.shape[1] == 1 else obj[0, a:b]
@@ -160,11 +160,11 @@ def open_record(path: str | Path, group: str | None = None) -> LazyRecord:
         As :func:`qcar_id.records.read_record` (non-finite samples are found
         while reading the chunks).
     """
-    from .records import _only_group, _scan
+    from .records import only_group, scan_record
 
     path = Path(path)
-    group = _only_group(path, group)
-    (r,) = _scan(path, group, _take_lazy)
+    group = only_group(path, group)
+    (r,) = scan_record(path, group, _take_lazy)
     return LazyRecord(path, r["name"], r["sample_rate_hz"], int(r["samples"]),
                       dict(r["channels"]), r["attrs"], r["channel_attrs"], r["ignored"])
 

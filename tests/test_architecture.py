@@ -228,19 +228,26 @@ def private_imports() -> list[tuple[str, int, str, str]]:
     known = set(mods)
     out = []
     for mod, path in mods.items():
-        base = mod.split(".") if path.name == "__init__.py" else mod.split(".")[:-1]
-        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"), str(path))):
-            if not isinstance(node, ast.ImportFrom):
-                continue
-            if node.level:
-                stem = ".".join(base[: len(base) - node.level + 1] + ([node.module] if node.module else []))
-            else:
-                stem = node.module or ""
-            if not (stem == "qcar_id" or stem.startswith("qcar_id.")) or stem == mod:
-                continue
-            out += [(mod, node.lineno, stem, a.name) for a in node.names
-                    if a.name.startswith("_") and not a.name.startswith("__")
-                    and f"{stem}.{a.name}" not in known]
+        out += scan_private(mod, path.name == "__init__.py", path.read_text(encoding="utf-8"), known)
+    return out
+
+
+def scan_private(mod: str, is_package: bool, text: str, known: set) -> list[tuple[str, int, str, str]]:
+    """The private-name imports of one module's source ``text`` (see :func:`private_imports`)."""
+    base = mod.split(".") if is_package else mod.split(".")[:-1]
+    out = []
+    for node in ast.walk(ast.parse(text)):
+        if not isinstance(node, ast.ImportFrom):
+            continue
+        if node.level:
+            stem = ".".join(base[: len(base) - node.level + 1] + ([node.module] if node.module else []))
+        else:
+            stem = node.module or ""
+        if not (stem == "qcar_id" or stem.startswith("qcar_id.")) or stem == mod:
+            continue
+        out += [(mod, node.lineno, stem, a.name) for a in node.names
+                if a.name.startswith("_") and not a.name.startswith("__")
+                and f"{stem}.{a.name}" not in known]
     return out
 
 
@@ -255,11 +262,28 @@ FRONT_DOOR = ("qcar_id", "qcar_id.api", "qcar_id._result", "qcar_id.fit", "qcar_
 
 
 def test_private_imports_are_found():
-    found = {(m, s, n) for m, _, s, n in private_imports()}
-    # one the package has today, to show the scan sees relative imports of names
-    assert ("qcar_id.studies.integrators", "qcar_id.studies.common", "_db") in found
-    # a private module is not a private name
-    assert not any(n == "_compile" for _, s, n in found)
+    known = set(modules())
+    src = ("from .common import _LABEL, ESTIMATES\n"
+           "def f():\n    from ..records import _open\n"
+           "from .._io import dumps\nfrom ..fit import _compile\nfrom numpy import _x\n")
+    found = {(s, n) for _, _, s, n in scan_private("qcar_id.studies.text", False, src, known)}
+    # relative imports, also inside a function; a private module is not a private name;
+    # another package's private names are its own business
+    assert found == {("qcar_id.studies.common", "_LABEL"), ("qcar_id.records", "_open")}
+
+
+#: Packages that share no private names between their modules (issue 25): what one module
+#: uses of another is public there.  qcar_id.fit (its own layout) and qcar_id.commands
+#: (the CLI options shared between commands) are not in it yet.
+NO_PRIVATE_IMPORTS = ("qcar_id.estimator", "qcar_id.evaluation", "qcar_id.frf", "qcar_id.importers",
+                      "qcar_id.stream", "qcar_id.records", "qcar_id.studies", "qcar_id.live",
+                      "qcar_id.export")
+
+
+def test_listed_packages_import_no_private_names():
+    bad = [f"{m}:{line} imports {n} from {s}" for m, line, s, n in private_imports()
+           if m.startswith(NO_PRIVATE_IMPORTS)]
+    assert not bad, bad
 
 
 def test_front_door_modules_import_no_private_names():

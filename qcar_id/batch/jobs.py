@@ -352,43 +352,23 @@ def score_job(record, options: dict[str, Any]) -> JobOutput:
 def fit_options_to_dict(options) -> dict[str, Any]:
     """JSON-ready, hashable-by-content form of a :class:`qcar_id.fit.FitOptions`.
 
-    The start is resolved to its seven values (so the resume key follows the
-    numbers, not a file name); ``verbose``/``progress`` are dropped (a worker
-    prints nothing) and so is the free-form ``extra``.
+    :meth:`~qcar_id.fit.FitOptions.to_dict` with the start resolved to its seven
+    values (so the resume key follows the numbers, not a file name), and without
+    ``verbose``/``progress`` (a worker prints nothing) or the free-form ``extra``.
     """
-    from dataclasses import fields
-
     from ..params import load_params
 
-    out: dict[str, Any] = {}
-    for f in fields(options):
-        if f.name in ("verbose", "progress", "extra"):
-            continue
-        v = getattr(options, f.name)
-        if f.name == "initial":
-            v = load_params(v).to_dict()
-        elif isinstance(v, tuple):
-            v = [list(x) if isinstance(x, tuple) else x for x in v]
-        out[f.name] = v
-    return out
+    d = options.replace(initial=load_params(options.initial)).to_dict()
+    for k in ("verbose", "progress", "extra"):
+        d.pop(k, None)
+    return d
 
 
 def fit_options_from_dict(data: dict[str, Any]):
-    """The :class:`qcar_id.fit.FitOptions` of :func:`fit_options_to_dict`."""
+    """The :class:`qcar_id.fit.FitOptions` of :func:`fit_options_to_dict` (:meth:`~qcar_id.fit.FitOptions.from_dict`)."""
     from ..fit import FitOptions
-    from ..params import QuarterCarParams
 
-    d = dict(data)
-    if isinstance(d.get("initial"), dict):
-        d["initial"] = QuarterCarParams.from_mapping(d["initial"], source="batch options")
-    for k in ("channels", "fixed"):
-        if k in d:
-            d[k] = tuple(d[k])
-    if "bounds" in d:
-        d["bounds"] = tuple(tuple(b) for b in d["bounds"])
-    if d.get("band") is not None:
-        d["band"] = tuple(d["band"])
-    return FitOptions(**d)
+    return FitOptions.from_dict(data)
 
 
 def fit_row(result) -> dict[str, Any]:

@@ -111,7 +111,7 @@ class ExtendedKalman:
         from scipy.signal import cont2discrete
 
         from ..model import OUTPUTS, state_space
-        from .kalman.model import _augment
+        from .kalman.model import augment
 
         self.est, self.structure = est, structure
         self.relinearise = bool(relinearise)
@@ -126,7 +126,7 @@ class ExtendedKalman:
         d = est.design
         p = est.params
         s = d.settings
-        aug = _augment(p, s, d.fs, float(s.road_scale), float(s.fd_scale))
+        aug = augment(p, s, d.fs, float(s.road_scale), float(s.fd_scale))
         _, B4, _, D4 = state_space(p)
         n = d.Ad.shape[0]
         # known forces on the sprung mass alone (the F_d column) and on the unsprung mass alone

@@ -77,12 +77,12 @@ def _references(lrec: LazyRecord, chunk: int):
 
 
 def _span(lrec: LazyRecord, name: str, a: int, b: int) -> np.ndarray:
-    from ..records import _open
-    from ..stream import _slice
+    from ..records import open_record_file
+    from ..stream import slice_rows
 
-    with _open(lrec.path) as f:
+    with open_record_file(lrec.path) as f:
         g = f if lrec.name in ("/", "") else f[lrec.name]
-        return np.asarray(_slice(g[name], a, b), dtype=float).reshape(-1) * lrec.factors[name]
+        return np.asarray(slice_rows(g[name], a, b), dtype=float).reshape(-1) * lrec.factors[name]
 
 
 def evaluate_stream(lrec: LazyRecord, params: QuarterCarParams, settings=None, *,

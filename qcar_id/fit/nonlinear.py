@@ -174,6 +174,12 @@ class ExtendedFitResult(Result):
         return str(self.solver.get("status"))
 
     @property
+    def options(self):
+        """The :class:`~qcar_id.fit.FitOptions` the fit recorded (``provenance.options``,
+        read with :meth:`~qcar_id.fit.FitOptions.from_provenance`)."""
+        return FitOptions.from_provenance((self.provenance or {}).get("options") or {})
+
+    @property
     def domain(self) -> str:
         return "time"
 
@@ -633,9 +639,8 @@ def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext
     if not solver_doc["success"]:
         warnings.append(f"IPOPT did not succeed: {solver_doc['status']} after "
                         f"{solver_doc['iterations']} iterations")
-    prov = {"options": {"channels": list(options.channels), "detrend": options.detrend,
-                        "wide": options.wide, "initial": str(options.initial), "model": list(exts),
-                        "free": list(free_names), "starts": options.starts, "seed": options.seed},
+    # FitOptions.to_document() and the structure (DOCUMENT_ONLY_KEYS): FitOptions.from_provenance
+    prov = {"options": {**options.to_document(), "model": list(exts), "free": list(free_names)},
             "records": [r.label for r in recs], **({"extra": options.extra} if options.extra else {}),
             # per record, the operations the model outputs went through (qcar_id.chain)
             "chain": [ch.to_dict() for ch in chains]}

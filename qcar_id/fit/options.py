@@ -5,11 +5,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from .._settings import Settings
 from ..errors import UsageError
 from ..params import PARAM_NAMES, QuarterCarParams, load_params
 from ..thesis import TABLE_5_1_MS_REL_BOUND, TABLE_5_1_REL_BOUND
 
-__all__ = ["DEFAULT_REL_BOUND", "FIT_CHANNELS", "MS_REL_BOUND", "WIDE_FACTOR", "FitOptions", "parse_bound", "resolve_bounds"]
+__all__ = ["DEFAULT_REL_BOUND", "FIT_CHANNELS", "MS_REL_BOUND", "WIDE_FACTOR", "DOCUMENT_ONLY_KEYS", "FitOptions", "parse_bound", "resolve_bounds"]
 
 #: Channels a fit can use: the model outputs a record can measure.
 FIT_CHANNELS = ("a_s", "a_u", "x_s", "x_u", "F_t")
@@ -21,13 +22,23 @@ MS_REL_BOUND = TABLE_5_1_MS_REL_BOUND
 WIDE_FACTOR = 1000.0
 
 
+#: Keys of a fit document's ``provenance.options`` that are not :class:`FitOptions` fields:
+#: the extended fit's structure (``model``, its extensions; ``free``, the fitted extension
+#: parameters).  :meth:`FitOptions.from_provenance` sets them aside.
+DOCUMENT_ONLY_KEYS = ("model", "free")
+
+
 @dataclass(frozen=True)
-class FitOptions:
+class FitOptions(Settings):
     """Settings of :func:`~qcar_id.fit.fit_records`.
 
     Every field has a default that reproduces the thesis's fit (time domain,
     accelerations, +-20 % bounds with m_s +-2 %, start at ``thesis-initial``).
+    :meth:`to_dict` / :meth:`from_dict` are the one serialisation (fit documents record
+    ``to_dict()`` without ``extra`` under ``provenance.options``; batch jobs hash it).
     """
+
+    _what = "fit option"
 
     domain: str = "time"
     """``"time"`` (discretised model simulated over the record) or ``"frequency"``
@@ -130,6 +141,40 @@ class FitOptions:
             raise UsageError(f"welch_weights must be 'white' or 'noise', got {self.welch_weights!r}")
         if not (0 <= self.transient_order <= 8):
             raise UsageError(f"transient_order must be 0..8, got {self.transient_order!r}")
+
+    @classmethod
+    def from_dict(cls, data: dict) -> FitOptions:
+        """Options from :meth:`to_dict` (``initial`` a preset, a file or the seven values).
+
+        Raises
+        ------
+        UsageError
+            An unknown key (naming the closest field) or a bad value.
+        """
+        d = dict(data)
+        if isinstance(d.get("initial"), dict):
+            d["initial"] = QuarterCarParams.from_mapping(d["initial"], source="fit options")
+        return super().from_dict(d)
+
+    @classmethod
+    def from_provenance(cls, options: dict) -> FitOptions:
+        """The options a fit document recorded under ``provenance.options``.
+
+        The extended fit's :data:`DOCUMENT_ONLY_KEYS` are set aside; the ``initial`` that
+        extended fits before this version wrote as the text of a parameter object
+        (``"QuarterCarParams(...)"``) reads as the default start.  Any other key is
+        refused as by :meth:`from_dict`.
+        """
+        d = {k: v for k, v in (options or {}).items() if k not in DOCUMENT_ONLY_KEYS}
+        if isinstance(d.get("initial"), str) and d["initial"].startswith("QuarterCarParams("):
+            del d["initial"]
+        return cls.from_dict(d)
+
+    def to_document(self) -> dict:
+        """:meth:`to_dict` without the free-form ``extra``: a fit document's ``provenance.options``."""
+        d = self.to_dict()
+        d.pop("extra", None)
+        return d
 
     def initial_params(self) -> QuarterCarParams:
         """The start as parameters.

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import platform
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -109,6 +109,17 @@ class FitResult(Result):
     def status(self) -> str:
         """IPOPT's return status of the best start."""
         return str(self.solver.get("status"))
+
+    @property
+    def options(self):
+        """The :class:`~qcar_id.fit.FitOptions` the fit recorded (``provenance.options``).
+
+        Read back with :meth:`~qcar_id.fit.FitOptions.from_provenance` (defaults for what a
+        document before a field existed does not hold; ``extra`` is not recorded).
+        """
+        from .options import FitOptions
+
+        return FitOptions.from_provenance((self.provenance or {}).get("options") or {})
 
     def report(self) -> str:
         """Plain-text summary: :func:`fit_report` of this result."""
@@ -759,9 +770,8 @@ def build_result(recs, options, prob, p0, bounds, best, runs, reached, notes, *,
         if rec.source and Path(rec.source).exists():
             entry["sha256"] = sha256_file(rec.source)
         files.append(entry)
-    opts = asdict(options)
-    opts["initial"] = options.initial if isinstance(options.initial, str) else options.initial.to_dict()
-    extra = opts.pop("extra", {})
+    opts = options.to_document()
+    extra = dict(options.extra)
     if chains:  # per record, the operations the model outputs went through (qcar_id.chain)
         extra = {**extra, "chain": list(chains)}
     provenance = {"inputs": files, "versions": _versions(), "options": opts,

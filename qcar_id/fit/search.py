@@ -395,8 +395,9 @@ def suggest_extensions(fit, records, *, top: int = 2, candidates=None) -> list[d
 
     doc = fit if isinstance(fit, dict) else json.loads(Path(str(fit)).read_text(encoding="utf-8"))
     prov = (doc.get("provenance") or {}).get("options") or {}
-    opts = FitOptions(channels=tuple(prov.get("channels") or ("a_s", "a_u")),
-                      detrend=bool(prov.get("detrend", False)), wide=bool(prov.get("wide", False)))
+    # the recorded options decide the channels and offsets; candidates are scored from one start
+    rec_opts = FitOptions.from_provenance(prov)
+    opts = FitOptions(channels=rec_opts.channels, detrend=rec_opts.detrend, wide=rec_opts.wide)
     current = tuple((doc.get("model") or {}).get("extensions") or ())
     recs = list(records)
     lib = parse_auto("auto:" + ",".join(candidates)) if candidates else LIBRARY

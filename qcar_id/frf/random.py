@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import RecordError, UsageError
-from .response import FRF_OUTPUTS, _curve, _params, model_response
+from .response import FRF_OUTPUTS, as_params, model_curve, model_response
 from .result import FrfPoint, FrfResult
 
 __all__ = ["random_frf"]
@@ -87,7 +87,7 @@ def random_frf(record, params=None, *, nperseg: int | None = None, noverlap: int
     lo, hi = float(band_hz[0]), min(float(band_hz[1]), fs / 2)
     if not (0 <= lo < hi):
         raise UsageError(f"band must be LO < HI within [0, fs/2 = {fs / 2:g}] Hz, got {band_hz!r}")
-    p = _params(params)
+    p = as_params(params)
     from .spectra import welch_spectra
 
     # every auto- and cross-spectrum in one pass over the segments (scipy.signal.csd's
@@ -152,7 +152,7 @@ def random_frf(record, params=None, *, nperseg: int | None = None, noverlap: int
     if "F_d" in record and extremes["F_d"] != (0.0, 0.0):
         warns.append("record has a non-zero F_d: it is not correlated with w, so it lowers "
                      "the coherence but does not bias H1")
-    curve = _curve(p, max(lo, fs / nperseg), hi, outputs, ac)
+    curve = model_curve(p, max(lo, fs / nperseg), hi, outputs, ac)
     return FrfResult("random", record.source or "<memory>", p, tuple(points), settings, (),
                      ac, curve, tuple(warns))
 

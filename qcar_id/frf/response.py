@@ -69,11 +69,11 @@ def model_response(p: QuarterCarParams, f_hz, output: str, *,
 
 
 
-def _params(params) -> QuarterCarParams:
+def as_params(params) -> QuarterCarParams:
     return load_params("thesis" if params is None else params)
 
 
-def _curve(p, f_lo, f_hi, outputs, ac_hz, n=240) -> dict[str, Any]:
+def model_curve(p, f_lo, f_hi, outputs, ac_hz, n=240) -> dict[str, Any]:
     f = np.logspace(np.log10(f_lo), np.log10(f_hi), n)
     d: dict[str, Any] = {"frequency_hz": f}
     for o in outputs:

@@ -37,7 +37,7 @@ class ChannelFit:
         return float(abs(self.phasor))
 
 
-def _check_harmonics(harmonics) -> int:
+def check_harmonics(harmonics) -> int:
     """``harmonics`` as an int >= 1 (1: the fundamental alone), else a UsageError."""
     try:
         h = int(harmonics)
@@ -74,11 +74,11 @@ def fit_sine(x, *, fs: float, frequency_hz: float, harmonics: int = 5) -> Channe
         ``harmonics`` is not an integer >= 1.
     """
     x = np.asarray(x, dtype=float)
-    return _fit_columns(x[:, None], fs=fs, frequency_hz=frequency_hz,
-                        harmonics=_check_harmonics(harmonics))[0]
+    return fit_columns(x[:, None], fs=fs, frequency_hz=frequency_hz,
+                        harmonics=check_harmonics(harmonics))[0]
 
 
-def _fit_columns(X, *, fs: float, frequency_hz: float, harmonics: int,
+def fit_columns(X, *, fs: float, frequency_hz: float, harmonics: int,
                  decay_rate: float | None = None) -> list[ChannelFit]:
     """:func:`fit_sine` of each column of ``X`` (one least-squares solve).
 
@@ -119,7 +119,7 @@ def _fit_columns(X, *, fs: float, frequency_hz: float, harmonics: int,
     return out
 
 
-def _dominant_frequency(w, fs: float, label: str) -> float:
+def dominant_frequency(w, fs: float, label: str) -> float:
     """Frequency of the strongest sine in ``w``: FFT peak refined by the LS fit, Hz."""
     from scipy.optimize import minimize_scalar
 

@@ -6,9 +6,9 @@ import numpy as np
 
 from .._progress import advance
 from ..errors import RecordError, UsageError
-from .response import FRF_OUTPUTS, _curve, _params, model_response
+from .response import FRF_OUTPUTS, as_params, model_curve, model_response
 from .result import DwellFit, FrfPoint, FrfResult
-from .sine import _check_harmonics, _dominant_frequency, _fit_columns
+from .sine import check_harmonics, dominant_frequency, fit_columns
 
 __all__ = ["sweep_frf"]
 
@@ -71,8 +71,8 @@ def sweep_frf(records, params=None, *, settle_s: float = 0.0, min_periods: int =
         raise UsageError(f"settle time must be >= 0 s, got {settle_s!r}")
     if int(min_periods) < 1:
         raise UsageError(f"min_periods must be >= 1, got {min_periods!r}")
-    harmonics = _check_harmonics(harmonics)
-    p = _params(params)
+    harmonics = check_harmonics(harmonics)
+    p = as_params(params)
     dwells: list[DwellFit] = []
     warns: list[str] = []
     dead: dict[str, list[str]] = {}
@@ -115,7 +115,7 @@ def sweep_frf(records, params=None, *, settle_s: float = 0.0, min_periods: int =
                          f"power of {worst} lies outside the fundamental (limit "
                          f"{100 * quality_warn:g} %): distortion or noise")
     fmin, fmax = dwells[0].frequency_hz, dwells[-1].frequency_hz
-    curve = _curve(p, fmin / 1.25, fmax * 1.25, outputs, ac_common)
+    curve = model_curve(p, fmin / 1.25, fmax * 1.25, outputs, ac_common)
     src = records[0].source or "<memory>"
     harm = f"harmonics 2..{harmonics}" if harmonics > 1 else "no harmonics"
     settings = {"method": "least-squares sine fit (offset, linear trend, fundamental, "
@@ -141,7 +141,7 @@ def _fit_dwell(rec, settle_s, min_periods, harmonics, warns, dead) -> DwellFit:
     if avail < 4:
         raise RecordError(f"{rec.label}: only {max(avail, 0)} samples after the settling time "
                           f"{settle_s:g} s (record {rec.duration_s:g} s)")
-    w_f = _dominant_frequency(w[n0:], fs, rec.label)
+    w_f = dominant_frequency(w[n0:], fs, rec.label)
     if rec.frequency_hz is not None:
         f, src = rec.frequency_hz, "attribute"
     else:
@@ -169,10 +169,10 @@ def _fit_dwell(rec, settle_s, min_periods, harmonics, warns, dead) -> DwellFit:
     names = [ch for ch in ("w", *responses, "w_dot", "F_d")
              if ch in rec and ch not in flat and not (ac and ch == "F_t")]
     X = np.column_stack([rec[ch][start:] for ch in names])
-    fits = dict(zip(names, _fit_columns(X, fs=fs, frequency_hz=f, harmonics=harmonics),
+    fits = dict(zip(names, fit_columns(X, fs=fs, frequency_hz=f, harmonics=harmonics),
                     strict=True))
     if ac:  # the AC coupling's own start-up transient decays as exp(-2 pi f_c t)
-        fits["F_t"] = _fit_columns(rec["F_t"][start:, None], fs=fs, frequency_hz=f,
+        fits["F_t"] = fit_columns(rec["F_t"][start:, None], fs=fs, frequency_hz=f,
                                    harmonics=harmonics, decay_rate=2 * np.pi * ac)[0]
     fits = {ch: fits[ch] for ch in ("w", *responses, "w_dot", "F_d") if ch in fits}
     if fits["w"].amplitude == 0.0 or fits["w"].outside_share > 0.5:

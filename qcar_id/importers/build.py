@@ -13,7 +13,7 @@ import numpy as np
 from .._io import sha256_file
 from .._names import names_hint
 from ..errors import InputError, UsageError
-from ..records import _UNIT_FACTORS, CHANNEL_UNITS, CHANNELS, Record
+from ..records import CHANNEL_UNITS, CHANNELS, UNIT_FACTORS, Record
 from .chmap import TIME_UNITS, ChannelMap, ChannelSpec, time_factor, unit_factor, units_from_name
 from .filters import DERIVATIVE_METHOD, LOWPASS_METHOD, LOWPASS_ORDER, derivative, lowpass
 from .sources import read_source
@@ -115,7 +115,7 @@ class _Builder:
     def units(self, spec: ChannelSpec, col: Column, path: Path) -> tuple[str, float, str]:
         ch = spec.channel
         where = f"channel {ch} (column {col.name!r} of {path})"
-        accepted = _UNIT_FACTORS[CHANNEL_UNITS[ch]]
+        accepted = UNIT_FACTORS[CHANNEL_UNITS[ch]]
         if spec.units is not None:
             u, how = spec.units, "given"
             if col.units and col.units != u:

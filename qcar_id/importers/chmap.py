@@ -15,7 +15,7 @@ from typing import Any
 
 from .._names import names_hint
 from ..errors import InputError, UsageError
-from ..records import _UNIT_FACTORS, CHANNEL_UNITS, CHANNELS
+from ..records import CHANNEL_UNITS, CHANNELS, UNIT_FACTORS
 
 __all__ = ["ChannelMap", "ChannelSpec", "TimeSpec", "load_map", "parse_assignments",
            "time_factor", "unit_factor", "units_from_name"]
@@ -35,7 +35,7 @@ def _norm(unit: str) -> str:
 def unit_factor(channel: str, unit: str, *, where: str) -> float:
     """Factor from ``unit`` to the SI unit of ``channel``, or an :class:`InputError`."""
     si = CHANNEL_UNITS[channel]
-    factors = _UNIT_FACTORS[si]
+    factors = UNIT_FACTORS[si]
     u = _norm(unit)
     if u not in factors:
         raise InputError(f"{where}: unknown unit {unit!r} for {channel} ({si}); accepted: "

@@ -6,7 +6,6 @@ import json
 import shutil
 import tempfile
 import time
-from dataclasses import asdict
 from pathlib import Path
 
 from .._io import output_folder, write_text_atomic
@@ -89,7 +88,7 @@ def _sections(doc: Document, rec: Record, opts: ReportOptions, scratch: Path,
     figs: list[Path] = []
     truth = _true_params(rec)
     p_ref = load_params(opts.params) if opts.params else (truth or QuarterCarParams.preset("thesis"))
-    numbers = {"options": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(opts).items()}}
+    numbers = {"options": opts.to_dict()}
     with step(progress, "record"):
         sec = compute_record(rec, p_ref)
         figs += render_record(doc, sec, scratch)

@@ -5,12 +5,19 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from .._settings import Settings
+
 __all__ = ["ReportOptions", "ReportResult"]
 
 
 @dataclass(frozen=True)
-class ReportOptions:
-    """Settings of :func:`~qcar_id.report.build_report`."""
+class ReportOptions(Settings):
+    """Settings of :func:`~qcar_id.report.build_report`.
+
+    :meth:`to_dict` gives paths as text; :meth:`from_dict` reads them back as paths.
+    """
+
+    _what = "report option"
 
     out: Path = Path("reports")
     """Output folder (created; files in it are replaced atomically)."""

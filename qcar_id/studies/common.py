@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import thesis
+from .._settings import Settings
 from ..errors import UsageError
 from ..params import QuarterCarParams
 from ..records import Record
@@ -23,7 +24,7 @@ __all__ = ["CLASS_THRESHOLDS_DB", "ESTIMATES", "TESTS", "StudySettings", "classi
 TESTS: dict[int, str] = thesis.TABLE_4_3
 #: Estimates scored in the studies.
 ESTIMATES: tuple[str, ...] = ("w", "w_dot", "F_t", "F_d")
-_LABEL = {"w": "w", "w_dot": "w'", "F_t": "F_t", "F_d": "F_d"}
+CHANNEL_LABEL = {"w": "w", "w_dot": "w'", "F_t": "F_t", "F_d": "F_d"}
 
 #: change): -40 dB is 1 % RMS, -20 dB is 10 % RMS.
 CLASS_THRESHOLDS_DB: tuple[float, float] = (-40.0, -20.0)
@@ -51,8 +52,10 @@ def classify(db: float, thresholds_db: tuple[float, float] = CLASS_THRESHOLDS_DB
 
 
 @dataclass(frozen=True)
-class StudySettings:
+class StudySettings(Settings):
     """Inputs and plant of the simulation studies."""
+
+    _what = "study setting"
 
     duration_s: float = 60.0
     """Length of each test record, s."""
@@ -139,7 +142,7 @@ def study_records(p: QuarterCarParams, settings: StudySettings = StudySettings()
     return recs
 
 
-def _powers(recs: dict[int, Record], k0: int) -> dict[int, dict[str, tuple[float, bool]]]:
+def reference_powers(recs: dict[int, Record], k0: int) -> dict[int, dict[str, tuple[float, bool]]]:
     """Reference power per test and estimate, and whether test 3 supplied it."""
     out: dict[int, dict[str, tuple[float, bool]]] = {}
     for test, rec in recs.items():
@@ -153,7 +156,7 @@ def _powers(recs: dict[int, Record], k0: int) -> dict[int, dict[str, tuple[float
     return out
 
 
-def _db(err: np.ndarray, power: float) -> float:
+def error_db(err: np.ndarray, power: float) -> float:
     ms = float(np.mean(err**2))
     return float(10 * np.log10(ms / power)) if ms > 0 else float("-inf")
 

@@ -20,7 +20,7 @@ from ..estimator import EstimatorSettings, OpenLoopEstimator
 from ..estimator.openloop import INTEGRATORS
 from ..params import QuarterCarParams
 from ..records import Record
-from .common import ESTIMATES, StudySettings, _db, _powers, study_records
+from .common import ESTIMATES, StudySettings, error_db, reference_powers, study_records
 
 __all__ = ["THESIS_INTEGRATOR_SETTINGS", "IntegratorStudyResult", "integrator_study"]
 
@@ -140,7 +140,7 @@ def integrator_study(p: QuarterCarParams, settings: StudySettings = StudySetting
     recs = records or study_records(p, settings)
     advance(progress, "test records")
     k0 = int(round(settings.skip_s * settings.fs))
-    powers = _powers(recs, k0)
+    powers = reference_powers(recs, k0)
     rows: list[dict[str, Any]] = []
     series: dict[tuple[int, str], dict[str, np.ndarray]] = {}
     for test in (1, 2, 3):
@@ -149,7 +149,7 @@ def integrator_study(p: QuarterCarParams, settings: StudySettings = StudySetting
             b, z = THESIS_INTEGRATOR_SETTINGS[test].get(integ, (0.1, 0.3))
             es = EstimatorSettings(integrator=integ, break_hz=b, zeta=z)
             out = OpenLoopEstimator(p, fs=settings.fs, settings=es).estimate(rec["a_s"], rec["a_u"])
-            db = {k: _db(out[k][k0:] - rec[k][k0:], powers[test][k][0]) for k in ESTIMATES}
+            db = {k: error_db(out[k][k0:] - rec[k][k0:], powers[test][k][0]) for k in ESTIMATES}
             rows.append({"test": test, "integrator": integ, "settings": es.to_dict(), "db": db,
                          "ref_from_test3": [k for k in ESTIMATES if powers[test][k][1]]})
             series[(test, integ)] = {k: np.asarray(out[k]) for k in ESTIMATES}

@@ -25,9 +25,9 @@ from .common import (
     CLASS_THRESHOLDS_DB,
     ESTIMATES,
     StudySettings,
-    _db,
-    _powers,
     classify,
+    error_db,
+    reference_powers,
     study_records,
 )
 
@@ -37,7 +37,7 @@ __all__ = ["THESIS_TABLE_4_4", "SensitivityResult", "sensitivity_study"]
 THESIS_TABLE_4_4: dict[str, dict[int, dict[str, str | None]]] = thesis.TABLE_4_4
 
 #: Parameters varied, in the order of Table 4-4.
-_VARIED: tuple[str, ...] = thesis.TABLE_4_4_PARAMS
+VARIED_PARAMS: tuple[str, ...] = thesis.TABLE_4_4_PARAMS
 
 #: Classes each of the thesis's words agrees with.
 _WORD_CLASSES: dict[str, tuple[str, ...]] = {
@@ -118,7 +118,7 @@ class SensitivityResult:
     @property
     def findings(self) -> list[dict[str, Any]]:
         """The thesis's main findings (sec. 4.5), each checked against the numbers."""
-        fd = {t: {n: self.cell(t, n, "F_d")["db"] for n in _VARIED} for t in (1, 3)}
+        fd = {t: {n: self.cell(t, n, "F_d")["db"] for n in VARIED_PARAMS} for t in (1, 3)}
         ms_top = all(max(fd[t], key=fd[t].get) == "m_s" for t in (1, 3))
         ku = [self.cell(1, "k_u", k) for k in ("w", "w_dot")]
         ku_sig = all(c["class"] == "significant" for c in ku)
@@ -203,18 +203,18 @@ def sensitivity_study(p: QuarterCarParams, settings: StudySettings | None = None
     recs = records or study_records(p, settings)
     advance(progress, "test records")
     k0 = int(round(settings.skip_s * settings.fs))
-    powers = _powers(recs, k0)
+    powers = reference_powers(recs, k0)
     cells: list[dict[str, Any]] = []
     baseline: dict[int, dict[str, float]] = {}
     for test in (1, 2, 3):
         rec = recs[test]
         base = OpenLoopEstimator(p, fs=settings.fs, settings=est_settings).estimate(rec["a_s"], rec["a_u"])
-        baseline[test] = {k: _db(base[k][k0:] - rec[k][k0:], powers[test][k][0]) for k in ESTIMATES}
-        for name in _VARIED:
+        baseline[test] = {k: error_db(base[k][k0:] - rec[k][k0:], powers[test][k][0]) for k in ESTIMATES}
+        for name in VARIED_PARAMS:
             pp = p.replace(**{name: getattr(p, name) * (1 + step)})
             out = OpenLoopEstimator(pp, fs=settings.fs, settings=est_settings).estimate(rec["a_s"], rec["a_u"])
             for k in ESTIMATES:
-                db = _db(out[k][k0:] - base[k][k0:], powers[test][k][0])
+                db = error_db(out[k][k0:] - base[k][k0:], powers[test][k][0])
                 cls = classify(db, (lo, hi))
                 word = THESIS_TABLE_4_4[name][test].get(k)
                 agrees = None if word is None else cls in _WORD_CLASSES[word]

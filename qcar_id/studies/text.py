@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 from ..estimator import EstimatorSettings
-from .common import _LABEL, ESTIMATES, TESTS
+from .common import CHANNEL_LABEL, ESTIMATES, TESTS
 from .integrators import IntegratorStudyResult
-from .sensitivity import _VARIED, SensitivityResult
+from .sensitivity import VARIED_PARAMS, SensitivityResult
 
 __all__ = ["integrators_report", "sensitivity_report"]
 
@@ -29,7 +29,7 @@ def integrators_report(result: IntegratorStudyResult) -> str:
     lines = [f"Integrator study (thesis sec. 4.4): {s.plant} plant, {s.duration_s:g} s at {s.fs:g} Hz, "
              f"w {s.w_rms * 1e3:g} mm RMS, F_d {s.fd_rms:g} N RMS, seed {s.seed}",
              "error of each estimate, Eq. 5.1 (dB; * = relative to the power it has in test 3)", ""]
-    head = f"{'':<44}" + "".join(f"{_LABEL[k]:>9}" for k in ESTIMATES)
+    head = f"{'':<44}" + "".join(f"{CHANNEL_LABEL[k]:>9}" for k in ESTIMATES)
     for test in (1, 2, 3):
         lines.append(f"Test {test}: {TESTS[test]}")
         lines.append(head)
@@ -72,9 +72,9 @@ def sensitivity_report(result: SensitivityResult) -> str:
     for test in (1, 2, 3):
         b = result.baseline[test]
         lines.append(f"Test {test}: {TESTS[test]}  (unperturbed error: "
-                     + ", ".join(f"{_LABEL[k]} {_fmt_db(b[k]).strip()} dB" for k in ESTIMATES) + ")")
-        lines.append(f"{'param':<6}" + "".join(f"{_LABEL[k]:<29}" for k in ESTIMATES))
-        for name in _VARIED:
+                     + ", ".join(f"{CHANNEL_LABEL[k]} {_fmt_db(b[k]).strip()} dB" for k in ESTIMATES) + ")")
+        lines.append(f"{'param':<6}" + "".join(f"{CHANNEL_LABEL[k]:<29}" for k in ESTIMATES))
+        for name in VARIED_PARAMS:
             row = f"{name:<6}"
             for k in ESTIMATES:
                 c = result.cell(test, name, k)
@@ -91,6 +91,6 @@ def sensitivity_report(result: SensitivityResult) -> str:
     n_cmp = sum(c["agrees"] is not None for c in result.cells)
     lines.append(f"agreement with Table 4-4: {n_cmp - len(dis)} of {n_cmp} cells")
     for c in dis:
-        lines.append(f"  differs: test {c['test']}, {c['param']} -> {_LABEL[c['estimate']]}: "
+        lines.append(f"  differs: test {c['test']}, {c['param']} -> {CHANNEL_LABEL[c['estimate']]}: "
                      f"{_fmt_db(c['db']).strip()} dB ({c['class']}); thesis: {c['thesis']}")
     return "\n".join(lines)

@@ -16,7 +16,7 @@ from scipy import linalg, signal
 
 from ...errors import UsageError
 from ...params import QuarterCarParams
-from .model import _augment, _check_observable
+from .model import augment, check_observable
 from .settings import KalmanSettings, UnobservableError
 from .tuning import fit_intensities, noise_floor
 
@@ -140,9 +140,9 @@ def design(p: QuarterCarParams, *, fs: float, settings: KalmanSettings | None = 
             fd = max(fd, 1e-3 * s.road_scale * p.k_u)
             derived["fd_scale"] = fd
             s = replace(s, fd_scale=fd)
-    aug = _augment(p, s, fs, float(s.road_scale), float(s.fd_scale))
+    aug = augment(p, s, fs, float(s.road_scale), float(s.fd_scale))
     C = np.vstack([aug.Cm, aug.Ca])
-    _check_observable(aug.A, C, aug.states)
+    check_observable(aug.A, C, aug.states)
     dt = 1.0 / fs
     Ad, Qd = _van_loan(aug.A, aug.G, dt)
     Bd = signal.cont2discrete((aug.A, aug.Bc, C, np.zeros((C.shape[0], 1))), dt, method="zoh")[1]

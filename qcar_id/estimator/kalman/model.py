@@ -77,7 +77,7 @@ def _fd_filter(s: KalmanSettings) -> tuple[ShapingFilter | None, bool]:
 # --- the augmented continuous model ---------------------------------------
 
 @dataclass(frozen=True)
-class _Augmented:
+class Augmented:
     A: np.ndarray           # n x n
     G: np.ndarray           # n x m, unit-intensity white noise inputs [road, F_d, bias_s, bias_u]
     Bc: np.ndarray          # n x 1, F_c
@@ -91,8 +91,8 @@ class _Augmented:
     noise_names: tuple[str, ...]
 
 
-def _augment(p: QuarterCarParams, s: KalmanSettings, fs: float, road_scale: float,
-             fd_scale: float) -> _Augmented:
+def augment(p: QuarterCarParams, s: KalmanSettings, fs: float, road_scale: float,
+             fd_scale: float) -> Augmented:
     A4, B4, C4, D4 = state_space(p)
     rf, road_stat = _road_filter(s, fs)
     ff, fd_stat = _fd_filter(s)
@@ -144,10 +144,10 @@ def _augment(p: QuarterCarParams, s: KalmanSettings, fs: float, road_scale: floa
     Ca = np.array(rows).reshape(len(rows), n)
     states = (("x_s", "v_s", "x_u", "v_u") + tuple(f"road_{i}" for i in range(nr))
               + tuple(f"F_d_{i}" for i in range(nf)) + (("bias_a_s", "bias_a_u") if nb else ()))
-    return _Augmented(A, G, Bc, Cm, Dm, H, Ca, tuple(anchors), tuple(stds), states, tuple(noise))
+    return Augmented(A, G, Bc, Cm, Dm, H, Ca, tuple(anchors), tuple(stds), states, tuple(noise))
 
 
-def _check_observable(A: np.ndarray, C: np.ndarray, states: tuple[str, ...]) -> None:
+def check_observable(A: np.ndarray, C: np.ndarray, states: tuple[str, ...]) -> None:
     """Eigenvector (PBH) test on the marginal and unstable modes of ``(A, C)``.
 
     A mode is unobservable when some eigenvector ``v`` of ``A`` has ``C v = 0``.

@@ -18,7 +18,7 @@ from ...errors import RecordError, UsageError
 from ...excitation import ShapingFilter, w_bandpass
 from ...params import QuarterCarParams
 from ...records import Record
-from .model import _augment, _Augmented
+from .model import Augmented, augment
 from .settings import KalmanSettings
 
 __all__ = ["fit_intensities", "fit_road_filter", "noise_floor", "settings_from_options"]
@@ -59,7 +59,7 @@ def noise_floor(a, *, fs: float, band: tuple[float, float] = (0.8, 0.98)) -> flo
     return float(np.sqrt(np.median(S[sel]) * fs / 2))
 
 
-def _psd_model(aug: _Augmented, f_hz: np.ndarray) -> np.ndarray:
+def _psd_model(aug: Augmented, f_hz: np.ndarray) -> np.ndarray:
     """One-sided PSD of ``a_s``, ``a_u`` per noise input: shape (inputs, 2, len(f))."""
     from ...model import ss_frequency_response
 
@@ -115,7 +115,7 @@ def fit_intensities(p: QuarterCarParams, s: KalmanSettings, a_s, a_u, *, fs: flo
         A record too short for ``band``, an acceleration without power in
         ``band`` (constant or zero), or spectra that show no road excitation.
     """
-    aug = _augment(p, replace(s, bias=False), fs, 1.0, 1.0)
+    aug = augment(p, replace(s, bias=False), fs, 1.0, 1.0)
     nper = int(min(len(a_s), round(4 * fs)))
     f, S = signal.welch(np.vstack([a_s, a_u]), fs=fs, nperseg=nper, detrend="constant")
     sel = (f >= band[0]) & (f <= band[1])
