@@ -359,8 +359,8 @@ def c_source(est, *, prefix: str = "qcar_est", source: str = "parameters",
 
 
 def _c_openloop(est, prefix, P, doc, guard, common):
-    secs = {"HP": est._s_hp, "I": est._s_i, "ZINV": est._s_zinv, "LAST": est._s_last}
-    m_s, m_u, b_s, k_s, b_sf, b_u, k_u, far = est._k
+    secs = {k.upper(): v for k, v in est.stream_sections.items()}
+    m_s, m_u, b_s, k_s, b_sf, b_u, k_u, far = est.stream_constants
     sizes = "".join(f"#define {P}_N{k} {len(v)}\n" for k, v in secs.items())
     header = doc + f"""#ifndef {guard}
 #define {guard}
@@ -451,9 +451,9 @@ void {prefix}_step({prefix}_state *s, double a_s, double a_u, double F_c, double
 
 
 def _c_kalman(est, prefix, P, doc, guard, common):
-    n = est._n
+    n = est.n_states
     d = est.design
-    M = est._M                                   # [z; x-next] = M [x-; a_s; a_u; F_c]
+    M = est.step_matrix                                  # [z; x-next] = M [x-; a_s; a_u; F_c]
     states = ", ".join(d.states)
     header = doc + f"""#ifndef {guard}
 #define {guard}

@@ -424,6 +424,20 @@ class OpenLoopEstimator:
         p = self.params
         self._k = (p.m_s, p.m_u, p.b_s, p.k_s, p.b_sf, p.b_u, p.k_u, b.zu_far is not None)
 
+    @property
+    def stream_sections(self) -> dict[str, tuple[tuple[float, ...], ...]]:
+        """The streaming form's second-order sections, ``(b0, b1, b2, a1, a2)`` each:
+        ``"hp"`` the acceleration high-pass, ``"i"`` one integrator (velocity, then
+        position), ``"zinv"`` the inverse of the unsprung dynamics, ``"last"`` its far
+        pole's filter (or the sprung integrator)."""
+        return {"hp": self._s_hp, "i": self._s_i, "zinv": self._s_zinv, "last": self._s_last}
+
+    @property
+    def stream_constants(self) -> tuple:
+        """``(m_s, m_u, b_s, k_s, b_sf, b_u, k_u, far)`` of the streaming form: the
+        parameters (SI) and whether the inverse has a far pole (``"last"`` section)."""
+        return self._k
+
     def reset(self) -> None:
         """Return the streaming state to rest (all filter states zero)."""
         n_hp, n_i = len(self._s_hp), len(self._s_i)

@@ -50,10 +50,6 @@ class Stepper:
         self.est = est
         self.kind = est.name
         self.last = (0.0, 0.0, 0.0, 0.0)
-        if self.kind == "kalman":
-            d = est.design
-            self._n = d.Ad.shape[0]
-            self._Ad, self._Bd, self._H = d.Ad, d.Bd[:, 0].copy(), d.H[:4]
         self.step_fn = est.step
 
     def step(self, a_s: float, a_u: float, F_c: float):
@@ -63,11 +59,7 @@ class Stepper:
     def lost(self, F_c: float):
         if self.kind != "kalman":
             return self.last
-        v = self.est._v  # the filter's prior x-[k] (then the inputs), see KalmanEstimator.step
-        x = v[:self._n]
-        z = self._H @ x
-        v[:self._n] = self._Ad @ x + self._Bd * F_c
-        self.last = out = (float(z[0]), float(z[1]), float(z[2]), float(z[3]))
+        self.last = out = self.est.predict(F_c)
         return out
 
     def reset(self) -> None:

@@ -271,6 +271,40 @@ class KalmanEstimator:
         return {name: z[i] for i, name in enumerate(self._out_names)}
 
     # --- streaming ----------------------------------------------------
+    @property
+    def n_states(self) -> int:
+        """Number of filter states (the car's and the shaping filters')."""
+        return self._n
+
+    @property
+    def step_matrix(self) -> np.ndarray:
+        """The streaming form, read-only: ``[z; x-[k+1]] = M [x-[k]; a_s; a_u; F_c]``, with
+        ``z`` the estimates ``(w, w_dot, F_t, F_d)`` (m, m/s, N, N) and ``x-`` the prior
+        state (:attr:`n_states` values, SI by state, ``design.states``)."""
+        m = self._M.view()
+        m.flags.writeable = False
+        return m
+
+    def predict(self, F_c: float = 0.0) -> tuple[float, float, float, float]:
+        """Advance one sample without a measurement (a lost sample): the prior through the model.
+
+        Parameters
+        ----------
+        F_c : float
+            Control force of this sample, N.
+
+        Returns
+        -------
+        (w, w_dot, F_t, F_d) : tuple of float
+            m, m/s, N, N: the model's prediction from the prior ``x-[k]`` (no correction),
+            which then becomes ``x-[k+1] = Ad x-[k] + Bd F_c``.
+        """
+        d, n, v = self.design, self._n, self._v
+        x = v[:n]
+        z = d.H[:4] @ x
+        v[:n] = d.Ad @ x + d.Bd[:, 0] * F_c
+        return float(z[0]), float(z[1]), float(z[2]), float(z[3])
+
     def reset(self) -> None:
         """Return the streaming state to the prior mean (zero)."""
         self._v = np.zeros(self._n + 3)
