@@ -112,6 +112,26 @@ class LiftoffResult:
         i = np.flatnonzero(self.flags)
         return float(i[0] / self.fs) if i.size else None
 
+    @classmethod
+    def from_dict(cls, doc: dict[str, Any], *, fs: float, samples: int) -> LiftoffResult:
+        """The flags a :meth:`to_dict` summary describes, for a record of ``samples`` at ``fs`` Hz.
+
+        The flags come back from ``episodes_samples`` (every episode, exact); in a document
+        before it, from the ``intervals_s`` listed.
+        """
+        flags = np.zeros(int(samples), dtype=bool)
+        if "episodes_samples" in doc:
+            for a, b in doc["episodes_samples"]:
+                flags[a:b] = True
+        else:  # documents before episodes_samples: the listed episodes only
+            for a, b in doc.get("intervals_s") or ():
+                flags[int(round(a * fs)):int(round(b * fs))] = True
+        return cls(static_load_n=doc["static_load_n"], fs=float(fs), flags=flags,
+                   min_total_n=doc["min_total_force_n"], handling=doc.get("handling"),
+                   min_duration_s=doc.get("min_duration_s", 0.0),
+                   short_episodes=doc.get("short_episodes", 0),
+                   short_samples=doc.get("short_samples", 0))
+
     def to_dict(self, max_intervals: int = 100) -> dict[str, Any]:
         """JSON-able summary.
 
@@ -125,7 +145,9 @@ class LiftoffResult:
         dict
             ``static_load_n`` (N), ``samples``, ``fraction`` (0..1), ``episodes``,
             ``first_s`` (s or None), ``min_total_force_n`` (N), ``intervals_s``
-            (the first ``max_intervals`` ``[start, end]`` pairs, s).
+            (the first ``max_intervals`` ``[start, end]`` pairs, s), ``min_duration_s``,
+            ``min_samples``, ``short_episodes``, ``short_samples``, ``episodes_samples``
+            (every episode, ``[start, end)`` sample indices), ``handling`` when set.
         """
         iv = self.intervals_s
         return {"static_load_n": self.static_load_n, "samples": self.count,
@@ -134,7 +156,14 @@ class LiftoffResult:
                 "intervals_s": [list(x) for x in iv[:max_intervals]],
                 "min_duration_s": self.min_duration_s, "min_samples": self.min_samples,
                 "short_episodes": self.short_episodes, "short_samples": self.short_samples,
+                "episodes_samples": self.episodes_samples(),
                 **({"handling": self.handling} if self.handling else {})}
+
+    def episodes_samples(self) -> list[list[int]]:
+        """Every flagged episode as ``[start, end)`` sample indices (the flags, exactly)."""
+        edges = np.diff(np.concatenate([[0], self.flags.astype(np.int8), [0]]))
+        return [[int(a), int(b)] for a, b in zip(np.flatnonzero(edges == 1),
+                                                  np.flatnonzero(edges == -1), strict=True)]
 
 
 def _min_samples(min_duration_s: float, fs: float) -> int:

@@ -365,3 +365,47 @@ def test_extended_fit_cli_equals_library(extended, tmp_path):
         doc["linear_fit"]["solver"] = {k: v for k, v in doc["linear_fit"]["solver"].items()
                                        if not k.endswith("_s")}
     assert cli == lib
+
+
+#: what an evaluation's document does not hold: the time series (the record length is kept)
+EVAL_SIGNALS = {"estimates", "compared", "measured", "samples", "liftoff"}
+
+
+def same_evaluation(a, b):
+    """Every field of two EstimateResults equal (floats to the bit), the series aside; the
+    lift-off flags equal sample by sample."""
+    assert type(a) is type(b) and b.n == a.n and b.t.size == a.t.size
+    for f in dataclasses.fields(a):
+        if f.name not in EVAL_SIGNALS:
+            same(getattr(a, f.name), getattr(b, f.name), f.name)
+    assert (a.liftoff is None) == (b.liftoff is None)
+    if a.liftoff is not None:
+        same(a.liftoff, b.liftoff, "liftoff")  # flags array_equal, every number to the bit
+
+
+@pytest.mark.parametrize("kw", [{}, {"static_load_n": 300.0}, {"compare": True}],
+                         ids=["open-loop", "liftoff", "compare"])
+def test_evaluation_result_round_trip(kw):
+    # static load 300 N: hundreds of lift-off episodes, more than intervals_s lists
+    run = qcar_id.evaluate(CLEAN, "thesis", **kw)
+    back = qcar_id.EvaluationResult.from_json(run.to_json())
+    assert back.kind == run.kind and back.model == run.model and back.checks == run.checks
+    assert back.to_json() == run.to_json()
+    if run.kind == "compare":
+        assert list(back.result.results) == list(run.result.results)
+        for n, r in run.result.results.items():
+            same_evaluation(r, back.result.results[n])
+            same(run.result.liftoff[n], back.result.liftoff[n], n)
+    else:
+        same_evaluation(run.result, back.result)
+    if kw.get("static_load_n"):
+        assert run.result.liftoff.to_dict()["episodes"] > 100
+    with pytest.raises(UsageError, match="time series were not kept"):
+        back.to_pandas() if run.kind != "compare" else back.result.results["kalman"].to_pandas()
+
+
+def test_evaluation_documents_of_earlier_versions_are_refused_by_name():
+    doc = json.loads(qcar_id.evaluate(CLEAN, "thesis").to_json())
+    del doc["sample_rate_hz"], doc["samples"]
+    with pytest.raises(qcar_id.errors.InputError, match="without sample_rate_hz and samples"):
+        qcar_id.EvaluationResult.from_dict(doc)

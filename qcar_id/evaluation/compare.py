@@ -20,7 +20,7 @@ from ..estimator.kalman import KalmanEstimator, KalmanSettings, SmoothedKalman, 
 from ..liftoff import LiftoffResult, detect_liftoff, static_load
 from ..params import QuarterCarParams
 from ..records import Record
-from .scoring import evaluate_record
+from .scoring import EstimateResult, evaluate_record
 
 __all__ = ["CompareResult", "compare_record", "evaluate_kalman", "ft_floor", "liftoff_for"]
 
@@ -195,6 +195,19 @@ class CompareResult:
         from .._io import dumps
 
         return dumps(self.to_dict())
+
+    @classmethod
+    def from_dict(cls, doc: dict[str, Any]) -> CompareResult:
+        """The inverse of :meth:`to_dict` (each estimator by :meth:`EstimateResult.from_dict`;
+        ``difference_db`` is computed from them again)."""
+        from ..errors import InputError
+
+        if doc.get("schema") != "qcar-id.compare/1":
+            raise InputError(f"not a compare document (schema {doc.get('schema')!r})")
+        results = {n: EstimateResult.from_dict(d) for n, d in doc["estimators"].items()}
+        lo = {n: LiftoffResult.from_dict(d, fs=results[n].fs, samples=results[n].n)
+              for n, d in (doc.get("liftoff") or {}).items()}
+        return cls(record=doc["record"], results=results, liftoff=lo)
 
     def report(self) -> str:
         """The side-by-side table: :func:`~.text.compare_report`."""

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from .._io import check_output
+from .._result import Result
 from ..errors import QcarIdError, UsageError
 from ..estimator.openloop import EstimatorSettings
 from ..estimator.registry import check_estimator
@@ -29,8 +30,9 @@ __all__ = ["EvaluateRun", "check_evaluate_options", "evaluate_outputs", "evaluat
 
 
 @dataclass(frozen=True)
-class EvaluateRun:
-    """Outcome of :func:`run_evaluate`."""
+class EvaluateRun(Result):
+    """Outcome of :func:`run_evaluate` (:class:`qcar_id.EvaluationResult`): the result
+    protocol, ``from_json(to_json(r))`` gives ``r`` back without its time series."""
 
     kind: str
     """``"evaluate"`` (one estimator), ``"tune"`` or ``"compare"``."""
@@ -57,17 +59,39 @@ class EvaluateRun:
 
     def to_dict(self) -> dict[str, Any]:
         """The result's document (``qcar-id.evaluate/1``, with ``tune`` when tuned, or
-        ``qcar-id.compare/1``), with ``model`` when the parameters had extensions."""
+        ``qcar-id.compare/1``), with ``model`` when the parameters had extensions and
+        ``checks`` (the data-check findings, each :meth:`qcar_id.checks.Finding.to_dict`)
+        when there are any."""
         d = self.result.to_dict()
         if self.model is not None:
             d["model"] = dict(self.model)
+        if self.checks:
+            d["checks"] = [f.to_dict() for f in self.checks]
         return d
 
-    def to_json(self) -> str:
-        """:meth:`to_dict` as strict JSON."""
-        from .._io import dumps
+    @classmethod
+    def from_dict(cls, doc: dict[str, Any]) -> EvaluateRun:
+        """The run a :meth:`to_dict` document describes (the inverse; :attr:`written` empty,
+        the time series not kept: see :meth:`EstimateResult.from_dict`).
 
-        return dumps(self.to_dict())
+        Raises
+        ------
+        InputError
+            Not an evaluate or compare document, or one of an earlier version.
+        """
+        from ..checks import Finding
+        from .compare import CompareResult
+
+        d = {k: v for k, v in doc.items() if k not in ("model", "checks")}
+        if doc.get("schema") == "qcar-id.compare/1":
+            kind, result = "compare", CompareResult.from_dict(d)
+        elif "tune" in doc:
+            kind, result = "tune", TuneResult.from_dict(d)
+        else:
+            kind, result = "evaluate", EstimateResult.from_dict(d)
+        model = doc.get("model")
+        return cls(kind, result, (), None if model is None else dict(model),
+                   tuple(Finding(**f) for f in doc.get("checks") or ()))
 
     def to_pandas(self):
         """Time series (the CSV): see :meth:`EstimateResult.to_pandas` and

@@ -75,6 +75,12 @@ def default_skip_s(duration_s: float) -> float:
     return DEFAULT_SKIP_S if duration_s >= 2 * DEFAULT_SKIP_S else duration_s / 2
 
 
+#: The keys :meth:`EstimateResult.to_dict` writes itself (the others are its ``extra``).
+_DOC_KEYS = ("schema", "record", "estimator", "settings", "description", "skip_s",
+             "samples_scored", "params", "metrics", "unscored", "notes", "warnings",
+             "sample_rate_hz", "samples", "liftoff")
+
+
 @dataclass(frozen=True)
 class EstimateResult:
     """Estimates of one record, their measurements and their scores.
@@ -186,11 +192,48 @@ class EstimateResult:
             "unscored": dict(self.unscored),
             "notes": list(self.notes),
             "warnings": list(self.warnings),
+            "sample_rate_hz": self.fs,
+            "samples": self.n,
         }
         if self.liftoff is not None:
             d["liftoff"] = self.liftoff.to_dict()
         d.update(self.extra)
         return d
+
+    @classmethod
+    def from_dict(cls, doc: dict[str, Any]) -> EstimateResult:
+        """The result an evaluate document describes: the inverse of :meth:`to_dict`.
+
+        The time series are not in the document: ``estimates``, ``compared`` and
+        ``measured`` come back empty, ``samples`` holds the record length (from
+        ``samples``), the lift-off flags come back from their episodes.  Keys that are
+        not the document's own come back in :attr:`extra`.
+
+        Raises
+        ------
+        InputError
+            A document without ``sample_rate_hz`` and ``samples`` (written before they were
+            recorded: it does not say the record's length).
+        """
+        from ..errors import InputError
+
+        if doc.get("schema") != "qcar-id.evaluate/1":
+            raise InputError(f"not an evaluate document (schema {doc.get('schema')!r})")
+        if "sample_rate_hz" not in doc or "samples" not in doc:
+            raise InputError("an evaluate document without sample_rate_hz and samples (an "
+                             "earlier version's) cannot be read back; evaluate again")
+        fs, n = float(doc["sample_rate_hz"]), int(doc["samples"])
+        lo = doc.get("liftoff")
+        metrics = {k: {m: (np.nan if v is None else v) for m, v in d.items()}
+                   for k, d in (doc.get("metrics") or {}).items()}
+        return cls(record=doc["record"], fs=fs, estimates={}, compared={}, measured={},
+                   metrics=metrics, estimator=doc["estimator"], settings=dict(doc["settings"]),
+                   description=doc["description"], skip_s=doc["skip_s"],
+                   params=dict(doc["params"]), notes=tuple(doc.get("notes") or ()),
+                   liftoff=None if lo is None else LiftoffResult.from_dict(lo, fs=fs, samples=n),
+                   unscored=dict(doc.get("unscored") or {}),
+                   extra={k: v for k, v in doc.items() if k not in _DOC_KEYS},
+                   samples=n, warnings=tuple(doc.get("warnings") or ()))
 
     def to_json(self) -> str:
         """Strict JSON document: ``metrics.<name>.db``, ``.percent``, ``.fit_percent``, ``settings``."""

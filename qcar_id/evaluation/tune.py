@@ -72,6 +72,14 @@ class TuneResult:
 
         return dumps(self.to_dict())
 
+    @classmethod
+    def from_dict(cls, doc: dict[str, Any]) -> TuneResult:
+        """The inverse of :meth:`to_dict` (the best evaluation by :meth:`EstimateResult.from_dict`)."""
+        t = doc["tune"]
+        best = EstimateResult.from_dict({k: v for k, v in doc.items() if k != "tune"})
+        cands = [(dict(c["settings"]), dict(c["db"]), c["objective"]) for c in t["candidates"]]
+        return cls(best=best, candidates=cands, targets=tuple(t["targets"]))
+
     def to_pandas(self):
         """One row per candidate: settings columns, ``db_<target>`` and ``objective``."""
         import pandas as pd
