@@ -289,3 +289,94 @@ def test_listed_packages_import_no_private_names():
 def test_front_door_modules_import_no_private_names():
     bad = [f"{m}:{line} imports {n} from {s}" for m, line, s, n in private_imports() if m in FRONT_DOOR]
     assert not bad, bad
+
+
+# --- the library writes only what a caller gave it -----------------------------------------
+
+#: Calls that write a file: ``open``/``h5py.File`` in a writing mode, and these names (a
+#: method or a function: pandas, matplotlib, scipy.io, pathlib, and qcar_id._io's helpers).
+WRITE_CALLS = {"savefig", "to_csv", "to_parquet", "to_hdf", "to_excel", "savetxt", "savemat",
+               "write_text", "write_bytes", "mkdir", "makedirs", "unlink", "rename",
+               "write_text_atomic", "atomic_path", "save_figure", "output_folder", "all_or_none",
+               "write_records", "write_random_record", "mkstemp", "NamedTemporaryFile", "mkdtemp"}
+OPENERS = {"open", "File"}
+
+#: The writer functions of the library (outside qcar_id.commands and qcar_id.cli): the
+#: function (``module:qualname``, nested functions count as their outer one) and the
+#: parameter the caller passes the path in (``self``: a writer object given its path when
+#: made).  A write anywhere else is a library module writing a file nobody gave it.
+WRITERS = {
+    "qcar_id._plot:finish_figure": "path", "qcar_id._result:Result.save": "path",
+    "qcar_id.batch.engine:_write_table": "out_dir", "qcar_id.batch.engine:run_batch": "out_dir",
+    "qcar_id.evaluation.run:run_evaluate": "csv",
+    "qcar_id.evaluation.streamed:evaluate_stream": "csv",
+    "qcar_id.evaluation.streamed:_CsvWriter.write": "self",
+    "qcar_id.export:_write_mat": "path", "qcar_id.export:export_fit": "out",
+    "qcar_id.fit.compare:ModelComparison.plot": "path",
+    "qcar_id.fit.validate:ValidateResult.plot": "path",
+    "qcar_id.fit.search:SearchResult.plot": "path",
+    "qcar_id.live.loop:LiveLog.__init__": "path", "qcar_id.live.loop:LiveLog.flush": "self",
+    "qcar_id.montecarlo:run_montecarlo": "out_dir",
+    "qcar_id.records:write_records": "path", "qcar_id.simulate:write_random_record": "path",
+    "qcar_id.report.build:build_report": "opts", "qcar_id.report.build:_build": "out",
+    "qcar_id.report.sections.record:render_record": "figdir",
+    "qcar_id.studies.plot:plot_integrator_grid": "path",
+    "qcar_id.studies.plot:plot_integrator_study": "plot_dir",
+}
+#: Modules that write by design: qcar_id._io (the atomic-write primitives every writer
+#: uses, on the paths it is handed) and qcar_id.fit._compile (the compiled-code cache in the
+#: user's cache folder, $QCAR_ID_CACHE or ~/.cache/qcar-id; docs/cli/info.md).
+WRITING_MODULES = ("qcar_id._io", "qcar_id.fit._compile")
+
+
+def write_sites() -> list[tuple[str, str, int, str, tuple[str, ...]]]:
+    """``(module, owner, line, call, owner's parameters)`` of every write call in the library
+    outside the CLI; ``owner`` is the outermost function (``Class.method`` for a method)."""
+    out = []
+    for mod, path in modules().items():
+        if mod.startswith("qcar_id.commands") or mod == "qcar_id.cli":
+            continue
+
+        def visit(node, scope, owner, params, mod=mod):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and owner is None:
+                owner = ".".join([*scope, node.name])
+                params = tuple(a.arg for a in [*node.args.posonlyargs, *node.args.args,
+                                               *node.args.kwonlyargs])
+            if isinstance(node, ast.ClassDef) and owner is None:
+                scope = [*scope, node.name]
+            if isinstance(node, ast.Call):
+                f = node.func
+                name = f.id if isinstance(f, ast.Name) else f.attr if isinstance(f, ast.Attribute) else ""
+                if name in OPENERS:
+                    modes = node.args[1:2] + [k.value for k in node.keywords if k.arg == "mode"]
+                    if any(isinstance(m, ast.Constant) and isinstance(m.value, str)
+                           and set(m.value) & set("wax+") for m in modes):
+                        out.append((mod, owner or "<module>", node.lineno, name, params))
+                elif name in WRITE_CALLS:
+                    out.append((mod, owner or "<module>", node.lineno, name, params))
+            for c in ast.iter_child_nodes(node):
+                visit(c, scope, owner, params, mod)
+
+        visit(ast.parse(path.read_text(encoding="utf-8")), [], None, ())
+    return out
+
+
+def test_write_scan_sees_the_writers():
+    found = {(m, o) for m, o, _, _, _ in write_sites()}
+    # an h5py.File(..., "w") and a DataFrame.to_csv inside a method's nested function
+    assert ("qcar_id.records", "write_records") in found
+    assert ("qcar_id.evaluation.streamed", "_CsvWriter.write") in found
+
+
+def test_no_library_module_writes_a_file_it_was_not_given():
+    bad = [f"{m}:{line} {o} calls {call}" for m, o, line, call, _ in write_sites()
+           if not m.startswith(WRITING_MODULES) and f"{m}:{o}" not in WRITERS]
+    assert not bad, bad
+
+
+def test_every_listed_writer_takes_its_path_from_the_caller():
+    params = {f"{m}:{o}": p for m, o, _, _, p in write_sites()}
+    stale = sorted(set(WRITERS) - set(params))
+    assert not stale, f"listed writers that write nothing (drop them): {stale}"
+    missing = {k: (WRITERS[k], params[k]) for k in WRITERS if WRITERS[k] not in params[k]}
+    assert not missing, missing
