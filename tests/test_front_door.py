@@ -409,3 +409,23 @@ def test_evaluation_documents_of_earlier_versions_are_refused_by_name():
     del doc["sample_rate_hz"], doc["samples"]
     with pytest.raises(qcar_id.errors.InputError, match="without sample_rate_hz and samples"):
         qcar_id.EvaluationResult.from_dict(doc)
+
+
+def test_fit_documents_record_their_options_and_read_them_back(fit_time, extended):
+    # the front door's fit(rig, wide=True, detrend=True): those two, the rest the defaults
+    want = qcar_id.FitOptions(wide=True, detrend=True)
+    assert fit_time.options == want
+    doc = json_form(fit_time.to_dict())
+    assert doc["provenance"]["options"] == json_form(want.to_document())
+    assert qcar_id.load_fit(doc).options == want
+    # a document whose options lack the fields added since (welch_*, time_warm_start, ...)
+    old = json.loads(json.dumps(doc))
+    for k in ("welch_above_s", "welch_segment_s", "welch_weights", "time_warm_start"):
+        del old["provenance"]["options"][k]
+    assert qcar_id.load_fit(old).options == want
+    # the extended fit: the same options plus its structure
+    _, r = extended
+    prov = json_form(r.to_dict())["provenance"]["options"]
+    assert prov["model"] == ["friction=unsprung"] and isinstance(prov["free"], list)
+    assert r.options.initial == qcar_id.QuarterCarParams.preset("thesis") and r.options.wide
+    assert qcar_id.load_fit(json_form(r.to_dict())).options == r.options
