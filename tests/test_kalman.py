@@ -380,3 +380,19 @@ def test_ft_error_is_the_fd_error(rig):
     # without F_d in the record there is nothing to compare
     no_fd = Record({k: v for k, v in rig.channels.items() if k != "F_d"}, rig.sample_rate_hz)
     assert ft_floor(evaluate_kalman(no_fd, P_TRUE)) is None
+
+
+def test_predict_is_the_model_run_without_measurements():
+    # a lost sample: the prior through Ad, Bd (no correction); n of them from rest are the
+    # discrete model's response to F_c, as scipy.signal.dlsim runs it
+    est = KalmanEstimator(P_TRUE, fs=1000.0, settings=_fixed_settings())
+    d = est.design
+    F_c = np.sin(np.arange(50) * 0.3) * 100.0
+    got = np.array([est.predict(f) for f in F_c])
+    _, ref, _ = signal.dlsim((d.Ad, d.Bd[:, :1], d.H[:4], np.zeros((4, 1)), 1e-3), F_c[:, None])
+    assert np.allclose(got, ref, rtol=1e-12, atol=1e-12 * np.abs(ref).max(axis=0))
+    assert est.n_states == d.Ad.shape[0]
+    m = est.step_matrix
+    assert m.shape == (4 + est.n_states, est.n_states + 3)
+    with pytest.raises(ValueError):
+        m[0, 0] = 1.0  # read-only: the filter's own matrix
