@@ -429,3 +429,13 @@ def test_fit_documents_record_their_options_and_read_them_back(fit_time, extende
     assert prov["model"] == ["friction=unsprung"] and isinstance(prov["free"], list)
     assert r.options.initial == qcar_id.QuarterCarParams.preset("thesis") and r.options.wide
     assert qcar_id.load_fit(json_form(r.to_dict())).options == r.options
+
+
+@pytest.mark.slow
+def test_tuned_evaluation_round_trip():
+    run = qcar_id.evaluate(CLEAN, "thesis", tune=True)
+    back = qcar_id.EvaluationResult.from_json(run.to_json())
+    assert back.kind == "tune" and back.to_json() == run.to_json()
+    same_evaluation(run.result.best, back.result.best)
+    same(run.result.candidates, [tuple(c) for c in back.result.candidates], "candidates")
+    assert back.result.targets == run.result.targets and back.result.settings == run.result.settings
