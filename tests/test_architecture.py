@@ -228,19 +228,26 @@ def private_imports() -> list[tuple[str, int, str, str]]:
     known = set(mods)
     out = []
     for mod, path in mods.items():
-        base = mod.split(".") if path.name == "__init__.py" else mod.split(".")[:-1]
-        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"), str(path))):
-            if not isinstance(node, ast.ImportFrom):
-                continue
-            if node.level:
-                stem = ".".join(base[: len(base) - node.level + 1] + ([node.module] if node.module else []))
-            else:
-                stem = node.module or ""
-            if not (stem == "qcar_id" or stem.startswith("qcar_id.")) or stem == mod:
-                continue
-            out += [(mod, node.lineno, stem, a.name) for a in node.names
-                    if a.name.startswith("_") and not a.name.startswith("__")
-                    and f"{stem}.{a.name}" not in known]
+        out += scan_private(mod, path.name == "__init__.py", path.read_text(encoding="utf-8"), known)
+    return out
+
+
+def scan_private(mod: str, is_package: bool, text: str, known: set) -> list[tuple[str, int, str, str]]:
+    """The private-name imports of one module's source ``text`` (see :func:`private_imports`)."""
+    base = mod.split(".") if is_package else mod.split(".")[:-1]
+    out = []
+    for node in ast.walk(ast.parse(text)):
+        if not isinstance(node, ast.ImportFrom):
+            continue
+        if node.level:
+            stem = ".".join(base[: len(base) - node.level + 1] + ([node.module] if node.module else []))
+        else:
+            stem = node.module or ""
+        if not (stem == "qcar_id" or stem.startswith("qcar_id.")) or stem == mod:
+            continue
+        out += [(mod, node.lineno, stem, a.name) for a in node.names
+                if a.name.startswith("_") and not a.name.startswith("__")
+                and f"{stem}.{a.name}" not in known]
     return out
 
 
@@ -254,11 +261,28 @@ FRONT_DOOR = ("qcar_id", "qcar_id.api", "qcar_id._result", "qcar_id.fit", "qcar_
 
 
 def test_private_imports_are_found():
-    found = {(m, s, n) for m, _, s, n in private_imports()}
-    # one the package has today, to show the scan sees relative imports of names
-    assert ("qcar_id.studies.integrators", "qcar_id.studies.common", "_db") in found
-    # a private module is not a private name
-    assert not any(n == "_compile" for _, s, n in found)
+    known = set(modules())
+    src = ("from .common import _LABEL, ESTIMATES\n"
+           "def f():\n    from ..records import _open\n"
+           "from .._io import dumps\nfrom ..fit import _compile\nfrom numpy import _x\n")
+    found = {(s, n) for _, _, s, n in scan_private("qcar_id.studies.text", False, src, known)}
+    # relative imports, also inside a function; a private module is not a private name;
+    # another package's private names are its own business
+    assert found == {("qcar_id.studies.common", "_LABEL"), ("qcar_id.records", "_open")}
+
+
+#: Packages that share no private names between their modules (issue 25): what one module
+#: uses of another is public there.  qcar_id.fit (its own layout) and qcar_id.commands
+#: (the CLI options shared between commands) are not in it yet.
+NO_PRIVATE_IMPORTS = ("qcar_id.estimator", "qcar_id.evaluation", "qcar_id.frf", "qcar_id.importers",
+                      "qcar_id.stream", "qcar_id.records", "qcar_id.studies", "qcar_id.live",
+                      "qcar_id.export")
+
+
+def test_listed_packages_import_no_private_names():
+    bad = [f"{m}:{line} imports {n} from {s}" for m, line, s, n in private_imports()
+           if m.startswith(NO_PRIVATE_IMPORTS)]
+    assert not bad, bad
 
 
 def test_the_fit_and_model_packages_import_no_private_names():
@@ -387,3 +411,93 @@ def test_no_module_outside_the_model_writes_the_car_equations():
                 if (rel, fn) not in _EQUATIONS_ALSO]
     assert not bad, ("the car's equations are written outside qcar_id/model/ "
                      "(use qcar_id.model.equations):\n" + "\n".join(bad))
+
+# --- the library writes only what a caller gave it -----------------------------------------
+
+#: Calls that write a file: ``open``/``h5py.File`` in a writing mode, and these names (a
+#: method or a function: pandas, matplotlib, scipy.io, pathlib, and qcar_id._io's helpers).
+WRITE_CALLS = {"savefig", "to_csv", "to_parquet", "to_hdf", "to_excel", "savetxt", "savemat",
+               "write_text", "write_bytes", "mkdir", "makedirs", "unlink", "rename",
+               "write_text_atomic", "atomic_path", "save_figure", "output_folder", "all_or_none",
+               "write_records", "write_random_record", "mkstemp", "NamedTemporaryFile", "mkdtemp"}
+OPENERS = {"open", "File"}
+
+#: The writer functions of the library (outside qcar_id.commands and qcar_id.cli): the
+#: function (``module:qualname``, nested functions count as their outer one) and the
+#: parameter the caller passes the path in (``self``: a writer object given its path when
+#: made).  A write anywhere else is a library module writing a file nobody gave it.
+WRITERS = {
+    "qcar_id._plot:finish_figure": "path", "qcar_id._result:Result.save": "path",
+    "qcar_id.batch.engine:_write_table": "out_dir", "qcar_id.batch.engine:run_batch": "out_dir",
+    "qcar_id.evaluation.run:run_evaluate": "csv",
+    "qcar_id.evaluation.streamed:evaluate_stream": "csv",
+    "qcar_id.evaluation.streamed:_CsvWriter.write": "self",
+    "qcar_id.export:_write_mat": "path", "qcar_id.export:export_fit": "out",
+    "qcar_id.fit.compare:ModelComparison.plot": "path",
+    "qcar_id.fit.validate:ValidateResult.plot": "path",
+    "qcar_id.fit.search:SearchResult.plot": "path",
+    "qcar_id.live.loop:LiveLog.__init__": "path", "qcar_id.live.loop:LiveLog.flush": "self",
+    "qcar_id.montecarlo:run_montecarlo": "out_dir",
+    "qcar_id.records:write_records": "path", "qcar_id.simulate:write_random_record": "path",
+    "qcar_id.report.build:build_report": "opts", "qcar_id.report.build:_build": "out",
+    "qcar_id.report.sections.record:render_record": "figdir",
+    "qcar_id.studies.plot:plot_integrator_grid": "path",
+    "qcar_id.studies.plot:plot_integrator_study": "plot_dir",
+}
+#: Modules that write by design: qcar_id._io (the atomic-write primitives every writer
+#: uses, on the paths it is handed) and qcar_id.fit._compile (the compiled-code cache in the
+#: user's cache folder, $QCAR_ID_CACHE or ~/.cache/qcar-id; docs/cli/info.md).
+WRITING_MODULES = ("qcar_id._io", "qcar_id.fit._compile")
+
+
+def write_sites() -> list[tuple[str, str, int, str, tuple[str, ...]]]:
+    """``(module, owner, line, call, owner's parameters)`` of every write call in the library
+    outside the CLI; ``owner`` is the outermost function (``Class.method`` for a method)."""
+    out = []
+    for mod, path in modules().items():
+        if mod.startswith("qcar_id.commands") or mod == "qcar_id.cli":
+            continue
+
+        def visit(node, scope, owner, params, mod=mod):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and owner is None:
+                owner = ".".join([*scope, node.name])
+                params = tuple(a.arg for a in [*node.args.posonlyargs, *node.args.args,
+                                               *node.args.kwonlyargs])
+            if isinstance(node, ast.ClassDef) and owner is None:
+                scope = [*scope, node.name]
+            if isinstance(node, ast.Call):
+                f = node.func
+                name = f.id if isinstance(f, ast.Name) else f.attr if isinstance(f, ast.Attribute) else ""
+                if name in OPENERS:
+                    modes = node.args[1:2] + [k.value for k in node.keywords if k.arg == "mode"]
+                    if any(isinstance(m, ast.Constant) and isinstance(m.value, str)
+                           and set(m.value) & set("wax+") for m in modes):
+                        out.append((mod, owner or "<module>", node.lineno, name, params))
+                elif name in WRITE_CALLS:
+                    out.append((mod, owner or "<module>", node.lineno, name, params))
+            for c in ast.iter_child_nodes(node):
+                visit(c, scope, owner, params, mod)
+
+        visit(ast.parse(path.read_text(encoding="utf-8")), [], None, ())
+    return out
+
+
+def test_write_scan_sees_the_writers():
+    found = {(m, o) for m, o, _, _, _ in write_sites()}
+    # an h5py.File(..., "w") and a DataFrame.to_csv inside a method's nested function
+    assert ("qcar_id.records", "write_records") in found
+    assert ("qcar_id.evaluation.streamed", "_CsvWriter.write") in found
+
+
+def test_no_library_module_writes_a_file_it_was_not_given():
+    bad = [f"{m}:{line} {o} calls {call}" for m, o, line, call, _ in write_sites()
+           if not m.startswith(WRITING_MODULES) and f"{m}:{o}" not in WRITERS]
+    assert not bad, bad
+
+
+def test_every_listed_writer_takes_its_path_from_the_caller():
+    params = {f"{m}:{o}": p for m, o, _, _, p in write_sites()}
+    stale = sorted(set(WRITERS) - set(params))
+    assert not stale, f"listed writers that write nothing (drop them): {stale}"
+    missing = {k: (WRITERS[k], params[k]) for k in WRITERS if WRITERS[k] not in params[k]}
+    assert not missing, missing
