@@ -246,4 +246,5 @@ def test_every_default_is_shown_in_help():
     assert missing == [], missing
     # and the rendered help shows them (rich's panel, not only click's record)
     text = _flat(_help(["fit"]))
-    assert "[default: time]" in text and "(default: not written)" in text
+    assert "[default: time]" in text and "[default: not written]" in text
+    assert "(default: not written)" not in text  # one default style

@@ -243,7 +243,7 @@ def test_run_evaluate_is_what_the_command_prints(tmp_path):
     assert r.exit_code == 0, r.output
     assert json.loads(r.output) == json.loads(run.to_json())
     text = evaluate_run_report(run)
-    assert text.endswith(f"wrote {csv} (time series)") and "tire lift-off" in text
+    assert text.endswith(f"wrote {csv}") and "tire lift-off" in text
     import pandas as pd
 
     df = pd.read_csv(csv)

@@ -123,7 +123,7 @@ def test_live_estimates_of_a_lossless_replay_equal_evaluate(estimator, files, tm
     sink.bind(("127.0.0.1", 0))
     sink.settimeout(0.5)
     extra = ["--levels-from", rec_path] if estimator == "kalman" else []
-    live = Live("--params", fit, "--listen", "udp://127.0.0.1:0", "--log", log, "--estimator",
+    live = Live("--params", fit, "--listen", "udp://127.0.0.1:0", "--out", log, "--estimator",
                 estimator, "--channels", ",".join(CHANNELS), "--idle-exit", 2, "--json",
                 "--send", f"udp://127.0.0.1:{sink.getsockname()[1]}", "--full-scale", FULL_SCALE,
                 *extra)
@@ -184,7 +184,7 @@ def test_faults_counted_as_injected_and_the_kalman_filter_recovers(files, tmp_pa
     rec_path, _ = files
     rec = read_record(rec_path)
     log = tmp_path / "faults.h5"
-    live = Live("--params", "thesis", "--fs", 1000, "--listen", "udp://127.0.0.1:0", "--log",
+    live = Live("--params", "thesis", "--fs", 1000, "--listen", "udp://127.0.0.1:0", "--out",
                 log, "--estimator", "kalman", "--levels-from", rec_path, "--channels",
                 ",".join(CHANNELS), "--format", "text", "--idle-exit", 3, "--json",
                 "--timeout", 1)
@@ -224,7 +224,7 @@ def test_log_is_readable_after_a_kill_and_sigterm_ends_cleanly(files, tmp_path):
     rec = read_record(rec_path)
     killed, stopped = tmp_path / "killed.h5", tmp_path / "stopped.h5"
     for log, sig in ((killed, signal.SIGKILL), (stopped, signal.SIGTERM)):
-        live = Live("--params", fit, "--listen", "udp://127.0.0.1:0", "--log", log,
+        live = Live("--params", fit, "--listen", "udp://127.0.0.1:0", "--out", log,
                     "--channels", ",".join(CHANNELS))
         stop = threading.Event()
         th = threading.Thread(target=replay_record, args=(rec, ("127.0.0.1", live.port)),
@@ -323,7 +323,7 @@ def test_a_packet_flood_keeps_memory_bounded_and_counts_the_drops(tmp_path):
     """100 000 packets as fast as this process can send them: what the socket drops shows as
     lost samples, the rest is accepted and logged, memory stays within a few MB."""
     log = tmp_path / "flood.h5"
-    live = Live("--params", "thesis", "--fs", 1000, "--listen", "udp://127.0.0.1:0", "--log",
+    live = Live("--params", "thesis", "--fs", 1000, "--listen", "udp://127.0.0.1:0", "--out",
                 log, "--idle-exit", 2, "--json")
     wire = WireFormat("binary", ("a_s", "a_u"))
     out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

@@ -36,6 +36,8 @@ RENAMED: dict[tuple[str, str], str] = {
     ("evaluate", "--noise-a-u"): "--noise-std-a-u",
     ("batch evaluate", "--noise-a-s"): "--noise-std-a-s",
     ("batch evaluate", "--noise-a-u"): "--noise-std-a-u",
+    # the main output of every command is -o/--out (docs/cli/outputs.md)
+    ("live", "--log"): "--out",
 }
 
 

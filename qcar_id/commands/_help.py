@@ -31,7 +31,7 @@ METAVARS: dict[str, str] = {
     "--noise": "FRACTION", "--noise-std-a-s": "STD", "--noise-std-a-u": "STD",
 }
 #: What leaving out an option without a value means, by its long name (``(command, name)``
-#: for one command): shown as ``(default: ...)`` where the help does not say it already, so
+#: for one command): shown as ``[default: ...]`` where the help does not say it already, so
 #: every option's default shows in ``--help``.
 DEFAULT_MEANS: dict[str | tuple[str, str], str] = {
     "--group": "the file's only record", "--csv": "not written", "--plot": "not drawn",
@@ -48,7 +48,8 @@ DEFAULT_MEANS: dict[str | tuple[str, str], str] = {
 }
 #: Output folders (every other path option is a file).
 _DIRS = {("batch", "--out"), ("report", "--out"), ("montecarlo", "--out")}
-_BY_TYPE = {"int": "INTEGER", "float": "FLOAT", "str": "TEXT", "Path": "FILE", "bool": "BOOLEAN"}
+# value names, not Click's type names (INTEGER, FLOAT, TEXT): the help reads as the docs
+_BY_TYPE = {"int": "N", "float": "NUMBER", "str": "VALUE", "Path": "FILE", "bool": "BOOLEAN"}
 
 
 def _type_name(param) -> str:
@@ -102,16 +103,42 @@ def _tidy_command(path: str, cmd, argument_cls) -> None:
         _say_default(path, p)
 
 
+_OPTION_CLS = None
+
+
+def _option_cls():
+    global _OPTION_CLS
+    if _OPTION_CLS is None:
+        import typer.core
+
+        class DescribedDefault(typer.core.TyperOption):
+            """An option whose default (None) is said in words: ``[default: not written]``
+            as typer shows a value, not click's ``[default: (not written)]``."""
+
+            def _get_default_string(self, *, ctx, show_default_is_str, default_value) -> str:
+                if show_default_is_str:
+                    return str(self.show_default)
+                return super()._get_default_string(ctx=ctx, show_default_is_str=False,
+                                                   default_value=default_value)
+
+        _OPTION_CLS = DescribedDefault
+    return _OPTION_CLS
+
+
 def _say_default(path: str, p) -> None:
-    """``(default: ...)`` for an option whose default (None) the help does not explain."""
+    """``[default: ...]`` for an option whose default (None) the help does not explain."""
+    import typer.core
+
     if getattr(p, "is_flag", False) or p.required or p.default is not None:
         return
     if "default" in (p.help or "").lower():
         return
     long = next((o for o in p.opts if o.startswith("--")), None)
     means = DEFAULT_MEANS.get((path, long), DEFAULT_MEANS.get(long))
-    if means is not None:
-        p.help = f"{(p.help or '').rstrip()} (default: {means})"  # [...] would be rich markup
+    if means is not None and type(p) is typer.core.TyperOption:
+        # shown as typer shows a value, [default: not written]: one default style in --help
+        p.show_default = means
+        p.__class__ = _option_cls()
 
 
 _ARGUMENT_CLS = None

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import typer
 
 from ._common import echo_report
@@ -58,6 +56,8 @@ def run_compare_models(models, validate, *, data, group, bound, fix, out, json_,
         typer.echo(result.to_json())
         return
     echo_report(result.report())  # warning:/note: lines to stderr
-    for label, path in (("best fit", out), ("figure", plot)):
+    from ._emit import wrote
+
+    for path in (out, plot):  # the best structure's fit file, the figure
         if path is not None:
-            typer.echo(f"wrote {label} {Path(path)}")
+            wrote(path)

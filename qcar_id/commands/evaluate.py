@@ -7,8 +7,6 @@ from pathlib import Path
 
 import typer
 
-from ._common import echo_report  # typer only: --help stays fast
-
 #: How ``qcar-id evaluate`` spells, in error messages, the library parameters it sets.
 FLAGS = {
     "compare": "--compare", "csv": "--csv", "estimator": "--estimator", "plot": "--plot",
@@ -128,6 +126,7 @@ def evaluate(
     skip: float = SKIP,
     steady: bool = STEADY,
     tune: bool = typer.Option(False, "--tune", help="Search break frequency, zeta and high-pass; report the best."),
+    out: Path = typer.Option(None, "-o", "--out", help="Write the JSON document (metrics, settings) to this file."),
     as_json: bool = typer.Option(False, "--json", help="Print only a JSON document (metrics, settings)."),
     csv: Path = typer.Option(None, "--csv", help="Write time series of estimates next to measurements (CSV)."),
     plot: Path = typer.Option(None, "--plot", help="Write actual vs estimated w, w', F_t, F_d (PNG, PDF or SVG by extension)."),
@@ -158,11 +157,11 @@ def evaluate(
     side by side.  Every run flags tire lift-off (static load + estimated F_t <= 0).
     """
     from ..checks import checks_report
-    from ..evaluation import evaluate_run_report, run_evaluate
+    from ..evaluation import run_evaluate
     from ._common import check_outputs
 
     # one name each, a figure format, writable: before any work
-    check_outputs(("--csv", csv), ("--plot", plot), force=force)
+    check_outputs(("--out", out), ("--csv", csv), ("--plot", plot), force=force)
 
     def show_checks(findings):
         # on stderr, before the estimate, so the --json document stays run_evaluate's own
@@ -186,7 +185,7 @@ def evaluate(
                            progress=steps, on_checks=show_checks)
     for note in run.notes:  # what the estimators do with a fitted structure: never silently
         typer.echo(f"note: {note}", err=True)
-    if as_json:
-        typer.echo(run.to_json())
-    else:
-        echo_report(evaluate_run_report(run))  # warning:/note: lines to stderr
+    from ._emit import emit
+
+    # --csv and --plot were written during the run (the CSV streamed): its report names them
+    emit(run, out=out, json=as_json, force=force)

@@ -6,8 +6,6 @@ from pathlib import Path
 
 import typer
 
-from ._common import echo_report  # typer only: --help stays fast
-
 
 def fit_options(domain="time", hold="hermite", channels="a_s,a_u", initial="thesis-initial",
                 bound=None, fix=None, wide=False, starts=1, seed=0, detrend=False, band=None,
@@ -81,7 +79,7 @@ def fit(
     seed: int = SEED,
     detrend: bool = DETREND,
     band: str = BAND,
-    out: Path = typer.Option(None, "--out", help="Write the result (a valid parameter file) here."),
+    out: Path = typer.Option(None, "-o", "--out", help="Write the result (a valid parameter file) here."),
     json_: bool = typer.Option(False, "--json", help="Print only the result document (JSON) on stdout."),
     plot: Path = typer.Option(None, "--plot", help="Draw measured vs fitted and the residual (PNG/PDF/SVG)."),
     max_iter: int = MAX_ITER,
@@ -146,21 +144,10 @@ def _emit(result, recs, out, plot, json_) -> None:
     if json_ and result.verdict["verdict"] != "good":
         typer.echo("\n".join(f"warning: {w}" for w in result.warnings if w.startswith("the fit is ")),
                    err=True)
-    from .._io import all_or_none, write_text_atomic
+    from ._emit import emit
 
-    with all_or_none(out, plot):  # a Ctrl-C while plotting leaves no result file either
-        if out is not None:
-            write_text_atomic(out, result.to_json() + "\n", force=True)
-        if plot is not None:
-            result.plot(recs, path=plot, force=True)
-    if json_:
-        typer.echo(result.to_json())
-    else:
-        echo_report(result.report())  # warning:/note: lines to stderr
-        if out is not None:
-            typer.echo(f"wrote {out}")
-        if plot is not None:
-            typer.echo(f"wrote {plot}")
+    emit(result, out=out, json=json_, plot=plot,
+         draw=lambda path: result.plot(recs, path=path, force=True))
     if not result.success:
         where = f"result written to {out}, marked failed" if out is not None else "result not written (no --out)"
         typer.echo(f"qcar-id: error: IPOPT did not succeed ({result.status}); {where}", err=True)

@@ -14,7 +14,7 @@ def figure_path(out: Path) -> Path:
 
 def run_fit_auto(model, data, group, validate, out, json_, plot, workers, force, options) -> None:
     """Parse, search, print the path, write the winner's fit file and the figure."""
-    from .._io import all_or_none, dumps, write_text_atomic
+    from .._io import dumps
     from ..errors import UsageError
     from ..fit.search import parse_auto, search_structure
     from ..records import read_record
@@ -33,15 +33,8 @@ def run_fit_auto(model, data, group, validate, out, json_, plot, workers, force,
     held = [read_record(p, group) for p in validate]
     res = search_structure(train, held, options, candidates=cands, workers=workers,
                            progress=lambda line: typer.echo(line, err=True))
-    doc = res.fit_document()
-    with all_or_none(out, fig):  # a Ctrl-C while writing leaves neither
-        if out is not None:
-            write_text_atomic(out, dumps(doc) + "\n", force=True)
-            res.plot(fig, force=True)
-    if json_:
-        typer.echo(dumps(doc))
-        return
-    typer.echo(res.report())
-    if out is not None:
-        typer.echo(f"wrote {out}")
-        typer.echo(f"wrote {fig}")
+    from ._emit import emit
+
+    # the document is the winner's fit file; its figure goes next to --out
+    emit(res, out=out, json=json_, plot=fig, document=dumps(res.fit_document()),
+         draw=lambda path: res.plot(path, force=True))

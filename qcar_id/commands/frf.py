@@ -6,22 +6,22 @@ from pathlib import Path
 
 import typer
 
-from ._common import echo_report  # typer only: --help stays fast
-
 app = typer.Typer(help="Frequency responses from w: sine dwells (Fourier coefficients) or a "
                        "random record (H1/H2, coherence), against the model.",
                   no_args_is_help=True)
 
 _PARAMS = typer.Option("thesis", "--params", help="Model parameters: preset or JSON file (a fit result works).")
+_OUT = typer.Option(None, "-o", "--out", help="Write the JSON document (points, dwells, summary) to this file.")
 _JSON = typer.Option(False, "--json", help="Print only the JSON document (points, dwells, summary).")
 _CSV = typer.Option(None, "--csv", help="Write one row per point to this CSV file.")
 _PLOT = typer.Option(None, "--plot", help="Write a Bode plot to this file (PNG, PDF or SVG by extension).")
 _PHREF = typer.Option("w", "--phase-ref", help="Plot phases relative to w, or 'F_t' for the "
                                                "accelerations as in thesis Fig. 5-11.")
-_FORCE = typer.Option(False, "--force", help="Replace --csv / --plot outputs that exist.")
+_FORCE = typer.Option(False, "--force", help="Replace --out / --csv / --plot outputs that exist.")
 
 
-def _check_options(csv: Path | None, plot: Path | None, phase_ref: str, force: bool) -> None:
+def _check_options(csv: Path | None, plot: Path | None, phase_ref: str, force: bool,
+                   out: Path | None = None) -> None:
     """Refuse a bad --phase-ref or an output that cannot be written before computing,
     not after (:func:`qcar_id._io.check_output`, the rules of its atomic writes)."""
     from ..errors import UsageError
@@ -29,7 +29,7 @@ def _check_options(csv: Path | None, plot: Path | None, phase_ref: str, force: b
 
     if phase_ref not in ("w", "F_t"):
         raise UsageError(f"--phase-ref must be 'w' or 'F_t', got {phase_ref!r}")
-    check_outputs(("--csv", csv), ("--plot", plot), force=force)
+    check_outputs(("--out", out), ("--csv", csv), ("--plot", plot), force=force)
 
 
 def _random_record(file: Path, group: str | None):
@@ -54,27 +54,17 @@ def _random_record(file: Path, group: str | None):
 
 
 def _emit(result, json_out: bool, csv: Path | None, plot: Path | None, phase_ref: str,
-          force: bool, params=None) -> None:
+          force: bool, params=None, out: Path | None = None) -> None:
     import dataclasses
-
-    from .._io import all_or_none, atomic_path
 
     if isinstance(params, (str, Path)):  # the report names the preset or parameter file
         result = dataclasses.replace(result, params_label=str(params))
 
-    with all_or_none(csv, plot):  # both outputs or neither (a Ctrl-C while plotting)
-        if csv is not None:
-            with atomic_path(csv, force=force) as tmp:
-                result.to_csv_frame().to_csv(tmp, index=False)
-        if plot is not None:
-            result.plot(path=plot, phase_reference=phase_ref, force=force)
-    if json_out:
-        typer.echo(result.to_json())
-        return
-    echo_report(result.report())  # warning:/note: lines to stderr
-    for label, path in (("csv", csv), ("plot", plot)):
-        if path is not None:
-            typer.echo(f"wrote {label}: {path}")
+    from ._emit import emit
+
+    emit(result, out=out, json=json_out, csv=csv, plot=plot, force=force,
+         table=result.to_csv_frame,
+         draw=lambda path: result.plot(path=path, phase_reference=phase_ref, force=force))
 
 
 @app.command("sweep")
@@ -86,7 +76,8 @@ def sweep_cmd(
     min_periods: int = typer.Option(3, "--min-periods", help="Fewest whole periods a dwell may hold."),
     harmonics: int = typer.Option(5, "--harmonics", help="Highest harmonic fitted, >= 1 "
                                "(1: the fundamental alone; distortion share)."),
-    json_out: bool = _JSON, csv: Path = _CSV, plot: Path = _PLOT, phase_ref: str = _PHREF,
+    out: Path = _OUT, json_out: bool = _JSON, csv: Path = _CSV, plot: Path = _PLOT,
+    phase_ref: str = _PHREF,
     force: bool = _FORCE,
 ) -> None:
     """Sine-dwell FRF (thesis Fig. 5-11): Fourier coefficients against w, model beside.
@@ -98,12 +89,12 @@ def sweep_cmd(
     from ..frf import sweep_frf
     from ..records import read_records
 
-    _check_options(csv, plot, phase_ref, force)
+    _check_options(csv, plot, phase_ref, force, out)
     recs = read_records(file)
     with Steps("frf sweep", len(recs)) as steps:  # a bar, or a line per dwell off a terminal
         result = sweep_frf(recs, params, settle_s=settle, min_periods=min_periods,
                            harmonics=harmonics, progress=steps)
-    _emit(result, json_out, csv, plot, phase_ref, force, params)
+    _emit(result, json_out, csv, plot, phase_ref, force, params, out)
 
 
 @app.command("random")
@@ -117,7 +108,8 @@ def random_cmd(
     band: str = typer.Option("0.5:25", "--band", help="Frequencies reported, LO:HI Hz."),
     coherence_min: float = typer.Option(0.95, "--coherence-min", help="Coherence a point needs to "
                                         "count in the summary, in (0, 1]."),
-    json_out: bool = _JSON, csv: Path = _CSV, plot: Path = _PLOT, phase_ref: str = _PHREF,
+    out: Path = _OUT, json_out: bool = _JSON, csv: Path = _CSV, plot: Path = _PLOT,
+    phase_ref: str = _PHREF,
     force: bool = _FORCE,
 ) -> None:
     """Random-record FRF: H1, H2 and coherence from w (Welch), model beside.
@@ -127,8 +119,8 @@ def random_cmd(
     from ..frf import random_frf
     from ._common import parse_range
 
-    _check_options(csv, plot, phase_ref, force)
+    _check_options(csv, plot, phase_ref, force, out)
     lo, hi = parse_range(band, "--band")
     result = random_frf(_random_record(file, group), params, nperseg=nperseg, noverlap=noverlap,
                         band_hz=(lo, hi), coherence_min=coherence_min)
-    _emit(result, json_out, csv, plot, phase_ref, force, params)
+    _emit(result, json_out, csv, plot, phase_ref, force, params, out)

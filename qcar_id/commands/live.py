@@ -18,7 +18,7 @@ def live(
     params: str = typer.Option(..., "--params", help="Fit result (qcar-id fit --out), parameter file or preset."),
     listen: str = typer.Option(..., "--listen", help="udp://HOST:PORT to listen on: loopback or an address of this machine."),
     send: str = typer.Option(None, "--send", help="udp://HOST:PORT for the estimate packets (default: none sent)."),
-    log: Path = typer.Option(None, "--log", help="Log the accepted samples and their estimates to this record (HDF5; default: no log)."),
+    log: Path = typer.Option(None, "-o", "--out", help="Log the accepted samples and their estimates to this record (HDF5; default: no log)."),
     estimator: str = ESTIMATOR,
     fs: float = typer.Option(None, "--fs", help="The rig's sample rate, Hz (default: the rate of the fit's records)."),
     fmt: str = FORMAT,
@@ -34,7 +34,7 @@ def live(
     road_rms: float = ROAD_RMS,
     fd_rms: float = FD_RMS,
     as_json: bool = typer.Option(False, "--json", help="Print the summary as a JSON document (qcar-id.live/1)."),
-    force: bool = typer.Option(False, "--force", help="Replace a --log file that exists."),
+    force: bool = typer.Option(False, "--force", help="Replace an --out file that exists."),
 ) -> None:
     """Run the estimator live: a step per measurement packet, an estimate packet per sample.
 

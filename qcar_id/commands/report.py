@@ -8,7 +8,7 @@ import typer
 
 
 def report(
-    out: Path = typer.Option(Path("reports"), "--out", help="Output folder (created)."),
+    out: Path = typer.Option(Path("reports"), "-o", "--out", help="Output folder (created)."),
     data: Path = typer.Option(Path("datasets/rig_random.h5"), "--data", help="Random-input record (HDF5); the default is the shipped dataset of a qcar-id checkout."),
     group: str = typer.Option(None, "--group", help="Record group in --data when it holds several (default: its only record)."),
     sweep: Path = typer.Option(Path("datasets/sweep.h5"), "--sweep", help="Sine-dwell sweep file (the default, when the current folder has it)."),

@@ -6,8 +6,6 @@ from pathlib import Path
 
 import typer
 
-from ._common import echo_report  # typer only: --help stays fast
-
 
 def validate(
     fit: str = typer.Argument(..., help="Fit result (qcar-id fit --out), parameter file or preset."),
@@ -15,6 +13,7 @@ def validate(
     group: str = typer.Option(None, "--group", help="Record group inside each file (default: every record of the file)."),
     channels: str = typer.Option(None, "--channels", help="Channels to score (default: the fit's), any of a_s,a_u,x_s,x_u,F_t."),
     offsets: bool = typer.Option(None, "--detrend/--no-detrend", help="Estimate constant offsets of a_s, a_u, x_s, x_u (default: as the fit did; on for a plain parameter set)."),
+    out: Path = typer.Option(None, "-o", "--out", help="Write the qcar-id.validate/1 document (JSON) to this file."),
     json_: bool = typer.Option(False, "--json", help="Print only the qcar-id.validate/1 document (JSON)."),
     csv: Path = typer.Option(None, "--csv", help="Write the table (record, channel, band: dB, %, fit %, white) as CSV."),
     plot: Path = typer.Option(None, "--plot", help="Draw measured vs simulated, the residual and both spectra (PNG/PDF/SVG)."),
@@ -30,14 +29,14 @@ def validate(
     AIC/BIC of each fit's training (docs/extensions.md).  Exit 0 even when the model fits
     badly: the verdict says so.
     """
-    from .._io import check_output
     from ..checks import checks_report
     from ..fit.validate import validate_records
     from ..records import read_record, read_records
+    from ._common import check_outputs
+    from ._emit import emit
 
-    for path in (csv, plot):  # refuse an output that cannot be written before the work
-        if path is not None:
-            check_output(path, force=force)
+    # refuse an output that cannot be written before the work
+    check_outputs(("--out", out), ("--csv", csv), ("--plot", plot), force=force)
     chans = None
     if channels is not None:
         chans = tuple(c.strip() for c in channels.split(",") if c.strip())
@@ -57,30 +56,18 @@ def validate(
         result = compare_fits(fits, recs, channels=chans, offsets=offsets)
     else:
         result = validate_records(fit, recs, channels=chans, offsets=offsets)
-    from .._io import all_or_none, with_units, write_text_atomic
+    from .._io import with_units
 
-    with all_or_none(csv, plot):  # both outputs or neither (a Ctrl-C while plotting)
-        if csv is not None:
-            df = with_units(result.to_pandas(), {"lo_hz": "Hz", "hi_hz": "Hz", "db": "dB",
-                                                 "percent": "%", "fit_percent": "%"})
-            write_text_atomic(csv, df.to_csv(index=False), force=True)
-        if plot is not None:
-            import matplotlib.pyplot as plt
-
-            plt.close(result.plot(path=plot))
     for v in ([result] if len(fits) == 1 else
               [v for v in result.validations.values() if v is not None][:1]):
         if v.checks:  # the same records for every fit: their checks once
             typer.echo(checks_report(v.checks), err=True)
+    emit(result, out=out, json=json_, csv=csv, plot=plot,
+         table=lambda: with_units(result.to_pandas(), {"lo_hz": "Hz", "hi_hz": "Hz", "db": "dB",
+                                                        "percent": "%", "fit_percent": "%"}))
     if json_:
-        typer.echo(result.to_json())
         for w in getattr(result, "warnings", ()):
             typer.echo(f"warning: {w}", err=True)
-    else:
-        echo_report(result.report())  # warning:/note: lines to stderr
-        for path in (csv, plot):
-            if path is not None:
-                typer.echo(f"wrote {path}")
     if suggest:  # the score test of the search library at this fit (qcar_id.fit.score)
         from ..fit.score import suggestion_line
         from ..fit.search import suggest_extensions

@@ -214,4 +214,5 @@ def evaluate_run_report(run) -> str:
         text = tune_report(run.result)
     else:
         text = evaluate_report(run.result)
-    return "\n".join([text] + [f"wrote {p} ({what})" for what, p in run.written])
+    # one spelling of a file written in every command (docs/cli/outputs.md)
+    return "\n".join([text] + [f"wrote {p}" for _, p in run.written])

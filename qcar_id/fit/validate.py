@@ -497,6 +497,9 @@ def validate_report(r: ValidateResult) -> str:
     for rec in r.records:
         lines.append(f"{rec['label']} ({rec['samples']} samples at {rec['sample_rate_hz']:g} Hz; "
                      f"input band {rec['band_hz'][0]:.3g}-{rec['band_hz'][1]:.3g} Hz):")
+        # the columns named once per record (Eq. 5.1 dB, Eq. 5.2 %, fit %, the residual tests)
+        lines.append(f"  {'chan':<4} {'Eq 5.1':>11} {'Eq 5.2':>11} {'fit':>11}      "
+                     "residual whiteness, input correlation")
         for c, v in rec["channels"].items():
             wq = v["whiteness"]
             cr = ", ".join(f"{k} {x['n_outside']} of {x['lags']}" for k, x in v["cross"].items())

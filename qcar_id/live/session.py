@@ -84,7 +84,7 @@ def live(fit, listen: str, *, send: str | None = None, log: str | Path | None = 
         if v is not None and not v > 0:
             raise UsageError(f"{name} must be positive, got {v!r}")
     if log is not None:
-        check_output(log, force=force, option="--log")
+        check_output(log, force=force, option="--out")
     p, note = linear_model(fit, use="the estimator runs its linear part (the seven "
                                     "parameters); the extensions are left out")
     fs = fs if fs is not None else fit_sample_rate(fit)
