@@ -43,7 +43,7 @@ def test_metavars_read_as_the_ecosystems():
     assert re.search(r"Usage: qcar-id fit \[OPTIONS\] FILE\.\.\.", text)
     assert re.search(r"--domain\s+\[time\|frequency\]", text)
     assert re.search(r"--band\s+LO:HI", text)
-    assert re.search(r"--out\s+FILE", text)
+    assert re.search(r"--out\s+-o\s+FILE", text)
     assert re.search(r"--wide\s{2,}Bounds", text)  # a flag: no value shown
     assert re.search(r"--out\s+(-o\s+)?DIR", _help(["batch", "fit"]))
     assert re.search(r"--road-band\s+LO:HI", _help(["evaluate"]))

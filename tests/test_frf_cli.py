@@ -51,7 +51,7 @@ def test_sweep_json_csv_plot(tmp_path):
     r = _run("frf", "sweep", REF_SWEEP, "--csv", str(csv))
     assert r.exit_code == 2 and "--force" in r.output
     r = _run("frf", "sweep", REF_SWEEP, "--csv", str(csv), "--force")
-    assert r.exit_code == 0 and "a_s / w" in r.stdout and "wrote csv" in r.stdout
+    assert r.exit_code == 0 and "a_s / w" in r.stdout and f"wrote {csv}\n" in r.stdout
 
 
 def test_sweep_params_file_changes_the_model(tmp_path):
