@@ -76,8 +76,9 @@ def test_old_output_spelling_warns_once_and_works(tmp_path):
     assert log.is_file()  # written as -o/--out writes it
     import h5py
 
-    with h5py.File(log, "r") as f:
-        assert f.attrs.get("schema") is not None or len(f.keys()) >= 1
+    with h5py.File(log, "r"):  # a complete HDF5 file, not a temporary left over
+        pass
+    assert [p.name for p in tmp_path.iterdir()] == ["run.h5"]
 
 
 def _wrote(stdout: str) -> list[str]:
@@ -133,7 +134,9 @@ def test_emit_writes_all_or_none(tmp_path):
     def draw(path):
         raise OSError(28, "No space left on device")
 
-    with pytest.raises(Exception):
+    from qcar_id.errors import OutputError
+
+    with pytest.raises((OSError, OutputError)):
         emit(result, out=out, csv=csv, plot=png, draw=draw)
     assert list(tmp_path.iterdir()) == []
     emit(result, out=out, csv=csv)
