@@ -12,7 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import linalg, signal
+from scipy import linalg
 
 from . import thesis
 from .errors import UsageError
@@ -63,6 +63,7 @@ class ShapingFilter:
         ShapingFilter
             The same filter with ``B`` scaled.
         """
+        from scipy import signal
         Ad, Bd, *_ = signal.cont2discrete((self.A, self.B, self.C, np.zeros((1, 1))), dt, "zoh")
         P = linalg.solve_discrete_lyapunov(Ad, Bd @ Bd.T)
         std = float(np.sqrt((self.C @ P @ self.C.T).item()))
@@ -76,6 +77,7 @@ class ShapingFilter:
 
 def _sos_to_ss(sos: np.ndarray, gain: float = 1.0) -> ShapingFilter:
     """Cascade of analog second-order sections as one state space (well conditioned)."""
+    from scipy import signal
     A = np.zeros((0, 0))
     B = np.zeros((0, 1))
     C = np.zeros((1, 0))
@@ -102,6 +104,7 @@ def _sos_to_ss(sos: np.ndarray, gain: float = 1.0) -> ShapingFilter:
 
 
 def _analog_butter(order: int, wn_hz, btype: str) -> ShapingFilter:
+    from scipy import signal
     z, p, k = signal.butter(order, 2 * np.pi * np.asarray(wn_hz, dtype=float), btype=btype,
                             analog=True, output="zpk")
     sos = signal.zpk2sos(z, p, k, analog=True)
@@ -281,6 +284,7 @@ def shaped_chunks(p: QuarterCarParams, *, fs: float, duration_s: float,
     channels : dict of str to ndarray
         As :func:`simulate_shaped`, for samples ``start:start + len``.
     """
+    from scipy import signal
     n = int(round(duration_s * fs))
     if n < 2:
         raise UsageError(f"duration {duration_s!r} s at {fs!r} Hz gives fewer than 2 samples")

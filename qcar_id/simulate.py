@@ -15,7 +15,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy import signal
 
 from . import thesis
 from ._settings import Settings
@@ -123,6 +122,7 @@ def apply_sensors(
     UsageError
         An AC-coupling corner at or above ``fs/2``.
     """
+    from scipy import signal
     out = {k: np.array(v, dtype=float) for k, v in channels.items()}
     chattrs: dict[str, dict] = {}
     if sensors.ft_ac_hz:
@@ -548,6 +548,7 @@ def write_random_record(path: str | Path, p: QuarterCarParams,
         Samples written.
     """
     import h5py
+    from scipy import signal
 
     from . import __version__
     from ._io import atomic_path, check_interrupt

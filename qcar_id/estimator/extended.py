@@ -31,7 +31,6 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from scipy import signal
 
 from ..params import QuarterCarParams
 from ..structure import ModelStructure
@@ -121,6 +120,7 @@ class ExtendedOpenLoop:
 
     def estimate(self, a_s, a_u, F_c=None) -> dict[str, np.ndarray]:
         """Whole records: as :meth:`OpenLoopEstimator.estimate`, with the extensions (SI)."""
+        from scipy import signal
         a_s, a_u, F_c = check_inputs(a_s, a_u, F_c)
         s, p, th = self.structure, self.params, self.structure.values
         dts = self.fs  # samples per second

@@ -44,7 +44,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy import signal
 
 from .._settings import Settings
 from ..errors import UsageError
@@ -198,6 +197,7 @@ def highpass_tf(kind: str, hp_hz: float = 0.1, zeta: float = 0.7) -> tuple[np.nd
 
 def _tustin_sos(num, den, fs: float, prewarp_hz: float | None = None) -> np.ndarray:
     """Tustin discretisation of a proper continuous block as second-order sections."""
+    from scipy import signal
     fs_map = fs
     if prewarp_hz is not None:
         w0 = 2 * np.pi * prewarp_hz
@@ -307,6 +307,7 @@ class OpenLoopEstimator:
         return check_inputs(a_s, a_u, F_c)
 
     def _run(self, a_s, a_u, F_c, zi: dict[str, np.ndarray] | None):
+        from scipy import signal
         b = self._blocks
         p = self.params
         zf: dict[str, np.ndarray] = {}

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
-from scipy import linalg, signal
+from scipy import linalg
 
 from ...errors import UsageError
 from ...params import QuarterCarParams
@@ -109,6 +109,7 @@ def design(p: QuarterCarParams, *, fs: float, settings: KalmanSettings | None = 
     UsageError
         When a level must be derived but no accelerations are given.
     """
+    from scipy import signal
     if not (isinstance(fs, (int, float)) and math.isfinite(fs) and fs > 0):
         raise UsageError(f"sample rate fs must be positive and finite, got {fs!r} Hz")
     s = settings if settings is not None else KalmanSettings()

@@ -13,7 +13,7 @@ from dataclasses import replace
 from typing import Any
 
 import numpy as np
-from scipy import linalg, signal
+from scipy import linalg
 
 from ...errors import RecordError, UsageError
 from ...params import QuarterCarParams
@@ -62,6 +62,7 @@ class _Modal:
         ``delay=True``: ``x[k]`` before input ``k`` (``x[0] = 0``);
         ``delay=False``: ``x[k] = M x[k-1] + G u[k]`` (input ``k`` included).
         """
+        from scipy import signal
         drive = self.ZG @ u                       # modes x N complex
         T, lam = self.T, self.lam
         q = np.empty_like(drive)
@@ -219,6 +220,7 @@ class KalmanEstimator:
         return {name: z[i] for i, name in enumerate(self._out_names)}
 
     def _fixed_lag(self, u: np.ndarray) -> dict[str, np.ndarray]:
+        from scipy import signal
         xm, nu = self._innovations(u)
         z = self._Hx @ xm
         N = u.shape[1]

@@ -12,7 +12,6 @@ from dataclasses import replace
 from typing import Any
 
 import numpy as np
-from scipy import optimize, signal
 
 from ...errors import RecordError, UsageError
 from ...excitation import ShapingFilter, w_bandpass
@@ -49,6 +48,7 @@ def noise_floor(a, *, fs: float, band: tuple[float, float] = (0.8, 0.98)) -> flo
     float
         Noise standard deviation, m/s^2.
     """
+    from scipy import signal
     a = np.asarray(a, dtype=float)
     nper = int(min(a.size, 1024))
     f, S = signal.welch(a, fs=fs, nperseg=nper)
@@ -115,6 +115,7 @@ def fit_intensities(p: QuarterCarParams, s: KalmanSettings, a_s, a_u, *, fs: flo
         A record too short for ``band``, an acceleration without power in
         ``band`` (constant or zero), or spectra that show no road excitation.
     """
+    from scipy import optimize, signal
     aug = _augment(p, replace(s, bias=False), fs, 1.0, 1.0)
     nper = int(min(len(a_s), round(4 * fs)))
     f, S = signal.welch(np.vstack([a_s, a_u]), fs=fs, nperseg=nper, detrend="constant")
@@ -192,6 +193,7 @@ def fit_road_filter(w, *, fs: float, orders: tuple[int, ...] = (4, 6, 8),
         A record too short for ``max_resolution_hz``, a ``w`` without power in
         ``band``, or a fit whose band edges are not finite.
     """
+    from scipy import optimize, signal
     w = np.asarray(w, dtype=float)
     nper = int(min(w.size, round(segment_s * fs)))
     if nper < 2 or fs / nper > max_resolution_hz:
