@@ -157,6 +157,16 @@ class _interrupts:
         self.saved = {}
         if threading.current_thread() is not threading.main_thread():
             return self
+        # an interrupt raised inside a weakref callback or a __del__ is "unraisable": Python
+        # would print it with a traceback and go on; the note above re-raises it at the next
+        # safe point, so it is not printed (every other unraisable goes to the usual hook)
+        self.hook = sys.unraisablehook
+
+        def hook(u, _default=self.hook):
+            if not (isinstance(u.exc_value, KeyboardInterrupt) and INTERRUPTED[0]):
+                _default(u)
+
+        sys.unraisablehook = hook
         for sig in (signal.SIGINT, signal.SIGTERM):
             old = signal.getsignal(sig)
             if old is signal.SIG_IGN or (sig == signal.SIGTERM and old is not signal.SIG_DFL):
@@ -179,6 +189,8 @@ class _interrupts:
 
         for sig, old in self.saved.items():
             signal.signal(sig, old)
+        if getattr(self, "hook", None) is not None:
+            sys.unraisablehook = self.hook
         pending, INTERRUPTED[0] = INTERRUPTED[0], 0
         if exc_type is None and pending:
             # the command ran on past a swallowed interrupt: it ends as interrupted

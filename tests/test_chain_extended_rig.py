@@ -22,8 +22,6 @@ from qcar_id.fit.validate import validate_records
 from qcar_id.params import QuarterCarParams
 from qcar_id.records import read_records
 
-pytestmark = pytest.mark.slow
-
 P = QuarterCarParams.preset("thesis")
 G = 9.80665
 WEIGHT = (P.m_s + P.m_u) * G
@@ -96,6 +94,23 @@ def rig(tmp_path_factory):
     return train, held
 
 
+def test_the_chain_read_from_the_import_repeats_the_import(tmp_path):
+    # quick: one second of the rig, imported; the record's chain applied to its own encoder
+    # position x_s gives the imported a_s (the import's filter and derivative, one definition)
+    from qcar_id.chain import MeasurementChain
+
+    rec = _import(tmp_path, "short", 3, 1.0)
+    chain = MeasurementChain.from_record(rec, ("a_s", "a_u"))
+    got = {c.channel: (c.source, c.derivative_order, c.lowpass_hz) for c in chain.channels}
+    assert got == {"a_s": ("x_s", 2, LOWPASS_HZ), "a_u": ("x_u", 2, LOWPASS_HZ)}
+    Y = np.column_stack([rec[s] for s in chain.sources])
+    Yc, _, _ = chain.apply(Y)
+    for j, c in enumerate(("a_s", "a_u")):
+        peak = float(np.max(np.abs(rec[c])))
+        assert np.max(np.abs(Yc[:, j] - rec[c])) <= 1e-9 * peak, c
+
+
+@pytest.mark.slow
 def test_fit_and_validate_recover_the_friction_car_through_the_chain(rig):
     train, held = rig
     assert train[0].channel_attrs["a_s"]["derived_from"] == "x_s"
