@@ -48,7 +48,10 @@ def rms_error_db(estimate, measured) -> float:
         Shapes that differ, not 1-D, or empty.
     """
     e, p = _pair(estimate, measured)
-    return float(10 * np.log10(np.mean((p - e) ** 2) / np.mean(p**2)))
+    # the documented -inf / inf / NaN of an exact estimate or a silent channel, without
+    # numpy's divide warnings (an exact fit of a noise-free record is a result, not a fault)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return float(10 * np.log10(np.mean((p - e) ** 2) / np.mean(p**2)))
 
 
 def rms_error_percent(estimate, measured) -> float:

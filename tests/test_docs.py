@@ -91,7 +91,7 @@ def workdir(tmp_path, compile_cache):
 #: full suite, not in the quick subset (``-m "not slow"``), which still runs the others.
 SLOW_PAGES = {"README.md", "docs/checks.md", "docs/extensions.md", "docs/formats.md",
               "docs/results.md", "docs/cli/batch.md", "docs/cli/evaluate.md", "docs/cli/fit.md",
-              "docs/cli/frf.md", "docs/cli/import.md", "docs/cli/report.md",
+              "docs/cli/frf.md", "docs/cli/import.md", "docs/cli/report.md", "docs/cli/export.md", "docs/cli/live.md",
               "docs/cli/simulate.md", "docs/cli/study.md", "docs/cli/validate.md"}
 
 

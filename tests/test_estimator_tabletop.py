@@ -72,6 +72,7 @@ def _check(db, best):
     assert ekf["w"] <= best["kalman"]["w"] + 0.6, (ekf, best)
 
 
+@pytest.mark.slow
 def test_tabletop_500hz_extended_estimators_are_stable_and_better():
     _check(*_scores())
 

@@ -43,8 +43,9 @@ def _imported(model, seed=11, duration=2.0, fs=500.0):
 
 
 @pytest.mark.parametrize("model", ["friction=unsprung,friction=suspension,delay=a_s",
-                                   "friction=unsprung,delay=w",
-                                   "friction=suspension,delay=F_c,delay=a_u"])
+                                   pytest.param("friction=unsprung,delay=w", marks=pytest.mark.slow),
+                                   pytest.param("friction=suspension,delay=F_c,delay=a_u",
+                                                marks=pytest.mark.slow)])
 def test_compiled_chain_fit_is_the_interpreted_graphs(model, monkeypatch):
     recs = [_imported(model, 11), _imported(model, 12, duration=1.6)]
     opts = FitOptions(initial=(START, ModelStructure.from_spec(model, START, {})), wide=True,

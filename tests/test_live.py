@@ -173,6 +173,7 @@ def test_live_estimates_of_a_lossless_replay_equal_evaluate(estimator, files, tm
     assert res.exit_code == 0 and "8000 samples at 1000 Hz" in res.output
 
 
+@pytest.mark.slow
 def test_faults_counted_as_injected_and_the_kalman_filter_recovers(files, tmp_path):
     """1 % random loss, 2 ms jitter, 10 malformed datagrams, a 10 ms NaN burst, a 2 s pause.
 
@@ -219,6 +220,7 @@ def test_faults_counted_as_injected_and_the_kalman_filter_recovers(files, tmp_pa
                 (t0, name)
 
 
+@pytest.mark.slow
 def test_log_is_readable_after_a_kill_and_sigterm_ends_cleanly(files, tmp_path):
     rec_path, fit = files
     rec = read_record(rec_path)
