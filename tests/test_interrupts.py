@@ -244,19 +244,21 @@ def _run_interrupted_at(args, after_s, cwd, sig=signal.SIGINT):
 @pytest.mark.slow
 @pytest.mark.parametrize("cmd", ["report", "simulate"])
 def test_interrupts_at_random_times_all_stop_and_leave_nothing(tmp_path, cmd):
-    """Statistical, bounded: 6 interrupts at seeded random times in a long command (SIGINT,
-    the last one SIGTERM); each stops it with 130 (143), leaves no file and no temporary."""
+    """Statistical, bounded: 20 interrupts at seeded random times in a long command (SIGINT,
+    the last one SIGTERM); each stops it with 130 (143) within 2 s (5 s for the slowest, a
+    loaded CI worker), leaves no file and no temporary."""
     import random
 
     rng = random.Random(24)
     args = {"report": ["report", "--quick", "--mc-seeds", "0", "--out", "rep", "--data",
                        str(DATA / "rig_random.h5"), "--sweep", str(DATA / "sweep.h5")],
             "simulate": ["simulate", "random", "long.h5", "--duration", "20000"]}[cmd]
-    for k in range(6):
-        sig = signal.SIGTERM if k == 5 else signal.SIGINT
+    waits = []
+    for k in range(20):
+        sig = signal.SIGTERM if k == 19 else signal.SIGINT
         work = tmp_path / f"try{k}"
         work.mkdir()
-        at = rng.uniform(0.5, 6.0)
+        at = rng.uniform(0.3, 4.0)
         rc, err, waited = _run_interrupted_at(args, at, work, sig)
         if rc == 0:  # over before the signal (a fast machine): nothing to judge
             continue
@@ -265,3 +267,8 @@ def test_interrupts_at_random_times_all_stop_and_leave_nothing(tmp_path, cmd):
         assert "Traceback" not in err, (at, err)
         assert waited < 5.0, f"{at:.2f} s in: took {waited:.1f} s to stop"
         assert list(work.iterdir()) == [], (at, list(work.iterdir()))
+        waits.append(waited)
+    print(cmd, "stopped after", " ".join(f"{w:.2f}" for w in waits), "s")
+    # the issue's bound, for all but the slowest (one try may meet a busy worker)
+    assert len(waits) >= 10, f"only {len(waits)} of 20 tries were still running at the signal"
+    assert sorted(waits)[-2] < 2.0, waits
