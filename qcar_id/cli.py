@@ -189,9 +189,15 @@ class _interrupts:
 
         for sig, old in self.saved.items():
             signal.signal(sig, old)
-        if getattr(self, "hook", None) is not None:
-            sys.unraisablehook = self.hook
         pending, INTERRUPTED[0] = INTERRUPTED[0], 0
+        if getattr(self, "hook", None) is not None:
+            if pending or (exc_type is not None and issubclass(exc_type, KeyboardInterrupt)):
+                # the process ends interrupted: an object an interrupt left half-built (a
+                # library's __init__ cut short) may fail in its __del__ at exit; that is the
+                # interrupt's echo, not news, and stays off the user's screen
+                sys.unraisablehook = lambda u: None
+            else:
+                sys.unraisablehook = self.hook
         if exc_type is None and pending:
             # the command ran on past a swallowed interrupt: it ends as interrupted
             typer.echo("qcar-id: interrupted", err=True)

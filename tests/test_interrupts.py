@@ -258,7 +258,7 @@ def test_interrupts_at_random_times_all_stop_and_leave_nothing(tmp_path, cmd):
         sig = signal.SIGTERM if k == 19 else signal.SIGINT
         work = tmp_path / f"try{k}"
         work.mkdir()
-        at = rng.uniform(0.3, 4.0)
+        at = rng.uniform(0.6, 4.0)  # after the handler is in place (0.3-0.5 s in)
         rc, err, waited = _run_interrupted_at(args, at, work, sig)
         if rc == 0:  # over before the signal (a fast machine): nothing to judge
             continue
