@@ -182,6 +182,10 @@ class _interrupts:
         INTERRUPTED[0] = signum
         raise KeyboardInterrupt
 
+    # the fit's solver recognises this handler: while IPOPT runs it notes a Ctrl-C instead
+    # (qcar_id.fit.solver._sigint_noted), and stops the solve at its next iteration
+    _handle.__func__.qcar_id_cli = True
+
     def __exit__(self, exc_type, exc, tb):
         import signal
 

@@ -31,6 +31,8 @@ from collections import OrderedDict
 import casadi as ca
 import numpy as np
 
+from .._io import INTERRUPTED, check_interrupt
+
 __all__ = ["SolverHandle", "get_solver"]
 
 
@@ -291,6 +293,8 @@ class SolverHandle:
             self.memo.key = self.memo.val = self.memo.data = None  # nothing of this solve outlives it
         if self.memo.interrupted:
             raise KeyboardInterrupt
+        # a Ctrl-C the command's handler noted while CasADi swallowed its KeyboardInterrupt
+        check_interrupt()
         #: the bound multipliers of this solve (a warm start of another solve)
         self.lam_x = res["lam_x"].copy()
         return res["x"].copy(), float(res["f"][0]), st, wall
@@ -315,12 +319,15 @@ def _sigint_noted(memo):
         yield
         return
     previous = signal.getsignal(signal.SIGINT)
-    if previous is not signal.default_int_handler:  # ignored (a batch worker) or the user's own
+    # Python's own handler or the command line's (qcar_id.cli, which notes the signal in
+    # qcar_id._io.INTERRUPTED); another one is a batch worker's or the user's, left alone
+    if previous is not signal.default_int_handler and not getattr(previous, "qcar_id_cli", False):
         yield
         return
 
     def note(signum, frame):
         memo.interrupted = True
+        INTERRUPTED[0] = signum
 
     signal.signal(signal.SIGINT, note)
     try:
