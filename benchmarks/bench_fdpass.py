@@ -15,14 +15,17 @@ simulated record (60 s at 1 kHz by default, channels ``a_s, a_u``, the default o
 Prints ms per evaluation (best and median of ``--repeat`` rounds of ``--evals``
 evaluations, CPU time of this process, the loops in turn) of
 
-* the loop :func:`qcar_id.fit._fdpass.bin_pass` builds on this machine (lane vectors,
+* ``generated``: the loop :func:`qcar_id.fit._fdpass.bin_pass` builds on this machine
+  (csrc/fdpass.c calling the model CasADi generates from the one definition, lane vectors,
   ``-march=native`` where it compiles, else the portable flags),
-* the same source with the portable flags,
-* the scalar loop it replaced (tests/fdpass_scalar.c, main at 2f3e631, its flags
-  ``-O2 -funroll-loops -ffp-contract=off``),
+* ``generated portable``: the same source with the portable flags,
+* ``hand C (9e6b682)``: the loop with the hand-derived model it replaced
+  (benchmarks/fdpass_hand.c, ``-march=native``),
+* ``scalar (2f3e631)``: the scalar hand-written loop before the lane vectors
+  (tests/fdpass_scalar.c, ``-O2 -funroll-loops -ffp-contract=off``),
 
-the ratio of the scalar loop's time to each, and whether the outputs are those of the
-scalar loop to the bit.
+each one's time over the hand C's, and how far its outputs are from the scalar loop's
+(largest difference over the largest value of each output: rounding, about 1e-15).
 """
 
 from __future__ import annotations
@@ -45,16 +48,30 @@ from qcar_id.params import QuarterCarParams  # noqa: E402
 from qcar_id.simulate import RandomSettings, SensorSettings, random_record  # noqa: E402
 
 SCALAR = (Path(__file__).resolve().parents[1] / "tests" / "fdpass_scalar.c").read_text()
+#: the hand-written lane-vector loop with its hand-derived model (csrc/fdpass.c at 9e6b682)
+HAND = (Path(__file__).resolve().parent / "fdpass_hand.c").read_text()
+#: the hand-written loops' channel codes (their ``KIND`` table)
+KIND = {"a_s": 0, "a_u": 1, "x_s": 2, "x_u": 3, "F_t": 4}
+
+
+def hand_header(channels, ncf):
+    """The sizes and tables the hand-written loops (HAND, SCALAR) are compiled with."""
+    kinds = ", ".join(str(KIND[c]) for c in channels)
+    return _fdpass._header(channels, ncf) + f"static const int KIND[{len(channels)}] = {{{kinds}}};\n"
 
 
 def loops(channels, ac_flags, deg, K):
-    """name -> BinPass: this machine's loop, the portable build, the scalar reference."""
+    """name -> BinPass: the generated pass (this machine, portable), the hand C (this
+    machine), the scalar reference."""
     ncf = [n_coefficients(deg, a) for a in ac_flags]
-    head = _fdpass._header(channels, ncf)
+    head = hand_header(channels, ncf)
     tag = "_".join(channels) + "_" + "_".join(map(str, ncf))
-    out = {"this machine": _fdpass.bin_pass(channels, ac_flags, deg, K)}
-    for name, src in (("portable", _fdpass._SOURCE), ("scalar (2f3e631)", SCALAR)):
-        lib = _compile.compiled_c(f"bench_fd_{name.split()[0]}_{tag}", head + src)
+    out = {"generated": _fdpass.bin_pass(channels, ac_flags, deg, K)}
+    for name, src, native in (("generated portable", _fdpass.translation_unit(channels, ncf), False),
+                              ("hand C (9e6b682)", head + HAND, True),
+                              ("scalar (2f3e631)", head + SCALAR, False)):
+        lib = _compile.compiled_c(f"bench_fd_{name.split()[0]}_{name.split()[1][:4]}_{tag}", src,
+                                  native=native)
         out[name] = _fdpass.BinPass(*_fdpass._entry(lib, len(channels), ncf), K)
     return out
 
@@ -92,17 +109,17 @@ def main(argv=None):
                     out = bp.evaluate(V, pref, part.packed)
                 ts[name].append((time.process_time() - t0) / a.evals)
                 outs[name] = out
-        ref = outs["scalar (2f3e631)"]
+        ref, base = outs["scalar (2f3e631)"], "hand C (9e6b682)"
         best = {n: min(t) for n, t in ts.items()}
         med = {n: statistics.median(t) for n, t in ts.items()}
         print(f"{label}: K={part.K} bins, {part.nv} variables, channels {','.join(part.channels)}, "
-              f"deg {part.deg}")
+              f"deg {part.deg}; ratios: time / the hand C's")
         for name in ls:
-            same = all(np.array_equal(np.asarray(x), np.asarray(r)) for x, r in zip(outs[name], ref, strict=True))
-            print(f"  {name:17s} {1e3 * best[name]:6.3f} / {1e3 * med[name]:6.3f} ms   "
-                  f"{best['scalar (2f3e631)'] / best[name]:5.2f}x / "
-                  f"{med['scalar (2f3e631)'] / med[name]:5.2f}x   "
-                  f"{'identical to the bit' if same else 'DIFFERENT'}")
+            dev = max(float(np.max(np.abs(np.asarray(x) - np.asarray(r))) / max(np.max(np.abs(r)), 1e-300))
+                      for x, r in zip(outs[name], ref, strict=True))
+            print(f"  {name:18s} {1e3 * best[name]:6.3f} / {1e3 * med[name]:6.3f} ms   "
+                  f"{best[name] / best[base]:5.2f}x / {med[name] / med[base]:5.2f}x   "
+                  f"max |difference| / max |scalar reference| {dev:.1e}")
 
 
 if __name__ == "__main__":

@@ -412,6 +412,35 @@ def test_no_module_outside_the_model_writes_the_car_equations():
     assert not bad, ("the car's equations are written outside qcar_id/model/ "
                      "(use qcar_id.model.equations):\n" + "\n".join(bad))
 
+#: the car's quantities as a C source would name them: the parameters (thesis names and the
+#: short forms), the impedances and dynamic stiffnesses, the denominator, the states
+_C_PHYSICS = {"m_s", "m_u", "k_s", "k_u", "b_s", "b_u", "b_sf", "ms", "mu", "ks", "ku", "bs",
+              "bu", "bsf", "Z_s", "Z_u", "D_s", "D_u", "Zs", "Zu", "Ds", "Du", "Delta", "DuZs",
+              "x_s", "x_u", "xs", "xu", "dDs", "dDu", "dZs", "dDelta", "F_t"}
+
+
+def c_physics(source: str) -> list[str]:
+    """Identifiers of the car's physics in C ``source``, comments left out."""
+    import re
+
+    code = re.sub(r"/\*.*?\*/|//[^\n]*", " ", source, flags=re.DOTALL)
+    return sorted(set(re.findall(r"[A-Za-z_][A-Za-z0-9_]*", code)) & _C_PHYSICS)
+
+
+def test_the_c_scan_catches_the_hand_derived_model():
+    # the hand-written loops the generated model replaced (kept as references)
+    for ref in (ROOT / "tests" / "fdpass_scalar.c", ROOT / "benchmarks" / "fdpass_hand.c"):
+        assert {"ks", "ku", "Zs", "Delta"} <= set(c_physics(ref.read_text(encoding="utf-8")))
+
+
+def test_the_package_c_sources_hold_no_physics():
+    # the model-independent loops only: the frequency-domain pass's model is generated from
+    # the one definition (qcar_id/fit/_fdpass.py generated_source), never written in C
+    csrc = sorted((PKG / "fit" / "csrc").glob("*.[ch]"))
+    assert any(p.name == "fdpass.c" for p in csrc)
+    bad = {p.name: c_physics(p.read_text(encoding="utf-8")) for p in csrc}
+    assert not any(bad.values()), f"the car's physics written in C: {bad}"
+
 # --- the library writes only what a caller gave it -----------------------------------------
 
 #: Calls that write a file: ``open``/``h5py.File`` in a writing mode, and these names (a

@@ -1,7 +1,9 @@
 """The frequency-domain fit's C loop over the DFT bins (qcar_id/fit/_fdpass.py).
 
-Checked against the CasADi per-bin function it replaces (to rounding) and against an
-independent reference: the residuals from the numpy state space of
+The loop (csrc/fdpass.c) with the model CasADi generates from the one definition, checked
+against the CasADi per-bin function it replaces (to rounding), against the hand-written
+scalar loop with its hand-derived model (tests/fdpass_scalar.c, to rounding), and against
+an independent reference: the residuals from the numpy state space of
 :func:`qcar_id.model.state_space` (``C (sI - A)^-1 B + D``, the denominator as
 ``m_s m_u det(sI - A)``), their Jacobian by central differences, and ``J'r``, ``J'J``
 from that Jacobian.
@@ -119,42 +121,102 @@ def test_c_loop_against_the_state_space_and_finite_differences(channels, ac_flag
                                atol=1e-6 * np.max(np.abs(JtJ)))
 
 
-#: the scalar loop the lane-vector loop replaced (main at 2f3e631)
+#: the scalar loop with the hand-derived model (main at 2f3e631), an independent reference
 SCALAR = Path(__file__).resolve().parent / "fdpass_scalar.c"
+#: its channel codes (its ``KIND`` table)
+KIND = {"a_s": 0, "a_u": 1, "x_s": 2, "x_u": 3, "F_t": 4}
 
 
-def _build(tag, channels, ac_flags, deg, K, source, prefix=""):
+def _build(tag, channels, ac_flags, deg, K, source):
     ncf = [n_coefficients(deg, a) for a in ac_flags]
     lib = _compile.compiled_c(f"test_fd_{tag}_" + "_".join(channels) + "_" + "_".join(map(str, ncf)),
-                              prefix + _fdpass._header(channels, ncf) + source)
+                              source(channels, ncf))
     return _fdpass.BinPass(*_fdpass._entry(lib, len(channels), ncf), K)
 
 
-def _same_to_the_bit(a, b, channels, ac_flags, deg, K):
+def _scalar(channels, ncf):
+    kinds = ", ".join(str(KIND[c]) for c in channels)
+    return (_fdpass._header(channels, ncf) + f"static const int KIND[{len(channels)}] = {{{kinds}}};\n"
+            + SCALAR.read_text())
+
+
+def _outputs(a, b, channels, ac_flags, K):
     rng = np.random.default_rng(5)
     table = _table(channels, ac_flags, K, rng)
     for trial in range(3):
         V = rng.normal(0, 0.3, a.nv) * (trial > 0)
-        for x, y in zip(a.evaluate(V, PREF, table), b.evaluate(V, PREF, table), strict=True):
-            np.testing.assert_array_equal(x, y)
+        yield from zip(a.evaluate(V, PREF, table), b.evaluate(V, PREF, table), strict=True)
 
 
 @pytest.mark.parametrize(("channels", "ac_flags", "deg"), CASES)
-def test_lane_loop_is_the_scalar_loop_to_the_bit(channels, ac_flags, deg):
-    # each lane adds the terms the scalar loop's column got, in the same order
+def test_generated_pass_is_the_hand_derived_scalar_loop_to_rounding(channels, ac_flags, deg):
+    # K = 257: a last chunk of one bin at every vector width (the lanes past the end unused)
     K = 257
-    ref = _build("scalar", channels, ac_flags, deg, K, SCALAR.read_text())
-    _same_to_the_bit(bin_pass(channels, ac_flags, deg, K), ref, channels, ac_flags, deg, K)
+    ref = _build("scalar", channels, ac_flags, deg, K, _scalar)
+    for x, y in _outputs(bin_pass(channels, ac_flags, deg, K), ref, channels, ac_flags, K):
+        x, y = np.atleast_1d(x), np.atleast_1d(y)
+        np.testing.assert_allclose(x, y, rtol=0, atol=1e-12 * np.max(np.abs(y)))
 
 
 @pytest.mark.parametrize("vw", [2, 4, 8])
 @pytest.mark.parametrize(("channels", "ac_flags", "deg"), CASES[:2])
 def test_every_vector_width_gives_the_same_bits(channels, ac_flags, deg, vw):
-    # the portable flags with each width the source knows (8, 4 or 2 lanes a vector)
+    # the portable flags with each width the source knows (8, 4 or 2 lanes a vector): every
+    # lane of the generated model runs the scalar code's operations, and no sum of the loop
+    # is split across lanes, so the build for this machine is matched to the bit
     K = 70
-    ref = _build("scalar", channels, ac_flags, deg, K, SCALAR.read_text())
-    got = _build(f"vw{vw}", channels, ac_flags, deg, K, _fdpass._SOURCE, f"#define VW {vw}\n")
-    _same_to_the_bit(got, ref, channels, ac_flags, deg, K)
+    got = _build(f"vw{vw}", channels, ac_flags, deg, K,
+                 lambda ch, ncf: f"#define VW {vw}\n" + _fdpass.translation_unit(ch, ncf))
+    for x, y in _outputs(got, bin_pass(channels, ac_flags, deg, K), channels, ac_flags, K):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_the_generated_model_is_the_definitions_at_one_bin():
+    # the CasADi function the C is generated from, against the numpy state space and
+    # central differences in z = log(theta)
+    import casadi as ca  # noqa: F401
+
+    channels = ("a_s", "x_u", "F_t")
+    f = _fdpass.physics_function(channels)
+    rng = np.random.default_rng(3)
+    th = PREF * np.exp(rng.normal(0, 0.2, 7))
+    om = 2 * np.pi * 3.7
+    U = rng.normal(0, 1, 4) + 1j * rng.normal(0, 1, 4)
+    d = np.concatenate([[om, 0.5], np.column_stack([U.real, U.imag]).ravel()])
+    out = np.asarray(f(th, d)).ravel().reshape(len(channels) + 1, _fdpass.BLOCK)
+
+    def ref(z):
+        t = th * np.exp(z)
+        A, B, C, D = state_space(QuarterCarParams.from_array(t))
+        rows = [OUTPUTS.index(c) for c in channels]
+        G = ss_frequency_response(A, B, C[rows], D[rows], np.array([1j * om]))[0] @ U
+        den = t[0] * t[1] * np.linalg.det(1j * om * np.eye(4) - A) / (t[2] * t[3])
+        return np.append(G, den)
+
+    val = ref(np.zeros(7))
+    h = 1e-6
+    dz = np.column_stack([(ref(h * e) - ref(-h * e)) / (2 * h) for e in np.eye(7)])
+    for i in range(len(channels) + 1):
+        np.testing.assert_allclose(out[i, 16] + 1j * out[i, 17], val[i], rtol=1e-10)
+        got = out[i, :7] + 1j * out[i, 8:15]
+        np.testing.assert_allclose(got, dz[i], rtol=0, atol=1e-6 * np.max(np.abs(dz[i])))
+        assert out[i, 7] == 0.0 and out[i, 15] == 0.0
+
+
+def test_a_generated_statement_of_another_form_is_refused(monkeypatch):
+    # an operation the vector form does not have (exp of a vector) is not compiled silently
+    import casadi as ca
+
+    real = _fdpass.physics_function
+
+    def with_exp(channels):
+        f = real(channels)
+        th, d = ca.SX.sym("theta", 7), ca.SX.sym("d", 10)
+        return ca.Function("qcar_fd_physics", [th, d], [ca.exp(f(th, d))])
+
+    monkeypatch.setattr(_fdpass, "physics_function", with_exp)
+    with pytest.raises(ValueError, match="statement"):
+        _fdpass.generated_source(("a_s",))
 
 
 def test_c_loop_refuses_a_table_of_the_wrong_size():

@@ -274,12 +274,24 @@ def c_source(name: str) -> str:
     The loops that do not depend on the model (the time-domain pass, the simulation of a
     fit's result, the pass over the DFT bins, the sensitivities of a fit through a
     measurement chain) are real ``.c`` files, shipped in the wheel
-    and read here; the sizes they are specialised for come as ``#define`` lines before
+    and read here, with the header they share (``csrc/vec.h``, the lane vectors) in place
+    of their ``#include "vec.h"``; the sizes they are specialised for come as ``#define`` lines before
     them (:func:`compiled_c`).
     """
     from importlib.resources import files
 
-    return files(__package__).joinpath("csrc", name).read_text(encoding="utf-8")
+    folder = files(__package__).joinpath("csrc")
+
+    def header(m):  # a header of the package goes in as text: the object's cache key is
+        # the whole translation unit, and the build folder holds one file; any other
+        # (fdpass.c's generated physics.h) is the caller's to put in
+        h = folder.joinpath(m.group(1))
+        return h.read_text(encoding="utf-8") if h.is_file() else m.group(0)
+
+    return _INCLUDE.sub(header, folder.joinpath(name).read_text(encoding="utf-8"))
+
+
+_INCLUDE = re.compile(r'^#include "([A-Za-z0-9_]+\.h)"$', re.MULTILINE)
 
 
 _SOURCES: dict[str, str] = {}
@@ -587,19 +599,23 @@ def _machine() -> str | None:
     return _MACHINE[0]
 
 
-def compiled_c(name: str, source: str, native: bool = False):
+def compiled_c(name: str, source, native: bool = False, key: str | None = None):
     """The shared object of the C ``source`` (compiled once, cached like :func:`compiled`).
 
     Parameters
     ----------
     name : str
         Base name of the object file.
-    source : str
-        Complete C translation unit.
+    source : str or callable
+        Complete C translation unit, or (with ``key``) what returns it: called only when the
+        object is not in the cache (a source CasADi generates costs its graph's build).
     native : bool
         Build it for this machine's instruction set (``-march=native``, the object named by
         :func:`_machine` too); where that is unknown or does not compile (recorded in the
         cache, not tried again), with the portable flags.
+    key : str, optional
+        What the source is made from (for a callable ``source``: the code that writes it and
+        its arguments, :func:`code_version`), hashed instead of the source text.
 
     Returns
     -------
@@ -608,22 +624,32 @@ def compiled_c(name: str, source: str, native: bool = False):
     """
     if no_compile():
         return None
+    if callable(source) and key is None:
+        raise ValueError("compiled_c: a source given as a callable needs its key")
+    if callable(source):  # written at most once per process, only when it is built
+        made: list[str] = []
+        text = source
+
+        def source():
+            if not made:
+                made.append(text())
+            return made[0]
     if native:
         sig = _machine()
         if sig is not None:
-            lib = _compiled_c(name, source, _CFLAGS_NATIVE, f"-{sig}")
+            lib = _compiled_c(name, source, _CFLAGS_NATIVE, f"-{sig}", key)
             if lib is not None:
                 return lib
-    return _compiled_c(name, source, _CFLAGS_C, "")
+    return _compiled_c(name, source, _CFLAGS_C, "", key)
 
 
-def _compiled_c(name: str, source: str, flags: tuple, machine: str):
+def _compiled_c(name: str, source, flags: tuple, machine: str, key: str | None = None):
     import ctypes
 
     cc = _compiler()
     h = hashlib.sha256()
     h.update(f"{toolchain(cc)}|{flags}|{machine + '|' if machine else ''}".encode())
-    h.update(source.encode())
+    h.update((f"key:{ca.__version__}|{key}" if key is not None else source).encode())
     so = cache_dir() / f"{name}{machine}-{h.hexdigest()[:24]}.so"
     tag = str(so)
     if tag in _LOADED_C:
@@ -637,7 +663,7 @@ def _compiled_c(name: str, source: str, flags: tuple, machine: str):
             return None
         def write(folder: str) -> Path:
             c = Path(folder) / f"{name}.c"
-            c.write_text(source)
+            c.write_text(source() if callable(source) else source)
             return c
 
         if not _cc_shared(cc, flags, write, so, quiet=bool(machine)):

@@ -52,15 +52,14 @@ benchmarks/README.md ("Measurements moved out of the docstrings").
 from __future__ import annotations
 
 import ctypes
+import hashlib
+import re
 
 import numpy as np
 
-from ._compile import c_source, compiled_c, no_compile
+from ._compile import c_source, code_version, compiled_c, no_compile
 
-__all__ = ["CHANNEL_CODES", "bin_pass"]
-
-#: output channels and their codes in the C source
-CHANNEL_CODES = {"a_s": 0, "a_u": 1, "x_s": 2, "x_u": 3, "F_t": 4}
+__all__ = ["BLOCK", "bin_pass", "generated_source", "physics_function", "translation_unit"]
 
 #: the C translation unit (qcar_id/fit/csrc/fdpass.c, package data) without the sizes'
 #: ``#define``s that precede it
@@ -119,11 +118,111 @@ class BinPass:
 def _header(channels, ncf) -> str:
     """The structure's ``#define``s and tables the source is compiled with."""
     ny = len(channels)
-    kinds = ", ".join(str(CHANNEL_CODES[ch]) for ch in channels)
     return (f"#define QY {ny}\n#define NV {7 + 2 * sum(ncf)}\n#define NCMAX {max(ncf + [0])}\n"
             f"#define MM {7 + 2 * max(ncf + [0])}\n"
-            f"static const int KIND[{ny}] = {{{kinds}}};\n"
             f"static const int NCF[{ny}] = {{{', '.join(map(str, ncf))}}};\n")
+
+
+#: numbers of one block of :func:`physics_function`'s output
+BLOCK = 18
+
+
+def physics_function(channels):
+    """The model of one bin, from the one definition (:func:`~qcar_id.model.spectra.frf_sx`).
+
+    Inputs: ``theta`` (7, SI units) and the bin's row of the table (its first 10 numbers:
+    ``omega`` in rad/s, ``sigma``, the spectra of ``w, w_dot, F_d, F_c`` as re, im).  Output:
+    per channel and then for ``den = Delta / Delta(0)`` a block of :data:`BLOCK` numbers:
+    ``theta_p d/dtheta_p`` (the derivative in the log-scaled parameter ``z_p``) of the real
+    part at 0..6, a zero at 7, of the imaginary part at 8..14, a zero at 15, the value (re,
+    im) at 16, 17.
+
+    Returns
+    -------
+    casadi.Function
+        ``qcar_fd_physics``, SX, for :func:`generated_source`.
+    """
+    import casadi as ca
+
+    from ..model.spectra import frf_sx
+
+    th = ca.SX.sym("theta", 7)
+    d = ca.SX.sym("d", 10)
+    inputs = {k: (d[2 + 2 * i], d[3 + 2 * i]) for i, k in enumerate(("w", "w_dot", "F_d", "F_c"))}
+    out = frf_sx(th, d[0], inputs, tuple(channels))
+    blocks = []
+    for name in (*channels, "den"):
+        z = out[name]
+        # the zero in lane 7: the loop reads the derivatives as whole vectors of 8 lanes
+        blocks += [ca.horzcat(ca.jacobian(x, th) * th.T, ca.SX(1, 1)) for x in (z.re, z.im)]
+        blocks.append(ca.horzcat(z.re, z.im))
+    return ca.Function("qcar_fd_physics", [th, d], [ca.densify(ca.vec(ca.horzcat(*blocks)))],
+                       {"cse": True})
+
+
+#: CasADi's generated body, and the forms of its statements rewritten or kept
+_BODY = re.compile(r"static int casadi_f0\(const casadi_real\*\* arg, casadi_real\*\* res, "
+                   r"casadi_int\* iw, casadi_real\* w, int mem\) \{\n(.*?)\n  return 0;\n\}\n",
+                   re.DOTALL)
+_ARG = re.compile(r"arg\[(\d+)\]\? (arg\[\1\]\[\d+\]) : 0")
+_CONST = re.compile(r"^(  a\d+=)(-?[0-9.]+(?:e[-+]?\d+)?);$", re.MULTILINE)
+_X = r"(?:a\d+|[0-9.]+(?:e[-+]?\d+)?)"  # an operand: a local or a number (a vector's
+# binary operations take a scalar operand as that number in every lane)
+_STATEMENT = re.compile(rf"  (?:vd a\d+(?:, a\d+)*;|a\d+=bc\(-?{_X}\);|a\d+=arg\[[01]\]\[\d+\];|"
+                        rf"a\d+=sq\(a\d+\);|a\d+=\({_X}[-+*/]{_X}\);|a\d+=\(-a\d+\);|"
+                        r"res\[0\]\[\d+\]=a\d+;)")
+
+
+def generated_source(channels) -> str:
+    """:func:`physics_function` as C on lane vectors: ``qcar_fd_physics(arg, res)``.
+
+    The body is CasADi's code generator's (``casadi.CodeGenerator``: the function's
+    statements in its order, each one scalar operation) with its numbers vectors of ``VW``
+    doubles (``vd``, csrc/vec.h), so one call evaluates the model at ``VW`` bins, one a
+    lane, each lane with the scalar code's operations: the numbers are the scalar
+    function's.  CasADi's wrapper is not used; the loop passes every input, so the body's
+    ``arg[i] ? arg[i][j] : 0`` becomes ``arg[i][j]`` and ``if (res[0]!=0)`` goes; a constant
+    becomes a broadcast ``bc(c)``.  Any statement of another form (an operation the vector
+    form does not have) raises ``ValueError``.
+    """
+    import casadi as ca
+
+    cg = ca.CodeGenerator("qcar_fd_physics.c", {"with_header": False, "verbose": False})
+    cg.add(physics_function(channels))
+    m = _BODY.search(cg.dump())
+    if m is None:
+        raise ValueError("CasADi's generated C has no body of the expected form")
+    body = _ARG.sub(r"\2", m.group(1).replace("if (res[0]!=0) ", ""))
+    body = _CONST.sub(r"\1bc(\2);", body).replace("casadi_sq(", "sq(")
+    body = body.replace("casadi_real ", "vd ")
+    lines = body.split("\n")
+    odd = [x for x in lines if not _STATEMENT.fullmatch(x)]
+    if odd:
+        raise ValueError(f"CasADi's generated C has a statement the vector form lacks: {odd[0]}")
+    return ("/* the model at VW bins, one a lane: generated from the one definition\n"
+            "   (qcar_id/fit/_fdpass.py physics_function, casadi.CodeGenerator) */\n"
+            "static inline vd sq(vd x) { return x * x; }\n"
+            "static inline void qcar_fd_physics(const vd *const *arg, vd *const *res)\n{\n"
+            + "\n".join(lines) + "\n}\n")
+
+
+def translation_unit(channels, ncf) -> str:
+    """The whole C source of the pass for this structure: the sizes, the loop
+    (csrc/fdpass.c with csrc/vec.h) with the generated model (:func:`generated_source`) in
+    place of its ``#include "physics.h"``."""
+    src = _SOURCE.replace('#include "physics.h"\n', generated_source(channels), 1)
+    return _header(channels, ncf) + src
+
+
+def _key(channels, ncf) -> str:
+    """What the object is made from, without building the generated part: the structure,
+    the code that generates it, and the loop's text."""
+    from ..model import equations, linear, spectra
+
+    loop = hashlib.sha256(_SOURCE.encode()).hexdigest()[:24]
+    gen = code_version(physics_function, generated_source, spectra.frf_sx, equations.matrices,
+                       linear.state_space)
+    return f"{_header(channels, ncf)}|{gen}|{loop}"
 
 
 def _entry(lib, ny, ncf):
@@ -143,7 +242,7 @@ def bin_pass(channels, ac_flags, deg, K):
     Parameters
     ----------
     channels : sequence of str
-        Output channels (:data:`CHANNEL_CODES`).
+        Output channels (``a_s, a_u, x_s, x_u, F_t``).
     ac_flags : sequence of bool
         Per channel, AC-coupled (one more transient coefficient).
     deg : int
@@ -160,9 +259,12 @@ def bin_pass(channels, ac_flags, deg, K):
     ncf = [n_coefficients(deg, a) for a in ac_flags]
     key = (tuple(channels), tuple(ncf))
     if key not in _FUNCS:
-        src = _header(channels, ncf) + _SOURCE
         name = "qcar_fd_pass_" + "_".join(channels) + "_" + "_".join(map(str, ncf))
-        lib = compiled_c(name, src, native=True)
+        try:
+            lib = compiled_c(name, lambda: translation_unit(channels, ncf), native=True,
+                             key=_key(channels, ncf))
+        except ValueError:  # generated code the vector form does not take: the CasADi function
+            lib = None
         _FUNCS[key] = None if lib is None else _entry(lib, len(channels), ncf)
     got = _FUNCS[key]
     return None if got is None else BinPass(*got, K)

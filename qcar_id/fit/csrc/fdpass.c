@@ -1,85 +1,65 @@
-/* Frequency-domain output error over K DFT bins (qcar_id/fit/_fdpass.py).
-   QY channels of kinds KIND (a_s, a_u, x_s, x_u, F_t), NCF[c] complex transient
-   coefficients each; NV = 7 + 2 sum NCF variables.  Row of the bin table (ND numbers):
-   omega, sigma, W, Wdot, F_d, F_c (re, im), per channel Y (re, im), H (re, im),
-   1/omega_c, weight.  acc: cost, g (NV), H (NV x NV, upper triangle, row-major).
+/* Frequency-domain output error over K DFT bins (qcar_id/fit/_fdpass.py): the accumulation
+   only.  The model comes from qcar_fd_physics, which CasADi generates from the one
+   definition of the car (_fdpass.generated_source puts it in place of physics.h, so it
+   inlines): from theta and VW bins' first 10 numbers of the table (lane l: bin k0 + l) it
+   writes, for each of the QY channels and then for the denominator den = Delta / Delta(0),
+   BLK vectors: the derivatives in the seven log-scaled parameters of the real part (7 and a
+   zero), of the imaginary part (7 and a zero), the value (re, im).
+   NCF[c] complex transient coefficients a channel; NV = 7 + 2 sum NCF variables.  Row of the
+   bin table (ND numbers): omega, sigma, 4 input spectra (re, im), per channel Y (re, im),
+   H (re, im), 1/omega_c, weight.  acc: cost, g (NV), H (NV x NV, upper triangle, row-major).
    res: per bin and channel, re and im.
-   The seven parameters' derivatives are held on lanes (GCC/clang vector extensions, VW
-   doubles a vector: 8 with AVX-512, 4 with AVX, 2 otherwise): lanes 0..6 the parameters,
-   lane 7 a zero pad (NV0 vectors); a channel's row of J (and of g, and the parameters' rows
-   of J'J) continues with its transient coefficients from lane 8, zero-padded to whole
-   vectors.  Each lane is one column and gets the terms the scalar loop over the columns
-   gave it, in the same order (its structural zeros included): no sum is split across
-   lanes, so the numbers are that loop's to the bit. */
-#include <math.h>
-#include <stdint.h>
-#include <string.h>
-#define NP 7
+   The seven parameters' columns are lanes of vectors (vec.h); a channel's row of J (and of
+   g, and the parameters' rows of J'J) continues with its transient coefficients, lane m of
+   two more vectors.  Each lane is one column and gets its terms in a fixed order: no sum is
+   split across lanes, so every vector width gives the same numbers to the bit. */
+#include "vec.h"
+#include "physics.h"
 #define ND (10 + 6 * QY)
-#ifdef VW
-#elif defined(__AVX512F__)
-#define VW 8
-#elif defined(__AVX__)
-#define VW 4
-#else
-#define VW 2
-#endif
-#define PW 8                                  /* lanes of the parameter block */
-#define NV0 (PW / VW)                         /* its vectors */
+#define BLK 18                                /* vectors of a block of qcar_fd_physics */
+#define PB 24                                 /* a bin's block: BLK numbers, aligned */
 #define NW ((NCMAX + VW - 1) / VW)           /* vectors of the coefficients, lane m */
 #define NW1 (NW > 0 ? NW : 1)
-#define LANE(j) ((j) < NP ? (j) : PW + (j) - NP)  /* lane of local column j */
 
-typedef double vd __attribute__((vector_size(VW * 8), may_alias));
-typedef long long vm __attribute__((vector_size(VW * 8)));
-/* vector v of the parameter block (a0..a7 its lanes; v a constant once the loop unrolls) */
-#if VW == 8
-#define LV(v, a0, a1, a2, a3, a4, a5, a6, a7) ((vd){a0, a1, a2, a3, a4, a5, a6, a7})
-#elif VW == 4
-#define LV(v, a0, a1, a2, a3, a4, a5, a6, a7) ((v) == 0 ? (vd){a0, a1, a2, a3} : (vd){a4, a5, a6, a7})
-#else
-#define LV(v, a0, a1, a2, a3, a4, a5, a6, a7) \
-    ((v) == 0 ? (vd){a0, a1} : (v) == 1 ? (vd){a2, a3} : (v) == 2 ? (vd){a4, a5} : (vd){a6, a7})
-#endif
 typedef struct { double re, im; } cx;
 typedef struct { vd re, im; } vc;             /* 8 complex numbers, one per lane */
 static inline cx mk(double re, double im) { cx z; z.re = re; z.im = im; return z; }
 static inline cx add(cx a, cx b) { return mk(a.re + b.re, a.im + b.im); }
-static inline cx sub(cx a, cx b) { return mk(a.re - b.re, a.im - b.im); }
 static inline cx mul(cx a, cx b) { return mk(a.re * b.re - a.im * b.im, a.re * b.im + a.im * b.re); }
 static inline cx scl(cx a, double t) { return mk(a.re * t, a.im * t); }
 static inline cx dvd(cx a, cx b) {
     double d = b.re * b.re + b.im * b.im;
     return mk((a.re * b.re + a.im * b.im) / d, (a.im * b.re - a.re * b.im) / d);
 }
-/* the same on lanes; a scalar operand is the same number in every lane (IEEE products and
-   two-term sums commute, so mul(a, b) is mul(b, a) to the bit) */
+/* the same on lanes; a scalar operand is the same number in every lane */
 static inline vc vmk(vd re, vd im) { vc z; z.re = re; z.im = im; return z; }
-static inline vc vadd(vc a, vc b) { return vmk(a.re + b.re, a.im + b.im); }
 static inline vc vsub(vc a, vc b) { return vmk(a.re - b.re, a.im - b.im); }
-static inline vc vmul(vc a, vc b) { return vmk(a.re * b.re - a.im * b.im, a.re * b.im + a.im * b.re); }
 static inline vc vmuls(vc a, cx b) { return vmk(a.re * b.re - a.im * b.im, a.re * b.im + a.im * b.re); }
-static inline vc vscl(vc a, vd t) { return vmk(a.re * t, a.im * t); }
-static inline vd bc(double x) { vd r; for (int i = 0; i < VW; ++i) r[i] = x; return r; }
 
 int qcar_fd_pass(int64_t K, const double *V, const double *pref, const double *table,
                  double *acc, double *res)
 {
-    double th[PW] __attribute__((aligned(64)));
+    double th[NP];
+    /* the generated model's inputs and outputs for VW bins (lane l: bin k0 + l), and the
+       outputs bin by bin: one block per channel and den */
+    vd thv[NP], din[10], po[(QY + 1) * BLK];
+    double phys[VW][(QY + 1) * PB] __attribute__((aligned(64)));
+    const vd *arg[2] = {thv, din};
+    vd *out[1] = {po};
     /* per channel, over its own columns (the parameters, then its transient coefficients):
        g and the parameters' rows of J'J as lane vectors, the coefficients' sums of powers
        of sigma; added into acc after the last bin */
     vd gp[QY][NV0], Hp[QY][NP][NV0], Jp[2][NV0];
     /* the coefficients' columns 2m (re) and 2m + 1 (im) on lane m of two vectors */
     vd ge[QY][NW1], go[QY][NW1], He[QY][NP][NW1], Ho[QY][NP][NW1];
-    /* sigma^m (the product chain of the scalar loop), and the signs that make it the real
-       and imaginary parts of (j sigma)^m, zeros' signs included: +, -0, -, +0 and +0, +, -0, - */
+    /* sigma^m (a product chain), and the signs that make it the real and imaginary parts
+       of (j sigma)^m, zeros' signs included: +, -0, -, +0 and +0, +, -0, - */
     double pw[NW1 * VW] __attribute__((aligned(64)));
     vd cre[NW1], cim[NW1];
     double gl[QY][MM], Hl[QY][MM * MM], Sl[QY][2 * NCMAX + 1];
     double *cost = acc, *g = acc + 1, *H = acc + 1 + NV;
-    int p, c, a, b, m, v, q0[QY];
-    int64_t k;
+    int p, c, a, b, m, v, l, q0[QY];
+    int64_t k, k0;
     memset(gp, 0, sizeof gp);
     memset(Hp, 0, sizeof Hp);
     memset(ge, 0, sizeof ge);
@@ -97,17 +77,24 @@ int qcar_fd_pass(int64_t K, const double *V, const double *pref, const double *t
         for (a = 0; a < 2 * NCMAX + 1; ++a) Sl[c][a] = 0.0;
         q0[c] = c == 0 ? NP : q0[c - 1] + 2 * NCF[c - 1];
     }
-    for (p = 0; p < NP; ++p) th[p] = pref[p] * exp(V[p]);
-    th[NP] = 0.0;
-    const double ms = th[0], mu = th[1], ks = th[2], ku = th[3], bs = th[4], bu = th[5],
-                 bsf = th[6];
-    vd tv[NV0], tk[NV0];
-    /* the lanes of k_s, k_u: 1/(k_s k_u) */
-    static const long long m23l[PW] __attribute__((aligned(64))) = {0, 0, -1, -1, 0, 0, 0, 0};
-    const vm *m23 = (const vm *)m23l;
-    memcpy(tv, th, sizeof tv);
-    for (v = 0; v < NV0; ++v) tk[v] = tv[v] / bc(ks * ku);
-    for (k = 0; k < K; ++k) {
+    for (p = 0; p < NP; ++p) {
+        th[p] = pref[p] * exp(V[p]);
+        thv[p] = bc(th[p]);
+    }
+    for (c = 0; c <= QY; ++c)  /* the blocks' pads */
+        for (a = BLK; a < PB; ++a)
+            for (l = 0; l < VW; ++l) phys[l][c * PB + a] = 0.0;
+    for (k0 = 0; k0 < K; k0 += VW) {
+      /* the last bin fills the lanes past the end */
+      const int nb = K - k0 < VW ? (int)(K - k0) : VW;
+      for (a = 0; a < 10; ++a)
+          for (l = 0; l < VW; ++l) din[a][l] = table[(k0 + (l < nb ? l : nb - 1)) * ND + a];
+      qcar_fd_physics(arg, out);
+      for (c = 0; c <= QY; ++c)
+          for (a = 0; a < BLK; ++a)
+              for (l = 0; l < VW; ++l) phys[l][c * PB + a] = po[c * BLK + a][l];
+      for (l = 0; l < nb; ++l) {
+        k = k0 + l;
         const double *d = table + k * ND;
         const double om = d[0], sig = d[1];
         if (NCMAX > 0) {
@@ -117,71 +104,19 @@ int qcar_fd_pass(int64_t K, const double *V, const double *pref, const double *t
                 t *= sig;
             }
         }
-        const cx s = mk(0.0, om), s2 = mul(s, s);
-        const cx W = mk(d[2], d[3]), Wd = mk(d[4], d[5]), Fd = mk(d[6], d[7]), Fc = mk(d[8], d[9]);
-        const cx Zs = mk(ks, bs * om), Zu = mk(ku, bu * om);
-        const cx Ds = add(add(scl(s2, ms), scl(s, bsf)), Zs);
-        const cx Du = add(scl(s2, mu), Zu);
-        const cx DuZs = add(Du, Zs);
-        const cx Delta = sub(mul(Ds, DuZs), mul(Zs, Zs));
-        const cx Q = add(scl(W, ku), scl(Wd, bu));
-        /* one division per bin for 1/Delta (and one per channel for 1/(den L)): the
-           quotients below are products with it */
-        const cx iDelta = dvd(mk(1.0, 0.0), Delta);
-        const cx xs = mul(add(add(mul(Zs, Q), mul(DuZs, Fd)), mul(Du, Fc)), iDelta);
-        const cx xu = mul(add(add(mul(Ds, Q), mul(Zs, Fd)), mul(sub(Zs, Ds), Fc)), iDelta);
-        const cx den = scl(Delta, 1.0 / (ks * ku)), iden = scl(iDelta, ks * ku);
-        /* derivatives with respect to z_p (lane p): dX = theta_p dX/dtheta_p; d/dtheta_p of
-           D_s, D_u, Z_s, Z_u, Q lane by lane (m_s, m_u, k_s, k_u, b_s, b_u, b_sf) */
-        vc dxs[NV0], dxu[NV0], dQ[NV0], dZu[NV0], dden[NV0];
-        for (v = 0; v < NV0; ++v) {
-            const vc dDs = vmk(LV(v, s2.re, 0, 1, 0, s.re, 0, s.re, 0), LV(v, s2.im, 0, 0, 0, s.im, 0, s.im, 0));
-            const vc dDu = vmk(LV(v, 0, s2.re, 0, 1, 0, s.re, 0, 0), LV(v, 0, s2.im, 0, 0, 0, s.im, 0, 0));
-            const vc dZs = vmk(LV(v, 0, 0, 1, 0, s.re, 0, 0, 0), LV(v, 0, 0, 0, 0, s.im, 0, 0, 0));
-            const vc dZ = vmk(LV(v, 0, 0, 0, 1, 0, s.re, 0, 0), LV(v, 0, 0, 0, 0, 0, s.im, 0, 0));
-            const vc dq = vmk(LV(v, 0, 0, 0, W.re, 0, Wd.re, 0, 0), LV(v, 0, 0, 0, W.im, 0, Wd.im, 0, 0));
-            const vc dDuZs = vadd(dDu, dZs);
-            const vc dDelta = vsub(vadd(vmuls(dDs, DuZs), vmuls(dDuZs, Ds)),
-                                   vscl(vmuls(dZs, Zs), bc(2.0)));
-            const vc dNs = vadd(vadd(vadd(vmuls(dZs, Q), vmuls(dq, Zs)), vmuls(dDuZs, Fd)),
-                                vmuls(dDu, Fc));
-            const vc dNu = vadd(vadd(vadd(vmuls(dDs, Q), vmuls(dq, Ds)), vmuls(dZs, Fd)),
-                                vmuls(vsub(dZs, dDs), Fc));
-            dxs[v] = vscl(vmuls(vsub(dNs, vmuls(dDelta, xs)), iDelta), tv[v]);
-            dxu[v] = vscl(vmuls(vsub(dNu, vmuls(dDelta, xu)), iDelta), tv[v]);
-            dQ[v] = vscl(dq, tv[v]);
-            dZu[v] = vscl(dZ, tv[v]);
-            dden[v] = vscl(dDelta, tk[v]);
-            dden[v].re -= (vd)((vm)bc(den.re) & m23[v]);  /* den in lanes 2, 3; +0.0 elsewhere */
-            dden[v].im -= (vd)((vm)bc(den.im) & m23[v]);
-        }
+        const double *pd = phys[l] + QY * PB;
+        const cx den = mk(pd[16], pd[17]);
+        const cx iden = NCMAX > 0 ? dvd(mk(1.0, 0.0), den) : mk(0.0, 0.0);
         for (c = 0; c < QY; ++c) {
-            const double *e = d + 10 + 6 * c;
+            const double *e = d + 10 + 6 * c, *pc = phys[l] + c * PB;
             const cx Y = mk(e[0], e[1]), Hc = mk(e[2], e[3]);
             const double inv_wc = e[4], wgt = e[5];
             const int NWC = (NCF[c] + VW - 1) / VW;
             const double *J0 = (const double *)Jp[0], *J1 = (const double *)Jp[1];
-            cx G;
             vc dm[NV0];
-            switch (KIND[c]) {
-            case 0: G = mul(s2, xs); break;
-            case 1: G = mul(s2, xu); break;
-            case 2: G = xs; break;
-            case 3: G = xu; break;
-            default: G = sub(Q, mul(Zu, xu)); break;
-            }
-            for (v = 0; v < NV0; ++v) {
-                vc dG;
-                switch (KIND[c]) {
-                case 0: dG = vmuls(dxs[v], s2); break;
-                case 1: dG = vmuls(dxu[v], s2); break;
-                case 2: dG = dxs[v]; break;
-                case 3: dG = dxu[v]; break;
-                default: dG = vsub(vsub(dQ[v], vmuls(dZu[v], xu)), vmuls(dxu[v], Zu)); break;
-                }
-                dm[v] = vmuls(dG, Hc);
-            }
-            cx model = mul(Hc, G);
+            for (v = 0; v < NV0; ++v)
+                dm[v] = vmuls(vmk(((const vd *)pc)[v], ((const vd *)(pc + PW))[v]), Hc);
+            cx model = mul(Hc, mk(pc[16], pc[17]));
             vd A[NW1], B[NW1];  /* J of columns 2m: A (re), B (im); of 2m + 1: -B, A */
             if (NCF[c] > 0) {
                 cx poly = mk(0, 0), sp = mk(1, 0);  /* sum c_m (j sigma)^m */
@@ -207,7 +142,9 @@ int qcar_fd_pass(int64_t K, const double *V, const double *pref, const double *t
                 const cx tr = mul(poly, iDL);
                 model = add(model, tr);
                 /* d tr / d z_p = -tr dden / den */
-                for (v = 0; v < NV0; ++v) dm[v] = vsub(dm[v], vmuls(vmuls(dden[v], tr), iden));
+                const cx ti = mul(tr, iden);
+                for (v = 0; v < NV0; ++v)
+                    dm[v] = vsub(dm[v], vmuls(vmk(((const vd *)pd)[v], ((const vd *)(pd + PW))[v]), ti));
             }
             const double r0 = wgt * (model.re - Y.re), r1 = wgt * (model.im - Y.im);
             res[(k * QY + c) * 2] = r0;
@@ -230,6 +167,7 @@ int qcar_fd_pass(int64_t K, const double *V, const double *pref, const double *t
                 }
             }
         }
+      }
     }
     for (c = 0; c < QY; ++c) {  /* the lanes back to local columns */
         const int M = NP + 2 * NCF[c];

@@ -10,30 +10,13 @@
    columns (zero-padded to whole vectors). Each lane is one column and gets the same sums
    in the same order as a scalar loop over the columns would give it: no sum is split
    across lanes, and a zero pad only ever adds +0.0. */
-#include <math.h>
-#include <stdint.h>
-#include <string.h>
-#define NP 7
+#include "vec.h"
 #define W (8 + 2 * QY)
-#ifdef VW
-#elif defined(__AVX512F__)
-#define VW 8
-#elif defined(__AVX__)
-#define VW 4
-#else
-#define VW 2
-#endif
-#define PW 8                                  /* lanes of the parameter block */
-#define NV0 (PW / VW)                         /* its vectors */
 #define NV (NV0 + (QM - NP + VW - 1) / VW)    /* vectors of a row */
 #define NL (NV * VW)                          /* lanes of a row */
 #define NZ (QN + 8)                           /* stacked [x; u; u_next] */
 #define NZY (QN + 4)                          /* stacked [x; u] */
 #define NXV ((QN + QY + VW - 1) / VW)          /* vectors of the stacked [x_next; y_model] */
-typedef double vd __attribute__((vector_size(VW * 8), may_alias));
-
-/* lane of external column j */
-#define LANE(j) ((j) < NP ? (j) : PW + (j) - NP)
 
 int qcar_td_pass(int64_t nrow, const double *Ad, const double *B0, const double *B1,
                  const double *C, const double *D, const double *dAd, const double *dB0,
