@@ -156,6 +156,59 @@ def test_another_compiler_version_gives_another_object(tmp_path, monkeypatch):
     assert len(list(tmp_path.glob("qcar_probe-s*.so"))) == 2
 
 
+def test_a_source_made_on_demand_is_made_only_to_build_and_its_key_names_the_object(
+        tmp_path, monkeypatch):
+    # compiled_c with a callable source (the bin pass's generated model): a cached object
+    # loads without writing the source, and another key is another object
+    if _compile._compiler() is None:
+        pytest.skip("no C compiler")
+    monkeypatch.setenv("QCAR_ID_CACHE", str(tmp_path))
+    made = []
+
+    def source():
+        made.append(1)
+        return "double qcar_thrice(double x) { return 3.0 * x; }\n"
+
+    with pytest.raises(ValueError, match="key"):
+        _compile.compiled_c("thrice", source)
+    lib = _compile.compiled_c("thrice", source, key="v1")
+    assert lib is not None and len(made) == 1
+    monkeypatch.setattr(_compile, "_LOADED_C", {})  # as a fresh process
+    assert _compile.compiled_c("thrice", source, key="v1") is not None and len(made) == 1
+    assert _compile.compiled_c("thrice", source, key="v2") is not None and len(made) == 2
+    assert len(list(tmp_path.glob("thrice-*.so"))) == 2
+
+
+def test_the_bin_pass_loads_from_the_cache_without_generating_its_model(tmp_path, monkeypatch):
+    from qcar_id.fit import _fdpass
+
+    if _compile._compiler() is None:
+        pytest.skip("no C compiler")
+    monkeypatch.delenv("QCAR_ID_NO_COMPILE", raising=False)
+    monkeypatch.setenv("QCAR_ID_CACHE", str(tmp_path))
+    def bin_pass_generating():
+        """the pass and whether its model was generated (a replaced physics_function would
+        change the code the cache key is made of: watched instead)"""
+        monkeypatch.setattr(_fdpass, "_FUNCS", {})
+        built = []
+
+        def prof(frame, event, arg):
+            if event == "call" and frame.f_code.co_name == "physics_function":
+                built.append(1)
+
+        sys.setprofile(prof)
+        try:
+            return _fdpass.bin_pass(("a_u",), (False,), -1, 5), bool(built)
+        finally:
+            sys.setprofile(None)
+
+    got, built = bin_pass_generating()
+    assert got is not None and built
+    monkeypatch.setattr(_compile, "_LOADED_C", {})  # as a fresh process
+    got, built = bin_pass_generating()
+    assert got is not None and not built
+
+
 def test_a_failed_marker_of_another_compiler_does_not_block_this_one(tmp_path, monkeypatch):
     if _compile._compiler() is None:
         pytest.skip("no C compiler")

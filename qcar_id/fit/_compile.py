@@ -310,7 +310,8 @@ _SIDECAR_TMP = re.compile(r"\.[A-Za-z0-9_]+-s[0-9a-f]{24}\.json\.[0-9]+")
 _BUILDERS = (
     ("qcar_td_pass_", "time-domain fit: pass over the record (C, qcar_id/fit/csrc/tdpass.c)"),
     ("qcar_sim_", "fitted model simulated over a record (C, qcar_id/fit/csrc/simpass.c)"),
-    ("qcar_fd_pass_", "frequency-domain fit: pass over the DFT bins (C, qcar_id/fit/csrc/fdpass.c)"),
+    ("qcar_fd_pass_", "frequency-domain fit: pass over the DFT bins (C, qcar_id/fit/csrc/fdpass.c, "
+                      "with the model CasADi generates from the one definition)"),
     ("qcar_chain_sens", "time-domain fit through a measurement chain: per-sample outputs and "
      "sensitivities (C, qcar_id/fit/csrc/chainsens.c)"),
     ("qcar_ext_oblk_", "extended model through a measurement chain: CasADi block of per-sample "

@@ -2,51 +2,46 @@
 
 The CasADi per-bin function (:func:`~qcar_id.fit.freqdomain._bin_jacobian`) writes the
 dense ``J'J`` of every bin (729 numbers with 27 variables) that numpy then sums, 256
-bins per call.  Here the
-same residuals and their exact derivatives are one C loop
-(``qcar_id/fit/csrc/fdpass.c``, package data, compiled at first use) over the bins
-that accumulates cost, ``J'r`` and the upper triangle of ``J'J`` as it goes, using the structure the
-dense function does not see: channel ``c``'s residuals depend on the seven parameters
-and that channel's transient coefficients only, and that the coefficients' own block
-of ``J'J`` is a sum of powers of ``sigma``.
+bins per call.  Here the same residuals and their exact derivatives are one C loop over
+the bins that accumulates cost, ``J'r`` and the upper triangle of ``J'J`` as it goes.  It
+has two parts, one translation unit (:func:`translation_unit`), compiled at first use and
+cached (:func:`~qcar_id.fit._compile.compiled_c`, keyed by the code that generates it, so
+a cached object loads without building the CasADi graph):
 
-Per bin and channel, with ``s = j omega`` and the model of
-:func:`~qcar_id.fit.symbolic.frf_sx` (``Z_s = k_s + s b_s``, ``Z_u = k_u + s b_u``,
-``D_s = s^2 m_s + s b_sf + Z_s``, ``D_u = s^2 m_u + Z_u``,
-``Delta = D_s (D_u + Z_s) - Z_s^2``, ``Q = k_u W + b_u Wdot``)::
+* the model, generated: :func:`physics_function` is a CasADi SX function of the one
+  definition (:func:`~qcar_id.model.spectra.frf_sx`, from
+  :func:`qcar_id.model.equations.matrices`) that gives, at one bin, the fitted channels'
+  spectra ``G_c`` and the denominator ``den = Delta / Delta(0)``, with their derivatives
+  in the seven log-scaled parameters ``z_p`` (``theta_p = pref_p exp(z_p)``: ``theta_p
+  d/dtheta_p``, by CasADi's AD).  :func:`generated_source` writes it with CasADi's code
+  generator and makes its numbers lane vectors, so one call gives ``VW`` bins;
+* the accumulation, model-independent: ``qcar_id/fit/csrc/fdpass.c`` (package data, with
+  ``csrc/vec.h``, the lane vectors it shares with the time-domain pass) calls the
+  generated function for ``VW`` bins at a time and forms, per bin and channel::
 
-    r = wgt (H G + level poly / (den L) - Y),   level = 1 / wgt,   den = Delta / (k_s k_u)
+      r = wgt (H G + level poly / (den L) - Y),   level = 1 / wgt
 
-and for the log-scaled parameter ``z_p`` (``theta_p = pref_p exp(z_p)``) the derivative
-of each of ``D_s, D_u, Z_s, Z_u, Q`` with respect to ``theta_p`` is one of ``1``, ``s``,
-``s^2`` or an input spectrum, so ``dDelta``, ``dx_s = (dN_s - x_s dDelta) / Delta`` and
-``dx_u`` follow by the product and quotient rules (times ``theta_p``).  The transient
-coefficients enter linearly: ``dr / dc_m = (j sigma)^m / (den L)`` (and ``j`` times that
-for the imaginary part), so the products of two of their columns summed over the bins
-are ``sum |1 / (den L)|^2 sigma^(m+n)`` times the real or imaginary part of
-``j^(m-n)``: ``2 nc - 1`` sums instead of ``nc (2 nc + 1)``.  No ``-ffast-math``
-(:data:`~qcar_id.fit._compile._CFLAGS_C`): every sum adds its terms in the order written;
-the results agree with the CasADi function to rounding (tests/test_fit_fdpass.py).
+  with ``dr/dz_p = wgt (H dG - tr dden / den)`` (``tr`` the transient term).  It uses the
+  structure a dense ``J'J`` does not see: channel ``c``'s residuals depend on the seven
+  parameters and that channel's transient coefficients only, which enter linearly:
+  ``dr / dc_m = (j sigma)^m / (den L)`` (and ``j`` times that for the imaginary part), so
+  the products of two of their columns summed over the bins are
+  ``sum |1 / (den L)|^2 sigma^(m+n)`` times the real or imaginary part of ``j^(m-n)``:
+  ``2 nc - 1`` sums instead of ``nc (2 nc + 1)``.
 
-The seven parameters are the lanes of vectors (GCC/clang vector extensions, as wide as
-the build's instruction set: 8 doubles with AVX-512, 4 with AVX, 2 otherwise): lanes 0-6
-the parameters, lane 7 a zero pad.  Per bin the derivatives of ``D_s, D_u, Z_s, Z_u, Q``
-are lane vectors (each lane the ``1``, ``s``, ``s^2``, input spectrum or structural zero
-the scalar loop's ``switch`` gave that parameter), and ``dDelta``, ``dx_s``, ``dx_u``,
-``dQ``, ``dZ_u``, ``dden``, a channel's ``dG`` and ``J`` row, its ``J'r`` and the
-parameters' rows of ``J'J`` are computed on all lanes at once.  The transient
-coefficients' columns ``2m`` and ``2m + 1`` are lane ``m`` of two more vectors (``A``,
-``B`` and ``-B``, ``A``: the real and imaginary parts of ``(j sigma)^m iDL``), with
-``(j sigma)^m`` from the scalar loop's product chain ``sigma^m`` times constant signs
-(``+1, -0, -1, +0`` and ``+0, +1, -0, -1``: the zeros' signs too).  A lane is a column:
-no sum is split across lanes, each column gets the same terms in the same order as in the
-scalar loop it replaced (products and two-term sums commute exactly in IEEE arithmetic;
-a pad adds ``+0.0``), so the results are that loop's to the bit, at every vector width
-(tests/test_fit_fdpass.py compiles the scalar loop, tests/fdpass_scalar.c, and
-compares).  Built for this machine (``-march=native``, the object named by the CPU's
-identification, :func:`~qcar_id.fit._compile.compiled_c` with ``native=True``), else with
-the portable flags.  What each step is worth: benchmarks/bench_fdpass.py and
-benchmarks/README.md ("Measurements moved out of the docstrings").
+The seven parameters are the lanes of vectors (GCC/clang vector extensions, as wide as the
+build's instruction set: 8 doubles with AVX-512, 4 with AVX, 2 otherwise): lanes 0-6 the
+parameters, lane 7 a zero pad; a channel's ``J`` row, its ``J'r`` and the parameters' rows
+of ``J'J`` are computed on all lanes at once, the transient coefficients' columns ``2m``
+and ``2m + 1`` on lane ``m`` of two more vectors.  A lane is a column (no sum is split
+across lanes) and every lane of the generated model runs the scalar code's operations, so
+every vector width gives the same numbers to the bit.  No ``-ffast-math`` and no
+contraction (:data:`~qcar_id.fit._compile._CFLAGS_C`).  The results agree with the CasADi
+function and with the hand-written scalar loop with hand-derived derivatives it replaced
+(tests/fdpass_scalar.c) to rounding (tests/test_fit_fdpass.py).  Built for this machine
+(``-march=native``, the object named by the CPU's identification,
+:func:`~qcar_id.fit._compile.compiled_c` with ``native=True``), else with the portable
+flags.  What each step is worth: benchmarks/bench_fdpass.py and benchmarks/README.md.
 """
 
 from __future__ import annotations

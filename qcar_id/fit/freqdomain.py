@@ -149,10 +149,10 @@ _EV_CACHE: dict[tuple, tuple[object, str]] = {}
 
 
 def bin_evaluator(channels, ac_flags, deg, K, filt=()):
-    """What evaluates the fit over ``K`` bins: the hand-written C loop
-    (:func:`qcar_id.fit._fdpass.bin_pass`; faster than the mapped CasADi function,
-    ``benchmarks/bench_fdpass.py`` and benchmarks/README.md; same numbers to rounding)
-    when it compiles, else
+    """What evaluates the fit over ``K`` bins: the compiled pass
+    (:func:`qcar_id.fit._fdpass.bin_pass`: the C loop with the model generated from the one
+    definition; faster than the mapped CasADi function, ``benchmarks/bench_fdpass.py`` and
+    benchmarks/README.md; same numbers to rounding) when it compiles, else
     :func:`_rj_function`'s map.
 
     Returns

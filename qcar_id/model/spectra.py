@@ -3,10 +3,10 @@
 The frequency-domain fit's model (:func:`frf_sx`) on ``(re, im)`` pairs of any number
 type (CasADi expressions, where there is no complex type; floats), from the matrices of
 the one definition (:func:`qcar_id.model.equations.matrices`): the car's two second-order
-rows solved at ``s = j omega``.  The compiled bin pass ``fit/csrc/fdpass.c`` writes the
-same spectra in impedance form with hand-derived derivatives (kept for its speed:
-benchmarks/README.md); tests/test_fit_fdpass.py ties both to the state space of
-:func:`qcar_id.model.state_space`.
+rows solved at ``s = j omega``.  The compiled bin pass takes its model from here too: CasADi
+generates the C of these spectra and their derivatives (``qcar_id.fit._fdpass``
+``physics_function``), which the loop ``fit/csrc/fdpass.c`` calls; tests/test_fit_fdpass.py
+ties both to the state space of :func:`qcar_id.model.state_space`.
 """
 
 from __future__ import annotations
