@@ -70,7 +70,11 @@ def test_fit_document_intervals_and_provenance(noisy, tmp_path):
     corr = np.array([[np.nan if v is None else v for v in row] for row in doc["correlation"]])
     ok = ~np.isnan(np.diag(corr))
     assert np.allclose(np.diag(corr)[ok], 1.0) and np.allclose(corr, corr.T, equal_nan=True)
-    assert doc["condition_number"] >= 1.0
+    # accelerations alone leave the common scale undetermined (rank 6 of 7): J'J is singular,
+    # and the sign of its smallest eigenvalue in floating point is rounding, so the number is
+    # either huge or infinite (null in JSON); a full-rank J'J has a finite one
+    assert doc["rank"] == 6
+    assert doc["condition_number"] is None or doc["condition_number"] >= 1e12
     (inp,) = doc["provenance"]["inputs"]
     assert inp["sha256"] == hashlib.sha256(noisy.read_bytes()).hexdigest()
     assert inp["samples"] == 8000 and inp["sample_rate_hz"] == 1000.0
