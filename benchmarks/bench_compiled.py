@@ -43,6 +43,8 @@ _CLI = "import sys; from qcar_id.cli import main; sys.argv[0] = 'qcar-id'; sys.e
 #: the command without a compiled bin pass: the same CLI after ``bin_pass`` is replaced, so
 #: freqdomain.py takes its CasADi path
 _NO_FDPASS = "from qcar_id.fit import _fdpass; _fdpass.bin_pass = lambda *a: None; " + _CLI
+#: the command with the package's pass, started the same way as the two below
+_FDPASS = "from qcar_id.fit import _fdpass; " + _CLI
 #: the command with the hand-written loop and hand-derived model the generated pass replaced
 _HAND_FDPASS = """
 from pathlib import Path
@@ -62,7 +64,7 @@ _fdpass.bin_pass = hand_bin_pass
 
 CASES = {
     "fdpass": (("fit", RECORD, "--domain", "frequency", "--wide"),
-               ("generated model", {}, None), ("hand C (9e6b682)", {}, _HAND_FDPASS),
+               ("generated model", {}, _FDPASS), ("hand C (9e6b682)", {}, _HAND_FDPASS),
                ("without (CasADi)", {}, _NO_FDPASS)),
     "time": (("fit", RECORD, "--wide", "--detrend"),
              ("compiled", {}, None), ("QCAR_ID_NO_COMPILE=1", {"QCAR_ID_NO_COMPILE": "1"}, None)),

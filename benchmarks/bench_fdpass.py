@@ -20,7 +20,8 @@ evaluations, CPU time of this process, the loops in turn) of
   ``-march=native`` where it compiles, else the portable flags),
 * ``generated portable``: the same source with the portable flags,
 * ``hand C (9e6b682)``: the loop with the hand-derived model it replaced
-  (benchmarks/fdpass_hand.c, ``-march=native``),
+  (benchmarks/fdpass_hand.c, ``-march=native``), and ``hand C portable`` (the portable
+  flags),
 * ``scalar (2f3e631)``: the scalar hand-written loop before the lane vectors
   (tests/fdpass_scalar.c, ``-O2 -funroll-loops -ffp-contract=off``),
 
@@ -69,6 +70,7 @@ def loops(channels, ac_flags, deg, K):
     out = {"generated": _fdpass.bin_pass(channels, ac_flags, deg, K)}
     for name, src, native in (("generated portable", _fdpass.translation_unit(channels, ncf), False),
                               ("hand C (9e6b682)", head + HAND, True),
+                              ("hand C portable", head + HAND, False),
                               ("scalar (2f3e631)", head + SCALAR, False)):
         lib = _compile.compiled_c(f"bench_fd_{name.split()[0]}_{name.split()[1][:4]}_{tag}", src,
                                   native=native)
