@@ -1,6 +1,7 @@
 /* The scalar loop of qcar_id/fit/_fdpass.py at 2f3e631 (before the lane vectors), kept as the
    reference the vector loop is compared with to the bit (tests/test_fit_fdpass.py) and timed
-   against (benchmarks/bench_fdpass.py); compiled with the header of _fdpass._header. */
+   against (benchmarks/bench_fdpass.py); compiled with the header of _fdpass._header and the
+   KIND table of channel codes the tests add (a_s 0, a_u 1, x_s 2, x_u 3, F_t 4). */
 /* Frequency-domain output error over K DFT bins (qcar_id/fit/_fdpass.py).
    QY channels of kinds KIND (a_s, a_u, x_s, x_u, F_t), NCF[c] complex transient
    coefficients each; NV = 7 + 2 sum NCF variables.  Row of the bin table (ND numbers):

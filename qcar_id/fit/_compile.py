@@ -14,9 +14,11 @@ The compiler is ``$QCAR_ID_CC`` when set (empty or not found: none), else the fi
 Without a working compiler the interpreted function is used (same numbers,
 slower; one warning line on stderr per process says so and how much slower:
 :func:`warn_interpreted`); set ``QCAR_ID_NO_COMPILE=1`` to force that.
-:func:`compiled_c` does the same for a hand-written C source (loaded with
-:mod:`ctypes`; ``None`` without a compiler, the caller then falls back to CasADi).
-Those sources, the loops that do not depend on the model, are real files of the package,
+:func:`compiled_c` does the same for a C source (loaded with
+:mod:`ctypes`; ``None`` without a compiler, the caller then falls back to CasADi), given as
+text or, with a key naming what it is made from, as a function called only to build it
+(the frequency-domain pass, whose model CasADi generates: :mod:`qcar_id.fit._fdpass`).
+The hand-written sources, the loops that do not depend on the model, are real files of the package,
 ``qcar_id/fit/csrc/*.c`` (package data, read by :func:`c_source`), compiled at first use
 rather than when the package is built: each object is specialised for its sizes
 (``#define`` lines put before the file, so the loops unroll) and, with ``native=True``,
