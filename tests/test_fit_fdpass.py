@@ -53,8 +53,9 @@ def _table(channels, ac_flags, K, rng):
     return np.vstack(rows)
 
 
-def _reference_residuals(V, channels, ac_flags, deg, table):
-    """Residuals (re, im per channel, bin by bin) from the numpy state space."""
+def _reference_residuals(V, channels, ac_flags, deg, table, filt=()):
+    """Residuals (re, im per channel, bin by bin) from the numpy state space (``filt[c]``:
+    channel c's transient term through its H too)."""
     th = PREF * np.exp(V[:7])
     A, B, C, D = state_space(QuarterCarParams.from_array(th))
     rows = [OUTPUTS.index(c) for c in channels]
@@ -72,7 +73,8 @@ def _reference_residuals(V, channels, ac_flags, deg, table):
         if nc:
             coef = V[q:q + 2 * nc:2] + 1j * V[q + 1:q + 2 * nc:2]
             poly = sum(cm * (1j * sig) ** m for m, cm in enumerate(coef))
-            model = model + poly / (den * (1 + 1j * om * inv_wc)) / wgt
+            tr = poly / (den * (1 + 1j * om * inv_wc)) / wgt
+            model = model + (tr * (Hr + 1j * Hi) if filt and filt[i] else tr)
             q += 2 * nc
         e = wgt * (model - (Yr + 1j * Yi))
         out.append(np.stack([e.real, e.imag], axis=1))
@@ -119,6 +121,39 @@ def test_c_loop_against_the_state_space_and_finite_differences(channels, ac_flag
     JtJ = J.T @ J
     np.testing.assert_allclose(H.reshape(nv, nv, order="F"), JtJ, rtol=0,
                                atol=1e-6 * np.max(np.abs(JtJ)))
+
+
+#: channels, AC flags, degree, and which channels' transient terms go through their H
+FILTERED = [
+    (("a_s", "F_t"), (False, True), 2, (True, True)),
+    (("a_s", "a_u"), (False, False), 4, (False, True)),
+]
+
+
+@pytest.mark.parametrize(("channels", "ac_flags", "deg", "filt"), FILTERED)
+def test_a_filtered_transient_term_against_casadi_and_the_state_space(channels, ac_flags, deg, filt):
+    # a channel filtered or derived on import: its leakage goes through its H too
+    rng = np.random.default_rng(13)
+    K = 40
+    table = _table(channels, ac_flags, K, rng)
+    for ch in range(len(channels)):  # a low-pass H on every channel, not only the AC one
+        H = 1 / (1 + 1j * table[0] / (2 * np.pi * 15.0))
+        table[12 + 6 * ch], table[13 + 6 * ch] = H.real, H.imag
+    c_pass = bin_pass(channels, ac_flags, deg, K, filt)
+    ca_map, _ = _rj_function(channels, ac_flags, deg, K, filt)
+    nv = c_pass.size1_in(0)
+    V = rng.normal(0, 0.2, nv)
+    V[7:] *= 25  # transient terms of the size of the residuals
+    got = c_pass.evaluate(V, PREF, table)
+    want = ca_map.evaluate(V, PREF, table)
+    assert got[0] == pytest.approx(want[0], rel=1e-12)
+    for a, b in zip(got[1:], want[1:], strict=True):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 * np.max(np.abs(b)))
+    r_ref = _reference_residuals(V, channels, ac_flags, deg, table, filt)
+    np.testing.assert_allclose(got[3], r_ref, rtol=0, atol=1e-9 * np.max(np.abs(r_ref)))
+    # the filter matters here: without it the residuals differ
+    assert np.max(np.abs(bin_pass(channels, ac_flags, deg, K).evaluate(V, PREF, table)[3] - r_ref)) \
+        > 1e-2 * np.max(np.abs(r_ref))
 
 
 #: the scalar loop with the hand-derived model (main at 2f3e631), an independent reference

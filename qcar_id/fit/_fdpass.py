@@ -110,12 +110,14 @@ class BinPass:
         return acc[0], acc[1:1 + nv].copy(), H.ravel(order="F"), res
 
 
-def _header(channels, ncf) -> str:
+def _header(channels, ncf, filt=()) -> str:
     """The structure's ``#define``s and tables the source is compiled with."""
     ny = len(channels)
+    filt = [int(bool(x)) for x in filt] or [0] * ny
     return (f"#define QY {ny}\n#define NV {7 + 2 * sum(ncf)}\n#define NCMAX {max(ncf + [0])}\n"
             f"#define MM {7 + 2 * max(ncf + [0])}\n"
-            f"static const int NCF[{ny}] = {{{', '.join(map(str, ncf))}}};\n")
+            f"static const int NCF[{ny}] = {{{', '.join(map(str, ncf))}}};\n"
+            f"static const int FILT[{ny}] = {{{', '.join(map(str, filt))}}};\n")
 
 
 #: numbers of one block of :func:`physics_function`'s output
@@ -201,15 +203,15 @@ def generated_source(channels) -> str:
             + "\n".join(lines) + "\n}\n")
 
 
-def translation_unit(channels, ncf) -> str:
+def translation_unit(channels, ncf, filt=()) -> str:
     """The whole C source of the pass for this structure: the sizes, the loop
     (csrc/fdpass.c with csrc/vec.h) with the generated model (:func:`generated_source`) in
     place of its ``#include "physics.h"``."""
     src = _SOURCE.replace('#include "physics.h"\n', generated_source(channels), 1)
-    return _header(channels, ncf) + src
+    return _header(channels, ncf, filt) + src
 
 
-def _key(channels, ncf) -> str:
+def _key(channels, ncf, filt) -> str:
     """What the object is made from, without building the generated part: the structure,
     the code that generates it, and the loop's text."""
     from ..model import equations, linear, spectra
@@ -217,7 +219,7 @@ def _key(channels, ncf) -> str:
     loop = hashlib.sha256(_SOURCE.encode()).hexdigest()[:24]
     gen = code_version(physics_function, generated_source, spectra.frf_sx, equations.matrices,
                        linear.state_space)
-    return f"{_header(channels, ncf)}|{gen}|{loop}"
+    return f"{_header(channels, ncf, filt)}|{gen}|{loop}"
 
 
 def _entry(lib, ny, ncf):
@@ -228,7 +230,7 @@ def _entry(lib, ny, ncf):
     return cf, lib, ny, 7 + 2 * sum(ncf)
 
 
-def bin_pass(channels, ac_flags, deg, K):
+def bin_pass(channels, ac_flags, deg, K, filt=()):
     """The compiled loop for this structure and ``K`` bins, or ``None``.
 
     ``None`` without a working C compiler (or with ``QCAR_ID_NO_COMPILE``): the caller
@@ -244,6 +246,9 @@ def bin_pass(channels, ac_flags, deg, K):
         Degree of the transient polynomial (< 0: none, Welch-averaged spectra).
     K : int
         Bins (rows of the table).
+    filt : sequence of bool, optional
+        Per channel, its transient term goes through its ``H`` too (a channel filtered or
+        derived on import: :func:`~qcar_id.fit.freqdomain._bin_function`'s ``filt``).
 
     Returns
     -------
@@ -252,12 +257,14 @@ def bin_pass(channels, ac_flags, deg, K):
     if no_compile():
         return None
     ncf = [n_coefficients(deg, a) for a in ac_flags]
-    key = (tuple(channels), tuple(ncf))
+    filt = tuple(bool(x) for x in filt) if any(filt) and deg >= 0 else ()
+    key = (tuple(channels), tuple(ncf), filt)
     if key not in _FUNCS:
-        name = "qcar_fd_pass_" + "_".join(channels) + "_" + "_".join(map(str, ncf))
+        name = ("qcar_fd_pass_" + "_".join(channels) + "_" + "_".join(map(str, ncf))
+                + ("_f" + "".join("1" if x else "0" for x in filt) if filt else ""))
         try:
-            lib = compiled_c(name, lambda: translation_unit(channels, ncf), native=True,
-                             key=_key(channels, ncf))
+            lib = compiled_c(name, lambda: translation_unit(channels, ncf, filt), native=True,
+                             key=_key(channels, ncf, filt))
         except ValueError:  # generated code the vector form does not take: the CasADi function
             lib = None
         _FUNCS[key] = None if lib is None else _entry(lib, len(channels), ncf)

@@ -167,8 +167,7 @@ def bin_evaluator(channels, ac_flags, deg, K, filt=()):
     if got is None:
         from ._fdpass import bin_pass
 
-        # a filtered transient term: the CasADi bin function (the C loop has none)
-        bp = None if filt else bin_pass(channels, ac_flags, deg, K)
+        bp = bin_pass(channels, ac_flags, deg, K, filt)
         got = (bp, "compiled") if bp is not None else _rj_function(channels, ac_flags, deg, K, filt)
         _EV_CACHE[key] = got
     return got

@@ -5,7 +5,8 @@
    writes, for each of the QY channels and then for the denominator den = Delta / Delta(0),
    BLK vectors: the derivatives in the seven log-scaled parameters of the real part (7 and a
    zero), of the imaginary part (7 and a zero), the value (re, im).
-   NCF[c] complex transient coefficients a channel; NV = 7 + 2 sum NCF variables.  Row of the
+   NCF[c] complex transient coefficients a channel (FILT[c]: its transient term goes through
+   the channel's H, a channel filtered or derived on import); NV = 7 + 2 sum NCF variables.  Row of the
    bin table (ND numbers): omega, sigma, 4 input spectra (re, im), per channel Y (re, im),
    H (re, im), 1/omega_c, weight.  acc: cost, g (NV), H (NV x NV, upper triangle, row-major).
    res: per bin and channel, re and im.
@@ -121,7 +122,8 @@ int qcar_fd_pass(int64_t K, const double *V, const double *pref, const double *t
             if (NCF[c] > 0) {
                 cx poly = mk(0, 0), sp = mk(1, 0);  /* sum c_m (j sigma)^m */
                 const double level = 1.0 / wgt;
-                const cx iDL = scl(dvd(mk(1.0, 0.0), mul(den, mk(1.0, om * inv_wc))), level);
+                cx iDL = scl(dvd(mk(1.0, 0.0), mul(den, mk(1.0, om * inv_wc))), level);
+                if (FILT[c]) iDL = mul(iDL, Hc);  /* the channel's leakage through its H too */
                 for (m = 0; m < NCF[c]; ++m) {
                     const double cr = V[q0[c] + 2 * m], ci = V[q0[c] + 2 * m + 1];
                     poly = mk(poly.re + (cr * sp.re - ci * sp.im), poly.im + (cr * sp.im + ci * sp.re));
