@@ -209,6 +209,25 @@ def test_the_bin_pass_loads_from_the_cache_without_generating_its_model(tmp_path
     assert got is not None and not built
 
 
+def test_the_bin_pass_key_follows_the_model_definition_and_the_loop(monkeypatch):
+    # an edit of the one definition (equations.py), of the spectra, or of the loop's C gives
+    # another object: the generated model is never stale
+    from qcar_id.fit import _fdpass
+    from qcar_id.model import equations, spectra
+
+    args = (("a_s", "a_u"), [5, 5], ())
+    k0 = _fdpass._key(*args)
+    assert _fdpass._key(("a_s", "a_u"), [5, 5], (True, False)) != k0
+    for mod in (equations, spectra):
+        with monkeypatch.context() as m:
+            m.setitem(_compile._SOURCES, mod.__file__, "an edited file")
+            assert _fdpass._key(*args) != k0, mod.__name__
+    with monkeypatch.context() as m:
+        m.setattr(_fdpass, "_SOURCE", _fdpass._SOURCE + "\n")
+        assert _fdpass._key(*args) != k0
+    assert _fdpass._key(*args) == k0
+
+
 def test_a_failed_marker_of_another_compiler_does_not_block_this_one(tmp_path, monkeypatch):
     if _compile._compiler() is None:
         pytest.skip("no C compiler")
