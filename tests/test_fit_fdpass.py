@@ -238,6 +238,18 @@ def test_the_generated_model_is_the_definitions_at_one_bin():
         assert out[i, 7] == 0.0 and out[i, 15] == 0.0
 
 
+def test_every_channel_set_generates_in_the_vector_form():
+    # no set of fitted channels falls back to the CasADi function for a statement form the
+    # vector rewrite does not know
+    from itertools import combinations
+
+    names = ("a_s", "a_u", "x_s", "x_u", "F_t")
+    for n in range(1, 6):
+        for channels in combinations(names, n):
+            src = _fdpass.generated_source(channels)
+            assert src.count("res[0][") == _fdpass.BLOCK * (n + 1)
+
+
 def test_a_generated_statement_of_another_form_is_refused(monkeypatch):
     # an operation the vector form does not have (exp of a vector) is not compiled silently
     import casadi as ca
