@@ -56,8 +56,9 @@ from ._compile import c_source, code_version, compiled_c, no_compile
 
 __all__ = ["BLOCK", "bin_pass", "generated_source", "physics_function", "translation_unit"]
 
-#: the C translation unit (qcar_id/fit/csrc/fdpass.c, package data) without the sizes'
-#: ``#define``s that precede it
+#: the loop (qcar_id/fit/csrc/fdpass.c with csrc/vec.h, package data): the translation unit
+#: without the sizes' ``#define``s that precede it and the generated model that goes in place
+#: of its ``#include "physics.h"`` (:func:`translation_unit`)
 _SOURCE = c_source("fdpass.c")
 
 _FUNCS: dict[tuple, object] = {}
