@@ -51,7 +51,9 @@ from pathlib import Path
 from qcar_id.fit import _compile, _fdpass
 KIND = {"a_s": 0, "a_u": 1, "x_s": 2, "x_u": 3, "F_t": 4}
 HAND = (Path("benchmarks") / "fdpass_hand.c").read_text()
-def hand_bin_pass(channels, ac_flags, deg, K):
+def hand_bin_pass(channels, ac_flags, deg, K, filt=()):
+    if any(filt) and deg >= 0:  # the hand C had no filtered transient term: CasADi then
+        return None
     ncf = [_fdpass.n_coefficients(deg, a) for a in ac_flags]
     kinds = ", ".join(str(KIND[c]) for c in channels)
     src = (_fdpass._header(channels, ncf)
