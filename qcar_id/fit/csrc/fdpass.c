@@ -6,10 +6,10 @@
    BLK vectors: the derivatives in the seven log-scaled parameters of the real part (7 and a
    zero), of the imaginary part (7 and a zero), the value (re, im).
    NCF[c] complex transient coefficients a channel (FILT[c]: its transient term goes through
-   the channel's H, a channel filtered or derived on import); NV = 7 + 2 sum NCF variables.  Row of the
-   bin table (ND numbers): omega, sigma, 4 input spectra (re, im), per channel Y (re, im),
-   H (re, im), 1/omega_c, weight.  acc: cost, g (NV), H (NV x NV, upper triangle, row-major).
-   res: per bin and channel, re and im.
+   the channel's H, a channel filtered or derived on import); NV = 7 + 2 sum NCF variables.
+   Row of the bin table (ND numbers): omega, sigma, 4 input spectra (re, im), per channel
+   Y (re, im), H (re, im), 1/omega_c, weight.  acc: cost, g (NV), H (NV x NV, upper
+   triangle, row-major).  res: per bin and channel, re and im.
    The seven parameters' columns are lanes of vectors (vec.h); a channel's row of J (and of
    g, and the parameters' rows of J'J) continues with its transient coefficients, lane m of
    two more vectors.  Each lane is one column and gets its terms in a fixed order: no sum is
