@@ -22,7 +22,13 @@ from ..estimator.openloop import EstimatorSettings
 from ..estimator.registry import check_estimator
 from ..params import QuarterCarParams
 from .plot import plot_estimates
-from .scoring import EstimateResult, check_steady_state, evaluate_record, series_units
+from .scoring import (
+    EstimateResult,
+    check_steady_state,
+    estimate_chain,
+    evaluate_record,
+    series_units,
+)
 from .tune import TuneResult, tune_record
 
 __all__ = ["EvaluateRun", "check_evaluate_options", "evaluate_outputs", "evaluate_records",
@@ -261,18 +267,35 @@ def evaluate_records(
     RecordError
         A record that cannot be scored as asked (exit 3).
     """
-    from ..estimator.extended import structure_notes
+    p, structure, settings = _checked_model(
+        params, settings, estimator=estimator, tune=tune, compare=compare, smooth=smooth,
+        static_load_n=static_load_n, kalman_options=kalman_options, road_from=road_record)
+    return _evaluate(record, p, structure, estimator=estimator, settings=settings,
+                     kalman_options=kalman_options, road_record=road_record, tune=tune,
+                     compare=compare, smooth=smooth, skip_s=skip_s, steady_state=steady_state,
+                     static_load_n=static_load_n, progress=progress, on_checks=on_checks)
+
+
+def _checked_model(params, settings, **options):
+    """The option checks (:func:`check_evaluate_options`, ``options`` as it takes them), the
+    car and its structure (:func:`qcar_id.structure.load_model`) and the open-loop settings:
+    the one preamble of :func:`evaluate_records` and :func:`run_evaluate`."""
     from ..structure import load_model
 
-    check_evaluate_options(estimator=estimator, tune=tune, compare=compare, smooth=smooth,
-                           static_load_n=static_load_n, kalman_options=kalman_options,
-                           road_from=road_record)
+    check_evaluate_options(**options)
+    p, structure = load_model(params)
+    return p, structure, (settings if settings is not None else EstimatorSettings())
+
+
+def _evaluate(rec, p, structure, *, estimator, settings, kalman_options, road_record, tune,
+              compare, smooth, skip_s, steady_state, static_load_n, progress, on_checks
+              ) -> EvaluateRun:
+    """:func:`evaluate_records` on options already checked by :func:`_checked_model`."""
+    from ..estimator.extended import structure_notes
+
     kalman = compare or estimator == "kalman"
     kopts = dict(kalman_options or {})
     road_fit = kalman and kopts.get("road") == "fit"
-    settings = settings if settings is not None else EstimatorSettings()
-    p, structure = load_model(params)
-    rec = record
     model = None
     if not structure.is_linear:  # never silently the linear part of a fitted structure
         lagged = bool((kalman_options or {}).get("lag_s"))
@@ -431,17 +454,12 @@ def run_evaluate(
         A record that cannot be scored as asked (exit 3).
     """
     from ..records import read_record
-    from ..structure import load_model
 
-    check_evaluate_options(estimator=estimator, tune=tune, compare=compare, smooth=smooth,
-                           static_load_n=static_load_n, kalman_options=kalman_options,
-                           road_from=road_from)
+    p, structure, settings = _checked_model(
+        params, settings, estimator=estimator, tune=tune, compare=compare, smooth=smooth,
+        static_load_n=static_load_n, kalman_options=kalman_options, road_from=road_from)
     kalman = compare or estimator == "kalman"
-    kopts = dict(kalman_options or {})
-    road_fit = kalman and kopts.get("road") == "fit"
     csv_path, plots = evaluate_outputs(csv, plot, compare=compare, smooth=smooth, force=force)
-    settings = settings if settings is not None else EstimatorSettings()
-    p, structure = load_model(params)
     streamable = (estimator == "open-loop" and not (tune or compare or kalman or plots)
                   and structure.is_linear and steady_state is not True)
     if stream and not streamable:
@@ -453,16 +471,24 @@ def run_evaluate(
         from .streamed import STREAM_ABOVE_S
 
         lrec = open_record(data, group)
-        if (stream or lrec.duration_s > STREAM_ABOVE_S) and not check_steady_state(lrec, None):
+        chained = estimate_chain(lrec)
+        if stream and chained:
+            raise UsageError.naming(
+                f"{lrec.label}: {{stream}} cannot put the estimates through the import's "
+                "zero-phase operations (" + "; ".join(f"{k}: {c.describe()}" for k, c in
+                                                      chained.items())
+                + ") in chunks; evaluate it whole", "stream")
+        if ((stream or lrec.duration_s > STREAM_ABOVE_S) and not chained
+                and not check_steady_state(lrec, None)):
             return _run_streamed(lrec, p, settings, skip_s=skip_s, static_load_n=static_load_n,
                                  csv=csv_path, force=force, on_checks=on_checks)
     rec = read_record(data, group)
+    road_fit = kalman and dict(kalman_options or {}).get("road") == "fit"
     road_rec = (read_record(road_from) if road_from is not None else None) if road_fit else None
-    run = evaluate_records(rec, (p, structure), estimator=estimator, settings=settings,
-                           kalman_options=kalman_options, road_record=road_rec, tune=tune,
-                           compare=compare, smooth=smooth, skip_s=skip_s,
-                           steady_state=steady_state, static_load_n=static_load_n,
-                           progress=progress, on_checks=on_checks)
+    run = _evaluate(rec, p, structure, estimator=estimator, settings=settings,
+                    kalman_options=kalman_options, road_record=road_rec, tune=tune,
+                    compare=compare, smooth=smooth, skip_s=skip_s, steady_state=steady_state,
+                    static_load_n=static_load_n, progress=progress, on_checks=on_checks)
     kind, result, model, findings = run.kind, run.result, run.model, run.checks
     if compare:
         figures = {n: (result.results[n], result.liftoff[n], out) for n, out in plots.items()}

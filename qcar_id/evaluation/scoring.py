@@ -15,6 +15,17 @@ start-up transient of ``skip_s`` seconds:
 * ``F_d`` against the measured ``F_d`` when the channel is present and not
   identically zero.
 
+A measured channel that ``qcar-id import`` low-passed or derived (channel attributes
+``lowpass_hz``, ``derived_from``, ``derivative_order``) is compared with the estimate put
+through the same operations (:func:`estimate_chain`, applied by
+:meth:`qcar_id.chain.MeasurementChain.apply`, the import's own filter and stencil): a
+``w_dot`` derived from the encoder's ``w`` and low-passed at 12 Hz is compared with the
+estimated ``w`` low-passed at 12 Hz and differentiated, so Eq. 5.1 scores the estimator and
+not the import.  A ``w_dot`` reference formed from a low-passed ``w`` (no ``w_dot`` channel)
+is compared with the ``w_dot`` estimate low-passed the same way.  The estimators' inputs
+``a_s``, ``a_u`` stay as measured.  Each such operation is a note and the result's ``chain``
+entry.
+
 A measured channel with zero power after the skip cannot be scored (Eq. 5.1
 divides by its power) and is listed in the notes.  Scores are Eq. 5.1 (dB),
 Eq. 5.2 (percent, ``100 * 10**(dB/20)``) and MATLAB-style fit percent
@@ -48,6 +59,7 @@ __all__ = [
     "check_steady_state",
     "default_skip_s",
     "divergence_warnings",
+    "estimate_chain",
     "evaluate_record",
     "series_units",
 ]
@@ -389,6 +401,95 @@ def _references(record: Record, notes: list[str]) -> dict[str, np.ndarray]:
     return ref
 
 
+#: Estimates a measured channel may be derived from on import (``w_dot`` from ``w``).
+_DERIVABLE = {"w_dot": ("w",)}
+
+
+def estimate_chain(record, names=SCORED) -> dict:
+    """Per estimate in ``names``, the operations its measured reference went through on import.
+
+    Parameters
+    ----------
+    record : Record or LazyRecord
+        Reads ``channel_attrs`` (``lowpass_hz``, ``lowpass_method``, ``lowpass_order``,
+        ``derived_from``, ``derivative_order``, as ``qcar-id import`` writes them).
+    names : sequence of str
+        The estimates scored (default :data:`~qcar_id.estimator.base.SCORED`).
+
+    Returns
+    -------
+    dict of str to qcar_id.chain.ChannelChain
+        Only the estimates whose reference was low-passed or derived: ``source`` is the
+        estimate the operations start from (``"w"`` for a ``w_dot`` derived from ``w``).  A
+        ``w_dot`` reference formed from a low-passed ``w`` (no ``w_dot`` channel) carries
+        ``w``'s low-pass.
+
+    Raises
+    ------
+    RecordError
+        A low-pass the record does not describe (an unknown ``lowpass_method`` or
+        ``lowpass_order``), a derivative of a channel that is not estimated or of an order
+        other than 1 (exit 3).
+    """
+    from ..chain import ChannelChain
+    from ..errors import RecordError
+    from ..importers.filters import LOWPASS_METHOD, LOWPASS_ORDER
+
+    def attrs(c):
+        return dict(record.channel_attrs.get(c, {})) if c in record else {}
+
+    def lowpass_of(c, a):
+        hz = a.get("lowpass_hz")
+        if hz is None:
+            return None
+        method, order = a.get("lowpass_method"), a.get("lowpass_order")
+        if method != LOWPASS_METHOD or order != LOWPASS_ORDER:
+            raise RecordError(
+                f"{record.label}: channel {c} was low-pass filtered at {hz:g} Hz by a filter the "
+                f"record does not describe (lowpass_method {method!r}, lowpass_order {order!r}; "
+                f"qcar-id import writes {LOWPASS_METHOD!r}, order {LOWPASS_ORDER}): the "
+                "evaluation cannot put the estimate through the same filter; re-import it "
+                "without lowpass_hz")
+        return float(hz)
+
+    out = {}
+    for k in names:
+        if k in record:
+            a = attrs(k)
+            src, order = k, 0
+            if "derived_from" in a:
+                src, order = a["derived_from"], a.get("derivative_order")
+                if src not in _DERIVABLE.get(k, ()) or order != 1:
+                    raise RecordError(
+                        f"{record.label}: channel {k} was derived on import from {src!r} "
+                        f"(derivative_order {order!r}); the evaluation can repeat a first "
+                        f"derivative of {' or '.join(_DERIVABLE.get(k, ())) or 'no estimate'} "
+                        f"only for {k}")
+            hz = lowpass_of(k, a)
+        elif k == "w_dot" and "w" in record:  # the spline slope of a (filtered) w
+            src, order, hz = k, 0, lowpass_of("w", attrs("w"))
+        else:
+            continue
+        cc = ChannelChain(k, src, hz, int(order or 0))
+        if not cc.is_identity:
+            out[k] = cc
+    return out
+
+
+def _through_chain(cc, x: np.ndarray, fs: float, label: str) -> np.ndarray:
+    """``x`` (the estimate ``cc.source``) through the operations of ``cc``."""
+    from ..chain import MeasurementChain
+
+    y, _, _ = MeasurementChain(float(fs), (cc,), label=label).apply(np.asarray(x, float)[:, None])
+    return y[:, 0]
+
+
+def _chain_note(cc) -> str:
+    did = " and ".join(w for w, on in (("derived", cc.derivative_order),
+                                       ("low-passed", cc.lowpass_hz is not None)) if on)
+    return f"{cc.channel}: the estimate {did} as the record's {cc.channel} was ({cc.describe()})"
+
+
 #: Estimates whose error above their signal is called a divergence (an ``F_d`` estimate often
 #: is, by its nature: the force balance leaves it the residual of every model error).
 DIVERGES_ABOVE = ("w", "w_dot", "F_t")
@@ -474,6 +575,7 @@ def evaluate_record(
     estimator: str | Any = "open-loop",
     steady_state: bool | None = None,
     static_load_n: float | None = None,
+    chain: bool = True,
 ) -> EstimateResult:
     """Run an estimator on a record and score every estimate the record can score.
 
@@ -502,6 +604,10 @@ def evaluate_record(
     static_load_n : float, optional
         Static wheel load for the tire lift-off flags, N (default
         ``(m_s + m_u) g``, :func:`qcar_id.liftoff.static_load`).
+    chain : bool
+        Put each estimate through the operations its measured reference went through on
+        import (:func:`estimate_chain`) before it is scored; ``False``: compare the raw
+        estimate (a study of what the chain changes).
 
     Returns
     -------
@@ -554,6 +660,8 @@ def evaluate_record(
                          f"start-up transient (the default skip is {DEFAULT_SKIP_S:g} s); "
                          "the scores are pessimistic: give --skip or a longer record")
     ref = _references(record, notes)
+    chains = estimate_chain(record) if chain else {}
+    applied: dict[str, dict[str, Any]] = {}
     compared: dict[str, np.ndarray] = {}
     measured: dict[str, np.ndarray] = {}
     metrics: dict[str, dict[str, float]] = {}
@@ -579,6 +687,22 @@ def evaluate_record(
             # filter the whole (warm-up included) series so the load-cell filter is settled too
             e = signal.sosfilt(sos, np.asarray(full[k], dtype=float))[-record.n:]
             notes.append(f"F_t estimate high-passed at {fc:g} Hz like the AC-coupled load cells")
+        cc = chains.get(k)
+        if cc is not None and cc.source != k and cc.source not in out:
+            # the source is not estimated: its derivative is this estimate, filter that
+            from dataclasses import replace
+
+            notes.append(f"{k}: derived from {cc.source} on import, which the estimator does not "
+                         f"estimate; the {k} estimate itself is compared")
+            cc = replace(cc, source=k, derivative_order=0)
+            cc = None if cc.is_identity else cc
+        if cc is not None:
+            # after the sensor (the AC coupling above), the import's own operations
+            x = e if cc.source == k else np.asarray(out[cc.source], dtype=float)
+            e = _through_chain(cc, x, fs, record.label)
+            notes.append(_chain_note(cc))
+            applied[k] = {"source": cc.source, "lowpass_hz": cc.lowpass_hz,
+                          "derivative_order": cc.derivative_order, "operations": cc.describe()}
         compared[k] = e
         measured[k] = m
         metrics[k] = score(e, m, fs=fs, skip_s=skip_s)
@@ -601,4 +725,5 @@ def evaluate_record(
         estimator=getattr(est, "name", type(est).__name__), settings=est.settings_dict(),
         description=est.describe(), skip_s=float(skip_s), params=params.to_dict(),
         notes=tuple(notes), liftoff=lo, unscored=unscored, warnings=tuple(warnings),
+        extra={"chain": applied} if applied else {},
     )
