@@ -31,7 +31,9 @@ from .params import QuarterCarParams
 from .records import Record
 
 __all__ = [
+    "ImportChain",
     "SensorSettings",
+    "apply_import_chain",
     "apply_sensors",
     "frequency_grid",
     "random_record",
@@ -187,6 +189,189 @@ def _make_record(sim, p, fs, sensors, rng_s, gen: dict, name="/", extra_attrs=No
 
 
 @dataclass(frozen=True)
+class ImportChain(Settings):
+    """What ``qcar-id import`` would have done to a simulated record's channels.
+
+    The operations of :func:`qcar_id.importers.build.import_record` on the whole record:
+    a derived channel is its source low-passed at the derived channel's corner, then
+    differentiated (the import's five-point stencil, order from the units); any other
+    channel in :attr:`lowpass_hz` is low-passed (the import's zero-phase Butterworth).  The
+    channels get the attributes the import writes (``lowpass_hz``, ``lowpass_order``,
+    ``lowpass_method``, ``derived_from``, ``derivative_order``), so ``fit``, ``validate`` and
+    ``evaluate`` read the chain back (:meth:`qcar_id.chain.MeasurementChain.from_record`).
+    """
+
+    lowpass_hz: tuple[tuple[str, float], ...] = ()
+    """``(channel, corner)`` pairs, Hz: the import's low-pass of each channel."""
+    derive: tuple[tuple[str, str], ...] = ()
+    """``(channel, source)`` pairs: ``w_dot`` from ``w``, ``a_s`` from ``x_s``, ``a_u`` from
+    ``x_u`` (a second derivative needs a low-pass)."""
+
+    def __post_init__(self) -> None:
+        lp = dict(self.lowpass_hz)
+        for c, hz in lp.items():
+            if c not in _CHAIN_CHANNELS:
+                raise UsageError(f"lowpass {c}: not a simulated channel (known: "
+                                 f"{', '.join(_CHAIN_CHANNELS)})")
+            if not (isinstance(hz, (int, float)) and np.isfinite(hz) and hz > 0):
+                raise UsageError(f"lowpass {c}: the corner must be > 0 Hz, got {hz!r}")
+        for c, src in self.derive:
+            if (c, src) not in _DERIVATIONS:
+                raise UsageError(f"derive {c}={src}: the simulation can derive "
+                                 + ", ".join(f"{a} from {b}" for a, b in _DERIVATIONS) + " only")
+            if _DERIVATIONS[(c, src)] == 2 and c not in lp:
+                raise UsageError(f"derive {c}={src}: a second derivative needs a low-pass of "
+                                 f"{c} (it amplifies noise by f^2), as qcar-id import does")
+        object.__setattr__(self, "lowpass_hz", tuple((c, float(h)) for c, h in self.lowpass_hz))
+        object.__setattr__(self, "derive", tuple((c, s) for c, s in self.derive))
+
+    @property
+    def active(self) -> bool:
+        return bool(self.lowpass_hz or self.derive)
+
+    @property
+    def positions(self) -> bool:
+        """Whether a derivation needs the positions ``x_s``, ``x_u`` recorded."""
+        return any(src in _POSITION_CHANNELS for _, src in self.derive)
+
+    def merged(self, other: ImportChain) -> ImportChain:
+        """This chain with ``other``'s entries in place of its own, channel by channel."""
+        return ImportChain(tuple({**dict(self.lowpass_hz), **dict(other.lowpass_hz)}.items()),
+                           tuple({**dict(self.derive), **dict(other.derive)}.items()))
+
+    @classmethod
+    def like(cls, record: Record) -> tuple[ImportChain, float | None, list[str]]:
+        """The chain of a measured record, as its channel attributes declare it.
+
+        Parameters
+        ----------
+        record : Record
+            A record written by ``qcar-id import`` (attributes ``lowpass_hz``,
+            ``lowpass_method``, ``lowpass_order``, ``derived_from``, ``derivative_order``,
+            ``ac_coupling_hz``).
+
+        Returns
+        -------
+        chain : ImportChain
+        ft_ac_hz : float or None
+            The AC coupling of its ``F_t`` (Hz): the simulation's load-cell sensor.
+        notes : list of str
+            What was not copied (the AC coupling of another channel).
+
+        Raises
+        ------
+        RecordError
+            A low-pass the record does not describe (not the import's), a derivation the
+            simulation cannot repeat.
+        """
+        from .errors import RecordError
+        from .importers.filters import LOWPASS_METHOD, LOWPASS_ORDER
+
+        lp, der, notes, ac = [], [], [], None
+        for c in record.channels:
+            a = record.channel_attrs.get(c, {})
+            if a.get("lowpass_hz") is not None:
+                if (a.get("lowpass_method"), a.get("lowpass_order")) != (LOWPASS_METHOD,
+                                                                         LOWPASS_ORDER):
+                    raise RecordError(
+                        f"{record.label}: channel {c} was low-pass filtered at "
+                        f"{a['lowpass_hz']:g} Hz by a filter the record does not describe "
+                        f"(lowpass_method {a.get('lowpass_method')!r}, lowpass_order "
+                        f"{a.get('lowpass_order')!r}): the simulation cannot repeat it")
+                lp.append((c, float(a["lowpass_hz"])))
+            if "derived_from" in a:
+                src, k = a["derived_from"], a.get("derivative_order")
+                if _DERIVATIONS.get((c, src)) != k:
+                    raise RecordError(
+                        f"{record.label}: channel {c} was derived from {src!r} (derivative_order "
+                        f"{k!r}); the simulation can derive "
+                        + ", ".join(f"{x} from {y}" for x, y in _DERIVATIONS) + " only")
+                der.append((c, src))
+            if a.get("ac_coupling_hz") is not None:
+                if c == "F_t":
+                    ac = float(a["ac_coupling_hz"])
+                else:
+                    notes.append(f"{record.label}: {c} is AC-coupled at {a['ac_coupling_hz']:g} "
+                                 "Hz; the simulation AC-couples F_t only: not copied")
+        return cls(tuple(lp), tuple(der)), ac, notes
+
+    def describe(self) -> str:
+        """``"a_s = d^2/dt^2 x_s, low-pass 12 Hz; w_dot = d/dt w"``."""
+        lp, der = dict(self.lowpass_hz), dict(self.derive)
+        parts = []
+        for c in dict.fromkeys([*der, *lp]):
+            ops = []
+            if c in der:
+                k = _DERIVATIONS[(c, der[c])]
+                ops.append(f"d{'^2' if k == 2 else ''}/dt{'^2' if k == 2 else ''} {der[c]}")
+            if c in lp:
+                ops.append(f"low-pass {lp[c]:g} Hz")
+            parts.append(f"{c} = {', '.join(ops)}")
+        return "; ".join(parts) or "none"
+
+
+#: Channels :class:`ImportChain` may low-pass.
+_CHAIN_CHANNELS = _RECORD_CHANNELS + _POSITION_CHANNELS
+#: ``(channel, source)`` -> derivative order, the pairs the import derives (by units).
+_DERIVATIONS = {("w_dot", "w"): 1, ("a_s", "x_s"): 2, ("a_u", "x_u"): 2}
+
+
+def apply_import_chain(record: Record, chain: ImportChain) -> Record:
+    """``record`` with its channels put through ``chain``, as ``qcar-id import`` would.
+
+    Parameters
+    ----------
+    record : Record
+        A simulated record (SI units), with ``x_s``, ``x_u`` when a derivation needs them;
+        not modified.
+    chain : ImportChain
+        The operations.
+
+    Returns
+    -------
+    Record
+        New channels and the import's channel attributes (the others kept), and the record
+        attribute ``import_chain`` (the chain as JSON).
+
+    Raises
+    ------
+    RecordError
+        A source channel the record lacks, a record too short to filter.
+    """
+    from .errors import InputError, RecordError
+    from .importers.filters import LOWPASS_METHOD, LOWPASS_ORDER, derivative, lowpass
+
+    if not chain.active:
+        return record
+    fs = record.sample_rate_hz
+    lp, der = dict(chain.lowpass_hz), dict(chain.derive)
+    chans = dict(record.channels)
+    attrs = {c: dict(a) for c, a in record.channel_attrs.items()}
+    for c in dict.fromkeys([*der, *lp]):
+        src = der.get(c, c)
+        if src not in record:
+            raise RecordError(f"{record.label}: {c} is derived from {src}, which the record "
+                              "does not hold (record the positions)")
+        where = f"{record.label}: channel {c}: "
+        try:
+            x = record[src] if c not in lp else lowpass(record[src], lp[c], fs=fs, where=where)
+            if c in der:
+                x = derivative(x, _DERIVATIONS[(c, src)], fs=fs)
+        except InputError as e:
+            raise RecordError(str(e)) from None
+        a = attrs.setdefault(c, {})
+        if c in der:
+            a.update(derived_from=src, derivative_order=_DERIVATIONS[(c, src)])
+        if c in lp:
+            a.update(lowpass_hz=lp[c], lowpass_order=LOWPASS_ORDER, lowpass_method=LOWPASS_METHOD)
+        chans[c] = x
+    rattrs = {**record.attrs, "import_chain": json.dumps(chain.to_dict())}
+    from dataclasses import replace
+
+    return replace(record, channels=chans, attrs=rattrs, channel_attrs=attrs)
+
+
+@dataclass(frozen=True)
 class RandomSettings(Settings):
     """Settings of the thesis's random excitation (sec. 4.4)."""
 
@@ -276,7 +461,8 @@ def _random_setup(s: RandomSettings):
 
 def road_record(p: QuarterCarParams, *, road_class: str = "C", speed_m_s: float = 20.0,
                 duration_s: float = 60.0, fs: float = 1000.0, oversample: int = 10,
-                seed: int = 0, sensors: SensorSettings = SensorSettings(), structure=None) -> Record:
+                seed: int = 0, sensors: SensorSettings = SensorSettings(), structure=None,
+                positions: bool = False) -> Record:
     """A record driven by an ISO 8608 road of class A-H at a speed, simulated exactly from rest.
 
     Parameters
@@ -299,6 +485,8 @@ def road_record(p: QuarterCarParams, *, road_class: str = "C", speed_m_s: float 
         Sensor effects (default: none).
     structure : ModelStructure, optional
         Extensions of the car, as in :func:`random_record`.
+    positions : bool
+        Also record ``x_s``, ``x_u`` (m), as in :func:`random_record`.
 
     Returns
     -------
@@ -320,12 +508,13 @@ def road_record(p: QuarterCarParams, *, road_class: str = "C", speed_m_s: float 
                           oversample=oversample, rng=rng_x, noise_scale=(g / np.sqrt(2 * dto), 1.0))
     gen = {"kind": "road", "road_class": road_class.upper(), "speed_m_s": speed_m_s,
            "duration_s": duration_s, "fs": fs, "oversample": oversample, "seed": seed}
-    return _make_record(sim, p, fs, sensors, rng_s, gen, structure=structure)
+    return _make_record(sim, p, fs, sensors, rng_s, gen, structure=structure, positions=positions)
 
 
 def sweep_records(p: QuarterCarParams, *, freqs_hz=thesis.SWEEP_FREQS_HZ, amplitude_m: float = thesis.SWEEP_AMPLITUDE_M,
                   fs: float = 1000.0, settle_s: float = 2.0, dwell_s: float = 3.0, seed: int = 0,
-                  sensors: SensorSettings = SensorSettings(), structure=None) -> list[Record]:
+                  sensors: SensorSettings = SensorSettings(), structure=None,
+                  positions: bool = False) -> list[Record]:
     """Sine dwells (default +-2 mm, 3 to 19 Hz in 1 Hz steps), one record each.
 
     Each dwell is simulated exactly from rest; the settling time (rounded up
@@ -358,6 +547,8 @@ def sweep_records(p: QuarterCarParams, *, freqs_hz=thesis.SWEEP_FREQS_HZ, amplit
         generated as for the linear car, its response (settling included, from rest)
         by :func:`qcar_id.extended.simulate_extended` (RK4); stored as attribute
         ``model``.  ``None`` or no extensions: the exact linear simulation.
+    positions : bool
+        Also record ``x_s``, ``x_u`` (m), as in :func:`random_record`.
 
     Returns
     -------
@@ -403,7 +594,7 @@ def sweep_records(p: QuarterCarParams, *, freqs_hz=thesis.SWEEP_FREQS_HZ, amplit
         rec = _make_record(sim, p, fs, sensors, rng_s, gen, name=name,
                            extra_attrs={"frequency_hz": f, "cycles": sim["cycles"],
                                         "settle_s": float(sim["settle_s_used"])},
-                           structure=structure)
+                           structure=structure, positions=positions)
         out.append(rec.slice(int(sim["n_settle"])))
     return out
 

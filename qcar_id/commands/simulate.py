@@ -11,7 +11,7 @@ app = typer.Typer(help="Simulate synthetic records (exact simulation, seeded).",
 
 _PARAMS = typer.Option("thesis", "--params", help="Parameter preset or JSON file of the car (with \"model\": the extended car, docs/extensions.md).")
 _SEED = typer.Option(0, "--seed", help="Seed of excitation and sensor noise.")
-_FS = typer.Option(1000.0, "--fs", help="Sample rate, Hz.")
+_FS = typer.Option(None, "--fs", help="Sample rate, Hz (default 1000, or the --like record's).")
 _NOISE = typer.Option(0.0, "--noise", help="Sensor white noise, fraction of channel RMS (0.01 = 1 %).")
 _NOISE_CH = typer.Option("a_s,a_u", "--noise-channels", help="Comma-separated channels that get the noise.")
 _BIAS_S = typer.Option(0.0, "--bias-a-s", help="Accelerometer bias on a_s, m/s^2.")
@@ -20,6 +20,65 @@ _FT_AC = typer.Option(None, "--ft-ac-hz", help="AC coupling of F_t: first-order 
 _ADC = typer.Option(None, "--adc-bits", help="ADC quantisation of the accelerometers, bits.")
 _ADC_FS = typer.Option(5.0, "--adc-full-scale-g", help="ADC full scale, +- g.")
 _FORCE = typer.Option(False, "--force", help="Replace OUT if it exists.")
+_LIKE = typer.Option(None, "--like", help="A measured record file (qcar-id import): repeat its "
+                     "channels' low-pass, derivations and F_t AC coupling, and its sample rate.")
+_LOWPASS = typer.Option(None, "--lowpass", help="CHANNEL=HZ: the import's zero-phase low-pass "
+                        "of a channel (repeatable).")
+_DERIVE = typer.Option(None, "--derive", help="CHANNEL=FROM: the channel derived as the import "
+                       "does (w_dot=w, a_s=x_s, a_u=x_u; repeatable).")
+
+
+def _pairs(values, option: str, number: bool):
+    from ..errors import UsageError
+
+    out = []
+    for v in values or ():
+        ch, sep, val = v.partition("=")
+        if not sep or not ch.strip() or not val.strip():
+            raise UsageError(f"{option} {v!r}: give CHANNEL=" + ("HZ" if number else "FROM"))
+        if number:
+            try:
+                val = float(val)
+            except ValueError:
+                raise UsageError(f"{option} {v}: not a number") from None
+        out.append((ch.strip(), val if number else val.strip()))
+    return tuple(out)
+
+
+def _chain(like, lowpass, derive, fs, ft_ac_hz):
+    """The import chain of ``--like``/``--lowpass``/``--derive`` (the explicit ones on top),
+    the sample rate (``--fs``, else the ``--like`` record's, else 1000 Hz) and the F_t AC
+    coupling (``--ft-ac-hz``, else the ``--like`` record's)."""
+    from ..simulate import ImportChain
+    from ._common import note
+
+    chain = ImportChain(_pairs(lowpass, "--lowpass", True), _pairs(derive, "--derive", False))
+    if like is not None:
+        from ..records import read_record
+
+        rec = read_record(like)
+        base, ac, notes = ImportChain.like(rec)
+        for text in notes:
+            note(text)
+        chain = base.merged(chain)
+        fs = rec.sample_rate_hz if fs is None else fs
+        ft_ac_hz = ac if ft_ac_hz is None else ft_ac_hz
+    return chain, (1000.0 if fs is None else fs), ft_ac_hz
+
+
+def _write(ctx, out, recs, chain, force) -> None:
+    """Put ``recs`` through ``chain``, write them, say so."""
+    from ..records import write_records
+    from ..simulate import apply_import_chain
+    from ._common import command_line, note
+
+    many = isinstance(recs, list)
+    recs = [apply_import_chain(r, chain) for r in (recs if many else [recs])]
+    write_records(out, recs if many else recs[0], force=force,
+                  root_attrs={"command": command_line(ctx)})
+    _done(out, recs)
+    if chain.active:
+        note(f"channels as qcar-id import would write them: {chain.describe()}")
 
 
 def _sensors(noise, noise_channels, bias_a_s, bias_a_u, ft_ac_hz, adc_bits, adc_fs_g):
@@ -70,16 +129,17 @@ def random_cmd(
     oversample: int = typer.Option(10, "--oversample", help="Noise held over 1/(fs*oversample) s."),
     noise: float = _NOISE, noise_channels: str = _NOISE_CH, bias_a_s: float = _BIAS_S,
     bias_a_u: float = _BIAS_U, ft_ac_hz: float = _FT_AC, adc_bits: int = _ADC,
-    adc_full_scale_g: float = _ADC_FS, force: bool = _FORCE,
+    adc_full_scale_g: float = _ADC_FS, like: Path = _LIKE, lowpass: list[str] = _LOWPASS,
+    derive: list[str] = _DERIVE, force: bool = _FORCE,
 ) -> None:
     """Random road input (and optional F_d), thesis sec. 4.4, simulated exactly from rest."""
     from .._io import check_output
-    from ..records import write_records
     from ..simulate import RandomSettings, random_record
     from ._common import command_line, parse_range
 
     lo, hi = parse_range(w_band, "--w-band")
     check_output(out, force=force)  # fail before simulating, not after
+    chain, fs, ft_ac_hz = _chain(like, lowpass, derive, fs, ft_ac_hz)
     _room_for(out, duration * fs)
     from ..structure import load_model
 
@@ -90,15 +150,15 @@ def random_cmd(
                        adc_full_scale_g)
     from ..simulate import LONG_SAMPLES, write_random_record
 
-    if structure.is_linear and duration * fs > LONG_SAMPLES:
+    if structure.is_linear and duration * fs > LONG_SAMPLES and not chain.active:
         # simulated and written chunk by chunk: memory bounded, the same record
+        # (the import's zero-phase filters need the whole record)
         n = write_random_record(out, p, settings, sensors, force=force,
                                 root_attrs={"command": command_line(ctx)})
         typer.echo(f"wrote {out}: 1 record(s), {n} samples")
         return
-    rec = random_record(p, settings, sensors, structure=structure)
-    write_records(out, rec, force=force, root_attrs={"command": command_line(ctx)})
-    _done(out, rec)
+    rec = random_record(p, settings, sensors, structure=structure, positions=chain.positions)
+    _write(ctx, out, rec, chain, force)
 
 
 @app.command("sweep")
@@ -114,14 +174,14 @@ def sweep_cmd(
     dwell: float = typer.Option(3.0, "--dwell", help="Kept dwell length, s (whole cycles)."),
     noise: float = _NOISE, noise_channels: str = _NOISE_CH, bias_a_s: float = _BIAS_S,
     bias_a_u: float = _BIAS_U, ft_ac_hz: float = _FT_AC, adc_bits: int = _ADC,
-    adc_full_scale_g: float = _ADC_FS, force: bool = _FORCE,
+    adc_full_scale_g: float = _ADC_FS, like: Path = _LIKE, lowpass: list[str] = _LOWPASS,
+    derive: list[str] = _DERIVE, force: bool = _FORCE,
 ) -> None:
     """Sine dwells (default +-2 mm, 3 to 19 Hz in 1 Hz steps), as in thesis sec. 5.4."""
     from .._io import check_output
     from ..errors import UsageError
-    from ..records import write_records
     from ..simulate import frequency_grid, sweep_notes, sweep_records
-    from ._common import command_line, note
+    from ._common import note
 
     bad = UsageError(f"--freqs must be START:STOP:STEP or a comma list in Hz, got {freqs!r}")
     if ":" in freqs:
@@ -135,15 +195,16 @@ def sweep_cmd(
         except ValueError:
             raise bad from None
     check_output(out, force=force)  # fail before simulating, not after
+    chain, fs, ft_ac_hz = _chain(like, lowpass, derive, fs, ft_ac_hz)
     from ..structure import load_model
 
     p, structure = load_model(params)  # a file with "model": the extended car
     recs = sweep_records(p, freqs_hz=fl, amplitude_m=amplitude, fs=fs,
                          settle_s=settle, dwell_s=dwell, seed=seed,
                          sensors=_sensors(noise, noise_channels, bias_a_s, bias_a_u, ft_ac_hz,
-                                          adc_bits, adc_full_scale_g), structure=structure)
-    write_records(out, recs, force=force, root_attrs={"command": command_line(ctx)})
-    _done(out, recs)
+                                          adc_bits, adc_full_scale_g), structure=structure,
+                         positions=chain.positions)
+    _write(ctx, out, recs, chain, force)
     for text in sweep_notes(recs):
         note(text)  # stderr: stdout holds results only
 
@@ -161,21 +222,21 @@ def road_cmd(
     oversample: int = typer.Option(10, "--oversample", help="Noise held over 1/(fs*oversample) s."),
     noise: float = _NOISE, noise_channels: str = _NOISE_CH, bias_a_s: float = _BIAS_S,
     bias_a_u: float = _BIAS_U, ft_ac_hz: float = _FT_AC, adc_bits: int = _ADC,
-    adc_full_scale_g: float = _ADC_FS, force: bool = _FORCE,
+    adc_full_scale_g: float = _ADC_FS, like: Path = _LIKE, lowpass: list[str] = _LOWPASS,
+    derive: list[str] = _DERIVE, force: bool = _FORCE,
 ) -> None:
     """An ISO 8608 road profile of a class at a speed, simulated exactly from rest."""
     from .._io import check_output
-    from ..records import write_records
     from ..simulate import road_record
     from ..structure import load_model
-    from ._common import command_line
 
     check_output(out, force=force)  # fail before simulating, not after
+    chain, fs, ft_ac_hz = _chain(like, lowpass, derive, fs, ft_ac_hz)
     _room_for(out, duration * fs)
     p, structure = load_model(params)  # a file with "model": the extended car
     rec = road_record(p, road_class=road_class, speed_m_s=speed,
                       duration_s=duration, fs=fs, oversample=oversample, seed=seed,
                       sensors=_sensors(noise, noise_channels, bias_a_s, bias_a_u, ft_ac_hz,
-                                       adc_bits, adc_full_scale_g), structure=structure)
-    write_records(out, rec, force=force, root_attrs={"command": command_line(ctx)})
-    _done(out, rec)
+                                       adc_bits, adc_full_scale_g), structure=structure,
+                      positions=chain.positions)
+    _write(ctx, out, rec, chain, force)

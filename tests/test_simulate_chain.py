@@ -1,0 +1,119 @@
+"""``qcar-id simulate ... --like MEASURED.h5`` / ``--derive`` / ``--lowpass``: a synthetic record
+whose channels went through the import's chain (issue 23), read back by ``fit``."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from scipy.signal import butter, sosfiltfilt
+from typer.testing import CliRunner
+
+from qcar_id.chain import ChannelChain, MeasurementChain
+from qcar_id.cli import app
+from qcar_id.errors import UsageError
+from qcar_id.importers.filters import LOWPASS_METHOD, LOWPASS_ORDER
+from qcar_id.params import QuarterCarParams
+from qcar_id.records import Record, read_record, write_records
+from qcar_id.simulate import ImportChain, RandomSettings, apply_import_chain, random_record
+
+runner = CliRunner()
+LP = {"lowpass_hz": 12.0, "lowpass_order": LOWPASS_ORDER, "lowpass_method": LOWPASS_METHOD}
+
+
+def _measured(tmp_path):
+    """A record as ``qcar-id import`` writes a tabletop rig's: encoders, a_s/a_u derived and
+    low-passed at 12 Hz, w_dot derived from the raw w, an AC-coupled load cell, 500 Hz."""
+    n, fs = 2000, 500.0
+    z = np.zeros(n)
+    chans = {c: z + 1e-3 * np.sin(np.arange(n) * 0.05) for c in
+             ("a_s", "a_u", "x_s", "x_u", "w", "w_dot", "F_t")}
+    attrs = {"a_s": {**LP, "derived_from": "x_s", "derivative_order": 2},
+             "a_u": {**LP, "derived_from": "x_u", "derivative_order": 2},
+             "w_dot": {"derived_from": "w", "derivative_order": 1},
+             "F_t": {"ac_coupling_hz": 0.1}}
+    path = tmp_path / "measured.h5"
+    write_records(path, Record(chans, fs, name="/", channel_attrs=attrs))
+    return path
+
+
+def _five_point_2(x, dt):
+    y = np.gradient(np.gradient(x, dt, edge_order=2), dt, edge_order=2)
+    y[2:-2] = (-x[4:] + 16 * x[3:-1] - 30 * x[2:-2] + 16 * x[1:-3] - x[:-4]) / (12 * dt ** 2)
+    return y
+
+
+def test_like_copies_the_chain_and_fit_recovers_the_car(tmp_path):
+    like = _measured(tmp_path)
+    out = tmp_path / "sim.h5"
+    r = runner.invoke(app, ["simulate", "random", str(out), "--like", str(like), "--duration", "30",
+                            "--seed", "3"])
+    assert r.exit_code == 0, r.output
+    assert "a_s = d^2/dt^2 x_s, low-pass 12 Hz" in r.output
+    rec = read_record(out)
+    assert rec.sample_rate_hz == 500.0 and rec.ft_ac_coupling_hz == 0.1
+    # the chain the fits read is the declared one
+    chain = MeasurementChain.from_record(rec, ("a_s", "a_u"), linear=True)
+    assert chain.channels == (ChannelChain("a_s", "x_s", 12.0, 2), ChannelChain("a_u", "x_u", 12.0, 2))
+    m = read_record(like)
+    for c in ("a_s", "a_u", "w_dot"):
+        assert rec.channel_attrs[c] == m.channel_attrs[c]
+    assert "lowpass_hz" not in rec.channel_attrs.get("w", {})
+    # the written a_s is the encoder's x_s through scipy's filter and the five-point stencil
+    sos = butter(4, 12.0, btype="low", output="sos", fs=500.0)
+    ref = _five_point_2(sosfiltfilt(sos, rec["x_s"]), 1 / 500.0)
+    assert rec["a_s"] == pytest.approx(ref, abs=1e-9 * np.abs(ref).max())
+    # fitted through the chain: the true ratios p / m_s within 0.5 %
+    fit = tmp_path / "fit.json"
+    r = runner.invoke(app, ["fit", str(out), "--wide", "-o", str(fit)])
+    assert r.exit_code == 0, r.output
+    assert "derived from x_s (derivative 2) and low-pass filtered at 12 Hz" in r.output
+    got = json.loads(fit.read_text())["parameters"]
+    true = json.loads(rec.attrs["params"])
+    for k in ("m_u", "k_s", "k_u", "b_s", "b_u", "b_sf"):
+        assert got[k] / got["m_s"] == pytest.approx(true[k] / true["m_s"], rel=5e-3), k
+
+
+def test_explicit_options_override_like_and_are_checked(tmp_path):
+    like = _measured(tmp_path)
+    out = tmp_path / "sim.h5"
+    r = runner.invoke(app, ["simulate", "road", str(out), "--like", str(like), "--duration", "4",
+                            "--lowpass", "a_s=20", "--lowpass", "F_t=30", "--fs", "1000"])
+    assert r.exit_code == 0, r.output
+    rec = read_record(out)
+    assert rec.sample_rate_hz == 1000.0
+    assert rec.channel_attrs["a_s"]["lowpass_hz"] == 20.0 and rec.channel_attrs["a_u"]["lowpass_hz"] == 12.0
+    assert rec.channel_attrs["F_t"] == {**LP, "lowpass_hz": 30.0, "ac_coupling_hz": 0.1}
+    r = runner.invoke(app, ["simulate", "random", str(tmp_path / "x.h5"), "--derive", "a_s=x_s"])
+    assert r.exit_code == 2 and "second derivative needs a low-pass" in r.output
+    r = runner.invoke(app, ["simulate", "sweep", str(tmp_path / "y.h5"), "--derive", "F_t=w"])
+    assert r.exit_code == 2 and "can derive w_dot from w" in r.output
+    r = runner.invoke(app, ["simulate", "random", str(tmp_path / "z.h5"), "--lowpass", "a_s"])
+    assert r.exit_code == 2 and "CHANNEL=HZ" in r.output
+    bad = tmp_path / "bad.h5"
+    m = read_record(like)
+    write_records(bad, Record(dict(m.channels), 500.0, channel_attrs={
+        "a_s": {"lowpass_hz": 12.0, "lowpass_method": "moving average"}}))
+    r = runner.invoke(app, ["simulate", "random", str(tmp_path / "w.h5"), "--like", str(bad)])
+    assert r.exit_code == 3 and "channel a_s was low-pass filtered at 12 Hz" in r.output
+
+
+def test_library_chain_on_a_sweep_and_w_dot():
+    p = QuarterCarParams.preset("thesis")
+    rec = random_record(p, RandomSettings(duration_s=3, seed=1))
+    chain = ImportChain(lowpass_hz=(("w", 20.0),), derive=(("w_dot", "w"),))
+    assert chain.describe() == "w_dot = d/dt w; w = low-pass 20 Hz"
+    out = apply_import_chain(rec, chain)
+    dt = 1 / rec.sample_rate_hz
+    x = rec["w"]
+    wd = np.gradient(x, dt, edge_order=2)
+    wd[2:-2] = (x[:-4] - 8 * x[1:-3] + 8 * x[3:-1] - x[4:]) / (12 * dt)
+    assert out["w_dot"] == pytest.approx(wd, abs=1e-12)  # from the raw w, as the import does
+    sos = butter(4, 20.0, btype="low", output="sos", fs=rec.sample_rate_hz)
+    assert out["w"] == pytest.approx(sosfiltfilt(sos, x), abs=1e-15)
+    assert rec.channel_attrs == {} and np.array_equal(rec["w"], x)  # the input untouched
+    assert json.loads(out.attrs["import_chain"]) == chain.to_dict()
+    assert apply_import_chain(rec, ImportChain()) is rec
+    with pytest.raises(UsageError, match="corner must be > 0 Hz"):
+        ImportChain(lowpass_hz=(("w", -1.0),))
