@@ -21,7 +21,8 @@ _ADC = typer.Option(None, "--adc-bits", help="ADC quantisation of the accelerome
 _ADC_FS = typer.Option(5.0, "--adc-full-scale-g", help="ADC full scale, +- g.")
 _FORCE = typer.Option(False, "--force", help="Replace OUT if it exists.")
 _LIKE = typer.Option(None, "--like", help="A measured record file (qcar-id import): repeat its "
-                     "channels' low-pass, derivations and F_t AC coupling, and its sample rate.")
+                     "channels' low-pass, derivations and F_t AC coupling, and its sample rate (default: "
+                     "none, the channels as simulated).")
 _LOWPASS = typer.Option(None, "--lowpass", help="CHANNEL=HZ: the import's zero-phase low-pass "
                         "of a channel (repeatable).")
 _DERIVE = typer.Option(None, "--derive", help="CHANNEL=FROM: the channel derived as the import "
