@@ -107,7 +107,8 @@ class EstimateResult:
         Every series the estimator returned (SI units), full length.
     compared : dict of str to ndarray
         For each scored estimate, the estimate as compared (``F_t`` high-passed
-        like AC-coupled load cells), full length.
+        like AC-coupled load cells; through the import's low-pass and derivative of its
+        measured channel, :func:`estimate_chain`), full length.
     measured : dict of str to ndarray
         The measurement each scored estimate was compared with, full length.
     metrics : dict of str to dict
@@ -133,7 +134,9 @@ class EstimateResult:
         ``"zero after the skip"`` or ``"not estimated"``.
     extra : dict
         Further JSON-ready facts of the run, merged into :meth:`to_dict`
-        (e.g. ``road_fit``: the Kalman road filter fitted to a record's ``w``).
+        (e.g. ``road_fit``: the Kalman road filter fitted to a record's ``w``; ``chain``:
+        per estimate put through its measured channel's import operations, ``source``,
+        ``lowpass_hz`` (Hz or None), ``derivative_order`` and ``operations`` in words).
     samples : int or None
         Record length, samples, when the time series were not kept (a record
         evaluated in chunks, :func:`~.streamed.evaluate_stream`: ``estimates``,
@@ -189,7 +192,8 @@ class EstimateResult:
             ``description``, ``skip_s`` (s), ``samples_scored``, ``params``
             (SI), ``metrics`` (per estimate ``db``, ``percent``,
             ``fit_percent``), ``unscored``, ``notes``; ``liftoff`` when
-            flagged; and the entries of :attr:`extra`.
+            flagged; and the entries of :attr:`extra` (``chain`` when an estimate went
+            through its channel's import operations).
         """
         d = {
             "schema": "qcar-id.evaluate/1",
