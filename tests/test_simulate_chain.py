@@ -73,6 +73,12 @@ def test_like_copies_the_chain_and_fit_recovers_the_car(tmp_path):
     true = json.loads(rec.attrs["params"])
     for k in ("m_u", "k_s", "k_u", "b_s", "b_u", "b_sf"):
         assert got[k] / got["m_s"] == pytest.approx(true[k] / true["m_s"], rel=5e-3), k
+    # validate reads the same chain: the fit's own in-sample figures
+    r = runner.invoke(app, ["validate", str(fit), str(out), "--json"])
+    assert r.exit_code == 0, r.output
+    val = json.loads(r.stdout)["records"][0]["channels"]
+    for q in json.loads(fit.read_text())["quality"]["channels"]:
+        assert val[q["channel"]]["percent"] == pytest.approx(q["percent"], rel=1e-6)
 
 
 def test_explicit_options_override_like_and_are_checked(tmp_path):
