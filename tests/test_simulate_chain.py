@@ -103,6 +103,18 @@ def test_explicit_options_override_like_and_are_checked(tmp_path):
         "a_s": {"lowpass_hz": 12.0, "lowpass_method": "moving average"}}))
     r = runner.invoke(app, ["simulate", "random", str(tmp_path / "w.h5"), "--like", str(bad)])
     assert r.exit_code == 3 and "channel a_s was low-pass filtered at 12 Hz" in r.output
+    # a file of several runs: one chain for all, or refused
+    runs = tmp_path / "runs.h5"
+    write_records(runs, [Record(dict(m.channels), 500.0, name=n, channel_attrs=m.channel_attrs)
+                         for n in ("run1", "run2")])
+    r = runner.invoke(app, ["simulate", "random", str(tmp_path / "v.h5"), "--like", str(runs),
+                            "--duration", "2"])
+    assert r.exit_code == 0, r.output
+    assert read_record(tmp_path / "v.h5").channel_attrs["a_s"] == m.channel_attrs["a_s"]
+    write_records(runs, [Record(dict(m.channels), 500.0, name="run1", channel_attrs=m.channel_attrs),
+                         Record(dict(m.channels), 500.0, name="run2")], force=True)
+    r = runner.invoke(app, ["simulate", "random", str(tmp_path / "u.h5"), "--like", str(runs)])
+    assert r.exit_code == 3 and "went through different chains" in r.output, r.output
 
 
 def test_library_chain_on_a_sweep_and_w_dot():

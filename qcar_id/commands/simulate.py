@@ -55,10 +55,19 @@ def _chain(like, lowpass, derive, fs, ft_ac_hz):
 
     chain = ImportChain(_pairs(lowpass, "--lowpass", True), _pairs(derive, "--derive", False))
     if like is not None:
-        from ..records import read_record
+        from ..errors import RecordError
+        from ..records import read_records
 
-        rec = read_record(like)
-        base, ac, notes = ImportChain.like(rec)
+        recs = read_records(like)  # a rig's runs, all imported the same way
+        seen = [(r, ImportChain.like(r)) for r in recs]
+        rec, (base, ac, notes) = seen[0]
+        for r, (c, a, _) in seen[1:]:
+            if (c, a, r.sample_rate_hz) != (base, ac, rec.sample_rate_hz):
+                raise RecordError(
+                    f"--like {like}: its records {rec.label} and {r.label} went through "
+                    f"different chains ({base.describe()}, F_t AC {ac}, {rec.sample_rate_hz:g} "
+                    f"Hz; {c.describe()}, F_t AC {a}, {r.sample_rate_hz:g} Hz); give a file "
+                    "of one record")
         for text in notes:
             note(text)
         chain = base.merged(chain)
