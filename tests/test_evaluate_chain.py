@@ -146,6 +146,11 @@ def test_cli_json_says_it_and_stream_refuses(tmp_path, monkeypatch):
 
     with pytest.raises(UsageError, match="stream.*zero-phase"):
         run_evaluate(path, stream=True)
+    from qcar_id.evaluation.streamed import evaluate_stream
+    from qcar_id.stream import open_record
+
+    with pytest.raises(UsageError, match="read in chunks cannot.*w_dot: d/dt w, low-pass 12 Hz"):
+        evaluate_stream(open_record(path, None), P)
     monkeypatch.setattr("qcar_id.evaluation.streamed.STREAM_ABOVE_S", 1.0)  # "long": 12 s
     whole = run_evaluate(path)
     assert whole.result.samples is None and "chain" in whole.to_dict()

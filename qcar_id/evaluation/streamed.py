@@ -117,8 +117,24 @@ def evaluate_stream(lrec: LazyRecord, params: QuarterCarParams, settings=None, *
     EstimateResult
         Scores, notes and lift-off flags; no time series (``estimates``,
         ``compared``, ``measured`` are empty; ``samples`` holds the length).
+
+    Raises
+    ------
+    UsageError
+        A record whose scored channels the import low-passed or derived: their zero-phase
+        operations need the whole estimate (:func:`~.scoring.evaluate_record` does them).
     """
     from scipy import signal
+
+    from .scoring import estimate_chain
+
+    chained = estimate_chain(lrec)
+    if chained:
+        raise UsageError(
+            f"{lrec.label}: a record read in chunks cannot put the estimates through the "
+            "import's zero-phase operations ("
+            + "; ".join(f"{k}: {c.describe()}" for k, c in chained.items())
+            + "); evaluate it whole")
 
     from ..estimator.openloop import OpenLoopEstimator
     from ..liftoff import liftoff_from_flags, static_load
