@@ -139,6 +139,10 @@ def test_cli_json_says_it_and_stream_refuses(tmp_path, monkeypatch):
     doc = json.loads(r.stdout)
     assert doc["chain"]["w"]["operations"] == "low-pass 12 Hz"
     direct = evaluate_record(rec, P)
+    r = runner.invoke(app, ["evaluate", str(path), "--compare", "--json"])
+    assert r.exit_code == 0, r.output
+    both = json.loads(r.stdout)["estimators"]
+    assert both["kalman"]["chain"] == both["open-loop"]["chain"] == doc["chain"]
     assert doc["metrics"]["w_dot"]["db"] == pytest.approx(direct.metrics["w_dot"]["db"], abs=1e-9)
     # a record read in chunks cannot go through zero-phase filters: refused when asked for,
     # evaluated whole when chosen automatically
