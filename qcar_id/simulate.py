@@ -70,6 +70,9 @@ class SensorSettings(Settings):
     """ADC resolution for the accelerometers, bits (``None``: no quantisation)."""
     adc_full_scale: float = 5 * G0
     """ADC full scale (+-), m/s^2 (default 5 g)."""
+    encoder_m: float | None = None
+    """Resolution of the position sensors (encoders) on ``w``, ``x_s``, ``x_u``, m
+    (``None``: not quantised); the car is driven by the true ``w``."""
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.noise) and self.noise >= 0):
@@ -87,17 +90,21 @@ class SensorSettings(Settings):
             raise UsageError(f"ADC bits must lie in 2..32, got {self.adc_bits!r}")
         if not self.adc_full_scale > 0:
             raise UsageError(f"ADC full scale must be > 0 m/s^2, got {self.adc_full_scale!r}")
+        if self.encoder_m is not None and not (np.isfinite(self.encoder_m) and self.encoder_m > 0):
+            raise UsageError(f"encoder resolution must be > 0 m, got {self.encoder_m!r}")
 
     @property
     def active(self) -> bool:
-        return bool(self.noise or self.bias_a_s or self.bias_a_u or self.ft_ac_hz or self.adc_bits)
+        return bool(self.noise or self.bias_a_s or self.bias_a_u or self.ft_ac_hz or self.adc_bits
+                    or self.encoder_m)
 
 
 def apply_sensors(
     channels: dict[str, np.ndarray], sensors: SensorSettings, *, fs: float,
     rng: np.random.Generator,
 ) -> tuple[dict[str, np.ndarray], dict[str, dict]]:
-    """Apply sensor effects in the order AC coupling, bias, noise, quantisation.
+    """Apply sensor effects in the order AC coupling, bias, noise, quantisation (the
+    accelerometers' ADC, the encoders' resolution).
 
     Parameters
     ----------
@@ -147,7 +154,16 @@ def apply_sensors(
         for c in ("a_s", "a_u"):
             out[c] = np.clip(np.round(out[c] / q) * q, -sensors.adc_full_scale,
                              sensors.adc_full_scale - q)
+    if sensors.encoder_m:
+        for c in ("w",) + _POSITION_CHANNELS:
+            if c in out:
+                out[c] = _encoder(out[c], sensors.encoder_m)
     return out, chattrs
+
+
+def _encoder(x: np.ndarray, q: float) -> np.ndarray:
+    """An encoder's reading of ``x`` (m): whole counts of ``q`` (m)."""
+    return np.round(x / q) * q
 
 
 def _check_timing(fs: float, duration_s: float | None = None, oversample: int = 1) -> None:
@@ -807,6 +823,12 @@ def write_random_record(path: str | Path, p: QuarterCarParams,
                     x = ds[c][a:a + step]
                     ds[c][a:a + x.size] = np.clip(np.round(x / q) * q, -sensors.adc_full_scale,
                                                   sensors.adc_full_scale - q)
+        if sensors.encoder_m:
+            for c in ("w",) + _POSITION_CHANNELS:
+                if c in ds:
+                    for a in range(0, n, step):
+                        x = ds[c][a:a + step]
+                        ds[c][a:a + x.size] = _encoder(x, sensors.encoder_m)
     return n
 
 

@@ -16,7 +16,14 @@ from qcar_id.errors import UsageError
 from qcar_id.importers.filters import LOWPASS_METHOD, LOWPASS_ORDER
 from qcar_id.params import QuarterCarParams
 from qcar_id.records import Record, read_record, write_records
-from qcar_id.simulate import ImportChain, RandomSettings, apply_import_chain, random_record
+from qcar_id.simulate import (
+    ImportChain,
+    RandomSettings,
+    SensorSettings,
+    apply_import_chain,
+    random_record,
+    write_random_record,
+)
 
 runner = CliRunner()
 LP = {"lowpass_hz": 12.0, "lowpass_order": LOWPASS_ORDER, "lowpass_method": LOWPASS_METHOD}
@@ -48,11 +55,14 @@ def test_like_copies_the_chain_and_fit_recovers_the_car(tmp_path):
     like = _measured(tmp_path)
     out = tmp_path / "sim.h5"
     r = runner.invoke(app, ["simulate", "random", str(out), "--like", str(like), "--duration", "30",
-                            "--seed", "3"])
+                            "--seed", "3", "--encoder-m", "1e-6"])
     assert r.exit_code == 0, r.output
     assert "a_s = d^2/dt^2 x_s, low-pass 12 Hz" in r.output
     rec = read_record(out)
     assert rec.sample_rate_hz == 500.0 and rec.ft_ac_coupling_hz == 0.1
+    for c in ("w", "x_s", "x_u"):  # encoders: whole counts of 1 um
+        counts = rec[c] / 1e-6
+        assert np.abs(counts - np.round(counts)).max() < 1e-6 and np.ptp(counts) > 100, c
     # the chain the fits read is the declared one
     chain = MeasurementChain.from_record(rec, ("a_s", "a_u"), linear=True)
     assert chain.channels == (ChannelChain("a_s", "x_s", 12.0, 2), ChannelChain("a_u", "x_u", 12.0, 2))
@@ -117,7 +127,7 @@ def test_explicit_options_override_like_and_are_checked(tmp_path):
     assert r.exit_code == 3 and "went through different chains" in r.output, r.output
 
 
-def test_library_chain_on_a_sweep_and_w_dot():
+def test_library_chain_and_encoders(tmp_path):
     p = QuarterCarParams.preset("thesis")
     rec = random_record(p, RandomSettings(duration_s=3, seed=1))
     chain = ImportChain(lowpass_hz=(("w", 20.0),), derive=(("w_dot", "w"),))
@@ -133,5 +143,14 @@ def test_library_chain_on_a_sweep_and_w_dot():
     assert rec.channel_attrs == {} and np.array_equal(rec["w"], x)  # the input untouched
     assert json.loads(out.attrs["import_chain"]) == chain.to_dict()
     assert apply_import_chain(rec, ImportChain()) is rec
+    with pytest.raises(UsageError, match="encoder resolution must be > 0 m"):
+        SensorSettings(encoder_m=0.0)
+    # the chunked writer quantises the encoder as the one-shot record does
+    s = SensorSettings(encoder_m=1e-5)
+    one = random_record(p, RandomSettings(duration_s=3, seed=1), s)
+    path = tmp_path / "chunked.h5"
+    write_random_record(path, p, RandomSettings(duration_s=3, seed=1), s, chunk=1000)
+    assert np.array_equal(read_record(path)["w"], one["w"])
+    assert np.array_equal(one["w"], np.round(rec["w"] / 1e-5) * 1e-5)
     with pytest.raises(UsageError, match="corner must be > 0 Hz"):
         ImportChain(lowpass_hz=(("w", -1.0),))

@@ -19,6 +19,8 @@ _BIAS_U = typer.Option(0.0, "--bias-a-u", help="Accelerometer bias on a_u, m/s^2
 _FT_AC = typer.Option(None, "--ft-ac-hz", help="AC coupling of F_t: first-order high-pass corner, Hz.")
 _ADC = typer.Option(None, "--adc-bits", help="ADC quantisation of the accelerometers, bits.")
 _ADC_FS = typer.Option(5.0, "--adc-full-scale-g", help="ADC full scale, +- g.")
+_ENC = typer.Option(None, "--encoder-m", help="Resolution of the position encoders on w, x_s, "
+                    "x_u, m (e.g. 1e-6; default: not quantised).")
 _FORCE = typer.Option(False, "--force", help="Replace OUT if it exists.")
 _LIKE = typer.Option(None, "--like", help="A measured record file (qcar-id import): repeat its "
                      "channels' low-pass, derivations and F_t AC coupling, and its sample rate (default: "
@@ -91,13 +93,15 @@ def _write(ctx, out, recs, chain, force) -> None:
         note(f"channels as qcar-id import would write them: {chain.describe()}")
 
 
-def _sensors(noise, noise_channels, bias_a_s, bias_a_u, ft_ac_hz, adc_bits, adc_fs_g):
+def _sensors(noise, noise_channels, bias_a_s, bias_a_u, ft_ac_hz, adc_bits, adc_fs_g,
+             encoder_m=None):
     from ..simulate import G0, SensorSettings
     from ._common import parse_list
 
     chans = parse_list(noise_channels, "--noise-channels", empty_ok=True)
     return SensorSettings(noise=noise, noise_channels=chans, bias_a_s=bias_a_s, bias_a_u=bias_a_u,
-                          ft_ac_hz=ft_ac_hz, adc_bits=adc_bits, adc_full_scale=adc_fs_g * G0)
+                          ft_ac_hz=ft_ac_hz, adc_bits=adc_bits, adc_full_scale=adc_fs_g * G0,
+                          encoder_m=encoder_m)
 
 
 #: Above this size (bytes) a simulation says how large its output will be.
@@ -139,7 +143,8 @@ def random_cmd(
     oversample: int = typer.Option(10, "--oversample", help="Noise held over 1/(fs*oversample) s."),
     noise: float = _NOISE, noise_channels: str = _NOISE_CH, bias_a_s: float = _BIAS_S,
     bias_a_u: float = _BIAS_U, ft_ac_hz: float = _FT_AC, adc_bits: int = _ADC,
-    adc_full_scale_g: float = _ADC_FS, like: Path = _LIKE, lowpass: list[str] = _LOWPASS,
+    adc_full_scale_g: float = _ADC_FS, encoder_m: float = _ENC, like: Path = _LIKE,
+    lowpass: list[str] = _LOWPASS,
     derive: list[str] = _DERIVE, force: bool = _FORCE,
 ) -> None:
     """Random road input (and optional F_d), thesis sec. 4.4, simulated exactly from rest."""
@@ -157,7 +162,7 @@ def random_cmd(
     settings = RandomSettings(duration_s=duration, fs=fs, w_rms=w_rms, band_hz=(lo, hi),
                               fd_rms=fd_rms, fd_fc_hz=fd_fc, oversample=oversample, seed=seed)
     sensors = _sensors(noise, noise_channels, bias_a_s, bias_a_u, ft_ac_hz, adc_bits,
-                       adc_full_scale_g)
+                       adc_full_scale_g, encoder_m)
     from ..simulate import LONG_SAMPLES, write_random_record
 
     if structure.is_linear and duration * fs > LONG_SAMPLES and not chain.active:
@@ -184,7 +189,8 @@ def sweep_cmd(
     dwell: float = typer.Option(3.0, "--dwell", help="Kept dwell length, s (whole cycles)."),
     noise: float = _NOISE, noise_channels: str = _NOISE_CH, bias_a_s: float = _BIAS_S,
     bias_a_u: float = _BIAS_U, ft_ac_hz: float = _FT_AC, adc_bits: int = _ADC,
-    adc_full_scale_g: float = _ADC_FS, like: Path = _LIKE, lowpass: list[str] = _LOWPASS,
+    adc_full_scale_g: float = _ADC_FS, encoder_m: float = _ENC, like: Path = _LIKE,
+    lowpass: list[str] = _LOWPASS,
     derive: list[str] = _DERIVE, force: bool = _FORCE,
 ) -> None:
     """Sine dwells (default +-2 mm, 3 to 19 Hz in 1 Hz steps), as in thesis sec. 5.4."""
@@ -212,7 +218,7 @@ def sweep_cmd(
     recs = sweep_records(p, freqs_hz=fl, amplitude_m=amplitude, fs=fs,
                          settle_s=settle, dwell_s=dwell, seed=seed,
                          sensors=_sensors(noise, noise_channels, bias_a_s, bias_a_u, ft_ac_hz,
-                                          adc_bits, adc_full_scale_g), structure=structure,
+                                          adc_bits, adc_full_scale_g, encoder_m), structure=structure,
                          positions=chain.positions)
     _write(ctx, out, recs, chain, force)
     for text in sweep_notes(recs):
@@ -232,7 +238,8 @@ def road_cmd(
     oversample: int = typer.Option(10, "--oversample", help="Noise held over 1/(fs*oversample) s."),
     noise: float = _NOISE, noise_channels: str = _NOISE_CH, bias_a_s: float = _BIAS_S,
     bias_a_u: float = _BIAS_U, ft_ac_hz: float = _FT_AC, adc_bits: int = _ADC,
-    adc_full_scale_g: float = _ADC_FS, like: Path = _LIKE, lowpass: list[str] = _LOWPASS,
+    adc_full_scale_g: float = _ADC_FS, encoder_m: float = _ENC, like: Path = _LIKE,
+    lowpass: list[str] = _LOWPASS,
     derive: list[str] = _DERIVE, force: bool = _FORCE,
 ) -> None:
     """An ISO 8608 road profile of a class at a speed, simulated exactly from rest."""
@@ -247,6 +254,6 @@ def road_cmd(
     rec = road_record(p, road_class=road_class, speed_m_s=speed,
                       duration_s=duration, fs=fs, oversample=oversample, seed=seed,
                       sensors=_sensors(noise, noise_channels, bias_a_s, bias_a_u, ft_ac_hz,
-                                       adc_bits, adc_full_scale_g), structure=structure,
+                                       adc_bits, adc_full_scale_g, encoder_m), structure=structure,
                       positions=chain.positions)
     _write(ctx, out, rec, chain, force)
