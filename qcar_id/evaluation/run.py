@@ -276,15 +276,19 @@ def evaluate_records(
                      static_load_n=static_load_n, progress=progress, on_checks=on_checks)
 
 
-def _checked_model(params, settings, **options):
-    """The option checks (:func:`check_evaluate_options`, ``options`` as it takes them), the
-    car and its structure (:func:`qcar_id.structure.load_model`) and the open-loop settings:
-    the one preamble of :func:`evaluate_records` and :func:`run_evaluate`."""
+def _checked_model(params, settings, *, outputs: Callable[[], Any] | None = None, **options):
+    """The option checks (:func:`check_evaluate_options`, ``options`` as it takes them), then
+    ``outputs()`` (the output paths, before the parameter file is read), the car and its
+    structure (:func:`qcar_id.structure.load_model`) and the open-loop settings: the one
+    preamble of :func:`evaluate_records` and :func:`run_evaluate`.
+
+    Returns ``(p, structure, settings)``, with ``outputs``'s result after them if given."""
     from ..structure import load_model
 
     check_evaluate_options(**options)
+    checked = () if outputs is None else (outputs(),)
     p, structure = load_model(params)
-    return p, structure, (settings if settings is not None else EstimatorSettings())
+    return (p, structure, settings if settings is not None else EstimatorSettings(), *checked)
 
 
 def _evaluate(rec, p, structure, *, estimator, settings, kalman_options, road_record, tune,
@@ -455,11 +459,11 @@ def run_evaluate(
     """
     from ..records import read_record
 
-    p, structure, settings = _checked_model(
+    p, structure, settings, (csv_path, plots) = _checked_model(
         params, settings, estimator=estimator, tune=tune, compare=compare, smooth=smooth,
-        static_load_n=static_load_n, kalman_options=kalman_options, road_from=road_from)
+        static_load_n=static_load_n, kalman_options=kalman_options, road_from=road_from,
+        outputs=lambda: evaluate_outputs(csv, plot, compare=compare, smooth=smooth, force=force))
     kalman = compare or estimator == "kalman"
-    csv_path, plots = evaluate_outputs(csv, plot, compare=compare, smooth=smooth, force=force)
     streamable = (estimator == "open-loop" and not (tune or compare or kalman or plots)
                   and structure.is_linear and steady_state is not True)
     if stream and not streamable:
