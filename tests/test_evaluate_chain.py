@@ -162,13 +162,17 @@ def test_cli_json_says_it_and_stream_refuses(tmp_path, monkeypatch):
                                                                 abs=1e-12)
 
 
-def test_a_filter_the_record_does_not_describe_is_refused():
+def test_a_filter_the_record_does_not_describe_is_refused(tmp_path):
     rec = encoder_record(12.0)
     bad = Record(dict(rec.channels), FS, name="bad",
                  channel_attrs={**rec.channel_attrs, "w": {"lowpass_hz": 12.0,
                                                            "lowpass_method": "moving average"}})
     with pytest.raises(RecordError, match="bad: channel w was low-pass filtered at 12 Hz"):
         evaluate_record(bad, P)
+    write_records(tmp_path / "bad.h5", bad)
+    r = runner.invoke(app, ["evaluate", str(tmp_path / "bad.h5")])
+    assert r.exit_code == 3 and r.stderr.count("\n") == 1, r.output
+    assert "channel w was low-pass filtered at 12 Hz by a filter the record does not describe" in r.stderr
     odd = Record(dict(rec.channels), FS, name="odd",
                  channel_attrs={"w_dot": {"derived_from": "x_s", "derivative_order": 1}})
     with pytest.raises(RecordError, match="odd: channel w_dot was derived on import from 'x_s'"):
