@@ -247,8 +247,10 @@ class ImportChain(Settings):
 
     @property
     def positions(self) -> bool:
-        """Whether a derivation needs the positions ``x_s``, ``x_u`` recorded."""
-        return any(src in _POSITION_CHANNELS for _, src in self.derive)
+        """Whether the chain needs the positions ``x_s``, ``x_u`` recorded (a derivation from
+        them or their low-pass)."""
+        return any(c in _POSITION_CHANNELS for c in [s for _, s in self.derive]
+                   + [c for c, _ in self.lowpass_hz])
 
     def merged(self, other: ImportChain) -> ImportChain:
         """This chain with ``other``'s entries in place of its own, channel by channel."""

@@ -113,6 +113,14 @@ def test_explicit_options_override_like_and_are_checked(tmp_path):
         "a_s": {"lowpass_hz": 12.0, "lowpass_method": "moving average"}}))
     r = runner.invoke(app, ["simulate", "random", str(tmp_path / "w.h5"), "--like", str(bad)])
     assert r.exit_code == 3 and "channel a_s was low-pass filtered at 12 Hz" in r.output
+    # a measured record with encoders gets them, raw or low-passed
+    enc = tmp_path / "enc.h5"
+    write_records(enc, Record(dict(m.channels), 500.0, channel_attrs={"x_u": dict(LP)}))
+    r = runner.invoke(app, ["simulate", "random", str(tmp_path / "t.h5"), "--like", str(enc),
+                            "--duration", "2"])
+    assert r.exit_code == 0, r.output
+    t = read_record(tmp_path / "t.h5")
+    assert "x_s" in t and t.channel_attrs["x_u"] == LP and "lowpass_hz" not in t.channel_attrs.get("x_s", {})
     # a file of several runs: one chain for all, or refused
     runs = tmp_path / "runs.h5"
     write_records(runs, [Record(dict(m.channels), 500.0, name=n, channel_attrs=m.channel_attrs)

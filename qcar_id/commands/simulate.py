@@ -50,12 +50,14 @@ def _pairs(values, option: str, number: bool):
 
 def _chain(like, lowpass, derive, fs, ft_ac_hz):
     """The import chain of ``--like``/``--lowpass``/``--derive`` (the explicit ones on top),
-    the sample rate (``--fs``, else the ``--like`` record's, else 1000 Hz) and the F_t AC
-    coupling (``--ft-ac-hz``, else the ``--like`` record's)."""
+    the sample rate (``--fs``, else the ``--like`` record's, else 1000 Hz), the F_t AC
+    coupling (``--ft-ac-hz``, else the ``--like`` record's) and whether to write the
+    positions (the chain needs them, or the ``--like`` record has them)."""
     from ..simulate import ImportChain
     from ._common import note
 
     chain = ImportChain(_pairs(lowpass, "--lowpass", True), _pairs(derive, "--derive", False))
+    positions = False
     if like is not None:
         from ..errors import RecordError
         from ..records import read_records
@@ -75,7 +77,8 @@ def _chain(like, lowpass, derive, fs, ft_ac_hz):
         chain = base.merged(chain)
         fs = rec.sample_rate_hz if fs is None else fs
         ft_ac_hz = ac if ft_ac_hz is None else ft_ac_hz
-    return chain, (1000.0 if fs is None else fs), ft_ac_hz
+        positions = "x_s" in rec or "x_u" in rec
+    return chain, (1000.0 if fs is None else fs), ft_ac_hz, positions or chain.positions
 
 
 def _write(ctx, out, recs, chain, force) -> None:
@@ -154,7 +157,7 @@ def random_cmd(
 
     lo, hi = parse_range(w_band, "--w-band")
     check_output(out, force=force)  # fail before simulating, not after
-    chain, fs, ft_ac_hz = _chain(like, lowpass, derive, fs, ft_ac_hz)
+    chain, fs, ft_ac_hz, positions = _chain(like, lowpass, derive, fs, ft_ac_hz)
     _room_for(out, duration * fs)
     from ..structure import load_model
 
@@ -168,11 +171,11 @@ def random_cmd(
     if structure.is_linear and duration * fs > LONG_SAMPLES and not chain.active:
         # simulated and written chunk by chunk: memory bounded, the same record
         # (the import's zero-phase filters need the whole record)
-        n = write_random_record(out, p, settings, sensors, force=force,
+        n = write_random_record(out, p, settings, sensors, force=force, positions=positions,
                                 root_attrs={"command": command_line(ctx)})
         typer.echo(f"wrote {out}: 1 record(s), {n} samples")
         return
-    rec = random_record(p, settings, sensors, structure=structure, positions=chain.positions)
+    rec = random_record(p, settings, sensors, structure=structure, positions=positions)
     _write(ctx, out, rec, chain, force)
 
 
@@ -211,7 +214,7 @@ def sweep_cmd(
         except ValueError:
             raise bad from None
     check_output(out, force=force)  # fail before simulating, not after
-    chain, fs, ft_ac_hz = _chain(like, lowpass, derive, fs, ft_ac_hz)
+    chain, fs, ft_ac_hz, positions = _chain(like, lowpass, derive, fs, ft_ac_hz)
     from ..structure import load_model
 
     p, structure = load_model(params)  # a file with "model": the extended car
@@ -219,7 +222,7 @@ def sweep_cmd(
                          settle_s=settle, dwell_s=dwell, seed=seed,
                          sensors=_sensors(noise, noise_channels, bias_a_s, bias_a_u, ft_ac_hz,
                                           adc_bits, adc_full_scale_g, encoder_m), structure=structure,
-                         positions=chain.positions)
+                         positions=positions)
     _write(ctx, out, recs, chain, force)
     for text in sweep_notes(recs):
         note(text)  # stderr: stdout holds results only
@@ -248,12 +251,12 @@ def road_cmd(
     from ..structure import load_model
 
     check_output(out, force=force)  # fail before simulating, not after
-    chain, fs, ft_ac_hz = _chain(like, lowpass, derive, fs, ft_ac_hz)
+    chain, fs, ft_ac_hz, positions = _chain(like, lowpass, derive, fs, ft_ac_hz)
     _room_for(out, duration * fs)
     p, structure = load_model(params)  # a file with "model": the extended car
     rec = road_record(p, road_class=road_class, speed_m_s=speed,
                       duration_s=duration, fs=fs, oversample=oversample, seed=seed,
                       sensors=_sensors(noise, noise_channels, bias_a_s, bias_a_u, ft_ac_hz,
                                        adc_bits, adc_full_scale_g, encoder_m), structure=structure,
-                      positions=chain.positions)
+                      positions=positions)
     _write(ctx, out, rec, chain, force)
