@@ -26,6 +26,7 @@ from .scoring import (
     EstimateResult,
     check_steady_state,
     default_skip_s,
+    estimate_chain,
     evaluate_record,
 )
 from .text import compare_report, evaluate_report, evaluate_run_report, tune_report, unscored_text
@@ -44,6 +45,7 @@ __all__ = [
     "compare_record",
     "compare_report",
     "default_skip_s",
+    "estimate_chain",
     "evaluate_kalman",
     "evaluate_outputs",
     "evaluate_record",
