@@ -24,7 +24,11 @@ replaces ``d`` (``e``) in the linear spring term by the smoothed dead zone
 on the unsprung one, so the accelerations solve the 2 x 2 system
 ``[[m_s + b_in, -b_in], [-b_in, m_u + b_in]] [x_s'', x_u''] = [f_s, f_u]``;
 ``actuator=lag`` acts on the input: the force ``F_c`` in ``u`` is then the applied
-force ``F_a`` of :func:`qcar_id.actuator.lag_stage_values`.
+force ``F_a`` of :func:`qcar_id.actuator.lag_stage_values`.  ``hysteresis=PLACE`` adds a
+state per place (after ``x_s v_s x_u v_u``, in the order sprung, unsprung, suspension):
+the Dahl bristle ``z`` with ``z' = (v - v T(v) z) / xh`` (``v T(v)`` the smooth ``|v|``) and
+the force ``Fh z`` where the friction of ``PLACE`` acts (``v`` its velocity); ``z = 0`` at
+the start of a record (:attr:`~qcar_id.structure.ModelStructure.n_states` states in all).
 
 :func:`rhs` is written once for numbers (``math``) and CasADi expressions,
 and :func:`step_function` builds from it the CasADi function of one sample's RK4
@@ -92,13 +96,21 @@ def _flags2(extensions: tuple[str, ...]) -> tuple[bool, ...]:
             "freeplay=suspension" in extensions, "freeplay=tire" in extensions)
 
 
+@functools.lru_cache(maxsize=64)
+def _hyst(extensions: tuple[str, ...]) -> tuple[str, ...]:
+    """Parameter suffixes of the Dahl states, in state order."""
+    return tuple({"sprung": "s", "unsprung": "u", "suspension": "su"}[e.split("=")[1]]
+                 for e in extensions if e.startswith("hysteresis="))
+
+
 def rhs(x, u, th: dict, structure: ModelStructure, ops=_MathOps):
     """State derivative and force outputs of the extended car.
 
     Parameters
     ----------
-    x : sequence of 4
-        ``x_s`` (m), ``v_s`` (m/s), ``x_u`` (m), ``v_u`` (m/s); numbers or CasADi expressions.
+    x : sequence of ``structure.n_states``
+        ``x_s`` (m), ``v_s`` (m/s), ``x_u`` (m), ``v_u`` (m/s), then the Dahl states ``z_*``
+        (1) of ``structure.hystereses``; numbers or CasADi expressions.
     u : sequence of 4
         ``w`` (m), ``w_dot`` (m/s), ``F_d``, ``F_c`` (N).
     th : dict
@@ -110,18 +122,19 @@ def rhs(x, u, th: dict, structure: ModelStructure, ops=_MathOps):
 
     Returns
     -------
-    xdot : tuple of 4
-        ``v_s, a_s, v_u, a_u`` (m/s, m/s^2).
+    xdot : tuple of ``structure.n_states``
+        ``v_s, a_s, v_u, a_u`` (m/s, m/s^2), then the ``z_*'`` (1/s).
     F_t, F_s : number or expression
         Dynamic tire force (compression +) and suspension force on the sprung mass, N.
     """
-    xs, vs, xu, vu = x
+    xs, vs, xu, vu = x[:4]
     w, wd, Fd, Fc = u
     fr_s, fr_u, fr_su, asym, cubic, contact = _flags(structure.extensions)
     st_s, st_u, st_su, inerter, fp_s, fp_u = _flags2(structure.extensions)
+    hyst = _hyst(structure.extensions)
     d, dd = xu - xs, vu - vs
     e, ed = w - xu, wd - vu
-    veps = th["v_eps"] if (fr_s or fr_u or fr_su) else 1e-3
+    veps = th["v_eps"] if (fr_s or fr_u or fr_su or hyst) else 1e-3
     if asym:  # b_s in compression (dd > 0), b_sr in rebound, blended over v_eps
         Fdamp = (th["b_sr"] + (th["b_s"] - th["b_sr"]) * (0.5 * (1 + ops.tanh(dd / veps)))) * dd
     else:
@@ -155,13 +168,27 @@ def rhs(x, u, th: dict, structure: ModelStructure, ops=_MathOps):
         fs_ = fs_ + f
         fu = fu - f
         Fs = Fs + f
+    zdot = []
+    for i, place in enumerate(hyst):  # Dahl bristles: the force Fh z where that friction acts
+        v = {"s": vs, "u": vu, "su": dd}[place]
+        z = x[4 + i]
+        zdot.append((v - v * ops.tanh(v / veps) * z) / th[f"xh_{place}"])
+        f = th[f"Fh_{place}"] * z
+        if place == "s":
+            fs_ = fs_ - f
+        elif place == "u":
+            fu = fu - f
+        else:
+            fs_ = fs_ + f
+            fu = fu - f
+            Fs = Fs + f
     if inerter:  # the mass matrix [[m_s + b, -b], [-b, m_u + b]], solved in closed form
         b, ms, mu = th["b_in"], th["m_s"], th["m_u"]
         det = ms * mu + b * (ms + mu)
         a_s = ((mu + b) * fs_ + b * fu) / det
         a_u = (b * fs_ + (ms + b) * fu) / det
-        return (vs, a_s, vu, a_u), Ft, Fs + b * (a_u - a_s)
-    return (vs, fs_ / th["m_s"], vu, fu / th["m_u"]), Ft, Fs
+        return (vs, a_s, vu, a_u, *zdot), Ft, Fs + b * (a_u - a_s)
+    return (vs, fs_ / th["m_s"], vu, fu / th["m_u"], *zdot), Ft, Fs
 
 
 def _hermite_eval(w0, w1, d0, d1, f0, f1, t, dt_over_sample):
@@ -235,7 +262,8 @@ def step_function(structure: ModelStructure, names, substeps: int, dt: float, ou
         tanh = staticmethod(ca.tanh)
         sqrt = staticmethod(ca.sqrt)
 
-    x = ca.SX.sym("x", 4)
+    nx = structure.n_states
+    x = ca.SX.sym("x", nx)
     us = ca.SX.sym("us", 4 * (2 * substeps + 1))
     th_v = ca.SX.sym("th", len(names))
     th = {n: th_v[i] for i, n in enumerate(names)}
@@ -244,9 +272,9 @@ def step_function(structure: ModelStructure, names, substeps: int, dt: float, ou
         return tuple(us[4 * i + c] for c in range(4))
 
     def f(xx, uu):
-        return ca.vertcat(*rhs(tuple(xx[i] for i in range(4)), uu, th, structure, ops)[0])
+        return ca.vertcat(*rhs(tuple(xx[i] for i in range(nx)), uu, th, structure, ops)[0])
 
-    d0, Ft, Fs = rhs(tuple(x[i] for i in range(4)), U(0), th, structure, ops)
+    d0, Ft, Fs = rhs(tuple(x[i] for i in range(nx)), U(0), th, structure, ops)
     outs = {"a_s": d0[1], "a_u": d0[3], "x_s": x[0], "v_s": x[1], "x_u": x[2], "v_u": x[3],
             "F_t": Ft, "F_s": Fs}
     y = ca.vertcat(*[outs[c] for c in outputs])
@@ -320,7 +348,8 @@ def simulate_extended(p: QuarterCarParams, structure: ModelStructure, *, fs: flo
     substeps : int
         RK4 steps per sample.
     x0 : sequence of 4, optional
-        Initial state ``x_s, v_s, x_u, v_u`` (m, m/s); default rest.
+        Initial state ``x_s, v_s, x_u, v_u`` (m, m/s); default rest.  The Dahl states of
+        ``hysteresis=...`` start at 0 (no pre-sliding force).
 
     Returns
     -------
@@ -355,7 +384,9 @@ def simulate_extended(p: QuarterCarParams, structure: ModelStructure, *, fs: flo
     U = _inputs_at(u, grid, dt, structure, th)  # (n, K, 4)
     names = tuple(th)
     step, cache = _sim_step(structure.extensions, names, M, float(dt))
-    x = np.zeros(4) if x0 is None else np.asarray(x0, dtype=float).reshape(4)
+    x = np.zeros(structure.n_states)
+    if x0 is not None:
+        x[:4] = np.asarray(x0, dtype=float).reshape(4)
     _, Y = run_steps(step, x, U.reshape(n, 4 * K).T, np.array([th[k] for k in names]), n, cache=cache)
     Y = np.asarray(Y)
     out = dict(zip(_SIM_OUTPUTS, Y, strict=True))

@@ -23,6 +23,8 @@ extension                    parameter      unit     default
 ``freeplay=suspension``      ``gap_s``      m        0
 ``actuator=lag``             ``tau_act``    s        0
                              ``g_act``      1        1 (held by the fit unless freed)
+``hysteresis=PLACE``         ``Fh_*``       N        1 % of the static weight
+                             ``xh_*``       m        1e-3 (the pre-sliding displacement)
 ===========================  =============  =======  ==============================================
 
 Friction is Coulomb friction in the smooth form ``F_f tanh(v / v_eps)``:
@@ -41,6 +43,12 @@ speed to ``Ff + Fst exp(-(v / vst)^2)`` (break-away ``Ff + Fst``);
 ``freeplay=tire|suspension`` puts a smoothed dead zone of half-width ``gap_u``
 or ``gap_s`` in that spring; ``actuator=lag`` applies ``F_a`` with
 ``F_a' = (g_act F_c - F_a) / tau_act`` instead of the logged command ``F_c``.
+``hysteresis=sprung|unsprung|suspension`` adds a Dahl bristle force ``Fh z`` at
+that place (against the velocity ``v`` as the friction there), ``z`` a state of
+the model (dimensionless, 0 at the start of a record) with
+``z' = (v - |v| z) / xh`` (``|v|`` smoothed as ``v tanh(v / v_eps)``): Dahl's
+model ``F' = sigma_0 v (1 - F sgn(v) / Fh)`` with ``alpha = 1`` and the bristle
+stiffness ``sigma_0 = Fh / xh``; ``Fh`` is the level the force reaches on sliding.
 
 In a parameter or fit file the structure is the member ``"model"`` beside
 ``"parameters"`` (which keeps the seven linear names only)::
@@ -87,15 +95,20 @@ EXTENSION_KINDS: dict[str, tuple[str, ...]] = {
     "inerter": ("on",),
     "freeplay": ("tire", "suspension"),
     "actuator": ("lag",),
+    "hysteresis": ("sprung", "unsprung", "suspension"),
 }
 #: Kinds written without a value (``inerter`` is ``inerter=on``).
 _BARE = ("inerter",)
 #: Kinds that may appear more than once (with different values).
-_REPEATABLE = ("friction", "delay", "stribeck", "freeplay")
+_REPEATABLE = ("friction", "delay", "stribeck", "freeplay", "hysteresis")
 #: Default Stribeck velocity, m/s.
 VST_DEFAULT = 1e-2
 #: Friction levels default to this fraction of the static weight (m_s + m_u) g.
 FRICTION_DEFAULT_FRACTION = 0.01
+#: Default pre-sliding displacement of the Dahl bristle state (``Fh / sigma_0``), m.
+XH_DEFAULT = 1e-3
+#: Places of the friction-like extensions and the suffix of their parameters.
+PLACE_SUFFIX = {"sprung": "s", "unsprung": "u", "suspension": "su"}
 #: Default velocity scale of the smooth Coulomb friction (held by the fit unless freed), m/s.
 V_EPS_DEFAULT = 1e-3
 
@@ -138,6 +151,13 @@ def _params_of(ext: str) -> tuple[ParamSpec, ...]:
     if kind == "freeplay":
         mass = {"tire": "u", "suspension": "s"}[value]
         return (ParamSpec(f"gap_{mass}", "m", f"half-width of the dead zone of the {value} spring"),)
+    if kind == "hysteresis":
+        mass = PLACE_SUFFIX[value]
+        where = {"sprung": "sprung mass to ground", "unsprung": "unsprung mass to ground",
+                 "suspension": "across the suspension"}[value]
+        return (ParamSpec(f"Fh_{mass}", "N", f"Dahl (pre-sliding) friction level, {where}"),
+                ParamSpec(f"xh_{mass}", "m", "pre-sliding displacement Fh / sigma_0 of the Dahl "
+                          "bristle (63 % of Fh after it from rest)"))
     if kind == "actuator":
         return (ParamSpec("tau_act", "s", "time constant of the actuator lag from F_c"),
                 ParamSpec("g_act", "1", "static gain of the actuator from F_c"))
@@ -231,7 +251,7 @@ class ModelStructure:
         out: list[ParamSpec] = []
         for e in self.extensions:
             out += _params_of(e)
-        if self.frictions:
+        if self.frictions or self.hystereses:
             out.append(ParamSpec("v_eps", "m/s", "velocity scale of the smooth friction tanh(v / v_eps)"))
         return tuple(out)
 
@@ -250,6 +270,18 @@ class ModelStructure:
     def stribecks(self) -> tuple[str, ...]:
         """Stribeck places: ``sprung``, ``unsprung``, ``suspension``."""
         return tuple(e.split("=")[1] for e in self.extensions if e.startswith("stribeck="))
+
+    @property
+    def hystereses(self) -> tuple[str, ...]:
+        """Places of a Dahl bristle state, in the order of its states:
+        ``sprung``, ``unsprung``, ``suspension``."""
+        return tuple(e.split("=")[1] for e in self.extensions if e.startswith("hysteresis="))
+
+    @property
+    def n_states(self) -> int:
+        """States of the model: ``x_s v_s x_u v_u`` and one bristle state ``z_*`` per
+        :attr:`hystereses` place."""
+        return 4 + len(self.hystereses)
 
     @property
     def delays(self) -> tuple[str, ...]:
@@ -276,8 +308,10 @@ class ModelStructure:
                 out[n] = p.b_s
             elif n == "F_static":
                 out[n] = weight
-            elif n.startswith("Fst_"):
+            elif n.startswith(("Fst_", "Fh_")):
                 out[n] = FRICTION_DEFAULT_FRACTION * weight
+            elif n.startswith("xh_"):
+                out[n] = XH_DEFAULT
             elif n.startswith("vst_"):
                 out[n] = VST_DEFAULT
             elif n in ("b_in", "gap_u", "gap_s", "tau_act"):
@@ -310,7 +344,7 @@ class ModelStructure:
                 raise ParameterError(f"{source}: extension parameter {k} must be a finite number, got {v!r}")
             vals[k] = float(v)
         for k, v in vals.items():
-            positive = k in ("v_eps", "F_static", "g_act") or k.startswith("vst_")
+            positive = k in ("v_eps", "F_static", "g_act") or k.startswith(("vst_", "xh_"))
             if (v <= 0 if positive else v < 0) and not k.startswith("k3_"):
                 raise ParameterError(f"{source}: extension parameter {k} must be "
                                      f"{'> 0' if positive else '>= 0'}, got {v!r}")

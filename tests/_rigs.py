@@ -1,6 +1,8 @@
 """Synthetic encoder rigs for the structure search, made by an independent simulator: the
 car's equations written out here (friction ``F tanh(v / v_eps)`` on any mass, an inerter,
-an actuator lag as a fifth state ``F_a' = (g F_c - F_a) / tau``) and integrated by
+an actuator lag as a fifth state ``F_a' = (g F_c - F_a) / tau``, a Dahl bristle force per
+place as one more state ``F' = sigma (v - |v| F / Fh)`` with ``sigma = Fh / xh``, from 0)
+and integrated by
 ``scipy.integrate.solve_ivp``; road and command sums of sines (exact), positions sampled at
 :data:`FS` and quantised to 1 um, the command logged; ``qcar-id import`` derives ``w_dot``
 from ``w`` and ``a_s``, ``a_u`` from the positions and low-passes them (as
@@ -52,25 +54,34 @@ def simulate(truth: dict, seed: int, duration: float):
     Ffs, Ffu, Ffsu = (truth.get(k, 0.0) for k in ("Ff_s", "Ff_u", "Ff_su"))
     b = truth.get("b_in", 0.0)
     tau, g = truth.get("tau_act"), truth.get("g_act", 1.0)
+    dahl = [k for k in ("s", "u", "su") if truth.get(f"Fh_{k}")]  # Dahl places, state order
+    nmech = 5 if tau else 4
 
     def f(t, z):
         xs, vs, xu, vu = z[:4]
         d, dd = xu - xs, vu - vs
         Fa = z[4] if tau else fc(t)[0]
         fsu = Ffsu * np.tanh(dd / veps)
+        Fh = dict(zip(dahl, z[nmech:], strict=True))
+        fsu = fsu + Fh.get("su", 0.0)
         Fs = ks * d + bs * dd
         Ft = ku * (w(t)[0] - xu) + bu * (wd(t)[0] - vu)
-        r_s = Fs - bsf * vs + fsu + Fa - Ffs * np.tanh(vs / veps)
-        r_u = -Fs + Ft - Fa - Ffu * np.tanh(vu / veps) - fsu
+        r_s = Fs - bsf * vs + fsu + Fa - Ffs * np.tanh(vs / veps) - Fh.get("s", 0.0)
+        r_u = -Fs + Ft - Fa - Ffu * np.tanh(vu / veps) - fsu - Fh.get("u", 0.0)
         # (m_s + b) a_s - b a_u = r_s ; -b a_s + (m_u + b) a_u = r_u
         a_s, a_u = np.linalg.solve([[ms + b, -b], [-b, mu + b]], [r_s, r_u])
         out = [vs, a_s, vu, a_u]
         if tau:
             out.append((g * fc(t)[0] - z[4]) / tau)
+        for k in dahl:
+            v = {"s": vs, "u": vu, "su": dd}[k]
+            lvl = truth[f"Fh_{k}"]
+            out.append(lvl / truth[f"xh_{k}"] * (v - abs(v) * Fh[k] / lvl))
         return out
 
     t = np.arange(int(duration * FS)) / FS
-    z0 = [w(0.0)[0], wd(0.0)[0], w(0.0)[0], wd(0.0)[0]] + ([g * fc(0.0)[0]] if tau else [])
+    z0 = [w(0.0)[0], wd(0.0)[0], w(0.0)[0], wd(0.0)[0]] + ([g * fc(0.0)[0]] if tau else []) \
+        + [0.0] * len(dahl)
     sol = solve_ivp(f, (0, t[-1]), z0, t_eval=t, method="DOP853", rtol=1e-9, atol=1e-12,
                     max_step=2e-3)
     assert sol.success

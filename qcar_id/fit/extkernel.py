@@ -2,9 +2,11 @@
 
 The nonlinear fit's cost, exact gradient ``J'e`` and Gauss-Newton matrix
 ``J'J`` come, as the linear fit's do (:mod:`qcar_id.fit.timedomain`), from one
-pass over each record of a compiled step that carries the state ``x`` (4), its
-forward sensitivities ``S = dx / d(p, v0)`` to the shared scaled parameters
-``p`` and the record's initial state ``v0``, and the three sums.  The step is
+pass over each record of a compiled step that carries the state ``x`` (``nx``: 4, and
+one Dahl state per ``hysteresis=`` place, :attr:`~qcar_id.structure.ModelStructure.n_states`),
+its forward sensitivities ``S = dx / d(p, v0)`` to the shared scaled parameters
+``p`` and the record's initial state ``v0`` (the four mechanical states: a Dahl state
+starts at 0), and the three sums.  The step is
 the RK4 step of :func:`qcar_id.extended.rhs` with ``substeps`` sub-steps and the
 inputs at every stage time precomputed (as the interpreted fit and the
 simulator hold them), so the numbers are those of the interpreted CasADi graph
@@ -75,8 +77,18 @@ class _CaOps:
     sqrt = staticmethod(ca.sqrt)
 
 
+def _initial(xsc: np.ndarray, v0: np.ndarray, nx: int, nS: int, col: int):
+    """The initial state (``x_s v_s x_u v_u`` at ``xsc * v0``, the Dahl states 0) and its
+    sensitivities ``(nx, nS)``: the identity times ``xsc`` from column ``col``."""
+    x0 = np.zeros(nx)
+    x0[:4] = xsc * v0
+    S0 = np.zeros((nx, nS))
+    S0[:4, col:col + 4] = np.diag(xsc)
+    return x0, S0
+
+
 def _outputs(x, u, th, structure):
-    d0, Ft, Fs = rhs(tuple(x[i] for i in range(4)), u, th, structure, _CaOps)
+    d0, Ft, Fs = rhs(tuple(x[i] for i in range(structure.n_states)), u, th, structure, _CaOps)
     return d0, {"a_s": d0[1], "a_u": d0[3], "x_s": x[0], "v_s": x[1], "x_u": x[2], "v_u": x[3],
                 "F_t": Ft, "F_s": Fs}
 
@@ -85,7 +97,7 @@ def block_function(extensions, names, ne: int, nh: int, substeps: int, channels,
                    L: int = _BLOCK) -> ca.Function:
     """``(acc, data) -> acc``: ``L`` samples of the state, its sensitivities and the sums.
 
-    ``acc`` is ``[x (4), S (4 x (np + 4), column-major), cost, g (nv), triu(H) (nv (nv+1)/2),
+    ``acc`` is ``[x (nx), S (nx x (np + 4), column-major), cost, g (nv), triu(H) (nv (nv+1)/2),
     p (np), c, O (ny x nv), y_off (ny)]`` with ``np = 7 + ne`` shared scaled parameters,
     ``nv = np + 4 + no`` local variables and ``c = [p_ref (7), ext refs (ne), held (nh), dt]``;
     ``data`` holds per sample the inputs at the ``2 substeps + 1`` stage times, the measured
@@ -93,14 +105,15 @@ def block_function(extensions, names, ne: int, nh: int, substeps: int, channels,
     ``[p_ref exp(p[:7]), ext refs * p[7:], held]``.
     """
     structure = ModelStructure(tuple(extensions), {})
+    nx = structure.n_states
     ny = len(channels)
     npp = _NP + ne
     nS = npp + 4
     nv = nS + no
     nc = _NP + ne + nh + 1
     K = 2 * substeps + 1
-    x = ca.SX.sym("x", 4)
-    S = ca.SX.sym("S", 4, nS)
+    x = ca.SX.sym("x", nx)
+    S = ca.SX.sym("S", nx, nS)
     p = ca.SX.sym("p", npp)
     c = ca.SX.sym("c", nc)
     # theta and its derivative in p (diagonal), once per block: not an exp per RK4 stage
@@ -114,7 +127,7 @@ def block_function(extensions, names, ne: int, nh: int, substeps: int, channels,
     Dz = ca.vertcat(S, ca.horzcat(ca.diag(dth), ca.SX.zeros(npp, 4)), ca.SX.zeros(nh, nS))
 
     def f(xx, uu):
-        return ca.vertcat(*rhs(tuple(xx[i] for i in range(4)), tuple(uu[i] for i in range(4)), th,
+        return ca.vertcat(*rhs(tuple(xx[i] for i in range(nx)), tuple(uu[i] for i in range(4)), th,
                                structure, _CaOps)[0])
 
     ua, um, ub = (ca.SX.sym(n, 4) for n in ("ua", "um", "ub"))
@@ -151,13 +164,13 @@ def block_function(extensions, names, ne: int, nh: int, substeps: int, channels,
     out = ca.Function("qcar_ext_out", [x, S, u0, ym, wg, th_v, dth, Osym, yoff, cost, g, Hv],
                       [cost + ca.sumsqr(e), g + ca.mtimes(J.T, e), Hn], {"cse": True})
 
-    nacc = 4 + 4 * nS + 1 + nv + nH + npp + nc + ny * nv + ny
+    nacc = nx + nx * nS + 1 + nv + nH + npp + nc + ny * nv + ny
     w = 4 * K + 2 * ny
     acc = ca.MX.sym("acc", nacc)
     data = ca.MX.sym("data", L * w)
-    parts = ca.vertsplit(acc, np.cumsum([0, 4, 4 * nS, 1, nv, nH, npp, nc, ny * nv, ny]).tolist())
+    parts = ca.vertsplit(acc, np.cumsum([0, nx, nx * nS, 1, nv, nH, npp, nc, ny * nv, ny]).tolist())
     xm, Sm, cm, gm, Hm, pm, ccm, Om, yom = parts
-    Sm = ca.reshape(Sm, 4, nS)
+    Sm = ca.reshape(Sm, nx, nS)
     Om = ca.reshape(Om, ny, nv)
     cuts = [b * w + o for b in range(L) for o in range(0, 4 * K, 4)] + \
         [b * w + 4 * K + o for b in range(L) for o in (0, ny)] + [L * w]
@@ -181,7 +194,8 @@ def sim_function(extensions, names, substeps: int, channels) -> ca.Function:
     sensitivities, ``dt`` an input (as :func:`qcar_id.extended.step_function`, whose ``dt`` is
     a constant); for the fitted model's outputs, compiled once per structure."""
     structure = ModelStructure(tuple(extensions), {})
-    x = ca.SX.sym("x", 4)
+    nx = structure.n_states
+    x = ca.SX.sym("x", nx)
     us = ca.SX.sym("us", 4 * (2 * substeps + 1))
     thd = ca.SX.sym("th", len(names) + 1)
     th = {n: thd[i] for i, n in enumerate(names)}
@@ -191,7 +205,7 @@ def sim_function(extensions, names, substeps: int, channels) -> ca.Function:
         return tuple(us[4 * i + c] for c in range(4))
 
     def f(xx, uu):
-        return ca.vertcat(*rhs(tuple(xx[i] for i in range(4)), uu, th, structure, _CaOps)[0])
+        return ca.vertcat(*rhs(tuple(xx[i] for i in range(nx)), uu, th, structure, _CaOps)[0])
 
     _, outs = _outputs(x, U(0), th, structure)
     xx = x
@@ -234,8 +248,9 @@ def _chunk_functions(extensions, names, ne, nh, substeps, channels, no):
 class _RecordKernel:
     """One record's part of the evaluation: the chunk function and sizes (no data)."""
 
-    def __init__(self, folds, npp, no, ny, nc):
+    def __init__(self, folds, npp, no, ny, nc, nx=4):
         self.folds, self.npp, self.no, self.ny, self.nc = folds, npp, no, ny, nc
+        self.nx = nx
         self.nS = npp + 4
         self.nv = self.nS + no
         self._nout = folds[0].nnz_out(0)
@@ -244,9 +259,7 @@ class _RecordKernel:
         """Cost, ``J'e``, ``J'J`` at the local variables ``V = [p, v0 (4), offsets]``."""
         xsc, Osel, samples, nchunks, dt = data  # nchunks: (full chunks, tail chunks)
         npp, nv = self.npp, self.nv
-        x0 = xsc * V[npp:npp + 4]
-        S0 = np.zeros((4, self.nS))
-        S0[:, npp:] = np.diag(xsc)
+        x0, S0 = _initial(xsc, V[npp:npp + 4], self.nx, self.nS, npp)
         nH = nv * (nv + 1) // 2
         acc = np.concatenate([x0, S0.ravel(order="F"), [0.0], np.zeros(nv), np.zeros(nH), V[:npp],
                               cvec, [dt], Osel.ravel(order="F"), Osel @ V])
@@ -267,7 +280,7 @@ class _RecordKernel:
                 pos += size * width
                 k += 1
             del buf, run
-        q = 4 + 4 * self.nS
+        q = self.nx + self.nx * self.nS
         Hu = np.zeros((nv, nv))
         Hu[np.triu_indices(nv)] = acc[q + 1 + nv:q + 1 + nv + nH]
         return float(acc[q]), acc[q + 1:q + 1 + nv].copy(), Hu + np.triu(Hu, 1).T
@@ -354,7 +367,7 @@ class ExtKernelProblem:
                 j = channels.index(ch)
                 Osel[j, npp + 4 + i] = scale[j]
             self.data.append((np.asarray(xsc, dtype=float), Osel, rows.ravel(), nchunks, float(dt)))
-            kernels.append(_RecordKernel((big, tail), npp, no, ny, nc))
+            kernels.append(_RecordKernel((big, tail), npp, no, ny, nc, structure.n_states))
             self.n_obs += N * ny
         self.kernel = _JointKernel(kernels, nc - 1, ("ext", id(big), npp, no, ny, nc,
                                                 tuple(d[3] for d in self.data)))
@@ -397,7 +410,7 @@ def kernel_problem(structure, names, ne, nh, substeps, channels, records, offset
         sims = []
         for (us, y, scale, xsc, dt), o in zip(records, prob.kernel.offsets, strict=True):
             step, cache = _simulator(structure.extensions, names, substeps, channels)
-            _, Y = run_steps(step, xsc * x[o:o + 4], us, np.append(th, dt), y.shape[0], cache=cache)
+            _, Y = run_steps(step, _initial(xsc, x[o:o + 4], structure.n_states, 4, 0)[0], us, np.append(th, dt), y.shape[0], cache=cache)
             Y = np.array(Y)
             for i, ch in enumerate(offsets):
                 j = channels.index(ch)
@@ -417,7 +430,7 @@ def output_block_function(extensions, names, ne: int, nh: int, substeps: int, so
     """``(acc, data) -> (acc, out)``: ``L`` samples of the model outputs ``sources`` and their
     forward sensitivities, for the measurement chain to act on.
 
-    ``acc`` is ``[x (4), S (4 x nS, column-major), theta (np + nh), dtheta (np), dt]`` with
+    ``acc`` is ``[x (nx), S (nx x nS, column-major), theta (np + nh), dtheta (np), dt]`` with
     ``np = 7 + ne`` shared scaled parameters and ``nS = np + 4`` local variables (the
     parameters and the record's initial state); ``theta`` in the order ``names`` and
     ``dtheta`` its (diagonal) derivative in the scaled parameters.  ``data`` holds per
@@ -437,8 +450,9 @@ def output_block_function(extensions, names, ne: int, nh: int, substeps: int, so
     nS = pd + 4
     nth = npp + nh
     K = 2 * substeps + 1
-    x = ca.SX.sym("x", 4)
-    S = ca.SX.sym("S", 4, nS)
+    nx = structure.n_states
+    x = ca.SX.sym("x", nx)
+    S = ca.SX.sym("S", nx, nS)
     th_v = ca.SX.sym("th", nth)
     dth = ca.SX.sym("dth", npp)
     dt = ca.SX.sym("dt")
@@ -453,7 +467,7 @@ def output_block_function(extensions, names, ne: int, nh: int, substeps: int, so
         return M
 
     def f(xx, uu):
-        return ca.vertcat(*rhs(tuple(xx[i] for i in range(4)), tuple(uu[i] for i in range(4)), th,
+        return ca.vertcat(*rhs(tuple(xx[i] for i in range(nx)), tuple(uu[i] for i in range(4)), th,
                                structure, _CaOps)[0])
 
     ua, um, ub = (ca.SX.sym(n, 4) for n in ("ua", "um", "ub"))
@@ -477,11 +491,11 @@ def output_block_function(extensions, names, ne: int, nh: int, substeps: int, so
 
     wst = 4 + 4 * nt  # numbers per stage
     w = K * wst
-    nacc = 4 + 4 * nS + nth + npp + 1
+    nacc = nx + nx * nS + nth + npp + 1
     acc = ca.MX.sym("acc", nacc)
     data = ca.MX.sym("data", L * w)
-    xm, Sm, thm, dthm, dtm = ca.vertsplit(acc, np.cumsum([0, 4, 4 * nS, nth, npp, 1]).tolist())
-    Sm = ca.reshape(Sm, 4, nS)
+    xm, Sm, thm, dthm, dtm = ca.vertsplit(acc, np.cumsum([0, nx, nx * nS, nth, npp, 1]).tolist())
+    Sm = ca.reshape(Sm, nx, nS)
     cuts = sorted({b * w + i * wst + o for b in range(L) for i in range(K) for o in (0, 4)} | {L * w})
     pieces = dict(zip(cuts[:-1], ca.vertsplit(data, cuts), strict=True))
 
@@ -623,9 +637,10 @@ def delayed_stage_inputs(u, us_plain, dt: float, substeps: int, taus: dict, S: i
 class _ChainRecord:
     """One record's part of the evaluation through its measurement chain (no data)."""
 
-    def __init__(self, folds, npp, no, nsrc, nt):
+    def __init__(self, folds, npp, no, nsrc, nt, nx=4):
         # npp: the parameter directions (0 when only the initial state and offsets are local)
         self.folds, self.npp, self.no, self.nsrc, self.nt = folds, npp, no, nsrc, nt
+        self.nx = nx
         self.nS = npp + 4
         self.nv = self.nS + no
 
@@ -658,9 +673,7 @@ class _ChainRecord:
                         k += 1
             blk[:, :, :4] = us
             rows[N:] = rows[N - 1]
-        x0 = d["xsc"] * V[npp:npp + 4]
-        S0 = np.zeros((4, nS))
-        S0[:, npp:] = np.diag(d["xsc"])
+        x0, S0 = _initial(d["xsc"], V[npp:npp + 4], self.nx, nS, npp)
         acc = np.concatenate([x0, S0.ravel(order="F"), th, dth, [d["dt"]]])
         nout = nsrc * (1 + nS)
         out = d["out"]
@@ -796,7 +809,8 @@ def record_kernel(structure, names, ne, nh, substeps, u, y, scale, xsc, dt, chai
     d = _chain_data(u, us, y, scale, xsc, dt, chain, substeps, S, tau_in,
                     tau_out, offsets, len(tau_cols), len(sources), npp + 4)
     d["lag"] = lag
-    return _ChainRecord((big, tail), npp, len(offsets), len(sources), len(tau_cols)), d, how
+    return (_ChainRecord((big, tail), npp, len(offsets), len(sources), len(tau_cols),
+                         structure.n_states), d, how)
 
 
 class ChainProblem:

@@ -1,7 +1,7 @@
 """Score (Lagrange multiplier) test of candidate extensions at the current fit, no refit.
 
 For a candidate extension with parameters ``phi`` whose null value (friction, Stribeck
-excess, lag, delay, inerter, gap 0) is the current model, one sensitivity pass of the
+excess, lag, delay, inerter, gap, Dahl level ``Fh`` 0) is the current model, one sensitivity pass of the
 extended structure at ``phi = 0`` and the current values (:func:`~qcar_id.fit.nonlinear.fit_extended`
 with ``evaluate_start``) gives the residual ``e``, its Jacobian ``J`` and ``g = J'e``.  The
 Gauss-Newton decrease of the cost ``sum e^2`` it predicts with every variable free,
@@ -30,9 +30,9 @@ def null_values(ext: str, p) -> dict[str, float]:
     out = {}
     vals = ModelStructure.defaults((ext,), p)
     for n, v in vals.items():
-        if n.startswith(("Ff_", "Fst_", "tau_", "gap_", "k3_")) or n == "b_in":
+        if n.startswith(("Ff_", "Fst_", "tau_", "gap_", "k3_", "Fh_")) or n == "b_in":
             out[n] = 0.0
-        else:  # v_eps, vst_*, g_act: their defaults
+        else:  # v_eps, vst_*, g_act, xh_*: their defaults
             out[n] = v
     return out
 

@@ -14,7 +14,8 @@ from typing import Any
 #: in the structure yet, or whose input the records lack, is skipped that step).
 LIBRARY = ("friction=sprung", "friction=unsprung", "friction=suspension", "stribeck=sprung",
            "stribeck=unsprung", "stribeck=suspension", "actuator=lag", "inerter=on",
-           "freeplay=tire", "freeplay=suspension", "delay=a_s", "delay=a_u")
+           "freeplay=tire", "freeplay=suspension", "hysteresis=sprung", "hysteresis=unsprung",
+           "hysteresis=suspension", "delay=a_s", "delay=a_u")
 #: A step is taken when its best candidate lowers the held-out error by at least this fraction.
 MARGIN = 0.02
 #: Channels that must agree between training and held-out records.
