@@ -153,3 +153,41 @@ def app_():
     from qcar_id.cli import app
 
     return app
+
+
+def test_open_loop_bristle_against_the_closed_form():
+    """The open-loop estimator's bristle (:func:`qcar_id.estimator.extended.dahl_state`) along a
+    velocity held at +v, then reversed to -v: ``z = 1 - exp(-v t / xh)``, then from ``z_r``
+    ``z = -1 + (1 + z_r) exp(-v t / xh)`` (Dahl with alpha = 1)."""
+    from qcar_id.estimator.extended import dahl_state
+
+    fs, v, xh, n = 1000.0, 0.01, 2e-4, 40
+    vel = np.r_[np.full(n, v), np.full(n, -v)]
+    z = dahl_state(vel, xh, 1e-7, fs)
+    t = np.arange(n) / fs
+    up = 1 - np.exp(-v * t / xh)
+    zr = 1 - np.exp(-v * n / fs / xh)
+    np.testing.assert_allclose(z[:n], up, atol=1e-12)
+    np.testing.assert_allclose(z[n:], -1 + (1 + zr) * np.exp(-v * t / xh), atol=1e-12)
+
+
+def test_kalman_refuses_a_dahl_model(tmp_path):
+    """evaluate --estimator kalman with a hysteresis model: one line, exit 3 (the open-loop
+    estimator integrates the bristle)."""
+    from qcar_id.records import Record, write_records
+
+    fs, n = 200.0, 400
+    t = np.arange(n) / fs
+    rec = write_records(tmp_path / "r.h5", Record({"a_s": np.sin(t), "a_u": np.cos(t),
+                                                   "w": 1e-3 * np.sin(t)}, fs))
+    par = tmp_path / "p.json"
+    par.write_text(json.dumps({**json.loads(P.to_json()),
+                               "model": {"extensions": ["hysteresis=unsprung"],
+                                         "parameters": {"Fh_u": 30.0, "xh_u": 2e-4}}}))
+    res = CliRunner().invoke(app_(), ["evaluate", str(rec), "--params", str(par),
+                                      "--estimator", "kalman"])
+    assert res.exit_code == 3, res.output
+    lines = [ln for ln in res.stderr.strip().splitlines() if not ln.startswith(("note: ", "warning: "))]
+    assert len(lines) == 1 and "hysteresis=unsprung" in lines[0] and "open-loop" in lines[0], lines
+    ok = CliRunner().invoke(app_(), ["evaluate", str(rec), "--params", str(par)])
+    assert ok.exit_code == 0, ok.output

@@ -113,6 +113,13 @@ class ExtendedKalman:
         from ..model import OUTPUTS, state_space
         from .kalman.model import augment
 
+        if structure.hystereses:  # its state is x_s v_s x_u v_u and the road's: no bristle
+            from ..errors import ParameterError
+
+            raise ParameterError(
+                f"{','.join(e for e in structure.extensions if e.startswith('hysteresis='))}: the "
+                "Kalman estimator has no Dahl bristle state; evaluate this model with --estimator "
+                "open-loop (it integrates the bristle along its velocity estimate)")
         self.est, self.structure = est, structure
         self.relinearise = bool(relinearise)
         if friction_slope not in FRICTION_SLOPES:

@@ -12,6 +12,10 @@ added at the velocities and displacements the inverse model estimates
     F_t  = F_t,lin + dF_s + Ff_u T(v_u)                          unsprung-mass balance
     w    = w_lin + Z_u^-1 (F_t - F_t,lin),   w' from Eq. 3.16 with the same correction
 
+With ``hysteresis=PLACE`` the Dahl force ``Fh z`` joins the friction of ``PLACE``, its
+bristle ``z`` integrated along the estimated velocity of ``PLACE`` from 0 at the start
+(:func:`dahl_state`, exact for a velocity held over each sample).
+
 (``Z_u^-1`` the same discrete block; with ``spring=cubic`` the tire is inverted
 with its cubic term, :func:`tire_deflection`, ``w = x_u + e``).  Delays: a measured
 channel delayed by ``tau`` (``delay=a_s``, ``delay=a_u``) is advanced by
@@ -38,7 +42,8 @@ from .base import check_inputs
 from .ekf import FRICTION_SLOPES, ExtendedKalman
 from .openloop import EstimatorSettings, OpenLoopEstimator
 
-__all__ = ["FRICTION_SLOPES", "ContactHold", "ExtendedKalman", "ExtendedOpenLoop", "hold_lost_contact",
+__all__ = ["FRICTION_SLOPES", "ContactHold", "ExtendedKalman", "ExtendedOpenLoop", "dahl_state",
+           "hold_lost_contact",
            "structure_notes", "tire_deflection"]
 
 
@@ -136,12 +141,18 @@ class ExtendedOpenLoop:
         dd, d = v_u - v_s, x_u - x_s
         veps = th.get("v_eps", 1e-3)
         dFs = _suspension_extra(s, th, p, dd, d, veps)
+        if "suspension" in s.hystereses:
+            dFs = dFs + th["Fh_su"] * dahl_state(dd, th["xh_su"], veps, self.fs)
         dFd = -dFs
         dFt = dFs.copy()
         if "sprung" in s.frictions:
             dFd += th["Ff_s"] * np.tanh(v_s / veps)
         if "unsprung" in s.frictions:
             dFt += th["Ff_u"] * np.tanh(v_u / veps)
+        if "sprung" in s.hystereses:
+            dFd += th["Fh_s"] * dahl_state(v_s, th["xh_s"], veps, self.fs)
+        if "unsprung" in s.hystereses:
+            dFt += th["Fh_u"] * dahl_state(v_u, th["xh_u"], veps, self.fs)
         out["F_s"] = out["F_s"] + dFs
         out["F_d"] = out["F_d"] + dFd
         out["F_t"] = out["F_t"] + dFt
@@ -238,6 +249,25 @@ def tire_deflection(F_t, p: QuarterCarParams, k3_u: float = 0.0, *, fs: float) -
     return e
 
 
+def dahl_state(v, xh: float, veps: float, fs: float) -> np.ndarray:
+    """The Dahl bristle ``z`` (1) of :mod:`qcar_id.extended` along the velocity ``v`` (m/s),
+    from ``z = 0``: ``z' = (v - v tanh(v / v_eps) z) / xh`` solved exactly with ``v`` held over
+    each sample of ``1 / fs`` s (``xh`` in m)."""
+    v = np.asarray(v, dtype=float)
+    a = v * np.tanh(v / veps) / xh  # the decay rate |v| / xh, 1/s
+    dt = 1.0 / fs
+    decay = np.exp(-a * dt)
+    # the step's forced part (v / xh) (1 - exp(-a dt)) / a, v dt / xh as a -> 0
+    small = a * dt < 1e-8
+    gain = np.where(small, v * dt / xh, (v / xh) * -np.expm1(-a * dt) / np.where(small, 1.0, a))
+    z = np.empty_like(v)
+    zk = 0.0
+    for k in range(v.size):
+        z[k] = zk
+        zk = decay[k] * zk + gain[k]
+    return z
+
+
 def _suspension_extra(s: ModelStructure, th: dict, p: QuarterCarParams, dd, d, veps):
     """Suspension force beyond the linear spring and damper (on the sprung mass, +), N."""
     out = 0.0 * dd
@@ -302,7 +332,8 @@ def structure_notes(structure: ModelStructure, estimator: str) -> list[str]:
     exts = ",".join(structure.extensions)
     if estimator == "open-loop":
         out = [f"open-loop estimator with the model's extensions {exts} (friction at the estimated "
-               "velocities, delays by shifting the channels)"]
+               "velocities, delays by shifting the channels"
+               + (", Dahl bristles integrated along them" if structure.hystereses else "") + ")"]
         return out
     contact = (" (contact=unilateral: its estimates are held while the tire is off the road)"
                if structure.has("contact=unilateral") else "")
