@@ -86,7 +86,7 @@ def fit(
     verbose: bool = typer.Option(False, "--verbose", help="Show IPOPT's output."),
     force: bool = typer.Option(False, "--force", help="Replace existing output files."),
     free: list[str] = typer.Option(None, "--free", help="With --model: fit a parameter held by default (v_eps, the friction's velocity scale; g_act, the actuator=lag gain); repeatable."),
-    model: str = typer.Option(None, "--model", help="Extensions of the linear car, EXT[,EXT...]: friction=sprung|unsprung|suspension, stribeck=..., delay=CHANNEL, damper=asymmetric, spring=cubic, contact=unilateral, inerter, freeplay=tire|suspension, actuator=lag (docs/extensions.md); auto or auto:EXT1,EXT2,... searches the structure, ranked on --validate."),
+    model: str = typer.Option(None, "--model", help="Extensions of the linear car, EXT[,EXT...]: friction=sprung|unsprung|suspension, stribeck=..., delay=CHANNEL, damper=asymmetric, spring=cubic, contact=unilateral, inerter, freeplay=tire|suspension, actuator=lag, hysteresis=sprung|unsprung|suspension (docs/extensions.md); auto or auto:EXT1,EXT2,... searches the structure, ranked on --validate."),
     compare_models: list[str] = COMPARE_MODELS,
     validate: list[Path] = VALIDATE,
     workers: int = typer.Option(1, "--workers", help="With --model auto: candidate fits of a step in this many processes."),
