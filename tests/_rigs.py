@@ -45,8 +45,9 @@ def _sines(seed, f_lo, f_hi, n, rms):
     return x, xd
 
 
-def simulate(truth: dict, seed: int, duration: float):
-    """Sampled ``t, w, x_s, x_u`` (quantised) and ``F_c`` of the rig hiding ``truth``."""
+def simulate(truth: dict, seed: int, duration: float, exact: bool = False):
+    """Sampled ``t, w, x_s, x_u`` (quantised) and ``F_c`` of the rig hiding ``truth``; with
+    ``exact`` instead ``t, w, w_dot, a_s, a_u, F_c`` as the car has them (no quantisation)."""
     w, wd = _sines(seed, 0.5, 25.0, 30, 3e-3)
     fc, _ = _sines(seed + 1000, 0.5, 20.0, 20, 150.0)
     ms, mu, ks, ku, bs, bu, bsf = P.as_array()
@@ -85,6 +86,9 @@ def simulate(truth: dict, seed: int, duration: float):
     sol = solve_ivp(f, (0, t[-1]), z0, t_eval=t, method="DOP853", rtol=1e-9, atol=1e-12,
                     max_step=2e-3)
     assert sol.success
+    if exact:
+        acc = np.array([f(ti, zi)[1:4:2] for ti, zi in zip(t, sol.y.T, strict=True)])
+        return t, w(t), wd(t), acc[:, 0], acc[:, 1], fc(t)
     quant = lambda x: np.round(x / Q) * Q  # noqa: E731
     return t, quant(w(t)), quant(sol.y[0]), quant(sol.y[2]), fc(t)
 

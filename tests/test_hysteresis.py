@@ -95,6 +95,26 @@ def test_simulator_against_the_independent_rig():
         assert math.sqrt(np.mean((lin[ch] - y) ** 2)) > 100 * err
 
 
+def test_fit_recovers_the_dahl_friction_from_exact_accelerations():
+    """The compiled sums kernel (no measurement chain: channels as the car has them) with the
+    five-state car: on the independent rig's exact accelerations the fit recovers ``Fh`` and
+    ``xh`` to 1 %."""
+    import _rigs
+
+    from qcar_id.fit import FitOptions
+    from qcar_id.fit.nonlinear import fit_extended
+    from qcar_id.records import Record
+
+    t, w, wd, a_s, a_u, Fc = _rigs.simulate(TRUTH, 3, 4.0, exact=True)
+    rec = Record({"w": w, "w_dot": wd, "a_s": a_s, "a_u": a_u, "F_c": Fc}, _rigs.FS)
+    res = fit_extended([rec], "hysteresis=unsprung", FitOptions(wide=True))
+    assert res.success, res.status
+    got = res.structure.values
+    assert got["Fh_u"] == pytest.approx(TRUTH["Fh_u"], rel=0.01)
+    assert got["xh_u"] == pytest.approx(TRUTH["xh_u"], rel=0.01)
+    assert all(q["percent"] < 1.0 for q in res.quality), res.quality
+
+
 @pytest.fixture(scope="module")
 def rig(tmp_path_factory):
     import _rigs
@@ -147,6 +167,9 @@ def test_search_finds_the_dahl_friction(rig):
     for c in ("a_s", "a_u"):
         assert steps[-1]["heldout"][c] <= 1.1 * true_row["heldout"][c], (c, steps[-1], true_row)
         assert steps[0]["heldout"][c] > 2.0 * true_row["heldout"][c], (c, steps[0], true_row)
+    # the score test at the linear fit ranks it first (no refit)
+    first = max(steps[1]["candidates"], key=lambda r: r["score"] or 0.0)
+    assert first["added"] == "hysteresis=unsprung", steps[1]["candidates"]
 
 
 def app_():
