@@ -212,5 +212,6 @@ def test_kalman_refuses_a_dahl_model(tmp_path):
     assert res.exit_code == 3, res.output
     lines = [ln for ln in res.stderr.strip().splitlines() if not ln.startswith(("note: ", "warning: "))]
     assert len(lines) == 1 and "hysteresis=unsprung" in lines[0] and "open-loop" in lines[0], lines
+    assert str(par) in lines[0], lines
     ok = CliRunner().invoke(app_(), ["evaluate", str(rec), "--params", str(par)])
     assert ok.exit_code == 0, ok.output

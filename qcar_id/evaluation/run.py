@@ -214,6 +214,20 @@ def _run_streamed(lrec, p, settings, *, skip_s, static_load_n, csv, force, on_ch
     return EvaluateRun("evaluate", result, written, None, tuple(findings))
 
 
+def _refuse_dahl_kalman(params, structure, kalman: bool) -> None:
+    """The extended Kalman filter has no Dahl bristle state: refuse ``hysteresis=`` for it,
+    naming the parameter file (exit 3)."""
+    if not (kalman and structure.hystereses):
+        return
+    from ..errors import ParameterError
+
+    where = f"{params}: " if isinstance(params, (str, Path)) else ""
+    hy = ",".join(e for e in structure.extensions if e.startswith("hysteresis="))
+    raise ParameterError(f"{where}model {hy}: the Kalman estimator has no Dahl bristle state; "
+                         "evaluate this model with --estimator open-loop (it integrates the "
+                         "bristle along its velocity estimate)")
+
+
 def evaluate_records(
     record,
     params: str | Path | QuarterCarParams | Mapping[str, float] | tuple = "thesis",
@@ -260,6 +274,8 @@ def evaluate_records(
         Options that do not combine or have bad values (exit 2).
     RecordError
         A record that cannot be scored as asked (exit 3).
+    ParameterError
+        A model with ``hysteresis=`` for the Kalman estimator (exit 3): it has no bristle state.
     """
     from ..estimator.extended import structure_notes
     from ..structure import load_model
@@ -284,6 +300,7 @@ def evaluate_records(
                  "notes": [n for e in used for n in structure_notes(structure, e)]}
         if static_load_n is None and structure.has("contact=unilateral"):
             static_load_n = structure.values["F_static"]
+        _refuse_dahl_kalman(params, structure, kalman and not smooth and not lagged)
     from ..checks import check_records
 
     # data checks on the record read once (a sample interval written as the rate stops here)
@@ -442,6 +459,8 @@ def run_evaluate(
     csv_path, plots = evaluate_outputs(csv, plot, compare=compare, smooth=smooth, force=force)
     settings = settings if settings is not None else EstimatorSettings()
     p, structure = load_model(params)
+    _refuse_dahl_kalman(params, structure, kalman and not smooth
+                        and not (kalman_options or {}).get("lag_s"))
     streamable = (estimator == "open-loop" and not (tune or compare or kalman or plots)
                   and structure.is_linear and steady_state is not True)
     if stream and not streamable:
