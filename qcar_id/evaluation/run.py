@@ -220,6 +220,20 @@ def _run_streamed(lrec, p, settings, *, skip_s, static_load_n, csv, force, on_ch
     return EvaluateRun("evaluate", result, written, None, tuple(findings))
 
 
+def _refuse_dahl_kalman(params, structure, kalman: bool) -> None:
+    """The extended Kalman filter has no Dahl bristle state: refuse ``hysteresis=`` for it,
+    naming the parameter file (exit 3)."""
+    if not (kalman and structure.hystereses):
+        return
+    from ..errors import ParameterError
+
+    where = f"{params}: " if isinstance(params, (str, Path)) else ""
+    hy = ",".join(e for e in structure.extensions if e.startswith("hysteresis="))
+    raise ParameterError(f"{where}model {hy}: the Kalman estimator has no Dahl bristle state; "
+                         "evaluate this model with --estimator open-loop (it integrates the "
+                         "bristle along its velocity estimate)")
+
+
 def evaluate_records(
     record,
     params: str | Path | QuarterCarParams | Mapping[str, float] | tuple = "thesis",
@@ -266,6 +280,8 @@ def evaluate_records(
         Options that do not combine or have bad values (exit 2).
     RecordError
         A record that cannot be scored as asked (exit 3).
+    ParameterError
+        A model with ``hysteresis=`` for the Kalman estimator (exit 3): it has no bristle state.
     """
     p, structure, settings = _checked_model(
         params, settings, estimator=estimator, tune=tune, compare=compare, smooth=smooth,
@@ -288,6 +304,9 @@ def _checked_model(params, settings, *, outputs: Callable[[], Any] | None = None
     check_evaluate_options(**options)
     checked = () if outputs is None else (outputs(),)
     p, structure = load_model(params)
+    kalman = options.get("compare") or options.get("estimator") == "kalman"
+    _refuse_dahl_kalman(params, structure, bool(kalman) and not options.get("smooth")
+                        and not (options.get("kalman_options") or {}).get("lag_s"))
     return (p, structure, settings if settings is not None else EstimatorSettings(), *checked)
 
 
