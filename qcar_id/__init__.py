@@ -35,7 +35,6 @@ _WHERE = {
 # front-door names that differ from the library's
 _ALIAS = {"frf_sweep": ("qcar_id.frf.sweep", "sweep_frf"),
           "frf_random": ("qcar_id.frf.random", "random_frf"),
-          "ExtendedFitResult": ("qcar_id.fit.nonlinear", "ExtendedFitResult"),
           "EvaluationResult": ("qcar_id.evaluation.run", "EvaluateRun")}
 
 # literal, so linters read it; tests/test_front_door.py checks it against the tables
@@ -43,7 +42,6 @@ __all__ = [
     "__version__",
     "EvaluateRun",
     "EvaluationResult",
-    "ExtendedFitResult",
     "FitOptions",
     "FitResult",
     "FrfResult",
@@ -71,7 +69,6 @@ if TYPE_CHECKING:  # what linters and type checkers see
     from .errors import QcarIdError
     from .evaluation.run import EvaluateRun
     from .evaluation.run import EvaluateRun as EvaluationResult
-    from .fit.nonlinear import ExtendedFitResult
     from .fit.options import FitOptions
     from .fit.result import FitResult
     from .fit.validate import ValidateResult

@@ -20,7 +20,7 @@ def validate(fit, records, *, channels=None, offsets: bool | None = None, hold: 
 
     Parameters
     ----------
-    fit : FitResult, ExtendedFitResult, path, mapping, preset or QuarterCarParams
+    fit : FitResult, path, mapping, preset or QuarterCarParams
         The model; a fit result (or its file) also gives the channels, hold and offsets.
     records : Record, path, or sequence of them
     channels, offsets, hold
@@ -43,7 +43,7 @@ def evaluate(records, params="thesis", *, estimator: str = "open-loop", **option
     ----------
     records : Record or path
         One record (a path is read) with ``a_s``, ``a_u`` (m/s^2).
-    params : FitResult, ExtendedFitResult, path, mapping, preset or QuarterCarParams
+    params : FitResult, path, mapping, preset or QuarterCarParams
         The estimators' car, SI.
     estimator : str
         A registered estimator: ``"open-loop"``, ``"kalman"``, ...

@@ -31,8 +31,8 @@ from qcar_id.params import PARAM_NAMES
 ROOT = Path(__file__).resolve().parents[1]
 RIG = ROOT / "datasets" / "rig_random.h5"
 CLEAN = ROOT / "datasets" / "reference" / "thesis_random_clean.h5"
-#: the fields no document holds: signals for plots
-SIGNALS = {"outputs", "signals"}
+#: the fields no document holds: signals and records for plots
+SIGNALS = {"outputs", "signals", "records"}
 
 
 def same(a, b, where="") -> None:
@@ -201,16 +201,17 @@ def extended():
 
 def test_extended_fit_has_the_same_protocol_and_round_trips(extended, tmp_path):
     rec, r = extended
-    assert isinstance(r, qcar_id.ExtendedFitResult) and r.success
-    for m in ("to_dict", "to_json", "save", "from_json", "from_dict", "to_pandas", "report", "plot"):
-        assert callable(getattr(r, m)) and callable(getattr(qcar_id.FitResult, m))
+    # one class for every structure: the structure is data on it
+    assert type(r) is qcar_id.FitResult and r.success and r.is_extended
+    assert r.structure.extensions == ("friction=unsprung",) and r.records == [rec]
     assert list(r.to_pandas().index) == [*PARAM_NAMES, "Ff_u", "v_eps"]
     back = roundtrip(r)
     assert back.linear.params == r.linear.params and back.structure == r.structure
     loaded = qcar_id.load_fit(r.save(tmp_path / "ext.json"))
-    with pytest.raises(UsageError, match="holds no model outputs"):
-        loaded.plot(rec)
-    assert isinstance(loaded, qcar_id.ExtendedFitResult) and loaded.report() == r.report()
+    with pytest.raises(UsageError, match="keeps no records"):
+        loaded.plot()
+    assert type(loaded) is qcar_id.FitResult and loaded.report() == r.report()
+    assert loaded.report().startswith("qcar-id fit (time domain, model friction=unsprung, RK4")
 
 
 def test_load_fit_reads_documents_of_earlier_versions(fit_time):
@@ -234,7 +235,7 @@ def test_load_fit_reads_extended_documents_of_earlier_versions(extended):
                                "ratios", "solver", "notes", "domain", "provenance", "linear_fit")}
     old["quality"] = {"channels": doc["quality"]["channels"]}
     back = qcar_id.load_fit(old)
-    assert isinstance(back, qcar_id.ExtendedFitResult) and back.structure == r.structure
+    assert type(back) is qcar_id.FitResult and back.structure == r.structure
     assert back.verdict["verdict"] == "not judged" and back.whiteness == [] and back.at_bound == {}
     assert "verdict: not judged" in back.report()
 

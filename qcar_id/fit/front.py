@@ -108,7 +108,8 @@ def fit_structure(records, options, *, model: str | None = None, ext_bounds=(), 
 
     Returns
     -------
-    FitResult or ExtendedFitResult
+    FitResult
+        Its ``structure`` the extensions with their fitted values (none: the linear car).
     """
     from ..errors import UsageError
 
@@ -158,9 +159,10 @@ def fit(records, *, model: str | None = None, initial="thesis-initial", bounds=N
 
     Returns
     -------
-    FitResult or ExtendedFitResult
-        Both with ``params``, ``report()``, ``to_dict()``, ``to_json()``, ``save()``,
-        ``to_pandas()`` and ``plot(records)``.
+    FitResult
+        One class for every structure (``result.structure``, ``result.is_extended``), with
+        ``params``, ``report()``, ``to_dict()``, ``to_json()``, ``save()``, ``to_pandas()``
+        and ``plot(ax=None)`` (the records fitted are kept on it for the plot).
 
     Raises
     ------
@@ -203,9 +205,10 @@ def load_fit(path: str | Path | Mapping[str, Any]):
 
     Returns
     -------
-    FitResult or ExtendedFitResult
-        :class:`~qcar_id.fit.result.ExtendedFitResult` when the file has ``"model"``.
-        The model outputs are not in a file: ``plot`` needs a fit of this process.
+    FitResult
+        An extended structure's when the file has ``"model"`` (``result.structure``).
+        Neither the model outputs nor the records are in a file: ``plot(records=...)``
+        simulates the model on the records given.
 
     Raises
     ------
@@ -234,10 +237,6 @@ def load_fit(path: str | Path | Mapping[str, Any]):
         raise ParameterError(f"{where}: not a fit result (no \"schema\": \"qcar-id.fit/1\"); a "
                              "plain parameter file is read by qcar_id.params.load_params")
     try:
-        if doc.get("model") is not None:
-            from .nonlinear import ExtendedFitResult
-
-            return ExtendedFitResult.from_dict(doc)
         from .result import FitResult
 
         return FitResult.from_dict(doc)

@@ -55,12 +55,10 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .._result import Result
 from ..chain import MeasurementChain
 from ..errors import RecordError, UsageError
 from ..extended import SUBSTEPS
@@ -68,7 +66,10 @@ from ..params import PARAM_NAMES, PARAM_UNITS, QuarterCarParams
 from ..structure import G, ModelStructure, parse_extensions
 from .options import FitOptions, resolve_bounds
 
-__all__ = ["DELAY_MAX_S", "ExtendedFitResult", "ext_scales", "fit_extended"]
+if TYPE_CHECKING:
+    from .result import FitResult
+
+__all__ = ["DELAY_MAX_S", "ext_scales", "fit_extended"]
 
 _NP = 7
 _MOTION = ("a_s", "a_u", "x_s", "x_u")
@@ -132,175 +133,18 @@ def ext_scales(structure: ModelStructure, p: QuarterCarParams, w_rms: float, *,
     return out
 
 
-@dataclass(frozen=True)
-class ExtendedFitResult(Result):
-    """Outcome of :func:`fit_extended`; values SI."""
+def __getattr__(name: str):
+    # the extended fit's result class before one FitResult served every structure
+    if name == "ExtendedFitResult":
+        import warnings
 
-    params: QuarterCarParams
-    """Fitted linear part."""
-    structure: ModelStructure
-    """Extensions with the fitted values."""
-    initial: QuarterCarParams
-    initial_model: ModelStructure
-    std_errors: dict[str, float | None]
-    """Gauss-Newton standard errors of every parameter (``None``: fixed), SI."""
-    ratios: dict[str, float]
-    """``p / m_s`` for the six other linear parameters and every friction level."""
-    quality: list[dict[str, Any]]
-    """Per record and channel: ``percent`` (Eq. 5.2), ``db`` (Eq. 5.1), ``fit_percent``."""
-    solver: dict[str, Any]
-    provenance: dict[str, Any] = field(default_factory=dict)
-    linear: Any = None
-    """The linear fit run first (a :class:`~qcar_id.fit.FitResult`), when the start had no model."""
-    notes: tuple[str, ...] = ()
-    outputs: list[dict[str, np.ndarray]] = field(default_factory=list, repr=False)
-    at_bound: dict[str, str | None] = field(default_factory=dict)
-    """``"lower"``/``"upper"`` for a fitted parameter on its bound (as the linear fit), else None."""
-    whiteness: list[dict[str, Any]] = field(default_factory=list)
-    """Per record and channel: residual autocorrelation test (as the linear fit)."""
-    verdict: dict[str, Any] = field(default_factory=lambda: {"verdict": "good", "reasons": [],
-                                                             "causes": []})
-    """``verdict``, ``reasons``, ``causes`` (:func:`qcar_id.fit.verdict.judge`)."""
-    warnings: tuple[str, ...] = ()
-    checks: tuple[dict[str, Any], ...] = ()
-    """Data-check findings (:mod:`qcar_id.checks`) on the records, as dicts."""
+        from .result import FitResult
 
-    @property
-    def success(self) -> bool:
-        return bool(self.solver.get("success"))
-
-    @property
-    def status(self) -> str:
-        return str(self.solver.get("status"))
-
-    @property
-    def options(self):
-        """The :class:`~qcar_id.fit.FitOptions` the fit recorded (``provenance.options``,
-        read with :meth:`~qcar_id.fit.FitOptions.from_provenance`)."""
-        return FitOptions.from_provenance((self.provenance or {}).get("options") or {})
-
-    @property
-    def domain(self) -> str:
-        return "time"
-
-    def plot(self, records, ax=None, path=None, *, window_s: tuple[float, float] | None = None,
-             force: bool = True):
-        """Measured against fitted and the residual (:func:`qcar_id.fit.plot.plot_fit`)."""
-        from .plot import plot_fit
-
-        return plot_fit(self, records, path, ax=ax, window_s=window_s, force=force)
-
-    def to_dict(self) -> dict[str, Any]:
-        """The fit document: a parameter file with ``"model"`` (load with
-        :func:`qcar_id.structure.load_model`)."""
-        doc = {
-            "schema": "qcar-id.fit/1",
-            "parameters": self.params.to_dict(),
-            "units": PARAM_UNITS,
-            "model": self.structure.to_dict(),
-            "initial": {**self.initial.to_dict(), **self.initial_model.values},
-            "std_errors": self.std_errors,
-            "ratios": self.ratios,
-            "at_bound": self.at_bound,
-            "quality": {**self.verdict, "channels": self.quality},
-            "checks": list(self.checks),
-            "whiteness": self.whiteness,
-            "solver": self.solver,
-            "warnings": list(self.warnings),
-            "notes": list(self.notes),
-            "domain": "time",
-            "provenance": self.provenance,
-        }
-        if self.linear is not None:
-            doc["linear_fit"] = {"parameters": self.linear.params.to_dict(),
-                                 "quality": self.linear.quality, "solver": self.linear.solver}
-        return doc
-
-    def to_json(self) -> str:
-        from .._io import dumps
-
-        return dumps(self.to_dict())
-
-    @classmethod
-    def from_dict(cls, doc: dict[str, Any]) -> ExtendedFitResult:
-        """The inverse of :meth:`to_dict` (the model outputs are not in the document: empty);
-        ``linear`` is a :class:`~qcar_id.fit.result.LinearFitSummary`."""
-        from ..errors import ParameterError
-        from .result import NOT_JUDGED, LinearFitSummary
-
-        try:
-            m, init, q = doc["model"], doc["initial"], doc["quality"]
-            exts = tuple(m["extensions"])
-            lin = doc.get("linear_fit")
-            return cls(
-                params=QuarterCarParams.from_mapping(doc["parameters"], source="fit document"),
-                structure=ModelStructure(exts, dict(m["parameters"])),
-                initial=QuarterCarParams.from_mapping(init, source="fit document initial"),
-                initial_model=ModelStructure(exts, {k: v for k, v in init.items()
-                                                    if k not in PARAM_NAMES}),
-                std_errors=dict(doc["std_errors"]), ratios=dict(doc["ratios"]),
-                quality=list(q["channels"]), solver=dict(doc["solver"]),
-                provenance=dict(doc.get("provenance") or {}),
-                linear=LinearFitSummary.from_dict(lin) if lin is not None else None,
-                notes=tuple(doc.get("notes") or ()), at_bound=dict(doc.get("at_bound") or {}),
-                whiteness=list(doc.get("whiteness") or []),
-                verdict={k: v for k, v in q.items() if k != "channels"} or dict(NOT_JUDGED),
-                warnings=tuple(doc.get("warnings") or ()), checks=tuple(doc.get("checks") or ()))
-        except (KeyError, TypeError, AttributeError) as exc:
-            raise ParameterError(f"extended fit document: missing or malformed member {exc}") from None
-
-    def to_pandas(self):
-        """One row per parameter (linear and extension): initial, fitted, std error, unit, flag.
-
-        Returns
-        -------
-        pandas.DataFrame
-            Indexed by parameter name; values in the SI unit of column ``unit``.
-        """
-        import pandas as pd
-
-        units = {**PARAM_UNITS, **self.structure.units()}
-        init = {**self.initial.to_dict(), **self.initial_model.values}
-        rows = [{"parameter": n, "initial": init.get(n), "fitted": v,
-                 "std_error": self.std_errors.get(n), "unit": units[n],
-                 "flag": f"at {self.at_bound[n]} bound" if self.at_bound.get(n) else ""}
-                for n, v in {**self.params.to_dict(), **self.structure.values}.items()]
-        return pd.DataFrame(rows).set_index("parameter")
-
-    def report(self) -> str:
-        """Plain-text summary (parameters, quality against the linear fit, verdict)."""
-        s = self.solver
-        lines = [f"qcar-id fit (time domain, model {','.join(self.structure.extensions)}, RK4 "
-                 f"x{s['substeps']}, channels {','.join(s['channels'])}): "
-                 f"{'converged' if self.success else 'NOT CONVERGED'} ({self.status}, "
-                 f"{s['iterations']} iterations, {s['solve_s']:.3f} s)", "",
-                 f"{'parameter':<10}{'initial':>12}{'fitted':>13}{'+-95 %':>12}  {'unit':<7}flag"]
-        units = {**PARAM_UNITS, **self.structure.units()}
-        init = {**self.initial.to_dict(), **self.initial_model.values}
-        vals = {**self.params.to_dict(), **self.structure.values}
-        for n, v in vals.items():
-            se = self.std_errors.get(n)
-            pm = f"{1.959963984540054 * se:.6g}" if se is not None and np.isfinite(se) else "-"
-            flag = (f"at {self.at_bound[n]} bound" if self.at_bound.get(n) else
-                    "held" if n not in self.std_errors or se is None else "")
-            lines.append(f"{n:<10}{init.get(n, float('nan')):>12.6g}{v:>13.6g}{pm:>12}  "
-                         f"{units[n]:<7}{flag}")
-        lines += ["", "fit quality (Eq. 5.2 %):"]
-        lin = {(q["record"], q["channel"]): q for q in (self.linear.quality if self.linear else [])}
-        for q in self.quality:
-            lq = lin.get((q["record"], q["channel"]))
-            extra = f"   (linear fit: {lq['percent']:.4f} %)" if lq else ""
-            lines.append(f"  {q['record']}: {q['channel']:<4} {q['percent']:9.4f} %{extra}")
-        for wq in self.whiteness:
-            lines.append(f"  residual {wq['record']}: {wq['channel']:<4} autocorrelation: "
-                         f"{wq['n_outside']} of {wq['lags']} lags outside the 99 % band "
-                         f"({'white' if wq['white'] else 'NOT white'})")
-        lines.append(f"verdict: {self.verdict['verdict']}")
-        if s.get("starts", 1) > 1:
-            lines.append(f"multi-start: {s['starts']} starts, {s['starts_converged']} converged")
-        lines += [f"warning: {w}" for w in self.warnings]
-        lines += [f"note: {n}" for n in self.notes]
-        return "\n".join(lines)
+        warnings.warn("qcar_id.fit.nonlinear.ExtendedFitResult is qcar_id.FitResult now (one "
+                      "result for every structure: result.structure, result.is_extended)",
+                      DeprecationWarning, stacklevel=2)
+        return FitResult
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def _split_bounds(ext_bounds, ext_fixed, structure, scales, held):
@@ -399,7 +243,7 @@ def delay_bracket(structure: ModelStructure, tau_hi: dict, dt: float) -> int:
 
 def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext_bounds=(),
                  ext_fixed=(), ext_free=(), substeps: int = SUBSTEPS,
-                 linear=None, evaluate_start: bool = False) -> ExtendedFitResult:
+                 linear=None, evaluate_start: bool = False) -> FitResult:
     """Fit the linear car plus the extensions ``model`` to records, output error in time.
 
     Parameters
@@ -434,8 +278,9 @@ def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext
 
     Returns
     -------
-    ExtendedFitResult
-        Check ``result.success``: a failed IPOPT solve is returned, not raised.
+    FitResult
+        Its :attr:`~qcar_id.fit.FitResult.structure` the extensions with their fitted values;
+        check ``result.success``: a failed IPOPT solve is returned, not raised.
 
     Raises
     ------
@@ -451,7 +296,7 @@ def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext
     from ..structure import load_model
     from .core import fit_records, latin_hypercube
     from .inputs import prepare_inputs
-    from .result import bound_side, residual_whiteness
+    from .result import FitResult, bound_side, interval95, residual_whiteness
     from .verdict import judge, verdict_line
 
     t0 = time.perf_counter()
@@ -645,6 +490,12 @@ def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext
             "records": [r.label for r in recs], **({"extra": options.extra} if options.extra else {}),
             # per record, the operations the model outputs went through (qcar_id.chain)
             "chain": [ch.to_dict() for ch in chains]}
-    return ExtendedFitResult(params, structure, p0, s0, std_errors, ratios, quality, solver_doc,
-                             prov, linear, tuple(notes), outputs, at_bound, whiteness, verdict,
-                             tuple(warnings), checks)
+    return FitResult(
+        params=params, initial=p0, bounds={}, fixed=tuple(solver_doc["fixed"]), at_bound=at_bound,
+        std_errors=std_errors, ci95=interval95({**params.to_dict(), **structure.values}, std_errors),
+        ratios=ratios, ratio_std_errors={}, correlation=np.empty((0, 0)),
+        condition_number=float("nan"), scale_identified=None, sigma2=sigma2, quality=quality,
+        whiteness=whiteness, offsets=[], solver=solver_doc, provenance=prov,
+        warnings=tuple(warnings), notes=tuple(notes), domain="time", outputs=outputs,
+        checks=checks, verdict=verdict, structure=structure, initial_model=s0, linear=linear,
+        records=recs)

@@ -1,7 +1,15 @@
-"""The result of a fit: :class:`FitResult`, its JSON and table forms, :func:`fit_report`."""
+"""The result of a fit of every structure: :class:`FitResult`, its JSON and table forms,
+:func:`fit_report`.
+
+One class holds the linear car's fit (:func:`~qcar_id.fit.fit_records`) and the fit of an
+extended structure (:func:`~qcar_id.fit.nonlinear.fit_extended`): the structure is data on it
+(:attr:`FitResult.structure`, no extensions for the linear car), and its document is the one
+each fit has always written (``"model"`` and ``"linear_fit"`` for an extended structure).
+"""
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as _dt
 import platform
 from dataclasses import dataclass, field
@@ -12,6 +20,7 @@ import numpy as np
 
 from .._result import Result, array_from
 from ..params import PARAM_NAMES, PARAM_UNITS, QuarterCarParams
+from ..structure import ModelStructure
 
 __all__ = ["FitResult", "LinearFitSummary", "fit_report", "residual_whiteness"]
 
@@ -25,12 +34,30 @@ _WHITE_LAGS = 25
 NOT_JUDGED = {"verdict": "not judged", "reasons": ["written before the verdict"], "causes": []}
 
 
+def _linear() -> ModelStructure:
+    return ModelStructure((), {})
+
+
+def interval95(values: dict[str, float], std_errors: dict[str, float | None]):
+    """``v +- 1.96 se`` of every parameter with a finite standard error (SI), else ``None``."""
+    out: dict[str, tuple[float, float] | None] = {}
+    for n, v in values.items():
+        se = std_errors.get(n)
+        out[n] = (None if se is None or not np.isfinite(se) else
+                  (float(v - _Z95 * se), float(v + _Z95 * se)))
+    return out
+
+
 @dataclass(frozen=True)
 class FitResult(Result):
-    """Outcome of :func:`~qcar_id.fit.fit_records`.
+    """Outcome of a fit of any structure (:func:`qcar_id.fit`, :func:`~qcar_id.fit.fit_records`,
+    :func:`~qcar_id.fit.nonlinear.fit_extended`).
 
-    Parameter-indexed members are dicts keyed by :data:`~qcar_id.params.PARAM_NAMES`;
-    values in SI units.
+    Parameter-indexed members are dicts keyed by :data:`~qcar_id.params.PARAM_NAMES` and, for
+    an extended structure, its parameters (:meth:`~qcar_id.structure.ModelStructure.param_names`);
+    values in SI units.  An extended fit computes what its document holds: the members it does
+    not (``bounds``, ``ratio_std_errors``, ``correlation``, ``offsets``, ``channel_sigma2``,
+    ``rank``) are empty, ``condition_number`` is NaN and ``scale_identified`` ``None``.
     """
 
     params: QuarterCarParams
@@ -54,12 +81,14 @@ class FitResult(Result):
     ratio_std_errors: dict[str, float | None]
     """Standard errors of the ratios (determined even when the scale is not)."""
     correlation: np.ndarray
-    """7 x 7 correlation matrix of the parameter estimates (NaN rows for fixed ones)."""
+    """7 x 7 correlation matrix of the parameter estimates (NaN rows for fixed ones); an
+    extended fit's: 0 x 0 (not computed)."""
     condition_number: float
     """Condition number of ``J'J`` over the free parameters (log scaling); ``inf`` when
-    ``J'J`` is singular (see :attr:`undetermined`)."""
-    scale_identified: bool
-    """False when the data leave the common scale of all seven parameters free."""
+    ``J'J`` is singular (see :attr:`undetermined`); NaN for an extended fit (not computed)."""
+    scale_identified: bool | None
+    """False when the data leave the common scale of all seven parameters free (``None``: an
+    extended fit, which does not test it)."""
     sigma2: float
     """Residual variance of the scaled residuals pooled over all channels, ``cost / (n_obs - n_free)``
     (the covariance uses :attr:`channel_sigma2`)."""
@@ -99,6 +128,32 @@ class FitResult(Result):
     undetermined: tuple[str, ...] = ()
     """The parameter combinations the data do not determine (the null directions of ``J'J``),
     in words: ``"the common scale of all seven"`` or ``"a combination of k_s, b_s"``."""
+    structure: ModelStructure = field(default_factory=_linear)
+    """The fitted structure: its extensions with their fitted values, SI (no extensions: the
+    linear car)."""
+    initial_model: ModelStructure = field(default_factory=_linear)
+    """The extensions' start values, SI (the linear car: none)."""
+    linear: Any = None
+    """An extended fit's linear fit run first (a :class:`FitResult`; read from a document, a
+    :class:`LinearFitSummary`), when the start had no model; else ``None``."""
+    records: Any = field(default=None, repr=False, compare=False)
+    """The records fitted (a list of :class:`~qcar_id.records.Record`), kept by the fit for
+    :meth:`plot`; not in the document (``None`` when read from one)."""
+
+    @property
+    def is_extended(self) -> bool:
+        """True for a structure with extensions (its document has ``"model"``)."""
+        return not self.structure.is_linear
+
+    @property
+    def values(self) -> dict[str, float]:
+        """Every fitted parameter by name, the seven linear ones then the extensions', SI."""
+        return {**self.params.to_dict(), **self.structure.values}
+
+    @property
+    def units(self) -> dict[str, str]:
+        """The SI unit of every parameter of :attr:`values`."""
+        return {**PARAM_UNITS, **self.structure.units()}
 
     @property
     def success(self) -> bool:
@@ -122,20 +177,59 @@ class FitResult(Result):
         return FitOptions.from_provenance((self.provenance or {}).get("options") or {})
 
     def report(self) -> str:
-        """Plain-text summary: :func:`fit_report` of this result."""
+        """Plain-text summary: :func:`fit_report` of this result (the structure named in its
+        first line for an extended fit)."""
         return fit_report(self)
 
-    def plot(self, records, ax=None, path=None, *, window_s: tuple[float, float] | None = None,
-             force: bool = True):
+    def plot(self, ax=None, *, records=None, path=None,
+             window_s: tuple[float, float] | None = None, force: bool = True):
         """Measured against fitted and the residual: :func:`qcar_id.fit.plot_fit` of this result.
 
-        ``records`` are the records fitted (the result keeps the model outputs, not the
-        data); ``ax``, ``path`` (nothing written without it), ``window_s`` and ``force``
-        as there.  Returns the :class:`matplotlib.figure.Figure`.
+        Parameters
+        ----------
+        ax : array of matplotlib Axes, optional
+            One row of two Axes per fitted channel; ``None``: a new figure.
+        records : Record or list of Record, optional
+            The records fitted; default: those the fit kept (:attr:`records`).  A result read
+            from a document keeps neither records nor model outputs: given records, the model
+            is simulated on them again (:func:`qcar_id.validate`, initial state and offsets
+            estimated as there).
+        path : str or Path, optional
+            Also write the figure there, atomically (nothing written without it).
+        window_s : (float, float), optional
+            Time window shown, s (default: 2 s in the middle of the first record).
+        force : bool
+            Replace an existing ``path``.
+
+        Returns
+        -------
+        matplotlib.figure.Figure
+
+        Raises
+        ------
+        UsageError
+            No records: a result read from a document and no ``records=``.
         """
+        from ..errors import UsageError
         from .plot import plot_fit
 
-        return plot_fit(self, records, path, ax=ax, window_s=window_s, force=force)
+        recs = self.records if records is None else records
+        if recs is None:
+            raise UsageError("plot: this fit result keeps no records (read from a document): "
+                             "pass the records fitted, result.plot(records=...)")
+        result = self
+        if not self.outputs:  # read from a document: simulate the fitted model on the records
+            from ..records import Record
+            from .validate import validate_records
+
+            recs = [recs] if isinstance(recs, Record) else list(recs)
+            v = validate_records(self.to_dict(), recs)
+            outputs = [dict(s["simulated"]) for s in v.signals]
+            result = dataclasses.replace(self, outputs=outputs, quality=[
+                {"record": r["label"], "channel": c, **{k: q[k] for k in ("db", "percent",
+                                                                          "fit_percent")}}
+                for r in v.records for c, q in r["channels"].items()])
+        return plot_fit(result, recs, path, ax=ax, window_s=window_s, force=force)
 
     def to_dict(self) -> dict[str, Any]:
         """The result document (a valid parameter file).
@@ -146,8 +240,14 @@ class FitResult(Result):
             ``schema`` ``"qcar-id.fit/1"``, ``parameters`` (SI), ``units``,
             uncertainties, ``quality`` (``verdict``, ``reasons``, ``causes`` and
             ``channels``: per record and channel dB, %, fit %), ``checks`` (data-check
-            findings), ``solver`` and ``provenance``.
+            findings), ``solver`` and ``provenance``.  An extended structure's document
+            (as :func:`~qcar_id.fit.nonlinear.fit_extended` has always written it) has
+            ``model`` (:func:`qcar_id.structure.load_model` reads it), the extensions' start
+            values in ``initial``, ``linear_fit`` when a linear fit ran first, and none of the
+            members the extended fit does not compute (``bounds``, ``ci95``, ...).
         """
+        if self.is_extended:
+            return self._extended_dict()
         return {
             "schema": "qcar-id.fit/1",
             "parameters": self.params.to_dict(),
@@ -178,6 +278,30 @@ class FitResult(Result):
             "provenance": self.provenance,
         }
 
+    def _extended_dict(self) -> dict[str, Any]:
+        doc = {
+            "schema": "qcar-id.fit/1",
+            "parameters": self.params.to_dict(),
+            "units": PARAM_UNITS,
+            "model": self.structure.to_dict(),
+            "initial": {**self.initial.to_dict(), **self.initial_model.values},
+            "std_errors": self.std_errors,
+            "ratios": self.ratios,
+            "at_bound": self.at_bound,
+            "quality": {**self.verdict, "channels": self.quality},
+            "checks": list(self.checks),
+            "whiteness": self.whiteness,
+            "solver": self.solver,
+            "warnings": list(self.warnings),
+            "notes": list(self.notes),
+            "domain": "time",
+            "provenance": self.provenance,
+        }
+        if self.linear is not None:
+            doc["linear_fit"] = {"parameters": self.linear.params.to_dict(),
+                                 "quality": self.linear.quality, "solver": self.linear.solver}
+        return doc
+
     def to_json(self) -> str:
         """Strict JSON text of :meth:`to_dict`.
 
@@ -194,11 +318,13 @@ class FitResult(Result):
     def from_dict(cls, doc: dict[str, Any]) -> FitResult:
         """The result a fit document describes: the inverse of :meth:`to_dict`.
 
-        Reads every ``qcar-id.fit/1`` document of the linear car qcar-id wrote: time and
-        frequency domain, full DFT and Welch; documents before the verdict (``quality`` a
+        Reads every ``qcar-id.fit/1`` document qcar-id wrote: the linear car's in the time
+        and frequency domain, full DFT and Welch; documents before the verdict (``quality`` a
         list of channels), before ``channel_sigma2``, ``checks``, ``rank`` and
-        ``undetermined`` (absent: empty, ``None``).  The model outputs are not in the
-        document (:attr:`outputs` is empty: :meth:`plot` needs a fit of this process).
+        ``undetermined`` (absent: empty, ``None``); an extended structure's (it has
+        ``"model"``), also the first ones (no verdict, ``at_bound``, ``whiteness``, ``checks``
+        or ``warnings``).  The model outputs and the records are not in the document
+        (:attr:`outputs` empty, :attr:`records` ``None``: :meth:`plot` needs ``records=``).
 
         Parameters
         ----------
@@ -214,8 +340,7 @@ class FitResult(Result):
         Raises
         ------
         ParameterError
-            Not a fit document of the linear car (a missing member, an extended fit:
-            use :func:`qcar_id.load_fit`).
+            Not a fit document (another schema, a missing or malformed member).
         """
         from ..errors import ParameterError
 
@@ -223,8 +348,7 @@ class FitResult(Result):
             raise ParameterError("not a fit document (schema qcar-id.fit/1): "
                                  f"schema {doc.get('schema') if isinstance(doc, dict) else None!r}")
         if doc.get("model") is not None:
-            raise ParameterError("a fit of an extended model (it has \"model\"): read it with "
-                                 "qcar_id.load_fit or ExtendedFitResult.from_dict")
+            return cls._from_extended_dict(doc)
         try:
             quality = doc["quality"]
             if isinstance(quality, list):  # before the verdict: the channels alone
@@ -265,25 +389,65 @@ class FitResult(Result):
         except (KeyError, TypeError, IndexError, AttributeError) as exc:
             raise ParameterError(f"fit document: missing or malformed member {exc}") from None
 
+    @classmethod
+    def _from_extended_dict(cls, doc: dict[str, Any]) -> FitResult:
+        """An extended structure's document (``"model"``); ``linear`` a :class:`LinearFitSummary`."""
+        from ..errors import ParameterError
+
+        try:
+            m, init, q = doc["model"], doc["initial"], doc["quality"]
+            exts = tuple(m["extensions"])
+            lin = doc.get("linear_fit")
+            params = QuarterCarParams.from_mapping(doc["parameters"], source="fit document")
+            structure = ModelStructure(exts, dict(m["parameters"]))
+            std_errors = dict(doc["std_errors"])
+            solver = dict(doc["solver"])
+            sigma2 = solver.get("sigma2")
+            return cls(
+                params=params, initial=QuarterCarParams.from_mapping(init, source="fit document initial"),
+                bounds={}, fixed=tuple(solver.get("fixed") or ()),
+                at_bound=dict(doc.get("at_bound") or {}), std_errors=std_errors,
+                ci95=interval95({**params.to_dict(), **structure.values}, std_errors),
+                ratios=dict(doc["ratios"]), ratio_std_errors={}, correlation=np.empty((0, 0)),
+                condition_number=float("nan"), scale_identified=None,
+                sigma2=float("nan") if sigma2 is None else float(sigma2),
+                quality=list(q["channels"]), whiteness=list(doc.get("whiteness") or []),
+                offsets=[], solver=solver, provenance=dict(doc.get("provenance") or {}),
+                warnings=tuple(doc.get("warnings") or ()), notes=tuple(doc.get("notes") or ()),
+                domain="time", checks=tuple(doc.get("checks") or ()),
+                verdict={k: v for k, v in q.items() if k != "channels"} or dict(NOT_JUDGED),
+                structure=structure,
+                initial_model=ModelStructure(exts, {k: v for k, v in init.items()
+                                                    if k not in PARAM_NAMES}),
+                linear=LinearFitSummary.from_dict(lin) if lin is not None else None)
+        except (KeyError, TypeError, AttributeError) as exc:
+            raise ParameterError(f"extended fit document: missing or malformed member {exc}") from None
+
     def to_pandas(self):
-        """One row per parameter: initial, fitted, std error, 95 % interval, unit, bounds, flag.
+        """One row per parameter, the seven linear ones then an extended structure's: initial,
+        fitted, std error, 95 % interval, unit, bounds, flag.
 
         Returns
         -------
         pandas.DataFrame
-            Indexed by parameter name; values in the SI unit of column ``unit``.
+            Indexed by parameter name; values in the SI unit of column ``unit`` (bounds
+            ``None`` where the fit did not record them: an extended fit's).
         """
         import pandas as pd
 
+        init = {**self.initial.to_dict(), **self.initial_model.values}
+        units = self.units
         rows = []
-        for n in PARAM_NAMES:
-            ci = self.ci95[n]
+        for n, v in self.values.items():
+            ci = self.ci95.get(n)
+            lo, hi = self.bounds.get(n, (None, None))
             rows.append({
-                "parameter": n, "initial": getattr(self.initial, n), "fitted": getattr(self.params, n),
-                "std_error": self.std_errors[n], "ci95_lo": ci[0] if ci else None,
-                "ci95_hi": ci[1] if ci else None, "unit": PARAM_UNITS[n],
-                "lower_bound": self.bounds[n][0], "upper_bound": self.bounds[n][1],
-                "flag": "fixed" if n in self.fixed else (f"at {self.at_bound[n]} bound" if self.at_bound[n] else ""),
+                "parameter": n, "initial": init.get(n), "fitted": v,
+                "std_error": self.std_errors.get(n), "ci95_lo": ci[0] if ci else None,
+                "ci95_hi": ci[1] if ci else None, "unit": units[n],
+                "lower_bound": lo, "upper_bound": hi,
+                "flag": "fixed" if n in self.fixed else (f"at {self.at_bound[n]} bound"
+                                                         if self.at_bound.get(n) else ""),
             })
         return pd.DataFrame(rows).set_index("parameter")
 
@@ -291,8 +455,8 @@ class FitResult(Result):
 @dataclass(frozen=True)
 class LinearFitSummary:
     """The linear fit an extended fit ran first, as its document keeps it (``"linear_fit"``):
-    what :meth:`ExtendedFitResult.report <qcar_id.fit.nonlinear.ExtendedFitResult.report>`
-    and ``to_dict`` use of a :class:`FitResult`."""
+    what :meth:`FitResult.report` and :meth:`FitResult.to_dict` of an extended fit use of
+    its :attr:`FitResult.linear`."""
 
     params: QuarterCarParams
     """The linear fit's parameters, SI."""
@@ -325,8 +489,12 @@ def fit_report(result: FitResult) -> str:
     -------
     str
         Parameter table (SI units), fit quality (dB, %), whiteness, offsets
-        (m/s^2), condition number, warnings and notes.
+        (m/s^2), condition number, warnings and notes.  An extended structure's: its
+        extensions in the first line, their parameters in the table, the quality against
+        the linear fit run first.
     """
+    if result.is_extended:
+        return _extended_report(result)
     r = result
     s = r.solver
     lines = [
@@ -382,6 +550,42 @@ def fit_report(result: FitResult) -> str:
         lines.append(f"warning: {w}")
     for nt in dict.fromkeys(r.notes):
         lines.append(f"note: {nt}")
+    return "\n".join(lines)
+
+
+def _extended_report(r: FitResult) -> str:
+    """:func:`fit_report` of an extended structure (parameters, quality against the linear
+    fit, verdict)."""
+    s = r.solver
+    lines = [f"qcar-id fit (time domain, model {','.join(r.structure.extensions)}, RK4 "
+             f"x{s['substeps']}, channels {','.join(s['channels'])}): "
+             f"{'converged' if r.success else 'NOT CONVERGED'} ({r.status}, "
+             f"{s['iterations']} iterations, {s['solve_s']:.3f} s)", "",
+             f"{'parameter':<10}{'initial':>12}{'fitted':>13}{'+-95 %':>12}  {'unit':<7}flag"]
+    units = r.units
+    init = {**r.initial.to_dict(), **r.initial_model.values}
+    for n, v in r.values.items():
+        se = r.std_errors.get(n)
+        pm = f"{_Z95 * se:.6g}" if se is not None and np.isfinite(se) else "-"
+        flag = (f"at {r.at_bound[n]} bound" if r.at_bound.get(n) else
+                "held" if n not in r.std_errors or se is None else "")
+        lines.append(f"{n:<10}{init.get(n, float('nan')):>12.6g}{v:>13.6g}{pm:>12}  "
+                     f"{units[n]:<7}{flag}")
+    lines += ["", "fit quality (Eq. 5.2 %):"]
+    lin = {(q["record"], q["channel"]): q for q in (r.linear.quality if r.linear else [])}
+    for q in r.quality:
+        lq = lin.get((q["record"], q["channel"]))
+        extra = f"   (linear fit: {lq['percent']:.4f} %)" if lq else ""
+        lines.append(f"  {q['record']}: {q['channel']:<4} {q['percent']:9.4f} %{extra}")
+    for wq in r.whiteness:
+        lines.append(f"  residual {wq['record']}: {wq['channel']:<4} autocorrelation: "
+                     f"{wq['n_outside']} of {wq['lags']} lags outside the 99 % band "
+                     f"({'white' if wq['white'] else 'NOT white'})")
+    lines.append(f"verdict: {r.verdict['verdict']}")
+    if s.get("starts", 1) > 1:
+        lines.append(f"multi-start: {s['starts']} starts, {s['starts_converged']} converged")
+    lines += [f"warning: {w}" for w in r.warnings]
+    lines += [f"note: {n}" for n in r.notes]
     return "\n".join(lines)
 
 
@@ -784,4 +988,4 @@ def build_result(recs, options, prob, p0, bounds, best, runs, reached, notes, *,
                      notes=tuple(dict.fromkeys(notes)),
                      domain=options.domain, channel_sigma2=channel_sigma2, outputs=outputs,
                      checks=tuple(f.to_dict() for f in checks), verdict=verdict, rank=rank,
-                     undetermined=undetermined)
+                     undetermined=undetermined, records=list(recs))
