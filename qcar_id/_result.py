@@ -22,7 +22,12 @@ __all__ = ["Result", "ResultProtocol"]
 
 @runtime_checkable
 class ResultProtocol(Protocol):
-    """What a caller may rely on for every result (structural: no base class needed)."""
+    """What a caller may rely on for every result (structural: no base class needed).
+
+    ``plot`` draws into ``ax`` (a matplotlib Axes, or an array of them for a plot of several
+    panels; ``None``: a new figure) and returns the :class:`matplotlib.figure.Figure`; its
+    other arguments are keywords (``path=``, ``force=``, ...).
+    """
 
     def to_dict(self) -> dict[str, Any]: ...
 
@@ -34,7 +39,7 @@ class ResultProtocol(Protocol):
 
     def report(self) -> str: ...
 
-    def plot(self, *args, **kwargs): ...
+    def plot(self, ax=None, **kwargs): ...
 
 
 class Result:

@@ -334,6 +334,9 @@ class MonteCarloResult(Result):
     failed: dict[str, int] = field(default_factory=dict)
     settings: dict[str, Any] = field(default_factory=dict)
     fit_options: dict[str, Any] = field(default_factory=dict)
+    items: Any = field(default=None, repr=False, compare=False)
+    """The batch items summarised (per-seed estimates), kept by :func:`montecarlo_summary`
+    for :meth:`plot`; not in the document (``None`` when read from one)."""
 
     def __getitem__(self, name: str) -> ParameterSpread:
         for p in self.parameters:
@@ -358,13 +361,36 @@ class MonteCarloResult(Result):
         """Plain-text table: :func:`montecarlo_report` of this result."""
         return montecarlo_report(self)
 
-    def plot(self, items, ax=None, path=None, *, force: bool = True):
+    def plot(self, ax=None, *, items=None, path=None, force: bool = True):
         """Histograms of the relative errors: :func:`plot_montecarlo` of this result.
 
-        ``items`` are the batch items summarised (the per-seed estimates, which the
-        result does not keep); ``ax``, ``path`` (nothing written without it) and
-        ``force`` as there.  Returns the :class:`matplotlib.figure.Figure`.
+        Parameters
+        ----------
+        ax : array of matplotlib Axes, optional
+            As :func:`plot_montecarlo`'s; ``None``: a new figure.
+        items : list of dict, optional
+            The batch items summarised; default: those :func:`montecarlo_summary` kept
+            (:attr:`items`).
+        path : str or Path, optional
+            Also write the figure there, atomically (nothing written without it).
+        force : bool
+            Replace an existing ``path``.
+
+        Returns
+        -------
+        matplotlib.figure.Figure
+
+        Raises
+        ------
+        UsageError
+            No items: a result read from a document and no ``items=``.
         """
+        from .errors import UsageError
+
+        items = self.items if items is None else items
+        if items is None:
+            raise UsageError("plot: this Monte Carlo result keeps no per-seed items (read from a "
+                             "document): pass them, result.plot(items=batch.items)")
         return plot_montecarlo(self, items, path, ax=ax, force=force)
 
     def to_pandas(self):
@@ -489,7 +515,7 @@ def montecarlo_summary(items, settings: MonteCarloSettings | None = None,
     return MonteCarloResult(parameters=tuple(spreads), seeds=len(items), converged=len(ok),
                             failed=failed,
                             settings=settings.to_dict() if settings is not None else {},
-                            fit_options=dict(fit_options or {}))
+                            fit_options=dict(fit_options or {}), items=list(items))
 
 
 def montecarlo_report(result: MonteCarloResult) -> str:
@@ -639,5 +665,5 @@ def run_montecarlo(
     with atomic_path(out / "summary.csv", force=True) as tmp:
         mc.to_csv_frame().to_csv(tmp)
     if plot and mc.converged:
-        mc.plot(res.items, path=out / "montecarlo.png")
+        mc.plot(path=out / "montecarlo.png")
     return res, mc

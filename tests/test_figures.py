@@ -64,7 +64,7 @@ def test_fit_plot_residual_panels_have_units_and_are_envelopes():
 
     rec = read_record(ROOT / "datasets/clean_random.h5")
     r = fit_records(rec, FitOptions(domain="frequency", max_iter=2))
-    fig = r.plot([rec])
+    fig = r.plot()
     try:
         axes = np.array(fig.axes).reshape(-1, 2)
         for (win, resid), c in zip(axes, r.solver["channels"], strict=True):
@@ -94,7 +94,7 @@ def test_montecarlo_axes_are_labelled_and_ticks_do_not_overlap():
             row.update({n: x, f"{n}_se": s, f"{n}_true": t, f"{n}_covered": bool(abs(x - t) <= 1.96 * s)})
         items.append({"status": "ok", "row": row})
     res = montecarlo_summary(items)
-    fig = res.plot(items)
+    fig = res.plot()
     try:
         fig.canvas.draw()
         shown = [a for a in fig.axes if a.axison]

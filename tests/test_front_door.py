@@ -208,8 +208,8 @@ def test_extended_fit_has_the_same_protocol_and_round_trips(extended, tmp_path):
     back = roundtrip(r)
     assert back.linear.params == r.linear.params and back.structure == r.structure
     loaded = qcar_id.load_fit(r.save(tmp_path / "ext.json"))
-    with pytest.raises(UsageError, match="keeps no records"):
-        loaded.plot()
+    with pytest.raises(UsageError, match=r"holds no model outputs.*validate\(result, records\)"):
+        loaded.plot(records=rec)
     assert type(loaded) is qcar_id.FitResult and loaded.report() == r.report()
     assert loaded.report().startswith("qcar-id fit (time domain, model friction=unsprung, RK4")
 

@@ -172,7 +172,7 @@ def test_fit_plot_and_report(fitted, empty_cwd):
 
     res, rec = fitted
     assert res.report() == fit_report(res)
-    fig = res.plot([rec])
+    fig = res.plot()
     try:
         assert isinstance(fig, Figure) and len(fig.axes) == 4  # a_s, a_u: window and residual
         assert [a.get_ylabel() for a in fig.axes[::2]] == ["a_s (m/s$^2$)", "a_u (m/s$^2$)"]
@@ -186,13 +186,13 @@ def test_fit_plot_and_report(fitted, empty_cwd):
         plt.close(fig)
     for ext in ("png", "pdf", "svg"):
         path = empty_cwd / f"fit.{ext}"
-        assert isinstance(res.plot([rec], path=path), Figure)
+        assert isinstance(res.plot(path=path), Figure)
         assert _is_format(path, ext)
     fig, axes = plt.subplots(2, 2)
     try:
-        assert res.plot([rec], ax=axes) is fig
+        assert res.plot(axes) is fig
         with pytest.raises(UsageError, match="rows of 2 axes"):
-            res.plot([rec], ax=axes[0])
+            res.plot(axes[0])
     finally:
         plt.close(fig)
 
@@ -203,7 +203,7 @@ def test_fit_plot_and_report(fitted, empty_cwd):
 def test_montecarlo_plot_and_report(mc, empty_cwd):
     res, items = mc
     assert res.report() == montecarlo_report(res)
-    fig = res.plot(items)
+    fig = res.plot()
     try:
         assert isinstance(fig, Figure) and len(fig.axes) == 16
         shown = [a for a in fig.axes if a.axison]
@@ -215,7 +215,7 @@ def test_montecarlo_plot_and_report(mc, empty_cwd):
         plt.close(fig)
     for ext in ("png", "pdf", "svg"):
         path = empty_cwd / f"mc.{ext}"
-        assert isinstance(res.plot(items, path=path), Figure)
+        assert isinstance(res.plot(path=path), Figure)
         assert _is_format(path, ext)
 
 

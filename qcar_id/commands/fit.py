@@ -147,7 +147,7 @@ def _emit(result, recs, out, plot, json_) -> None:
     from ._emit import emit
 
     emit(result, out=out, json=json_, plot=plot,
-         draw=lambda path: result.plot(recs, path=path, force=True))
+         draw=lambda path: result.plot(records=recs, path=path, force=True))
     if not result.success:
         where = f"result written to {out}, marked failed" if out is not None else "result not written (no --out)"
         typer.echo(f"qcar-id: error: IPOPT did not succeed ({result.status}); {where}", err=True)

@@ -37,4 +37,4 @@ def run_fit_auto(model, data, group, validate, out, json_, plot, workers, force,
 
     # the document is the winner's fit file; its figure goes next to --out
     emit(res, out=out, json=json_, plot=fig, document=dumps(res.fit_document()),
-         draw=lambda path: res.plot(path, force=True))
+         draw=lambda path: res.plot(path=path, force=True))

@@ -215,7 +215,7 @@ class CompareResult:
 
         return compare_report(self)
 
-    def plot(self, ax=None, path=None, *, force: bool = True):
+    def plot(self, ax=None, *, path=None, force: bool = True):
         """dB per estimate and estimator (:func:`~.plot.plot_compare`); returns the figure."""
         from .plot import plot_compare
 

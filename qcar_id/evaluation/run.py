@@ -98,6 +98,27 @@ class EvaluateRun(Result):
         :meth:`~.compare.CompareResult.to_pandas`."""
         return self.estimates.to_pandas()
 
+    def plot(self, ax=None, *, path=None, force: bool = True, **kwargs):
+        """The plot of :attr:`result`: actual against estimated (an evaluation), the objective
+        of every candidate (a tuning), dB per estimate and estimator (a comparison).
+
+        Parameters
+        ----------
+        ax : matplotlib Axes or array of Axes, optional
+            As the result's plot wants them; ``None``: a new figure.
+        path : str or Path, optional
+            Also write the figure there, atomically.
+        force : bool
+            Replace an existing ``path``.
+        **kwargs
+            Keywords of the result's plot (``zoom_s``, s, of an evaluation).
+
+        Returns
+        -------
+        matplotlib.figure.Figure
+        """
+        return self.result.plot(ax, path=path, force=force, **kwargs)
+
     def report(self) -> str:
         """The run as text: :func:`~.text.evaluate_run_report`."""
         from .text import evaluate_run_report

@@ -284,7 +284,7 @@ class EstimateResult:
 
         return evaluate_report(self)
 
-    def plot(self, ax=None, path=None, *, force: bool = True, zoom_s: float = 2.0):
+    def plot(self, ax=None, *, path=None, force: bool = True, zoom_s: float = 2.0):
         """Actual vs estimated ``w``, ``w'``, ``F_t``, ``F_d``, lift-off shaded
         (:func:`qcar_id.evaluation.plot.plot_estimates`).
 

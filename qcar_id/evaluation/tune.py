@@ -94,7 +94,7 @@ class TuneResult:
 
         return tune_report(self, top)
 
-    def plot(self, ax=None, path=None, *, force: bool = True):
+    def plot(self, ax=None, *, path=None, force: bool = True):
         """The objective of every candidate (:func:`~.plot.plot_tune`); returns the figure."""
         from .plot import plot_tune
 

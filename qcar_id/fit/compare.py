@@ -192,13 +192,15 @@ class ModelComparison(Result):
     def report(self) -> str:
         return comparison_report(self)
 
-    def plot(self, path=None, *, force: bool = True, window_s: float = 1.0):
+    def plot(self, ax=None, *, path=None, force: bool = True, window_s: float = 1.0):
         """One figure: measured against each fit's simulation on the first held-out record (a
         window of the channel the fits differ most on), the held-out error per channel and
         fit, and the error per octave band.
 
         Parameters
         ----------
+        ax : sequence of 3 matplotlib Axes, optional
+            The three panels, in that order; ``None``: a new figure.
         path : str or Path, optional
             Also save it there (PNG/PDF/SVG by suffix, atomically).
         force : bool
@@ -209,15 +211,18 @@ class ModelComparison(Result):
         Returns
         -------
         matplotlib.figure.Figure
+
+        Raises
+        ------
+        UsageError
+            ``ax`` is not three Axes.
         """
-        import matplotlib
+        from .._plot import figure_grid, finish_figure
 
-        if path is not None:
-            matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        fig, (at, a0, a1) = plt.subplots(1, 3, figsize=(15, 4.2),
-                                         gridspec_kw={"width_ratios": [1.4, 1, 1.2]})
+        fig, axes, own = figure_grid(ax, 1, 3, what="the comparison plot draws 3 panels",
+                                     figsize=(15, 4.2),
+                                     gridspec_kw={"width_ratios": [1.4, 1, 1.2]})
+        at, a0, a1 = axes[0]
         done = [r for r in self.rows if self.validations.get(r["name"]) is not None]
         if done and self.channels:
             spread = {c: np.ptp([r["heldout"][c] for r in done]) for c in self.channels}
@@ -272,14 +277,7 @@ class ModelComparison(Result):
         a1.set_title(f"where the error is: {self.records[0] if self.records else ''}", fontsize=9)
         a1.legend(fontsize=7)
         a1.grid(True, which="both", alpha=0.3)
-        fig.tight_layout()
-        if path is not None:
-            from .._io import atomic_path
-
-            fmt = Path(path).suffix.lower().lstrip(".")
-            with atomic_path(path, force=force) as tmp:
-                fig.savefig(tmp, format=fmt if fmt in ("png", "pdf", "svg") else "png", dpi=100)
-        return fig
+        return finish_figure(fig, path, own=own, force=force, dpi=100)
 
 
 def _doc_of(fit) -> tuple[dict[str, Any], str]:

@@ -9,7 +9,6 @@ each fit has always written (``"model"`` and ``"linear_fit"`` for an extended st
 
 from __future__ import annotations
 
-import dataclasses
 import datetime as _dt
 import platform
 from dataclasses import dataclass, field
@@ -190,10 +189,7 @@ class FitResult(Result):
         ax : array of matplotlib Axes, optional
             One row of two Axes per fitted channel; ``None``: a new figure.
         records : Record or list of Record, optional
-            The records fitted; default: those the fit kept (:attr:`records`).  A result read
-            from a document keeps neither records nor model outputs: given records, the model
-            is simulated on them again (:func:`qcar_id.validate`, initial state and offsets
-            estimated as there).
+            The records fitted; default: those the fit kept (:attr:`records`).
         path : str or Path, optional
             Also write the figure there, atomically (nothing written without it).
         window_s : (float, float), optional
@@ -208,28 +204,18 @@ class FitResult(Result):
         Raises
         ------
         UsageError
-            No records: a result read from a document and no ``records=``.
+            No records (neither kept nor given); a result read from a document, which
+            holds no model outputs: ``qcar_id.validate(result, records).plot()`` simulates
+            the model on the records again.
         """
         from ..errors import UsageError
         from .plot import plot_fit
 
         recs = self.records if records is None else records
-        if recs is None:
-            raise UsageError("plot: this fit result keeps no records (read from a document): "
-                             "pass the records fitted, result.plot(records=...)")
-        result = self
-        if not self.outputs:  # read from a document: simulate the fitted model on the records
-            from ..records import Record
-            from .validate import validate_records
-
-            recs = [recs] if isinstance(recs, Record) else list(recs)
-            v = validate_records(self.to_dict(), recs)
-            outputs = [dict(s["simulated"]) for s in v.signals]
-            result = dataclasses.replace(self, outputs=outputs, quality=[
-                {"record": r["label"], "channel": c, **{k: q[k] for k in ("db", "percent",
-                                                                          "fit_percent")}}
-                for r in v.records for c, q in r["channels"].items()])
-        return plot_fit(result, recs, path, ax=ax, window_s=window_s, force=force)
+        if recs is None and self.outputs:
+            raise UsageError("plot: this fit result keeps no records: pass the records fitted, "
+                             "result.plot(records=...)")
+        return plot_fit(self, recs, path, ax=ax, window_s=window_s, force=force)
 
     def to_dict(self) -> dict[str, Any]:
         """The result document (a valid parameter file).

@@ -197,12 +197,27 @@ class SearchResult:
         lines += ["", f"best: {'+'.join(self.extensions) or 'linear'} ({self.stopped})"]
         return "\n".join(lines)
 
-    def plot(self, path=None, *, force: bool = True):
-        """Held-out error per channel along the path (one figure); saved atomically to ``path``."""
-        from .._io import pyplot, save_figure
+    def plot(self, ax=None, *, path=None, force: bool = True):
+        """Held-out error per channel along the path.
 
-        plt = pyplot()
-        fig, ax = plt.subplots(figsize=(6.4, 3.6))
+        Parameters
+        ----------
+        ax : matplotlib Axes, optional
+            Draw into it; ``None``: a new figure.
+        path : str or Path, optional
+            Also save the figure there, atomically (PNG/PDF/SVG by suffix).
+        force : bool
+            Replace an existing file.
+
+        Returns
+        -------
+        matplotlib.figure.Figure
+        """
+        from .._plot import figure_grid, finish_figure
+
+        fig, axes, own = figure_grid(ax, 1, 1, what="the search plot draws 1 axes",
+                                     figsize=(6.4, 3.6))
+        ax = axes[0, 0]
         xs = [s["step"] for s in self.steps]
         for c in self.steps[0]["heldout"]:
             ax.plot(xs, [s["heldout"].get(c) for s in self.steps], "o-", label=c)
@@ -212,10 +227,7 @@ class SearchResult:
         ax.set_title("structure search")
         ax.grid(True, alpha=0.3)
         ax.legend()
-        fig.tight_layout()
-        if path is not None:
-            save_figure(fig, path, force=force)
-        return fig
+        return finish_figure(fig, path, own=own, force=force)
 
 
 def search_structure(train, heldout, options=None, *, candidates=LIBRARY, margin: float = MARGIN,

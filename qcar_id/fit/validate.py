@@ -188,7 +188,7 @@ class ValidateResult(Result):
         """Plain-text report (:func:`validate_report`)."""
         return validate_report(self)
 
-    def plot(self, ax=None, path=None, *, window_s: float = 2.0):
+    def plot(self, ax=None, *, path=None, window_s: float = 2.0, force: bool = True):
         """Measured against simulated, the residual, and the spectra of residual and measurement.
 
         Parameters
@@ -196,9 +196,11 @@ class ValidateResult(Result):
         ax : array of matplotlib Axes, optional
             ``(rows, 3)`` axes, one row per record and channel (created when ``None``).
         path : str or Path, optional
-            Also save the figure there (PNG/PDF/SVG by suffix, atomically, replacing a file).
+            Also save the figure there (PNG/PDF/SVG by suffix, atomically).
         window_s : float
             Length of the time window shown, s (in the middle of each record).
+        force : bool
+            Replace an existing ``path``.
 
         Returns
         -------
@@ -206,11 +208,11 @@ class ValidateResult(Result):
         """
         from scipy import signal
 
-        from .._plot import figure_grid
+        from .._plot import figure_grid, finish_figure
 
         rows = [(s, ch) for s in self.signals for ch in s["measured"]]
         # the caller's backend is kept (a notebook's); the CLI's first figure selects Agg
-        fig, ax, _ = figure_grid(ax, len(rows), 3, what=f"the validation plot draws {len(rows)} "
+        fig, ax, own = figure_grid(ax, len(rows), 3, what=f"the validation plot draws {len(rows)} "
                                  "row(s) (record, channel) of 3 axes", figsize=(13, 2.6 * len(rows)))
         for i, (s, ch) in enumerate(rows):
             fs, y, ym = s["fs"], s["measured"][ch], s["simulated"][ch]
@@ -236,14 +238,7 @@ class ValidateResult(Result):
         ax[-1, 0].set_xlabel("time (s)")
         ax[-1, 1].set_xlabel("time (s)")
         ax[-1, 2].set_xlabel("frequency (Hz)")
-        fig.tight_layout()
-        if path is not None:  # saved atomically; the figure stays open for the caller
-            from .._io import atomic_path
-
-            fmt = Path(path).suffix.lower().lstrip(".")
-            with atomic_path(path, force=True) as tmp:
-                fig.savefig(tmp, format=fmt if fmt in ("png", "pdf", "svg") else "png", dpi=110)
-        return fig
+        return finish_figure(fig, path, own=own, force=force)
 
 
 def _cross(e: np.ndarray, u: np.ndarray, lags: int = _LAGS) -> dict[str, Any]:

@@ -212,7 +212,7 @@ class FrfResult(Result):
         """Plain-text table: :func:`frf_report` of this result."""
         return frf_report(self)
 
-    def plot(self, ax=None, path=None, *, phase_reference: str = "w", title: str | None = None,
+    def plot(self, ax=None, *, path=None, phase_reference: str = "w", title: str | None = None,
              force: bool = True):
         """Bode plot, :func:`qcar_id.frf.plot_frf` of this result.
 
