@@ -31,8 +31,8 @@ from qcar_id.params import PARAM_NAMES
 ROOT = Path(__file__).resolve().parents[1]
 RIG = ROOT / "datasets" / "rig_random.h5"
 CLEAN = ROOT / "datasets" / "reference" / "thesis_random_clean.h5"
-#: the fields no document holds: signals and records for plots
-SIGNALS = {"outputs", "signals", "records"}
+#: the fields no document holds: signals, records and items for plots
+SIGNALS = {"outputs", "signals", "records", "items"}
 
 
 def same(a, b, where="") -> None:
