@@ -207,8 +207,8 @@ def load_fit(path: str | Path | Mapping[str, Any]):
     -------
     FitResult
         An extended structure's when the file has ``"model"`` (``result.structure``).
-        Neither the model outputs nor the records are in a file: ``plot(records=...)``
-        simulates the model on the records given.
+        Neither the model outputs nor the records are in a file: its ``plot`` says so;
+        ``qcar_id.validate(result, records).plot()`` simulates the model on records.
 
     Raises
     ------

@@ -310,7 +310,8 @@ class FitResult(Result):
         ``undetermined`` (absent: empty, ``None``); an extended structure's (it has
         ``"model"``), also the first ones (no verdict, ``at_bound``, ``whiteness``, ``checks``
         or ``warnings``).  The model outputs and the records are not in the document
-        (:attr:`outputs` empty, :attr:`records` ``None``: :meth:`plot` needs ``records=``).
+        (:attr:`outputs` empty, :attr:`records` ``None``: :meth:`plot` needs a fit of this
+        process, or :func:`qcar_id.validate` to simulate the model on records).
 
         Parameters
         ----------
