@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import warnings
 from pathlib import Path
 
@@ -76,3 +77,46 @@ def test_the_old_class_name_is_a_deprecated_alias():
     assert "ExtendedFitResult" not in qcar_id.__all__
     with pytest.raises(AttributeError):
         nl.NoSuchName  # noqa: B018
+
+
+def _same_shape(a, b, where=""):
+    """``b`` has ``a``'s members in ``a``'s order, recursively; numbers within 1e-6 relative
+    (another machine's rounding), the rest equal; the run's facts (seconds, the date, the
+    paths, the compiled cache's state, versions) aside."""
+    if isinstance(a, dict):
+        assert isinstance(b, dict) and list(a) == list(b), f"{where}: {list(a)} != {list(b)}"
+        for k in a:
+            if k.endswith("_s") and where.endswith("solver") or k in ("created", "versions",
+                                                                      "evaluator", "file"):
+                continue
+            _same_shape(a[k], b[k], f"{where}.{k}")
+    elif isinstance(a, list):
+        assert isinstance(b, list) and len(a) == len(b), where
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            _same_shape(x, y, f"{where}[{i}]")
+    elif isinstance(a, float) or isinstance(b, float):
+        assert b == pytest.approx(a, rel=1e-6, abs=1e-12), f"{where}: {a!r} != {b!r}"
+    elif isinstance(a, str) and ".notes[" in where:
+        assert re.sub(r"\d+\.\d+ s\b", "", a) == re.sub(r"\d+\.\d+ s\b", "", b), where
+    else:
+        assert a == b, f"{where}: {a!r} != {b!r}"
+
+
+def test_a_fit_writes_the_document_it_wrote_before():
+    # the fixtures' own fits again: the same members in the same order, the same numbers
+    from qcar_id.simulate import SensorSettings
+    from qcar_id.structure import ModelStructure
+
+    root = Path(__file__).resolve().parents[1]
+    rig = qcar_id.read_record(root / "datasets" / "rig_random.h5").slice(0, 10000)
+    thesis = qcar_id.QuarterCarParams.preset("thesis")
+    true = ModelStructure.from_spec("friction=unsprung", thesis,
+                                    {"Ff_u": 0.01 * (thesis.m_s + thesis.m_u) * 9.80665})
+    rec = qcar_id.simulate_random(thesis, duration_s=2, fs=500, seed=2,
+                                  sensors=SensorSettings(noise=0.005), model=true)
+    now = {"linear_time": qcar_id.fit(rig, wide=True, detrend=True),
+           "extended_from_linear": qcar_id.fit(rec, model="friction=unsprung", initial=thesis,
+                                               wide=True, bounds={"Ff_u": (0.0, 100.0)})}
+    for name, r in now.items():
+        before = json.loads((FITS / f"{name}.json").read_text(encoding="utf-8"))
+        _same_shape(before, json.loads(r.to_json()), name)
