@@ -163,6 +163,11 @@ def test_plot_returns_a_new_figure_or_draws_into_the_given_axes(results, name, t
 
 def test_a_fit_keeps_its_records_for_the_plot(linear, extended, rig):
     assert linear.records == [rig] and len(extended.records) == 1
+    fig = extended.plot()
+    try:  # the figure names the structure fitted
+        assert "model friction=unsprung" in fig.get_suptitle()
+    finally:
+        plt.close(fig)
     fig = linear.plot()
     try:  # the fitted channel drawn is the model output the fit kept
         line = fig.axes[0].lines[1]

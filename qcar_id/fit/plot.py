@@ -86,7 +86,9 @@ def plot_fit(result, records, path=None, *, ax=None, window_s: tuple[float, floa
     axes[-1, 0].set_xlabel("time (s)")
     axes[-1, 1].set_xlabel("time (s)")
     status = "converged" if result.success else f"NOT converged ({result.status})"
-    title = (f"qcar-id fit, {result.domain} domain: {Path(str(rec.source or rec.label)).name}, "
-             f"{status}") if own else None
+    model = ("" if result.structure.is_linear else
+             f", model {','.join(result.structure.extensions)}")  # the structure fitted
+    title = (f"qcar-id fit, {result.domain} domain{model}: "
+             f"{Path(str(rec.source or rec.label)).name}, {status}") if own else None
     finish_figure(fig, path, own=own, force=force, title=title)
     return fig
