@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import inspect
+import json
 from pathlib import Path
 
 import matplotlib
@@ -22,6 +23,7 @@ import pytest  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
 import qcar_id  # noqa: E402
+from qcar_id._io import dumps  # noqa: E402
 from qcar_id._result import ResultProtocol  # noqa: E402
 from qcar_id.errors import UsageError  # noqa: E402
 from qcar_id.evaluation.compare import CompareResult  # noqa: E402
@@ -39,8 +41,8 @@ THESIS = qcar_id.QuarterCarParams.preset("thesis")
 
 #: the results of the protocol (issue 25) and those that only share its plot
 PROTOCOL = (qcar_id.FitResult, qcar_id.ValidateResult, qcar_id.EvaluationResult,
-            qcar_id.FrfResult, MonteCarloResult, ModelComparison)
-PLOT_ONLY = (SearchResult, EstimateResult, TuneResult, CompareResult)
+            qcar_id.FrfResult, MonteCarloResult, ModelComparison, SearchResult)
+PLOT_ONLY = (EstimateResult, TuneResult, CompareResult)
 
 
 @pytest.mark.parametrize("cls", PROTOCOL + PLOT_ONLY, ids=lambda c: c.__name__)
@@ -108,13 +110,31 @@ def _montecarlo():
     return montecarlo_summary(items)
 
 
-def _search():
+def _search(best=None):
     steps = tuple({"step": k, "added": a, "extensions": e, "heldout": {"a_s": h, "a_u": 2 * h},
                    "heldout_mean": 1.5 * h, "aic": None, "bic": None, "score": None,
                    "new_params": {}, "time_s": 1.0, "candidates": []}
                   for k, (a, e, h) in enumerate([(None, [], 9.0),
                                                  ("friction=unsprung", ["friction=unsprung"], 3.0)]))
-    return SearchResult(steps=steps, best={})
+    return SearchResult(steps=steps, best=best or {}, fits_run=3, total_s=4.5, stopped="no gain")
+
+
+def test_a_search_result_round_trips_alone_and_in_its_fit_document(extended, tmp_path):
+    from qcar_id.errors import InputError
+
+    r = _search(best=extended.to_dict())
+    back = SearchResult.from_json(r.to_json())
+    assert back.to_json() == r.to_json() and back.steps == r.steps and back.best == {}
+    assert back.extensions == ("friction=unsprung",) and back.report() == r.report()
+    # what qcar-id fit --model auto --out writes: the winner's fit with the search in it
+    doc = json.loads(dumps(r.fit_document()))
+    again = SearchResult.from_dict(doc)
+    assert again.to_json() == r.to_json() and again.best == {k: v for k, v in doc.items()
+                                                               if k != "search"}
+    assert qcar_id.load_fit(again.best).structure == extended.structure
+    assert SearchResult.from_json(r.save(tmp_path / "s.json").read_text()).steps == r.steps
+    with pytest.raises(InputError, match="qcar-id.search/1"):
+        SearchResult.from_dict(extended.to_dict())  # a fit without a search
 
 
 @pytest.fixture(scope="module")

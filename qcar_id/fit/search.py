@@ -8,6 +8,8 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
+from .._result import Result
+
 # --- the search ------------------------------------------------------------------------------
 
 #: The candidates of ``--model auto``, in the order tried (a candidate whose prerequisite is not
@@ -123,7 +125,7 @@ def _new_params(doc, added: str) -> dict[str, dict[str, float | None]]:
 
 
 @dataclass(frozen=True)
-class SearchResult:
+class SearchResult(Result):
     """The path of :func:`search_structure`: one step per accepted extension.
 
     ``steps[i]``: ``step``, ``added`` (None for the linear start), ``extensions``,
@@ -148,15 +150,46 @@ class SearchResult:
         return tuple(self.steps[-1]["extensions"])
 
     def to_dict(self) -> dict[str, Any]:
+        """The ``qcar-id.search/1`` document: the path (``steps``), not the winner's fit
+        (:meth:`fit_document` holds both)."""
         return {"schema": "qcar-id.search/1", "extensions": list(self.extensions),
                 "margin": self.margin, "library": list(self.library),
                 "fits_run": self.fits_run, "total_s": self.total_s, "stopped": self.stopped,
                 "steps": [dict(s) for s in self.steps]}
 
     def to_json(self) -> str:
+        """Strict JSON text of :meth:`to_dict` (non-finite numbers as ``null``)."""
         from .._io import dumps
 
         return dumps(self.to_dict())
+
+    @classmethod
+    def from_dict(cls, doc: dict[str, Any]) -> SearchResult:
+        """The inverse of :meth:`to_dict`: a ``qcar-id.search/1`` document, or a winner's fit
+        document with the search under ``"search"`` (:meth:`fit_document`, what ``qcar-id fit
+        --model auto --out`` writes), which also gives back :attr:`best`.
+
+        Raises
+        ------
+        InputError
+            Neither document.
+        """
+        from ..errors import InputError
+
+        best: dict[str, Any] = {}
+        if isinstance(doc, dict) and doc.get("schema") == "qcar-id.fit/1" and "search" in doc:
+            best = {k: v for k, v in doc.items() if k != "search"}
+            doc = doc["search"]
+        if not isinstance(doc, dict) or doc.get("schema") != "qcar-id.search/1":
+            raise InputError("not a structure search document (schema qcar-id.search/1, or a "
+                             "fit document with \"search\")")
+        try:
+            return cls(steps=tuple(dict(st) for st in doc["steps"]), best=best,
+                       margin=float(doc["margin"]), library=tuple(doc["library"]),
+                       fits_run=int(doc["fits_run"]), total_s=float(doc["total_s"]),
+                       stopped=str(doc["stopped"]))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise InputError(f"structure search document: missing or malformed member {exc}") from None
 
     def fit_document(self) -> dict[str, Any]:
         """The winner's fit document with the whole search under ``"search"``."""
