@@ -8,6 +8,8 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
+from .._result import Result
+
 # --- the search ------------------------------------------------------------------------------
 
 #: The candidates of ``--model auto``, in the order tried (a candidate whose prerequisite is not
@@ -124,7 +126,7 @@ def _new_params(doc, added: str) -> dict[str, dict[str, float | None]]:
 
 
 @dataclass(frozen=True)
-class SearchResult:
+class SearchResult(Result):
     """The path of :func:`search_structure`: one step per accepted extension.
 
     ``steps[i]``: ``step``, ``added`` (None for the linear start), ``extensions``,
@@ -149,15 +151,46 @@ class SearchResult:
         return tuple(self.steps[-1]["extensions"])
 
     def to_dict(self) -> dict[str, Any]:
+        """The ``qcar-id.search/1`` document: the path (``steps``), not the winner's fit
+        (:meth:`fit_document` holds both)."""
         return {"schema": "qcar-id.search/1", "extensions": list(self.extensions),
                 "margin": self.margin, "library": list(self.library),
                 "fits_run": self.fits_run, "total_s": self.total_s, "stopped": self.stopped,
                 "steps": [dict(s) for s in self.steps]}
 
     def to_json(self) -> str:
+        """Strict JSON text of :meth:`to_dict` (non-finite numbers as ``null``)."""
         from .._io import dumps
 
         return dumps(self.to_dict())
+
+    @classmethod
+    def from_dict(cls, doc: dict[str, Any]) -> SearchResult:
+        """The inverse of :meth:`to_dict`: a ``qcar-id.search/1`` document, or a winner's fit
+        document with the search under ``"search"`` (:meth:`fit_document`, what ``qcar-id fit
+        --model auto --out`` writes), which also gives back :attr:`best`.
+
+        Raises
+        ------
+        InputError
+            Neither document.
+        """
+        from ..errors import InputError
+
+        best: dict[str, Any] = {}
+        if isinstance(doc, dict) and doc.get("schema") == "qcar-id.fit/1" and "search" in doc:
+            best = {k: v for k, v in doc.items() if k != "search"}
+            doc = doc["search"]
+        if not isinstance(doc, dict) or doc.get("schema") != "qcar-id.search/1":
+            raise InputError("not a structure search document (schema qcar-id.search/1, or a "
+                             "fit document with \"search\")")
+        try:
+            return cls(steps=tuple(dict(st) for st in doc["steps"]), best=best,
+                       margin=float(doc["margin"]), library=tuple(doc["library"]),
+                       fits_run=int(doc["fits_run"]), total_s=float(doc["total_s"]),
+                       stopped=str(doc["stopped"]))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise InputError(f"structure search document: missing or malformed member {exc}") from None
 
     def fit_document(self) -> dict[str, Any]:
         """The winner's fit document with the whole search under ``"search"``."""
@@ -198,12 +231,27 @@ class SearchResult:
         lines += ["", f"best: {'+'.join(self.extensions) or 'linear'} ({self.stopped})"]
         return "\n".join(lines)
 
-    def plot(self, path=None, *, force: bool = True):
-        """Held-out error per channel along the path (one figure); saved atomically to ``path``."""
-        from .._io import pyplot, save_figure
+    def plot(self, ax=None, *, path=None, force: bool = True):
+        """Held-out error per channel along the path.
 
-        plt = pyplot()
-        fig, ax = plt.subplots(figsize=(6.4, 3.6))
+        Parameters
+        ----------
+        ax : matplotlib Axes, optional
+            Draw into it; ``None``: a new figure.
+        path : str or Path, optional
+            Also save the figure there, atomically (PNG/PDF/SVG by suffix).
+        force : bool
+            Replace an existing file.
+
+        Returns
+        -------
+        matplotlib.figure.Figure
+        """
+        from .._plot import figure_grid, finish_figure
+
+        fig, axes, own = figure_grid(ax, 1, 1, what="the search plot draws 1 axes",
+                                     figsize=(6.4, 3.6))
+        ax = axes[0, 0]
         xs = [s["step"] for s in self.steps]
         for c in self.steps[0]["heldout"]:
             ax.plot(xs, [s["heldout"].get(c) for s in self.steps], "o-", label=c)
@@ -213,10 +261,7 @@ class SearchResult:
         ax.set_title("structure search")
         ax.grid(True, alpha=0.3)
         ax.legend()
-        fig.tight_layout()
-        if path is not None:
-            save_figure(fig, path, force=force)
-        return fig
+        return finish_figure(fig, path, own=own, force=force)
 
 
 def search_structure(train, heldout, options=None, *, candidates=LIBRARY, margin: float = MARGIN,
