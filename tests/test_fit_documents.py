@@ -98,6 +98,10 @@ def _same_shape(a, b, where=""):
         assert b == pytest.approx(a, rel=1e-6, abs=1e-12), f"{where}: {a!r} != {b!r}"
     elif isinstance(a, str) and ".notes[" in where:
         assert re.sub(r"\d+\.\d+ s\b", "", a) == re.sub(r"\d+\.\d+ s\b", "", b), where
+    elif isinstance(a, str) and isinstance(b, str):
+        # a record's path is where the checkout is: compare from the repository root on
+        root = str(Path(__file__).resolve().parents[1]) + "/"
+        assert a.replace(root, "") == b.replace(root, ""), f"{where}: {a!r} != {b!r}"
     else:
         assert a == b, f"{where}: {a!r} != {b!r}"
 
