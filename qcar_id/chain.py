@@ -10,9 +10,19 @@ once per record and applies it to model outputs and to their sensitivities, with
 import's own functions, so every consumer (the fits, ``validate``, ``--compare-models``)
 compares the model with a channel through one definition of each operation.
 
-Order per channel: model output ``source`` -> low-pass -> derivative -> delay.  Offsets
-(``detrend``) are not part of the chain; the fits add them after it.  Every operation is
-linear, so a sensitivity column goes through the very same function as the output.
+An AC-coupled sensor (``ac_coupling_hz``, the corner of its analog first-order high-pass
+``s / (s + 2 pi f_c)``; on a derived channel, that of the channel it was derived from)
+comes first: in the time domain by the bilinear transform prewarped at the corner
+(``scipy.signal.butter(1, f_c, "highpass")``, run by ``lfilter`` at rest at the first
+sample), the discretisation the linear fit's matrices use for an AC-coupled ``F_t``.  The
+linear fit keeps that ``F_t`` coupling in its matrices (its initial state fitted with the
+car's): the chain then says so (``ac_in_model``) and does not apply it again.  The import's
+``scale`` of a derived channel (``y = scale * d^k/dt^k lowpass(x)``) follows the derivative.
+
+Order per channel: model output ``source`` -> AC coupling -> low-pass -> derivative ->
+scale -> delay.  Offsets (``detrend``) are not part of the chain; the fits add them after
+it.  Every operation is linear, so a sensitivity column goes through the very same function
+as the output.
 
 Delay: ``y(t_k - tau)`` from the samples ``y[k - o]`` by one Lagrange polynomial on the
 fixed nodes ``o = -2, ..., S + 2`` (``S = delay_samples``), evaluated at ``q = tau / dt``,
@@ -106,15 +116,34 @@ class ChannelChain:
     """0, 1 or 2: the import's five-point derivative, applied after the low-pass (per s^k)."""
     delay: str | None = None
     """The structure's delay parameter of this channel (``"tau_a_s"``, s), or None."""
+    ac_coupling_hz: float | None = None
+    """Corner of the sensor's AC coupling (an analog first-order high-pass ``s / (s + 2 pi
+    f_c)``), Hz, or None; the first operation, before the import's."""
+    ac_in_model: bool = False
+    """The model's own matrices carry the AC coupling (the linear fit's ``F_t``): the chain
+    says so and does not apply it again."""
+    scale: float = 1.0
+    """The import's ``scale`` of a derived channel (dimensionless), the last import operation
+    (``y = scale * d^k/dt^k lowpass(x)``); a measured channel's ``scale`` is a calibration
+    of the sensor, not an operation on the car's output, so it stays 1 there."""
+
+    @property
+    def applies_ac(self) -> bool:
+        """The chain itself applies the AC coupling (not the model's matrices)."""
+        return self.ac_coupling_hz is not None and not self.ac_in_model
 
     @property
     def is_identity(self) -> bool:
         return (self.source == self.channel and self.lowpass_hz is None
-                and not self.derivative_order and self.delay is None)
+                and not self.derivative_order and self.delay is None
+                and not self.applies_ac and self.scale == 1.0)
 
     def describe(self) -> str:
         """``"d^2/dt^2 x_s, low-pass 12 Hz"``: the operations, in words."""
         parts = []
+        if self.ac_coupling_hz is not None:
+            parts.append(f"AC coupling {self.ac_coupling_hz:g} Hz"
+                         + (" (in the model)" if self.ac_in_model else ""))
         if self.derivative_order:
             k = self.derivative_order
             parts.append(f"d{'^2' if k == 2 else ''}/dt{'^2' if k == 2 else ''} {self.source}")
@@ -122,6 +151,8 @@ class ChannelChain:
             parts.append(self.source)
         if self.lowpass_hz is not None:
             parts.append(f"low-pass {self.lowpass_hz:g} Hz")
+        if self.scale != 1.0:
+            parts.append(f"scale {self.scale:g}")
         if self.delay is not None:
             parts.append(f"delay {self.delay}")
         return ", ".join(parts) or "as output"
@@ -160,7 +191,8 @@ class MeasurementChain:
         ----------
         rec : Record
             Reads ``channel_attrs`` (``lowpass_hz``, ``lowpass_method``, ``lowpass_order``,
-            ``derived_from``, ``derivative_order``) and ``provenance`` (``anti_alias_hz``).
+            ``derived_from``, ``derivative_order``, ``ac_coupling_hz``) and ``provenance``
+            (``anti_alias_hz``, a derived channel's ``scale``).
         channels : sequence of str
             The fitted channels.
         delays : sequence of str
@@ -180,7 +212,8 @@ class MeasurementChain:
         ------
         RecordError
             An unknown ``lowpass_method``/``lowpass_order``, a derivative of a channel the
-            model lacks or of an order other than 1 and 2, a filtered input (not ``linear``).
+            model lacks or of an order other than 1 and 2, a filtered or AC-coupled input (not
+            ``linear``), an ``ac_coupling_hz`` outside 0 .. Nyquist.
         """
         from .importers.filters import LOWPASS_METHOD, LOWPASS_ORDER
 
@@ -209,10 +242,32 @@ class MeasurementChain:
                     "lowpass_hz")
             return float(hz)
 
+        def ac_of(c, a):
+            hz = a.get("ac_coupling_hz")
+            try:
+                hz = float(hz)
+            except (TypeError, ValueError):
+                hz = float("nan")
+            if not 0 < hz < fs / 2:
+                raise RecordError(
+                    f"{lab}: channel {c} has ac_coupling_hz {a.get('ac_coupling_hz')!r}; {who} "
+                    f"can put the model output through an AC coupling with a corner between 0 "
+                    f"and the Nyquist frequency {fs / 2:g} Hz only")
+            return hz
+
         # inputs
         in_hz: dict[str, float | None] = {}
         for c in _INPUTS:
             a = rec.channel_attrs.get(c, {}) if c in rec else {}
+            if a.get("ac_coupling_hz") is not None:
+                ac_hz = ac_of(c, a)
+                if not linear:
+                    raise RecordError(
+                        f"{lab}: input {c} is AC-coupled (ac_coupling_hz {ac_hz:g} Hz); a "
+                        "nonlinear model must be simulated from the measured inputs: re-import "
+                        f"{c} from a DC-coupled sensor or leave ac_coupling_hz out")
+                warnings.append(f"{lab}: input {c} is AC-coupled (ac_coupling_hz {ac_hz:g} Hz); "
+                                "the linear model is driven by the high-passed input")
             if linear:
                 if c in rec:
                     in_hz[c] = lowpass_of(c, a)
@@ -259,6 +314,27 @@ class MeasurementChain:
                         f"{lab}: channel {c} was derived on import from {src!r} (derivative_order "
                         f"{order!r}); {who} can repeat a first or second derivative of "
                         f"one of {', '.join(srcs)} only")
+            # the sensor's AC coupling: the channel's own, or that of the channel it was
+            # derived from (the import derived it from the coupled signal)
+            a_ac = a if a.get("ac_coupling_hz") is not None else (
+                rec.channel_attrs.get(src, {}) if "derived_from" in a and src in rec else {})
+            ac_hz = ac_of(c if a_ac is a else src, a_ac) if a_ac.get("ac_coupling_hz") is not None \
+                else None
+            # the linear fit's F_t carries its coupling in the model's matrices
+            # (fit.inputs.prepare_inputs): said here, not applied twice
+            ac_model = bool(linear and ac_hz is not None and c == "F_t" and src == "F_t")
+            if ac_hz is not None and not (c == "F_t" and src == "F_t"):  # F_t: prepare_inputs says it
+                notes.append(f"{lab}: {c} is AC-coupled at {ac_hz:g} Hz"
+                             + (f" (through {src})" if a_ac is not a else "") + "; the model "
+                             + ("'s matrices carry the same high-pass" if ac_model
+                                else "output goes through the same first-order high-pass"))
+            pc = chan_prov.get(c, {})
+            scl = 1.0
+            if isinstance(pc, dict) and "derive" in pc and pc.get("scale") is not None:
+                scl = float(pc["scale"])
+                if not (np.isfinite(scl) and scl != 0):
+                    raise RecordError(f"{lab}: channel {c} has scale {pc['scale']!r} in its "
+                                      f"provenance; {who} can repeat a finite, non-zero scale only")
             hz = lowpass_of(c, a)
             if in_common is not None and hz is not None and hz == in_common:
                 notes.append(f"{lab}: {c} and the inputs were low-pass filtered at {hz:g} Hz on "
@@ -278,7 +354,8 @@ class MeasurementChain:
             if isinstance(aa, dict) and aa.get("anti_alias_hz") and not linear:
                 warnings.append(f"{lab}: {c} was low-pass filtered at {aa['anti_alias_hz']:g} Hz when "
                                 "resampled on import; the model output is compared unfiltered")
-            out.append(ChannelChain(c, src, hz, int(order or 0), f"tau_{c}" if c in dset else None))
+            out.append(ChannelChain(c, src, hz, int(order or 0), f"tau_{c}" if c in dset else None,
+                                    ac_hz, ac_model, scl))
         return cls(fs, tuple(out), int(delay_samples) if dset & set(channels) else 0,
                    tuple(notes), tuple(warnings), lab, tuple(rederived))
 
@@ -314,6 +391,27 @@ class MeasurementChain:
 
             self._sos[hz] = lowpass_sos(hz, fs=self.fs)
         return self._sos[hz]
+
+    def ac_coefficients(self, hz: float) -> tuple[np.ndarray, np.ndarray]:
+        """``b, a`` of the AC coupling at ``hz``: ``scipy.signal.butter(1, hz, "highpass",
+        fs=fs)``, the bilinear transform (prewarped at the corner) of ``s / (s + 2 pi hz)``,
+        the discretisation the linear fit's matrices use (:func:`qcar_id.fit.inputs.highpass1`)."""
+        key = ("ac", hz)
+        if key not in self._sos:
+            from scipy.signal import butter
+
+            self._sos[key] = butter(1, hz, btype="highpass", fs=self.fs)
+        return self._sos[key]
+
+    def _ac(self, X: np.ndarray, hz: float) -> np.ndarray:
+        """The AC coupling along axis 0, the filter at rest at the first sample's value (the
+        record begins after the coupling settled): linear in ``X``, so the sensitivities go
+        through the same operation."""
+        from scipy.signal import lfilter, lfilter_zi
+
+        b, a = self.ac_coefficients(hz)
+        zi = lfilter_zi(b, a)[:, None] * X[:1]
+        return lfilter(b, a, X, axis=0, zi=zi)[0]
 
     # -- applying ---------------------------------------------------------------------
     def apply(self, Y, S=None, *, tau=None):
@@ -364,6 +462,8 @@ class MeasurementChain:
             X = Y[:, i:i + 1] if S is None else np.concatenate([Y[:, i:i + 1], S[:, i, :]], axis=1)
             where = f"{self.label}: channel {ch.channel}: "
             try:
+                if ch.applies_ac:
+                    X = self._ac(X, ch.ac_coupling_hz)
                 if ch.lowpass_hz is not None:
                     X = lowpass(X, ch.lowpass_hz, fs=self.fs, where=where, axis=0)
                 if ch.derivative_order:
@@ -372,6 +472,8 @@ class MeasurementChain:
                 raise
             except InputError as e:
                 raise RecordError(str(e) if str(e).startswith(where) else where + str(e)) from None
+            if ch.scale != 1.0:
+                X = X * ch.scale
             if ch.delay is not None:
                 if ch.delay not in tau:
                     raise UsageError(f"chain.apply: no value of the delay {ch.delay} of {ch.channel}")
@@ -389,7 +491,10 @@ class MeasurementChain:
     def frequency_response(self, f_hz, *, tau=None) -> np.ndarray:
         """Exact response of each channel's operations at ``f_hz`` (Hz), away from the ends.
 
-        The zero-phase Butterworth's ``|H(e^{jw})|^2`` (forward and backward), the five-point
+        The AC coupling's ``(b_0 + b_1 z^-1) / (1 + a_1 z^-1)`` at ``z = e^{jw}`` (the
+        digital filter the time domain runs; the analog ``s / (s + 2 pi f_c)`` with ``f``
+        warped by the bilinear transform), the zero-phase Butterworth's ``|H(e^{jw})|^2``
+        (forward and backward), the import's ``scale``, the five-point
         stencil's ``(16 sin w - 2 sin 2w) j / (12 dt)`` (first) or ``(32 cos w - 2 cos 2w -
         30) / (12 dt^2)`` (second derivative), ``w = 2 pi f dt``, and the Lagrange delay's
         ``sum_j l_j(tau/dt) e^{-j w o_j}``.  Multiply by the model's response of
@@ -406,6 +511,10 @@ class MeasurementChain:
         out = np.ones((len(self.channels), f.size), dtype=complex)
         for j, ch in enumerate(self.channels):
             h = out[j]
+            if ch.applies_ac:
+                b, a = self.ac_coefficients(ch.ac_coupling_hz)
+                zk = np.exp(-1j * w)
+                h *= (b[0] + b[1] * zk) / (a[0] + a[1] * zk)
             if ch.lowpass_hz is not None:
                 from scipy.signal import sosfreqz
 
@@ -415,6 +524,7 @@ class MeasurementChain:
                 h *= 1j * (16 * np.sin(w) - 2 * np.sin(2 * w)) / (12 * dt)
             elif ch.derivative_order == 2:
                 h *= (32 * np.cos(w) - 2 * np.cos(2 * w) - 30) / (12 * dt**2)
+            h *= ch.scale
             if ch.delay is not None:
                 if ch.delay not in tau:
                     raise UsageError(f"chain.frequency_response: no value of the delay {ch.delay}")
@@ -428,7 +538,9 @@ class MeasurementChain:
         """JSON-ready form (recorded in fit files)."""
         return {"fs": self.fs, "label": self.label, "delay_samples": self.delay_samples,
                 "channels": [{"channel": c.channel, "source": c.source, "lowpass_hz": c.lowpass_hz,
-                              "derivative_order": c.derivative_order, "delay": c.delay}
+                              "derivative_order": c.derivative_order, "delay": c.delay,
+                              "ac_coupling_hz": c.ac_coupling_hz, "ac_in_model": c.ac_in_model,
+                              "scale": c.scale}
                              for c in self.channels],
                 "notes": list(self.notes), "warnings": list(self.warnings),
                 "rederived_inputs": list(self.rederived_inputs)}
@@ -438,7 +550,9 @@ class MeasurementChain:
         """Inverse of :meth:`to_dict`."""
         chans = tuple(ChannelChain(c["channel"], c["source"],
                                    None if c.get("lowpass_hz") is None else float(c["lowpass_hz"]),
-                                   int(c.get("derivative_order") or 0), c.get("delay"))
+                                   int(c.get("derivative_order") or 0), c.get("delay"),
+                                   None if c.get("ac_coupling_hz") is None else float(c["ac_coupling_hz"]),
+                                   bool(c.get("ac_in_model", False)), float(c.get("scale", 1.0)))
                       for c in d["channels"])
         return cls(float(d["fs"]), chans, int(d.get("delay_samples", 0)),
                    tuple(d.get("notes", ())), tuple(d.get("warnings", ())), str(d.get("label", "")),

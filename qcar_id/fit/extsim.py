@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import RecordError
 from ..params import PARAM_NAMES, QuarterCarParams
 from ..structure import ModelStructure
 
@@ -68,7 +67,8 @@ def simulate_record_extended(rec, p: QuarterCarParams, structure: ModelStructure
     Raises
     ------
     RecordError
-        A record without ``w`` or a channel, an AC-coupled ``F_t`` among the channels.
+        A record without ``w`` or a channel, a chain the model cannot go through
+        (:meth:`qcar_id.chain.MeasurementChain.from_record`).
     """
     from ..chain import MeasurementChain
     from .extkernel import record_kernel, state_scale
@@ -77,10 +77,8 @@ def simulate_record_extended(rec, p: QuarterCarParams, structure: ModelStructure
     from .options import FitOptions
 
     chans = tuple(channels)
-    u, y, scale, ac, notes = prepare_inputs(rec, FitOptions(channels=chans, detrend=offsets))
-    if ac:
-        raise RecordError(f"{rec.label}: F_t is AC-coupled; a model with extensions cannot be "
-                          "validated on it yet (leave F_t out of --channels)")
+    # an AC-coupled F_t: the chain puts the model's F_t through the coupling
+    u, y, scale, _, notes = prepare_inputs(rec, FitOptions(channels=chans, detrend=offsets))
     dt = 1.0 / rec.sample_rate_hz
     bracket = (min(DELAY_MAX_S, MAX_DELAY_SAMPLES * dt) if delay_bracket_s is None
                else float(delay_bracket_s))

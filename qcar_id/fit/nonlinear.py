@@ -472,10 +472,8 @@ def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext
     prepared, chains = [], []
     exts_delays = [e.split("=", 1)[1] for e in exts if e.startswith("delay=")]
     for rec in recs:
-        u, y, scale, ac, nts = prepare_inputs(rec, options)
-        if ac:
-            raise UsageError(f"{rec.label}: F_t is AC-coupled; --model cannot fit it yet (leave F_t out "
-                             "of --channels)")
+        # an AC-coupled F_t: the chain puts the model's F_t through the coupling
+        u, y, scale, _, nts = prepare_inputs(rec, options)
         notes += nts
         chain = MeasurementChain.from_record(rec, tuple(options.channels), delays=tuple(exts_delays))
         if "w_dot" in chain.rederived_inputs:  # derived again from the measured w

@@ -1,0 +1,212 @@
+"""AC coupling as a measurement-chain operation (:mod:`qcar_id.chain`): the analog first-order
+high-pass ``s / (s + 2 pi f_c)`` of an AC-coupled sensor, against its closed-form response
+at the bilinear transform's warped frequency, the linear fit's own AC lane (applied once,
+not twice), and an independent simulator (``solve_ivp``, the coupling integrated as an
+analog state) scored by ``validate`` of an extended model."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from qcar_id.chain import ChannelChain, MeasurementChain
+from qcar_id.errors import RecordError
+from qcar_id.importers.filters import LOWPASS_METHOD, LOWPASS_ORDER
+from qcar_id.params import QuarterCarParams
+from qcar_id.records import Record
+
+FS = 500.0
+LP = {"lowpass_order": LOWPASS_ORDER, "lowpass_method": LOWPASS_METHOD}
+P = QuarterCarParams.preset("thesis")
+
+
+def _record(attrs, n=4000):
+    rng = np.random.default_rng(1)
+    ch = {c: rng.normal(size=n) for c in ("w", "w_dot", "a_s", "a_u", "x_s", "x_u", "F_t")}
+    return Record(ch, FS, name="rig", attrs={}, channel_attrs=attrs)
+
+
+def test_from_record_reads_the_coupling_and_the_linear_f_t_keeps_it_in_the_model():
+    rec = _record({"F_t": {"ac_coupling_hz": 0.5}, "a_s": {"ac_coupling_hz": 0.2},
+                   "x_u": {"ac_coupling_hz": 0.3},
+                   "a_u": {"derived_from": "x_u", "derivative_order": 2, "lowpass_hz": 20.0, **LP}})
+    lin = MeasurementChain.from_record(rec, ("F_t", "a_s", "a_u"), linear=True)
+    ft, a_s, a_u = lin.channels
+    # the linear fit's F_t carries its coupling in the matrices: said, not applied
+    assert ft.ac_coupling_hz == 0.5 and ft.ac_in_model and not ft.applies_ac and ft.is_identity
+    assert a_s.applies_ac and a_s.ac_coupling_hz == 0.2
+    # a channel derived from an AC-coupled one went through the coupling first
+    assert a_u.source == "x_u" and a_u.ac_coupling_hz == 0.3 and a_u.applies_ac
+    assert "(in the model)" in lin.describe() and "AC coupling 0.3 Hz" in lin.describe()
+    assert MeasurementChain.from_dict(json.loads(json.dumps(lin.to_dict()))) == lin
+    ext = MeasurementChain.from_record(rec, ("F_t",))
+    assert ext.channels[0].applies_ac and not ext.is_identity
+    # the linear model's F_t alone: the chain is the identity (the plain fit, the same numbers)
+    assert MeasurementChain.from_record(_record({"F_t": {"ac_coupling_hz": 0.5}}), ("F_t", "a_s"),
+                                        linear=True).is_identity
+    Y = np.random.default_rng(2).normal(size=(4000, 1))
+    np.testing.assert_array_equal(
+        MeasurementChain(FS, (ChannelChain("F_t", "F_t", ac_coupling_hz=0.5, ac_in_model=True),)
+                         ).apply(Y)[0], Y)
+
+
+@pytest.mark.parametrize("f", [0.05, 0.5, 2.0, 40.0])
+def test_response_is_the_analog_high_pass_at_the_warped_frequency_and_apply_gives_it(f):
+    fc = 0.5
+    ch = MeasurementChain(FS, (ChannelChain("F_t", "F_t", ac_coupling_hz=fc),))
+    H = ch.frequency_response([f])[0, 0]
+    # bilinear transform prewarped at fc: the analog response at fc tan(pi f/fs) / tan(pi fc/fs)
+    fa = fc * np.tan(np.pi * f / FS) / np.tan(np.pi * fc / FS)
+    Ha = 1j * fa / (1j * fa + fc)
+    assert H == pytest.approx(Ha, rel=1e-12, abs=1e-14)
+    if f >= 0.5:  # at the analog frequency itself, within the warp (f/fs)^2
+        assert abs(H / (1j * f / (1j * f + fc)) - 1) < 2 * (np.pi * f / FS) ** 2
+    # the time domain: a long sine through apply, its steady part, by least squares
+    settle_s = 40 / (2 * np.pi * fc)  # 40 time constants: the start's transient is e^-40
+    t = np.arange(int((settle_s + max(10.0, 20 / f)) * FS)) / FS
+    Yc = ch.apply(np.sin(2 * np.pi * f * t)[:, None])[0][:, 0]
+    tail = t >= settle_s
+    M = np.column_stack([np.sin(2 * np.pi * f * t[tail]), np.cos(2 * np.pi * f * t[tail])])
+    (s, c), *_ = np.linalg.lstsq(M, Yc[tail], rcond=None)
+    assert s + 1j * c == pytest.approx(H, abs=1e-9)
+
+
+def test_the_chains_coupling_is_the_linear_fits_ac_lane():
+    # the model's F_t through the chain (extended rules) equals the discrete model with the
+    # AC lane of the linear fit's matrices, the lane's state at rest at the first sample
+    from scipy.signal import lfilter_zi
+
+    from qcar_id.fit._nummats import discrete_matrices
+    from qcar_id.fit.inputs import highpass1
+    from qcar_id.model.discrete import simulate_discrete
+
+    fc, N = 0.5, 3000
+    rng = np.random.default_rng(4)
+    w = np.cumsum(rng.normal(size=N)) * 1e-4
+    u = np.column_stack([w, np.gradient(w, 1 / FS), np.zeros(N), np.zeros(N)])
+    pref = P.as_array()
+    ac = {"F_t": (*highpass1(fc, fs=FS), fc)}
+    plain = discrete_matrices(1 / FS, "hermite", ("F_t",))(np.zeros(7), pref)
+    lane = discrete_matrices(1 / FS, "hermite", ("F_t",), ac)(np.zeros(7), pref)
+    Ad, B0, B1, C, D = plain[2:7]
+    x0 = np.array([1e-3, 0.0, 2e-3, 0.0])
+    y = simulate_discrete(Ad, B0, B1, C, D, u, x0)
+    ch = MeasurementChain(FS, (ChannelChain("F_t", "F_t", ac_coupling_hz=fc),))
+    got = ch.apply(y)[0]
+    Ad2, B02, B12, C2, D2 = lane[2:7]
+    b, a = ch.ac_coefficients(fc)
+    assert np.allclose(b, ac["F_t"][0], rtol=1e-15) and np.allclose(a, ac["F_t"][1], rtol=1e-15)
+    ref = simulate_discrete(Ad2, B02, B12, C2, D2, u, np.r_[x0, lfilter_zi(b, a)[0] * y[0, 0]])
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-10 * np.abs(ref).max())
+
+
+def test_a_coupling_the_chain_cannot_apply_is_a_record_error():
+    for bad in (0.0, -1.0, 300.0, "x"):
+        with pytest.raises(RecordError, match=r"rig: channel a_s has ac_coupling_hz .*Nyquist frequency 250 Hz"):
+            MeasurementChain.from_record(_record({"a_s": {"ac_coupling_hz": bad}}), ("a_s",))
+    with pytest.raises(RecordError, match="rig: input w is AC-coupled"):
+        MeasurementChain.from_record(_record({"w": {"ac_coupling_hz": 0.1}}), ("a_s",))
+    lin = MeasurementChain.from_record(_record({"w": {"ac_coupling_hz": 0.1}}), ("a_s",), linear=True)
+    assert any("input w is AC-coupled" in w for w in lin.warnings)
+
+
+MODEL = "friction=unsprung,friction=suspension"
+WEIGHT = (P.m_s + P.m_u) * 9.80665
+FF_U, FF_SU, V_EPS = 0.01 * WEIGHT, 0.006 * WEIGHT, 1e-3
+
+
+def _friction_rig(fc, duration=8.0, seed=3):
+    """The friction car (qcar_id's law ``F tanh(v / v_eps)`` written out) by ``solve_ivp``, its
+    tire force through an analog AC coupling ``s / (s + 2 pi fc)`` integrated as one more state
+    (at rest at the start): ``w``, ``w_dot``, ``a_s`` and the coupled ``F_t`` at 500 Hz."""
+    rng = np.random.default_rng(seed)
+    f = np.geomspace(0.3, 25.0, 50)
+    amp = 1.0 / f
+    amp *= 3e-3 / np.sqrt(0.5 * np.sum(amp**2))
+    ph = rng.uniform(0, 2 * np.pi, f.size)
+    om = 2 * np.pi * f
+    ms, mu, ks, ku, bs, bu, bsf = P.as_array()
+
+    def road(t):
+        t = np.atleast_1d(t)[None, :]
+        return (np.sum(amp[:, None] * np.sin(om[:, None] * t + ph[:, None]), axis=0),
+                np.sum((amp * om)[:, None] * np.cos(om[:, None] * t + ph[:, None]), axis=0))
+
+    def forces(t, z):
+        xs, vs, xu, vu, _ = z
+        w, wd = (v[0] for v in road(t))
+        d, dd = xu - xs, vu - vs
+        fsu = FF_SU * np.tanh(dd / V_EPS)
+        Ft = ku * (w - xu) + bu * (wd - vu)
+        return (ks * d + bs * dd - bsf * vs + fsu) / ms, Ft, fsu, d, dd
+
+    def rhs(t, z):
+        xs, vs, xu, vu, q = z
+        a_s, Ft, fsu, d, dd = forces(t, z)
+        a_u = (-(ks * d + bs * dd) + Ft - FF_U * np.tanh(vu / V_EPS) - fsu) / mu
+        return [vs, a_s, vu, a_u, 2 * np.pi * fc * (Ft - q)]
+
+    w0, wd0 = (v[0] for v in road(0.0))
+    z0 = [w0, wd0, w0, wd0, 0.0]
+    z0[4] = forces(0.0, z0)[1]  # the coupling settled: its output 0 at the start
+    t = np.arange(int(duration * FS)) / FS
+    sol = solve_ivp(rhs, (0, t[-1]), z0, t_eval=t, method="DOP853", rtol=1e-10, atol=1e-12,
+                    max_step=5e-4)
+    assert sol.success
+    a_s = np.array([forces(tk, zk)[0] for tk, zk in zip(t, sol.y.T, strict=True)])
+    Ft = np.array([forces(tk, zk)[1] for tk, zk in zip(t, sol.y.T, strict=True)])
+    w, wd = road(t)
+    return {"w": w, "w_dot": wd, "a_s": a_s, "F_t": Ft - sol.y[4]}
+
+
+FC = 0.5
+
+
+@pytest.fixture(scope="module")
+def rig():
+    return _friction_rig(FC, duration=6.0)
+
+
+def test_validate_of_an_extended_model_puts_its_f_t_through_the_coupling(rig):
+    from qcar_id.fit.validate import validate_records
+
+    fc, ch = FC, rig
+    doc = {**json.loads(P.to_json()),
+           "model": {"extensions": MODEL.split(","),
+                     "parameters": {"Ff_u": FF_U, "Ff_su": FF_SU, "v_eps": V_EPS}}}
+    coupled = Record(ch, FS, name="ac", channel_attrs={"F_t": {"ac_coupling_hz": fc}})
+    undeclared = Record(ch, FS, name="dc")
+    got = validate_records(doc, [coupled], channels=("a_s", "F_t"), offsets=False)
+    bad = validate_records(doc, [undeclared], channels=("a_s", "F_t"), offsets=False)
+    e_ac = got.records[0]["channels"]["F_t"]["percent"]
+    e_dc = bad.records[0]["channels"]["F_t"]["percent"]
+    # the true model through the coupling: the discretisation's error only
+    assert e_ac < 0.05, e_ac
+    assert e_dc > 10 * e_ac, (e_dc, e_ac)
+    assert got.records[0]["channels"]["a_s"]["percent"] < 0.5
+
+
+def test_extended_fit_of_a_coupled_f_t_recovers_friction_and_validate_gives_its_figure(rig):
+    from qcar_id.fit import FitOptions
+    from qcar_id.fit.nonlinear import fit_extended
+    from qcar_id.fit.validate import validate_records
+
+    rng = np.random.default_rng(9)
+    ch = {c: v + (0.01 * np.std(v) * rng.normal(size=v.size) if c in ("a_s", "F_t") else 0.0)
+          for c, v in rig.items()}
+    rec = Record(ch, FS, name="ac", channel_attrs={"F_t": {"ac_coupling_hz": FC}})
+    r = fit_extended([rec], MODEL, FitOptions(channels=("a_s", "F_t"), wide=True,
+                                              initial=P.replace(k_s=1.05 * P.k_s, b_s=0.95 * P.b_s)))
+    assert r.success, r.status
+    assert r.structure.values["Ff_u"] == pytest.approx(FF_U, rel=0.02)
+    assert r.structure.values["Ff_su"] == pytest.approx(FF_SU, rel=0.02)
+    (chain,) = r.to_dict()["provenance"]["chain"]  # the fit file says what F_t went through
+    assert [(c["channel"], c["ac_coupling_hz"], c["ac_in_model"]) for c in chain["channels"]] == [
+        ("a_s", None, False), ("F_t", FC, False)]
+    v = validate_records(r.to_dict(), [rec])
+    for q in r.quality:  # the training record scores as the fit scored it
+        got = v.records[0]["channels"][q["channel"]]["percent"]
+        assert got == pytest.approx(q["percent"], rel=1e-6), q["channel"]
