@@ -19,8 +19,15 @@ linear fit keeps that ``F_t`` coupling in its matrices (its initial state fitted
 car's): the chain then says so (``ac_in_model``) and does not apply it again.  The import's
 ``scale`` of a derived channel (``y = scale * d^k/dt^k lowpass(x)``) follows the derivative.
 
-Order per channel: model output ``source`` -> AC coupling -> low-pass -> derivative ->
-scale -> delay.  Offsets (``detrend``) are not part of the chain; the fits add them after
+A channel the import resampled below its source's rate went through a zero-phase
+Butterworth at ``0.4 x`` the new rate at the *source's* rate (``provenance.channels[c].
+anti_alias_hz``).  The chain repeats it as the same Butterworth at the record's rate (the
+model's outputs exist at that rate only): an approximation, exact below about a quarter of
+the rate and off near the corner (measured in docs/model.md); when every input went through
+the same low-pass, the model output from them carries it and the chain adds nothing.
+
+Order per channel: model output ``source`` -> AC coupling -> anti-alias -> low-pass ->
+derivative -> scale -> delay.  Offsets (``detrend``) are not part of the chain; the fits add them after
 it.  Every operation is linear, so a sensitivity column goes through the very same function
 as the output.
 
@@ -92,6 +99,13 @@ def _shifted(X: np.ndarray, o: int) -> np.ndarray:
     return X[idx]
 
 
+def _aa_of(chan_prov: dict, c: str) -> float | None:
+    """The anti-alias corner the import's resampling put on channel ``c``, Hz, or None."""
+    pc = chan_prov.get(c, {})
+    hz = pc.get("anti_alias_hz") if isinstance(pc, dict) else None
+    return None if not hz else float(hz)
+
+
 def _provenance(rec) -> dict:
     raw = rec.attrs.get("provenance")
     if isinstance(raw, str):
@@ -122,6 +136,10 @@ class ChannelChain:
     ac_in_model: bool = False
     """The model's own matrices carry the AC coupling (the linear fit's ``F_t``): the chain
     says so and does not apply it again."""
+    anti_alias_hz: float | None = None
+    """Corner of the import's anti-alias low-pass when it resampled this channel (or the
+    channel it was derived from), Hz, or None: applied as the import's Butterworth at the
+    record's rate, an approximation of the one the import ran at the source's rate."""
     scale: float = 1.0
     """The import's ``scale`` of a derived channel (dimensionless), the last import operation
     (``y = scale * d^k/dt^k lowpass(x)``); a measured channel's ``scale`` is a calibration
@@ -136,7 +154,7 @@ class ChannelChain:
     def is_identity(self) -> bool:
         return (self.source == self.channel and self.lowpass_hz is None
                 and not self.derivative_order and self.delay is None
-                and not self.applies_ac and self.scale == 1.0)
+                and not self.applies_ac and self.scale == 1.0 and self.anti_alias_hz is None)
 
     def describe(self) -> str:
         """``"d^2/dt^2 x_s, low-pass 12 Hz"``: the operations, in words."""
@@ -144,6 +162,8 @@ class ChannelChain:
         if self.ac_coupling_hz is not None:
             parts.append(f"AC coupling {self.ac_coupling_hz:g} Hz"
                          + (" (in the model)" if self.ac_in_model else ""))
+        if self.anti_alias_hz is not None:
+            parts.append(f"anti-alias {self.anti_alias_hz:g} Hz")
         if self.derivative_order:
             k = self.derivative_order
             parts.append(f"d{'^2' if k == 2 else ''}/dt{'^2' if k == 2 else ''} {self.source}")
@@ -289,6 +309,9 @@ class MeasurementChain:
                 warnings.append(f"{lab}: input {c} was low-pass filtered at {aa['anti_alias_hz']:g} "
                                 "Hz when resampled on import; a nonlinear model's inputs should not "
                                 "be filtered (import at the source's rate)")
+        # the corners of the resampling's anti-alias low-pass of the inputs (None: none)
+        in_aa = {c: _aa_of(chan_prov, c) for c in _INPUTS if c in rec}
+        aa_common = next(iter(set(in_aa.values()))) if len(set(in_aa.values())) == 1 else None
         # a linear model driven by inputs all filtered at one corner puts out the filtered
         # response: an output filtered at that corner is compared as simulated
         in_common = None
@@ -350,12 +373,25 @@ class MeasurementChain:
                                                   else "") + (" and " if order and hz is not None else "")
                              + (f"low-pass filtered at {hz:g} Hz" if hz is not None else "")
                              + " on import; the model output goes through the same operation")
-            aa = chan_prov.get(c, {})
-            if isinstance(aa, dict) and aa.get("anti_alias_hz") and not linear:
-                warnings.append(f"{lab}: {c} was low-pass filtered at {aa['anti_alias_hz']:g} Hz when "
-                                "resampled on import; the model output is compared unfiltered")
+            # the resampling's anti-alias low-pass (of the channel it was derived from, for a
+            # derived one): carried by the model output when every input went through the same
+            aa_hz = _aa_of(chan_prov, c) or (_aa_of(chan_prov, src) if "derived_from" in a else None)
+            if aa_hz is not None and aa_hz == aa_common:
+                notes.append(f"{lab}: {c} and the inputs were low-pass filtered at {aa_hz:g} Hz "
+                             "when resampled on import; the model output from the filtered inputs "
+                             "carries the same filter")
+                aa_hz = None
+            elif aa_hz is not None:
+                if not 0 < aa_hz < fs / 2:
+                    raise RecordError(f"{lab}: channel {c} has anti_alias_hz {aa_hz:g} in its "
+                                      f"provenance; {who} can repeat a low-pass below the Nyquist "
+                                      f"frequency {fs / 2:g} Hz only")
+                warnings.append(f"{lab}: {c} was low-pass filtered at {aa_hz:g} Hz when resampled "
+                                "on import (at the source's rate); the model output goes through "
+                                "the same Butterworth at the record's rate, an approximation "
+                                "(docs/model.md, the measurement chain)")
             out.append(ChannelChain(c, src, hz, int(order or 0), f"tau_{c}" if c in dset else None,
-                                    ac_hz, ac_model, scl))
+                                    ac_hz, ac_model, aa_hz, scl))
         return cls(fs, tuple(out), int(delay_samples) if dset & set(channels) else 0,
                    tuple(notes), tuple(warnings), lab, tuple(rederived))
 
@@ -464,6 +500,8 @@ class MeasurementChain:
             try:
                 if ch.applies_ac:
                     X = self._ac(X, ch.ac_coupling_hz)
+                if ch.anti_alias_hz is not None:
+                    X = lowpass(X, ch.anti_alias_hz, fs=self.fs, where=where, axis=0)
                 if ch.lowpass_hz is not None:
                     X = lowpass(X, ch.lowpass_hz, fs=self.fs, where=where, axis=0)
                 if ch.derivative_order:
@@ -515,11 +553,12 @@ class MeasurementChain:
                 b, a = self.ac_coefficients(ch.ac_coupling_hz)
                 zk = np.exp(-1j * w)
                 h *= (b[0] + b[1] * zk) / (a[0] + a[1] * zk)
-            if ch.lowpass_hz is not None:
-                from scipy.signal import sosfreqz
+            for hz in (ch.anti_alias_hz, ch.lowpass_hz):
+                if hz is not None:
+                    from scipy.signal import sosfreqz
 
-                _, hf = sosfreqz(self.sos(ch.lowpass_hz), worN=w)
-                h *= np.abs(hf) ** 2
+                    _, hf = sosfreqz(self.sos(hz), worN=w)
+                    h *= np.abs(hf) ** 2
             if ch.derivative_order == 1:
                 h *= 1j * (16 * np.sin(w) - 2 * np.sin(2 * w)) / (12 * dt)
             elif ch.derivative_order == 2:
@@ -540,7 +579,7 @@ class MeasurementChain:
                 "channels": [{"channel": c.channel, "source": c.source, "lowpass_hz": c.lowpass_hz,
                               "derivative_order": c.derivative_order, "delay": c.delay,
                               "ac_coupling_hz": c.ac_coupling_hz, "ac_in_model": c.ac_in_model,
-                              "scale": c.scale}
+                              "anti_alias_hz": c.anti_alias_hz, "scale": c.scale}
                              for c in self.channels],
                 "notes": list(self.notes), "warnings": list(self.warnings),
                 "rederived_inputs": list(self.rederived_inputs)}
@@ -552,7 +591,9 @@ class MeasurementChain:
                                    None if c.get("lowpass_hz") is None else float(c["lowpass_hz"]),
                                    int(c.get("derivative_order") or 0), c.get("delay"),
                                    None if c.get("ac_coupling_hz") is None else float(c["ac_coupling_hz"]),
-                                   bool(c.get("ac_in_model", False)), float(c.get("scale", 1.0)))
+                                   bool(c.get("ac_in_model", False)),
+                                   None if c.get("anti_alias_hz") is None else float(c["anti_alias_hz"]),
+                                   float(c.get("scale", 1.0)))
                       for c in d["channels"])
         return cls(float(d["fs"]), chans, int(d.get("delay_samples", 0)),
                    tuple(d.get("notes", ())), tuple(d.get("warnings", ())), str(d.get("label", "")),

@@ -1,0 +1,107 @@
+"""What ``qcar-id import`` does to a channel, repeated by the measurement chain
+(:mod:`qcar_id.chain`) on the model output: the ``scale`` of a derived channel, the
+resampling's anti-alias low-pass, the crop after the filter; the records are made here from
+closed-form signals (sums of sines: the exact "model output" at any rate) and imported by the
+command itself."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from qcar_id.chain import MeasurementChain
+from qcar_id.cli import app
+from qcar_id.records import read_record
+
+FS = 500.0
+
+
+def _run(*args):
+    return CliRunner().invoke(app, [str(a) for a in args])
+
+
+def _sines(t, f, seed):
+    rng = np.random.default_rng(seed)
+    ph = rng.uniform(0, 2 * np.pi, f.size)
+    return np.sum((1.0 / f)[:, None] * np.sin(2 * np.pi * f[:, None] * t[None, :] + ph[:, None]), axis=0)
+
+
+def _csv(path: Path, cols: dict[str, np.ndarray]) -> Path:
+    np.savetxt(path, np.column_stack(list(cols.values())), delimiter=",", header=",".join(cols),
+               comments="", fmt="%.17g")
+    return path
+
+
+def test_the_scale_of_a_derived_channel_is_repeated_and_a_measured_ones_is_not(tmp_path):
+    t = np.arange(4000) / FS
+    x_s = 1e-3 * _sines(t, np.geomspace(0.5, 20, 15), 1)
+    w = 1e-3 * _sines(t, np.geomspace(0.5, 20, 15), 2)
+    # the encoder counts the other way (scale -1: a calibration, the car's x_s is -column);
+    # a_s derived from it, then scaled by 2 (a gain the rig's software applied)
+    src = _csv(tmp_path / "enc.csv", {"time_s": t, "w_m": w, "xs_m": -x_s})
+    out = tmp_path / "enc.h5"
+    r = _run("import", src, "-o", out, "--map", "w=w_m", "--map", "x_s=xs_m", "--unit", "w=m",
+             "--unit", "x_s=m", "--scale", "x_s=-1", "--derive", "a_s=x_s", "--scale", "a_s=2",
+             "--lowpass", "a_s=25")
+    assert r.exit_code == 0, r.output
+    rec = read_record(out)
+    np.testing.assert_allclose(rec["x_s"], x_s, rtol=0, atol=1e-15)
+    chain = MeasurementChain.from_record(rec, ("a_s", "x_s"), linear=True)
+    assert [(c.source, c.scale) for c in chain.channels] == [("x_s", 2.0), ("x_s", 1.0)]
+    assert "scale 2" in chain.describe()
+    # the chain on the car's own x_s gives the imported a_s: the import's operations, scale too
+    Yc = chain.apply(x_s[:, None])[0]
+    peak = np.abs(rec["a_s"]).max()
+    assert np.abs(Yc[:, 0] - rec["a_s"]).max() <= 1e-9 * peak
+    np.testing.assert_array_equal(Yc[:, 1], x_s)
+    # and its response: twice the stencil's times the filter's
+    one = MeasurementChain(FS, (type(chain.channels[0])("a_s", "x_s", 25.0, 2),))
+    np.testing.assert_allclose(chain.frequency_response([3.0, 11.0])[0],
+                               2 * one.frequency_response([3.0, 11.0])[0], rtol=1e-14)
+
+
+def _resampled(tmp_path, both):
+    """``a_s`` (a closed-form sum of sines up to 190 Hz, amplitude 1/f) logged at 2 kHz and
+    ``w`` at 500 Hz (or, ``both``, at 2 kHz too), imported onto 500 Hz: the import's anti-alias
+    low-pass at 200 Hz on the 2 kHz channels."""
+    f = np.geomspace(2.0, 190.0, 40)
+    t2 = np.arange(16000) / 2000.0
+    t5 = np.arange(4000) / FS
+    a = _csv(tmp_path / "acc.csv", {"time_s": t2, "a_s": _sines(t2, f, 3)})
+    tw = t2 if both else t5
+    wsrc = _csv(tmp_path / "pan.csv", {"time_s": tw, "w_m": 1e-3 * _sines(tw, f[:20], 4)})
+    out = tmp_path / f"rs{int(both)}.h5"
+    r = _run("import", a, wsrc, "-o", out, "--map", "a_s=a_s", "--map", "w=w_m", "--unit",
+             "a_s=m/s^2", "--unit", "w=m", "--resample", "500")
+    assert r.exit_code == 0, r.output
+    rec = read_record(out)
+    return rec, _sines(rec.t + rec.attrs["time_offset_s"], f, 3)
+
+
+@pytest.mark.parametrize("linear", [True, False])
+def test_the_anti_alias_low_pass_is_approximated_at_the_records_rate(tmp_path, linear):
+    rec, exact = _resampled(tmp_path, both=False)
+    prov = json.loads(rec.attrs["provenance"])
+    assert prov["channels"]["a_s"]["anti_alias_hz"] == 200.0 and "anti_alias_hz" not in prov["channels"]["w"]
+    chain = MeasurementChain.from_record(rec, ("a_s",), linear=linear)
+    assert chain.channels[0].anti_alias_hz == 200.0 and "anti-alias 200 Hz" in chain.describe()
+    assert any("the same Butterworth at the record's rate, an approximation" in w for w in chain.warnings)
+    # the exact signal at the record's rate (what the model puts out) through the chain, against
+    # what the import made of it: closer than unfiltered, not exact (docs/model.md has the numbers)
+    inner = slice(100, -100)
+    ref = rec["a_s"][inner]
+    err = lambda y: float(np.sqrt(np.mean((y[inner] - ref) ** 2) / np.mean(ref**2)))  # noqa: E731
+    e_chain, e_raw = err(chain.apply(exact[:, None])[0][:, 0]), err(exact)
+    print(f"anti-alias: chain {100 * e_chain:.3f} %, unfiltered {100 * e_raw:.3f} %")
+    assert e_chain < 0.75 * e_raw and e_chain > 1e-4
+
+
+def test_an_anti_alias_every_input_went_through_is_in_the_model_output(tmp_path):
+    rec, _ = _resampled(tmp_path, both=True)
+    for linear in (True, False):
+        chain = MeasurementChain.from_record(rec, ("a_s",), linear=linear)
+        assert chain.is_identity and any("carries the same filter" in n for n in chain.notes)
