@@ -106,6 +106,23 @@ def _aa_of(chan_prov: dict, c: str) -> float | None:
     return None if not hz else float(hz)
 
 
+def _settling(ch: ChannelChain, fs: float) -> int:
+    """Samples the import's operations of ``ch`` that the chain repeats take to settle."""
+    from .importers.filters import settling_samples
+
+    return (sum(settling_samples(hz, fs=fs) for hz in (ch.anti_alias_hz, ch.lowpass_hz)
+                if hz is not None) + (2 if ch.derivative_order else 0))
+
+
+def _edges(chans, time_prov, fs: float) -> tuple[int, int]:
+    """:attr:`MeasurementChain.edge_samples` from the import's ``provenance.time.crop_samples``."""
+    crop = time_prov.get("crop_samples") if isinstance(time_prov, dict) else None
+    if not crop or not any(crop):
+        return (0, 0)
+    n = max((_settling(ch, fs) for ch in chans), default=0)
+    return (n if crop[0] else 0, n if crop[1] else 0)
+
+
 def _provenance(rec) -> dict:
     raw = rec.attrs.get("provenance")
     if isinstance(raw, str):
@@ -194,6 +211,12 @@ class MeasurementChain:
     """The record's label (in messages)."""
     rederived_inputs: tuple[str, ...] = ()
     """Inputs the extended fit derives again from the measured ``w`` (a filtered ``w_dot``)."""
+    edge_samples: tuple[int, int] = (0, 0)
+    """Samples at the start and at the end where the record differs from the chain applied
+    to the cropped record: the import filtered or derived before ``--start``/``--stop``
+    cropped, the chain on the cropped record (the settling length of its operations at a
+    cropped end, :func:`qcar_id.importers.filters.settling_samples`; 0 at an end not
+    cropped)."""
     _sos: dict = field(default_factory=dict, repr=False, compare=False)
 
     # -- building ---------------------------------------------------------------------
@@ -392,8 +415,18 @@ class MeasurementChain:
                                 "(docs/model.md, the measurement chain)")
             out.append(ChannelChain(c, src, hz, int(order or 0), f"tau_{c}" if c in dset else None,
                                     ac_hz, ac_model, aa_hz, scl))
+        edges = _edges(out, _provenance(rec).get("time", {}), fs)
+        if any(edges):
+            ends = " and ".join(f"the {k} {n} samples ({n / fs:.3g} s)"
+                                for k, n in zip(("first", "last"), edges, strict=True) if n)
+            warnings.append(f"{lab}: the import filtered or derived "
+                            f"{', '.join(ch.channel for ch in out if _settling(ch, fs))} before "
+                            f"--start/--stop cropped the record, the chain repeats it on the "
+                            f"cropped record: {ends} (the filter's settling) differ from the "
+                            "import's and enter the fit and its scores; import without "
+                            "--start/--stop and crop nothing for an exact chain")
         return cls(fs, tuple(out), int(delay_samples) if dset & set(channels) else 0,
-                   tuple(notes), tuple(warnings), lab, tuple(rederived))
+                   tuple(notes), tuple(warnings), lab, tuple(rederived), edges)
 
     # -- what it is -------------------------------------------------------------------
     @property
@@ -582,7 +615,8 @@ class MeasurementChain:
                               "anti_alias_hz": c.anti_alias_hz, "scale": c.scale}
                              for c in self.channels],
                 "notes": list(self.notes), "warnings": list(self.warnings),
-                "rederived_inputs": list(self.rederived_inputs)}
+                "rederived_inputs": list(self.rederived_inputs),
+                "edge_samples": list(self.edge_samples)}
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> MeasurementChain:
@@ -597,4 +631,5 @@ class MeasurementChain:
                       for c in d["channels"])
         return cls(float(d["fs"]), chans, int(d.get("delay_samples", 0)),
                    tuple(d.get("notes", ())), tuple(d.get("warnings", ())), str(d.get("label", "")),
-                   tuple(d.get("rederived_inputs", ())))
+                   tuple(d.get("rederived_inputs", ())),
+                   tuple(int(n) for n in d.get("edge_samples", (0, 0))))

@@ -105,3 +105,70 @@ def test_an_anti_alias_every_input_went_through_is_in_the_model_output(tmp_path)
     for linear in (True, False):
         chain = MeasurementChain.from_record(rec, ("a_s",), linear=linear)
         assert chain.is_identity and any("carries the same filter" in n for n in chain.notes)
+
+
+def _cropped(tmp_path, **crop):
+    """A 12 s encoder run of the car (w, x_s, x_u at 500 Hz), imported with a_s, a_u derived
+    from the positions and low-passed at 15 Hz, and ``crop`` (start_s, stop_s) applied."""
+    from qcar_id.params import QuarterCarParams
+    from qcar_id.simulate import RandomSettings, SensorSettings, random_record
+
+    r = random_record(QuarterCarParams.preset("thesis"), RandomSettings(duration_s=12, fs=FS, seed=5),
+                      SensorSettings(), positions=True)
+    rng = np.random.default_rng(5)
+    src = _csv(tmp_path / "run.csv", {"time_s": r.t, "w_m": r["w"], "xs_m": r["x_s"] + 2e-6 * rng.normal(size=r.n),
+                                      "xu_m": r["x_u"] + 2e-6 * rng.normal(size=r.n)})
+    out = tmp_path / f"run{len(crop)}.h5"
+    args = ["import", src, "-o", out, "--map", "w=w_m", "--map", "x_s=xs_m", "--map", "x_u=xu_m",
+            "--unit", "w=m", "--unit", "x_s=m", "--unit", "x_u=m", "--derive", "w_dot=w",
+            "--derive", "a_s=x_s", "--derive", "a_u=x_u", "--lowpass", "a_s=15", "--lowpass", "a_u=15"]
+    for k, v in crop.items():
+        args += [f"--{k.split('_')[0]}", v]
+    res = _run(*args)
+    assert res.exit_code == 0, res.output
+    return read_record(out)
+
+
+def test_a_crop_after_the_filter_is_recorded_and_its_edges_measured(tmp_path):
+    from qcar_id.importers.filters import derivative, lowpass, settling_samples
+
+    rec = _cropped(tmp_path, start_s=2.0, stop_s=10.0)
+    prov = json.loads(rec.attrs["provenance"])
+    assert prov["time"]["crop_samples"] == [1000, 999]
+    n = settling_samples(15.0, fs=FS) + 2
+    assert prov["channels"]["a_s"]["settling_samples"] == n
+    chain = MeasurementChain.from_record(rec, ("a_s", "a_u"), linear=True)
+    assert chain.edge_samples == (n, n)
+    (warn,) = [w for w in chain.warnings if "--start/--stop" in w]
+    assert f"the first {n} samples" in warn and "a_s, a_u" in warn and "\n" not in warn
+    # the import's operations on the whole run, cropped, against the chain on the cropped
+    # record's own positions: equal beyond the edges, not within them
+    x_full = np.loadtxt(tmp_path / "run.csv", delimiter=",", skiprows=1)[:, 2]
+    ref = derivative(lowpass(x_full, 15.0, fs=FS), 2, fs=FS)[1000:-999]
+    np.testing.assert_allclose(rec["a_s"], ref, rtol=0, atol=1e-12 * np.abs(ref).max())
+    got = chain.apply(np.column_stack([rec["x_s"], rec["x_u"]]))[0][:, 0]
+    d = np.abs(got - ref) / np.abs(ref).max()
+    print(f"crop: edges {d[:n].max():.3g} {d[-n:].max():.3g}, inside {d[n:-n].max():.3g} of the peak")
+    assert d[n:-n].max() < 1e-6 and d[:n].max() > 1e-3 and d[-n:].max() > 1e-3
+    assert MeasurementChain.from_dict(json.loads(json.dumps(chain.to_dict()))) == chain
+    # not cropped: nothing to say
+    full = _cropped(tmp_path)
+    ch = MeasurementChain.from_record(full, ("a_s", "a_u"), linear=True)
+    assert ch.edge_samples == (0, 0) and not any("--start/--stop" in w for w in ch.warnings)
+
+
+def test_in_sample_validate_of_a_cropped_filtered_import_is_the_fits_figure(tmp_path):
+    from qcar_id.fit import FitOptions, fit_records
+    from qcar_id.fit.validate import validate_records
+    from qcar_id.params import QuarterCarParams
+
+    rec = _cropped(tmp_path, start_s=2.0, stop_s=10.0)
+    P = QuarterCarParams.preset("thesis")
+    res = fit_records(rec, FitOptions(initial=P.replace(k_s=1.1 * P.k_s, b_s=0.9 * P.b_s), tol=1e-12))
+    assert res.success
+    assert any("--start/--stop" in w for w in res.warnings)
+    v = validate_records(json.loads(res.to_json()), rec)
+    assert any("--start/--stop" in w for w in v.warnings)
+    for q in res.quality:
+        got = v.records[0]["channels"][q["channel"]]["percent"]
+        assert got == pytest.approx(q["percent"], rel=1e-6), q["channel"]

@@ -15,7 +15,14 @@ from .._names import names_hint
 from ..errors import InputError, UsageError
 from ..records import CHANNEL_UNITS, CHANNELS, UNIT_FACTORS, Record
 from .chmap import TIME_UNITS, ChannelMap, ChannelSpec, time_factor, unit_factor, units_from_name
-from .filters import DERIVATIVE_METHOD, LOWPASS_METHOD, LOWPASS_ORDER, derivative, lowpass
+from .filters import (
+    DERIVATIVE_METHOD,
+    LOWPASS_METHOD,
+    LOWPASS_ORDER,
+    derivative,
+    lowpass,
+    settling_samples,
+)
 from .sources import read_source
 from .table import Column, SourceTable
 from .timebase import TimeBase, check_uniform, describe_time, same_time
@@ -439,6 +446,20 @@ def import_record(
         raise InputError(f"--start/--stop keep {int(keep.sum())} sample(s) of {describe_time(t)}")
     idx = np.flatnonzero(keep)
     sl = slice(int(idx[0]), int(idx[-1]) + 1)
+    # the filters and derivatives ran over the whole grid, before the crop: a chain that
+    # repeats them on the cropped record differs within their settling length of a cropped
+    # end (qcar_id.chain warns), so the crop and those lengths are recorded
+    crop = [int(idx[0]), int(t.size - 1 - idx[-1])]
+    if any(crop):
+        for ch, s in specs.items():
+            n_set = (settling_samples(s.lowpass_hz, fs=fs) if s.lowpass_hz is not None else 0) \
+                + (2 if s.derive is not None else 0)
+            src = s.derive or ch
+            aa = chan_prov.get(src, {}).get("anti_alias_hz")
+            if aa:  # the anti-alias ran before the crop as well
+                n_set += settling_samples(aa, fs=fs)
+            if n_set:
+                chan_prov[ch]["settling_samples"] = n_set
     for ch, s in specs.items():
         y = out[ch][sl]
         if s.remove_static:
@@ -466,7 +487,8 @@ def import_record(
         "channels": chan_prov,
         "time": {"from": how_ref, "sample_rate_hz": fs, "jitter_percent": tb.jitter_percent,
                  "first_s": float(t[sl][0]), "samples": int(t[sl].size),
-                 "start_s": start_s, "stop_s": stop_s, "resampled": resampled},
+                 "start_s": start_s, "stop_s": stop_s, "crop_samples": crop,
+                 "resampled": resampled},
         "derivations": derivations,
         "filters": {"lowpass_method": LOWPASS_METHOD, "lowpass_hz": filtered,
                     "unfiltered": [ch for ch in specs if ch not in filtered]},

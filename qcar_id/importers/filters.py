@@ -19,7 +19,8 @@ import numpy as np
 
 from ..errors import InputError
 
-__all__ = ["DERIVATIVE_METHOD", "LOWPASS_METHOD", "LOWPASS_ORDER", "derivative", "lowpass", "lowpass_sos"]
+__all__ = ["DERIVATIVE_METHOD", "LOWPASS_METHOD", "LOWPASS_ORDER", "derivative", "lowpass", "lowpass_sos",
+           "settling_samples"]
 
 LOWPASS_ORDER = 4
 LOWPASS_METHOD = (f"Butterworth order {LOWPASS_ORDER}, SOS, scipy.signal.sosfiltfilt "
@@ -44,6 +45,23 @@ def lowpass_sos(fc_hz: float, *, fs: float) -> np.ndarray:
 
 
 _SOS: dict[tuple[float, float], np.ndarray] = {}
+
+#: Tail of the impulse response left after the settling length (of its absolute sum).
+SETTLING_TOL = 1e-6
+
+
+def settling_samples(fc_hz: float, *, fs: float) -> int:
+    """Samples after which the import's Butterworth at ``fc_hz`` (Hz, rate ``fs`` Hz) has
+    settled: the impulse response of one pass holds less than :data:`SETTLING_TOL` of its
+    absolute sum beyond them.  A record filtered and then cropped differs from the cropped
+    record filtered again within that many samples of a cropped end (measured: below 1e-8
+    of the peak after them, 2 % at the end itself at 12 Hz and 500 Hz, where it is 247)."""
+    from scipy.signal import sosfilt
+
+    n = int(40 * fs / fc_hz) + 64
+    h = np.abs(sosfilt(lowpass_sos(fc_hz, fs=fs), np.r_[1.0, np.zeros(n - 1)]))
+    tail = np.cumsum(h[::-1])[::-1]
+    return int(np.argmax(tail < SETTLING_TOL * tail[0]))
 
 
 def lowpass(x: np.ndarray, fc_hz: float, *, fs: float, where: str = "", axis: int = 0) -> np.ndarray:
