@@ -107,11 +107,12 @@ def _aa_of(chan_prov: dict, c: str) -> float | None:
 
 
 def _settling(ch: ChannelChain, fs: float) -> int:
-    """Samples the import's operations of ``ch`` that the chain repeats take to settle."""
+    """Samples the import's anti-alias low-pass of ``ch`` takes to settle: the one operation
+    the import runs before it crops (``--start``/``--stop``), on the source's grid; the
+    import's low-pass and derivative run on the cropped record, as the chain's do."""
     from .importers.filters import settling_samples
 
-    return (sum(settling_samples(hz, fs=fs) for hz in (ch.anti_alias_hz, ch.lowpass_hz)
-                if hz is not None) + (2 if ch.derivative_order else 0))
+    return 0 if ch.anti_alias_hz is None else settling_samples(ch.anti_alias_hz, fs=fs)
 
 
 def _edges(chans, time_prov, fs: float) -> tuple[int, int]:
@@ -213,10 +214,10 @@ class MeasurementChain:
     """Inputs the extended fit derives again from the measured ``w`` (a filtered ``w_dot``)."""
     edge_samples: tuple[int, int] = (0, 0)
     """Samples at the start and at the end where the record differs from the chain applied
-    to the cropped record: the import filtered or derived before ``--start``/``--stop``
-    cropped, the chain on the cropped record (the settling length of its operations at a
-    cropped end, :func:`qcar_id.importers.filters.settling_samples`; 0 at an end not
-    cropped)."""
+    to the cropped record: the import's resampling low-pass ran before ``--start``/
+    ``--stop`` cropped, the chain's on the cropped record (its settling length at a cropped
+    end, :func:`qcar_id.importers.filters.settling_samples`; 0 at an end not cropped; the
+    import's own low-pass and derivative run after the crop, as the chain's)."""
     _sos: dict = field(default_factory=dict, repr=False, compare=False)
 
     # -- building ---------------------------------------------------------------------
@@ -419,12 +420,11 @@ class MeasurementChain:
         if any(edges):
             ends = " and ".join(f"the {k} {n} samples ({n / fs:.3g} s)"
                                 for k, n in zip(("first", "last"), edges, strict=True) if n)
-            warnings.append(f"{lab}: the import filtered or derived "
+            warnings.append(f"{lab}: the import's resampling low-pass filtered "
                             f"{', '.join(ch.channel for ch in out if _settling(ch, fs))} before "
                             f"--start/--stop cropped the record, the chain repeats it on the "
                             f"cropped record: {ends} (the filter's settling) differ from the "
-                            "import's and enter the fit and its scores; import without "
-                            "--start/--stop and crop nothing for an exact chain")
+                            "import's and enter the fit and its scores")
         return cls(fs, tuple(out), int(delay_samples) if dset & set(channels) else 0,
                    tuple(notes), tuple(warnings), lab, tuple(rederived), edges)
 

@@ -64,7 +64,7 @@ def test_the_scale_of_a_derived_channel_is_repeated_and_a_measured_ones_is_not(t
                                2 * one.frequency_response([3.0, 11.0])[0], rtol=1e-14)
 
 
-def _resampled(tmp_path, both):
+def _resampled(tmp_path, both, crop=()):
     """``a_s`` (a closed-form sum of sines up to 190 Hz, amplitude 1/f) logged at 2 kHz and
     ``w`` at 500 Hz (or, ``both``, at 2 kHz too), imported onto 500 Hz: the import's anti-alias
     low-pass at 200 Hz on the 2 kHz channels."""
@@ -74,9 +74,10 @@ def _resampled(tmp_path, both):
     a = _csv(tmp_path / "acc.csv", {"time_s": t2, "a_s": _sines(t2, f, 3)})
     tw = t2 if both else t5
     wsrc = _csv(tmp_path / "pan.csv", {"time_s": tw, "w_m": 1e-3 * _sines(tw, f[:20], 4)})
-    out = tmp_path / f"rs{int(both)}.h5"
+    out = tmp_path / f"rs{int(both)}{len(crop)}.h5"
     r = _run("import", a, wsrc, "-o", out, "--map", "a_s=a_s", "--map", "w=w_m", "--unit",
-             "a_s=m/s^2", "--unit", "w=m", "--resample", "500")
+             "a_s=m/s^2", "--unit", "w=m", "--resample", "500",
+             *(("--start", crop[0], "--stop", crop[1]) if crop else ()))
     assert r.exit_code == 0, r.output
     rec = read_record(out)
     return rec, _sines(rec.t + rec.attrs["time_offset_s"], f, 3)
@@ -129,32 +130,39 @@ def _cropped(tmp_path, **crop):
     return read_record(out)
 
 
-def test_a_crop_after_the_filter_is_recorded_and_its_edges_measured(tmp_path):
-    from qcar_id.importers.filters import derivative, lowpass, settling_samples
+def test_the_import_crops_before_it_filters_so_the_chain_repeats_it_exactly(tmp_path):
+    from qcar_id.importers.filters import derivative, lowpass
 
     rec = _cropped(tmp_path, start_s=2.0, stop_s=10.0)
     prov = json.loads(rec.attrs["provenance"])
-    assert prov["time"]["crop_samples"] == [1000, 999]
-    n = settling_samples(15.0, fs=FS) + 2
-    assert prov["channels"]["a_s"]["settling_samples"] == n
+    assert prov["time"]["crop_samples"] == [1000, 999] and rec.n == 4001
     chain = MeasurementChain.from_record(rec, ("a_s", "a_u"), linear=True)
+    assert chain.edge_samples == (0, 0) and not any("--start/--stop" in w for w in chain.warnings)
+    # the chain on the cropped record's own positions is the record, ends included
+    got = chain.apply(np.column_stack([rec["x_s"], rec["x_u"]]))[0]
+    for j, c in enumerate(("a_s", "a_u")):
+        peak = np.abs(rec[c]).max()
+        assert np.abs(got[:, j] - rec[c]).max() <= 1e-9 * peak, c
+    # what filtering before the crop gave instead: the ends off by a large part of the peak
+    x_full = np.loadtxt(tmp_path / "run.csv", delimiter=",", skiprows=1)[:, 2]
+    before = derivative(lowpass(x_full, 15.0, fs=FS), 2, fs=FS)[1000:-999]
+    d = np.abs(got[:, 0] - before) / np.abs(before).max()
+    print(f"filtered before the crop: the ends {d[:50].max():.3g}, {d[-50:].max():.3g} of the peak off")
+    assert d[:50].max() > 0.05
+
+
+def test_a_crop_after_the_resamplings_low_pass_is_warned_with_its_settling(tmp_path):
+    from qcar_id.importers.filters import settling_samples
+
+    rec, _ = _resampled(tmp_path, both=False, crop=("1.0", "7.0"))
+    prov = json.loads(rec.attrs["provenance"])
+    n = settling_samples(200.0, fs=FS)
+    assert prov["channels"]["a_s"]["settling_samples"] == n and all(prov["time"]["crop_samples"])
+    chain = MeasurementChain.from_record(rec, ("a_s",))
     assert chain.edge_samples == (n, n)
     (warn,) = [w for w in chain.warnings if "--start/--stop" in w]
-    assert f"the first {n} samples" in warn and "a_s, a_u" in warn and "\n" not in warn
-    # the import's operations on the whole run, cropped, against the chain on the cropped
-    # record's own positions: equal beyond the edges, not within them
-    x_full = np.loadtxt(tmp_path / "run.csv", delimiter=",", skiprows=1)[:, 2]
-    ref = derivative(lowpass(x_full, 15.0, fs=FS), 2, fs=FS)[1000:-999]
-    np.testing.assert_allclose(rec["a_s"], ref, rtol=0, atol=1e-12 * np.abs(ref).max())
-    got = chain.apply(np.column_stack([rec["x_s"], rec["x_u"]]))[0][:, 0]
-    d = np.abs(got - ref) / np.abs(ref).max()
-    print(f"crop: edges {d[:n].max():.3g} {d[-n:].max():.3g}, inside {d[n:-n].max():.3g} of the peak")
-    assert d[n:-n].max() < 1e-6 and d[:n].max() > 1e-3 and d[-n:].max() > 1e-3
+    assert f"the first {n} samples" in warn and "\n" not in warn
     assert MeasurementChain.from_dict(json.loads(json.dumps(chain.to_dict()))) == chain
-    # not cropped: nothing to say
-    full = _cropped(tmp_path)
-    ch = MeasurementChain.from_record(full, ("a_s", "a_u"), linear=True)
-    assert ch.edge_samples == (0, 0) and not any("--start/--stop" in w for w in ch.warnings)
 
 
 def test_in_sample_validate_of_a_cropped_filtered_import_is_the_fits_figure(tmp_path):
@@ -165,10 +173,8 @@ def test_in_sample_validate_of_a_cropped_filtered_import_is_the_fits_figure(tmp_
     rec = _cropped(tmp_path, start_s=2.0, stop_s=10.0)
     P = QuarterCarParams.preset("thesis")
     res = fit_records(rec, FitOptions(initial=P.replace(k_s=1.1 * P.k_s, b_s=0.9 * P.b_s), tol=1e-12))
-    assert res.success
-    assert any("--start/--stop" in w for w in res.warnings)
+    assert res.success and not any("--start/--stop" in w for w in res.warnings)
     v = validate_records(json.loads(res.to_json()), rec)
-    assert any("--start/--stop" in w for w in v.warnings)
     for q in res.quality:
         got = v.records[0]["channels"][q["channel"]]["percent"]
         assert got == pytest.approx(q["percent"], rel=1e-6), q["channel"]

@@ -242,7 +242,9 @@ def import_record(
         Hz, over the span all channels share (an anti-alias low-pass at
         0.4 x this rate first when it is below a source's rate).
     start_s, stop_s : float, optional
-        Keep samples with ``start_s <= t <= stop_s``, s on the sources' clock.
+        Keep samples with ``start_s <= t <= stop_s``, s on the sources' clock; before the
+        low-pass and the derivatives (after a resampling), so a measurement chain repeats
+        them on the record's own samples.
     command : str, optional
         Command line, stored in the record.
     force_fs : bool
@@ -386,7 +388,29 @@ def import_record(
         raise InputError(f"{how_ref}: sample rate {fs:.6g} Hz is outside {lo_hz:g} Hz to "
                          f"{hi_hz:g} Hz{hint}")
 
-    # filters and derivatives on the whole grid, then the crop
+    # the crop first, then the filters and derivatives on the cropped grid: the measurement
+    # chain (qcar_id.chain) repeats them on the model output over the very samples the record
+    # holds, ends included.  Only a resampling's anti-alias low-pass ran before the crop (on
+    # the source's grid): the crop and its settling length are recorded for the chain's warning
+    t = tb.t
+    keep = np.ones(t.size, dtype=bool)
+    if start_s is not None:
+        keep &= t >= start_s - 1e-9 / fs
+    if stop_s is not None:
+        keep &= t <= stop_s + 1e-9 / fs
+    if keep.sum() < 2:
+        raise InputError(f"--start/--stop keep {int(keep.sum())} sample(s) of {describe_time(t)}")
+    idx = np.flatnonzero(keep)
+    sl = slice(int(idx[0]), int(idx[-1]) + 1)
+    crop = [int(idx[0]), int(t.size - 1 - idx[-1])]
+    raw = {ch: x[sl] for ch, x in raw.items()}
+    if any(crop):
+        for ch, s in specs.items():
+            aa = chan_prov.get(s.derive or ch, {}).get("anti_alias_hz")
+            if aa:
+                chan_prov[ch]["settling_samples"] = settling_samples(aa, fs=fs)
+
+    # filters and derivatives
     out: dict[str, np.ndarray] = {}
     chattrs: dict[str, dict[str, Any]] = {}
     derivations = []
@@ -436,32 +460,8 @@ def import_record(
         out[ch] = y
         chattrs[ch] = a
 
-    t = tb.t
-    keep = np.ones(t.size, dtype=bool)
-    if start_s is not None:
-        keep &= t >= start_s - 1e-9 / fs
-    if stop_s is not None:
-        keep &= t <= stop_s + 1e-9 / fs
-    if keep.sum() < 2:
-        raise InputError(f"--start/--stop keep {int(keep.sum())} sample(s) of {describe_time(t)}")
-    idx = np.flatnonzero(keep)
-    sl = slice(int(idx[0]), int(idx[-1]) + 1)
-    # the filters and derivatives ran over the whole grid, before the crop: a chain that
-    # repeats them on the cropped record differs within their settling length of a cropped
-    # end (qcar_id.chain warns), so the crop and those lengths are recorded
-    crop = [int(idx[0]), int(t.size - 1 - idx[-1])]
-    if any(crop):
-        for ch, s in specs.items():
-            n_set = (settling_samples(s.lowpass_hz, fs=fs) if s.lowpass_hz is not None else 0) \
-                + (2 if s.derive is not None else 0)
-            src = s.derive or ch
-            aa = chan_prov.get(src, {}).get("anti_alias_hz")
-            if aa:  # the anti-alias ran before the crop as well
-                n_set += settling_samples(aa, fs=fs)
-            if n_set:
-                chan_prov[ch]["settling_samples"] = n_set
     for ch, s in specs.items():
-        y = out[ch][sl]
+        y = out[ch]
         if s.remove_static:
             m = float(np.mean(y))
             y = y - m
