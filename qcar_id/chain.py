@@ -358,8 +358,9 @@ class MeasurementChain:
                 src, order = a["derived_from"], a.get("derivative_order")
                 if order not in (1, 2) or src not in srcs:
                     raise RecordError(
-                        f"{lab}: channel {c} was derived on import from {src!r} (derivative_order "
-                        f"{order!r}); {who} can repeat a first or second derivative of "
+                        f"{lab}: channel {c} was derived on import from {src!r} (derived_from "
+                        f"{src!r}, derivative_order {order!r}); {who} can repeat a first or second "
+                        "derivative of "
                         f"one of {', '.join(srcs)} only")
             # the sensor's AC coupling: the channel's own, or that of the channel it was
             # derived from (the import derived it from the coupled signal)
