@@ -169,6 +169,13 @@ class ChannelChain:
         return self.ac_coupling_hz is not None and not self.ac_in_model
 
     @property
+    def is_identity_but_ac(self) -> bool:
+        """Nothing but (possibly) an AC coupling the chain applies."""
+        return (self.source == self.channel and self.lowpass_hz is None
+                and not self.derivative_order and self.delay is None
+                and self.scale == 1.0 and self.anti_alias_hz is None)
+
+    @property
     def is_identity(self) -> bool:
         return (self.source == self.channel and self.lowpass_hz is None
                 and not self.derivative_order and self.delay is None
@@ -482,6 +489,42 @@ class MeasurementChain:
         b, a = self.ac_coefficients(hz)
         zi = lfilter_zi(b, a)[:, None] * X[:1]
         return lfilter(b, a, X, axis=0, zi=zi)[0]
+
+    def ac_transients(self, N: int) -> tuple[tuple[int, np.ndarray], ...]:
+        """The AC couplings' own initial states, as columns a fit estimates with the car's.
+
+        :meth:`apply` runs a coupling at rest at the first sample; a record that begins
+        mid-run holds the sensor's state then too, a decaying ``(-a_1)^k`` that the consumers
+        add with a fitted amplitude (as an offset).  Per channel the chain couples, its index
+        and that sequence (the response to a unit state, in the channel's unit) through the
+        operations after the coupling (anti-alias, low-pass, derivative, scale; not the delay,
+        which moves a transient of time constant ``1 / (2 pi f_c)`` by a few ms).
+
+        Returns
+        -------
+        tuple of (int, ndarray of shape (N,))
+        """
+        from .importers.filters import derivative, lowpass
+
+        out = []
+        for j, ch in enumerate(self.channels):
+            if not ch.applies_ac:
+                continue
+            a1 = float(self.ac_coefficients(ch.ac_coupling_hz)[1][1])
+            x = (-a1) ** np.arange(N, dtype=float)
+            where = f"{self.label}: channel {ch.channel}: "
+            try:
+                for hz in (ch.anti_alias_hz, ch.lowpass_hz):
+                    if hz is not None:
+                        x = lowpass(x, hz, fs=self.fs, where=where)
+                if ch.derivative_order:
+                    x = derivative(x, ch.derivative_order, fs=self.fs)
+            except RecordError:
+                raise
+            except InputError as e:
+                raise RecordError(str(e) if str(e).startswith(where) else where + str(e)) from None
+            out.append((j, x * ch.scale))
+        return tuple(out)
 
     # -- applying ---------------------------------------------------------------------
     def apply(self, Y, S=None, *, tau=None):

@@ -118,10 +118,13 @@ WEIGHT = (P.m_s + P.m_u) * 9.80665
 FF_U, FF_SU, V_EPS = 0.01 * WEIGHT, 0.006 * WEIGHT, 1e-3
 
 
-def _friction_rig(fc, duration=8.0, seed=3):
+def _friction_rig(fc, duration=8.0, seed=3, friction=(FF_U, FF_SU), skip_s=3.0):
     """The friction car (qcar_id's law ``F tanh(v / v_eps)`` written out) by ``solve_ivp``, its
-    tire force through an analog AC coupling ``s / (s + 2 pi fc)`` integrated as one more state
-    (at rest at the start): ``w``, ``w_dot``, ``a_s`` and the coupled ``F_t`` at 500 Hz."""
+    tire force and its body acceleration each through an analog AC coupling ``s / (s + 2 pi
+    fc)`` integrated as one more state: ``w``, ``w_dot``, ``a_s``, ``a_u``, ``F_t`` and the
+    coupled ``a_s_ac``, ``F_t_ac`` at 500 Hz, from ``skip_s`` into the run (the record begins
+    mid-run: the couplings' states are not at rest then)."""
+    ff_u, ff_su = friction
     rng = np.random.default_rng(seed)
     f = np.geomspace(0.3, 25.0, 50)
     amp = 1.0 / f
@@ -136,30 +139,32 @@ def _friction_rig(fc, duration=8.0, seed=3):
                 np.sum((amp * om)[:, None] * np.cos(om[:, None] * t + ph[:, None]), axis=0))
 
     def forces(t, z):
-        xs, vs, xu, vu, _ = z
+        xs, vs, xu, vu = z[:4]
         w, wd = (v[0] for v in road(t))
         d, dd = xu - xs, vu - vs
-        fsu = FF_SU * np.tanh(dd / V_EPS)
+        fsu = ff_su * np.tanh(dd / V_EPS)
         Ft = ku * (w - xu) + bu * (wd - vu)
-        return (ks * d + bs * dd - bsf * vs + fsu) / ms, Ft, fsu, d, dd
+        a_s = (ks * d + bs * dd - bsf * vs + fsu) / ms
+        a_u = (-(ks * d + bs * dd) + Ft - ff_u * np.tanh(vu / V_EPS) - fsu) / mu
+        return a_s, a_u, Ft
 
     def rhs(t, z):
-        xs, vs, xu, vu, q = z
-        a_s, Ft, fsu, d, dd = forces(t, z)
-        a_u = (-(ks * d + bs * dd) + Ft - FF_U * np.tanh(vu / V_EPS) - fsu) / mu
-        return [vs, a_s, vu, a_u, 2 * np.pi * fc * (Ft - q)]
+        a_s, a_u, Ft = forces(t, z)
+        wc = 2 * np.pi * fc
+        return [z[1], a_s, z[3], a_u, wc * (Ft - z[4]), wc * (a_s - z[5])]
 
     w0, wd0 = (v[0] for v in road(0.0))
-    z0 = [w0, wd0, w0, wd0, 0.0]
-    z0[4] = forces(0.0, z0)[1]  # the coupling settled: its output 0 at the start
-    t = np.arange(int(duration * FS)) / FS
+    z0 = [w0, wd0, w0, wd0, 0.0, 0.0]
+    t = np.arange(int((duration + skip_s) * FS)) / FS
     sol = solve_ivp(rhs, (0, t[-1]), z0, t_eval=t, method="DOP853", rtol=1e-10, atol=1e-12,
                     max_step=5e-4)
     assert sol.success
-    a_s = np.array([forces(tk, zk)[0] for tk, zk in zip(t, sol.y.T, strict=True)])
-    Ft = np.array([forces(tk, zk)[1] for tk, zk in zip(t, sol.y.T, strict=True)])
+    a_s, a_u, Ft = np.array([forces(tk, zk) for tk, zk in zip(t, sol.y.T, strict=True)]).T
     w, wd = road(t)
-    return {"w": w, "w_dot": wd, "a_s": a_s, "F_t": Ft - sol.y[4]}
+    keep = slice(int(skip_s * FS), None)
+    out = {"w": w, "w_dot": wd, "a_s": a_s, "a_u": a_u, "F_t": Ft,
+           "F_t_ac": Ft - sol.y[4], "a_s_ac": a_s - sol.y[5]}
+    return {c: v[keep] for c, v in out.items()}
 
 
 FC = 0.5
@@ -170,43 +175,75 @@ def rig():
     return _friction_rig(FC, duration=6.0)
 
 
+def _rec(rig, coupled, noise=0.0, name="ac", seed=9):
+    """A record of ``a_s``, ``a_u``, ``F_t``, the ``coupled`` ones AC-coupled and declared so."""
+    rng = np.random.default_rng(seed)
+    ch = {c: rig[c + "_ac" if c in coupled else c] for c in ("w", "w_dot", "a_s", "a_u", "F_t")}
+    ch = {c: v + (noise * np.std(v) * rng.normal(size=v.size) if c in ("a_s", "a_u", "F_t") else 0.0)
+          for c, v in ch.items()}
+    return Record(ch, FS, name=name, channel_attrs={c: {"ac_coupling_hz": FC} for c in coupled})
+
+
 def test_validate_of_an_extended_model_puts_its_f_t_through_the_coupling(rig):
     from qcar_id.fit.validate import validate_records
 
-    fc, ch = FC, rig
     doc = {**json.loads(P.to_json()),
            "model": {"extensions": MODEL.split(","),
                      "parameters": {"Ff_u": FF_U, "Ff_su": FF_SU, "v_eps": V_EPS}}}
-    coupled = Record(ch, FS, name="ac", channel_attrs={"F_t": {"ac_coupling_hz": fc}})
-    undeclared = Record(ch, FS, name="dc")
+    coupled = _rec(rig, ("F_t", "a_s"))
+    undeclared = Record(coupled.channels, FS, name="dc")
     got = validate_records(doc, [coupled], channels=("a_s", "F_t"), offsets=False)
     bad = validate_records(doc, [undeclared], channels=("a_s", "F_t"), offsets=False)
-    e_ac = got.records[0]["channels"]["F_t"]["percent"]
-    e_dc = bad.records[0]["channels"]["F_t"]["percent"]
-    # the true model through the coupling: the discretisation's error only
-    assert e_ac < 0.05, e_ac
-    assert e_dc > 10 * e_ac, (e_dc, e_ac)
-    assert got.records[0]["channels"]["a_s"]["percent"] < 0.5
+    # the true model through the couplings (their states at the start estimated with the
+    # car's): the discretisation's error only
+    for c in ("a_s", "F_t"):
+        e_ac = got.records[0]["channels"][c]["percent"]
+        e_dc = bad.records[0]["channels"][c]["percent"]
+        assert e_ac < 0.05, (c, e_ac)
+        assert e_dc > 100 * e_ac, (c, e_dc, e_ac)
 
 
-def test_extended_fit_of_a_coupled_f_t_recovers_friction_and_validate_gives_its_figure(rig):
+def test_extended_fit_of_coupled_channels_recovers_friction_and_validate_gives_its_figure(rig):
     from qcar_id.fit import FitOptions
     from qcar_id.fit.nonlinear import fit_extended
     from qcar_id.fit.validate import validate_records
 
-    rng = np.random.default_rng(9)
-    ch = {c: v + (0.01 * np.std(v) * rng.normal(size=v.size) if c in ("a_s", "F_t") else 0.0)
-          for c, v in rig.items()}
-    rec = Record(ch, FS, name="ac", channel_attrs={"F_t": {"ac_coupling_hz": FC}})
+    rec = _rec(rig, ("F_t", "a_s"), noise=0.01)
     r = fit_extended([rec], MODEL, FitOptions(channels=("a_s", "F_t"), wide=True,
                                               initial=P.replace(k_s=1.05 * P.k_s, b_s=0.95 * P.b_s)))
     assert r.success, r.status
     assert r.structure.values["Ff_u"] == pytest.approx(FF_U, rel=0.02)
     assert r.structure.values["Ff_su"] == pytest.approx(FF_SU, rel=0.02)
-    (chain,) = r.to_dict()["provenance"]["chain"]  # the fit file says what F_t went through
+    for k, v in P.ratios().items():
+        assert r.ratios[k] == pytest.approx(v, rel=1e-2), k  # 1 % noise, 6 s
+    (chain,) = r.to_dict()["provenance"]["chain"]  # the fit file says what they went through
     assert [(c["channel"], c["ac_coupling_hz"], c["ac_in_model"]) for c in chain["channels"]] == [
-        ("a_s", None, False), ("F_t", FC, False)]
+        ("a_s", FC, False), ("F_t", FC, False)]
     v = validate_records(r.to_dict(), [rec])
     for q in r.quality:  # the training record scores as the fit scored it
         got = v.records[0]["channels"][q["channel"]]["percent"]
         assert got == pytest.approx(q["percent"], rel=1e-6), q["channel"]
+
+
+@pytest.mark.parametrize("domain", ["time", "frequency"])
+def test_linear_fit_of_a_coupled_a_s_recovers_the_car_and_validate_gives_its_figure(rig, domain):
+    # the linear car (no friction), a_s from an AC-coupled accelerometer, F_t from AC-coupled
+    # load cells (the matrices' lane), a_u DC: the chain's coupling on a_s, fitted with its state
+    from qcar_id.fit import FitOptions, fit_records
+    from qcar_id.fit.validate import validate_records
+
+    lin = _friction_rig(FC, duration=6.0, friction=(0.0, 0.0), seed=4)
+    rec = _rec(lin, ("a_s", "F_t"), noise=0.005, name="lin")
+    chain = MeasurementChain.from_record(rec, ("a_s", "a_u", "F_t"), linear=True)
+    assert [(c.applies_ac, c.ac_in_model) for c in chain.channels] == [
+        (True, False), (False, False), (False, True)]
+    res = fit_records(rec, FitOptions(channels=("a_s", "a_u", "F_t"), domain=domain, tol=1e-12,
+                                      initial=P.replace(k_s=1.1 * P.k_s, b_s=0.9 * P.b_s)))
+    assert res.success
+    for k, v in P.ratios().items():
+        assert res.ratios[k] == pytest.approx(v, rel=5e-3), k
+    if domain == "time":
+        v = validate_records(json.loads(res.to_json()), rec)
+        for q in res.quality:
+            got = v.records[0]["channels"][q["channel"]]["percent"]
+            assert got == pytest.approx(q["percent"], rel=1e-6), q["channel"]

@@ -697,8 +697,12 @@ class _ChainRecord:
         N, ny = Yc.shape
         nS, nv = self.nS, self.nv
         scale = d["scale"]
+        no_off = len(d["off_idx"])
         for k, j in enumerate(d["off_idx"]):
             Yc[:, j] += scale[j] * V[nS + k]
+        # the AC couplings' initial states (MeasurementChain.ac_transients): offsets of shape T
+        for k, (j, T) in enumerate(d["ac_cols"]):
+            Yc[:, j] += (scale[j] * V[nS + no_off + k]) * T
         e = (Yc - d["y"]) / scale
         Sc /= scale[None, :, None]  # the weighted Jacobian in place (the chain's own array)
         Sm = Sc.reshape(N * ny, nS)
@@ -711,6 +715,14 @@ class _ChainRecord:
             g[nS + k] = e[:, j].sum()
             H[:nS, nS + k] = H[nS + k, :nS] = Sc[:, j, :].sum(axis=0)
             H[nS + k, nS + k] = N
+        for k, (j, T) in enumerate(d["ac_cols"]):
+            m = nS + no_off + k
+            g[m] = e[:, j] @ T
+            H[:nS, m] = H[m, :nS] = T @ Sc[:, j, :]
+            H[m, m] = T @ T
+            for q, jo in enumerate(d["off_idx"]):
+                if jo == j:
+                    H[nS + q, m] = H[m, nS + q] = T.sum()
         return float(em @ em), g, H, (Yc if keep else None)
 
 
@@ -767,6 +779,7 @@ def _chain_data(u, us, y, scale, xsc, dt, chain, substeps, S, tau_in, tau_out, o
             "xsc": np.asarray(xsc, dtype=float), "dt": float(dt), "chain": chain,
             "substeps": substeps, "S": int(S), "tau_in": tuple(tau_in), "tau_out": tuple(tau_out),
             "off_idx": tuple(channels.index(c) for c in offsets), "rows": rows,
+            "ac_cols": chain.ac_transients(N),
             "out": np.empty((Np, nsrc * (1 + nS))), "nchunks": nchunks}
 
 
@@ -796,7 +809,9 @@ def record_kernel(structure, names, ne, nh, substeps, u, y, scale, xsc, dt, chai
     d = _chain_data(u, us, y, scale, xsc, dt, chain, substeps, S, tau_in,
                     tau_out, offsets, len(tau_cols), len(sources), npp + 4)
     d["lag"] = lag
-    return _ChainRecord((big, tail), npp, len(offsets), len(sources), len(tau_cols)), d, how
+    # local variables: the initial state, the offsets, the AC couplings' initial states
+    return (_ChainRecord((big, tail), npp, len(offsets) + len(d["ac_cols"]), len(sources),
+                         len(tau_cols)), d, how)
 
 
 class ChainProblem:
@@ -843,7 +858,8 @@ class ChainProblem:
         self.compile_status = how
         self.kernel = _ChainJoint(kernels, npp, _NP + ne + nh, _NP + ne + nh,
                                   ("extchain", tuple(id(k.folds[0]) for k in kernels), npp, no,
-                                   tuple(d["N"] for d in self.data)))
+                                   tuple(d["N"] for d in self.data),
+                                   tuple(len(d["ac_cols"]) for d in self.data)))
         self.nv = self.kernel.nv
         self.P = np.concatenate([[float(self.n_obs)], np.asarray(cvec, dtype=float)])
         self.handle = get_solver(self.kernel, tol=tol, max_iter=max_iter, verbose=verbose)

@@ -363,6 +363,12 @@ class FreqDomainRecord:
                 H = (b[0] + b[1] * zk) / (a[0] + a[1] * zk)
                 inv_wc = 1.0 / (2 * np.pi * fc)
                 ac_flags.append(True)
+            elif self.chain is not None and self.chain.channels[i].applies_ac:
+                # an AC coupling of the chain (the response in Hch): its own transient as the
+                # matrices' F_t has it, one more coefficient and L_c
+                H = np.ones(K, dtype=complex)
+                inv_wc = 1.0 / (2 * np.pi * self.chain.channels[i].ac_coupling_hz)
+                ac_flags.append(True)
             else:
                 H = np.ones(K, dtype=complex)
                 inv_wc = 0.0
@@ -375,7 +381,7 @@ class FreqDomainRecord:
         #: the data of this record in the evaluator's layout (handed to each solve)
         self.packed = table.ravel(order="F")
         #: channels whose transient term goes through the chain's response too
-        self.filt = (tuple(not c.is_identity for c in self.chain.channels) if self.chain
+        self.filt = (tuple(not c.is_identity_but_ac for c in self.chain.channels) if self.chain
                      else ())
         self._rj, self.compile_status = bin_evaluator(self.model_channels, self.ac_flags, deg, K,
                                                        self.filt)

@@ -527,7 +527,9 @@ def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext
     ny = len(options.channels)
     offs = [c for c in options.channels if c in _MOTION] if options.detrend else []
     nrec = len(recs)
-    nv = _NP + len(fitted) + nrec * (4 + len(offs))
+    # per record the initial state, the offsets and each chain's AC couplings' initial states
+    nv = _NP + len(fitted) + nrec * (4 + len(offs)) + sum(
+        sum(c.applies_ac for c in ch.channels) for ch in chains)
     th_names = PARAM_NAMES + tuple(fitted) + tuple(held)
     lb, ub, xstart = np.zeros(nv), np.zeros(nv), np.zeros(nv)
     for i, n in enumerate(PARAM_NAMES):

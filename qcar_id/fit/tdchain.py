@@ -136,6 +136,10 @@ class _ChainKernel:
         self.n, self.ny, self.nv, self.N = n, ny, nv, N
         self.size = n + ny * nv + N * (4 + 2 * ny)
         self.signature = signature
+        # the chain's AC couplings' initial states: the last local variables, one column each
+        # (MeasurementChain.ac_transients), weighted as the offsets by the selector's entry
+        self.ac_cols = chain.ac_transients(N)
+        self.ac0 = nv - len(self.ac_cols)
 
     def unpack(self, seg):
         n, ny, nv, N = self.n, self.ny, self.nv, self.N
@@ -158,12 +162,17 @@ class _ChainKernel:
         S0[:, _NP:] = np.diag(xs)
         Y, SY = model_sensitivities(self.mats, V[:_NP], pref, u, xs * V[_NP:_NP + n], S0)
         Yc, Sc, _ = self.chain.apply(Y, SY if sens else None)
-        Yc += (Osel @ V)[None, :]
+        a0 = self.ac0
+        Yc += (Osel[:, :a0] @ V[:a0])[None, :]
+        for k, (j, T) in enumerate(self.ac_cols):
+            Yc[:, j] += (Osel[j, a0 + k] * V[a0 + k]) * T
         if not sens:
             return Yc, None
         J = np.empty((Yc.shape[0], self.ny, self.nv))
         J[:, :, :m] = Sc
         J[:, :, m:] = Osel[None, :, m:]
+        for k, (j, T) in enumerate(self.ac_cols):
+            J[:, j, a0 + k] = Osel[j, a0 + k] * T
         return Yc, J
 
     def evaluate(self, V, seg, pref, factor=None):
@@ -204,7 +213,9 @@ class ChainedTimeRecord:
         srcs = self.chain.sources
         ac_src = {k: v for k, v in self.ac.items() if k in srcs}
         self.n = 4 + len(ac_src)
-        self.nv = _NP + self.n + len(self.offset_channels)
+        # the chain's own AC couplings (not the matrices'): one initial state each, last
+        self.ac_channels = tuple(c.channel for c in self.chain.channels if c.applies_ac)
+        self.nv = _NP + self.n + len(self.offset_channels) + len(self.ac_channels)
         self.ny = ny
         rms_u = np.sqrt(np.mean(self.u**2, axis=0))
         xs = [rms_u[0], rms_u[1], rms_u[0], rms_u[1]]
@@ -218,6 +229,9 @@ class ChainedTimeRecord:
         for i, ch in enumerate(self.offset_channels):
             c = self.channels.index(ch)
             Osel[c, _NP + self.n + i] = self.scale[c]
+        for i, ch in enumerate(self.ac_channels):
+            c = self.channels.index(ch)
+            Osel[c, _NP + self.n + len(self.offset_channels) + i] = self.scale[c]
         self._O = Osel
         head = self.n + ny * self.nv
         packed = np.empty(head + N * (4 + 2 * ny))
@@ -292,7 +306,8 @@ def chained_free_fit(Ad, B0, B1, C, D, u, y, weight, chain, offset, nfree=None):
     -------
     ym : ndarray, shape (N, ny)
     coef : ndarray
-        Initial state (n) then the offsets of the channels with one.
+        Initial state (n), the offsets of the channels with one, then the initial states of
+        the chain's AC couplings (:meth:`~qcar_id.chain.MeasurementChain.ac_transients`).
     """
     from ..model.discrete import free_responses, simulate_discrete
     from ._simpass import sim_function
@@ -313,23 +328,27 @@ def chained_free_fit(Ad, B0, B1, C, D, u, y, weight, chain, offset, nfree=None):
         Bc = chain.apply(np.zeros((M, len(chain.sources))), basis)[1]
     else:
         Bc = chain.apply(y0, basis)[1]
-    off = [j for j in range(ny) if offset[j]]
+    # one column per channel after the chain: the offsets (constant), then the chain's AC
+    # couplings' initial states (MeasurementChain.ac_transients)
+    extra = [(j, np.ones(N)) for j in range(ny) if offset[j]] + list(chain.ac_transients(N))
     w2 = np.asarray(weight, dtype=float) ** 2
     r = y - Yc0
-    nt = n + len(off)
+    nt = n + len(extra)
     G = np.zeros((nt, nt))
     b = np.zeros(nt)
     G[:n, :n] = np.einsum("kci,kcj,c->ij", Bc, Bc, w2)
     b[:n] = np.einsum("kci,kc,c->i", Bc, r[:M], w2)
-    for q, c in enumerate(off):
-        G[n + q, n + q] = N * w2[c]
-        G[:n, n + q] = G[n + q, :n] = Bc[:, c, :].sum(axis=0) * w2[c]
-        b[n + q] = r[:, c].sum() * w2[c]
+    for q, (c, v) in enumerate(extra):
+        G[:n, n + q] = G[n + q, :n] = (v[:M] @ Bc[:, c, :]) * w2[c]
+        b[n + q] = (r[:, c] @ v) * w2[c]
+        for q2, (c2, v2) in enumerate(extra):
+            if c2 == c:
+                G[n + q, n + q2] = (v @ v2) * w2[c]
     # equilibrated: states of mixed units
     d = np.sqrt(np.maximum(np.diag(G), 1e-300))
     coef = np.linalg.lstsq(G / np.outer(d, d), b / d, rcond=None)[0] / d
     ym = Yc0
     ym[:M] += np.einsum("kci,i->kc", Bc, coef[:n])
-    for q, c in enumerate(off):
-        ym[:, c] += coef[n + q]
+    for q, (c, v) in enumerate(extra):
+        ym[:, c] += coef[n + q] * v
     return ym, coef

@@ -336,7 +336,7 @@ def _simulate(rec: Record, p: QuarterCarParams, channels, hold: str, offsets: bo
         ym, coef = chained_free_fit(Ad, B0, B1, C, D, u, y, 1.0 / scale, chain,
                                     [c in off_ch for c in channels])
         n = Ad.shape[0]
-        return (u, y, ym, dict(zip(off_ch, (float(v) for v in coef[n:]), strict=True)),
+        return (u, y, ym, dict(zip(off_ch, (float(v) for v in coef[n:n + len(off_ch)]), strict=True)),
                 notes + list(chain.notes))
     mats = discrete_matrices(1.0 / fs, hold, tuple(channels), ac)
     _, _, Ad, B0, B1, C, D = (np.asarray(x) for x in mats(np.zeros(7), p.as_array()))
