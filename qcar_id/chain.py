@@ -14,7 +14,9 @@ An AC-coupled sensor (``ac_coupling_hz``, the corner of its analog first-order h
 ``s / (s + 2 pi f_c)``; on a derived channel, that of the channel it was derived from)
 comes first: in the time domain by the bilinear transform prewarped at the corner
 (``scipy.signal.butter(1, f_c, "highpass")``, run by ``lfilter`` at rest at the first
-sample), the discretisation the linear fit's matrices use for an AC-coupled ``F_t``.  The
+sample), the discretisation the linear fit's matrices use for an AC-coupled ``F_t``; the
+coupling's own state at the start, a decaying ``(-a_1)^k``, is a column the consumers fit
+with the car's initial state (:meth:`MeasurementChain.ac_transients`).  The
 linear fit keeps that ``F_t`` coupling in its matrices (its initial state fitted with the
 car's): the chain then says so (``ac_in_model``) and does not apply it again.  The import's
 ``scale`` of a derived channel (``y = scale * d^k/dt^k lowpass(x)``) follows the derivative.
