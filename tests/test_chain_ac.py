@@ -242,6 +242,10 @@ def test_linear_fit_of_a_coupled_a_s_recovers_the_car_and_validate_gives_its_fig
     assert res.success
     for k, v in P.ratios().items():
         assert res.ratios[k] == pytest.approx(v, rel=5e-3), k
+    # the fit file says the F_t coupling is the matrices' (applied once: the ratios above)
+    (doc,) = res.provenance["chain"]
+    assert [(c["channel"], c["ac_coupling_hz"], c["ac_in_model"]) for c in doc["channels"]] == [
+        ("a_s", FC, False), ("a_u", None, False), ("F_t", FC, True)]
     if domain == "time":
         v = validate_records(json.loads(res.to_json()), rec)
         for q in res.quality:

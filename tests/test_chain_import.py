@@ -178,3 +178,19 @@ def test_in_sample_validate_of_a_cropped_filtered_import_is_the_fits_figure(tmp_
     for q in res.quality:
         got = v.records[0]["channels"][q["channel"]]["percent"]
         assert got == pytest.approx(q["percent"], rel=1e-6), q["channel"]
+
+
+def test_in_sample_validate_of_a_cropped_filtered_import_is_the_extended_fits_figure(tmp_path):
+    from qcar_id.fit import FitOptions
+    from qcar_id.fit.nonlinear import fit_extended
+    from qcar_id.fit.validate import validate_records
+    from qcar_id.params import QuarterCarParams
+
+    rec = _cropped(tmp_path, start_s=2.0, stop_s=10.0)
+    P = QuarterCarParams.preset("thesis")
+    r = fit_extended([rec], "friction=suspension", FitOptions(initial=P, wide=True))
+    assert r.success, r.status
+    v = validate_records(r.to_dict(), rec)
+    for q in r.quality:
+        got = v.records[0]["channels"][q["channel"]]["percent"]
+        assert got == pytest.approx(q["percent"], rel=1e-6), q["channel"]
