@@ -66,7 +66,7 @@ def test_response_is_the_analog_high_pass_at_the_warped_frequency_and_apply_give
         assert abs(H / (1j * f / (1j * f + fc)) - 1) < 2 * (np.pi * f / FS) ** 2
     # the time domain: a long sine through apply, its steady part, by least squares
     settle_s = 40 / (2 * np.pi * fc)  # 40 time constants: the start's transient is e^-40
-    t = np.arange(int((settle_s + max(10.0, 20 / f)) * FS)) / FS
+    t = np.arange(int((settle_s + max(10.0, 4 / f)) * FS)) / FS
     Yc = ch.apply(np.sin(2 * np.pi * f * t)[:, None])[0][:, 0]
     tail = t >= settle_s
     M = np.column_stack([np.sin(2 * np.pi * f * t[tail]), np.cos(2 * np.pi * f * t[tail])])
@@ -133,14 +133,17 @@ def _friction_rig(fc, duration=8.0, seed=3, friction=(FF_U, FF_SU), skip_s=3.0):
     om = 2 * np.pi * f
     ms, mu, ks, ku, bs, bu, bsf = P.as_array()
 
+    amp_om = amp * om
+
     def road(t):
         t = np.atleast_1d(t)[None, :]
         return (np.sum(amp[:, None] * np.sin(om[:, None] * t + ph[:, None]), axis=0),
-                np.sum((amp * om)[:, None] * np.cos(om[:, None] * t + ph[:, None]), axis=0))
+                np.sum(amp_om[:, None] * np.cos(om[:, None] * t + ph[:, None]), axis=0))
 
     def forces(t, z):
         xs, vs, xu, vu = z[:4]
-        w, wd = (v[0] for v in road(t))
+        ang = om * t + ph  # the road at one time (the integrator's calls: kept cheap)
+        w, wd = amp @ np.sin(ang), amp_om @ np.cos(ang)
         d, dd = xu - xs, vu - vs
         fsu = ff_su * np.tanh(dd / V_EPS)
         Ft = ku * (w - xu) + bu * (wd - vu)
@@ -156,8 +159,7 @@ def _friction_rig(fc, duration=8.0, seed=3, friction=(FF_U, FF_SU), skip_s=3.0):
     w0, wd0 = (v[0] for v in road(0.0))
     z0 = [w0, wd0, w0, wd0, 0.0, 0.0]
     t = np.arange(int((duration + skip_s) * FS)) / FS
-    sol = solve_ivp(rhs, (0, t[-1]), z0, t_eval=t, method="DOP853", rtol=1e-10, atol=1e-12,
-                    max_step=5e-4)
+    sol = solve_ivp(rhs, (0, t[-1]), z0, t_eval=t, method="DOP853", rtol=1e-10, atol=1e-12)
     assert sol.success
     a_s, a_u, Ft = np.array([forces(tk, zk) for tk, zk in zip(t, sol.y.T, strict=True)]).T
     w, wd = road(t)
@@ -173,6 +175,11 @@ FC = 0.5
 @pytest.fixture(scope="module")
 def rig():
     return _friction_rig(FC, duration=6.0)
+
+
+@pytest.fixture(scope="module")
+def linear_rig():
+    return _friction_rig(FC, duration=6.0, friction=(0.0, 0.0), seed=4)
 
 
 def _rec(rig, coupled, noise=0.0, name="ac", seed=9):
@@ -226,14 +233,13 @@ def test_extended_fit_of_coupled_channels_recovers_friction_and_validate_gives_i
 
 
 @pytest.mark.parametrize("domain", ["time", "frequency"])
-def test_linear_fit_of_a_coupled_a_s_recovers_the_car_and_validate_gives_its_figure(rig, domain):
+def test_linear_fit_of_a_coupled_a_s_recovers_the_car_and_validate_gives_its_figure(linear_rig, domain):
     # the linear car (no friction), a_s from an AC-coupled accelerometer, F_t from AC-coupled
     # load cells (the matrices' lane), a_u DC: the chain's coupling on a_s, fitted with its state
     from qcar_id.fit import FitOptions, fit_records
     from qcar_id.fit.validate import validate_records
 
-    lin = _friction_rig(FC, duration=6.0, friction=(0.0, 0.0), seed=4)
-    rec = _rec(lin, ("a_s", "F_t"), noise=0.005, name="lin")
+    rec = _rec(linear_rig, ("a_s", "F_t"), noise=0.005, name="lin")
     chain = MeasurementChain.from_record(rec, ("a_s", "a_u", "F_t"), linear=True)
     assert [(c.applies_ac, c.ac_in_model) for c in chain.channels] == [
         (True, False), (False, False), (False, True)]
