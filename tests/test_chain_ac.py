@@ -257,3 +257,22 @@ def test_linear_fit_of_a_coupled_a_s_recovers_the_car_and_validate_gives_its_fig
         for q in res.quality:
             got = v.records[0]["channels"][q["channel"]]["percent"]
             assert got == pytest.approx(q["percent"], rel=1e-6), q["channel"]
+
+
+def test_the_command_line_fits_and_validates_an_extended_model_on_a_coupled_f_t(rig, tmp_path):
+    from typer.testing import CliRunner
+
+    from qcar_id.cli import app
+    from qcar_id.records import write_records
+
+    path = tmp_path / "ac.h5"
+    write_records(path, _rec(rig, ("F_t",), noise=0.01))
+    out = tmp_path / "fit.json"
+    r = CliRunner().invoke(app, ["fit", str(path), "--model", MODEL, "--channels", "a_s,F_t", "--wide",
+                                 "-o", str(out)])
+    assert r.exit_code == 0, r.output
+    doc = json.loads(out.read_text())
+    assert doc["model"]["parameters"]["Ff_u"] == pytest.approx(FF_U, rel=0.02)
+    r = CliRunner().invoke(app, ["validate", str(out), str(path)])
+    assert r.exit_code == 0, r.output
+    assert "F_t" in r.stdout
