@@ -484,8 +484,8 @@ class MeasurementChain:
 
     def _ac(self, X: np.ndarray, hz: float) -> np.ndarray:
         """The AC coupling along axis 0, the filter at rest at the first sample's value (the
-        record begins after the coupling settled): linear in ``X``, so the sensitivities go
-        through the same operation."""
+        coupling's own state at the start is :meth:`ac_transients`' column, fitted by the
+        consumers): linear in ``X``, so the sensitivities go through the same operation."""
         from scipy.signal import lfilter, lfilter_zi
 
         b, a = self.ac_coefficients(hz)
