@@ -259,6 +259,7 @@ def test_linear_fit_of_a_coupled_a_s_recovers_the_car_and_validate_gives_its_fig
             assert got == pytest.approx(q["percent"], rel=1e-6), q["channel"]
 
 
+@pytest.mark.slow
 def test_the_command_line_fits_and_validates_an_extended_model_on_a_coupled_f_t(rig, tmp_path):
     from typer.testing import CliRunner
 

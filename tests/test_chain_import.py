@@ -180,6 +180,7 @@ def test_in_sample_validate_of_a_cropped_filtered_import_is_the_fits_figure(tmp_
         assert got == pytest.approx(q["percent"], rel=1e-6), q["channel"]
 
 
+@pytest.mark.slow
 def test_in_sample_validate_of_a_cropped_filtered_import_is_the_extended_fits_figure(tmp_path):
     from qcar_id.fit import FitOptions
     from qcar_id.fit.nonlinear import fit_extended
