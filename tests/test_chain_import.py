@@ -195,3 +195,15 @@ def test_in_sample_validate_of_a_cropped_filtered_import_is_the_extended_fits_fi
     for q in r.quality:
         got = v.records[0]["channels"][q["channel"]]["percent"]
         assert got == pytest.approx(q["percent"], rel=1e-6), q["channel"]
+
+
+def test_the_anti_alias_response_is_the_butterworth_squared_at_the_records_rate():
+    from scipy.signal import butter, sosfreqz
+
+    from qcar_id.chain import ChannelChain
+
+    f = np.array([5.0, 50.0, 150.0, 200.0, 240.0])
+    ch = MeasurementChain(FS, (ChannelChain("a_s", "a_s", anti_alias_hz=200.0, scale=-3.0),))
+    _, h = sosfreqz(butter(4, 200.0, output="sos", fs=FS), worN=f, fs=FS)
+    np.testing.assert_allclose(ch.frequency_response(f)[0], -3.0 * np.abs(h) ** 2, rtol=1e-12)
+    assert abs(ch.frequency_response([200.0])[0, 0] + 1.5) < 1e-9  # -6.02 dB at the corner, x -3
