@@ -317,10 +317,8 @@ def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext
     prepared, chains = [], []
     exts_delays = [e.split("=", 1)[1] for e in exts if e.startswith("delay=")]
     for rec in recs:
-        u, y, scale, ac, nts = prepare_inputs(rec, options)
-        if ac:
-            raise UsageError(f"{rec.label}: F_t is AC-coupled; --model cannot fit it yet (leave F_t out "
-                             "of --channels)")
+        # an AC-coupled F_t: the chain puts the model's F_t through the coupling
+        u, y, scale, _, nts = prepare_inputs(rec, options)
         notes += nts
         chain = MeasurementChain.from_record(rec, tuple(options.channels), delays=tuple(exts_delays))
         if "w_dot" in chain.rederived_inputs:  # derived again from the measured w
@@ -374,7 +372,9 @@ def fit_extended(records, model: str, options: FitOptions = FitOptions(), *, ext
     ny = len(options.channels)
     offs = [c for c in options.channels if c in _MOTION] if options.detrend else []
     nrec = len(recs)
-    nv = _NP + len(fitted) + nrec * (4 + len(offs))
+    # per record the initial state, the offsets and each chain's AC couplings' initial states
+    nv = _NP + len(fitted) + nrec * (4 + len(offs)) + sum(
+        sum(c.applies_ac for c in ch.channels) for ch in chains)
     th_names = PARAM_NAMES + tuple(fitted) + tuple(held)
     lb, ub, xstart = np.zeros(nv), np.zeros(nv), np.zeros(nv)
     for i, n in enumerate(PARAM_NAMES):

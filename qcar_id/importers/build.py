@@ -15,7 +15,14 @@ from .._names import names_hint
 from ..errors import InputError, UsageError
 from ..records import CHANNEL_UNITS, CHANNELS, UNIT_FACTORS, Record
 from .chmap import TIME_UNITS, ChannelMap, ChannelSpec, time_factor, unit_factor, units_from_name
-from .filters import DERIVATIVE_METHOD, LOWPASS_METHOD, LOWPASS_ORDER, derivative, lowpass
+from .filters import (
+    DERIVATIVE_METHOD,
+    LOWPASS_METHOD,
+    LOWPASS_ORDER,
+    derivative,
+    lowpass,
+    settling_samples,
+)
 from .sources import read_source
 from .table import Column, SourceTable
 from .timebase import TimeBase, check_uniform, describe_time, same_time
@@ -235,7 +242,9 @@ def import_record(
         Hz, over the span all channels share (an anti-alias low-pass at
         0.4 x this rate first when it is below a source's rate).
     start_s, stop_s : float, optional
-        Keep samples with ``start_s <= t <= stop_s``, s on the sources' clock.
+        Keep samples with ``start_s <= t <= stop_s``, s on the sources' clock; before the
+        low-pass and the derivatives (after a resampling), so a measurement chain repeats
+        them on the record's own samples.
     command : str, optional
         Command line, stored in the record.
     force_fs : bool
@@ -379,7 +388,29 @@ def import_record(
         raise InputError(f"{how_ref}: sample rate {fs:.6g} Hz is outside {lo_hz:g} Hz to "
                          f"{hi_hz:g} Hz{hint}")
 
-    # filters and derivatives on the whole grid, then the crop
+    # the crop first, then the filters and derivatives on the cropped grid: the measurement
+    # chain (qcar_id.chain) repeats them on the model output over the very samples the record
+    # holds, ends included.  Only a resampling's anti-alias low-pass ran before the crop (on
+    # the source's grid): the crop and its settling length are recorded for the chain's warning
+    t = tb.t
+    keep = np.ones(t.size, dtype=bool)
+    if start_s is not None:
+        keep &= t >= start_s - 1e-9 / fs
+    if stop_s is not None:
+        keep &= t <= stop_s + 1e-9 / fs
+    if keep.sum() < 2:
+        raise InputError(f"--start/--stop keep {int(keep.sum())} sample(s) of {describe_time(t)}")
+    idx = np.flatnonzero(keep)
+    sl = slice(int(idx[0]), int(idx[-1]) + 1)
+    crop = [int(idx[0]), int(t.size - 1 - idx[-1])]
+    raw = {ch: x[sl] for ch, x in raw.items()}
+    if any(crop):
+        for ch, s in specs.items():
+            aa = chan_prov.get(s.derive or ch, {}).get("anti_alias_hz")
+            if aa:
+                chan_prov[ch]["settling_samples"] = settling_samples(aa, fs=fs)
+
+    # filters and derivatives
     out: dict[str, np.ndarray] = {}
     chattrs: dict[str, dict[str, Any]] = {}
     derivations = []
@@ -429,18 +460,8 @@ def import_record(
         out[ch] = y
         chattrs[ch] = a
 
-    t = tb.t
-    keep = np.ones(t.size, dtype=bool)
-    if start_s is not None:
-        keep &= t >= start_s - 1e-9 / fs
-    if stop_s is not None:
-        keep &= t <= stop_s + 1e-9 / fs
-    if keep.sum() < 2:
-        raise InputError(f"--start/--stop keep {int(keep.sum())} sample(s) of {describe_time(t)}")
-    idx = np.flatnonzero(keep)
-    sl = slice(int(idx[0]), int(idx[-1]) + 1)
     for ch, s in specs.items():
-        y = out[ch][sl]
+        y = out[ch]
         if s.remove_static:
             m = float(np.mean(y))
             y = y - m
@@ -466,7 +487,8 @@ def import_record(
         "channels": chan_prov,
         "time": {"from": how_ref, "sample_rate_hz": fs, "jitter_percent": tb.jitter_percent,
                  "first_s": float(t[sl][0]), "samples": int(t[sl].size),
-                 "start_s": start_s, "stop_s": stop_s, "resampled": resampled},
+                 "start_s": start_s, "stop_s": stop_s, "crop_samples": crop,
+                 "resampled": resampled},
         "derivations": derivations,
         "filters": {"lowpass_method": LOWPASS_METHOD, "lowpass_hz": filtered,
                     "unfiltered": [ch for ch in specs if ch not in filtered]},
