@@ -80,11 +80,13 @@ def test_the_old_class_name_is_a_deprecated_alias():
 
 
 def _same_shape(a, b, where=""):
-    """``b`` has ``a``'s members in ``a``'s order, recursively; numbers within 1e-6 relative
+    """``b`` has ``a``'s members in ``a``'s order (and perhaps more after them), recursively; numbers within 1e-6 relative
     (another machine's rounding), the rest equal; the run's facts (seconds, the date, the
     paths, the compiled cache's state, versions) aside."""
     if isinstance(a, dict):
-        assert isinstance(b, dict) and list(a) == list(b), f"{where}: {list(a)} != {list(b)}"
+        # a later version may add members after the old ones (the chain's edge_samples), never
+        # drop or reorder one
+        assert isinstance(b, dict) and list(b)[:len(a)] == list(a), f"{where}: {list(a)} != {list(b)}"
         for k in a:
             if k.endswith("_s") and where.endswith("solver") or k in ("created", "versions",
                                                                       "evaluator", "file"):

@@ -600,7 +600,8 @@ def residual_whiteness(e: np.ndarray, lags: int = _WHITE_LAGS) -> dict[str, Any]
     # for an hour at 1 kHz) for 26 numbers; einsum, not BLAS: the first BLAS dot of a process
     # starts OpenBLAS's threads (0.2 s, more on a loaded machine)
     ac = np.array([np.einsum("i,i->", e[:n - k], e[k:]) for k in range(L + 1)])
-    rho = ac[1:] / ac[0]
+    # a residual of exactly zero (a fit to noiseless data) has nothing left to correlate: white
+    rho = ac[1:] / ac[0] if ac[0] > 0 else np.zeros(L)
     band = _Z99 / np.sqrt(n)
     out = int(np.sum(np.abs(rho) > band))
     # white (MATLAB resid-style): at most 1 % of lags (rounded up) beyond the 99 % band

@@ -251,6 +251,8 @@ def _cross(e: np.ndarray, u: np.ndarray, lags: int = _LAGS) -> dict[str, Any]:
     see, suu = float(e @ e), float(u @ u)
     # r(tau) = sum_t e(t) u(t - tau): the input leading the residual for tau > 0
     c = np.fft.irfft(E * np.conj(U), nfft)
+    if not see * suu > 0:  # a zero residual (noiseless data) or a constant input: no correlation
+        see, suu, c = max(see, 1.0), max(suu, 1.0), np.zeros_like(c)
     r = np.concatenate([c[-lags:], c[:lags + 1]]) / np.sqrt(see * suu)
     ae = np.fft.irfft(E * np.conj(E), nfft) / see
     au = np.fft.irfft(U * np.conj(U), nfft) / suu
@@ -300,7 +302,9 @@ def _band_errors(e, y, ym, fs, u_band) -> tuple[list[dict[str, float]], tuple[fl
         if not m.any() or not Pyy[m].sum() > 0:
             continue
         out.append({"lo_hz": float(a), "hi_hz": float(b),
-                    "db": float(10 * np.log10(Pee[m].sum() / Pyy[m].sum()))})
+                    # -inf for a residual of exactly zero (written as null)
+                    "db": float(10 * np.log10(Pee[m].sum() / Pyy[m].sum()))
+                    if Pee[m].sum() > 0 else -np.inf})
     return out, (lo, hi)
 
 
