@@ -68,6 +68,20 @@ def _road(seed: int, rms_m: float, band=(0.5, 15.0), n_sines: int = 60):
     return w, wd
 
 
+_TRUTH: dict = {}
+
+
+def tabletop_truth(fs: float = 500.0, duration_s: float = 20.0, *, v_eps: float = 1e-3,
+                   seed: int = 27, rms_m: float = 2e-3, lowpass_hz: float | None = 50.0,
+                   quantum: float = QUANTUM, tau_a_s: float = 0.0) -> dict[str, np.ndarray]:
+    """The simulated truth behind :func:`tabletop_record` (same arguments), per sample:
+    the states ``x_s, v_s, x_u, v_u`` (m, m/s), the road ``w, w_dot`` and the friction forces
+    ``Ff_u = -Ff_u T(v_u)`` and ``Ff_su = Ff_su T(v_u - v_s)`` (N, on the sprung mass +)."""
+    tabletop_record(fs, duration_s, v_eps=v_eps, seed=seed, rms_m=rms_m, lowpass_hz=lowpass_hz,
+                    quantum=quantum, tau_a_s=tau_a_s)
+    return _TRUTH[(fs, duration_s, v_eps, seed, rms_m, lowpass_hz, quantum, tau_a_s)]
+
+
 @functools.lru_cache(maxsize=16)
 def tabletop_record(fs: float = 500.0, duration_s: float = 20.0, *, v_eps: float = 1e-3,
                     seed: int = 27, rms_m: float = 2e-3, lowpass_hz: float | None = 50.0,
@@ -96,6 +110,10 @@ def tabletop_record(fs: float = 500.0, duration_s: float = 20.0, *, v_eps: float
                     rtol=1e-9, atol=1e-12, max_step=0.5 / fs, dense_output=bool(tau_a_s))
     assert sol.success, sol.message
     xs, vs, xu, vu = sol.y
+    _TRUTH[(fs, duration_s, v_eps, seed, rms_m, lowpass_hz, quantum, tau_a_s)] = {
+        "x_s": xs, "v_s": vs, "x_u": xu, "v_u": vu, "w": w(t), "w_dot": wd(t),
+        # the friction forces on the unsprung mass (N): its own, and the suspension's reaction
+        "Ff_u": -Fu * np.tanh(vu / v_eps), "Ff_su": Fsu * np.tanh((vu - vs) / v_eps)}
     if tau_a_s:  # the sprung encoder read late: x_s(t - tau), at rest before the start
         late = t - tau_a_s
         xs_read = np.where(late > 0, sol.sol(np.clip(late, 0.0, None))[0], w0)

@@ -123,6 +123,31 @@ def test_compiled_step_equals_the_numpy_loop(all_ext, linear_record):
         assert np.all(np.abs(got - ref) <= 1e-8 * np.abs(ref).max(axis=0)), slope
 
 
+def test_compiled_steady_state_step_equals_the_numpy_loop(all_ext, linear_record):
+    """The steady-state-gain filter (friction alone, its slope out of the gain; or
+    ``relinearise=False`` with every extension) compiled with its loop over chunks of samples
+    gives the numpy loop's numbers to 1e-9 of each estimate's peak, also for a record length
+    that is not a whole number of chunks (the last chunk padded) and a record shorter than one."""
+    from qcar_id.estimator import ekf as ekf_mod
+
+    ekf, _ = all_ext
+    fr = ModelStructure.from_spec("friction=unsprung,friction=suspension", THESIS,
+                                  {"Ff_u": 25.0, "Ff_su": 14.0})
+    # every extension, the cubic terms mild enough for the fixed gain
+    s = ModelStructure.from_spec(ALL, THESIS, {"Ff_s": 9.0, "Ff_u": 25.0, "Ff_su": 14.0,
+                                               "b_sr": 2500.0, "k3_s": 4e8, "k3_u": 6e8})
+    N = ekf_mod.CHUNK + 77
+    a_s, a_u = linear_record.channels["a_s"][:N], linear_record.channels["a_u"][:N]
+    Fc = np.sin(np.arange(N) / 30.0)
+    for st, kw in ((fr, {}), (s, {"relinearise": False})):
+        for n in (N, 300):
+            ref, _ = ExtendedKalman(ekf.est, st, **kw).run(a_s[:n], a_u[:n], Fc[:n], keep_gain=True)
+            got, gains = ExtendedKalman(ekf.est, st, **kw).run(a_s[:n], a_u[:n], Fc[:n])
+            assert gains is None and got.shape == ref.shape == (n, 4)
+            assert np.all(np.isfinite(ref)) and np.abs(ref).max() > 0
+            assert np.all(np.abs(got - ref) <= 1e-9 * np.abs(ref).max(axis=0)), (kw, n)
+
+
 CASES = {
     "unsprung": ("friction=unsprung", {"Ff_u": 0.01 * WEIGHT}),
     "suspension": ("friction=suspension", {"Ff_su": 0.01 * WEIGHT}),

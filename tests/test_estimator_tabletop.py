@@ -193,3 +193,95 @@ def test_cli_evaluate_compare_on_the_rig_file(tmp_path):
     # the data check's warning (a low rate) and the refusal, one line
     errs = [ln for ln in r.stderr.strip().splitlines() if not ln.startswith("warning: ")]
     assert len(errs) == 1 and "above 2, the stability limit" in errs[0]
+
+
+def _db(est, ref, k0):
+    """Eq. 5.1 after ``k0`` samples, dB."""
+    e = (np.asarray(est) - ref)[k0:]
+    return float(10 * np.log10(np.mean(e ** 2) / np.mean(ref[k0:] ** 2)))
+
+
+def _oracle_kalman(ekf, a_s, a_u, f_meas, f_held):
+    """The linear filter of ``ekf``'s design with the TRUE friction forces as known inputs (the
+    exact car model): ``f_meas`` (N x 2, on the sprung and unsprung mass) in the measurement,
+    ``f_held`` held over each sample in the prediction; posterior estimates and states."""
+    d = ekf.est.design
+    Ad, C, H, K, Bd2, D2 = d.Ad, d.C, d.H, d.K, ekf._Bd2, ekf._D2
+    x, y = np.zeros(Ad.shape[0]), np.zeros(C.shape[0])
+    Z, X = np.empty((a_s.size, 4)), np.empty((a_s.size, Ad.shape[0]))
+    for k in range(a_s.size):
+        y[0], y[1] = a_s[k], a_u[k]
+        xp = x + K @ (y - C @ x - D2 @ f_meas[k])
+        Z[k], X[k] = H @ xp, xp
+        x = Ad @ xp + Bd2 @ f_held[k]
+    return Z, X
+
+
+def test_w_floor_of_any_car_model_by_oracle_substitution():
+    """Where the ``w`` error comes from (500 Hz, 1 um encoders, the true extended model), by
+    substituting the simulated truth (solve_ivp) for parts of the estimate.
+
+    ``w = x_u + e`` (``e = w - x_u``, the tire deflection, ``F_t / k_u`` here).  In the open
+    loop ``x_u`` is the double integral of ``a_u``, the same for every car model; only ``e``
+    depends on the model.  With the exact ``e`` (the best any model can give) ``w`` is limited by
+    the integrators' ``x_u`` error, and that floor is not 1 dB below the linear estimate (it is
+    0.5 dB above it: the linear model's tire error partly cancels the ``x_u`` error).  In the
+    Kalman filter the exact car model (the true friction forces as known inputs) gains 0.2 dB on
+    ``w``; the EKF has it.  So the issue's 1 dB on ``w`` cannot come from a better car model.
+    On ``w'`` and ``F_t`` the extended estimators are within 0.6 dB of the exact-model oracle.
+    """
+    from _tabletop import tabletop_truth
+
+    from qcar_id.estimator.ekf import ExtendedKalman
+    from qcar_id.estimator.openloop import OpenLoopEstimator
+    from qcar_id.importers.filters import lowpass
+
+    fs = 500.0
+    rec, T = tabletop_record(fs, 20.0), tabletop_truth(fs, 20.0)
+    p, s = rig_params(), rig_structure()
+    k0 = int(5 * fs)
+    W, WD, FT = rec["w"], rec["w_dot"], rec["F_t"]
+    a_s, a_u = rec["a_s"], rec["a_u"]
+    e_true = T["w"] - T["x_u"]
+
+    def db(x, ref=W):
+        return _db(x, ref, k0)
+
+    # --- open loop: w = x_u + e
+    ol = OpenLoopEstimator(p, fs=fs).estimate(a_s, a_u)
+    ox = open_loop_for(rec, p, s).estimate(a_s, a_u)
+    assert np.array_equal(ox["x_u"], ol["x_u"])  # x_u does not depend on the car model
+    err_x = ol["x_u"] - T["x_u"]
+    floor_ol = db(T["w"] + err_x)  # exact e, the estimated x_u
+    lin_ol, ext_ol = db(ol["w"]), db(ox["w"])
+    assert db(T["w"] + (ol["w"] - ol["x_u"] - e_true)) < floor_ol - 7.0  # the tire part is small
+    assert floor_ol > lin_ol - 1.0 and floor_ol > ext_ol - 1.0  # measured -7.3 / -7.8 / -7.6 dB
+    # the exact friction (low-passed like the accelerations) added to the linear inverse model:
+    # the best any friction model can do on w' and F_t; the extended one is within 0.6 dB of it
+    dFt = lowpass(-(T["Ff_u"] - T["Ff_su"]), 50.0, fs=fs)
+    c = p.b_u * fs
+    from scipy import signal
+
+    dw = signal.lfilter([1.0 / (c + p.k_u)], [1.0, -c / (c + p.k_u)], dFt)
+    o_wd, o_ft = db(ol["w_dot"] + np.diff(dw, prepend=0.0) * fs, WD), db(ol["F_t"] + dFt, FT)
+    assert db(ox["w_dot"], WD) <= o_wd + 0.6 and db(ox["F_t"], FT) <= o_ft + 0.6
+    assert db(ox["w_dot"], WD) <= db(ol["w_dot"], WD) - 3.0  # and well ahead of the linear one
+
+    # --- Kalman: the exact car model as known forces, against the linear filter and the EKF
+    kl = kalman_for_record(rec, p)
+    zl = kl.estimate(a_s, a_u)
+    ekf = ExtendedKalman(kl, s)
+    ze = ekf.estimate(a_s, a_u)
+    f = np.vstack([T["Ff_su"], T["Ff_u"] - T["Ff_su"]]).T
+    f_held = np.vstack([0.5 * (f[:-1] + f[1:]), f[-1:]])
+    f_lp = np.vstack([lowpass(f[:, 0], 50.0, fs=fs), lowpass(f[:, 1], 50.0, fs=fs)]).T
+    Zo, Xo = _oracle_kalman(ekf, a_s, a_u, f_lp, f_held)
+    lin_k, ora_k, ext_k = db(zl["w"]), db(Zo[:, 0]), db(ze["w"])
+    assert ora_k > lin_k - 1.0  # measured -3.8 against -3.6 dB: the exact model gains 0.2 dB
+    assert abs(ext_k - ora_k) < 0.2
+    # its w error is mostly the x_u estimate's (-5.6 dB; the tire part's -17 dB, adding to it)
+    e_x, e_e = db(T["w"] + Xo[:, 2] - T["x_u"]), db(T["w"] + Zo[:, 0] - Xo[:, 2] - e_true)
+    assert e_x > e_e + 10.0 and ora_k > e_x
+    for i, ch, ref in ((1, "w_dot", WD), (2, "F_t", FT)):
+        assert db(ze[ch], ref) <= db(Zo[:, i], ref) + 0.6, ch  # measured 0.3-0.4 dB
+        assert db(ze[ch], ref) <= db(zl[ch], ref) - 3.0, ch

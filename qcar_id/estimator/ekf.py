@@ -31,8 +31,61 @@ FRICTION_SLOPES = ("none", "measurement", "full")
 #: a friction held over the sample (explicit in it) is stable below 2 (on the tabletop rig of
 #: issue 27, 2.2-2.3 at 60-80 Hz scored 4 dB worse on ``F_t`` than the linear filter).
 FRICTION_STEP_MAX = 2.0
-#: Compiled EKF steps by (extensions' flags, friction slope, n states, m measurements).
+#: Compiled EKF steps by (kind, extensions' flags, [friction slope,] n states, m measurements).
 _STEPS: dict = {}
+#: The extension parameters in a compiled step's parameter vector.
+_NAMES = ("Ff_s", "Ff_u", "Ff_su", "b_sr", "k3_s", "k3_u", "b_s", "v_eps")
+#: The steady-state filter's friction velocity scales (prior, posterior), m/s.
+_VEFF = ("ve0_s", "ve0_u", "ve0_su", "ve1_s", "ve1_u", "ve1_su")
+#: Samples per call of a compiled chunk (the loop over them in C).
+CHUNK = 1024
+
+
+class _Steps:
+    """A per-sample step ``(x, u, par) -> (x_next, z)`` and its loop over a record.
+
+    The loop over :data:`CHUNK` samples (``mapaccum``) is generated as C with the step and
+    compiled through the cache of :mod:`qcar_id.fit._compile`, so the samples of a chunk run
+    without returning to CasADi's virtual machine (the last chunk padded).  Without a compiler (or with
+    ``QCAR_ID_NO_COMPILE=1``) both are the interpreted functions: same numbers, slower (one
+    warning line per process says so, :func:`qcar_id.fit._compile.warn_interpreted`).
+    """
+
+    def __init__(self, step) -> None:
+        self.step = step
+        self._chunk = None
+        self.how = None
+
+    def _build(self) -> None:
+        import casadi as ca
+
+        from ..fit._compile import compiled
+
+        st = self.step
+        x, U, par = ca.MX.sym("x", st.size1_in(0)), ca.MX.sym("u", st.size1_in(1), CHUNK), \
+            ca.MX.sym("par", st.size1_in(2))
+        # the parameters repeated per sample inside the compiled code (mapaccum maps every input
+        # it does not accumulate; a column broadcast at the call costs 10x the step)
+        inner = st.mapaccum(CHUNK)(x, U, ca.repmat(par, 1, CHUNK))
+        self._chunk, self.how = compiled(ca.Function(f"{st.name()}_chunk", [x, U, par], inner))
+
+    def run(self, x0: np.ndarray, U: np.ndarray, par: np.ndarray) -> np.ndarray:
+        """The estimates ``z`` of every sample (N x nz) from state ``x0`` over inputs ``U``
+        (one column per sample)."""
+        if self._chunk is None:
+            self._build()
+        N = U.shape[1]
+        # the last chunk padded with zeros: the filter is causal, so its first samples' outputs
+        # do not see the padding (one compiled function for every record length)
+        Up = np.zeros((U.shape[0], -(-N // CHUNK) * CHUNK))
+        Up[:, :N] = U
+        x, out = x0, []
+        for a in range(0, N, CHUNK):
+            xs, z = self._chunk(x, Up[:, a:a + CHUNK], par)
+            x = xs[:, -1]
+            out.append(np.asarray(z))
+        return np.hstack(out)[:, :N].T
+        return np.hstack(out).T
 
 
 def _sech2(z: float) -> float:
@@ -100,7 +153,9 @@ class ExtendedKalman:
     friction_slope : {"none", "measurement", "full"}
         Where the friction's slope enters the Jacobian (see above).
     backend : {"casadi", "numpy"}
-        The compiled CasADi step over the record (default) or a numpy loop (same numbers).
+        The compiled CasADi step over the record (default; the loop over each chunk of
+        :data:`CHUNK` samples generated as C with the step, see :class:`_Steps`) or a numpy
+        loop (same numbers to 1e-9; the one with ``keep_gain``).
     """
 
     name = "kalman"
@@ -284,14 +339,15 @@ class ExtendedKalman:
         N = a_s.size
         Fc = np.zeros(N) if F_c is None else np.asarray(F_c, dtype=float)
         # friction alone, its slope out of the gain, from the steady state: the covariance stays
-        # at the design's fixed point, so the gain is the steady-state gain (no compiled step)
+        # at the design's fixed point, so the gain is the steady-state gain (the steady step)
         steady = (self.relinearise and self.friction_slope == "none" and not any(self._flags[3:])
                   and self._P0_is_steady)
-        if steady and self.backend == "casadi":
-            return self._run_steady(a_s, a_u, Fc, keep_gain)
-        if self.relinearise and not keep_gain and self.backend == "casadi":
-            return self._run_casadi(np.asarray(a_s, dtype=float), np.asarray(a_u, dtype=float), Fc), None
-        if not self.relinearise:
+        if self.backend == "casadi" and not keep_gain:
+            a_s, a_u = np.asarray(a_s, dtype=float), np.asarray(a_u, dtype=float)
+            if steady or not self.relinearise:
+                return self._run_steady_compiled(a_s, a_u, Fc), None
+            return self._run_casadi(a_s, a_u, Fc), None
+        if steady or not self.relinearise:
             return self._run_steady(a_s, a_u, Fc, keep_gain)
         return self._run_ekf(a_s, a_u, Fc, keep_gain)
 
@@ -368,37 +424,26 @@ class ExtendedKalman:
             P = 0.5 * (P + P.T)
         return Z, gains
 
-    # --- the compiled per-sample step ----------------------------------------------
-    def _step_function(self):
-        """The EKF step as one CasADi function ``(xa, u, par) -> (xa_next, z)``.
+    # --- the compiled per-sample steps ---------------------------------------------
+    def _ca_model(self, sizes: dict, extra: tuple = ()):
+        """The symbolic parameter vector of a compiled step and what it holds.
 
-        ``xa`` is the prior mean and covariance ``[x; vec(P)]``, ``u`` the sample's
-        ``a_s, a_u, F_c``, ``par`` the design's matrices and the extension parameters (so
-        one compiled object serves every record of a structure), ``z`` the estimates
-        ``w, w_dot, F_t, F_d`` from the posterior mean.  Same equations as the numpy loop of
-        :meth:`run` (``backend="numpy"``).
+        ``par`` is the design's matrices of ``sizes`` (column-major), the extension
+        parameters :data:`_NAMES` and the ``extra`` scalars, so one compiled object serves every
+        record of a structure; returns ``par``, the matrices ``M``, the scalars ``th`` and the
+        extension forces ``forces(x, ve) -> (f, f_friction)`` (N on the sprung and unsprung mass;
+        the same equations as :meth:`_terms`).
         """
         import casadi as ca
 
-        d = self.est.design
-        n, m = d.Ad.shape[0], d.C.shape[0]
-        key = (self._flags, self.friction_slope, n, m)
-        cached = _STEPS.get(key)
-        if cached is not None:
-            return cached
-        names = ("Ff_s", "Ff_u", "Ff_su", "b_sr", "k3_s", "k3_u", "b_s", "v_eps")
-        sizes = {"Ad": (n, n), "Bd": (n, 1), "Bd2": (n, 2), "C": (m, n), "D": (m, 1),
-                 "D2": (2, 2), "R": (m, m), "Qd": (n, n), "H": (4, n), "Hw": (1, n)}
-        npar = sum(a * b for a, b in sizes.values()) + len(names)
+        npar = sum(a * b for a, b in sizes.values()) + len(_NAMES) + len(extra)
         par = ca.SX.sym("par", npar)
         M, i = {}, 0
         for k, (a, b) in sizes.items():
             M[k] = ca.reshape(par[i:i + a * b], a, b)
             i += a * b
-        th = {k: par[i + j] for j, k in enumerate(names)}
+        th = {k: par[i + j] for j, k in enumerate(_NAMES + tuple(extra))}
         fl = self._flags
-        xs_ = ca.SX.sym("x", n)
-        ve_ = ca.SX.sym("ve", 3)
 
         def forces(x, ve):
             vs, vu, dd, dx = x[1], x[3], x[3] - x[1], x[2] - x[0]
@@ -417,6 +462,38 @@ class ExtendedKalman:
             ffr = ca.vertcat(fr_su - fr_s, -fr_su - fr_u)
             return ca.vertcat(fr_su - fr_s + ex, fu), ffr
 
+        return par, M, th, forces
+
+    def _par(self, sizes: dict, mats: dict, extra=()) -> np.ndarray:
+        """The numbers of :meth:`_ca_model`'s ``par`` for this filter."""
+        th = {**self._const, "v_eps": self._veps}
+        return np.concatenate([np.asarray(mats[k], dtype=float).reshape(sizes[k]).ravel(order="F")
+                               for k in sizes] + [np.array([th.get(k, 0.0) for k in _NAMES]),
+                                                  np.asarray(extra, dtype=float)])
+
+    def _step_function(self):
+        """The EKF step as one CasADi function ``(xa, u, par) -> (xa_next, z)``.
+
+        ``xa`` is the prior mean and covariance ``[x; vec(P)]``, ``u`` the sample's
+        ``a_s, a_u, F_c``, ``par`` the design's matrices and the extension parameters (so
+        one compiled object serves every record of a structure), ``z`` the estimates
+        ``w, w_dot, F_t, F_d`` from the posterior mean.  Same equations as the numpy loop of
+        :meth:`run` (``backend="numpy"``).
+        """
+        import casadi as ca
+
+        d = self.est.design
+        n, m = d.Ad.shape[0], d.C.shape[0]
+        key = ("ekf", self._flags, self.friction_slope, n, m)
+        cached = _STEPS.get(key)
+        if cached is not None:
+            return cached
+        sizes = {"Ad": (n, n), "Bd": (n, 1), "Bd2": (n, 2), "C": (m, n), "D": (m, 1),
+                 "D2": (2, 2), "R": (m, m), "Qd": (n, n), "H": (4, n), "Hw": (1, n)}
+        par, M, th, forces = self._ca_model(sizes)
+        fl = self._flags
+        xs_ = ca.SX.sym("x", n)
+        ve_ = ca.SX.sym("ve", 3)
         f_, ffr_ = forces(xs_, ve_)
         ffun = ca.Function("f", [xs_, ve_, par], [f_, ca.jacobian(f_, xs_), ca.jacobian(ffr_, xs_)])
 
@@ -451,30 +528,64 @@ class ExtendedKalman:
         Pn = ca.mtimes(ca.mtimes(F, Pp), F.T) + M["Qd"]
         Pn = 0.5 * (Pn + Pn.T)
         step = ca.Function("qcar_ekf_step", [xa, u, par], [ca.vertcat(xn, ca.reshape(Pn, n * n, 1)), z])
-        try:
-            from ..fit._compile import compiled
-
-            step, _ = compiled(step)
-        except ImportError:  # no compiler support: the interpreted function, same numbers
-            pass
-        _STEPS[key] = (step, names, sizes, {})
+        _STEPS[key] = (_Steps(step), sizes)
         return _STEPS[key]
 
-    def _run_casadi(self, a_s, a_u, Fc):
-        from ..extended import run_steps
+    def _steady_function(self):
+        """The steady-state-gain step as one CasADi function ``(x, u, par) -> (x_next, z)``.
+
+        The equations of :meth:`_run_steady` (the forces as known inputs at the estimate, the
+        design's gain ``K``; the friction averaged with the steady-state ``v_eff`` of the
+        prior and of the posterior, the six ``extra`` scalars of ``par``).  Friction alone
+        with its slope out of the gain runs this (the relinearised covariance stays at the
+        design's fixed point, so its gain is ``K``).
+        """
+        import casadi as ca
 
         d = self.est.design
-        step, names, sizes, cache = self._step_function()
-        mats = {"Ad": d.Ad, "Bd": d.Bd[:, :1], "Bd2": self._Bd2, "C": d.C, "D": d.D[:, :1],
-                "D2": self._D2[:2], "R": d.R, "Qd": d.Qd, "H": d.H, "Hw": self._Hw[None, :]}
-        th = {**self._const, "v_eps": self._veps}
-        par = np.concatenate([np.asarray(mats[k], dtype=float).reshape(sizes[k]).ravel(order="F")
-                              for k in sizes] + [np.array([th.get(k, 0.0) for k in names])])
-        n = d.Ad.shape[0]
+        n, m = d.Ad.shape[0], d.C.shape[0]
+        key = ("steady", self._flags, n, m)
+        cached = _STEPS.get(key)
+        if cached is not None:
+            return cached
+        sizes = {"Ad": (n, n), "Bd": (n, 1), "Bd2": (n, 2), "C": (m, n), "D": (m, 1),
+                 "D2": (2, 2), "K": (n, m), "H": (4, n), "Hw": (1, n)}
+        par, M, th, forces = self._ca_model(sizes, _VEFF)
+        ve0 = ca.vertcat(*(th[k] for k in _VEFF[:3]))
+        ve1 = ca.vertcat(*(th[k] for k in _VEFF[3:]))
+        x = ca.SX.sym("x", n)
+        u = ca.SX.sym("u", 3)
+        D2 = ca.vertcat(M["D2"], ca.SX(m - 2, 2))
+        y = ca.vertcat(u[0], u[1], ca.SX(m - 2, 1))
+        xp = x + ca.mtimes(M["K"], y - ca.mtimes(M["C"], x) - M["D"] * u[2]
+                           - ca.mtimes(D2, forces(x, ve0)[0]))
+        z = ca.mtimes(M["H"], xp)
+        if self._flags[5]:
+            z[2] = z[2] + th["k3_u"] * (ca.mtimes(M["Hw"], xp) - xp[2]) ** 3
+        xn = ca.mtimes(M["Ad"], xp) + M["Bd"] * u[2] + ca.mtimes(M["Bd2"], forces(xp, ve1)[0])
+        step = ca.Function("qcar_ekf_steady", [x, u, par], [xn, z], {"cse": True})
+        _STEPS[key] = (_Steps(step), sizes)
+        return _STEPS[key]
+
+    def _mats(self) -> dict:
+        d = self.est.design
+        return {"Ad": d.Ad, "Bd": d.Bd[:, :1], "Bd2": self._Bd2, "C": d.C, "D": d.D[:, :1],
+                "D2": self._D2[:2], "R": d.R, "Qd": d.Qd, "H": d.H, "Hw": self._Hw[None, :], "K": d.K}
+
+    def _run_casadi(self, a_s, a_u, Fc):
+        steps, sizes = self._step_function()
+        par = self._par(sizes, self._mats())
+        n = self.est.design.Ad.shape[0]
         xa0 = np.concatenate([np.zeros(n), self.P0.ravel(order="F")])
-        U = np.vstack([a_s, a_u, Fc])
-        _, Z = run_steps(step, xa0, U, par, a_s.size, cache=cache)
-        return np.asarray(Z).T
+        return steps.run(xa0, np.vstack([a_s, a_u, Fc]), par)
+
+    def _run_steady_compiled(self, a_s, a_u, Fc):
+        steps, sizes = self._steady_function()
+        ve0, ve1 = self._veff_ss
+        par = self._par(sizes, self._mats(), [v[k] for v in (ve0, ve1) for k in ("s", "u", "su")])
+        n = self.est.design.Ad.shape[0]
+        U = np.vstack([np.asarray(a_s, dtype=float), np.asarray(a_u, dtype=float), Fc])
+        return steps.run(np.zeros(n), U, par)
 
     def estimate(self, a_s, a_u, F_c=None) -> dict[str, np.ndarray]:
         """Whole records from the posterior mean: ``w``, ``w_dot``, ``F_t``, ``F_d`` (SI)."""
