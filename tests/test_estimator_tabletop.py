@@ -285,3 +285,44 @@ def test_w_floor_of_any_car_model_by_oracle_substitution():
     for i, ch, ref in ((1, "w_dot", WD), (2, "F_t", FT)):
         assert db(ze[ch], ref) <= db(Zo[:, i], ref) + 0.6, ch  # measured 0.3-0.4 dB
         assert db(ze[ch], ref) <= db(zl[ch], ref) - 3.0, ch
+
+
+@pytest.mark.slow
+def test_kalman_w_behind_the_open_loop_is_the_fd_model_and_the_road_level():
+    """Why the Kalman ``w`` on the flat road is 4 dB worse than the open loop's (500 Hz, the
+    true model; scored against the solve_ivp road).  Two of the filter's levels, both fitted to
+    the acceleration spectra by the linear model: (1) the ``F_d`` model (a 2 Hz low-pass force on
+    the sprung mass; this rig has none) is given 4.3 N RMS, and the filter explains the motion
+    below 2 Hz by it (its ``w`` keeps 5-30 % of the road there): 2.2 dB; (2) the road level comes
+    out at 0.8 mm RMS against the road's 1.9 mm: 1.4 dB more.  With no ``F_d`` model and the
+    road's RMS as its level, the linear Kalman ``w`` is within 0.7 dB of the open loop's and the
+    EKF's equals the extended open loop's; the EKF then leads the linear filter by 0.45 / 5 /
+    11 dB on ``w`` / ``w'`` / ``F_t``."""
+    from qcar_id.estimator.ekf import ExtendedKalman
+    from qcar_id.estimator.kalman import KalmanSettings
+    from qcar_id.estimator.openloop import OpenLoopEstimator
+
+    fs = 500.0
+    rec = tabletop_record(fs, 20.0)
+    p, s = rig_params(), rig_structure()
+    k0 = int(5 * fs)
+    a_s, a_u = rec["a_s"], rec["a_u"]
+    W = rec["w"]
+
+    def db(z, ch="w"):
+        return _db(z[ch], rec[ch], k0)
+
+    ol, ox = OpenLoopEstimator(p, fs=fs).estimate(a_s, a_u), open_loop_for(rec, p, s).estimate(a_s, a_u)
+    k = kalman_for_record(rec, p)
+    base = db(k.estimate(a_s, a_u))
+    assert base > db(ol) + 3.0  # measured -3.6 against -7.8 dB
+    assert k.settings.fd_scale > 3.0 and k.settings.road_scale < 0.5 * np.std(W)
+    k_nofd = kalman_for_record(rec, p, KalmanSettings(fd="none"))
+    nofd = db(k_nofd.estimate(a_s, a_u))
+    assert nofd < base - 1.5  # measured 2.2 dB
+    right = kalman_for_record(rec, p, KalmanSettings(fd="none", road_scale=float(np.std(W))))
+    zl, ze = right.estimate(a_s, a_u), ExtendedKalman(right, s).estimate(a_s, a_u)
+    assert db(zl) < nofd - 1.0 and abs(db(zl) - db(ol)) < 1.0  # measured -7.1 against -7.8
+    assert abs(db(ze) - db(ox)) < 0.3  # measured -7.58 against -7.57
+    assert db(ze) <= db(zl) - 0.3
+    assert db(ze, "w_dot") <= db(zl, "w_dot") - 4.0 and db(ze, "F_t") <= db(zl, "F_t") - 8.0
