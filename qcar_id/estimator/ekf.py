@@ -425,23 +425,30 @@ class ExtendedKalman:
         return Z, gains
 
     # --- the compiled per-sample steps ---------------------------------------------
-    def _ca_model(self, sizes: dict, extra: tuple = ()):
+    def _ca_model(self, sizes: dict, extra: tuple = (), masks: dict | None = None):
         """The symbolic parameter vector of a compiled step and what it holds.
 
         ``par`` is the design's matrices of ``sizes`` (column-major), the extension
         parameters :data:`_NAMES` and the ``extra`` scalars, so one compiled object serves every
-        record of a structure; returns ``par``, the matrices ``M``, the scalars ``th`` and the
+        record of a structure (with ``masks``, boolean arrays of the matrices' nonzeros, only
+        those: the products then skip the design's structural zeros); returns ``par``, the
+        matrices ``M``, the scalars ``th`` and the
         extension forces ``forces(x, ve) -> (f, f_friction)`` (N on the sprung and unsprung mass;
         the same equations as :meth:`_terms`).
         """
         import casadi as ca
 
-        npar = sum(a * b for a, b in sizes.values()) + len(_NAMES) + len(extra)
-        par = ca.SX.sym("par", npar)
+        masks = masks or {}
+        nnz = {k: int(masks[k].sum()) if k in masks else a * b for k, (a, b) in sizes.items()}
+        par = ca.SX.sym("par", sum(nnz.values()) + len(_NAMES) + len(extra))
         M, i = {}, 0
         for k, (a, b) in sizes.items():
-            M[k] = ca.reshape(par[i:i + a * b], a, b)
-            i += a * b
+            if k in masks:  # column-major nonzeros, as :meth:`_par` lays them out
+                r, c = np.nonzero(masks[k].T)[::-1]
+                M[k] = ca.SX(ca.Sparsity.triplet(a, b, r.tolist(), c.tolist()), par[i:i + nnz[k]])
+            else:
+                M[k] = ca.reshape(par[i:i + a * b], a, b)
+            i += nnz[k]
         th = {k: par[i + j] for j, k in enumerate(_NAMES + tuple(extra))}
         fl = self._flags
 
@@ -464,12 +471,16 @@ class ExtendedKalman:
 
         return par, M, th, forces
 
-    def _par(self, sizes: dict, mats: dict, extra=()) -> np.ndarray:
+    def _par(self, sizes: dict, mats: dict, extra=(), masks: dict | None = None) -> np.ndarray:
         """The numbers of :meth:`_ca_model`'s ``par`` for this filter."""
         th = {**self._const, "v_eps": self._veps}
-        return np.concatenate([np.asarray(mats[k], dtype=float).reshape(sizes[k]).ravel(order="F")
-                               for k in sizes] + [np.array([th.get(k, 0.0) for k in _NAMES]),
-                                                  np.asarray(extra, dtype=float)])
+        masks = masks or {}
+        cols = []
+        for k in sizes:
+            v = np.asarray(mats[k], dtype=float).reshape(sizes[k])
+            cols.append(v.T[masks[k].T] if k in masks else v.ravel(order="F"))
+        return np.concatenate(cols + [np.array([th.get(k, 0.0) for k in _NAMES]),
+                                      np.asarray(extra, dtype=float)])
 
     def _step_function(self):
         """The EKF step as one CasADi function ``(xa, u, par) -> (xa_next, z)``.
@@ -528,7 +539,7 @@ class ExtendedKalman:
         Pn = ca.mtimes(ca.mtimes(F, Pp), F.T) + M["Qd"]
         Pn = 0.5 * (Pn + Pn.T)
         step = ca.Function("qcar_ekf_step", [xa, u, par], [ca.vertcat(xn, ca.reshape(Pn, n * n, 1)), z])
-        _STEPS[key] = (_Steps(step), sizes)
+        _STEPS[key] = (_Steps(step), sizes, None)
         return _STEPS[key]
 
     def _steady_function(self):
@@ -544,13 +555,18 @@ class ExtendedKalman:
 
         d = self.est.design
         n, m = d.Ad.shape[0], d.C.shape[0]
-        key = ("steady", self._flags, n, m)
+        sizes = {"Ad": (n, n), "Bd": (n, 1), "Bd2": (n, 2), "C": (m, n), "D": (m, 1),
+                 "D2": (2, 2), "K": (n, m), "H": (4, n), "Hw": (1, n)}
+        mats = self._mats()
+        # the augmented design's structural zeros (the road, F_d and bias blocks: 60 % of Ad)
+        # are left out of the products; a record whose design has another pattern gets its own
+        masks = {k: np.asarray(mats[k], dtype=float).reshape(sizes[k]) != 0 for k in sizes}
+        key = ("steady", self._flags, n, m,
+               tuple(np.packbits(masks[k]).tobytes() for k in sizes))
         cached = _STEPS.get(key)
         if cached is not None:
             return cached
-        sizes = {"Ad": (n, n), "Bd": (n, 1), "Bd2": (n, 2), "C": (m, n), "D": (m, 1),
-                 "D2": (2, 2), "K": (n, m), "H": (4, n), "Hw": (1, n)}
-        par, M, th, forces = self._ca_model(sizes, _VEFF)
+        par, M, th, forces = self._ca_model(sizes, _VEFF, masks)
         ve0 = ca.vertcat(*(th[k] for k in _VEFF[:3]))
         ve1 = ca.vertcat(*(th[k] for k in _VEFF[3:]))
         x = ca.SX.sym("x", n)
@@ -564,7 +580,7 @@ class ExtendedKalman:
             z[2] = z[2] + th["k3_u"] * (ca.mtimes(M["Hw"], xp) - xp[2]) ** 3
         xn = ca.mtimes(M["Ad"], xp) + M["Bd"] * u[2] + ca.mtimes(M["Bd2"], forces(xp, ve1)[0])
         step = ca.Function("qcar_ekf_steady", [x, u, par], [xn, z], {"cse": True})
-        _STEPS[key] = (_Steps(step), sizes)
+        _STEPS[key] = (_Steps(step), sizes, masks)
         return _STEPS[key]
 
     def _mats(self) -> dict:
@@ -573,16 +589,17 @@ class ExtendedKalman:
                 "D2": self._D2[:2], "R": d.R, "Qd": d.Qd, "H": d.H, "Hw": self._Hw[None, :], "K": d.K}
 
     def _run_casadi(self, a_s, a_u, Fc):
-        steps, sizes = self._step_function()
+        steps, sizes, _ = self._step_function()
         par = self._par(sizes, self._mats())
         n = self.est.design.Ad.shape[0]
         xa0 = np.concatenate([np.zeros(n), self.P0.ravel(order="F")])
         return steps.run(xa0, np.vstack([a_s, a_u, Fc]), par)
 
     def _run_steady_compiled(self, a_s, a_u, Fc):
-        steps, sizes = self._steady_function()
+        steps, sizes, masks = self._steady_function()
         ve0, ve1 = self._veff_ss
-        par = self._par(sizes, self._mats(), [v[k] for v in (ve0, ve1) for k in ("s", "u", "su")])
+        par = self._par(sizes, self._mats(), [v[k] for v in (ve0, ve1) for k in ("s", "u", "su")],
+                        masks)
         n = self.est.design.Ad.shape[0]
         U = np.vstack([np.asarray(a_s, dtype=float), np.asarray(a_u, dtype=float), Fc])
         return steps.run(np.zeros(n), U, par)
