@@ -306,7 +306,8 @@ _BUILDERS = (
     ("qcar_fit_step", "time-domain fit: CasADi step (qcar_id/fit/timedomain.py)"),
     ("qcar_freq_bin_", "frequency-domain fit: CasADi per-bin function (qcar_id/fit/freqdomain.py)"),
     ("qcar_ext_", "extended model: CasADi fit or simulation kernel (qcar_id/fit/extkernel.py)"),
-    ("qcar_ekf_", "extended Kalman filter: CasADi step (qcar_id/estimator/ekf.py)"),
+    ("qcar_ekf_", "extended Kalman filter: CasADi step with its loop over a chunk of samples "
+     "(qcar_id/estimator/ekf.py)"),
 )
 _KINDS = {"so": "object", "json": "sidecar", "failed": "failed"}
 
