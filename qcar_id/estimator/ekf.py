@@ -41,6 +41,11 @@ _VEFF = ("ve0_s", "ve0_u", "ve0_su", "ve1_s", "ve1_u", "ve1_su")
 CHUNK = 1024
 
 
+def _pattern(masks: dict) -> tuple:
+    """A hashable key of the nonzero patterns ``masks`` (boolean arrays)."""
+    return tuple((k, v.shape, np.packbits(v).tobytes()) for k, v in masks.items())
+
+
 class _Steps:
     """A per-sample step ``(x, u, par) -> (x_next, z)`` and its loop over a record.
 
@@ -471,6 +476,13 @@ class ExtendedKalman:
 
         return par, M, th, forces
 
+    def _masks(self, sizes: dict) -> dict:
+        """The nonzeros of the design's matrices: the augmented design's structural zeros (the
+        road, ``F_d`` and bias blocks: 60 % of ``Ad``) are left out of the compiled products; a
+        record whose design has another pattern gets its own object."""
+        mats = self._mats()
+        return {k: np.asarray(mats[k], dtype=float).reshape(sizes[k]) != 0 for k in sizes}
+
     def _par(self, sizes: dict, mats: dict, extra=(), masks: dict | None = None) -> np.ndarray:
         """The numbers of :meth:`_ca_model`'s ``par`` for this filter."""
         th = {**self._const, "v_eps": self._veps}
@@ -495,13 +507,14 @@ class ExtendedKalman:
 
         d = self.est.design
         n, m = d.Ad.shape[0], d.C.shape[0]
-        key = ("ekf", self._flags, self.friction_slope, n, m)
+        sizes = {"Ad": (n, n), "Bd": (n, 1), "Bd2": (n, 2), "C": (m, n), "D": (m, 1),
+                 "D2": (2, 2), "R": (m, m), "Qd": (n, n), "H": (4, n), "Hw": (1, n)}
+        masks = self._masks(sizes)
+        key = ("ekf", self._flags, self.friction_slope, n, m, _pattern(masks))
         cached = _STEPS.get(key)
         if cached is not None:
             return cached
-        sizes = {"Ad": (n, n), "Bd": (n, 1), "Bd2": (n, 2), "C": (m, n), "D": (m, 1),
-                 "D2": (2, 2), "R": (m, m), "Qd": (n, n), "H": (4, n), "Hw": (1, n)}
-        par, M, th, forces = self._ca_model(sizes)
+        par, M, th, forces = self._ca_model(sizes, (), masks)
         fl = self._flags
         xs_ = ca.SX.sym("x", n)
         ve_ = ca.SX.sym("ve", 3)
@@ -539,7 +552,7 @@ class ExtendedKalman:
         Pn = ca.mtimes(ca.mtimes(F, Pp), F.T) + M["Qd"]
         Pn = 0.5 * (Pn + Pn.T)
         step = ca.Function("qcar_ekf_step", [xa, u, par], [ca.vertcat(xn, ca.reshape(Pn, n * n, 1)), z])
-        _STEPS[key] = (_Steps(step), sizes, None)
+        _STEPS[key] = (_Steps(step), sizes, masks)
         return _STEPS[key]
 
     def _steady_function(self):
@@ -557,12 +570,8 @@ class ExtendedKalman:
         n, m = d.Ad.shape[0], d.C.shape[0]
         sizes = {"Ad": (n, n), "Bd": (n, 1), "Bd2": (n, 2), "C": (m, n), "D": (m, 1),
                  "D2": (2, 2), "K": (n, m), "H": (4, n), "Hw": (1, n)}
-        mats = self._mats()
-        # the augmented design's structural zeros (the road, F_d and bias blocks: 60 % of Ad)
-        # are left out of the products; a record whose design has another pattern gets its own
-        masks = {k: np.asarray(mats[k], dtype=float).reshape(sizes[k]) != 0 for k in sizes}
-        key = ("steady", self._flags, n, m,
-               tuple(np.packbits(masks[k]).tobytes() for k in sizes))
+        masks = self._masks(sizes)
+        key = ("steady", self._flags, n, m, _pattern(masks))
         cached = _STEPS.get(key)
         if cached is not None:
             return cached
@@ -589,8 +598,8 @@ class ExtendedKalman:
                 "D2": self._D2[:2], "R": d.R, "Qd": d.Qd, "H": d.H, "Hw": self._Hw[None, :], "K": d.K}
 
     def _run_casadi(self, a_s, a_u, Fc):
-        steps, sizes, _ = self._step_function()
-        par = self._par(sizes, self._mats())
+        steps, sizes, masks = self._step_function()
+        par = self._par(sizes, self._mats(), (), masks)
         n = self.est.design.Ad.shape[0]
         xa0 = np.concatenate([np.zeros(n), self.P0.ravel(order="F")])
         return steps.run(xa0, np.vstack([a_s, a_u, Fc]), par)
