@@ -217,8 +217,10 @@ def _oracle_kalman(ekf, a_s, a_u, f_meas, f_held):
     return Z, X
 
 
-def test_w_floor_of_any_car_model_by_oracle_substitution():
-    """Where the ``w`` error comes from (500 Hz, 1 um encoders, the true extended model), by
+@pytest.mark.parametrize("fs", [500.0, pytest.param(200.0, marks=pytest.mark.slow),
+                                pytest.param(1000.0, marks=pytest.mark.slow)])
+def test_w_floor_of_any_car_model_by_oracle_substitution(fs):
+    """Where the ``w`` error comes from (1 um encoders, the true extended model), by
     substituting the simulated truth (solve_ivp) for parts of the estimate.
 
     ``w = x_u + e`` (``e = w - x_u``, the tire deflection, ``F_t / k_u`` here).  In the open
@@ -228,7 +230,8 @@ def test_w_floor_of_any_car_model_by_oracle_substitution():
     0.5 dB above it: the linear model's tire error partly cancels the ``x_u`` error).  In the
     Kalman filter the exact car model (the true friction forces as known inputs) gains 0.2 dB on
     ``w``; the EKF has it.  So the issue's 1 dB on ``w`` cannot come from a better car model.
-    On ``w'`` and ``F_t`` the extended estimators are within 0.6 dB of the exact-model oracle.
+    On ``w'`` and ``F_t`` the extended estimators are within 0.7 dB of the exact-model oracle
+    (measured 0.3-0.6 dB at 200 Hz, 500 Hz and 1 kHz).
     """
     from _tabletop import tabletop_truth
 
@@ -236,7 +239,6 @@ def test_w_floor_of_any_car_model_by_oracle_substitution():
     from qcar_id.estimator.openloop import OpenLoopEstimator
     from qcar_id.importers.filters import lowpass
 
-    fs = 500.0
     rec, T = tabletop_record(fs, 20.0), tabletop_truth(fs, 20.0)
     p, s = rig_params(), rig_structure()
     k0 = int(5 * fs)
@@ -257,15 +259,15 @@ def test_w_floor_of_any_car_model_by_oracle_substitution():
     assert db(T["w"] + (ol["w"] - ol["x_u"] - e_true)) < floor_ol - 7.0  # the tire part is small
     assert floor_ol > lin_ol - 1.0 and floor_ol > ext_ol - 1.0  # measured -7.3 / -7.8 / -7.6 dB
     # the exact friction (low-passed like the accelerations) added to the linear inverse model:
-    # the best any friction model can do on w' and F_t; the extended one is within 0.6 dB of it
+    # the best any friction model can do on w' and F_t; the extended one is within 0.7 dB of it
     dFt = lowpass(-(T["Ff_u"] - T["Ff_su"]), 50.0, fs=fs)
     c = p.b_u * fs
     from scipy import signal
 
     dw = signal.lfilter([1.0 / (c + p.k_u)], [1.0, -c / (c + p.k_u)], dFt)
     o_wd, o_ft = db(ol["w_dot"] + np.diff(dw, prepend=0.0) * fs, WD), db(ol["F_t"] + dFt, FT)
-    assert db(ox["w_dot"], WD) <= o_wd + 0.6 and db(ox["F_t"], FT) <= o_ft + 0.6
-    assert db(ox["w_dot"], WD) <= db(ol["w_dot"], WD) - 3.0  # and well ahead of the linear one
+    assert db(ox["w_dot"], WD) <= o_wd + 0.7 and db(ox["F_t"], FT) <= o_ft + 0.7
+    assert db(ox["w_dot"], WD) <= db(ol["w_dot"], WD) - 2.5  # and well ahead of the linear one
 
     # --- Kalman: the exact car model as known forces, against the linear filter and the EKF
     kl = kalman_for_record(rec, p)
@@ -283,8 +285,8 @@ def test_w_floor_of_any_car_model_by_oracle_substitution():
     e_x, e_e = db(T["w"] + Xo[:, 2] - T["x_u"]), db(T["w"] + Zo[:, 0] - Xo[:, 2] - e_true)
     assert e_x > e_e + 10.0 and ora_k > e_x
     for i, ch, ref in ((1, "w_dot", WD), (2, "F_t", FT)):
-        assert db(ze[ch], ref) <= db(Zo[:, i], ref) + 0.6, ch  # measured 0.3-0.4 dB
-        assert db(ze[ch], ref) <= db(zl[ch], ref) - 3.0, ch
+        assert db(ze[ch], ref) <= db(Zo[:, i], ref) + 0.7, ch  # measured 0.3-0.6 dB
+        assert db(ze[ch], ref) <= db(zl[ch], ref) - 2.5, ch
 
 
 @pytest.mark.slow
