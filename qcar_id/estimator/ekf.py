@@ -51,9 +51,10 @@ class _Steps:
 
     The loop over :data:`CHUNK` samples (``mapaccum``) is generated as C with the step and
     compiled through the cache of :mod:`qcar_id.fit._compile`, so the samples of a chunk run
-    without returning to CasADi's virtual machine (the last chunk padded).  Without a compiler (or with
-    ``QCAR_ID_NO_COMPILE=1``) both are the interpreted functions: same numbers, slower (one
-    warning line per process says so, :func:`qcar_id.fit._compile.warn_interpreted`).
+    without returning to CasADi's virtual machine (the last chunk padded).  Without a
+    compiler (or with ``QCAR_ID_NO_COMPILE=1``) it is the interpreted function: same
+    numbers, slower (one warning line per process says so,
+    :func:`qcar_id.fit._compile.warn_interpreted`).
     """
 
     def __init__(self, step) -> None:
@@ -90,7 +91,6 @@ class _Steps:
             x = xs[:, -1]
             out.append(np.asarray(z))
         return np.hstack(out)[:, :N].T
-        return np.hstack(out).T
 
 
 def _sech2(z: float) -> float:
@@ -435,11 +435,11 @@ class ExtendedKalman:
 
         ``par`` is the design's matrices of ``sizes`` (column-major), the extension
         parameters :data:`_NAMES` and the ``extra`` scalars, so one compiled object serves every
-        record of a structure (with ``masks``, boolean arrays of the matrices' nonzeros, only
-        those: the products then skip the design's structural zeros); returns ``par``, the
-        matrices ``M``, the scalars ``th`` and the
-        extension forces ``forces(x, ve) -> (f, f_friction)`` (N on the sprung and unsprung mass;
-        the same equations as :meth:`_terms`).
+        record of a structure whose design has the same nonzeros (``masks``, boolean arrays of
+        the matrices' nonzeros: only those are in ``par``, and the products skip the design's
+        structural zeros).  Returns ``par``, the matrices ``M``, the scalars ``th`` and the
+        extension forces ``forces(x, ve) -> (f, f_friction)`` (N on the sprung and unsprung
+        mass; the same equations as :meth:`_terms`).
         """
         import casadi as ca
 
@@ -498,8 +498,8 @@ class ExtendedKalman:
         """The EKF step as one CasADi function ``(xa, u, par) -> (xa_next, z)``.
 
         ``xa`` is the prior mean and covariance ``[x; vec(P)]``, ``u`` the sample's
-        ``a_s, a_u, F_c``, ``par`` the design's matrices and the extension parameters (so
-        one compiled object serves every record of a structure), ``z`` the estimates
+        ``a_s, a_u, F_c``, ``par`` the design's matrices and the extension parameters
+        (:meth:`_ca_model`), ``z`` the estimates
         ``w, w_dot, F_t, F_d`` from the posterior mean.  Same equations as the numpy loop of
         :meth:`run` (``backend="numpy"``).
         """
