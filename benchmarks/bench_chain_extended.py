@@ -7,8 +7,10 @@ Run from the repository root::
 Simulates two records of an encoder rig (the car with friction, positions with
 1 um noise), and imports them twice: once as a rig with encoders is imported
 (``a_s``, ``a_u`` the second derivatives of the positions, low-passed at 12 Hz:
-channel attributes ``derived_from``, ``derivative_order``, ``lowpass_hz``), once
-with the simulator's raw accelerations (no operation on any channel).  Then
+channel attributes ``derived_from``, ``derivative_order``, ``lowpass_hz``; the source
+of a delayed channel delayed as the simulator delays that channel, so both fits have
+the same truth), once with the simulator's raw accelerations (no operation on any
+channel).  Then
 prints, all measured in this run:
 
 - the extended fit (``--model``) of both records on the derived and filtered
@@ -35,6 +37,7 @@ for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from qcar_id.extended import delay_output  # noqa: E402
 from qcar_id.fit import FitOptions, core, fit_records  # noqa: E402
 from qcar_id.fit.nonlinear import fit_extended  # noqa: E402
 from qcar_id.fit.validate import validate_records  # noqa: E402
@@ -63,7 +66,13 @@ def records(model: str, duration: float, fs: float, derived: bool):
         if derived:
             lp = {"lowpass_order": LOWPASS_ORDER, "lowpass_method": LOWPASS_METHOD, "lowpass_hz": 12.0}
             for a, x in (("a_s", "x_s"), ("a_u", "x_u")):
-                ch[a] = derivative(lowpass(r[x], 12.0, fs=fs), 2, fs=fs)
+                # the same truth as the raw records: a delayed output channel is delayed in
+                # its source too (the simulator delays a_s, not x_s); without this the
+                # derived fit's delay optimum sits on its bound 0 and IPOPT spends 6 more
+                # iterations approaching it (measured: 13 evaluations against 7)
+                tau = vals.get(f"tau_{a}") if f"delay={a}" in exts else None
+                xs = delay_output(r[x], tau * fs) if tau else r[x]
+                ch[a] = derivative(lowpass(xs, 12.0, fs=fs), 2, fs=fs)
                 attrs[a] = {"derived_from": x, "derivative_order": 2, **lp}
         else:
             ch["a_s"], ch["a_u"] = r["a_s"], r["a_u"]
@@ -127,6 +136,9 @@ def main() -> None:
     print("ratio extended / linear cost per evaluation: " + ", ".join(
         f"{k} {per[k] / per['linear']:.0f} wall, {cpu_per[k] / cpu_per['linear']:.0f} CPU"
         for k in ("derived", "raw")))
+    print("fitted " + "; ".join(
+        f"{n}: " + ", ".join(f"{k} {rows[k][0].structure.values[n]:.6g}" for k in rows)
+        for n in rows["raw"][0].structure.values if n != "v_eps") + " (SI)")
     doc = rows["derived"][0].to_dict()
     for which in ("first", "again"):
         t, c = time.perf_counter(), time.process_time()
