@@ -30,8 +30,8 @@ import numpy as np
 
 from .errors import InputError, RecordError, UsageError
 
-__all__ = ["ChannelChain", "MeasurementChain", "LINEAR_SOURCES", "SOURCES", "delay_nodes",
-           "lagrange_weights"]
+__all__ = ["BLOCK_ELEMENTS", "ChannelChain", "MeasurementChain", "LINEAR_SOURCES", "SOURCES",
+           "column_blocks", "delay_nodes", "lagrange_weights"]
 
 #: Model channels a derived channel may come from (the extended car's outputs).
 SOURCES = ("a_s", "a_u", "x_s", "x_u", "v_s", "v_u", "F_t")
@@ -72,6 +72,19 @@ def _lagrange_slopes(q: float, nodes) -> list[float]:
             s += t
         out.append(s)
     return out
+
+
+#: Samples x columns the chain puts through its operations at once (:meth:`MeasurementChain.apply`):
+#: the low-pass and the derivative make a few copies of what they are given, so the
+#: sensitivities of a long record go through in blocks of columns (32 MB each).
+BLOCK_ELEMENTS = 1 << 22
+
+
+def column_blocks(n: int, m: int, block: int | None = None) -> list[slice]:
+    """Slices of ``m`` columns in blocks of ``block`` (default ``BLOCK_ELEMENTS // n``, at
+    least 1) for ``n`` samples."""
+    b = max(1, int(block) if block else BLOCK_ELEMENTS // max(n, 1))
+    return [slice(a, min(a + b, m)) for a in range(0, m, b)]
 
 
 def _shifted(X: np.ndarray, o: int) -> np.ndarray:
@@ -316,7 +329,7 @@ class MeasurementChain:
         return self._sos[hz]
 
     # -- applying ---------------------------------------------------------------------
-    def apply(self, Y, S=None, *, tau=None):
+    def apply(self, Y, S=None, *, tau=None, block: int | None = None):
         """The record channels from raw model outputs (and their sensitivities).
 
         Parameters
@@ -327,6 +340,9 @@ class MeasurementChain:
             Their derivatives with respect to ``nv`` variables.
         tau : dict of str to float, optional
             Delay parameter -> delay, s (needed for every delayed channel).
+        block : int, optional
+            Columns of ``S`` put through the operations at once (default: as many as
+            :data:`BLOCK_ELEMENTS` allows, :func:`column_blocks`); the same numbers for any.
 
         Returns
         -------
@@ -343,8 +359,6 @@ class MeasurementChain:
         UsageError
             A delayed channel without its ``tau``.
         """
-        from .importers.filters import derivative, lowpass
-
         Y = np.asarray(Y, dtype=float)
         N = Y.shape[0]
         srcs = self.sources
@@ -356,35 +370,68 @@ class MeasurementChain:
         Yc = np.empty((N, ny))
         Sc = None if S is None else np.empty((N, ny, nv))
         dtau = {d: np.zeros((N, ny)) for d in self.delays}
-        tau = tau or {}
-        dt = 1.0 / self.fs
         for j, ch in enumerate(self.channels):
             i = srcs.index(ch.source)
-            # the output and its sensitivities as columns of one array: the same operation
-            X = Y[:, i:i + 1] if S is None else np.concatenate([Y[:, i:i + 1], S[:, i, :]], axis=1)
-            where = f"{self.label}: channel {ch.channel}: "
-            try:
-                if ch.lowpass_hz is not None:
-                    X = lowpass(X, ch.lowpass_hz, fs=self.fs, where=where, axis=0)
-                if ch.derivative_order:
-                    X = derivative(X, ch.derivative_order, fs=self.fs, axis=0)
-            except RecordError:
-                raise
-            except InputError as e:
-                raise RecordError(str(e) if str(e).startswith(where) else where + str(e)) from None
+            y, d = self.apply_channel(j, Y[:, i:i + 1], tau, slope=True)
+            Yc[:, j] = y[:, 0]
             if ch.delay is not None:
-                if ch.delay not in tau:
-                    raise UsageError(f"chain.apply: no value of the delay {ch.delay} of {ch.channel}")
-                q = float(tau[ch.delay]) / dt
-                nodes = delay_nodes(self.delay_samples)
-                wts, slopes = lagrange_weights(q, nodes), _lagrange_slopes(q, nodes)
-                shifted = [_shifted(X, o) for o in nodes]
-                dtau[ch.delay][:, j] = sum(s * sh[:, 0] for s, sh in zip(slopes, shifted, strict=True)) / dt
-                X = sum(w * sh for w, sh in zip(wts, shifted, strict=True))
-            Yc[:, j] = X[:, 0]
+                dtau[ch.delay][:, j] = d
             if Sc is not None:
-                Sc[:, j, :] = X[:, 1:]
+                for cols in column_blocks(N, nv, block):
+                    Sc[:, j, cols] = self.apply_channel(j, S[:, i, cols], tau)[0]
         return Yc, Sc, dtau
+
+    def apply_channel(self, j: int, X, tau=None, *, slope: bool = False):
+        """Channel ``j``'s operations on the columns of ``X`` (the same on each column alone).
+
+        Parameters
+        ----------
+        j : int
+            The channel's index in :attr:`channels`.
+        X : ndarray, shape (N, m)
+            Columns of its source's model output or sensitivities (SI), time along axis 0.
+        tau : dict of str to float, optional
+            Delay parameter -> delay, s (needed when the channel is delayed).
+        slope : bool
+            Also the derivative of the first column's result in the channel's delay.
+
+        Returns
+        -------
+        Xc : ndarray, shape (N, m)
+            ``X`` itself when the channel is the model output as it is.
+        dtau : ndarray, shape (N,), or None
+            With ``slope`` and a delay: ``d Xc[:, 0] / d tau`` (per s), else None.
+        """
+        from .importers.filters import derivative, lowpass
+
+        ch = self.channels[j]
+        where = f"{self.label}: channel {ch.channel}: "
+        try:
+            if ch.lowpass_hz is not None:
+                X = lowpass(X, ch.lowpass_hz, fs=self.fs, where=where, axis=0)
+            if ch.derivative_order:
+                X = derivative(X, ch.derivative_order, fs=self.fs, axis=0)
+        except RecordError:
+            raise
+        except InputError as e:
+            raise RecordError(str(e) if str(e).startswith(where) else where + str(e)) from None
+        if ch.delay is None:
+            return X, None
+        tau = tau or {}
+        if ch.delay not in tau:
+            raise UsageError(f"chain.apply: no value of the delay {ch.delay} of {ch.channel}")
+        dt = 1.0 / self.fs
+        q = float(tau[ch.delay]) / dt
+        nodes = delay_nodes(self.delay_samples)
+        wts, slopes = lagrange_weights(q, nodes), _lagrange_slopes(q, nodes)
+        # one shifted copy at a time (the bracket has up to 29 nodes), summed in node order
+        out, d = np.zeros(X.shape), np.zeros(X.shape[0])
+        for w, s, o in zip(wts, slopes, nodes, strict=True):
+            sh = _shifted(X, o)
+            out += w * sh
+            if slope:
+                d += s * sh[:, 0]
+        return out, (d / dt if slope else None)
 
     def frequency_response(self, f_hz, *, tau=None) -> np.ndarray:
         """Exact response of each channel's operations at ``f_hz`` (Hz), away from the ends.

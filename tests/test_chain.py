@@ -101,6 +101,12 @@ def test_sensitivities_are_central_differences_of_apply():
           - ch.apply(outputs(th), tau={"tau_x_s": tau["tau_x_s"] - ht})[0]) / (2 * ht)
     np.testing.assert_allclose(dtau["tau_x_s"], fd, rtol=0, atol=1e-5 * np.abs(fd).max())
     assert not dtau["tau_x_s"][:, :2].any()
+    # a long record's sensitivities go through in blocks of columns: the same numbers
+    for block in (1, 2):
+        Yb, Sb, db = ch.apply(outputs(th), sens(th), tau=tau, block=block)
+        np.testing.assert_allclose(Sb, Sc, rtol=0, atol=1e-12 * np.abs(Sc).max())
+        np.testing.assert_allclose(db["tau_x_s"], dtau["tau_x_s"], rtol=0,
+                                   atol=1e-12 * np.abs(dtau["tau_x_s"]).max())
 
 
 @pytest.mark.parametrize("q", [0.0, 1.0, 2.37, 5.9])

@@ -126,7 +126,7 @@ def test_validate_on_a_training_record_gives_the_fits_own_figure(detrend, bound)
 
 # --- the evaluation itself --------------------------------------------------------------------
 
-def _chain_problem(rec, model, channels=("a_s", "a_u"), chain=None):
+def _chain_problem(rec, model, channels=("a_s", "a_u"), chain=None, block=None):
     """A one-record ChainProblem of ``model`` at its default values (``tau_*`` fitted, in ms)."""
     from qcar_id.chain import MeasurementChain
     from qcar_id.fit.extkernel import ChainProblem, state_scale
@@ -143,7 +143,7 @@ def _chain_problem(rec, model, channels=("a_s", "a_u"), chain=None):
     cvec = np.concatenate([START.as_array(), refs, [1e-3]])
     prob = ChainProblem(s0, PARAM_NAMES + tuple(fitted) + ("v_eps",), len(fitted), 1, 4,
                         [(u, y, scale, state_scale(u), 1.0 / rec.sample_rate_hz, chain, S)],
-                        tuple(channels), cvec, tol=1e-10, max_iter=20, verbose=False)
+                        tuple(channels), cvec, tol=1e-10, max_iter=20, verbose=False, block=block)
     X = np.zeros(prob.nv)
     X[:7] = [0.01, -0.02, 0.03, -0.01, 0.02, 0.01, -0.03]
     for i, n in enumerate(fitted):
@@ -206,3 +206,44 @@ def test_input_delay_gradient_is_the_cost_slope_and_no_compiler_gives_the_same(m
     assert c2 == pytest.approx(cost, rel=1e-12)
     assert np.max(np.abs(g2 - g)) < 1e-10 * np.max(np.abs(g))
     assert np.max(np.abs(H2 - H)) < 1e-10 * np.max(np.abs(H))
+
+
+# --- long records: the chain in blocks of columns, the stage inputs in blocks of samples ------
+
+def test_blocked_chain_evaluation_equals_one_block():
+    """The sensitivities through a derived, filtered and delayed chain in blocks of 1 and 5
+    columns give the cost, J'e, J'J and the channels of one block to 1e-12 (offsets on)."""
+    model = "friction=unsprung,friction=suspension,delay=a_s"
+    rec = _imported(model, seed=5, duration=0.8)
+    whole, X = _chain_problem(rec, model, block=10**9)
+    want = whole.evaluate(X, keep=True)
+    assert abs(want[1][9]) > 1e-6 * want[0]  # the delay moves the cost here (can fail)
+    for block in (1, 5):
+        got = _chain_problem(rec, model, block=block)[0].evaluate(X, keep=True)
+        assert got[0] == pytest.approx(want[0], rel=1e-12)
+        for a, b in zip(got[1:3], want[1:3], strict=True):
+            assert np.max(np.abs(a - b)) <= 1e-12 * np.max(np.abs(b))
+        for a, b in zip(got[3], want[3], strict=True):
+            assert np.max(np.abs(a - b)) <= 1e-12 * np.max(np.abs(b))
+
+
+def test_blocked_evaluation_holds_one_channels_jacobian():
+    """What one evaluation allocates beyond the problem's buffers (tracemalloc traces numpy's
+    arrays): with blocks of one column, under the two channels' sensitivities (N x 2 x nS
+    numbers, what the evaluation through the whole chain at once held, with the operations'
+    copies of them on top)."""
+    import tracemalloc
+
+    model = "friction=unsprung,friction=suspension,delay=a_s"
+    rec = _imported(model, seed=6, duration=8.0)
+    prob, X = _chain_problem(rec, model, block=1)
+    prob.evaluate(X)  # first-call allocations of CasADi's buffers are not the evaluation's
+    tracemalloc.start()
+    try:
+        h0 = tracemalloc.get_traced_memory()[0]
+        prob.evaluate(X)
+        peak = tracemalloc.get_traced_memory()[1] - h0
+    finally:
+        tracemalloc.stop()
+    nS = prob.kernel.kernels[0].nS
+    assert peak < rec.n * 2 * nS * 8

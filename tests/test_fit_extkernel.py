@@ -209,3 +209,25 @@ def test_two_records_with_offsets_fit_as_on_the_interpreted_graph(monkeypatch):
         for c in a:
             assert np.max(np.abs(a[c] - b[c])) < 1e-9 * np.max(np.abs(b[c])), c
     assert fast.solver["cost"] == pytest.approx(ref.solver["cost"], rel=1e-9)
+
+
+@pytest.mark.parametrize("block", [50, 1 << 16])
+def test_stage_inputs_are_scipys_hermite_spline_in_blocks_of_samples(rec, block, monkeypatch):
+    """The inputs at every RK4 stage time, computed in blocks of samples (50 stage times:
+    five samples a block), are scipy's cubic Hermite spline through w and w_dot (its slope
+    for w_dot) and the forces linear, held after the last sample."""
+    monkeypatch.setattr(extkernel, "_STAGE_BLOCK", block)
+    n, dt = rec.n, 1.0 / rec.sample_rate_hz
+    rng = np.random.default_rng(2)
+    u = np.column_stack([rec["w"], rec["w_dot"], rng.normal(size=n), rng.normal(size=n)])
+    got = _stage_inputs(u, dt, SUB).T.reshape(n, 2 * SUB + 1, 4)
+    t = (np.arange(n)[:, None] + np.arange(2 * SUB + 1)[None, :] / (2 * SUB)) * dt
+    inside = t <= (n - 1) * dt + 1e-15
+    sp = CubicHermiteSpline(np.arange(n) * dt, u[:, 0], u[:, 1])
+    tt = np.minimum(t, (n - 1) * dt)
+    want = np.stack([sp(tt), sp(tt, 1)] + [np.interp(tt, np.arange(n) * dt, u[:, c]) for c in (2, 3)],
+                    axis=-1)
+    for c in range(4):
+        scale = np.abs(u[:, c]).max()
+        assert np.max(np.abs(got[..., c] - want[..., c])[inside]) < 1e-12 * scale
+        assert np.all(got[~inside, c] == u[-1, c])  # held after the last sample

@@ -53,13 +53,24 @@ _BLOCK = 4  # samples per call of the compiled block function
 _LEVELS = (32, 8)  # blocks per inner fold, inner folds per chunk: 1024 samples a chunk
 _CHUNK = _BLOCK * _LEVELS[0] * _LEVELS[1]
 _TAIL = _BLOCK * _LEVELS[0]  # the rest of a record in chunks of 128 samples: little padding
+_STAGE_BLOCK = 1 << 16  # stage times interpolated at once (stage_inputs)
 
 
 def stage_inputs(u: np.ndarray, dt: float, substeps: int) -> np.ndarray:
-    """Inputs at every RK4 stage time, shape ``(4 (2 substeps + 1), N)`` (as the simulator)."""
+    """Inputs at every RK4 stage time, shape ``(4 (2 substeps + 1), N)`` (as the simulator).
+
+    Computed in blocks of samples (the spline is local): the interpolation's temporaries
+    are of one block, not some twenty arrays of the record's stage times.
+    """
     N = u.shape[0]
-    grid = np.arange(N)[:, None] + np.arange(2 * substeps + 1)[None, :] / (2 * substeps)
-    return inputs_at_plain(u, grid, dt).reshape(N, -1).T
+    K = 2 * substeps + 1
+    out = np.empty((N, K, 4))
+    frac = np.arange(K)[None, :] / (2 * substeps)
+    step = max(1, _STAGE_BLOCK // K)
+    for a in range(0, N, step):
+        b = min(a + step, N)
+        out[a:b] = inputs_at_plain(u, np.arange(a, b)[:, None] + frac, dt)
+    return out.reshape(N, -1).T
 
 
 def state_scale(u: np.ndarray) -> np.ndarray:
@@ -687,31 +698,53 @@ class _ChainRecord:
         return Y, Sy
 
     def evaluate(self, V, d, th, dth, keep=False):
+        """``(sum e^2, J'e, J'J)`` of the record, and with ``keep`` its channels ``(N, ny)``.
+
+        Channel by channel, the sensitivities in blocks of columns through the chain
+        (:func:`qcar_id.chain.column_blocks`; ``d["block"]`` columns, default from
+        :data:`qcar_id.chain.BLOCK_ELEMENTS`) into one ``(N, nS)`` buffer: besides the
+        compiled pass's outputs, one channel's weighted Jacobian is held, not all of them,
+        and the operations' copies are of one block.
+        """
+        from ..chain import column_blocks
+
         Y, Sy = self.outputs(V, d, th, dth)
         chain = d["chain"]
         taus = {n: float(th[i]) for n, i in d["tau_out"]}
-        Yc, Sc, dtau = chain.apply(Y, Sy, tau=taus)
-        for n, i in d["tau_out"]:
-            if i < self.npp:  # a fitted output delay
-                Sc[:, :, i] += dtau[n] * dth[i]
-        N, ny = Yc.shape
+        fitted_tau = {n: i for n, i in d["tau_out"] if i < self.npp}  # a fitted output delay
+        N = Y.shape[0]
         nS, nv = self.nS, self.nv
         scale = d["scale"]
-        for k, j in enumerate(d["off_idx"]):
-            Yc[:, j] += scale[j] * V[nS + k]
-        e = (Yc - d["y"]) / scale
-        Sc /= scale[None, :, None]  # the weighted Jacobian in place (the chain's own array)
-        Sm = Sc.reshape(N * ny, nS)
-        em = e.reshape(-1)
-        g, H = np.zeros(nv), np.zeros((nv, nv))
-        g[:nS] = Sm.T @ em
-        H[:nS, :nS] = Sm.T @ Sm
-        # an offset's column is 1 on its channel's rows (weighted), 0 elsewhere
-        for k, j in enumerate(d["off_idx"]):
-            g[nS + k] = e[:, j].sum()
-            H[:nS, nS + k] = H[nS + k, :nS] = Sc[:, j, :].sum(axis=0)
-            H[nS + k, nS + k] = N
-        return float(em @ em), g, H, (Yc if keep else None)
+        srcs = chain.sources
+        off = {j: k for k, j in enumerate(d["off_idx"])}
+        Sj = np.empty((N, nS))
+        blocks = column_blocks(N, nS, d.get("block"))
+        cost, g, H = 0.0, np.zeros(nv), np.zeros((nv, nv))
+        Yc = np.empty((N, len(chain.channels))) if keep else None
+        for j, ch in enumerate(chain.channels):
+            i = srcs.index(ch.source)
+            yj, dtau = chain.apply_channel(j, Y[:, i:i + 1], taus, slope=True)
+            yj = yj[:, 0]
+            for cols in blocks:
+                Sj[:, cols] = chain.apply_channel(j, Sy[:, i, cols], taus)[0]
+            if ch.delay in fitted_tau:
+                it = fitted_tau[ch.delay]
+                Sj[:, it] += dtau * dth[it]
+            if j in off:
+                yj = yj + scale[j] * V[nS + off[j]]
+            if keep:
+                Yc[:, j] = yj
+            e = (yj - d["y"][:, j]) / scale[j]
+            Sj /= scale[j]  # the weighted Jacobian, in place
+            cost += float(e @ e)
+            g[:nS] += Sj.T @ e
+            H[:nS, :nS] += Sj.T @ Sj
+            if j in off:  # an offset's column is 1 on its channel's rows (weighted), 0 elsewhere
+                k = nS + off[j]
+                g[k] = e.sum()
+                H[:nS, k] = H[k, :nS] = Sj.sum(axis=0)
+                H[k, k] = N
+        return cost, g, H, Yc
 
 
 class _ChainJoint:
@@ -751,7 +784,7 @@ class _ChainJoint:
 
 
 def _chain_data(u, us, y, scale, xsc, dt, chain, substeps, S, tau_in, tau_out, offsets, nt,
-                nsrc, nS):
+                nsrc, nS, block=None):
     """The data of one record for :class:`_ChainRecord` (buffers allocated once)."""
     N = u.shape[0]
     K = 2 * substeps + 1
@@ -767,16 +800,18 @@ def _chain_data(u, us, y, scale, xsc, dt, chain, substeps, S, tau_in, tau_out, o
             "xsc": np.asarray(xsc, dtype=float), "dt": float(dt), "chain": chain,
             "substeps": substeps, "S": int(S), "tau_in": tuple(tau_in), "tau_out": tuple(tau_out),
             "off_idx": tuple(channels.index(c) for c in offsets), "rows": rows,
-            "out": np.empty((Np, nsrc * (1 + nS))), "nchunks": nchunks}
+            "out": np.empty((Np, nsrc * (1 + nS))), "nchunks": nchunks,
+            "block": block}
 
 
 def record_kernel(structure, names, ne, nh, substeps, u, y, scale, xsc, dt, chain, S, offsets,
-                  param_dirs: bool = True):
+                  param_dirs: bool = True, block: int | None = None):
     """One record's evaluator through its chain and its data (arguments as :class:`ChainProblem`),
     and how the code was obtained (``"compiled"``, ``"cached"`` or ``"interpreted"``).
 
     Without ``param_dirs`` the local variables are the initial state and the offsets only
-    (the parameters given, as ``validate`` has them).
+    (the parameters given, as ``validate`` has them).  ``block``: sensitivity columns put
+    through the chain at once (default from :data:`qcar_id.chain.BLOCK_ELEMENTS`).
     """
     names = tuple(names)
     npp = _NP + ne if param_dirs else 0
@@ -794,8 +829,10 @@ def record_kernel(structure, names, ne, nh, substeps, u, y, scale, xsc, dt, chai
     us = stage_inputs(u, dt, substeps).T.reshape(-1, K, 4)
     tau_out = tuple((c.delay, names.index(c.delay)) for c in chain.channels if c.delay)
     d = _chain_data(u, us, y, scale, xsc, dt, chain, substeps, S, tau_in,
-                    tau_out, offsets, len(tau_cols), len(sources), npp + 4)
+                    tau_out, offsets, len(tau_cols), len(sources), npp + 4, block)
     d["lag"] = lag
+    if not (tau_in or lag):  # the undelayed stage inputs are only read to delay them: in rows
+        d["us"] = None
     return _ChainRecord((big, tail), npp, len(offsets), len(sources), len(tau_cols)), d, how
 
 
@@ -823,10 +860,13 @@ class ChainProblem:
         Channels with an estimated offset.
     cvec : ndarray
         ``[p_ref (7), ext refs (ne), held values (nh)]`` (SI).
+    block : int, optional
+        Sensitivity columns put through the chain at once (default from
+        :data:`qcar_id.chain.BLOCK_ELEMENTS`); the same numbers for any.
     """
 
     def __init__(self, structure, names, ne, nh, substeps, records, offsets, cvec, *, tol,
-                 max_iter, verbose):
+                 max_iter, verbose, block: int | None = None):
         from .solver import get_solver
 
         npp = _NP + ne
@@ -835,7 +875,7 @@ class ChainProblem:
         how = "cached"
         for u, y, scale, xsc, dt, chain, S in records:
             k, d, how_r = record_kernel(structure, names, ne, nh, substeps, u, y, scale, xsc, dt,
-                                        chain, S, offsets)
+                                        chain, S, offsets, block=block)
             how = how_r if how_r != "cached" else how
             kernels.append(k)
             self.data.append(d)
