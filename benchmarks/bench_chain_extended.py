@@ -15,7 +15,7 @@ prints, all measured in this run:
 
 - the extended fit (``--model``) of both records on the derived and filtered
   channels (compiled per-sample outputs and sensitivities, the chain in numpy,
-  :class:`qcar_id.fit.extkernel.ChainProblem`) against the same fit on the raw
+  :class:`qcar_id.fit.extkernel.ExtProblem`) against the same fit on the raw
   channels (the baseline), as a ratio (goal: at most 2x, and under 10 s);
 - ``validate`` of one record with that fit (the fit's compiled function, the
   record's chain; goal under 1 s; the first call includes loading or compiling

@@ -1,4 +1,4 @@
-"""The extended fit for every structure (qcar_id.fit.extkernel.ChainProblem): compiled per-sample
+"""The extended fit for every structure (qcar_id.fit.extkernel.ExtProblem): compiled per-sample
 outputs and sensitivities through the measurement chain give the optimum of the former interpreted
 CasADi graph (tests/_extgraph.py, CasADi's own derivatives of the whole record) for channels
 derived and low-passed on import, output and input delays; and for plain channels the numbers of
@@ -126,10 +126,11 @@ def test_validate_on_a_training_record_gives_the_fits_own_figure(detrend, bound)
 
 # --- the evaluation itself --------------------------------------------------------------------
 
-def _chain_problem(rec, model, channels=("a_s", "a_u"), chain=None, block=None):
-    """A one-record ChainProblem of ``model`` at its default values (``tau_*`` fitted, in ms)."""
+def _chain_problem(rec, model, channels=("a_s", "a_u"), chain=None, block=None, sums=False):
+    """A one-record ExtProblem of ``model`` at its default values (``tau_*`` fitted, in ms),
+    through the chain (``sums``: on the sums kernel)."""
     from qcar_id.chain import MeasurementChain
-    from qcar_id.fit.extkernel import ChainProblem, state_scale
+    from qcar_id.fit.extkernel import ExtProblem, state_scale
     from qcar_id.params import PARAM_NAMES
 
     s0 = ModelStructure.from_spec(model, START, {})
@@ -141,9 +142,10 @@ def _chain_problem(rec, model, channels=("a_s", "a_u"), chain=None, block=None):
     S = 5 if s0.delays else 0
     chain = chain or MeasurementChain.from_record(rec, channels, delays=s0.delays, delay_samples=S)
     cvec = np.concatenate([START.as_array(), refs, [1e-3]])
-    prob = ChainProblem(s0, PARAM_NAMES + tuple(fitted) + ("v_eps",), len(fitted), 1, 4,
-                        [(u, y, scale, state_scale(u), 1.0 / rec.sample_rate_hz, chain, S)],
-                        tuple(channels), cvec, tol=1e-10, max_iter=20, verbose=False, block=block)
+    prob = ExtProblem(s0, PARAM_NAMES + tuple(fitted) + ("v_eps",), len(fitted), 1, 4,
+                      [(u, y, scale, state_scale(u), 1.0 / rec.sample_rate_hz, chain, S)],
+                      tuple(channels), cvec, tol=1e-10, max_iter=20, verbose=False, block=block,
+                      sums=sums)
     X = np.zeros(prob.nv)
     X[:7] = [0.01, -0.02, 0.03, -0.01, 0.02, 0.01, -0.03]
     for i, n in enumerate(fitted):
@@ -154,26 +156,22 @@ def _chain_problem(rec, model, channels=("a_s", "a_u"), chain=None, block=None):
 
 
 def test_identity_chain_evaluation_is_the_sums_kernels():
+    """One problem, two evaluators: identity chains through the chain path give the sums
+    kernel's cost, J'e, J'J and channels (offsets on); the sums kernel is the default."""
     from qcar_id.chain import MeasurementChain
-    from qcar_id.fit import extkernel
-    from qcar_id.fit.extkernel import stage_inputs, state_scale
-    from qcar_id.params import PARAM_NAMES
 
     model = "friction=unsprung,friction=suspension"
     rec = random_record(THESIS, RandomSettings(duration_s=0.7, fs=1000, seed=3), SensorSettings(noise=0.005))
     ch = ("a_s", "a_u")
     prob, X = _chain_problem(rec, model, ch, MeasurementChain.identity(ch, 1000.0))
-    u = np.column_stack([rec["w"], rec["w_dot"], np.zeros(rec.n), np.zeros(rec.n)])
-    y = np.column_stack([rec[c] for c in ch])
-    scale = np.sqrt(np.mean(y**2, axis=0))
-    sums = extkernel.ExtKernelProblem(ModelStructure.from_spec(model, START, {}),
-                                      PARAM_NAMES + ("Ff_u", "Ff_su", "v_eps"), 2, 1, 4, ch,
-                                      [(stage_inputs(u, 1e-3, 4), y, scale, state_scale(u), 1e-3)], ch,
-                                      np.concatenate([START.as_array(), [0.01 * WEIGHT] * 2, [1e-3]]),
-                                      tol=1e-10, max_iter=20, verbose=False)
-    want, got = sums.evaluate(X), prob.evaluate(X)
+    sums, _ = _chain_problem(rec, model, ch, MeasurementChain.identity(ch, 1000.0), sums=None)
+    assert sums.sums and not prob.sums
+    want, got = sums.evaluate(X, keep=True), prob.evaluate(X, keep=True)
     assert got[0] == pytest.approx(want[0], rel=1e-12)
-    for a, b in zip(got[1:], want[1:], strict=True):
+    for a, b in zip(got[1:3], want[1:3], strict=True):
+        assert np.max(np.abs(a - b)) < 1e-11 * np.max(np.abs(b))
+    for a, b in zip(got[3], want[3], strict=True):
+        assert a.shape == b.shape == (rec.n, 2)
         assert np.max(np.abs(a - b)) < 1e-11 * np.max(np.abs(b))
 
 

@@ -11,6 +11,7 @@ from _extgraph import graph_problem
 from scipy.integrate import solve_ivp
 from scipy.interpolate import CubicHermiteSpline
 
+from qcar_id.chain import MeasurementChain
 from qcar_id.extended import run_steps, step_function
 from qcar_id.fit import FitOptions, core, extkernel
 from qcar_id.fit.compare import compare_structures
@@ -52,9 +53,9 @@ def _data(rec):
 def _problem(rec, sub=SUB):
     u, y, scale, xsc, dt = _data(rec)
     cvec = np.concatenate([START.as_array(), REFS, [1e-3]])
-    return extkernel.ExtKernelProblem(TRUE, NAMES, 2, 1, sub, CH, [(_stage_inputs(u, dt, sub), y, scale,
-                                                                     xsc, dt)], CH, cvec,
-                                      tol=1e-10, max_iter=50, verbose=False)
+    chain = MeasurementChain.identity(CH, rec.sample_rate_hz)
+    return extkernel.ExtProblem(TRUE, NAMES, 2, 1, sub, [(u, y, scale, xsc, dt, chain, 0)], CH, cvec,
+                                tol=1e-10, max_iter=50, verbose=False, sums=True)
 
 
 def _point():

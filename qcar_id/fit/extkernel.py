@@ -21,14 +21,16 @@ the record from numpy.  The sample interval is an input,
 not a constant, so one object serves every sample rate.  Without a compiler
 (``QCAR_ID_NO_COMPILE=1``) the same functions run interpreted: same numbers.
 
-That sums kernel serves when no channel is delayed, filtered or derived.  Otherwise
-:class:`ChainProblem`: a compiled block (:func:`output_block_function`, the same RK4
-step) emits per sample the model outputs the measurement chain needs and their forward
-sensitivities; input delays enter as data, the delayed stage inputs computed in numpy
-for the current delay (:func:`delayed_stage_inputs`) with their slope as one more
-direction, so ``dY/dtau`` comes out of the same pass; the chain
-(:meth:`qcar_id.chain.MeasurementChain.apply`), the offsets, the cost, ``J'e`` and
-``J'J`` follow in numpy.  :func:`record_kernel` is also what ``validate`` simulates an
+One problem class, :class:`ExtProblem`, serves every structure.  The sums kernel is its
+fast path where no channel is delayed, filtered or derived (:func:`sums_kernel_serves`).
+Otherwise a compiled block (:func:`output_block_function`, the same RK4 step) emits per
+sample the model outputs the measurement chain needs and their forward sensitivities;
+input delays enter as data, the delayed stage inputs computed in numpy for the current
+delay (:func:`delayed_stage_inputs`) with their slope as one more direction, so
+``dY/dtau`` comes out of the same pass; the chain
+(:meth:`qcar_id.chain.MeasurementChain.apply_channel`, channel by channel, the
+sensitivities in blocks of columns), the offsets, the cost, ``J'e`` and ``J'J`` follow in
+numpy.  :func:`record_kernel` is also what ``validate`` simulates an
 extended model with (:mod:`qcar_id.fit.extsim`).
 """
 
@@ -44,9 +46,9 @@ from ..extended import inputs_at_plain, rhs
 from ..structure import ModelStructure
 from ._compile import compiled
 
-__all__ = ["ChainProblem", "ExtKernelProblem", "block_function", "chain_problem",
-           "delayed_stage_inputs", "kernel_problem", "output_block_function", "record_kernel",
-           "sim_function", "stage_inputs", "state_scale"]
+__all__ = ["ExtProblem", "block_function", "delayed_stage_inputs", "ext_problem",
+           "output_block_function", "record_kernel", "sim_function", "stage_inputs",
+           "state_scale", "sums_kernel_serves"]
 
 _NP = 7
 _BLOCK = 4  # samples per call of the compiled block function
@@ -282,142 +284,6 @@ class _RecordKernel:
         Hu = np.zeros((nv, nv))
         Hu[np.triu_indices(nv)] = acc[q + 1 + nv:q + 1 + nv + nH]
         return float(acc[q]), acc[q + 1:q + 1 + nv].copy(), Hu + np.triu(Hu, 1).T
-
-
-class _JointKernel:
-    """The records together: ``x = [p (np), per record v0 (4) and offsets]``, NLP parameter
-    ``[n_obs, c]`` (``c`` without ``dt``, which comes with each record's data); what a cached solver (:func:`qcar_id.fit.solver.get_solver`) holds."""
-
-    def __init__(self, kernels, nc, signature):
-        self.kernels = kernels
-        self.npp = kernels[0].npp
-        self.offsets, pos = [], self.npp
-        for k in kernels:
-            self.offsets.append(pos)
-            pos += k.nv - self.npp
-        self.nv, self.npar = pos, 1 + nc
-        self.signature = signature
-        #: CPU seconds spent in :meth:`evaluate` (all threads of the process)
-        self.t_cpu = 0.0
-
-    def evaluate(self, X, P, data):
-        t0 = time.process_time()
-        cvec = P[1:]
-        cost, g, H = 0.0, np.zeros(self.nv), np.zeros((self.nv, self.nv))
-        for k, o, d in zip(self.kernels, self.offsets, data, strict=True):
-            idx = np.r_[0:self.npp, o:o + k.nv - self.npp]
-            c, gi, Hi = k.evaluate(X[idx], d, cvec)
-            cost += c
-            g[idx] += gi
-            H[np.ix_(idx, idx)] += Hi
-        self.t_cpu += time.process_time() - t0
-        return cost, g, H
-
-
-class ExtKernelProblem:
-    """The extended fit's NLP on compiled kernels (plain channels, no delays).
-
-    Parameters
-    ----------
-    structure : ModelStructure
-        The extensions (values unused: they come in ``cvec``).
-    names : tuple of str
-        Parameter order of ``theta``: the seven linear, the fitted extension parameters,
-        the held ones.
-    ne, nh : int
-        Fitted and held extension parameters.
-    substeps : int
-        RK4 steps per sample.
-    channels : tuple of str
-        Fitted channels (model outputs, no operation on them).
-    records : list of (us, y, scale, xsc, dt)
-        Per record: stage inputs ``(4 (2 substeps + 1), N)``, measured channels ``(N, ny)``,
-        residual scales (channel RMS), initial-state scales and sample interval (s).
-    offsets : tuple of str
-        Channels with an estimated offset.
-    cvec : ndarray
-        ``[p_ref (7), ext refs (ne), held values (nh)]`` (SI).
-    """
-
-    def __init__(self, structure, names, ne, nh, substeps, channels, records, offsets, cvec, *,
-                 tol, max_iter, verbose):
-        from .solver import get_solver
-
-        ny = len(channels)
-        no = len(offsets)
-        npp = _NP + ne
-        big, tail, self.compile_status = _chunk_functions(structure.extensions, names, ne, nh,
-                                                          substeps, channels, no)
-        nc = _NP + ne + nh + 1
-        kernels, self.data, self.n_obs = [], [], 0
-        for us, y, scale, xsc, dt in records:
-            N = y.shape[0]
-            K = us.shape[0]
-            nchunks = (N // _CHUNK, -(-(N % _CHUNK) // _TAIL))
-            w = K + 2 * ny
-            rows = np.zeros((nchunks[0] * _CHUNK + nchunks[1] * _TAIL, w))
-            rows[:N, :K] = us.T
-            rows[N:, :K] = us[:, -1]  # padding: the last input held, weight 0
-            rows[:N, K:K + ny] = y
-            rows[:N, K + ny:] = 1.0 / np.asarray(scale, dtype=float)[None, :]
-            Osel = np.zeros((ny, npp + 4 + no))
-            for i, ch in enumerate(offsets):
-                j = channels.index(ch)
-                Osel[j, npp + 4 + i] = scale[j]
-            self.data.append((np.asarray(xsc, dtype=float), Osel, rows.ravel(), nchunks, float(dt)))
-            kernels.append(_RecordKernel((big, tail), npp, no, ny, nc))
-            self.n_obs += N * ny
-        self.kernel = _JointKernel(kernels, nc - 1, ("ext", id(big), npp, no, ny, nc,
-                                                tuple(d[3] for d in self.data)))
-        self.nv = self.kernel.nv
-        self.P = np.concatenate([[float(self.n_obs)], np.asarray(cvec, dtype=float)])
-        self.handle = get_solver(self.kernel, tol=tol, max_iter=max_iter, verbose=verbose)
-
-    def solve(self, x0, lb, ub):
-        """One IPOPT solve: ``x``, objective, stats, evaluations, their seconds and CPU seconds."""
-        kernel = self.handle.memo.kernel  # the cached solver's (same structure as self.kernel)
-        cpu = kernel.t_cpu
-        x, f, st, _ = self.handle.solve(x0, lb, ub, self.P, self.data)
-        return x, f, st, self.handle.n_evals, self.handle.t_eval, kernel.t_cpu - cpu
-
-    def evaluate(self, x):
-        """``(sum e^2, J'e, J'J)`` at ``x`` (unnormalised, scaled variables)."""
-        return self.kernel.evaluate(np.asarray(x, dtype=float), self.P, self.data)
-
-
-def kernel_problem(structure, names, ne, nh, substeps, channels, records, offsets, cvec, options):
-    """The fit's ``solve(x0, lb, ub)`` and ``final(x)`` on the compiled kernel, and how it was
-    obtained (``"compiled"``, ``"cached"`` or ``"interpreted"``).
-
-    ``solve`` returns ``x``, the objective, IPOPT's stats, the evaluations, their seconds
-    and CPU seconds; ``final`` the residual sum of squares, ``J'J`` and per record the model outputs
-    ``(ny, N)`` (offsets added), all at ``x``.  Arguments as :class:`ExtKernelProblem`.
-    """
-    from ..extended import run_steps
-
-    prob = ExtKernelProblem(structure, names, ne, nh, substeps, channels, records, offsets, cvec,
-                            tol=options.tol, max_iter=options.max_iter, verbose=options.verbose)
-    npp = _NP + ne
-    cvec = np.asarray(cvec, dtype=float)
-
-    def final(x):
-        x = np.asarray(x, dtype=float)
-        got = prob.handle.evaluated_at(x)
-        cost, _, H = got if got is not None else prob.evaluate(x)
-        th = np.concatenate([cvec[:_NP] * np.exp(x[:_NP]), cvec[_NP:npp] * x[_NP:npp], cvec[npp:]])
-        sims = []
-        for (us, y, scale, xsc, dt), o in zip(records, prob.kernel.offsets, strict=True):
-            step, cache = _simulator(structure.extensions, names, substeps, channels)
-            _, Y = run_steps(step, xsc * x[o:o + 4], us, np.append(th, dt), y.shape[0], cache=cache)
-            Y = np.array(Y)
-            for i, ch in enumerate(offsets):
-                j = channels.index(ch)
-                Y[j] += scale[j] * x[o + 4 + i]
-            sims.append(Y)
-        return float(cost), H, sims
-
-    final.evaluate = prob.evaluate  # (cost, J'e, J'J) at x: the score test (qcar_id.fit.score)
-    return prob.solve, final, prob.compile_status
 
 
 # --- every structure: per-sample outputs and sensitivities, then the measurement chain -------
@@ -747,42 +613,6 @@ class _ChainRecord:
         return cost, g, H, Yc
 
 
-class _ChainJoint:
-    """The records together, through their chains: what a cached solver holds (no data)."""
-
-    def __init__(self, kernels, npp, nc, ncv, signature):
-        self.kernels = kernels
-        self.npp, self.nc = npp, nc
-        self.offsets, pos = [], npp
-        for k in kernels:
-            self.offsets.append(pos)
-            pos += k.nv - npp
-        self.nv, self.npar = pos, 1 + ncv
-        self.signature = signature
-        self.t_cpu = 0.0
-
-    def theta(self, X, cvec):
-        npp = self.npp
-        lin = cvec[:_NP] * np.exp(X[:_NP])
-        th = np.concatenate([lin, cvec[_NP:npp] * X[_NP:npp], cvec[npp:]])
-        return th, np.concatenate([lin, cvec[_NP:npp]])
-
-    def evaluate(self, X, P, data, keep=False):
-        t0 = time.process_time()
-        th, dth = self.theta(X, P[1:])
-        cost, g, H = 0.0, np.zeros(self.nv), np.zeros((self.nv, self.nv))
-        kept = []
-        for k, o, d in zip(self.kernels, self.offsets, data, strict=True):
-            idx = np.r_[0:self.npp, o:o + k.nv - self.npp]
-            c, gi, Hi, Yc = k.evaluate(X[idx], d, th, dth, keep)
-            cost += c
-            g[idx] += gi
-            H[np.ix_(idx, idx)] += Hi
-            kept.append(Yc)
-        self.t_cpu += time.process_time() - t0
-        return (cost, g, H, kept) if keep else (cost, g, H)
-
-
 def _chain_data(u, us, y, scale, xsc, dt, chain, substeps, S, tau_in, tau_out, offsets, nt,
                 nsrc, nS, block=None):
     """The data of one record for :class:`_ChainRecord` (buffers allocated once)."""
@@ -806,7 +636,7 @@ def _chain_data(u, us, y, scale, xsc, dt, chain, substeps, S, tau_in, tau_out, o
 
 def record_kernel(structure, names, ne, nh, substeps, u, y, scale, xsc, dt, chain, S, offsets,
                   param_dirs: bool = True, block: int | None = None):
-    """One record's evaluator through its chain and its data (arguments as :class:`ChainProblem`),
+    """One record's evaluator through its chain and its data (arguments as :class:`ExtProblem`),
     and how the code was obtained (``"compiled"``, ``"cached"`` or ``"interpreted"``).
 
     Without ``param_dirs`` the local variables are the initial state and the offsets only
@@ -836,9 +666,85 @@ def record_kernel(structure, names, ne, nh, substeps, u, y, scale, xsc, dt, chai
     return _ChainRecord((big, tail), npp, len(offsets), len(sources), len(tau_cols)), d, how
 
 
-class ChainProblem:
-    """The extended fit's NLP for any structure: compiled per-sample outputs and sensitivities,
-    the measurement chain, offsets, cost, ``J'e`` and ``J'J`` in numpy.
+def sums_kernel_serves(structure: ModelStructure, chains) -> bool:
+    """The compiled sums kernel serves the records: no delay, no actuator lag, and every
+    record's measurement chain the identity."""
+    return (not structure.delays and not structure.has("actuator=lag")
+            and all(ch.is_identity for ch in chains))
+
+
+def _sums_record(us, y, scale, offsets, channels, npp):
+    """One record's data for :class:`_RecordKernel`: the samples in chunks, padded."""
+    N, ny = y.shape
+    K = us.shape[0]
+    no = len(offsets)
+    nchunks = (N // _CHUNK, -(-(N % _CHUNK) // _TAIL))
+    rows = np.zeros((nchunks[0] * _CHUNK + nchunks[1] * _TAIL, K + 2 * ny))
+    rows[:N, :K] = us.T
+    rows[N:, :K] = us[:, -1]  # padding: the last input held, weight 0
+    rows[:N, K:K + ny] = y
+    rows[:N, K + ny:] = 1.0 / np.asarray(scale, dtype=float)[None, :]
+    Osel = np.zeros((ny, npp + 4 + no))
+    for i, ch in enumerate(offsets):
+        j = channels.index(ch)
+        Osel[j, npp + 4 + i] = scale[j]
+    return Osel, rows.ravel(), nchunks
+
+
+class _Joint:
+    """The records together: ``x = [p (np), per record v0 (4) and offsets]``, NLP parameter
+    ``[n_obs, c]`` (``c = [p_ref (7), ext refs (ne), held (nh)]``; ``dt`` comes with each
+    record's data); what a cached solver (:func:`qcar_id.fit.solver.get_solver`) holds (no
+    data).  ``chain``: the kernels are :class:`_ChainRecord` (they take ``theta``), else
+    :class:`_RecordKernel` (they take ``c``)."""
+
+    def __init__(self, kernels, npp, nc, signature, chain: bool):
+        self.kernels, self.npp, self.chain = kernels, npp, chain
+        self.offsets, pos = [], npp
+        for k in kernels:
+            self.offsets.append(pos)
+            pos += k.nv - npp
+        self.nv, self.npar = pos, 1 + nc
+        self.signature = signature
+        #: CPU seconds spent in :meth:`evaluate` (all threads of the process)
+        self.t_cpu = 0.0
+
+    def theta(self, X, cvec):
+        """``theta`` in the order of the names and its derivative in the scaled parameters."""
+        npp = self.npp
+        lin = cvec[:_NP] * np.exp(X[:_NP])
+        th = np.concatenate([lin, cvec[_NP:npp] * X[_NP:npp], cvec[npp:]])
+        return th, np.concatenate([lin, cvec[_NP:npp]])
+
+    def evaluate(self, X, P, data, keep=False):
+        t0 = time.process_time()
+        cvec = P[1:]
+        if self.chain:
+            th, dth = self.theta(X, cvec)
+        cost, g, H = 0.0, np.zeros(self.nv), np.zeros((self.nv, self.nv))
+        kept = []
+        for k, o, d in zip(self.kernels, self.offsets, data, strict=True):
+            idx = np.r_[0:self.npp, o:o + k.nv - self.npp]
+            if self.chain:
+                c, gi, Hi, Yc = k.evaluate(X[idx], d, th, dth, keep)
+            else:
+                (c, gi, Hi), Yc = k.evaluate(X[idx], d, cvec), None
+            cost += c
+            g[idx] += gi
+            H[np.ix_(idx, idx)] += Hi
+            kept.append(Yc)
+        self.t_cpu += time.process_time() - t0
+        return (cost, g, H, kept) if keep else (cost, g, H)
+
+
+class ExtProblem:
+    """The extended fit's NLP for any structure, on compiled code.
+
+    Two evaluators, the same numbers (tested to 1e-12): where :func:`sums_kernel_serves`,
+    the compiled sums kernel (state, sensitivities and the cost, ``J'e`` and ``J'J`` in one
+    pass, :func:`block_function`); otherwise compiled per-sample outputs and sensitivities
+    (:func:`output_block_function`), the measurement chain, the offsets and the sums in numpy
+    (:class:`_ChainRecord`).
 
     Parameters
     ----------
@@ -852,64 +758,123 @@ class ChainProblem:
     substeps : int
         RK4 steps per sample.
     records : list of (u, y, scale, xsc, dt, chain, S)
-        Per record: inputs ``(N, 4)``, measured channels ``(N, ny)``, residual scales,
-        initial-state scales, sample interval (s), the :class:`~qcar_id.chain.MeasurementChain`
-        and the delay bracket ``S`` (samples) of the input delays (the chain's
-        ``delay_samples`` is that of its output delays).
+        Per record: inputs ``w, w_dot, F_d, F_c`` ``(N, 4)`` (SI), measured channels
+        ``(N, ny)``, residual scales (channel RMS), initial-state scales, sample interval
+        (s), the :class:`~qcar_id.chain.MeasurementChain` of the fitted channels and the
+        delay bracket ``S`` (samples) of the input delays (the chain's ``delay_samples`` is
+        that of its output delays).
     offsets : tuple of str
         Channels with an estimated offset.
     cvec : ndarray
         ``[p_ref (7), ext refs (ne), held values (nh)]`` (SI).
+    sums : bool, optional
+        The sums kernel (default: where it serves); False: the chain path always.
     block : int, optional
         Sensitivity columns put through the chain at once (default from
         :data:`qcar_id.chain.BLOCK_ELEMENTS`); the same numbers for any.
     """
 
     def __init__(self, structure, names, ne, nh, substeps, records, offsets, cvec, *, tol,
-                 max_iter, verbose, block: int | None = None):
+                 max_iter, verbose, sums: bool | None = None, block: int | None = None):
         from .solver import get_solver
 
+        serves = sums_kernel_serves(structure, [r[5] for r in records])
+        if sums and not serves:
+            raise ValueError("the sums kernel serves identity chains without delays or lag only")
+        self.sums = serves if sums is None else bool(sums)
+        self.structure, self.names, self.substeps = structure, tuple(names), substeps
+        self.offsets = tuple(offsets)
+        self.channels = records[0][5].names
         npp = _NP + ne
         no = len(offsets)
         kernels, self.data, self.n_obs = [], [], 0
-        how = "cached"
-        for u, y, scale, xsc, dt, chain, S in records:
-            k, d, how_r = record_kernel(structure, names, ne, nh, substeps, u, y, scale, xsc, dt,
-                                        chain, S, offsets, block=block)
-            how = how_r if how_r != "cached" else how
-            kernels.append(k)
-            self.data.append(d)
-            self.n_obs += y.size
+        if self.sums:
+            big, tail, how = _chunk_functions(structure.extensions, names, ne, nh, substeps,
+                                              self.channels, no)
+            nc = _NP + ne + nh + 1
+            self._stages = []
+            for u, y, scale, xsc, dt, _, _ in records:
+                us = stage_inputs(u, dt, substeps)
+                self._stages.append(us)
+                Osel, rows, nchunks = _sums_record(us, y, scale, offsets, self.channels, npp)
+                self.data.append((np.asarray(xsc, dtype=float), Osel, rows, nchunks, float(dt)))
+                kernels.append(_RecordKernel((big, tail), npp, no, y.shape[1], nc))
+                self.n_obs += y.size
+            signature = ("ext", id(big), npp, no, len(self.channels), nc,
+                         tuple(d[3] for d in self.data))
+        else:
+            how = "cached"
+            for u, y, scale, xsc, dt, chain, S in records:
+                k, d, how_r = record_kernel(structure, names, ne, nh, substeps, u, y, scale, xsc,
+                                            dt, chain, S, offsets, block=block)
+                how = how_r if how_r != "cached" else how
+                kernels.append(k)
+                self.data.append(d)
+                self.n_obs += y.size
+            signature = ("extchain", tuple(id(k.folds[0]) for k in kernels), npp, no,
+                         tuple(d["N"] for d in self.data))
+        self.records = records
         self.compile_status = how
-        self.kernel = _ChainJoint(kernels, npp, _NP + ne + nh, _NP + ne + nh,
-                                  ("extchain", tuple(id(k.folds[0]) for k in kernels), npp, no,
-                                   tuple(d["N"] for d in self.data)))
+        self.kernel = _Joint(kernels, npp, _NP + ne + nh, signature, chain=not self.sums)
         self.nv = self.kernel.nv
         self.P = np.concatenate([[float(self.n_obs)], np.asarray(cvec, dtype=float)])
         self.handle = get_solver(self.kernel, tol=tol, max_iter=max_iter, verbose=verbose)
 
     def solve(self, x0, lb, ub):
         """One IPOPT solve: ``x``, objective, stats, evaluations, their seconds and CPU seconds."""
-        kernel = self.handle.memo.kernel
+        kernel = self.handle.memo.kernel  # the cached solver's (same structure as self.kernel)
         cpu = kernel.t_cpu
         x, f, st, _ = self.handle.solve(x0, lb, ub, self.P, self.data)
         return x, f, st, self.handle.n_evals, self.handle.t_eval, kernel.t_cpu - cpu
 
     def evaluate(self, x, keep=False):
         """``(sum e^2, J'e, J'J)`` at ``x`` (unnormalised, scaled variables); with ``keep``
-        also per record the channels ``(N, ny)`` through the chain, offsets added."""
-        return self.kernel.evaluate(np.asarray(x, dtype=float), self.P, self.data, keep)
+        also per record the channels ``(N, ny)`` (through the chain, offsets added)."""
+        x = np.asarray(x, dtype=float)
+        if not self.sums:
+            return self.kernel.evaluate(x, self.P, self.data, keep)
+        got = self.handle.evaluated_at(x) if keep else None  # IPOPT's last point: no second pass
+        cost, g, H = got if got is not None else self.kernel.evaluate(x, self.P, self.data)
+        return (cost, g, H, self._simulate(x)) if keep else (cost, g, H)
+
+    def _simulate(self, x):
+        """The sums kernel's records simulated at ``x``: per record ``(N, ny)``, offsets added."""
+        from ..extended import run_steps
+
+        npp = self.kernel.npp
+        cvec = self.P[1:]
+        th = np.concatenate([cvec[:_NP] * np.exp(x[:_NP]), cvec[_NP:npp] * x[_NP:npp], cvec[npp:]])
+        step, cache = _simulator(self.structure.extensions, self.names, self.substeps, self.channels)
+        sims = []
+        for (_, y, scale, xsc, dt, _, _), us, o in zip(self.records, self._stages,
+                                                        self.kernel.offsets, strict=True):
+            _, Y = run_steps(step, xsc * x[o:o + 4], us, np.append(th, dt), y.shape[0], cache=cache)
+            Y = np.array(Y)
+            for i, ch in enumerate(self.offsets):
+                j = self.channels.index(ch)
+                Y[j] += scale[j] * x[o + 4 + i]
+            sims.append(Y.T)
+        return sims
 
 
-def chain_problem(structure, names, ne, nh, substeps, records, offsets, cvec, options):
-    """The fit's ``solve(x0, lb, ub)``, ``final(x)`` and how the code was obtained, for any
-    structure (arguments as :class:`ChainProblem`; ``final`` as :func:`kernel_problem`'s)."""
-    prob = ChainProblem(structure, names, ne, nh, substeps, records, offsets, cvec,
-                        tol=options.tol, max_iter=options.max_iter, verbose=options.verbose)
+def ext_problem(structure, names, ne, nh, substeps, records, offsets, cvec, options, *,
+                sums: bool | None = None):
+    """The fit's ``solve(x0, lb, ub)``, ``final(x)`` and how the code was obtained
+    (``"compiled"``, ``"cached"`` or ``"interpreted"``), for any structure (arguments as
+    :class:`ExtProblem`).
+
+    ``solve`` returns ``x``, the objective, IPOPT's stats, the evaluations, their seconds
+    and CPU seconds; ``final`` the residual sum of squares, ``J'J`` and per record the
+    channels ``(ny, N)`` (offsets added), all at ``x``; ``final.evaluate(x)`` the cost,
+    ``J'e`` and ``J'J`` (the score test, :mod:`qcar_id.fit.score`).
+    """
+    prob = ExtProblem(structure, names, ne, nh, substeps, records, offsets, cvec,
+                      tol=options.tol, max_iter=options.max_iter, verbose=options.verbose,
+                      sums=sums)
 
     def final(x):
         cost, _, H, kept = prob.evaluate(x, keep=True)
         return float(cost), H, [Yc.T.copy() for Yc in kept]
 
-    final.evaluate = prob.evaluate  # (cost, J'e, J'J) at x: the score test (qcar_id.fit.score)
+    final.evaluate = prob.evaluate
     return prob.solve, final, prob.compile_status

@@ -370,23 +370,17 @@ def _check_model_input(recs, exts, options, ext_free):
 
 def _problem(s0, th_names, fitted, held, scales, pref, prepared, recs, chains, brackets, options,
              offs, substeps):
-    """The fit's ``solve(x0, lb, ub)``, ``final(x)`` and evaluator: the compiled sums kernel when
-    every chain is the identity and no input is delayed, else the compiled per-sample outputs
-    through the chains."""
+    """The fit's ``solve(x0, lb, ub)``, ``final(x)`` and evaluator
+    (:func:`qcar_id.fit.extkernel.ext_problem`: the compiled sums kernel when every chain is
+    the identity and no input is delayed, else the compiled per-sample outputs through the
+    chains)."""
     cvec = np.concatenate([pref, [scales[n][0] for n in fitted], [s0.values[n] for n in held]])
-    from .extkernel import chain_problem, kernel_problem, stage_inputs, state_scale
+    from .extkernel import ext_problem, state_scale
 
-    if _USE_KERNEL and not s0.delays and not s0.has("actuator=lag") and all(ch.is_identity for ch in chains):
-        kin = []
-        for r, (u, y, scale) in enumerate(prepared):
-            dt = 1.0 / recs[r].sample_rate_hz
-            kin.append((stage_inputs(u, dt, substeps), y, scale, state_scale(u), dt))
-        return kernel_problem(s0, th_names, len(fitted), len(held), substeps,
-                              tuple(options.channels), kin, tuple(offs), cvec, options)
     kin = [(u, y, scale, state_scale(u), 1.0 / rec.sample_rate_hz, chain, S)
            for (u, y, scale), rec, chain, S in zip(prepared, recs, chains, brackets, strict=True)]
-    return chain_problem(s0, th_names, len(fitted), len(held), substeps, kin, tuple(offs), cvec,
-                         options)
+    return ext_problem(s0, th_names, len(fitted), len(held), substeps, kin, tuple(offs), cvec,
+                       options, sums=None if _USE_KERNEL else False)
 
 
 def delay_bracket(structure: ModelStructure, tau_hi: dict, dt: float) -> int:
