@@ -26,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from qcar_id.fit.inputs import prepare_inputs, record_chain  # noqa: E402
 from qcar_id.fit.options import FitOptions  # noqa: E402
-from qcar_id.fit.tdchain import ChainedTimeRecord, model_sensitivities  # noqa: E402
+from qcar_id.fit.tdchain import model_sensitivities  # noqa: E402
 from qcar_id.fit.timedomain import TimeDomainRecord  # noqa: E402
 from qcar_id.importers.filters import LOWPASS_METHOD, LOWPASS_ORDER, derivative, lowpass  # noqa: E402
 from qcar_id.params import QuarterCarParams  # noqa: E402
@@ -65,8 +65,8 @@ def main():
     u, y, scale, ac, _ = prepare_inputs(enc, opts)
     mask = np.ones(enc.n, bool)
     chain = record_chain(enc, opts.channels)
-    chained = ChainedTimeRecord(u.copy(), y.copy(), scale, mask, a.fs, "hermite", opts.channels, ac, (),
-                                chain)
+    chained = TimeDomainRecord(u.copy(), y.copy(), scale, mask, a.fs, "hermite", opts.channels, ac, (),
+                               chain)
     plain = TimeDomainRecord(u.copy(), y.copy(), scale, mask, a.fs, "hermite", opts.channels, ac, ())
     pref = p.as_array()
     V = np.zeros(chained.nv)

@@ -12,7 +12,6 @@ import pytest
 from qcar_id.chain import MeasurementChain
 from qcar_id.fit import FitOptions, fit_records, tdchain
 from qcar_id.fit.inputs import prepare_inputs, record_chain
-from qcar_id.fit.tdchain import ChainedTimeRecord
 from qcar_id.fit.timedomain import TimeDomainRecord
 from qcar_id.importers.filters import LOWPASS_METHOD, LOWPASS_ORDER, derivative, lowpass
 from qcar_id.params import QuarterCarParams
@@ -56,8 +55,9 @@ def test_identity_chain_equals_the_plain_kernel(channels):
     u, y, scale, ac, offs = _parts(rec, channels, None)
     mask = np.ones(rec.n, bool)
     plain = TimeDomainRecord(u.copy(), y.copy(), scale, mask, 500.0, "hermite", channels, ac, offs)
-    chained = ChainedTimeRecord(u.copy(), y.copy(), scale, mask, 500.0, "hermite", channels, ac, offs,
-                                MeasurementChain.identity(channels, 500.0))
+    chained = TimeDomainRecord(u.copy(), y.copy(), scale, mask, 500.0, "hermite", channels, ac, offs,
+                               MeasurementChain.identity(channels, 500.0), through_chain=True)
+    assert chained.chained and not plain.chained
     rng = np.random.default_rng(0)
     V = np.concatenate([0.05 * rng.standard_normal(7), 0.3 * rng.standard_normal(plain.nv - 7)])
     c0, g0, H0 = plain.evaluate(V, P.as_array())
@@ -71,8 +71,8 @@ def test_identity_chain_equals_the_plain_kernel(channels):
 
 def _chained(rec, channels=("a_s", "a_u")):
     u, y, scale, ac, offs = _parts(rec, channels, None)
-    return ChainedTimeRecord(u, y, scale, np.ones(rec.n, bool), rec.sample_rate_hz, "hermite",
-                             channels, ac, offs, record_chain(rec, channels))
+    return TimeDomainRecord(u, y, scale, np.ones(rec.n, bool), rec.sample_rate_hz, "hermite",
+                            channels, ac, offs, record_chain(rec, channels))
 
 
 def test_gradient_and_gauss_newton_are_those_of_the_chained_residuals():

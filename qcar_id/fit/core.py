@@ -342,14 +342,9 @@ def fit_records(records: list[Record] | Record, options: FitOptions = FitOptions
             from .timedomain import TimeDomainRecord
 
             offs = tuple(c for c in options.channels if c in MOTION) if options.detrend else ()
-            if chain.is_identity:
-                parts.append(TimeDomainRecord(u, y, scale, np.ones(rec.n, bool), rec.sample_rate_hz,
-                                              options.hold, options.channels, ac, offs))
-            else:  # channels filtered or derived on import: the model output goes through the same
-                from .tdchain import ChainedTimeRecord
-
-                parts.append(ChainedTimeRecord(u, y, scale, np.ones(rec.n, bool), rec.sample_rate_hz,
-                                               options.hold, options.channels, ac, offs, chain))
+            # channels filtered or derived on import: the model output goes through the same
+            parts.append(TimeDomainRecord(u, y, scale, np.ones(rec.n, bool), rec.sample_rate_hz,
+                                          options.hold, options.channels, ac, offs, chain))
             if options.band is not None and not any("--band" in n for n in notes):
                 notes.append("time domain: --band has no effect (it selects the DFT bins of the "
                              "frequency-domain fit)")

@@ -19,20 +19,21 @@ sensitivities ``S+ = Ad S + dAd/dz xi + dB0/dz u_k + dB1/dz u_k+1`` and
 :mod:`qcar_id.fit._nummats`).  Without a compiler the same recursion runs in numpy
 (one sample at a time over the small matrices: slower, same numbers to rounding).
 
-Records whose chain is the identity keep the fit of :mod:`qcar_id.fit.timedomain`.
+One record type serves both: :class:`~qcar_id.fit.timedomain.TimeDomainRecord` with the
+record's ``chain``; where the chain is the identity it keeps its own compiled pass, else
+its construction calls :func:`chained_kernel`.
 """
 
 from __future__ import annotations
 
 import ctypes
-from dataclasses import dataclass
 
 import numpy as np
 
 from ._compile import c_source, compiled_c
 from ._nummats import discrete_matrices
 
-__all__ = ["ChainedTimeRecord", "chained_free_fit", "model_sensitivities"]
+__all__ = ["chained_free_fit", "chained_kernel", "model_sensitivities"]
 
 _NP = 7
 
@@ -126,7 +127,7 @@ def model_sensitivities(mats, z, pref, u, xi0, S0):
 class _ChainKernel:
     """Data-free evaluator of a chained record: the chain, the model, the sizes.
 
-    ``seg`` (:attr:`ChainedTimeRecord.packed`): initial-state scales (n), the offset
+    ``seg`` (``packed`` of :func:`chained_kernel`): initial-state scales (n), the offset
     selector (ny x nv, column-major), the inputs (N x 4), the measured channels and their
     residual weights (N x ny each), all row-major.
     """
@@ -179,87 +180,52 @@ class _ChainKernel:
         return float(ev @ ev), Jm.T @ ev, Jm.T @ Jm
 
 
-@dataclass
-class ChainedTimeRecord:
-    """A record prepared for the linear time-domain fit through its measurement chain.
+def chained_kernel(rec, ac):
+    """The chained path of a :class:`~qcar_id.fit.timedomain.TimeDomainRecord` whose chain is
+    not the identity (called by its construction, which has set ``n``, ``nv``, ``ny``,
+    ``xi_scale`` and the offset selector ``_O``).
 
-    The same interface as :class:`~qcar_id.fit.timedomain.TimeDomainRecord` (``evaluate``,
-    ``simulate``, ``channel_rss``, ``channel_jtj``, ``packed``, ``kernel``), with ``chain``
-    the record's :class:`~qcar_id.chain.MeasurementChain` of ``channels``.
+    Parameters
+    ----------
+    rec : TimeDomainRecord
+    ac : dict
+        The AC-coupled channels among the chain's sources (``{"F_t": (b, a, fc)}``).
+
+    Returns
+    -------
+    packed : ndarray
+        Initial-state scales, offset selector (column-major), inputs, channels and residual
+        weights (row-major): what :class:`_ChainKernel` reads.
+    u, y : ndarray
+        Views of ``packed`` (the record keeps no second copy).
+    mats : DiscreteMatrices
+        The model of the chain's sources.
+    kernel : _ChainKernel
+    compile_status : str
+        ``"compiled"`` or ``"interpreted"`` (no compiler: the same recursion in numpy).
     """
-
-    u: np.ndarray
-    y: np.ndarray
-    scale: np.ndarray
-    mask: np.ndarray
-    fs: float
-    hold: str
-    channels: tuple[str, ...]
-    ac: dict
-    offset_channels: tuple[str, ...]
-    chain: object
-
-    def __post_init__(self):
-        ny = len(self.channels)
-        srcs = self.chain.sources
-        ac_src = {k: v for k, v in self.ac.items() if k in srcs}
-        self.n = 4 + len(ac_src)
-        self.nv = _NP + self.n + len(self.offset_channels)
-        self.ny = ny
-        rms_u = np.sqrt(np.mean(self.u**2, axis=0))
-        xs = [rms_u[0], rms_u[1], rms_u[0], rms_u[1]]
-        for ch in ac_src:
-            j = self.channels.index(ch) if ch in self.channels else None
-            xs.append(self.scale[j] if j is not None else 1.0)
-        self.xi_scale = np.array([x if x > 0 else 1.0 for x in xs])
-        self.n_obs = int(self.mask.sum()) * ny
-        N = self.u.shape[0]
-        Osel = np.zeros((ny, self.nv))
-        for i, ch in enumerate(self.offset_channels):
-            c = self.channels.index(ch)
-            Osel[c, _NP + self.n + i] = self.scale[c]
-        self._O = Osel
-        head = self.n + ny * self.nv
-        packed = np.empty(head + N * (4 + 2 * ny))
-        packed[:self.n] = self.xi_scale
-        packed[self.n:head] = Osel.ravel(order="F")
-        p = head
-        packed[p:p + 4 * N] = np.asarray(self.u, dtype=float).ravel()
-        self.u = packed[p:p + 4 * N].reshape(N, 4)
-        p += 4 * N
-        packed[p:p + ny * N] = np.asarray(self.y, dtype=float).ravel()
-        self.y = packed[p:p + ny * N].reshape(N, ny)
-        p += ny * N
-        packed[p:] = (self.mask[:, None] / self.scale[None, :]).ravel()
-        self.packed = packed
-        self._mats = discrete_matrices(1.0 / self.fs, self.hold, srcs, ac_src)
-        self.compile_status = ("compiled" if _lib(self.n, len(srcs), _NP + self.n) is not None
-                               else "interpreted")
-        ch = self.chain
-        self.kernel = _ChainKernel(ch, self._mats, self.n, ny, self.nv, N,
-                                   ("time-chain", self.n, ny, self.nv, N, ch.fs, ch.channels,
-                                    ch.delay_samples, id(self._mats)))
-
-    def evaluate(self, V, pref):
-        """Cost, gradient ``J'e`` and ``J'J`` at the local variables ``V`` (dimensionless)."""
-        return self.kernel.evaluate(V, self.packed, pref)
-
-    def simulate(self, V, pref) -> np.ndarray:
-        """The record's channels from the model at ``V``: chain applied, offsets added."""
-        return self.kernel.outputs(V, self.packed, pref, sens=False)[0]
-
-    def channel_rss(self, V, pref, y_model=None):
-        """Sum of squared weighted residuals per channel, and the count of each."""
-        ym = self.simulate(V, pref) if y_model is None else y_model
-        rss = np.empty(self.ny)
-        for j in range(self.ny):
-            e = (self.y[:, j] - ym[:, j]) * (self.mask / self.scale[j])
-            rss[j] = e @ e
-        return rss, np.full(self.ny, int(self.mask.sum()))
-
-    def channel_jtj(self, V, pref, factor) -> np.ndarray:
-        """``J' D J`` with channel ``c``'s residuals multiplied by ``factor[c]``."""
-        return self.kernel.evaluate(V, self.packed, pref, factor)[2]
+    chain = rec.chain
+    n, ny, nv = rec.n, rec.ny, rec.nv
+    srcs = chain.sources
+    N = rec.u.shape[0]
+    head = n + ny * nv
+    packed = np.empty(head + N * (4 + 2 * ny))
+    packed[:n] = rec.xi_scale
+    packed[n:head] = rec._O.ravel(order="F")
+    p = head
+    packed[p:p + 4 * N] = np.asarray(rec.u, dtype=float).ravel()
+    u = packed[p:p + 4 * N].reshape(N, 4)
+    p += 4 * N
+    packed[p:p + ny * N] = np.asarray(rec.y, dtype=float).ravel()
+    y = packed[p:p + ny * N].reshape(N, ny)
+    p += ny * N
+    packed[p:] = (rec.mask[:, None] / rec.scale[None, :]).ravel()
+    mats = discrete_matrices(1.0 / rec.fs, rec.hold, srcs, ac)
+    status = "compiled" if _lib(n, len(srcs), _NP + n) is not None else "interpreted"
+    kernel = _ChainKernel(chain, mats, n, ny, nv, N,
+                          ("time-chain", n, ny, nv, N, chain.fs, chain.channels,
+                           chain.delay_samples, id(mats)))
+    return packed, u, y, mats, kernel, status
 
 
 def chained_free_fit(Ad, B0, B1, C, D, u, y, weight, chain, offset, nfree=None):

@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import weakref
 from dataclasses import dataclass
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -370,6 +371,15 @@ class TimeDomainRecord:
         ``{"F_t": (b, a, fc)}`` for an AC-coupled channel (``fc`` in Hz).
     offset_channels : tuple of str
         Motion channels with an estimated constant offset (m/s^2, m).
+    chain : MeasurementChain, optional
+        The operations the channels went through on import (:mod:`qcar_id.chain`); None
+        or the identity: the model outputs are the channels.  Otherwise the residual is
+        ``chain(y_model) + offset - y_meas`` (:mod:`qcar_id.fit.tdchain`).
+    through_chain : bool, optional
+        Evaluate through the chain's per-sample path even for an identity chain (the
+        same numbers, slower); default: where the chain is not the identity.
+    chained : bool
+        Set on construction: whether the chain's per-sample path evaluates this record.
     packed : ndarray
         The record's data as the evaluator reads it (initial-state scales,
         offset selector, samples; padded to whole chunks for the CasADi fold
@@ -386,20 +396,39 @@ class TimeDomainRecord:
     channels: tuple[str, ...]
     ac: dict
     offset_channels: tuple[str, ...]
+    chain: Any = None
+    through_chain: bool | None = None
 
     def __post_init__(self):
+        ch = self.chain
+        self.chained = ch is not None and (not ch.is_identity if self.through_chain is None
+                                           else bool(self.through_chain))
+        # the AC-coupling filter states of the model outputs computed (through a chain, its
+        # sources)
+        ac = {k: v for k, v in self.ac.items() if k in ch.sources} if self.chained else self.ac
         ny = len(self.channels)
-        self.n = 4 + len(self.ac)
+        self.n = 4 + len(ac)
         self.nv = _NP + self.n + len(self.offset_channels)
         self.ny = ny
         rms_u = np.sqrt(np.mean(self.u**2, axis=0))
         # initial-state scale: positions ~ w RMS, velocities ~ w_dot RMS, filter ~ channel RMS
         xs = [rms_u[0], rms_u[1], rms_u[0], rms_u[1]]
-        for ch in self.ac:
-            xs.append(self.scale[self.channels.index(ch)])
+        for c in ac:
+            xs.append(self.scale[self.channels.index(c)] if c in self.channels else 1.0)
         self.xi_scale = np.array([x if x > 0 else 1.0 for x in xs])
         self.n_obs = int(self.mask.sum()) * ny
         N = self.u.shape[0]
+        Osel = np.zeros((ny, self.nv))
+        for i, c in enumerate(self.offset_channels):
+            j = self.channels.index(c)
+            Osel[j, _NP + self.n + i] = self.scale[j]
+        self._O = Osel
+        if self.chained:  # channels filtered or derived on import: the model output goes through the same
+            from .tdchain import chained_kernel
+
+            (self.packed, self.u, self.y, self._mats, self.kernel,
+             self.compile_status) = chained_kernel(self, ac)
+            return
         from ._tdpass import pass_function
 
         full, param = pass_function(self.n, ny, _NP + self.n), pass_function(self.n, ny, _NP)
@@ -415,11 +444,6 @@ class TimeDomainRecord:
         nchunks = -(-nb // (levels[0] * levels[1]))
         if not use_c:  # the C loop takes the samples as they are; the folds whole chunks
             nb = levels[0] * levels[1] * nchunks
-        Osel = np.zeros((ny, self.nv))
-        for i, ch in enumerate(self.offset_channels):
-            c = self.channels.index(ch)
-            Osel[c, _NP + self.n + i] = self.scale[c]
-        self._O = Osel
         # the samples are written once, straight into the record's parameter segment (no
         # stacked intermediates: each would be another copy of the record): per row u_k,
         # u_k+1, y_k and the residual weights; the padding holds the last input, weight 0
@@ -554,8 +578,10 @@ class TimeDomainRecord:
         Returns
         -------
         ndarray, shape (N, ny)
-            Outputs in the channels' units (m/s^2, N).
+            Outputs in the channels' units (m/s^2, N), through the chain.
         """
+        if self.chained:  # the chain applied, offsets added
+            return self.kernel.outputs(V, self.packed, pref, sens=False)[0]
         from ._simpass import sim_function
         from ._simpass import simulate as simulate_c
 
