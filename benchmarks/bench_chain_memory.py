@@ -46,7 +46,7 @@ def main() -> None:
     fit_extended(records(a.model, 5.0, a.fs, True)[:1], a.model, opts, evaluate_start=True)  # compile
     print(f"model {a.model}, {a.fs:g} Hz, one record")
     print(f"{'duration s':>10}{'samples':>10}{'peak MB':>10}{'held MB':>10}{'peak B/sample':>15}"
-          f"{'1 h peak GB':>13}{'eval s':>8}")
+          f"{'1 h peak GB':>13}{'build+eval s':>14}")
     for dur in (float(d) for d in a.durations.split(",")):
         rec = records(a.model, dur, a.fs, True)[:1]
         tracemalloc.start()
@@ -58,7 +58,7 @@ def main() -> None:
         del out
         n = rec[0].n
         print(f"{dur:>10g}{n:>10}{peak / 1e6:>10.1f}{held / 1e6:>10.1f}{peak / n:>15.0f}"
-              f"{peak / n * 3600 * a.fs / 1e9:>13.2f}{el:>8.2f}")
+              f"{peak / n * 3600 * a.fs / 1e9:>13.2f}{el:>14.2f}")
 
 
 if __name__ == "__main__":
