@@ -180,16 +180,18 @@ class _ChainKernel:
         return float(ev @ ev), Jm.T @ ev, Jm.T @ Jm
 
 
-def chained_kernel(rec, ac):
+def chained_kernel(rec, ac, osel):
     """The chained path of a :class:`~qcar_id.fit.timedomain.TimeDomainRecord` whose chain is
-    not the identity (called by its construction, which has set ``n``, ``nv``, ``ny``,
-    ``xi_scale`` and the offset selector ``_O``).
+    not the identity (called by its construction, which has set ``n``, ``nv``, ``ny`` and
+    ``xi_scale``).
 
     Parameters
     ----------
     rec : TimeDomainRecord
     ac : dict
         The AC-coupled channels among the chain's sources (``{"F_t": (b, a, fc)}``).
+    osel : ndarray, shape (ny, nv)
+        The offset selector: channel ``c``'s offset is ``(osel @ V)[c]`` (SI).
 
     Returns
     -------
@@ -211,7 +213,7 @@ def chained_kernel(rec, ac):
     head = n + ny * nv
     packed = np.empty(head + N * (4 + 2 * ny))
     packed[:n] = rec.xi_scale
-    packed[n:head] = rec._O.ravel(order="F")
+    packed[n:head] = osel.ravel(order="F")
     p = head
     packed[p:p + 4 * N] = np.asarray(rec.u, dtype=float).ravel()
     u = packed[p:p + 4 * N].reshape(N, 4)

@@ -427,7 +427,7 @@ class TimeDomainRecord:
             from .tdchain import chained_kernel
 
             (self.packed, self.u, self.y, self._mats, self.kernel,
-             self.compile_status) = chained_kernel(self, ac)
+             self.compile_status) = chained_kernel(self, ac, Osel)
             return
         from ._tdpass import pass_function
 
