@@ -149,35 +149,55 @@ class _ChainKernel:
         wgt = seg[p + ny * N:p + 2 * ny * N].reshape(N, ny)
         return xs, Osel, u, y, wgt
 
-    def outputs(self, V, seg, pref, sens=True):
-        """Chained outputs with offsets ``(N, ny)`` and, with ``sens``, ``J`` before weighting
-        ``(N, ny, nv)``."""
+    def outputs(self, V, seg, pref):
+        """Chained outputs with offsets ``(N, ny)``."""
         n = self.n
         xs, Osel, u, _, _ = self.unpack(seg)
         m = _NP + n
         S0 = np.zeros((n, m))
         S0[:, _NP:] = np.diag(xs)
-        Y, SY = model_sensitivities(self.mats, V[:_NP], pref, u, xs * V[_NP:_NP + n], S0)
-        Yc, Sc, _ = self.chain.apply(Y, SY if sens else None)
+        Y, _ = model_sensitivities(self.mats, V[:_NP], pref, u, xs * V[_NP:_NP + n], S0)
+        Yc = self.chain.apply(Y)[0]
         Yc += (Osel @ V)[None, :]
-        if not sens:
-            return Yc, None
-        J = np.empty((Yc.shape[0], self.ny, self.nv))
-        J[:, :, :m] = Sc
-        J[:, :, m:] = Osel[None, :, m:]
-        return Yc, J
+        return Yc
 
     def evaluate(self, V, seg, pref, factor=None):
         """Cost ``sum e^2``, ``J'e`` and ``J'J`` at ``V`` (``factor`` per channel scales the
-        residual weights)."""
-        _, _, _, y, wgt = self.unpack(seg)
-        Ym, J = self.outputs(V, seg, pref)
-        w = wgt if factor is None else wgt * np.asarray(factor, dtype=float)[None, :]
-        e = (Ym - y) * w
-        J *= w[:, :, None]
-        Jm = J.reshape(-1, self.nv)
-        ev = e.ravel()
-        return float(ev @ ev), Jm.T @ ev, Jm.T @ Jm
+        residual weights).
+
+        Channel by channel, the sensitivities through the chain in blocks of columns
+        (:func:`qcar_id.chain.column_blocks`) into one ``(N, nv)`` buffer: besides the
+        model's sensitivities, one channel's weighted Jacobian is held, not all of them.
+        """
+        from ..chain import column_blocks
+
+        n, nv = self.n, self.nv
+        xs, Osel, u, y, wgt = self.unpack(seg)
+        m = _NP + n
+        S0 = np.zeros((n, m))
+        S0[:, _NP:] = np.diag(xs)
+        Y, SY = model_sensitivities(self.mats, V[:_NP], pref, u, xs * V[_NP:_NP + n], S0)
+        N = Y.shape[0]
+        chain = self.chain
+        srcs = chain.sources
+        off = Osel @ V
+        fac = np.ones(self.ny) if factor is None else np.asarray(factor, dtype=float)
+        blocks = column_blocks(N, m)
+        cost, g, H = 0.0, np.zeros(nv), np.zeros((nv, nv))
+        J = np.empty((N, nv))
+        for j, ch in enumerate(chain.channels):
+            i = srcs.index(ch.source)
+            yj = chain.apply_channel(j, Y[:, i:i + 1])[0][:, 0] + off[j]
+            for cols in blocks:
+                J[:, cols] = chain.apply_channel(j, SY[:, i, cols])[0]
+            J[:, m:] = Osel[j, m:][None, :]  # the offsets: constant columns after the chain
+            w = wgt[:, j] * fac[j]
+            e = (yj - y[:, j]) * w
+            J *= w[:, None]
+            cost += float(e @ e)
+            g += J.T @ e
+            H += J.T @ J
+        return cost, g, H
 
 
 def chained_kernel(rec, ac, osel):

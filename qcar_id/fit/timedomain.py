@@ -581,7 +581,7 @@ class TimeDomainRecord:
             Outputs in the channels' units (m/s^2, N), through the chain.
         """
         if self.chained:  # the chain applied, offsets added
-            return self.kernel.outputs(V, self.packed, pref, sens=False)[0]
+            return self.kernel.outputs(V, self.packed, pref)
         from ._simpass import sim_function
         from ._simpass import simulate as simulate_c
 
