@@ -221,9 +221,10 @@ def test_importing_the_estimators_loads_no_scoring_or_cli(module):
 
 
 def private_imports() -> list[tuple[str, int, str, str]]:
-    """``(module, line, from_module, name)`` for every ``from X import _name`` of a private
-    name (one underscore, not a dunder) that another ``qcar_id`` module defines.  A private
-    *module* (``qcar_id._io``, ``qcar_id.fit._compile``) is the package's own and not counted."""
+    """``(module, line, from_module, name)`` for every use of a private name (one
+    underscore, not a dunder) that another ``qcar_id`` module defines: see :func:`scan_private`.
+    A private *module* (``qcar_id._io``, ``qcar_id.fit._compile``) is the package's own and not
+    counted: its public names are what it offers the rest of the package."""
     mods = modules()
     known = set(mods)
     out = []
@@ -232,70 +233,92 @@ def private_imports() -> list[tuple[str, int, str, str]]:
     return out
 
 
+def _private(name: str) -> bool:
+    return name.startswith("_") and not name.startswith("__")
+
+
 def scan_private(mod: str, is_package: bool, text: str, known: set) -> list[tuple[str, int, str, str]]:
-    """The private-name imports of one module's source ``text`` (see :func:`private_imports`)."""
+    """The private-name uses in one module's source ``text``, two kinds:
+
+    * ``from X import _name`` where ``X`` is another ``qcar_id`` module (relative or
+      absolute, at module level or inside a function);
+    * ``M._name`` (also ``M.sub._name``) where ``M`` is bound in this source to another
+      ``qcar_id`` module, by ``import qcar_id.x as M``, ``from qcar_id import x`` or
+      ``from . import x``.
+
+    ``_name`` that is itself a module (``from ..fit import _compile``) is a private module,
+    not a private name, and is not reported."""
     base = mod.split(".") if is_package else mod.split(".")[:-1]
+    tree = ast.parse(text)
     out = []
-    for node in ast.walk(ast.parse(text)):
+    bound: dict[str, str] = {}  # local name -> the qcar_id module it stands for
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for a in node.names:
+                if a.name == "qcar_id" or a.name.startswith("qcar_id."):
+                    if a.asname:
+                        bound[a.asname] = a.name
+                    else:  # "import qcar_id.x" binds qcar_id
+                        bound["qcar_id"] = "qcar_id"
+            continue
         if not isinstance(node, ast.ImportFrom):
             continue
         if node.level:
             stem = ".".join(base[: len(base) - node.level + 1] + ([node.module] if node.module else []))
         else:
             stem = node.module or ""
-        if not (stem == "qcar_id" or stem.startswith("qcar_id.")) or stem == mod:
+        if not (stem == "qcar_id" or stem.startswith("qcar_id.")):
+            continue
+        for a in node.names:
+            if f"{stem}.{a.name}" in known:
+                bound[a.asname or a.name] = f"{stem}.{a.name}"
+        if stem == mod:
             continue
         out += [(mod, node.lineno, stem, a.name) for a in node.names
-                if a.name.startswith("_") and not a.name.startswith("__")
-                and f"{stem}.{a.name}" not in known]
-    return out
-
-
-#: The modules of the front door (issue 25) and those it changed: none imports another
-#: module's private names (the fit package as a whole is held to it below).
-FRONT_DOOR = ("qcar_id", "qcar_id.api", "qcar_id._result", "qcar_id.fit", "qcar_id.fit.front",
-              "qcar_id.fit.result", "qcar_id.fit.options", "qcar_id.fit.plot",
-              "qcar_id.fit.validate", "qcar_id.fit.compare", "qcar_id.evaluation.run",
-              "qcar_id.commands.fit", "qcar_id.frf.result", "qcar_id.frf.plot",
-              "qcar_id.frf.response", "qcar_id.montecarlo", "qcar_id.records")
+                if _private(a.name) and f"{stem}.{a.name}" not in known]
+    for node in ast.walk(tree):
+        if not (isinstance(node, ast.Attribute) and _private(node.attr)):
+            continue
+        chain, v = [], node.value
+        while isinstance(v, ast.Attribute):
+            chain.append(v.attr)
+            v = v.value
+        if not (isinstance(v, ast.Name) and v.id in bound):
+            continue
+        target = ".".join([bound[v.id], *reversed(chain)])
+        if target in known and target != mod and f"{target}.{node.attr}" not in known:
+            out.append((mod, node.lineno, target, node.attr))
+    return sorted(set(out))
 
 
 def test_private_imports_are_found():
     known = set(modules())
     src = ("from .common import _LABEL, ESTIMATES\n"
            "def f():\n    from ..records import _open\n"
-           "from .._io import dumps\nfrom ..fit import _compile\nfrom numpy import _x\n")
+           "from .._io import dumps\nfrom ..fit import _compile\nfrom numpy import _x\n"
+           "from .. import model\nimport qcar_id.fit.solver as solver\nimport numpy as np\n"
+           "model._P(1); model.linear._hermite_discretize; solver._sigint_noted; np._x; model.lti\n"
+           "self._x; _compile.compiled_c\n")
     found = {(s, n) for _, _, s, n in scan_private("qcar_id.studies.text", False, src, known)}
-    # relative imports, also inside a function; a private module is not a private name;
-    # another package's private names are its own business
-    assert found == {("qcar_id.studies.common", "_LABEL"), ("qcar_id.records", "_open")}
+    # relative imports, also inside a function; attributes of an imported module, also
+    # through a subpackage; a private module is not a private name; another package's private
+    # names are its own business
+    assert found == {("qcar_id.studies.common", "_LABEL"), ("qcar_id.records", "_open"),
+                     ("qcar_id.model", "_P"), ("qcar_id.model.linear", "_hermite_discretize"),
+                     ("qcar_id.fit.solver", "_sigint_noted")}
 
 
-#: Packages that share no private names between their modules (issue 25): what one module
-#: uses of another is public there.  qcar_id.fit (its own layout) and qcar_id.commands
-#: (the CLI options shared between commands) are not in it yet.
-NO_PRIVATE_IMPORTS = ("qcar_id.estimator", "qcar_id.evaluation", "qcar_id.frf", "qcar_id.importers",
-                      "qcar_id.stream", "qcar_id.records", "qcar_id.studies", "qcar_id.live",
-                      "qcar_id.export")
+#: Private names one module may take from another (``module: {(from_module, name)}``), each
+#: with its reason.  Empty: what one module uses of another is public there.
+PRIVATE_ALLOWED: dict[str, set[tuple[str, str]]] = {}
 
 
-def test_listed_packages_import_no_private_names():
-    bad = [f"{m}:{line} imports {n} from {s}" for m, line, s, n in private_imports()
-           if m.startswith(NO_PRIVATE_IMPORTS)]
-    assert not bad, bad
-
-
-def test_the_fit_and_model_packages_import_no_private_names():
-    # issue 23's layout: a name one fit module shares with another is public there
-    # (freqdomain.FreqKernel, _fdpass.n_coefficients, core.latin_hypercube, ...)
-    bad = [f"{m}:{line} imports {n} from {s}" for m, line, s, n in private_imports()
-           if m.startswith(("qcar_id.fit.", "qcar_id.model.")) or m in ("qcar_id.fit",)]
-    assert not bad, bad
-
-
-def test_front_door_modules_import_no_private_names():
-    bad = [f"{m}:{line} imports {n} from {s}" for m, line, s, n in private_imports() if m in FRONT_DOOR]
-    assert not bad, bad
+def test_no_module_uses_another_modules_private_names():
+    # issue 25: "nothing imports another module's private names", over all of qcar_id/ (the
+    # tests may: they are not the package)
+    bad = [f"{m}:{line} uses {n} of {s}" for m, line, s, n in private_imports()
+           if (s, n) not in PRIVATE_ALLOWED.get(m, set())]
+    assert not bad, "\n".join(bad)
 
 
 # ---------------------------------------------------------------------------------------

@@ -232,8 +232,9 @@ def test_numpy_helpers_match_scipy_and_the_model():
     from scipy import signal
 
     from qcar_id.fit.inputs import highpass1
-    from qcar_id.model import _hermite_discretize, simulate, state_space
+    from qcar_id.model import simulate, state_space
     from qcar_id.model.discrete import free_responses, simulate_discrete
+    from qcar_id.model.linear import _hermite_discretize
 
     b, a = highpass1(0.1, fs=1000.0)
     bs, as_ = signal.butter(1, 0.1, btype="highpass", fs=1000.0)

@@ -9,6 +9,7 @@ import pytest
 from numpy.polynomial import Polynomial
 
 from qcar_id import model
+from qcar_id.model import linear  # the private _P lives there
 from qcar_id.params import load_params
 
 
@@ -27,7 +28,7 @@ def test_each_operation_is_numpys_to_the_last_bit():
         if rng.random() < 0.2:
             c2[:] = 0.0
         x = float(rng.normal(0, 100))
-        P1, P2, Q1, Q2 = Polynomial(c1), Polynomial(c2), model._P(c1), model._P(c2)
+        P1, P2, Q1, Q2 = Polynomial(c1), Polynomial(c2), linear._P(c1), linear._P(c2)
         _same(Q1, P1)
         for op in (lambda a, b: a + b, lambda a, b: a - b, lambda a, b: a * b):
             _same(op(Q1, Q2), op(P1, P2))
@@ -45,7 +46,8 @@ def test_transfer_functions_are_those_of_numpy_polynomial(preset, monkeypatch):
     params = [p] + [p.from_array(p.as_array() * np.exp(rng.normal(0, 0.3, 7))) for _ in range(3)]
     got = {(q, o, i): model.transfer_function(q, o, i)
            for q in params for o in model.OUTPUTS for i in model.INPUTS}
-    monkeypatch.setattr(model, "_P", Polynomial)
+    # transfer_function looks _P up in qcar_id.model.linear
+    monkeypatch.setattr(linear, "_P", Polynomial)
     for (q, o, i), (num, den) in got.items():
         rnum, rden = model.transfer_function(q, o, i)
         assert np.array_equal(num, rnum) and np.array_equal(den, rden), (o, i)

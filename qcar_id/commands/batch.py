@@ -22,20 +22,22 @@ from ._common import echo_report  # typer only: --help stays fast
 app = typer.Typer(help="Run one job per record on Dask (LocalCluster or --scheduler), resumable; "
                        "exit 5 when some records failed.", no_args_is_help=True)
 
-_RECORDS = typer.Argument(..., help="Record files, folders (*.h5 below them) or globs.")
-_OUT = typer.Option(..., "--out", "-o", help="Output folder (items/, the table, batch.json).")
-_GROUP = typer.Option(None, "--group", help="Only this group of each file (default: every record).")
-_WORKERS = typer.Option(None, "--workers", min=1,
-                        help="Worker processes of the local cluster, one thread each "
-                             "(default: the core count).")
-_SCHEDULER = typer.Option(None, "--scheduler",
-                          help="Address of an existing Dask scheduler (tcp://HOST:PORT); its "
-                               "workers must see the record files at the same paths.")
-_RESUME = typer.Option(False, "--resume", help="Finish a batch in --out: redo only what is missing "
-                                               "(same file content and options).")
-_FORCE = typer.Option(False, "--force", help="Run everything again, replacing earlier items.")
-_QUIET = typer.Option(False, "--quiet", "-q", help="No progress line on stderr.")
-_JSON = typer.Option(False, "--json", help="Print a JSON summary of the batch only.")
+# the arguments and options every batch command takes (public: `batch montecarlo`, in
+# qcar_id/commands/montecarlo.py, shares them)
+RECORDS = typer.Argument(..., help="Record files, folders (*.h5 below them) or globs.")
+OUT = typer.Option(..., "--out", "-o", help="Output folder (items/, the table, batch.json).")
+GROUP = typer.Option(None, "--group", help="Only this group of each file (default: every record).")
+WORKERS = typer.Option(None, "--workers", min=1,
+                       help="Worker processes of the local cluster, one thread each "
+                            "(default: the core count).")
+SCHEDULER = typer.Option(None, "--scheduler",
+                         help="Address of an existing Dask scheduler (tcp://HOST:PORT); its "
+                              "workers must see the record files at the same paths.")
+RESUME = typer.Option(False, "--resume", help="Finish a batch in --out: redo only what is missing "
+                                              "(same file content and options).")
+FORCE = typer.Option(False, "--force", help="Run everything again, replacing earlier items.")
+QUIET = typer.Option(False, "--quiet", "-q", help="No progress line on stderr.")
+JSON = typer.Option(False, "--json", help="Print a JSON summary of the batch only.")
 
 
 def _finish(res, json_out: bool) -> None:
@@ -65,9 +67,9 @@ def _run(kind: str, table: str, records: list[str], options: dict, *, out: Path,
 
 @app.command("info")
 def info_cmd(
-    records: list[str] = _RECORDS, out: Path = _OUT, group: str = _GROUP, workers: int = _WORKERS,
-    scheduler: str = _SCHEDULER, resume: bool = _RESUME, force: bool = _FORCE,
-    quiet: bool = _QUIET, json_out: bool = _JSON,
+    records: list[str] = RECORDS, out: Path = OUT, group: str = GROUP, workers: int = WORKERS,
+    scheduler: str = SCHEDULER, resume: bool = RESUME, force: bool = FORCE,
+    quiet: bool = QUIET, json_out: bool = JSON,
 ) -> None:
     """Summarise every record (as `qcar-id info`): table DIR/summary.parquet + .csv."""
     _run("summary", "summary", records, {}, out=out, group=group, workers=workers,
@@ -76,13 +78,13 @@ def info_cmd(
 
 @app.command("score")
 def score_cmd(
-    records: list[str] = _RECORDS, out: Path = _OUT,
+    records: list[str] = RECORDS, out: Path = OUT,
     params: str = typer.Option("thesis", "--params", help="Parameter preset or JSON file to score."),
     channels: str = typer.Option("a_s,a_u", "--channels", help="Channels scored: a_s, a_u, F_t."),
     method: str = typer.Option("hermite", "--method", help="Discretisation: hermite|tustin|zoh|foh."),
     skip: float = eo.SKIP,  # one --skip: the start-up left out, default as in evaluate
-    group: str = _GROUP, workers: int = _WORKERS, scheduler: str = _SCHEDULER,
-    resume: bool = _RESUME, force: bool = _FORCE, quiet: bool = _QUIET, json_out: bool = _JSON,
+    group: str = GROUP, workers: int = WORKERS, scheduler: str = SCHEDULER,
+    resume: bool = RESUME, force: bool = FORCE, quiet: bool = QUIET, json_out: bool = JSON,
 ) -> None:
     """Score a known parameter set on every record: table DIR/scores.parquet + .csv.
 
@@ -116,13 +118,13 @@ def default_fit_options() -> dict:
 
 @app.command("fit")
 def fit_cmd(
-    records: list[str] = _RECORDS, out: Path = _OUT,
+    records: list[str] = RECORDS, out: Path = OUT,
     domain: str = fo.DOMAIN, hold: str = fo.HOLD, channels: str = fo.CHANNELS,
     initial: str = fo.INITIAL, bound: list[str] = fo.BOUND, fix: list[str] = fo.FIX,
     wide: bool = fo.WIDE, starts: int = fo.STARTS, seed: int = fo.SEED, detrend: bool = fo.DETREND,
     band: str = fo.BAND, max_iter: int = fo.MAX_ITER,
-    group: str = _GROUP, workers: int = _WORKERS, scheduler: str = _SCHEDULER,
-    resume: bool = _RESUME, force: bool = _FORCE, quiet: bool = _QUIET, json_out: bool = _JSON,
+    group: str = GROUP, workers: int = WORKERS, scheduler: str = SCHEDULER,
+    resume: bool = RESUME, force: bool = FORCE, quiet: bool = QUIET, json_out: bool = JSON,
 ) -> None:
     """Fit every record on its own (all `qcar-id fit` options): table DIR/fits.parquet + .csv.
 
@@ -144,7 +146,7 @@ def fit_cmd(
 
 @app.command("evaluate")
 def evaluate_cmd(
-    records: list[str] = _RECORDS, out: Path = _OUT,
+    records: list[str] = RECORDS, out: Path = OUT,
     params: str = eo.PARAMS, estimator: str = eo.ESTIMATOR, integrator: str = eo.INTEGRATOR,
     break_hz: float = eo.BREAK_HZ, zeta: float = eo.ZETA, highpass: str = eo.HIGHPASS,
     hp_hz: float = eo.HP_HZ, hp_zeta: float = eo.HP_ZETA, prewarp: bool = eo.PREWARP,
@@ -158,8 +160,8 @@ def evaluate_cmd(
     road_rms: float = eo.ROAD_RMS, fd: str = eo.FD, fd_hz: float = eo.FD_HZ,
     fd_rms: float = eo.FD_RMS, noise_a_s: float = eo.NOISE_A_S, noise_a_u: float = eo.NOISE_A_U,
     bias: bool = eo.BIAS, lag: float = eo.LAG, static_load: float = eo.STATIC_LOAD,
-    group: str = _GROUP, workers: int = _WORKERS, scheduler: str = _SCHEDULER,
-    resume: bool = _RESUME, force: bool = _FORCE, quiet: bool = _QUIET, json_out: bool = _JSON,
+    group: str = GROUP, workers: int = WORKERS, scheduler: str = SCHEDULER,
+    resume: bool = RESUME, force: bool = FORCE, quiet: bool = QUIET, json_out: bool = JSON,
 ) -> None:
     """Run an estimator on every record (`qcar-id evaluate` options): DIR/evaluations.parquet.
 

@@ -14,9 +14,9 @@ from pathlib import Path
 
 import typer
 
+from . import batch as bo  # the options shared with `qcar-id batch`
 from . import fit as fo  # the options shared with `qcar-id fit`
 from ._common import echo_report  # typer only: --help stays fast
-from .batch import _FORCE, _JSON, _OUT, _QUIET, _RESUME, _SCHEDULER, _WORKERS
 
 
 def montecarlo(
@@ -48,8 +48,8 @@ def montecarlo(
     bound: list[str] = fo.BOUND, fix: list[str] = fo.FIX, wide: bool = fo.WIDE, starts: int = fo.STARTS,
     starts_seed: int = typer.Option(0, "--starts-seed", help="Seed of the multi-start points."),
     detrend: bool = fo.DETREND, band: str = fo.BAND, max_iter: int = fo.MAX_ITER,
-    out: Path = _OUT, workers: int = _WORKERS, scheduler: str = _SCHEDULER,
-    resume: bool = _RESUME, force: bool = _FORCE, quiet: bool = _QUIET, json_out: bool = _JSON,
+    out: Path = bo.OUT, workers: int = bo.WORKERS, scheduler: str = bo.SCHEDULER,
+    resume: bool = bo.RESUME, force: bool = bo.FORCE, quiet: bool = bo.QUIET, json_out: bool = bo.JSON,
     no_plot: bool = typer.Option(False, "--no-plot", help="Do not draw OUT/montecarlo.png."),
 ) -> None:
     """Monte Carlo: spread, bias and coverage of the fit's 95 % intervals over N noisy seeds.

@@ -8,7 +8,7 @@ Everything here returns CasADi SX expressions of a parameter vector ``th``
 * :func:`discretize_sx` -- its discretisation at sample period ``dt``:
   ``"hermite"`` (exact for the cubic Hermite spline through the samples of
   ``w`` and ``w_dot``, forces held first-order; the same formulas as
-  :func:`qcar_id.model._hermite_discretize`, with the matrix-exponential
+  :func:`qcar_id.model.linear._hermite_discretize`, with the matrix-exponential
   integrals as a Taylor series, accurate to round-off for ``|lambda dt| < 1``),
   or ``"tustin"`` (bilinear, as :func:`scipy.signal.cont2discrete`).
 * :func:`frf_sx` -- the exact continuous frequency response at one ``omega``

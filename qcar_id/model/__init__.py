@@ -7,13 +7,12 @@ discretisation and simulation.
 * :mod:`qcar_id.model.linear` -- the state space, transfer functions, frequency
   responses, modes, discretisation (the input holds) and the linear simulator.
 
-Every name of :mod:`qcar_id.model.linear` is importable from here, as before the
+Every public name of :mod:`qcar_id.model.linear` is importable from here, as before the
 package existed (``from qcar_id.model import state_space``).  docs/model.md, "Where each
 thing lives", names the module of every part.
 """
 
-from .linear import (  # noqa: F401  (tests and the fit use them)
-    _P,
+from .linear import (
     INPUTS,
     OUTPUTS,
     STATES,
@@ -21,8 +20,6 @@ from .linear import (  # noqa: F401  (tests and the fit use them)
     AppendixMatrices,
     DiscreteModel,
     Mode,
-    _dss_run,
-    _hermite_discretize,
     appendix_matrices,
     discretize,
     frequency_response,
