@@ -524,3 +524,210 @@ def test_every_listed_writer_takes_its_path_from_the_caller():
     assert not stale, f"listed writers that write nothing (drop them): {stale}"
     missing = {k: (WRITERS[k], params[k]) for k in WRITERS if WRITERS[k] not in params[k]}
     assert not missing, missing
+
+
+# --- a command is argument handling and one call (issue 25) --------------------------------
+
+#: The command line's vocabulary (parsing, checking outputs, printing, the tail): calls into
+#: these are argument handling and printing, not work.
+COMMAND_VOCABULARY = ("qcar_id.commands._common", "qcar_id.commands._coerce",
+                      "qcar_id.commands._emit", "qcar_id.commands._help")
+#: Library modules a command may call freely: the exceptions (a usage error raised), the
+#: atomic I/O primitives and the progress display (a command does I/O).
+COMMAND_FREE_MODULES = ("qcar_id.errors", "qcar_id._io", "qcar_id._progress")
+#: Readers that turn a path argument into the object the library takes.
+ARGUMENT_READERS = {("qcar_id.records", "read_record"), ("qcar_id.records", "read_records"),
+                    ("qcar_id.params", "load_params")}
+#: Calls whose value is printed: a library function directly inside one of these is a
+#: presenter of a result (``typer.echo(checks_report(result.checks))``), not work.
+PRINTERS = {"echo", "secho", "echo_report", "note", "warn"}
+
+#: Commands that still do more than one call's work, with the number of library functions
+#: they call (measured by this test when it was written: 18 of 23 commands).  This list
+#: only shrinks: a listed command may not call more, and one that satisfies the rule fails
+#: the test until its row is removed.
+COMMANDS_PENDING: dict[str, int] = {
+    "batch evaluate": 4,
+    "batch fit": 4,
+    "batch info": 3,
+    "batch montecarlo": 2,
+    "batch score": 3,
+    "export": 2,
+    "fit": 6,
+    "frf random": 2,
+    "import": 5,
+    "info": 7,
+    "live": 2,
+    "report": 3,
+    "simulate random": 5,
+    "simulate road": 4,
+    "simulate sweep": 5,
+    "study integrators": 3,
+    "study montecarlo": 2,
+    "validate": 3,
+}
+
+
+def command_functions() -> dict[str, object]:
+    """``"fit"``, ``"simulate random"``, ...: the callback of every command of ``qcar-id``, as
+    registered on the Typer apps the root group builds (qcar_id.cli.COMMANDS)."""
+    from qcar_id import cli
+
+    out = {}
+    for name, (_mod, _attr, is_group) in cli.COMMANDS.items():
+        obj = cli._typer_app(name)
+        if is_group:
+            for info in obj.registered_commands:
+                out[f"{name} {info.name or info.callback.__name__}"] = info.callback
+        else:
+            out[name] = obj
+    return out
+
+
+class _CommandScan:
+    """The library functions a command's code calls (see :func:`command_work`)."""
+
+    def __init__(self):
+        self.mods = modules()
+        self.trees: dict[str, ast.Module] = {}
+
+    def tree(self, mod: str) -> ast.Module:
+        if mod not in self.trees:
+            self.trees[mod] = ast.parse(self.mods[mod].read_text(encoding="utf-8"))
+        return self.trees[mod]
+
+    def bindings(self, mod: str, nodes) -> dict[str, tuple[str, str | None]]:
+        """Local name -> (module, name) for the imports among ``nodes`` (name ``None``: the
+        local name is the module itself)."""
+        base = mod.split(".") if self.mods[mod].name == "__init__.py" else mod.split(".")[:-1]
+        out: dict[str, tuple[str, str | None]] = {}
+        for node in nodes:
+            if isinstance(node, ast.ImportFrom):
+                stem = (".".join(base[: len(base) - node.level + 1] + ([node.module] if node.module else []))
+                        if node.level else node.module or "")
+                for a in node.names:
+                    out[a.asname or a.name] = self.target(stem, a.name)
+            elif isinstance(node, ast.Import):
+                for a in node.names:
+                    if a.asname:
+                        out[a.asname] = (a.name, None)
+        return out
+
+    def target(self, stem: str, name: str) -> tuple[str, str | None]:
+        """What ``from stem import name`` binds: a submodule (``(module, None)``) or a name
+        of ``stem`` (a package that re-exports a function under its submodule's name gives
+        the function, as Python does)."""
+        import importlib
+        import types
+
+        full = f"{stem}.{name}"
+        if full in self.mods and stem.startswith("qcar_id"):
+            if not isinstance(getattr(importlib.import_module(stem), name, None), types.ModuleType):
+                return stem, name
+            return full, None
+        return stem, name
+
+    def function(self, mod: str, name: str):
+        return next((n for n in self.tree(mod).body
+                     if isinstance(n, ast.FunctionDef) and n.name == name), None)
+
+    def work(self, mod: str, fn: ast.FunctionDef, seen: set, out: dict[str, str]) -> None:
+        import importlib
+
+        from qcar_id._settings import Settings
+
+        if (mod, fn.name) in seen:
+            return
+        seen.add((mod, fn.name))
+        names = self.bindings(mod, self.tree(mod).body)
+        names.update(self.bindings(mod, list(ast.walk(fn))))
+        printed = set()
+        for n in ast.walk(fn):
+            if isinstance(n, ast.Call) and getattr(n.func, "id", getattr(n.func, "attr", "")) in PRINTERS:
+                printed |= {id(a) for a in n.args if isinstance(a, ast.Call)}
+        for n in ast.walk(fn):
+            if not isinstance(n, ast.Call):
+                continue
+            f, target = n.func, None
+            if isinstance(f, ast.Name) and f.id in names:
+                target = names[f.id]
+            elif isinstance(f, ast.Name) and self.function(mod, f.id) is not None:
+                target = (mod, f.id)  # a helper of the same module
+            elif isinstance(f, ast.Attribute) and isinstance(f.value, ast.Name) \
+                    and names.get(f.value.id, ("", ""))[1] is None:
+                target = (names[f.value.id][0], f.attr)  # module.function(...)
+            if target is None or not target[0].startswith("qcar_id") or target[1] is None:
+                continue
+            m, name = target
+            if m.startswith("qcar_id.commands"):
+                helper = None if m in COMMAND_VOCABULARY else self.function(m, name)
+                if helper is not None:  # a command's helper: its calls are the command's
+                    self.work(m, helper, seen, out)
+                continue
+            if m == "qcar_id.cli" or m.startswith(COMMAND_FREE_MODULES) \
+                    or (m, name) in ARGUMENT_READERS or id(n) in printed:
+                continue
+            obj = getattr(importlib.import_module(m), name, None)
+            if isinstance(obj, type) and issubclass(obj, (Settings, Exception)):
+                continue  # the settings object built from the arguments; a usage error
+            out.setdefault(f"{m}.{name}", f"{mod}:{n.lineno}")
+
+
+def command_work(callback) -> dict[str, str]:
+    """The library functions a command calls: ``{"module.function": "where"}``.
+
+    The rule of issue 25 ("no command module holds more than argument handling and one
+    call"), read from the source (``ast``):
+
+    * the code scanned is the command's function and, transitively, every function of
+      ``qcar_id.commands`` it calls (a helper's calls are the command's) but those of the
+      vocabulary modules :data:`COMMAND_VOCABULARY` (parsing, output checks, ``emit``,
+      printing);
+    * a call counts when it names a function of a ``qcar_id`` module outside
+      ``qcar_id.commands`` and ``qcar_id.cli``, by an imported name or ``module.function``;
+    * not counted: :data:`COMMAND_FREE_MODULES`, the :data:`ARGUMENT_READERS`, settings
+      classes (subclasses of ``qcar_id._settings.Settings``: the arguments as one object)
+      and exceptions, and a call that is a direct argument of a :data:`PRINTERS` call (a
+      presenter of a result).  A method called on an object (``result.report()``) is not
+      resolved and not counted: a command hands results on.
+
+    A command satisfies the rule when it calls at most one library function, counted over
+    all of its branches (a command with modes calls a library function that has them).
+    """
+    scan = _CommandScan()
+    mod = callback.__module__
+    out: dict[str, str] = {}
+    scan.work(mod, scan.function(mod, callback.__name__), set(), out)
+    return out
+
+
+def test_the_command_scan_counts_calls_helpers_and_exemptions():
+    # today's fit command reaches the library through helpers in commands/ (fit_auto,
+    # compare_models) and calls the front door's fit_structure itself: the scan sees both
+    cmds = command_functions()
+    assert {"fit", "simulate random", "batch fit", "study montecarlo"} <= set(cmds)
+    work = command_work(cmds["replay"])
+    assert list(work) == ["qcar_id.live.replay"], work
+    # readers, errors, settings classes and presenters are not counted (evaluate: one call)
+    assert list(command_work(cmds["evaluate"])) == ["qcar_id.evaluation.run_evaluate"]
+
+
+def test_every_command_is_argument_handling_and_one_call():
+    cmds = command_functions()
+    bad, done = [], []
+    for name, cb in sorted(cmds.items()):
+        work = command_work(cb)
+        if name in COMMANDS_PENDING:
+            if len(work) <= 1:
+                done.append(name)
+            elif len(work) > COMMANDS_PENDING[name]:
+                bad.append(f"{name}: {len(work)} library calls, more than the "
+                           f"{COMMANDS_PENDING[name]} listed: " + ", ".join(work))
+            continue
+        if len(work) > 1:
+            bad.append(f"{name}: {len(work)} library calls: "
+                       + ", ".join(f"{k} ({v})" for k, v in work.items()))
+    assert not done, f"these commands satisfy the rule now: drop them from COMMANDS_PENDING: {done}"
+    assert not bad, ("a command does more than argument handling and one library call (move "
+                     "the work into one library function):\n" + "\n".join(bad))
+    assert not set(COMMANDS_PENDING) - set(cmds), "COMMANDS_PENDING names a command that is gone"
