@@ -592,7 +592,7 @@ def plot_montecarlo(result: MonteCarloResult, items, path: str | Path | None = N
 
 def run_montecarlo(
     settings: MonteCarloSettings,
-    fit_options: dict[str, Any],
+    fit_options: Any,
     out_dir: str | Path,
     *,
     workers: int | None = None,
@@ -614,8 +614,8 @@ def run_montecarlo(
     Parameters
     ----------
     settings : MonteCarloSettings
-    fit_options : dict
-        :func:`qcar_id.batch.jobs.fit_options_to_dict` of the fit's options.
+    fit_options : FitOptions or dict
+        The fit's options, or their :func:`qcar_id.batch.jobs.fit_options_to_dict`.
     out_dir : path
     workers, scheduler, resume, force, progress, manifest, progress_label
         As :func:`qcar_id.batch.run_batch`.
@@ -626,9 +626,15 @@ def run_montecarlo(
     -------
     BatchResult, MonteCarloResult
     """
+    from collections.abc import Mapping
+
     from ._io import atomic_path, write_text_atomic
     from .batch import run_batch
 
+    if not isinstance(fit_options, Mapping):
+        from .batch.jobs import fit_options_to_dict
+
+        fit_options = fit_options_to_dict(fit_options)
     specs = montecarlo_specs(settings, fit_options)
     res = run_batch(specs, out_dir, table="montecarlo", workers=workers, scheduler=scheduler,
                     resume=resume, force=force, progress=progress,

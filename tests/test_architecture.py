@@ -547,11 +547,6 @@ PRINTERS = {"echo", "secho", "echo_report", "note", "warn"}
 #: only shrinks: a listed command may not call more, and one that satisfies the rule fails
 #: the test until its row is removed.
 COMMANDS_PENDING: dict[str, int] = {
-    "batch evaluate": 4,
-    "batch fit": 4,
-    "batch info": 3,
-    "batch montecarlo": 2,
-    "batch score": 3,
     "export": 2,
     "fit": 6,
     "frf random": 2,
@@ -563,7 +558,6 @@ COMMANDS_PENDING: dict[str, int] = {
     "simulate road": 4,
     "simulate sweep": 5,
     "study integrators": 3,
-    "study montecarlo": 2,
     "validate": 3,
 }
 

@@ -329,13 +329,14 @@ import signal
 import sys
 
 signal.signal(signal.SIGINT, signal.default_int_handler)
-import qcar_id.batch
+import qcar_id.batch.engine
 from qcar_id.cli import main
 
 kind, gate, manifest = sys.argv[1:4]
 del sys.argv[1:4]
-plan = qcar_id.batch.plan_jobs
-qcar_id.batch.plan_jobs = lambda files, _kind, options, **kw: plan(
+# run_records (what the command calls) plans through the engine's plan_jobs
+plan = qcar_id.batch.engine.plan_jobs
+qcar_id.batch.engine.plan_jobs = lambda files, _kind, options, **kw: plan(
     files, kind, {**options, "gate": gate, "manifest": manifest}, **kw)
 main()
 """
@@ -422,10 +423,10 @@ def test_cli_resume_after_sigkill_and_ctrl_c(cluster, tmp_path, monkeypatch):
     assert len(df) == n and (df["status"] == "pending").sum() == n - 2 * k
     # the last --resume (on the shared cluster, the gate open) runs only the rest
     (gate / "open").touch()
-    import qcar_id.batch
+    import qcar_id.batch.engine
 
-    plan = qcar_id.batch.plan_jobs
-    monkeypatch.setattr("qcar_id.batch.plan_jobs", lambda files, _kind, options, **kw: plan(
+    plan = qcar_id.batch.engine.plan_jobs
+    monkeypatch.setattr("qcar_id.batch.engine.plan_jobs", lambda files, _kind, options, **kw: plan(
         files, GATED, {**options, "gate": str(gate), "manifest": str(manifest)}, **kw))
     res = CliRunner().invoke(app, ["batch", "score", str(f), "-o", str(out), "--resume",
                                    "--scheduler", cluster, "--json", "-q"])

@@ -47,16 +47,22 @@ Examples
 >>> specs = plan_jobs(expand_inputs(["runs/"]), "summary", {})    # doctest: +SKIP
 >>> res = run_batch(specs, "out", table="summary", workers=2)     # doctest: +SKIP
 >>> res.to_pandas()                                              # doctest: +SKIP
+
+or, in one call as ``qcar-id batch`` makes it, :func:`run_records`:
+
+>>> res = run_records(["runs/"], "summary", {}, "out", workers=2)  # doctest: +SKIP
 """
 
 from .engine import (
     BASE_COLUMNS,
+    TABLES,
     BatchResult,
     batch_report,
     expand_inputs,
     items_table,
     plan_jobs,
     run_batch,
+    run_records,
 )
 from .jobs import (
     FINAL_STATUSES,
@@ -85,6 +91,8 @@ __all__ = [
     "options_hash",
     "plan_jobs",
     "process_cache",
+    "TABLES",
     "run_batch",
     "run_job",
+    "run_records",
 ]

@@ -130,6 +130,88 @@ def plan_jobs(
     return specs
 
 
+#: The table each job kind's batch writes, ``OUT/<table>.parquet`` (as ``qcar-id batch``).
+TABLES = {"summary": "summary", "score": "scores", "fit": "fits", "evaluate": "evaluations"}
+
+
+def _check_evaluate_options(options: dict[str, Any]) -> None:
+    """The checks of ``qcar-id evaluate`` on an evaluate batch's options, once before the
+    jobs rather than on every record."""
+    from ..evaluation import check_evaluate_options
+
+    kalman = dict(options.get("kalman") or {})
+    road_from = kalman.pop("road_from", None)
+    kalman.pop("road_from_sha256", None)
+    check_evaluate_options(estimator=options.get("estimator", "open-loop"),
+                           smooth=bool(options.get("smooth")),
+                           static_load_n=options.get("static_load_n"),
+                           kalman_options=kalman if options.get("kalman") is not None else None,
+                           road_from=road_from)
+
+
+def run_records(
+    inputs: Iterable[str | os.PathLike],
+    kind: str,
+    options: Any,
+    out_dir: str | os.PathLike,
+    *,
+    group: str | None = None,
+    table: str | None = None,
+    manifest: dict[str, Any] | None = None,
+    **run: Any,
+) -> BatchResult:
+    """One job of ``kind`` per record of the inputs, run on Dask: what ``qcar-id batch`` does.
+
+    :func:`expand_inputs`, the kind's option checks, :func:`plan_jobs` and :func:`run_batch`
+    in one call.
+
+    Parameters
+    ----------
+    inputs : iterable of path
+        Record files, folders (``*.h5`` below them) and globs.
+    kind : str
+        ``"summary"``, ``"score"``, ``"fit"`` or ``"evaluate"`` (:data:`JOB_KINDS`).
+    options : dict or FitOptions
+        The job's options, JSON-ready; for ``"fit"`` a :class:`qcar_id.fit.FitOptions` too
+        (:func:`qcar_id.batch.jobs.fit_options_to_dict` makes the dict).  ``"evaluate"``
+        options are checked as ``qcar-id evaluate`` checks them, before any job.
+    out_dir : path
+        Output folder (:func:`run_batch`).
+    group : str, optional
+        Only this group of each file (default: every record).
+    table : str, optional
+        Table name (default :data:`TABLES` of the kind).
+    manifest : dict, optional
+        Extra facts for ``OUT/batch.json``; the options are added under ``"options"``.
+    **run
+        The other keywords of :func:`run_batch` (``workers``, ``scheduler``, ``resume``,
+        ``force``, ``progress``, ...).
+
+    Returns
+    -------
+    BatchResult
+
+    Raises
+    ------
+    UsageError
+        No input, a bad option (before any job).
+    InputError
+        A path that does not exist (exit 3).
+    """
+    from collections.abc import Mapping
+
+    if not isinstance(options, Mapping):
+        from .jobs import fit_options_to_dict
+
+        options = fit_options_to_dict(options)
+    options = dict(options)
+    if kind == "evaluate":
+        _check_evaluate_options(options)
+    specs = plan_jobs(expand_inputs(inputs), kind, options, group=group)
+    return run_batch(specs, out_dir, table=table or TABLES.get(kind, "results"),
+                     manifest={**(manifest or {}), "options": options}, **run)
+
+
 # --- results ------------------------------------------------------------------
 
 @dataclass

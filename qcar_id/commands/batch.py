@@ -51,17 +51,16 @@ def _finish(res, json_out: bool) -> None:
         raise typer.Exit(5)
 
 
-def _run(kind: str, table: str, records: list[str], options: dict, *, out: Path, group, workers,
-         scheduler, resume, force, quiet, json_out) -> None:
+def _run(kind: str, records: list[str], options, *, out: Path, group, workers, scheduler, resume,
+         force, quiet, json_out) -> None:
     import sys
 
-    from ..batch import expand_inputs, plan_jobs, run_batch
+    from ..batch import run_records
     from ._common import command_line
 
-    specs = plan_jobs(expand_inputs(records), kind, options, group=group)
-    res = run_batch(specs, out, table=table, workers=workers, scheduler=scheduler, resume=resume,
-                    force=force, progress=None if quiet else sys.stderr,
-                    manifest={"command": command_line(), "options": options})
+    res = run_records(records, kind, options, out, group=group, workers=workers,
+                      scheduler=scheduler, resume=resume, force=force,
+                      progress=None if quiet else sys.stderr, manifest={"command": command_line()})
     _finish(res, json_out)
 
 
@@ -72,7 +71,7 @@ def info_cmd(
     quiet: bool = QUIET, json_out: bool = JSON,
 ) -> None:
     """Summarise every record (as `qcar-id info`): table DIR/summary.parquet + .csv."""
-    _run("summary", "summary", records, {}, out=out, group=group, workers=workers,
+    _run("summary", records, {}, out=out, group=group, workers=workers,
          scheduler=scheduler, resume=resume, force=force, quiet=quiet, json_out=json_out)
 
 
@@ -100,7 +99,7 @@ def score_cmd(
         raise UsageError(f"--method must be hermite, tustin, zoh or foh, got {method!r}")
     opts = {"params": load_params(params).to_dict(), "channels": chans, "method": method,
             "skip_s": skip}
-    _run("score", "scores", records, opts, out=out, group=group, workers=workers,
+    _run("score", records, opts, out=out, group=group, workers=workers,
          scheduler=scheduler, resume=resume, force=force, quiet=quiet, json_out=json_out)
 
 
@@ -132,12 +131,11 @@ def fit_cmd(
     intervals, fit quality, solver status, wall time, message; each record's fit JSON in
     DIR/items/. A solve IPOPT does not report as a success is a row with status 'failed'.
     """
-    from ..batch.jobs import fit_options_to_dict
     from .fit import fit_options
 
-    opts = fit_options_to_dict(fit_options(domain, hold, channels, initial, bound, fix, wide,
-                                           starts, seed, detrend, band, max_iter))
-    _run("fit", "fits", records, opts, out=out, group=group, workers=workers,
+    opts = fit_options(domain, hold, channels, initial, bound, fix, wide, starts, seed, detrend,
+                       band, max_iter)
+    _run("fit", records, opts, out=out, group=group, workers=workers,
          scheduler=scheduler, resume=resume, force=force, quiet=quiet, json_out=json_out)
 
 
@@ -169,7 +167,6 @@ def evaluate_cmd(
     flags (and .csv beside it). --tune and --compare stay single-record (`qcar-id evaluate`).
     """
     from ..errors import UsageError
-    from ..evaluation import check_evaluate_options
     from ..params import load_params
     from .evaluate import as_flags, estimator_settings, kalman_options
 
@@ -177,25 +174,21 @@ def evaluate_cmd(
                                   far_pole)
     kalman = None
     if estimator == "kalman":
+        from .._io import sha256_file
+
         kalman = kalman_options(road, road_band, road_order, road_f0, road_zeta, iso_class, speed,
                                 road_rms, fd, fd_hz, fd_rms, noise_a_s, noise_a_u, bias,
                                 static_load, lag)
-    with as_flags():  # the checks of `qcar-id evaluate`, here once rather than on every record
-        check_evaluate_options(estimator=estimator, smooth=smooth, static_load_n=static_load,
-                               kalman_options=kalman,
-                               road_from=road_from if estimator == "kalman" else None)
-    if estimator == "kalman":
-        from .._io import sha256_file
-
-        if road == "fit" and road_from is not None:
-            if not road_from.is_file():
+        if road_from is not None:  # the library refuses it but with --road fit
+            if road == "fit" and not road_from.is_file():
                 raise UsageError(f"--road-from {road_from}: no such record file")
             # the path, and its content hash so that a changed file changes the resume key
             kalman.update(road_from=str(road_from.resolve()),
-                          road_from_sha256=sha256_file(road_from))
+                          road_from_sha256=sha256_file(road_from) if road == "fit" else None)
     opts = {"params": load_params(params).to_dict(), "estimator": estimator,
             "settings": settings.to_dict() if estimator == "open-loop" else None, "skip_s": skip,
             "steady_state": steady, "kalman": kalman, "smooth": smooth,
             "static_load_n": static_load}
-    _run("evaluate", "evaluations", records, opts, out=out, group=group, workers=workers,
-         scheduler=scheduler, resume=resume, force=force, quiet=quiet, json_out=json_out)
+    with as_flags():  # the library's checks of `qcar-id evaluate` name the options as typed
+        _run("evaluate", records, opts, out=out, group=group, workers=workers,
+             scheduler=scheduler, resume=resume, force=force, quiet=quiet, json_out=json_out)

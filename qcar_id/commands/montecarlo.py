@@ -59,7 +59,6 @@ def montecarlo(
     """
     import sys
 
-    from ..batch.jobs import fit_options_to_dict
     from ..montecarlo import MonteCarloSettings, run_montecarlo
     from ..params import load_params
     from ._common import command_line, note, parse_list, parse_range
@@ -75,7 +74,7 @@ def montecarlo(
         bias_a_s=bias_a_s, bias_a_u=bias_a_u, adc_bits=adc_bits, ft_ac_hz=ft_ac_hz)
     fo = fit_options(domain, hold, channels, initial if initial is not None else truth, bound, fix,
                      wide, starts, starts_seed, detrend, band, max_iter)
-    res, mc = run_montecarlo(settings, fit_options_to_dict(fo), out, workers=workers,
+    res, mc = run_montecarlo(settings, fo, out, workers=workers,
                              scheduler=scheduler, resume=resume, force=force,
                              progress=None if quiet else sys.stderr, plot=not no_plot,
                              manifest={"command": command_line(ctx)},
