@@ -227,13 +227,16 @@ def streaming_estimator(params: QuarterCarParams, name: str = "open-loop", *, fs
         (sec. 6.2).
     fs : float
         Sample rate, Hz.
-    settings : EstimatorSettings or KalmanSettings, optional
-        Defaults when ``None``.  A Kalman filter with a fixed lag is refused (it answers
-        late; the live loop and the C step are the filter).
-    levels_from : Record, optional
-        Kalman: the record whose acceleration spectra give the levels left ``None``
-        (noise, road and ``F_d`` RMS), as ``qcar-id evaluate`` derives them from the
-        record it scores.
+    settings : EstimatorSettings, KalmanSettings or mapping, optional
+        Defaults when ``None``.  A mapping (Kalman) holds option values of
+        :func:`qcar_id.estimator.kalman.settings_from_options` (``noise_a_s``, m/s^2,
+        ``road_rms``, m, ``fd_rms``, N, ...; ``None`` values are derived).  A Kalman filter
+        with a fixed lag is refused (it answers late; the live loop and the C step are the
+        filter).
+    levels_from : Record or path, optional
+        Kalman: the record (a path is read) whose acceleration spectra give the levels
+        left ``None`` (noise, road and ``F_d`` RMS), as ``qcar-id evaluate`` derives them
+        from the record it scores.
 
     Returns
     -------
@@ -255,8 +258,18 @@ def streaming_estimator(params: QuarterCarParams, name: str = "open-loop", *, fs
     if name != "kalman":
         raise UsageError.naming(f"unknown estimator {name!r} for {{estimator}}; use open-loop "
                                 "or kalman", "estimator")
+    from collections.abc import Mapping
+
     from .estimator.kalman import KalmanEstimator, KalmanSettings, kalman_for_record
 
+    if isinstance(settings, Mapping):  # option values, as qcar-id export and live give them
+        from .estimator.kalman import settings_from_options
+
+        settings, _ = settings_from_options(**settings)
+    if levels_from is not None and not hasattr(levels_from, "channels"):
+        from .records import read_record
+
+        levels_from = read_record(levels_from)
     s = settings if settings is not None else KalmanSettings()
     if s.lag_s:
         raise UsageError(f"a fixed-lag Kalman smoother (lag {s.lag_s:g} s) has no real-time "
@@ -626,9 +639,9 @@ def export_fit(fit, to: str, out: str | Path | None = None, *, fs: float | None 
         records the fit was made from, when its file says so.
     estimator : {"open-loop", "kalman"}
         ``c`` only: whose step.
-    settings : EstimatorSettings or KalmanSettings, optional
-        ``c`` only: the estimator's settings.
-    levels_from : Record, optional
+    settings : EstimatorSettings, KalmanSettings or mapping, optional
+        ``c`` only: the estimator's settings (:func:`streaming_estimator`).
+    levels_from : Record or path, optional
         ``c`` with ``kalman``: the record to derive the filter's levels from.
     force : bool
         Replace existing outputs.

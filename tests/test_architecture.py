@@ -547,12 +547,10 @@ PRINTERS = {"echo", "secho", "echo_report", "note", "warn"}
 #: only shrinks: a listed command may not call more, and one that satisfies the rule fails
 #: the test until its row is removed.
 COMMANDS_PENDING: dict[str, int] = {
-    "export": 2,
     "fit": 6,
     "frf random": 2,
     "import": 5,
     "info": 7,
-    "live": 2,
     "report": 3,
     "simulate random": 5,
     "simulate road": 4,

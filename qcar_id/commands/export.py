@@ -20,16 +20,13 @@ LEVELS_FROM = typer.Option(None, "--levels-from", help="Kalman: a record of the 
 
 
 def estimator_options(estimator, levels_from, noise_a_s, noise_a_u, road_rms, fd_rms):
-    """``(settings, record)`` for :func:`qcar_id.export.streaming_estimator` from the options
-    that ``qcar-id export`` and ``qcar-id live`` share (the Kalman levels)."""
+    """``(settings, record path)`` for :func:`qcar_id.export.streaming_estimator` from the
+    options that ``qcar-id export`` and ``qcar-id live`` share (the Kalman levels, as option
+    values the library turns into settings)."""
     if estimator != "kalman":
         return None, None
-    from ..estimator.kalman import settings_from_options
-    from ..records import read_record
-
-    settings, _ = settings_from_options(noise_a_s=noise_a_s, noise_a_u=noise_a_u,
-                                        road_rms=road_rms, fd_rms=fd_rms)
-    return settings, (read_record(levels_from) if levels_from is not None else None)
+    return dict(noise_a_s=noise_a_s, noise_a_u=noise_a_u, road_rms=road_rms,
+                fd_rms=fd_rms), levels_from
 
 
 def export(
