@@ -28,19 +28,13 @@ def report(
     Progress on stderr (a bar on a terminal, a line per finished section otherwise); Ctrl-C
     leaves no empty or half-written --out folder.
     """
-    from .._progress import Steps
     from ..report import ReportOptions, build_report
-    from ..report.build import resolve_inputs, section_names
     from ._common import note
 
     opts = ReportOptions(out=out, data=data, group=group, sweep=None if no_sweep else sweep,
                          params=params, initial=initial, seed=seed, quick=quick, force=force,
                          mc_seeds=mc_seeds, studies=studies)
-    opts, notes = resolve_inputs(opts)  # a missing default dataset: one line, before any work
-    for text in notes:
-        note(text)
-    with Steps("report", len(section_names(opts))) as progress:
-        res = build_report(opts, progress=progress)
+    res = build_report(opts, progress=True, on_note=note)
     if json_out:
         typer.echo(res.to_json())
     else:

@@ -175,14 +175,19 @@ def resolve_inputs(opts: ReportOptions) -> tuple[ReportOptions, list[str]]:
 
 
 def build_report(opts: ReportOptions = ReportOptions(), *,
-                 progress: Steps | None = None) -> ReportResult:
+                 progress: Steps | bool | None = None, on_note=None) -> ReportResult:
     """Run the pipeline and write the report.
 
     Parameters
     ----------
     opts : ReportOptions
-    progress : Steps, optional
-        Told of each finished section (:func:`section_names`); None: silent.
+    progress : Steps or bool, optional
+        Told of each finished section (:func:`section_names`); ``True``: a
+        :class:`~qcar_id._progress.Steps` display named ``report`` on stderr (a bar on a
+        terminal, a line per section otherwise); None or False: silent.
+    on_note : callable, optional
+        Called with each note on the inputs (a default sweep that is not there) once they
+        are checked, before any work; the notes are also in the result.
 
     Returns
     -------
@@ -195,7 +200,18 @@ def build_report(opts: ReportOptions = ReportOptions(), *,
     untouched until then), and an ``out`` folder the build created is removed again.
     """
     t0 = time.perf_counter()
-    opts, notes = resolve_inputs(opts)
+    opts, notes = resolve_inputs(opts)  # a missing default dataset: one line, before any work
+    for text in notes if on_note is not None else ():
+        on_note(text)
+    if progress is True:
+        with Steps("report", len(section_names(opts))) as steps:
+            return _check_and_build(opts, t0, notes, steps)
+    return _check_and_build(opts, t0, notes, progress or None)
+
+
+def _check_and_build(opts: ReportOptions, t0: float, notes: list[str],
+                     progress: Steps | None) -> ReportResult:
+    """:func:`build_report` once its inputs are resolved: the checks, then the build."""
     rec = read_record(opts.data, opts.group)
     rec.require("a_s", "a_u", "w", purpose="the report")
     if opts.sweep:  # every input checked before the first section (each dwell a sine)
