@@ -554,7 +554,6 @@ COMMANDS_PENDING: dict[str, int] = {
     "simulate random": 5,
     "simulate road": 4,
     "simulate sweep": 5,
-    "study integrators": 3,
     "validate": 3,
 }
 

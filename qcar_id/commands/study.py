@@ -35,28 +35,20 @@ def integrators(
     """Sec. 4.4: tests 1-3 with each integrator at the thesis's settings, dB per estimate."""
     from .._progress import Steps
     from ..params import load_params
-    from ..studies import (
-        StudySettings,
-        integrator_plot_paths,
-        integrator_study,
-        integrators_report,
-        plot_integrator_study,
-    )
+    from ..studies import StudySettings, integrator_study, integrators_report
+    from ._emit import wrote
 
     st = StudySettings(duration_s=duration, fs=fs, w_rms=w_rms, fd_rms=fd_rms, seed=seed,
                        plant=plant, skip_s=skip)
-    if plot_dir is not None:
-        integrator_plot_paths(plot_dir, force=force)  # before the study runs
     with Steps("study integrators", 4) as steps:  # records, tests 1-3
-        res = integrator_study(load_params(params), st, progress=steps)
+        res = integrator_study(load_params(params), st, progress=steps, plot_dir=plot_dir,
+                               force=force)
     if as_json:
         typer.echo(res.to_json())
-    else:
-        echo_report(integrators_report(res))
-    if plot_dir is not None:
-        for out in plot_integrator_study(res, plot_dir, force=force):
-            if not as_json:
-                typer.echo(f"wrote {out}")
+        return
+    echo_report(integrators_report(res))
+    for out in res.figures:
+        wrote(out)
 
 
 @app.command("sensitivity")

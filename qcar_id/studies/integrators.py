@@ -9,6 +9,7 @@ complex-pole integrator at the thesis's settings
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -47,6 +48,8 @@ class IntegratorStudyResult:
         default_factory=dict, compare=False, repr=False)
     """Per ``(test, integrator)``: the estimates ``w`` (m), ``w_dot`` (m/s), ``F_t``,
     ``F_d`` (N), full length."""
+    figures: tuple[Path, ...] = field(default=(), compare=False, repr=False)
+    """The figures :func:`integrator_study` wrote with ``plot_dir`` (not in the document)."""
 
     def estimate_result(self, test: int, integrator: str):
         """One row as a :class:`~qcar_id.estimator.EstimateResult` (for plotting).
@@ -112,7 +115,8 @@ class IntegratorStudyResult:
 
 def integrator_study(p: QuarterCarParams, settings: StudySettings = StudySettings(), *,
                      records: dict[int, Record] | None = None,
-                     progress=None) -> IntegratorStudyResult:
+                     progress=None, plot_dir: str | Path | None = None,
+                     force: bool = False) -> IntegratorStudyResult:
     """Sec. 4.4: tests 1-3, each with the ideal, single- and complex-pole integrator.
 
     The pseudo-integrators use the thesis's settings for each test
@@ -130,13 +134,31 @@ def integrator_study(p: QuarterCarParams, settings: StudySettings = StudySetting
 
     progress : qcar_id._progress.Steps, optional
         Told of the simulated records and of each finished test (four steps); None: silent.
+    plot_dir : str or Path, optional
+        Also draw Figures 4-4..4-19 into this folder (:func:`~qcar_id.studies.plot.plot_integrator_study`;
+        the paths are checked before the study runs).
+    force : bool
+        With ``plot_dir``: replace figures that exist.
 
     Returns
     -------
     IntegratorStudyResult
-        Nine rows (tests x integrators) with Eq. 5.1 errors in dB, and the
-        series behind them.
+        Nine rows (tests x integrators) with Eq. 5.1 errors in dB, the series behind them
+        and, with ``plot_dir``, the figures written (``figures``).
+
+    Raises
+    ------
+    OutputExistsError
+        A figure exists and ``force`` is false (before any work).
     """
+    if plot_dir is not None:
+        from dataclasses import replace
+
+        from .plot import integrator_plot_paths, plot_integrator_study
+
+        integrator_plot_paths(plot_dir, force=force)  # before the study runs
+        res = integrator_study(p, settings, records=records, progress=progress)
+        return replace(res, figures=tuple(plot_integrator_study(res, plot_dir, force=force)))
     recs = records or study_records(p, settings)
     advance(progress, "test records")
     k0 = int(round(settings.skip_s * settings.fs))

@@ -6,10 +6,13 @@ Plotting only consumes an :class:`~.integrators.IntegratorStudyResult`.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from ..errors import UsageError
 from ..estimator.openloop import INTEGRATORS
-from .integrators import IntegratorStudyResult
+
+if TYPE_CHECKING:  # annotations only: integrator_study draws through this module
+    from .integrators import IntegratorStudyResult
 
 __all__ = ["integrator_plot_paths", "plot_integrator_grid", "plot_integrator_study"]
 
