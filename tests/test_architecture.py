@@ -535,9 +535,13 @@ COMMAND_VOCABULARY = ("qcar_id.commands._common", "qcar_id.commands._coerce",
 #: Library modules a command may call freely: the exceptions (a usage error raised), the
 #: atomic I/O primitives and the progress display (a command does I/O).
 COMMAND_FREE_MODULES = ("qcar_id.errors", "qcar_id._io", "qcar_id._progress")
-#: Readers that turn a path argument into the object the library takes.
+#: Readers that turn a path argument into the object the library takes (a record, one read
+#: in chunks, a parameter set, a model structure, a channel map), and the writer of a record to the path the user gave (the
+#: HDF5 counterpart of ``emit``: a command does I/O).
 ARGUMENT_READERS = {("qcar_id.records", "read_record"), ("qcar_id.records", "read_records"),
-                    ("qcar_id.params", "load_params")}
+                    ("qcar_id.stream", "open_record"), ("qcar_id.params", "load_params"),
+                    ("qcar_id.structure", "load_model"), ("qcar_id.importers", "load_map"),
+                    ("qcar_id.records", "write_records")}
 #: Calls whose value is printed: a library function directly inside one of these is a
 #: presenter of a result (``typer.echo(checks_report(result.checks))``), not work.
 PRINTERS = {"echo", "secho", "echo_report", "note", "warn"}
@@ -548,12 +552,11 @@ PRINTERS = {"echo", "secho", "echo_report", "note", "warn"}
 #: the test until its row is removed.
 COMMANDS_PENDING: dict[str, int] = {
     "fit": 6,
-    "frf random": 2,
-    "import": 5,
+    "import": 3,
     "info": 7,
-    "simulate random": 5,
-    "simulate road": 4,
-    "simulate sweep": 5,
+    "simulate random": 3,
+    "simulate road": 2,
+    "simulate sweep": 3,
     "validate": 3,
 }
 
