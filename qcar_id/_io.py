@@ -13,16 +13,70 @@ from typing import Any
 from .errors import OutputError, OutputExistsError, QcarIdError, UsageError
 
 __all__ = ["all_or_none", "atomic_path", "check_free_space", "check_interrupt", "check_output",
-           "check_output_folder", "file_kind",
+           "check_output_folder", "deferred_interrupts", "file_kind", "on_interrupt",
            "output_folder", "wrong_kind", "dumps", "pyplot", "save_figure", "sha256_file",
            "write_text_atomic"]
 
 
-#: The signal of an interrupt (Ctrl-C, SIGTERM) the command line received, or 0.  Set by its
-#: handler (qcar_id.cli) before the KeyboardInterrupt is raised: an interrupt that lands in a
-#: weakref callback or a ``__del__`` is printed as "Exception ignored" and swallowed there,
-#: and :func:`check_interrupt` raises it again at the next safe point.
+#: The signal of an interrupt (Ctrl-C, SIGTERM) received and not yet acted on, or 0: the one
+#: interrupt flag of the package.  Set by :func:`on_interrupt` (the command line's handler,
+#: and the one :func:`deferred_interrupts` puts in place of Python's default) before the
+#: KeyboardInterrupt is raised: an interrupt that lands in a weakref callback or a
+#: ``__del__`` is printed as "Exception ignored" and swallowed there, and
+#: :func:`check_interrupt` raises it again at the next safe point.
 INTERRUPTED = [0]
+
+#: Depth of :func:`deferred_interrupts` blocks in the main thread: while above 0,
+#: :func:`on_interrupt` only notes the signal.
+_DEFERRED = [0]
+
+
+def on_interrupt(signum, frame) -> None:
+    """The package's SIGINT/SIGTERM handler: note the signal in :data:`INTERRUPTED` and
+    raise :class:`KeyboardInterrupt`, or inside :func:`deferred_interrupts` only note it
+    (the code there polls the flag: the fit's IPOPT iteration callback)."""
+    INTERRUPTED[0] = signum
+    if not _DEFERRED[0]:
+        raise KeyboardInterrupt
+
+
+@contextlib.contextmanager
+def deferred_interrupts():
+    """A block in which an interrupt is only noted, in :data:`INTERRUPTED`, for code that
+    polls it (IPOPT, whose iteration callback reads the flag and stops the solve: CasADi
+    swallows an exception raised inside its callbacks, and a KeyboardInterrupt that lands
+    in SWIG's look-ups becomes a RuntimeError).
+
+    Under the command line's handler (:func:`on_interrupt`) the block defers it; in place of
+    Python's default handler (a script, a notebook) the block puts :func:`on_interrupt` for
+    its length, and an interrupt noted there is raised as :class:`KeyboardInterrupt` when the
+    block ends (the flag cleared: nobody else reads it).  Another handler (a batch worker
+    that ignores SIGINT, the user's own) is left alone, as are threads other than the main
+    one (they cannot handle signals).
+    """
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.getsignal(signal.SIGINT)
+    own = previous is signal.default_int_handler
+    if own:
+        signal.signal(signal.SIGINT, on_interrupt)
+    elif previous is not on_interrupt:
+        yield
+        return
+    _DEFERRED[0] += 1
+    try:
+        yield
+    finally:
+        _DEFERRED[0] -= 1
+        if own:
+            signal.signal(signal.SIGINT, previous)
+    if own and INTERRUPTED[0]:
+        INTERRUPTED[0] = 0
+        raise KeyboardInterrupt
 
 
 def check_interrupt() -> None:

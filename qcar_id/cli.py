@@ -145,13 +145,16 @@ class _interrupts:
     Python prints "Exception ignored" and goes on, and the note makes the next safe point
     (:func:`qcar_id._io.check_interrupt`: a progress step, a chunk, an output's rename)
     raise it again; a command that returns with an interrupt noted ends interrupted too.
-    A SIGINT that is ignored (a job started in the background) stays ignored."""
+    A SIGINT that is ignored (a job started in the background) stays ignored.  The handler
+    is the package's one (:func:`qcar_id._io.on_interrupt`): inside a fit's IPOPT solve it
+    only notes the signal, which the solver's iteration callback reads to stop the solve
+    (:func:`qcar_id._io.deferred_interrupts`)."""
 
     def __enter__(self):
         import signal
         import threading
 
-        from ._io import INTERRUPTED
+        from ._io import INTERRUPTED, on_interrupt
 
         INTERRUPTED[0] = 0
         self.saved = {}
@@ -172,19 +175,8 @@ class _interrupts:
             if old is signal.SIG_IGN or (sig == signal.SIGTERM and old is not signal.SIG_DFL):
                 continue
             self.saved[sig] = old
-            signal.signal(sig, self._handle)
+            signal.signal(sig, on_interrupt)
         return self
-
-    @staticmethod
-    def _handle(signum, frame):
-        from ._io import INTERRUPTED
-
-        INTERRUPTED[0] = signum
-        raise KeyboardInterrupt
-
-    # the fit's solver recognises this handler: while IPOPT runs it notes a Ctrl-C instead
-    # (qcar_id.fit.solver._sigint_noted), and stops the solve at its next iteration
-    _handle.__func__.qcar_id_cli = True
 
     def __exit__(self, exc_type, exc, tb):
         import signal

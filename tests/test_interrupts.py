@@ -205,7 +205,7 @@ def test_an_interrupt_swallowed_in_a_callback_is_raised_at_the_next_safe_point(t
     """Python prints "Exception ignored" for a KeyboardInterrupt raised in a weakref callback
     or a ``__del__`` and goes on; the CLI's handler notes the signal, so the next safe point
     raises it again and no output is renamed into place."""
-    from qcar_id._io import INTERRUPTED, atomic_path, check_interrupt
+    from qcar_id._io import INTERRUPTED, atomic_path, check_interrupt, on_interrupt
     from qcar_id.cli import _interrupts
 
     out = tmp_path / "o.txt"
@@ -223,7 +223,7 @@ def test_an_interrupt_swallowed_in_a_callback_is_raised_at_the_next_safe_point(t
     # the command that returned past the interrupt still ends interrupted, 128 + SIGINT
     assert ended.value.code == 130 and INTERRUPTED[0] == 0
     assert list(tmp_path.iterdir()) == []
-    assert signal.getsignal(signal.SIGINT) is not _interrupts._handle  # restored
+    assert signal.getsignal(signal.SIGINT) is not on_interrupt  # restored
 
 
 def _run_interrupted_at(args, after_s, cwd, sig=signal.SIGINT):
@@ -241,8 +241,73 @@ def _run_interrupted_at(args, after_s, cwd, sig=signal.SIGINT):
     return proc.returncode, err, time.monotonic() - t0
 
 
+# --- one interrupt mechanism: the package's flag, read by the solver's iteration callback ---
+
+def _signal_during_solve(when, sig=signal.SIGINT):
+    """A thread that sends ``sig`` to this process once ``when()`` holds (the solve runs)."""
+    sent = []
+
+    def run():
+        t_end = time.monotonic() + 120
+        while not when():
+            if time.monotonic() > t_end:
+                return
+            time.sleep(0.005)
+        sent.append(time.monotonic())
+        os.kill(os.getpid(), sig)
+
+    th = threading.Thread(target=run, daemon=True)
+    th.start()
+    return th, sent
+
+
+def test_ctrl_c_in_a_library_fit_under_pythons_handler_raises_and_leaves_no_note():
+    """In a script or notebook (Python's default SIGINT handler) a Ctrl-C during IPOPT stops
+    the fit with KeyboardInterrupt, never a result; the handler and the flag are as before."""
+    import qcar_id
+    from qcar_id import _io
+
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    recs = qcar_id.read_record(DATA / "rig_random.h5")
+    # inside a solve the package's handler stands in for Python's (deferred_interrupts)
+    th, sent = _signal_during_solve(lambda: signal.getsignal(signal.SIGINT) is _io.on_interrupt)
+    with pytest.raises(KeyboardInterrupt):
+        qcar_id.fit(recs, wide=True, starts=40)
+    stopped = time.monotonic()
+    th.join(5)
+    assert sent, "the solve never started"
+    assert stopped - sent[0] < 5.0, f"took {stopped - sent[0]:.1f} s to stop"
+    assert _io.INTERRUPTED[0] == 0 and _io._DEFERRED[0] == 0
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+def test_ctrl_c_in_a_fit_under_the_command_lines_handler_is_one_flag():
+    """Under the CLI's handler the signal is only noted while IPOPT runs; the iteration
+    callback reads the note, IPOPT stops, and the solve raises it (no second handler)."""
+    import qcar_id
+    from qcar_id import _io
+    from qcar_id.cli import _interrupts
+
+    recs = qcar_id.read_record(DATA / "rig_random.h5")
+    seen = []
+
+    def in_solve():
+        if _io._DEFERRED[0] > 0:
+            seen.append(signal.getsignal(signal.SIGINT))
+            return True
+        return False
+
+    th, sent = _signal_during_solve(in_solve)
+    with pytest.raises(KeyboardInterrupt), _interrupts():
+        qcar_id.fit(recs, wide=True, starts=40)
+    th.join(5)
+    assert sent and seen[0] is _io.on_interrupt  # the CLI's own handler, not replaced
+    assert _io.INTERRUPTED[0] == 0 and _io._DEFERRED[0] == 0
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("cmd", ["report", "simulate"])
+@pytest.mark.parametrize("cmd", ["report", "simulate", "fit"])
 def test_interrupts_at_random_times_all_stop_and_leave_nothing(tmp_path, cmd):
     """Statistical, bounded: 20 interrupts at seeded random times in a long command (SIGINT,
     the last one SIGTERM); each stops it with 130 (143) within 2 s (5 s for the slowest, a
@@ -252,7 +317,10 @@ def test_interrupts_at_random_times_all_stop_and_leave_nothing(tmp_path, cmd):
     rng = random.Random(24)
     args = {"report": ["report", "--quick", "--mc-seeds", "0", "--out", "rep", "--data",
                        str(DATA / "rig_random.h5"), "--sweep", str(DATA / "sweep.h5")],
-            "simulate": ["simulate", "random", "long.h5", "--duration", "20000"]}[cmd]
+            "simulate": ["simulate", "random", "long.h5", "--duration", "20000"],
+            # a multistart fit: most signals land in an IPOPT solve (the solver's callback)
+            "fit": ["fit", str(DATA / "rig_random.h5"), "--wide", "--detrend", "--starts", "200",
+                    "--out", "fit.json"]}[cmd]
     waits = []
     for k in range(20):
         sig = signal.SIGTERM if k == 19 else signal.SIGINT

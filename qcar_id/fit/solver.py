@@ -31,7 +31,7 @@ from collections import OrderedDict
 import casadi as ca
 import numpy as np
 
-from .._io import INTERRUPTED, check_interrupt
+from .._io import INTERRUPTED, check_interrupt, deferred_interrupts
 
 __all__ = ["SolverHandle", "get_solver"]
 
@@ -58,7 +58,6 @@ class _Memo:
         self.n_evals = 0
         self.t_eval = 0.0
         self.on_eval = on_eval
-        self.interrupted = False
 
     def eval(self, xbuf, pbuf):
         x = np.frombuffer(xbuf, dtype=float)
@@ -197,7 +196,8 @@ class _Stop(ca.Callback):
         return self._sp[i]
 
     def eval(self, arg):
-        return [1.0 if self.memo.interrupted else 0.0]
+        # the package's one interrupt flag (qcar_id._io): 1 asks IPOPT to stop at once
+        return [1.0 if INTERRUPTED[0] else 0.0]
 
 
 class SolverHandle:
@@ -284,56 +284,20 @@ class SolverHandle:
             buf.set_res(i, memoryview(res[n]))
         t = time.perf_counter()
         try:
-            with _stdout_to_stderr(self.verbose), _sigint_noted(self.memo):
+            # an interrupt during the solve is only noted; the iteration callback (_Stop)
+            # reads the note and IPOPT stops ("User_Requested_Stop"), then it is raised
+            with _stdout_to_stderr(self.verbose), deferred_interrupts():
                 run()
             wall = time.perf_counter() - t
             st = buf.stats()
         finally:
             del buf, run
             self.memo.key = self.memo.val = self.memo.data = None  # nothing of this solve outlives it
-        if self.memo.interrupted:
-            raise KeyboardInterrupt
-        # a Ctrl-C the command's handler noted while CasADi swallowed its KeyboardInterrupt
+        # a solve stopped by an interrupt is never a result: the interrupt is raised here
         check_interrupt()
         #: the bound multipliers of this solve (a warm start of another solve)
         self.lam_x = res["lam_x"].copy()
         return res["x"].copy(), float(res["f"][0]), st, wall
-
-
-@contextlib.contextmanager
-def _sigint_noted(memo):
-    """While IPOPT runs, a Ctrl-C only sets ``memo.interrupted``.
-
-    CasADi catches exceptions raised in its callbacks (and a KeyboardInterrupt can land
-    inside SWIG's own attribute look-ups, where it becomes a RuntimeError), so a Ctrl-C
-    raised the usual way ended one solve as "NonIpopt_Exception_Thrown" and the fit went
-    on; an exception raised in an evaluation on purpose only makes IPOPT cut its step.
-    The iteration callback (:class:`_Stop`) asks IPOPT to stop at its next iteration
-    ("User_Requested_Stop") and :meth:`SolverHandle.solve` raises KeyboardInterrupt after
-    IPOPT has returned.
-    """
-    import signal
-    import threading
-
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    previous = signal.getsignal(signal.SIGINT)
-    # Python's own handler or the command line's (qcar_id.cli, which notes the signal in
-    # qcar_id._io.INTERRUPTED); another one is a batch worker's or the user's, left alone
-    if previous is not signal.default_int_handler and not getattr(previous, "qcar_id_cli", False):
-        yield
-        return
-
-    def note(signum, frame):
-        memo.interrupted = True
-        INTERRUPTED[0] = signum
-
-    signal.signal(signal.SIGINT, note)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, previous)
 
 
 @contextlib.contextmanager
