@@ -26,7 +26,7 @@ LAYERS: dict[str, int] = {
     # foundations: no qcar_id imports but each other
     "qcar_id": 0, "qcar_id.__main__": 7, "qcar_id.errors": 0, "qcar_id._io": 0,
     "qcar_id.params": 0, "qcar_id.model": 0, "qcar_id.records": 0, "qcar_id.document": 0,
-    "qcar_id._result": 0,
+    "qcar_id._result": 0, "qcar_id._dask": 0, "qcar_id._worker_plugin": 0,
     # signals and numbers derived from records and the model
     "qcar_id.simulate": 1, "qcar_id.excitation": 1, "qcar_id.metrics": 1,
     "qcar_id.liftoff": 1, "qcar_id.frf": 1, "qcar_id.fit": 1, "qcar_id.importers": 1,
@@ -297,7 +297,7 @@ def test_private_imports_are_found():
            "def f():\n    from ..records import _open\n"
            "from .._io import dumps\nfrom ..fit import _compile\nfrom numpy import _x\n"
            "from .. import model\nimport qcar_id.fit.solver as solver\nimport numpy as np\n"
-           "model._P(1); model.linear._hermite_discretize; solver._sigint_noted; np._x; model.lti\n"
+           "model._P(1); model.linear._hermite_discretize; solver._Stop; np._x; model.lti\n"
            "self._x; _compile.compiled_c\n")
     found = {(s, n) for _, _, s, n in scan_private("qcar_id.studies.text", False, src, known)}
     # relative imports, also inside a function; attributes of an imported module, also
@@ -305,7 +305,7 @@ def test_private_imports_are_found():
     # names are its own business
     assert found == {("qcar_id.studies.common", "_LABEL"), ("qcar_id.records", "_open"),
                      ("qcar_id.model", "_P"), ("qcar_id.model.linear", "_hermite_discretize"),
-                     ("qcar_id.fit.solver", "_sigint_noted")}
+                     ("qcar_id.fit.solver", "_Stop")}
 
 
 #: Private names one module may take from another (``module: {(from_module, name)}``), each

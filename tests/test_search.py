@@ -134,15 +134,87 @@ def test_search_finds_the_hidden_structure(rig, tmp_path):
     assert "step" in res.stdout and steps[-1]["added"] in res.stdout
 
 
+def _descendants(pid: int) -> set[int]:
+    """The live processes below ``pid`` (psutil; else the parent links in /proc)."""
+    try:
+        import psutil
+    except ImportError:
+        psutil = None
+    if psutil is not None:
+        try:
+            return {c.pid for c in psutil.Process(pid).children(recursive=True)}
+        except psutil.NoSuchProcess:
+            return set()
+    parents = {}
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                parents[int(d.name)] = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            except (OSError, IndexError, ValueError):
+                pass
+    out, todo = set(), [pid]
+    while todo:
+        p = todo.pop()
+        kids = {c for c, pp in parents.items() if pp == p}
+        todo += list(kids - out)
+        out |= kids
+    return out
+
+
+def _alive(pid: int) -> bool:
+    """Whether ``pid`` runs (a zombie waiting for its parent does not)."""
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return False
+    return state not in ("Z", "X")
+
+
 def test_ctrl_c_stops_the_search_and_its_workers(tmp_path):
-    """Ctrl-C while a step's candidates are fitted in two worker processes: exit 130 within
-    5 s, nothing written."""
-    from test_interrupts import DATA, _check, _interrupt
+    """Ctrl-C (to the process group, as a terminal sends it) while a step's candidates are
+    fitted in two worker processes: exit 130 within 5 s, nothing written, no worker left."""
+    import os
+    import signal
+    import subprocess
+    import threading
+    import time
+
+    from test_interrupts import _CLI, DATA, ROOT, _check
 
     rig = DATA / "search_rig"
     out = tmp_path / "best.json"
-    rc, err, waited = _interrupt(
-        ["fit", str(rig / "train1.h5"), str(rig / "train2.h5"), "--model",
-         "auto:friction=unsprung,actuator=lag,inerter", "--validate", str(rig / "heldout.h5"),
-         "--wide", "--workers", "2", "--out", str(out)], "score test", tmp_path)
-    _check(rc, err, waited, [out, tmp_path / "best.search.png"], cwd=tmp_path)
+    args = ["fit", str(rig / "train1.h5"), str(rig / "train2.h5"), "--model",
+            "auto:friction=unsprung,actuator=lag,inerter", "--validate", str(rig / "heldout.h5"),
+            "--wide", "--workers", "2", "--out", str(out)]
+    proc = subprocess.Popen([sys.executable, "-c", _CLI, *args], cwd=tmp_path,
+                            env={**os.environ, "PYTHONPATH": str(ROOT)},
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    lines, ready = [], threading.Event()
+
+    def pump():
+        for line in proc.stderr:
+            lines.append(line)
+            if "score test" in line:  # step 1: the pool's workers run the candidate fits
+                ready.set()
+
+    th = threading.Thread(target=pump, daemon=True)
+    th.start()
+    try:
+        assert ready.wait(300), "".join(lines)
+        t_end = time.monotonic() + 60
+        while len(kids := _descendants(proc.pid)) < 2 and time.monotonic() < t_end:
+            time.sleep(0.05)
+        assert len(kids) >= 2, kids  # the two workers
+        t0 = time.monotonic()
+        os.killpg(proc.pid, signal.SIGINT)
+        rc = proc.wait(timeout=30)
+        waited = time.monotonic() - t0
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    th.join(5)
+    _check(rc, "".join(lines), waited, [out, tmp_path / "best.search.png"], cwd=tmp_path)
+    left = {k for k in kids if _alive(k)}
+    assert not left, f"worker processes left running: {left}"

@@ -90,6 +90,7 @@ def fit(
     compare_models: list[str] = COMPARE_MODELS,
     validate: list[Path] = VALIDATE,
     workers: int = typer.Option(1, "--workers", help="With --model auto: candidate fits of a step in this many processes."),
+    scheduler: str = typer.Option(None, "--scheduler", help="With --model auto: run a step's candidate fits on the Dask cluster at tcp://HOST:PORT (as qcar-id batch does; the records are sent to its workers)."),
 ) -> None:
     """Fit the seven quarter-car parameters (bounded CasADi/IPOPT, Gauss-Newton).
 
@@ -118,8 +119,14 @@ def fit(
 
         run_fit_auto(model, data, group, validate, out, json_, plot, workers, force, fit_options(
             domain, hold, channels, initial, bound, fix, wide, starts, seed, detrend, band,
-            max_iter, verbose=verbose, progress=False, extra={"command": command_line(ctx)}))
+            max_iter, verbose=verbose, progress=False, extra={"command": command_line(ctx)}),
+            scheduler=scheduler)
         return
+    if scheduler is not None:
+        from ..errors import UsageError
+
+        raise UsageError("--scheduler runs the structure search's candidate fits on a cluster: "
+                         "only with --model auto")
     if model is not None and model.strip() not in ("", "linear"):
         _fit_model(ctx, data, group, model, domain, hold, channels, initial, bound, fix, free, wide,
                    starts, seed, detrend, band, out, json_, plot, max_iter, verbose)

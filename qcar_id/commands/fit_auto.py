@@ -12,7 +12,8 @@ def figure_path(out: Path) -> Path:
     return out.with_name(out.stem + ".search.png")
 
 
-def run_fit_auto(model, data, group, validate, out, json_, plot, workers, force, options) -> None:
+def run_fit_auto(model, data, group, validate, out, json_, plot, workers, force, options, *,
+                 scheduler=None) -> None:
     """Parse, search, print the path, write the winner's fit file and the figure."""
     from .._io import dumps
     from ..errors import UsageError
@@ -32,7 +33,7 @@ def run_fit_auto(model, data, group, validate, out, json_, plot, workers, force,
     train = [read_record(p, group) for p in data]
     held = [read_record(p, group) for p in validate]
     res = search_structure(train, held, options, candidates=cands, workers=workers,
-                           progress=lambda line: typer.echo(line, err=True))
+                           scheduler=scheduler, progress=lambda line: typer.echo(line, err=True))
     from ._emit import emit
 
     # the document is the winner's fit file; its figure goes next to --out

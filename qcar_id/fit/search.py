@@ -109,6 +109,95 @@ def _run_candidate(train, heldout, exts, options, linear):
             "bic": row["bic"], "k": row["k"], "time_s": time.perf_counter() - t0}
 
 
+def _worker_start() -> None:
+    """A local candidate worker: Ctrl-C (which a terminal sends to the whole process group)
+    is the parent's to answer, and SIGTERM (``Pool.terminate``) ends it at once."""
+    import signal
+
+    from .._io import INTERRUPTED
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    INTERRUPTED[0] = 0  # a note the parent held when it forked is not the worker's
+
+
+class _LocalPool:
+    """A step's candidate fits in ``workers`` processes (:class:`multiprocessing.pool.Pool`).
+
+    The workers ignore SIGINT; on an interrupt the parent ends them with the pool's public
+    :meth:`~multiprocessing.pool.Pool.terminate` and waits for them, so none outlives the
+    search."""
+
+    def __init__(self, workers: int):
+        import multiprocessing
+
+        self.pool = multiprocessing.Pool(workers, initializer=_worker_start)
+
+    def run(self, train, heldout, jobs):
+        """``(index, row)`` of each job (the other arguments of :func:`_run_candidate`) as it
+        finishes."""
+        import queue
+
+        done: queue.SimpleQueue = queue.SimpleQueue()
+        for i, job in enumerate(jobs):
+            self.pool.apply_async(_run_candidate, (train, heldout, *job),
+                                  callback=lambda row, i=i: done.put((i, row, None)),
+                                  error_callback=lambda exc, i=i: done.put((i, None, exc)))
+        for _ in jobs:
+            while True:  # a short wait at a time: the parent answers Ctrl-C within it
+                try:
+                    i, row, exc = done.get(timeout=0.2)
+                    break
+                except queue.Empty:
+                    continue
+            if exc is not None:
+                raise exc
+            yield i, row
+
+    def close(self, interrupted: bool) -> None:
+        if interrupted:
+            self.pool.terminate()
+        else:
+            self.pool.close()
+        self.pool.join()
+
+
+class _DaskPool:
+    """A step's candidate fits on the Dask cluster at ``scheduler``, reached as ``qcar-id
+    batch`` reaches it (:func:`qcar_id._dask.client_for`); the records go to the workers
+    once per search (scattered), not with every fit."""
+
+    def __init__(self, scheduler: str):
+        from .._dask import client_for
+
+        self.client, self.cluster = client_for(None, scheduler)
+        self.data = None
+        self.futures: list = []
+
+    def run(self, train, heldout, jobs):
+        from distributed import as_completed
+
+        if self.data is None:
+            self.data = (self.client.scatter(list(train), broadcast=True),
+                         self.client.scatter(list(heldout), broadcast=True))
+        index = {}
+        for i, job in enumerate(jobs):
+            fut = self.client.submit(_run_candidate, *self.data, *job, pure=False)
+            index[fut.key] = i
+            self.futures.append(fut)
+        for fut in as_completed(list(self.futures[-len(jobs):]) if jobs else []):
+            yield index[fut.key], fut.result()
+
+    def close(self, interrupted: bool) -> None:
+        try:
+            if interrupted and self.futures:
+                self.client.cancel(self.futures)
+        finally:
+            self.client.close()
+            if self.cluster is not None:
+                self.cluster.close()
+
+
 def _new_params(doc, added: str) -> dict[str, dict[str, float | None]]:
     from ..structure import ModelStructure
 
@@ -219,8 +308,8 @@ class SearchResult:
 
 
 def search_structure(train, heldout, options=None, *, candidates=LIBRARY, margin: float = MARGIN,
-                     workers: int = 1, progress=None, max_steps: int | None = None,
-                     order: str = "score") -> SearchResult:
+                     workers: int = 1, scheduler: str | None = None, progress=None,
+                     max_steps: int | None = None, order: str = "score") -> SearchResult:
     """Forward selection of extensions, ranked on held-out records.
 
     From the linear fit, each step fits every applicable candidate added to the best
@@ -242,6 +331,10 @@ def search_structure(train, heldout, options=None, *, candidates=LIBRARY, margin
         Relative decrease of the held-out error a step must bring.
     workers : int
         Candidate fits of a step run in this many processes (1: in this process).
+    scheduler : str, optional
+        ``tcp://HOST:PORT`` of a Dask scheduler: the candidate fits of a step run on its
+        workers (the cluster ``qcar-id batch --scheduler`` uses; the records are sent to
+        them, so they need not see the files).  Not with ``workers`` > 1.
     progress : callable, optional
         Called with one line per candidate fit done.
     max_steps : int, optional
@@ -273,6 +366,9 @@ def search_structure(train, heldout, options=None, *, candidates=LIBRARY, margin
         raise UsageError("the structure search needs held-out records (--validate)")
     if not (isinstance(workers, int) and workers >= 1):
         raise UsageError(f"--workers must be an integer >= 1, got {workers!r}")
+    if scheduler is not None and workers > 1:
+        raise UsageError("--workers runs the candidate fits in local processes; the cluster at "
+                         "--scheduler has its own workers (drop one of the two)")
     if options.domain != "time":
         raise UsageError("--model auto fits the time domain only; drop --domain frequency")
     if order not in ("score", "library"):
@@ -295,11 +391,12 @@ def search_structure(train, heldout, options=None, *, candidates=LIBRARY, margin
     steps, best_doc, current, fits_run = [step0], lin_doc, (), 1
     stopped = "no candidate left"
     pool = None
+    interrupted = True  # until the search ends normally
     try:
-        if workers > 1:
-            from concurrent.futures import ProcessPoolExecutor
-
-            pool = ProcessPoolExecutor(max_workers=workers)
+        if scheduler is not None:
+            pool = _DaskPool(scheduler)
+        elif workers > 1:
+            pool = _LocalPool(workers)
         while max_steps is None or len(current) < max_steps:
             cands = [c for c in candidates if _applicable(c, current, train, options.channels)]
             if not cands:
@@ -322,12 +419,10 @@ def search_structure(train, heldout, options=None, *, candidates=LIBRARY, margin
             if pool is None:
                 for c, job in zip(cands, jobs, strict=True):
                     rows.append(_done(_run_candidate(*job), c, len(steps), say))
-            else:
-                futs = {pool.submit(_run_candidate, *job): c for c, job in zip(cands, jobs, strict=True)}
-                from concurrent.futures import as_completed
-
-                for fut in as_completed(futs):
-                    rows.append(_done(fut.result(), futs[fut], len(steps), say))
+            else:  # a line per fit as it finishes; the rows in the candidates' order
+                got = {i: _done(row, cands[i], len(steps), say)
+                       for i, row in pool.run(train, heldout, [job[2:] for job in jobs])}
+                rows = [got[i] for i in range(len(cands))]
             fits_run += len(rows)
             for r in rows:
                 r["score"] = scores.get(r["added"], {}).get("score")
@@ -354,16 +449,10 @@ def search_structure(train, heldout, options=None, *, candidates=LIBRARY, margin
                           "time_s": time.perf_counter() - ts, "candidates": cand_rows})
         else:
             stopped = f"at most {max_steps} extensions"
-    except KeyboardInterrupt:  # Ctrl-C: stop the workers' fits too, at once
+        interrupted = False
+    finally:  # after Ctrl-C or a failed fit the other fits are stopped at once
         if pool is not None:
-            for proc in list((getattr(pool, "_processes", None) or {}).values()):
-                proc.terminate()
-            pool.shutdown(wait=False, cancel_futures=True)
-            pool = None
-        raise
-    finally:
-        if pool is not None:
-            pool.shutdown(wait=True, cancel_futures=True)
+            pool.close(interrupted)
     return SearchResult(tuple(steps), best_doc, margin, tuple(candidates), fits_run,
                         time.perf_counter() - t0, stopped)
 
