@@ -218,3 +218,54 @@ def test_ctrl_c_stops_the_search_and_its_workers(tmp_path):
     _check(rc, "".join(lines), waited, [out, tmp_path / "best.search.png"], cwd=tmp_path)
     left = {k for k in kids if _alive(k)}
     assert not left, f"worker processes left running: {left}"
+
+
+# --- issue 28: the search on the Dask engine (--scheduler, as batch) -----------------------
+
+def test_the_search_on_a_dask_cluster_is_the_local_search(small_records, cluster, tmp_path):
+    """``fit --model auto --scheduler ADDR`` runs each step's candidate fits as tasks on the
+    cluster (the scheduler's task stream shows them) and gives the document of the search in
+    this process, number for number (the same fits, on the same records)."""
+    pytest.importorskip("distributed")
+    import time
+
+    from distributed import Client
+
+    tr, held = str(small_records["train"]), str(small_records["held"])
+    args = ["fit", tr, "--model", "auto:inerter,friction=unsprung", "--validate", held, "--wide"]
+    r = CliRunner()
+    local, remote = tmp_path / "local.json", tmp_path / "remote.json"
+    res = r.invoke(app, [*args, "--out", str(local)])
+    assert res.exit_code == 0, res.output
+    with Client(cluster) as c:
+        c.get_task_stream()  # the first call installs the scheduler's task stream
+        t0 = time.time()
+        res = r.invoke(app, [*args, "--out", str(remote), "--scheduler", cluster])
+        assert res.exit_code == 0, res.output
+        names = [t.get("key") for t in c.get_task_stream(start=t0)]
+    ran = [k for k in names if "_run_candidate" in str(k)]
+    a, b = json.loads(local.read_text()), json.loads(remote.read_text())
+
+    def same(x, y, where="search"):  # the search's numbers to 1e-9, wall times aside
+        if isinstance(x, dict):
+            assert set(x) == set(y), where
+            for k in x:
+                if k not in ("time_s", "total_s", "provenance"):
+                    same(x[k], y[k], f"{where}.{k}")
+        elif isinstance(x, list):
+            assert len(x) == len(y), where
+            for i, (u, v) in enumerate(zip(x, y, strict=True)):
+                same(u, v, f"{where}[{i}]")
+        elif isinstance(x, float) and isinstance(y, float):
+            assert y == pytest.approx(x, rel=1e-9, abs=1e-300), where
+        else:
+            assert x == y, where
+
+    assert len(ran) == a["search"]["fits_run"] - 1, names  # every candidate fit, not the linear
+    same(a["search"]["steps"], b["search"]["steps"])
+    same(a["parameters"], b["parameters"], "parameters")
+    # with --workers (local processes) it is refused: one of the two
+    line = _one_error_line(r.invoke(app, [*args, "--scheduler", cluster, "--workers", "2"]), 2)
+    assert "--scheduler" in line and "--workers" in line
+    line = _one_error_line(r.invoke(app, ["fit", tr, "--scheduler", cluster]), 2)
+    assert "--model auto" in line
