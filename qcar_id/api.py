@@ -12,7 +12,7 @@ from __future__ import annotations
 from .fit.front import fit, fit_structure, load_fit, records_of, split_parameters
 
 __all__ = ["evaluate", "fit", "fit_structure", "load_fit", "simulate_random", "simulate_sweep",
-           "split_parameters", "validate"]
+           "split_parameters", "validate", "validate_fits"]
 
 
 def validate(fit, records, *, channels=None, offsets: bool | None = None, hold: str | None = None):
@@ -34,6 +34,49 @@ def validate(fit, records, *, channels=None, offsets: bool | None = None, hold: 
 
     spec = fit.to_dict() if hasattr(fit, "to_dict") and hasattr(fit, "solver") else fit
     return validate_records(spec, records_of(records), channels=channels, offsets=offsets, hold=hold)
+
+
+def validate_fits(fits, records, *, channels=None, offsets: bool | None = None,
+                  suggest: bool = False):
+    """What ``qcar-id validate`` computes: one fit validated, or several side by side, and
+    the extensions most likely missing.
+
+    Parameters
+    ----------
+    fits : sequence of (path, mapping, preset or QuarterCarParams)
+        One fit (:func:`qcar_id.fit.validate.validate_records`), or several scored on the
+        same records (:func:`qcar_id.fit.compare.compare_fits`).
+    records : Record, path, or sequence of them
+    channels : sequence of str, optional
+        Channels scored (default: the first fit's).
+    offsets : bool, optional
+        Estimate constant offsets (default: as each fit did).
+    suggest : bool
+        Also rank the search library's extensions by the score test at the first fit on
+        these records (:func:`qcar_id.fit.search.suggest_extensions`: the two largest).
+
+    Returns
+    -------
+    result : ValidateResult or ModelComparison
+    suggestions : list of dict or None
+        The score test's rows with ``suggest`` (``extension``, ``score``, ``p_value``), else
+        ``None``.
+    """
+    from .fit.validate import validate_records
+
+    fits, recs = list(fits), records_of(records)
+    if len(fits) > 1:
+        from .fit.compare import compare_fits
+
+        result = compare_fits(fits, recs, channels=channels, offsets=offsets)
+    else:
+        result = validate_records(fits[0], recs, channels=channels, offsets=offsets)
+    suggestions = None
+    if suggest:
+        from .fit.search import suggest_extensions
+
+        suggestions = suggest_extensions(fits[0], recs)
+    return result, suggestions
 
 
 def evaluate(records, params="thesis", *, estimator: str = "open-loop", **options):

@@ -557,7 +557,6 @@ COMMANDS_PENDING: dict[str, int] = {
     "simulate random": 3,
     "simulate road": 2,
     "simulate sweep": 3,
-    "validate": 3,
 }
 
 

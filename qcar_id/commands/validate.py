@@ -29,8 +29,8 @@ def validate(
     AIC/BIC of each fit's training (docs/extensions.md).  Exit 0 even when the model fits
     badly: the verdict says so.
     """
+    from ..api import validate_fits
     from ..checks import checks_report
-    from ..fit.validate import validate_records
     from ..records import read_record, read_records
     from ._common import check_outputs
     from ._emit import emit
@@ -50,12 +50,8 @@ def validate(
         from ..errors import UsageError
 
         raise UsageError("validate: give the record file(s) (HDF5) after the fit file(s)")
-    if len(fits) > 1:
-        from ..fit.compare import compare_fits
-
-        result = compare_fits(fits, recs, channels=chans, offsets=offsets)
-    else:
-        result = validate_records(fit, recs, channels=chans, offsets=offsets)
+    result, suggestions = validate_fits(fits, recs, channels=chans, offsets=offsets,
+                                        suggest=suggest)
     from .._io import with_units
 
     for v in ([result] if len(fits) == 1 else
@@ -68,11 +64,10 @@ def validate(
     if json_:
         for w in getattr(result, "warnings", ()):
             typer.echo(f"warning: {w}", err=True)
-    if suggest:  # the score test of the search library at this fit (qcar_id.fit.score)
+    if suggestions is not None:  # the score test of the search library at this fit
         from ..fit.score import suggestion_line
-        from ..fit.search import suggest_extensions
 
-        typer.echo(suggestion_line(suggest_extensions(fit, recs)), err=json_)
+        typer.echo(suggestion_line(suggestions), err=json_)
 
 
 def _is_fit_file(path: Path) -> bool:
