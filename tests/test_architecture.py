@@ -552,7 +552,6 @@ PRINTERS = {"echo", "secho", "echo_report", "note", "warn"}
 #: the test until its row is removed.
 COMMANDS_PENDING: dict[str, int] = {
     "fit": 6,
-    "import": 3,
     "info": 7,
     "simulate random": 3,
     "simulate road": 2,

@@ -40,15 +40,14 @@ def import_(
     derivation and filter and this command line (attribute provenance).
     """
     from .._io import check_output
-    from ..importers import ChannelMap, apply_cli, import_record, load_map
+    from ..importers import import_record
     from ..records import write_records
     from ._common import command_line
 
     check_output(out, force=force, option="-o")
-    base = load_map(config) if config is not None else ChannelMap()
-    cmap = apply_cli(base, maps=maps, units=units, scales=scales, derives=derives,
-                     lowpass=lowpass, fs=fs)
-    res = import_record(sources, cmap, resample_hz=resample, start_s=start, stop_s=stop,
+    res = import_record(sources, config, resample_hz=resample, start_s=start, stop_s=stop,
+                        overrides=dict(maps=maps, units=units, scales=scales, derives=derives,
+                                       lowpass=lowpass, fs=fs),
                         command=command_line(ctx), force_fs=force_fs)
     write_records(out, res.record, force=force)
     echo_report(res.report())  # warning:/note: lines to stderr

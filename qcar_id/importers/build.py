@@ -212,8 +212,9 @@ def _finite(x: np.ndarray, what: str, t: np.ndarray | None = None) -> None:
 
 def import_record(
     sources: list[str | Path],
-    cmap: ChannelMap | None = None,
+    cmap: ChannelMap | str | Path | None = None,
     *,
+    overrides: dict[str, Any] | None = None,
     resample_hz: float | None = None,
     start_s: float | None = None,
     stop_s: float | None = None,
@@ -227,9 +228,14 @@ def import_record(
     sources : list of str or Path
         Source files (text, MATLAB, TDMS, MDF, HDF5); several merge when
         their time bases agree.
-    cmap : ChannelMap, optional
-        Channel map (:func:`~qcar_id.importers.load_map`, ``apply_cli``).
+    cmap : ChannelMap, str or Path, optional
+        Channel map, or the TOML file of one (:func:`~qcar_id.importers.load_map`).
         Columns named exactly like a channel (``a_s``) map themselves.
+    overrides : dict, optional
+        Entries put on top of the map, the keywords of
+        :func:`~qcar_id.importers.apply_cli` (``maps``, ``units``, ``scales``,
+        ``derives``, ``lowpass``: lists of ``CHANNEL=VALUE``; ``fs``, Hz), as
+        ``qcar-id import --map/--unit/--scale/--derive/--lowpass/--fs`` give them.
     resample_hz : float, optional
         Interpolate every channel linearly onto a uniform grid at this rate,
         Hz, over the span all channels share (an anti-alias low-pass at
@@ -253,6 +259,14 @@ def import_record(
         names listed), unequal lengths, a bad cell (line and column), time
         bases that disagree (both given), a gap without ``resample_hz``.
     """
+    if cmap is None or isinstance(cmap, (str, Path)):
+        from .chmap import load_map
+
+        cmap = load_map(cmap) if cmap is not None else ChannelMap()
+    if overrides:
+        from .chmap import apply_cli
+
+        cmap = apply_cli(cmap, **overrides)
     if not sources:
         raise UsageError("give at least one SOURCE file")
     for name, v in (("--resample", resample_hz), ("--start", start_s), ("--stop", stop_s)):
