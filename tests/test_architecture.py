@@ -39,6 +39,8 @@ LAYERS: dict[str, int] = {
     "qcar_id.studies": 4, "qcar_id.montecarlo": 4, "qcar_id.batch": 4,
     # the fitted model and its estimators out to the tools that run rigs, and the live loop
     "qcar_id.export": 4, "qcar_id.live": 4,
+    # what `qcar-id info` reports: a record file, or the compiled-code cache of the fit
+    "qcar_id.info": 4,
     "qcar_id.report": 5,
     # the front door's functions (qcar_id/__init__.py names them lazily): over every library layer
     "qcar_id.api": 5,
@@ -552,7 +554,6 @@ PRINTERS = {"echo", "secho", "echo_report", "note", "warn"}
 #: the test until its row is removed.
 COMMANDS_PENDING: dict[str, int] = {
     "fit": 6,
-    "info": 7,
     "simulate random": 3,
     "simulate road": 2,
     "simulate sweep": 3,

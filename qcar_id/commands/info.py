@@ -24,63 +24,17 @@ def info(
 
     With --cache, the compiled-code cache instead (docs/cli/info.md).
     """
-    from ..errors import RecordError, UsageError
+    from ..errors import UsageError
+    from ..info import describe
 
-    if cache:
-        if file is not None or group is not None:
-            raise UsageError("--cache lists the compiled-code cache: give no FILE or --group "
-                             "with it")
-        _cache(clear, json_out)
-        return
-    if clear:
+    if cache and (file is not None or group is not None):
+        raise UsageError("--cache lists the compiled-code cache: give no FILE or --group with it")
+    if clear and not cache:
         raise UsageError("--clear empties the compiled-code cache: give it with --cache")
-    if file is None:
+    if file is None and not cache:
         raise UsageError("give a record FILE (or --cache for the compiled-code cache)")
-    from ..records import file_summary, summary_report
-
-    try:  # metadata and statistics read in chunks: never all channels at once
-        summary = file_summary(file, group)
-    except RecordError as exc:
-        raise _not_a_record(file, exc) from None
+    res = describe(file, group, cache=cache, clear=clear)
     if json_out:
-        from .._io import dumps
-
-        typer.echo(dumps(summary))
+        typer.echo(res.to_json())
     else:
-        echo_report(summary_report(summary))
-
-
-def _cache(clear: bool, json_out: bool) -> None:
-    """``--cache [--clear]``: list (or empty) the compiled-code cache."""
-    from ..fit._compile import cache_dir, cache_entries, cache_report, clear_cache, toolchain
-
-    folder = cache_dir()
-    entries = clear_cache(folder) if clear else cache_entries(folder)
-    if json_out:
-        from .._io import dumps
-
-        typer.echo(dumps({"schema": "qcar-id.cache/1", "folder": str(folder),
-                          "toolchain": toolchain(), "removed": clear,
-                          "total_bytes": sum(e.size for e in entries),
-                          "entries": [e.to_dict() for e in entries]}))
-    else:
-        echo_report(cache_report(entries, folder, removed=clear))
-
-
-def _not_a_record(file: Path, exc: Exception) -> Exception:
-    """``exc``, told what FILE holds when it is a rig file (text, MAT, TDMS, MDF), not a record."""
-    from ..errors import InputError, RecordError
-    from ..importers import describe_foreign, sniff
-
-    try:
-        kind = sniff(file)
-    except InputError:
-        return exc
-    if kind == "hdf5":  # the record reader lists an HDF5 file's datasets itself
-        return exc
-    what = describe_foreign(file)
-    if what is None:
-        return exc
-    head = str(exc).split("; make a record with qcar-id import")[0]  # said in full below
-    return RecordError(f"{head}; it holds {what}; make a record with 'qcar-id import {file} -o OUT.h5 "
-                       "--map CHANNEL=NAME ...' (see 'qcar-id import --help')")
+        echo_report(res.report())
