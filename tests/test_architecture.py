@@ -553,7 +553,6 @@ PRINTERS = {"echo", "secho", "echo_report", "note", "warn"}
 #: only shrinks: a listed command may not call more, and one that satisfies the rule fails
 #: the test until its row is removed.
 COMMANDS_PENDING: dict[str, int] = {
-    "fit": 6,
     "simulate random": 3,
     "simulate road": 2,
     "simulate sweep": 3,

@@ -98,53 +98,61 @@ def fit(
 
     Exit 4 (the result still printed, and written with --out, marked failed) when IPOPT does not succeed.
     """
-    from ..fit.front import fit_structure
-    from ..records import read_record
+    from ..errors import UsageError
+    from ..fit.front import fit_modes
     from ._common import check_outputs, command_line
 
+    auto = model is not None and model.strip().split(":", 1)[0] == "auto"
+    structure = model is not None and model.strip() not in ("", "linear") and not auto
+    fig = None
+    if auto and not compare_models:
+        if plot is not None:
+            raise UsageError("--plot: not with --model auto (the search's figure is written "
+                             "next to --out)")
+        from .fit_auto import figure_path
+
+        fig = figure_path(out) if out is not None else None
     # refuse an output that cannot be written before fitting
-    check_outputs(("--out", out), ("--plot", plot), force=force)
+    check_outputs(("--out", out), ("--plot", plot), *([("--out (figure)", fig)] if fig else []),
+                  force=force)
     _one_domain(ctx, domain)
-    if compare_models:  # several structures, ranked on --validate (commands/compare_models.py)
-        from .compare_models import run_compare_models
-
-        run_compare_models(compare_models, validate, model=model, data=data, group=group, out=out,
-                           json_=json_, plot=plot, bound=bound, fix=fix, make_options=fit_options, fit_args=dict(
-                               domain=domain, hold=hold, channels=channels, initial=initial,
-                               wide=wide, seed=seed, detrend=detrend, band=band, max_iter=max_iter,
-                               verbose=verbose, progress=True, extra={"command": command_line(ctx)}))
-        return
-    if model is not None and model.strip().split(":", 1)[0] == "auto":  # the structure search
-        from .fit_auto import run_fit_auto
-
-        run_fit_auto(model, data, group, validate, out, json_, plot, workers, force, fit_options(
-            domain, hold, channels, initial, bound, fix, wide, starts, seed, detrend, band,
-            max_iter, verbose=verbose, progress=False, extra={"command": command_line(ctx)}),
-            scheduler=scheduler)
-        return
-    if scheduler is not None:
-        from ..errors import UsageError
-
+    if free and not (structure or compare_models or auto):
+        raise UsageError(f"--free {free[0]}: only with --model (the linear fit holds nothing by default)")
+    if scheduler is not None and not auto:
         raise UsageError("--scheduler runs the structure search's candidate fits on a cluster: "
                          "only with --model auto")
-    if model is not None and model.strip() not in ("", "linear"):
-        _fit_model(ctx, data, group, model, domain, hold, channels, initial, bound, fix, free, wide,
-                   starts, seed, detrend, band, out, json_, plot, max_iter, verbose)
-        return
-    if free:
-        from ..errors import UsageError
+    pairs = []
+    for b in bound or []:
+        if "=" not in b:
+            raise UsageError(f"--bound {b!r}: use NAME=LO:HI, NAME=PCT% or NAME=0.1x:10x")
+        k, v = b.split("=", 1)
+        pairs.append((k.strip(), v.strip()))
+    # the linear fit and the search take every bound in the options; a structure's and a
+    # comparison's are split between the car and the extensions by the library
+    split = structure or bool(compare_models)
+    opts = fit_options(domain, hold, channels, initial, None if split else bound,
+                       None if split else fix, wide, starts, seed, detrend, band, max_iter,
+                       verbose=verbose, progress=not auto, extra={"command": command_line(ctx)})
+    result = fit_modes(data, opts, group=group, model=model, bounds=pairs if split else (),
+                       fixed=(fix or ()) if split else (), free=free or (),
+                       compare=compare_models or (), heldout=validate or (), workers=workers,
+                       scheduler=scheduler, progress=lambda line: typer.echo(line, err=True))
+    if compare_models:
+        from .compare_models import emit_comparison
 
-        raise UsageError(f"--free {free[0]}: only with --model (the linear fit holds nothing by default)")
-    opts = fit_options(domain, hold, channels, initial, bound, fix, wide, starts, seed, detrend,
-                       band, max_iter, verbose=verbose, progress=True,
-                       extra={"command": command_line(ctx)})
-    recs = [read_record(p, group) for p in data]
-    _emit(fit_structure(recs, opts), recs, out, plot, json_)
+        emit_comparison(result, out=out, json_=json_, plot=plot)
+    elif auto:
+        from .fit_auto import emit_search
+
+        emit_search(result, out=out, json_=json_, figure=fig)
+    else:
+        _emit(result, data, group, out, plot, json_)
 
 
-def _emit(result, recs, out, plot, json_) -> None:
+def _emit(result, data, group, out, plot, json_) -> None:
     """The tail of ``qcar-id fit``, linear or extended: checks and verdict, files, report, exit."""
     from ..checks import checks_report
+    from ..records import read_record
 
     if result.checks:  # data checks: stderr, so --json output stays one document
         typer.echo(checks_report(result.checks), err=True)
@@ -153,34 +161,10 @@ def _emit(result, recs, out, plot, json_) -> None:
                    err=True)
     from ._emit import emit
 
-    emit(result, out=out, json=json_, plot=plot,
-         draw=lambda path: result.plot(recs, path=path, force=True))
+    emit(result, out=out, json=json_, plot=plot,  # the figure draws the fitted records
+         draw=lambda path: result.plot([read_record(p, group) for p in data], path=path,
+                                       force=True))
     if not result.success:
         where = f"result written to {out}, marked failed" if out is not None else "result not written (no --out)"
         typer.echo(f"qcar-id: error: IPOPT did not succeed ({result.status}); {where}", err=True)
         raise typer.Exit(4)
-
-
-def _fit_model(ctx, data, group, model, domain, hold, channels, initial, bound, fix, free, wide,
-               starts, seed, detrend, band, out, json_, plot, max_iter, verbose) -> None:
-    """``qcar-id fit --model EXT[,EXT...]``: the extended car (qcar_id.fit.nonlinear)."""
-    from ..errors import UsageError
-    from ..fit.front import fit_structure, split_parameters
-    from ..records import read_record
-    from ._common import command_line
-
-    pairs = []
-    for b in bound or []:
-        if "=" not in b:
-            raise UsageError(f"--bound {b!r}: use NAME=LO:HI, NAME=PCT% or NAME=0.1x:10x")
-        k, v = b.split("=", 1)
-        pairs.append((k.strip(), v.strip()))
-    # which names are the linear car's: the library's rule (a bad list fails before reading)
-    lin_bound, ext_bound, lin_fix, ext_fix = split_parameters(model, pairs, fix or ())
-    opts = fit_options(domain, hold, channels, initial, lin_bound, lin_fix, wide, starts, seed, detrend,
-                       band, max_iter, verbose=verbose, progress=True,
-                       extra={"command": command_line(ctx)})
-    recs = [read_record(p, group) for p in data]
-    result = fit_structure(recs, opts, model=model, ext_bounds=ext_bound, ext_fixed=ext_fix,
-                           free=tuple(free or ()))
-    _emit(result, recs, out, plot, json_)

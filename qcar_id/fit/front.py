@@ -12,7 +12,7 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
-__all__ = ["fit", "fit_structure", "load_fit", "records_of", "split_parameters"]
+__all__ = ["fit", "fit_modes", "fit_structure", "load_fit", "records_of", "split_parameters"]
 
 
 def records_of(records) -> list:
@@ -126,6 +126,104 @@ def fit_structure(records, options, *, model: str | None = None, ext_bounds=(), 
 
     return fit_extended(recs, model, options, ext_fixed=tuple(ext_fixed), ext_free=tuple(free),
                         ext_bounds=list(ext_bounds))
+
+
+def fit_modes(records, options, *, group: str | None = None, model: str | None = None,
+              bounds: Iterable[tuple[str, Any]] = (), fixed: Iterable[str] = (),
+              free: Iterable[str] = (), compare: Iterable[str] = (), heldout=(),
+              workers: int = 1, scheduler: str | None = None, progress=None):
+    """What ``qcar-id fit`` computes, in each of its modes.
+
+    * one structure (``model`` ``None``, ``"linear"`` or ``EXT[,EXT...]``): bounds and held
+      names split between the car and its extensions (:func:`split_parameters`), then
+      :func:`fit_structure`;
+    * ``compare``: several structures fitted and ranked on ``heldout``
+      (:func:`qcar_id.fit.compare.compare_structures`; single start each);
+    * ``model`` ``"auto"`` or ``"auto:EXT1,EXT2,..."``: the structure search
+      (:func:`qcar_id.fit.search.search_structure`).
+
+    A bad ``model`` or ``compare`` list fails before any record is read.
+
+    Parameters
+    ----------
+    records, heldout : path, Record, or sequence of them
+        Training and held-out records (paths are read: ``group`` of each file; without a
+        group, a held-out file of a comparison gives all its records).
+    options : FitOptions
+        The fit's options; their bounds and held names are the linear car's (the others
+        are ``bounds``/``fixed`` here).
+    group : str, optional
+        Record group inside each file given as a path.
+    model : str, optional
+        The structure, or ``auto[:...]``.
+    bounds : iterable of (str, spec)
+        Bounds of extension parameters (and, for one structure, of any parameter):
+        ``(lo, hi)`` in SI units or a ``qcar-id fit --bound`` text.
+    fixed : iterable of str
+        Parameters held at their start value.
+    free : iterable of str
+        With an extended ``model``: parameters held by default that are fitted (``v_eps``).
+    compare : iterable of str
+        Structures to compare (``linear,friction=unsprung+friction=suspension``; repeatable).
+    workers, scheduler, progress
+        The search's (:func:`~qcar_id.fit.search.search_structure`).
+
+    Returns
+    -------
+    FitResult, ExtendedFitResult, ModelComparison or SearchResult
+
+    Raises
+    ------
+    UsageError
+        ``model`` with ``compare``; a search without held-out records; a bad list or name.
+    """
+    import dataclasses
+
+    from ..errors import UsageError
+    from ..records import Record, read_record, read_records
+
+    def read(items, every: bool = False):
+        """Records of paths (``group``; ``every``: all records of a file when no group)."""
+        items = [items] if isinstance(items, (Record, str, Path)) else list(items or ())
+        out = []
+        for r in items:
+            if isinstance(r, Record):
+                out.append(r)
+            else:
+                out += read_records(r) if every and group is None else [read_record(r, group)]
+        return out
+
+    compare, bounds, fixed = list(compare or ()), list(bounds), list(fixed)
+    auto = model is not None and model.strip().split(":", 1)[0] == "auto"
+    if compare:
+        from ..params import PARAM_NAMES
+        from .compare import compare_structures, parse_model_list
+
+        if model is not None:
+            raise UsageError("--model and --compare-models: give one (the structures to compare "
+                             "go in --compare-models)")
+        structures = parse_model_list(compare)  # a bad list fails before the records are read
+        opts = dataclasses.replace(
+            options, starts=1,
+            bounds=tuple(options.bounds) + tuple(b for b in bounds if b[0] in PARAM_NAMES),
+            fixed=tuple(options.fixed) + tuple(n for n in fixed if n in PARAM_NAMES))
+        return compare_structures(read(records), structures, opts, read(heldout, every=True),
+                                  ext_bounds=[b for b in bounds if b[0] not in PARAM_NAMES],
+                                  ext_fixed=[n for n in fixed if n not in PARAM_NAMES])
+    if auto:
+        from .search import parse_auto, search_structure
+
+        cands = parse_auto(model)  # an unknown extension fails before the records are read
+        if not heldout:
+            raise UsageError("--model auto needs held-out records: give --validate HELDOUT.h5 "
+                             "(the search ranks the structures on runs the fits did not see)")
+        return search_structure(read(records), read(heldout), options, candidates=cands,
+                                workers=workers, scheduler=scheduler, progress=progress)
+    lin_b, ext_b, lin_f, ext_f = split_parameters(model, bounds, fixed)
+    opts = dataclasses.replace(options, bounds=tuple(options.bounds) + tuple(lin_b),
+                               fixed=tuple(options.fixed) + tuple(lin_f))
+    return fit_structure(read(records), opts, model=model, ext_bounds=ext_b, ext_fixed=ext_f,
+                         free=tuple(free))
 
 
 def fit(records, *, model: str | None = None, initial="thesis-initial", bounds=None,
