@@ -26,7 +26,7 @@ LAYERS: dict[str, int] = {
     # foundations: no qcar_id imports but each other
     "qcar_id": 0, "qcar_id.__main__": 7, "qcar_id.errors": 0, "qcar_id._io": 0,
     "qcar_id.params": 0, "qcar_id.model": 0, "qcar_id.records": 0, "qcar_id.document": 0,
-    "qcar_id._result": 0,
+    "qcar_id._result": 0, "qcar_id._dask": 0, "qcar_id._worker_plugin": 0,
     # signals and numbers derived from records and the model
     "qcar_id.simulate": 1, "qcar_id.excitation": 1, "qcar_id.metrics": 1,
     "qcar_id.liftoff": 1, "qcar_id.frf": 1, "qcar_id.fit": 1, "qcar_id.importers": 1,
@@ -39,6 +39,8 @@ LAYERS: dict[str, int] = {
     "qcar_id.studies": 4, "qcar_id.montecarlo": 4, "qcar_id.batch": 4,
     # the fitted model and its estimators out to the tools that run rigs, and the live loop
     "qcar_id.export": 4, "qcar_id.live": 4,
+    # what `qcar-id info` reports: a record file, or the compiled-code cache of the fit
+    "qcar_id.info": 4,
     "qcar_id.report": 5,
     # the front door's functions (qcar_id/__init__.py names them lazily): over every library layer
     "qcar_id.api": 5,
@@ -221,9 +223,10 @@ def test_importing_the_estimators_loads_no_scoring_or_cli(module):
 
 
 def private_imports() -> list[tuple[str, int, str, str]]:
-    """``(module, line, from_module, name)`` for every ``from X import _name`` of a private
-    name (one underscore, not a dunder) that another ``qcar_id`` module defines.  A private
-    *module* (``qcar_id._io``, ``qcar_id.fit._compile``) is the package's own and not counted."""
+    """``(module, line, from_module, name)`` for every use of a private name (one
+    underscore, not a dunder) that another ``qcar_id`` module defines: see :func:`scan_private`.
+    A private *module* (``qcar_id._io``, ``qcar_id.fit._compile``) is the package's own and not
+    counted: its public names are what it offers the rest of the package."""
     mods = modules()
     known = set(mods)
     out = []
@@ -232,70 +235,92 @@ def private_imports() -> list[tuple[str, int, str, str]]:
     return out
 
 
+def _private(name: str) -> bool:
+    return name.startswith("_") and not name.startswith("__")
+
+
 def scan_private(mod: str, is_package: bool, text: str, known: set) -> list[tuple[str, int, str, str]]:
-    """The private-name imports of one module's source ``text`` (see :func:`private_imports`)."""
+    """The private-name uses in one module's source ``text``, two kinds:
+
+    * ``from X import _name`` where ``X`` is another ``qcar_id`` module (relative or
+      absolute, at module level or inside a function);
+    * ``M._name`` (also ``M.sub._name``) where ``M`` is bound in this source to another
+      ``qcar_id`` module, by ``import qcar_id.x as M``, ``from qcar_id import x`` or
+      ``from . import x``.
+
+    ``_name`` that is itself a module (``from ..fit import _compile``) is a private module,
+    not a private name, and is not reported."""
     base = mod.split(".") if is_package else mod.split(".")[:-1]
+    tree = ast.parse(text)
     out = []
-    for node in ast.walk(ast.parse(text)):
+    bound: dict[str, str] = {}  # local name -> the qcar_id module it stands for
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for a in node.names:
+                if a.name == "qcar_id" or a.name.startswith("qcar_id."):
+                    if a.asname:
+                        bound[a.asname] = a.name
+                    else:  # "import qcar_id.x" binds qcar_id
+                        bound["qcar_id"] = "qcar_id"
+            continue
         if not isinstance(node, ast.ImportFrom):
             continue
         if node.level:
             stem = ".".join(base[: len(base) - node.level + 1] + ([node.module] if node.module else []))
         else:
             stem = node.module or ""
-        if not (stem == "qcar_id" or stem.startswith("qcar_id.")) or stem == mod:
+        if not (stem == "qcar_id" or stem.startswith("qcar_id.")):
+            continue
+        for a in node.names:
+            if f"{stem}.{a.name}" in known:
+                bound[a.asname or a.name] = f"{stem}.{a.name}"
+        if stem == mod:
             continue
         out += [(mod, node.lineno, stem, a.name) for a in node.names
-                if a.name.startswith("_") and not a.name.startswith("__")
-                and f"{stem}.{a.name}" not in known]
-    return out
-
-
-#: The modules of the front door (issue 25) and those it changed: none imports another
-#: module's private names (the fit package as a whole is held to it below).
-FRONT_DOOR = ("qcar_id", "qcar_id.api", "qcar_id._result", "qcar_id.fit", "qcar_id.fit.front",
-              "qcar_id.fit.result", "qcar_id.fit.options", "qcar_id.fit.plot",
-              "qcar_id.fit.validate", "qcar_id.fit.compare", "qcar_id.evaluation.run",
-              "qcar_id.commands.fit", "qcar_id.frf.result", "qcar_id.frf.plot",
-              "qcar_id.frf.response", "qcar_id.montecarlo", "qcar_id.records")
+                if _private(a.name) and f"{stem}.{a.name}" not in known]
+    for node in ast.walk(tree):
+        if not (isinstance(node, ast.Attribute) and _private(node.attr)):
+            continue
+        chain, v = [], node.value
+        while isinstance(v, ast.Attribute):
+            chain.append(v.attr)
+            v = v.value
+        if not (isinstance(v, ast.Name) and v.id in bound):
+            continue
+        target = ".".join([bound[v.id], *reversed(chain)])
+        if target in known and target != mod and f"{target}.{node.attr}" not in known:
+            out.append((mod, node.lineno, target, node.attr))
+    return sorted(set(out))
 
 
 def test_private_imports_are_found():
     known = set(modules())
     src = ("from .common import _LABEL, ESTIMATES\n"
            "def f():\n    from ..records import _open\n"
-           "from .._io import dumps\nfrom ..fit import _compile\nfrom numpy import _x\n")
+           "from .._io import dumps\nfrom ..fit import _compile\nfrom numpy import _x\n"
+           "from .. import model\nimport qcar_id.fit.solver as solver\nimport numpy as np\n"
+           "model._P(1); model.linear._hermite_discretize; solver._Stop; np._x; model.lti\n"
+           "self._x; _compile.compiled_c\n")
     found = {(s, n) for _, _, s, n in scan_private("qcar_id.studies.text", False, src, known)}
-    # relative imports, also inside a function; a private module is not a private name;
-    # another package's private names are its own business
-    assert found == {("qcar_id.studies.common", "_LABEL"), ("qcar_id.records", "_open")}
+    # relative imports, also inside a function; attributes of an imported module, also
+    # through a subpackage; a private module is not a private name; another package's private
+    # names are its own business
+    assert found == {("qcar_id.studies.common", "_LABEL"), ("qcar_id.records", "_open"),
+                     ("qcar_id.model", "_P"), ("qcar_id.model.linear", "_hermite_discretize"),
+                     ("qcar_id.fit.solver", "_Stop")}
 
 
-#: Packages that share no private names between their modules (issue 25): what one module
-#: uses of another is public there.  qcar_id.fit (its own layout) and qcar_id.commands
-#: (the CLI options shared between commands) are not in it yet.
-NO_PRIVATE_IMPORTS = ("qcar_id.estimator", "qcar_id.evaluation", "qcar_id.frf", "qcar_id.importers",
-                      "qcar_id.stream", "qcar_id.records", "qcar_id.studies", "qcar_id.live",
-                      "qcar_id.export")
+#: Private names one module may take from another (``module: {(from_module, name)}``), each
+#: with its reason.  Empty: what one module uses of another is public there.
+PRIVATE_ALLOWED: dict[str, set[tuple[str, str]]] = {}
 
 
-def test_listed_packages_import_no_private_names():
-    bad = [f"{m}:{line} imports {n} from {s}" for m, line, s, n in private_imports()
-           if m.startswith(NO_PRIVATE_IMPORTS)]
-    assert not bad, bad
-
-
-def test_the_fit_and_model_packages_import_no_private_names():
-    # issue 23's layout: a name one fit module shares with another is public there
-    # (freqdomain.FreqKernel, _fdpass.n_coefficients, core.latin_hypercube, ...)
-    bad = [f"{m}:{line} imports {n} from {s}" for m, line, s, n in private_imports()
-           if m.startswith(("qcar_id.fit.", "qcar_id.model.")) or m in ("qcar_id.fit",)]
-    assert not bad, bad
-
-
-def test_front_door_modules_import_no_private_names():
-    bad = [f"{m}:{line} imports {n} from {s}" for m, line, s, n in private_imports() if m in FRONT_DOOR]
-    assert not bad, bad
+def test_no_module_uses_another_modules_private_names():
+    # issue 25: "nothing imports another module's private names", over all of qcar_id/ (the
+    # tests may: they are not the package)
+    bad = [f"{m}:{line} uses {n} of {s}" for m, line, s, n in private_imports()
+           if (s, n) not in PRIVATE_ALLOWED.get(m, set())]
+    assert not bad, "\n".join(bad)
 
 
 # ---------------------------------------------------------------------------------------
@@ -465,7 +490,7 @@ WRITERS = {
     "qcar_id.live.loop:LiveLog.__init__": "path", "qcar_id.live.loop:LiveLog.flush": "self",
     "qcar_id.montecarlo:run_montecarlo": "out_dir",
     "qcar_id.records:write_records": "path", "qcar_id.simulate:write_random_record": "path",
-    "qcar_id.report.build:build_report": "opts", "qcar_id.report.build:_build": "out",
+    "qcar_id.report.build:_check_and_build": "opts", "qcar_id.report.build:_build": "out",
     "qcar_id.report.sections.record:render_record": "figdir",
     "qcar_id.studies.plot:plot_integrator_grid": "path",
     "qcar_id.studies.plot:plot_integrator_study": "plot_dir",
@@ -527,3 +552,199 @@ def test_every_listed_writer_takes_its_path_from_the_caller():
     assert not stale, f"listed writers that write nothing (drop them): {stale}"
     missing = {k: (WRITERS[k], params[k]) for k in WRITERS if WRITERS[k] not in params[k]}
     assert not missing, missing
+
+
+# --- a command is argument handling and one call (issue 25) --------------------------------
+
+#: The command line's vocabulary (parsing, checking outputs, printing, the tail): calls into
+#: these are argument handling and printing, not work.
+COMMAND_VOCABULARY = ("qcar_id.commands._common", "qcar_id.commands._coerce",
+                      "qcar_id.commands._emit", "qcar_id.commands._help")
+#: Library modules a command may call freely: the exceptions (a usage error raised), the
+#: atomic I/O primitives and the progress display (a command does I/O).
+COMMAND_FREE_MODULES = ("qcar_id.errors", "qcar_id._io", "qcar_id._progress")
+#: Readers that turn a path argument into the object the library takes (a record, one read
+#: in chunks, a parameter set, a model structure, a channel map), and the writer of a record to the path the user gave (the
+#: HDF5 counterpart of ``emit``: a command does I/O).
+ARGUMENT_READERS = {("qcar_id.records", "read_record"), ("qcar_id.records", "read_records"),
+                    ("qcar_id.stream", "open_record"), ("qcar_id.params", "load_params"),
+                    ("qcar_id.structure", "load_model"), ("qcar_id.importers", "load_map"),
+                    ("qcar_id.records", "write_records")}
+#: Calls whose value is printed: a library function directly inside one of these is a
+#: presenter of a result (``typer.echo(checks_report(result.checks))``), not work.
+PRINTERS = {"echo", "secho", "echo_report", "note", "warn"}
+
+#: Commands that still do more than one call's work, with the number of library functions
+#: they call (measured by this test when it was written: 18 of 23 commands).  This list
+#: only shrinks: a listed command may not call more, and one that satisfies the rule fails
+#: the test until its row is removed.
+COMMANDS_PENDING: dict[str, int] = {
+    "simulate random": 3,
+    "simulate road": 2,
+    "simulate sweep": 3,
+}
+
+
+def command_functions() -> dict[str, object]:
+    """``"fit"``, ``"simulate random"``, ...: the callback of every command of ``qcar-id``, as
+    registered on the Typer apps the root group builds (qcar_id.cli.COMMANDS)."""
+    from qcar_id import cli
+
+    out = {}
+    for name, (_mod, _attr, is_group) in cli.COMMANDS.items():
+        obj = cli._typer_app(name)
+        if is_group:
+            for info in obj.registered_commands:
+                out[f"{name} {info.name or info.callback.__name__}"] = info.callback
+        else:
+            out[name] = obj
+    return out
+
+
+class _CommandScan:
+    """The library functions a command's code calls (see :func:`command_work`)."""
+
+    def __init__(self):
+        self.mods = modules()
+        self.trees: dict[str, ast.Module] = {}
+
+    def tree(self, mod: str) -> ast.Module:
+        if mod not in self.trees:
+            self.trees[mod] = ast.parse(self.mods[mod].read_text(encoding="utf-8"))
+        return self.trees[mod]
+
+    def bindings(self, mod: str, nodes) -> dict[str, tuple[str, str | None]]:
+        """Local name -> (module, name) for the imports among ``nodes`` (name ``None``: the
+        local name is the module itself)."""
+        base = mod.split(".") if self.mods[mod].name == "__init__.py" else mod.split(".")[:-1]
+        out: dict[str, tuple[str, str | None]] = {}
+        for node in nodes:
+            if isinstance(node, ast.ImportFrom):
+                stem = (".".join(base[: len(base) - node.level + 1] + ([node.module] if node.module else []))
+                        if node.level else node.module or "")
+                for a in node.names:
+                    out[a.asname or a.name] = self.target(stem, a.name)
+            elif isinstance(node, ast.Import):
+                for a in node.names:
+                    if a.asname:
+                        out[a.asname] = (a.name, None)
+        return out
+
+    def target(self, stem: str, name: str) -> tuple[str, str | None]:
+        """What ``from stem import name`` binds: a submodule (``(module, None)``) or a name
+        of ``stem`` (a package that re-exports a function under its submodule's name gives
+        the function, as Python does)."""
+        import importlib
+        import types
+
+        full = f"{stem}.{name}"
+        if full in self.mods and stem.startswith("qcar_id"):
+            if not isinstance(getattr(importlib.import_module(stem), name, None), types.ModuleType):
+                return stem, name
+            return full, None
+        return stem, name
+
+    def function(self, mod: str, name: str):
+        return next((n for n in self.tree(mod).body
+                     if isinstance(n, ast.FunctionDef) and n.name == name), None)
+
+    def work(self, mod: str, fn: ast.FunctionDef, seen: set, out: dict[str, str]) -> None:
+        import importlib
+
+        from qcar_id._settings import Settings
+
+        if (mod, fn.name) in seen:
+            return
+        seen.add((mod, fn.name))
+        names = self.bindings(mod, self.tree(mod).body)
+        names.update(self.bindings(mod, list(ast.walk(fn))))
+        printed = set()
+        for n in ast.walk(fn):
+            if isinstance(n, ast.Call) and getattr(n.func, "id", getattr(n.func, "attr", "")) in PRINTERS:
+                printed |= {id(a) for a in n.args if isinstance(a, ast.Call)}
+        for n in ast.walk(fn):
+            if not isinstance(n, ast.Call):
+                continue
+            f, target = n.func, None
+            if isinstance(f, ast.Name) and f.id in names:
+                target = names[f.id]
+            elif isinstance(f, ast.Name) and self.function(mod, f.id) is not None:
+                target = (mod, f.id)  # a helper of the same module
+            elif isinstance(f, ast.Attribute) and isinstance(f.value, ast.Name) \
+                    and names.get(f.value.id, ("", ""))[1] is None:
+                target = (names[f.value.id][0], f.attr)  # module.function(...)
+            if target is None or not target[0].startswith("qcar_id") or target[1] is None:
+                continue
+            m, name = target
+            if m.startswith("qcar_id.commands"):
+                helper = None if m in COMMAND_VOCABULARY else self.function(m, name)
+                if helper is not None:  # a command's helper: its calls are the command's
+                    self.work(m, helper, seen, out)
+                continue
+            if m == "qcar_id.cli" or m.startswith(COMMAND_FREE_MODULES) \
+                    or (m, name) in ARGUMENT_READERS or id(n) in printed:
+                continue
+            obj = getattr(importlib.import_module(m), name, None)
+            if isinstance(obj, type) and issubclass(obj, (Settings, Exception)):
+                continue  # the settings object built from the arguments; a usage error
+            out.setdefault(f"{m}.{name}", f"{mod}:{n.lineno}")
+
+
+def command_work(callback) -> dict[str, str]:
+    """The library functions a command calls: ``{"module.function": "where"}``.
+
+    The rule of issue 25 ("no command module holds more than argument handling and one
+    call"), read from the source (``ast``):
+
+    * the code scanned is the command's function and, transitively, every function of
+      ``qcar_id.commands`` it calls (a helper's calls are the command's) but those of the
+      vocabulary modules :data:`COMMAND_VOCABULARY` (parsing, output checks, ``emit``,
+      printing);
+    * a call counts when it names a function of a ``qcar_id`` module outside
+      ``qcar_id.commands`` and ``qcar_id.cli``, by an imported name or ``module.function``;
+    * not counted: :data:`COMMAND_FREE_MODULES`, the :data:`ARGUMENT_READERS`, settings
+      classes (subclasses of ``qcar_id._settings.Settings``: the arguments as one object)
+      and exceptions, and a call that is a direct argument of a :data:`PRINTERS` call (a
+      presenter of a result).  A method called on an object (``result.report()``) is not
+      resolved and not counted: a command hands results on.
+
+    A command satisfies the rule when it calls at most one library function, counted over
+    all of its branches (a command with modes calls a library function that has them).
+    """
+    scan = _CommandScan()
+    mod = callback.__module__
+    out: dict[str, str] = {}
+    scan.work(mod, scan.function(mod, callback.__name__), set(), out)
+    return out
+
+
+def test_the_command_scan_counts_calls_helpers_and_exemptions():
+    # today's fit command reaches the library through helpers in commands/ (fit_auto,
+    # compare_models) and calls the front door's fit_structure itself: the scan sees both
+    cmds = command_functions()
+    assert {"fit", "simulate random", "batch fit", "study montecarlo"} <= set(cmds)
+    work = command_work(cmds["replay"])
+    assert list(work) == ["qcar_id.live.replay"], work
+    # readers, errors, settings classes and presenters are not counted (evaluate: one call)
+    assert list(command_work(cmds["evaluate"])) == ["qcar_id.evaluation.run_evaluate"]
+
+
+def test_every_command_is_argument_handling_and_one_call():
+    cmds = command_functions()
+    bad, done = [], []
+    for name, cb in sorted(cmds.items()):
+        work = command_work(cb)
+        if name in COMMANDS_PENDING:
+            if len(work) <= 1:
+                done.append(name)
+            elif len(work) > COMMANDS_PENDING[name]:
+                bad.append(f"{name}: {len(work)} library calls, more than the "
+                           f"{COMMANDS_PENDING[name]} listed: " + ", ".join(work))
+            continue
+        if len(work) > 1:
+            bad.append(f"{name}: {len(work)} library calls: "
+                       + ", ".join(f"{k} ({v})" for k, v in work.items()))
+    assert not done, f"these commands satisfy the rule now: drop them from COMMANDS_PENDING: {done}"
+    assert not bad, ("a command does more than argument handling and one library call (move "
+                     "the work into one library function):\n" + "\n".join(bad))
+    assert not set(COMMANDS_PENDING) - set(cmds), "COMMANDS_PENDING names a command that is gone"

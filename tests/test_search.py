@@ -134,15 +134,138 @@ def test_search_finds_the_hidden_structure(rig, tmp_path):
     assert "step" in res.stdout and steps[-1]["added"] in res.stdout
 
 
+def _descendants(pid: int) -> set[int]:
+    """The live processes below ``pid`` (psutil; else the parent links in /proc)."""
+    try:
+        import psutil
+    except ImportError:
+        psutil = None
+    if psutil is not None:
+        try:
+            return {c.pid for c in psutil.Process(pid).children(recursive=True)}
+        except psutil.NoSuchProcess:
+            return set()
+    parents = {}
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                parents[int(d.name)] = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            except (OSError, IndexError, ValueError):
+                pass
+    out, todo = set(), [pid]
+    while todo:
+        p = todo.pop()
+        kids = {c for c, pp in parents.items() if pp == p}
+        todo += list(kids - out)
+        out |= kids
+    return out
+
+
+def _alive(pid: int) -> bool:
+    """Whether ``pid`` runs (a zombie waiting for its parent does not)."""
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return False
+    return state not in ("Z", "X")
+
+
 def test_ctrl_c_stops_the_search_and_its_workers(tmp_path):
-    """Ctrl-C while a step's candidates are fitted in two worker processes: exit 130 within
-    5 s, nothing written."""
-    from test_interrupts import DATA, _check, _interrupt
+    """Ctrl-C (to the process group, as a terminal sends it) while a step's candidates are
+    fitted in two worker processes: exit 130 within 5 s, nothing written, no worker left."""
+    import os
+    import signal
+    import subprocess
+    import threading
+    import time
+
+    from test_interrupts import _CLI, DATA, ROOT, _check
 
     rig = DATA / "search_rig"
     out = tmp_path / "best.json"
-    rc, err, waited = _interrupt(
-        ["fit", str(rig / "train1.h5"), str(rig / "train2.h5"), "--model",
-         "auto:friction=unsprung,actuator=lag,inerter", "--validate", str(rig / "heldout.h5"),
-         "--wide", "--workers", "2", "--out", str(out)], "score test", tmp_path)
-    _check(rc, err, waited, [out, tmp_path / "best.search.png"], cwd=tmp_path)
+    args = ["fit", str(rig / "train1.h5"), str(rig / "train2.h5"), "--model",
+            "auto:friction=unsprung,actuator=lag,inerter", "--validate", str(rig / "heldout.h5"),
+            "--wide", "--workers", "2", "--out", str(out)]
+    proc = subprocess.Popen([sys.executable, "-c", _CLI, *args], cwd=tmp_path,
+                            env={**os.environ, "PYTHONPATH": str(ROOT)},
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    lines, ready = [], threading.Event()
+
+    def pump():
+        for line in proc.stderr:
+            lines.append(line)
+            if "score test" in line:  # step 1: the pool's workers run the candidate fits
+                ready.set()
+
+    th = threading.Thread(target=pump, daemon=True)
+    th.start()
+    try:
+        assert ready.wait(300), "".join(lines)
+        t_end = time.monotonic() + 60
+        while len(kids := _descendants(proc.pid)) < 2 and time.monotonic() < t_end:
+            time.sleep(0.05)
+        assert len(kids) >= 2, kids  # the two workers
+        t0 = time.monotonic()
+        os.killpg(proc.pid, signal.SIGINT)
+        rc = proc.wait(timeout=30)
+        waited = time.monotonic() - t0
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    th.join(5)
+    _check(rc, "".join(lines), waited, [out, tmp_path / "best.search.png"], cwd=tmp_path)
+    left = {k for k in kids if _alive(k)}
+    assert not left, f"worker processes left running: {left}"
+
+
+# --- issue 28: the search on the Dask engine (--scheduler, as batch) -----------------------
+
+def test_the_search_on_a_dask_cluster_is_the_local_search(small_records, cluster, tmp_path):
+    """``fit --model auto --scheduler ADDR`` runs each step's candidate fits as tasks on the
+    cluster (the scheduler's task stream shows them) and gives the document of the search in
+    this process, number for number (the same fits, on the same records)."""
+    pytest.importorskip("distributed")
+    import time
+
+    from distributed import Client
+
+    tr, held = str(small_records["train"]), str(small_records["held"])
+    args = ["fit", tr, "--model", "auto:inerter,friction=unsprung", "--validate", held, "--wide"]
+    r = CliRunner()
+    local, remote = tmp_path / "local.json", tmp_path / "remote.json"
+    res = r.invoke(app, [*args, "--out", str(local)])
+    assert res.exit_code == 0, res.output
+    with Client(cluster) as c:
+        c.get_task_stream()  # the first call installs the scheduler's task stream
+        t0 = time.time()
+        res = r.invoke(app, [*args, "--out", str(remote), "--scheduler", cluster])
+        assert res.exit_code == 0, res.output
+        names = [t.get("key") for t in c.get_task_stream(start=t0)]
+    ran = [k for k in names if "_run_candidate" in str(k)]
+    a, b = json.loads(local.read_text()), json.loads(remote.read_text())
+
+    def same(x, y, where="search"):  # the search's numbers to 1e-9, wall times aside
+        if isinstance(x, dict):
+            assert set(x) == set(y), where
+            for k in x:
+                if k not in ("time_s", "total_s", "provenance"):
+                    same(x[k], y[k], f"{where}.{k}")
+        elif isinstance(x, list):
+            assert len(x) == len(y), where
+            for i, (u, v) in enumerate(zip(x, y, strict=True)):
+                same(u, v, f"{where}[{i}]")
+        elif isinstance(x, float) and isinstance(y, float):
+            assert y == pytest.approx(x, rel=1e-9, abs=1e-300), where
+        else:
+            assert x == y, where
+
+    assert len(ran) == a["search"]["fits_run"] - 1, names  # every candidate fit, not the linear
+    same(a["search"]["steps"], b["search"]["steps"])
+    same(a["parameters"], b["parameters"], "parameters")
+    # with --workers (local processes) it is refused: one of the two
+    line = _one_error_line(r.invoke(app, [*args, "--scheduler", cluster, "--workers", "2"]), 2)
+    assert "--scheduler" in line and "--workers" in line
+    line = _one_error_line(r.invoke(app, ["fit", tr, "--scheduler", cluster]), 2)
+    assert "--model auto" in line

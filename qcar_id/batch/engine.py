@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import glob
 import json
-import logging
 import os
 import time
 from collections import Counter
@@ -128,6 +127,88 @@ def plan_jobs(
             specs.append(JobSpec(kind=kind, path=path, group=g, options=dict(options),
                                  sha256=sha, label=label))
     return specs
+
+
+#: The table each job kind's batch writes, ``OUT/<table>.parquet`` (as ``qcar-id batch``).
+TABLES = {"summary": "summary", "score": "scores", "fit": "fits", "evaluate": "evaluations"}
+
+
+def _check_evaluate_options(options: dict[str, Any]) -> None:
+    """The checks of ``qcar-id evaluate`` on an evaluate batch's options, once before the
+    jobs rather than on every record."""
+    from ..evaluation import check_evaluate_options
+
+    kalman = dict(options.get("kalman") or {})
+    road_from = kalman.pop("road_from", None)
+    kalman.pop("road_from_sha256", None)
+    check_evaluate_options(estimator=options.get("estimator", "open-loop"),
+                           smooth=bool(options.get("smooth")),
+                           static_load_n=options.get("static_load_n"),
+                           kalman_options=kalman if options.get("kalman") is not None else None,
+                           road_from=road_from)
+
+
+def run_records(
+    inputs: Iterable[str | os.PathLike],
+    kind: str,
+    options: Any,
+    out_dir: str | os.PathLike,
+    *,
+    group: str | None = None,
+    table: str | None = None,
+    manifest: dict[str, Any] | None = None,
+    **run: Any,
+) -> BatchResult:
+    """One job of ``kind`` per record of the inputs, run on Dask: what ``qcar-id batch`` does.
+
+    :func:`expand_inputs`, the kind's option checks, :func:`plan_jobs` and :func:`run_batch`
+    in one call.
+
+    Parameters
+    ----------
+    inputs : iterable of path
+        Record files, folders (``*.h5`` below them) and globs.
+    kind : str
+        ``"summary"``, ``"score"``, ``"fit"`` or ``"evaluate"`` (:data:`JOB_KINDS`).
+    options : dict or FitOptions
+        The job's options, JSON-ready; for ``"fit"`` a :class:`qcar_id.fit.FitOptions` too
+        (:func:`qcar_id.batch.jobs.fit_options_to_dict` makes the dict).  ``"evaluate"``
+        options are checked as ``qcar-id evaluate`` checks them, before any job.
+    out_dir : path
+        Output folder (:func:`run_batch`).
+    group : str, optional
+        Only this group of each file (default: every record).
+    table : str, optional
+        Table name (default :data:`TABLES` of the kind).
+    manifest : dict, optional
+        Extra facts for ``OUT/batch.json``; the options are added under ``"options"``.
+    **run
+        The other keywords of :func:`run_batch` (``workers``, ``scheduler``, ``resume``,
+        ``force``, ``progress``, ...).
+
+    Returns
+    -------
+    BatchResult
+
+    Raises
+    ------
+    UsageError
+        No input, a bad option (before any job).
+    InputError
+        A path that does not exist (exit 3).
+    """
+    from collections.abc import Mapping
+
+    if not isinstance(options, Mapping):
+        from .jobs import fit_options_to_dict
+
+        options = fit_options_to_dict(options)
+    options = dict(options)
+    if kind == "evaluate":
+        _check_evaluate_options(options)
+    specs = plan_jobs(expand_inputs(inputs), kind, options, group=group)
+    return run_batch(specs, out_dir, table=table or TABLES.get(kind, "results"),
+                     manifest={**(manifest or {}), "options": options}, **run)
 
 
 # --- results ------------------------------------------------------------------
@@ -331,63 +412,11 @@ class _Progress:
 # --- the run ----------------------------------------------------------------------
 
 def _cluster(workers: int | None, scheduler: str | None):
-    """A Dask client: on ``scheduler``, or on a new LocalCluster of processes."""
-    import dask
-    from distributed import Client, LocalCluster
+    """A Dask client: on ``scheduler``, or on a new LocalCluster of processes
+    (:func:`qcar_id._dask.client_for`, which the structure search shares)."""
+    from .._dask import client_for
 
-    from ..errors import UsageError
-
-    if scheduler is not None:
-        if workers is not None:
-            raise UsageError("--workers sizes the local cluster; the cluster at --scheduler "
-                             "has its own workers (drop one of the two)")
-        try:
-            client = Client(scheduler, timeout="20s")
-        except (OSError, TimeoutError) as exc:
-            raise UsageError(f"--scheduler {scheduler}: cannot connect: {exc}") from None
-        try:
-            client.wait_for_workers(1, timeout=60)
-        except TimeoutError:
-            client.close()
-            raise UsageError(f"--scheduler {scheduler}: no worker joined within 60 s") from None
-        return client, None
-    n = workers or os.cpu_count() or 1
-    if n < 1:
-        raise UsageError(f"--workers must be >= 1, got {n}")
-    # a job that kills its worker is retried once on another, then becomes a row; the
-    # workers get one BLAS thread each but not the nanny's MALLOC_TRIM_THRESHOLD_=65536,
-    # which costs a 60 s time-domain fit 12-15 % (measured: benchmarks/bench_batch.py)
-    environ = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ").items()
-               if k != "MALLOC_TRIM_THRESHOLD_"}
-    # Dask's statistical profiler (a stack sample every 10 ms in each worker) and its 20-100 ms
-    # monitors cost 1.2-1.5 s of CPU in a 16-fit batch, taken from the jobs on a 2-core machine
-    # (getrusage of client + nannies + workers: 3.4-3.6 s -> 2.1-2.3 s above the jobs' own CPU,
-    # benchmarks/bench_batch.py); nothing here reads the profiles
-    quiet = {"distributed.worker.profile.enabled": False,
-             "distributed.worker.memory.monitor-interval": "1s",
-             "distributed.admin.system-monitor.interval": "2s",
-             "distributed.admin.tick.interval": "200ms"}
-    with dask.config.set({"distributed.scheduler.allowed-failures": 1,
-                          "distributed.nanny.pre-spawn-environ": environ, **quiet}):
-        try:
-            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                   host="127.0.0.1", dashboard_address=None,
-                                   silence_logs=logging.ERROR,
-                                   # the scheduler's metrics server: loopback, any free port
-                                   scheduler_kwargs={"dashboard_address": "127.0.0.1:0"})
-        except RuntimeError as exc:
-            # the usual cause: a script that calls run_batch at import time; the workers are
-            # started by multiprocessing's spawn, which imports the main module again
-            raise UsageError(
-                f"the Dask worker processes did not start ({exc}); a script that calls "
-                "run_batch must do so under `if __name__ == \"__main__\":`") from None
-    client = Client(cluster)
-    # Ctrl-C reaches the workers too: only the client should answer it (a restarted worker
-    # gets the plugin again)
-    from ._worker_plugin import IgnoreSigint
-
-    client.register_plugin(IgnoreSigint())
-    return client, cluster
+    return client_for(workers, scheduler)
 
 
 def _running(client, keys: set, fallback: int) -> int:

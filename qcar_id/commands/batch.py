@@ -22,20 +22,22 @@ from ._common import echo_report  # typer only: --help stays fast
 app = typer.Typer(help="Run one job per record on Dask (LocalCluster or --scheduler), resumable; "
                        "exit 5 when some records failed.", no_args_is_help=True)
 
-_RECORDS = typer.Argument(..., help="Record files, folders (*.h5 below them) or globs.")
-_OUT = typer.Option(..., "--out", "-o", help="Output folder (items/, the table, batch.json).")
-_GROUP = typer.Option(None, "--group", help="Only this group of each file (default: every record).")
-_WORKERS = typer.Option(None, "--workers", min=1,
-                        help="Worker processes of the local cluster, one thread each "
-                             "(default: the core count).")
-_SCHEDULER = typer.Option(None, "--scheduler",
-                          help="Address of an existing Dask scheduler (tcp://HOST:PORT); its "
-                               "workers must see the record files at the same paths.")
-_RESUME = typer.Option(False, "--resume", help="Finish a batch in --out: redo only what is missing "
-                                               "(same file content and options).")
-_FORCE = typer.Option(False, "--force", help="Run everything again, replacing earlier items.")
-_QUIET = typer.Option(False, "--quiet", "-q", help="No progress line on stderr.")
-_JSON = typer.Option(False, "--json", help="Print a JSON summary of the batch only.")
+# the arguments and options every batch command takes (public: `batch montecarlo`, in
+# qcar_id/commands/montecarlo.py, shares them)
+RECORDS = typer.Argument(..., help="Record files, folders (*.h5 below them) or globs.")
+OUT = typer.Option(..., "--out", "-o", help="Output folder (items/, the table, batch.json).")
+GROUP = typer.Option(None, "--group", help="Only this group of each file (default: every record).")
+WORKERS = typer.Option(None, "--workers", min=1,
+                       help="Worker processes of the local cluster, one thread each "
+                            "(default: the core count).")
+SCHEDULER = typer.Option(None, "--scheduler",
+                         help="Address of an existing Dask scheduler (tcp://HOST:PORT); its "
+                              "workers must see the record files at the same paths.")
+RESUME = typer.Option(False, "--resume", help="Finish a batch in --out: redo only what is missing "
+                                              "(same file content and options).")
+FORCE = typer.Option(False, "--force", help="Run everything again, replacing earlier items.")
+QUIET = typer.Option(False, "--quiet", "-q", help="No progress line on stderr.")
+JSON = typer.Option(False, "--json", help="Print a JSON summary of the batch only.")
 
 
 def _finish(res, json_out: bool) -> None:
@@ -49,40 +51,39 @@ def _finish(res, json_out: bool) -> None:
         raise typer.Exit(5)
 
 
-def _run(kind: str, table: str, records: list[str], options: dict, *, out: Path, group, workers,
-         scheduler, resume, force, quiet, json_out) -> None:
+def _run(kind: str, records: list[str], options, *, out: Path, group, workers, scheduler, resume,
+         force, quiet, json_out) -> None:
     import sys
 
-    from ..batch import expand_inputs, plan_jobs, run_batch
+    from ..batch import run_records
     from ._common import command_line
 
-    specs = plan_jobs(expand_inputs(records), kind, options, group=group)
-    res = run_batch(specs, out, table=table, workers=workers, scheduler=scheduler, resume=resume,
-                    force=force, progress=None if quiet else sys.stderr,
-                    manifest={"command": command_line(), "options": options})
+    res = run_records(records, kind, options, out, group=group, workers=workers,
+                      scheduler=scheduler, resume=resume, force=force,
+                      progress=None if quiet else sys.stderr, manifest={"command": command_line()})
     _finish(res, json_out)
 
 
 @app.command("info")
 def info_cmd(
-    records: list[str] = _RECORDS, out: Path = _OUT, group: str = _GROUP, workers: int = _WORKERS,
-    scheduler: str = _SCHEDULER, resume: bool = _RESUME, force: bool = _FORCE,
-    quiet: bool = _QUIET, json_out: bool = _JSON,
+    records: list[str] = RECORDS, out: Path = OUT, group: str = GROUP, workers: int = WORKERS,
+    scheduler: str = SCHEDULER, resume: bool = RESUME, force: bool = FORCE,
+    quiet: bool = QUIET, json_out: bool = JSON,
 ) -> None:
     """Summarise every record (as `qcar-id info`): table DIR/summary.parquet + .csv."""
-    _run("summary", "summary", records, {}, out=out, group=group, workers=workers,
+    _run("summary", records, {}, out=out, group=group, workers=workers,
          scheduler=scheduler, resume=resume, force=force, quiet=quiet, json_out=json_out)
 
 
 @app.command("score")
 def score_cmd(
-    records: list[str] = _RECORDS, out: Path = _OUT,
+    records: list[str] = RECORDS, out: Path = OUT,
     params: str = typer.Option("thesis", "--params", help="Parameter preset or JSON file to score."),
     channels: str = typer.Option("a_s,a_u", "--channels", help="Channels scored: a_s, a_u, F_t."),
     method: str = typer.Option("hermite", "--method", help="Discretisation: hermite|tustin|zoh|foh."),
     skip: float = eo.SKIP,  # one --skip: the start-up left out, default as in evaluate
-    group: str = _GROUP, workers: int = _WORKERS, scheduler: str = _SCHEDULER,
-    resume: bool = _RESUME, force: bool = _FORCE, quiet: bool = _QUIET, json_out: bool = _JSON,
+    group: str = GROUP, workers: int = WORKERS, scheduler: str = SCHEDULER,
+    resume: bool = RESUME, force: bool = FORCE, quiet: bool = QUIET, json_out: bool = JSON,
 ) -> None:
     """Score a known parameter set on every record: table DIR/scores.parquet + .csv.
 
@@ -98,7 +99,7 @@ def score_cmd(
         raise UsageError(f"--method must be hermite, tustin, zoh or foh, got {method!r}")
     opts = {"params": load_params(params).to_dict(), "channels": chans, "method": method,
             "skip_s": skip}
-    _run("score", "scores", records, opts, out=out, group=group, workers=workers,
+    _run("score", records, opts, out=out, group=group, workers=workers,
          scheduler=scheduler, resume=resume, force=force, quiet=quiet, json_out=json_out)
 
 
@@ -116,13 +117,13 @@ def default_fit_options() -> dict:
 
 @app.command("fit")
 def fit_cmd(
-    records: list[str] = _RECORDS, out: Path = _OUT,
+    records: list[str] = RECORDS, out: Path = OUT,
     domain: str = fo.DOMAIN, hold: str = fo.HOLD, channels: str = fo.CHANNELS,
     initial: str = fo.INITIAL, bound: list[str] = fo.BOUND, fix: list[str] = fo.FIX,
     wide: bool = fo.WIDE, starts: int = fo.STARTS, seed: int = fo.SEED, detrend: bool = fo.DETREND,
     band: str = fo.BAND, max_iter: int = fo.MAX_ITER,
-    group: str = _GROUP, workers: int = _WORKERS, scheduler: str = _SCHEDULER,
-    resume: bool = _RESUME, force: bool = _FORCE, quiet: bool = _QUIET, json_out: bool = _JSON,
+    group: str = GROUP, workers: int = WORKERS, scheduler: str = SCHEDULER,
+    resume: bool = RESUME, force: bool = FORCE, quiet: bool = QUIET, json_out: bool = JSON,
 ) -> None:
     """Fit every record on its own (all `qcar-id fit` options): table DIR/fits.parquet + .csv.
 
@@ -130,12 +131,11 @@ def fit_cmd(
     intervals, fit quality, solver status, wall time, message; each record's fit JSON in
     DIR/items/. A solve IPOPT does not report as a success is a row with status 'failed'.
     """
-    from ..batch.jobs import fit_options_to_dict
     from .fit import fit_options
 
-    opts = fit_options_to_dict(fit_options(domain, hold, channels, initial, bound, fix, wide,
-                                           starts, seed, detrend, band, max_iter))
-    _run("fit", "fits", records, opts, out=out, group=group, workers=workers,
+    opts = fit_options(domain, hold, channels, initial, bound, fix, wide, starts, seed, detrend,
+                       band, max_iter)
+    _run("fit", records, opts, out=out, group=group, workers=workers,
          scheduler=scheduler, resume=resume, force=force, quiet=quiet, json_out=json_out)
 
 
@@ -144,7 +144,7 @@ def fit_cmd(
 
 @app.command("evaluate")
 def evaluate_cmd(
-    records: list[str] = _RECORDS, out: Path = _OUT,
+    records: list[str] = RECORDS, out: Path = OUT,
     params: str = eo.PARAMS, estimator: str = eo.ESTIMATOR, integrator: str = eo.INTEGRATOR,
     break_hz: float = eo.BREAK_HZ, zeta: float = eo.ZETA, highpass: str = eo.HIGHPASS,
     hp_hz: float = eo.HP_HZ, hp_zeta: float = eo.HP_ZETA, prewarp: bool = eo.PREWARP,
@@ -158,8 +158,8 @@ def evaluate_cmd(
     road_rms: float = eo.ROAD_RMS, fd: str = eo.FD, fd_hz: float = eo.FD_HZ,
     fd_rms: float = eo.FD_RMS, noise_a_s: float = eo.NOISE_A_S, noise_a_u: float = eo.NOISE_A_U,
     bias: bool = eo.BIAS, lag: float = eo.LAG, static_load: float = eo.STATIC_LOAD,
-    group: str = _GROUP, workers: int = _WORKERS, scheduler: str = _SCHEDULER,
-    resume: bool = _RESUME, force: bool = _FORCE, quiet: bool = _QUIET, json_out: bool = _JSON,
+    group: str = GROUP, workers: int = WORKERS, scheduler: str = SCHEDULER,
+    resume: bool = RESUME, force: bool = FORCE, quiet: bool = QUIET, json_out: bool = JSON,
 ) -> None:
     """Run an estimator on every record (`qcar-id evaluate` options): DIR/evaluations.parquet.
 
@@ -167,7 +167,6 @@ def evaluate_cmd(
     flags (and .csv beside it). --tune and --compare stay single-record (`qcar-id evaluate`).
     """
     from ..errors import UsageError
-    from ..evaluation import check_evaluate_options
     from ..params import load_params
     from .evaluate import as_flags, estimator_settings, kalman_options
 
@@ -175,25 +174,21 @@ def evaluate_cmd(
                                   far_pole)
     kalman = None
     if estimator == "kalman":
+        from .._io import sha256_file
+
         kalman = kalman_options(road, road_band, road_order, road_f0, road_zeta, iso_class, speed,
                                 road_rms, fd, fd_hz, fd_rms, noise_a_s, noise_a_u, bias,
                                 static_load, lag)
-    with as_flags():  # the checks of `qcar-id evaluate`, here once rather than on every record
-        check_evaluate_options(estimator=estimator, smooth=smooth, static_load_n=static_load,
-                               kalman_options=kalman,
-                               road_from=road_from if estimator == "kalman" else None)
-    if estimator == "kalman":
-        from .._io import sha256_file
-
-        if road == "fit" and road_from is not None:
-            if not road_from.is_file():
+        if road_from is not None:  # the library refuses it but with --road fit
+            if road == "fit" and not road_from.is_file():
                 raise UsageError(f"--road-from {road_from}: no such record file")
             # the path, and its content hash so that a changed file changes the resume key
             kalman.update(road_from=str(road_from.resolve()),
-                          road_from_sha256=sha256_file(road_from))
+                          road_from_sha256=sha256_file(road_from) if road == "fit" else None)
     opts = {"params": load_params(params).to_dict(), "estimator": estimator,
             "settings": settings.to_dict() if estimator == "open-loop" else None, "skip_s": skip,
             "steady_state": steady, "kalman": kalman, "smooth": smooth,
             "static_load_n": static_load}
-    _run("evaluate", "evaluations", records, opts, out=out, group=group, workers=workers,
-         scheduler=scheduler, resume=resume, force=force, quiet=quiet, json_out=json_out)
+    with as_flags():  # the library's checks of `qcar-id evaluate` name the options as typed
+        _run("evaluate", records, opts, out=out, group=group, workers=workers,
+             scheduler=scheduler, resume=resume, force=force, quiet=quiet, json_out=json_out)

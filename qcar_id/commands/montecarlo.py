@@ -14,9 +14,9 @@ from pathlib import Path
 
 import typer
 
+from . import batch as bo  # the options shared with `qcar-id batch`
 from . import fit as fo  # the options shared with `qcar-id fit`
 from ._common import echo_report  # typer only: --help stays fast
-from .batch import _FORCE, _JSON, _OUT, _QUIET, _RESUME, _SCHEDULER, _WORKERS
 
 
 def montecarlo(
@@ -48,8 +48,8 @@ def montecarlo(
     bound: list[str] = fo.BOUND, fix: list[str] = fo.FIX, wide: bool = fo.WIDE, starts: int = fo.STARTS,
     starts_seed: int = typer.Option(0, "--starts-seed", help="Seed of the multi-start points."),
     detrend: bool = fo.DETREND, band: str = fo.BAND, max_iter: int = fo.MAX_ITER,
-    out: Path = _OUT, workers: int = _WORKERS, scheduler: str = _SCHEDULER,
-    resume: bool = _RESUME, force: bool = _FORCE, quiet: bool = _QUIET, json_out: bool = _JSON,
+    out: Path = bo.OUT, workers: int = bo.WORKERS, scheduler: str = bo.SCHEDULER,
+    resume: bool = bo.RESUME, force: bool = bo.FORCE, quiet: bool = bo.QUIET, json_out: bool = bo.JSON,
     no_plot: bool = typer.Option(False, "--no-plot", help="Do not draw OUT/montecarlo.png."),
 ) -> None:
     """Monte Carlo: spread, bias and coverage of the fit's 95 % intervals over N noisy seeds.
@@ -59,7 +59,6 @@ def montecarlo(
     """
     import sys
 
-    from ..batch.jobs import fit_options_to_dict
     from ..montecarlo import MonteCarloSettings, run_montecarlo
     from ..params import load_params
     from ._common import command_line, note, parse_list, parse_range
@@ -75,7 +74,7 @@ def montecarlo(
         bias_a_s=bias_a_s, bias_a_u=bias_a_u, adc_bits=adc_bits, ft_ac_hz=ft_ac_hz)
     fo = fit_options(domain, hold, channels, initial if initial is not None else truth, bound, fix,
                      wide, starts, starts_seed, detrend, band, max_iter)
-    res, mc = run_montecarlo(settings, fit_options_to_dict(fo), out, workers=workers,
+    res, mc = run_montecarlo(settings, fo, out, workers=workers,
                              scheduler=scheduler, resume=resume, force=force,
                              progress=None if quiet else sys.stderr, plot=not no_plot,
                              manifest={"command": command_line(ctx)},
