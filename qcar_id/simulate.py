@@ -1,7 +1,8 @@
 """Synthetic records: the thesis's excitations, exact simulation, sensor effects.
 
 The library functions here return :class:`~qcar_id.records.Record` objects;
-``qcar-id simulate`` writes them with :func:`~qcar_id.records.write_records`.
+:func:`write_random`, :func:`write_road` and :func:`write_sweep` (the one call of each
+``qcar-id simulate`` command) write them to the path the caller gives.
 Every record carries its generator settings as the attribute ``generator``
 (JSON) and the true parameters as ``params`` (JSON), so a synthetic record
 documents its own truth.
@@ -33,6 +34,7 @@ from .records import Record
 __all__ = [
     "ImportChain",
     "SensorSettings",
+    "SimulatedFile",
     "apply_import_chain",
     "apply_sensors",
     "frequency_grid",
@@ -40,7 +42,10 @@ __all__ = [
     "road_record",
     "sweep_notes",
     "sweep_records",
+    "write_random",
     "write_random_record",
+    "write_road",
+    "write_sweep",
 ]
 
 #: Most dwells a frequency grid may hold (a guard against a mistyped step).
@@ -839,3 +844,202 @@ def _finite(x: np.ndarray, c: str, a: int) -> None:
     if not np.all(np.isfinite(x)):
         i = int(np.argmax(~np.isfinite(x)))
         raise UsageError(f"channel {c}: non-finite value {float(x[i])!r} at index {a + i}")
+
+
+# --- the records of ``qcar-id simulate``, written to the caller's path --------------------
+
+#: Above this size (bytes) a simulation says how large its output will be (``on_note``).
+BIG_OUTPUT = 2e9
+
+
+@dataclass(frozen=True)
+class SimulatedFile:
+    """What :func:`write_random`, :func:`write_road` and :func:`write_sweep` wrote.
+
+    Attributes
+    ----------
+    path : str
+        The HDF5 file written.
+    records : int
+        Records in it (one per dwell of a sweep).
+    samples : int
+        Samples of all records together (per channel).
+    notes : tuple of str
+        Plain-language notes on what was written (the import chain applied, dwells of no
+        whole number of cycles), for the caller to show.
+    """
+
+    path: str
+    records: int
+    samples: int
+    notes: tuple[str, ...] = ()
+
+    def report(self) -> str:
+        """``wrote PATH: N record(s), M samples`` (one line)."""
+        return f"wrote {self.path}: {self.records} record(s), {self.samples} samples"
+
+
+def _room_for(path: str | Path, n_samples: float, on_note) -> None:
+    """Refuse a record that would not fit on the disk, before simulating; a note of its
+    size above :data:`BIG_OUTPUT`."""
+    from ._io import check_free_space, size_text
+
+    size = record_bytes(n_samples)
+    free = check_free_space(path, size)
+    if size > BIG_OUTPUT and on_note is not None:
+        on_note(f"{path} will take about {size_text(size)} ({n_samples:.3g} samples; "
+                f"{size_text(free)} free)")
+
+
+def _write_simulated(path: str | Path, recs: Record | list[Record], chain: ImportChain,
+                     force: bool, root_attrs: dict[str, Any] | None, notes=()) -> SimulatedFile:
+    """``recs`` put through ``chain`` and written to ``path`` (a list: one group each, a
+    record: the root)."""
+    from .records import write_records
+
+    many = isinstance(recs, list)
+    recs = [apply_import_chain(r, chain) for r in (recs if many else [recs])]
+    write_records(path, recs if many else recs[0], force=force, root_attrs=root_attrs)
+    if chain.active:
+        notes = (f"channels as qcar-id import would write them: {chain.describe()}", *notes)
+    return SimulatedFile(str(path), len(recs), sum(r.n for r in recs), tuple(notes))
+
+
+def write_random(path: str | Path, p: QuarterCarParams,
+                 settings: RandomSettings = RandomSettings(),
+                 sensors: SensorSettings = SensorSettings(), *, structure=None,
+                 chain: ImportChain = ImportChain(), positions: bool = False,
+                 force: bool = False, root_attrs: dict[str, Any] | None = None,
+                 on_note=None) -> SimulatedFile:
+    """Simulate :func:`random_record` and write it to ``path`` (``qcar-id simulate random``).
+
+    A record larger than the free space on ``path``'s disk is refused before simulating.
+    A linear car's record longer than :data:`LONG_SAMPLES` samples without an import chain
+    is simulated and written chunk by chunk (:func:`write_random_record`: memory bounded,
+    the same record); otherwise it is simulated at once, put through ``chain`` and written
+    with :func:`~qcar_id.records.write_records`.
+
+    Parameters
+    ----------
+    path : str or Path
+        Output HDF5 file (a root record); never replaced unless ``force``.
+    p : QuarterCarParams
+        The car, SI.
+    settings, sensors
+        As :func:`random_record`.
+    structure : ModelStructure, optional
+        The model structure of ``p`` (default: the linear quarter car).
+    chain : ImportChain
+        What ``qcar-id import`` would have done to the channels (default: nothing).
+    positions : bool
+        Also record ``x_s``, ``x_u`` (m).
+    force : bool
+        Replace an existing file.
+    root_attrs : dict, optional
+        Extra root attributes (``command``...).
+    on_note : callable, optional
+        Called, before simulating, with a note of the output's size when it is above
+        :data:`BIG_OUTPUT` bytes.
+
+    Returns
+    -------
+    SimulatedFile
+
+    Raises
+    ------
+    OutputError
+        The record would not fit on the disk (exit 2).
+    """
+    n = settings.duration_s * settings.fs
+    _room_for(path, n, on_note)
+    linear = structure is None or structure.is_linear
+    if linear and n > LONG_SAMPLES and not chain.active:
+        # the import's zero-phase filters need the whole record: chunks only without them
+        n = write_random_record(path, p, settings, sensors, force=force, positions=positions,
+                                root_attrs=root_attrs)
+        return SimulatedFile(str(path), 1, n)
+    rec = random_record(p, settings, sensors, structure=structure, positions=positions)
+    return _write_simulated(path, rec, chain, force, root_attrs)
+
+
+def write_road(path: str | Path, p: QuarterCarParams, *, road_class: str = "C",
+               speed_m_s: float = 20.0, duration_s: float = 60.0, fs: float = 1000.0,
+               oversample: int = 10, seed: int = 0, sensors: SensorSettings = SensorSettings(),
+               structure=None, chain: ImportChain = ImportChain(), positions: bool = False,
+               force: bool = False, root_attrs: dict[str, Any] | None = None,
+               on_note=None) -> SimulatedFile:
+    """Simulate :func:`road_record` and write it to ``path`` (``qcar-id simulate road``).
+
+    A record larger than the free space on ``path``'s disk is refused before simulating.
+
+    Parameters
+    ----------
+    path : str or Path
+        Output HDF5 file (a root record); never replaced unless ``force``.
+    p : QuarterCarParams
+        The car, SI.
+    road_class, speed_m_s, duration_s, fs, oversample, seed, sensors, structure
+        As :func:`road_record` (m/s, s, Hz).
+    chain : ImportChain
+        What ``qcar-id import`` would have done to the channels (default: nothing).
+    positions : bool
+        Also record ``x_s``, ``x_u`` (m).
+    force : bool
+        Replace an existing file.
+    root_attrs : dict, optional
+        Extra root attributes (``command``...).
+    on_note : callable, optional
+        Called, before simulating, with a note of the output's size when it is above
+        :data:`BIG_OUTPUT` bytes.
+
+    Returns
+    -------
+    SimulatedFile
+
+    Raises
+    ------
+    OutputError
+        The record would not fit on the disk (exit 2).
+    """
+    _room_for(path, duration_s * fs, on_note)
+    rec = road_record(p, road_class=road_class, speed_m_s=speed_m_s, duration_s=duration_s,
+                      fs=fs, oversample=oversample, seed=seed, sensors=sensors,
+                      structure=structure, positions=positions)
+    return _write_simulated(path, rec, chain, force, root_attrs)
+
+
+def write_sweep(path: str | Path, p: QuarterCarParams, *, freqs_hz=thesis.SWEEP_FREQS_HZ,
+                amplitude_m: float = thesis.SWEEP_AMPLITUDE_M, fs: float = 1000.0,
+                settle_s: float = 2.0, dwell_s: float = 3.0, seed: int = 0,
+                sensors: SensorSettings = SensorSettings(), structure=None,
+                chain: ImportChain = ImportChain(), positions: bool = False,
+                force: bool = False, root_attrs: dict[str, Any] | None = None) -> SimulatedFile:
+    """Simulate :func:`sweep_records` and write them to ``path``, one group per dwell
+    (``qcar-id simulate sweep``).
+
+    Parameters
+    ----------
+    path : str or Path
+        Output HDF5 file; never replaced unless ``force``.
+    p : QuarterCarParams
+        The car, SI.
+    freqs_hz, amplitude_m, fs, settle_s, dwell_s, seed, sensors, structure
+        As :func:`sweep_records` (Hz, m, Hz, s, s).
+    chain : ImportChain
+        What ``qcar-id import`` would have done to the channels (default: nothing).
+    positions : bool
+        Also record ``x_s``, ``x_u`` (m).
+    force : bool
+        Replace an existing file.
+    root_attrs : dict, optional
+        Extra root attributes (``command``...).
+
+    Returns
+    -------
+    SimulatedFile
+        Its notes hold :func:`sweep_notes` of the dwells.
+    """
+    recs = sweep_records(p, freqs_hz=freqs_hz, amplitude_m=amplitude_m, fs=fs,
+                         settle_s=settle_s, dwell_s=dwell_s, seed=seed, sensors=sensors,
+                         structure=structure, positions=positions)
+    return _write_simulated(path, recs, chain, force, root_attrs, sweep_notes(recs))

@@ -490,6 +490,7 @@ WRITERS = {
     "qcar_id.live.loop:LiveLog.__init__": "path", "qcar_id.live.loop:LiveLog.flush": "self",
     "qcar_id.montecarlo:run_montecarlo": "out_dir",
     "qcar_id.records:write_records": "path", "qcar_id.simulate:write_random_record": "path",
+    "qcar_id.simulate:write_random": "path", "qcar_id.simulate:_write_simulated": "path",
     "qcar_id.report.build:_check_and_build": "opts", "qcar_id.report.build:_build": "out",
     "qcar_id.report.sections.record:render_record": "figdir",
     "qcar_id.studies.plot:plot_integrator_grid": "path",
@@ -578,11 +579,7 @@ PRINTERS = {"echo", "secho", "echo_report", "note", "warn"}
 #: they call (measured by this test when it was written: 18 of 23 commands).  This list
 #: only shrinks: a listed command may not call more, and one that satisfies the rule fails
 #: the test until its row is removed.
-COMMANDS_PENDING: dict[str, int] = {
-    "simulate random": 3,
-    "simulate road": 2,
-    "simulate sweep": 3,
-}
+COMMANDS_PENDING: dict[str, int] = {}
 
 
 def command_functions() -> dict[str, object]:

@@ -15,7 +15,7 @@ from qcar_id.cli import app
 from qcar_id.errors import UsageError
 from qcar_id.importers.filters import LOWPASS_METHOD, LOWPASS_ORDER
 from qcar_id.params import QuarterCarParams
-from qcar_id.records import Record, read_record, write_records
+from qcar_id.records import Record, read_record, read_records, write_records
 from qcar_id.simulate import (
     ImportChain,
     RandomSettings,
@@ -162,3 +162,55 @@ def test_library_chain_and_encoders(tmp_path):
     assert np.array_equal(one["w"], np.round(rec["w"] / 1e-5) * 1e-5)
     with pytest.raises(UsageError, match="corner must be > 0 Hz"):
         ImportChain(lowpass_hz=(("w", -1.0),))
+
+
+# --- the library writers of the three commands (issue 25: one call each) -------------------
+
+def test_the_library_writers_write_the_chained_records_and_say_what_they_did(tmp_path):
+    import qcar_id.simulate as sl
+
+    p = QuarterCarParams.preset("thesis")
+    chain = ImportChain(lowpass_hz=(("w", 20.0),), derive=(("w_dot", "w"),))
+    fs = 500.0
+    settings = RandomSettings(duration_s=2.0, fs=fs, seed=4)
+    res = sl.write_random(tmp_path / "r.h5", p, settings, chain=chain,
+                          root_attrs={"command": "x"})
+    got = read_record(tmp_path / "r.h5")
+    # w low-passed as the import does: scipy's zero-phase Butterworth of the clean record
+    clean = random_record(p, settings)
+    sos = butter(LOWPASS_ORDER, 20.0, fs=fs, output="sos")
+    assert np.allclose(got["w"], sosfiltfilt(sos, clean["w"]), rtol=0, atol=1e-9 * np.abs(clean["w"]).max())
+    assert np.array_equal(got["a_s"], clean["a_s"])  # untouched by the chain
+    assert (res.path, res.records, res.samples) == (str(tmp_path / "r.h5"), 1, 1000)
+    assert res.report() == f"wrote {tmp_path / 'r.h5'}: 1 record(s), 1000 samples"
+    assert res.notes == (f"channels as qcar-id import would write them: {chain.describe()}",)
+
+    # a sweep: one group per dwell, the dwells' notes after the chain's; nothing without a chain
+    res = sl.write_sweep(tmp_path / "s.h5", p, freqs_hz=[3.0, 4.0], fs=fs, settle_s=1.0,
+                         dwell_s=1.0)
+    recs = read_records(tmp_path / "s.h5")
+    assert [r.frequency_hz for r in recs] == [3.0, 4.0] and res.records == 2
+    assert res.samples == sum(r.n for r in recs) and res.notes == ()
+    res = sl.write_road(tmp_path / "w.h5", p, duration_s=1.0, fs=fs)
+    assert (res.records, res.samples, res.notes) == (1, 500, ())
+
+
+def test_the_library_writers_check_the_disk_before_simulating(tmp_path, monkeypatch):
+    import shutil
+
+    import qcar_id.simulate as sl
+    from qcar_id.errors import OutputError
+
+    p = QuarterCarParams.preset("thesis")
+    free = shutil.disk_usage(tmp_path).free
+    too_long = 10 * free / sl.record_bytes(1000.0)  # ten times the free space at 1 kHz
+    with pytest.raises(OutputError, match="free"):
+        sl.write_road(tmp_path / "x.h5", p, duration_s=too_long, fs=1000.0)
+    assert list(tmp_path.iterdir()) == []
+    # above BIG_OUTPUT the caller hears the size first
+    monkeypatch.setattr(sl, "BIG_OUTPUT", 1.0)
+    notes = []
+    sl.write_random(tmp_path / "r.h5", p, RandomSettings(duration_s=1.0, fs=200.0),
+                    on_note=notes.append)
+    assert len(notes) == 1 and notes[0].startswith(f"{tmp_path / 'r.h5'} will take about ")
+    assert "(200 samples;" in notes[0]

@@ -72,6 +72,31 @@ def deprecated(old: str, new: str, *, what: str = "") -> None:
          f"release; use {new}")
 
 
+def parse_freqs(text: str, option: str = "--freqs") -> list[float]:
+    """Dwell frequencies, Hz: ``START:STOP:STEP`` (decimal, STOP included:
+    :func:`qcar_id.simulate.frequency_grid`) or a comma list.
+
+    Raises
+    ------
+    UsageError
+        Neither form, or a grid :func:`~qcar_id.simulate.frequency_grid` refuses (exit 2).
+    """
+    from ..errors import UsageError
+
+    bad = UsageError(f"{option} must be START:STOP:STEP or a comma list in Hz, got {text!r}")
+    if ":" in text:
+        from ..simulate import frequency_grid
+
+        parts = text.split(":")
+        if len(parts) != 3:
+            raise bad
+        return frequency_grid(*parts)
+    try:
+        return [float(x) for x in text.split(",")]
+    except ValueError:
+        raise bad from None
+
+
 def parse_range(text: str | None, option: str, *, unit: str = "Hz",
                 legacy_comma: bool = False) -> tuple[float, float] | None:
     """``"LO:HI"`` as two floats (``None`` passes through).

@@ -81,21 +81,6 @@ def _chain(like, lowpass, derive, fs, ft_ac_hz):
     return chain, (1000.0 if fs is None else fs), ft_ac_hz, positions or chain.positions
 
 
-def _write(ctx, out, recs, chain, force) -> None:
-    """Put ``recs`` through ``chain``, write them, say so."""
-    from ..records import write_records
-    from ..simulate import apply_import_chain
-    from ._common import command_line, note
-
-    many = isinstance(recs, list)
-    recs = [apply_import_chain(r, chain) for r in (recs if many else [recs])]
-    write_records(out, recs if many else recs[0], force=force,
-                  root_attrs={"command": command_line(ctx)})
-    _done(out, recs)
-    if chain.active:
-        note(f"channels as qcar-id import would write them: {chain.describe()}")
-
-
 def _sensors(noise, noise_channels, bias_a_s, bias_a_u, ft_ac_hz, adc_bits, adc_fs_g,
              encoder_m=None):
     from ..simulate import G0, SensorSettings
@@ -107,28 +92,13 @@ def _sensors(noise, noise_channels, bias_a_s, bias_a_u, ft_ac_hz, adc_bits, adc_
                           encoder_m=encoder_m)
 
 
-#: Above this size (bytes) a simulation says how large its output will be.
-BIG_OUTPUT = 2e9
-
-
-def _room_for(out: Path, n_samples: float) -> None:
-    """Refuse a record that would not fit on the disk, before simulating; a note of its size
-    above :data:`BIG_OUTPUT`."""
-    from .._io import check_free_space, size_text
-    from ..simulate import record_bytes
+def _done(written) -> None:
+    """Say what was written (stdout), then its notes (stderr: stdout holds results only)."""
     from ._common import note
 
-    size = record_bytes(n_samples)
-    free = check_free_space(out, size)
-    if size > BIG_OUTPUT:
-        note(f"{out} will take about {size_text(size)} ({n_samples:.3g} samples; "
-             f"{size_text(free)} free)")
-
-
-def _done(out: Path, recs) -> None:
-    recs = recs if isinstance(recs, list) else [recs]
-    n = sum(r.n for r in recs)
-    typer.echo(f"wrote {out}: {len(recs)} record(s), {n} samples")
+    typer.echo(written.report())
+    for text in written.notes:
+        note(text)
 
 
 @app.command("random")
@@ -152,31 +122,21 @@ def random_cmd(
 ) -> None:
     """Random road input (and optional F_d), thesis sec. 4.4, simulated exactly from rest."""
     from .._io import check_output
-    from ..simulate import RandomSettings, random_record
-    from ._common import command_line, parse_range
+    from ..simulate import RandomSettings, write_random
+    from ..structure import load_model
+    from ._common import command_line, note, parse_range
 
     lo, hi = parse_range(w_band, "--w-band")
     check_output(out, force=force)  # fail before simulating, not after
     chain, fs, ft_ac_hz, positions = _chain(like, lowpass, derive, fs, ft_ac_hz)
-    _room_for(out, duration * fs)
-    from ..structure import load_model
-
     p, structure = load_model(params)  # a file with "model": the extended car
     settings = RandomSettings(duration_s=duration, fs=fs, w_rms=w_rms, band_hz=(lo, hi),
                               fd_rms=fd_rms, fd_fc_hz=fd_fc, oversample=oversample, seed=seed)
     sensors = _sensors(noise, noise_channels, bias_a_s, bias_a_u, ft_ac_hz, adc_bits,
                        adc_full_scale_g, encoder_m)
-    from ..simulate import LONG_SAMPLES, write_random_record
-
-    if structure.is_linear and duration * fs > LONG_SAMPLES and not chain.active:
-        # simulated and written chunk by chunk: memory bounded, the same record
-        # (the import's zero-phase filters need the whole record)
-        n = write_random_record(out, p, settings, sensors, force=force, positions=positions,
-                                root_attrs={"command": command_line(ctx)})
-        typer.echo(f"wrote {out}: 1 record(s), {n} samples")
-        return
-    rec = random_record(p, settings, sensors, structure=structure, positions=positions)
-    _write(ctx, out, rec, chain, force)
+    _done(write_random(out, p, settings, sensors, structure=structure, chain=chain,
+                       positions=positions, force=force,
+                       root_attrs={"command": command_line(ctx)}, on_note=note))
 
 
 @app.command("sweep")
@@ -198,34 +158,20 @@ def sweep_cmd(
 ) -> None:
     """Sine dwells (default +-2 mm, 3 to 19 Hz in 1 Hz steps), as in thesis sec. 5.4."""
     from .._io import check_output
-    from ..errors import UsageError
-    from ..simulate import frequency_grid, sweep_notes, sweep_records
-    from ._common import note
+    from ..simulate import write_sweep
+    from ..structure import load_model
+    from ._common import command_line, parse_freqs
 
-    bad = UsageError(f"--freqs must be START:STOP:STEP or a comma list in Hz, got {freqs!r}")
-    if ":" in freqs:
-        parts = freqs.split(":")
-        if len(parts) != 3:
-            raise bad
-        fl = frequency_grid(*parts)
-    else:
-        try:
-            fl = [float(x) for x in freqs.split(",")]
-        except ValueError:
-            raise bad from None
+    fl = parse_freqs(freqs, "--freqs")
     check_output(out, force=force)  # fail before simulating, not after
     chain, fs, ft_ac_hz, positions = _chain(like, lowpass, derive, fs, ft_ac_hz)
-    from ..structure import load_model
-
     p, structure = load_model(params)  # a file with "model": the extended car
-    recs = sweep_records(p, freqs_hz=fl, amplitude_m=amplitude, fs=fs,
-                         settle_s=settle, dwell_s=dwell, seed=seed,
-                         sensors=_sensors(noise, noise_channels, bias_a_s, bias_a_u, ft_ac_hz,
-                                          adc_bits, adc_full_scale_g, encoder_m), structure=structure,
-                         positions=positions)
-    _write(ctx, out, recs, chain, force)
-    for text in sweep_notes(recs):
-        note(text)  # stderr: stdout holds results only
+    _done(write_sweep(out, p, freqs_hz=fl, amplitude_m=amplitude, fs=fs, settle_s=settle,
+                      dwell_s=dwell, seed=seed,
+                      sensors=_sensors(noise, noise_channels, bias_a_s, bias_a_u, ft_ac_hz,
+                                       adc_bits, adc_full_scale_g, encoder_m),
+                      structure=structure, chain=chain, positions=positions, force=force,
+                      root_attrs={"command": command_line(ctx)}))
 
 
 @app.command("road")
@@ -247,16 +193,16 @@ def road_cmd(
 ) -> None:
     """An ISO 8608 road profile of a class at a speed, simulated exactly from rest."""
     from .._io import check_output
-    from ..simulate import road_record
+    from ..simulate import write_road
     from ..structure import load_model
+    from ._common import command_line, note
 
     check_output(out, force=force)  # fail before simulating, not after
     chain, fs, ft_ac_hz, positions = _chain(like, lowpass, derive, fs, ft_ac_hz)
-    _room_for(out, duration * fs)
     p, structure = load_model(params)  # a file with "model": the extended car
-    rec = road_record(p, road_class=road_class, speed_m_s=speed,
-                      duration_s=duration, fs=fs, oversample=oversample, seed=seed,
-                      sensors=_sensors(noise, noise_channels, bias_a_s, bias_a_u, ft_ac_hz,
-                                       adc_bits, adc_full_scale_g, encoder_m), structure=structure,
-                      positions=positions)
-    _write(ctx, out, rec, chain, force)
+    _done(write_road(out, p, road_class=road_class, speed_m_s=speed, duration_s=duration,
+                     fs=fs, oversample=oversample, seed=seed,
+                     sensors=_sensors(noise, noise_channels, bias_a_s, bias_a_u, ft_ac_hz,
+                                      adc_bits, adc_full_scale_g, encoder_m),
+                     structure=structure, chain=chain, positions=positions, force=force,
+                     root_attrs={"command": command_line(ctx)}, on_note=note))
