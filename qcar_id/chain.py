@@ -50,7 +50,7 @@ import numpy as np
 from .errors import InputError, RecordError, UsageError
 
 __all__ = ["BLOCK_ELEMENTS", "ChannelChain", "MeasurementChain", "LINEAR_SOURCES", "SOURCES",
-           "column_blocks", "delay_nodes", "lagrange_weights"]
+           "column_blocks", "declared_lowpass", "delay_nodes", "lagrange_weights"]
 
 #: Model channels a derived channel may come from (the extended car's outputs).
 SOURCES = ("a_s", "a_u", "x_s", "x_u", "v_s", "v_u", "F_t")
@@ -137,6 +137,27 @@ def _edges(chans, time_prov, fs: float) -> tuple[int, int]:
         return (0, 0)
     n = max((_settling(ch, fs) for ch in chans), default=0)
     return (n if crop[0] else 0, n if crop[1] else 0)
+
+
+def declared_lowpass(label: str, channel: str, attrs: dict, who: str) -> float | None:
+    """The corner (Hz) of the import's low-pass that channel attributes ``attrs`` declare, or
+    None; a low-pass the record does not describe (``lowpass_method``/``lowpass_order`` not
+    those of :func:`qcar_id.importers.filters.lowpass`) is a :class:`RecordError` naming the
+    record ``label``, the channel and the values, ``who`` (``"the evaluation cannot put the
+    estimate"``) saying what cannot follow it."""
+    from .importers.filters import LOWPASS_METHOD, LOWPASS_ORDER
+
+    hz = attrs.get("lowpass_hz")
+    if hz is None:
+        return None
+    method, order = attrs.get("lowpass_method"), attrs.get("lowpass_order")
+    if method != LOWPASS_METHOD or order != LOWPASS_ORDER:
+        raise RecordError(
+            f"{label}: channel {channel} was low-pass filtered at {hz:g} Hz by a filter the record "
+            f"does not describe (lowpass_method {method!r}, lowpass_order {order!r}; "
+            f"qcar-id import writes {LOWPASS_METHOD!r}, order {LOWPASS_ORDER}): {who} "
+            "through the same filter; re-import it without lowpass_hz")
+    return float(hz)
 
 
 def _provenance(rec) -> dict:
@@ -281,7 +302,6 @@ class MeasurementChain:
             model lacks or of an order other than 1 and 2, a filtered or AC-coupled input (not
             ``linear``), an ``ac_coupling_hz`` outside 0 .. Nyquist.
         """
-        from .importers.filters import LOWPASS_METHOD, LOWPASS_ORDER
 
         fs = float(rec.sample_rate_hz)
         lab = rec.label if label is None else label
@@ -295,18 +315,7 @@ class MeasurementChain:
         dset = {d[4:] if d.startswith("tau_") else d for d in delays}
 
         def lowpass_of(c, a):
-            hz = a.get("lowpass_hz")
-            if hz is None:
-                return None
-            method, order = a.get("lowpass_method"), a.get("lowpass_order")
-            if method != LOWPASS_METHOD or order != LOWPASS_ORDER:
-                raise RecordError(
-                    f"{lab}: channel {c} was low-pass filtered at {hz:g} Hz by a filter the record "
-                    f"does not describe (lowpass_method {method!r}, lowpass_order {order!r}; "
-                    f"qcar-id import writes {LOWPASS_METHOD!r}, order {LOWPASS_ORDER}): {who} "
-                    "cannot put the model output through the same filter; re-import it without "
-                    "lowpass_hz")
-            return float(hz)
+            return declared_lowpass(lab, c, a, f"{who} cannot put the model output")
 
         def ac_of(c, a):
             hz = a.get("ac_coupling_hz")

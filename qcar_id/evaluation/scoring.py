@@ -435,26 +435,14 @@ def estimate_chain(record, names=SCORED) -> dict:
         ``lowpass_order``), a derivative of a channel that is not estimated or of an order
         other than 1 (exit 3).
     """
-    from ..chain import ChannelChain
+    from ..chain import ChannelChain, declared_lowpass
     from ..errors import RecordError
-    from ..importers.filters import LOWPASS_METHOD, LOWPASS_ORDER
 
     def attrs(c):
         return dict(record.channel_attrs.get(c, {})) if c in record else {}
 
     def lowpass_of(c, a):
-        hz = a.get("lowpass_hz")
-        if hz is None:
-            return None
-        method, order = a.get("lowpass_method"), a.get("lowpass_order")
-        if method != LOWPASS_METHOD or order != LOWPASS_ORDER:
-            raise RecordError(
-                f"{record.label}: channel {c} was low-pass filtered at {hz:g} Hz by a filter the "
-                f"record does not describe (lowpass_method {method!r}, lowpass_order {order!r}; "
-                f"qcar-id import writes {LOWPASS_METHOD!r}, order {LOWPASS_ORDER}): the "
-                "evaluation cannot put the estimate through the same filter; re-import it "
-                "without lowpass_hz")
-        return float(hz)
+        return declared_lowpass(record.label, c, a, "the evaluation cannot put the estimate")
 
     out = {}
     for k in names:
