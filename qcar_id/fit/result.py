@@ -609,10 +609,6 @@ def residual_whiteness(e: np.ndarray, lags: int = _WHITE_LAGS) -> dict[str, Any]
             "white": out <= int(np.ceil(0.01 * L))}
 
 
-#: The old private name (qcar_id.fit.nonlinear still imports it; use residual_whiteness).
-_whiteness = residual_whiteness
-
-
 def dist_version(name: str) -> str:
     """The installed version of package ``name`` without importing it.
 
