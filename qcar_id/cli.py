@@ -136,6 +136,17 @@ class _Group(typer.core.TyperGroup):
         except Exception as exc:  # noqa: BLE001 - last line of defence
             if ctx.obj and ctx.obj.get("debug"):
                 raise
+            from ._io import INTERRUPTED
+
+            if INTERRUPTED[0]:
+                # the noted signal surfaced as another exception (a KeyboardInterrupt inside a
+                # C extension's import becomes "ImportError: initialization failed", seen in
+                # CI): it is the interrupt; the half-initialised module can abort Python's
+                # finalisation (SIGABRT), so leave without it, the streams flushed
+                typer.echo("qcar-id: interrupted", err=True)
+                sys.stdout.flush()
+                sys.stderr.flush()
+                os._exit(128 + INTERRUPTED[0])
             _internal(ctx, exc)
 
 
